@@ -1,0 +1,75 @@
+"""The ``bci-brake`` command line (typer).
+
+Each sub-module registers its commands on :data:`app`; they import heavy libraries inside the command body so
+``bci-brake --help`` stays fast. User mistakes (:class:`~bci_brake.validation.BciBrakeError`) print one line
+``error: ...`` and exit with status 2; no traceback.
+"""
+
+from __future__ import annotations
+
+import importlib
+import pkgutil
+import sys
+
+import typer
+
+from ..validation import BciBrakeError
+
+app = typer.Typer(
+    name="bci-brake",
+    help="EEG brake-intention detection: simulate, train, evaluate, label, align and serve.",
+    no_args_is_help=True,
+    add_completion=False,
+    pretty_exceptions_enable=False,
+)
+
+# Commands appear in --help in this order; modules found later are appended.
+_ORDER = ("simulate", "train", "evaluate", "label", "align", "serve", "models")
+
+
+def _register_commands() -> None:
+    found = [m.name for m in pkgutil.iter_modules(__path__) if not m.name.startswith("_")]
+    for name in sorted(found, key=lambda n: (_ORDER.index(n) if n in _ORDER else len(_ORDER), n)):
+        importlib.import_module(f"{__name__}.{name}")
+
+
+_register_commands()
+
+
+def fail(message: str, code: int = 2) -> typer.Exit:
+    """Print ``error: message`` to stderr and return the :class:`typer.Exit` to raise."""
+    typer.echo(f"error: {message}", err=True)
+    return typer.Exit(code)
+
+
+def main(argv: list[str] | None = None) -> None:
+    """Console-script entry point: runs :data:`app`, turning user errors into one line and exit status 2."""
+    try:
+        app(args=argv, standalone_mode=False)
+    except BciBrakeError as exc:
+        typer.echo(f"error: {exc}", err=True)
+        sys.exit(2)
+    except (FileNotFoundError, IsADirectoryError, NotADirectoryError, PermissionError) as exc:
+        typer.echo(f"error: {exc.strerror or exc}: {exc.filename}", err=True)
+        sys.exit(2)
+    except OSError as exc:  # disk full, read-only file system
+        typer.echo(f"error: {exc.strerror or exc}" + (f": {exc.filename}" if exc.filename else ""), err=True)
+        sys.exit(2)
+    except KeyboardInterrupt:
+        typer.echo("interrupted", err=True)
+        sys.exit(130)
+    except typer.Exit as exc:
+        sys.exit(exc.exit_code)
+    except typer.Abort:
+        sys.exit(1)
+    except Exception as exc:  # click usage errors arrive as click.exceptions.* in non-standalone mode
+        import click
+
+        if isinstance(exc, click.exceptions.ClickException):
+            exc.show()
+            sys.exit(exc.exit_code)
+        raise
+
+
+if __name__ == "__main__":  # pragma: no cover
+    main()

@@ -1,0 +1,287 @@
+"""Brake events from markers, pedal and EMG, and the Haufe et al. (2011) label definitions.
+
+A *trial* is one stimulus (``lead_brake``, ``lead_slow``) or one self-paced press (``voluntary_brake``) with the
+driver's response. :func:`trials` pairs stimuli with the first pedal press after them; :func:`normal_instants`
+returns the instants of normal driving far from anything. :mod:`bci_brake.windows` turns both into windows.
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass
+
+import numpy as np
+import pandas as pd
+from scipy import signal
+
+from .validation import ConfigError, ValidationError
+
+#: Cohort median reaction time (s) in Haufe et al. 2011, used where a recording has no responded emergencies.
+MEDIAN_RT_S = 0.665
+
+
+@dataclass(frozen=True)
+class LabelDefinition:
+    """Which instants count as brake intention (target) and which as not (non-target).
+
+    Defaults follow Haufe, Treder, Gugler, Sagebaum, Curio & Blankertz (2011), "EEG potentials predict upcoming
+    emergency brakings during simulated driving", J Neural Eng 8:056001:
+
+    - a *target* is a ``lead_brake`` stimulus followed by a pedal response ``target_rt_s[0]`` to
+      ``target_rt_s[1]`` seconds later (300–1200 ms);
+    - a *non-target* is normal driving at least ``normal_min_distance_s`` (3 s) away from any stimulus or
+      pedal press, sampled every ``normal_step_s`` seconds.
+
+    Hard negatives a real cohort has (``lead_slow``: brake lights without emergency; ``voluntary_brake``:
+    self-paced braking) are kept as labelled non-targets when listed in ``hard_negatives``.
+
+    Attributes
+    ----------
+    target_rt_s : (float, float)
+        Accepted reaction-time range in seconds for a target.
+    normal_min_distance_s : float
+        Minimum distance in seconds of a normal-driving instant from every stimulus and pedal press.
+    normal_step_s : float
+        Spacing in seconds of normal-driving instants.
+    hard_negatives : tuple of str
+        Trial kinds kept as non-targets: any of ``"lead_slow"``, ``"voluntary_brake"``.
+    """
+
+    target_rt_s: tuple[float, float] = (0.3, 1.2)
+    normal_min_distance_s: float = 3.0
+    normal_step_s: float = 0.5
+    hard_negatives: tuple[str, ...] = ("lead_slow", "voluntary_brake")
+
+    def __post_init__(self):
+        lo, hi = self.target_rt_s
+        if not 0 <= lo < hi:
+            raise ConfigError(f"target_rt_s: expected 0 <= min < max, got {self.target_rt_s}")
+        if self.normal_min_distance_s < 0 or self.normal_step_s <= 0:
+            raise ConfigError("normal_min_distance_s: expected >= 0 and normal_step_s > 0")
+        unknown = set(self.hard_negatives) - {"lead_slow", "voluntary_brake"}
+        if unknown:
+            raise ConfigError(
+                f"hard_negatives: expected a subset of lead_slow, voluntary_brake, got {sorted(unknown)}"
+            )
+
+    def to_dict(self) -> dict:
+        """JSON-ready form (stored in model cards)."""
+        d = asdict(self)
+        d["target_rt_s"] = list(self.target_rt_s)
+        d["hard_negatives"] = list(self.hard_negatives)
+        return d
+
+    @classmethod
+    def from_dict(cls, d: dict) -> LabelDefinition:
+        """Inverse of :meth:`to_dict`."""
+        return cls(
+            target_rt_s=tuple(d.get("target_rt_s", (0.3, 1.2))),
+            normal_min_distance_s=float(d.get("normal_min_distance_s", 3.0)),
+            normal_step_s=float(d.get("normal_step_s", 0.5)),
+            hard_negatives=tuple(d.get("hard_negatives", ())),
+        )
+
+
+def pedal_onsets(
+    pedal: np.ndarray,
+    sfreq: float,
+    threshold: float = 0.1,
+    release: float = 0.05,
+    min_gap_s: float = 0.5,
+) -> np.ndarray:
+    """Onsets of pedal presses: threshold crossings with hysteresis, debounced.
+
+    A press starts where the pedal rises above `threshold` and ends where it falls below `release`; a press
+    starting less than `min_gap_s` after the previous one ended is merged into it (pedal chatter).
+
+    Parameters
+    ----------
+    pedal : ndarray, shape (n_times,)
+        Pedal position, 0 = released, 1 = fully pressed.
+    sfreq : float
+        Sampling rate in Hz.
+
+    Returns
+    -------
+    onsets : ndarray, shape (n_presses,)
+        Onset times in seconds from the first sample.
+    """
+    if not 0 <= release <= threshold:
+        raise ConfigError(f"release: expected 0 <= release <= threshold ({threshold}), got {release}")
+    pressed = _hysteresis(np.asarray(pedal, dtype=float), threshold, release)
+    return _debounced_onsets(pressed, sfreq, min_gap_s)
+
+
+def emg_onsets(
+    emg: np.ndarray,
+    sfreq: float,
+    band_hz: tuple[float, float] = (20.0, 90.0),
+    smooth_s: float = 0.025,
+    k_mad: float = 8.0,
+    min_gap_s: float = 0.5,
+) -> np.ndarray:
+    """Onsets of EMG bursts from the rectified, smoothed envelope.
+
+    The envelope's baseline and spread are the median and MAD over the whole recording (bursts are brief), so
+    the threshold ``median + k_mad * MAD`` adapts to each electrode. Zero-phase filtering is acceptable here:
+    this is offline event detection, not a classifier input.
+
+    Parameters
+    ----------
+    emg : ndarray, shape (n_times,)
+        EMG in volts.
+    sfreq : float
+        Sampling rate in Hz; the band's upper edge is clipped below Nyquist.
+
+    Returns
+    -------
+    onsets : ndarray, shape (n_bursts,)
+        Onset times in seconds from the first sample.
+    """
+    emg = np.asarray(emg, dtype=float)
+    hi = min(band_hz[1], 0.45 * sfreq)
+    sos = signal.butter(4, [band_hz[0], hi], btype="bandpass", fs=sfreq, output="sos")
+    env = np.abs(signal.sosfiltfilt(sos, emg))
+    n_smooth = max(1, int(round(smooth_s * sfreq)))
+    env = np.convolve(env, np.ones(n_smooth) / n_smooth, mode="same")
+    med = np.median(env)
+    mad = np.median(np.abs(env - med)) or np.finfo(float).tiny
+    on = med + k_mad * mad
+    pressed = _hysteresis(env, on, med + 0.5 * k_mad * mad)
+    return _debounced_onsets(pressed, sfreq, min_gap_s)
+
+
+def _hysteresis(x: np.ndarray, on: float, off: float) -> np.ndarray:
+    """Boolean state that turns on above `on` and off below `off`, vectorised."""
+    state = np.full(x.shape, np.nan)
+    state[x > on] = 1.0
+    state[x < off] = 0.0
+    state[0] = 0.0 if np.isnan(state[0]) else state[0]
+    # forward-fill the undecided samples (between off and on) with the last decided state
+    idx = np.where(~np.isnan(state), np.arange(x.size), 0)
+    np.maximum.accumulate(idx, out=idx)
+    return state[idx].astype(bool)
+
+
+def _debounced_onsets(pressed: np.ndarray, sfreq: float, min_gap_s: float) -> np.ndarray:
+    edges = np.diff(pressed.astype(np.int8), prepend=np.int8(0))
+    starts = np.flatnonzero(edges == 1)
+    ends = np.flatnonzero(edges == -1)
+    if starts.size == 0:
+        return np.empty(0)
+    keep = [starts[0]]
+    for s in starts[1:]:
+        prev_end = ends[ends < s]
+        if prev_end.size and (s - prev_end[-1]) / sfreq < min_gap_s:
+            continue
+        keep.append(s)
+    return np.asarray(keep, dtype=float) / sfreq
+
+
+def trials(events: pd.DataFrame, labels: LabelDefinition = LabelDefinition()) -> pd.DataFrame:
+    """One row per stimulus or voluntary press, with the response and its label.
+
+    Parameters
+    ----------
+    events : DataFrame
+        A recording's events (``onset`` s, ``trial_type``); pedal presses are ``brake_onset``, EMG onsets
+        ``emg_onset``.
+
+    Returns
+    -------
+    trials : DataFrame
+        Columns ``kind`` (``target``, ``lead_brake_unresponsive`` (no press in the RT range), ``lead_slow``,
+        ``voluntary_brake``), ``stim_s`` (NaN for voluntary), ``pedal_s`` (NaN without a press), ``emg_s``,
+        ``rt_s`` (pedal − stimulus), ``y`` (1 for targets, 0 for hard negatives listed in `labels`, -1 for
+        trials that are neither), sorted by time.
+    """
+    onset = events["onset"].to_numpy(dtype=float)
+    kind = events["trial_type"].astype(str).to_numpy()
+    presses = np.sort(onset[kind == "brake_onset"])
+    emg = np.sort(onset[kind == "emg_onset"])
+    voluntary = np.sort(onset[kind == "voluntary_brake"])
+    lo, hi = labels.target_rt_s
+    rows = []
+    stim_types = ("lead_brake", "lead_slow")
+    for t, k in sorted(zip(onset[np.isin(kind, stim_types)], kind[np.isin(kind, stim_types)])):
+        after = presses[(presses > t) & (presses <= t + hi)]
+        pedal = after[0] if after.size else np.nan
+        if k == "lead_brake":
+            k = "target" if after.size and pedal - t >= lo else "lead_brake_unresponsive"
+        rows.append((k, t, pedal, _last_before(emg, pedal), pedal - t))
+    for p in voluntary:
+        rows.append(("voluntary_brake", np.nan, p, _last_before(emg, p), np.nan))
+    df = pd.DataFrame(rows, columns=["kind", "stim_s", "pedal_s", "emg_s", "rt_s"])
+    df["y"] = np.where(df["kind"] == "target", 1, np.where(df["kind"].isin(labels.hard_negatives), 0, -1))
+    order = np.where(df["stim_s"].notna(), df["stim_s"], df["pedal_s"])
+    return df.iloc[np.argsort(order, kind="stable")].reset_index(drop=True)
+
+
+def _last_before(times: np.ndarray, t: float, within_s: float = 0.3) -> float:
+    if np.isnan(t):
+        return np.nan
+    cand = times[(times <= t) & (times >= t - within_s)]
+    return float(cand[-1]) if cand.size else np.nan
+
+
+def reaction_times(events: pd.DataFrame, labels: LabelDefinition = LabelDefinition()) -> np.ndarray:
+    """Reaction times in seconds of the target emergencies (pedal − ``lead_brake``), shape (n_targets,)."""
+    t = trials(events, labels)
+    return t.loc[t["kind"] == "target", "rt_s"].to_numpy()
+
+
+def normal_instants(
+    events: pd.DataFrame,
+    duration_s: float,
+    labels: LabelDefinition = LabelDefinition(),
+    start_s: float = 0.0,
+) -> np.ndarray:
+    """Instants of normal driving: a grid every ``normal_step_s`` seconds kept only where no stimulus, pedal
+    press or EMG onset lies within ``normal_min_distance_s``.
+
+    Parameters
+    ----------
+    events : DataFrame
+        The recording's events.
+    duration_s : float
+        Recording length in seconds.
+    start_s : float
+        First admissible instant (e.g. the filter context of a window).
+
+    Returns
+    -------
+    instants : ndarray, shape (n,)
+        Times in seconds from the first sample.
+    """
+    grid = np.arange(start_s, duration_s, labels.normal_step_s)
+    busy_types = ("lead_brake", "lead_slow", "brake_onset", "emg_onset", "voluntary_brake")
+    busy = np.sort(events.loc[events["trial_type"].isin(busy_types), "onset"].to_numpy(dtype=float))
+    if busy.size == 0:
+        return grid
+    # distance of each grid point to the nearest busy event, via searchsorted on the sorted events
+    pos = np.searchsorted(busy, grid)
+    left = np.abs(grid - busy[np.clip(pos - 1, 0, busy.size - 1)])
+    right = np.abs(busy[np.clip(pos, 0, busy.size - 1)] - grid)
+    return grid[np.minimum(left, right) >= labels.normal_min_distance_s]
+
+
+def require_events(events: pd.DataFrame, trial_type: str, where: str) -> None:
+    """Raise :class:`ValidationError` when `events` holds no `trial_type` events."""
+    if not (events["trial_type"] == trial_type).any():
+        present = sorted(events["trial_type"].astype(str).unique())
+        raise ValidationError(
+            f"{where}: expected {trial_type} events, got none (event types present: "
+            f"{', '.join(present) if present else 'none'})"
+        )
+
+
+__all__ = [
+    "LabelDefinition",
+    "MEDIAN_RT_S",
+    "emg_onsets",
+    "normal_instants",
+    "pedal_onsets",
+    "reaction_times",
+    "require_events",
+    "trials",
+]
+

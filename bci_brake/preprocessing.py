@@ -1,0 +1,368 @@
+"""Causal preprocessing shared by training, evaluation, labeling and serving.
+
+A model never sees filtered data from elsewhere: it receives *raw* windows (the last ``context_s + window_s``
+seconds of EEG before the scored instant) and :class:`Preprocessor` turns each into model input the same way
+online and offline:
+
+1. common-average re-reference (instantaneous, so it commutes with the filter);
+2. a causal Butterworth band-pass (SOS; an anti-alias low-pass is added when the band's upper edge is too close
+   to the model's Nyquist frequency), run forward over the window from the steady state of its first sample,
+   so a DC offset causes no transient;
+3. decimation to the model rate by keeping every q-th sample counted back from the scored instant;
+4. optional baseline removal: the mean of the ``baseline_s`` before the classified part is subtracted.
+
+:meth:`Preprocessor.transform_continuous` gives the *same* result for many overlapping windows of one recording
+while filtering the recording once: the filter is linear, so a window's output equals the continuous output plus
+the free response to the difference between the window's initial state and the continuous state at the window's
+first sample. :class:`StreamingFilter` is the chunked form of continuous filtering with carried state.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterator
+
+import numpy as np
+from scipy import signal
+from sklearn.base import BaseEstimator, TransformerMixin
+
+from .validation import ConfigError, ValidationError, check_positive
+
+#: Peak-to-peak limit (V) of a preprocessed window above which it is flagged ``artifact``.
+PTP_LIMIT_V = 200e-6
+#: Standard deviation (V) below which a preprocessed channel counts as flat.
+FLAT_STD_V = 0.05e-6
+
+
+class Preprocessor(TransformerMixin, BaseEstimator):
+    """Causal band-pass, re-reference and decimation of raw EEG windows.
+
+    Parameters
+    ----------
+    sfreq : float
+        Sampling rate of the raw windows in Hz.
+    l_freq, h_freq : float or None
+        Pass band edges in Hz (None: no high-pass / no low-pass).
+    order : int
+        Butterworth order of each edge.
+    reference : {"average", None}
+        Common-average reference, or keep the recorded reference.
+    model_sfreq : float
+        Target rate in Hz; the decimation factor is ``ceil(sfreq / model_sfreq)`` so the actual rate
+        :attr:`model_sfreq_` is ``sfreq / q`` (equal to `model_sfreq` when it divides `sfreq`).
+    window_s : float
+        Length in seconds of the classified part at the end of each raw window.
+    baseline_s : float or None
+        Length in seconds of the baseline interval just before the classified part (None: no baseline).
+
+    Attributes
+    ----------
+    sos_ : ndarray, shape (n_sections, 6)
+        The filter cascade.
+    q_ : int
+        Decimation factor.
+    model_sfreq_ : float
+        Rate of the output in Hz.
+    n_out_ : int
+        Samples per output window, ``round(window_s * model_sfreq_)``.
+    n_baseline_ : int
+        Samples of the baseline interval at the model rate.
+    """
+
+    def __init__(
+        self,
+        sfreq: float = 200.0,
+        l_freq: float | None = 0.5,
+        h_freq: float | None = 15.0,
+        order: int = 4,
+        reference: str | None = "average",
+        model_sfreq: float = 100.0,
+        window_s: float = 0.6,
+        baseline_s: float | None = 0.1,
+    ):
+        self.sfreq = sfreq
+        self.l_freq = l_freq
+        self.h_freq = h_freq
+        self.order = order
+        self.reference = reference
+        self.model_sfreq = model_sfreq
+        self.window_s = window_s
+        self.baseline_s = baseline_s
+
+    # -- configuration ---------------------------------------------------------------------------------------
+    def fit(self, X=None, y=None):
+        """Design the filter and decimation; the data are not used (preprocessing is stateless)."""
+        sfreq = check_positive(self.sfreq, "sfreq")
+        model_sfreq = check_positive(self.model_sfreq, "model_sfreq")
+        if self.reference not in ("average", None):
+            raise ConfigError(f"reference: expected 'average' or None, got {self.reference!r}")
+        self.q_ = max(1, int(np.ceil(sfreq / model_sfreq - 1e-9)))
+        self.model_sfreq_ = sfreq / self.q_
+        nyq = sfreq / 2
+        l_freq, h_freq = self.l_freq, self.h_freq
+        if l_freq is not None and not 0 < l_freq < nyq:
+            raise ConfigError(f"l_freq: expected 0 < l_freq < {nyq:g} Hz, got {l_freq}")
+        if h_freq is not None and not 0 < h_freq < nyq:
+            raise ConfigError(f"h_freq: expected 0 < h_freq < {nyq:g} Hz, got {h_freq}")
+        if l_freq is not None and h_freq is not None and l_freq >= h_freq:
+            raise ConfigError(f"l_freq: expected l_freq < h_freq ({h_freq} Hz), got {l_freq}")
+        sections = []
+        if l_freq is not None and h_freq is not None:
+            sections.append(signal.butter(self.order, [l_freq, h_freq], "bandpass", fs=sfreq, output="sos"))
+        elif l_freq is not None:
+            sections.append(signal.butter(self.order, l_freq, "highpass", fs=sfreq, output="sos"))
+        elif h_freq is not None:
+            sections.append(signal.butter(self.order, h_freq, "lowpass", fs=sfreq, output="sos"))
+        alias_edge = 0.4 * self.model_sfreq_
+        if self.q_ > 1 and (h_freq is None or h_freq > alias_edge):
+            sections.append(signal.butter(8, alias_edge, "lowpass", fs=sfreq, output="sos"))
+        if not sections:  # no filtering at all: an identity section keeps the code path uniform
+            sections.append(np.array([[1.0, 0, 0, 1.0, 0, 0]]))
+        self.sos_ = np.vstack(sections)
+        self.zi_ = signal.sosfilt_zi(self.sos_)  # (n_sections, 2): steady state for a unit step
+        self.n_out_ = int(round(check_positive(self.window_s, "window_s") * self.model_sfreq_))
+        self.n_baseline_ = 0 if not self.baseline_s else int(round(self.baseline_s * self.model_sfreq_))
+        self._free_cache: dict[int, np.ndarray] = {}
+        self._operator_cache: dict[int, np.ndarray] = {}
+        return self
+
+    def _check_fitted(self):
+        if not hasattr(self, "sos_"):
+            self.fit()
+
+    def min_raw_samples(self) -> int:
+        """Fewest raw samples a window needs: the classified part plus the baseline, at the raw rate."""
+        self._check_fitted()
+        return (self.n_out_ + self.n_baseline_ - 1) * self.q_ + 1
+
+    # -- windows ---------------------------------------------------------------------------------------------
+    def transform(self, X: np.ndarray) -> np.ndarray:
+        """Preprocess raw windows.
+
+        Parameters
+        ----------
+        X : ndarray, shape (n_windows, n_channels, n_times)
+            Raw EEG in volts; the last sample of each window is the scored instant.
+
+        Returns
+        -------
+        Xp : ndarray, shape (n_windows, n_channels, n_out_), float64
+            Filtered, re-referenced, decimated and baseline-corrected classified part, volts.
+        """
+        self._check_fitted()
+        X = np.asarray(X, dtype=np.float64)
+        if X.ndim != 3:
+            raise ValidationError(f"windows: expected 3 dimensions (n, channels, times), got {X.ndim}")
+        if X.shape[-1] < self.min_raw_samples():
+            raise ValidationError(
+                f"windows: expected at least {self.min_raw_samples()} samples, got {X.shape[-1]}"
+            )
+        # The whole chain is linear in the window, so it is one (n_times, n_out) matrix applied with BLAS;
+        # re-referencing mixes channels only and commutes with it, so it runs on the smaller output.
+        Y = X @ self.linear_operator(X.shape[-1])
+        return np.ascontiguousarray(self._rereference(Y, axis=1))
+
+    def linear_operator(self, n_times: int) -> np.ndarray:
+        """The per-channel map from a raw window to the classified part, shape (n_times, n_out_).
+
+        Built by running the causal filter (steady-state start on the first sample), the decimation and the
+        baseline removal over the identity, so ``X @ M`` equals filtering each window with
+        :func:`scipy.signal.sosfilt`. Cached per window length.
+        """
+        self._check_fitted()
+        if n_times not in self._operator_cache:
+            eye = np.eye(n_times)
+            zi = self.zi_[:, None, :] * eye[np.newaxis, :, 0:1]
+            resp, _ = signal.sosfilt(self.sos_, eye, axis=-1, zi=zi)  # row i: response to a unit sample at i
+            self._operator_cache[n_times] = self._finish(resp[:, self._kept_indices(n_times)])
+        return self._operator_cache[n_times]
+
+    def transform_continuous(self, data: np.ndarray, ends: np.ndarray, n_times: int) -> np.ndarray:
+        """Windows of one recording, filtered once; equals ``transform`` of the extracted raw windows.
+
+        Parameters
+        ----------
+        data : ndarray, shape (n_channels, n_samples)
+            Raw EEG in volts.
+        ends : ndarray of int, shape (n_windows,)
+            Sample index of each window's last sample (the scored instant); ``ends - n_times + 1 >= 0``.
+        n_times : int
+            Raw window length in samples.
+
+        Returns
+        -------
+        Xp : ndarray, shape (n_windows, n_channels, n_out_)
+        """
+        return np.concatenate(list(self.iter_transform_continuous(data, ends, n_times)), axis=0)
+
+    def iter_transform_continuous(
+        self, data: np.ndarray, ends: np.ndarray, n_times: int, chunk: int = 2048
+    ) -> Iterator[np.ndarray]:
+        """Chunked :meth:`transform_continuous`: yields arrays of up to `chunk` windows, in `ends` order.
+
+        Memory stays bounded by `chunk` windows whatever the recording length; the recording is filtered once.
+        """
+        self._check_fitted()
+        ends = np.asarray(ends, dtype=np.int64)
+        if ends.size == 0:
+            return
+        starts = ends - (n_times - 1)
+        if starts.min() < 0 or ends.max() >= data.shape[1]:
+            raise ValidationError(
+                f"ends: expected windows inside the recording (0..{data.shape[1] - 1}), got "
+                f"{starts.min()}..{ends.max()}"
+            )
+        if n_times < self.min_raw_samples():
+            raise ValidationError(f"n_times: expected at least {self.min_raw_samples()}, got {n_times}")
+        order = np.argsort(starts, kind="stable")
+        if np.any(order != np.arange(order.size)):
+            raise ValidationError("ends: expected increasing window ends")
+        x = self._rereference(np.asarray(data, dtype=np.float64), axis=0)
+        keep = self._kept_indices(n_times)
+        free = self._free_response(n_times)[:, keep]  # (n_state, n_keep)
+        n_sec = self.sos_.shape[0]
+        state = self.zi_[:, None, :] * x[np.newaxis, :, 0:1]  # (n_sections, n_channels, 2)
+        pos = 0  # next raw sample to filter
+        nxt = 0  # next window whose start state is not yet recorded
+        recorded: dict[int, np.ndarray] = {}
+        y_parts: list[np.ndarray] = []  # continuous output from sample `y_start` on
+        y_start = 0
+        for lo in range(0, ends.size, chunk):
+            hi = min(lo + chunk, ends.size)
+            target = ends[hi - 1] + 1
+            # filter up to the chunk's last end, pausing at every window start to record the carried state
+            while True:
+                while nxt < ends.size and starts[nxt] == pos:
+                    recorded[nxt] = state
+                    nxt += 1
+                if pos >= target:
+                    break
+                stop = min(target, starts[nxt]) if nxt < ends.size else target
+                yk, state = signal.sosfilt(self.sos_, x[:, pos:stop], axis=-1, zi=state)
+                y_parts.append(yk)
+                pos = stop
+            s = starts[lo:hi]
+            states = np.stack([recorded.pop(i) for i in range(lo, hi)])
+            y = np.concatenate(y_parts, axis=1) if len(y_parts) > 1 else y_parts[0]
+            idx = (s - y_start)[:, None] + keep[None, :]  # (n_win, n_keep)
+            out = y[:, idx].transpose(1, 0, 2)  # (n_win, n_channels, n_keep)
+            init = self.zi_[np.newaxis, :, None, :] * x[:, s].T[:, np.newaxis, :, np.newaxis]
+            delta = (init - states).transpose(0, 2, 1, 3).reshape(s.size, x.shape[0], 2 * n_sec)
+            out += delta @ free
+            if hi < ends.size:  # drop continuous output no later window needs
+                cut = starts[hi] - y_start
+                y_parts = [y[:, cut:]]
+                y_start += cut
+            yield self._finish(out)
+
+    # -- continuous stream -----------------------------------------------------------------------------------
+    def stream(self) -> StreamingFilter:
+        """A :class:`StreamingFilter` with this preprocessor's filter, reference and decimation."""
+        self._check_fitted()
+        return StreamingFilter(self)
+
+    def filter_continuous(self, data: np.ndarray) -> np.ndarray:
+        """Filter, re-reference and decimate a whole buffer, shape (n_channels, n_samples) → (n_channels,
+        n_decimated); the batch twin of :class:`StreamingFilter` (same samples for any chunking)."""
+        return self.stream().push(data)
+
+    # -- helpers ---------------------------------------------------------------------------------------------
+    def _rereference(self, X: np.ndarray, axis: int) -> np.ndarray:
+        if self.reference == "average":
+            return X - X.mean(axis=axis, keepdims=True)
+        return X
+
+    def _kept_indices(self, n_times: int) -> np.ndarray:
+        """Raw-sample indices kept by decimation: every q-th counted back from the last (scored) sample."""
+        n_keep = self.n_out_ + self.n_baseline_
+        return (n_times - 1) - self.q_ * np.arange(n_keep - 1, -1, -1)
+
+    def _finish(self, Yd: np.ndarray) -> np.ndarray:
+        if self.n_baseline_:
+            Yd = Yd[..., self.n_baseline_ :] - Yd[..., : self.n_baseline_].mean(axis=-1, keepdims=True)
+        return np.ascontiguousarray(Yd)
+
+    def _free_response(self, n_times: int) -> np.ndarray:
+        """Zero-input response of the cascade to each unit initial state, shape (2 * n_sections, n_times)."""
+        if n_times not in self._free_cache:
+            n_sec = self.sos_.shape[0]
+            eye = np.eye(2 * n_sec).reshape(2 * n_sec, n_sec, 2).transpose(1, 0, 2)  # (n_sec, n_state, 2)
+            resp, _ = signal.sosfilt(self.sos_, np.zeros((2 * n_sec, n_times)), axis=-1, zi=eye)
+            self._free_cache[n_times] = resp
+        return self._free_cache[n_times]
+
+    def describe(self) -> dict:
+        """JSON-ready description for model cards."""
+        self._check_fitted()
+        return {
+            "filter": "causal Butterworth SOS, forward only, steady-state start",
+            "l_freq": self.l_freq,
+            "h_freq": self.h_freq,
+            "order": self.order,
+            "reference": self.reference,
+            "decimation": self.q_,
+            "model_sfreq": self.model_sfreq_,
+            "baseline_s": self.baseline_s,
+            "n_sections": int(self.sos_.shape[0]),
+        }
+
+
+class StreamingFilter:
+    """Continuous causal filtering with carried state: :meth:`push` chunks of any size.
+
+    The output samples equal :meth:`Preprocessor.filter_continuous` on the concatenated input, whatever the
+    chunking: the SOS state and the decimation phase are carried between calls.
+    """
+
+    def __init__(self, pre: Preprocessor):
+        self.pre = pre
+        self._state: np.ndarray | None = None
+        self._phase = 0  # raw samples until the next kept sample
+
+    def push(self, chunk: np.ndarray) -> np.ndarray:
+        """Filter one chunk.
+
+        Parameters
+        ----------
+        chunk : ndarray, shape (n_channels, n_samples)
+            Raw EEG in volts.
+
+        Returns
+        -------
+        out : ndarray, shape (n_channels, n_kept)
+            Filtered, re-referenced samples at the model rate (kept samples are every q-th from the first).
+        """
+        x = self.pre._rereference(np.asarray(chunk, dtype=np.float64), axis=0)
+        if x.ndim != 2:
+            raise ValidationError(f"chunk: expected shape (n_channels, n_samples), got {x.shape}")
+        if x.shape[1] == 0:
+            return np.empty((x.shape[0], 0))
+        if self._state is None:
+            self._state = self.pre.zi_[:, None, :] * x[np.newaxis, :, 0:1]
+        y, self._state = signal.sosfilt(self.pre.sos_, x, axis=-1, zi=self._state)
+        q = self.pre.q_
+        out = y[:, self._phase :: q]
+        self._phase = (self._phase - x.shape[1]) % q
+        return out
+
+
+def window_quality(
+    Xp: np.ndarray, X_raw: np.ndarray, ptp_limit_v: float = PTP_LIMIT_V, flat_std_v: float = FLAT_STD_V
+) -> np.ndarray:
+    """Flag windows with artifacts: any preprocessed channel beyond `ptp_limit_v` peak-to-peak, or any raw
+    channel flat (checked before re-referencing, which would hide it).
+
+    Parameters
+    ----------
+    Xp : ndarray, shape (n_windows, n_channels, n_out)
+        Preprocessed windows in volts.
+    X_raw : ndarray, shape (n_windows, n_channels, n_times)
+        The raw windows they came from, volts.
+
+    Returns
+    -------
+    quality : ndarray of str, shape (n_windows,)
+        ``"ok"`` or ``"artifact"``. Windows are reported, never dropped.
+    """
+    ptp = np.ptp(Xp, axis=-1).max(axis=-1)
+    flat = (X_raw.std(axis=-1) < flat_std_v).any(axis=-1)
+    return np.where((ptp > ptp_limit_v) | flat, "artifact", "ok")

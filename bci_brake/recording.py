@@ -1,0 +1,112 @@
+"""The :class:`Recording` every reader returns and every later stage consumes."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+import pandas as pd
+
+from .channels import AUX_TYPES, EEG_60
+
+#: Columns of :attr:`Recording.events`; readers may add more (e.g. ``rt_s``).
+EVENT_COLUMNS = ("onset", "duration", "trial_type")
+#: Trial types the product understands (BIDS ``events.tsv`` ``trial_type``).
+TRIAL_TYPES = ("lead_brake", "lead_slow", "brake_onset", "emg_onset", "voluntary_brake")
+#: Columns of a simulator frame log (:attr:`Recording.frames`), on the simulator clock.
+FRAME_COLUMNS = ("frame", "t_sim", "brake", "throttle", "steer", "speed", "lead_brake_light", "trigger")
+
+
+@dataclass
+class Recording:
+    """One continuous EEG recording with its events and (optionally) its simulator frame log.
+
+    Attributes
+    ----------
+    raw : mne.io.BaseRaw
+        EEG channels (type ``eeg``, volts, canonical names) plus aux channels: ``vEOG``/``hEOG`` (eog),
+        ``EMG`` (emg), ``brake``/``gas``/``lead_brake`` (misc, pedal positions in [0, 1]).
+    events : pandas.DataFrame
+        One row per event: ``onset`` (s from the first sample, EEG clock), ``duration`` (s), ``trial_type``
+        (one of :data:`TRIAL_TYPES`), in onset order.
+    frames : pandas.DataFrame or None
+        Simulator frame log with :data:`FRAME_COLUMNS`, ``t_sim`` on the simulator's own clock.
+    subject, session, run : str or None
+        Identifiers (BIDS entities without prefixes, e.g. ``"01"``).
+    source : str
+        Where the recording came from (path), for reports and error messages.
+    simulated : bool
+        True for data produced by :func:`bci_brake.simulate`; reports label such numbers as simulated.
+    """
+
+    raw: object
+    events: pd.DataFrame
+    frames: pd.DataFrame | None = None
+    subject: str = "01"
+    session: str | None = None
+    run: str | None = None
+    source: str = ""
+    simulated: bool = False
+    meta: dict = field(default_factory=dict)
+
+    @property
+    def sfreq(self) -> float:
+        """Sampling rate of :attr:`raw` in Hz."""
+        return float(self.raw.info["sfreq"])
+
+    @property
+    def eeg_names(self) -> list[str]:
+        """EEG channel names in the order of :data:`~bci_brake.channels.EEG_60` where they belong to it."""
+        picks = [self.raw.ch_names[i] for i in _eeg_picks(self.raw)]
+        order = {n: i for i, n in enumerate(EEG_60)}
+        return sorted(picks, key=lambda n: order.get(n, len(order)))
+
+    @property
+    def duration_s(self) -> float:
+        """Length of the recording in seconds."""
+        return self.raw.n_times / self.sfreq
+
+    @property
+    def key(self) -> str:
+        """A readable identifier: ``sub-01_ses-1_run-1`` (absent entities omitted)."""
+        parts = [f"sub-{self.subject}"]
+        if self.session:
+            parts.append(f"ses-{self.session}")
+        if self.run:
+            parts.append(f"run-{self.run}")
+        return "_".join(parts)
+
+    def eeg_data(self, ch_names=None, interpolate_bads: bool = True) -> np.ndarray:
+        """EEG samples in volts, shape (n_channels, n_times), channels in `ch_names` order (default
+        :attr:`eeg_names`).
+
+        Channels marked bad (``raw.info["bads"]``, e.g. from BIDS ``channels.tsv``) are replaced by spherical-
+        spline interpolation from their neighbours when positions are known, so a flat or noisy electrode
+        does not spoil the common-average reference.
+        """
+        from .channels import pick_indices
+
+        names = self.eeg_names if ch_names is None else list(ch_names)
+        raw = self.raw
+        bads = [b for b in raw.info["bads"] if b in names]
+        if bads and interpolate_bads and raw.get_montage() is not None:
+            raw = raw.copy().pick([n for n in raw.ch_names if n in set(names)])
+            raw.interpolate_bads(reset_bads=True, verbose="error")
+        idx = pick_indices(raw.ch_names, names, what=self.key)
+        return raw.get_data(picks=idx)
+
+    def aux(self, name: str) -> np.ndarray | None:
+        """Samples of an aux channel (see :data:`~bci_brake.channels.AUX_TYPES`), or None when absent."""
+        if name not in self.raw.ch_names:
+            return None
+        return self.raw.get_data(picks=[name])[0]
+
+    def events_of(self, trial_type: str) -> np.ndarray:
+        """Onsets in seconds (EEG clock) of the events of one `trial_type`."""
+        ev = self.events
+        return ev.loc[ev["trial_type"] == trial_type, "onset"].to_numpy(dtype=float)
+
+
+def _eeg_picks(raw) -> list[int]:
+    types = raw.get_channel_types()
+    return [i for i, t in enumerate(types) if t == "eeg" and raw.ch_names[i] not in AUX_TYPES]

@@ -1,0 +1,163 @@
+"""One place for input checks, so every boundary (CLI, Python, HTTP, files) words its errors the same way.
+
+Every message names what was wrong and what was expected, e.g.
+``"expected 60 channels, got 59: missing CPz"``. :class:`BciBrakeError` subclasses let the CLI print one line
+and the HTTP layer map errors to status codes without string matching.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterable, Sequence
+
+import numpy as np
+
+#: Largest plausible EEG amplitude in volts. Scalp EEG rarely exceeds a few hundred µV; values above 10 mV are
+#: almost always µV passed where volts were expected (off by 10^6).
+MAX_ABS_VOLTS = 1e-2
+#: Smallest plausible peak-to-peak amplitude in volts for a whole window: below 1 nV the data are almost always
+#: volts passed where µV were expected (off by 10^-6) or all channels are flat.
+MIN_PTP_VOLTS = 1e-9
+
+
+class BciBrakeError(Exception):
+    """Base class of the errors users can cause; the CLI prints them as one line, HTTP maps them to 4xx."""
+
+
+class ValidationError(BciBrakeError, ValueError):
+    """Input has the wrong shape, type, value or units."""
+
+
+class ChannelError(ValidationError):
+    """Channels are missing, duplicated or unknown."""
+
+
+class DataFormatError(BciBrakeError):
+    """A file or folder cannot be read: unknown format, truncated, empty or corrupt."""
+
+
+class ModelError(BciBrakeError):
+    """A model bundle is missing, corrupt, tampered with or incompatible."""
+
+
+class ConfigError(BciBrakeError, ValueError):
+    """A pipeline configuration (YAML) or option is invalid."""
+
+
+def describe_missing(expected: Sequence[str], got: Iterable[str], limit: int = 8) -> str:
+    """Return ``"missing A, B, ... (+k more)"`` for the names of `expected` absent from `got`."""
+    got_set = set(got)
+    missing = [name for name in expected if name not in got_set]
+    if not missing:
+        return ""
+    shown = ", ".join(missing[:limit])
+    more = f" (+{len(missing) - limit} more)" if len(missing) > limit else ""
+    return f"missing {shown}{more}"
+
+
+def check_unique(names: Sequence[str], what: str = "ch_names") -> None:
+    """Raise :class:`ChannelError` when `names` holds duplicates."""
+    seen: set[str] = set()
+    dups = sorted({n for n in names if n in seen or seen.add(n)})
+    if dups:
+        raise ChannelError(f"{what}: expected unique names, got duplicates {', '.join(dups)}")
+
+
+def check_positive(value: float, name: str) -> float:
+    """Return `value` as float when finite and > 0, else raise :class:`ValidationError`."""
+    try:
+        v = float(value)
+    except (TypeError, ValueError):
+        raise ValidationError(f"{name}: expected a positive number, got {value!r}") from None
+    if not np.isfinite(v) or v <= 0:
+        raise ValidationError(f"{name}: expected a positive number, got {value!r}")
+    return v
+
+
+def check_sfreq(sfreq: float, expected: float, name: str = "sfreq") -> float:
+    """Raise unless `sfreq` equals `expected` (Hz) within 1e-6 relative tolerance."""
+    v = check_positive(sfreq, name)
+    if abs(v - expected) > 1e-6 * expected:
+        raise ValidationError(f"{name}: expected {expected:g} Hz, got {v:g} Hz")
+    return v
+
+
+def check_windows(
+    X: np.ndarray,
+    n_channels: int,
+    n_times: int,
+    name: str = "windows",
+    check_units: bool = True,
+) -> np.ndarray:
+    """Validate raw windows and return them as C-contiguous float arrays of shape (n, n_channels, n_times).
+
+    Parameters
+    ----------
+    X : array-like, shape (n, n_channels, n_times) or (n_channels, n_times)
+        Raw EEG in volts; a single 2-D window is promoted to a batch of one.
+    n_channels, n_times : int
+        The shape a model expects per window.
+    name : str
+        Field name used in the messages.
+    check_units : bool
+        Refuse amplitudes that look like µV given as volts (or volts as µV).
+
+    Returns
+    -------
+    X : ndarray, shape (n, n_channels, n_times), float32 or float64
+    """
+    try:
+        X = np.asarray(X)
+    except (TypeError, ValueError) as exc:  # ragged nested lists
+        raise ValidationError(f"{name}: expected a numeric array, got {exc}") from None
+    if X.dtype == object or not (np.issubdtype(X.dtype, np.floating) or np.issubdtype(X.dtype, np.integer)):
+        raise ValidationError(f"{name}: expected a numeric array, got dtype {X.dtype}")
+    if X.ndim == 2:
+        X = X[np.newaxis]
+    if X.ndim != 3:
+        raise ValidationError(
+            f"{name}: expected shape (n_windows, {n_channels}, {n_times}) or ({n_channels}, {n_times}), "
+            f"got {tuple(X.shape)}"
+        )
+    if X.shape[0] == 0:
+        raise ValidationError(f"{name}: expected at least one window, got 0")
+    if X.shape[1] != n_channels:
+        raise ValidationError(f"{name}: expected {n_channels} channels, got {X.shape[1]}")
+    if X.shape[2] != n_times:
+        raise ValidationError(f"{name}: expected {n_times} samples per window, got {X.shape[2]}")
+    if not np.issubdtype(X.dtype, np.floating):
+        X = X.astype(np.float64)
+    if not np.isfinite(X).all():
+        bad = np.argwhere(~np.isfinite(X))[0]
+        raise ValidationError(
+            f"{name}: expected finite values, got NaN/Inf (first at window {bad[0]}, channel {bad[1]}, "
+            f"sample {bad[2]})"
+        )
+    if check_units:
+        check_volts(X, name)
+    return np.ascontiguousarray(X)
+
+
+def check_volts(X: np.ndarray, name: str = "windows") -> None:
+    """Refuse arrays whose amplitudes show a µV/V mix-up (see :data:`MAX_ABS_VOLTS`, :data:`MIN_PTP_VOLTS`)."""
+    peak = float(np.max(np.abs(X))) if X.size else 0.0
+    if peak > MAX_ABS_VOLTS:
+        raise ValidationError(
+            f"{name}: expected volts (|x| <= {MAX_ABS_VOLTS:g} V), got peak {peak:.3g}; "
+            "were microvolts passed as volts?"
+        )
+    if X.size and peak < MIN_PTP_VOLTS:
+        raise ValidationError(
+            f"{name}: expected EEG amplitudes in volts (peak >= {MIN_PTP_VOLTS:g} V), got peak {peak:.3g}; "
+            "were volts passed as microvolts, or are all channels flat?"
+        )
+
+
+def parse_list(value: str | Sequence[str] | None, name: str) -> list[str] | None:
+    """Split a comma-separated option (``"01,02"``) into a list; ``None`` stays ``None``."""
+    if value is None:
+        return None
+    items = value.split(",") if isinstance(value, str) else list(value)
+    items = [str(v).strip() for v in items if str(v).strip()]
+    if not items:
+        raise ValidationError(f"{name}: expected a comma-separated list, got {value!r}")
+    return items

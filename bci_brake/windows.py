@@ -1,0 +1,334 @@
+"""Raw EEG windows: what to cut (:class:`WindowSpec`), the result (:class:`WindowSet`), and the cutters.
+
+A window is the last ``context_s + window_s`` seconds of raw EEG ending at its *scored instant* ``t`` (seconds on
+the EEG clock, the time of the window's last sample). The context lets each model's causal filter warm up; the
+model classifies the last ``window_s``.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass, field, replace
+
+import numpy as np
+import pandas as pd
+
+from .events import MEDIAN_RT_S, LabelDefinition, normal_instants, trials
+from .recording import Recording
+from .validation import ConfigError, ValidationError, check_positive
+
+ANCHORS = ("stimulus", "pedal", "sliding")
+
+
+@dataclass(frozen=True)
+class WindowSpec:
+    """Where windows are cut and how long they are.
+
+    The defaults are the training windows of the shipped pipelines: 0.6 s classified after 0.4 s of filter
+    context (1 s of raw EEG, 200 samples at 200 Hz), scored 0.40–0.55 s after the lead vehicle braked — before
+    the median pedal press at 0.665 s (Haufe et al. 2011), so a detector trained on them fires ahead of the
+    pedal.
+
+    Attributes
+    ----------
+    window_s : float
+        Classified part in seconds.
+    context_s : float
+        Raw EEG before the classified part, in seconds, for filter warm-up and baseline.
+    anchor : {"stimulus", "pedal", "sliding"}
+        ``stimulus``: scored instants at ``offsets_s`` after each stimulus (for voluntary braking, after the
+        press minus the subject's median reaction time); ``pedal``: at ``offsets_s`` relative to each pedal
+        press (for ``lead_slow`` without a press, the stimulus plus the median reaction time); ``sliding``:
+        every ``step_s`` over the whole recording.
+    offsets_s : tuple of float
+        Scored instants relative to the anchor, seconds (several give several windows per trial).
+    step_s : float
+        Spacing of sliding windows, seconds.
+    labels : LabelDefinition
+        Target / non-target definitions (Haufe 2011 by default).
+    """
+
+    window_s: float = 0.6
+    context_s: float = 0.4
+    anchor: str = "stimulus"
+    offsets_s: tuple[float, ...] = (0.40, 0.45, 0.50, 0.55)
+    step_s: float = 0.05
+    labels: LabelDefinition = field(default_factory=LabelDefinition)
+
+    def __post_init__(self):
+        check_positive(self.window_s, "window_s")
+        if self.context_s < 0:
+            raise ConfigError(f"context_s: expected >= 0, got {self.context_s}")
+        if self.anchor not in ANCHORS:
+            raise ConfigError(f"anchor: expected one of {', '.join(ANCHORS)}, got {self.anchor!r}")
+        if self.anchor != "sliding" and not self.offsets_s:
+            raise ConfigError("offsets_s: expected at least one offset for anchored windows")
+        check_positive(self.step_s, "step_s")
+        object.__setattr__(self, "offsets_s", tuple(float(o) for o in self.offsets_s))
+
+    @property
+    def length_s(self) -> float:
+        """Raw window length in seconds (context plus classified part)."""
+        return self.context_s + self.window_s
+
+    def n_times(self, sfreq: float) -> int:
+        """Raw window length in samples at `sfreq` Hz."""
+        return int(round(self.length_s * sfreq))
+
+    def sliding(self, step_s: float | None = None) -> WindowSpec:
+        """The same windows cut every `step_s` (default :attr:`step_s`) over whole recordings."""
+        return replace(self, anchor="sliding", step_s=step_s or self.step_s)
+
+    def to_dict(self) -> dict:
+        """JSON-ready form (stored in model cards)."""
+        return {
+            "window_s": self.window_s,
+            "context_s": self.context_s,
+            "anchor": self.anchor,
+            "offsets_s": list(self.offsets_s),
+            "step_s": self.step_s,
+            "labels": self.labels.to_dict(),
+        }
+
+    @classmethod
+    def from_dict(cls, d: dict) -> WindowSpec:
+        """Inverse of :meth:`to_dict`; unknown keys are an error."""
+        known = {"window_s", "context_s", "anchor", "offsets_s", "step_s", "labels"}
+        unknown = set(d) - known
+        if unknown:
+            raise ConfigError(f"window spec: unknown keys {sorted(unknown)}; expected a subset of {sorted(known)}")
+        kwargs = dict(d)
+        if "offsets_s" in kwargs:
+            kwargs["offsets_s"] = tuple(kwargs["offsets_s"])
+        if "labels" in kwargs:
+            kwargs["labels"] = LabelDefinition.from_dict(kwargs["labels"])
+        return cls(**kwargs)
+
+
+@dataclass
+class WindowSet:
+    """Raw windows with labels.
+
+    Attributes
+    ----------
+    X : ndarray, shape (n_windows, n_channels, n_times), float32
+        Raw EEG in volts including the filter context; the last sample is the scored instant.
+    y : ndarray of int, shape (n_windows,)
+        1 = brake intention (target), 0 = not.
+    t : ndarray of float, shape (n_windows,)
+        Scored instant (window end) in seconds on the EEG clock of its recording.
+    subject, session : ndarray of str, shape (n_windows,)
+        Origin of each window (session ``""`` when the recording has none).
+    ch_names : list of str
+        Channel order of `X`.
+    sfreq : float
+        Sampling rate of `X` in Hz.
+    spec : WindowSpec
+        How the windows were cut.
+    simulated : bool
+        True when every window comes from simulated recordings.
+    """
+
+    X: np.ndarray
+    y: np.ndarray
+    t: np.ndarray
+    subject: np.ndarray
+    session: np.ndarray
+    ch_names: list[str]
+    sfreq: float
+    spec: WindowSpec
+    simulated: bool = False
+
+    def __len__(self) -> int:
+        return int(self.y.shape[0])
+
+    @property
+    def subjects(self) -> list[str]:
+        """Distinct subjects in order of first appearance."""
+        return list(dict.fromkeys(self.subject.tolist()))
+
+    def subset(self, mask: np.ndarray) -> WindowSet:
+        """Windows selected by a boolean mask or an index array (X is a view where NumPy allows)."""
+        return replace(
+            self, X=self.X[mask], y=self.y[mask], t=self.t[mask], subject=self.subject[mask],
+            session=self.session[mask],
+        )
+
+    def class_counts(self) -> dict[int, int]:
+        """Windows per class, e.g. ``{0: 812, 1: 96}``."""
+        values, counts = np.unique(self.y, return_counts=True)
+        return {int(v): int(c) for v, c in zip(values, counts)}
+
+    @staticmethod
+    def concatenate(sets: Sequence[WindowSet]) -> WindowSet:
+        """Join window sets cut with the same spec, channels and rate."""
+        if not sets:
+            raise ValidationError("window sets: expected at least one, got none")
+        first = sets[0]
+        for s in sets[1:]:
+            if s.ch_names != first.ch_names or s.sfreq != first.sfreq or s.spec != first.spec:
+                raise ValidationError("window sets: expected equal ch_names, sfreq and spec to concatenate")
+        return WindowSet(
+            X=np.concatenate([s.X for s in sets]),
+            y=np.concatenate([s.y for s in sets]),
+            t=np.concatenate([s.t for s in sets]),
+            subject=np.concatenate([s.subject for s in sets]),
+            session=np.concatenate([s.session for s in sets]),
+            ch_names=list(first.ch_names),
+            sfreq=first.sfreq,
+            spec=first.spec,
+            simulated=all(s.simulated for s in sets),
+        )
+
+
+def scored_instants(rec: Recording, spec: WindowSpec) -> tuple[np.ndarray, np.ndarray]:
+    """Scored instants (s) and labels of one recording under `spec`, before bounds are checked.
+
+    Returns
+    -------
+    t : ndarray, shape (n,)
+        Seconds on the recording's EEG clock.
+    y : ndarray of int, shape (n,)
+        1 target, 0 non-target.
+    """
+    labels = spec.labels
+    tr = trials(rec.events, labels)
+    if spec.anchor == "sliding":
+        step = max(1, int(round(spec.step_s * rec.sfreq)))
+        t = np.arange(spec.n_times(rec.sfreq) - 1, rec.raw.n_times, step) / rec.sfreq
+        return t, intention_mask(tr, t)
+    targets = tr[tr["y"] == 1]
+    if targets.empty:
+        raise ValidationError(
+            f"{rec.key}: expected emergency brakings (lead_brake followed by a pedal press "
+            f"{labels.target_rt_s[0]:g}-{labels.target_rt_s[1]:g} s later), got none"
+        )
+    median_rt = float(np.median(targets["rt_s"])) if len(targets) else MEDIAN_RT_S
+    anchors = []
+    for row in tr[tr["y"] >= 0].itertuples():
+        if spec.anchor == "stimulus":
+            a = row.stim_s if not np.isnan(row.stim_s) else row.pedal_s - median_rt
+        else:
+            a = row.pedal_s if not np.isnan(row.pedal_s) else row.stim_s + median_rt
+        anchors.append((a, row.y))
+    offs = np.asarray(spec.offsets_s)
+    t_trials = np.array([a + o for a, _ in anchors for o in offs])
+    y_trials = np.array([y for _, y in anchors for _ in offs], dtype=np.int64)
+    t_normal = normal_instants(rec.events, rec.duration_s, labels, start_s=spec.length_s)
+    t = np.concatenate([t_trials, t_normal])
+    y = np.concatenate([y_trials, np.zeros(t_normal.size, dtype=np.int64)])
+    order = np.argsort(t, kind="stable")
+    return t[order], y[order]
+
+
+def intention_mask(tr: pd.DataFrame, t: np.ndarray) -> np.ndarray:
+    """1 where an instant lies between an emergency's stimulus and its pedal press, else 0.
+
+    This is the ground truth of brake intention for sliding windows (pseudo-online evaluation, frame labels).
+
+    Parameters
+    ----------
+    tr : DataFrame
+        :func:`bci_brake.events.trials` of the recording.
+    t : ndarray, shape (n,)
+        Instants in seconds.
+    """
+    y = np.zeros(t.shape, dtype=np.int64)
+    for row in tr[tr["y"] == 1].itertuples():
+        y[(t >= row.stim_s) & (t <= row.pedal_s)] = 1
+    return y
+
+
+def _end_indices(t: np.ndarray, sfreq: float) -> np.ndarray:
+    return np.round(np.asarray(t) * sfreq).astype(np.int64)
+
+
+def extract_windows(
+    recordings: Recording | Sequence[Recording],
+    spec: WindowSpec | None = None,
+    ch_names: Sequence[str] | None = None,
+) -> WindowSet:
+    """Cut labelled raw windows from recordings.
+
+    Parameters
+    ----------
+    recordings : Recording or sequence of Recording
+        All at the same sampling rate. Bad EEG channels are interpolated (see
+        :meth:`Recording.eeg_data`).
+    spec : WindowSpec, optional
+        Defaults to :class:`WindowSpec()`, the training windows of the shipped pipelines.
+    ch_names : sequence of str, optional
+        Channel order of the windows; default: the first recording's EEG channels. Recordings lacking some
+        raise :class:`~bci_brake.validation.ChannelError` naming them.
+
+    Returns
+    -------
+    WindowSet
+        Windows whose full raw extent lies inside their recording, float32.
+    """
+    spec = spec or WindowSpec()
+    recs = [recordings] if isinstance(recordings, Recording) else list(recordings)
+    if not recs:
+        raise ValidationError("recordings: expected at least one, got none")
+    sfreq = recs[0].sfreq
+    names = list(ch_names) if ch_names is not None else recs[0].eeg_names
+    n_times = spec.n_times(sfreq)
+    parts = []
+    for rec in recs:
+        if abs(rec.sfreq - sfreq) > 1e-6:
+            raise ValidationError(f"{rec.key}: expected sfreq {sfreq:g} Hz like the first recording, got {rec.sfreq:g}")
+        if rec.duration_s < spec.length_s:
+            raise ValidationError(
+                f"{rec.key}: expected a recording of at least {spec.length_s:g} s (context_s + window_s), "
+                f"got {rec.duration_s:.3g} s"
+            )
+        t, y = scored_instants(rec, spec)
+        ends = _end_indices(t, sfreq)
+        ok = (ends - n_times + 1 >= 0) & (ends < rec.raw.n_times)
+        t, y, ends = ends[ok] / sfreq, y[ok], ends[ok]
+        data = rec.eeg_data(names).astype(np.float32)
+        view = np.lib.stride_tricks.sliding_window_view(data, n_times, axis=1)  # (ch, n_starts, n_times)
+        X = np.ascontiguousarray(view[:, ends - n_times + 1].transpose(1, 0, 2))
+        parts.append(
+            WindowSet(
+                X=X, y=y, t=t, subject=np.full(y.size, rec.subject, dtype=object),
+                session=np.full(y.size, rec.session or "", dtype=object), ch_names=names, sfreq=sfreq,
+                spec=spec, simulated=rec.simulated,
+            )
+        )
+    ws = WindowSet.concatenate(parts)
+    if spec.anchor != "sliding" and not (ws.y == 1).any():
+        raise ValidationError("recordings: expected at least one target window, got none")
+    return ws
+
+
+def sliding_windows(rec: Recording, spec: WindowSpec, ch_names: Sequence[str] | None = None,
+                    step_s: float | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Sliding raw windows over one whole recording as a zero-copy strided view.
+
+    Parameters
+    ----------
+    rec : Recording
+    spec : WindowSpec
+        Window and context length (its anchor is ignored).
+    ch_names : sequence of str, optional
+        Channel order; default the recording's EEG channels.
+    step_s : float, optional
+        Spacing in seconds (default ``spec.step_s``).
+
+    Returns
+    -------
+    X : ndarray, shape (n_windows, n_channels, n_times)
+        A read-only view into the recording's data (float64 volts), no copy.
+    t : ndarray, shape (n_windows,)
+        Scored instants in seconds.
+    y : ndarray of int, shape (n_windows,)
+        Brake-intention ground truth (:func:`intention_mask`).
+    """
+    sl = spec.sliding(step_s)
+    t, y = scored_instants(rec, sl)
+    n_times = sl.n_times(rec.sfreq)
+    step = max(1, int(round(sl.step_s * rec.sfreq)))
+    data = rec.eeg_data(ch_names)
+    view = np.lib.stride_tricks.sliding_window_view(data, n_times, axis=1).transpose(1, 0, 2)
+    return view[::step], t, y
