@@ -81,18 +81,6 @@ def is_eog(name: str) -> bool:
 
 
 def standard_montage():
-    """The standard 10-05 montage (Colin27 head) used for channel positions.
-
-    MNE 1.13 renamed ``"standard_1005"`` to ``"colin27_1005"`` (same positions) and removes the old name in
-    1.14; the new name is used where available so both old and new MNE work without warnings.
-    """
-    import mne
-
-    name = "colin27_1005" if "colin27_1005" in mne.channels.get_builtin_montages() else "standard_1005"
-    return mne.channels.make_standard_montage(name)
-
-
-def standard_montage():
     """The standard 10-05 montage (``colin27_1005`` in recent MNE, ``standard_1005`` before)."""
     import mne
 
