@@ -1,0 +1,194 @@
+"""Run independent tasks (evaluation folds, per-recording labeling) locally or on a dask.distributed cluster.
+
+One call, three engines:
+
+- ``scheduler=None``: joblib's ``loky`` process pool on this machine (``n_jobs`` processes; 1 = in-process);
+- ``scheduler="local:N"``: a throw-away :class:`distributed.LocalCluster` of N single-threaded worker
+  processes on 127.0.0.1, closed when the call returns;
+- ``scheduler="tcp://HOST:PORT"``: an existing dask scheduler (``dask scheduler`` + ``dask worker``), the engine
+  to adopt when one machine is not enough. Workers need ``bci-brake`` installed and read the data paths the
+  tasks name, so use a shared file system or ship arrays in the tasks.
+
+Functions and tasks must be picklable: top-level functions and plain data. Each worker task runs with BLAS,
+OpenMP and torch limited to one thread (``threads`` to change it), so N parallel tasks do not oversubscribe the
+cores; an in-process run (``n_jobs=1``) keeps the library defaults.
+"""
+
+from __future__ import annotations
+
+import os
+import re
+import sys
+from collections.abc import Callable, Iterable
+from typing import Any
+
+from .validation import BciBrakeError, ValidationError
+
+_LOCAL = re.compile(r"^local:(\d+)$")
+_TCP = re.compile(r"^tcp://[^:/\s]+:\d+$")
+
+
+class SchedulerError(BciBrakeError, ConnectionError):
+    """A dask scheduler cannot be reached."""
+
+
+def parse_scheduler(scheduler: str | None) -> tuple[str, Any]:
+    """Classify a scheduler address.
+
+    Returns
+    -------
+    kind, value : ("joblib", None) | ("local", n_workers) | ("tcp", address)
+    """
+    if scheduler is None or scheduler == "":
+        return "joblib", None
+    s = str(scheduler).strip()
+    m = _LOCAL.match(s)
+    if m and int(m.group(1)) >= 1:
+        return "local", int(m.group(1))
+    if _TCP.match(s):
+        return "tcp", s
+    raise ValidationError(f"scheduler: expected tcp://HOST:PORT or local:N (N >= 1), got {scheduler!r}")
+
+
+def run_tasks(
+    fn: Callable[[Any], Any],
+    tasks: Iterable[Any],
+    scheduler: str | None = None,
+    n_jobs: int | None = None,
+    progress: bool = True,
+    desc: str = "",
+    on_result: Callable[[int, Any], None] | None = None,
+    threads: int = 1,
+    connect_timeout_s: float = 10.0,
+) -> list:
+    """Apply `fn` to every task, in parallel, and return the results in task order.
+
+    Parameters
+    ----------
+    fn : callable
+        ``fn(task) -> result``; a top-level (picklable) function.
+    tasks : iterable
+        One argument per call; each must be picklable.
+    scheduler : str, optional
+        None (joblib on this machine), ``"local:N"`` or ``"tcp://HOST:PORT"`` (dask.distributed).
+    n_jobs : int, optional
+        joblib processes (default ``min(os.cpu_count(), n_tasks)``); ignored with a scheduler.
+    progress : bool
+        Show a tqdm bar that advances as tasks finish.
+    desc : str
+        Label of the progress bar.
+    on_result : callable, optional
+        ``on_result(index, result)`` called in *this* process as each task finishes (completion order), e.g.
+        to checkpoint results so an interrupted run can resume. Results that finished before a failing task
+        are passed to it before the failure is raised.
+    threads : int
+        Threads per worker task for BLAS, OpenMP and torch.
+    connect_timeout_s : float
+        How long to wait for a ``tcp://`` scheduler, seconds.
+
+    Returns
+    -------
+    results : list
+        ``[fn(task) for task in tasks]``.
+
+    Raises
+    ------
+    SchedulerError
+        The ``tcp://`` scheduler cannot be reached within `connect_timeout_s`.
+    Exception
+        The first exception a task raised, re-raised here with its original type.
+    """
+    kind, value = parse_scheduler(scheduler)
+    tasks = list(tasks)
+    if not tasks:
+        return []
+    if n_jobs is not None and int(n_jobs) < 1:
+        raise ValidationError(f"n_jobs: expected a positive integer, got {n_jobs!r}")
+    results: list = [None] * len(tasks)
+    bar = _bar(len(tasks), desc, progress)
+
+    def done(i: int, result: Any) -> None:
+        results[i] = result
+        if on_result is not None:
+            on_result(i, result)
+        bar.update(1)
+
+    try:
+        if kind == "joblib":
+            _run_joblib(fn, tasks, n_jobs, threads, done)
+        else:
+            _run_dask(fn, tasks, kind, value, threads, connect_timeout_s, done)
+    finally:
+        bar.close()
+    return results
+
+
+def _bar(total: int, desc: str, progress: bool):
+    from tqdm.auto import tqdm
+
+    return tqdm(total=total, desc=desc or "tasks", unit="task", disable=not progress, file=sys.stderr)
+
+
+def _run_joblib(fn, tasks, n_jobs, threads, done) -> None:
+    n_jobs = min(os.cpu_count() or 1, len(tasks)) if n_jobs is None else min(int(n_jobs), len(tasks))
+    if n_jobs == 1:
+        for i, task in enumerate(tasks):
+            done(i, fn(task))
+        return
+    from joblib import Parallel, delayed
+
+    gen = Parallel(n_jobs=n_jobs, backend="loky", return_as="generator_unordered")(
+        delayed(_indexed_call)(fn, i, task, threads) for i, task in enumerate(tasks)
+    )
+    for i, result in gen:
+        done(i, result)
+
+
+def _run_dask(fn, tasks, kind, value, threads, connect_timeout_s, done) -> None:
+    import distributed
+
+    cluster = None
+    if kind == "local":
+        cluster = distributed.LocalCluster(
+            n_workers=value, threads_per_worker=1, processes=True, host="127.0.0.1", dashboard_address=None,
+            silence_logs=40,
+        )
+        address = cluster
+    else:
+        address = value
+    try:
+        try:
+            client = distributed.Client(address, timeout=connect_timeout_s, set_as_default=False)
+        except (OSError, TimeoutError) as exc:
+            raise SchedulerError(f"scheduler {value}: could not connect ({exc})") from None
+        try:
+            futures = client.map(
+                _indexed_call, [fn] * len(tasks), range(len(tasks)), tasks, [threads] * len(tasks), pure=False
+            )
+            try:
+                for fut in distributed.as_completed(futures, loop=client.loop):
+                    i, result = fut.result()
+                    done(i, result)
+            except BaseException:
+                client.cancel(futures)
+                raise
+        finally:
+            client.close()
+    finally:
+        if cluster is not None:
+            cluster.close()
+
+
+def _indexed_call(fn, i: int, task, threads: int):
+    """Worker side: run one task with limited threads; return ``(i, fn(task))``."""
+    from threadpoolctl import threadpool_limits
+
+    # torch reads OMP_NUM_THREADS when it initialises; set_num_threads covers an already imported torch.
+    os.environ["OMP_NUM_THREADS"] = str(threads)
+    if "torch" in sys.modules:
+        sys.modules["torch"].set_num_threads(threads)
+    with threadpool_limits(limits=threads):
+        return i, fn(task)
+
+
+__all__ = ["SchedulerError", "parse_scheduler", "run_tasks"]

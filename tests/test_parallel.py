@@ -1,0 +1,100 @@
+"""run_tasks: joblib locally, dask.distributed with local:N and with a LocalCluster started here."""
+
+from __future__ import annotations
+
+import math
+import os
+import socket
+
+import pytest
+
+from bci_brake.parallel import SchedulerError, parse_scheduler, run_tasks
+from bci_brake.validation import BciBrakeError, ValidationError
+
+# Standard-library functions: picklable by reference in any worker process.
+TASKS = [3, 1, 4, 1, 5, 9, 2, 6]
+EXPECTED = [math.factorial(t) for t in TASKS]
+
+
+@pytest.mark.parametrize("n_jobs", [1, 2])
+def test_joblib_results_in_task_order_and_callback_sees_each(n_jobs):
+    seen = {}
+    out = run_tasks(math.factorial, TASKS, n_jobs=n_jobs, progress=False, on_result=seen.__setitem__)
+    assert out == EXPECTED
+    assert seen == dict(enumerate(EXPECTED))
+
+
+def test_empty_tasks_give_empty_list():
+    assert run_tasks(math.factorial, [], progress=False) == []
+
+
+@pytest.mark.parametrize("n_jobs", [1, 2])
+def test_task_exception_keeps_its_type(n_jobs):
+    with pytest.raises(ValueError, match="math domain error"):
+        run_tasks(math.sqrt, [4.0, -1.0, 9.0], n_jobs=n_jobs, progress=False)
+
+
+def test_results_before_a_failure_reach_the_callback():
+    seen = {}
+    with pytest.raises(ValueError):
+        run_tasks(math.sqrt, [4.0, 16.0, -1.0], n_jobs=1, progress=False, on_result=seen.__setitem__)
+    assert seen == {0: 2.0, 1: 4.0}
+
+
+@pytest.mark.parametrize(
+    "value, expected",
+    [(None, ("joblib", None)), ("local:3", ("local", 3)), ("tcp://127.0.0.1:8786", ("tcp", "tcp://127.0.0.1:8786"))],
+)
+def test_parse_scheduler(value, expected):
+    assert parse_scheduler(value) == expected
+
+
+@pytest.mark.parametrize("bad", ["local:0", "local:x", "127.0.0.1:8786", "http://h:1", "tcp://host"])
+def test_bad_scheduler_is_a_validation_error(bad):
+    with pytest.raises(ValidationError, match="scheduler: expected tcp://HOST:PORT or local:N"):
+        run_tasks(math.factorial, TASKS, scheduler=bad, progress=False)
+
+
+def test_bad_n_jobs_is_a_validation_error():
+    with pytest.raises(ValidationError, match="n_jobs: expected a positive integer"):
+        run_tasks(math.factorial, TASKS, n_jobs=0, progress=False)
+
+
+@pytest.mark.integration
+def test_local_n_scheduler():
+    seen = {}
+    out = run_tasks(math.factorial, TASKS, scheduler="local:2", progress=False, on_result=seen.__setitem__)
+    assert out == EXPECTED
+    assert seen == dict(enumerate(EXPECTED))
+
+
+@pytest.mark.integration
+def test_tcp_scheduler_of_a_local_cluster():
+    distributed = pytest.importorskip("distributed")
+    with distributed.LocalCluster(
+        n_workers=2, threads_per_worker=1, processes=True, host="127.0.0.1", dashboard_address=None
+    ) as cluster:
+        address = cluster.scheduler_address
+        assert address.startswith("tcp://127.0.0.1:")
+        assert run_tasks(math.factorial, TASKS, scheduler=address, progress=False) == EXPECTED
+        with pytest.raises(ValueError, match="math domain error"):
+            run_tasks(math.sqrt, [1.0, -1.0], scheduler=address, progress=False)
+        # the cluster stays usable after a failed call (the client cancelled and closed cleanly)
+        assert run_tasks(math.factorial, [5], scheduler=address, progress=False) == [120]
+
+
+@pytest.mark.integration
+def test_unreachable_scheduler_is_one_clear_error():
+    with socket.socket() as s:  # a port nobody listens on: bind, read it, close
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    with pytest.raises(SchedulerError, match=rf"scheduler tcp://127.0.0.1:{port}: could not connect") as info:
+        run_tasks(math.factorial, TASKS, scheduler=f"tcp://127.0.0.1:{port}", progress=False,
+                  connect_timeout_s=2)
+    assert isinstance(info.value, BciBrakeError)
+
+
+@pytest.mark.parametrize("scheduler", [None, pytest.param("local:2", marks=pytest.mark.integration)])
+def test_worker_tasks_run_single_threaded(scheduler):
+    out = run_tasks(os.getenv, ["OMP_NUM_THREADS"] * 3, scheduler=scheduler, n_jobs=2, progress=False)
+    assert out == ["1", "1", "1"]
