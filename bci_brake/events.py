@@ -122,8 +122,8 @@ def emg_onsets(
     """Onsets of EMG bursts from the rectified, smoothed envelope.
 
     The envelope's baseline and spread are the median and MAD over the whole recording (bursts are brief), so
-    the threshold ``median + k_mad * MAD`` adapts to each electrode. Zero-phase filtering is acceptable here:
-    this is offline event detection, not a classifier input.
+    the threshold ``median + k_mad * MAD`` adapts to each electrode. The band-pass runs forward only: a zero-phase
+    filter's pre-ringing would put onsets tens of milliseconds before the burst.
 
     Parameters
     ----------
@@ -140,7 +140,7 @@ def emg_onsets(
     emg = np.asarray(emg, dtype=float)
     hi = min(band_hz[1], 0.45 * sfreq)
     sos = signal.butter(4, [band_hz[0], hi], btype="bandpass", fs=sfreq, output="sos")
-    env = np.abs(signal.sosfiltfilt(sos, emg))
+    env = np.abs(signal.sosfilt(sos, emg))
     n_smooth = max(1, int(round(smooth_s * sfreq)))
     env = np.convolve(env, np.ones(n_smooth) / n_smooth, mode="same")
     med = np.median(env)

@@ -1,0 +1,93 @@
+"""Brake events from the pedal and EMG, and Haufe et al. (2011) labels."""
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from bci_brake.events import (
+    LabelDefinition,
+    emg_onsets,
+    normal_instants,
+    pedal_onsets,
+    reaction_times,
+    require_events,
+    trials,
+)
+from bci_brake.validation import ConfigError, ValidationError
+
+
+def _events(rows):
+    return pd.DataFrame(rows, columns=["onset", "duration", "trial_type"])
+
+
+def test_pedal_onsets_hysteresis_and_debounce():
+    sf = 100.0
+    x = np.zeros(1000)
+    x[100:300] = 1.0
+    x[302:305] = 0.07  # between release and threshold: still pressed (hysteresis)
+    x[305:310] = 1.0
+    x[320:330] = 0.5  # re-press 0.1 s after release: chatter, merged
+    x[600:700] = 0.5
+    np.testing.assert_allclose(pedal_onsets(x, sf), [1.0, 6.0])
+    assert pedal_onsets(np.zeros(100), sf).size == 0
+
+
+def test_pedal_onsets_rejects_bad_hysteresis():
+    with pytest.raises(ConfigError, match="release"):
+        pedal_onsets(np.zeros(10), 100.0, threshold=0.1, release=0.2)
+
+
+def test_emg_onsets_find_bursts():
+    rng = np.random.default_rng(0)
+    sf = 200.0
+    emg = rng.normal(size=int(60 * sf)) * 2e-6
+    bursts = [10.0, 25.5, 41.0]
+    for b in bursts:
+        i = int(b * sf)
+        emg[i : i + 60] += rng.normal(size=60) * 60e-6
+    found = emg_onsets(emg, sf)
+    assert found.size == len(bursts)
+    np.testing.assert_allclose(found, bursts, atol=0.03)
+
+
+def test_trials_apply_haufe_reaction_time_window():
+    ev = _events([
+        (10.0, 0, "lead_brake"), (10.6, 0, "brake_onset"),   # target
+        (20.0, 0, "lead_brake"), (20.2, 0, "brake_onset"),   # too fast: neither class
+        (30.0, 0, "lead_brake"),                              # no response within 1.2 s
+        (40.0, 0, "lead_slow"),
+        (50.0, 0, "voluntary_brake"), (50.0, 0, "brake_onset"),
+        (49.95, 0, "emg_onset"),
+    ])  # fmt: skip
+    tr = trials(ev)
+    assert tr["kind"].tolist() == [
+        "target", "lead_brake_unresponsive", "lead_brake_unresponsive", "lead_slow", "voluntary_brake",
+    ]
+    assert tr["y"].tolist() == [1, -1, -1, 0, 0]
+    assert tr.loc[4, "emg_s"] == pytest.approx(49.95)
+    np.testing.assert_allclose(reaction_times(ev), [0.6])
+    only_slow = trials(ev, LabelDefinition(hard_negatives=("lead_slow",)))
+    assert only_slow["y"].tolist() == [1, -1, -1, 0, -1]
+
+
+def test_normal_instants_keep_three_seconds_from_everything():
+    ev = _events([(10.0, 0, "lead_brake"), (10.7, 0, "brake_onset"), (30.0, 0, "voluntary_brake")])
+    t = normal_instants(ev, 40.0, LabelDefinition(normal_step_s=0.5), start_s=1.0)
+    busy = np.array([10.0, 10.7, 30.0])
+    assert t.min() >= 1.0 and t.max() < 40.0
+    assert (np.abs(t[:, None] - busy[None]).min(axis=1) >= 3.0).all()
+    assert 6.5 in t and 14.0 in t and 6.6 not in t
+
+
+def test_label_definition_validation_and_round_trip():
+    lab = LabelDefinition(target_rt_s=(0.25, 1.0), hard_negatives=("lead_slow",))
+    assert LabelDefinition.from_dict(lab.to_dict()) == lab
+    with pytest.raises(ConfigError, match="target_rt_s"):
+        LabelDefinition(target_rt_s=(1.0, 0.5))
+    with pytest.raises(ConfigError, match="hard_negatives"):
+        LabelDefinition(hard_negatives=("car_hold",))
+
+
+def test_require_events_names_what_is_present():
+    with pytest.raises(ValidationError, match="expected lead_brake events, got none.*lead_slow"):
+        require_events(_events([(1.0, 0, "lead_slow")]), "lead_brake", "sub-01")

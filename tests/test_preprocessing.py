@@ -1,0 +1,152 @@
+"""Causal preprocessing: the matrix form, the filter-once path and the stream all equal scipy's sosfilt."""
+
+import numpy as np
+import pytest
+from scipy import signal
+
+from bci_brake.preprocessing import Preprocessor, window_quality
+from bci_brake.validation import ConfigError, ValidationError
+
+
+def _reference(pre: Preprocessor, X: np.ndarray) -> np.ndarray:
+    """Straightforward per-window reference: CAR, sosfilt from the steady state, decimate, baseline."""
+    Xc = X - X.mean(axis=1, keepdims=True) if pre.reference == "average" else X
+    zi = pre.zi_[:, None, None, :] * Xc[np.newaxis, :, :, :1]
+    Y, _ = signal.sosfilt(pre.sos_, Xc, axis=-1, zi=zi)
+    keep = np.arange(X.shape[-1] - 1, -1, -pre.q_)[: pre.n_out_ + pre.n_baseline_][::-1]
+    Yd = Y[..., keep]
+    if pre.n_baseline_:
+        Yd = Yd[..., pre.n_baseline_ :] - Yd[..., : pre.n_baseline_].mean(-1, keepdims=True)
+    return Yd
+
+
+@pytest.fixture(scope="module")
+def recording_data():
+    rng = np.random.default_rng(0)
+    # random walk (slow drift) + DC offset, the case a short-context high-pass must survive
+    return np.cumsum(rng.normal(size=(8, 200 * 30)), axis=1) * 1e-6 + 2e-3
+
+
+@pytest.mark.parametrize(
+    "kwargs",
+    [
+        {},
+        {"l_freq": None, "h_freq": 30.0, "baseline_s": None},
+        {"l_freq": 1.0, "h_freq": None, "model_sfreq": 50.0},
+        {"reference": None, "model_sfreq": 200.0},
+        {"sfreq": 250.0, "model_sfreq": 100.0},
+    ],
+)
+def test_transform_equals_sosfilt_reference(kwargs, recording_data):
+    pre = Preprocessor(**kwargs).fit()
+    n_times = 200
+    X = np.stack([recording_data[:, s : s + n_times] for s in range(0, 3000, 97)])
+    ref = _reference(pre, X)
+    out = pre.transform(X)
+    assert out.shape == (X.shape[0], X.shape[1], pre.n_out_)
+    # float64 rounding relative to the input's magnitude (a 2 mV DC offset here)
+    np.testing.assert_allclose(out, ref, rtol=0, atol=1e-12 * np.abs(X).max())
+
+
+def test_decimation_rate_and_lengths():
+    pre = Preprocessor(sfreq=250.0, model_sfreq=100.0, window_s=0.6).fit()
+    assert pre.q_ == 3 and pre.model_sfreq_ == pytest.approx(250 / 3)
+    assert pre.n_out_ == round(0.6 * 250 / 3)
+    assert Preprocessor(sfreq=200.0).fit().model_sfreq_ == 100.0
+
+
+def test_dc_offset_causes_no_transient():
+    pre = Preprocessor().fit()
+    X = np.full((1, 4, 200), 5e-3)
+    X[0, 1] = -3e-3
+    assert np.abs(pre.transform(X)).max() < 1e-15
+
+
+def test_causal_future_samples_do_not_matter(recording_data):
+    """Changing samples after the scored instant cannot change a window's output (the window ends there)."""
+    pre = Preprocessor().fit()
+    ends = np.array([999, 1499])
+    a = pre.transform_continuous(recording_data, ends, 200)
+    changed = recording_data.copy()
+    changed[:, 1500:] += 1e-3
+    b = pre.transform_continuous(changed, ends, 200)
+    np.testing.assert_array_equal(a, b)
+
+
+@pytest.mark.parametrize("chunk", [1, 7, 4096])
+def test_filter_once_path_equals_per_window(recording_data, chunk):
+    pre = Preprocessor().fit()
+    n_times = 200
+    ends = np.arange(n_times - 1, recording_data.shape[1], 10)
+    ends = np.sort(np.concatenate([ends, ends[3:6]]))  # repeated instants too
+    X = np.stack([recording_data[:, e - n_times + 1 : e + 1] for e in ends])
+    per_window = pre.transform(X)
+    once = np.concatenate(list(pre.iter_transform_continuous(recording_data, ends, n_times, chunk=chunk)))
+    # stated tolerance: 1e-9 of the signal's peak (observed ~1e-12, float64 rounding only)
+    np.testing.assert_allclose(once, per_window, rtol=0, atol=1e-9 * np.abs(per_window).max())
+
+
+def test_continuous_refuses_windows_outside(recording_data):
+    pre = Preprocessor().fit()
+    with pytest.raises(ValidationError, match="inside the recording"):
+        pre.transform_continuous(recording_data, np.array([10]), 200)
+    with pytest.raises(ValidationError, match="increasing"):
+        pre.transform_continuous(recording_data, np.array([900, 500]), 200)
+
+
+def test_stream_equals_batch_for_any_chunking(recording_data):
+    pre = Preprocessor().fit()
+    batch = pre.filter_continuous(recording_data)
+    rng = np.random.default_rng(1)
+    for _ in range(3):
+        stream, parts, i = pre.stream(), [], 0
+        while i < recording_data.shape[1]:
+            n = int(rng.integers(1, 60))
+            parts.append(stream.push(recording_data[:, i : i + n]))
+            i += n
+        np.testing.assert_allclose(np.concatenate(parts, axis=1), batch, rtol=0, atol=1e-14 * 2e-3)
+
+
+def test_stream_matches_scipy_continuous(recording_data):
+    pre = Preprocessor(reference=None).fit()
+    zi = pre.zi_[:, None, :] * recording_data[np.newaxis, :, :1]
+    ref, _ = signal.sosfilt(pre.sos_, recording_data, axis=-1, zi=zi)
+    np.testing.assert_allclose(pre.filter_continuous(recording_data), ref[:, :: pre.q_], atol=1e-14 * 2e-3)
+
+
+@pytest.mark.parametrize(
+    "kwargs, match",
+    [
+        ({"l_freq": 20.0, "h_freq": 10.0}, "l_freq"),
+        ({"h_freq": 150.0}, "h_freq"),
+        ({"reference": "mastoids"}, "reference"),
+        ({"sfreq": -1}, "sfreq"),
+        ({"window_s": 0}, "window_s"),
+    ],
+)
+def test_bad_configuration(kwargs, match):
+    with pytest.raises((ConfigError, ValidationError), match=match):
+        Preprocessor(**kwargs).fit()
+
+
+def test_too_short_windows_refused():
+    pre = Preprocessor().fit()
+    with pytest.raises(ValidationError, match="at least"):
+        pre.transform(np.zeros((1, 4, 50)))
+
+
+def test_window_quality_flags_artifacts_and_flat_channels():
+    rng = np.random.default_rng(0)
+    raw = rng.normal(size=(3, 4, 200)) * 10e-6
+    raw[1, 2] = 1e-3  # flat (constant) channel
+    pre = Preprocessor().fit()
+    Xp = pre.transform(raw)
+    Xp[2, 0, 10] += 500e-6  # a spike beyond the peak-to-peak limit
+    assert window_quality(Xp, raw).tolist() == ["ok", "artifact", "artifact"]
+
+
+def test_sklearn_conventions():
+    pre = Preprocessor(l_freq=1.0)
+    assert pre.get_params()["l_freq"] == 1.0
+    assert pre.fit() is pre
+    assert pre.describe()["model_sfreq"] == 100.0

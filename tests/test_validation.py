@@ -1,0 +1,89 @@
+"""Uniform input checks and atomic writes."""
+
+import numpy as np
+import pytest
+
+from bci_brake.atomic import OutputError, atomic_dir, atomic_path, atomic_write_text
+from bci_brake.validation import (
+    ChannelError,
+    ValidationError,
+    check_sfreq,
+    check_unique,
+    check_windows,
+    describe_missing,
+    parse_list,
+)
+
+
+def test_check_windows_promotes_and_validates():
+    x = np.random.default_rng(0).normal(size=(4, 10)) * 1e-5
+    out = check_windows(x, 4, 10)
+    assert out.shape == (1, 4, 10)
+    with pytest.raises(ValidationError, match=r"expected 4 channels, got 3"):
+        check_windows(x[:3], 4, 10)
+    with pytest.raises(ValidationError, match=r"expected 12 samples per window, got 10"):
+        check_windows(x, 4, 12)
+    bad = x.copy()
+    bad[2, 3] = np.nan
+    with pytest.raises(ValidationError, match=r"finite.*channel 2, sample 3"):
+        check_windows(bad, 4, 10)
+    with pytest.raises(ValidationError, match="microvolts passed as volts"):
+        check_windows(x * 1e6, 4, 10)
+    with pytest.raises(ValidationError, match="volts passed as microvolts"):
+        check_windows(x * 1e-6, 4, 10)
+    with pytest.raises(ValidationError, match="numeric"):
+        check_windows(np.array([["a"] * 10] * 4), 4, 10)
+    with pytest.raises(ValidationError, match="shape"):
+        check_windows(np.zeros(10), 4, 10)
+
+
+def test_channel_messages():
+    assert describe_missing(["Fz", "Cz", "Pz"], ["Fz"]) == "missing Cz, Pz"
+    with pytest.raises(ChannelError, match="duplicates Cz"):
+        check_unique(["Cz", "Pz", "Cz"])
+
+
+def test_sfreq_and_lists():
+    assert check_sfreq(200, 200.0) == 200.0
+    with pytest.raises(ValidationError, match="expected 200 Hz, got 250 Hz"):
+        check_sfreq(250, 200.0)
+    assert parse_list("01, 02,", "subjects") == ["01", "02"]
+    assert parse_list(None, "subjects") is None
+    with pytest.raises(ValidationError, match="subjects"):
+        parse_list(" , ", "subjects")
+
+
+def test_atomic_file_write_leaves_nothing_on_failure(tmp_path):
+    dest = tmp_path / "out.txt"
+    atomic_write_text(dest, "first")
+    with pytest.raises(RuntimeError):
+        with atomic_path(dest) as tmp:
+            tmp.write_text("partial")
+            raise RuntimeError("interrupted")
+    assert dest.read_text() == "first"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["out.txt"]
+
+
+def test_atomic_dir_replaces_whole_directory(tmp_path):
+    dest = tmp_path / "bundle"
+    with atomic_dir(dest) as tmp:
+        (tmp / "a").write_text("1")
+    with atomic_dir(dest) as tmp:
+        (tmp / "b").write_text("2")
+    assert sorted(p.name for p in dest.iterdir()) == ["b"]
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["bundle"]
+
+
+def test_unwritable_destination_is_a_clear_error(tmp_path):
+    blocker = tmp_path / "not-a-dir"
+    blocker.write_text("a file where a directory should be")
+    with pytest.raises(OutputError, match="expected a writable directory"):
+        atomic_write_text(blocker / "x.txt", "data")
+    with pytest.raises(OutputError, match="expected a writable directory"):
+        with atomic_dir(blocker / "bundle"):
+            pass
+
+
+def test_missing_parent_is_created(tmp_path):
+    atomic_write_text(tmp_path / "a" / "b" / "c.txt", "ok")
+    assert (tmp_path / "a" / "b" / "c.txt").read_text() == "ok"

@@ -1,0 +1,109 @@
+"""Windows: where they are cut, their labels, and their raw content."""
+
+import numpy as np
+import pytest
+
+from bci_brake.events import LabelDefinition
+from bci_brake.windows import WindowSet, WindowSpec, extract_windows, sliding_windows
+from bci_brake.validation import ChannelError, ConfigError, ValidationError
+from tests.helpers import make_recording
+
+
+@pytest.fixture(scope="module")
+def rec():
+    return make_recording(duration_s=120.0)
+
+
+def test_default_spec_is_one_second_of_raw_eeg():
+    spec = WindowSpec()
+    assert spec.n_times(200.0) == 200
+    assert spec.length_s == pytest.approx(1.0)
+    assert WindowSpec.from_dict(spec.to_dict()) == spec
+
+
+def test_stimulus_windows_labels_and_instants(rec):
+    spec = WindowSpec()
+    ws = extract_windows([rec], spec)
+    stims = rec.events_of("lead_brake")
+    targets = ws.t[ws.y == 1]
+    # four offsets per emergency, all before the pedal (0.6 s)
+    assert targets.size == 4 * stims.size
+    rel = (targets[:, None] - stims[None]).ravel()
+    for off in spec.offsets_s:
+        assert np.isclose(rel, off, atol=1 / 200).sum() == stims.size
+    assert ws.X.shape == (len(ws), 60, 200) and ws.X.dtype == np.float32
+    # the window's last sample is the scored instant
+    data = rec.eeg_data()
+    i = int(np.flatnonzero(ws.y == 1)[0])
+    end = int(round(ws.t[i] * 200))
+    np.testing.assert_allclose(ws.X[i], data[:, end - 199 : end + 1].astype(np.float32))
+
+
+def test_non_targets_are_normal_driving_or_hard_negatives(rec):
+    ws = extract_windows([rec], WindowSpec())
+    busy = rec.events["onset"].to_numpy()
+    neg = ws.t[ws.y == 0]
+    slow = rec.events_of("lead_slow")[0]
+    vol = rec.events_of("voluntary_brake")[0]
+    far = np.abs(neg[:, None] - busy[None]).min(axis=1) >= 3.0
+    # hard negatives: lead_slow at the stimulus offsets; voluntary at press - median RT + offsets
+    near_slow = np.abs(neg - slow - 0.475) <= 0.08
+    near_vol = np.abs(neg - (vol - 0.6) - 0.475) <= 0.08
+    assert (far | near_slow | near_vol).all()
+    assert near_slow.sum() == 4 and near_vol.sum() == 4
+
+
+def test_no_hard_negatives_when_disabled(rec):
+    ws = extract_windows([rec], WindowSpec(labels=LabelDefinition(hard_negatives=())))
+    busy = rec.events["onset"].to_numpy()
+    neg = ws.t[ws.y == 0]
+    assert (np.abs(neg[:, None] - busy[None]).min(axis=1) >= 3.0).all()
+
+
+def test_pedal_anchor(rec):
+    ws = extract_windows([rec], WindowSpec(anchor="pedal", offsets_s=(-0.2, -0.1)))
+    presses = rec.events_of("brake_onset")
+    rel = ws.t[ws.y == 1][:, None] - presses[None]
+    assert (np.isclose(rel, -0.2, atol=0.006) | np.isclose(rel, -0.1, atol=0.006)).any(axis=1).all()
+
+
+def test_sliding_windows_are_a_strided_view(rec):
+    X, t, y = sliding_windows(rec, WindowSpec(), step_s=0.05)
+    assert not X.flags.owndata
+    np.testing.assert_allclose(np.diff(t), 0.05)
+    assert t[0] == pytest.approx(199 / 200)
+    stims = rec.events_of("lead_brake")
+    # intention ground truth: between the stimulus and the press (0.6 s)
+    inside = (t[:, None] >= stims[None]) & (t[:, None] <= stims[None] + 0.6)
+    np.testing.assert_array_equal(y, inside.any(axis=1).astype(int))
+
+
+def test_channel_order_and_missing_channels(rec):
+    order = list(reversed(rec.eeg_names))
+    ws = extract_windows([rec], WindowSpec(), ch_names=order)
+    base = extract_windows([rec], WindowSpec())
+    np.testing.assert_array_equal(ws.X, base.X[:, ::-1])
+    short = make_recording(n_channels=59)
+    with pytest.raises(ChannelError, match="expected 60 channels, got 59: missing O2"):
+        extract_windows([short], WindowSpec(), ch_names=rec.eeg_names)
+
+
+def test_errors_for_short_recordings_and_missing_events(rec):
+    with pytest.raises(ValidationError, match="at least 1 s"):
+        extract_windows([make_recording(duration_s=0.5, stim_every_s=100)], WindowSpec())
+    no_events = make_recording(duration_s=30.0, stim_every_s=100.0)
+    no_events.events = no_events.events[no_events.events["trial_type"] == "lead_slow"]
+    with pytest.raises(ValidationError, match="expected emergency brakings"):
+        extract_windows([no_events], WindowSpec())
+    with pytest.raises(ConfigError, match="anchor"):
+        WindowSpec(anchor="frame")
+
+
+def test_concatenate_and_subset():
+    a = extract_windows([make_recording(subject="01")], WindowSpec())
+    b = extract_windows([make_recording(subject="02", seed=1)], WindowSpec())
+    both = WindowSet.concatenate([a, b])
+    assert len(both) == len(a) + len(b) and both.subjects == ["01", "02"]
+    only_b = both.subset(both.subject == "02")
+    np.testing.assert_array_equal(only_b.X, b.X)
+    assert sum(both.class_counts().values()) == len(both)
