@@ -28,6 +28,8 @@ def _check_parent(path: Path) -> None:
             parent.mkdir(parents=True, exist_ok=True)
         except OSError as exc:
             raise OutputError(f"{parent}: expected a writable directory, got {exc.strerror or exc}") from None
+    if not parent.is_dir():
+        raise OutputError(f"{parent}: expected a writable directory, got a file")
     if not os.access(parent, os.W_OK):
         raise OutputError(f"{parent}: expected a writable directory, got permission denied")
 
