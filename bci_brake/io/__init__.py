@@ -1,0 +1,161 @@
+"""Recordings in: one file with :func:`read_recording`, a whole dataset with :func:`read_dataset`.
+
+Formats: FIF, BrainVision (``.vhdr``), EDF/BDF, EEGLAB (``.set``), Neuroscan (``.cnt``) through MNE
+(:mod:`~bci_brake.io.mne_formats`); BIDS datasets through mne-bids (:mod:`~bci_brake.io.bids`); BNCI2016_002
+MATLAB v7.3 files through h5py (:mod:`~bci_brake.io.bnci`); simulator frame logs (:mod:`~bci_brake.io.frames`).
+Every reader returns a :class:`~bci_brake.recording.Recording` with the same channel and event conventions.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+from functools import partial
+from pathlib import Path
+
+from ..recording import Recording
+from ..validation import DataFormatError, ValidationError, parse_list
+from .bids import bids_subjects, find_bids_recordings, find_bids_root, is_simulated, read_bids_file, read_bids_recording
+from .bnci import find_bnci_files, read_bnci
+from .frames import read_frames, validate_frames
+from .mne_formats import MNE_READERS, extension, read_mne_file
+
+#: Extensions :func:`read_recording` accepts.
+SUPPORTED_EXTENSIONS = (*MNE_READERS, ".mat")
+
+
+def read_recording(path) -> Recording:
+    """Read one recording file.
+
+    Parameters
+    ----------
+    path : str or Path
+        ``.fif``/``.fif.gz``, ``.vhdr``, ``.edf``, ``.bdf``, ``.set``, ``.cnt`` (read by MNE) or a BNCI2016_002
+        ``.mat``. A BIDS data file (``sub-01_task-drive_eeg.vhdr`` below a ``dataset_description.json``) is
+        read through mne-bids, so its ``events.tsv``, ``channels.tsv`` and frame log are used.
+
+    Returns
+    -------
+    Recording
+        EEG channels typed ``eeg`` with canonical names, in volts; aux channels typed eog/emg/misc; events
+        sorted by onset (s from the first sample), ``brake_onset`` derived from the brake pedal when the
+        markers lack it.
+
+    Raises
+    ------
+    DataFormatError
+        Missing, empty, truncated or corrupt file, a directory, or an unsupported extension.
+    ChannelError
+        No EEG channel, or two channels with the same canonical name.
+    """
+    path = Path(path)
+    if not path.exists():
+        raise DataFormatError(f"{path}: recording not found")
+    if path.is_dir():
+        raise DataFormatError(
+            f"{path}: expected a recording file, got a directory (use read_dataset for BIDS roots and BNCI folders)"
+        )
+    ext = extension(path)
+    if ext not in SUPPORTED_EXTENSIONS:
+        raise DataFormatError(
+            f"{path}: expected a recording with extension {', '.join(SUPPORTED_EXTENSIONS)}, got {ext or 'none'!r}"
+        )
+    if ext == ".mat":
+        return read_bnci(path)
+    if path.name.startswith("sub-") and path.name[: -len(ext)].endswith("_eeg"):
+        root = find_bids_root(path.parent)
+        if root is not None:
+            return read_bids_file(path, root)
+    return read_mne_file(path)
+
+
+def read_dataset(
+    data,
+    subjects: str | Sequence[str] | None = None,
+    exclude_subjects: str | Sequence[str] | None = None,
+    progress: bool = False,
+) -> list[Recording]:
+    """Read every recording of a dataset.
+
+    Parameters
+    ----------
+    data : str or Path
+        A BIDS root (folder with ``dataset_description.json``), one recording file, or a folder of
+        BNCI2016_002 ``.mat`` files (subject = file stem, e.g. ``VPae``).
+    subjects, exclude_subjects : str or sequence of str, optional
+        Subjects to read / to leave out, as ``"01"`` or ``"sub-01"``, or comma-separated (``"01,02"``).
+        Unknown names in either raise, so a typo never silently changes the cohort.
+    progress : bool
+        Show a progress bar over the recordings.
+
+    Returns
+    -------
+    recordings : list of Recording
+        In subject, session, task, run order.
+
+    Raises
+    ------
+    DataFormatError
+        `data` is missing, holds no recordings, or is a folder of another kind.
+    ValidationError
+        Unknown subjects requested, or none left after the filters.
+    """
+    from tqdm.auto import tqdm
+
+    data = Path(data)
+    readers: list[Callable[[], Recording]]
+    if not data.exists():
+        raise DataFormatError(f"{data}: dataset not found")
+    if data.is_file():
+        rec = read_recording(data)
+        _select([rec.subject], subjects, exclude_subjects, data)
+        return [rec]
+    if (data / "dataset_description.json").is_file():
+        chosen = _select(bids_subjects(data), subjects, exclude_subjects, data)
+        simulated = is_simulated(data)
+        readers = [partial(read_bids_recording, p, simulated=simulated) for p in find_bids_recordings(data, chosen)]
+    elif files := find_bnci_files(data):
+        chosen = _select(list(files), subjects, exclude_subjects, data)
+        readers = [partial(read_bnci, files[s]) for s in chosen]
+    else:
+        raise DataFormatError(
+            f"{data}: expected a BIDS root (dataset_description.json), a recording file or a folder of "
+            "BNCI2016_002 .mat files, got a folder with none of these"
+        )
+    if not readers:
+        raise DataFormatError(f"{data}: expected EEG recordings for subjects {', '.join(chosen)}, got none")
+    return [read() for read in tqdm(readers, desc="reading", unit="recording", disable=not progress)]
+
+
+def _select(available: list[str], subjects, exclude, where: Path) -> list[str]:
+    """The subjects of `available` to read after the `subjects` and `exclude` filters."""
+    if not available:
+        raise DataFormatError(f"{where}: expected at least one subject, got none")
+    want = [_strip_sub(s) for s in parse_list(subjects, "subjects") or []]
+    drop = [_strip_sub(s) for s in parse_list(exclude, "exclude_subjects") or []]
+    unknown = [s for s in (*want, *drop) if s not in available]
+    if unknown:
+        raise ValidationError(
+            f"subjects: expected some of {', '.join(available)}, got unknown {', '.join(dict.fromkeys(unknown))}"
+        )
+    chosen = [s for s in (want or available) if s not in drop]
+    if not chosen:
+        raise ValidationError(
+            f"subjects: expected at least one subject left, got none after excluding {', '.join(drop)}"
+        )
+    return list(dict.fromkeys(chosen))
+
+
+def _strip_sub(subject: str) -> str:
+    return subject[4:] if subject.startswith("sub-") else subject
+
+
+__all__ = [
+    "SUPPORTED_EXTENSIONS",
+    "read_bids_file",
+    "read_bnci",
+    "read_dataset",
+    "read_frames",
+    "read_mne_file",
+    "read_recording",
+    "validate_frames",
+]

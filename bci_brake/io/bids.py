@@ -1,0 +1,181 @@
+"""BIDS EEG datasets via mne-bids: the simulated cohort (:func:`bci_brake.simulate`) and real BIDS data.
+
+Per recording: the EEG file is read with :func:`mne_bids.read_raw_bids` (channel types and bad channels from
+``channels.tsv``), events come from ``events.tsv`` (``trial_type``; onsets in BIDS are already seconds from
+the first sample), and the simulator frame log from ``sub-XX[/ses-YY]/beh/*_frames.tsv`` with the same
+subject, session, task and run. Channel and event conventions: :mod:`bci_brake.io.mne_formats`.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from ..recording import Recording
+from ..validation import DataFormatError
+from .frames import read_frames
+from .mne_formats import annotation_events, events_frame, recording_from_raw
+
+#: Extensions of BIDS EEG data files (BrainVision ``.vmrk``/``.eeg`` and EEGLAB ``.fdt`` are companions).
+BIDS_EEG_EXTENSIONS = (".vhdr", ".edf", ".bdf", ".set", ".fif")
+#: ``GeneratedBy[*].Name`` that marks a dataset written by the product's simulator.
+SIMULATOR_NAME = "bci-brake simulate"
+
+
+def find_bids_root(path) -> Path | None:
+    """The nearest folder at or above `path` holding ``dataset_description.json``, or None."""
+    path = Path(path).resolve()
+    for folder in (path, *path.parents):
+        if (folder / "dataset_description.json").is_file():
+            return folder
+    return None
+
+
+def is_simulated(root) -> bool:
+    """True when ``dataset_description.json`` has a ``GeneratedBy`` entry named :data:`SIMULATOR_NAME`."""
+    path = Path(root) / "dataset_description.json"
+    try:
+        desc = json.loads(path.read_text(encoding="utf-8"))
+    except (OSError, ValueError) as exc:
+        raise DataFormatError(f"{path}: cannot read dataset description ({exc})") from None
+    generated = desc.get("GeneratedBy") or []
+    return any(isinstance(g, dict) and str(g.get("Name", "")).strip() == SIMULATOR_NAME for g in generated)
+
+
+def bids_subjects(root) -> list[str]:
+    """Subject labels (without ``sub-``) of the BIDS dataset at `root`, sorted."""
+    from mne_bids import get_entity_vals
+
+    return sorted(get_entity_vals(root, "subject"))
+
+
+def find_bids_recordings(root, subjects=None) -> list:
+    """EEG recordings of `root` as :class:`mne_bids.BIDSPath` objects, in subject/session/task/run order.
+
+    Parameters
+    ----------
+    root : str or Path
+        BIDS root.
+    subjects : list of str, optional
+        Subject labels without ``sub-``; all when None.
+    """
+    from mne_bids import find_matching_paths
+
+    paths = find_matching_paths(
+        root,
+        subjects=subjects,
+        datatypes="eeg",
+        suffixes="eeg",
+        extensions=list(BIDS_EEG_EXTENSIONS),
+        ignore_nosub=True,
+    )
+    return sorted(paths, key=lambda p: tuple(str(getattr(p, e) or "") for e in ("subject", "session", "task", "run")))
+
+
+def read_bids_file(path, root=None) -> Recording:
+    """Read one EEG file of a BIDS dataset (e.g. ``sub-01/eeg/sub-01_task-drive_eeg.vhdr``).
+
+    Parameters
+    ----------
+    path : str or Path
+        The data file.
+    root : str or Path, optional
+        The BIDS root; found by walking up to ``dataset_description.json`` when None.
+    """
+    from mne_bids import get_bids_path_from_fname
+
+    path = Path(path)
+    root = Path(root) if root is not None else find_bids_root(path)
+    if root is None:
+        raise DataFormatError(f"{path}: expected a file inside a BIDS dataset, got no dataset_description.json")
+    bids_path = get_bids_path_from_fname(path, check=False)
+    bids_path.update(root=root, check=False)
+    return read_bids_recording(bids_path)
+
+
+def read_bids_recording(bids_path, simulated: bool | None = None) -> Recording:
+    """Read the recording at `bids_path` with its events and frame log.
+
+    Parameters
+    ----------
+    bids_path : mne_bids.BIDSPath
+        Path of the EEG data file, with ``root`` set.
+    simulated : bool, optional
+        Whether the dataset came from the simulator; read from ``dataset_description.json`` when None.
+
+    Returns
+    -------
+    Recording
+        ``subject``/``session``/``run`` from the BIDS entities; ``meta`` holds ``task`` and ``bids_root``.
+    """
+    from mne_bids import read_raw_bids
+
+    fpath = Path(bids_path.fpath)
+    if not fpath.is_file():
+        raise DataFormatError(f"{fpath}: BIDS EEG file not found")
+    if fpath.stat().st_size == 0:
+        raise DataFormatError(f"{fpath}: expected a BIDS EEG file, got an empty file (0 bytes)")
+    try:
+        raw = read_raw_bids(bids_path, verbose="error")
+        raw.load_data(verbose="error")
+    except Exception as exc:  # mne-bids and the MNE readers raise many types for broken sidecars/files
+        raise DataFormatError(f"{fpath}: cannot read BIDS recording ({type(exc).__name__}: {exc})") from None
+    events = _read_events_tsv(bids_path)
+    if events is None:
+        events = annotation_events(raw)
+    if simulated is None:
+        simulated = is_simulated(bids_path.root)
+    return recording_from_raw(
+        raw,
+        events,
+        source=str(fpath),
+        subject=bids_path.subject,
+        session=bids_path.session,
+        run=bids_path.run,
+        frames=_read_frames_for(bids_path),
+        simulated=simulated,
+        meta={"task": bids_path.task, "bids_root": str(bids_path.root)},
+    )
+
+
+def _read_events_tsv(bids_path) -> pd.DataFrame | None:
+    """Events from the recording's ``events.tsv``; None when it is absent or has no ``trial_type``."""
+    path = Path(bids_path.copy().update(suffix="events", extension=".tsv", check=False).fpath)
+    if not path.is_file():
+        return None
+    try:
+        df = pd.read_csv(path, sep="\t", na_values=["n/a"], keep_default_na=False)
+    except Exception as exc:  # pandas raises several types for malformed text
+        raise DataFormatError(f"{path}: cannot read events ({exc})") from None
+    if "trial_type" not in df.columns:
+        return None
+    if "onset" not in df.columns:
+        raise DataFormatError(f"{path}: expected an onset column, got {', '.join(df.columns)}")
+    df = df[df["onset"].notna()]
+    duration = df["duration"].fillna(0.0) if "duration" in df.columns else np.zeros(len(df))
+    extra = {c: df[c].to_numpy() for c in df.columns if c not in ("onset", "duration", "trial_type")}
+    return events_frame(df["onset"], duration, df["trial_type"].astype(str), **extra)
+
+
+def _read_frames_for(bids_path) -> pd.DataFrame | None:
+    """The ``beh/*_frames.tsv`` log of the same subject, session, task and run, or None."""
+    from mne_bids import get_entities_from_fname
+
+    beh = Path(bids_path.root, f"sub-{bids_path.subject}")
+    if bids_path.session:
+        beh = beh / f"ses-{bids_path.session}"
+    beh = beh / "beh"
+    want = {"subject": bids_path.subject, "session": bids_path.session, "task": bids_path.task}
+    candidates = []
+    for path in sorted(beh.glob("*_frames.tsv")):
+        ents = get_entities_from_fname(path.name, on_error="ignore")
+        if any(ents.get(k) != v for k, v in want.items() if v is not None):
+            continue
+        if ents.get("run") not in (None, bids_path.run):
+            continue
+        # an exact run match wins over a log without a run entity
+        candidates.append((ents.get("run") != bids_path.run, path))
+    return read_frames(min(candidates)[1]) if candidates else None

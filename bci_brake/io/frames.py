@@ -1,0 +1,122 @@
+"""Simulator frame logs: one row per simulator frame, on the simulator's own clock.
+
+The log is written by the driving simulator (and by :func:`bci_brake.simulate`) as BIDS-style TSV
+(``sub-XX_task-drive_frames.tsv`` under ``beh/``); CSV and Parquet copies are read too. Columns are
+:data:`~bci_brake.recording.FRAME_COLUMNS`; extra columns are kept.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from ..recording import FRAME_COLUMNS
+from ..validation import DataFormatError, ValidationError, describe_missing
+
+#: Frame-log extensions and the pandas reader used for each.
+FRAME_EXTENSIONS = (".tsv", ".csv", ".parquet")
+#: Pedal columns that must lie in [0, 1] (0 = released, 1 = fully pressed).
+_PEDAL_COLUMNS = ("brake", "throttle")
+
+
+def read_frames(path) -> pd.DataFrame:
+    """Read and validate a simulator frame log.
+
+    Parameters
+    ----------
+    path : str or Path
+        A ``.tsv`` (BIDS; ``n/a`` is read as missing), ``.csv`` or ``.parquet`` file.
+
+    Returns
+    -------
+    frames : DataFrame, shape (n_frames, n_columns)
+        See :func:`validate_frames`.
+
+    Raises
+    ------
+    DataFormatError
+        Missing, empty, unreadable file or unknown extension.
+    ValidationError
+        Readable file whose content breaks the frame-log schema.
+    """
+    path = Path(path)
+    ext = path.suffix.lower()
+    if ext not in FRAME_EXTENSIONS:
+        raise DataFormatError(
+            f"{path}: expected a frame log with extension {', '.join(FRAME_EXTENSIONS)}, got {ext or 'none'!r}"
+        )
+    if not path.is_file():
+        raise DataFormatError(f"{path}: frame log not found")
+    if path.stat().st_size == 0:
+        raise DataFormatError(f"{path}: expected a frame log, got an empty file")
+    try:
+        if ext == ".parquet":
+            df = pd.read_parquet(path)
+        else:
+            df = pd.read_csv(path, sep="\t" if ext == ".tsv" else ",", na_values=["n/a"])
+    except Exception as exc:  # pandas/pyarrow raise many types for corrupt files
+        raise DataFormatError(f"{path}: cannot read frame log: {exc}") from None
+    return validate_frames(df, what=str(path))
+
+
+def validate_frames(df: pd.DataFrame, what: str = "frames") -> pd.DataFrame:
+    """Check a frame log and return it in frame order with numeric columns.
+
+    Parameters
+    ----------
+    df : DataFrame
+        Must hold :data:`~bci_brake.recording.FRAME_COLUMNS`: ``frame`` (unique integers), ``t_sim``
+        (finite seconds, non-decreasing in frame order), ``brake``/``throttle`` (in [0, 1]), ``steer``,
+        ``speed``, ``lead_brake_light``, ``trigger`` (numeric).
+    what : str
+        Name used in error messages.
+
+    Returns
+    -------
+    frames : DataFrame
+        A copy sorted by ``frame`` with a fresh index; ``frame`` is int64, the other schema columns float64.
+
+    Raises
+    ------
+    ValidationError
+        Missing columns, non-numeric values, duplicate frames, non-finite or decreasing ``t_sim``, pedals
+        outside [0, 1].
+    """
+    missing = describe_missing(FRAME_COLUMNS, df.columns)
+    if missing:
+        raise ValidationError(f"{what}: expected frame-log columns {', '.join(FRAME_COLUMNS)}, got {missing}")
+    if len(df) == 0:
+        raise ValidationError(f"{what}: expected at least one frame, got 0 rows")
+    out = df.copy()
+    for col in FRAME_COLUMNS:
+        values = pd.to_numeric(out[col], errors="coerce")
+        bad = out[col].notna() & values.isna()
+        if bad.any():
+            raise ValidationError(f"{what}: expected numeric {col}, got {out[col][bad].iloc[0]!r}")
+        out[col] = values.astype(float)
+    frame = out["frame"].to_numpy()
+    if not np.isfinite(frame).all() or not np.array_equal(frame, np.round(frame)):
+        raise ValidationError(f"{what}: expected integer frame numbers, got non-integer values")
+    out["frame"] = frame.astype(np.int64)
+    out = out.sort_values("frame", kind="stable").reset_index(drop=True)
+    dups = out["frame"][out["frame"].duplicated()]
+    if len(dups):
+        raise ValidationError(f"{what}: expected unique frame numbers, got duplicate frame {dups.iloc[0]}")
+    t_sim = out["t_sim"].to_numpy()
+    if not np.isfinite(t_sim).all():
+        raise ValidationError(f"{what}: expected finite t_sim, got NaN/Inf")
+    if np.any(np.diff(t_sim) < 0):
+        i = int(np.flatnonzero(np.diff(t_sim) < 0)[0]) + 1
+        raise ValidationError(
+            f"{what}: expected t_sim non-decreasing in frame order, got {t_sim[i]:g} s after {t_sim[i - 1]:g} s "
+            f"at frame {out['frame'].iloc[i]}"
+        )
+    for col in _PEDAL_COLUMNS:
+        v = out[col].to_numpy()
+        if np.any((v < 0) | (v > 1)):
+            raise ValidationError(
+                f"{what}: expected {col} in [0, 1], got range [{np.nanmin(v):g}, {np.nanmax(v):g}]"
+            )
+    return out

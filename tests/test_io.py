@@ -1,0 +1,451 @@
+"""Readers: MNE formats, BIDS, BNCI2016_002 and frame logs all produce the same Recording conventions."""
+
+import shutil
+import warnings
+
+import h5py
+import mne
+import numpy as np
+import pandas as pd
+import pytest
+from tests.bnci_fixture import CLAB, CZ_SINE_UV, write_bnci_mat
+from mne_bids import BIDSPath, make_dataset_description, write_raw_bids
+
+import bci_brake as bb
+from bci_brake.channels import EEG_60
+from bci_brake.io import read_frames, validate_frames
+from bci_brake.io.bids import is_simulated
+from bci_brake.recording import FRAME_COLUMNS
+from bci_brake.validation import ChannelError, DataFormatError, ValidationError
+
+SFREQ = 200.0
+N_TIMES = int(30 * SFREQ)
+LEAD_BRAKE_S = np.array([4.0, 12.0, 21.0])
+PRESS_S = LEAD_BRAKE_S + 0.6
+EMG_S = LEAD_BRAKE_S + 0.45
+# Neuroscan-style spellings plus extra cap electrodes, cerebellar and mastoid channels and aux channels.
+CAP_NAMES = [n.upper() for n in EEG_60] + ["IZ", "AF7", "CB1", "CB2", "M1", "M2", "HEO", "VEO", "EMG", "brake"]
+AUX_TYPES = {"HEO": "eog", "VEO": "eog", "EMG": "emg", "brake": "misc"}
+
+
+def cap_raw(seed=0, typed=False):
+    """A shuffled, upper-case 64-cap recording with pedal presses, EMG bursts and two kinds of annotations.
+
+    With ``typed`` the aux channels carry their types (as a BIDS channels.tsv would); otherwise everything is
+    ``eeg``, as in a Neuroscan export.
+    """
+    rng = np.random.default_rng(seed)
+    names = list(rng.permutation(CAP_NAMES))
+    t = np.arange(N_TIMES) / SFREQ
+    data = rng.normal(0.0, 10e-6, (len(names), N_TIMES))
+    data[names.index("CZ")] += 20e-6 * np.sin(2 * np.pi * 10 * t)
+    data[names.index("brake")] = sum(((t >= p) & (t < p + 1.0)).astype(float) for p in PRESS_S)
+    data[names.index("EMG")] += sum(rng.normal(0, 300e-6, N_TIMES) * ((t >= e) & (t < e + 0.3)) for e in EMG_S)
+    types = [AUX_TYPES.get(n, "eeg") if typed else "eeg" for n in names]
+    raw = mne.io.RawArray(data, mne.create_info(names, SFREQ, types), verbose="error")
+    raw.set_annotations(
+        mne.Annotations(
+            onset=[*LEAD_BRAKE_S, 2.0],
+            duration=[0.0, 0.0, 0.0, 0.5],
+            description=["lead_brake"] * 3 + ["foo bar"],
+        )
+    )
+    return raw
+
+
+def _write(raw, folder, fmt):
+    if fmt == "fif":
+        path = folder / "rec_raw.fif"
+        raw.save(path, overwrite=True, verbose="error")
+    else:
+        path = folder / f"rec.{fmt}"
+        # channelwise EDF ranges: one range for all channels would quantise µV EEG by the 1 V pedal
+        kw = {"physical_range": "channelwise"} if fmt == "edf" else {}
+        mne.export.export_raw(path, raw, overwrite=True, verbose="error", **kw)
+    return path
+
+
+def _type_of(rec, name):
+    return rec.raw.get_channel_types(picks=[name])[0]
+
+
+@pytest.mark.parametrize("fmt", ["fif", "vhdr", "edf", "set"])
+def test_reads_mne_formats_with_canonical_channels(tmp_path, fmt):
+    raw = cap_raw()
+    rec = bb.read_recording(_write(raw, tmp_path, fmt))
+
+    assert set(rec.eeg_names) == set(EEG_60) | {"Iz", "AF7"}
+    assert not {"CB1", "CB2"} & set(rec.raw.ch_names)
+    assert {n: _type_of(rec, n) for n in ("M1", "M2", "hEOG", "vEOG", "EMG", "brake")} == {
+        "M1": "misc", "M2": "misc", "hEOG": "eog", "vEOG": "eog", "EMG": "emg", "brake": "misc",
+    }  # fmt: skip
+    for name, canon in [("CZ", "Cz"), ("FPZ", "Fpz"), ("IZ", "Iz"), ("HEO", "hEOG"), ("brake", "brake")]:
+        original = raw.get_data(picks=[name])[0]
+        got = rec.raw.get_data(picks=[canon])[0]
+        np.testing.assert_allclose(got, original, atol=2e-3 * np.ptp(original))
+    eeg_std = rec.eeg_data().std(axis=1)
+    assert np.all((eeg_std > 5e-6) & (eeg_std < 5e-5))  # volts, not µV
+    loc = rec.raw.info["chs"][rec.raw.ch_names.index("CPz")]["loc"][:3]
+    assert np.all(np.isfinite(loc)) and np.linalg.norm(loc) > 0.05
+    assert rec.raw.get_data().dtype == np.float64
+
+
+@pytest.mark.parametrize("fmt", ["fif", "vhdr", "edf", "set"])
+def test_mne_format_events_from_annotations_and_signals(tmp_path, fmt):
+    rec = bb.read_recording(_write(cap_raw(), tmp_path, fmt))
+    ev = rec.events
+    assert list(ev.columns[:3]) == ["onset", "duration", "trial_type"]
+    assert np.all(np.diff(ev["onset"]) >= 0)
+    np.testing.assert_allclose(rec.events_of("lead_brake"), LEAD_BRAKE_S, atol=1 / SFREQ)
+    np.testing.assert_allclose(rec.events_of("brake_onset"), PRESS_S, atol=1 / SFREQ)
+    emg = rec.events_of("emg_onset")
+    assert all(np.min(np.abs(emg - e)) < 0.05 for e in EMG_S)
+    assert rec.meta["derived_events"] == ["brake_onset", "emg_onset"]
+    other = ev[ev["trial_type"].str.endswith("foo bar")]  # BrainVision writes "Comment/foo bar": kept as is
+    assert len(other) == 1 and other["duration"].iloc[0] == pytest.approx(0.5)
+
+
+def test_markers_win_over_signal_derivation(tmp_path):
+    raw = cap_raw()
+    raw.set_annotations(raw.annotations + mne.Annotations([7.0], [0.0], ["brake_onset"]))
+    rec = bb.read_recording(_write(raw, tmp_path, "fif"))
+    np.testing.assert_allclose(rec.events_of("brake_onset"), [7.0])
+    assert "brake_onset" not in rec.meta["derived_events"]
+
+
+def test_neuroscan_cnt_dispatches_to_mne_reader(tmp_path, monkeypatch):
+    # MNE cannot write .cnt files, so the reader is substituted: the test checks dispatch and conventions.
+    calls = []
+
+    def fake_read_raw_cnt(path, **kwargs):
+        calls.append((path, kwargs))
+        return cap_raw()
+
+    monkeypatch.setattr(mne.io, "read_raw_cnt", fake_read_raw_cnt)
+    path = tmp_path / "session.cnt"
+    path.write_bytes(b"Version 3.0 placeholder")
+    rec = bb.read_recording(path)
+    assert calls == [(path, {"preload": True, "verbose": "error"})]
+    assert len(rec.eeg_names) == 62 and "hEOG" in rec.raw.ch_names and "CB1" not in rec.raw.ch_names
+    assert rec.subject == "session"
+
+
+# --- errors -------------------------------------------------------------------------------------------------
+
+
+def test_unknown_extension_lists_supported(tmp_path):
+    path = tmp_path / "notes.txt"
+    path.write_text("hello")
+    with pytest.raises(DataFormatError, match=r"notes\.txt: expected a recording with extension .*\.vhdr.*\.mat"):
+        bb.read_recording(path)
+
+
+def test_missing_file(tmp_path):
+    with pytest.raises(DataFormatError, match="nope.edf: recording not found"):
+        bb.read_recording(tmp_path / "nope.edf")
+
+
+def test_directory_is_not_a_recording(tmp_path):
+    with pytest.raises(DataFormatError, match="got a directory"):
+        bb.read_recording(tmp_path)
+
+
+@pytest.mark.parametrize("name", ["empty.edf", "empty.vhdr", "empty_raw.fif", "empty.mat"])
+def test_empty_file(tmp_path, name):
+    (tmp_path / name).write_bytes(b"")
+    with pytest.raises(DataFormatError, match=f"{name}: .*empty file"):
+        bb.read_recording(tmp_path / name)
+
+
+@pytest.mark.parametrize(("fmt", "data_name"), [("edf", "rec.edf"), ("vhdr", "rec.eeg"), ("fif", "rec_raw.fif")])
+def test_truncated_file(tmp_path, fmt, data_name):
+    path = _write(cap_raw(), tmp_path, fmt)
+    data = tmp_path / data_name
+    content = data.read_bytes()
+    data.write_bytes(content[: len(content) // 2 + 1])  # cut in half, mid-sample
+    with pytest.raises(DataFormatError, match=path.name):
+        bb.read_recording(path)
+
+
+def test_no_eeg_channels(tmp_path):
+    info = mne.create_info(["brake", "EMG", "HEO"], SFREQ, "misc")
+    raw = mne.io.RawArray(np.zeros((3, 400)), info, verbose="error")
+    with pytest.raises(ChannelError, match="expected EEG channels"):
+        bb.read_recording(_write(raw, tmp_path, "fif"))
+
+
+def test_duplicate_names_after_canonicalisation(tmp_path):
+    raw = mne.io.RawArray(np.zeros((3, 400)), mne.create_info(["Fp1", "FP1", "Cz"], SFREQ, "eeg"), verbose="error")
+    with pytest.raises(ChannelError, match="duplicates Fp1"):
+        bb.read_recording(_write(raw, tmp_path, "fif"))
+
+
+def test_read_dataset_errors(tmp_path):
+    with pytest.raises(DataFormatError, match="not found"):
+        bb.read_dataset(tmp_path / "missing")
+    with pytest.raises(DataFormatError, match="expected a BIDS root"):
+        bb.read_dataset(tmp_path)
+
+
+def test_read_dataset_single_file(tmp_path):
+    path = _write(cap_raw(), tmp_path, "fif")
+    (rec,) = bb.read_dataset(path)
+    assert rec.subject == "rec_raw"
+    with pytest.raises(ValidationError, match="expected some of rec_raw, got unknown 01"):
+        bb.read_dataset(path, subjects="01")
+
+
+# --- BIDS ---------------------------------------------------------------------------------------------------
+
+
+def _frames(n=300, seed=0):
+    rng = np.random.default_rng(seed)
+    return pd.DataFrame(
+        {
+            "frame": np.arange(n),
+            "t_sim": np.arange(n) / 10.0,
+            "brake": rng.uniform(0, 1, n).round(3),
+            "throttle": rng.uniform(0, 1, n).round(3),
+            "steer": rng.uniform(-1, 1, n).round(3),
+            "speed": rng.uniform(20, 30, n).round(3),
+            "lead_brake_light": (rng.uniform(0, 1, n) > 0.9).astype(int),
+            "trigger": np.zeros(n, dtype=int),
+        }
+    )
+
+
+@pytest.fixture(scope="module")
+def bids_root(tmp_path_factory):
+    root = tmp_path_factory.mktemp("bids")
+    for subject, session in [("01", None), ("02", "1")]:
+        raw = cap_raw(seed=int(subject), typed=True)
+        raw.info["bads"] = ["FPZ"]
+        raw.info["line_freq"] = 50.0
+        bids_path = BIDSPath(subject=subject, session=session, task="drive", datatype="eeg", root=root)
+        with warnings.catch_warnings():  # pybv: the pedal's "n/a" unit is outside the BrainVision spec
+            warnings.simplefilter("ignore", UserWarning)
+            write_raw_bids(raw, bids_path, format="BrainVision", allow_preload=True, overwrite=True, verbose="error")
+        beh = bids_path.directory.parent / "beh"
+        beh.mkdir()
+        stem = bids_path.copy().update(datatype=None, suffix=None, extension=None).basename
+        _frames(seed=int(subject)).to_csv(beh / f"{stem}_frames.tsv", sep="\t", index=False)
+    make_dataset_description(
+        path=root, name="io test", generated_by=[{"Name": "bci-brake simulate", "Version": "0.1.0"}], overwrite=True
+    )
+    return root
+
+
+def test_read_bids_dataset(bids_root):
+    recs = bb.read_dataset(bids_root)
+    assert [(r.subject, r.session) for r in recs] == [("01", None), ("02", "1")]
+    for rec in recs:
+        assert rec.simulated
+        assert set(rec.eeg_names) == set(EEG_60) | {"Iz", "AF7"}
+        assert _type_of(rec, "hEOG") == "eog" and _type_of(rec, "EMG") == "emg" and _type_of(rec, "M1") == "misc"
+        assert rec.raw.info["bads"] == ["Fpz"]
+        pd.testing.assert_frame_equal(rec.frames, _frames(seed=int(rec.subject)), check_dtype=False)
+        np.testing.assert_allclose(rec.events_of("lead_brake"), LEAD_BRAKE_S, atol=1 / SFREQ)
+        np.testing.assert_allclose(rec.events_of("brake_onset"), PRESS_S, atol=1 / SFREQ)
+        assert rec.meta["task"] == "drive"
+    cz = cap_raw(seed=1).get_data(picks=["CZ"])[0]
+    np.testing.assert_allclose(recs[0].raw.get_data(picks=["Cz"])[0], cz, atol=1e-7)
+
+
+@pytest.mark.parametrize(("kwargs", "subjects"), [
+    ({"subjects": "sub-02"}, ["02"]),
+    ({"subjects": ["01"]}, ["01"]),
+    ({"exclude_subjects": "01"}, ["02"]),
+    ({"subjects": "01,02", "exclude_subjects": ["sub-02"]}, ["01"]),
+])  # fmt: skip
+def test_bids_subject_filters(bids_root, kwargs, subjects):
+    assert [r.subject for r in bb.read_dataset(bids_root, **kwargs)] == subjects
+
+
+def test_bids_unknown_subject_lists_available(bids_root):
+    with pytest.raises(ValidationError, match="expected some of 01, 02, got unknown 03"):
+        bb.read_dataset(bids_root, subjects=["03"])
+    with pytest.raises(ValidationError, match="none after excluding 01, 02"):
+        bb.read_dataset(bids_root, exclude_subjects="01,02")
+
+
+def test_read_recording_inside_bids_uses_sidecars(bids_root):
+    path = bids_root / "sub-02" / "ses-1" / "eeg" / "sub-02_ses-1_task-drive_eeg.vhdr"
+    rec = bb.read_recording(path)
+    assert (rec.subject, rec.session, rec.simulated) == ("02", "1", True)
+    assert rec.frames is not None and len(rec.frames) == 300
+    assert rec.raw.info["bads"] == ["Fpz"]
+
+
+def test_simulated_flag_needs_generator_name(tmp_path):
+    (tmp_path / "dataset_description.json").write_text('{"Name": "x", "GeneratedBy": [{"Name": "other"}]}')
+    assert not is_simulated(tmp_path)
+
+
+# --- BNCI2016_002 -------------------------------------------------------------------------------------------
+
+
+@pytest.fixture(scope="module")
+def bnci_dir(tmp_path_factory):
+    folder = tmp_path_factory.mktemp("bnci")
+    truth = {
+        "VPae": write_bnci_mat(folder / "VPae.mat", seed=0),
+        "VPbad": write_bnci_mat(folder / "VPbad.mat", seed=1, pedal_max=100.0),
+    }
+    return folder, truth
+
+
+def test_bnci_fixture_has_real_layout(bnci_dir):
+    folder, _ = bnci_dir
+    assert (folder / "VPae.mat").read_bytes()[:19] == b"MATLAB 7.3 MAT-file"
+    with h5py.File(folder / "VPae.mat") as f:
+        assert f["cnt/x"].shape[0] == 69 and f["mrk/y"].shape[1] == 5
+        assert f["cnt/clab"].dtype == h5py.ref_dtype
+
+
+def test_reads_bnci(bnci_dir):
+    folder, truth = bnci_dir
+    rec = bb.read_recording(folder / "VPae.mat")
+    t = truth["VPae"]
+    assert rec.subject == "VPae" and rec.sfreq == 200.0
+    assert len(rec.eeg_names) == 59 and {"P9", "P10"} <= set(rec.eeg_names)
+    types = dict(zip(rec.raw.ch_names, rec.raw.get_channel_types()))
+    assert (types["vEOG"], types["hEOG"], types["EMG"]) == ("eog", "eog", "emg")
+    assert all(types[n] == "misc" for n in CLAB[62:])
+    # orientation and µV → V: every EEG row equals the stored row scaled by 1e-6
+    for name in ("Fp1", "Cz", "O2"):
+        np.testing.assert_allclose(rec.raw.get_data(picks=[name])[0], t["x_uv"][CLAB.index(name)] * 1e-6)
+    assert rec.raw.get_data(picks=["Cz"]).std() == pytest.approx(np.hypot(10, CZ_SINE_UV / np.sqrt(2)) * 1e-6, rel=0.05)
+    np.testing.assert_allclose(rec.raw.get_data(picks=["dist_to_lead"])[0], t["x_uv"][CLAB.index("dist_to_lead")])
+    np.testing.assert_allclose(rec.events_of("lead_brake"), t["car_brake_s"])
+    np.testing.assert_allclose(rec.events_of("emg_onset"), t["react_emg_s"])
+    np.testing.assert_allclose(rec.events_of("collision"), t["collision_s"])
+    np.testing.assert_allclose(rec.events_of("car_normal"), t["car_normal_s"])
+    np.testing.assert_allclose(rec.events_of("brake_onset"), t["pedal_s"], atol=1 / SFREQ)
+    assert rec.meta["derived_events"] == ["brake_onset"]
+    lead = rec.events[rec.events["trial_type"] == "lead_brake"]
+    np.testing.assert_allclose(lead["rt_s"], t["rt_ms"] / 1000)
+    loc = rec.raw.info["chs"][rec.raw.ch_names.index("Cz")]["loc"][:3]
+    assert np.linalg.norm(loc) > 0.05
+
+
+def test_bnci_pedals_rescaled_to_unit_range(bnci_dir):
+    folder, truth = bnci_dir
+    rec = bb.read_recording(folder / "VPbad.mat")
+    brake = rec.aux("brake")
+    assert brake.min() == 0.0 and brake.max() == 1.0
+    assert rec.meta["pedal_ranges"]["brake"] == (0.0, 100.0)
+    np.testing.assert_allclose(rec.events_of("brake_onset"), truth["VPbad"]["pedal_s"], atol=1 / SFREQ)
+
+
+def test_bnci_folder_dataset(bnci_dir):
+    folder, _ = bnci_dir
+    assert [r.subject for r in bb.read_dataset(folder)] == ["VPae", "VPbad"]
+    assert [r.subject for r in bb.read_dataset(folder, subjects="VPbad")] == ["VPbad"]
+    with pytest.raises(ValidationError, match="expected some of VPae, VPbad, got unknown VPxx"):
+        bb.read_dataset(folder, subjects="VPxx")
+
+
+def test_bnci_truncated(bnci_dir, tmp_path):
+    folder, _ = bnci_dir
+    content = (folder / "VPae.mat").read_bytes()
+    path = tmp_path / "VPcut.mat"
+    path.write_bytes(content[: len(content) // 2])
+    with pytest.raises(DataFormatError, match="VPcut.mat: cannot read BNCI2016_002 file, truncated or corrupt"):
+        bb.read_recording(path)
+
+
+def test_bnci_not_hdf5(tmp_path):
+    path = tmp_path / "VPtext.mat"
+    path.write_text("not a MATLAB file")
+    with pytest.raises(DataFormatError, match="VPtext.mat: expected a MATLAB v7.3 .* got a non-HDF5 file"):
+        bb.read_recording(path)
+
+
+def test_bnci_matlab_v5(tmp_path):
+    from scipy.io import savemat
+
+    path = tmp_path / "VPold.mat"
+    savemat(path, {"x": np.zeros((2, 2))})
+    with pytest.raises(DataFormatError, match="got a MATLAB v5/v7 MAT-file"):
+        bb.read_recording(path)
+
+
+def test_bnci_other_hdf5_layout(tmp_path):
+    path = tmp_path / "VPother.mat"
+    with h5py.File(path, "w") as f:
+        f["data"] = np.zeros(3)
+    with pytest.raises(DataFormatError, match="expected the BNCI2016_002 layout .* got no cnt/clab"):
+        bb.read_recording(path)
+
+
+# --- frame logs ---------------------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("ext", [".tsv", ".csv", ".parquet"])
+def test_read_frames_formats(tmp_path, ext):
+    frames = _frames(50)
+    frames["note"] = "x"
+    shuffled = frames.sample(frac=1.0, random_state=0)
+    path = tmp_path / f"log{ext}"
+    if ext == ".parquet":
+        shuffled.to_parquet(path)
+    else:
+        shuffled.to_csv(path, sep="\t" if ext == ".tsv" else ",", index=False)
+    got = read_frames(path)
+    pd.testing.assert_frame_equal(got, frames, check_dtype=False)
+    assert got["frame"].dtype == np.int64 and got["t_sim"].dtype == np.float64
+
+
+@pytest.mark.parametrize(
+    ("change", "message"),
+    [
+        (lambda f: f.drop(columns=["trigger"]), "missing trigger"),
+        (lambda f: f.assign(brake=f["brake"] * 100), r"expected brake in \[0, 1\]"),
+        (lambda f: f.assign(frame=np.r_[0, 0, np.arange(2, len(f))]), "duplicate frame 0"),
+        (lambda f: f.assign(t_sim=f["t_sim"][::-1].to_numpy()), "t_sim non-decreasing"),
+        (lambda f: f.assign(speed=["fast"] * len(f)), "expected numeric speed, got 'fast'"),
+        (lambda f: f.iloc[:0], "expected at least one frame"),
+    ],
+)
+def test_validate_frames_errors(change, message):
+    with pytest.raises(ValidationError, match=message):
+        validate_frames(change(_frames(10)))
+
+
+def test_read_frames_file_errors(tmp_path):
+    with pytest.raises(DataFormatError, match="expected a frame log with extension"):
+        read_frames(tmp_path / "log.json")
+    with pytest.raises(DataFormatError, match="frame log not found"):
+        read_frames(tmp_path / "log.tsv")
+    (tmp_path / "empty.tsv").write_text("")
+    with pytest.raises(DataFormatError, match="empty file"):
+        read_frames(tmp_path / "empty.tsv")
+
+
+# --- the simulated cohort -----------------------------------------------------------------------------------
+
+
+def test_read_simulated_cohort(request):
+    try:
+        root = request.getfixturevalue("sim_dataset")
+    except pytest.FixtureLookupError:
+        pytest.skip("sim_dataset fixture not available")
+    root = root[0] if isinstance(root, (list, tuple)) else root
+    recs = bb.read_dataset(root)
+    assert recs
+    for rec in recs:
+        assert rec.simulated
+        assert sorted(rec.eeg_names) == sorted(EEG_60)
+        assert rec.frames is not None and set(FRAME_COLUMNS) <= set(rec.frames.columns)
+        assert len(rec.events_of("lead_brake")) > 0
+
+
+def test_copy_of_bids_file_outside_root_reads_as_plain_file(bids_root, tmp_path):
+    src = bids_root / "sub-01" / "eeg"
+    for f in src.glob("sub-01_task-drive_eeg.*"):
+        shutil.copy(f, tmp_path / f.name)
+    rec = bb.read_recording(tmp_path / "sub-01_task-drive_eeg.vhdr")
+    assert rec.subject == "01" and rec.frames is None and not rec.simulated
+    # without events.tsv only the BrainVision marker codes remain, kept as they are
+    np.testing.assert_allclose(rec.events_of("Stimulus/S  2"), LEAD_BRAKE_S, atol=1 / SFREQ)
+    assert "lead_brake" not in set(rec.events["trial_type"])
