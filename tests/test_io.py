@@ -54,13 +54,13 @@ def cap_raw(seed=0, typed=False):
 
 
 def _write(raw, folder, fmt):
-    if fmt == "fif":
-        path = folder / "rec_raw.fif"
+    if fmt.startswith("fif"):
+        path = folder / f"rec_raw.{fmt}"
         raw.save(path, overwrite=True, verbose="error")
     else:
         path = folder / f"rec.{fmt}"
-        # channelwise EDF ranges: one range for all channels would quantise µV EEG by the 1 V pedal
-        kw = {"physical_range": "channelwise"} if fmt == "edf" else {}
+        # channelwise EDF/BDF ranges: one range for all channels would quantise µV EEG by the 1 V pedal
+        kw = {"physical_range": "channelwise"} if fmt in ("edf", "bdf") else {}
         mne.export.export_raw(path, raw, overwrite=True, verbose="error", **kw)
     return path
 
@@ -69,7 +69,10 @@ def _type_of(rec, name):
     return rec.raw.get_channel_types(picks=[name])[0]
 
 
-@pytest.mark.parametrize("fmt", ["fif", "vhdr", "edf", "set"])
+FORMATS = ["fif", "fif.gz", "vhdr", "edf", "bdf", "set"]
+
+
+@pytest.mark.parametrize("fmt", FORMATS)
 def test_reads_mne_formats_with_canonical_channels(tmp_path, fmt):
     raw = cap_raw()
     rec = bb.read_recording(_write(raw, tmp_path, fmt))
@@ -90,7 +93,7 @@ def test_reads_mne_formats_with_canonical_channels(tmp_path, fmt):
     assert rec.raw.get_data().dtype == np.float64
 
 
-@pytest.mark.parametrize("fmt", ["fif", "vhdr", "edf", "set"])
+@pytest.mark.parametrize("fmt", FORMATS)
 def test_mne_format_events_from_annotations_and_signals(tmp_path, fmt):
     rec = bb.read_recording(_write(cap_raw(), tmp_path, fmt))
     ev = rec.events
@@ -157,7 +160,10 @@ def test_empty_file(tmp_path, name):
         bb.read_recording(tmp_path / name)
 
 
-@pytest.mark.parametrize(("fmt", "data_name"), [("edf", "rec.edf"), ("vhdr", "rec.eeg"), ("fif", "rec_raw.fif")])
+@pytest.mark.parametrize(
+    ("fmt", "data_name"),
+    [("edf", "rec.edf"), ("bdf", "rec.bdf"), ("vhdr", "rec.eeg"), ("fif", "rec_raw.fif"), ("set", "rec.set")],
+)
 def test_truncated_file(tmp_path, fmt, data_name):
     path = _write(cap_raw(), tmp_path, fmt)
     data = tmp_path / data_name
@@ -440,11 +446,14 @@ def test_read_simulated_cohort(request):
         assert len(rec.events_of("lead_brake")) > 0
 
 
-def test_copy_of_bids_file_outside_root_reads_as_plain_file(bids_root, tmp_path):
-    src = bids_root / "sub-01" / "eeg"
-    for f in src.glob("sub-01_task-drive_eeg.*"):
-        shutil.copy(f, tmp_path / f.name)
-    rec = bb.read_recording(tmp_path / "sub-01_task-drive_eeg.vhdr")
+def test_copy_of_bids_file_outside_its_dataset_reads_as_plain_file(bids_root, tmp_path):
+    # below some other dataset's root, but not at ROOT/sub-01/eeg/: not a BIDS file of that dataset
+    (tmp_path / "dataset_description.json").write_text('{"Name": "other", "BIDSVersion": "1.9.0"}')
+    stash = tmp_path / "stash"
+    stash.mkdir()
+    for f in (bids_root / "sub-01" / "eeg").glob("sub-01_task-drive_eeg.*"):
+        shutil.copy(f, stash / f.name)
+    rec = bb.read_recording(stash / "sub-01_task-drive_eeg.vhdr")
     assert rec.subject == "01" and rec.frames is None and not rec.simulated
     # without events.tsv only the BrainVision marker codes remain, kept as they are
     np.testing.assert_allclose(rec.events_of("Stimulus/S  2"), LEAD_BRAKE_S, atol=1 / SFREQ)

@@ -30,8 +30,9 @@ def read_recording(path) -> Recording:
     ----------
     path : str or Path
         ``.fif``/``.fif.gz``, ``.vhdr``, ``.edf``, ``.bdf``, ``.set``, ``.cnt`` (read by MNE) or a BNCI2016_002
-        ``.mat``. A BIDS data file (``sub-01_task-drive_eeg.vhdr`` below a ``dataset_description.json``) is
-        read through mne-bids, so its ``events.tsv``, ``channels.tsv`` and frame log are used.
+        ``.mat``. A BIDS data file in its dataset (``ROOT/sub-01/eeg/sub-01_task-drive_eeg.vhdr`` with
+        ``ROOT/dataset_description.json``) is read through mne-bids, so its ``events.tsv``, ``channels.tsv``
+        and frame log are used.
 
     Returns
     -------
@@ -61,10 +62,9 @@ def read_recording(path) -> Recording:
         )
     if ext == ".mat":
         return read_bnci(path)
-    if path.name.startswith("sub-") and path.name[: -len(ext)].endswith("_eeg"):
-        root = find_bids_root(path.parent)
-        if root is not None:
-            return read_bids_file(path, root)
+    root = find_bids_root(path) if path.name[: -len(ext)].endswith("_eeg") else None
+    if root is not None:
+        return read_bids_file(path, root)
     return read_mne_file(path)
 
 

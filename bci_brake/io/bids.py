@@ -26,12 +26,24 @@ SIMULATOR_NAME = "bci-brake simulate"
 
 
 def find_bids_root(path) -> Path | None:
-    """The nearest folder at or above `path` holding ``dataset_description.json``, or None."""
+    """The BIDS root of a data file at ``ROOT/sub-XX[/ses-YY]/<datatype>/``, or None.
+
+    Only the root the file's own location implies counts, and only when it holds ``dataset_description.json``:
+    a BIDS-named file copied elsewhere is read as a plain file, even below some other dataset.
+    """
+    from mne_bids import get_entities_from_fname
+
     path = Path(path).resolve()
-    for folder in (path, *path.parents):
-        if (folder / "dataset_description.json").is_file():
-            return folder
-    return None
+    ents = get_entities_from_fname(path.name, on_error="ignore")
+    if not ents.get("subject"):
+        return None
+    levels = 3 if ents.get("session") else 2  # <datatype>/[ses-YY/]sub-XX/ above the file
+    if len(path.parents) <= levels or path.parents[levels - 1].name != f"sub-{ents['subject']}":
+        return None
+    if ents.get("session") and path.parents[1].name != f"ses-{ents['session']}":
+        return None
+    root = path.parents[levels]
+    return root if (root / "dataset_description.json").is_file() else None
 
 
 def is_simulated(root) -> bool:
@@ -83,7 +95,7 @@ def read_bids_file(path, root=None) -> Recording:
     path : str or Path
         The data file.
     root : str or Path, optional
-        The BIDS root; found by walking up to ``dataset_description.json`` when None.
+        The BIDS root; by default the one the file's location implies (:func:`find_bids_root`).
     """
     from mne_bids import get_bids_path_from_fname
 

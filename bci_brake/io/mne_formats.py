@@ -7,8 +7,8 @@ Channel conventions (:func:`standardize_raw`)
   10-05 electrodes (``IZ``, ``AF7``) take the spelling of the standard 10-05 montage.
 - GND, REF, CB1 and CB2 are dropped.
 - Mastoids M1/M2 stay in the recording but are typed ``misc``: they are reference candidates, not scalp
-  channels, and must not count among the EEG channels (:attr:`Recording.eeg_names`) or be interpolated into
-  the layout. To use a linked-mastoid reference, type them back first:
+  channels, so they must not count among the EEG channels (:attr:`Recording.eeg_names`) nor enter an
+  average reference. To use a linked-mastoid reference, type them back first:
   ``raw.set_channel_types({"M1": "eeg", "M2": "eeg"})``.
 - Aux channels get :data:`~bci_brake.channels.AUX_TYPES` (eog for vEOG/hEOG, emg for EMG, misc for the
   pedals); other EOG/EMG spellings become eog/emg.
@@ -16,7 +16,9 @@ Channel conventions (:func:`standardize_raw`)
   without channel types (BrainVision, EDF, EEGLAB) type everything ``eeg``, and an EEG channel without a
   scalp position cannot be used by the layout. Types other than ``eeg`` set by the reader (e.g. from a BIDS
   ``channels.tsv``) are kept.
-- Positions come from the standard 10-05 montage where names match; data stay float64 volts, preloaded.
+- Positions come from the standard 10-05 montage where names match, replacing any the file carries, so
+  every reader (and :func:`~bci_brake.channels.pick_layout`'s interpolation) places electrodes alike. Data
+  stay float64 volts, preloaded.
 
 Events
 ------
@@ -211,7 +213,7 @@ def _channel_type(name: str, current: str) -> str:
         return "eog"
     if "emg" in name.lower():
         return "emg"
-    return "eeg" if name in _position_names().values() else "misc"
+    return "eeg" if name.lower() in _position_names() else "misc"
 
 
 def standardize_raw(raw, source: str = "recording"):
