@@ -9,7 +9,9 @@ One call, three engines:
   to adopt when one machine is not enough. Workers need ``bci-brake`` installed and read the data paths the
   tasks name, so use a shared file system or ship arrays in the tasks.
 
-Functions and tasks must be picklable: top-level functions and plain data. Each worker task runs with BLAS,
+Functions and tasks must be picklable: top-level functions and plain data. Data every task needs (a large
+window set) goes in ``shared``: it is shipped once per call — a memory-mapped joblib file locally, a broadcast
+``scatter`` on dask — instead of once per task. Each worker task runs with BLAS,
 OpenMP and torch limited to one thread (``threads`` to change it), so N parallel tasks do not oversubscribe the
 cores; an in-process run (``n_jobs=1``) keeps the library defaults.
 """
@@ -19,7 +21,9 @@ from __future__ import annotations
 import os
 import re
 import sys
+import tempfile
 from collections.abc import Callable, Iterable
+from pathlib import Path
 from typing import Any
 
 from .validation import BciBrakeError, ValidationError
@@ -58,6 +62,7 @@ def run_tasks(
     progress: bool = True,
     desc: str = "",
     on_result: Callable[[int, Any], None] | None = None,
+    shared: Any = None,
     threads: int = 1,
     connect_timeout_s: float = 10.0,
 ) -> list:
@@ -66,7 +71,8 @@ def run_tasks(
     Parameters
     ----------
     fn : callable
-        ``fn(task) -> result``; a top-level (picklable) function.
+        ``fn(task) -> result``, or ``fn(task, shared) -> result`` when `shared` is given; a top-level
+        (picklable) function.
     tasks : iterable
         One argument per call; each must be picklable.
     scheduler : str, optional
@@ -81,6 +87,9 @@ def run_tasks(
         ``on_result(index, result)`` called in *this* process as each task finishes (completion order), e.g.
         to checkpoint results so an interrupted run can resume. Results that finished before a failing task
         are passed to it before the failure is raised.
+    shared : object, optional
+        Read-only data passed to every call as the second argument, shipped once (NumPy arrays inside it
+        arrive memory-mapped and read-only in local worker processes).
     threads : int
         Threads per worker task for BLAS, OpenMP and torch.
     connect_timeout_s : float
@@ -89,7 +98,7 @@ def run_tasks(
     Returns
     -------
     results : list
-        ``[fn(task) for task in tasks]``.
+        ``[fn(task) for task in tasks]`` (or ``fn(task, shared)``).
 
     Raises
     ------
@@ -115,9 +124,9 @@ def run_tasks(
 
     try:
         if kind == "joblib":
-            _run_joblib(fn, tasks, n_jobs, threads, done)
+            _run_joblib(fn, tasks, n_jobs, threads, shared, done)
         else:
-            _run_dask(fn, tasks, kind, value, threads, connect_timeout_s, done)
+            _run_dask(fn, tasks, kind, value, threads, connect_timeout_s, shared, done)
     finally:
         bar.close()
     return results
@@ -129,22 +138,27 @@ def _bar(total: int, desc: str, progress: bool):
     return tqdm(total=total, desc=desc or "tasks", unit="task", disable=not progress, file=sys.stderr)
 
 
-def _run_joblib(fn, tasks, n_jobs, threads, done) -> None:
+def _run_joblib(fn, tasks, n_jobs, threads, shared, done) -> None:
     n_jobs = min(os.cpu_count() or 1, len(tasks)) if n_jobs is None else min(int(n_jobs), len(tasks))
     if n_jobs == 1:
         for i, task in enumerate(tasks):
-            done(i, fn(task))
+            done(i, fn(task) if shared is None else fn(task, shared))
         return
-    from joblib import Parallel, delayed
+    import joblib
 
-    gen = Parallel(n_jobs=n_jobs, backend="loky", return_as="generator_unordered")(
-        delayed(_indexed_call)(fn, i, task, threads) for i, task in enumerate(tasks)
-    )
-    for i, result in gen:
-        done(i, result)
+    with tempfile.TemporaryDirectory(prefix="bci-brake-shared-") as tmp:
+        ref = None
+        if shared is not None:
+            ref = _SharedFile(str(Path(tmp) / "shared.joblib"))
+            joblib.dump(shared, ref.path)
+        gen = joblib.Parallel(n_jobs=n_jobs, backend="loky", return_as="generator_unordered")(
+            joblib.delayed(_indexed_call)(fn, i, task, threads, ref) for i, task in enumerate(tasks)
+        )
+        for i, result in gen:
+            done(i, result)
 
 
-def _run_dask(fn, tasks, kind, value, threads, connect_timeout_s, done) -> None:
+def _run_dask(fn, tasks, kind, value, threads, connect_timeout_s, shared, done) -> None:
     import distributed
 
     cluster = None
@@ -162,9 +176,9 @@ def _run_dask(fn, tasks, kind, value, threads, connect_timeout_s, done) -> None:
         except (OSError, TimeoutError) as exc:
             raise SchedulerError(f"scheduler {value}: could not connect ({exc})") from None
         try:
-            futures = client.map(
-                _indexed_call, [fn] * len(tasks), range(len(tasks)), tasks, [threads] * len(tasks), pure=False
-            )
+            n = len(tasks)
+            ref = None if shared is None else client.scatter(shared, broadcast=True, hash=False)
+            futures = client.map(_indexed_call, [fn] * n, range(n), tasks, [threads] * n, [ref] * n, pure=False)
             try:
                 for fut in distributed.as_completed(futures, loop=client.loop):
                     i, result = fut.result()
@@ -179,16 +193,35 @@ def _run_dask(fn, tasks, kind, value, threads, connect_timeout_s, done) -> None:
             cluster.close()
 
 
-def _indexed_call(fn, i: int, task, threads: int):
-    """Worker side: run one task with limited threads; return ``(i, fn(task))``."""
+class _SharedFile:
+    """A joblib dump of the shared data; each worker process loads it once, memory-mapped."""
+
+    _loaded: dict[str, Any] = {}
+
+    def __init__(self, path: str):
+        self.path = path
+
+    def load(self) -> Any:
+        if self.path not in self._loaded:
+            import joblib
+
+            self._loaded.clear()  # one call's data at a time per worker process
+            self._loaded[self.path] = joblib.load(self.path, mmap_mode="r")
+        return self._loaded[self.path]
+
+
+def _indexed_call(fn, i: int, task, threads: int, shared=None):
+    """Worker side: run one task with limited threads; return ``(i, result)``."""
     from threadpoolctl import threadpool_limits
 
     # torch reads OMP_NUM_THREADS when it initialises; set_num_threads covers an already imported torch.
     os.environ["OMP_NUM_THREADS"] = str(threads)
     if "torch" in sys.modules:
         sys.modules["torch"].set_num_threads(threads)
+    if isinstance(shared, _SharedFile):
+        shared = shared.load()
     with threadpool_limits(limits=threads):
-        return i, fn(task)
+        return i, (fn(task) if shared is None else fn(task, shared))
 
 
 __all__ = ["SchedulerError", "parse_scheduler", "run_tasks"]

@@ -3,9 +3,11 @@
 from __future__ import annotations
 
 import math
+import operator
 import os
 import socket
 
+import numpy as np
 import pytest
 
 from bci_brake.parallel import SchedulerError, parse_scheduler, run_tasks
@@ -98,3 +100,14 @@ def test_unreachable_scheduler_is_one_clear_error():
 def test_worker_tasks_run_single_threaded(scheduler):
     out = run_tasks(os.getenv, ["OMP_NUM_THREADS"] * 3, scheduler=scheduler, n_jobs=2, progress=False)
     assert out == ["1", "1", "1"]
+
+
+@pytest.mark.parametrize(
+    "scheduler, n_jobs", [(None, 1), (None, 2), pytest.param("local:2", None, marks=pytest.mark.integration)]
+)
+def test_shared_data_reaches_every_task(scheduler, n_jobs):
+    shared = np.arange(300_000, dtype=np.float64)  # 2.4 MB: above joblib's memmapping threshold
+    out = run_tasks(operator.mul, [1.0, 2.0, 3.0], scheduler=scheduler, n_jobs=n_jobs, shared=shared,
+                    progress=False)
+    for k, arr in zip([1.0, 2.0, 3.0], out):
+        np.testing.assert_array_equal(arr, k * shared)
