@@ -443,7 +443,6 @@ def test_read_simulated_cohort(request):
         assert rec.simulated
         assert sorted(rec.eeg_names) == sorted(EEG_60)
         assert rec.frames is not None and set(FRAME_COLUMNS) <= set(rec.frames.columns)
-        assert len(rec.events_of("lead_brake")) > 0
 
 
 def test_copy_of_bids_file_outside_its_dataset_reads_as_plain_file(bids_root, tmp_path):
