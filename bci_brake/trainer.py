@@ -1,0 +1,152 @@
+"""Frame labels for the driving trainer: a torch ``Dataset`` and the human-brake loss L_hb.
+
+The trainer's human-intention head is trained with (Duan et al., BCIMM '24)::
+
+    L_hb = λ_EEG · BCE(I_EEG) + λ_b · BCE(I_brake)
+
+where I_EEG comes from an EEG classifier and I_brake from the pedal. A labels file from
+:func:`bci_brake.label_frames` / ``bci-brake label`` holds both per simulator frame. Not every frame has a usable
+EEG label: frames outside the recording, frames without enough EEG before them and windows flagged as artifacts
+carry ``p_eeg`` NaN or ``quality != "ok"``. Their ``i_eeg`` is stored as 0 (an int8 column stays binary), so the
+``valid_eeg`` mask — not ``i_eeg`` — says whether a frame's EEG label may be trusted; :func:`human_brake_loss`
+leaves invalid frames out of the EEG term.
+"""
+
+from __future__ import annotations
+
+import os
+
+import numpy as np
+import pandas as pd
+import torch
+from torch.nn import functional as F
+
+from .validation import DataFormatError, ValidationError, describe_missing
+
+#: Columns the dataset needs from a labels table.
+REQUIRED_COLUMNS = ("frame", "p_eeg", "i_eeg", "i_brake", "quality")
+
+
+def read_labels(path: str | os.PathLike) -> pd.DataFrame:
+    """Read a labels file written by ``bci-brake label`` (``.parquet`` or ``.csv``)."""
+    path = os.fspath(path)
+    if not os.path.isfile(path):
+        raise DataFormatError(f"{path}: labels file not found")
+    try:
+        if path.lower().endswith(".csv"):
+            return pd.read_csv(path, dtype={"subject": str, "session": str, "run": str}, keep_default_na=False,
+                               na_values={"p_eeg": ["", "NaN", "nan"]})  # fmt: skip
+        return pd.read_parquet(path)
+    except Exception as exc:  # pyarrow and pandas raise many types for corrupt files
+        raise DataFormatError(f"{path}: cannot read labels ({exc})") from None
+
+
+class FrameLabelDataset(torch.utils.data.Dataset):
+    """One item per labelled simulator frame, as tensors ready for a ``DataLoader``.
+
+    Parameters
+    ----------
+    labels : str, path-like or DataFrame
+        A labels file (``.parquet``/``.csv``) or table with at least :data:`REQUIRED_COLUMNS`, in the order
+        frames should be served (the file's order: subject, session, run, frame).
+    soft : bool
+        Make ``target_eeg`` the probability ``p_eeg`` (soft targets) instead of the decision ``i_eeg``.
+
+    Notes
+    -----
+    Each item is a dict of 0-d tensors:
+
+    - ``frame`` (int64): the simulator frame number;
+    - ``i_eeg``, ``i_brake`` (float32): 0/1 brake intention from EEG and from the pedal;
+    - ``p_eeg`` (float32): EEG brake-intention probability, 0 where it could not be computed;
+    - ``target_eeg`` (float32): ``p_eeg`` when `soft`, else ``i_eeg``;
+    - ``valid_eeg`` (bool): ``quality == "ok"`` and a finite ``p_eeg`` — the mask of trustworthy EEG labels.
+
+    The default ``DataLoader`` collation stacks them into ``(batch,)`` tensors, the ``labels`` argument of
+    :func:`human_brake_loss`.
+    """
+
+    def __init__(self, labels, soft: bool = False):
+        df = read_labels(labels) if isinstance(labels, str | os.PathLike) else labels
+        if not isinstance(df, pd.DataFrame):
+            raise ValidationError(f"labels: expected a path or a DataFrame, got {type(labels).__name__}")
+        missing = describe_missing(REQUIRED_COLUMNS, df.columns)
+        if missing:
+            raise ValidationError(f"labels: expected columns {', '.join(REQUIRED_COLUMNS)}, got {missing}")
+        self.soft = bool(soft)
+        p = df["p_eeg"].to_numpy(dtype=np.float64)
+        finite = np.isfinite(p)
+        # copies: pandas may hand out read-only buffers, which torch tensors must not alias
+        self.valid_eeg = torch.tensor(finite & (df["quality"].astype(str).to_numpy() == "ok"))
+        self.frame = torch.tensor(df["frame"].to_numpy(dtype=np.int64))
+        self.p_eeg = torch.tensor(np.where(finite, p, 0.0), dtype=torch.float32)
+        self.i_eeg = torch.tensor(df["i_eeg"].to_numpy(dtype=np.float32))
+        self.i_brake = torch.tensor(df["i_brake"].to_numpy(dtype=np.float32))
+
+    def __len__(self) -> int:
+        return int(self.frame.shape[0])
+
+    def __getitem__(self, i) -> dict[str, torch.Tensor]:
+        return {
+            "frame": self.frame[i],
+            "i_eeg": self.i_eeg[i],
+            "i_brake": self.i_brake[i],
+            "p_eeg": self.p_eeg[i],
+            "target_eeg": (self.p_eeg if self.soft else self.i_eeg)[i],
+            "valid_eeg": self.valid_eeg[i],
+        }
+
+
+def human_brake_loss(
+    eeg_logits: torch.Tensor,
+    brake_logits: torch.Tensor,
+    labels: dict[str, torch.Tensor],
+    lambda_eeg: float = 1.0,
+    lambda_brake: float = 1.0,
+    soft: bool | None = None,
+) -> torch.Tensor:
+    """L_hb = λ_EEG · BCE(I_EEG) + λ_b · BCE(I_brake), with frames lacking a valid EEG label masked out.
+
+    Parameters
+    ----------
+    eeg_logits, brake_logits : Tensor, shape (...)
+        The trainer's human-intention logits for EEG intention and pedal braking, any shape equal to the
+        label tensors' (e.g. ``(batch,)`` or ``(batch, time)``).
+    labels : dict of Tensor
+        A batch of :class:`FrameLabelDataset` items: ``i_eeg``, ``p_eeg``, ``i_brake``, ``valid_eeg`` (and
+        ``target_eeg``).
+    lambda_eeg, lambda_brake : float
+        Weights λ_EEG and λ_b.
+    soft : bool, optional
+        EEG target ``p_eeg`` (True) or ``i_eeg`` (False); None uses the batch's ``target_eeg`` (the
+        dataset's `soft` choice) when present, else ``i_eeg``.
+
+    Returns
+    -------
+    loss : Tensor, 0-d
+        ``λ_EEG · mean over valid frames of BCE-with-logits(eeg_logits, target) + λ_b · mean over all frames of
+        BCE-with-logits(brake_logits, i_brake)``. With no valid EEG frame in the batch the EEG term is 0 (and
+        passes no gradient), so such batches train the brake head only.
+    """
+    if soft is None:
+        target = labels["target_eeg"] if "target_eeg" in labels else labels["i_eeg"]
+    else:
+        target = labels["p_eeg"] if soft else labels["i_eeg"]
+    valid = labels["valid_eeg"]
+    i_brake = labels["i_brake"]
+    for name, logits, ref in (("eeg_logits", eeg_logits, target), ("brake_logits", brake_logits, i_brake)):
+        if tuple(logits.shape) != tuple(ref.shape):
+            raise ValidationError(f"{name}: expected shape {tuple(ref.shape)} like the labels, got {tuple(logits.shape)}")
+    valid = valid.to(torch.bool)
+    # Invalid frames are replaced before the BCE, not multiplied by 0 after it: a NaN or inf logit there must
+    # poison neither the sum nor the gradient.
+    zero = torch.zeros_like(eeg_logits)
+    safe_logits = torch.where(valid, eeg_logits, zero)
+    safe_target = torch.where(valid, target.to(eeg_logits.dtype), zero)
+    bce_eeg = F.binary_cross_entropy_with_logits(safe_logits, safe_target, reduction="none")
+    eeg_term = torch.where(valid, bce_eeg, zero).sum() / valid.sum().clamp(min=1)
+    brake_term = F.binary_cross_entropy_with_logits(brake_logits, i_brake.to(brake_logits.dtype))
+    return lambda_eeg * eeg_term + lambda_brake * brake_term
+
+
+__all__ = ["FrameLabelDataset", "human_brake_loss", "read_labels"]

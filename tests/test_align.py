@@ -1,0 +1,243 @@
+"""Clock alignment: recovering the simulator's true offset and drift from triggers and the pedal."""
+
+from __future__ import annotations
+
+import json
+
+import mne
+import numpy as np
+import pandas as pd
+import pytest
+
+import bci_brake as bb
+from bci_brake.align import AlignmentError, AlignmentFit, frame_clock, match_events
+from bci_brake.recording import Recording
+from bci_brake.sim.scenario import FRAME_RATE, simulate_scenario
+from bci_brake.validation import ValidationError
+
+SFREQ = 200.0
+
+
+def _session(seed: int, minutes: float = 10.0, pacing_ms: float = 0.0):
+    """A simulated drive without EEG synthesis: lead_brake markers, the EEG pedal channel and the frame log.
+
+    `pacing_ms` > 0 makes the frame pacing irregular (each frame's true instant moves by up to ±pacing_ms), so
+    the logged stamps cannot be replaced by a regular frame clock.
+    """
+    rng = np.random.default_rng(seed)
+    scen = simulate_scenario(rng, minutes * 60, SFREQ)
+    frames = scen.frames(rng)
+    clock = scen.clock
+    if pacing_ms:
+        t_true = frames["frame"].to_numpy() / FRAME_RATE + rng.uniform(-pacing_ms, pacing_ms, len(frames)) * 1e-3
+        t_eeg = clock.to_eeg(t_true)
+        frames["t_sim"] = t_true + rng.normal(0, clock.jitter_ms * 1e-3, len(frames))
+        frames["brake"] = scen.brake(t_eeg)
+    n = int(round(scen.duration_s * SFREQ))
+    raw = mne.io.RawArray(
+        np.vstack([rng.normal(0, 10e-6, n), scen.brake(np.arange(n) / SFREQ)]).astype(np.float32).astype(float),
+        mne.create_info(["Cz", "brake"], SFREQ, ["eeg", "misc"]),
+        verbose="error",
+    )
+    rows = []
+    for trial in scen.trials:
+        onset = trial.onset_s
+        if pacing_ms and trial.kind != "voluntary_brake":  # the marker follows the frame's true instant
+            onset = round(float(clock.to_eeg(t_true[trial.frame])) * SFREQ) / SFREQ
+        rows.append((onset, 0.0, trial.kind))
+    events = pd.DataFrame(rows, columns=["onset", "duration", "trial_type"]).sort_values("onset", ignore_index=True)
+    return Recording(raw=raw, events=events, frames=frames, subject=f"{seed:02d}"), clock
+
+
+def _errors(fit: AlignmentFit, offset_s: float, drift_ppm: float) -> tuple[float, float]:
+    return abs(fit.offset_s - offset_s) * 1e3, abs(fit.drift_ppm - drift_ppm)
+
+
+def _drop_triggers(rec: Recording, frac: float, seed: int) -> pd.DataFrame:
+    """Frames with a share of trigger rows cleared, and the same share of other EEG markers removed."""
+    rng = np.random.default_rng(seed)
+    frames = rec.frames.copy()
+    idx = np.flatnonzero(frames["trigger"].to_numpy() == 1)
+    frames.loc[rng.choice(idx, int(frac * idx.size), replace=False), "trigger"] = 0
+    ev = rec.events
+    lb = np.flatnonzero(ev["trial_type"].to_numpy() == "lead_brake")
+    rec.events = ev.drop(index=ev.index[rng.choice(lb, int(frac * lb.size), replace=False)]).reset_index(drop=True)
+    return frames
+
+
+# --------------------------------------------------------------------------------------------- event matching
+def test_match_events_finds_an_unknown_offset_with_extra_and_missing_events():
+    rng = np.random.default_rng(0)
+    t_sim = np.sort(rng.uniform(0, 3600, 100))
+    t_eeg = t_sim * (1 + 37e-6) + 41.3 + rng.normal(0, 1e-3, t_sim.size)
+    keep_sim = np.ones(100, bool)
+    keep_sim[rng.choice(100, 10, replace=False)] = False
+    keep_eeg = np.ones(100, bool)
+    keep_eeg[rng.choice(100, 10, replace=False)] = False
+    both = int((keep_sim & keep_eeg).sum())
+    s = np.sort(np.r_[t_sim[keep_sim], rng.uniform(0, 3600, 8)])  # spurious simulator triggers
+    e = np.sort(np.r_[t_eeg[keep_eeg], rng.uniform(0, 3700, 8)])  # spurious EEG markers
+    (ps, pe), n_out = match_events(s, e, floor_s=0.005)
+    assert both <= ps.size <= both + 1  # a spurious pair within a few ms of the line is possible, not likely
+    slope = np.polyfit(ps, pe - ps, 1)
+    assert abs(slope[0] * 1e6 - 37) < 0.2 and abs(slope[1] - 41.3) < 1e-3
+
+
+def test_match_events_refuses_unrelated_trains():
+    rng = np.random.default_rng(1)
+    with pytest.raises(AlignmentError, match="consistent pairs"):
+        match_events(np.sort(rng.uniform(0, 600, 15)), np.sort(rng.uniform(0, 600, 15)))
+
+
+def test_fit_maps_both_ways():
+    fit = AlignmentFit(1.5, 40.0, 0.1, 0.2, 10, 10, 10, "triggers")
+    t = np.array([0.0, 10.0, 3600.0])
+    np.testing.assert_allclose(fit.to_sim(fit.to_eeg(t)), t, atol=1e-12)
+    np.testing.assert_allclose(fit.to_eeg(t), t * (1 + 40e-6) + 1.5)
+    assert json.loads(json.dumps(fit.to_dict()))["frame_jitter_ms"] is None
+
+
+# ----------------------------------------------------------------------------------- simulated drives (fast)
+@pytest.mark.parametrize("seed", [0, 1, 2, 3])
+def test_triggers_and_pedal_recover_the_clock(seed):
+    rec, clock = _session(seed)
+    fit = bb.align(rec)
+    assert fit.method == "triggers+pedal"
+    off_ms, drift = _errors(fit, clock.offset_s, clock.drift_ppm)
+    assert off_ms <= 1.0 and drift <= 1.0, (off_ms, drift)
+    assert fit.n_matched == fit.n_frame_triggers == fit.n_eeg_events
+    assert fit.residual_ms < 2.0 and fit.frame_jitter_ms == pytest.approx(clock.jitter_ms, rel=0.1)
+
+
+def test_triggers_alone_are_limited_by_marker_quantisation():
+    """Markers sit on EEG samples (5 ms at 200 Hz): without the pedal the offset is good to about half a
+    sample and the drift to a few ppm over 10 minutes — the reason the pedal refines the fit."""
+    errs = []
+    for seed in range(4):
+        rec, clock = _session(seed)
+        fit = bb.align(rec, use_pedal=False)
+        assert fit.method == "triggers" and fit.n_pedal_segments == 0
+        errs.append(_errors(fit, clock.offset_s, clock.drift_ppm))
+    errs = np.array(errs)
+    assert errs[:, 0].max() <= 1000 / SFREQ / 2 + 1.0 and errs[:, 1].max() <= 10.0
+
+
+def test_dropped_triggers_on_both_sides():
+    rec, clock = _session(4)
+    frames = _drop_triggers(rec, 0.3, seed=4)
+    fit = bb.align(rec, frames)
+    n_common = fit.n_matched
+    assert n_common < min(fit.n_frame_triggers, fit.n_eeg_events)
+    off_ms, drift = _errors(fit, clock.offset_s, clock.drift_ppm)
+    assert off_ms <= 1.0 and drift <= 1.0
+
+
+def test_spurious_triggers_and_a_late_marker_are_rejected():
+    rec, clock = _session(5)
+    frames = rec.frames.copy()
+    rng = np.random.default_rng(5)
+    frames.loc[rng.choice(len(frames), 3, replace=False), "trigger"] = 1  # triggers with no EEG marker
+    ev = rec.events.copy()
+    lb = ev.index[ev["trial_type"] == "lead_brake"]
+    ev.loc[lb[3], "onset"] += 0.040  # one marker 40 ms late: matched, then trimmed as an outlier
+    extra = pd.DataFrame({"onset": [33.3, 222.2], "duration": 0.0, "trial_type": "lead_brake"})
+    rec.events = pd.concat([ev, extra]).sort_values("onset", ignore_index=True)
+    fit = bb.align(rec, frames, use_pedal=False)
+    assert fit.outliers == 1 and fit.n_matched == lb.size - 1
+    assert fit.max_residual_ms < 5.0
+    fit = bb.align(rec, frames)
+    off_ms, drift = _errors(fit, clock.offset_s, clock.drift_ppm)
+    assert off_ms <= 1.0 and drift <= 1.0
+
+
+def test_large_offset_is_found():
+    rec, clock = _session(6)
+    frames = rec.frames.copy()
+    frames["t_sim"] -= 250.0  # the simulator clock started 250 s earlier
+    fit = bb.align(rec, frames)
+    off_ms, drift = _errors(fit, clock.offset_s + 250.0 * (1 + clock.drift_ppm * 1e-6), clock.drift_ppm)
+    assert off_ms <= 1.0 and drift <= 1.0
+
+
+def test_pedal_alone_when_there_are_no_triggers():
+    rec, clock = _session(7)
+    frames = rec.frames.assign(trigger=0)
+    fit = bb.align(rec, frames)
+    assert fit.method == "pedal-xcorr" and fit.n_matched == fit.n_pedal_segments >= 10
+    off_ms, drift = _errors(fit, clock.offset_s, clock.drift_ppm)
+    assert off_ms <= 1.0 and drift <= 1.0
+
+
+def test_irregular_frame_pacing_keeps_the_logged_stamps():
+    rec, clock = _session(8, pacing_ms=15.0)
+    t, jitter = frame_clock(rec.frames)
+    assert np.isnan(jitter) and np.array_equal(t, rec.frames["t_sim"].to_numpy())
+    fit = bb.align(rec)
+    assert np.isnan(fit.frame_jitter_ms) and fit.method == "triggers+pedal"
+    off_ms, drift = _errors(fit, clock.offset_s, clock.drift_ppm)
+    assert off_ms <= 1.0 and drift <= 2.0, (off_ms, drift)
+
+
+def test_a_constant_pedal_lag_is_separated_from_the_trigger_offset():
+    rec, clock = _session(9)
+    frames = rec.frames.copy()
+    lag = 0.012  # the logged pedal lags the EEG's by 12 ms (e.g. USB polling in the simulator)
+    frames["brake"] = np.interp(frames["t_sim"] - lag, frames["t_sim"], frames["brake"])
+    fit = bb.align(rec, frames)
+    assert fit.pedal_lag_ms == pytest.approx(lag * 1e3, abs=1.5)
+    off_ms, drift = _errors(fit, clock.offset_s, clock.drift_ppm)
+    assert off_ms <= 2.5 and drift <= 1.0
+
+
+# --------------------------------------------------------------------------------------------------- refusals
+def test_refuses_without_shared_events():
+    rec, _ = _session(10)
+    with pytest.raises(AlignmentError, match="shared events"):
+        bb.align(rec, rec.frames.assign(trigger=0), use_pedal=False)
+
+
+def test_refuses_another_sessions_log():
+    rec, _ = _session(11)
+    other, _ = _session(12)
+    with pytest.raises(AlignmentError):
+        bb.align(rec, other.frames)
+
+
+def test_refuses_a_residual_above_tolerance():
+    rec, _ = _session(13, pacing_ms=15.0)
+    rng = np.random.default_rng(13)
+    frames = rec.frames.copy()
+    frames["t_sim"] += rng.normal(0, 0.012, len(frames))  # 12 ms stamp noise, far beyond the 5 ms tolerance
+    frames = frames.sort_values("t_sim", ignore_index=True)
+    with pytest.raises(AlignmentError, match=r"expected an alignment residual RMS <= 5 ms, got"):
+        bb.align(rec, frames, use_pedal=False)
+    assert bb.align(rec, frames, use_pedal=False, tolerance_ms=50).residual_ms > 5
+
+
+def test_refuses_a_recording_without_frames():
+    rec, _ = _session(14, minutes=2)
+    rec.frames = None
+    with pytest.raises(ValidationError, match="frame log"):
+        bb.align(rec)
+
+
+# ------------------------------------------------------------------------------- written simulated datasets
+@pytest.fixture(scope="module")
+def sim_10min(tmp_path_factory):
+    """Three 10-minute subjects written by the simulator (the default session length)."""
+    root = tmp_path_factory.mktemp("sim10") / "bids"
+    bb.simulate(root, subjects=3, minutes=10, seed=3, progress=False)
+    return root
+
+
+@pytest.mark.slow
+def test_recovers_truth_json_of_simulated_sessions(sim_10min):
+    truth = json.loads((sim_10min / "derivatives" / "simulation" / "truth.json").read_text())
+    recs = bb.read_dataset(sim_10min)
+    assert len(recs) == 3
+    for rec in recs:
+        t = truth[f"sub-{rec.subject}"]
+        fit = bb.align(rec)
+        off_ms, drift = _errors(fit, t["clock_offset_s"], t["clock_drift_ppm"])
+        assert fit.method == "triggers+pedal"
+        assert off_ms <= 1.0 and drift <= 1.0, (rec.key, off_ms, drift)

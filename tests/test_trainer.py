@@ -1,0 +1,129 @@
+"""The trainer's frame dataset and the human-brake loss L_hb."""
+
+from __future__ import annotations
+
+import numpy as np
+import pandas as pd
+import pytest
+import torch
+
+from bci_brake.trainer import FrameLabelDataset, human_brake_loss
+from bci_brake.validation import ValidationError
+
+
+def _labels(n: int = 40, seed: int = 0) -> pd.DataFrame:
+    rng = np.random.default_rng(seed)
+    p = rng.uniform(0, 1, n)
+    quality = rng.choice(["ok", "ok", "ok", "artifact", "insufficient_context", "outside_recording"], n)
+    p[np.isin(quality, ["insufficient_context", "outside_recording"])] = np.nan
+    return pd.DataFrame(
+        {
+            "subject": "01", "session": "", "run": "", "frame": np.arange(n, dtype=np.int64),
+            "t_sim": np.arange(n) / 20, "t_eeg": np.arange(n) / 20 + 1.0, "p_eeg": p,
+            "i_eeg": np.where(np.isfinite(p), p >= 0.5, 0).astype(np.int8),
+            "i_brake": (rng.uniform(size=n) < 0.3).astype(np.int8), "quality": quality, "model": "m@1",
+        }
+    )  # fmt: skip
+
+
+def _hand_bce(x: torch.Tensor, t: torch.Tensor) -> torch.Tensor:
+    s = torch.sigmoid(x.double())
+    return -(t.double() * torch.log(s) + (1 - t.double()) * torch.log(1 - s))
+
+
+def _batch(ds: FrameLabelDataset) -> dict:
+    return next(iter(torch.utils.data.DataLoader(ds, batch_size=len(ds))))
+
+
+def test_dataset_items_and_valid_mask():
+    df = _labels()
+    ds = FrameLabelDataset(df)
+    assert len(ds) == len(df)
+    item = ds[3]
+    assert set(item) == {"frame", "i_eeg", "i_brake", "p_eeg", "target_eeg", "valid_eeg"}
+    assert item["frame"].dtype == torch.int64 and item["valid_eeg"].dtype == torch.bool
+    batch = _batch(ds)
+    expect_valid = (df["quality"] == "ok").to_numpy() & np.isfinite(df["p_eeg"].to_numpy())
+    np.testing.assert_array_equal(batch["valid_eeg"].numpy(), expect_valid)
+    np.testing.assert_allclose(batch["p_eeg"].numpy(), np.nan_to_num(df["p_eeg"].to_numpy()), rtol=1e-6)
+    assert torch.isfinite(batch["p_eeg"]).all()
+    np.testing.assert_array_equal(batch["i_brake"].numpy(), df["i_brake"].to_numpy())
+    np.testing.assert_array_equal(batch["target_eeg"].numpy(), df["i_eeg"].to_numpy())
+    soft = _batch(FrameLabelDataset(df, soft=True))
+    np.testing.assert_array_equal(soft["target_eeg"].numpy(), soft["p_eeg"].numpy())
+
+
+def test_dataset_reads_parquet_and_csv(tmp_path):
+    df = _labels()
+    df.to_parquet(tmp_path / "l.parquet")
+    df.to_csv(tmp_path / "l.csv", index=False)
+    a = _batch(FrameLabelDataset(tmp_path / "l.parquet"))
+    b = _batch(FrameLabelDataset(str(tmp_path / "l.csv")))
+    for key in a:
+        assert torch.equal(a[key], b[key]), key
+
+
+def test_dataset_refuses_missing_columns():
+    with pytest.raises(ValidationError, match="missing quality"):
+        FrameLabelDataset(_labels().drop(columns="quality"))
+
+
+@pytest.mark.parametrize("soft", [False, True])
+def test_loss_equals_hand_computation(soft):
+    ds = FrameLabelDataset(_labels(64, seed=1))
+    batch = _batch(ds)
+    g = torch.Generator().manual_seed(0)
+    eeg = torch.randn(len(ds), generator=g)
+    brake = torch.randn(len(ds), generator=g)
+    loss = human_brake_loss(eeg, brake, batch, lambda_eeg=0.7, lambda_brake=1.3, soft=soft)
+    v = batch["valid_eeg"]
+    target = batch["p_eeg"] if soft else batch["i_eeg"]
+    hand = 0.7 * _hand_bce(eeg[v], target[v]).mean() + 1.3 * _hand_bce(brake, batch["i_brake"]).mean()
+    assert 0 < v.sum() < len(ds)
+    torch.testing.assert_close(loss.double(), hand, rtol=1e-6, atol=1e-7)
+
+
+def test_loss_soft_default_follows_dataset():
+    df = _labels(32, seed=2)
+    eeg, brake = torch.linspace(-2, 2, 32), torch.zeros(32)
+    hard = human_brake_loss(eeg, brake, _batch(FrameLabelDataset(df)))
+    soft = human_brake_loss(eeg, brake, _batch(FrameLabelDataset(df, soft=True)))
+    assert not torch.isclose(hard, soft)
+    torch.testing.assert_close(soft, human_brake_loss(eeg, brake, _batch(FrameLabelDataset(df)), soft=True))
+
+
+def test_invalid_frames_are_masked_and_gradients_flow():
+    batch = _batch(FrameLabelDataset(_labels(50, seed=3)))
+    v = batch["valid_eeg"]
+    eeg = torch.randn(50, requires_grad=True)
+    brake = torch.randn(50, requires_grad=True)
+    loss = human_brake_loss(eeg, brake, batch)
+    # garbage (even NaN) on invalid frames changes nothing
+    eeg2 = eeg.detach().clone()
+    eeg2[~v] = float("nan")
+    eeg2.requires_grad_(True)
+    loss2 = human_brake_loss(eeg2, brake, batch)
+    torch.testing.assert_close(loss, loss2)
+    loss2.backward()
+    assert torch.isfinite(eeg2.grad).all()
+    assert (eeg2.grad[~v] == 0).all() and (eeg2.grad[v] != 0).all()
+    assert (brake.grad != 0).all()
+
+
+def test_no_valid_frame_leaves_only_the_brake_term():
+    df = _labels(20)
+    df["quality"] = "outside_recording"
+    df["p_eeg"] = np.nan
+    batch = _batch(FrameLabelDataset(df))
+    eeg = torch.randn(20, requires_grad=True)
+    brake = torch.randn(20)
+    loss = human_brake_loss(eeg, brake, batch, lambda_eeg=5.0, lambda_brake=2.0)
+    torch.testing.assert_close(loss.double(), 2.0 * _hand_bce(brake, batch["i_brake"]).mean(), rtol=1e-6, atol=1e-7)
+    loss.backward()
+    assert (eeg.grad == 0).all()
+
+
+def test_loss_refuses_mismatched_shapes():
+    batch = _batch(FrameLabelDataset(_labels(10)))
+    with pytest.raises(ValidationError, match="eeg_logits: expected shape"):
+        human_brake_loss(torch.zeros(10, 1), torch.zeros(10), batch)
