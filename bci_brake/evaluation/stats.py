@@ -1,0 +1,141 @@
+"""Paired comparison of pipelines across subjects, as MOABB's meta-analysis does.
+
+Each subject contributes one score per pipeline (e.g. its AUC). For two pipelines the per-subject differences
+``d = a - b`` are tested against "no difference":
+
+- up to :data:`EXACT_MAX_SUBJECTS` subjects: an exact sign-flip permutation test — under the null each ``d_i``
+  is as likely positive as negative, so all ``2**n`` sign patterns are enumerated and the two-sided p is the
+  fraction whose ``|mean|`` reaches the observed one (equal to :func:`scipy.stats.permutation_test` with
+  ``permutation_type="samples"``);
+- above: the Wilcoxon signed-rank test (:func:`scipy.stats.wilcoxon`).
+
+Effect sizes: Cohen's ``d_z = mean(d) / sd(d)`` and the matched-pairs rank-biserial correlation
+``r = (W+ - W-) / (W+ + W-)``. p values of all pairs are also Holm-adjusted.
+"""
+
+from __future__ import annotations
+
+import itertools
+
+import numpy as np
+import pandas as pd
+from scipy import stats
+
+from ..validation import ValidationError
+
+#: Largest subject count tested by full enumeration of sign flips (2**13 = 8192 patterns).
+EXACT_MAX_SUBJECTS = 13
+
+
+def sign_flip_test(d: np.ndarray) -> float:
+    """Exact two-sided p of the mean of paired differences `d`, shape (n,), by enumerating all sign flips."""
+    d = np.asarray(d, dtype=float)
+    n = d.size
+    if n == 0:
+        return float("nan")
+    signs = 1 - 2 * ((np.arange(2**n)[:, None] >> np.arange(n)) & 1)  # (2**n, n) of ±1
+    null = np.abs(signs @ d) / n
+    observed = abs(d.mean())
+    # relative tolerance: sums over different orders differ by rounding, ties must count as "as extreme"
+    return float(np.mean(null >= observed * (1 - 1e-12) - 1e-15))
+
+
+def rank_biserial(d: np.ndarray) -> float:
+    """Matched-pairs rank-biserial correlation of differences `d` (zeros dropped), in [-1, 1]."""
+    d = np.asarray(d, dtype=float)
+    d = d[d != 0]
+    if d.size == 0:
+        return 0.0
+    r = stats.rankdata(np.abs(d))
+    w_pos, w_neg = r[d > 0].sum(), r[d < 0].sum()
+    return float((w_pos - w_neg) / (w_pos + w_neg))
+
+
+def cohens_dz(d: np.ndarray) -> float:
+    """Mean over standard deviation (ddof=1) of paired differences; NaN with fewer than 2 or zero spread."""
+    d = np.asarray(d, dtype=float)
+    if d.size < 2:
+        return float("nan")
+    sd = d.std(ddof=1)
+    return float(d.mean() / sd) if sd > 0 else float("nan")
+
+
+def paired_test(a: np.ndarray, b: np.ndarray) -> dict:
+    """Compare paired per-subject scores `a` and `b`, shape (n_subjects,).
+
+    Returns
+    -------
+    result : dict
+        ``n``, ``mean_diff`` (a - b), ``test`` (``"sign-flip exact"`` or ``"wilcoxon"``), ``p`` (two-sided),
+        ``cohens_dz``, ``rank_biserial``.
+    """
+    a = np.asarray(a, dtype=float)
+    b = np.asarray(b, dtype=float)
+    if a.shape != b.shape or a.ndim != 1:
+        raise ValidationError(f"paired scores: expected two 1-D arrays of equal length, got {a.shape} and {b.shape}")
+    keep = np.isfinite(a) & np.isfinite(b)
+    d = a[keep] - b[keep]
+    n = int(d.size)
+    if n == 0:
+        p, test = float("nan"), "none"
+    elif n <= EXACT_MAX_SUBJECTS:
+        p, test = sign_flip_test(d), "sign-flip exact"
+    elif np.all(d == 0):
+        p, test = 1.0, "wilcoxon"
+    else:
+        p, test = float(stats.wilcoxon(d).pvalue), "wilcoxon"
+    return {
+        "n": n,
+        "mean_diff": float(d.mean()) if n else float("nan"),
+        "test": test,
+        "p": p,
+        "cohens_dz": cohens_dz(d),
+        "rank_biserial": rank_biserial(d) if n else float("nan"),
+    }
+
+
+def holm(p: np.ndarray) -> np.ndarray:
+    """Holm-Bonferroni adjusted p values (NaN stays NaN), same shape as `p`."""
+    p = np.asarray(p, dtype=float)
+    out = np.full(p.shape, np.nan)
+    ok = np.flatnonzero(np.isfinite(p))
+    if ok.size == 0:
+        return out
+    order = ok[np.argsort(p[ok], kind="stable")]
+    m = order.size
+    adj = np.maximum.accumulate((m - np.arange(m)) * p[order])
+    out[order] = np.minimum(adj, 1.0)
+    return out
+
+
+def pairwise_comparisons(scores: pd.DataFrame) -> pd.DataFrame:
+    """All pairs of pipelines compared across subjects.
+
+    Parameters
+    ----------
+    scores : DataFrame
+        Index: subjects; columns: pipelines; values: one score per subject (e.g. mean AUC over folds).
+
+    Returns
+    -------
+    table : DataFrame
+        One row per pair ``(a, b)`` (a before b in column order) with the :func:`paired_test` fields and
+        ``p_holm``.
+    """
+    rows = []
+    for a, b in itertools.combinations(scores.columns, 2):
+        rows.append({"a": a, "b": b, **paired_test(scores[a].to_numpy(), scores[b].to_numpy())})
+    table = pd.DataFrame(rows, columns=["a", "b", "n", "mean_diff", "test", "p", "cohens_dz", "rank_biserial"])
+    table["p_holm"] = holm(table["p"].to_numpy()) if len(table) else []
+    return table
+
+
+__all__ = [
+    "EXACT_MAX_SUBJECTS",
+    "cohens_dz",
+    "holm",
+    "paired_test",
+    "pairwise_comparisons",
+    "rank_biserial",
+    "sign_flip_test",
+]
