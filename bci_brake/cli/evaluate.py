@@ -1,0 +1,87 @@
+"""``bci-brake evaluate``: within-subject, cross-subject or pseudo-online comparison of pipelines, with a report."""
+
+from __future__ import annotations
+
+import shlex
+import sys
+from pathlib import Path
+
+import typer
+
+from . import app
+
+
+@app.command()
+def evaluate(
+    data: Path = typer.Argument(..., help="BIDS root, one recording file, or a folder of BNCI2016_002 .mat files."),
+    pipelines: str = typer.Option(..., "--pipelines", help="Comma-separated pipeline names or YAML paths."),
+    scheme: str = typer.Option("cross", help="within | cross | online."),
+    out: Path = typer.Option(None, help="Output folder (default out/eval-<scheme>)."),
+    scheduler: str = typer.Option(
+        None, help="Run folds on dask.distributed: tcp://HOST:PORT of a running scheduler, or local:N workers."
+    ),
+    subjects: str = typer.Option(None, help="Comma-separated subjects to evaluate (default all)."),
+    n_jobs: int = typer.Option(None, "--n-jobs", min=1, help="Local fold processes (default: CPU cores)."),
+    seed: int = typer.Option(0, help="Random state of training and of the chance permutations."),
+    no_baseline: bool = typer.Option(False, "--no-baseline", help="Do not add the lda-haufe baseline."),
+    blocks: int = typer.Option(5, min=2, help="within: chronological blocks per subject."),
+    gap_s: float = typer.Option(None, "--gap-s", min=0.0, help="within: train/test gap in s (default window length)."),
+    folds: int = typer.Option(None, min=2, help="cross/online: GroupKFold folds instead of leave-one-subject-out."),
+    step_ms: float = typer.Option(50.0, "--step-ms", min=1.0, help="online: sliding step in ms."),
+    consecutive: int = typer.Option(1, min=1, help="online: steps in a row above threshold before an alarm."),
+    refractory_s: float = typer.Option(2.0, "--refractory-s", min=0.0, help="online: seconds without alarms after one."),
+    permutations: int = typer.Option(200, min=1, help="Label permutations per fold for the chance level."),
+) -> None:
+    """Train and test pipelines fold by fold; write report.html, results.csv and summary.json.
+
+    Folds run in parallel (joblib, or dask with --scheduler) and are cached under OUT/.cache, so an
+    interrupted evaluation resumes where it stopped.
+    """
+    from ..evaluation import DetectionRule
+    from ..evaluation import evaluate as run
+    from ..validation import parse_list
+
+    out = out or Path("out") / f"eval-{scheme}"
+    command = "bci-brake " + shlex.join(sys.argv[1:]) if sys.argv[1:2] == ["evaluate"] else None
+    res = run(
+        data,
+        pipelines=parse_list(pipelines, "--pipelines"),
+        scheme=scheme,
+        out=out,
+        scheduler=scheduler,
+        n_jobs=n_jobs,
+        random_state=seed,
+        command=command or _reconstructed(data, pipelines, scheme, out),
+        baseline=not no_baseline,
+        subjects=parse_list(subjects, "--subjects"),
+        n_blocks=blocks,
+        gap_s=gap_s,
+        n_folds=folds,
+        step_s=step_ms / 1000.0,
+        rule=DetectionRule(k_consecutive=consecutive, refractory_s=refractory_s),
+        n_permutations=permutations,
+    )
+    s = res.summary
+    if s["simulated"]:
+        typer.echo("SIMULATED DATA: these numbers describe the bci-brake simulator, not real drivers")
+    typer.echo(f"{scheme}: {s['data']['n_subjects']} subjects, {s['n_folds']} folds per pipeline "
+               f"({s['n_folds_cached']} from the cache)")
+    for name, e in s["pipelines"].items():
+        line = (f"  {name:<20} AUC {e['auc_mean']:.3f} ± {_f(e['auc_sd'])}  (chance {e['chance_auc_95_mean']:.3f})"
+                f"  bal. acc. {e['balanced_accuracy_mean']:.3f}")
+        if scheme == "online":
+            line += (f"  detected {e['detected_pct']:.0f}%  lead {_f(e['lead_ms_median'], '{:.0f}')} ms"
+                     f"  FA {e['false_alarms_per_min']:.2f}/min")
+        typer.echo(line)
+    for st in s["stats"]:
+        typer.echo(f"  {st['a']} vs {st['b']}: ΔAUC {st['mean_diff']:+.3f}, p = {st['p']:.3g} ({st['test']})")
+    typer.echo(f"report: {res.paths['report']}")
+
+
+def _f(v, fmt: str = "{:.3f}") -> str:
+    return "—" if v is None or v != v else fmt.format(v)
+
+
+def _reconstructed(data, pipelines, scheme, out) -> str:
+    return f"bci-brake evaluate {shlex.quote(str(data))} --pipelines {shlex.quote(pipelines)} --scheme {scheme} " \
+           f"--out {shlex.quote(str(out))}"

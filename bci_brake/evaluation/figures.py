@@ -1,0 +1,194 @@
+"""Report figures (matplotlib ``Figure`` objects, no pyplot state, so any backend and any thread works).
+
+Every function takes plain tables/arrays from :mod:`.results` and returns a :class:`matplotlib.figure.Figure`.
+"""
+
+from __future__ import annotations
+
+import warnings
+from collections.abc import Mapping, Sequence
+
+import numpy as np
+import pandas as pd
+
+#: Haufe et al. 2011: EEG+EMG detected emergency braking 130 ms before the pedal.
+HAUFE_LEAD_MS = 130.0
+FPR_GRID = np.linspace(0, 1, 101)
+
+
+def _figure(width: float = 7.0, height: float = 3.6, ncols: int = 1):
+    from matplotlib.figure import Figure
+
+    fig = Figure(figsize=(width, height), layout="constrained")
+    axes = fig.subplots(1, ncols, squeeze=False)[0]
+    return fig, axes
+
+
+def subject_auc_figure(auc: pd.DataFrame, chance: pd.DataFrame):
+    """Grouped bars of per-subject AUC per pipeline, with each subject's permutation chance level.
+
+    Parameters
+    ----------
+    auc, chance : DataFrame
+        Subject × pipeline tables (:func:`.results.subject_scores` of ``auc`` and ``chance_auc_95``).
+    """
+    fig, (ax,) = _figure(max(7.0, 0.6 * len(auc) + 2.5), 3.8)
+    n_pipe = auc.shape[1]
+    width = 0.8 / max(n_pipe, 1)
+    x = np.arange(len(auc))
+    for j, name in enumerate(auc.columns):
+        ax.bar(x - 0.4 + width * (j + 0.5), auc[name].to_numpy(float), width, label=name)
+    level = chance.mean(axis=1).to_numpy(float)
+    ax.hlines(level, x - 0.45, x + 0.45, colors="k", linestyles="-", linewidth=1.5,
+              label="chance (95th pct. of label permutations)")
+    ax.axhline(0.5, color="0.5", linestyle="--", linewidth=1, label="theoretical chance 0.5")
+    ax.set_xticks(x, [f"sub-{s}" for s in auc.index], rotation=45, ha="right")
+    ax.set_ylim(0.3, 1.0)
+    ax.set_ylabel("ROC-AUC")
+    ax.set_title("Per-subject AUC")
+    ax.legend(fontsize=7, ncols=2, loc="lower left")
+    return fig
+
+
+def roc_figure(details: Mapping[str, Mapping[str, Mapping]]):
+    """Per pipeline: mean ± sd over subjects of the ROC curve of the test windows.
+
+    Parameters
+    ----------
+    details : mapping
+        ``{pipeline: {subject: {"y": labels, "p": scores}}}`` (pooled over each subject's folds).
+    """
+    from .metrics import roc_points
+
+    fig, (ax,) = _figure(4.8, 4.4)
+    for name, by_subject in details.items():
+        curves = np.array([roc_points(d["y"], d["p"], FPR_GRID) for d in by_subject.values()])
+        curves = curves[np.isfinite(curves).all(axis=1)]
+        if not len(curves):
+            continue
+        mean, sd = curves.mean(axis=0), curves.std(axis=0)
+        (line,) = ax.plot(FPR_GRID, mean, label=f"{name} (n={len(curves)})")
+        ax.fill_between(FPR_GRID, np.clip(mean - sd, 0, 1), np.clip(mean + sd, 0, 1), color=line.get_color(),
+                        alpha=0.15)
+    ax.plot([0, 1], [0, 1], color="0.5", linestyle="--", linewidth=1)
+    ax.set_xlabel("false-positive rate")
+    ax.set_ylabel("true-positive rate")
+    ax.set_title("ROC (mean ± sd over subjects)")
+    ax.legend(fontsize=7, loc="lower right")
+    return fig
+
+
+def auc_time_figure(details: Mapping[str, Mapping[str, Mapping]], stim_offsets_s: np.ndarray,
+                    pedal_offsets_s: np.ndarray):
+    """Online AUC as a function of time relative to the stimulus (left) and to the pedal press (right).
+
+    Parameters
+    ----------
+    details : mapping
+        ``{pipeline: {subject: {"auc_stim": (n_stim_offsets,), "auc_pedal": (n_pedal_offsets,)}}}``.
+    stim_offsets_s, pedal_offsets_s : ndarray
+        The offsets of the curves, seconds.
+    """
+    fig, axes = _figure(9.0, 3.6, ncols=2)
+    panels = (("auc_stim", stim_offsets_s, "time from lead-vehicle braking (s)"),
+              ("auc_pedal", pedal_offsets_s, "time from pedal press (s)"))
+    for ax, (key, offsets, xlabel) in zip(axes, panels):
+        for name, by_subject in details.items():
+            curves = np.array([np.asarray(d[key], float) for d in by_subject.values()])
+            if not curves.size:
+                continue
+            with warnings.catch_warnings():  # offsets no subject reached: NaN, not a warning
+                warnings.simplefilter("ignore", RuntimeWarning)
+                mean, sd = np.nanmean(curves, axis=0), np.nanstd(curves, axis=0)
+            (line,) = ax.plot(offsets, mean, label=name)
+            ax.fill_between(offsets, mean - sd, mean + sd, color=line.get_color(), alpha=0.15)
+        ax.axhline(0.5, color="0.5", linestyle="--", linewidth=1)
+        ax.axvline(0.0, color="k", linewidth=0.8)
+        ax.set_xlabel(xlabel)
+        ax.set_ylabel("AUC vs normal driving")
+        ax.set_ylim(0.3, 1.0)
+    axes[0].set_title("Sliding-window AUC (mean ± sd over subjects)")
+    axes[0].legend(fontsize=7, loc="upper left")
+    return fig
+
+
+def lead_time_figure(details: Mapping[str, Mapping[str, Mapping]]):
+    """Histogram of detection lead times (pedal − alarm, ms; positive = before the pedal) per pipeline."""
+    fig, (ax,) = _figure(6.0, 3.6)
+    leads = {name: np.array([v for d in by.values() for v in d.get("lead_ms", [])]) for name, by in details.items()}
+    values = np.concatenate([v for v in leads.values()] + [np.zeros(0)])
+    lo, hi = (min(-200.0, values.min()), max(600.0, values.max())) if values.size else (-200.0, 600.0)
+    bins = np.arange(np.floor(lo / 50) * 50, np.ceil(hi / 50) * 50 + 50, 50)
+    for name, v in leads.items():
+        label = f"{name}: median {np.median(v):.0f} ms (n={v.size})" if v.size else f"{name}: no detections"
+        ax.hist(v, bins=bins, alpha=0.5, label=label)
+    ax.axvline(0, color="k", linewidth=0.8)
+    ax.axvline(HAUFE_LEAD_MS, color="tab:red", linestyle="--", linewidth=1,
+               label="Haufe 2011 EEG+EMG: 130 ms before the pedal")
+    ax.set_xlabel("lead time: pedal − detection (ms)")
+    ax.set_ylabel("emergencies")
+    ax.set_title("Detection lead time")
+    ax.legend(fontsize=7)
+    return fig
+
+
+def false_alarm_figure(fa_per_min: pd.DataFrame):
+    """Grouped bars of false alarms per minute of normal driving, per subject and pipeline.
+
+    Parameters
+    ----------
+    fa_per_min : DataFrame
+        Subject × pipeline table.
+    """
+    fig, (ax,) = _figure(max(7.0, 0.6 * len(fa_per_min) + 2.5), 3.6)
+    n_pipe = fa_per_min.shape[1]
+    width = 0.8 / max(n_pipe, 1)
+    x = np.arange(len(fa_per_min))
+    for j, name in enumerate(fa_per_min.columns):
+        ax.bar(x - 0.4 + width * (j + 0.5), fa_per_min[name].to_numpy(float), width, label=name)
+    ax.axhline(1.0, color="tab:red", linestyle="--", linewidth=1, label="1 per minute")
+    ax.set_xticks(x, [f"sub-{s}" for s in fa_per_min.index], rotation=45, ha="right")
+    ax.set_ylabel("false alarms / min of normal driving")
+    ax.set_title("False alarms")
+    ax.legend(fontsize=7)
+    return fig
+
+
+def erp_figure(erps: Mapping[str, np.ndarray], times_s: np.ndarray, ch_names: Sequence[str],
+               picks: Sequence[str] = ("Pz", "Cz", "Oz")):
+    """Grand-average ERPs per condition at a few channels.
+
+    Parameters
+    ----------
+    erps : mapping
+        ``{condition: ndarray (n_channels, n_times)}`` in volts.
+    times_s : ndarray, shape (n_times,)
+        Seconds relative to the event.
+    ch_names : sequence of str
+        Channel order of the arrays.
+    picks : sequence of str
+        Channels to draw (those present).
+    """
+    shown = [c for c in picks if c in ch_names] or list(ch_names[:3])
+    fig, axes = _figure(3.2 * len(shown), 3.2, ncols=len(shown))
+    for ax, ch in zip(axes, shown):
+        i = list(ch_names).index(ch)
+        for cond, data in erps.items():
+            ax.plot(times_s, data[i] * 1e6, label=cond)
+        ax.axvline(0, color="k", linewidth=0.8)
+        ax.axhline(0, color="0.6", linewidth=0.6)
+        ax.set_title(ch)
+        ax.set_xlabel("time (s)")
+    axes[0].set_ylabel("µV")
+    axes[0].legend(fontsize=7)
+    return fig
+
+
+__all__ = [
+    "auc_time_figure",
+    "erp_figure",
+    "false_alarm_figure",
+    "lead_time_figure",
+    "roc_figure",
+    "subject_auc_figure",
+]

@@ -1,0 +1,246 @@
+"""evaluate(): orchestration, outputs, cache and resume, the CLI and the dask path on the simulated cohort.
+
+Most tests replace :func:`bci_brake.training.train` by a fast deterministic stand-in (in-process, n_jobs=1) so
+they check this module's logic — folds, caching, metrics, report — rather than classifier quality; the slow and
+integration tests run real pipelines end to end.
+"""
+
+from __future__ import annotations
+
+import json
+import re
+
+import numpy as np
+import pandas as pd
+import pytest
+
+import bci_brake as bb
+from bci_brake.evaluation import evaluate
+from bci_brake.evaluation.report import SIMULATED_BANNER
+from bci_brake.evaluation.results import STIM_OFFSETS_S
+from bci_brake.events import trials
+from bci_brake.validation import ConfigError
+
+PNG = 'src="data:image/png;base64,'
+
+
+class FakeBundle:
+    """Scores a window by the mean of its last 0.2 s at Pz (logistic in units of 5 µV): deterministic, and the
+    same for cut windows and continuous traces."""
+
+    name = "fake"
+    threshold = 0.5
+    needs_reference = False
+
+    def __init__(self, ws):
+        self.n_times = ws.X.shape[2]
+        self.pz = ws.ch_names.index("Pz")
+        self.scale = 5e-6  # volts
+
+    def predict_proba(self, X):
+        z = np.asarray(X)[:, self.pz, -40:].mean(axis=1) / self.scale
+        return 1.0 / (1.0 + np.exp(-z))
+
+    def predict_proba_continuous(self, data, ends):
+        c = np.r_[0.0, np.cumsum(np.asarray(data[self.pz], dtype=float))]
+        z = (c[ends + 1] - c[ends + 1 - 40]) / 40 / self.scale
+        return 1.0 / (1.0 + np.exp(-z))
+
+
+@pytest.fixture
+def fake_train(monkeypatch):
+    """Replace bci_brake.training.train; returns the list of (pipeline, training subjects) calls."""
+    calls = []
+    state = {"fail_at": None}
+
+    def train(ws, pipeline="riemann-xdawn-ts", random_state=0, progress=True, **kw):
+        calls.append((pipeline, tuple(sorted(set(ws.subject.tolist()))), len(ws)))
+        if state["fail_at"] is not None and len(calls) == state["fail_at"]:
+            raise RuntimeError("worker lost")
+        return FakeBundle(ws)
+
+    import bci_brake.training
+
+    monkeypatch.setattr(bci_brake.training, "train", train)
+    train.calls = calls
+    train.state = state
+    return train
+
+
+@pytest.fixture(scope="module")
+def recordings(sim_dataset):
+    return bb.read_dataset(sim_dataset)
+
+
+def run(recordings, tmp_path, scheme="cross", **kw):
+    kw.setdefault("pipelines", ["riemann-mdm"])
+    return evaluate(recordings, scheme=scheme, out=tmp_path, n_jobs=1, progress=False, n_permutations=50, **kw)
+
+
+def test_cross_outputs_and_baseline(recordings, tmp_path, fake_train):
+    res = run(recordings, tmp_path)
+    subjects = sorted({r.subject for r in recordings})
+    # lda-haufe joined the comparison on its own, first
+    assert res.summary["pipelines_evaluated"] == ["lda-haufe", "riemann-mdm"]
+    assert res.summary["baseline_added"] is True
+    assert len(res.results) == 2 * len(subjects)
+    assert set(res.results["subject"]) == set(subjects)
+    # no held-out subject ever reached training
+    for (_, trained_on, _), (_, row) in zip(fake_train.calls, res.results.iterrows()):
+        assert row["subject"] not in trained_on
+    assert res.results["auc"].between(0, 1).all()
+    assert res.results["chance_auc_95"].gt(0.5).all()
+    csv = pd.read_csv(tmp_path / "results.csv", dtype={"subject": str})
+    assert list(csv.columns[:8]) == ["scheme", "pipeline", "subject", "fold", "n_train", "n_train_targets",
+                                     "n_test", "n_test_targets"]
+    np.testing.assert_allclose(csv["auc"], res.results["auc"], rtol=1e-5)
+    summary = json.loads((tmp_path / "summary.json").read_text())  # strict JSON: no NaN
+    assert summary["simulated"] is True and summary["data"]["n_subjects"] == len(subjects)
+    assert summary["libraries"]["numpy"] == np.__version__
+    assert set(summary["pipelines"]) == {"lda-haufe", "riemann-mdm"}
+    assert summary["stats"][0]["test"] == "sign-flip exact"
+    html = (tmp_path / "report.html").read_text()
+    assert SIMULATED_BANNER in html
+    assert html.count(PNG) >= 3  # per-subject AUC, ROC, ERPs
+    for name in ("subject-auc", "roc", "erp"):
+        assert (tmp_path / f"fig-{name}.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+        assert f"id='{name}'" in html
+    assert "lda-haufe (the Haufe et al. 2011 LDA baseline) was added" in html
+    assert "bci_brake.evaluation.evaluate(" in html  # the command that produced it
+
+
+def test_no_baseline_and_unknown_pipeline(recordings, tmp_path, fake_train):
+    res = run(recordings, tmp_path, pipelines=["riemann-mdm"], baseline=False, report=False)
+    assert res.summary["pipelines_evaluated"] == ["riemann-mdm"] and res.summary["stats"] == []
+    assert not (tmp_path / "report.html").exists() and (tmp_path / "results.csv").exists()
+    with pytest.raises(ConfigError, match="pipeline: expected one of"):
+        run(recordings, tmp_path, pipelines=["no-such-pipeline"])
+    with pytest.raises(ConfigError, match="scheme: expected one of within, cross, online"):
+        run(recordings, tmp_path, scheme="sideways")
+
+
+def test_rerun_uses_the_cache(recordings, tmp_path, fake_train):
+    first = run(recordings, tmp_path)
+    n_calls = len(fake_train.calls)
+    assert n_calls == 2 * 3 and first.summary["n_folds_cached"] == 0
+    (tmp_path / "report.html").unlink()
+    second = run(recordings, tmp_path)
+    assert len(fake_train.calls) == n_calls  # no fold retrained
+    assert second.summary["n_folds_cached"] == 6
+    pd.testing.assert_frame_equal(first.results.drop(columns=["fit_s", "score_s"]),
+                                  second.results.drop(columns=["fit_s", "score_s"]))
+    assert (tmp_path / "report.html").exists()
+    # another seed is another pipeline digest: everything is retrained
+    run(recordings, tmp_path, random_state=1, report=False)
+    assert len(fake_train.calls) == 2 * n_calls
+
+
+def test_interrupted_run_resumes_to_the_uninterrupted_result(recordings, tmp_path, fake_train):
+    fake_train.state["fail_at"] = 2
+    with pytest.raises(RuntimeError, match="worker lost"):
+        run(recordings, tmp_path / "a", report=False)
+    cached = list((tmp_path / "a" / ".cache").rglob("*.json"))
+    assert len(cached) == 1  # the fold finished before the failure was kept
+    fake_train.state["fail_at"] = None
+    before = len(fake_train.calls)
+    resumed = run(recordings, tmp_path / "a", report=False)
+    assert len(fake_train.calls) - before == 5 and resumed.summary["n_folds_cached"] == 1
+    clean = run(recordings, tmp_path / "b", report=False)
+    cols = ["pipeline", "subject", "fold", "auc", "balanced_accuracy", "chance_auc_95", "threshold", "n_train"]
+    pd.testing.assert_frame_equal(resumed.results[cols], clean.results[cols])
+
+
+def test_within_scheme_rows_and_gap(recordings, tmp_path, fake_train):
+    res = run(recordings, tmp_path, scheme="within", n_blocks=3, baseline=False, report=False)
+    n_sub = len({r.subject for r in recordings})
+    assert len(res.results) == 3 * n_sub
+    assert res.results.groupby("subject")["fold"].nunique().eq(3).all()
+    for (_, trained_on, _), subject in zip(fake_train.calls, res.results["subject"]):
+        assert trained_on == (subject,)  # within: only the subject's own other blocks
+    assert res.summary["settings"]["gap_s"] == pytest.approx(1.0)
+    assert res.summary["settings"]["min_train_test_distance_s"] >= 1.0 - 1e-9
+    assert "gap of 1 s" in res.summary["scheme_description"]
+
+
+def test_online_scheme_metrics_and_figures(recordings, tmp_path, fake_train):
+    res = run(recordings, tmp_path, scheme="online", pipelines=["lda-haufe"])
+    r = res.results
+    assert len(r) == len({x.subject for x in recordings})
+    n_targets = sum(int((trials(x.events)["kind"] == "target").sum()) for x in recordings)
+    assert r["n_emergencies"].sum() == n_targets
+    assert (r["n_detected"] <= r["n_emergencies"]).all()
+    assert (r["false_alarms_per_min"] >= 0).all() and (r["normal_minutes"] > 0).all()
+    assert r["normal_minutes"].sum() < sum(x.duration_s for x in recordings) / 60
+    e = res.summary["pipelines"]["lda-haufe"]
+    assert e["n_detected"] == int(r["n_detected"].sum())
+    for s, d in res.details["lda-haufe"].items():
+        assert d["auc_stim"].shape == STIM_OFFSETS_S.shape
+        assert len(d["lead_ms"]) == int(r.loc[r["subject"] == s, "n_detected"].iloc[0])
+    html = (tmp_path / "report.html").read_text()
+    for name in ("auc-time", "lead-time", "false-alarms"):
+        assert f"id='{name}'" in html
+    assert html.count(PNG) >= 6
+    assert re.search(r"every 50 ms", res.summary["scheme_description"])
+
+
+def test_online_traces_are_the_bundle_sliding_over_each_recording(recordings, tmp_path, fake_train):
+    """Trace i is the bundle's score of the raw window ending at t[i] of that recording, as serving scores it."""
+    run(recordings, tmp_path, scheme="online", pipelines=["lda-haufe"], baseline=False, report=False)
+    for fold in sorted((tmp_path / ".cache").rglob("*.json"))[:2]:
+        out = json.loads(fold.read_text())
+        for tr in out["traces"]:
+            rec = recordings[tr["recording"]]
+            assert rec.subject in fold.stem
+            X, t, _ = bb.sliding_windows(rec, bb.WindowSpec(), recordings[0].eeg_names, step_s=0.05)
+            np.testing.assert_allclose(tr["t"], t)
+            bundle = FakeBundle(bb.extract_windows(rec, bb.WindowSpec(), recordings[0].eeg_names))
+            np.testing.assert_allclose(tr["p"], bundle.predict_proba(X.astype(np.float32)), rtol=1e-5)
+
+
+@pytest.mark.slow
+def test_cli_end_to_end_real_pipelines(sim_dataset, tmp_path, capsys):
+    from bci_brake.cli import main
+
+    out = tmp_path / "cross"
+    with pytest.raises(SystemExit) as info:
+        main(["evaluate", str(sim_dataset), "--pipelines", "riemann-mdm", "--scheme", "cross", "--out", str(out),
+              "--n-jobs", "2", "--permutations", "50"])
+    assert info.value.code in (0, None)
+    printed = capsys.readouterr().out
+    assert "SIMULATED DATA" in printed and "lda-haufe" in printed and "riemann-mdm" in printed
+    assert f"report: {out / 'report.html'}" in printed
+    res = pd.read_csv(out / "results.csv", dtype={"subject": str})
+    assert sorted(res["pipeline"].unique()) == ["lda-haufe", "riemann-mdm"]
+    assert res["auc"].between(0, 1).all()
+    html = (out / "report.html").read_text()
+    assert html.count(PNG) >= 3 and SIMULATED_BANNER in html
+    assert "bci-brake evaluate" in html
+
+
+def test_cli_errors_are_one_line(sim_dataset, tmp_path, capsys):
+    from bci_brake.cli import main
+
+    for args, message in [
+        (["--pipelines", "lda-haufe", "--scheme", "sideways"], "error: scheme: expected one of within, cross, online"),
+        (["--pipelines", "nope"], "error: pipeline: expected one of"),
+        (["--pipelines", "lda-haufe", "--scheduler", "somewhere"], "error: scheduler: expected tcp://HOST:PORT"),
+    ]:
+        with pytest.raises(SystemExit) as info:
+            main(["evaluate", str(sim_dataset), "--out", str(tmp_path), *args])
+        assert info.value.code == 2
+        err = capsys.readouterr().err.strip()
+        assert err.startswith(message) and "\n" not in err
+
+
+@pytest.mark.slow
+@pytest.mark.integration
+def test_dask_local_cluster_gives_the_joblib_result(recordings, tmp_path):
+    distributed = pytest.importorskip("distributed")
+    kw = dict(pipelines=["lda-haufe"], scheme="cross", progress=False, n_permutations=50)
+    local = evaluate(recordings, out=tmp_path / "joblib", n_jobs=2, **kw)
+    with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True, host="127.0.0.1",
+                                  dashboard_address=None) as cluster:
+        remote = evaluate(recordings, out=tmp_path / "dask", scheduler=cluster.scheduler_address, **kw)
+    cols = ["pipeline", "subject", "fold", "auc", "balanced_accuracy", "threshold", "n_train"]
+    pd.testing.assert_frame_equal(local.results[cols], remote.results[cols])
+    assert len(list((tmp_path / "dask" / ".cache").rglob("*.json"))) == len(remote.results)
