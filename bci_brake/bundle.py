@@ -1,0 +1,540 @@
+"""ModelBundle: the causal preprocessor, the fitted estimator, the window spec and the model card, as one unit.
+
+Everything that scores — training's inner folds aside — goes through :meth:`ModelBundle.predict_proba`: raw
+windows in volts (the card's channel order, ``context_s + window_s`` long) in, probability of brake intention
+out. A bundle directory holds ``card.json`` and one weight file:
+
+- ``model.skops`` for scikit-learn estimators (skops, never pickle; loading accepts only the types in
+  :data:`TRUSTED_TYPES` beyond skops' own safe set);
+- ``model.pt`` for CNNs: a torch ``state_dict`` loaded with ``torch.load(weights_only=True)`` into the network
+  rebuilt from the card's pipeline configuration.
+
+The card records each weight file's sha256 and :func:`load_model` refuses a file that does not match before
+deserialising anything. The card is the root of trust: whoever can rewrite it can also rewrite the hashes, so
+registries should be writable only by the people who train models.
+
+Registry layout: ``REGISTRY/<name>/<version>/`` with integer versions (:func:`save_to_registry`,
+:func:`resolve`, :func:`list_models`).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import io
+import json
+import os
+import re
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from .atomic import atomic_dir
+from .validation import ModelError, ValidationError, check_windows
+
+CARD = "card.json"
+SKOPS_FILE = "model.skops"
+TORCH_FILE = "model.pt"
+#: Types a ``model.skops`` may hold beyond those skops trusts by default (numpy arrays, sklearn estimators).
+TRUSTED_TYPES = (
+    "bci_brake.pipelines.calibration.PlattCalibratedClassifier",
+    "bci_brake.pipelines.lda.IntervalMeans",
+    "bci_brake.pipelines.riemann.RecenteredClassifier",
+    "pyriemann.classification.MDM",
+    "pyriemann.estimation.XdawnCovariances",
+    "pyriemann.spatialfilters.Xdawn",
+    "pyriemann.tangentspace.TangentSpace",
+)
+#: Model names: a letter or digit first, then letters, digits, ``.``, ``_``, ``-``; at most 64 characters.
+NAME_PATTERN = re.compile(r"^[A-Za-z0-9][A-Za-z0-9._-]{0,63}$")
+_REQUIRED_CARD_KEYS = ("name", "version", "pipeline", "ch_names", "sfreq", "n_times", "window_spec",
+                       "preprocessing", "threshold", "files")
+#: Windows preprocessed at once (bounds memory for large batches; results do not depend on it).
+_CHUNK = 4096
+
+
+@dataclass(frozen=True)
+class ScoreResult:
+    """Scores of a batch of raw windows.
+
+    Attributes
+    ----------
+    p_brake : ndarray, shape (n,)
+        Probability of brake intention.
+    i_eeg : ndarray of int8, shape (n,)
+        1 where ``p_brake >= threshold``.
+    quality : ndarray of str, shape (n,)
+        ``"ok"`` or ``"artifact"`` (:func:`~bci_brake.preprocessing.window_quality`).
+    """
+
+    p_brake: np.ndarray
+    i_eeg: np.ndarray
+    quality: np.ndarray
+
+
+def _compile_fast(preprocessor, estimator, n_times):
+    try:
+        from .pipelines.fast import compile_fast_path
+    except ImportError:
+        return None
+    return compile_fast_path(preprocessor, estimator, n_times)
+
+
+class ModelBundle:
+    """A trained brake-intention model.
+
+    Parameters
+    ----------
+    preprocessor : Preprocessor
+        Fitted causal preprocessing for raw windows at ``card["sfreq"]``.
+    estimator : classifier
+        Fitted; takes preprocessed windows (n, channels, n_out).
+    window_spec : WindowSpec
+        The windows it was trained on.
+    card : dict
+        The model card (see :func:`bci_brake.training.train`); ``files`` is filled by :meth:`save`.
+    """
+
+    def __init__(self, preprocessor, estimator, window_spec, card: dict):
+        missing = [k for k in _REQUIRED_CARD_KEYS if k not in card]
+        if missing:
+            raise ModelError(f"card: expected keys {', '.join(_REQUIRED_CARD_KEYS)}, got none for {', '.join(missing)}")
+        self.preprocessor = preprocessor
+        self.estimator = estimator
+        self.window_spec = window_spec
+        self.card = card
+        self._fast = _compile_fast(preprocessor, estimator, self.n_times)
+
+    # -- identity and shape ----------------------------------------------------------------------------------
+    @property
+    def name(self) -> str:
+        return self.card["name"]
+
+    @name.setter
+    def name(self, value: str) -> None:
+        self.card["name"] = check_model_name(value)
+
+    @property
+    def version(self) -> int:
+        return int(self.card["version"])
+
+    @version.setter
+    def version(self, value: int) -> None:
+        if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 1:
+            raise ValidationError(f"version: expected a positive integer, got {value!r}")
+        self.card["version"] = int(value)
+
+    @property
+    def key(self) -> str:
+        """``name@version``, as the HTTP API reports it."""
+        return f"{self.name}@{self.version}"
+
+    @property
+    def ch_names(self) -> list[str]:
+        """Channel order of the raw windows."""
+        return list(self.card["ch_names"])
+
+    @property
+    def sfreq(self) -> float:
+        """Rate of the raw windows in Hz."""
+        return float(self.card["sfreq"])
+
+    @property
+    def n_times(self) -> int:
+        """Samples per raw window (``(context_s + window_s) * sfreq``)."""
+        return int(self.card["n_times"])
+
+    @property
+    def threshold(self) -> float:
+        """``p >= threshold`` counts as brake intention (``i_eeg = 1``)."""
+        return float(self.card["threshold"])
+
+    @property
+    def needs_reference(self) -> bool:
+        """True for re-centred models trained on several subjects until :meth:`set_reference` is called."""
+        return bool(getattr(self.estimator, "needs_reference", False))
+
+    def __repr__(self) -> str:
+        return (f"ModelBundle({self.key}, pipeline={self.card['pipeline']['name']!r}, "
+                f"channels={len(self.ch_names)}, sfreq={self.sfreq:g}, threshold={self.threshold:.3g})")
+
+    # -- scoring ---------------------------------------------------------------------------------------------
+    def _check(self, X_raw) -> np.ndarray:
+        return check_windows(X_raw, len(self.card["ch_names"]), self.n_times)
+
+    def _preprocess(self, X: np.ndarray) -> np.ndarray:
+        return np.concatenate([self.preprocessor.transform(X[lo:lo + _CHUNK]) for lo in range(0, len(X), _CHUNK)])
+
+    def _proba(self, Xp: np.ndarray) -> np.ndarray:
+        return np.asarray(self.estimator.predict_proba(Xp), dtype=np.float64)[:, 1]
+
+    def predict_proba(self, X_raw) -> np.ndarray:
+        """Probability of brake intention for raw windows.
+
+        Parameters
+        ----------
+        X_raw : array-like, shape (n_windows, n_channels, n_times) or (n_channels, n_times)
+            Raw EEG in volts, channels in :attr:`ch_names` order, :attr:`n_times` samples at :attr:`sfreq`
+            ending at the scored instants.
+
+        Returns
+        -------
+        p : ndarray, shape (n_windows,), float64
+
+        Raises
+        ------
+        ValidationError
+            Wrong shape, NaN/Inf, or amplitudes that look like µV passed as volts.
+        ModelError
+            A re-centred cross-subject model without :meth:`set_reference`.
+        """
+        X = self._check(X_raw)
+        if self._fast is not None:
+            return np.asarray(self._fast(X), dtype=np.float64)
+        return np.concatenate([self._proba(self.preprocessor.transform(X[lo:lo + _CHUNK]))
+                               for lo in range(0, len(X), _CHUNK)])
+
+    def score(self, X_raw) -> ScoreResult:
+        """Probabilities, decisions and window quality from one preprocessing pass.
+
+        Parameters
+        ----------
+        X_raw : array-like, shape (n_windows, n_channels, n_times) or (n_channels, n_times)
+            As for :meth:`predict_proba`.
+        """
+        from .preprocessing import window_quality
+
+        X = self._check(X_raw)
+        Xp = self._preprocess(X)
+        p = self._proba(Xp)
+        return ScoreResult(p_brake=p, i_eeg=(p >= self.threshold).astype(np.int8),
+                           quality=window_quality(Xp, X))
+
+    def predict_proba_continuous(self, data, ends, batch: int = 2048) -> np.ndarray:
+        """Probabilities for many windows of one recording, filtering it once.
+
+        Equal (to rounding) to :meth:`predict_proba` of the windows ``data[:, e - n_times + 1 : e + 1]``.
+
+        Parameters
+        ----------
+        data : array-like, shape (n_channels, n_samples)
+            Raw EEG in volts at :attr:`sfreq`, channels in :attr:`ch_names` order.
+        ends : array-like of int, shape (n_windows,)
+            Increasing sample index of each window's last sample (the scored instant).
+        batch : int
+            Windows per preprocessing chunk (bounds memory).
+
+        Returns
+        -------
+        p : ndarray, shape (n_windows,)
+        """
+        data = np.asarray(data)
+        if data.ndim != 2:
+            raise ValidationError(f"data: expected shape (n_channels, n_samples), got {data.shape}")
+        data = check_windows(data, len(self.card["ch_names"]), data.shape[1], name="data")[0]
+        ends = np.asarray(ends)
+        if ends.ndim != 1 or not np.issubdtype(ends.dtype, np.integer):
+            raise ValidationError(f"ends: expected a 1-D array of sample indices, got {ends.dtype} {ends.shape}")
+        parts = [self._proba(Xp) for Xp in
+                 self.preprocessor.iter_transform_continuous(data, ends, self.n_times, chunk=int(batch))]
+        return np.concatenate(parts) if parts else np.empty(0)
+
+    def set_reference(self, X_raw) -> ModelBundle:
+        """Give a re-centred model unlabelled raw windows of the subject about to be scored.
+
+        Parameters
+        ----------
+        X_raw : array-like, shape (n_windows, n_channels, n_times)
+            Raw windows (volts) of that subject, any labels; a minute or more of driving gives a steady mean.
+        """
+        if not hasattr(self.estimator, "set_reference"):
+            raise ModelError(f"{self.key}: expected a re-centred model (recentering: unsupervised), got "
+                             f"recentering {self.card.get('recentering', {}).get('method', 'none')!r}")
+        self.estimator.set_reference(self._preprocess(self._check(X_raw)))
+        self._fast = _compile_fast(self.preprocessor, self.estimator, self.n_times)
+        return self
+
+    # -- persistence -----------------------------------------------------------------------------------------
+    def save(self, path) -> Path:
+        """Write the bundle directory atomically: ``card.json`` plus ``model.skops`` or ``model.pt``.
+
+        Returns
+        -------
+        path : Path
+        """
+        path = Path(path)
+        if path.exists() and not (path.is_dir() and (not any(path.iterdir()) or (path / CARD).is_file())):
+            # the directory is replaced as a whole: never clobber a folder that is not a bundle
+            raise ValidationError(f"{path}: expected a new or empty directory or a model bundle to replace, got "
+                                  f"{'a non-empty directory' if path.is_dir() else 'a file'}")
+        card = dict(self.card)
+        if _is_cnn(card):
+            import torch
+
+            state_dict, meta = self.estimator.fitted_state()
+            buf = io.BytesIO()
+            torch.save(state_dict, buf)
+            blobs = {TORCH_FILE: buf.getvalue()}
+            card["cnn"] = meta
+        else:
+            import skops.io as sio
+
+            blobs = {SKOPS_FILE: sio.dumps(self.estimator)}
+        card["files"] = {name: _sha256(data) for name, data in blobs.items()}
+        with atomic_dir(path) as tmp:
+            for name, data in blobs.items():
+                (tmp / name).write_bytes(data)
+            (tmp / CARD).write_text(json.dumps(card, indent=2, default=_json_default) + "\n", encoding="utf-8")
+        self.card = card
+        return path
+
+
+def _is_cnn(card: dict) -> bool:
+    from .pipelines.registry import CNN_STEPS
+
+    return card["pipeline"]["steps"][0]["name"] in CNN_STEPS
+
+
+def _sha256(data: bytes) -> str:
+    return hashlib.sha256(data).hexdigest()
+
+
+def _json_default(obj):
+    if isinstance(obj, np.generic):
+        return obj.item()
+    if isinstance(obj, np.ndarray):
+        return obj.tolist()
+    raise TypeError(f"{type(obj).__name__} is not JSON serialisable")
+
+
+def read_card(path) -> dict:
+    """The card of a bundle directory, checked for the required keys.
+
+    Raises
+    ------
+    ModelError
+        Missing directory or card, invalid JSON, or missing keys.
+    """
+    path = Path(path)
+    if not path.is_dir():
+        raise ModelError(f"{path}: expected a model bundle directory, got {'a file' if path.exists() else 'nothing'}")
+    card_path = path / CARD
+    if not card_path.is_file():
+        raise ModelError(f"{card_path}: expected a model card, got none (not a model bundle?)")
+    try:
+        card = json.loads(card_path.read_text(encoding="utf-8"))
+    except (UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise ModelError(f"{card_path}: expected valid JSON, got {exc}") from None
+    if not isinstance(card, dict):
+        raise ModelError(f"{card_path}: expected a JSON object, got {type(card).__name__}")
+    missing = [k for k in _REQUIRED_CARD_KEYS if k not in card]
+    if missing:
+        raise ModelError(f"{card_path}: expected keys {', '.join(missing)}, got none (corrupt card)")
+    if not isinstance(card["files"], dict) or not card["files"]:
+        raise ModelError(f"{card_path}: files: expected weight file hashes, got {card['files']!r}")
+    return card
+
+
+def _read_verified(path: Path, card: dict) -> dict[str, bytes]:
+    blobs = {}
+    for name, expected in card["files"].items():
+        if name not in (SKOPS_FILE, TORCH_FILE):
+            raise ModelError(f"{path / CARD}: files: expected {SKOPS_FILE} or {TORCH_FILE}, got {name!r}")
+        file = path / name
+        if not file.is_file():
+            raise ModelError(f"{file}: expected the weight file listed in the card, got none")
+        data = file.read_bytes()
+        got = _sha256(data)
+        if got != expected:
+            raise ModelError(
+                f"{name}: sha256 mismatch, expected {expected}, got {got} — the file was modified after training"
+            )
+        blobs[name] = data
+    return blobs
+
+
+def _load_skops(data: bytes):
+    import skops.io as sio
+
+    try:
+        untrusted = sio.get_untrusted_types(data=data)
+    except Exception as exc:  # skops raises several types for malformed archives
+        raise ModelError(f"{SKOPS_FILE}: expected a skops archive, got an unreadable file ({exc})") from None
+    refused = sorted(set(untrusted) - set(TRUSTED_TYPES))
+    if refused:
+        raise ModelError(f"{SKOPS_FILE}: expected only trusted types, got {', '.join(refused)}; refusing to load")
+    return sio.loads(data, trusted=untrusted)
+
+
+def _load_cnn(data: bytes, card: dict):
+    import torch
+
+    from .pipelines.cnn import CNNClassifier
+    from .pipelines.registry import build_estimator, load_pipeline_config
+
+    config = load_pipeline_config(card["pipeline"])
+    params = build_estimator(config, card["model_sfreq"],
+                             random_state=int(card.get("training", {}).get("random_state", 0))).get_params()
+    try:
+        state = torch.load(io.BytesIO(data), weights_only=True, map_location="cpu")
+        return CNNClassifier.from_fitted(params, card["cnn"], state)
+    except (RuntimeError, KeyError, ValueError, EOFError) as exc:
+        raise ModelError(f"{TORCH_FILE}: expected weights of the card's network, got {exc}") from None
+
+
+def load_model(path) -> ModelBundle:
+    """Load a bundle directory written by :meth:`ModelBundle.save`.
+
+    Each weight file's sha256 is checked against the card before anything is deserialised; skops archives may
+    hold only :data:`TRUSTED_TYPES` beyond skops' safe defaults; torch weights are loaded with
+    ``weights_only=True``.
+
+    Raises
+    ------
+    ModelError
+        Missing or corrupt card, missing or modified weight file, untrusted types, or weights that do not fit.
+    """
+    from .preprocessing import Preprocessor
+    from .validation import BciBrakeError
+    from .windows import WindowSpec
+
+    path = Path(path)
+    card = read_card(path)
+    blobs = _read_verified(path, card)
+    try:
+        estimator = _load_cnn(blobs[TORCH_FILE], card) if TORCH_FILE in blobs else _load_skops(blobs[SKOPS_FILE])
+        preprocessor = Preprocessor(**card["preprocessing"]["params"]).fit()
+        spec = WindowSpec.from_dict(card["window_spec"])
+    except ModelError:
+        raise
+    except (BciBrakeError, KeyError, TypeError) as exc:
+        raise ModelError(f"{path / CARD}: expected a complete, valid card, got {type(exc).__name__}: {exc}") from None
+    return ModelBundle(preprocessor, estimator, spec, card)
+
+
+# -- registry ----------------------------------------------------------------------------------------------------
+def check_model_name(name) -> str:
+    """Return `name` when it is a valid model name (:data:`NAME_PATTERN`), else raise ValidationError."""
+    if not isinstance(name, str) or not NAME_PATTERN.match(name):
+        raise ValidationError(
+            f"model name: expected letters, digits, '.', '_' or '-' (starting with a letter or digit, at most 64), "
+            f"got {name!r}"
+        )
+    return name
+
+
+def _version_dirs(registry: Path, name: str) -> list[int]:
+    folder = Path(registry) / check_model_name(name)
+    if not folder.is_dir():
+        return []
+    return sorted(int(p.name) for p in folder.iterdir() if p.is_dir() and p.name.isdigit() and int(p.name) > 0)
+
+
+def registry_versions(registry, name: str) -> list[int]:
+    """Versions of model `name` in `registry` that hold a card, ascending."""
+    return [v for v in _version_dirs(Path(registry), name) if (Path(registry) / name / str(v) / CARD).is_file()]
+
+
+def next_version(registry, name: str) -> int:
+    """One more than the highest version of `name` (1 for a new name)."""
+    versions = _version_dirs(Path(registry), name)
+    return versions[-1] + 1 if versions else 1
+
+
+def parse_ref(ref: str) -> tuple[str, int | None]:
+    """Split ``"name"`` or ``"name@version"``; raise ValidationError for bad names or versions."""
+    if not isinstance(ref, str):
+        raise ValidationError(f"model: expected 'name' or 'name@version', got {ref!r}")
+    name, sep, version = ref.partition("@")
+    check_model_name(name)
+    if not sep:
+        return name, None
+    if not version.isdigit() or int(version) < 1:
+        raise ValidationError(f"model version: expected a positive integer, got {version!r}")
+    return name, int(version)
+
+
+def resolve(registry, ref: str) -> Path:
+    """Bundle directory of ``"name"`` (highest version) or ``"name@version"`` in `registry`.
+
+    Raises
+    ------
+    ModelError
+        Unknown name or version; the message lists what exists.
+    """
+    registry = Path(registry)
+    name, version = parse_ref(ref)
+    versions = registry_versions(registry, name)
+    if not versions:
+        known = ", ".join(sorted({m["name"] for m in list_models(registry)})) or "none"
+        raise ModelError(f"model {name!r}: expected one of the registry's models ({known}), got an unknown name")
+    if version is None:
+        version = versions[-1]
+    elif version not in versions:
+        raise ModelError(f"model {name}@{version}: expected one of versions {', '.join(map(str, versions))}, "
+                         f"got {version}")
+    return registry / name / str(version)
+
+
+def card_summary(card: dict, path=None) -> dict:
+    """The short form of a card that listings show."""
+    metrics = card.get("metrics", {})
+    summary = {
+        "name": card["name"],
+        "version": int(card["version"]),
+        "model": f"{card['name']}@{card['version']}",
+        "pipeline": card["pipeline"]["name"],
+        "created": card.get("created"),
+        "n_channels": len(card["ch_names"]),
+        "sfreq": card["sfreq"],
+        "threshold": card["threshold"],
+        "threshold_method": card.get("threshold_method"),
+        "inner_cv_auc": metrics.get("inner_cv_auc_mean"),
+        "subjects": card.get("subjects", []),
+        "simulated": card.get("simulated"),
+        "recentering": card.get("recentering", {}).get("method", "none"),
+    }
+    if path is not None:
+        summary["path"] = str(path)
+    return summary
+
+
+def list_models(registry) -> list[dict]:
+    """Card summaries of every bundle in `registry` (name, then version order); unreadable cards are skipped."""
+    registry = Path(registry)
+    out = []
+    if not registry.is_dir():
+        return out
+    for folder in sorted(p for p in registry.iterdir() if p.is_dir() and NAME_PATTERN.match(p.name)):
+        for version in registry_versions(registry, folder.name):
+            path = folder / str(version)
+            try:
+                out.append(card_summary(read_card(path), path))
+            except (ModelError, KeyError, TypeError):
+                continue
+    return out
+
+
+def save_to_registry(bundle: ModelBundle, registry, name: str | None = None) -> Path:
+    """Save `bundle` as the next version of `name` (default: its own name) in `registry`.
+
+    The version directory is reserved with an exclusive ``mkdir`` first, so two trainings saving the same name at
+    once get different versions.
+
+    Returns
+    -------
+    path : Path
+        ``registry/name/version``.
+    """
+    registry = Path(registry)
+    name = check_model_name(name or bundle.name)
+    (registry / name).mkdir(parents=True, exist_ok=True)
+    while True:
+        version = next_version(registry, name)
+        try:
+            os.mkdir(registry / name / str(version))
+            break
+        except FileExistsError:
+            continue
+    bundle.name, bundle.version = name, version
+    return bundle.save(registry / name / str(version))

@@ -1,0 +1,78 @@
+"""``bci-brake models list|show``: what the model registry holds."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated
+
+import typer
+
+from . import app
+
+models_app = typer.Typer(help="List and inspect trained models in a registry.", no_args_is_help=True)
+app.add_typer(models_app, name="models")
+
+RegistryOption = Annotated[Path, typer.Option(help="Registry folder (REGISTRY/<name>/<version>/).")]
+
+
+@models_app.command("list")
+def list_(
+    registry: RegistryOption = Path("models/registry"),
+    json_out: Annotated[bool, typer.Option("--json", help="Print JSON.")] = False,
+) -> None:
+    """One line per model version: name@version, pipeline, inner-CV AUC, threshold, subjects, created."""
+    import json
+
+    from ..bundle import list_models
+
+    models = list_models(registry)
+    if json_out:
+        typer.echo(json.dumps({"models": models}, indent=2))
+        return
+    if not models:
+        typer.echo(f"no models in {registry}")
+        return
+    header = f"{'model':<28} {'pipeline':<18} {'AUC':>6} {'threshold':>9} {'subjects':>8}  created"
+    typer.echo(header)
+    for m in models:
+        auc = "—" if m["inner_cv_auc"] is None else f"{m['inner_cv_auc']:.3f}"
+        sim = " (simulated)" if m["simulated"] else ""
+        typer.echo(f"{m['model']:<28} {m['pipeline']:<18} {auc:>6} {m['threshold']:>9.4g} "
+                   f"{len(m['subjects']):>8}  {m['created']}{sim}")
+
+
+@models_app.command("show")
+def show(
+    model: Annotated[str, typer.Argument(help="NAME (highest version) or NAME@VERSION.")],
+    registry: RegistryOption = Path("models/registry"),
+    json_out: Annotated[bool, typer.Option("--json", help="Print the full card as JSON.")] = False,
+) -> None:
+    """Show a model's card."""
+    import json
+
+    from ..bundle import read_card, resolve
+
+    path = resolve(registry, model)
+    card = read_card(path)
+    if json_out:
+        typer.echo(json.dumps(card, indent=2))
+        return
+    m = card.get("metrics", {})
+    rule = card.get("threshold_rule", {})
+    lines = [
+        f"model:        {card['name']}@{card['version']}  ({path})",
+        f"pipeline:     {card['pipeline']['name']} — {card['pipeline'].get('description', '')}",
+        f"created:      {card.get('created')}",
+        f"input:        {len(card['ch_names'])} channels at {card['sfreq']:g} Hz, {card['n_times']} samples "
+        f"({card.get('context_s', 0):g} s context + {card.get('window_s', 0):g} s window); model rate "
+        f"{card.get('model_sfreq', 0):g} Hz",
+        f"trained on:   {len(card.get('subjects', []))} subjects ({', '.join(card.get('subjects', []))})"
+        f"{', simulated data' if card.get('simulated') else ''}; windows {card.get('n_windows')}",
+        f"inner-CV AUC: {m.get('inner_cv_auc_mean', float('nan')):.3f} ± {m.get('inner_cv_auc_sd', float('nan')):.3f}"
+        f" ({m.get('inner_cv', '')})",
+        f"threshold:    {card['threshold']:.4g} ({json.dumps(rule)})",
+        f"recentering:  {card.get('recentering', {}).get('method', 'none')}; scoring needs "
+        f"{card.get('recentering', {}).get('scoring_needs', 'none')}",
+        f"files:        {', '.join(f'{k} sha256 {v[:12]}…' for k, v in card['files'].items())}",
+    ]
+    typer.echo("\n".join(lines))

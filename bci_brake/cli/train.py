@@ -1,0 +1,73 @@
+"""``bci-brake train``: read a dataset, cut the default training windows, train a pipeline, save the bundle."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated
+
+import typer
+
+from . import app
+
+
+def parse_threshold(value: str | None):
+    """``youden``, ``far``, ``far:RATE`` (false alarms per minute) or a probability → a threshold rule."""
+    from ..pipelines.registry import validate_threshold
+    from ..validation import ConfigError
+
+    if value is None:
+        return None
+    text = value.strip().lower()
+    if text.startswith("far:"):
+        try:
+            rate = float(text[4:])
+        except ValueError:
+            raise ConfigError(f"--threshold: expected far:RATE with a number, got {value!r}") from None
+        return validate_threshold({"method": "far", "far_per_min": rate}, "--threshold")
+    if text in ("youden", "far"):
+        return validate_threshold(text, "--threshold")
+    try:
+        return validate_threshold(float(text), "--threshold")
+    except ValueError:
+        raise ConfigError(f"--threshold: expected youden, far, far:RATE or a probability, got {value!r}") from None
+
+
+@app.command()
+def train(
+    data: Annotated[Path, typer.Argument(help="BIDS root, one recording file, or a folder of BNCI2016_002 .mat files.")],
+    pipeline: Annotated[str, typer.Option("--pipeline", "-p", help="Pipeline name (models/pipelines) or YAML file.")],
+    subjects: Annotated[str | None, typer.Option(help="Subjects to train on, comma-separated (01,02).")] = None,
+    exclude_subjects: Annotated[str | None, typer.Option(help="Subjects to leave out, comma-separated.")] = None,
+    out: Annotated[Path | None, typer.Option(help="Write the bundle to this directory.")] = None,
+    name: Annotated[str | None, typer.Option(help="Save as the next version of NAME in the registry.")] = None,
+    registry: Annotated[Path, typer.Option(help="Registry folder for --name.")] = Path("models/registry"),
+    seed: Annotated[int, typer.Option(help="Random state of every randomised step.")] = 0,
+    threshold: Annotated[str | None, typer.Option(
+        help="Override the pipeline's threshold rule: youden, far, far:RATE (false alarms/min) or a probability."
+    )] = None,
+    json_out: Annotated[bool, typer.Option("--json", help="Print the card summary as JSON.")] = False,
+) -> None:
+    """Train a brake-intention classifier and save it with its model card."""
+    import json
+
+    from ..bundle import card_summary, check_model_name, save_to_registry
+    from ..io import read_dataset
+    from ..training import format_summary
+    from ..training import train as run_train
+    from ..validation import ValidationError
+    from ..windows import WindowSpec, extract_windows
+
+    if (out is None) == (name is None):
+        raise ValidationError("--out / --name: expected exactly one of --out DIR or --name NAME, got "
+                              + ("both" if out is not None else "neither"))
+    if name is not None:
+        check_model_name(name)
+    rule = parse_threshold(threshold)
+    recordings = read_dataset(data, subjects=subjects, exclude_subjects=exclude_subjects, progress=True)
+    windows = extract_windows(recordings, WindowSpec())
+    bundle = run_train(windows, pipeline=pipeline, random_state=seed, threshold=rule, progress=True, name=name)
+    path = save_to_registry(bundle, registry, name) if name is not None else bundle.save(out)
+    if json_out:
+        typer.echo(json.dumps(card_summary(bundle.card, path), indent=2))
+    else:
+        typer.echo(format_summary(bundle, where=path))

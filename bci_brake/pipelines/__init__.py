@@ -1,0 +1,17 @@
+"""Brake-intention classifiers: YAML configs in ``models/pipelines/`` built into sklearn estimators.
+
+- :mod:`.registry` — read and validate pipeline files, build the preprocessor and the estimator;
+- :mod:`.riemann` — per-subject re-centering of covariances (cross-subject option);
+- :mod:`.lda` — Haufe et al. (2011) interval-mean features for shrinkage LDA;
+- :mod:`.cnn` — braindecode EEGNet / EEGInceptionERP as a scikit-learn classifier;
+- :mod:`.calibration` — Platt scaling on subject- or time-wise inner folds;
+- :mod:`.thresholds` — Youden and false-alarm-rate thresholds;
+- :mod:`.splits` — inner splits that respect subjects or time.
+
+Estimators take *preprocessed* windows (n, channels, n_out); :class:`bci_brake.ModelBundle` adds the causal
+preprocessing that turns raw windows into them.
+"""
+
+from .registry import build_estimator, build_preprocessor, list_pipelines, load_pipeline_config, pipeline_dir
+
+__all__ = ["build_estimator", "build_preprocessor", "list_pipelines", "load_pipeline_config", "pipeline_dir"]

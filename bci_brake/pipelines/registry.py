@@ -1,0 +1,438 @@
+"""Pipeline configurations: ``models/pipelines/<name>.yaml`` → validated config → sklearn estimator.
+
+A pipeline file names a fixed set of steps (never an importable path, so a YAML file cannot run code)::
+
+    name: riemann-xdawn-ts
+    description: ...
+    citation: ...
+    preprocessing: {l_freq: 0.5, h_freq: 15.0}     # optional, merged over the Preprocessor defaults
+    steps:
+      - name: XdawnCovariances
+        parameters: {nfilter: 4, estimator: oas}
+      - name: TangentSpace
+      - name: LogisticRegression
+        parameters: {class_weight: balanced}
+    recentering: none        # or unsupervised (covariance pipelines only)
+    calibration: none        # or sigmoid (Platt scaling on inner folds)
+    threshold: {method: far, far_per_min: 1.0}   # or {method: youden} or {method: fixed, value: 0.5}
+    inner_cv: {n_splits: 5}
+    training: {...}          # CNN pipelines only: CNNClassifier training parameters
+
+Each step turns one kind of data into another (raw-model-input ``epochs`` → ``spd`` matrices → ``features``
+→ probabilities); the chain is checked when the file is read, so a wrong order is a :class:`ConfigError`
+naming the step, not a failure deep inside ``fit``.
+"""
+
+from __future__ import annotations
+
+import copy
+import inspect
+import os
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass
+from pathlib import Path
+
+from ..validation import ConfigError
+
+#: Environment variable naming a folder of pipeline YAML files that replaces ``models/pipelines``.
+PIPELINES_ENV = "BCI_BRAKE_PIPELINES"
+
+TOP_LEVEL_KEYS = (
+    "name", "description", "citation", "preprocessing", "steps", "recentering", "calibration", "threshold",
+    "inner_cv", "training",
+)  # fmt: skip
+PREPROCESSING_KEYS = ("l_freq", "h_freq", "order", "reference", "model_sfreq", "baseline_s")
+RECENTERING = ("none", "unsupervised")
+CALIBRATION = ("none", "sigmoid")
+THRESHOLD_METHODS = ("far", "youden", "fixed")
+#: Default target false-alarm rate (per minute of normal driving) for ``threshold: {method: far}``.
+DEFAULT_FAR_PER_MIN = 1.0
+
+
+@dataclass(frozen=True)
+class _Step:
+    takes: str
+    gives: str
+    factory: Callable[[], type]
+
+
+def _xdawn_cov():
+    from .riemann import BatchedXdawnCovariances
+
+    return BatchedXdawnCovariances
+
+
+def _tangent_space():
+    from pyriemann.tangentspace import TangentSpace
+
+    return TangentSpace
+
+
+def _mdm():
+    from pyriemann.classification import MDM
+
+    return MDM
+
+
+def _logreg():
+    from sklearn.linear_model import LogisticRegression
+
+    return LogisticRegression
+
+
+def _lda():
+    from sklearn.discriminant_analysis import LinearDiscriminantAnalysis
+
+    return LinearDiscriminantAnalysis
+
+
+def _interval_means():
+    from .lda import IntervalMeans
+
+    return IntervalMeans
+
+
+def _cnn():
+    from .cnn import CNNClassifier
+
+    return CNNClassifier
+
+
+STEPS: dict[str, _Step] = {
+    "XdawnCovariances": _Step("epochs", "spd", _xdawn_cov),
+    "TangentSpace": _Step("spd", "features", _tangent_space),
+    "MDM": _Step("spd", "proba", _mdm),
+    "IntervalMeans": _Step("epochs", "features", _interval_means),
+    "LogisticRegression": _Step("features", "proba", _logreg),
+    "LinearDiscriminantAnalysis": _Step("features", "proba", _lda),
+    "EEGNet": _Step("epochs", "proba", _cnn),
+    "EEGInceptionERP": _Step("epochs", "proba", _cnn),
+}
+CNN_STEPS = ("EEGNet", "EEGInceptionERP")
+_KIND_WORDS = {"epochs": "preprocessed windows", "spd": "covariance matrices", "features": "feature vectors",
+               "proba": "probabilities"}
+
+
+# -- files -------------------------------------------------------------------------------------------------------
+def pipeline_dir() -> Path:
+    """Folder of the shipped pipeline files: ``$BCI_BRAKE_PIPELINES`` or ``<repo>/models/pipelines``."""
+    env = os.environ.get(PIPELINES_ENV)
+    if env:
+        return Path(env)
+    return Path(__file__).resolve().parents[2] / "models" / "pipelines"
+
+
+def list_pipelines() -> list[str]:
+    """Names of the pipelines in :func:`pipeline_dir`, sorted."""
+    folder = pipeline_dir()
+    return sorted(p.stem for p in folder.glob("*.yaml")) if folder.is_dir() else []
+
+
+def _pipeline_path(name: str) -> Path:
+    as_path = Path(name)
+    if as_path.suffix in (".yaml", ".yml") or os.sep in name or "/" in name:
+        if not as_path.is_file():
+            raise ConfigError(f"pipeline: expected an existing YAML file, got {name!r} (not found)")
+        return as_path
+    path = pipeline_dir() / f"{name}.yaml"
+    if not path.is_file():
+        available = ", ".join(list_pipelines()) or f"none in {pipeline_dir()}"
+        raise ConfigError(f"pipeline: expected one of {available}, got {name!r}")
+    return path
+
+
+def load_pipeline_config(pipeline: str | os.PathLike | Mapping) -> dict:
+    """Read and validate a pipeline configuration.
+
+    Parameters
+    ----------
+    pipeline : str, path or mapping
+        A shipped pipeline name (``"riemann-xdawn-ts"``), a path to a YAML file, or an already parsed mapping.
+
+    Returns
+    -------
+    config : dict
+        The validated configuration with every optional section filled with its default (see the module
+        docstring); JSON-ready, stored in model cards.
+
+    Raises
+    ------
+    ConfigError
+        Unknown pipeline (the message lists the available ones), YAML syntax errors, unknown keys, step names or
+        parameters, wrong types, or steps in an impossible order.
+    """
+    if isinstance(pipeline, Mapping):
+        raw, where = copy.deepcopy(dict(pipeline)), "pipeline"
+    else:
+        import yaml
+
+        path = _pipeline_path(os.fspath(pipeline))
+        where = path.name
+        try:
+            raw = yaml.safe_load(path.read_text(encoding="utf-8"))
+        except yaml.YAMLError as exc:
+            mark = getattr(exc, "problem_mark", None)
+            at = f" at line {mark.line + 1}, column {mark.column + 1}" if mark else ""
+            raise ConfigError(f"{where}: expected valid YAML, got a syntax error{at}: "
+                              f"{getattr(exc, 'problem', None) or exc}") from None
+        if not isinstance(raw, dict):
+            raise ConfigError(f"{where}: expected a mapping of pipeline settings, got {type(raw).__name__}")
+        raw.setdefault("name", path.stem)
+    return _validate(raw, where)
+
+
+def _validate(raw: dict, where: str) -> dict:
+    unknown = sorted(set(raw) - set(TOP_LEVEL_KEYS))
+    if unknown:
+        raise ConfigError(f"{where}: unknown keys {unknown}; expected a subset of {list(TOP_LEVEL_KEYS)}")
+    for key in ("name", "description", "citation"):
+        if key in raw and not isinstance(raw[key], str):
+            raise ConfigError(f"{where}: {key}: expected a string, got {type(raw[key]).__name__}")
+    if "name" not in raw:
+        raise ConfigError(f"{where}: name: expected a pipeline name, got none")
+    steps = _validate_steps(raw.get("steps"), where)
+    is_cnn = steps[0]["name"] in CNN_STEPS
+    config = {
+        "name": raw["name"],
+        "description": raw.get("description", ""),
+        "citation": raw.get("citation", ""),
+        "preprocessing": _validate_preprocessing(raw.get("preprocessing") or {}, where),
+        "steps": steps,
+        "recentering": _choice(raw.get("recentering", "none"), RECENTERING, f"{where}: recentering"),
+        "calibration": _choice(raw.get("calibration", "none"), CALIBRATION, f"{where}: calibration"),
+        "threshold": validate_threshold(raw.get("threshold", {"method": "far"}), f"{where}: threshold"),
+        "inner_cv": _validate_inner_cv(raw.get("inner_cv") or {}, where),
+    }
+    if config["recentering"] != "none" and not any(STEPS[s["name"]].gives == "spd" for s in steps):
+        raise ConfigError(f"{where}: recentering: expected 'none' for a pipeline without a covariance step, "
+                          f"got {config['recentering']!r}")
+    if is_cnn:
+        if config["calibration"] != "none":
+            raise ConfigError(f"{where}: calibration: expected 'none' for CNN pipelines (their softmax is trained "
+                              f"with class-weighted cross-entropy), got {config['calibration']!r}")
+        config["training"] = _validate_params("training", raw.get("training") or {}, _cnn_training_defaults(),
+                                              where)
+    elif "training" in raw:
+        raise ConfigError(f"{where}: training: expected only in CNN pipelines ({', '.join(CNN_STEPS)})")
+    return config
+
+
+def _choice(value, allowed, what):
+    if value not in allowed:
+        raise ConfigError(f"{what}: expected one of {', '.join(allowed)}, got {value!r}")
+    return value
+
+
+def validate_threshold(value, what: str = "threshold") -> dict:
+    """Normalise a threshold rule: ``"youden"``, ``"far"``, a number (fixed) or a mapping with ``method``.
+
+    Returns
+    -------
+    rule : dict
+        ``{"method": "far", "far_per_min": float}``, ``{"method": "youden"}`` or
+        ``{"method": "fixed", "value": float}``.
+    """
+    if isinstance(value, bool):
+        raise ConfigError(f"{what}: expected a method name, a number or a mapping, got {value!r}")
+    if isinstance(value, (int, float)):
+        value = {"method": "fixed", "value": value}
+    elif isinstance(value, str):
+        value = {"method": value}
+    if not isinstance(value, Mapping):
+        raise ConfigError(f"{what}: expected a method name, a number or a mapping, got {type(value).__name__}")
+    method = _choice(value.get("method"), THRESHOLD_METHODS, f"{what}: method")
+    allowed = {"far": {"method", "far_per_min"}, "youden": {"method"}, "fixed": {"method", "value"}}[method]
+    unknown = sorted(set(value) - allowed)
+    if unknown:
+        raise ConfigError(f"{what}: unknown keys {unknown} for method {method!r}; expected {sorted(allowed)}")
+    if method == "far":
+        far = value.get("far_per_min", DEFAULT_FAR_PER_MIN)
+        if isinstance(far, bool) or not isinstance(far, (int, float)) or far <= 0:
+            raise ConfigError(f"{what}: far_per_min: expected a positive number, got {far!r}")
+        return {"method": "far", "far_per_min": float(far)}
+    if method == "fixed":
+        v = value.get("value")
+        if isinstance(v, bool) or not isinstance(v, (int, float)) or not 0 <= v <= 1:
+            raise ConfigError(f"{what}: value: expected a probability in [0, 1], got {v!r}")
+        return {"method": "fixed", "value": float(v)}
+    return {"method": "youden"}
+
+
+def _validate_inner_cv(value, where):
+    if not isinstance(value, Mapping):
+        raise ConfigError(f"{where}: inner_cv: expected a mapping, got {type(value).__name__}")
+    unknown = sorted(set(value) - {"n_splits"})
+    if unknown:
+        raise ConfigError(f"{where}: inner_cv: unknown keys {unknown}; expected ['n_splits']")
+    n = value.get("n_splits", 5)
+    if isinstance(n, bool) or not isinstance(n, int) or n < 2:
+        raise ConfigError(f"{where}: inner_cv: n_splits: expected an integer >= 2, got {n!r}")
+    return {"n_splits": n}
+
+
+def _validate_preprocessing(value, where):
+    from ..preprocessing import Preprocessor
+
+    if not isinstance(value, Mapping):
+        raise ConfigError(f"{where}: preprocessing: expected a mapping, got {type(value).__name__}")
+    defaults = {k: v for k, v in Preprocessor().get_params().items() if k in PREPROCESSING_KEYS}
+    out = _validate_params("preprocessing", value, defaults, where)
+    for key in ("l_freq", "h_freq", "baseline_s"):
+        if key in out and out[key] is not None and (isinstance(out[key], bool)
+                                                    or not isinstance(out[key], (int, float))):
+            raise ConfigError(f"{where}: preprocessing: {key}: expected a number or null, got {out[key]!r}")
+    if "reference" in out and out["reference"] not in ("average", None):
+        raise ConfigError(f"{where}: preprocessing: reference: expected 'average' or null, got {out['reference']!r}")
+    return out
+
+
+def _validate_steps(steps, where) -> list[dict]:
+    if not isinstance(steps, list) or not steps:
+        raise ConfigError(f"{where}: steps: expected a non-empty list of steps, got {steps!r}")
+    out = []
+    kind = "epochs"
+    for i, step in enumerate(steps, 1):
+        if isinstance(step, str):
+            step = {"name": step}
+        if not isinstance(step, Mapping) or "name" not in step:
+            raise ConfigError(f"{where}: step {i}: expected a mapping with 'name' (and 'parameters'), got {step!r}")
+        extra = sorted(set(step) - {"name", "parameters"})
+        if extra:
+            raise ConfigError(f"{where}: step {i}: unknown keys {extra}; expected ['name', 'parameters']")
+        name = step["name"]
+        if name not in STEPS:
+            raise ConfigError(f"{where}: step {i}: expected one of {', '.join(STEPS)}, got {name!r}")
+        spec = STEPS[name]
+        if spec.takes != kind:
+            raise ConfigError(
+                f"{where}: step {i} {name}: expected input {_KIND_WORDS[spec.takes]}, got {_KIND_WORDS[kind]} "
+                f"from the step before"
+            )
+        params = _validate_params(f"step {i} {name}", step.get("parameters") or {}, _step_defaults(name), where)
+        out.append({"name": name, "parameters": params})
+        kind = spec.gives
+    if kind != "proba":
+        raise ConfigError(f"{where}: steps: expected the last step to be a classifier, got {out[-1]['name']} "
+                          f"(gives {_KIND_WORDS[kind]})")
+    return out
+
+
+def _step_defaults(name: str) -> dict:
+    if name in CNN_STEPS:
+        return _module_defaults(name)
+    defaults = STEPS[name].factory()().get_params(deep=False)
+    defaults.pop("random_state", None)  # set from train(random_state=...)
+    return defaults
+
+
+def _module_defaults(name: str) -> dict:
+    from .cnn import module_class
+
+    sig = inspect.signature(module_class(name))
+    skip = {"n_chans", "n_outputs", "n_times", "sfreq", "chs_info", "input_window_seconds", "activation", "kwargs"}
+    return {k: (None if p.default is inspect.Parameter.empty else p.default)
+            for k, p in sig.parameters.items() if k not in skip}
+
+
+def _cnn_training_defaults() -> dict:
+    from .cnn import CNNClassifier
+
+    params = CNNClassifier().get_params()
+    for k in ("architecture", "module_params", "sfreq", "random_state", "progress"):
+        params.pop(k)
+    return params
+
+
+def _validate_params(what: str, given, defaults: dict, where: str) -> dict:
+    if not isinstance(given, Mapping):
+        raise ConfigError(f"{where}: {what}: expected a mapping of parameters, got {type(given).__name__}")
+    unknown = sorted(set(given) - set(defaults))
+    if unknown:
+        raise ConfigError(f"{where}: {what}: unknown parameters {unknown}; expected a subset of {sorted(defaults)}")
+    out = {}
+    for key, value in given.items():
+        default = defaults[key]
+        if isinstance(default, bool):
+            ok = isinstance(value, bool)
+        elif isinstance(default, int):
+            ok = isinstance(value, int) and not isinstance(value, bool)
+        elif isinstance(default, float):
+            ok = isinstance(value, (int, float)) and not isinstance(value, bool)
+        elif isinstance(default, str):
+            ok = isinstance(value, str) or value is None
+        elif isinstance(default, (tuple, list)):
+            ok = isinstance(value, (tuple, list))
+        else:
+            ok = True
+        if not ok:
+            raise ConfigError(f"{where}: {what}: {key}: expected {type(default).__name__} like the default "
+                              f"{default!r}, got {value!r}")
+        out[key] = list(value) if isinstance(value, tuple) else value
+    return out
+
+
+# -- construction ------------------------------------------------------------------------------------------------
+def build_preprocessor(config: Mapping, sfreq: float, window_s: float):
+    """The :class:`~bci_brake.preprocessing.Preprocessor` of a pipeline for raw windows at `sfreq` Hz whose
+    classified part lasts `window_s` seconds (fitted)."""
+    from ..preprocessing import Preprocessor
+
+    return Preprocessor(sfreq=float(sfreq), window_s=float(window_s), **config["preprocessing"]).fit()
+
+
+def build_estimator(config: Mapping, model_sfreq: float, random_state: int = 0, progress: bool = False):
+    """The unfitted estimator of a validated pipeline config; it takes preprocessed windows.
+
+    Parameters
+    ----------
+    config : dict
+        From :func:`load_pipeline_config`.
+    model_sfreq : float
+        Rate of the preprocessed windows in Hz (CNNs size their kernels with it).
+    random_state : int
+        Seed for every randomised step.
+    progress : bool
+        Show per-epoch progress bars (CNNs).
+
+    Returns
+    -------
+    estimator : sklearn classifier
+        ``fit(X (n, ch, n_out), y)`` and ``predict_proba``; a :class:`~sklearn.pipeline.Pipeline`, a
+        :class:`~bci_brake.pipelines.riemann.RecenteredClassifier` (``recentering: unsupervised``), a
+        :class:`~bci_brake.pipelines.cnn.CNNClassifier`, each optionally inside a
+        :class:`~bci_brake.pipelines.calibration.PlattCalibratedClassifier` (``calibration: sigmoid``).
+    """
+    from sklearn.pipeline import Pipeline
+
+    steps = config["steps"]
+    if steps[0]["name"] in CNN_STEPS:
+        from .cnn import CNNClassifier
+
+        return CNNClassifier(architecture=steps[0]["name"], module_params=dict(steps[0]["parameters"]),
+                             sfreq=float(model_sfreq), random_state=random_state, progress=progress,
+                             **config["training"])
+    built = []
+    for step in steps:
+        cls = STEPS[step["name"]].factory()
+        params = dict(step["parameters"])
+        if "random_state" in cls().get_params():
+            params["random_state"] = random_state
+        est = cls(**params)
+        if hasattr(est, "_parameter_constraints"):  # sklearn's own constraint check, before any data are touched
+            try:
+                est._validate_params()
+            except ValueError as exc:
+                raise ConfigError(f"{config['name']}: step {step['name']}: {exc}") from None
+        built.append((step["name"].lower(), est))
+    if config["recentering"] == "unsupervised":
+        from .riemann import RecenteredClassifier
+
+        split = next(i for i, s in enumerate(steps) if STEPS[s["name"]].gives == "spd") + 1
+        estimator = RecenteredClassifier(covariances=Pipeline(built[:split]), classifier=Pipeline(built[split:]))
+    else:
+        estimator = Pipeline(built)
+    if config["calibration"] == "sigmoid":
+        from .calibration import PlattCalibratedClassifier
+
+        estimator = PlattCalibratedClassifier(estimator, n_splits=config["inner_cv"]["n_splits"])
+    return estimator

@@ -1,0 +1,223 @@
+"""``train()``: windows + a pipeline name → a :class:`~bci_brake.bundle.ModelBundle` with its model card.
+
+Steps: validate the windows; build the pipeline's causal :class:`~bci_brake.preprocessing.Preprocessor` and
+preprocess once; run the inner cross-validation (subjects as folds with at least three subjects, else
+consecutive time blocks with a gap, see :func:`~bci_brake.pipelines.splits.inner_splits`) to get out-of-fold
+probabilities; report their ROC AUC per fold and choose the threshold on them only; refit on all windows; write
+the card.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import time
+from datetime import datetime, timezone
+
+import numpy as np
+
+from .validation import ValidationError
+
+#: Packages whose versions every card records.
+LIBRARIES = ("numpy", "scipy", "scikit-learn", "pyriemann", "torch", "braindecode", "mne", "skops")
+
+CLASSES = {
+    "0": "no brake intention: normal driving at least 3 s from any stimulus or press, and hard negatives "
+         "(lead vehicle slowing without emergency, self-paced braking)",
+    "1": "brake intention: window scored between an emergency stimulus (lead vehicle braking) and the driver's "
+         "pedal press",
+}
+
+
+def library_versions() -> dict[str, str]:
+    """Installed versions of bci_brake and :data:`LIBRARIES` (``"not installed"`` where absent)."""
+    from importlib import metadata
+
+    from . import __version__
+
+    out = {"bci_brake": __version__}
+    for name in LIBRARIES:
+        try:
+            out[name] = metadata.version(name)
+        except metadata.PackageNotFoundError:
+            out[name] = "not installed"
+    return out
+
+
+def data_fingerprint(X: np.ndarray, y: np.ndarray, subject: np.ndarray) -> str:
+    """sha256 over the raw window bytes (float32, C order), the labels (int64) and the subject ids."""
+    h = hashlib.sha256()
+    X = np.asarray(X, dtype=np.float32)
+    for lo in range(0, len(X), 1024):
+        h.update(np.ascontiguousarray(X[lo:lo + 1024]).tobytes())
+    h.update(np.asarray(y, dtype=np.int64).tobytes())
+    h.update("\x00".join(map(str, subject)).encode("utf-8"))
+    return h.hexdigest()
+
+
+def _check_windowset(ws) -> None:
+    n_times = ws.spec.n_times(ws.sfreq)
+    if ws.X.ndim != 3 or ws.X.shape[2] != n_times:
+        raise ValidationError(f"windows: expected shape (n, {len(ws.ch_names)}, {n_times}) for the window spec, "
+                              f"got {ws.X.shape}")
+    counts = ws.class_counts()
+    if set(counts) != {0, 1}:
+        raise ValidationError(f"windows: expected targets (1) and non-targets (0), got classes {sorted(counts)}")
+
+
+def _inner_cv_description(groups: np.ndarray, n_splits: int, gap_s: float) -> str:
+    from .pipelines.splits import MIN_GROUPS_FOR_SUBJECT_FOLDS
+
+    n_groups = np.unique(groups).size
+    if n_groups >= MIN_GROUPS_FOR_SUBJECT_FOLDS:
+        return f"GroupKFold({min(n_splits, n_groups)}) over subjects"
+    return f"{n_splits} consecutive time blocks per subject, training windows within {gap_s:g} s of held-out ones dropped"
+
+
+def train(ws, pipeline="riemann-xdawn-ts", random_state: int = 0, threshold=None, progress: bool = True,
+          name: str | None = None):
+    """Train a brake-intention model.
+
+    Parameters
+    ----------
+    ws : WindowSet
+        Labelled raw windows (volts); the bundle takes windows cut the same way.
+    pipeline : str, path or dict
+        A pipeline in ``models/pipelines`` (see :func:`bci_brake.pipelines.list_pipelines`), a YAML file, or a
+        config mapping.
+    random_state : int
+        Seed of every randomised step.
+    threshold : str, float or dict, optional
+        Threshold rule overriding the pipeline's: ``"youden"``, ``"far"``, ``{"method": "far", "far_per_min": 0.5}``
+        or a fixed probability.
+    progress : bool
+        Progress bars (inner folds, CNN epochs).
+    name : str, optional
+        Model name (default: the pipeline's name).
+
+    Returns
+    -------
+    ModelBundle
+        Refitted on all windows; ``card["metrics"]`` holds the inner-CV AUCs, ``card["threshold"]`` the threshold
+        chosen on out-of-fold predictions.
+    """
+    from sklearn.metrics import roc_auc_score
+    from tqdm.auto import tqdm
+
+    from .bundle import ModelBundle, check_model_name
+    from .pipelines.registry import build_estimator, build_preprocessor, load_pipeline_config, validate_threshold
+    from .pipelines.splits import fit_estimator, inner_splits, predict_positive
+    from .pipelines.thresholds import choose_threshold, far_per_min
+
+    t0 = time.perf_counter()
+    config = load_pipeline_config(pipeline)
+    name = check_model_name(name or config["name"])
+    rule = config["threshold"] if threshold is None else validate_threshold(threshold)
+    _check_windowset(ws)
+    spec = ws.spec
+    y = np.asarray(ws.y).astype(np.int64)
+    groups = np.asarray(ws.subject).astype(str)
+    times = np.asarray(ws.t, dtype=float)
+
+    pre = build_preprocessor(config, ws.sfreq, spec.window_s)
+    Xp = np.concatenate([pre.transform(ws.X[lo:lo + 4096]) for lo in
+                         tqdm(range(0, len(ws), 4096), desc="preprocessing", unit="chunk", disable=not progress,
+                              leave=False)])
+
+    n_splits = config["inner_cv"]["n_splits"]
+    gap_s = spec.length_s
+    splits = inner_splits(groups, times, n_splits=n_splits, gap_s=gap_s)
+    oof = np.full(y.size, np.nan)
+    fold_aucs = []
+    for train_idx, test_idx in tqdm(splits, desc=f"inner CV {config['name']}", unit="fold", disable=not progress):
+        if np.unique(y[train_idx]).size < 2:
+            continue
+        est = build_estimator(config, pre.model_sfreq_, random_state=random_state, progress=progress)
+        fit_estimator(est, Xp[train_idx], y[train_idx], groups=groups[train_idx], times=times[train_idx])
+        oof[test_idx] = predict_positive(est, Xp[test_idx], groups=groups[test_idx])
+        if np.unique(y[test_idx]).size == 2:
+            fold_aucs.append(float(roc_auc_score(y[test_idx], oof[test_idx])))
+    scored = ~np.isnan(oof)
+    if not fold_aucs or np.unique(y[scored]).size < 2:
+        raise ValidationError("windows: expected inner folds holding both classes, got none; "
+                              "more recordings or emergencies are needed")
+    normal_step_s = spec.labels.normal_step_s
+    thr = choose_threshold(y[scored], oof[scored], rule, normal_step_s)
+
+    final = build_estimator(config, pre.model_sfreq_, random_state=random_state, progress=progress)
+    final = fit_estimator(final, Xp, y, groups=groups, times=times)
+    if any(step["name"] == "XdawnCovariances" for step in config["steps"]):
+        from .pipelines.riemann import as_pyriemann
+
+        final = as_pyriemann(final)
+    needs_reference = bool(getattr(final, "needs_reference", False))
+
+    p_oof, y_oof = oof[scored], y[scored]
+    counts = ws.class_counts()
+    card = {
+        "format": 1,
+        "name": name,
+        "version": 1,
+        "created": datetime.now(timezone.utc).isoformat(timespec="seconds"),
+        "pipeline": config,
+        "ch_names": list(ws.ch_names),
+        "sfreq": float(ws.sfreq),
+        "model_sfreq": float(pre.model_sfreq_),
+        "window_s": float(spec.window_s),
+        "context_s": float(spec.context_s),
+        "n_times": int(spec.n_times(ws.sfreq)),
+        "window_spec": spec.to_dict(),
+        "preprocessing": {**pre.describe(), "params": pre.get_params()},
+        "threshold": float(thr),
+        "threshold_method": rule["method"],
+        "threshold_rule": rule,
+        "classes": CLASSES,
+        "probability": "posterior of class 1 under equal class priors (class-balanced training"
+                       + (", Platt-calibrated on inner folds)" if config["calibration"] == "sigmoid" else ")"),
+        "subjects": ws.subjects,
+        "n_windows": {str(k): int(v) for k, v in counts.items()},
+        "data_fingerprint": data_fingerprint(ws.X, y, groups),
+        "metrics": {
+            "inner_cv": _inner_cv_description(groups, n_splits, gap_s),
+            "inner_cv_auc_mean": float(np.mean(fold_aucs)),
+            "inner_cv_auc_sd": float(np.std(fold_aucs, ddof=1)) if len(fold_aucs) > 1 else 0.0,
+            "inner_cv_fold_aucs": fold_aucs,
+            "threshold_sensitivity": float(np.mean(p_oof[y_oof == 1] >= thr)),
+            "threshold_far_per_min": far_per_min(p_oof[y_oof == 0], thr, normal_step_s),
+        },
+        "recentering": {
+            "method": config["recentering"],
+            "scoring_needs": ("unlabelled windows of the scored subject: call ModelBundle.set_reference(X_raw) "
+                              "before scoring" if needs_reference else "none"),
+        },
+        "calibration": config["calibration"],
+        "training": {"random_state": int(random_state), "duration_s": round(time.perf_counter() - t0, 3)},
+        "libraries": library_versions(),
+        "simulated": bool(ws.simulated),
+        "files": {},
+    }
+    return ModelBundle(pre, final, spec, card)
+
+
+def format_summary(bundle, where=None) -> str:
+    """Human-readable training summary: subjects, windows per class, inner-CV AUC, threshold, duration."""
+    c = bundle.card
+    m = c["metrics"]
+    rule = c["threshold_rule"]
+    how = {"far": f"far {rule.get('far_per_min', 0):g}/min", "youden": "Youden", "fixed": "fixed"}[rule["method"]]
+    subjects = c["subjects"]
+    shown = ", ".join(subjects[:12]) + (f", … (+{len(subjects) - 12})" if len(subjects) > 12 else "")
+    lines = [
+        f"model:      {bundle.key} (pipeline {c['pipeline']['name']}{', simulated data' if c['simulated'] else ''})",
+        f"subjects:   {len(subjects)} ({shown})",
+        f"windows:    {sum(c['n_windows'].values())} (non-target {c['n_windows'].get('0', 0)}, "
+        f"target {c['n_windows'].get('1', 0)})",
+        f"inner-CV:   AUC {m['inner_cv_auc_mean']:.3f} ± {m['inner_cv_auc_sd']:.3f} ({m['inner_cv']})",
+        f"threshold:  {c['threshold']:.4g} ({how}; inner-CV sensitivity {m['threshold_sensitivity']:.2f}, "
+        f"≈{m['threshold_far_per_min']:.2f} false alarms/min)",
+        f"duration:   {c['training']['duration_s']:.1f} s",
+    ]
+    if c["recentering"]["scoring_needs"] != "none":
+        lines.append(f"scoring:    needs {c['recentering']['scoring_needs']}")
+    if where is not None:
+        lines.append(f"saved:      {where}")
+    return "\n".join(lines)

@@ -1,0 +1,21 @@
+name: eeginception
+description: >-
+  braindecode EEGInceptionERP (inception branches of 0.5, 0.25 and 0.125 s at the 100 Hz model rate) trained
+  with class-weighted cross-entropy, AdamW and early stopping on a subject- or time-wise validation split; CPU,
+  fixed seed.
+citation: >-
+  Santamaria-Vazquez, Martinez-Cagigal, Vaquerizo-Villar & Hornero 2020, "EEG-Inception: A Novel Deep
+  Convolutional Neural Network for Assistive ERP-based Brain-Computer Interfaces", IEEE TNSRE 28:2773.
+steps:
+  - name: EEGInceptionERP
+    parameters: {n_filters: 8, drop_prob: 0.5, scales_samples_s: [0.5, 0.25, 0.125]}
+training:
+  max_epochs: 30
+  patience: 5
+  batch_size: 64
+  lr: 0.001
+  weight_decay: 0.0
+  valid_fraction: 0.2
+  valid_gap_s: 1.0
+threshold: {method: far, far_per_min: 1.0}
+inner_cv: {n_splits: 3}
