@@ -43,6 +43,19 @@ class ConfigError(BciBrakeError, ValueError):
     """A pipeline configuration (YAML) or option is invalid."""
 
 
+def describe_exception(exc: BaseException, limit: int = 200) -> str:
+    """``"TypeName: message"`` of a third-party exception on one printable line of at most `limit` characters.
+
+    Parsers quote the offending bytes and span several lines; the CLI prints errors as one line, so the
+    message is collapsed and shortened here rather than at every call site.
+    """
+    text = " ".join(str(exc).split())
+    text = "".join(c if c.isprintable() else "?" for c in text)
+    if len(text) > limit:
+        text = text[: limit - 3] + "..."
+    return f"{type(exc).__name__}: {text}" if text else type(exc).__name__
+
+
 def describe_missing(expected: Sequence[str], got: Iterable[str], limit: int = 8) -> str:
     """Return ``"missing A, B, ... (+k more)"`` for the names of `expected` absent from `got`."""
     got_set = set(got)

@@ -15,9 +15,9 @@ import numpy as np
 import pandas as pd
 
 from ..recording import Recording
-from ..validation import DataFormatError
+from ..validation import DataFormatError, describe_exception
 from .frames import read_frames
-from .mne_formats import annotation_events, events_frame, recording_from_raw
+from .mne_formats import annotation_events, check_complete, events_frame, recording_from_raw
 
 #: Extensions of BIDS EEG data files (BrainVision ``.vmrk``/``.eeg`` and EEGLAB ``.fdt`` are companions).
 BIDS_EEG_EXTENSIONS = (".vhdr", ".edf", ".bdf", ".set", ".fif")
@@ -52,7 +52,7 @@ def is_simulated(root) -> bool:
     try:
         desc = json.loads(path.read_text(encoding="utf-8"))
     except (OSError, ValueError) as exc:
-        raise DataFormatError(f"{path}: cannot read dataset description ({exc})") from None
+        raise DataFormatError(f"{path}: cannot read dataset description ({describe_exception(exc)})") from None
     generated = desc.get("GeneratedBy") or []
     return any(isinstance(g, dict) and str(g.get("Name", "")).strip() == SIMULATOR_NAME for g in generated)
 
@@ -130,11 +130,12 @@ def read_bids_recording(bids_path, simulated: bool | None = None) -> Recording:
         raise DataFormatError(f"{fpath}: BIDS EEG file not found")
     if fpath.stat().st_size == 0:
         raise DataFormatError(f"{fpath}: expected a BIDS EEG file, got an empty file (0 bytes)")
+    check_complete(fpath)
     try:
         raw = read_raw_bids(bids_path, verbose="error")
         raw.load_data(verbose="error")
     except Exception as exc:  # mne-bids and the MNE readers raise many types for broken sidecars/files
-        raise DataFormatError(f"{fpath}: cannot read BIDS recording ({type(exc).__name__}: {exc})") from None
+        raise DataFormatError(f"{fpath}: cannot read BIDS recording ({describe_exception(exc)})") from None
     events = _read_events_tsv(bids_path)
     if events is None:
         events = annotation_events(raw)
@@ -161,7 +162,7 @@ def _read_events_tsv(bids_path) -> pd.DataFrame | None:
     try:
         df = pd.read_csv(path, sep="\t", na_values=["n/a"], keep_default_na=False)
     except Exception as exc:  # pandas raises several types for malformed text
-        raise DataFormatError(f"{path}: cannot read events ({exc})") from None
+        raise DataFormatError(f"{path}: cannot read events ({describe_exception(exc)})") from None
     if "trial_type" not in df.columns:
         return None
     if "onset" not in df.columns:

@@ -34,7 +34,7 @@ from pathlib import Path
 import numpy as np
 
 from ..recording import Recording
-from ..validation import DataFormatError
+from ..validation import DataFormatError, describe_exception
 from .mne_formats import events_frame, recording_from_raw
 
 #: ``mrk.className`` → trial_type.
@@ -141,7 +141,9 @@ def _read_mat(path: Path):
     except DataFormatError:
         raise
     except (OSError, KeyError, ValueError, TypeError, IndexError) as exc:  # truncated/corrupt HDF5
-        raise DataFormatError(f"{path}: cannot read BNCI2016_002 file, truncated or corrupt? ({exc})") from None
+        raise DataFormatError(
+            f"{path}: cannot read BNCI2016_002 file, truncated or corrupt? ({describe_exception(exc)})"
+        ) from None
     return clab, sfreq, x, events
 
 

@@ -13,7 +13,7 @@ import numpy as np
 import pandas as pd
 
 from ..recording import FRAME_COLUMNS
-from ..validation import DataFormatError, ValidationError, describe_missing
+from ..validation import DataFormatError, ValidationError, describe_exception, describe_missing
 
 #: Frame-log extensions and the pandas reader used for each.
 FRAME_EXTENSIONS = (".tsv", ".csv", ".parquet")
@@ -51,14 +51,33 @@ def read_frames(path) -> pd.DataFrame:
         raise DataFormatError(f"{path}: frame log not found")
     if path.stat().st_size == 0:
         raise DataFormatError(f"{path}: expected a frame log, got an empty file")
+    sep = "\t" if ext == ".tsv" else ","
     try:
         if ext == ".parquet":
             df = pd.read_parquet(path)
         else:
-            df = pd.read_csv(path, sep="\t" if ext == ".tsv" else ",", na_values=["n/a"])
+            df = pd.read_csv(path, sep=sep, na_values=["n/a"])
     except Exception as exc:  # pandas/pyarrow raise many types for corrupt files
-        raise DataFormatError(f"{path}: cannot read frame log: {exc}") from None
+        raise DataFormatError(f"{path}: cannot read frame log ({describe_exception(exc)})") from None
+    if ext != ".parquet":
+        _check_last_row(path, sep, len(df.columns))
     return validate_frames(df, what=str(path))
+
+
+def _check_last_row(path: Path, sep: str, n_columns: int) -> None:
+    """Refuse a text log cut inside its last row: pandas would fill the missing fields with NaN, which reads
+    as ``n/a`` (missing values are allowed), so the truncation would go unnoticed."""
+    with open(path, "rb") as f:
+        f.seek(max(0, path.stat().st_size - 65536))
+        tail = f.read()
+    if tail.endswith(b"\n"):
+        return
+    last = tail.rsplit(b"\n", 1)[-1]
+    n_fields = last.count(sep.encode()) + 1
+    if n_fields < n_columns:
+        raise DataFormatError(
+            f"{path}: expected {n_columns} fields in the last row, got {n_fields} (truncated file?)"
+        )
 
 
 def validate_frames(df: pd.DataFrame, what: str = "frames") -> pd.DataFrame:

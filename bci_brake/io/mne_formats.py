@@ -40,7 +40,7 @@ import pandas as pd
 
 from ..channels import AUX_TYPES, MASTOIDS, canonical_name, is_dropped, is_eog, standard_montage
 from ..recording import TRIAL_TYPES, Recording
-from ..validation import ChannelError, DataFormatError, check_unique
+from ..validation import ChannelError, DataFormatError, check_unique, describe_exception
 
 #: Extension → (MNE reader in :mod:`mne.io`, format name). Neuroscan ``.cnt`` cannot be written by MNE or
 #: any package here, so its path is covered by a dispatch test only.
@@ -86,18 +86,27 @@ def read_raw(path: Path):
     ext = extension(path)
     if ext not in MNE_READERS:
         raise DataFormatError(f"{path}: expected one of {', '.join(MNE_READERS)}, got {ext or 'no extension'!r}")
-    check_file(path)
+    check_complete(path)
     reader, fmt = MNE_READERS[ext]
-    # MNE reads a truncated EDF/BDF or BrainVision file without error (it infers a shorter recording)
-    if ext in (".edf", ".bdf"):
-        _check_edf_size(path, bytes_per_sample=3 if ext == ".bdf" else 2)
-    elif ext == ".vhdr":
-        _check_brainvision_size(path)
     try:
         # looked up at call time so tests can substitute a reader
         return getattr(mne.io, reader)(path, preload=True, verbose="error")
     except Exception as exc:  # MNE raises ValueError, OSError, RuntimeError, ... for broken files
-        raise DataFormatError(f"{path}: cannot read as a {fmt} file ({type(exc).__name__}: {exc})") from None
+        raise DataFormatError(f"{path}: cannot read as a {fmt} file ({describe_exception(exc)})") from None
+
+
+def check_complete(path: Path) -> None:
+    """Raise :class:`DataFormatError` when `path` is missing, empty, or shorter than its header promises.
+
+    MNE reads a truncated EDF/BDF or BrainVision file without error (it infers a shorter recording), so every
+    reader of these formats, BIDS included, runs this first.
+    """
+    check_file(path)
+    ext = extension(path)
+    if ext in (".edf", ".bdf"):
+        _check_edf_size(path, bytes_per_sample=3 if ext == ".bdf" else 2)
+    elif ext == ".vhdr":
+        _check_brainvision_size(path)
 
 
 def _check_edf_size(path: Path, bytes_per_sample: int) -> None:
