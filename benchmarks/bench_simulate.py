@@ -1,0 +1,76 @@
+"""Simulation speed and memory: the default cohort (12 subjects × 10 min at 200 Hz) on two worker processes.
+
+There is no stock peer for this: rows have ``peer=None``. The cohort runs in a fresh interpreter so that its
+peak memory (max RSS over the main process and its joblib workers, from ``getrusage(RUSAGE_CHILDREN)``) is
+its own; one subject is also timed and traced (tracemalloc) in this process.
+"""
+
+from __future__ import annotations
+
+import json
+import resource
+import subprocess
+import sys
+import tempfile
+import time
+import tracemalloc
+from pathlib import Path
+
+from .common import row
+
+_COHORT = """
+import json, sys, time
+import bci_brake as bb
+t0 = time.perf_counter()
+bb.simulate(sys.argv[1], subjects=int(sys.argv[2]), minutes=float(sys.argv[3]), n_jobs=2, progress=False)
+print(json.dumps({"wall_s": time.perf_counter() - t0}))
+"""
+
+
+def _cohort(subjects: int, minutes: float) -> tuple[float, float]:
+    """Wall time (s) of ``simulate`` and peak RSS (MiB) of the processes that ran it."""
+    with tempfile.TemporaryDirectory() as tmp:
+        proc = subprocess.run([sys.executable, "-c", _COHORT, str(Path(tmp) / "ds"), str(subjects), str(minutes)],
+                              check=True, capture_output=True, text=True)  # fmt: skip
+    wall = json.loads(proc.stdout.strip().splitlines()[-1])["wall_s"]
+    return wall, resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss / 1024
+
+
+def _one_subject(minutes: float) -> tuple[float, float, float]:
+    """Synthesis time, BIDS write time (s) and traced peak memory (MiB) of one subject in this process."""
+    from bci_brake.sim import bids_writer, cohort
+    from bci_brake.sim.physiology import head_model
+    from bci_brake.sim.scenario import FRAME_RATE
+
+    head_model()  # built once per process; not part of a subject's cost
+    tracemalloc.start()
+    t0 = time.perf_counter()
+    sub = cohort.simulate_subject(0, 0, minutes, 200.0, 50.0, False)
+    t1 = time.perf_counter()
+    with tempfile.TemporaryDirectory() as tmp:
+        bids_writer.write_subject(Path(tmp), sub.subject, sub.raw, sub.frames, FRAME_RATE)
+    t2 = time.perf_counter()
+    peak = tracemalloc.get_traced_memory()[1] / 2**20
+    tracemalloc.stop()
+    return t1 - t0, t2 - t1, peak
+
+
+def run(quick: bool = False) -> list[dict]:
+    subjects, minutes = (2, 2.0) if quick else (12, 10.0)
+    size = f"{subjects} subjects × {minutes:g} min, 200 Hz, n_jobs=2"
+    wall, rss = _cohort(subjects, minutes)
+    synth, write, traced = _one_subject(minutes)
+    return [
+        row("simulate", f"cohort wall time ({size})", "s", wall, higher_is_better=False, note="goal ≤ 30 s"),
+        row("simulate", "recorded minutes per wall second", "min/s", subjects * minutes / wall),
+        row("simulate", "peak RSS of one process", "MiB", rss, higher_is_better=False),
+        row("simulate", f"one subject: synthesis ({minutes:g} min)", "s", synth, higher_is_better=False),
+        row("simulate", "one subject: BIDS write", "s", write, higher_is_better=False),
+        row("simulate", "one subject: traced peak memory", "MiB", traced, higher_is_better=False),
+    ]
+
+
+if __name__ == "__main__":
+    from .common import main_for
+
+    main_for(run)
