@@ -119,6 +119,16 @@ def test_no_baseline_and_unknown_pipeline(recordings, tmp_path, fake_train):
         run(recordings, tmp_path, scheme="sideways")
 
 
+def test_yaml_pipeline_is_labelled_by_its_name(recordings, tmp_path, fake_train):
+    from bci_brake.pipelines.registry import pipeline_dir
+
+    text = (pipeline_dir() / "lda-haufe.yaml").read_text().replace("name: lda-haufe", "name: my-lda", 1)
+    (tmp_path / "mine.yaml").write_text(text)
+    res = run(recordings, tmp_path / "out", pipelines=[str(tmp_path / "mine.yaml")], report=False)
+    assert list(dict.fromkeys(res.results["pipeline"])) == ["lda-haufe", "my-lda"]
+    assert any(p.name.startswith("my-lda-") for p in (tmp_path / "out" / ".cache").glob("*/*"))
+
+
 def test_rerun_uses_the_cache(recordings, tmp_path, fake_train):
     first = run(recordings, tmp_path)
     n_calls = len(fake_train.calls)

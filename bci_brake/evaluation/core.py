@@ -159,7 +159,8 @@ def evaluate(
             if hit is not None:
                 outputs[(n, f.name)] = hit
             else:
-                pending.append(FoldTask(pipeline=n, fold=f, random_state=int(random_state), step_s=float(step_s)))
+                pending.append(FoldTask(pipeline=n, config=configs[n], fold=f, random_state=int(random_state),
+                                        step_s=float(step_s)))
 
     def checkpoint(i: int, res: dict) -> None:
         task = pending[i]
@@ -212,19 +213,23 @@ def evaluate(
 
 
 def _pipelines(pipelines, baseline) -> tuple[list[str], dict, bool]:
+    """Validated configs keyed by pipeline name (YAML paths become their ``name``), baseline first if added."""
     from ..pipelines.registry import load_pipeline_config
 
     if isinstance(pipelines, str):
         pipelines = [p.strip() for p in pipelines.split(",") if p.strip()]
-    names = list(dict.fromkeys(pipelines))
-    if not names:
+    if not pipelines:
         raise ConfigError("pipelines: expected at least one pipeline, got none")
-    configs = {n: load_pipeline_config(n) for n in names}
-    added = baseline and BASELINE not in [c["name"] for c in configs.values()]
+    configs = {}
+    for p in dict.fromkeys(pipelines):
+        config = load_pipeline_config(p)
+        if config["name"] in configs:
+            raise ConfigError(f"pipelines: expected distinct names, got {config['name']!r} twice")
+        configs[config["name"]] = config
+    added = bool(baseline) and BASELINE not in configs
     if added:
-        names.insert(0, BASELINE)
-        configs[BASELINE] = load_pipeline_config(BASELINE)
-    return names, configs, bool(added)
+        configs = {BASELINE: load_pipeline_config(BASELINE), **configs}
+    return list(configs), configs, added
 
 
 def _recordings(data, subjects) -> tuple[list[Recording], str]:
@@ -291,7 +296,7 @@ def _pool(by_subject: dict, subject: str, d: dict) -> None:
 
 
 def _safe(name: str) -> str:
-    return re.sub(r"[^A-Za-z0-9_.-]+", "_", Path(name).stem if name.endswith((".yaml", ".yml")) else name)
+    return re.sub(r"[^A-Za-z0-9_.-]+", "_", name)
 
 
 def _library_versions() -> dict:

@@ -21,7 +21,7 @@ def grand_average_erps(
     tmax_s: float = 1.0,
     band_hz: tuple[float, float] = (0.5, 15.0),
 ) -> tuple[dict[str, np.ndarray], np.ndarray]:
-    """Average ERPs per condition: mean over each subject's epochs, then over subjects.
+    """Per-subject average ERPs per condition (for a grand average with a standard error across subjects).
 
     Conditions: ``emergency braking`` (target stimuli), ``lead vehicle slowing`` (``lead_slow`` stimuli, when
     present) and ``normal driving`` (Haufe's non-target instants). The data are band-passed with a zero-phase
@@ -30,7 +30,8 @@ def grand_average_erps(
     Returns
     -------
     erps : dict
-        ``{condition: ndarray (n_channels, n_times)}`` in volts; conditions without epochs are left out.
+        ``{condition: ndarray (n_subjects, n_channels, n_times)}`` in volts, one average per subject having
+        such epochs; conditions without epochs are left out.
     times_s : ndarray, shape (n_times,)
     """
     import mne
@@ -61,7 +62,7 @@ def grand_average_erps(
     for cond in ("emergency braking", "lead vehicle slowing", "normal driving"):
         means = [np.concatenate(d[cond]).mean(axis=0) for d in by_subject.values() if cond in d]
         if means:
-            erps[cond] = np.mean(means, axis=0)
+            erps[cond] = np.stack(means)
     return erps, times
 
 

@@ -6,7 +6,7 @@ Every function takes plain tables/arrays from :mod:`.results` and returns a :cla
 from __future__ import annotations
 
 import warnings
-from collections.abc import Mapping, Sequence
+from collections.abc import Mapping
 
 import numpy as np
 import pandas as pd
@@ -154,39 +154,8 @@ def false_alarm_figure(fa_per_min: pd.DataFrame):
     return fig
 
 
-def erp_figure(erps: Mapping[str, np.ndarray], times_s: np.ndarray, ch_names: Sequence[str],
-               picks: Sequence[str] = ("Pz", "Cz", "Oz")):
-    """Grand-average ERPs per condition at a few channels.
-
-    Parameters
-    ----------
-    erps : mapping
-        ``{condition: ndarray (n_channels, n_times)}`` in volts.
-    times_s : ndarray, shape (n_times,)
-        Seconds relative to the event.
-    ch_names : sequence of str
-        Channel order of the arrays.
-    picks : sequence of str
-        Channels to draw (those present).
-    """
-    shown = [c for c in picks if c in ch_names] or list(ch_names[:3])
-    fig, axes = _figure(3.2 * len(shown), 3.2, ncols=len(shown))
-    for ax, ch in zip(axes, shown):
-        i = list(ch_names).index(ch)
-        for cond, data in erps.items():
-            ax.plot(times_s, data[i] * 1e6, label=cond)
-        ax.axvline(0, color="k", linewidth=0.8)
-        ax.axhline(0, color="0.6", linewidth=0.6)
-        ax.set_title(ch)
-        ax.set_xlabel("time (s)")
-    axes[0].set_ylabel("µV")
-    axes[0].legend(fontsize=7)
-    return fig
-
-
 __all__ = [
     "auc_time_figure",
-    "erp_figure",
     "false_alarm_figure",
     "lead_time_figure",
     "roc_figure",

@@ -133,8 +133,10 @@ def write_report(
     for name, data in png.items():
         paths[f"fig-{name}"] = out / f"fig-{name}.png"
         atomic_write_bytes(paths[f"fig-{name}"], data)
-    for f in figures:  # free the figures' memory; they are not registered with pyplot
-        f.figure.clear()
+    import matplotlib.pyplot as plt
+
+    for f in figures:  # free the figures' memory (a no-op for figures pyplot does not manage)
+        plt.close(f.figure)
     paths["report"] = out / "report.html"
     atomic_write_text(paths["report"], render_html(title, header, simulated, notes, sections, figures, png))
     return paths
@@ -193,6 +195,7 @@ def write_evaluation_report(out, results: pd.DataFrame, summary: Mapping, detail
     """
     from datetime import datetime, timezone
 
+    from ..plots import erp_figure
     from . import figures as F
     from .erps import grand_average_erps
     from .results import PEDAL_OFFSETS_S, STIM_OFFSETS_S, subject_scores
@@ -255,11 +258,12 @@ def write_evaluation_report(out, results: pd.DataFrame, summary: Mapping, detail
                          F.false_alarm_figure(online["false_alarms_per_min"])),
         ]
     erps, times = grand_average_erps(recordings, ch_names, spec.labels)
+    picks = [c for c in ("Pz", "Cz", "Oz") if c in ch_names] or list(ch_names[:3])
     if erps:
         figs.append(ReportFigure("erp", "Grand-average ERPs",
                                  "Evaluated recordings, zero-phase 0.5-15 Hz (display only), common average "
-                                 "reference, baseline -0.2-0 s; mean over each subject's epochs, then over subjects.",
-                                 F.erp_figure(erps, times, ch_names)))
+                                 "reference, baseline -0.2-0 s; mean ± standard error over subjects of each "
+                                 "subject's average.", erp_figure(erps, times, ch_names, picks=picks)))
     sections.append(("Files", "<p><code>results.csv</code> (one row per subject × pipeline × fold), "
                               "<code>summary.json</code>, and one PNG per figure next to this page.</p>"))
     title = f"bci-brake evaluation: {scheme}"

@@ -56,7 +56,9 @@ class FoldTask:
     Attributes
     ----------
     pipeline : str
-        Shipped name or YAML path, as :func:`bci_brake.train` takes it.
+        Name of the pipeline (labels the results).
+    config : dict
+        Its validated configuration, passed to :func:`bci_brake.train` as is, so workers need no YAML files.
     fold : Fold
     random_state : int
     step_s : float
@@ -64,6 +66,7 @@ class FoldTask:
     """
 
     pipeline: str
+    config: dict
     fold: Fold
     random_state: int
     step_s: float = 0.05
@@ -87,7 +90,7 @@ def run_fold(task: FoldTask, data: EvalData) -> dict:
     fold = task.fold
     train_ws = data.ws.subset(fold.train)
     t0 = time.perf_counter()
-    bundle = train(train_ws, pipeline=task.pipeline, random_state=task.random_state, progress=False)
+    bundle = train(train_ws, pipeline=task.config, random_state=task.random_state, progress=False)
     fit_s = time.perf_counter() - t0
     test_ws = data.ws.subset(fold.test)
     t0 = time.perf_counter()
