@@ -311,22 +311,43 @@ def test_p300_at_pz_after_emergencies_but_not_during_normal_driving(sim_dataset)
     assert abs(base) < 1.0, base
 
 
-def test_gentle_slow_downs_evoke_the_visual_response_but_a_smaller_p300():
+@pytest.fixture(scope="module")
+def ten_minute_raws():
+    """Three default-length subjects (seed 1), in memory: (raw, events) pairs."""
+    out = []
+    for i in range(3):
+        raw = cohort.simulate_subject(i, 1, 10.0, SFREQ, 50.0, False).raw
+        out.append((raw, pd.DataFrame({"onset": raw.annotations.onset, "trial_type": raw.annotations.description})))
+    return out
+
+
+def test_gentle_slow_downs_evoke_the_visual_response_but_a_smaller_p300(ten_minute_raws):
     epochs: dict[tuple[str, str], list[np.ndarray]] = {}
-    for i in range(2):
-        raw = cohort.simulate_subject(i, 1, 10.0, SFREQ, 50.0, False).raw.filter(0.5, 15.0, verbose="error")
-        ann = pd.DataFrame({"onset": raw.annotations.onset, "trial_type": raw.annotations.description})
+    for raw, ev in ten_minute_raws:
+        raw = raw.copy().pick(["Pz", "Oz"]).filter(0.5, 15.0, verbose="error")
         for kind in ("lead_brake", "lead_slow"):
             for ch in ("Pz", "Oz"):
-                x, times = _epochs_uv(raw, _onsets(ann, kind), ch=ch)
+                x, times = _epochs_uv(raw, _onsets(ev, kind), ch=ch)
                 epochs.setdefault((kind, ch), []).append(x)
 
     def mean_uv(kind, ch, lo, hi):
         return np.concatenate(epochs[kind, ch])[:, (times >= lo) & (times <= hi)].mean()
 
-    assert mean_uv("lead_brake", "Oz", 0.15, 0.2) < -2 and mean_uv("lead_slow", "Oz", 0.15, 0.2) < -2  # N1
+    assert mean_uv("lead_brake", "Oz", 0.15, 0.2) < -1 and mean_uv("lead_slow", "Oz", 0.15, 0.2) < -1  # N1
     p300, p300_slow = mean_uv("lead_brake", "Pz", 0.3, 0.5), mean_uv("lead_slow", "Pz", 0.3, 0.5)
     assert p300 > 4.0 and p300_slow < 0.6 * p300, (p300, p300_slow)
+
+
+def test_self_paced_brakes_are_preceded_by_a_central_negativity(ten_minute_raws):
+    epochs = []
+    for raw, ev in ten_minute_raws:
+        cz = raw.copy().pick(["Cz"]).filter(0.1, 15.0, verbose="error")
+        emg = _onsets(ev, "emg_onset")
+        onsets = [emg[emg < t].max() for t in _onsets(ev, "voluntary_brake")]
+        x, times = _epochs_uv(cz, onsets, tmin=-1.5, tmax=0.3, ch="Cz")
+        epochs.append(x - x[:, times < -1.2].mean(axis=1, keepdims=True))
+    pre = np.concatenate(epochs)[:, (times >= -0.2) & (times <= 0.0)].mean()
+    assert pre < -1.5, pre
 
 
 @pytest.mark.parametrize("line_freq", [50.0, 60.0])

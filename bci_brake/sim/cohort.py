@@ -3,8 +3,8 @@
 from __future__ import annotations
 
 import os
+import secrets
 import shutil
-import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -235,7 +235,9 @@ def simulate(out, subjects: int = 12, minutes: float = 10.0, sfreq: float = 200.
     out = Path(out)
     _check_target(out, overwrite)
     out.parent.mkdir(parents=True, exist_ok=True)
-    staging = Path(tempfile.mkdtemp(prefix=f".{out.name}.tmp-", dir=out.parent))
+    # A sibling of `out` (same file system, so the final rename is atomic), created under the user's umask.
+    staging = out.parent / f".{out.name}.tmp-{secrets.token_hex(4)}"
+    staging.mkdir()
     try:
         truth = _simulate_into(staging, params, progress)
         bids_writer.write_dataset_files(staging, _public_params(params), truth)
