@@ -27,13 +27,17 @@ print(json.dumps({"wall_s": time.perf_counter() - t0}))
 """
 
 
-def _cohort(subjects: int, minutes: float) -> tuple[float, float]:
-    """Wall time (s) of ``simulate`` and peak RSS (MiB) of the processes that ran it."""
+def _cohort(subjects: int, minutes: float) -> tuple[float, float, float]:
+    """Wall time (s) of ``simulate``, CPU time (s, all its processes incl. interpreter start) and the peak RSS
+    (MiB) of the largest of them. CPU time is the figure to trust on a busy machine."""
+    before = resource.getrusage(resource.RUSAGE_CHILDREN)
     with tempfile.TemporaryDirectory() as tmp:
         proc = subprocess.run([sys.executable, "-c", _COHORT, str(Path(tmp) / "ds"), str(subjects), str(minutes)],
                               check=True, capture_output=True, text=True)  # fmt: skip
+    after = resource.getrusage(resource.RUSAGE_CHILDREN)
     wall = json.loads(proc.stdout.strip().splitlines()[-1])["wall_s"]
-    return wall, resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss / 1024
+    cpu = (after.ru_utime + after.ru_stime) - (before.ru_utime + before.ru_stime)
+    return wall, cpu, after.ru_maxrss / 1024
 
 
 def _one_subject(minutes: float) -> tuple[float, float, float]:
@@ -58,10 +62,12 @@ def _one_subject(minutes: float) -> tuple[float, float, float]:
 def run(quick: bool = False) -> list[dict]:
     subjects, minutes = (2, 2.0) if quick else (12, 10.0)
     size = f"{subjects} subjects × {minutes:g} min, 200 Hz, n_jobs=2"
-    wall, rss = _cohort(subjects, minutes)
+    wall, cpu, rss = _cohort(subjects, minutes)
     synth, write, traced = _one_subject(minutes)
     return [
         row("simulate", f"cohort wall time ({size})", "s", wall, higher_is_better=False, note="goal ≤ 30 s"),
+        row("simulate", "cohort CPU time, all processes", "s", cpu, higher_is_better=False,
+            note="/2 = wall on 2 idle cores"),
         row("simulate", "recorded minutes per wall second", "min/s", subjects * minutes / wall),
         row("simulate", "peak RSS of one process", "MiB", rss, higher_is_better=False),
         row("simulate", f"one subject: synthesis ({minutes:g} min)", "s", synth, higher_is_better=False),
