@@ -30,6 +30,7 @@ _EXPORTS = {
     "train": "bci_brake.training",
     "ModelBundle": "bci_brake.bundle",
     "load_model": "bci_brake.bundle",
+    "evaluate": "bci_brake.evaluation",
     "label_frames": "bci_brake.labeling",
     "align": "bci_brake.align",
     "BrakeClient": "bci_brake.client",
