@@ -33,9 +33,6 @@ def _register_commands() -> None:
         importlib.import_module(f"{__name__}.{name}")
 
 
-_register_commands()
-
-
 def fail(message: str, code: int = 2) -> typer.Exit:
     """Print ``error: message`` to stderr and return the :class:`typer.Exit` to raise."""
     typer.echo(f"error: {message}", err=True)
@@ -62,13 +59,30 @@ def main(argv: list[str] | None = None) -> None:
         sys.exit(exc.exit_code)
     except typer.Abort:
         sys.exit(1)
-    except Exception as exc:  # click usage errors arrive as click.exceptions.* in non-standalone mode
-        import click
-
-        if isinstance(exc, click.exceptions.ClickException):
+    except Exception as exc:  # usage errors arrive as click exceptions in non-standalone mode
+        if isinstance(exc, _click_exceptions()):
             exc.show()
             sys.exit(exc.exit_code)
         raise
+
+
+def _click_exceptions() -> tuple[type, ...]:
+    """Click's usage-error classes: typer may ship its own copy of click beside the standalone package."""
+    classes = []
+    try:
+        from typer._click.exceptions import ClickException as vendored
+
+        classes.append(vendored)
+    except ImportError:
+        pass
+    import click
+
+    classes.append(click.exceptions.ClickException)
+    return tuple(classes)
+
+
+# last: command modules import `app` and `fail` from this module
+_register_commands()
 
 
 if __name__ == "__main__":  # pragma: no cover
