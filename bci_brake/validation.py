@@ -11,8 +11,10 @@ from collections.abc import Iterable, Sequence
 
 import numpy as np
 
-#: Largest plausible EEG amplitude in volts. Scalp EEG rarely exceeds a few hundred µV; values above 10 mV are
-#: almost always µV passed where volts were expected (off by 10^6).
+#: Largest plausible peak-to-peak amplitude in volts of one channel within a window. Scalp EEG rarely swings
+#: more than a few hundred µV; swings above 10 mV are almost always µV passed where volts were expected (off by
+#: 10^6). Peak-to-peak rather than |x|: DC-coupled amplifiers (BioSemi, actiCHamp) record offsets of tens of mV,
+#: which the causal preprocessing removes exactly.
 MAX_ABS_VOLTS = 1e-2
 #: Smallest plausible peak-to-peak amplitude in volts for a whole window: below 1 nV the data are almost always
 #: volts passed where µV were expected (off by 10^-6) or all channels are flat.
@@ -151,16 +153,25 @@ def check_windows(
 
 
 def check_volts(X: np.ndarray, name: str = "windows") -> None:
-    """Refuse arrays whose amplitudes show a µV/V mix-up (see :data:`MAX_ABS_VOLTS`, :data:`MIN_PTP_VOLTS`)."""
-    peak = float(np.max(np.abs(X))) if X.size else 0.0
-    if peak > MAX_ABS_VOLTS:
+    """Refuse arrays whose amplitudes show a µV/V mix-up (see :data:`MAX_ABS_VOLTS`, :data:`MIN_PTP_VOLTS`).
+
+    Parameters
+    ----------
+    X : ndarray, shape (..., n_times)
+        Samples in volts; peak-to-peak is taken along the last axis (per channel and window), so a DC offset
+        does not count.
+    """
+    if not X.size or X.shape[-1] == 0:
+        return
+    swing = float(np.max(np.ptp(X, axis=-1)))
+    if swing > MAX_ABS_VOLTS:
         raise ValidationError(
-            f"{name}: expected volts (|x| <= {MAX_ABS_VOLTS:g} V), got peak {peak:.3g}; "
+            f"{name}: expected volts (peak-to-peak <= {MAX_ABS_VOLTS:g} V per channel), got {swing:.3g}; "
             "were microvolts passed as volts?"
         )
-    if X.size and peak < MIN_PTP_VOLTS:
+    if swing < MIN_PTP_VOLTS:
         raise ValidationError(
-            f"{name}: expected EEG amplitudes in volts (peak >= {MIN_PTP_VOLTS:g} V), got peak {peak:.3g}; "
+            f"{name}: expected EEG amplitudes in volts (peak-to-peak >= {MIN_PTP_VOLTS:g} V), got {swing:.3g}; "
             "were volts passed as microvolts, or are all channels flat?"
         )
 
