@@ -97,13 +97,14 @@ def pick_indices(available: Sequence[str], wanted: Sequence[str], what: str = "r
     Raises
     ------
     ChannelError
-        When `available` has duplicates (after canonicalisation) or lacks some of `wanted`; the message lists
-        the missing names.
+        When `available` or `wanted` has duplicates (after canonicalisation) or `available` lacks some of
+        `wanted`; the message lists the missing names.
     """
     canon = [canonical_name(n) for n in available]
     check_unique(canon, what=f"{what} channels")
     index = {n: i for i, n in enumerate(canon)}
     wanted_canon = [canonical_name(n) for n in wanted]
+    check_unique(wanted_canon, what="requested channels")  # a repeated name would silently duplicate a row
     if any(n not in index for n in wanted_canon):
         got = sum(n in index for n in wanted_canon)
         raise ChannelError(
@@ -138,6 +139,7 @@ def pick_layout(raw, ch_names: Sequence[str], interpolate_missing: bool = False)
         check_unique([canonical_name(n) for n in raw.ch_names], what="recording channels")
         raw.rename_channels(rename)
     wanted = [canonical_name(n) for n in ch_names]
+    check_unique(wanted, what="requested channels")
     missing = [n for n in wanted if n not in raw.ch_names]
     if missing and interpolate_missing:
         info = mne.create_info(missing, raw.info["sfreq"], "eeg")
