@@ -1,23 +1,27 @@
-"""``make demo`` / ``python -m bci_brake.demo``: simulate the default cohort and plot its braking ERPs.
+"""``make demo`` / ``python -m bci_brake.demo``: the whole loop on the simulated cohort.
 
-Each step is a function so that later steps (training, serving) can be appended to :func:`run_demo`.
+simulate → brain responses (ERPs, topomaps) → train a Riemannian and a CNN model on all subjects but one →
+cross-subject and pseudo-online reports → serve the models over HTTP → label the held-out subject's simulator
+frames through the server → stop it. Every step is a function; :func:`run_demo` chains them and returns where
+everything is. All numbers it prints describe simulated data.
 """
 
 from __future__ import annotations
 
 import argparse
-import warnings
+import os
+import socket
+import subprocess
+import sys
+import time
 from pathlib import Path
 
 import numpy as np
 
-from .channels import EEG_60
-
-CONDITIONS = ("lead_brake", "lead_slow", "normal driving")
-#: Epoch limits around each event (s) and the baseline interval.
-TMIN_S, TMAX_S = -0.2, 0.8
-#: Normal-driving epochs: every 2 s, at least 3 s from any event.
-NORMAL_STEP_S, NORMAL_MARGIN_S = 2.0, 3.0
+#: Pipelines of the demo's reports (the Haufe LDA baseline is added by the evaluation itself).
+REPORT_PIPELINES = ("riemann-xdawn-ts",)
+#: Subject folds of the demo's reports: GroupKFold keeps the loop within minutes on two cores.
+REPORT_FOLDS = 4
 
 
 def ensure_dataset(data_dir: Path, subjects: int = 12, minutes: float = 10.0, seed: int = 0) -> Path:
@@ -32,111 +36,154 @@ def ensure_dataset(data_dir: Path, subjects: int = 12, minutes: float = 10.0, se
     return data_dir
 
 
-def subject_erps(vhdr: Path) -> tuple[dict[str, np.ndarray], np.ndarray, object]:
-    """Average epochs of one recording per condition (0.5–15 Hz zero-phase, bad channels interpolated).
-
-    Returns
-    -------
-    averages : dict of str to ndarray, shape (60, n_times)
-        Volts, per condition of :data:`CONDITIONS`.
-    times_s : ndarray, shape (n_times,)
-    info : mne.Info
-        Info of the 60 EEG channels (with positions).
-    """
-    import mne
-    import mne_bids
-
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")  # aux channels have no positions; that is expected
-        raw = mne_bids.read_raw_bids(mne_bids.get_bids_path_from_fname(vhdr), verbose="error")
-    raw.load_data(verbose="error").pick(list(EEG_60))
-    raw.interpolate_bads(reset_bads=True, verbose="error")
-    raw.filter(0.5, 15.0, verbose="error")
-    onsets = {c: raw.annotations.onset[raw.annotations.description == c] for c in CONDITIONS[:2]}
-    onsets["normal driving"] = normal_driving_onsets(raw.annotations.onset, raw.times[-1])
-    sfreq = raw.info["sfreq"]
-    events = np.concatenate([
-        np.column_stack([np.round(t * sfreq), np.zeros(len(t)), np.full(len(t), k + 1)])
-        for k, t in enumerate(onsets[c] for c in CONDITIONS)
-    ]).astype(int)  # fmt: skip
-    present = {c: k + 1 for k, c in enumerate(CONDITIONS) if len(onsets[c])}
-    epochs = mne.Epochs(raw, events[np.argsort(events[:, 0])], present, tmin=TMIN_S, tmax=TMAX_S,
-                        baseline=(TMIN_S, 0.0), preload=True, verbose="error")  # fmt: skip
-    averages = {c: epochs[c].get_data().mean(axis=0) for c in present if len(epochs[c])}
-    return averages, epochs.times, raw.info
-
-
-def normal_driving_onsets(event_onsets_s: np.ndarray, duration_s: float) -> np.ndarray:
-    """Onsets (s) of normal-driving epochs: a grid every :data:`NORMAL_STEP_S`, epochs ≥3 s from any event."""
-    grid = np.arange(NORMAL_MARGIN_S, duration_s - TMAX_S - NORMAL_MARGIN_S, NORMAL_STEP_S)
-    ev = np.asarray(event_onsets_s)
-    if ev.size == 0:
-        return grid
-    keep = [(np.abs(ev - t) >= NORMAL_MARGIN_S).all() and (np.abs(ev - t - TMAX_S) >= NORMAL_MARGIN_S).all()
-            for t in grid]  # fmt: skip
-    return grid[np.asarray(keep, dtype=bool)]
-
-
-def cohort_erps(root: Path) -> tuple[dict[str, np.ndarray], np.ndarray, object]:
-    """Per-subject averages of every recording under `root`.
-
-    Returns
-    -------
-    data_by_condition : dict of str to ndarray, shape (n_subjects, 60, n_times)
-        Volts.
-    times_s : ndarray, shape (n_times,)
-    info : mne.Info
-    """
-    from tqdm.auto import tqdm
-
-    per_condition: dict[str, list[np.ndarray]] = {c: [] for c in CONDITIONS}
-    times = info = None
-    for vhdr in tqdm(sorted(Path(root).glob("sub-*/eeg/*_eeg.vhdr")), desc="averaging", unit="subject"):
-        averages, times, info = subject_erps(vhdr)
-        for c, avg in averages.items():
-            per_condition[c].append(avg)
-    return {c: np.stack(v) for c, v in per_condition.items() if v}, times, info
-
-
-def plot_erps(data: dict[str, np.ndarray], times_s: np.ndarray, info, out_dir: Path) -> dict[str, Path]:
-    """Save the grand-average ERP figure and the lead_brake topomaps; return their paths."""
+def plot_erps(recordings, out_dir: Path) -> dict[str, Path]:
+    """Save the grand-average ERP figure (Pz, Cz, Oz) and emergency-braking topomaps; return their paths."""
     import matplotlib
 
     matplotlib.use("Agg")
+    from .evaluation.erps import grand_average_erps
     from .plots import erp_figure, topomap_figure
 
-    out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
-    n_sub = len(next(iter(data.values())))
-    fig = erp_figure(data, times_s, info.ch_names,
-                     title=f"Simulated cohort: grand average ± SEM over {n_sub} subjects")  # fmt: skip
-    paths = {"erp": out_dir / "erp_pz_cz_oz.png"}
-    fig.savefig(paths["erp"], dpi=120)
+    ch_names = recordings[0].eeg_names
+    erps, times = grand_average_erps(recordings, ch_names)
+    n_sub = len(erps["emergency braking"])
+    paths = {"erp": out_dir / "erp_pz_cz_oz.png", "topomap": out_dir / "topomap_emergency.png"}
+    erp_figure(erps, times, ch_names, title=f"Simulated cohort: grand average ± SEM over {n_sub} subjects").savefig(
+        paths["erp"], dpi=120
+    )
     map_times = (0.17, 0.40, 0.60)
-    grand = data["lead_brake"].mean(axis=0) * 1e6
-    cols = [int(np.argmin(np.abs(times_s - t))) for t in map_times]
-    fig = topomap_figure(grand[:, cols], info, times_s=map_times, title="lead_brake grand average")
-    paths["topomap"] = out_dir / "topomap_lead_brake.png"
-    fig.savefig(paths["topomap"], dpi=120)
+    grand = erps["emergency braking"].mean(axis=0) * 1e6
+    cols = [int(np.argmin(np.abs(times - t))) for t in map_times]
+    topomap_figure(grand[:, cols], ch_names, times_s=map_times, title="Emergency braking (simulated)").savefig(
+        paths["topomap"], dpi=120
+    )
     return paths
 
 
-def run_demo(out_dir: Path = Path("out/demo"), data_dir: Path = Path("data/sim"), subjects: int = 12,
-             minutes: float = 10.0, seed: int = 0) -> dict[str, Path]:
-    """Simulate (or reuse) the cohort in `data_dir`, plot its ERPs into `out_dir`; return the figure paths."""
-    root = ensure_dataset(Path(data_dir), subjects=subjects, minutes=minutes, seed=seed)
-    data, times, info = cohort_erps(root)
-    return plot_erps(data, times, info, Path(out_dir))
+def train_models(recordings, registry: Path, held_out: str, cnn_epochs: int | None = None) -> dict[str, Path]:
+    """Train ``demo-riemann`` (riemann-xdawn-ts) and ``demo-eegnet`` on every subject but `held_out`."""
+    from .bundle import save_to_registry
+    from .pipelines.registry import load_pipeline_config
+    from .training import format_summary, train
+    from .windows import WindowSpec, extract_windows
+
+    ws = extract_windows([r for r in recordings if r.subject != held_out], WindowSpec())
+    cnn = load_pipeline_config("eegnet")
+    if cnn_epochs:
+        cnn["training"]["max_epochs"] = cnn_epochs
+    paths = {}
+    for name, pipeline in (("demo-riemann", "riemann-xdawn-ts"), ("demo-eegnet", cnn)):
+        bundle = train(ws, pipeline=pipeline, random_state=0, name=name)
+        paths[name] = save_to_registry(bundle, registry, name=name)
+        print(format_summary(bundle, where=paths[name]))
+    return paths
+
+
+def run_reports(recordings, out_dir: Path) -> dict[str, Path]:
+    """Cross-subject and pseudo-online reports of :data:`REPORT_PIPELINES` (+ the Haufe baseline)."""
+    from .evaluation import evaluate
+
+    paths = {}
+    for scheme in ("cross", "online"):
+        res = evaluate(recordings, pipelines=REPORT_PIPELINES, scheme=scheme, out=out_dir / f"eval-{scheme}",
+                       n_folds=REPORT_FOLDS, command=f"python -m bci_brake.demo (scheme {scheme})")
+        paths[f"report-{scheme}"] = res.paths["report"]
+        for name, s in res.summary["pipelines"].items():
+            line = f"  {scheme:6s} {name:18s} AUC {s['auc_mean']:.3f} ± {s['auc_sd']:.3f}"
+            if scheme == "online":
+                line += (f", {s['detected_pct']:.0f} % detected, median lead {s['lead_ms_median']:.0f} ms before the "
+                         f"pedal, {s['false_alarms_per_min']:.2f} false alarms/min")
+            print(line + "  (simulated)")
+    return paths
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def start_server(registry: Path, port: int, timeout_s: float = 120.0) -> subprocess.Popen:
+    """Run ``bci-brake serve`` on 127.0.0.1:`port` in a child process and wait until it is ready."""
+    import httpx
+
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "bci_brake", "serve", "--registry", str(registry), "--port", str(port)],
+        env={**os.environ, "PYTHONUNBUFFERED": "1"},
+    )
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        if proc.poll() is not None:
+            raise RuntimeError(f"the server exited with status {proc.returncode}")
+        try:
+            if httpx.get(f"http://127.0.0.1:{port}/readyz", timeout=1.0).status_code == 200:
+                return proc
+        except httpx.TransportError:
+            pass
+        time.sleep(0.25)
+    proc.terminate()
+    raise RuntimeError(f"the server was not ready after {timeout_s:g} s")
+
+
+def label_over_http(recording, url: str, out: Path) -> Path:
+    """Label every frame of `recording` through the scoring server at `url`; write Parquet atomically."""
+    from .labeling import label_frames, write_labels
+
+    labels = label_frames(recording, url, progress=True)
+    write_labels(labels, out)
+    ok = labels["quality"].eq("ok")
+    print(f"  {len(labels)} frames labelled, {ok.mean():.1%} ok; I_EEG on {labels['i_eeg'][ok].mean():.1%} of ok "
+          f"frames, I_brake on {labels['i_brake'].mean():.1%} of frames")
+    return out
+
+
+def run_demo(out_dir: Path = Path("out/demo"), data_dir: Path = Path("data/sim"),
+             registry: Path = Path("models/registry"), subjects: int = 12, minutes: float = 10.0, seed: int = 0,
+             cnn_epochs: int | None = None) -> dict[str, Path]:
+    """Run the whole loop; return the paths of what it wrote."""
+    from .io import read_dataset
+
+    t0 = time.perf_counter()
+    out_dir = Path(out_dir)
+    print("1/6 simulated cohort")
+    recordings = read_dataset(ensure_dataset(Path(data_dir), subjects=subjects, minutes=minutes, seed=seed))
+    held_out = recordings[-1].subject
+    print("2/6 brain responses")
+    paths = plot_erps(recordings, out_dir)
+    print(f"3/6 training on {len(recordings) - 1} subjects (sub-{held_out} held out)")
+    paths.update(train_models(recordings, Path(registry), held_out, cnn_epochs=cnn_epochs))
+    print("4/6 cross-subject and pseudo-online reports")
+    paths.update(run_reports(recordings, out_dir))
+    port = _free_port()
+    print(f"5/6 serving {registry} on http://127.0.0.1:{port}")
+    server = start_server(Path(registry), port)
+    try:
+        print(f"6/6 labelling sub-{held_out}'s frames over HTTP")
+        rec = next(r for r in recordings if r.subject == held_out)
+        url = f"http://127.0.0.1:{port}/v1/models/demo-riemann"
+        paths["labels"] = label_over_http(rec, url, out_dir / f"labels-sub-{held_out}.parquet")
+    finally:
+        server.terminate()
+        server.wait(timeout=30)
+    print(f"done in {time.perf_counter() - t0:.0f} s; all numbers above are from simulated data")
+    return paths
 
 
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--data", type=Path, default=Path("data/sim"), help="simulated BIDS dataset")
-    parser.add_argument("--out", type=Path, default=Path("out/demo"), help="where the figures go")
+    parser.add_argument("--out", type=Path, default=Path("out/demo"), help="figures, reports and labels")
+    parser.add_argument("--registry", type=Path, default=Path("models/registry"), help="where models are saved")
+    parser.add_argument("--subjects", type=int, default=12)
+    parser.add_argument("--minutes", type=float, default=10.0)
+    parser.add_argument("--cnn-epochs", type=int, default=None, help="override the CNN's maximum epochs")
     args = parser.parse_args(argv)
-    paths = run_demo(args.out, args.data)
+    paths = run_demo(args.out, args.data, args.registry, subjects=args.subjects, minutes=args.minutes,
+                     cnn_epochs=args.cnn_epochs)
     for name, path in paths.items():
         print(f"{name}: {path}")
+    print("serve these models with `make serve`")
 
 
 if __name__ == "__main__":

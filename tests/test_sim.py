@@ -478,9 +478,10 @@ def test_erp_and_topomap_figures():
 
 
 def test_demo_plots_the_dataset(sim_dataset, tmp_path):
-    from bci_brake.demo import run_demo
+    from bci_brake.demo import plot_erps
+    from bci_brake.io import read_dataset
 
-    paths = run_demo(out_dir=tmp_path / "demo", data_dir=sim_dataset)
+    paths = plot_erps(read_dataset(sim_dataset), tmp_path / "demo")
     assert set(paths) == {"erp", "topomap"}
     for path in paths.values():
         assert path.is_file() and path.stat().st_size > 10_000
