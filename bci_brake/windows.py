@@ -265,6 +265,11 @@ def extract_windows(
     -------
     WindowSet
         Windows whose full raw extent lies inside their recording, float32.
+
+    Raises
+    ------
+    ValidationError
+        Recordings at different rates or too short, no target window, or a window holding NaN/Inf samples.
     """
     spec = spec or WindowSpec()
     recs = [recordings] if isinstance(recordings, Recording) else list(recordings)
@@ -289,6 +294,7 @@ def extract_windows(
         data = rec.eeg_data(names).astype(np.float32)
         view = np.lib.stride_tricks.sliding_window_view(data, n_times, axis=1)  # (ch, n_starts, n_times)
         X = np.ascontiguousarray(view[:, ends - n_times + 1].transpose(1, 0, 2))
+        _check_finite(X, rec, names, ends, sfreq)
         parts.append(
             WindowSet(
                 X=X, y=y, t=t, subject=np.full(y.size, rec.subject, dtype=object),
@@ -300,6 +306,15 @@ def extract_windows(
     if spec.anchor != "sliding" and not (ws.y == 1).any():
         raise ValidationError("recordings: expected at least one target window, got none")
     return ws
+
+
+def _check_finite(X: np.ndarray, rec: Recording, names: Sequence[str], ends: np.ndarray, sfreq: float) -> None:
+    """Refuse windows holding NaN/Inf samples, naming the first one's channel and time (s)."""
+    if np.isfinite(X).all():
+        return
+    w, c, i = np.argwhere(~np.isfinite(X))[0]
+    t = (ends[w] - X.shape[2] + 1 + i) / sfreq
+    raise ValidationError(f"{rec.key}: expected finite EEG samples, got NaN/Inf in {names[c]} at {t:.3f} s")
 
 
 def sliding_windows(rec: Recording, spec: WindowSpec, ch_names: Sequence[str] | None = None,
