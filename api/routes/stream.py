@@ -1,0 +1,279 @@
+"""``WS /v1/models/{name}/stream``: raw chunks in, a score every ``step_s`` out.
+
+Protocol (all JSON text messages except binary chunks):
+
+1. client → ``{"sfreq": 200, "ch_names": [...], "step_s": 0.05, "units": "uV", "dtype": "float32"}``
+   (``step_s`` defaults to the model's, ``units`` to µV, ``dtype`` of binary chunks to float32);
+2. server → ``{"type": "ready", "model": "name@version", "n_times": 200, "ch_names": [card order], "step": 10,
+   "step_s": 0.05, "sfreq": 200, "preprocessing": "..."}``;
+3. client → chunks: binary, C-order (n_channels sent, n_samples) in the start message's channel order and
+   dtype, or JSON ``{"chunk": [[...], ...]}``;
+4. server → for every window due: ``{"type": "score", "sample": i, "t": i / sfreq, "p_brake": p, "i_eeg": 0|1,
+   "quality": "ok"|"artifact"}``, where ``i`` is the index of the window's last sample counted from the first
+   sample of the stream. The first window ends at sample ``n_times - 1``, then one every ``step`` samples.
+
+Each connection keeps a ring buffer of the last ``n_times`` raw samples (model channel order, volts); every
+scored window is passed whole, on its own, to the bundle, whose causal preprocessing runs over it exactly as
+offline, so a streamed score equals ``predict_proba(window[None])`` on the same raw window, bit for bit. Memory
+per connection is that buffer plus one chunk (at most ``max_chunk_bytes``; characters for JSON chunks). Errors
+send ``{"type": "error", "detail": ..., "field": ...}`` and close: 1008 for an invalid or late start message,
+1009 for a chunk above the limit, 1007 for an invalid chunk. State is dropped when the client disconnects.
+"""
+
+from __future__ import annotations
+
+import logging
+
+import anyio
+import numpy as np
+import orjson
+from fastapi import APIRouter, WebSocket
+from starlette.concurrency import run_in_threadpool
+from starlette.websockets import WebSocketDisconnect
+
+from bci_brake.units import to_volts, volts_per_unit
+from bci_brake.validation import BciBrakeError, ValidationError, check_positive, check_sfreq, check_windows
+
+from ..decode import JSON_DEFAULT_UNITS, channel_index
+from ..errors import error_response, field_of
+from ..registry import UnknownModel
+from ..scoring import score_windows
+from ..security import key_matches, websocket_key
+
+log = logging.getLogger("bci_brake.api")
+router = APIRouter(prefix="/v1", tags=["streaming"])
+
+START_FIELDS = ("sfreq", "ch_names", "step_s", "units", "dtype")
+DTYPES = {"float32": np.float32, "float64": np.float64}
+#: Seconds a client has to send its start message.
+START_TIMEOUT_S = 10.0
+#: More windows than this due in one chunk are scored in the thread pool, not on the event loop.
+INLINE_MAX_WINDOWS = 4
+
+PREPROCESSING_NOTE = (
+    "each score runs the model's own causal preprocessing over the whole raw window (the last n_times samples), "
+    "so it equals offline ModelBundle.predict_proba on the same window"
+)
+
+
+class StreamClosed(Exception):
+    """Ends a connection with a WebSocket close code after an error message."""
+
+    def __init__(self, code: int, message: str):
+        super().__init__(message)
+        self.code = code
+
+
+class StreamSession:
+    """State of one streaming connection: channel mapping, ring buffer and the next window due.
+
+    Parameters
+    ----------
+    bundle : ModelBundle
+        The model scoring the windows.
+    start : dict
+        The client's start message (see the module docstring).
+    """
+
+    def __init__(self, bundle, start):
+        if not isinstance(start, dict):
+            raise ValidationError(f"start: expected a JSON object, got {type(start).__name__}")
+        unknown = [k for k in start if k not in START_FIELDS]
+        if unknown:
+            fields = ", ".join(START_FIELDS)
+            raise ValidationError(f"{unknown[0]}: expected only the fields {fields}, got {unknown[0]!r}")
+        for required in ("sfreq", "ch_names"):
+            if required not in start:
+                raise ValidationError(f"{required}: expected a value, got none (the field is required)")
+        self.bundle = bundle
+        self.sfreq = check_sfreq(start["sfreq"], bundle.sfreq)
+        self.n_sent = len(start["ch_names"]) if isinstance(start["ch_names"], list) else 0
+        self.index = channel_index(start["ch_names"], bundle.ch_names)
+        self.units = start.get("units", JSON_DEFAULT_UNITS)
+        volts_per_unit(self.units)
+        dtype = start.get("dtype", "float32")
+        if dtype not in DTYPES:
+            raise ValidationError(f"dtype: expected one of {', '.join(DTYPES)}, got {dtype!r}")
+        self.dtype = np.dtype(DTYPES[dtype])
+        step_s = check_positive(start.get("step_s", bundle.window_spec.step_s), "step_s")
+        self.step = int(round(step_s * self.sfreq))
+        if self.step < 1:
+            raise ValidationError(f"step_s: expected at least one sample ({1 / self.sfreq:g} s), got {step_s:g}")
+        self.n_times = int(bundle.n_times)
+        self.n_channels = len(bundle.ch_names)
+        self.buffer = np.zeros((self.n_channels, self.n_times))  # last n_times samples, model order, volts
+        self.received = 0  # samples received since the stream started
+        self.next_end = self.n_times - 1  # last-sample index of the next window due
+
+    def ready_message(self, ref: str) -> dict:
+        """The server's reply to the start message."""
+        return {
+            "type": "ready", "model": ref, "n_times": self.n_times, "ch_names": list(self.bundle.ch_names),
+            "sfreq": self.sfreq, "step": self.step, "step_s": self.step / self.sfreq,
+            "preprocessing": PREPROCESSING_NOTE,
+        }
+
+    def decode(self, message: dict) -> np.ndarray:
+        """A chunk message as (n_channels sent, n_samples) in its own units."""
+        data = message.get("bytes")
+        if data is not None:
+            row = self.n_sent * self.dtype.itemsize
+            if len(data) % row:
+                raise ValidationError(
+                    f"chunk: expected a multiple of {row} bytes ({self.n_sent} channels × {self.dtype}), got "
+                    f"{len(data)}"
+                )
+            return np.frombuffer(data, dtype=self.dtype).reshape(self.n_sent, -1)
+        try:
+            doc = orjson.loads(message.get("text") or "")
+        except orjson.JSONDecodeError as exc:
+            raise ValidationError(f"chunk: expected JSON or binary, got invalid JSON ({exc})") from None
+        if not isinstance(doc, dict) or set(doc) != {"chunk"}:
+            raise ValidationError('chunk: expected a JSON object {"chunk": [[...], ...]}, got other fields')
+        try:
+            chunk = np.asarray(doc["chunk"], dtype=np.float64)
+        except (ValueError, TypeError):
+            raise ValidationError(
+                "chunk: expected a rectangular 2-D array of numbers, got ragged or non-numeric lists"
+            ) from None
+        if chunk.ndim != 2 or chunk.shape[0] != self.n_sent:
+            raise ValidationError(f"chunk: expected shape ({self.n_sent}, n_samples), got {chunk.shape}")
+        return chunk
+
+    def push(self, chunk: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Append a chunk; return the windows now due and their last-sample indices.
+
+        Parameters
+        ----------
+        chunk : ndarray, shape (n_channels sent, n_samples)
+            Raw samples in the start message's units and channel order.
+
+        Returns
+        -------
+        windows : ndarray, shape (n_due, n_model_channels, n_times)
+            Raw windows in volts, model channel order.
+        ends : ndarray of int, shape (n_due,)
+            Index of each window's last sample from the stream start.
+        """
+        x = to_volts(chunk, self.units, name="chunk")
+        if not np.isfinite(x).all():
+            raise ValidationError("chunk: expected finite values, got NaN/Inf")
+        if self.index is not None:
+            x = x[self.index]
+        m = x.shape[1]
+        tail = np.concatenate([self.buffer, x], axis=1)  # sample j of the stream is column j - offset
+        offset = self.received - self.n_times
+        ends = np.arange(self.next_end, self.received + m, self.step)
+        starts = ends - offset - self.n_times + 1
+        windows = np.empty((ends.size, self.n_channels, self.n_times))
+        for i, s in enumerate(starts):
+            windows[i] = tail[:, s : s + self.n_times]
+        self.buffer = np.ascontiguousarray(tail[:, -self.n_times :])
+        self.received += m
+        if ends.size:
+            self.next_end = int(ends[-1]) + self.step
+        return windows, ends
+
+    def score(self, windows: np.ndarray, ends: np.ndarray) -> list[bytes]:
+        """Score due windows one at a time (as ``predict_proba(window[None])``); one JSON message each."""
+        X = check_windows(windows, self.n_channels, self.n_times, name="chunk")
+        replies = []
+        for window, end in zip(X, ends):
+            result = score_windows(self.bundle, window[np.newaxis])
+            replies.append(orjson.dumps({
+                "type": "score", "sample": int(end), "t": float(end) / self.sfreq,
+                "p_brake": float(result.p_brake[0]), "i_eeg": int(result.i_eeg[0]),
+                "quality": str(result.quality[0]),
+            }))
+        return replies
+
+
+async def _deny(websocket: WebSocket, status: int, message: str) -> None:
+    """Refuse the handshake with an HTTP error when the server supports it, else close with 1008."""
+    if "websocket.http.response" in websocket.scope.get("extensions", {}):
+        await websocket.send_denial_response(error_response(status, message, field_of(message)))
+    else:
+        await websocket.close(code=1008, reason=message[:120])
+
+
+async def _send_error(websocket: WebSocket, exc: Exception) -> None:
+    message = str(exc)
+    await websocket.send_text(orjson.dumps({"type": "error", "detail": message, "field": field_of(message)}).decode())
+
+
+async def _start(websocket: WebSocket, bundle) -> StreamSession:
+    """Read and validate the start message; :class:`StreamClosed` (1008) when it is late or invalid."""
+    try:
+        with anyio.fail_after(START_TIMEOUT_S):
+            first = await websocket.receive()
+    except TimeoutError:
+        raise StreamClosed(1008, f"start: expected a start message within {START_TIMEOUT_S:g} s, got none") from None
+    if first["type"] == "websocket.disconnect":
+        raise WebSocketDisconnect(first.get("code", 1000))
+    try:
+        if first.get("text") is None:
+            raise ValidationError("start: expected a JSON text message, got binary")
+        try:
+            start = orjson.loads(first["text"])
+        except orjson.JSONDecodeError as exc:
+            raise ValidationError(f"start: expected a JSON object, got invalid JSON ({exc})") from None
+        return StreamSession(bundle, start)
+    except BciBrakeError as exc:
+        raise StreamClosed(1008, str(exc)) from None
+
+
+async def _serve(websocket: WebSocket, session: StreamSession, limit: int, scored) -> None:
+    """Answer chunks with scores until the client leaves; :class:`StreamClosed` on a bad chunk."""
+    while True:
+        message = await websocket.receive()
+        if message["type"] == "websocket.disconnect":
+            return
+        size = len(message.get("bytes") or message.get("text") or "")
+        if size > limit:
+            raise StreamClosed(1009, f"chunk: expected at most {limit} bytes, got {size}")
+        try:
+            windows, ends = session.push(session.decode(message))
+            if ends.size > INLINE_MAX_WINDOWS:
+                replies = await run_in_threadpool(session.score, windows, ends)
+            else:
+                replies = session.score(windows, ends) if ends.size else []
+        except BciBrakeError as exc:
+            raise StreamClosed(1007, str(exc)) from None
+        scored.inc(len(replies))
+        for reply in replies:
+            await websocket.send_text(reply.decode())
+
+
+@router.websocket("/models/{name}/stream")
+async def stream(websocket: WebSocket, name: str) -> None:
+    app = websocket.app
+    expected = app.state.api_key
+    if expected is not None and not key_matches(websocket_key(websocket.headers, websocket.query_params), expected):
+        await _deny(websocket, 401, "authorization: expected a valid API key (header or ?api_key=), got none or "
+                                    "a wrong one")
+        return
+    try:
+        served = app.state.registry.get(name)
+    except UnknownModel as exc:
+        await _deny(websocket, 404, str(exc))
+        return
+    except ValidationError as exc:
+        await _deny(websocket, 422, str(exc))
+        return
+    await websocket.accept()
+    gauge = app.state.metrics.stream_connections
+    gauge.inc()
+    try:
+        session = await _start(websocket, served.bundle)
+        await websocket.send_text(orjson.dumps(session.ready_message(served.ref)).decode())
+        await _serve(websocket, session, app.state.max_chunk_bytes, app.state.metrics.windows_scored.labels(served.ref))
+    except StreamClosed as exc:
+        try:
+            await _send_error(websocket, exc)
+            await websocket.close(code=exc.code)
+        except (WebSocketDisconnect, RuntimeError):  # the client left before hearing why
+            pass
+    except WebSocketDisconnect:
+        pass  # the client went away; its session goes with this frame
+    finally:
+        gauge.dec()

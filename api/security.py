@@ -1,0 +1,125 @@
+"""API key, request body limit and secret redaction in logs.
+
+With a key configured every ``/v1`` route needs ``Authorization: Bearer KEY`` or ``X-API-Key: KEY`` (WebSockets
+may also pass ``?api_key=KEY``, since browsers cannot set headers on them). Keys are compared in constant time.
+"""
+
+from __future__ import annotations
+
+import hmac
+import logging
+import re
+
+from fastapi import Request, Security
+from fastapi.security import APIKeyHeader, HTTPAuthorizationCredentials, HTTPBearer
+
+from .errors import error_response
+
+#: Default request body limit: 16 MiB holds about 350 JSON windows of 60 × 200 samples.
+DEFAULT_MAX_BODY_BYTES = 16 * 1024 * 1024
+
+_api_key_header = APIKeyHeader(name="X-API-Key", auto_error=False, description="API key")
+_bearer = HTTPBearer(auto_error=False, description="API key as a bearer token")
+
+
+class Unauthorized(Exception):
+    """Missing or wrong API key (HTTP 401)."""
+
+
+class BodyTooLarge(Exception):
+    """Request body above the configured limit (HTTP 413)."""
+
+
+def key_matches(provided: str | None, expected: str) -> bool:
+    """Constant-time comparison of `provided` with `expected` (False for None)."""
+    if provided is None:
+        return False
+    return hmac.compare_digest(provided.encode("utf-8"), expected.encode("utf-8"))
+
+
+async def require_api_key(
+    request: Request,
+    x_api_key: str | None = Security(_api_key_header),
+    bearer: HTTPAuthorizationCredentials | None = Security(_bearer),
+) -> None:
+    """FastAPI dependency of the ``/v1`` routers when the app has a key; raises :class:`Unauthorized`."""
+    expected = request.app.state.api_key
+    provided = x_api_key if x_api_key is not None else (bearer.credentials if bearer is not None else None)
+    if provided is None:
+        raise Unauthorized("authorization: expected 'Authorization: Bearer KEY' or 'X-API-Key: KEY', got none")
+    if not key_matches(provided, expected):
+        raise Unauthorized("authorization: expected a valid API key, got a wrong one")
+
+
+def websocket_key(headers, query_params) -> str | None:
+    """The key a WebSocket client sent: ``X-API-Key``, ``Authorization: Bearer`` or ``?api_key=``."""
+    if "x-api-key" in headers:
+        return headers["x-api-key"]
+    scheme, _, token = headers.get("authorization", "").partition(" ")
+    if scheme.lower() == "bearer" and token:
+        return token.strip()
+    return query_params.get("api_key")
+
+
+class BodyLimitMiddleware:
+    """Pure ASGI middleware refusing request bodies above `max_body_bytes` with 413.
+
+    A declared ``Content-Length`` above the limit is refused before anything is read; a body without one
+    (chunked transfer) is counted as it arrives and refused as soon as it passes the limit.
+    """
+
+    def __init__(self, app, max_body_bytes: int):
+        self.app = app
+        self.max_body_bytes = int(max_body_bytes)
+
+    async def __call__(self, scope, receive, send):
+        if scope["type"] != "http":
+            await self.app(scope, receive, send)
+            return
+        limit = self.max_body_bytes
+        for key, value in scope["headers"]:
+            if key == b"content-length":
+                if value.isdigit() and int(value) > limit:
+                    # refused before the app runs, so answered here rather than by the exception handlers
+                    message = _too_large(limit, value.decode("latin-1") + " bytes")
+                    await error_response(413, message, "body")(scope, receive, send)
+                    return
+                break
+        received = 0
+
+        async def counted():
+            nonlocal received
+            message = await receive()
+            if message["type"] == "http.request":
+                received += len(message.get("body", b""))
+                if received > limit:
+                    raise BodyTooLarge(_too_large(limit, f"more than {received} bytes"))
+            return message
+
+        await self.app(scope, counted, send)
+
+
+def _too_large(limit: int, got: str) -> str:
+    return f"body: expected at most {limit} bytes ({limit / 2**20:g} MiB), got {got}"
+
+
+_SECRET_RE = re.compile(r"((?:api_key|apikey|token)=)[^&\s\"']+", re.IGNORECASE)
+
+
+class RedactSecrets(logging.Filter):
+    """Log filter masking ``api_key=...`` in messages (uvicorn logs WebSocket paths with their query)."""
+
+    def filter(self, record: logging.LogRecord) -> bool:
+        message = record.getMessage()
+        redacted = _SECRET_RE.sub(r"\1***", message)
+        if redacted != message:
+            record.msg, record.args = redacted, ()
+        return True
+
+
+def install_log_redaction() -> None:
+    """Attach :class:`RedactSecrets` once to the uvicorn and service loggers."""
+    for name in ("uvicorn.access", "uvicorn.error", "bci_brake.api"):
+        logger = logging.getLogger(name)
+        if not any(isinstance(f, RedactSecrets) for f in logger.filters):
+            logger.addFilter(RedactSecrets())

@@ -1,0 +1,63 @@
+"""``bci-brake serve``: the HTTP/WebSocket scoring service under uvicorn."""
+
+from __future__ import annotations
+
+import ipaddress
+import os
+from pathlib import Path
+
+import typer
+
+from ..validation import ValidationError
+from . import app
+
+#: Seconds an idle keep-alive connection stays open (uvicorn's default of 5 s makes polling clients reconnect).
+KEEP_ALIVE_S = 75
+
+
+def is_loopback(host: str) -> bool:
+    """True for ``localhost`` and loopback addresses (127.0.0.0/8, ::1)."""
+    if host == "localhost":
+        return True
+    try:
+        return ipaddress.ip_address(host.strip("[]")).is_loopback
+    except ValueError:
+        return False
+
+
+@app.command()
+def serve(
+    registry: Path = typer.Option(Path("models/registry"), help="Directory of <name>/<version>/ model bundles."),
+    host: str = typer.Option("127.0.0.1", help="Interface to listen on; non-loopback needs --api-key or --insecure."),
+    port: int = typer.Option(8000, help="TCP port."),
+    api_key: str = typer.Option(
+        None, envvar="BCI_BRAKE_API_KEY", show_default=False,
+        help="Key every /v1 route requires (Authorization: Bearer KEY or X-API-Key: KEY).",
+    ),
+    workers: int = typer.Option(1, min=1, help="Worker processes (each loads the registry and keeps its own metrics)."),
+    insecure: bool = typer.Option(False, "--insecure", help="Allow a non-loopback --host without an API key."),
+    max_body_mb: float = typer.Option(16.0, min=0.001, help="Largest request body in MiB (larger: 413)."),
+) -> None:
+    """Serve the models of a registry over HTTP (REST scoring) and WebSocket (streaming)."""
+    if not is_loopback(host) and not api_key and not insecure:
+        raise ValidationError(f"host: expected a loopback address without --api-key, got {host} (give --api-key, "
+                              "set BCI_BRAKE_API_KEY, or pass --insecure)")
+    import uvicorn
+
+    from api.app import ENV_API_KEY, ENV_MAX_BODY, ENV_REGISTRY, create_app
+
+    max_body_bytes = int(max_body_mb * 1024 * 1024)
+    if not registry.is_dir():
+        typer.echo(f"warning: registry {registry} does not exist; serving no models (/readyz answers 503)", err=True)
+    options = dict(host=host, port=port, timeout_keep_alive=KEEP_ALIVE_S, server_header=False)
+    if workers == 1:
+        uvicorn.run(create_app(registry=registry, api_key=api_key, max_body_bytes=max_body_bytes), **options)
+        return
+    # Worker processes build their own app from the environment (uvicorn needs an import string for that).
+    os.environ[ENV_REGISTRY] = str(registry.resolve())
+    os.environ[ENV_MAX_BODY] = str(max_body_bytes)
+    if api_key:
+        os.environ[ENV_API_KEY] = api_key
+    else:
+        os.environ.pop(ENV_API_KEY, None)
+    uvicorn.run("api.app:create_app_from_env", factory=True, workers=workers, **options)

@@ -1,0 +1,364 @@
+"""HTTP and WebSocket client of the scoring service (``bci-brake serve``).
+
+::
+
+    client = bb.BrakeClient("http://127.0.0.1:8000/v1/models/riemann", api_key=None)
+    scores = client.score(X_raw_volts, sfreq=200, ch_names=names)   # .p_brake equals bundle.predict_proba(X)
+    with client.stream(sfreq=200, ch_names=names, step_s=0.05) as s:
+        for chunk in chunks:                                          # (n_channels, n_samples), volts
+            for msg in s.send(chunk):                                 # the scores this chunk completed
+                print(msg["sample"], msg["p_brake"])
+
+Windows travel as ``.npy`` in their own dtype (float64 stays float64), so the scores are bit-identical to scoring
+the same array in process. Connection failures are retried with back-off; HTTP errors never are, and become
+:class:`BrakeClientError` carrying the server's message.
+"""
+
+from __future__ import annotations
+
+import io
+import time
+from collections.abc import Iterable, Iterator, Sequence
+from dataclasses import dataclass
+from urllib.parse import urlsplit, urlunsplit
+
+import httpx
+import numpy as np
+import orjson
+
+from .channels import pick_indices
+from .validation import BciBrakeError, ValidationError
+
+#: Connection-level failures worth another try (the request never reached the server, or the server closed an
+#: idle keep-alive connection as it was reused). Timeouts reading a response are not among them.
+RETRYABLE = (httpx.ConnectError, httpx.ConnectTimeout, httpx.RemoteProtocolError, httpx.ReadError, httpx.WriteError)
+#: Largest request body the client sends; the server's default limit is 16 MiB.
+MAX_REQUEST_BYTES = 8 * 1024 * 1024
+
+
+class BrakeClientError(BciBrakeError):
+    """The server refused a request, or could not be reached.
+
+    Attributes
+    ----------
+    status : int or None
+        HTTP status (or WebSocket close code); None when the server could not be reached.
+    message : str
+        The server's ``detail`` (or the connection error).
+    field : str or None
+        The request field the server named.
+    """
+
+    def __init__(self, status: int | None, message: str, field: str | None = None):
+        super().__init__(f"{status}: {message}" if status is not None else message)
+        self.status = status
+        self.message = message
+        self.field = field
+
+
+@dataclass(frozen=True)
+class Scores:
+    """Scores of a batch of windows, in request order.
+
+    Attributes
+    ----------
+    model : str
+        ``name@version`` that scored.
+    p_brake : ndarray of float, shape (n_windows,)
+    i_eeg : ndarray of int, shape (n_windows,)
+        1 where ``p_brake >= threshold``.
+    quality : list of str
+        ``"ok"`` or ``"artifact"`` per window.
+    threshold : float
+    """
+
+    model: str
+    p_brake: np.ndarray
+    i_eeg: np.ndarray
+    quality: list[str]
+    threshold: float
+
+    def __len__(self) -> int:
+        return int(self.p_brake.shape[0])
+
+
+def _split_url(url: str) -> tuple[str, str | None]:
+    """Base URL and the model named by a ``.../v1/models/NAME`` URL (None when it names none)."""
+    parts = urlsplit(url.rstrip("/"))
+    if parts.scheme not in ("http", "https") or not parts.netloc:
+        raise ValidationError(f"url: expected http(s)://HOST:PORT[/v1/models/NAME], got {url!r}")
+    path, model = parts.path, None
+    marker = "/v1/models/"
+    if marker in path:
+        path, _, model = path.partition(marker)
+        model = model.split("/")[0] or None
+    return urlunsplit((parts.scheme, parts.netloc, path, "", "")), model
+
+
+def _detail(content: bytes, fallback: str) -> tuple[str, str | None]:
+    """The ``detail`` and ``field`` of an error body (`fallback` when the body is not the service's JSON)."""
+    try:
+        body = orjson.loads(content)
+    except orjson.JSONDecodeError:
+        body = None
+    if not isinstance(body, dict) or "detail" not in body:
+        return content.decode("utf-8", "replace") or fallback, None
+    return str(body["detail"]), body.get("field")
+
+
+class BrakeClient:
+    """Client of a bci-brake scoring server.
+
+    Parameters
+    ----------
+    url : str
+        ``http://HOST:PORT`` or ``http://HOST:PORT/v1/models/NAME[@VERSION]`` (the latter picks the model).
+    api_key : str, optional
+        Sent as ``Authorization: Bearer KEY``.
+    timeout : float
+        Seconds per request.
+    retries : int
+        Extra attempts after a connection failure (exponential back-off from 0.1 s). HTTP errors are never
+        retried.
+    batch_size : int
+        Most windows per request; fewer when a request would exceed 8 MiB.
+    model : str, optional
+        Model name (``name`` or ``name@version``) when the URL names none. Without either, the server's only
+        model is used.
+    """
+
+    def __init__(self, url: str, api_key: str | None = None, timeout: float = 10.0, retries: int = 3,
+                 batch_size: int = 1024, model: str | None = None):
+        self.base_url, url_model = _split_url(url)
+        self.model = model or url_model
+        self.api_key = api_key
+        self.retries = int(retries)
+        self.batch_size = int(batch_size)
+        if self.batch_size < 1 or self.retries < 0:
+            raise ValidationError(f"batch_size: expected >= 1 and retries >= 0, got {batch_size} and {retries}")
+        headers = {"Authorization": f"Bearer {api_key}"} if api_key else {}
+        self._http = httpx.Client(base_url=self.base_url, headers=headers, timeout=timeout)
+        self._cards: dict[str, dict] = {}
+
+    # -- plumbing --------------------------------------------------------------------------------------------
+    def _request(self, method: str, path: str, **kwargs) -> httpx.Response:
+        for attempt in range(self.retries + 1):
+            try:
+                response = self._http.request(method, path, **kwargs)
+                break
+            except RETRYABLE as exc:
+                if attempt == self.retries:
+                    raise BrakeClientError(
+                        None, f"{self.base_url}: could not connect after {attempt + 1} attempts ({exc})"
+                    ) from None
+                time.sleep(0.1 * 2**attempt)
+        if response.status_code >= 400:
+            message, field = _detail(response.content, response.reason_phrase)
+            raise BrakeClientError(response.status_code, message, field)
+        return response
+
+    def _model(self, model: str | None) -> str:
+        model = model or self.model
+        if model:
+            return model
+        names = [m["name"] for m in self.models()]
+        if len(names) != 1:
+            raise ValidationError(
+                f"model: expected a model name (URL .../v1/models/NAME or model=) when the server holds "
+                f"{len(names)} models, got none; served: {', '.join(names) or 'none'}"
+            )
+        self.model = names[0]
+        return self.model
+
+    def close(self) -> None:
+        """Close the keep-alive connections."""
+        self._http.close()
+
+    def __enter__(self) -> BrakeClient:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    # -- REST ------------------------------------------------------------------------------------------------
+    def health(self) -> bool:
+        """True when the server reports ready (at least one model loaded)."""
+        try:
+            return self._http.get("/readyz").status_code == 200
+        except httpx.TransportError:
+            return False
+
+    def models(self) -> list[dict]:
+        """Card summaries of the served models (``GET /v1/models``)."""
+        return self._request("GET", "/v1/models").json()["models"]
+
+    def model_card(self, model: str | None = None) -> dict:
+        """The full card of `model` (default: the client's model), cached."""
+        model = self._model(model)
+        if model not in self._cards:
+            self._cards[model] = self._request("GET", f"/v1/models/{model}").json()
+        return self._cards[model]
+
+    def score(self, windows, sfreq: float, ch_names: Sequence[str] | None = None, units: str = "V",
+              model: str | None = None) -> Scores:
+        """Score raw windows on the server.
+
+        Parameters
+        ----------
+        windows : array-like, shape (n_windows, n_channels, n_times) or (n_channels, n_times)
+            Raw EEG in `units`. Sent in its own float dtype (float64 keeps scores bit-identical to in-process
+            ``ModelBundle.predict_proba``).
+        sfreq : float
+            Sampling rate in Hz.
+        ch_names : sequence of str, optional
+            Channel of each row; reordered (and extras dropped) here to the model card's order. None: the rows
+            already are in the card's order.
+        units : str
+            Units of `windows` (V by default, the package's unit); converted on the server.
+        model : str, optional
+            ``name`` or ``name@version`` (default: the client's model).
+
+        Returns
+        -------
+        Scores
+        """
+        model = self._model(model)
+        X = np.asarray(windows)
+        if X.dtype.kind != "f":
+            X = X.astype(np.float64)
+        if X.ndim == 2:
+            X = X[np.newaxis]
+        if X.ndim != 3:
+            raise ValidationError(f"windows: expected shape (n_windows, n_channels, n_times), got {X.shape}")
+        if ch_names is not None:
+            card_names = self.model_card(model)["ch_names"]
+            if len(ch_names) != X.shape[1]:
+                raise ValidationError(f"ch_names: expected {X.shape[1]} names (one per row), got {len(ch_names)}")
+            if list(ch_names) != list(card_names):
+                X = X[:, pick_indices(ch_names, card_names, what="ch_names")]
+        per_window = max(1, X[0].nbytes)
+        step = max(1, min(self.batch_size, MAX_REQUEST_BYTES // per_window))
+        params = {"sfreq": float(sfreq), "units": units}
+        headers = {"content-type": "application/x-npy"}
+        parts = []
+        for lo in range(0, max(X.shape[0], 1), step):
+            buf = io.BytesIO()
+            np.save(buf, np.ascontiguousarray(X[lo : lo + step]), allow_pickle=False)
+            r = self._request("POST", f"/v1/models/{model}/score", content=buf.getvalue(), params=params,
+                              headers=headers)
+            parts.append(orjson.loads(r.content))
+        return Scores(
+            model=parts[0]["model"],
+            p_brake=np.concatenate([np.asarray(p["p_brake"], dtype=np.float64) for p in parts]),
+            i_eeg=np.concatenate([np.asarray(p["i_eeg"], dtype=np.int64) for p in parts]),
+            quality=[q for p in parts for q in p["quality"]],
+            threshold=float(parts[0]["threshold"]),
+        )
+
+    # -- streaming -------------------------------------------------------------------------------------------
+    def stream(self, sfreq: float, ch_names: Sequence[str], step_s: float | None = None, units: str = "V",
+               dtype: str = "float64", model: str | None = None) -> StreamConnection:
+        """Open a streaming connection (use as a context manager).
+
+        Parameters
+        ----------
+        sfreq : float
+            Sampling rate in Hz.
+        ch_names : sequence of str
+            Channel of each row of the chunks you will send (any order; extras ignored by the server).
+        step_s : float, optional
+            Seconds between scores (default: the model's).
+        units : str
+            Units of the chunks (V by default).
+        dtype : {"float64", "float32"}
+            Transport dtype of the chunks.
+        model : str, optional
+            ``name`` or ``name@version``.
+        """
+        model = self._model(model)
+        parts = urlsplit(self.base_url)
+        scheme = "wss" if parts.scheme == "https" else "ws"
+        url = urlunsplit((scheme, parts.netloc, f"{parts.path}/v1/models/{model}/stream", "", ""))
+        start = {"sfreq": float(sfreq), "ch_names": list(ch_names), "units": units, "dtype": dtype}
+        if step_s is not None:
+            start["step_s"] = float(step_s)
+        return StreamConnection(url, start, self.api_key)
+
+
+class StreamConnection:
+    """One streaming session: :meth:`send` a chunk, get the scores it completed.
+
+    Attributes
+    ----------
+    ready : dict
+        The server's start reply (model, n_times, ch_names in the model's order, step, step_s).
+    """
+
+    def __init__(self, url: str, start: dict, api_key: str | None):
+        from websockets.exceptions import InvalidStatus
+        from websockets.sync.client import connect
+
+        headers = {"Authorization": f"Bearer {api_key}"} if api_key else None
+        try:
+            self._ws = connect(url, additional_headers=headers, max_size=None)
+        except InvalidStatus as exc:
+            message, field = _detail(exc.response.body or b"", exc.response.reason_phrase)
+            raise BrakeClientError(exc.response.status_code, message, field) from None
+        except OSError as exc:
+            raise BrakeClientError(None, f"{url}: could not connect ({exc})") from None
+        self._dtype = np.dtype(start["dtype"])
+        self._n_rows = len(start["ch_names"])
+        self._ws.send(orjson.dumps(start).decode())
+        self.ready = self._receive()
+        self._n_times, self._step = int(self.ready["n_times"]), int(self.ready["step"])
+        self._received = 0
+        self._next_end = self._n_times - 1
+
+    def _receive(self) -> dict:
+        from websockets.exceptions import ConnectionClosed
+
+        try:
+            message = orjson.loads(self._ws.recv())
+        except ConnectionClosed as exc:
+            code = exc.rcvd.code if exc.rcvd is not None else None
+            raise BrakeClientError(code, f"stream closed ({exc})") from None
+        if message.get("type") == "error":
+            raise BrakeClientError(None, message.get("detail", "stream error"), message.get("field"))
+        return message
+
+    def send(self, chunk) -> list[dict]:
+        """Send one chunk and return the score messages of the windows it completed.
+
+        Parameters
+        ----------
+        chunk : array-like, shape (n_channels, n_samples)
+            Raw samples, rows in the start message's channel order, in its units.
+
+        Returns
+        -------
+        scores : list of dict
+            ``{"type": "score", "sample", "t", "p_brake", "i_eeg", "quality"}`` per completed window.
+        """
+        x = np.ascontiguousarray(chunk, dtype=self._dtype)
+        if x.ndim != 2 or x.shape[0] != self._n_rows:
+            raise ValidationError(f"chunk: expected shape ({self._n_rows}, n_samples), got {x.shape}")
+        self._ws.send(x.tobytes())
+        self._received += x.shape[1]
+        due = 0 if self._received <= self._next_end else (self._received - 1 - self._next_end) // self._step + 1
+        self._next_end += due * self._step
+        return [self._receive() for _ in range(due)]
+
+    def scores(self, chunks: Iterable) -> Iterator[dict]:
+        """Send every chunk of `chunks`, yielding score messages as they arrive."""
+        for chunk in chunks:
+            yield from self.send(chunk)
+
+    def close(self) -> None:
+        """Close the connection (the server frees its state)."""
+        self._ws.close()
+
+    def __enter__(self) -> StreamConnection:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()

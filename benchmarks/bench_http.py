@@ -1,0 +1,186 @@
+"""HTTP scoring latency and load: ``bci-brake serve`` against a naive FastAPI endpoint, side by side.
+
+Both servers run in their own processes on 127.0.0.1 (so the client does not share their GIL) and score the
+same 60 × 200 raw windows (1 s at 200 Hz, µV in JSON with three decimals, ~84 kB per request):
+
+- peer: :mod:`benchmarks.naive_http` (pydantic ``list[list[list[float]]]`` body, per-window scipy filtering,
+  stock pyRiemann ``XdawnCovariances(4, "oas") → TangentSpace → LogisticRegression``);
+- ours: a trained ``riemann-xdawn-ts`` bundle behind ``bci-brake serve`` (orjson → NumPy, ``ModelBundle.score``),
+  with JSON and ``application/x-npy`` bodies.
+
+Sequential requests on one keep-alive connection give p50 / p99 latency; a bounded load run (concurrent
+requests from ``httpx.AsyncClient``) gives throughput, p99 and the error count.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import io
+import os
+import socket
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import httpx
+import numpy as np
+import orjson
+
+from .common import row
+from .naive_http import SFREQ, synthetic_windows
+
+BENCH = "http"
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+@contextlib.contextmanager
+def _server(args: list[str], port: int, ready_path: str, timeout_s: float = 120.0):
+    """Run a server process until the block ends; wait for `ready_path` to answer 200."""
+    env = dict(os.environ, PYTHONPATH=str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", ""))
+    proc = subprocess.Popen([sys.executable, *args], cwd=ROOT, env=env, stdout=subprocess.DEVNULL,
+                            stderr=subprocess.PIPE)
+    try:
+        deadline = time.monotonic() + timeout_s
+        while True:
+            if proc.poll() is not None:
+                raise RuntimeError(f"server {args} exited: {proc.stderr.read().decode()[-2000:]}")
+            try:
+                if httpx.get(f"http://127.0.0.1:{port}{ready_path}", timeout=1).status_code == 200:
+                    break
+            except httpx.TransportError:
+                pass
+            if time.monotonic() > deadline:
+                raise RuntimeError(f"server {args} not ready after {timeout_s:g} s")
+            time.sleep(0.2)
+        yield f"http://127.0.0.1:{port}"
+    finally:
+        proc.terminate()
+        try:
+            proc.wait(10)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait()
+
+
+def _train_registry(root: Path) -> Path:
+    """A registry holding one riemann-xdawn-ts bundle trained on synthetic windows."""
+    import bci_brake as bb
+    from bci_brake.channels import EEG_60
+
+    X, y = synthetic_windows(600, seed=1)
+    n = len(y)
+    ws = bb.WindowSet(
+        X=X.astype(np.float32), y=y, t=np.arange(n) * 4.0 + 1.0,
+        subject=np.array(["01", "02"] * (n // 2), dtype=object), session=np.full(n, "", dtype=object),
+        ch_names=list(EEG_60), sfreq=SFREQ, spec=bb.WindowSpec(), simulated=True,
+    )
+    bundle = bb.train(ws, pipeline="riemann-xdawn-ts", random_state=0)
+    bundle.save(root / "riemann" / "1")
+    return root
+
+
+def _sequential(client: httpx.Client, url: str, n: int, **request) -> np.ndarray:
+    """Latencies in ms of `n` sequential requests on one keep-alive connection (after 20 warm-up requests)."""
+    out = np.empty(n)
+    for i in range(-20, n):
+        t0 = time.perf_counter()
+        r = client.post(url, **request)
+        dt = time.perf_counter() - t0
+        if r.status_code != 200:
+            raise RuntimeError(f"{url}: {r.status_code} {r.text[:300]}")
+        if i >= 0:
+            out[i] = dt * 1e3
+    return out
+
+
+async def _load(url: str, n: int, concurrency: int, **request) -> tuple[float, float, int]:
+    """Throughput (requests/s), p99 latency (ms) and failed requests of `n` requests, `concurrency` at a time."""
+    latencies: list[float] = []
+    errors = 0
+    todo = iter(range(n))
+    limits = httpx.Limits(max_connections=concurrency, max_keepalive_connections=concurrency)
+    async with httpx.AsyncClient(limits=limits, timeout=30) as client:
+
+        async def worker():
+            nonlocal errors
+            for _ in todo:
+                t0 = time.perf_counter()
+                try:
+                    r = await client.post(url, **request)
+                    ok = r.status_code == 200
+                except httpx.HTTPError:
+                    ok = False
+                latencies.append((time.perf_counter() - t0) * 1e3)
+                errors += not ok
+
+        t0 = time.perf_counter()
+        await asyncio.gather(*(worker() for _ in range(concurrency)))
+        wall = time.perf_counter() - t0
+    return n / wall, float(np.percentile(latencies, 99)), errors
+
+
+def run(quick: bool = False) -> list[dict]:
+    from bci_brake.channels import EEG_60
+
+    n_seq, n_load, concurrency = (200, 300, 32) if quick else (2000, 2000, 32)
+    X, _ = synthetic_windows(1, seed=7)
+    json_body = orjson.dumps({
+        "windows": np.round(X * 1e6, 3).tolist(), "sfreq": SFREQ, "ch_names": list(EEG_60), "units": "uV",
+    })
+    buf = io.BytesIO()
+    np.save(buf, X.astype(np.float32))
+    npy_body = buf.getvalue()
+    as_json = {"content": json_body, "headers": {"content-type": "application/json"}}
+    as_npy = {"content": npy_body, "headers": {"content-type": "application/x-npy"}, "params": {"sfreq": SFREQ}}
+
+    rows = []
+    with tempfile.TemporaryDirectory() as tmp:
+        registry = _train_registry(Path(tmp) / "registry")
+        ours_port, peer_port = _free_port(), _free_port()
+        ours_args = ["-m", "bci_brake", "serve", "--registry", str(registry), "--port", str(ours_port)]
+        with _server(ours_args, ours_port, "/readyz") as ours, \
+                _server(["-m", "benchmarks.naive_http", str(peer_port)], peer_port, "/healthz") as peer:
+            score_url = f"{ours}/v1/models/riemann/score"
+            with httpx.Client() as c:
+                t_peer = _sequential(c, f"{peer}/score", n_seq, **as_json)
+            with httpx.Client() as c:
+                t_json = _sequential(c, score_url, n_seq, **as_json)
+                t_npy = _sequential(c, score_url, n_seq, **as_npy)
+            load_peer = asyncio.run(_load(f"{peer}/score", n_load, concurrency, **as_json))
+            load_json = asyncio.run(_load(score_url, n_load, concurrency, **as_json))
+            load_npy = asyncio.run(_load(score_url, n_load, concurrency, **as_npy))
+
+    def pct(t, q):
+        return float(np.percentile(t, q))
+
+    seq = f"{n_seq} sequential keep-alive requests, 1 window 60×200"
+    rows += [
+        row(BENCH, "JSON p50", "ms", pct(t_json, 50), pct(t_peer, 50), False, f"{seq}; goal ≤ 1.5 ms, ≥ 3×"),
+        row(BENCH, "JSON p99", "ms", pct(t_json, 99), pct(t_peer, 99), False, f"{seq}; goal ≤ 3 ms"),
+        row(BENCH, "npy p50", "ms", pct(t_npy, 50), pct(t_peer, 50), False,
+            "float32 .npy body; peer: its JSON endpoint (it has no binary one); goal ≤ 1 ms"),
+        row(BENCH, "npy p99", "ms", pct(t_npy, 99), pct(t_peer, 99), False, "float32 .npy body"),
+    ]
+    load = f"{n_load} requests, concurrency {concurrency}"
+    for name, (rate, p99, errors), peer_load in (("JSON", load_json, load_peer), ("npy", load_npy, load_peer)):
+        rows += [
+            row(BENCH, f"load {name} throughput", "req/s", rate, peer_load[0], True,
+                f"{load}; peer: JSON; errors ours {errors}, peer {peer_load[2]}"),
+            row(BENCH, f"load {name} p99", "ms", p99, peer_load[1], False, load),
+        ]
+    return rows
+
+
+if __name__ == "__main__":
+    from .common import main_for
+
+    main_for(run)

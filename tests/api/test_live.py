@@ -1,0 +1,180 @@
+"""Integration: a real uvicorn on 127.0.0.1, BrakeClient over HTTP and WebSocket, raw websocket clients."""
+
+from __future__ import annotations
+
+import logging
+import socket
+import time
+
+import httpx
+import numpy as np
+import orjson
+import pytest
+
+from bci_brake.client import BrakeClient, BrakeClientError
+from bci_brake.validation import ValidationError
+
+from .conftest import free_port
+from .util import metric
+
+pytestmark = pytest.mark.integration
+KEY = "test-key"
+
+
+@pytest.fixture(scope="module")
+def brake(live_server):
+    with BrakeClient(f"{live_server.url}/v1/models/riemann", api_key=KEY) as c:
+        yield c
+
+
+def test_client_scores_equal_predict_proba_exactly(brake, bundle, windows):
+    scores = brake.score(windows, sfreq=200, ch_names=bundle.ch_names)
+    assert scores.model == "riemann@2" and len(scores) == len(windows)
+    np.testing.assert_array_equal(scores.p_brake, bundle.predict_proba(windows))
+    np.testing.assert_array_equal(scores.i_eeg, (scores.p_brake >= bundle.threshold).astype(int))
+    assert scores.threshold == bundle.threshold
+    assert scores.quality == bundle.score(windows).quality.tolist()
+
+
+def test_client_reorders_channels_and_drops_extras(brake, bundle, windows):
+    order = np.random.default_rng(3).permutation(60)
+    names = ["vEOG"] + [bundle.ch_names[i] for i in order]
+    sent = np.concatenate([windows[:, :1] * 3, windows[:, order]], axis=1)
+    scores = brake.score(sent, sfreq=200, ch_names=names)
+    np.testing.assert_array_equal(scores.p_brake, bundle.predict_proba(windows))
+
+
+def test_client_batches_large_arrays(live_server, bundle, windows):
+    with BrakeClient(live_server.url, api_key=KEY, batch_size=4, model="riemann@1") as c:
+        scores = c.score(windows, sfreq=200)
+    assert scores.model == "riemann@1"
+    expected = np.concatenate([bundle.predict_proba(windows[:4]), bundle.predict_proba(windows[4:])])
+    np.testing.assert_array_equal(scores.p_brake, expected)  # the same batches give the same bits
+    np.testing.assert_allclose(scores.p_brake, bundle.predict_proba(windows), rtol=0, atol=1e-12)
+    text = httpx.get(f"{live_server.url}/metrics").text
+    assert metric(text, 'bci_brake_windows_scored_total{model="riemann@1"}') >= len(windows)
+
+
+def test_client_errors_carry_the_server_message(brake, windows):
+    with pytest.raises(BrakeClientError) as err:
+        brake.score(windows, sfreq=250)
+    assert err.value.status == 422 and err.value.field == "sfreq"
+    assert err.value.message == "sfreq: expected 200 Hz, got 250 Hz"
+    with pytest.raises(BrakeClientError) as err:
+        brake.score(windows * 1e6, sfreq=200)  # µV passed as volts
+    assert "were microvolts passed as volts" in err.value.message
+    with pytest.raises(BrakeClientError) as err:
+        brake.model_card("nope")
+    assert err.value.status == 404
+
+
+def test_http_errors_are_not_retried(live_server, windows):
+    def count():
+        text = httpx.get(f"{live_server.url}/metrics").text
+        name = 'bci_brake_requests_total{method="POST",route="/v1/models/{name}/score",status="422"}'
+        return metric(text, name, default=0.0)
+
+    before = count()
+    with BrakeClient(live_server.url, api_key=KEY, retries=3, model="riemann") as c:
+        with pytest.raises(BrakeClientError):
+            c.score(windows[:1], sfreq=100)
+    assert count() == before + 1
+
+
+def test_wrong_key_is_401(live_server, windows):
+    with BrakeClient(live_server.url, api_key="wrong", model="riemann") as c:
+        with pytest.raises(BrakeClientError) as err:
+            c.models()
+    assert err.value.status == 401
+
+
+def test_connection_errors_are_retried_then_reported():
+    port = free_port()  # nothing listens there
+    with BrakeClient(f"http://127.0.0.1:{port}", retries=2, model="riemann", timeout=2) as c:
+        t0 = time.monotonic()
+        with pytest.raises(BrakeClientError) as err:
+            c.models()
+    assert err.value.status is None and "after 3 attempts" in err.value.message
+    assert time.monotonic() - t0 >= 0.3  # back-off 0.1 s + 0.2 s between the three attempts
+
+
+def test_models_and_card(brake, bundle):
+    names = {m["name"] for m in brake.models()}
+    assert names == {"riemann", "lda"}
+    assert brake.model_card()["ch_names"] == bundle.ch_names
+    assert brake.model_card("riemann@1")["version"] == 1
+
+
+def test_client_without_a_model_needs_a_single_model(live_server):
+    with BrakeClient(live_server.url, api_key=KEY) as c:
+        with pytest.raises(ValidationError, match="expected a model name .* served: lda, riemann"):
+            c.score(np.zeros((1, 60, 200)), sfreq=200)
+
+
+def test_client_stream_scores_equal_offline_windows(brake, bundle, api_windowset):
+    data = np.concatenate(list(api_windowset.X[:3].astype(np.float64)), axis=1)  # (60, 600)
+    order = np.random.default_rng(5).permutation(60)
+    names = [bundle.ch_names[i] for i in order]
+    with brake.stream(sfreq=200, ch_names=names, step_s=0.1) as s:
+        assert s.ready["model"] == "riemann@2"
+        chunks = [data[order, lo : lo + 33] for lo in range(0, 600, 33)]
+        messages = list(s.scores(chunks))
+    ends = np.arange(199, 600, 20)
+    assert [m["sample"] for m in messages] == ends.tolist()
+    expected = [bundle.predict_proba(data[None, :, e - 199 : e + 1])[0] for e in ends]
+    np.testing.assert_array_equal([m["p_brake"] for m in messages], expected)
+
+
+def test_client_stream_errors(brake, bundle):
+    with pytest.raises(BrakeClientError, match="sfreq: expected 200 Hz, got 100 Hz"):
+        brake.stream(sfreq=100, ch_names=bundle.ch_names)
+    with pytest.raises(BrakeClientError) as err:
+        brake.stream(sfreq=200, ch_names=bundle.ch_names, model="nope")
+    assert err.value.status == 404
+
+
+def _gauge(url) -> float:
+    return metric(httpx.get(f"{url}/metrics").text, "bci_brake_stream_connections")
+
+
+def test_state_is_freed_when_a_client_vanishes_mid_stream(live_server, bundle, api_windowset):
+    from websockets.sync.client import connect
+
+    url = live_server.url.replace("http", "ws") + "/v1/models/riemann/stream?api_key=" + KEY
+    ws = connect(url)
+    ws.send(orjson.dumps({"sfreq": 200, "ch_names": bundle.ch_names, "units": "V", "dtype": "float64"}).decode())
+    assert orjson.loads(ws.recv())["type"] == "ready"
+    ws.send(api_windowset.X[0].astype(np.float64)[:, :150].tobytes())
+    assert _gauge(live_server.url) == 1
+    ws.socket.shutdown(socket.SHUT_RDWR)  # gone without a close frame
+    ws.socket.close()
+    deadline = time.monotonic() + 10
+    while _gauge(live_server.url) != 0 and time.monotonic() < deadline:
+        time.sleep(0.05)
+    assert _gauge(live_server.url) == 0
+
+
+def test_secrets_stay_out_of_the_logs(live_server, bundle):
+    from websockets.sync.client import connect
+
+    records: list[logging.LogRecord] = []
+    handler = logging.Handler()
+    handler.emit = records.append
+    loggers = [logging.getLogger(n) for n in ("uvicorn.error", "uvicorn.access")]
+    levels = [lg.level for lg in loggers]
+    for lg in loggers:
+        lg.addHandler(handler)
+        lg.setLevel(logging.INFO)
+    try:
+        url = live_server.url.replace("http", "ws") + "/v1/models/riemann/stream?api_key=" + KEY
+        with connect(url) as ws:
+            ws.send(orjson.dumps({"sfreq": 200, "ch_names": bundle.ch_names}).decode())
+            ws.recv()
+        httpx.get(f"{live_server.url}/healthz", params={"api_key": KEY})
+    finally:
+        for lg, level in zip(loggers, levels):
+            lg.removeHandler(handler)
+            lg.setLevel(level)
+    text = "\n".join(r.getMessage() for r in records)
+    assert "[accepted]" in text and "api_key=***" in text  # the paths were logged, masked
+    assert KEY not in text

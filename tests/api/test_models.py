@@ -1,0 +1,47 @@
+"""/v1/models and /v1/models/{name}[@version]."""
+
+from __future__ import annotations
+
+import pytest
+
+
+def test_list_models_gives_highest_version_and_all_versions(client, bundle):
+    models = {m["name"]: m for m in client.get("/v1/models").json()["models"]}
+    assert set(models) == {"riemann", "lda"}
+    riemann = models["riemann"]
+    assert riemann["version"] == 2 and riemann["versions"] == [1, 2] and riemann["model"] == "riemann@2"
+    assert riemann["pipeline"] == "riemann-xdawn-ts"
+    assert riemann["n_channels"] == 60 and riemann["sfreq"] == 200 and riemann["n_times"] == bundle.n_times
+    assert riemann["window_s"] == pytest.approx(0.6) and riemann["context_s"] == pytest.approx(0.4)
+    assert riemann["threshold"] == pytest.approx(bundle.threshold)
+
+
+def test_model_card_is_the_full_card(client, bundle):
+    card = client.get("/v1/models/riemann").json()
+    assert card["ch_names"] == bundle.ch_names
+    assert card["version"] == 2
+    for key in ("pipeline", "sfreq", "model_sfreq", "window_spec", "preprocessing", "threshold", "files"):
+        assert key in card
+
+
+def test_version_pin(client):
+    assert client.get("/v1/models/riemann@1").json()["version"] == 1
+    assert client.get("/v1/models/lda@1").json()["name"] == "lda"
+
+
+@pytest.mark.parametrize(
+    ("path", "status", "fragment"),
+    [
+        ("/v1/models/nope", 404, "expected one of lda, riemann, got 'nope'"),
+        ("/v1/models/riemann@9", 404, "expected one of 1, 2"),
+        ("/v1/models/%2E%2E", 422, "model name: expected letters, digits"),
+        ("/v1/models/..%2F..%2Fetc", 404, "Not Found"),  # an encoded slash never reaches a handler
+        ("/v1/models/a%5Cb", 422, "got 'a\\\\b'"),
+        ("/v1/models/riemann@x", 422, "model version: expected a positive integer"),
+        ("/v1/models/riemann@0", 422, "model version: expected a positive integer"),
+    ],
+)
+def test_bad_model_references(client, path, status, fragment):
+    r = client.get(path)
+    assert r.status_code == status, r.text
+    assert fragment in r.json()["detail"]

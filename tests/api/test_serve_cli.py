@@ -1,0 +1,82 @@
+"""``bci-brake serve``: refusal of unsafe hosts, and a real multi-worker server from the command line."""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import httpx
+import numpy as np
+import pytest
+
+from bci_brake.cli import main
+from bci_brake.cli.serve import is_loopback
+
+from .conftest import free_port
+
+
+@pytest.mark.parametrize(("host", "loopback"), [
+    ("127.0.0.1", True), ("127.5.0.1", True), ("localhost", True), ("::1", True), ("[::1]", True),
+    ("0.0.0.0", False), ("192.168.1.10", False), ("example.org", False), ("::", False),
+])
+def test_is_loopback(host, loopback):
+    assert is_loopback(host) is loopback
+
+
+def test_non_loopback_host_without_key_is_refused(capsys, monkeypatch):
+    monkeypatch.delenv("BCI_BRAKE_API_KEY", raising=False)
+    with pytest.raises(SystemExit) as exited:
+        main(["serve", "--host", "0.0.0.0", "--registry", "nowhere"])
+    assert exited.value.code == 2
+    err = capsys.readouterr().err.strip()
+    assert err.count("\n") == 0 and err.startswith("error: host: expected a loopback address")
+
+
+def test_help_lists_the_options(capsys):
+    main(["serve", "--help"])
+    out = capsys.readouterr().out
+    for option in ("--registry", "--host", "--port", "--api-key", "--workers", "--insecure", "--max-body-mb"):
+        assert option in out
+
+
+@pytest.mark.slow
+@pytest.mark.integration
+def test_serve_runs_workers_with_the_key_from_the_environment(registry_dir, bundle, windows, tmp_path):
+    from bci_brake.client import BrakeClient, BrakeClientError
+
+    port = free_port()
+    env = dict(os.environ, BCI_BRAKE_API_KEY="env-key", PYTHONPATH=str(Path.cwd()))
+    log = tmp_path / "serve.log"
+    with open(log, "wb") as out:
+        proc = subprocess.Popen(
+            [sys.executable, "-m", "bci_brake", "serve", "--registry", str(registry_dir), "--host", "0.0.0.0",
+             "--port", str(port), "--workers", "2", "--max-body-mb", "1"],
+            stdout=out, stderr=subprocess.STDOUT, env=env,
+        )
+    try:
+        url = f"http://127.0.0.1:{port}"
+        deadline = time.monotonic() + 120
+        while True:
+            try:
+                if httpx.get(f"{url}/readyz", timeout=1).status_code == 200:
+                    break
+            except httpx.TransportError:
+                pass
+            assert proc.poll() is None, log.read_text()
+            assert time.monotonic() < deadline, log.read_text()
+            time.sleep(0.2)
+        assert httpx.get(f"{url}/v1/models").status_code == 401
+        with BrakeClient(f"{url}/v1/models/riemann", api_key="env-key") as c:
+            np.testing.assert_array_equal(c.score(windows, sfreq=200).p_brake, bundle.predict_proba(windows))
+            with pytest.raises(BrakeClientError) as err:  # --max-body-mb 1
+                c._request("POST", "/v1/models/riemann/score", content=b"x" * (2 << 20),
+                           headers={"content-type": "application/x-npy"}, params={"sfreq": 200})
+            assert err.value.status == 413
+        assert "server" not in httpx.get(f"{url}/healthz").headers  # no server banner
+    finally:
+        proc.terminate()
+        proc.wait(30)
+    assert "env-key" not in log.read_text()

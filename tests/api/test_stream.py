@@ -1,0 +1,184 @@
+"""WS /v1/models/{name}/stream with FastAPI's TestClient: protocol, equality with offline scoring, errors."""
+
+from __future__ import annotations
+
+import numpy as np
+import orjson
+import pytest
+from fastapi.testclient import TestClient
+from starlette.testclient import WebSocketDenialResponse
+from starlette.websockets import WebSocketDisconnect
+
+from api import create_app
+from bci_brake.units import to_volts
+
+from .util import metric
+
+URL = "/v1/models/riemann/stream"
+
+
+@pytest.fixture(scope="module")
+def recording(api_windowset, bundle):
+    """Four seconds of continuous raw EEG (volts, card order) cut from the training recording's windows."""
+    X = api_windowset.X[:4].astype(np.float64)
+    return np.concatenate(list(X), axis=1)  # (60, 800): four windows back to back
+
+
+def start(ws, **fields):
+    ws.send_text(orjson.dumps(fields).decode())
+    return ws.receive_json()
+
+
+def expected_scores(bundle, data, n_times, step):
+    ends = np.arange(n_times - 1, data.shape[1], step)
+    return ends, np.array([bundle.predict_proba(data[None, :, e - n_times + 1 : e + 1])[0] for e in ends])
+
+
+@pytest.mark.parametrize("chunk", [1, 7, 64, 800])
+def test_binary_stream_scores_equal_offline_windows(client, bundle, recording, chunk):
+    order = np.random.default_rng(chunk).permutation(60)
+    names = [bundle.ch_names[i] for i in order] + ["EMG"]
+    sent = np.vstack([recording[order], recording[:1]])  # any order, one extra channel
+    with client.websocket_connect(URL) as ws:
+        ready = start(ws, sfreq=200, ch_names=names, step_s=0.05, units="V", dtype="float64")
+        assert ready["type"] == "ready" and ready["model"] == "riemann@2"
+        assert ready["n_times"] == bundle.n_times and ready["ch_names"] == bundle.ch_names and ready["step"] == 10
+        assert "causal preprocessing" in ready["preprocessing"]
+        ends, expected = expected_scores(bundle, recording, bundle.n_times, 10)
+        got = []
+        for lo in range(0, sent.shape[1], chunk):
+            ws.send_bytes(np.ascontiguousarray(sent[:, lo : lo + chunk]).tobytes())
+        while len(got) < ends.size:
+            got.append(ws.receive_json())
+    assert [g["sample"] for g in got] == ends.tolist()
+    assert [g["t"] for g in got] == pytest.approx((ends / 200).tolist())
+    np.testing.assert_array_equal([g["p_brake"] for g in got], expected)
+    assert [g["i_eeg"] for g in got] == (expected >= bundle.threshold).astype(int).tolist()
+    assert {g["quality"] for g in got} <= {"ok", "artifact"}
+
+
+def test_json_chunks_in_microvolts_and_float32(client, bundle, recording):
+    uv = recording * 1e6
+    with client.websocket_connect(URL) as ws:
+        start(ws, sfreq=200, ch_names=bundle.ch_names, step_s=0.25)  # µV by default
+        ws.send_text(orjson.dumps({"chunk": uv[:, :450].tolist()}).decode())
+        first = [ws.receive_json() for _ in range(6)]  # ends 199, 249, ..., 449
+        ws.send_bytes(uv[:, 450:].astype(np.float32).tobytes())  # default binary dtype: float32
+        second = [ws.receive_json() for _ in range(7)]  # ends 499, ..., 799
+    ends, _ = expected_scores(bundle, recording, bundle.n_times, 50)
+    assert [m["sample"] for m in first + second] == ends.tolist()
+    volts = to_volts(np.hstack([uv[:, :450], uv[:, 450:].astype(np.float32).astype(np.float64)]), "uV")
+    np.testing.assert_array_equal(
+        [m["p_brake"] for m in first], [bundle.predict_proba(volts[None, :, e - 199 : e + 1])[0] for e in ends[:6]]
+    )
+
+
+@pytest.mark.parametrize(("start_msg", "fragment"), [
+    ({"sfreq": 250, "ch_names": []}, "sfreq: expected 200 Hz, got 250 Hz"),
+    ({"sfreq": 200}, "ch_names: expected a value"),
+    ({"sfreq": 200, "ch_names": ["Cz"]}, "ch_names: expected 60 channels, got 1: missing Fp1"),
+    ({"sfreq": 200, "ch_names": "Cz", "step_s": 0.05}, "ch_names: expected a list"),
+    ({"sfreq": 200, "ch_names": "ALL", "step_s": 0.001}, "step_s: expected at least one sample"),
+    ({"sfreq": 200, "ch_names": "ALL", "dtype": "int16"}, "dtype: expected one of float32, float64"),
+    ({"sfreq": 200, "ch_names": "ALL", "units": "volt"}, "units: expected one of"),
+    ({"sfreq": 200, "ch_names": "ALL", "window": 3}, "window: expected only the fields"),
+    ([1, 2], "start: expected a JSON object"),
+])
+def test_invalid_start_message_closes_1008(client, bundle, start_msg, fragment):
+    if isinstance(start_msg, dict) and start_msg.get("ch_names") == "ALL":
+        start_msg = {**start_msg, "ch_names": bundle.ch_names}
+    with client.websocket_connect(URL) as ws:
+        ws.send_text(orjson.dumps(start_msg).decode())
+        error = ws.receive_json()
+        with pytest.raises(WebSocketDisconnect) as closed:
+            ws.receive_json()
+    assert error["type"] == "error" and fragment in error["detail"]
+    assert closed.value.code == 1008
+
+
+def test_binary_start_message_closes_1008(client):
+    with client.websocket_connect(URL) as ws:
+        ws.send_bytes(b"\x00" * 8)
+        assert "JSON text message" in ws.receive_json()["detail"]
+        with pytest.raises(WebSocketDisconnect) as closed:
+            ws.receive_json()
+    assert closed.value.code == 1008
+
+
+@pytest.mark.parametrize(("chunk", "fragment"), [
+    (np.zeros((60, 3), np.float32).tobytes()[:-2], "expected a multiple of 240 bytes"),
+    (orjson.dumps({"chunk": [[1.0, 2.0]]}).decode(), "expected shape (60, n_samples)"),
+    (orjson.dumps({"chunk": [[1.0], [2.0, 3.0]] * 30}).decode(), "ragged"),
+    (orjson.dumps({"samples": []}).decode(), 'expected a JSON object {"chunk"'),
+    ("not json", "invalid JSON"),
+    (np.full((60, 4), np.nan, np.float32).tobytes(), "NaN/Inf"),
+])
+def test_invalid_chunk_closes_1007(client, bundle, chunk, fragment):
+    with client.websocket_connect(URL) as ws:
+        start(ws, sfreq=200, ch_names=bundle.ch_names)
+        ws.send_bytes(chunk) if isinstance(chunk, bytes) else ws.send_text(chunk)
+        error = ws.receive_json()
+        with pytest.raises(WebSocketDisconnect) as closed:
+            ws.receive_json()
+    assert error["type"] == "error" and fragment in error["detail"]
+    assert closed.value.code == 1007
+
+
+def test_microvolts_declared_as_volts_close_1007(client, bundle, recording):
+    with client.websocket_connect(URL) as ws:
+        start(ws, sfreq=200, ch_names=bundle.ch_names, units="V", dtype="float64")
+        ws.send_bytes((recording[:, :200] * 1e6).tobytes())
+        assert "were microvolts passed as volts" in ws.receive_json()["detail"]
+        with pytest.raises(WebSocketDisconnect) as closed:
+            ws.receive_json()
+    assert closed.value.code == 1007
+
+
+def test_chunk_above_the_limit_closes_1009(registry_dir, bundle):
+    with TestClient(create_app(registry=registry_dir, max_chunk_bytes=60 * 4 * 100)) as c:
+        with c.websocket_connect(URL) as ws:
+            start(ws, sfreq=200, ch_names=bundle.ch_names)
+            ws.send_bytes(np.zeros((60, 100), np.float32).tobytes())  # at the limit: accepted
+            ws.send_bytes(np.zeros((60, 101), np.float32).tobytes())
+            error = ws.receive_json()
+            with pytest.raises(WebSocketDisconnect) as closed:
+                ws.receive_json()
+        assert "expected at most 24000 bytes, got 24240" in error["detail"]
+        assert closed.value.code == 1009
+        assert metric(c.get("/metrics").text, "bci_brake_stream_connections") == 0
+
+
+def test_unknown_model_and_bad_name_are_refused_at_the_handshake(client):
+    with pytest.raises(WebSocketDenialResponse) as denied:
+        with client.websocket_connect("/v1/models/nope/stream"):
+            pass
+    assert denied.value.status_code == 404 and "nope" in denied.value.json()["detail"]
+    with pytest.raises(WebSocketDenialResponse) as denied:
+        with client.websocket_connect("/v1/models/.x/stream"):
+            pass
+    assert denied.value.status_code == 422
+
+
+def test_api_key_on_websockets(registry_dir, bundle):
+    with TestClient(create_app(registry=registry_dir, api_key="k3y")) as c:
+        for url, headers in ((URL, {}), (URL, {"X-API-Key": "nope"}), (URL + "?api_key=nope", {})):
+            with pytest.raises(WebSocketDenialResponse) as denied:
+                with c.websocket_connect(url, headers=headers):
+                    pass
+            assert denied.value.status_code == 401 and "k3y" not in denied.value.text
+        for url, headers in ((URL + "?api_key=k3y", {}), (URL, {"X-API-Key": "k3y"}),
+                             (URL, {"Authorization": "Bearer k3y"})):
+            with c.websocket_connect(url, headers=headers) as ws:
+                assert start(ws, sfreq=200, ch_names=bundle.ch_names)["type"] == "ready"
+
+
+def test_connection_gauge_and_windows_counter(client, bundle, recording):
+    before = metric(client.get("/metrics").text, 'bci_brake_windows_scored_total{model="riemann@2"}')
+    with client.websocket_connect(URL) as ws:
+        start(ws, sfreq=200, ch_names=bundle.ch_names, units="V", dtype="float64", step_s=0.5)
+        assert metric(client.get("/metrics").text, "bci_brake_stream_connections") == 1
+        ws.send_bytes(recording[:, :400].tobytes())
+        [ws.receive_json() for _ in range(3)]  # ends 199, 299, 399
+    text = client.get("/metrics").text
+    assert metric(text, "bci_brake_stream_connections") == 0
+    assert metric(text, 'bci_brake_windows_scored_total{model="riemann@2"}') == before + 3

@@ -1,0 +1,39 @@
+"""bci_brake.units: the one µV ↔ V conversion."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from bci_brake.units import to_volts
+from bci_brake.validation import ValidationError
+
+
+@pytest.mark.parametrize(
+    ("units", "factor"),
+    [("V", 1.0), ("mV", 1e-3), ("uV", 1e-6), ("\u00b5V", 1e-6), ("\u03bcV", 1e-6), ("nV", 1e-9)],
+)
+def test_to_volts_scales_by_unit(units, factor):
+    x = np.array([[1.5, -2.0], [0.25, 4.0]])
+    np.testing.assert_allclose(to_volts(x, units), x * factor, rtol=1e-15)
+
+
+def test_volts_pass_through_without_copy():
+    x = np.random.default_rng(0).normal(size=(2, 3))
+    assert to_volts(x, "V") is x
+
+
+def test_integers_become_float64_and_float32_stays_float32():
+    assert to_volts(np.array([1, 2]), "uV").dtype == np.float64
+    assert to_volts(np.ones(3, dtype=np.float32), "uV").dtype == np.float32
+
+
+@pytest.mark.parametrize("units", ["MV", "microvolts", "", None, "v"])
+def test_unknown_units_name_the_accepted_ones(units):
+    with pytest.raises(ValidationError, match=r"units: expected one of V, mV, uV, µV, nV, got"):
+        to_volts(np.ones(2), units)
+
+
+def test_non_numeric_input_is_refused():
+    with pytest.raises(ValidationError, match="chunk: expected numbers"):
+        to_volts(np.array(["a"]), "uV", name="chunk")
