@@ -164,12 +164,12 @@ def align(recording, frames: pd.DataFrame | None = None, tolerance_ms: float = 5
     t_sim_ev = np.sort(t_frames[np.nan_to_num(trig) >= 0.5])
     n_eeg_samples = int(recording.raw.n_times)
 
-    trig_pairs, trig_outliers = None, 0
+    trig_pairs, trig_outliers, trig_problem = None, 0, "too few to match"
     if t_eeg_ev.size >= MIN_MATCHES and t_sim_ev.size >= MIN_MATCHES:
         try:
             trig_pairs, trig_outliers = match_events(t_sim_ev, t_eeg_ev, floor_s=1.0 / sfreq)
-        except AlignmentError:
-            trig_pairs = None
+        except AlignmentError as exc:
+            trig_problem = str(exc).removeprefix("events: ")
 
     pedal = _pedal_traces(recording, frames, t_frames) if use_pedal else None
     ped_pairs, ped_outliers = None, 0
@@ -180,9 +180,11 @@ def align(recording, frames: pd.DataFrame | None = None, tolerance_ms: float = 5
 
     if trig_pairs is None and ped_pairs is None:
         raise AlignmentError(
-            f"{what}: expected at least {MIN_MATCHES} shared events (lead_brake markers and trigger frames, or "
-            f"pedal presses on both sides), got {t_eeg_ev.size} markers, {t_sim_ev.size} trigger frames"
-            + ("" if pedal is not None else " and no usable pedal on both sides")
+            f"{what}: expected triggers or pedal presses shared by the EEG and the frame log, got "
+            f"{t_eeg_ev.size} lead_brake markers and {t_sim_ev.size} trigger frames ({trig_problem}) and "
+            + ("pedal traces that do not match" if pedal is not None
+               else "no pedal recorded on both sides" if use_pedal else "the pedal not used")
+            + "; does the frame log belong to this recording?"
         )
     fit = _combine(trig_pairs, ped_pairs, floor_s=1.0 / (sfreq * np.sqrt(12.0)))
     offset, scale, lag, resid = fit
@@ -197,7 +199,7 @@ def align(recording, frames: pd.DataFrame | None = None, tolerance_ms: float = 5
         method="pedal-xcorr" if trig_pairs is None else ("triggers+pedal" if ped_pairs is not None else "triggers"),
         outliers=int(trig_outliers + ped_outliers),
         n_pedal_segments=int(0 if ped_pairs is None else ped_pairs[0].size),
-        pedal_lag_ms=float(-lag * 1e3),
+        pedal_lag_ms=float(-lag * 1e3) + 0.0,  # no "-0.0" in reports
         frame_jitter_ms=float(jitter_ms),
     )
     if fit_obj.residual_ms > tolerance_ms:

@@ -21,24 +21,11 @@ import pandas as pd
 import torch
 from torch.nn import functional as F
 
-from .validation import DataFormatError, ValidationError, describe_missing
+from .labeling import read_labels
+from .validation import ValidationError, describe_missing
 
 #: Columns the dataset needs from a labels table.
 REQUIRED_COLUMNS = ("frame", "p_eeg", "i_eeg", "i_brake", "quality")
-
-
-def read_labels(path: str | os.PathLike) -> pd.DataFrame:
-    """Read a labels file written by ``bci-brake label`` (``.parquet`` or ``.csv``)."""
-    path = os.fspath(path)
-    if not os.path.isfile(path):
-        raise DataFormatError(f"{path}: labels file not found")
-    try:
-        if path.lower().endswith(".csv"):
-            return pd.read_csv(path, dtype={"subject": str, "session": str, "run": str}, keep_default_na=False,
-                               na_values={"p_eeg": ["", "NaN", "nan"]})  # fmt: skip
-        return pd.read_parquet(path)
-    except Exception as exc:  # pyarrow and pandas raise many types for corrupt files
-        raise DataFormatError(f"{path}: cannot read labels ({exc})") from None
 
 
 class FrameLabelDataset(torch.utils.data.Dataset):
@@ -149,4 +136,4 @@ def human_brake_loss(
     return lambda_eeg * eeg_term + lambda_brake * brake_term
 
 
-__all__ = ["FrameLabelDataset", "human_brake_loss", "read_labels"]
+__all__ = ["FrameLabelDataset", "human_brake_loss"]

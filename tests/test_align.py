@@ -192,7 +192,7 @@ def test_a_constant_pedal_lag_is_separated_from_the_trigger_offset():
 # --------------------------------------------------------------------------------------------------- refusals
 def test_refuses_without_shared_events():
     rec, _ = _session(10)
-    with pytest.raises(AlignmentError, match="shared events"):
+    with pytest.raises(AlignmentError, match="too few to match.*the pedal not used"):
         bb.align(rec, rec.frames.assign(trigger=0), use_pedal=False)
 
 
@@ -241,3 +241,29 @@ def test_recovers_truth_json_of_simulated_sessions(sim_10min):
         off_ms, drift = _errors(fit, t["clock_offset_s"], t["clock_drift_ppm"])
         assert fit.method == "triggers+pedal"
         assert off_ms <= 1.0 and drift <= 1.0, (rec.key, off_ms, drift)
+
+
+# ------------------------------------------------------------------------------------------------------- CLI
+def _cli(*args):
+    import subprocess
+    import sys
+
+    return subprocess.run([sys.executable, "-m", "bci_brake", "align", *map(str, args)], capture_output=True,
+                          text=True, timeout=300)  # fmt: skip
+
+
+def test_cli_align_prints_the_fit_and_refuses_a_foreign_log(sim_dataset):
+    eeg = sim_dataset / "sub-01" / "eeg" / "sub-01_task-drive_eeg.vhdr"
+    frames = sim_dataset / "sub-01" / "beh" / "sub-01_task-drive_frames.tsv"
+    truth = json.loads((sim_dataset / "derivatives" / "simulation" / "truth.json").read_text())["sub-01"]
+    out = _cli(eeg, frames, "--json")
+    assert out.returncode == 0, out.stderr
+    fit = json.loads(out.stdout)
+    assert {"offset_s", "drift_ppm", "residual_ms", "max_residual_ms", "n_matched", "method"} <= set(fit)
+    assert abs(fit["offset_s"] - truth["clock_offset_s"]) < 1e-3 and abs(fit["drift_ppm"] - truth["clock_drift_ppm"]) < 1
+    human = _cli(eeg, frames)
+    assert human.returncode == 0 and "t_eeg = t_sim" in human.stdout and "residual" in human.stdout
+    foreign = _cli(eeg, sim_dataset / "sub-02" / "beh" / "sub-02_task-drive_frames.tsv")
+    assert foreign.returncode == 2
+    lines = foreign.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("error: sub-01: expected triggers or pedal presses")

@@ -1,0 +1,602 @@
+"""Per-frame brake-intention labels for the driving trainer: I_EEG beside I_brake for every simulator frame.
+
+For each frame of the simulator log:
+
+1. ``t_eeg`` = the frame's ``t_sim`` mapped through the recording's clock fit (:func:`bci_brake.align`);
+2. the **scored instant** is the last EEG sample at or before ``t_eeg`` (sample ``floor(t_eeg · sfreq)``): causal,
+   a label never uses EEG recorded after its frame;
+3. the raw window ending there (the bundle's ``context_s + window_s``) is scored by the model: ``p_eeg``, and
+   ``i_eeg = p_eeg >= threshold``;
+4. ``i_brake`` = the pedal: the frame log's ``brake > 0.1`` (the press threshold of
+   :func:`bci_brake.events.pedal_onsets`), or the EEG's ``brake`` channel at the scored instant where the log
+   has no pedal value;
+5. ``quality``: ``outside_recording`` (``t_eeg`` before the first sample or at/after ``n_samples / sfreq``),
+   ``insufficient_context`` (the window would start before the recording), ``artifact`` (the model's window
+   check: :func:`~bci_brake.preprocessing.window_quality`), else ``ok``. Where no window exists ``p_eeg`` is NaN
+   and ``i_eeg`` is 0 — the columns stay binary; validity is ``quality == "ok"`` (artifact windows keep their
+   score), see :class:`bci_brake.trainer.FrameLabelDataset`.
+
+Output schema (:data:`LABEL_COLUMNS`, DESIGN.md): subject, session, run (``""`` when absent), frame, t_sim, t_eeg
+(s), p_eeg, i_eeg (int8), i_brake (int8), quality, model (``name@version``); one row per frame in frame order.
+
+**Fast path.** Frames come every 50 ms and windows are 1 s long, so each EEG sample lies in ~20 windows. The
+in-process scorer filters each recording once: a causal filter's output over a window equals the continuous
+output plus the free response to the difference between the window's own initial state (steady state of its
+first sample, what :meth:`Preprocessor.transform` uses) and the continuous state there. The continuous states
+at all window starts come from the cascade's per-section signals (direct form II transposed) in a few vectorised
+operations, instead of pausing the filter at every window start. The result equals
+:meth:`ModelBundle.predict_proba` on the cut windows to rounding (tests check 1e-9).
+
+**Remote models.** ``model="http://HOST:PORT/v1/models/NAME[@VERSION]"`` scores through
+:class:`bci_brake.client.BrakeClient`: windows are cut here and sent as float64 ``.npy`` in batches, so the
+labels equal the in-process ones.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+from collections.abc import Iterator
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from .validation import DataFormatError, ValidationError, check_sfreq
+
+#: Columns of a labels table, in order.
+LABEL_COLUMNS = ("subject", "session", "run", "frame", "t_sim", "t_eeg", "p_eeg", "i_eeg", "i_brake", "quality", "model")
+#: Values of the ``quality`` column.
+QUALITIES = ("ok", "artifact", "insufficient_context", "outside_recording")
+#: Pedal position above which a frame counts as braking (the press threshold of ``events.pedal_onsets``).
+PEDAL_THRESHOLD = 0.1
+#: Windows per work unit of the in-process scorer: its float64 temporaries (~2 MB) stay in the CPU cache.
+CHUNK = 256
+#: Label-table format version, part of the resume digest: parts from another format are never reused.
+FORMAT_VERSION = 1
+
+
+# ------------------------------------------------------------------------------------------------- scorers
+class LocalScorer:
+    """Scores windows of one recording in process, filtering the recording once (see the module docstring).
+
+    Parameters
+    ----------
+    bundle : ModelBundle
+    n_threads : int
+        Threads working on chunks of windows at once (NumPy, SciPy and BLAS release the GIL).
+    """
+
+    def __init__(self, bundle, n_threads: int = 1):
+        self.bundle = bundle
+        self.n_threads = max(1, int(n_threads))
+        self.ch_names = bundle.ch_names
+        self.sfreq = bundle.sfreq
+        self.n_times = bundle.n_times
+        self.threshold = bundle.threshold
+        self.model = bundle.key
+
+    def identity(self) -> str:
+        """What the labels depend on: the card (weights' sha256 included once saved)."""
+        return json.dumps(self.bundle.card, sort_keys=True, default=str)
+
+    def score(self, data: np.ndarray, ends: np.ndarray, batch_size: int) -> Iterator[tuple[int, np.ndarray, np.ndarray]]:
+        """Yield ``(n_windows, p, quality)`` per batch of up to `batch_size` windows ending at `ends`.
+
+        Parameters
+        ----------
+        data : ndarray, shape (n_channels, n_samples)
+            Raw EEG in volts, channels in :attr:`ch_names` order.
+        ends : ndarray of int, shape (n_windows,)
+            Non-decreasing sample index of each window's last sample.
+        batch_size : int
+            Windows per yielded batch.
+        """
+        from concurrent.futures import ThreadPoolExecutor
+
+        from threadpoolctl import threadpool_limits
+
+        n_threads = self.n_threads
+        per_batch = max(1, int(batch_size) // CHUNK)
+        with threadpool_limits(limits=1 if n_threads > 1 else None):  # threads, not BLAS, share the cores
+            cw = ContinuousWindows(self.bundle.preprocessor, data, ends, self.n_times, n_threads=n_threads)
+            chunks = list(range(0, len(cw), CHUNK))
+            with ThreadPoolExecutor(n_threads) as pool:
+                for g in range(0, len(chunks), per_batch):
+                    done = list(pool.map(lambda lo: self._chunk(cw, data, ends, lo, lo + CHUNK), chunks[g : g + per_batch]))
+                    p = np.concatenate([r[0] for r in done])
+                    yield p.size, p, np.concatenate([r[1] for r in done])
+
+    def _chunk(self, cw: ContinuousWindows, data: np.ndarray, ends: np.ndarray, lo: int, hi: int):
+        from .preprocessing import FLAT_STD_V, PTP_LIMIT_V
+
+        Xp = cw.windows(lo, hi)
+        p = np.asarray(self.bundle.estimator.predict_proba(Xp), dtype=np.float64)[:, 1]
+        # the rule of preprocessing.window_quality: a preprocessed channel's peak-to-peak, or a flat raw channel
+        bad = (np.ptp(Xp, axis=-1).max(axis=-1) > PTP_LIMIT_V) | (
+            rolling_std(data, ends[lo:hi], self.n_times) < FLAT_STD_V
+        ).any(axis=0)
+        return p, np.where(bad, "artifact", "ok")
+
+
+class RemoteScorer:
+    """Scores windows through a scoring server (:class:`bci_brake.client.BrakeClient`), in batches.
+
+    Parameters
+    ----------
+    url : str
+        ``http(s)://HOST:PORT/v1/models/NAME[@VERSION]`` (or the server's base URL when it serves one model).
+    api_key : str, optional
+    """
+
+    def __init__(self, url: str, api_key: str | None = None):
+        from .client import BrakeClient
+
+        self.url = url
+        self.client = BrakeClient(url, api_key=api_key, timeout=60.0)
+        card = self.client.model_card()
+        self.card = card
+        self.ch_names = list(card["ch_names"])
+        self.sfreq = float(card["sfreq"])
+        self.n_times = int(card["n_times"])
+        self.threshold = float(card["threshold"])
+        self.model = f"{card['name']}@{card['version']}"
+
+    def identity(self) -> str:
+        return json.dumps(self.card, sort_keys=True, default=str)
+
+    def score(self, data: np.ndarray, ends: np.ndarray, batch_size: int) -> Iterator[tuple[int, np.ndarray, np.ndarray]]:
+        view = np.lib.stride_tricks.sliding_window_view(data, self.n_times, axis=1)  # (ch, n_starts, n_times)
+        for lo in range(0, ends.size, batch_size):
+            e = ends[lo : lo + batch_size]
+            X = np.ascontiguousarray(view[:, e - self.n_times + 1].transpose(1, 0, 2), dtype=np.float64)
+            scores = self.client.score(X, self.sfreq)
+            if scores.model != self.model:
+                raise ValidationError(f"{self.url}: expected scores from {self.model}, got {scores.model} "
+                                      "(the server switched models during labeling)")  # fmt: skip
+            yield len(e), scores.p_brake, np.asarray(scores.quality)
+
+    def close(self) -> None:
+        self.client.close()
+
+
+def is_url(model) -> bool:
+    """True for an ``http://`` or ``https://`` model reference."""
+    return isinstance(model, str) and model.lower().startswith(("http://", "https://"))
+
+
+def as_scorer(model, api_key: str | None = None, n_threads: int = 1):
+    """A scorer for a ModelBundle, a bundle directory or a server URL (`n_threads` for in-process scoring)."""
+    from .bundle import ModelBundle, load_model
+
+    if isinstance(model, LocalScorer | RemoteScorer):
+        return model
+    if isinstance(model, ModelBundle):
+        return LocalScorer(model, n_threads)
+    if is_url(model):
+        return RemoteScorer(model, api_key=api_key)
+    if isinstance(model, str | os.PathLike):
+        return LocalScorer(load_model(model), n_threads)
+    raise ValidationError(f"model: expected a ModelBundle, a bundle directory or an http(s) URL, got {model!r}")
+
+
+# ------------------------------------------------------------------------------- continuous preprocessing
+class ContinuousWindows:
+    """Preprocessed windows of one recording, filtering it once; equal to :meth:`Preprocessor.transform` of the
+    cut windows (to rounding) and to :meth:`Preprocessor.iter_transform_continuous`.
+
+    Parameters
+    ----------
+    pre : Preprocessor
+        Fitted.
+    data : ndarray, shape (n_channels, n_samples)
+        Raw EEG in volts.
+    ends : ndarray of int, shape (n_windows,)
+        Non-decreasing index of each window's last sample; ``ends - n_times + 1 >= 0``.
+    n_times : int
+        Raw window length in samples.
+    n_threads : int
+        Threads for the per-channel filtering.
+
+    Notes
+    -----
+    The continuous cascade runs from the steady state of sample 0, one section at a time. In direct form II
+    transposed the state after sample n is ``z1[n] = b2·u[n] − a2·v[n]`` and ``z0[n] = b1·u[n] − a1·v[n] +
+    z1[n−1]`` (u, v: the section's input and output), so the state before every window start s is read off u and
+    v at s−1 and s−2. A window's output is then ``[y[kept samples], init − state] @ [[B], [F B]]``: the kept
+    continuous samples plus the free response F to the state difference, both through the baseline removal B,
+    in one matrix product per chunk of windows.
+    """
+
+    def __init__(self, pre, data: np.ndarray, ends: np.ndarray, n_times: int, n_threads: int = 1):
+        if not hasattr(pre, "sos_"):
+            pre.fit()
+        ends = np.asarray(ends, dtype=np.int64)
+        starts = ends - (n_times - 1)
+        if ends.size and (starts[0] < 0 or ends.max() >= data.shape[1] or np.any(np.diff(ends) < 0)):
+            raise ValidationError(
+                f"ends: expected non-decreasing window ends inside the recording ({n_times - 1}.."
+                f"{data.shape[1] - 1}), got {ends.min()}..{ends.max()}"
+            )
+        if n_times < pre.min_raw_samples():
+            raise ValidationError(f"n_times: expected at least {pre.min_raw_samples()}, got {n_times}")
+        self.pre, self.n_times, self.starts = pre, int(n_times), starts
+        self.keep = pre._kept_indices(n_times)
+        n_keep = self.keep.size
+        baseline = pre._finish(np.eye(n_keep)[np.newaxis])[0]  # (n_keep, n_out): decimated part → model input
+        free = pre._free_response(n_times)[:, self.keep]  # (2 n_sections, n_keep)
+        self.operator = np.vstack([baseline, free @ baseline])
+        x = pre._rereference(np.asarray(data, dtype=np.float64), axis=0)
+        blocks = np.array_split(np.arange(x.shape[0]), max(1, min(int(n_threads), x.shape[0])))
+        if len(blocks) == 1:
+            parts = [self._filter(x, starts)]
+        else:  # sosfilt releases the GIL: channel blocks filter in parallel
+            from concurrent.futures import ThreadPoolExecutor
+
+            with ThreadPoolExecutor(len(blocks)) as pool:
+                parts = list(pool.map(lambda idx: self._filter(x[idx], starts), blocks))
+        self.y = np.concatenate([p[0] for p in parts], axis=0)  # continuous output (n_ch, n_samples)
+        self.delta = np.concatenate([p[1] for p in parts], axis=0)  # (n_ch, n_windows, 2 n_sections)
+
+    def _filter(self, x: np.ndarray, starts: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Continuous output of channels `x`, shape (n_ch, n_samples), and per window its own initial state minus
+        the continuous state at its start, shape (n_ch, n_windows, 2 n_sections)."""
+        from scipy import signal
+
+        sos, zi = self.pre.sos_, self.pre.zi_
+        n_sec = sos.shape[0]
+        delta = np.empty((x.shape[0], starts.size, n_sec, 2))
+        first = x[:, starts]  # each window's first sample sets its own initial state
+        before = np.stack([np.maximum(starts - 2, 0), np.maximum(starts - 1, 0)], axis=-1)  # samples s−2, s−1
+        early, at0 = starts < 2, starts == 0
+        u = x
+        for j in range(n_sec):
+            b1, b2, a1, a2 = sos[j, 1], sos[j, 2], sos[j, 4], sos[j, 5]
+            z_init = x[:, 0:1] * zi[j]  # (n_ch, 2): steady state of sample 0
+            v, _ = signal.sosfilt(sos[j : j + 1], u, axis=-1, zi=z_init[np.newaxis])
+            ub, vb = u[:, before], v[:, before]  # (n_ch, n_windows, 2)
+            z1_prev = b2 * ub[..., 0] - a2 * vb[..., 0]
+            z1_prev[:, early] = z_init[:, 1:2]
+            z0 = b1 * ub[..., 1] - a1 * vb[..., 1] + z1_prev
+            z1 = b2 * ub[..., 1] - a2 * vb[..., 1]
+            z0[:, at0], z1[:, at0] = z_init[:, 0:1], z_init[:, 1:2]
+            delta[..., j, 0] = first * zi[j, 0] - z0
+            delta[..., j, 1] = first * zi[j, 1] - z1
+            u = v
+        return u, delta.reshape(x.shape[0], starts.size, 2 * n_sec)
+
+    def __len__(self) -> int:
+        return int(self.starts.size)
+
+    def windows(self, lo: int, hi: int) -> np.ndarray:
+        """Model input of windows ``lo:hi``, shape (hi − lo, n_channels, n_out_), float64."""
+        s = self.starts[lo:hi]
+        n_ch, n_keep = self.y.shape[0], self.keep.size
+        buf = np.empty((n_ch, s.size, n_keep + self.delta.shape[2]))
+        np.take(self.y, s[:, None] + self.keep[None, :], axis=1, out=buf[:, :, :n_keep], mode="clip")
+        buf[:, :, n_keep:] = self.delta[:, lo:hi]
+        out = buf.reshape(n_ch * s.size, -1) @ self.operator
+        return np.ascontiguousarray(out.reshape(n_ch, s.size, -1).transpose(1, 0, 2))
+
+
+def iter_transform_continuous(pre, data: np.ndarray, ends: np.ndarray, n_times: int, chunk: int = 256):
+    """Chunks of :class:`ContinuousWindows`, shape (≤ chunk, n_channels, n_out_) each, in `ends` order."""
+    cw = ContinuousWindows(pre, data, ends, n_times)
+    for lo in range(0, len(cw), chunk):
+        yield cw.windows(lo, lo + chunk)
+
+
+def rolling_std(data: np.ndarray, ends: np.ndarray, n_times: int) -> np.ndarray:
+    """Standard deviation of each channel over the raw windows ending at `ends`, shape (n_channels, n_windows).
+
+    Running sums over the span the windows cover, centred on its mean first so that a DC offset costs no
+    precision; equals ``windows.std(axis=-1)`` to rounding.
+    """
+    lo, hi = int(ends.min()) - n_times + 1, int(ends.max()) + 1
+    seg = np.asarray(data[:, lo:hi], dtype=np.float64)
+    seg = seg - seg.mean(axis=1, keepdims=True)
+    c1 = np.zeros((seg.shape[0], seg.shape[1] + 1))
+    c2 = np.zeros_like(c1)
+    np.cumsum(seg, axis=1, out=c1[:, 1:])
+    np.cumsum(seg * seg, axis=1, out=c2[:, 1:])
+    b, a = ends - lo + 1, ends - lo + 1 - n_times
+    mean = (c1[:, b] - c1[:, a]) / n_times
+    var = (c2[:, b] - c2[:, a]) / n_times - mean * mean
+    return np.sqrt(np.maximum(var, 0.0))
+
+
+# -------------------------------------------------------------------------------------------------- labels
+def label_frames(
+    recording,
+    model,
+    frames: pd.DataFrame | None = None,
+    alignment=None,
+    batch_size: int = 4096,
+    progress: bool = False,
+    api_key: str | None = None,
+    tolerance_ms: float = 5.0,
+    n_threads: int | None = None,
+) -> pd.DataFrame:
+    """Label every simulator frame of one recording with I_EEG (model) and I_brake (pedal).
+
+    Parameters
+    ----------
+    recording : Recording
+        EEG (at the model's sampling rate, with the model's channels), events and frame log.
+    model : ModelBundle, path-like or str
+        A bundle, a bundle directory, or a scoring-server URL ``http(s)://HOST:PORT/v1/models/NAME[@VERSION]``.
+    frames : DataFrame, optional
+        Frame log (default ``recording.frames``); validated and put in frame order.
+    alignment : AlignmentFit, optional
+        The clock fit to use (default: :func:`bci_brake.align` of `recording` and `frames`).
+    batch_size : int
+        Windows scored at once (memory) or sent per request (HTTP).
+    progress : bool
+        Show a progress bar over the frames.
+    api_key : str, optional
+        For a server URL that requires one.
+    tolerance_ms : float
+        Alignment tolerance (see :func:`bci_brake.align`) when `alignment` is None.
+    n_threads : int, optional
+        Threads for in-process scoring (default: the CPUs this process may use).
+
+    Returns
+    -------
+    labels : DataFrame, shape (n_frames, 11)
+        :data:`LABEL_COLUMNS`, one row per frame in frame order (see the module docstring).
+
+    Raises
+    ------
+    ValidationError
+        No frame log, a sampling rate other than the model's, missing channels, no pedal on either side.
+    AlignmentError
+        The clocks cannot be aligned within `tolerance_ms`.
+    """
+    from tqdm.auto import tqdm
+
+    from .align import align
+    from .io.frames import validate_frames
+
+    if int(batch_size) < 1:
+        raise ValidationError(f"batch_size: expected a positive integer, got {batch_size!r}")
+    frames = recording.frames if frames is None else frames
+    if frames is None:
+        raise ValidationError(f"{recording.key}: expected a simulator frame log to label, got none")
+    frames = validate_frames(frames, what=f"{recording.key} frames")
+    fit = alignment if alignment is not None else align(recording, frames, tolerance_ms=tolerance_ms)
+    scorer = as_scorer(model, api_key=api_key, n_threads=_n_cpus() if n_threads is None else n_threads)
+    try:
+        check_sfreq(recording.sfreq, scorer.sfreq, name=f"{recording.key} sfreq (the model's rate)")
+        sfreq = scorer.sfreq
+        n_samples = int(recording.raw.n_times)
+        t_sim = frames["t_sim"].to_numpy(dtype=np.float64)
+        t_eeg = fit.to_eeg(t_sim)
+        end = np.floor(t_eeg * sfreq + 1e-9).astype(np.int64)  # last sample at or before t_eeg
+        inside = (t_eeg >= 0) & (end < n_samples)
+        scored = inside & (end - scorer.n_times + 1 >= 0)
+        quality = np.where(~inside, "outside_recording", np.where(~scored, "insufficient_context", "ok")).astype(object)
+        p_eeg = np.full(t_sim.size, np.nan)
+        idx = np.flatnonzero(scored)
+        if idx.size:
+            idx = idx[np.argsort(end[idx], kind="stable")]  # windows in time order (t_sim may tie)
+            data = recording.eeg_data(scorer.ch_names)
+            with tqdm(total=idx.size, desc=recording.key, unit="frame", disable=not progress, leave=False) as bar:
+                pos = 0
+                for n, p, q in scorer.score(data, end[idx], int(batch_size)):
+                    sel = idx[pos : pos + n]
+                    p_eeg[sel], quality[sel] = p, q
+                    pos += n
+                    bar.update(n)
+    finally:
+        if isinstance(scorer, RemoteScorer) and scorer is not model:
+            scorer.close()
+    i_eeg = np.where(np.isfinite(p_eeg), p_eeg >= scorer.threshold, False).astype(np.int8)
+    return pd.DataFrame(
+        {
+            "subject": str(recording.subject),
+            "session": str(recording.session or ""),
+            "run": str(recording.run or ""),
+            "frame": frames["frame"].to_numpy(dtype=np.int64),
+            "t_sim": t_sim,
+            "t_eeg": t_eeg,
+            "p_eeg": p_eeg,
+            "i_eeg": i_eeg,
+            "i_brake": _i_brake(recording, frames, np.clip(end, 0, n_samples - 1)),
+            "quality": quality.astype(str),
+            "model": scorer.model,
+        },
+        columns=list(LABEL_COLUMNS),
+    )
+
+
+def _i_brake(recording, frames: pd.DataFrame, end: np.ndarray) -> np.ndarray:
+    """Pedal state per frame: the log's brake value, else the EEG pedal channel at the scored instant."""
+    brake = frames["brake"].to_numpy(dtype=np.float64)
+    missing = ~np.isfinite(brake)
+    if missing.any():
+        eeg = recording.aux("brake")
+        if eeg is None:
+            raise ValidationError(
+                f"{recording.key}: expected a brake pedal in the frame log or an EEG brake channel, got neither "
+                f"for {int(missing.sum())} frames"
+            )
+        brake = np.where(missing, np.asarray(eeg, dtype=np.float64)[end], brake)
+    return (brake > PEDAL_THRESHOLD).astype(np.int8)
+
+
+# ------------------------------------------------------------------------------------------- label files
+def write_labels(df: pd.DataFrame, path) -> Path:
+    """Write a labels table atomically; the format follows the suffix (``.parquet`` or ``.csv``)."""
+    from .atomic import atomic_path
+
+    path = Path(path)
+    fmt = label_format(path)
+    with atomic_path(path) as tmp:
+        if fmt == "csv":
+            df.to_csv(tmp, index=False, lineterminator="\n")
+        else:
+            df.to_parquet(tmp, index=False, engine="pyarrow", compression="zstd")
+    return path
+
+
+def label_format(path) -> str:
+    """``"parquet"`` or ``"csv"`` from a file name; anything else is a ValidationError."""
+    suffix = Path(path).suffix.lower()
+    if suffix not in (".parquet", ".csv"):
+        raise ValidationError(f"out: expected a .parquet or .csv file name, got {Path(path).name!r}")
+    return suffix[1:]
+
+
+def read_labels(path) -> pd.DataFrame:
+    """Read a labels file written by :func:`write_labels` (``.parquet`` or ``.csv``) with the schema's dtypes."""
+    path = Path(path)
+    fmt = label_format(path)
+    if not path.is_file():
+        raise DataFormatError(f"{path}: labels file not found")
+    try:
+        if fmt == "csv":
+            df = pd.read_csv(path, dtype={"subject": str, "session": str, "run": str, "quality": str, "model": str},
+                             keep_default_na=False, na_values={"p_eeg": [""]})  # fmt: skip
+            return df.astype({"i_eeg": np.int8, "i_brake": np.int8})
+        return pd.read_parquet(path)
+    except (ValueError, OSError, KeyError) as exc:  # pyarrow and pandas errors for corrupt or foreign files
+        raise DataFormatError(f"{path}: cannot read labels ({exc})") from None
+
+
+def label_digest(scorer, recording, tolerance_ms: float) -> str:
+    """A digest of everything a recording's labels depend on: model, EEG data, events, frame log, settings."""
+    h = hashlib.sha256()
+    h.update(json.dumps({"format": FORMAT_VERSION, "tolerance_ms": float(tolerance_ms), "key": recording.key,
+                         "model": scorer.identity()}, sort_keys=True).encode())  # fmt: skip
+    h.update(np.ascontiguousarray(recording.raw.get_data()).view(np.uint8))
+    for table in (recording.events, recording.frames):
+        if table is not None:
+            h.update(pd.util.hash_pandas_object(table, index=False).to_numpy().tobytes())
+            h.update(",".join(map(str, table.columns)).encode())
+    return h.hexdigest()[:16]
+
+
+# ---------------------------------------------------------------------------------------- whole datasets
+def label_dataset(
+    recordings,
+    model,
+    out,
+    api_key: str | None = None,
+    scheduler: str | None = None,
+    n_jobs: int | None = None,
+    batch_size: int = 4096,
+    tolerance_ms: float = 5.0,
+    progress: bool = True,
+) -> pd.DataFrame:
+    """Label every frame of several recordings into one file, resumably.
+
+    Each finished recording is checkpointed as ``<out>.parts/<recording key>-<digest>.parquet`` (written
+    atomically; the digest covers the model, the recording's EEG, events and frame log, and the settings). A
+    rerun after an interruption — even SIGKILL — reuses the finished parts and computes only the others. When all
+    are done the parts are joined in (subject, session, run, frame) order, the result is written to `out`
+    atomically (temporary sibling, then rename) and the parts folder is removed; `out` never holds a partial
+    table.
+
+    Parameters
+    ----------
+    recordings : sequence of Recording
+        Each with a frame log; unique (subject, session, run).
+    model : str or path-like
+        Bundle directory or scoring-server URL (:func:`label_frames`). A :class:`ModelBundle` object works for
+        in-process runs (one job, no scheduler).
+    out : str or path-like
+        ``.parquet`` or ``.csv`` destination.
+    api_key : str, optional
+        For a server that requires one.
+    scheduler : str, optional
+        ``local:N`` or ``tcp://HOST:PORT`` for dask.distributed (:func:`bci_brake.parallel.run_tasks`).
+    n_jobs : int, optional
+        Local worker processes (default: one per CPU, at most one per recording).
+    batch_size : int
+        Windows scored at once.
+    tolerance_ms : float
+        Alignment tolerance per recording.
+    progress : bool
+        Progress bars over recordings (and over frames when labeling in this process).
+
+    Returns
+    -------
+    labels : DataFrame
+        The table written to `out`.
+    """
+    import shutil
+
+    from .bundle import ModelBundle
+    from .parallel import parse_scheduler, run_tasks
+
+    out = Path(out)
+    label_format(out)
+    recordings = list(recordings)
+    if not recordings:
+        raise ValidationError("recordings: expected at least one, got none")
+    keys = [r.key for r in recordings]
+    dups = sorted({k for k in keys if keys.count(k) > 1})
+    if dups:
+        raise ValidationError(f"recordings: expected unique subject/session/run, got {', '.join(dups)} more than once")
+    for rec in recordings:
+        if rec.frames is None:
+            raise ValidationError(f"{rec.key}: expected a simulator frame log to label, got none")
+    in_process = parse_scheduler(scheduler)[0] == "joblib" and (
+        n_jobs == 1 or (n_jobs is None and min(_n_cpus(), len(recordings)) == 1)
+    )
+    if isinstance(model, ModelBundle) and not in_process:
+        raise ValidationError("model: expected a bundle directory or URL for parallel labeling, got a ModelBundle "
+                              "object (save it, or use n_jobs=1)")  # fmt: skip
+    scorer = as_scorer(model, api_key=api_key, n_threads=_n_cpus() if in_process else 1)
+    parts_dir = out.with_name(out.name + ".parts")
+    parts = [parts_dir / f"{rec.key}-{label_digest(scorer, rec, tolerance_ms)}.parquet" for rec in recordings]
+    todo = [i for i, part in enumerate(parts) if not part.is_file()]
+    shipped = scorer if in_process else (os.fspath(model) if not is_url(model) else model)
+    tasks = [(recordings[i], shipped, api_key, int(batch_size), float(tolerance_ms), in_process and progress)
+             for i in todo]  # fmt: skip
+
+    def checkpoint(j: int, labels: pd.DataFrame) -> None:
+        write_labels(labels, parts[todo[j]])
+
+    try:
+        run_tasks(_label_task, tasks, scheduler=scheduler, n_jobs=1 if in_process else n_jobs, progress=progress,
+                  desc="labeling", on_result=checkpoint)  # fmt: skip
+    finally:
+        if isinstance(scorer, RemoteScorer):
+            scorer.close()
+    order = sorted(range(len(recordings)), key=lambda i: (str(recordings[i].subject), str(recordings[i].session or ""),
+                                                          str(recordings[i].run or "")))  # fmt: skip
+    labels = pd.concat([pd.read_parquet(parts[i]) for i in order], ignore_index=True)
+    write_labels(labels, out)
+    shutil.rmtree(parts_dir, ignore_errors=True)
+    return labels
+
+
+def _n_cpus() -> int:
+    return len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1
+
+
+_WORKER_SCORERS: dict = {}
+
+
+def _label_task(task) -> pd.DataFrame:
+    """Worker side of :func:`label_dataset`: label one recording (the model is loaded once per process)."""
+    rec, model, api_key, batch_size, tolerance_ms, progress = task
+    if isinstance(model, str):
+        if (model, api_key) not in _WORKER_SCORERS:
+            _WORKER_SCORERS.clear()
+            _WORKER_SCORERS[(model, api_key)] = as_scorer(model, api_key=api_key)
+        model = _WORKER_SCORERS[(model, api_key)]
+    return label_frames(rec, model, batch_size=batch_size, tolerance_ms=tolerance_ms, progress=progress)
+
+
+__all__ = [
+    "LABEL_COLUMNS",
+    "PEDAL_THRESHOLD",
+    "QUALITIES",
+    "label_dataset",
+    "label_frames",
+    "read_labels",
+    "write_labels",
+]

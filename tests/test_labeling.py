@@ -1,0 +1,295 @@
+"""Frame labels: the continuous fast path, the per-frame rules, HTTP parity, files and resumable runs."""
+
+from __future__ import annotations
+
+import os
+import signal
+import socket
+import subprocess
+import sys
+import threading
+import time
+
+import numpy as np
+import pandas as pd
+import pytest
+
+import bci_brake as bb
+from bci_brake.align import AlignmentFit
+from bci_brake.labeling import (
+    LABEL_COLUMNS,
+    PEDAL_THRESHOLD,
+    ContinuousWindows,
+    LocalScorer,
+    label_dataset,
+    label_frames,
+    read_labels,
+    rolling_std,
+)
+from bci_brake.validation import ValidationError
+
+
+@pytest.fixture(scope="module")
+def recordings(sim_dataset):
+    return bb.read_dataset(sim_dataset)
+
+
+@pytest.fixture(scope="module")
+def bundle_dir(tmp_path_factory, recordings):
+    """A Riemannian bundle trained on the simulated cohort, saved (the CLI and the server load it)."""
+    model = bb.train(bb.extract_windows(recordings, bb.WindowSpec()), pipeline="riemann-xdawn-ts", progress=False)
+    return model.save(tmp_path_factory.mktemp("bundle") / "riemann")
+
+
+@pytest.fixture(scope="module")
+def bundle(bundle_dir):
+    return bb.load_model(bundle_dir)
+
+
+def _cut(data: np.ndarray, ends: np.ndarray, n_times: int) -> np.ndarray:
+    view = np.lib.stride_tricks.sliding_window_view(data, n_times, axis=1)
+    return np.ascontiguousarray(view[:, ends - n_times + 1].transpose(1, 0, 2))
+
+
+# -------------------------------------------------------------------------------------------- fast path
+def test_continuous_windows_equal_per_window_preprocessing(bundle, recordings):
+    data = recordings[0].eeg_data(bundle.ch_names)
+    n = bundle.n_times
+    rng = np.random.default_rng(0)
+    ends = np.sort(np.r_[n - 1, n, n + 1, n + 1, rng.integers(n - 1, data.shape[1], 500), data.shape[1] - 1])
+    cw = ContinuousWindows(bundle.preprocessor, data, ends, n, n_threads=2)
+    got = np.concatenate([cw.windows(lo, lo + 128) for lo in range(0, len(cw), 128)])
+    ref = bundle.preprocessor.transform(_cut(data, ends, n))
+    # rounding only: the decomposition is exact, the volts are ~1e-5
+    np.testing.assert_allclose(got, ref, rtol=0, atol=1e-15)
+
+
+def test_fast_path_scores_equal_predict_proba_on_cut_windows(bundle, recordings):
+    """The tolerance of the fast path: |Δp| <= 1e-9 against ModelBundle.predict_proba of the cut windows;
+    window quality identical to ModelBundle.score."""
+    data = recordings[1].eeg_data(bundle.ch_names)
+    ends = np.arange(bundle.n_times - 1, data.shape[1], 23)
+    X = _cut(data, ends, bundle.n_times)
+    ref = bundle.score(X)
+    for n_threads in (1, 2):
+        out = list(LocalScorer(bundle, n_threads).score(data, ends, batch_size=600))
+        p = np.concatenate([o[1] for o in out])
+        quality = np.concatenate([o[2] for o in out])
+        assert sum(o[0] for o in out) == ends.size
+        np.testing.assert_allclose(p, bundle.predict_proba(X), rtol=0, atol=1e-9)
+        np.testing.assert_array_equal(quality, ref.quality)
+
+
+def test_rolling_std_matches_numpy(recordings):
+    data = recordings[0].eeg_data()[:5] + 0.01  # a 10 mV DC offset must not cost precision
+    ends = np.arange(199, 4000, 13)
+    np.testing.assert_allclose(rolling_std(data, ends, 200), _cut(data, ends, 200).std(axis=-1).T, rtol=1e-7)
+
+
+# ------------------------------------------------------------------------------------------ frame labels
+@pytest.fixture(scope="module")
+def labels(recordings, bundle):
+    return label_frames(recordings[0], bundle)
+
+
+def test_schema_order_and_alignment(labels, recordings, bundle):
+    rec = recordings[0]
+    assert list(labels.columns) == list(LABEL_COLUMNS)
+    assert len(labels) == len(rec.frames)
+    np.testing.assert_array_equal(labels["frame"], np.sort(rec.frames["frame"]))
+    assert labels["i_eeg"].dtype == np.int8 and labels["i_brake"].dtype == np.int8
+    assert set(labels["model"]) == {bundle.key} and set(labels["subject"]) == {rec.subject}
+    fit = bb.align(rec)
+    np.testing.assert_allclose(labels["t_eeg"], fit.to_eeg(labels["t_sim"]), rtol=0, atol=1e-12)
+    assert set(labels["quality"]) <= {"ok", "artifact"}  # the simulated logs lie inside their recordings
+    ok = labels["quality"] == "ok"
+    np.testing.assert_array_equal(labels.loc[ok, "i_eeg"], labels.loc[ok, "p_eeg"] >= bundle.threshold)
+
+
+def test_scored_instant_is_the_last_sample_at_or_before_the_frame(labels, recordings, bundle):
+    rec = recordings[0]
+    data = rec.eeg_data(bundle.ch_names)
+    pick = np.random.default_rng(1).choice(len(labels), 40, replace=False)
+    t_eeg = labels["t_eeg"].to_numpy()[pick]
+    ends = np.floor(t_eeg * rec.sfreq).astype(int)
+    assert np.all(ends / rec.sfreq <= t_eeg) and np.all((ends + 1) / rec.sfreq > t_eeg)
+    np.testing.assert_allclose(labels["p_eeg"].to_numpy()[pick], bundle.predict_proba(_cut(data, ends, bundle.n_times)),
+                               rtol=0, atol=1e-9)  # fmt: skip
+
+
+def test_labels_never_use_eeg_after_the_frame(recordings, bundle):
+    rec = recordings[2]
+    frames = rec.frames.iloc[2000:2400].reset_index(drop=True)
+    fit = bb.align(rec)
+    before = label_frames(rec, bundle, frames=frames, alignment=fit)
+    cut = int(np.floor(before["t_eeg"].iloc[200] * rec.sfreq)) + 1
+    changed = rec.raw.copy()
+    picks = [changed.ch_names.index(c) for c in bundle.ch_names]
+    changed._data[picks, cut:] *= -3.0  # rewrite the EEG after frame 200's scored instant
+    after = label_frames(bb.recording.Recording(changed, rec.events, rec.frames, rec.subject), bundle, frames=frames,
+                         alignment=fit)  # fmt: skip
+    pd.testing.assert_series_equal(before["p_eeg"].iloc[:201], after["p_eeg"].iloc[:201])
+    assert not np.allclose(before["p_eeg"].iloc[201:], after["p_eeg"].iloc[201:])
+
+
+def test_quality_at_and_beyond_the_recording_edges(recordings, bundle):
+    rec = recordings[0]
+    dur = rec.duration_s
+    t_sim = np.array([-2.0, 0.0, 0.5, bundle.n_times / rec.sfreq, 10.0, dur - 1e-3, dur, dur + 5.0])
+    frames = pd.DataFrame({"frame": np.arange(t_sim.size), "t_sim": t_sim, "brake": 0.0, "throttle": 0.5,
+                           "steer": 0.0, "speed": 27.0, "lead_brake_light": 0, "trigger": 0})  # fmt: skip
+    identity = AlignmentFit(0.0, 0.0, 0.0, 0.0, 3, 3, 3, "triggers")
+    out = label_frames(rec, bundle, frames=frames, alignment=identity)
+    assert out["quality"].replace("artifact", "ok").tolist() == ["outside_recording", "insufficient_context", "insufficient_context", "ok",
+                                       "ok", "ok", "outside_recording", "outside_recording"]  # fmt: skip
+    invalid = out["quality"].isin(["outside_recording", "insufficient_context"])
+    assert out.loc[invalid, "p_eeg"].isna().all() and (out.loc[invalid, "i_eeg"] == 0).all()
+    assert out.loc[~invalid, "p_eeg"].notna().all()
+
+
+def test_i_brake_follows_the_pedal_log_or_the_eeg_pedal(labels, recordings, bundle):
+    rec = recordings[0]
+    frames = rec.frames.sort_values("frame")
+    np.testing.assert_array_equal(labels["i_brake"], (frames["brake"].to_numpy() > PEDAL_THRESHOLD).astype(np.int8))
+    assert labels["i_brake"].sum() > 50  # presses are long enough to cover many frames
+    no_log = frames.assign(brake=np.nan)
+    from_eeg = label_frames(rec, bundle, frames=no_log, alignment=bb.align(rec))
+    ends = np.floor(from_eeg["t_eeg"].to_numpy() * rec.sfreq).astype(int)
+    np.testing.assert_array_equal(from_eeg["i_brake"], (rec.aux("brake")[ends] > PEDAL_THRESHOLD).astype(np.int8))
+    # the two pedal paths agree except within a frame of each crossing
+    assert (from_eeg["i_brake"] != labels["i_brake"]).mean() < 0.01
+
+
+def test_refusals(recordings, bundle):
+    rec = recordings[0]
+    with pytest.raises(ValidationError, match="frame log"):
+        label_frames(bb.recording.Recording(rec.raw, rec.events, None, rec.subject), bundle)
+    resampled = rec.raw.copy().resample(100, verbose="error")
+    with pytest.raises(ValidationError, match="expected 200 Hz, got 100 Hz"):
+        label_frames(bb.recording.Recording(resampled, rec.events, rec.frames, rec.subject), bundle,
+                     alignment=bb.align(rec))  # fmt: skip
+
+
+# ---------------------------------------------------------------------------------------------------- HTTP
+class _Server:
+    """The scoring service on a free loopback port in a background thread."""
+
+    def __init__(self, app):
+        import uvicorn
+
+        with socket.socket() as s:
+            s.bind(("127.0.0.1", 0))
+            self.port = s.getsockname()[1]
+        self.server = uvicorn.Server(uvicorn.Config(app, host="127.0.0.1", port=self.port, log_level="warning"))
+        self.thread = threading.Thread(target=self.server.run, daemon=True)
+
+    def __enter__(self):
+        self.thread.start()
+        deadline = time.monotonic() + 60
+        while not self.server.started:
+            assert self.thread.is_alive() and time.monotonic() < deadline, "uvicorn did not start"
+            time.sleep(0.02)
+        return self
+
+    def __exit__(self, *exc):
+        self.server.should_exit = True
+        self.thread.join(30)
+
+
+@pytest.mark.integration
+def test_labels_over_http_equal_in_process(tmp_path, recordings, bundle_dir, labels):
+    from api import create_app
+    from bci_brake.bundle import save_to_registry
+
+    registry = tmp_path / "registry"
+    save_to_registry(bb.load_model(bundle_dir), registry, "riemann")
+    rec = recordings[0]
+    frames = rec.frames.iloc[::7].reset_index(drop=True)  # every 7th frame keeps the request count small
+    local = labels.iloc[::7].reset_index(drop=True)
+    with _Server(create_app(registry=registry, api_key="k")) as srv:
+        url = f"http://127.0.0.1:{srv.port}/v1/models/riemann"
+        remote = label_frames(rec, url, frames=frames, alignment=bb.align(rec), api_key="k", batch_size=500)
+    assert (remote["model"] == "riemann@1").all()
+    pd.testing.assert_frame_equal(remote.drop(columns=["p_eeg", "model"]), local.drop(columns=["p_eeg", "model"]))
+    np.testing.assert_allclose(remote["p_eeg"], local["p_eeg"], rtol=0, atol=1e-9)
+
+
+# ---------------------------------------------------------------------------------------- files and runs
+def test_csv_and_parquet_hold_the_same_table(tmp_path, labels):
+    from bci_brake.labeling import write_labels
+
+    odd = labels.copy()
+    odd.loc[:3, ["p_eeg", "quality"]] = [np.nan, "outside_recording"]
+    write_labels(odd, tmp_path / "l.parquet")
+    write_labels(odd, tmp_path / "l.csv")
+    a, b = read_labels(tmp_path / "l.parquet"), read_labels(tmp_path / "l.csv")
+    pd.testing.assert_frame_equal(a, b, check_dtype=False)
+    assert a["p_eeg"].isna().sum() == b["p_eeg"].isna().sum() == 4
+
+
+def test_dataset_labels_in_order_and_resume_reuses_parts(tmp_path, recordings, bundle_dir):
+    out = tmp_path / "labels.parquet"
+    full = label_dataset(recordings, bundle_dir, out, n_jobs=1, progress=False)
+    assert not (tmp_path / "labels.parquet.parts").exists()
+    assert len(full) == sum(len(r.frames) for r in recordings)
+    keys = full[["subject", "session", "run", "frame"]]
+    assert keys.equals(keys.sort_values(["subject", "session", "run", "frame"], ignore_index=True))
+    pd.testing.assert_frame_equal(read_labels(out), full)
+    # a finished part is reused as is: plant a marked one where an interrupted run would have left it
+    out2 = tmp_path / "again.parquet"
+    from bci_brake.labeling import as_scorer, label_digest, write_labels
+
+    digest = label_digest(as_scorer(str(bundle_dir)), recordings[1], 5.0)
+    marked = full[full["subject"] == recordings[1].subject].reset_index(drop=True)
+    marked.loc[0, "p_eeg"] = 0.123456
+    write_labels(marked, tmp_path / "again.parquet.parts" / f"{recordings[1].key}-{digest}.parquet")
+    again = label_dataset(recordings, bundle_dir, out2, n_jobs=2, progress=False)
+    assert (again["p_eeg"] == 0.123456).sum() == 1
+    pd.testing.assert_frame_equal(again.drop(columns="p_eeg"), full.drop(columns="p_eeg"))
+
+
+def _cli(*args, **kw) -> subprocess.Popen:
+    env = dict(os.environ, PYTHONUNBUFFERED="1")
+    return subprocess.Popen([sys.executable, "-m", "bci_brake", *map(str, args)], env=env, stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True, **kw)  # fmt: skip
+
+
+@pytest.mark.slow
+def test_cli_sigkill_then_rerun_gives_the_uninterrupted_file(tmp_path, sim_dataset, bundle_dir):
+    ref = tmp_path / "ref.parquet"
+    p = _cli("label", sim_dataset, "--model", bundle_dir, "--out", ref, "--n-jobs", 1, "--no-progress")
+    assert p.wait(300) == 0, p.stderr.read()
+    assert "wrote" in p.stdout.read()
+
+    out = tmp_path / "out" / "labels.parquet"
+    parts = out.with_name("labels.parquet.parts")
+    p = _cli("label", sim_dataset, "--model", bundle_dir, "--out", out, "--n-jobs", 1, "--no-progress")
+    deadline = time.monotonic() + 300
+    while not (parts.is_dir() and any(f.suffix == ".parquet" and not f.name.startswith(".") for f in parts.iterdir())):
+        assert p.poll() is None, "finished before a part was seen"
+        assert time.monotonic() < deadline
+        time.sleep(0.01)
+    p.send_signal(signal.SIGKILL)
+    p.wait(30)
+    assert not out.exists()  # nothing at the destination: at most parts and hidden temporary files
+    assert all(f.name.startswith(".") or f.name == parts.name for f in out.parent.iterdir())
+    n_done = len([f for f in parts.iterdir() if not f.name.startswith(".")])
+    assert 1 <= n_done < 3
+    p = _cli("label", sim_dataset, "--model", bundle_dir, "--out", out, "--n-jobs", 1, "--no-progress")
+    assert p.wait(300) == 0, p.stderr.read()
+    assert out.read_bytes() == ref.read_bytes()
+    assert not parts.exists()
+
+
+def test_cli_label_csv_and_refusals(tmp_path, sim_dataset, bundle_dir):
+    out = tmp_path / "labels.csv"
+    p = _cli("label", sim_dataset, "--model", bundle_dir, "--out", out, "--subjects", "02", "--no-progress")
+    assert p.wait(300) == 0, p.stderr.read()
+    df = read_labels(out)
+    assert set(df["subject"]) == {"02"} and list(df.columns) == list(LABEL_COLUMNS)
+    p = _cli("label", sim_dataset, "--model", tmp_path / "nope", "--out", tmp_path / "x.parquet", "--no-progress")
+    assert p.wait(120) == 2
+    err = p.stderr.read().strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("error: ") and "nope" in err[0]
+    p = _cli("label", sim_dataset, "--model", bundle_dir, "--out", tmp_path / "x.txt")
+    assert p.wait(120) == 2 and ".parquet or .csv" in p.stderr.read()
