@@ -1,0 +1,66 @@
+"""Contract violations of the Python API still open in modules owned by others (not collected: no ``test_``
+prefix). Each test states the input, what happens, and what the contract says; rename the file (or move the test
+into ``test_bad_inputs_python.py``) once the owner fixes it.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+import bci_brake as bb
+from bci_brake.validation import BciBrakeError, ValidationError
+
+
+@pytest.fixture(scope="module")
+def labeled_recording(sim_dataset):
+    return bb.read_dataset(sim_dataset, subjects="01")[0]
+
+
+def _scaled_eeg(rec, factor):
+    raw = rec.raw.copy()
+    raw.apply_function(lambda x: x * factor, picks="eeg")
+    return dataclasses.replace(rec, raw=raw)
+
+
+def test_train_refuses_windows_in_microvolts(rel_windowset):
+    """bci_brake/training.py: ``train`` never calls ``check_windows``, so µV windows (×1e6) train a model that
+    cannot score its own training data. Contract: µV/V confusion is refused by ``validation.check_windows``."""
+    with pytest.raises(ValidationError, match="were microvolts passed as volts"):
+        bb.train(dataclasses.replace(rel_windowset, X=rel_windowset.X * 1e6), progress=False)
+
+
+def test_train_refuses_nan_windows_with_a_validation_error(rel_windowset):
+    """bci_brake/training.py: a NaN sample raises pyriemann's ``ValueError: Matrices must be positive definite``
+    (not a BciBrakeError; the CLI shows a traceback). Contract: a clear error naming NaN/Inf."""
+    X = rel_windowset.X.copy()
+    X[3, 2, 5] = np.nan
+    with pytest.raises(ValidationError, match="NaN/Inf"):
+        bb.train(dataclasses.replace(rel_windowset, X=X), progress=False)
+
+
+def test_train_refuses_windows_whose_channels_disagree_with_ch_names(rel_windowset):
+    """bci_brake/training.py: X with 59 channels and 60 ``ch_names`` trains a bundle whose card promises 60
+    channels, so ``predict_proba`` refuses the very windows it was trained on. Contract: wrong channel count is
+    an error naming the expected value."""
+    with pytest.raises(ValidationError, match="expected 60 channels, got 59"):
+        bb.train(dataclasses.replace(rel_windowset, X=rel_windowset.X[:, :59]), progress=False)
+
+
+def test_label_frames_refuses_eeg_in_microvolts(rel_bundle, labeled_recording):
+    """bci_brake/labeling.py: ``LocalScorer`` calls the estimator on its own preprocessing and skips
+    ``check_windows``; EEG ×1e6 yields labels (every frame 'artifact', p ~1e-16) instead of an error. Contract:
+    labeling scores through ``ModelBundle.predict_proba`` and µV/V confusion is refused."""
+    with pytest.raises(ValidationError, match="were microvolts passed as volts"):
+        bb.label_frames(_scaled_eeg(labeled_recording, 1e6), rel_bundle)
+
+
+def test_label_frames_refuses_nan_eeg_with_a_validation_error(rel_bundle, labeled_recording):
+    """bci_brake/labeling.py: a NaN sample in the EEG raises sklearn's multi-line ``ValueError: Input X contains
+    NaN`` (not a BciBrakeError; ``bci-brake label`` prints a traceback). Contract: a clear one-line error."""
+    raw = labeled_recording.raw.copy()
+    raw._data[5, 3000:3010] = np.nan
+    with pytest.raises(BciBrakeError, match="NaN/Inf"):
+        bb.label_frames(dataclasses.replace(labeled_recording, raw=raw), rel_bundle)

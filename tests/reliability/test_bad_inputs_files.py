@@ -1,0 +1,369 @@
+"""Bad-input matrix of the file boundary: recordings, BIDS datasets, frame logs, model bundles and registries.
+
+Every case raises a :class:`~bci_brake.validation.BciBrakeError` (never a parser's own exception) whose message
+names the file and what was expected, on one line (the CLI prints it as is). Readers' happy paths and format
+details live in ``tests/test_io.py``; this is the systematic table of what can go wrong.
+"""
+
+from __future__ import annotations
+
+import json
+import shutil
+from pathlib import Path
+
+import mne
+import numpy as np
+import pytest
+
+import bci_brake as bb
+from bci_brake.bundle import load_model, resolve
+from bci_brake.io import read_frames
+from bci_brake.recording import FRAME_COLUMNS
+from bci_brake.validation import BciBrakeError, DataFormatError, ModelError, ValidationError
+from tests.helpers import make_recording
+
+from .conftest import flip_byte
+
+RNG = np.random.default_rng(7)
+GARBAGE = RNG.bytes(4096)
+
+
+def assert_clear(exc: BaseException, *fragments: str) -> None:
+    message = str(exc)
+    assert isinstance(exc, BciBrakeError), f"{type(exc).__name__}: {message}"
+    assert "\n" not in message, message
+    for fragment in fragments:
+        assert fragment in message, message
+
+
+# -- recordings -------------------------------------------------------------------------------------------------
+@pytest.fixture(scope="module")
+def good_files(tmp_path_factory):
+    """One valid recording per writable format: name → path."""
+    folder = tmp_path_factory.mktemp("good")
+    raw = make_recording(duration_s=20).raw
+    paths = {"fif": folder / "rec_raw.fif"}
+    raw.save(paths["fif"], verbose="error")
+    for fmt in ("edf", "bdf", "vhdr", "set"):
+        paths[fmt] = folder / f"rec.{fmt}"
+        kw = {"physical_range": "channelwise"} if fmt in ("edf", "bdf") else {}
+        mne.export.export_raw(paths[fmt], raw, verbose="error", **kw)
+    return paths
+
+
+FORMATS = ("fif", "edf", "bdf", "vhdr", "set")
+FILE_NAME = {"fif": "x_raw.fif", "edf": "x.edf", "bdf": "x.bdf", "vhdr": "x.vhdr", "set": "x.set", "mat": "x.mat"}
+
+
+def _header_only(good: Path) -> bytes:
+    return good.read_bytes()[:100]
+
+
+#: id → (content of a file named like FILE_NAME[fmt] given the good file, message fragment).
+CORRUPT_CONTENT = {
+    "empty": (lambda good: b"", "empty file (0 bytes)"),
+    "random bytes": (lambda good: GARBAGE, ""),
+    "first 100 bytes only": (_header_only, ""),
+    "a PNG renamed": (lambda good: b"\x89PNG\r\n\x1a\n" + GARBAGE[:500], ""),
+    "text": (lambda good: b"onset,duration\n1,2\n" * 10, ""),
+}
+
+
+@pytest.mark.parametrize("fmt", [*FORMATS, "mat"])
+@pytest.mark.parametrize("content", list(CORRUPT_CONTENT))
+def test_corrupt_recording_files(tmp_path, good_files, fmt, content):
+    make, fragment = CORRUPT_CONTENT[content]
+    path = tmp_path / FILE_NAME[fmt]
+    path.write_bytes(make(good_files.get(fmt, good_files["fif"])))
+    with pytest.raises(BciBrakeError) as err:
+        bb.read_recording(path)
+    assert_clear(err.value, str(path), fragment)
+
+
+def test_brainvision_header_whose_data_file_is_missing(tmp_path, good_files):
+    for p in good_files["vhdr"].parent.glob("rec.v*"):
+        shutil.copy(p, tmp_path / p.name)
+    with pytest.raises(DataFormatError) as err:
+        bb.read_recording(tmp_path / "rec.vhdr")
+    assert_clear(err.value, "rec.vhdr: cannot read as a BrainVision file", "No such file")
+
+
+@pytest.mark.parametrize("fmt", ["edf", "bdf", "vhdr"])
+def test_recording_truncated_mid_sample(tmp_path, good_files, fmt):
+    for p in good_files[fmt].parent.glob("rec.*"):
+        shutil.copy(p, tmp_path / p.name)
+    data = tmp_path / ("rec.eeg" if fmt == "vhdr" else f"rec.{fmt}")
+    data.write_bytes(data.read_bytes()[:-7])
+    with pytest.raises(DataFormatError) as err:
+        bb.read_recording(tmp_path / f"rec.{fmt}")
+    assert_clear(err.value, "truncated")
+
+
+@pytest.mark.parametrize(("name", "fragment"), [
+    ("notes.txt", "got '.txt'"),
+    ("windows.npy", "got '.npy'"),
+    ("frames.csv", "got '.csv'"),
+    ("recording", "got 'none'"),
+    ("rec.FIF.zip", "got '.zip'"),
+])
+def test_unknown_formats_list_the_supported_ones(tmp_path, name, fragment):
+    (tmp_path / name).write_bytes(GARBAGE)
+    with pytest.raises(DataFormatError) as err:
+        bb.read_recording(tmp_path / name)
+    assert_clear(err.value, "expected a recording with extension .fif, .fif.gz, .vhdr, .edf, .bdf, .set, .cnt, .mat",
+                 fragment)
+
+
+@pytest.mark.parametrize(("make", "fragment"), [
+    (lambda d: d / "missing.edf", "recording not found"),
+    (lambda d: d, "expected a recording file, got a directory"),
+])
+def test_missing_file_and_directory(tmp_path, make, fragment):
+    with pytest.raises(DataFormatError) as err:
+        bb.read_recording(make(tmp_path))
+    assert_clear(err.value, fragment)
+
+
+# -- datasets ---------------------------------------------------------------------------------------------------
+EEG = "sub-01/eeg/sub-01_task-drive_"
+FRAMES = "sub-01/beh/sub-01_task-drive_frames.tsv"
+
+
+def _write(rel: str, data: bytes | str):
+    def mutate(root: Path) -> None:
+        p = root / rel
+        p.write_bytes(data if isinstance(data, bytes) else data.encode())
+    return mutate
+
+
+def _truncate(rel: str, keep: int):
+    def mutate(root: Path) -> None:
+        p = root / rel
+        p.write_bytes(p.read_bytes()[:keep])
+    return mutate
+
+
+def _remove(rel: str):
+    return lambda root: (root / rel).unlink()
+
+
+#: id → (mutation of a copy of the simulated BIDS dataset, message fragment).
+DATASET_CASES = {
+    "dataset_description.json not JSON": (_write("dataset_description.json", "{name: bci"),
+                                          "dataset_description.json: cannot read dataset description"),
+    "dataset_description.json empty": (_write("dataset_description.json", ""), "cannot read dataset description"),
+    "events.tsv random bytes": (_write(EEG + "events.tsv", GARBAGE), EEG + "eeg.vhdr"),
+    "events.tsv without onset": (_write(EEG + "events.tsv", "trial_type\tduration\nlead_brake\t0\n"), "onset"),
+    "events.tsv text onsets": (_write(EEG + "events.tsv", "onset\tduration\ttrial_type\nsoon\t0\tlead_brake\n"),
+                               "soon"),
+    "EEG data truncated mid-sample": (_truncate(EEG + "eeg.eeg", 1001), "truncated data file sub-01_task-drive_eeg.eeg"),
+    "EEG data file missing": (_remove(EEG + "eeg.eeg"), "No such file"),
+    "EEG header empty": (_write(EEG + "eeg.vhdr", ""), "empty file (0 bytes)"),
+    "EEG header random bytes": (_write(EEG + "eeg.vhdr", GARBAGE), "cannot read BIDS recording"),
+    "frame log not text": (_write(FRAMES, b"\xff\xfe\x00garbage"), "frames.tsv: cannot read frame log"),
+    "frame log truncated mid-row": (lambda root: _truncate(FRAMES, (root / FRAMES).stat().st_size - 9)(root),
+                                    "frames.tsv: expected 8 fields in the last row"),
+    "frame log without t_sim": (lambda root: _write(FRAMES, (root / FRAMES).read_text().replace("t_sim", "time"))(root),
+                                "got missing t_sim"),
+}
+
+
+@pytest.fixture(scope="module")
+def one_subject_bids(sim_dataset, tmp_path_factory):
+    """A copy of the simulated dataset reduced to sub-01 (the cases damage sub-01)."""
+    root = tmp_path_factory.mktemp("one_subject") / "bids"
+    shutil.copytree(sim_dataset, root, ignore=shutil.ignore_patterns("sub-02", "sub-03"))
+    return root
+
+
+@pytest.mark.parametrize("case", list(DATASET_CASES))
+def test_damaged_bids_datasets(tmp_path, one_subject_bids, case):
+    mutate, fragment = DATASET_CASES[case]
+    root = tmp_path / "bids"
+    shutil.copytree(one_subject_bids, root)
+    mutate(root)
+    for target in (root, root / (EEG + "eeg.vhdr")):  # the dataset, and its file on its own
+        with pytest.raises(BciBrakeError) as err:
+            bb.read_dataset(target)
+        assert_clear(err.value, fragment)
+
+
+def _bids_without_subjects(folder: Path) -> Path:
+    (folder / "dataset_description.json").write_text("{}")
+    return folder
+
+
+def _a_file(folder: Path) -> Path:
+    (folder / "file").write_text("x")
+    return folder / "file"
+
+
+@pytest.mark.parametrize(("make", "kwargs", "error", "fragment"), [
+    (lambda d: d / "nowhere", {}, DataFormatError, "dataset not found"),
+    (lambda d: d, {}, DataFormatError, "expected a BIDS root (dataset_description.json), a recording file or a folder"),
+    (_bids_without_subjects, {}, DataFormatError, "expected at least one subject, got none"),
+    (lambda d: d, {"subjects": "01,../02"}, ValidationError, "got unknown ../02"),
+    (lambda d: d, {"subjects": " , "}, ValidationError, "subjects: expected a comma-separated list"),
+    (lambda d: d, {"subjects": "01", "exclude_subjects": "01"}, ValidationError, "expected at least one subject left"),
+])
+def test_dataset_roots_and_subject_filters(tmp_path, one_subject_bids, make, kwargs, error, fragment):
+    data = make(tmp_path) if not kwargs else one_subject_bids
+    (tmp_path / "notes.txt").write_text("not a dataset")
+    with pytest.raises(error) as err:
+        bb.read_dataset(data, **kwargs)
+    assert_clear(err.value, fragment)
+
+
+# -- frame logs -------------------------------------------------------------------------------------------------
+def _frames_text(n=40, sep="\t") -> str:
+    rows = [sep.join(FRAME_COLUMNS)]
+    rows += [sep.join(map(str, (i, i / 20, 0, 1, 0, 27.5, 0, 0))) for i in range(n)]
+    return "\n".join(rows) + "\n"
+
+
+FRAME_CASES = {
+    "empty": ("frames.tsv", b"", DataFormatError, "expected a frame log, got an empty file"),
+    "random bytes": ("frames.tsv", GARBAGE, DataFormatError, "cannot read frame log"),
+    "UTF-16": ("frames.tsv", _frames_text().encode("utf-16"), DataFormatError, "cannot read frame log"),
+    "header only": ("frames.tsv", _frames_text(0).encode(), ValidationError, "expected at least one frame, got 0 rows"),
+    "cut inside the last row": ("frames.tsv", _frames_text().encode()[:-12], DataFormatError,
+                                "expected 8 fields in the last row"),
+    "commas in a .tsv": ("frames.tsv", _frames_text(sep=",").encode(), ValidationError,
+                         "expected frame-log columns frame, t_sim"),
+    "random parquet": ("frames.parquet", GARBAGE, DataFormatError, "cannot read frame log"),
+    "text frame numbers": ("frames.csv", _frames_text(sep=",").replace("\n3,", "\nthree,").encode(), ValidationError,
+                           "expected numeric frame, got 'three'"),
+    "Inf t_sim": ("frames.csv", _frames_text(sep=",").replace(",0.25,", ",inf,").encode(), ValidationError,
+                  "expected finite t_sim"),
+    "unknown extension": ("frames.json", b"{}", DataFormatError, "expected a frame log with extension .tsv, .csv"),
+}
+
+
+@pytest.mark.parametrize("case", list(FRAME_CASES))
+def test_bad_frame_logs(tmp_path, case):
+    name, content, error, fragment = FRAME_CASES[case]
+    (tmp_path / name).write_bytes(content)
+    with pytest.raises(error) as err:
+        read_frames(tmp_path / name)
+    assert_clear(err.value, fragment)
+
+
+def test_a_frame_log_without_final_newline_is_read(tmp_path):
+    (tmp_path / "frames.tsv").write_text(_frames_text().rstrip("\n"))
+    assert len(read_frames(tmp_path / "frames.tsv")) == 40
+
+
+def test_truncated_parquet_frame_log(tmp_path):
+    import pandas as pd
+
+    pd.read_csv(__import__("io").StringIO(_frames_text()), sep="\t").to_parquet(tmp_path / "ok.parquet")
+    data = (tmp_path / "ok.parquet").read_bytes()
+    (tmp_path / "frames.parquet").write_bytes(data[: len(data) // 2])
+    with pytest.raises(DataFormatError) as err:
+        read_frames(tmp_path / "frames.parquet")
+    assert_clear(err.value, "frames.parquet: cannot read frame log")
+
+
+# -- model bundles ----------------------------------------------------------------------------------------------
+def _card_edit(edit):
+    def mutate(bundle: Path) -> None:
+        card = json.loads((bundle / "card.json").read_text())
+        edit(card)
+        (bundle / "card.json").write_text(json.dumps(card))
+    return mutate
+
+
+def _rehash(bundle: Path) -> None:
+    """Make the card's hash match the (modified) weights, as a forger who rewrites both would."""
+    import hashlib
+
+    card = json.loads((bundle / "card.json").read_text())
+    card["files"] = {"model.skops": hashlib.sha256((bundle / "model.skops").read_bytes()).hexdigest()}
+    (bundle / "card.json").write_text(json.dumps(card))
+
+
+def _truncated_weights_rehashed(bundle: Path) -> None:
+    w = bundle / "model.skops"
+    w.write_bytes(w.read_bytes()[:200])
+    _rehash(bundle)
+
+
+def _random_weights_rehashed(bundle: Path) -> None:
+    (bundle / "model.skops").write_bytes(GARBAGE)
+    _rehash(bundle)
+
+
+#: id → (mutation of a copy of a good bundle directory, error class, message fragment).
+BUNDLE_CASES = {
+    "card.json missing": (_remove("card.json"), ModelError, "expected a model card, got none"),
+    "card.json empty": (_write("card.json", ""), ModelError, "card.json: expected valid JSON"),
+    "card.json not JSON": (_write("card.json", "{'name': 'riemann'}"), ModelError, "card.json: expected valid JSON"),
+    "card.json binary": (_write("card.json", GARBAGE), ModelError, "card.json: expected valid JSON"),
+    "card.json a list": (_write("card.json", "[1, 2]"), ModelError, "expected a JSON object, got list"),
+    "card without ch_names": (_card_edit(lambda c: c.pop("ch_names")), ModelError, "expected keys ch_names"),
+    "card with no weight hashes": (_card_edit(lambda c: c.update(files={})), ModelError,
+                                   "files: expected weight file hashes"),
+    "card naming a weight file outside": (_card_edit(lambda c: c.update(files={"../../secret.skops": "0" * 64})),
+                                          ModelError, "files: expected model.skops or model.pt, got '../../secret.skops'"),
+    "weights missing": (_remove("model.skops"), ModelError, "expected the weight file listed in the card"),
+    "weights tampered (one byte)": (lambda b: flip_byte(b / "model.skops"), ModelError,
+                                    "model.skops: sha256 mismatch"),
+    "weights truncated": (_truncate("model.skops", 200), ModelError, "sha256 mismatch"),
+    "weights truncated, hash forged": (_truncated_weights_rehashed, ModelError, "model.skops: expected a skops archive"),
+    "weights random, hash forged": (_random_weights_rehashed, ModelError, "model.skops: expected a skops archive"),
+    "unknown window-spec key": (_card_edit(lambda c: c["window_spec"].update(window_ms=600)), ModelError,
+                                "expected a complete, valid card"),
+    "preprocessing parameters broken": (_card_edit(lambda c: c["preprocessing"]["params"].update(l_freq=-1)),
+                                        ModelError, "expected a complete, valid card"),
+}
+
+
+@pytest.mark.parametrize("case", list(BUNDLE_CASES))
+def test_damaged_bundles_are_refused(registry_copy, case):
+    mutate, error, fragment = BUNDLE_CASES[case]
+    bundle = registry_copy / "riemann" / "1"
+    mutate(bundle)
+    with pytest.raises(error) as err:
+        load_model(bundle)
+    assert_clear(err.value, fragment)
+
+
+@pytest.mark.parametrize(("make", "fragment"), [
+    (lambda d: d / "nothing", "expected a model bundle directory, got nothing"),
+    (_a_file, "expected a model bundle directory, got a file"),
+    (lambda d: d, "expected a model card, got none"),
+])
+def test_not_a_bundle(tmp_path, make, fragment):
+    with pytest.raises(ModelError) as err:
+        load_model(make(tmp_path))
+    assert_clear(err.value, fragment)
+
+
+# -- registries and model names ---------------------------------------------------------------------------------
+BAD_NAMES = ["../riemann", "riemann/1", "riemann\\1", "..", ".", "", ".hidden", "/etc/passwd", "a" * 65,
+             "riemann\x00", "riemann name", "riemann@", "riemann@0", "riemann@-1", "riemann@1.5", "riemann@latest"]
+
+
+@pytest.mark.parametrize("name", BAD_NAMES)
+def test_model_names_with_path_parts_are_refused(registry_copy, name):
+    with pytest.raises(ValidationError) as err:
+        resolve(registry_copy, name)
+    assert_clear(err.value, "expected")
+    assert "model" in str(err.value)
+
+
+@pytest.mark.parametrize(("make", "fragment"), [
+    (lambda d: d / "missing", "got an unknown name"),
+    (lambda d: d, "got an unknown name"),
+])
+def test_missing_or_empty_registry(tmp_path, make, fragment):
+    with pytest.raises(ModelError) as err:
+        resolve(make(tmp_path), "riemann")
+    assert_clear(err.value, "'riemann'", fragment)
+
+
+def test_unknown_version_lists_the_existing_ones(registry_copy):
+    with pytest.raises(ModelError) as err:
+        resolve(registry_copy, "riemann@7")
+    assert_clear(err.value, "expected one of versions 1, got 7")
+

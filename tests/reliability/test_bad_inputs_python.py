@@ -1,0 +1,294 @@
+"""Bad-input matrix of the Python API: every case raises a :mod:`bci_brake.validation` error whose message names
+the problem and the expected value, or (flat / saturated channels) is scored and flagged ``artifact``.
+
+Boundaries: :meth:`ModelBundle.predict_proba` and :meth:`ModelBundle.score` (the one scoring contract),
+:meth:`ModelBundle.predict_proba_continuous`, :func:`bci_brake.extract_windows`, :class:`bci_brake.WindowSpec`,
+:func:`bci_brake.train` and :func:`bci_brake.label_frames`.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+import bci_brake as bb
+from bci_brake.validation import BciBrakeError, ChannelError, ConfigError, ValidationError
+
+
+def _set(X, value, at=(0, 3, 17)):
+    X = X.copy()
+    X[at] = value
+    return X
+
+
+#: id → (make the input from four good windows (4, 60, 200) V, fragment of the message).
+WINDOW_CASES = {
+    "NaN sample": (lambda X: _set(X, np.nan), "expected finite values, got NaN/Inf (first at window 0, channel 3"),
+    "+Inf sample": (lambda X: _set(X, np.inf), "expected finite values, got NaN/Inf"),
+    "-Inf sample": (lambda X: _set(X, -np.inf), "expected finite values, got NaN/Inf"),
+    "object dtype": (lambda X: X.astype(object), "expected a numeric array, got dtype object"),
+    "strings": (lambda X: X.astype(str), "expected a numeric array, got dtype <U"),
+    "complex": (lambda X: X.astype(complex), "expected a numeric array, got dtype complex128"),
+    "booleans": (lambda X: X > 0, "expected a numeric array, got dtype bool"),
+    "None": (lambda X: None, "expected a numeric array, got dtype object"),
+    "ragged lists": (lambda X: [X[0].tolist(), X[1, :, :-1].tolist()], "expected a numeric array"),
+    "scalar": (lambda X: 1e-6, "expected shape (n_windows, 60, 200) or (60, 200), got ()"),
+    "1-D": (lambda X: X[0, 0], "expected shape (n_windows, 60, 200) or (60, 200), got (200,)"),
+    "4-D": (lambda X: X[np.newaxis], "got (1, 4, 60, 200)"),
+    "empty batch": (lambda X: X[:0], "expected at least one window, got 0"),
+    "59 channels": (lambda X: X[:, :59], "expected 60 channels, got 59"),
+    "61 channels": (lambda X: np.concatenate([X, X[:, :1]], axis=1), "expected 60 channels, got 61"),
+    "channels and samples swapped": (lambda X: X.transpose(0, 2, 1), "expected 60 channels, got 200"),
+    "short window": (lambda X: X[:, :, 1:], "expected 200 samples per window, got 199"),
+    "long window": (lambda X: np.concatenate([X, X[:, :, :1]], axis=2), "expected 200 samples per window, got 201"),
+    "sampled at 250 Hz": (lambda X: np.repeat(X, 5, axis=2)[:, :, ::4], "expected 200 samples per window, got 250"),
+    "µV passed as V": (lambda X: X * 1e6, "were microvolts passed as volts"),
+    "integer ADC counts": (lambda X: np.round(X * 1e7).astype(np.int32), "were microvolts passed as volts"),
+    "V passed as µV": (lambda X: X * 1e-6, "were volts passed as microvolts"),
+    "all channels flat": (lambda X: np.zeros_like(X), "or are all channels flat"),
+}
+
+
+@pytest.mark.parametrize("method", ["predict_proba", "score"])
+@pytest.mark.parametrize("case", list(WINDOW_CASES))
+def test_scoring_refuses_bad_windows(rel_bundle, raw_windows, method, case):
+    make, fragment = WINDOW_CASES[case]
+    with pytest.raises(ValidationError) as err:
+        getattr(rel_bundle, method)(make(raw_windows))
+    assert fragment in str(err.value)
+    assert str(err.value).startswith("windows: expected")
+
+
+#: id → make the input; each is accepted, and the first window is flagged (or not) as given.
+ACCEPTED_CASES = {
+    "one flat channel": (lambda X: _set(X, 0.0, (0, 5)), "artifact"),
+    "one channel saturated at the rail": (lambda X: _set(X, np.where(np.arange(200) % 40 < 20, 4e-3, -4e-3), (0, 5)),
+                                          "artifact"),
+    "blink-sized swing": (lambda X: _set(X, X[0, 0] + 150e-6 * np.hanning(200), (0, 0)), "ok"),
+    "DC offset of 30 mV": (lambda X: X + np.linspace(-30e-3, 30e-3, 60)[None, :, None], "ok"),
+}
+
+
+@pytest.mark.parametrize("case", list(ACCEPTED_CASES))
+def test_flat_saturated_and_offset_windows_are_scored_and_flagged(rel_bundle, raw_windows, case):
+    make, quality = ACCEPTED_CASES[case]
+    X = make(raw_windows)
+    result = rel_bundle.score(X)
+    assert np.isfinite(result.p_brake).all()
+    assert result.quality[0] == quality
+    assert list(result.quality[1:]) == list(rel_bundle.score(raw_windows[1:]).quality)  # reported, not dropped
+    np.testing.assert_allclose(rel_bundle.predict_proba(X), result.p_brake, rtol=1e-6, atol=1e-9)
+
+
+def test_a_dc_offset_does_not_change_the_score(rel_bundle, raw_windows):
+    offset = np.linspace(-30e-3, 30e-3, 60)[None, :, None]
+    np.testing.assert_allclose(rel_bundle.predict_proba(raw_windows + offset), rel_bundle.predict_proba(raw_windows),
+                               atol=1e-6)
+
+
+def test_float32_fortran_and_strided_inputs_score_like_float64(rel_bundle, raw_windows):
+    p = rel_bundle.predict_proba(raw_windows)
+    wide = np.repeat(raw_windows, 2, axis=2)[:, :, ::2]  # a strided view
+    for X in (raw_windows.astype(np.float32), np.asfortranarray(raw_windows), wide, list(raw_windows)):
+        np.testing.assert_allclose(rel_bundle.predict_proba(X), p, atol=1e-5)
+    np.testing.assert_allclose(rel_bundle.predict_proba(raw_windows[0]), p[:1])  # one 2-D window
+
+
+# -- continuous scoring -----------------------------------------------------------------------------------------
+@pytest.fixture(scope="module")
+def continuous(rel_recordings, rel_bundle):
+    """Ten seconds of the first recording in the bundle's channel order (V) and 20 window ends."""
+    data = rel_recordings[0].eeg_data(rel_bundle.ch_names)[:, :2000]
+    return data, np.arange(199, 2000, 90)
+
+
+CONTINUOUS_CASES = {
+    "1-D data": (lambda d, e: (d[0], e), ValidationError, "data: expected shape (n_channels, n_samples), got (2000,)"),
+    "NaN in data": (lambda d, e: (_set(d, np.nan, (4, 700)), e), ValidationError, "data: expected finite values"),
+    "59 channels": (lambda d, e: (d[:59], e), ValidationError, "data: expected 60 channels, got 59"),
+    "µV passed as V": (lambda d, e: (d * 1e6, e), ValidationError, "were microvolts passed as volts"),
+    "float ends": (lambda d, e: (d, e + 0.5), ValidationError, "ends: expected a 1-D array of sample indices"),
+    "2-D ends": (lambda d, e: (d, e[None]), ValidationError, "ends: expected a 1-D array of sample indices"),
+    "end past the data": (lambda d, e: (d, np.append(e, 2000)), ValidationError,
+                          "ends: expected windows inside the recording (0..1999)"),
+    "end before a full window": (lambda d, e: (d, np.insert(e, 0, 50)), ValidationError,
+                                 "ends: expected windows inside the recording"),
+    "decreasing ends": (lambda d, e: (d, e[::-1]), ValidationError, "ends: expected increasing window ends"),
+}
+
+
+@pytest.mark.parametrize("case", list(CONTINUOUS_CASES))
+def test_continuous_scoring_refuses_bad_input(rel_bundle, continuous, case):
+    make, error, fragment = CONTINUOUS_CASES[case]
+    with pytest.raises(error) as err:
+        rel_bundle.predict_proba_continuous(*make(*continuous))
+    assert fragment in str(err.value)
+
+
+# -- windows ----------------------------------------------------------------------------------------------------
+def _names(swap=None):
+    from bci_brake.channels import EEG_60
+
+    names = list(EEG_60)
+    if swap:
+        names[names.index(swap[0])] = swap[1]
+    return names
+
+
+def _short(rec):
+    return dataclasses.replace(rec, raw=rec.raw.copy().crop(0, 0.5))
+
+
+def _resampled(rec):
+    return dataclasses.replace(rec, raw=rec.raw.copy().resample(250, verbose="error"))
+
+
+def _with_nan(rec):
+    raw = rec.raw.copy()
+    raw._data[raw.ch_names.index("Pz"), 2001] = np.nan
+    return dataclasses.replace(rec, raw=raw)
+
+
+def _no_emergencies(rec):
+    return dataclasses.replace(rec, events=rec.events[rec.events["trial_type"] != "lead_brake"])
+
+
+EXTRACT_CASES = {
+    "missing channel": (lambda r: ([r], _names(("Fpz", "Iz"))), ChannelError, "expected 60 channels, got 59: missing Iz"),
+    "channel requested twice": (lambda r: ([r], _names(("Fpz", "Cz"))), ChannelError,
+                                "requested channels: expected unique names, got duplicates Cz"),
+    "recordings at two rates": (lambda r: ([r, _resampled(r)], None), ValidationError,
+                                "expected sfreq 200 Hz like the first recording, got 250"),
+    "recording shorter than a window": (lambda r: ([_short(r)], None), ValidationError,
+                                        "expected a recording of at least 1 s (context_s + window_s)"),
+    "no emergency brakings": (lambda r: ([_no_emergencies(r)], None), ValidationError,
+                              "expected emergency brakings (lead_brake followed by a pedal press"),
+    "no recordings": (lambda r: ([], None), ValidationError, "recordings: expected at least one, got none"),
+    "NaN in the EEG": (lambda r: ([_with_nan(r)], None), ValidationError,
+                       "sub-01: expected finite EEG samples, got NaN/Inf in Pz at 10.005 s"),
+}
+
+
+@pytest.mark.parametrize("case", list(EXTRACT_CASES))
+def test_extract_windows_refuses_bad_recordings(rel_recordings, case):
+    make, error, fragment = EXTRACT_CASES[case]
+    recs, names = make(rel_recordings[0])
+    with pytest.raises(error) as err:
+        bb.extract_windows(recs, bb.WindowSpec(), ch_names=names)
+    assert fragment in str(err.value)
+
+
+def test_channel_order_and_cap_spelling_do_not_change_the_windows(rel_recordings):
+    rec = rel_recordings[0]
+    names = _names()
+    ws = bb.extract_windows([rec], bb.WindowSpec(), ch_names=names)
+    shuffled = list(np.random.default_rng(0).permutation(names))
+    other = bb.extract_windows([rec], bb.WindowSpec(), ch_names=[n.upper() for n in shuffled])
+    np.testing.assert_array_equal(other.X[:, [shuffled.index(n) for n in names]], ws.X)
+
+
+SPEC_CASES = {
+    "zero window": ({"window_s": 0}, ValidationError, "window_s: expected a positive number, got 0"),
+    "NaN window": ({"window_s": float("nan")}, ValidationError, "window_s: expected a positive number, got nan"),
+    "text window": ({"window_s": "long"}, ValidationError, "window_s: expected a positive number, got 'long'"),
+    "negative context": ({"context_s": -0.1}, ConfigError, "context_s: expected >= 0, got -0.1"),
+    "unknown anchor": ({"anchor": "pedals"}, ConfigError, "anchor: expected one of stimulus, pedal, sliding"),
+    "no offsets": ({"offsets_s": ()}, ConfigError, "offsets_s: expected at least one offset"),
+    "zero step": ({"step_s": 0}, ValidationError, "step_s: expected a positive number, got 0"),
+}
+
+
+@pytest.mark.parametrize("case", list(SPEC_CASES))
+def test_window_spec_refuses_bad_settings(case):
+    kwargs, error, fragment = SPEC_CASES[case]
+    with pytest.raises(error) as err:
+        bb.WindowSpec(**kwargs)
+    assert fragment in str(err.value)
+
+
+def test_window_spec_from_a_card_with_extra_fields_is_refused():
+    d = bb.WindowSpec().to_dict() | {"window_ms": 600}
+    with pytest.raises(ConfigError, match=r"window spec: unknown keys \['window_ms'\]"):
+        bb.WindowSpec.from_dict(d)
+
+
+# -- training ---------------------------------------------------------------------------------------------------
+TRAIN_CASES = {
+    "unknown pipeline": (lambda ws: ws, {"pipeline": "riemann-xdawn"}, ConfigError,
+                         "pipeline: expected one of eeginception, eegnet, lda-haufe, riemann-mdm, riemann-xdawn-ts"),
+    "model name with a path separator": (lambda ws: ws, {"name": "../riemann"}, ValidationError,
+                                         "model name: expected letters, digits"),
+    "only non-targets": (lambda ws: ws.subset(ws.y == 0), {}, ValidationError,
+                         "windows: expected targets (1) and non-targets (0), got classes [0]"),
+    "no windows": (lambda ws: ws.subset(np.zeros(len(ws), bool)), {}, ValidationError, "got classes []"),
+    "windows shorter than the spec": (lambda ws: dataclasses.replace(ws, X=ws.X[:, :, 50:]), {}, ValidationError,
+                                      "windows: expected shape (n, 60, 200) for the window spec, got (346, 60, 150)"),
+}
+
+
+@pytest.mark.parametrize("case", list(TRAIN_CASES))
+def test_train_refuses_bad_windows(rel_windowset, case):
+    make, kwargs, error, fragment = TRAIN_CASES[case]
+    with pytest.raises(error) as err:
+        bb.train(make(rel_windowset), progress=False, **kwargs)
+    assert fragment in str(err.value)
+
+
+# -- frame labels -----------------------------------------------------------------------------------------------
+@pytest.fixture(scope="module")
+def labeled_recording(sim_dataset):
+    """The first simulated subject: EEG on the model's 60 channels at 200 Hz with its frame log."""
+    return bb.read_dataset(sim_dataset, subjects="01")[0]
+
+
+def _without_frames(rec):
+    return dataclasses.replace(rec, frames=None)
+
+
+def _missing_cz(rec):
+    return dataclasses.replace(rec, raw=rec.raw.copy().drop_channels(["Cz"]))
+
+
+def _frames_changed(rec, **columns):
+    return dataclasses.replace(rec, frames=rec.frames.assign(**columns))
+
+
+LABEL_CASES = {
+    "no frame log": (_without_frames, {}, ValidationError, "expected a simulator frame log to label, got none"),
+    "EEG at 250 Hz": (_resampled, {}, ValidationError, "sfreq (the model's rate): expected 200 Hz, got 250 Hz"),
+    "a model channel missing": (_missing_cz, {}, ChannelError, "missing Cz"),
+    "pedal outside [0, 1]": (lambda r: _frames_changed(r, brake=2.0), {}, ValidationError, "expected brake in [0, 1]"),
+    "t_sim going backwards": (lambda r: _frames_changed(r, t_sim=r.frames["t_sim"][::-1].to_numpy()), {},
+                              ValidationError, "expected t_sim non-decreasing in frame order"),
+    "duplicate frames": (lambda r: _frames_changed(r, frame=0), {}, ValidationError, "expected unique frame numbers"),
+    "zero batch size": (lambda r: r, {"batch_size": 0}, ValidationError, "batch_size: expected a positive integer"),
+    "model is a number": (lambda r: r, {"model": 3}, ValidationError,
+                          "model: expected a ModelBundle, a bundle directory or an http(s) URL, got 3"),
+}
+
+
+@pytest.mark.parametrize("case", list(LABEL_CASES))
+def test_label_frames_refuses_bad_input(rel_bundle, labeled_recording, case):
+    make, kwargs, error, fragment = LABEL_CASES[case]
+    kwargs = {"model": rel_bundle, **kwargs}
+    with pytest.raises(error) as err:
+        bb.label_frames(make(labeled_recording), **kwargs)
+    assert fragment in str(err.value)
+    assert isinstance(err.value, BciBrakeError)
+
+
+def test_label_frames_flags_a_flat_channel_as_artifact(rel_bundle, labeled_recording):
+    good = bb.label_frames(labeled_recording, rel_bundle)
+    raw = labeled_recording.raw.copy()
+    raw._data[raw.ch_names.index("Pz"), 1000:1800] = 0.0  # 4 s of a disconnected electrode
+    labels = bb.label_frames(dataclasses.replace(labeled_recording, raw=raw), rel_bundle)
+    t_eeg = labels["t_eeg"].to_numpy()
+    hit = (t_eeg >= 5.0 + 1.0) & (t_eeg < 9.0)  # windows (1 s) lying wholly in the flat stretch
+    assert hit.any()
+    assert set(labels["quality"][hit]) == {"artifact"}
+    assert np.isfinite(labels["p_eeg"][hit]).all()  # reported, not dropped
+    far = t_eeg > 12.0
+    assert (labels["quality"][far] == good["quality"][far]).all()
+
