@@ -1,0 +1,161 @@
+"""Bad-input matrix of the command line: every user mistake exits non-zero with one ``error: ...`` line naming the
+problem and the expected value, no traceback, and leaves nothing behind in the output location.
+
+The commands run in-process through the console-script entry point (:func:`bci_brake.cli.main`), so a case
+costs no interpreter start; :func:`test_console_script_prints_one_line` checks the installed script itself.
+"""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+
+import pytest
+
+from .conftest import files_under, flip_byte
+
+#: id → (arguments, with {sim} {reg} {bundle} {tampered} {file} {dir} placeholders; message fragment).
+CASES = {
+    # simulate
+    "simulate: zero subjects": (["simulate", "{dir}/out", "--subjects", "0"], "subjects: expected 1 to 99, got 0"),
+    "simulate: negative minutes": (["simulate", "{dir}/out", "--minutes", "-1"], "minutes: expected 1 to 120"),
+    "simulate: 50 Hz EEG": (["simulate", "{dir}/out", "--sfreq", "50"], "sfreq: expected 100 to 1000 Hz, got 50 Hz"),
+    "simulate: 55 Hz mains": (["simulate", "{dir}/out", "--line-freq", "55"], "line_freq: expected 50 or 60 Hz"),
+    "simulate: OUT is a file": (["simulate", "{file}"], "out: expected a directory path, got existing file"),
+    "simulate: OUT exists": (["simulate", "{sim}"], "already exists; pass overwrite=True (CLI: --overwrite)"),
+    # train
+    "train: missing dataset": (["train", "{dir}/nowhere", "-p", "riemann-xdawn-ts", "--out", "{dir}/m"],
+                               "nowhere: dataset not found"),
+    "train: a file of unknown format": (["train", "{file}", "-p", "riemann-xdawn-ts", "--out", "{dir}/m"],
+                                        "expected a recording with extension .fif"),
+    "train: unknown pipeline": (["train", "{sim}", "-p", "riemann-xdawn", "--out", "{dir}/m", "--subjects", "01"],
+                                "pipeline: expected one of eeginception, eegnet, lda-haufe"),
+    "train: both --out and --name": (["train", "{sim}", "-p", "lda-haufe", "--out", "{dir}/m", "--name", "x"],
+                                     "expected exactly one of --out DIR or --name NAME, got both"),
+    "train: neither --out nor --name": (["train", "{sim}", "-p", "lda-haufe"],
+                                        "expected exactly one of --out DIR or --name NAME, got neither"),
+    "train: name with a path separator": (["train", "{sim}", "-p", "lda-haufe", "--name", "../escape"],
+                                          "model name: expected letters, digits"),
+    "train: unknown subject": (["train", "{sim}", "-p", "lda-haufe", "--name", "x", "--subjects", "42"],
+                               "subjects: expected some of 01, 02, 03, got unknown 42"),
+    "train: threshold above 1": (["train", "{sim}", "-p", "lda-haufe", "--name", "x", "--threshold", "1.5"],
+                                 "--threshold: expected youden, far, far:RATE or a probability"),
+    "train: threshold not a number": (["train", "{sim}", "-p", "lda-haufe", "--name", "x", "--threshold", "far:x"],
+                                      "--threshold: expected far:RATE with a number"),
+    # evaluate
+    "evaluate: unknown scheme": (["evaluate", "{sim}", "--pipelines", "lda-haufe", "--scheme", "loso", "--out",
+                                  "{dir}/ev"], "scheme: expected one of within, cross, online, got 'loso'"),
+    "evaluate: unknown pipeline": (["evaluate", "{sim}", "--pipelines", "lda", "--scheme", "cross", "--out",
+                                    "{dir}/ev"], "pipeline: expected one of"),
+    "evaluate: empty pipeline list": (["evaluate", "{sim}", "--pipelines", ",", "--out", "{dir}/ev"],
+                                      "--pipelines: expected a comma-separated list, got ','"),
+    "evaluate: bad scheduler address": (["evaluate", "{sim}", "--pipelines", "lda-haufe", "--scheduler",
+                                         "10.0.0.1:8786", "--out", "{dir}/ev"],
+                                        "scheduler: expected tcp://HOST:PORT or local:N"),
+    "evaluate: missing dataset": (["evaluate", "{dir}/nowhere", "--pipelines", "lda-haufe", "--out", "{dir}/ev"],
+                                  "dataset not found"),
+    # label
+    "label: output of unknown format": (["label", "{sim}", "--model", "{bundle}", "--out", "{dir}/labels.txt"],
+                                        "out: expected a .parquet or .csv file name, got 'labels.txt'"),
+    "label: missing model": (["label", "{sim}", "--model", "{dir}/nomodel", "--out", "{dir}/l.parquet"],
+                             "nomodel: expected a model bundle directory, got nothing"),
+    "label: model dir without a card": (["label", "{sim}", "--model", "{dir}", "--out", "{dir}/l.parquet"],
+                                        "expected a model card, got none"),
+    "label: tampered model": (["label", "{sim}", "--model", "{tampered}", "--out", "{dir}/l.parquet", "--subjects",
+                               "01", "--no-progress", "--n-jobs", "1"], "model.skops: sha256 mismatch"),
+    "label: unknown subject": (["label", "{sim}", "--model", "{bundle}", "--out", "{dir}/l.parquet", "--subjects",
+                                "7"], "subjects: expected some of 01, 02, 03, got unknown 7"),
+    "label: server that is not there": (["label", "{sim}", "--model", "http://127.0.0.1:9/v1/models/riemann", "--out",
+                                         "{dir}/l.parquet", "--subjects", "01", "--no-progress", "--n-jobs", "1"],
+                                        "http://127.0.0.1:9: could not connect"),
+    # align
+    "align: missing recording": (["align", "{dir}/rec.vhdr", "{file}"], "rec.vhdr: recording not found"),
+    "align: frames of another subject": (["align", "{sim}/sub-01/eeg/sub-01_task-drive_eeg.vhdr",
+                                          "{sim}/sub-02/beh/sub-02_task-drive_frames.tsv"],
+                                         "does the frame log belong to this recording?"),
+    "align: frames not a frame log": (["align", "{sim}/sub-01/eeg/sub-01_task-drive_eeg.vhdr", "{file}"],
+                                      "expected a frame log with extension .tsv, .csv, .parquet"),
+    "align: negative tolerance": (["align", "{sim}/sub-01/eeg/sub-01_task-drive_eeg.vhdr",
+                                   "{sim}/sub-01/beh/sub-01_task-drive_frames.tsv", "--tolerance-ms", "-1"],
+                                  "tolerance_ms: expected a positive number"),
+    # serve (each refused before a server starts)
+    "serve: public host without a key": (["serve", "--host", "0.0.0.0", "--registry", "{reg}"],
+                                         "host: expected a loopback address without --api-key, got 0.0.0.0"),
+    "serve: LAN host without a key": (["serve", "--host", "192.168.1.20", "--registry", "{reg}"],
+                                      "got 192.168.1.20 (give --api-key"),
+    "serve: IPv6 any without a key": (["serve", "--host", "::", "--registry", "{reg}"], "got ::"),
+    # models
+    "models show: unknown model": (["models", "show", "nope", "--registry", "{reg}"],
+                                   "model 'nope': expected one of the registry's models (backup, riemann)"),
+    "models show: unknown version": (["models", "show", "riemann@3", "--registry", "{reg}"],
+                                     "expected one of versions 1, got 3"),
+    "models show: path separators": (["models", "show", "../riemann", "--registry", "{reg}"],
+                                     "model name: expected letters, digits"),
+    "models show: missing registry": (["models", "show", "riemann", "--registry", "{dir}/none"],
+                                      "expected one of the registry's models (none)"),
+}
+
+
+@pytest.fixture
+def places(tmp_path, sim_dataset, rel_registry):
+    work = tmp_path / "work"
+    work.mkdir()
+    (work / "notes.txt").write_text("not a recording\n")
+    tampered = tmp_path / "tampered"
+    import shutil
+
+    shutil.copytree(rel_registry / "riemann" / "1", tampered)
+    flip_byte(tampered / "model.skops")
+    return {"sim": sim_dataset, "reg": rel_registry, "bundle": rel_registry / "riemann" / "1", "tampered": tampered,
+            "file": work / "notes.txt", "dir": work}
+
+
+@pytest.mark.parametrize("case", list(CASES))
+def test_user_mistakes_exit_2_with_one_line(cli, places, case):
+    args, fragment = CASES[case]
+    before = files_under(places["dir"])
+    result = cli(*(a.format(**places) for a in args))
+    assert result.code == 2, (result.stdout, result.stderr)
+    assert len(result.error_lines) == 1, result.stderr
+    line = result.error_lines[0]
+    assert line.startswith("error: ") and fragment in line, line
+    assert "Traceback" not in result.stderr
+    assert files_under(places["dir"]) == before  # nothing half-written
+
+
+#: id → (arguments, the option the usage error names).
+USAGE_CASES = {
+    "no command": (["nope"], "No such command 'nope'"),
+    "integer option given text": (["simulate", "out", "--subjects", "many"], "'--subjects'"),
+    "missing required option": (["train", "data"], "Missing option '--pipeline'"),
+    "unknown option": (["label", "data", "--model", "m", "--output", "x"], "No such option: --output"),
+    "serve with zero workers": (["serve", "--workers", "0"], "'--workers'"),
+    "serve with a zero body limit": (["serve", "--max-body-mb", "0"], "'--max-body-mb'"),
+    "label with a zero batch": (["label", "data", "--model", "m", "--batch-size", "0"], "'--batch-size'"),
+}
+
+
+@pytest.mark.parametrize("case", list(USAGE_CASES))
+def test_usage_errors_exit_2_naming_the_option(cli, case):
+    args, fragment = USAGE_CASES[case]
+    result = cli(*args)
+    assert result.code == 2
+    errors = [ln for ln in result.error_lines if "Error" in ln]
+    assert len(errors) == 1 and fragment in errors[0], result.stderr
+    assert "Traceback" not in result.stderr
+
+
+def test_models_list_of_a_missing_registry_says_so(cli, tmp_path):
+    result = cli("models", "list", "--registry", tmp_path / "none")
+    assert result.code == 0 and f"no models in {tmp_path / 'none'}" in result.stdout
+
+
+def test_console_script_prints_one_line(places):
+    """The installed entry point (python -m bci_brake) in a fresh interpreter: exit 2, one line, no traceback."""
+    env = dict(os.environ, PYTHONWARNINGS="ignore")
+    proc = subprocess.run([sys.executable, "-m", "bci_brake", "models", "show", "../x", "--registry",
+                           str(places["reg"])], capture_output=True, text=True, timeout=120, env=env)
+    assert proc.returncode == 2
+    assert proc.stderr.strip().splitlines() == [proc.stderr.strip()]
+    assert proc.stderr.startswith("error: model name: expected")
