@@ -1,0 +1,60 @@
+"""CNN inference for scoring: ``torch.inference_mode``, large batches, the shared thread policy.
+
+skorch's ``predict_proba`` (what braindecode's ``EEGClassifier`` runs) builds a ``Dataset`` and a
+``DataLoader``, forwards batches of ``batch_size`` under ``torch.no_grad`` and converts every batch back to
+NumPy. Scoring needs none of that: :func:`cnn_predict_proba` wraps the input array without a copy, forwards
+large batches under :func:`torch.inference_mode` (no autograd bookkeeping at all), and runs inside
+:func:`~bci_brake.pipelines.fast_threads.torch_threads`, so server workers keep their one thread while a batch
+job uses ``min(2, cores)``.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from ..validation import ValidationError
+from .fast_threads import torch_threads
+
+#: Windows per forward pass: large enough to amortise per-call overhead, small enough for the cache.
+BATCH_SIZE = 256
+
+
+def cnn_predict_proba(module, X: np.ndarray, batch_size: int = BATCH_SIZE,
+                      n_threads: int | None = None) -> np.ndarray:
+    """Softmax outputs of a classification network for a batch of windows.
+
+    Parameters
+    ----------
+    module : torch.nn.Module
+        Network mapping float32 (batch, n_channels, n_times) to logits (batch, n_classes); put in eval
+        mode here.
+    X : ndarray, shape (n_windows, n_channels, n_times)
+        Network input (already scaled as the network was trained).
+    batch_size : int
+        Windows per forward pass.
+    n_threads : int, optional
+        Torch intra-op threads (default: :func:`~bci_brake.pipelines.fast_threads.scoring_threads`, capped by
+        torch's current setting).
+
+    Returns
+    -------
+    proba : ndarray, shape (n_windows, n_classes), float64
+        Row-wise softmax of the logits, as skorch's ``predict_proba`` with cross-entropy.
+    """
+    import torch
+
+    X = np.ascontiguousarray(X, dtype=np.float32)
+    if not X.flags.writeable:  # torch.from_numpy warns on read-only memory (e.g. a memory-mapped recording)
+        X = X.copy()
+    if X.ndim != 3 or X.shape[0] == 0:
+        raise ValidationError(f"X: expected shape (n_windows >= 1, n_channels, n_times), got {X.shape}")
+    if int(batch_size) < 1:
+        raise ValidationError(f"batch_size: expected a positive integer, got {batch_size}")
+    batch_size = int(batch_size)
+    module.eval()
+    Xt = torch.from_numpy(X)
+    parts = []
+    with torch_threads(n_threads), torch.inference_mode():
+        for lo in range(0, X.shape[0], batch_size):
+            parts.append(torch.softmax(module(Xt[lo : lo + batch_size]), dim=1).numpy())
+    return np.concatenate(parts).astype(np.float64)

@@ -1,0 +1,69 @@
+"""CNN scoring: braindecode's ``EEGClassifier.predict_proba`` against :func:`cnn_predict_proba`, same network.
+
+Both score the same initialised braindecode network (the shipped ``eegnet`` and ``eeginception``
+configurations, 60 × 100 model input) in the same process with the same torch thread count: the peer through
+skorch (``Dataset`` + ``DataLoader``, ``torch.no_grad``, its default batch of 128), ours with
+``torch.inference_mode``, batches of :data:`~bci_brake.pipelines.fast_cnn.BATCH_SIZE` and the scoring thread
+policy.
+"""
+
+from __future__ import annotations
+
+import warnings
+
+import numpy as np
+
+from .bench_riemann_scoring import interleaved_best, interleaved_calls
+from .common import main_for, row
+
+BENCH = "cnn scoring"
+
+
+def _networks():
+    with warnings.catch_warnings():  # braindecode's import emits MNE montage deprecation warnings
+        warnings.simplefilter("ignore")
+        from braindecode.models import EEGInceptionERP, EEGNet
+    shape = {"n_chans": 60, "n_outputs": 2, "n_times": 100, "sfreq": 100.0}
+    return {
+        "EEGNet": lambda: EEGNet(**shape, F1=8, D=2, kernel_length=50, drop_prob=0.25),
+        "EEGInceptionERP": lambda: EEGInceptionERP(**shape, n_filters=8, drop_prob=0.5,
+                                                   scales_samples_s=(0.5, 0.25, 0.125)),
+    }
+
+
+def run(quick: bool = False) -> list[dict]:
+    import torch
+    from braindecode import EEGClassifier
+
+    from bci_brake.pipelines.fast_cnn import BATCH_SIZE, cnn_predict_proba
+    from bci_brake.pipelines.fast_threads import torch_threads
+
+    n_batch, n_single, repeat = (16, 2, 1) if quick else (2048, 100, 3)
+    X = np.random.default_rng(0).standard_normal((n_batch, 60, 100)).astype(np.float32)
+    rows = []
+    with torch_threads() as n_threads:
+        for name, build in _networks().items():
+            torch.manual_seed(0)
+            clf = EEGClassifier(build(), device="cpu", train_split=None)
+            clf.initialize()
+            module = clf.module_.eval()
+
+            def peer_fn(x=X):
+                return clf.predict_proba(x)
+
+            def ours_fn(x=X):
+                return cnn_predict_proba(module, x)
+
+            peer, ours = (n_batch / t for t in interleaved_best([peer_fn, ours_fn], repeat, warmup=True))
+            note = f"torch {n_threads} threads for both; peer batch 128 (skorch default), ours {BATCH_SIZE}"
+            rows.append(row(BENCH, f"{name} batch of {n_batch}, 60×100", "windows/s", ours, peer, note=note))
+            x1 = X[:1]
+            t_peer, t_ours = interleaved_calls([lambda: peer_fn(x1), lambda: ours_fn(x1)], n_single)
+            rows.append(row(BENCH, f"{name} single window, p50", "ms", float(np.median(t_ours) * 1e3),
+                            float(np.median(t_peer) * 1e3), higher_is_better=False,
+                            note=f"{n_single} calls in-process"))
+    return rows
+
+
+if __name__ == "__main__":
+    main_for(run)

@@ -1,0 +1,85 @@
+"""Window extraction + preprocessing throughput on one 10-minute recording (60 channels, 200 Hz).
+
+Sliding raw windows of 1 s (0.4 s context + 0.6 s classified) every 50 ms — the labeling grid — are cut with
+:func:`~bci_brake.windows.sliding_windows` and turned into model input (causal band-pass 0.5–15 Hz, average
+reference, decimation to 100 Hz, baseline) three ways:
+
+- peer: a naive loop, per window ``scipy.signal.sosfilt`` (steady-state start) + average reference +
+  ``scipy.signal.decimate`` (its own causal order-8 Chebyshev anti-alias filter);
+- ours, per window: :meth:`Preprocessor.transform` (the whole causal chain as one matrix, BLAS over chunks);
+- ours, continuous: :meth:`Preprocessor.iter_transform_continuous` (the recording is filtered once; each window
+  only adds the free response of its initial-state difference).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .bench_riemann_scoring import interleaved_best
+from .common import main_for, row
+
+BENCH = "preprocessing"
+SFREQ = 200.0
+CHUNK = 2048
+
+
+def _recording(minutes: float, seed: int = 0):
+    import mne
+    import pandas as pd
+
+    from bci_brake.channels import EEG_60
+    from bci_brake.recording import Recording
+
+    rng = np.random.default_rng(seed)
+    data = rng.standard_normal((len(EEG_60), int(minutes * 60 * SFREQ))) * 10e-6 + 5e-6
+    raw = mne.io.RawArray(data, mne.create_info(list(EEG_60), SFREQ, "eeg"), verbose="error")
+    events = pd.DataFrame({"onset": [], "duration": [], "trial_type": []})
+    return Recording(raw=raw, events=events, subject="bench")
+
+
+def run(quick: bool = False) -> list[dict]:
+    from scipy import signal
+
+    from bci_brake.preprocessing import Preprocessor
+    from bci_brake.windows import WindowSpec, sliding_windows
+
+    minutes = 0.25 if quick else 10
+    rec = _recording(minutes)
+    spec = WindowSpec()
+    n_times = spec.n_times(SFREQ)
+    pre = Preprocessor(sfreq=SFREQ, window_s=spec.window_s).fit()
+    sos, zi, q = pre.sos_, pre.zi_, pre.q_
+    X, _, _ = sliding_windows(rec, spec, step_s=0.05)
+    n = X.shape[0]
+    step = int(round(0.05 * SFREQ))
+    ends = np.arange(n_times - 1, rec.raw.n_times, step)
+    data = rec.eeg_data()
+    repeat = 1 if quick else 3
+
+    def naive():
+        out = []
+        for w in X:
+            y = signal.sosfilt(sos, w, axis=-1, zi=zi[:, None, :] * w[None, :, :1])[0]
+            y = y - y.mean(axis=0)
+            out.append(signal.decimate(y, q, ftype="iir", zero_phase=False, axis=-1))
+        return out
+
+    def per_window():
+        return [pre.transform(X[lo : lo + CHUNK]) for lo in range(0, n, CHUNK)]
+
+    def continuous():
+        return list(pre.iter_transform_continuous(data, ends, n_times, chunk=CHUNK))
+
+    t_peer, t_window, t_cont = interleaved_best([naive, per_window, continuous], repeat)
+    note = f"{minutes:g}-min recording, {n} windows of 60×{n_times}; output 60×{pre.n_out_}"
+    rows = [
+        row(BENCH, "per-window Preprocessor.transform", "windows/s", n / t_window, n / t_peer,
+            note=f"peer: per-window sosfilt + decimate; {note}"),
+        row(BENCH, "Preprocessor.transform_continuous", "windows/s", n / t_cont, n / t_peer,
+            note=f"recording filtered once; {note}"),
+    ]
+    return rows
+
+
+if __name__ == "__main__":
+    main_for(run)

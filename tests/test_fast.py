@@ -1,0 +1,380 @@
+"""The fast scoring paths against the stock libraries they replace: pyRiemann / scikit-learn for the Riemannian
+pipelines, braindecode / skorch for CNN inference; the thread policy; the benchmark modules' row format."""
+
+from __future__ import annotations
+
+import functools
+import threading
+import warnings
+
+import numpy as np
+import pytest
+from pyriemann.classification import MDM
+from pyriemann.estimation import XdawnCovariances
+from pyriemann.preprocessing import Whitening
+from pyriemann.tangentspace import TangentSpace
+from sklearn.discriminant_analysis import LinearDiscriminantAnalysis
+from sklearn.linear_model import LogisticRegression
+from sklearn.pipeline import make_pipeline
+from sklearn.preprocessing import FunctionTransformer, StandardScaler
+
+from bci_brake.pipelines import fast, fast_threads
+from bci_brake.pipelines.calibration import PlattCalibratedClassifier
+from bci_brake.pipelines.fast import compile_fast_classifier, compile_fast_path
+from bci_brake.pipelines.riemann import RecenteredClassifier
+from bci_brake.preprocessing import Preprocessor
+from bci_brake.validation import ConfigError, ValidationError
+
+N_MODELS = 50
+TOL = 1e-9
+KINDS = ("ts-lr", "ts-lda", "ts-scaler-lr", "whitening-ts-lr", "mdm", "recentered-ts-lr", "platt-mdm",
+         "platt-recentered-mdm")
+
+
+def _windows(rng, n, n_channels, n_times, y=None, erp=None):
+    """Gaussian raw windows (float32 volts, 10 µV), plus a class-1 evoked pattern at the end of the window."""
+    X = rng.standard_normal((n, n_channels, n_times)).astype(np.float32) * np.float32(1e-5)
+    if y is not None:
+        X[y == 1] += erp
+    return X
+
+
+@functools.cache
+def _random_model(seed: int):
+    """A fitted (preprocessor, estimator, n_times, test windows) drawn at random: channels, window lengths,
+    reference, nfilter, covariance estimator, class balance and pipeline kind."""
+    rng = np.random.default_rng(seed)
+    kind = KINDS[seed % len(KINDS)]
+    reference = "average" if rng.random() < 0.5 else None
+    if kind == "ts-scaler-lr":
+        # after the common average reference Xdawn's first filter is the constant vector: its features are
+        # rounding noise, which a StandardScaler would blow up in the stock pipeline itself
+        reference = None
+    pre = Preprocessor(window_s=float(rng.choice([0.5, 0.6, 0.8])), reference=reference).fit()
+    n_times = pre.min_raw_samples() + int(rng.integers(0, 100))
+    n_channels = int(rng.integers(8, 61))
+    nfilter = min(int(rng.integers(2, 7)), (n_channels - 1) // 2)  # 2 × nfilter independent components
+    # with the average reference the channels have rank n - 1 and Xdawn's constant filter gives a zero row:
+    # only shrinkage estimators keep the super-trial covariance positive definite
+    estimator = str(rng.choice(["oas", "lwf"] if reference else ["scm", "cov", "oas", "lwf"]))
+    n = 100
+    y = (rng.random(n) < rng.uniform(0.15, 0.85)).astype(int)
+    y[:2] = [0, 1]
+    erp = (3e-6 * np.outer(rng.standard_normal(n_channels), np.hanning(60))).astype(np.float32)
+    erp = np.pad(erp, ((0, 0), (n_times - 60, 0)))
+    X = _windows(rng, n, n_channels, n_times, y, erp)
+    Xp = pre.transform(X)
+    xdawn = XdawnCovariances(nfilter, estimator=estimator, xdawn_estimator="oas" if reference else "scm")
+    lr = LogisticRegression(C=float(10 ** rng.uniform(-1, 2)), class_weight="balanced", max_iter=1000)
+    if kind == "ts-lr":
+        est = make_pipeline(xdawn, TangentSpace(), lr)
+    elif kind == "ts-lda":
+        est = make_pipeline(xdawn, TangentSpace(), LinearDiscriminantAnalysis(solver="lsqr", shrinkage="auto"))
+    elif kind == "ts-scaler-lr":
+        est = make_pipeline(xdawn, TangentSpace(), StandardScaler(), lr)
+    elif kind == "whitening-ts-lr":
+        est = make_pipeline(xdawn, Whitening(metric="riemann"), TangentSpace(), lr)
+    elif kind == "mdm":
+        est = make_pipeline(xdawn, MDM())
+    elif kind == "recentered-ts-lr":
+        est = RecenteredClassifier(make_pipeline(xdawn), make_pipeline(TangentSpace(), lr))
+    elif kind == "platt-mdm":
+        est = PlattCalibratedClassifier(make_pipeline(xdawn, MDM()), n_splits=2)
+    else:
+        est = PlattCalibratedClassifier(RecenteredClassifier(make_pipeline(xdawn), make_pipeline(MDM())),
+                                        n_splits=2)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        est.fit(Xp, y)
+    X_test = _windows(rng, 97, n_channels, n_times, (rng.random(97) < 0.5).astype(int), erp)
+    return pre, est, n_times, X_test, kind
+
+
+def _stock(pre, est, X):
+    return est.predict_proba(pre.transform(X))[:, 1]
+
+
+@pytest.fixture(scope="module")
+def models():
+    """One random model of each kind (seeds 0..7)."""
+    return [_random_model(seed) for seed in range(len(KINDS))]
+
+
+def _check_parity(models):
+    worst = {}
+    for pre, est, n_times, X, kind in models:
+        scorer = compile_fast_path(pre, est, n_times)
+        assert scorer is not None, kind
+        ref = _stock(pre, est, X)
+        got = scorer(X)
+        assert got.shape == ref.shape and got.dtype == np.float64
+        Xp = pre.transform(X)
+        classifier = compile_fast_classifier(est, Xp.shape[-1])  # the classifier alone, on preprocessed windows
+        dp = max(np.max(np.abs(got - ref)), np.max(np.abs(classifier(Xp) - ref)))
+        worst[kind] = max(worst.get(kind, 0.0), float(dp))
+        assert 0.01 < ref.std() or kind.startswith("platt"), "the test model should not be constant"
+    assert set(worst) == set(KINDS)
+    assert max(worst.values()) <= TOL, worst
+
+
+def test_parity_with_stock_pyriemann_one_model_per_kind(models):
+    _check_parity(models)
+
+
+@pytest.mark.slow
+def test_parity_with_stock_pyriemann_over_many_random_models():
+    _check_parity([_random_model(seed) for seed in range(N_MODELS)])
+
+
+def test_single_window_and_float64_input_match_the_batch(models):
+    pre, est, n_times, X, _ = models[0]
+    scorer = compile_fast_path(pre, est, n_times)
+    batch = scorer(X)
+    assert np.array_equal(scorer(X.astype(np.float64)), batch)
+    singles = np.array([scorer(X[i : i + 1])[0] for i in range(5)])
+    np.testing.assert_allclose(singles, batch[:5], rtol=0, atol=1e-13)
+
+
+def test_chunk_workers_give_the_same_result_as_one_thread(models, monkeypatch):
+    pre, est, n_times, X, _ = models[1]
+    scorer = compile_fast_path(pre, est, n_times)
+    X = np.concatenate([X] * 3)  # > 2 chunks
+    assert X.shape[0] > 2 * fast.CHUNK
+    monkeypatch.setenv(fast_threads.ENV_THREADS, "1")
+    one = scorer(X)
+    monkeypatch.setenv(fast_threads.ENV_THREADS, "2")
+    if fast_threads.blas_threads() < 2:
+        monkeypatch.setattr(fast_threads, "blas_threads", lambda: 2)
+    assert fast_threads.chunk_workers() == 2
+    two = scorer(X)
+    assert np.array_equal(one, two)
+
+
+def _score_in_child(scorer, X, queue):
+    queue.put(scorer(X))
+
+
+def test_chunk_pool_works_in_a_forked_child(models, monkeypatch):
+    import multiprocessing
+
+    pre, est, n_times, X, _ = models[0]
+    scorer = compile_fast_path(pre, est, n_times)
+    X = np.concatenate([X] * 2)
+    monkeypatch.setattr(fast_threads, "chunk_workers", lambda: 2)
+    expected = scorer(X)  # the parent's pool now has threads, which a forked child does not inherit
+    ctx = multiprocessing.get_context("fork")
+    queue = ctx.Queue()
+    child = ctx.Process(target=_score_in_child, args=(scorer, X, queue))
+    child.start()
+    try:
+        got = queue.get(timeout=60)
+        child.join(10)
+    finally:
+        if child.is_alive():
+            child.kill()
+    assert child.exitcode == 0
+    assert np.array_equal(got, expected)
+
+
+@pytest.mark.parametrize("i", [KINDS.index("ts-lr"), KINDS.index("mdm"), KINDS.index("recentered-ts-lr")])
+def test_continuous_equals_stock_on_the_cut_windows(models, i):
+    pre, est, n_times, X, _ = models[i]
+    rng = np.random.default_rng(100 + i)
+    data = rng.standard_normal((X.shape[1], 30 * 200)) * 1e-5
+    data += 2e-5  # a DC offset: the steady-state start must handle it
+    ends = np.arange(n_times - 1, data.shape[1], 13)
+    scorer = compile_fast_path(pre, est, n_times)
+    windows = np.stack([data[:, e - n_times + 1 : e + 1] for e in ends])
+    got = scorer.continuous(data.astype(np.float32), ends)
+    ref = _stock(pre, est, windows.astype(np.float32))
+    assert got.shape == ends.shape
+    assert np.max(np.abs(got - ref)) <= TOL
+
+
+def test_wrong_window_shape_is_a_validation_error(models):
+    pre, est, n_times, X, _ = models[0]
+    scorer = compile_fast_path(pre, est, n_times)
+    with pytest.raises(ValidationError, match="windows: expected shape"):
+        scorer(X[:, :, 1:])
+    with pytest.raises(ValidationError, match="data: expected shape"):
+        scorer.continuous(X[0, 1:], np.array([n_times - 1]))
+    data = X[0]
+    assert scorer.continuous(data, np.array([], dtype=int)).shape == (0,)
+    for bad in ([n_times - 2], [n_times]):  # starts before the recording / ends after it
+        with pytest.raises(ValidationError, match="ends: expected windows inside the recording"):
+            scorer.continuous(data, np.array(bad))
+    with pytest.raises(ValidationError, match="ends: expected a 1-D array"):
+        scorer.continuous(data, np.array([n_times - 1.0]))
+
+
+def _fitted(pipe, seed=3, n_channels=12, reference=None, groups=None):
+    rng = np.random.default_rng(seed)
+    pre = Preprocessor(reference=reference).fit()
+    n_times = pre.min_raw_samples() + 40
+    y = np.tile([0, 1], 60)
+    erp = np.pad((3e-6 * np.outer(rng.standard_normal(n_channels), np.hanning(60))).astype(np.float32),
+                 ((0, 0), (n_times - 60, 0)))
+    X = _windows(rng, y.size, n_channels, n_times, y, erp)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        if groups is None:
+            pipe.fit(pre.transform(X), y)
+        else:
+            pipe.fit(pre.transform(X), y, groups=groups)
+    return pre, pipe, n_times
+
+
+@pytest.mark.parametrize(
+    "make",
+    [
+        lambda: make_pipeline(XdawnCovariances(2, estimator="sch"), TangentSpace(), LogisticRegression()),
+        lambda: make_pipeline(XdawnCovariances(2), TangentSpace(metric="logeuclid"), LogisticRegression()),
+        lambda: make_pipeline(XdawnCovariances(2), TangentSpace(tsupdate=True), LogisticRegression()),
+        lambda: make_pipeline(XdawnCovariances(2), TangentSpace(), FunctionTransformer(), LogisticRegression()),
+        lambda: make_pipeline(XdawnCovariances(2), MDM(metric="logeuclid")),
+        lambda: make_pipeline(XdawnCovariances(2), TangentSpace()),
+    ],
+    ids=["sch-covariances", "logeuclid-map", "tsupdate", "unknown-step", "mdm-logeuclid", "no-classifier"],
+)
+def test_unsupported_pipelines_compile_to_none(make):
+    pre, pipe, n_times = _fitted(make())
+    assert compile_fast_path(pre, pipe, n_times) is None
+
+
+def test_recentered_model_without_reference_compiles_to_none():
+    est = RecenteredClassifier(make_pipeline(XdawnCovariances(2)), make_pipeline(TangentSpace(),
+                                                                                LogisticRegression()))
+    pre, est, n_times = _fitted(est, groups=np.repeat(["a", "b", "c"], 40))
+    assert est.needs_reference
+    assert compile_fast_path(pre, est, n_times) is None
+
+
+def test_other_preprocessors_and_estimators_compile_to_none():
+    pre, pipe, n_times = _fitted(make_pipeline(XdawnCovariances(2), TangentSpace(), LogisticRegression()))
+    assert compile_fast_path(pre, pipe, n_times) is not None
+    assert compile_fast_path(object(), pipe, n_times) is None
+    assert compile_fast_path(pre, LogisticRegression(), n_times) is None
+    assert compile_fast_path(pre, pipe, n_times + 1) is not None  # a longer raw window: more filter context
+    unfitted = make_pipeline(XdawnCovariances(2), TangentSpace(), LogisticRegression())
+    assert compile_fast_path(pre, unfitted, n_times) is None
+    longer = Preprocessor(window_s=pre.window_s + 0.1).fit()  # prototypes no longer match the model input
+    assert compile_fast_path(longer, pipe, n_times + 40) is None
+
+
+# -- the bundle uses the fast path ---------------------------------------------------------------------------
+def _bundle(pre, est, n_times, n_channels):
+    from bci_brake.bundle import ModelBundle
+    from bci_brake.channels import EEG_60
+    from bci_brake.windows import WindowSpec
+
+    spec = WindowSpec(window_s=pre.window_s, context_s=n_times / pre.sfreq - pre.window_s)
+    card = {"name": "fast-test", "version": 1, "pipeline": {"name": "riemann-xdawn-ts"},
+            "ch_names": list(EEG_60[:n_channels]), "sfreq": pre.sfreq, "n_times": n_times,
+            "window_spec": spec.to_dict(), "preprocessing": pre.describe(), "threshold": 0.5, "files": {}}
+    return ModelBundle(pre, est, spec, card)
+
+
+@pytest.mark.parametrize("kind", ["ts-lr", "platt-mdm"])
+def test_model_bundle_scores_through_the_fast_path(models, kind, monkeypatch):
+    pre, est, n_times, X, _ = models[KINDS.index(kind)]
+    ref = _stock(pre, est, X)
+    bundle = _bundle(pre, est, n_times, X.shape[1])
+
+    def refuse(*args, **kwargs):
+        raise AssertionError("the stock estimator was called")
+
+    monkeypatch.setattr(type(est), "predict_proba", refuse)
+    got = bundle.predict_proba(X)
+    assert np.max(np.abs(got - ref)) <= TOL
+    assert np.max(np.abs(bundle.predict_proba(X[0]) - ref[:1])) <= TOL  # one 2-D window
+
+
+# -- thread policy ---------------------------------------------------------------------------------------------
+def test_scoring_threads_reads_the_environment(monkeypatch):
+    monkeypatch.delenv(fast_threads.ENV_THREADS, raising=False)
+    assert 1 <= fast_threads.scoring_threads() <= 2
+    monkeypatch.setenv(fast_threads.ENV_THREADS, "3")
+    assert fast_threads.scoring_threads() == 3
+    for bad in ("0", "two", "-1"):
+        monkeypatch.setenv(fast_threads.ENV_THREADS, bad)
+        with pytest.raises(ConfigError, match=fast_threads.ENV_THREADS):
+            fast_threads.scoring_threads()
+
+
+def test_chunk_workers_respect_an_outer_blas_limit(monkeypatch):
+    from threadpoolctl import threadpool_limits
+
+    monkeypatch.setenv(fast_threads.ENV_THREADS, "2")
+    with threadpool_limits(1, user_api="blas"):
+        assert fast_threads.blas_threads() == 1
+        assert fast_threads.chunk_workers() == 1
+
+
+def test_torch_threads_is_per_calling_thread():
+    import torch
+
+    before = torch.get_num_threads()
+    seen = []
+
+    def other():
+        with fast_threads.torch_threads(1):
+            seen.append(torch.get_num_threads())
+
+    with fast_threads.torch_threads(2) as n:
+        t = threading.Thread(target=other)
+        t.start()
+        t.join(5)
+        assert n == 2 and torch.get_num_threads() == 2  # the other thread's block did not change ours
+    assert seen == [1]
+    assert torch.get_num_threads() == before
+
+
+def test_torch_threads_caps_and_restores():
+    import torch
+
+    before = torch.get_num_threads()
+    with fast_threads.torch_threads(1) as n:
+        assert n == 1 and torch.get_num_threads() == 1
+        with fast_threads.torch_threads() as inner:  # default is capped by the current setting
+            assert inner == 1 and torch.get_num_threads() == 1
+    assert torch.get_num_threads() == before
+
+
+# -- CNN inference ---------------------------------------------------------------------------------------------
+def test_cnn_predict_proba_matches_braindecode_eegclassifier():
+    import torch
+    from braindecode import EEGClassifier
+    from braindecode.models import EEGNet
+
+    from bci_brake.pipelines.fast_cnn import cnn_predict_proba
+
+    torch.manual_seed(0)
+    module = EEGNet(n_chans=16, n_outputs=2, n_times=60, sfreq=100.0)
+    clf = EEGClassifier(module, batch_size=64, device="cpu", train_split=None)
+    clf.initialize()
+    X = np.random.default_rng(0).standard_normal((150, 16, 60)).astype(np.float32)
+    ref = clf.predict_proba(X)
+    got = cnn_predict_proba(clf.module_, X, batch_size=32)
+    assert got.shape == (150, 2) and got.dtype == np.float64
+    np.testing.assert_allclose(got.sum(axis=1), 1.0, atol=1e-6)
+    np.testing.assert_allclose(got, ref, atol=1e-5)
+    assert not torch.is_inference_mode_enabled()
+    with pytest.raises(ValidationError, match="X: expected shape"):
+        cnn_predict_proba(clf.module_, X[:0])
+    with pytest.raises(ValidationError, match="batch_size"):
+        cnn_predict_proba(clf.module_, X, batch_size=0)
+
+
+# -- benchmarks ------------------------------------------------------------------------------------------------
+@pytest.mark.slow
+@pytest.mark.parametrize("name", ["bench_riemann_scoring", "bench_cnn_scoring", "bench_preprocessing"])
+def test_benchmark_quick_rows_are_well_formed(name):
+    import importlib
+
+    rows = importlib.import_module(f"benchmarks.{name}").run(quick=True)
+    assert rows
+    for r in rows:
+        assert set(r) == {"benchmark", "metric", "unit", "peer", "ours", "ratio", "note"}
+        assert isinstance(r["ours"], float) and np.isfinite(r["ours"]) and r["ours"] > 0
+        if r["peer"] is not None:
+            assert np.isfinite(r["peer"]) and r["peer"] > 0 and r["ratio"] > 0
