@@ -111,6 +111,20 @@ def windows_from_json(body: bytes, bundle) -> np.ndarray:
     return _finish(X, units, bundle, name)
 
 
+_NPY_MAGIC = b"\x93NUMPY"
+
+
+@functools.lru_cache(maxsize=64)
+def _npy_header(header: bytes) -> tuple[tuple[int, ...], bool, np.dtype]:
+    # numpy parses the header dict with ast.literal_eval (~0.1 ms); a client repeats the same header.
+    from numpy.lib import format as npy_format
+
+    fp = io.BytesIO(header)
+    version = npy_format.read_magic(fp)
+    read = npy_format.read_array_header_1_0 if version == (1, 0) else npy_format.read_array_header_2_0
+    return read(fp)
+
+
 def _read_npy(body: bytes) -> np.ndarray:
     """The array of a .npy body, read without pickles and without trusting the header's size.
 
@@ -118,13 +132,12 @@ def _read_npy(body: bytes) -> np.ndarray:
     forged header cannot make the server allocate more than the body holds. The result is a read-only view of
     `body` (no copy).
     """
-    from numpy.lib import format as npy_format
-
-    fp = io.BytesIO(body)
     try:
-        version = npy_format.read_magic(fp)
-        read_header = npy_format.read_array_header_1_0 if version == (1, 0) else npy_format.read_array_header_2_0
-        shape, fortran_order, dtype = read_header(fp)
+        if body[:6] != _NPY_MAGIC or len(body) < 10:
+            raise ValueError("no .npy magic string")
+        size_end = 10 if body[6] == 1 else 12  # the header length takes 2 bytes in format 1.0, 4 after
+        header_end = size_end + int.from_bytes(body[8:size_end], "little")
+        shape, fortran_order, dtype = _npy_header(body[:header_end])
     except Exception as exc:  # numpy raises ValueError, EOFError or tokenizer errors on corrupt headers
         raise ValidationError(
             f"body: expected an array in .npy format (numpy.save), got unreadable data ({exc})"
@@ -132,12 +145,12 @@ def _read_npy(body: bytes) -> np.ndarray:
     if dtype.kind != "f":
         raise ValidationError(f"windows: expected float32 or float64 samples, got {dtype}")
     expected = math.prod(shape) * dtype.itemsize
-    got = len(body) - fp.tell()
+    got = len(body) - header_end
     if got != expected:
         raise ValidationError(
             f"body: expected {expected} bytes of array data for shape {tuple(shape)} {dtype}, got {got} (truncated?)"
         )
-    X = np.frombuffer(body, dtype=dtype, offset=fp.tell()) if expected else np.empty(0, dtype=dtype)
+    X = np.frombuffer(body, dtype=dtype, offset=header_end) if expected else np.empty(0, dtype=dtype)
     return X.reshape(shape, order="F" if fortran_order else "C")
 
 

@@ -1,7 +1,8 @@
 """The models a server holds: every ``registry/<name>/<version>/`` bundle loaded once at start-up.
 
-A bundle that fails to load (tampered weights, incompatible card) is *refused*: logged with its name and the
-reason, reported by ``/readyz``, and the other bundles are served. A request names a model as ``name`` (its
+A bundle that fails to load (tampered weights, incompatible card) or cannot score on its own (a re-centred
+cross-subject model waiting for :meth:`~bci_brake.bundle.ModelBundle.set_reference`) is *refused*: logged with
+its name and the reason, reported by ``/readyz``, and the other bundles are served. A request names a model as ``name`` (its
 highest loaded version) or ``name@version``; names and versions follow :mod:`bci_brake.bundle` (a letter or digit
 first, then letters, digits, ``.``, ``_``, ``-``; integer versions), so no request can name a path.
 """
@@ -13,7 +14,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from bci_brake.bundle import NAME_PATTERN, load_model, parse_ref, registry_versions
-from bci_brake.validation import BciBrakeError
+from bci_brake.validation import BciBrakeError, ModelError
 
 log = logging.getLogger("bci_brake.api")
 
@@ -82,6 +83,11 @@ class ModelRegistry:
             for version in registry_versions(reg.root, name):
                 try:
                     bundle = load_model(reg.root / name / str(version))
+                    if bundle.needs_reference:
+                        raise ModelError(
+                            "recentering: expected a model that scores any subject, got a re-centred one that needs "
+                            "the subject's reference windows (ModelBundle.set_reference) before scoring"
+                        )
                 except Exception as exc:  # whatever breaks one bundle refuses that bundle only
                     reg._refuse(f"{name}@{version}", exc)
                     continue

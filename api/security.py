@@ -13,8 +13,6 @@ import re
 from fastapi import Request, Security
 from fastapi.security import APIKeyHeader, HTTPAuthorizationCredentials, HTTPBearer
 
-from .errors import error_response
-
 #: Default request body limit: 16 MiB holds about 350 JSON windows of 60 × 200 samples.
 DEFAULT_MAX_BODY_BYTES = 16 * 1024 * 1024
 
@@ -62,10 +60,11 @@ def websocket_key(headers, query_params) -> str | None:
 
 
 class BodyLimitMiddleware:
-    """Pure ASGI middleware refusing request bodies above `max_body_bytes` with 413.
+    """Pure ASGI middleware refusing request bodies above `max_body_bytes` (HTTP 413 via :class:`BodyTooLarge`).
 
-    A declared ``Content-Length`` above the limit is refused before anything is read; a body without one
-    (chunked transfer) is counted as it arrives and refused as soon as it passes the limit.
+    A declared ``Content-Length`` above the limit is refused on the route's first read, before any of the body
+    is received; a body without one (chunked transfer) is counted as it arrives and refused as soon as it
+    passes the limit. The error is raised inside the route, so it is counted under the route's metrics label.
     """
 
     def __init__(self, app, max_body_bytes: int):
@@ -77,18 +76,14 @@ class BodyLimitMiddleware:
             await self.app(scope, receive, send)
             return
         limit = self.max_body_bytes
-        for key, value in scope["headers"]:
-            if key == b"content-length":
-                if value.isdigit() and int(value) > limit:
-                    # refused before the app runs, so answered here rather than by the exception handlers
-                    message = _too_large(limit, value.decode("latin-1") + " bytes")
-                    await error_response(413, message, "body")(scope, receive, send)
-                    return
-                break
+        declared = next((v for k, v in scope["headers"] if k == b"content-length"), b"")
+        declared = int(declared) if declared.isdigit() else None
         received = 0
 
         async def counted():
             nonlocal received
+            if declared is not None and declared > limit:
+                raise BodyTooLarge(_too_large(limit, f"{declared} bytes"))
             message = await receive()
             if message["type"] == "http.request":
                 received += len(message.get("body", b""))

@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import importlib.util
 import io
 import os
 import socket
@@ -61,7 +62,7 @@ def _server(args: list[str], port: int, ready_path: str, timeout_s: float = 120.
             if time.monotonic() > deadline:
                 raise RuntimeError(f"server {args} not ready after {timeout_s:g} s")
             time.sleep(0.2)
-        yield f"http://127.0.0.1:{port}"
+        yield f"http://127.0.0.1:{port}", proc.pid
     finally:
         proc.terminate()
         try:
@@ -83,15 +84,27 @@ def _train_registry(root: Path) -> Path:
         subject=np.array(["01", "02"] * (n // 2), dtype=object), session=np.full(n, "", dtype=object),
         ch_names=list(EEG_60), sfreq=SFREQ, spec=bb.WindowSpec(), simulated=True,
     )
-    bundle = bb.train(ws, pipeline="riemann-xdawn-ts", random_state=0)
+    bundle = bb.train(ws, pipeline="riemann-xdawn-ts", random_state=0, progress=False)
     bundle.save(root / "riemann" / "1")
     return root
 
 
-def _sequential(client: httpx.Client, url: str, n: int, **request) -> np.ndarray:
-    """Latencies in ms of `n` sequential requests on one keep-alive connection (after 20 warm-up requests)."""
+def _cpu_s(pid: int) -> float | None:
+    """User + system CPU seconds of process `pid` so far (Linux ``/proc``; None elsewhere)."""
+    try:
+        fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    except OSError:
+        return None
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+
+def _sequential(client: httpx.Client, url: str, pid: int, n: int, **request) -> tuple[np.ndarray, float | None]:
+    """Latencies in ms of `n` sequential requests on one keep-alive connection (after 20 warm-up requests),
+    and the server's CPU ms per request (robust to other load on the machine; None where unavailable)."""
     out = np.empty(n)
     for i in range(-20, n):
+        if i == 0:
+            cpu0 = _cpu_s(pid)
         t0 = time.perf_counter()
         r = client.post(url, **request)
         dt = time.perf_counter() - t0
@@ -99,7 +112,8 @@ def _sequential(client: httpx.Client, url: str, n: int, **request) -> np.ndarray
             raise RuntimeError(f"{url}: {r.status_code} {r.text[:300]}")
         if i >= 0:
             out[i] = dt * 1e3
-    return out
+    cpu1 = _cpu_s(pid)
+    return out, None if cpu0 is None or cpu1 is None else (cpu1 - cpu0) / n * 1e3
 
 
 async def _load(url: str, n: int, concurrency: int, **request) -> tuple[float, float, int]:
@@ -147,14 +161,14 @@ def run(quick: bool = False) -> list[dict]:
         registry = _train_registry(Path(tmp) / "registry")
         ours_port, peer_port = _free_port(), _free_port()
         ours_args = ["-m", "bci_brake", "serve", "--registry", str(registry), "--port", str(ours_port)]
-        with _server(ours_args, ours_port, "/readyz") as ours, \
-                _server(["-m", "benchmarks.naive_http", str(peer_port)], peer_port, "/healthz") as peer:
+        with _server(ours_args, ours_port, "/readyz") as (ours, ours_pid), \
+                _server(["-m", "benchmarks.naive_http", str(peer_port)], peer_port, "/healthz") as (peer, peer_pid):
             score_url = f"{ours}/v1/models/riemann/score"
             with httpx.Client() as c:
-                t_peer = _sequential(c, f"{peer}/score", n_seq, **as_json)
+                t_peer, cpu_peer = _sequential(c, f"{peer}/score", peer_pid, n_seq, **as_json)
             with httpx.Client() as c:
-                t_json = _sequential(c, score_url, n_seq, **as_json)
-                t_npy = _sequential(c, score_url, n_seq, **as_npy)
+                t_json, cpu_json = _sequential(c, score_url, ours_pid, n_seq, **as_json)
+                t_npy, cpu_npy = _sequential(c, score_url, ours_pid, n_seq, **as_npy)
             load_peer = asyncio.run(_load(f"{peer}/score", n_load, concurrency, **as_json))
             load_json = asyncio.run(_load(score_url, n_load, concurrency, **as_json))
             load_npy = asyncio.run(_load(score_url, n_load, concurrency, **as_npy))
@@ -162,7 +176,8 @@ def run(quick: bool = False) -> list[dict]:
     def pct(t, q):
         return float(np.percentile(t, q))
 
-    seq = f"{n_seq} sequential keep-alive requests, 1 window 60×200"
+    http = "httptools" if importlib.util.find_spec("httptools") else "h11"
+    seq = f"{n_seq} sequential keep-alive requests, 1 window 60×200, uvicorn {http}"
     rows += [
         row(BENCH, "JSON p50", "ms", pct(t_json, 50), pct(t_peer, 50), False, f"{seq}; goal ≤ 1.5 ms, ≥ 3×"),
         row(BENCH, "JSON p99", "ms", pct(t_json, 99), pct(t_peer, 99), False, f"{seq}; goal ≤ 3 ms"),
@@ -170,13 +185,20 @@ def run(quick: bool = False) -> list[dict]:
             "float32 .npy body; peer: its JSON endpoint (it has no binary one); goal ≤ 1 ms"),
         row(BENCH, "npy p99", "ms", pct(t_npy, 99), pct(t_peer, 99), False, "float32 .npy body"),
     ]
-    load = f"{n_load} requests, concurrency {concurrency}"
-    for name, (rate, p99, errors), peer_load in (("JSON", load_json, load_peer), ("npy", load_npy, load_peer)):
+    if cpu_json is not None:
+        cpu = "server process CPU time per request (user + system), robust to other load on the machine"
         rows += [
-            row(BENCH, f"load {name} throughput", "req/s", rate, peer_load[0], True,
-                f"{load}; peer: JSON; errors ours {errors}, peer {peer_load[2]}"),
-            row(BENCH, f"load {name} p99", "ms", p99, peer_load[1], False, load),
+            row(BENCH, "JSON server CPU", "ms/request", cpu_json, cpu_peer, False, cpu),
+            row(BENCH, "npy server CPU", "ms/request", cpu_npy, cpu_peer, False, f"{cpu}; peer: JSON"),
         ]
+    load = f"{n_load} requests, concurrency {concurrency}; peer: its JSON endpoint"
+    for name, (rate, p99, _) in (("JSON", load_json), ("npy", load_npy)):
+        rows += [
+            row(BENCH, f"load {name} throughput", "req/s", rate, load_peer[0], True, load),
+            row(BENCH, f"load {name} p99", "ms", p99, load_peer[1], False, load),
+        ]
+    rows.append(row(BENCH, "load failed requests", "count", float(load_json[2] + load_npy[2]),
+                    float(load_peer[2]), False, "non-200 or transport errors over both load runs; expected 0"))
     return rows
 
 

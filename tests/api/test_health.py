@@ -72,3 +72,20 @@ def test_each_app_has_its_own_metrics(registry_dir):
         assert 'route="/healthz"' in a.get("/metrics").text
         assert 'route="/healthz"' not in b.get("/metrics").text
 
+
+
+def test_bundles_that_need_a_subject_reference_are_refused(registry_dir, monkeypatch):
+    import api.registry
+    from bci_brake.bundle import load_model
+
+    def load_recentred_lda(path):
+        bundle = load_model(path)
+        if bundle.name == "lda":  # as a re-centred cross-subject model reports itself before set_reference
+            bundle.estimator.needs_reference = True
+        return bundle
+
+    monkeypatch.setattr(api.registry, "load_model", load_recentred_lda)
+    with TestClient(create_app(registry=registry_dir)) as c:
+        ready = c.get("/readyz").json()
+    assert sorted(ready["loaded"]) == ["riemann@1", "riemann@2"]
+    assert ready["refused"][0]["model"] == "lda@1" and "set_reference" in ready["refused"][0]["reason"]

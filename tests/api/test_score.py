@@ -202,6 +202,7 @@ def test_body_limit_413_by_content_length_and_by_counting(client, windows):
 
     r = client.post(URL, params={"sfreq": 200}, content=chunks(), headers=NPY)
     assert r.status_code == 413 and r.json()["field"] == "body"
+    assert 'route="/v1/models/{name}/score",status="413"' in client.get("/metrics").text
 
 
 def test_method_not_allowed_keeps_the_error_shape(client):
