@@ -28,7 +28,6 @@ DEFAULT_MAX_CHUNK_BYTES = 1024 * 1024
 ENV_REGISTRY = "BCI_BRAKE_REGISTRY"
 ENV_API_KEY = "BCI_BRAKE_API_KEY"
 ENV_MAX_BODY = "BCI_BRAKE_MAX_BODY_BYTES"
-ENV_TORCH_THREADS = "BCI_BRAKE_TORCH_THREADS"
 
 DESCRIPTION = """Brake-intention scores (I_EEG) from raw EEG windows.
 
@@ -39,10 +38,13 @@ chunks, one score message per step."""
 
 
 def _limit_torch_threads() -> None:
-    """One intra-op thread per worker for CNN bundles (override with ``BCI_BRAKE_TORCH_THREADS``): requests
-    are already concurrent, and oversubscribed cores only add latency."""
+    """One torch intra-op thread per worker for CNN bundles (``BCI_BRAKE_TORCH_THREADS`` overrides): requests
+    are already concurrent, and oversubscribed cores only add latency. The bundles' scoring helpers cap their
+    threads by this setting (:mod:`bci_brake.pipelines.fast_threads`)."""
     if "torch" in sys.modules:
-        sys.modules["torch"].set_num_threads(int(os.environ.get(ENV_TORCH_THREADS, "1")))
+        from bci_brake.pipelines.fast_threads import ENV_THREADS, scoring_threads
+
+        sys.modules["torch"].set_num_threads(scoring_threads() if os.environ.get(ENV_THREADS) else 1)
 
 
 def create_app(

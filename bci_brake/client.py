@@ -224,29 +224,29 @@ class BrakeClient:
         """
         model = self._model(model)
         X = np.asarray(windows)
-        if X.dtype.kind != "f":
+        if X.dtype.kind != "f" or X.dtype.itemsize < 4:  # the server takes float32 and float64
             X = X.astype(np.float64)
         if X.ndim == 2:
             X = X[np.newaxis]
-        if X.ndim != 3:
-            raise ValidationError(f"windows: expected shape (n_windows, n_channels, n_times), got {X.shape}")
+        if X.ndim != 3 or X.shape[0] == 0:
+            raise ValidationError(f"windows: expected shape (n_windows >= 1, n_channels, n_times), got {X.shape}")
         if ch_names is not None:
             card_names = self.model_card(model)["ch_names"]
             if len(ch_names) != X.shape[1]:
                 raise ValidationError(f"ch_names: expected {X.shape[1]} names (one per row), got {len(ch_names)}")
             if list(ch_names) != list(card_names):
                 X = X[:, pick_indices(ch_names, card_names, what="ch_names")]
-        per_window = max(1, X[0].nbytes)
-        step = max(1, min(self.batch_size, MAX_REQUEST_BYTES // per_window))
+        step = max(1, min(self.batch_size, MAX_REQUEST_BYTES // max(1, X[0].nbytes)))
         params = {"sfreq": float(sfreq), "units": units}
         headers = {"content-type": "application/x-npy"}
         parts = []
-        for lo in range(0, max(X.shape[0], 1), step):
+        for lo in range(0, X.shape[0], step):
             buf = io.BytesIO()
             np.save(buf, np.ascontiguousarray(X[lo : lo + step]), allow_pickle=False)
             r = self._request("POST", f"/v1/models/{model}/score", content=buf.getvalue(), params=params,
                               headers=headers)
             parts.append(orjson.loads(r.content))
+            model = parts[0]["model"]  # later batches pin the version that scored the first
         return Scores(
             model=parts[0]["model"],
             p_brake=np.concatenate([np.asarray(p["p_brake"], dtype=np.float64) for p in parts]),

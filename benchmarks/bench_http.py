@@ -84,8 +84,10 @@ def _train_registry(root: Path) -> Path:
         subject=np.array(["01", "02"] * (n // 2), dtype=object), session=np.full(n, "", dtype=object),
         ch_names=list(EEG_60), sfreq=SFREQ, spec=bb.WindowSpec(), simulated=True,
     )
+    from bci_brake.bundle import save_to_registry
+
     bundle = bb.train(ws, pipeline="riemann-xdawn-ts", random_state=0, progress=False)
-    bundle.save(root / "riemann" / "1")
+    save_to_registry(bundle, root, "riemann")
     return root
 
 

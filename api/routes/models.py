@@ -48,5 +48,7 @@ async def model_card(
     request: Request,
     name: str = Path(description="Model name, or name@version to pin a version (default: the highest)."),
 ) -> Response:
-    card = request.app.state.registry.get(name).bundle.card
+    served = request.app.state.registry.get(name)
+    # the registry address is the identity clients use (it equals the card's when saved with save_to_registry)
+    card = {**served.bundle.card, "name": served.name, "version": served.version}
     return Response(orjson.dumps(card, option=orjson.OPT_SERIALIZE_NUMPY), media_type="application/json")

@@ -47,6 +47,8 @@ def test_client_reorders_channels_and_drops_extras(brake, bundle, windows):
 def test_client_batches_large_arrays(live_server, bundle, windows):
     with BrakeClient(live_server.url, api_key=KEY, batch_size=4, model="riemann@1") as c:
         scores = c.score(windows, sfreq=200)
+        with pytest.raises(ValidationError, match="n_windows >= 1"):
+            c.score(windows[:0], sfreq=200)
     assert scores.model == "riemann@1"
     expected = np.concatenate([bundle.predict_proba(windows[:4]), bundle.predict_proba(windows[4:])])
     np.testing.assert_array_equal(scores.p_brake, expected)  # the same batches give the same bits
@@ -91,6 +93,7 @@ def test_wrong_key_is_401(live_server, windows):
 def test_connection_errors_are_retried_then_reported():
     port = free_port()  # nothing listens there
     with BrakeClient(f"http://127.0.0.1:{port}", retries=2, model="riemann", timeout=2) as c:
+        assert c.health() is False
         t0 = time.monotonic()
         with pytest.raises(BrakeClientError) as err:
             c.models()
@@ -99,6 +102,7 @@ def test_connection_errors_are_retried_then_reported():
 
 
 def test_models_and_card(brake, bundle):
+    assert brake.health() is True
     names = {m["name"] for m in brake.models()}
     assert names == {"riemann", "lda"}
     assert brake.model_card()["ch_names"] == bundle.ch_names

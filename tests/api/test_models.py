@@ -45,3 +45,17 @@ def test_bad_model_references(client, path, status, fragment):
     r = client.get(path)
     assert r.status_code == status, r.text
     assert fragment in r.json()["detail"]
+
+
+def test_a_bundle_is_addressed_by_its_registry_directory(registry_dir, tmp_path):
+    import shutil
+
+    from fastapi.testclient import TestClient
+
+    from api import create_app
+
+    shutil.copytree(registry_dir / "riemann" / "1", tmp_path / "alias" / "3")  # the card still says riemann@1
+    with TestClient(create_app(registry=tmp_path)) as c:
+        card = c.get("/v1/models/alias").json()
+        assert (card["name"], card["version"]) == ("alias", 3)
+        assert c.get("/v1/models").json()["models"][0]["model"] == "alias@3"
