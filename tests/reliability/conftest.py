@@ -155,6 +155,11 @@ class LiveServer:
             time.sleep(0.02)
         return self
 
+    def get_openapi(self) -> dict:
+        import httpx
+
+        return httpx.get(f"{self.url}/openapi.json", timeout=10).json()
+
     def __exit__(self, *exc) -> None:
         self.server.should_exit = True
         self.thread.join(30)
