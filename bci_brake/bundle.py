@@ -258,6 +258,8 @@ class ModelBundle:
     def save(self, path) -> Path:
         """Write the bundle directory atomically: ``card.json`` plus ``model.skops`` or ``model.pt``.
 
+        `path` must not exist, be empty, or hold a bundle (which is replaced).
+
         Returns
         -------
         path : Path

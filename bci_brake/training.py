@@ -70,7 +70,8 @@ def _inner_cv_description(groups: np.ndarray, n_splits: int, gap_s: float) -> st
     n_groups = np.unique(groups).size
     if n_groups >= MIN_GROUPS_FOR_SUBJECT_FOLDS:
         return f"GroupKFold({min(n_splits, n_groups)}) over subjects"
-    return f"{n_splits} consecutive time blocks per subject, training windows within {gap_s:g} s of held-out ones dropped"
+    return (f"{n_splits} consecutive time blocks per subject and class, training windows within {gap_s:g} s of "
+            f"held-out ones dropped")
 
 
 def train(ws, pipeline="riemann-xdawn-ts", random_state: int = 0, threshold=None, progress: bool = True,
@@ -125,7 +126,7 @@ def train(ws, pipeline="riemann-xdawn-ts", random_state: int = 0, threshold=None
 
     n_splits = config["inner_cv"]["n_splits"]
     gap_s = spec.length_s
-    splits = inner_splits(groups, times, n_splits=n_splits, gap_s=gap_s)
+    splits = inner_splits(groups, times, n_splits=n_splits, gap_s=gap_s, y=y)
     oof = np.full(y.size, np.nan)
     fold_aucs = []
     for train_idx, test_idx in tqdm(splits, desc=f"inner CV {config['name']}", unit="fold", disable=not progress):

@@ -67,7 +67,8 @@ def show(
         f"({card.get('context_s', 0):g} s context + {card.get('window_s', 0):g} s window); model rate "
         f"{card.get('model_sfreq', 0):g} Hz",
         f"trained on:   {len(card.get('subjects', []))} subjects ({', '.join(card.get('subjects', []))})"
-        f"{', simulated data' if card.get('simulated') else ''}; windows {card.get('n_windows')}",
+        f"{', simulated data' if card.get('simulated') else ''}; windows: "
+        f"{card.get('n_windows', {}).get('0', 0)} non-target, {card.get('n_windows', {}).get('1', 0)} target",
         f"inner-CV AUC: {m.get('inner_cv_auc_mean', float('nan')):.3f} ± {m.get('inner_cv_auc_sd', float('nan')):.3f}"
         f" ({m.get('inner_cv', '')})",
         f"threshold:    {card['threshold']:.4g} ({json.dumps(rule)})",

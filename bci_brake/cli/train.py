@@ -52,6 +52,7 @@ def train(
 
     from ..bundle import card_summary, check_model_name, save_to_registry
     from ..io import read_dataset
+    from ..pipelines.registry import load_pipeline_config
     from ..training import format_summary
     from ..training import train as run_train
     from ..validation import ValidationError
@@ -63,9 +64,10 @@ def train(
     if name is not None:
         check_model_name(name)
     rule = parse_threshold(threshold)
+    config = load_pipeline_config(pipeline)  # a typo fails before minutes of reading
     recordings = read_dataset(data, subjects=subjects, exclude_subjects=exclude_subjects, progress=True)
     windows = extract_windows(recordings, WindowSpec())
-    bundle = run_train(windows, pipeline=pipeline, random_state=seed, threshold=rule, progress=True, name=name)
+    bundle = run_train(windows, pipeline=config, random_state=seed, threshold=rule, progress=True, name=name)
     path = save_to_registry(bundle, registry, name) if name is not None else bundle.save(out)
     if json_out:
         typer.echo(json.dumps(card_summary(bundle.card, path), indent=2))

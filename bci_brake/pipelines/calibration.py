@@ -3,7 +3,9 @@
 MDM's ``predict_proba`` is a softmax of negative squared Riemannian distances to the class means: it ranks
 windows well, but its scale depends on the matrix size and the spread of the data, so 0.5 means nothing in
 particular. :class:`PlattCalibratedClassifier` fits ``p = sigmoid(a * logit(p_raw) + b)`` on out-of-fold scores
-(Platt 1999), with class-balanced weights so that calibrated probabilities share the meaning of the other
+(Platt 1999: Newton's method on the cross-entropy against the smoothed targets ``(N+ + 1) / (N+ + 2)`` and
+``1 / (N- + 2)``, which keeps the fit finite when the scores separate the classes), with class-balanced weights so
+that calibrated probabilities share the meaning of the other
 pipelines' (class-balanced LR, LDA with equal priors, class-weighted CNN loss): the posterior under equal class
 priors. Unlike :class:`sklearn.calibration.CalibratedClassifierCV`, the folds follow subjects (``groups``) or
 time, never a random shuffle of overlapping windows.
@@ -25,6 +27,52 @@ _EPS = 1e-9
 def _logit(p: np.ndarray) -> np.ndarray:
     p = np.clip(p, _EPS, 1 - _EPS)
     return np.log(p) - np.log1p(-p)
+
+
+def fit_sigmoid(score: np.ndarray, y: np.ndarray, max_iter: int = 100) -> tuple[float, float]:
+    """Platt scaling: ``(a, b)`` minimising the class-balanced cross-entropy of ``sigmoid(a * score + b)``.
+
+    Parameters
+    ----------
+    score : ndarray, shape (n,)
+        Uncalibrated scores (here the logit of the raw probability).
+    y : ndarray of {0, 1}, shape (n,)
+        Both classes must occur.
+
+    Returns
+    -------
+    a, b : float
+    """
+    from scipy.special import expit
+
+    score = np.asarray(score, dtype=float)
+    y = np.asarray(y).astype(bool)
+    n_pos, n_neg = int(y.sum()), int((~y).sum())
+    target = np.where(y, (n_pos + 1.0) / (n_pos + 2.0), 1.0 / (n_neg + 2.0))
+    w = np.where(y, 0.5 / n_pos, 0.5 / n_neg)  # each class weighs one half
+
+    def loss(a, b):
+        z = a * score + b
+        return float(np.sum(w * (np.logaddexp(0, z) - target * z)))
+
+    a, b = 0.0, 0.0
+    current = loss(a, b)
+    for _ in range(max_iter):
+        p = expit(a * score + b)
+        r = w * (p - target)
+        h = w * p * (1 - p)
+        grad = np.array([r @ score, r.sum()])
+        hess = np.array([[h @ score**2, h @ score], [h @ score, h.sum()]]) + 1e-12 * np.eye(2)
+        step = np.linalg.solve(hess, grad)
+        lam = 1.0
+        while lam > 1e-10 and loss(a - lam * step[0], b - lam * step[1]) > current:
+            lam /= 2
+        a, b = a - lam * step[0], b - lam * step[1]
+        new = loss(a, b)
+        if current - new < 1e-14:
+            break
+        current = new
+    return float(a), float(b)
 
 
 def _base_has(name: str):
@@ -66,19 +114,20 @@ class PlattCalibratedClassifier(ClassifierMixin, BaseEstimator):
         groups : ndarray, shape (n_windows,), optional
             Subject of each window.
         """
-        from sklearn.linear_model import LogisticRegression
-
         X, y = validate_data(self, X, y, allow_nd=True)
         check_classification_targets(y)
         self.classes_ = np.unique(y)
-        if self.classes_.size != 2:
-            raise ValueError(f"y: expected 2 classes, got {self.classes_.size}")
+        if self.classes_.size == 1:
+            raise ValueError("y: expected 2 classes, got one class")
+        if self.classes_.size > 2:
+            raise ValueError(f"y: expected 2 classes, got {self.classes_.size}. Only binary classification is "
+                             "supported.")
         if self.estimator is None:
             raise ValueError("estimator: expected a classifier, got None")
         y01 = (y == self.classes_[1]).astype(int)
         g = np.zeros(y.size) if groups is None else np.asarray(groups)
         oof = np.full(y.size, np.nan)
-        for train, test in inner_splits(g, n_splits=self.n_splits, gap_s=0.0):
+        for train, test in inner_splits(g, n_splits=self.n_splits, gap_s=0.0, y=y01):
             if np.unique(y01[train]).size < 2:
                 continue
             est = fit_estimator(clone(self.estimator), X[train], y01[train], groups=g[train])
@@ -86,9 +135,7 @@ class PlattCalibratedClassifier(ClassifierMixin, BaseEstimator):
         ok = ~np.isnan(oof)
         if np.unique(y01[ok]).size < 2:
             raise ValueError("y: expected both classes among the out-of-fold predictions, got one")
-        sigmoid = LogisticRegression(C=1e4, class_weight="balanced").fit(_logit(oof[ok])[:, None], y01[ok])
-        self.a_ = float(sigmoid.coef_[0, 0])
-        self.b_ = float(sigmoid.intercept_[0])
+        self.a_, self.b_ = fit_sigmoid(_logit(oof[ok]), y01[ok])
         self.estimator_ = fit_estimator(clone(self.estimator), X, y01, groups=None if groups is None else g)
         return self
 
@@ -102,7 +149,8 @@ class PlattCalibratedClassifier(ClassifierMixin, BaseEstimator):
 
     def predict(self, X, groups=None):
         """Class labels, shape (n_windows,)."""
-        return self.classes_[(self.predict_proba(X, groups)[:, 1] >= 0.5).astype(int)]
+        p1 = self.predict_proba(X, groups)[:, 1]
+        return self.classes_[(p1 >= 0.5).astype(int)]
 
     @available_if(_base_has("set_reference"))
     def set_reference(self, X):
@@ -115,3 +163,9 @@ class PlattCalibratedClassifier(ClassifierMixin, BaseEstimator):
         """True when the base estimator needs :meth:`set_reference` before scoring."""
         check_is_fitted(self, "estimator_")
         return bool(getattr(self.estimator_, "needs_reference", False))
+
+    def __sklearn_tags__(self):
+        tags = super().__sklearn_tags__()
+        tags.classifier_tags.multi_class = False
+        tags.input_tags.three_d_array = True
+        return tags

@@ -277,10 +277,6 @@ def _validate_preprocessing(value, where):
         raise ConfigError(f"{where}: preprocessing: expected a mapping, got {type(value).__name__}")
     defaults = {k: v for k, v in Preprocessor().get_params().items() if k in PREPROCESSING_KEYS}
     out = _validate_params("preprocessing", value, defaults, where)
-    for key in ("l_freq", "h_freq", "baseline_s"):
-        if key in out and out[key] is not None and (isinstance(out[key], bool)
-                                                    or not isinstance(out[key], (int, float))):
-            raise ConfigError(f"{where}: preprocessing: {key}: expected a number or null, got {out[key]!r}")
     if "reference" in out and out["reference"] not in ("average", None):
         raise ConfigError(f"{where}: preprocessing: reference: expected 'average' or null, got {out['reference']!r}")
     return out
@@ -304,9 +300,10 @@ def _validate_steps(steps, where) -> list[dict]:
             raise ConfigError(f"{where}: step {i}: expected one of {', '.join(STEPS)}, got {name!r}")
         spec = STEPS[name]
         if spec.takes != kind:
+            source = "the pipeline's input" if i == 1 else f"step {i - 1}"
             raise ConfigError(
                 f"{where}: step {i} {name}: expected input {_KIND_WORDS[spec.takes]}, got {_KIND_WORDS[kind]} "
-                f"from the step before"
+                f"({source})"
             )
         params = _validate_params(f"step {i} {name}", step.get("parameters") or {}, _step_defaults(name), where)
         out.append({"name": name, "parameters": params})
@@ -352,14 +349,16 @@ def _validate_params(what: str, given, defaults: dict, where: str) -> dict:
     out = {}
     for key, value in given.items():
         default = defaults[key]
-        if isinstance(default, bool):
+        if value is None:  # "no value" (e.g. h_freq: null); estimators that need one say so themselves
+            ok = True
+        elif isinstance(default, bool):
             ok = isinstance(value, bool)
         elif isinstance(default, int):
             ok = isinstance(value, int) and not isinstance(value, bool)
         elif isinstance(default, float):
             ok = isinstance(value, (int, float)) and not isinstance(value, bool)
         elif isinstance(default, str):
-            ok = isinstance(value, str) or value is None
+            ok = isinstance(value, str)
         elif isinstance(default, (tuple, list)):
             ok = isinstance(value, (tuple, list))
         else:

@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import numpy as np
 from sklearn.base import BaseEstimator, ClassifierMixin, clone
+from sklearn.utils.multiclass import check_classification_targets
 from sklearn.utils.validation import check_is_fitted, validate_data
 
 from pyriemann.estimation import XdawnCovariances
@@ -168,6 +169,7 @@ class RecenteredClassifier(ClassifierMixin, BaseEstimator):
             Subject of each window; None = one subject.
         """
         X, y = validate_data(self, X, y, allow_nd=True)
+        check_classification_targets(y)
         if self.covariances is None or self.classifier is None:
             raise ValueError("covariances and classifier: expected estimators, got None")
         groups = np.zeros(len(y)) if groups is None else np.asarray(groups)
@@ -229,8 +231,15 @@ class RecenteredClassifier(ClassifierMixin, BaseEstimator):
 
     def predict_proba(self, X, groups=None):
         """Probabilities, shape (n_windows, 2); `groups` re-centres each group at its own mean."""
-        return self.classifier_.predict_proba(self._transform(X, groups))
+        C = self._transform(X, groups)
+        return self.classifier_.predict_proba(C)
 
     def predict(self, X, groups=None):
         """Class labels, shape (n_windows,)."""
-        return self.classes_[np.argmax(self.predict_proba(X, groups), axis=1)]
+        proba = self.predict_proba(X, groups)
+        return self.classes_[np.argmax(proba, axis=1)]
+
+    def __sklearn_tags__(self):
+        tags = super().__sklearn_tags__()
+        tags.input_tags.three_d_array = True
+        return tags

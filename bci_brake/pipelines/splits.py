@@ -27,13 +27,16 @@ def _far_from(t_train: np.ndarray, t_test: np.ndarray, gap_s: float) -> np.ndarr
     return np.minimum(left, right) >= gap_s
 
 
-def _blocks(groups: np.ndarray, n_blocks: int) -> np.ndarray:
-    """Block number (0..n_blocks-1) of each window: consecutive runs of each group's windows, in array order."""
+def _blocks(groups: np.ndarray, n_blocks: int, y: np.ndarray | None) -> np.ndarray:
+    """Block number (0..n_blocks-1) of each window: consecutive runs of each group's windows in array (time)
+    order, cut per class when `y` is given so that every block holds both classes."""
     block = np.empty(groups.size, dtype=np.int64)
     for g in dict.fromkeys(groups.tolist()):
         idx = np.flatnonzero(groups == g)
-        for k, part in enumerate(np.array_split(idx, n_blocks)):
-            block[part] = k
+        parts = [idx] if y is None else [idx[y[idx] == c] for c in np.unique(y[idx])]
+        for part in parts:
+            for k, chunk in enumerate(np.array_split(part, n_blocks)):
+                block[chunk] = k
     return block
 
 
@@ -47,7 +50,8 @@ def _without_overlap(train: np.ndarray, test: np.ndarray, groups, times, gap_s) 
     return train[keep]
 
 
-def inner_splits(groups, times=None, n_splits: int = 5, gap_s: float = 1.0) -> list[tuple[np.ndarray, np.ndarray]]:
+def inner_splits(groups, times=None, n_splits: int = 5, gap_s: float = 1.0,
+                 y=None) -> list[tuple[np.ndarray, np.ndarray]]:
     """Folds for inner cross-validation.
 
     Parameters
@@ -63,6 +67,9 @@ def inner_splits(groups, times=None, n_splits: int = 5, gap_s: float = 1.0) -> l
     gap_s : float
         Minimum distance (s) between training and held-out windows of a subject; at least the raw window length
         so that no two windows on different sides share a sample.
+    y : ndarray, shape (n_windows,), optional
+        Labels: time blocks are then cut per class (the k-th block of targets with the k-th block of
+        non-targets), so every fold can be scored.
 
     Returns
     -------
@@ -76,7 +83,7 @@ def inner_splits(groups, times=None, n_splits: int = 5, gap_s: float = 1.0) -> l
 
         cv = GroupKFold(n_splits=min(n_splits, n_groups))
         return list(cv.split(np.zeros(groups.size), groups=groups))
-    block = _blocks(groups, n_splits)
+    block = _blocks(groups, n_splits, None if y is None else np.asarray(y))
     out = []
     for k in range(n_splits):
         test = np.flatnonzero(block == k)

@@ -1,0 +1,343 @@
+"""Pipelines: YAML registry and its errors, custom estimators (sklearn checks), held-out-subject separation,
+re-centering, batched covariances, thresholds and inner splits."""
+
+from __future__ import annotations
+
+import copy
+import warnings
+
+import numpy as np
+import pytest
+from sklearn.base import BaseEstimator, TransformerMixin, clone
+from sklearn.metrics import roc_auc_score
+
+import bci_brake as bb
+from bci_brake.pipelines import build_estimator, list_pipelines, load_pipeline_config
+from bci_brake.pipelines.registry import PIPELINES_ENV
+from bci_brake.validation import ConfigError, ModelError, ValidationError
+
+from .synthetic_erp import erp_windowset
+
+SHIPPED = ["eeginception", "eegnet", "lda-haufe", "riemann-mdm", "riemann-xdawn-ts"]
+
+
+@pytest.fixture(scope="module")
+def cohort():
+    """Four synthetic subjects; subject 04 is held out."""
+    ws = erp_windowset(n_subjects=4)
+    return ws.subset(ws.subject != "04"), ws.subset(ws.subject == "04")
+
+
+def _quick(name: str) -> dict:
+    """A shipped config with few CNN epochs (tests)."""
+    config = load_pipeline_config(name)
+    if "training" in config:
+        config["training"].update(max_epochs=6, patience=3, batch_size=32)
+    return config
+
+
+# -- registry --------------------------------------------------------------------------------------------------
+def test_the_five_pipelines_are_shipped_and_build():
+    assert list_pipelines() == SHIPPED
+    for name in SHIPPED:
+        config = load_pipeline_config(name)
+        assert config["name"] == name and config["threshold"]["method"] in ("far", "youden", "fixed")
+        est = build_estimator(config, model_sfreq=100.0)
+        assert hasattr(est, "fit") and hasattr(est, "predict_proba")
+    assert load_pipeline_config("riemann-mdm")["calibration"] == "sigmoid"
+    ts = load_pipeline_config("riemann-xdawn-ts")["steps"]
+    assert [s["name"] for s in ts] == ["XdawnCovariances", "TangentSpace", "LogisticRegression"]
+    assert ts[0]["parameters"]["nfilter"] == 4 and ts[0]["parameters"]["estimator"] == "oas"
+
+
+def test_unknown_pipeline_lists_the_available_ones():
+    with pytest.raises(ConfigError, match="expected one of eeginception, eegnet, lda-haufe"):
+        load_pipeline_config("riemann-typo")
+
+
+def test_pipeline_env_override_and_yaml_path(tmp_path, monkeypatch):
+    text = (
+        "name: tiny\nsteps:\n  - name: IntervalMeans\n    parameters: {n_intervals: 6}\n"
+        "  - name: LinearDiscriminantAnalysis\n    parameters: {solver: lsqr, shrinkage: auto}\n"
+        "threshold: youden\n"
+    )
+    (tmp_path / "tiny.yaml").write_text(text)
+    monkeypatch.setenv(PIPELINES_ENV, str(tmp_path))
+    assert list_pipelines() == ["tiny"]
+    assert load_pipeline_config("tiny")["threshold"] == {"method": "youden"}
+    monkeypatch.delenv(PIPELINES_ENV)
+    by_path = load_pipeline_config(str(tmp_path / "tiny.yaml"))
+    assert by_path["steps"][0]["parameters"] == {"n_intervals": 6}
+    with pytest.raises(ConfigError, match="expected an existing YAML file"):
+        load_pipeline_config(str(tmp_path / "missing.yaml"))
+
+
+def _base() -> dict:
+    return copy.deepcopy(load_pipeline_config("riemann-xdawn-ts"))
+
+
+@pytest.mark.parametrize(
+    "mutate, message",
+    [
+        (lambda c: c.update(colour="red"), r"unknown keys \['colour'\]"),
+        (lambda c: c["steps"].__setitem__(1, {"name": "TangentSpaace"}), "step 2: expected one of XdawnCovariances"),
+        (lambda c: c["steps"][0]["parameters"].update(nfilters=4), r"step 1 XdawnCovariances: unknown parameters "
+                                                                    r"\['nfilters'\]"),
+        (lambda c: c["steps"][0]["parameters"].update(nfilter="four"), "nfilter: expected int"),
+        (lambda c: c["steps"][2]["parameters"].update(C="1.0"), "C: expected float"),
+        (lambda c: c["steps"].reverse(), r"step 1 LogisticRegression: expected input feature vectors, got "
+                                             r"preprocessed windows \(the pipeline's input\)"),
+        (lambda c: c["steps"].pop(), "expected the last step to be a classifier"),
+        (lambda c: c.update(recentering="yes"), "recentering: expected one of none, unsupervised"),
+        (lambda c: c.update(threshold={"method": "far", "far_per_min": -1}), "far_per_min: expected a positive"),
+        (lambda c: c.update(threshold={"method": "magic"}), "method: expected one of far, youden, fixed"),
+        (lambda c: c.update(inner_cv={"n_splits": 1}), "n_splits: expected an integer >= 2"),
+        (lambda c: c.update(preprocessing={"h_freq": "15"}), "h_freq: expected float like the default 15.0, got '15'"),
+        (lambda c: c.update(preprocessing={"notch": 50}), r"preprocessing: unknown parameters \['notch'\]"),
+        (lambda c: c.update(training={"max_epochs": 3}), "training: expected only in CNN pipelines"),
+        (lambda c: c.update(steps=[]), "steps: expected a non-empty list"),
+    ],
+)
+def test_config_errors_name_the_problem(mutate, message):
+    config = _base()
+    mutate(config)
+    with pytest.raises(ConfigError, match=message):
+        load_pipeline_config(config)
+
+
+def test_null_preprocessing_edges_are_accepted():
+    config = _base()
+    config["preprocessing"] = {"h_freq": None, "baseline_s": None}
+    assert load_pipeline_config(config)["preprocessing"] == {"h_freq": None, "baseline_s": None}
+
+
+def test_sklearn_parameter_values_are_checked_before_fitting():
+    config = _base()
+    config["steps"][2]["parameters"]["class_weight"] = "heavy"
+    with pytest.raises(ConfigError, match="step LogisticRegression: The 'class_weight' parameter"):
+        build_estimator(load_pipeline_config(config), model_sfreq=100.0)
+
+
+def test_yaml_syntax_and_shape_errors(tmp_path):
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("name: bad\nsteps: [\n  - name: MDM\n")
+    with pytest.raises(ConfigError, match="bad.yaml: expected valid YAML, got a syntax error at line"):
+        load_pipeline_config(str(bad))
+    bad.write_text("- just\n- a list\n")
+    with pytest.raises(ConfigError, match="expected a mapping of pipeline settings, got list"):
+        load_pipeline_config(str(bad))
+
+
+def test_cnn_and_recentering_constraints():
+    cnn = copy.deepcopy(load_pipeline_config("eegnet"))
+    cnn["calibration"] = "sigmoid"
+    with pytest.raises(ConfigError, match="calibration: expected 'none' for CNN pipelines"):
+        load_pipeline_config(cnn)
+    cnn = copy.deepcopy(load_pipeline_config("eegnet"))
+    cnn["steps"][0]["parameters"]["F1"] = 8.5
+    with pytest.raises(ConfigError, match="F1: expected int"):
+        load_pipeline_config(cnn)
+    lda = copy.deepcopy(load_pipeline_config("lda-haufe"))
+    lda["recentering"] = "unsupervised"
+    with pytest.raises(ConfigError, match="recentering: expected 'none' for a pipeline without a covariance step"):
+        load_pipeline_config(lda)
+
+
+# -- custom estimators follow sklearn's rules --------------------------------------------------------------------
+class _DiagExp(TransformerMixin, BaseEstimator):
+    """2-D features → diagonal SPD matrices (lets check_estimator's 2-D data reach an SPD classifier)."""
+
+    def fit(self, X, y=None):
+        return self
+
+    def transform(self, X):
+        X = np.clip(np.asarray(X, dtype=float), -30, 30)
+        return np.stack([np.diag(np.exp(row)) for row in X])
+
+
+def _custom_estimators():
+    from pyriemann.classification import MDM
+    from sklearn.linear_model import LogisticRegression
+
+    from bci_brake.pipelines.calibration import PlattCalibratedClassifier
+    from bci_brake.pipelines.lda import IntervalMeans
+    from bci_brake.pipelines.riemann import RecenteredClassifier
+
+    return [IntervalMeans(n_intervals=1), PlattCalibratedClassifier(LogisticRegression(), n_splits=2),
+            RecenteredClassifier(_DiagExp(), MDM())]
+
+
+@pytest.mark.parametrize("estimator", _custom_estimators(), ids=lambda e: type(e).__name__)
+def test_custom_estimators_pass_check_estimator(estimator):
+    from sklearn.utils.estimator_checks import check_estimator
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        results = check_estimator(estimator, on_fail=None)
+    failed = [(r["check_name"], str(r["exception"])[:200]) for r in results if r["status"] == "failed"]
+    assert results and not failed
+
+
+def test_cnn_classifier_follows_the_parameter_rules():
+    from bci_brake.pipelines.cnn import CNNClassifier
+
+    est = CNNClassifier(architecture="EEGInceptionERP", module_params={"n_filters": 4}, max_epochs=2)
+    twin = clone(est)
+    assert twin.get_params() == est.get_params() and twin is not est
+    with pytest.raises(ValueError, match="architecture: expected one of EEGNet, EEGInceptionERP"):
+        CNNClassifier(architecture="ResNet").fit(np.zeros((8, 2, 32)), np.r_[np.zeros(4), np.ones(4)])
+
+
+def test_interval_means_are_the_interval_averages():
+    from bci_brake.pipelines.lda import IntervalMeans
+
+    X = np.arange(2 * 3 * 10, dtype=float).reshape(2, 3, 10)
+    F = IntervalMeans(n_intervals=4).fit(X).transform(X)  # intervals of 3, 3, 2, 2 samples
+    expected = np.stack([X[..., :3].mean(-1), X[..., 3:6].mean(-1), X[..., 6:8].mean(-1), X[..., 8:].mean(-1)], -1)
+    np.testing.assert_allclose(F, expected.reshape(2, -1))
+    with pytest.raises(ValueError, match="n_intervals: expected at most 10"):
+        IntervalMeans(n_intervals=11).fit(X)
+
+
+# -- batched Xdawn covariances equal pyRiemann's -----------------------------------------------------------------
+def test_batched_covariances_equal_pyriemann_and_convert_back(cohort):
+    from pyriemann.estimation import XdawnCovariances
+    from sklearn.covariance import oas
+
+    from bci_brake.pipelines.riemann import BatchedXdawnCovariances, as_pyriemann, oas_covariances
+
+    rng = np.random.default_rng(1)
+    X = rng.normal(size=(5, 6, 40))
+    np.testing.assert_allclose(oas_covariances(X), np.stack([oas(x.T)[0] for x in X]), rtol=1e-12, atol=1e-15)
+
+    train, _ = cohort
+    Xp = bb.Preprocessor(sfreq=train.sfreq, window_s=train.spec.window_s).fit().transform(train.X[:200])
+    y = train.y[:200]
+    ours = BatchedXdawnCovariances(nfilter=4, estimator="oas", xdawn_estimator="oas").fit(Xp, y)
+    stock = XdawnCovariances(nfilter=4, estimator="oas", xdawn_estimator="oas").fit(Xp, y)
+    np.testing.assert_allclose(ours.transform(Xp), stock.transform(Xp), rtol=1e-10, atol=1e-30)
+    converted = as_pyriemann(ours)
+    assert type(converted) is XdawnCovariances
+    np.testing.assert_array_equal(converted.transform(Xp), stock.transform(Xp))
+
+
+# -- each pipeline separates a held-out subject ------------------------------------------------------------------
+@pytest.mark.parametrize(
+    "name",
+    ["riemann-xdawn-ts", "riemann-mdm", "lda-haufe",
+     pytest.param("eegnet", marks=pytest.mark.slow), pytest.param("eeginception", marks=pytest.mark.slow)],
+)
+def test_each_pipeline_separates_a_held_out_subject(cohort, name):
+    train, test = cohort
+    model = bb.train(train, pipeline=_quick(name), progress=False)
+    p = model.predict_proba(test.X)
+    assert p.shape == (len(test),) and np.all((p >= 0) & (p <= 1))
+    assert roc_auc_score(test.y, p) > 0.7
+    assert model.card["metrics"]["inner_cv_auc_mean"] > 0.6
+
+
+def test_unsupervised_recentering_needs_and_uses_the_scored_subjects_data(cohort):
+    train, test = cohort
+    config = _base()
+    config["recentering"] = "unsupervised"
+    model = bb.train(train, pipeline=config, progress=False)
+    assert model.needs_reference
+    assert model.card["recentering"]["method"] == "unsupervised"
+    assert "unlabelled windows of the scored subject" in model.card["recentering"]["scoring_needs"]
+    with pytest.raises(ModelError, match="call set_reference"):
+        model.predict_proba(test.X[:5])
+    model.set_reference(test.X)  # unlabelled: labels are never passed
+    assert not model.needs_reference
+    assert roc_auc_score(test.y, model.predict_proba(test.X)) > 0.7
+    plain = bb.train(train, pipeline="riemann-xdawn-ts", progress=False)
+    with pytest.raises(ModelError, match="expected a re-centred model"):
+        plain.set_reference(test.X)
+
+
+def test_recentering_maps_each_subjects_mean_to_identity():
+    from pyriemann.utils.mean import mean_covariance
+
+    from bci_brake.pipelines.riemann import recenter
+
+    rng = np.random.default_rng(3)
+    A = rng.normal(size=(4, 4))
+    B = A + 0.3 * rng.normal(size=(30, 4, 4))
+    C = B @ np.swapaxes(B, 1, 2) + np.eye(4)
+    centred = recenter(C, mean_covariance(C, metric="riemann"))
+    np.testing.assert_allclose(mean_covariance(centred, metric="riemann"), np.eye(4), atol=1e-6)
+
+
+# -- thresholds --------------------------------------------------------------------------------------------------
+def test_youden_threshold_on_known_scores():
+    from bci_brake.pipelines.thresholds import youden_threshold
+
+    y = np.array([0, 0, 0, 0, 1, 1, 1, 1])
+    p = np.array([0.1, 0.2, 0.3, 0.6, 0.4, 0.7, 0.8, 0.9])
+    # p >= 0.7: TPR 3/4, FPR 0 → J 0.75 (p >= 0.4: TPR 1, FPR 1/4 → J 0.75 too; the higher threshold wins)
+    assert youden_threshold(y, p) == pytest.approx(0.7)
+    p_sep = np.array([0.1, 0.2, 0.3, 0.35, 0.5, 0.7, 0.8, 0.9])
+    assert youden_threshold(y, p_sep) == pytest.approx(0.5)
+
+
+def test_far_threshold_keeps_the_false_alarm_budget():
+    from bci_brake.pipelines.thresholds import choose_threshold, far_per_min, far_threshold
+
+    rng = np.random.default_rng(0)
+    p0 = rng.uniform(0, 1, 1200)  # 1200 normal windows spaced 0.5 s = 10 min of driving
+    p1 = rng.uniform(0.5, 1, 50)
+    y = np.r_[np.zeros(p0.size, int), np.ones(p1.size, int)]
+    p = np.r_[p0, p1]
+    thr = far_threshold(y, p, target_per_min=1.0, normal_step_s=0.5)
+    # 1/min × 10 min = 10 false alarms allowed among 1200 windows
+    assert int((p0 >= thr).sum()) == 10
+    assert far_per_min(p0, thr, 0.5) == pytest.approx(10 / 1200 * 120)
+    assert far_per_min(p0, thr, 0.5) <= 1.0
+    assert np.sort(p0)[-11] < thr <= np.sort(p0)[-10]
+    assert choose_threshold(y, p, {"method": "fixed", "value": 0.3}, 0.5) == 0.3
+    with pytest.raises(ValidationError, match="expected both targets and non-targets"):
+        far_threshold(np.zeros(4, int), np.arange(4.0), 1.0, 0.5)
+
+
+# -- inner splits ------------------------------------------------------------------------------------------------
+def test_inner_splits_by_subject_or_by_time_with_a_gap():
+    from bci_brake.pipelines.splits import holdout_split, inner_splits
+
+    groups = np.repeat(["a", "b", "c", "d"], 50)
+    for train, test in inner_splits(groups, n_splits=5):
+        assert not set(groups[train]) & set(groups[test])
+    assert len(inner_splits(groups, n_splits=5)) == 4  # at most one fold per subject
+
+    groups = np.repeat(["a", "b"], 100)
+    times = np.tile(np.arange(100) * 0.25, 2)  # windows 0.25 s apart overlap their 1 s neighbours
+    splits = inner_splits(groups, times, n_splits=4, gap_s=1.0)
+    assert len(splits) == 4
+    for train, test in splits:
+        assert set(groups[test]) == {"a", "b"}
+        for g in "ab":
+            tr, te = times[train][groups[train] == g], times[test][groups[test] == g]
+            assert np.min(np.abs(tr[:, None] - te[None, :])) >= 1.0
+    covered = np.sort(np.concatenate([te for _, te in splits]))
+    np.testing.assert_array_equal(covered, np.arange(200))
+
+    train, valid = holdout_split(groups, times, valid_fraction=0.2, gap_s=1.0)
+    assert valid.size == 40 and times[valid].min() == pytest.approx(20.0)
+    assert times[train].max() <= 20.0 - 1.0
+    train, valid = holdout_split(np.repeat(list("abcde"), 10), valid_fraction=0.2, random_state=0)
+    assert valid.size == 10 and train.size == 40
+
+
+# -- calibration -------------------------------------------------------------------------------------------------
+def test_platt_fit_recovers_a_known_sigmoid_under_balanced_priors():
+    from scipy.special import expit
+
+    from bci_brake.pipelines.calibration import fit_sigmoid
+
+    rng = np.random.default_rng(0)
+    s = rng.normal(size=20000)
+    y = (rng.uniform(size=s.size) < expit(2.0 * s - 1.0)).astype(int)
+    a, b = fit_sigmoid(s, y)
+    # equal class weights move the intercept by the log prior odds of the sample
+    assert a == pytest.approx(2.0, abs=0.1)
+    assert b == pytest.approx(-1.0 - np.log(y.mean() / (1 - y.mean())), abs=0.1)
+    a_sep, _ = fit_sigmoid(np.r_[-np.ones(20), np.ones(20)], np.r_[np.zeros(20), np.ones(20)])
+    assert np.isfinite(a_sep) and 0 < a_sep < 20  # smoothed targets keep separable scores finite
