@@ -24,8 +24,11 @@ in-process scorer filters each recording once: a causal filter's output over a w
 output plus the free response to the difference between the window's own initial state (steady state of its
 first sample, what :meth:`Preprocessor.transform` uses) and the continuous state there. The continuous states
 at all window starts come from the cascade's per-section signals (direct form II transposed) in a few vectorised
-operations, instead of pausing the filter at every window start. The result equals
-:meth:`ModelBundle.predict_proba` on the cut windows to rounding (tests check 1e-9).
+operations, instead of pausing the filter at every window start (:class:`ContinuousWindows`). The preprocessed
+windows go to the pipelines' compiled classifier (:func:`bci_brake.pipelines.fast.compile_fast_classifier`, the
+estimator itself where it does not apply) and to the quality check, in chunks spread over threads. The result
+equals :meth:`ModelBundle.predict_proba` on the cut windows to rounding (tests check 1e-9) and the quality
+flags equal :meth:`ModelBundle.score`'s.
 
 **Remote models.** ``model="http://HOST:PORT/v1/models/NAME[@VERSION]"`` scores through
 :class:`bci_brake.client.BrakeClient`: windows are cut here and sent as float64 ``.npy`` in batches, so the
@@ -76,6 +79,7 @@ class LocalScorer:
         self.n_times = bundle.n_times
         self.threshold = bundle.threshold
         self.model = bundle.key
+        self._classify = _classifier(bundle)
 
     def identity(self) -> str:
         """What the labels depend on: the card (weights' sha256 included once saved)."""
@@ -112,12 +116,23 @@ class LocalScorer:
         from .preprocessing import FLAT_STD_V, PTP_LIMIT_V
 
         Xp = cw.windows(lo, hi)
-        p = np.asarray(self.bundle.estimator.predict_proba(Xp), dtype=np.float64)[:, 1]
+        p = self._classify(Xp)
         # the rule of preprocessing.window_quality: a preprocessed channel's peak-to-peak, or a flat raw channel
         bad = (np.ptp(Xp, axis=-1).max(axis=-1) > PTP_LIMIT_V) | (
             rolling_std(data, ends[lo:hi], self.n_times) < FLAT_STD_V
         ).any(axis=0)
         return p, np.where(bad, "artifact", "ok")
+
+
+def _classifier(bundle):
+    """Preprocessed windows → p: the pipelines' compiled classifier where it covers the estimator (Riemannian
+    pipelines; equal to the estimator within 1e-9), else the estimator itself."""
+    from .pipelines.fast import compile_fast_classifier
+
+    fast = compile_fast_classifier(bundle.estimator, bundle.preprocessor.n_out_)
+    if fast is not None:
+        return lambda Xp: np.asarray(fast(Xp), dtype=np.float64)
+    return lambda Xp: np.asarray(bundle.estimator.predict_proba(Xp), dtype=np.float64)[:, 1]
 
 
 class RemoteScorer:
@@ -184,7 +199,7 @@ def as_scorer(model, api_key: str | None = None, n_threads: int = 1):
 # ------------------------------------------------------------------------------- continuous preprocessing
 class ContinuousWindows:
     """Preprocessed windows of one recording, filtering it once; equal to :meth:`Preprocessor.transform` of the
-    cut windows (to rounding) and to :meth:`Preprocessor.iter_transform_continuous`.
+    cut windows to rounding, at a fraction of the cost of filtering every window.
 
     Parameters
     ----------
@@ -204,9 +219,9 @@ class ContinuousWindows:
     The continuous cascade runs from the steady state of sample 0, one section at a time. In direct form II
     transposed the state after sample n is ``z1[n] = b2·u[n] − a2·v[n]`` and ``z0[n] = b1·u[n] − a1·v[n] +
     z1[n−1]`` (u, v: the section's input and output), so the state before every window start s is read off u and
-    v at s−1 and s−2. A window's output is then ``[y[kept samples], init − state] @ [[B], [F B]]``: the kept
-    continuous samples plus the free response F to the state difference, both through the baseline removal B,
-    in one matrix product per chunk of windows.
+    v at s−1 and s−2. A window's output is then the continuous output at its kept (decimated) samples plus the
+    free response to ``init − state``, both through the baseline removal: a gather, a mean and one small
+    matrix product (2 · n_sections columns) per window.
     """
 
     def __init__(self, pre, data: np.ndarray, ends: np.ndarray, n_times: int, n_threads: int = 1):
@@ -223,10 +238,8 @@ class ContinuousWindows:
             raise ValidationError(f"n_times: expected at least {pre.min_raw_samples()}, got {n_times}")
         self.pre, self.n_times, self.starts = pre, int(n_times), starts
         self.keep = pre._kept_indices(n_times)
-        n_keep = self.keep.size
-        baseline = pre._finish(np.eye(n_keep)[np.newaxis])[0]  # (n_keep, n_out): decimated part → model input
-        free = pre._free_response(n_times)[:, self.keep]  # (2 n_sections, n_keep)
-        self.operator = np.vstack([baseline, free @ baseline])
+        # the free response to a unit state difference, through decimation and baseline removal
+        self.free_out = pre._finish(pre._free_response(n_times)[:, self.keep])  # (2 n_sections, n_out)
         x = pre._rereference(np.asarray(data, dtype=np.float64), axis=0)
         blocks = np.array_split(np.arange(x.shape[0]), max(1, min(int(n_threads), x.shape[0])))
         if len(blocks) == 1:
@@ -272,19 +285,10 @@ class ContinuousWindows:
     def windows(self, lo: int, hi: int) -> np.ndarray:
         """Model input of windows ``lo:hi``, shape (hi − lo, n_channels, n_out_), float64."""
         s = self.starts[lo:hi]
-        n_ch, n_keep = self.y.shape[0], self.keep.size
-        buf = np.empty((n_ch, s.size, n_keep + self.delta.shape[2]))
-        np.take(self.y, s[:, None] + self.keep[None, :], axis=1, out=buf[:, :, :n_keep], mode="clip")
-        buf[:, :, n_keep:] = self.delta[:, lo:hi]
-        out = buf.reshape(n_ch * s.size, -1) @ self.operator
-        return np.ascontiguousarray(out.reshape(n_ch, s.size, -1).transpose(1, 0, 2))
-
-
-def iter_transform_continuous(pre, data: np.ndarray, ends: np.ndarray, n_times: int, chunk: int = 256):
-    """Chunks of :class:`ContinuousWindows`, shape (≤ chunk, n_channels, n_out_) each, in `ends` order."""
-    cw = ContinuousWindows(pre, data, ends, n_times)
-    for lo in range(0, len(cw), chunk):
-        yield cw.windows(lo, lo + chunk)
+        kept = np.take(self.y, s[:, None] + self.keep[None, :], axis=1)  # (n_ch, n_win, n_keep)
+        out = self.pre._finish(kept)
+        out += self.delta[:, lo:hi] @ self.free_out
+        return np.ascontiguousarray(out.transpose(1, 0, 2))
 
 
 def rolling_std(data: np.ndarray, ends: np.ndarray, n_times: int) -> np.ndarray:
