@@ -30,7 +30,7 @@ router = APIRouter(prefix="/v1", tags=["scoring"])
 
 JSON = "application/json"
 NPY = "application/x-npy"
-#: Bodies up to this size are scored inline on the event loop (about two JSON windows of 60 × 200 samples).
+#: Bodies up to this size are scored inline on the event loop (a few windows of 60 × 200 samples: ~1 ms of work).
 INLINE_MAX_BYTES = 256 * 1024
 
 _REQUEST_BODY = {
@@ -80,13 +80,12 @@ def _score(served, content_type: str, body: bytes, sfreq: float | None, units: s
     else:
         X = windows_from_npy(body, sfreq, units or NPY_DEFAULT_UNITS, bundle)
     result = score_windows(bundle, X)
-    quality = result.quality
     out = {
         "model": served.ref,
         "p_brake": np.ascontiguousarray(result.p_brake, dtype=np.float64),
         "i_eeg": np.ascontiguousarray(result.i_eeg, dtype=np.int64),
         "threshold": float(bundle.threshold),
-        "quality": quality.tolist() if isinstance(quality, np.ndarray) else list(quality),
+        "quality": result.quality.tolist(),
     }
     return orjson.dumps(out, option=orjson.OPT_SERIALIZE_NUMPY), X.shape[0]
 

@@ -37,3 +37,10 @@ def test_unknown_units_name_the_accepted_ones(units):
 def test_non_numeric_input_is_refused():
     with pytest.raises(ValidationError, match="chunk: expected numbers"):
         to_volts(np.array(["a"]), "uV", name="chunk")
+
+
+def test_float16_is_widened_before_scaling():
+    x = np.full(3, 50.0, dtype=np.float16)
+    out = to_volts(x, "uV")
+    assert out.dtype == np.float32
+    np.testing.assert_allclose(out, 50e-6, rtol=1e-6)
