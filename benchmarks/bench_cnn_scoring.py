@@ -13,7 +13,7 @@ import warnings
 
 import numpy as np
 
-from .bench_riemann_scoring import interleaved_best, interleaved_calls
+from .bench_riemann_scoring import interleaved_best, interleaved_calls, machine_note
 from .common import main_for, row
 
 BENCH = "cnn scoring"
@@ -55,7 +55,8 @@ def run(quick: bool = False) -> list[dict]:
                 return cnn_predict_proba(module, x)
 
             peer, ours = (n_batch / t for t in interleaved_best([peer_fn, ours_fn], repeat, warmup=True))
-            note = f"torch {n_threads} threads for both; peer batch 128 (skorch default), ours {BATCH_SIZE}"
+            note = (f"torch {n_threads} threads for both; peer batch 128 (skorch default), ours {BATCH_SIZE}; "
+                    f"{machine_note()}")
             rows.append(row(BENCH, f"{name} batch of {n_batch}, 60×100", "windows/s", ours, peer, note=note))
             x1 = X[:1]
             t_peer, t_ours = interleaved_calls([lambda: peer_fn(x1), lambda: ours_fn(x1)], n_single)

@@ -15,7 +15,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .bench_riemann_scoring import interleaved_best
+from .bench_riemann_scoring import interleaved_best, machine_note
 from .common import main_for, row
 
 BENCH = "preprocessing"
@@ -71,7 +71,7 @@ def run(quick: bool = False) -> list[dict]:
         return list(pre.iter_transform_continuous(data, ends, n_times, chunk=CHUNK))
 
     t_peer, t_window, t_cont = interleaved_best([naive, per_window, continuous], repeat)
-    note = f"{minutes:g}-min recording, {n} windows of 60×{n_times}; output 60×{pre.n_out_}"
+    note = f"{minutes:g}-min recording, {n} windows of 60×{n_times}; output 60×{pre.n_out_}; {machine_note()}"
     rows = [
         row(BENCH, "per-window Preprocessor.transform", "windows/s", n / t_window, n / t_peer,
             note=f"peer: per-window sosfilt + decimate; {note}"),

@@ -20,6 +20,7 @@ import warnings
 
 import numpy as np
 
+import os
 import time
 from collections.abc import Callable
 
@@ -27,6 +28,11 @@ from .common import main_for, row
 
 BENCH = "riemann scoring"
 SFREQ = 200.0
+
+
+def machine_note() -> str:
+    """Cores and 1-minute load average when the benchmark starts (peers and ours share whatever is free)."""
+    return f"{os.cpu_count()} cores, load {os.getloadavg()[0]:.1f}"
 
 
 def interleaved_best(fns: list[Callable[[], object]], repeat: int, warmup: bool = False) -> list[float]:
@@ -98,7 +104,7 @@ def run(quick: bool = False) -> list[dict]:
     X = _training_set(rng, n_batch, n_channels, n_times)[0]
     Xp = pre.transform(X)
     threads = (f"BLAS {fast_threads.blas_threads()} threads for both; fast path: single-threaded products, "
-               f"{fast_threads.chunk_workers()} chunk workers")
+               f"{fast_threads.chunk_workers()} chunk workers; {machine_note()}")
     rows = []
     for name, est in models.items():
         clf = compile_fast_classifier(est, Xp.shape[-1])

@@ -289,6 +289,31 @@ def test_model_bundle_scores_through_the_fast_path(models, kind, monkeypatch):
     assert np.max(np.abs(bundle.predict_proba(X[0]) - ref[:1])) <= TOL  # one 2-D window
 
 
+@pytest.mark.slow
+def test_trained_bundle_scores_through_the_fast_path_before_and_after_reload(sim_dataset, tmp_path, monkeypatch):
+    import bci_brake as bb
+
+    recs = bb.read_dataset(sim_dataset)
+    ws = bb.extract_windows(recs, bb.WindowSpec())
+    model = bb.train(ws, pipeline="riemann-xdawn-ts", progress=False)
+    ref = _stock(model.preprocessor, model.estimator, ws.X)
+    model.save(tmp_path / "model")
+    loaded = bb.load_model(tmp_path / "model")
+    data = recs[0].eeg_data(model.ch_names)
+    ends = np.arange(model.n_times - 1, data.shape[1], 10)
+    windows = np.stack([data[:, e - model.n_times + 1 : e + 1] for e in ends])
+    ref_continuous = _stock(model.preprocessor, model.estimator, windows)
+
+    def refuse(*args, **kwargs):
+        raise AssertionError("the stock estimator was called")
+
+    monkeypatch.setattr(type(model.estimator), "predict_proba", refuse)
+    for bundle in (model, loaded):
+        assert np.max(np.abs(bundle.predict_proba(ws.X) - ref)) <= TOL
+    scorer = compile_fast_path(loaded.preprocessor, loaded.estimator, loaded.n_times)
+    assert np.max(np.abs(scorer.continuous(data, ends) - ref_continuous)) <= TOL
+
+
 # -- thread policy ---------------------------------------------------------------------------------------------
 def test_scoring_threads_reads_the_environment(monkeypatch):
     monkeypatch.delenv(fast_threads.ENV_THREADS, raising=False)

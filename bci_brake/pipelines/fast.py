@@ -303,7 +303,7 @@ class _XdawnFront:
 
     def project(self, X: np.ndarray) -> np.ndarray:
         """Windows (n, n_channels, n_in) → centred, scaled components (n, n_components, n_out)."""
-        # per-window products (stacked matmul): each stays below OpenBLAS's threading threshold
+        # per-window products (stacked matmul): small enough for OpenBLAS to run them on the calling thread
         return self.filter(np.matmul(self.A, X))  # float64 even for float32 X (exact cast)
 
     def filter(self, Y: np.ndarray) -> np.ndarray:
