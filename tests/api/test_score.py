@@ -272,3 +272,21 @@ def test_probes_and_metrics_need_no_key(keyed):
 def test_no_cors_headers_by_default(client):
     r = client.options(URL, headers={"Origin": "https://evil.example", "Access-Control-Request-Method": "POST"})
     assert "access-control-allow-origin" not in r.headers
+
+
+def test_server_faults_are_a_plain_500_logged_without_the_body(registry_dir, windows, monkeypatch, caplog):
+    import api.routes.score
+
+    def broken(bundle, X):
+        raise RuntimeError("scorer exploded")
+
+    monkeypatch.setattr(api.routes.score, "score_windows", broken)
+    body = npy_bytes(windows[:1])
+    with caplog.at_level("ERROR", logger="bci_brake.api"), TestClient(
+        create_app(registry=registry_dir), raise_server_exceptions=False
+    ) as c:
+        r = c.post(URL, params={"sfreq": 200}, content=body, headers=NPY)
+    assert r.status_code == 500 and r.json() == {"detail": "internal server error"}
+    [record] = [rec for rec in caplog.records if rec.name == "bci_brake.api" and rec.levelname == "ERROR"]
+    assert "POST /v1/models/riemann/score" in record.getMessage() and "scorer exploded" in record.getMessage()
+    assert repr(body[:40]) not in caplog.text
