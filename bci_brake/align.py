@@ -46,8 +46,9 @@ MIN_MATCHES = 3
 LAG_Z = 3.0
 #: Share of the smaller event train (or of the presses) that must match for a fit to count.
 MIN_MATCHED_FRACTION = 0.5
-#: Pedal position above which a frame counts as part of a press when segmenting presses.
-PRESS_LEVEL = 0.02
+#: Pedal position above which a frame belongs to a press (the press threshold of ``events.pedal_onsets``); well
+#: above pedal sensor noise, so noise never makes a press. The padding around it holds the ramps.
+PRESS_LEVEL = 0.1
 #: Largest RMS scatter (ms) of logged frame stamps around a fixed-period frame clock that is still treated as
 #: timestamp jitter (see :func:`frame_clock`).
 REGULAR_FRAME_JITTER_MS = 5.0
@@ -426,7 +427,7 @@ def _pedal_coarse(t_sim: np.ndarray, b_log: np.ndarray, b_eeg: np.ndarray, sfreq
     return float(lags[k] / sfreq - t_sim[0]), 1.0
 
 
-def _press_segments(t: np.ndarray, b: np.ndarray, pad_s: float = 0.3) -> list[tuple[int, int]]:
+def _press_segments(t: np.ndarray, b: np.ndarray, pad_s: float = 0.5) -> list[tuple[int, int]]:
     """Index ranges [lo, hi) of the frames around each press (pedal above :data:`PRESS_LEVEL`), merged."""
     active = b > PRESS_LEVEL
     edges = np.diff(active.astype(np.int8), prepend=np.int8(0), append=np.int8(0))
@@ -450,9 +451,14 @@ def _pedal_pairs(t_sim, b_log, b_eeg, sfreq, coarse, n_eeg_samples, k: float = O
     """
     from scipy.interpolate import CubicSpline
     from scipy.optimize import minimize_scalar
+    from scipy.signal import savgol_filter
 
     offset, scale = coarse
     steps = np.arange(-PRESS_SEARCH_S, PRESS_SEARCH_S + 1e-12, 1.0 / sfreq)
+    # Sensor noise on the EEG pedal makes the misfit rough on the scale of one sample, and its minimum jumps
+    # between samples; a zero-phase cubic Savitzky-Golay fit (~50 ms) removes the noise without moving or
+    # reshaping the ramps (a cubic follows a 100 ms ramp closely).
+    smooth = savgol_filter(b_eeg, max(5, int(0.05 * sfreq) | 1), 3)
     rows = []
     segments = _press_segments(t_sim, b_log)
     n_presses = len(segments)
@@ -465,7 +471,7 @@ def _pedal_pairs(t_sim, b_log, b_eeg, sfreq, coarse, n_eeg_samples, k: float = O
         z = int(np.ceil((te[-1] + PRESS_SEARCH_S) * sfreq)) + 4
         if a < 0 or z > n_eeg_samples:
             continue
-        spline = CubicSpline(np.arange(a, z) / sfreq, b_eeg[a:z])
+        spline = CubicSpline(np.arange(a, z) / sfreq, smooth[a:z])
         # search on the EEG sample grid, then the sub-sample minimum of the gain/offset-free misfit
         sse = _misfit(spline(te[None, :] + steps[:, None]), bs)[0]
         j = int(np.argmin(sse))
