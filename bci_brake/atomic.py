@@ -1,15 +1,18 @@
 """Atomic writes: a reader sees the old file or the complete new one, never a partial file.
 
 Everything lands in a temporary sibling first and is moved into place with :func:`os.replace`, which is atomic
-on POSIX file systems; an interrupted write (even SIGKILL) leaves at most a ``.tmp-*`` sibling that the next
-run overwrites or removes.
+on POSIX file systems; an interrupted write (even SIGKILL) leaves at most a hidden ``.NAME.tmp-HOST-PID-*``
+sibling, which the next write of the same destination removes once that process is gone. Temporaries of other
+hosts (shared file systems) and of live processes are left alone.
 """
 
 from __future__ import annotations
 
 import contextlib
 import os
+import re
 import shutil
+import socket
 import tempfile
 from collections.abc import Iterator
 from pathlib import Path
@@ -47,7 +50,8 @@ def atomic_path(path: str | os.PathLike, suffix: str | None = None) -> Iterator[
     """
     path = Path(path)
     _check_parent(path)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.tmp-", suffix=suffix or path.suffix, dir=path.parent)
+    _remove_stale(path)
+    fd, tmp = tempfile.mkstemp(prefix=_tmp_prefix(path), suffix=suffix or path.suffix, dir=path.parent)
     os.close(fd)
     tmp_path = Path(tmp)
     try:
@@ -80,7 +84,8 @@ def atomic_dir(path: str | os.PathLike) -> Iterator[Path]:
     """Yield a temporary directory next to `path`; on success it becomes `path` (replacing an existing one)."""
     path = Path(path)
     _check_parent(path)
-    tmp = Path(tempfile.mkdtemp(prefix=f".{path.name}.tmp-", dir=path.parent))
+    _remove_stale(path)
+    tmp = Path(tempfile.mkdtemp(prefix=_tmp_prefix(path), dir=path.parent))
     try:
         yield tmp
         if path.exists():
@@ -98,6 +103,41 @@ def atomic_dir(path: str | os.PathLike) -> Iterator[Path]:
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
         raise
+
+
+def _tmp_prefix(path: Path) -> str:
+    return f".{path.name}.tmp-{_host()}-{os.getpid()}-"
+
+
+def _host() -> str:
+    return re.sub(r"[^A-Za-z0-9]", "_", socket.gethostname())[:32] or "host"
+
+
+def _remove_stale(path: Path) -> None:
+    """Delete temporaries of `path` left by processes of this host that no longer run (killed writers)."""
+    pattern = re.compile(rf"^\.{re.escape(path.name)}\.tmp-{re.escape(_host())}-(\d+)-")
+    try:
+        siblings = list(path.parent.iterdir())
+    except OSError:
+        return
+    for sibling in siblings:
+        m = pattern.match(sibling.name)
+        if m is None or int(m.group(1)) == os.getpid() or _alive(int(m.group(1))):
+            continue
+        if sibling.is_dir() and not sibling.is_symlink():
+            shutil.rmtree(sibling, ignore_errors=True)
+        else:
+            sibling.unlink(missing_ok=True)
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:  # exists, owned by someone else
+        return True
+    return True
 
 
 def _fsync(path: Path) -> None:
