@@ -1,0 +1,265 @@
+"""ModelBundle: scoring contract, save → load, hash and type checks, card, registry helpers."""
+
+from __future__ import annotations
+
+import json
+import shutil
+
+import numpy as np
+import pytest
+
+import bci_brake as bb
+from bci_brake.bundle import (
+    CARD, SKOPS_FILE, TORCH_FILE, ModelBundle, check_model_name, list_models, next_version, parse_ref,
+    registry_versions, resolve, save_to_registry,
+)  # fmt: skip
+from bci_brake.pipelines import load_pipeline_config
+from bci_brake.validation import ModelError, ValidationError
+
+from .synthetic_erp import erp_windowset
+
+#: Card fields DESIGN.md names.
+CARD_FIELDS = ("name", "version", "created", "pipeline", "ch_names", "sfreq", "model_sfreq", "window_s", "context_s",
+               "n_times", "window_spec", "preprocessing", "threshold", "threshold_method", "classes", "subjects",
+               "n_windows", "data_fingerprint", "metrics", "recentering", "libraries", "simulated", "files")
+
+
+@pytest.fixture(scope="module")
+def windows():
+    return erp_windowset(n_subjects=3)
+
+
+@pytest.fixture(scope="module")
+def bundles(windows):
+    """One trained bundle per scikit-learn pipeline kind."""
+    return {name: bb.train(windows, pipeline=name, progress=False)
+            for name in ("riemann-xdawn-ts", "riemann-mdm", "lda-haufe")}
+
+
+@pytest.fixture
+def saved(bundles, tmp_path):
+    return bundles["riemann-xdawn-ts"].save(tmp_path / "model")
+
+
+# -- scoring ---------------------------------------------------------------------------------------------------
+def test_bundle_shape_and_identity(bundles, windows):
+    model = bundles["riemann-xdawn-ts"]
+    assert model.ch_names == windows.ch_names
+    assert model.sfreq == 200.0 and model.n_times == 200 and model.window_spec == windows.spec
+    assert model.name == "riemann-xdawn-ts" and model.version == 1 and model.key == "riemann-xdawn-ts@1"
+    assert 0.0 <= model.threshold <= 1.0
+    assert "riemann-xdawn-ts@1" in repr(model)
+
+
+@pytest.mark.parametrize("name", ["riemann-xdawn-ts", "riemann-mdm", "lda-haufe"])
+def test_predict_proba_is_the_stock_path(bundles, windows, name):
+    """Whatever fused scoring the bundle compiled, it must equal preprocessing + estimator."""
+    model = bundles[name]
+    X = windows.X[:300]
+    stock = model.estimator.predict_proba(model.preprocessor.transform(X))[:, 1]
+    np.testing.assert_allclose(model.predict_proba(X), stock, rtol=0, atol=1e-9)
+    np.testing.assert_allclose(model.predict_proba(X[0]), stock[:1], rtol=0, atol=1e-9)  # one 2-D window
+
+
+def test_predict_proba_refuses_bad_windows(bundles, windows):
+    model = bundles["riemann-xdawn-ts"]
+    X = windows.X[:4].astype(np.float64)
+    with pytest.raises(ValidationError, match="expected 20 channels, got 19"):
+        model.predict_proba(X[:, 1:])
+    with pytest.raises(ValidationError, match="expected 200 samples per window, got 199"):
+        model.predict_proba(X[..., 1:])
+    bad = X.copy()
+    bad[1, 2, 3] = np.nan
+    with pytest.raises(ValidationError, match="got NaN/Inf"):
+        model.predict_proba(bad)
+    with pytest.raises(ValidationError, match="were microvolts passed as volts"):
+        model.predict_proba(X * 1e6)
+
+
+def test_score_gives_decisions_and_quality_from_one_pass(bundles, windows):
+    model = bundles["riemann-xdawn-ts"]
+    X = windows.X[:50].astype(np.float64)
+    X[7, 3, 150:160] += 400e-6  # a 400 µV electrode pop
+    result = model.score(X)
+    np.testing.assert_allclose(result.p_brake, model.predict_proba(X), atol=1e-9)
+    np.testing.assert_array_equal(result.i_eeg, (result.p_brake >= model.threshold).astype(np.int8))
+    assert result.quality[7] == "artifact"
+    assert (result.quality[np.arange(50) != 7] == "ok").all()
+
+
+def test_continuous_scoring_equals_cut_windows(bundles):
+    model = bundles["riemann-mdm"]
+    rng = np.random.default_rng(5)
+    data = np.cumsum(rng.normal(size=(20, 3000)), axis=1) * 1e-6 * 0.3 + rng.normal(size=(20, 3000)) * 5e-6
+    ends = np.arange(model.n_times - 1, data.shape[1], 37)
+    cut = np.stack([data[:, e - model.n_times + 1:e + 1] for e in ends])
+    np.testing.assert_allclose(model.predict_proba_continuous(data, ends, batch=16), model.predict_proba(cut),
+                               rtol=0, atol=1e-9)
+    with pytest.raises(ValidationError, match="expected 20 channels"):
+        model.predict_proba_continuous(data[:19], ends)
+    with pytest.raises(ValidationError, match="expected windows inside the recording"):
+        model.predict_proba_continuous(data, np.array([10]))
+
+
+# -- save / load -----------------------------------------------------------------------------------------------
+@pytest.mark.parametrize("name", ["riemann-xdawn-ts", "riemann-mdm", "lda-haufe"])
+def test_save_load_gives_identical_probabilities(bundles, windows, tmp_path, name):
+    model = bundles[name]
+    path = model.save(tmp_path / name)
+    assert sorted(p.name for p in path.iterdir()) == [CARD, SKOPS_FILE]
+    loaded = bb.load_model(path)
+    np.testing.assert_array_equal(loaded.predict_proba(windows.X), model.predict_proba(windows.X))
+    assert loaded.card == json.loads((path / CARD).read_text())
+    assert loaded.threshold == model.threshold and loaded.window_spec == model.window_spec
+
+
+def test_card_holds_the_design_fields(saved, windows):
+    card = json.loads((saved / CARD).read_text())
+    assert all(field in card for field in CARD_FIELDS)
+    assert card["subjects"] == ["01", "02", "03"] and card["simulated"] is True
+    assert card["n_windows"] == {str(k): v for k, v in windows.class_counts().items()}
+    assert card["window_spec"] == windows.spec.to_dict() and card["n_times"] == 200
+    assert card["preprocessing"]["params"]["sfreq"] == 200.0 and card["model_sfreq"] == 100.0
+    assert card["pipeline"] == load_pipeline_config("riemann-xdawn-ts")
+    assert set(card["libraries"]) >= {"bci_brake", "numpy", "scipy", "scikit-learn", "pyriemann", "torch",
+                                      "braindecode", "mne"}
+    assert len(card["data_fingerprint"]) == 64 and len(card["files"][SKOPS_FILE]) == 64
+    assert card["recentering"] == {"method": "none", "scoring_needs": "none"}
+    assert len(card["metrics"]["inner_cv_fold_aucs"]) == 3  # three subjects: one fold each
+
+
+def test_a_tampered_weight_file_is_refused(saved):
+    blob = bytearray((saved / SKOPS_FILE).read_bytes())
+    blob[len(blob) // 2] ^= 0xFF
+    (saved / SKOPS_FILE).write_bytes(bytes(blob))
+    with pytest.raises(ModelError, match=r"model.skops: sha256 mismatch, expected [0-9a-f]{64}, got [0-9a-f]{64} — "
+                                         r"the file was modified after training"):
+        bb.load_model(saved)
+
+
+def test_untrusted_types_are_refused_even_with_a_matching_hash(saved):
+    import hashlib
+    from collections import Counter
+
+    import skops.io as sio
+
+    blob = sio.dumps({"payload": Counter("abc")})  # collections.Counter is not on the allowlist
+    (saved / SKOPS_FILE).write_bytes(blob)
+    card = json.loads((saved / CARD).read_text())
+    card["files"][SKOPS_FILE] = hashlib.sha256(blob).hexdigest()
+    (saved / CARD).write_text(json.dumps(card))
+    with pytest.raises(ModelError, match="expected only trusted types, got collections.Counter; refusing to load"):
+        bb.load_model(saved)
+
+
+@pytest.mark.parametrize(
+    "damage, message",
+    [
+        (lambda p: (p / CARD).unlink(), "expected a model card, got none"),
+        (lambda p: (p / CARD).write_text("{not json"), "card.json: expected valid JSON"),
+        (lambda p: (p / CARD).write_text("[1, 2]"), "expected a JSON object, got list"),
+        (lambda p: (p / CARD).write_text(json.dumps({"name": "x"})), "corrupt card"),
+        (lambda p: (p / SKOPS_FILE).unlink(), "expected the weight file listed in the card, got none"),
+        (lambda p: _edit_card(p, lambda c: c["files"].update({"../evil.skops": "0" * 64})),
+         r"files: expected model.skops or model.pt, got '../evil.skops'"),
+        (lambda p: _edit_card(p, lambda c: c["window_spec"].update(anchor="nowhere")),
+         "expected a complete, valid card, got ConfigError"),
+    ],
+)
+def test_missing_or_corrupt_bundles_are_model_errors(saved, damage, message):
+    damage(saved)
+    with pytest.raises(ModelError, match=message):
+        bb.load_model(saved)
+
+
+def _edit_card(path, edit):
+    card = json.loads((path / CARD).read_text())
+    edit(card)
+    (path / CARD).write_text(json.dumps(card))
+
+
+def test_not_a_bundle_directory(tmp_path):
+    with pytest.raises(ModelError, match="expected a model bundle directory, got nothing"):
+        bb.load_model(tmp_path / "absent")
+
+
+def test_save_never_clobbers_a_folder_that_is_not_a_bundle(bundles, tmp_path):
+    (tmp_path / "notes.txt").write_text("keep me")
+    with pytest.raises(ValidationError, match="expected a new or empty directory or a model bundle to replace"):
+        bundles["lda-haufe"].save(tmp_path)
+    assert (tmp_path / "notes.txt").read_text() == "keep me"
+    path = bundles["lda-haufe"].save(tmp_path / "m")
+    bundles["riemann-xdawn-ts"].save(path)  # an existing bundle is replaced as a whole
+    assert bb.load_model(path).card["pipeline"]["name"] == "riemann-xdawn-ts"
+
+
+# -- registry --------------------------------------------------------------------------------------------------
+def test_registry_versions_resolve_and_listing(bundles, tmp_path):
+    reg = tmp_path / "registry"
+    assert next_version(reg, "riemann") == 1 and registry_versions(reg, "riemann") == []
+    p1 = save_to_registry(bundles["riemann-xdawn-ts"], reg, "riemann")
+    p2 = save_to_registry(bundles["riemann-mdm"], reg, "riemann")
+    save_to_registry(bundles["lda-haufe"], reg, "haufe")
+    assert (p1, p2) == (reg / "riemann" / "1", reg / "riemann" / "2")
+    assert registry_versions(reg, "riemann") == [1, 2] and next_version(reg, "riemann") == 3
+    assert resolve(reg, "riemann") == p2 and resolve(reg, "riemann@1") == p1
+    assert bb.load_model(resolve(reg, "riemann@1")).card["pipeline"]["name"] == "riemann-xdawn-ts"
+    assert bb.load_model(p2).key == "riemann@2"
+    with pytest.raises(ModelError, match=r"model riemann@7: expected one of versions 1, 2, got 7"):
+        resolve(reg, "riemann@7")
+    with pytest.raises(ModelError, match=r"model 'nope': expected one of the registry's models \(haufe, riemann\)"):
+        resolve(reg, "nope")
+    (reg / "riemann" / "3").mkdir()  # a reserved or half-written version without a card is not served
+    assert registry_versions(reg, "riemann") == [1, 2] and next_version(reg, "riemann") == 4
+    listing = list_models(reg)
+    assert [m["model"] for m in listing] == ["haufe@1", "riemann@1", "riemann@2"]
+    assert listing[1]["pipeline"] == "riemann-xdawn-ts" and listing[1]["path"] == str(p1)
+    assert listing[0]["inner_cv_auc"] == pytest.approx(bundles["lda-haufe"].card["metrics"]["inner_cv_auc_mean"])
+
+
+@pytest.mark.parametrize("bad", ["", "../up", "a/b", ".hidden", "-dash", "x" * 65, "sp ace", "a@1", 3])
+def test_model_names_are_validated(bad):
+    with pytest.raises(ValidationError, match="model name: expected letters, digits"):
+        check_model_name(bad)
+
+
+def test_refs_parse():
+    assert parse_ref("riemann") == ("riemann", None)
+    assert parse_ref("riemann-v2.1_x@12") == ("riemann-v2.1_x", 12)
+    with pytest.raises(ValidationError, match="model version: expected a positive integer, got '0'"):
+        parse_ref("riemann@0")
+
+
+# -- CNN weights -----------------------------------------------------------------------------------------------
+@pytest.mark.slow
+def test_cnn_bundle_round_trip_and_tampering(windows, tmp_path):
+    config = load_pipeline_config("eegnet")
+    config["training"].update(max_epochs=2, patience=2, batch_size=32)
+    config["inner_cv"]["n_splits"] = 2
+    model = bb.train(windows, pipeline=config, progress=False)
+    path = model.save(tmp_path / "eegnet")
+    card = json.loads((path / CARD).read_text())
+    assert sorted(card["files"]) == [TORCH_FILE] and card["cnn"]["scale"] > 0
+    assert len(card["cnn"]["history"]) >= 1
+    loaded = bb.load_model(path)
+    np.testing.assert_array_equal(loaded.predict_proba(windows.X), model.predict_proba(windows.X))
+
+    shutil.copytree(path, tmp_path / "copy")
+    blob = bytearray((path / TORCH_FILE).read_bytes())
+    blob[-20] ^= 0x01
+    (path / TORCH_FILE).write_bytes(bytes(blob))
+    with pytest.raises(ModelError, match="model.pt: sha256 mismatch"):
+        bb.load_model(path)
+
+    other = tmp_path / "copy"  # weights of another architecture behind a matching hash
+    card = json.loads((other / CARD).read_text())
+    card["pipeline"]["steps"][0]["parameters"]["F1"] = 4
+    (other / CARD).write_text(json.dumps(card))
+    with pytest.raises(ModelError, match="model.pt: expected weights of the card's network"):
+        bb.load_model(other)
+
+
+def test_bundle_requires_the_card_keys(bundles):
+    model = bundles["lda-haufe"]
+    with pytest.raises(ModelError, match="card: expected keys"):
+        ModelBundle(model.preprocessor, model.estimator, model.window_spec, {"name": "x"})

@@ -1,0 +1,171 @@
+"""train(): inner CV, thresholds, card metrics, reproducibility, summary; bci-brake train and models CLI."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+from sklearn.metrics import roc_auc_score
+
+import bci_brake as bb
+from bci_brake.cli import main
+from bci_brake.pipelines.thresholds import far_per_min
+from bci_brake.training import data_fingerprint, format_summary
+from bci_brake.validation import ConfigError, ValidationError
+
+from .synthetic_erp import erp_windowset
+
+
+@pytest.fixture(scope="module")
+def windows():
+    return erp_windowset(n_subjects=3)
+
+
+@pytest.fixture(scope="module")
+def lda(windows):
+    return bb.train(windows, pipeline="lda-haufe", progress=False)
+
+
+def test_inner_cv_is_subject_wise_with_three_subjects(lda):
+    m = lda.card["metrics"]
+    assert m["inner_cv"] == "GroupKFold(3) over subjects"
+    assert len(m["inner_cv_fold_aucs"]) == 3
+    assert m["inner_cv_auc_mean"] == pytest.approx(np.mean(m["inner_cv_fold_aucs"]))
+    assert m["inner_cv_auc_sd"] == pytest.approx(np.std(m["inner_cv_fold_aucs"], ddof=1))
+    assert m["inner_cv_auc_mean"] > 0.7
+
+
+def test_far_threshold_holds_its_budget_on_out_of_fold_scores(lda):
+    m = lda.card["metrics"]
+    assert lda.card["threshold_method"] == "far" and lda.card["threshold_rule"]["far_per_min"] == 1.0
+    # the budget is met on the out-of-fold predictions the threshold was chosen on
+    assert m["threshold_far_per_min"] <= 1.0
+    assert 0.0 <= m["threshold_sensitivity"] <= 1.0
+
+
+def test_one_subject_uses_time_blocks_with_a_gap(windows):
+    one = windows.subset(windows.subject == "01")
+    model = bb.train(one, pipeline="lda-haufe", threshold="youden", progress=False)
+    m = model.card["metrics"]
+    assert m["inner_cv"].startswith("5 consecutive time blocks per subject and class")
+    assert "within 1 s of held-out ones dropped" in m["inner_cv"]
+    assert len(m["inner_cv_fold_aucs"]) == 5
+    assert model.card["threshold_method"] == "youden"
+    assert model.card["subjects"] == ["01"]
+
+
+def test_threshold_overrides(windows):
+    sub = windows.subset(windows.subject != "03")
+    fixed = bb.train(sub, pipeline="lda-haufe", threshold=0.42, progress=False)
+    assert fixed.threshold == 0.42 and fixed.card["threshold_rule"] == {"method": "fixed", "value": 0.42}
+    strict = bb.train(sub, pipeline="lda-haufe", threshold={"method": "far", "far_per_min": 0.2}, progress=False)
+    loose = bb.train(sub, pipeline="lda-haufe", threshold={"method": "far", "far_per_min": 5.0}, progress=False)
+    assert strict.threshold > loose.threshold
+    with pytest.raises(ConfigError, match="threshold: method: expected one of far, youden, fixed"):
+        bb.train(sub, pipeline="lda-haufe", threshold="median", progress=False)
+
+
+def test_training_is_reproducible_and_fingerprinted(windows, lda):
+    again = bb.train(windows, pipeline="lda-haufe", progress=False)
+    np.testing.assert_array_equal(again.predict_proba(windows.X), lda.predict_proba(windows.X))
+    assert again.card["data_fingerprint"] == lda.card["data_fingerprint"]
+    flipped = windows.y.copy()
+    flipped[0] = 1 - flipped[0]
+    assert data_fingerprint(windows.X, flipped, windows.subject) != lda.card["data_fingerprint"]
+
+
+def test_windows_are_checked(windows):
+    with pytest.raises(ValidationError, match="expected targets \\(1\\) and non-targets \\(0\\), got classes \\[0\\]"):
+        bb.train(windows.subset(windows.y == 0), pipeline="lda-haufe", progress=False)
+    short = windows.subset(np.arange(len(windows)))
+    short.X = short.X[..., 1:]
+    with pytest.raises(ValidationError, match="expected shape \\(n, 20, 200\\) for the window spec"):
+        bb.train(short, pipeline="lda-haufe", progress=False)
+    with pytest.raises(ValidationError, match="model name"):
+        bb.train(windows, pipeline="lda-haufe", name="../escape", progress=False)
+
+
+def test_summary_reports_what_was_trained(lda):
+    text = format_summary(lda, where="models/registry/x/1")
+    for part in ("lda-haufe@1", "subjects:   3 (01, 02, 03)", "non-target 360, target 120", "inner-CV:   AUC",
+                 "threshold:", "far 1/min", "duration:", "saved:      models/registry/x/1"):
+        assert part in text
+
+
+def test_far_per_min_formula():
+    assert far_per_min(np.array([0.1, 0.6, 0.7, 0.2]), 0.5, normal_step_s=0.5) == pytest.approx(0.5 * 120)
+
+
+# -- simulated cohort and command line --------------------------------------------------------------------------
+def test_riemann_bundle_on_the_simulated_cohort(riemann_bundle, sim_dataset):
+    card = riemann_bundle.card
+    assert card["simulated"] is True and card["subjects"] == ["01", "02", "03"]
+    assert card["sfreq"] == 200.0 and len(card["ch_names"]) == 60
+    ws = bb.extract_windows(bb.read_dataset(sim_dataset, subjects="02"), riemann_bundle.window_spec,
+                            ch_names=riemann_bundle.ch_names)
+    p = riemann_bundle.predict_proba(ws.X)
+    assert p.shape == (len(ws),) and np.isfinite(p).all()
+    assert roc_auc_score(ws.y, p) > 0.6  # training data: the model must at least fit what it saw
+
+
+def test_cli_train_out_and_registry(sim_dataset, tmp_path, capsys):
+    out = tmp_path / "lda"
+    _run(["train", str(sim_dataset), "--pipeline", "lda-haufe", "--subjects", "01,02", "--out", str(out)])
+    text = capsys.readouterr().out
+    assert "subjects:   2 (01, 02)" in text and f"saved:      {out}" in text
+    assert bb.load_model(out).card["subjects"] == ["01", "02"]
+
+    reg = tmp_path / "registry"
+    for _ in range(2):
+        capsys.readouterr()
+        _run(["train", str(sim_dataset), "--pipeline", "lda-haufe", "--subjects", "02", "--name", "haufe",
+              "--registry", str(reg), "--threshold", "far:2", "--json"])
+    summary = json.loads(capsys.readouterr().out)
+    assert summary["model"] == "haufe@2" and summary["subjects"] == ["02"]
+    assert bb.load_model(reg / "haufe" / "2").card["threshold_rule"] == {"method": "far", "far_per_min": 2.0}
+
+    _run(["models", "list", "--registry", str(reg), "--json"])
+    listed = json.loads(capsys.readouterr().out)
+    assert [m["model"] for m in listed["models"]] == ["haufe@1", "haufe@2"]
+    _run(["models", "list", "--registry", str(reg)])
+    lines = capsys.readouterr().out.splitlines()
+    assert lines[0].startswith("model") and lines[1].startswith("haufe@1") and "lda-haufe" in lines[2]
+    _run(["models", "show", "haufe@1", "--registry", str(reg), "--json"])
+    assert json.loads(capsys.readouterr().out)["version"] == 1
+    _run(["models", "show", "haufe", "--registry", str(reg)])
+    assert "model:        haufe@2" in capsys.readouterr().out
+
+
+@pytest.mark.parametrize(
+    "args, message",
+    [
+        (["--pipeline", "lda-haufe"], "expected exactly one of --out DIR or --name NAME, got neither"),
+        (["--pipeline", "no-such", "--out", "x"], "pipeline: expected one of eeginception, eegnet"),
+        (["--pipeline", "lda-haufe", "--name", "a/b"], "model name: expected letters"),
+        (["--pipeline", "lda-haufe", "--out", "x", "--threshold", "far:lots"], "--threshold: expected far:RATE"),
+        (["--pipeline", "lda-haufe", "--out", "x", "--subjects", "09"], "09"),
+    ],
+)
+def test_cli_train_errors_are_one_line(sim_dataset, tmp_path, capsys, args, message):
+    with pytest.raises(SystemExit) as exit_info:
+        main(["train", str(sim_dataset), *[a if a != "x" else str(tmp_path / "x") for a in args]])
+    assert exit_info.value.code == 2
+    err = capsys.readouterr().err.strip().splitlines()[-1]
+    assert err.startswith("error: ") and message in err
+
+
+def test_cli_models_errors(tmp_path, capsys):
+    with pytest.raises(SystemExit) as exit_info:
+        main(["models", "show", "ghost", "--registry", str(tmp_path)])
+    assert exit_info.value.code == 2
+    assert "error: model 'ghost': expected one of the registry's models (none)" in capsys.readouterr().err
+    _run(["models", "list", "--registry", str(tmp_path)])
+    assert "no models in" in capsys.readouterr().out
+
+
+def _run(argv):
+    try:
+        main(argv)
+    except SystemExit as exc:  # typer exits 0 after a command in standalone mode
+        assert exc.code in (0, None), f"{argv} exited {exc.code}"
