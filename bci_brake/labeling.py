@@ -56,6 +56,9 @@ QUALITIES = ("ok", "artifact", "insufficient_context", "outside_recording")
 PEDAL_THRESHOLD = 0.1
 #: Windows per work unit of the in-process scorer: its float64 temporaries (~2 MB) stay in the CPU cache.
 CHUNK = 256
+#: Channels filtered together: the temporaries of a block stay below glibc's dynamic mmap threshold (32 MiB)
+#: for an hour at 200 Hz, so they are recycled instead of page-faulted in afresh for every block.
+_FILTER_CHANNELS = 4
 #: Label-table format version, part of the resume digest: parts from another format are never reused.
 FORMAT_VERSION = 1
 
@@ -241,16 +244,24 @@ class ContinuousWindows:
         # the free response to a unit state difference, through decimation and baseline removal
         self.free_out = pre._finish(pre._free_response(n_times)[:, self.keep])  # (2 n_sections, n_out)
         x = pre._rereference(np.asarray(data, dtype=np.float64), axis=0)
-        blocks = np.array_split(np.arange(x.shape[0]), max(1, min(int(n_threads), x.shape[0])))
-        if len(blocks) == 1:
-            parts = [self._filter(x, starts)]
+        n_ch = x.shape[0]
+        self.y = np.empty_like(x)  # continuous output (n_ch, n_samples)
+        self.delta = np.empty((n_ch, starts.size, 2 * pre.sos_.shape[0]))  # own minus continuous state
+
+        def run(lo: int) -> None:
+            self.y[lo : lo + _FILTER_CHANNELS], self.delta[lo : lo + _FILTER_CHANNELS] = self._filter(
+                x[lo : lo + _FILTER_CHANNELS], starts
+            )
+
+        blocks = range(0, n_ch, _FILTER_CHANNELS)
+        if n_threads <= 1:
+            for lo in blocks:
+                run(lo)
         else:  # sosfilt releases the GIL: channel blocks filter in parallel
             from concurrent.futures import ThreadPoolExecutor
 
-            with ThreadPoolExecutor(len(blocks)) as pool:
-                parts = list(pool.map(lambda idx: self._filter(x[idx], starts), blocks))
-        self.y = np.concatenate([p[0] for p in parts], axis=0)  # continuous output (n_ch, n_samples)
-        self.delta = np.concatenate([p[1] for p in parts], axis=0)  # (n_ch, n_windows, 2 n_sections)
+            with ThreadPoolExecutor(int(n_threads)) as pool:
+                list(pool.map(run, blocks))
 
     def _filter(self, x: np.ndarray, starts: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Continuous output of channels `x`, shape (n_ch, n_samples), and per window its own initial state minus
