@@ -8,8 +8,9 @@ same 60 × 200 raw windows (1 s at 200 Hz, µV in JSON with three decimals, ~84 
 - ours: a trained ``riemann-xdawn-ts`` bundle behind ``bci-brake serve`` (orjson → NumPy, ``ModelBundle.score``),
   with JSON and ``application/x-npy`` bodies.
 
-Sequential requests on one keep-alive connection give p50 / p99 latency; a bounded load run (concurrent
-requests from ``httpx.AsyncClient``) gives throughput, p99 and the error count.
+Sequential requests on one keep-alive httpx connection give p50 / p99 latency and the server's CPU time per
+request; a bounded load run (a fixed number of requests over 32 concurrent keep-alive connections) gives
+throughput, p99 and the error count.
 """
 
 from __future__ import annotations
@@ -118,29 +119,52 @@ def _sequential(client: httpx.Client, url: str, pid: int, n: int, **request) -> 
     return out, None if cpu0 is None or cpu1 is None else (cpu1 - cpu0) / n * 1e3
 
 
-async def _load(url: str, n: int, concurrency: int, **request) -> tuple[float, float, int]:
-    """Throughput (requests/s), p99 latency (ms) and failed requests of `n` requests, `concurrency` at a time."""
+def _raw_request(url: str, content: bytes, headers: dict, params: dict | None = None) -> tuple[str, int, bytes]:
+    """Host, port and the bytes of one HTTP/1.1 keep-alive POST of `content` to `url`."""
+    parts = httpx.URL(url, params=params)
+    head = [f"POST {parts.raw_path.decode()} HTTP/1.1", f"Host: {parts.host}:{parts.port}",
+            f"Content-Length: {len(content)}", *(f"{k}: {v}" for k, v in headers.items())]
+    return parts.host, parts.port, ("\r\n".join(head) + "\r\n\r\n").encode() + content
+
+
+async def _load(url: str, n: int, concurrency: int, content: bytes, headers: dict,
+                params: dict | None = None) -> tuple[float, float, int]:
+    """Throughput (requests/s), p99 latency (ms) and failed requests of `n` requests, `concurrency` at a time.
+
+    Each of `concurrency` keep-alive connections sends a prepared request and reads the response with plain
+    asyncio streams: an HTTP client library in the same process (httpx.AsyncClient spends ~3 ms of CPU per
+    request at this concurrency) would measure itself instead of the servers sharing these two cores.
+    """
+    host, port, request = _raw_request(url, content, headers, params)
     latencies: list[float] = []
     errors = 0
     todo = iter(range(n))
-    limits = httpx.Limits(max_connections=concurrency, max_keepalive_connections=concurrency)
-    async with httpx.AsyncClient(limits=limits, timeout=30) as client:
 
-        async def worker():
-            nonlocal errors
+    async def worker():
+        nonlocal errors
+        reader, writer = await asyncio.open_connection(host, port)
+        try:
             for _ in todo:
                 t0 = time.perf_counter()
                 try:
-                    r = await client.post(url, **request)
-                    ok = r.status_code == 200
-                except httpx.HTTPError:
+                    writer.write(request)
+                    head = await reader.readuntil(b"\r\n\r\n")
+                    length = next(int(line.split(b":")[1]) for line in head.split(b"\r\n")
+                                  if line.lower().startswith(b"content-length:"))
+                    await reader.readexactly(length)
+                    ok = head.startswith(b"HTTP/1.1 200")
+                except (OSError, asyncio.IncompleteReadError, StopIteration):
                     ok = False
+                    writer.close()
+                    reader, writer = await asyncio.open_connection(host, port)
                 latencies.append((time.perf_counter() - t0) * 1e3)
                 errors += not ok
+        finally:
+            writer.close()
 
-        t0 = time.perf_counter()
-        await asyncio.gather(*(worker() for _ in range(concurrency)))
-        wall = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    await asyncio.gather(*(worker() for _ in range(concurrency)))
+    wall = time.perf_counter() - t0
     return n / wall, float(np.percentile(latencies, 99)), errors
 
 
