@@ -342,3 +342,5 @@ def test_platt_fit_recovers_a_known_sigmoid_under_balanced_priors():
     assert b == pytest.approx(-1.0 - np.log(y.mean() / (1 - y.mean())), abs=0.1)
     a_sep, _ = fit_sigmoid(np.r_[-np.ones(20), np.ones(20)], np.r_[np.zeros(20), np.ones(20)])
     assert np.isfinite(a_sep) and 0 < a_sep < 20  # smoothed targets keep separable scores finite
+    a_rev, _ = fit_sigmoid(s, 1 - y)  # scores ranking the classes backwards are not flipped
+    assert a_rev == pytest.approx(1e-3)

@@ -22,6 +22,8 @@ from sklearn.utils.validation import check_is_fitted, validate_data
 from .splits import fit_estimator, inner_splits, predict_positive
 
 _EPS = 1e-9
+#: Smallest slope of the fitted sigmoid: calibration stays strictly increasing in the raw score.
+MIN_SLOPE = 1e-3
 
 
 def _logit(p: np.ndarray) -> np.ndarray:
@@ -42,6 +44,7 @@ def fit_sigmoid(score: np.ndarray, y: np.ndarray, max_iter: int = 100) -> tuple[
     Returns
     -------
     a, b : float
+        ``a >= MIN_SLOPE``: the calibration never reverses the ranking of the scores.
     """
     from scipy.special import expit
 
@@ -55,23 +58,33 @@ def fit_sigmoid(score: np.ndarray, y: np.ndarray, max_iter: int = 100) -> tuple[
         z = a * score + b
         return float(np.sum(w * (np.logaddexp(0, z) - target * z)))
 
-    a, b = 0.0, 0.0
-    current = loss(a, b)
-    for _ in range(max_iter):
-        p = expit(a * score + b)
-        r = w * (p - target)
-        h = w * p * (1 - p)
-        grad = np.array([r @ score, r.sum()])
-        hess = np.array([[h @ score**2, h @ score], [h @ score, h.sum()]]) + 1e-12 * np.eye(2)
-        step = np.linalg.solve(hess, grad)
-        lam = 1.0
-        while lam > 1e-10 and loss(a - lam * step[0], b - lam * step[1]) > current:
-            lam /= 2
-        a, b = a - lam * step[0], b - lam * step[1]
-        new = loss(a, b)
-        if current - new < 1e-14:
-            break
-        current = new
+    def newton(a, b, fit_slope):
+        current = loss(a, b)
+        for _ in range(max_iter):
+            p = expit(a * score + b)
+            r = w * (p - target)
+            h = w * p * (1 - p)
+            if fit_slope:
+                grad = np.array([r @ score, r.sum()])
+                hess = np.array([[h @ score**2, h @ score], [h @ score, h.sum()]]) + 1e-12 * np.eye(2)
+                step = np.linalg.solve(hess, grad)
+            else:
+                step = np.array([0.0, r.sum() / (h.sum() + 1e-12)])
+            lam = 1.0
+            while lam > 1e-10 and loss(a - lam * step[0], b - lam * step[1]) > current:
+                lam /= 2
+            a, b = a - lam * step[0], b - lam * step[1]
+            new = loss(a, b)
+            if current - new < 1e-14:
+                break
+            current = new
+        return a, b
+
+    a, b = newton(0.0, 0.0, fit_slope=True)
+    if a < MIN_SLOPE:
+        # scores that rank held-out windows backwards carry no usable information: calibrate them to an almost
+        # constant probability, but never reverse the classifier's ranking
+        a, b = newton(MIN_SLOPE, b, fit_slope=False)
     return float(a), float(b)
 
 

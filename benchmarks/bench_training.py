@@ -1,0 +1,74 @@
+"""Training time per pipeline on the default simulated cohort (12 subjects × 10 min; ``--quick``: 4 × 3 min).
+
+Two kinds of rows, all from one process run:
+
+- ``final fit``: the estimator ``riemann-xdawn-ts`` builds, fitted once on the preprocessed windows, against the
+  peer — stock pyRiemann ``make_pipeline(XdawnCovariances(4, "oas", "oas"), TangentSpace(), LogisticRegression)``
+  fitted on the same windows (probabilities checked equal). The difference is the batched OAS estimate.
+- ``train()``: the whole :func:`bci_brake.train` per pipeline (preprocessing, inner cross-validation, threshold,
+  final fit); no peer exists for that, so the column stays empty.
+
+The numbers depend on the cores available; pass ``OMP_NUM_THREADS`` / use ``taskset`` to pin them.
+"""
+
+from __future__ import annotations
+
+import os
+import tempfile
+import time
+
+import numpy as np
+
+from .common import best_of, row
+
+BENCH = "training"
+PIPELINES = ("riemann-xdawn-ts", "riemann-mdm", "lda-haufe", "eegnet", "eeginception")
+
+
+def _stock(random_state: int = 0):
+    from pyriemann.estimation import XdawnCovariances
+    from pyriemann.tangentspace import TangentSpace
+    from sklearn.linear_model import LogisticRegression
+    from sklearn.pipeline import make_pipeline
+
+    return make_pipeline(XdawnCovariances(nfilter=4, estimator="oas", xdawn_estimator="oas"),
+                         TangentSpace(metric="riemann"),
+                         LogisticRegression(C=1.0, class_weight="balanced", max_iter=1000, random_state=random_state))
+
+
+def run(quick: bool = False, pipelines=PIPELINES) -> list[dict]:
+    import bci_brake as bb
+    from bci_brake.pipelines import build_estimator, build_preprocessor, load_pipeline_config
+
+    n_subjects, minutes = (4, 3.0) if quick else (12, 10.0)
+    with tempfile.TemporaryDirectory() as tmp:
+        bb.simulate(os.path.join(tmp, "sim"), subjects=n_subjects, minutes=minutes, seed=0, progress=False)
+        ws = bb.extract_windows(bb.read_dataset(os.path.join(tmp, "sim")), bb.WindowSpec())
+    cohort = f"{n_subjects} simulated subjects × {minutes:g} min, {len(ws)} windows ({ws.class_counts()[1]} targets)"
+
+    config = load_pipeline_config("riemann-xdawn-ts")
+    pre = build_preprocessor(config, ws.sfreq, ws.spec.window_s)
+    Xp = pre.transform(ws.X)
+    ours_model = build_estimator(config, pre.model_sfreq_)
+    stock_model = _stock()
+    t_ours = best_of(lambda: ours_model.fit(Xp, ws.y), repeat=2)
+    t_stock = best_of(lambda: stock_model.fit(Xp, ws.y), repeat=2)
+    probe = Xp[:500]
+    if not np.allclose(ours_model.predict_proba(probe), stock_model.predict_proba(probe), rtol=0, atol=1e-9):
+        raise AssertionError("riemann-xdawn-ts and stock pyRiemann disagree on the same data")
+    rows = [row(BENCH, "riemann-xdawn-ts final fit", "s", t_ours, t_stock, False,
+                f"stock pyRiemann pipeline as peer; {cohort}")]
+    for name in pipelines:
+        t0 = time.perf_counter()
+        model = bb.train(ws, pipeline=name, progress=False)
+        seconds = time.perf_counter() - t0
+        auc = model.card["metrics"]["inner_cv_auc_mean"]
+        rows.append(row(BENCH, f"train() {name}", "s", seconds, None, False,
+                        f"{model.card['metrics']['inner_cv']}, inner-CV AUC {auc:.3f}; {cohort}"))
+    return rows
+
+
+if __name__ == "__main__":
+    from .common import main_for
+
+    main_for(run)
