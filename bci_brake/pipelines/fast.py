@@ -200,8 +200,9 @@ class FastScorer(FastClassifier):
         Z = np.empty((self.front.f, data.shape[1]))
         for lo in range(0, data.shape[1], _BLOCK):  # bounded float64 temporaries for float32 recordings
             np.matmul(self.front.A, data[:, lo : lo + _BLOCK], out=Z[:, lo : lo + _BLOCK])
-        view = np.lib.stride_tricks.sliding_window_view(Z, self.n_times, axis=1)  # (n_components, ., n_times)
-        return self._run(starts, lambda s: self.front.filter(view[:, s].transpose(1, 0, 2)))
+        # (n_starts, n_components, n_times) view; indexing it with a chunk of starts copies C-contiguously
+        view = np.lib.stride_tricks.sliding_window_view(Z, self.n_times, axis=1).transpose(1, 0, 2)
+        return self._run(starts, lambda s: self.front.filter(view[s]))
 
 
 def _compile(estimator, operator: np.ndarray | None, average_reference: bool, n_out: int | None = None):
