@@ -36,33 +36,33 @@ def run(quick: bool = False) -> list[dict]:
     from braindecode import EEGClassifier
 
     from bci_brake.pipelines.fast_cnn import BATCH_SIZE, cnn_predict_proba
-    from bci_brake.pipelines.fast_threads import torch_threads
+    from bci_brake.pipelines.fast_threads import scoring_threads, torch_threads
 
     n_batch, n_single, repeat = (16, 2, 1) if quick else (2048, 100, 3)
     X = np.random.default_rng(0).standard_normal((n_batch, 60, 100)).astype(np.float32)
+    x1 = X[:1]
+    # one thread is what a server worker gets; scoring_threads() what a batch job gets
+    settings = sorted({1, scoring_threads()})
     rows = []
-    with torch_threads() as n_threads:
-        for name, build in _networks().items():
-            torch.manual_seed(0)
-            clf = EEGClassifier(build(), device="cpu", train_split=None)
-            clf.initialize()
-            module = clf.module_.eval()
-
-            def peer_fn(x=X):
-                return clf.predict_proba(x)
-
-            def ours_fn(x=X):
-                return cnn_predict_proba(module, x)
-
-            peer, ours = (n_batch / t for t in interleaved_best([peer_fn, ours_fn], repeat, warmup=True))
-            note = (f"torch {n_threads} threads for both; peer batch 128 (skorch default), ours {BATCH_SIZE}; "
+    for name, build in _networks().items():
+        torch.manual_seed(0)
+        clf = EEGClassifier(build(), device="cpu", train_split=None)
+        clf.initialize()
+        module = clf.module_.eval()
+        for n_threads in settings:
+            with torch_threads(n_threads):
+                times = interleaved_best([lambda: clf.predict_proba(X), lambda: cnn_predict_proba(module, X)],
+                                         repeat, warmup=True)
+                t_peer, t_ours = interleaved_calls([lambda: clf.predict_proba(x1),
+                                                    lambda: cnn_predict_proba(module, x1)], n_single)
+            peer, ours = (n_batch / t for t in times)
+            note = (f"torch {n_threads} thread(s) for both; peer batch 128 (skorch default), ours {BATCH_SIZE}; "
                     f"{machine_note()}")
-            rows.append(row(BENCH, f"{name} batch of {n_batch}, 60×100", "windows/s", ours, peer, note=note))
-            x1 = X[:1]
-            t_peer, t_ours = interleaved_calls([lambda: peer_fn(x1), lambda: ours_fn(x1)], n_single)
-            rows.append(row(BENCH, f"{name} single window, p50", "ms", float(np.median(t_ours) * 1e3),
-                            float(np.median(t_peer) * 1e3), higher_is_better=False,
-                            note=f"{n_single} calls in-process"))
+            rows.append(row(BENCH, f"{name} batch of {n_batch}, 60×100, {n_threads} thread(s)", "windows/s", ours,
+                            peer, note=note))
+            rows.append(row(BENCH, f"{name} single window, p50, {n_threads} thread(s)", "ms",
+                            float(np.median(t_ours) * 1e3), float(np.median(t_peer) * 1e3),
+                            higher_is_better=False, note=f"{n_single} calls in-process"))
     return rows
 
 

@@ -290,12 +290,13 @@ def test_model_bundle_scores_through_the_fast_path(models, kind, monkeypatch):
 
 
 @pytest.mark.slow
-def test_trained_bundle_scores_through_the_fast_path_before_and_after_reload(sim_dataset, tmp_path, monkeypatch):
+def test_trained_bundle_scores_through_the_fast_path_before_and_after_reload(riemann_bundle, sim_dataset,
+                                                                              tmp_path, monkeypatch):
     import bci_brake as bb
 
+    model = riemann_bundle
     recs = bb.read_dataset(sim_dataset)
     ws = bb.extract_windows(recs, bb.WindowSpec())
-    model = bb.train(ws, pipeline="riemann-xdawn-ts", progress=False)
     ref = _stock(model.preprocessor, model.estimator, ws.X)
     model.save(tmp_path / "model")
     loaded = bb.load_model(tmp_path / "model")
