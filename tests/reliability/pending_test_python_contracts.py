@@ -64,3 +64,40 @@ def test_label_frames_refuses_nan_eeg_with_a_validation_error(rel_bundle, labele
     raw._data[5, 3000:3010] = np.nan
     with pytest.raises(BciBrakeError, match="NaN/Inf"):
         bb.label_frames(dataclasses.replace(labeled_recording, raw=raw), rel_bundle)
+
+
+def test_load_model_wraps_a_refused_torch_pickle_in_a_model_error(registry_copy, tmp_path):
+    """bci_brake/bundle.py ``_load_cnn``: a ``model.pt`` holding a pickled object (hash forged in the card) is
+    refused by ``torch.load(weights_only=True)`` (good: nothing runs), but the ``_pickle.UnpicklingError`` escapes
+    as is: ``bb.load_model`` raises a non-BciBrakeError and ``bci-brake label --model DIR`` prints a traceback.
+    Contract: a corrupt or tampered bundle is a ``ModelError`` (one line on the CLI)."""
+    import hashlib
+    import io
+    import json
+
+    import torch
+
+    from bci_brake.bundle import load_model
+    from bci_brake.pipelines.registry import load_pipeline_config
+    from bci_brake.validation import ModelError
+
+    bundle = registry_copy / "riemann" / "1"
+    card = json.loads((bundle / "card.json").read_text())
+    card["pipeline"] = load_pipeline_config("eegnet")
+    card["cnn"] = {}
+    (bundle / "model.skops").unlink()
+    buf = io.BytesIO()
+    torch.save({"weight": _Evil(tmp_path / "pwned")}, buf)
+    (bundle / "model.pt").write_bytes(buf.getvalue())
+    card["files"] = {"model.pt": hashlib.sha256(buf.getvalue()).hexdigest()}
+    (bundle / "card.json").write_text(json.dumps(card, default=str))
+    with pytest.raises(ModelError, match="model.pt"):
+        load_model(bundle)
+
+
+class _Evil:
+    def __init__(self, path):
+        self.path = str(path)
+
+    def __reduce__(self):
+        return (open, (self.path, "w"))

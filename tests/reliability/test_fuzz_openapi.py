@@ -5,9 +5,15 @@ answered with a server error. The WebSocket route is not in OpenAPI; its matrix 
 
 from __future__ import annotations
 
+import collections
+import io
+
+import numpy as np
 import pytest
 import schemathesis
 from hypothesis import HealthCheck, settings
+from hypothesis import strategies as st
+from hypothesis.extra import numpy as hnp
 
 from .conftest import SECRET, live_server
 
@@ -35,6 +41,25 @@ def _openapi() -> dict:
     return create_app(registry=None, api_key="placeholder").openapi()
 
 
+def _npy(array: np.ndarray) -> bytes:
+    buf = io.BytesIO()
+    np.save(buf, array, allow_pickle=False)
+    return buf.getvalue()
+
+
+_WINDOWS = np.random.default_rng(0).normal(size=(3, 60, 200)) * 10e-6
+#: ``application/x-npy`` bodies (the document only says "binary"): good windows, the same cut short or padded,
+#: small arrays of any dtype and shape, and noise behind the npy magic.
+NPY_BODIES = st.one_of(
+    st.builds(lambda n, dtype: _npy(_WINDOWS[:n].astype(dtype)), st.integers(1, 3),
+              st.sampled_from([np.float32, np.float64])),
+    st.builds(lambda cut, pad: _npy(_WINDOWS[:1].astype(np.float32))[:cut] + pad, st.integers(0, 48100),
+              st.binary(max_size=16)),
+    st.builds(_npy, hnp.arrays(st.sampled_from([np.float32, np.float64, np.int16, np.complex64, np.bool_]),
+                               hnp.array_shapes(min_dims=0, max_dims=3, max_side=8))),
+    st.builds(lambda tail: b"\x93NUMPY" + tail, st.binary(max_size=300)),
+)
+schemathesis.openapi.media_type("application/x-npy", NPY_BODIES)
 schema = schemathesis.openapi.from_dict(_openapi())
 
 
@@ -62,6 +87,7 @@ def test_no_server_errors_and_no_secret_without_the_key(case, fuzz_server):
 def test_the_fuzzer_left_no_secret_in_the_server_logs(fuzz_server):
     logs = fuzz_server.logs.getvalue()
     requests = [ln for ln in logs.splitlines() if ln.startswith("uvicorn.access")]
-    print(f"{len(requests)} fuzzed requests; last: {requests[-1] if requests else None}")
+    statuses = collections.Counter(ln.rsplit(" ", 1)[-1] for ln in requests)
+    print(f"{len(requests)} fuzzed requests, by status: {dict(sorted(statuses.items()))}")
     assert len(requests) >= 7 * 10  # every operation was exercised
     assert SECRET not in logs
