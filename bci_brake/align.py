@@ -128,7 +128,9 @@ class AlignmentFit:
 
 
 # --------------------------------------------------------------------------------------------------- public API
-def align(recording, frames: pd.DataFrame | None = None, tolerance_ms: float = 5.0, use_pedal: bool = True) -> AlignmentFit:
+def align(
+    recording, frames: pd.DataFrame | None = None, tolerance_ms: float = 5.0, use_pedal: bool = True
+) -> AlignmentFit:
     """Fit the simulator → EEG clock model of one recording.
 
     Parameters

@@ -49,11 +49,15 @@ import pandas as pd
 from .validation import DataFormatError, ValidationError, check_sfreq
 
 #: Columns of a labels table, in order.
-LABEL_COLUMNS = ("subject", "session", "run", "frame", "t_sim", "t_eeg", "p_eeg", "i_eeg", "i_brake", "quality", "model")
+LABEL_COLUMNS = (
+    "subject", "session", "run", "frame", "t_sim", "t_eeg", "p_eeg", "i_eeg", "i_brake", "quality", "model",
+)  # fmt: skip
 #: Values of the ``quality`` column.
 QUALITIES = ("ok", "artifact", "insufficient_context", "outside_recording")
 #: Pedal position above which a frame counts as braking (the press threshold of ``events.pedal_onsets``).
 PEDAL_THRESHOLD = 0.1
+#: What scorers yield per batch: (n_windows, p_eeg (n,), quality (n,)).
+Batch = tuple[int, np.ndarray, np.ndarray]
 #: Windows per work unit of the in-process scorer: its float64 temporaries (~2 MB) stay in the CPU cache.
 CHUNK = 256
 #: Channels filtered together: the temporaries of a block stay below glibc's dynamic mmap threshold (32 MiB)
@@ -88,7 +92,7 @@ class LocalScorer:
         """What the labels depend on: the card (weights' sha256 included once saved)."""
         return json.dumps(self.bundle.card, sort_keys=True, default=str)
 
-    def score(self, data: np.ndarray, ends: np.ndarray, batch_size: int) -> Iterator[tuple[int, np.ndarray, np.ndarray]]:
+    def score(self, data: np.ndarray, ends: np.ndarray, batch_size: int) -> Iterator[Batch]:
         """Yield ``(n_windows, p, quality)`` per batch of up to `batch_size` windows ending at `ends`.
 
         Parameters
@@ -111,7 +115,8 @@ class LocalScorer:
             chunks = list(range(0, len(cw), CHUNK))
             with ThreadPoolExecutor(n_threads) as pool:
                 for g in range(0, len(chunks), per_batch):
-                    done = list(pool.map(lambda lo: self._chunk(cw, data, ends, lo, lo + CHUNK), chunks[g : g + per_batch]))
+                    group = chunks[g : g + per_batch]
+                    done = list(pool.map(lambda lo: self._chunk(cw, data, ends, lo, lo + CHUNK), group))
                     p = np.concatenate([r[0] for r in done])
                     yield p.size, p, np.concatenate([r[1] for r in done])
 
@@ -164,7 +169,7 @@ class RemoteScorer:
     def identity(self) -> str:
         return json.dumps(self.card, sort_keys=True, default=str)
 
-    def score(self, data: np.ndarray, ends: np.ndarray, batch_size: int) -> Iterator[tuple[int, np.ndarray, np.ndarray]]:
+    def score(self, data: np.ndarray, ends: np.ndarray, batch_size: int) -> Iterator[Batch]:
         view = np.lib.stride_tricks.sliding_window_view(data, self.n_times, axis=1)  # (ch, n_starts, n_times)
         for lo in range(0, ends.size, batch_size):
             e = ends[lo : lo + batch_size]

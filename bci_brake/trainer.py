@@ -123,7 +123,9 @@ def human_brake_loss(
     i_brake = labels["i_brake"]
     for name, logits, ref in (("eeg_logits", eeg_logits, target), ("brake_logits", brake_logits, i_brake)):
         if tuple(logits.shape) != tuple(ref.shape):
-            raise ValidationError(f"{name}: expected shape {tuple(ref.shape)} like the labels, got {tuple(logits.shape)}")
+            raise ValidationError(
+                f"{name}: expected shape {tuple(ref.shape)} like the labels, got {tuple(logits.shape)}"
+            )
     valid = valid.to(torch.bool)
     # Invalid frames are replaced before the BCE, not multiplied by 0 after it: a NaN or inf logit there must
     # poison neither the sum nor the gradient.

@@ -270,17 +270,22 @@ def _cli(*args):
 
 
 def test_cli_align_prints_the_fit_and_refuses_a_foreign_log(sim_dataset):
+    from typer.testing import CliRunner
+
+    from bci_brake.cli import app
+
     eeg = sim_dataset / "sub-01" / "eeg" / "sub-01_task-drive_eeg.vhdr"
     frames = sim_dataset / "sub-01" / "beh" / "sub-01_task-drive_frames.tsv"
     truth = json.loads((sim_dataset / "derivatives" / "simulation" / "truth.json").read_text())["sub-01"]
-    out = _cli(eeg, frames, "--json")
-    assert out.returncode == 0, out.stderr
+    out = CliRunner().invoke(app, ["align", str(eeg), str(frames), "--json"])
+    assert out.exit_code == 0, out.output
     fit = json.loads(out.stdout)
     assert {"offset_s", "drift_ppm", "residual_ms", "max_residual_ms", "n_matched", "method"} <= set(fit)
-    assert abs(fit["offset_s"] - truth["clock_offset_s"]) < 1e-3 and abs(fit["drift_ppm"] - truth["clock_drift_ppm"]) < 1
-    human = _cli(eeg, frames)
-    assert human.returncode == 0 and "t_eeg = t_sim" in human.stdout and "residual" in human.stdout
-    foreign = _cli(eeg, sim_dataset / "sub-02" / "beh" / "sub-02_task-drive_frames.tsv")
+    assert abs(fit["offset_s"] - truth["clock_offset_s"]) < 1e-3
+    assert abs(fit["drift_ppm"] - truth["clock_drift_ppm"]) < 1
+    human = CliRunner().invoke(app, ["align", str(eeg), str(frames)])
+    assert human.exit_code == 0 and "t_eeg = t_sim" in human.stdout and "residual" in human.stdout
+    foreign = _cli(eeg, sim_dataset / "sub-02" / "beh" / "sub-02_task-drive_frames.tsv")  # the real entry point
     assert foreign.returncode == 2
     lines = foreign.stderr.strip().splitlines()
     assert len(lines) == 1 and lines[0].startswith("error: sub-01: expected triggers or pedal presses")

@@ -140,8 +140,9 @@ def test_quality_at_and_beyond_the_recording_edges(recordings, bundle):
                            "steer": 0.0, "speed": 27.0, "lead_brake_light": 0, "trigger": 0})  # fmt: skip
     identity = AlignmentFit(0.0, 0.0, 0.0, 0.0, 3, 3, 3, "triggers")
     out = label_frames(rec, bundle, frames=frames, alignment=identity)
-    assert out["quality"].replace("artifact", "ok").tolist() == ["outside_recording", "insufficient_context", "insufficient_context", "ok",
-                                       "ok", "ok", "outside_recording", "outside_recording"]  # fmt: skip
+    expected = ["outside_recording", "insufficient_context", "insufficient_context", "ok", "ok", "ok",
+                "outside_recording", "outside_recording"]  # fmt: skip
+    assert out["quality"].replace("artifact", "ok").tolist() == expected
     invalid = out["quality"].isin(["outside_recording", "insufficient_context"])
     assert out.loc[invalid, "p_eeg"].isna().all() and (out.loc[invalid, "i_eeg"] == 0).all()
     assert out.loc[~invalid, "p_eeg"].notna().all()
@@ -255,11 +256,9 @@ def _cli(*args, **kw) -> subprocess.Popen:
 
 
 @pytest.mark.slow
-def test_cli_sigkill_then_rerun_gives_the_uninterrupted_file(tmp_path, sim_dataset, bundle_dir):
+def test_cli_sigkill_then_rerun_gives_the_uninterrupted_file(tmp_path, sim_dataset, recordings, bundle_dir):
     ref = tmp_path / "ref.parquet"
-    p = _cli("label", sim_dataset, "--model", bundle_dir, "--out", ref, "--n-jobs", 1, "--no-progress")
-    assert p.wait(300) == 0, p.stderr.read()
-    assert "wrote" in p.stdout.read()
+    label_dataset(recordings, bundle_dir, ref, n_jobs=1, progress=False)  # the uninterrupted run
 
     out = tmp_path / "out" / "labels.parquet"
     parts = out.with_name("labels.parquet.parts")
@@ -277,6 +276,7 @@ def test_cli_sigkill_then_rerun_gives_the_uninterrupted_file(tmp_path, sim_datas
     assert 1 <= n_done < 3
     p = _cli("label", sim_dataset, "--model", bundle_dir, "--out", out, "--n-jobs", 1, "--no-progress")
     assert p.wait(300) == 0, p.stderr.read()
+    assert "wrote" in p.stdout.read()
     assert out.read_bytes() == ref.read_bytes()
     assert not parts.exists()
 

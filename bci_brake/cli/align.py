@@ -15,7 +15,9 @@ def align(
     frames_file: Path = typer.Argument(..., help="Simulator frame log (.tsv, .csv or .parquet)."),
     json_out: bool = typer.Option(False, "--json", help="Print the fit as one JSON object."),
     tolerance_ms: float = typer.Option(5.0, help="Refuse a fit whose RMS residual exceeds this (ms)."),
-    no_pedal: bool = typer.Option(False, "--no-pedal", help="Use the triggers only, not the pedal recorded on both sides."),
+    no_pedal: bool = typer.Option(
+        False, "--no-pedal", help="Use the triggers only, not the pedal recorded on both sides."
+    ),
 ) -> None:
     """Fit t_eeg = t_sim·(1 + drift_ppm·1e-6) + offset_s from shared triggers (and the pedal).
 
