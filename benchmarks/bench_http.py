@@ -101,22 +101,41 @@ def _cpu_s(pid: int) -> float | None:
     return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
 
 
-def _sequential(client: httpx.Client, url: str, pid: int, n: int, **request) -> tuple[np.ndarray, float | None]:
-    """Latencies in ms of `n` sequential requests on one keep-alive connection (after 20 warm-up requests),
-    and the server's CPU ms per request (robust to other load on the machine; None where unavailable)."""
-    out = np.empty(n)
-    for i in range(-20, n):
-        if i == 0:
-            cpu0 = _cpu_s(pid)
-        t0 = time.perf_counter()
-        r = client.post(url, **request)
-        dt = time.perf_counter() - t0
-        if r.status_code != 200:
-            raise RuntimeError(f"{url}: {r.status_code} {r.text[:300]}")
-        if i >= 0:
-            out[i] = dt * 1e3
-    cpu1 = _cpu_s(pid)
-    return out, None if cpu0 is None or cpu1 is None else (cpu1 - cpu0) / n * 1e3
+def _sequential(targets: list[tuple], n: int, blocks: int = 4) -> list[tuple[np.ndarray, float | None]]:
+    """Sequential keep-alive requests to several targets, in alternating blocks so all see similar machine load.
+
+    Requests are not interleaved one by one: on a busy machine waking an idle server process costs more than
+    the request itself, so each block runs `n / blocks` consecutive requests (after 5 untimed ones).
+
+    Parameters
+    ----------
+    targets : list of (httpx.Client, url, server pid, request keyword arguments)
+    n : int
+        Timed requests per target.
+
+    Returns
+    -------
+    list of (latencies in ms, shape (n,), server CPU ms per timed request or None where unavailable)
+    """
+    lat = [[] for _ in targets]
+    cpu = [0.0] * len(targets)
+    per_block = -(-n // blocks)
+    for block in range(blocks):
+        for k, (client, url, pid, request) in enumerate(targets):
+            todo = min(per_block, n - block * per_block)
+            for i in range(-5, todo):
+                if i == 0:
+                    cpu0 = _cpu_s(pid)
+                t0 = time.perf_counter()
+                r = client.post(url, **request)
+                dt = time.perf_counter() - t0
+                if r.status_code != 200:
+                    raise RuntimeError(f"{url}: {r.status_code} {r.text[:300]}")
+                if i >= 0:
+                    lat[k].append(dt * 1e3)
+            cpu1 = _cpu_s(pid)
+            cpu[k] = None if cpu[k] is None or cpu0 is None or cpu1 is None else cpu[k] + cpu1 - cpu0
+    return [(np.asarray(t), None if c is None else c / n * 1e3) for t, c in zip(lat, cpu)]
 
 
 def _raw_request(url: str, content: bytes, headers: dict, params: dict | None = None) -> tuple[str, int, bytes]:
@@ -190,11 +209,10 @@ def run(quick: bool = False) -> list[dict]:
         with _server(ours_args, ours_port, "/readyz") as (ours, ours_pid), \
                 _server(["-m", "benchmarks.naive_http", str(peer_port)], peer_port, "/healthz") as (peer, peer_pid):
             score_url = f"{ours}/v1/models/riemann/score"
-            with httpx.Client() as c:
-                t_peer, cpu_peer = _sequential(c, f"{peer}/score", peer_pid, n_seq, **as_json)
-            with httpx.Client() as c:
-                t_json, cpu_json = _sequential(c, score_url, ours_pid, n_seq, **as_json)
-                t_npy, cpu_npy = _sequential(c, score_url, ours_pid, n_seq, **as_npy)
+            with httpx.Client() as cp, httpx.Client() as co, httpx.Client() as cn:
+                (t_peer, cpu_peer), (t_json, cpu_json), (t_npy, cpu_npy) = _sequential(
+                    [(cp, f"{peer}/score", peer_pid, as_json), (co, score_url, ours_pid, as_json),
+                     (cn, score_url, ours_pid, as_npy)], n_seq)
             load_peer = asyncio.run(_load(f"{peer}/score", n_load, concurrency, **as_json))
             load_json = asyncio.run(_load(score_url, n_load, concurrency, **as_json))
             load_npy = asyncio.run(_load(score_url, n_load, concurrency, **as_npy))
@@ -203,7 +221,7 @@ def run(quick: bool = False) -> list[dict]:
         return float(np.percentile(t, q))
 
     http = "httptools" if importlib.util.find_spec("httptools") else "h11"
-    seq = f"{n_seq} sequential keep-alive requests, 1 window 60×200, uvicorn {http}"
+    seq = f"{n_seq} sequential keep-alive requests, 1 window 60×200, uvicorn {http}, alternating blocks"
     rows += [
         row(BENCH, "JSON p50", "ms", pct(t_json, 50), pct(t_peer, 50), False, f"{seq}; goal ≤ 1.5 ms, ≥ 3×"),
         row(BENCH, "JSON p99", "ms", pct(t_json, 99), pct(t_peer, 99), False, f"{seq}; goal ≤ 3 ms"),
