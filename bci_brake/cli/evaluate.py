@@ -34,8 +34,7 @@ def evaluate(
 ) -> None:
     """Train and test pipelines fold by fold; write report.html, results.csv and summary.json.
 
-    Folds run in parallel (joblib, or dask with --scheduler) and are cached under OUT/.cache, so an
-    interrupted evaluation resumes where it stopped.
+    Folds run in parallel (joblib, or dask with --scheduler), cached in OUT/.cache: a rerun resumes.
     """
     from ..evaluation import DetectionRule
     from ..evaluation import evaluate as run
