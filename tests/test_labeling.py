@@ -35,10 +35,9 @@ def recordings(sim_dataset):
 
 
 @pytest.fixture(scope="module")
-def bundle_dir(tmp_path_factory, recordings):
-    """A Riemannian bundle trained on the simulated cohort, saved (the CLI and the server load it)."""
-    model = bb.train(bb.extract_windows(recordings, bb.WindowSpec()), pipeline="riemann-xdawn-ts", progress=False)
-    return model.save(tmp_path_factory.mktemp("bundle") / "riemann")
+def bundle_dir(tmp_path_factory, riemann_bundle):
+    """The shared Riemannian bundle (trained on sim_dataset), saved: the CLI and the server load it."""
+    return riemann_bundle.save(tmp_path_factory.mktemp("bundle") / "riemann")
 
 
 @pytest.fixture(scope="module")
