@@ -98,7 +98,8 @@ class ModelBundle:
     def __init__(self, preprocessor, estimator, window_spec, card: dict):
         missing = [k for k in _REQUIRED_CARD_KEYS if k not in card]
         if missing:
-            raise ModelError(f"card: expected keys {', '.join(_REQUIRED_CARD_KEYS)}, got none for {', '.join(missing)}")
+            raise ModelError(f"card: expected keys {', '.join(_REQUIRED_CARD_KEYS)}, got a card without "
+                             f"{', '.join(missing)}")
         self.preprocessor = preprocessor
         self.estimator = estimator
         self.window_spec = window_spec
@@ -108,6 +109,7 @@ class ModelBundle:
     # -- identity and shape ----------------------------------------------------------------------------------
     @property
     def name(self) -> str:
+        """Model name (registry folder); validated on assignment."""
         return self.card["name"]
 
     @name.setter
@@ -116,6 +118,7 @@ class ModelBundle:
 
     @property
     def version(self) -> int:
+        """Positive integer version (registry sub-folder)."""
         return int(self.card["version"])
 
     @version.setter
@@ -331,7 +334,8 @@ def read_card(path) -> dict:
         raise ModelError(f"{card_path}: expected a JSON object, got {type(card).__name__}")
     missing = [k for k in _REQUIRED_CARD_KEYS if k not in card]
     if missing:
-        raise ModelError(f"{card_path}: expected keys {', '.join(missing)}, got none (corrupt card)")
+        raise ModelError(f"{card_path}: expected keys {', '.join(_REQUIRED_CARD_KEYS)}, got a card without "
+                         f"{', '.join(missing)} (corrupt card)")
     if not isinstance(card["files"], dict) or not card["files"]:
         raise ModelError(f"{card_path}: files: expected weight file hashes, got {card['files']!r}")
     return card
@@ -539,4 +543,8 @@ def save_to_registry(bundle: ModelBundle, registry, name: str | None = None) -> 
         except FileExistsError:
             continue
     bundle.name, bundle.version = name, version
-    return bundle.save(registry / name / str(version))
+    try:
+        return bundle.save(registry / name / str(version))
+    except BaseException:
+        (registry / name / str(version)).rmdir()  # release the reservation; save left nothing inside
+        raise

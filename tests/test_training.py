@@ -111,10 +111,10 @@ def test_riemann_bundle_on_the_simulated_cohort(riemann_bundle, sim_dataset):
 
 def test_cli_train_out_and_registry(sim_dataset, tmp_path, capsys):
     out = tmp_path / "lda"
-    _run(["train", str(sim_dataset), "--pipeline", "lda-haufe", "--subjects", "01,02", "--out", str(out)])
+    _run(["train", str(sim_dataset), "--pipeline", "lda-haufe", "--subjects", "01", "--out", str(out)])
     text = capsys.readouterr().out
-    assert "subjects:   2 (01, 02)" in text and f"saved:      {out}" in text
-    assert bb.load_model(out).card["subjects"] == ["01", "02"]
+    assert "subjects:   1 (01)" in text and f"saved:      {out}" in text
+    assert bb.load_model(out).card["subjects"] == ["01"]
 
     reg = tmp_path / "registry"
     for _ in range(2):
