@@ -243,6 +243,7 @@ class CNNClassifier(ClassifierMixin, BaseEstimator):
         """What saving needs: ``(state_dict, meta)``; `meta` is JSON-ready (scale, shapes, classes, history)."""
         check_is_fitted(self, "module_")
         meta = {
+            "input_scaling": "input * scale; scale = 1 / std of the training windows (one value, volts)",
             "scale": self.scale_, "classes": self.classes_.tolist(), "n_chans": int(self.n_features_in_),
             "n_times": int(self.n_times_), "class_weight": self.class_weight_, "history": self.history_,
             "best_epoch": self.best_epoch_,
