@@ -32,7 +32,7 @@ _EXPORTS = {
     "load_model": "bci_brake.bundle",
     "evaluate": "bci_brake.evaluation",
     "label_frames": "bci_brake.labeling",
-    "align": "bci_brake.align",
+    "align": "bci_brake.alignment",
     "BrakeClient": "bci_brake.client",
     "human_brake_loss": "bci_brake.trainer",
     "FrameLabelDataset": "bci_brake.trainer",

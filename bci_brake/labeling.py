@@ -375,7 +375,7 @@ def label_frames(
     """
     from tqdm.auto import tqdm
 
-    from .align import align
+    from .alignment import align
     from .io.frames import validate_frames
 
     if int(batch_size) < 1:

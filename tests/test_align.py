@@ -10,7 +10,7 @@ import pandas as pd
 import pytest
 
 import bci_brake as bb
-from bci_brake.align import AlignmentError, AlignmentFit, frame_clock, match_events
+from bci_brake.alignment import AlignmentError, AlignmentFit, frame_clock, match_events
 from bci_brake.recording import Recording
 from bci_brake.sim.scenario import FRAME_RATE, simulate_scenario
 from bci_brake.validation import ValidationError

@@ -15,7 +15,7 @@ import pandas as pd
 import pytest
 
 import bci_brake as bb
-from bci_brake.align import AlignmentFit
+from bci_brake.alignment import AlignmentFit
 from bci_brake.labeling import (
     LABEL_COLUMNS,
     PEDAL_THRESHOLD,

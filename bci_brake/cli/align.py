@@ -25,7 +25,7 @@ def align(
     """
     import json
 
-    from ..align import align as fit_clock
+    from ..alignment import align as fit_clock
     from ..io import read_frames, read_recording
 
     rec = read_recording(eeg_file)

@@ -27,8 +27,6 @@ tolerance instead of labelling frames with a bad clock.
 
 from __future__ import annotations
 
-import sys
-import types
 from dataclasses import asdict, dataclass
 
 import numpy as np
@@ -578,15 +576,3 @@ def _combine(trig, ped, floor_s: float):
     scale = 1.0 + beta[1]
     offset = beta[0] - beta[1] * t0
     return float(offset), float(scale), float(beta[2]), r
-
-
-class _CallableModule(types.ModuleType):
-    """``bci_brake.align`` names both this module and the public function ``bb.align``. Importing the module
-    (``from bci_brake.align import ...``) rebinds the package attribute to the module, so the module forwards
-    calls to the function: ``bb.align(recording, frames)`` works whatever was imported first."""
-
-    def __call__(self, *args, **kwargs) -> AlignmentFit:
-        return align(*args, **kwargs)
-
-
-sys.modules[__name__].__class__ = _CallableModule
