@@ -1,6 +1,7 @@
 """Request bodies straight to validated NumPy windows in a model's channel order, in volts.
 
-JSON bodies are parsed with orjson and converted with one ``np.asarray`` (no per-element pydantic objects);
+JSON bodies are parsed with orjson and converted with one ``np.asarray`` (no per-element pydantic objects;
+samples must be JSON numbers);
 ``.npy`` bodies are read with ``allow_pickle=False``. Every problem raises
 :class:`~bci_brake.validation.ValidationError` naming the field and the expected value (HTTP 422).
 """
@@ -61,6 +62,33 @@ def _cached_index(ch_names: tuple[str, ...], model_ch_names: tuple[str, ...]) ->
     return index
 
 
+_KIND_NAMES = {"b": "booleans", "U": "strings", "S": "strings", "O": "non-numeric values"}
+
+
+def json_samples(value, name: str, ndim: int) -> np.ndarray:
+    """Parsed JSON samples as float64, refusing anything but numbers (and ``null``, which becomes NaN and is
+    refused later as non-finite): numeric strings and booleans are not silently converted.
+
+    Parameters
+    ----------
+    value : nested lists from the JSON document
+    name : str
+        Field name used in the messages.
+    ndim : int
+        Dimensions expected, for the messages.
+    """
+    try:
+        X = np.asarray(value)
+    except (ValueError, TypeError):
+        raise ValidationError(f"{name}: expected a rectangular {ndim}-D array of numbers, got ragged lists") from None
+    if X.dtype.kind in "iuf":
+        return X.astype(np.float64, copy=False)
+    # object arrays come from nulls or integers beyond int64; bool is an int subclass, hence the exact types
+    if X.dtype.kind == "O" and all(v is None or type(v) in (int, float) for v in X.flat):
+        return X.astype(np.float64)
+    raise ValidationError(f"{name}: expected JSON numbers, got {_KIND_NAMES.get(X.dtype.kind, str(X.dtype))}")
+
+
 def _finish(X: np.ndarray, units: str, bundle, name: str) -> np.ndarray:
     X = to_volts(X, units, name=name)
     # check_windows also refuses amplitudes off by 10^6 (µV sent as V or the reverse)
@@ -94,12 +122,7 @@ def windows_from_json(body: bytes, bundle) -> np.ndarray:
     units = doc.get("units", JSON_DEFAULT_UNITS)
     volts_per_unit(units)
     name, ndim = ("windows", 3) if "windows" in doc else ("window", 2)
-    try:
-        X = np.asarray(doc[name], dtype=np.float64)
-    except (ValueError, TypeError):
-        raise ValidationError(
-            f"{name}: expected a rectangular {ndim}-D array of numbers, got ragged or non-numeric lists"
-        ) from None
+    X = json_samples(doc[name], name, ndim)
     if X.ndim != ndim:
         dims = "[n_windows][n_channels][n_times]" if ndim == 3 else "[n_channels][n_times]"
         raise ValidationError(f"{name}: expected {ndim} dimensions {dims}, got {X.ndim}")

@@ -2,9 +2,10 @@
 
 A bundle that fails to load (tampered weights, incompatible card) or cannot score on its own (a re-centred
 cross-subject model waiting for :meth:`~bci_brake.bundle.ModelBundle.set_reference`) is *refused*: logged with
-its name and the reason, reported by ``/readyz``, and the other bundles are served. A request names a model as ``name`` (its
-highest loaded version) or ``name@version``; names and versions follow :mod:`bci_brake.bundle` (a letter or digit
-first, then letters, digits, ``.``, ``_``, ``-``; integer versions), so no request can name a path.
+its name and the reason, reported by ``/readyz``, and the other bundles are served. A request names a model as
+``name`` (its highest loaded version) or ``name@version``; names and versions follow :mod:`bci_brake.bundle` (a
+letter or digit first, then letters, digits, ``.``, ``_``, ``-``; integer versions), so no request can name a
+path.
 """
 
 from __future__ import annotations

@@ -34,7 +34,7 @@ from starlette.websockets import WebSocketDisconnect
 from bci_brake.units import to_volts, volts_per_unit
 from bci_brake.validation import BciBrakeError, ValidationError, check_positive, check_sfreq, check_windows
 
-from ..decode import JSON_DEFAULT_UNITS, channel_index
+from ..decode import JSON_DEFAULT_UNITS, channel_index, json_samples
 from ..errors import error_response, field_of
 from ..registry import UnknownModel
 from ..scoring import score_windows
@@ -130,18 +130,13 @@ class StreamSession:
             raise ValidationError(f"chunk: expected JSON or binary, got invalid JSON ({exc})") from None
         if not isinstance(doc, dict) or set(doc) != {"chunk"}:
             raise ValidationError('chunk: expected a JSON object {"chunk": [[...], ...]}, got other fields')
-        try:
-            chunk = np.asarray(doc["chunk"], dtype=np.float64)
-        except (ValueError, TypeError):
-            raise ValidationError(
-                "chunk: expected a rectangular 2-D array of numbers, got ragged or non-numeric lists"
-            ) from None
+        chunk = json_samples(doc["chunk"], "chunk", 2)
         if chunk.ndim != 2 or chunk.shape[0] != self.n_sent:
             raise ValidationError(f"chunk: expected shape ({self.n_sent}, n_samples), got {chunk.shape}")
         return chunk
 
-    def push(self, chunk: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Append a chunk; return the windows now due and their last-sample indices.
+    def push(self, chunk: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Append a chunk; return the raw samples the windows now due are cut from.
 
         Parameters
         ----------
@@ -150,36 +145,35 @@ class StreamSession:
 
         Returns
         -------
-        windows : ndarray, shape (n_due, n_model_channels, n_times)
-            Raw windows in volts, model channel order.
+        tail : ndarray, shape (n_model_channels, n_times + n_samples)
+            The previous buffer followed by the chunk, volts, model channel order.
+        starts : ndarray of int, shape (n_due,)
+            Column in `tail` of each due window's first sample (windows are views, never stacked, so memory
+            stays at one buffer plus one chunk however small ``step_s`` is).
         ends : ndarray of int, shape (n_due,)
-            Index of each window's last sample from the stream start.
+            Index of each due window's last sample from the stream start.
         """
         x = to_volts(chunk, self.units, name="chunk")
         if not np.isfinite(x).all():
             raise ValidationError("chunk: expected finite values, got NaN/Inf")
         if self.index is not None:
             x = x[self.index]
-        m = x.shape[1]
-        tail = np.concatenate([self.buffer, x], axis=1)  # sample j of the stream is column j - offset
-        offset = self.received - self.n_times
-        ends = np.arange(self.next_end, self.received + m, self.step)
-        starts = ends - offset - self.n_times + 1
-        windows = np.empty((ends.size, self.n_channels, self.n_times))
-        for i, s in enumerate(starts):
-            windows[i] = tail[:, s : s + self.n_times]
+        tail = np.concatenate([self.buffer, x], axis=1)  # stream sample j is column j - (received - n_times)
+        ends = np.arange(self.next_end, self.received + x.shape[1], self.step)
+        starts = ends - (self.received - self.n_times) - self.n_times + 1
         self.buffer = np.ascontiguousarray(tail[:, -self.n_times :])
-        self.received += m
+        self.received += x.shape[1]
         if ends.size:
             self.next_end = int(ends[-1]) + self.step
-        return windows, ends
+        return tail, starts, ends
 
-    def score(self, windows: np.ndarray, ends: np.ndarray) -> list[bytes]:
+    def score(self, tail: np.ndarray, starts: np.ndarray, ends: np.ndarray) -> list[bytes]:
         """Score due windows one at a time (as ``predict_proba(window[None])``); one JSON message each."""
-        X = check_windows(windows, self.n_channels, self.n_times, name="chunk")
         replies = []
-        for window, end in zip(X, ends):
-            result = score_windows(self.bundle, window[np.newaxis])
+        for start, end in zip(starts, ends):
+            window = check_windows(tail[np.newaxis, :, start : start + self.n_times], self.n_channels,
+                                   self.n_times, name="chunk")
+            result = score_windows(self.bundle, window)
             replies.append(orjson.dumps({
                 "type": "score", "sample": int(end), "t": float(end) / self.sfreq,
                 "p_brake": float(result.p_brake[0]), "i_eeg": int(result.i_eeg[0]),
@@ -232,11 +226,11 @@ async def _serve(websocket: WebSocket, session: StreamSession, limit: int, score
         if size > limit:
             raise StreamClosed(1009, f"chunk: expected at most {limit} bytes, got {size}")
         try:
-            windows, ends = session.push(session.decode(message))
+            tail, starts, ends = session.push(session.decode(message))
             if ends.size > INLINE_MAX_WINDOWS:
-                replies = await run_in_threadpool(session.score, windows, ends)
+                replies = await run_in_threadpool(session.score, tail, starts, ends)
             else:
-                replies = session.score(windows, ends) if ends.size else []
+                replies = session.score(tail, starts, ends)
         except BciBrakeError as exc:
             raise StreamClosed(1007, str(exc)) from None
         scored.inc(len(replies))

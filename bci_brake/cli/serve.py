@@ -13,6 +13,8 @@ from . import app
 
 #: Seconds an idle keep-alive connection stays open (uvicorn's default of 5 s makes polling clients reconnect).
 KEEP_ALIVE_S = 75
+#: Incoming WebSocket messages buffered per connection while its handler is busy.
+WS_MAX_QUEUE = 4
 
 
 def is_loopback(host: str) -> bool:
@@ -44,12 +46,15 @@ def serve(
                               "set BCI_BRAKE_API_KEY, or pass --insecure)")
     import uvicorn
 
-    from api.app import ENV_API_KEY, ENV_MAX_BODY, ENV_REGISTRY, create_app
+    from api.app import DEFAULT_MAX_CHUNK_BYTES, ENV_API_KEY, ENV_MAX_BODY, ENV_REGISTRY, create_app
 
     max_body_bytes = int(max_body_mb * 1024 * 1024)
     if not registry.is_dir():
         typer.echo(f"warning: registry {registry} does not exist; serving no models (/readyz answers 503)", err=True)
-    options = dict(host=host, port=port, timeout_keep_alive=KEEP_ALIVE_S, server_header=False)
+    # WebSocket messages are bounded by the protocol layer too, so a client cannot queue large messages
+    # (uvicorn's defaults: 32 of 16 MiB) while its connection's handler is busy scoring.
+    options = dict(host=host, port=port, timeout_keep_alive=KEEP_ALIVE_S, server_header=False,
+                   ws_max_size=DEFAULT_MAX_CHUNK_BYTES, ws_max_queue=WS_MAX_QUEUE)
     if workers == 1:
         uvicorn.run(create_app(registry=registry, api_key=api_key, max_body_bytes=max_body_bytes), **options)
         return

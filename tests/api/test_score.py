@@ -102,7 +102,13 @@ def _json_case(name, bundle, windows):
                          "windows", "were microvolts passed as volts"),
         "ragged": ({"windows": [uv[0], uv[1][:-1]], "sfreq": 200, "ch_names": names},
                    "windows", "ragged"),
-        "strings": ({"windows": "abc", "sfreq": 200, "ch_names": names}, "windows", "non-numeric"),
+        "strings": ({"windows": "abc", "sfreq": 200, "ch_names": names}, "windows", "got strings"),
+        "numeric strings": ({"windows": np.asarray(uv).astype(str).tolist(), "sfreq": 200, "ch_names": names},
+                            "windows", "expected JSON numbers, got strings"),
+        "booleans": ({"windows": (np.asarray(uv) > 0).tolist(), "sfreq": 200, "ch_names": names},
+                     "windows", "expected JSON numbers, got booleans"),
+        "objects": ({"windows": [[[{"v": 1}] * 200] * 60] * 2, "sfreq": 200, "ch_names": names},
+                    "windows", "got non-numeric values"),
         "2-D windows": ({"windows": uv[0], "sfreq": 200, "ch_names": names}, "windows", "expected 3 dimensions"),
         "unknown field": ({"windows": uv, "sfreq": 200, "ch_names": names, "subject": "01"},
                           "subject", "expected only the fields"),
@@ -124,7 +130,8 @@ def _json_case(name, bundle, windows):
 
 @pytest.mark.parametrize("case", [
     "missing channels", "duplicate channels", "wrong sfreq", "wrong length", "null sample", "volts sent as µV",
-    "µV sent as V", "ragged", "strings", "2-D windows", "unknown field", "missing sfreq", "missing ch_names",
+    "µV sent as V", "ragged", "strings", "numeric strings", "booleans", "objects", "2-D windows", "unknown field",
+    "missing sfreq", "missing ch_names",
     "both window and windows", "no windows", "bad units", "ch_names count", "ch_names type", "sfreq type",
     "no windows in batch",
 ])

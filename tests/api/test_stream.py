@@ -109,6 +109,7 @@ def test_binary_start_message_closes_1008(client):
     (np.zeros((60, 3), np.float32).tobytes()[:-2], "expected a multiple of 240 bytes"),
     (orjson.dumps({"chunk": [[1.0, 2.0]]}).decode(), "expected shape (60, n_samples)"),
     (orjson.dumps({"chunk": [[1.0], [2.0, 3.0]] * 30}).decode(), "ragged"),
+    (orjson.dumps({"chunk": [["1.0"]] * 60}).decode(), "expected JSON numbers, got strings"),
     (orjson.dumps({"samples": []}).decode(), 'expected a JSON object {"chunk"'),
     ("not json", "invalid JSON"),
     (np.full((60, 4), np.nan, np.float32).tobytes(), "NaN/Inf"),
