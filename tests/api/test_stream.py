@@ -183,3 +183,14 @@ def test_connection_gauge_and_windows_counter(client, bundle, recording):
     text = client.get("/metrics").text
     assert metric(text, "bci_brake_stream_connections") == 0
     assert metric(text, 'bci_brake_windows_scored_total{model="riemann@2"}') == before + 3
+
+
+def test_due_windows_are_cut_from_one_buffer_plus_one_chunk(bundle, recording):
+    from api.routes.stream import StreamSession
+
+    session = StreamSession(bundle, {"sfreq": 200, "ch_names": bundle.ch_names, "units": "V", "step_s": 0.005})
+    tail, starts, ends = session.push(recording[:, :800])  # a window at every sample from 199 on
+    assert tail.shape == (60, bundle.n_times + 800)  # nothing proportional to the number of windows
+    assert ends.tolist() == list(range(199, 800)) and starts.size == ends.size
+    np.testing.assert_array_equal(tail[:, starts[0] : starts[0] + 200], recording[:, :200])
+    assert session.buffer.shape == (60, bundle.n_times)
