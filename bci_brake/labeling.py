@@ -24,7 +24,7 @@ in-process scorer filters each recording once: a causal filter's output over a w
 output plus the free response to the difference between the window's own initial state (steady state of its
 first sample, what :meth:`Preprocessor.transform` uses) and the continuous state there. The continuous states
 at all window starts come from the cascade's per-section signals (direct form II transposed) in a few vectorised
-operations, instead of pausing the filter at every window start (:class:`ContinuousWindows`). The preprocessed
+operations, instead of pausing the filter at every window start (:class:`bci_brake.preprocessing.ContinuousWindows`). The preprocessed
 windows go to the pipelines' compiled classifier (:func:`bci_brake.pipelines.fast.compile_fast_classifier`, the
 estimator itself where it does not apply) and to the quality check, in chunks spread over threads. The result
 equals :meth:`ModelBundle.predict_proba` on the cut windows to rounding (tests check 1e-9) and the quality
@@ -60,9 +60,6 @@ PEDAL_THRESHOLD = 0.1
 Batch = tuple[int, np.ndarray, np.ndarray]
 #: Windows per work unit of the in-process scorer: its float64 temporaries (~2 MB) stay in the CPU cache.
 CHUNK = 256
-#: Channels filtered together: the temporaries of a block stay below glibc's dynamic mmap threshold (32 MiB)
-#: for an hour at 200 Hz, so they are recycled instead of page-faulted in afresh for every block.
-_FILTER_CHANNELS = 4
 #: Label-table format version, part of the resume digest: parts from another format are never reused.
 FORMAT_VERSION = 1
 
@@ -108,6 +105,8 @@ class LocalScorer:
 
         from threadpoolctl import threadpool_limits
 
+        from .preprocessing import ContinuousWindows
+
         n_threads = self.n_threads
         per_batch = max(1, int(batch_size) // CHUNK)
         with threadpool_limits(limits=1 if n_threads > 1 else None):  # threads, not BLAS, share the cores
@@ -120,7 +119,7 @@ class LocalScorer:
                     p = np.concatenate([r[0] for r in done])
                     yield p.size, p, np.concatenate([r[1] for r in done])
 
-    def _chunk(self, cw: ContinuousWindows, data: np.ndarray, ends: np.ndarray, lo: int, hi: int):
+    def _chunk(self, cw, data: np.ndarray, ends: np.ndarray, lo: int, hi: int):
         from .preprocessing import FLAT_STD_V, PTP_LIMIT_V
 
         Xp = cw.windows(lo, hi)
@@ -202,109 +201,6 @@ def as_scorer(model, api_key: str | None = None, n_threads: int = 1):
     if isinstance(model, str | os.PathLike):
         return LocalScorer(load_model(model), n_threads)
     raise ValidationError(f"model: expected a ModelBundle, a bundle directory or an http(s) URL, got {model!r}")
-
-
-# ------------------------------------------------------------------------------- continuous preprocessing
-class ContinuousWindows:
-    """Preprocessed windows of one recording, filtering it once; equal to :meth:`Preprocessor.transform` of the
-    cut windows to rounding, at a fraction of the cost of filtering every window.
-
-    Parameters
-    ----------
-    pre : Preprocessor
-        Fitted.
-    data : ndarray, shape (n_channels, n_samples)
-        Raw EEG in volts.
-    ends : ndarray of int, shape (n_windows,)
-        Non-decreasing index of each window's last sample; ``ends - n_times + 1 >= 0``.
-    n_times : int
-        Raw window length in samples.
-    n_threads : int
-        Threads for the per-channel filtering.
-
-    Notes
-    -----
-    The continuous cascade runs from the steady state of sample 0, one section at a time. In direct form II
-    transposed the state after sample n is ``z1[n] = b2·u[n] − a2·v[n]`` and ``z0[n] = b1·u[n] − a1·v[n] +
-    z1[n−1]`` (u, v: the section's input and output), so the state before every window start s is read off u and
-    v at s−1 and s−2. A window's output is then the continuous output at its kept (decimated) samples plus the
-    free response to ``init − state``, both through the baseline removal: a gather, a mean and one small
-    matrix product (2 · n_sections columns) per window.
-    """
-
-    def __init__(self, pre, data: np.ndarray, ends: np.ndarray, n_times: int, n_threads: int = 1):
-        if not hasattr(pre, "sos_"):
-            pre.fit()
-        ends = np.asarray(ends, dtype=np.int64)
-        starts = ends - (n_times - 1)
-        if ends.size and (starts[0] < 0 or ends.max() >= data.shape[1] or np.any(np.diff(ends) < 0)):
-            raise ValidationError(
-                f"ends: expected non-decreasing window ends inside the recording ({n_times - 1}.."
-                f"{data.shape[1] - 1}), got {ends.min()}..{ends.max()}"
-            )
-        if n_times < pre.min_raw_samples():
-            raise ValidationError(f"n_times: expected at least {pre.min_raw_samples()}, got {n_times}")
-        self.pre, self.n_times, self.starts = pre, int(n_times), starts
-        self.keep = pre._kept_indices(n_times)
-        # the free response to a unit state difference, through decimation and baseline removal
-        self.free_out = pre._finish(pre._free_response(n_times)[:, self.keep])  # (2 n_sections, n_out)
-        x = pre._rereference(np.asarray(data, dtype=np.float64), axis=0)
-        n_ch = x.shape[0]
-        self.y = np.empty_like(x)  # continuous output (n_ch, n_samples)
-        self.delta = np.empty((n_ch, starts.size, 2 * pre.sos_.shape[0]))  # own minus continuous state
-
-        def run(lo: int) -> None:
-            self.y[lo : lo + _FILTER_CHANNELS], self.delta[lo : lo + _FILTER_CHANNELS] = self._filter(
-                x[lo : lo + _FILTER_CHANNELS], starts
-            )
-
-        blocks = range(0, n_ch, _FILTER_CHANNELS)
-        if n_threads <= 1:
-            for lo in blocks:
-                run(lo)
-        else:  # sosfilt releases the GIL: channel blocks filter in parallel
-            from concurrent.futures import ThreadPoolExecutor
-
-            with ThreadPoolExecutor(int(n_threads)) as pool:
-                list(pool.map(run, blocks))
-
-    def _filter(self, x: np.ndarray, starts: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Continuous output of channels `x`, shape (n_ch, n_samples), and per window its own initial state minus
-        the continuous state at its start, shape (n_ch, n_windows, 2 n_sections)."""
-        from scipy import signal
-
-        sos, zi = self.pre.sos_, self.pre.zi_
-        n_sec = sos.shape[0]
-        delta = np.empty((x.shape[0], starts.size, n_sec, 2))
-        first = x[:, starts]  # each window's first sample sets its own initial state
-        before = np.stack([np.maximum(starts - 2, 0), np.maximum(starts - 1, 0)], axis=-1)  # samples s−2, s−1
-        early, at0 = starts < 2, starts == 0
-        u = x
-        for j in range(n_sec):
-            b1, b2, a1, a2 = sos[j, 1], sos[j, 2], sos[j, 4], sos[j, 5]
-            z_init = x[:, 0:1] * zi[j]  # (n_ch, 2): steady state of sample 0
-            v, _ = signal.sosfilt(sos[j : j + 1], u, axis=-1, zi=z_init[np.newaxis])
-            ub, vb = u[:, before], v[:, before]  # (n_ch, n_windows, 2)
-            z1_prev = b2 * ub[..., 0] - a2 * vb[..., 0]
-            z1_prev[:, early] = z_init[:, 1:2]
-            z0 = b1 * ub[..., 1] - a1 * vb[..., 1] + z1_prev
-            z1 = b2 * ub[..., 1] - a2 * vb[..., 1]
-            z0[:, at0], z1[:, at0] = z_init[:, 0:1], z_init[:, 1:2]
-            delta[..., j, 0] = first * zi[j, 0] - z0
-            delta[..., j, 1] = first * zi[j, 1] - z1
-            u = v
-        return u, delta.reshape(x.shape[0], starts.size, 2 * n_sec)
-
-    def __len__(self) -> int:
-        return int(self.starts.size)
-
-    def windows(self, lo: int, hi: int) -> np.ndarray:
-        """Model input of windows ``lo:hi``, shape (hi − lo, n_channels, n_out_), float64."""
-        s = self.starts[lo:hi]
-        kept = np.take(self.y, s[:, None] + self.keep[None, :], axis=1)  # (n_ch, n_win, n_keep)
-        out = self.pre._finish(kept)
-        out += self.delta[:, lo:hi] @ self.free_out
-        return np.ascontiguousarray(out.transpose(1, 0, 2))
 
 
 def rolling_std(data: np.ndarray, ends: np.ndarray, n_times: int) -> np.ndarray:

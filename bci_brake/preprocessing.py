@@ -31,6 +31,9 @@ from .validation import ConfigError, ValidationError, check_positive
 PTP_LIMIT_V = 200e-6
 #: Standard deviation (V) below which a preprocessed channel counts as flat.
 FLAT_STD_V = 0.05e-6
+#: Channels filtered together by :class:`ContinuousWindows`: the temporaries of a block stay below glibc's dynamic
+#: mmap threshold (32 MiB) for an hour at 200 Hz, so they are recycled instead of page-faulted in for every block.
+_FILTER_CHANNELS = 4
 
 
 class Preprocessor(TransformerMixin, BaseEstimator):
@@ -202,57 +205,9 @@ class Preprocessor(TransformerMixin, BaseEstimator):
         Memory stays bounded by `chunk` windows whatever the recording length; the recording is filtered once.
         """
         self._check_fitted()
-        ends = np.asarray(ends, dtype=np.int64)
-        if ends.size == 0:
-            return
-        starts = ends - (n_times - 1)
-        if starts.min() < 0 or ends.max() >= data.shape[1]:
-            raise ValidationError(
-                f"ends: expected windows inside the recording (0..{data.shape[1] - 1}), got "
-                f"{starts.min()}..{ends.max()}"
-            )
-        if n_times < self.min_raw_samples():
-            raise ValidationError(f"n_times: expected at least {self.min_raw_samples()}, got {n_times}")
-        order = np.argsort(starts, kind="stable")
-        if np.any(order != np.arange(order.size)):
-            raise ValidationError("ends: expected increasing window ends")
-        x = self._rereference(np.asarray(data, dtype=np.float64), axis=0)
-        keep = self._kept_indices(n_times)
-        free = self._free_response(n_times)[:, keep]  # (n_state, n_keep)
-        n_sec = self.sos_.shape[0]
-        state = self.zi_[:, None, :] * x[np.newaxis, :, 0:1]  # (n_sections, n_channels, 2)
-        pos = 0  # next raw sample to filter
-        nxt = 0  # next window whose start state is not yet recorded
-        recorded: dict[int, np.ndarray] = {}
-        y_parts: list[np.ndarray] = []  # continuous output from sample `y_start` on
-        y_start = 0
-        for lo in range(0, ends.size, chunk):
-            hi = min(lo + chunk, ends.size)
-            target = ends[hi - 1] + 1
-            # filter up to the chunk's last end, pausing at every window start to record the carried state
-            while True:
-                while nxt < ends.size and starts[nxt] == pos:
-                    recorded[nxt] = state
-                    nxt += 1
-                if pos >= target:
-                    break
-                stop = min(target, starts[nxt]) if nxt < ends.size else target
-                yk, state = signal.sosfilt(self.sos_, x[:, pos:stop], axis=-1, zi=state)
-                y_parts.append(yk)
-                pos = stop
-            s = starts[lo:hi]
-            states = np.stack([recorded.pop(i) for i in range(lo, hi)])
-            y = np.concatenate(y_parts, axis=1) if len(y_parts) > 1 else y_parts[0]
-            idx = (s - y_start)[:, None] + keep[None, :]  # (n_win, n_keep)
-            out = y[:, idx].transpose(1, 0, 2)  # (n_win, n_channels, n_keep)
-            init = self.zi_[np.newaxis, :, None, :] * x[:, s].T[:, np.newaxis, :, np.newaxis]
-            delta = (init - states).transpose(0, 2, 1, 3).reshape(s.size, x.shape[0], 2 * n_sec)
-            out += delta @ free
-            if hi < ends.size:  # drop continuous output no later window needs
-                cut = starts[hi] - y_start
-                y_parts = [y[:, cut:]]
-                y_start += cut
-            yield self._finish(out)
+        cw = ContinuousWindows(self, data, ends, n_times)
+        for lo in range(0, len(cw), chunk):
+            yield cw.windows(lo, lo + chunk)
 
     # -- continuous stream -----------------------------------------------------------------------------------
     def stream(self) -> StreamingFilter:
@@ -304,6 +259,108 @@ class Preprocessor(TransformerMixin, BaseEstimator):
             "baseline_s": self.baseline_s,
             "n_sections": int(self.sos_.shape[0]),
         }
+
+
+class ContinuousWindows:
+    """Preprocessed windows of one recording, filtering it once; equal to :meth:`Preprocessor.transform` of the
+    cut windows to rounding, at a fraction of the cost of filtering every window.
+
+    Parameters
+    ----------
+    pre : Preprocessor
+        Fitted.
+    data : ndarray, shape (n_channels, n_samples)
+        Raw EEG in volts.
+    ends : ndarray of int, shape (n_windows,)
+        Non-decreasing index of each window's last sample; ``ends - n_times + 1 >= 0``.
+    n_times : int
+        Raw window length in samples.
+    n_threads : int
+        Threads for the per-channel filtering (sosfilt releases the GIL).
+
+    Notes
+    -----
+    The continuous cascade runs from the steady state of sample 0, one section at a time. In direct form II
+    transposed the state after sample n is ``z1[n] = b2·u[n] − a2·v[n]`` and ``z0[n] = b1·u[n] − a1·v[n] +
+    z1[n−1]`` (u, v: the section's input and output), so the state before every window start s is read off u and
+    v at s−1 and s−2. A window's output is then the continuous output at its kept (decimated) samples plus the
+    free response to ``init − state``, both through the baseline removal: a gather, a mean and one small
+    matrix product (2 · n_sections columns) per window.
+    """
+
+    def __init__(self, pre, data: np.ndarray, ends: np.ndarray, n_times: int, n_threads: int = 1):
+        if not hasattr(pre, "sos_"):
+            pre.fit()
+        ends = np.asarray(ends, dtype=np.int64)
+        starts = ends - (n_times - 1)
+        if ends.size and (starts[0] < 0 or ends.max() >= data.shape[1] or np.any(np.diff(ends) < 0)):
+            raise ValidationError(
+                f"ends: expected windows inside the recording (ends {n_times - 1}..{data.shape[1] - 1}, "
+                f"non-decreasing), got {ends.min()}..{ends.max()}"
+            )
+        if n_times < pre.min_raw_samples():
+            raise ValidationError(f"n_times: expected at least {pre.min_raw_samples()}, got {n_times}")
+        self.pre, self.n_times, self.starts = pre, int(n_times), starts
+        self.keep = pre._kept_indices(n_times)
+        # the free response to a unit state difference, through decimation and baseline removal
+        self.free_out = pre._finish(pre._free_response(n_times)[:, self.keep])  # (2 n_sections, n_out)
+        x = pre._rereference(np.asarray(data, dtype=np.float64), axis=0)
+        n_ch = x.shape[0]
+        self.y = np.empty_like(x)  # continuous output (n_ch, n_samples)
+        self.delta = np.empty((n_ch, starts.size, 2 * pre.sos_.shape[0]))  # own minus continuous state
+
+        def run(lo: int) -> None:
+            self.y[lo : lo + _FILTER_CHANNELS], self.delta[lo : lo + _FILTER_CHANNELS] = self._filter(
+                x[lo : lo + _FILTER_CHANNELS], starts
+            )
+
+        blocks = range(0, n_ch, _FILTER_CHANNELS)
+        if n_threads <= 1:
+            for lo in blocks:
+                run(lo)
+        else:  # sosfilt releases the GIL: channel blocks filter in parallel
+            from concurrent.futures import ThreadPoolExecutor
+
+            with ThreadPoolExecutor(int(n_threads)) as pool:
+                list(pool.map(run, blocks))
+
+    def _filter(self, x: np.ndarray, starts: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Continuous output of channels `x`, shape (n_ch, n_samples), and per window its own initial state minus
+        the continuous state at its start, shape (n_ch, n_windows, 2 n_sections)."""
+        from scipy import signal
+
+        sos, zi = self.pre.sos_, self.pre.zi_
+        n_sec = sos.shape[0]
+        delta = np.empty((x.shape[0], starts.size, n_sec, 2))
+        first = x[:, starts]  # each window's first sample sets its own initial state
+        before = np.stack([np.maximum(starts - 2, 0), np.maximum(starts - 1, 0)], axis=-1)  # samples s−2, s−1
+        early, at0 = starts < 2, starts == 0
+        u = x
+        for j in range(n_sec):
+            b1, b2, a1, a2 = sos[j, 1], sos[j, 2], sos[j, 4], sos[j, 5]
+            z_init = x[:, 0:1] * zi[j]  # (n_ch, 2): steady state of sample 0
+            v, _ = signal.sosfilt(sos[j : j + 1], u, axis=-1, zi=z_init[np.newaxis])
+            ub, vb = u[:, before], v[:, before]  # (n_ch, n_windows, 2)
+            z1_prev = b2 * ub[..., 0] - a2 * vb[..., 0]
+            z1_prev[:, early] = z_init[:, 1:2]
+            z0 = b1 * ub[..., 1] - a1 * vb[..., 1] + z1_prev
+            z1 = b2 * ub[..., 1] - a2 * vb[..., 1]
+            z0[:, at0], z1[:, at0] = z_init[:, 0:1], z_init[:, 1:2]
+            delta[..., j, 0] = first * zi[j, 0] - z0
+            delta[..., j, 1] = first * zi[j, 1] - z1
+            u = v
+        return u, delta.reshape(x.shape[0], starts.size, 2 * n_sec)
+
+    def __len__(self) -> int:
+        return int(self.starts.size)
+
+    def windows(self, lo: int, hi: int) -> np.ndarray:
+        """Model input of windows ``lo:hi``, shape (hi − lo, n_channels, n_out_), float64."""
+        s = self.starts[lo:hi]
+        kept = np.take(self.y, s[:, None] + self.keep[None, :], axis=1)  # (n_ch, n_win, n_keep)
+        out = self.pre._finish(kept)
+        out += self.delta[:, lo:hi] @ self.free_out
+        return np.ascontiguousarray(out.transpose(1, 0, 2))
 
 
 class StreamingFilter:

@@ -1,7 +1,7 @@
 """Frame labeling speed: 1 h of 60-channel 200 Hz EEG with 20 Hz frames (~72,000 frames), Riemannian bundle.
 
 Ours: :func:`bci_brake.label_frames` — clock fit, every frame's window from one filtering pass over the recording
-(:class:`bci_brake.labeling.ContinuousWindows`), scores, quality flags and pedal labels.
+(:class:`bci_brake.preprocessing.ContinuousWindows`), scores, quality flags and pedal labels.
 
 Peers, in the same process on the same recording and bundle, given the clock fit and the frames' window ends
 (their own work is only the scoring):

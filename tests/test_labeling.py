@@ -19,13 +19,13 @@ from bci_brake.alignment import AlignmentFit
 from bci_brake.labeling import (
     LABEL_COLUMNS,
     PEDAL_THRESHOLD,
-    ContinuousWindows,
     LocalScorer,
     label_dataset,
     label_frames,
     read_labels,
     rolling_std,
 )
+from bci_brake.preprocessing import ContinuousWindows
 from bci_brake.validation import ValidationError
 
 

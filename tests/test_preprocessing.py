@@ -90,7 +90,7 @@ def test_continuous_refuses_windows_outside(recording_data):
     pre = Preprocessor().fit()
     with pytest.raises(ValidationError, match="inside the recording"):
         pre.transform_continuous(recording_data, np.array([10]), 200)
-    with pytest.raises(ValidationError, match="increasing"):
+    with pytest.raises(ValidationError, match="non-decreasing"):
         pre.transform_continuous(recording_data, np.array([900, 500]), 200)
 
 

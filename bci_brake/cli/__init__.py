@@ -42,7 +42,10 @@ def fail(message: str, code: int = 2) -> typer.Exit:
 def main(argv: list[str] | None = None) -> None:
     """Console-script entry point: runs :data:`app`, turning user errors into one line and exit status 2."""
     try:
-        app(args=argv, standalone_mode=False)
+        # without standalone mode click returns the status of `raise typer.Exit(code)` instead of exiting
+        status = app(args=argv, standalone_mode=False)
+        if isinstance(status, int) and status:
+            sys.exit(status)
     except BciBrakeError as exc:
         typer.echo(f"error: {exc}", err=True)
         sys.exit(2)
