@@ -3,8 +3,8 @@
 Both score the same initialised braindecode network (the shipped ``eegnet`` and ``eeginception``
 configurations, 60 × 100 model input) in the same process with the same torch thread count: the peer through
 skorch (``Dataset`` + ``DataLoader``, ``torch.no_grad``, its default batch of 128), ours with
-``torch.inference_mode``, batches of :data:`~bci_brake.pipelines.fast_cnn.BATCH_SIZE` and the scoring thread
-policy.
+``torch.inference_mode``, batches of :data:`~bci_brake.pipelines.fast_cnn.BATCH_SIZE` per thread and the scoring
+thread policy. Each network runs at one torch thread (a server worker) and at the batch-job thread count.
 """
 
 from __future__ import annotations
@@ -56,8 +56,8 @@ def run(quick: bool = False) -> list[dict]:
                 t_peer, t_ours = interleaved_calls([lambda: clf.predict_proba(x1),
                                                     lambda: cnn_predict_proba(module, x1)], n_single)
             peer, ours = (n_batch / t for t in times)
-            note = (f"torch {n_threads} thread(s) for both; peer batch 128 (skorch default), ours {BATCH_SIZE}; "
-                    f"{machine_note()}")
+            note = (f"torch {n_threads} thread(s) for both; peer batch 128 (skorch default), ours "
+                    f"{BATCH_SIZE * n_threads}; {machine_note()}")
             rows.append(row(BENCH, f"{name} batch of {n_batch}, 60×100, {n_threads} thread(s)", "windows/s", ours,
                             peer, note=note))
             rows.append(row(BENCH, f"{name} single window, p50, {n_threads} thread(s)", "ms",

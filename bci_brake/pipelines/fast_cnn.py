@@ -15,12 +15,13 @@ import numpy as np
 from ..validation import ValidationError
 from .fast_threads import torch_threads
 
-#: Windows per forward pass. Small batches keep each layer's activations in cache: on 60 × 100 inputs EEGNet and
-#: EEGInceptionERP score ~1.5× faster per window with 32-64 than with skorch's 128 or with 256-512.
+#: Windows per forward pass and torch thread. Small batches keep each layer's activations in cache: on one thread
+#: and 60 × 100 inputs EEGNet and EEGInceptionERP score ~1.5× faster per window with 32-64 windows than with
+#: skorch's 128 or with 256-512; with more threads each one gets its own share, so parallel regions stay large.
 BATCH_SIZE = 64
 
 
-def cnn_predict_proba(module, X: np.ndarray, batch_size: int = BATCH_SIZE,
+def cnn_predict_proba(module, X: np.ndarray, batch_size: int | None = None,
                       n_threads: int | None = None) -> np.ndarray:
     """Softmax outputs of a classification network for a batch of windows.
 
@@ -31,8 +32,8 @@ def cnn_predict_proba(module, X: np.ndarray, batch_size: int = BATCH_SIZE,
         mode here.
     X : ndarray, shape (n_windows, n_channels, n_times)
         Network input (already scaled as the network was trained).
-    batch_size : int
-        Windows per forward pass.
+    batch_size : int, optional
+        Windows per forward pass (default :data:`BATCH_SIZE` per torch thread).
     n_threads : int, optional
         Torch intra-op threads (default: :func:`~bci_brake.pipelines.fast_threads.scoring_threads`, capped by
         torch's current setting).
@@ -49,13 +50,13 @@ def cnn_predict_proba(module, X: np.ndarray, batch_size: int = BATCH_SIZE,
         X = X.copy()
     if X.ndim != 3 or X.shape[0] == 0:
         raise ValidationError(f"X: expected shape (n_windows >= 1, n_channels, n_times), got {X.shape}")
-    if int(batch_size) < 1:
+    if batch_size is not None and int(batch_size) < 1:
         raise ValidationError(f"batch_size: expected a positive integer, got {batch_size}")
-    batch_size = int(batch_size)
     module.eval()
     Xt = torch.from_numpy(X)
     parts = []
-    with torch_threads(n_threads), torch.inference_mode():
-        for lo in range(0, X.shape[0], batch_size):
-            parts.append(torch.softmax(module(Xt[lo : lo + batch_size]), dim=1).numpy())
+    with torch_threads(n_threads) as n, torch.inference_mode():
+        step = int(batch_size) if batch_size is not None else BATCH_SIZE * n
+        for lo in range(0, X.shape[0], step):
+            parts.append(torch.softmax(module(Xt[lo : lo + step]), dim=1).numpy())
     return np.concatenate(parts).astype(np.float64)
