@@ -212,10 +212,11 @@ def test_cli_end_to_end_real_pipelines(sim_dataset, tmp_path, capsys):
     from bci_brake.cli import main
 
     out = tmp_path / "cross"
-    with pytest.raises(SystemExit) as info:
+    try:  # success returns or exits with status 0, as a console script may
         main(["evaluate", str(sim_dataset), "--pipelines", "riemann-mdm", "--scheme", "cross", "--out", str(out),
               "--n-jobs", "2", "--permutations", "50"])
-    assert info.value.code in (0, None)
+    except SystemExit as exc:
+        assert exc.code in (0, None)
     printed = capsys.readouterr().out
     assert "SIMULATED DATA" in printed and "lda-haufe" in printed and "riemann-mdm" in printed
     assert f"report: {out / 'report.html'}" in printed
