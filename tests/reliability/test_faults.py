@@ -199,9 +199,9 @@ def _rss_mb(pid: int) -> float:
     raise AssertionError("no VmRSS")
 
 
-@pytest.fixture
+@pytest.fixture(scope="module")
 def served(rel_registry):
-    """``bci-brake serve`` in a process of its own (its memory is measured), and its base URL."""
+    """``bci-brake serve`` in a process of its own (its memory is measured): (process, base URL, port)."""
     port = free_port()
     p = _cli_process("serve", "--registry", rel_registry, "--port", port)
     url = f"http://127.0.0.1:{port}"
@@ -259,6 +259,39 @@ def test_a_websocket_client_that_stops_reading_is_held_back_not_buffered(served,
         assert sent[0] < 2_000_000
         assert grown < 100, f"server memory grew by {grown:.0f} MB"
         ws.socket.shutdown(socket.SHUT_RDWR)
+    _wait_for(lambda: _gauge(url) == 0, 30, "the connection to be released")
+
+
+@pytest.mark.slow
+@pytest.mark.integration
+@pytest.mark.skipif(not Path("/proc/self/status").exists(), reason="reads process memory from /proc")
+def test_websocket_messages_are_bounded_before_they_are_buffered(served, rel_bundle):
+    """While a connection's handler is busy, a client floods it with 15 MiB messages: the protocol layer must
+    refuse them at the connection's message limit instead of queueing them (31 of them would be ~465 MB)."""
+    from websockets.sync.client import connect
+
+    p, url, port = served
+    before = _rss_mb(p.pid)
+    with connect(f"ws://127.0.0.1:{port}/v1/models/riemann/stream", max_size=None) as ws:
+        ws.send(_start_message(rel_bundle.ch_names, step_s=0.005))
+        ws.recv()
+        ws.send((np.random.default_rng(0).normal(size=(60, 4000)) * 1e-5).astype(np.float32).tobytes())
+        big = b"\0" * (15 * 1024 * 1024)  # the handler is busy scoring 4000 windows meanwhile
+
+        def flood():
+            try:
+                for _ in range(31):
+                    ws.send(big)
+            except Exception:  # the server closes the connection: what it should do
+                pass
+
+        threading.Thread(target=flood, daemon=True).start()
+        peak = before
+        for _ in range(40):
+            time.sleep(0.25)
+            peak = max(peak, _rss_mb(p.pid))
+    assert peak - before < 150, f"server memory grew by {peak - before:.0f} MB for one connection"
+    assert httpx.get(f"{url}/healthz", timeout=10).status_code == 200
     _wait_for(lambda: _gauge(url) == 0, 30, "the connection to be released")
 
 
