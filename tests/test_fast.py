@@ -69,7 +69,8 @@ def _random_model(seed: int):
     if kind == "ts-lr":
         est = make_pipeline(xdawn, TangentSpace(), lr)
     elif kind == "ts-lda":
-        est = make_pipeline(xdawn, TangentSpace(), LinearDiscriminantAnalysis(solver="lsqr", shrinkage="auto"))
+        ts = TangentSpace(metric={"mean": "logeuclid", "map": "riemann"})  # the reference's metric is free
+        est = make_pipeline(xdawn, ts, LinearDiscriminantAnalysis(solver="lsqr", shrinkage="auto"))
     elif kind == "ts-scaler-lr":
         est = make_pipeline(xdawn, TangentSpace(), StandardScaler(), lr)
     elif kind == "whitening-ts-lr":

@@ -411,7 +411,9 @@ def _ts_linear_back(steps: list, G: np.ndarray) -> Back | None:
     if len(steps) < 2:
         return None
     ts, *scalers, clf = steps
-    if type(ts) is not TangentSpace or ts.metric != "riemann" or ts.tsupdate:
+    if type(ts) is not TangentSpace or ts.tsupdate:
+        return None
+    if (ts.metric.get("map") if isinstance(ts.metric, dict) else ts.metric) != "riemann":
         return None
     if not hasattr(ts, "reference_") or ts.reference_.shape[0] != G.shape[1]:
         return None
