@@ -7,6 +7,8 @@ import pkgutil
 import sys
 import traceback
 
+import benchmarks
+
 from .common import format_table
 
 
@@ -15,7 +17,7 @@ def main() -> int:
     only = [a for a in sys.argv[1:] if not a.startswith("--")]
     rows: list[dict] = []
     failed = []
-    names = sorted(m.name for m in pkgutil.iter_modules(__path__) if m.name.startswith("bench_"))
+    names = sorted(m.name for m in pkgutil.iter_modules(benchmarks.__path__) if m.name.startswith("bench_"))
     for name in names:
         if only and not any(o in name for o in only):
             continue
