@@ -213,15 +213,15 @@ def test_cli_end_to_end_real_pipelines(sim_dataset, tmp_path, capsys):
 
     out = tmp_path / "cross"
     try:  # success returns or exits with status 0, as a console script may
-        main(["evaluate", str(sim_dataset), "--pipelines", "riemann-mdm", "--scheme", "cross", "--out", str(out),
-              "--n-jobs", "2", "--permutations", "50"])
+        main(["evaluate", str(sim_dataset), "--pipelines", "riemann-xdawn-ts", "--scheme", "cross",
+              "--out", str(out), "--n-jobs", "2", "--permutations", "50"])
     except SystemExit as exc:
         assert exc.code in (0, None)
     printed = capsys.readouterr().out
-    assert "SIMULATED DATA" in printed and "lda-haufe" in printed and "riemann-mdm" in printed
+    assert "SIMULATED DATA" in printed and "lda-haufe" in printed and "riemann-xdawn-ts" in printed
     assert f"report: {out / 'report.html'}" in printed
     res = pd.read_csv(out / "results.csv", dtype={"subject": str})
-    assert sorted(res["pipeline"].unique()) == ["lda-haufe", "riemann-mdm"]
+    assert sorted(res["pipeline"].unique()) == ["lda-haufe", "riemann-xdawn-ts"]
     assert res["auc"].between(0, 1).all()
     html = (out / "report.html").read_text()
     assert html.count(PNG) >= 3 and SIMULATED_BANNER in html

@@ -29,7 +29,7 @@ def evaluate(
     folds: int = typer.Option(None, min=2, help="cross/online: GroupKFold folds instead of leave-one-subject-out."),
     step_ms: float = typer.Option(50.0, "--step-ms", min=1.0, help="online: sliding step in ms."),
     consecutive: int = typer.Option(1, min=1, help="online: steps in a row above threshold before an alarm."),
-    refractory_s: float = typer.Option(2.0, "--refractory-s", min=0.0, help="online: seconds without alarms after one."),
+    refractory_s: float = typer.Option(2.0, "--refractory-s", min=0.0, help="online: quiet seconds after an alarm."),
     permutations: int = typer.Option(200, min=1, help="Label permutations per fold for the chance level."),
 ) -> None:
     """Train and test pipelines fold by fold; write report.html, results.csv and summary.json.
