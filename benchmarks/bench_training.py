@@ -13,6 +13,7 @@ The numbers depend on the cores available; pass ``OMP_NUM_THREADS`` / use ``task
 
 from __future__ import annotations
 
+import functools
 import os
 import tempfile
 import time
@@ -36,15 +37,36 @@ def _stock(random_state: int = 0):
                          LogisticRegression(C=1.0, class_weight="balanced", max_iter=1000, random_state=random_state))
 
 
-def run(quick: bool = False, pipelines=PIPELINES) -> list[dict]:
+@functools.lru_cache(maxsize=2)
+def _cohort(quick: bool):
+    """Training windows of the simulated cohort and a description (simulated once per process and size)."""
     import bci_brake as bb
-    from bci_brake.pipelines import build_estimator, build_preprocessor, load_pipeline_config
 
     n_subjects, minutes = (4, 3.0) if quick else (12, 10.0)
     with tempfile.TemporaryDirectory() as tmp:
         bb.simulate(os.path.join(tmp, "sim"), subjects=n_subjects, minutes=minutes, seed=0, progress=False)
         ws = bb.extract_windows(bb.read_dataset(os.path.join(tmp, "sim")), bb.WindowSpec())
-    cohort = f"{n_subjects} simulated subjects × {minutes:g} min, {len(ws)} windows ({ws.class_counts()[1]} targets)"
+    return ws, f"{n_subjects} simulated subjects × {minutes:g} min, {len(ws)} windows ({ws.class_counts()[1]} targets)"
+
+
+def run(quick: bool = False, pipelines=PIPELINES, compare_fit: bool = True) -> list[dict]:
+    """Rows for `pipelines` (default all five); `compare_fit` adds the final-fit row against stock pyRiemann."""
+    import bci_brake as bb
+
+    ws, cohort = _cohort(quick)
+    rows = _final_fit_rows(ws, cohort) if compare_fit else []
+    for name in pipelines:
+        t0 = time.perf_counter()
+        model = bb.train(ws, pipeline=name, progress=False)
+        seconds = time.perf_counter() - t0
+        auc = model.card["metrics"]["inner_cv_auc_mean"]
+        rows.append(row(BENCH, f"train() {name}", "s", seconds, None, False,
+                        f"{model.card['metrics']['inner_cv']}, inner-CV AUC {auc:.3f}; {cohort}"))
+    return rows
+
+
+def _final_fit_rows(ws, cohort: str) -> list[dict]:
+    from bci_brake.pipelines import build_estimator, build_preprocessor, load_pipeline_config
 
     config = load_pipeline_config("riemann-xdawn-ts")
     pre = build_preprocessor(config, ws.sfreq, ws.spec.window_s)
@@ -56,16 +78,8 @@ def run(quick: bool = False, pipelines=PIPELINES) -> list[dict]:
     probe = Xp[:500]
     if not np.allclose(ours_model.predict_proba(probe), stock_model.predict_proba(probe), rtol=0, atol=1e-9):
         raise AssertionError("riemann-xdawn-ts and stock pyRiemann disagree on the same data")
-    rows = [row(BENCH, "riemann-xdawn-ts final fit", "s", t_ours, t_stock, False,
+    return [row(BENCH, "riemann-xdawn-ts final fit", "s", t_ours, t_stock, False,
                 f"stock pyRiemann pipeline as peer; {cohort}")]
-    for name in pipelines:
-        t0 = time.perf_counter()
-        model = bb.train(ws, pipeline=name, progress=False)
-        seconds = time.perf_counter() - t0
-        auc = model.card["metrics"]["inner_cv_auc_mean"]
-        rows.append(row(BENCH, f"train() {name}", "s", seconds, None, False,
-                        f"{model.card['metrics']['inner_cv']}, inner-CV AUC {auc:.3f}; {cohort}"))
-    return rows
 
 
 if __name__ == "__main__":
