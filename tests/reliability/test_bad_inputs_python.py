@@ -156,7 +156,8 @@ def _no_emergencies(rec):
 
 
 EXTRACT_CASES = {
-    "missing channel": (lambda r: ([r], _names(("Fpz", "Iz"))), ChannelError, "expected 60 channels, got 59: missing Iz"),
+    "missing channel": (lambda r: ([r], _names(("Fpz", "Iz"))), ChannelError,
+                        "expected 60 channels, got 59: missing Iz"),
     "channel requested twice": (lambda r: ([r], _names(("Fpz", "Cz"))), ChannelError,
                                 "requested channels: expected unique names, got duplicates Cz"),
     "recordings at two rates": (lambda r: ([r, _resampled(r)], None), ValidationError,

@@ -63,7 +63,8 @@ def _renamed(names, i, new):
 START_CASES = {
     "invalid JSON": (lambda n: "{sfreq: 200", "start: expected a JSON object, got invalid JSON"),
     "a JSON string": (lambda n: '"hello"', "start: expected a JSON object, got str"),
-    "Cz twice under two spellings": (lambda n: _start(_renamed(n, 0, "CZ")), "expected unique names, got duplicates Cz"),
+    "Cz twice under two spellings": (lambda n: _start(_renamed(n, 0, "CZ")),
+                                     "expected unique names, got duplicates Cz"),
     "numbered electrodes": (lambda n: _start([f"E{i}" for i in range(60)]), "expected 60 channels, got 0: missing Fp1"),
     "channel names not strings": (lambda n: _start(list(range(60))), "ch_names: expected a list of channel names"),
     "no channel names": (lambda n: _start([]), "ch_names: expected 60 channels, got 0"),
