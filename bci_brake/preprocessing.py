@@ -293,10 +293,13 @@ class ContinuousWindows:
             pre.fit()
         ends = np.asarray(ends, dtype=np.int64)
         starts = ends - (n_times - 1)
-        if ends.size and (starts[0] < 0 or ends.max() >= data.shape[1] or np.any(np.diff(ends) < 0)):
+        if ends.size > 1 and np.any(np.diff(ends) < 0):
+            i = int(np.flatnonzero(np.diff(ends) < 0)[0])
+            raise ValidationError(f"ends: expected non-decreasing window ends, got {ends[i + 1]} after {ends[i]}")
+        if ends.size and (starts[0] < 0 or ends[-1] >= data.shape[1]):
             raise ValidationError(
-                f"ends: expected windows inside the recording (ends {n_times - 1}..{data.shape[1] - 1}, "
-                f"non-decreasing), got {ends.min()}..{ends.max()}"
+                f"ends: expected windows inside the recording (ends {n_times - 1}..{data.shape[1] - 1}), "
+                f"got {ends[0]}..{ends[-1]}"
             )
         if n_times < pre.min_raw_samples():
             raise ValidationError(f"n_times: expected at least {pre.min_raw_samples()}, got {n_times}")
