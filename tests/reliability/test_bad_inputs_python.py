@@ -112,10 +112,11 @@ CONTINUOUS_CASES = {
     "float ends": (lambda d, e: (d, e + 0.5), ValidationError, "ends: expected a 1-D array of sample indices"),
     "2-D ends": (lambda d, e: (d, e[None]), ValidationError, "ends: expected a 1-D array of sample indices"),
     "end past the data": (lambda d, e: (d, np.append(e, 2000)), ValidationError,
-                          "ends: expected windows inside the recording (0..1999)"),
+                          "ends: expected windows inside the recording (ends 199..1999), got 199..2000"),
     "end before a full window": (lambda d, e: (d, np.insert(e, 0, 50)), ValidationError,
                                  "ends: expected windows inside the recording"),
-    "decreasing ends": (lambda d, e: (d, e[::-1]), ValidationError, "ends: expected increasing window ends"),
+    "decreasing ends": (lambda d, e: (d, e[::-1]), ValidationError,
+                        "ends: expected non-decreasing window ends, got 1909 after 1999"),
 }
 
 

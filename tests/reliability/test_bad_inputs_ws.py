@@ -105,7 +105,7 @@ CHUNK_CASES = {
                     "chunk: expected finite values, got NaN/Inf"),
     "Infinity literal in JSON": ({}, lambda x: '{"chunk": [[Infinity]]}', 1007, "invalid JSON"),
     "text samples in JSON": ({}, lambda x: orjson.dumps({"chunk": [["a"] * 4] * 60}).decode(), 1007,
-                             "expected a rectangular 2-D array of numbers"),
+                             "chunk: expected JSON numbers, got strings"),
     "3-D JSON chunk": ({}, lambda x: orjson.dumps({"chunk": [x[:, :4].tolist()]}).decode(), 1007,
                        "chunk: expected shape (60, n_samples), got (1, 60, 4)"),
     "JSON chunk of 59 rows": ({}, lambda x: orjson.dumps({"chunk": x[:59, :4].tolist()}).decode(), 1007,
