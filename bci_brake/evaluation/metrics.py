@@ -15,12 +15,11 @@ Offline metrics score labelled windows. Online metrics score a *trace* — the b
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-
 import numpy as np
 from scipy import stats
 
-from ..validation import ConfigError, ValidationError
+from ..detection import DetectionRule, alarm_times
+from ..validation import ValidationError
 
 
 def roc_auc(y: np.ndarray, p: np.ndarray) -> float:
@@ -103,76 +102,6 @@ def _check_pair(y, p) -> tuple[np.ndarray, np.ndarray]:
 
 
 # -- pseudo-online ---------------------------------------------------------------------------------------------
-
-
-@dataclass(frozen=True)
-class DetectionRule:
-    """How a score trace turns into alarms and detections.
-
-    Attributes
-    ----------
-    k_consecutive : int
-        Steps in a row with ``p >= threshold`` before an alarm fires (1 = first crossing).
-    refractory_s : float
-        Seconds after an alarm during which no other alarm fires.
-    detect_window_s : float
-        An emergency counts as detected by an alarm within this many seconds after its stimulus (1.2 s: the
-        longest Haufe 2011 reaction time that still makes a target).
-    """
-
-    k_consecutive: int = 1
-    refractory_s: float = 2.0
-    detect_window_s: float = 1.2
-
-    def __post_init__(self):
-        if int(self.k_consecutive) != self.k_consecutive or self.k_consecutive < 1:
-            raise ConfigError(f"k_consecutive: expected a positive integer, got {self.k_consecutive!r}")
-        if self.refractory_s < 0:
-            raise ConfigError(f"refractory_s: expected >= 0, got {self.refractory_s!r}")
-        if self.detect_window_s <= 0:
-            raise ConfigError(f"detect_window_s: expected > 0, got {self.detect_window_s!r}")
-
-    def to_dict(self) -> dict:
-        return {"k_consecutive": int(self.k_consecutive), "refractory_s": float(self.refractory_s),
-                "detect_window_s": float(self.detect_window_s)}
-
-
-def alarm_times(t: np.ndarray, p: np.ndarray, threshold: float, rule: DetectionRule = DetectionRule()) -> np.ndarray:
-    """Instants at which a live detector following `rule` would raise an alarm.
-
-    Parameters
-    ----------
-    t : ndarray, shape (n,)
-        Scored instants in seconds, increasing.
-    p : ndarray, shape (n,)
-        Scores at `t`.
-    threshold : float
-        Alarm when ``p >= threshold``.
-
-    Returns
-    -------
-    alarms : ndarray, shape (n_alarms,)
-        Seconds, increasing.
-    """
-    t = np.asarray(t, dtype=float)
-    p = np.asarray(p, dtype=float)
-    if t.shape != p.shape or t.ndim != 1:
-        raise ValidationError(f"trace: expected t and p of equal 1-D shape, got {t.shape} and {p.shape}")
-    if t.size > 1 and np.any(np.diff(t) <= 0):
-        raise ValidationError("trace: expected increasing times")
-    above = p >= threshold
-    # length of the run of consecutive supra-threshold steps ending at each step
-    idx = np.arange(above.size)
-    last_below = np.maximum.accumulate(np.where(~above, idx, -1))
-    run = idx - last_below
-    candidates = t[run == rule.k_consecutive]
-    alarms = []
-    next_allowed = -np.inf
-    for c in candidates:
-        if c >= next_allowed:
-            alarms.append(c)
-            next_allowed = c + rule.refractory_s
-    return np.asarray(alarms, dtype=float)
 
 
 def online_metrics(
