@@ -82,6 +82,10 @@ class HeadModel:
     background_gain: np.ndarray
 
 
+#: SD (Hz) of the mains frequency's slow wander around its nominal value.
+MAINS_WANDER_HZ = 0.02
+
+
 @functools.lru_cache(maxsize=1)
 def head_model() -> HeadModel:
     """Build (once per process) the sphere head model and the forward solution of all candidate dipoles."""
@@ -507,16 +511,20 @@ def _mains(phys: Physiology, n: int, sfreq: float, line_freq: float, n_channels:
            rng: np.random.Generator) -> np.ndarray:
     """Mains pickup at `line_freq` (µV), shape (n_channels, n): one phase, channel-specific amplitudes.
 
-    Zero when `line_freq` is at or above 0.45·sfreq: an amplifier's anti-aliasing filter removes it there.
+    The grid frequency wanders by ~:data:`MAINS_WANDER_HZ` over tens of seconds, as real grids do; a perfectly
+    steady 50 Hz would sit at the same phase in every window cut on a 0.5 s grid (25 cycles) and hand a classifier
+    a phase cue that no recording has. Zero when `line_freq` is at or above 0.45·sfreq: an amplifier's
+    anti-aliasing filter removes it there.
     """
     if line_freq >= 0.45 * sfreq:
         return np.zeros((n_channels, n))
-    t = np.arange(n) / sfreq
+    wander = MAINS_WANDER_HZ * shaped_noise(rng, 1, n, sfreq, lambda f: np.exp(-0.5 * (f / 0.05) ** 2))[0]
+    phase_t = 2 * np.pi * np.cumsum(line_freq + wander.astype(np.float64)) / sfreq
     amp = phys.line_uv * rng.lognormal(0, 0.5, n_channels)
     phase = rng.uniform(0, 2 * np.pi) + rng.normal(0, 0.3, n_channels)
-    # a·sin(ωt + φ) = a·cos φ·sin ωt + a·sin φ·cos ωt: one small matrix product instead of n_channels sines.
+    # a·sin(θ + φ) = a·cos φ·sin θ + a·sin φ·cos θ: one small matrix product instead of n_channels sines.
     weights = np.column_stack([amp * np.cos(phase), amp * np.sin(phase)])
-    return weights @ np.vstack([np.sin(2 * np.pi * line_freq * t), np.cos(2 * np.pi * line_freq * t)])
+    return weights @ np.vstack([np.sin(phase_t), np.cos(phase_t)])
 
 
 def _bad_channels(phys: Physiology, eeg: np.ndarray, mains: np.ndarray, rng: np.random.Generator) -> None:
