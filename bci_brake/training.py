@@ -15,7 +15,7 @@ from datetime import datetime, timezone
 
 import numpy as np
 
-from .validation import ValidationError
+from .validation import ValidationError, check_windows
 
 #: Packages whose versions every card records.
 LIBRARIES = ("numpy", "scipy", "scikit-learn", "pyriemann", "torch", "braindecode", "mne", "skops")
@@ -55,10 +55,8 @@ def data_fingerprint(X: np.ndarray, y: np.ndarray, subject: np.ndarray) -> str:
 
 
 def _check_windowset(ws) -> None:
-    n_times = ws.spec.n_times(ws.sfreq)
-    if ws.X.ndim != 3 or ws.X.shape[2] != n_times:
-        raise ValidationError(f"windows: expected shape (n, {len(ws.ch_names)}, {n_times}) for the window spec, "
-                              f"got {ws.X.shape}")
+    # the check every bundle applies to what it scores: a model must accept its own training windows
+    check_windows(ws.X, len(ws.ch_names), ws.spec.n_times(ws.sfreq))
     counts = ws.class_counts()
     if set(counts) != {0, 1}:
         raise ValidationError(f"windows: expected targets (1) and non-targets (0), got classes {sorted(counts)}")
@@ -72,6 +70,35 @@ def _inner_cv_description(groups: np.ndarray, n_splits: int, gap_s: float) -> st
         return f"GroupKFold({min(n_splits, n_groups)}) over subjects"
     return (f"{n_splits} consecutive time blocks per subject and class, training windows within {gap_s:g} s of "
             f"held-out ones dropped")
+
+
+def _normal_trace(est, pre, run, n_times: int, step: int) -> np.ndarray:
+    """Out-of-fold scores of one stretch of normal driving every `step` samples, shape (n_scored,)."""
+    from .pipelines.splits import predict_positive
+
+    ends = run.ends(n_times, step)
+    return np.concatenate([predict_positive(est, Xp, groups=np.full(len(Xp), run.subject))
+                           for Xp in pre.iter_transform_continuous(run.data, ends, n_times, chunk=4096)])
+
+
+def _threshold(rule: dict, y: np.ndarray, p: np.ndarray, traces: list, step_s: float,
+               normal_step_s: float) -> tuple[float, dict]:
+    """The threshold and the card's false-alarm fields: measured on normal-driving traces where the windows
+    could be stitched (see :mod:`~bci_brake.pipelines.thresholds`), else estimated from the windows."""
+    from .detection import DetectionRule
+    from .pipelines.thresholds import choose_threshold, far_per_min, trace_far_per_min, trace_far_threshold
+
+    if rule["method"] == "far" and traces:
+        detector = DetectionRule(k_consecutive=rule["k_consecutive"], refractory_s=rule["refractory_s"])
+        thr = trace_far_threshold(traces, rule["far_per_min"], step_s, detector)
+        minutes = sum(tr.size for tr in traces) * step_s / 60.0
+        return thr, {"threshold_far_per_min": trace_far_per_min(traces, thr, step_s, detector),
+                     "threshold_far_measured_on": f"out-of-fold traces of {minutes:.1f} min of normal driving "
+                                                  f"scored every {step_s * 1000:g} ms"}
+    thr = choose_threshold(y, p, rule, normal_step_s)
+    why = " (the windows hold no continuous normal driving)" if rule["method"] == "far" else ""
+    return thr, {"threshold_far_per_min": far_per_min(p[y == 0], thr, normal_step_s),
+                 "threshold_far_measured_on": f"non-target windows every {normal_step_s:g} s{why}"}
 
 
 def train(ws, pipeline="riemann-xdawn-ts", random_state: int = 0, threshold=None, progress: bool = True,
@@ -106,8 +133,8 @@ def train(ws, pipeline="riemann-xdawn-ts", random_state: int = 0, threshold=None
 
     from .bundle import ModelBundle, check_model_name
     from .pipelines.registry import build_estimator, build_preprocessor, load_pipeline_config, validate_threshold
+    from .pipelines.normal_traces import normal_runs
     from .pipelines.splits import fit_estimator, inner_splits, predict_positive
-    from .pipelines.thresholds import choose_threshold, far_per_min
 
     t0 = time.perf_counter()
     config = load_pipeline_config(pipeline)
@@ -127,7 +154,11 @@ def train(ws, pipeline="riemann-xdawn-ts", random_state: int = 0, threshold=None
     n_splits = config["inner_cv"]["n_splits"]
     gap_s = spec.length_s
     splits = inner_splits(groups, times, n_splits=n_splits, gap_s=gap_s, y=y)
+    runs = (normal_runs(ws.X, y, times, groups, ws.sfreq, spec.labels.normal_step_s)
+            if rule["method"] == "far" else [])
+    trace_step = max(1, int(round(rule.get("step_s", 0.05) * ws.sfreq)))
     oof = np.full(y.size, np.nan)
+    traces = []
     fold_aucs = []
     for train_idx, test_idx in tqdm(splits, desc=f"inner CV {config['name']}", unit="fold", disable=not progress):
         if np.unique(y[train_idx]).size < 2:
@@ -135,14 +166,18 @@ def train(ws, pipeline="riemann-xdawn-ts", random_state: int = 0, threshold=None
         est = build_estimator(config, pre.model_sfreq_, random_state=random_state, progress=progress)
         fit_estimator(est, Xp[train_idx], y[train_idx], groups=groups[train_idx], times=times[train_idx])
         oof[test_idx] = predict_positive(est, Xp[test_idx], groups=groups[test_idx])
+        held_out = np.zeros(y.size, bool)
+        held_out[test_idx] = True
+        # subject folds hold whole runs; a time block may split one, which then stays out of the traces
+        traces.extend(_normal_trace(est, pre, run, ws.X.shape[2], trace_step) for run in runs
+                      if held_out[run.index].all())
         if np.unique(y[test_idx]).size == 2:
             fold_aucs.append(float(roc_auc_score(y[test_idx], oof[test_idx])))
     scored = ~np.isnan(oof)
     if not fold_aucs or np.unique(y[scored]).size < 2:
         raise ValidationError("windows: expected inner folds holding both classes, got none; "
                               "more recordings or emergencies are needed")
-    normal_step_s = spec.labels.normal_step_s
-    thr = choose_threshold(y[scored], oof[scored], rule, normal_step_s)
+    thr, far = _threshold(rule, y[scored], oof[scored], traces, trace_step / ws.sfreq, spec.labels.normal_step_s)
 
     final = build_estimator(config, pre.model_sfreq_, random_state=random_state, progress=progress)
     final = fit_estimator(final, Xp, y, groups=groups, times=times)
@@ -183,7 +218,7 @@ def train(ws, pipeline="riemann-xdawn-ts", random_state: int = 0, threshold=None
             "inner_cv_auc_sd": float(np.std(fold_aucs, ddof=1)) if len(fold_aucs) > 1 else 0.0,
             "inner_cv_fold_aucs": fold_aucs,
             "threshold_sensitivity": float(np.mean(p_oof[y_oof == 1] >= thr)),
-            "threshold_far_per_min": far_per_min(p_oof[y_oof == 0], thr, normal_step_s),
+            **far,
         },
         "recentering": {
             "method": config["recentering"],

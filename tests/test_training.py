@@ -10,6 +10,7 @@ from sklearn.metrics import roc_auc_score
 
 import bci_brake as bb
 from bci_brake.cli import main
+from bci_brake.pipelines.registry import FAR_DETECTOR
 from bci_brake.pipelines.thresholds import far_per_min
 from bci_brake.training import data_fingerprint, format_summary
 from bci_brake.validation import ConfigError, ValidationError
@@ -80,7 +81,7 @@ def test_windows_are_checked(windows):
         bb.train(windows.subset(windows.y == 0), pipeline="lda-haufe", progress=False)
     short = windows.subset(np.arange(len(windows)))
     short.X = short.X[..., 1:]
-    with pytest.raises(ValidationError, match="expected shape \\(n, 20, 200\\) for the window spec"):
+    with pytest.raises(ValidationError, match="windows: expected 200 samples per window, got 199"):
         bb.train(short, pipeline="lda-haufe", progress=False)
     with pytest.raises(ValidationError, match="model name"):
         bb.train(windows, pipeline="lda-haufe", name="../escape", progress=False)
@@ -123,7 +124,8 @@ def test_cli_train_out_and_registry(sim_dataset, tmp_path, capsys):
               "--registry", str(reg), "--threshold", "far:2", "--json"])
     summary = json.loads(capsys.readouterr().out)
     assert summary["model"] == "haufe@2" and summary["subjects"] == ["02"]
-    assert bb.load_model(reg / "haufe" / "2").card["threshold_rule"] == {"method": "far", "far_per_min": 2.0}
+    assert bb.load_model(reg / "haufe" / "2").card["threshold_rule"] == {"method": "far", "far_per_min": 2.0,
+                                                                         **FAR_DETECTOR}
 
     _run(["models", "list", "--registry", str(reg), "--json"])
     listed = json.loads(capsys.readouterr().out)

@@ -27,6 +27,7 @@ from __future__ import annotations
 
 import copy
 import inspect
+import math
 import os
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
@@ -45,6 +46,9 @@ PREPROCESSING_KEYS = ("l_freq", "h_freq", "order", "reference", "model_sfreq", "
 RECENTERING = ("none", "unsupervised")
 CALIBRATION = ("none", "sigmoid")
 THRESHOLD_METHODS = ("far", "youden", "fixed")
+#: Detector a ``far`` threshold is measured with (trace step in s, refractory s, steps in a row), the defaults of
+#: the live detection rule and of ``bci-brake evaluate --scheme online``.
+FAR_DETECTOR = {"step_s": 0.05, "refractory_s": 2.0, "k_consecutive": 1}
 #: Default target false-alarm rate (per minute of normal driving) for ``threshold: {method: far}``.
 DEFAULT_FAR_PER_MIN = 1.0
 
@@ -229,8 +233,9 @@ def validate_threshold(value, what: str = "threshold") -> dict:
     Returns
     -------
     rule : dict
-        ``{"method": "far", "far_per_min": float}``, ``{"method": "youden"}`` or
-        ``{"method": "fixed", "value": float}``.
+        ``{"method": "far", "far_per_min": float, "step_s": float, "refractory_s": float, "k_consecutive": int}``
+        (alarms of a detector scoring every ``step_s``, see :class:`~bci_brake.detection.DetectionRule`),
+        ``{"method": "youden"}`` or ``{"method": "fixed", "value": float}``.
     """
     if isinstance(value, bool):
         raise ConfigError(f"{what}: expected a method name, a number or a mapping, got {value!r}")
@@ -241,7 +246,8 @@ def validate_threshold(value, what: str = "threshold") -> dict:
     if not isinstance(value, Mapping):
         raise ConfigError(f"{what}: expected a method name, a number or a mapping, got {type(value).__name__}")
     method = _choice(value.get("method"), THRESHOLD_METHODS, f"{what}: method")
-    allowed = {"far": {"method", "far_per_min"}, "youden": {"method"}, "fixed": {"method", "value"}}[method]
+    allowed = {"far": {"method", "far_per_min", *FAR_DETECTOR}, "youden": {"method"},
+               "fixed": {"method", "value"}}[method]
     unknown = sorted(set(value) - allowed)
     if unknown:
         raise ConfigError(f"{what}: unknown keys {unknown} for method {method!r}; expected {sorted(allowed)}")
@@ -249,13 +255,29 @@ def validate_threshold(value, what: str = "threshold") -> dict:
         far = value.get("far_per_min", DEFAULT_FAR_PER_MIN)
         if isinstance(far, bool) or not isinstance(far, (int, float)) or far <= 0:
             raise ConfigError(f"{what}: far_per_min: expected a positive number, got {far!r}")
-        return {"method": "far", "far_per_min": float(far)}
+        rule = {"method": "far", "far_per_min": float(far)}
+        for key, default in FAR_DETECTOR.items():
+            rule[key] = _detector_setting(value.get(key, default), key, what)
+        return rule
     if method == "fixed":
         v = value.get("value")
         if isinstance(v, bool) or not isinstance(v, (int, float)) or not 0 <= v <= 1:
             raise ConfigError(f"{what}: value: expected a probability in [0, 1], got {v!r}")
         return {"method": "fixed", "value": float(v)}
     return {"method": "youden"}
+
+
+def _detector_setting(value, key: str, what: str):
+    number = not isinstance(value, bool) and isinstance(value, (int, float)) and math.isfinite(value)
+    if key == "k_consecutive":
+        if not number or int(value) != value or value < 1:
+            raise ConfigError(f"{what}: k_consecutive: expected a positive integer, got {value!r}")
+        return int(value)
+    positive = key == "step_s"
+    if not number or not (value > 0 if positive else value >= 0):
+        need = "a positive number" if positive else "a number >= 0"
+        raise ConfigError(f"{what}: {key}: expected {need}, got {value!r}")
+    return float(value)
 
 
 def _validate_inner_cv(value, where):

@@ -5,18 +5,20 @@ Two rules:
 - ``youden``: maximise sensitivity + specificity − 1 over the ROC curve (balanced accuracy);
 - ``far``: the lowest threshold whose false alarms stay within a target rate per minute of normal driving.
 
-The false-alarm rate is estimated from the non-target windows: normal-driving instants are spaced
-``normal_step_s`` seconds apart (:class:`~bci_brake.events.LabelDefinition`, 0.5 s by default), so a fraction
-``f`` of them above threshold corresponds to about ``f * 60 / normal_step_s`` alarms per minute. This is an
-approximation: it counts every scored instant above threshold as one alarm (a detector scored every 50 ms
-would merge neighbouring crossings into one alarm), and the few hard-negative windows (``lead_slow``,
-``voluntary_brake``) count as normal driving. The pseudo-online evaluation measures the real rate.
+For ``far`` the false-alarm rate is measured the way a live session meets it: out-of-fold score *traces* of the
+training subjects' continuous normal driving (rebuilt from the overlapping normal-driving windows, see
+:mod:`~bci_brake.pipelines.normal_traces`), scored every ``step_s`` and turned into alarms by the live
+:class:`~bci_brake.detection.DetectionRule` (refractory period included). When the windows cannot be stitched
+(windows shorter than their spacing, or no regular normal-driving grid), the rate falls back to the fraction of
+non-target windows above threshold times ``60 / normal_step_s``, which undercounts brief crossings between grid
+points.
 """
 
 from __future__ import annotations
 
 import numpy as np
 
+from ..detection import DetectionRule, alarm_times
 from ..validation import ValidationError
 
 
@@ -64,6 +66,84 @@ def far_threshold(y: np.ndarray, p: np.ndarray, target_per_min: float, normal_st
     # just above the (allowed+1)-th highest non-target: exactly `allowed` or fewer (ties) lie at or above it
     return float(np.nextafter(p0[allowed], np.inf))
 
+
+
+def trace_far_per_min(traces: list[np.ndarray], threshold: float, step_s: float,
+                      rule: DetectionRule = DetectionRule()) -> float:
+    """False alarms per minute of score traces of normal driving at `threshold`.
+
+    Parameters
+    ----------
+    traces : list of ndarray, shape (n_i,)
+        Scores every `step_s` seconds over stretches of normal driving.
+    threshold : float
+    step_s : float
+        Trace step (s).
+    rule : DetectionRule
+        How crossings become alarms.
+    """
+    minutes = sum(p.size for p in traces) * step_s / 60.0
+    return _trace_alarms(traces, threshold, step_s, rule) / minutes if minutes > 0 else 0.0
+
+
+def trace_far_threshold(traces: list[np.ndarray], target_per_min: float, step_s: float,
+                        rule: DetectionRule = DetectionRule()) -> float:
+    """Lowest threshold at which score traces of normal driving raise at most ``target_per_min`` alarms/min.
+
+    Parameters
+    ----------
+    traces : list of ndarray, shape (n_i,)
+        Out-of-fold scores every `step_s` seconds over stretches of normal driving.
+    target_per_min : float
+        Allowed false alarms per minute.
+    step_s : float
+        Trace step (s).
+    rule : DetectionRule
+
+    Returns
+    -------
+    threshold : float
+        Just above one of the trace scores (at the lowest score when even that is within the target): the
+        lowest threshold reached walking down from the top before the alarms exceed the target.
+    """
+    traces = [np.asarray(p, dtype=float) for p in traces if np.size(p)]
+    if not traces:
+        raise ValidationError("traces: expected scores of normal driving, got none")
+    minutes = sum(p.size for p in traces) * step_s / 60.0
+    allowed = int(np.floor(target_per_min * minutes + 1e-9))
+    values = np.unique(np.concatenate(traces))
+    candidates = np.nextafter(values, np.inf)  # candidates[i] puts values[: i + 1] below threshold
+
+    def within(i: int) -> bool:
+        return _trace_alarms(traces, float(candidates[i]), step_s, rule) <= allowed
+
+    # Alarms fire when a trace rises above threshold, so a threshold below nearly every score raises few alarms
+    # again: walk down from the top in doubling steps to the first threshold over budget, then bisect.
+    hi, gap, lo = values.size - 1, 1, None  # nothing alarms at candidates[-1]
+    while hi > 0:
+        i = max(hi - gap, 0)
+        if not within(i):
+            lo = i
+            break
+        hi, gap = i, gap * 2
+    if lo is None:  # within the budget down to just above the lowest score
+        lowest = float(values[0])
+        return lowest if _trace_alarms(traces, lowest, step_s, rule) <= allowed else float(candidates[0])
+    while hi - lo > 1:
+        mid = (lo + hi) // 2
+        if within(mid):
+            hi = mid
+        else:
+            lo = mid
+    return float(candidates[hi])
+
+
+def _trace_alarms(traces, threshold: float, step_s: float, rule: DetectionRule) -> int:
+    total = 0
+    for p in traces:
+        if p.max() >= threshold:
+            total += alarm_times(np.arange(p.size) * step_s, p, threshold, rule).size
+    return total
 
 def youden_threshold(y: np.ndarray, p: np.ndarray) -> float:
     """Threshold maximising Youden's J = TPR − FPR (first maximum, i.e. the highest such threshold)."""
