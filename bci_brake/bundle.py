@@ -23,6 +23,7 @@ import hashlib
 import io
 import json
 import os
+import pickle
 import re
 from dataclasses import dataclass
 from pathlib import Path
@@ -30,7 +31,7 @@ from pathlib import Path
 import numpy as np
 
 from .atomic import atomic_dir
-from .validation import ModelError, ValidationError, check_windows
+from .validation import ModelError, ValidationError, check_recording, check_windows
 
 CARD = "card.json"
 SKOPS_FILE = "model.skops"
@@ -209,7 +210,8 @@ class ModelBundle:
 
         X = self._check(X_raw)
         Xp = self._preprocess(X)
-        p = self._proba(Xp)
+        # the compiled path when there is one, so that score() and predict_proba() agree to the last bit
+        p = np.asarray(self._fast(X), dtype=np.float64) if self._fast is not None else self._proba(Xp)
         return ScoreResult(p_brake=p, i_eeg=(p >= self.threshold).astype(np.int8),
                            quality=window_quality(Xp, X))
 
@@ -231,13 +233,12 @@ class ModelBundle:
         -------
         p : ndarray, shape (n_windows,)
         """
-        data = np.asarray(data)
-        if data.ndim != 2:
-            raise ValidationError(f"data: expected shape (n_channels, n_samples), got {data.shape}")
-        data = check_windows(data, len(self.card["ch_names"]), data.shape[1], name="data")[0]
+        data = check_recording(data, len(self.card["ch_names"]), self.n_times)
         ends = np.asarray(ends)
         if ends.ndim != 1 or not np.issubdtype(ends.dtype, np.integer):
             raise ValidationError(f"ends: expected a 1-D array of sample indices, got {ends.dtype} {ends.shape}")
+        if self._fast is not None:
+            return np.asarray(self._fast.continuous(data, ends), dtype=np.float64)
         parts = [self._proba(Xp) for Xp in
                  self.preprocessor.iter_transform_continuous(data, ends, self.n_times, chunk=int(batch))]
         return np.concatenate(parts) if parts else np.empty(0)
@@ -384,7 +385,7 @@ def _load_cnn(data: bytes, card: dict):
     try:
         state = torch.load(io.BytesIO(data), weights_only=True, map_location="cpu")
         return CNNClassifier.from_fitted(params, card["cnn"], state)
-    except (RuntimeError, KeyError, ValueError, EOFError) as exc:
+    except (pickle.UnpicklingError, RuntimeError, KeyError, ValueError, EOFError) as exc:
         raise ModelError(f"{TORCH_FILE}: expected weights of the card's network, got {exc}") from None
 
 

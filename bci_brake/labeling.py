@@ -46,7 +46,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from .validation import DataFormatError, ValidationError, check_sfreq
+from .validation import DataFormatError, ValidationError, check_recording, check_sfreq
 
 #: Columns of a labels table, in order.
 LABEL_COLUMNS = (
@@ -296,7 +296,9 @@ def label_frames(
         idx = np.flatnonzero(scored)
         if idx.size:
             idx = idx[np.argsort(end[idx], kind="stable")]  # windows in time order (t_sim may tie)
-            data = recording.eeg_data(scorer.ch_names)
+            # the bundle's own check (NaN/Inf, µV passed as volts) before any window is scored
+            data = check_recording(recording.eeg_data(scorer.ch_names), len(scorer.ch_names), scorer.n_times,
+                                   name=f"{recording.key} EEG")
             with tqdm(total=idx.size, desc=recording.key, unit="frame", disable=not progress, leave=False) as bar:
                 pos = 0
                 for n, p, q in scorer.score(data, end[idx], int(batch_size)):

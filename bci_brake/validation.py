@@ -7,7 +7,9 @@ and the HTTP layer map errors to status codes without string matching.
 
 from __future__ import annotations
 
+import os
 from collections.abc import Iterable, Sequence
+from pathlib import Path
 
 import numpy as np
 
@@ -88,6 +90,23 @@ def check_positive(value: float, name: str) -> float:
     return v
 
 
+def check_output_dir(path: str | os.PathLike, name: str = "out") -> Path:
+    """Return `path` as a Path when it is, or can become, a writable directory; nothing is created.
+
+    Checks the nearest existing ancestor, so ``FILE/sub`` is refused before any work is done rather than when
+    the first result is written.
+    """
+    path = Path(path)
+    existing = next((p for p in (path, *path.parents) if p.exists()), None)
+    if existing is None:
+        return path
+    if not existing.is_dir():
+        raise ValidationError(f"{name}: expected a writable directory, got a file {existing}")
+    if not os.access(existing, os.W_OK | os.X_OK):
+        raise ValidationError(f"{name}: expected a writable directory, got permission denied on {existing}")
+    return path
+
+
 def check_sfreq(sfreq: float, expected: float, name: str = "sfreq") -> float:
     """Raise unless `sfreq` equals `expected` (Hz) within 1e-6 relative tolerance."""
     v = check_positive(sfreq, name)
@@ -150,6 +169,34 @@ def check_windows(
     if check_units:
         check_volts(X, name)
     return np.ascontiguousarray(X)
+
+
+def check_recording(data, n_channels: int, n_times: int, name: str = "data") -> np.ndarray:
+    """Validate continuous raw EEG the way :func:`check_windows` validates windows cut from it.
+
+    Parameters
+    ----------
+    data : array-like, shape (n_channels, n_samples)
+        Raw EEG in volts.
+    n_channels : int
+    n_times : int
+        Window length in samples: the µV/V check looks at consecutive blocks of this length, as it would at the
+        windows, so a slow DC drift over a long recording is not mistaken for µV.
+
+    Returns
+    -------
+    data : ndarray, shape (n_channels, n_samples), float32 or float64, C-contiguous
+    """
+    data = np.asarray(data)
+    if data.ndim != 2:
+        raise ValidationError(f"{name}: expected shape (n_channels, n_samples), got {data.shape}")
+    data = check_windows(data, n_channels, data.shape[1], name=name, check_units=False)[0]
+    n_blocks = data.shape[1] // max(1, int(n_times))
+    if n_blocks:
+        check_volts(data[:, : n_blocks * n_times].reshape(n_channels, n_blocks, n_times), name)
+    else:
+        check_volts(data, name)
+    return data
 
 
 def check_volts(X: np.ndarray, name: str = "windows") -> None:

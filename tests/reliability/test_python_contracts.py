@@ -1,6 +1,5 @@
-"""Contract violations of the Python API still open in modules owned by others (not collected: no ``test_``
-prefix). Each test states the input, what happens, and what the contract says; rename the file (or move the test
-into ``test_bad_inputs_python.py``) once the owner fixes it.
+"""Python-API contracts at the training, labeling and model-loading boundaries: each test states the input and
+what the contract says.
 """
 
 from __future__ import annotations
@@ -26,15 +25,13 @@ def _scaled_eeg(rec, factor):
 
 
 def test_train_refuses_windows_in_microvolts(rel_windowset):
-    """bci_brake/training.py: ``train`` never calls ``check_windows``, so µV windows (×1e6) train a model that
-    cannot score its own training data. Contract: µV/V confusion is refused by ``validation.check_windows``."""
+    """µV windows (×1e6) would train a model that cannot score its own training data: refused like scoring."""
     with pytest.raises(ValidationError, match="were microvolts passed as volts"):
         bb.train(dataclasses.replace(rel_windowset, X=rel_windowset.X * 1e6), progress=False)
 
 
 def test_train_refuses_nan_windows_with_a_validation_error(rel_windowset):
-    """bci_brake/training.py: a NaN sample raises pyriemann's ``ValueError: Matrices must be positive definite``
-    (not a BciBrakeError; the CLI shows a traceback). Contract: a clear error naming NaN/Inf."""
+    """A NaN sample is a ValidationError naming NaN/Inf, not pyriemann's "Matrices must be positive definite"."""
     X = rel_windowset.X.copy()
     X[3, 2, 5] = np.nan
     with pytest.raises(ValidationError, match="NaN/Inf"):
@@ -42,24 +39,19 @@ def test_train_refuses_nan_windows_with_a_validation_error(rel_windowset):
 
 
 def test_train_refuses_windows_whose_channels_disagree_with_ch_names(rel_windowset):
-    """bci_brake/training.py: X with 59 channels and 60 ``ch_names`` trains a bundle whose card promises 60
-    channels, so ``predict_proba`` refuses the very windows it was trained on. Contract: wrong channel count is
-    an error naming the expected value."""
+    """59-channel X with 60 ``ch_names`` would promise 60 channels in the card: an error naming the count."""
     with pytest.raises(ValidationError, match="expected 60 channels, got 59"):
         bb.train(dataclasses.replace(rel_windowset, X=rel_windowset.X[:, :59]), progress=False)
 
 
 def test_label_frames_refuses_eeg_in_microvolts(rel_bundle, labeled_recording):
-    """bci_brake/labeling.py: ``LocalScorer`` calls the estimator on its own preprocessing and skips
-    ``check_windows``; EEG ×1e6 yields labels (every frame 'artifact', p ~1e-16) instead of an error. Contract:
-    labeling scores through ``ModelBundle.predict_proba`` and µV/V confusion is refused."""
+    """EEG ×1e6 is refused rather than labelled (every frame 'artifact', p ~1e-16)."""
     with pytest.raises(ValidationError, match="were microvolts passed as volts"):
         bb.label_frames(_scaled_eeg(labeled_recording, 1e6), rel_bundle)
 
 
 def test_label_frames_refuses_nan_eeg_with_a_validation_error(rel_bundle, labeled_recording):
-    """bci_brake/labeling.py: a NaN sample in the EEG raises sklearn's multi-line ``ValueError: Input X contains
-    NaN`` (not a BciBrakeError; ``bci-brake label`` prints a traceback). Contract: a clear one-line error."""
+    """A NaN sample is one clear error naming NaN/Inf, not sklearn's multi-line ``Input X contains NaN``."""
     raw = labeled_recording.raw.copy()
     raw._data[5, 3000:3010] = np.nan
     with pytest.raises(BciBrakeError, match="NaN/Inf"):
@@ -67,10 +59,8 @@ def test_label_frames_refuses_nan_eeg_with_a_validation_error(rel_bundle, labele
 
 
 def test_load_model_wraps_a_refused_torch_pickle_in_a_model_error(registry_copy, tmp_path):
-    """bci_brake/bundle.py ``_load_cnn``: a ``model.pt`` holding a pickled object (hash forged in the card) is
-    refused by ``torch.load(weights_only=True)`` (good: nothing runs), but the ``_pickle.UnpicklingError`` escapes
-    as is: ``bb.load_model`` raises a non-BciBrakeError and ``bci-brake label --model DIR`` prints a traceback.
-    Contract: a corrupt or tampered bundle is a ``ModelError`` (one line on the CLI)."""
+    """A ``model.pt`` holding a pickled object (hash forged in the card) is refused by
+    ``torch.load(weights_only=True)`` (nothing runs) and surfaces as a ``ModelError`` naming the file."""
     import hashlib
     import io
     import json
