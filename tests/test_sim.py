@@ -415,7 +415,7 @@ def test_existing_targets_are_protected(tmp_path, sim_dataset):
         simulate(other, subjects=1, minutes=1, progress=False, overwrite=True)
     assert (other / "keep.txt").read_text() == "mine"
     (tmp_path / "file").write_text("x")
-    with pytest.raises(ValidationError, match="existing file"):
+    with pytest.raises(ValidationError, match="expected a writable directory, got a file"):
         simulate(tmp_path / "file", subjects=1, minutes=1, progress=False)
 
 

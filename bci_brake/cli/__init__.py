@@ -64,7 +64,10 @@ def main(argv: list[str] | None = None) -> None:
         sys.exit(1)
     except Exception as exc:  # usage errors arrive as click exceptions in non-standalone mode
         if isinstance(exc, _click_exceptions()):
-            exc.show()
+            ctx = getattr(exc, "ctx", None)
+            hint = f" (see {ctx.command_path} --help)" if ctx is not None else ""
+            message = " ".join(exc.format_message().split())
+            typer.echo(f"error: {message}{hint}", err=True)
             sys.exit(exc.exit_code)
         raise
 

@@ -41,6 +41,8 @@ def serve(
     max_body_mb: float = typer.Option(16.0, min=0.001, help="Largest request body in MiB (larger: 413)."),
 ) -> None:
     """Serve the models of a registry over HTTP (REST scoring) and WebSocket (streaming)."""
+    if not 0 <= port <= 65535:
+        raise ValidationError(f"port: expected 0 to 65535, got {port}")
     if not is_loopback(host) and not api_key and not insecure:
         raise ValidationError(f"host: expected a loopback address without --api-key, got {host} (give --api-key, "
                               "set BCI_BRAKE_API_KEY, or pass --insecure)")

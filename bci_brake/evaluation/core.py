@@ -13,7 +13,7 @@ import numpy as np
 import pandas as pd
 
 from ..recording import Recording
-from ..validation import ConfigError, ValidationError, check_positive
+from ..validation import ConfigError, ValidationError, check_output_dir, check_positive
 from ..windows import WindowSet, WindowSpec, extract_windows, sliding_windows
 from .cache import FoldCache, config_digest, data_fingerprint, strict_json
 from .metrics import DetectionRule
@@ -134,6 +134,8 @@ def evaluate(
     from ..parallel import parse_scheduler, run_tasks
 
     parse_scheduler(scheduler)  # a typo fails now, not after the windows are cut
+    if out is not None:
+        out = check_output_dir(out)  # likewise an unwritable --out
     names, configs, added = _pipelines(pipelines, baseline)
     recs, source = _recordings(data_or_recordings, subjects)
     data = _prepare(recs, spec, scheme, progress)
@@ -145,7 +147,6 @@ def evaluate(
                 "calibration_s": CALIBRATION_S, "calibration_step_s": CALIBRATION_STEP_S}
     cache = None
     if out is not None:
-        out = Path(out)
         cache = FoldCache(out / ".cache", _fingerprint(data, recs, spec, scheme))
     from .. import __version__
 

@@ -13,7 +13,7 @@ import pandas as pd
 
 from .. import __version__
 from ..channels import AUX_TYPES, EEG_60
-from ..validation import ValidationError
+from ..validation import ValidationError, check_output_dir
 from . import bids_writer
 from .physiology import Physiology, Signals, draw_physiology, synthesize
 from .scenario import FRAME_RATE, Scenario, simulate_scenario
@@ -286,10 +286,9 @@ def _simulate_and_stage(stage: Path, index: int, seed: int, minutes: float, sfre
 
 
 def _check_target(out: Path, overwrite: bool) -> None:
+    check_output_dir(out)
     if not out.exists():
         return
-    if not out.is_dir():
-        raise ValidationError(f"out: expected a directory path, got existing file {out}")
     if not any(out.iterdir()):
         return
     if not overwrite:

@@ -22,7 +22,7 @@ CASES = {
     "simulate: negative minutes": (["simulate", "{dir}/out", "--minutes", "-1"], "minutes: expected 1 to 120"),
     "simulate: 50 Hz EEG": (["simulate", "{dir}/out", "--sfreq", "50"], "sfreq: expected 100 to 1000 Hz, got 50 Hz"),
     "simulate: 55 Hz mains": (["simulate", "{dir}/out", "--line-freq", "55"], "line_freq: expected 50 or 60 Hz"),
-    "simulate: OUT is a file": (["simulate", "{file}"], "out: expected a directory path, got existing file"),
+    "simulate: OUT is a file": (["simulate", "{file}"], "out: expected a writable directory, got a file"),
     "simulate: OUT exists": (["simulate", "{sim}"], "already exists; pass overwrite=True (CLI: --overwrite)"),
     # train
     "train: missing dataset": (["train", "{dir}/nowhere", "-p", "riemann-xdawn-ts", "--out", "{dir}/m"],
@@ -141,8 +141,8 @@ def test_usage_errors_exit_2_naming_the_option(cli, case):
     args, fragment = USAGE_CASES[case]
     result = cli(*args)
     assert result.code == 2
-    errors = [ln for ln in result.error_lines if "Error" in ln]
-    assert len(errors) == 1 and fragment in errors[0], result.stderr
+    assert len(result.error_lines) == 1, result.stderr
+    assert result.error_lines[0].startswith("error: ") and fragment in result.error_lines[0], result.stderr
     assert "Traceback" not in result.stderr
 
 

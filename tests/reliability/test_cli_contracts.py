@@ -1,6 +1,5 @@
-"""Contract violations of the command line still open in modules owned by others (not collected: no ``test_``
-prefix). Contract (DESIGN.md, CLI): "Errors print one clear line and exit non-zero; no tracebacks for user
-mistakes."
+"""Command-line mistakes caught before any work starts. Contract (DESIGN.md, CLI): "Errors print one clear line
+and exit non-zero; no tracebacks for user mistakes."
 """
 
 from __future__ import annotations
@@ -10,8 +9,7 @@ import sys
 
 
 def test_serve_with_an_impossible_port_is_one_line(rel_registry):
-    """bci_brake/cli/serve.py: ``--port 70000`` reaches uvicorn, which dies with ``OverflowError: bind(): port must
-    be 0-65535`` and a traceback (exit 1). Expected: ``error: port: expected 0 to 65535, got 70000``, exit 2."""
+    """``--port 70000`` is refused before uvicorn would die on ``bind()`` with a traceback."""
     proc = subprocess.run([sys.executable, "-m", "bci_brake", "serve", "--registry", str(rel_registry), "--port",
                            "70000"], capture_output=True, text=True, timeout=60)
     assert proc.returncode == 2
@@ -20,8 +18,7 @@ def test_serve_with_an_impossible_port_is_one_line(rel_registry):
 
 
 def test_simulate_below_a_file_names_the_problem(cli, tmp_path):
-    """bci_brake/sim: ``simulate FILE/sub`` prints ``error: File exists: FILE`` (an OSError caught by the CLI's
-    last-resort handler). Expected: ``out: expected a writable directory, got a file FILE``."""
+    """``simulate FILE/sub``: ``out: expected a writable directory, got a file FILE``."""
     (tmp_path / "afile").write_text("x")
     result = cli("simulate", tmp_path / "afile" / "sub")
     assert result.code == 2
@@ -29,9 +26,16 @@ def test_simulate_below_a_file_names_the_problem(cli, tmp_path):
     assert "expected" in result.error_lines[0] and "afile" in result.error_lines[0]
 
 
-def test_usage_errors_are_one_line(cli):
-    """bci_brake/cli/__init__.py: click usage errors print four lines (``Usage: ...``, ``Try ... --help``, a blank
-    line, ``Error: ...``). Expected: one line, e.g. ``error: --subjects: expected an integer, got 'many'``."""
-    result = cli("simulate", "out", "--subjects", "many")
+
+def test_evaluate_below_a_file_fails_before_any_fold(cli, sim_dataset, tmp_path, monkeypatch):
+    """``evaluate --out FILE/x`` is refused before the windows are cut, not after the folds have run."""
+    import bci_brake.evaluation.core as core
+
+    def no_work(*args, **kwargs):
+        raise AssertionError("windows were cut although --out cannot be written")
+
+    monkeypatch.setattr(core, "_prepare", no_work)
+    (tmp_path / "afile").write_text("x")
+    result = cli("evaluate", sim_dataset, "--pipelines", "lda-haufe", "--out", tmp_path / "afile" / "x")
     assert result.code == 2
-    assert len(result.stderr.strip().splitlines()) == 1, result.stderr
+    assert result.error_lines == ["error: out: expected a writable directory, got a file " + str(tmp_path / "afile")]
