@@ -132,8 +132,8 @@ def train(ws, pipeline="riemann-xdawn-ts", random_state: int = 0, threshold=None
     from tqdm.auto import tqdm
 
     from .bundle import ModelBundle, check_model_name
-    from .pipelines.registry import build_estimator, build_preprocessor, load_pipeline_config, validate_threshold
     from .pipelines.normal_traces import normal_runs
+    from .pipelines.registry import build_estimator, build_preprocessor, load_pipeline_config, validate_threshold
     from .pipelines.splits import fit_estimator, inner_splits, predict_positive
 
     t0 = time.perf_counter()

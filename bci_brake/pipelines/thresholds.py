@@ -67,7 +67,6 @@ def far_threshold(y: np.ndarray, p: np.ndarray, target_per_min: float, normal_st
     return float(np.nextafter(p0[allowed], np.inf))
 
 
-
 def trace_far_per_min(traces: list[np.ndarray], threshold: float, step_s: float,
                       rule: DetectionRule = DetectionRule()) -> float:
     """False alarms per minute of score traces of normal driving at `threshold`.
@@ -144,6 +143,7 @@ def _trace_alarms(traces, threshold: float, step_s: float, rule: DetectionRule) 
         if p.max() >= threshold:
             total += alarm_times(np.arange(p.size) * step_s, p, threshold, rule).size
     return total
+
 
 def youden_threshold(y: np.ndarray, p: np.ndarray) -> float:
     """Threshold maximising Youden's J = TPR − FPR (first maximum, i.e. the highest such threshold)."""
