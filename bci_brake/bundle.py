@@ -31,7 +31,7 @@ from pathlib import Path
 import numpy as np
 
 from .atomic import atomic_dir
-from .validation import ModelError, ValidationError, check_recording, check_windows
+from .validation import ModelError, ValidationError, check_recording, check_window_ends, check_windows
 
 CARD = "card.json"
 SKOPS_FILE = "model.skops"
@@ -234,9 +234,7 @@ class ModelBundle:
         p : ndarray, shape (n_windows,)
         """
         data = check_recording(data, len(self.card["ch_names"]), self.n_times)
-        ends = np.asarray(ends)
-        if ends.ndim != 1 or not np.issubdtype(ends.dtype, np.integer):
-            raise ValidationError(f"ends: expected a 1-D array of sample indices, got {ends.dtype} {ends.shape}")
+        ends = check_window_ends(ends, self.n_times, data.shape[1])
         if self._fast is not None:
             return np.asarray(self._fast.continuous(data, ends), dtype=np.float64)
         parts = [self._proba(Xp) for Xp in

@@ -25,7 +25,7 @@ import numpy as np
 from scipy import signal
 from sklearn.base import BaseEstimator, TransformerMixin
 
-from .validation import ConfigError, ValidationError, check_positive
+from .validation import ConfigError, ValidationError, check_positive, check_window_ends
 
 #: Peak-to-peak limit (V) of a preprocessed window above which it is flagged ``artifact``.
 PTP_LIMIT_V = 200e-6
@@ -291,16 +291,8 @@ class ContinuousWindows:
     def __init__(self, pre, data: np.ndarray, ends: np.ndarray, n_times: int, n_threads: int = 1):
         if not hasattr(pre, "sos_"):
             pre.fit()
-        ends = np.asarray(ends, dtype=np.int64)
+        ends = check_window_ends(ends, n_times, data.shape[1])
         starts = ends - (n_times - 1)
-        if ends.size > 1 and np.any(np.diff(ends) < 0):
-            i = int(np.flatnonzero(np.diff(ends) < 0)[0])
-            raise ValidationError(f"ends: expected non-decreasing window ends, got {ends[i + 1]} after {ends[i]}")
-        if ends.size and (starts[0] < 0 or ends[-1] >= data.shape[1]):
-            raise ValidationError(
-                f"ends: expected windows inside the recording (ends {n_times - 1}..{data.shape[1] - 1}), "
-                f"got {ends[0]}..{ends[-1]}"
-            )
         if n_times < pre.min_raw_samples():
             raise ValidationError(f"n_times: expected at least {pre.min_raw_samples()}, got {n_times}")
         self.pre, self.n_times, self.starts = pre, int(n_times), starts

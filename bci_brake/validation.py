@@ -199,6 +199,27 @@ def check_recording(data, n_channels: int, n_times: int, name: str = "data") -> 
     return data
 
 
+def check_window_ends(ends, n_times: int, n_samples: int) -> np.ndarray:
+    """Validate the last-sample indices of windows cut from a recording of `n_samples` samples.
+
+    Returns
+    -------
+    ends : ndarray of int64, shape (n_windows,)
+        Non-decreasing, each window ``[e - n_times + 1, e]`` inside the recording.
+    """
+    ends = np.asarray(ends)
+    if ends.ndim != 1 or not np.issubdtype(ends.dtype, np.integer):
+        raise ValidationError(f"ends: expected a 1-D array of sample indices, got {ends.dtype} {ends.shape}")
+    ends = ends.astype(np.int64, copy=False)
+    if ends.size > 1 and np.any(np.diff(ends) < 0):
+        i = int(np.flatnonzero(np.diff(ends) < 0)[0])
+        raise ValidationError(f"ends: expected non-decreasing window ends, got {ends[i + 1]} after {ends[i]}")
+    if ends.size and (ends[0] - (n_times - 1) < 0 or ends[-1] >= n_samples):
+        raise ValidationError(f"ends: expected windows inside the recording (ends {n_times - 1}..{n_samples - 1}), "
+                              f"got {ends[0]}..{ends[-1]}")
+    return ends
+
+
 def check_volts(X: np.ndarray, name: str = "windows") -> None:
     """Refuse arrays whose amplitudes show a µV/V mix-up (see :data:`MAX_ABS_VOLTS`, :data:`MIN_PTP_VOLTS`).
 

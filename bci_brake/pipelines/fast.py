@@ -39,7 +39,7 @@ import numpy as np
 from scipy.special import expit
 
 from ..preprocessing import Preprocessor
-from ..validation import ValidationError
+from ..validation import ValidationError, check_window_ends
 from . import fast_threads
 
 #: Windows per chunk: amortises the per-call overhead of the ~40 NumPy calls a chunk takes (throughput is flat
@@ -186,17 +186,10 @@ class FastScorer(FastClassifier):
             raise ValidationError(
                 f"data: expected shape ({self.n_channels}, n_samples), got {tuple(data.shape)}"
             )
-        ends = np.asarray(ends)
-        if ends.ndim != 1 or not np.issubdtype(ends.dtype, np.integer):
-            raise ValidationError(f"ends: expected a 1-D array of sample indices, got {ends.dtype} {ends.shape}")
+        ends = check_window_ends(ends, self.n_times, data.shape[1])
         if ends.size == 0:
             return np.empty(0)
         starts = ends - (self.n_times - 1)
-        if starts.min() < 0 or ends.max() >= data.shape[1]:
-            raise ValidationError(
-                f"ends: expected windows inside the recording ({self.n_times - 1}..{data.shape[1] - 1}), got "
-                f"{ends.min()}..{ends.max()}"
-            )
         Z = np.empty((self.front.f, data.shape[1]))
         for lo in range(0, data.shape[1], _BLOCK):  # bounded float64 temporaries for float32 recordings
             np.matmul(self.front.A, data[:, lo : lo + _BLOCK], out=Z[:, lo : lo + _BLOCK])

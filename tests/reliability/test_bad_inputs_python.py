@@ -224,9 +224,10 @@ TRAIN_CASES = {
                                          "model name: expected letters, digits"),
     "only non-targets": (lambda ws: ws.subset(ws.y == 0), {}, ValidationError,
                          "windows: expected targets (1) and non-targets (0), got classes [0]"),
-    "no windows": (lambda ws: ws.subset(np.zeros(len(ws), bool)), {}, ValidationError, "got classes []"),
+    "no windows": (lambda ws: ws.subset(np.zeros(len(ws), bool)), {}, ValidationError,
+                   "windows: expected at least one window, got 0"),
     "windows shorter than the spec": (lambda ws: dataclasses.replace(ws, X=ws.X[:, :, 50:]), {}, ValidationError,
-                                      "windows: expected shape (n, 60, 200) for the window spec, got (346, 60, 150)"),
+                                      "windows: expected 200 samples per window, got 150"),
 }
 
 
