@@ -17,7 +17,7 @@ import tempfile
 from collections.abc import Iterator
 from pathlib import Path
 
-from .validation import BciBrakeError
+from .validation import BciBrakeError, ValidationError, check_output_dir
 
 
 class OutputError(BciBrakeError, OSError):
@@ -26,15 +26,14 @@ class OutputError(BciBrakeError, OSError):
 
 def _check_parent(path: Path) -> None:
     parent = path.parent
-    if not parent.exists():
-        try:
-            parent.mkdir(parents=True, exist_ok=True)
-        except OSError as exc:
-            raise OutputError(f"{parent}: expected a writable directory, got {exc.strerror or exc}") from None
-    if not parent.is_dir():
-        raise OutputError(f"{parent}: expected a writable directory, got a file")
-    if not os.access(parent, os.W_OK):
-        raise OutputError(f"{parent}: expected a writable directory, got permission denied")
+    try:
+        check_output_dir(parent, "output folder")
+        parent.mkdir(parents=True, exist_ok=True)
+    except ValidationError as exc:
+        raise OutputError(str(exc)) from None
+    except OSError as exc:
+        reason = exc.strerror or exc
+        raise OutputError(f"output folder: expected a writable directory, got {reason} on {parent}") from None
 
 
 @contextlib.contextmanager

@@ -133,7 +133,8 @@ def train(ws, pipeline="riemann-xdawn-ts", random_state: int = 0, threshold=None
 
     from .bundle import ModelBundle, check_model_name
     from .pipelines.normal_traces import normal_runs
-    from .pipelines.registry import build_estimator, build_preprocessor, load_pipeline_config, validate_threshold
+    from .pipelines.registry import (FAR_DETECTOR, build_estimator, build_preprocessor, load_pipeline_config,
+                                     validate_threshold)
     from .pipelines.splits import fit_estimator, inner_splits, predict_positive
 
     t0 = time.perf_counter()
@@ -156,7 +157,7 @@ def train(ws, pipeline="riemann-xdawn-ts", random_state: int = 0, threshold=None
     splits = inner_splits(groups, times, n_splits=n_splits, gap_s=gap_s, y=y)
     runs = (normal_runs(ws.X, y, times, groups, ws.sfreq, spec.labels.normal_step_s)
             if rule["method"] == "far" else [])
-    trace_step = max(1, int(round(rule.get("step_s", 0.05) * ws.sfreq)))
+    trace_step = max(1, int(round(rule.get("step_s", FAR_DETECTOR["step_s"]) * ws.sfreq)))
     oof = np.full(y.size, np.nan)
     traces = []
     fold_aucs = []

@@ -8,6 +8,7 @@ by a failing fold resumes to the uninterrupted result (``tests/test_evaluation.p
 
 from __future__ import annotations
 
+import contextlib
 import errno
 import gc
 import os
@@ -258,7 +259,8 @@ def test_a_websocket_client_that_stops_reading_is_held_back_not_buffered(served,
         grown = _rss_mb(p.pid) - rss_before
         assert sent[0] < 2_000_000
         assert grown < 100, f"server memory grew by {grown:.0f} MB"
-        ws.socket.shutdown(socket.SHUT_RDWR)
+        with contextlib.suppress(OSError):  # on a loaded machine the server may already have dropped the client
+            ws.socket.shutdown(socket.SHUT_RDWR)
     _wait_for(lambda: _gauge(url) == 0, 30, "the connection to be released")
 
 
