@@ -199,7 +199,10 @@ class ModelBundle:
                                for lo in range(0, len(X), _CHUNK)])
 
     def score(self, X_raw) -> ScoreResult:
-        """Probabilities, decisions and window quality from one preprocessing pass.
+        """Probabilities, decisions and window quality of a batch in one call.
+
+        The probabilities are exactly :meth:`predict_proba`'s; the quality flags come from the preprocessed
+        windows (:func:`~bci_brake.preprocessing.window_quality`).
 
         Parameters
         ----------
