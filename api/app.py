@@ -40,9 +40,9 @@ chunks, one score message per step."""
 def _limit_torch_threads() -> None:
     """One torch intra-op thread per worker for CNN bundles (``BCI_BRAKE_TORCH_THREADS`` overrides): requests
     are already concurrent, and oversubscribed cores only add latency. The bundles' scoring helpers cap their
-    threads by this setting (:mod:`bci_brake.pipelines.fast_threads`)."""
+    threads by this setting (:mod:`bci_brake.threads`)."""
     if "torch" in sys.modules:
-        from bci_brake.pipelines.fast_threads import ENV_THREADS, scoring_threads
+        from bci_brake.threads import ENV_THREADS, scoring_threads
 
         sys.modules["torch"].set_num_threads(scoring_threads() if os.environ.get(ENV_THREADS) else 1)
 

@@ -36,7 +36,7 @@ def run(quick: bool = False) -> list[dict]:
     from braindecode import EEGClassifier
 
     from bci_brake.pipelines.fast_cnn import BATCH_SIZE, cnn_predict_proba
-    from bci_brake.pipelines.fast_threads import scoring_threads, torch_threads
+    from bci_brake.threads import scoring_threads, torch_threads
 
     n_batch, n_single, repeat = (16, 2, 1) if quick else (2048, 100, 3)
     X = np.random.default_rng(0).standard_normal((n_batch, 60, 100)).astype(np.float32)

@@ -90,7 +90,7 @@ def _ms(seconds: np.ndarray, q: float) -> float:
 
 
 def run(quick: bool = False) -> list[dict]:
-    from bci_brake.pipelines import fast_threads
+    from bci_brake import threads as fast_threads
     from bci_brake.pipelines.fast import compile_fast_classifier, compile_fast_path
     from bci_brake.preprocessing import Preprocessor
 

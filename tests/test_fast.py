@@ -18,7 +18,8 @@ from sklearn.linear_model import LogisticRegression
 from sklearn.pipeline import make_pipeline
 from sklearn.preprocessing import FunctionTransformer, StandardScaler
 
-from bci_brake.pipelines import fast, fast_threads
+from bci_brake import threads
+from bci_brake.pipelines import fast
 from bci_brake.pipelines.calibration import PlattCalibratedClassifier
 from bci_brake.pipelines.fast import compile_fast_classifier, compile_fast_path
 from bci_brake.pipelines.riemann import RecenteredClassifier
@@ -141,12 +142,12 @@ def test_chunk_workers_give_the_same_result_as_one_thread(models, monkeypatch):
     scorer = compile_fast_path(pre, est, n_times)
     X = np.concatenate([X] * 3)  # > 2 chunks
     assert X.shape[0] > 2 * fast.CHUNK
-    monkeypatch.setenv(fast_threads.ENV_THREADS, "1")
+    monkeypatch.setenv(threads.ENV_THREADS, "1")
     one = scorer(X)
-    monkeypatch.setenv(fast_threads.ENV_THREADS, "2")
-    if fast_threads.blas_threads() < 2:
-        monkeypatch.setattr(fast_threads, "blas_threads", lambda: 2)
-    assert fast_threads.chunk_workers() == 2
+    monkeypatch.setenv(threads.ENV_THREADS, "2")
+    if threads.blas_threads() < 2:
+        monkeypatch.setattr(threads, "blas_threads", lambda: 2)
+    assert threads.chunk_workers() == 2
     two = scorer(X)
     assert np.array_equal(one, two)
 
@@ -161,7 +162,7 @@ def test_chunk_pool_works_in_a_forked_child(models, monkeypatch):
     pre, est, n_times, X, _ = models[0]
     scorer = compile_fast_path(pre, est, n_times)
     X = np.concatenate([X] * 2)
-    monkeypatch.setattr(fast_threads, "chunk_workers", lambda: 2)
+    monkeypatch.setattr(threads, "chunk_workers", lambda: 2)
     expected = scorer(X)  # the parent's pool now has threads, which a forked child does not inherit
     ctx = multiprocessing.get_context("fork")
     queue = ctx.Queue()
@@ -318,23 +319,23 @@ def test_trained_bundle_scores_through_the_fast_path_before_and_after_reload(rie
 
 # -- thread policy ---------------------------------------------------------------------------------------------
 def test_scoring_threads_reads_the_environment(monkeypatch):
-    monkeypatch.delenv(fast_threads.ENV_THREADS, raising=False)
-    assert 1 <= fast_threads.scoring_threads() <= 2
-    monkeypatch.setenv(fast_threads.ENV_THREADS, "3")
-    assert fast_threads.scoring_threads() == 3
+    monkeypatch.delenv(threads.ENV_THREADS, raising=False)
+    assert 1 <= threads.scoring_threads() <= 2
+    monkeypatch.setenv(threads.ENV_THREADS, "3")
+    assert threads.scoring_threads() == 3
     for bad in ("0", "two", "-1"):
-        monkeypatch.setenv(fast_threads.ENV_THREADS, bad)
-        with pytest.raises(ConfigError, match=fast_threads.ENV_THREADS):
-            fast_threads.scoring_threads()
+        monkeypatch.setenv(threads.ENV_THREADS, bad)
+        with pytest.raises(ConfigError, match=threads.ENV_THREADS):
+            threads.scoring_threads()
 
 
 def test_chunk_workers_respect_an_outer_blas_limit(monkeypatch):
     from threadpoolctl import threadpool_limits
 
-    monkeypatch.setenv(fast_threads.ENV_THREADS, "2")
+    monkeypatch.setenv(threads.ENV_THREADS, "2")
     with threadpool_limits(1, user_api="blas"):
-        assert fast_threads.blas_threads() == 1
-        assert fast_threads.chunk_workers() == 1
+        assert threads.blas_threads() == 1
+        assert threads.chunk_workers() == 1
 
 
 def test_torch_threads_is_per_calling_thread():
@@ -344,10 +345,10 @@ def test_torch_threads_is_per_calling_thread():
     seen = []
 
     def other():
-        with fast_threads.torch_threads(1):
+        with threads.torch_threads(1):
             seen.append(torch.get_num_threads())
 
-    with fast_threads.torch_threads(2) as n:
+    with threads.torch_threads(2) as n:
         t = threading.Thread(target=other)
         t.start()
         t.join(5)
@@ -360,9 +361,9 @@ def test_torch_threads_caps_and_restores():
     import torch
 
     before = torch.get_num_threads()
-    with fast_threads.torch_threads(1) as n:
+    with threads.torch_threads(1) as n:
         assert n == 1 and torch.get_num_threads() == 1
-        with fast_threads.torch_threads() as inner:  # default is capped by the current setting
+        with threads.torch_threads() as inner:  # default is capped by the current setting
             assert inner == 1 and torch.get_num_threads() == 1
     assert torch.get_num_threads() == before
 

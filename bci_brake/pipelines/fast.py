@@ -25,7 +25,7 @@ pyRiemann pipeline into a :class:`FastScorer`, a function from raw windows to ``
   the spatial filtering and each window only costs its per-component preprocessing product.
 
 Windows run in chunks of :data:`CHUNK`; every matrix product is per window (small enough for OpenBLAS to run
-it on the calling thread) and chunks are spread over :func:`~bci_brake.pipelines.fast_threads.chunk_workers`
+it on the calling thread) and chunks are spread over :func:`~bci_brake.threads.chunk_workers`
 threads. Anything not recognised exactly (other covariance estimators or metrics, ``tsupdate``, extra keyword
 options, unknown steps, subclasses that may override ``transform``) compiles to ``None`` and the caller keeps
 the stock path.
@@ -40,7 +40,7 @@ from scipy.special import expit
 
 from ..preprocessing import Preprocessor
 from ..validation import ValidationError, check_window_ends
-from . import fast_threads
+from .. import threads
 
 #: Windows per chunk: amortises the per-call overhead of the ~40 NumPy calls a chunk takes (throughput is flat
 #: from 16 to 64 on 60×280 windows) while keeping a chunk's float64 temporaries at a few MB.
@@ -151,11 +151,11 @@ class FastClassifier:
 
         n = X.shape[0]
         starts = range(0, n, CHUNK)
-        workers = fast_threads.chunk_workers() if n > CHUNK else 1
+        workers = threads.chunk_workers() if n > CHUNK else 1
         if workers == 1:
             parts = [score(lo) for lo in starts]
         else:
-            parts = list(fast_threads.executor(workers).map(score, starts))
+            parts = list(threads.executor(workers).map(score, starts))
         return parts[0] if len(parts) == 1 else np.concatenate(parts)
 
 

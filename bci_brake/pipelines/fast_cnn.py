@@ -4,7 +4,7 @@ skorch's ``predict_proba`` (what braindecode's ``EEGClassifier`` runs) builds a 
 ``DataLoader``, forwards batches of ``batch_size`` under ``torch.no_grad`` and converts every batch back to
 NumPy. Scoring needs none of that: :func:`cnn_predict_proba` wraps the input array without a copy, forwards
 cache-sized batches under :func:`torch.inference_mode` (no autograd bookkeeping at all), and runs inside
-:func:`~bci_brake.pipelines.fast_threads.torch_threads`, so server workers keep their one thread while a batch
+:func:`~bci_brake.threads.torch_threads`, so server workers keep their one thread while a batch
 job uses ``min(2, cores)``.
 """
 
@@ -13,7 +13,7 @@ from __future__ import annotations
 import numpy as np
 
 from ..validation import ValidationError
-from .fast_threads import torch_threads
+from ..threads import torch_threads
 
 #: Windows per forward pass and torch thread. Small batches keep each layer's activations in cache: on one thread
 #: and 60 × 100 inputs EEGNet and EEGInceptionERP score ~1.5× faster per window with 32-64 windows than with
@@ -35,7 +35,7 @@ def cnn_predict_proba(module, X: np.ndarray, batch_size: int | None = None,
     batch_size : int, optional
         Windows per forward pass (default :data:`BATCH_SIZE` per torch thread).
     n_threads : int, optional
-        Torch intra-op threads (default: :func:`~bci_brake.pipelines.fast_threads.scoring_threads`, capped by
+        Torch intra-op threads (default: :func:`~bci_brake.threads.scoring_threads`, capped by
         torch's current setting).
 
     Returns
