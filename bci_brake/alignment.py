@@ -32,6 +32,7 @@ from dataclasses import asdict, dataclass
 import numpy as np
 import pandas as pd
 
+from .threads import fixed_blas
 from .validation import BciBrakeError, ValidationError, check_positive
 
 #: Largest clock drift the matcher allows for, in ppm (crystal oscillators stay well inside ±100 ppm).
@@ -126,6 +127,7 @@ class AlignmentFit:
 
 
 # --------------------------------------------------------------------------------------------------- public API
+@fixed_blas()
 def align(
     recording, frames: pd.DataFrame | None = None, tolerance_ms: float = 5.0, use_pedal: bool = True
 ) -> AlignmentFit:

@@ -31,6 +31,7 @@ from pathlib import Path
 import numpy as np
 
 from .atomic import atomic_dir
+from .threads import fixed_blas
 from .validation import ModelError, ValidationError, check_recording, check_window_ends, check_windows
 
 CARD = "card.json"
@@ -172,6 +173,7 @@ class ModelBundle:
     def _proba(self, Xp: np.ndarray) -> np.ndarray:
         return np.asarray(self.estimator.predict_proba(Xp), dtype=np.float64)[:, 1]
 
+    @fixed_blas()
     def predict_proba(self, X_raw) -> np.ndarray:
         """Probability of brake intention for raw windows.
 
@@ -198,6 +200,7 @@ class ModelBundle:
         return np.concatenate([self._proba(self.preprocessor.transform(X[lo:lo + _CHUNK]))
                                for lo in range(0, len(X), _CHUNK)])
 
+    @fixed_blas()
     def score(self, X_raw) -> ScoreResult:
         """Probabilities, decisions and window quality of a batch in one call.
 
@@ -218,6 +221,7 @@ class ModelBundle:
         return ScoreResult(p_brake=p, i_eeg=(p >= self.threshold).astype(np.int8),
                            quality=window_quality(Xp, X))
 
+    @fixed_blas()
     def predict_proba_continuous(self, data, ends, batch: int = 2048) -> np.ndarray:
         """Probabilities for many windows of one recording, filtering it once.
 
@@ -244,6 +248,7 @@ class ModelBundle:
                  self.preprocessor.iter_transform_continuous(data, ends, self.n_times, chunk=int(batch))]
         return np.concatenate(parts) if parts else np.empty(0)
 
+    @fixed_blas()
     def set_reference(self, X_raw) -> ModelBundle:
         """Give a re-centred model unlabelled raw windows of the subject about to be scored.
 

@@ -47,6 +47,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
+from .threads import fixed_blas
 from .validation import DataFormatError, ValidationError, check_recording, check_sfreq
 
 #: Columns of a labels table, in order.
@@ -104,13 +105,12 @@ class LocalScorer:
         """
         from concurrent.futures import ThreadPoolExecutor
 
-        from threadpoolctl import threadpool_limits
-
         from .preprocessing import ContinuousWindows
+        from .threads import fixed_blas
 
         n_threads = self.n_threads
         per_batch = max(1, int(batch_size) // CHUNK)
-        with threadpool_limits(limits=1 if n_threads > 1 else None):  # threads, not BLAS, share the cores
+        with fixed_blas():  # our threads share the cores over fixed chunks; BLAS runs one thread, reproducibly
             cw = ContinuousWindows(self.bundle.preprocessor, data, ends, self.n_times, n_threads=n_threads)
             chunks = list(range(0, len(cw), CHUNK))
             with ThreadPoolExecutor(n_threads) as pool:
@@ -224,6 +224,7 @@ def rolling_std(data: np.ndarray, ends: np.ndarray, n_times: int) -> np.ndarray:
 
 
 # -------------------------------------------------------------------------------------------------- labels
+@fixed_blas()
 def label_frames(
     recording,
     model,

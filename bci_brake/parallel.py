@@ -212,15 +212,11 @@ class _SharedFile:
 
 def _indexed_call(fn, i: int, task, threads: int, shared=None):
     """Worker side: run one task with limited threads; return ``(i, result)``."""
-    from threadpoolctl import threadpool_limits
+    from .threads import task_threads
 
-    # torch reads OMP_NUM_THREADS when it initialises; set_num_threads covers an already imported torch.
-    os.environ["OMP_NUM_THREADS"] = str(threads)
-    if "torch" in sys.modules:
-        sys.modules["torch"].set_num_threads(threads)
     if isinstance(shared, _SharedFile):
         shared = shared.load()
-    with threadpool_limits(limits=threads):
+    with task_threads(threads):
         return i, (fn(task) if shared is None else fn(task, shared))
 
 

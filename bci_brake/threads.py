@@ -70,13 +70,18 @@ def blas_threads() -> int:
 
 
 def _current_blas_threads() -> int:
+    return min((lib.get_num_threads() or 1 for lib in _blas_controllers()), default=1)
+
+
+def _blas_controllers() -> list:
+    """threadpoolctl's controllers of the BLAS libraries NumPy and SciPy loaded (scanned once per process)."""
     global _blas_libs
     with _init_lock:
         if _blas_libs is None:
             from threadpoolctl import ThreadpoolController
 
             _blas_libs = ThreadpoolController().select(user_api="blas").lib_controllers
-    return min((lib.get_num_threads() or 1 for lib in _blas_libs), default=1)
+    return _blas_libs
 
 
 def chunk_workers() -> int:
@@ -133,18 +138,21 @@ def torch_threads(n: int | None = None) -> Iterator[int]:
 @contextlib.contextmanager
 def fixed_blas() -> Iterator[None]:
     """Run the block with one BLAS thread (OpenBLAS, MKL, BLIS), so its results do not depend on the thread
-    count the process was started with; the previous limits are restored on exit.
+    count the process was started with; the previous counts are restored on exit.
 
-    Nested blocks and blocks in concurrent threads are safe: the limit is process-wide and only ever set to 1
-    inside, and the outermost block restores what was there before it.
+    Nested blocks and blocks in concurrent threads are safe: the count is process-wide and only ever set to 1
+    inside, and the last block to leave restores what was there before the first one. It costs a few µs
+    (direct calls into the libraries, not a new threadpoolctl scan), so scoring a single window can afford it.
     """
-    global _fixed_depth, _fixed_limiter, _fixed_budget
+    global _fixed_depth, _fixed_before, _fixed_budget
     with _fixed_lock:
         if _fixed_depth == 0:
-            from threadpoolctl import threadpool_limits
-
-            _fixed_budget = _current_blas_threads()
-            _fixed_limiter = threadpool_limits(limits=1, user_api="blas")
+            libs = _blas_controllers()
+            _fixed_before = [lib.get_num_threads() for lib in libs]
+            _fixed_budget = min((n or 1 for n in _fixed_before), default=1)
+            for lib, n in zip(libs, _fixed_before):
+                if n != 1:
+                    lib.set_num_threads(1)
         _fixed_depth += 1
     try:
         yield
@@ -152,13 +160,14 @@ def fixed_blas() -> Iterator[None]:
         with _fixed_lock:
             _fixed_depth -= 1
             if _fixed_depth == 0:
-                _fixed_limiter.restore_original_limits()
-                _fixed_limiter = None
+                for lib, n in zip(_blas_controllers(), _fixed_before):
+                    if n != 1:
+                        lib.set_num_threads(n)
 
 
 _fixed_lock = threading.Lock()
 _fixed_depth = 0
-_fixed_limiter = None
+_fixed_before: list[int] = []
 _fixed_budget = 1
 
 

@@ -15,6 +15,7 @@ from datetime import datetime, timezone
 
 import numpy as np
 
+from .threads import fixed_blas
 from .validation import ValidationError, check_windows
 
 #: Packages whose versions every card records.
@@ -101,6 +102,7 @@ def _threshold(rule: dict, y: np.ndarray, p: np.ndarray, traces: list, step_s: f
                  "threshold_far_measured_on": f"non-target windows every {normal_step_s:g} s{why}"}
 
 
+@fixed_blas()
 def train(ws, pipeline="riemann-xdawn-ts", random_state: int = 0, threshold=None, progress: bool = True,
           name: str | None = None):
     """Train a brake-intention model.

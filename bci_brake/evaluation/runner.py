@@ -13,6 +13,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ..threads import fixed_blas
 from ..windows import WindowSet
 from .schemes import Fold
 
@@ -72,6 +73,7 @@ class FoldTask:
     step_s: float = 0.05
 
 
+@fixed_blas()
 def run_fold(task: FoldTask, data: EvalData) -> dict:
     """Train on the fold's training windows and score its test side.
 

@@ -13,6 +13,7 @@ import pandas as pd
 
 from .. import __version__
 from ..channels import AUX_TYPES, EEG_60
+from ..threads import fixed_blas
 from ..validation import ValidationError, check_output_dir
 from . import bids_writer
 from .physiology import Physiology, Signals, draw_physiology, synthesize
@@ -90,6 +91,7 @@ def hard_subjects(seed: int, n_subjects: int) -> list[int]:
     return [i for i in range(n_subjects) if i % HARD_EVERY == phase]
 
 
+@fixed_blas()  # OpenBLAS's results depend on its thread count: the same bytes in any process
 def simulate_subject(index: int, seed: int, minutes: float, sfreq: float, line_freq: float,
                      hard: bool) -> SubjectData:
     """Simulate one subject: scenario, physiology, signals, frame log and truth.
