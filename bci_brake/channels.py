@@ -12,6 +12,7 @@ from collections.abc import Sequence
 
 import numpy as np
 
+from .threads import fixed_blas
 from .validation import ChannelError, check_unique, describe_missing
 
 #: The 60 EEG channels of the simulated and seed-study layout, in cap order.
@@ -113,6 +114,7 @@ def pick_indices(available: Sequence[str], wanted: Sequence[str], what: str = "r
     return np.array([index[n] for n in wanted_canon], dtype=np.intp)
 
 
+@fixed_blas()  # the interpolation is a large matrix product
 def pick_layout(raw, ch_names: Sequence[str], interpolate_missing: bool = False):
     """Return a copy of `raw` holding exactly `ch_names`, in that order (the model's order).
 

@@ -8,6 +8,7 @@ import numpy as np
 import pandas as pd
 
 from .channels import AUX_TYPES, EEG_60
+from .threads import fixed_blas
 
 #: Columns of :attr:`Recording.events`; readers may add more (e.g. ``rt_s``).
 EVENT_COLUMNS = ("onset", "duration", "trial_type")
@@ -76,6 +77,7 @@ class Recording:
             parts.append(f"run-{self.run}")
         return "_".join(parts)
 
+    @fixed_blas()  # the interpolation is a large matrix product
     def eeg_data(self, ch_names=None, interpolate_bads: bool = True) -> np.ndarray:
         """EEG samples in volts, shape (n_channels, n_times), channels in `ch_names` order (default
         :attr:`eeg_names`).
