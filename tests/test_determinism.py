@@ -27,6 +27,8 @@ PROBE = textwrap.dedent(
     import hashlib, json, sys
     from pathlib import Path
 
+    import pandas as pd
+
     import bci_brake as bb
     from bci_brake.labeling import label_dataset
 
@@ -49,10 +51,14 @@ PROBE = textwrap.dedent(
     ws = bb.extract_windows(recs, bb.WindowSpec())
     model = bb.train(ws, pipeline="riemann-xdawn-ts", progress=False)
     hashes["trained model: threshold and scores"] = sha(repr(model.threshold).encode() + model.predict_proba(ws.X).tobytes())
+    untimed = lambda d: {k: v for k, v in d.items() if k not in ("fit_s", "score_s")}  # wall-clock columns
     for n_jobs in (1, 2):
-        res = bb.evaluate(recs, pipelines=["lda-haufe"], scheme="cross", out=out / f"eval-{n_jobs}", n_jobs=n_jobs,
-                          progress=False, report=False, n_permutations=20)
-        hashes[f"evaluate n_jobs={n_jobs}"] = sha((out / f"eval-{n_jobs}" / "results.csv").read_bytes())
+        root = out / f"eval-{n_jobs}"
+        bb.evaluate(recs, pipelines=["lda-haufe"], scheme="cross", out=root, n_jobs=n_jobs, progress=False,
+                    report=False, n_permutations=20)
+        folds = [untimed(json.loads(f.read_text())) for f in sorted((root / ".cache").rglob("*.json"))]
+        table = pd.read_csv(root / "results.csv").drop(columns=["fit_s", "score_s"])
+        hashes[f"evaluate n_jobs={n_jobs}"] = sha(json.dumps(folds).encode() + table.to_csv().encode())
     print(json.dumps(hashes))
     """
 )
