@@ -213,6 +213,7 @@ def test_batched_covariances_equal_pyriemann_and_convert_back(cohort):
 
     train, _ = cohort
     Xp = bb.Preprocessor(sfreq=train.sfreq, window_s=train.spec.window_s).fit().transform(train.X[:200])
+    Xp = Xp[:, 1:]  # all but one of the average-referenced channels: full rank
     y = train.y[:200]
     ours = BatchedXdawnCovariances(nfilter=4, estimator="oas", xdawn_estimator="oas").fit(Xp, y)
     stock = XdawnCovariances(nfilter=4, estimator="oas", xdawn_estimator="oas").fit(Xp, y)
@@ -220,6 +221,34 @@ def test_batched_covariances_equal_pyriemann_and_convert_back(cohort):
     converted = as_pyriemann(ours)
     assert type(converted) is XdawnCovariances
     np.testing.assert_array_equal(converted.transform(Xp), stock.transform(Xp))
+
+
+@pytest.mark.parametrize("xdawn_estimator", ["scm", "oas"])
+def test_xdawn_is_solved_where_average_referenced_data_live(cohort, xdawn_estimator):
+    from pyriemann.estimation import XdawnCovariances
+
+    from bci_brake.pipelines.riemann import BatchedXdawnCovariances, signal_subspace
+
+    train, _ = cohort
+    Xp = bb.Preprocessor(sfreq=train.sfreq, window_s=train.spec.window_s).fit().transform(train.X[:200])
+    y = train.y[:200]
+    n = Xp.shape[1]
+    assert signal_subspace(Xp).shape == (n, n - 1)  # the common average reference removes one direction
+    assert signal_subspace(Xp[:, 1:]) is None
+    if xdawn_estimator == "scm":  # stock pyRiemann cannot solve the singular problem at all
+        with pytest.raises(np.linalg.LinAlgError):
+            XdawnCovariances(nfilter=4, xdawn_estimator="scm").fit(Xp, y)
+    ours = BatchedXdawnCovariances(nfilter=4, estimator="oas", xdawn_estimator=xdawn_estimator).fit(Xp, y)
+    filters = ours.Xd_.filters_
+    assert filters.shape == (8, n)
+    # no filter passes only the reference's null direction (the constant vector across channels)
+    np.testing.assert_allclose(filters.sum(axis=1), 0.0, atol=1e-10 * np.abs(filters).max())
+    if xdawn_estimator == "scm":  # basis-free: the same filtered prototypes as Xdawn on n - 1 channels, up to sign
+        reduced = BatchedXdawnCovariances(nfilter=4, estimator="oas", xdawn_estimator="scm").fit(Xp[:, 1:], y)
+        for a, b in zip(ours.P_, reduced.P_):
+            assert abs(np.corrcoef(a, b)[0, 1]) > 0.999
+    C = ours.transform(Xp)
+    assert np.all(np.linalg.eigvalsh(C) > 0)
 
 
 # -- each pipeline separates a held-out subject ------------------------------------------------------------------

@@ -55,12 +55,63 @@ def oas_covariances(X: np.ndarray) -> np.ndarray:
     return out
 
 
-class BatchedXdawnCovariances(XdawnCovariances):
-    """pyRiemann's :class:`~pyriemann.estimation.XdawnCovariances` with a vectorised OAS estimate.
+def signal_subspace(X: np.ndarray, rtol: float = 1e-10) -> np.ndarray | None:
+    """Orthonormal basis of the channel space the data actually span, or None when they span all of it.
 
-    Same parameters, fit and results; only ``transform`` with ``estimator="oas"`` (and no extra estimator
-    keywords) is computed in one batch. Other estimators use pyRiemann's code.
+    A common-average reference leaves ``n_channels`` signals of rank ``n - 1`` (their sum is zero), and a
+    bipolar or linked reference does the same along other directions. Xdawn's generalised eigenproblem
+    ``eigh(C_evoked, C_signal)`` is singular there (stock pyRiemann raises ``LinAlgError`` with a sample
+    covariance), or, with a shrunk covariance, ranks the null direction highly and returns filters that only
+    pass rounding noise.
+
+    Parameters
+    ----------
+    X : ndarray, shape (n_windows, n_channels, n_times)
+    rtol : float
+        Directions whose variance is below ``rtol`` times the largest are treated as absent.
+
+    Returns
+    -------
+    basis : ndarray, shape (n_channels, rank), or None
     """
+    n_channels = X.shape[1]
+    Xc = X - X.mean(axis=-1, keepdims=True)
+    C = np.einsum("nct,ndt->cd", Xc, Xc)
+    evals, evecs = np.linalg.eigh(C)
+    keep = evals > rtol * max(float(evals[-1]), np.finfo(float).tiny)
+    if keep.sum() == n_channels:
+        return None
+    return evecs[:, keep]
+
+
+class BatchedXdawnCovariances(XdawnCovariances):
+    """pyRiemann's :class:`~pyriemann.estimation.XdawnCovariances`, aware of the reference, with a vectorised
+    OAS estimate.
+
+    Same parameters and, on data of full rank, the same fit and results. On rank-deficient data (the common
+    average reference of :class:`~bci_brake.preprocessing.Preprocessor`) Xdawn is solved in the subspace the
+    data span (:func:`signal_subspace`) and its filters and patterns are mapped back to the channels, so no
+    filter lies along the reference's null direction; the fitted state is still a plain pyRiemann ``Xdawn``.
+    ``transform`` with ``estimator="oas"`` (and no extra estimator keywords) is computed in one batch; other
+    estimators use pyRiemann's code.
+    """
+
+    def fit(self, X, y):
+        """Fit the Xdawn filters and prototype responses.
+
+        Parameters
+        ----------
+        X : ndarray, shape (n_windows, n_channels, n_times)
+        y : ndarray, shape (n_windows,)
+        """
+        X = np.asarray(X, dtype=np.float64)
+        basis = signal_subspace(X) if self.baseline_cov is None else None
+        if basis is None:
+            return super().fit(X, y)
+        super().fit(np.einsum("cr,nct->nrt", basis, X), y)
+        self.Xd_.filters_ = self.Xd_.filters_ @ basis.T  # filters @ X == reduced filters @ (basis.T @ X)
+        self.Xd_.patterns_ = self.Xd_.patterns_ @ basis.T
+        return self
 
     def transform(self, X):
         """Xdawn covariance matrices, shape (n_windows, n_components, n_components)."""
