@@ -2,7 +2,8 @@
 
 A pydantic body (``windows: list[list[list[float]]]``) and a stock pyRiemann pipeline
 ``make_pipeline(XdawnCovariances(4, "oas"), TangentSpace(), LogisticRegression())`` after per-window scipy
-filtering (causal Butterworth band-pass 0.5–15 Hz, decimation to 100 Hz). It is fitted at start-up on synthetic
+filtering (common average reference with one channel dropped, causal Butterworth band-pass 0.5–15 Hz,
+decimation to 100 Hz). It is fitted at start-up on synthetic
 windows, so the benchmark measures serving, not accuracy.
 
 Run as ``python -m benchmarks.naive_http PORT``; it serves until killed.
@@ -50,7 +51,8 @@ def build_app() -> FastAPI:
     def preprocess(X: np.ndarray) -> np.ndarray:
         out = []
         for w in X:  # one window at a time, as a hand-written endpoint does
-            w = w - w.mean(axis=0, keepdims=True)
+            # the average reference leaves rank n - 1, which stock Xdawn's SCM fit cannot invert: drop a channel
+            w = (w - w.mean(axis=0, keepdims=True))[:-1]
             zi = signal.sosfilt_zi(sos)[:, None, :] * w[None, :, :1]
             y, _ = signal.sosfilt(sos, w, axis=-1, zi=zi)
             out.append(y[:, -120::2])
