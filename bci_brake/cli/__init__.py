@@ -24,13 +24,23 @@ app = typer.Typer(
 )
 
 # Commands appear in --help in this order; modules found later are appended.
-_ORDER = ("simulate", "train", "evaluate", "label", "align", "serve", "models")
+_ORDER = ("simulate", "train", "evaluate", "label", "align", "serve", "replay", "live", "models")
+
+
+#: Entry-point group of commands that live outside this package (``serve`` lives with the service in ``api``).
+PLUGIN_GROUP = "bci_brake.commands"
 
 
 def _register_commands() -> None:
-    found = [m.name for m in pkgutil.iter_modules(__path__) if not m.name.startswith("_")]
+    from importlib.metadata import entry_points
+
+    found = {m.name: None for m in pkgutil.iter_modules(__path__) if not m.name.startswith("_")}
+    found.update({ep.name: ep for ep in entry_points(group=PLUGIN_GROUP)})
     for name in sorted(found, key=lambda n: (_ORDER.index(n) if n in _ORDER else len(_ORDER), n)):
-        importlib.import_module(f"{__name__}.{name}")
+        if found[name] is None:
+            importlib.import_module(f"{__name__}.{name}")
+        else:
+            found[name].load()(app)
 
 
 def fail(message: str, code: int = 2) -> typer.Exit:

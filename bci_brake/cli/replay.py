@@ -1,0 +1,56 @@
+"""``bci-brake replay``: play a recording in real time as LSL streams (EEG, markers, simulator frames)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import typer
+
+from . import app
+
+
+@app.command()
+def replay(
+    data: Path = typer.Argument(..., help="BIDS root, one recording file, or a folder of BNCI2016_002 .mat files."),
+    subjects: str = typer.Option(None, help="The subject to replay (one; needed when DATA holds several)."),
+    speed: float = typer.Option(1.0, help="Pace relative to real time; the stamps follow it."),
+    loop: bool = typer.Option(False, "--loop", help="Start over at the end (stamps and simulator clock run on)."),
+    name_prefix: str = typer.Option("bci-brake", help="Streams <prefix>-eeg, <prefix>-markers, <prefix>-frames."),
+    local: bool = typer.Option(False, "--local", help="Keep LSL discovery on this machine (loopback)."),
+) -> None:
+    """Play one recording in real time as LSL streams (EEG, markers, simulator frames).
+
+    EEG (+EOG/EMG/pedals, volts) at its rate with channel names, types and units; string markers at the event
+    onsets; the simulator frames at 20 Hz stamped on the simulator's own clock. Ctrl-C or SIGTERM stops.
+    """
+    import signal
+    import threading
+
+    from ..io import read_dataset
+    from ..live.lsl import use_loopback
+    from ..validation import ValidationError, check_positive
+
+    check_positive(speed, "speed")
+    recs = read_dataset(data, subjects=subjects, progress=False)
+    if len(recs) != 1:
+        raise ValidationError(f"{data}: expected one recording to replay, got {len(recs)} "
+                              f"({', '.join(r.key for r in recs[:6])}{', …' if len(recs) > 6 else ''}); "
+                              "choose one with --subjects")  # fmt: skip
+    if local:
+        use_loopback()
+    from ..live.replay import Replayer
+
+    rec = recs[0]
+    player = Replayer(rec, name_prefix=name_prefix, speed=speed)
+    stop = threading.Event()
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, lambda *_: stop.set())
+    streams = [f"{name_prefix}-eeg", f"{name_prefix}-markers"] + ([f"{name_prefix}-frames"] if player.frames else [])
+    typer.echo(f"replaying {rec.key}: {player.duration_s:.1f} s, {len(player.ch_names)} channels at "
+               f"{player.sfreq:g} Hz, speed {speed:g}{', looping' if loop else ''}; streams {', '.join(streams)}; "
+               "Ctrl-C stops", err=True)  # fmt: skip
+    try:
+        n = player.run(stop=stop, loop=loop)
+    finally:
+        player.close()
+    typer.echo(f"sent {n} samples ({n / player.sfreq:.1f} s of EEG){' (stopped)' if stop.is_set() else ''}", err=True)

@@ -1,0 +1,632 @@
+"""Live scoring of an LSL EEG stream: ring buffer, causal scoring every step, an intention outlet, frame labels.
+
+One :class:`LiveSession` per driver:
+
+1. **Streams.** The EEG stream is resolved by name; its channel names, units and rate are checked against the
+   model card (missing channels, non-voltage units and a wrong rate are one-line errors). Markers and simulator
+   frames are optional streams.
+2. **Ring buffer.** Every pull takes *all* samples the inlet holds (LSL returns the oldest first and buffers
+   minutes, so a consumer that pulls less silently falls behind). Each sample gets its index on the recording's
+   sample grid from its stamp: lost samples (a stamp gap) become NaN, and no window that holds one is scored.
+3. **Scoring.** Every ``step_s`` of EEG (window ends on the grid ``(end + 1) % step == 0``, the offline
+   pseudo-online grid) the last ``n_times`` samples ending there are cut from the buffer and scored by the
+   same :meth:`ModelBundle.score` call as REST, labeling and evaluation (or the server, for a URL model). When
+   more than ``max_lag_steps`` ends are waiting, the detector skips to the newest one and counts the skipped
+   steps: the lag never grows.
+4. **Outputs.** Each score is pushed to the outlet ``bci-brake-intention`` (``p_brake``, ``i_eeg``, quality
+   code: 0 ok, 1 artifact), stamped with the EEG time of the window's last sample on this machine's clock
+   (sender stamp + ``time_correction``); alarms of the card's detection rule go to a string marker outlet
+   ``<outlet>-alarms``. The latency ledger (:mod:`bci_brake.live.ledger`) travels with every score.
+5. **Calibration.** The first ``calibration_s`` seconds are buffered and neither scored nor published. A
+   re-centred model (``bundle.needs_reference``) then gets :meth:`ModelBundle.set_reference` from raw windows
+   every second of that span (as the ``online`` evaluation scheme does). Thresholds are not re-set on the
+   driver's data.
+6. **Frame labels.** With a frames stream, the simulator → EEG clock is fitted online
+   (:class:`~bci_brake.live.clock.OnlineClock`); each frame is labelled as ``bci-brake label`` does
+   (scored instant = last EEG sample at or before its ``t_eeg``; same columns and qualities) as soon as its
+   scored instant has arrived. Edge effects: frames that arrive before the first clock fit wait for it, and
+   get ``insufficient_context`` when their window has left the buffer (``buffer_s``) by then; frames after the
+   last EEG sample received are ``outside_recording``; each frame uses the fit of the moment, which converges on
+   the offline trigger fit as triggers accumulate.
+
+Recording time: sample ``i`` of the session (counting from the first sample received, lost samples included)
+is at ``t_eeg = i / sfreq``. For a replay that starts with the session this is the recording's own time.
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+import threading
+from collections.abc import Callable
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from ..validation import ModelError, ValidationError, check_positive, check_sfreq
+from .ledger import LEDGER_COLUMNS, lag_trend_ms_per_min, metrics_text, summarize
+
+#: Name of the intention outlet (``--outlet-name`` changes it, e.g. for several sessions on one machine).
+OUTLET_NAME = "bci-brake-intention"
+#: Quality codes of the intention outlet's third channel.
+QUALITY_CODES = {"ok": 0, "artifact": 1}
+#: Spacing (s) of the calibration windows given to a re-centred model.
+CALIBRATION_STEP_S = 1.0
+#: Key of the session summary in the scores file's Parquet metadata.
+SUMMARY_KEY = b"bci_brake.live"
+#: Most samples taken per pull call (pulls repeat until the inlet is empty).
+_MAX_PULL = 4096
+
+
+class _Scorer:
+    """A bundle (in process) or a scoring server (URL) behind one ``score(X) -> (p, quality)`` call."""
+
+    def __init__(self, model, registry, api_key):
+        from ..bundle import ModelBundle, load_model, resolve
+        from ..labeling import is_url
+
+        self.bundle = self.client = None
+        if isinstance(model, ModelBundle):
+            self.bundle = model
+        elif is_url(model):
+            from ..client import BrakeClient
+
+            self.client = BrakeClient(model, api_key=api_key, timeout=10.0)
+            card = self.client.model_card()
+        elif Path(model).is_dir():
+            self.bundle = load_model(model)
+        else:
+            self.bundle = load_model(resolve(registry, str(model)))
+        if self.bundle is not None:
+            card = self.bundle.card
+        self.card = card
+        self.key = f"{card['name']}@{card['version']}"
+        self.ch_names = list(card["ch_names"])
+        self.sfreq = float(card["sfreq"])
+        self.n_times = int(card["n_times"])
+        self.threshold = float(card["threshold"])
+        self.needs_reference = self.bundle is not None and self.bundle.needs_reference
+
+    def score(self, X: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """p (n,) and quality (n,) of raw windows (n, channels, n_times) in volts."""
+        if self.bundle is not None:
+            r = self.bundle.score(X)
+            return r.p_brake, r.quality
+        s = self.client.score(X, self.sfreq)
+        return np.asarray(s.p_brake, dtype=np.float64), np.asarray(s.quality)
+
+    def close(self) -> None:
+        if self.client is not None:
+            self.client.close()
+
+
+class _Alarms:
+    """The card's :class:`~bci_brake.detection.DetectionRule`, one score at a time (equal to ``alarm_times``)."""
+
+    def __init__(self, card: dict):
+        from ..detection import DetectionRule
+
+        rule = card.get("threshold_rule") or {}
+        self.rule = DetectionRule(k_consecutive=int(rule.get("k_consecutive", 1)),
+                                  refractory_s=float(rule.get("refractory_s", 2.0)))  # fmt: skip
+        self.run = 0
+        self.next_allowed = -np.inf
+
+    def update(self, t: float, above: bool) -> bool:
+        self.run = self.run + 1 if above else 0
+        if self.run == self.rule.k_consecutive and t >= self.next_allowed:
+            self.next_allowed = t + self.rule.refractory_s
+            return True
+        return False
+
+    def interrupt(self) -> None:
+        """Steps were skipped or lost: a run of supra-threshold steps does not continue across them."""
+        self.run = 0
+
+
+class LiveSession:
+    """Score one LSL EEG stream live with a brake-intention model.
+
+    Parameters
+    ----------
+    model : ModelBundle, str or path-like
+        A bundle, a bundle directory, a registry name (``name`` or ``name@version`` in `registry`), or a
+        scoring-server URL ``http(s)://HOST:PORT/v1/models/NAME[@VERSION]``.
+    eeg_stream : str
+        Name of the EEG stream (e.g. ``bci-brake-eeg`` from ``bci-brake replay``).
+    marker_stream, frames_stream : str, optional
+        Names of the marker stream and of the simulator frame stream (frame labels need both).
+    step_s : float
+        Scoring period in EEG seconds; a whole number of samples.
+    calibration_s : float
+        EEG seconds buffered before the first score (see the module docstring); 0 scores from the first full
+        window.
+    out : path-like, optional
+        Scores and ledger (``.parquet``), written atomically when the session stops.
+    labels_out : path-like, optional
+        Frame labels (``.parquet`` or ``.csv``, the ``label`` schema), written atomically when it stops.
+    registry : path-like
+        Where registry names are looked up.
+    api_key : str, optional
+        For a scoring server that requires one.
+    outlet_name : str
+        Name of the intention outlet; alarms go to ``<outlet_name>-alarms``.
+    buffer_s : float
+        EEG seconds the ring buffer holds (at least one window; a re-centred model also needs the calibration).
+    max_lag_steps : int
+        Waiting window ends scored at once before the detector skips to the newest.
+    resolve_timeout_s : float
+        How long to look for each stream.
+    stall_s : float
+        EEG silence (s) after which the stream counts as stalled (a warning; the session waits for it).
+    log : callable, optional
+        Receives one-line messages (default: standard error).
+    """
+
+    def __init__(self, model, eeg_stream: str, marker_stream: str | None = None, frames_stream: str | None = None,
+                 step_s: float = 0.05, calibration_s: float = 120.0, out=None, labels_out=None,
+                 registry="models/registry", api_key: str | None = None, outlet_name: str = OUTLET_NAME,
+                 buffer_s: float = 120.0, max_lag_steps: int = 2, resolve_timeout_s: float = 10.0,
+                 stall_s: float = 1.0, log: Callable[[str], None] | None = None):  # fmt: skip
+        from ..labeling import label_format
+
+        self.out = None if out is None else Path(out)
+        if self.out is not None and self.out.suffix.lower() != ".parquet":
+            raise ValidationError(f"out: expected a .parquet file name, got {self.out.name!r}")
+        self.labels_out = None if labels_out is None else Path(labels_out)
+        if self.labels_out is not None:
+            label_format(self.labels_out)
+            if frames_stream is None or marker_stream is None:
+                raise ValidationError("labels: expected --frames-stream and --marker-stream (the clock fit needs "
+                                      "the simulator's triggers and the EEG markers), got "
+                                      + ("neither" if frames_stream is None and marker_stream is None else
+                                         "no --frames-stream" if frames_stream is None else "no --marker-stream"))
+        self.step_s = check_positive(step_s, "step_s")
+        if calibration_s < 0:
+            raise ValidationError(f"calibration_s: expected >= 0, got {calibration_s!r}")
+        if int(max_lag_steps) < 1:
+            raise ValidationError(f"max_lag_steps: expected a positive integer, got {max_lag_steps!r}")
+        self.calibration_s = float(calibration_s)
+        self.max_lag_steps = int(max_lag_steps)
+        self.stall_s = check_positive(stall_s, "stall_s")
+        self.log = log or (lambda msg: print(msg, file=sys.stderr, flush=True))
+        self.scorer = _Scorer(model, registry, api_key)
+        sc = self.scorer
+        self.sfreq = sc.sfreq
+        step = self.step_s * self.sfreq
+        if abs(step - round(step)) > 1e-6 or round(step) < 1:
+            raise ValidationError(f"step_s: expected a whole number of samples at {self.sfreq:g} Hz, got {step_s!r} "
+                                  f"({step:g} samples)")  # fmt: skip
+        self.step_n = int(round(step))
+        self.calib_n = int(round(self.calibration_s * self.sfreq))
+        if sc.needs_reference and self.calib_n < sc.n_times:
+            raise ValidationError(f"calibration_s: expected at least {sc.n_times / self.sfreq:g} s for the re-centred "
+                                  f"model {sc.key} (it needs the driver's own EEG), got {calibration_s:g}")  # fmt: skip
+        cap = max(int(round(buffer_s * self.sfreq)), sc.n_times + 4 * self.step_n)
+        if sc.needs_reference:
+            cap = max(cap, self.calib_n + sc.n_times)
+        self.cap = cap
+        self.names = {"eeg": eeg_stream, "markers": marker_stream, "frames": frames_stream}
+        self.outlet_name = str(outlet_name)
+        self.resolve_timeout_s = float(resolve_timeout_s)
+        self.alarms = _Alarms(sc.card)
+        self._opened = False
+        self._closed = False
+
+    # ------------------------------------------------------------------------------------------ set-up
+    def open(self) -> LiveSession:
+        """Resolve and check the streams, create the outlets. Raises ValidationError with one line on mismatch."""
+        from mne_lsl.lsl import StreamInfo, StreamInlet, StreamOutlet, local_clock
+
+        from ..channels import pick_indices
+        from .lsl import desc_value, resolve, set_desc_values, time_correction, volts_per_unit
+
+        sc = self.scorer
+        name = self.names["eeg"]
+        inlet = StreamInlet(resolve(name, self.resolve_timeout_s, "eeg stream"), recover=True)
+        inlet.open_stream(timeout=self.resolve_timeout_s)
+        sinfo = inlet.get_sinfo(timeout=self.resolve_timeout_s)
+        ch = sinfo.get_channel_names()
+        if not ch or any(c is None for c in ch):
+            raise ValidationError(f"{name}: expected channel names in the stream description, got none")
+        check_sfreq(sinfo.sfreq, sc.sfreq, name=f"{name} sampling rate (the model's)")
+        picks = list(pick_indices(ch, sc.ch_names, what=name))
+        units = sinfo.get_channel_units() or [None] * len(ch)
+        scale = np.array([volts_per_unit(units[i], f"{name} channel {ch[i]}") for i in picks])
+        brake = [i for i, c in enumerate(ch) if c == "brake"]
+        self._n_model = len(picks)
+        self._picks = np.array(picks + brake[:1], dtype=np.intp)
+        self._scale = np.r_[scale, np.ones(len(brake[:1]))]
+        self._has_brake = bool(brake)
+        self.speed = float(desc_value(sinfo, "speed") or 1.0)
+        self._rate = self.sfreq * self.speed  # samples per second of stamps
+        self.eeg_inlet = inlet
+        self._tc = time_correction(inlet, timeout_s=self.resolve_timeout_s)
+        self._tc_at = local_clock()
+
+        self.marker_inlet = self.frames_inlet = None
+        if self.names["markers"]:
+            self.marker_inlet = StreamInlet(resolve(self.names["markers"], self.resolve_timeout_s, "marker stream"))
+            self.marker_inlet.open_stream(timeout=self.resolve_timeout_s)
+            self._tc_markers = time_correction(self.marker_inlet, timeout_s=self.resolve_timeout_s)[0]
+        if self.names["frames"]:
+            from ..recording import FRAME_COLUMNS
+
+            info = resolve(self.names["frames"], self.resolve_timeout_s, "frames stream")
+            self.frames_inlet = StreamInlet(info)
+            self.frames_inlet.open_stream(timeout=self.resolve_timeout_s)
+            fch = self.frames_inlet.get_sinfo(timeout=self.resolve_timeout_s).get_channel_names() or []
+            self._frame_cols = pick_indices(fch, FRAME_COLUMNS, what=self.names["frames"])
+
+        info = StreamInfo(self.outlet_name, "Intention", 3, 1.0 / self.step_s, "float64",
+                          f"{self.outlet_name}-{name}")  # fmt: skip
+        info.set_channel_names(["p_brake", "i_eeg", "quality"])
+        info.set_channel_types("misc")
+        info.set_channel_units("none")
+        set_desc_values(info, {"model": sc.key, "threshold": repr(sc.threshold), "eeg_stream": name,
+                               "quality_codes": json.dumps(QUALITY_CODES)})  # fmt: skip
+        self.outlet = StreamOutlet(info, chunk_size=1)
+        info = StreamInfo(f"{self.outlet_name}-alarms", "Markers", 1, 0.0, "string",
+                          f"{self.outlet_name}-alarms-{name}")  # fmt: skip
+        self.alarm_outlet = StreamOutlet(info)
+
+        rows = len(self._picks)
+        self._buf = np.full((rows, 2 * self.cap), np.nan)
+        self._stamp = np.zeros(self.cap)
+        self._arrival = np.zeros(self.cap)
+        self._next = 0  # index of the next sample
+        self._stamp0 = None  # sender stamp of sample 0
+        self._last_stamp = None
+        self._valid_from = 0  # first sample after the last lost one
+        self._last_end = -1
+        self._calibrated = not self.scorer.needs_reference
+        self._calibration_windows = 0
+        self._rows: list[tuple] = []
+        self._labels: list[dict] = []
+        self._pending_frames: list[np.ndarray] = []
+        self._pending_markers: list[tuple[float, str]] = []
+        self.markers: list[tuple[float, str]] = []
+        from .clock import OnlineClock
+
+        self.clock = OnlineClock(self.sfreq)
+        self.counts = {"scored": 0, "skipped": 0, "lost_samples": 0, "gaps": 0, "stalls": 0, "restarts": 0,
+                       "alarms": 0, "frames": 0}  # fmt: skip
+        self._last_data = local_clock()
+        self._stalled = False
+        self._behind_logged = -np.inf
+        self._opened = True
+        return self
+
+    # ------------------------------------------------------------------------------------------ main loop
+    def run(self, stop: threading.Event | None = None, max_eeg_s: float | None = None,
+            idle_timeout_s: float | None = None) -> dict:  # fmt: skip
+        """Score until `stop` is set, `max_eeg_s` of EEG have arrived, or the stream is silent `idle_timeout_s`.
+
+        Returns
+        -------
+        summary : dict
+            :meth:`summary` (the outputs are written when it returns).
+        """
+        from mne_lsl.lsl import local_clock
+
+        from .lsl import time_correction
+
+        if not self._opened:
+            self.open()
+        stop = stop or threading.Event()
+        try:
+            while not stop.is_set():
+                got = self._pull_eeg(wait_s=0.05)
+                now = local_clock()
+                if got:
+                    if self._stalled:
+                        self.log(f"{self.names['eeg']}: data again after {now - self._last_data:.1f} s")
+                        self._stalled = False
+                    self._last_data = now
+                    self._score_due()
+                elif not self._stalled and now - self._last_data > self.stall_s:
+                    self._stalled = True
+                    self.counts["stalls"] += 1
+                    self.log(f"warning: {self.names['eeg']}: no EEG for {now - self._last_data:.1f} s; waiting")
+                if idle_timeout_s is not None and now - self._last_data > idle_timeout_s:
+                    break
+                self._poll_markers()
+                self._poll_frames()
+                self._label_frames()
+                if now - self._tc_at > 1.0:  # liblsl refreshes the estimate in the background; reading is cheap
+                    self._tc, self._tc_at = time_correction(self.eeg_inlet, timeout_s=0.5), now
+                if max_eeg_s is not None and self._next >= max_eeg_s * self.sfreq:
+                    break
+        finally:
+            self.close()
+        return self.summary()
+
+    def _pull_eeg(self, wait_s: float) -> int:
+        """Take every sample the inlet holds (waiting up to `wait_s` for the first); returns how many."""
+        from mne_lsl.lsl import local_clock
+
+        first, ts = self.eeg_inlet.pull_sample(timeout=wait_s)
+        if ts is None:
+            return 0
+        parts, stamps = [np.array(first, dtype=np.float64)[None]], [np.array([ts])]
+        while True:
+            data, tss = self.eeg_inlet.pull_chunk(timeout=0.0, max_samples=_MAX_PULL)
+            if tss.size:
+                parts.append(np.array(data, dtype=np.float64))
+                stamps.append(tss.copy())
+            if tss.size < _MAX_PULL:
+                break
+        arrival = local_clock()
+        data, stamps = np.concatenate(parts), np.concatenate(stamps)
+        self._ingest(data, stamps, arrival)
+        return stamps.size
+
+    def _ingest(self, data: np.ndarray, stamps: np.ndarray, arrival: float) -> None:
+        """Place samples (n, stream channels) on the sample grid by their stamps; lost samples become NaN."""
+        x = data[:, self._picks] * self._scale
+        if self._stamp0 is None:
+            self._stamp0 = float(stamps[0])
+            steps = np.r_[1, np.rint(np.diff(stamps) * self._rate)]
+        else:
+            steps = np.rint(np.diff(np.r_[self._last_stamp, stamps]) * self._rate)
+        back = steps < 1
+        if back.any():  # stamps that go back: the sender restarted its clock; start a new run of samples
+            self.counts["restarts"] += int(back.sum())
+            steps[back] = 1
+            self._valid_from = max(self._valid_from, self._next + int(np.flatnonzero(back)[-1]))
+        target = self._next - 1 + np.cumsum(steps).astype(np.int64)
+        if (steps > 1).any():
+            lost = steps[steps > 1] - 1
+            self.counts["lost_samples"] += int(lost.sum())
+            self.counts["gaps"] += int(lost.size)
+            lo = max(self._next, int(target[-1]) + 1 - self.cap)
+            pos = np.arange(lo, int(target[-1]) + 1) % self.cap
+            self._buf[:, pos] = np.nan
+            self._buf[:, pos + self.cap] = np.nan
+            self._valid_from = max(self._valid_from, int(target[np.flatnonzero(steps > 1)[-1]]))
+            self.alarms.interrupt()
+        keep = target >= int(target[-1]) + 1 - self.cap
+        target, x, st = target[keep], x[keep], stamps[keep]
+        pos = target % self.cap
+        self._buf[:, pos] = x.T
+        self._buf[:, pos + self.cap] = x.T
+        self._stamp[pos] = st
+        self._arrival[pos] = arrival
+        self._next = int(target[-1]) + 1
+        self._last_stamp = float(stamps[-1])
+
+    def _window(self, end: int) -> np.ndarray:
+        """Raw window (model channels, n_times) ending at sample `end` (a view into the buffer)."""
+        s = (end - self.scorer.n_times + 1) % self.cap
+        return self._buf[: self._n_model, s : s + self.scorer.n_times]
+
+    def _score_due(self) -> None:
+        newest = self._next - 1
+        if not self._calibrated:
+            if newest < self.calib_n - 1:
+                return
+            self._calibrate()
+        first = max(self.calib_n - 1, self._valid_from + self.scorer.n_times - 1, self._last_end + 1)
+        start = -(-(first + 1) // self.step_n) * self.step_n - 1  # first grid end at or after `first`
+        if start > newest:
+            return
+        due = range(start, newest + 1, self.step_n)
+        if len(due) > self.max_lag_steps:
+            self.counts["skipped"] += len(due) - 1
+            self.alarms.interrupt()
+            if self._last_data - self._behind_logged > 10.0:
+                self.log(f"warning: scoring fell behind by {len(due)} steps; skipping to the newest data "
+                         f"({self.counts['skipped']} steps skipped so far)")  # fmt: skip
+                self._behind_logged = self._last_data
+            due = due[-1:]
+        for end in due:
+            self._score_one(end)
+        self._last_end = due[-1]
+
+    def _score_one(self, end: int) -> None:
+        from mne_lsl.lsl import local_clock
+
+        t0 = local_clock()
+        p, q = self.scorer.score(self._window(end)[None])
+        t1 = local_clock()
+        p, q = float(p[0]), str(q[0])
+        i_eeg = int(p >= self.scorer.threshold)
+        t_eeg = end / self.sfreq
+        alarm = self.alarms.update(t_eeg, bool(i_eeg))
+        pos = end % self.cap
+        offset, uncertainty = self._tc
+        stamp = float(self._stamp[pos]) + offset
+        self.outlet.push_sample(np.array([p, i_eeg, QUALITY_CODES.get(q, 1)], dtype=np.float64), stamp)
+        if alarm:
+            self.alarm_outlet.push_sample(["alarm"], stamp)
+            self.counts["alarms"] += 1
+        t2 = local_clock()
+        arrival = float(self._arrival[pos])
+        self._rows.append((end, t_eeg, float(self._stamp[pos]), offset, uncertainty, arrival, (t1 - t0) * 1e3,
+                           (t2 - t1) * 1e3, (t2 - arrival) * 1e3, (t2 - stamp) * 1e3, p, i_eeg, q, alarm))
+        self.counts["scored"] += 1
+
+    def _calibrate(self) -> None:
+        """Give a re-centred model raw windows every second of the calibration span."""
+        n = self.scorer.n_times
+        ends = np.arange(n - 1, self.calib_n, int(round(CALIBRATION_STEP_S * self.sfreq)))
+        ends = ends[ends >= max(self._valid_from + n - 1, self._next - self.cap + n - 1)]
+        X = np.stack([self._window(int(e)) for e in ends]) if ends.size else np.empty((0,))
+        if X.shape[0] < 2:
+            raise ModelError(f"{self.scorer.key}: expected calibration windows from the first {self.calibration_s:g} s "
+                             f"of EEG, got {X.shape[0]} (lost samples?)")  # fmt: skip
+        self.scorer.bundle.set_reference(X)
+        self._calibration_windows = int(X.shape[0])
+        self._calibrated = True
+        self.log(f"{self.scorer.key}: re-centred on {X.shape[0]} windows of the first {self.calibration_s:g} s")
+
+    # --------------------------------------------------------------------------------- markers and frames
+    def _eeg_time(self, stamp: float, tc: float) -> float:
+        """Recording time (s) of a stamp from another stream with clock offset `tc`."""
+        return ((stamp + tc) - (self._stamp0 + self._tc[0])) * self.speed
+
+    def _poll_markers(self) -> None:
+        if self.marker_inlet is None:
+            return
+        values, stamps = self.marker_inlet.pull_chunk(timeout=0.0, max_samples=256)
+        self._pending_markers.extend((float(t), str(v[0])) for v, t in zip(values, stamps))
+        if self._stamp0 is None:
+            return  # markers wait for the first EEG sample, which fixes recording time 0
+        for stamp, text in self._pending_markers:
+            t = self._eeg_time(stamp, self._tc_markers)
+            self.markers.append((t, text))
+            if text == "lead_brake":
+                self.clock.add_eeg_marker(t)
+        self._pending_markers.clear()
+
+    def _poll_frames(self) -> None:
+        if self.frames_inlet is None:
+            return
+        values, _ = self.frames_inlet.pull_chunk(timeout=0.0, max_samples=256)
+        for row in np.asarray(values, dtype=np.float64)[:, self._frame_cols]:
+            self._pending_frames.append(row)
+            self.counts["frames"] += 1
+            self.clock.add_frame(row[0], row[1], bool(row[7] >= 0.5))
+
+    def _label_frames(self, final: bool = False) -> None:
+        """Label the pending frames whose scored instant has arrived (all of them when `final`)."""
+        from ..labeling import PEDAL_THRESHOLD
+
+        fit = self.clock.fit
+        if not self._pending_frames or fit is None or not self._calibrated:
+            return
+        fr = np.asarray(self._pending_frames)
+        t_eeg = fit.to_eeg(fr[:, 1])
+        end = np.floor(t_eeg * self.sfreq + 1e-9).astype(np.int64)
+        newest = self._next - 1
+        ready = (end <= newest) | final
+        if not ready.any():
+            return
+        fr, t_eeg, end = fr[ready], t_eeg[ready], end[ready]
+        self._pending_frames = [row for row, r in zip(self._pending_frames, ready) if not r]
+        n = self.scorer.n_times
+        inside = (t_eeg >= 0) & (end <= newest)
+        lo = end - n + 1
+        scored = inside & (lo >= 0) & (lo >= self._next - self.cap)
+        idx = np.flatnonzero(scored)
+        if idx.size:
+            X = np.stack([self._window(int(e)) for e in end[idx]])
+            finite = np.isfinite(X).all(axis=(1, 2))  # windows over lost samples are not scored
+            scored[idx[~finite]] = False
+            idx = idx[finite]
+        quality = np.where(~inside, "outside_recording", np.where(~scored, "insufficient_context", "ok")).astype(object)
+        p = np.full(end.size, np.nan)
+        if idx.size:
+            p[idx], quality[idx] = self.scorer.score(X[finite])
+        brake = fr[:, 2].copy()
+        missing = ~np.isfinite(brake)
+        if missing.any() and self._has_brake:
+            e = np.clip(end[missing], self._next - self.cap, newest)
+            brake[missing] = self._buf[-1, e % self.cap]
+        i_eeg = np.where(np.isfinite(p), p >= self.scorer.threshold, False).astype(np.int8)
+        self._labels.append({"frame": fr[:, 0].astype(np.int64), "t_sim": fr[:, 1], "t_eeg": t_eeg, "p_eeg": p,
+                             "i_eeg": i_eeg, "i_brake": (np.nan_to_num(brake) > PEDAL_THRESHOLD).astype(np.int8),
+                             "quality": quality.astype(str)})  # fmt: skip
+
+    # ------------------------------------------------------------------------------------------- results
+    def scores(self) -> pd.DataFrame:
+        """One row per score: ledger columns, then ``p_brake``, ``i_eeg``, ``quality``, ``alarm``, ``model``."""
+        cols = list(LEDGER_COLUMNS) + ["p_brake", "i_eeg", "quality", "alarm"]
+        df = pd.DataFrame(self._rows, columns=cols)
+        df = df.astype({"sample": np.int64, "i_eeg": np.int8, "alarm": bool, "quality": str})
+        df["model"] = self.scorer.key
+        return df
+
+    def labels(self) -> pd.DataFrame:
+        """Frame labels so far in the ``label`` schema (:data:`~bci_brake.labeling.LABEL_COLUMNS`), frame order."""
+        from ..labeling import LABEL_COLUMNS
+
+        parts = {k: np.concatenate([b[k] for b in self._labels]) if self._labels else np.empty(0)
+                 for k in ("frame", "t_sim", "t_eeg", "p_eeg", "i_eeg", "i_brake", "quality")}  # fmt: skip
+        df = pd.DataFrame({"subject": self._subject(), "session": "", "run": "", **parts,
+                           "model": self.scorer.key}, columns=list(LABEL_COLUMNS))  # fmt: skip
+        df = df.astype({"frame": np.int64, "i_eeg": np.int8, "i_brake": np.int8, "quality": str,
+                        "subject": str, "session": str, "run": str, "model": str})  # fmt: skip
+        return df.sort_values("frame", kind="stable").reset_index(drop=True)
+
+    def _subject(self) -> str:
+        from .lsl import desc_value
+
+        try:
+            return desc_value(self.eeg_inlet.get_sinfo(timeout=1.0), "subject") or ""
+        except Exception:  # the sender is gone at the end of a session: the subject is just unknown
+            return ""
+
+    def summary(self) -> dict:
+        """Counts, clock, calibration and latency quantiles (``added_ms``, ``age_ms``, ``compute_ms``)."""
+        df = self.scores()
+        fit = self.clock.fit
+        out = {"model": self.scorer.key, "eeg_stream": self.names["eeg"], "step_s": self.step_s,
+               "eeg_s": self._next / self.sfreq, **{f"n_{k}": v for k, v in self.counts.items()},
+               "calibration": ("recentering" if self.scorer.needs_reference or self._calibration_windows
+                               else "none"),
+               "calibration_s": self.calibration_s, "calibration_windows": self._calibration_windows,
+               "clock_offset_s": self._tc[0], "clock_uncertainty_s": self._tc[1],
+               "clock_fit": None if fit is None else fit.to_dict(),
+               "lag_trend_ms_per_min": lag_trend_ms_per_min(df["t_eeg"], df["age_ms"])}  # fmt: skip
+        for col in ("added_ms", "age_ms", "compute_ms", "publish_ms"):
+            out.update(summarize(df[col], col))
+        return out
+
+    def metrics(self) -> str:
+        """The summary as ``/metrics``-style text."""
+        return metrics_text(self.summary())
+
+    def close(self) -> None:
+        """Label what is left, write the outputs atomically, and release the streams. Safe to call twice."""
+        if self._closed or not self._opened:
+            return
+        self._closed = True
+        try:
+            self._poll_markers()
+            self._poll_frames()
+            self._label_frames(final=True)
+            if self.out is not None:
+                self._write_scores()
+            if self.labels_out is not None:
+                if self.clock.fit is None:
+                    self.log(f"warning: no clock fit ({len(self.clock.sim)} simulator triggers, {len(self.clock.eeg)} "
+                             f"lead_brake markers); {len(self._pending_frames)} frames not labelled, "
+                             f"{self.labels_out} not written")  # fmt: skip
+                else:
+                    from ..labeling import write_labels
+
+                    write_labels(self.labels(), self.labels_out)
+        finally:
+            for obj in (self.outlet, self.alarm_outlet):
+                obj._del()
+            for inlet in (self.eeg_inlet, self.marker_inlet, self.frames_inlet):
+                if inlet is not None:
+                    inlet._del()
+            self.scorer.close()
+
+    def _write_scores(self) -> None:
+        import pyarrow as pa
+        import pyarrow.parquet as pq
+
+        from ..atomic import atomic_path
+
+        table = pa.Table.from_pandas(self.scores(), preserve_index=False)
+        meta = dict(table.schema.metadata or {})
+        meta[SUMMARY_KEY] = json.dumps(self.summary(), default=_json_default, allow_nan=True).encode()
+        with atomic_path(self.out) as tmp:
+            pq.write_table(table.replace_schema_metadata(meta), tmp, compression="zstd")
+
+
+def read_summary(path) -> dict:
+    """The session summary stored in a scores file written by :class:`LiveSession`."""
+    import pyarrow.parquet as pq
+
+    return json.loads(pq.read_schema(path).metadata[SUMMARY_KEY])
+
+
+def _json_default(obj):
+    if isinstance(obj, np.generic):
+        return obj.item()
+    raise TypeError(f"{type(obj).__name__} is not JSON serialisable")
