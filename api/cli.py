@@ -1,4 +1,9 @@
-"""``bci-brake serve``: the HTTP/WebSocket scoring service under uvicorn."""
+"""``bci-brake serve``: the HTTP/WebSocket scoring service under uvicorn.
+
+The command lives with the service, not in :mod:`bci_brake` (which never imports :mod:`api`): the package
+declares it under the ``bci_brake.commands`` entry points, and the CLI registers every command found there
+(:func:`register`).
+"""
 
 from __future__ import annotations
 
@@ -8,8 +13,7 @@ from pathlib import Path
 
 import typer
 
-from ..validation import ValidationError
-from . import app
+from bci_brake.validation import ValidationError
 
 #: Seconds an idle keep-alive connection stays open (uvicorn's default of 5 s makes polling clients reconnect).
 KEEP_ALIVE_S = 75
@@ -27,7 +31,6 @@ def is_loopback(host: str) -> bool:
         return False
 
 
-@app.command()
 def serve(
     registry: Path = typer.Option(Path("models/registry"), help="Directory of <name>/<version>/ model bundles."),
     host: str = typer.Option("127.0.0.1", help="Interface to listen on; non-loopback needs --api-key or --insecure."),
@@ -68,3 +71,8 @@ def serve(
     else:
         os.environ.pop(ENV_API_KEY, None)
     uvicorn.run("api.app:create_app_from_env", factory=True, workers=workers, **options)
+
+
+def register(app: typer.Typer) -> None:
+    """Add ``serve`` to the ``bci-brake`` typer app (the ``bci_brake.commands`` entry point)."""
+    app.command()(serve)

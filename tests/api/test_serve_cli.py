@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 
 from bci_brake.cli import main
-from bci_brake.cli.serve import is_loopback
+from api.cli import is_loopback
 
 from .conftest import free_port
 

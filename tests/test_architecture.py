@@ -1,0 +1,40 @@
+"""The layering DESIGN.md asks for, read from the code: ``api`` imports ``bci_brake``, never the reverse."""
+
+from __future__ import annotations
+
+import ast
+from pathlib import Path
+
+import bci_brake
+
+PACKAGE = Path(bci_brake.__file__).parent
+
+
+def _imported_modules(path: Path) -> set[str]:
+    tree = ast.parse(path.read_text(), filename=str(path))
+    names = set()
+    for node in ast.walk(tree):
+        if isinstance(node, ast.Import):
+            names.update(alias.name for alias in node.names)
+        elif isinstance(node, ast.ImportFrom) and node.level == 0 and node.module:
+            names.add(node.module)
+    return names
+
+
+def test_no_module_of_bci_brake_imports_the_service():
+    offenders = sorted(
+        f"{path.relative_to(PACKAGE.parent)} imports {name}"
+        for path in PACKAGE.rglob("*.py")
+        for name in _imported_modules(path)
+        if name == "api" or name.startswith("api.")
+    )
+    assert not offenders, offenders
+
+
+def test_serve_is_registered_from_the_service_package():
+    from typer.main import get_command
+
+    from bci_brake.cli import app
+
+    command = get_command(app).commands["serve"]
+    assert command.callback.__module__ == "api.cli"
