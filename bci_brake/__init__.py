@@ -34,8 +34,8 @@ _EXPORTS = {
     "label_frames": "bci_brake.labeling",
     "align": "bci_brake.alignment",
     "BrakeClient": "bci_brake.client",
-    "human_brake_loss": "bci_brake.trainer",
-    "FrameLabelDataset": "bci_brake.trainer",
+    "human_brake_loss": "bci_brake.trainer_dataset",
+    "FrameLabelDataset": "bci_brake.trainer_dataset",
 }
 
 __all__ = sorted(_EXPORTS) + ["__version__"]

@@ -14,7 +14,7 @@ For each frame of the simulator log:
    ``insufficient_context`` (the window would start before the recording), ``artifact`` (the model's window
    check: :func:`~bci_brake.preprocessing.window_quality`), else ``ok``. Where no window exists ``p_eeg`` is NaN
    and ``i_eeg`` is 0 — the columns stay binary; validity is ``quality == "ok"`` (artifact windows keep their
-   score), see :class:`bci_brake.trainer.FrameLabelDataset`.
+   score), see :class:`bci_brake.trainer_dataset.FrameLabelDataset`.
 
 Output schema (:data:`LABEL_COLUMNS`, DESIGN.md): subject, session, run (``""`` when absent), frame, t_sim, t_eeg
 (s), p_eeg, i_eeg (int8), i_brake (int8), quality, model (``name@version``); one row per frame in frame order.

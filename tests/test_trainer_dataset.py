@@ -7,7 +7,7 @@ import pandas as pd
 import pytest
 import torch
 
-from bci_brake.trainer import FrameLabelDataset, human_brake_loss
+from bci_brake.trainer_dataset import FrameLabelDataset, human_brake_loss
 from bci_brake.validation import ValidationError
 
 
