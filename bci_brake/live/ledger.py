@@ -7,7 +7,9 @@ Per score (all instants on this machine's LSL ``local_clock``, s; durations in m
 - ``t_arrival``: when the pull that delivered that sample returned;
 - ``compute_ms``: scoring the window; ``publish_ms``: pushing the score and (if any) the alarm;
 - ``added_ms``: from arrival to published, what the detector adds to the amplifier → LSL path;
-- ``age_ms``: from the sample's acquisition (``lsl_time + clock_offset_s``) to published.
+- ``age_ms``: from the sample's acquisition (``lsl_time + clock_offset_s``) to published;
+- ``behind_samples``: samples already received after the window's last one when its scoring started (how far
+  the detector runs behind the newest data; bounded by ``max_lag_steps`` steps).
 """
 
 from __future__ import annotations
@@ -16,7 +18,7 @@ import numpy as np
 
 #: Ledger columns, in order.
 LEDGER_COLUMNS = ("sample", "t_eeg", "lsl_time", "clock_offset_s", "clock_uncertainty_s", "t_arrival",
-                  "compute_ms", "publish_ms", "added_ms", "age_ms")  # fmt: skip
+                  "compute_ms", "publish_ms", "added_ms", "age_ms", "behind_samples")  # fmt: skip
 _QUANTILES = (0.5, 0.9, 0.99)
 
 

@@ -310,8 +310,6 @@ class LiveSession:
         """
         from mne_lsl.lsl import local_clock
 
-        from .lsl import time_correction
-
         if not self._opened:
             self.open()
         stop = stop or threading.Event()
@@ -334,13 +332,24 @@ class LiveSession:
                 self._poll_markers()
                 self._poll_frames()
                 self._label_frames()
-                if now - self._tc_at > 1.0:  # liblsl refreshes the estimate in the background; reading is cheap
-                    self._tc, self._tc_at = time_correction(self.eeg_inlet, timeout_s=0.5), now
+                if now - self._tc_at > 1.0:
+                    self._refresh_clock(now)
                 if max_eeg_s is not None and self._next >= max_eeg_s * self.sfreq:
                     break
         finally:
             self.close()
         return self.summary()
+
+    def _refresh_clock(self, now: float) -> None:
+        """Read liblsl's clock offset estimate (refreshed in the background); keep the last one while the sender
+        does not answer (a stream that stopped)."""
+        from .lsl import time_correction
+
+        self._tc_at = now
+        try:
+            self._tc = time_correction(self.eeg_inlet, timeout_s=0.01)
+        except ValidationError:
+            pass
 
     def _pull_eeg(self, wait_s: float) -> int:
         """Take every sample the inlet holds (waiting up to `wait_s` for the first); returns how many."""
@@ -421,10 +430,10 @@ class LiveSession:
                 self._behind_logged = self._last_data
             due = due[-1:]
         for end in due:
-            self._score_one(end)
+            self._score_one(end, newest)
         self._last_end = due[-1]
 
-    def _score_one(self, end: int) -> None:
+    def _score_one(self, end: int, newest: int) -> None:
         from mne_lsl.lsl import local_clock
 
         t0 = local_clock()
@@ -444,7 +453,8 @@ class LiveSession:
         t2 = local_clock()
         arrival = float(self._arrival[pos])
         self._rows.append((end, t_eeg, float(self._stamp[pos]), offset, uncertainty, arrival, (t1 - t0) * 1e3,
-                           (t2 - t1) * 1e3, (t2 - arrival) * 1e3, (t2 - stamp) * 1e3, p, i_eeg, q, alarm))
+                           (t2 - t1) * 1e3, (t2 - arrival) * 1e3, (t2 - stamp) * 1e3, newest - end, p, i_eeg, q,
+                           alarm))
         self.counts["scored"] += 1
 
     def _calibrate(self) -> None:
@@ -534,7 +544,8 @@ class LiveSession:
         """One row per score: ledger columns, then ``p_brake``, ``i_eeg``, ``quality``, ``alarm``, ``model``."""
         cols = list(LEDGER_COLUMNS) + ["p_brake", "i_eeg", "quality", "alarm"]
         df = pd.DataFrame(self._rows, columns=cols)
-        df = df.astype({"sample": np.int64, "i_eeg": np.int8, "alarm": bool, "quality": str})
+        df = df.astype({"sample": np.int64, "behind_samples": np.int64, "i_eeg": np.int8, "alarm": bool,
+                        "quality": str})
         df["model"] = self.scorer.key
         return df
 

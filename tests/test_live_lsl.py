@@ -1,0 +1,412 @@
+"""Live sessions over real LSL outlets and inlets on loopback: replay → live, offline equality, faults, the CLI.
+
+Every stream name carries a per-test unique prefix, so parallel runs on one machine never see each other's
+streams; discovery stays on this machine (``use_loopback`` before any other LSL call in the process).
+"""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
+import uuid
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from bci_brake.live import use_loopback
+
+use_loopback()
+
+import bci_brake as bb  # noqa: E402
+from bci_brake.detection import alarm_times  # noqa: E402
+from bci_brake.labeling import LABEL_COLUMNS, read_labels  # noqa: E402
+from bci_brake.live import LiveSession, OnlineClock, Replayer, read_summary  # noqa: E402
+from bci_brake.live.session import _Alarms  # noqa: E402
+from bci_brake.validation import ChannelError, ValidationError  # noqa: E402
+
+pytestmark = [pytest.mark.integration, pytest.mark.timeout(240)]
+#: Replay pace of the end-to-end tests: 3 minutes of EEG in ~25 s.
+SPEED = 8.0
+
+
+def _prefix(tag: str) -> str:
+    return f"test-{tag}-{os.getpid()}-{uuid.uuid4().hex[:8]}"
+
+
+@pytest.fixture(scope="module")
+def live_setup(tmp_path_factory):
+    """(recording, model, bundle dir): one simulated driver (3 min) and a riemann-xdawn-ts model trained on it."""
+    root = tmp_path_factory.mktemp("live") / "sim"
+    bb.simulate(root, subjects=1, minutes=3.0, sfreq=200.0, seed=11, n_jobs=1, progress=False)
+    rec = bb.read_dataset(root)[0]
+    model = bb.train(bb.extract_windows([rec], bb.WindowSpec()), pipeline="riemann-xdawn-ts", progress=False)
+    path = model.save(tmp_path_factory.mktemp("live-model") / "riemann")
+    return rec, model, path
+
+
+def _offline(rec, model, ends) -> np.ndarray:
+    data = rec.eeg_data(model.ch_names)
+    X = np.stack([data[:, e - model.n_times + 1 : e + 1] for e in ends])
+    return model.predict_proba(X)
+
+
+@pytest.fixture(scope="module")
+def replayed(live_setup, tmp_path_factory):
+    """A whole recording replayed (thread) into a live session with markers and frames, and what it wrote."""
+    rec, model, _ = live_setup
+    out = tmp_path_factory.mktemp("live-out")
+    prefix = _prefix("e2e")
+    player = Replayer(rec, name_prefix=prefix, speed=SPEED)
+    session = LiveSession(model, f"{prefix}-eeg", f"{prefix}-markers", f"{prefix}-frames", calibration_s=0,
+                          out=out / "scores.parquet", labels_out=out / "labels.parquet",
+                          outlet_name=f"{prefix}-intention", resolve_timeout_s=10, log=lambda m: None)
+    session.open()
+    from mne_lsl.lsl import StreamInlet
+
+    from bci_brake.live.lsl import resolve
+
+    listener = StreamInlet(resolve(f"{prefix}-intention", 10))
+    listener.open_stream(timeout=10)
+    received = []
+    stop = threading.Event()
+
+    def listen():
+        while not stop.is_set():
+            data, ts = listener.pull_chunk(timeout=0.1, max_samples=1024)
+            if ts.size:
+                received.append((np.array(data), ts.copy()))
+
+    threads = [threading.Thread(target=listen), threading.Thread(target=player.run)]
+    player.start()
+    for t in threads:
+        t.start()
+    summary = session.run(idle_timeout_s=2.0)
+    stop.set()
+    for t in threads:
+        t.join(30)
+    player.close()
+    listener._del()
+    got = (np.concatenate([d for d, _ in received]), np.concatenate([t for _, t in received])) if received else None
+    return {"session": session, "summary": summary, "player": player, "out": out, "received": got}
+
+
+def test_live_scores_equal_offline_windows(live_setup, replayed):
+    rec, model, _ = live_setup
+    scores = replayed["session"].scores()
+    n_grid = rec.raw.n_times // 10 - model.n_times // 10 + 1
+    assert 0.5 * n_grid < len(scores) <= n_grid  # every step at most once; skipped steps are counted, not lost
+    assert replayed["summary"]["n_scored"] + replayed["summary"]["n_skipped"] == n_grid
+    ends = scores["sample"].to_numpy()
+    assert np.all((ends + 1) % 10 == 0) and np.all(np.diff(ends) > 0)
+    np.testing.assert_allclose(scores["p_brake"], _offline(rec, model, ends), rtol=0, atol=1e-9)
+    assert (scores["i_eeg"] == (scores["p_brake"] >= model.threshold)).all()
+    assert set(scores["quality"]) <= {"ok", "artifact"}
+    # the scored instant is the EEG time of the window's last sample, on the sender's stamp scale
+    player = replayed["player"]
+    np.testing.assert_allclose(scores["lsl_time"], player.stamp(ends / rec.sfreq), atol=1e-9)
+    assert (scores["behind_samples"] <= 2 * 10).all()
+    ledger = ["added_ms", "age_ms", "compute_ms", "clock_offset_s", "clock_uncertainty_s"]
+    assert np.isfinite(scores[ledger].to_numpy()).all()
+
+
+def test_intention_outlet_carries_the_scores(live_setup, replayed):
+    scores = replayed["session"].scores()
+    data, ts = replayed["received"]
+    assert data.shape[1] == 3 and len(ts) == len(scores)  # p_brake, i_eeg, quality code; nothing lost on loopback
+    np.testing.assert_array_equal(data[:, 0], scores["p_brake"].to_numpy())
+    np.testing.assert_array_equal(data[:, 1], scores["i_eeg"].to_numpy())
+    np.testing.assert_array_equal(data[:, 2], (scores["quality"] != "ok").to_numpy(dtype=float))
+    np.testing.assert_allclose(ts, scores["lsl_time"] + scores["clock_offset_s"], atol=1e-6)
+
+
+def test_alarms_follow_the_cards_detection_rule(live_setup, replayed):
+    _, model, _ = live_setup
+    session, scores = replayed["session"], replayed["session"].scores()
+    if replayed["summary"]["n_skipped"] and session.alarms.rule.k_consecutive > 1:
+        pytest.skip("steps were skipped on this busy machine: a run of k steps does not continue across them live")
+    expected = alarm_times(scores["t_eeg"].to_numpy(), scores["p_brake"].to_numpy(), model.threshold,
+                           session.alarms.rule)
+    np.testing.assert_allclose(scores.loc[scores["alarm"], "t_eeg"].to_numpy(), expected)
+
+
+def test_online_alarm_rule_equals_offline():
+    rng = np.random.default_rng(0)
+    t = np.arange(2000) * 0.05
+    p = rng.random(t.size) ** 3
+    card = {"threshold_rule": {"k_consecutive": 2, "refractory_s": 1.0}}
+    state = _Alarms(card)
+    live = [ti for ti, pi in zip(t, p) if state.update(ti, pi >= 0.5)]
+    np.testing.assert_allclose(live, alarm_times(t, p, 0.5, state.rule))
+
+
+def test_live_frame_labels_match_bci_brake_label(live_setup, replayed):
+    rec, model, _ = live_setup
+    live = read_labels(replayed["out"] / "labels.parquet")
+    assert list(live.columns) == list(LABEL_COLUMNS)
+    offline = bb.label_frames(rec, model)
+    assert live["frame"].tolist() == offline["frame"].tolist()  # every frame once, in frame order
+    np.testing.assert_array_equal(live["t_sim"], offline["t_sim"])
+    np.testing.assert_array_equal(live["i_brake"], offline["i_brake"])
+    fit = replayed["summary"]["clock_fit"]
+    assert fit is not None and fit["n_matched"] >= 3
+    # the running fit maps frames within two EEG samples of the offline fit (triggers only, fewer of them)
+    assert np.max(np.abs(live["t_eeg"] - offline["t_eeg"])) < 2 / rec.sfreq
+    same = (np.floor(live["t_eeg"] * rec.sfreq + 1e-9) == np.floor(offline["t_eeg"] * rec.sfreq + 1e-9)).to_numpy()
+    assert same.mean() > 0.5
+    both = same & (live["quality"] == "ok").to_numpy()
+    np.testing.assert_allclose(live.loc[both, "p_eeg"], offline.loc[both, "p_eeg"], rtol=0, atol=1e-9)
+    # edge effect at the start: frames that waited for the first clock fit longer than the buffer holds
+    differ = same & (live["quality"] != offline["quality"]).to_numpy()
+    assert (live.loc[differ, "quality"] == "insufficient_context").all()
+    if differ.any():
+        assert live.loc[differ, "t_eeg"].max() < live.loc[live["quality"] == "ok", "t_eeg"].min()
+    scored = np.isfinite(live["p_eeg"])
+    np.testing.assert_array_equal(live["i_eeg"], np.where(scored, live["p_eeg"] >= model.threshold, 0))
+
+
+def test_scores_file_holds_the_ledger_and_summary(replayed):
+    scores = pd.read_parquet(replayed["out"] / "scores.parquet")
+    assert len(scores) == replayed["summary"]["n_scored"]
+    summary = read_summary(replayed["out"] / "scores.parquet")
+    for key in ("added_ms_p50", "added_ms_p99", "age_ms_p99", "compute_ms_p50", "n_skipped", "n_lost_samples",
+                "clock_offset_s", "clock_uncertainty_s", "lag_trend_ms_per_min"):
+        assert key in summary
+    assert summary["n_lost_samples"] == 0 and summary["n_gaps"] == 0
+    assert not list(replayed["out"].glob(".*tmp*"))  # atomic writes leave no temporaries
+
+
+def _manual(rec, prefix, speed=1.0, **kw):
+    """A replayer driven sample range by sample range (no pacing), for fault injection."""
+    player = Replayer(rec, name_prefix=prefix, speed=speed, **kw)
+    player.start()
+    return player
+
+
+def test_lost_samples_are_counted_and_never_scored_across(live_setup):
+    rec, model, _ = live_setup
+    prefix = _prefix("lost")
+    player = _manual(rec, prefix)
+    session = LiveSession(model, f"{prefix}-eeg", calibration_s=0, max_lag_steps=10**6,
+                          outlet_name=f"{prefix}-intention", log=lambda m: None).open()
+    a, b, c = 2000, 2137, 5000
+    player.push_eeg(0, a)
+    player.push_eeg(b, c)  # samples [a, b) never sent: an amplifier dropout
+    summary = session.run(idle_timeout_s=0.5)
+    player.close()
+    assert summary["n_lost_samples"] == b - a and summary["n_gaps"] == 1
+    ends = session.scores()["sample"].to_numpy()
+    starts = ends - model.n_times + 1
+    assert not np.any((starts < b) & (ends >= a))  # no scored window holds a lost sample
+    assert ends.max() == c - 1 - (c % 10)  # scoring resumed after the gap, on the same grid
+    assert np.any(starts >= b)
+    np.testing.assert_allclose(session.scores()["p_brake"], _offline(rec, model, ends), rtol=0, atol=1e-9)
+
+
+def test_calibration_span_is_not_scored(live_setup):
+    rec, model, _ = live_setup
+    prefix = _prefix("calib")
+    player = _manual(rec, prefix)
+    session = LiveSession(model, f"{prefix}-eeg", calibration_s=10.0, max_lag_steps=10**6,
+                          outlet_name=f"{prefix}-intention", log=lambda m: None).open()
+    player.push_eeg(0, 3000)
+    session.run(idle_timeout_s=0.5)
+    player.close()
+    ends = session.scores()["sample"].to_numpy()
+    assert ends.min() == 1999 and ends.size == (3000 - 2000) // 10 + 1  # the first score ends the 10th second
+
+
+def test_stream_that_stops_and_returns(live_setup):
+    rec, model, _ = live_setup
+    prefix = _prefix("stall")
+    player = _manual(rec, prefix)
+    messages = []
+    session = LiveSession(model, f"{prefix}-eeg", calibration_s=0, max_lag_steps=10**6, stall_s=0.2,
+                          outlet_name=f"{prefix}-intention", log=messages.append).open()
+    stop = threading.Event()
+    result = {}
+    worker = threading.Thread(target=lambda: result.update(session.run(stop=stop)))
+    worker.start()
+    player.push_eeg(0, 400)
+    time.sleep(1.5)  # the stream goes silent
+    player.push_eeg(400, 2000)  # and comes back where it stopped
+    deadline = time.monotonic() + 10
+    while session._next < 2000 and time.monotonic() < deadline:
+        time.sleep(0.05)
+    time.sleep(0.2)
+    stop.set()
+    worker.join(10)
+    player.close()
+    assert result["n_stalls"] >= 1 and result["n_lost_samples"] == 0
+    assert any("no EEG" in m for m in messages) and any("data again" in m for m in messages)
+    assert session.scores()["sample"].max() == 1999
+
+
+def test_outlet_that_is_recreated_is_recovered(live_setup):
+    rec, model, _ = live_setup
+    prefix = _prefix("recover")
+    player = _manual(rec, prefix)
+    session = LiveSession(model, f"{prefix}-eeg", calibration_s=0, max_lag_steps=10**6,
+                          outlet_name=f"{prefix}-intention", log=lambda m: None).open()
+    stop = threading.Event()
+    result = {}
+    worker = threading.Thread(target=lambda: result.update(session.run(stop=stop)))
+    worker.start()
+    player.push_eeg(0, 1000)
+    time.sleep(0.3)
+    t0 = player.t0
+    player.close()  # the amplifier software restarts: same source id, new outlet
+    again = Replayer(rec, name_prefix=prefix)
+    again.start(t0)
+    deadline = time.monotonic() + 30
+    while session._next < 3000 and time.monotonic() < deadline:
+        again.push_eeg(1400, 3000) if session._next <= 1000 else None  # re-sent until the inlet reconnects
+        time.sleep(0.5)
+    stop.set()
+    worker.join(10)
+    again.close()
+    assert session._next == 3000, "the inlet did not recover the recreated outlet within 30 s"
+    assert result["n_gaps"] >= 1 and result["n_lost_samples"] >= 400
+    ends = session.scores()["sample"].to_numpy()
+    np.testing.assert_allclose(session.scores()["p_brake"], _offline(rec, model, ends), rtol=0, atol=1e-9)
+
+
+def test_stalled_consumer_skips_to_the_newest_data(live_setup):
+    rec, model, _ = live_setup
+    prefix = _prefix("slow")
+    player = Replayer(rec, name_prefix=prefix, speed=2.0)
+    session = LiveSession(model, f"{prefix}-eeg", calibration_s=0, outlet_name=f"{prefix}-intention",
+                          log=lambda m: None).open()
+    score = session.scorer.score
+
+    def slow(X):  # a scorer three steps slower than the stream
+        time.sleep(0.08)
+        return score(X)
+
+    session.scorer.score = slow
+    stop = threading.Event()
+    worker = threading.Thread(target=player.run, kwargs={"stop": stop})
+    player.start()
+    worker.start()
+    summary = session.run(max_eeg_s=20.0)
+    stop.set()
+    worker.join(10)
+    player.close()
+    scores = session.scores()
+    assert summary["n_skipped"] > 0
+    assert (scores["behind_samples"] <= session.max_lag_steps * session.step_n).all()
+    assert summary["n_scored"] + summary["n_skipped"] >= (20.0 * rec.sfreq - model.n_times) // 10 - 2
+
+
+def test_wrong_channel_set_is_one_clear_error(live_setup):
+    rec, model, _ = live_setup
+    prefix = _prefix("chan")
+    player = Replayer(rec, name_prefix=prefix, channels=rec.eeg_names[:-1])
+    try:
+        with pytest.raises(ChannelError, match=rf"{rec.eeg_names[-1]}"):
+            LiveSession(model, f"{prefix}-eeg", calibration_s=0, outlet_name=f"{prefix}-intention").open()
+    finally:
+        player.close()
+
+
+@pytest.mark.parametrize("case", ["units", "rate"])
+def test_wrong_units_or_rate_is_one_clear_error(live_setup, case):
+    from mne_lsl.lsl import StreamInfo, StreamOutlet
+
+    _, model, _ = live_setup
+    prefix = _prefix(case)
+    info = StreamInfo(f"{prefix}-eeg", "EEG", len(model.ch_names), 100.0 if case == "rate" else model.sfreq,
+                      "float64", f"{prefix}-eeg")
+    info.set_channel_names(model.ch_names)
+    info.set_channel_units("none" if case == "units" else "volts")
+    outlet = StreamOutlet(info)
+    try:
+        match = "unit: expected volts" if case == "units" else "sampling rate"
+        with pytest.raises(ValidationError, match=match):
+            LiveSession(model, f"{prefix}-eeg", calibration_s=0, outlet_name=f"{prefix}-intention").open()
+    finally:
+        outlet._del()
+
+
+def test_microvolt_stream_is_scaled_to_volts(live_setup):
+    from mne_lsl.lsl import StreamInfo, StreamOutlet
+
+    rec, model, _ = live_setup
+    prefix = _prefix("uv")
+    info = StreamInfo(f"{prefix}-eeg", "EEG", len(model.ch_names), model.sfreq, "float64", f"{prefix}-eeg")
+    info.set_channel_names(model.ch_names)
+    info.set_channel_units("microvolts")
+    outlet = StreamOutlet(info, chunk_size=10)
+    session = LiveSession(model, f"{prefix}-eeg", calibration_s=0, max_lag_steps=10**6,
+                          outlet_name=f"{prefix}-intention", log=lambda m: None).open()
+    from mne_lsl.lsl import local_clock
+
+    data = rec.eeg_data(model.ch_names)[:, :1000]
+    outlet.push_chunk(np.ascontiguousarray(data.T * 1e6), local_clock() + np.arange(1000) / model.sfreq)
+    session.run(idle_timeout_s=0.5)
+    outlet._del()
+    ends = session.scores()["sample"].to_numpy()
+    assert ends.size == (1000 - model.n_times) // 10 + 1
+    np.testing.assert_allclose(session.scores()["p_brake"], _offline(rec, model, ends), rtol=0, atol=1e-9)
+
+
+def test_online_clock_converges_on_the_true_line():
+    rng = np.random.default_rng(1)
+    offset, drift = 2.5, 40.0
+    clock = OnlineClock(200.0)
+    frames = np.arange(0, 20 * 300)
+    t_sim = frames * 0.05 + rng.normal(0, 0.0005, frames.size)
+    trig = set(rng.choice(frames[100:], 12, replace=False))
+    for f, t in zip(frames, t_sim):
+        clock.add_frame(f, t, f in trig)
+        if f in trig:
+            clock.add_eeg_marker(np.floor((f * 0.05 * (1 + drift * 1e-6) + offset) * 200) / 200)  # sample-quantised
+    assert clock.fit is not None and clock.fit.n_matched == 12
+    assert abs(clock.fit.offset_s - offset) < 0.005 and abs(clock.fit.drift_ppm - drift) < 100
+
+
+def test_cli_errors_are_one_line(live_setup, capsys):
+    from bci_brake.cli import main
+
+    _, _, path = live_setup
+    with pytest.raises(SystemExit) as exc:
+        main(["live", "--model", str(path), "--eeg-stream", _prefix("none"), "--resolve-timeout-s", "0.3"])
+    assert exc.value.code == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("error: eeg stream: expected an LSL stream named")
+    with pytest.raises(SystemExit) as exc:
+        main(["live", "--model", str(path), "--eeg-stream", "x", "--labels-out", "l.parquet"])
+    assert exc.value.code == 2 and "expected --frames-stream and --marker-stream" in capsys.readouterr().err
+
+
+def test_cli_replay_and_live_stop_cleanly_on_sigterm(live_setup, tmp_path):
+    rec, _, path = live_setup
+    prefix = _prefix("cli")
+    cli = [sys.executable, "-m", "bci_brake"]
+    replay = subprocess.Popen(cli + ["replay", rec.source, "--speed", "4", "--name-prefix", prefix, "--local"],
+                              stderr=subprocess.PIPE, text=True)
+    out = tmp_path / "scores.parquet"
+    live = subprocess.Popen(cli + ["live", "--model", str(path), "--eeg-stream", f"{prefix}-eeg", "--calibration-s",
+                                   "0", "--out", str(out), "--outlet-name", f"{prefix}-intention", "--local",
+                                   "--json"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        deadline = time.monotonic() + 60
+        for line in live.stderr:  # wait until it scores
+            if line.startswith("scoring") or time.monotonic() > deadline:
+                break
+        time.sleep(3.0)
+        live.send_signal(signal.SIGTERM)
+        stdout, stderr = live.communicate(timeout=30)
+        assert live.returncode == 0, stderr
+        assert '"n_scored"' in stdout
+        summary = read_summary(out)
+        assert summary["n_scored"] > 0 and len(pd.read_parquet(out)) == summary["n_scored"]
+    finally:
+        replay.send_signal(signal.SIGTERM)
+        replay.communicate(timeout=30)
+        live.kill() if live.poll() is None else None
+    assert replay.returncode == 0
