@@ -189,6 +189,119 @@ def test_cnn_classifier_follows_the_parameter_rules():
         CNNClassifier(architecture="ResNet").fit(np.zeros((8, 2, 32)), np.r_[np.zeros(4), np.ones(4)])
 
 
+def _cnn_data(n_subjects: int = 3):
+    """Preprocessed windows of a few synthetic subjects for short CNN fits: X (n, ch, t), y, groups, times."""
+    ws = erp_windowset(n_subjects=n_subjects)
+    X = bb.Preprocessor(sfreq=ws.sfreq, window_s=ws.spec.window_s, model_sfreq=50.0).fit().transform(ws.X)
+    return X, np.asarray(ws.y), np.asarray(ws.subject).astype(str), np.asarray(ws.t, float)
+
+
+def test_cnn_fit_is_braindecodes_eegclassifier_math():
+    """Same seed, batches, dropout draws and early-stopping rule as the skorch loop it replaces: the per-epoch
+    training losses are equal and the weights agree to float32 rounding."""
+    import torch
+
+    from benchmarks.bench_cnn_training import _skorch_fit
+    from bci_brake.pipelines.cnn import CNNClassifier
+
+    X, y, g, t = _cnn_data()
+    est = CNNClassifier(module_params={"F1": 4, "D": 2, "kernel_length": 12}, sfreq=50.0, max_epochs=3,
+                        patience=3, batch_size=32, lr=0.005, device="cpu")
+    seen = []
+    from braindecode import EEGClassifier
+
+    fit = EEGClassifier.fit
+
+    def spy(self, *args, **kwargs):
+        out = fit(self, *args, **kwargs)
+        seen.extend(h["train_loss"] for h in self.history)
+        return out
+
+    EEGClassifier.fit = spy
+    try:
+        module, n_epochs, _ = _skorch_fit(est, X, y, g, t, n_threads=1)
+    finally:
+        EEGClassifier.fit = fit
+    est.fit(X, y, groups=g, times=t)
+    assert n_epochs == len(est.history_) == 3
+    np.testing.assert_allclose([h["train_loss"] for h in est.history_], seen, rtol=1e-6)
+    ref = module.state_dict()
+    for name, value in est.module_.state_dict().items():
+        torch.testing.assert_close(value, ref[name], rtol=1e-5, atol=1e-6)
+    assert est.device_ == "cpu" and est.best_epoch_ in (1, 2, 3)
+
+
+def test_cnn_early_stopping_keeps_the_best_epoch(monkeypatch):
+    from bci_brake.pipelines.cnn import CNNClassifier
+
+    losses = iter([0.9, 0.5, 0.49999, 0.6, 0.7, 0.1])  # 0.49999 is within skorch's 1e-4 relative threshold
+    monkeypatch.setattr(CNNClassifier, "_valid_loss", lambda self, *a: next(losses))
+    X, y, g, t = _cnn_data()
+    est = CNNClassifier(module_params={"F1": 4, "D": 2, "kernel_length": 12}, sfreq=50.0, max_epochs=6,
+                        patience=3, batch_size=64, device="cpu").fit(X, y, groups=g, times=t)
+    assert [h["epoch"] for h in est.history_] == [1, 2, 3, 4, 5] and est.best_epoch_ == 2
+
+
+def test_cnn_device_choice_and_errors(tmp_path):
+    import torch
+
+    from bci_brake.pipelines.cnn import CNNClassifier, resolve_device, with_device
+
+    assert resolve_device("cpu") == "cpu"
+    assert resolve_device("auto") == ("cuda" if torch.cuda.is_available() else "cpu")
+    for bad in ("gpu", "cpu:1", "cuda:x"):
+        with pytest.raises(ConfigError, match="device: expected one of auto, cpu, cuda"):
+            resolve_device(bad)
+    assert with_device(load_pipeline_config("lda-haufe"), "cpu") == load_pipeline_config("lda-haufe")
+    assert with_device(load_pipeline_config("eegnet"), "CPU")["training"]["device"] == "cpu"
+    assert load_pipeline_config(with_device(load_pipeline_config("eegnet"), "cpu"))["training"]["device"] == "cpu"
+    if torch.cuda.is_available():
+        return
+    with pytest.raises(ConfigError, match="device: expected auto or cpu on this machine, got 'cuda'"):
+        resolve_device("cuda")
+    X, y, g, t = _cnn_data()
+    with pytest.raises(ConfigError, match="sees no CUDA device"):
+        CNNClassifier(sfreq=50.0, max_epochs=1, device="cuda").fit(X, y, groups=g, times=t)
+
+
+@pytest.mark.parametrize("argv", [["train", "DATA", "--pipeline", "eegnet", "--out", "OUT", "--device", "tpu"],
+                                  ["train", "DATA", "--pipeline", "lda-haufe", "--out", "OUT", "--device", "cpu"],
+                                  ["evaluate", "DATA", "--pipelines", "eegnet", "--out", "OUT", "--device", "tpu"]])
+def test_cli_device_mistakes_are_one_line(argv, tmp_path, capsys):
+    from bci_brake.cli import main
+
+    with pytest.raises(SystemExit) as exc:
+        main([str(tmp_path / a) if a in ("DATA", "OUT") else a for a in argv])
+    assert exc.value.code == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("error: ")
+    assert ("device: expected one of auto, cpu, cuda" in err[0] if "tpu" in argv
+            else "--device: expected only with a CNN pipeline" in err[0])
+
+
+def test_cnn_weights_load_on_the_cpu_and_score_the_same():
+    import torch
+
+    from bci_brake.pipelines.cnn import DEVICE_ATOL, CNNClassifier
+
+    X, y, g, t = _cnn_data()
+    est = CNNClassifier(module_params={"F1": 4, "D": 2, "kernel_length": 12}, sfreq=50.0, max_epochs=2,
+                        batch_size=64, device="auto").fit(X, y, groups=g, times=t)
+    state, meta = est.fitted_state()
+    assert meta["device"] == est.device_ and all(v.device.type == "cpu" for v in state.values())
+    loaded = CNNClassifier.from_fitted(est.get_params(), meta, state)
+    assert loaded.device_ == "cpu" and loaded.get_params()["device"] == "cpu"
+    p = loaded.predict_proba(X)
+    assert p.shape == (len(X), 2)
+    np.testing.assert_allclose(p, est.predict_proba(X), atol=DEVICE_ATOL if est.device_ != "cpu" else 1e-6)
+    if torch.cuda.is_available():  # the GPU path of the same weights, within the documented tolerance
+        on_gpu = CNNClassifier.from_fitted(est.get_params(), meta, state, device="cuda")
+        np.testing.assert_allclose(on_gpu.predict_proba(X), p, atol=DEVICE_ATOL)
+    else:
+        with pytest.raises(ConfigError, match="sees no CUDA device"):
+            CNNClassifier.from_fitted(est.get_params(), meta, state, device="cuda")
+
+
 def test_interval_means_are_the_interval_averages():
     from bci_brake.pipelines.lda import IntervalMeans
 

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import shlex
 import sys
+import tempfile
 from pathlib import Path
 
 import typer
@@ -31,6 +32,9 @@ def evaluate(
     consecutive: int = typer.Option(1, min=1, help="online: steps in a row above threshold before an alarm."),
     refractory_s: float = typer.Option(2.0, "--refractory-s", min=0.0, help="online: quiet seconds after an alarm."),
     permutations: int = typer.Option(200, min=1, help="Label permutations per fold for the chance level."),
+    device: str = typer.Option(
+        None, help="CNN pipelines: auto (CUDA when available, else CPU), cpu or cuda for training and scoring."
+    ),
 ) -> None:
     """Train and test pipelines fold by fold; write report.html, results.csv and summary.json.
 
@@ -38,28 +42,37 @@ def evaluate(
     """
     from ..evaluation import DetectionRule
     from ..evaluation import evaluate as run
+    from ..pipelines.cnn import with_device
+    from ..pipelines.registry import load_pipeline_config
     from ..validation import parse_list
 
     out = out or Path("out") / f"eval-{scheme}"
+    names = parse_list(pipelines, "--pipelines")
     command = "bci-brake " + shlex.join(sys.argv[1:]) if sys.argv[1:2] == ["evaluate"] else None
-    res = run(
-        data,
-        pipelines=parse_list(pipelines, "--pipelines"),
-        scheme=scheme,
-        out=out,
-        scheduler=scheduler,
-        n_jobs=n_jobs,
-        random_state=seed,
-        command=command or _reconstructed(data, pipelines, scheme, out),
-        baseline=not no_baseline,
-        subjects=parse_list(subjects, "--subjects"),
-        n_blocks=blocks,
-        gap_s=gap_s,
-        n_folds=folds,
-        step_s=step_ms / 1000.0,
-        rule=DetectionRule(k_consecutive=consecutive, refractory_s=refractory_s),
-        n_permutations=permutations,
-    )
+    with tempfile.TemporaryDirectory(prefix="bci-brake-pipelines-") as tmp:
+        if device is not None and names:
+            # the folds take pipeline names or YAML files: each configuration, with its device, becomes a file
+            # (the device is part of the configuration, so of every fold's cache key)
+            names = [_yaml_file(with_device(load_pipeline_config(p), device), Path(tmp) / f"{i}.yaml")
+                     for i, p in enumerate(names)]
+        res = run(
+            data,
+            pipelines=names,
+            scheme=scheme,
+            out=out,
+            scheduler=scheduler,
+            n_jobs=n_jobs,
+            random_state=seed,
+            command=command or _reconstructed(data, pipelines, scheme, out),
+            baseline=not no_baseline,
+            subjects=parse_list(subjects, "--subjects"),
+            n_blocks=blocks,
+            gap_s=gap_s,
+            n_folds=folds,
+            step_s=step_ms / 1000.0,
+            rule=DetectionRule(k_consecutive=consecutive, refractory_s=refractory_s),
+            n_permutations=permutations,
+        )
     s = res.summary
     if s["simulated"]:
         typer.echo("SIMULATED DATA: these numbers describe the bci-brake simulator, not real drivers")
@@ -75,6 +88,14 @@ def evaluate(
     for st in s["stats"]:
         typer.echo(f"  {st['a']} vs {st['b']}: ΔAUC {st['mean_diff']:+.3f}, p = {st['p']:.3g} ({st['test']})")
     typer.echo(f"report: {res.paths['report']}")
+
+
+def _yaml_file(config: dict, path: Path) -> str:
+    """Write a validated pipeline configuration (its ``name`` labels it) to `path`; return the path."""
+    import yaml
+
+    path.write_text(yaml.safe_dump(config, sort_keys=False), encoding="utf-8")
+    return str(path)
 
 
 def _f(v, fmt: str = "{:.3f}") -> str:

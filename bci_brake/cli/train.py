@@ -45,6 +45,9 @@ def train(
     threshold: Annotated[str | None, typer.Option(
         help="Override the pipeline's threshold rule: youden, far, far:RATE (false alarms/min) or a probability."
     )] = None,
+    device: Annotated[str | None, typer.Option(
+        help="CNN pipelines: auto (CUDA when available, else CPU), cpu or cuda; recorded in the card."
+    )] = None,
     json_out: Annotated[bool, typer.Option("--json", help="Print the card summary as JSON.")] = False,
 ) -> None:
     """Train a brake-intention classifier and save it with its model card."""
@@ -52,10 +55,11 @@ def train(
 
     from ..bundle import card_summary, check_model_name, save_to_registry
     from ..io import read_dataset
-    from ..pipelines.registry import load_pipeline_config
+    from ..pipelines.cnn import with_device
+    from ..pipelines.registry import CNN_STEPS, load_pipeline_config
     from ..training import format_summary
     from ..training import train as run_train
-    from ..validation import ValidationError
+    from ..validation import ConfigError, ValidationError
     from ..windows import WindowSpec, extract_windows
 
     if (out is None) == (name is None):
@@ -65,6 +69,10 @@ def train(
         check_model_name(name)
     rule = parse_threshold(threshold)
     config = load_pipeline_config(pipeline)  # a typo fails before minutes of reading
+    if device is not None and config["steps"][0]["name"] not in CNN_STEPS:
+        raise ConfigError(f"--device: expected only with a CNN pipeline (eegnet, eeginception), got "
+                          f"{config['name']}")
+    config = with_device(config, device)
     recordings = read_dataset(data, subjects=subjects, exclude_subjects=exclude_subjects, progress=True)
     windows = extract_windows(recordings, WindowSpec())
     bundle = run_train(windows, pipeline=config, random_state=seed, threshold=rule, progress=True, name=name)

@@ -1,4 +1,4 @@
-"""braindecode CNNs (EEGNet, EEGInceptionERP) as a scikit-learn classifier, trained on CPU with skorch.
+"""braindecode CNNs (EEGNet, EEGInceptionERP) as a scikit-learn classifier, trained by a plain torch loop.
 
 Training choices, all recorded in the model card:
 
@@ -9,24 +9,59 @@ Training choices, all recorded in the model card:
 - early stopping on ``valid_loss`` of an inner validation split that holds out whole subjects (at least three
   subjects) or each subject's last windows in time with a gap (see
   :func:`~bci_brake.pipelines.splits.holdout_split`); the best epoch's weights are kept;
-- reproducibility: ``torch.manual_seed(random_state)`` before the network is built and ``n_threads`` torch
-  threads during fit and predict (restored afterwards), so a run is the same on the same machine.
+- reproducibility: ``torch.manual_seed(random_state)`` before the network is built, and a fixed number of torch
+  threads during fit (restored afterwards), so a run is the same on the same machine and device.
 
-Weights are saved as a ``state_dict`` (no pickled objects) and restored with ``torch.load(weights_only=True)``
-into a network rebuilt from the card's configuration (:meth:`CNNClassifier.from_fitted`).
+The loop is the math of braindecode's ``EEGClassifier`` (skorch) with the settings this project used: the same
+initialisation, one shuffled permutation per epoch drawn from torch's global generator as skorch's
+``RandomSampler`` draws it, full batches only (braindecode's ``iterator_train__drop_last``), AdamW, class-weighted cross-entropy, ``valid_loss`` as skorch averages it (the mean of
+per-batch losses weighted by batch size) and skorch's ``EarlyStopping`` rule (an improvement is a loss below
+``(1 - 1e-4)`` times the best; stop after `patience` epochs without one). What it leaves out is what is not the
+network's own work: skorch's per-sample dataset indexing and collation, a ``valid_acc`` scoring callback, the
+conversion of the training set per epoch and validation in batches of `batch_size` with autograd bookkeeping
+(validation here is one pass under :func:`torch.inference_mode`).
+
+**Threads.** Training runs one torch thread unless ``n_threads`` says otherwise. These networks have a few
+thousand weights and every layer is small, so OpenMP's fork-join costs more than the second core gives back,
+and on cores shared with other processes the spinning threads wait for each other: on the project's 2-core
+machine under load, one EEGNet training step (batch 128, 60 × 30 inputs) took 0.21 s with one thread and 1.3 s
+with two. Parallel folds (:func:`~bci_brake.parallel.run_tasks`) use the cores instead. Scoring follows the shared
+policy, :func:`~bci_brake.threads.torch_threads` (``n_threads`` or the scoring default, capped by torch's
+current setting, so a server worker keeps its one thread).
+
+**Devices.** ``device="auto"`` trains on CUDA when ``torch.cuda.is_available()``, else on the CPU; ``"cuda"``
+without CUDA is a :class:`~bci_brake.validation.ConfigError`. The device used is ``device_`` and the card's
+``cnn.device``. Weights are saved from the CPU as a ``state_dict`` (no pickled objects) and restored with
+``torch.load(weights_only=True)`` into a network rebuilt from the card's configuration
+(:meth:`CNNClassifier.from_fitted`), on the CPU unless another device is asked for. On CUDA, cuDNN picks its
+own convolution algorithms, so scores differ from the CPU's in float32 rounding only; the documented tolerance
+is :data:`DEVICE_ATOL` on probabilities.
 """
 
 from __future__ import annotations
 
-import contextlib
-import os
+import math
 import warnings
 
 import numpy as np
 from sklearn.base import BaseEstimator, ClassifierMixin
 from sklearn.utils.validation import check_is_fitted
 
+from ..threads import torch_threads
+from ..validation import ConfigError
+
 ARCHITECTURES = ("EEGNet", "EEGInceptionERP")
+#: Devices a CNN accepts (``cuda:N`` names one GPU).
+DEVICES = ("auto", "cpu", "cuda")
+#: Largest absolute difference allowed between CPU and CUDA probabilities of the same weights and windows
+#: (float32 arithmetic in other orders and cuDNN's convolution algorithms); tests/test_pipelines.py checks it
+#: where CUDA is available.
+DEVICE_ATOL = 1e-4
+#: skorch ``EarlyStopping``'s default relative threshold: an epoch improves when its loss is below
+#: ``(1 - EARLY_STOPPING_REL) * best``.
+EARLY_STOPPING_REL = 1e-4
+#: Windows per forward pass when computing the validation loss (no gradients, so any size gives the same sums).
+VALID_BATCH = 1024
 
 
 def module_class(architecture: str):
@@ -39,20 +74,59 @@ def module_class(architecture: str):
     return getattr(models, architecture)
 
 
-@contextlib.contextmanager
-def _torch_threads(n: int | None):
+def resolve_device(device: str) -> str:
+    """The torch device of `device`: ``"auto"`` is ``"cuda"`` when CUDA is available, else ``"cpu"``.
+
+    Raises
+    ------
+    ConfigError
+        For a name other than auto, cpu, cuda or cuda:N, or CUDA asked for where torch sees none.
+    """
     import torch
 
-    before = torch.get_num_threads()
-    torch.set_num_threads(n or min(4, os.cpu_count() or 1))
-    try:
-        yield
-    finally:
-        torch.set_num_threads(before)
+    text = str(device).strip().lower()
+    base, _, index = text.partition(":")
+    if base not in DEVICES or (index and (base != "cuda" or not index.isdigit())):
+        raise ConfigError(f"device: expected one of {', '.join(DEVICES)} (or cuda:N), got {device!r}")
+    if base == "auto":
+        return "cuda" if torch.cuda.is_available() else "cpu"
+    if base == "cuda":
+        if not torch.cuda.is_available():
+            raise ConfigError(f"device: expected auto or cpu on this machine, got {device!r}: torch "
+                              f"{torch.__version__} sees no CUDA device")
+        if index and int(index) >= torch.cuda.device_count():
+            raise ConfigError(f"device: expected cuda:0 to cuda:{torch.cuda.device_count() - 1}, got {device!r}")
+    return text
+
+
+def with_device(config: dict, device: str | None) -> dict:
+    """`config` (a validated pipeline configuration) training on `device` when it is a CNN pipeline; other
+    pipelines and ``device=None`` leave it as it is. The device name is checked here, before any data is read.
+
+    Raises
+    ------
+    ConfigError
+        For an unknown device or CUDA where torch sees none (see :func:`resolve_device`).
+    """
+    from .registry import CNN_STEPS
+
+    if device is None:
+        return config
+    resolve_device(device)
+    if config["steps"][0]["name"] not in CNN_STEPS:
+        return config
+    return {**config, "training": {**config["training"], "device": str(device).strip().lower()}}
+
+
+def _draw_seed() -> int:
+    """One int64 from torch's global generator, as each DataLoader iterator and RandomSampler draws it."""
+    import torch
+
+    return int(torch.empty((), dtype=torch.int64).random_().item())
 
 
 class CNNClassifier(ClassifierMixin, BaseEstimator):
-    """A braindecode CNN trained through :class:`braindecode.EEGClassifier`.
+    """A braindecode CNN trained with class-weighted cross-entropy, AdamW and early stopping.
 
     Parameters
     ----------
@@ -76,7 +150,10 @@ class CNNClassifier(ClassifierMixin, BaseEstimator):
         Training windows closer than this (s) to a validation window of the same subject are dropped; at least
         the raw window length (1 s by default) so no sample is on both sides.
     n_threads : int, optional
-        Torch threads during fit and predict (default ``min(4, cpu_count)``).
+        Torch threads: during fit (default 1, see the module notes) and predict (default: the shared scoring
+        policy, :func:`~bci_brake.threads.torch_threads`).
+    device : {"auto", "cpu", "cuda"} or "cuda:N"
+        Where to train and score; ``auto`` is CUDA when available.
     random_state : int
     progress : bool
         Show a progress bar with one step per epoch.
@@ -84,7 +161,9 @@ class CNNClassifier(ClassifierMixin, BaseEstimator):
     Attributes
     ----------
     module_ : torch.nn.Module
-        The trained network (eval mode), best validation epoch.
+        The trained network (eval mode, on ``device_``), best validation epoch.
+    device_ : str
+        The torch device of ``module_`` (``"cpu"``, ``"cuda"``, ...).
     scale_ : float
         Input multiplier, 1 / std of the training windows (1/V).
     classes_ : ndarray, shape (2,)
@@ -97,7 +176,7 @@ class CNNClassifier(ClassifierMixin, BaseEstimator):
     history_ : list of dict
         ``epoch``, ``train_loss``, ``valid_loss`` per epoch.
     best_epoch_ : int
-        Epoch whose weights were kept (1-based).
+        Epoch whose weights were kept (1-based): the last one that improved the validation loss.
     """
 
     def __init__(
@@ -113,6 +192,7 @@ class CNNClassifier(ClassifierMixin, BaseEstimator):
         valid_fraction: float = 0.2,
         valid_gap_s: float = 1.0,
         n_threads: int | None = None,
+        device: str = "auto",
         random_state: int = 0,
         progress: bool = False,
     ):
@@ -127,6 +207,7 @@ class CNNClassifier(ClassifierMixin, BaseEstimator):
         self.valid_fraction = valid_fraction
         self.valid_gap_s = valid_gap_s
         self.n_threads = n_threads
+        self.device = device
         self.random_state = random_state
         self.progress = progress
 
@@ -150,15 +231,12 @@ class CNNClassifier(ClassifierMixin, BaseEstimator):
             Scored instants in seconds (gap between training and validation windows).
         """
         import torch
-        from braindecode import EEGClassifier
-        from skorch.callbacks import Callback, EarlyStopping
-        from skorch.dataset import Dataset
-        from skorch.helper import predefined_split
         from tqdm.auto import tqdm
 
         from .splits import holdout_split
 
-        X = np.asarray(X, dtype=np.float32)
+        device = resolve_device(self.device)
+        X = np.asarray(X, dtype=np.float32)  # the one float32 copy of the training set
         y = np.asarray(y)
         if X.ndim != 3:
             raise ValueError(f"X: expected shape (n_windows, n_channels, n_times), got {X.shape}")
@@ -170,69 +248,99 @@ class CNNClassifier(ClassifierMixin, BaseEstimator):
         train, valid = holdout_split(g, times, self.valid_fraction, self.valid_gap_s, self.random_state)
         std = float(X[train].std())
         self.scale_ = 1.0 / std if std > 0 else 1.0
-        Xs = X * np.float32(self.scale_)
         counts = np.bincount(y01[train], minlength=2)
         if counts.min() == 0:
             raise ValueError("y: expected both classes in the training part of the validation split, got one")
         self.class_weight_ = (counts.sum() / (2.0 * counts)).tolist()
         self.n_features_in_, self.n_times_ = X.shape[1], X.shape[2]
+        scale = np.float32(self.scale_)
 
-        bar = tqdm(total=self.max_epochs, desc=f"{self.architecture} epochs", unit="epoch",
-                   disable=not self.progress, leave=False)
-
-        class _EpochBar(Callback):
-            def on_epoch_end(self, net, **kwargs):
-                h = net.history[-1]
-                bar.update(1)
-                bar.set_postfix(train_loss=f"{h['train_loss']:.3f}", valid_loss=f"{h['valid_loss']:.3f}")
-
-        with _torch_threads(self.n_threads):
+        with torch_threads(self.n_threads or 1):
             torch.manual_seed(self.random_state)
-            net = EEGClassifier(
-                self._build_module(X.shape[1], X.shape[2]),
-                criterion=torch.nn.CrossEntropyLoss,
-                criterion__weight=torch.tensor(self.class_weight_, dtype=torch.float32),
-                optimizer=torch.optim.AdamW,
-                optimizer__lr=self.lr,
-                optimizer__weight_decay=self.weight_decay,
-                batch_size=self.batch_size,
-                max_epochs=self.max_epochs,
-                train_split=predefined_split(Dataset(Xs[valid], y01[valid])),
-                callbacks=[
-                    ("early_stopping", EarlyStopping(monitor="valid_loss", patience=self.patience,
-                                                     load_best=True)),
-                    ("epoch_bar", _EpochBar()),
-                ],
-                classes=[0, 1],
-                device="cpu",
-                verbose=0,
-            )
+            module = self._build_module(X.shape[1], X.shape[2]).to(device)
+            x_tr = torch.from_numpy(X[train] * scale).to(device)
+            y_tr = torch.from_numpy(y01[train]).to(device)
+            x_va = torch.from_numpy(X[valid] * scale).to(device)
+            y_va = torch.from_numpy(y01[valid]).to(device)
+            weight = torch.tensor(self.class_weight_, dtype=torch.float32, device=device)
+            criterion = torch.nn.CrossEntropyLoss(weight=weight)
+            optimizer = torch.optim.AdamW(module.parameters(), lr=self.lr, weight_decay=self.weight_decay)
+            self.history_ = []
+            threshold, best_state, best_epoch, misses = math.inf, None, 0, 0
+            bar = tqdm(total=self.max_epochs, desc=f"{self.architecture} epochs", unit="epoch",
+                       disable=not self.progress, leave=False)
             try:
                 with warnings.catch_warnings():
                     warnings.filterwarnings("ignore", message=".*padding='same'.*")
-                    net.fit(Xs[train], y01[train])
+                    for epoch in range(1, self.max_epochs + 1):
+                        train_loss = self._train_epoch(module, optimizer, criterion, x_tr, y_tr)
+                        valid_loss = self._valid_loss(module, x_va, y_va, weight)
+                        self.history_.append({"epoch": epoch, "train_loss": train_loss, "valid_loss": valid_loss})
+                        bar.update(1)
+                        bar.set_postfix(train_loss=f"{train_loss:.3f}", valid_loss=f"{valid_loss:.3f}")
+                        if valid_loss < threshold:
+                            threshold = valid_loss * (1.0 - EARLY_STOPPING_REL)
+                            best_state = {k: v.detach().clone() for k, v in module.state_dict().items()}
+                            best_epoch, misses = epoch, 0
+                        else:
+                            misses += 1
+                            if misses == self.patience:
+                                break
             finally:
                 bar.close()
-        self.history_ = [{"epoch": int(h["epoch"]), "train_loss": float(h["train_loss"]),
-                          "valid_loss": float(h["valid_loss"])} for h in net.history]
-        self.best_epoch_ = int(min(self.history_, key=lambda h: h["valid_loss"])["epoch"])
-        self.module_ = net.module_.eval()
+            if best_epoch != self.history_[-1]["epoch"]:
+                module.load_state_dict(best_state)
+        self.best_epoch_ = best_epoch
+        self.module_ = module.eval()
+        self.device_ = device
         return self
 
-    def predict_proba(self, X):
-        """Softmax outputs, shape (n_windows, 2), float64."""
+    def _train_epoch(self, module, optimizer, criterion, x, y) -> float:
+        """One pass over the training windows in skorch's order and batches; the batch-size-weighted mean loss."""
         import torch
+
+        module.train()
+        # skorch's draws from torch's global generator: the DataLoader iterator's base seed, then the
+        # RandomSampler's seed of this epoch's permutation
+        _draw_seed()
+        seed = _draw_seed()
+        order = torch.randperm(x.shape[0], generator=torch.Generator().manual_seed(seed)).to(x.device)
+        total = torch.zeros((), dtype=torch.float64, device=x.device)
+        # braindecode drops the last incomplete batch (iterator_train__drop_last); kept when it is the only one
+        n_used = max(x.shape[0] // self.batch_size * self.batch_size, min(x.shape[0], self.batch_size))
+        for lo in range(0, n_used, self.batch_size):
+            idx = order[lo:lo + self.batch_size]
+            optimizer.zero_grad()
+            loss = criterion(module(x[idx]), y[idx])
+            loss.backward()
+            optimizer.step()
+            total += loss.detach() * idx.numel()  # no host sync per batch
+        return float(total) / n_used
+
+    def _valid_loss(self, module, x, y, weight) -> float:
+        """skorch's ``valid_loss``: the weighted cross-entropy of each batch of `batch_size` windows, averaged
+        over batches weighted by their size; computed from one forward pass without autograd."""
+        import torch
+
+        module.eval()
+        _draw_seed()  # the validation DataLoader iterator's base seed
+        with torch.inference_mode():
+            logits = torch.cat([module(x[lo:lo + VALID_BATCH]) for lo in range(0, x.shape[0], VALID_BATCH)])
+            losses = torch.nn.functional.cross_entropy(logits, y, weight=weight, reduction="none").double()
+            w = weight[y].double()
+            total = sum(lb.sum() / wb.sum() * lb.numel()
+                        for lb, wb in zip(losses.split(self.batch_size), w.split(self.batch_size)))
+        return float(total) / x.shape[0]
+
+    def predict_proba(self, X):
+        """Softmax outputs, shape (n_windows, 2), float64, computed on ``device_``."""
+        from .fast_cnn import cnn_predict_proba
 
         check_is_fitted(self, "module_")
         X = np.asarray(X, dtype=np.float32)
         if X.ndim != 3 or X.shape[1:] != (self.n_features_in_, self.n_times_):
             raise ValueError(f"X: expected shape (n, {self.n_features_in_}, {self.n_times_}), got {X.shape}")
-        out = []
-        with _torch_threads(self.n_threads), torch.inference_mode():
-            for lo in range(0, X.shape[0], 1024):
-                xb = torch.from_numpy(X[lo:lo + 1024] * np.float32(self.scale_))
-                out.append(torch.softmax(self.module_(xb), dim=1).double().numpy())
-        return np.concatenate(out)
+        return cnn_predict_proba(self.module_, X * np.float32(self.scale_), n_threads=self.n_threads)
 
     def predict(self, X):
         """Class labels, shape (n_windows,)."""
@@ -240,29 +348,44 @@ class CNNClassifier(ClassifierMixin, BaseEstimator):
 
     # -- persistence (state_dict + JSON, never pickle) ---------------------------------------------------------
     def fitted_state(self) -> tuple[dict, dict]:
-        """What saving needs: ``(state_dict, meta)``; `meta` is JSON-ready (scale, shapes, classes, history)."""
+        """What saving needs: ``(state_dict, meta)``; the weights are CPU tensors, `meta` is JSON-ready (scale,
+        shapes, classes, history, the device it was trained on)."""
         check_is_fitted(self, "module_")
         meta = {
             "input_scaling": "input * scale; scale = 1 / std of the training windows (one value, volts)",
             "scale": self.scale_, "classes": self.classes_.tolist(), "n_chans": int(self.n_features_in_),
             "n_times": int(self.n_times_), "class_weight": self.class_weight_, "history": self.history_,
-            "best_epoch": self.best_epoch_,
+            "best_epoch": self.best_epoch_, "device": getattr(self, "device_", "cpu"),
         }
-        return self.module_.state_dict(), meta
+        return {k: v.detach().cpu() for k, v in self.module_.state_dict().items()}, meta
 
     @classmethod
-    def from_fitted(cls, params: dict, meta: dict, state_dict: dict) -> CNNClassifier:
+    def from_fitted(cls, params: dict, meta: dict, state_dict: dict, device: str = "cpu") -> CNNClassifier:
         """Rebuild a fitted classifier from its parameters, :meth:`fitted_state` meta and weights.
+
+        Parameters
+        ----------
+        params : dict
+            Constructor parameters (``get_params()``); their ``device`` is replaced by `device`.
+        meta : dict
+            From :meth:`fitted_state`.
+        state_dict : dict
+            Weights on any device.
+        device : str
+            Where the rebuilt network scores (default the CPU, whatever it was trained on).
 
         Raises
         ------
         RuntimeError
             When `state_dict` does not fit the rebuilt architecture (torch's message names the tensors).
+        ConfigError
+            For a device this machine does not have.
         """
-        est = cls(**params)
+        est = cls(**{**params, "device": device})
+        est.device_ = resolve_device(device)
         module = est._build_module(int(meta["n_chans"]), int(meta["n_times"]))
         module.load_state_dict(state_dict, strict=True)
-        est.module_ = module.eval()
+        est.module_ = module.to(est.device_).eval()
         est.scale_ = float(meta["scale"])
         est.classes_ = np.asarray(meta["classes"])
         est.n_features_in_ = int(meta["n_chans"])

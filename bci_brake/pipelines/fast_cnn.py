@@ -5,7 +5,8 @@ skorch's ``predict_proba`` (what braindecode's ``EEGClassifier`` runs) builds a 
 NumPy. Scoring needs none of that: :func:`cnn_predict_proba` wraps the input array without a copy, forwards
 cache-sized batches under :func:`torch.inference_mode` (no autograd bookkeeping at all), and runs inside
 :func:`~bci_brake.threads.torch_threads`, so server workers keep their one thread while a batch
-job uses ``min(2, cores)``.
+job uses ``min(2, cores)``. A network on a GPU gets its batches moved there and its softmax brought back;
+the thread count then only bounds the host side.
 """
 
 from __future__ import annotations
@@ -28,8 +29,8 @@ def cnn_predict_proba(module, X: np.ndarray, batch_size: int | None = None,
     Parameters
     ----------
     module : torch.nn.Module
-        Network mapping float32 (batch, n_channels, n_times) to logits (batch, n_classes); put in eval
-        mode here.
+        Network mapping float32 (batch, n_channels, n_times) to logits (batch, n_classes), on any device;
+        put in eval mode here.
     X : ndarray, shape (n_windows, n_channels, n_times)
         Network input (already scaled as the network was trained).
     batch_size : int, optional
@@ -53,10 +54,14 @@ def cnn_predict_proba(module, X: np.ndarray, batch_size: int | None = None,
     if batch_size is not None and int(batch_size) < 1:
         raise ValidationError(f"batch_size: expected a positive integer, got {batch_size}")
     module.eval()
+    device = next(module.parameters()).device
     Xt = torch.from_numpy(X)
     parts = []
     with torch_threads(n_threads) as n, torch.inference_mode():
         step = int(batch_size) if batch_size is not None else BATCH_SIZE * n
+        if device.type != "cpu" and batch_size is None:
+            step = 4096  # a GPU wants large batches; cache sizes are a CPU concern
         for lo in range(0, X.shape[0], step):
-            parts.append(torch.softmax(module(Xt[lo : lo + step]), dim=1).numpy())
+            xb = Xt[lo : lo + step].to(device, non_blocking=True)
+            parts.append(torch.softmax(module(xb), dim=1).cpu().numpy())
     return np.concatenate(parts).astype(np.float64)

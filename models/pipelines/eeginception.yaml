@@ -1,8 +1,8 @@
 name: eeginception
 description: >-
   braindecode EEGInceptionERP (inception branches of 0.5, 0.25 and 0.125 s) on windows decimated to 50 Hz, trained
-  with class-weighted cross-entropy, AdamW and early stopping on a subject- or time-wise validation split; CPU,
-  fixed seed.
+  with class-weighted cross-entropy, AdamW and early stopping on a subject- or time-wise validation split; CPU
+  or CUDA (--device), fixed seed.
 citation: >-
   Santamaria-Vazquez, Martinez-Cagigal, Vaquerizo-Villar & Hornero 2020, "EEG-Inception: A Novel Deep
   Convolutional Neural Network for Assistive ERP-based Brain-Computer Interfaces", IEEE TNSRE 28:2773.

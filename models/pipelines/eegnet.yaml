@@ -1,7 +1,7 @@
 name: eegnet
 description: >-
   braindecode EEGNet (F1=8, D=2) on windows decimated to 50 Hz, trained with class-weighted cross-entropy, AdamW
-  and early stopping on a subject- or time-wise validation split; CPU, fixed seed.
+  and early stopping on a subject- or time-wise validation split; CPU or CUDA (--device), fixed seed.
 citation: >-
   Lawhern, Solon, Waytowich, Gordon, Hung & Lance 2018, "EEGNet: a compact convolutional neural network for
   EEG-based brain-computer interfaces", J Neural Eng 15:056013.
