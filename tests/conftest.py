@@ -1,4 +1,7 @@
-"""Shared pytest fixtures."""
+"""Shared pytest fixtures: the simulated cohort and the synthetic set behind the API and reliability suites.
+
+Factories that are plain functions (recordings, free ports, live servers) live in :mod:`tests.helpers`.
+"""
 
 from __future__ import annotations
 
@@ -22,3 +25,28 @@ def riemann_bundle(sim_dataset):
 
     windows = bb.extract_windows(bb.read_dataset(sim_dataset), bb.WindowSpec())
     return bb.train(windows, pipeline="riemann-xdawn-ts", progress=False)
+
+
+@pytest.fixture(scope="session")
+def synthetic_recordings():
+    """Two synthetic subjects (150 s, 60 channels at 200 Hz, an 8 µV ERP after each emergency;
+    :func:`tests.helpers.make_recording`): seconds to build, no simulator run."""
+    from tests.helpers import make_recording
+
+    return [make_recording(duration_s=150, seed=s, subject=f"0{s + 1}", erp_uv=8.0) for s in range(2)]
+
+
+@pytest.fixture(scope="session")
+def synthetic_windowset(synthetic_recordings):
+    """Labelled raw windows (default :class:`~bci_brake.windows.WindowSpec`) of :func:`synthetic_recordings`."""
+    import bci_brake as bb
+
+    return bb.extract_windows(synthetic_recordings, bb.WindowSpec())
+
+
+@pytest.fixture(scope="session")
+def synthetic_riemann(synthetic_windowset):
+    """A riemann-xdawn-ts ModelBundle trained on :func:`synthetic_windowset`, once per session."""
+    import bci_brake as bb
+
+    return bb.train(synthetic_windowset, pipeline="riemann-xdawn-ts", random_state=0, progress=False)

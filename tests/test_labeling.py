@@ -4,10 +4,8 @@ from __future__ import annotations
 
 import os
 import signal
-import socket
 import subprocess
 import sys
-import threading
 import time
 
 import numpy as np
@@ -27,6 +25,7 @@ from bci_brake.labeling import (
 )
 from bci_brake.preprocessing import ContinuousWindows
 from bci_brake.validation import ValidationError
+from tests.helpers import LiveServer
 
 
 @pytest.fixture(scope="module")
@@ -171,31 +170,6 @@ def test_refusals(recordings, bundle):
 
 
 # ---------------------------------------------------------------------------------------------------- HTTP
-class _Server:
-    """The scoring service on a free loopback port in a background thread."""
-
-    def __init__(self, app):
-        import uvicorn
-
-        with socket.socket() as s:
-            s.bind(("127.0.0.1", 0))
-            self.port = s.getsockname()[1]
-        self.server = uvicorn.Server(uvicorn.Config(app, host="127.0.0.1", port=self.port, log_level="warning"))
-        self.thread = threading.Thread(target=self.server.run, daemon=True)
-
-    def __enter__(self):
-        self.thread.start()
-        deadline = time.monotonic() + 60
-        while not self.server.started:
-            assert self.thread.is_alive() and time.monotonic() < deadline, "uvicorn did not start"
-            time.sleep(0.02)
-        return self
-
-    def __exit__(self, *exc):
-        self.server.should_exit = True
-        self.thread.join(30)
-
-
 @pytest.mark.integration
 def test_labels_over_http_equal_in_process(tmp_path, recordings, bundle_dir, labels):
     from api import create_app
@@ -206,7 +180,7 @@ def test_labels_over_http_equal_in_process(tmp_path, recordings, bundle_dir, lab
     rec = recordings[0]
     frames = rec.frames.iloc[::7].reset_index(drop=True)  # every 7th frame keeps the request count small
     local = labels.iloc[::7].reset_index(drop=True)
-    with _Server(create_app(registry=registry, api_key="k")) as srv:
+    with LiveServer(create_app(registry=registry, api_key="k")) as srv:
         url = f"http://127.0.0.1:{srv.port}/v1/models/riemann"
         remote = label_frames(rec, url, frames=frames, alignment=bb.align(rec), api_key="k", batch_size=500)
     assert (remote["model"] == "riemann@1").all()

@@ -14,7 +14,7 @@ import pytest
 from bci_brake.client import BrakeClient, BrakeClientError
 from bci_brake.validation import ValidationError
 
-from .conftest import free_port
+from tests.helpers import free_port
 from .util import metric
 
 pytestmark = pytest.mark.integration
@@ -115,8 +115,8 @@ def test_client_without_a_model_needs_a_single_model(live_server):
             c.score(np.zeros((1, 60, 200)), sfreq=200)
 
 
-def test_client_stream_scores_equal_offline_windows(brake, bundle, api_windowset):
-    data = np.concatenate(list(api_windowset.X[:3].astype(np.float64)), axis=1)  # (60, 600)
+def test_client_stream_scores_equal_offline_windows(brake, bundle, synthetic_windowset):
+    data = np.concatenate(list(synthetic_windowset.X[:3].astype(np.float64)), axis=1)  # (60, 600)
     order = np.random.default_rng(5).permutation(60)
     names = [bundle.ch_names[i] for i in order]
     with brake.stream(sfreq=200, ch_names=names, step_s=0.1) as s:
@@ -141,14 +141,14 @@ def _gauge(url) -> float:
     return metric(httpx.get(f"{url}/metrics").text, "bci_brake_stream_connections")
 
 
-def test_state_is_freed_when_a_client_vanishes_mid_stream(live_server, bundle, api_windowset):
+def test_state_is_freed_when_a_client_vanishes_mid_stream(live_server, bundle, synthetic_windowset):
     from websockets.sync.client import connect
 
     url = live_server.url.replace("http", "ws") + "/v1/models/riemann/stream?api_key=" + KEY
     ws = connect(url)
     ws.send(orjson.dumps({"sfreq": 200, "ch_names": bundle.ch_names, "units": "V", "dtype": "float64"}).decode())
     assert orjson.loads(ws.recv())["type"] == "ready"
-    ws.send(api_windowset.X[0].astype(np.float64)[:, :150].tobytes())
+    ws.send(synthetic_windowset.X[0].astype(np.float64)[:, :150].tobytes())
     assert _gauge(live_server.url) == 1
     ws.socket.shutdown(socket.SHUT_RDWR)  # gone without a close frame
     ws.socket.close()

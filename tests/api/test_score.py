@@ -75,8 +75,8 @@ def test_pinned_version_and_other_model(client, windows):
         assert r.status_code == 200 and r.json()["model"] == (ref if "@" in ref else "lda@1")
 
 
-def test_large_bodies_are_scored_off_the_event_loop_identically(client, bundle, api_windowset):
-    X = api_windowset.X[:20].astype(np.float64)  # 1.9 MB: above the inline limit, below the 2 MiB body limit
+def test_large_bodies_are_scored_off_the_event_loop_identically(client, bundle, synthetic_windowset):
+    X = synthetic_windowset.X[:20].astype(np.float64)  # 1.9 MB: above the inline limit, below the 2 MiB body limit
     r = client.post(URL, params={"sfreq": 200}, content=npy_bytes(X), headers=NPY)
     assert r.status_code == 200
     np.testing.assert_array_equal(r.json()["p_brake"], bundle.predict_proba(X))

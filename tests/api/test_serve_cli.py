@@ -15,7 +15,7 @@ import pytest
 from bci_brake.cli import main
 from api.cli import is_loopback
 
-from .conftest import free_port
+from tests.helpers import free_port
 
 
 @pytest.mark.parametrize(("host", "loopback"), [

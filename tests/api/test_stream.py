@@ -18,9 +18,9 @@ URL = "/v1/models/riemann/stream"
 
 
 @pytest.fixture(scope="module")
-def recording(api_windowset, bundle):
+def recording(synthetic_windowset, bundle):
     """Four seconds of continuous raw EEG (volts, card order) cut from the training recording's windows."""
-    X = api_windowset.X[:4].astype(np.float64)
+    X = synthetic_windowset.X[:4].astype(np.float64)
     return np.concatenate(list(X), axis=1)  # (60, 800): four windows back to back
 
 

@@ -98,9 +98,9 @@ def test_float32_fortran_and_strided_inputs_score_like_float64(rel_bundle, raw_w
 
 # -- continuous scoring -----------------------------------------------------------------------------------------
 @pytest.fixture(scope="module")
-def continuous(rel_recordings, rel_bundle):
+def continuous(synthetic_recordings, rel_bundle):
     """Ten seconds of the first recording in the bundle's channel order (V) and 20 window ends."""
-    data = rel_recordings[0].eeg_data(rel_bundle.ch_names)[:, :2000]
+    data = synthetic_recordings[0].eeg_data(rel_bundle.ch_names)[:, :2000]
     return data, np.arange(199, 2000, 90)
 
 
@@ -174,16 +174,16 @@ EXTRACT_CASES = {
 
 
 @pytest.mark.parametrize("case", list(EXTRACT_CASES))
-def test_extract_windows_refuses_bad_recordings(rel_recordings, case):
+def test_extract_windows_refuses_bad_recordings(synthetic_recordings, case):
     make, error, fragment = EXTRACT_CASES[case]
-    recs, names = make(rel_recordings[0])
+    recs, names = make(synthetic_recordings[0])
     with pytest.raises(error) as err:
         bb.extract_windows(recs, bb.WindowSpec(), ch_names=names)
     assert fragment in str(err.value)
 
 
-def test_channel_order_and_cap_spelling_do_not_change_the_windows(rel_recordings):
-    rec = rel_recordings[0]
+def test_channel_order_and_cap_spelling_do_not_change_the_windows(synthetic_recordings):
+    rec = synthetic_recordings[0]
     names = _names()
     ws = bb.extract_windows([rec], bb.WindowSpec(), ch_names=names)
     shuffled = list(np.random.default_rng(0).permutation(names))
@@ -232,10 +232,10 @@ TRAIN_CASES = {
 
 
 @pytest.mark.parametrize("case", list(TRAIN_CASES))
-def test_train_refuses_bad_windows(rel_windowset, case):
+def test_train_refuses_bad_windows(synthetic_windowset, case):
     make, kwargs, error, fragment = TRAIN_CASES[case]
     with pytest.raises(error) as err:
-        bb.train(make(rel_windowset), progress=False, **kwargs)
+        bb.train(make(synthetic_windowset), progress=False, **kwargs)
     assert fragment in str(err.value)
 
 

@@ -24,24 +24,24 @@ def _scaled_eeg(rec, factor):
     return dataclasses.replace(rec, raw=raw)
 
 
-def test_train_refuses_windows_in_microvolts(rel_windowset):
+def test_train_refuses_windows_in_microvolts(synthetic_windowset):
     """µV windows (×1e6) would train a model that cannot score its own training data: refused like scoring."""
     with pytest.raises(ValidationError, match="were microvolts passed as volts"):
-        bb.train(dataclasses.replace(rel_windowset, X=rel_windowset.X * 1e6), progress=False)
+        bb.train(dataclasses.replace(synthetic_windowset, X=synthetic_windowset.X * 1e6), progress=False)
 
 
-def test_train_refuses_nan_windows_with_a_validation_error(rel_windowset):
+def test_train_refuses_nan_windows_with_a_validation_error(synthetic_windowset):
     """A NaN sample is a ValidationError naming NaN/Inf, not pyriemann's "Matrices must be positive definite"."""
-    X = rel_windowset.X.copy()
+    X = synthetic_windowset.X.copy()
     X[3, 2, 5] = np.nan
     with pytest.raises(ValidationError, match="NaN/Inf"):
-        bb.train(dataclasses.replace(rel_windowset, X=X), progress=False)
+        bb.train(dataclasses.replace(synthetic_windowset, X=X), progress=False)
 
 
-def test_train_refuses_windows_whose_channels_disagree_with_ch_names(rel_windowset):
+def test_train_refuses_windows_whose_channels_disagree_with_ch_names(synthetic_windowset):
     """59-channel X with 60 ``ch_names`` would promise 60 channels in the card: an error naming the count."""
     with pytest.raises(ValidationError, match="expected 60 channels, got 59"):
-        bb.train(dataclasses.replace(rel_windowset, X=rel_windowset.X[:, :59]), progress=False)
+        bb.train(dataclasses.replace(synthetic_windowset, X=synthetic_windowset.X[:, :59]), progress=False)
 
 
 def test_label_frames_refuses_eeg_in_microvolts(rel_bundle, labeled_recording):
