@@ -224,7 +224,9 @@ def test_refuses_a_residual_above_tolerance():
     rec, _ = _session(13, pacing_ms=15.0)
     rng = np.random.default_rng(13)
     frames = rec.frames.copy()
-    frames["t_sim"] += rng.normal(0, 0.012, len(frames))  # 12 ms stamp noise, far beyond the 5 ms tolerance
+    # 25 ms stamp noise: far beyond the 5 ms tolerance even after the fit drops its outliers (12 ms was not,
+    # for some drives: four of 14 triggers dropped left 4.3 ms)
+    frames["t_sim"] += rng.normal(0, 0.025, len(frames))
     frames = frames.sort_values("t_sim", ignore_index=True)
     with pytest.raises(AlignmentError, match=r"expected an alignment residual RMS <= 5 ms, got"):
         bb.align(rec, frames, use_pedal=False)

@@ -236,7 +236,9 @@ def test_truth_json_schema_and_consistency(sim_dataset):
     assert truth["seed"] == 0 and truth["sfreq"] == SFREQ and truth["line_freq"] == 50 and truth["minutes"] == 3
     assert truth["generator"].startswith("bci-brake simulate")
     required = {"clock_offset_s", "clock_drift_ppm", "frame_jitter_ms", "rt_median_s", "snr", "hard", "trials",
-                "bad_channels", "dipoles", "p300_uv", "p300_latency_s", "p1_uv", "n1_uv", "motor_uv"}  # fmt: skip
+                "bad_channels", "dipoles", "p300_uv", "p300_latency_s", "p1_uv", "n1_uv", "motor_uv",
+                "head_radius_m", "head_circumference_cm", "conductivities_s_per_m", "cap_shift_mm", "cap_yaw_deg",
+                "electrodes_m", "head_center_m"}  # fmt: skip
     for subject in SUBJECTS:
         t = truth[f"sub-{subject}"]
         assert required <= set(t)
@@ -249,6 +251,9 @@ def test_truth_json_schema_and_consistency(sim_dataset):
         np.testing.assert_allclose(answered["rt_s"], answered["brake_onset_s"] - answered["onset_s"], atol=1e-5)
         assert (trials.loc[trials["type"] == "lead_brake", "rt_s"].notna()).all()
         assert trials["collision"].dtype == bool
+        stimuli = trials[trials["type"].isin(["lead_brake", "lead_slow"])]
+        assert stimuli["lapse"].isin([True, False]).all()
+        assert trials.loc[~trials.index.isin(stimuli.index), "lapse"].isna().all()
 
 
 # ------------------------------------------------------------------------------------------- behaviour
@@ -312,13 +317,16 @@ def test_p300_at_pz_after_emergencies_but_not_during_normal_driving(sim_dataset)
 
 
 @pytest.fixture(scope="module")
-def ten_minute_raws():
-    """Three default-length subjects (seed 1), in memory: (raw, events) pairs."""
-    out = []
-    for i in range(3):
-        raw = cohort.simulate_subject(i, 1, 10.0, SFREQ, 50.0, False).raw
-        out.append((raw, pd.DataFrame({"onset": raw.annotations.onset, "trial_type": raw.annotations.description})))
-    return out
+def ten_minute_subjects():
+    """Three default-length subjects (seed 1), in memory (:class:`~bci_brake.sim.cohort.SubjectData`)."""
+    return [cohort.simulate_subject(i, 1, 10.0, SFREQ, 50.0, False) for i in range(3)]
+
+
+@pytest.fixture(scope="module")
+def ten_minute_raws(ten_minute_subjects):
+    """The three ten-minute subjects as (raw, events) pairs."""
+    return [(sub.raw, pd.DataFrame({"onset": sub.raw.annotations.onset, "trial_type": sub.raw.annotations.description}))
+            for sub in ten_minute_subjects]  # fmt: skip
 
 
 def test_gentle_slow_downs_evoke_the_visual_response_but_a_smaller_p300(ten_minute_raws):
@@ -360,7 +368,7 @@ def test_mains_peak_at_the_requested_frequency(tmp_path, line_freq):
     p = np.median(p, axis=0)
     other = 110 - line_freq
     floor = np.median(p[(f > 35) & (f < 75) & (np.abs(f - 50) > 3) & (np.abs(f - 60) > 3)])
-    assert p[np.argmin(np.abs(f - line_freq))] > 30 * floor
+    assert p[np.argmin(np.abs(f - line_freq))] > 10 * floor  # line_uv is drawn from 1–5 µV: 18× at 1 µV
     assert p[np.argmin(np.abs(f - other))] < 3 * floor
     sidecar = json.loads((tmp_path / "ds" / "sub-01" / "eeg" / "sub-01_task-drive_eeg.json").read_text())
     assert sidecar["PowerLineFrequency"] == line_freq
@@ -522,3 +530,108 @@ def test_default_cohort_is_realistically_hard_for_a_haufe_lda(tmp_path):
     simulate(root, subjects=4, minutes=10, seed=0, progress=False)
     aucs = [haufe_lda_auc(_read_raw(root, s), _events(root, s)) for s in ("01", "02", "03", "04")]
     assert 0.75 <= np.median(aucs) <= 0.95, aucs
+
+
+# ------------------------------------------------------------------------------- drivers differ like real ones
+FAMILIES = {"p300": ("p300",), "visual": ("visual_l", "visual_r"), "motor": ("motor",)}
+
+
+def _default_cohort_physiology():
+    from bci_brake.sim.physiology import draw_physiology
+
+    hard = set(cohort.hard_subjects(0, 12))
+    return [draw_physiology(cohort.subject_streams(0, i)[1], i in hard) for i in range(12)]
+
+
+def test_drivers_scalp_patterns_differ_between_drivers():
+    """Per-driver anatomy, cap placement and source spread: each family's forward-modelled patterns correlate
+    ≤ 0.85 on average over the pairs of the default cohort's 12 drivers (one shared head gave 0.83–0.94)."""
+    phys = _default_cohort_physiology()
+    for family, names in FAMILIES.items():
+        for name in names:
+            corr = np.corrcoef(np.array([p.patterns[name] for p in phys]))
+            mean = corr[np.triu_indices(len(phys), 1)].mean()
+            assert 0.3 < mean <= 0.85, (family, name, mean)
+    radius = np.array([p.head.radius_m for p in phys])
+    assert np.all((radius > 0.54 / (2 * np.pi) - 1e-9) & (radius < 0.60 / (2 * np.pi) + 1e-9)) and radius.std() > 0.002
+    shift = np.array([p.head.placement["cap_shift_mm"] for p in phys])
+    assert 2 < np.sqrt(np.mean(shift**2)) < 12
+    skull = np.array([p.head.sigmas[0] / p.head.sigmas[2] for p in phys])
+    assert skull.min() >= 15 and skull.max() <= 80 and skull.std() > 5
+
+
+def test_truth_json_records_the_head_each_pattern_comes_from(sim_dataset):
+    """The drawn anatomy in truth.json (electrodes, sphere, conductivities, dipoles) reproduces the subject's
+    scalp patterns through MNE's forward model."""
+    import mne
+
+    from bci_brake.sim.physiology import COMPONENTS, draw_physiology
+
+    t = _truth(sim_dataset)["sub-01"]
+    phys = draw_physiology(cohort.subject_streams(0, 0)[1], 0 in cohort.hard_subjects(0, 3))
+    info = mne.create_info(list(EEG_60), 100.0, "eeg")
+    info.set_montage(mne.channels.make_dig_montage(dict(zip(EEG_60, np.array(t["electrodes_m"]))),
+                                                   coord_frame="head"), verbose="error")  # fmt: skip
+    sigma = t["conductivities_s_per_m"]
+    sphere = mne.make_sphere_model(r0=t["head_center_m"], head_radius=t["head_radius_m"],
+                                   relative_radii=(0.90, 0.92, 0.97, 1.0),
+                                   sigmas=[sigma[k] for k in ("brain", "csf", "skull", "scalp")], verbose="error")
+    rr = np.array([t["dipoles"][name]["pos_m"] for name in COMPONENTS])
+    src = mne.setup_volume_source_space(pos=dict(rr=rr, nn=np.tile([0.0, 0.0, 1.0], (len(rr), 1))),
+                                        sphere=sphere, mindist=0.0, verbose="error")  # fmt: skip
+    fwd = mne.make_forward_solution(info, trans=None, src=src, bem=sphere, meg=False, eeg=True, verbose="error")
+    gain = fwd["sol"]["data"].reshape(len(EEG_60), len(rr), 3)
+    for k, (name, (_, ref)) in enumerate(COMPONENTS.items()):
+        g = gain[:, k] @ np.array(t["dipoles"][name]["ori"])
+        np.testing.assert_allclose(g / g[EEG_60.index(ref)], phys.patterns[name], atol=2e-3)
+    assert t["head_circumference_cm"] == pytest.approx(200 * np.pi * t["head_radius_m"], abs=1e-3)
+
+
+def test_p300_varies_from_trial_to_trial_with_the_reaction_time(ten_minute_subjects):
+    """truth.json's single-trial P300 (the dicts written there): amplitude CV ≥ 0.3 within each driver, and
+    latency tied to the RT."""
+    for sub in ten_minute_subjects:
+        trials = pd.DataFrame(sub.truth["trials"])
+        lead = trials[trials["type"] == "lead_brake"]
+        amp = lead["p300_uv"].to_numpy()
+        assert amp.std() / amp.mean() >= 0.3, amp.std() / amp.mean()
+        assert np.corrcoef(lead["rt_s"], lead["p300_latency_s"])[0, 1] > 0.3
+
+
+def _far_from(times: np.ndarray, events: np.ndarray, margin_s: float) -> np.ndarray:
+    if len(events) == 0:
+        return np.ones(len(times), dtype=bool)
+    return np.min(np.abs(times[:, None] - events[None]), axis=1) > margin_s
+
+
+def test_leg_emg_works_the_gas_too(ten_minute_raws):
+    """An envelope EMG detector finds the emergencies' EMG onsets but also bursts in normal driving (throttle
+    corrections, electrode spikes): ≥ 0.2 per minute more than 3 s from any stimulus or pedal press."""
+    from bci_brake.events import emg_onsets
+
+    away, minutes, found = 0, 0.0, []
+    for raw, ev in ten_minute_raws:
+        onsets = emg_onsets(raw.get_data(picks=["EMG"])[0], SFREQ)
+        busy = ev.loc[ev["trial_type"].isin(["lead_brake", "lead_slow", "brake_onset"]), "onset"].to_numpy()
+        away += int(_far_from(onsets, busy, 3.0).sum())
+        minutes += raw.times[-1] / 60
+        emergency = _onsets(ev, "emg_onset")[~_far_from(_onsets(ev, "emg_onset"), _onsets(ev, "lead_brake"), 1.5)]
+        found += [np.min(np.abs(onsets - t)) < 0.05 for t in emergency]
+    assert away / minutes >= 0.2, away / minutes
+    assert np.mean(found) >= 0.9, np.mean(found)
+
+
+def test_braking_movement_leaves_muscle_artefacts_in_the_eeg(ten_minute_raws):
+    """20–45 Hz power at T7/T8/FT7/FT8 (the good ones) in the 0.4 s after EMG onset is ≥ 1.3× the 0.4 s
+    before, averaged over every press."""
+    from scipy.signal import butter, sosfiltfilt
+
+    pre, post = [], []
+    n = int(0.4 * SFREQ)
+    for raw, ev in ten_minute_raws:
+        x = raw.get_data(picks=[ch for ch in ("T7", "T8", "FT7", "FT8") if ch not in raw.info["bads"]])
+        x = sosfiltfilt(butter(4, [20.0, 45.0], btype="band", fs=SFREQ, output="sos"), x, axis=-1)
+        for k in np.round(_onsets(ev, "emg_onset") * SFREQ).astype(int):
+            pre.append(np.mean(x[:, k - n : k] ** 2))
+            post.append(np.mean(x[:, k : k + n] ** 2))
+    assert np.mean(post) >= 1.3 * np.mean(pre), np.mean(post) / np.mean(pre)

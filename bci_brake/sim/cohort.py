@@ -166,11 +166,12 @@ def events_table(scen: Scenario, sfreq: float) -> pd.DataFrame:
 
 def _truth(scen: Scenario, phys: Physiology, sig: Signals) -> dict:
     """Per-subject ground truth (the ``sub-XX`` entry of truth.json)."""
-    p300 = {id(t): (lat, amp) for t, lat, amp in zip(scen.stimuli(), sig.p300_latency_s, sig.p300_uv)}
+    p300 = {id(t): (lat, amp, bool(lapse))
+            for t, lat, amp, lapse in zip(scen.stimuli(), sig.p300_latency_s, sig.p300_uv, sig.lapse)}  # fmt: skip
     trials = []
     for t in scen.trials:
         p = t.press
-        lat, amp = p300.get(id(t), (None, None))
+        lat, amp, lapse = p300.get(id(t), (None, None, None))
         trials.append({
             "type": t.kind,
             "onset_s": round(t.onset_s, 6),
@@ -181,6 +182,7 @@ def _truth(scen: Scenario, phys: Physiology, sig: Signals) -> dict:
             "collision": t.collision,
             "p300_latency_s": None if lat is None else round(float(lat), 6),
             "p300_uv": None if amp is None else round(float(amp), 6),
+            "lapse": lapse,
         })  # fmt: skip
     return {
         "clock_offset_s": round(scen.clock.offset_s, 9),

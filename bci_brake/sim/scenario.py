@@ -46,6 +46,11 @@ VOLUNTARY_P = 0.27
 VOLUNTARY_MARGIN_S = 8.0
 #: Collision probability: logistic in the RT, centred at 0.82 s, 50 ms scale (~17 % of emergencies).
 COLLISION_RT_S, COLLISION_SCALE_S = 0.82, 0.05
+#: Throttle corrections while following (lift the foot by 10–50 % of the gas for 0.3–2 s): a per-driver rate
+#: of 1–4 per minute, none within CORRECTION_MARGIN_S of a press.
+CORRECTION_PER_MIN, CORRECTION_MARGIN_S = (1.0, 4.0), 1.5
+#: Probability that a self-paced brake is preceded by coasting (the gas lifted 0.6–2 s before the brake).
+COAST_P = 0.7
 
 STIMULUS_TYPES = ("lead_brake", "lead_slow")
 
@@ -150,6 +155,9 @@ class Scenario:
     trials: list[Trial]
     n_frames: int
     gas_level: tuple[np.ndarray, np.ndarray, np.ndarray] = field(repr=False)
+    #: Throttle lifts, shape (n_lifts, 5): onset (s, EEG clock), depth (fraction of the cruise level removed),
+    #: lift, hold and return times (s); sorted by onset.
+    gas_lifts: np.ndarray = field(repr=False, default_factory=lambda: np.empty((0, 5)))
 
     @property
     def presses(self) -> list[Press]:
@@ -174,9 +182,10 @@ class Scenario:
         return out
 
     def gas(self, t: np.ndarray) -> np.ndarray:
-        """Gas-pedal position in [0, 1] at EEG times `t` (s): a slowly varying cruise level, released within
-        40 ms of EMG onset (the tibialis lifts the foot off it, before it reaches the brake) and pressed again
-        after the brake is released; eased for unanswered slow-downs."""
+        """Gas-pedal position in [0, 1] at EEG times `t` (s): a slowly varying cruise level with the throttle
+        lifts of :attr:`gas_lifts` (corrections, coasting, easing for slow-downs), released within 40 ms of
+        EMG onset (the tibialis lifts the foot off it, before it reaches the brake) and pressed again after
+        the brake is released."""
         t = np.asarray(t, dtype=float)
         amp, freq, phase = self.gas_level
         level = 0.6 + (amp[:, None] * np.sin(2 * np.pi * freq[:, None] * t + phase[:, None])).sum(0)
@@ -185,10 +194,12 @@ class Scenario:
             off = np.clip((t - p.emg_onset_s) / 0.04, 0, 1)
             on = np.clip((t - p.gas_back_s) / 0.5, 0, 1)
             factor *= 1 - off * (1 - on)
-        for trial in self.stimuli("lead_slow"):
-            if trial.press is None:
-                ease = np.clip((t - trial.onset_s - 0.6) / 0.3, 0, 1) * np.clip((trial.onset_s + 2.4 - t) / 0.6, 0, 1)
-                factor *= 1 - 0.5 * ease
+        for onset, depth, lift, hold, back in self.gas_lifts:
+            i0, i1 = np.searchsorted(t, [onset, onset + lift + hold + back])
+            tt = t[i0:i1] - onset
+            down = np.clip(tt / lift, 0, 1)
+            up = np.clip((tt - lift - hold) / back, 0, 1)
+            factor[i0:i1] *= 1 - depth * (1 - np.cos(np.pi * down)) / 2 * (1 + np.cos(np.pi * up)) / 2
         return np.clip(level, 0, 1) * factor
 
     def lead_light(self, t: np.ndarray) -> np.ndarray:
@@ -331,7 +342,43 @@ def simulate_scenario(rng: np.random.Generator, duration_s: float, sfreq: float)
     trials += _voluntary_trials(rng, [t.onset_s for t in trials], clock.to_eeg(n_frames / FRAME_RATE))
     trials.sort(key=lambda t: t.onset_s)
     gas_level = (rng.uniform(0.02, 0.08, 3), rng.uniform(0.005, 0.05, 3), rng.uniform(0, 2 * np.pi, 3))
-    return Scenario(duration_s, clock, rt_median, trials, n_frames, gas_level)
+    lifts = _gas_lifts(rng, trials, float(clock.to_eeg(n_frames / FRAME_RATE)))
+    return Scenario(duration_s, clock, rt_median, trials, n_frames, gas_level, lifts)
+
+
+def _gas_lifts(rng: np.random.Generator, trials: list[Trial], t_end: float) -> np.ndarray:
+    """Throttle lifts of one drive, shape (n, 5) (see :attr:`Scenario.gas_lifts`).
+
+    Drawn after everything else, so the stimuli, RTs and presses of a seed do not depend on them.
+
+    - Corrections: Poisson at a per-driver rate in :data:`CORRECTION_PER_MIN`, depth 10–50 %, lift 0.15–0.5 s,
+      hold 0.3–2 s, return 0.3–1 s; none within :data:`CORRECTION_MARGIN_S` of a press.
+    - Coasting before a self-paced brake (probability :data:`COAST_P`): from 0.6–2 s before its EMG onset,
+      depth 50–90 %, lift 0.2–0.5 s, held until the gas comes back after the brake.
+    - Easing for an unanswered slow-down: half the gas from 0.6 s after the light, for 0.9 s (as before).
+    """
+    presses = [t.press for t in trials if t.press is not None]
+    rate = rng.uniform(*CORRECTION_PER_MIN)
+    n = rng.poisson(rate * t_end / 60)
+    onset = np.sort(rng.uniform(0, t_end - 4.0, n))
+    rows = np.column_stack([onset, rng.uniform(0.1, 0.5, n), rng.uniform(0.15, 0.5, n), rng.uniform(0.3, 2.0, n),
+                            rng.uniform(0.3, 1.0, n)])  # fmt: skip
+    busy = np.array([(p.t_move - CORRECTION_MARGIN_S, p.gas_back_s + CORRECTION_MARGIN_S) for p in presses])
+    end = rows[:, 0] + rows[:, 2:].sum(axis=1)
+    if len(busy):
+        clash = (rows[:, 0, None] < busy[None, :, 1]) & (end[:, None] > busy[None, :, 0])
+        rows = rows[~clash.any(axis=1)]
+    extra = []
+    for trial in trials:
+        p = trial.press
+        if trial.kind == "voluntary_brake" and rng.random() < COAST_P:
+            lead, lift = rng.uniform(0.6, 2.0), rng.uniform(0.2, 0.5)
+            start = p.emg_onset_s - lead
+            extra.append((start, rng.uniform(0.5, 0.9), lift, p.gas_back_s - start - lift, 0.5))
+        elif trial.kind == "lead_slow" and p is None:
+            extra.append((trial.onset_s + 0.6, 0.5, 0.3, 0.9, 0.6))
+    rows = np.vstack([rows, np.asarray(extra, dtype=float).reshape(-1, 5)])
+    return rows[np.argsort(rows[:, 0], kind="stable")]
 
 
 def _voluntary_trials(rng: np.random.Generator, stim_onsets: list[float], t_end: float) -> list[Trial]:
