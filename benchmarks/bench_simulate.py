@@ -43,10 +43,10 @@ def _cohort(subjects: int, minutes: float) -> tuple[float, float, float]:
 def _one_subject(minutes: float) -> tuple[float, float, float]:
     """Synthesis time, BIDS write time (s) and traced peak memory (MiB) of one subject in this process."""
     from bci_brake.sim import bids_writer, cohort
-    from bci_brake.sim.physiology import head_model
+    from bci_brake.sim.physiology import template_head
     from bci_brake.sim.scenario import FRAME_RATE
 
-    head_model()  # built once per process; not part of a subject's cost
+    template_head()  # the template sphere is fitted once per process; each subject's own forward model is timed
     tracemalloc.start()
     t0 = time.perf_counter()
     sub = cohort.simulate_subject(0, 0, minutes, 200.0, 50.0, False)
