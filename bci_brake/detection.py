@@ -13,6 +13,10 @@ import numpy as np
 
 from .validation import ConfigError, ValidationError
 
+#: Seconds between scores of a trace: pseudo-online evaluation, the traces a ``far`` threshold is measured on,
+#: and the default of live sessions.
+SCORING_STEP_S = 0.05
+
 
 @dataclass(frozen=True)
 class DetectionRule:

@@ -137,6 +137,7 @@ def train(ws, pipeline="riemann-xdawn-ts", random_state: int = 0, threshold=None
     from .pipelines.normal_traces import normal_runs
     from .pipelines.registry import (FAR_DETECTOR, build_estimator, build_preprocessor, load_pipeline_config,
                                      validate_threshold)
+    from .pipelines.riemann import as_pyriemann
     from .pipelines.splits import fit_estimator, inner_splits, predict_positive
 
     t0 = time.perf_counter()
@@ -184,10 +185,7 @@ def train(ws, pipeline="riemann-xdawn-ts", random_state: int = 0, threshold=None
 
     final = build_estimator(config, pre.model_sfreq_, random_state=random_state, progress=progress)
     final = fit_estimator(final, Xp, y, groups=groups, times=times)
-    if any(step["name"] == "XdawnCovariances" for step in config["steps"]):
-        from .pipelines.riemann import as_pyriemann
-
-        final = as_pyriemann(final)
+    final = as_pyriemann(final)  # saved models hold only stock pyRiemann types (a no-op for other pipelines)
     needs_reference = bool(getattr(final, "needs_reference", False))
 
     p_oof, y_oof = oof[scored], y[scored]

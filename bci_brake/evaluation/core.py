@@ -12,6 +12,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
+from ..detection import SCORING_STEP_S
 from ..recording import Recording
 from ..validation import ConfigError, ValidationError, check_output_dir, check_positive
 from ..windows import WindowSet, WindowSpec, extract_windows, sliding_windows
@@ -67,7 +68,7 @@ def evaluate(
     n_blocks: int = 5,
     gap_s: float | None = None,
     n_folds: int | None = None,
-    step_s: float = 0.05,
+    step_s: float = SCORING_STEP_S,
     rule: DetectionRule | None = None,
     n_permutations: int = 200,
     report: bool = True,

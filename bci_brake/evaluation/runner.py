@@ -13,6 +13,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ..detection import SCORING_STEP_S
 from ..threads import fixed_blas
 from ..windows import WindowSet
 from .schemes import Fold
@@ -70,7 +71,7 @@ class FoldTask:
     config: dict
     fold: Fold
     random_state: int
-    step_s: float = 0.05
+    step_s: float = SCORING_STEP_S
 
 
 @fixed_blas()

@@ -33,6 +33,7 @@ from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from pathlib import Path
 
+from ..detection import SCORING_STEP_S, DetectionRule
 from ..validation import ConfigError
 
 #: Environment variable naming a folder of pipeline YAML files that replaces ``models/pipelines``.
@@ -46,9 +47,11 @@ PREPROCESSING_KEYS = ("l_freq", "h_freq", "order", "reference", "model_sfreq", "
 RECENTERING = ("none", "unsupervised")
 CALIBRATION = ("none", "sigmoid")
 THRESHOLD_METHODS = ("far", "youden", "fixed")
-#: Detector a ``far`` threshold is measured with (trace step in s, refractory s, steps in a row), the defaults of
-#: the live detection rule and of ``bci-brake evaluate --scheme online``.
-FAR_DETECTOR = {"step_s": 0.05, "refractory_s": 2.0, "k_consecutive": 1}
+#: Detector a ``far`` threshold is measured with (trace step in s, refractory s, steps in a row): the defaults of
+#: the live detection rule (:class:`~bci_brake.detection.DetectionRule`) and of ``bci-brake evaluate --scheme
+#: online``.
+FAR_DETECTOR = {"step_s": SCORING_STEP_S, "refractory_s": DetectionRule.refractory_s,
+                "k_consecutive": DetectionRule.k_consecutive}  # fmt: skip
 #: Default target false-alarm rate (per minute of normal driving) for ``threshold: {method: far}``.
 DEFAULT_FAR_PER_MIN = 1.0
 
