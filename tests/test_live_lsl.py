@@ -150,6 +150,8 @@ def test_live_frame_labels_match_bci_brake_label(live_setup, replayed):
     assert list(live.columns) == list(LABEL_COLUMNS)
     offline = bb.label_frames(rec, model)
     assert live["frame"].tolist() == offline["frame"].tolist()  # every frame once, in frame order
+    for col in ("subject", "session", "run", "model"):
+        assert (live[col] == offline[col]).all(), col
     np.testing.assert_array_equal(live["t_sim"], offline["t_sim"])
     np.testing.assert_array_equal(live["i_brake"], offline["i_brake"])
     fit = replayed["summary"]["clock_fit"]
@@ -218,6 +220,35 @@ def test_calibration_span_is_not_scored(live_setup):
     player.close()
     ends = session.scores()["sample"].to_numpy()
     assert ends.min() == 1999 and ends.size == (3000 - 2000) // 10 + 1  # the first score ends the 10th second
+
+
+def test_recentred_model_calibrates_on_the_first_seconds(live_setup):
+    import copy
+
+    from bci_brake.pipelines.registry import load_pipeline_config
+
+    from .synthetic_erp import erp_windowset
+
+    rec, _, _ = live_setup
+    config = copy.deepcopy(load_pipeline_config("riemann-xdawn-ts"))
+    config["recentering"] = "unsupervised"
+    model = bb.train(erp_windowset(n_subjects=2), pipeline=config, progress=False)  # a subset of the cap
+    assert model.needs_reference
+    offline = copy.deepcopy(model)
+    prefix = _prefix("recentre")
+    player = _manual(rec, prefix)
+    session = LiveSession(model, f"{prefix}-eeg", calibration_s=10.0, max_lag_steps=10**6,
+                          outlet_name=f"{prefix}-intention", log=lambda m: None).open()
+    player.push_eeg(0, 3000)
+    summary = session.run(idle_timeout_s=0.5)
+    player.close()
+    assert summary["calibration"] == "recentering" and summary["calibration_windows"] == 10
+    data = rec.eeg_data(model.ch_names)
+    calib_ends = np.arange(model.n_times - 1, 2000, 200)  # one window per second of the first 10 s
+    offline.set_reference(np.stack([data[:, e - model.n_times + 1 : e + 1] for e in calib_ends]))
+    ends = session.scores()["sample"].to_numpy()
+    assert ends.min() == 1999
+    np.testing.assert_allclose(session.scores()["p_brake"], _offline(rec, offline, ends), rtol=0, atol=1e-9)
 
 
 def test_stream_that_stops_and_returns(live_setup):
@@ -389,6 +420,9 @@ def test_cli_replay_and_live_stop_cleanly_on_sigterm(live_setup, tmp_path):
     cli = [sys.executable, "-m", "bci_brake"]
     replay = subprocess.Popen(cli + ["replay", rec.source, "--speed", "4", "--name-prefix", prefix, "--local"],
                               stderr=subprocess.PIPE, text=True)
+    for line in replay.stderr:  # wait until it plays
+        if line.startswith("replaying"):
+            break
     out = tmp_path / "scores.parquet"
     live = subprocess.Popen(cli + ["live", "--model", str(path), "--eeg-stream", f"{prefix}-eeg", "--calibration-s",
                                    "0", "--out", str(out), "--outlet-name", f"{prefix}-intention", "--local",

@@ -45,6 +45,9 @@ def live(
 
     from ..live.lsl import use_loopback
 
+    stop = threading.Event()
+    for sig in (signal.SIGINT, signal.SIGTERM):  # from the start: a stop while loading still ends cleanly
+        signal.signal(sig, lambda *_: stop.set())
     if local:
         use_loopback()
     from ..live.ledger import metrics_text
@@ -54,9 +57,6 @@ def live(
                           step_s=step_s, calibration_s=calibration_s, out=out, labels_out=labels_out,
                           registry=registry, api_key=api_key, outlet_name=outlet_name, buffer_s=buffer_s,
                           resolve_timeout_s=resolve_timeout_s, log=lambda m: typer.echo(m, err=True))  # fmt: skip
-    stop = threading.Event()
-    for sig in (signal.SIGINT, signal.SIGTERM):
-        signal.signal(sig, lambda *_: stop.set())
     session.open()
     typer.echo(f"scoring {eeg_stream} with {session.scorer.key} every {step_s:g} s"
                + (f" after {calibration_s:g} s of calibration" if calibration_s else "")

@@ -30,6 +30,9 @@ def replay(
     from ..live.lsl import use_loopback
     from ..validation import ValidationError, check_positive
 
+    stop = threading.Event()
+    for sig in (signal.SIGINT, signal.SIGTERM):  # from the start: a stop while reading still ends cleanly
+        signal.signal(sig, lambda *_: stop.set())
     check_positive(speed, "speed")
     recs = read_dataset(data, subjects=subjects, progress=False)
     if len(recs) != 1:
@@ -42,9 +45,6 @@ def replay(
 
     rec = recs[0]
     player = Replayer(rec, name_prefix=name_prefix, speed=speed)
-    stop = threading.Event()
-    for sig in (signal.SIGINT, signal.SIGTERM):
-        signal.signal(sig, lambda *_: stop.set())
     streams = [f"{name_prefix}-eeg", f"{name_prefix}-markers"] + ([f"{name_prefix}-frames"] if player.frames else [])
     typer.echo(f"replaying {rec.key}: {player.duration_s:.1f} s, {len(player.ch_names)} channels at "
                f"{player.sfreq:g} Hz, speed {speed:g}{', looping' if loop else ''}; streams {', '.join(streams)}; "

@@ -69,7 +69,8 @@ class Replayer:
         self.ch_names = eeg_names + aux
         self.n_samples = self.data.shape[0]
         self.chunk = max(1, int(round(chunk_s * self.sfreq)))
-        tag = {"speed": repr(self.speed), "subject": recording.subject, "recording": recording.key}
+        tag = {"speed": repr(self.speed), "subject": recording.subject, "session": recording.session or "",
+               "run": recording.run or "", "recording": recording.key}
 
         info = StreamInfo(f"{self.prefix}-eeg", "EEG", len(self.ch_names), self.sfreq, "float64", f"{self.prefix}-eeg")
         info.set_channel_names(self.ch_names)

@@ -240,6 +240,8 @@ class LiveSession:
         self._scale = np.r_[scale, np.ones(len(brake[:1]))]
         self._has_brake = bool(brake)
         self.speed = float(desc_value(sinfo, "speed") or 1.0)
+        # the label schema's identifiers, as the sender describes its recording
+        self.ids = {k: desc_value(sinfo, k) or "" for k in ("subject", "session", "run")}
         self._rate = self.sfreq * self.speed  # samples per second of stamps
         self.eeg_inlet = inlet
         self._tc = time_correction(inlet, timeout_s=self.resolve_timeout_s)
@@ -348,6 +350,8 @@ class LiveSession:
         self._tc_at = now
         try:
             self._tc = time_correction(self.eeg_inlet, timeout_s=0.01)
+            if self.marker_inlet is not None:
+                self._tc_markers = time_correction(self.marker_inlet, timeout_s=0.01)[0]
         except ValidationError:
             pass
 
@@ -555,19 +559,11 @@ class LiveSession:
 
         parts = {k: np.concatenate([b[k] for b in self._labels]) if self._labels else np.empty(0)
                  for k in ("frame", "t_sim", "t_eeg", "p_eeg", "i_eeg", "i_brake", "quality")}  # fmt: skip
-        df = pd.DataFrame({"subject": self._subject(), "session": "", "run": "", **parts,
+        df = pd.DataFrame({**self.ids, **parts,
                            "model": self.scorer.key}, columns=list(LABEL_COLUMNS))  # fmt: skip
         df = df.astype({"frame": np.int64, "i_eeg": np.int8, "i_brake": np.int8, "quality": str,
                         "subject": str, "session": str, "run": str, "model": str})  # fmt: skip
         return df.sort_values("frame", kind="stable").reset_index(drop=True)
-
-    def _subject(self) -> str:
-        from .lsl import desc_value
-
-        try:
-            return desc_value(self.eeg_inlet.get_sinfo(timeout=1.0), "subject") or ""
-        except Exception:  # the sender is gone at the end of a session: the subject is just unknown
-            return ""
 
     def summary(self) -> dict:
         """Counts, clock, calibration and latency quantiles (``added_ms``, ``age_ms``, ``compute_ms``)."""
