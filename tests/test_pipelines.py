@@ -196,20 +196,19 @@ def _cnn_data(n_subjects: int = 3):
     return X, np.asarray(ws.y), np.asarray(ws.subject).astype(str), np.asarray(ws.t, float)
 
 
-def test_cnn_fit_is_braindecodes_eegclassifier_math():
+def test_cnn_fit_is_braindecodes_eegclassifier_math(monkeypatch):
     """Same seed, batches, dropout draws and early-stopping rule as the skorch loop it replaces: the per-epoch
     training losses are equal and the weights agree to float32 rounding."""
     import torch
+    from braindecode import EEGClassifier
 
-    from benchmarks.bench_cnn_training import _skorch_fit
     from bci_brake.pipelines.cnn import CNNClassifier
+    from benchmarks.bench_cnn_training import _skorch_fit
 
     X, y, g, t = _cnn_data()
     est = CNNClassifier(module_params={"F1": 4, "D": 2, "kernel_length": 12}, sfreq=50.0, max_epochs=3,
                         patience=3, batch_size=32, lr=0.005, device="cpu")
     seen = []
-    from braindecode import EEGClassifier
-
     fit = EEGClassifier.fit
 
     def spy(self, *args, **kwargs):
@@ -217,11 +216,8 @@ def test_cnn_fit_is_braindecodes_eegclassifier_math():
         seen.extend(h["train_loss"] for h in self.history)
         return out
 
-    EEGClassifier.fit = spy
-    try:
-        module, n_epochs, _ = _skorch_fit(est, X, y, g, t, n_threads=1)
-    finally:
-        EEGClassifier.fit = fit
+    monkeypatch.setattr(EEGClassifier, "fit", spy)
+    module, n_epochs, _ = _skorch_fit(est, X, y, g, t, n_threads=1)
     est.fit(X, y, groups=g, times=t)
     assert n_epochs == len(est.history_) == 3
     np.testing.assert_allclose([h["train_loss"] for h in est.history_], seen, rtol=1e-6)

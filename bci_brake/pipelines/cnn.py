@@ -14,12 +14,13 @@ Training choices, all recorded in the model card:
 
 The loop is the math of braindecode's ``EEGClassifier`` (skorch) with the settings this project used: the same
 initialisation, one shuffled permutation per epoch drawn from torch's global generator as skorch's
-``RandomSampler`` draws it, full batches only (braindecode's ``iterator_train__drop_last``), AdamW, class-weighted cross-entropy, ``valid_loss`` as skorch averages it (the mean of
-per-batch losses weighted by batch size) and skorch's ``EarlyStopping`` rule (an improvement is a loss below
-``(1 - 1e-4)`` times the best; stop after `patience` epochs without one). What it leaves out is what is not the
-network's own work: skorch's per-sample dataset indexing and collation, a ``valid_acc`` scoring callback, the
-conversion of the training set per epoch and validation in batches of `batch_size` with autograd bookkeeping
-(validation here is one pass under :func:`torch.inference_mode`).
+``RandomSampler`` draws it, full batches only (braindecode's ``iterator_train__drop_last``), AdamW,
+class-weighted cross-entropy, ``valid_loss`` as skorch averages it (the mean of per-batch losses weighted by
+batch size) and skorch's ``EarlyStopping`` rule (an improvement is a loss below ``(1 - 1e-4)`` times the best;
+stop after `patience` epochs without one). What it leaves out is what is not the
+network's own work: skorch's per-sample dataset indexing and collation of every batch, a ``valid_acc`` scoring
+callback, and validation through a second ``DataLoader`` in batches of `batch_size` (here one pass under
+:func:`torch.inference_mode`, the per-batch averaging done on the per-window losses).
 
 **Threads.** Training runs one torch thread unless ``n_threads`` says otherwise. These networks have a few
 thousand weights and every layer is small, so OpenMP's fork-join costs more than the second core gives back,
