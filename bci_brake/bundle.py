@@ -25,6 +25,7 @@ import json
 import os
 import pickle
 import re
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -53,6 +54,9 @@ _REQUIRED_CARD_KEYS = ("name", "version", "pipeline", "ch_names", "sfreq", "n_ti
                        "preprocessing", "threshold", "files")
 #: Windows preprocessed at once (bounds memory for large batches; results do not depend on it).
 _CHUNK = 4096
+#: Windows per work unit of continuous scoring: its float64 temporaries (~2 MB) stay in the CPU cache. Fixed, so
+#: results never depend on the thread count.
+CONTINUOUS_CHUNK = 256
 
 
 @dataclass(frozen=True)
@@ -107,6 +111,7 @@ class ModelBundle:
         self.window_spec = window_spec
         self.card = card
         self._fast = _compile_fast(preprocessor, estimator, self.n_times)
+        self._classify = None
 
     # -- identity and shape ----------------------------------------------------------------------------------
     @property
@@ -248,6 +253,72 @@ class ModelBundle:
                  self.preprocessor.iter_transform_continuous(data, ends, self.n_times, chunk=int(batch))]
         return np.concatenate(parts) if parts else np.empty(0)
 
+    def score_continuous(self, data, ends, n_threads: int = 1, name: str = "data") -> ScoreResult:
+        """Probabilities, decisions and window quality of many windows of one recording, filtering it once.
+
+        Equal to :meth:`score` of the windows ``data[:, e - n_times + 1 : e + 1]`` (probabilities to rounding,
+        tests check 1e-9; quality flags exactly).
+
+        Parameters
+        ----------
+        data : array-like, shape (n_channels, n_samples)
+            Raw EEG in volts at :attr:`sfreq`, channels in :attr:`ch_names` order.
+        ends : array-like of int, shape (n_windows,)
+            Non-decreasing sample index of each window's last sample (the scored instant).
+        n_threads : int
+            Threads working on chunks of windows at once (results do not depend on it).
+        name : str
+            What `data` is, for error messages.
+        """
+        parts = list(self.iter_score_continuous(data, ends, n_threads=n_threads, name=name))
+        if not parts:
+            return ScoreResult(np.empty(0), np.empty(0, np.int8), np.empty(0, dtype="<U8"))
+        return ScoreResult(*(np.concatenate([getattr(r, f) for r in parts]) for f in ("p_brake", "i_eeg", "quality")))
+
+    def iter_score_continuous(self, data, ends, batch: int = 4096, n_threads: int = 1,
+                              name: str = "data") -> Iterator[ScoreResult]:
+        """:meth:`score_continuous` in batches of up to `batch` windows (bounded memory, progress per batch).
+
+        The recording is filtered once (:class:`~bci_brake.preprocessing.ContinuousWindows`); chunks of
+        :data:`CONTINUOUS_CHUNK` preprocessed windows go to the compiled classifier
+        (:func:`~bci_brake.pipelines.fast.compile_fast_classifier`, the estimator itself where it does not apply)
+        and to the quality rule (:func:`~bci_brake.preprocessing.continuous_quality`) on `n_threads` threads.
+        """
+        from concurrent.futures import ThreadPoolExecutor
+
+        from .preprocessing import ContinuousWindows, continuous_quality
+
+        data = check_recording(data, len(self.card["ch_names"]), self.n_times, name=name)
+        ends = check_window_ends(ends, self.n_times, data.shape[1])
+        n_threads = max(1, int(n_threads))
+        classify = self._preprocessed_classifier()
+        per_batch = max(1, int(batch) // CONTINUOUS_CHUNK)
+
+        def chunk(lo: int) -> tuple[np.ndarray, np.ndarray]:
+            Xp = cw.windows(lo, lo + CONTINUOUS_CHUNK)
+            return classify(Xp), continuous_quality(Xp, data, ends[lo : lo + CONTINUOUS_CHUNK], self.n_times)
+
+        with fixed_blas():  # our threads share the cores over fixed chunks; BLAS runs one thread, reproducibly
+            cw = ContinuousWindows(self.preprocessor, data, ends, self.n_times, n_threads=n_threads)
+            starts = list(range(0, len(cw), CONTINUOUS_CHUNK))
+            with ThreadPoolExecutor(n_threads) as pool:
+                for g in range(0, len(starts), per_batch):
+                    done = list(pool.map(chunk, starts[g : g + per_batch]))
+                    p = np.concatenate([r[0] for r in done])
+                    yield ScoreResult(p_brake=p, i_eeg=(p >= self.threshold).astype(np.int8),
+                                      quality=np.concatenate([r[1] for r in done]))
+
+    def _preprocessed_classifier(self) -> Callable[[np.ndarray], np.ndarray]:
+        """Preprocessed windows → p: the compiled classifier where it covers the estimator (Riemannian
+        pipelines; equal to the estimator within 1e-9), else the estimator itself. Built once per estimator."""
+        if self._classify is None:
+            from .pipelines.fast import compile_fast_classifier
+
+            fast = compile_fast_classifier(self.estimator, self.preprocessor.n_out_)
+            self._classify = ((lambda Xp: np.asarray(fast(Xp), dtype=np.float64)) if fast is not None
+                              else self._proba)  # fmt: skip
+        return self._classify
+
     @fixed_blas()
     def set_reference(self, X_raw) -> ModelBundle:
         """Give a re-centred model unlabelled raw windows of the subject about to be scored.
@@ -262,6 +333,7 @@ class ModelBundle:
                              f"recentering {self.card.get('recentering', {}).get('method', 'none')!r}")
         self.estimator.set_reference(self._preprocess(self._check(X_raw)))
         self._fast = _compile_fast(self.preprocessor, self.estimator, self.n_times)
+        self._classify = None
         return self
 
     # -- persistence -----------------------------------------------------------------------------------------

@@ -20,7 +20,8 @@ Output schema (:data:`LABEL_COLUMNS`, DESIGN.md): subject, session, run (``""`` 
 (s), p_eeg, i_eeg (int8), i_brake (int8), quality, model (``name@version``); one row per frame in frame order.
 
 **Fast path.** Frames come every 50 ms and windows are 1 s long, so each EEG sample lies in ~20 windows. The
-in-process scorer filters each recording once: a causal filter's output over a window equals the continuous
+in-process scorer (:meth:`ModelBundle.iter_score_continuous`) filters each recording once: a causal filter's
+output over a window equals the continuous
 output plus the free response to the difference between the window's own initial state (steady state of its
 first sample, what :meth:`Preprocessor.transform` uses) and the continuous state there. The continuous states
 at all window starts come from the cascade's per-section signals (direct form II transposed) in a few vectorised
@@ -60,21 +61,19 @@ QUALITIES = ("ok", "artifact", "insufficient_context", "outside_recording")
 PEDAL_THRESHOLD = 0.1
 #: What scorers yield per batch: (n_windows, p_eeg (n,), quality (n,)).
 Batch = tuple[int, np.ndarray, np.ndarray]
-#: Windows per work unit of the in-process scorer: its float64 temporaries (~2 MB) stay in the CPU cache.
-CHUNK = 256
 #: Label-table format version, part of the resume digest: parts from another format are never reused.
 FORMAT_VERSION = 1
 
 
 # ------------------------------------------------------------------------------------------------- scorers
 class LocalScorer:
-    """Scores windows of one recording in process, filtering the recording once (see the module docstring).
+    """Scores windows of one recording in process, through :meth:`ModelBundle.iter_score_continuous`.
 
     Parameters
     ----------
     bundle : ModelBundle
     n_threads : int
-        Threads working on chunks of windows at once (NumPy, SciPy and BLAS release the GIL).
+        Threads working on chunks of windows at once.
     """
 
     def __init__(self, bundle, n_threads: int = 1):
@@ -85,13 +84,12 @@ class LocalScorer:
         self.n_times = bundle.n_times
         self.threshold = bundle.threshold
         self.model = bundle.key
-        self._classify = _classifier(bundle)
 
     def identity(self) -> str:
         """What the labels depend on: the card (weights' sha256 included once saved)."""
         return json.dumps(self.bundle.card, sort_keys=True, default=str)
 
-    def score(self, data: np.ndarray, ends: np.ndarray, batch_size: int) -> Iterator[Batch]:
+    def score(self, data: np.ndarray, ends: np.ndarray, batch_size: int, name: str = "data") -> Iterator[Batch]:
         """Yield ``(n_windows, p, quality)`` per batch of up to `batch_size` windows ending at `ends`.
 
         Parameters
@@ -102,45 +100,11 @@ class LocalScorer:
             Non-decreasing sample index of each window's last sample.
         batch_size : int
             Windows per yielded batch.
+        name : str
+            What `data` is, for error messages.
         """
-        from concurrent.futures import ThreadPoolExecutor
-
-        from .preprocessing import ContinuousWindows
-        from .threads import fixed_blas
-
-        n_threads = self.n_threads
-        per_batch = max(1, int(batch_size) // CHUNK)
-        with fixed_blas():  # our threads share the cores over fixed chunks; BLAS runs one thread, reproducibly
-            cw = ContinuousWindows(self.bundle.preprocessor, data, ends, self.n_times, n_threads=n_threads)
-            chunks = list(range(0, len(cw), CHUNK))
-            with ThreadPoolExecutor(n_threads) as pool:
-                for g in range(0, len(chunks), per_batch):
-                    group = chunks[g : g + per_batch]
-                    done = list(pool.map(lambda lo: self._chunk(cw, data, ends, lo, lo + CHUNK), group))
-                    p = np.concatenate([r[0] for r in done])
-                    yield p.size, p, np.concatenate([r[1] for r in done])
-
-    def _chunk(self, cw, data: np.ndarray, ends: np.ndarray, lo: int, hi: int):
-        from .preprocessing import FLAT_STD_V, PTP_LIMIT_V
-
-        Xp = cw.windows(lo, hi)
-        p = self._classify(Xp)
-        # the rule of preprocessing.window_quality: a preprocessed channel's peak-to-peak, or a flat raw channel
-        bad = (np.ptp(Xp, axis=-1).max(axis=-1) > PTP_LIMIT_V) | (
-            rolling_std(data, ends[lo:hi], self.n_times) < FLAT_STD_V
-        ).any(axis=0)
-        return p, np.where(bad, "artifact", "ok")
-
-
-def _classifier(bundle):
-    """Preprocessed windows → p: the pipelines' compiled classifier where it covers the estimator (Riemannian
-    pipelines; equal to the estimator within 1e-9), else the estimator itself."""
-    from .pipelines.fast import compile_fast_classifier
-
-    fast = compile_fast_classifier(bundle.estimator, bundle.preprocessor.n_out_)
-    if fast is not None:
-        return lambda Xp: np.asarray(fast(Xp), dtype=np.float64)
-    return lambda Xp: np.asarray(bundle.estimator.predict_proba(Xp), dtype=np.float64)[:, 1]
+        for r in self.bundle.iter_score_continuous(data, ends, int(batch_size), self.n_threads, name=name):
+            yield r.p_brake.size, r.p_brake, r.quality
 
 
 class RemoteScorer:
@@ -169,7 +133,9 @@ class RemoteScorer:
     def identity(self) -> str:
         return json.dumps(self.card, sort_keys=True, default=str)
 
-    def score(self, data: np.ndarray, ends: np.ndarray, batch_size: int) -> Iterator[Batch]:
+    def score(self, data: np.ndarray, ends: np.ndarray, batch_size: int, name: str = "data") -> Iterator[Batch]:
+        """As :meth:`LocalScorer.score`; the recording is checked here, before any window is sent."""
+        data = check_recording(data, len(self.ch_names), self.n_times, name=name)
         view = np.lib.stride_tricks.sliding_window_view(data, self.n_times, axis=1)  # (ch, n_starts, n_times)
         for lo in range(0, ends.size, batch_size):
             e = ends[lo : lo + batch_size]
@@ -202,25 +168,6 @@ def as_scorer(model, api_key: str | None = None, n_threads: int = 1):
     if isinstance(model, str | os.PathLike):
         return LocalScorer(load_model(model), n_threads)
     raise ValidationError(f"model: expected a ModelBundle, a bundle directory or an http(s) URL, got {model!r}")
-
-
-def rolling_std(data: np.ndarray, ends: np.ndarray, n_times: int) -> np.ndarray:
-    """Standard deviation of each channel over the raw windows ending at `ends`, shape (n_channels, n_windows).
-
-    Running sums over the span the windows cover, centred on its mean first so that a DC offset costs no
-    precision; equals ``windows.std(axis=-1)`` to rounding.
-    """
-    lo, hi = int(ends.min()) - n_times + 1, int(ends.max()) + 1
-    seg = np.asarray(data[:, lo:hi], dtype=np.float64)
-    seg = seg - seg.mean(axis=1, keepdims=True)
-    c1 = np.zeros((seg.shape[0], seg.shape[1] + 1))
-    c2 = np.zeros_like(c1)
-    np.cumsum(seg, axis=1, out=c1[:, 1:])
-    np.cumsum(seg * seg, axis=1, out=c2[:, 1:])
-    b, a = ends - lo + 1, ends - lo + 1 - n_times
-    mean = (c1[:, b] - c1[:, a]) / n_times
-    var = (c2[:, b] - c2[:, a]) / n_times - mean * mean
-    return np.sqrt(np.maximum(var, 0.0))
 
 
 # -------------------------------------------------------------------------------------------------- labels
@@ -298,12 +245,10 @@ def label_frames(
         idx = np.flatnonzero(scored)
         if idx.size:
             idx = idx[np.argsort(end[idx], kind="stable")]  # windows in time order (t_sim may tie)
-            # the bundle's own check (NaN/Inf, µV passed as volts) before any window is scored
-            data = check_recording(recording.eeg_data(scorer.ch_names), len(scorer.ch_names), scorer.n_times,
-                                   name=f"{recording.key} EEG")
+            data = recording.eeg_data(scorer.ch_names)  # each scorer checks it (NaN/Inf, µV) before scoring
             with tqdm(total=idx.size, desc=recording.key, unit="frame", disable=not progress, leave=False) as bar:
                 pos = 0
-                for n, p, q in scorer.score(data, end[idx], int(batch_size)):
+                for n, p, q in scorer.score(data, end[idx], int(batch_size), name=f"{recording.key} EEG"):
                     sel = idx[pos : pos + n]
                     p_eeg[sel], quality[sel] = p, q
                     pos += n

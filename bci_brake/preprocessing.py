@@ -415,6 +415,56 @@ def window_quality(
     quality : ndarray of str, shape (n_windows,)
         ``"ok"`` or ``"artifact"``. Windows are reported, never dropped.
     """
+    return _quality(Xp, X_raw.std(axis=-1), ptp_limit_v, flat_std_v)
+
+
+def continuous_quality(
+    Xp: np.ndarray, data: np.ndarray, ends: np.ndarray, n_times: int, ptp_limit_v: float = PTP_LIMIT_V,
+    flat_std_v: float = FLAT_STD_V,
+) -> np.ndarray:
+    """:func:`window_quality` of windows cut from one recording, without cutting the raw windows.
+
+    Parameters
+    ----------
+    Xp : ndarray, shape (n_windows, n_channels, n_out)
+        Preprocessed windows in volts.
+    data : ndarray, shape (n_channels, n_samples)
+        The raw recording, volts.
+    ends : ndarray of int, shape (n_windows,)
+        Sample index of each window's last sample.
+    n_times : int
+        Raw window length in samples.
+
+    Returns
+    -------
+    quality : ndarray of str, shape (n_windows,)
+    """
+    return _quality(Xp, rolling_std(data, ends, n_times).T, ptp_limit_v, flat_std_v)
+
+
+def _quality(Xp: np.ndarray, raw_std: np.ndarray, ptp_limit_v: float, flat_std_v: float) -> np.ndarray:
+    """The artifact rule: a preprocessed channel's peak-to-peak above the limit, or a flat raw channel
+    (`raw_std`, shape (n_windows, n_channels))."""
     ptp = np.ptp(Xp, axis=-1).max(axis=-1)
-    flat = (X_raw.std(axis=-1) < flat_std_v).any(axis=-1)
+    flat = (raw_std < flat_std_v).any(axis=-1)
     return np.where((ptp > ptp_limit_v) | flat, "artifact", "ok")
+
+
+def rolling_std(data: np.ndarray, ends: np.ndarray, n_times: int) -> np.ndarray:
+    """Standard deviation of each channel over the raw windows ending at `ends`, shape (n_channels, n_windows).
+
+    Running sums over the span the windows cover, centred on its mean first so that a DC offset costs no
+    precision; equals ``windows.std(axis=-1)`` to rounding.
+    """
+    lo, hi = int(ends.min()) - n_times + 1, int(ends.max()) + 1
+    seg = np.asarray(data[:, lo:hi], dtype=np.float64)
+    seg = seg - seg.mean(axis=1, keepdims=True)
+    c1 = np.zeros((seg.shape[0], seg.shape[1] + 1))
+    c2 = np.zeros_like(c1)
+    np.cumsum(seg, axis=1, out=c1[:, 1:])
+    np.cumsum(seg * seg, axis=1, out=c2[:, 1:])
+    b, a = ends - lo + 1, ends - lo + 1 - n_times
+    mean = (c1[:, b] - c1[:, a]) / n_times
+    var = (c2[:, b] - c2[:, a]) / n_times - mean * mean
+    return np.sqrt(np.maximum(var, 0.0))
+

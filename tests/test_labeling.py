@@ -21,7 +21,6 @@ from bci_brake.labeling import (
     label_dataset,
     label_frames,
     read_labels,
-    rolling_std,
 )
 from bci_brake.preprocessing import ContinuousWindows
 from bci_brake.validation import ValidationError
@@ -62,26 +61,21 @@ def test_continuous_windows_equal_per_window_preprocessing(bundle, recordings):
     np.testing.assert_allclose(got, ref, rtol=0, atol=1e-15)
 
 
-def test_fast_path_scores_equal_predict_proba_on_cut_windows(bundle, recordings):
-    """The tolerance of the fast path: |Δp| <= 1e-9 against ModelBundle.predict_proba of the cut windows;
-    window quality identical to ModelBundle.score."""
+def test_continuous_scores_equal_score_on_cut_windows(bundle, recordings):
+    """The tolerance of the filter-once path: |Δp| <= 1e-9 against ModelBundle.score of the cut windows; window
+    quality identical; the same bytes whatever the thread count; the labeler's batches are the bundle's."""
     data = recordings[1].eeg_data(bundle.ch_names)
     ends = np.arange(bundle.n_times - 1, data.shape[1], 23)
-    X = _cut(data, ends, bundle.n_times)
-    ref = bundle.score(X)
-    for n_threads in (1, 2):
-        out = list(LocalScorer(bundle, n_threads).score(data, ends, batch_size=600))
-        p = np.concatenate([o[1] for o in out])
-        quality = np.concatenate([o[2] for o in out])
-        assert sum(o[0] for o in out) == ends.size
-        np.testing.assert_allclose(p, bundle.predict_proba(X), rtol=0, atol=1e-9)
-        np.testing.assert_array_equal(quality, ref.quality)
-
-
-def test_rolling_std_matches_numpy(recordings):
-    data = recordings[0].eeg_data()[:5] + 0.01  # a 10 mV DC offset must not cost precision
-    ends = np.arange(199, 4000, 13)
-    np.testing.assert_allclose(rolling_std(data, ends, 200), _cut(data, ends, 200).std(axis=-1).T, rtol=1e-7)
+    ref = bundle.score(_cut(data, ends, bundle.n_times))
+    one = bundle.score_continuous(data, ends, n_threads=1)
+    np.testing.assert_allclose(one.p_brake, ref.p_brake, rtol=0, atol=1e-9)
+    np.testing.assert_array_equal(one.quality, ref.quality)
+    np.testing.assert_array_equal(one.i_eeg, (one.p_brake >= bundle.threshold).astype(np.int8))
+    two = bundle.score_continuous(data, ends, n_threads=2)
+    assert one.p_brake.tobytes() == two.p_brake.tobytes()
+    out = list(LocalScorer(bundle, 2).score(data, ends, batch_size=600))
+    assert [o[0] for o in out][:-1] == [512] * (len(out) - 1) and sum(o[0] for o in out) == ends.size
+    assert np.concatenate([o[1] for o in out]).tobytes() == one.p_brake.tobytes()
 
 
 # ------------------------------------------------------------------------------------------ frame labels

@@ -150,3 +150,29 @@ def test_sklearn_conventions():
     assert pre.get_params()["l_freq"] == 1.0
     assert pre.fit() is pre
     assert pre.describe()["model_sfreq"] == 100.0
+
+
+def test_rolling_std_matches_numpy():
+    from bci_brake.preprocessing import rolling_std
+
+    rng = np.random.default_rng(3)
+    data = rng.normal(0, 20e-6, (5, 4000)) + 0.01  # a 10 mV DC offset must not cost precision
+    ends = np.arange(199, 4000, 13)
+    windows = np.lib.stride_tricks.sliding_window_view(data, 200, axis=1)[:, ends - 199]
+    np.testing.assert_allclose(rolling_std(data, ends, 200), windows.std(axis=-1), rtol=1e-7)
+
+
+def test_continuous_quality_equals_window_quality():
+    from bci_brake.preprocessing import continuous_quality
+
+    rng = np.random.default_rng(4)
+    data = rng.normal(0, 10e-6, (4, 3000))
+    data[2, 1000:1400] = 0.0  # a channel that goes flat
+    data[1, 2000] += 1e-3  # a spike
+    ends = np.arange(199, 3000, 50)
+    X = np.ascontiguousarray(np.lib.stride_tricks.sliding_window_view(data, 200, axis=1)[:, ends - 199]
+                             .transpose(1, 0, 2))  # fmt: skip
+    Xp = X - X.mean(axis=-1, keepdims=True)
+    expected = window_quality(Xp, X)
+    assert {"ok", "artifact"} <= set(expected)
+    np.testing.assert_array_equal(continuous_quality(Xp, data, ends, 200), expected)

@@ -24,7 +24,6 @@ from bci_brake.validation import ValidationError
 from ..decode import NPY_DEFAULT_UNITS, windows_from_json, windows_from_npy
 from ..errors import UnsupportedMediaType
 from ..schemas import ErrorResponse, ScoreRequest, ScoreResponse
-from ..scoring import score_windows
 
 router = APIRouter(prefix="/v1", tags=["scoring"])
 
@@ -79,7 +78,7 @@ def _score(served, content_type: str, body: bytes, sfreq: float | None, units: s
         X = windows_from_json(body, bundle)
     else:
         X = windows_from_npy(body, sfreq, units or NPY_DEFAULT_UNITS, bundle)
-    result = score_windows(bundle, X)
+    result = bundle.score(X)
     out = {
         "model": served.ref,
         "p_brake": np.ascontiguousarray(result.p_brake, dtype=np.float64),

@@ -37,7 +37,6 @@ from bci_brake.validation import BciBrakeError, ValidationError, check_positive,
 from ..decode import JSON_DEFAULT_UNITS, channel_index, json_samples
 from ..errors import error_response, field_of
 from ..registry import UnknownModel
-from ..scoring import score_windows
 from ..security import key_matches, websocket_key
 
 log = logging.getLogger("bci_brake.api")
@@ -173,7 +172,7 @@ class StreamSession:
         for start, end in zip(starts, ends):
             window = check_windows(tail[np.newaxis, :, start : start + self.n_times], self.n_channels,
                                    self.n_times, name="chunk")
-            result = score_windows(self.bundle, window)
+            result = self.bundle.score(window)
             replies.append(orjson.dumps({
                 "type": "score", "sample": int(end), "t": float(end) / self.sfreq,
                 "p_brake": float(result.p_brake[0]), "i_eeg": int(result.i_eeg[0]),

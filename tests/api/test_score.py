@@ -282,12 +282,12 @@ def test_no_cors_headers_by_default(client):
 
 
 def test_server_faults_are_a_plain_500_logged_without_the_body(registry_dir, windows, monkeypatch, caplog):
-    import api.routes.score
+    from bci_brake.bundle import ModelBundle
 
     def broken(bundle, X):
         raise RuntimeError("scorer exploded")
 
-    monkeypatch.setattr(api.routes.score, "score_windows", broken)
+    monkeypatch.setattr(ModelBundle, "score", broken)
     body = npy_bytes(windows[:1])
     with caplog.at_level("ERROR", logger="bci_brake.api"), TestClient(
         create_app(registry=registry_dir), raise_server_exceptions=False
