@@ -2,26 +2,76 @@
 
 simulate → brain responses (ERPs, topomaps) → train a Riemannian and a CNN model on all subjects but one →
 cross-subject and pseudo-online reports → serve the models over HTTP → label the held-out subject's simulator
-frames through the server → stop it. Every step is a function; :func:`run_demo` chains them and returns where
-everything is. All numbers it prints describe simulated data.
+frames through the server → stop it → a summary of what was trained, how it did on the held-out driver and
+where everything is (also written to ``summary.json``). Every step is a function; :func:`run_demo` chains them
+and returns where everything is. All numbers it prints describe simulated data.
+
+Two sizes, the same steps and real models: :data:`QUICK` (the default, minutes on two cores) trains EEGNet for
+at most 6 epochs, chooses every threshold from 2 inner folds instead of 3-5, and reports on 3 subject folds;
+``--full`` (:data:`FULL`) runs the shipped pipeline configurations as they are and 4 report folds.
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 import os
 import socket
 import subprocess
 import sys
 import time
+from dataclasses import asdict, dataclass
 from pathlib import Path
 
 import numpy as np
 
 #: Pipelines of the demo's reports (the Haufe LDA baseline is added by the evaluation itself).
 REPORT_PIPELINES = ("riemann-xdawn-ts",)
-#: Subject folds of the demo's reports: GroupKFold keeps the loop within minutes on two cores.
-REPORT_FOLDS = 4
+
+
+@dataclass(frozen=True)
+class DemoSize:
+    """How much work the demo's models and reports do (``None``: the shipped pipeline's own setting).
+
+    Attributes
+    ----------
+    cnn_max_epochs, cnn_patience : int or None
+        EEGNet's epoch budget and early-stopping patience.
+    inner_folds : int or None
+        Inner folds whose out-of-fold scores (and 50 ms normal-driving traces) choose each model's threshold,
+        in training and in every report fold; each inner fold fits the model once more.
+    report_folds : int
+        Subject folds (GroupKFold) of the cross-subject and pseudo-online reports.
+    """
+
+    cnn_max_epochs: int | None
+    cnn_patience: int | None
+    inner_folds: int | None
+    report_folds: int
+
+
+#: ``make demo``: a CNN budget, a threshold search and fold counts that keep the loop to minutes on two cores.
+QUICK = DemoSize(cnn_max_epochs=6, cnn_patience=2, inner_folds=2, report_folds=3)
+#: ``--full``: the shipped configurations as they are (EEGNet: 20 epochs, patience 4; 3 inner folds for the CNN,
+#: 5 for the others) and four report folds.
+FULL = DemoSize(cnn_max_epochs=None, cnn_patience=None, inner_folds=None, report_folds=4)
+#: The baseline every report compares with (added by :func:`~bci_brake.evaluation.evaluate` when not given).
+BASELINE = "lda-haufe"
+
+
+def demo_config(pipeline: str, size: DemoSize) -> dict:
+    """The shipped configuration of `pipeline` with `size`'s budget."""
+    from .pipelines.registry import load_pipeline_config
+
+    config = load_pipeline_config(pipeline)
+    if size.inner_folds is not None:
+        config["inner_cv"]["n_splits"] = size.inner_folds
+    if "training" in config:
+        if size.cnn_max_epochs is not None:
+            config["training"]["max_epochs"] = size.cnn_max_epochs
+        if size.cnn_patience is not None:
+            config["training"]["patience"] = size.cnn_patience
+    return config
 
 
 def ensure_dataset(data_dir: Path, subjects: int = 12, minutes: float = 10.0, seed: int = 0) -> Path:
@@ -61,41 +111,67 @@ def plot_erps(recordings, out_dir: Path) -> dict[str, Path]:
     return paths
 
 
-def train_models(recordings, registry: Path, held_out: str, cnn_epochs: int | None = None) -> dict[str, Path]:
-    """Train ``demo-riemann`` (riemann-xdawn-ts) and ``demo-eegnet`` on every subject but `held_out`."""
+def train_models(recordings, registry: Path, held_out: str, size: DemoSize = QUICK) -> dict:
+    """Train ``demo-riemann`` (riemann-xdawn-ts) and ``demo-eegnet`` on every subject but `held_out`; save them.
+
+    Returns
+    -------
+    trained : dict
+        Model name → ``(bundle, path)``.
+    """
     from .bundle import save_to_registry
-    from .pipelines.registry import load_pipeline_config
-    from .training import format_summary, train
+    from .training import train
     from .windows import WindowSpec, extract_windows
 
     ws = extract_windows([r for r in recordings if r.subject != held_out], WindowSpec())
-    cnn = load_pipeline_config("eegnet")
-    if cnn_epochs:
-        cnn["training"]["max_epochs"] = cnn_epochs
-    paths = {}
-    for name, pipeline in (("demo-riemann", "riemann-xdawn-ts"), ("demo-eegnet", cnn)):
-        bundle = train(ws, pipeline=pipeline, random_state=0, name=name)
-        paths[name] = save_to_registry(bundle, registry, name=name)
-        print(format_summary(bundle, where=paths[name]))
-    return paths
+    trained = {}
+    for name, pipeline in (("demo-riemann", "riemann-xdawn-ts"), ("demo-eegnet", "eegnet")):
+        bundle = train(ws, pipeline=demo_config(pipeline, size), random_state=0, name=name)
+        trained[name] = (bundle, save_to_registry(bundle, registry, name=name))
+        c = bundle.card
+        print(f"  {name:13s} {c['pipeline']['name']:17s} inner-CV AUC {c['metrics']['inner_cv_auc_mean']:.3f}, "
+              f"threshold {c['threshold']:.3g}, {c['training']['duration_s']:.0f} s")
+    return trained
 
 
-def run_reports(recordings, out_dir: Path) -> dict[str, Path]:
-    """Cross-subject and pseudo-online reports of :data:`REPORT_PIPELINES` (+ the Haufe baseline)."""
+def held_out_auc(bundle, recording) -> float:
+    """ROC AUC of `bundle` on the training windows of `recording` (a driver it has not seen)."""
+    from .evaluation.metrics import roc_auc
+    from .windows import extract_windows
+
+    ws = extract_windows([recording], bundle.window_spec)
+    return float(roc_auc(np.asarray(ws.y), bundle.predict_proba(ws.X)))
+
+
+def run_reports(recordings, out_dir: Path, size: DemoSize = QUICK) -> dict:
+    """Cross-subject and pseudo-online reports of :data:`REPORT_PIPELINES` and :data:`BASELINE` at `size`.
+
+    A reduced configuration is written to ``out_dir/pipelines/<name>.yaml`` (the report names the pipeline and
+    that file holds what it ran); :data:`FULL` runs the shipped files.
+
+    Returns
+    -------
+    reports : dict
+        ``"cross"`` and ``"online"`` → ``{"report": path, "summary": path of summary.json, "n_folds": folds per
+        pipeline, "pipelines": the summary's per-pipeline entries}``.
+    """
+    import yaml
+
     from .evaluation import evaluate
 
-    paths = {}
+    pipelines = [BASELINE, *REPORT_PIPELINES]
+    if size != FULL:
+        (out_dir / "pipelines").mkdir(parents=True, exist_ok=True)
+        for i, name in enumerate(pipelines):
+            pipelines[i] = str(out_dir / "pipelines" / f"{name}.yaml")
+            Path(pipelines[i]).write_text(yaml.safe_dump(demo_config(name, size), sort_keys=False), encoding="utf-8")
+    reports = {}
     for scheme in ("cross", "online"):
-        res = evaluate(recordings, pipelines=REPORT_PIPELINES, scheme=scheme, out=out_dir / f"eval-{scheme}",
-                       n_folds=REPORT_FOLDS, command=f"python -m bci_brake.demo (scheme {scheme})")
-        paths[f"report-{scheme}"] = res.paths["report"]
-        for name, s in res.summary["pipelines"].items():
-            line = f"  {scheme:6s} {name:18s} AUC {s['auc_mean']:.3f} ± {s['auc_sd']:.3f}"
-            if scheme == "online":
-                line += (f", {s['detected_pct']:.0f} % detected, median lead {s['lead_ms_median']:.0f} ms before the "
-                         f"pedal, {s['false_alarms_per_min']:.2f} false alarms/min")
-            print(line + "  (simulated)")
-    return paths
+        res = evaluate(recordings, pipelines=pipelines, scheme=scheme, out=out_dir / f"eval-{scheme}",
+                       n_folds=size.report_folds, command=f"python -m bci_brake.demo (scheme {scheme})")
+        reports[scheme] = {"report": res.paths["report"], "summary": res.paths["report"].parent / "summary.json",
+                           "n_folds": res.summary["n_folds"], "pipelines": res.summary["pipelines"]}
+    return reports
 
 
 def _free_port() -> int:
@@ -104,44 +180,127 @@ def _free_port() -> int:
         return s.getsockname()[1]
 
 
-def start_server(registry: Path, port: int, timeout_s: float = 120.0) -> subprocess.Popen:
-    """Run ``bci-brake serve`` on 127.0.0.1:`port` in a child process and wait until it is ready."""
+def start_server(registry: Path, port: int, log: Path, timeout_s: float = 300.0) -> subprocess.Popen:
+    """Run ``bci-brake serve`` on 127.0.0.1:`port` in a child process and wait until it is ready.
+
+    The server's output — startup lines and one access-log line per request — goes to `log`, not to the
+    terminal, so the demo's own lines stay readable.
+    """
     import httpx
 
-    proc = subprocess.Popen(
-        [sys.executable, "-m", "bci_brake", "serve", "--registry", str(registry), "--port", str(port)],
-        env={**os.environ, "PYTHONUNBUFFERED": "1"},
-    )
+    log.parent.mkdir(parents=True, exist_ok=True)
+    with open(log, "wb") as sink:  # the child keeps its own descriptor
+        proc = subprocess.Popen(
+            [sys.executable, "-m", "bci_brake", "serve", "--registry", str(registry), "--port", str(port)],
+            env={**os.environ, "PYTHONUNBUFFERED": "1"}, stdout=sink, stderr=subprocess.STDOUT,
+        )
     deadline = time.monotonic() + timeout_s
     while time.monotonic() < deadline:
         if proc.poll() is not None:
-            raise RuntimeError(f"the server exited with status {proc.returncode}")
+            raise RuntimeError(f"the server exited with status {proc.returncode}; see {log}")
         try:
             if httpx.get(f"http://127.0.0.1:{port}/readyz", timeout=1.0).status_code == 200:
                 return proc
         except httpx.TransportError:
             pass
         time.sleep(0.25)
+    stop_server(proc)
+    raise RuntimeError(f"the server was not ready after {timeout_s:g} s; see {log}")
+
+
+def stop_server(proc: subprocess.Popen, timeout_s: float = 30.0) -> None:
+    """Stop the server child: SIGTERM, then SIGKILL if it has not exited after `timeout_s` (a server still
+    starting up does not handle SIGTERM until its startup is done)."""
     proc.terminate()
-    raise RuntimeError(f"the server was not ready after {timeout_s:g} s")
+    try:
+        proc.wait(timeout=timeout_s)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        proc.wait()
 
 
-def label_over_http(recording, url: str, out: Path) -> Path:
-    """Label every frame of `recording` through the scoring server at `url`; write Parquet atomically."""
+def label_over_http(recording, url: str, out: Path):
+    """Label every frame of `recording` through the scoring server at `url`; write Parquet atomically.
+
+    Returns
+    -------
+    labels : DataFrame
+        The frame labels (schema of :func:`~bci_brake.labeling.label_frames`).
+    """
     from .labeling import label_frames, write_labels
 
     labels = label_frames(recording, url, progress=True)
     write_labels(labels, out)
-    ok = labels["quality"].eq("ok")
-    print(f"  {len(labels)} frames labelled, {ok.mean():.1%} ok; I_EEG on {labels['i_eeg'][ok].mean():.1%} of ok "
-          f"frames, I_brake on {labels['i_brake'].mean():.1%} of frames")
-    return out
+    return labels
+
+
+def label_summary(labels, recording) -> dict:
+    """What the frame labels say about the driver's emergencies.
+
+    Returns
+    -------
+    summary : dict
+        ``n_frames``; ``ok_pct`` (frames of artifact-free EEG, %); ``n_emergencies`` (lead vehicle braking
+        followed by a press); ``n_flagged_before_pedal`` (emergencies with ``i_eeg = 1`` on an ok frame between
+        the stimulus and the press); ``normal_on_pct`` (% of ok frames at least 3 s from every stimulus and
+        press with ``i_eeg = 1``).
+    """
+    from .events import trials
+
+    t = labels["t_eeg"].to_numpy(float)
+    on = labels["i_eeg"].to_numpy() == 1
+    ok = labels["quality"].eq("ok").to_numpy()
+    tr = trials(recording.events)
+    targets = tr[tr["kind"] == "target"]
+    flagged = sum(bool((on & ok & (t >= s) & (t <= p)).any())
+                  for s, p in zip(targets["stim_s"], targets["pedal_s"]))
+    marks = np.sort(np.r_[tr["stim_s"].dropna().to_numpy(), tr["pedal_s"].dropna().to_numpy()])
+    if marks.size:
+        pos = np.clip(np.searchsorted(marks, t), 1, marks.size) - 1
+        near = np.minimum(np.abs(t - marks[pos]), np.abs(t - marks[np.minimum(pos + 1, marks.size - 1)])) < 3.0
+    else:
+        near = np.zeros(t.size, bool)
+    normal = ok & ~near
+    return {"n_frames": int(len(labels)), "ok_pct": float(100.0 * ok.mean()), "n_emergencies": int(len(targets)),
+            "n_flagged_before_pedal": int(flagged),
+            "normal_on_pct": float(100.0 * on[normal].mean()) if normal.any() else float("nan")}
+
+
+def format_summary(summary: dict) -> str:
+    """The closing lines of the demo: what was trained, how it did on the held-out driver, where things are."""
+    h = summary["held_out"]
+    lines = [f"Summary (all numbers from simulated data; {summary['size']} run, {summary['duration_s']:.0f} s)",
+             f"  trained on {summary['n_train_subjects']} simulated drivers, tested on sub-{h['subject']}, "
+             "a driver none of the models saw:"]
+    for name, m in summary["models"].items():
+        lines.append(f"    {name:13s} ({m['pipeline']}) held-out AUC {m['held_out_auc']:.3f}"
+                     f"  (inner-CV {m['inner_cv_auc']:.3f}; 0.5 = chance, 1 = perfect)")
+    lab = h["labels"]
+    lines.append(f"    through the server, {h['model']} flagged brake intention before the pedal in "
+                 f"{lab['n_flagged_before_pedal']} of {lab['n_emergencies']} emergencies and on "
+                 f"{lab['normal_on_pct']:.1f} % of normal-driving frames")
+    for scheme, what in (("cross", "cross-subject"), ("online", "pseudo-online")):
+        r = summary["reports"][scheme]
+        parts = []
+        for name, e in r["pipelines"].items():
+            part = f"{name} AUC {e['auc_mean']:.3f}"
+            if scheme == "online":
+                part += (f", {e['detected_pct']:.0f} % detected, median lead {e['lead_ms_median']:.0f} ms, "
+                         f"{e['false_alarms_per_min']:.2f} FA/min")
+            parts.append(part)
+        lines.append(f"  {what} report ({r['n_folds']} subject folds): " + "; ".join(parts))
+        lines.append(f"    {r['report']}")
+    lines += [f"  frame labels: {h['labels_path']}",
+              f"  models: {', '.join(str(m['path']) for m in summary['models'].values())}",
+              f"  figures: {summary['figures']['erp']}, {summary['figures']['topomap']}",
+              f"  this summary: {summary['path']}; serve the models with `make serve`"]
+    return "\n".join(lines)
 
 
 def run_demo(out_dir: Path = Path("out/demo"), data_dir: Path = Path("data/sim"),
              registry: Path = Path("models/registry"), subjects: int = 12, minutes: float = 10.0, seed: int = 0,
-             cnn_epochs: int | None = None) -> dict[str, Path]:
-    """Run the whole loop; return the paths of what it wrote."""
+             size: DemoSize = QUICK) -> dict[str, Path]:
+    """Run the whole loop at `size`; print the summary; return the paths of what it wrote."""
     from .io import read_dataset
 
     t0 = time.perf_counter()
@@ -149,41 +308,65 @@ def run_demo(out_dir: Path = Path("out/demo"), data_dir: Path = Path("data/sim")
     print("1/6 simulated cohort")
     recordings = read_dataset(ensure_dataset(Path(data_dir), subjects=subjects, minutes=minutes, seed=seed))
     held_out = recordings[-1].subject
+    rec = next(r for r in recordings if r.subject == held_out)
     print("2/6 brain responses")
     paths = plot_erps(recordings, out_dir)
     print(f"3/6 training on {len(recordings) - 1} subjects (sub-{held_out} held out)")
-    paths.update(train_models(recordings, Path(registry), held_out, cnn_epochs=cnn_epochs))
-    print("4/6 cross-subject and pseudo-online reports")
-    paths.update(run_reports(recordings, out_dir))
+    trained = train_models(recordings, Path(registry), held_out, size=size)
+    print(f"4/6 cross-subject and pseudo-online reports ({size.report_folds} subject folds)")
+    reports = run_reports(recordings, out_dir, size=size)
     port = _free_port()
-    print(f"5/6 serving {registry} on http://127.0.0.1:{port}")
-    server = start_server(Path(registry), port)
+    log = out_dir / "server.log"
+    print(f"5/6 serving {registry} on http://127.0.0.1:{port} (server log: {log})")
+    server = start_server(Path(registry), port, log)
     try:
         print(f"6/6 labelling sub-{held_out}'s frames over HTTP")
-        rec = next(r for r in recordings if r.subject == held_out)
         url = f"http://127.0.0.1:{port}/v1/models/demo-riemann"
-        paths["labels"] = label_over_http(rec, url, out_dir / f"labels-sub-{held_out}.parquet")
+        labels_path = out_dir / f"labels-sub-{held_out}.parquet"
+        labels = label_over_http(rec, url, labels_path)
     finally:
-        server.terminate()
-        server.wait(timeout=30)
-    print(f"done in {time.perf_counter() - t0:.0f} s; all numbers above are from simulated data")
+        stop_server(server)
+    summary = {
+        "simulated": True,
+        "size": "full" if size == FULL else "quick",
+        "demo_size": asdict(size),
+        "n_train_subjects": len(recordings) - 1,
+        "models": {name: {"pipeline": b.card["pipeline"]["name"], "path": str(path),
+                          "inner_cv_auc": b.card["metrics"]["inner_cv_auc_mean"],
+                          "held_out_auc": held_out_auc(b, rec),
+                          "training_s": b.card["training"]["duration_s"]}
+                   for name, (b, path) in trained.items()},
+        "held_out": {"subject": held_out, "model": labels["model"].iloc[0], "labels_path": str(labels_path),
+                     "labels": label_summary(labels, rec)},
+        "reports": {scheme: {"report": str(r["report"]), "summary": str(r["summary"]), "n_folds": r["n_folds"],
+                             "pipelines": {n: {k: e[k] for k in ("auc_mean", "auc_sd", "detected_pct",
+                                                                 "lead_ms_median", "false_alarms_per_min") if k in e}
+                                           for n, e in r["pipelines"].items()}}
+                    for scheme, r in reports.items()},
+        "figures": {k: str(paths[k]) for k in ("erp", "topomap")},
+        "path": str(out_dir / "summary.json"),
+        "duration_s": time.perf_counter() - t0,
+    }
+    (out_dir / "summary.json").write_text(json.dumps(summary, indent=2, default=float) + "\n", encoding="utf-8")
+    print(format_summary(summary))
+    paths.update({"demo-riemann": trained["demo-riemann"][1], "demo-eegnet": trained["demo-eegnet"][1],
+                  "report-cross": reports["cross"]["report"], "report-online": reports["online"]["report"],
+                  "labels": labels_path, "server-log": log, "summary": out_dir / "summary.json"})
     return paths
 
 
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--data", type=Path, default=Path("data/sim"), help="simulated BIDS dataset")
-    parser.add_argument("--out", type=Path, default=Path("out/demo"), help="figures, reports and labels")
+    parser.add_argument("--out", type=Path, default=Path("out/demo"), help="figures, reports, labels, summary")
     parser.add_argument("--registry", type=Path, default=Path("models/registry"), help="where models are saved")
     parser.add_argument("--subjects", type=int, default=12)
     parser.add_argument("--minutes", type=float, default=10.0)
-    parser.add_argument("--cnn-epochs", type=int, default=None, help="override the CNN's maximum epochs")
+    parser.add_argument("--full", action="store_true",
+                        help="the shipped CNN configuration (20 epochs, 3 inner folds) and 4 report folds")
     args = parser.parse_args(argv)
-    paths = run_demo(args.out, args.data, args.registry, subjects=args.subjects, minutes=args.minutes,
-                     cnn_epochs=args.cnn_epochs)
-    for name, path in paths.items():
-        print(f"{name}: {path}")
-    print("serve these models with `make serve`")
+    run_demo(args.out, args.data, args.registry, subjects=args.subjects, minutes=args.minutes,
+             size=FULL if args.full else QUICK)
 
 
 if __name__ == "__main__":

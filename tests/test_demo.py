@@ -1,4 +1,7 @@
-"""`make demo`: the whole loop (simulate, train, report, serve, label over HTTP) on a tiny cohort."""
+"""`make demo`: the whole loop (simulate, train, report, serve, label over HTTP) on a tiny cohort, its summary,
+and its command line."""
+
+import json
 
 import pandas as pd
 import pytest
@@ -6,16 +9,60 @@ import pytest
 
 @pytest.mark.slow
 @pytest.mark.integration
-def test_demo_runs_the_whole_loop(sim_dataset, tmp_path, monkeypatch):
+def test_demo_runs_the_whole_loop_and_its_summary_matches_the_reports(sim_dataset, tmp_path, capsys):
     import bci_brake.demo as demo
 
-    monkeypatch.setattr(demo, "REPORT_FOLDS", 3)
-    paths = demo.run_demo(out_dir=tmp_path / "out", data_dir=sim_dataset, registry=tmp_path / "registry",
-                          cnn_epochs=2)
-    for key in ("erp", "topomap", "report-cross", "report-online", "labels"):
+    tiny = demo.DemoSize(cnn_max_epochs=2, cnn_patience=1, inner_folds=2, report_folds=3)
+    paths = demo.run_demo(out_dir=tmp_path / "out", data_dir=sim_dataset, registry=tmp_path / "registry", size=tiny)
+    for key in ("erp", "topomap", "report-cross", "report-online", "labels", "summary", "server-log"):
         assert paths[key].is_file(), key
     assert (tmp_path / "registry" / "demo-riemann" / "1" / "card.json").is_file()
-    assert (tmp_path / "registry" / "demo-eegnet" / "1" / "card.json").is_file()
+    card = json.loads((tmp_path / "registry" / "demo-eegnet" / "1" / "card.json").read_text())
+    assert card["pipeline"]["training"]["max_epochs"] == 2 and card["pipeline"]["inner_cv"]["n_splits"] == 2
+    assert card["cnn"]["device"] == "cpu" and len(card["cnn"]["history"]) <= 2
     labels = pd.read_parquet(paths["labels"])
     assert labels["model"].iloc[0] == "demo-riemann@1"
     assert labels["frame"].is_monotonic_increasing and len(labels) > 1000
+
+    summary = json.loads(paths["summary"].read_text())
+    for scheme in ("cross", "online"):
+        report = json.loads((paths[f"report-{scheme}"].parent / "summary.json").read_text())
+        assert summary["reports"][scheme]["n_folds"] == report["n_folds"] == 3
+        assert set(report["pipelines"]) == {"lda-haufe", "riemann-xdawn-ts"}
+        for name, entry in summary["reports"][scheme]["pipelines"].items():
+            assert entry["auc_mean"] == pytest.approx(report["pipelines"][name]["auc_mean"], abs=1e-12)
+    assert summary["held_out"]["labels"]["n_frames"] == len(labels)
+    assert set(summary["models"]) == {"demo-riemann", "demo-eegnet"}
+    assert all(0.0 <= m["held_out_auc"] <= 1.0 for m in summary["models"].values())
+
+    out = capsys.readouterr().out
+    assert "Summary (all numbers from simulated data" in out and str(paths["labels"]) in out
+    assert "GET /readyz" not in out and "POST /v1/models" not in out  # the access log went to server.log
+    assert "POST /v1/models/demo-riemann/score" in paths["server-log"].read_text()
+
+
+def test_label_summary_counts_emergencies_flagged_before_the_pedal():
+    import numpy as np
+
+    from bci_brake.demo import label_summary
+
+    class Rec:  # two emergencies (stimulus 10 s / 40 s, pedal 10.7 s / 40.7 s)
+        events = pd.DataFrame({"onset": [10.0, 10.7, 40.0, 40.7],
+                               "trial_type": ["lead_brake", "brake_onset", "lead_brake", "brake_onset"]})
+
+    t = np.arange(0.0, 60.0, 0.05)
+    i_eeg = ((t >= 10.3) & (t <= 10.5)) | ((t >= 20.0) & (t < 21.0))  # first one flagged, one false stretch
+    labels = pd.DataFrame({"t_eeg": t, "i_eeg": i_eeg.astype(int), "quality": "ok"})
+    s = label_summary(labels, Rec())
+    assert (s["n_emergencies"], s["n_flagged_before_pedal"], s["n_frames"]) == (2, 1, t.size)
+    normal = np.abs(t[:, None] - np.array([10.0, 10.7, 40.0, 40.7])).min(axis=1) >= 3.0  # brute force
+    assert s["normal_on_pct"] == pytest.approx(100.0 * i_eeg[normal].mean()) and s["normal_on_pct"] > 0
+
+
+def test_demo_command_line_offers_the_full_loop(capsys):
+    from bci_brake.demo import main
+
+    with pytest.raises(SystemExit) as exc:
+        main(["--help"])
+    assert exc.value.code == 0
+    assert "--full" in capsys.readouterr().out
