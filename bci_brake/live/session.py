@@ -220,32 +220,12 @@ class LiveSession:
         from mne_lsl.lsl import StreamInfo, StreamInlet, StreamOutlet, local_clock
 
         from ..channels import pick_indices
-        from .lsl import desc_value, resolve, set_desc_values, time_correction, volts_per_unit
+        from .lsl import resolve, set_desc_values, time_correction
 
         sc = self.scorer
         name = self.names["eeg"]
-        inlet = StreamInlet(resolve(name, self.resolve_timeout_s, "eeg stream"), recover=True)
-        inlet.open_stream(timeout=self.resolve_timeout_s)
-        sinfo = inlet.get_sinfo(timeout=self.resolve_timeout_s)
-        ch = sinfo.get_channel_names()
-        if not ch or any(c is None for c in ch):
-            raise ValidationError(f"{name}: expected channel names in the stream description, got none")
-        check_sfreq(sinfo.sfreq, sc.sfreq, name=f"{name} sampling rate (the model's)")
-        picks = list(pick_indices(ch, sc.ch_names, what=name))
-        units = sinfo.get_channel_units() or [None] * len(ch)
-        scale = np.array([volts_per_unit(units[i], f"{name} channel {ch[i]}") for i in picks])
-        brake = [i for i, c in enumerate(ch) if c == "brake"]
-        self._n_model = len(picks)
-        self._picks = np.array(picks + brake[:1], dtype=np.intp)
-        self._scale = np.r_[scale, np.ones(len(brake[:1]))]
-        self._has_brake = bool(brake)
-        self.speed = float(desc_value(sinfo, "speed") or 1.0)
-        # the label schema's identifiers, as the sender describes its recording
-        self.ids = {k: desc_value(sinfo, k) or "" for k in ("subject", "session", "run")}
+        self._connect_eeg(resolve(name, self.resolve_timeout_s, "eeg stream"))
         self._rate = self.sfreq * self.speed  # samples per second of stamps
-        self.eeg_inlet = inlet
-        self._tc = time_correction(inlet, timeout_s=self.resolve_timeout_s)
-        self._tc_at = local_clock()
 
         self.marker_inlet = self.frames_inlet = None
         if self.names["markers"]:
@@ -293,12 +273,65 @@ class LiveSession:
 
         self.clock = OnlineClock(self.sfreq)
         self.counts = {"scored": 0, "skipped": 0, "lost_samples": 0, "gaps": 0, "stalls": 0, "restarts": 0,
-                       "alarms": 0, "frames": 0}  # fmt: skip
+                       "alarms": 0, "frames": 0, "reconnects": 0}  # fmt: skip
+        self._reconnect_at = -np.inf
         self._last_data = local_clock()
         self._stalled = False
         self._behind_logged = -np.inf
         self._opened = True
         return self
+
+    def _connect_eeg(self, found) -> None:
+        """Open an inlet on the resolved EEG stream `found` and check it against the card (names, units, rate)."""
+        from mne_lsl.lsl import StreamInlet, local_clock
+
+        from ..channels import pick_indices
+        from .lsl import desc_value, time_correction, volts_per_unit
+
+        sc, name = self.scorer, self.names["eeg"]
+        inlet = StreamInlet(found, recover=True)
+        inlet.open_stream(timeout=self.resolve_timeout_s)
+        sinfo = inlet.get_sinfo(timeout=self.resolve_timeout_s)
+        ch = sinfo.get_channel_names()
+        if not ch or any(c is None for c in ch):
+            raise ValidationError(f"{name}: expected channel names in the stream description, got none")
+        check_sfreq(sinfo.sfreq, sc.sfreq, name=f"{name} sampling rate (the model's)")
+        picks = list(pick_indices(ch, sc.ch_names, what=name))
+        units = sinfo.get_channel_units() or [None] * len(ch)
+        scale = np.array([volts_per_unit(units[i], f"{name} channel {ch[i]}") for i in picks])
+        brake = [i for i, c in enumerate(ch) if c == "brake"]
+        speed = float(desc_value(sinfo, "speed") or 1.0)
+        if getattr(self, "speed", speed) != speed:
+            raise ValidationError(f"{name}: expected the replay speed of the stream it replaces "
+                                  f"({self.speed:g}), got {speed:g}")  # fmt: skip
+        self._n_model = len(picks)
+        self._picks = np.array(picks + brake[:1], dtype=np.intp)
+        self._scale = np.r_[scale, np.ones(len(brake[:1]))]
+        self._has_brake = bool(brake)
+        self.speed = speed
+        # the label schema's identifiers, as the sender describes its recording
+        self.ids = {k: desc_value(sinfo, k) or "" for k in ("subject", "session", "run")}
+        self.eeg_inlet, self._eeg_uid = inlet, found.uid
+        self._tc = time_correction(inlet, timeout_s=self.resolve_timeout_s)
+        self._tc_at = local_clock()
+
+    def _reconnect(self, now: float) -> None:
+        """During a stall, look for a new outlet of the same name (a restarted sender) and move to it.
+
+        liblsl's own recovery (``recover=True``) does not always find a recreated outlet; a new stream of the same
+        name, checked like the first, continues the session (its stamps place the samples, gaps are counted).
+        """
+        from mne_lsl.lsl import resolve_streams
+
+        self._reconnect_at = now
+        found = [s for s in resolve_streams(timeout=0.2, name=self.names["eeg"]) if s.uid != self._eeg_uid]
+        if not found:
+            return
+        old = self.eeg_inlet
+        self._connect_eeg(found[0])
+        old._del()
+        self.counts["reconnects"] += 1
+        self.log(f"{self.names['eeg']}: connected to the restarted stream")
 
     # ------------------------------------------------------------------------------------------ main loop
     def run(self, stop: threading.Event | None = None, max_eeg_s: float | None = None,
@@ -329,6 +362,8 @@ class LiveSession:
                     self._stalled = True
                     self.counts["stalls"] += 1
                     self.log(f"warning: {self.names['eeg']}: no EEG for {now - self._last_data:.1f} s; waiting")
+                elif self._stalled and now - self._reconnect_at > 1.0:
+                    self._reconnect(now)
                 if idle_timeout_s is not None and now - self._last_data > idle_timeout_s:
                     break
                 self._poll_markers()
