@@ -12,10 +12,12 @@ Protocol (all JSON text messages except binary chunks):
    "quality": "ok"|"artifact"}``, where ``i`` is the index of the window's last sample counted from the first
    sample of the stream. The first window ends at sample ``n_times - 1``, then one every ``step`` samples.
 
-Each connection keeps a ring buffer of the last ``n_times`` raw samples (model channel order, volts); every
-scored window is passed whole, on its own, to the bundle, whose causal preprocessing runs over it exactly as
-offline, so a streamed score equals ``predict_proba(window[None])`` on the same raw window, bit for bit. Memory
-per connection is that buffer plus one chunk (at most ``max_chunk_bytes``; characters for JSON chunks). Errors
+Each connection decodes its chunks into volts in the model's channel order and hands them to a
+:class:`bci_brake.streaming.StreamScorer`, which keeps the ring buffer of the last ``n_times`` raw samples and
+the schedule, and scores every due window whole, on its own, through the bundle, whose causal preprocessing runs
+over it exactly as offline: a streamed score equals ``predict_proba(window[None])`` on the same raw window, bit
+for bit. Memory per connection is that buffer plus one chunk (at most ``max_chunk_bytes``; characters for JSON
+chunks). Errors
 send ``{"type": "error", "detail": ..., "field": ...}`` and close: 1008 for an invalid or late start message,
 1009 for a chunk above the limit, 1007 for an invalid chunk. State is dropped when the client disconnects.
 """
@@ -31,8 +33,9 @@ from fastapi import APIRouter, WebSocket
 from starlette.concurrency import run_in_threadpool
 from starlette.websockets import WebSocketDisconnect
 
+from bci_brake.streaming import StreamScorer
 from bci_brake.units import to_volts, volts_per_unit
-from bci_brake.validation import BciBrakeError, ValidationError, check_positive, check_sfreq, check_windows
+from bci_brake.validation import BciBrakeError, ValidationError, check_positive, check_sfreq
 
 from ..decode import JSON_DEFAULT_UNITS, channel_index, json_samples
 from ..errors import error_response, field_of
@@ -64,7 +67,8 @@ class StreamClosed(Exception):
 
 
 class StreamSession:
-    """State of one streaming connection: channel mapping, ring buffer and the next window due.
+    """Protocol state of one streaming connection: units, dtype and channel mapping, around its
+    :class:`~bci_brake.streaming.StreamScorer` (:attr:`scorer`).
 
     Parameters
     ----------
@@ -95,20 +99,16 @@ class StreamSession:
             raise ValidationError(f"dtype: expected one of {', '.join(DTYPES)}, got {dtype!r}")
         self.dtype = np.dtype(DTYPES[dtype])
         step_s = check_positive(start.get("step_s", bundle.window_spec.step_s), "step_s")
-        self.step = int(round(step_s * self.sfreq))
-        if self.step < 1:
+        step = int(round(step_s * self.sfreq))
+        if step < 1:
             raise ValidationError(f"step_s: expected at least one sample ({1 / self.sfreq:g} s), got {step_s:g}")
-        self.n_times = int(bundle.n_times)
-        self.n_channels = len(bundle.ch_names)
-        self.buffer = np.zeros((self.n_channels, self.n_times))  # last n_times samples, model order, volts
-        self.received = 0  # samples received since the stream started
-        self.next_end = self.n_times - 1  # last-sample index of the next window due
+        self.scorer = StreamScorer(bundle, step)
 
     def ready_message(self, ref: str) -> dict:
         """The server's reply to the start message."""
         return {
-            "type": "ready", "model": ref, "n_times": self.n_times, "ch_names": list(self.bundle.ch_names),
-            "sfreq": self.sfreq, "step": self.step, "step_s": self.step / self.sfreq,
+            "type": "ready", "model": ref, "n_times": self.scorer.n_times, "ch_names": list(self.bundle.ch_names),
+            "sfreq": self.sfreq, "step": self.scorer.step, "step_s": self.scorer.step / self.sfreq,
             "preprocessing": PREPROCESSING_NOTE,
         }
 
@@ -135,50 +135,21 @@ class StreamSession:
         return chunk
 
     def push(self, chunk: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Append a chunk; return the raw samples the windows now due are cut from.
-
-        Parameters
-        ----------
-        chunk : ndarray, shape (n_channels sent, n_samples)
-            Raw samples in the start message's units and channel order.
-
-        Returns
-        -------
-        tail : ndarray, shape (n_model_channels, n_times + n_samples)
-            The previous buffer followed by the chunk, volts, model channel order.
-        starts : ndarray of int, shape (n_due,)
-            Column in `tail` of each due window's first sample (windows are views, never stacked, so memory
-            stays at one buffer plus one chunk however small ``step_s`` is).
-        ends : ndarray of int, shape (n_due,)
-            Index of each due window's last sample from the stream start.
-        """
+        """Append a chunk (shape (n_channels sent, n_samples), the start message's units and channel order);
+        return what the due windows are cut from (:meth:`bci_brake.streaming.StreamScorer.push`)."""
         x = to_volts(chunk, self.units, name="chunk")
-        if not np.isfinite(x).all():
-            raise ValidationError("chunk: expected finite values, got NaN/Inf")
         if self.index is not None:
+            if not np.isfinite(x).all():  # channels the model does not use are refused too, as over REST
+                raise ValidationError("chunk: expected finite values, got NaN/Inf")
             x = x[self.index]
-        tail = np.concatenate([self.buffer, x], axis=1)  # stream sample j is column j - (received - n_times)
-        ends = np.arange(self.next_end, self.received + x.shape[1], self.step)
-        starts = ends - (self.received - self.n_times) - self.n_times + 1
-        self.buffer = np.ascontiguousarray(tail[:, -self.n_times :])
-        self.received += x.shape[1]
-        if ends.size:
-            self.next_end = int(ends[-1]) + self.step
-        return tail, starts, ends
+        return self.scorer.push(x)
 
     def score(self, tail: np.ndarray, starts: np.ndarray, ends: np.ndarray) -> list[bytes]:
-        """Score due windows one at a time (as ``predict_proba(window[None])``); one JSON message each."""
-        replies = []
-        for start, end in zip(starts, ends):
-            window = check_windows(tail[np.newaxis, :, start : start + self.n_times], self.n_channels,
-                                   self.n_times, name="chunk")
-            result = self.bundle.score(window)
-            replies.append(orjson.dumps({
-                "type": "score", "sample": int(end), "t": float(end) / self.sfreq,
-                "p_brake": float(result.p_brake[0]), "i_eeg": int(result.i_eeg[0]),
-                "quality": str(result.quality[0]),
-            }))
-        return replies
+        """Score the due windows; one JSON message each."""
+        sfreq = self.sfreq
+        return [orjson.dumps({"type": "score", "sample": s.sample, "t": s.sample / sfreq, "p_brake": s.p_brake,
+                              "i_eeg": s.i_eeg, "quality": s.quality})
+                for s in self.scorer.score(tail, starts, ends)]  # fmt: skip
 
 
 async def _deny(websocket: WebSocket, status: int, message: str) -> None:

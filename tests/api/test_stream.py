@@ -193,4 +193,4 @@ def test_due_windows_are_cut_from_one_buffer_plus_one_chunk(bundle, recording):
     assert tail.shape == (60, bundle.n_times + 800)  # nothing proportional to the number of windows
     assert ends.tolist() == list(range(199, 800)) and starts.size == ends.size
     np.testing.assert_array_equal(tail[:, starts[0] : starts[0] + 200], recording[:, :200])
-    assert session.buffer.shape == (60, bundle.n_times)
+    assert session.scorer.buffer.shape == (60, bundle.n_times)

@@ -1,0 +1,113 @@
+"""Scoring a continuous stream: a ring buffer of the last window and the schedule of windows due.
+
+A stream's samples arrive in chunks of any size. :class:`StreamScorer` keeps the last ``n_times`` raw samples
+(the bundle's window, context included), decides which windows are due — the first ends at stream sample
+``n_times - 1``, then one every `step` samples — and scores each whole window on its own through
+:meth:`ModelBundle.score`, whose causal preprocessing runs over it exactly as offline. So a streamed score equals
+``bundle.score(window[None])`` on the same raw window, bit for bit, whatever the chunking. Memory is one buffer
+plus one chunk: due windows are views into them, never stacked.
+
+The WebSocket route (``api.routes.stream``) only decodes its protocol into volts in the model's channel order
+and turns the results into messages.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .validation import ValidationError, check_windows
+
+
+@dataclass(frozen=True)
+class StreamScore:
+    """One scored window of a stream.
+
+    Attributes
+    ----------
+    sample : int
+        Index of the window's last sample, counted from the first sample of the stream.
+    p_brake : float
+    i_eeg : int
+        1 when ``p_brake >= threshold``.
+    quality : str
+        ``"ok"`` or ``"artifact"``.
+    """
+
+    sample: int
+    p_brake: float
+    i_eeg: int
+    quality: str
+
+
+class StreamScorer:
+    """The ring buffer and window schedule of one stream, scoring through its bundle.
+
+    Parameters
+    ----------
+    bundle : ModelBundle
+    step : int
+        Samples between consecutive scored windows (at the bundle's rate), at least 1.
+    """
+
+    def __init__(self, bundle, step: int):
+        if int(step) < 1:
+            raise ValidationError(f"step: expected at least one sample, got {step!r}")
+        self.bundle = bundle
+        self.step = int(step)
+        self.n_times = int(bundle.n_times)
+        self.n_channels = len(bundle.ch_names)
+        self.buffer = np.zeros((self.n_channels, self.n_times))  # last n_times samples, model order, volts
+        self.received = 0  # samples received since the stream started
+        self.next_end = self.n_times - 1  # last-sample index of the next window due
+
+    def push(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Append raw samples; return what the windows now due are cut from.
+
+        Parameters
+        ----------
+        x : ndarray, shape (n_channels, n_samples)
+            Raw EEG in volts, the bundle's channel order.
+
+        Returns
+        -------
+        tail : ndarray, shape (n_channels, n_times + n_samples)
+            The previous buffer followed by `x`.
+        starts : ndarray of int, shape (n_due,)
+            Column in `tail` of each due window's first sample.
+        ends : ndarray of int, shape (n_due,)
+            Index of each due window's last sample from the stream start.
+
+        Raises
+        ------
+        ValidationError
+            Wrong channel count, or NaN/Inf (refused before they enter the buffer, where they would spoil the
+            next windows too).
+        """
+        x = np.asarray(x, dtype=np.float64)
+        if x.ndim != 2 or x.shape[0] != self.n_channels:
+            raise ValidationError(f"chunk: expected shape ({self.n_channels}, n_samples), got {x.shape}")
+        if not np.isfinite(x).all():
+            raise ValidationError("chunk: expected finite values, got NaN/Inf")
+        tail = np.concatenate([self.buffer, x], axis=1)  # stream sample j is column j - (received - n_times)
+        ends = np.arange(self.next_end, self.received + x.shape[1], self.step)
+        starts = ends - (self.received - self.n_times) - self.n_times + 1
+        self.buffer = np.ascontiguousarray(tail[:, -self.n_times :])
+        self.received += x.shape[1]
+        if ends.size:
+            self.next_end = int(ends[-1]) + self.step
+        return tail, starts, ends
+
+    def score(self, tail: np.ndarray, starts: np.ndarray, ends: np.ndarray) -> list[StreamScore]:
+        """Score the due windows of :meth:`push`, one at a time (as ``bundle.score(window[None])``)."""
+        out = []
+        for start, end in zip(starts, ends):
+            window = check_windows(tail[np.newaxis, :, start : start + self.n_times], self.n_channels,
+                                   self.n_times, name="chunk")  # fmt: skip
+            r = self.bundle.score(window)
+            out.append(StreamScore(int(end), float(r.p_brake[0]), int(r.i_eeg[0]), str(r.quality[0])))
+        return out
+
+
+__all__ = ["StreamScore", "StreamScorer"]
