@@ -529,7 +529,8 @@ def test_default_cohort_is_realistically_hard_for_a_haufe_lda(tmp_path):
     root = tmp_path / "ds"
     simulate(root, subjects=4, minutes=10, seed=0, progress=False)
     aucs = [haufe_lda_auc(_read_raw(root, s), _events(root, s)) for s in ("01", "02", "03", "04")]
-    assert 0.75 <= np.median(aucs) <= 0.95, aucs
+    # 0.74 (0.69–0.80) since drivers vary from trial to trial (README, "Difficulty"); 0.83 before
+    assert 0.65 <= np.median(aucs) <= 0.90, aucs
 
 
 # ------------------------------------------------------------------------------- drivers differ like real ones
