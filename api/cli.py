@@ -42,6 +42,8 @@ def serve(
     workers: int = typer.Option(1, min=1, help="Worker processes (each loads the registry and keeps its own metrics)."),
     insecure: bool = typer.Option(False, "--insecure", help="Allow a non-loopback --host without an API key."),
     max_body_mb: float = typer.Option(16.0, min=0.001, help="Largest request body in MiB (larger: 413)."),
+    access_log: bool = typer.Option(True, "--access-log/--no-access-log",
+                                    help="Log one line per request (uvicorn's access log)."),
 ) -> None:
     """Serve the models of a registry over HTTP (REST scoring) and WebSocket (streaming)."""
     if not 0 <= port <= 65535:
@@ -59,7 +61,7 @@ def serve(
     # WebSocket messages are bounded by the protocol layer too, so a client cannot queue large messages
     # (uvicorn's defaults: 32 of 16 MiB) while its connection's handler is busy scoring.
     options = dict(host=host, port=port, timeout_keep_alive=KEEP_ALIVE_S, server_header=False,
-                   ws_max_size=DEFAULT_MAX_CHUNK_BYTES, ws_max_queue=WS_MAX_QUEUE)
+                   ws_max_size=DEFAULT_MAX_CHUNK_BYTES, ws_max_queue=WS_MAX_QUEUE, access_log=access_log)
     if workers == 1:
         uvicorn.run(create_app(registry=registry, api_key=api_key, max_body_bytes=max_body_bytes), **options)
         return

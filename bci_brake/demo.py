@@ -183,15 +183,16 @@ def _free_port() -> int:
 def start_server(registry: Path, port: int, log: Path, timeout_s: float = 300.0) -> subprocess.Popen:
     """Run ``bci-brake serve`` on 127.0.0.1:`port` in a child process and wait until it is ready.
 
-    The server's output — startup lines and one access-log line per request — goes to `log`, not to the
-    terminal, so the demo's own lines stay readable.
+    The server runs without its per-request access log, and its remaining output (startup lines, warnings) goes
+    to `log`, not to the terminal, so the demo's own lines stay readable.
     """
     import httpx
 
     log.parent.mkdir(parents=True, exist_ok=True)
     with open(log, "wb") as sink:  # the child keeps its own descriptor
         proc = subprocess.Popen(
-            [sys.executable, "-m", "bci_brake", "serve", "--registry", str(registry), "--port", str(port)],
+            [sys.executable, "-m", "bci_brake", "serve", "--registry", str(registry), "--port", str(port),
+             "--no-access-log"],
             env={**os.environ, "PYTHONUNBUFFERED": "1"}, stdout=sink, stderr=subprocess.STDOUT,
         )
     deadline = time.monotonic() + timeout_s

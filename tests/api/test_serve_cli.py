@@ -12,9 +12,8 @@ import httpx
 import numpy as np
 import pytest
 
-from bci_brake.cli import main
 from api.cli import is_loopback
-
+from bci_brake.cli import main
 from tests.helpers import free_port
 
 
@@ -38,7 +37,8 @@ def test_non_loopback_host_without_key_is_refused(capsys, monkeypatch):
 def test_help_lists_the_options(capsys):
     main(["serve", "--help"])
     out = capsys.readouterr().out
-    for option in ("--registry", "--host", "--port", "--api-key", "--workers", "--insecure", "--max-body-mb"):
+    for option in ("--registry", "--host", "--port", "--api-key", "--workers", "--insecure", "--max-body-mb",
+                   "--no-access-log"):
         assert option in out
 
 
@@ -80,3 +80,30 @@ def test_serve_runs_workers_with_the_key_from_the_environment(registry_dir, bund
         proc.terminate()
         proc.wait(30)
     assert "env-key" not in log.read_text()
+
+
+@pytest.mark.integration
+@pytest.mark.parametrize("flag", ["--access-log", "--no-access-log"])
+def test_access_log_can_be_switched_off(registry_dir, tmp_path, flag):
+    port = free_port()
+    log = tmp_path / "serve.log"
+    with open(log, "wb") as out:
+        proc = subprocess.Popen([sys.executable, "-m", "bci_brake", "serve", "--registry", str(registry_dir),
+                                 "--port", str(port), flag], stdout=out, stderr=subprocess.STDOUT,
+                                env=dict(os.environ, PYTHONPATH=str(Path.cwd())))  # fmt: skip
+    try:
+        deadline = time.monotonic() + 120
+        while True:
+            try:
+                if httpx.get(f"http://127.0.0.1:{port}/healthz", timeout=1).status_code == 200:
+                    break
+            except httpx.TransportError:
+                pass
+            assert proc.poll() is None and time.monotonic() < deadline, log.read_text()
+            time.sleep(0.2)
+        for _ in range(3):
+            assert httpx.get(f"http://127.0.0.1:{port}/readyz", timeout=10).status_code == 200
+    finally:
+        proc.terminate()
+        proc.wait(30)
+    assert ("GET /readyz" in log.read_text()) is (flag == "--access-log")
