@@ -18,6 +18,7 @@ demo: $(STAMP)
 	$(BIN)/python -m bci_brake.demo
 
 test: $(STAMP)
+	$(BIN)/ruff check .
 	MPLBACKEND=Agg $(BIN)/python -m pytest --durations=25
 
 test-fast: $(STAMP)

@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import hashlib
 import time
-from datetime import datetime, timezone
+from datetime import UTC, datetime
 
 import numpy as np
 
@@ -135,8 +135,13 @@ def train(ws, pipeline="riemann-xdawn-ts", random_state: int = 0, threshold=None
 
     from .bundle import ModelBundle, check_model_name
     from .pipelines.normal_traces import normal_runs
-    from .pipelines.registry import (FAR_DETECTOR, build_estimator, build_preprocessor, load_pipeline_config,
-                                     validate_threshold)
+    from .pipelines.registry import (
+        FAR_DETECTOR,
+        build_estimator,
+        build_preprocessor,
+        load_pipeline_config,
+        validate_threshold,
+    )
     from .pipelines.riemann import as_pyriemann
     from .pipelines.splits import fit_estimator, inner_splits, predict_positive
 
@@ -194,7 +199,7 @@ def train(ws, pipeline="riemann-xdawn-ts", random_state: int = 0, threshold=None
         "format": 1,
         "name": name,
         "version": 1,
-        "created": datetime.now(timezone.utc).isoformat(timespec="seconds"),
+        "created": datetime.now(UTC).isoformat(timespec="seconds"),
         "pipeline": config,
         "ch_names": list(ws.ch_names),
         "sfreq": float(ws.sfreq),

@@ -22,7 +22,6 @@ import multiprocessing as mp
 import os
 import tempfile
 import threading
-import time
 import uuid
 from pathlib import Path
 

@@ -82,7 +82,7 @@ async def _exchange(reader, writer, request: bytes, timeout_s: float = TIMEOUT_S
 
     try:
         return await asyncio.wait_for(exchange(), timeout_s)
-    except asyncio.TimeoutError:
+    except TimeoutError:
         raise OSError(f"no response within {timeout_s:g} s") from None
 
 

@@ -16,13 +16,12 @@ covariance is OAS-shrunk because the average reference leaves the channels rank-
 
 from __future__ import annotations
 
-import warnings
-
-import numpy as np
-
 import os
 import time
+import warnings
 from collections.abc import Callable
+
+import numpy as np
 
 from .common import main_for, row
 

@@ -10,8 +10,17 @@ import pytest
 
 import bci_brake as bb
 from bci_brake.bundle import (
-    CARD, SKOPS_FILE, TORCH_FILE, ModelBundle, check_model_name, list_models, next_version, parse_ref,
-    registry_versions, resolve, save_to_registry,
+    CARD,
+    SKOPS_FILE,
+    TORCH_FILE,
+    ModelBundle,
+    check_model_name,
+    list_models,
+    next_version,
+    parse_ref,
+    registry_versions,
+    resolve,
+    save_to_registry,
 )  # fmt: skip
 from bci_brake.pipelines import load_pipeline_config
 from bci_brake.validation import ModelError, ValidationError

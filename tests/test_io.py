@@ -8,7 +8,6 @@ import mne
 import numpy as np
 import pandas as pd
 import pytest
-from tests.bnci_fixture import CLAB, CZ_SINE_UV, write_bnci_mat
 from mne_bids import BIDSPath, make_dataset_description, write_raw_bids
 
 import bci_brake as bb
@@ -17,6 +16,7 @@ from bci_brake.io import read_frames, validate_frames
 from bci_brake.io.bids import is_simulated
 from bci_brake.recording import FRAME_COLUMNS
 from bci_brake.validation import ChannelError, DataFormatError, ValidationError
+from tests.bnci_fixture import CLAB, CZ_SINE_UV, write_bnci_mat
 
 SFREQ = 200.0
 N_TIMES = int(30 * SFREQ)

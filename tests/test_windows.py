@@ -4,8 +4,8 @@ import numpy as np
 import pytest
 
 from bci_brake.events import LabelDefinition
-from bci_brake.windows import WindowSet, WindowSpec, extract_windows, sliding_windows
 from bci_brake.validation import ChannelError, ConfigError, ValidationError
+from bci_brake.windows import WindowSet, WindowSpec, extract_windows, sliding_windows
 from tests.helpers import make_recording
 
 

@@ -11,6 +11,7 @@ import html
 import io
 from collections.abc import Mapping
 from dataclasses import dataclass
+from datetime import UTC
 from pathlib import Path
 
 import pandas as pd
@@ -193,7 +194,7 @@ def write_evaluation_report(out, results: pd.DataFrame, summary: Mapping, detail
         EEG channels of the evaluation.
     spec : WindowSpec
     """
-    from datetime import datetime, timezone
+    from datetime import datetime
 
     from ..plots import erp_figure
     from . import figures as F
@@ -212,7 +213,7 @@ def write_evaluation_report(out, results: pd.DataFrame, summary: Mapping, detail
         "Pipelines": ", ".join(summary["pipelines_evaluated"]),
         "Command": summary["command"],
         "Libraries": ", ".join(f"{k} {v}" for k, v in summary["libraries"].items()),
-        "Generated": datetime.now(timezone.utc).isoformat(timespec="seconds"),
+        "Generated": datetime.now(UTC).isoformat(timespec="seconds"),
         "Folds": f"{summary['n_folds']} per pipeline; {summary['n_folds_computed']} computed, "
                  f"{summary['n_folds_cached']} from the cache; {summary['runtime_s']:.0f} s",
     }

@@ -15,7 +15,6 @@ pairs).
 from __future__ import annotations
 
 import numpy as np
-
 import pandas as pd
 
 from ..alignment import MIN_MATCHES, AlignmentError, AlignmentFit, _line, frame_clock, match_events

@@ -38,9 +38,9 @@ from collections.abc import Callable
 import numpy as np
 from scipy.special import expit
 
+from .. import threads
 from ..preprocessing import Preprocessor
 from ..validation import ValidationError, check_window_ends
-from .. import threads
 
 #: Windows per chunk: amortises the per-call overhead of the ~40 NumPy calls a chunk takes (throughput is flat
 #: from 16 to 64 on 60×280 windows) while keeping a chunk's float64 temporaries at a few MB.

@@ -13,8 +13,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..validation import ValidationError
 from ..threads import torch_threads
+from ..validation import ValidationError
 
 #: Windows per forward pass and torch thread. Small batches keep each layer's activations in cache: on one thread
 #: and 60 × 100 inputs EEGNet and EEGInceptionERP score ~1.5× faster per window with 32-64 windows than with

@@ -18,11 +18,10 @@ subject needs only some unlabelled driving, never a calibration session with eme
 from __future__ import annotations
 
 import numpy as np
+from pyriemann.estimation import XdawnCovariances
 from sklearn.base import BaseEstimator, ClassifierMixin, clone
 from sklearn.utils.multiclass import check_classification_targets
 from sklearn.utils.validation import check_is_fitted, validate_data
-
-from pyriemann.estimation import XdawnCovariances
 
 from ..validation import ModelError
 

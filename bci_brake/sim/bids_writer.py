@@ -29,7 +29,7 @@ TASK = "drive"
 #: Name in ``dataset_description.json`` ``GeneratedBy`` that marks a dataset as simulated by this package.
 GENERATOR_NAME = "bci-brake simulate"
 #: Fixed measurement date, so that sidecars and scans.tsv do not depend on when the data were generated.
-MEAS_DATE = datetime.datetime(2000, 1, 1, tzinfo=datetime.timezone.utc)
+MEAS_DATE = datetime.datetime(2000, 1, 1, tzinfo=datetime.UTC)
 #: Event codes in the .vmrk markers and the ``value`` column of events.tsv.
 EVENT_ID = {"lead_brake": 1, "lead_slow": 2, "brake_onset": 3, "emg_onset": 4, "voluntary_brake": 5}
 

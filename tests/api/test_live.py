@@ -13,8 +13,8 @@ import pytest
 
 from bci_brake.client import BrakeClient, BrakeClientError
 from bci_brake.validation import ValidationError
-
 from tests.helpers import free_port
+
 from .util import metric
 
 pytestmark = pytest.mark.integration

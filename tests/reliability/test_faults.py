@@ -414,9 +414,8 @@ def test_simulate_on_a_full_disk_is_one_line_and_leaves_no_dataset(cli, monkeypa
     result = cli("simulate", tmp_path / "sim", "--subjects", "1", "--minutes", "1", "--n-jobs", "1")
     assert result.code == 2, result.stderr
     assert len(result.error_lines) == 1 and "No space left on device" in result.error_lines[0]
-    from bci_brake.validation import DataFormatError
-
     import bci_brake as bb
+    from bci_brake.validation import DataFormatError
 
     with pytest.raises(DataFormatError):  # no dataset_description.json: never mistaken for a complete dataset
         bb.read_dataset(tmp_path / "sim")
