@@ -2,7 +2,8 @@
 
 simulate → brain responses (ERPs, topomaps) → train a Riemannian and a CNN model on all subjects but one →
 cross-subject and pseudo-online reports → serve the models over HTTP → label the held-out subject's simulator
-frames through the server → stop it → a summary of what was trained, how it did on the held-out driver and
+frames through the server → stop it → replay the held-out driver over LSL into a live session → a summary of
+what was trained, how it did on the held-out driver and
 where everything is (also written to ``summary.json``). Every step is a function; :func:`run_demo` chains them
 and returns where everything is. All numbers it prints describe simulated data.
 
@@ -291,11 +292,48 @@ def format_summary(summary: dict) -> str:
             parts.append(part)
         lines.append(f"  {what} report ({r['n_folds']} subject folds): " + "; ".join(parts))
         lines.append(f"    {r['report']}")
+    live = summary["live"]
+    lines.append(f"  live over LSL: {live['n_scored']} scores, {live['n_skipped']} steps skipped, "
+                 f"{live['n_lost_samples']} samples lost; added latency p50 {live['added_ms_p50']:.1f} ms, "
+                 f"p99 {live['added_ms_p99']:.1f} ms ({live['scores']})")
     lines += [f"  frame labels: {h['labels_path']}",
               f"  models: {', '.join(str(m['path']) for m in summary['models'].values())}",
               f"  figures: {summary['figures']['erp']}, {summary['figures']['topomap']}",
               f"  this summary: {summary['path']}; serve the models with `make serve`"]
     return "\n".join(lines)
+
+
+def run_live(recording, model_path: Path, out_dir: Path, eeg_s: float = 60.0, speed: float = 4.0) -> dict:
+    """Replay the first `eeg_s` seconds of `recording` over LSL (loopback only) at `speed` × real time into a live
+    session of the model, as ``bci-brake replay`` and ``bci-brake live`` would in two shells.
+
+    Returns
+    -------
+    summary : dict
+        The session's summary (:meth:`bci_brake.live.LiveSession.summary`: counts and latency quantiles); its
+        scores and ledger are in ``out_dir/live-scores.parquet``.
+    """
+    import threading
+
+    from .live import LiveSession, Replayer, use_loopback
+
+    use_loopback()
+    prefix = f"bci-brake-demo-{os.getpid()}"  # not the default names, so a replay in another shell is untouched
+    player = Replayer(recording, name_prefix=prefix, speed=speed)
+    session = LiveSession(model_path, f"{prefix}-eeg", f"{prefix}-markers", f"{prefix}-frames", calibration_s=0,
+                          out=out_dir / "live-scores.parquet", outlet_name=f"{prefix}-intention",
+                          log=lambda message: None)  # fmt: skip
+    stop = threading.Event()
+    try:
+        session.open()
+        sender = threading.Thread(target=player.run, kwargs={"stop": stop}, daemon=True)
+        player.start()
+        sender.start()
+        summary = session.run(max_eeg_s=eeg_s)
+    finally:
+        stop.set()
+        player.close()
+    return summary
 
 
 def run_demo(out_dir: Path = Path("out/demo"), data_dir: Path = Path("data/sim"),
@@ -306,27 +344,29 @@ def run_demo(out_dir: Path = Path("out/demo"), data_dir: Path = Path("data/sim")
 
     t0 = time.perf_counter()
     out_dir = Path(out_dir)
-    print("1/6 simulated cohort")
+    print("1/7 simulated cohort")
     recordings = read_dataset(ensure_dataset(Path(data_dir), subjects=subjects, minutes=minutes, seed=seed))
     held_out = recordings[-1].subject
     rec = next(r for r in recordings if r.subject == held_out)
-    print("2/6 brain responses")
+    print("2/7 brain responses")
     paths = plot_erps(recordings, out_dir)
-    print(f"3/6 training on {len(recordings) - 1} subjects (sub-{held_out} held out)")
+    print(f"3/7 training on {len(recordings) - 1} subjects (sub-{held_out} held out)")
     trained = train_models(recordings, Path(registry), held_out, size=size)
-    print(f"4/6 cross-subject and pseudo-online reports ({size.report_folds} subject folds)")
+    print(f"4/7 cross-subject and pseudo-online reports ({size.report_folds} subject folds)")
     reports = run_reports(recordings, out_dir, size=size)
     port = _free_port()
     log = out_dir / "server.log"
-    print(f"5/6 serving {registry} on http://127.0.0.1:{port} (server log: {log})")
+    print(f"5/7 serving {registry} on http://127.0.0.1:{port} (server log: {log})")
     server = start_server(Path(registry), port, log)
     try:
-        print(f"6/6 labelling sub-{held_out}'s frames over HTTP")
+        print(f"6/7 labelling sub-{held_out}'s frames over HTTP")
         url = f"http://127.0.0.1:{port}/v1/models/demo-riemann"
         labels_path = out_dir / f"labels-sub-{held_out}.parquet"
         labels = label_over_http(rec, url, labels_path)
     finally:
         stop_server(server)
+    print(f"7/7 a live session over LSL: sub-{held_out}'s first 60 s replayed at 4x into demo-riemann")
+    live = run_live(rec, trained["demo-riemann"][1], out_dir)
     summary = {
         "simulated": True,
         "size": "full" if size == FULL else "quick",
@@ -344,6 +384,8 @@ def run_demo(out_dir: Path = Path("out/demo"), data_dir: Path = Path("data/sim")
                                                                  "lead_ms_median", "false_alarms_per_min") if k in e}
                                            for n, e in r["pipelines"].items()}}
                     for scheme, r in reports.items()},
+        "live": {"scores": str(out_dir / "live-scores.parquet"),
+                 **{k: live[k] for k in ("n_scored", "n_skipped", "n_lost_samples", "added_ms_p50", "added_ms_p99")}},
         "figures": {k: str(paths[k]) for k in ("erp", "topomap")},
         "path": str(out_dir / "summary.json"),
         "duration_s": time.perf_counter() - t0,
@@ -352,7 +394,8 @@ def run_demo(out_dir: Path = Path("out/demo"), data_dir: Path = Path("data/sim")
     print(format_summary(summary))
     paths.update({"demo-riemann": trained["demo-riemann"][1], "demo-eegnet": trained["demo-eegnet"][1],
                   "report-cross": reports["cross"]["report"], "report-online": reports["online"]["report"],
-                  "labels": labels_path, "server-log": log, "summary": out_dir / "summary.json"})
+                  "labels": labels_path, "server-log": log, "live-scores": out_dir / "live-scores.parquet",
+                  "summary": out_dir / "summary.json"})
     return paths
 
 

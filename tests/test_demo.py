@@ -1,5 +1,5 @@
-"""`make demo`: the whole loop (simulate, train, report, serve, label over HTTP) on a tiny cohort, its summary,
-and its command line."""
+"""`make demo`: the whole loop (simulate, train, report, serve, label over HTTP, a live LSL session) on a tiny
+cohort, its summary, and its command line."""
 
 import json
 
@@ -14,7 +14,7 @@ def test_demo_runs_the_whole_loop_and_its_summary_matches_the_reports(sim_datase
 
     tiny = demo.DemoSize(cnn_max_epochs=2, cnn_patience=1, inner_folds=2, report_folds=3)
     paths = demo.run_demo(out_dir=tmp_path / "out", data_dir=sim_dataset, registry=tmp_path / "registry", size=tiny)
-    for key in ("erp", "topomap", "report-cross", "report-online", "labels", "summary", "server-log"):
+    for key in ("erp", "topomap", "report-cross", "report-online", "labels", "summary", "server-log", "live-scores"):
         assert paths[key].is_file(), key
     assert (tmp_path / "registry" / "demo-riemann" / "1" / "card.json").is_file()
     card = json.loads((tmp_path / "registry" / "demo-eegnet" / "1" / "card.json").read_text())
@@ -37,8 +37,12 @@ def test_demo_runs_the_whole_loop_and_its_summary_matches_the_reports(sim_datase
 
     out = capsys.readouterr().out
     assert "Summary (all numbers from simulated data" in out and str(paths["labels"]) in out
-    assert "GET /readyz" not in out and "POST /v1/models" not in out  # the access log went to server.log
-    assert "POST /v1/models/demo-riemann/score" in paths["server-log"].read_text()
+    assert "GET /readyz" not in out and "POST /v1/models" not in out
+    assert "POST /v1/models/demo-riemann/score" not in paths["server-log"].read_text()  # no access log at all
+
+    live = pd.read_parquet(paths["live-scores"])
+    assert summary["live"]["n_scored"] == len(live) > 0 and summary["live"]["n_lost_samples"] == 0
+    assert "live over LSL" in out
 
 
 def test_label_summary_counts_emergencies_flagged_before_the_pedal():
