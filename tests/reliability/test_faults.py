@@ -294,7 +294,9 @@ def test_websocket_messages_are_bounded_before_they_are_buffered(served, rel_bun
             peak = max(peak, _rss_mb(p.pid))
     assert peak - before < 150, f"server memory grew by {peak - before:.0f} MB for one connection"
     assert httpx.get(f"{url}/healthz", timeout=10).status_code == 200
-    _wait_for(lambda: _gauge(url) == 0, 30, "the connection to be released")
+    # the handler finishes scoring its ~3,800 windows before it sees the close: seconds on an idle machine,
+    # longer when the cores are shared
+    _wait_for(lambda: _gauge(url) == 0, 120, "the connection to be released")
 
 
 # -- slow HTTP clients ------------------------------------------------------------------------------------------
