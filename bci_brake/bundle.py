@@ -78,6 +78,7 @@ class ScoreResult:
     quality: np.ndarray
 
 
+@fixed_blas()
 def _compile_fast(preprocessor, estimator, n_times):
     try:
         from .pipelines.fast import compile_fast_path
@@ -257,7 +258,8 @@ class ModelBundle:
         """Probabilities, decisions and window quality of many windows of one recording, filtering it once.
 
         Equal to :meth:`score` of the windows ``data[:, e - n_times + 1 : e + 1]`` (probabilities to rounding,
-        tests check 1e-9; quality flags exactly).
+        tests check 1e-9; quality flags too, but for a channel whose standard deviation is within rounding of
+        the flat limit).
 
         Parameters
         ----------
@@ -291,22 +293,24 @@ class ModelBundle:
         data = check_recording(data, len(self.card["ch_names"]), self.n_times, name=name)
         ends = check_window_ends(ends, self.n_times, data.shape[1])
         n_threads = max(1, int(n_threads))
-        classify = self._preprocessed_classifier()
         per_batch = max(1, int(batch) // CONTINUOUS_CHUNK)
+        # BLAS runs one thread (reproducibly) while we compute, never while the caller holds a batch
+        with fixed_blas():
+            classify = self._preprocessed_classifier()
+            cw = ContinuousWindows(self.preprocessor, data, ends, self.n_times, n_threads=n_threads)
 
         def chunk(lo: int) -> tuple[np.ndarray, np.ndarray]:
             Xp = cw.windows(lo, lo + CONTINUOUS_CHUNK)
             return classify(Xp), continuous_quality(Xp, data, ends[lo : lo + CONTINUOUS_CHUNK], self.n_times)
 
-        with fixed_blas():  # our threads share the cores over fixed chunks; BLAS runs one thread, reproducibly
-            cw = ContinuousWindows(self.preprocessor, data, ends, self.n_times, n_threads=n_threads)
-            starts = list(range(0, len(cw), CONTINUOUS_CHUNK))
-            with ThreadPoolExecutor(n_threads) as pool:
-                for g in range(0, len(starts), per_batch):
+        starts = list(range(0, len(cw), CONTINUOUS_CHUNK))
+        with ThreadPoolExecutor(n_threads) as pool:  # our threads share the cores over fixed chunks
+            for g in range(0, len(starts), per_batch):
+                with fixed_blas():
                     done = list(pool.map(chunk, starts[g : g + per_batch]))
-                    p = np.concatenate([r[0] for r in done])
-                    yield ScoreResult(p_brake=p, i_eeg=(p >= self.threshold).astype(np.int8),
-                                      quality=np.concatenate([r[1] for r in done]))
+                p = np.concatenate([r[0] for r in done])
+                yield ScoreResult(p_brake=p, i_eeg=(p >= self.threshold).astype(np.int8),
+                                  quality=np.concatenate([r[1] for r in done]))
 
     def _preprocessed_classifier(self) -> Callable[[np.ndarray], np.ndarray]:
         """Preprocessed windows → p: the compiled classifier where it covers the estimator (Riemannian

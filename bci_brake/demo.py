@@ -319,20 +319,25 @@ def run_live(recording, model_path: Path, out_dir: Path, eeg_s: float = 60.0, sp
 
     use_loopback()
     prefix = f"bci-brake-demo-{os.getpid()}"  # not the default names, so a replay in another shell is untouched
-    player = Replayer(recording, name_prefix=prefix, speed=speed)
-    session = LiveSession(model_path, f"{prefix}-eeg", f"{prefix}-markers", f"{prefix}-frames", calibration_s=0,
-                          out=out_dir / "live-scores.parquet", outlet_name=f"{prefix}-intention",
-                          log=lambda message: None)  # fmt: skip
     stop = threading.Event()
+    player = sender = None
     try:
+        player = Replayer(recording, name_prefix=prefix, speed=speed)
+        session = LiveSession(model_path, f"{prefix}-eeg", f"{prefix}-markers", f"{prefix}-frames",
+                              calibration_s=0, out=out_dir / "live-scores.parquet",
+                              outlet_name=f"{prefix}-intention", log=lambda message: None)  # fmt: skip
         session.open()
         sender = threading.Thread(target=player.run, kwargs={"stop": stop}, daemon=True)
         player.start()
         sender.start()
-        summary = session.run(max_eeg_s=eeg_s)
+        # a recording shorter than eeg_s ends the replay first: stop once the stream has been silent a while
+        summary = session.run(max_eeg_s=min(eeg_s, player.duration_s), idle_timeout_s=5.0)
     finally:
         stop.set()
-        player.close()
+        if sender is not None:
+            sender.join(10)
+        if player is not None:
+            player.close()
     return summary
 
 

@@ -5,9 +5,10 @@ One call, three engines:
 - ``scheduler=None``: joblib's ``loky`` process pool on this machine (``n_jobs`` processes; 1 = in-process);
 - ``scheduler="local:N"``: a throw-away :class:`distributed.LocalCluster` of N single-threaded worker
   processes on 127.0.0.1, closed when the call returns;
-- ``scheduler="tcp://HOST:PORT"``: an existing dask scheduler (``dask scheduler`` + ``dask worker``), the engine
-  to adopt when one machine is not enough. Workers need ``bci-brake`` installed and read the data paths the
-  tasks name, so use a shared file system or ship arrays in the tasks.
+- ``scheduler="tcp://HOST:PORT"``: an existing dask scheduler (``dask scheduler`` + ``dask worker --nthreads 1``),
+  the engine to adopt when one machine is not enough. Workers need ``bci-brake`` installed and read the data
+  paths the tasks name, so use a shared file system or ship arrays in the tasks. Thread limits are per process,
+  so each worker runs one task at a time (``--nthreads 1``).
 
 Functions and tasks must be picklable: top-level functions and plain data. Data every task needs (a large
 window set) goes in ``shared``: it is shipped once per call — a memory-mapped joblib file locally, a broadcast

@@ -74,10 +74,11 @@ def _current_blas_threads() -> int:
 
 
 def _blas_controllers() -> list:
-    """threadpoolctl's controllers of the BLAS libraries NumPy and SciPy loaded (scanned once per process)."""
+    """threadpoolctl's controllers of the BLAS libraries of NumPy and SciPy (scanned once per process)."""
     global _blas_libs
     with _init_lock:
         if _blas_libs is None:
+            import scipy.linalg  # noqa: F401  SciPy ships its own OpenBLAS, loaded with scipy.linalg: scan it too
             from threadpoolctl import ThreadpoolController
 
             _blas_libs = ThreadpoolController().select(user_api="blas").lib_controllers
@@ -90,9 +91,11 @@ def chunk_workers() -> int:
 
 
 def _forget_pool() -> None:
-    """In a forked child: the parent's pool threads do not exist there, so start afresh."""
-    global _pool, _pool_size, _init_lock
+    """In a forked child: the parent's pool threads, and any thread inside :func:`fixed_blas`, do not exist there,
+    so start afresh (the child keeps the BLAS counts it inherited)."""
+    global _pool, _pool_size, _init_lock, _fixed_lock, _fixed_depth, _fixed_saved
     _pool, _pool_size, _init_lock = None, 0, threading.Lock()
+    _fixed_lock, _fixed_depth, _fixed_saved = threading.Lock(), 0, []
 
 
 os.register_at_fork(after_in_child=_forget_pool)
@@ -144,13 +147,12 @@ def fixed_blas() -> Iterator[None]:
     inside, and the last block to leave restores what was there before the first one. It costs a few µs
     (direct calls into the libraries, not a new threadpoolctl scan), so scoring a single window can afford it.
     """
-    global _fixed_depth, _fixed_before, _fixed_budget
+    global _fixed_depth, _fixed_saved, _fixed_budget
     with _fixed_lock:
         if _fixed_depth == 0:
-            libs = _blas_controllers()
-            _fixed_before = [lib.get_num_threads() for lib in libs]
-            _fixed_budget = min((n or 1 for n in _fixed_before), default=1)
-            for lib, n in zip(libs, _fixed_before):
+            _fixed_saved = [(lib, lib.get_num_threads()) for lib in _blas_controllers()]
+            _fixed_budget = min((n or 1 for _, n in _fixed_saved), default=1)
+            for lib, n in _fixed_saved:
                 if n != 1:
                     lib.set_num_threads(1)
         _fixed_depth += 1
@@ -160,21 +162,26 @@ def fixed_blas() -> Iterator[None]:
         with _fixed_lock:
             _fixed_depth -= 1
             if _fixed_depth == 0:
-                for lib, n in zip(_blas_controllers(), _fixed_before):
+                for lib, n in _fixed_saved:
                     if n != 1:
                         lib.set_num_threads(n)
 
 
 _fixed_lock = threading.Lock()
 _fixed_depth = 0
-_fixed_before: list[int] = []
+_fixed_saved: list = []  # (library controller, thread count before the outermost block)
 _fixed_budget = 1
 
 
 @contextlib.contextmanager
 def task_threads(n: int) -> Iterator[None]:
     """Give one worker task `n` threads for BLAS, OpenMP and torch (so N parallel tasks do not oversubscribe
-    the cores); every setting, ``OMP_NUM_THREADS`` included, is restored on exit."""
+    the cores); every setting, ``OMP_NUM_THREADS`` included, is restored on exit.
+
+    The settings are process-wide: a worker process runs one task at a time (joblib's processes; dask workers
+    started with ``--nthreads 1``, as :func:`~bci_brake.parallel.run_tasks` documents). A torch first imported
+    inside the task starts from ``OMP_NUM_THREADS`` and keeps that count afterwards; there was none to restore.
+    """
     import sys
 
     from threadpoolctl import threadpool_limits

@@ -39,8 +39,11 @@ def _register_commands() -> None:
     for name in sorted(found, key=lambda n: (_ORDER.index(n) if n in _ORDER else len(_ORDER), n)):
         if found[name] is None:
             importlib.import_module(f"{__name__}.{name}")
-        else:
+            continue
+        try:
             found[name].load()(app)
+        except Exception as exc:  # one broken plugin must not take every other command with it
+            print(f"warning: command {name!r} ({found[name].value}) could not be loaded: {exc}", file=sys.stderr)
 
 
 def fail(message: str, code: int = 2) -> typer.Exit:

@@ -23,7 +23,7 @@ from sklearn.base import BaseEstimator, ClassifierMixin, clone
 from sklearn.utils.multiclass import check_classification_targets
 from sklearn.utils.validation import check_is_fitted, validate_data
 
-from ..validation import ModelError
+from ..validation import ModelError, ValidationError
 
 
 def oas_covariances(X: np.ndarray) -> np.ndarray:
@@ -78,6 +78,8 @@ def signal_subspace(X: np.ndarray, rtol: float = 1e-10) -> np.ndarray | None:
     C = np.einsum("nct,ndt->cd", Xc, Xc)
     evals, evecs = np.linalg.eigh(C)
     keep = evals > rtol * max(float(evals[-1]), np.finfo(float).tiny)
+    if not keep.any():
+        raise ValidationError("X: expected windows with signal, got constant windows on every channel")
     if keep.sum() == n_channels:
         return None
     return evecs[:, keep]
