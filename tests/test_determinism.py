@@ -148,3 +148,12 @@ def test_scoring_is_independent_of_the_callers_blas_threads(riemann_bundle, sim_
     with threadpool_limits(2, user_api="blas"):
         double = riemann_bundle.predict_proba(ws.X)
     assert np.array_equal(single, double)
+
+
+def test_fixed_blas_pins_every_blas_library_numpy_and_scipy_loaded():
+    import scipy.linalg  # noqa: F401  SciPy's own OpenBLAS
+    from threadpoolctl import threadpool_info
+
+    with threads.fixed_blas():
+        counts = {lib["filepath"]: lib["num_threads"] for lib in threadpool_info() if lib["user_api"] == "blas"}
+    assert len(counts) >= 1 and set(counts.values()) == {1}, counts
