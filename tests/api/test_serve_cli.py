@@ -17,6 +17,21 @@ from bci_brake.cli import main
 from tests.helpers import free_port
 
 
+def _wait_until_ready(url: str, proc: subprocess.Popen, log: Path, timeout_s: float = 120.0) -> None:
+    """Poll ``/readyz`` of a ``bci-brake serve`` child until it answers 200; fail with its log if it exits or
+    does not get there in `timeout_s`."""
+    deadline = time.monotonic() + timeout_s
+    while True:
+        try:
+            if httpx.get(f"{url}/readyz", timeout=1).status_code == 200:
+                return
+        except httpx.TransportError:
+            pass
+        assert proc.poll() is None, log.read_text()
+        assert time.monotonic() < deadline, log.read_text()
+        time.sleep(0.2)
+
+
 @pytest.mark.parametrize(("host", "loopback"), [
     ("127.0.0.1", True), ("127.5.0.1", True), ("localhost", True), ("::1", True), ("[::1]", True),
     ("0.0.0.0", False), ("192.168.1.10", False), ("example.org", False), ("::", False),
@@ -58,16 +73,7 @@ def test_serve_runs_workers_with_the_key_from_the_environment(registry_dir, bund
         )
     try:
         url = f"http://127.0.0.1:{port}"
-        deadline = time.monotonic() + 120
-        while True:
-            try:
-                if httpx.get(f"{url}/readyz", timeout=1).status_code == 200:
-                    break
-            except httpx.TransportError:
-                pass
-            assert proc.poll() is None, log.read_text()
-            assert time.monotonic() < deadline, log.read_text()
-            time.sleep(0.2)
+        _wait_until_ready(url, proc, log)
         assert httpx.get(f"{url}/v1/models").status_code == 401
         with BrakeClient(f"{url}/v1/models/riemann", api_key="env-key") as c:
             np.testing.assert_array_equal(c.score(windows, sfreq=200).p_brake, bundle.predict_proba(windows))
@@ -92,15 +98,7 @@ def test_access_log_can_be_switched_off(registry_dir, tmp_path, flag):
                                  "--port", str(port), flag], stdout=out, stderr=subprocess.STDOUT,
                                 env=dict(os.environ, PYTHONPATH=str(Path.cwd())))  # fmt: skip
     try:
-        deadline = time.monotonic() + 120
-        while True:
-            try:
-                if httpx.get(f"http://127.0.0.1:{port}/healthz", timeout=1).status_code == 200:
-                    break
-            except httpx.TransportError:
-                pass
-            assert proc.poll() is None and time.monotonic() < deadline, log.read_text()
-            time.sleep(0.2)
+        _wait_until_ready(f"http://127.0.0.1:{port}", proc, log)
         for _ in range(3):
             assert httpx.get(f"http://127.0.0.1:{port}/readyz", timeout=10).status_code == 200
     finally:
