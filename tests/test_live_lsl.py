@@ -293,14 +293,16 @@ def test_outlet_that_is_recreated_is_recovered(live_setup):
     player.close()  # the amplifier software restarts: same source id, new outlet
     again = Replayer(rec, name_prefix=prefix)
     again.start(t0)
+    # sent once the session listens again (liblsl's recovery or the session's own search; 60 s for loaded machines)
+    assert again.eeg.wait_for_consumers(60), "the session did not connect to the recreated outlet within 60 s"
+    again.push_eeg(1400, 3000)
     deadline = time.monotonic() + 30
     while session._next < 3000 and time.monotonic() < deadline:
-        again.push_eeg(1400, 3000) if session._next <= 1000 else None  # re-sent until the inlet reconnects
-        time.sleep(0.5)
+        time.sleep(0.1)
     stop.set()
     worker.join(10)
     again.close()
-    assert session._next == 3000, "the inlet did not recover the recreated outlet within 30 s"
+    assert session._next == 3000, f"expected the samples up to 3000 after the restart, got {session._next}: {result}"
     assert result["n_gaps"] >= 1 and result["n_lost_samples"] >= 400
     ends = session.scores()["sample"].to_numpy()
     np.testing.assert_allclose(session.scores()["p_brake"], _offline(rec, model, ends), rtol=0, atol=1e-9)

@@ -57,6 +57,9 @@ CALIBRATION_STEP_S = 1.0
 SUMMARY_KEY = b"bci_brake.live"
 #: Most samples taken per pull call (pulls repeat until the inlet is empty).
 _MAX_PULL = 4096
+#: Seconds one search for a restarted EEG outlet may take: liblsl answers within ~0.5 s on an idle machine,
+#: and shorter searches found nothing for 30 s on a loaded one. It blocks only while no EEG arrives.
+_RESOLVE_S = 1.0
 
 
 class _Scorer:
@@ -315,17 +318,18 @@ class LiveSession:
         self._tc = time_correction(inlet, timeout_s=self.resolve_timeout_s)
         self._tc_at = local_clock()
 
-    def _reconnect(self, now: float) -> None:
+    def _reconnect(self) -> None:
         """During a stall, look for a new outlet of the same name (a restarted sender) and move to it.
 
         liblsl's own recovery (``recover=True``) does not always find a recreated outlet; a new stream of the same
-        name, checked like the first, continues the session (its stamps place the samples, gaps are counted).
+        name, checked like the first, continues the session (its stamps place the samples, gaps are counted). An
+        inlet that liblsl recovered meanwhile (samples waiting) is kept, so none of its samples are dropped.
         """
-        from mne_lsl.lsl import resolve_streams
+        from mne_lsl.lsl import local_clock, resolve_streams
 
-        self._reconnect_at = now
-        found = [s for s in resolve_streams(timeout=0.2, name=self.names["eeg"]) if s.uid != self._eeg_uid]
-        if not found:
+        found = [s for s in resolve_streams(timeout=_RESOLVE_S, name=self.names["eeg"]) if s.uid != self._eeg_uid]
+        self._reconnect_at = local_clock()
+        if not found or self.eeg_inlet.samples_available:
             return
         old = self.eeg_inlet
         self._connect_eeg(found[0])
@@ -363,7 +367,7 @@ class LiveSession:
                     self.counts["stalls"] += 1
                     self.log(f"warning: {self.names['eeg']}: no EEG for {now - self._last_data:.1f} s; waiting")
                 elif self._stalled and now - self._reconnect_at > 1.0:
-                    self._reconnect(now)
+                    self._reconnect()
                 if idle_timeout_s is not None and now - self._last_data > idle_timeout_s:
                     break
                 self._poll_markers()
