@@ -17,6 +17,15 @@ from .validation import ConfigError, ValidationError
 
 #: Cohort median reaction time (s) in Haufe et al. 2011, used where a recording has no responded emergencies.
 MEDIAN_RT_S = 0.665
+#: EMG-to-pedal delay (s) assumed where a recording has no EMG onsets at all: on the long side of the 50-100 ms
+#: the leg needs from muscle onset to a press, so that targets stay before the movement.
+EMG_TO_PEDAL_S = 0.1
+#: Events that end normal driving around them (see :func:`normal_instants`).
+BUSY_EVENTS = ("lead_brake", "lead_slow", "brake_onset", "emg_onset", "voluntary_brake")
+#: What counts as brake intention: emergencies only (Haufe 2011), or every brake including self-paced ones.
+INTENTIONS = ("emergency", "any")
+#: Where a target's last scored instant lies: before the leg moves (intention), or up to the pedal press.
+TARGET_ENDS = ("movement", "pedal")
 
 
 @dataclass(frozen=True)
@@ -34,6 +43,16 @@ class LabelDefinition:
     Hard negatives a real cohort has (``lead_slow``: brake lights without emergency; ``voluntary_brake``:
     self-paced braking) are kept as labelled non-targets when listed in ``hard_negatives``.
 
+    Targets are intention, not movement: a target's scored instant lies at least ``movement_margin_s`` before the
+    leg moves (the EMG onset; without one, the press minus the subject's median EMG-to-pedal delay, see
+    :func:`trials`' ``move_s``), so no target window holds the movement itself. With ``intention="any"`` the
+    pre-movement interval of self-paced (voluntary) brakes is a target too, for trainers that want every brake
+    intention (then ``voluntary_brake`` is no hard negative).
+
+    ``target_end="pedal"`` lets targets reach into the movement, up to the pedal press: the targets of detectors
+    that read the leg EMG (Haufe 2011's EEG+EMG classifier used the time up to the pedal). Their scores are then
+    no longer brain intention alone.
+
     Attributes
     ----------
     target_rt_s : (float, float)
@@ -44,12 +63,22 @@ class LabelDefinition:
         Spacing in seconds of normal-driving instants.
     hard_negatives : tuple of str
         Trial kinds kept as non-targets: any of ``"lead_slow"``, ``"voluntary_brake"``.
+    movement_margin_s : float
+        Seconds between a target's scored instant and the movement onset, at least.
+    intention : {"emergency", "any"}
+        ``emergency``: emergency brakes are targets (Haufe 2011); ``any``: self-paced brakes too.
+    target_end : {"movement", "pedal"}
+        ``movement``: target instants end `movement_margin_s` before the movement onset; ``pedal``: they end at
+        the pedal press.
     """
 
     target_rt_s: tuple[float, float] = (0.3, 1.2)
     normal_min_distance_s: float = 3.0
     normal_step_s: float = 0.5
     hard_negatives: tuple[str, ...] = ("lead_slow", "voluntary_brake")
+    movement_margin_s: float = 0.05
+    intention: str = "emergency"
+    target_end: str = "movement"
 
     def __post_init__(self):
         lo, hi = self.target_rt_s
@@ -62,6 +91,15 @@ class LabelDefinition:
             raise ConfigError(
                 f"hard_negatives: expected a subset of lead_slow, voluntary_brake, got {sorted(unknown)}"
             )
+        if self.movement_margin_s < 0:
+            raise ConfigError(f"movement_margin_s: expected >= 0, got {self.movement_margin_s!r}")
+        if self.intention not in INTENTIONS:
+            raise ConfigError(f"intention: expected one of {', '.join(INTENTIONS)}, got {self.intention!r}")
+        if self.target_end not in TARGET_ENDS:
+            raise ConfigError(f"target_end: expected one of {', '.join(TARGET_ENDS)}, got {self.target_end!r}")
+        if self.intention == "any" and "voluntary_brake" in self.hard_negatives:
+            object.__setattr__(self, "hard_negatives", tuple(h for h in self.hard_negatives
+                                                             if h != "voluntary_brake"))
 
     def to_dict(self) -> dict:
         """JSON-ready form (stored in model cards)."""
@@ -78,6 +116,9 @@ class LabelDefinition:
             normal_min_distance_s=float(d.get("normal_min_distance_s", 3.0)),
             normal_step_s=float(d.get("normal_step_s", 0.5)),
             hard_negatives=tuple(d.get("hard_negatives", ())),
+            movement_margin_s=float(d.get("movement_margin_s", 0.05)),
+            intention=str(d.get("intention", "emergency")),
+            target_end=str(d.get("target_end", "movement")),
         )
 
 
@@ -190,9 +231,11 @@ def trials(events: pd.DataFrame, labels: LabelDefinition = LabelDefinition()) ->
     -------
     trials : DataFrame
         Columns ``kind`` (``target``, ``lead_brake_unresponsive`` (no press in the RT range), ``lead_slow``,
-        ``voluntary_brake``), ``stim_s`` (NaN for voluntary), ``pedal_s`` (NaN without a press), ``emg_s``,
-        ``rt_s`` (pedal − stimulus), ``y`` (1 for targets, 0 for hard negatives listed in `labels`, -1 for
-        trials that are neither), sorted by time.
+        ``voluntary_brake``), ``stim_s`` (NaN for voluntary), ``pedal_s`` (NaN without a press), ``emg_s``
+        (the EMG onset of the press, NaN without one), ``move_s`` (movement onset: ``emg_s``, else the press
+        minus the recording's median EMG-to-pedal delay, else minus :data:`EMG_TO_PEDAL_S`), ``rt_s``
+        (pedal − stimulus), ``y`` (1 for targets — and for voluntary brakes with ``intention="any"`` — 0 for
+        hard negatives listed in `labels`, -1 for trials that are neither), sorted by time.
     """
     onset = events["onset"].to_numpy(dtype=float)
     kind = events["trial_type"].astype(str).to_numpy()
@@ -211,7 +254,10 @@ def trials(events: pd.DataFrame, labels: LabelDefinition = LabelDefinition()) ->
     for p in voluntary:
         rows.append(("voluntary_brake", np.nan, p, _last_before(emg, p), np.nan))
     df = pd.DataFrame(rows, columns=["kind", "stim_s", "pedal_s", "emg_s", "rt_s"])
-    df["y"] = np.where(df["kind"] == "target", 1, np.where(df["kind"].isin(labels.hard_negatives), 0, -1))
+    delay = (df["pedal_s"] - df["emg_s"]).dropna()
+    df.insert(4, "move_s", df["emg_s"].fillna(df["pedal_s"] - (float(delay.median()) if delay.size else EMG_TO_PEDAL_S)))
+    intended = (df["kind"] == "target") | ((df["kind"] == "voluntary_brake") & (labels.intention == "any"))
+    df["y"] = np.where(intended, 1, np.where(df["kind"].isin(labels.hard_negatives), 0, -1))
     order = np.where(df["stim_s"].notna(), df["stim_s"], df["pedal_s"])
     return df.iloc[np.argsort(order, kind="stable")].reset_index(drop=True)
 
@@ -253,8 +299,7 @@ def normal_instants(
         Times in seconds from the first sample.
     """
     grid = np.arange(start_s, duration_s, labels.normal_step_s)
-    busy_types = ("lead_brake", "lead_slow", "brake_onset", "emg_onset", "voluntary_brake")
-    busy = np.sort(events.loc[events["trial_type"].isin(busy_types), "onset"].to_numpy(dtype=float))
+    busy = np.sort(events.loc[events["trial_type"].isin(BUSY_EVENTS), "onset"].to_numpy(dtype=float))
     if busy.size == 0:
         return grid
     # distance of each grid point to the nearest busy event, via searchsorted on the sorted events
@@ -275,6 +320,9 @@ def require_events(events: pd.DataFrame, trial_type: str, where: str) -> None:
 
 
 __all__ = [
+    "BUSY_EVENTS",
+    "EMG_TO_PEDAL_S",
+    "INTENTIONS",
     "LabelDefinition",
     "MEDIAN_RT_S",
     "emg_onsets",

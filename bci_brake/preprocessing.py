@@ -209,6 +209,11 @@ class Preprocessor(TransformerMixin, BaseEstimator):
         for lo in range(0, len(cw), chunk):
             yield cw.windows(lo, lo + chunk)
 
+    def continuous(self, data: np.ndarray, ends: np.ndarray, n_times: int, n_threads: int = 1) -> ContinuousWindows:
+        """:class:`ContinuousWindows` of one recording with this preprocessor (the recording filtered once)."""
+        self._check_fitted()
+        return ContinuousWindows(self, data, ends, n_times, n_threads=n_threads)
+
     # -- continuous stream -----------------------------------------------------------------------------------
     def stream(self) -> StreamingFilter:
         """A :class:`StreamingFilter` with this preprocessor's filter, reference and decimation."""
@@ -445,7 +450,7 @@ def continuous_quality(
 def _quality(Xp: np.ndarray, raw_std: np.ndarray, ptp_limit_v: float, flat_std_v: float) -> np.ndarray:
     """The artifact rule: a preprocessed channel's peak-to-peak above the limit, or a flat raw channel
     (`raw_std`, shape (n_windows, n_channels))."""
-    ptp = np.ptp(Xp, axis=-1).max(axis=-1)
+    ptp = np.ptp(Xp, axis=-1).max(axis=-1) if Xp.shape[1] else np.zeros(len(Xp))  # aux-only models: no EEG
     flat = (raw_std < flat_std_v).any(axis=-1)
     return np.where((ptp > ptp_limit_v) | flat, "artifact", "ok")
 

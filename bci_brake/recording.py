@@ -97,6 +97,23 @@ class Recording:
         idx = pick_indices(raw.ch_names, names, what=self.key)
         return raw.get_data(picks=idx)
 
+    def channel_data(self, ch_names=None, aux_ch_names=()) -> np.ndarray:
+        """A model's input rows: EEG (:meth:`eeg_data`, bad channels interpolated) in `ch_names` order, then the
+        aux channels `aux_ch_names` (e.g. ``EMG``), volts, shape (n_eeg + n_aux, n_times).
+
+        Raises
+        ------
+        ChannelError
+            An aux channel the recording lacks (the message names it).
+        """
+        from .channels import pick_indices
+
+        eeg = self.eeg_data(ch_names) if ch_names is None or len(ch_names) else np.empty((0, self.raw.n_times))
+        if not len(aux_ch_names):
+            return eeg
+        idx = pick_indices(self.raw.ch_names, list(aux_ch_names), what=f"{self.key} aux")
+        return np.vstack([eeg, self.raw.get_data(picks=idx)])
+
     def aux(self, name: str) -> np.ndarray | None:
         """Samples of an aux channel (see :data:`~bci_brake.channels.AUX_TYPES`), or None when absent."""
         if name not in self.raw.ch_names:

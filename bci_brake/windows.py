@@ -25,9 +25,12 @@ class WindowSpec:
     """Where windows are cut and how long they are.
 
     The defaults are the training windows of the shipped pipelines: 0.6 s classified after 0.4 s of filter
-    context (1 s of raw EEG, 200 samples at 200 Hz), scored 0.40–0.55 s after the lead vehicle braked — before
-    the median pedal press at 0.665 s (Haufe et al. 2011), so a detector trained on them fires ahead of the
-    pedal.
+    context (1 s of raw EEG, 200 samples at 200 Hz), scored every 50 ms from 0.45 s after the lead vehicle
+    braked up to 0.55 s, but never later than ``labels.movement_margin_s`` (50 ms) before the driver's leg
+    moves (EMG onset): a target is intention, not movement, and a detector trained on them fires ahead of the
+    pedal (median press 0.665 s after the stimulus, Haufe et al. 2011). Earlier instants carry little of the
+    P300 yet: on the default simulated cohort (first 8 drivers, ``lda-haufe``, inner GroupKFold over drivers)
+    targets from 0.30 s gave an AUC of 0.56, from 0.40 s 0.62, from 0.45 s 0.68.
 
     Attributes
     ----------
@@ -41,7 +44,9 @@ class WindowSpec:
         press (for ``lead_slow`` without a press, the stimulus plus the median reaction time); ``sliding``:
         every ``step_s`` over the whole recording.
     offsets_s : tuple of float
-        Scored instants relative to the anchor, seconds (several give several windows per trial).
+        Scored instants relative to the anchor, seconds (several give several windows per trial). Target
+        instants later than the movement onset minus ``labels.movement_margin_s`` are not cut (a trial whose
+        movement comes before every offset gives no target window).
     step_s : float
         Spacing of sliding windows, seconds.
     labels : LabelDefinition
@@ -51,7 +56,7 @@ class WindowSpec:
     window_s: float = 0.6
     context_s: float = 0.4
     anchor: str = "stimulus"
-    offsets_s: tuple[float, ...] = (0.40, 0.45, 0.50, 0.55)
+    offsets_s: tuple[float, ...] = (0.45, 0.50, 0.55)
     step_s: float = 0.05
     labels: LabelDefinition = field(default_factory=LabelDefinition)
 
@@ -120,13 +125,15 @@ class WindowSet:
     subject, session : ndarray of str, shape (n_windows,)
         Origin of each window (session ``""`` when the recording has none).
     ch_names : list of str
-        Channel order of `X`.
+        EEG channels of `X`, its first rows.
     sfreq : float
         Sampling rate of `X` in Hz.
     spec : WindowSpec
         How the windows were cut.
     simulated : bool
         True when every window comes from simulated recordings.
+    aux_ch_names : list of str
+        Aux channels (e.g. ``EMG``) of `X`, its last rows after the EEG; empty for EEG-only windows.
     """
 
     X: np.ndarray
@@ -138,6 +145,7 @@ class WindowSet:
     sfreq: float
     spec: WindowSpec
     simulated: bool = False
+    aux_ch_names: list[str] = field(default_factory=list)
 
     def __len__(self) -> int:
         return int(self.y.shape[0])
@@ -154,6 +162,28 @@ class WindowSet:
             session=self.session[mask],
         )
 
+    @property
+    def input_ch_names(self) -> list[str]:
+        """The rows of `X`: :attr:`ch_names` then :attr:`aux_ch_names`."""
+        return [*self.ch_names, *self.aux_ch_names]
+
+    def select(self, ch_names: Sequence[str], aux_ch_names: Sequence[str] = ()) -> WindowSet:
+        """The same windows holding only the rows `ch_names` (EEG) and `aux_ch_names`, in that order.
+
+        Raises
+        ------
+        ChannelError
+            A requested channel the windows lack, named (``"windows: expected 1 channels, got 0: missing EMG"``).
+        """
+        from .channels import pick_indices
+
+        if list(ch_names) == self.ch_names and list(aux_ch_names) == self.aux_ch_names:
+            return self
+        eeg = pick_indices(self.ch_names, list(ch_names), what="windows") if len(ch_names) else []
+        aux = pick_indices(self.aux_ch_names, list(aux_ch_names), what="windows") if len(aux_ch_names) else []
+        rows = np.r_[np.asarray(eeg, np.intp), len(self.ch_names) + np.asarray(aux, np.intp)].astype(np.intp)
+        return replace(self, X=self.X[:, rows], ch_names=list(ch_names), aux_ch_names=list(aux_ch_names))
+
     def class_counts(self) -> dict[int, int]:
         """Windows per class, e.g. ``{0: 812, 1: 96}``."""
         values, counts = np.unique(self.y, return_counts=True)
@@ -166,8 +196,10 @@ class WindowSet:
             raise ValidationError("window sets: expected at least one, got none")
         first = sets[0]
         for s in sets[1:]:
-            if s.ch_names != first.ch_names or s.sfreq != first.sfreq or s.spec != first.spec:
-                raise ValidationError("window sets: expected equal ch_names, sfreq and spec to concatenate")
+            if (s.ch_names != first.ch_names or s.aux_ch_names != first.aux_ch_names or s.sfreq != first.sfreq
+                    or s.spec != first.spec):
+                raise ValidationError("window sets: expected equal ch_names, aux_ch_names, sfreq and spec to "
+                                      "concatenate")
         return WindowSet(
             X=np.concatenate([s.X for s in sets]),
             y=np.concatenate([s.y for s in sets]),
@@ -178,6 +210,7 @@ class WindowSet:
             sfreq=first.sfreq,
             spec=first.spec,
             simulated=all(s.simulated for s in sets),
+            aux_ch_names=list(first.aux_ch_names),
         )
 
 
@@ -197,23 +230,28 @@ def scored_instants(rec: Recording, spec: WindowSpec) -> tuple[np.ndarray, np.nd
         step = max(1, int(round(spec.step_s * rec.sfreq)))
         t = np.arange(spec.n_times(rec.sfreq) - 1, rec.raw.n_times, step) / rec.sfreq
         return t, intention_mask(tr, t)
-    targets = tr[tr["y"] == 1]
+    targets = tr[tr["kind"] == "target"]
     if targets.empty:
         raise ValidationError(
             f"{rec.key}: expected emergency brakings (lead_brake followed by a pedal press "
             f"{labels.target_rt_s[0]:g}-{labels.target_rt_s[1]:g} s later), got none"
         )
-    median_rt = float(np.median(targets["rt_s"])) if len(targets) else MEDIAN_RT_S
-    anchors = []
+    median_rt = float(np.median(targets["rt_s"]))
+    offs = np.asarray(spec.offsets_s)
+    t_parts, y_parts = [], []
     for row in tr[tr["y"] >= 0].itertuples():
         if spec.anchor == "stimulus":
             a = row.stim_s if not np.isnan(row.stim_s) else row.pedal_s - median_rt
         else:
             a = row.pedal_s if not np.isnan(row.pedal_s) else row.stim_s + median_rt
-        anchors.append((a, row.y))
-    offs = np.asarray(spec.offsets_s)
-    t_trials = np.array([a + o for a, _ in anchors for o in offs])
-    y_trials = np.array([y for _, y in anchors for _ in offs], dtype=np.int64)
+        t_row = a + offs
+        if row.y == 1:  # intention, not movement: no target window reaches the movement onset (or the pedal)
+            end = row.pedal_s if labels.target_end == "pedal" else row.move_s - labels.movement_margin_s
+            t_row = t_row[t_row <= end + 1e-9]
+        t_parts.append(t_row)
+        y_parts.append(np.full(t_row.size, row.y, dtype=np.int64))
+    t_trials = np.concatenate(t_parts) if t_parts else np.empty(0)
+    y_trials = np.concatenate(y_parts) if y_parts else np.empty(0, np.int64)
     t_normal = normal_instants(rec.events, rec.duration_s, labels, start_s=spec.length_s)
     t = np.concatenate([t_trials, t_normal])
     y = np.concatenate([y_trials, np.zeros(t_normal.size, dtype=np.int64)])
@@ -221,8 +259,28 @@ def scored_instants(rec: Recording, spec: WindowSpec) -> tuple[np.ndarray, np.nd
     return t[order], y[order]
 
 
+def intention_intervals(tr: pd.DataFrame) -> np.ndarray:
+    """``[start, end]`` seconds of every brake intention: an emergency's stimulus to its pedal press, and — for
+    self-paced brakes that are targets (``intention="any"``) — the median emergency reaction time before the press.
+
+    Parameters
+    ----------
+    tr : DataFrame
+        :func:`bci_brake.events.trials` of the recording.
+
+    Returns
+    -------
+    intervals : ndarray, shape (n_intentions, 2)
+    """
+    rows = tr[tr["y"] == 1]
+    emergency = rows["kind"] == "target"
+    rt = float(np.median(rows.loc[emergency, "rt_s"])) if emergency.any() else MEDIAN_RT_S
+    start = np.where(emergency, rows["stim_s"], rows["pedal_s"] - rt)
+    return np.c_[start, rows["pedal_s"].to_numpy(float)].reshape(-1, 2)
+
+
 def intention_mask(tr: pd.DataFrame, t: np.ndarray) -> np.ndarray:
-    """1 where an instant lies between an emergency's stimulus and its pedal press, else 0.
+    """1 where an instant lies in a brake intention (:func:`intention_intervals`), else 0.
 
     This is the ground truth of brake intention for sliding windows (pseudo-online evaluation, frame labels).
 
@@ -233,9 +291,9 @@ def intention_mask(tr: pd.DataFrame, t: np.ndarray) -> np.ndarray:
     t : ndarray, shape (n,)
         Instants in seconds.
     """
-    y = np.zeros(t.shape, dtype=np.int64)
-    for row in tr[tr["y"] == 1].itertuples():
-        y[(t >= row.stim_s) & (t <= row.pedal_s)] = 1
+    y = np.zeros(np.shape(t), dtype=np.int64)
+    for start, end in intention_intervals(tr):
+        y[(t >= start) & (t <= end)] = 1
     return y
 
 
@@ -247,6 +305,7 @@ def extract_windows(
     recordings: Recording | Sequence[Recording],
     spec: WindowSpec | None = None,
     ch_names: Sequence[str] | None = None,
+    aux_ch_names: Sequence[str] = (),
 ) -> WindowSet:
     """Cut labelled raw windows from recordings.
 
@@ -260,6 +319,9 @@ def extract_windows(
     ch_names : sequence of str, optional
         Channel order of the windows; default: the first recording's EEG channels. Recordings lacking some
         raise :class:`~bci_brake.validation.ChannelError` naming them.
+    aux_ch_names : sequence of str
+        Aux channels (e.g. ``["EMG"]``) appended after the EEG rows, raw volts; a recording lacking one raises
+        :class:`~bci_brake.validation.ChannelError` naming it.
 
     Returns
     -------
@@ -291,15 +353,15 @@ def extract_windows(
         ends = _end_indices(t, sfreq)
         ok = (ends - n_times + 1 >= 0) & (ends < rec.raw.n_times)
         t, y, ends = ends[ok] / sfreq, y[ok], ends[ok]
-        data = rec.eeg_data(names).astype(np.float32)
+        data = rec.channel_data(names, aux_ch_names).astype(np.float32)
         view = np.lib.stride_tricks.sliding_window_view(data, n_times, axis=1)  # (ch, n_starts, n_times)
         X = np.ascontiguousarray(view[:, ends - n_times + 1].transpose(1, 0, 2))
-        _check_finite(X, rec, names, ends, sfreq)
+        _check_finite(X, rec, [*names, *aux_ch_names], ends, sfreq)
         parts.append(
             WindowSet(
                 X=X, y=y, t=t, subject=np.full(y.size, rec.subject, dtype=object),
                 session=np.full(y.size, rec.session or "", dtype=object), ch_names=names, sfreq=sfreq,
-                spec=spec, simulated=rec.simulated,
+                spec=spec, simulated=rec.simulated, aux_ch_names=list(aux_ch_names),
             )
         )
     ws = WindowSet.concatenate(parts)
@@ -318,7 +380,8 @@ def _check_finite(X: np.ndarray, rec: Recording, names: Sequence[str], ends: np.
 
 
 def sliding_windows(rec: Recording, spec: WindowSpec, ch_names: Sequence[str] | None = None,
-                    step_s: float | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+                    step_s: float | None = None, aux_ch_names: Sequence[str] = ()
+                    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Sliding raw windows over one whole recording as a zero-copy strided view.
 
     Parameters
@@ -330,6 +393,8 @@ def sliding_windows(rec: Recording, spec: WindowSpec, ch_names: Sequence[str] | 
         Channel order; default the recording's EEG channels.
     step_s : float, optional
         Spacing in seconds (default ``spec.step_s``).
+    aux_ch_names : sequence of str
+        Aux channels appended after the EEG rows (:meth:`Recording.channel_data`).
 
     Returns
     -------
@@ -344,6 +409,6 @@ def sliding_windows(rec: Recording, spec: WindowSpec, ch_names: Sequence[str] | 
     t, y = scored_instants(rec, sl)
     n_times = sl.n_times(rec.sfreq)
     step = max(1, int(round(sl.step_s * rec.sfreq)))
-    data = rec.eeg_data(ch_names)
+    data = rec.channel_data(ch_names, aux_ch_names)
     view = np.lib.stride_tricks.sliding_window_view(data, n_times, axis=1).transpose(1, 0, 2)
     return view[::step], t, y

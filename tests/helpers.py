@@ -20,7 +20,7 @@ def make_recording(
     duration_s: float = 120.0,
     sfreq: float = 200.0,
     stim_every_s: float = 10.0,
-    rt_s: float = 0.6,
+    rt_s: float = 0.7,
     n_channels: int = 60,
     seed: int = 0,
     subject: str = "01",

@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from bci_brake.events import LabelDefinition
+from bci_brake.events import EMG_TO_PEDAL_S, LabelDefinition
 from bci_brake.validation import ChannelError, ConfigError, ValidationError
 from bci_brake.windows import WindowSet, WindowSpec, extract_windows, sliding_windows
 from tests.helpers import make_recording
@@ -26,11 +26,16 @@ def test_stimulus_windows_labels_and_instants(rec):
     ws = extract_windows([rec], spec)
     stims = rec.events_of("lead_brake")
     targets = ws.t[ws.y == 1]
-    # four offsets per emergency, all before the pedal (0.6 s)
-    assert targets.size == 4 * stims.size
+    # without EMG the leg moves at the press (0.7 s) minus EMG_TO_PEDAL_S (0.1 s): the offsets up to
+    # 0.6 - 0.05 s make targets
+    kept = [o for o in spec.offsets_s if o <= 0.7 - EMG_TO_PEDAL_S - spec.labels.movement_margin_s + 1e-9]
+    assert kept == [0.45, 0.50, 0.55]
+    late = extract_windows([make_recording(duration_s=120.0, rt_s=0.62)], spec)  # movement at 0.52 s
+    assert (late.y == 1).sum() == stims.size  # only the 0.45 s target is before it
+    assert targets.size == len(kept) * stims.size
     rel = (targets[:, None] - stims[None]).ravel()
     for off in spec.offsets_s:
-        assert np.isclose(rel, off, atol=1 / 200).sum() == stims.size
+        assert np.isclose(rel, off, atol=1 / 200).sum() == (stims.size if off in kept else 0)
     assert ws.X.shape == (len(ws), 60, 200) and ws.X.dtype == np.float32
     # the window's last sample is the scored instant
     data = rec.eeg_data()
@@ -47,10 +52,10 @@ def test_non_targets_are_normal_driving_or_hard_negatives(rec):
     vol = rec.events_of("voluntary_brake")[0]
     far = np.abs(neg[:, None] - busy[None]).min(axis=1) >= 3.0
     # hard negatives: lead_slow at the stimulus offsets; voluntary at press - median RT + offsets
-    near_slow = np.abs(neg - slow - 0.475) <= 0.08
-    near_vol = np.abs(neg - (vol - 0.6) - 0.475) <= 0.08
+    near_slow = np.abs(neg - slow - 0.5) <= 0.08
+    near_vol = np.abs(neg - (vol - 0.7) - 0.5) <= 0.08
     assert (far | near_slow | near_vol).all()
-    assert near_slow.sum() == 4 and near_vol.sum() == 4
+    assert near_slow.sum() == 3 and near_vol.sum() == 3
 
 
 def test_no_hard_negatives_when_disabled(rec):
@@ -73,8 +78,8 @@ def test_sliding_windows_are_a_strided_view(rec):
     np.testing.assert_allclose(np.diff(t), 0.05)
     assert t[0] == pytest.approx(199 / 200)
     stims = rec.events_of("lead_brake")
-    # intention ground truth: between the stimulus and the press (0.6 s)
-    inside = (t[:, None] >= stims[None]) & (t[:, None] <= stims[None] + 0.6)
+    # intention ground truth: between the stimulus and the press (0.7 s)
+    inside = (t[:, None] >= stims[None]) & (t[:, None] <= stims[None] + 0.7)
     np.testing.assert_array_equal(y, inside.any(axis=1).astype(int))
 
 

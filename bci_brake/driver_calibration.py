@@ -1,0 +1,396 @@
+"""New-driver calibration without labels: scores that mean the same on every driver.
+
+A model trained on some drivers ranks a new driver's windows well enough, but its raw scores sit elsewhere on that
+driver: a threshold learnt on the training drivers then lies above (or below) every score of the new one, and a
+posterior under equal class priors says nothing about how rare intention is. So a bundle trained with continuous
+recordings (``train(..., drives=...)``) carries a :class:`ScoreCalibration`, fitted on *out-of-fold* score traces
+of its training drivers exactly as it is used on a new one:
+
+1. **Driver statistics from unlabelled EEG.** The first ``calibration_s`` seconds (default 120 s) of a driver are
+   scored every ``step_s`` (50 ms); the median and the MAD of the scores' logits are that driver's centre and
+   scale. Both are robust to the few emergencies inside those seconds (intention fills ~2 % of driving time), so
+   no labels are needed.
+2. **Standardised evidence.** ``z = (logit(p_raw) - centre) / scale``: the score in units of the driver's own
+   normal-driving spread.
+3. **Calibrated probability.** ``p = sigmoid(slope * z + intercept)``, fitted by maximum likelihood on the training
+   drivers' standardised traces against the true intention frames (stimulus to pedal press), *without* class
+   weights: ``p`` is the probability of intention at the frame rate of continuous driving.
+4. **Decision threshold** on ``p``: the lowest at which the training drivers' out-of-fold traces of normal driving
+   raise at most the false-alarm budget per minute under the card's :class:`~bci_brake.detection.DetectionRule`.
+   Because ``p`` is standardised per driver, the same threshold keeps the budget on a new driver.
+
+Seconds used for the statistics are never counted in the fit (neither in the probability nor in the false
+alarms), as evaluation never scores them. Riemannian re-centering of the features (Zanini et al. 2018) is the
+pipelines' ``recentering: unsupervised``; :meth:`bci_brake.bundle.ModelBundle.calibrate` applies it from the same
+seconds. Until a bundle is calibrated to a driver it uses the training drivers' median centre and scale.
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, replace
+
+import numpy as np
+import pandas as pd
+
+from .detection import DetectionRule
+from .events import LabelDefinition, normal_instants, trials
+from .validation import ValidationError
+
+#: Seconds of a new driver's unlabelled EEG that calibration uses by default.
+CALIBRATION_S = 120.0
+#: Fewest scored instants that give steady driver statistics (5 s at 50 ms).
+MIN_CALIBRATION_SCORES = 100
+_EPS = 1e-12
+#: MAD of a normal distribution's samples times this is its standard deviation.
+_MAD_TO_SD = 1.4826
+
+
+def logit(p: np.ndarray) -> np.ndarray:
+    """``log(p / (1 - p))`` with `p` clipped into (1e-12, 1 - 1e-12)."""
+    p = np.clip(np.asarray(p, dtype=np.float64), _EPS, 1 - _EPS)
+    return np.log(p) - np.log1p(-p)
+
+
+def _sigmoid(z: np.ndarray) -> np.ndarray:
+    from scipy.special import expit
+
+    return expit(z)
+
+
+@dataclass(frozen=True)
+class DriverState:
+    """One driver's score statistics from unlabelled EEG.
+
+    Attributes
+    ----------
+    center : float
+        Median of the raw scores' logits.
+    scale : float
+        Their MAD times 1.4826 (a standard deviation for normal data), > 0.
+    n_scores : int
+        Scored instants the statistics come from.
+    seconds : float
+        EEG seconds they span.
+    """
+
+    center: float
+    scale: float
+    n_scores: int
+    seconds: float
+
+    @classmethod
+    def from_scores(cls, p_raw: np.ndarray, step_s: float) -> DriverState:
+        """Statistics of raw scores ``p_raw`` (shape (n,)) taken every `step_s` seconds."""
+        return cls.from_logits(logit(p_raw), step_s)
+
+    @classmethod
+    def from_logits(cls, z: np.ndarray, step_s: float) -> DriverState:
+        """Statistics of the raw scores' logits `z` (shape (n,)) taken every `step_s` seconds."""
+        z = np.asarray(z, dtype=np.float64)
+        if z.size < MIN_CALIBRATION_SCORES:
+            raise ValidationError(f"calibration: expected at least {MIN_CALIBRATION_SCORES} scores "
+                                  f"({MIN_CALIBRATION_SCORES * step_s:g} s of EEG), got {z.size}")
+        center = float(np.median(z))
+        scale = float(np.median(np.abs(z - center)) * _MAD_TO_SD)
+        return cls(center=center, scale=max(scale, 1e-6), n_scores=int(z.size), seconds=float(z.size * step_s))
+
+
+@dataclass(frozen=True)
+class ScoreCalibration:
+    """How a bundle turns raw scores of a driver into calibrated probabilities (see the module docstring).
+
+    Attributes
+    ----------
+    calibration_s : float
+        Seconds of a new driver's EEG the statistics are taken from.
+    step_s : float
+        Step of the scores the statistics are taken from (s).
+    center, scale : float
+        Default driver statistics (median over the training drivers), used until a driver is calibrated.
+    slope, intercept : float
+        ``p = sigmoid(slope * z + intercept)``.
+    threshold : float
+        Alarm threshold on ``p``.
+    far_per_min : float
+        False alarms per minute of the training drivers' out-of-fold normal driving at `threshold`.
+    intention_rate : float
+        Fraction of the training drivers' scored instants inside a brake intention.
+    mean_p : float
+        Mean calibrated probability over those instants (equals `intention_rate` for a perfect fit).
+    ece : float
+        Expected calibration error of the out-of-fold traces (10 equal-count bins).
+    n_drivers : int
+        Training drivers the fit used.
+    """
+
+    calibration_s: float
+    step_s: float
+    center: float
+    scale: float
+    slope: float
+    intercept: float
+    threshold: float
+    far_per_min: float
+    intention_rate: float
+    mean_p: float
+    ece: float
+    n_drivers: int
+
+    def probability(self, p_raw: np.ndarray, driver: DriverState | None = None) -> np.ndarray:
+        """Calibrated probabilities of raw scores (any shape) of `driver` (default: the training drivers')."""
+        return self.probability_of_logit(logit(p_raw), driver)
+
+    def probability_of_logit(self, z: np.ndarray, driver: DriverState | None = None) -> np.ndarray:
+        """Calibrated probabilities of the raw scores' logits `z` (any shape) of `driver`."""
+        center, scale = (driver.center, driver.scale) if driver is not None else (self.center, self.scale)
+        return _sigmoid(self.slope * (np.asarray(z, dtype=np.float64) - center) / scale + self.intercept)
+
+    def raw_logit(self, p: np.ndarray, driver: DriverState | None = None) -> np.ndarray:
+        """Inverse of :meth:`probability`: the raw scores' logits behind calibrated probabilities `p` of
+        `driver` (default: the training drivers' statistics), e.g. to re-calibrate a server's scores locally."""
+        center, scale = (driver.center, driver.scale) if driver is not None else (self.center, self.scale)
+        return (logit(p) - self.intercept) / self.slope * scale + center
+
+    def to_dict(self) -> dict:
+        """JSON-ready form (the card's ``driver_calibration``)."""
+        return {k: (int(v) if k == "n_drivers" else float(v)) for k, v in asdict(self).items()}
+
+    @classmethod
+    def from_dict(cls, d: dict) -> ScoreCalibration:
+        """Inverse of :meth:`to_dict`."""
+        return cls(**{k: d[k] for k in cls.__dataclass_fields__})
+
+
+@dataclass(frozen=True)
+class Drive:
+    """One continuous recording of a driver, as calibration and pseudo-online scoring read it.
+
+    Attributes
+    ----------
+    subject : str
+    eeg : ndarray, shape (n_channels, n_samples)
+        Raw EEG in volts, in the model's channel order, followed by the aux channels (e.g. ``EMG``) of models that
+        read them.
+    sfreq : float
+        Sampling rate (Hz).
+    events : DataFrame
+        The recording's events (for the truth of intention and normal driving).
+    ch_names : tuple of str
+        Names of the rows of `eeg` (EEG then aux); empty when the rows are already in the model's order.
+    """
+
+    subject: str
+    eeg: np.ndarray
+    sfreq: float
+    events: pd.DataFrame
+    ch_names: tuple[str, ...] = ()
+
+    @classmethod
+    def from_recording(cls, rec, ch_names, aux_ch_names=()) -> Drive:
+        """The recording's EEG in `ch_names` order (bad channels interpolated), then its `aux_ch_names`, and its
+        events (:meth:`~bci_brake.recording.Recording.channel_data`)."""
+        return cls(str(rec.subject), rec.channel_data(list(ch_names), list(aux_ch_names)), float(rec.sfreq),
+                   rec.events, (*ch_names, *aux_ch_names))
+
+    def select(self, names) -> Drive:
+        """The drive with the rows `names` in that order (a model's ``input_ch_names``); itself when its rows
+        are unnamed (already the model's).
+
+        Raises
+        ------
+        ChannelError
+            A channel the drive lacks, named.
+        """
+        from .channels import pick_indices
+
+        names = tuple(names)
+        if not self.ch_names or self.ch_names == names:
+            return self
+        idx = pick_indices(self.ch_names, names, what=f"sub-{self.subject} drive")
+        return replace(self, eeg=self.eeg[idx], ch_names=names)
+
+    @property
+    def duration_s(self) -> float:
+        return self.eeg.shape[1] / self.sfreq
+
+    def ends(self, n_times: int, step_s: float) -> np.ndarray:
+        """Sample index of the last sample of every window scored each `step_s` s, shape (n,)."""
+        step = max(1, int(round(step_s * self.sfreq)))
+        return np.arange(n_times - 1, self.eeg.shape[1], step)
+
+    def truth(self, t: np.ndarray, labels: LabelDefinition) -> tuple[np.ndarray, np.ndarray]:
+        """``(intention, normal)`` boolean masks at instants `t` (s, evenly stepped)."""
+        from .windows import intention_mask
+
+        t = np.asarray(t, dtype=float)
+        intention = intention_mask(trials(self.events, labels), t).astype(bool)
+        step = float(np.median(np.diff(t))) if t.size > 1 else labels.normal_step_s
+        grid = normal_instants(self.events, self.duration_s, replace(labels, normal_step_s=step), start_s=t[0])
+        normal = np.isin(np.round(t * self.sfreq), np.round(grid * self.sfreq))
+        return intention, normal
+
+
+@dataclass(frozen=True)
+class Trace:
+    """Out-of-fold raw scores of one training drive with their truth.
+
+    Attributes
+    ----------
+    subject : str
+    t, p_raw : ndarray, shape (n,)
+        Scored instants (s) and raw scores.
+    intention, normal : ndarray of bool, shape (n,)
+    """
+
+    subject: str
+    t: np.ndarray
+    p_raw: np.ndarray
+    intention: np.ndarray
+    normal: np.ndarray
+
+
+def expected_calibration_error(y: np.ndarray, p: np.ndarray, n_bins: int = 10) -> float:
+    """Expected calibration error over `n_bins` bins of equal count.
+
+    Parameters
+    ----------
+    y : ndarray of {0, 1}, shape (n,)
+    p : ndarray, shape (n,)
+        Predicted probabilities.
+
+    Returns
+    -------
+    ece : float
+        ``sum_b (n_b / n) * |mean(y_b) - mean(p_b)|``; NaN for no samples.
+    """
+    y = np.asarray(y, dtype=float)
+    p = np.asarray(p, dtype=float)
+    if p.size == 0:
+        return float("nan")
+    order = np.argsort(p, kind="stable")
+    bins = np.array_split(order, min(n_bins, p.size))
+    return float(sum(b.size * abs(y[b].mean() - p[b].mean()) for b in bins) / p.size)
+
+
+def reliability_curve(y: np.ndarray, p: np.ndarray, n_bins: int = 10) -> dict:
+    """Mean predicted probability and observed frequency per bin of equal count (a reliability diagram).
+
+    Returns
+    -------
+    curve : dict
+        ``p_mean``, ``y_rate`` (lists of `n_bins` floats) and ``n`` (samples per bin).
+    """
+    y = np.asarray(y, dtype=float)
+    p = np.asarray(p, dtype=float)
+    order = np.argsort(p, kind="stable")
+    bins = [b for b in np.array_split(order, min(n_bins, max(p.size, 1))) if b.size]
+    return {"p_mean": [float(p[b].mean()) for b in bins], "y_rate": [float(y[b].mean()) for b in bins],
+            "n": [int(b.size) for b in bins]}
+
+
+def _normal_runs(p: np.ndarray, normal: np.ndarray) -> list[np.ndarray]:
+    """Contiguous stretches of `p` where `normal` holds."""
+    edges = np.flatnonzero(np.diff(normal.astype(np.int8))) + 1
+    return [seg for seg, ok in zip(np.split(p, edges), np.split(normal, edges)) if ok[0] and seg.size]
+
+
+def _fit_logistic(z: np.ndarray, y: np.ndarray) -> tuple[float, float]:
+    """Unweighted maximum-likelihood ``(slope, intercept)`` of ``P(y = 1 | z)``; the slope is kept > 0."""
+    from sklearn.linear_model import LogisticRegression
+
+    lr = LogisticRegression(C=1e6, max_iter=1000).fit(z[:, None], y.astype(int))
+    slope, intercept = float(lr.coef_[0, 0]), float(lr.intercept_[0])
+    if slope <= 1e-3:  # scores that carry no evidence: the base rate, never a reversed ranking
+        rate = float(np.clip(y.mean(), _EPS, 1 - _EPS))
+        slope, intercept = 1e-3, float(np.log(rate / (1 - rate)))
+    return slope, intercept
+
+
+def driver_states(traces: list[Trace], calibration_s: float = CALIBRATION_S,
+                  step_s: float = 0.05) -> dict[str, DriverState]:
+    """Each driver's statistics from the first `calibration_s` seconds of its first trace.
+
+    Drivers whose first trace is not longer than `calibration_s` (or holds fewer than
+    :data:`MIN_CALIBRATION_SCORES` scores in it) are left out.
+    """
+    states = {}
+    for tr in traces:
+        if tr.subject in states:
+            continue
+        calib = tr.t < tr.t[0] + calibration_s
+        if calib.sum() >= MIN_CALIBRATION_SCORES and not calib.all():
+            states[tr.subject] = DriverState.from_scores(tr.p_raw[calib], step_s)
+    return states
+
+
+def fit_score_calibration(traces: list[Trace], far_per_min: float, rule: DetectionRule = DetectionRule(),
+                          calibration_s: float = CALIBRATION_S, step_s: float = 0.05) -> ScoreCalibration:
+    """Fit a :class:`ScoreCalibration` on out-of-fold traces of training drivers.
+
+    Parameters
+    ----------
+    traces : list of Trace
+        One or more per driver; a driver's statistics come from the first `calibration_s` seconds of its first
+        trace, and only the instants after them enter the fit.
+    far_per_min : float
+        False-alarm budget per minute of normal driving.
+    rule : DetectionRule
+        How crossings become alarms.
+    calibration_s, step_s : float
+        Seconds of statistics and the trace step (s).
+
+    Raises
+    ------
+    ValidationError
+        No trace long enough for the statistics and a fit, or no intention after the calibration seconds.
+    """
+    from .pipelines.thresholds import trace_far_per_min, trace_far_threshold
+
+    states = driver_states(traces, calibration_s, step_s)
+    zs, ys, normals, seen = [], [], [], set()
+    for tr in traces:
+        if tr.subject not in states:
+            continue
+        keep = tr.t >= tr.t[0] + calibration_s if tr.subject not in seen else np.ones(tr.t.size, bool)
+        seen.add(tr.subject)
+        s = states[tr.subject]
+        zs.append((logit(tr.p_raw[keep]) - s.center) / s.scale)
+        ys.append(tr.intention[keep])
+        normals.append(tr.normal[keep])
+    if not zs:
+        raise ValidationError(f"calibration: expected training drives longer than calibration_s "
+                              f"({calibration_s:g} s), got none")
+    z, y = np.concatenate(zs), np.concatenate(ys)
+    if not y.any() or y.all():
+        raise ValidationError("calibration: expected both intention and normal driving after the calibration "
+                              "seconds of the training drives, got one")
+    slope, intercept = _fit_logistic(z, y)
+    p_cal = [_sigmoid(slope * zi + intercept) for zi in zs]
+    runs = [r for pi, ni in zip(p_cal, normals) for r in _normal_runs(pi, ni)]
+    if not runs:
+        raise ValidationError("calibration: expected normal driving after the calibration seconds, got none")
+    threshold = trace_far_threshold(runs, far_per_min, step_s, rule)
+    p_all = np.concatenate(p_cal)
+    return ScoreCalibration(
+        calibration_s=float(calibration_s), step_s=float(step_s),
+        center=float(np.median([s.center for s in states.values()])),
+        scale=float(np.median([s.scale for s in states.values()])),
+        slope=slope, intercept=intercept, threshold=float(threshold),
+        far_per_min=float(trace_far_per_min(runs, threshold, step_s, rule)),
+        intention_rate=float(y.mean()), mean_p=float(p_all.mean()),
+        ece=expected_calibration_error(y, p_all), n_drivers=len(states),
+    )
+
+
+__all__ = [
+    "CALIBRATION_S",
+    "Drive",
+    "DriverState",
+    "ScoreCalibration",
+    "Trace",
+    "driver_states",
+    "expected_calibration_error",
+    "fit_score_calibration",
+    "logit",
+    "reliability_curve",
+]

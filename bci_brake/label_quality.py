@@ -1,0 +1,89 @@
+"""How good a labels table is against the recording's own truth: what the driving trainer gets from ``i_eeg``.
+
+The truth of brake intention at a frame is :func:`bci_brake.windows.intention_mask` at its ``t_eeg`` (an
+emergency's stimulus to the pedal press). For ``i_eeg`` the measures are the ones the trainer's loss feels:
+
+- ``emergencies_flagged_before_pedal``: emergencies with an ``i_eeg == 1`` frame in [stimulus, pedal press);
+- ``false_onsets_per_min``: onsets of ``i_eeg`` (0 → 1) at frames of normal driving (Haufe's definition: at least
+  3 s from every stimulus and press) per minute of normal driving;
+- ``precision`` / ``recall`` of intention frames;
+- for ``p_eeg``: its mean over normal-driving frames beside the true rate of intention frames, and the expected
+  calibration error (:func:`~bci_brake.driver_calibration.expected_calibration_error`) over all frames.
+
+Only frames with ``quality == "ok"`` after ``skip_s`` seconds count (the calibration seconds, by default).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pandas as pd
+
+from .events import BUSY_EVENTS, LabelDefinition, trials
+
+
+def _far_from_events(events: pd.DataFrame, t: np.ndarray, distance_s: float) -> np.ndarray:
+    """True at instants `t` at least `distance_s` from every stimulus, press and EMG onset (normal driving)."""
+    busy = np.sort(events.loc[events["trial_type"].isin(BUSY_EVENTS), "onset"].to_numpy(float))
+    if busy.size == 0:
+        return np.ones(t.size, bool)
+    pos = np.searchsorted(busy, t)
+    left = np.abs(t - busy[np.clip(pos - 1, 0, busy.size - 1)])
+    right = np.abs(busy[np.clip(pos, 0, busy.size - 1)] - t)
+    return np.minimum(left, right) >= distance_s
+
+
+def label_quality(labels: pd.DataFrame, recording, skip_s: float = 0.0,
+                  definition: LabelDefinition = LabelDefinition()) -> dict:
+    """Frame-level quality of one recording's labels against its events.
+
+    Parameters
+    ----------
+    labels : DataFrame
+        :func:`bci_brake.label_frames` output for `recording`.
+    recording : Recording
+        With its events (the truth).
+    skip_s : float
+        Frames with ``t_eeg`` before this (s) are left out (e.g. the calibration seconds).
+    definition : LabelDefinition
+        Targets and normal driving.
+
+    Returns
+    -------
+    quality : dict
+        ``n_frames``, ``n_emergencies``, ``emergencies_flagged_before_pedal``, ``normal_minutes``,
+        ``false_onsets``, ``false_onsets_per_min``, ``precision``, ``recall``, ``intention_rate``,
+        ``mean_p_normal``, ``mean_p``, ``ece``.
+    """
+    from .driver_calibration import expected_calibration_error
+    from .windows import intention_mask
+
+    ok = (labels["quality"].to_numpy() == "ok") & (labels["t_eeg"].to_numpy() >= skip_s)
+    df = labels.loc[ok].sort_values("t_eeg", kind="stable")
+    t = df["t_eeg"].to_numpy(float)
+    i = df["i_eeg"].to_numpy().astype(bool)
+    p = df["p_eeg"].to_numpy(float)
+    tr = trials(recording.events, definition)
+    truth = intention_mask(tr, t).astype(bool)
+    step = float(np.median(np.diff(t))) if t.size > 1 else definition.normal_step_s
+    normal = _far_from_events(recording.events, t, definition.normal_min_distance_s)
+    onset = i & ~np.r_[False, i[:-1]]
+    targets = tr[(tr["kind"] == "target") & (tr["stim_s"] >= (t[0] if t.size else 0.0))]
+    flagged = sum(bool(i[(t >= s) & (t < e)].any()) for s, e in zip(targets["stim_s"], targets["pedal_s"]))
+    minutes = normal.sum() * step / 60.0
+    return {
+        "n_frames": int(t.size),
+        "n_emergencies": int(len(targets)),
+        "emergencies_flagged_before_pedal": int(flagged),
+        "normal_minutes": float(minutes),
+        "false_onsets": int((onset & normal).sum()),
+        "false_onsets_per_min": float((onset & normal).sum() / minutes) if minutes > 0 else float("nan"),
+        "precision": float((i & truth).sum() / i.sum()) if i.any() else float("nan"),
+        "recall": float((i & truth).sum() / truth.sum()) if truth.any() else float("nan"),
+        "intention_rate": float(truth.mean()) if t.size else float("nan"),
+        "mean_p_normal": float(np.nanmean(p[normal])) if normal.any() else float("nan"),
+        "mean_p": float(np.nanmean(p)) if t.size else float("nan"),
+        "ece": expected_calibration_error(truth, p) if t.size else float("nan"),
+    }
+
+
+__all__ = ["label_quality"]

@@ -1,0 +1,134 @@
+"""New-driver calibration: robust driver statistics, calibrated probabilities, a threshold that travels."""
+
+import numpy as np
+import pytest
+
+from bci_brake.detection import DetectionRule, alarm_times
+from bci_brake.driver_calibration import (
+    DriverState,
+    ScoreCalibration,
+    Trace,
+    expected_calibration_error,
+    fit_score_calibration,
+    logit,
+    reliability_curve,
+)
+from bci_brake.pipelines.thresholds import trace_far_per_min
+from bci_brake.validation import ValidationError
+
+STEP = 0.05
+
+
+def _drive(rng, subject, center, scale, minutes=10.0, d=2.5, every_s=30.0):
+    """A trace whose raw logits are N(center, scale) in normal driving and shifted by d*scale during the
+    0.7 s of intention after each emergency (every `every_s` s)."""
+    t = np.arange(int(minutes * 60 / STEP)) * STEP
+    intention = np.zeros(t.size, bool)
+    for s in np.arange(every_s / 2, t[-1] - 1, every_s):
+        intention[(t >= s) & (t <= s + 0.7)] = True
+    z = rng.standard_normal(t.size) + d * intention
+    p_raw = 1 / (1 + np.exp(-(center + scale * z)))
+    normal = np.ones(t.size, bool)
+    for s in np.flatnonzero(np.diff(intention.astype(int)) == 1):
+        normal[max(0, s - 60) : s + 75] = False  # 3 s around each emergency is not normal driving
+    return Trace(subject, t, p_raw, intention, normal)
+
+
+def test_driver_statistics_ignore_the_few_emergencies():
+    rng = np.random.default_rng(0)
+    tr = _drive(rng, "01", center=-1.5, scale=0.8, minutes=2.0)
+    s = DriverState.from_scores(tr.p_raw, STEP)
+    assert s.center == pytest.approx(-1.5, abs=0.1) and s.scale == pytest.approx(0.8, rel=0.1)
+    assert s.seconds == pytest.approx(120.0)
+    with pytest.raises(ValidationError, match="expected at least 100 scores"):
+        DriverState.from_scores(tr.p_raw[:50], STEP)
+
+
+def test_calibrated_probabilities_hold_the_base_rate_and_the_threshold_travels_to_a_new_driver():
+    rng = np.random.default_rng(1)
+    train = [_drive(rng, f"0{i}", center=c, scale=s) for i, (c, s) in enumerate([(-2, 1), (0, 0.5), (1, 2)])]
+    rule = DetectionRule()
+    cal = fit_score_calibration(train, far_per_min=1.0, rule=rule)
+    assert cal.n_drivers == 3 and cal.slope > 0
+    assert cal.mean_p == pytest.approx(cal.intention_rate, rel=0.05)
+    assert cal.ece < 0.02 and cal.far_per_min <= 1.0
+
+    # a new driver sits far from every training driver: the raw scores' threshold would not hold, its own
+    # statistics from the first 120 s (unlabelled) make it hold
+    new = _drive(rng, "09", center=3.0, scale=1.5)
+    calib = new.t < 120
+    state = DriverState.from_scores(new.p_raw[calib], STEP)
+    p_new = cal.probability(new.p_raw[~calib], state)
+    normal, intention = new.normal[~calib], new.intention[~calib]
+    runs = np.split(p_new, np.flatnonzero(np.diff(normal.astype(int))) + 1)
+    flags = np.split(normal, np.flatnonzero(np.diff(normal.astype(int))) + 1)
+    far = trace_far_per_min([r for r, f in zip(runs, flags) if f[0]], cal.threshold, STEP, rule)
+    assert far < 2.0
+    p_default = cal.probability(new.p_raw[~calib])  # the training drivers' statistics
+    assert p_default[normal].mean() > 5 * p_new[normal].mean()
+    assert p_new.mean() == pytest.approx(intention.mean(), rel=0.5)
+    assert expected_calibration_error(intention, p_new) < 0.05
+    # the inverse recovers the raw scores (what a remote labeler re-maps)
+    np.testing.assert_allclose(cal.raw_logit(p_new, state), logit(new.p_raw[~calib]), atol=1e-6)
+    assert ScoreCalibration.from_dict(cal.to_dict()) == cal
+
+
+def test_fit_refuses_traces_too_short_for_statistics():
+    rng = np.random.default_rng(2)
+    short = _drive(rng, "01", 0, 1, minutes=1.5)
+    with pytest.raises(ValidationError, match="longer than calibration_s"):
+        fit_score_calibration([short], far_per_min=1.0)
+
+
+def test_reliability_curve_and_ece():
+    rng = np.random.default_rng(3)
+    p = rng.uniform(size=20000)
+    y = rng.uniform(size=p.size) < p  # perfectly calibrated
+    assert expected_calibration_error(y, p) < 0.02
+    assert expected_calibration_error(y, np.clip(p + 0.2, 0, 1)) > 0.1
+    curve = reliability_curve(y, p, n_bins=5)
+    assert len(curve["p_mean"]) == 5 and sum(curve["n"]) == p.size
+    np.testing.assert_allclose(curve["y_rate"], curve["p_mean"], atol=0.03)
+
+
+def test_evidence_is_a_causal_running_mean_and_alarms_follow_it():
+    rule = DetectionRule(evidence_s=0.15)  # three steps
+    p = np.array([0.0, 0.9, 0.0, 0.9, 0.9, 0.9, 0.0, 0.0])
+    np.testing.assert_allclose(rule.evidence(p, STEP), [0, 0.45, 0.3, 0.6, 0.6, 0.9, 0.6, 0.3])
+    t = np.arange(p.size) * STEP
+    np.testing.assert_allclose(alarm_times(t, p, 0.85, rule), [t[5]])  # the lone spike at t[1] is no alarm
+    np.testing.assert_allclose(alarm_times(t, p, 0.85), [t[1]])  # first crossing fires on it
+    assert DetectionRule.from_threshold_rule({"k_consecutive": 2, "evidence_s": 0.1}) == DetectionRule(
+        k_consecutive=2, evidence_s=0.1)
+
+
+def test_bundle_calibrates_to_a_driver_and_stays_one_door(synthetic_calibrated, synthetic_windowset):
+    import bci_brake as bb
+    from bci_brake.driver_calibration import Drive
+    from tests.helpers import make_recording
+
+    model = synthetic_calibrated
+    cal = model.score_calibration
+    assert cal is not None and cal.n_drivers == 3 and cal.calibration_s == 60.0
+    assert model.card["threshold"] == cal.threshold and "calibrated per driver" in \
+        model.card["metrics"]["threshold_far_measured_on"]
+    new = Drive.from_recording(make_recording(duration_s=150, seed=11, subject="04", erp_uv=8.0), model.ch_names)
+    ends = new.ends(model.n_times, STEP)[-400:]
+    before = model.predict_proba_continuous(new.eeg, ends)
+    state = model.driver_state(new.eeg)
+    assert model.driver is None  # driver_state leaves the bundle as it is
+    assert model.calibrate(new.eeg) == state and model.driver == state
+    assert state.seconds == pytest.approx(60.0 - (model.n_times - 1) / 200, abs=0.06)
+    after = model.predict_proba_continuous(new.eeg, ends)
+    assert not np.allclose(before, after)
+    # every door gives the calibrated numbers
+    X = np.stack([new.eeg[:, e - model.n_times + 1 : e + 1] for e in ends[:50]])
+    np.testing.assert_allclose(model.predict_proba(X), after[:50], atol=1e-9)
+    np.testing.assert_allclose(model.score_continuous(new.eeg, ends).p_brake, after, atol=1e-9)
+    model.driver = None
+    np.testing.assert_allclose(model.predict_proba(X, driver=state), after[:50], atol=1e-9)
+    np.testing.assert_allclose(model.score(X).p_brake, before[:50], atol=1e-9)
+    # without drives there is nothing to calibrate, and the card says why
+    plain = bb.train(synthetic_windowset, pipeline="lda-haufe", progress=False)
+    assert plain.score_calibration is None and plain.calibrate(new.eeg) is None
+    assert plain.card["driver_calibration_missing"] == "trained without continuous recordings"

@@ -1,0 +1,48 @@
+"""label_quality: i_eeg and p_eeg of a labels table against the recording's own events."""
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from bci_brake.events import trials
+from bci_brake.label_quality import label_quality
+from tests.helpers import make_recording
+
+
+def _labels(rec, i_eeg, p_eeg):
+    t = np.arange(0, rec.duration_s, 0.05)
+    return pd.DataFrame({"subject": rec.subject, "session": "", "run": "", "frame": np.arange(t.size), "t_sim": t,
+                         "t_eeg": t, "p_eeg": p_eeg(t), "i_eeg": i_eeg(t).astype(np.int8), "i_brake": 0,
+                         "quality": "ok", "model": "m@1"})
+
+
+def test_flags_false_onsets_and_calibration_against_the_events():
+    rec = make_recording(duration_s=120.0)
+    tr = trials(rec.events)
+    em = tr[tr["kind"] == "target"]
+    stim = em["stim_s"].to_numpy()
+    # flag the first three emergencies 0.5 s after the stimulus (before the 0.7 s press), plus one false onset
+    # in normal driving at 55 s (5 s from the emergencies at 50 and 60 s)
+    def i_eeg(t):
+        on = np.zeros(t.size, bool)
+        for s in stim[:3]:
+            on |= (t >= s + 0.5) & (t < s + 0.6)
+        on |= (t >= 55.0) & (t < 55.2)
+        return on
+
+    def p_eeg(t):
+        inside = np.zeros(t.size, bool)
+        for s, e in zip(stim, em["pedal_s"]):
+            inside |= (t >= s) & (t <= e)
+        return np.where(inside, 0.9, 0.01)
+
+    q = label_quality(_labels(rec, i_eeg, p_eeg), rec)
+    assert q["n_emergencies"] == stim.size and q["emergencies_flagged_before_pedal"] == 3
+    assert q["false_onsets"] == 1
+    assert q["false_onsets_per_min"] == pytest.approx(1 / q["normal_minutes"])
+    assert q["precision"] == pytest.approx(6 / 10) and 0 < q["recall"] < 0.5
+    assert q["mean_p_normal"] == pytest.approx(0.01) and 0.0 < q["intention_rate"] < 0.1
+    assert q["ece"] < 0.1  # p is 0.9 inside intention and 0.01 outside: close to the truth
+    # the calibration seconds are left out
+    later = label_quality(_labels(rec, i_eeg, p_eeg), rec, skip_s=35.0)
+    assert later["n_emergencies"] == int((stim >= 35.0).sum()) and later["emergencies_flagged_before_pedal"] == 0
