@@ -41,6 +41,8 @@ TORCH_FILE = "model.pt"
 #: Types a ``model.skops`` may hold beyond those skops trusts by default (numpy arrays, sklearn estimators).
 TRUSTED_TYPES = (
     "bci_brake.pipelines.calibration.PlattCalibratedClassifier",
+    "bci_brake.pipelines.fusion.EEGEMGFeatures",
+    "bci_brake.pipelines.fusion.StackedEEGEMG",
     "bci_brake.pipelines.lda.IntervalMeans",
     "bci_brake.pipelines.riemann.RecenteredClassifier",
     "pyriemann.classification.MDM",
@@ -113,6 +115,9 @@ class ModelBundle:
         self.card = card
         self._fast = _compile_fast(preprocessor, estimator, self.n_times)
         self._classify = None
+        self._calibration = self.score_calibration
+        #: The driver the scores are calibrated to (:meth:`calibrate`); None: the training drivers' statistics.
+        self.driver = None
 
     # -- identity and shape ----------------------------------------------------------------------------------
     @property
@@ -142,8 +147,18 @@ class ModelBundle:
 
     @property
     def ch_names(self) -> list[str]:
-        """Channel order of the raw windows."""
+        """EEG channels of the raw windows (their first rows)."""
         return list(self.card["ch_names"])
+
+    @property
+    def aux_ch_names(self) -> list[str]:
+        """Aux channels (e.g. ``EMG``) of the raw windows, after the EEG rows; empty for EEG-only models."""
+        return list(self.card.get("aux_ch_names") or [])
+
+    @property
+    def input_ch_names(self) -> list[str]:
+        """Row order of the raw windows every scoring method takes: :attr:`ch_names`, then :attr:`aux_ch_names`."""
+        return input_ch_names(self.card)
 
     @property
     def sfreq(self) -> float:
@@ -161,6 +176,14 @@ class ModelBundle:
         return float(self.card["threshold"])
 
     @property
+    def score_calibration(self):
+        """The card's :class:`~bci_brake.driver_calibration.ScoreCalibration`, or None (raw posteriors)."""
+        from .driver_calibration import ScoreCalibration
+
+        d = self.card.get("driver_calibration")
+        return ScoreCalibration.from_dict(d) if d else None
+
+    @property
     def needs_reference(self) -> bool:
         """True for re-centred models trained on several subjects until :meth:`set_reference` is called."""
         return bool(getattr(self.estimator, "needs_reference", False))
@@ -171,7 +194,11 @@ class ModelBundle:
 
     # -- scoring ---------------------------------------------------------------------------------------------
     def _check(self, X_raw) -> np.ndarray:
-        return check_windows(X_raw, len(self.card["ch_names"]), self.n_times)
+        return check_windows(X_raw, len(self.input_ch_names), self.n_times)
+
+    def _eeg_rows(self, Xp: np.ndarray) -> np.ndarray:
+        """The EEG rows of preprocessed windows (the artifact rule reads EEG amplitudes, not EMG envelopes)."""
+        return Xp[:, : len(self.ch_names)]
 
     def _preprocess(self, X: np.ndarray) -> np.ndarray:
         return np.concatenate([self.preprocessor.transform(X[lo:lo + _CHUNK]) for lo in range(0, len(X), _CHUNK)])
@@ -180,14 +207,16 @@ class ModelBundle:
         return np.asarray(self.estimator.predict_proba(Xp), dtype=np.float64)[:, 1]
 
     @fixed_blas()
-    def predict_proba(self, X_raw) -> np.ndarray:
+    def predict_proba(self, X_raw, driver=None) -> np.ndarray:
         """Probability of brake intention for raw windows.
 
         Parameters
         ----------
         X_raw : array-like, shape (n_windows, n_channels, n_times) or (n_channels, n_times)
-            Raw EEG in volts, channels in :attr:`ch_names` order, :attr:`n_times` samples at :attr:`sfreq`
-            ending at the scored instants.
+            Raw EEG (and aux channels) in volts, rows in :attr:`input_ch_names` order, :attr:`n_times` samples
+            at :attr:`sfreq` ending at the scored instants.
+        driver : DriverState, optional
+            The driver the windows come from (:meth:`driver_state`); default :attr:`driver`.
 
         Returns
         -------
@@ -202,12 +231,18 @@ class ModelBundle:
         """
         X = self._check(X_raw)
         if self._fast is not None:
-            return np.asarray(self._fast(X), dtype=np.float64)
-        return np.concatenate([self._proba(self.preprocessor.transform(X[lo:lo + _CHUNK]))
-                               for lo in range(0, len(X), _CHUNK)])
+            return self._deliver(np.asarray(self._fast(X), dtype=np.float64), driver)
+        return self._deliver(np.concatenate([self._proba(self.preprocessor.transform(X[lo:lo + _CHUNK]))
+                                             for lo in range(0, len(X), _CHUNK)]), driver)
+
+    def _deliver(self, p_raw: np.ndarray, driver=None) -> np.ndarray:
+        """The estimator's posterior as the bundle returns it: calibrated to the driver where the card says so."""
+        if self._calibration is None:
+            return p_raw
+        return self._calibration.probability(p_raw, driver if driver is not None else self.driver)
 
     @fixed_blas()
-    def score(self, X_raw) -> ScoreResult:
+    def score(self, X_raw, driver=None) -> ScoreResult:
         """Probabilities, decisions and window quality of a batch in one call.
 
         The probabilities are exactly :meth:`predict_proba`'s; the quality flags come from the preprocessed
@@ -217,15 +252,18 @@ class ModelBundle:
         ----------
         X_raw : array-like, shape (n_windows, n_channels, n_times) or (n_channels, n_times)
             As for :meth:`predict_proba`.
+        driver : DriverState, optional
+            As for :meth:`predict_proba`.
         """
         from .preprocessing import window_quality
 
         X = self._check(X_raw)
         Xp = self._preprocess(X)
         # the compiled path when there is one, so that score() and predict_proba() agree to the last bit
-        p = np.asarray(self._fast(X), dtype=np.float64) if self._fast is not None else self._proba(Xp)
+        p = self._deliver(np.asarray(self._fast(X), dtype=np.float64) if self._fast is not None else self._proba(Xp),
+                          driver)
         return ScoreResult(p_brake=p, i_eeg=(p >= self.threshold).astype(np.int8),
-                           quality=window_quality(Xp, X))
+                           quality=window_quality(self._eeg_rows(Xp), X))
 
     @fixed_blas()
     def predict_proba_continuous(self, data, ends, batch: int = 2048) -> np.ndarray:
@@ -246,7 +284,10 @@ class ModelBundle:
         -------
         p : ndarray, shape (n_windows,)
         """
-        data = check_recording(data, len(self.card["ch_names"]), self.n_times)
+        return self._deliver(self._raw_continuous(data, ends, batch))
+
+    def _raw_continuous(self, data, ends, batch: int = 2048) -> np.ndarray:
+        data = check_recording(data, len(self.input_ch_names), self.n_times)
         ends = check_window_ends(ends, self.n_times, data.shape[1])
         if self._fast is not None:
             return np.asarray(self._fast.continuous(data, ends), dtype=np.float64)
@@ -288,27 +329,28 @@ class ModelBundle:
         """
         from concurrent.futures import ThreadPoolExecutor
 
-        from .preprocessing import ContinuousWindows, continuous_quality
+        from .preprocessing import continuous_quality
 
-        data = check_recording(data, len(self.card["ch_names"]), self.n_times, name=name)
+        data = check_recording(data, len(self.input_ch_names), self.n_times, name=name)
         ends = check_window_ends(ends, self.n_times, data.shape[1])
         n_threads = max(1, int(n_threads))
         per_batch = max(1, int(batch) // CONTINUOUS_CHUNK)
         # BLAS runs one thread (reproducibly) while we compute, never while the caller holds a batch
         with fixed_blas():
             classify = self._preprocessed_classifier()
-            cw = ContinuousWindows(self.preprocessor, data, ends, self.n_times, n_threads=n_threads)
+            cw = self.preprocessor.continuous(data, ends, self.n_times, n_threads=n_threads)
 
         def chunk(lo: int) -> tuple[np.ndarray, np.ndarray]:
             Xp = cw.windows(lo, lo + CONTINUOUS_CHUNK)
-            return classify(Xp), continuous_quality(Xp, data, ends[lo : lo + CONTINUOUS_CHUNK], self.n_times)
+            return classify(Xp), continuous_quality(self._eeg_rows(Xp), data, ends[lo : lo + CONTINUOUS_CHUNK],
+                                                    self.n_times)
 
         starts = list(range(0, len(cw), CONTINUOUS_CHUNK))
         with ThreadPoolExecutor(n_threads) as pool:  # our threads share the cores over fixed chunks
             for g in range(0, len(starts), per_batch):
                 with fixed_blas():
                     done = list(pool.map(chunk, starts[g : g + per_batch]))
-                p = np.concatenate([r[0] for r in done])
+                p = self._deliver(np.concatenate([r[0] for r in done]))
                 yield ScoreResult(p_brake=p, i_eeg=(p >= self.threshold).astype(np.int8),
                                   quality=np.concatenate([r[1] for r in done]))
 
@@ -339,6 +381,76 @@ class ModelBundle:
         self._fast = _compile_fast(self.preprocessor, self.estimator, self.n_times)
         self._classify = None
         return self
+
+    @fixed_blas()
+    def calibrate(self, eeg, seconds: float | None = None, name: str = "data"):
+        """Adapt to a new driver from the start of that driver's unlabelled continuous EEG.
+
+        From the first ``driver_calibration.calibration_s`` seconds (:data:`~bci_brake.driver_calibration.
+        CALIBRATION_S` for models without a score calibration): a re-centred model (``recentering:
+        unsupervised``) gets raw windows every second as its reference, and a bundle with a score calibration
+        takes the driver's score statistics (:meth:`driver_state`) as :attr:`driver`. Later scores
+        (:meth:`predict_proba`, :meth:`score`, the continuous methods) are then this driver's; calling it again
+        re-calibrates to another driver. A bundle shared by several streams keeps one state per stream instead
+        (:meth:`driver_state`, then ``score(X, driver=...)``).
+
+        Parameters
+        ----------
+        eeg : array-like, shape (n_channels, n_samples)
+            Raw EEG in volts at :attr:`sfreq`, channels in :attr:`ch_names` order, from the driver's start; only
+            the calibration seconds are read.
+        seconds : float, optional
+            Seconds to use instead of the card's.
+        name : str
+            What `eeg` is, for error messages.
+
+        Returns
+        -------
+        driver : DriverState or None
+            The driver's statistics (None without a score calibration).
+        """
+        from .driver_calibration import CALIBRATION_S
+
+        cal = self._calibration
+        if seconds is None:
+            seconds = cal.calibration_s if cal is not None else CALIBRATION_S
+        data = check_recording(eeg, len(self.input_ch_names), self.n_times, name=name)
+        span = data[:, : min(data.shape[1], int(round(seconds * self.sfreq)))]
+        if self.card.get("recentering", {}).get("method") == "unsupervised" and hasattr(self.estimator,
+                                                                                        "set_reference"):
+            ends = np.arange(self.n_times - 1, span.shape[1], max(1, int(round(self.sfreq))))
+            self.set_reference(np.stack([span[:, e - self.n_times + 1 : e + 1] for e in ends]))
+        self.driver = self.driver_state(span, name=name)
+        return self.driver
+
+    @fixed_blas()
+    def driver_state(self, eeg, seconds: float | None = None, name: str = "data"):
+        """A driver's score statistics from the start of its unlabelled EEG, without changing the bundle.
+
+        Parameters
+        ----------
+        eeg : array-like, shape (n_channels, n_samples)
+            As for :meth:`calibrate`.
+        seconds : float, optional
+            Seconds to use instead of the card's ``driver_calibration.calibration_s``.
+        name : str
+            What `eeg` is, for error messages.
+
+        Returns
+        -------
+        driver : DriverState or None
+            None for a bundle without a score calibration.
+        """
+        from .driver_calibration import DriverState
+
+        cal = self._calibration
+        if cal is None:
+            return None
+        seconds = cal.calibration_s if seconds is None else float(seconds)
+        data = check_recording(eeg, len(self.input_ch_names), self.n_times, name=name)
+        span = data[:, : min(data.shape[1], int(round(seconds * self.sfreq)))]
+        ends = np.arange(self.n_times - 1, span.shape[1], max(1, int(round(cal.step_s * self.sfreq))))
+        return DriverState.from_scores(self._raw_continuous(span, ends), cal.step_s)
 
     # -- persistence -----------------------------------------------------------------------------------------
     def save(self, path) -> Path:
@@ -375,6 +487,25 @@ class ModelBundle:
             (tmp / CARD).write_text(json.dumps(card, indent=2, default=_json_default) + "\n", encoding="utf-8")
         self.card = card
         return path
+
+
+def input_ch_names(card: dict) -> list[str]:
+    """The rows of a model's raw windows: the card's ``ch_names`` (EEG), then its ``aux_ch_names``."""
+    return [*card["ch_names"], *(card.get("aux_ch_names") or [])]
+
+
+def build_card_preprocessor(card: dict):
+    """The fitted preprocessor a card describes: the EEG :class:`~bci_brake.preprocessing.Preprocessor`, inside
+    an :class:`~bci_brake.aux_preprocessing.InputPreprocessor` with the aux block for models with aux channels."""
+    from .preprocessing import Preprocessor
+
+    eeg = Preprocessor(**card["preprocessing"]["params"]).fit()
+    if not card.get("aux_ch_names"):
+        return eeg
+    from .aux_preprocessing import EMGEnvelope, InputPreprocessor
+
+    return InputPreprocessor(eeg, EMGEnvelope(**card["aux_preprocessing"]["params"]).fit(),
+                             n_eeg=len(card["ch_names"]))
 
 
 def _is_cnn(card: dict) -> bool:
@@ -483,7 +614,6 @@ def load_model(path) -> ModelBundle:
     ModelError
         Missing or corrupt card, missing or modified weight file, untrusted types, or weights that do not fit.
     """
-    from .preprocessing import Preprocessor
     from .validation import BciBrakeError
     from .windows import WindowSpec
 
@@ -492,7 +622,7 @@ def load_model(path) -> ModelBundle:
     blobs = _read_verified(path, card)
     try:
         estimator = _load_cnn(blobs[TORCH_FILE], card) if TORCH_FILE in blobs else _load_skops(blobs[SKOPS_FILE])
-        preprocessor = Preprocessor(**card["preprocessing"]["params"]).fit()
+        preprocessor = build_card_preprocessor(card)
         spec = WindowSpec.from_dict(card["window_spec"])
     except ModelError:
         raise
@@ -575,6 +705,7 @@ def card_summary(card: dict, path=None) -> dict:
         "pipeline": card["pipeline"]["name"],
         "created": card.get("created"),
         "n_channels": len(card["ch_names"]),
+        "aux_ch_names": list(card.get("aux_ch_names") or []),
         "sfreq": card["sfreq"],
         "threshold": card["threshold"],
         "threshold_method": card.get("threshold_method"),

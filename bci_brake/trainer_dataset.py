@@ -37,7 +37,11 @@ class FrameLabelDataset(torch.utils.data.Dataset):
         A labels file (``.parquet``/``.csv``) or table with at least :data:`REQUIRED_COLUMNS`, in the order
         frames should be served (the file's order: subject, session, run, frame).
     soft : bool
-        Make ``target_eeg`` the probability ``p_eeg`` (soft targets) instead of the decision ``i_eeg``.
+        ``target_eeg`` is the probability ``p_eeg`` (soft targets, the default) or the decision ``i_eeg``. With
+        a model calibrated to each driver (``bci-brake train`` on continuous recordings, see
+        :mod:`bci_brake.driver_calibration`) ``p_eeg`` is a probability of brake intention at the frame rate of
+        continuous driving, so soft targets carry how sure the EEG is, where ``i_eeg`` keeps only the detector's
+        decision at its false-alarm budget.
 
     Notes
     -----
@@ -53,7 +57,7 @@ class FrameLabelDataset(torch.utils.data.Dataset):
     :func:`human_brake_loss`.
     """
 
-    def __init__(self, labels, soft: bool = False):
+    def __init__(self, labels, soft: bool = True):
         df = read_labels(labels) if isinstance(labels, str | os.PathLike) else labels
         if not isinstance(df, pd.DataFrame):
             raise ValidationError(f"labels: expected a path or a DataFrame, got {type(labels).__name__}")

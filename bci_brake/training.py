@@ -57,7 +57,7 @@ def data_fingerprint(X: np.ndarray, y: np.ndarray, subject: np.ndarray) -> str:
 
 def _check_windowset(ws) -> None:
     # the check every bundle applies to what it scores: a model must accept its own training windows
-    check_windows(ws.X, len(ws.ch_names), ws.spec.n_times(ws.sfreq))
+    check_windows(ws.X, len(ws.input_ch_names), ws.spec.n_times(ws.sfreq))
     counts = ws.class_counts()
     if set(counts) != {0, 1}:
         raise ValidationError(f"windows: expected targets (1) and non-targets (0), got classes {sorted(counts)}")
@@ -73,13 +73,17 @@ def _inner_cv_description(groups: np.ndarray, n_splits: int, gap_s: float) -> st
             f"held-out ones dropped")
 
 
-def _normal_trace(est, pre, run, n_times: int, step: int) -> np.ndarray:
-    """Out-of-fold scores of one stretch of normal driving every `step` samples, shape (n_scored,)."""
+def _continuous_scores(est, pre, data: np.ndarray, ends: np.ndarray, n_times: int, subject: str) -> np.ndarray:
+    """Out-of-fold scores of the windows of `data` (channels, samples) ending at `ends`, shape (n_ends,)."""
     from .pipelines.splits import predict_positive
 
-    ends = run.ends(n_times, step)
-    return np.concatenate([predict_positive(est, Xp, groups=np.full(len(Xp), run.subject))
-                           for Xp in pre.iter_transform_continuous(run.data, ends, n_times, chunk=4096)])
+    return np.concatenate([predict_positive(est, Xp, groups=np.full(len(Xp), subject))
+                           for Xp in pre.iter_transform_continuous(data, ends, n_times, chunk=4096)])
+
+
+def _normal_trace(est, pre, run, n_times: int, step: int) -> np.ndarray:
+    """Out-of-fold scores of one stretch of normal driving every `step` samples, shape (n_scored,)."""
+    return _continuous_scores(est, pre, run.data, run.ends(n_times, step), n_times, run.subject)
 
 
 def _threshold(rule: dict, y: np.ndarray, p: np.ndarray, traces: list, step_s: float,
@@ -90,7 +94,7 @@ def _threshold(rule: dict, y: np.ndarray, p: np.ndarray, traces: list, step_s: f
     from .pipelines.thresholds import choose_threshold, far_per_min, trace_far_per_min, trace_far_threshold
 
     if rule["method"] == "far" and traces:
-        detector = DetectionRule(k_consecutive=rule["k_consecutive"], refractory_s=rule["refractory_s"])
+        detector = DetectionRule.from_threshold_rule(rule)
         thr = trace_far_threshold(traces, rule["far_per_min"], step_s, detector)
         minutes = sum(tr.size for tr in traces) * step_s / 60.0
         return thr, {"threshold_far_per_min": trace_far_per_min(traces, thr, step_s, detector),
@@ -102,15 +106,79 @@ def _threshold(rule: dict, y: np.ndarray, p: np.ndarray, traces: list, step_s: f
                  "threshold_far_measured_on": f"non-target windows every {normal_step_s:g} s{why}"}
 
 
+def _drive_trace(est, pre, drive, n_times: int, step_s: float, labels):
+    """Out-of-fold raw scores of a whole training drive every `step_s`, with its truth."""
+    from .driver_calibration import Trace
+
+    ends = drive.ends(n_times, step_s)
+    p = _continuous_scores(est, pre, drive.eeg, ends, n_times, drive.subject)
+    t = ends / drive.sfreq
+    intention, normal = drive.truth(t, labels)
+    return Trace(drive.subject, t, p, intention, normal)
+
+
+def _score_calibration(rule: dict, drive_traces: list, calibration_s: float, step_s: float):
+    """The card's ``driver_calibration`` (see :mod:`~bci_brake.driver_calibration`), or None with the reason."""
+    from .detection import DetectionRule
+    from .driver_calibration import fit_score_calibration
+
+    if rule["method"] != "far":
+        return None, f"needs a far threshold rule, got {rule['method']}"
+    if not drive_traces:
+        return None, "needs continuous recordings of at least three training subjects (subject folds)"
+    detector = DetectionRule.from_threshold_rule(rule)
+    try:
+        return fit_score_calibration(drive_traces, rule["far_per_min"], detector, calibration_s, step_s), None
+    except ValidationError as exc:
+        return None, str(exc)
+
+
+def training_data(recordings, pipeline, spec=None):
+    """A pipeline's training windows and drives from recordings: its window spec
+    (:func:`~bci_brake.pipelines.registry.pipeline_window_spec` over `spec`) and its channels (the first
+    recording's EEG unless ``eeg_channels: none``, then its ``aux_ch_names``).
+
+    Parameters
+    ----------
+    recordings : sequence of Recording
+    pipeline : str, path or dict
+        As for :func:`train`.
+    spec : WindowSpec, optional
+        Windows the pipeline's ``windows`` section overrides (default ``WindowSpec()``).
+
+    Returns
+    -------
+    ws : WindowSet
+    drives : list of Drive
+        Each recording's continuous input channels, for :func:`train`'s new-driver calibration.
+
+    Raises
+    ------
+    ChannelError
+        A recording lacking an aux channel the pipeline reads (named).
+    """
+    from .driver_calibration import Drive
+    from .pipelines.registry import input_channels, load_pipeline_config, pipeline_window_spec
+    from .windows import extract_windows
+
+    config = load_pipeline_config(pipeline)
+    eeg, aux = input_channels(config, recordings[0].eeg_names)
+    ws = extract_windows(recordings, pipeline_window_spec(config, spec), eeg, aux_ch_names=aux)
+    return ws, [Drive.from_recording(r, eeg, aux) for r in recordings]
+
+
 @fixed_blas()
 def train(ws, pipeline="riemann-xdawn-ts", random_state: int = 0, threshold=None, progress: bool = True,
-          name: str | None = None):
+          name: str | None = None, drives=None, calibration_s: float | None = None):
     """Train a brake-intention model.
 
     Parameters
     ----------
     ws : WindowSet
-        Labelled raw windows (volts); the bundle takes windows cut the same way.
+        Labelled raw windows (volts); the bundle takes windows cut the same way. The pipeline's channels are
+        taken from them: all EEG channels (none for ``eeg_channels: none``) and its ``aux_ch_names``, which the
+        windows must carry (:func:`~bci_brake.windows.extract_windows` ``aux_ch_names``). The windows should be
+        cut with the pipeline's training windows (:func:`~bci_brake.pipelines.registry.pipeline_window_spec`).
     pipeline : str, path or dict
         A pipeline in ``models/pipelines`` (see :func:`bci_brake.pipelines.list_pipelines`), a YAML file, or a
         config mapping.
@@ -123,6 +191,16 @@ def train(ws, pipeline="riemann-xdawn-ts", random_state: int = 0, threshold=None
         Progress bars (inner folds, CNN epochs).
     name : str, optional
         Model name (default: the pipeline's name).
+    drives : sequence of Drive, optional
+        Continuous recordings of the training subjects (:class:`~bci_brake.driver_calibration.Drive`, with the
+        windows' aux channels too). With
+        them (and subject folds, i.e. three or more subjects) the inner folds also score every held-out drive
+        every 50 ms, and the bundle gets a new-driver score calibration fitted on those out-of-fold traces:
+        calibrated ``p`` and a threshold that keeps the false-alarm budget on a driver it never saw (see
+        :mod:`~bci_brake.driver_calibration`). Without them the scores are posteriors under equal priors.
+    calibration_s : float, optional
+        Seconds of a new driver's unlabelled EEG the calibration uses
+        (default :data:`~bci_brake.driver_calibration.CALIBRATION_S`).
 
     Returns
     -------
@@ -134,28 +212,33 @@ def train(ws, pipeline="riemann-xdawn-ts", random_state: int = 0, threshold=None
     from tqdm.auto import tqdm
 
     from .bundle import ModelBundle, check_model_name
+    from .driver_calibration import CALIBRATION_S
     from .pipelines.normal_traces import normal_runs
     from .pipelines.registry import (
         FAR_DETECTOR,
         build_estimator,
         build_preprocessor,
+        input_channels,
         load_pipeline_config,
+        pipeline_signals,
         validate_threshold,
     )
     from .pipelines.riemann import as_pyriemann
-    from .pipelines.splits import fit_estimator, inner_splits, predict_positive
+    from .pipelines.splits import MIN_GROUPS_FOR_SUBJECT_FOLDS, fit_estimator, inner_splits, predict_positive
 
     t0 = time.perf_counter()
     config = load_pipeline_config(pipeline)
     name = check_model_name(name or config["name"])
     rule = config["threshold"] if threshold is None else validate_threshold(threshold)
+    ws = ws.select(*input_channels(config, ws.ch_names))
     _check_windowset(ws)
     spec = ws.spec
     y = np.asarray(ws.y).astype(np.int64)
     groups = np.asarray(ws.subject).astype(str)
     times = np.asarray(ws.t, dtype=float)
 
-    pre = build_preprocessor(config, ws.sfreq, spec.window_s)
+    pre = build_preprocessor(config, ws.sfreq, spec.window_s, n_eeg=len(ws.ch_names))
+    eeg_pre = pre.eeg if ws.aux_ch_names else pre
     Xp = np.concatenate([pre.transform(ws.X[lo:lo + 4096]) for lo in
                          tqdm(range(0, len(ws), 4096), desc="preprocessing", unit="chunk", disable=not progress,
                               leave=False)])
@@ -166,8 +249,11 @@ def train(ws, pipeline="riemann-xdawn-ts", random_state: int = 0, threshold=None
     runs = (normal_runs(ws.X, y, times, groups, ws.sfreq, spec.labels.normal_step_s)
             if rule["method"] == "far" else [])
     trace_step = max(1, int(round(rule.get("step_s", FAR_DETECTOR["step_s"]) * ws.sfreq)))
+    calibration_s = CALIBRATION_S if calibration_s is None else float(calibration_s)
+    drives = [d.select(ws.input_ch_names) for d in (drives or ()) if d.subject in set(groups)]
+    subject_folds = np.unique(groups).size >= MIN_GROUPS_FOR_SUBJECT_FOLDS
     oof = np.full(y.size, np.nan)
-    traces = []
+    traces, drive_traces = [], []
     fold_aucs = []
     for train_idx, test_idx in tqdm(splits, desc=f"inner CV {config['name']}", unit="fold", disable=not progress):
         if np.unique(y[train_idx]).size < 2:
@@ -180,6 +266,10 @@ def train(ws, pipeline="riemann-xdawn-ts", random_state: int = 0, threshold=None
         # subject folds hold whole runs; a time block may split one, which then stays out of the traces
         traces.extend(_normal_trace(est, pre, run, ws.X.shape[2], trace_step) for run in runs
                       if held_out[run.index].all())
+        if subject_folds:
+            trained_on = set(groups[train_idx])
+            drive_traces.extend(_drive_trace(est, pre, d, ws.X.shape[2], trace_step / ws.sfreq, spec.labels)
+                                for d in drives if d.subject not in trained_on)
         if np.unique(y[test_idx]).size == 2:
             fold_aucs.append(float(roc_auc_score(y[test_idx], oof[test_idx])))
     scored = ~np.isnan(oof)
@@ -187,6 +277,16 @@ def train(ws, pipeline="riemann-xdawn-ts", random_state: int = 0, threshold=None
         raise ValidationError("windows: expected inner folds holding both classes, got none; "
                               "more recordings or emergencies are needed")
     thr, far = _threshold(rule, y[scored], oof[scored], traces, trace_step / ws.sfreq, spec.labels.normal_step_s)
+    calibration, no_calibration = (_score_calibration(rule, drive_traces, calibration_s, trace_step / ws.sfreq)
+                                   if drives else (None, "trained without continuous recordings"))
+    if calibration is not None:
+        thr = calibration.threshold
+        minutes = sum(int(tr.normal.sum()) for tr in drive_traces) * calibration.step_s / 60.0
+        far = {"threshold_far_per_min": calibration.far_per_min,
+               "threshold_far_measured_on": f"out-of-fold continuous traces of {calibration.n_drivers} training "
+                                            f"drivers (≤ {minutes:.1f} min of normal driving after their first "
+                                            f"{calibration_s:g} s), scored every {calibration.step_s * 1000:g} ms "
+                                            "and calibrated per driver"}
 
     final = build_estimator(config, pre.model_sfreq_, random_state=random_state, progress=progress)
     final = fit_estimator(final, Xp, y, groups=groups, times=times)
@@ -194,6 +294,13 @@ def train(ws, pipeline="riemann-xdawn-ts", random_state: int = 0, threshold=None
     needs_reference = bool(getattr(final, "needs_reference", False))
 
     p_oof, y_oof = oof[scored], y[scored]
+    if calibration is not None:  # the windows' scores as a bundle calibrated to each driver delivers them
+        from .driver_calibration import driver_states
+
+        states = driver_states(drive_traces, calibration_s, calibration.step_s)
+        p_oof = np.concatenate([calibration.probability(p_oof[m], states.get(s_)) for s_ in np.unique(groups)
+                                for m in [groups[scored] == s_]])
+        y_oof = np.concatenate([y_oof[groups[scored] == s_] for s_ in np.unique(groups)])
     counts = ws.class_counts()
     card = {
         "format": 1,
@@ -202,19 +309,27 @@ def train(ws, pipeline="riemann-xdawn-ts", random_state: int = 0, threshold=None
         "created": datetime.now(UTC).isoformat(timespec="seconds"),
         "pipeline": config,
         "ch_names": list(ws.ch_names),
+        "aux_ch_names": list(ws.aux_ch_names),
+        "signals": pipeline_signals(config),
         "sfreq": float(ws.sfreq),
         "model_sfreq": float(pre.model_sfreq_),
         "window_s": float(spec.window_s),
         "context_s": float(spec.context_s),
         "n_times": int(spec.n_times(ws.sfreq)),
         "window_spec": spec.to_dict(),
-        "preprocessing": {**pre.describe(), "params": pre.get_params()},
+        "preprocessing": {**eeg_pre.describe(), "params": eeg_pre.get_params()},
+        **({"aux_preprocessing": pre.describe()} if ws.aux_ch_names else {}),
         "threshold": float(thr),
         "threshold_method": rule["method"],
         "threshold_rule": rule,
         "classes": CLASSES,
-        "probability": "posterior of class 1 under equal class priors (class-balanced training"
-                       + (", Platt-calibrated on inner folds)" if config["calibration"] == "sigmoid" else ")"),
+        "probability": ("probability of brake intention at the frame rate of continuous driving, calibrated to "
+                        "each driver from its first unlabelled seconds (ModelBundle.calibrate)"
+                        if calibration is not None else
+                        "posterior of class 1 under equal class priors (class-balanced training"
+                        + (", Platt-calibrated on inner folds)" if config["calibration"] == "sigmoid" else ")")),
+        "driver_calibration": calibration.to_dict() if calibration is not None else None,
+        "driver_calibration_missing": no_calibration,
         "subjects": ws.subjects,
         "n_windows": {str(k): int(v) for k, v in counts.items()},
         "data_fingerprint": data_fingerprint(ws.X, y, groups),
@@ -251,6 +366,8 @@ def format_summary(bundle, where=None) -> str:
     lines = [
         f"model:      {bundle.key} (pipeline {c['pipeline']['name']}{', simulated data' if c['simulated'] else ''})",
         f"subjects:   {len(subjects)} ({shown})",
+        f"inputs:     {len(c['ch_names'])} EEG" + "".join(f" + {a}" for a in c.get("aux_ch_names") or [])
+        + (" (scores read the leg's movement: not brain intention alone)" if "emg" in c.get("signals", "") else ""),
         f"windows:    {sum(c['n_windows'].values())} (non-target {c['n_windows'].get('0', 0)}, "
         f"target {c['n_windows'].get('1', 0)})",
         f"inner-CV:   AUC {m['inner_cv_auc_mean']:.3f} ± {m['inner_cv_auc_sd']:.3f} ({m['inner_cv']})",
@@ -258,6 +375,13 @@ def format_summary(bundle, where=None) -> str:
         f"≈{m['threshold_far_per_min']:.2f} false alarms/min)",
         f"duration:   {c['training']['duration_s']:.1f} s",
     ]
+    cal = c.get("driver_calibration")
+    if cal:
+        lines.append(f"new driver: calibrates from its first {cal['calibration_s']:g} s of unlabelled EEG "
+                     f"(out-of-fold: mean p {cal['mean_p']:.4f} vs intention rate {cal['intention_rate']:.4f}, "
+                     f"ECE {cal['ece']:.4f}, {cal['n_drivers']} drivers)")
+    elif c.get("driver_calibration_missing"):
+        lines.append(f"new driver: no score calibration ({c['driver_calibration_missing']})")
     if c["recentering"]["scoring_needs"] != "none":
         lines.append(f"scoring:    needs {c['recentering']['scoring_needs']}")
     if where is not None:

@@ -50,3 +50,17 @@ def synthetic_riemann(synthetic_windowset):
     import bci_brake as bb
 
     return bb.train(synthetic_windowset, pipeline="riemann-xdawn-ts", random_state=0, progress=False)
+
+
+@pytest.fixture(scope="session")
+def synthetic_calibrated(synthetic_recordings):
+    """An lda-haufe ModelBundle with a new-driver score calibration (60 s), trained with the continuous drives of
+    :func:`synthetic_recordings` and a third synthetic subject (subject folds need three), once per session."""
+    import bci_brake as bb
+    from bci_brake.driver_calibration import Drive
+    from tests.helpers import make_recording
+
+    recs = [*synthetic_recordings, make_recording(duration_s=150, seed=7, subject="03", erp_uv=8.0)]
+    ws = bb.extract_windows(recs, bb.WindowSpec())
+    drives = [Drive.from_recording(r, ws.ch_names) for r in recs]
+    return bb.train(ws, pipeline="lda-haufe", progress=False, drives=drives, calibration_s=60.0)

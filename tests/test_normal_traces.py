@@ -80,7 +80,7 @@ def test_trace_threshold_counts_alarms_like_the_live_detector():
 
 def test_far_rule_carries_the_detector_it_is_measured_with():
     assert validate_threshold("far") == {"method": "far", "far_per_min": 1.0, "step_s": 0.05,
-                                         "refractory_s": 2.0, "k_consecutive": 1}
+                                         "refractory_s": 2.0, "k_consecutive": 1, "evidence_s": 0.0}
     rule = validate_threshold({"method": "far", "far_per_min": 0.5, "step_s": 0.1, "k_consecutive": 2})
     assert rule["step_s"] == 0.1 and rule["k_consecutive"] == 2
     with pytest.raises(ConfigError, match="threshold: k_consecutive: expected a positive integer, got 1.5"):

@@ -18,7 +18,7 @@ from bci_brake.validation import ConfigError, ModelError, ValidationError
 
 from .synthetic_erp import erp_windowset
 
-SHIPPED = ["eeginception", "eegnet", "lda-haufe", "riemann-mdm", "riemann-xdawn-ts"]
+SHIPPED = ["eeginception", "eegnet", "emg-envelope", "fusion-eeg-emg", "lda-haufe", "riemann-mdm", "riemann-xdawn-ts"]
 
 
 @pytest.fixture(scope="module")
@@ -38,7 +38,7 @@ def _quick(name: str) -> dict:
 
 
 # -- registry --------------------------------------------------------------------------------------------------
-def test_the_five_pipelines_are_shipped_and_build():
+def test_the_shipped_pipelines_build():
     assert list_pipelines() == SHIPPED
     for name in SHIPPED:
         config = load_pipeline_config(name)
@@ -52,7 +52,7 @@ def test_the_five_pipelines_are_shipped_and_build():
 
 
 def test_unknown_pipeline_lists_the_available_ones():
-    with pytest.raises(ConfigError, match="expected one of eeginception, eegnet, lda-haufe"):
+    with pytest.raises(ConfigError, match="expected one of eeginception, eegnet, emg-envelope, fusion-eeg-emg, lda-haufe"):
         load_pipeline_config("riemann-typo")
 
 

@@ -48,9 +48,9 @@ def test_dataset_items_and_valid_mask():
     np.testing.assert_allclose(batch["p_eeg"].numpy(), np.nan_to_num(df["p_eeg"].to_numpy()), rtol=1e-6)
     assert torch.isfinite(batch["p_eeg"]).all()
     np.testing.assert_array_equal(batch["i_brake"].numpy(), df["i_brake"].to_numpy())
-    np.testing.assert_array_equal(batch["target_eeg"].numpy(), df["i_eeg"].to_numpy())
-    soft = _batch(FrameLabelDataset(df, soft=True))
-    np.testing.assert_array_equal(soft["target_eeg"].numpy(), soft["p_eeg"].numpy())
+    np.testing.assert_array_equal(batch["target_eeg"].numpy(), batch["p_eeg"].numpy())  # soft by default
+    hard = _batch(FrameLabelDataset(df, soft=False))
+    np.testing.assert_array_equal(hard["target_eeg"].numpy(), df["i_eeg"].to_numpy())
 
 
 def test_dataset_reads_parquet_and_csv(tmp_path):
@@ -86,10 +86,10 @@ def test_loss_equals_hand_computation(soft):
 def test_loss_soft_default_follows_dataset():
     df = _labels(32, seed=2)
     eeg, brake = torch.linspace(-2, 2, 32), torch.zeros(32)
-    hard = human_brake_loss(eeg, brake, _batch(FrameLabelDataset(df)))
-    soft = human_brake_loss(eeg, brake, _batch(FrameLabelDataset(df, soft=True)))
+    hard = human_brake_loss(eeg, brake, _batch(FrameLabelDataset(df, soft=False)))
+    soft = human_brake_loss(eeg, brake, _batch(FrameLabelDataset(df)))
     assert not torch.isclose(hard, soft)
-    torch.testing.assert_close(soft, human_brake_loss(eeg, brake, _batch(FrameLabelDataset(df)), soft=True))
+    torch.testing.assert_close(hard, human_brake_loss(eeg, brake, _batch(FrameLabelDataset(df)), soft=False))
 
 
 def test_invalid_frames_are_masked_and_gradients_flow():

@@ -136,7 +136,10 @@ def test_cli_train_out_and_registry(sim_dataset, tmp_path, capsys):
     _run(["models", "show", "haufe@1", "--registry", str(reg), "--json"])
     assert json.loads(capsys.readouterr().out)["version"] == 1
     _run(["models", "show", "haufe", "--registry", str(reg)])
-    assert "model:        haufe@2" in capsys.readouterr().out
+    shown = capsys.readouterr().out
+    assert "model:        haufe@2" in shown
+    # one training driver: no subject folds, so no new-driver calibration, and the card says why
+    assert "new driver:   no calibration (needs continuous recordings of at least three training subjects" in shown
 
 
 @pytest.mark.parametrize(

@@ -17,6 +17,11 @@ A pipeline file names a fixed set of steps (never an importable path, so a YAML 
     threshold: {method: far, far_per_min: 1.0}   # or {method: youden} or {method: fixed, value: 0.5}
     inner_cv: {n_splits: 5}
     training: {...}          # CNN pipelines only: CNNClassifier training parameters
+    aux_ch_names: [EMG]      # optional aux channels the model reads after its EEG rows (default none)
+    eeg_channels: all        # or none: a model of aux channels alone (emg-envelope)
+    aux_preprocessing: {l_freq: 20.0, envelope_hz: 10.0}   # optional, over the EMGEnvelope defaults
+    windows:                 # optional training windows over WindowSpec() (offsets_s, window_s, context_s, labels)
+      labels: {target_end: pedal}
 
 Each step turns one kind of data into another (raw-model-input ``epochs`` → ``spd`` matrices → ``features``
 → probabilities); the chain is checked when the file is read, so a wrong order is a :class:`ConfigError`
@@ -41,8 +46,13 @@ PIPELINES_ENV = "BCI_BRAKE_PIPELINES"
 
 TOP_LEVEL_KEYS = (
     "name", "description", "citation", "preprocessing", "steps", "recentering", "calibration", "threshold",
-    "inner_cv", "training",
+    "inner_cv", "training", "aux_ch_names", "eeg_channels", "aux_preprocessing", "windows",
 )  # fmt: skip
+EEG_CHANNELS = ("all", "none")
+AUX_PREPROCESSING_KEYS = ("l_freq", "order", "envelope_hz", "envelope_order")
+WINDOW_KEYS = ("window_s", "context_s", "offsets_s", "labels")
+#: Step parameters the registry sets itself: the aux rows from ``aux_ch_names``, the rate from the model.
+_INJECTED = ("random_state", "n_aux", "sfreq")
 PREPROCESSING_KEYS = ("l_freq", "h_freq", "order", "reference", "model_sfreq", "baseline_s")
 RECENTERING = ("none", "unsupervised")
 CALIBRATION = ("none", "sigmoid")
@@ -51,7 +61,7 @@ THRESHOLD_METHODS = ("far", "youden", "fixed")
 #: the live detection rule (:class:`~bci_brake.detection.DetectionRule`) and of ``bci-brake evaluate --scheme
 #: online``.
 FAR_DETECTOR = {"step_s": SCORING_STEP_S, "refractory_s": DetectionRule.refractory_s,
-                "k_consecutive": DetectionRule.k_consecutive}  # fmt: skip
+                "k_consecutive": DetectionRule.k_consecutive, "evidence_s": DetectionRule.evidence_s}  # fmt: skip
 #: Default target false-alarm rate (per minute of normal driving) for ``threshold: {method: far}``.
 DEFAULT_FAR_PER_MIN = 1.0
 
@@ -99,6 +109,18 @@ def _interval_means():
     return IntervalMeans
 
 
+def _eeg_emg_features():
+    from .fusion import EEGEMGFeatures
+
+    return EEGEMGFeatures
+
+
+def _stacked_eeg_emg():
+    from .fusion import StackedEEGEMG
+
+    return StackedEEGEMG
+
+
 def _cnn():
     from .cnn import CNNClassifier
 
@@ -110,12 +132,16 @@ STEPS: dict[str, _Step] = {
     "TangentSpace": _Step("spd", "features", _tangent_space),
     "MDM": _Step("spd", "proba", _mdm),
     "IntervalMeans": _Step("epochs", "features", _interval_means),
+    "EEGEMGFeatures": _Step("epochs", "features", _eeg_emg_features),
+    "StackedEEGEMG": _Step("epochs", "proba", _stacked_eeg_emg),
     "LogisticRegression": _Step("features", "proba", _logreg),
     "LinearDiscriminantAnalysis": _Step("features", "proba", _lda),
     "EEGNet": _Step("epochs", "proba", _cnn),
     "EEGInceptionERP": _Step("epochs", "proba", _cnn),
 }
 CNN_STEPS = ("EEGNet", "EEGInceptionERP")
+#: Steps that read the aux rows (after the EEG) of the preprocessed windows.
+AUX_STEPS = ("EEGEMGFeatures", "StackedEEGEMG")
 _KIND_WORDS = {"epochs": "preprocessed windows", "spd": "covariance matrices", "features": "feature vectors",
                "proba": "probabilities"}
 
@@ -209,7 +235,13 @@ def _validate(raw: dict, where: str) -> dict:
         "calibration": _choice(raw.get("calibration", "none"), CALIBRATION, f"{where}: calibration"),
         "threshold": validate_threshold(raw.get("threshold", {"method": "far"}), f"{where}: threshold"),
         "inner_cv": _validate_inner_cv(raw.get("inner_cv") or {}, where),
+        **_validate_inputs(raw, where),
     }
+    needs_aux = any(s["name"] in AUX_STEPS for s in steps)
+    if needs_aux != bool(config.get("aux_ch_names")):
+        raise ConfigError(f"{where}: aux_ch_names: expected " + (f"aux channels for the {', '.join(AUX_STEPS)} steps, got none"
+                          if needs_aux else f"none without an {' or '.join(AUX_STEPS)} step, got "
+                          f"{config['aux_ch_names']}"))
     if config["recentering"] != "none" and not any(STEPS[s["name"]].gives == "spd" for s in steps):
         raise ConfigError(f"{where}: recentering: expected 'none' for a pipeline without a covariance step, "
                           f"got {config['recentering']!r}")
@@ -224,6 +256,75 @@ def _validate(raw: dict, where: str) -> dict:
     return config
 
 
+def _validate_inputs(raw: dict, where: str) -> dict:
+    """The input channels, aux preprocessing and training windows of a pipeline (defaults: EEG only, the
+    shipped windows)."""
+    from ..aux_preprocessing import AUX_PREPROCESSING, EMGEnvelope
+
+    aux = raw.get("aux_ch_names", [])
+    if not isinstance(aux, list) or any(a not in AUX_PREPROCESSING for a in aux) or len(set(aux)) != len(aux):
+        raise ConfigError(f"{where}: aux_ch_names: expected a list of distinct names among "
+                          f"{', '.join(AUX_PREPROCESSING)}, got {aux!r}")
+    eeg = _choice(raw.get("eeg_channels", "all"), EEG_CHANNELS, f"{where}: eeg_channels")
+    if eeg == "none" and not aux:
+        raise ConfigError(f"{where}: eeg_channels: expected 'all' for a pipeline without aux_ch_names, got 'none'")
+    defaults = {k: v for k, v in EMGEnvelope().get_params().items() if k in AUX_PREPROCESSING_KEYS}
+    aux_pre = _validate_params("aux_preprocessing", raw.get("aux_preprocessing") or {}, defaults, where)
+    if aux_pre and not aux:
+        raise ConfigError(f"{where}: aux_preprocessing: expected only with aux_ch_names")
+    windows = raw.get("windows") or {}
+    if not isinstance(windows, Mapping) or set(windows) - set(WINDOW_KEYS):
+        raise ConfigError(f"{where}: windows: expected a mapping with keys among {list(WINDOW_KEYS)}, got {windows!r}")
+    windows = copy.deepcopy(dict(windows))
+    try:
+        pipeline_window_spec({"windows": windows})
+    except (TypeError, ValueError) as exc:
+        raise ConfigError(f"{where}: windows: {exc}") from None
+    out = {"aux_ch_names": list(aux), "eeg_channels": eeg, "aux_preprocessing": aux_pre} if aux else {}
+    # EEG-only pipelines keep the configs (and card digests) they had before aux channels existed
+    return {**out, "windows": windows} if windows else out
+
+
+def pipeline_window_spec(config: Mapping, base=None):
+    """The training windows of a pipeline: `base` (default ``WindowSpec()``) with the config's ``windows``
+    overrides (``labels`` merged key by key over the base's label definition).
+
+    Returns
+    -------
+    spec : WindowSpec
+    """
+    from dataclasses import replace
+
+    from ..events import LabelDefinition
+    from ..windows import WindowSpec
+
+    base = base or WindowSpec()
+    over = dict(config.get("windows") or {})
+    labels = over.pop("labels", None)
+    if labels is not None:
+        if not isinstance(labels, Mapping) or set(labels) - set(LabelDefinition.__dataclass_fields__):
+            raise ConfigError(f"labels: expected keys among {sorted(LabelDefinition.__dataclass_fields__)}, "
+                              f"got {labels!r}")
+        over["labels"] = LabelDefinition.from_dict({**base.labels.to_dict(), **labels})
+    if "offsets_s" in over:
+        over["offsets_s"] = tuple(over["offsets_s"])
+    return replace(base, **over)
+
+
+def input_channels(config: Mapping, eeg_names) -> tuple[list[str], list[str]]:
+    """``(ch_names, aux_ch_names)`` a pipeline reads: `eeg_names` (or none for ``eeg_channels: none``) and its
+    aux channels."""
+    return (list(eeg_names) if config.get("eeg_channels", "all") == "all" else []), list(config.get("aux_ch_names", []))
+
+
+def pipeline_signals(config: Mapping) -> str:
+    """What a pipeline's scores read: ``"eeg"`` (brain intention), ``"emg"`` or ``"eeg+emg"`` (the leg's
+    movement too)."""
+    kinds = (["eeg"] if config.get("eeg_channels", "all") == "all" else []) + (
+        ["emg"] if "EMG" in config.get("aux_ch_names", []) else [])
+    return "+".join(kinds)
+
+
 def _choice(value, allowed, what):
     if value not in allowed:
         raise ConfigError(f"{what}: expected one of {', '.join(allowed)}, got {value!r}")
@@ -236,7 +337,8 @@ def validate_threshold(value, what: str = "threshold") -> dict:
     Returns
     -------
     rule : dict
-        ``{"method": "far", "far_per_min": float, "step_s": float, "refractory_s": float, "k_consecutive": int}``
+        ``{"method": "far", "far_per_min": float, "step_s": float, "refractory_s": float, "k_consecutive": int,
+        "evidence_s": float}``
         (alarms of a detector scoring every ``step_s``, see :class:`~bci_brake.detection.DetectionRule`),
         ``{"method": "youden"}`` or ``{"method": "fixed", "value": float}``.
     """
@@ -343,7 +445,8 @@ def _step_defaults(name: str) -> dict:
     if name in CNN_STEPS:
         return _module_defaults(name)
     defaults = STEPS[name].factory()().get_params(deep=False)
-    defaults.pop("random_state", None)  # set from train(random_state=...)
+    for key in _INJECTED:  # set from train(random_state=...), aux_ch_names and the model rate
+        defaults.pop(key, None)
     return defaults
 
 
@@ -396,12 +499,21 @@ def _validate_params(what: str, given, defaults: dict, where: str) -> dict:
 
 
 # -- construction ------------------------------------------------------------------------------------------------
-def build_preprocessor(config: Mapping, sfreq: float, window_s: float):
-    """The :class:`~bci_brake.preprocessing.Preprocessor` of a pipeline for raw windows at `sfreq` Hz whose
-    classified part lasts `window_s` seconds (fitted)."""
+def build_preprocessor(config: Mapping, sfreq: float, window_s: float, n_eeg: int | None = None):
+    """The fitted preprocessor of a pipeline for raw windows at `sfreq` Hz whose classified part lasts
+    `window_s` seconds: a :class:`~bci_brake.preprocessing.Preprocessor`, or for pipelines with
+    ``aux_ch_names`` an :class:`~bci_brake.aux_preprocessing.InputPreprocessor` of `n_eeg` EEG rows and the aux
+    rows."""
     from ..preprocessing import Preprocessor
 
-    return Preprocessor(sfreq=float(sfreq), window_s=float(window_s), **config["preprocessing"]).fit()
+    eeg = Preprocessor(sfreq=float(sfreq), window_s=float(window_s), **config["preprocessing"]).fit()
+    if not config.get("aux_ch_names"):
+        return eeg
+    from ..aux_preprocessing import EMGEnvelope, InputPreprocessor
+
+    aux = EMGEnvelope(sfreq=float(sfreq), window_s=float(window_s), model_sfreq=eeg.model_sfreq,
+                      **config.get("aux_preprocessing", {})).fit()
+    return InputPreprocessor(eeg, aux, n_eeg=int(n_eeg or 0))
 
 
 def build_estimator(config: Mapping, model_sfreq: float, random_state: int = 0, progress: bool = False):
@@ -439,8 +551,10 @@ def build_estimator(config: Mapping, model_sfreq: float, random_state: int = 0, 
     for step in steps:
         cls = STEPS[step["name"]].factory()
         params = dict(step["parameters"])
-        if "random_state" in cls().get_params():
-            params["random_state"] = random_state
+        known = cls().get_params()
+        injected = {"random_state": random_state, "n_aux": len(config.get("aux_ch_names", [])),
+                    "sfreq": float(model_sfreq)}
+        params.update({k: v for k, v in injected.items() if k in known})
         est = cls(**params)
         if hasattr(est, "_parameter_constraints"):  # sklearn's own constraint check, before any data are touched
             try:
@@ -448,7 +562,9 @@ def build_estimator(config: Mapping, model_sfreq: float, random_state: int = 0, 
             except ValueError as exc:
                 raise ConfigError(f"{config['name']}: step {step['name']}: {exc}") from None
         built.append((step["name"].lower(), est))
-    if config["recentering"] == "unsupervised":
+    if len(built) == 1 and steps[0]["name"] in AUX_STEPS:  # one classifier step: bare, so fit gets the groups
+        estimator = built[0][1]
+    elif config["recentering"] == "unsupervised":
         from .riemann import RecenteredClassifier
 
         split = next(i for i, s in enumerate(steps) if STEPS[s["name"]].gives == "spd") + 1

@@ -110,7 +110,8 @@ def trace_far_threshold(traces: list[np.ndarray], target_per_min: float, step_s:
         raise ValidationError("traces: expected scores of normal driving, got none")
     minutes = sum(p.size for p in traces) * step_s / 60.0
     allowed = int(np.floor(target_per_min * minutes + 1e-9))
-    values = np.unique(np.concatenate(traces))
+    # alarms depend on the accumulated evidence, so its values are the candidate thresholds
+    values = np.unique(np.concatenate([rule.evidence(p, step_s) for p in traces]))
     candidates = np.nextafter(values, np.inf)  # candidates[i] puts values[: i + 1] below threshold
 
     def within(i: int) -> bool:

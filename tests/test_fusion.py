@@ -1,0 +1,203 @@
+"""Aux channels (leg EMG): windows, the causal EMG envelope, the emg-envelope and fusion-eeg-emg pipelines,
+bundles, labels and the online comparison with the pedal."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+import bci_brake as bb
+from bci_brake.aux_preprocessing import EMGEnvelope
+from bci_brake.pipelines.registry import load_pipeline_config, pipeline_window_spec
+from bci_brake.training import training_data
+from bci_brake.validation import ChannelError, ConfigError, ValidationError
+from tests.fusion_fixture import make_emg_recording
+
+
+@pytest.fixture(scope="module")
+def emg_recordings():
+    return [make_emg_recording(s, f"0{s + 1}") for s in range(3)]
+
+
+@pytest.fixture(scope="module")
+def fusion_bundle(emg_recordings):
+    ws, drives = training_data(emg_recordings, "fusion-eeg-emg")
+    return bb.train(ws, pipeline="fusion-eeg-emg", progress=False, drives=drives, calibration_s=60.0)
+
+
+@pytest.fixture(scope="module")
+def sim_recordings(sim_dataset):
+    return bb.read_dataset(sim_dataset)
+
+
+def test_emg_envelope_is_causal():
+    rng = np.random.default_rng(0)
+    env = EMGEnvelope(sfreq=200.0, model_sfreq=100.0, window_s=0.6).fit()
+    X = rng.normal(size=(2, 1, 200)) * 20e-6
+    later = X.copy()
+    later[..., -5:] += rng.normal(size=5) * 500e-6  # the last 25 ms change: the kept samples 199, 197, 195
+    a, b = env.transform(X), env.transform(later)
+    np.testing.assert_array_equal(a[..., :-3], b[..., :-3])  # nothing before them moves
+    assert np.all(np.abs(a[..., -1] - b[..., -1]) > 1e-7)
+
+
+def test_emg_envelope_follows_the_burst_and_ignores_offset():
+    env = EMGEnvelope().fit()
+    rng = np.random.default_rng(1)
+    quiet = rng.normal(size=(1, 1, 200)) * 2e-6 + 5e-3  # a 5 mV electrode offset is removed by the high-pass
+    burst = quiet.copy()
+    burst[..., -40:] += rng.normal(size=40) * 80e-6
+    a, b = env.transform(quiet)[0, 0], env.transform(burst)[0, 0]
+    assert a.max() < 5e-6
+    assert b[-5:].mean() > 10 * a[-5:].mean()
+
+
+def test_windows_carry_aux_channels_after_the_eeg(emg_recordings):
+    rec = emg_recordings[0]
+    ws = bb.extract_windows(rec, bb.WindowSpec(), aux_ch_names=["EMG"])
+    assert ws.input_ch_names == [*rec.eeg_names, "EMG"] and ws.X.shape[1] == 61
+    end = int(round(ws.t[0] * rec.sfreq))
+    np.testing.assert_allclose(ws.X[0, -1], rec.aux("EMG")[end - ws.X.shape[2] + 1 : end + 1].astype(np.float32))
+    assert ws.select(rec.eeg_names).X.shape[1] == 60
+    with pytest.raises(ChannelError, match="missing EMG"):
+        bb.extract_windows(make_emg_recording(5, "09", emg=False), bb.WindowSpec(), aux_ch_names=["EMG"])
+
+
+def test_pipeline_windows_reach_the_pedal_for_emg_pipelines_only(emg_recordings):
+    eeg = pipeline_window_spec(load_pipeline_config("lda-haufe"))
+    fused = pipeline_window_spec(load_pipeline_config("fusion-eeg-emg"))
+    assert eeg == bb.WindowSpec() and fused.labels.target_end == "pedal"
+    rec = emg_recordings[0]
+    pedal = rec.events_of("brake_onset")
+    for spec, last in ((eeg, -0.1 - 0.05), (fused, 0.0)):  # EMG onset 0.1 s before the press, margin 0.05 s
+        ws = bb.extract_windows(rec, spec)
+        t = ws.t[ws.y == 1]
+        before = np.array([(pedal[pedal >= x - 1e-9] - x).min() for x in t])
+        assert before.min() >= -last - 1e-6
+    assert "aux_ch_names" not in load_pipeline_config("lda-haufe")  # EEG-only configs (and digests) unchanged
+
+
+def test_pipeline_config_checks_aux_channels():
+    base = {"name": "x", "steps": [{"name": "EEGEMGFeatures"}, {"name": "LinearDiscriminantAnalysis"}]}
+    with pytest.raises(ConfigError, match="aux_ch_names"):
+        load_pipeline_config(base)
+    with pytest.raises(ConfigError, match="aux_ch_names"):
+        load_pipeline_config({**base, "aux_ch_names": ["ECG"]})
+    with pytest.raises(ConfigError, match="eeg_channels"):
+        load_pipeline_config({"name": "y", "eeg_channels": "none", "steps": ["IntervalMeans",
+                                                                             "LinearDiscriminantAnalysis"]})
+    with pytest.raises(ConfigError, match="target_end"):
+        load_pipeline_config({**base, "aux_ch_names": ["EMG"], "windows": {"labels": {"target_end": "later"}}})
+
+
+def test_stacked_fusion_keeps_the_emg_weight_when_the_eeg_is_noise():
+    from sklearn.base import clone
+
+    from bci_brake.evaluation.metrics import roc_auc
+    from bci_brake.pipelines.fusion import StackedEEGEMG
+
+    rng = np.random.default_rng(0)
+    n, y = 600, np.repeat([0, 1], 300)
+    eeg = rng.normal(size=(n, 8, 60)) * 5e-6  # no class information at all
+    emg = np.abs(rng.normal(size=(n, 1, 60))) * 3e-6
+    emg[y == 1, :, -10:] += 20e-6  # the last 100 ms of targets hold a burst
+    X = np.concatenate([eeg, emg], axis=1)
+    groups = np.repeat(["a", "b", "c"], 200)[rng.permutation(n)]
+    est = StackedEEGEMG(n_aux=1, sfreq=100.0)
+    assert est.fit(X[::2], y[::2], groups=groups[::2]) is est
+    assert roc_auc(y[1::2], est.predict_proba(X[1::2])[:, 1]) > 0.95
+    assert clone(est).get_params() == est.get_params()
+    with pytest.raises(ValueError, match="eeg_intervals"):
+        StackedEEGEMG(eeg_intervals=0).fit(X, y)
+
+
+def test_fusion_bundle_round_trips_and_every_path_agrees(fusion_bundle, emg_recordings, tmp_path):
+    b = fusion_bundle
+    assert b.card["ch_names"] == emg_recordings[0].eeg_names and b.card["aux_ch_names"] == ["EMG"]
+    assert b.card["signals"] == "eeg+emg" and b.input_ch_names[-1] == "EMG"
+    assert b.card["driver_calibration"] is not None
+    loaded = bb.load_model(b.save(tmp_path / "fusion"))
+    data = emg_recordings[2].channel_data(b.ch_names, b.aux_ch_names)
+    ends = np.arange(b.n_times - 1, data.shape[1], 7)[:400]
+    X = np.stack([data[:, e - b.n_times + 1 : e + 1] for e in ends])
+    p = b.predict_proba(X)
+    np.testing.assert_array_equal(loaded.predict_proba(X), p)
+    np.testing.assert_allclose(loaded.predict_proba_continuous(data, ends), p, atol=1e-9, rtol=0)
+    r, rc = loaded.score(X), loaded.score_continuous(data, ends)
+    np.testing.assert_allclose(rc.p_brake, r.p_brake, atol=1e-9, rtol=0)
+    np.testing.assert_array_equal(rc.quality, r.quality)
+    with pytest.raises(ValidationError, match="61 channels"):
+        b.predict_proba(X[:, :60])
+
+
+def test_emg_envelope_detects_simulated_emergencies(sim_recordings):
+    train, test = sim_recordings[:2], sim_recordings[2]
+    ws, _ = training_data(train, "emg-envelope")
+    b = bb.train(ws, pipeline="emg-envelope", progress=False)
+    assert b.ch_names == [] and b.aux_ch_names == ["EMG"] and b.card["signals"] == "emg"
+    data = test.channel_data([], ["EMG"])
+    from bci_brake.events import trials
+
+    tr = trials(test.events)
+    tr = tr[tr["kind"] == "target"]
+    at_press = np.round((tr["pedal_s"].to_numpy() - 0.01) * test.sfreq).astype(int)  # 10 ms before each press
+    far = np.arange(b.n_times, data.shape[1], 40)
+    near = np.abs(far[:, None] / test.sfreq - tr["pedal_s"].to_numpy()[None]).min(axis=1) > 3.0
+    p_press = b.predict_proba_continuous(data, np.sort(at_press))
+    p_far = b.predict_proba_continuous(data, far[near])
+    from bci_brake.evaluation.metrics import roc_auc
+
+    assert roc_auc(np.r_[np.ones(p_press.size), np.zeros(p_far.size)], np.r_[p_press, p_far]) > 0.9
+
+
+def test_label_frames_keeps_p_eeg_for_eeg_and_adds_fused_columns(sim_recordings, sim_dataset):
+    from bci_brake.labeling import FUSED_COLUMNS, LABEL_COLUMNS, label_frames
+
+    train, rec = sim_recordings[:2], sim_recordings[2]
+    eeg = bb.train(bb.extract_windows(train), pipeline="lda-haufe", progress=False)
+    ws, _ = training_data(train, "emg-envelope")
+    emg = bb.train(ws, pipeline="emg-envelope", progress=False)
+    with pytest.raises(ValidationError, match="EEG-only model for p_eeg.*reads EMG"):
+        label_frames(rec, emg)
+    with pytest.raises(ValidationError, match="fused model: expected a model reading aux"):
+        label_frames(rec, eeg, fused_model=eeg)
+    labels = label_frames(rec, eeg, fused_model=emg)
+    assert list(labels.columns) == [*LABEL_COLUMNS, *FUSED_COLUMNS]
+    alone = label_frames(rec, eeg)
+    np.testing.assert_array_equal(labels["p_eeg"].to_numpy(), alone["p_eeg"].to_numpy())
+    assert (labels["fused_model"] == emg.key).all() and labels["p_fused"].notna().mean() > 0.9
+    assert set(np.unique(labels["i_fused"])) <= {0, 1}
+
+
+def test_label_cli_refuses_a_fusion_model_in_one_line(sim_recordings, tmp_path, capsys):
+    from bci_brake.cli import main
+
+    ws, _ = training_data(sim_recordings[:2], "emg-envelope")
+    path = bb.train(ws, pipeline="emg-envelope", progress=False).save(tmp_path / "emg")
+    capsys.readouterr()
+    with pytest.raises(SystemExit) as exited:
+        main(["label", str(sim_recordings[2].source), "--model", str(path), "--out", str(tmp_path / "l.parquet")])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert exited.value.code != 0 and len(err) == 1
+    assert err[0].startswith("error: ") and "EEG-only model for p_eeg" in err[0] and "--fused-model" in err[0]
+
+
+@pytest.mark.slow
+def test_online_report_holds_eeg_emg_fusion_and_pedal_rows(sim_recordings, tmp_path):
+    from bci_brake.evaluation import evaluate
+
+    res = evaluate(sim_recordings, pipelines=["lda-haufe", "emg-envelope", "fusion-eeg-emg"], scheme="online",
+                   out=tmp_path, n_jobs=1, progress=False, n_permutations=20, baseline=False)
+    comp = res.summary["signal_comparison"]
+    assert comp["signals"] == {"lda-haufe": "eeg", "emg-envelope": "emg", "fusion-eeg-emg": "eeg+emg",
+                               "pedal": "pedal"}
+    assert comp["emg_pipeline"] == "emg-envelope"
+    assert set(comp["pooled"]) == {"lda-haufe", "emg-envelope", "fusion-eeg-emg", "pedal"}
+    pedal = {q["budget_per_min"]: q for q in comp["pooled"]["pedal"]}
+    assert pedal[0.5]["before_pedal_pct"] == 0 and pedal[0.5]["gained_ms_median"] == 0
+    emg_rows = comp["pooled"]["emg-envelope"]
+    assert all(q["gain_over_emg_ms_median"] in (0.0,) or np.isnan(q["gain_over_emg_ms_median"]) for q in emg_rows)
+    html = (tmp_path / "report.html").read_text()
+    assert "EEG, EMG, EEG+EMG and the pedal" in html and (tmp_path / "fig-signal-gain.png").is_file()
+    # every pipeline was scored on the same emergencies
+    assert len({rows[0]["n_emergencies"] for rows in comp["pooled"].values()}) == 1
