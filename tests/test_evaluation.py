@@ -15,6 +15,7 @@ import pandas as pd
 import pytest
 
 import bci_brake as bb
+from bci_brake.driver_calibration import CALIBRATION_S
 from bci_brake.evaluation import evaluate
 from bci_brake.evaluation.report import SIMULATED_BANNER
 from bci_brake.evaluation.results import STIM_OFFSETS_S
@@ -31,9 +32,15 @@ class FakeBundle:
     name = "fake"
     threshold = 0.5
     needs_reference = False
+    score_calibration = None  # scores are used as they are: nothing to calibrate to a new driver
+
+    def calibrate(self, eeg, name="data"):
+        return None
 
     def __init__(self, ws):
         self.n_times = ws.X.shape[2]
+        self.ch_names, self.aux_ch_names = list(ws.ch_names), []  # EEG only, the rows the runner hands it
+        self.input_ch_names = self.ch_names
         self.pz = ws.ch_names.index("Pz")
         self.scale = 5e-6  # volts
 
@@ -176,8 +183,12 @@ def test_online_scheme_metrics_and_figures(recordings, tmp_path, fake_train):
     res = run(recordings, tmp_path, scheme="online", pipelines=["lda-haufe"])
     r = res.results
     assert len(r) == len({x.subject for x in recordings})
-    n_targets = sum(int((trials(x.events)["kind"] == "target").sum()) for x in recordings)
-    assert r["n_emergencies"].sum() == n_targets
+    # the first CALIBRATION_S of each subject's first recording calibrate the model and are never scored
+    firsts = {x.subject: x.key for x in reversed(recordings)}
+    skip = {x.key: CALIBRATION_S if firsts[x.subject] == x.key else 0.0 for x in recordings}
+    n_targets = sum(int(((tr["kind"] == "target") & (tr["stim_s"] >= skip[x.key])).sum())
+                    for x in recordings for tr in [trials(x.events)])
+    assert 0 < r["n_emergencies"].sum() == n_targets
     assert (r["n_detected"] <= r["n_emergencies"]).all()
     assert (r["false_alarms_per_min"] >= 0).all() and (r["normal_minutes"] > 0).all()
     assert r["normal_minutes"].sum() < sum(x.duration_s for x in recordings) / 60
@@ -187,8 +198,13 @@ def test_online_scheme_metrics_and_figures(recordings, tmp_path, fake_train):
         assert d["auc_stim"].shape == STIM_OFFSETS_S.shape
         assert len(d["lead_ms"]) == int(r.loc[r["subject"] == s, "n_detected"].iloc[0])
     html = (tmp_path / "report.html").read_text()
-    for name in ("auc-time", "lead-time", "false-alarms"):
+    for name in ("auc-time", "lead-time", "false-alarms", "reliability"):
         assert f"id='{name}'" in html
+    # the scores' calibration against the intention instants (a logistic of Pz is no calibrated probability)
+    c = res.summary["pipelines"]["lda-haufe"]["calibration"]
+    assert 0 < c["intention_rate"] < 0.1 and c["mean_p"] > 0.3 and 0.2 < c["ece"] <= 1
+    assert len(c["reliability"]["p_mean"]) == 10 and r["ece"].between(0, 1).all()
+    assert "Calibration of p" in html
     assert html.count(PNG) >= 6
     assert re.search(r"every 50 ms", res.summary["scheme_description"])
 
@@ -202,9 +218,11 @@ def test_online_traces_are_the_bundle_sliding_over_each_recording(recordings, tm
             rec = recordings[tr["recording"]]
             assert rec.subject in fold.stem
             X, t, _ = bb.sliding_windows(rec, bb.WindowSpec(), recordings[0].eeg_names, step_s=0.05)
-            np.testing.assert_allclose(tr["t"], t)
+            first = next(r for r in recordings if r.subject == rec.subject) is rec
+            kept = t >= (CALIBRATION_S if first else 0.0)  # the calibration seconds are not scored
+            np.testing.assert_allclose(tr["t"], t[kept])
             bundle = FakeBundle(bb.extract_windows(rec, bb.WindowSpec(), recordings[0].eeg_names))
-            np.testing.assert_allclose(tr["p"], bundle.predict_proba(X.astype(np.float32)), rtol=1e-5)
+            np.testing.assert_allclose(tr["p"], bundle.predict_proba(X[kept].astype(np.float32)), rtol=1e-5)
 
 
 @pytest.mark.slow

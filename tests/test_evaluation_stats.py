@@ -12,10 +12,12 @@ from bci_brake.evaluation.stats import (
     cohens_dz,
     holm,
     paired_test,
+    pairing_units,
     pairwise_comparisons,
     rank_biserial,
     sign_flip_test,
 )
+from bci_brake.validation import ValidationError
 
 
 def scipy_sign_flip(a, b):
@@ -93,3 +95,22 @@ def test_pairwise_comparisons_table():
     assert row["p"] == pytest.approx(scipy_sign_flip(scores["lda-haufe"].to_numpy(),
                                                      scores["riemann-xdawn-ts"].to_numpy()))
     assert (table["p_holm"] >= table["p"]).all()
+
+
+def test_pairing_units_are_folds_only_when_folds_share_subjects():
+    scores = pd.DataFrame({"a": [0.9, 0.7, 0.8, 0.6], "b": [0.5, 0.6, 0.7, 0.65]}, index=["01", "02", "03", "04"])
+    loso = pd.DataFrame({"subject": ["01", "02", "03", "04"], "fold": ["sub-01", "sub-02", "sub-03", "sub-04"]})
+    units, unit = pairing_units(scores, loso)
+    assert unit == "subject" and units.equals(scores)
+    # within-subject blocks: several folds per subject, one subject per fold: still the subject
+    blocks = pd.DataFrame({"subject": ["01", "01", "02", "02"], "fold": ["01-b1", "01-b2", "02-b1", "02-b2"]})
+    assert pairing_units(scores.loc[["01", "02"]], blocks)[1] == "subject"
+    # GroupKFold: 01 and 03 shared one model, 02 and 04 another: two units, each its subjects' mean
+    grouped = pd.DataFrame({"subject": ["01", "02", "03", "04"] * 2, "fold": ["f0", "f1", "f0", "f1"] * 2})
+    units, unit = pairing_units(scores, grouped)
+    assert unit == "fold" and units.index.tolist() == ["f0", "f1"]
+    np.testing.assert_allclose(units["a"], [0.85, 0.65])
+    np.testing.assert_allclose(units["b"], [0.6, 0.625])
+    assert pairwise_comparisons(units)["n"].iloc[0] == 2
+    with pytest.raises(ValidationError, match="held out by one fold"):
+        pairing_units(scores, pd.DataFrame({"subject": ["01", "01", "02"], "fold": ["f0", "f1", "f0"]}))

@@ -13,14 +13,26 @@ import numpy as np
 import pandas as pd
 
 from ..detection import SCORING_STEP_S
+from ..driver_calibration import Drive
+from ..pipelines.registry import pipeline_signals
 from ..recording import Recording
 from ..validation import ConfigError, ValidationError, check_output_dir, check_positive
 from ..windows import WindowSet, WindowSpec, extract_windows, sliding_windows
 from .cache import FoldCache, config_digest, data_fingerprint, strict_json
 from .metrics import DetectionRule
-from .results import COLUMNS, ONLINE_COLUMNS, RecordingTruth, add_pooled_leads, fold_rows, summarize
+from .results import (
+    COLUMNS,
+    ONLINE_COLUMNS,
+    RecordingTruth,
+    add_calibration,
+    add_event_level,
+    add_pooled_leads,
+    fold_rows,
+    summarize,
+)
 from .runner import CALIBRATION_S, CALIBRATION_STEP_S, EvalData, FoldTask, run_fold
 from .schemes import SCHEMES, Fold, cross_subject_folds, train_test_distance_s, within_subject_folds
+from .signals import signal_comparison
 
 #: The literature baseline every comparison includes unless asked not to.
 BASELINE = "lda-haufe"
@@ -42,7 +54,8 @@ class EvaluationResult:
     paths : dict
         Written files (``report``, ``results``, ``summary``, ``fig-*``); empty without ``out``.
     details : dict
-        ``{pipeline: {subject: {"y", "p", ...}}}``: test labels and scores (and online curves) behind the figures.
+        ``{pipeline: {subject: {"y", "p", ...}}}``: test labels and scores (and online curves: AUC over time,
+        event-level curves) behind the figures.
     """
 
     results: pd.DataFrame
@@ -139,8 +152,13 @@ def evaluate(
         out = check_output_dir(out)  # likewise an unwritable --out
     names, configs, added = _pipelines(pipelines, baseline)
     recs, source = _recordings(data_or_recordings, subjects)
-    data = _prepare(recs, spec, scheme, progress)
+    specs = _window_groups(configs, spec)
+    aux = list(dict.fromkeys(a for c in configs.values() for a in c.get("aux_ch_names", [])))
+    datas = _prepare_groups(recs, specs, scheme, progress, aux)
+    data = datas[_spec_key(spec)]
     folds = _folds(data, scheme, n_blocks, gap_s, n_folds)
+    group_folds = {key: folds if key == _spec_key(spec) else _same_folds(folds, d, scheme, n_blocks, gap_s, n_folds)
+                   for key, d in datas.items()}
 
     settings = {"scheme": scheme, "n_blocks": n_blocks if scheme == "within" else None,
                 "gap_s": (spec.length_s if gap_s is None else float(gap_s)) if scheme == "within" else None,
@@ -148,21 +166,23 @@ def evaluate(
                 "calibration_s": CALIBRATION_S, "calibration_step_s": CALIBRATION_STEP_S}
     cache = None
     if out is not None:
-        cache = FoldCache(out / ".cache", _fingerprint(data, recs, spec, scheme))
+        cache = FoldCache(out / ".cache", _fingerprint(datas, recs, spec, scheme))
     from .. import __version__
 
-    digests = {n: config_digest({"pipeline": configs[n], "spec": spec.to_dict(), "seed": int(random_state),
-                                 "settings": settings, "format": FOLD_FORMAT, "bci_brake": __version__})
+    key_of = {n: _spec_key(_pipeline_spec(configs[n], spec)) for n in names}
+    digests = {n: config_digest({"pipeline": configs[n], "spec": datas[key_of[n]].ws.spec.to_dict(),
+                                 "seed": int(random_state), "settings": settings, "format": FOLD_FORMAT,
+                                 "bci_brake": __version__})
                for n in names}
     outputs, pending = {}, []
     for n in names:
-        for f in folds:
+        for f in group_folds[key_of[n]]:
             hit = cache.load(_safe(n), digests[n], scheme, f.name) if cache else None
             if hit is not None:
                 outputs[(n, f.name)] = hit
             else:
                 pending.append(FoldTask(pipeline=n, config=configs[n], fold=f, random_state=int(random_state),
-                                        step_s=float(step_s)))
+                                        step_s=float(step_s), data_key=key_of[n]))
 
     def checkpoint(i: int, res: dict) -> None:
         task = pending[i]
@@ -171,12 +191,12 @@ def evaluate(
             cache.save(_safe(task.pipeline), digests[task.pipeline], scheme, task.fold.name, res)
 
     run_tasks(run_fold, pending, scheduler=scheduler, n_jobs=n_jobs, progress=progress,
-              desc=f"{scheme} folds", on_result=checkpoint, shared=data)
+              desc=f"{scheme} folds", on_result=checkpoint, shared=datas)
 
     truths = [RecordingTruth.from_recording(r, spec.labels, rule) for r in recs] if scheme == "online" else None
     rows, details = [], {n: {} for n in names}
     for n in names:
-        for f in folds:
+        for f in group_folds[key_of[n]]:
             r, d = fold_rows(scheme, n, f, outputs[(n, f.name)], truths, spec.labels, rule, n_permutations,
                              random_state)
             rows.extend(r)
@@ -187,13 +207,18 @@ def evaluate(
     summary = summarize(results, scheme)
     if scheme == "online":
         add_pooled_leads(summary, details)
+        add_event_level(summary, details, results, rule, random_state)
+        summary["signal_comparison"] = signal_comparison(details, {n: pipeline_signals(configs[n]) for n in names})
+        add_calibration(summary, details)
     min_gap = min((train_test_distance_s(data.ws, data.segment, f) for f in folds), default=np.inf)
     summary.update({
         "scheme": scheme,
         "scheme_description": describe_scheme(scheme, spec, settings, rule, len(folds)),
         "settings": {**settings, "detection_rule": rule.to_dict() if scheme == "online" else None,
                      "n_permutations": int(n_permutations), "random_state": int(random_state),
-                     "window_spec": spec.to_dict(), "min_train_test_distance_s": min_gap},
+                     "window_spec": spec.to_dict(), "min_train_test_distance_s": min_gap,
+                     "pipeline_window_specs": {n: datas[key_of[n]].ws.spec.to_dict() for n in names
+                                               if key_of[n] != _spec_key(spec)}},
         "pipelines_evaluated": names,
         "baseline_added": added,
         "data": {"source": source, "n_subjects": len(data.ws.subjects), "subjects": data.ws.subjects,
@@ -254,22 +279,60 @@ def _recordings(data, subjects) -> tuple[list[Recording], str]:
     return recs, os.path.commonpath(sources) if len(sources) > 1 else sources[0]
 
 
-def _prepare(recs: list[Recording], spec: WindowSpec, scheme: str, progress: bool) -> EvalData:
+def _pipeline_spec(config: dict, spec: WindowSpec) -> WindowSpec:
+    from ..pipelines.registry import pipeline_window_spec
+
+    return pipeline_window_spec(config, spec)
+
+
+def _spec_key(spec: WindowSpec) -> str:
+    import json
+
+    return json.dumps(spec.to_dict(), sort_keys=True)
+
+
+def _window_groups(configs: dict, spec: WindowSpec) -> dict[str, WindowSpec]:
+    """The distinct training windows of the pipelines (their ``windows`` over `spec`), `spec`'s own first."""
+    groups = {_spec_key(spec): spec}
+    for config in configs.values():
+        own = _pipeline_spec(config, spec)
+        groups.setdefault(_spec_key(own), own)
+    return groups
+
+
+def _prepare_groups(recs: list[Recording], specs: dict, scheme: str, progress: bool, aux: list[str]) -> dict:
+    """One :class:`EvalData` per distinct training window spec; all carry the EEG and the `aux` channels any
+    pipeline reads (each bundle takes its own rows), and share one list of drives."""
+    ch_names = recs[0].eeg_names
+    drives = [Drive.from_recording(r, ch_names, aux) for r in recs] if scheme == "online" else None
+    return {key: _prepare(recs, s, progress, ch_names, aux, drives) for key, s in specs.items()}
+
+
+def _prepare(recs: list[Recording], spec: WindowSpec, progress: bool, ch_names, aux, drives) -> EvalData:
     from tqdm.auto import tqdm
 
-    ch_names = recs[0].eeg_names
-    parts, reference, eeg = [], {}, []
+    parts, reference = [], {}
     for rec in tqdm(recs, desc="windows", unit="recording", disable=not progress, leave=False):
-        parts.append(extract_windows(rec, spec, ch_names))
+        parts.append(extract_windows(rec, spec, ch_names, aux_ch_names=aux))
         if rec.subject not in reference:
-            X, t, _ = sliding_windows(rec, spec, ch_names, step_s=CALIBRATION_STEP_S)
+            X, t, _ = sliding_windows(rec, spec, ch_names, step_s=CALIBRATION_STEP_S, aux_ch_names=aux)
             reference[rec.subject] = np.ascontiguousarray(X[t <= spec.length_s + CALIBRATION_S], dtype=np.float32)
-        if scheme == "online":
-            eeg.append(rec.eeg_data(ch_names).astype(np.float32))
     ws = WindowSet.concatenate(parts)
     segment = np.concatenate([np.full(len(p), i) for i, p in enumerate(parts)])
-    return EvalData(ws=ws, segment=segment, eeg=eeg if scheme == "online" else None,
-                    rec_subject=[r.subject for r in recs], reference=reference)
+    return EvalData(ws=ws, segment=segment, drives=drives, rec_subject=[r.subject for r in recs],
+                    reference=reference)
+
+
+def _same_folds(folds: list[Fold], data: EvalData, scheme, n_blocks, gap_s, n_folds) -> list[Fold]:
+    """`folds` (cut on the evaluation's windows) for another window group: the same held-out subjects and fold
+    names across subjects; within subjects, the group's own chronological blocks."""
+    if scheme == "within":
+        return _folds(data, scheme, n_blocks, gap_s, n_folds)
+    out = []
+    for f in folds:
+        test = np.isin(data.ws.subject, list(f.test_subjects))
+        out.append(Fold(f.scheme, f.name, np.flatnonzero(~test), np.flatnonzero(test), f.test_subjects))
+    return out
 
 
 def _folds(data: EvalData, scheme, n_blocks, gap_s, n_folds) -> list[Fold]:
@@ -278,10 +341,17 @@ def _folds(data: EvalData, scheme, n_blocks, gap_s, n_folds) -> list[Fold]:
     return cross_subject_folds(data.ws, n_folds=n_folds, scheme=scheme)
 
 
-def _fingerprint(data: EvalData, recs, spec, scheme) -> str:
-    ws = data.ws
-    arrays = [ws.X, ws.y, ws.t, ws.subject, data.segment, *data.reference.values(), *(data.eeg or [])]
+def _fingerprint(datas: dict, recs, spec, scheme) -> str:
+    arrays, groups = [], []
+    for data in datas.values():
+        ws = data.ws
+        arrays += [ws.X, ws.y, ws.t, ws.subject, data.segment, *data.reference.values()]
+        groups.append(ws.spec.to_dict())
+    first = next(iter(datas.values()))
+    arrays += [d.eeg for d in first.drives or []]
+    ws = first.ws
     meta = {"ch_names": ws.ch_names, "sfreq": ws.sfreq, "spec": spec.to_dict(), "scheme": scheme,
+            **({"aux_ch_names": ws.aux_ch_names, "groups": groups} if len(datas) > 1 or ws.aux_ch_names else {}),
             "events": [r.events[["onset", "trial_type"]].to_numpy().tolist() for r in recs]
             if scheme == "online" else None}
     return data_fingerprint(arrays, meta)

@@ -154,10 +154,121 @@ def false_alarm_figure(fa_per_min: pd.DataFrame):
     return fig
 
 
+def reliability_figure(calibration: Mapping[str, Mapping]):
+    """Reliability diagram: observed rate of intention against the mean predicted probability, per pipeline.
+
+    Parameters
+    ----------
+    calibration : mapping
+        ``{pipeline: {"reliability": {"p_mean", "y_rate"}, "ece", "mean_p", "intention_rate"}}`` (pooled over
+        the held-out traces).
+    """
+    fig, (ax,) = _figure(5.2, 4.4)
+    hi = 0.0
+    for name, c in calibration.items():
+        r = c["reliability"]
+        ax.plot(r["p_mean"], r["y_rate"], marker="o", label=f"{name} (ECE {c['ece']:.3f}; mean p "
+                                                          f"{c['mean_p']:.3f}, rate {c['intention_rate']:.3f})")
+        hi = max(hi, max(r["p_mean"]), max(r["y_rate"]))
+    hi = max(hi * 1.1, 1e-3)
+    ax.plot([0, hi], [0, hi], color="0.5", linestyle="--", linewidth=1, label="perfect calibration")
+    ax.set_xlim(0, hi)
+    ax.set_ylim(0, hi)
+    ax.set_xlabel("mean predicted probability (bin of equal count)")
+    ax.set_ylabel("observed rate of intention instants")
+    ax.set_title("Reliability of the held-out scores")
+    ax.legend(fontsize=7)
+    return fig
+
+
+def event_curve_figure(event_level: Mapping[str, Mapping], details: Mapping[str, Mapping] | None = None,
+                       budgets=(0.25, 0.5, 1.0, 2.0)):
+    """Detection before the pedal against false alarms per minute of normal driving (log x), per pipeline.
+
+    Each curve is the detection rate at each false-alarm budget's operating point (the report table's rule,
+    :func:`.metrics.operating_index`), drawn as steps.
+
+    Parameters
+    ----------
+    event_level : mapping
+        ``{pipeline: summary["pipelines"][pipeline]["event_level"]}``; uses its ``budget_curve``
+        (``budgets_per_min``, ``before_pedal_pct``, ``chance_before_pedal_pct_50``, ``chance_before_pedal_pct_95``;
+        each shape (n_budgets,)).
+    details : mapping, optional
+        ``{pipeline: {subject: {"event_budget_curve": (n_budgets,)}}}``: one thin line per subject.
+    budgets : sequence of float
+        False alarms per minute marked by vertical lines (the table's operating points).
+    """
+    fig, (ax,) = _figure(6.6, 4.6)
+    for name, e in event_level.items():
+        bc = e["budget_curve"]
+        x = np.asarray(bc["budgets_per_min"], dtype=float)
+        (line,) = ax.plot(x, _values(bc["before_pedal_pct"]), linewidth=2, drawstyle="steps-post",
+                          label=f"{name} (pooled, {e['n_emergencies']} emergencies)")
+        color = line.get_color()
+        thin = [d["event_budget_curve"] for d in (details or {}).get(name, {}).values() if "event_budget_curve" in d]
+        for k, v in enumerate(thin):
+            ax.plot(x, _values(v), color=color, linewidth=0.6, alpha=0.35, drawstyle="steps-post",
+                    label=f"{name} per subject" if k == 0 else None)
+        c50, c95 = _values(bc["chance_before_pedal_pct_50"]), _values(bc["chance_before_pedal_pct_95"])
+        ax.fill_between(x, c50, c95, color=color, alpha=0.15, step="post", linewidth=0,
+                        label=f"{name} chance: shifted traces, median to 95th pct.")
+        ax.plot(x, c95, color=color, linestyle="--", linewidth=1, drawstyle="steps-post")
+    for b in budgets:
+        ax.axvline(b, color="0.55", linestyle=":", linewidth=1)
+    ax.set_xscale("log")
+    ax.set_ylim(0, 100)
+    ax.set_xlabel("false-alarm budget / min of normal driving")
+    ax.set_ylabel("emergencies detected before the pedal (%)")
+    ax.set_title("Detection before the pedal vs false alarms")
+    ax.legend(fontsize=7, loc="upper left")
+    return fig
+
+
+def signal_gain_figure(comparison: Mapping):
+    """Haufe's figure: time gained over the pedal (left) and detection before it (right) against the false-alarm
+    budget, one line per signal (EEG, EMG, EEG+EMG pipelines) and the pedal at 0.
+
+    Parameters
+    ----------
+    comparison : mapping
+        :func:`.signals.signal_comparison` output; uses ``figure`` (``budgets_per_min`` and per pipeline
+        ``gained_ms_median``, ``before_pedal_pct``) and ``signals``.
+    """
+    fig, (left, right) = _figure(10.0, 4.2, ncols=2)
+    fg = comparison["figure"]
+    x = np.asarray(fg["budgets_per_min"], dtype=float)
+    for name, signal in comparison["signals"].items():
+        if name == "pedal":
+            continue
+        label = f"{name} ({signal.upper()})"
+        left.plot(x, _values(fg[name]["gained_ms_median"]), linewidth=2, drawstyle="steps-post", label=label)
+        right.plot(x, _values(fg[name]["before_pedal_pct"]), linewidth=2, drawstyle="steps-post", label=label)
+    for ax in (left, right):
+        ax.plot(x, np.zeros_like(x), color="k", linewidth=2, label="pedal (detects at the press)")
+        ax.set_xscale("log")
+        ax.set_xlabel("false-alarm budget / min of normal driving")
+    left.axhline(HAUFE_LEAD_MS, color="tab:red", linestyle="--", linewidth=1, label="Haufe 2011 EEG+EMG: 130 ms")
+    left.set_ylabel("median time gained over the pedal (ms)")
+    left.set_title("Time gained over the pedal (misses gain 0)")
+    right.set_ylim(0, 100)
+    right.set_ylabel("emergencies detected before the pedal (%)")
+    right.set_title("Detection before the pedal")
+    left.legend(fontsize=7, loc="upper left")
+    return fig
+
+
+def _values(v) -> np.ndarray:
+    """A JSON-read curve (None for missing) as floats with NaN."""
+    return np.array([np.nan if x is None else x for x in np.ravel(np.asarray(v, dtype=object))], dtype=float)
+
+
 __all__ = [
     "auc_time_figure",
+    "event_curve_figure",
     "false_alarm_figure",
     "lead_time_figure",
     "roc_figure",
+    "signal_gain_figure",
     "subject_auc_figure",
 ]

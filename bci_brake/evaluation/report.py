@@ -170,9 +170,81 @@ def summary_table(summary: Mapping, scheme: str) -> pd.DataFrame:
                 "median lead ms [IQR]": _pm(e["lead_ms_median"], None, "{:.0f}") + iqr,
                 "false alarms / min": _pm(e["false_alarms_per_min"], None, "{:.2f}"),
                 "hard-negative alarms %": _pm(e["hard_negative_alarm_pct"], None, "{:.1f}"),
+                "other alarms / min": _pm(e.get("other_alarms_per_min"), None, "{:.2f}")
+                + f" ({e.get('n_other_alarms', 0)})",
             })
         rows.append(row)
     return pd.DataFrame(rows)
+
+
+def _of(n, total) -> str:
+    return f" ({n}/{total})" if n == n and total else ""
+
+
+def operating_point_table(summary: Mapping) -> pd.DataFrame:
+    """One row per pipeline × false-alarm budget: the pooled event-level operating point and its chance."""
+    rows = []
+    for name, e in summary["pipelines"].items():
+        for q in e.get("event_level", {}).get("pooled", []):
+            rows.append({
+                "pipeline": name,
+                "FA budget / min": f"{q['budget_per_min']:g}",
+                "threshold": _pm(q["threshold"], None, "{:.4g}"),
+                "FA / min": _pm(q["false_alarms_per_min"], None, "{:.2f}"),
+                "before pedal %": _pm(q["before_pedal_pct"], None, "{:.1f}")
+                + _of(q["n_before_pedal"], q["n_emergencies"]),
+                "chance before pedal % (95th)": _pm(q.get("chance_before_pedal_pct"), None, "{:.1f}"),
+                "before EMG %": _pm(q["before_emg_pct"], None, "{:.1f}") + _of(q["n_before_emg"], q["n_with_emg"]),
+                "chance before EMG % (95th)": _pm(q.get("chance_before_emg_pct"), None, "{:.1f}"),
+                "median lead ms": _pm(q["lead_ms_median"], None, "{:.0f}"),
+                "other alarms": _pm(q["n_other_alarms"], None, "{:.0f}"),
+            })
+    return pd.DataFrame(rows)
+
+
+def signal_table(comparison: Mapping, per_subject: bool = False) -> pd.DataFrame:
+    """Rows per signal (pipelines and the pedal; per subject with `per_subject`) × false-alarm budget: detection
+    before the pedal, median lead, median time gained over the pedal and over EMG."""
+    rows = []
+    for name, signal in comparison["signals"].items():
+        by = comparison["subjects"].get(name, {}) if per_subject else {"pooled": comparison["pooled"].get(name, [])}
+        for subject, points in by.items():
+            for q in points:
+                rows.append({
+                    "signal": signal.upper() if name != "pedal" else "pedal", "pipeline": name, "subject": subject,
+                    "FA budget / min": f"{q['budget_per_min']:g}",
+                    "FA / min": _pm(q["false_alarms_per_min"], None, "{:.2f}"),
+                    "before pedal %": _pm(q["before_pedal_pct"], None, "{:.1f}"),
+                    "median lead ms (detected)": _pm(q["lead_ms_median"], None, "{:.0f}"),
+                    "median gained over pedal ms": _pm(q["gained_ms_median"], None, "{:.0f}"),
+                    "mean gained over pedal ms": _pm(q["gained_ms_mean"], None, "{:.0f}"),
+                    "median gain over EMG ms": _pm(q["gain_over_emg_ms_median"], None, "{:.0f}"),
+                })
+    return pd.DataFrame(rows)
+
+
+def subject_operating_table(summary: Mapping) -> pd.DataFrame:
+    """One row per pipeline × subject: before-pedal %, before-EMG % and median lead (ms) at each budget."""
+    rows = []
+    for name, e in summary["pipelines"].items():
+        for s, points in e.get("event_level", {}).get("subjects", {}).items():
+            row = {"pipeline": name, "subject": s}
+            for q in points:
+                b = f"{q['budget_per_min']:g}/min"
+                row[f"{b} pedal %"] = _pm(q["before_pedal_pct"], None, "{:.0f}")
+                row[f"{b} EMG %"] = _pm(q["before_emg_pct"], None, "{:.0f}")
+                row[f"{b} lead ms"] = _pm(q["lead_ms_median"], None, "{:.0f}")
+                row[f"{b} other"] = _pm(q["n_other_alarms"], None, "{:.0f}")
+            rows.append(row)
+    return pd.DataFrame(rows)
+
+
+def _pairing_text(unit: str, what: str) -> str:
+    if unit == "fold":
+        return (f"Unit of pairing: the fold. GroupKFold held out several subjects per fold and scored them with one "
+                f"model, so their {what} are not independent; each fold contributes the mean over its subjects.")
+    return (f"Unit of pairing: the subject (each held-out subject has its own model(s): leave-one-subject-out or "
+            f"within-subject folds), one {what} value per subject.")
 
 
 def write_evaluation_report(out, results: pd.DataFrame, summary: Mapping, details: Mapping, recordings,
@@ -226,9 +298,10 @@ def write_evaluation_report(out, results: pd.DataFrame, summary: Mapping, detail
     sections = [
         ("Scheme", f"<p>{html.escape(summary['scheme_description'])}</p>"),
         ("Summary", table_html(summary_table(summary, scheme))),
-        ("Paired comparisons of per-subject AUC",
-         "<p>Exact sign-flip permutation test for up to 13 subjects, Wilcoxon signed-rank above; mean_diff = a − b; "
-         "effect sizes Cohen's d_z and matched-pairs rank-biserial r; p_holm adjusts for all pairs.</p>"
+        ("Paired comparisons of AUC",
+         "<p>Exact sign-flip permutation test for up to 13 pairs, Wilcoxon signed-rank above; mean_diff = a − b; "
+         "effect sizes Cohen's d_z and matched-pairs rank-biserial r; p_holm adjusts for all pairs. "
+         + html.escape(_pairing_text(summary.get("stats_unit", "subject"), "AUC")) + "</p>"
          + (table_html(stats) if len(stats) else "<p>One pipeline: nothing to compare.</p>")),
         ("Per-subject AUC", table_html(auc.reset_index().rename(columns={"subject": "subject"}))),
     ]
@@ -241,11 +314,49 @@ def write_evaluation_report(out, results: pd.DataFrame, summary: Mapping, detail
                      F.roc_figure(details)),
     ]
     if scheme == "online":
-        online = {m: subject_scores(results, m) for m in ("detected_pct", "lead_ms_median", "false_alarms_per_min")}
+        online = {m: subject_scores(results, m) for m in ("detected_pct", "lead_ms_median", "false_alarms_per_min",
+                                                          "n_other_alarms", "other_alarms_per_min")}
         table = pd.concat(online, axis=1)
         table.columns = [f"{p} {m}" for m, p in table.columns]
-        sections.append(("Per-subject online metrics", table_html(table.reset_index(), "{:.1f}")))
+        sections.append(("Per-subject online metrics",
+                         "<p>At each trace's operating threshold. Other alarms: neither in normal driving nor in a "
+                         "detection window of an emergency or hard negative (e.g. just after a press or an "
+                         "unanswered emergency); per minute of the time outside both.</p>"
+                         + table_html(table.reset_index(), "{:.1f}")))
+        if "event_level" in summary:
+            sections += _event_level_sections(summary)
+        calibration = {n: e["calibration"] for n, e in summary["pipelines"].items() if "calibration" in e}
+        if calibration:
+            sections.append(("Calibration of p", table_html(pd.DataFrame(
+                [{"pipeline": n, "mean p": c["mean_p"], "true rate of intention": c["intention_rate"],
+                  "mean p / rate": c["mean_p"] / c["intention_rate"] if c["intention_rate"] else float("nan"),
+                  "ECE": c["ece"]} for n, c in calibration.items()]), "{:.4f}")))
+        comparison = summary.get("signal_comparison")
+        if comparison and comparison.get("pooled"):
+            sections += _signal_sections(comparison)
+            figs.append(ReportFigure(
+                "signal-gain", "EEG, EMG, EEG+EMG and the pedal (Haufe 2011)",
+                "Per pipeline at each false-alarm budget's operating point: the median over all emergencies of "
+                "the time gained over the pedal, max(pedal − first alarm, 0), a miss gaining 0 because the pedal "
+                "still brakes (left), and the fraction detected strictly before the pedal (right). The pedal "
+                "detects every emergency at the press by definition: 0 ms, 0 % before itself. Red: Haufe 2011's "
+                "EEG+EMG, 130 ms.", F.signal_gain_figure(comparison)))
         figs += [
+            ReportFigure("event-curve", "Detection before the pedal vs false alarms",
+                         "Per pipeline, the pooled fraction of emergencies with an alarm strictly before the pedal "
+                         "press at each false-alarm budget's operating point (the table's rule; thick), per subject "
+                         "(thin); shaded: median to 95th percentile of the same curve on circularly time-shifted "
+                         "traces (chance), dashed its 95th percentile; dotted: the table's budgets.",
+                         F.event_curve_figure({n: e["event_level"] for n, e in summary["pipelines"].items()
+                                               if "event_level" in e}, details,
+                                              summary.get("event_level", {}).get("budgets_per_min", ()))),
+            *([ReportFigure("reliability", "Calibration of the scores",
+                            "Held-out traces pooled over subjects (after each driver's calibration seconds): the "
+                            "rate of instants inside a brake intention (stimulus to pedal press) against the mean "
+                            "score, in 10 bins of equal count; dashed: a calibrated probability. Scores of bundles "
+                            "without a new-driver calibration are posteriors under equal class priors and lie far "
+                            "right of the line by design.",
+                            F.reliability_figure(calibration))] if calibration else []),
             ReportFigure("auc-time", "AUC over time",
                          "Sliding-window scores at each time relative to the lead vehicle braking (left) and to "
                          "the pedal press (right), against all normal-driving scores; mean ± sd over subjects.",
@@ -271,11 +382,66 @@ def write_evaluation_report(out, results: pd.DataFrame, summary: Mapping, detail
     return write_report(out, title, header, bool(summary["simulated"]), notes, sections, figs)
 
 
+def _signal_sections(comparison: Mapping) -> list[tuple[str, str]]:
+    esc = html.escape
+    emg = comparison.get("emg_pipeline")
+    text = ("Haufe et al. 2011 compared EEG, EMG, EEG+EMG and the pedal at matched false-alarm rates. One row per "
+            "signal and false-alarm budget (operating points as in the event-level table). Median lead: over the "
+            "emergencies detected before the pedal; time gained over the pedal: over all emergencies, a miss "
+            "before the pedal gaining 0 (the pedal still brakes); gain over EMG: per emergency, time gained minus "
+            + (f"that of {emg} (EMG alone) at the same budget, median" if emg else "EMG alone's (no EMG pipeline "
+               "was evaluated)")
+            + ". The pedal detects every emergency at the press: 0 ms by definition. Pipelines reading the leg "
+            "EMG see the movement itself: their detections are not brain intention alone.")
+    sections = [("EEG, EMG, EEG+EMG and the pedal (pooled)", f"<p>{esc(text)}</p>"
+                 + table_html(signal_table(comparison).drop(columns="subject")))]
+    subj = signal_table(comparison, per_subject=True)
+    if len(subj):
+        sections.append(("EEG, EMG, EEG+EMG and the pedal per subject", table_html(subj)))
+    return sections
+
+
+def _event_level_sections(summary: Mapping) -> list[tuple[str, str]]:
+    ev = summary["event_level"]
+    esc = html.escape
+    method = (
+        "Thresholds swept over quantiles of each pipeline's held-out scores (one grid per pipeline, so subjects "
+        "pool: total detections / total emergencies against total false alarms / total minutes of normal driving "
+        "at each threshold). An emergency counts as detected before the pedal when an alarm (the same detection "
+        "rule) falls in [lead-vehicle braking, pedal press), before EMG when in [lead-vehicle braking, EMG onset) "
+        "(emergencies with an EMG onset only). Each operating point is the lowest threshold whose false alarms "
+        "per minute, and those of every higher threshold, are within the budget (sweeping down from the top: "
+        "a threshold the score never falls back below raises one alarm per trace and is no operating point); "
+        "median lead = pedal − first alarm over the emergencies detected before "
+        f"the pedal there. Chance: {ev['n_surrogates']} surrogates, each held-out trace circularly shifted against "
+        f"its events by a random offset of at least {ev['min_shift_s']:g} s (whole trials keep their timing), "
+        "same curve and operating-point rule; the table gives the 95th percentile of the surrogate detection "
+        "rate. Other alarms: neither in normal driving nor in a detection window.")
+    sections = [("Event-level operating points (pooled)", f"<p>{esc(method)}</p>"
+                 + table_html(operating_point_table(summary)))]
+    subj = subject_operating_table(summary)
+    if len(subj):
+        sections.append(("Per-subject operating points",
+                         "<p>Before-pedal %, before-EMG %, median lead (ms) and other alarms at each subject's "
+                         "own operating points (its own curve, same rule).</p>"
+                         + table_html(subj)))
+    stats = pd.DataFrame(summary.get("stats_event_level", []))
+    if len(stats):
+        b = ev["paired_budget_per_min"]
+        sections.append((f"Paired comparisons of detection before the pedal at {b:g} false alarm / min",
+                         "<p>Same tests as for AUC. " + esc(_pairing_text(ev.get("stats_unit", "subject"),
+                                                                          "detection rate")) + "</p>"
+                         + table_html(stats)))
+    return sections
+
+
 __all__ = [
     "SIMULATED_BANNER",
     "ReportFigure",
     "png_bytes",
+    "operating_point_table",
     "render_html",
+    "subject_operating_table",
     "summary_table",
     "table_html",
     "write_evaluation_report",

@@ -14,12 +14,11 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..detection import SCORING_STEP_S
+from ..driver_calibration import CALIBRATION_S
 from ..threads import fixed_blas
 from ..windows import WindowSet
 from .schemes import Fold
 
-#: Unlabelled EEG (s) at the start of a held-out subject's first recording that re-centred models calibrate on.
-CALIBRATION_S = 60.0
 #: Spacing (s) of the calibration windows.
 CALIBRATION_STEP_S = 1.0
 
@@ -34,19 +33,20 @@ class EvalData:
         Event-locked windows of every subject (the training spec).
     segment : ndarray of int, shape (n_windows,)
         Recording index of each window.
-    eeg : list of ndarray, shape (n_channels, n_samples) each, or None
-        Continuous EEG in volts of each recording, channels ``ws.ch_names`` (``online`` only).
+    drives : list of Drive, or None
+        Each recording's continuous EEG (volts, channels ``ws.ch_names``) and events (``online`` only): the
+        training drives calibrate the bundle's scores, the held-out ones are scored.
     rec_subject : list of str
         Subject of each recording.
     reference : dict
         ``{subject: raw windows (n, n_channels, n_times)}``: unlabelled calibration windows (the first
         :data:`CALIBRATION_S` of the subject's first recording) given to re-centred models before they score
-        that subject, as a live session would calibrate.
+        that subject's windows in the ``within`` and ``cross`` schemes.
     """
 
     ws: WindowSet
     segment: np.ndarray
-    eeg: list[np.ndarray] | None
+    drives: list | None
     rec_subject: list[str]
     reference: dict
 
@@ -65,6 +65,9 @@ class FoldTask:
     random_state : int
     step_s : float
         Trace step of the online scheme, seconds.
+    data_key : str
+        Which :class:`EvalData` of the shared mapping holds the pipeline's training windows (pipelines with their
+        own ``windows`` section have their own); ignored when one EvalData is shared.
     """
 
     pipeline: str
@@ -72,46 +75,73 @@ class FoldTask:
     fold: Fold
     random_state: int
     step_s: float = SCORING_STEP_S
+    data_key: str = ""
 
 
 @fixed_blas()
-def run_fold(task: FoldTask, data: EvalData) -> dict:
+def run_fold(task: FoldTask, data: EvalData | dict) -> dict:
     """Train on the fold's training windows and score its test side.
 
-    Each test subject is scored separately; a re-centred model first gets that subject's unlabelled
-    calibration windows (:attr:`EvalData.reference`), never labels.
+    Each test subject is scored separately. ``online``: the bundle is trained with the training subjects'
+    drives (so it carries a new-driver score calibration) and calibrated to each held-out subject from the
+    first seconds of its first recording (:meth:`~bci_brake.bundle.ModelBundle.calibrate`, unlabelled EEG,
+    re-centring included); those seconds are never scored. ``within``/``cross``: a re-centred model first gets
+    that subject's unlabelled calibration windows (:attr:`EvalData.reference`), never labels.
 
     Returns
     -------
     result : dict
         ``threshold``, ``n_train``, ``n_train_targets``, ``fit_s``, ``score_s``, ``model`` (bundle name),
         ``test`` (``subject``, ``t``, ``y``, ``p`` of the test windows) and, for ``online``, ``traces``: one
-        ``{"recording": i, "t": [...], "p": [...]}`` per held-out recording (t = scored instants, s).
+        ``{"recording": i, "t": [...], "p": [...], "threshold": thr}`` per held-out recording (t = scored
+        instants, s; the calibration seconds of a subject's first recording left out), and ``calibration``:
+        ``{subject: {"center", "scale", "seconds"}}``.
+
+    The windows and drives carry every channel some pipeline reads; the bundle takes its own rows
+    (:attr:`~bci_brake.bundle.ModelBundle.input_ch_names`).
     """
     from ..training import train
 
+    if not isinstance(data, EvalData):
+        data = data[task.data_key]
     fold = task.fold
     train_ws = data.ws.subset(fold.train)
+    online = fold.scheme == "online"
+    held = set(fold.test_subjects)
     t0 = time.perf_counter()
-    bundle = train(train_ws, pipeline=task.config, random_state=task.random_state, progress=False)
+    bundle = train(train_ws, pipeline=task.config, random_state=task.random_state, progress=False,
+                   drives=[d for d in data.drives if d.subject not in held] if online else None)
     fit_s = time.perf_counter() - t0
-    test_ws = data.ws.subset(fold.test)
+    test_ws = data.ws.subset(fold.test).select(bundle.ch_names, bundle.aux_ch_names)
+    rows = _rows(data.ws.input_ch_names, bundle.input_ch_names)
     t0 = time.perf_counter()
     p = np.empty(len(test_ws))
-    traces = []
+    traces, calibration = [], {}
     step = max(1, int(round(task.step_s * data.ws.sfreq)))
     recentred = bundle.needs_reference  # checked once: it turns False after the first set_reference
     for subject in fold.test_subjects:
-        if recentred:
-            bundle.set_reference(data.reference[subject])
+        mine = [i for i, s in enumerate(data.rec_subject) if s == subject]
+        skip_s = 0.0
+        if online:
+            state = bundle.calibrate(data.drives[mine[0]].select(bundle.input_ch_names).eeg,
+                                     name=f"sub-{subject} EEG")
+            cal = bundle.score_calibration
+            skip_s = cal.calibration_s if cal is not None else CALIBRATION_S
+            if state is not None:
+                calibration[subject] = {"center": state.center, "scale": state.scale, "seconds": state.seconds}
+        elif recentred:
+            bundle.set_reference(data.reference[subject][:, rows])
         m = test_ws.subject == subject
         p[m] = bundle.predict_proba(test_ws.X[m])
-        if fold.scheme != "online":
+        if not online:
             continue
-        for i in (i for i, s in enumerate(data.rec_subject) if s == subject):
-            ends = np.arange(bundle.n_times - 1, data.eeg[i].shape[1], step)
-            traces.append({"recording": i, "t": ends / data.ws.sfreq,
-                           "p": bundle.predict_proba_continuous(data.eeg[i], ends)})
+        for k, i in enumerate(mine):
+            eeg = data.drives[i].select(bundle.input_ch_names).eeg
+            ends = np.arange(bundle.n_times - 1, eeg.shape[1], step)
+            if k == 0:  # the calibration seconds are never scored
+                ends = ends[ends / data.ws.sfreq >= skip_s]
+            traces.append({"recording": i, "t": ends / data.ws.sfreq, "threshold": float(bundle.threshold),
+                           "p": bundle.predict_proba_continuous(eeg, ends)})
     score_s = time.perf_counter() - t0
     return {
         "model": bundle.name,
@@ -122,7 +152,14 @@ def run_fold(task: FoldTask, data: EvalData) -> dict:
         "score_s": score_s,
         "test": {"subject": test_ws.subject.tolist(), "t": test_ws.t, "y": test_ws.y, "p": p},
         "traces": traces,
+        "calibration": calibration,
     }
+
+
+def _rows(have: list[str], want: list[str]) -> np.ndarray:
+    """Indices of the rows `want` among `have`."""
+    index = {n: i for i, n in enumerate(have)}
+    return np.array([index[n] for n in want], dtype=np.intp)
 
 
 __all__ = ["CALIBRATION_S", "CALIBRATION_STEP_S", "EvalData", "FoldTask", "run_fold"]

@@ -11,6 +11,10 @@ Each subject contributes one score per pipeline (e.g. its AUC). For two pipeline
 
 Effect sizes: Cohen's ``d_z = mean(d) / sd(d)`` and the matched-pairs rank-biserial correlation
 ``r = (W+ - W-) / (W+ + W-)``. p values of all pairs are also Holm-adjusted.
+
+The tests assume independent pairs. Subjects held out together in one fold (GroupKFold over subjects) were
+scored by one model, so their differences share that model's luck; :func:`pairing_units` then makes the fold
+the unit (its subjects' mean). With leave-one-subject-out, or within-subject folds, the unit is the subject.
 """
 
 from __future__ import annotations
@@ -130,11 +134,41 @@ def pairwise_comparisons(scores: pd.DataFrame) -> pd.DataFrame:
     return table
 
 
+def pairing_units(scores: pd.DataFrame, folds: pd.DataFrame) -> tuple[pd.DataFrame, str]:
+    """Per-subject scores regrouped into the units a paired test may treat as independent.
+
+    Parameters
+    ----------
+    scores : DataFrame
+        Index: subjects; columns: pipelines; one score per subject.
+    folds : DataFrame
+        Columns ``subject`` and ``fold``: which fold held out which subject (e.g. the results table).
+
+    Returns
+    -------
+    units : DataFrame
+        `scores` itself when every fold held out one subject; else one row per fold (index: fold names, in
+        order of appearance) holding the mean of its subjects' scores.
+    unit : {"subject", "fold"}
+    """
+    pairs = folds[["subject", "fold"]].drop_duplicates()
+    per_fold = pairs.groupby("fold", sort=False)["subject"].nunique()
+    if (per_fold <= 1).all():
+        return scores, "subject"
+    if pairs["subject"].duplicated().any():
+        raise ValidationError("folds: expected each subject held out by one fold when folds hold out several "
+                              "subjects, got a subject in several folds")
+    fold_of = pairs.set_index("subject")["fold"]
+    units = scores.groupby(fold_of.reindex(scores.index).to_numpy(), sort=False).mean()
+    return units.reindex(index=[f for f in per_fold.index if f in units.index]), "fold"
+
+
 __all__ = [
     "EXACT_MAX_SUBJECTS",
     "cohens_dz",
     "holm",
     "paired_test",
+    "pairing_units",
     "pairwise_comparisons",
     "rank_biserial",
     "sign_flip_test",
