@@ -92,7 +92,7 @@ def json_samples(value, name: str, ndim: int) -> np.ndarray:
 def _finish(X: np.ndarray, units: str, bundle, name: str) -> np.ndarray:
     X = to_volts(X, units, name=name)
     # check_windows also refuses amplitudes off by 10^6 (µV sent as V or the reverse)
-    return check_windows(X, len(bundle.ch_names), bundle.n_times, name=name)
+    return check_windows(X, len(bundle.input_ch_names), bundle.n_times, name=name)
 
 
 def windows_from_json(body: bytes, bundle) -> np.ndarray:
@@ -128,7 +128,7 @@ def windows_from_json(body: bytes, bundle) -> np.ndarray:
         raise ValidationError(f"{name}: expected {ndim} dimensions {dims}, got {X.ndim}")
     if ndim == 2:
         X = X[np.newaxis]
-    index = channel_index(doc["ch_names"], bundle.ch_names, n_rows=X.shape[1])
+    index = channel_index(doc["ch_names"], bundle.input_ch_names, n_rows=X.shape[1])
     if index is not None:
         X = X[:, index]
     return _finish(X, units, bundle, name)
@@ -190,7 +190,7 @@ def windows_from_npy(body: bytes, sfreq: float | None, units: str, bundle) -> np
     check_sfreq(sfreq, bundle.sfreq)
     volts_per_unit(units)
     X = _read_npy(body)
-    n_ch = len(bundle.ch_names)
+    n_ch = len(bundle.input_ch_names)
     if X.ndim in (2, 3) and X.shape[-2] != n_ch:
         raise ValidationError(
             f"windows: expected {n_ch} channels in the model card's order, got {X.shape[-2]} "

@@ -28,6 +28,8 @@ _EXPORTS = {
     "extract_windows": "bci_brake.windows",
     "sliding_windows": "bci_brake.windows",
     "train": "bci_brake.training",
+    "Drive": "bci_brake.driver_calibration",
+    "label_quality": "bci_brake.label_quality",
     "ModelBundle": "bci_brake.bundle",
     "load_model": "bci_brake.bundle",
     "evaluate": "bci_brake.evaluation",

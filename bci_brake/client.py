@@ -26,6 +26,7 @@ import httpx
 import numpy as np
 import orjson
 
+from .bundle import input_ch_names
 from .channels import pick_indices
 from .validation import BciBrakeError, ValidationError
 
@@ -231,7 +232,7 @@ class BrakeClient:
         if X.ndim != 3 or X.shape[0] == 0:
             raise ValidationError(f"windows: expected shape (n_windows >= 1, n_channels, n_times), got {X.shape}")
         if ch_names is not None:
-            card_names = self.model_card(model)["ch_names"]
+            card_names = input_ch_names(self.model_card(model))
             if len(ch_names) != X.shape[1]:
                 raise ValidationError(f"ch_names: expected {X.shape[1]} names (one per row), got {len(ch_names)}")
             if list(ch_names) != list(card_names):
@@ -257,7 +258,8 @@ class BrakeClient:
 
     # -- streaming -------------------------------------------------------------------------------------------
     def stream(self, sfreq: float, ch_names: Sequence[str], step_s: float | None = None, units: str = "V",
-               dtype: str = "float64", model: str | None = None) -> StreamConnection:
+               dtype: str = "float64", model: str | None = None,
+               calibration_s: float | None = None) -> StreamConnection:
         """Open a streaming connection (use as a context manager).
 
         Parameters
@@ -274,6 +276,9 @@ class BrakeClient:
             Transport dtype of the chunks.
         model : str, optional
             ``name`` or ``name@version``.
+        calibration_s : float, optional
+            Seconds at the start the server calibrates the model to this driver on, unscored (default: the
+            card's new-driver calibration; 0 = none). See :attr:`StreamConnection.calibration`.
         """
         model = self._model(model)
         parts = urlsplit(self.base_url)
@@ -282,6 +287,8 @@ class BrakeClient:
         start = {"sfreq": float(sfreq), "ch_names": list(ch_names), "units": units, "dtype": dtype}
         if step_s is not None:
             start["step_s"] = float(step_s)
+        if calibration_s is not None:
+            start["calibration_s"] = float(calibration_s)
         return StreamConnection(url, start, self.api_key)
 
 
@@ -291,7 +298,9 @@ class StreamConnection:
     Attributes
     ----------
     ready : dict
-        The server's start reply (model, n_times, ch_names in the model's order, step, step_s).
+        The server's start reply (model, n_times, ch_names in the model's order, step, step_s, calibration_s).
+    calibration : dict or None
+        The server's ``{"type": "calibrated", "seconds", "center", "scale"}`` once the calibration span is in.
     """
 
     def __init__(self, url: str, start: dict, api_key: str | None):
@@ -313,6 +322,11 @@ class StreamConnection:
         self._n_times, self._step = int(self.ready["n_times"]), int(self.ready["step"])
         self._received = 0
         self._next_end = self._n_times - 1
+        # the calibration span is not scored: the first window ends on the grid at or after its end
+        self._calib_n = int(round(float(self.ready.get("calibration_s", 0.0)) * float(self.ready["sfreq"])))
+        if self._calib_n:
+            self._next_end += -(-(self._calib_n - self._n_times + 1) // self._step) * self._step
+        self.calibration = None
 
     def _receive(self) -> dict:
         from websockets.exceptions import ConnectionClosed
@@ -344,6 +358,8 @@ class StreamConnection:
             raise ValidationError(f"chunk: expected shape ({self._n_rows}, n_samples), got {x.shape}")
         self._ws.send(x.tobytes())
         self._received += x.shape[1]
+        if self._calib_n and self.calibration is None and self._received >= self._calib_n:
+            self.calibration = self._receive()  # the server calibrates before it scores
         due = 0 if self._received <= self._next_end else (self._received - 1 - self._next_end) // self._step + 1
         self._next_end += due * self._step
         return [self._receive() for _ in range(due)]

@@ -121,13 +121,16 @@ def train_models(recordings, registry: Path, held_out: str, size: DemoSize = QUI
         Model name → ``(bundle, path)``.
     """
     from .bundle import save_to_registry
+    from .driver_calibration import Drive
     from .training import train
     from .windows import WindowSpec, extract_windows
 
-    ws = extract_windows([r for r in recordings if r.subject != held_out], WindowSpec())
+    training = [r for r in recordings if r.subject != held_out]
+    ws = extract_windows(training, WindowSpec())
+    drives = [Drive.from_recording(r, ws.ch_names) for r in training]  # for the new-driver calibration
     trained = {}
     for name, pipeline in (("demo-riemann", "riemann-xdawn-ts"), ("demo-eegnet", "eegnet")):
-        bundle = train(ws, pipeline=demo_config(pipeline, size), random_state=0, name=name)
+        bundle = train(ws, pipeline=demo_config(pipeline, size), random_state=0, name=name, drives=drives)
         trained[name] = (bundle, save_to_registry(bundle, registry, name=name))
         c = bundle.card
         print(f"  {name:13s} {c['pipeline']['name']:17s} inner-CV AUC {c['metrics']['inner_cv_auc_mean']:.3f}, "

@@ -7,6 +7,12 @@ A stream's samples arrive in chunks of any size. :class:`StreamScorer` keeps the
 ``bundle.score(window[None])`` on the same raw window, bit for bit, whatever the chunking. Memory is one buffer
 plus one chunk: due windows are views into them, never stacked.
 
+**Calibration phase.** With ``calibration_s > 0`` and a bundle that carries a new-driver score calibration, the
+first ``calibration_s`` seconds of the stream are kept and not scored; once they are in, :meth:`StreamScorer.
+calibrate` takes this driver's statistics from them (:meth:`ModelBundle.driver_state`, unlabelled EEG) and every
+later score is this driver's (``bundle.score(window, driver=...)``: the bundle itself is shared by all streams
+and never changed). Scoring resumes with the first scheduled window ending after the calibration span.
+
 The WebSocket route (``api.routes.stream``) only decodes its protocol into volts in the model's channel order
 and turns the results into messages.
 """
@@ -18,6 +24,9 @@ from dataclasses import dataclass
 import numpy as np
 
 from .validation import ValidationError, check_windows
+
+#: Longest calibration span a stream may ask for (s): it is held in memory until calibrated.
+MAX_CALIBRATION_S = 600.0
 
 
 @dataclass(frozen=True)
@@ -49,18 +58,53 @@ class StreamScorer:
     bundle : ModelBundle
     step : int
         Samples between consecutive scored windows (at the bundle's rate), at least 1.
+    calibration_s : float
+        Seconds at the stream's start to calibrate to its driver on (see the module docstring); 0 = none. Ignored
+        (0) for a bundle without a score calibration.
+
+    Attributes
+    ----------
+    driver : DriverState or None
+        This stream's driver statistics once calibrated.
+    calibration_n : int
+        Samples of the calibration span (0 without one).
     """
 
-    def __init__(self, bundle, step: int):
+    def __init__(self, bundle, step: int, calibration_s: float = 0.0):
         if int(step) < 1:
             raise ValidationError(f"step: expected at least one sample, got {step!r}")
+        if not 0 <= calibration_s <= MAX_CALIBRATION_S:
+            raise ValidationError(f"calibration_s: expected 0 to {MAX_CALIBRATION_S:g} s, got {calibration_s!r}")
         self.bundle = bundle
         self.step = int(step)
         self.n_times = int(bundle.n_times)
-        self.n_channels = len(bundle.ch_names)
+        self.n_channels = len(bundle.input_ch_names)
         self.buffer = np.zeros((self.n_channels, self.n_times))  # last n_times samples, model order, volts
         self.received = 0  # samples received since the stream started
         self.next_end = self.n_times - 1  # last-sample index of the next window due
+        self.driver = None
+        n = int(round(calibration_s * bundle.sfreq)) if bundle.score_calibration is not None else 0
+        if 0 < n < self.n_times + 100 * self.step:
+            raise ValidationError(f"calibration_s: expected at least {(self.n_times + 100 * self.step) / bundle.sfreq:g}"
+                                  f" s (100 scores), got {calibration_s:g}")
+        self.calibration_n = n
+        self._span: list[np.ndarray] = []  # the calibration samples until calibrate()
+        if n:
+            self.next_end = self.n_times - 1 + -(-(n - self.n_times + 1) // self.step) * self.step
+
+    @property
+    def calibration_pending(self) -> bool:
+        """True when the calibration span is complete and :meth:`calibrate` has not run yet."""
+        return bool(self._span) and self.received >= self.calibration_n
+
+    def calibrate(self):
+        """Take this stream's driver statistics from its calibration span (call when
+        :attr:`calibration_pending`); returns them."""
+        span = np.concatenate(self._span, axis=1)[:, : self.calibration_n]
+        self._span = []
+        self.driver = self.bundle.driver_state(span, seconds=self.calibration_n / self.bundle.sfreq,
+                                               name="calibration")
+        return self.driver
 
     def push(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Append raw samples; return what the windows now due are cut from.
@@ -90,6 +134,8 @@ class StreamScorer:
             raise ValidationError(f"chunk: expected shape ({self.n_channels}, n_samples), got {x.shape}")
         if not np.isfinite(x).all():
             raise ValidationError("chunk: expected finite values, got NaN/Inf")
+        if self.received < self.calibration_n:
+            self._span.append(x[:, : self.calibration_n - self.received])
         tail = np.concatenate([self.buffer, x], axis=1)  # stream sample j is column j - (received - n_times)
         ends = np.arange(self.next_end, self.received + x.shape[1], self.step)
         starts = ends - (self.received - self.n_times) - self.n_times + 1
@@ -100,12 +146,20 @@ class StreamScorer:
         return tail, starts, ends
 
     def score(self, tail: np.ndarray, starts: np.ndarray, ends: np.ndarray) -> list[StreamScore]:
-        """Score the due windows of :meth:`push`, one at a time (as ``bundle.score(window[None])``)."""
+        """Score the due windows of :meth:`push`, one at a time (as ``bundle.score(window[None])``).
+
+        Raises
+        ------
+        ValidationError
+            Windows after the calibration span before :meth:`calibrate` ran.
+        """
+        if self.calibration_pending:
+            raise ValidationError("stream: expected calibrate() before scoring after the calibration span")
         out = []
         for start, end in zip(starts, ends):
             window = check_windows(tail[np.newaxis, :, start : start + self.n_times], self.n_channels,
                                    self.n_times, name="chunk")  # fmt: skip
-            r = self.bundle.score(window)
+            r = self.bundle.score(window, driver=self.driver)
             out.append(StreamScore(int(end), float(r.p_brake[0]), int(r.i_eeg[0]), str(r.quality[0])))
         return out
 

@@ -182,6 +182,29 @@ def test_labels_over_http_equal_in_process(tmp_path, recordings, bundle_dir, lab
     np.testing.assert_allclose(remote["p_eeg"], local["p_eeg"], rtol=0, atol=1e-9)
 
 
+@pytest.mark.integration
+def test_calibrated_labels_over_http_equal_in_process(tmp_path, recordings):
+    """A score-calibrated model: the remote labeler re-maps the server's scores to the driver as in process."""
+    from api import create_app
+    from bci_brake.bundle import save_to_registry
+    from bci_brake.training import training_data
+
+    ws, drives = training_data(recordings, "lda-haufe")
+    model = bb.train(ws, pipeline="lda-haufe", progress=False, drives=drives, calibration_s=60.0)
+    assert model.score_calibration is not None
+    save_to_registry(model, tmp_path / "registry", "cal")
+    rec = recordings[0]
+    local = label_frames(rec, model, alignment=bb.align(rec))
+    assert model.driver is not None  # label calibrated the bundle to rec's driver
+    uncalibrated = label_frames(rec, model, alignment=bb.align(rec), calibration_s=0)
+    assert not np.allclose(local["p_eeg"], uncalibrated["p_eeg"], equal_nan=True)
+    with LiveServer(create_app(registry=tmp_path / "registry")) as srv:
+        remote = label_frames(rec, f"http://127.0.0.1:{srv.port}/v1/models/cal", alignment=bb.align(rec),
+                              batch_size=2000)
+    pd.testing.assert_frame_equal(remote.drop(columns=["p_eeg"]), local.drop(columns=["p_eeg"]))
+    np.testing.assert_allclose(remote["p_eeg"], local["p_eeg"], rtol=1e-6, atol=1e-9)
+
+
 # ---------------------------------------------------------------------------------------- files and runs
 def test_csv_and_parquet_hold_the_same_table(tmp_path, labels):
     from bci_brake.labeling import write_labels

@@ -134,14 +134,19 @@ def test_alarms_follow_the_cards_detection_rule(live_setup, replayed):
     np.testing.assert_allclose(scores.loc[scores["alarm"], "t_eeg"].to_numpy(), expected)
 
 
-def test_online_alarm_rule_equals_offline():
+@pytest.mark.parametrize("evidence_s", [0.0, 0.2])
+def test_online_alarm_rule_equals_offline(evidence_s):
     rng = np.random.default_rng(0)
     t = np.arange(2000) * 0.05
     p = rng.random(t.size) ** 3
-    card = {"threshold_rule": {"k_consecutive": 2, "refractory_s": 1.0}}
-    state = _Alarms(card)
-    live = [ti for ti, pi in zip(t, p) if state.update(ti, pi >= 0.5)]
-    np.testing.assert_allclose(live, alarm_times(t, p, 0.5, state.rule))
+    card = {"threshold_rule": {"k_consecutive": 2, "refractory_s": 1.0, "evidence_s": evidence_s}}
+    state = _Alarms(card, 0.05)
+    steps = [state.update(ti, pi, 0.5) for ti, pi in zip(t, p)]
+    live = [ti for ti, (_, alarm) in zip(t, steps) if alarm]
+    expected = alarm_times(t, p, 0.5, state.rule)
+    assert expected.size > 5
+    np.testing.assert_allclose(live, expected)
+    np.testing.assert_array_equal([above for above, _ in steps], state.rule.evidence(p, 0.05) >= 0.5)
 
 
 def test_live_frame_labels_match_bci_brake_label(live_setup, replayed):
@@ -249,6 +254,35 @@ def test_recentred_model_calibrates_on_the_first_seconds(live_setup):
     ends = session.scores()["sample"].to_numpy()
     assert ends.min() == 1999
     np.testing.assert_allclose(session.scores()["p_brake"], _offline(rec, offline, ends), rtol=0, atol=1e-9)
+
+
+def test_score_calibrated_model_calibrates_to_the_live_driver(live_setup, synthetic_calibrated):
+    import copy
+
+    rec, _, _ = live_setup
+    model = copy.deepcopy(synthetic_calibrated)  # the session calibrates the bundle it is given
+    prefix = _prefix("drivercal")
+    player = _manual(rec, prefix)
+    session = LiveSession(model, f"{prefix}-eeg", calibration_s=10.0, max_lag_steps=10**6,
+                          outlet_name=f"{prefix}-intention", log=lambda m: None).open()
+    player.push_eeg(0, 3000)
+    summary = session.run(idle_timeout_s=0.5)
+    player.close()
+    assert summary["calibration"] == "driver"
+    data = rec.eeg_data(model.ch_names)
+    state = synthetic_calibrated.driver_state(data[:, :2000], seconds=10.0)  # what label and online compute
+    assert model.driver == state
+    scores = session.scores()
+    ends = scores["sample"].to_numpy()
+    assert ends.min() == 1999
+    X = np.stack([data[:, e - model.n_times + 1 : e + 1] for e in ends])
+    np.testing.assert_allclose(scores["p_brake"], synthetic_calibrated.predict_proba(X, driver=state), rtol=0,
+                               atol=1e-9)
+    # calibration_s=0: scored from the first window with the training drivers' statistics
+    fresh = copy.deepcopy(synthetic_calibrated)
+    session = LiveSession(fresh, f"{prefix}-eeg", calibration_s=0, max_lag_steps=10**6,
+                          outlet_name=f"{prefix}-intention2", log=lambda m: None)
+    assert not session.calibrating and fresh.driver is None
 
 
 def test_stream_that_stops_and_returns(live_setup):

@@ -51,3 +51,36 @@ def test_bad_chunks_are_refused_before_they_enter_the_buffer(synthetic_riemann, 
     assert scorer.received == 0 and not scorer.buffer.any()
     with pytest.raises(ValidationError, match="step: expected at least one sample"):
         StreamScorer(synthetic_riemann, 0)
+
+
+def test_a_calibration_phase_scores_the_rest_as_this_driver(synthetic_calibrated, synthetic_recordings):
+    bundle, step = synthetic_calibrated, 10
+    data = synthetic_recordings[1].eeg_data(bundle.ch_names)
+    scorer = StreamScorer(bundle, step, calibration_s=60.0)
+    assert scorer.calibration_n == 12000
+    out, pos, calibrated = [], 0, 0
+    for n in [333] * (data.shape[1] // 333):
+        tail, starts, ends = scorer.push(data[:, pos : pos + n])
+        pos += n
+        if scorer.calibration_pending:
+            scorer.calibrate()
+            calibrated += 1
+        out += scorer.score(tail, starts, ends)
+    assert calibrated == 1 and scorer.driver == bundle.driver_state(data[:, :12000], seconds=60.0)
+    # nothing inside the calibration span is scored; then the schedule goes on from the first grid end after it
+    ends = np.arange(bundle.n_times - 1, pos, step)
+    ends = ends[ends >= 12000]
+    assert [s.sample for s in out] == ends.tolist()
+    X = np.stack([data[:, e - bundle.n_times + 1 : e + 1] for e in ends[:40]])
+    np.testing.assert_allclose([s.p_brake for s in out[:40]], bundle.predict_proba(X, driver=scorer.driver),
+                               rtol=0, atol=1e-12)
+    assert bundle.driver is None  # the shared bundle is never changed by a stream
+
+
+def test_calibration_phase_is_bounded_and_ignored_without_a_score_calibration(synthetic_riemann,
+                                                                             synthetic_calibrated):
+    assert StreamScorer(synthetic_riemann, 10, calibration_s=120.0).calibration_n == 0
+    with pytest.raises(ValidationError, match="calibration_s: expected 0 to 600"):
+        StreamScorer(synthetic_calibrated, 10, calibration_s=601.0)
+    with pytest.raises(ValidationError, match=r"calibration_s: expected at least 6 s \(100 scores\)"):
+        StreamScorer(synthetic_calibrated, 10, calibration_s=2.0)

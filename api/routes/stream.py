@@ -2,10 +2,15 @@
 
 Protocol (all JSON text messages except binary chunks):
 
-1. client → ``{"sfreq": 200, "ch_names": [...], "step_s": 0.05, "units": "uV", "dtype": "float32"}``
-   (``step_s`` defaults to the model's, ``units`` to µV, ``dtype`` of binary chunks to float32);
+1. client → ``{"sfreq": 200, "ch_names": [...], "step_s": 0.05, "units": "uV", "dtype": "float32",
+   "calibration_s": 120}`` (``step_s`` defaults to the model's, ``units`` to µV, ``dtype`` of binary chunks to
+   float32, ``calibration_s`` to the card's new-driver calibration seconds — 0 for a model without one or to
+   skip it);
 2. server → ``{"type": "ready", "model": "name@version", "n_times": 200, "ch_names": [card order], "step": 10,
-   "step_s": 0.05, "sfreq": 200, "preprocessing": "..."}``;
+   "step_s": 0.05, "sfreq": 200, "calibration_s": 120, "preprocessing": "..."}``; with a calibration phase, the
+   first ``calibration_s`` seconds are not scored, and once they are in the server sends
+   ``{"type": "calibrated", "seconds": ..., "center": ..., "scale": ...}`` (this driver's score statistics,
+   :class:`bci_brake.streaming.StreamScorer`) before the first score;
 3. client → chunks: binary, C-order (n_channels sent, n_samples) in the start message's channel order and
    dtype, or JSON ``{"chunk": [[...], ...]}``;
 4. server → for every window due: ``{"type": "score", "sample": i, "t": i / sfreq, "p_brake": p, "i_eeg": 0|1,
@@ -45,7 +50,7 @@ from ..security import key_matches, websocket_key
 log = logging.getLogger("bci_brake.api")
 router = APIRouter(prefix="/v1", tags=["streaming"])
 
-START_FIELDS = ("sfreq", "ch_names", "step_s", "units", "dtype")
+START_FIELDS = ("sfreq", "ch_names", "step_s", "units", "dtype", "calibration_s")
 DTYPES = {"float32": np.float32, "float64": np.float64}
 #: Seconds a client has to send its start message.
 START_TIMEOUT_S = 10.0
@@ -91,7 +96,7 @@ class StreamSession:
         self.bundle = bundle
         self.sfreq = check_sfreq(start["sfreq"], bundle.sfreq)
         self.n_sent = len(start["ch_names"]) if isinstance(start["ch_names"], list) else 0
-        self.index = channel_index(start["ch_names"], bundle.ch_names)
+        self.index = channel_index(start["ch_names"], bundle.input_ch_names)
         self.units = start.get("units", JSON_DEFAULT_UNITS)
         volts_per_unit(self.units)
         dtype = start.get("dtype", "float32")
@@ -102,14 +107,19 @@ class StreamSession:
         step = int(round(step_s * self.sfreq))
         if step < 1:
             raise ValidationError(f"step_s: expected at least one sample ({1 / self.sfreq:g} s), got {step_s:g}")
-        self.scorer = StreamScorer(bundle, step)
+        cal = bundle.score_calibration
+        default = cal.calibration_s if cal is not None else 0.0
+        calibration_s = start.get("calibration_s", default)
+        if isinstance(calibration_s, bool) or not isinstance(calibration_s, (int, float)):
+            raise ValidationError(f"calibration_s: expected a number of seconds, got {calibration_s!r}")
+        self.scorer = StreamScorer(bundle, step, float(calibration_s))
 
     def ready_message(self, ref: str) -> dict:
         """The server's reply to the start message."""
         return {
-            "type": "ready", "model": ref, "n_times": self.scorer.n_times, "ch_names": list(self.bundle.ch_names),
+            "type": "ready", "model": ref, "n_times": self.scorer.n_times, "ch_names": list(self.bundle.input_ch_names),
             "sfreq": self.sfreq, "step": self.scorer.step, "step_s": self.scorer.step / self.sfreq,
-            "preprocessing": PREPROCESSING_NOTE,
+            "calibration_s": self.scorer.calibration_n / self.sfreq, "preprocessing": PREPROCESSING_NOTE,
         }
 
     def decode(self, message: dict) -> np.ndarray:
@@ -197,6 +207,10 @@ async def _serve(websocket: WebSocket, session: StreamSession, limit: int, score
             raise StreamClosed(1009, f"chunk: expected at most {limit} bytes, got {size}")
         try:
             tail, starts, ends = session.push(session.decode(message))
+            if session.scorer.calibration_pending:
+                state = await run_in_threadpool(session.scorer.calibrate)
+                await websocket.send_text(orjson.dumps({"type": "calibrated", "seconds": state.seconds,
+                                                        "center": state.center, "scale": state.scale}).decode())
             if ends.size > INLINE_MAX_WINDOWS:
                 replies = await run_in_threadpool(session.score, tail, starts, ends)
             else:

@@ -31,6 +31,8 @@ def evaluate(
     step_ms: float = typer.Option(50.0, "--step-ms", min=1.0, help="online: sliding step in ms."),
     consecutive: int = typer.Option(1, min=1, help="online: steps in a row above threshold before an alarm."),
     refractory_s: float = typer.Option(2.0, "--refractory-s", min=0.0, help="online: quiet seconds after an alarm."),
+    evidence_ms: float = typer.Option(0.0, "--evidence-ms", min=0.0, max=5000.0,
+                                      help="online: average the score over this many ms before thresholding."),
     permutations: int = typer.Option(200, min=1, help="Label permutations per fold for the chance level."),
     device: str = typer.Option(
         None, help="CNN pipelines: auto (CUDA when available, else CPU), cpu or cuda for training and scoring."
@@ -70,7 +72,7 @@ def evaluate(
             gap_s=gap_s,
             n_folds=folds,
             step_s=step_ms / 1000.0,
-            rule=DetectionRule(k_consecutive=consecutive, refractory_s=refractory_s),
+            rule=DetectionRule(k_consecutive=consecutive, refractory_s=refractory_s, evidence_s=evidence_ms / 1000.0),
             n_permutations=permutations,
         )
     s = res.summary
@@ -85,6 +87,11 @@ def evaluate(
             line += (f"  detected {e['detected_pct']:.0f}%  lead {_f(e['lead_ms_median'], '{:.0f}')} ms"
                      f"  FA {e['false_alarms_per_min']:.2f}/min")
         typer.echo(line)
+        for op in (e.get("event_level") or {}).get("pooled", []):
+            if op["budget_per_min"] == 1.0:
+                typer.echo(f"  {'':<20} at ≤ 1 FA/min over thresholds: {op['before_pedal_pct']:.1f}% before the "
+                           f"pedal (chance {op['chance_before_pedal_pct']:.1f}%), median lead "
+                           f"{_f(op['lead_ms_median'], '{:.0f}')} ms")
     for st in s["stats"]:
         typer.echo(f"  {st['a']} vs {st['b']}: ΔAUC {st['mean_diff']:+.3f}, p = {st['p']:.3g} ({st['test']})")
     typer.echo(f"report: {res.paths['report']}")

@@ -25,21 +25,38 @@ def label(
     skip_missing_frames: bool = typer.Option(
         False, "--skip-missing-frames", help="Skip recordings without a frame log instead of failing."
     ),
+    calibration_s: float = typer.Option(None, "--calibration-s", min=5.0, help="Seconds of each recording's "
+                                        "unlabelled EEG the model calibrates to its driver from (default: the "
+                                        "model card's, 120 s)."),  # fmt: skip
+    no_calibration: bool = typer.Option(False, "--no-calibration", help="Score with the training drivers' "
+                                        "statistics, without calibrating to each driver."),  # fmt: skip
     progress: bool = typer.Option(True, "--progress/--no-progress", help="Progress bars."),
+    fused_model: str = typer.Option(None, "--fused-model", help="A model reading EEG and leg EMG (e.g. "
+                                    "fusion-eeg-emg; directory or URL): adds p_fused, i_fused, fused_model — "
+                                    "earlier than p_eeg but movement too, not brain intention alone."),  # fmt: skip
 ) -> None:
     """Label every simulator frame with p_eeg, i_eeg (EEG) and i_brake (pedal), aligned on the EEG clock.
+
+    --model must be EEG-only (p_eeg is brain intention); --fused-model adds the EEG+EMG detector's columns.
 
     An interrupted run resumes on rerun: finished recordings are kept in OUT.parts/ and not recomputed.
     """
     from ..bundle import read_card
+    from ..channels import pick_indices
     from ..io import read_dataset
     from ..labeling import is_url, label_dataset, label_format
     from ..validation import ValidationError
 
     label_format(out)
-    if not is_url(model):
-        read_card(model)  # a wrong --model fails before the dataset is read
+    cards = {"--model": None if is_url(model) else read_card(model),  # a wrong model fails before the data are read
+             "--fused-model": None if fused_model is None or is_url(fused_model) else read_card(fused_model)}
+    if cards["--model"] is not None and cards["--model"].get("aux_ch_names"):
+        raise ValidationError(f"--model: expected an EEG-only model for p_eeg, got {model} which reads "
+                              f"{', '.join(cards['--model']['aux_ch_names'])}; pass it as --fused-model")
     recs = read_dataset(data, subjects=subjects, exclude_subjects=exclude_subjects, progress=progress)
+    for card in filter(None, cards.values()):
+        for rec in recs:  # an aux channel the model reads and a recording lacks: one line naming it
+            pick_indices(rec.raw.ch_names, card.get("aux_ch_names") or [], what=f"{rec.key} ({card['name']})")
     missing = [r.key for r in recs if r.frames is None]
     if missing and not skip_missing_frames:
         raise ValidationError(
@@ -51,7 +68,43 @@ def label(
     recs = [r for r in recs if r.frames is not None]
     if not recs:
         raise ValidationError(f"{data}: expected recordings with a frame log, got none")
+    if no_calibration and calibration_s is not None:
+        raise ValidationError("--calibration-s: expected no value with --no-calibration, got "
+                              f"{calibration_s:g}")
     labels = label_dataset(recs, model, out, api_key=api_key, scheduler=scheduler, n_jobs=n_jobs,
-                           batch_size=batch_size, tolerance_ms=tolerance_ms, progress=progress)  # fmt: skip
+                           batch_size=batch_size, tolerance_ms=tolerance_ms, progress=progress,
+                           calibration_s=0.0 if no_calibration else calibration_s,
+                           fused_model=fused_model)  # fmt: skip
     ok = float((labels["quality"] == "ok").mean()) if len(labels) else 0.0
     typer.echo(f"wrote {len(labels)} frames of {len(recs)} recordings to {out} ({ok:.1%} with a valid EEG label)")
+    typer.echo(_truth_summary(labels, recs, 0.0 if no_calibration else calibration_s, model))
+
+
+def _truth_summary(labels, recs, calibration_s, model) -> str:
+    """One line on the labels against the recordings' own events (after the calibration seconds)."""
+    import numpy as np
+
+    from ..bundle import read_card
+    from ..label_quality import label_quality
+    from ..labeling import is_url
+
+    if calibration_s is None:
+        cal = None if is_url(model) else read_card(model).get("driver_calibration")
+        calibration_s = cal["calibration_s"] if cal else 0.0
+    rows = []
+    for rec in recs:
+        mine = labels[(labels["subject"] == str(rec.subject)) & (labels["session"] == str(rec.session or ""))
+                      & (labels["run"] == str(rec.run or ""))]
+        rows.append(label_quality(mine, rec, skip_s=calibration_s))
+    n = sum(r["n_emergencies"] for r in rows)
+    if n == 0:
+        return "truth: no emergencies in the events to check the labels against"
+    flagged = sum(r["emergencies_flagged_before_pedal"] for r in rows)
+    minutes = sum(r["normal_minutes"] for r in rows)
+    onsets = sum(r["false_onsets"] for r in rows)
+    mean_p = np.average([r["mean_p_normal"] for r in rows], weights=[r["normal_minutes"] or 1e-9 for r in rows])
+    rate = np.average([r["intention_rate"] for r in rows], weights=[r["n_frames"] or 1e-9 for r in rows])
+    return (f"against the events (after the first {calibration_s:g} s): i_eeg flags {flagged}/{n} emergencies "
+            f"before the pedal, {onsets / minutes if minutes else float('nan'):.2f} false onsets per minute of "
+            f"normal driving; mean p_eeg in normal driving {mean_p:.4f} (true rate of intention frames "
+            f"{rate:.4f})")

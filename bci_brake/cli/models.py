@@ -63,7 +63,10 @@ def show(
         f"model:        {card['name']}@{card['version']}  ({path})",
         f"pipeline:     {card['pipeline']['name']} — {card['pipeline'].get('description', '')}",
         f"created:      {card.get('created')}",
-        f"input:        {len(card['ch_names'])} channels at {card['sfreq']:g} Hz, {card['n_times']} samples "
+        f"input:        {len(card['ch_names'])} EEG channels"
+        + "".join(f" + {a}" for a in card.get("aux_ch_names") or [])
+        + (" (scores read the leg's movement: not brain intention alone)" if "emg" in card.get("signals", "") else "")
+        + f" at {card['sfreq']:g} Hz, {card['n_times']} samples "
         f"({card.get('context_s', 0):g} s context + {card.get('window_s', 0):g} s window); model rate "
         f"{card.get('model_sfreq', 0):g} Hz",
         f"trained on:   {len(card.get('subjects', []))} subjects ({', '.join(card.get('subjects', []))})"
@@ -74,6 +77,10 @@ def show(
         f"threshold:    {card['threshold']:.4g} ({json.dumps(rule)})",
         f"recentering:  {card.get('recentering', {}).get('method', 'none')}; scoring needs "
         f"{card.get('recentering', {}).get('scoring_needs', 'none')}",
+        "new driver:   " + (f"calibrates from its first {cal['calibration_s']:g} s of unlabelled EEG (p: probability "
+                            f"of intention at the frame rate; out-of-fold ECE {cal['ece']:.4f} over "
+                            f"{cal['n_drivers']} drivers)" if (cal := card.get("driver_calibration")) else
+                            f"no calibration ({card.get('driver_calibration_missing') or 'trained before it existed'})"),
         f"files:        {', '.join(f'{k} sha256 {v[:12]}…' for k, v in card['files'].items())}",
     ]
     typer.echo("\n".join(lines))

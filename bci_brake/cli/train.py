@@ -1,4 +1,4 @@
-"""``bci-brake train``: read a dataset, cut the default training windows, train a pipeline, save the bundle."""
+"""``bci-brake train``: read a dataset, cut the pipeline's training windows, train it, save the bundle."""
 
 from __future__ import annotations
 
@@ -48,6 +48,9 @@ def train(
     device: Annotated[str | None, typer.Option(
         help="CNN pipelines: auto (CUDA when available, else CPU), cpu or cuda; recorded in the card."
     )] = None,
+    calibration_s: Annotated[float, typer.Option(
+        min=5.0, help="Seconds of a new driver's unlabelled EEG the model calibrates to it from."
+    )] = 120.0,
     json_out: Annotated[bool, typer.Option("--json", help="Print the card summary as JSON.")] = False,
 ) -> None:
     """Train a brake-intention classifier and save it with its model card."""
@@ -57,10 +60,9 @@ def train(
     from ..io import read_dataset
     from ..pipelines.cnn import with_device
     from ..pipelines.registry import CNN_STEPS, load_pipeline_config
-    from ..training import format_summary
+    from ..training import format_summary, training_data
     from ..training import train as run_train
     from ..validation import ConfigError, ValidationError
-    from ..windows import WindowSpec, extract_windows
 
     if (out is None) == (name is None):
         raise ValidationError("--out / --name: expected exactly one of --out DIR or --name NAME, got "
@@ -74,8 +76,11 @@ def train(
                           f"{config['name']}")
     config = with_device(config, device)
     recordings = read_dataset(data, subjects=subjects, exclude_subjects=exclude_subjects, progress=True)
-    windows = extract_windows(recordings, WindowSpec())
-    bundle = run_train(windows, pipeline=config, random_state=seed, threshold=rule, progress=True, name=name)
+    # the pipeline's own windows and channels (aux channels such as EMG included); the continuous recordings
+    # give the new-driver score calibration (bci_brake.driver_calibration)
+    windows, drives = training_data(recordings, config)
+    bundle = run_train(windows, pipeline=config, random_state=seed, threshold=rule, progress=True, name=name,
+                       drives=drives, calibration_s=calibration_s)
     path = save_to_registry(bundle, registry, name) if name is not None else bundle.save(out)
     if json_out:
         typer.echo(json.dumps(card_summary(bundle.card, path), indent=2))

@@ -18,9 +18,10 @@ One :class:`LiveSession` per driver:
    (sender stamp + ``time_correction``); alarms of the card's detection rule go to a string marker outlet
    ``<outlet>-alarms``. The latency ledger (:mod:`bci_brake.live.ledger`) travels with every score.
 5. **Calibration.** The first ``calibration_s`` seconds are buffered and neither scored nor published. A
-   re-centred model (``bundle.needs_reference``) then gets :meth:`ModelBundle.set_reference` from raw windows
-   every second of that span (as the ``online`` evaluation scheme does). Thresholds are not re-set on the
-   driver's data.
+   model that adapts to a new driver (a new-driver score calibration, or ``recentering: unsupervised``) is then
+   calibrated on that span with :meth:`ModelBundle.calibrate` — the call ``label`` and the ``online``
+   evaluation scheme make — so ``p_brake`` and the threshold mean the same on this driver as on the training
+   drivers. A model served over HTTP scores with the training drivers' statistics.
 6. **Frame labels.** With a frames stream, the simulator → EEG clock is fitted online
    (:class:`~bci_brake.live.clock.OnlineClock`); each frame is labelled as ``bci-brake label`` does
    (scored instant = last EEG sample at or before its ``t_eeg``; same columns and qualities) as soon as its
@@ -44,6 +45,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
+from ..bundle import input_ch_names
 from ..validation import ModelError, ValidationError, check_positive, check_sfreq
 from .ledger import LEDGER_COLUMNS, lag_trend_ms_per_min, metrics_text, summarize
 
@@ -85,11 +87,14 @@ class _Scorer:
             card = self.bundle.card
         self.card = card
         self.key = f"{card['name']}@{card['version']}"
-        self.ch_names = list(card["ch_names"])
+        self.ch_names = input_ch_names(card)  # EEG, then the aux channels (EMG) the model reads
         self.sfreq = float(card["sfreq"])
         self.n_times = int(card["n_times"])
         self.threshold = float(card["threshold"])
         self.needs_reference = self.bundle is not None and self.bundle.needs_reference
+        #: True when the bundle adapts to the driver from the calibration span (ModelBundle.calibrate).
+        self.calibrates = self.bundle is not None and (self.needs_reference
+                                                       or self.bundle.score_calibration is not None)
 
     def score(self, X: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """p (n,) and quality (n,) of raw windows (n, channels, n_times) in volts."""
@@ -105,27 +110,34 @@ class _Scorer:
 
 
 class _Alarms:
-    """The card's :class:`~bci_brake.detection.DetectionRule`, one score at a time (equal to ``alarm_times``)."""
+    """The card's :class:`~bci_brake.detection.DetectionRule`, one score at a time (equal to ``alarm_times`` on
+    the same trace: the evidence is the running mean of the last ``evidence_s / step_s`` scores)."""
 
-    def __init__(self, card: dict):
+    def __init__(self, card: dict, step_s: float):
+        from collections import deque
+
         from ..detection import DetectionRule
 
-        rule = card.get("threshold_rule") or {}
-        self.rule = DetectionRule(k_consecutive=int(rule.get("k_consecutive", 1)),
-                                  refractory_s=float(rule.get("refractory_s", 2.0)))  # fmt: skip
+        self.rule = DetectionRule.from_threshold_rule(card.get("threshold_rule") or {})
+        self.recent = deque(maxlen=max(1, int(round(self.rule.evidence_s / step_s))))
         self.run = 0
         self.next_allowed = -np.inf
 
-    def update(self, t: float, above: bool) -> bool:
+    def update(self, t: float, p: float, threshold: float) -> tuple[bool, bool]:
+        """Take the score `p` at `t` (s); return (evidence ``>= threshold``, alarm fired)."""
+        self.recent.append(p)
+        above = sum(self.recent) / len(self.recent) >= threshold
         self.run = self.run + 1 if above else 0
         if self.run == self.rule.k_consecutive and t >= self.next_allowed:
             self.next_allowed = t + self.rule.refractory_s
-            return True
-        return False
+            return above, True
+        return above, False
 
     def interrupt(self) -> None:
-        """Steps were skipped or lost: a run of supra-threshold steps does not continue across them."""
+        """Steps were skipped or lost: neither a run of supra-threshold steps nor the evidence continues across
+        them."""
         self.run = 0
+        self.recent.clear()
 
 
 class LiveSession:
@@ -144,7 +156,8 @@ class LiveSession:
         Scoring period in EEG seconds; a whole number of samples.
     calibration_s : float
         EEG seconds buffered before the first score (see the module docstring); 0 scores from the first full
-        window.
+        window (a model with a score calibration then keeps its training drivers' statistics; a re-centred model
+        needs at least one window).
     out : path-like, optional
         Scores and ledger (``.parquet``), written atomically when the session stops.
     labels_out : path-like, optional
@@ -203,17 +216,20 @@ class LiveSession:
                                   f"({step:g} samples)")  # fmt: skip
         self.step_n = int(round(step))
         self.calib_n = int(round(self.calibration_s * self.sfreq))
-        if sc.needs_reference and self.calib_n < sc.n_times:
-            raise ValidationError(f"calibration_s: expected at least {sc.n_times / self.sfreq:g} s for the re-centred "
-                                  f"model {sc.key} (it needs the driver's own EEG), got {calibration_s:g}")  # fmt: skip
+        # a re-centred model cannot score without the driver's reference; a score calibration may be skipped
+        # (calibration_s=0: the training drivers' statistics, as label --no-calibration)
+        self.calibrating = sc.needs_reference or (sc.calibrates and self.calib_n > 0)
+        if self.calibrating and self.calib_n < sc.n_times:
+            raise ValidationError(f"calibration_s: expected at least {sc.n_times / self.sfreq:g} s for the model "
+                                  f"{sc.key}, which calibrates to the driver's own EEG, got {calibration_s:g}")
         cap = max(int(round(buffer_s * self.sfreq)), sc.n_times + 4 * self.step_n)
-        if sc.needs_reference:
+        if self.calibrating:
             cap = max(cap, self.calib_n + sc.n_times)
         self.cap = cap
         self.names = {"eeg": eeg_stream, "markers": marker_stream, "frames": frames_stream}
         self.outlet_name = str(outlet_name)
         self.resolve_timeout_s = float(resolve_timeout_s)
-        self.alarms = _Alarms(sc.card)
+        self.alarms = _Alarms(sc.card, self.step_s)
         self._opened = False
         self._closed = False
 
@@ -265,7 +281,7 @@ class LiveSession:
         self._last_stamp = None
         self._valid_from = 0  # first sample after the last lost one
         self._last_end = -1
-        self._calibrated = not self.scorer.needs_reference
+        self._calibrated = not self.calibrating
         self._calibration_windows = 0
         self._rows: list[tuple] = []
         self._labels: list[dict] = []
@@ -483,9 +499,9 @@ class LiveSession:
         p, q = self.scorer.score(self._window(end)[None])
         t1 = local_clock()
         p, q = float(p[0]), str(q[0])
-        i_eeg = int(p >= self.scorer.threshold)
         t_eeg = end / self.sfreq
-        alarm = self.alarms.update(t_eeg, bool(i_eeg))
+        above, alarm = self.alarms.update(t_eeg, p, self.scorer.threshold)
+        i_eeg = int(above)
         pos = end % self.cap
         offset, uncertainty = self._tc
         stamp = float(self._stamp[pos]) + offset
@@ -501,18 +517,20 @@ class LiveSession:
         self.counts["scored"] += 1
 
     def _calibrate(self) -> None:
-        """Give a re-centred model raw windows every second of the calibration span."""
+        """Calibrate the bundle to this driver on the contiguous part of the calibration span."""
         n = self.scorer.n_times
-        ends = np.arange(n - 1, self.calib_n, int(round(CALIBRATION_STEP_S * self.sfreq)))
-        ends = ends[ends >= max(self._valid_from + n - 1, self._next - self.cap + n - 1)]
-        X = np.stack([self._window(int(e)) for e in ends]) if ends.size else np.empty((0,))
-        if X.shape[0] < 2:
-            raise ModelError(f"{self.scorer.key}: expected calibration windows from the first {self.calibration_s:g} s "
-                             f"of EEG, got {X.shape[0]} (lost samples?)")  # fmt: skip
-        self.scorer.bundle.set_reference(X)
-        self._calibration_windows = int(X.shape[0])
+        first = max(self._valid_from, self._next - self.cap, 0)
+        if self.calib_n - first < n + int(round(CALIBRATION_STEP_S * self.sfreq)):
+            raise ModelError(f"{self.scorer.key}: expected calibration EEG from the first {self.calibration_s:g} s, "
+                             f"got {(self.calib_n - first) / self.sfreq:.1f} s without lost samples")  # fmt: skip
+        s = first % self.cap
+        span = np.ascontiguousarray(self._buf[: self._n_model, s : s + self.calib_n - first])
+        state = self.scorer.bundle.calibrate(span, seconds=span.shape[1] / self.sfreq, name="calibration EEG")
+        self._calibration_windows = int((span.shape[1] - n) // int(round(CALIBRATION_STEP_S * self.sfreq)) + 1)
         self._calibrated = True
-        self.log(f"{self.scorer.key}: re-centred on {X.shape[0]} windows of the first {self.calibration_s:g} s")
+        what = ("score statistics" if state is not None else "") + (
+            " and re-centring" if self.scorer.needs_reference else "")
+        self.log(f"{self.scorer.key}: calibrated ({what.strip()}) on {span.shape[1] / self.sfreq:.1f} s of EEG")
 
     # --------------------------------------------------------------------------------- markers and frames
     def _eeg_time(self, stamp: float, tc: float) -> float:
@@ -610,8 +628,8 @@ class LiveSession:
         fit = self.clock.fit
         out = {"model": self.scorer.key, "eeg_stream": self.names["eeg"], "step_s": self.step_s,
                "eeg_s": self._next / self.sfreq, **{f"n_{k}": v for k, v in self.counts.items()},
-               "calibration": ("recentering" if self.scorer.needs_reference or self._calibration_windows
-                               else "none"),
+               "calibration": ("none" if not self.calibrating else "driver" if self.scorer.bundle.driver
+                               else "recentering"),
                "calibration_s": self.calibration_s, "calibration_windows": self._calibration_windows,
                "clock_offset_s": self._tc[0], "clock_uncertainty_s": self._tc[1],
                "clock_fit": None if fit is None else fit.to_dict(),

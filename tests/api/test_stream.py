@@ -194,3 +194,30 @@ def test_due_windows_are_cut_from_one_buffer_plus_one_chunk(bundle, recording):
     assert ends.tolist() == list(range(199, 800)) and starts.size == ends.size
     np.testing.assert_array_equal(tail[:, starts[0] : starts[0] + 200], recording[:, :200])
     assert session.scorer.buffer.shape == (60, bundle.n_times)
+
+
+def test_a_calibrated_model_calibrates_each_stream_to_its_driver(tmp_path, synthetic_calibrated, synthetic_recordings):
+    """A real server and the client: the first 60 s are the calibration span, then scores are this driver's."""
+    from bci_brake.bundle import save_to_registry
+    from bci_brake.client import BrakeClient
+    from tests.helpers import LiveServer
+
+    save_to_registry(synthetic_calibrated, tmp_path, "cal")
+    model = synthetic_calibrated
+    data = synthetic_recordings[1].eeg_data(model.ch_names)[:, :13000]
+    with LiveServer(create_app(registry=tmp_path)) as server, BrakeClient(server.url) as client:
+        with client.stream(sfreq=200, ch_names=model.ch_names, step_s=0.05, model="cal") as s:
+            assert s.ready["calibration_s"] == 60.0
+            got = [m for lo in range(0, data.shape[1], 500) for m in s.send(data[:, lo : lo + 500])]
+            calibrated = s.calibration
+        with client.stream(sfreq=200, ch_names=model.ch_names, model="cal", calibration_s=0) as s:
+            uncalibrated = s.send(data[:, :400])
+    assert calibrated["type"] == "calibrated" and calibrated["seconds"] == pytest.approx(59.05)
+    state = model.driver_state(data[:, :12000], seconds=60.0)
+    assert calibrated["center"] == pytest.approx(state.center) and calibrated["scale"] == pytest.approx(state.scale)
+    ends = np.arange(model.n_times - 1, data.shape[1], 10)
+    ends = ends[ends >= 12000]
+    assert [g["sample"] for g in got] == ends.tolist()  # nothing scored inside the calibration span
+    X = np.stack([data[:, e - model.n_times + 1 : e + 1] for e in ends])
+    np.testing.assert_allclose([g["p_brake"] for g in got], model.predict_proba(X, driver=state), rtol=1e-12)
+    assert [g["sample"] for g in uncalibrated] == list(range(199, 400, 10))  # calibration_s=0: scores at once
