@@ -6,7 +6,13 @@ For each frame of the simulator log:
 2. the **scored instant** is the last EEG sample at or before ``t_eeg`` (sample ``floor(t_eeg · sfreq)``): causal,
    a label never uses EEG recorded after its frame;
 3. the raw window ending there (the bundle's ``context_s + window_s``) is scored by the model: ``p_eeg``, and
-   ``i_eeg = p_eeg >= threshold``;
+   ``i_eeg`` is the card's :class:`~bci_brake.detection.DetectionRule` evidence at that frame ``>= threshold``
+   (with ``evidence_s = 0``: ``p_eeg >= threshold``). A model with a new-driver score calibration (trained with
+   continuous recordings) is first calibrated to the recording's driver from its first ``calibration_s``
+   seconds of unlabelled EEG (:meth:`ModelBundle.calibrate`): ``p_eeg`` is then a probability of brake
+   intention at the frame rate of continuous driving, and the threshold keeps the card's false-alarm budget on
+   this driver. The frames inside those seconds are labelled too, with statistics taken from the same
+   seconds (unlabelled EEG only);
 4. ``i_brake`` = the pedal: the frame log's ``brake > 0.1`` (the press threshold of
    :func:`bci_brake.events.pedal_onsets`), or the EEG's ``brake`` channel at the scored instant where the log
    has no pedal value;
@@ -48,6 +54,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
+from .bundle import input_ch_names
 from .threads import fixed_blas
 from .validation import DataFormatError, ValidationError, check_recording, check_sfreq
 
@@ -55,6 +62,9 @@ from .validation import DataFormatError, ValidationError, check_recording, check
 LABEL_COLUMNS = (
     "subject", "session", "run", "frame", "t_sim", "t_eeg", "p_eeg", "i_eeg", "i_brake", "quality", "model",
 )  # fmt: skip
+#: Columns a fused model adds (``label_frames(fused_model=...)``): its probability and decision — brake intention
+#: read from EEG *and the leg EMG*, so movement too, not brain intention alone — and its ``name@version``.
+FUSED_COLUMNS = ("p_fused", "i_fused", "fused_model")
 #: Values of the ``quality`` column.
 QUALITIES = ("ok", "artifact", "insufficient_context", "outside_recording")
 #: Pedal position above which a frame counts as braking (the press threshold of ``events.pedal_onsets``).
@@ -79,7 +89,7 @@ class LocalScorer:
     def __init__(self, bundle, n_threads: int = 1):
         self.bundle = bundle
         self.n_threads = max(1, int(n_threads))
-        self.ch_names = bundle.ch_names
+        self.ch_names = bundle.input_ch_names
         self.sfreq = bundle.sfreq
         self.n_times = bundle.n_times
         self.threshold = bundle.threshold
@@ -88,6 +98,18 @@ class LocalScorer:
     def identity(self) -> str:
         """What the labels depend on: the card (weights' sha256 included once saved)."""
         return json.dumps(self.bundle.card, sort_keys=True, default=str)
+
+    @property
+    def card(self) -> dict:
+        return self.bundle.card
+
+    def calibrate(self, data: np.ndarray, seconds: float | None, name: str = "data"):
+        """Calibrate to the driver of `data` (see :meth:`ModelBundle.calibrate`); ``seconds=0``: the training
+        drivers' statistics."""
+        if seconds == 0:
+            self.bundle.driver = None
+            return None
+        return self.bundle.calibrate(data, seconds=seconds, name=name)
 
     def score(self, data: np.ndarray, ends: np.ndarray, batch_size: int, name: str = "data") -> Iterator[Batch]:
         """Yield ``(n_windows, p, quality)`` per batch of up to `batch_size` windows ending at `ends`.
@@ -124,14 +146,36 @@ class RemoteScorer:
         self.client = BrakeClient(url, api_key=api_key, timeout=60.0)
         card = self.client.model_card()
         self.card = card
-        self.ch_names = list(card["ch_names"])
+        self.ch_names = input_ch_names(card)
         self.sfreq = float(card["sfreq"])
         self.n_times = int(card["n_times"])
         self.threshold = float(card["threshold"])
         self.model = f"{card['name']}@{card['version']}"
+        from .driver_calibration import ScoreCalibration
+
+        self._calibration = ScoreCalibration.from_dict(card["driver_calibration"]) if card.get(
+            "driver_calibration") else None
+        self.driver = None
 
     def identity(self) -> str:
         return json.dumps(self.card, sort_keys=True, default=str)
+
+    def calibrate(self, data: np.ndarray, seconds: float | None, name: str = "data"):
+        """Calibrate to the driver of `data` here: the server's scores (under the training drivers' statistics)
+        of the first `seconds` are mapped back to raw scores with the card's calibration, whose statistics then
+        re-map every later score — the same numbers as :meth:`ModelBundle.calibrate` in process."""
+        from .driver_calibration import DriverState
+
+        self.driver = None
+        cal = self._calibration
+        if cal is None or seconds == 0:
+            return None
+        seconds = cal.calibration_s if seconds is None else float(seconds)
+        n = min(data.shape[1], int(round(seconds * self.sfreq)))
+        ends = np.arange(self.n_times - 1, n, max(1, int(round(cal.step_s * self.sfreq))))
+        p = np.concatenate([b[1] for b in self.score(data, ends, 4096, name=name)] or [np.empty(0)])
+        self.driver = DriverState.from_logits(cal.raw_logit(p), cal.step_s)
+        return self.driver
 
     def score(self, data: np.ndarray, ends: np.ndarray, batch_size: int, name: str = "data") -> Iterator[Batch]:
         """As :meth:`LocalScorer.score`; the recording is checked here, before any window is sent."""
@@ -144,7 +188,10 @@ class RemoteScorer:
             if scores.model != self.model:
                 raise ValidationError(f"{self.url}: expected scores from {self.model}, got {scores.model} "
                                       "(the server switched models during labeling)")  # fmt: skip
-            yield len(e), scores.p_brake, np.asarray(scores.quality)
+            p = np.asarray(scores.p_brake, dtype=np.float64)
+            if self.driver is not None:  # the server's scores, re-mapped from its statistics to this driver's
+                p = self._calibration.probability_of_logit(self._calibration.raw_logit(p), self.driver)
+            yield len(e), p, np.asarray(scores.quality)
 
     def close(self) -> None:
         self.client.close()
@@ -182,8 +229,14 @@ def label_frames(
     api_key: str | None = None,
     tolerance_ms: float = 5.0,
     n_threads: int | None = None,
+    calibration_s: float | None = None,
+    fused_model=None,
 ) -> pd.DataFrame:
     """Label every simulator frame of one recording with I_EEG (model) and I_brake (pedal).
+
+    ``p_eeg``/``i_eeg`` always come from an EEG-only `model` (brain intention); a model that reads aux channels
+    (EMG) is refused there. `fused_model` (e.g. ``fusion-eeg-emg``) adds :data:`FUSED_COLUMNS` from the same
+    windows, so a trainer can choose between brain intention and the earlier-but-movement-aware fused detector.
 
     Parameters
     ----------
@@ -205,20 +258,28 @@ def label_frames(
         Alignment tolerance (see :func:`bci_brake.align`) when `alignment` is None.
     n_threads : int, optional
         Threads for in-process scoring (default: the CPUs this process may use).
+    calibration_s : float, optional
+        Seconds of the recording's EEG the model calibrates to its driver from (default: the card's, 120 s);
+        0 = no calibration (the training drivers' statistics). Ignored by models without a score calibration
+        (but for re-centring).
+    fused_model : ModelBundle, path-like or str, optional
+        A model reading EEG and EMG (or EMG alone); its scores go to ``p_fused``/``i_fused`` (``quality`` stays
+        the EEG model's, ``fused_model`` names it). The recording must hold its aux channels.
 
     Returns
     -------
-    labels : DataFrame, shape (n_frames, 11)
-        :data:`LABEL_COLUMNS`, one row per frame in frame order (see the module docstring).
+    labels : DataFrame, shape (n_frames, 11) or (n_frames, 14) with `fused_model`
+        :data:`LABEL_COLUMNS` (then :data:`FUSED_COLUMNS`), one row per frame in frame order (see the module
+        docstring).
 
     Raises
     ------
     ValidationError
-        No frame log, a sampling rate other than the model's, missing channels, no pedal on either side.
+        No frame log, a sampling rate other than the model's, missing channels (aux ones named), no pedal on
+        either side, a `model` reading aux channels, a `fused_model` reading none.
     AlignmentError
         The clocks cannot be aligned within `tolerance_ms`.
     """
-    from tqdm.auto import tqdm
 
     from .alignment import align
     from .io.frames import validate_frames
@@ -230,33 +291,28 @@ def label_frames(
         raise ValidationError(f"{recording.key}: expected a simulator frame log to label, got none")
     frames = validate_frames(frames, what=f"{recording.key} frames")
     fit = alignment if alignment is not None else align(recording, frames, tolerance_ms=tolerance_ms)
-    scorer = as_scorer(model, api_key=api_key, n_threads=_n_cpus() if n_threads is None else n_threads)
+    n_threads = _n_cpus() if n_threads is None else n_threads
+    t_sim = frames["t_sim"].to_numpy(dtype=np.float64)
+    t_eeg = fit.to_eeg(t_sim)
+    scorers = []
     try:
-        check_sfreq(recording.sfreq, scorer.sfreq, name=f"{recording.key} sfreq (the model's rate)")
-        sfreq = scorer.sfreq
-        n_samples = int(recording.raw.n_times)
-        t_sim = frames["t_sim"].to_numpy(dtype=np.float64)
-        t_eeg = fit.to_eeg(t_sim)
-        end = np.floor(t_eeg * sfreq + 1e-9).astype(np.int64)  # last sample at or before t_eeg
-        inside = (t_eeg >= 0) & (end < n_samples)
-        scored = inside & (end - scorer.n_times + 1 >= 0)
-        quality = np.where(~inside, "outside_recording", np.where(~scored, "insufficient_context", "ok")).astype(object)
-        p_eeg = np.full(t_sim.size, np.nan)
-        idx = np.flatnonzero(scored)
-        if idx.size:
-            idx = idx[np.argsort(end[idx], kind="stable")]  # windows in time order (t_sim may tie)
-            data = recording.eeg_data(scorer.ch_names)  # each scorer checks it (NaN/Inf, µV) before scoring
-            with tqdm(total=idx.size, desc=recording.key, unit="frame", disable=not progress, leave=False) as bar:
-                pos = 0
-                for n, p, q in scorer.score(data, end[idx], int(batch_size), name=f"{recording.key} EEG"):
-                    sel = idx[pos : pos + n]
-                    p_eeg[sel], quality[sel] = p, q
-                    pos += n
-                    bar.update(n)
+        scorer = as_scorer(model, api_key=api_key, n_threads=n_threads)
+        scorers.append((scorer, model))
+        _check_signals(scorer, fused=False)
+        p_eeg, quality, end = _score_frames(recording, scorer, t_eeg, calibration_s, batch_size, progress)
+        if fused_model is not None:
+            fused = as_scorer(fused_model, api_key=api_key, n_threads=n_threads)
+            scorers.append((fused, fused_model))
+            _check_signals(fused, fused=True)
+            p_fused, _, end_fused = _score_frames(recording, fused, t_eeg, calibration_s, batch_size, progress)
     finally:
-        if isinstance(scorer, RemoteScorer) and scorer is not model:
-            scorer.close()
-    i_eeg = np.where(np.isfinite(p_eeg), p_eeg >= scorer.threshold, False).astype(np.int8)
+        for sc, given in scorers:
+            if isinstance(sc, RemoteScorer) and sc is not given:
+                sc.close()
+    n_samples = int(recording.raw.n_times)
+    i_eeg = _decisions(p_eeg, end, scorer)
+    extra = {} if fused_model is None else {"p_fused": p_fused, "i_fused": _decisions(p_fused, end_fused, fused),
+                                            "fused_model": fused.model}
     return pd.DataFrame(
         {
             "subject": str(recording.subject),
@@ -270,9 +326,66 @@ def label_frames(
             "i_brake": _i_brake(recording, frames, np.clip(end, 0, n_samples - 1)),
             "quality": quality.astype(str),
             "model": scorer.model,
+            **extra,
         },
-        columns=list(LABEL_COLUMNS),
+        columns=list(LABEL_COLUMNS) + (list(FUSED_COLUMNS) if extra else []),
     )
+
+
+def _check_signals(scorer, fused: bool) -> None:
+    """``p_eeg`` comes from EEG alone; the fused columns from a model that reads aux channels."""
+    aux = scorer.card.get("aux_ch_names") or []
+    if not fused and aux:
+        raise ValidationError(f"model: expected an EEG-only model for p_eeg (brain intention), got {scorer.model} "
+                              f"which reads {', '.join(aux)}; pass it as the fused model (--fused-model)")
+    if fused and not aux:
+        raise ValidationError(f"fused model: expected a model reading aux channels (EMG), got {scorer.model} "
+                              "which reads EEG only; pass it as the model (--model)")
+
+
+def _score_frames(recording, scorer, t_eeg: np.ndarray, calibration_s, batch_size: int, progress: bool):
+    """``(p, quality, end)`` of every frame at EEG times `t_eeg` (s) under one scorer; `end` is each frame's
+    scored sample (see the module docstring)."""
+    from tqdm.auto import tqdm
+
+    check_sfreq(recording.sfreq, scorer.sfreq, name=f"{recording.key} sfreq (the model's rate)")
+    n_samples = int(recording.raw.n_times)
+    end = np.floor(t_eeg * scorer.sfreq + 1e-9).astype(np.int64)  # last sample at or before t_eeg
+    inside = (t_eeg >= 0) & (end < n_samples)
+    scored = inside & (end - scorer.n_times + 1 >= 0)
+    quality = np.where(~inside, "outside_recording", np.where(~scored, "insufficient_context", "ok")).astype(object)
+    p = np.full(t_eeg.size, np.nan)
+    idx = np.flatnonzero(scored)
+    if idx.size:
+        idx = idx[np.argsort(end[idx], kind="stable")]  # windows in time order (t_sim may tie)
+        # EEG then the model's aux channels; each scorer checks the data (NaN/Inf, µV) before scoring
+        data = recording.channel_data(scorer.card["ch_names"], scorer.card.get("aux_ch_names") or [])
+        scorer.calibrate(data, calibration_s, name=f"{recording.key} EEG")
+        with tqdm(total=idx.size, desc=recording.key, unit="frame", disable=not progress, leave=False) as bar:
+            pos = 0
+            for n, p_b, q in scorer.score(data, end[idx], int(batch_size), name=f"{recording.key} EEG"):
+                sel = idx[pos : pos + n]
+                p[sel], quality[sel] = p_b, q
+                pos += n
+                bar.update(n)
+    return p, quality, end
+
+
+def _decisions(p_eeg: np.ndarray, end: np.ndarray, scorer) -> np.ndarray:
+    """``i_eeg`` per frame: the card's detection evidence ``>= threshold`` (int8, 0 where no score).
+
+    The evidence accumulates over the scored frames in time order (a frame without a score adds none)."""
+    from .detection import DetectionRule
+
+    rule = DetectionRule.from_threshold_rule(scorer.card.get("threshold_rule") or {})
+    ok = np.isfinite(p_eeg)
+    out = np.zeros(p_eeg.size, dtype=np.int8)
+    idx = np.flatnonzero(ok)
+    if idx.size:
+        idx = idx[np.argsort(end[idx], kind="stable")]
+        step_s = float(np.median(np.diff(end[idx]))) / scorer.sfreq if idx.size > 1 else 0.0
+        out[idx] = rule.evidence(p_eeg[idx], step_s) >= scorer.threshold
+    return out
 
 
 def _i_brake(recording, frames: pd.DataFrame, end: np.ndarray) -> np.ndarray:
@@ -329,11 +442,13 @@ def read_labels(path) -> pd.DataFrame:
         raise DataFormatError(f"{path}: cannot read labels ({exc})") from None
 
 
-def label_digest(scorer, recording, tolerance_ms: float) -> str:
-    """A digest of everything a recording's labels depend on: model, EEG data, events, frame log, settings."""
+def label_digest(scorer, recording, tolerance_ms: float, calibration_s: float | None = None, fused=None) -> str:
+    """A digest of everything a recording's labels depend on: model (and fused model), EEG data, events, frame
+    log, settings."""
     h = hashlib.sha256()
     h.update(json.dumps({"format": FORMAT_VERSION, "tolerance_ms": float(tolerance_ms), "key": recording.key,
-                         "model": scorer.identity()}, sort_keys=True).encode())  # fmt: skip
+                         "model": scorer.identity(), "calibration_s": calibration_s,
+                         **({"fused_model": fused.identity()} if fused is not None else {})}, sort_keys=True).encode())
     h.update(np.ascontiguousarray(recording.raw.get_data()).view(np.uint8))
     for table in (recording.events, recording.frames):
         if table is not None:
@@ -353,6 +468,8 @@ def label_dataset(
     batch_size: int = 4096,
     tolerance_ms: float = 5.0,
     progress: bool = True,
+    calibration_s: float | None = None,
+    fused_model=None,
 ) -> pd.DataFrame:
     """Label every frame of several recordings into one file, resumably.
 
@@ -384,6 +501,10 @@ def label_dataset(
         Alignment tolerance per recording.
     progress : bool
         Progress bars over recordings (and over frames when labeling in this process).
+    calibration_s : float, optional
+        New-driver calibration seconds per recording (:func:`label_frames`; 0 = none).
+    fused_model : str or path-like, optional
+        A model reading EEG and EMG whose scores add :data:`FUSED_COLUMNS` (:func:`label_frames`).
 
     Returns
     -------
@@ -410,16 +531,25 @@ def label_dataset(
     in_process = parse_scheduler(scheduler)[0] == "joblib" and (
         n_jobs == 1 or (n_jobs is None and min(_n_cpus(), len(recordings)) == 1)
     )
-    if isinstance(model, ModelBundle) and not in_process:
+    if any(isinstance(m, ModelBundle) for m in (model, fused_model)) and not in_process:
         raise ValidationError("model: expected a bundle directory or URL for parallel labeling, got a ModelBundle "
                               "object (save it, or use n_jobs=1)")  # fmt: skip
     scorer = as_scorer(model, api_key=api_key, n_threads=_n_cpus() if in_process else 1)
+    fused = None if fused_model is None else as_scorer(fused_model, api_key=api_key,
+                                                       n_threads=_n_cpus() if in_process else 1)
+    _check_signals(scorer, fused=False)  # before any recording is labelled
+    if fused is not None:
+        _check_signals(fused, fused=True)
     parts_dir = out.with_name(out.name + ".parts")
-    parts = [parts_dir / f"{rec.key}-{label_digest(scorer, rec, tolerance_ms)}.parquet" for rec in recordings]
+    parts = [parts_dir / f"{rec.key}-{label_digest(scorer, rec, tolerance_ms, calibration_s, fused)}.parquet"
+             for rec in recordings]
     todo = [i for i, part in enumerate(parts) if not part.is_file()]
-    shipped = scorer if in_process else (os.fspath(model) if not is_url(model) else model)
-    tasks = [(recordings[i], shipped, api_key, int(batch_size), float(tolerance_ms), in_process and progress)
-             for i in todo]  # fmt: skip
+
+    def shipped(m, sc):
+        return sc if in_process or sc is None else (os.fspath(m) if not is_url(m) else m)
+
+    tasks = [(recordings[i], shipped(model, scorer), api_key, int(batch_size), float(tolerance_ms),
+              in_process and progress, calibration_s, shipped(fused_model, fused)) for i in todo]  # fmt: skip
 
     def checkpoint(j: int, labels: pd.DataFrame) -> None:
         write_labels(labels, parts[todo[j]])
@@ -428,8 +558,9 @@ def label_dataset(
         run_tasks(_label_task, tasks, scheduler=scheduler, n_jobs=1 if in_process else n_jobs, progress=progress,
                   desc="labeling", on_result=checkpoint)  # fmt: skip
     finally:
-        if isinstance(scorer, RemoteScorer):
-            scorer.close()
+        for sc in (scorer, fused):
+            if isinstance(sc, RemoteScorer):
+                sc.close()
     order = sorted(range(len(recordings)), key=lambda i: (str(recordings[i].subject), str(recordings[i].session or ""),
                                                           str(recordings[i].run or "")))  # fmt: skip
     labels = pd.concat([pd.read_parquet(parts[i]) for i in order], ignore_index=True)
@@ -447,16 +578,20 @@ _WORKER_SCORERS: dict = {}
 
 def _label_task(task) -> pd.DataFrame:
     """Worker side of :func:`label_dataset`: label one recording (the model is loaded once per process)."""
-    rec, model, api_key, batch_size, tolerance_ms, progress = task
-    if isinstance(model, str):
-        if (model, api_key) not in _WORKER_SCORERS:
+    rec, model, api_key, batch_size, tolerance_ms, progress, calibration_s, fused = task
+    if isinstance(model, str) or isinstance(fused, str):
+        key = (model if isinstance(model, str) else None, fused if isinstance(fused, str) else None, api_key)
+        if key not in _WORKER_SCORERS:
             _WORKER_SCORERS.clear()
-            _WORKER_SCORERS[(model, api_key)] = as_scorer(model, api_key=api_key)
-        model = _WORKER_SCORERS[(model, api_key)]
-    return label_frames(rec, model, batch_size=batch_size, tolerance_ms=tolerance_ms, progress=progress)
+            _WORKER_SCORERS[key] = tuple(as_scorer(m, api_key=api_key) if isinstance(m, str) else m
+                                         for m in (model, fused))
+        model, fused = _WORKER_SCORERS[key]
+    return label_frames(rec, model, batch_size=batch_size, tolerance_ms=tolerance_ms, progress=progress,
+                        calibration_s=calibration_s, fused_model=fused)
 
 
 __all__ = [
+    "FUSED_COLUMNS",
     "LABEL_COLUMNS",
     "PEDAL_THRESHOLD",
     "QUALITIES",
