@@ -83,7 +83,7 @@ class ScoreResult:
 @fixed_blas()
 def _compile_fast(preprocessor, estimator, n_times):
     try:
-        from .pipelines.fast import compile_fast_path
+        from .compiled import compile_fast_path
     except ImportError:
         return None
     return compile_fast_path(preprocessor, estimator, n_times)
@@ -324,7 +324,7 @@ class ModelBundle:
 
         The recording is filtered once (:class:`~bci_brake.preprocessing.ContinuousWindows`); chunks of
         :data:`CONTINUOUS_CHUNK` preprocessed windows go to the compiled classifier
-        (:func:`~bci_brake.pipelines.fast.compile_fast_classifier`, the estimator itself where it does not apply)
+        (:func:`~bci_brake.compiled.riemann.compile_fast_classifier`, the estimator itself where it does not apply)
         and to the quality rule (:func:`~bci_brake.preprocessing.continuous_quality`) on `n_threads` threads.
         """
         from concurrent.futures import ThreadPoolExecutor
@@ -358,7 +358,7 @@ class ModelBundle:
         """Preprocessed windows → p: the compiled classifier where it covers the estimator (Riemannian
         pipelines; equal to the estimator within 1e-9), else the estimator itself. Built once per estimator."""
         if self._classify is None:
-            from .pipelines.fast import compile_fast_classifier
+            from .compiled import compile_fast_classifier
 
             fast = compile_fast_classifier(self.estimator, self.preprocessor.n_out_)
             self._classify = ((lambda Xp: np.asarray(fast(Xp), dtype=np.float64)) if fast is not None
@@ -509,7 +509,7 @@ def build_card_preprocessor(card: dict):
 
 
 def _is_cnn(card: dict) -> bool:
-    from .pipelines.registry import CNN_STEPS
+    from .pipelines.config import CNN_STEPS
 
     return card["pipeline"]["steps"][0]["name"] in CNN_STEPS
 
@@ -590,7 +590,7 @@ def _load_cnn(data: bytes, card: dict):
     import torch
 
     from .pipelines.cnn import CNNClassifier
-    from .pipelines.registry import build_estimator, load_pipeline_config
+    from .pipelines.config import build_estimator, load_pipeline_config
 
     config = load_pipeline_config(card["pipeline"])
     params = build_estimator(config, card["model_sfreq"],

@@ -344,7 +344,7 @@ def fit_score_calibration(traces: list[Trace], far_per_min: float, rule: Detecti
     ValidationError
         No trace long enough for the statistics and a fit, or no intention after the calibration seconds.
     """
-    from .pipelines.thresholds import trace_far_per_min, trace_far_threshold
+    from .training.thresholds import trace_far_per_min, trace_far_threshold
 
     states = driver_states(traces, calibration_s, step_s)
     zs, ys, normals, seen = [], [], [], set()

@@ -33,7 +33,7 @@ first sample, what :meth:`Preprocessor.transform` uses) and the continuous state
 at all window starts come from the cascade's per-section signals (direct form II transposed) in a few vectorised
 operations, instead of pausing the filter at every window start
 (:class:`bci_brake.preprocessing.ContinuousWindows`). The preprocessed windows go to the pipelines' compiled
-classifier (:func:`bci_brake.pipelines.fast.compile_fast_classifier`, the estimator itself where it does not
+classifier (:func:`bci_brake.compiled.riemann.compile_fast_classifier`, the estimator itself where it does not
 apply) and to the quality check, in chunks spread over threads. The result
 equals :meth:`ModelBundle.predict_proba` on the cut windows to rounding (tests check 1e-9) and the quality
 flags equal :meth:`ModelBundle.score`'s.

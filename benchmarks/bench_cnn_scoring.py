@@ -3,7 +3,7 @@
 Both score the same initialised braindecode network (the shipped ``eegnet`` and ``eeginception``
 configurations, 60 × 100 model input) in the same process with the same torch thread count: the peer through
 skorch (``Dataset`` + ``DataLoader``, ``torch.no_grad``, its default batch of 128), ours with
-``torch.inference_mode``, batches of :data:`~bci_brake.pipelines.fast_cnn.BATCH_SIZE` per thread and the scoring
+``torch.inference_mode``, batches of :data:`~bci_brake.compiled.cnn.BATCH_SIZE` per thread and the scoring
 thread policy. Each network runs at one torch thread (a server worker) and at the batch-job thread count.
 """
 
@@ -35,7 +35,7 @@ def run(quick: bool = False) -> list[dict]:
     import torch
     from braindecode import EEGClassifier
 
-    from bci_brake.pipelines.fast_cnn import BATCH_SIZE, cnn_predict_proba
+    from bci_brake.compiled import BATCH_SIZE, cnn_predict_proba
     from bci_brake.threads import scoring_threads, torch_threads
 
     n_batch, n_single, repeat = (16, 2, 1) if quick else (2048, 100, 3)

@@ -75,7 +75,7 @@ def _skorch_fit(est, X, y, groups, times, n_threads: int):
 
 
 def _data(quick: bool, name: str):
-    from bci_brake.pipelines.registry import build_preprocessor, load_pipeline_config
+    from bci_brake.pipelines.config import build_preprocessor, load_pipeline_config
 
     from .bench_training import _cohort
 
@@ -98,8 +98,8 @@ def run(quick: bool = False, networks=NETWORKS) -> list[dict]:
     """Rows for `networks` (pipeline names, default both shipped CNNs)."""
     from sklearn.metrics import roc_auc_score
 
-    from bci_brake.pipelines.fast_cnn import cnn_predict_proba
-    from bci_brake.pipelines.registry import build_estimator
+    from bci_brake.compiled import cnn_predict_proba
+    from bci_brake.pipelines.config import build_estimator
 
     rows = []
     for name in networks:

@@ -6,10 +6,10 @@ logistic regression (and → MDM), fitted on synthetic windows with an evoked re
 covariance is OAS-shrunk because the average reference leaves the channels rank-deficient (as in the shipped
 ``riemann-xdawn-ts`` pipeline).
 
-- classifier: ``pipeline.predict_proba`` vs :func:`~bci_brake.pipelines.fast.compile_fast_classifier` on the
+- classifier: ``pipeline.predict_proba`` vs :func:`~bci_brake.compiled.riemann.compile_fast_classifier` on the
   same preprocessed windows (the fair comparison of the classifiers);
 - raw → p: ``Preprocessor.transform`` + ``pipeline.predict_proba`` vs
-  :func:`~bci_brake.pipelines.fast.compile_fast_path` (what ``ModelBundle.predict_proba`` runs);
+  :func:`~bci_brake.compiled.riemann.compile_fast_path` (what ``ModelBundle.predict_proba`` runs);
 - recording: sliding windows every 50 ms over one recording, ``Preprocessor.iter_transform_continuous`` +
   ``pipeline.predict_proba`` (the stock labeling path) vs :meth:`FastScorer.continuous`.
 """
@@ -90,7 +90,7 @@ def _ms(seconds: np.ndarray, q: float) -> float:
 
 def run(quick: bool = False) -> list[dict]:
     from bci_brake import threads as fast_threads
-    from bci_brake.pipelines.fast import compile_fast_classifier, compile_fast_path
+    from bci_brake.compiled import compile_fast_classifier, compile_fast_path
     from bci_brake.preprocessing import Preprocessor
 
     rng = np.random.default_rng(0)

@@ -38,3 +38,30 @@ def test_serve_is_registered_from_the_service_package():
 
     command = get_command(app).commands["serve"]
     assert command.callback.__module__ == "api.cli"
+
+
+def _absolute_imports(path: Path) -> set[str]:
+    """Every module `path` imports, relative imports resolved (``from ..training import x`` → bci_brake.training)."""
+    package = ".".join(path.relative_to(PACKAGE.parent).with_suffix("").parts[:-1])
+    names = set()
+    for node in ast.walk(ast.parse(path.read_text(), filename=str(path))):
+        if isinstance(node, ast.Import):
+            names.update(alias.name for alias in node.names)
+        elif isinstance(node, ast.ImportFrom):
+            base = package.rsplit(".", node.level - 1)[0] if node.level else ""
+            module = ".".join(part for part in (base, node.module or "") if part)
+            names.add(module)
+            names.update(f"{module}.{alias.name}" for alias in node.names)
+    return names
+
+
+def test_estimators_never_import_training():
+    """Training uses the estimators (and their inner splits), not the other way round."""
+    offenders = sorted(
+        f"{path.relative_to(PACKAGE.parent)} imports {name}"
+        for sub in ("pipelines", "compiled")
+        for path in (PACKAGE / sub).rglob("*.py")
+        for name in _absolute_imports(path)
+        if name == "bci_brake.training" or name.startswith("bci_brake.training.")
+    )
+    assert not offenders, offenders

@@ -13,7 +13,7 @@ from bci_brake.driver_calibration import (
     logit,
     reliability_curve,
 )
-from bci_brake.pipelines.thresholds import trace_far_per_min
+from bci_brake.training.thresholds import trace_far_per_min
 from bci_brake.validation import ValidationError
 
 STEP = 0.05

@@ -127,7 +127,7 @@ def test_no_baseline_and_unknown_pipeline(recordings, tmp_path, fake_train):
 
 
 def test_yaml_pipeline_is_labelled_by_its_name(recordings, tmp_path, fake_train):
-    from bci_brake.pipelines.registry import pipeline_dir
+    from bci_brake.pipelines.config import pipeline_dir
 
     text = (pipeline_dir() / "lda-haufe.yaml").read_text().replace("name: lda-haufe", "name: my-lda", 1)
     (tmp_path / "mine.yaml").write_text(text)

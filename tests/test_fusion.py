@@ -8,7 +8,7 @@ import pytest
 
 import bci_brake as bb
 from bci_brake.aux_preprocessing import EMGEnvelope
-from bci_brake.pipelines.registry import load_pipeline_config, pipeline_window_spec
+from bci_brake.pipelines.config import load_pipeline_config, pipeline_window_spec
 from bci_brake.training import training_data
 from bci_brake.validation import ChannelError, ConfigError, ValidationError
 from tests.fusion_fixture import make_emg_recording

@@ -230,7 +230,7 @@ def test_calibration_span_is_not_scored(live_setup):
 def test_recentred_model_calibrates_on_the_first_seconds(live_setup):
     import copy
 
-    from bci_brake.pipelines.registry import load_pipeline_config
+    from bci_brake.pipelines.config import load_pipeline_config
 
     from .synthetic_erp import erp_windowset
 

@@ -6,9 +6,9 @@ import numpy as np
 import pytest
 
 from bci_brake.detection import DetectionRule
-from bci_brake.pipelines.normal_traces import normal_runs
-from bci_brake.pipelines.registry import validate_threshold
-from bci_brake.pipelines.thresholds import trace_far_per_min, trace_far_threshold
+from bci_brake.pipelines.config import validate_threshold
+from bci_brake.training.normal_traces import normal_runs
+from bci_brake.training.thresholds import trace_far_per_min, trace_far_threshold
 from bci_brake.validation import ConfigError, ValidationError
 
 SFREQ = 100.0

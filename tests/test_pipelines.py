@@ -13,7 +13,7 @@ from sklearn.metrics import roc_auc_score
 
 import bci_brake as bb
 from bci_brake.pipelines import build_estimator, list_pipelines, load_pipeline_config
-from bci_brake.pipelines.registry import PIPELINES_ENV
+from bci_brake.pipelines.config import PIPELINES_ENV
 from bci_brake.validation import ConfigError, ModelError, ValidationError
 
 from .synthetic_erp import erp_windowset
@@ -408,7 +408,7 @@ def test_recentering_maps_each_subjects_mean_to_identity():
 
 # -- thresholds --------------------------------------------------------------------------------------------------
 def test_youden_threshold_on_known_scores():
-    from bci_brake.pipelines.thresholds import youden_threshold
+    from bci_brake.training.thresholds import youden_threshold
 
     y = np.array([0, 0, 0, 0, 1, 1, 1, 1])
     p = np.array([0.1, 0.2, 0.3, 0.6, 0.4, 0.7, 0.8, 0.9])
@@ -419,7 +419,7 @@ def test_youden_threshold_on_known_scores():
 
 
 def test_far_threshold_keeps_the_false_alarm_budget():
-    from bci_brake.pipelines.thresholds import choose_threshold, far_per_min, far_threshold
+    from bci_brake.training.thresholds import choose_threshold, far_per_min, far_threshold
 
     rng = np.random.default_rng(0)
     p0 = rng.uniform(0, 1, 1200)  # 1200 normal windows spaced 0.5 s = 10 min of driving

@@ -10,9 +10,9 @@ from sklearn.metrics import roc_auc_score
 
 import bci_brake as bb
 from bci_brake.cli import main
-from bci_brake.pipelines.registry import FAR_DETECTOR
-from bci_brake.pipelines.thresholds import far_per_min
+from bci_brake.pipelines.config import FAR_DETECTOR
 from bci_brake.training import data_fingerprint, format_summary
+from bci_brake.training.thresholds import far_per_min
 from bci_brake.validation import ConfigError, ValidationError
 
 from .synthetic_erp import erp_windowset

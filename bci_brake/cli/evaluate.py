@@ -45,7 +45,7 @@ def evaluate(
     from ..evaluation import DetectionRule
     from ..evaluation import evaluate as run
     from ..pipelines.cnn import with_device
-    from ..pipelines.registry import load_pipeline_config
+    from ..pipelines.config import load_pipeline_config
     from ..validation import parse_list
 
     out = out or Path("out") / f"eval-{scheme}"

@@ -12,7 +12,7 @@ from . import app
 
 def parse_threshold(value: str | None):
     """``youden``, ``far``, ``far:RATE`` (false alarms per minute) or a probability → a threshold rule."""
-    from ..pipelines.registry import validate_threshold
+    from ..pipelines.config import validate_threshold
     from ..validation import ConfigError
 
     if value is None:
@@ -59,7 +59,7 @@ def train(
     from ..bundle import card_summary, check_model_name, save_to_registry
     from ..io import read_dataset
     from ..pipelines.cnn import with_device
-    from ..pipelines.registry import CNN_STEPS, load_pipeline_config
+    from ..pipelines.config import CNN_STEPS, load_pipeline_config
     from ..training import format_summary, training_data
     from ..training import train as run_train
     from ..validation import ConfigError, ValidationError

@@ -14,7 +14,7 @@ import pandas as pd
 
 from ..detection import SCORING_STEP_S
 from ..driver_calibration import Drive
-from ..pipelines.registry import pipeline_signals
+from ..pipelines.config import pipeline_signals
 from ..recording import Recording
 from ..validation import ConfigError, ValidationError, check_output_dir, check_positive
 from ..windows import WindowSet, WindowSpec, extract_windows, sliding_windows
@@ -241,7 +241,7 @@ def evaluate(
 
 def _pipelines(pipelines, baseline) -> tuple[list[str], dict, bool]:
     """Validated configs keyed by pipeline name (YAML paths become their ``name``), baseline first if added."""
-    from ..pipelines.registry import load_pipeline_config
+    from ..pipelines.config import load_pipeline_config
 
     if isinstance(pipelines, str):
         pipelines = [p.strip() for p in pipelines.split(",") if p.strip()]
@@ -280,7 +280,7 @@ def _recordings(data, subjects) -> tuple[list[Recording], str]:
 
 
 def _pipeline_spec(config: dict, spec: WindowSpec) -> WindowSpec:
-    from ..pipelines.registry import pipeline_window_spec
+    from ..pipelines.config import pipeline_window_spec
 
     return pipeline_window_spec(config, spec)
 

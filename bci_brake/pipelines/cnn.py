@@ -109,7 +109,7 @@ def with_device(config: dict, device: str | None) -> dict:
     ConfigError
         For an unknown device or CUDA where torch sees none (see :func:`resolve_device`).
     """
-    from .registry import CNN_STEPS
+    from .config import CNN_STEPS
 
     if device is None:
         return config
@@ -335,7 +335,7 @@ class CNNClassifier(ClassifierMixin, BaseEstimator):
 
     def predict_proba(self, X):
         """Softmax outputs, shape (n_windows, 2), float64, computed on ``device_``."""
-        from .fast_cnn import cnn_predict_proba
+        from ..compiled import cnn_predict_proba
 
         check_is_fitted(self, "module_")
         X = np.asarray(X, dtype=np.float32)

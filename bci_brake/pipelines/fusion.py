@@ -5,7 +5,7 @@ Haufe, Treder, Gugler, Sagebaum, Curio & Blankertz (2011), J Neural Eng 8:056001
 in one shrinkage LDA and detected emergency braking 130 ms before the pedal (:class:`EEGEMGFeatures` + LDA);
 :class:`StackedEEGEMG` fuses at the score level instead. The preprocessed windows hold the EEG
 rows first and the aux rows (the EMG envelope, :class:`~bci_brake.aux_preprocessing.EMGEnvelope`) last; `n_aux`
-says how many rows are aux (the pipeline registry sets it from the pipeline's ``aux_ch_names``).
+says how many rows are aux (the pipeline config sets it from the pipeline's ``aux_ch_names``).
 """
 
 from __future__ import annotations
@@ -26,7 +26,7 @@ class EEGEMGFeatures(TransformerMixin, BaseEstimator):
     n_aux : int
         Aux (EMG envelope) rows at the bottom of each window; the rows above are EEG.
     sfreq : float
-        Rate of the preprocessed windows in Hz (set by the registry from the model rate).
+        Rate of the preprocessed windows in Hz (set by the pipeline config from the model rate).
     eeg_intervals : int
         Consecutive equal intervals of the EEG rows (12 × 50 ms for 0.6 s at 100 Hz, Haufe 2011); 0 drops the EEG
         (EMG alone).

@@ -4,7 +4,7 @@
 windows in one vectorised pass (pyRiemann calls scikit-learn's ``oas`` once per window, ~1 ms each, which made
 inner cross-validation on a cohort take many minutes); the result equals pyRiemann's to rounding. Training fits
 with it and :func:`as_pyriemann` hands the fitted state to pyRiemann's own class before a model is kept, so saved
-models hold only pyRiemann types (and fused scoring, :mod:`bci_brake.pipelines.fast`, recognises them).
+models hold only pyRiemann types (and fused scoring, :mod:`bci_brake.compiled.riemann`, recognises them).
 
 
 Covariance matrices of different people sit in different regions of the SPD manifold (head shape, impedances,

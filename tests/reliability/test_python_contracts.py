@@ -68,7 +68,7 @@ def test_load_model_wraps_a_refused_torch_pickle_in_a_model_error(registry_copy,
     import torch
 
     from bci_brake.bundle import load_model
-    from bci_brake.pipelines.registry import load_pipeline_config
+    from bci_brake.pipelines.config import load_pipeline_config
     from bci_brake.validation import ModelError
 
     bundle = registry_copy / "riemann" / "1"

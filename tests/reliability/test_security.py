@@ -236,7 +236,7 @@ def test_a_torch_file_holding_a_pickled_object_is_refused_without_running_it(reg
 
     from api.registry import ModelRegistry
     from bci_brake.bundle import TORCH_FILE, load_model
-    from bci_brake.pipelines.registry import load_pipeline_config
+    from bci_brake.pipelines.config import load_pipeline_config
 
     bundle = registry_copy / "riemann" / "1"
     card = json.loads((bundle / "card.json").read_text())

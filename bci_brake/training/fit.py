@@ -15,8 +15,8 @@ from datetime import UTC, datetime
 
 import numpy as np
 
-from .threads import fixed_blas
-from .validation import ValidationError, check_windows
+from ..threads import fixed_blas
+from ..validation import ValidationError, check_windows
 
 #: Packages whose versions every card records.
 LIBRARIES = ("numpy", "scipy", "scikit-learn", "pyriemann", "torch", "braindecode", "mne", "skops")
@@ -33,7 +33,7 @@ def library_versions() -> dict[str, str]:
     """Installed versions of bci_brake and :data:`LIBRARIES` (``"not installed"`` where absent)."""
     from importlib import metadata
 
-    from . import __version__
+    from .. import __version__
 
     out = {"bci_brake": __version__}
     for name in LIBRARIES:
@@ -64,7 +64,7 @@ def _check_windowset(ws) -> None:
 
 
 def _inner_cv_description(groups: np.ndarray, n_splits: int, gap_s: float) -> str:
-    from .pipelines.splits import MIN_GROUPS_FOR_SUBJECT_FOLDS
+    from ..pipelines.splits import MIN_GROUPS_FOR_SUBJECT_FOLDS
 
     n_groups = np.unique(groups).size
     if n_groups >= MIN_GROUPS_FOR_SUBJECT_FOLDS:
@@ -75,7 +75,7 @@ def _inner_cv_description(groups: np.ndarray, n_splits: int, gap_s: float) -> st
 
 def _continuous_scores(est, pre, data: np.ndarray, ends: np.ndarray, n_times: int, subject: str) -> np.ndarray:
     """Out-of-fold scores of the windows of `data` (channels, samples) ending at `ends`, shape (n_ends,)."""
-    from .pipelines.splits import predict_positive
+    from ..pipelines.splits import predict_positive
 
     return np.concatenate([predict_positive(est, Xp, groups=np.full(len(Xp), subject))
                            for Xp in pre.iter_transform_continuous(data, ends, n_times, chunk=4096)])
@@ -89,9 +89,9 @@ def _normal_trace(est, pre, run, n_times: int, step: int) -> np.ndarray:
 def _threshold(rule: dict, y: np.ndarray, p: np.ndarray, traces: list, step_s: float,
                normal_step_s: float) -> tuple[float, dict]:
     """The threshold and the card's false-alarm fields: measured on normal-driving traces where the windows
-    could be stitched (see :mod:`~bci_brake.pipelines.thresholds`), else estimated from the windows."""
-    from .detection import DetectionRule
-    from .pipelines.thresholds import choose_threshold, far_per_min, trace_far_per_min, trace_far_threshold
+    could be stitched (see :mod:`~bci_brake.training.thresholds`), else estimated from the windows."""
+    from ..detection import DetectionRule
+    from .thresholds import choose_threshold, far_per_min, trace_far_per_min, trace_far_threshold
 
     if rule["method"] == "far" and traces:
         detector = DetectionRule.from_threshold_rule(rule)
@@ -108,7 +108,7 @@ def _threshold(rule: dict, y: np.ndarray, p: np.ndarray, traces: list, step_s: f
 
 def _drive_trace(est, pre, drive, n_times: int, step_s: float, labels):
     """Out-of-fold raw scores of a whole training drive every `step_s`, with its truth."""
-    from .driver_calibration import Trace
+    from ..driver_calibration import Trace
 
     ends = drive.ends(n_times, step_s)
     p = _continuous_scores(est, pre, drive.eeg, ends, n_times, drive.subject)
@@ -119,8 +119,8 @@ def _drive_trace(est, pre, drive, n_times: int, step_s: float, labels):
 
 def _score_calibration(rule: dict, drive_traces: list, calibration_s: float, step_s: float):
     """The card's ``driver_calibration`` (see :mod:`~bci_brake.driver_calibration`), or None with the reason."""
-    from .detection import DetectionRule
-    from .driver_calibration import fit_score_calibration
+    from ..detection import DetectionRule
+    from ..driver_calibration import fit_score_calibration
 
     if rule["method"] != "far":
         return None, f"needs a far threshold rule, got {rule['method']}"
@@ -135,7 +135,7 @@ def _score_calibration(rule: dict, drive_traces: list, calibration_s: float, ste
 
 def training_data(recordings, pipeline, spec=None):
     """A pipeline's training windows and drives from recordings: its window spec
-    (:func:`~bci_brake.pipelines.registry.pipeline_window_spec` over `spec`) and its channels (the first
+    (:func:`~bci_brake.pipelines.config.pipeline_window_spec` over `spec`) and its channels (the first
     recording's EEG unless ``eeg_channels: none``, then its ``aux_ch_names``).
 
     Parameters
@@ -157,9 +157,9 @@ def training_data(recordings, pipeline, spec=None):
     ChannelError
         A recording lacking an aux channel the pipeline reads (named).
     """
-    from .driver_calibration import Drive
-    from .pipelines.registry import input_channels, load_pipeline_config, pipeline_window_spec
-    from .windows import extract_windows
+    from ..driver_calibration import Drive
+    from ..pipelines.config import input_channels, load_pipeline_config, pipeline_window_spec
+    from ..windows import extract_windows
 
     config = load_pipeline_config(pipeline)
     eeg, aux = input_channels(config, recordings[0].eeg_names)
@@ -178,7 +178,7 @@ def train(ws, pipeline="riemann-xdawn-ts", random_state: int = 0, threshold=None
         Labelled raw windows (volts); the bundle takes windows cut the same way. The pipeline's channels are
         taken from them: all EEG channels (none for ``eeg_channels: none``) and its ``aux_ch_names``, which the
         windows must carry (:func:`~bci_brake.windows.extract_windows` ``aux_ch_names``). The windows should be
-        cut with the pipeline's training windows (:func:`~bci_brake.pipelines.registry.pipeline_window_spec`).
+        cut with the pipeline's training windows (:func:`~bci_brake.pipelines.config.pipeline_window_spec`).
     pipeline : str, path or dict
         A pipeline in ``models/pipelines`` (see :func:`bci_brake.pipelines.list_pipelines`), a YAML file, or a
         config mapping.
@@ -211,10 +211,9 @@ def train(ws, pipeline="riemann-xdawn-ts", random_state: int = 0, threshold=None
     from sklearn.metrics import roc_auc_score
     from tqdm.auto import tqdm
 
-    from .bundle import ModelBundle, check_model_name
-    from .driver_calibration import CALIBRATION_S
-    from .pipelines.normal_traces import normal_runs
-    from .pipelines.registry import (
+    from ..bundle import ModelBundle, check_model_name
+    from ..driver_calibration import CALIBRATION_S
+    from ..pipelines.config import (
         FAR_DETECTOR,
         build_estimator,
         build_preprocessor,
@@ -223,8 +222,9 @@ def train(ws, pipeline="riemann-xdawn-ts", random_state: int = 0, threshold=None
         pipeline_signals,
         validate_threshold,
     )
-    from .pipelines.riemann import as_pyriemann
-    from .pipelines.splits import MIN_GROUPS_FOR_SUBJECT_FOLDS, fit_estimator, inner_splits, predict_positive
+    from ..pipelines.riemann import as_pyriemann
+    from ..pipelines.splits import MIN_GROUPS_FOR_SUBJECT_FOLDS, fit_estimator, inner_splits, predict_positive
+    from .normal_traces import normal_runs
 
     t0 = time.perf_counter()
     config = load_pipeline_config(pipeline)
@@ -295,7 +295,7 @@ def train(ws, pipeline="riemann-xdawn-ts", random_state: int = 0, threshold=None
 
     p_oof, y_oof = oof[scored], y[scored]
     if calibration is not None:  # the windows' scores as a bundle calibrated to each driver delivers them
-        from .driver_calibration import driver_states
+        from ..driver_calibration import driver_states
 
         states = driver_states(drive_traces, calibration_s, calibration.step_s)
         p_oof = np.concatenate([calibration.probability(p_oof[m], states.get(s_)) for s_ in np.unique(groups)

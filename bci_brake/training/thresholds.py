@@ -7,7 +7,7 @@ Two rules:
 
 For ``far`` the false-alarm rate is measured the way a live session meets it: out-of-fold score *traces* of the
 training subjects' continuous normal driving (rebuilt from the overlapping normal-driving windows, see
-:mod:`~bci_brake.pipelines.normal_traces`), scored every ``step_s`` and turned into alarms by the live
+:mod:`~bci_brake.training.normal_traces`), scored every ``step_s`` and turned into alarms by the live
 :class:`~bci_brake.detection.DetectionRule` (refractory period included). When the windows cannot be stitched
 (windows shorter than their spacing, or no regular normal-driving grid), the rate falls back to the fraction of
 non-target windows above threshold times ``60 / normal_step_s``, which undercounts brief crossings between grid
@@ -158,7 +158,7 @@ def youden_threshold(y: np.ndarray, p: np.ndarray) -> float:
 
 
 def choose_threshold(y: np.ndarray, p: np.ndarray, rule: dict, normal_step_s: float) -> float:
-    """Apply a validated rule (see :func:`bci_brake.pipelines.registry.validate_threshold`)."""
+    """Apply a validated rule (see :func:`bci_brake.pipelines.config.validate_threshold`)."""
     method = rule["method"]
     if method == "fixed":
         return float(rule["value"])

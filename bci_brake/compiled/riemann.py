@@ -238,8 +238,8 @@ def _flatten(estimator) -> tuple[list, tuple[float, float, float] | None] | None
     """Steps of a fitted estimator, wrappers removed, and the Platt ``(a, b, clip)`` when calibrated."""
     from sklearn.pipeline import Pipeline
 
-    from . import calibration
-    from .riemann import RecenteredClassifier
+    from ..pipelines import calibration
+    from ..pipelines.riemann import RecenteredClassifier
 
     platt = None
     if type(estimator) is calibration.PlattCalibratedClassifier:

@@ -51,7 +51,7 @@ TOP_LEVEL_KEYS = (
 EEG_CHANNELS = ("all", "none")
 AUX_PREPROCESSING_KEYS = ("l_freq", "order", "envelope_hz", "envelope_order")
 WINDOW_KEYS = ("window_s", "context_s", "offsets_s", "labels")
-#: Step parameters the registry sets itself: the aux rows from ``aux_ch_names``, the rate from the model.
+#: Step parameters the pipeline config sets itself: the aux rows from ``aux_ch_names``, the rate from the model.
 _INJECTED = ("random_state", "n_aux", "sfreq")
 PREPROCESSING_KEYS = ("l_freq", "h_freq", "order", "reference", "model_sfreq", "baseline_s")
 RECENTERING = ("none", "unsupervised")

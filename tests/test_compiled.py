@@ -19,9 +19,8 @@ from sklearn.pipeline import make_pipeline
 from sklearn.preprocessing import FunctionTransformer, StandardScaler
 
 from bci_brake import threads
-from bci_brake.pipelines import fast
+from bci_brake.compiled import CHUNK, compile_fast_classifier, compile_fast_path
 from bci_brake.pipelines.calibration import PlattCalibratedClassifier
-from bci_brake.pipelines.fast import compile_fast_classifier, compile_fast_path
 from bci_brake.pipelines.riemann import RecenteredClassifier
 from bci_brake.preprocessing import Preprocessor
 from bci_brake.validation import ConfigError, ValidationError
@@ -141,7 +140,7 @@ def test_chunk_workers_give_the_same_result_as_one_thread(models, monkeypatch):
     pre, est, n_times, X, _ = models[1]
     scorer = compile_fast_path(pre, est, n_times)
     X = np.concatenate([X] * 3)  # > 2 chunks
-    assert X.shape[0] > 2 * fast.CHUNK
+    assert X.shape[0] > 2 * CHUNK
     monkeypatch.setenv(threads.ENV_THREADS, "1")
     one = scorer(X)
     monkeypatch.setenv(threads.ENV_THREADS, "2")
@@ -374,7 +373,7 @@ def test_cnn_predict_proba_matches_braindecode_eegclassifier():
     from braindecode import EEGClassifier
     from braindecode.models import EEGNet
 
-    from bci_brake.pipelines.fast_cnn import cnn_predict_proba
+    from bci_brake.compiled import cnn_predict_proba
 
     torch.manual_seed(0)
     module = EEGNet(n_chans=16, n_outputs=2, n_times=60, sfreq=100.0)
