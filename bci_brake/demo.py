@@ -1,7 +1,7 @@
 """``make demo`` / ``python -m bci_brake.demo``: the whole loop on the simulated cohort.
 
 simulate → brain responses (ERPs, topomaps) → train a Riemannian and a CNN model on all subjects but one →
-cross-subject and pseudo-online reports → serve the models over HTTP → label the held-out subject's simulator
+a cross-subject, pseudo-online report → serve the models over HTTP → label the held-out subject's simulator
 frames through the server → stop it → replay the held-out driver over LSL into a live session → a summary of
 what was trained, how it did on the held-out driver and
 where everything is (also written to ``summary.json``). Every step is a function; :func:`run_demo` chains them
@@ -26,13 +26,13 @@ from pathlib import Path
 
 import numpy as np
 
-#: Pipelines of the demo's reports (the Haufe LDA baseline is added by the evaluation itself).
+#: Pipelines of the demo's report (the Haufe LDA baseline is added by the evaluation itself).
 REPORT_PIPELINES = ("riemann-xdawn-ts",)
 
 
 @dataclass(frozen=True)
 class DemoSize:
-    """How much work the demo's models and reports do (``None``: the shipped pipeline's own setting).
+    """How much work the demo's models and report do (``None``: the shipped pipeline's own setting).
 
     Attributes
     ----------
@@ -42,7 +42,7 @@ class DemoSize:
         Inner folds whose out-of-fold scores (and 50 ms normal-driving traces) choose each model's threshold,
         in training and in every report fold; each inner fold fits the model once more.
     report_folds : int
-        Subject folds (GroupKFold) of the cross-subject and pseudo-online reports.
+        Subject folds (GroupKFold) of the cross-subject, pseudo-online report.
     """
 
     cnn_max_epochs: int | None
@@ -62,7 +62,7 @@ BASELINE = "lda-haufe"
 
 def demo_config(pipeline: str, size: DemoSize) -> dict:
     """The shipped configuration of `pipeline` with `size`'s budget."""
-    from .pipelines.registry import load_pipeline_config
+    from .pipelines.config import load_pipeline_config
 
     config = load_pipeline_config(pipeline)
     if size.inner_folds is not None:
@@ -147,17 +147,23 @@ def held_out_auc(bundle, recording) -> float:
     return float(roc_auc(np.asarray(ws.y), bundle.predict_proba(ws.X)))
 
 
-def run_reports(recordings, out_dir: Path, size: DemoSize = QUICK) -> dict:
-    """Cross-subject and pseudo-online reports of :data:`REPORT_PIPELINES` and :data:`BASELINE` at `size`.
+def run_report(recordings, out_dir: Path, size: DemoSize = QUICK) -> dict:
+    """The cross-subject, pseudo-online report of :data:`REPORT_PIPELINES` and :data:`BASELINE` at `size`.
+
+    One ``online`` evaluation over subject folds: each fold trains on the other drivers, calibrates to the held-out
+    driver on its first 120 s and scores its windows (the cross-subject window AUC, its paired comparisons and
+    per-subject table, as the ``cross`` scheme reports them) and its whole drive every 50 ms (detection before the
+    pedal, false alarms, calibration). A ``cross`` run on the same folds would train the same models again and
+    report the same window AUCs (a driver's calibration is monotone), so the demo runs this one.
 
     A reduced configuration is written to ``out_dir/pipelines/<name>.yaml`` (the report names the pipeline and
     that file holds what it ran); :data:`FULL` runs the shipped files.
 
     Returns
     -------
-    reports : dict
-        ``"cross"`` and ``"online"`` → ``{"report": path, "summary": path of summary.json, "n_folds": folds per
-        pipeline, "pipelines": the summary's per-pipeline entries}``.
+    report : dict
+        ``{"report": path, "summary": path of summary.json, "n_folds": folds per pipeline, "pipelines": the
+        summary's per-pipeline entries}``.
     """
     import yaml
 
@@ -169,13 +175,10 @@ def run_reports(recordings, out_dir: Path, size: DemoSize = QUICK) -> dict:
         for i, name in enumerate(pipelines):
             pipelines[i] = str(out_dir / "pipelines" / f"{name}.yaml")
             Path(pipelines[i]).write_text(yaml.safe_dump(demo_config(name, size), sort_keys=False), encoding="utf-8")
-    reports = {}
-    for scheme in ("cross", "online"):
-        res = evaluate(recordings, pipelines=pipelines, scheme=scheme, out=out_dir / f"eval-{scheme}",
-                       n_folds=size.report_folds, command=f"python -m bci_brake.demo (scheme {scheme})")
-        reports[scheme] = {"report": res.paths["report"], "summary": res.paths["report"].parent / "summary.json",
-                           "n_folds": res.summary["n_folds"], "pipelines": res.summary["pipelines"]}
-    return reports
+    res = evaluate(recordings, pipelines=pipelines, scheme="online", out=out_dir / "eval-online",
+                   n_folds=size.report_folds, command="python -m bci_brake.demo")
+    return {"report": res.paths["report"], "summary": res.paths["report"].parent / "summary.json",
+            "n_folds": res.summary["n_folds"], "pipelines": res.summary["pipelines"]}
 
 
 def _free_port() -> int:
@@ -284,17 +287,14 @@ def format_summary(summary: dict) -> str:
     lines.append(f"    through the server, {h['model']} flagged brake intention before the pedal in "
                  f"{lab['n_flagged_before_pedal']} of {lab['n_emergencies']} emergencies and on "
                  f"{lab['normal_on_pct']:.1f} % of normal-driving frames")
-    for scheme, what in (("cross", "cross-subject"), ("online", "pseudo-online")):
-        r = summary["reports"][scheme]
-        parts = []
-        for name, e in r["pipelines"].items():
-            part = f"{name} AUC {e['auc_mean']:.3f}"
-            if scheme == "online":
-                part += (f", {e['detected_pct']:.0f} % detected, median lead {e['lead_ms_median']:.0f} ms, "
-                         f"{e['false_alarms_per_min']:.2f} FA/min")
-            parts.append(part)
-        lines.append(f"  {what} report ({r['n_folds']} subject folds): " + "; ".join(parts))
-        lines.append(f"    {r['report']}")
+    r = summary["report"]
+    lines.append(f"  cross-subject, pseudo-online report ({r['n_folds']} subject folds; each driver scored by a "
+                 "model trained on the others):")
+    for name, e in r["pipelines"].items():
+        lines.append(f"    {name:17s} window AUC {e['auc_mean']:.3f}, {e['detected_pct']:.0f} % of emergencies "
+                     f"detected before the pedal (median lead {e['lead_ms_median']:.0f} ms), "
+                     f"{e['false_alarms_per_min']:.2f} false alarms/min")
+    lines.append(f"    {r['report']}")
     live = summary["live"]
     lines.append(f"  live over LSL: {live['n_scored']} scores, {live['n_skipped']} steps skipped, "
                  f"{live['n_lost_samples']} samples lost; added latency p50 {live['added_ms_p50']:.1f} ms, "
@@ -351,29 +351,33 @@ def run_demo(out_dir: Path = Path("out/demo"), data_dir: Path = Path("data/sim")
     from .io import read_dataset
 
     t0 = time.perf_counter()
+
+    def step(k: int, what: str) -> None:  # progress, with the time spent so far
+        print(f"{k}/7 [{time.perf_counter() - t0:4.0f} s] {what}", flush=True)
+
     out_dir = Path(out_dir)
-    print("1/7 simulated cohort")
+    step(1, "simulated cohort")
     recordings = read_dataset(ensure_dataset(Path(data_dir), subjects=subjects, minutes=minutes, seed=seed))
     held_out = recordings[-1].subject
     rec = next(r for r in recordings if r.subject == held_out)
-    print("2/7 brain responses")
+    step(2, "brain responses")
     paths = plot_erps(recordings, out_dir)
-    print(f"3/7 training on {len(recordings) - 1} subjects (sub-{held_out} held out)")
+    step(3, f"training on {len(recordings) - 1} subjects (sub-{held_out} held out)")
     trained = train_models(recordings, Path(registry), held_out, size=size)
-    print(f"4/7 cross-subject and pseudo-online reports ({size.report_folds} subject folds)")
-    reports = run_reports(recordings, out_dir, size=size)
+    step(4, f"cross-subject, pseudo-online report ({size.report_folds} subject folds)")
+    report = run_report(recordings, out_dir, size=size)
     port = _free_port()
     log = out_dir / "server.log"
-    print(f"5/7 serving {registry} on http://127.0.0.1:{port} (server log: {log})")
+    step(5, f"serving {registry} on http://127.0.0.1:{port} (server log: {log})")
     server = start_server(Path(registry), port, log)
     try:
-        print(f"6/7 labelling sub-{held_out}'s frames over HTTP")
+        step(6, f"labelling sub-{held_out}'s frames over HTTP")
         url = f"http://127.0.0.1:{port}/v1/models/demo-riemann"
         labels_path = out_dir / f"labels-sub-{held_out}.parquet"
         labels = label_over_http(rec, url, labels_path)
     finally:
         stop_server(server)
-    print(f"7/7 a live session over LSL: sub-{held_out}'s first 60 s replayed at 4x into demo-riemann")
+    step(7, f"a live session over LSL: sub-{held_out}'s first 60 s replayed at 4x into demo-riemann")
     live = run_live(rec, trained["demo-riemann"][1], out_dir)
     summary = {
         "simulated": True,
@@ -387,11 +391,10 @@ def run_demo(out_dir: Path = Path("out/demo"), data_dir: Path = Path("data/sim")
                    for name, (b, path) in trained.items()},
         "held_out": {"subject": held_out, "model": labels["model"].iloc[0], "labels_path": str(labels_path),
                      "labels": label_summary(labels, rec)},
-        "reports": {scheme: {"report": str(r["report"]), "summary": str(r["summary"]), "n_folds": r["n_folds"],
-                             "pipelines": {n: {k: e[k] for k in ("auc_mean", "auc_sd", "detected_pct",
-                                                                 "lead_ms_median", "false_alarms_per_min") if k in e}
-                                           for n, e in r["pipelines"].items()}}
-                    for scheme, r in reports.items()},
+        "report": {"report": str(report["report"]), "summary": str(report["summary"]), "n_folds": report["n_folds"],
+                   "pipelines": {n: {k: e[k] for k in ("auc_mean", "auc_sd", "detected_pct", "lead_ms_median",
+                                                       "false_alarms_per_min") if k in e}
+                                 for n, e in report["pipelines"].items()}},
         "live": {"scores": str(out_dir / "live-scores.parquet"),
                  **{k: live[k] for k in ("n_scored", "n_skipped", "n_lost_samples", "added_ms_p50", "added_ms_p99")}},
         "figures": {k: str(paths[k]) for k in ("erp", "topomap")},
@@ -401,7 +404,7 @@ def run_demo(out_dir: Path = Path("out/demo"), data_dir: Path = Path("data/sim")
     (out_dir / "summary.json").write_text(json.dumps(summary, indent=2, default=float) + "\n", encoding="utf-8")
     print(format_summary(summary))
     paths.update({"demo-riemann": trained["demo-riemann"][1], "demo-eegnet": trained["demo-eegnet"][1],
-                  "report-cross": reports["cross"]["report"], "report-online": reports["online"]["report"],
+                  "report": report["report"],
                   "labels": labels_path, "server-log": log, "live-scores": out_dir / "live-scores.parquet",
                   "summary": out_dir / "summary.json"})
     return paths
@@ -410,7 +413,7 @@ def run_demo(out_dir: Path = Path("out/demo"), data_dir: Path = Path("data/sim")
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--data", type=Path, default=Path("data/sim"), help="simulated BIDS dataset")
-    parser.add_argument("--out", type=Path, default=Path("out/demo"), help="figures, reports, labels, summary")
+    parser.add_argument("--out", type=Path, default=Path("out/demo"), help="figures, report, labels, summary")
     parser.add_argument("--registry", type=Path, default=Path("models/registry"), help="where models are saved")
     parser.add_argument("--subjects", type=int, default=12)
     parser.add_argument("--minutes", type=float, default=10.0)

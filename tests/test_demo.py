@@ -14,7 +14,7 @@ def test_demo_runs_the_whole_loop_and_its_summary_matches_the_reports(sim_datase
 
     tiny = demo.DemoSize(cnn_max_epochs=2, cnn_patience=1, inner_folds=2, report_folds=3)
     paths = demo.run_demo(out_dir=tmp_path / "out", data_dir=sim_dataset, registry=tmp_path / "registry", size=tiny)
-    for key in ("erp", "topomap", "report-cross", "report-online", "labels", "summary", "server-log", "live-scores"):
+    for key in ("erp", "topomap", "report", "labels", "summary", "server-log", "live-scores"):
         assert paths[key].is_file(), key
     assert (tmp_path / "registry" / "demo-riemann" / "1" / "card.json").is_file()
     card = json.loads((tmp_path / "registry" / "demo-eegnet" / "1" / "card.json").read_text())
@@ -25,12 +25,12 @@ def test_demo_runs_the_whole_loop_and_its_summary_matches_the_reports(sim_datase
     assert labels["frame"].is_monotonic_increasing and len(labels) > 1000
 
     summary = json.loads(paths["summary"].read_text())
-    for scheme in ("cross", "online"):
-        report = json.loads((paths[f"report-{scheme}"].parent / "summary.json").read_text())
-        assert summary["reports"][scheme]["n_folds"] == report["n_folds"] == 3
-        assert set(report["pipelines"]) == {"lda-haufe", "riemann-xdawn-ts"}
-        for name, entry in summary["reports"][scheme]["pipelines"].items():
-            assert entry["auc_mean"] == pytest.approx(report["pipelines"][name]["auc_mean"], abs=1e-12)
+    report = json.loads((paths["report"].parent / "summary.json").read_text())
+    assert report["scheme"] == "online" and summary["report"]["n_folds"] == report["n_folds"] == 3
+    assert set(report["pipelines"]) == {"lda-haufe", "riemann-xdawn-ts"}
+    for name, entry in summary["report"]["pipelines"].items():
+        for key in ("auc_mean", "detected_pct", "false_alarms_per_min"):
+            assert entry[key] == pytest.approx(report["pipelines"][name][key], abs=1e-12)
     assert summary["held_out"]["labels"]["n_frames"] == len(labels)
     assert set(summary["models"]) == {"demo-riemann", "demo-eegnet"}
     assert all(0.0 <= m["held_out_auc"] <= 1.0 for m in summary["models"].values())
