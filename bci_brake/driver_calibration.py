@@ -288,8 +288,8 @@ def reliability_curve(y: np.ndarray, p: np.ndarray, n_bins: int = 10) -> dict:
             "n": [int(b.size) for b in bins]}
 
 
-def _normal_runs(p: np.ndarray, normal: np.ndarray) -> list[np.ndarray]:
-    """Contiguous stretches of `p` where `normal` holds."""
+def normal_stretches(p: np.ndarray, normal: np.ndarray) -> list[np.ndarray]:
+    """Contiguous stretches of `p` (n,) where `normal` (n,) holds."""
     edges = np.flatnonzero(np.diff(normal.astype(np.int8))) + 1
     return [seg for seg, ok in zip(np.split(p, edges), np.split(normal, edges)) if ok[0] and seg.size]
 
@@ -366,7 +366,7 @@ def fit_score_calibration(traces: list[Trace], far_per_min: float, rule: Detecti
                               "seconds of the training drives, got one")
     slope, intercept = _fit_logistic(z, y)
     p_cal = [_sigmoid(slope * zi + intercept) for zi in zs]
-    runs = [r for pi, ni in zip(p_cal, normals) for r in _normal_runs(pi, ni)]
+    runs = [r for pi, ni in zip(p_cal, normals) for r in normal_stretches(pi, ni)]
     if not runs:
         raise ValidationError("calibration: expected normal driving after the calibration seconds, got none")
     threshold = trace_far_threshold(runs, far_per_min, step_s, rule)

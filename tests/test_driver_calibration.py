@@ -132,3 +132,18 @@ def test_bundle_calibrates_to_a_driver_and_stays_one_door(synthetic_calibrated, 
     plain = bb.train(synthetic_windowset, pipeline="lda-haufe", progress=False)
     assert plain.score_calibration is None and plain.calibrate(new.eeg) is None
     assert plain.card["driver_calibration_missing"] == "trained without continuous recordings"
+
+
+def test_without_a_calibration_the_threshold_is_measured_on_the_drives_normal_driving(synthetic_recordings):
+    import bci_brake as bb
+    from bci_brake.driver_calibration import Drive
+    from tests.helpers import make_recording
+
+    recs = [*synthetic_recordings, make_recording(duration_s=150, seed=7, subject="03", erp_uv=8.0)]
+    ws = bb.extract_windows(recs, bb.WindowSpec())
+    drives = [Drive.from_recording(r, ws.ch_names) for r in recs]
+    model = bb.train(ws, pipeline="lda-haufe", progress=False, drives=drives, calibration_s=1000.0)  # too long
+    assert model.score_calibration is None and "longer than calibration_s" in model.card["driver_calibration_missing"]
+    far = model.card["metrics"]
+    assert far["threshold_far_measured_on"].startswith("out-of-fold traces of")
+    assert far["threshold_far_per_min"] <= 1.0 + 1e-9 and np.isfinite(model.card["threshold"])

@@ -246,12 +246,15 @@ def train(ws, pipeline="riemann-xdawn-ts", random_state: int = 0, threshold=None
     n_splits = config["inner_cv"]["n_splits"]
     gap_s = spec.length_s
     splits = inner_splits(groups, times, n_splits=n_splits, gap_s=gap_s, y=y)
-    runs = (normal_runs(ws.X, y, times, groups, ws.sfreq, spec.labels.normal_step_s)
-            if rule["method"] == "far" else [])
     trace_step = max(1, int(round(rule.get("step_s", FAR_DETECTOR["step_s"]) * ws.sfreq)))
     calibration_s = CALIBRATION_S if calibration_s is None else float(calibration_s)
     drives = [d.select(ws.input_ch_names) for d in (drives or ()) if d.subject in set(groups)]
-    subject_folds = np.unique(groups).size >= MIN_GROUPS_FOR_SUBJECT_FOLDS
+    # whole training drives scored out of fold calibrate the scores and hold the normal driving the threshold is
+    # measured on, so the stitched normal windows are not scored a second time
+    scores_drives = (bool(drives) and rule["method"] == "far"
+                     and np.unique(groups).size >= MIN_GROUPS_FOR_SUBJECT_FOLDS)
+    runs = (normal_runs(ws.X, y, times, groups, ws.sfreq, spec.labels.normal_step_s)
+            if rule["method"] == "far" and not scores_drives else [])
     oof = np.full(y.size, np.nan)
     traces, drive_traces = [], []
     fold_aucs = []
@@ -263,23 +266,29 @@ def train(ws, pipeline="riemann-xdawn-ts", random_state: int = 0, threshold=None
         oof[test_idx] = predict_positive(est, Xp[test_idx], groups=groups[test_idx])
         held_out = np.zeros(y.size, bool)
         held_out[test_idx] = True
-        # subject folds hold whole runs; a time block may split one, which then stays out of the traces
-        traces.extend(_normal_trace(est, pre, run, ws.X.shape[2], trace_step) for run in runs
-                      if held_out[run.index].all())
-        if subject_folds:
+        if scores_drives:
             trained_on = set(groups[train_idx])
             drive_traces.extend(_drive_trace(est, pre, d, ws.X.shape[2], trace_step / ws.sfreq, spec.labels)
                                 for d in drives if d.subject not in trained_on)
+        else:  # subject folds hold whole runs; a time block may split one, which then stays out of the traces
+            traces.extend(_normal_trace(est, pre, run, ws.X.shape[2], trace_step) for run in runs
+                          if held_out[run.index].all())
         if np.unique(y[test_idx]).size == 2:
             fold_aucs.append(float(roc_auc_score(y[test_idx], oof[test_idx])))
     scored = ~np.isnan(oof)
     if not fold_aucs or np.unique(y[scored]).size < 2:
         raise ValidationError("windows: expected inner folds holding both classes, got none; "
                               "more recordings or emergencies are needed")
-    thr, far = _threshold(rule, y[scored], oof[scored], traces, trace_step / ws.sfreq, spec.labels.normal_step_s)
     calibration, no_calibration = (_score_calibration(rule, drive_traces, calibration_s, trace_step / ws.sfreq)
                                    if drives else (None, "trained without continuous recordings"))
-    if calibration is not None:
+    if calibration is None:
+        from ..driver_calibration import normal_stretches
+
+        # the threshold's traces: the normal driving of the drives scored out of fold (or the stitched windows)
+        traces = traces or [r for tr in drive_traces for r in normal_stretches(tr.p_raw, tr.normal)]
+        thr, far = _threshold(rule, y[scored], oof[scored], traces, trace_step / ws.sfreq,
+                              spec.labels.normal_step_s)
+    else:
         thr = calibration.threshold
         minutes = sum(int(tr.normal.sum()) for tr in drive_traces) * calibration.step_s / 60.0
         far = {"threshold_far_per_min": calibration.far_per_min,
