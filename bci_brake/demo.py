@@ -306,7 +306,7 @@ def format_summary(summary: dict) -> str:
     return "\n".join(lines)
 
 
-def run_live(recording, model_path: Path, out_dir: Path, eeg_s: float = 60.0, speed: float = 4.0) -> dict:
+def run_live(recording, model_path: Path, out_dir: Path, eeg_s: float = 60.0, speed: float = 8.0) -> dict:
     """Replay the first `eeg_s` seconds of `recording` over LSL (loopback only) at `speed` × real time into a live
     session of the model, as ``bci-brake replay`` and ``bci-brake live`` would in two shells.
 
@@ -377,7 +377,7 @@ def run_demo(out_dir: Path = Path("out/demo"), data_dir: Path = Path("data/sim")
         labels = label_over_http(rec, url, labels_path)
     finally:
         stop_server(server)
-    step(7, f"a live session over LSL: sub-{held_out}'s first 60 s replayed at 4x into demo-riemann")
+    step(7, f"a live session over LSL: sub-{held_out}'s first 60 s replayed at 8x into demo-riemann")
     live = run_live(rec, trained["demo-riemann"][1], out_dir)
     summary = {
         "simulated": True,

@@ -135,9 +135,14 @@ def fit_estimator(estimator, X, y, groups=None, times=None):
     return estimator.fit(X, y, **kwargs)
 
 
+def takes_groups(estimator) -> bool:
+    """True when the estimator's ``predict_proba`` takes ``groups`` (per-subject re-centering)."""
+    return _accepts(estimator.predict_proba, "groups")
+
+
 def predict_positive(estimator, X, groups=None) -> np.ndarray:
     """Probability of class 1, shape (n,), passing `groups` where ``predict_proba`` takes them (per-subject
     re-centering of held-out subjects)."""
-    if groups is not None and _accepts(estimator.predict_proba, "groups"):
+    if groups is not None and takes_groups(estimator):
         return estimator.predict_proba(X, groups=groups)[:, 1]
     return estimator.predict_proba(X)[:, 1]

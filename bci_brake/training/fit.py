@@ -73,17 +73,29 @@ def _inner_cv_description(groups: np.ndarray, n_splits: int, gap_s: float) -> st
             f"held-out ones dropped")
 
 
-def _continuous_scores(est, pre, data: np.ndarray, ends: np.ndarray, n_times: int, subject: str) -> np.ndarray:
-    """Out-of-fold scores of the windows of `data` (channels, samples) ending at `ends`, shape (n_ends,)."""
-    from ..pipelines.splits import predict_positive
+def _trace_scorer(est, pre, n_times: int):
+    """``score(data, ends, subject)``: out-of-fold scores, shape (n_ends,), of the windows of `data` (channels,
+    samples) ending at `ends`, under an inner fold's estimator.
 
-    return np.concatenate([predict_positive(est, Xp, groups=np.full(len(Xp), subject))
-                           for Xp in pre.iter_transform_continuous(data, ends, n_times, chunk=4096)])
+    Where the compiled path covers the estimator (Riemannian pipelines, equal to the stock estimator within 1e-9)
+    it scores the recording as serving does, about four times faster than filtering and classifying each window;
+    a model that re-centres per subject is given the subject. The estimator is converted to stock pyRiemann
+    types in place (the fold is done with it)."""
+    from ..compiled import compile_fast_path
+    from ..pipelines.riemann import as_pyriemann
+    from ..pipelines.splits import predict_positive, takes_groups
+
+    fast = None if takes_groups(est) else compile_fast_path(pre, as_pyriemann(est), n_times)
+    if fast is not None:
+        return lambda data, ends, subject: np.asarray(fast.continuous(data, ends), dtype=np.float64)
+    return lambda data, ends, subject: np.concatenate([
+        predict_positive(est, Xp, groups=np.full(len(Xp), subject))
+        for Xp in pre.iter_transform_continuous(data, ends, n_times, chunk=4096)])
 
 
-def _normal_trace(est, pre, run, n_times: int, step: int) -> np.ndarray:
+def _normal_trace(score, run, n_times: int, step: int) -> np.ndarray:
     """Out-of-fold scores of one stretch of normal driving every `step` samples, shape (n_scored,)."""
-    return _continuous_scores(est, pre, run.data, run.ends(n_times, step), n_times, run.subject)
+    return score(run.data, run.ends(n_times, step), run.subject)
 
 
 def _threshold(rule: dict, y: np.ndarray, p: np.ndarray, traces: list, step_s: float,
@@ -106,12 +118,12 @@ def _threshold(rule: dict, y: np.ndarray, p: np.ndarray, traces: list, step_s: f
                  "threshold_far_measured_on": f"non-target windows every {normal_step_s:g} s{why}"}
 
 
-def _drive_trace(est, pre, drive, n_times: int, step_s: float, labels):
+def _drive_trace(score, drive, n_times: int, step_s: float, labels):
     """Out-of-fold raw scores of a whole training drive every `step_s`, with its truth."""
     from ..driver_calibration import Trace
 
     ends = drive.ends(n_times, step_s)
-    p = _continuous_scores(est, pre, drive.eeg, ends, n_times, drive.subject)
+    p = score(drive.eeg, ends, drive.subject)
     t = ends / drive.sfreq
     intention, normal = drive.truth(t, labels)
     return Trace(drive.subject, t, p, intention, normal)
@@ -266,12 +278,13 @@ def train(ws, pipeline="riemann-xdawn-ts", random_state: int = 0, threshold=None
         oof[test_idx] = predict_positive(est, Xp[test_idx], groups=groups[test_idx])
         held_out = np.zeros(y.size, bool)
         held_out[test_idx] = True
+        score = _trace_scorer(est, pre, ws.X.shape[2])
         if scores_drives:
             trained_on = set(groups[train_idx])
-            drive_traces.extend(_drive_trace(est, pre, d, ws.X.shape[2], trace_step / ws.sfreq, spec.labels)
+            drive_traces.extend(_drive_trace(score, d, ws.X.shape[2], trace_step / ws.sfreq, spec.labels)
                                 for d in drives if d.subject not in trained_on)
         else:  # subject folds hold whole runs; a time block may split one, which then stays out of the traces
-            traces.extend(_normal_trace(est, pre, run, ws.X.shape[2], trace_step) for run in runs
+            traces.extend(_normal_trace(score, run, ws.X.shape[2], trace_step) for run in runs
                           if held_out[run.index].all())
         if np.unique(y[test_idx]).size == 2:
             fold_aucs.append(float(roc_auc_score(y[test_idx], oof[test_idx])))
