@@ -21,6 +21,7 @@ import socket
 import subprocess
 import sys
 import time
+import warnings
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
@@ -420,6 +421,9 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--full", action="store_true",
                         help="the shipped CNN configuration (20 epochs, 3 inner folds) and 4 report folds")
     args = parser.parse_args(argv)
+    # joblib's process pool replaces a worker whose memory grew (the fold data it holds) and warns about it; the
+    # folds still run, and the warning would be the only traceback-like text of a newcomer's terminal
+    warnings.filterwarnings("ignore", message="A worker stopped while some jobs were given", category=UserWarning)
     run_demo(args.out, args.data, args.registry, subjects=args.subjects, minutes=args.minutes,
              size=FULL if args.full else QUICK)
 
