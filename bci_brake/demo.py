@@ -40,8 +40,8 @@ class DemoSize:
     cnn_max_epochs, cnn_patience : int or None
         EEGNet's epoch budget and early-stopping patience.
     inner_folds : int or None
-        Inner folds whose out-of-fold scores (and 50 ms normal-driving traces) choose each model's threshold,
-        in training and in every report fold; each inner fold fits the model once more.
+        Inner folds whose out-of-fold scores and 50 ms traces of the held-out drives calibrate each model and
+        choose its threshold, in training and in every report fold; each inner fold fits the model once more.
     report_folds : int
         Subject folds (GroupKFold) of the cross-subject, pseudo-online report.
     """

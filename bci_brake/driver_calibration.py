@@ -392,5 +392,6 @@ __all__ = [
     "expected_calibration_error",
     "fit_score_calibration",
     "logit",
+    "normal_stretches",
     "reliability_curve",
 ]

@@ -9,7 +9,7 @@ import pytest
 
 @pytest.mark.slow
 @pytest.mark.integration
-def test_demo_runs_the_whole_loop_and_its_summary_matches_the_reports(sim_dataset, tmp_path, capsys):
+def test_demo_runs_the_whole_loop_and_its_summary_matches_the_report(sim_dataset, tmp_path, capsys):
     import bci_brake.demo as demo
 
     tiny = demo.DemoSize(cnn_max_epochs=2, cnn_patience=1, inner_folds=2, report_folds=3)

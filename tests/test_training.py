@@ -139,7 +139,8 @@ def test_cli_train_out_and_registry(sim_dataset, tmp_path, capsys):
     shown = capsys.readouterr().out
     assert "model:        haufe@2" in shown
     # one training driver: no subject folds, so no new-driver calibration, and the card says why
-    assert "new driver:   no calibration (needs continuous recordings of at least three training subjects" in shown
+    assert ("new driver:   no calibration (needs a continuous recording of every training subject, and three or "
+            "more subjects") in shown
 
 
 @pytest.mark.parametrize(
@@ -174,3 +175,31 @@ def _run(argv):
         main(argv)
     except SystemExit as exc:  # typer exits 0 after a command in standalone mode
         assert exc.code in (0, None), f"{argv} exited {exc.code}"
+
+
+@pytest.mark.parametrize("pipeline", ["riemann-xdawn-ts", "riemann-mdm"])
+def test_inner_fold_traces_on_the_compiled_path_equal_the_stock_estimator(synthetic_recordings, pipeline):
+    import copy
+
+    from bci_brake.compiled import compile_fast_path
+    from bci_brake.driver_calibration import Drive
+    from bci_brake.pipelines.config import build_estimator, build_preprocessor, load_pipeline_config
+    from bci_brake.pipelines.riemann import as_pyriemann
+    from bci_brake.pipelines.splits import fit_estimator, predict_positive
+    from bci_brake.training.fit import _trace_scorer
+
+    ws = bb.extract_windows(synthetic_recordings[:1], bb.WindowSpec())
+    config = load_pipeline_config(pipeline)
+    pre = build_preprocessor(config, ws.sfreq, ws.spec.window_s, n_eeg=len(ws.ch_names))
+    est = fit_estimator(build_estimator(config, pre.model_sfreq_, random_state=0), pre.transform(ws.X),
+                        np.asarray(ws.y), groups=np.asarray(ws.subject), times=np.asarray(ws.t))
+    n = ws.X.shape[2]
+    assert compile_fast_path(pre, as_pyriemann(copy.deepcopy(est)), n) is not None  # the compiled path is taken
+    before = repr(est)
+    drive = Drive.from_recording(synthetic_recordings[1], ws.ch_names)
+    ends = drive.ends(n, 0.05)[::4]
+    X = np.stack([drive.eeg[:, e - n + 1 : e + 1] for e in ends])
+    expected = predict_positive(est, pre.transform(X))
+    np.testing.assert_allclose(_trace_scorer(est, pre, n)(drive.eeg, ends, drive.subject), expected, rtol=0,
+                               atol=1e-9)
+    assert repr(est) == before  # the fold's own estimator is left as it was

@@ -78,14 +78,19 @@ def _trace_scorer(est, pre, n_times: int):
     samples) ending at `ends`, under an inner fold's estimator.
 
     Where the compiled path covers the estimator (Riemannian pipelines, equal to the stock estimator within 1e-9)
-    it scores the recording as serving does, about four times faster than filtering and classifying each window;
-    a model that re-centres per subject is given the subject. The estimator is converted to stock pyRiemann
-    types in place (the fold is done with it)."""
-    from ..compiled import compile_fast_path
-    from ..pipelines.riemann import as_pyriemann
-    from ..pipelines.splits import predict_positive, takes_groups
+    it scores the recording as serving does, about four times faster than filtering and classifying each window
+    (a stock-pyRiemann copy is compiled; the fold's estimator is left as it is). A model that re-centres per
+    subject is given the subject on the stock path."""
+    import copy
 
-    fast = None if takes_groups(est) else compile_fast_path(pre, as_pyriemann(est), n_times)
+    from ..compiled import compile_fast_path
+    from ..pipelines.calibration import PlattCalibratedClassifier
+    from ..pipelines.riemann import RecenteredClassifier, as_pyriemann
+    from ..pipelines.splits import predict_positive
+
+    inner = est.estimator_ if isinstance(est, PlattCalibratedClassifier) else est
+    fast = (None if isinstance(inner, RecenteredClassifier)
+            else compile_fast_path(pre, as_pyriemann(copy.deepcopy(est)), n_times))
     if fast is not None:
         return lambda data, ends, subject: np.asarray(fast.continuous(data, ends), dtype=np.float64)
     return lambda data, ends, subject: np.concatenate([
@@ -100,8 +105,9 @@ def _normal_trace(score, run, n_times: int, step: int) -> np.ndarray:
 
 def _threshold(rule: dict, y: np.ndarray, p: np.ndarray, traces: list, step_s: float,
                normal_step_s: float) -> tuple[float, dict]:
-    """The threshold and the card's false-alarm fields: measured on normal-driving traces where the windows
-    could be stitched (see :mod:`~bci_brake.training.thresholds`), else estimated from the windows."""
+    """The threshold and the card's false-alarm fields: measured on out-of-fold normal-driving traces (the
+    training drives' normal stretches, or the windows stitched into runs; see
+    :mod:`~bci_brake.training.thresholds`), else estimated from the windows."""
     from ..detection import DetectionRule
     from .thresholds import choose_threshold, far_per_min, trace_far_per_min, trace_far_threshold
 
@@ -137,7 +143,7 @@ def _score_calibration(rule: dict, drive_traces: list, calibration_s: float, ste
     if rule["method"] != "far":
         return None, f"needs a far threshold rule, got {rule['method']}"
     if not drive_traces:
-        return None, "needs continuous recordings of at least three training subjects (subject folds)"
+        return None, "needs a continuous recording of every training subject, and three or more subjects"
     detector = DetectionRule.from_threshold_rule(rule)
     try:
         return fit_score_calibration(drive_traces, rule["far_per_min"], detector, calibration_s, step_s), None
@@ -205,11 +211,13 @@ def train(ws, pipeline="riemann-xdawn-ts", random_state: int = 0, threshold=None
         Model name (default: the pipeline's name).
     drives : sequence of Drive, optional
         Continuous recordings of the training subjects (:class:`~bci_brake.driver_calibration.Drive`, with the
-        windows' aux channels too). With
-        them (and subject folds, i.e. three or more subjects) the inner folds also score every held-out drive
-        every 50 ms, and the bundle gets a new-driver score calibration fitted on those out-of-fold traces:
-        calibrated ``p`` and a threshold that keeps the false-alarm budget on a driver it never saw (see
-        :mod:`~bci_brake.driver_calibration`). Without them the scores are posteriors under equal priors.
+        windows' aux channels too). With a drive for every training subject, a ``far`` rule and subject folds
+        (three or more subjects), the inner folds score every held-out drive every ``step_s`` of the rule
+        (50 ms by default) instead of the normal-driving windows stitched into runs, and the bundle gets a
+        new-driver score calibration fitted on those out-of-fold traces: calibrated ``p`` and a threshold that
+        keeps the false-alarm budget on a driver it never saw (see :mod:`~bci_brake.driver_calibration`); should
+        the calibration not fit, the threshold is measured on the drives' normal stretches. Without drives the
+        scores are posteriors under equal priors.
     calibration_s : float, optional
         Seconds of a new driver's unlabelled EEG the calibration uses
         (default :data:`~bci_brake.driver_calibration.CALIBRATION_S`).
@@ -263,7 +271,7 @@ def train(ws, pipeline="riemann-xdawn-ts", random_state: int = 0, threshold=None
     drives = [d.select(ws.input_ch_names) for d in (drives or ()) if d.subject in set(groups)]
     # whole training drives scored out of fold calibrate the scores and hold the normal driving the threshold is
     # measured on, so the stitched normal windows are not scored a second time
-    scores_drives = (bool(drives) and rule["method"] == "far"
+    scores_drives = (rule["method"] == "far" and {d.subject for d in drives} >= set(groups)
                      and np.unique(groups).size >= MIN_GROUPS_FOR_SUBJECT_FOLDS)
     runs = (normal_runs(ws.X, y, times, groups, ws.sfreq, spec.labels.normal_step_s)
             if rule["method"] == "far" and not scores_drives else [])
@@ -278,7 +286,7 @@ def train(ws, pipeline="riemann-xdawn-ts", random_state: int = 0, threshold=None
         oof[test_idx] = predict_positive(est, Xp[test_idx], groups=groups[test_idx])
         held_out = np.zeros(y.size, bool)
         held_out[test_idx] = True
-        score = _trace_scorer(est, pre, ws.X.shape[2])
+        score = _trace_scorer(est, pre, ws.X.shape[2]) if scores_drives or runs else None
         if scores_drives:
             trained_on = set(groups[train_idx])
             drive_traces.extend(_drive_trace(score, d, ws.X.shape[2], trace_step / ws.sfreq, spec.labels)

@@ -6,8 +6,9 @@ Two rules:
 - ``far``: the lowest threshold whose false alarms stay within a target rate per minute of normal driving.
 
 For ``far`` the false-alarm rate is measured the way a live session meets it: out-of-fold score *traces* of the
-training subjects' continuous normal driving (rebuilt from the overlapping normal-driving windows, see
-:mod:`~bci_brake.training.normal_traces`), scored every ``step_s`` and turned into alarms by the live
+training subjects' continuous normal driving (the normal stretches of their whole drives when training has them,
+else rebuilt from the overlapping normal-driving windows, see :mod:`~bci_brake.training.normal_traces`), scored
+every ``step_s`` and turned into alarms by the live
 :class:`~bci_brake.detection.DetectionRule` (refractory period included). When the windows cannot be stitched
 (windows shorter than their spacing, or no regular normal-driving grid), the rate falls back to the fraction of
 non-target windows above threshold times ``60 / normal_step_s``, which undercounts brief crossings between grid
