@@ -12,17 +12,15 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from ..detection import SCORING_STEP_S
 from ..driver_calibration import Drive
 from ..pipelines.config import pipeline_signals
 from ..recording import Recording
-from ..validation import ConfigError, ValidationError, check_output_dir, check_positive
+from ..validation import ConfigError, ValidationError, check_output_dir
 from ..windows import WindowSet, WindowSpec, extract_windows, sliding_windows
 from .cache import FoldCache, config_digest, data_fingerprint, strict_json
 from .metrics import DetectionRule
 from .results import (
     COLUMNS,
-    ONLINE_COLUMNS,
     RecordingTruth,
     add_calibration,
     add_event_level,
@@ -31,7 +29,7 @@ from .results import (
     summarize,
 )
 from .runner import CALIBRATION_S, CALIBRATION_STEP_S, EvalData, FoldTask, run_fold
-from .schemes import SCHEMES, Fold, cross_subject_folds, train_test_distance_s, within_subject_folds
+from .schemes import EvaluationScheme, Fold, as_scheme, train_test_distance_s
 from .signals import signal_comparison
 
 #: The literature baseline every comparison includes unless asked not to.
@@ -47,8 +45,8 @@ class EvaluationResult:
     Attributes
     ----------
     results : DataFrame
-        One row per subject × pipeline × fold (columns: see :data:`.results.COLUMNS`, plus
-        :data:`.results.ONLINE_COLUMNS` for ``online``).
+        One row per subject × pipeline × fold (columns: see :data:`.results.COLUMNS`, plus the scheme's
+        :attr:`~.schemes.EvaluationScheme.result_columns`).
     summary : dict
         Per pipeline mean ± sd of the metrics, pairwise statistics, data source, settings, versions, command.
     paths : dict
@@ -67,7 +65,7 @@ class EvaluationResult:
 def evaluate(
     data_or_recordings,
     pipelines: Sequence[str] = ("riemann-xdawn-ts",),
-    scheme: str = "cross",
+    scheme: EvaluationScheme | str = "cross",
     out: str | os.PathLike | None = None,
     scheduler: str | None = None,
     n_jobs: int | None = None,
@@ -78,12 +76,12 @@ def evaluate(
     *,
     baseline: bool = True,
     subjects: Sequence[str] | None = None,
-    n_blocks: int = 5,
+    n_blocks: int | None = None,
     gap_s: float | None = None,
     n_folds: int | None = None,
-    step_s: float = SCORING_STEP_S,
+    step_s: float | None = None,
     rule: DetectionRule | None = None,
-    n_permutations: int = 200,
+    n_permutations: int | None = None,
     report: bool = True,
 ) -> EvaluationResult:
     """Evaluate pipelines within subjects, across subjects, or pseudo-online.
@@ -95,9 +93,10 @@ def evaluate(
         :func:`bci_brake.read_dataset`), or recordings already read.
     pipelines : sequence of str
         Pipeline names (``bci_brake.pipelines.list_pipelines()``) or YAML paths.
-    scheme : {"within", "cross", "online"}
-        See :mod:`bci_brake.evaluation.schemes`; ``online`` trains as ``cross`` and slides the bundle over the
-        held-out subject's continuous recordings every `step_s`.
+    scheme : EvaluationScheme or {"within", "cross", "online"}
+        A :class:`~.schemes.WithinSubject`, :class:`~.schemes.CrossSubject` or :class:`~.schemes.PseudoOnline`
+        (``online`` trains as ``cross`` and slides the bundle over the held-out subject's continuous recordings
+        every ``step_s``), or its name, built with the scheme options below (:func:`~.schemes.scheme_from_name`).
     out : path-like, optional
         Folder for ``report.html``, ``results.csv``, ``summary.json``, the figure PNGs and the fold cache
         (``.cache/``); nothing is written without it.
@@ -118,16 +117,12 @@ def evaluate(
         Add :data:`BASELINE` (Haufe 2011 LDA) when absent.
     subjects : sequence of str, optional
         Evaluate only these subjects (with a path).
-    n_blocks, gap_s : int, float
-        ``within``: chronological blocks per subject and the train/test gap (default: the raw window length).
-    n_folds : int, optional
-        ``cross``/``online``: GroupKFold folds over subjects instead of leave-one-subject-out.
-    step_s : float
-        ``online``: trace step, seconds.
-    rule : DetectionRule, optional
-        ``online``: alarm and detection rule.
-    n_permutations : int
-        Label permutations per fold and subject for the chance level.
+    n_blocks, gap_s, n_folds, step_s, rule, n_permutations : optional
+        Scheme options with a scheme *name* (see the scheme classes; None: the scheme's default; options of
+        other schemes are ignored): ``within`` blocks per subject and train/test gap (s, default the raw window
+        length); ``cross``/``online`` GroupKFold folds over subjects instead of leave-one-subject-out;
+        ``online`` trace step (s) and alarm rule; label permutations per fold and subject for the chance level.
+        A scheme object carries its own: any of these beside one is a :class:`~bci_brake.validation.ConfigError`.
     report : bool
         Write ``report.html`` and the figures (with `out`).
 
@@ -136,107 +131,171 @@ def evaluate(
     EvaluationResult
     """
     t_start = time.perf_counter()
-    if scheme not in SCHEMES:
-        raise ConfigError(f"scheme: expected one of {', '.join(SCHEMES)}, got {scheme!r}")
-    check_positive(step_s, "step_s")
-    if int(n_permutations) != n_permutations or n_permutations < 1:
-        raise ConfigError(f"n_permutations: expected a positive integer, got {n_permutations!r}")
+    options = {"n_blocks": n_blocks, "gap_s": gap_s, "n_folds": n_folds, "step_s": step_s, "rule": rule,
+               "n_permutations": n_permutations}
+    scheme = as_scheme(scheme, **{k: v for k, v in options.items() if v is not None})  # None: not given
     spec = spec or WindowSpec()
     if spec.anchor == "sliding":
         raise ConfigError("spec: expected event-locked training windows (anchor stimulus or pedal), got sliding")
-    rule = rule or DetectionRule()
-    from ..parallel import parse_scheduler, run_tasks
+    from ..parallel import parse_scheduler
 
     parse_scheduler(scheduler)  # a typo fails now, not after the windows are cut
     if out is not None:
         out = check_output_dir(out)  # likewise an unwritable --out
     names, configs, added = _pipelines(pipelines, baseline)
     recs, source = _recordings(data_or_recordings, subjects)
-    specs = _window_groups(configs, spec)
-    aux = list(dict.fromkeys(a for c in configs.values() for a in c.get("aux_ch_names", [])))
-    datas = _prepare_groups(recs, specs, scheme, progress, aux)
-    data = datas[_spec_key(spec)]
-    folds = _folds(data, scheme, n_blocks, gap_s, n_folds)
-    group_folds = {key: folds if key == _spec_key(spec) else _same_folds(folds, d, scheme, n_blocks, gap_s, n_folds)
-                   for key, d in datas.items()}
 
-    settings = {"scheme": scheme, "n_blocks": n_blocks if scheme == "within" else None,
-                "gap_s": (spec.length_s if gap_s is None else float(gap_s)) if scheme == "within" else None,
-                "n_folds": n_folds, "step_s": float(step_s) if scheme == "online" else None,
-                "calibration_s": CALIBRATION_S, "calibration_step_s": CALIBRATION_STEP_S}
-    cache = None
+    cut = _cut(recs, configs, spec, scheme, progress)
+    settings = {**scheme.fold_settings(spec), "calibration_s": CALIBRATION_S, "calibration_step_s": CALIBRATION_STEP_S}
+    cache = FoldCache(out / ".cache", _fingerprint(cut.datas, recs, spec, scheme)) if out is not None else None
+    outputs, n_computed = _run_folds(cut, configs, settings, scheme, cache, scheduler, n_jobs, progress,
+                                     int(random_state))
+    results, details = _score(cut, outputs, recs, spec, scheme, int(random_state))
+    summary = _summary(cut, results, details, configs, settings, scheme, spec, int(random_state))
+
+    ws = cut.main.ws
+    summary.update({
+        "pipelines_evaluated": names,
+        "baseline_added": added,
+        "data": {"source": source, "n_subjects": len(ws.subjects), "subjects": ws.subjects,
+                 "n_recordings": len(recs), "recordings": [r.source or r.key for r in recs],
+                 "hours": sum(r.duration_s for r in recs) / 3600.0, "n_windows": ws.class_counts(),
+                 "simulated": any(r.simulated for r in recs), "all_simulated": all(r.simulated for r in recs)},
+        "simulated": any(r.simulated for r in recs),
+        "n_folds": cut.n_folds,
+        "n_folds_computed": n_computed,
+        "n_folds_cached": len(names) * cut.n_folds - n_computed,
+        "libraries": _library_versions(),
+        "command": command or _python_command(data_or_recordings, names, scheme.name),
+        "runtime_s": time.perf_counter() - t_start,
+    })
+    paths = {}
     if out is not None:
-        cache = FoldCache(out / ".cache", _fingerprint(datas, recs, spec, scheme))
-    from .. import __version__
+        paths = _write_outputs(out, results, summary, details, recs, ws.ch_names, spec, scheme, report)
+    return EvaluationResult(results=results, summary=summary, paths=paths, details=details)
 
-    key_of = {n: _spec_key(_pipeline_spec(configs[n], spec)) for n in names}
-    digests = {n: config_digest({"pipeline": configs[n], "spec": datas[key_of[n]].ws.spec.to_dict(),
-                                 "seed": int(random_state), "settings": settings, "format": FOLD_FORMAT,
+
+@dataclass
+class _Cut:
+    """The evaluation's windows and folds: one :class:`EvalData` and fold list per distinct training window spec.
+
+    Attributes
+    ----------
+    datas : dict
+        ``{spec key: EvalData}``, the evaluation's own windows under :attr:`key`.
+    folds : dict
+        ``{spec key: list of Fold}``: the same held-out data in every group.
+    key : str
+        The group of the evaluation's own windows.
+    key_of : dict
+        ``{pipeline: spec key}``: the group of each pipeline's training windows.
+    """
+
+    datas: dict[str, EvalData]
+    folds: dict[str, list[Fold]]
+    key: str
+    key_of: dict[str, str]
+
+    @property
+    def main(self) -> EvalData:
+        return self.datas[self.key]
+
+    @property
+    def n_folds(self) -> int:
+        """Folds per pipeline."""
+        return len(self.folds[self.key])
+
+    def min_distance_s(self) -> float:
+        """Smallest distance (s) between the raw extents of a training and a test window over the folds."""
+        return min((train_test_distance_s(self.main.ws, self.main.segment, f) for f in self.folds[self.key]),
+                   default=np.inf)
+
+
+def _cut(recs: list[Recording], configs: dict, spec: WindowSpec, scheme: EvaluationScheme, progress: bool) -> _Cut:
+    """Windows of every training window group; the scheme's folds on `spec`'s windows, matching ones on the rest."""
+    aux = list(dict.fromkeys(a for c in configs.values() for a in c.get("aux_ch_names", [])))
+    datas = _prepare_groups(recs, _window_groups(configs, spec), scheme.scores_traces, progress, aux)
+    key = _spec_key(spec)
+    folds = scheme.folds(datas[key].ws, datas[key].segment)
+    group_folds = {k: folds if k == key else scheme.folds_like(folds, d.ws, d.segment) for k, d in datas.items()}
+    return _Cut(datas, group_folds, key, {n: _spec_key(_pipeline_spec(c, spec)) for n, c in configs.items()})
+
+
+def _run_folds(cut: _Cut, configs: dict, settings: dict, scheme: EvaluationScheme, cache: FoldCache | None,
+               scheduler, n_jobs, progress: bool, random_state: int) -> tuple[dict, int]:
+    """Every (pipeline, fold) output, from the cache where it is, else run (and cached as each finishes).
+
+    Returns
+    -------
+    outputs : dict
+        ``{(pipeline, fold name): fold result}`` (:func:`~.runner.run_fold`).
+    n_computed : int
+        Folds run (not from the cache).
+    """
+    from .. import __version__
+    from ..parallel import run_tasks
+
+    digests = {n: config_digest({"pipeline": c, "spec": cut.datas[cut.key_of[n]].ws.spec.to_dict(),
+                                 "seed": random_state, "settings": settings, "format": FOLD_FORMAT,
                                  "bci_brake": __version__})
-               for n in names}
+               for n, c in configs.items()}
     outputs, pending = {}, []
-    for n in names:
-        for f in group_folds[key_of[n]]:
-            hit = cache.load(_safe(n), digests[n], scheme, f.name) if cache else None
+    for n, c in configs.items():
+        for f in cut.folds[cut.key_of[n]]:
+            hit = cache.load(_safe(n), digests[n], scheme.name, f.name) if cache else None
             if hit is not None:
                 outputs[(n, f.name)] = hit
             else:
-                pending.append(FoldTask(pipeline=n, config=configs[n], fold=f, random_state=int(random_state),
-                                        step_s=float(step_s), data_key=key_of[n]))
+                pending.append(FoldTask(pipeline=n, config=c, fold=f, random_state=random_state, scheme=scheme,
+                                        data_key=cut.key_of[n]))
 
     def checkpoint(i: int, res: dict) -> None:
         task = pending[i]
         outputs[(task.pipeline, task.fold.name)] = res
         if cache:
-            cache.save(_safe(task.pipeline), digests[task.pipeline], scheme, task.fold.name, res)
+            cache.save(_safe(task.pipeline), digests[task.pipeline], scheme.name, task.fold.name, res)
 
     run_tasks(run_fold, pending, scheduler=scheduler, n_jobs=n_jobs, progress=progress,
-              desc=f"{scheme} folds", on_result=checkpoint, shared=datas)
+              desc=f"{scheme.name} folds", on_result=checkpoint, shared=cut.datas)
+    return outputs, len(pending)
 
-    truths = [RecordingTruth.from_recording(r, spec.labels, rule) for r in recs] if scheme == "online" else None
-    rows, details = [], {n: {} for n in names}
-    for n in names:
-        for f in group_folds[key_of[n]]:
-            r, d = fold_rows(scheme, n, f, outputs[(n, f.name)], truths, spec.labels, rule, n_permutations,
+
+def _score(cut: _Cut, outputs: dict, recs: list[Recording], spec: WindowSpec, scheme: EvaluationScheme,
+           random_state: int) -> tuple[pd.DataFrame, dict]:
+    """The results table (one row per subject × pipeline × fold) and ``{pipeline: {subject: details}}``."""
+    truths, rule = None, None
+    if scheme.scores_traces:  # traces are scored against each recording's events with the scheme's alarm rule
+        rule = scheme.rule
+        truths = [RecordingTruth.from_recording(r, spec.labels, rule) for r in recs]
+    rows, details = [], {n: {} for n in cut.key_of}
+    for n, key in cut.key_of.items():
+        for f in cut.folds[key]:
+            r, d = fold_rows(scheme, n, f, outputs[(n, f.name)], truths, spec.labels, rule, scheme.n_permutations,
                              random_state)
             rows.extend(r)
             for s, v in d.items():
                 _pool(details[n], s, v)
-    columns = list(COLUMNS) + (list(ONLINE_COLUMNS) if scheme == "online" else [])
-    results = pd.DataFrame(rows, columns=columns)
+    return pd.DataFrame(rows, columns=[*COLUMNS, *scheme.result_columns]), details
+
+
+def _summary(cut: _Cut, results: pd.DataFrame, details: dict, configs: dict, settings: dict,
+             scheme: EvaluationScheme, spec: WindowSpec, random_state: int) -> dict:
+    """:func:`~.results.summarize` plus the trace metrics (when scored), the scheme and its settings."""
     summary = summarize(results, scheme)
-    if scheme == "online":
+    if scheme.scores_traces:
         add_pooled_leads(summary, details)
-        add_event_level(summary, details, results, rule, random_state)
-        summary["signal_comparison"] = signal_comparison(details, {n: pipeline_signals(configs[n]) for n in names})
+        add_event_level(summary, details, results, scheme.rule, random_state)
+        summary["signal_comparison"] = signal_comparison(details, {n: pipeline_signals(c) for n, c in configs.items()})
         add_calibration(summary, details)
-    min_gap = min((train_test_distance_s(data.ws, data.segment, f) for f in folds), default=np.inf)
     summary.update({
-        "scheme": scheme,
-        "scheme_description": describe_scheme(scheme, spec, settings, rule, len(folds)),
-        "settings": {**settings, "detection_rule": rule.to_dict() if scheme == "online" else None,
-                     "n_permutations": int(n_permutations), "random_state": int(random_state),
-                     "window_spec": spec.to_dict(), "min_train_test_distance_s": min_gap,
-                     "pipeline_window_specs": {n: datas[key_of[n]].ws.spec.to_dict() for n in names
-                                               if key_of[n] != _spec_key(spec)}},
-        "pipelines_evaluated": names,
-        "baseline_added": added,
-        "data": {"source": source, "n_subjects": len(data.ws.subjects), "subjects": data.ws.subjects,
-                 "n_recordings": len(recs), "recordings": [r.source or r.key for r in recs],
-                 "hours": sum(r.duration_s for r in recs) / 3600.0, "n_windows": data.ws.class_counts(),
-                 "simulated": any(r.simulated for r in recs), "all_simulated": all(r.simulated for r in recs)},
-        "simulated": any(r.simulated for r in recs),
-        "n_folds": len(folds),
-        "n_folds_computed": len(pending),
-        "n_folds_cached": len(names) * len(folds) - len(pending),
-        "libraries": _library_versions(),
-        "command": command or _python_command(data_or_recordings, names, scheme),
-        "runtime_s": time.perf_counter() - t_start,
+        "scheme": scheme.name,
+        "scheme_description": scheme.describe(spec, cut.n_folds),
+        "settings": {**settings, **scheme.scoring_settings(), "random_state": random_state,
+                     "window_spec": spec.to_dict(), "min_train_test_distance_s": cut.min_distance_s(),
+                     "pipeline_window_specs": {n: cut.datas[k].ws.spec.to_dict() for n, k in cut.key_of.items()
+                                               if k != cut.key}},
     })
-    paths = {}
-    if out is not None:
-        paths = _write_outputs(out, results, summary, details, recs, data.ws.ch_names, spec, report)
-    return EvaluationResult(results=results, summary=summary, paths=paths, details=details)
+    return summary
 
 
 def _pipelines(pipelines, baseline) -> tuple[list[str], dict, bool]:
@@ -300,11 +359,11 @@ def _window_groups(configs: dict, spec: WindowSpec) -> dict[str, WindowSpec]:
     return groups
 
 
-def _prepare_groups(recs: list[Recording], specs: dict, scheme: str, progress: bool, aux: list[str]) -> dict:
+def _prepare_groups(recs: list[Recording], specs: dict, drives: bool, progress: bool, aux: list[str]) -> dict:
     """One :class:`EvalData` per distinct training window spec; all carry the EEG and the `aux` channels any
-    pipeline reads (each bundle takes its own rows), and share one list of drives."""
+    pipeline reads (each bundle takes its own rows), and share one list of drives (when `drives`)."""
     ch_names = recs[0].eeg_names
-    drives = [Drive.from_recording(r, ch_names, aux) for r in recs] if scheme == "online" else None
+    drives = [Drive.from_recording(r, ch_names, aux) for r in recs] if drives else None
     return {key: _prepare(recs, s, progress, ch_names, aux, drives) for key, s in specs.items()}
 
 
@@ -323,25 +382,7 @@ def _prepare(recs: list[Recording], spec: WindowSpec, progress: bool, ch_names, 
                     reference=reference)
 
 
-def _same_folds(folds: list[Fold], data: EvalData, scheme, n_blocks, gap_s, n_folds) -> list[Fold]:
-    """`folds` (cut on the evaluation's windows) for another window group: the same held-out subjects and fold
-    names across subjects; within subjects, the group's own chronological blocks."""
-    if scheme == "within":
-        return _folds(data, scheme, n_blocks, gap_s, n_folds)
-    out = []
-    for f in folds:
-        test = np.isin(data.ws.subject, list(f.test_subjects))
-        out.append(Fold(f.scheme, f.name, np.flatnonzero(~test), np.flatnonzero(test), f.test_subjects))
-    return out
-
-
-def _folds(data: EvalData, scheme, n_blocks, gap_s, n_folds) -> list[Fold]:
-    if scheme == "within":
-        return within_subject_folds(data.ws, data.segment, n_blocks=n_blocks, gap_s=gap_s)
-    return cross_subject_folds(data.ws, n_folds=n_folds, scheme=scheme)
-
-
-def _fingerprint(datas: dict, recs, spec, scheme) -> str:
+def _fingerprint(datas: dict, recs, spec, scheme: EvaluationScheme) -> str:
     arrays, groups = [], []
     for data in datas.values():
         ws = data.ws
@@ -350,10 +391,11 @@ def _fingerprint(datas: dict, recs, spec, scheme) -> str:
     first = next(iter(datas.values()))
     arrays += [d.eeg for d in first.drives or []]
     ws = first.ws
-    meta = {"ch_names": ws.ch_names, "sfreq": ws.sfreq, "spec": spec.to_dict(), "scheme": scheme,
+    meta = {"ch_names": ws.ch_names, "sfreq": ws.sfreq, "spec": spec.to_dict(), "scheme": scheme.name,
             **({"aux_ch_names": ws.aux_ch_names, "groups": groups} if len(datas) > 1 or ws.aux_ch_names else {}),
+            # traces are scored against the events, so they are part of the data
             "events": [r.events[["onset", "trial_type"]].to_numpy().tolist() for r in recs]
-            if scheme == "online" else None}
+            if scheme.scores_traces else None}
     return data_fingerprint(arrays, meta)
 
 
@@ -382,39 +424,7 @@ def _python_command(data, names, scheme) -> str:
     return f"bci_brake.evaluation.evaluate({where!r}, pipelines={names!r}, scheme={scheme!r})"
 
 
-def describe_scheme(scheme: str, spec: WindowSpec, settings: dict, rule: DetectionRule, n_folds: int) -> str:
-    """One paragraph saying what was held out and how, for the report and summary.json."""
-    win = (f"Windows: {spec.context_s:g} s filter context + {spec.window_s:g} s classified, scored "
-           f"{', '.join(f'{o:g}' for o in spec.offsets_s)} s after each {spec.anchor} (targets) and every "
-           f"{spec.labels.normal_step_s:g} s of normal driving at least {spec.labels.normal_min_distance_s:g} s "
-           "from any stimulus or press (non-targets). Thresholds are chosen by each pipeline inside its training "
-           "fold (inner cross-validation); test data never reach fitting or threshold selection.")
-    recentre = (f" Re-centred pipelines receive the held-out subject's first {CALIBRATION_S:g} s of unlabelled "
-                "EEG as reference, as a live session would calibrate; no labels.")
-    if scheme == "within":
-        return (f"Within-subject: per subject {settings['n_blocks']} chronological blocks with about equal "
-                f"emergencies; each block is tested once with a model trained on the subject's other blocks, "
-                f"minus a gap of {settings['gap_s']:g} s (the raw window length) between the raw extents of "
-                f"training and test windows, so filter context and neighbouring windows cannot leak. "
-                f"{n_folds} folds. " + win)
-    held = ("leave-one-subject-out" if settings["n_folds"] is None else
-            f"GroupKFold over subjects ({settings['n_folds']} folds)")
-    text = (f"Cross-subject: {held}; the held-out subject's data never touch training. {n_folds} folds. " + win
-            + recentre)
-    if scheme == "online":
-        text = (f"Pseudo-online: trained as cross-subject ({held}), then the bundle slides over the held-out "
-                f"subject's whole continuous recordings every {settings['step_s'] * 1000:g} ms exactly as a live "
-                f"session scores (ModelBundle.predict_proba_continuous). An alarm fires when p >= the bundle's "
-                f"threshold for {rule.k_consecutive} consecutive step(s), followed by a {rule.refractory_s:g} s "
-                f"refractory period; an emergency is detected by the first alarm within "
-                f"{rule.detect_window_s:g} s after the lead vehicle braked; lead time = pedal press - alarm "
-                f"(positive = before the pedal). False alarms are alarms during normal driving (>= "
-                f"{spec.labels.normal_min_distance_s:g} s from any stimulus or press) per minute of it; hard "
-                f"negatives (lead vehicle slowing, self-paced braking) are counted separately. " + win + recentre)
-    return text
-
-
-def _write_outputs(out: Path, results, summary, details, recs, ch_names, spec, report: bool) -> dict:
+def _write_outputs(out: Path, results, summary, details, recs, ch_names, spec, scheme, report: bool) -> dict:
     import json
 
     from ..atomic import atomic_write_text
@@ -426,5 +436,6 @@ def _write_outputs(out: Path, results, summary, details, recs, ch_names, spec, r
     if report:
         from .report import write_evaluation_report
 
-        paths.update(write_evaluation_report(out, results, to_jsonable(summary), details, recs, ch_names, spec))
+        paths.update(write_evaluation_report(out, results, to_jsonable(summary), details, recs, ch_names, spec,
+                                             scheme))
     return paths

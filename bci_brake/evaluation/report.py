@@ -17,6 +17,7 @@ from pathlib import Path
 import pandas as pd
 
 from ..atomic import atomic_write_bytes, atomic_write_text
+from .schemes import EvaluationScheme, as_scheme
 
 SIMULATED_BANNER = "SIMULATED DATA — these numbers describe the bci-brake simulator, not real drivers"
 
@@ -149,8 +150,10 @@ def _pm(mean, sd, fmt="{:.3f}") -> str:
     return fmt.format(mean) + ("" if sd is None or sd != sd else " ± " + fmt.format(sd))
 
 
-def summary_table(summary: Mapping, scheme: str) -> pd.DataFrame:
-    """One row per pipeline: AUC and balanced accuracy (mean ± sd over subjects), chance, online figures."""
+def summary_table(summary: Mapping, scheme: EvaluationScheme | str) -> pd.DataFrame:
+    """One row per pipeline: AUC and balanced accuracy (mean ± sd over subjects), chance, and the online figures
+    of a `scheme` (object or name) that scores traces."""
+    traces = as_scheme(scheme).scores_traces
     rows = []
     for name, e in summary["pipelines"].items():
         row = {
@@ -162,7 +165,7 @@ def summary_table(summary: Mapping, scheme: str) -> pd.DataFrame:
             "threshold (mean)": _pm(e["threshold_mean"], None),
             "fit s / fold": _pm(e["fit_s_per_fold"], None, "{:.1f}"),
         }
-        if scheme == "online":
+        if traces:
             iqr = (f" [{e['lead_ms_iqr_low']:.0f}, {e['lead_ms_iqr_high']:.0f}]"
                    if e.get("lead_ms_iqr_low") == e.get("lead_ms_iqr_low") else "")
             row.update({
@@ -248,7 +251,7 @@ def _pairing_text(unit: str, what: str) -> str:
 
 
 def write_evaluation_report(out, results: pd.DataFrame, summary: Mapping, details: Mapping, recordings,
-                            ch_names, spec) -> dict[str, Path]:
+                            ch_names, spec, scheme: EvaluationScheme) -> dict[str, Path]:
     """Assemble and write the evaluation report (tables, figures, header) into `out`.
 
     Parameters
@@ -265,6 +268,8 @@ def write_evaluation_report(out, results: pd.DataFrame, summary: Mapping, detail
     ch_names : sequence of str
         EEG channels of the evaluation.
     spec : WindowSpec
+    scheme : EvaluationScheme
+        The evaluation's scheme (the online sections and figures are those of a scheme that scores traces).
     """
     from datetime import datetime
 
@@ -273,7 +278,6 @@ def write_evaluation_report(out, results: pd.DataFrame, summary: Mapping, detail
     from .erps import grand_average_erps
     from .results import PEDAL_OFFSETS_S, STIM_OFFSETS_S, subject_scores
 
-    scheme = summary["scheme"]
     data = summary["data"]
     n_win = data["n_windows"]
     header = {
@@ -281,7 +285,7 @@ def write_evaluation_report(out, results: pd.DataFrame, summary: Mapping, detail
         "Subjects": f"{data['n_subjects']}: " + ", ".join(data["subjects"]),
         "Recordings": f"{data['n_recordings']} ({data['hours']:.2f} h)",
         "Windows": f"{n_win.get('1', n_win.get(1, 0))} targets, {n_win.get('0', n_win.get(0, 0))} non-targets",
-        "Scheme": scheme,
+        "Scheme": scheme.name,
         "Pipelines": ", ".join(summary["pipelines_evaluated"]),
         "Command": summary["command"],
         "Libraries": ", ".join(f"{k} {v}" for k, v in summary["libraries"].items()),
@@ -313,7 +317,7 @@ def write_evaluation_report(out, results: pd.DataFrame, summary: Mapping, detail
         ReportFigure("roc", "ROC curves", "Per pipeline, mean ± sd over subjects of the test-window ROC curve.",
                      F.roc_figure(details)),
     ]
-    if scheme == "online":
+    if scheme.scores_traces:
         online = {m: subject_scores(results, m) for m in ("detected_pct", "lead_ms_median", "false_alarms_per_min",
                                                           "n_other_alarms", "other_alarms_per_min")}
         table = pd.concat(online, axis=1)
@@ -378,7 +382,7 @@ def write_evaluation_report(out, results: pd.DataFrame, summary: Mapping, detail
                                  "subject's average.", erp_figure(erps, times, ch_names, picks=picks)))
     sections.append(("Files", "<p><code>results.csv</code> (one row per subject × pipeline × fold), "
                               "<code>summary.json</code>, and one PNG per figure next to this page.</p>"))
-    title = f"bci-brake evaluation: {scheme}"
+    title = f"bci-brake evaluation: {scheme.name}"
     return write_report(out, title, header, bool(summary["simulated"]), notes, sections, figs)
 
 

@@ -37,7 +37,7 @@ from .metrics import (
     scores_at,
     threshold_grid,
 )
-from .schemes import Fold
+from .schemes import ONLINE_COLUMNS, EvaluationScheme, Fold, as_scheme
 from .stats import pairing_units, pairwise_comparisons
 
 #: Offsets (s) of the AUC-over-time curves relative to the stimulus and to the pedal press.
@@ -48,12 +48,8 @@ CURVE_BUDGETS_PER_MIN = np.geomspace(0.02, 20.0, 61)
 #: The budget (per min) whose detection rate before the pedal the paired event-level tests compare.
 PAIRED_BUDGET_PER_MIN = 1.0
 
-ONLINE_COLUMNS = (
-    "n_emergencies", "n_detected", "detected_pct", "n_before_pedal", "lead_ms_median", "lead_ms_iqr_low",
-    "lead_ms_iqr_high", "n_false_alarms", "normal_minutes", "false_alarms_per_min", "n_hard_negatives",
-    "n_hard_negative_alarms", "n_other_alarms", "other_minutes", "other_alarms_per_min", "alarm_threshold",
-    "intention_rate", "mean_p", "mean_p_normal", "ece",
-)
+#: Columns of every results table; a scheme adds its :attr:`~.schemes.EvaluationScheme.result_columns`
+#: (:data:`ONLINE_COLUMNS` for ``online``).
 COLUMNS = (
     "scheme", "pipeline", "subject", "fold", "n_train", "n_train_targets", "n_test", "n_test_targets", "auc",
     "balanced_accuracy", "threshold", "chance_auc_95", "fit_s", "score_s",
@@ -128,7 +124,7 @@ def _seed(*parts) -> int:
 
 
 def fold_rows(
-    scheme: str,
+    scheme: EvaluationScheme | str,
     pipeline: str,
     fold: Fold,
     res: dict,
@@ -140,15 +136,34 @@ def fold_rows(
 ) -> tuple[list[dict], dict]:
     """Metrics of one fold's output, one row per test subject, and the per-subject data figures need.
 
+    Parameters
+    ----------
+    scheme : EvaluationScheme or str
+        The scheme (or its name) that cut `fold`: it names the rows, and one that scores traces adds the trace
+        metrics of `res` (with `truths` and `rule`).
+    pipeline : str
+    fold : Fold
+    res : dict
+        The fold's output (:func:`~.runner.run_fold`).
+    truths : list of RecordingTruth, optional
+        Per recording (trace-scoring schemes).
+    labels : LabelDefinition
+    rule : DetectionRule
+        Alarm rule of the traces.
+    n_permutations : int
+        Label permutations for the chance AUC.
+    random_state : int
+
     Returns
     -------
     rows : list of dict
-        :data:`COLUMNS` (+ :data:`ONLINE_COLUMNS` for ``online``).
+        :data:`COLUMNS` (+ the scheme's ``result_columns``).
     details : dict
         ``{subject: {"y", "p", and for online "lead_ms", "auc_stim", "auc_pedal", "detected", "event_traces"}}``
         (``event_traces``: one :class:`~.metrics.EventTrace` per held-out recording, for
         :func:`add_event_level`).
     """
+    scheme = as_scheme(scheme)
     test = res["test"]
     subj = np.asarray(test["subject"], dtype=object)
     y_all = np.asarray(test["y"], dtype=int)
@@ -159,7 +174,7 @@ def fold_rows(
         m = subj == s
         y, p = y_all[m], p_all[m]
         row = {
-            "scheme": scheme, "pipeline": pipeline, "subject": s, "fold": fold.name,
+            "scheme": scheme.name, "pipeline": pipeline, "subject": s, "fold": fold.name,
             "n_train": int(res["n_train"]), "n_train_targets": int(res["n_train_targets"]),
             "n_test": int(m.sum()), "n_test_targets": int(y.sum()), "auc": roc_auc(y, p),
             "balanced_accuracy": balanced_accuracy(y, p, thr), "threshold": thr,
@@ -167,7 +182,7 @@ def fold_rows(
             "fit_s": float(res["fit_s"]), "score_s": float(res["score_s"]),
         }
         detail = {"y": y, "p": p}
-        if scheme == "online":
+        if scheme.scores_traces:
             online, extra = _online_subject(s, res["traces"], truths, labels, rule, thr)
             row.update(online)
             detail.update(extra)
@@ -245,12 +260,15 @@ def subject_scores(results: pd.DataFrame, metric: str = "auc") -> pd.DataFrame:
     return table.reindex(index=subjects, columns=order)
 
 
-def summarize(results: pd.DataFrame, scheme: str) -> dict:
+def summarize(results: pd.DataFrame, scheme: EvaluationScheme | str) -> dict:
     """Per pipeline: mean ± sd over subjects of the metrics, pooled online figures, and paired statistics.
+
+    The online figures are those of a `scheme` (object or name) that scores traces.
 
     The paired tests of AUC run on :func:`~.stats.pairing_units` (subjects, or folds where a fold held out
     several subjects); ``stats_unit`` names the unit.
     """
+    scheme = as_scheme(scheme)
     per_subject = {m: subject_scores(results, m) for m in ("auc", "balanced_accuracy", "chance_auc_95")}
     pipelines = {}
     for name in per_subject["auc"].columns:
@@ -265,7 +283,7 @@ def summarize(results: pd.DataFrame, scheme: str) -> dict:
             "threshold_mean": _mean(results.loc[results["pipeline"] == name, "threshold"]),
             "fit_s_per_fold": _mean(results.loc[results["pipeline"] == name].groupby("fold")["fit_s"].first()),
         }
-        if scheme == "online":
+        if scheme.scores_traces:
             r = results[results["pipeline"] == name]
             n_em, n_det = int(r["n_emergencies"].sum()), int(r["n_detected"].sum())
             minutes = float(r["normal_minutes"].sum())

@@ -13,11 +13,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..detection import SCORING_STEP_S
 from ..driver_calibration import CALIBRATION_S
 from ..threads import fixed_blas
 from ..windows import WindowSet
-from .schemes import Fold
+from .schemes import EvaluationScheme, Fold
 
 #: Spacing (s) of the calibration windows.
 CALIBRATION_STEP_S = 1.0
@@ -63,8 +62,9 @@ class FoldTask:
         Its validated configuration, passed to :func:`bci_brake.train` as is, so workers need no YAML files.
     fold : Fold
     random_state : int
-    step_s : float
-        Trace step of the online scheme, seconds.
+    scheme : EvaluationScheme
+        What the fold scores: with :attr:`~.schemes.EvaluationScheme.scores_traces`, also the held-out drives
+        every ``scheme.step_s`` seconds.
     data_key : str
         Which :class:`EvalData` of the shared mapping holds the pipeline's training windows (pipelines with their
         own ``windows`` section have their own); ignored when one EvalData is shared.
@@ -74,7 +74,7 @@ class FoldTask:
     config: dict
     fold: Fold
     random_state: int
-    step_s: float = SCORING_STEP_S
+    scheme: EvaluationScheme
     data_key: str = ""
 
 
@@ -106,7 +106,7 @@ def run_fold(task: FoldTask, data: EvalData | dict) -> dict:
         data = data[task.data_key]
     fold = task.fold
     train_ws = data.ws.subset(fold.train)
-    online = fold.scheme == "online"
+    online = task.scheme.scores_traces
     held = set(fold.test_subjects)
     t0 = time.perf_counter()
     bundle = train(train_ws, pipeline=task.config, random_state=task.random_state, progress=False,
@@ -117,7 +117,6 @@ def run_fold(task: FoldTask, data: EvalData | dict) -> dict:
     t0 = time.perf_counter()
     p = np.empty(len(test_ws))
     traces, calibration = [], {}
-    step = max(1, int(round(task.step_s * data.ws.sfreq)))
     recentred = bundle.needs_reference  # checked once: it turns False after the first set_reference
     for subject in fold.test_subjects:
         mine = [i for i, s in enumerate(data.rec_subject) if s == subject]
@@ -135,6 +134,7 @@ def run_fold(task: FoldTask, data: EvalData | dict) -> dict:
         p[m] = bundle.predict_proba(test_ws.X[m])
         if not online:
             continue
+        step = max(1, int(round(task.scheme.step_s * data.ws.sfreq)))
         for k, i in enumerate(mine):
             eeg = data.drives[i].select(bundle.input_ch_names).eeg
             ends = np.arange(bundle.n_times - 1, eeg.shape[1], step)
