@@ -168,7 +168,7 @@ def run_report(recordings, out_dir: Path, size: DemoSize = QUICK) -> dict:
     """
     import yaml
 
-    from .evaluation import evaluate
+    from .evaluation import PseudoOnline, evaluate
 
     pipelines = [BASELINE, *REPORT_PIPELINES]
     if size != FULL:
@@ -176,8 +176,8 @@ def run_report(recordings, out_dir: Path, size: DemoSize = QUICK) -> dict:
         for i, name in enumerate(pipelines):
             pipelines[i] = str(out_dir / "pipelines" / f"{name}.yaml")
             Path(pipelines[i]).write_text(yaml.safe_dump(demo_config(name, size), sort_keys=False), encoding="utf-8")
-    res = evaluate(recordings, pipelines=pipelines, scheme="online", out=out_dir / "eval-online",
-                   n_folds=size.report_folds, command="python -m bci_brake.demo")
+    res = evaluate(recordings, pipelines=pipelines, scheme=PseudoOnline(n_folds=size.report_folds),
+                   out=out_dir / "eval-online", command="python -m bci_brake.demo")
     return {"report": res.paths["report"], "summary": res.paths["report"].parent / "summary.json",
             "n_folds": res.summary["n_folds"], "pipelines": res.summary["pipelines"]}
 

@@ -42,12 +42,17 @@ def evaluate(
 
     Folds run in parallel (joblib, or dask with --scheduler), cached in OUT/.cache: a rerun resumes.
     """
-    from ..evaluation import DetectionRule
+    from ..evaluation import DetectionRule, scheme_from_name
     from ..evaluation import evaluate as run
     from ..pipelines.cnn import with_device
     from ..pipelines.config import load_pipeline_config
     from ..validation import parse_list
 
+    # every option goes to the scheme; the named one takes those that are its own
+    plan = scheme_from_name(scheme, n_blocks=blocks, gap_s=gap_s, n_folds=folds, step_s=step_ms / 1000.0,
+                            rule=DetectionRule(k_consecutive=consecutive, refractory_s=refractory_s,
+                                               evidence_s=evidence_ms / 1000.0),
+                            n_permutations=permutations)
     out = out or Path("out") / f"eval-{scheme}"
     names = parse_list(pipelines, "--pipelines")
     command = "bci-brake " + shlex.join(sys.argv[1:]) if sys.argv[1:2] == ["evaluate"] else None
@@ -60,7 +65,7 @@ def evaluate(
         res = run(
             data,
             pipelines=names,
-            scheme=scheme,
+            scheme=plan,
             out=out,
             scheduler=scheduler,
             n_jobs=n_jobs,
@@ -68,12 +73,6 @@ def evaluate(
             command=command or _reconstructed(data, pipelines, scheme, out),
             baseline=not no_baseline,
             subjects=parse_list(subjects, "--subjects"),
-            n_blocks=blocks,
-            gap_s=gap_s,
-            n_folds=folds,
-            step_s=step_ms / 1000.0,
-            rule=DetectionRule(k_consecutive=consecutive, refractory_s=refractory_s, evidence_s=evidence_ms / 1000.0),
-            n_permutations=permutations,
         )
     s = res.summary
     if s["simulated"]:
@@ -83,7 +82,7 @@ def evaluate(
     for name, e in s["pipelines"].items():
         line = (f"  {name:<20} AUC {e['auc_mean']:.3f} ± {_f(e['auc_sd'])}  (chance {e['chance_auc_95_mean']:.3f})"
                 f"  bal. acc. {e['balanced_accuracy_mean']:.3f}")
-        if scheme == "online":
+        if plan.scores_traces:
             line += (f"  detected {e['detected_pct']:.0f}%  lead {_f(e['lead_ms_median'], '{:.0f}')} ms"
                      f"  FA {e['false_alarms_per_min']:.2f}/min")
         typer.echo(line)
