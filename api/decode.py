@@ -1,6 +1,7 @@
-"""Request bodies straight to validated NumPy windows in a model's channel order, in volts.
+"""Request bodies straight to NumPy windows in a model's channel order, in volts.
 
-JSON bodies are parsed with orjson and converted with one ``np.asarray`` (no per-element pydantic objects;
+The windows themselves (shape, finite samples, plausible amplitudes) are validated once, by the bundle that scores
+them (:meth:`bci_brake.bundle.ModelBundle.score`, with the request's field name). JSON bodies are parsed with orjson and converted with one ``np.asarray`` (no per-element pydantic objects;
 samples must be JSON numbers);
 ``.npy`` bodies are read with ``allow_pickle=False``. Every problem raises
 :class:`~bci_brake.validation.ValidationError` naming the field and the expected value (HTTP 422).
@@ -18,7 +19,7 @@ import orjson
 
 from bci_brake.channels import canonical_name, pick_indices
 from bci_brake.units import to_volts, volts_per_unit
-from bci_brake.validation import ValidationError, check_sfreq, check_unique, check_windows
+from bci_brake.validation import ValidationError, check_sfreq, check_unique
 
 #: Fields of a JSON score request.
 JSON_FIELDS = ("windows", "window", "sfreq", "ch_names", "units")
@@ -89,19 +90,17 @@ def json_samples(value, name: str, ndim: int) -> np.ndarray:
     raise ValidationError(f"{name}: expected JSON numbers, got {_KIND_NAMES.get(X.dtype.kind, str(X.dtype))}")
 
 
-def _finish(X: np.ndarray, units: str, bundle, name: str) -> np.ndarray:
-    X = to_volts(X, units, name=name)
-    # check_windows also refuses amplitudes off by 10^6 (µV sent as V or the reverse)
-    return check_windows(X, len(bundle.input_ch_names), bundle.n_times, name=name)
 
 
-def windows_from_json(body: bytes, bundle) -> np.ndarray:
+def windows_from_json(body: bytes, bundle) -> tuple[np.ndarray, str]:
     """Windows of a JSON score request (see :class:`api.schemas.ScoreRequest`).
 
     Returns
     -------
-    X : ndarray, shape (n_windows, n_model_channels, n_times), float64
-        Volts, channels in the model card's order.
+    X : ndarray, shape (n_windows, n_model_channels, n_samples), float64
+        Volts, channels in the model card's order; not yet checked against the model's window length.
+    field : str
+        ``"windows"`` or ``"window"``: the field they came from, for the messages of later checks.
     """
     try:
         doc = orjson.loads(body)
@@ -131,7 +130,7 @@ def windows_from_json(body: bytes, bundle) -> np.ndarray:
     index = channel_index(doc["ch_names"], bundle.input_ch_names, n_rows=X.shape[1])
     if index is not None:
         X = X[:, index]
-    return _finish(X, units, bundle, name)
+    return to_volts(X, units, name=name), name
 
 
 _NPY_MAGIC = b"\x93NUMPY"
@@ -182,8 +181,8 @@ def windows_from_npy(body: bytes, sfreq: float | None, units: str, bundle) -> np
 
     Returns
     -------
-    X : ndarray, shape (n_windows, n_model_channels, n_times), the body's float dtype
-        Volts.
+    X : ndarray, shape (n_windows, n_model_channels, n_samples) or (n_model_channels, n_samples), float
+        Volts, the body's float dtype; not yet checked against the model's window length.
     """
     if sfreq is None:
         raise ValidationError("sfreq: expected the sampling rate as the ?sfreq= query parameter (Hz), got none")
@@ -196,4 +195,4 @@ def windows_from_npy(body: bytes, sfreq: float | None, units: str, bundle) -> np
             f"windows: expected {n_ch} channels in the model card's order, got {X.shape[-2]} "
             "(send JSON with ch_names to have channels picked and reordered)"
         )
-    return _finish(X, units, bundle, "windows")
+    return to_volts(X, units, name="windows")

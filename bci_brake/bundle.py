@@ -193,8 +193,8 @@ class ModelBundle:
                 f"channels={len(self.ch_names)}, sfreq={self.sfreq:g}, threshold={self.threshold:.3g})")
 
     # -- scoring ---------------------------------------------------------------------------------------------
-    def _check(self, X_raw) -> np.ndarray:
-        return check_windows(X_raw, len(self.input_ch_names), self.n_times)
+    def _check(self, X_raw, name: str = "windows") -> np.ndarray:
+        return check_windows(X_raw, len(self.input_ch_names), self.n_times, name=name)
 
     def _eeg_rows(self, Xp: np.ndarray) -> np.ndarray:
         """The EEG rows of preprocessed windows (the artifact rule reads EEG amplitudes, not EMG envelopes)."""
@@ -242,11 +242,12 @@ class ModelBundle:
         return self._calibration.probability(p_raw, driver if driver is not None else self.driver)
 
     @fixed_blas()
-    def score(self, X_raw, driver=None) -> ScoreResult:
+    def score(self, X_raw, driver=None, name: str = "windows") -> ScoreResult:
         """Probabilities, decisions and window quality of a batch in one call.
 
         The probabilities are exactly :meth:`predict_proba`'s; the quality flags come from the preprocessed
-        windows (:func:`~bci_brake.preprocessing.window_quality`).
+        windows (:func:`~bci_brake.preprocessing.window_quality`), in the same compiled pass where there is one
+        (:meth:`~bci_brake.compiled.riemann.FastScorer.score`).
 
         Parameters
         ----------
@@ -254,16 +255,19 @@ class ModelBundle:
             As for :meth:`predict_proba`.
         driver : DriverState, optional
             As for :meth:`predict_proba`.
+        name : str
+            What `X_raw` is, for error messages (e.g. the request field it came from).
         """
-        from .preprocessing import window_quality
+        X = self._check(X_raw, name)
+        if self._fast is not None:  # one compiled pass; its probabilities are predict_proba's to the last bit
+            p_raw, quality = self._fast.score(X, len(self.ch_names))
+        else:
+            from .preprocessing import window_quality
 
-        X = self._check(X_raw)
-        Xp = self._preprocess(X)
-        # the compiled path when there is one, so that score() and predict_proba() agree to the last bit
-        p = self._deliver(np.asarray(self._fast(X), dtype=np.float64) if self._fast is not None else self._proba(Xp),
-                          driver)
-        return ScoreResult(p_brake=p, i_eeg=(p >= self.threshold).astype(np.int8),
-                           quality=window_quality(self._eeg_rows(Xp), X))
+            Xp = self._preprocess(X)
+            p_raw, quality = self._proba(Xp), window_quality(self._eeg_rows(Xp), X)
+        p = self._deliver(p_raw, driver)
+        return ScoreResult(p_brake=p, i_eeg=(p >= self.threshold).astype(np.int8), quality=quality)
 
     @fixed_blas()
     def predict_proba_continuous(self, data, ends, batch: int = 2048) -> np.ndarray:

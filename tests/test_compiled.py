@@ -151,6 +151,23 @@ def test_chunk_workers_give_the_same_result_as_one_thread(models, monkeypatch):
     assert np.array_equal(one, two)
 
 
+def test_score_gives_the_same_bits_and_the_stock_quality_in_one_pass(models, monkeypatch):
+    from bci_brake.preprocessing import window_quality
+
+    pre, est, n_times, X, _ = models[2]
+    X = np.concatenate([X] * 3).astype(np.float32)  # several chunks, on the chunk workers
+    X[3] *= 1e3  # an artifact: peak-to-peak far beyond the limit after preprocessing
+    X[5, 2] = X[5, 2].mean()  # a flat raw channel
+    monkeypatch.setenv(threads.ENV_THREADS, "2")
+    scorer = compile_fast_path(pre, est, n_times)
+    p, quality = scorer.score(X, n_eeg=X.shape[1])
+    assert np.array_equal(p, scorer(X))
+    np.testing.assert_array_equal(quality, window_quality(pre.transform(X), X))
+    assert quality[3] == quality[5] == "artifact" and (quality == "ok").sum() == len(X) - 2
+    _, eeg_only = scorer.score(X, n_eeg=2)  # the rule reads the first n_eeg rows' amplitudes (not aux rows)
+    np.testing.assert_array_equal(eeg_only, window_quality(pre.transform(X)[:, :2], X))
+
+
 def _score_in_child(scorer, X, queue):
     queue.put(scorer(X))
 

@@ -75,10 +75,10 @@ def _score(served, content_type: str, body: bytes, sfreq: float | None, units: s
                 f"{'sfreq' if sfreq is not None else 'units'}: expected it in the JSON body for JSON requests, "
                 "got a query parameter"
             )
-        X = windows_from_json(body, bundle)
+        X, field = windows_from_json(body, bundle)
     else:
-        X = windows_from_npy(body, sfreq, units or NPY_DEFAULT_UNITS, bundle)
-    result = bundle.score(X)
+        X, field = windows_from_npy(body, sfreq, units or NPY_DEFAULT_UNITS, bundle), "windows"
+    result = bundle.score(X, name=field)
     out = {
         "model": served.ref,
         "p_brake": np.ascontiguousarray(result.p_brake, dtype=np.float64),
@@ -86,7 +86,7 @@ def _score(served, content_type: str, body: bytes, sfreq: float | None, units: s
         "threshold": float(bundle.threshold),
         "quality": result.quality.tolist(),
     }
-    return orjson.dumps(out, option=orjson.OPT_SERIALIZE_NUMPY), X.shape[0]
+    return orjson.dumps(out, option=orjson.OPT_SERIALIZE_NUMPY), len(result.p_brake)
 
 
 @router.post(

@@ -39,7 +39,7 @@ import numpy as np
 from scipy.special import expit
 
 from .. import threads
-from ..preprocessing import Preprocessor
+from ..preprocessing import Preprocessor, window_quality
 from ..validation import ValidationError, check_window_ends
 
 #: Windows per chunk: amortises the per-call overhead of the ~40 NumPy calls a chunk takes (throughput is flat
@@ -87,7 +87,7 @@ def compile_fast_path(preprocessor, estimator, n_times: int) -> FastScorer | Non
         return None
     operator = preprocessor.linear_operator(int(n_times))
     parts = _compile(estimator, operator, preprocessor.reference == "average")
-    return None if parts is None else FastScorer(*parts)
+    return None if parts is None else FastScorer(*parts, preprocessor=preprocessor)
 
 
 def compile_fast_classifier(estimator, n_out: int) -> FastClassifier | None:
@@ -136,27 +136,29 @@ class FastClassifier:
         -------
         p : ndarray, shape (n_windows,), float64
         """
+        self._check_shape(X)
+        return _concat(self._chunks(X, self._proba_of(X, self.front.project)))
+
+    def _check_shape(self, X: np.ndarray) -> None:
         if X.ndim != 3 or X.shape[1] != self.n_channels or X.shape[2] != self.n_times:
             raise ValidationError(
                 f"windows: expected shape (n, {self.n_channels}, {self.n_times}), got {tuple(X.shape)}"
             )
-        return self._run(X, self.front.project)
 
-    def _run(self, X: np.ndarray, project: Callable[[np.ndarray], np.ndarray]) -> np.ndarray:
-        """``back(covariances(project(chunk)))`` over chunks of the first axis of `X`, in order."""
+    def _proba_of(self, X: np.ndarray, project: Callable[[np.ndarray], np.ndarray]) -> Callable[[int], np.ndarray]:
+        """Chunk start → ``back(covariances(project(X[lo : lo + CHUNK])))``."""
         front, back = self.front, self.back
+        return lambda lo: back(front.covariances(project(X[lo : lo + CHUNK])))
 
-        def score(lo: int) -> np.ndarray:
-            return back(front.covariances(project(X[lo : lo + CHUNK])))
-
+    @staticmethod
+    def _chunks(X: np.ndarray, fn: Callable[[int], object]) -> list:
+        """``fn`` of every chunk start of the first axis of `X`, in order, on the chunk workers."""
         n = X.shape[0]
         starts = range(0, n, CHUNK)
         workers = threads.chunk_workers() if n > CHUNK else 1
         if workers == 1:
-            parts = [score(lo) for lo in starts]
-        else:
-            parts = list(threads.executor(workers).map(score, starts))
-        return parts[0] if len(parts) == 1 else np.concatenate(parts)
+            return [fn(lo) for lo in starts]
+        return list(threads.executor(workers).map(fn, starts))
 
 
 class FastScorer(FastClassifier):
@@ -164,6 +166,41 @@ class FastScorer(FastClassifier):
 
     Built by :func:`compile_fast_path`.
     """
+
+    def __init__(self, front: _XdawnFront, back: Back, preprocessor: Preprocessor):
+        super().__init__(front, back)
+        self.preprocessor = preprocessor
+
+    def score(self, X: np.ndarray, n_eeg: int) -> tuple[np.ndarray, np.ndarray]:
+        """Probabilities and window quality of raw windows in one pass over them.
+
+        Each chunk of windows is scored as by :meth:`__call__` (the same bits) and, while it is in cache,
+        preprocessed on all channels with the preprocessor's own operator for the artifact rule
+        (:func:`~bci_brake.preprocessing.window_quality`); no second preprocessing pass over the batch.
+
+        Parameters
+        ----------
+        X : ndarray, shape (n_windows, n_channels, n_times)
+            Raw windows in volts, float32 or float64 (already validated).
+        n_eeg : int
+            EEG rows (the first ones): the artifact rule reads EEG amplitudes only.
+
+        Returns
+        -------
+        p : ndarray, shape (n_windows,), float64
+        quality : ndarray of str, shape (n_windows,)
+            ``"ok"`` or ``"artifact"``.
+        """
+        self._check_shape(X)
+        proba = self._proba_of(X, self.front.project)
+        pre = self.preprocessor
+
+        def chunk(lo: int) -> tuple[np.ndarray, np.ndarray]:
+            Xc = X[lo : lo + CHUNK]
+            return proba(lo), window_quality(pre.transform(Xc)[:, :n_eeg], Xc)
+
+        parts = self._chunks(X, chunk)
+        return _concat([p for p, _ in parts]), _concat([q for _, q in parts])
 
     def continuous(self, data: np.ndarray, ends: np.ndarray) -> np.ndarray:
         """Probabilities for many windows of one recording; equal to calling the scorer on the cut windows.
@@ -195,7 +232,11 @@ class FastScorer(FastClassifier):
             np.matmul(self.front.A, data[:, lo : lo + _BLOCK], out=Z[:, lo : lo + _BLOCK])
         # (n_starts, n_components, n_times) view; indexing it with a chunk of starts copies C-contiguously
         view = np.lib.stride_tricks.sliding_window_view(Z, self.n_times, axis=1).transpose(1, 0, 2)
-        return self._run(starts, lambda s: self.front.filter(view[s]))
+        return _concat(self._chunks(starts, self._proba_of(starts, lambda s: self.front.filter(view[s]))))
+
+
+def _concat(parts: list[np.ndarray]) -> np.ndarray:
+    return parts[0] if len(parts) == 1 else np.concatenate(parts)
 
 
 def _compile(estimator, operator: np.ndarray | None, average_reference: bool, n_out: int | None = None):

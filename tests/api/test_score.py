@@ -284,7 +284,7 @@ def test_no_cors_headers_by_default(client):
 def test_server_faults_are_a_plain_500_logged_without_the_body(registry_dir, windows, monkeypatch, caplog):
     from bci_brake.bundle import ModelBundle
 
-    def broken(bundle, X):
+    def broken(bundle, X, **kwargs):
         raise RuntimeError("scorer exploded")
 
     monkeypatch.setattr(ModelBundle, "score", broken)
