@@ -150,7 +150,7 @@ def test_the_key_can_come_from_the_environment(cli, captured_run, rel_registry, 
 # -- no pickle --------------------------------------------------------------------------------------------------
 #: Modules that load files or request bodies. Not listed: bci_brake/parallel.py, whose joblib.load reads back the
 #: dump it wrote itself a moment earlier in a private (0700) temporary directory, to hand data to its workers.
-LOADING_CODE = ["bci_brake/bundle.py", "bci_brake/io", "bci_brake/labeling.py", "bci_brake/client.py",
+LOADING_CODE = ["bci_brake/bundle", "bci_brake/io", "bci_brake/labeling.py", "bci_brake/client.py",
                 "bci_brake/evaluation/cache.py", "bci_brake/pipelines", "bci_brake/trainer_dataset.py", "api"]
 
 

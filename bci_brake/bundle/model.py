@@ -1,64 +1,28 @@
 """ModelBundle: the causal preprocessor, the fitted estimator, the window spec and the model card, as one unit.
 
-Everything that scores — training's inner folds aside — goes through :meth:`ModelBundle.predict_proba`: raw
-windows in volts (the card's channel order, ``context_s + window_s`` long) in, probability of brake intention
-out. A bundle directory holds ``card.json`` and one weight file:
-
-- ``model.skops`` for scikit-learn estimators (skops, never pickle; loading accepts only the types in
-  :data:`TRUSTED_TYPES` beyond skops' own safe set);
-- ``model.pt`` for CNNs: a torch ``state_dict`` loaded with ``torch.load(weights_only=True)`` into the network
-  rebuilt from the card's pipeline configuration.
-
-The card records each weight file's sha256 and :func:`load_model` refuses a file that does not match before
-deserialising anything. The card is the root of trust: whoever can rewrite it can also rewrite the hashes, so
-registries should be writable only by the people who train models.
-
-Registry layout: ``REGISTRY/<name>/<version>/`` with integer versions (:func:`save_to_registry`,
-:func:`resolve`, :func:`list_models`).
+Everything that scores — training's inner folds aside — goes through :meth:`ModelBundle.predict_proba` (or
+:meth:`ModelBundle.score`): raw windows in volts (the card's channel order, ``context_s + window_s`` long) in,
+probability of brake intention out. Saving and loading are :mod:`.store`'s.
 """
 
 from __future__ import annotations
 
-import hashlib
-import io
-import json
-import os
-import pickle
-import re
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
-from .atomic import atomic_dir
-from .threads import fixed_blas
-from .validation import ModelError, ValidationError, check_recording, check_window_ends, check_windows
+from ..threads import fixed_blas
+from ..validation import ModelError, ValidationError, check_recording, check_window_ends, check_windows
+from .card import check_model_name, input_ch_names, missing_card_keys
 
-CARD = "card.json"
-SKOPS_FILE = "model.skops"
-TORCH_FILE = "model.pt"
-#: Types a ``model.skops`` may hold beyond those skops trusts by default (numpy arrays, sklearn estimators).
-TRUSTED_TYPES = (
-    "bci_brake.pipelines.calibration.PlattCalibratedClassifier",
-    "bci_brake.pipelines.fusion.EEGEMGFeatures",
-    "bci_brake.pipelines.fusion.StackedEEGEMG",
-    "bci_brake.pipelines.lda.IntervalMeans",
-    "bci_brake.pipelines.riemann.RecenteredClassifier",
-    "pyriemann.classification.MDM",
-    "pyriemann.estimation.XdawnCovariances",
-    "pyriemann.spatialfilters.Xdawn",
-    "pyriemann.tangentspace.TangentSpace",
-)
-#: Model names: a letter or digit first, then letters, digits, ``.``, ``_``, ``-``; at most 64 characters.
-NAME_PATTERN = re.compile(r"^[A-Za-z0-9][A-Za-z0-9._-]{0,63}$")
-_REQUIRED_CARD_KEYS = ("name", "version", "pipeline", "ch_names", "sfreq", "n_times", "window_spec",
-                       "preprocessing", "threshold", "files")
 #: Windows preprocessed at once (bounds memory for large batches; results do not depend on it).
 _CHUNK = 4096
 #: Windows per work unit of continuous scoring: its float64 temporaries (~2 MB) stay in the CPU cache. Fixed, so
 #: results never depend on the thread count.
 CONTINUOUS_CHUNK = 256
+
 
 
 @dataclass(frozen=True)
@@ -83,7 +47,7 @@ class ScoreResult:
 @fixed_blas()
 def _compile_fast(preprocessor, estimator, n_times):
     try:
-        from .compiled import compile_fast_path
+        from ..compiled import compile_fast_path
     except ImportError:
         return None
     return compile_fast_path(preprocessor, estimator, n_times)
@@ -105,10 +69,8 @@ class ModelBundle:
     """
 
     def __init__(self, preprocessor, estimator, window_spec, card: dict):
-        missing = [k for k in _REQUIRED_CARD_KEYS if k not in card]
-        if missing:
-            raise ModelError(f"card: expected keys {', '.join(_REQUIRED_CARD_KEYS)}, got a card without "
-                             f"{', '.join(missing)}")
+        if missing := missing_card_keys(card):
+            raise ModelError(f"card: {missing}")
         self.preprocessor = preprocessor
         self.estimator = estimator
         self.window_spec = window_spec
@@ -178,7 +140,7 @@ class ModelBundle:
     @property
     def score_calibration(self):
         """The card's :class:`~bci_brake.driver_calibration.ScoreCalibration`, or None (raw posteriors)."""
-        from .driver_calibration import ScoreCalibration
+        from ..driver_calibration import ScoreCalibration
 
         d = self.card.get("driver_calibration")
         return ScoreCalibration.from_dict(d) if d else None
@@ -262,7 +224,7 @@ class ModelBundle:
         if self._fast is not None:  # one compiled pass; its probabilities are predict_proba's to the last bit
             p_raw, quality = self._fast.score(X, len(self.ch_names))
         else:
-            from .preprocessing import window_quality
+            from ..preprocessing import window_quality
 
             Xp = self._preprocess(X)
             p_raw, quality = self._proba(Xp), window_quality(self._eeg_rows(Xp), X)
@@ -333,7 +295,7 @@ class ModelBundle:
         """
         from concurrent.futures import ThreadPoolExecutor
 
-        from .preprocessing import continuous_quality
+        from ..preprocessing import continuous_quality
 
         data = check_recording(data, len(self.input_ch_names), self.n_times, name=name)
         ends = check_window_ends(ends, self.n_times, data.shape[1])
@@ -362,7 +324,7 @@ class ModelBundle:
         """Preprocessed windows → p: the compiled classifier where it covers the estimator (Riemannian
         pipelines; equal to the estimator within 1e-9), else the estimator itself. Built once per estimator."""
         if self._classify is None:
-            from .compiled import compile_fast_classifier
+            from ..compiled import compile_fast_classifier
 
             fast = compile_fast_classifier(self.estimator, self.preprocessor.n_out_)
             self._classify = ((lambda Xp: np.asarray(fast(Xp), dtype=np.float64)) if fast is not None
@@ -413,7 +375,7 @@ class ModelBundle:
         driver : DriverState or None
             The driver's statistics (None without a score calibration).
         """
-        from .driver_calibration import CALIBRATION_S
+        from ..driver_calibration import CALIBRATION_S
 
         cal = self._calibration
         if seconds is None:
@@ -445,7 +407,7 @@ class ModelBundle:
         driver : DriverState or None
             None for a bundle without a score calibration.
         """
-        from .driver_calibration import DriverState
+        from ..driver_calibration import DriverState
 
         cal = self._calibration
         if cal is None:
@@ -466,303 +428,7 @@ class ModelBundle:
         -------
         path : Path
         """
-        path = Path(path)
-        if path.exists() and not (path.is_dir() and (not any(path.iterdir()) or (path / CARD).is_file())):
-            # the directory is replaced as a whole: never clobber a folder that is not a bundle
-            raise ValidationError(f"{path}: expected a new or empty directory or a model bundle to replace, got "
-                                  f"{'a non-empty directory' if path.is_dir() else 'a file'}")
-        card = dict(self.card)
-        if _is_cnn(card):
-            import torch
+        from .store import save_bundle
 
-            state_dict, meta = self.estimator.fitted_state()
-            buf = io.BytesIO()
-            torch.save(state_dict, buf)
-            blobs = {TORCH_FILE: buf.getvalue()}
-            card["cnn"] = meta
-        else:
-            import skops.io as sio
-
-            blobs = {SKOPS_FILE: sio.dumps(self.estimator)}
-        card["files"] = {name: _sha256(data) for name, data in blobs.items()}
-        with atomic_dir(path) as tmp:
-            for name, data in blobs.items():
-                (tmp / name).write_bytes(data)
-            (tmp / CARD).write_text(json.dumps(card, indent=2, default=_json_default) + "\n", encoding="utf-8")
-        self.card = card
-        return path
-
-
-def input_ch_names(card: dict) -> list[str]:
-    """The rows of a model's raw windows: the card's ``ch_names`` (EEG), then its ``aux_ch_names``."""
-    return [*card["ch_names"], *(card.get("aux_ch_names") or [])]
-
-
-def build_card_preprocessor(card: dict):
-    """The fitted preprocessor a card describes: the EEG :class:`~bci_brake.preprocessing.Preprocessor`, inside
-    an :class:`~bci_brake.aux_preprocessing.InputPreprocessor` with the aux block for models with aux channels."""
-    from .preprocessing import Preprocessor
-
-    eeg = Preprocessor(**card["preprocessing"]["params"]).fit()
-    if not card.get("aux_ch_names"):
-        return eeg
-    from .aux_preprocessing import EMGEnvelope, InputPreprocessor
-
-    return InputPreprocessor(eeg, EMGEnvelope(**card["aux_preprocessing"]["params"]).fit(),
-                             n_eeg=len(card["ch_names"]))
-
-
-def _is_cnn(card: dict) -> bool:
-    from .pipelines.config import CNN_STEPS
-
-    return card["pipeline"]["steps"][0]["name"] in CNN_STEPS
-
-
-def _sha256(data: bytes) -> str:
-    return hashlib.sha256(data).hexdigest()
-
-
-def _json_default(obj):
-    if isinstance(obj, np.generic):
-        return obj.item()
-    if isinstance(obj, np.ndarray):
-        return obj.tolist()
-    raise TypeError(f"{type(obj).__name__} is not JSON serialisable")
-
-
-def read_card(path) -> dict:
-    """The card of a bundle directory, checked for the required keys.
-
-    Raises
-    ------
-    ModelError
-        Missing directory or card, invalid JSON, or missing keys.
-    """
-    path = Path(path)
-    if not path.is_dir():
-        raise ModelError(f"{path}: expected a model bundle directory, got {'a file' if path.exists() else 'nothing'}")
-    card_path = path / CARD
-    if not card_path.is_file():
-        raise ModelError(f"{card_path}: expected a model card, got none (not a model bundle?)")
-    try:
-        card = json.loads(card_path.read_text(encoding="utf-8"))
-    except (UnicodeDecodeError, json.JSONDecodeError) as exc:
-        raise ModelError(f"{card_path}: expected valid JSON, got {exc}") from None
-    if not isinstance(card, dict):
-        raise ModelError(f"{card_path}: expected a JSON object, got {type(card).__name__}")
-    missing = [k for k in _REQUIRED_CARD_KEYS if k not in card]
-    if missing:
-        raise ModelError(f"{card_path}: expected keys {', '.join(_REQUIRED_CARD_KEYS)}, got a card without "
-                         f"{', '.join(missing)} (corrupt card)")
-    if not isinstance(card["files"], dict) or not card["files"]:
-        raise ModelError(f"{card_path}: files: expected weight file hashes, got {card['files']!r}")
-    return card
-
-
-def _read_verified(path: Path, card: dict) -> dict[str, bytes]:
-    blobs = {}
-    for name, expected in card["files"].items():
-        if name not in (SKOPS_FILE, TORCH_FILE):
-            raise ModelError(f"{path / CARD}: files: expected {SKOPS_FILE} or {TORCH_FILE}, got {name!r}")
-        file = path / name
-        if not file.is_file():
-            raise ModelError(f"{file}: expected the weight file listed in the card, got none")
-        data = file.read_bytes()
-        got = _sha256(data)
-        if got != expected:
-            raise ModelError(
-                f"{name}: sha256 mismatch, expected {expected}, got {got} — the file was modified after training"
-            )
-        blobs[name] = data
-    return blobs
-
-
-def _load_skops(data: bytes):
-    import skops.io as sio
-
-    try:
-        untrusted = sio.get_untrusted_types(data=data)
-    except Exception as exc:  # skops raises several types for malformed archives
-        raise ModelError(f"{SKOPS_FILE}: expected a skops archive, got an unreadable file ({exc})") from None
-    refused = sorted(set(untrusted) - set(TRUSTED_TYPES))
-    if refused:
-        raise ModelError(f"{SKOPS_FILE}: expected only trusted types, got {', '.join(refused)}; refusing to load")
-    return sio.loads(data, trusted=untrusted)
-
-
-def _load_cnn(data: bytes, card: dict):
-    import torch
-
-    from .pipelines.cnn import CNNClassifier
-    from .pipelines.config import build_estimator, load_pipeline_config
-
-    config = load_pipeline_config(card["pipeline"])
-    params = build_estimator(config, card["model_sfreq"],
-                             random_state=int(card.get("training", {}).get("random_state", 0))).get_params()
-    try:
-        state = torch.load(io.BytesIO(data), weights_only=True, map_location="cpu")
-        return CNNClassifier.from_fitted(params, card["cnn"], state)
-    except (pickle.UnpicklingError, RuntimeError, KeyError, ValueError, EOFError) as exc:
-        raise ModelError(f"{TORCH_FILE}: expected weights of the card's network, got {exc}") from None
-
-
-def load_model(path) -> ModelBundle:
-    """Load a bundle directory written by :meth:`ModelBundle.save`.
-
-    Each weight file's sha256 is checked against the card before anything is deserialised; skops archives may
-    hold only :data:`TRUSTED_TYPES` beyond skops' safe defaults; torch weights are loaded with
-    ``weights_only=True``.
-
-    Raises
-    ------
-    ModelError
-        Missing or corrupt card, missing or modified weight file, untrusted types, or weights that do not fit.
-    """
-    from .validation import BciBrakeError
-    from .windows import WindowSpec
-
-    path = Path(path)
-    card = read_card(path)
-    blobs = _read_verified(path, card)
-    try:
-        estimator = _load_cnn(blobs[TORCH_FILE], card) if TORCH_FILE in blobs else _load_skops(blobs[SKOPS_FILE])
-        preprocessor = build_card_preprocessor(card)
-        spec = WindowSpec.from_dict(card["window_spec"])
-    except ModelError:
-        raise
-    except (BciBrakeError, KeyError, TypeError) as exc:
-        raise ModelError(f"{path / CARD}: expected a complete, valid card, got {type(exc).__name__}: {exc}") from None
-    return ModelBundle(preprocessor, estimator, spec, card)
-
-
-# -- registry ----------------------------------------------------------------------------------------------------
-def check_model_name(name) -> str:
-    """Return `name` when it is a valid model name (:data:`NAME_PATTERN`), else raise ValidationError."""
-    if not isinstance(name, str) or not NAME_PATTERN.match(name):
-        raise ValidationError(
-            f"model name: expected letters, digits, '.', '_' or '-' (starting with a letter or digit, at most 64), "
-            f"got {name!r}"
-        )
-    return name
-
-
-def _version_dirs(registry: Path, name: str) -> list[int]:
-    folder = Path(registry) / check_model_name(name)
-    if not folder.is_dir():
-        return []
-    return sorted(int(p.name) for p in folder.iterdir() if p.is_dir() and p.name.isdigit() and int(p.name) > 0)
-
-
-def registry_versions(registry, name: str) -> list[int]:
-    """Versions of model `name` in `registry` that hold a card, ascending."""
-    return [v for v in _version_dirs(Path(registry), name) if (Path(registry) / name / str(v) / CARD).is_file()]
-
-
-def next_version(registry, name: str) -> int:
-    """One more than the highest version of `name` (1 for a new name)."""
-    versions = _version_dirs(Path(registry), name)
-    return versions[-1] + 1 if versions else 1
-
-
-def parse_ref(ref: str) -> tuple[str, int | None]:
-    """Split ``"name"`` or ``"name@version"``; raise ValidationError for bad names or versions."""
-    if not isinstance(ref, str):
-        raise ValidationError(f"model: expected 'name' or 'name@version', got {ref!r}")
-    name, sep, version = ref.partition("@")
-    check_model_name(name)
-    if not sep:
-        return name, None
-    if not version.isdigit() or int(version) < 1:
-        raise ValidationError(f"model version: expected a positive integer, got {version!r}")
-    return name, int(version)
-
-
-def resolve(registry, ref: str) -> Path:
-    """Bundle directory of ``"name"`` (highest version) or ``"name@version"`` in `registry`.
-
-    Raises
-    ------
-    ModelError
-        Unknown name or version; the message lists what exists.
-    """
-    registry = Path(registry)
-    name, version = parse_ref(ref)
-    versions = registry_versions(registry, name)
-    if not versions:
-        known = ", ".join(sorted({m["name"] for m in list_models(registry)})) or "none"
-        raise ModelError(f"model {name!r}: expected one of the registry's models ({known}), got an unknown name")
-    if version is None:
-        version = versions[-1]
-    elif version not in versions:
-        raise ModelError(f"model {name}@{version}: expected one of versions {', '.join(map(str, versions))}, "
-                         f"got {version}")
-    return registry / name / str(version)
-
-
-def card_summary(card: dict, path=None) -> dict:
-    """The short form of a card that listings show."""
-    metrics = card.get("metrics", {})
-    summary = {
-        "name": card["name"],
-        "version": int(card["version"]),
-        "model": f"{card['name']}@{card['version']}",
-        "pipeline": card["pipeline"]["name"],
-        "created": card.get("created"),
-        "n_channels": len(card["ch_names"]),
-        "aux_ch_names": list(card.get("aux_ch_names") or []),
-        "sfreq": card["sfreq"],
-        "threshold": card["threshold"],
-        "threshold_method": card.get("threshold_method"),
-        "inner_cv_auc": metrics.get("inner_cv_auc_mean"),
-        "subjects": card.get("subjects", []),
-        "simulated": card.get("simulated"),
-        "recentering": card.get("recentering", {}).get("method", "none"),
-    }
-    if path is not None:
-        summary["path"] = str(path)
-    return summary
-
-
-def list_models(registry) -> list[dict]:
-    """Card summaries of every bundle in `registry` (name, then version order); unreadable cards are skipped."""
-    registry = Path(registry)
-    out = []
-    if not registry.is_dir():
-        return out
-    for folder in sorted(p for p in registry.iterdir() if p.is_dir() and NAME_PATTERN.match(p.name)):
-        for version in registry_versions(registry, folder.name):
-            path = folder / str(version)
-            try:
-                out.append(card_summary(read_card(path), path))
-            except (ModelError, KeyError, TypeError):
-                continue
-    return out
-
-
-def save_to_registry(bundle: ModelBundle, registry, name: str | None = None) -> Path:
-    """Save `bundle` as the next version of `name` (default: its own name) in `registry`.
-
-    The version directory is reserved with an exclusive ``mkdir`` first, so two trainings saving the same name at
-    once get different versions.
-
-    Returns
-    -------
-    path : Path
-        ``registry/name/version``.
-    """
-    registry = Path(registry)
-    name = check_model_name(name or bundle.name)
-    (registry / name).mkdir(parents=True, exist_ok=True)
-    while True:
-        version = next_version(registry, name)
-        try:
-            os.mkdir(registry / name / str(version))
-            break
-        except FileExistsError:
-            continue
-    bundle.name, bundle.version = name, version
-    try:
-        return bundle.save(registry / name / str(version))
-    except BaseException:
-        (registry / name / str(version)).rmdir()  # release the reservation; save left nothing inside
-        raise
+        self.card = save_bundle(self, path)
+        return Path(path)

@@ -1,0 +1,316 @@
+"""Bundles on disk: save, load with trust checks, and the registry of named, versioned bundles.
+
+A bundle directory holds ``card.json`` and one weight file:
+
+- ``model.skops`` for scikit-learn estimators (skops, never pickle; loading accepts only the types in
+  :data:`TRUSTED_TYPES` beyond skops' own safe set);
+- ``model.pt`` for CNNs: a torch ``state_dict`` loaded with ``torch.load(weights_only=True)`` into the network
+  rebuilt from the card's pipeline configuration.
+
+The card records each weight file's sha256 and :func:`load_model` refuses a file that does not match before
+deserialising anything. The card is the root of trust: whoever can rewrite it can also rewrite the hashes, so
+registries should be writable only by the people who train models.
+
+Registry layout: ``REGISTRY/<name>/<version>/`` with integer versions (:func:`save_to_registry`,
+:func:`resolve`, :func:`list_models`).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import io
+import json
+import os
+import pickle
+from pathlib import Path
+
+import numpy as np
+
+from ..atomic import atomic_dir
+from ..validation import ModelError, ValidationError
+from .card import NAME_PATTERN, card_summary, check_model_name, missing_card_keys
+from .model import ModelBundle
+
+CARD = "card.json"
+SKOPS_FILE = "model.skops"
+TORCH_FILE = "model.pt"
+#: Types a ``model.skops`` may hold beyond those skops trusts by default (numpy arrays, sklearn estimators).
+TRUSTED_TYPES = (
+    "bci_brake.pipelines.calibration.PlattCalibratedClassifier",
+    "bci_brake.pipelines.fusion.EEGEMGFeatures",
+    "bci_brake.pipelines.fusion.StackedEEGEMG",
+    "bci_brake.pipelines.lda.IntervalMeans",
+    "bci_brake.pipelines.riemann.RecenteredClassifier",
+    "pyriemann.classification.MDM",
+    "pyriemann.estimation.XdawnCovariances",
+    "pyriemann.spatialfilters.Xdawn",
+    "pyriemann.tangentspace.TangentSpace",
+)
+
+
+def save_bundle(bundle, path) -> dict:
+    """Write `bundle` to the directory `path` atomically (:meth:`.model.ModelBundle.save`).
+
+    Returns
+    -------
+    card : dict
+        The card as written: ``files`` holds the weights' sha256, ``cnn`` a CNN's fitted metadata.
+    """
+    path = Path(path)
+    if path.exists() and not (path.is_dir() and (not any(path.iterdir()) or (path / CARD).is_file())):
+        # the directory is replaced as a whole: never clobber a folder that is not a bundle
+        raise ValidationError(f"{path}: expected a new or empty directory or a model bundle to replace, got "
+                              f"{'a non-empty directory' if path.is_dir() else 'a file'}")
+    card = dict(bundle.card)
+    if _is_cnn(card):
+        import torch
+
+        state_dict, meta = bundle.estimator.fitted_state()
+        buf = io.BytesIO()
+        torch.save(state_dict, buf)
+        blobs = {TORCH_FILE: buf.getvalue()}
+        card["cnn"] = meta
+    else:
+        import skops.io as sio
+
+        blobs = {SKOPS_FILE: sio.dumps(bundle.estimator)}
+    card["files"] = {name: _sha256(data) for name, data in blobs.items()}
+    with atomic_dir(path) as tmp:
+        for name, data in blobs.items():
+            (tmp / name).write_bytes(data)
+        (tmp / CARD).write_text(json.dumps(card, indent=2, default=_json_default) + "\n", encoding="utf-8")
+    return card
+
+
+def build_card_preprocessor(card: dict):
+    """The fitted preprocessor a card describes: the EEG :class:`~bci_brake.preprocessing.Preprocessor`, inside
+    an :class:`~bci_brake.aux_preprocessing.InputPreprocessor` with the aux block for models with aux channels."""
+    from ..preprocessing import Preprocessor
+
+    eeg = Preprocessor(**card["preprocessing"]["params"]).fit()
+    if not card.get("aux_ch_names"):
+        return eeg
+    from ..aux_preprocessing import EMGEnvelope, InputPreprocessor
+
+    return InputPreprocessor(eeg, EMGEnvelope(**card["aux_preprocessing"]["params"]).fit(),
+                             n_eeg=len(card["ch_names"]))
+
+
+def _is_cnn(card: dict) -> bool:
+    from ..pipelines.config import CNN_STEPS
+
+    return card["pipeline"]["steps"][0]["name"] in CNN_STEPS
+
+
+def _sha256(data: bytes) -> str:
+    return hashlib.sha256(data).hexdigest()
+
+
+def _json_default(obj):
+    if isinstance(obj, np.generic):
+        return obj.item()
+    if isinstance(obj, np.ndarray):
+        return obj.tolist()
+    raise TypeError(f"{type(obj).__name__} is not JSON serialisable")
+
+
+def read_card(path) -> dict:
+    """The card of a bundle directory, checked for the required keys.
+
+    Raises
+    ------
+    ModelError
+        Missing directory or card, invalid JSON, or missing keys.
+    """
+    path = Path(path)
+    if not path.is_dir():
+        raise ModelError(f"{path}: expected a model bundle directory, got {'a file' if path.exists() else 'nothing'}")
+    card_path = path / CARD
+    if not card_path.is_file():
+        raise ModelError(f"{card_path}: expected a model card, got none (not a model bundle?)")
+    try:
+        card = json.loads(card_path.read_text(encoding="utf-8"))
+    except (UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise ModelError(f"{card_path}: expected valid JSON, got {exc}") from None
+    if not isinstance(card, dict):
+        raise ModelError(f"{card_path}: expected a JSON object, got {type(card).__name__}")
+    if missing := missing_card_keys(card):
+        raise ModelError(f"{card_path}: {missing} (corrupt card)")
+    if not isinstance(card["files"], dict) or not card["files"]:
+        raise ModelError(f"{card_path}: files: expected weight file hashes, got {card['files']!r}")
+    return card
+
+
+def _read_verified(path: Path, card: dict) -> dict[str, bytes]:
+    blobs = {}
+    for name, expected in card["files"].items():
+        if name not in (SKOPS_FILE, TORCH_FILE):
+            raise ModelError(f"{path / CARD}: files: expected {SKOPS_FILE} or {TORCH_FILE}, got {name!r}")
+        file = path / name
+        if not file.is_file():
+            raise ModelError(f"{file}: expected the weight file listed in the card, got none")
+        data = file.read_bytes()
+        got = _sha256(data)
+        if got != expected:
+            raise ModelError(
+                f"{name}: sha256 mismatch, expected {expected}, got {got} — the file was modified after training"
+            )
+        blobs[name] = data
+    return blobs
+
+
+def _load_skops(data: bytes):
+    import skops.io as sio
+
+    try:
+        untrusted = sio.get_untrusted_types(data=data)
+    except Exception as exc:  # skops raises several types for malformed archives
+        raise ModelError(f"{SKOPS_FILE}: expected a skops archive, got an unreadable file ({exc})") from None
+    refused = sorted(set(untrusted) - set(TRUSTED_TYPES))
+    if refused:
+        raise ModelError(f"{SKOPS_FILE}: expected only trusted types, got {', '.join(refused)}; refusing to load")
+    return sio.loads(data, trusted=untrusted)
+
+
+def _load_cnn(data: bytes, card: dict):
+    import torch
+
+    from ..pipelines.cnn import CNNClassifier
+    from ..pipelines.config import build_estimator, load_pipeline_config
+
+    config = load_pipeline_config(card["pipeline"])
+    params = build_estimator(config, card["model_sfreq"],
+                             random_state=int(card.get("training", {}).get("random_state", 0))).get_params()
+    try:
+        state = torch.load(io.BytesIO(data), weights_only=True, map_location="cpu")
+        return CNNClassifier.from_fitted(params, card["cnn"], state)
+    except (pickle.UnpicklingError, RuntimeError, KeyError, ValueError, EOFError) as exc:
+        raise ModelError(f"{TORCH_FILE}: expected weights of the card's network, got {exc}") from None
+
+
+def load_model(path) -> ModelBundle:
+    """Load a bundle directory written by :meth:`ModelBundle.save`.
+
+    Each weight file's sha256 is checked against the card before anything is deserialised; skops archives may
+    hold only :data:`TRUSTED_TYPES` beyond skops' safe defaults; torch weights are loaded with
+    ``weights_only=True``.
+
+    Raises
+    ------
+    ModelError
+        Missing or corrupt card, missing or modified weight file, untrusted types, or weights that do not fit.
+    """
+    from ..validation import BciBrakeError
+    from ..windows import WindowSpec
+
+    path = Path(path)
+    card = read_card(path)
+    blobs = _read_verified(path, card)
+    try:
+        estimator = _load_cnn(blobs[TORCH_FILE], card) if TORCH_FILE in blobs else _load_skops(blobs[SKOPS_FILE])
+        preprocessor = build_card_preprocessor(card)
+        spec = WindowSpec.from_dict(card["window_spec"])
+    except ModelError:
+        raise
+    except (BciBrakeError, KeyError, TypeError) as exc:
+        raise ModelError(f"{path / CARD}: expected a complete, valid card, got {type(exc).__name__}: {exc}") from None
+    return ModelBundle(preprocessor, estimator, spec, card)
+
+
+# -- registry ----------------------------------------------------------------------------------------------------
+def _version_dirs(registry: Path, name: str) -> list[int]:
+    folder = Path(registry) / check_model_name(name)
+    if not folder.is_dir():
+        return []
+    return sorted(int(p.name) for p in folder.iterdir() if p.is_dir() and p.name.isdigit() and int(p.name) > 0)
+
+
+def registry_versions(registry, name: str) -> list[int]:
+    """Versions of model `name` in `registry` that hold a card, ascending."""
+    return [v for v in _version_dirs(Path(registry), name) if (Path(registry) / name / str(v) / CARD).is_file()]
+
+
+def next_version(registry, name: str) -> int:
+    """One more than the highest version of `name` (1 for a new name)."""
+    versions = _version_dirs(Path(registry), name)
+    return versions[-1] + 1 if versions else 1
+
+
+def parse_ref(ref: str) -> tuple[str, int | None]:
+    """Split ``"name"`` or ``"name@version"``; raise ValidationError for bad names or versions."""
+    if not isinstance(ref, str):
+        raise ValidationError(f"model: expected 'name' or 'name@version', got {ref!r}")
+    name, sep, version = ref.partition("@")
+    check_model_name(name)
+    if not sep:
+        return name, None
+    if not version.isdigit() or int(version) < 1:
+        raise ValidationError(f"model version: expected a positive integer, got {version!r}")
+    return name, int(version)
+
+
+def resolve(registry, ref: str) -> Path:
+    """Bundle directory of ``"name"`` (highest version) or ``"name@version"`` in `registry`.
+
+    Raises
+    ------
+    ModelError
+        Unknown name or version; the message lists what exists.
+    """
+    registry = Path(registry)
+    name, version = parse_ref(ref)
+    versions = registry_versions(registry, name)
+    if not versions:
+        known = ", ".join(sorted({m["name"] for m in list_models(registry)})) or "none"
+        raise ModelError(f"model {name!r}: expected one of the registry's models ({known}), got an unknown name")
+    if version is None:
+        version = versions[-1]
+    elif version not in versions:
+        raise ModelError(f"model {name}@{version}: expected one of versions {', '.join(map(str, versions))}, "
+                         f"got {version}")
+    return registry / name / str(version)
+
+
+def list_models(registry) -> list[dict]:
+    """Card summaries of every bundle in `registry` (name, then version order); unreadable cards are skipped."""
+    registry = Path(registry)
+    out = []
+    if not registry.is_dir():
+        return out
+    for folder in sorted(p for p in registry.iterdir() if p.is_dir() and NAME_PATTERN.match(p.name)):
+        for version in registry_versions(registry, folder.name):
+            path = folder / str(version)
+            try:
+                out.append(card_summary(read_card(path), path))
+            except (ModelError, KeyError, TypeError):
+                continue
+    return out
+
+
+def save_to_registry(bundle: ModelBundle, registry, name: str | None = None) -> Path:
+    """Save `bundle` as the next version of `name` (default: its own name) in `registry`.
+
+    The version directory is reserved with an exclusive ``mkdir`` first, so two trainings saving the same name at
+    once get different versions.
+
+    Returns
+    -------
+    path : Path
+        ``registry/name/version``.
+    """
+    registry = Path(registry)
+    name = check_model_name(name or bundle.name)
+    (registry / name).mkdir(parents=True, exist_ok=True)
+    while True:
+        version = next_version(registry, name)
+        try:
+            os.mkdir(registry / name / str(version))
+            break
+        except FileExistsError:
+            continue
+    bundle.name, bundle.version = name, version
+    try:
+        return bundle.save(registry / name / str(version))
+    except BaseException:
+        (registry / name / str(version)).rmdir()  # release the reservation; save left nothing inside
+        raise
