@@ -336,8 +336,11 @@ def scheme_from_name(name: str, **options) -> EvaluationScheme:
     >>> scheme_from_name("online", n_folds=3, n_blocks=5)  # n_blocks is for "within"
     PseudoOnline(n_permutations=200, n_folds=3, step_s=0.05, rule=DetectionRule(k_consecutive=1, ...))
     """
-    if not isinstance(name, str) or name not in _CLASSES:
-        raise ConfigError(f"scheme: expected one of {', '.join(SCHEMES)} (or an EvaluationScheme), got {name!r}")
+    if not isinstance(name, str):
+        raise ConfigError(f"scheme: expected one of {', '.join(SCHEMES)} or an EvaluationScheme, got "
+                          f"{type(name).__name__}")
+    if name not in _CLASSES:
+        raise ConfigError(f"scheme: expected one of {', '.join(SCHEMES)}, got {name!r}")
     known = {f.name for c in _CLASSES.values() for f in fields(c)}
     unknown = sorted(set(options) - known)
     if unknown:
