@@ -18,7 +18,7 @@ from bci_brake.validation import ConfigError, ModelError, ValidationError
 
 from .synthetic_erp import erp_windowset
 
-SHIPPED = ["eeginception", "eegnet", "emg-envelope", "fusion-eeg-emg", "lda-haufe", "riemann-mdm", "riemann-xdawn-ts"]
+SHIPPED = ["eeginception", "eegnet", "eegnet-ea", "emg-envelope", "fusion-eeg-emg", "lda-haufe", "riemann-mdm", "riemann-xdawn-ts"]
 
 
 @pytest.fixture(scope="module")
@@ -52,7 +52,7 @@ def test_the_shipped_pipelines_build():
 
 
 def test_unknown_pipeline_lists_the_available_ones():
-    with pytest.raises(ConfigError, match="expected one of eeginception, eegnet, emg-envelope, fusion-eeg-emg, lda-haufe"):
+    with pytest.raises(ConfigError, match="expected one of eeginception, eegnet, eegnet-ea, emg-envelope, fusion-eeg-emg, lda-haufe"):
         load_pipeline_config("riemann-typo")
 
 
@@ -140,7 +140,7 @@ def test_cnn_and_recentering_constraints():
         load_pipeline_config(cnn)
     lda = copy.deepcopy(load_pipeline_config("lda-haufe"))
     lda["recentering"] = "unsupervised"
-    with pytest.raises(ConfigError, match="recentering: expected 'none' for a pipeline without a covariance step"):
+    with pytest.raises(ConfigError, match="recentering: expected 'none' for a pipeline without a covariance or CNN step"):
         load_pipeline_config(lda)
 
 
@@ -372,7 +372,7 @@ def test_each_pipeline_separates_a_held_out_subject(cohort, name):
     p = model.predict_proba(test.X)
     assert p.shape == (len(test),) and np.all((p >= 0) & (p <= 1))
     assert roc_auc_score(test.y, p) > 0.7
-    assert model.card["metrics"]["inner_cv_auc_mean"] > 0.55
+    assert model.card.metrics["inner_cv_auc_mean"] > 0.55
 
 
 def test_unsupervised_recentering_needs_and_uses_the_scored_subjects_data(cohort):
@@ -381,8 +381,8 @@ def test_unsupervised_recentering_needs_and_uses_the_scored_subjects_data(cohort
     config["recentering"] = "unsupervised"
     model = bb.train(train, pipeline=config, progress=False)
     assert model.needs_reference
-    assert model.card["recentering"]["method"] == "unsupervised"
-    assert "unlabelled windows of the scored subject" in model.card["recentering"]["scoring_needs"]
+    assert model.card.recentering["method"] == "unsupervised"
+    assert "unlabelled windows of the scored subject" in model.card.recentering["scoring_needs"]
     with pytest.raises(ModelError, match="call set_reference"):
         model.predict_proba(test.X[:5])
     model.set_reference(test.X)  # unlabelled: labels are never passed

@@ -30,6 +30,15 @@ with two. Parallel folds (:func:`~bci_brake.parallel.run_tasks`) use the cores i
 policy, :func:`~bci_brake.threads.torch_threads` (``n_threads`` or the scoring default, capped by torch's
 current setting, so a server worker keeps its one thread).
 
+**Euclidean alignment** (``alignment="euclidean"``, a pipeline's ``recentering: unsupervised``; He & Wu 2020,
+IEEE TBME 67:399): before the network, every subject's windows are whitened by the inverse square root of that
+subject's mean spatial covariance ``R = mean_i X_i X_iᵀ / n_times``, so that each driver's data reach the network
+with the identity as mean covariance whatever the head, cap and amplitudes. Training aligns each training subject
+with its own windows (``groups``); scoring a new driver needs that driver's unlabelled windows
+(:meth:`CNNClassifier.set_reference`, which :meth:`~bci_brake.bundle.ModelBundle.calibrate` calls with the first
+seconds of a drive) or ``groups``. The average reference leaves ``R`` one rank short; its null direction is left
+out (pseudo-inverse square root), not amplified.
+
 **Devices.** ``device="auto"`` trains on CUDA when ``torch.cuda.is_available()``, else on the CPU; ``"cuda"``
 without CUDA is a :class:`~bci_brake.validation.ConfigError`. The device used is ``device_`` and the card's
 ``cnn.device``. Weights are saved from the CPU as a ``state_dict`` (no pickled objects) and restored with
@@ -49,7 +58,7 @@ from sklearn.base import BaseEstimator, ClassifierMixin
 from sklearn.utils.validation import check_is_fitted
 
 from ..threads import torch_threads
-from ..validation import ConfigError
+from ..validation import ConfigError, ModelError
 
 ARCHITECTURES = ("EEGNet", "EEGInceptionERP")
 #: Devices a CNN accepts (``cuda:N`` names one GPU).
@@ -63,6 +72,42 @@ DEVICE_ATOL = 1e-4
 EARLY_STOPPING_REL = 1e-4
 #: Windows per forward pass when computing the validation loss (no gradients, so any size gives the same sums).
 VALID_BATCH = 1024
+#: Input alignments of :class:`CNNClassifier` (``euclidean``: He & Wu 2020).
+ALIGNMENTS = ("none", "euclidean")
+#: Eigenvalues of a reference covariance below this fraction of its largest are its null space (the average
+#: reference's constant vector): left out of the alignment rather than amplified.
+ALIGNMENT_RANK_TOL = 1e-10
+
+
+def mean_spatial_covariance(X: np.ndarray) -> np.ndarray:
+    """Euclidean alignment's reference: the mean of ``X_i X_iᵀ / n_times`` over windows.
+
+    Parameters
+    ----------
+    X : ndarray, shape (n_windows, n_channels, n_times)
+        Preprocessed windows, volts.
+
+    Returns
+    -------
+    R : ndarray, shape (n_channels, n_channels), float64, V²
+    """
+    X = np.asarray(X)
+    if X.ndim != 3 or X.shape[0] == 0:
+        raise ValueError(f"X: expected windows of shape (n_windows, n_channels, n_times), got {X.shape}")
+    R = np.zeros((X.shape[1], X.shape[1]))
+    for lo in range(0, X.shape[0], 1024):  # float64 sums over bounded float32 chunks
+        chunk = np.asarray(X[lo:lo + 1024], dtype=np.float64)
+        R += np.einsum("nct,ndt->cd", chunk, chunk)
+    return R / (X.shape[0] * X.shape[2])
+
+
+def alignment_matrix(R: np.ndarray) -> np.ndarray:
+    """``R^(-1/2)`` on the range of `R` (pseudo-inverse square root), shape (n_channels, n_channels), float32."""
+    w, V = np.linalg.eigh(R)
+    keep = w > w[-1] * ALIGNMENT_RANK_TOL
+    inv_sqrt = np.zeros_like(w)
+    inv_sqrt[keep] = 1.0 / np.sqrt(w[keep])
+    return ((V * inv_sqrt) @ V.T).astype(np.float32)
 
 
 def module_class(architecture: str):
@@ -155,6 +200,8 @@ class CNNClassifier(ClassifierMixin, BaseEstimator):
         policy, :func:`~bci_brake.threads.torch_threads`).
     device : {"auto", "cpu", "cuda"} or "cuda:N"
         Where to train and score; ``auto`` is CUDA when available.
+    alignment : {"none", "euclidean"}
+        Euclidean alignment of each subject's windows before the network (see the module notes).
     random_state : int
     progress : bool
         Show a progress bar with one step per epoch.
@@ -178,6 +225,9 @@ class CNNClassifier(ClassifierMixin, BaseEstimator):
         ``epoch``, ``train_loss``, ``valid_loss`` per epoch.
     best_epoch_ : int
         Epoch whose weights were kept (1-based): the last one that improved the validation loss.
+    reference_ : ndarray, shape (n_channels, n_channels)
+        With ``alignment="euclidean"``: the mean spatial covariance windows scored without `groups` are aligned
+        with: the training data's own when they came from one subject, else set by :meth:`set_reference`.
     """
 
     def __init__(
@@ -194,6 +244,7 @@ class CNNClassifier(ClassifierMixin, BaseEstimator):
         valid_gap_s: float = 1.0,
         n_threads: int | None = None,
         device: str = "auto",
+        alignment: str = "none",
         random_state: int = 0,
         progress: bool = False,
     ):
@@ -209,6 +260,7 @@ class CNNClassifier(ClassifierMixin, BaseEstimator):
         self.valid_gap_s = valid_gap_s
         self.n_threads = n_threads
         self.device = device
+        self.alignment = alignment
         self.random_state = random_state
         self.progress = progress
 
@@ -246,6 +298,14 @@ class CNNClassifier(ClassifierMixin, BaseEstimator):
             raise ValueError(f"y: expected 2 classes, got {self.classes_.size}")
         y01 = (y == self.classes_[1]).astype(np.int64)
         g = np.zeros(y.size) if groups is None else np.asarray(groups)
+        if self.alignment not in ALIGNMENTS:
+            raise ConfigError(f"alignment: expected one of {', '.join(ALIGNMENTS)}, got {self.alignment!r}")
+        if hasattr(self, "reference_"):
+            del self.reference_
+        if self.alignment == "euclidean":
+            X, references = _align_groups(X, g)
+            if len(references) == 1:
+                self._set_reference_matrix(next(iter(references.values())))
         train, valid = holdout_split(g, times, self.valid_fraction, self.valid_gap_s, self.random_state)
         std = float(X[train].std())
         self.scale_ = 1.0 / std if std > 0 else 1.0
@@ -333,19 +393,64 @@ class CNNClassifier(ClassifierMixin, BaseEstimator):
                         for lb, wb in zip(losses.split(self.batch_size), w.split(self.batch_size)))
         return float(total) / x.shape[0]
 
-    def predict_proba(self, X):
-        """Softmax outputs, shape (n_windows, 2), float64, computed on ``device_``."""
-        from ..compiled import cnn_predict_proba
-
+    @property
+    def needs_reference(self) -> bool:
+        """True when scoring without `groups` needs :meth:`set_reference` first (aligned, several subjects)."""
         check_is_fitted(self, "module_")
+        return self.alignment == "euclidean" and not hasattr(self, "reference_")
+
+    def set_reference(self, X):
+        """Align windows scored from now on with the mean spatial covariance of `X`.
+
+        Parameters
+        ----------
+        X : ndarray, shape (n_windows, n_channels, n_times)
+            Preprocessed, unlabelled windows of the subject to be scored (a minute of driving or more).
+        """
+        check_is_fitted(self, "module_")
+        if self.alignment != "euclidean":
+            raise ModelError(f"set_reference: expected a model with alignment 'euclidean', got {self.alignment!r}")
+        self._set_reference_matrix(mean_spatial_covariance(self._check_input(X)))
+        return self
+
+    def _set_reference_matrix(self, R: np.ndarray) -> None:
+        self.reference_ = np.asarray(R, dtype=np.float64)
+        self._align = alignment_matrix(self.reference_)
+
+    def _check_input(self, X) -> np.ndarray:
         X = np.asarray(X, dtype=np.float32)
         if X.ndim != 3 or X.shape[1:] != (self.n_features_in_, self.n_times_):
             raise ValueError(f"X: expected shape (n, {self.n_features_in_}, {self.n_times_}), got {X.shape}")
+        return X
+
+    def predict_proba(self, X, groups=None):
+        """Softmax outputs, shape (n_windows, 2), float64, computed on ``device_``.
+
+        Parameters
+        ----------
+        X : ndarray, shape (n_windows, n_channels, n_times)
+            Preprocessed windows, volts.
+        groups : ndarray, shape (n_windows,), optional
+            With Euclidean alignment: align each group (subject) with its own windows instead of
+            :attr:`reference_`.
+        """
+        from ..compiled import cnn_predict_proba
+
+        check_is_fitted(self, "module_")
+        X = self._check_input(X)
+        if self.alignment == "euclidean":
+            if groups is not None:
+                X = _align_groups(X, np.asarray(groups))[0]
+            elif hasattr(self, "reference_"):
+                X = np.matmul(self._align, X)
+            else:
+                raise ModelError("aligned CNN: expected a reference of the scored subject, got none; call "
+                                 "set_reference(unlabelled windows of that subject) before scoring")
         return cnn_predict_proba(self.module_, X * np.float32(self.scale_), n_threads=self.n_threads)
 
-    def predict(self, X):
+    def predict(self, X, groups=None):
         """Class labels, shape (n_windows,)."""
-        return self.classes_[np.argmax(self.predict_proba(X), axis=1)]
+        return self.classes_[np.argmax(self.predict_proba(X, groups), axis=1)]
 
     # -- persistence (state_dict + JSON, never pickle) ---------------------------------------------------------
     def fitted_state(self) -> tuple[dict, dict]:
@@ -358,6 +463,8 @@ class CNNClassifier(ClassifierMixin, BaseEstimator):
             "n_times": int(self.n_times_), "class_weight": self.class_weight_, "history": self.history_,
             "best_epoch": self.best_epoch_, "device": getattr(self, "device_", "cpu"),
         }
+        if hasattr(self, "reference_"):
+            meta["reference"] = self.reference_.tolist()
         return {k: v.detach().cpu() for k, v in self.module_.state_dict().items()}, meta
 
     @classmethod
@@ -394,4 +501,17 @@ class CNNClassifier(ClassifierMixin, BaseEstimator):
         est.class_weight_ = list(meta["class_weight"])
         est.history_ = list(meta["history"])
         est.best_epoch_ = int(meta["best_epoch"])
+        if "reference" in meta:
+            est._set_reference_matrix(np.asarray(meta["reference"], dtype=np.float64))
         return est
+
+
+def _align_groups(X: np.ndarray, groups: np.ndarray) -> tuple[np.ndarray, dict]:
+    """Each group's windows aligned with its own mean spatial covariance; also returns the references by group."""
+    out = np.empty_like(X)
+    references = {}
+    for g in np.unique(groups):
+        m = groups == g
+        references[g] = mean_spatial_covariance(X[m])
+        out[m] = np.matmul(alignment_matrix(references[g]), X[m])
+    return out, references

@@ -12,7 +12,7 @@ A pipeline file names a fixed set of steps (never an importable path, so a YAML 
       - name: TangentSpace
       - name: LogisticRegression
         parameters: {class_weight: balanced}
-    recentering: none        # or unsupervised (covariance pipelines only)
+    recentering: none        # or unsupervised (covariance pipelines: re-centring; CNNs: Euclidean alignment)
     calibration: none        # or sigmoid (Platt scaling on inner folds)
     threshold: {method: far, far_per_min: 1.0}   # or {method: youden} or {method: fixed, value: 0.5}
     inner_cv: {n_splits: 5}
@@ -242,8 +242,8 @@ def _validate(raw: dict, where: str) -> dict:
         raise ConfigError(f"{where}: aux_ch_names: expected " + (f"aux channels for the {', '.join(AUX_STEPS)} steps, got none"
                           if needs_aux else f"none without an {' or '.join(AUX_STEPS)} step, got "
                           f"{config['aux_ch_names']}"))
-    if config["recentering"] != "none" and not any(STEPS[s["name"]].gives == "spd" for s in steps):
-        raise ConfigError(f"{where}: recentering: expected 'none' for a pipeline without a covariance step, "
+    if config["recentering"] != "none" and not is_cnn and not any(STEPS[s["name"]].gives == "spd" for s in steps):
+        raise ConfigError(f"{where}: recentering: expected 'none' for a pipeline without a covariance or CNN step, "
                           f"got {config['recentering']!r}")
     if is_cnn:
         if config["calibration"] != "none":
@@ -463,7 +463,7 @@ def _cnn_training_defaults() -> dict:
     from .cnn import CNNClassifier
 
     params = CNNClassifier().get_params()
-    for k in ("architecture", "module_params", "sfreq", "random_state", "progress"):
+    for k in ("architecture", "module_params", "sfreq", "alignment", "random_state", "progress"):
         params.pop(k)
     return params
 
@@ -535,7 +535,8 @@ def build_estimator(config: Mapping, model_sfreq: float, random_state: int = 0, 
     estimator : sklearn classifier
         ``fit(X (n, ch, n_out), y)`` and ``predict_proba``; a :class:`~sklearn.pipeline.Pipeline`, a
         :class:`~bci_brake.pipelines.riemann.RecenteredClassifier` (``recentering: unsupervised``), a
-        :class:`~bci_brake.pipelines.cnn.CNNClassifier`, each optionally inside a
+        :class:`~bci_brake.pipelines.cnn.CNNClassifier` (Euclidean alignment with ``recentering: unsupervised``),
+        each optionally inside a
         :class:`~bci_brake.pipelines.calibration.PlattCalibratedClassifier` (``calibration: sigmoid``).
     """
     from sklearn.pipeline import Pipeline
@@ -546,6 +547,7 @@ def build_estimator(config: Mapping, model_sfreq: float, random_state: int = 0, 
 
         return CNNClassifier(architecture=steps[0]["name"], module_params=dict(steps[0]["parameters"]),
                              sfreq=float(model_sfreq), random_state=random_state, progress=progress,
+                             alignment="euclidean" if config["recentering"] == "unsupervised" else "none",
                              **config["training"])
     built = []
     for step in steps:

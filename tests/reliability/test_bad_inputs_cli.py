@@ -30,7 +30,7 @@ CASES = {
     "train: a file of unknown format": (["train", "{file}", "-p", "riemann-xdawn-ts", "--out", "{dir}/m"],
                                         "expected a recording with extension .fif"),
     "train: unknown pipeline": (["train", "{sim}", "-p", "riemann-xdawn", "--out", "{dir}/m", "--subjects", "01"],
-                                "pipeline: expected one of eeginception, eegnet, emg-envelope, fusion-eeg-emg, lda-haufe"),
+                                "pipeline: expected one of eeginception, eegnet, eegnet-ea, emg-envelope, fusion-eeg-emg, lda-haufe"),
     "train: both --out and --name": (["train", "{sim}", "-p", "lda-haufe", "--out", "{dir}/m", "--name", "x"],
                                      "expected exactly one of --out DIR or --name NAME, got both"),
     "train: neither --out nor --name": (["train", "{sim}", "-p", "lda-haufe"],

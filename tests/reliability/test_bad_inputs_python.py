@@ -219,7 +219,7 @@ def test_window_spec_from_a_card_with_extra_fields_is_refused():
 # -- training ---------------------------------------------------------------------------------------------------
 TRAIN_CASES = {
     "unknown pipeline": (lambda ws: ws, {"pipeline": "riemann-xdawn"}, ConfigError,
-                         "pipeline: expected one of eeginception, eegnet, emg-envelope, fusion-eeg-emg, lda-haufe, "
+                         "pipeline: expected one of eeginception, eegnet, eegnet-ea, emg-envelope, fusion-eeg-emg, lda-haufe, "
                          "riemann-mdm, riemann-xdawn-ts"),
     "model name with a path separator": (lambda ws: ws, {"name": "../riemann"}, ValidationError,
                                          "model name: expected letters, digits"),
