@@ -7,10 +7,13 @@ shapes there (:mod:`api.decode`); :class:`ScoreRequest` only documents the body.
 
 from __future__ import annotations
 
+import dataclasses
+import typing
 from typing import Literal
 
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import BaseModel, ConfigDict, Field, create_model
 
+from bci_brake.bundle import card as bundle_card
 from bci_brake.units import UNITS
 
 Units = Literal[UNITS]  # type: ignore[valid-type]
@@ -102,14 +105,24 @@ class ModelList(BaseModel):
     models: list[ModelSummary]
 
 
-class ModelCard(BaseModel):
-    """The full model card (card.json) of a bundle: name, version, pipeline, ch_names, sfreq, model_sfreq,
-    window_s, context_s, preprocessing, threshold, classes, training data, metrics, library versions, sha256."""
+def _card_model() -> type[BaseModel]:
+    """The full card's response model, one property per key of :class:`bci_brake.bundle.ModelCard` (its type
+    and description), so the OpenAPI document and ``card.json`` share one definition."""
+    card_fields = {}
+    hints = typing.get_type_hints(bundle_card.ModelCard)
+    for f in dataclasses.fields(bundle_card.ModelCard):
+        if f.name in bundle_card.REQUIRED_KEYS or not f.init:  # window_s and context_s: derived, always written
+            default = Field(description=f.metadata["doc"])
+        elif f.default_factory is not dataclasses.MISSING:
+            default = Field(default_factory=f.default_factory, description=f.metadata["doc"])
+        else:
+            default = Field(f.default, description=f.metadata["doc"])
+        card_fields[f.name] = (hints[f.name], default)
+    return create_model(
+        "ModelCard", __config__=ConfigDict(extra="allow"),
+        __doc__="The full model card (card.json) of a bundle: identity, inputs, preprocessing, decision rule, "
+                "training data, metrics, library versions and the weights' sha256.",
+        **card_fields)
 
-    model_config = ConfigDict(extra="allow")
 
-    name: str
-    version: int
-    ch_names: list[str]
-    sfreq: float
-    threshold: float
+ModelCard = _card_model()

@@ -134,8 +134,8 @@ def train_models(recordings, registry: Path, held_out: str, size: DemoSize = QUI
         bundle = train(ws, pipeline=demo_config(pipeline, size), random_state=0, name=name, drives=drives)
         trained[name] = (bundle, save_to_registry(bundle, registry, name=name))
         c = bundle.card
-        print(f"  {name:13s} {c['pipeline']['name']:17s} inner-CV AUC {c['metrics']['inner_cv_auc_mean']:.3f}, "
-              f"threshold {c['threshold']:.3g}, {c['training']['duration_s']:.0f} s")
+        print(f"  {name:13s} {c.pipeline['name']:17s} inner-CV AUC {c.metrics['inner_cv_auc_mean']:.3f}, "
+              f"threshold {c.threshold:.3g}, {c.training['duration_s']:.0f} s")
     return trained
 
 
@@ -385,10 +385,10 @@ def run_demo(out_dir: Path = Path("out/demo"), data_dir: Path = Path("data/sim")
         "size": "full" if size == FULL else "quick",
         "demo_size": asdict(size),
         "n_train_subjects": len(recordings) - 1,
-        "models": {name: {"pipeline": b.card["pipeline"]["name"], "path": str(path),
-                          "inner_cv_auc": b.card["metrics"]["inner_cv_auc_mean"],
+        "models": {name: {"pipeline": b.card.pipeline["name"], "path": str(path),
+                          "inner_cv_auc": b.card.metrics["inner_cv_auc_mean"],
                           "held_out_auc": held_out_auc(b, rec),
-                          "training_s": b.card["training"]["duration_s"]}
+                          "training_s": b.card.training["duration_s"]}
                    for name, (b, path) in trained.items()},
         "held_out": {"subject": held_out, "model": labels["model"].iloc[0], "labels_path": str(labels_path),
                      "labels": label_summary(labels, rec)},

@@ -54,7 +54,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from .bundle import input_ch_names
+from .bundle import ModelCard
 from .threads import fixed_blas
 from .validation import DataFormatError, ValidationError, check_recording, check_sfreq
 
@@ -97,10 +97,10 @@ class LocalScorer:
 
     def identity(self) -> str:
         """What the labels depend on: the card (weights' sha256 included once saved)."""
-        return json.dumps(self.bundle.card, sort_keys=True, default=str)
+        return json.dumps(self.bundle.card.to_dict(), sort_keys=True, default=str)
 
     @property
-    def card(self) -> dict:
+    def card(self) -> ModelCard:
         return self.bundle.card
 
     def calibrate(self, data: np.ndarray, seconds: float | None, name: str = "data"):
@@ -144,21 +144,21 @@ class RemoteScorer:
 
         self.url = url
         self.client = BrakeClient(url, api_key=api_key, timeout=60.0)
-        card = self.client.model_card()
+        card = ModelCard.from_dict(self.client.model_card(), name=f"{url}: card")
         self.card = card
-        self.ch_names = input_ch_names(card)
-        self.sfreq = float(card["sfreq"])
-        self.n_times = int(card["n_times"])
-        self.threshold = float(card["threshold"])
-        self.model = f"{card['name']}@{card['version']}"
+        self.ch_names = card.input_ch_names
+        self.sfreq = card.sfreq
+        self.n_times = card.n_times
+        self.threshold = card.threshold
+        self.model = card.key
         from .driver_calibration import ScoreCalibration
 
-        self._calibration = ScoreCalibration.from_dict(card["driver_calibration"]) if card.get(
-            "driver_calibration") else None
+        self._calibration = (ScoreCalibration.from_dict(card.driver_calibration) if card.driver_calibration
+                             else None)
         self.driver = None
 
     def identity(self) -> str:
-        return json.dumps(self.card, sort_keys=True, default=str)
+        return json.dumps(self.card.to_dict(), sort_keys=True, default=str)
 
     def calibrate(self, data: np.ndarray, seconds: float | None, name: str = "data"):
         """Calibrate to the driver of `data` here: the server's scores (under the training drivers' statistics)
@@ -334,7 +334,7 @@ def label_frames(
 
 def _check_signals(scorer, fused: bool) -> None:
     """``p_eeg`` comes from EEG alone; the fused columns from a model that reads aux channels."""
-    aux = scorer.card.get("aux_ch_names") or []
+    aux = scorer.card.aux_ch_names
     if not fused and aux:
         raise ValidationError(f"model: expected an EEG-only model for p_eeg (brain intention), got {scorer.model} "
                               f"which reads {', '.join(aux)}; pass it as the fused model (--fused-model)")
@@ -359,7 +359,7 @@ def _score_frames(recording, scorer, t_eeg: np.ndarray, calibration_s, batch_siz
     if idx.size:
         idx = idx[np.argsort(end[idx], kind="stable")]  # windows in time order (t_sim may tie)
         # EEG then the model's aux channels; each scorer checks the data (NaN/Inf, µV) before scoring
-        data = recording.channel_data(scorer.card["ch_names"], scorer.card.get("aux_ch_names") or [])
+        data = recording.channel_data(scorer.card.ch_names, scorer.card.aux_ch_names)
         scorer.calibrate(data, calibration_s, name=f"{recording.key} EEG")
         with tqdm(total=idx.size, desc=recording.key, unit="frame", disable=not progress, leave=False) as bar:
             pos = 0
@@ -377,7 +377,7 @@ def _decisions(p_eeg: np.ndarray, end: np.ndarray, scorer) -> np.ndarray:
     The evidence accumulates over the scored frames in time order (a frame without a score adds none)."""
     from .detection import DetectionRule
 
-    rule = DetectionRule.from_threshold_rule(scorer.card.get("threshold_rule") or {})
+    rule = DetectionRule.from_threshold_rule(scorer.card.threshold_rule)
     ok = np.isfinite(p_eeg)
     out = np.zeros(p_eeg.size, dtype=np.int8)
     idx = np.flatnonzero(ok)

@@ -118,7 +118,7 @@ def test_save_load_gives_identical_probabilities(bundles, windows, tmp_path, nam
     assert sorted(p.name for p in path.iterdir()) == [CARD, SKOPS_FILE]
     loaded = bb.load_model(path)
     np.testing.assert_array_equal(loaded.predict_proba(windows.X), model.predict_proba(windows.X))
-    assert loaded.card == json.loads((path / CARD).read_text())
+    assert loaded.card.to_dict() == json.loads((path / CARD).read_text())
     assert loaded.threshold == model.threshold and loaded.window_spec == model.window_spec
 
 
@@ -199,7 +199,7 @@ def test_save_never_clobbers_a_folder_that_is_not_a_bundle(bundles, tmp_path):
     assert (tmp_path / "notes.txt").read_text() == "keep me"
     path = bundles["lda-haufe"].save(tmp_path / "m")
     bundles["riemann-xdawn-ts"].save(path)  # an existing bundle is replaced as a whole
-    assert bb.load_model(path).card["pipeline"]["name"] == "riemann-xdawn-ts"
+    assert bb.load_model(path).card.pipeline["name"] == "riemann-xdawn-ts"
 
 
 # -- registry --------------------------------------------------------------------------------------------------
@@ -212,7 +212,7 @@ def test_registry_versions_resolve_and_listing(bundles, tmp_path):
     assert (p1, p2) == (reg / "riemann" / "1", reg / "riemann" / "2")
     assert registry_versions(reg, "riemann") == [1, 2] and next_version(reg, "riemann") == 3
     assert resolve(reg, "riemann") == p2 and resolve(reg, "riemann@1") == p1
-    assert bb.load_model(resolve(reg, "riemann@1")).card["pipeline"]["name"] == "riemann-xdawn-ts"
+    assert bb.load_model(resolve(reg, "riemann@1")).card.pipeline["name"] == "riemann-xdawn-ts"
     assert bb.load_model(p2).key == "riemann@2"
     with pytest.raises(ModelError, match=r"model riemann@7: expected one of versions 1, 2, got 7"):
         resolve(reg, "riemann@7")
@@ -223,7 +223,7 @@ def test_registry_versions_resolve_and_listing(bundles, tmp_path):
     listing = list_models(reg)
     assert [m["model"] for m in listing] == ["haufe@1", "riemann@1", "riemann@2"]
     assert listing[1]["pipeline"] == "riemann-xdawn-ts" and listing[1]["path"] == str(p1)
-    assert listing[0]["inner_cv_auc"] == pytest.approx(bundles["lda-haufe"].card["metrics"]["inner_cv_auc_mean"])
+    assert listing[0]["inner_cv_auc"] == pytest.approx(bundles["lda-haufe"].card.metrics["inner_cv_auc_mean"])
 
 
 @pytest.mark.parametrize("bad", ["", "../up", "a/b", ".hidden", "-dash", "x" * 65, "sp ace", "a@1", 3])

@@ -110,8 +110,8 @@ def test_bundle_calibrates_to_a_driver_and_stays_one_door(synthetic_calibrated, 
     model = synthetic_calibrated
     cal = model.score_calibration
     assert cal is not None and cal.n_drivers == 3 and cal.calibration_s == 60.0
-    assert model.card["threshold"] == cal.threshold and "calibrated per driver" in \
-        model.card["metrics"]["threshold_far_measured_on"]
+    assert model.card.threshold == cal.threshold and "calibrated per driver" in \
+        model.card.metrics["threshold_far_measured_on"]
     new = Drive.from_recording(make_recording(duration_s=150, seed=11, subject="04", erp_uv=8.0), model.ch_names)
     ends = new.ends(model.n_times, STEP)[-400:]
     before = model.predict_proba_continuous(new.eeg, ends)
@@ -131,7 +131,7 @@ def test_bundle_calibrates_to_a_driver_and_stays_one_door(synthetic_calibrated, 
     # without drives there is nothing to calibrate, and the card says why
     plain = bb.train(synthetic_windowset, pipeline="lda-haufe", progress=False)
     assert plain.score_calibration is None and plain.calibrate(new.eeg) is None
-    assert plain.card["driver_calibration_missing"] == "trained without continuous recordings"
+    assert plain.card.driver_calibration_missing == "trained without continuous recordings"
 
 
 def test_without_a_calibration_the_threshold_is_measured_on_the_drives_normal_driving(synthetic_recordings):
@@ -143,7 +143,7 @@ def test_without_a_calibration_the_threshold_is_measured_on_the_drives_normal_dr
     ws = bb.extract_windows(recs, bb.WindowSpec())
     drives = [Drive.from_recording(r, ws.ch_names) for r in recs]
     model = bb.train(ws, pipeline="lda-haufe", progress=False, drives=drives, calibration_s=1000.0)  # too long
-    assert model.score_calibration is None and "longer than calibration_s" in model.card["driver_calibration_missing"]
-    far = model.card["metrics"]
+    assert model.score_calibration is None and "longer than calibration_s" in model.card.driver_calibration_missing
+    far = model.card.metrics
     assert far["threshold_far_measured_on"].startswith("out-of-fold traces of")
-    assert far["threshold_far_per_min"] <= 1.0 + 1e-9 and np.isfinite(model.card["threshold"])
+    assert far["threshold_far_per_min"] <= 1.0 + 1e-9 and np.isfinite(model.card.threshold)

@@ -113,9 +113,9 @@ def test_stacked_fusion_keeps_the_emg_weight_when_the_eeg_is_noise():
 
 def test_fusion_bundle_round_trips_and_every_path_agrees(fusion_bundle, emg_recordings, tmp_path):
     b = fusion_bundle
-    assert b.card["ch_names"] == emg_recordings[0].eeg_names and b.card["aux_ch_names"] == ["EMG"]
-    assert b.card["signals"] == "eeg+emg" and b.input_ch_names[-1] == "EMG"
-    assert b.card["driver_calibration"] is not None
+    assert b.card.ch_names == emg_recordings[0].eeg_names and b.card.aux_ch_names == ["EMG"]
+    assert b.card.signals == "eeg+emg" and b.input_ch_names[-1] == "EMG"
+    assert b.card.driver_calibration is not None
     loaded = bb.load_model(b.save(tmp_path / "fusion"))
     data = emg_recordings[2].channel_data(b.ch_names, b.aux_ch_names)
     ends = np.arange(b.n_times - 1, data.shape[1], 7)[:400]
@@ -134,7 +134,7 @@ def test_emg_envelope_detects_simulated_emergencies(sim_recordings):
     train, test = sim_recordings[:2], sim_recordings[2]
     ws, _ = training_data(train, "emg-envelope")
     b = bb.train(ws, pipeline="emg-envelope", progress=False)
-    assert b.ch_names == [] and b.aux_ch_names == ["EMG"] and b.card["signals"] == "emg"
+    assert b.ch_names == [] and b.aux_ch_names == ["EMG"] and b.card.signals == "emg"
     data = test.channel_data([], ["EMG"])
     from bci_brake.events import trials
 

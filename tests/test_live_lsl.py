@@ -139,8 +139,7 @@ def test_online_alarm_rule_equals_offline(evidence_s):
     rng = np.random.default_rng(0)
     t = np.arange(2000) * 0.05
     p = rng.random(t.size) ** 3
-    card = {"threshold_rule": {"k_consecutive": 2, "refractory_s": 1.0, "evidence_s": evidence_s}}
-    state = _Alarms(card, 0.05)
+    state = _Alarms({"k_consecutive": 2, "refractory_s": 1.0, "evidence_s": evidence_s}, 0.05)
     steps = [state.update(ti, pi, 0.5) for ti, pi in zip(t, p)]
     live = [ti for ti, (_, alarm) in zip(t, steps) if alarm]
     expected = alarm_times(t, p, 0.5, state.rule)

@@ -29,7 +29,7 @@ def lda(windows):
 
 
 def test_inner_cv_is_subject_wise_with_three_subjects(lda):
-    m = lda.card["metrics"]
+    m = lda.card.metrics
     assert m["inner_cv"] == "GroupKFold(3) over subjects"
     assert len(m["inner_cv_fold_aucs"]) == 3
     assert m["inner_cv_auc_mean"] == pytest.approx(np.mean(m["inner_cv_fold_aucs"]))
@@ -38,8 +38,8 @@ def test_inner_cv_is_subject_wise_with_three_subjects(lda):
 
 
 def test_far_threshold_holds_its_budget_on_out_of_fold_scores(lda):
-    m = lda.card["metrics"]
-    assert lda.card["threshold_method"] == "far" and lda.card["threshold_rule"]["far_per_min"] == 1.0
+    m = lda.card.metrics
+    assert lda.card.threshold_method == "far" and lda.card.threshold_rule["far_per_min"] == 1.0
     # the budget is met on the out-of-fold predictions the threshold was chosen on
     assert m["threshold_far_per_min"] <= 1.0
     assert 0.0 <= m["threshold_sensitivity"] <= 1.0
@@ -48,18 +48,18 @@ def test_far_threshold_holds_its_budget_on_out_of_fold_scores(lda):
 def test_one_subject_uses_time_blocks_with_a_gap(windows):
     one = windows.subset(windows.subject == "01")
     model = bb.train(one, pipeline="lda-haufe", threshold="youden", progress=False)
-    m = model.card["metrics"]
+    m = model.card.metrics
     assert m["inner_cv"].startswith("5 consecutive time blocks per subject and class")
     assert "within 1 s of held-out ones dropped" in m["inner_cv"]
     assert len(m["inner_cv_fold_aucs"]) == 5
-    assert model.card["threshold_method"] == "youden"
-    assert model.card["subjects"] == ["01"]
+    assert model.card.threshold_method == "youden"
+    assert model.card.subjects == ["01"]
 
 
 def test_threshold_overrides(windows):
     sub = windows.subset(windows.subject != "03")
     fixed = bb.train(sub, pipeline="lda-haufe", threshold=0.42, progress=False)
-    assert fixed.threshold == 0.42 and fixed.card["threshold_rule"] == {"method": "fixed", "value": 0.42}
+    assert fixed.threshold == 0.42 and fixed.card.threshold_rule == {"method": "fixed", "value": 0.42}
     strict = bb.train(sub, pipeline="lda-haufe", threshold={"method": "far", "far_per_min": 0.2}, progress=False)
     loose = bb.train(sub, pipeline="lda-haufe", threshold={"method": "far", "far_per_min": 5.0}, progress=False)
     assert strict.threshold > loose.threshold
@@ -70,10 +70,10 @@ def test_threshold_overrides(windows):
 def test_training_is_reproducible_and_fingerprinted(windows, lda):
     again = bb.train(windows, pipeline="lda-haufe", progress=False)
     np.testing.assert_array_equal(again.predict_proba(windows.X), lda.predict_proba(windows.X))
-    assert again.card["data_fingerprint"] == lda.card["data_fingerprint"]
+    assert again.card.data_fingerprint == lda.card.data_fingerprint
     flipped = windows.y.copy()
     flipped[0] = 1 - flipped[0]
-    assert data_fingerprint(windows.X, flipped, windows.subject) != lda.card["data_fingerprint"]
+    assert data_fingerprint(windows.X, flipped, windows.subject) != lda.card.data_fingerprint
 
 
 def test_windows_are_checked(windows):
@@ -101,8 +101,8 @@ def test_far_per_min_formula():
 # -- simulated cohort and command line --------------------------------------------------------------------------
 def test_riemann_bundle_on_the_simulated_cohort(riemann_bundle, sim_dataset):
     card = riemann_bundle.card
-    assert card["simulated"] is True and card["subjects"] == ["01", "02", "03"]
-    assert card["sfreq"] == 200.0 and len(card["ch_names"]) == 60
+    assert card.simulated is True and card.subjects == ["01", "02", "03"]
+    assert card.sfreq == 200.0 and len(card.ch_names) == 60
     ws = bb.extract_windows(bb.read_dataset(sim_dataset, subjects="02"), riemann_bundle.window_spec,
                             ch_names=riemann_bundle.ch_names)
     p = riemann_bundle.predict_proba(ws.X)
@@ -115,7 +115,7 @@ def test_cli_train_out_and_registry(sim_dataset, tmp_path, capsys):
     _run(["train", str(sim_dataset), "--pipeline", "lda-haufe", "--subjects", "01", "--out", str(out)])
     text = capsys.readouterr().out
     assert "subjects:   1 (01)" in text and f"saved:      {out}" in text
-    assert bb.load_model(out).card["subjects"] == ["01"]
+    assert bb.load_model(out).card.subjects == ["01"]
 
     reg = tmp_path / "registry"
     for _ in range(2):
@@ -124,7 +124,7 @@ def test_cli_train_out_and_registry(sim_dataset, tmp_path, capsys):
               "--registry", str(reg), "--threshold", "far:2", "--json"])
     summary = json.loads(capsys.readouterr().out)
     assert summary["model"] == "haufe@2" and summary["subjects"] == ["02"]
-    assert bb.load_model(reg / "haufe" / "2").card["threshold_rule"] == {"method": "far", "far_per_min": 2.0,
+    assert bb.load_model(reg / "haufe" / "2").card.threshold_rule == {"method": "far", "far_per_min": 2.0,
                                                                          **FAR_DETECTOR}
 
     _run(["models", "list", "--registry", str(reg), "--json"])

@@ -6,8 +6,6 @@ import orjson
 from fastapi import APIRouter, Path, Request
 from starlette.responses import Response
 
-from bci_brake.bundle import card_summary
-
 from ..schemas import ErrorResponse, ModelCard, ModelList
 
 router = APIRouter(prefix="/v1", tags=["models"])
@@ -24,7 +22,7 @@ def summary(served, versions: list[int]) -> dict:
     bundle = served.bundle
     spec = bundle.window_spec
     return {
-        **card_summary(bundle.card),
+        **bundle.card.summary(),
         "name": served.name,
         "version": served.version,
         "model": served.ref,
@@ -50,5 +48,5 @@ async def model_card(
 ) -> Response:
     served = request.app.state.registry.get(name)
     # the registry address is the identity clients use (it equals the card's when saved with save_to_registry)
-    card = {**served.bundle.card, "name": served.name, "version": served.version}
+    card = {**served.bundle.card.to_dict(), "name": served.name, "version": served.version}
     return Response(orjson.dumps(card, option=orjson.OPT_SERIALIZE_NUMPY), media_type="application/json")

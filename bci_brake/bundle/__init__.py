@@ -2,12 +2,12 @@
 
 - :mod:`.model`: :class:`ModelBundle` (preprocessor + estimator + window spec + card), the one scoring door, and
   :class:`ScoreResult`;
-- :mod:`.card`: the model card (``card.json``) and model names;
+- :mod:`.card`: :class:`ModelCard`, the typed model card (``card.json``), and model names;
 - :mod:`.store`: save and load with the trust checks (sha256, skops trusted types, torch ``weights_only``) and
   the registry ``REGISTRY/<name>/<version>/``.
 """
 
-from .card import NAME_PATTERN, card_summary, check_model_name, input_ch_names
+from .card import NAME_PATTERN, ModelCard, card_summary, check_model_name, input_ch_names
 from .model import CONTINUOUS_CHUNK, ModelBundle, ScoreResult
 from .store import (
     CARD,
@@ -27,6 +27,7 @@ from .store import (
 
 __all__ = [
     "CARD", "CONTINUOUS_CHUNK", "NAME_PATTERN", "SKOPS_FILE", "TORCH_FILE", "TRUSTED_TYPES", "ModelBundle",
-    "ScoreResult", "build_card_preprocessor", "card_summary", "check_model_name", "input_ch_names", "list_models",
-    "load_model", "next_version", "parse_ref", "read_card", "registry_versions", "resolve", "save_to_registry",
+    "ModelCard", "ScoreResult", "build_card_preprocessor", "card_summary", "check_model_name", "input_ch_names",
+    "list_models", "load_model", "next_version", "parse_ref", "read_card", "registry_versions", "resolve",
+    "save_to_registry",
 ]

@@ -1,25 +1,29 @@
-"""The model card: what a bundle is (name, version, pipeline, channels, rates, window, thresholds, provenance).
+"""The model card: what a bundle is — identity, inputs, preprocessing, decision rule and provenance.
 
-``card.json`` in a bundle directory; :mod:`.store` reads and writes it.
+:class:`ModelCard` is the one definition of ``card.json``: one field per key, in the file's key order, each with
+its type and units. :meth:`ModelCard.from_dict` checks a card once, wherever it comes from (a bundle directory, a
+server's ``GET /v1/models/{name}``, a hand-built dict); :meth:`ModelCard.to_dict` gives the JSON object back, key
+for key. Nested parts (pipeline configuration, window spec, preprocessing, threshold rule, metrics, ...) stay
+JSON objects: their own modules define them (:mod:`bci_brake.pipelines.config`,
+:class:`~bci_brake.windows.WindowSpec`, :class:`~bci_brake.preprocessing.Preprocessor`,
+:class:`~bci_brake.detection.DetectionRule`).
 """
 
 from __future__ import annotations
 
+import dataclasses
 import re
+import types
+import typing
+from dataclasses import dataclass, field
+from typing import Any
 
-from ..validation import ValidationError
+import numpy as np
+
+from ..validation import ModelError, ValidationError
 
 #: Model names: a letter or digit first, then letters, digits, ``.``, ``_``, ``-``; at most 64 characters.
 NAME_PATTERN = re.compile(r"^[A-Za-z0-9][A-Za-z0-9._-]{0,63}$")
-REQUIRED_CARD_KEYS = ("name", "version", "pipeline", "ch_names", "sfreq", "n_times", "window_spec",
-                      "preprocessing", "threshold", "files")
-
-
-def missing_card_keys(card: dict) -> str:
-    """``"expected keys ..., got a card without ..."`` for a card lacking required keys, else ``""``."""
-    missing = [k for k in REQUIRED_CARD_KEYS if k not in card]
-    return (f"expected keys {', '.join(REQUIRED_CARD_KEYS)}, got a card without {', '.join(missing)}"
-            if missing else "")
 
 
 def check_model_name(name) -> str:
@@ -32,34 +36,205 @@ def check_model_name(name) -> str:
     return name
 
 
-
-def input_ch_names(card: dict) -> list[str]:
-    """The rows of a model's raw windows: the card's ``ch_names`` (EEG), then its ``aux_ch_names``."""
-    return [*card["ch_names"], *(card.get("aux_ch_names") or [])]
-
-
-
-def card_summary(card: dict, path=None) -> dict:
-    """The short form of a card that listings show."""
-    metrics = card.get("metrics", {})
-    summary = {
-        "name": card["name"],
-        "version": int(card["version"]),
-        "model": f"{card['name']}@{card['version']}",
-        "pipeline": card["pipeline"]["name"],
-        "created": card.get("created"),
-        "n_channels": len(card["ch_names"]),
-        "aux_ch_names": list(card.get("aux_ch_names") or []),
-        "sfreq": card["sfreq"],
-        "threshold": card["threshold"],
-        "threshold_method": card.get("threshold_method"),
-        "inner_cv_auc": metrics.get("inner_cv_auc_mean"),
-        "subjects": card.get("subjects", []),
-        "simulated": card.get("simulated"),
-        "recentering": card.get("recentering", {}).get("method", "none"),
-    }
-    if path is not None:
-        summary["path"] = str(path)
-    return summary
+def _key(doc: str, default: Any = dataclasses.MISSING, **kwargs) -> Any:
+    """A card field documented by `doc`; mutable defaults become factories (each card gets its own copy)."""
+    if isinstance(default, (list, dict)):
+        kwargs["default_factory"] = lambda: type(default)(default)
+    elif default is not dataclasses.MISSING:
+        kwargs["default"] = default
+    return field(metadata={"doc": doc}, **kwargs)
 
 
+@dataclass(frozen=True, kw_only=True)
+class ModelCard:
+    """The model card of a :class:`~bci_brake.bundle.ModelBundle` (``card.json``).
+
+    Fields without a default are required; the others default to what a card written before the key existed
+    means (no aux channels, EEG signals, no driver calibration, ...). ``window_s`` and ``context_s`` are read
+    from ``window_spec`` (the one place that holds them) and written beside it for readers of the JSON.
+    ``aux_preprocessing`` and ``cnn`` are left out of the JSON when None, as the trainer writes them only for
+    models with aux channels and for CNNs.
+    """
+
+    format: int = _key("Card format version.", 1)
+    name: str = _key("Model name (the registry folder; :data:`NAME_PATTERN`).")
+    version: int = _key("Positive integer version (the registry sub-folder).")
+    created: str | None = _key("When it was trained: ISO 8601, UTC, seconds.", None)
+    pipeline: dict[str, Any] = _key("The pipeline configuration it was built from (``models/pipelines/*.yaml``).")
+    ch_names: list[str] = _key("EEG channels of the raw windows, in row order.")
+    aux_ch_names: list[str] = _key("Aux channels (e.g. ``EMG``), the rows after the EEG rows.", [])
+    signals: str = _key("What the scores read: ``eeg``, ``emg`` or ``eeg+emg``.", "eeg")
+    sfreq: float = _key("Rate of the raw windows the model takes, Hz.")
+    model_sfreq: float | None = _key("The model's internal rate after decimation, Hz.", None)
+    window_s: float = _key("Classified part of a window, s (``window_spec``'s).", init=False)
+    context_s: float = _key("Filter context before it, s (``window_spec``'s).", init=False)
+    n_times: int = _key("Samples per raw window: ``(context_s + window_s) * sfreq``.")
+    window_spec: dict[str, Any] = _key("The windows it was trained on (:meth:`bci_brake.windows.WindowSpec.to_dict`).")
+    preprocessing: dict[str, Any] = _key("The causal EEG preprocessing: its description and ``params``.")
+    aux_preprocessing: dict[str, Any] | None = _key("The aux channels' preprocessing (models with aux channels).",
+                                                     None)
+    threshold: float = _key("``p_brake >= threshold`` is brake intention (``i_eeg = 1``).")
+    threshold_method: str | None = _key("How the threshold was chosen: ``far``, ``youden`` or ``fixed``.", None)
+    threshold_rule: dict[str, Any] = _key("The threshold and detection rule settings "
+                                          "(:meth:`bci_brake.detection.DetectionRule.from_threshold_rule`).", {})
+    classes: dict[str, str] = _key("Meaning of each class label (``0``, ``1``).", {})
+    probability: str | None = _key("What ``p_brake`` means (posterior, or probability calibrated per driver).", None)
+    driver_calibration: dict[str, Any] | None = _key(
+        "The new-driver score calibration (:meth:`bci_brake.driver_calibration.ScoreCalibration.to_dict`).", None)
+    driver_calibration_missing: str | None = _key("Why there is no driver calibration, when there is none.", None)
+    subjects: list[str] = _key("Training subjects.", [])
+    n_windows: dict[str, int] = _key("Training windows per class label.", {})
+    data_fingerprint: str | None = _key("sha256 of the training windows, labels and subjects.", None)
+    metrics: dict[str, Any] = _key("Inner cross-validation AUCs and the threshold's sensitivity and false alarms "
+                                   "per minute.", {})
+    recentering: dict[str, str] = _key("Re-centring ``method`` (``none`` or ``unsupervised``) and what scoring "
+                                       "needs (``scoring_needs``).", {"method": "none", "scoring_needs": "none"})
+    calibration: str | None = _key("Probability calibration of the estimator: ``none`` or ``sigmoid`` (Platt).",
+                                   None)
+    training: dict[str, Any] = _key("``random_state`` and ``duration_s`` of the training.", {})
+    libraries: dict[str, str] = _key("Versions of bci_brake and the libraries it used.", {})
+    simulated: bool | None = _key("True when trained on simulated data.", None)
+    files: dict[str, str] = _key("sha256 of each weight file (``model.skops`` or ``model.pt``); empty until saved.")
+    cnn: dict[str, Any] | None = _key("A CNN's fitted metadata (input scale, classes, training history, device).",
+                                      None)
+
+    def __post_init__(self):
+        for key in ("window_s", "context_s"):
+            object.__setattr__(self, key, float(self.window_spec[key]))
+
+    # -- JSON ------------------------------------------------------------------------------------------------
+    @classmethod
+    def from_dict(cls, d, name: str = "card") -> ModelCard:
+        """The card of a JSON object, checked: required keys present, every value of its field's type.
+
+        Parameters
+        ----------
+        d : dict
+            A card as :meth:`to_dict` writes it; keys a card of an earlier version lacks take their defaults.
+        name : str
+            What `d` is, for error messages (e.g. the path of its ``card.json``).
+
+        Raises
+        ------
+        ModelError
+            Not an object, required keys missing, unknown keys, or a value of the wrong type; the message names
+            the key.
+        """
+        if not isinstance(d, dict):
+            raise ModelError(f"{name}: expected a JSON object, got {type(d).__name__}")
+        if missing := [k for k in REQUIRED_KEYS if k not in d]:
+            raise ModelError(f"{name}: expected keys {', '.join(REQUIRED_KEYS)}, got a card without "
+                             f"{', '.join(missing)}")
+        if unknown := [k for k in d if k not in _HINTS]:
+            raise ModelError(f"{name}: expected keys among {', '.join(_HINTS)}, got unknown {', '.join(unknown)}")
+        values = {k: _checked(v, _HINTS[k], k, name) for k, v in d.items()}
+        if values["version"] < 1:
+            raise ModelError(f"{name}: expected version as a positive integer, got {values['version']}")
+        if not isinstance(values["pipeline"].get("name"), str):
+            raise ModelError(f"{name}: expected pipeline as a configuration with a name, got "
+                             f"{_shown(values['pipeline'])}")
+        for key in ("window_s", "context_s"):
+            spec = _checked(values["window_spec"].get(key), float, f"window_spec.{key}", name)
+            if key in values and values[key] != spec:
+                raise ModelError(f"{name}: expected {key} equal to window_spec's {spec:g}, got {values[key]:g}")
+            values.pop(key, None)
+        return cls(**values)
+
+    def to_dict(self) -> dict:
+        """The JSON object of ``card.json``: every key in the file's order (``aux_preprocessing`` and ``cnn``
+        only when set); ``from_dict(d).to_dict() == d`` for every card this version writes."""
+        return {f.name: getattr(self, f.name) for f in dataclasses.fields(self)
+                if not (f.name in _ONLY_WHEN_SET and getattr(self, f.name) is None)}
+
+    # -- what readers ask of it ------------------------------------------------------------------------------
+    @property
+    def key(self) -> str:
+        """``name@version``, as the HTTP API reports it."""
+        return f"{self.name}@{self.version}"
+
+    @property
+    def input_ch_names(self) -> list[str]:
+        """The rows of the model's raw windows: :attr:`ch_names` (EEG), then :attr:`aux_ch_names`."""
+        return [*self.ch_names, *self.aux_ch_names]
+
+    @property
+    def recentering_method(self) -> str:
+        """``none`` or ``unsupervised`` (a re-centred model, adapted to each subject from unlabelled windows)."""
+        return self.recentering.get("method", "none")
+
+    def summary(self, path=None) -> dict:
+        """The short form of the card that listings show (``bci-brake models list``, ``GET /v1/models``).
+
+        Parameters
+        ----------
+        path : path-like, optional
+            The bundle directory, added as ``path``.
+        """
+        out = {
+            "name": self.name,
+            "version": self.version,
+            "model": self.key,
+            "pipeline": self.pipeline["name"],
+            "created": self.created,
+            "n_channels": len(self.ch_names),
+            "aux_ch_names": list(self.aux_ch_names),
+            "sfreq": self.sfreq,
+            "threshold": self.threshold,
+            "threshold_method": self.threshold_method,
+            "inner_cv_auc": self.metrics.get("inner_cv_auc_mean"),
+            "subjects": self.subjects,
+            "simulated": self.simulated,
+            "recentering": self.recentering_method,
+        }
+        if path is not None:
+            out["path"] = str(path)
+        return out
+
+
+#: Each card key's type (the dataclass annotations, resolved).
+_HINTS = typing.get_type_hints(ModelCard)
+#: Keys every card has held since the first format.
+REQUIRED_KEYS = tuple(f.name for f in dataclasses.fields(ModelCard)
+                      if f.init and f.default is dataclasses.MISSING and f.default_factory is dataclasses.MISSING)
+#: Keys written only for some models (aux channels, CNNs).
+_ONLY_WHEN_SET = ("aux_preprocessing", "cnn")
+ModelCard.__doc__ += "\n    Attributes\n    ----------\n" + "".join(
+    f"    {f.name} : {f.type}\n        {f.metadata['doc']}\n" for f in dataclasses.fields(ModelCard))
+
+_WHAT = {str: "a string", bool: "true or false", int: "an integer", float: "a number", list: "a list",
+         dict: "an object"}
+
+
+def _shown(value) -> str:
+    text = repr(value)
+    return f"{type(value).__name__} {text[:60] + '...' if len(text) > 60 else text}"
+
+
+def _checked(value, hint, key: str, name: str):
+    """`value` as the type `hint` (ints as floats for numbers), or a ModelError naming `key`."""
+    args = typing.get_args(hint)
+    if isinstance(hint, types.UnionType):  # ``X | None``
+        if value is None:
+            return None
+        hint, args = args[0], typing.get_args(args[0])
+    origin = typing.get_origin(hint) or hint
+    item = args[-1] if args and args[-1] is not Any else None
+    if origin in (int, float):  # numpy scalars count; bools are not numbers here
+        kinds = (int, np.integer) if origin is int else (int, float, np.integer, np.floating)
+        if isinstance(value, kinds) and not isinstance(value, bool):
+            return origin(value)
+    elif isinstance(value, origin) and (item is None or all(
+            isinstance(v, item) for v in (value.values() if origin is dict else value))):
+        return value
+    what = _WHAT[origin] + (f" of {_WHAT[item].split(' ', 1)[1]}s" if item is not None else "")
+    raise ModelError(f"{name}: expected {key} as {what}, got {_shown(value)}")
+
+
+def input_ch_names(card: ModelCard | dict) -> list[str]:
+    """:attr:`ModelCard.input_ch_names` of a card or its JSON object (e.g. a server's)."""
+    return (card if isinstance(card, ModelCard) else ModelCard.from_dict(card)).input_ch_names
+
+
+def card_summary(card: ModelCard | dict, path=None) -> dict:
+    """:meth:`ModelCard.summary` of a card or its JSON object."""
+    return (card if isinstance(card, ModelCard) else ModelCard.from_dict(card)).summary(path)

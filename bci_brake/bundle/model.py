@@ -8,14 +8,14 @@ probability of brake intention out. Saving and loading are :mod:`.store`'s.
 from __future__ import annotations
 
 from collections.abc import Callable, Iterator
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
 
 from ..threads import fixed_blas
 from ..validation import ModelError, ValidationError, check_recording, check_window_ends, check_windows
-from .card import check_model_name, input_ch_names, missing_card_keys
+from .card import ModelCard, check_model_name
 
 #: Windows preprocessed at once (bounds memory for large batches; results do not depend on it).
 _CHUNK = 4096
@@ -59,18 +59,18 @@ class ModelBundle:
     Parameters
     ----------
     preprocessor : Preprocessor
-        Fitted causal preprocessing for raw windows at ``card["sfreq"]``.
+        Fitted causal preprocessing for raw windows at ``card.sfreq``.
     estimator : classifier
         Fitted; takes preprocessed windows (n, channels, n_out).
     window_spec : WindowSpec
         The windows it was trained on.
-    card : dict
-        The model card (see :func:`bci_brake.training.train`); ``files`` is filled by :meth:`save`.
+    card : ModelCard or dict
+        The model card (see :func:`bci_brake.training.train`; a dict is read with :meth:`ModelCard.from_dict`);
+        ``files`` is filled by :meth:`save`.
     """
 
-    def __init__(self, preprocessor, estimator, window_spec, card: dict):
-        if missing := missing_card_keys(card):
-            raise ModelError(f"card: {missing}")
+    def __init__(self, preprocessor, estimator, window_spec, card: ModelCard | dict):
+        card = card if isinstance(card, ModelCard) else ModelCard.from_dict(card)
         self.preprocessor = preprocessor
         self.estimator = estimator
         self.window_spec = window_spec
@@ -85,64 +85,64 @@ class ModelBundle:
     @property
     def name(self) -> str:
         """Model name (registry folder); validated on assignment."""
-        return self.card["name"]
+        return self.card.name
 
     @name.setter
     def name(self, value: str) -> None:
-        self.card["name"] = check_model_name(value)
+        self.card = replace(self.card, name=check_model_name(value))
 
     @property
     def version(self) -> int:
         """Positive integer version (registry sub-folder)."""
-        return int(self.card["version"])
+        return self.card.version
 
     @version.setter
     def version(self, value: int) -> None:
         if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 1:
             raise ValidationError(f"version: expected a positive integer, got {value!r}")
-        self.card["version"] = int(value)
+        self.card = replace(self.card, version=int(value))
 
     @property
     def key(self) -> str:
         """``name@version``, as the HTTP API reports it."""
-        return f"{self.name}@{self.version}"
+        return self.card.key
 
     @property
     def ch_names(self) -> list[str]:
         """EEG channels of the raw windows (their first rows)."""
-        return list(self.card["ch_names"])
+        return list(self.card.ch_names)
 
     @property
     def aux_ch_names(self) -> list[str]:
         """Aux channels (e.g. ``EMG``) of the raw windows, after the EEG rows; empty for EEG-only models."""
-        return list(self.card.get("aux_ch_names") or [])
+        return list(self.card.aux_ch_names)
 
     @property
     def input_ch_names(self) -> list[str]:
         """Row order of the raw windows every scoring method takes: :attr:`ch_names`, then :attr:`aux_ch_names`."""
-        return input_ch_names(self.card)
+        return self.card.input_ch_names
 
     @property
     def sfreq(self) -> float:
         """Rate of the raw windows in Hz."""
-        return float(self.card["sfreq"])
+        return self.card.sfreq
 
     @property
     def n_times(self) -> int:
         """Samples per raw window (``(context_s + window_s) * sfreq``)."""
-        return int(self.card["n_times"])
+        return self.card.n_times
 
     @property
     def threshold(self) -> float:
         """``p >= threshold`` counts as brake intention (``i_eeg = 1``)."""
-        return float(self.card["threshold"])
+        return self.card.threshold
 
     @property
     def score_calibration(self):
         """The card's :class:`~bci_brake.driver_calibration.ScoreCalibration`, or None (raw posteriors)."""
         from ..driver_calibration import ScoreCalibration
 
-        d = self.card.get("driver_calibration")
+        d = self.card.driver_calibration
         return ScoreCalibration.from_dict(d) if d else None
 
     @property
@@ -151,7 +151,7 @@ class ModelBundle:
         return bool(getattr(self.estimator, "needs_reference", False))
 
     def __repr__(self) -> str:
-        return (f"ModelBundle({self.key}, pipeline={self.card['pipeline']['name']!r}, "
+        return (f"ModelBundle({self.key}, pipeline={self.card.pipeline['name']!r}, "
                 f"channels={len(self.ch_names)}, sfreq={self.sfreq:g}, threshold={self.threshold:.3g})")
 
     # -- scoring ---------------------------------------------------------------------------------------------
@@ -342,7 +342,7 @@ class ModelBundle:
         """
         if not hasattr(self.estimator, "set_reference"):
             raise ModelError(f"{self.key}: expected a re-centred model (recentering: unsupervised), got "
-                             f"recentering {self.card.get('recentering', {}).get('method', 'none')!r}")
+                             f"recentering {self.card.recentering_method!r}")
         self.estimator.set_reference(self._preprocess(self._check(X_raw)))
         self._fast = _compile_fast(self.preprocessor, self.estimator, self.n_times)
         self._classify = None
@@ -382,8 +382,7 @@ class ModelBundle:
             seconds = cal.calibration_s if cal is not None else CALIBRATION_S
         data = check_recording(eeg, len(self.input_ch_names), self.n_times, name=name)
         span = data[:, : min(data.shape[1], int(round(seconds * self.sfreq)))]
-        if self.card.get("recentering", {}).get("method") == "unsupervised" and hasattr(self.estimator,
-                                                                                        "set_reference"):
+        if self.card.recentering_method == "unsupervised" and hasattr(self.estimator, "set_reference"):
             ends = np.arange(self.n_times - 1, span.shape[1], max(1, int(round(self.sfreq))))
             self.set_reference(np.stack([span[:, e - self.n_times + 1 : e + 1] for e in ends]))
         self.driver = self.driver_state(span, name=name)

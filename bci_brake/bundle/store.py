@@ -22,13 +22,14 @@ import io
 import json
 import os
 import pickle
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
 
 from ..atomic import atomic_dir
 from ..validation import ModelError, ValidationError
-from .card import NAME_PATTERN, card_summary, check_model_name, missing_card_keys
+from .card import NAME_PATTERN, ModelCard, check_model_name
 from .model import ModelBundle
 
 CARD = "card.json"
@@ -48,12 +49,12 @@ TRUSTED_TYPES = (
 )
 
 
-def save_bundle(bundle, path) -> dict:
+def save_bundle(bundle: ModelBundle, path) -> ModelCard:
     """Write `bundle` to the directory `path` atomically (:meth:`.model.ModelBundle.save`).
 
     Returns
     -------
-    card : dict
+    card : ModelCard
         The card as written: ``files`` holds the weights' sha256, ``cnn`` a CNN's fitted metadata.
     """
     path = Path(path)
@@ -61,7 +62,7 @@ def save_bundle(bundle, path) -> dict:
         # the directory is replaced as a whole: never clobber a folder that is not a bundle
         raise ValidationError(f"{path}: expected a new or empty directory or a model bundle to replace, got "
                               f"{'a non-empty directory' if path.is_dir() else 'a file'}")
-    card = dict(bundle.card)
+    card = bundle.card
     if _is_cnn(card):
         import torch
 
@@ -69,37 +70,37 @@ def save_bundle(bundle, path) -> dict:
         buf = io.BytesIO()
         torch.save(state_dict, buf)
         blobs = {TORCH_FILE: buf.getvalue()}
-        card["cnn"] = meta
+        card = replace(card, cnn=meta)
     else:
         import skops.io as sio
 
         blobs = {SKOPS_FILE: sio.dumps(bundle.estimator)}
-    card["files"] = {name: _sha256(data) for name, data in blobs.items()}
+    card = replace(card, files={name: _sha256(data) for name, data in blobs.items()})
     with atomic_dir(path) as tmp:
         for name, data in blobs.items():
             (tmp / name).write_bytes(data)
-        (tmp / CARD).write_text(json.dumps(card, indent=2, default=_json_default) + "\n", encoding="utf-8")
+        (tmp / CARD).write_text(json.dumps(card.to_dict(), indent=2, default=_json_default) + "\n", encoding="utf-8")
     return card
 
 
-def build_card_preprocessor(card: dict):
+def build_card_preprocessor(card: ModelCard):
     """The fitted preprocessor a card describes: the EEG :class:`~bci_brake.preprocessing.Preprocessor`, inside
     an :class:`~bci_brake.aux_preprocessing.InputPreprocessor` with the aux block for models with aux channels."""
     from ..preprocessing import Preprocessor
 
-    eeg = Preprocessor(**card["preprocessing"]["params"]).fit()
-    if not card.get("aux_ch_names"):
+    eeg = Preprocessor(**card.preprocessing["params"]).fit()
+    if not card.aux_ch_names:
         return eeg
     from ..aux_preprocessing import EMGEnvelope, InputPreprocessor
 
-    return InputPreprocessor(eeg, EMGEnvelope(**card["aux_preprocessing"]["params"]).fit(),
-                             n_eeg=len(card["ch_names"]))
+    return InputPreprocessor(eeg, EMGEnvelope(**card.aux_preprocessing["params"]).fit(),
+                             n_eeg=len(card.ch_names))
 
 
-def _is_cnn(card: dict) -> bool:
+def _is_cnn(card: ModelCard) -> bool:
     from ..pipelines.config import CNN_STEPS
 
-    return card["pipeline"]["steps"][0]["name"] in CNN_STEPS
+    return card.pipeline["steps"][0]["name"] in CNN_STEPS
 
 
 def _sha256(data: bytes) -> str:
@@ -114,13 +115,13 @@ def _json_default(obj):
     raise TypeError(f"{type(obj).__name__} is not JSON serialisable")
 
 
-def read_card(path) -> dict:
-    """The card of a bundle directory, checked for the required keys.
+def read_card(path) -> ModelCard:
+    """The card of a bundle directory, checked (:meth:`ModelCard.from_dict`) and listing its weight files.
 
     Raises
     ------
     ModelError
-        Missing directory or card, invalid JSON, or missing keys.
+        Missing directory or card, invalid JSON, missing keys or values of the wrong type, no weight files.
     """
     path = Path(path)
     if not path.is_dir():
@@ -129,21 +130,21 @@ def read_card(path) -> dict:
     if not card_path.is_file():
         raise ModelError(f"{card_path}: expected a model card, got none (not a model bundle?)")
     try:
-        card = json.loads(card_path.read_text(encoding="utf-8"))
+        d = json.loads(card_path.read_text(encoding="utf-8"))
     except (UnicodeDecodeError, json.JSONDecodeError) as exc:
         raise ModelError(f"{card_path}: expected valid JSON, got {exc}") from None
-    if not isinstance(card, dict):
-        raise ModelError(f"{card_path}: expected a JSON object, got {type(card).__name__}")
-    if missing := missing_card_keys(card):
-        raise ModelError(f"{card_path}: {missing} (corrupt card)")
-    if not isinstance(card["files"], dict) or not card["files"]:
-        raise ModelError(f"{card_path}: files: expected weight file hashes, got {card['files']!r}")
+    try:
+        card = ModelCard.from_dict(d, name=str(card_path))
+    except ModelError as exc:
+        raise ModelError(f"{exc} (corrupt card)") from None
+    if not card.files:
+        raise ModelError(f"{card_path}: files: expected weight file hashes, got {card.files!r}")
     return card
 
 
-def _read_verified(path: Path, card: dict) -> dict[str, bytes]:
+def _read_verified(path: Path, card: ModelCard) -> dict[str, bytes]:
     blobs = {}
-    for name, expected in card["files"].items():
+    for name, expected in card.files.items():
         if name not in (SKOPS_FILE, TORCH_FILE):
             raise ModelError(f"{path / CARD}: files: expected {SKOPS_FILE} or {TORCH_FILE}, got {name!r}")
         file = path / name
@@ -172,18 +173,18 @@ def _load_skops(data: bytes):
     return sio.loads(data, trusted=untrusted)
 
 
-def _load_cnn(data: bytes, card: dict):
+def _load_cnn(data: bytes, card: ModelCard):
     import torch
 
     from ..pipelines.cnn import CNNClassifier
     from ..pipelines.config import build_estimator, load_pipeline_config
 
-    config = load_pipeline_config(card["pipeline"])
-    params = build_estimator(config, card["model_sfreq"],
-                             random_state=int(card.get("training", {}).get("random_state", 0))).get_params()
+    config = load_pipeline_config(card.pipeline)
+    params = build_estimator(config, card.model_sfreq,
+                             random_state=int(card.training.get("random_state", 0))).get_params()
     try:
         state = torch.load(io.BytesIO(data), weights_only=True, map_location="cpu")
-        return CNNClassifier.from_fitted(params, card["cnn"], state)
+        return CNNClassifier.from_fitted(params, card.cnn or {}, state)  # no cnn: weights that do not fit
     except (pickle.UnpicklingError, RuntimeError, KeyError, ValueError, EOFError) as exc:
         raise ModelError(f"{TORCH_FILE}: expected weights of the card's network, got {exc}") from None
 
@@ -209,7 +210,7 @@ def load_model(path) -> ModelBundle:
     try:
         estimator = _load_cnn(blobs[TORCH_FILE], card) if TORCH_FILE in blobs else _load_skops(blobs[SKOPS_FILE])
         preprocessor = build_card_preprocessor(card)
-        spec = WindowSpec.from_dict(card["window_spec"])
+        spec = WindowSpec.from_dict(card.window_spec)
     except ModelError:
         raise
     except (BciBrakeError, KeyError, TypeError) as exc:
@@ -281,8 +282,8 @@ def list_models(registry) -> list[dict]:
         for version in registry_versions(registry, folder.name):
             path = folder / str(version)
             try:
-                out.append(card_summary(read_card(path), path))
-            except (ModelError, KeyError, TypeError):
+                out.append(read_card(path).summary(path))
+            except ModelError:
                 continue
     return out
 

@@ -50,13 +50,13 @@ def label(
     label_format(out)
     cards = {"--model": None if is_url(model) else read_card(model),  # a wrong model fails before the data are read
              "--fused-model": None if fused_model is None or is_url(fused_model) else read_card(fused_model)}
-    if cards["--model"] is not None and cards["--model"].get("aux_ch_names"):
+    if cards["--model"] is not None and cards["--model"].aux_ch_names:
         raise ValidationError(f"--model: expected an EEG-only model for p_eeg, got {model} which reads "
-                              f"{', '.join(cards['--model']['aux_ch_names'])}; pass it as --fused-model")
+                              f"{', '.join(cards['--model'].aux_ch_names)}; pass it as --fused-model")
     recs = read_dataset(data, subjects=subjects, exclude_subjects=exclude_subjects, progress=progress)
     for card in filter(None, cards.values()):
         for rec in recs:  # an aux channel the model reads and a recording lacks: one line naming it
-            pick_indices(rec.raw.ch_names, card.get("aux_ch_names") or [], what=f"{rec.key} ({card['name']})")
+            pick_indices(rec.raw.ch_names, card.aux_ch_names, what=f"{rec.key} ({card.name})")
     missing = [r.key for r in recs if r.frames is None]
     if missing and not skip_missing_frames:
         raise ValidationError(
@@ -89,7 +89,7 @@ def _truth_summary(labels, recs, calibration_s, model) -> str:
     from ..labeling import is_url
 
     if calibration_s is None:
-        cal = None if is_url(model) else read_card(model).get("driver_calibration")
+        cal = None if is_url(model) else read_card(model).driver_calibration
         calibration_s = cal["calibration_s"] if cal else 0.0
     rows = []
     for rec in recs:

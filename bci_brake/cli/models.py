@@ -55,32 +55,32 @@ def show(
     path = resolve(registry, model)
     card = read_card(path)
     if json_out:
-        typer.echo(json.dumps(card, indent=2))
+        typer.echo(json.dumps(card.to_dict(), indent=2))
         return
-    m = card.get("metrics", {})
-    rule = card.get("threshold_rule", {})
+    m = card.metrics
+    rule = card.threshold_rule
     lines = [
-        f"model:        {card['name']}@{card['version']}  ({path})",
-        f"pipeline:     {card['pipeline']['name']} — {card['pipeline'].get('description', '')}",
-        f"created:      {card.get('created')}",
-        f"input:        {len(card['ch_names'])} EEG channels"
-        + "".join(f" + {a}" for a in card.get("aux_ch_names") or [])
-        + (" (scores read the leg's movement: not brain intention alone)" if "emg" in card.get("signals", "") else "")
-        + f" at {card['sfreq']:g} Hz, {card['n_times']} samples "
-        f"({card.get('context_s', 0):g} s context + {card.get('window_s', 0):g} s window); model rate "
-        f"{card.get('model_sfreq', 0):g} Hz",
-        f"trained on:   {len(card.get('subjects', []))} subjects ({', '.join(card.get('subjects', []))})"
-        f"{', simulated data' if card.get('simulated') else ''}; windows: "
-        f"{card.get('n_windows', {}).get('0', 0)} non-target, {card.get('n_windows', {}).get('1', 0)} target",
+        f"model:        {card.key}  ({path})",
+        f"pipeline:     {card.pipeline['name']} — {card.pipeline.get('description', '')}",
+        f"created:      {card.created}",
+        f"input:        {len(card.ch_names)} EEG channels"
+        + "".join(f" + {a}" for a in card.aux_ch_names)
+        + (" (scores read the leg's movement: not brain intention alone)" if "emg" in card.signals else "")
+        + f" at {card.sfreq:g} Hz, {card.n_times} samples "
+        f"({card.context_s:g} s context + {card.window_s:g} s window); model rate "
+        f"{card.model_sfreq or 0:g} Hz",
+        f"trained on:   {len(card.subjects)} subjects ({', '.join(card.subjects)})"
+        f"{', simulated data' if card.simulated else ''}; windows: "
+        f"{card.n_windows.get('0', 0)} non-target, {card.n_windows.get('1', 0)} target",
         f"inner-CV AUC: {m.get('inner_cv_auc_mean', float('nan')):.3f} ± {m.get('inner_cv_auc_sd', float('nan')):.3f}"
         f" ({m.get('inner_cv', '')})",
-        f"threshold:    {card['threshold']:.4g} ({json.dumps(rule)})",
-        f"recentering:  {card.get('recentering', {}).get('method', 'none')}; scoring needs "
-        f"{card.get('recentering', {}).get('scoring_needs', 'none')}",
+        f"threshold:    {card.threshold:.4g} ({json.dumps(rule)})",
+        f"recentering:  {card.recentering_method}; scoring needs "
+        f"{card.recentering.get('scoring_needs', 'none')}",
         "new driver:   " + (f"calibrates from its first {cal['calibration_s']:g} s of unlabelled EEG (p: probability "
                             f"of intention at the frame rate; out-of-fold ECE {cal['ece']:.4f} over "
-                            f"{cal['n_drivers']} drivers)" if (cal := card.get("driver_calibration")) else
-                            f"no calibration ({card.get('driver_calibration_missing') or 'trained before it existed'})"),
-        f"files:        {', '.join(f'{k} sha256 {v[:12]}…' for k, v in card['files'].items())}",
+                            f"{cal['n_drivers']} drivers)" if (cal := card.driver_calibration) else
+                            f"no calibration ({card.driver_calibration_missing or 'trained before it existed'})"),
+        f"files:        {', '.join(f'{k} sha256 {v[:12]}…' for k, v in card.files.items())}",
     ]
     typer.echo("\n".join(lines))

@@ -56,7 +56,7 @@ def train(
     """Train a brake-intention classifier and save it with its model card."""
     import json
 
-    from ..bundle import card_summary, check_model_name, save_to_registry
+    from ..bundle import check_model_name, save_to_registry
     from ..io import read_dataset
     from ..pipelines.cnn import with_device
     from ..pipelines.config import CNN_STEPS, load_pipeline_config
@@ -83,6 +83,6 @@ def train(
                        drives=drives, calibration_s=calibration_s)
     path = save_to_registry(bundle, registry, name) if name is not None else bundle.save(out)
     if json_out:
-        typer.echo(json.dumps(card_summary(bundle.card, path), indent=2))
+        typer.echo(json.dumps(bundle.card.summary(path), indent=2))
     else:
         typer.echo(format_summary(bundle, where=path))

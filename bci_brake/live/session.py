@@ -45,7 +45,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from ..bundle import input_ch_names
+from ..bundle import ModelCard
 from ..validation import ModelError, ValidationError, check_positive, check_sfreq
 from .ledger import LEDGER_COLUMNS, lag_trend_ms_per_min, metrics_text, summarize
 
@@ -78,7 +78,7 @@ class _Scorer:
             from ..client import BrakeClient
 
             self.client = BrakeClient(model, api_key=api_key, timeout=10.0)
-            card = self.client.model_card()
+            card = ModelCard.from_dict(self.client.model_card(), name=f"{model}: card")
         elif Path(model).is_dir():
             self.bundle = load_model(model)
         else:
@@ -86,11 +86,11 @@ class _Scorer:
         if self.bundle is not None:
             card = self.bundle.card
         self.card = card
-        self.key = f"{card['name']}@{card['version']}"
-        self.ch_names = input_ch_names(card)  # EEG, then the aux channels (EMG) the model reads
-        self.sfreq = float(card["sfreq"])
-        self.n_times = int(card["n_times"])
-        self.threshold = float(card["threshold"])
+        self.key = card.key
+        self.ch_names = card.input_ch_names  # EEG, then the aux channels (EMG) the model reads
+        self.sfreq = card.sfreq
+        self.n_times = card.n_times
+        self.threshold = card.threshold
         self.needs_reference = self.bundle is not None and self.bundle.needs_reference
         #: True when the bundle adapts to the driver from the calibration span (ModelBundle.calibrate).
         self.calibrates = self.bundle is not None and (self.needs_reference
@@ -113,12 +113,12 @@ class _Alarms:
     """The card's :class:`~bci_brake.detection.DetectionRule`, one score at a time (equal to ``alarm_times`` on
     the same trace: the evidence is the running mean of the last ``evidence_s / step_s`` scores)."""
 
-    def __init__(self, card: dict, step_s: float):
+    def __init__(self, threshold_rule: dict, step_s: float):
         from collections import deque
 
         from ..detection import DetectionRule
 
-        self.rule = DetectionRule.from_threshold_rule(card.get("threshold_rule") or {})
+        self.rule = DetectionRule.from_threshold_rule(threshold_rule)
         self.recent = deque(maxlen=max(1, int(round(self.rule.evidence_s / step_s))))
         self.run = 0
         self.next_allowed = -np.inf
@@ -229,7 +229,7 @@ class LiveSession:
         self.names = {"eeg": eeg_stream, "markers": marker_stream, "frames": frames_stream}
         self.outlet_name = str(outlet_name)
         self.resolve_timeout_s = float(resolve_timeout_s)
-        self.alarms = _Alarms(sc.card, self.step_s)
+        self.alarms = _Alarms(sc.card.threshold_rule, self.step_s)
         self._opened = False
         self._closed = False
 

@@ -225,13 +225,13 @@ def train(ws, pipeline="riemann-xdawn-ts", random_state: int = 0, threshold=None
     Returns
     -------
     ModelBundle
-        Refitted on all windows; ``card["metrics"]`` holds the inner-CV AUCs, ``card["threshold"]`` the threshold
+        Refitted on all windows; ``card.metrics`` holds the inner-CV AUCs, ``card.threshold`` the threshold
         chosen on out-of-fold predictions.
     """
     from sklearn.metrics import roc_auc_score
     from tqdm.auto import tqdm
 
-    from ..bundle import ModelBundle, check_model_name
+    from ..bundle import ModelBundle, ModelCard, check_model_name
     from ..driver_calibration import CALIBRATION_S
     from ..pipelines.config import (
         FAR_DETECTOR,
@@ -332,38 +332,36 @@ def train(ws, pipeline="riemann-xdawn-ts", random_state: int = 0, threshold=None
                                 for m in [groups[scored] == s_]])
         y_oof = np.concatenate([y_oof[groups[scored] == s_] for s_ in np.unique(groups)])
     counts = ws.class_counts()
-    card = {
-        "format": 1,
-        "name": name,
-        "version": 1,
-        "created": datetime.now(UTC).isoformat(timespec="seconds"),
-        "pipeline": config,
-        "ch_names": list(ws.ch_names),
-        "aux_ch_names": list(ws.aux_ch_names),
-        "signals": pipeline_signals(config),
-        "sfreq": float(ws.sfreq),
-        "model_sfreq": float(pre.model_sfreq_),
-        "window_s": float(spec.window_s),
-        "context_s": float(spec.context_s),
-        "n_times": int(spec.n_times(ws.sfreq)),
-        "window_spec": spec.to_dict(),
-        "preprocessing": {**eeg_pre.describe(), "params": eeg_pre.get_params()},
-        **({"aux_preprocessing": pre.describe()} if ws.aux_ch_names else {}),
-        "threshold": float(thr),
-        "threshold_method": rule["method"],
-        "threshold_rule": rule,
-        "classes": CLASSES,
-        "probability": ("probability of brake intention at the frame rate of continuous driving, calibrated to "
+    card = ModelCard(
+        format=1,
+        name=name,
+        version=1,
+        created=datetime.now(UTC).isoformat(timespec="seconds"),
+        pipeline=config,
+        ch_names=list(ws.ch_names),
+        aux_ch_names=list(ws.aux_ch_names),
+        signals=pipeline_signals(config),
+        sfreq=float(ws.sfreq),
+        model_sfreq=float(pre.model_sfreq_),
+        n_times=int(spec.n_times(ws.sfreq)),
+        window_spec=spec.to_dict(),
+        preprocessing={**eeg_pre.describe(), "params": eeg_pre.get_params()},
+        aux_preprocessing=pre.describe() if ws.aux_ch_names else None,
+        threshold=float(thr),
+        threshold_method=rule["method"],
+        threshold_rule=rule,
+        classes=CLASSES,
+        probability=("probability of brake intention at the frame rate of continuous driving, calibrated to "
                         "each driver from its first unlabelled seconds (ModelBundle.calibrate)"
                         if calibration is not None else
                         "posterior of class 1 under equal class priors (class-balanced training"
                         + (", Platt-calibrated on inner folds)" if config["calibration"] == "sigmoid" else ")")),
-        "driver_calibration": calibration.to_dict() if calibration is not None else None,
-        "driver_calibration_missing": no_calibration,
-        "subjects": ws.subjects,
-        "n_windows": {str(k): int(v) for k, v in counts.items()},
-        "data_fingerprint": data_fingerprint(ws.X, y, groups),
-        "metrics": {
+        driver_calibration=calibration.to_dict() if calibration is not None else None,
+        driver_calibration_missing=no_calibration,
+        subjects=ws.subjects,
+        n_windows={str(k): int(v) for k, v in counts.items()},
+        data_fingerprint=data_fingerprint(ws.X, y, groups),
+        metrics={
             "inner_cv": _inner_cv_description(groups, n_splits, gap_s),
             "inner_cv_auc_mean": float(np.mean(fold_aucs)),
             "inner_cv_auc_sd": float(np.std(fold_aucs, ddof=1)) if len(fold_aucs) > 1 else 0.0,
@@ -371,49 +369,49 @@ def train(ws, pipeline="riemann-xdawn-ts", random_state: int = 0, threshold=None
             "threshold_sensitivity": float(np.mean(p_oof[y_oof == 1] >= thr)),
             **far,
         },
-        "recentering": {
+        recentering={
             "method": config["recentering"],
             "scoring_needs": ("unlabelled windows of the scored subject: call ModelBundle.set_reference(X_raw) "
                               "before scoring" if needs_reference else "none"),
         },
-        "calibration": config["calibration"],
-        "training": {"random_state": int(random_state), "duration_s": round(time.perf_counter() - t0, 3)},
-        "libraries": library_versions(),
-        "simulated": bool(ws.simulated),
-        "files": {},
-    }
+        calibration=config["calibration"],
+        training={"random_state": int(random_state), "duration_s": round(time.perf_counter() - t0, 3)},
+        libraries=library_versions(),
+        simulated=bool(ws.simulated),
+        files={},
+    )
     return ModelBundle(pre, final, spec, card)
 
 
 def format_summary(bundle, where=None) -> str:
     """Human-readable training summary: subjects, windows per class, inner-CV AUC, threshold, duration."""
     c = bundle.card
-    m = c["metrics"]
-    rule = c["threshold_rule"]
+    m = c.metrics
+    rule = c.threshold_rule
     how = {"far": f"far {rule.get('far_per_min', 0):g}/min", "youden": "Youden", "fixed": "fixed"}[rule["method"]]
-    subjects = c["subjects"]
+    subjects = c.subjects
     shown = ", ".join(subjects[:12]) + (f", … (+{len(subjects) - 12})" if len(subjects) > 12 else "")
     lines = [
-        f"model:      {bundle.key} (pipeline {c['pipeline']['name']}{', simulated data' if c['simulated'] else ''})",
+        f"model:      {bundle.key} (pipeline {c.pipeline['name']}{', simulated data' if c.simulated else ''})",
         f"subjects:   {len(subjects)} ({shown})",
-        f"inputs:     {len(c['ch_names'])} EEG" + "".join(f" + {a}" for a in c.get("aux_ch_names") or [])
-        + (" (scores read the leg's movement: not brain intention alone)" if "emg" in c.get("signals", "") else ""),
-        f"windows:    {sum(c['n_windows'].values())} (non-target {c['n_windows'].get('0', 0)}, "
-        f"target {c['n_windows'].get('1', 0)})",
+        f"inputs:     {len(c.ch_names)} EEG" + "".join(f" + {a}" for a in c.aux_ch_names)
+        + (" (scores read the leg's movement: not brain intention alone)" if "emg" in c.signals else ""),
+        f"windows:    {sum(c.n_windows.values())} (non-target {c.n_windows.get('0', 0)}, "
+        f"target {c.n_windows.get('1', 0)})",
         f"inner-CV:   AUC {m['inner_cv_auc_mean']:.3f} ± {m['inner_cv_auc_sd']:.3f} ({m['inner_cv']})",
-        f"threshold:  {c['threshold']:.4g} ({how}; inner-CV sensitivity {m['threshold_sensitivity']:.2f}, "
+        f"threshold:  {c.threshold:.4g} ({how}; inner-CV sensitivity {m['threshold_sensitivity']:.2f}, "
         f"≈{m['threshold_far_per_min']:.2f} false alarms/min)",
-        f"duration:   {c['training']['duration_s']:.1f} s",
+        f"duration:   {c.training['duration_s']:.1f} s",
     ]
-    cal = c.get("driver_calibration")
+    cal = c.driver_calibration
     if cal:
         lines.append(f"new driver: calibrates from its first {cal['calibration_s']:g} s of unlabelled EEG "
                      f"(out-of-fold: mean p {cal['mean_p']:.4f} vs intention rate {cal['intention_rate']:.4f}, "
                      f"ECE {cal['ece']:.4f}, {cal['n_drivers']} drivers)")
-    elif c.get("driver_calibration_missing"):
-        lines.append(f"new driver: no score calibration ({c['driver_calibration_missing']})")
-    if c["recentering"]["scoring_needs"] != "none":
-        lines.append(f"scoring:    needs {c['recentering']['scoring_needs']}")
+    elif c.driver_calibration_missing:
+        lines.append(f"new driver: no score calibration ({c.driver_calibration_missing})")
+    if c.recentering["scoring_needs"] != "none":
+        lines.append(f"scoring:    needs {c.recentering['scoring_needs']}")
     if where is not None:
         lines.append(f"saved:      {where}")
     return "\n".join(lines)

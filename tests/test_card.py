@@ -1,0 +1,148 @@
+"""ModelCard: card.json keys and values as training writes them, round trips, older cards, clear errors."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+
+import numpy as np
+import pytest
+
+import bci_brake as bb
+from bci_brake.bundle import CARD, ModelCard, card_summary, input_ch_names, read_card
+from bci_brake.bundle.card import REQUIRED_KEYS
+from bci_brake.validation import ModelError, ValidationError
+
+from .synthetic_erp import erp_windowset
+
+#: The keys of an EEG scikit-learn model's card.json, in file order, as bb.train wrote them before the card was
+#: typed (models with aux channels add ``aux_preprocessing`` after ``preprocessing``; CNNs add ``cnn`` last).
+TRAINED_KEYS = ["format", "name", "version", "created", "pipeline", "ch_names", "aux_ch_names", "signals", "sfreq",
+                "model_sfreq", "window_s", "context_s", "n_times", "window_spec", "preprocessing", "threshold",
+                "threshold_method", "threshold_rule", "classes", "probability", "driver_calibration",
+                "driver_calibration_missing", "subjects", "n_windows", "data_fingerprint", "metrics", "recentering",
+                "calibration", "training", "libraries", "simulated", "files"]
+#: Keys a card of an earlier version of the trainer may lack, with the value they then take.
+OLDER_DEFAULTS = {"format": 1, "aux_ch_names": [], "signals": "eeg", "driver_calibration": None,
+                  "driver_calibration_missing": None}
+
+
+@pytest.fixture(scope="module")
+def model():
+    return bb.train(erp_windowset(n_subjects=3), pipeline="lda-haufe", progress=False)
+
+
+@pytest.fixture
+def saved(model, tmp_path):
+    return model.save(tmp_path / "lda")
+
+
+def _card(path) -> dict:
+    return json.loads((path / CARD).read_text())
+
+
+def test_trained_card_has_the_keys_and_values_training_wrote(model, saved):
+    d = _card(saved)
+    assert list(d) == TRAINED_KEYS
+    assert (d["format"], d["version"], d["aux_ch_names"], d["signals"]) == (1, 1, [], "eeg")
+    assert d["window_s"] == d["window_spec"]["window_s"] == 0.6 and d["context_s"] == d["window_spec"]["context_s"]
+    assert d["sfreq"] == 200.0 and d["model_sfreq"] == 100.0 and d["n_times"] == 200
+    assert d["threshold_method"] == d["threshold_rule"]["method"] == "far" and d["calibration"] == "none"
+    assert d["driver_calibration"] is None and d["driver_calibration_missing"] == "trained without continuous recordings"
+    assert set(d["classes"]) == {"0", "1"} and d["probability"].startswith("posterior of class 1")
+    assert d["recentering"] == {"method": "none", "scoring_needs": "none"}
+    assert set(d["training"]) == {"random_state", "duration_s"} and d["simulated"] is True
+    assert list(d["files"]) == ["model.skops"]
+    assert model.card.files == d["files"]  # save gives the bundle the card it wrote
+    assert [f.name for f in dataclasses.fields(ModelCard)] == [*TRAINED_KEYS[:15], "aux_preprocessing",
+                                                                *TRAINED_KEYS[15:], "cnn"]
+
+
+def test_round_trip_gives_the_stored_json_byte_for_byte(saved):
+    text = (saved / CARD).read_text()
+    card = ModelCard.from_dict(json.loads(text))
+    assert card == read_card(saved)
+    assert card.to_dict() == json.loads(text)
+    assert json.dumps(card.to_dict(), indent=2) + "\n" == text
+    assert "aux_preprocessing" not in card.to_dict() and "cnn" not in card.to_dict()
+
+
+def test_card_of_an_older_version_loads_with_the_defaults(model, saved):
+    d = _card(saved)
+    for key in OLDER_DEFAULTS:
+        del d[key]
+    (saved / CARD).write_text(json.dumps(d))
+    card = read_card(saved)
+    assert {k: getattr(card, k) for k in OLDER_DEFAULTS} == OLDER_DEFAULTS
+    assert card.input_ch_names == model.ch_names and card.recentering_method == "none"
+    X = erp_windowset(n_subjects=1).X[:20]
+    np.testing.assert_array_equal(bb.load_model(saved).predict_proba(X), model.predict_proba(X))
+    # a card holding only the required keys: every other field takes its default
+    minimal = ModelCard.from_dict({k: _card(saved)[k] for k in REQUIRED_KEYS})
+    assert minimal.subjects == [] and minimal.metrics == {} and minimal.summary()["inner_cv_auc"] is None
+
+
+@pytest.mark.parametrize("edit, message", [
+    (lambda d: d.pop("ch_names"), "card: expected keys name, version, pipeline, ch_names, .*, got a card without "
+                                  "ch_names"),
+    (lambda d: [d.pop(k) for k in ("threshold", "files")], "got a card without threshold, files"),
+    (lambda d: d.update(sfreq="200"), "card: expected sfreq as a number, got str '200'"),
+    (lambda d: d.update(version=True), "card: expected version as an integer, got bool True"),
+    (lambda d: d.update(version=0), "card: expected version as a positive integer, got 0"),
+    (lambda d: d.update(ch_names=["Fz", 3]), "card: expected ch_names as a list of strings"),
+    (lambda d: d.update(files=["model.skops"]), "card: expected files as an object of strings, got list"),
+    (lambda d: d.update(n_windows={"0": "many"}), "card: expected n_windows as an object of integers"),
+    (lambda d: d.update(created=5), "card: expected created as a string, got int 5"),
+    (lambda d: d.update(simulated="yes"), "card: expected simulated as true or false, got str 'yes'"),
+    (lambda d: d.update(pipeline={"steps": []}), "card: expected pipeline as a configuration with a name"),
+    (lambda d: d.update(window_s=0.5), "card: expected window_s equal to window_spec's 0.6, got 0.5"),
+    (lambda d: d["window_spec"].pop("context_s"), "card: expected window_spec.context_s as a number, got NoneType"),
+    (lambda d: d.update(quality_rule={}), "card: expected keys among format, name, .*, got unknown quality_rule"),
+])
+def test_bad_cards_name_the_key(saved, edit, message):
+    d = _card(saved)
+    edit(d)
+    with pytest.raises(ModelError, match=message):
+        ModelCard.from_dict(d)
+    (saved / CARD).write_text(json.dumps(d))
+    with pytest.raises(ModelError, match=rf"{CARD}: .*\(corrupt card\)"):  # the file's path, once, and why
+        read_card(saved)
+
+
+def test_not_an_object_is_refused():
+    with pytest.raises(ModelError, match="card: expected a JSON object, got list"):
+        ModelCard.from_dict([1, 2])
+
+
+def test_summary_and_the_function_forms(model, saved):
+    card = read_card(saved)
+    s = card.summary(saved)
+    assert s == {"name": "lda-haufe", "version": 1, "model": "lda-haufe@1", "pipeline": "lda-haufe",
+                 "created": card.created, "n_channels": 20, "aux_ch_names": [], "sfreq": 200.0,
+                 "threshold": card.threshold, "threshold_method": "far",
+                 "inner_cv_auc": card.metrics["inner_cv_auc_mean"], "subjects": ["01", "02", "03"],
+                 "simulated": True, "recentering": "none", "path": str(saved)}
+    assert card_summary(_card(saved), saved) == s == card_summary(card, saved)
+    assert input_ch_names(_card(saved)) == card.input_ch_names == model.input_ch_names
+
+
+def test_bundle_identity_changes_give_a_new_checked_card(model):
+    bundle = bb.ModelBundle(model.preprocessor, model.estimator, model.window_spec, model.card)
+    before = bundle.card
+    bundle.name, bundle.version = "renamed", 7
+    assert (bundle.card.key, bundle.key) == ("renamed@7", "renamed@7")
+    assert (before.name, before.version) == ("lda-haufe", 1)  # cards are frozen: the old one is unchanged
+    with pytest.raises(ValidationError, match="model name"):
+        bundle.name = "../x"
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        bundle.card.threshold = 0.1
+
+
+def test_openapi_card_schema_has_every_card_key():
+    from api import create_app
+
+    schema = create_app(registry=None).openapi()["components"]["schemas"]["ModelCard"]
+    assert list(schema["properties"]) == [f.name for f in dataclasses.fields(ModelCard)]
+    assert set(schema["required"]) == {*REQUIRED_KEYS, "window_s", "context_s"}
+    assert schema["properties"]["sfreq"] == {"type": "number", "title": "Sfreq",
+                                             "description": "Rate of the raw windows the model takes, Hz."}
