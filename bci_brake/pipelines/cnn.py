@@ -64,7 +64,7 @@ ARCHITECTURES = ("EEGNet", "EEGInceptionERP")
 #: Devices a CNN accepts (``cuda:N`` names one GPU).
 DEVICES = ("auto", "cpu", "cuda")
 #: Largest absolute difference allowed between CPU and CUDA probabilities of the same weights and windows
-#: (float32 arithmetic in other orders and cuDNN's convolution algorithms); tests/test_pipelines.py checks it
+#: (float32 arithmetic in other orders and cuDNN's convolution algorithms); tests/pipelines/test_pipelines.py checks it
 #: where CUDA is available.
 DEVICE_ATOL = 1e-4
 #: skorch ``EarlyStopping``'s default relative threshold: an epoch improves when its loss is below

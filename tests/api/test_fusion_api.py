@@ -11,7 +11,7 @@ from starlette.websockets import WebSocketDisconnect
 
 from api import create_app
 from bci_brake.bundle import load_model, save_to_registry
-from tests.fusion_fixture import make_emg_recording
+from tests.helpers import make_emg_recording
 
 from .util import JSON
 

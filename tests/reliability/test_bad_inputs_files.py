@@ -2,7 +2,7 @@
 
 Every case raises a :class:`~bci_brake.validation.BciBrakeError` (never a parser's own exception) whose message
 names the file and what was expected, on one line (the CLI prints it as is). Readers' happy paths and format
-details live in ``tests/test_io.py``; this is the systematic table of what can go wrong.
+details live in ``tests/io/test_readers.py``; this is the systematic table of what can go wrong.
 """
 
 from __future__ import annotations

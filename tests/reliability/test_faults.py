@@ -3,7 +3,7 @@ or trickle their bodies, and disks that are full. Each test names what must surv
 
 Covered elsewhere: SIGKILL of ``bci-brake label`` then rerun → byte-identical labels
 (``tests/test_labeling.py::test_cli_sigkill_then_rerun_gives_the_uninterrupted_file``); an evaluation interrupted
-by a failing fold resumes to the uninterrupted result (``tests/test_evaluation.py``).
+by a failing fold resumes to the uninterrupted result (``tests/evaluation/test_evaluate.py``).
 """
 
 from __future__ import annotations

@@ -23,7 +23,7 @@ from bci_brake.evaluation.results import RecordingTruth, add_event_level, fold_r
 from bci_brake.evaluation.schemes import Fold
 from bci_brake.events import LabelDefinition
 from bci_brake.validation import ValidationError
-from tests.test_evaluation import FakeBundle, run
+from tests.evaluation.test_evaluate import FakeBundle, run
 
 STEP = 0.05
 
@@ -326,7 +326,7 @@ def test_add_event_level_pools_subjects_on_one_grid():
 # -- in the report ----------------------------------------------------------------------------------------------
 
 class CalibratingFake(FakeBundle):
-    """:class:`tests.test_evaluation.FakeBundle` with the new-driver calibration hooks the online runner calls:
+    """:class:`tests.evaluation.test_evaluate.FakeBundle` with the new-driver calibration hooks the online runner calls:
     no score calibration, nothing to adapt (the runner then leaves the default calibration seconds unscored)."""
 
     score_calibration = None

@@ -14,8 +14,7 @@ from bci_brake.pipelines.config import FAR_DETECTOR
 from bci_brake.training import data_fingerprint, format_summary
 from bci_brake.training.thresholds import far_per_min
 from bci_brake.validation import ConfigError, ValidationError
-
-from .synthetic_erp import erp_windowset
+from tests.helpers import erp_windowset
 
 
 @pytest.fixture(scope="module")

@@ -27,7 +27,7 @@ from bci_brake.evaluation.schemes import (
 )
 from bci_brake.validation import ConfigError, ValidationError
 from bci_brake.windows import WindowSet, WindowSpec
-from tests.test_evaluation import fake_train, recordings  # noqa: F401  (fixtures)
+from tests.evaluation.test_evaluate import fake_train, recordings  # noqa: F401  (fixtures)
 
 SPEC = WindowSpec()
 

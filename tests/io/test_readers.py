@@ -16,7 +16,7 @@ from bci_brake.io import read_frames, validate_frames
 from bci_brake.io.bids import is_simulated
 from bci_brake.recording import FRAME_COLUMNS
 from bci_brake.validation import ChannelError, DataFormatError, ValidationError
-from tests.bnci_fixture import CLAB, CZ_SINE_UV, write_bnci_mat
+from tests.io.bnci_fixture import CLAB, CZ_SINE_UV, write_bnci_mat
 
 SFREQ = 200.0
 N_TIMES = int(30 * SFREQ)

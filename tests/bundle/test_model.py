@@ -24,8 +24,7 @@ from bci_brake.bundle import (
 )  # fmt: skip
 from bci_brake.pipelines import load_pipeline_config
 from bci_brake.validation import ModelError, ValidationError
-
-from .synthetic_erp import erp_windowset
+from tests.helpers import erp_windowset
 
 #: Card fields DESIGN.md names.
 CARD_FIELDS = ("name", "version", "created", "pipeline", "ch_names", "sfreq", "model_sfreq", "window_s", "context_s",

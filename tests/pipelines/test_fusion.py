@@ -11,7 +11,7 @@ from bci_brake.aux_preprocessing import EMGEnvelope
 from bci_brake.pipelines.config import load_pipeline_config, pipeline_window_spec
 from bci_brake.training import training_data
 from bci_brake.validation import ChannelError, ConfigError, ValidationError
-from tests.fusion_fixture import make_emg_recording
+from tests.helpers import make_emg_recording
 
 
 @pytest.fixture(scope="module")

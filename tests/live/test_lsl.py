@@ -230,8 +230,7 @@ def test_recentred_model_calibrates_on_the_first_seconds(live_setup):
     import copy
 
     from bci_brake.pipelines.config import load_pipeline_config
-
-    from .synthetic_erp import erp_windowset
+    from tests.helpers import erp_windowset
 
     rec, _, _ = live_setup
     config = copy.deepcopy(load_pipeline_config("riemann-xdawn-ts"))

@@ -12,8 +12,7 @@ import bci_brake as bb
 from bci_brake.bundle import CARD, ModelCard, card_summary, input_ch_names, read_card
 from bci_brake.bundle.card import REQUIRED_KEYS
 from bci_brake.validation import ModelError, ValidationError
-
-from .synthetic_erp import erp_windowset
+from tests.helpers import erp_windowset
 
 #: The keys of an EEG scikit-learn model's card.json, in file order, as bb.train wrote them before the card was
 #: typed (models with aux channels add ``aux_preprocessing`` after ``preprocessing``; CNNs add ``cnn`` last).
