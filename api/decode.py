@@ -1,9 +1,9 @@
 """Request bodies straight to NumPy windows in a model's channel order, in volts.
 
 The windows themselves (shape, finite samples, plausible amplitudes) are validated once, by the bundle that scores
-them (:meth:`bci_brake.bundle.ModelBundle.score`, with the request's field name). JSON bodies are parsed with orjson and converted with one ``np.asarray`` (no per-element pydantic objects;
-samples must be JSON numbers);
-``.npy`` bodies are read with ``allow_pickle=False``. Every problem raises
+them (:meth:`bci_brake.bundle.ModelBundle.score`, with the request's field name). JSON bodies are parsed with orjson
+and converted with one ``np.asarray`` (no per-element pydantic objects; samples must be JSON numbers); ``.npy``
+bodies are read with ``allow_pickle=False``. Every problem raises
 :class:`~bci_brake.validation.ValidationError` naming the field and the expected value (HTTP 422).
 """
 
@@ -88,8 +88,6 @@ def json_samples(value, name: str, ndim: int) -> np.ndarray:
     if X.dtype.kind == "O" and all(v is None or type(v) in (int, float) for v in X.flat):
         return X.astype(np.float64)
     raise ValidationError(f"{name}: expected JSON numbers, got {_KIND_NAMES.get(X.dtype.kind, str(X.dtype))}")
-
-
 
 
 def windows_from_json(body: bytes, bundle) -> tuple[np.ndarray, str]:

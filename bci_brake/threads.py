@@ -14,6 +14,9 @@ given a thread budget. One rule serves all three: the scoring thread count is ``
 (default ``min(2, cores)``), capped by the library's current setting. The server sets torch to one thread per
 worker and :func:`task_threads` limits each task, so scoring inside them stays within those limits.
 
+**Training threads.** CNN training takes :func:`training_threads`: ``BCI_BRAKE_TORCH_THREADS`` when set, else half
+the cores (at most 2), capped the same way.
+
 Small matrix products are slower with several OpenBLAS threads than with one, and oversubscribed cores make it
 far worse; the Riemannian fast path therefore issues only per-window products and spreads chunks of windows
 over its own worker threads (:func:`executor`).
@@ -53,6 +56,21 @@ def scoring_threads() -> int:
     if n < 1:
         raise ConfigError(f"{ENV_THREADS}: expected a positive integer, got {value!r}")
     return n
+
+
+def training_threads() -> int:
+    """Torch threads for training a CNN: ``$BCI_BRAKE_TORCH_THREADS`` when set, else half the cores, at most 2.
+
+    Training is the one long torch job that runs beside other work (the server, parallel folds, the rest of a
+    shared machine), and OpenMP threads that must wait for busy cores cost far more than they give: on a 2-core
+    machine, EEGNet trained 1.4× faster with two threads than with one while the machine was idle, but 2× slower
+    beside one busy process and 3.8× slower beside two. Half the cores leaves that headroom; where the machine is
+    known to be idle, the variable asks for more. :func:`torch_threads` still caps the count by torch's current
+    setting, so a task's budget (:func:`task_threads`) holds.
+    """
+    if os.environ.get(ENV_THREADS, "").strip():
+        return scoring_threads()
+    return max(1, min(2, (os.cpu_count() or 1) // 2))
 
 
 _blas_libs: list | None = None

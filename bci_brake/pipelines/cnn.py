@@ -22,11 +22,12 @@ network's own work: skorch's per-sample dataset indexing and collation of every 
 callback, and validation through a second ``DataLoader`` in batches of `batch_size` (here one pass under
 :func:`torch.inference_mode`, the per-batch averaging done on the per-window losses).
 
-**Threads.** Training runs one torch thread unless ``n_threads`` says otherwise. These networks have a few
-thousand weights and every layer is small, so OpenMP's fork-join costs more than the second core gives back,
-and on cores shared with other processes the spinning threads wait for each other: on the project's 2-core
-machine under load, one EEGNet training step (batch 128, 60 × 30 inputs) took 0.21 s with one thread and 1.3 s
-with two. Parallel folds (:func:`~bci_brake.parallel.run_tasks`) use the cores instead. Scoring follows the shared
+**Threads.** Training runs ``n_threads`` torch threads, by default
+:func:`~bci_brake.threads.training_threads` (half the cores, at most 2; ``BCI_BRAKE_TORCH_THREADS`` overrides it),
+capped by torch's current setting so a parallel fold keeps its budget. These networks are small: on cores shared
+with other processes the spinning OpenMP threads wait for each other (on a 2-core machine under load, one EEGNet
+training step took 0.21 s with one thread and 1.3 s with two), and on an idle one a second thread gave 1.4×.
+Parallel folds (:func:`~bci_brake.parallel.run_tasks`) use the cores instead. Scoring follows the shared
 policy, :func:`~bci_brake.threads.torch_threads` (``n_threads`` or the scoring default, capped by torch's
 current setting, so a server worker keeps its one thread).
 
@@ -57,7 +58,7 @@ import numpy as np
 from sklearn.base import BaseEstimator, ClassifierMixin
 from sklearn.utils.validation import check_is_fitted
 
-from ..threads import torch_threads
+from ..threads import torch_threads, training_threads
 from ..validation import ConfigError, ModelError
 
 ARCHITECTURES = ("EEGNet", "EEGInceptionERP")
@@ -196,8 +197,8 @@ class CNNClassifier(ClassifierMixin, BaseEstimator):
         Training windows closer than this (s) to a validation window of the same subject are dropped; at least
         the raw window length (1 s by default) so no sample is on both sides.
     n_threads : int, optional
-        Torch threads: during fit (default 1, see the module notes) and predict (default: the shared scoring
-        policy, :func:`~bci_brake.threads.torch_threads`).
+        Torch threads: during fit (default :func:`~bci_brake.threads.training_threads`, see the module notes)
+        and predict (default: the shared scoring policy, :func:`~bci_brake.threads.torch_threads`).
     device : {"auto", "cpu", "cuda"} or "cuda:N"
         Where to train and score; ``auto`` is CUDA when available.
     alignment : {"none", "euclidean"}
@@ -316,7 +317,7 @@ class CNNClassifier(ClassifierMixin, BaseEstimator):
         self.n_features_in_, self.n_times_ = X.shape[1], X.shape[2]
         scale = np.float32(self.scale_)
 
-        with torch_threads(self.n_threads or 1):
+        with torch_threads(self.n_threads or min(training_threads(), torch.get_num_threads())):
             torch.manual_seed(self.random_state)
             module = self._build_module(X.shape[1], X.shape[2]).to(device)
             x_tr = torch.from_numpy(X[train] * scale).to(device)

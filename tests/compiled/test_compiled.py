@@ -345,6 +345,15 @@ def test_scoring_threads_reads_the_environment(monkeypatch):
             threads.scoring_threads()
 
 
+def test_training_threads_leave_half_the_cores(monkeypatch):
+    monkeypatch.delenv(threads.ENV_THREADS, raising=False)
+    for cores, expected in ((None, 1), (1, 1), (2, 1), (3, 1), (4, 2), (16, 2)):
+        monkeypatch.setattr(threads.os, "cpu_count", lambda c=cores: c)
+        assert threads.training_threads() == expected
+    monkeypatch.setenv(threads.ENV_THREADS, "3")
+    assert threads.training_threads() == 3
+
+
 def test_chunk_workers_respect_an_outer_blas_limit(monkeypatch):
     from threadpoolctl import threadpool_limits
 

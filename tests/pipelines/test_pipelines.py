@@ -206,7 +206,7 @@ def test_cnn_fit_is_braindecodes_eegclassifier_math(monkeypatch):
 
     X, y, g, t = _cnn_data()
     est = CNNClassifier(module_params={"F1": 4, "D": 2, "kernel_length": 12}, sfreq=50.0, max_epochs=3,
-                        patience=3, batch_size=32, lr=0.005, device="cpu")
+                        patience=3, batch_size=32, lr=0.005, device="cpu", n_threads=1)
     seen = []
     fit = EEGClassifier.fit
 
@@ -224,6 +224,31 @@ def test_cnn_fit_is_braindecodes_eegclassifier_math(monkeypatch):
     for name, value in est.module_.state_dict().items():
         torch.testing.assert_close(value, ref[name], rtol=1e-5, atol=1e-6)
     assert est.device_ == "cpu" and est.best_epoch_ in (1, 2, 3)
+
+
+def test_cnn_training_threads_follow_the_policy_within_a_task_budget(monkeypatch):
+    import torch
+
+    from bci_brake import threads
+    from bci_brake.pipelines import cnn
+
+    asked = []
+    policy = cnn.torch_threads
+    monkeypatch.setattr(cnn, "torch_threads", lambda n=None: asked.append(n) or policy(n))
+    monkeypatch.setattr(cnn, "training_threads", lambda: 2)
+    X, y, g, t = _cnn_data()
+    params = {"module_params": {"F1": 4, "D": 2, "kernel_length": 12}, "sfreq": 50.0, "max_epochs": 1,
+              "batch_size": 64, "device": "cpu"}
+    with threads.task_threads(1):  # a parallel fold's budget
+        cnn.CNNClassifier(**params).fit(X, y, groups=g, times=t)
+    assert asked[0] == 1
+    asked.clear()
+    with threads.torch_threads(2):
+        cnn.CNNClassifier(**params).fit(X, y, groups=g, times=t)
+    assert asked[0] == 2
+    asked.clear()
+    cnn.CNNClassifier(**params, n_threads=1).fit(X, y, groups=g, times=t)
+    assert asked[0] == 1 and torch.get_num_threads() >= 1
 
 
 def test_cnn_early_stopping_keeps_the_best_epoch(monkeypatch):
