@@ -232,7 +232,7 @@ def test_cnn_training_threads_follow_the_policy_within_a_task_budget(monkeypatch
     from bci_brake import threads
     from bci_brake.pipelines import cnn
 
-    asked = []
+    before, asked = torch.get_num_threads(), []
     policy = cnn.torch_threads
     monkeypatch.setattr(cnn, "torch_threads", lambda n=None: asked.append(n) or policy(n))
     monkeypatch.setattr(cnn, "training_threads", lambda: 2)
@@ -248,7 +248,7 @@ def test_cnn_training_threads_follow_the_policy_within_a_task_budget(monkeypatch
     assert asked[0] == 2
     asked.clear()
     cnn.CNNClassifier(**params, n_threads=1).fit(X, y, groups=g, times=t)
-    assert asked[0] == 1 and torch.get_num_threads() >= 1
+    assert asked[0] == 1 and torch.get_num_threads() == before  # every setting restored
 
 
 def test_cnn_early_stopping_keeps_the_best_epoch(monkeypatch):
