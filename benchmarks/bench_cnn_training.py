@@ -9,7 +9,8 @@ pipeline's :class:`~bci_brake.preprocessing.Preprocessor`; every fit trains on a
 - ``skorch`` (the peer): ``EEGClassifier`` with ``EarlyStopping(load_best=True)``, ``device="cpu"`` and
   ``min(4, cores)`` torch threads — the previous implementation without its progress bar;
 - ``skorch, 1 thread``: the same at one torch thread, to separate the thread setting from the loop;
-- ours: the plain torch loop (one thread on the CPU).
+- ours: the plain torch loop at the training thread policy (:func:`~bci_brake.threads.training_threads`: one thread on
+  a 2-core machine).
 
 Rows: fit wall time of the peer and of ours (ratio = speed-up), the skorch-at-one-thread time as a note, and the
 held-out ROC AUC of peer and ours (simulated data). Timings depend on what else runs on the cores; the load is
