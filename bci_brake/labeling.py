@@ -144,7 +144,7 @@ class RemoteScorer:
 
         self.url = url
         self.client = BrakeClient(url, api_key=api_key, timeout=60.0)
-        card = ModelCard.from_dict(self.client.model_card(), name=f"{url}: card")
+        card = ModelCard.from_dict(self.client.model_card(), name=f"{url}: card", strict=False)
         self.card = card
         self.ch_names = card.input_ch_names
         self.sfreq = card.sfreq

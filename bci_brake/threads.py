@@ -15,7 +15,7 @@ given a thread budget. One rule serves all three: the scoring thread count is ``
 worker and :func:`task_threads` limits each task, so scoring inside them stays within those limits.
 
 **Training threads.** CNN training takes :func:`training_threads`: ``BCI_BRAKE_TORCH_THREADS`` when set, else half
-the cores (at most 2), capped the same way.
+the cores (at most 2), capped by torch's current setting.
 
 Small matrix products are slower with several OpenBLAS threads than with one, and oversubscribed cores make it
 far worse; the Riemannian fast path therefore issues only per-window products and spreads chunks of windows
@@ -65,8 +65,8 @@ def training_threads() -> int:
     shared machine), and OpenMP threads that must wait for busy cores cost far more than they give: on a 2-core
     machine, EEGNet trained 1.4× faster with two threads than with one while the machine was idle, but 2× slower
     beside one busy process and 3.8× slower beside two. Half the cores leaves that headroom; where the machine is
-    known to be idle, the variable asks for more. :func:`torch_threads` still caps the count by torch's current
-    setting, so a task's budget (:func:`task_threads`) holds.
+    known to be idle, the variable asks for more. The caller caps the count by torch's current setting
+    (:meth:`~bci_brake.pipelines.cnn.CNNClassifier.fit` does), so a task's budget (:func:`task_threads`) holds.
     """
     if os.environ.get(ENV_THREADS, "").strip():
         return scoring_threads()

@@ -104,7 +104,7 @@ class ModelCard:
 
     # -- JSON ------------------------------------------------------------------------------------------------
     @classmethod
-    def from_dict(cls, d, name: str = "card") -> ModelCard:
+    def from_dict(cls, d, name: str = "card", strict: bool = True) -> ModelCard:
         """The card of a JSON object, checked: required keys present, every value of its field's type.
 
         Parameters
@@ -113,12 +113,15 @@ class ModelCard:
             A card as :meth:`to_dict` writes it; keys a card of an earlier version lacks take their defaults.
         name : str
             What `d` is, for error messages (e.g. the path of its ``card.json``).
+        strict : bool
+            Refuse keys this version does not know (a ``card.json`` on disk). False ignores them: a server of a
+            later version may describe its models with more keys than this client reads.
 
         Raises
         ------
         ModelError
-            Not an object, required keys missing, unknown keys, or a value of the wrong type; the message names
-            the key.
+            Not an object, required keys missing, unknown keys (when `strict`), or a value of the wrong type; the
+            message names the key.
         """
         if not isinstance(d, dict):
             raise ModelError(f"{name}: expected a JSON object, got {type(d).__name__}")
@@ -126,7 +129,10 @@ class ModelCard:
             raise ModelError(f"{name}: expected keys {', '.join(REQUIRED_KEYS)}, got a card without "
                              f"{', '.join(missing)}")
         if unknown := [k for k in d if k not in _HINTS]:
-            raise ModelError(f"{name}: expected keys among {', '.join(_HINTS)}, got unknown {', '.join(unknown)}")
+            if strict:
+                raise ModelError(f"{name}: expected keys among {', '.join(_HINTS)}, got unknown "
+                                 f"{', '.join(unknown)}")
+            d = {k: v for k, v in d.items() if k in _HINTS}
         values = {k: _checked(v, _HINTS[k], k, name) for k, v in d.items()}
         if values["version"] < 1:
             raise ModelError(f"{name}: expected version as a positive integer, got {values['version']}")
@@ -231,8 +237,9 @@ def _checked(value, hint, key: str, name: str):
 
 
 def input_ch_names(card: ModelCard | dict) -> list[str]:
-    """:attr:`ModelCard.input_ch_names` of a card or its JSON object (e.g. a server's)."""
-    return (card if isinstance(card, ModelCard) else ModelCard.from_dict(card)).input_ch_names
+    """:attr:`ModelCard.input_ch_names` of a card or its JSON object (e.g. a server's: keys unknown to this
+    version are ignored)."""
+    return (card if isinstance(card, ModelCard) else ModelCard.from_dict(card, strict=False)).input_ch_names
 
 
 def card_summary(card: ModelCard | dict, path=None) -> dict:

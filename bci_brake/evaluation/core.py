@@ -166,7 +166,7 @@ def evaluate(
         "n_folds_computed": n_computed,
         "n_folds_cached": len(names) * cut.n_folds - n_computed,
         "libraries": _library_versions(),
-        "command": command or _python_command(data_or_recordings, names, scheme.name),
+        "command": command or _python_command(data_or_recordings, names, scheme),
         "runtime_s": time.perf_counter() - t_start,
     })
     paths = {}

@@ -208,7 +208,8 @@ class WithinSubject(EvaluationScheme):
     def describe(self, spec: WindowSpec, n_folds: int) -> str:
         return (f"Within-subject: per subject {self.n_blocks} chronological blocks with about equal "
                 f"emergencies; each block is tested once with a model trained on the subject's other blocks, "
-                f"minus a gap of {self.gap(spec):g} s (the raw window length) between the raw extents of "
+                f"minus a gap of {self.gap(spec):g} s"
+                f"{' (the raw window length)' if self.gap_s is None else ''} between the raw extents of "
                 f"training and test windows, so filter context and neighbouring windows cannot leak. "
                 f"{n_folds} folds. " + _window_text(spec))
 
@@ -382,8 +383,8 @@ _RECENTRE_TEXT = (f" Re-centred pipelines receive the held-out subject's first {
 
 def _integer(value, name: str, minimum: int) -> int:
     try:
-        ok = int(value) == value and value >= minimum
-    except (TypeError, ValueError):
+        ok = not isinstance(value, bool) and int(value) == value and value >= minimum
+    except (TypeError, ValueError, OverflowError):  # OverflowError: int(inf)
         ok = False
     if not ok:
         expected = "a positive integer" if minimum == 1 else f"an integer >= {minimum}"

@@ -78,7 +78,7 @@ class _Scorer:
             from ..client import BrakeClient
 
             self.client = BrakeClient(model, api_key=api_key, timeout=10.0)
-            card = ModelCard.from_dict(self.client.model_card(), name=f"{model}: card")
+            card = ModelCard.from_dict(self.client.model_card(), name=f"{model}: card", strict=False)
         elif Path(model).is_dir():
             self.bundle = load_model(model)
         else:

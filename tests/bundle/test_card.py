@@ -108,6 +108,14 @@ def test_bad_cards_name_the_key(saved, edit, message):
         read_card(saved)
 
 
+def test_a_servers_card_may_carry_keys_of_a_later_version(saved):
+    d = {**_card(saved), "added_later": {"x": 1}}
+    with pytest.raises(ModelError, match="got unknown added_later"):
+        ModelCard.from_dict(d)  # a card.json on disk: strict
+    assert ModelCard.from_dict(d, strict=False) == ModelCard.from_dict(_card(saved))
+    assert input_ch_names(d) == read_card(saved).input_ch_names
+
+
 def test_not_an_object_is_refused():
     with pytest.raises(ModelError, match="card: expected a JSON object, got list"):
         ModelCard.from_dict([1, 2])

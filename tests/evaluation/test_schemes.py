@@ -237,7 +237,8 @@ def test_descriptions_say_what_was_held_out_and_how():
     assert "GroupKFold over subjects (2 folds)" in CrossSubject(n_folds=2).describe(SPEC, 2)
     within = WithinSubject(n_blocks=4, gap_s=2.5).describe(SPEC, 12)
     assert within.startswith("Within-subject: per subject 4 chronological blocks") and "gap of 2.5 s" in within
-    assert "12 folds." in within and "Re-centred" not in within
+    assert "12 folds." in within and "Re-centred" not in within and "raw window length" not in within
+    assert f"gap of {SPEC.length_s:g} s (the raw window length)" in WithinSubject().describe(SPEC, 5)
     online = PseudoOnline(n_folds=2, step_s=0.1, rule=DetectionRule(k_consecutive=2, refractory_s=1.5))
     text = online.describe(SPEC, 2)
     assert text.startswith("Pseudo-online: trained as cross-subject (GroupKFold over subjects (2 folds)), then")
@@ -251,6 +252,8 @@ def test_descriptions_say_what_was_held_out_and_how():
     (lambda: WithinSubject(gap_s=-1.0), "gap_s: expected >= 0, got -1.0"),
     (lambda: WithinSubject(gap_s="wide"), "gap_s: expected >= 0, got 'wide'"),
     (lambda: CrossSubject(n_folds=1), "n_folds: expected an integer >= 2, got 1"),
+    (lambda: CrossSubject(n_folds=float("inf")), "n_folds: expected an integer >= 2, got inf"),
+    (lambda: CrossSubject(n_permutations=True), "n_permutations: expected a positive integer, got True"),
     (lambda: PseudoOnline(step_s=0), "step_s: expected a positive number, got 0"),
     (lambda: PseudoOnline(rule={"k_consecutive": 2}), "rule: expected a DetectionRule, got dict"),
     (lambda: CrossSubject(n_permutations=0), "n_permutations: expected a positive integer, got 0"),
