@@ -140,6 +140,16 @@ def erp_windowset(n_subjects: int = 4, n_targets: int = 40, n_nontargets: int = 
     )
 
 
+def quick_cnn_config(name: str) -> dict:
+    """A shipped CNN pipeline's configuration with a two-epoch budget and two inner folds, for bundle tests."""
+    from bci_brake.pipelines.config import load_pipeline_config
+
+    config = load_pipeline_config(name)
+    config["training"].update(max_epochs=2, patience=2, batch_size=32)
+    config["inner_cv"]["n_splits"] = 2
+    return config
+
+
 # -- servers -----------------------------------------------------------------------------------------------------
 def free_port() -> int:
     """A TCP port on 127.0.0.1 that is free now."""

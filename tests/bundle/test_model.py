@@ -24,7 +24,7 @@ from bci_brake.bundle import (
 )  # fmt: skip
 from bci_brake.pipelines import load_pipeline_config
 from bci_brake.validation import ModelError, ValidationError
-from tests.helpers import erp_windowset
+from tests.helpers import erp_windowset, quick_cnn_config
 
 #: Card fields DESIGN.md names.
 CARD_FIELDS = ("name", "version", "created", "pipeline", "ch_names", "sfreq", "model_sfreq", "window_s", "context_s",
@@ -241,9 +241,7 @@ def test_refs_parse():
 # -- CNN weights -----------------------------------------------------------------------------------------------
 @pytest.mark.slow
 def test_cnn_bundle_round_trip_and_tampering(windows, tmp_path):
-    config = load_pipeline_config("eegnet")
-    config["training"].update(max_epochs=2, patience=2, batch_size=32)
-    config["inner_cv"]["n_splits"] = 2
+    config = quick_cnn_config("eegnet")
     model = bb.train(windows, pipeline=config, progress=False)
     path = model.save(tmp_path / "eegnet")
     card = json.loads((path / CARD).read_text())

@@ -213,15 +213,21 @@ def test_lost_samples_are_counted_and_never_scored_across(live_setup):
     np.testing.assert_allclose(session.scores()["p_brake"], _offline(rec, model, ends), rtol=0, atol=1e-9)
 
 
-def test_calibration_span_is_not_scored(live_setup):
-    rec, model, _ = live_setup
-    prefix = _prefix("calib")
+def _calibrated_replay(rec, model, tag: str):
+    """A session that calibrates on the first 10 s, run over the first 15 s of `rec`: (session, summary, prefix)."""
+    prefix = _prefix(tag)
     player = _manual(rec, prefix)
     session = LiveSession(model, f"{prefix}-eeg", calibration_s=10.0, max_lag_steps=10**6,
                           outlet_name=f"{prefix}-intention", log=lambda m: None).open()
     player.push_eeg(0, 3000)
-    session.run(idle_timeout_s=0.5)
+    summary = session.run(idle_timeout_s=0.5)
     player.close()
+    return session, summary, prefix
+
+
+def test_calibration_span_is_not_scored(live_setup):
+    rec, model, _ = live_setup
+    session, _, _ = _calibrated_replay(rec, model, "calib")
     ends = session.scores()["sample"].to_numpy()
     assert ends.min() == 1999 and ends.size == (3000 - 2000) // 10 + 1  # the first score ends the 10th second
 
@@ -238,13 +244,7 @@ def test_recentred_model_calibrates_on_the_first_seconds(live_setup):
     model = bb.train(erp_windowset(n_subjects=2), pipeline=config, progress=False)  # a subset of the cap
     assert model.needs_reference
     offline = copy.deepcopy(model)
-    prefix = _prefix("recentre")
-    player = _manual(rec, prefix)
-    session = LiveSession(model, f"{prefix}-eeg", calibration_s=10.0, max_lag_steps=10**6,
-                          outlet_name=f"{prefix}-intention", log=lambda m: None).open()
-    player.push_eeg(0, 3000)
-    summary = session.run(idle_timeout_s=0.5)
-    player.close()
+    session, summary, _ = _calibrated_replay(rec, model, "recentre")
     assert summary["calibration"] == "recentering" and summary["calibration_windows"] == 10
     data = rec.eeg_data(model.ch_names)
     calib_ends = np.arange(model.n_times - 1, 2000, 200)  # one window per second of the first 10 s
@@ -259,13 +259,7 @@ def test_score_calibrated_model_calibrates_to_the_live_driver(live_setup, synthe
 
     rec, _, _ = live_setup
     model = copy.deepcopy(synthetic_calibrated)  # the session calibrates the bundle it is given
-    prefix = _prefix("drivercal")
-    player = _manual(rec, prefix)
-    session = LiveSession(model, f"{prefix}-eeg", calibration_s=10.0, max_lag_steps=10**6,
-                          outlet_name=f"{prefix}-intention", log=lambda m: None).open()
-    player.push_eeg(0, 3000)
-    summary = session.run(idle_timeout_s=0.5)
-    player.close()
+    session, summary, prefix = _calibrated_replay(rec, model, "drivercal")
     assert summary["calibration"] == "driver"
     data = rec.eeg_data(model.ch_names)
     state = synthetic_calibrated.driver_state(data[:, :2000], seconds=10.0)  # what label and online compute

@@ -117,12 +117,9 @@ def test_cnn_pipelines_take_recentering_as_euclidean_alignment(tmp_path):
 def test_an_aligned_bundle_is_calibrated_to_a_new_driver_from_its_unlabelled_start(synthetic_windowset, tmp_path):
     import bci_brake as bb
     from bci_brake.driver_calibration import Drive
-    from bci_brake.pipelines.config import load_pipeline_config
-    from tests.helpers import make_recording
+    from tests.helpers import make_recording, quick_cnn_config
 
-    config = load_pipeline_config("eegnet-ea")
-    config["training"].update(max_epochs=2, patience=2, batch_size=32)
-    config["inner_cv"]["n_splits"] = 2
+    config = quick_cnn_config("eegnet-ea")
     model = bb.train(synthetic_windowset, pipeline=config, progress=False)
     assert model.needs_reference
     with pytest.raises(ModelError, match="set_reference"):
