@@ -4,7 +4,10 @@ Both score the same initialised braindecode network (the shipped ``eegnet`` and 
 configurations, 60 × 100 model input) in the same process with the same torch thread count: the peer through
 skorch (``Dataset`` + ``DataLoader``, ``torch.no_grad``, its default batch of 128), ours with
 ``torch.inference_mode``, batches of :data:`~bci_brake.compiled.cnn.BATCH_SIZE` per thread and the scoring
-thread policy. Each network runs at one torch thread (a server worker) and at the batch-job thread count.
+thread policy, EEGNet computed spatial filter first as :meth:`CNNClassifier.predict_proba
+<bci_brake.pipelines.cnn.CNNClassifier.predict_proba>` scores it
+(:func:`~bci_brake.pipelines.eegnet_spatial_first.spatial_first`; other networks are left as they are). Each
+network runs at one torch thread (a server worker) and at the batch-job thread count.
 """
 
 from __future__ import annotations
@@ -36,6 +39,7 @@ def run(quick: bool = False) -> list[dict]:
     from braindecode import EEGClassifier
 
     from bci_brake.compiled import BATCH_SIZE, cnn_predict_proba
+    from bci_brake.pipelines.eegnet_spatial_first import spatial_first
     from bci_brake.threads import scoring_threads, torch_threads
 
     n_batch, n_single, repeat = (16, 2, 1) if quick else (2048, 100, 3)
@@ -48,7 +52,7 @@ def run(quick: bool = False) -> list[dict]:
         torch.manual_seed(0)
         clf = EEGClassifier(build(), device="cpu", train_split=None)
         clf.initialize()
-        module = clf.module_.eval()
+        module = spatial_first(clf.module_.eval())
         for n_threads in settings:
             with torch_threads(n_threads):
                 times = interleaved_best([lambda: clf.predict_proba(X), lambda: cnn_predict_proba(module, X)],

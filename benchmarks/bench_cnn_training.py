@@ -10,7 +10,10 @@ pipeline's :class:`~bci_brake.preprocessing.Preprocessor`; every fit trains on a
   ``min(4, cores)`` torch threads — the previous implementation without its progress bar;
 - ``skorch, 1 thread``: the same at one torch thread, to separate the thread setting from the loop;
 - ours: the plain torch loop at the training thread policy (:func:`~bci_brake.threads.training_threads`: one thread on
-  a 2-core machine).
+  a 2-core machine), EEGNet computed spatial filter first
+  (:class:`~bci_brake.pipelines.eegnet_spatial_first.SpatialFirstEEGNet`).
+
+Imports are paid before the first fit is timed (:func:`_import_once`), so every fit times training only.
 
 Rows: fit wall time of the peer and of ours (ratio = speed-up), the skorch-at-one-thread time as a note, and the
 held-out ROC AUC of peer and ours (simulated data). Timings depend on what else runs on the cores; the load is
@@ -95,6 +98,18 @@ def _progress(name: str, label: str, fit: tuple) -> None:
           file=sys.stderr, flush=True)
 
 
+def _import_once() -> None:
+    """What the first fit of a process would otherwise pay, whichever runs first: importing braindecode's models
+    and skorch (seconds), and the first torch optimizer's import of ``torch._dynamo`` (about 2 s)."""
+    import torch
+    from braindecode import EEGClassifier  # noqa: F401
+
+    from bci_brake.pipelines.cnn import module_class
+
+    module_class("EEGNet")
+    torch.optim.AdamW([torch.zeros(1, requires_grad=True)])
+
+
 def run(quick: bool = False, networks=NETWORKS) -> list[dict]:
     """Rows for `networks` (pipeline names, default both shipped CNNs)."""
     from sklearn.metrics import roc_auc_score
@@ -102,6 +117,7 @@ def run(quick: bool = False, networks=NETWORKS) -> list[dict]:
     from bci_brake.compiled import cnn_predict_proba
     from bci_brake.pipelines.config import build_estimator
 
+    _import_once()
     rows = []
     for name in networks:
         config, model_sfreq, X, y, g, t, test, cohort = _data(quick, name)

@@ -22,11 +22,17 @@ network's own work: skorch's per-sample dataset indexing and collation of every 
 callback, and validation through a second ``DataLoader`` in batches of `batch_size` (here one pass under
 :func:`torch.inference_mode`, the per-batch averaging done on the per-window losses).
 
+**EEGNet spatial filter first.** An EEGNet of braindecode's stock layout is trained and scored through
+:class:`~bci_brake.pipelines.eegnet_spatial_first.SpatialFirstEEGNet`: the same function of the same parameters
+(its batch-norm statistics as quadratic forms of the temporal kernels), without the ``F1 × n_chans`` temporal
+maps that make four fifths of a stock training step; the weights saved are the braindecode network's.
+
 **Threads.** Training runs ``n_threads`` torch threads, by default
 :func:`~bci_brake.threads.training_threads` (half the cores, at most 2; ``BCI_BRAKE_TORCH_THREADS`` overrides it),
 capped by torch's current setting so a parallel fold keeps its budget. These networks are small: on cores shared
 with other processes the spinning OpenMP threads wait for each other (on a 2-core machine under load, one EEGNet
-training step took 0.21 s with one thread and 1.3 s with two), and on an idle one a second thread gave 1.4×.
+training step took 0.21 s with one thread and 1.3 s with two), and on an idle one a second thread gave the stock
+EEGNet 1.4× and the spatial-first one nothing.
 Parallel folds (:func:`~bci_brake.parallel.run_tasks`) use the cores instead. Scoring follows the shared
 policy, :func:`~bci_brake.threads.torch_threads` (``n_threads`` or the scoring default, capped by torch's
 current setting, so a server worker keeps its one thread).
@@ -287,6 +293,7 @@ class CNNClassifier(ClassifierMixin, BaseEstimator):
         import torch
         from tqdm.auto import tqdm
 
+        from .eegnet_spatial_first import spatial_first
         from .splits import holdout_split
 
         device = resolve_device(self.device)
@@ -320,13 +327,15 @@ class CNNClassifier(ClassifierMixin, BaseEstimator):
         with torch_threads(self.n_threads or min(training_threads(), torch.get_num_threads())):
             torch.manual_seed(self.random_state)
             module = self._build_module(X.shape[1], X.shape[2]).to(device)
+            network = spatial_first(module)  # the same function, computed without EEGNet's largest maps
             x_tr = torch.from_numpy(X[train] * scale).to(device)
             y_tr = torch.from_numpy(y01[train]).to(device)
             x_va = torch.from_numpy(X[valid] * scale).to(device)
             y_va = torch.from_numpy(y01[valid]).to(device)
             weight = torch.tensor(self.class_weight_, dtype=torch.float32, device=device)
             criterion = torch.nn.CrossEntropyLoss(weight=weight)
-            optimizer = torch.optim.AdamW(module.parameters(), lr=self.lr, weight_decay=self.weight_decay)
+            optimizer = torch.optim.AdamW(module.parameters(), lr=self.lr, weight_decay=self.weight_decay,
+                                          foreach=True)  # one pass over all tensors; the same update
             self.history_ = []
             threshold, best_state, best_epoch, misses = math.inf, None, 0, 0
             bar = tqdm(total=self.max_epochs, desc=f"{self.architecture} epochs", unit="epoch",
@@ -335,8 +344,8 @@ class CNNClassifier(ClassifierMixin, BaseEstimator):
                 with warnings.catch_warnings():
                     warnings.filterwarnings("ignore", message=".*padding='same'.*")
                     for epoch in range(1, self.max_epochs + 1):
-                        train_loss = self._train_epoch(module, optimizer, criterion, x_tr, y_tr)
-                        valid_loss = self._valid_loss(module, x_va, y_va, weight)
+                        train_loss = self._train_epoch(network, optimizer, criterion, x_tr, y_tr)
+                        valid_loss = self._valid_loss(network, x_va, y_va, weight)
                         self.history_.append({"epoch": epoch, "train_loss": train_loss, "valid_loss": valid_loss})
                         bar.update(1)
                         bar.set_postfix(train_loss=f"{train_loss:.3f}", valid_loss=f"{valid_loss:.3f}")
@@ -436,6 +445,7 @@ class CNNClassifier(ClassifierMixin, BaseEstimator):
             :attr:`reference_`.
         """
         from ..compiled import cnn_predict_proba
+        from .eegnet_spatial_first import spatial_first
 
         check_is_fitted(self, "module_")
         X = self._check_input(X)
@@ -447,7 +457,7 @@ class CNNClassifier(ClassifierMixin, BaseEstimator):
             else:
                 raise ModelError("aligned CNN: expected a reference of the scored subject, got none; call "
                                  "set_reference(unlabelled windows of that subject) before scoring")
-        return cnn_predict_proba(self.module_, X * np.float32(self.scale_), n_threads=self.n_threads)
+        return cnn_predict_proba(spatial_first(self.module_), X * np.float32(self.scale_), n_threads=self.n_threads)
 
     def predict(self, X, groups=None):
         """Class labels, shape (n_windows,)."""

@@ -196,8 +196,8 @@ def _cnn_data(n_subjects: int = 3):
 
 
 def test_cnn_fit_is_braindecodes_eegclassifier_math(monkeypatch):
-    """Same seed, batches, dropout draws and early-stopping rule as the skorch loop it replaces: the per-epoch
-    training losses are equal and the weights agree to float32 rounding."""
+    """Same seed, batches, dropout draws and early-stopping rule as the skorch loop it replaces (EEGNet computed
+    spatial filter first): the per-epoch training losses are equal and the weights agree to float32 rounding."""
     import torch
     from braindecode import EEGClassifier
 
@@ -220,9 +220,13 @@ def test_cnn_fit_is_braindecodes_eegclassifier_math(monkeypatch):
     est.fit(X, y, groups=g, times=t)
     assert n_epochs == len(est.history_) == 3
     np.testing.assert_allclose([h["train_loss"] for h in est.history_], seen, rtol=1e-6)
+    # bnorm_temporal's bias has a zero gradient (bnorm_1 removes any constant), so AdamW moves it by rounding
+    # noise in either implementation, and bnorm_1's running mean follows it; the rest agrees to float32 rounding
     ref = module.state_dict()
+    noise = {"bnorm_temporal.bias", "bnorm_1.running_mean"}
     for name, value in est.module_.state_dict().items():
-        torch.testing.assert_close(value, ref[name], rtol=1e-5, atol=1e-6)
+        if name not in noise:
+            torch.testing.assert_close(value, ref[name], rtol=1e-5, atol=1e-6)
     assert est.device_ == "cpu" and est.best_epoch_ in (1, 2, 3)
 
 
