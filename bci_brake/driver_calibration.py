@@ -45,6 +45,29 @@ _EPS = 1e-12
 _MAD_TO_SD = 1.4826
 
 
+def calibration_windows(eeg: np.ndarray, n_times: int, sfreq: float, seconds: float) -> np.ndarray:
+    """Raw windows every second of the first `seconds` of a drive: a re-centred model's reference.
+
+    Parameters
+    ----------
+    eeg : ndarray, shape (n_channels, n_samples)
+        The drive from its start, volts; at least `n_times` samples.
+    n_times : int
+        Samples per window.
+    sfreq : float
+        Rate of `eeg`, Hz.
+    seconds : float
+        Calibration seconds (a shorter drive gives what it has, at least its first window).
+
+    Returns
+    -------
+    windows : ndarray, shape (n_windows, n_channels, n_times)
+    """
+    span = min(eeg.shape[1], max(n_times, int(round(seconds * sfreq))))
+    ends = np.arange(n_times - 1, span, max(1, int(round(sfreq))))
+    return np.stack([eeg[:, e - n_times + 1 : e + 1] for e in ends])
+
+
 def logit(p: np.ndarray) -> np.ndarray:
     """``log(p / (1 - p))`` with `p` clipped into (1e-12, 1 - 1e-12)."""
     p = np.clip(np.asarray(p, dtype=np.float64), _EPS, 1 - _EPS)

@@ -375,7 +375,7 @@ class ModelBundle:
         driver : DriverState or None
             The driver's statistics (None without a score calibration).
         """
-        from ..driver_calibration import CALIBRATION_S
+        from ..driver_calibration import CALIBRATION_S, calibration_windows
 
         cal = self._calibration
         if seconds is None:
@@ -383,8 +383,7 @@ class ModelBundle:
         data = check_recording(eeg, len(self.input_ch_names), self.n_times, name=name)
         span = data[:, : min(data.shape[1], int(round(seconds * self.sfreq)))]
         if self.card.recentering_method == "unsupervised" and hasattr(self.estimator, "set_reference"):
-            ends = np.arange(self.n_times - 1, span.shape[1], max(1, int(round(self.sfreq))))
-            self.set_reference(np.stack([span[:, e - self.n_times + 1 : e + 1] for e in ends]))
+            self.set_reference(calibration_windows(data, self.n_times, self.sfreq, seconds))
         self.driver = self.driver_state(span, name=name)
         return self.driver
 

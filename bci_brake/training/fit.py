@@ -73,17 +73,19 @@ def _inner_cv_description(groups: np.ndarray, n_splits: int, gap_s: float) -> st
             f"held-out ones dropped")
 
 
-def _trace_scorer(est, pre, n_times: int):
+def _trace_scorer(est, pre, n_times: int, sfreq: float, calibration_s: float):
     """``score(data, ends, subject)``: out-of-fold scores, shape (n_ends,), of the windows of `data` (channels,
-    samples) ending at `ends`, under an inner fold's estimator.
+    samples; raw, at `sfreq` Hz) ending at `ends`, under an inner fold's estimator.
 
     Where the compiled path covers the estimator (Riemannian pipelines, equal to the stock estimator within 1e-9)
     it scores the recording as serving does, about four times faster than filtering and classifying each window
     (a stock-pyRiemann copy is compiled; the fold's estimator is left as it is). A model that re-centres per
-    subject is given the subject on the stock path."""
+    subject is scored as a deployed bundle calibrated to the driver: re-centred on raw windows of the first
+    `calibration_s` of `data` (:func:`~bci_brake.driver_calibration.calibration_windows`), then every window."""
     import copy
 
     from ..compiled import compile_fast_path
+    from ..driver_calibration import calibration_windows
     from ..pipelines.calibration import PlattCalibratedClassifier
     from ..pipelines.riemann import RecenteredClassifier, as_pyriemann
     from ..pipelines.splits import predict_positive
@@ -93,9 +95,14 @@ def _trace_scorer(est, pre, n_times: int):
             else compile_fast_path(pre, as_pyriemann(copy.deepcopy(est)), n_times))
     if fast is not None:
         return lambda data, ends, subject: np.asarray(fast.continuous(data, ends), dtype=np.float64)
-    return lambda data, ends, subject: np.concatenate([
-        predict_positive(est, Xp, groups=np.full(len(Xp), subject))
-        for Xp in pre.iter_transform_continuous(data, ends, n_times, chunk=4096)])
+    needs_reference = bool(getattr(est, "needs_reference", False))
+
+    def score(data, ends, subject):
+        if needs_reference:  # the fold's estimator is thrown away after its traces, so it may be re-centred
+            est.set_reference(pre.transform(calibration_windows(data, n_times, sfreq, calibration_s)))
+        return np.concatenate([predict_positive(est, Xp)
+                               for Xp in pre.iter_transform_continuous(data, ends, n_times, chunk=4096)])
+    return score
 
 
 def _normal_trace(score, run, n_times: int, step: int) -> np.ndarray:
@@ -286,7 +293,8 @@ def train(ws, pipeline="riemann-xdawn-ts", random_state: int = 0, threshold=None
         oof[test_idx] = predict_positive(est, Xp[test_idx], groups=groups[test_idx])
         held_out = np.zeros(y.size, bool)
         held_out[test_idx] = True
-        score = _trace_scorer(est, pre, ws.X.shape[2]) if scores_drives or runs else None
+        score = (_trace_scorer(est, pre, ws.X.shape[2], ws.sfreq, calibration_s) if scores_drives or runs
+                 else None)
         if scores_drives:
             trained_on = set(groups[train_idx])
             drive_traces.extend(_drive_trace(score, d, ws.X.shape[2], trace_step / ws.sfreq, spec.labels)

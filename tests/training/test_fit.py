@@ -199,6 +199,30 @@ def test_inner_fold_traces_on_the_compiled_path_equal_the_stock_estimator(synthe
     ends = drive.ends(n, 0.05)[::4]
     X = np.stack([drive.eeg[:, e - n + 1 : e + 1] for e in ends])
     expected = predict_positive(est, pre.transform(X))
-    np.testing.assert_allclose(_trace_scorer(est, pre, n)(drive.eeg, ends, drive.subject), expected, rtol=0,
-                               atol=1e-9)
+    got = _trace_scorer(est, pre, n, ws.sfreq, 120.0)(drive.eeg, ends, drive.subject)
+    np.testing.assert_allclose(got, expected, rtol=0, atol=1e-9)
     assert repr(est) == before  # the fold's own estimator is left as it was
+
+
+def test_inner_fold_traces_of_a_recentred_model_use_the_drivers_first_seconds(synthetic_recordings):
+    """As a deployed bundle calibrated to the driver: one reference from the first calibration seconds, not one
+    per chunk of scored windows."""
+    from bci_brake.driver_calibration import Drive, calibration_windows
+    from bci_brake.pipelines.config import build_estimator, build_preprocessor, load_pipeline_config
+    from bci_brake.pipelines.splits import fit_estimator, predict_positive
+    from bci_brake.training.fit import _trace_scorer
+
+    ws = bb.extract_windows(synthetic_recordings, bb.WindowSpec())
+    config = {**load_pipeline_config("riemann-xdawn-ts"), "recentering": "unsupervised"}
+    pre = build_preprocessor(config, ws.sfreq, ws.spec.window_s, n_eeg=len(ws.ch_names))
+    est = fit_estimator(build_estimator(config, pre.model_sfreq_, random_state=0), pre.transform(ws.X),
+                        np.asarray(ws.y), groups=np.asarray(ws.subject), times=np.asarray(ws.t))
+    assert est.needs_reference
+    n = ws.X.shape[2]
+    drive = Drive.from_recording(synthetic_recordings[1], ws.ch_names)
+    ends = drive.ends(n, 0.05)
+    got = _trace_scorer(est, pre, n, ws.sfreq, 30.0)(drive.eeg, ends, drive.subject)
+    est.set_reference(pre.transform(calibration_windows(drive.eeg, n, ws.sfreq, 30.0)))
+    X = np.stack([drive.eeg[:, e - n + 1 : e + 1] for e in ends])
+    np.testing.assert_allclose(got, predict_positive(est, pre.transform(X)), rtol=0, atol=1e-12)
+    assert n == ws.sfreq and calibration_windows(drive.eeg, n, ws.sfreq, 30.0).shape == (30, len(ws.ch_names), n)
