@@ -74,7 +74,7 @@ def _inner_cv_description(groups: np.ndarray, n_splits: int, gap_s: float) -> st
 
 
 def _trace_scorer(est, pre, n_times: int, sfreq: float, calibration_s: float):
-    """``score(data, ends, subject)``: out-of-fold scores, shape (n_ends,), of the windows of `data` (channels,
+    """``score(data, ends)``: out-of-fold scores, shape (n_ends,), of the windows of `data` (channels,
     samples; raw, at `sfreq` Hz) ending at `ends`, under an inner fold's estimator.
 
     Where the compiled path covers the estimator (Riemannian pipelines, equal to the stock estimator within 1e-9)
@@ -94,10 +94,10 @@ def _trace_scorer(est, pre, n_times: int, sfreq: float, calibration_s: float):
     fast = (None if isinstance(inner, RecenteredClassifier)
             else compile_fast_path(pre, as_pyriemann(copy.deepcopy(est)), n_times))
     if fast is not None:
-        return lambda data, ends, subject: np.asarray(fast.continuous(data, ends), dtype=np.float64)
+        return lambda data, ends: np.asarray(fast.continuous(data, ends), dtype=np.float64)
     needs_reference = bool(getattr(est, "needs_reference", False))
 
-    def score(data, ends, subject):
+    def score(data, ends):
         if needs_reference:  # the fold's estimator is thrown away after its traces, so it may be re-centred
             est.set_reference(pre.transform(calibration_windows(data, n_times, sfreq, calibration_s)))
         return np.concatenate([predict_positive(est, Xp)
@@ -107,7 +107,7 @@ def _trace_scorer(est, pre, n_times: int, sfreq: float, calibration_s: float):
 
 def _normal_trace(score, run, n_times: int, step: int) -> np.ndarray:
     """Out-of-fold scores of one stretch of normal driving every `step` samples, shape (n_scored,)."""
-    return score(run.data, run.ends(n_times, step), run.subject)
+    return score(run.data, run.ends(n_times, step))
 
 
 def _threshold(rule: dict, y: np.ndarray, p: np.ndarray, traces: list, step_s: float,
@@ -136,7 +136,7 @@ def _drive_trace(score, drive, n_times: int, step_s: float, labels):
     from ..driver_calibration import Trace
 
     ends = drive.ends(n_times, step_s)
-    p = score(drive.eeg, ends, drive.subject)
+    p = score(drive.eeg, ends)
     t = ends / drive.sfreq
     intention, normal = drive.truth(t, labels)
     return Trace(drive.subject, t, p, intention, normal)

@@ -199,7 +199,7 @@ def test_inner_fold_traces_on_the_compiled_path_equal_the_stock_estimator(synthe
     ends = drive.ends(n, 0.05)[::4]
     X = np.stack([drive.eeg[:, e - n + 1 : e + 1] for e in ends])
     expected = predict_positive(est, pre.transform(X))
-    got = _trace_scorer(est, pre, n, ws.sfreq, 120.0)(drive.eeg, ends, drive.subject)
+    got = _trace_scorer(est, pre, n, ws.sfreq, 120.0)(drive.eeg, ends)
     np.testing.assert_allclose(got, expected, rtol=0, atol=1e-9)
     assert repr(est) == before  # the fold's own estimator is left as it was
 
@@ -221,7 +221,7 @@ def test_inner_fold_traces_of_a_recentred_model_use_the_drivers_first_seconds(sy
     n = ws.X.shape[2]
     drive = Drive.from_recording(synthetic_recordings[1], ws.ch_names)
     ends = drive.ends(n, 0.05)
-    got = _trace_scorer(est, pre, n, ws.sfreq, 30.0)(drive.eeg, ends, drive.subject)
+    got = _trace_scorer(est, pre, n, ws.sfreq, 30.0)(drive.eeg, ends)
     est.set_reference(pre.transform(calibration_windows(drive.eeg, n, ws.sfreq, 30.0)))
     X = np.stack([drive.eeg[:, e - n + 1 : e + 1] for e in ends])
     np.testing.assert_allclose(got, predict_positive(est, pre.transform(X)), rtol=0, atol=1e-12)
