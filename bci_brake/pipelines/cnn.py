@@ -308,8 +308,9 @@ class CNNClassifier(ClassifierMixin, BaseEstimator):
         g = np.zeros(y.size) if groups is None else np.asarray(groups)
         if self.alignment not in ALIGNMENTS:
             raise ConfigError(f"alignment: expected one of {', '.join(ALIGNMENTS)}, got {self.alignment!r}")
-        if hasattr(self, "reference_"):
-            del self.reference_
+        for stale in ("reference_", "_align"):  # a refit forgets the previous subject's alignment
+            if hasattr(self, stale):
+                delattr(self, stale)
         if self.alignment == "euclidean":
             X, references = _align_groups(X, g)
             if len(references) == 1:

@@ -88,6 +88,8 @@ def test_one_subjects_reference_is_kept_and_saved_with_the_weights():
     np.testing.assert_array_equal(back.predict_proba(X[one]), est.predict_proba(X[one]))
     plain_meta = _net().set_params(alignment="none").fit(X[one], y[one]).fitted_state()[1]
     assert "reference" not in plain_meta
+    est.fit(X, y, groups=g)  # a refit on several subjects forgets the one subject's alignment
+    assert est.needs_reference and not hasattr(est, "reference_") and not hasattr(est, "_align")
 
 
 def test_bad_alignment_and_reference_on_an_unaligned_model_are_clear_errors():
