@@ -57,13 +57,21 @@ def calibration_windows(eeg: np.ndarray, n_times: int, sfreq: float, seconds: fl
     sfreq : float
         Rate of `eeg`, Hz.
     seconds : float
-        Calibration seconds (a shorter drive gives what it has, at least its first window).
+        Calibration seconds (a shorter drive gives what it has).
 
     Returns
     -------
     windows : ndarray, shape (n_windows, n_channels, n_times)
+
+    Raises
+    ------
+    ValidationError
+        When the first `seconds` of `eeg` hold no whole window.
     """
-    span = min(eeg.shape[1], max(n_times, int(round(seconds * sfreq))))
+    span = min(eeg.shape[1], int(round(seconds * sfreq)))
+    if span < n_times:
+        raise ValidationError(f"calibration: expected at least one {n_times / sfreq:g} s window in the first "
+                              f"{seconds:g} s of the recording, got {span / sfreq:g} s")
     ends = np.arange(n_times - 1, span, max(1, int(round(sfreq))))
     return np.stack([eeg[:, e - n_times + 1 : e + 1] for e in ends])
 

@@ -11,7 +11,7 @@ where ``μ_f`` and ``σ_f²`` are the batch norm's statistics of ``k_f ⋆ x`` o
 quadratic forms of the kernel, ``μ_f = k_fᵀ m / N`` and ``E[(k_f ⋆ x)²] = k_fᵀ G k_f / N``, with ``m`` and the
 lagged Gram matrix ``G`` (``n_taps × n_taps``) computed once per batch from the input alone. So the
 ``F1 × n_chans`` temporal maps (12 MB for a batch of 128 windows of 60 × 50) are never formed: on one CPU thread
-an EEGNet training step of that batch falls from ~100 ms to ~15 ms. Training mode updates the running statistics
+an EEGNet training step of that batch falls from ~110 ms to ~15 ms. Training mode updates the running statistics
 exactly as :class:`torch.nn.BatchNorm2d` does (momentum, unbiased variance, ``num_batches_tracked``); eval mode
 uses them. Autograd differentiates the whole expression, the statistics included, so gradients are the network's
 own; only float32 rounding differs (tests/pipelines/test_eegnet_spatial_first.py).
@@ -34,8 +34,11 @@ def _factorable(net: torch.nn.Module) -> bool:
     if not isinstance(net, torch.nn.Sequential) or tuple(names[:len(FIRST_BLOCK)]) != FIRST_BLOCK:
         return False
     temporal, bnorm, spatial = net.conv_temporal, net.bnorm_temporal, net.conv_spatial
-    convs = isinstance(temporal, torch.nn.Conv2d) and isinstance(spatial, torch.nn.Conv2d)
-    return (convs and isinstance(bnorm, torch.nn.BatchNorm2d) and bnorm.affine and bnorm.track_running_stats
+    # the stock forward passes (a subclass may compute something else) and no hooks (they would not fire)
+    stock = (type(temporal).forward is torch.nn.Conv2d.forward and type(spatial).forward is torch.nn.Conv2d.forward
+             and type(bnorm).forward is torch.nn.BatchNorm2d.forward
+             and not any(m._forward_hooks or m._forward_pre_hooks for m in (temporal, bnorm, spatial)))
+    return (stock and bnorm.affine and bnorm.track_running_stats
             and bnorm.momentum is not None
             and temporal.in_channels == 1 and temporal.groups == 1 and temporal.bias is None
             and temporal.kernel_size[0] == 1 and temporal.stride == (1, 1) and temporal.dilation == (1, 1)
@@ -94,7 +97,7 @@ class SpatialFirstEEGNet(torch.nn.Module):
         s = (spatial @ x.transpose(0, 1).reshape(n_chans, -1)).view(n_kernels, -1, n_times)
         # the zero-padded convolution as one banded (n_times, n_out) matrix per kernel: a batched product is
         # several times faster on the CPU than a depthwise convolution of these sizes
-        taps, band = self._band(n_times, pad, n_taps, n_out, x.device)
+        taps, band = self._band(n_times, pad, n_taps, n_out, kernels)
         toeplitz = kernels[:, taps] * band  # (F1, n_times, n_out)
         u = torch.matmul(s, toeplitz).view(n_kernels * depth, n_batch, n_out)
         if bnorm.training:
@@ -113,20 +116,25 @@ class SpatialFirstEEGNet(torch.nn.Module):
         z = gain[:, None, None] * u + (shift * total)[:, None, None]
         return z.transpose(0, 1).contiguous().unsqueeze(2)
 
-    def _band(self, n_times: int, pad: int, n_taps: int, n_out: int, device) -> tuple[torch.Tensor, torch.Tensor]:
-        """Tap index and band mask of the banded convolution matrix, (n_times, n_out) each, cached per shape."""
-        key = (n_times, pad, n_taps, str(device))
+    def _band(self, n_times: int, pad: int, n_taps: int, n_out: int, kernels) -> tuple[torch.Tensor, torch.Tensor]:
+        """Tap index and band mask of the banded convolution matrix, (n_times, n_out) each, cached per shape, device
+        and dtype; built outside inference mode, so a wrapper that scored first can still train."""
+        key = (n_times, pad, n_taps, str(kernels.device), kernels.dtype)
         if key not in self._bands:
-            lag = torch.arange(n_times, device=device)[:, None] + pad - torch.arange(n_out, device=device)
-            self._bands[key] = lag.clamp(0, n_taps - 1), ((lag >= 0) & (lag < n_taps)).float()
+            with torch.inference_mode(False):
+                lag = (torch.arange(n_times, device=kernels.device)[:, None] + pad
+                       - torch.arange(n_out, device=kernels.device))
+                band = ((lag >= 0) & (lag < n_taps)).to(kernels.dtype)
+                self._bands[key] = lag.clamp(0, n_taps - 1), band
         return self._bands[key]
 
     @staticmethod
     def _kernel_statistics(x, kernels, pad: int, n_out: int) -> tuple[torch.Tensor, torch.Tensor]:
         """Batch mean and biased variance of ``k_f ⋆ x`` over batch, channels and output times, per kernel.
 
-        From the input's column sums ``m`` and lagged Gram matrix ``G`` of the zero-padded time axis (float64,
-        no gradient: they depend on the input only), as quadratic forms of the kernels (with gradient).
+        From the input's column sums ``m`` and lagged Gram matrix ``G`` of the zero-padded time axis (summed in the
+        input's dtype, then float64; no gradient: they depend on the input only), as quadratic forms of the kernels
+        in float64 (with gradient).
         """
         with torch.no_grad():
             rows = x.reshape(-1, x.shape[-1])  # (batch·n_chans, n_times)

@@ -73,15 +73,17 @@ def _inner_cv_description(groups: np.ndarray, n_splits: int, gap_s: float) -> st
             f"held-out ones dropped")
 
 
-def _trace_scorer(est, pre, n_times: int, sfreq: float, calibration_s: float):
+def _trace_scorer(est, pre, n_times: int, sfreq: float, calibration_s: float, recenters: bool):
     """``score(data, ends)``: out-of-fold scores, shape (n_ends,), of the windows of `data` (channels,
     samples; raw, at `sfreq` Hz) ending at `ends`, under an inner fold's estimator.
 
     Where the compiled path covers the estimator (Riemannian pipelines, equal to the stock estimator within 1e-9)
     it scores the recording as serving does, about four times faster than filtering and classifying each window
     (a stock-pyRiemann copy is compiled; the fold's estimator is left as it is). A model that re-centres per
-    subject is scored as a deployed bundle calibrated to the driver: re-centred on raw windows of the first
-    `calibration_s` of `data` (:func:`~bci_brake.driver_calibration.calibration_windows`), then every window."""
+    subject (`recenters`, the pipeline's ``recentering: unsupervised``) is scored as
+    :meth:`~bci_brake.bundle.ModelBundle.calibrate` prepares a deployed bundle: re-centred on raw windows of the
+    first `calibration_s` of `data` (:func:`~bci_brake.driver_calibration.calibration_windows`; for a drive its
+    start, for a stitched run of normal windows the run's own start), then every window scored."""
     import copy
 
     from ..compiled import compile_fast_path
@@ -95,10 +97,10 @@ def _trace_scorer(est, pre, n_times: int, sfreq: float, calibration_s: float):
             else compile_fast_path(pre, as_pyriemann(copy.deepcopy(est)), n_times))
     if fast is not None:
         return lambda data, ends: np.asarray(fast.continuous(data, ends), dtype=np.float64)
-    needs_reference = bool(getattr(est, "needs_reference", False))
+    recenters = recenters and hasattr(est, "set_reference")
 
     def score(data, ends):
-        if needs_reference:  # the fold's estimator is thrown away after its traces, so it may be re-centred
+        if recenters:  # even a fold trained on one subject; the estimator is thrown away after its traces
             est.set_reference(pre.transform(calibration_windows(data, n_times, sfreq, calibration_s)))
         return np.concatenate([predict_positive(est, Xp)
                                for Xp in pre.iter_transform_continuous(data, ends, n_times, chunk=4096)])
@@ -293,8 +295,8 @@ def train(ws, pipeline="riemann-xdawn-ts", random_state: int = 0, threshold=None
         oof[test_idx] = predict_positive(est, Xp[test_idx], groups=groups[test_idx])
         held_out = np.zeros(y.size, bool)
         held_out[test_idx] = True
-        score = (_trace_scorer(est, pre, ws.X.shape[2], ws.sfreq, calibration_s) if scores_drives or runs
-                 else None)
+        score = (_trace_scorer(est, pre, ws.X.shape[2], ws.sfreq, calibration_s,
+                               config["recentering"] == "unsupervised") if scores_drives or runs else None)
         if scores_drives:
             trained_on = set(groups[train_idx])
             drive_traces.extend(_drive_trace(score, d, ws.X.shape[2], trace_step / ws.sfreq, spec.labels)

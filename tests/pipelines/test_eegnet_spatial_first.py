@@ -62,6 +62,32 @@ def test_same_outputs_gradients_and_running_statistics(shape, params):
         torch.testing.assert_close(fast(x), net(x), rtol=1e-4, atol=1e-5)
 
 
+def test_a_wrapper_that_scored_first_can_still_train():
+    torch.manual_seed(0)
+    fast = spatial_first(_eegnet(60, 50, 50.0, **SHIPPED))
+    x = torch.randn(8, 60, 50)
+    with torch.inference_mode():
+        fast.eval()(x)
+    fast.train()
+    torch.nn.functional.cross_entropy(fast(x), torch.zeros(8, dtype=torch.long)).backward()
+    assert fast.net.conv_temporal.weight.grad is not None
+
+
+def test_a_network_with_hooks_or_another_first_block_forward_is_left_as_it_is():
+    torch.manual_seed(0)
+    hooked = _eegnet(60, 50, 50.0, **SHIPPED)
+    hooked.conv_temporal.register_forward_hook(lambda module, args, out: out * 2)
+    assert spatial_first(hooked) is hooked
+
+    class Renormed(torch.nn.BatchNorm2d):
+        def forward(self, x):
+            return super().forward(x) * 2
+
+    other = _eegnet(60, 50, 50.0, **SHIPPED)
+    other.bnorm_temporal = Renormed(8, eps=1e-3, momentum=0.01)
+    assert spatial_first(other) is other
+
+
 def test_other_networks_are_left_as_they_are():
     from braindecode.models import EEGInceptionERP
 

@@ -199,7 +199,7 @@ def test_inner_fold_traces_on_the_compiled_path_equal_the_stock_estimator(synthe
     ends = drive.ends(n, 0.05)[::4]
     X = np.stack([drive.eeg[:, e - n + 1 : e + 1] for e in ends])
     expected = predict_positive(est, pre.transform(X))
-    got = _trace_scorer(est, pre, n, ws.sfreq, 120.0)(drive.eeg, ends)
+    got = _trace_scorer(est, pre, n, ws.sfreq, 120.0, False)(drive.eeg, ends)
     np.testing.assert_allclose(got, expected, rtol=0, atol=1e-9)
     assert repr(est) == before  # the fold's own estimator is left as it was
 
@@ -211,6 +211,7 @@ def test_inner_fold_traces_of_a_recentred_model_use_the_drivers_first_seconds(sy
     from bci_brake.pipelines.config import build_estimator, build_preprocessor, load_pipeline_config
     from bci_brake.pipelines.splits import fit_estimator, predict_positive
     from bci_brake.training.fit import _trace_scorer
+    from bci_brake.validation import ValidationError
 
     ws = bb.extract_windows(synthetic_recordings, bb.WindowSpec())
     config = {**load_pipeline_config("riemann-xdawn-ts"), "recentering": "unsupervised"}
@@ -221,8 +222,18 @@ def test_inner_fold_traces_of_a_recentred_model_use_the_drivers_first_seconds(sy
     n = ws.X.shape[2]
     drive = Drive.from_recording(synthetic_recordings[1], ws.ch_names)
     ends = drive.ends(n, 0.05)
-    got = _trace_scorer(est, pre, n, ws.sfreq, 30.0)(drive.eeg, ends)
+    got = _trace_scorer(est, pre, n, ws.sfreq, 30.0, True)(drive.eeg, ends)
     est.set_reference(pre.transform(calibration_windows(drive.eeg, n, ws.sfreq, 30.0)))
     X = np.stack([drive.eeg[:, e - n + 1 : e + 1] for e in ends])
     np.testing.assert_allclose(got, predict_positive(est, pre.transform(X)), rtol=0, atol=1e-12)
     assert n == ws.sfreq and calibration_windows(drive.eeg, n, ws.sfreq, 30.0).shape == (30, len(ws.ch_names), n)
+    # a fold trained on one subject holds that subject's reference, and is re-centred on the scored driver all the same
+    one = np.asarray(ws.subject) == "01"
+    est = fit_estimator(build_estimator(config, pre.model_sfreq_, random_state=0), pre.transform(ws.X[one]),
+                        np.asarray(ws.y)[one], groups=np.asarray(ws.subject)[one], times=np.asarray(ws.t)[one])
+    assert not est.needs_reference
+    got = _trace_scorer(est, pre, n, ws.sfreq, 30.0, True)(drive.eeg, ends)
+    est.set_reference(pre.transform(calibration_windows(drive.eeg, n, ws.sfreq, 30.0)))
+    np.testing.assert_allclose(got, predict_positive(est, pre.transform(X)), rtol=0, atol=1e-12)
+    with pytest.raises(ValidationError, match="calibration: expected at least one 1 s window in the first 0.5 s"):
+        calibration_windows(drive.eeg, n, ws.sfreq, 0.5)
