@@ -13,7 +13,8 @@ pipeline's :class:`~bci_brake.preprocessing.Preprocessor`; every fit trains on a
   a 2-core machine), EEGNet computed spatial filter first
   (:class:`~bci_brake.pipelines.eegnet_spatial_first.SpatialFirstEEGNet`).
 
-Imports are paid before the first fit is timed (:func:`_import_once`), so every fit times training only.
+Imports and the process's first training passes are paid before the first fit is timed (:func:`_import_once`,
+:func:`_warm_up`), so every fit times training only, whichever runs first.
 
 Rows: fit wall time of the peer and of ours (ratio = speed-up), the skorch-at-one-thread time as a note, and the
 held-out ROC AUC of peer and ours (simulated data). Timings depend on what else runs on the cores; the load is
@@ -110,6 +111,21 @@ def _import_once() -> None:
     torch.optim.AdamW([torch.zeros(1, requires_grad=True)])
 
 
+def _warm_up(est, X: np.ndarray) -> None:
+    """A few training steps of a throwaway network on a batch of `X`, stock and as ours computes it, so that the
+    first timed fit does not also pay the process's first passes (allocator, oneDNN primitives)."""
+    import torch
+
+    from bci_brake.pipelines.eegnet_spatial_first import spatial_first
+
+    net = est._build_module(X.shape[1], X.shape[2])
+    xb = torch.from_numpy(np.asarray(X[: est.batch_size], dtype=np.float32) / float(X.std()))
+    yb = torch.zeros(len(xb), dtype=torch.long)
+    for forward in (net, spatial_first(net)):
+        for _ in range(3):
+            torch.nn.functional.cross_entropy(forward.train()(xb), yb).backward()
+
+
 def run(quick: bool = False, networks=NETWORKS) -> list[dict]:
     """Rows for `networks` (pipeline names, default both shipped CNNs)."""
     from sklearn.metrics import roc_auc_score
@@ -124,6 +140,7 @@ def run(quick: bool = False, networks=NETWORKS) -> list[dict]:
         if quick:
             config["training"]["max_epochs"] = 2
         est = build_estimator(config, model_sfreq, random_state=0).set_params(device="cpu")
+        _warm_up(est, X)
         tr = ~test
         note = machine_note()
         fits = {}
