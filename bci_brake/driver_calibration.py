@@ -38,6 +38,8 @@ from .validation import ValidationError
 
 #: Seconds of a new driver's unlabelled EEG that calibration uses by default.
 CALIBRATION_S = 120.0
+#: Spacing (s) of the raw windows a re-centred model takes as its reference (:func:`calibration_windows`).
+CALIBRATION_STEP_S = 1.0
 #: Fewest scored instants that give steady driver statistics (5 s at 50 ms).
 MIN_CALIBRATION_SCORES = 100
 _EPS = 1e-12
@@ -46,7 +48,8 @@ _MAD_TO_SD = 1.4826
 
 
 def calibration_windows(eeg: np.ndarray, n_times: int, sfreq: float, seconds: float) -> np.ndarray:
-    """Raw windows every second of the first `seconds` of a drive: a re-centred model's reference.
+    """Raw windows every :data:`CALIBRATION_STEP_S` of the first `seconds` of a drive: a re-centred model's
+    reference.
 
     Parameters
     ----------
@@ -72,7 +75,7 @@ def calibration_windows(eeg: np.ndarray, n_times: int, sfreq: float, seconds: fl
     if span < n_times:
         raise ValidationError(f"calibration: expected at least one {n_times / sfreq:g} s window in the first "
                               f"{seconds:g} s of the recording, got {span / sfreq:g} s")
-    ends = np.arange(n_times - 1, span, max(1, int(round(sfreq))))
+    ends = np.arange(n_times - 1, span, max(1, int(round(CALIBRATION_STEP_S * sfreq))))
     return np.stack([eeg[:, e - n_times + 1 : e + 1] for e in ends])
 
 

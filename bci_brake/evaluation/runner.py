@@ -13,13 +13,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..driver_calibration import CALIBRATION_S
+from ..driver_calibration import CALIBRATION_S, CALIBRATION_STEP_S
 from ..threads import fixed_blas
 from ..windows import WindowSet
 from .schemes import EvaluationScheme, Fold
-
-#: Spacing (s) of the calibration windows.
-CALIBRATION_STEP_S = 1.0
 
 
 @dataclass

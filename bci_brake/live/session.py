@@ -46,6 +46,7 @@ import numpy as np
 import pandas as pd
 
 from ..bundle import ModelCard
+from ..driver_calibration import CALIBRATION_STEP_S
 from ..validation import ModelError, ValidationError, check_positive, check_sfreq
 from .ledger import LEDGER_COLUMNS, lag_trend_ms_per_min, metrics_text, summarize
 
@@ -53,8 +54,6 @@ from .ledger import LEDGER_COLUMNS, lag_trend_ms_per_min, metrics_text, summariz
 OUTLET_NAME = "bci-brake-intention"
 #: Quality codes of the intention outlet's third channel.
 QUALITY_CODES = {"ok": 0, "artifact": 1}
-#: Spacing (s) of the calibration windows given to a re-centred model.
-CALIBRATION_STEP_S = 1.0
 #: Key of the session summary in the scores file's Parquet metadata.
 SUMMARY_KEY = b"bci_brake.live"
 #: Most samples taken per pull call (pulls repeat until the inlet is empty).
