@@ -1,9 +1,10 @@
 """Request bodies straight to NumPy windows in a model's channel order, in volts.
 
 The windows themselves (shape, finite samples, plausible amplitudes) are validated once, by the bundle that scores
-them (:meth:`bci_brake.bundle.ModelBundle.score`, with the request's field name). JSON bodies are parsed with orjson
-and converted with one ``np.asarray`` (no per-element pydantic objects; samples must be JSON numbers); ``.npy``
-bodies are read with ``allow_pickle=False``. Every problem raises
+them (:meth:`bci_brake.bundle.ModelBundle.score`, with the request's field name). JSON sample arrays are decoded
+by simdjson straight into float64 (no Python float per sample, no pydantic objects); anything else, and any body
+that is not a rectangular array of numbers, goes through orjson and one ``np.asarray``, whose checks name the
+problem. ``.npy`` bodies are read with ``allow_pickle=False``. Every problem raises
 :class:`~bci_brake.validation.ValidationError` naming the field and the expected value (HTTP 422).
 """
 
@@ -16,6 +17,7 @@ from collections.abc import Sequence
 
 import numpy as np
 import orjson
+import simdjson
 
 from bci_brake.channels import canonical_name, pick_indices
 from bci_brake.units import to_volts, volts_per_unit
@@ -63,6 +65,96 @@ def _cached_index(ch_names: tuple[str, ...], model_ch_names: tuple[str, ...]) ->
     return index
 
 
+def load_json(body: bytes | str, sample_fields: dict[str, int]):
+    """``orjson.loads(body)``, except that the sample field comes back as a float64 array when it holds a
+    rectangular array of JSON numbers of the expected dimensions.
+
+    simdjson copies the numbers of such an array straight into one buffer, ~3× faster than building one Python
+    float per sample (0.27 against 0.69 ms for a 60 × 200 window) and bit-identical. The fast path proves the
+    array rectangular before it trusts simdjson's flattening: every row has the same length, and the body holds no
+    ``[`` beyond the arrays it has counted (so no row hides a nested array). Anything else (other types, nulls,
+    ragged or empty arrays, duplicate keys, invalid JSON) is parsed by orjson, so the checks that follow see the
+    document as it was sent and name what is wrong.
+
+    Parameters
+    ----------
+    body : bytes or str
+        The JSON text.
+    sample_fields : dict of str to int
+        Fields that may hold the samples, with their number of dimensions; the fast path applies when the
+        document has exactly one of them.
+
+    Raises
+    ------
+    orjson.JSONDecodeError
+        The body is not valid JSON.
+    """
+    fast = _rectangular_samples(body, sample_fields)
+    return fast if fast is not None else orjson.loads(body)
+
+
+def _rectangular_samples(body: bytes | str, sample_fields: dict[str, int]) -> dict | None:
+    if body[:3] == b"\xef\xbb\xbf" or body[:1] == "\ufeff":
+        return None  # simdjson skips a byte order mark; orjson refuses it, as RFC 8259 lets a parser do
+    try:
+        doc = simdjson.Parser().parse(body)
+        if not isinstance(doc, simdjson.Object):
+            return None
+        names = list(doc.keys())
+        present = [k for k in names if k in sample_fields]
+        if len(present) != 1 or len(set(names)) != len(names):
+            return None
+        sample_field = present[0]
+        samples = doc[sample_field]
+        shape, n_arrays = _shape_of(samples, sample_fields[sample_field])
+        if shape is None:
+            return None
+        out = {}
+        for name in names:
+            if name != sample_field:
+                value = doc[name]
+                out[name] = value.as_list() if isinstance(value, simdjson.Array) else (
+                    value.as_dict() if isinstance(value, simdjson.Object) else value)
+                n_arrays += _count_lists(out[name])
+        if body.count(b"[" if isinstance(body, bytes) else "[") != n_arrays:
+            return None
+        flat = np.frombuffer(samples.as_buffer(of_type="d"), dtype=np.float64)
+    except (ValueError, TypeError, RuntimeError):  # simdjson's parse, type and depth errors: orjson
+        # reports them in its own words
+        return None
+    if flat.size != math.prod(shape):
+        return None
+    out[sample_field] = flat.reshape(shape)
+    return out
+
+
+def _shape_of(samples, ndim: int) -> tuple[tuple[int, ...] | None, int]:
+    """Shape of a simdjson array of `ndim` levels with equal lengths at each level (None otherwise), and the
+    number of arrays it is made of."""
+    level = [samples]
+    shape = []
+    n_arrays = 0
+    for depth in range(ndim):
+        if not all(isinstance(a, simdjson.Array) for a in level):
+            return None, 0
+        n = len(level[0])
+        if n == 0 or any(len(a) != n for a in level):
+            return None, 0
+        shape.append(n)
+        n_arrays += len(level)
+        if depth < ndim - 1:
+            level = [child for a in level for child in a]
+    return tuple(shape), n_arrays
+
+
+def _count_lists(value) -> int:
+    if isinstance(value, list):
+        return 1 + sum(_count_lists(v) for v in value)
+    if isinstance(value, dict):
+        return sum(_count_lists(v) for v in value.values())
+    return 0
+
+
 _KIND_NAMES = {"b": "booleans", "U": "strings", "S": "strings", "O": "non-numeric values"}
 
 
@@ -72,7 +164,7 @@ def json_samples(value, name: str, ndim: int) -> np.ndarray:
 
     Parameters
     ----------
-    value : nested lists from the JSON document
+    value : nested lists from the JSON document, or the float64 array :func:`load_json` made of them
     name : str
         Field name used in the messages.
     ndim : int
@@ -101,7 +193,7 @@ def windows_from_json(body: bytes, bundle) -> tuple[np.ndarray, str]:
         ``"windows"`` or ``"window"``: the field they came from, for the messages of later checks.
     """
     try:
-        doc = orjson.loads(body)
+        doc = load_json(body, {"windows": 3, "window": 2})
     except orjson.JSONDecodeError as exc:
         raise ValidationError(f"body: expected a JSON object, got invalid JSON ({exc})") from None
     if not isinstance(doc, dict):

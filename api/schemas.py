@@ -1,7 +1,7 @@
 """Pydantic models of the HTTP bodies, for validation of small bodies and for the OpenAPI document.
 
 Score requests are *not* parsed through :class:`ScoreRequest`: a window of 60 × 200 floats would become 12,000
-pydantic-validated objects. The score route parses the body with orjson straight into NumPy and validates
+pydantic-validated objects. The score route decodes the samples with simdjson straight into NumPy and validates
 shapes there (:mod:`api.decode`); :class:`ScoreRequest` only documents the body.
 """
 

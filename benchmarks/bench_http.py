@@ -5,12 +5,14 @@ same 60 × 200 raw windows (1 s at 200 Hz, µV in JSON with three decimals, ~84 
 
 - peer: :mod:`benchmarks.naive_http` (pydantic ``list[list[list[float]]]`` body, per-window scipy filtering,
   stock pyRiemann ``XdawnCovariances(4, "oas") → TangentSpace → LogisticRegression``);
-- ours: a trained ``riemann-xdawn-ts`` bundle behind ``bci-brake serve`` (orjson → NumPy, ``ModelBundle.score``),
+- ours: a trained ``riemann-xdawn-ts`` bundle behind ``bci-brake serve`` (simdjson → NumPy, ``ModelBundle.score``),
   with JSON and ``application/x-npy`` bodies.
 
-Sequential requests on one keep-alive httpx connection give p50 / p99 latency and the server's CPU time per
-request; a bounded load run (a fixed number of requests over 32 concurrent keep-alive connections) gives
-throughput, p99 and the error count.
+Sequential requests on one keep-alive connection give p50 / p99 latency and the server's CPU time per request,
+twice: from a plain socket that sends a prepared request and reads the response (the server's latency, as load
+tools such as wrk measure it) and from an httpx client (what a Python caller sees: httpx itself adds ~0.5 ms
+per request on this machine). A bounded load run (a fixed number of requests over 32 concurrent keep-alive
+connections) gives throughput, p99 and the error count.
 """
 
 from __future__ import annotations
@@ -101,6 +103,59 @@ def _cpu_s(pid: int) -> float | None:
     return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
 
 
+class _SocketClient:
+    """One blocking keep-alive HTTP/1.1 connection sending one prepared request again and again.
+
+    Parameters
+    ----------
+    url : str
+    content : bytes
+        Request body.
+    headers : dict
+    params : dict, optional
+        Query parameters.
+    """
+
+    def __init__(self, url: str, content: bytes, headers: dict, params: dict | None = None):
+        self.host, self.port, self.request = _raw_request(url, content, headers, params)
+        self._connect()
+
+    def _connect(self) -> None:
+        self.sock = socket.create_connection((self.host, self.port))
+        self.sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+        self.reader = self.sock.makefile("rb")
+
+    def __call__(self) -> tuple[int, bytes]:
+        """Send the request; status code and body of the response."""
+        try:
+            self.sock.sendall(self.request)
+            status_line = self.reader.readline()
+        except OSError:
+            status_line = b""
+        if not status_line:  # the server closed the idle connection (keep-alive timeout): reconnect, as httpx does
+            self.close()
+            self._connect()
+            self.sock.sendall(self.request)
+            status_line = self.reader.readline()
+        status = int(status_line.split()[1])
+        length = 0
+        while (line := self.reader.readline()) not in (b"\r\n", b""):
+            if line.lower().startswith(b"content-length:"):
+                length = int(line.split(b":")[1])
+        return status, self.reader.read(length)
+
+    def close(self) -> None:
+        self.reader.close()
+        self.sock.close()
+
+
+def _httpx_sender(client: httpx.Client, url: str, **request):
+    def send() -> tuple[int, bytes]:
+        r = client.post(url, **request)
+        return r.status_code, r.content
+    return send
+
+
 def _sequential(targets: list[tuple], n: int, blocks: int = 4) -> list[tuple[np.ndarray, float | None]]:
     """Sequential keep-alive requests to several targets, in alternating blocks so all see similar machine load.
 
@@ -109,7 +164,8 @@ def _sequential(targets: list[tuple], n: int, blocks: int = 4) -> list[tuple[np.
 
     Parameters
     ----------
-    targets : list of (httpx.Client, url, server pid, request keyword arguments)
+    targets : list of (send, server pid)
+        `send()` makes one request and returns its status code and body.
     n : int
         Timed requests per target.
 
@@ -121,16 +177,16 @@ def _sequential(targets: list[tuple], n: int, blocks: int = 4) -> list[tuple[np.
     cpu = [0.0] * len(targets)
     per_block = -(-n // blocks)
     for block in range(blocks):
-        for k, (client, url, pid, request) in enumerate(targets):
+        for k, (send, pid) in enumerate(targets):
             todo = min(per_block, n - block * per_block)
             for i in range(-5, todo):
                 if i == 0:
                     cpu0 = _cpu_s(pid)
                 t0 = time.perf_counter()
-                r = client.post(url, **request)
+                status, body = send()
                 dt = time.perf_counter() - t0
-                if r.status_code != 200:
-                    raise RuntimeError(f"{url}: {r.status_code} {r.text[:300]}")
+                if status != 200:
+                    raise RuntimeError(f"target {k}: {status} {body[:300]!r}")
                 if i >= 0:
                     lat[k].append(dt * 1e3)
             cpu1 = _cpu_s(pid)
@@ -209,10 +265,18 @@ def run(quick: bool = False) -> list[dict]:
         with _server(ours_args, ours_port, "/readyz") as (ours, ours_pid), \
                 _server(["-m", "benchmarks.naive_http", str(peer_port)], peer_port, "/healthz") as (peer, peer_pid):
             score_url = f"{ours}/v1/models/riemann/score"
+            sockets = [_SocketClient(f"{peer}/score", **as_json), _SocketClient(score_url, **as_json),
+                       _SocketClient(score_url, **as_npy)]
             with httpx.Client() as cp, httpx.Client() as co, httpx.Client() as cn:
-                (t_peer, cpu_peer), (t_json, cpu_json), (t_npy, cpu_npy) = _sequential(
-                    [(cp, f"{peer}/score", peer_pid, as_json), (co, score_url, ours_pid, as_json),
-                     (cn, score_url, ours_pid, as_npy)], n_seq)
+                try:
+                    (t_peer, cpu_peer), (t_json, cpu_json), (t_npy, cpu_npy), (h_peer, _), (h_json, _), (h_npy, _) = \
+                        _sequential([(sockets[0], peer_pid), (sockets[1], ours_pid), (sockets[2], ours_pid),
+                                     (_httpx_sender(cp, f"{peer}/score", **as_json), peer_pid),
+                                     (_httpx_sender(co, score_url, **as_json), ours_pid),
+                                     (_httpx_sender(cn, score_url, **as_npy), ours_pid)], n_seq)
+                finally:
+                    for client in sockets:
+                        client.close()
             load_peer = asyncio.run(_load(f"{peer}/score", n_load, concurrency, **as_json))
             load_json = asyncio.run(_load(score_url, n_load, concurrency, **as_json))
             load_npy = asyncio.run(_load(score_url, n_load, concurrency, **as_npy))
@@ -221,13 +285,17 @@ def run(quick: bool = False) -> list[dict]:
         return float(np.percentile(t, q))
 
     http = "httptools" if importlib.util.find_spec("httptools") else "h11"
-    seq = f"{n_seq} sequential keep-alive requests, 1 window 60×200, uvicorn {http}, alternating blocks"
+    seq = f"{n_seq} sequential keep-alive requests from a socket, 1 window 60×200, uvicorn {http}, alternating blocks"
+    via_httpx = f"{n_seq} sequential requests from an httpx.Client (the client's own time included)"
     rows += [
         row(BENCH, "JSON p50", "ms", pct(t_json, 50), pct(t_peer, 50), False, f"{seq}; goal ≤ 1.5 ms, ≥ 3×"),
         row(BENCH, "JSON p99", "ms", pct(t_json, 99), pct(t_peer, 99), False, f"{seq}; goal ≤ 3 ms"),
         row(BENCH, "npy p50", "ms", pct(t_npy, 50), pct(t_peer, 50), False,
             "float32 .npy body; peer: its JSON endpoint (it has no binary one); goal ≤ 1 ms"),
         row(BENCH, "npy p99", "ms", pct(t_npy, 99), pct(t_peer, 99), False, "float32 .npy body"),
+        row(BENCH, "JSON p50 via httpx", "ms", pct(h_json, 50), pct(h_peer, 50), False, via_httpx),
+        row(BENCH, "JSON p99 via httpx", "ms", pct(h_json, 99), pct(h_peer, 99), False, via_httpx),
+        row(BENCH, "npy p50 via httpx", "ms", pct(h_npy, 50), pct(h_peer, 50), False, f"{via_httpx}; peer: JSON"),
     ]
     if cpu_json is not None:
         cpu = "server process CPU time per request (user + system), robust to other load on the machine"

@@ -42,7 +42,7 @@ from bci_brake.streaming import StreamScorer
 from bci_brake.units import to_volts, volts_per_unit
 from bci_brake.validation import BciBrakeError, ValidationError, check_positive, check_sfreq
 
-from ..decode import JSON_DEFAULT_UNITS, channel_index, json_samples
+from ..decode import JSON_DEFAULT_UNITS, channel_index, json_samples, load_json
 from ..errors import error_response, field_of
 from ..registry import UnknownModel
 from ..security import key_matches, websocket_key
@@ -134,7 +134,7 @@ class StreamSession:
                 )
             return np.frombuffer(data, dtype=self.dtype).reshape(self.n_sent, -1)
         try:
-            doc = orjson.loads(message.get("text") or "")
+            doc = load_json(message.get("text") or "", {"chunk": 2})
         except orjson.JSONDecodeError as exc:
             raise ValidationError(f"chunk: expected JSON or binary, got invalid JSON ({exc})") from None
         if not isinstance(doc, dict) or set(doc) != {"chunk"}:
