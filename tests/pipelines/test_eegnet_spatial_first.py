@@ -37,7 +37,7 @@ def test_same_outputs_gradients_and_running_statistics(shape, params):
     net = _eegnet(*shape, **params)
     twin = copy.deepcopy(net)
     fast = spatial_first(twin)
-    assert isinstance(fast, SpatialFirstEEGNet)
+    assert isinstance(fast, SpatialFirstEEGNet) and fast._stock_rest  # the whole network as products
     x = torch.randn(32, shape[0], shape[1]) + 0.5  # a mean the batch norm has to remove
     y = torch.randint(0, 2, (32,))
     for step in range(2):  # the second step runs on updated running statistics
