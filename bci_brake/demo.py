@@ -7,9 +7,9 @@ what was trained, how it did on the held-out driver and
 where everything is (also written to ``summary.json``). Every step is a function; :func:`run_demo` chains them
 and returns where everything is. All numbers it prints describe simulated data.
 
-Two sizes, the same steps and real models: :data:`QUICK` (the default, minutes on two cores) trains EEGNet for
-at most 6 epochs, chooses every threshold from 2 inner folds instead of 3-5, and reports on 3 subject folds;
-``--full`` (:data:`FULL`) runs the shipped pipeline configurations as they are and 4 report folds.
+Two sizes, the same steps and real models: :data:`QUICK` (the default, minutes on two cores) trains EEGNet with
+its shipped epoch budget, chooses every threshold from 2 inner folds instead of 3-5, and reports on 3 subject
+folds; ``--full`` (:data:`FULL`) runs the shipped pipeline configurations as they are and 4 report folds.
 """
 
 from __future__ import annotations
@@ -52,8 +52,9 @@ class DemoSize:
     report_folds: int
 
 
-#: ``make demo``: a CNN budget, a threshold search and fold counts that keep the loop to minutes on two cores.
-QUICK = DemoSize(cnn_max_epochs=6, cnn_patience=2, inner_folds=2, report_folds=3)
+#: ``make demo``: a threshold search and fold counts that keep the loop to minutes on two cores (EEGNet keeps its
+#: shipped 20 epochs and patience 4: at 6 epochs it was at chance on the held-out driver).
+QUICK = DemoSize(cnn_max_epochs=None, cnn_patience=None, inner_folds=2, report_folds=3)
 #: ``--full``: the shipped configurations as they are (EEGNet: 20 epochs, patience 4; 3 inner folds for the CNN,
 #: 5 for the others) and four report folds.
 FULL = DemoSize(cnn_max_epochs=None, cnn_patience=None, inner_folds=None, report_folds=4)

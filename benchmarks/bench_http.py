@@ -138,10 +138,12 @@ class _SocketClient:
             self.sock.sendall(self.request)
             status_line = self.reader.readline()
         status = int(status_line.split()[1])
-        length = 0
+        length = None
         while (line := self.reader.readline()) not in (b"\r\n", b""):
             if line.lower().startswith(b"content-length:"):
                 length = int(line.split(b":")[1])
+        if length is None:  # both servers answer with a length; a chunked body would desynchronise the connection
+            raise RuntimeError(f"{self.host}:{self.port}: expected a Content-Length response header, got none")
         return status, self.reader.read(length)
 
     def close(self) -> None:

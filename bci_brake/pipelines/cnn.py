@@ -336,7 +336,7 @@ class CNNClassifier(ClassifierMixin, BaseEstimator):
             weight = torch.tensor(self.class_weight_, dtype=torch.float32, device=device)
             criterion = torch.nn.CrossEntropyLoss(weight=weight)
             optimizer = torch.optim.AdamW(module.parameters(), lr=self.lr, weight_decay=self.weight_decay,
-                                          fused=True)  # one kernel over all tensors; the same update
+                                          fused=True)  # one kernel over all tensors; the same update to rounding
             self.history_ = []
             threshold, best_state, best_epoch, misses = math.inf, None, 0, 0
             bar = tqdm(total=self.max_epochs, desc=f"{self.architecture} epochs", unit="epoch",

@@ -72,8 +72,16 @@ def _stock_rest(net: torch.nn.Module) -> bool:
     head = net.final_layer
     if not isinstance(head, torch.nn.Sequential) or [n for n, _ in head.named_children()][:1] != ["conv_classifier"]:
         return False
-    modules = [getattr(net, name) for name in REST[:-1]] + [head, head.conv_classifier]
+    modules = [getattr(net, name) for name in REST[:-1]] + [head, *head.children()]
     if any(m._forward_hooks or m._forward_pre_hooks for m in modules):
+        return False
+    # the products assume element-wise activations, plain dropout and braindecode's head (permute, squeeze)
+    if not (all(type(m) is torch.nn.ELU for m in (net.elu_1, net.elu_2))
+            and all(type(m) is torch.nn.Dropout for m in (net.drop_1, net.drop_2))
+            and [n for n, _ in head.named_children()] == ["conv_classifier", "permute_back", "squeeze"]
+            and getattr(head.permute_back, "pattern", None) == "batch x y z -> batch x z y"
+            and type(head.squeeze).__name__ == "SqueezeFinalOutput"
+            and getattr(getattr(head.squeeze, "squeeze", None), "pattern", None) == "b c t 1 -> b c t"):
         return False
     bnorms, pools = (net.bnorm_1, net.bnorm_2), (net.pool_1, net.pool_2)
     depthwise, pointwise, classifier = net.conv_separable_depth, net.conv_separable_point, head.conv_classifier
@@ -90,8 +98,7 @@ def _stock_rest(net: torch.nn.Module) -> bool:
             and depthwise.bias is None
             and pointwise.kernel_size == (1, 1) and pointwise.groups == 1 and pointwise.bias is None
             and pointwise.padding == (0, 0)
-            and classifier.groups == 1 and classifier.padding == (0, 0)
-            and [n for n, _ in head.named_children()] == ["conv_classifier", "permute_back", "squeeze"])
+            and classifier.groups == 1 and classifier.padding == (0, 0))
 
 
 def spatial_first(net: torch.nn.Module) -> torch.nn.Module:

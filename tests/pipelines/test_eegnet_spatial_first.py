@@ -88,6 +88,30 @@ def test_a_network_with_hooks_or_another_first_block_forward_is_left_as_it_is():
     assert spatial_first(other) is other
 
 
+@pytest.mark.parametrize("swap", [
+    lambda net: setattr(net, "elu_1", torch.nn.Softmax(dim=1)),
+    lambda net: setattr(net, "drop_2", torch.nn.Dropout1d()),
+    lambda net: setattr(net.final_layer, "permute_back", torch.nn.Softmax(dim=1)),
+    lambda net: setattr(net, "pool_2", torch.nn.AvgPool2d((1, 4), stride=(1, 2))),
+])
+def test_a_network_whose_later_layers_differ_runs_them_as_modules(swap):
+    torch.manual_seed(0)
+    net = _eegnet(60, 50, 50.0, **SHIPPED)
+    swap(net)
+    fast = spatial_first(net)
+    assert isinstance(fast, SpatialFirstEEGNet) and not fast._stock_rest  # first block factored, rest as is
+    x = torch.randn(8, 60, 50)
+    net.eval(), fast.eval()
+    with torch.inference_mode():
+        try:
+            expected = net(x)
+        except RuntimeError:  # a swap the stock network cannot run: neither can the wrapper
+            with pytest.raises(RuntimeError):
+                fast(x)
+        else:
+            torch.testing.assert_close(fast(x), expected, rtol=1e-4, atol=1e-5)
+
+
 def test_other_networks_are_left_as_they_are():
     from braindecode.models import EEGInceptionERP
 
