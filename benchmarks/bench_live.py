@@ -141,7 +141,8 @@ def run(quick: bool = False) -> list[dict]:
     seconds = 20.0 if quick else 60.0
     long_s = 60.0 if quick else 600.0
     with tempfile.TemporaryDirectory(prefix="bench-live-") as tmp:
-        rec_path, model_dir = (str(p) for p in _setup(Path(tmp), minutes=2.0 if quick else 4.0))
+        # 4 min of one driver hold enough emergencies for the model's inner folds (2 min may hold none)
+        rec_path, model_dir = (str(p) for p in _setup(Path(tmp), minutes=4.0))
         load = os.getloadavg()[0]
         peer = _in_process(_peer, rec_path, model_dir, seconds)
         ours = _in_process(_ours, rec_path, model_dir, long_s)

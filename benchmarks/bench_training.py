@@ -4,7 +4,10 @@ Two kinds of rows, all from one process run:
 
 - ``final fit``: the estimator ``riemann-xdawn-ts`` builds, fitted once on the preprocessed windows, against the
   peer — stock pyRiemann ``make_pipeline(XdawnCovariances(4, "oas", "oas"), TangentSpace(), LogisticRegression)``
-  fitted on the same windows (probabilities checked equal). The difference is the batched OAS estimate.
+  fitted on the same windows (probabilities checked equal). Both are given the windows in the subspace they span:
+  the common average reference leaves 60 channels of rank 59, where riemann-xdawn-ts solves Xdawn in that
+  subspace by design and stock pyRiemann's would sit on the singular edge, so on the raw channels they solve
+  different problems. The difference is the batched OAS estimate.
 - ``train()``: the whole :func:`bci_brake.train` per pipeline (preprocessing, inner cross-validation, threshold,
   final fit); no peer exists for that, so the column stays empty.
 
@@ -59,18 +62,22 @@ def run(quick: bool = False, pipelines=PIPELINES, compare_fit: bool = True) -> l
         t0 = time.perf_counter()
         model = bb.train(ws, pipeline=name, progress=False)
         seconds = time.perf_counter() - t0
-        auc = model.card["metrics"]["inner_cv_auc_mean"]
+        metrics = model.card.metrics
         rows.append(row(BENCH, f"train() {name}", "s", seconds, None, False,
-                        f"{model.card['metrics']['inner_cv']}, inner-CV AUC {auc:.3f}; {cohort}"))
+                        f"{metrics['inner_cv']}, inner-CV AUC {metrics['inner_cv_auc_mean']:.3f}; {cohort}"))
     return rows
 
 
 def _final_fit_rows(ws, cohort: str) -> list[dict]:
     from bci_brake.pipelines import build_estimator, build_preprocessor, load_pipeline_config
+    from bci_brake.pipelines.riemann import signal_subspace
 
     config = load_pipeline_config("riemann-xdawn-ts")
     pre = build_preprocessor(config, ws.sfreq, ws.spec.window_s)
     Xp = pre.transform(ws.X)
+    basis = signal_subspace(Xp)
+    if basis is not None:  # full rank in the subspace: the same problem for both
+        Xp = np.einsum("cr,nct->nrt", basis, Xp)
     ours_model = build_estimator(config, pre.model_sfreq_)
     stock_model = _stock()
     t_ours = best_of(lambda: ours_model.fit(Xp, ws.y), repeat=2)
