@@ -119,8 +119,7 @@ def _rectangular_samples(body: bytes | str, sample_fields: dict[str, int]) -> di
         if body.count(b"[" if isinstance(body, bytes) else "[") != n_arrays:
             return None
         flat = np.frombuffer(samples.as_buffer(of_type="d"), dtype=np.float64)
-    except (ValueError, TypeError, RuntimeError):  # simdjson's parse, type and depth errors: orjson
-        # reports them in its own words
+    except (ValueError, TypeError, RuntimeError):  # simdjson's parse, type and depth errors: orjson names them
         return None
     if flat.size != math.prod(shape):
         return None
@@ -148,6 +147,7 @@ def _shape_of(samples, ndim: int) -> tuple[tuple[int, ...] | None, int]:
 
 
 def _count_lists(value) -> int:
+    """Number of lists in a parsed JSON value (each one a ``[`` in the text)."""
     if isinstance(value, list):
         return 1 + sum(_count_lists(v) for v in value)
     if isinstance(value, dict):
