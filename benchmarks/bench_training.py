@@ -4,10 +4,10 @@ Two kinds of rows, all from one process run:
 
 - ``final fit``: the estimator ``riemann-xdawn-ts`` builds, fitted once on the preprocessed windows, against the
   peer — stock pyRiemann ``make_pipeline(XdawnCovariances(4, "oas", "oas"), TangentSpace(), LogisticRegression)``
-  fitted on the same windows (probabilities checked equal). Both are given the windows in the subspace they span:
-  the common average reference leaves 60 channels of rank 59, where riemann-xdawn-ts solves Xdawn in that
-  subspace by design and stock pyRiemann's would sit on the singular edge, so on the raw channels they solve
-  different problems. The difference is the batched OAS estimate.
+  fitted on the same windows (probabilities checked equal to the solvers' tolerance, 1e-6). Both are given the
+  windows in the subspace they span: the common average reference leaves 60 channels of rank 59, where
+  riemann-xdawn-ts solves Xdawn in that subspace by design and stock pyRiemann's would sit on the singular edge,
+  so on the raw channels they solve different problems. The difference is the batched OAS estimate.
 - ``train()``: the whole :func:`bci_brake.train` per pipeline (preprocessing, inner cross-validation, threshold,
   final fit); no peer exists for that, so the column stays empty.
 
@@ -83,7 +83,8 @@ def _final_fit_rows(ws, cohort: str) -> list[dict]:
     t_ours = best_of(lambda: ours_model.fit(Xp, ws.y), repeat=2)
     t_stock = best_of(lambda: stock_model.fit(Xp, ws.y), repeat=2)
     probe = Xp[:500]
-    if not np.allclose(ours_model.predict_proba(probe), stock_model.predict_proba(probe), rtol=0, atol=1e-9):
+    # two fits: the tangent vectors agree to ~1e-14, the logistic regressions to their lbfgs tolerance (~1e-8)
+    if not np.allclose(ours_model.predict_proba(probe), stock_model.predict_proba(probe), rtol=0, atol=1e-6):
         raise AssertionError("riemann-xdawn-ts and stock pyRiemann disagree on the same data")
     return [row(BENCH, "riemann-xdawn-ts final fit", "s", t_ours, t_stock, False,
                 f"stock pyRiemann pipeline as peer; {cohort}")]
