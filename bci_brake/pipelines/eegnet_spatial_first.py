@@ -70,7 +70,8 @@ def _stock_rest(net: torch.nn.Module) -> bool:
     if tuple(names[len(FIRST_BLOCK):]) != REST:
         return False
     head = net.final_layer
-    if not isinstance(head, torch.nn.Sequential) or [n for n, _ in head.named_children()][:1] != ["conv_classifier"]:
+    if not (isinstance(head, torch.nn.Sequential)
+            and [n for n, _ in head.named_children()] == ["conv_classifier", "permute_back", "squeeze"]):
         return False
     modules = [getattr(net, name) for name in REST[:-1]] + [head, *head.children()]
     if any(m._forward_hooks or m._forward_pre_hooks for m in modules):
@@ -78,7 +79,6 @@ def _stock_rest(net: torch.nn.Module) -> bool:
     # the products assume element-wise activations, plain dropout and braindecode's head (permute, squeeze)
     if not (all(type(m) is torch.nn.ELU for m in (net.elu_1, net.elu_2))
             and all(type(m) is torch.nn.Dropout for m in (net.drop_1, net.drop_2))
-            and [n for n, _ in head.named_children()] == ["conv_classifier", "permute_back", "squeeze"]
             and getattr(head.permute_back, "pattern", None) == "batch x y z -> batch x z y"
             and type(head.squeeze).__name__ == "SqueezeFinalOutput"
             and getattr(getattr(head.squeeze, "squeeze", None), "pattern", None) == "b c t 1 -> b c t"):
