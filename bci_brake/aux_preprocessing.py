@@ -22,7 +22,7 @@ from scipy import signal
 from sklearn.base import BaseEstimator, TransformerMixin
 
 from .preprocessing import ContinuousWindows, Preprocessor
-from .validation import ConfigError, ValidationError, check_positive, check_window_ends
+from .validation import ConfigError, check_positive, check_window_ends, check_window_stack
 
 #: Aux channels a model may read, and what their preprocessing is.
 AUX_PREPROCESSING = {"EMG": "causal high-pass, full-wave rectification, causal low-pass envelope"}
@@ -108,11 +108,7 @@ class EMGEnvelope(TransformerMixin, BaseEstimator):
         """
         if not hasattr(self, "q_"):
             self.fit()
-        X = np.asarray(X, dtype=np.float64)
-        if X.ndim != 3:
-            raise ValidationError(f"windows: expected 3 dimensions (n, channels, times), got {X.ndim}")
-        if X.shape[-1] < self.min_raw_samples():
-            raise ValidationError(f"windows: expected at least {self.min_raw_samples()} samples, got {X.shape[-1]}")
+        X = check_window_stack(X, min_samples=self.min_raw_samples())
         zi = self.zi_hp_[:, None, None, :] * X[np.newaxis, ..., 0:1]
         hp, _ = signal.sosfilt(self.sos_hp_, X, axis=-1, zi=zi)
         rect = np.abs(hp)
@@ -165,9 +161,7 @@ class InputPreprocessor:
 
     def transform(self, X: np.ndarray) -> np.ndarray:
         """Preprocess raw windows (n, n_eeg + n_aux, n_times) → (n, n_eeg + n_aux, n_out_), float64."""
-        X = np.asarray(X)
-        if X.ndim != 3:
-            raise ValidationError(f"windows: expected 3 dimensions (n, channels, times), got {X.ndim}")
+        X = check_window_stack(X, dtype=None)
         aux = self.aux.transform(X[:, self.n_eeg :])
         if not self.n_eeg:
             return aux

@@ -25,7 +25,7 @@ import numpy as np
 from scipy import signal
 from sklearn.base import BaseEstimator, TransformerMixin
 
-from .validation import ConfigError, ValidationError, check_positive, check_window_ends
+from .validation import ConfigError, ValidationError, check_positive, check_window_ends, check_window_stack
 
 #: Peak-to-peak limit (V) of a preprocessed window above which it is flagged ``artifact``.
 PTP_LIMIT_V = 200e-6
@@ -152,13 +152,7 @@ class Preprocessor(TransformerMixin, BaseEstimator):
             Filtered, re-referenced, decimated and baseline-corrected classified part, volts.
         """
         self._check_fitted()
-        X = np.asarray(X, dtype=np.float64)
-        if X.ndim != 3:
-            raise ValidationError(f"windows: expected 3 dimensions (n, channels, times), got {X.ndim}")
-        if X.shape[-1] < self.min_raw_samples():
-            raise ValidationError(
-                f"windows: expected at least {self.min_raw_samples()} samples, got {X.shape[-1]}"
-            )
+        X = check_window_stack(X, min_samples=self.min_raw_samples())
         # The whole chain is linear in the window, so it is one (n_times, n_out) matrix applied with BLAS;
         # re-referencing mixes channels only and commutes with it, so it runs on the smaller output.
         Y = X @ self.linear_operator(X.shape[-1])

@@ -171,6 +171,34 @@ def check_windows(
     return np.ascontiguousarray(X)
 
 
+def check_window_stack(X, name: str = "windows", min_samples: int | None = None, dtype=np.float64) -> np.ndarray:
+    """A stack of windows as an array of shape (n_windows, n_channels, n_times), for the steps inside a model.
+
+    :func:`check_windows` checks what users send against a model's shape; this checks what the stages of a model
+    pass on, whatever their channel count.
+
+    Parameters
+    ----------
+    X : array-like, shape (n_windows, n_channels, n_times)
+    name : str
+        Field name used in the messages.
+    min_samples : int, optional
+        Fewest samples per window the step needs.
+    dtype : numpy dtype
+        The dtype returned.
+
+    Returns
+    -------
+    X : ndarray, shape (n_windows, n_channels, n_times), `dtype`
+    """
+    X = np.asarray(X, dtype=dtype)
+    if X.ndim != 3:
+        raise ValidationError(f"{name}: expected 3 dimensions (n_windows, n_channels, n_times), got shape {X.shape}")
+    if min_samples is not None and X.shape[-1] < min_samples:
+        raise ValidationError(f"{name}: expected at least {min_samples} samples, got {X.shape[-1]}")
+    return X
+
+
 def check_recording(data, n_channels: int, n_times: int, name: str = "data") -> np.ndarray:
     """Validate continuous raw EEG the way :func:`check_windows` validates windows cut from it.
 

@@ -9,6 +9,7 @@ from bci_brake.validation import (
     ValidationError,
     check_sfreq,
     check_unique,
+    check_window_stack,
     check_windows,
     describe_missing,
     parse_list,
@@ -35,6 +36,17 @@ def test_check_windows_promotes_and_validates():
         check_windows(np.array([["a"] * 10] * 4), 4, 10)
     with pytest.raises(ValidationError, match="shape"):
         check_windows(np.zeros(10), 4, 10)
+
+
+def test_check_window_stack_names_shape_and_length():
+    x = np.zeros((2, 3, 10), dtype=np.float32)
+    assert check_window_stack(x).dtype == np.float64
+    assert check_window_stack(x, dtype=None).dtype == np.float32
+    with pytest.raises(ValidationError, match=r"X: expected 3 dimensions \(n_windows, n_channels, n_times\), "
+                                              r"got shape \(3, 10\)"):
+        check_window_stack(x[0], name="X")
+    with pytest.raises(ValidationError, match="windows: expected at least 11 samples, got 10"):
+        check_window_stack(x, min_samples=11)
 
 
 def test_channel_messages():

@@ -65,7 +65,7 @@ from sklearn.base import BaseEstimator, ClassifierMixin
 from sklearn.utils.validation import check_is_fitted
 
 from ..threads import torch_threads, training_threads
-from ..validation import ConfigError, ModelError
+from ..validation import ConfigError, ModelError, check_window_stack
 
 ARCHITECTURES = ("EEGNet", "EEGInceptionERP")
 #: Devices a CNN accepts (``cuda:N`` names one GPU).
@@ -297,10 +297,8 @@ class CNNClassifier(ClassifierMixin, BaseEstimator):
         from .splits import holdout_split
 
         device = resolve_device(self.device)
-        X = np.asarray(X, dtype=np.float32)  # the one float32 copy of the training set
+        X = check_window_stack(X, name="X", dtype=np.float32)  # the one float32 copy of the training set
         y = np.asarray(y)
-        if X.ndim != 3:
-            raise ValueError(f"X: expected shape (n_windows, n_channels, n_times), got {X.shape}")
         self.classes_ = np.unique(y)
         if self.classes_.size != 2:
             raise ValueError(f"y: expected 2 classes, got {self.classes_.size}")

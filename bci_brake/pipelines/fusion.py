@@ -14,6 +14,8 @@ import numpy as np
 from sklearn.base import BaseEstimator, ClassifierMixin, TransformerMixin
 from sklearn.utils.validation import check_is_fitted
 
+from ..validation import check_window_stack
+
 #: Envelope floor (V) before the logarithm: 0.1 µV, below any recorded EMG.
 ENVELOPE_FLOOR_V = 1e-7
 
@@ -52,12 +54,6 @@ class EEGEMGFeatures(TransformerMixin, BaseEstimator):
         self.emg_intervals = emg_intervals
         self.emg_s = emg_s
 
-    def _check(self, X) -> np.ndarray:
-        X = np.asarray(X, dtype=np.float64)
-        if X.ndim != 3:
-            raise ValueError(f"X: expected shape (n_windows, n_channels, n_times), got {X.shape}")
-        return X
-
     def fit(self, X, y=None):
         """Check the shapes and parameters.
 
@@ -67,7 +63,7 @@ class EEGEMGFeatures(TransformerMixin, BaseEstimator):
             Preprocessed windows: EEG volts, then EMG envelope volts.
         y : ignored
         """
-        X = self._check(X)
+        X = check_window_stack(X, name="X")
         if not 1 <= int(self.n_aux) <= X.shape[1]:
             raise ValueError(f"n_aux: expected 1 to {X.shape[1]} aux rows, got {self.n_aux}")
         n_emg = int(round(self.emg_s * self.sfreq))
@@ -89,7 +85,7 @@ class EEGEMGFeatures(TransformerMixin, BaseEstimator):
             (volts, floored at :data:`ENVELOPE_FLOOR_V`).
         """
         check_is_fitted(self, "n_times_")
-        X = self._check(X)
+        X = check_window_stack(X, name="X")
         if X.shape[1:] != (self.n_channels_, self.n_times_):
             raise ValueError(f"X: expected windows of shape ({self.n_channels_}, {self.n_times_}), got {X.shape[1:]}")
         n_eeg = X.shape[1] - int(self.n_aux)

@@ -12,6 +12,8 @@ import numpy as np
 from sklearn.base import BaseEstimator, TransformerMixin
 from sklearn.utils.validation import check_is_fitted, validate_data
 
+from ..validation import check_window_stack
+
 
 class IntervalMeans(TransformerMixin, BaseEstimator):
     """Mean amplitude of every channel in `n_intervals` consecutive, equal-length time intervals.
@@ -40,9 +42,7 @@ class IntervalMeans(TransformerMixin, BaseEstimator):
         X = validate_data(self, X, reset=reset, allow_nd=True, dtype=[np.float64, np.float32])
         if X.ndim == 2:  # (n_windows, n_times): one channel
             X = X[:, np.newaxis, :]
-        if X.ndim != 3:
-            raise ValueError(f"X: expected shape (n_windows, n_channels, n_times), got {X.shape}")
-        return X
+        return check_window_stack(X, name="X", dtype=None)
 
     def fit(self, X, y=None):
         """Check the input and remember the window length.
