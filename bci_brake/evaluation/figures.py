@@ -24,6 +24,20 @@ def _figure(width: float = 7.0, height: float = 3.6, ncols: int = 1):
     return fig, axes
 
 
+def _subject_bars(table: pd.DataFrame, height: float):
+    """A figure of grouped bars, one group per subject (row) and one bar per pipeline (column).
+
+    Returns the figure, its axes and the groups' x positions.
+    """
+    fig, (ax,) = _figure(max(7.0, 0.6 * len(table) + 2.5), height)
+    width = 0.8 / max(table.shape[1], 1)
+    x = np.arange(len(table))
+    for j, name in enumerate(table.columns):
+        ax.bar(x - 0.4 + width * (j + 0.5), table[name].to_numpy(float), width, label=name)
+    ax.set_xticks(x, [f"sub-{s}" for s in table.index], rotation=45, ha="right")
+    return fig, ax, x
+
+
 def subject_auc_figure(auc: pd.DataFrame, chance: pd.DataFrame):
     """Grouped bars of per-subject AUC per pipeline, with each subject's permutation chance level.
 
@@ -32,17 +46,11 @@ def subject_auc_figure(auc: pd.DataFrame, chance: pd.DataFrame):
     auc, chance : DataFrame
         Subject × pipeline tables (:func:`.results.subject_scores` of ``auc`` and ``chance_auc_95``).
     """
-    fig, (ax,) = _figure(max(7.0, 0.6 * len(auc) + 2.5), 3.8)
-    n_pipe = auc.shape[1]
-    width = 0.8 / max(n_pipe, 1)
-    x = np.arange(len(auc))
-    for j, name in enumerate(auc.columns):
-        ax.bar(x - 0.4 + width * (j + 0.5), auc[name].to_numpy(float), width, label=name)
+    fig, ax, x = _subject_bars(auc, 3.8)
     level = chance.mean(axis=1).to_numpy(float)
     ax.hlines(level, x - 0.45, x + 0.45, colors="k", linestyles="-", linewidth=1.5,
               label="chance (95th pct. of label permutations)")
     ax.axhline(0.5, color="0.5", linestyle="--", linewidth=1, label="theoretical chance 0.5")
-    ax.set_xticks(x, [f"sub-{s}" for s in auc.index], rotation=45, ha="right")
     ax.set_ylim(0.3, 1.0)
     ax.set_ylabel("ROC-AUC")
     ax.set_title("Per-subject AUC")
@@ -140,14 +148,8 @@ def false_alarm_figure(fa_per_min: pd.DataFrame):
     fa_per_min : DataFrame
         Subject × pipeline table.
     """
-    fig, (ax,) = _figure(max(7.0, 0.6 * len(fa_per_min) + 2.5), 3.6)
-    n_pipe = fa_per_min.shape[1]
-    width = 0.8 / max(n_pipe, 1)
-    x = np.arange(len(fa_per_min))
-    for j, name in enumerate(fa_per_min.columns):
-        ax.bar(x - 0.4 + width * (j + 0.5), fa_per_min[name].to_numpy(float), width, label=name)
+    fig, ax, x = _subject_bars(fa_per_min, 3.6)
     ax.axhline(1.0, color="tab:red", linestyle="--", linewidth=1, label="1 per minute")
-    ax.set_xticks(x, [f"sub-{s}" for s in fa_per_min.index], rotation=45, ha="right")
     ax.set_ylabel("false alarms / min of normal driving")
     ax.set_title("False alarms")
     ax.legend(fontsize=7)
