@@ -94,6 +94,22 @@ def _train_registry(root: Path) -> Path:
     return root
 
 
+@contextlib.contextmanager
+def _ours_and_peer(tmp: Path):
+    """Our server (a registry with one riemann bundle, trained in `tmp`) and the naive peer, both running.
+
+    Yields
+    ------
+    (ours_url, ours_pid), (peer_url, peer_pid)
+    """
+    registry = _train_registry(Path(tmp) / "registry")
+    ours_port, peer_port = _free_port(), _free_port()
+    ours_args = ["-m", "bci_brake", "serve", "--registry", str(registry), "--port", str(ours_port)]
+    with _server(ours_args, ours_port, "/readyz") as ours, \
+            _server(["-m", "benchmarks.naive_http", str(peer_port)], peer_port, "/healthz") as peer:
+        yield ours, peer
+
+
 def _cpu_s(pid: int) -> float | None:
     """User + system CPU seconds of process `pid` so far (Linux ``/proc``; None elsewhere)."""
     try:
@@ -261,11 +277,7 @@ def run(quick: bool = False) -> list[dict]:
 
     rows = []
     with tempfile.TemporaryDirectory() as tmp:
-        registry = _train_registry(Path(tmp) / "registry")
-        ours_port, peer_port = _free_port(), _free_port()
-        ours_args = ["-m", "bci_brake", "serve", "--registry", str(registry), "--port", str(ours_port)]
-        with _server(ours_args, ours_port, "/readyz") as (ours, ours_pid), \
-                _server(["-m", "benchmarks.naive_http", str(peer_port)], peer_port, "/healthz") as (peer, peer_pid):
+        with _ours_and_peer(tmp) as ((ours, ours_pid), (peer, peer_pid)):
             score_url = f"{ours}/v1/models/riemann/score"
             sockets = [_SocketClient(f"{peer}/score", **as_json), _SocketClient(score_url, **as_json),
                        _SocketClient(score_url, **as_npy)]

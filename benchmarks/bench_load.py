@@ -20,12 +20,11 @@ from __future__ import annotations
 import asyncio
 import tempfile
 import time
-from pathlib import Path
 
 import numpy as np
 import orjson
 
-from .bench_http import _free_port, _raw_request, _server, _train_registry
+from .bench_http import _ours_and_peer, _raw_request
 from .common import row
 from .naive_http import SFREQ, synthetic_windows
 
@@ -196,11 +195,7 @@ def run(quick: bool = False) -> list[dict]:
     n = 300 if quick else 2000
     rows = []
     with tempfile.TemporaryDirectory() as tmp:
-        registry = _train_registry(Path(tmp) / "registry")
-        ours_port, peer_port = _free_port(), _free_port()
-        ours_args = ["-m", "bci_brake", "serve", "--registry", str(registry), "--port", str(ours_port)]
-        with _server(ours_args, ours_port, "/readyz") as (ours, _), \
-                _server(["-m", "benchmarks.naive_http", str(peer_port)], peer_port, "/healthz") as (peer, _):
+        with _ours_and_peer(tmp) as ((ours, _), (peer, _)):
             kinds = {"ours": _json_requests(f"{ours}/v1/models/riemann/score"),
                      "peer": _json_requests(f"{peer}/score")}
             mistakes = [k for k in kinds["ours"] if k != "valid"]
