@@ -293,9 +293,10 @@ def format_summary(summary: dict) -> str:
     lines.append(f"  cross-subject, pseudo-online report ({r['n_folds']} subject folds; each driver scored by a "
                  "model trained on the others):")
     for name, e in r["pipelines"].items():
-        lines.append(f"    {name:17s} window AUC {e['auc_mean']:.3f}, {e['detected_pct']:.0f} % of emergencies "
-                     f"detected before the pedal (median lead {e['lead_ms_median']:.0f} ms), "
-                     f"{e['false_alarms_per_min']:.2f} false alarms/min")
+        lines.append(f"    {name:17s} window AUC {e['auc_mean']:.3f}, {e['before_pedal_pct']:.0f} % of emergencies "
+                     f"detected before the pedal ({e['detected_pct']:.0f} % with an alarm ≤ 1.2 s after the "
+                     f"stimulus, median lead {e['lead_ms_median']:.0f} ms), {e['false_alarms_per_min']:.2f} "
+                     "false alarms/min")
     lines.append(f"    {r['report']}")
     live = summary["live"]
     lines.append(f"  live over LSL: {live['n_scored']} scores, {live['n_skipped']} steps skipped, "
@@ -394,8 +395,8 @@ def run_demo(out_dir: Path = Path("out/demo"), data_dir: Path = Path("data/sim")
         "held_out": {"subject": held_out, "model": labels["model"].iloc[0], "labels_path": str(labels_path),
                      "labels": label_summary(labels, rec)},
         "report": {"report": str(report["report"]), "summary": str(report["summary"]), "n_folds": report["n_folds"],
-                   "pipelines": {n: {k: e[k] for k in ("auc_mean", "auc_sd", "detected_pct", "lead_ms_median",
-                                                       "false_alarms_per_min") if k in e}
+                   "pipelines": {n: {k: e[k] for k in ("auc_mean", "auc_sd", "before_pedal_pct", "detected_pct",
+                                                       "lead_ms_median", "false_alarms_per_min") if k in e}
                                  for n, e in report["pipelines"].items()}},
         "live": {"scores": str(out_dir / "live-scores.parquet"),
                  **{k: live[k] for k in ("n_scored", "n_skipped", "n_lost_samples", "added_ms_p50", "added_ms_p99")}},

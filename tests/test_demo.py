@@ -29,7 +29,7 @@ def test_demo_runs_the_whole_loop_and_its_summary_matches_the_report(sim_dataset
     assert report["scheme"] == "online" and summary["report"]["n_folds"] == report["n_folds"] == 3
     assert set(report["pipelines"]) == {"lda-haufe", "riemann-xdawn-ts"}
     for name, entry in summary["report"]["pipelines"].items():
-        for key in ("auc_mean", "detected_pct", "false_alarms_per_min"):
+        for key in ("auc_mean", "before_pedal_pct", "detected_pct", "false_alarms_per_min"):
             assert entry[key] == pytest.approx(report["pipelines"][name][key], abs=1e-12)
     assert summary["held_out"]["labels"]["n_frames"] == len(labels)
     assert set(summary["models"]) == {"demo-riemann", "demo-eegnet"}

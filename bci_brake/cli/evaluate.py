@@ -89,7 +89,8 @@ def evaluate(
         line = (f"  {name:<20} AUC {e['auc_mean']:.3f} ± {_f(e['auc_sd'])}  (chance {e['chance_auc_95_mean']:.3f})"
                 f"  bal. acc. {e['balanced_accuracy_mean']:.3f}")
         if plan.scores_traces:
-            line += (f"  detected {e['detected_pct']:.0f}%  lead {_f(e['lead_ms_median'], '{:.0f}')} ms"
+            line += (f"  before the pedal {e['before_pedal_pct']:.0f}% (an alarm in the detection window "
+                     f"{e['detected_pct']:.0f}%, median lead {_f(e['lead_ms_median'], '{:.0f}')} ms)"
                      f"  FA {e['false_alarms_per_min']:.2f}/min")
         typer.echo(line)
         for op in (e.get("event_level") or {}).get("pooled", []):

@@ -169,8 +169,9 @@ def summary_table(summary: Mapping, scheme: EvaluationScheme | str) -> pd.DataFr
             iqr = (f" [{e['lead_ms_iqr_low']:.0f}, {e['lead_ms_iqr_high']:.0f}]"
                    if e.get("lead_ms_iqr_low") == e.get("lead_ms_iqr_low") else "")
             row.update({
-                "detected %": _pm(e["detected_pct"], None, "{:.1f}") + f" of {e['n_emergencies']}",
-                "median lead ms [IQR]": _pm(e["lead_ms_median"], None, "{:.0f}") + iqr,
+                "before the pedal %": _pm(e["before_pedal_pct"], None, "{:.1f}") + f" of {e['n_emergencies']}",
+                "alarm in the detection window %": _pm(e["detected_pct"], None, "{:.1f}"),
+                "median lead ms [IQR] (< 0: after the pedal)": _pm(e["lead_ms_median"], None, "{:.0f}") + iqr,
                 "false alarms / min": _pm(e["false_alarms_per_min"], None, "{:.2f}"),
                 "hard-negative alarms %": _pm(e["hard_negative_alarm_pct"], None, "{:.1f}"),
                 "other alarms / min": _pm(e.get("other_alarms_per_min"), None, "{:.2f}")
@@ -424,7 +425,9 @@ def _event_level_sections(summary: Mapping) -> list[tuple[str, str]]:
         f"the pedal there. Chance: {ev['n_surrogates']} surrogates, each held-out trace circularly shifted against "
         f"its events by a random offset of at least {ev['min_shift_s']:g} s (whole trials keep their timing), "
         "same curve and operating-point rule; the table gives the 95th percentile of the surrogate detection "
-        "rate. Other alarms: neither in normal driving nor in a detection window.")
+        "rate. The thresholds are set on the held-out traces themselves, so an operating point is the best a "
+        "threshold chosen for that budget could do on these drivers; what the stored threshold does is in the "
+        "summary table (before the pedal %). Other alarms: neither in normal driving nor in a detection window.")
     sections = [("Event-level operating points (pooled)", f"<p>{esc(method)}</p>"
                  + table_html(operating_point_table(summary)))]
     subj = subject_operating_table(summary)

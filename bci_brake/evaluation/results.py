@@ -210,6 +210,7 @@ def _online_subject(subject, traces, truths, labels, rule, thr) -> tuple[dict, d
         p_all.append(p)
     n_em = sum(q["n_emergencies"] for q in parts)
     n_det = sum(q["n_detected"] for q in parts)
+    n_before = sum(q["n_before_pedal"] for q in parts)
     n_fa = sum(q["n_false_alarms"] for q in parts)
     minutes = sum(q["normal_minutes"] for q in parts)
     lead = [v for q in parts for v in q["lead_ms"]]
@@ -219,7 +220,8 @@ def _online_subject(subject, traces, truths, labels, rule, thr) -> tuple[dict, d
         "n_emergencies": n_em,
         "n_detected": n_det,
         "detected_pct": 100.0 * n_det / n_em if n_em else float("nan"),
-        "n_before_pedal": sum(q["n_before_pedal"] for q in parts),
+        "n_before_pedal": n_before,
+        "before_pedal_pct": 100.0 * n_before / n_em if n_em else float("nan"),
         **lead_summary(lead),
         "n_false_alarms": n_fa,
         "normal_minutes": minutes,
@@ -287,6 +289,7 @@ def summarize(results: pd.DataFrame, scheme: EvaluationScheme | str) -> dict:
         if scheme.scores_traces:
             r = results[results["pipeline"] == name]
             n_em, n_det = int(r["n_emergencies"].sum()), int(r["n_detected"].sum())
+            n_before = int(r["n_before_pedal"].sum())
             minutes = float(r["normal_minutes"].sum())
             other_min = float(r["other_minutes"].sum())
             entry.update({
@@ -294,6 +297,8 @@ def summarize(results: pd.DataFrame, scheme: EvaluationScheme | str) -> dict:
                 "detected_pct": 100.0 * n_det / n_em if n_em else float("nan"),
                 "detected_pct_subject_mean": _mean(r["detected_pct"]),
                 "detected_pct_subject_sd": _sd(r["detected_pct"]),
+                "n_before_pedal": n_before,
+                "before_pedal_pct": 100.0 * n_before / n_em if n_em else float("nan"),
                 "false_alarms_per_min": float(r["n_false_alarms"].sum()) / minutes if minutes else float("nan"),
                 "false_alarms_per_min_subject_mean": _mean(r["false_alarms_per_min"]),
                 "false_alarms_per_min_subject_sd": _sd(r["false_alarms_per_min"]),

@@ -189,11 +189,15 @@ def test_online_scheme_metrics_and_figures(recordings, tmp_path, fake_train):
     n_targets = sum(int(((tr["kind"] == "target") & (tr["stim_s"] >= skip[x.key])).sum())
                     for x in recordings for tr in [trials(x.events)])
     assert 0 < r["n_emergencies"].sum() == n_targets
-    assert (r["n_detected"] <= r["n_emergencies"]).all()
+    assert (r["n_before_pedal"] <= r["n_detected"]).all() and (r["n_detected"] <= r["n_emergencies"]).all()
     assert (r["false_alarms_per_min"] >= 0).all() and (r["normal_minutes"] > 0).all()
     assert r["normal_minutes"].sum() < sum(x.duration_s for x in recordings) / 60
     e = res.summary["pipelines"]["lda-haufe"]
     assert e["n_detected"] == int(r["n_detected"].sum())
+    # at the stored threshold, only alarms strictly before the press count as detected before the pedal
+    n_lead_positive = sum(v > 0 for d in res.details["lda-haufe"].values() for v in d["lead_ms"])
+    assert e["n_before_pedal"] == int(r["n_before_pedal"].sum()) == n_lead_positive
+    assert e["before_pedal_pct"] == pytest.approx(100.0 * n_lead_positive / e["n_emergencies"])
     for s, d in res.details["lda-haufe"].items():
         assert d["auc_stim"].shape == STIM_OFFSETS_S.shape
         assert len(d["lead_ms"]) == int(r.loc[r["subject"] == s, "n_detected"].iloc[0])
