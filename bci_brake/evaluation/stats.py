@@ -148,7 +148,8 @@ def pairing_units(scores: pd.DataFrame, folds: pd.DataFrame) -> tuple[pd.DataFra
     -------
     units : DataFrame
         `scores` itself when every fold held out one subject; else one row per fold (index: fold names, in
-        order of appearance) holding the mean of its subjects' scores.
+        order of appearance) holding the mean of its subjects' scores, NaN for a pipeline that lacks a score of
+        any of them (so that two pipelines' units always average the same subjects).
     unit : {"subject", "fold"}
     """
     pairs = folds[["subject", "fold"]].drop_duplicates()
@@ -159,7 +160,8 @@ def pairing_units(scores: pd.DataFrame, folds: pd.DataFrame) -> tuple[pd.DataFra
         raise ValidationError("folds: expected each subject held out by one fold when folds hold out several "
                               "subjects, got a subject in several folds")
     fold_of = pairs.set_index("subject")["fold"]
-    units = scores.groupby(fold_of.reindex(scores.index).to_numpy(), sort=False).mean()
+    grouped = scores.groupby(fold_of.reindex(scores.index).to_numpy(), sort=False)
+    units = grouped.mean().where(grouped.count().eq(grouped.size(), axis=0))
     return units.reindex(index=[f for f in per_fold.index if f in units.index]), "fold"
 
 

@@ -112,5 +112,11 @@ def test_pairing_units_are_folds_only_when_folds_share_subjects():
     np.testing.assert_allclose(units["a"], [0.85, 0.65])
     np.testing.assert_allclose(units["b"], [0.6, 0.625])
     assert pairwise_comparisons(units)["n"].iloc[0] == 2
+    # a fold where one pipeline lacks a subject's score is no unit for that pipeline (not a mean of fewer)
+    gappy = scores.assign(b=[np.nan, 0.6, 0.7, 0.65])
+    units, _ = pairing_units(gappy, grouped)
+    np.testing.assert_allclose(units["a"], [0.85, 0.65])
+    assert np.isnan(units.loc["f0", "b"]) and units.loc["f1", "b"] == pytest.approx(0.625)
+    assert pairwise_comparisons(units)["n"].iloc[0] == 1
     with pytest.raises(ValidationError, match="held out by one fold"):
         pairing_units(scores, pd.DataFrame({"subject": ["01", "01", "02"], "fold": ["f0", "f1", "f0"]}))
