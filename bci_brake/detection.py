@@ -92,6 +92,20 @@ class DetectionRule:
             return Cusum(self.cusum_ref)
         return RunningMean(int(round(self.evidence_s / step_s)) if step_s > 0 else 1)
 
+    def check_step(self, step_s: float, fitted_step_s: float, name: str = "step") -> None:
+        """Refuse scores every `step_s` seconds for a CUSUM fitted on scores every `fitted_step_s`: its sum adds
+        one increment per step, so its threshold holds only at the step it was fitted at (a running mean spans
+        seconds and holds at any step).
+
+        Raises
+        ------
+        ValidationError
+            When the rule has a CUSUM and the two steps differ by more than 1 %.
+        """
+        if self.cusum_ref > 0 and abs(step_s - fitted_step_s) > 0.01 * fitted_step_s:
+            raise ValidationError(f"{name}: expected scores every {fitted_step_s * 1000:g} ms, the step the model's "
+                                  f"CUSUM (cusum_ref {self.cusum_ref:g}) was fitted at, got {step_s * 1000:.4g} ms")
+
     def evidence(self, p: np.ndarray, step_s: float) -> np.ndarray:
         """The accumulated score at each step: the causal running mean of `p` over ``evidence_s`` seconds, or
         the CUSUM score with ``cusum_ref`` (see the module docstring).

@@ -134,6 +134,12 @@ def test_cusum_accumulates_log_odds_above_its_reference_like_pages_recursion():
     t = np.arange(3) * STEP
     np.testing.assert_allclose(alarm_times(t, np.array([0.01, 0.5, 0.5]), 0.6, rule), [t[2]])
     assert DetectionRule.from_threshold_rule({"cusum_ref": 0.1}) == DetectionRule(cusum_ref=0.1)
+    # a CUSUM adds one increment per step: its threshold holds only at the step it was fitted at
+    rule.check_step(0.0502, 0.05)
+    with pytest.raises(ValidationError, match=r"frames: expected scores every 50 ms, the step the model's CUSUM "
+                                              r"\(cusum_ref 0.02\) was fitted at, got 16.67 ms"):
+        DetectionRule(cusum_ref=0.02).check_step(1 / 60, 0.05, name="frames")
+    DetectionRule(evidence_s=0.3).check_step(1 / 60, 0.05)  # a running mean spans seconds: any step
     with pytest.raises(ConfigError, match="evidence_s and cusum_ref: expected at most one accumulator"):
         DetectionRule(evidence_s=0.1, cusum_ref=0.1)
 
@@ -155,6 +161,14 @@ def test_bundle_calibrates_to_a_driver_and_stays_one_door(synthetic_calibrated, 
     assert model.driver is None  # driver_state leaves the bundle as it is
     assert model.calibrate(new.eeg) == state and model.driver == state
     assert state.seconds == pytest.approx(60.0 - (model.n_times - 1) / 200, abs=0.06)
+    # seconds other than the card's are used as given, in both doors
+    longer = model.driver_state(new.eeg, seconds=100.0)
+    assert longer.seconds == pytest.approx(100.0 - (model.n_times - 1) / 200, abs=0.06)
+    assert model.calibrate(new.eeg, seconds=100.0) == longer
+    with pytest.raises(ValidationError, match=r"calibration_s: expected at least 5.995 s .*100 scores every 0.05 s "
+                                              r"after its first 1 s window\), got 5"):
+        model.driver_state(new.eeg, seconds=5.0)
+    model.calibrate(new.eeg)
     after = model.predict_proba_continuous(new.eeg, ends)
     assert not np.allclose(before, after)
     # every door gives the calibrated numbers
