@@ -56,15 +56,16 @@ import pandas as pd
 
 from .bundle import ModelCard
 from .threads import fixed_blas
-from .validation import DataFormatError, ValidationError, check_recording, check_sfreq
+from .validation import DataFormatError, ModelError, ValidationError, check_recording, check_sfreq
 
 #: Columns of a labels table, in order.
 LABEL_COLUMNS = (
     "subject", "session", "run", "frame", "t_sim", "t_eeg", "p_eeg", "i_eeg", "i_brake", "quality", "model",
 )  # fmt: skip
 #: Columns a fused model adds (``label_frames(fused_model=...)``): its probability and decision — brake intention
-#: read from EEG *and the leg EMG*, so movement too, not brain intention alone — and its ``name@version``.
-FUSED_COLUMNS = ("p_fused", "i_fused", "fused_model")
+#: read from EEG *and the leg EMG*, so movement too, not brain intention alone —, the quality of its window (one
+#: of :data:`QUALITIES`: its window may need more context than the EEG model's) and its ``name@version``.
+FUSED_COLUMNS = ("p_fused", "i_fused", "fused_quality", "fused_model")
 #: Values of the ``quality`` column.
 QUALITIES = ("ok", "artifact", "insufficient_context", "outside_recording")
 #: Pedal position above which a frame counts as braking (the press threshold of ``events.pedal_onsets``).
@@ -203,13 +204,18 @@ def is_url(model) -> bool:
 
 
 def as_scorer(model, api_key: str | None = None, n_threads: int = 1):
-    """A scorer for a ModelBundle, a bundle directory or a server URL (`n_threads` for in-process scoring)."""
+    """A scorer for a ModelBundle, a bundle directory or a server URL (`n_threads` for in-process scoring).
+
+    A ModelBundle object is copied: calibrating the scorer to a recording's driver leaves the caller's bundle as
+    it was."""
+    import copy
+
     from .bundle import ModelBundle, load_model
 
     if isinstance(model, LocalScorer | RemoteScorer):
         return model
     if isinstance(model, ModelBundle):
-        return LocalScorer(model, n_threads)
+        return LocalScorer(copy.deepcopy(model), n_threads)
     if is_url(model):
         return RemoteScorer(model, api_key=api_key)
     if isinstance(model, str | os.PathLike):
@@ -244,6 +250,7 @@ def label_frames(
         EEG (at the model's sampling rate, with the model's channels), events and frame log.
     model : ModelBundle, path-like or str
         A bundle, a bundle directory, or a scoring-server URL ``http(s)://HOST:PORT/v1/models/NAME[@VERSION]``.
+        A bundle is calibrated to the driver as a copy; the one passed is left as it was.
     frames : DataFrame, optional
         Frame log (default ``recording.frames``); validated and put in frame order.
     alignment : AlignmentFit, optional
@@ -304,15 +311,14 @@ def label_frames(
             fused = as_scorer(fused_model, api_key=api_key, n_threads=n_threads)
             scorers.append((fused, fused_model))
             _check_signals(fused, fused=True)
-            p_fused, _, end_fused = _score_frames(recording, fused, t_eeg, calibration_s, batch_size, progress)
+            p_fused, fused_quality, end_fused = _score_frames(recording, fused, t_eeg, calibration_s, batch_size, progress)
     finally:
         for sc, given in scorers:
             if isinstance(sc, RemoteScorer) and sc is not given:
                 sc.close()
-    n_samples = int(recording.raw.n_times)
     i_eeg = _decisions(p_eeg, end, scorer)
     extra = {} if fused_model is None else {"p_fused": p_fused, "i_fused": _decisions(p_fused, end_fused, fused),
-                                            "fused_model": fused.model}
+                                            "fused_quality": fused_quality.astype(str), "fused_model": fused.model}
     return pd.DataFrame(
         {
             "subject": str(recording.subject),
@@ -323,7 +329,7 @@ def label_frames(
             "t_eeg": t_eeg,
             "p_eeg": p_eeg,
             "i_eeg": i_eeg,
-            "i_brake": _i_brake(recording, frames, np.clip(end, 0, n_samples - 1)),
+            "i_brake": _i_brake(recording, frames, end),
             "quality": quality.astype(str),
             "model": scorer.model,
             **extra,
@@ -374,8 +380,10 @@ def _score_frames(recording, scorer, t_eeg: np.ndarray, calibration_s, batch_siz
 def _decisions(p_eeg: np.ndarray, end: np.ndarray, scorer) -> np.ndarray:
     """``i_eeg`` per frame: the card's detection evidence ``>= threshold`` (int8, 0 where no score).
 
-    The evidence accumulates over the scored frames in time order (a frame without a score adds none)."""
-    from .detection import DetectionRule
+    The evidence accumulates over the scored frames in time order (a frame without a score adds none). This is
+    the state a live session reports per step; ``k_consecutive`` and ``refractory_s`` shape *alarms* (events),
+    not the state."""
+    from .detection import SCORING_STEP_S, DetectionRule
 
     rule = DetectionRule.from_threshold_rule(scorer.card.threshold_rule)
     ok = np.isfinite(p_eeg)
@@ -384,12 +392,15 @@ def _decisions(p_eeg: np.ndarray, end: np.ndarray, scorer) -> np.ndarray:
     if idx.size:
         idx = idx[np.argsort(end[idx], kind="stable")]
         step_s = float(np.median(np.diff(end[idx]))) / scorer.sfreq if idx.size > 1 else 0.0
+        if idx.size > 1:
+            rule.check_step(step_s, float(scorer.card.threshold_rule.get("step_s", SCORING_STEP_S)),
+                            name="frames (the frame log's step)")
         out[idx] = rule.evidence(p_eeg[idx], step_s) >= scorer.threshold
     return out
 
 
 def _i_brake(recording, frames: pd.DataFrame, end: np.ndarray) -> np.ndarray:
-    """Pedal state per frame: the log's brake value, else the EEG pedal channel at the scored instant."""
+    """Pedal state per frame: the log's brake value, else the EEG pedal channel at the scored sample `end`."""
     brake = frames["brake"].to_numpy(dtype=np.float64)
     missing = ~np.isfinite(brake)
     if missing.any():
@@ -399,7 +410,15 @@ def _i_brake(recording, frames: pd.DataFrame, end: np.ndarray) -> np.ndarray:
                 f"{recording.key}: expected a brake pedal in the frame log or an EEG brake channel, got neither "
                 f"for {int(missing.sum())} frames"
             )
-        brake = np.where(missing, np.asarray(eeg, dtype=np.float64)[end], brake)
+        eeg = np.asarray(eeg, dtype=np.float64)
+        outside = missing & ((end < 0) | (end >= eeg.size))
+        if outside.any():
+            raise ValidationError(
+                f"{recording.key}: expected a brake value in the frame log for frames outside the EEG recording, "
+                f"got {int(outside.sum())} such frames without one (the EEG brake channel cannot say what the "
+                "pedal did there)"
+            )
+        brake = np.where(missing, eeg[np.clip(end, 0, eeg.size - 1)], brake)
     return (brake > PEDAL_THRESHOLD).astype(np.int8)
 
 
@@ -434,9 +453,9 @@ def read_labels(path) -> pd.DataFrame:
         raise DataFormatError(f"{path}: labels file not found")
     try:
         if fmt == "csv":
-            df = pd.read_csv(path, dtype={"subject": str, "session": str, "run": str, "quality": str, "model": str},
-                             keep_default_na=False, na_values={"p_eeg": [""]})  # fmt: skip
-            return df.astype({"i_eeg": np.int8, "i_brake": np.int8})
+            text = {c: str for c in ("subject", "session", "run", "quality", "model", "fused_quality", "fused_model")}
+            df = pd.read_csv(path, dtype=text, keep_default_na=False, na_values={"p_eeg": [""], "p_fused": [""]})
+            return df.astype({c: np.int8 for c in ("i_eeg", "i_brake", "i_fused") if c in df.columns})
         return pd.read_parquet(path)
     except (ValueError, OSError, KeyError) as exc:  # pyarrow and pandas errors for corrupt or foreign files
         raise DataFormatError(f"{path}: cannot read labels ({exc})") from None
@@ -518,6 +537,8 @@ def label_dataset(
 
     out = Path(out)
     label_format(out)
+    if out.is_dir():
+        raise ValidationError(f"out: expected a labels file to write, got the directory {out}")
     recordings = list(recordings)
     if not recordings:
         raise ValidationError("recordings: expected at least one, got none")
@@ -548,8 +569,11 @@ def label_dataset(
     def shipped(m, sc):
         return sc if in_process or sc is None else (os.fspath(m) if not is_url(m) else m)
 
+    # workers load the models by path or URL; the identities make sure they score with what the digests name
+    identities = tuple(None if sc is None else _identity_digest(sc) for sc in (scorer, fused))
     tasks = [(recordings[i], shipped(model, scorer), api_key, int(batch_size), float(tolerance_ms),
-              in_process and progress, calibration_s, shipped(fused_model, fused)) for i in todo]  # fmt: skip
+              in_process and progress, calibration_s, shipped(fused_model, fused), identities)
+             for i in todo]  # fmt: skip
 
     def checkpoint(j: int, labels: pd.DataFrame) -> None:
         write_labels(labels, parts[todo[j]])
@@ -573,18 +597,28 @@ def _n_cpus() -> int:
     return len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1
 
 
+def _identity_digest(scorer) -> str:
+    return hashlib.sha256(scorer.identity().encode()).hexdigest()
+
+
 _WORKER_SCORERS: dict = {}
 
 
 def _label_task(task) -> pd.DataFrame:
-    """Worker side of :func:`label_dataset`: label one recording (the model is loaded once per process)."""
-    rec, model, api_key, batch_size, tolerance_ms, progress, calibration_s, fused = task
+    """Worker side of :func:`label_dataset`: label one recording (the models are loaded once per process, and
+    again when the run's models are others, e.g. a bundle retrained into the same folder)."""
+    rec, model, api_key, batch_size, tolerance_ms, progress, calibration_s, fused, identities = task
     if isinstance(model, str) or isinstance(fused, str):
-        key = (model if isinstance(model, str) else None, fused if isinstance(fused, str) else None, api_key)
+        key = (model if isinstance(model, str) else None, fused if isinstance(fused, str) else None, api_key,
+               identities)
         if key not in _WORKER_SCORERS:
             _WORKER_SCORERS.clear()
-            _WORKER_SCORERS[key] = tuple(as_scorer(m, api_key=api_key) if isinstance(m, str) else m
-                                         for m in (model, fused))
+            loaded = tuple(as_scorer(m, api_key=api_key) if isinstance(m, str) else m for m in (model, fused))
+            for given, sc, want in zip((model, fused), loaded, identities):
+                if isinstance(given, str) and _identity_digest(sc) != want:
+                    raise ModelError(f"model: expected {given} to stay the model this labeling run started "
+                                     "with, got another (was it replaced during the run?); label again")
+            _WORKER_SCORERS[key] = loaded
         model, fused = _WORKER_SCORERS[key]
     return label_frames(rec, model, batch_size=batch_size, tolerance_ms=tolerance_ms, progress=progress,
                         calibration_s=calibration_s, fused_model=fused)

@@ -151,6 +151,11 @@ def test_i_brake_follows_the_pedal_log_or_the_eeg_pedal(labels, recordings, bund
     np.testing.assert_array_equal(from_eeg["i_brake"], (rec.aux("brake")[ends] > PEDAL_THRESHOLD).astype(np.int8))
     # the two pedal paths agree except within a frame of each crossing
     assert (from_eeg["i_brake"] != labels["i_brake"]).mean() < 0.01
+    # beyond the recording the EEG pedal says nothing: a frame there needs the log's value
+    late = pd.concat([frames, frames.tail(1).assign(frame=frames["frame"].max() + 1, t_sim=rec.duration_s + 60.0)])
+    with pytest.raises(ValidationError, match="1 such frames without one"):
+        label_frames(rec, bundle, frames=late.assign(brake=np.nan), alignment=bb.align(rec))
+    assert label_frames(rec, bundle, frames=late, alignment=bb.align(rec))["i_brake"].iloc[-1] == 0
 
 
 def test_refusals(recordings, bundle):
@@ -195,14 +200,19 @@ def test_calibrated_labels_over_http_equal_in_process(tmp_path, recordings):
     save_to_registry(model, tmp_path / "registry", "cal")
     rec = recordings[0]
     local = label_frames(rec, model, alignment=bb.align(rec))
-    assert model.driver is not None  # label calibrated the bundle to rec's driver
+    assert model.driver is None  # label calibrated its own copy: the caller's bundle is as it was
+    longer = label_frames(rec, model, alignment=bb.align(rec), calibration_s=100.0)
+    assert not np.allclose(local["p_eeg"], longer["p_eeg"], equal_nan=True)  # seconds beyond the card's count
     uncalibrated = label_frames(rec, model, alignment=bb.align(rec), calibration_s=0)
     assert not np.allclose(local["p_eeg"], uncalibrated["p_eeg"], equal_nan=True)
     with LiveServer(create_app(registry=tmp_path / "registry")) as srv:
         remote = label_frames(rec, f"http://127.0.0.1:{srv.port}/v1/models/cal", alignment=bb.align(rec),
                               batch_size=2000)
+        remote_longer = label_frames(rec, f"http://127.0.0.1:{srv.port}/v1/models/cal", alignment=bb.align(rec),
+                                     calibration_s=100.0)
     pd.testing.assert_frame_equal(remote.drop(columns=["p_eeg"]), local.drop(columns=["p_eeg"]))
     np.testing.assert_allclose(remote["p_eeg"], local["p_eeg"], rtol=1e-6, atol=1e-9)
+    np.testing.assert_allclose(remote_longer["p_eeg"], longer["p_eeg"], rtol=1e-6, atol=1e-9)
 
 
 # ---------------------------------------------------------------------------------------- files and runs
@@ -237,6 +247,33 @@ def test_dataset_labels_in_order_and_resume_reuses_parts(tmp_path, recordings, b
     again = label_dataset(recordings, bundle_dir, out2, n_jobs=2, progress=False)
     assert (again["p_eeg"] == 0.123456).sum() == 1
     pd.testing.assert_frame_equal(again.drop(columns="p_eeg"), full.drop(columns="p_eeg"))
+
+
+def test_worker_reloads_a_model_replaced_in_its_folder(tmp_path, recordings, bundle_dir):
+    """A worker process outlives a run: a bundle retrained into the same folder must not score with the old one."""
+    import json
+    import shutil
+
+    from bci_brake.labeling import _WORKER_SCORERS, _identity_digest, _label_task, as_scorer
+    from bci_brake.validation import ModelError
+
+    path = tmp_path / "model"
+    shutil.copytree(bundle_dir, path)
+    rec = recordings[0]
+
+    def task(identity):
+        return (rec, str(path), None, 4096, 5.0, False, None, None, (identity, None))
+
+    first = _label_task(task(_identity_digest(as_scorer(str(path)))))
+    card = json.loads((path / "card.json").read_text())
+    card["threshold"] = 0.999999
+    (path / "card.json").write_text(json.dumps(card))  # "retrained": another card in the same folder
+    new_identity = _identity_digest(as_scorer(str(path)))
+    second = _label_task(task(new_identity))
+    assert first["i_eeg"].sum() > 0 and second["i_eeg"].sum() < first["i_eeg"].sum()
+    _WORKER_SCORERS.clear()
+    with pytest.raises(ModelError, match="stay the model this labeling run started with"):
+        _label_task(task("0" * 64))
 
 
 def _cli(*args, **kw) -> subprocess.Popen:

@@ -4,6 +4,7 @@ bundles, labels and the online comparison with the pedal."""
 from __future__ import annotations
 
 import numpy as np
+import pandas as pd
 import pytest
 
 import bci_brake as bb
@@ -150,7 +151,7 @@ def test_emg_envelope_detects_simulated_emergencies(sim_recordings):
     assert roc_auc(np.r_[np.ones(p_press.size), np.zeros(p_far.size)], np.r_[p_press, p_far]) > 0.9
 
 
-def test_label_frames_keeps_p_eeg_for_eeg_and_adds_fused_columns(sim_recordings, sim_dataset):
+def test_label_frames_keeps_p_eeg_for_eeg_and_adds_fused_columns(sim_recordings, tmp_path):
     from bci_brake.labeling import FUSED_COLUMNS, LABEL_COLUMNS, label_frames
 
     train, rec = sim_recordings[:2], sim_recordings[2]
@@ -167,6 +168,18 @@ def test_label_frames_keeps_p_eeg_for_eeg_and_adds_fused_columns(sim_recordings,
     np.testing.assert_array_equal(labels["p_eeg"].to_numpy(), alone["p_eeg"].to_numpy())
     assert (labels["fused_model"] == emg.key).all() and labels["p_fused"].notna().mean() > 0.9
     assert set(np.unique(labels["i_fused"])) <= {0, 1}
+    assert set(labels["fused_quality"]) <= {"ok", "artifact", "insufficient_context", "outside_recording"}
+    assert labels.loc[labels["fused_quality"].isin(["ok", "artifact"]), "p_fused"].notna().all()
+    assert labels.loc[~labels["fused_quality"].isin(["ok", "artifact"]), "p_fused"].isna().all()
+    # CSV holds the same table, fused columns included (an unscored frame's p_fused reads back as NaN)
+    from bci_brake.labeling import read_labels, write_labels
+
+    odd = labels.copy()
+    odd.loc[:2, ["p_fused", "fused_quality"]] = [np.nan, "outside_recording"]
+    back = read_labels(write_labels(odd, tmp_path / "fused.csv"))
+    pd.testing.assert_frame_equal(back, read_labels(write_labels(odd, tmp_path / "fused.parquet")),
+                                  check_dtype=False)
+    assert back["p_fused"].dtype == np.float64 and back["i_fused"].dtype == np.int8
 
 
 def test_label_cli_refuses_a_fusion_model_in_one_line(sim_recordings, tmp_path, capsys):

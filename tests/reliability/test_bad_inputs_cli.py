@@ -62,6 +62,8 @@ CASES = {
     # label
     "label: output of unknown format": (["label", "{sim}", "--model", "{bundle}", "--out", "{dir}/labels.txt"],
                                         "out: expected a .parquet or .csv file name, got 'labels.txt'"),
+    "label: output is a directory": (["label", "{sim}", "--model", "{bundle}", "--out", "{dir}/made.parquet",
+                                      "--subjects", "01"], "out: expected a labels file to write, got the directory"),
     "label: missing model": (["label", "{sim}", "--model", "{dir}/nomodel", "--out", "{dir}/l.parquet"],
                              "nomodel: expected a model bundle directory, got nothing"),
     "label: model dir without a card": (["label", "{sim}", "--model", "{dir}", "--out", "{dir}/l.parquet"],
@@ -106,6 +108,7 @@ def places(tmp_path, sim_dataset, rel_registry):
     work = tmp_path / "work"
     work.mkdir()
     (work / "notes.txt").write_text("not a recording\n")
+    (work / "made.parquet").mkdir()
     tampered = tmp_path / "tampered"
     import shutil
 
