@@ -175,6 +175,9 @@ def json_samples(value, name: str, ndim: int) -> np.ndarray:
     except (ValueError, TypeError):
         raise ValidationError(f"{name}: expected a rectangular {ndim}-D array of numbers, got ragged lists") from None
     if X.dtype.kind in "iuf":
+        # numpy turns booleans among numbers into 0/1; the fast path's arrays hold none (it refuses them)
+        if not isinstance(value, np.ndarray) and any(type(v) is bool for v in np.asarray(value, dtype=object).flat):
+            raise ValidationError(f"{name}: expected JSON numbers, got booleans among them")
         return X.astype(np.float64, copy=False)
     # object arrays come from nulls or integers beyond int64; bool is an int subclass, hence the exact types
     if X.dtype.kind == "O" and all(v is None or type(v) in (int, float) for v in X.flat):
@@ -219,6 +222,11 @@ def windows_from_json(body: bytes, bundle) -> tuple[np.ndarray, str]:
         X = X[np.newaxis]
     index = channel_index(doc["ch_names"], bundle.input_ch_names, n_rows=X.shape[1])
     if index is not None:
+        # checked as sent: every sent row (used or not, as the stream does), named as the client named it
+        if not np.isfinite(X).all():
+            w, c, t = np.argwhere(~np.isfinite(X))[0]
+            raise ValidationError(f"{name}: expected finite values, got NaN/Inf (first at window {w}, channel "
+                                  f"{doc['ch_names'][c]!r} (row {c} as sent), sample {t})")
         X = X[:, index]
     return to_volts(X, units, name=name), name
 
@@ -256,6 +264,8 @@ def _read_npy(body: bytes) -> np.ndarray:
         ) from None
     if dtype.kind != "f":
         raise ValidationError(f"windows: expected float32 or float64 samples, got {dtype}")
+    if any(d < 0 for d in shape):
+        raise ValidationError(f"body: expected an array shape of non-negative dimensions, got {tuple(shape)}")
     expected = math.prod(shape) * dtype.itemsize
     got = len(body) - header_end
     if got != expected:

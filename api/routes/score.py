@@ -77,7 +77,7 @@ def _score(served, content_type: str, body: bytes, sfreq: float | None, units: s
             )
         X, field = windows_from_json(body, bundle)
     else:
-        X, field = windows_from_npy(body, sfreq, units or NPY_DEFAULT_UNITS, bundle), "windows"
+        X, field = windows_from_npy(body, sfreq, NPY_DEFAULT_UNITS if units is None else units, bundle), "windows"
     result = bundle.score(X, name=field)
     out = {
         "model": served.ref,

@@ -52,6 +52,8 @@ router = APIRouter(prefix="/v1", tags=["streaming"])
 
 START_FIELDS = ("sfreq", "ch_names", "step_s", "units", "dtype", "calibration_s")
 DTYPES = {"float32": np.float32, "float64": np.float64}
+#: Longest scoring step a stream may ask for (s): one score a minute.
+MAX_STEP_S = 60.0
 #: Seconds a client has to send its start message.
 START_TIMEOUT_S = 10.0
 #: More windows than this due in one chunk are scored in the thread pool, not on the event loop.
@@ -100,10 +102,12 @@ class StreamSession:
         self.units = start.get("units", JSON_DEFAULT_UNITS)
         volts_per_unit(self.units)
         dtype = start.get("dtype", "float32")
-        if dtype not in DTYPES:
+        if not isinstance(dtype, str) or dtype not in DTYPES:
             raise ValidationError(f"dtype: expected one of {', '.join(DTYPES)}, got {dtype!r}")
         self.dtype = np.dtype(DTYPES[dtype])
         step_s = check_positive(start.get("step_s", bundle.window_spec.step_s), "step_s")
+        if step_s > MAX_STEP_S:
+            raise ValidationError(f"step_s: expected at most {MAX_STEP_S:g} s between scores, got {step_s:g}")
         step = int(round(step_s * self.sfreq))
         if step < 1:
             raise ValidationError(f"step_s: expected at least one sample ({1 / self.sfreq:g} s), got {step_s:g}")
@@ -253,5 +257,12 @@ async def stream(websocket: WebSocket, name: str) -> None:
             pass
     except WebSocketDisconnect:
         pass  # the client went away; its session goes with this frame
+    except Exception:  # a bug, not the client's doing: say so (1011) rather than drop the connection
+        log.exception("stream %s failed", served.ref)
+        try:
+            await _send_error(websocket, RuntimeError("internal server error"))
+            await websocket.close(code=1011)
+        except (WebSocketDisconnect, RuntimeError):
+            pass
     finally:
         gauge.dec()

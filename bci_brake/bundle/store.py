@@ -223,7 +223,7 @@ def _version_dirs(registry: Path, name: str) -> list[int]:
     folder = Path(registry) / check_model_name(name)
     if not folder.is_dir():
         return []
-    return sorted(int(p.name) for p in folder.iterdir() if p.is_dir() and p.name.isdigit() and int(p.name) > 0)
+    return sorted(int(p.name) for p in folder.iterdir() if p.is_dir() and _is_version(p.name))
 
 
 def registry_versions(registry, name: str) -> list[int]:
@@ -237,6 +237,11 @@ def next_version(registry, name: str) -> int:
     return versions[-1] + 1 if versions else 1
 
 
+def _is_version(text: str) -> bool:
+    """A positive integer in ASCII digits ("²" is a digit to ``str.isdigit`` but no number to ``int``)."""
+    return text.isascii() and text.isdigit() and int(text) > 0
+
+
 def parse_ref(ref: str) -> tuple[str, int | None]:
     """Split ``"name"`` or ``"name@version"``; raise ValidationError for bad names or versions."""
     if not isinstance(ref, str):
@@ -245,7 +250,7 @@ def parse_ref(ref: str) -> tuple[str, int | None]:
     check_model_name(name)
     if not sep:
         return name, None
-    if not version.isdigit() or int(version) < 1:
+    if not _is_version(version):
         raise ValidationError(f"model version: expected a positive integer, got {version!r}")
     return name, int(version)
 

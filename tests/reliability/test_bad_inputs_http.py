@@ -67,6 +67,13 @@ def body(uv, names, **fields) -> bytes:
     return orjson.dumps({k: v for k, v in doc.items() if v is not ...})
 
 
+def _with_sample(uv, value):
+    """`uv` (n, channels, times) with `value` (a JSON null, a boolean) at window 0, row 0, sample 5."""
+    out = np.asarray(uv).astype(object)
+    out[0, 0, 5] = value
+    return out
+
+
 def _rename(names, i, new):
     names = list(names)
     names[i] = new
@@ -95,6 +102,8 @@ CASES = {
                                    "expected JSON numbers, got strings"),
     "booleans as samples": (lambda uv, n, X: (body(uv > 0, n), JSON, {}), 422, "windows",
                             "expected JSON numbers, got booleans"),
+    "a boolean among the samples": (lambda uv, n, X: (body(_with_sample(uv, True), n), JSON, {}), 422, "windows",
+                                    "expected JSON numbers, got booleans among them"),
     "objects as samples": (lambda uv, n, X: (body(np.full((2, 60, 200), None), n).replace(b"null", b'{"v":1}'), JSON,
                                              {}), 422, "windows", "expected JSON numbers, got non-numeric values"),
     "sfreq 200.5": (lambda uv, n, X: (body(uv, n, sfreq=200.5), JSON, {}), 422, "sfreq",
@@ -113,6 +122,12 @@ CASES = {
     "nV values declared µV": (lambda uv, n, X: (body(uv * 1e3, n, units="uV"), JSON, {}), 422, "windows",
                               "were microvolts passed as volts"),
     # channels
+    "NaN in a channel the model does not read": (
+        lambda uv, n, X: (body(np.concatenate([uv, np.full((2, 1, 200), None)], 1), [*n, "X1"]), JSON, {}), 422,
+        "windows", "expected finite values, got NaN/Inf (first at window 0, channel 'X1' (row 60 as sent), sample 0)"),
+    "NaN named as sent, channels reversed": (
+        lambda uv, n, X: (body(_with_sample(uv[:, ::-1], None), n[::-1]), JSON, {}), 422, "windows",
+        "(first at window 0, channel 'O2' (row 0 as sent), sample 5)"),
     "Cz twice under two spellings": (lambda uv, n, X: (body(uv, _rename(n, 0, "CZ")), JSON, {}), 422, "ch_names",
                                      "expected unique names, got duplicates Cz"),
     "numbered electrodes": (lambda uv, n, X: (body(uv, [f"E{i}" for i in range(60)]), JSON, {}), 422, "ch_names",
@@ -147,6 +162,10 @@ CASES = {
                                                                     "'shape': (10000, 10000, 10000), }", b"\0" * 64),
                                                          NPY, {"sfreq": 200}),
                                        422, "body", "expected 4000000000000 bytes of array data"),
+    "npy negative dimensions": (lambda uv, n, X: (forged_npy("{'descr': '<f8', 'fortran_order': False, "
+                                                            "'shape': (-2, -60, 200), }", X.astype("<f8").tobytes()),
+                                                 NPY, {"sfreq": 200}),
+                                422, "body", "expected an array shape of non-negative dimensions, got (-2, -60, 200)"),
     "npy header not a dict": (lambda uv, n, X: (forged_npy("[1, 2, 3]"), NPY, {"sfreq": 200}), 422, "body",
                               "expected an array in .npy format"),
     "npy plain bytes": (lambda uv, n, X: (b"\x00\x01" * 100, NPY, {"sfreq": 200}), 422, "body",
@@ -159,6 +178,8 @@ CASES = {
     "npy sfreq inf": (lambda uv, n, X: (npy(X), NPY, {"sfreq": "inf"}), 422, "sfreq", "expected a positive number"),
     "npy sfreq 1e400": (lambda uv, n, X: (npy(X), NPY, {"sfreq": "1e400"}), 422, "sfreq", "expected a positive number"),
     "npy sfreq 0": (lambda uv, n, X: (npy(X), NPY, {"sfreq": "0"}), 422, "sfreq", "expected a positive number, got 0"),
+    "npy units empty": (lambda uv, n, X: (npy(X), NPY, {"sfreq": 200, "units": ""}), 422, "units",
+                        "expected one of V, mV, uV"),
     "npy units in the body's place": (lambda uv, n, X: (npy(X), NPY, {"sfreq": 200, "units": "counts"}), 422, "units",
                                       "expected one of V, mV, uV"),
     # content types and sizes
@@ -247,6 +268,7 @@ BAD_REFS = {
     "riemann@..": (422, "model version: expected a positive integer, got '..'"),
     "riemann@1@1": (422, "model version: expected a positive integer, got '1@1'"),
     "riemann@-1": (422, "model version: expected a positive integer"),
+    "riemann@²": (422, "model version: expected a positive integer, got '²'"),  # a digit to str.isdigit
     "riemann@2": (404, "version: expected one of 1 for riemann, got 2"),
     "nope": (404, "model: expected one of backup, riemann, got 'nope'"),
 }
@@ -285,6 +307,7 @@ def _stray_files(root):
     (root / "README.txt").write_text("not a model")
     (root / "riemann" / "notes").mkdir()
     (root / "riemann" / "0").mkdir()
+    (root / "riemann" / "²").mkdir()
     (root / "..hidden").mkdir()
 
 

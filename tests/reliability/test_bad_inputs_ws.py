@@ -76,6 +76,9 @@ START_CASES = {
     "negative step": (lambda n: _start(n, step_s=-0.05), "step_s: expected a positive number"),
     "step as text": (lambda n: _start(n, step_s="often"), "step_s: expected a positive number, got 'often'"),
     "float16 chunks": (lambda n: _start(n, dtype="float16"), "dtype: expected one of float32, float64, got 'float16'"),
+    "dtype as a list": (lambda n: _start(n, dtype=["float32"]),
+                        "dtype: expected one of float32, float64, got ['float32']"),
+    "step of 10^307 s": (lambda n: _start(n, step_s=1e307), "step_s: expected at most 60 s between scores, got 1e+307"),
     "dtype null": (lambda n: _start(n, dtype=None), "dtype: expected one of float32, float64, got None"),
     "units null": (lambda n: _start(n, units=None), "units: expected one of V, mV, uV"),
     "megavolts": (lambda n: _start(n, units="MV"), "units: expected one of V, mV, uV"),
@@ -174,6 +177,7 @@ def test_a_client_that_never_starts_is_closed(client, monkeypatch):
     ("riemann@0", 422, "model version: expected a positive integer"),
     ("riemann@2", 404, "version: expected one of 1 for riemann, got 2"),
     ("backup@x", 422, "model version: expected a positive integer, got 'x'"),
+    ("riemann@²", 422, "model version: expected a positive integer, got '²'"),
 ])
 def test_bad_model_names_are_refused_at_the_handshake(client, ref, status, fragment):
     with pytest.raises(WebSocketDenialResponse) as denied:
