@@ -23,7 +23,7 @@ def evaluate(
     ),
     subjects: str = typer.Option(None, help="Comma-separated subjects to evaluate (default all)."),
     n_jobs: int = typer.Option(None, "--n-jobs", min=1, help="Local fold processes (default: CPU cores)."),
-    seed: int = typer.Option(0, help="Random state of training and of the chance permutations."),
+    seed: int = typer.Option(0, help="Random state of training and of the chance surrogates."),
     no_baseline: bool = typer.Option(False, "--no-baseline", help="Do not add the lda-haufe baseline."),
     blocks: int = typer.Option(5, min=2, help="within: chronological blocks per subject."),
     gap_s: float = typer.Option(None, "--gap-s", min=0.0, help="within: train/test gap in s (default window length)."),
@@ -36,7 +36,7 @@ def evaluate(
     cusum_ref: float = typer.Option(0.0, "--cusum-ref", min=0.0, max=0.999,
                                     help="online: accumulate the log-odds above this probability (Page's CUSUM) "
                                          "before thresholding; 0 = off."),
-    permutations: int = typer.Option(200, min=1, help="Label permutations per fold for the chance level."),
+    permutations: int = typer.Option(200, min=1, help="Label surrogates (circular shifts) per fold for the chance level."),
     device: str = typer.Option(
         None, help="CNN pipelines: auto (CUDA when available, else CPU), cpu or cuda for training and scoring."
     ),
@@ -86,7 +86,8 @@ def evaluate(
     typer.echo(f"{scheme}: {s['data']['n_subjects']} subjects, {s['n_folds']} folds per pipeline "
                f"({s['n_folds_cached']} from the cache)")
     for name, e in s["pipelines"].items():
-        line = (f"  {name:<20} AUC {e['auc_mean']:.3f} ± {_f(e['auc_sd'])}  (chance {e['chance_auc_95_mean']:.3f})"
+        line = (f"  {name:<20} AUC {e['auc_mean']:.3f} ± {_f(e['auc_sd'])}  (chance of the mean "
+                f"{_f(e['chance_auc_95_of_mean'])}, of one subject {e['chance_auc_95_mean']:.3f})"
                 f"  bal. acc. {e['balanced_accuracy_mean']:.3f}")
         if plan.scores_traces:
             line += (f"  before the pedal {e['before_pedal_pct']:.0f}% (an alarm in the detection window "

@@ -23,6 +23,7 @@ from .results import (
     COLUMNS,
     RecordingTruth,
     add_calibration,
+    add_chance_of_mean,
     add_event_level,
     add_pooled_leads,
     fold_rows,
@@ -108,7 +109,7 @@ def evaluate(
     spec : WindowSpec, optional
         Training/test windows (default ``WindowSpec()``, the shipped pipelines' windows).
     random_state : int
-        Seed of training and of the chance permutations.
+        Seed of training and of the chance surrogates.
     progress : bool
         Progress bars.
     command : str, optional
@@ -121,7 +122,7 @@ def evaluate(
         Scheme options with a scheme *name* (see the scheme classes; None: the scheme's default; options of
         other schemes are ignored): ``within`` blocks per subject and train/test gap (s, default the raw window
         length); ``cross``/``online`` GroupKFold folds over subjects instead of leave-one-subject-out;
-        ``online`` trace step (s) and alarm rule; label permutations per fold and subject for the chance level.
+        ``online`` trace step (s) and alarm rule; label surrogates (circular shifts) per fold and subject for the chance level.
         A scheme object carries its own: any of these beside one is a :class:`~bci_brake.validation.ConfigError`.
     report : bool
         Write ``report.html`` and the figures (with `out`).
@@ -282,6 +283,7 @@ def _summary(cut: _Cut, results: pd.DataFrame, details: dict, configs: dict, set
              scheme: EvaluationScheme, spec: WindowSpec, random_state: int) -> dict:
     """:func:`~.results.summarize` plus the trace metrics (when scored), the scheme and its settings."""
     summary = summarize(results, scheme)
+    add_chance_of_mean(summary, details)
     if scheme.scores_traces:
         add_pooled_leads(summary, details)
         add_event_level(summary, details, results, scheme.rule, random_state)
@@ -407,6 +409,7 @@ def _pool(by_subject: dict, subject: str, d: dict) -> None:
     cur = by_subject[subject]
     cur["y"] = np.concatenate([cur["y"], d["y"]])
     cur["p"] = np.concatenate([cur["p"], d["p"]])
+    cur["null_auc"] = cur["null_auc"] + d["null_auc"]
 
 
 def _safe(name: str) -> str:

@@ -39,7 +39,7 @@ def _subject_bars(table: pd.DataFrame, height: float):
 
 
 def subject_auc_figure(auc: pd.DataFrame, chance: pd.DataFrame):
-    """Grouped bars of per-subject AUC per pipeline, with each subject's permutation chance level.
+    """Grouped bars of per-subject AUC per pipeline, with each subject's chance level.
 
     Parameters
     ----------
@@ -49,7 +49,7 @@ def subject_auc_figure(auc: pd.DataFrame, chance: pd.DataFrame):
     fig, ax, x = _subject_bars(auc, 3.8)
     level = chance.mean(axis=1).to_numpy(float)
     ax.hlines(level, x - 0.45, x + 0.45, colors="k", linestyles="-", linewidth=1.5,
-              label="chance (95th pct. of label permutations)")
+              label="chance (95th pct. of circularly shifted labels)")
     ax.axhline(0.5, color="0.5", linestyle="--", linewidth=1, label="theoretical chance 0.5")
     ax.set_ylim(0.3, 1.0)
     ax.set_ylabel("ROC-AUC")

@@ -1,4 +1,5 @@
-"""Offline and pseudo-online metrics: ROC-AUC, balanced accuracy, permutation chance, and detections on score traces.
+"""Offline and pseudo-online metrics: ROC-AUC, balanced accuracy, chance by circular shifts, and detections on score
+traces.
 
 Offline metrics score labelled windows. Online metrics score a *trace* — the bundle's probability every step
 (50 ms) over a whole recording, as a live session sees it — against the recording's emergencies:
@@ -61,36 +62,49 @@ def balanced_accuracy(y: np.ndarray, p: np.ndarray, threshold: float) -> float:
     return float((pred[y == 1].mean() + (~pred[y == 0]).mean()) / 2)
 
 
-def chance_auc(
-    y: np.ndarray, p: np.ndarray, n_permutations: int = 200, quantile: float = 0.95, random_state: int = 0
-) -> float:
-    """The `quantile` of the AUC under random relabelling of the test windows (scores fixed).
+def shifted_aucs(y: np.ndarray, p: np.ndarray, t: np.ndarray, n_permutations: int = 200,
+                 random_state: int = 0) -> np.ndarray:
+    """AUCs under circular shifts of the labels along time: the null of a classifier that knows nothing.
 
-    An AUC above it is unlikely (p < 1 - quantile) for a classifier that knows nothing; with few targets it
-    lies well above the theoretical 0.5.
+    The windows are put in time order and the label sequence is rotated by a random offset (between a tenth and
+    nine tenths of its length), scores fixed. The windows of one emergency and overlapping normal-driving
+    windows move together, so the surrogates keep the correlation between neighbouring windows that a
+    shuffle of single windows destroys (which makes a shuffled chance level too low).
 
     Parameters
     ----------
     y, p : ndarray, shape (n,)
         Test labels and scores.
+    t : ndarray, shape (n,)
+        Each window's time (s); ties keep their given order.
     n_permutations : int
-        Label permutations.
-    quantile : float
-        In (0, 1).
+        Surrogates.
     random_state : int
-        Seed of the permutations.
+        Seed of the offsets.
+
+    Returns
+    -------
+    aucs : ndarray, shape (n_permutations,)
+        NaN when `y` has one class only.
     """
     y, p = _check_pair(y, p)
+    t = np.asarray(t, dtype=float)
+    if t.shape != y.shape:
+        raise ValidationError(f"t: expected one time per label ({y.size}), got {t.size}")
     n1 = int(y.sum())
     n0 = y.size - n1
     if n1 == 0 or n0 == 0:
-        return float("nan")
-    rng = np.random.default_rng(random_state)
-    ranks = stats.rankdata(p)
-    # a permutation of the labels is a random choice of which n1 ranks belong to the "targets"
-    perm = rng.permuted(np.tile(y.astype(bool), (n_permutations, 1)), axis=1)
-    aucs = ((perm * ranks).sum(axis=1) - n1 * (n1 + 1) / 2) / (n1 * n0)
-    return float(np.quantile(aucs, quantile))
+        return np.full(int(n_permutations), np.nan)
+    order = np.argsort(t, kind="stable")
+    ranks = stats.rankdata(p[order])
+    yb = y[order].astype(bool)
+    n = y.size
+    lo, hi = max(1, n // 10), max(1, n - n // 10)
+    offsets = np.random.default_rng(random_state).integers(lo, hi, size=int(n_permutations), endpoint=True)
+    # rank sum of the labels rotated by k = sum of the ranks rotated by -k at the fixed label positions
+    pos = np.flatnonzero(yb)
+    sums = np.array([ranks[(pos + k) % n].sum() for k in offsets])
+    return (sums - n1 * (n1 + 1) / 2) / (n1 * n0)
 
 
 def roc_points(y: np.ndarray, p: np.ndarray, fpr_grid: np.ndarray) -> np.ndarray:
@@ -706,7 +720,7 @@ __all__ = [
     "alarm_times",
     "auc_over_time",
     "balanced_accuracy",
-    "chance_auc",
+    "shifted_aucs",
     "detection_at_budgets",
     "event_curves",
     "in_intervals",

@@ -160,7 +160,8 @@ def summary_table(summary: Mapping, scheme: EvaluationScheme | str) -> pd.DataFr
             "pipeline": name,
             "subjects": e["n_subjects"],
             "AUC (mean ± sd)": _pm(e["auc_mean"], e["auc_sd"]),
-            "chance AUC (95th pct.)": _pm(e["chance_auc_95_mean"], None),
+            "chance of the mean AUC (95th pct.)": _pm(e.get("chance_auc_95_of_mean"), None),
+            "chance AUC of one subject (mean of 95th pct.)": _pm(e["chance_auc_95_mean"], None),
             "balanced accuracy": _pm(e["balanced_accuracy_mean"], e["balanced_accuracy_sd"]),
             "threshold (mean)": _pm(e["threshold_mean"], None),
             "fit s / fold": _pm(e["fit_s_per_fold"], None, "{:.1f}"),
@@ -313,7 +314,7 @@ def write_evaluation_report(out, results: pd.DataFrame, summary: Mapping, detail
     figs = [
         ReportFigure("subject-auc", "Per-subject AUC per pipeline",
                      "Bars: ROC-AUC of the held-out windows per subject (mean over its folds). Black ticks: the "
-                     "95th percentile of the AUC under label permutation (chance); dashed: 0.5.",
+                     "95th percentile of the AUC with the labels circularly shifted in time (chance); dashed: 0.5.",
                      F.subject_auc_figure(auc, chance)),
         ReportFigure("roc", "ROC curves", "Per pipeline, mean ± sd over subjects of the test-window ROC curve.",
                      F.roc_figure(details)),

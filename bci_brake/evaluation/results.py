@@ -27,7 +27,6 @@ from .metrics import (
     EventTrace,
     auc_over_time,
     balanced_accuracy,
-    chance_auc,
     detection_at_budgets,
     event_curves,
     lead_summary,
@@ -35,6 +34,7 @@ from .metrics import (
     operating_points,
     roc_auc,
     scores_at,
+    shifted_aucs,
     threshold_grid,
 )
 from .schemes import ONLINE_COLUMNS, EvaluationScheme, Fold, as_scheme
@@ -151,7 +151,7 @@ def fold_rows(
     rule : DetectionRule
         Alarm rule of the traces.
     n_permutations : int
-        Label permutations for the chance AUC.
+        Label surrogates (circular shifts) for the chance AUC.
     random_state : int
 
     Returns
@@ -168,20 +168,22 @@ def fold_rows(
     subj = np.asarray(test["subject"], dtype=object)
     y_all = np.asarray(test["y"], dtype=int)
     p_all = np.asarray(test["p"], dtype=float)
+    t_all = np.asarray(test["t"], dtype=float)
     thr = float(res["threshold"])
     rows, details = [], {}
     for s in fold.test_subjects:
         m = subj == s
         y, p = y_all[m], p_all[m]
+        null = shifted_aucs(y, p, t_all[m], n_permutations, random_state=_seed(random_state, pipeline, fold.name, s))
         row = {
             "scheme": scheme.name, "pipeline": pipeline, "subject": s, "fold": fold.name,
             "n_train": int(res["n_train"]), "n_train_targets": int(res["n_train_targets"]),
             "n_test": int(m.sum()), "n_test_targets": int(y.sum()), "auc": roc_auc(y, p),
             "balanced_accuracy": balanced_accuracy(y, p, thr), "threshold": thr,
-            "chance_auc_95": chance_auc(y, p, n_permutations, random_state=_seed(random_state, pipeline, fold.name, s)),
+            "chance_auc_95": float(np.quantile(null, 0.95)) if np.isfinite(null).all() else float("nan"),
             "fit_s": float(res["fit_s"]), "score_s": float(res["score_s"]),
         }
-        detail = {"y": y, "p": p}
+        detail = {"y": y, "p": p, "null_auc": [null]}
         if scheme.scores_traces:
             detail["calibration_carries_evidence"] = res.get("calibration_carries_evidence")  # absent in old caches
             online, extra = _online_subject(s, res["traces"], truths, labels, rule, thr)
@@ -313,6 +315,22 @@ def summarize(results: pd.DataFrame, scheme: EvaluationScheme | str) -> dict:
     units, unit = pairing_units(per_subject["auc"], results[["subject", "fold"]])
     return {"pipelines": pipelines, "stats": pairwise_comparisons(units).to_dict(orient="records"),
             "stats_unit": unit}
+
+
+def add_chance_of_mean(summary: dict, details: dict, quantile: float = 0.95) -> None:
+    """The chance level of each pipeline's mean AUC over subjects (``chance_auc_95_of_mean``).
+
+    A subject's null is the mean over its folds of the folds' surrogate AUCs (:func:`~.metrics.shifted_aucs`),
+    as its AUC is the mean of its folds'; the mean of the subjects' nulls, surrogate by surrogate, is the null
+    of the reported mean. Its `quantile` lies far below the per-subject chance levels' mean
+    (``chance_auc_95_mean``), which suits one subject's AUC, not the mean over subjects.
+    """
+    for name, by_subject in details.items():
+        # a fold with one class has no AUC (and an all-NaN null): the subject's AUC averages the others
+        folds = [[v for v in d["null_auc"] if np.isfinite(v).all()] for d in by_subject.values()]
+        nulls = [np.mean(f, axis=0) for f in folds if f]
+        summary["pipelines"][name]["chance_auc_95_of_mean"] = (
+            float(np.quantile(np.mean(nulls, axis=0), quantile)) if nulls else float("nan"))
 
 
 def add_pooled_leads(summary: dict, details: dict) -> None:
@@ -457,6 +475,7 @@ __all__ = [
     "PEDAL_OFFSETS_S",
     "STIM_OFFSETS_S",
     "RecordingTruth",
+    "add_chance_of_mean",
     "add_event_level",
     "add_pooled_leads",
     "fold_rows",

@@ -73,7 +73,8 @@ class EvaluationScheme(ABC):
     Parameters
     ----------
     n_permutations : int
-        Label permutations per fold and subject for the chance level of the test-window AUC (keyword only).
+        Label surrogates (circular shifts in time) per fold and subject for the chance level of the test-window
+        AUC (keyword only).
 
     Attributes
     ----------

@@ -255,7 +255,7 @@ def truth_of(stim, duration_s, subject="01"):
 
 def fold_result(traces, thr=0.5):
     return {"threshold": thr, "n_train": 10, "n_train_targets": 2, "fit_s": 0.0, "score_s": 0.0,
-            "test": {"subject": ["01", "01"], "y": [0, 1], "p": [0.2, 0.8]}, "traces": traces}
+            "test": {"subject": ["01", "01"], "t": [1.0, 2.0], "y": [0, 1], "p": [0.2, 0.8]}, "traces": traces}
 
 
 def test_fold_rows_use_the_trace_threshold_and_count_other_alarms():

@@ -11,7 +11,7 @@ from bci_brake.evaluation.metrics import (
     alarm_times,
     auc_over_time,
     balanced_accuracy,
-    chance_auc,
+    shifted_aucs,
     lead_summary,
     online_metrics,
     roc_auc,
@@ -33,22 +33,36 @@ def test_auc_and_balanced_accuracy_match_sklearn():
 def test_metrics_are_nan_with_one_class():
     assert np.isnan(roc_auc([1, 1], [0.2, 0.4]))
     assert np.isnan(balanced_accuracy([0, 0], [0.2, 0.4], 0.5))
-    assert np.isnan(chance_auc([0, 0, 0], [0.1, 0.2, 0.3]))
+    assert np.isnan(shifted_aucs([0, 0, 0], [0.1, 0.2, 0.3], [0, 1, 2])).all()
     with pytest.raises(ValidationError, match="expected one score per label"):
         roc_auc([0, 1], [0.5])
 
 
-def test_chance_level_is_a_permutation_quantile():
+def test_chance_surrogates_shift_whole_trials():
+    """Windows of one trial are correlated: circular shifts keep that (a shuffle of single windows would not)."""
     rng = np.random.default_rng(1)
-    y = np.r_[np.ones(20, int), np.zeros(300, int)]
-    p = rng.random(y.size)
-    c = chance_auc(y, p, n_permutations=500, random_state=0)
-    # reference: the same quantity by brute force with sklearn on explicit permutations
-    gen = np.random.default_rng(7)
-    ref = np.quantile([roc_auc_score(gen.permutation(y), p) for _ in range(500)], 0.95)
-    assert abs(c - ref) < 0.03
-    assert 0.55 < c < 0.7  # few targets: the chance line sits well above 0.5
-    assert c == chance_auc(y, p, n_permutations=500, random_state=0)  # seeded
+    per = 4
+    t = np.arange(600) * 0.5
+    y = np.zeros(t.size, int)
+    starts = np.cumsum(rng.integers(10, 35, size=40))  # trials at irregular intervals, as emergencies come
+    for s in starts[starts < t.size - per]:
+        y[s : s + per] = 1
+
+    def null_scores():  # a classifier that knows nothing, with scores correlated over neighbouring windows
+        return np.convolve(rng.normal(size=t.size + 4), np.ones(5) / 5, mode="valid")
+
+    p = null_scores()
+    null = shifted_aucs(y, p, t, n_permutations=500, random_state=0)
+    # each surrogate equals sklearn's AUC of the rotated labels (some rotation in the allowed range)
+    rotations = {round(roc_auc_score(np.roll(y, k), p), 12) for k in range(60, 541)}
+    assert {round(v, 12) for v in null} <= rotations
+    # the true null's 95th percentile (independent classifiers), met by the shifts and missed by a shuffle
+    true = np.quantile([roc_auc_score(y, null_scores()) for _ in range(1000)], 0.95)
+    shuffled = np.quantile([roc_auc_score(rng.permutation(y), p) for _ in range(500)], 0.95)
+    assert abs(np.quantile(null, 0.95) - true) < 0.015 and shuffled < true - 0.02
+    np.testing.assert_array_equal(null, shifted_aucs(y, p, t, n_permutations=500, random_state=0))  # seeded
+    order = rng.permutation(t.size)  # the windows' order does not matter, their times do
+    np.testing.assert_allclose(shifted_aucs(y[order], p[order], t[order], 500, random_state=0), null)
 
 
 def trace(duration_s=60.0, base=0.1):
