@@ -311,7 +311,8 @@ def label_frames(
             fused = as_scorer(fused_model, api_key=api_key, n_threads=n_threads)
             scorers.append((fused, fused_model))
             _check_signals(fused, fused=True)
-            p_fused, fused_quality, end_fused = _score_frames(recording, fused, t_eeg, calibration_s, batch_size, progress)
+            p_fused, fused_quality, end_fused = _score_frames(recording, fused, t_eeg, calibration_s, batch_size,
+                                                              progress)
     finally:
         for sc, given in scorers:
             if isinstance(sc, RemoteScorer) and sc is not given:
@@ -616,6 +617,9 @@ def _label_task(task) -> pd.DataFrame:
             loaded = tuple(as_scorer(m, api_key=api_key) if isinstance(m, str) else m for m in (model, fused))
             for given, sc, want in zip((model, fused), loaded, identities):
                 if isinstance(given, str) and _identity_digest(sc) != want:
+                    for opened in loaded:
+                        if isinstance(opened, RemoteScorer):
+                            opened.close()
                     raise ModelError(f"model: expected {given} to stay the model this labeling run started "
                                      "with, got another (was it replaced during the run?); label again")
             _WORKER_SCORERS[key] = loaded

@@ -36,7 +36,8 @@ def evaluate(
     cusum_ref: float = typer.Option(0.0, "--cusum-ref", min=0.0, max=0.999,
                                     help="online: accumulate the log-odds above this probability (Page's CUSUM) "
                                          "before thresholding; 0 = off."),
-    permutations: int = typer.Option(200, min=1, help="Label surrogates (circular shifts) per fold for the chance level."),
+    permutations: int = typer.Option(200, min=1, help="Label surrogates (circular shifts in time) per fold for the "
+                                                      "chance level."),
     device: str = typer.Option(
         None, help="CNN pipelines: auto (CUDA when available, else CPU), cpu or cuda for training and scoring."
     ),

@@ -32,8 +32,8 @@ def label(
                                         "statistics, without calibrating to each driver."),  # fmt: skip
     progress: bool = typer.Option(True, "--progress/--no-progress", help="Progress bars."),
     fused_model: str = typer.Option(None, "--fused-model", help="A model reading EEG and leg EMG (e.g. "
-                                    "fusion-eeg-emg; directory or URL): adds p_fused, i_fused, fused_quality, fused_model — "
-                                    "earlier than p_eeg but movement too, not brain intention alone."),  # fmt: skip
+                                    "fusion-eeg-emg; directory or URL): adds p_fused, i_fused, fused_quality, "
+                                    "fused_model — earlier than p_eeg but movement too, not brain intention alone."),  # fmt: skip
 ) -> None:
     """Label every simulator frame with p_eeg, i_eeg (EEG) and i_brake (pedal), aligned on the EEG clock.
 

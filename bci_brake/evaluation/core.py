@@ -122,7 +122,8 @@ def evaluate(
         Scheme options with a scheme *name* (see the scheme classes; None: the scheme's default; options of
         other schemes are ignored): ``within`` blocks per subject and train/test gap (s, default the raw window
         length); ``cross``/``online`` GroupKFold folds over subjects instead of leave-one-subject-out;
-        ``online`` trace step (s) and alarm rule; label surrogates (circular shifts) per fold and subject for the chance level.
+        ``online`` trace step (s) and alarm rule; label surrogates (circular shifts) per fold and subject for the
+        chance level.
         A scheme object carries its own: any of these beside one is a :class:`~bci_brake.validation.ConfigError`.
     report : bool
         Write ``report.html`` and the figures (with `out`).

@@ -36,8 +36,8 @@ from ..windows import WindowSet, WindowSpec
 
 #: Results columns the ``online`` scheme adds to :data:`.results.COLUMNS` (its trace metrics per subject).
 ONLINE_COLUMNS = (
-    "n_emergencies", "n_detected", "detected_pct", "n_before_pedal", "before_pedal_pct", "lead_ms_median", "lead_ms_iqr_low",
-    "lead_ms_iqr_high", "n_false_alarms", "normal_minutes", "false_alarms_per_min", "n_hard_negatives",
+    "n_emergencies", "n_detected", "detected_pct", "n_before_pedal", "before_pedal_pct", "lead_ms_median",
+    "lead_ms_iqr_low", "lead_ms_iqr_high", "n_false_alarms", "normal_minutes", "false_alarms_per_min", "n_hard_negatives",
     "n_hard_negative_alarms", "n_other_alarms", "other_minutes", "other_alarms_per_min", "alarm_threshold",
     "intention_rate", "mean_p", "mean_p_normal", "ece",
 )

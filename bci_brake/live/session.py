@@ -117,7 +117,8 @@ class _Alarms:
         from ..detection import SCORING_STEP_S, DetectionRule
 
         self.rule = DetectionRule.from_threshold_rule(threshold_rule)
-        self.rule.check_step(step_s, float(threshold_rule.get("step_s", SCORING_STEP_S)), name="step_s (the session's scoring step)")
+        self.rule.check_step(step_s, float(threshold_rule.get("step_s", SCORING_STEP_S)),
+                             name="step_s (the session's scoring step)")
         self.evidence = self.rule.accumulator(step_s)
         self.run = 0
         self.next_allowed = -np.inf

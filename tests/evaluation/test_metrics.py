@@ -11,11 +11,11 @@ from bci_brake.evaluation.metrics import (
     alarm_times,
     auc_over_time,
     balanced_accuracy,
-    shifted_aucs,
     lead_summary,
     online_metrics,
     roc_auc,
     scores_at,
+    shifted_aucs,
 )
 from bci_brake.validation import ConfigError, ValidationError
 
