@@ -99,7 +99,8 @@ def shifted_aucs(y: np.ndarray, p: np.ndarray, t: np.ndarray, n_permutations: in
     ranks = stats.rankdata(p[order])
     yb = y[order].astype(bool)
     n = y.size
-    lo, hi = max(1, n // 10), max(1, n - n // 10)
+    lo = max(1, n // 10)
+    hi = max(lo, n - lo)  # a rotation by n would be no shift at all
     offsets = np.random.default_rng(random_state).integers(lo, hi, size=int(n_permutations), endpoint=True)
     # rank sum of the labels rotated by k = sum of the ranks rotated by -k at the fixed label positions
     pos = np.flatnonzero(yb)

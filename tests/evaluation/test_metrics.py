@@ -61,6 +61,9 @@ def test_chance_surrogates_shift_whole_trials():
     shuffled = np.quantile([roc_auc_score(rng.permutation(y), p) for _ in range(500)], 0.95)
     assert abs(np.quantile(null, 0.95) - true) < 0.015 and shuffled < true - 0.02
     np.testing.assert_array_equal(null, shifted_aucs(y, p, t, n_permutations=500, random_state=0))  # seeded
+    # a short test set is shifted too, never rotated by its whole length (no shift at all)
+    short = shifted_aucs([1, 0, 0, 0, 0], [0.9, 0.1, 0.2, 0.3, 0.4], np.arange(5.0), n_permutations=50)
+    assert short.max() < 1.0
     order = rng.permutation(t.size)  # the windows' order does not matter, their times do
     np.testing.assert_allclose(shifted_aucs(y[order], p[order], t[order], 500, random_state=0), null)
 
