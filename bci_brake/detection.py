@@ -33,6 +33,12 @@ from .validation import ConfigError, ValidationError
 SCORING_STEP_S = 0.05
 
 
+def fitted_step_s(threshold_rule: dict) -> float:
+    """Seconds between the scores a card's threshold was fitted on: the rule's ``step_s``, else
+    :data:`SCORING_STEP_S`."""
+    return float(threshold_rule.get("step_s", SCORING_STEP_S))
+
+
 @dataclass(frozen=True)
 class DetectionRule:
     """How a score trace turns into alarms and detections.
@@ -235,4 +241,4 @@ def alarm_times(t: np.ndarray, p: np.ndarray, threshold: float, rule: DetectionR
     return np.asarray(alarms, dtype=float)
 
 
-__all__ = ["Cusum", "DetectionRule", "RunningMean", "alarm_times"]
+__all__ = ["Cusum", "DetectionRule", "RunningMean", "alarm_times", "fitted_step_s"]

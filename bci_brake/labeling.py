@@ -384,7 +384,7 @@ def _decisions(p_eeg: np.ndarray, end: np.ndarray, scorer) -> np.ndarray:
     The evidence accumulates over the scored frames in time order (a frame without a score adds none). This is
     the state a live session reports per step; ``k_consecutive`` and ``refractory_s`` shape *alarms* (events),
     not the state."""
-    from .detection import SCORING_STEP_S, DetectionRule
+    from .detection import DetectionRule, fitted_step_s
 
     rule = DetectionRule.from_threshold_rule(scorer.card.threshold_rule)
     ok = np.isfinite(p_eeg)
@@ -394,8 +394,7 @@ def _decisions(p_eeg: np.ndarray, end: np.ndarray, scorer) -> np.ndarray:
         idx = idx[np.argsort(end[idx], kind="stable")]
         step_s = float(np.median(np.diff(end[idx]))) / scorer.sfreq if idx.size > 1 else 0.0
         if idx.size > 1:
-            rule.check_step(step_s, float(scorer.card.threshold_rule.get("step_s", SCORING_STEP_S)),
-                            name="frames (the frame log's step)")
+            rule.check_step(step_s, fitted_step_s(scorer.card.threshold_rule), name="frames (the frame log's step)")
         out[idx] = rule.evidence(p_eeg[idx], step_s) >= scorer.threshold
     return out
 

@@ -97,13 +97,12 @@ def shifted_aucs(y: np.ndarray, p: np.ndarray, t: np.ndarray, n_permutations: in
         return np.full(int(n_permutations), np.nan)
     order = np.argsort(t, kind="stable")
     ranks = stats.rankdata(p[order])
-    yb = y[order].astype(bool)
     n = y.size
     lo = max(1, n // 10)
     hi = max(lo, n - lo)  # a rotation by n would be no shift at all
     offsets = np.random.default_rng(random_state).integers(lo, hi, size=int(n_permutations), endpoint=True)
     # rank sum of the labels rotated by k = sum of the ranks rotated by -k at the fixed label positions
-    pos = np.flatnonzero(yb)
+    pos = np.flatnonzero(y[order])
     sums = np.array([ranks[(pos + k) % n].sum() for k in offsets])
     return (sums - n1 * (n1 + 1) / 2) / (n1 * n0)
 

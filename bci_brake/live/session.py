@@ -114,11 +114,10 @@ class _Alarms:
     each score)."""
 
     def __init__(self, threshold_rule: dict, step_s: float):
-        from ..detection import SCORING_STEP_S, DetectionRule
+        from ..detection import DetectionRule, fitted_step_s
 
         self.rule = DetectionRule.from_threshold_rule(threshold_rule)
-        self.rule.check_step(step_s, float(threshold_rule.get("step_s", SCORING_STEP_S)),
-                             name="step_s (the session's scoring step)")
+        self.rule.check_step(step_s, fitted_step_s(threshold_rule), name="step_s (the session's scoring step)")
         self.evidence = self.rule.accumulator(step_s)
         self.run = 0
         self.next_allowed = -np.inf

@@ -241,9 +241,9 @@ def train(ws, pipeline="riemann-xdawn-ts", random_state: int = 0, threshold=None
     from tqdm.auto import tqdm
 
     from ..bundle import ModelBundle, ModelCard, check_model_name
+    from ..detection import fitted_step_s
     from ..driver_calibration import CALIBRATION_S
     from ..pipelines.config import (
-        FAR_DETECTOR,
         build_estimator,
         build_preprocessor,
         input_channels,
@@ -275,7 +275,7 @@ def train(ws, pipeline="riemann-xdawn-ts", random_state: int = 0, threshold=None
     n_splits = config["inner_cv"]["n_splits"]
     gap_s = spec.length_s
     splits = inner_splits(groups, times, n_splits=n_splits, gap_s=gap_s, y=y)
-    trace_step = max(1, int(round(rule.get("step_s", FAR_DETECTOR["step_s"]) * ws.sfreq)))
+    trace_step = max(1, int(round(fitted_step_s(rule) * ws.sfreq)))
     calibration_s = CALIBRATION_S if calibration_s is None else float(calibration_s)
     drives = [d.select(ws.input_ch_names) for d in (drives or ()) if d.subject in set(groups)]
     # whole training drives scored out of fold calibrate the scores and hold the normal driving the threshold is
