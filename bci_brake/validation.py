@@ -80,7 +80,13 @@ def check_unique(names: Sequence[str], what: str = "ch_names") -> None:
 
 
 def check_positive(value: float, name: str) -> float:
-    """Return `value` as float when finite and > 0, else raise :class:`ValidationError`."""
+    """Return `value` as float when finite and > 0, else raise :class:`ValidationError`.
+
+    Strings and booleans are refused although ``float`` would take them: ``"200"`` or ``true`` sent as a rate is
+    a client mistake, not a number.
+    """
+    if isinstance(value, (str, bytes, bool, np.bool_)):
+        raise ValidationError(f"{name}: expected a positive number, got {value!r}")
     try:
         v = float(value)
     except (TypeError, ValueError):

@@ -123,6 +123,10 @@ def _json_case(name, bundle, windows):
                            "expected 60 names (one per channel row sent), got 61"),
         "ch_names type": ({"windows": uv, "sfreq": 200, "ch_names": "Cz"}, "ch_names", "a list of channel names"),
         "sfreq type": ({"windows": uv, "sfreq": "fast", "ch_names": names}, "sfreq", "a positive number"),
+        "sfreq numeric string": ({"windows": uv, "sfreq": "200", "ch_names": names}, "sfreq",
+                                 "expected a positive number, got '200'"),
+        "sfreq boolean": ({"windows": uv, "sfreq": True, "ch_names": names}, "sfreq",
+                          "expected a positive number, got True"),
         "no windows in batch": ({"windows": [], "sfreq": 200, "ch_names": names}, "windows", "expected 3 dimensions"),
     }
     return cases[name]
@@ -133,6 +137,7 @@ def _json_case(name, bundle, windows):
     "µV sent as V", "ragged", "strings", "numeric strings", "booleans", "objects", "2-D windows", "unknown field",
     "missing sfreq", "missing ch_names",
     "both window and windows", "no windows", "bad units", "ch_names count", "ch_names type", "sfreq type",
+    "sfreq numeric string", "sfreq boolean",
     "no windows in batch",
 ])
 def test_json_errors_are_422_naming_the_field(client, bundle, windows, case):
