@@ -98,6 +98,9 @@ class PlattCalibratedClassifier(ClassifierMixin, BaseEstimator):
     n_splits : int
         Inner folds for the out-of-fold scores (subject-wise with at least three groups, else consecutive
         blocks; see :func:`~bci_brake.pipelines.splits.inner_splits`).
+    gap_s : float
+        With time blocks, training windows within `gap_s` (s) of a held-out window of their subject are left
+        out of that fold (when ``fit`` gets ``times``), so overlapping windows cannot flatter the sigmoid.
 
     Attributes
     ----------
@@ -109,11 +112,12 @@ class PlattCalibratedClassifier(ClassifierMixin, BaseEstimator):
     n_features_in_ : int
     """
 
-    def __init__(self, estimator=None, n_splits: int = 5):
+    def __init__(self, estimator=None, n_splits: int = 5, gap_s: float = 1.0):
         self.estimator = estimator
         self.n_splits = n_splits
+        self.gap_s = gap_s
 
-    def fit(self, X, y, groups=None):
+    def fit(self, X, y, groups=None, times=None):
         """Fit on out-of-fold scores, then refit `estimator` on everything.
 
         Parameters
@@ -122,6 +126,8 @@ class PlattCalibratedClassifier(ClassifierMixin, BaseEstimator):
         y : ndarray, shape (n_windows,)
         groups : ndarray, shape (n_windows,), optional
             Subject of each window.
+        times : ndarray, shape (n_windows,), optional
+            Scored instant of each window (s), for the gap between time blocks.
         """
         X, y = validate_data(self, X, y, allow_nd=True)
         check_classification_targets(y)
@@ -136,16 +142,18 @@ class PlattCalibratedClassifier(ClassifierMixin, BaseEstimator):
         y01 = (y == self.classes_[1]).astype(int)
         g = np.zeros(y.size) if groups is None else np.asarray(groups)
         oof = np.full(y.size, np.nan)
-        for train, test in inner_splits(g, n_splits=self.n_splits, gap_s=0.0, y=y01):
+        t = None if times is None else np.asarray(times, dtype=float)
+        for train, test in inner_splits(g, t, n_splits=self.n_splits, gap_s=self.gap_s, y=y01):
             if np.unique(y01[train]).size < 2:
                 continue
-            est = fit_estimator(clone(self.estimator), X[train], y01[train], groups=g[train])
+            est = fit_estimator(clone(self.estimator), X[train], y01[train], groups=g[train],
+                                times=None if t is None else t[train])
             oof[test] = predict_positive(est, X[test], groups=None if groups is None else g[test])
         ok = ~np.isnan(oof)
         if np.unique(y01[ok]).size < 2:
             raise ValueError("y: expected both classes among the out-of-fold predictions, got one")
         self.a_, self.b_ = fit_sigmoid(logit(oof[ok], _EPS), y01[ok])
-        self.estimator_ = fit_estimator(clone(self.estimator), X, y01, groups=None if groups is None else g)
+        self.estimator_ = fit_estimator(clone(self.estimator), X, y01, groups=None if groups is None else g, times=t)
         return self
 
     def predict_proba(self, X, groups=None):

@@ -178,6 +178,41 @@ def test_custom_estimators_pass_check_estimator(estimator):
     assert results and not failed
 
 
+class _RecordsTimes(BaseEstimator):
+    """Logistic regression that records the scored instants it is fitted on and the rows it scores (class
+    attributes: clones share them)."""
+
+    fitted: list = []
+    scored: list = []
+
+    def fit(self, X, y, times=None):
+        from sklearn.linear_model import LogisticRegression
+
+        type(self).fitted.append(np.asarray(times))
+        self.lr_ = LogisticRegression().fit(X, y)
+        self.classes_ = self.lr_.classes_
+        return self
+
+    def predict_proba(self, X):
+        type(self).scored.append(np.asarray(X))
+        return self.lr_.predict_proba(X)
+
+
+def test_platt_time_blocks_keep_a_gap_between_training_and_held_out_windows():
+    from bci_brake.pipelines.calibration import PlattCalibratedClassifier
+
+    rng = np.random.default_rng(0)
+    t = np.arange(400) * 0.05  # one subject, windows 50 ms apart
+    y = (np.arange(400) // 10) % 4 == 0
+    X = rng.normal(size=(400, 3)) + y[:, None]
+    _RecordsTimes.fitted, _RecordsTimes.scored = [], []
+    PlattCalibratedClassifier(_RecordsTimes(), n_splits=4, gap_s=1.0).fit(X, y, times=t)
+    assert len(_RecordsTimes.fitted) == 5 and _RecordsTimes.fitted[-1].size == 400  # 4 folds, then all data
+    for t_train, X_test in zip(_RecordsTimes.fitted[:-1], _RecordsTimes.scored):
+        t_test = t[[np.flatnonzero((X == row).all(axis=1))[0] for row in X_test]]
+        assert np.min(np.abs(t_train[:, None] - t_test[None, :])) >= 1.0 - 1e-9
+
+
 def test_cnn_classifier_follows_the_parameter_rules():
     from bci_brake.pipelines.cnn import CNNClassifier
 
