@@ -9,6 +9,7 @@ subject, session, task and run. Channel and event conventions: :mod:`bci_brake.i
 from __future__ import annotations
 
 import json
+import os
 from pathlib import Path
 
 import numpy as np
@@ -29,11 +30,12 @@ def find_bids_root(path) -> Path | None:
     """The BIDS root of a data file at ``ROOT/sub-XX[/ses-YY]/<datatype>/``, or None.
 
     Only the root the file's own location implies counts, and only when it holds ``dataset_description.json``:
-    a BIDS-named file copied elsewhere is read as a plain file, even below some other dataset.
+    a BIDS-named file copied elsewhere is read as a plain file, even below some other dataset. Symbolic links
+    are not followed (DataLad / git-annex datasets link each file to an object store outside the tree).
     """
     from mne_bids import get_entities_from_fname
 
-    path = Path(path).resolve()
+    path = Path(os.path.abspath(path))
     ents = get_entities_from_fname(path.name, on_error="ignore")
     if not ents.get("subject"):
         return None
@@ -167,7 +169,13 @@ def _read_events_tsv(bids_path) -> pd.DataFrame | None:
         return None
     if "onset" not in df.columns:
         raise DataFormatError(f"{path}: expected an onset column, got {', '.join(df.columns)}")
-    df = df[df["onset"].notna()]
+    onset = pd.to_numeric(df["onset"], errors="coerce")
+    bad = np.flatnonzero(onset.isna().to_numpy())
+    if bad.size:
+        raw = df["onset"].iloc[bad[0]]
+        raise DataFormatError(f"{path}: expected a number of seconds in every onset (BIDS requires it), got "
+                              f"{'n/a' if pd.isna(raw) else str(raw)!r} in row {bad[0] + 1} ({bad.size} such rows)")
+    df = df.assign(onset=onset.astype(float))
     duration = df["duration"].fillna(0.0) if "duration" in df.columns else np.zeros(len(df))
     extra = {c: df[c].to_numpy() for c in df.columns if c not in ("onset", "duration", "trial_type")}
     return events_frame(df["onset"], duration, df["trial_type"].astype(str), **extra)

@@ -100,8 +100,8 @@ def validate_frames(df: pd.DataFrame, what: str = "frames") -> pd.DataFrame:
     Raises
     ------
     ValidationError
-        Missing columns, non-numeric values, duplicate frames, non-finite or decreasing ``t_sim``, pedals
-        outside [0, 1].
+        Missing columns, non-numeric values (durations are read as seconds, date-times are refused), duplicate
+        frames, non-finite or decreasing ``t_sim``, pedals outside [0, 1].
     """
     missing = describe_missing(FRAME_COLUMNS, df.columns)
     if missing:
@@ -110,6 +110,11 @@ def validate_frames(df: pd.DataFrame, what: str = "frames") -> pd.DataFrame:
         raise ValidationError(f"{what}: expected at least one frame, got 0 rows")
     out = df.copy()
     for col in FRAME_COLUMNS:
+        if pd.api.types.is_datetime64_any_dtype(out[col]):
+            raise ValidationError(f"{what}: expected {col} in seconds, got date-times (subtract the first one and "
+                                  "convert to seconds)")
+        if pd.api.types.is_timedelta64_dtype(out[col]):  # pd.to_numeric would give nanoseconds
+            out[col] = out[col].dt.total_seconds()
         values = pd.to_numeric(out[col], errors="coerce")
         bad = out[col].notna() & values.isna()
         if bad.any():

@@ -282,6 +282,34 @@ def test_read_recording_inside_bids_uses_sidecars(bids_root):
     assert rec.raw.info["bads"] == ["Fpz"]
 
 
+def test_symlinked_bids_files_keep_their_dataset(bids_root, tmp_path):
+    # DataLad / git-annex: every file is a link into an object store outside sub-XX/
+    root = tmp_path / "ds"
+    shutil.copytree(bids_root, root)
+    store = tmp_path / "annex"
+    store.mkdir()
+    for i, f in enumerate(sorted((root / "sub-01" / "eeg").iterdir())):
+        target = store / f"MD5E-s{i}--{i:032x}{f.suffix}"
+        f.rename(target)
+        f.symlink_to(target)
+    rec = bb.read_recording(root / "sub-01" / "eeg" / "sub-01_task-drive_eeg.vhdr")
+    assert rec.subject == "01" and rec.simulated and rec.frames is not None
+    assert rec.raw.info["bads"] == ["Fpz"]
+    np.testing.assert_allclose(rec.events_of("lead_brake"), LEAD_BRAKE_S, atol=1 / SFREQ)
+
+
+@pytest.mark.parametrize(("onset", "shown"), [("n/a", "'n/a'"), ("", "''")])
+def test_events_tsv_onset_must_be_a_number(bids_root, tmp_path, onset, shown):
+    root = tmp_path / "ds"
+    shutil.copytree(bids_root, root)
+    events = root / "sub-01" / "eeg" / "sub-01_task-drive_events.tsv"
+    lines = events.read_text().splitlines()
+    lines[1] = onset + lines[1][lines[1].index("\t"):]
+    events.write_text("\n".join(lines) + "\n")
+    with pytest.raises(DataFormatError, match=f"expected a number of seconds in every onset.*got {shown} in row 1"):
+        bb.read_recording(events.with_name("sub-01_task-drive_eeg.vhdr"))
+
+
 def test_simulated_flag_needs_generator_name(tmp_path):
     (tmp_path / "dataset_description.json").write_text('{"Name": "x", "GeneratedBy": [{"Name": "other"}]}')
     assert not is_simulated(tmp_path)
@@ -411,11 +439,20 @@ def test_read_frames_formats(tmp_path, ext):
         (lambda f: f.assign(t_sim=f["t_sim"][::-1].to_numpy()), "t_sim non-decreasing"),
         (lambda f: f.assign(speed=["fast"] * len(f)), "expected numeric speed, got 'fast'"),
         (lambda f: f.iloc[:0], "expected at least one frame"),
+        (lambda f: f.assign(t_sim=pd.Timestamp("2026-01-01") + pd.to_timedelta(f["t_sim"], unit="s")),
+         "expected t_sim in seconds, got date-times"),
     ],
 )
 def test_validate_frames_errors(change, message):
     with pytest.raises(ValidationError, match=message):
         validate_frames(change(_frames(10)))
+
+
+def test_frame_times_as_durations_are_read_as_seconds(tmp_path):
+    frames = _frames(20)
+    path = tmp_path / "log.parquet"
+    frames.assign(t_sim=pd.to_timedelta(frames["t_sim"], unit="s")).to_parquet(path)
+    np.testing.assert_allclose(read_frames(path)["t_sim"], frames["t_sim"])
 
 
 def test_read_frames_file_errors(tmp_path):
