@@ -32,6 +32,7 @@ from dataclasses import asdict, dataclass
 import numpy as np
 import pandas as pd
 
+from .io.frames import validate_frames
 from .threads import fixed_blas
 from .validation import BciBrakeError, ValidationError, check_positive
 
@@ -160,6 +161,7 @@ def align(
     what = getattr(recording, "key", "recording")
     if frames is None:
         raise ValidationError(f"{what}: expected a simulator frame log to align, got none")
+    frames = validate_frames(frames, what=f"{what} frames")
     sfreq = float(recording.sfreq)
     t_eeg_ev = np.sort(recording.events_of("lead_brake"))
     t_frames, jitter_ms = frame_clock(frames)

@@ -226,11 +226,23 @@ def test_refuses_a_residual_above_tolerance():
     frames = rec.frames.copy()
     # 25 ms stamp noise: far beyond the 5 ms tolerance even after the fit drops its outliers (12 ms was not,
     # for some drives: four of 14 triggers dropped left 4.3 ms)
-    frames["t_sim"] += rng.normal(0, 0.025, len(frames))
-    frames = frames.sort_values("t_sim", ignore_index=True)
+    # sorted, so the stamps still grow frame by frame as a frame log must (align validates it)
+    frames["t_sim"] = np.sort(frames["t_sim"] + rng.normal(0, 0.025, len(frames)))
     with pytest.raises(AlignmentError, match=r"expected an alignment residual RMS <= 5 ms, got"):
         bb.align(rec, frames, use_pedal=False)
     assert bb.align(rec, frames, use_pedal=False, tolerance_ms=50).residual_ms > 5
+
+
+@pytest.mark.parametrize(("change", "message"), [
+    (lambda f: f.drop(columns=["trigger"]), "expected frame-log columns.*missing trigger"),
+    (lambda f: f.assign(t_sim=f["t_sim"].to_numpy()[::-1]), "t_sim non-decreasing"),
+])
+def test_frames_passed_in_are_validated(change, message):
+    rec, _ = _session(15, minutes=2)
+    with pytest.raises(ValidationError, match=message):
+        bb.align(rec, change(rec.frames))
+    shuffled = rec.frames.sample(frac=1.0, random_state=0)  # row order does not matter, frame numbers do
+    assert bb.align(rec, shuffled).offset_s == pytest.approx(bb.align(rec).offset_s)
 
 
 def test_refuses_a_recording_without_frames():
