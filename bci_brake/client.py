@@ -317,6 +317,7 @@ class StreamConnection:
             raise BrakeClientError(None, f"{url}: could not connect ({exc})") from None
         self._dtype = np.dtype(start["dtype"])
         self._n_rows = len(start["ch_names"])
+        self._early: list[dict] = []  # messages read while looking for an error, in arrival order
         self._ws.send(orjson.dumps(start).decode())
         self.ready = self._receive()
         self._n_times, self._step = int(self.ready["n_times"]), int(self.ready["step"])
@@ -328,17 +329,41 @@ class StreamConnection:
             self._next_end += -(-(self._calib_n - self._n_times + 1) // self._step) * self._step
         self.calibration = None
 
-    def _receive(self) -> dict:
+    def _receive(self, timeout: float | None = None) -> dict:
+        """The next server message; an error message or a closed connection raises :class:`BrakeClientError`
+        (with the server's detail when it sent one before closing)."""
         from websockets.exceptions import ConnectionClosed
 
+        if self._early:
+            return self._early.pop(0)
         try:
-            message = orjson.loads(self._ws.recv())
+            message = orjson.loads(self._ws.recv(timeout=timeout))
         except ConnectionClosed as exc:
-            code = exc.rcvd.code if exc.rcvd is not None else None
-            raise BrakeClientError(code, f"stream closed ({exc})") from None
+            raise self._closed(exc) from None
         if message.get("type") == "error":
             raise BrakeClientError(None, message.get("detail", "stream error"), message.get("field"))
         return message
+
+    def _closed(self, exc) -> BrakeClientError:
+        """The error to raise for a connection the server closed: its last error message when one is queued."""
+        from websockets.exceptions import ConnectionClosed
+
+        code = exc.rcvd.code if exc.rcvd is not None else None
+        try:
+            while True:
+                message = orjson.loads(self._ws.recv(timeout=0))
+                if message.get("type") == "error":
+                    return BrakeClientError(code, message.get("detail", "stream error"), message.get("field"))
+        except (ConnectionClosed, TimeoutError):
+            return BrakeClientError(code, f"stream closed ({exc})")
+
+    def _check_for_error(self) -> None:
+        """Raise the server's error for the chunks sent so far, when it has already arrived (a chunk that
+        completes no window gets no reply unless it was refused)."""
+        try:
+            self._early.append(self._receive(timeout=0))
+        except TimeoutError:
+            pass
 
     def send(self, chunk) -> list[dict]:
         """Send one chunk and return the score messages of the windows it completed.
@@ -352,16 +377,29 @@ class StreamConnection:
         -------
         scores : list of dict
             ``{"type": "score", "sample", "t", "p_brake", "i_eeg", "quality"}`` per completed window.
+
+        Raises
+        ------
+        BrakeClientError
+            The server refused a chunk (e.g. NaN) and closed the stream: its detail and the close code, from
+            this call or, when the refusal had not arrived yet, the next.
         """
         x = np.ascontiguousarray(chunk, dtype=self._dtype)
         if x.ndim != 2 or x.shape[0] != self._n_rows:
             raise ValidationError(f"chunk: expected shape ({self._n_rows}, n_samples), got {x.shape}")
-        self._ws.send(x.tobytes())
+        from websockets.exceptions import ConnectionClosed
+
+        try:
+            self._ws.send(x.tobytes())
+        except ConnectionClosed as exc:
+            raise self._closed(exc) from None
         self._received += x.shape[1]
         if self._calib_n and self.calibration is None and self._received >= self._calib_n:
             self.calibration = self._receive()  # the server calibrates before it scores
         due = 0 if self._received <= self._next_end else (self._received - 1 - self._next_end) // self._step + 1
         self._next_end += due * self._step
+        if not due:
+            self._check_for_error()
         return [self._receive() for _ in range(due)]
 
     def scores(self, chunks: Iterable) -> Iterator[dict]:

@@ -137,6 +137,17 @@ def test_client_stream_errors(brake, bundle):
     assert err.value.status == 404
 
 
+def test_client_stream_reports_a_refused_chunk_that_completed_no_window(brake, bundle):
+    bad = np.zeros((60, 20))
+    bad[3, 5] = np.nan
+    with brake.stream(sfreq=200, ch_names=bundle.ch_names, units="V", dtype="float64") as s:
+        with pytest.raises(BrakeClientError, match="chunk: expected finite values") as err:
+            s.send(bad)  # completes no window: no score to wait for
+            time.sleep(0.5)
+            s.send(np.zeros((60, 20)))
+    assert err.value.status in (None, 1007)
+
+
 def _gauge(url) -> float:
     return metric(httpx.get(f"{url}/metrics").text, "bci_brake_stream_connections")
 
