@@ -28,6 +28,8 @@ def live(
                                     "<name>-alarms)."),  # fmt: skip
     buffer_s: float = typer.Option(120.0, min=1.0, help="EEG seconds the ring buffer holds."),
     resolve_timeout_s: float = typer.Option(10.0, min=0.1, help="How long to look for each stream."),
+    stamp_jitter_s: float = typer.Option(0.02, min=0.0001, help="Stamp jitter tolerated between samples (s); "
+                                         "longer stamp gaps are lost samples."),  # fmt: skip
     max_s: float = typer.Option(None, min=0.0, help="Stop after this many seconds of EEG (default: until stopped)."),
     json_out: bool = typer.Option(False, "--json", help="Print the session summary as one JSON object."),
     local: bool = typer.Option(False, "--local", help="Keep LSL discovery on this machine (loopback)."),
@@ -56,7 +58,8 @@ def live(
     session = LiveSession(model, eeg_stream, marker_stream=marker_stream, frames_stream=frames_stream,
                           step_s=step_s, calibration_s=calibration_s, out=out, labels_out=labels_out,
                           registry=registry, api_key=api_key, outlet_name=outlet_name, buffer_s=buffer_s,
-                          resolve_timeout_s=resolve_timeout_s, log=lambda m: typer.echo(m, err=True))  # fmt: skip
+                          resolve_timeout_s=resolve_timeout_s, stamp_jitter_s=stamp_jitter_s,
+                          log=lambda m: typer.echo(m, err=True))  # fmt: skip
     session.open()
     typer.echo(f"scoring {eeg_stream} with {session.scorer.key} every {step_s:g} s"
                + (f" after {calibration_s:g} s of calibration" if calibration_s else "")
@@ -66,6 +69,5 @@ def live(
         typer.echo(json.dumps(summary, default=float))
     else:
         typer.echo(metrics_text(summary), nl=False)
-    written = [str(p) for p in (out, labels_out) if p is not None and p.exists()]
-    if written:
-        typer.echo(f"wrote {', '.join(written)}", err=True)
+    if session.written:
+        typer.echo(f"wrote {', '.join(map(str, session.written))}", err=True)

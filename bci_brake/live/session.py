@@ -6,10 +6,13 @@ One :class:`LiveSession` per driver:
    model card (missing channels, non-voltage units and a wrong rate are one-line errors). Markers and simulator
    frames are optional streams.
 2. **Ring buffer.** Every pull takes *all* samples the inlet holds (LSL returns the oldest first and buffers
-   minutes, so a consumer that pulls less silently falls behind). Each sample gets its index on the recording's
-   sample grid from its stamp: lost samples (a stamp gap) become NaN, and no window that holds one is scored.
-3. **Scoring.** Every ``step_s`` of EEG (window ends on the grid ``(end + 1) % step == 0``, the offline
-   pseudo-online grid) the last ``n_times`` samples ending there are cut from the buffer and scored by the
+   minutes, so a consumer that pulls less silently falls behind). Samples follow one another on the
+   recording's sample grid unless their stamps say otherwise by more than ``stamp_jitter_s`` (senders that
+   stamp each chunk when they push it jitter by milliseconds): a larger forward jump is lost samples, which
+   become NaN (no window that holds one is scored); a larger backward jump is a sender restart.
+3. **Scoring.** Every ``step_s`` of EEG (window ends ``n_times - 1 + k·step``, the grid of the offline
+   pseudo-online evaluation and of WebSocket streams) the last ``n_times`` samples ending there are cut from
+   the buffer and scored by the
    same :meth:`ModelBundle.score` call as REST, labeling and evaluation (or the server, for a URL model). When
    more than ``max_lag_steps`` ends are waiting, the detector skips to the newest one and counts the skipped
    steps: the lag never grows.
@@ -17,7 +20,8 @@ One :class:`LiveSession` per driver:
    code: 0 ok, 1 artifact), stamped with the EEG time of the window's last sample on this machine's clock
    (sender stamp + ``time_correction``); alarms of the card's detection rule go to a string marker outlet
    ``<outlet>-alarms``. The latency ledger (:mod:`bci_brake.live.ledger`) travels with every score.
-5. **Calibration.** The first ``calibration_s`` seconds are buffered and neither scored nor published. A
+5. **Calibration.** The first ``calibration_s`` seconds are buffered and neither scored nor published (the
+   first score is the first window on the grid that ends after them, as offline). A
    model that adapts to a new driver (a new-driver score calibration, or ``recentering: unsupervised``) is then
    calibrated on that span with :meth:`ModelBundle.calibrate` — the call ``label`` and the ``online``
    evaluation scheme make — so ``p_brake`` and the threshold mean the same on this driver as on the training
@@ -36,6 +40,7 @@ is at ``t_eeg = i / sfreq``. For a replay that starts with the session this is t
 
 from __future__ import annotations
 
+import copy
 import json
 import sys
 import threading
@@ -47,7 +52,7 @@ import pandas as pd
 
 from ..bundle import ModelCard
 from ..driver_calibration import CALIBRATION_STEP_S
-from ..validation import ModelError, ValidationError, check_positive, check_sfreq
+from ..validation import BciBrakeError, ModelError, ValidationError, check_output_dir, check_positive, check_sfreq
 from .ledger import LEDGER_COLUMNS, lag_trend_ms_per_min, metrics_text, summarize
 
 #: Name of the intention outlet (``--outlet-name`` changes it, e.g. for several sessions on one machine).
@@ -71,8 +76,8 @@ class _Scorer:
         from ..labeling import is_url
 
         self.bundle = self.client = None
-        if isinstance(model, ModelBundle):
-            self.bundle = model
+        if isinstance(model, ModelBundle):  # copied: calibrating to this driver leaves the caller's bundle as it was
+            self.bundle = copy.deepcopy(model)
         elif is_url(model):
             from ..client import BrakeClient
 
@@ -174,6 +179,9 @@ class LiveSession:
         How long to look for each stream.
     stall_s : float
         EEG silence (s) after which the stream counts as stalled (a warning; the session waits for it).
+    stamp_jitter_s : float
+        Stamp jitter (s, sender clock) tolerated between consecutive samples; gaps up to this long are taken
+        for jitter, not lost samples.
     log : callable, optional
         Receives one-line messages (default: standard error).
     """
@@ -182,15 +190,19 @@ class LiveSession:
                  step_s: float = 0.05, calibration_s: float = 120.0, out=None, labels_out=None,
                  registry="models/registry", api_key: str | None = None, outlet_name: str = OUTLET_NAME,
                  buffer_s: float = 120.0, max_lag_steps: int = 2, resolve_timeout_s: float = 10.0,
-                 stall_s: float = 1.0, log: Callable[[str], None] | None = None):  # fmt: skip
+                 stall_s: float = 1.0, stamp_jitter_s: float = 0.02,
+                 log: Callable[[str], None] | None = None):  # fmt: skip
         from ..labeling import label_format
 
         self.out = None if out is None else Path(out)
-        if self.out is not None and self.out.suffix.lower() != ".parquet":
-            raise ValidationError(f"out: expected a .parquet file name, got {self.out.name!r}")
+        if self.out is not None:
+            if self.out.suffix.lower() != ".parquet":
+                raise ValidationError(f"out: expected a .parquet file name, got {self.out.name!r}")
+            check_output_dir(self.out.parent, "out folder")
         self.labels_out = None if labels_out is None else Path(labels_out)
         if self.labels_out is not None:
             label_format(self.labels_out)
+            check_output_dir(self.labels_out.parent, "labels_out folder")
             if frames_stream is None or marker_stream is None:
                 raise ValidationError("labels: expected --frames-stream and --marker-stream (the clock fit needs "
                                       "the simulator's triggers and the EEG markers), got "
@@ -204,6 +216,7 @@ class LiveSession:
         self.calibration_s = float(calibration_s)
         self.max_lag_steps = int(max_lag_steps)
         self.stall_s = check_positive(stall_s, "stall_s")
+        self.stamp_jitter_s = check_positive(stamp_jitter_s, "stamp_jitter_s")
         self.log = log or (lambda msg: print(msg, file=sys.stderr, flush=True))
         self.scorer = _Scorer(model, registry, api_key)
         sc = self.scorer
@@ -230,6 +243,8 @@ class LiveSession:
         self.alarms = _Alarms(sc.card.threshold_rule, self.step_s)
         self._opened = False
         self._closed = False
+        #: Output files this session wrote (when it stopped).
+        self.written: list[Path] = []
 
     # ------------------------------------------------------------------------------------------ set-up
     def open(self) -> LiveSession:
@@ -429,14 +444,30 @@ class LiveSession:
         return stamps.size
 
     def _ingest(self, data: np.ndarray, stamps: np.ndarray, arrival: float) -> None:
-        """Place samples (n, stream channels) on the sample grid by their stamps; lost samples become NaN."""
+        """Place samples (n, stream channels) on the sample grid by their stamps; lost samples become NaN.
+
+        A pull that holds a dropout or a restart is placed run by run, and the windows that end before each
+        jump are scored first: they are whole, and the jump would otherwise end them unscored.
+        """
         x = data[:, self._picks] * self._scale
         if self._stamp0 is None:
             self._stamp0 = float(stamps[0])
-            steps = np.r_[1, np.rint(np.diff(stamps) * self._rate)]
+            late = np.r_[0.0, np.diff(stamps) * self._rate - 1]
         else:
-            steps = np.rint(np.diff(np.r_[self._last_stamp, stamps]) * self._rate)
-        back = steps < 1
+            late = np.diff(np.r_[self._last_stamp, stamps]) * self._rate - 1  # samples beyond the next one
+        tolerance = self.stamp_jitter_s * self._rate
+        jumps = np.flatnonzero(np.abs(late) > tolerance)
+        for run in np.split(np.arange(late.size), jumps[jumps > 0]):
+            if run[0] > 0:
+                self._score_due()
+            self._place(x[run], stamps[run], late[run], tolerance, arrival)
+
+    def _place(self, x: np.ndarray, stamps: np.ndarray, late: np.ndarray, tolerance: float,
+               arrival: float) -> None:
+        """Write samples `x` (n, picks) whose stamps only jump before the first one (`late`: samples beyond
+        the next one, per sample) into the ring buffer."""
+        steps = np.where(late > tolerance, 1 + np.rint(late), 1.0)
+        back = late < -tolerance
         if back.any():  # stamps that go back: the sender restarted its clock; start a new run of samples
             self.counts["restarts"] += int(back.sum())
             steps[back] = 1
@@ -473,8 +504,9 @@ class LiveSession:
             if newest < self.calib_n - 1:
                 return
             self._calibrate()
-        first = max(self.calib_n - 1, self._valid_from + self.scorer.n_times - 1, self._last_end + 1)
-        start = -(-(first + 1) // self.step_n) * self.step_n - 1  # first grid end at or after `first`
+        g0 = self.scorer.n_times - 1  # the first end of the grid
+        first = max(self.calib_n, self._valid_from + g0, self._last_end + 1)
+        start = g0 + -(-(first - g0) // self.step_n) * self.step_n  # first grid end at or after `first`
         if start > newest:
             return
         due = range(start, newest + 1, self.step_n)
@@ -626,8 +658,8 @@ class LiveSession:
         fit = self.clock.fit
         out = {"model": self.scorer.key, "eeg_stream": self.names["eeg"], "step_s": self.step_s,
                "eeg_s": self._next / self.sfreq, **{f"n_{k}": v for k, v in self.counts.items()},
-               "calibration": ("none" if not self.calibrating else "driver" if self.scorer.bundle.driver
-                               else "recentering"),
+               "calibration": ("none" if not self.calibrating else "pending" if not self._calibrated
+                               else "driver" if self.scorer.bundle.driver else "recentering"),
                "calibration_s": self.calibration_s, "calibration_windows": self._calibration_windows,
                "clock_offset_s": self._tc[0], "clock_uncertainty_s": self._tc[1],
                "clock_fit": None if fit is None else fit.to_dict(),
@@ -649,8 +681,13 @@ class LiveSession:
             self._poll_markers()
             self._poll_frames()
             self._label_frames(final=True)
+            failed = []  # one output that cannot be written does not cost the other
             if self.out is not None:
-                self._write_scores()
+                try:
+                    self._write_scores()
+                    self.written.append(self.out)
+                except (OSError, BciBrakeError) as exc:
+                    failed.append(exc)
             if self.labels_out is not None:
                 if self.clock.fit is None:
                     self.log(f"warning: no clock fit ({len(self.clock.sim)} simulator triggers, {len(self.clock.eeg)} "
@@ -659,7 +696,13 @@ class LiveSession:
                 else:
                     from ..labeling import write_labels
 
-                    write_labels(self.labels(), self.labels_out)
+                    try:
+                        write_labels(self.labels(), self.labels_out)
+                        self.written.append(self.labels_out)
+                    except (OSError, BciBrakeError) as exc:
+                        failed.append(exc)
+            if failed:
+                raise failed[0]
         finally:
             for obj in (self.outlet, self.alarm_outlet):
                 obj._del()

@@ -183,6 +183,7 @@ def test_scores_file_holds_the_ledger_and_summary(replayed):
                 "clock_offset_s", "clock_uncertainty_s", "lag_trend_ms_per_min"):
         assert key in summary
     assert summary["n_lost_samples"] == 0 and summary["n_gaps"] == 0
+    assert replayed["session"].written == [replayed["out"] / "scores.parquet", replayed["out"] / "labels.parquet"]
     assert not list(replayed["out"].glob(".*tmp*"))  # atomic writes leave no temporaries
 
 
@@ -208,9 +209,35 @@ def test_lost_samples_are_counted_and_never_scored_across(live_setup):
     ends = session.scores()["sample"].to_numpy()
     starts = ends - model.n_times + 1
     assert not np.any((starts < b) & (ends >= a))  # no scored window holds a lost sample
+    # every window before the dropout is scored, even those pulled together with samples after it
+    np.testing.assert_array_equal(ends[ends < a], np.arange(model.n_times - 1, a, 10))
     assert ends.max() == c - 1 - (c % 10)  # scoring resumed after the gap, on the same grid
     assert np.any(starts >= b)
     np.testing.assert_allclose(session.scores()["p_brake"], _offline(rec, model, ends), rtol=0, atol=1e-9)
+
+
+def test_chunks_stamped_when_pushed_are_not_lost_samples(live_setup):
+    # an amplifier that stamps each 10-sample block when it pushes it: every block 0-8 ms late
+    rec, model, _ = live_setup
+    prefix = _prefix("jitter")
+    player = _manual(rec, prefix)
+    session = LiveSession(model, f"{prefix}-eeg", calibration_s=0, max_lag_steps=10**6,
+                          outlet_name=f"{prefix}-intention", log=lambda m: None).open()
+    a, b = 1500, 1537
+    late = np.repeat(np.random.default_rng(0).uniform(0, 0.008, a // 10), 10)
+    # one push (a burst of 150 small pushes before the session pulls can break liblsl's transmission)
+    player.eeg.push_chunk(player.data[:a], player.stamp(np.arange(a) / rec.sfreq) + late)
+    player.push_eeg(b, 2500)  # and a real dropout
+    summary = session.run(idle_timeout_s=0.5)
+    player.close()
+    # the dropout is measured from jittered stamps: to within the jitter (8 ms, 1.6 samples)
+    assert summary["n_restarts"] == 0 and summary["n_gaps"] == 1 and abs(summary["n_lost_samples"] - (b - a)) <= 2
+    scores = session.scores()
+    ends = scores["sample"].to_numpy()
+    before = ends < a
+    np.testing.assert_array_equal(ends[before], np.arange(model.n_times - 1, a, 10))  # every block, none lost
+    np.testing.assert_allclose(scores["p_brake"][before], _offline(rec, model, ends[before]), rtol=0, atol=1e-9)
+    assert np.all(ends[~before] - model.n_times + 1 >= b - 2)  # nothing scored across the dropout
 
 
 def _calibrated_replay(rec, model, tag: str):
@@ -229,7 +256,42 @@ def test_calibration_span_is_not_scored(live_setup):
     rec, model, _ = live_setup
     session, _, _ = _calibrated_replay(rec, model, "calib")
     ends = session.scores()["sample"].to_numpy()
-    assert ends.min() == 1999 and ends.size == (3000 - 2000) // 10 + 1  # the first score ends the 10th second
+    # the first score is the first window on the grid 199 + 10 k after the 2000 calibration samples, as the
+    # online evaluation and WebSocket streams schedule it
+    assert ends.min() == 2009 and ends.size == (2999 - 2009) // 10 + 1
+
+
+def test_live_grid_is_the_offline_grid_for_any_step(live_setup):
+    rec, model, _ = live_setup
+    prefix = _prefix("grid")
+    player = _manual(rec, prefix)
+    session = LiveSession(model, f"{prefix}-eeg", step_s=0.03, calibration_s=0, max_lag_steps=10**6,
+                          outlet_name=f"{prefix}-intention", log=lambda m: None).open()
+    player.push_eeg(0, 600)
+    session.run(idle_timeout_s=0.5)
+    player.close()
+    np.testing.assert_array_equal(session.scores()["sample"], np.arange(model.n_times - 1, 600, 6))
+
+
+def test_session_stopped_before_its_calibration_says_so(live_setup, synthetic_calibrated):
+    rec, _, _ = live_setup
+    prefix = _prefix("pending")
+    player = _manual(rec, prefix)
+    session = LiveSession(synthetic_calibrated, f"{prefix}-eeg", calibration_s=10.0, max_lag_steps=10**6,
+                          outlet_name=f"{prefix}-intention", log=lambda m: None).open()
+    player.push_eeg(0, 1000)
+    summary = session.run(idle_timeout_s=0.5)
+    player.close()
+    assert summary["calibration"] == "pending" and summary["n_scored"] == 0
+
+
+def test_unwritable_outputs_are_refused_before_the_session(live_setup, tmp_path):
+    _, model, _ = live_setup
+    (tmp_path / "afile").write_text("")
+    for kw in ({"out": tmp_path / "afile" / "scores.parquet"}, {"labels_out": tmp_path / "afile" / "labels.csv",
+                                                                "marker_stream": "m", "frames_stream": "f"}):
+        with pytest.raises(ValidationError, match="expected a writable directory, got a file"):
+            LiveSession(model, "no-such-stream", **kw)
 
 
 def test_recentred_model_calibrates_on_the_first_seconds(live_setup):
@@ -250,7 +312,7 @@ def test_recentred_model_calibrates_on_the_first_seconds(live_setup):
     calib_ends = np.arange(model.n_times - 1, 2000, 200)  # one window per second of the first 10 s
     offline.set_reference(np.stack([data[:, e - model.n_times + 1 : e + 1] for e in calib_ends]))
     ends = session.scores()["sample"].to_numpy()
-    assert ends.min() == 1999
+    assert ends.min() == 2009
     np.testing.assert_allclose(session.scores()["p_brake"], _offline(rec, offline, ends), rtol=0, atol=1e-9)
 
 
@@ -258,15 +320,16 @@ def test_score_calibrated_model_calibrates_to_the_live_driver(live_setup, synthe
     import copy
 
     rec, _, _ = live_setup
-    model = copy.deepcopy(synthetic_calibrated)  # the session calibrates the bundle it is given
+    model = synthetic_calibrated
     session, summary, prefix = _calibrated_replay(rec, model, "drivercal")
     assert summary["calibration"] == "driver"
     data = rec.eeg_data(model.ch_names)
     state = synthetic_calibrated.driver_state(data[:, :2000], seconds=10.0)  # what label and online compute
-    assert model.driver == state
+    assert session.scorer.bundle.driver == state
+    assert model.driver is None  # the session calibrated its own copy: the next session starts afresh
     scores = session.scores()
     ends = scores["sample"].to_numpy()
-    assert ends.min() == 1999
+    assert ends.min() == 2009
     X = np.stack([data[:, e - model.n_times + 1 : e + 1] for e in ends])
     np.testing.assert_allclose(scores["p_brake"], synthetic_calibrated.predict_proba(X, driver=state), rtol=0,
                                atol=1e-9)
