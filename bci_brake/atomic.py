@@ -3,7 +3,9 @@
 Everything lands in a temporary sibling first and is moved into place with :func:`os.replace`, which is atomic
 on POSIX file systems; an interrupted write (even SIGKILL) leaves at most a hidden ``.NAME.tmp-HOST-PID-*``
 sibling, which the next write of the same destination removes once that process is gone. Temporaries of other
-hosts (shared file systems) and of live processes are left alone.
+hosts (shared file systems) and of live processes are left alone. The result gets the permissions a plain
+``open`` or ``mkdir`` would give it under the process umask (temporaries are created private), so a registry or
+report written here is as readable as any other file of the user's.
 """
 
 from __future__ import annotations
@@ -22,6 +24,16 @@ from .validation import BciBrakeError, ValidationError, check_output_dir
 
 class OutputError(BciBrakeError, OSError):
     """The destination cannot be written (missing parent, permissions, disk full)."""
+
+
+def _read_umask() -> int:
+    mask = os.umask(0o022)  # the only portable way to read it is to set it
+    os.umask(mask)
+    return mask
+
+
+#: The process umask, read once at import (reading it sets it for an instant, which threads could see).
+_UMASK = _read_umask()
 
 
 def _check_parent(path: Path) -> None:
@@ -56,6 +68,7 @@ def atomic_path(path: str | os.PathLike, suffix: str | None = None) -> Iterator[
     try:
         yield tmp_path
         _fsync(tmp_path)
+        os.chmod(tmp_path, 0o666 & ~_UMASK)
         os.replace(tmp_path, path)
     except OSError as exc:
         tmp_path.unlink(missing_ok=True)
@@ -87,6 +100,7 @@ def atomic_dir(path: str | os.PathLike) -> Iterator[Path]:
     tmp = Path(tempfile.mkdtemp(prefix=_tmp_prefix(path), dir=path.parent))
     try:
         yield tmp
+        os.chmod(tmp, 0o777 & ~_UMASK)
         if path.exists():
             old = path.with_name(f".{path.name}.old-{os.getpid()}")
             os.replace(path, old)

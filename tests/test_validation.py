@@ -86,6 +86,19 @@ def test_atomic_dir_replaces_whole_directory(tmp_path):
     assert sorted(p.name for p in tmp_path.iterdir()) == ["bundle"]
 
 
+def test_atomic_outputs_get_the_permissions_of_the_umask(tmp_path):
+    from bci_brake.atomic import _UMASK
+
+    plain = tmp_path / "plain"
+    plain.write_text("x")
+    (tmp_path / "plain-dir").mkdir()
+    atomic_write_text(tmp_path / "f.txt", "data")
+    with atomic_dir(tmp_path / "d") as tmp:
+        (tmp / "a").write_text("1")
+    assert (tmp_path / "f.txt").stat().st_mode & 0o777 == 0o666 & ~_UMASK == plain.stat().st_mode & 0o777
+    assert (tmp_path / "d").stat().st_mode & 0o777 == 0o777 & ~_UMASK == (tmp_path / "plain-dir").stat().st_mode & 0o777
+
+
 def test_unwritable_destination_is_a_clear_error(tmp_path):
     blocker = tmp_path / "not-a-dir"
     blocker.write_text("a file where a directory should be")
