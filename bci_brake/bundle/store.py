@@ -28,7 +28,7 @@ from pathlib import Path
 import numpy as np
 
 from ..atomic import atomic_dir
-from ..validation import ModelError, ValidationError
+from ..validation import ModelError, ValidationError, check_output_dir
 from .card import NAME_PATTERN, ModelCard, check_model_name
 from .model import ModelBundle
 
@@ -49,6 +49,18 @@ TRUSTED_TYPES = (
 )
 
 
+def check_bundle_destination(path) -> Path:
+    """Return `path` as a Path when a bundle may be saved there: new, an empty directory, or a bundle to replace
+    (the directory is replaced as a whole, so a folder that is not a bundle is never clobbered), below a
+    writable folder."""
+    path = Path(path)
+    if path.exists() and not (path.is_dir() and (not any(path.iterdir()) or (path / CARD).is_file())):
+        raise ValidationError(f"{path}: expected a new or empty directory or a model bundle to replace, got "
+                              f"{'a non-empty directory' if path.is_dir() else 'a file'}")
+    check_output_dir(path.parent, "bundle folder")
+    return path
+
+
 def save_bundle(bundle: ModelBundle, path) -> ModelCard:
     """Write `bundle` to the directory `path` atomically (:meth:`.model.ModelBundle.save`).
 
@@ -57,11 +69,7 @@ def save_bundle(bundle: ModelBundle, path) -> ModelCard:
     card : ModelCard
         The card as written: ``files`` holds the weights' sha256, ``cnn`` a CNN's fitted metadata.
     """
-    path = Path(path)
-    if path.exists() and not (path.is_dir() and (not any(path.iterdir()) or (path / CARD).is_file())):
-        # the directory is replaced as a whole: never clobber a folder that is not a bundle
-        raise ValidationError(f"{path}: expected a new or empty directory or a model bundle to replace, got "
-                              f"{'a non-empty directory' if path.is_dir() else 'a file'}")
+    path = check_bundle_destination(path)
     card = bundle.card
     if _is_cnn(card):
         import torch
@@ -277,8 +285,16 @@ def resolve(registry, ref: str) -> Path:
     return registry / name / str(version)
 
 
-def list_models(registry) -> list[dict]:
-    """Card summaries of every bundle in `registry` (name, then version order); unreadable cards are skipped."""
+def list_models(registry, on_error=None) -> list[dict]:
+    """Card summaries of every bundle in `registry` (name, then version order).
+
+    Parameters
+    ----------
+    registry : path-like
+        A missing folder holds no models.
+    on_error : callable, optional
+        ``on_error(message)`` for each version whose card cannot be read (skipped either way).
+    """
     registry = Path(registry)
     out = []
     if not registry.is_dir():
@@ -288,8 +304,9 @@ def list_models(registry) -> list[dict]:
             path = folder / str(version)
             try:
                 out.append(read_card(path).summary(path))
-            except ModelError:
-                continue
+            except ModelError as exc:
+                if on_error is not None:
+                    on_error(str(exc))
     return out
 
 

@@ -57,18 +57,22 @@ def train(
     import json
 
     from ..bundle import check_model_name, save_to_registry
+    from ..bundle.store import check_bundle_destination
     from ..io import read_dataset
     from ..pipelines.cnn import with_device
     from ..pipelines.config import CNN_STEPS, load_pipeline_config
     from ..training import format_summary, training_data
     from ..training import train as run_train
-    from ..validation import ConfigError, ValidationError
+    from ..validation import ConfigError, ValidationError, check_output_dir
 
     if (out is None) == (name is None):
         raise ValidationError("--out / --name: expected exactly one of --out DIR or --name NAME, got "
                               + ("both" if out is not None else "neither"))
     if name is not None:
         check_model_name(name)
+        check_output_dir(registry / name, "registry")
+    else:
+        check_bundle_destination(out)  # before minutes of training, not after
     rule = parse_threshold(threshold)
     config = load_pipeline_config(pipeline)  # a typo fails before minutes of reading
     if device is not None and config["steps"][0]["name"] not in CNN_STEPS:
