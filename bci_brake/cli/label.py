@@ -41,15 +41,16 @@ def label(
 
     An interrupted run resumes on rerun: finished recordings are kept in OUT.parts/ and not recomputed.
     """
-    from ..bundle import read_card
     from ..channels import pick_indices
     from ..io import read_dataset
-    from ..labeling import is_url, label_dataset, label_format
-    from ..validation import ValidationError
+    from ..labeling import label_dataset, label_format
+    from ..validation import ValidationError, check_output_dir
 
     label_format(out)
-    cards = {"--model": None if is_url(model) else read_card(model),  # a wrong model fails before the data are read
-             "--fused-model": None if fused_model is None or is_url(fused_model) else read_card(fused_model)}
+    check_output_dir(out.parent, "--out folder")
+    # a wrong model or an unreachable server fails before the data are read
+    cards = {"--model": _card(model, api_key),
+             "--fused-model": None if fused_model is None else _card(fused_model, api_key)}
     if cards["--model"] is not None and cards["--model"].aux_ch_names:
         raise ValidationError(f"--model: expected an EEG-only model for p_eeg, got {model} which reads "
                               f"{', '.join(cards['--model'].aux_ch_names)}; pass it as --fused-model")
@@ -77,19 +78,29 @@ def label(
                            fused_model=fused_model)  # fmt: skip
     ok = float((labels["quality"] == "ok").mean()) if len(labels) else 0.0
     typer.echo(f"wrote {len(labels)} frames of {len(recs)} recordings to {out} ({ok:.1%} with a valid EEG label)")
-    typer.echo(_truth_summary(labels, recs, 0.0 if no_calibration else calibration_s, model))
+    typer.echo(_truth_summary(labels, recs, 0.0 if no_calibration else calibration_s, cards["--model"]))
 
 
-def _truth_summary(labels, recs, calibration_s, model) -> str:
+def _card(model: str, api_key: str | None):
+    """The model card of a bundle directory or of a served model (URL)."""
+    from ..bundle import ModelCard, read_card
+    from ..client import BrakeClient
+    from ..labeling import is_url
+
+    if not is_url(model):
+        return read_card(model)
+    with BrakeClient(model, api_key=api_key, timeout=60.0) as client:
+        return ModelCard.from_dict(client.model_card(), name=f"{model}: card", strict=False)
+
+
+def _truth_summary(labels, recs, calibration_s, card) -> str:
     """One line on the labels against the recordings' own events (after the calibration seconds)."""
     import numpy as np
 
-    from ..bundle import read_card
     from ..label_quality import label_quality
-    from ..labeling import is_url
 
     if calibration_s is None:
-        cal = None if is_url(model) else read_card(model).driver_calibration
+        cal = card.driver_calibration
         calibration_s = cal["calibration_s"] if cal else 0.0
     rows = []
     for rec in recs:
