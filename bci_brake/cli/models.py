@@ -24,8 +24,13 @@ def list_(
     import json
 
     from ..bundle import list_models
+    from ..validation import ValidationError
 
-    models = list_models(registry)
+    if not registry.is_dir():
+        got = "a file" if registry.exists() else "no such folder"
+        raise ValidationError(f"--registry: expected a registry folder (REGISTRY/<name>/<version>/), got {got} "
+                              f"{registry} (bci-brake train --name NAME creates it)")
+    models = list_models(registry, on_error=lambda msg: typer.echo(f"warning: skipped {msg}", err=True))
     if json_out:
         typer.echo(json.dumps({"models": models}, indent=2))
         return
