@@ -146,6 +146,8 @@ def evaluate(
         out = check_output_dir(out)  # likewise an unwritable --out
     names, configs, added = _pipelines(pipelines, baseline)
     recs, source = _recordings(data_or_recordings, subjects)
+    if scheme.name == "online":
+        _check_calibration_spans(recs, spec)
 
     cut = _cut(recs, configs, spec, scheme, progress)
     settings = {**scheme.fold_settings(spec), "calibration_s": CALIBRATION_S, "calibration_step_s": CALIBRATION_STEP_S}
@@ -351,6 +353,22 @@ def _spec_key(spec: WindowSpec) -> str:
     import json
 
     return json.dumps(spec.to_dict(), sort_keys=True)
+
+
+def _check_calibration_spans(recs: list[Recording], spec: WindowSpec) -> None:
+    """Refuse, before any training, a subject whose first recording ends within the online scheme's unscored
+    calibration seconds (its trace would be empty)."""
+    first = {}
+    for rec in recs:
+        first.setdefault(rec.subject, rec)
+    need = CALIBRATION_S + spec.length_s
+    short = [r for r in first.values() if r.duration_s <= need]
+    if short:
+        r = short[0]
+        more = f" ({len(short)} subjects this short)" if len(short) > 1 else ""
+        raise ValidationError(f"{r.key}: expected a first recording longer than {need:g} s for --scheme online (its "
+                              f"first {CALIBRATION_S:g} s calibrate the held-out driver and are not scored), got "
+                              f"{r.duration_s:g} s{more}")
 
 
 def _window_groups(configs: dict, spec: WindowSpec) -> dict[str, WindowSpec]:

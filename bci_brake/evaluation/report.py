@@ -122,7 +122,8 @@ def write_report(
     sections: list[tuple[str, str]],
     figures: list[ReportFigure],
 ) -> dict[str, Path]:
-    """Write ``report.html`` and one ``fig-<name>.png`` per figure into `out`, each atomically.
+    """Write ``report.html`` and one ``fig-<name>.png`` per figure into `out`, each atomically; ``fig-*.png``
+    files of an earlier report in `out` that this one does not have are removed, so no figure outlives its run.
 
     Returns
     -------
@@ -141,6 +142,8 @@ def write_report(
         plt.close(f.figure)
     paths["report"] = out / "report.html"
     atomic_write_text(paths["report"], render_html(title, header, simulated, notes, sections, figures, png))
+    for stale in set(out.glob("fig-*.png")) - set(paths.values()):
+        stale.unlink(missing_ok=True)
     return paths
 
 

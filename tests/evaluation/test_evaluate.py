@@ -20,7 +20,7 @@ from bci_brake.evaluation import evaluate
 from bci_brake.evaluation.report import SIMULATED_BANNER
 from bci_brake.evaluation.results import STIM_OFFSETS_S
 from bci_brake.events import trials
-from bci_brake.validation import ConfigError
+from bci_brake.validation import ConfigError, ValidationError
 
 PNG = 'src="data:image/png;base64,'
 
@@ -85,7 +85,9 @@ def run(recordings, tmp_path, scheme="cross", **kw):
 
 
 def test_cross_outputs_and_baseline(recordings, tmp_path, fake_train):
+    (tmp_path / "fig-signal-gain.png").write_bytes(b"a figure of an earlier run this one does not draw")
     res = run(recordings, tmp_path)
+    assert not (tmp_path / "fig-signal-gain.png").exists()
     subjects = sorted({r.subject for r in recordings})
     # lda-haufe joined the comparison on its own, first
     assert res.summary["pipelines_evaluated"] == ["lda-haufe", "riemann-mdm"]
@@ -277,3 +279,14 @@ def test_dask_local_cluster_gives_the_joblib_result(recordings, tmp_path):
     cols = ["pipeline", "subject", "fold", "auc", "balanced_accuracy", "threshold", "n_train"]
     pd.testing.assert_frame_equal(local.results[cols], remote.results[cols])
     assert len(list((tmp_path / "dask" / ".cache").rglob("*.json"))) == len(remote.results)
+
+
+def test_online_refuses_first_drives_within_the_calibration_seconds(recordings, tmp_path, fake_train):
+    import dataclasses
+
+    short = [dataclasses.replace(r, raw=r.raw.copy().crop(tmax=100.0)) if r.subject == "02" else r
+             for r in recordings]
+    with pytest.raises(ValidationError, match=r"sub-02.*expected a first recording longer than 121 s for "
+                                                 r"--scheme online .*got 100\.\d+ s"):
+        run(short, tmp_path, scheme="online", pipelines=["lda-haufe"], baseline=False, report=False)
+    assert not (tmp_path / ".cache").exists()  # refused before any fold was trained
