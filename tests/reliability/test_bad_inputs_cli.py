@@ -59,7 +59,14 @@ CASES = {
                                    "--evidence-ms 300 and --cusum-ref 0.02"),
     "evaluate: missing dataset": (["evaluate", "{dir}/nowhere", "--pipelines", "lda-haufe", "--out", "{dir}/ev"],
                                   "dataset not found"),
+    "train: --out is a folder that is not a bundle": (["train", "{sim}", "-p", "lda-haufe", "--out", "{sim}"],
+                                                      "expected a new or empty directory or a model bundle to "
+                                                      "replace, got a non-empty directory"),
+    "train: registry is a file": (["train", "{sim}", "-p", "lda-haufe", "--name", "x", "--registry", "{file}"],
+                                  "registry: expected a writable directory, got a file"),
     # label
+    "label: output below a file": (["label", "{sim}", "--model", "{bundle}", "--out", "{file}/l.parquet"],
+                                   "--out folder: expected a writable directory, got a file"),
     "label: output of unknown format": (["label", "{sim}", "--model", "{bundle}", "--out", "{dir}/labels.txt"],
                                         "out: expected a .parquet or .csv file name, got 'labels.txt'"),
     "label: output is a directory": (["label", "{sim}", "--model", "{bundle}", "--out", "{dir}/made.parquet",
@@ -155,7 +162,21 @@ def test_usage_errors_exit_2_naming_the_option(cli, case):
 
 def test_models_list_of_a_missing_registry_says_so(cli, tmp_path):
     result = cli("models", "list", "--registry", tmp_path / "none")
-    assert result.code == 0 and f"no models in {tmp_path / 'none'}" in result.stdout
+    assert result.code == 2 and "expected a registry folder" in result.stderr and "no such folder" in result.stderr
+    (tmp_path / "empty").mkdir()
+    result = cli("models", "list", "--registry", tmp_path / "empty")
+    assert result.code == 0 and f"no models in {tmp_path / 'empty'}" in result.stdout
+
+
+def test_models_list_names_a_card_it_skips(cli, places, tmp_path):
+    import shutil
+
+    reg = tmp_path / "reg"
+    shutil.copytree(places["reg"], reg)
+    card = next(reg.glob("*/*/card.json"))
+    card.write_text("{not json")
+    result = cli("models", "list", "--registry", reg)
+    assert result.code == 0 and "warning: skipped" in result.stderr and str(card.parent) in result.stderr
 
 
 def test_console_script_prints_one_line(places):
