@@ -83,7 +83,8 @@ def trace_far_per_min(traces: list[np.ndarray], threshold: float, step_s: float,
         How crossings become alarms.
     """
     minutes = sum(p.size for p in traces) * step_s / 60.0
-    return _trace_alarms(traces, threshold, step_s, rule) / minutes if minutes > 0 else 0.0
+    peaks = [rule.evidence(p, step_s).max() if np.size(p) else -np.inf for p in traces]
+    return _trace_alarms(traces, peaks, threshold, step_s, rule) / minutes if minutes > 0 else 0.0
 
 
 def trace_far_threshold(traces: list[np.ndarray], target_per_min: float, step_s: float,
@@ -112,11 +113,13 @@ def trace_far_threshold(traces: list[np.ndarray], target_per_min: float, step_s:
     minutes = sum(p.size for p in traces) * step_s / 60.0
     allowed = int(np.floor(target_per_min * minutes + 1e-9))
     # alarms depend on the accumulated evidence, so its values are the candidate thresholds
-    values = np.unique(np.concatenate([rule.evidence(p, step_s) for p in traces]))
+    evidence = [rule.evidence(p, step_s) for p in traces]
+    peaks = [e.max() for e in evidence]
+    values = np.unique(np.concatenate(evidence))
     candidates = np.nextafter(values, np.inf)  # candidates[i] puts values[: i + 1] below threshold
 
     def within(i: int) -> bool:
-        return _trace_alarms(traces, float(candidates[i]), step_s, rule) <= allowed
+        return _trace_alarms(traces, peaks, float(candidates[i]), step_s, rule) <= allowed
 
     # Alarms fire when a trace rises above threshold, so a threshold below nearly every score raises few alarms
     # again: walk down from the top in doubling steps to the first threshold over budget, then bisect.
@@ -129,7 +132,7 @@ def trace_far_threshold(traces: list[np.ndarray], target_per_min: float, step_s:
         hi, gap = i, gap * 2
     if lo is None:  # within the budget down to just above the lowest score
         lowest = float(values[0])
-        return lowest if _trace_alarms(traces, lowest, step_s, rule) <= allowed else float(candidates[0])
+        return lowest if _trace_alarms(traces, peaks, lowest, step_s, rule) <= allowed else float(candidates[0])
     while hi - lo > 1:
         mid = (lo + hi) // 2
         if within(mid):
@@ -139,10 +142,12 @@ def trace_far_threshold(traces: list[np.ndarray], target_per_min: float, step_s:
     return float(candidates[hi])
 
 
-def _trace_alarms(traces, threshold: float, step_s: float, rule: DetectionRule) -> int:
+def _trace_alarms(traces, peaks, threshold: float, step_s: float, rule: DetectionRule) -> int:
+    """Alarms of `rule` over `traces` at `threshold`; `peaks` (each trace's highest accumulated score, which a
+    CUSUM lifts above the raw scores) skip the traces that cannot alarm."""
     total = 0
-    for p in traces:
-        if p.max() >= threshold:
+    for p, peak in zip(traces, peaks):
+        if peak >= threshold:
             total += alarm_times(np.arange(p.size) * step_s, p, threshold, rule).size
     return total
 

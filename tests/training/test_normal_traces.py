@@ -94,3 +94,19 @@ def test_far_rule_carries_the_detector_it_is_measured_with():
         validate_threshold({"method": "far", "step_s": 0})
     with pytest.raises(ConfigError, match="threshold: refractory_s: expected a number >= 0, got nan"):
         validate_threshold({"method": "far", "refractory_s": float("nan")})
+
+
+def test_cusum_far_threshold_counts_alarms_above_every_raw_score():
+    from bci_brake.detection import alarm_times
+
+    # two minutes at 0.05 with short bursts at 0.3: the CUSUM score climbs well above 0.3 in each burst
+    p = np.full(2400, 0.05)
+    for start in range(100, 2400, 200):
+        p[start : start + 6] = 0.3
+    rule, step = DetectionRule(cusum_ref=0.1), 0.05
+    real = alarm_times(np.arange(p.size) * step, p, 0.3, rule).size / 2.0
+    assert real > 1.0  # at the highest raw score the rule still alarms in every burst
+    assert trace_far_per_min([p], 0.3, step, rule) == pytest.approx(real)
+    thr = trace_far_threshold([p], 1.0, step, rule)
+    assert alarm_times(np.arange(p.size) * step, p, thr, rule).size / 2.0 <= 1.0
+    assert thr > 0.3
