@@ -188,8 +188,8 @@ def _load_cnn(data: bytes, card: ModelCard):
     from ..pipelines.config import build_estimator, load_pipeline_config
 
     config = load_pipeline_config(card.pipeline)
-    params = build_estimator(config, card.model_sfreq,
-                             random_state=int(card.training.get("random_state", 0))).get_params()
+    params = build_estimator(config, card.model_sfreq, random_state=int(card.training.get("random_state", 0)),
+                             gap_s=card.context_s + card.window_s).get_params()
     try:
         state = torch.load(io.BytesIO(data), weights_only=True, map_location="cpu")
         return CNNClassifier.from_fitted(params, card.cnn or {}, state)  # no cnn: weights that do not fit

@@ -521,7 +521,8 @@ def build_preprocessor(config: Mapping, sfreq: float, window_s: float, n_eeg: in
     return InputPreprocessor(eeg, aux, n_eeg=int(n_eeg or 0))
 
 
-def build_estimator(config: Mapping, model_sfreq: float, random_state: int = 0, progress: bool = False):
+def build_estimator(config: Mapping, model_sfreq: float, random_state: int = 0, progress: bool = False,
+                    gap_s: float = 1.0):
     """The unfitted estimator of a validated pipeline config; it takes preprocessed windows.
 
     Parameters
@@ -534,6 +535,10 @@ def build_estimator(config: Mapping, model_sfreq: float, random_state: int = 0, 
         Seed for every randomised step.
     progress : bool
         Show per-epoch progress bars (CNNs).
+    gap_s : float
+        Length of the raw windows (s): the least time between training and held-out windows of one subject in
+        the estimator's own inner splits (Platt calibration's time blocks, a CNN's validation split), so that
+        no two windows on different sides share a sample.
 
     Returns
     -------
@@ -550,10 +555,12 @@ def build_estimator(config: Mapping, model_sfreq: float, random_state: int = 0, 
     if steps[0]["name"] in CNN_STEPS:
         from .cnn import CNNClassifier
 
+        training = dict(config["training"])
+        training["valid_gap_s"] = max(float(training.get("valid_gap_s", gap_s)), gap_s)
         return CNNClassifier(architecture=steps[0]["name"], module_params=dict(steps[0]["parameters"]),
                              sfreq=float(model_sfreq), random_state=random_state, progress=progress,
                              alignment="euclidean" if config["recentering"] == "unsupervised" else "none",
-                             **config["training"])
+                             **training)
     built = []
     for step in steps:
         cls = STEPS[step["name"]].factory()
@@ -581,5 +588,5 @@ def build_estimator(config: Mapping, model_sfreq: float, random_state: int = 0, 
     if config["calibration"] == "sigmoid":
         from .calibration import PlattCalibratedClassifier
 
-        estimator = PlattCalibratedClassifier(estimator, n_splits=config["inner_cv"]["n_splits"])
+        estimator = PlattCalibratedClassifier(estimator, n_splits=config["inner_cv"]["n_splits"], gap_s=gap_s)
     return estimator

@@ -290,7 +290,8 @@ def train(ws, pipeline="riemann-xdawn-ts", random_state: int = 0, threshold=None
     for train_idx, test_idx in tqdm(splits, desc=f"inner CV {config['name']}", unit="fold", disable=not progress):
         if np.unique(y[train_idx]).size < 2:
             continue
-        est = build_estimator(config, pre.model_sfreq_, random_state=random_state, progress=progress)
+        est = build_estimator(config, pre.model_sfreq_, random_state=random_state, progress=progress,
+                              gap_s=gap_s)
         fit_estimator(est, Xp[train_idx], y[train_idx], groups=groups[train_idx], times=times[train_idx])
         oof[test_idx] = predict_positive(est, Xp[test_idx], groups=groups[test_idx])
         held_out = np.zeros(y.size, bool)
@@ -328,7 +329,7 @@ def train(ws, pipeline="riemann-xdawn-ts", random_state: int = 0, threshold=None
                                             f"{calibration_s:g} s), scored every {calibration.step_s * 1000:g} ms "
                                             "and calibrated per driver"}
 
-    final = build_estimator(config, pre.model_sfreq_, random_state=random_state, progress=progress)
+    final = build_estimator(config, pre.model_sfreq_, random_state=random_state, progress=progress, gap_s=gap_s)
     final = fit_estimator(final, Xp, y, groups=groups, times=times)
     final = as_pyriemann(final)  # saved models hold only stock pyRiemann types (a no-op for other pipelines)
     needs_reference = bool(getattr(final, "needs_reference", False))

@@ -514,3 +514,11 @@ def test_platt_fit_recovers_a_known_sigmoid_under_balanced_priors():
     assert np.isfinite(a_sep) and 0 < a_sep < 20  # smoothed targets keep separable scores finite
     a_rev, _ = fit_sigmoid(s, 1 - y)  # scores ranking the classes backwards are not flipped
     assert a_rev == pytest.approx(1e-3)
+
+
+def test_inner_splits_of_an_estimator_keep_the_raw_window_length_apart():
+    mdm = build_estimator(load_pipeline_config("riemann-mdm"), 50.0, gap_s=1.6)
+    assert mdm.gap_s == 1.6  # Platt calibration's time blocks
+    cnn = build_estimator(load_pipeline_config("eegnet"), 50.0, gap_s=1.6)
+    assert cnn.valid_gap_s == 1.6  # the validation split of early stopping
+    assert build_estimator(load_pipeline_config("eegnet"), 50.0).valid_gap_s == 1.0
