@@ -236,7 +236,7 @@ def simulate(out, subjects: int = 12, minutes: float = 10.0, sfreq: float = 200.
         Parameters out of range, or `out` exists and cannot be replaced.
     """
     params = check_params(subjects, minutes, sfreq, seed, line_freq, n_jobs)
-    out = Path(out)
+    out = Path(os.path.abspath(out))  # "." or "x/..": the staging sibling must lie outside `out`
     _check_target(out, overwrite)
     out.parent.mkdir(parents=True, exist_ok=True)
     # A sibling of `out` (same file system, so the final rename is atomic), created under the user's umask.
@@ -291,6 +291,10 @@ def _simulate_and_stage(stage: Path, index: int, seed: int, minutes: float, sfre
 
 def _check_target(out: Path, overwrite: bool) -> None:
     check_output_dir(out)
+    cwd = Path.cwd()
+    if cwd == out or out in cwd.parents:  # replaced as a whole: the shell would be left in a deleted folder
+        raise ValidationError(f"out: expected a folder outside the current directory, got {out} (which holds it); "
+                              "name a new folder, e.g. data/sim")
     if not out.exists():
         return
     if not any(out.iterdir()):

@@ -427,6 +427,20 @@ def test_existing_targets_are_protected(tmp_path, sim_dataset):
         simulate(tmp_path / "file", subjects=1, minutes=1, progress=False)
 
 
+def test_the_current_directory_is_never_replaced(tmp_path, monkeypatch):
+    root = tmp_path / "ds"
+    simulate(root, subjects=1, minutes=1, n_jobs=1, progress=False)
+    before = sorted(p.relative_to(root) for p in root.rglob("*"))
+    monkeypatch.chdir(root)
+    for target in (".", "sub-01/.."):
+        with pytest.raises(ValidationError, match="expected a folder outside the current directory"):
+            simulate(target, subjects=1, minutes=1, n_jobs=1, progress=False, overwrite=True)
+    assert sorted(p.relative_to(root) for p in root.rglob("*")) == before
+    monkeypatch.chdir(tmp_path)
+    paths = simulate("ds", subjects=1, minutes=1, n_jobs=1, progress=False, overwrite=True)  # relative: fine
+    assert paths == [root / "sub-01" / "eeg" / "sub-01_task-drive_eeg.vhdr"]
+
+
 def test_overwrite_replaces_a_simulated_dataset(tmp_path):
     root = tmp_path / "ds"
     simulate(root, subjects=2, minutes=1, n_jobs=1, progress=False)
