@@ -462,13 +462,16 @@ def read_labels(path) -> pd.DataFrame:
 
 
 def label_digest(scorer, recording, tolerance_ms: float, calibration_s: float | None = None, fused=None) -> str:
-    """A digest of everything a recording's labels depend on: model (and fused model), EEG data, events, frame
-    log, settings."""
+    """A digest of everything a recording's labels depend on: model (and fused model), EEG data, channels (names,
+    types, bad channels, which are interpolated from the positions), events, frame log, settings."""
+    raw = recording.raw
     h = hashlib.sha256()
     h.update(json.dumps({"format": FORMAT_VERSION, "tolerance_ms": float(tolerance_ms), "key": recording.key,
                          "model": scorer.identity(), "calibration_s": calibration_s,
+                         "channels": raw.ch_names, "types": raw.get_channel_types(), "bads": raw.info["bads"],
                          **({"fused_model": fused.identity()} if fused is not None else {})}, sort_keys=True).encode())
-    h.update(np.ascontiguousarray(recording.raw.get_data()).view(np.uint8))
+    h.update(np.ascontiguousarray([ch["loc"][:3] for ch in raw.info["chs"]], dtype=np.float64).view(np.uint8))
+    h.update(np.ascontiguousarray(raw.get_data()).view(np.uint8))
     for table in (recording.events, recording.frames):
         if table is not None:
             h.update(pd.util.hash_pandas_object(table, index=False).to_numpy().tobytes())

@@ -249,6 +249,24 @@ def test_dataset_labels_in_order_and_resume_reuses_parts(tmp_path, recordings, b
     pd.testing.assert_frame_equal(again.drop(columns="p_eeg"), full.drop(columns="p_eeg"))
 
 
+def test_resume_digest_follows_the_channels_the_labels_read(recordings, bundle_dir):
+    import copy
+
+    from bci_brake.labeling import as_scorer, label_digest
+
+    scorer, rec = as_scorer(str(bundle_dir)), recordings[0]
+    digest = label_digest(scorer, rec, 5.0)
+    bad = copy.copy(rec)
+    bad.raw = rec.raw.copy()
+    bad.raw.info["bads"] = ["Cz"]  # interpolated when scored: same bytes, other labels
+    assert label_digest(scorer, bad, 5.0) != digest
+    moved = copy.copy(rec)
+    moved.raw = rec.raw.copy()
+    moved.raw.info["chs"][3]["loc"][:3] += 0.01
+    assert label_digest(scorer, moved, 5.0) != digest
+    assert label_digest(scorer, rec, 5.0) == digest
+
+
 def test_worker_reloads_a_model_replaced_in_its_folder(tmp_path, recordings, bundle_dir):
     """A worker process outlives a run: a bundle retrained into the same folder must not score with the old one."""
     import json
