@@ -67,7 +67,9 @@ def label_quality(labels: pd.DataFrame, recording, skip_s: float = 0.0,
     step = float(np.median(np.diff(t))) if t.size > 1 else definition.normal_step_s
     normal = _far_from_events(recording.events, t, definition.normal_min_distance_s)
     onset = i & ~np.r_[False, i[:-1]]
-    targets = tr[(tr["kind"] == "target") & (tr["stim_s"] >= (t[0] if t.size else 0.0))]
+    # only emergencies the labelled frames cover from stimulus to pedal can be flagged or missed
+    covered = (tr["stim_s"] >= t[0]) & (tr["pedal_s"] <= t[-1]) if t.size else np.zeros(len(tr), bool)
+    targets = tr[(tr["kind"] == "target") & covered]
     flagged = sum(bool(i[(t >= s) & (t < e)].any()) for s, e in zip(targets["stim_s"], targets["pedal_s"]))
     minutes = normal.sum() * step / 60.0
     return {

@@ -46,3 +46,15 @@ def test_flags_false_onsets_and_calibration_against_the_events():
     # the calibration seconds are left out
     later = label_quality(_labels(rec, i_eeg, p_eeg), rec, skip_s=35.0)
     assert later["n_emergencies"] == int((stim >= 35.0).sum()) and later["emergencies_flagged_before_pedal"] == 0
+
+
+def test_emergencies_the_frames_do_not_cover_are_not_counted():
+    rec = make_recording(duration_s=120.0)
+    labels = _labels(rec, lambda t: np.zeros(t.size, bool), lambda t: np.full(t.size, 0.01))
+    none = label_quality(labels, rec, skip_s=500.0)  # every frame within the skipped seconds
+    assert none["n_frames"] == 0 and none["n_emergencies"] == 0 and none["emergencies_flagged_before_pedal"] == 0
+    em = trials(rec.events)
+    em = em[em["kind"] == "target"]
+    cut = float(em["stim_s"].iloc[1]) + 0.3  # the labels stop between the second emergency's stimulus and pedal
+    part = label_quality(labels[labels["t_eeg"] < cut], rec)
+    assert part["n_emergencies"] == 1

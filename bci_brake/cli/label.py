@@ -107,9 +107,10 @@ def _truth_summary(labels, recs, calibration_s, card) -> str:
         mine = labels[(labels["subject"] == str(rec.subject)) & (labels["session"] == str(rec.session or ""))
                       & (labels["run"] == str(rec.run or ""))]
         rows.append(label_quality(mine, rec, skip_s=calibration_s))
+    rows = [r for r in rows if r["n_frames"]]  # recordings no longer than the calibration seconds: nothing to check
     n = sum(r["n_emergencies"] for r in rows)
     if n == 0:
-        return "truth: no emergencies in the events to check the labels against"
+        return f"truth: no emergencies after the first {calibration_s:g} s to check the labels against"
     flagged = sum(r["emergencies_flagged_before_pedal"] for r in rows)
     minutes = sum(r["normal_minutes"] for r in rows)
     onsets = sum(r["false_onsets"] for r in rows)
