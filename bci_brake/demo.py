@@ -78,12 +78,20 @@ def demo_config(pipeline: str, size: DemoSize) -> dict:
 
 
 def ensure_dataset(data_dir: Path, subjects: int = 12, minutes: float = 10.0, seed: int = 0) -> Path:
-    """Simulate the cohort into `data_dir` unless a complete simulated dataset is already there."""
+    """Simulate the cohort into `data_dir` unless a complete simulated dataset is already there (which is used as
+    it is, saying so when its subjects, minutes or seed differ from those asked for)."""
+    import json
+
     from .sim import is_simulated_dataset, simulate
 
     data_dir = Path(data_dir)
     if is_simulated_dataset(data_dir):
-        print(f"using the simulated dataset in {data_dir}")
+        truth = json.loads((data_dir / "derivatives" / "simulation" / "truth.json").read_text(encoding="utf-8"))
+        have = (truth.get("subjects"), truth.get("minutes"), truth.get("seed"))
+        print(f"using the simulated dataset in {data_dir} ({have[0]} drivers × {have[1]:g} min, seed {have[2]})")
+        if have != (int(subjects), float(minutes), int(seed)):
+            print(f"  not the {subjects} × {minutes:g} min, seed {seed} asked for: --subjects/--minutes/--seed only "
+                  "apply to a new dataset (remove this one, or pass --data with a new folder)")
     else:
         simulate(data_dir, subjects=subjects, minutes=minutes, seed=seed)
     return data_dir

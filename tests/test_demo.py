@@ -70,3 +70,16 @@ def test_demo_command_line_offers_the_full_loop(capsys):
         main(["--help"])
     assert exc.value.code == 0
     assert "--full" in capsys.readouterr().out
+
+
+def test_demo_says_when_the_dataset_there_is_another_cohort(tmp_path, capsys):
+    from bci_brake.demo import ensure_dataset
+
+    root = tmp_path / "sim"
+    ensure_dataset(root, subjects=1, minutes=1.0, seed=3)
+    ensure_dataset(root, subjects=1, minutes=1.0, seed=3)
+    out = capsys.readouterr().out
+    assert "using the simulated dataset" in out and "1 drivers × 1 min, seed 3" in out and "asked for" not in out
+    ensure_dataset(root, subjects=2, minutes=1.0, seed=3)  # used as it is, and said so
+    assert "not the 2 × 1 min, seed 3 asked for" in capsys.readouterr().out
+    assert sorted(p.name for p in root.glob("sub-*")) == ["sub-01"]
