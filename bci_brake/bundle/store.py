@@ -28,7 +28,7 @@ from pathlib import Path
 import numpy as np
 
 from ..atomic import atomic_dir
-from ..validation import ModelError, ValidationError, check_output_dir
+from ..validation import ModelError, ValidationError
 from .card import NAME_PATTERN, ModelCard, check_model_name
 from .model import ModelBundle
 
@@ -51,13 +51,11 @@ TRUSTED_TYPES = (
 
 def check_bundle_destination(path) -> Path:
     """Return `path` as a Path when a bundle may be saved there: new, an empty directory, or a bundle to replace
-    (the directory is replaced as a whole, so a folder that is not a bundle is never clobbered), below a
-    writable folder."""
+    (the directory is replaced as a whole, so a folder that is not a bundle is never clobbered)."""
     path = Path(path)
     if path.exists() and not (path.is_dir() and (not any(path.iterdir()) or (path / CARD).is_file())):
         raise ValidationError(f"{path}: expected a new or empty directory or a model bundle to replace, got "
                               f"{'a non-empty directory' if path.is_dir() else 'a file'}")
-    check_output_dir(path.parent, "bundle folder")
     return path
 
 

@@ -71,8 +71,8 @@ def train(
     if name is not None:
         check_model_name(name)
         check_output_dir(registry / name, "registry")
-    else:
-        check_bundle_destination(out)  # before minutes of training, not after
+    else:  # before minutes of training, not after
+        check_output_dir(check_bundle_destination(out).parent, "--out folder")
     rule = parse_threshold(threshold)
     config = load_pipeline_config(pipeline)  # a typo fails before minutes of reading
     if device is not None and config["steps"][0]["name"] not in CNN_STEPS:
