@@ -250,8 +250,8 @@ def _validate(raw: dict, where: str) -> dict:
         if config["calibration"] != "none":
             raise ConfigError(f"{where}: calibration: expected 'none' for CNN pipelines (their softmax is trained "
                               f"with class-weighted cross-entropy), got {config['calibration']!r}")
-        config["training"] = _validate_params("training", raw.get("training") or {}, _cnn_training_defaults(),
-                                              where)
+        config["training"] = _check_ranges("training", _validate_params(
+            "training", raw.get("training") or {}, _cnn_training_defaults(), where), TRAINING_RANGES, where)
     elif "training" in raw:
         raise ConfigError(f"{where}: training: expected only in CNN pipelines ({', '.join(CNN_STEPS)})")
     return config
@@ -359,7 +359,7 @@ def validate_threshold(value, what: str = "threshold") -> dict:
         raise ConfigError(f"{what}: unknown keys {unknown} for method {method!r}; expected {sorted(allowed)}")
     if method == "far":
         far = value.get("far_per_min", DEFAULT_FAR_PER_MIN)
-        if isinstance(far, bool) or not isinstance(far, (int, float)) or far <= 0:
+        if isinstance(far, bool) or not isinstance(far, (int, float)) or not 0 < far < math.inf:
             raise ConfigError(f"{what}: far_per_min: expected a positive number, got {far!r}")
         rule = {"method": "far", "far_per_min": float(far)}
         for key, default in FAR_DETECTOR.items():
@@ -408,7 +408,8 @@ def _validate_preprocessing(value, where):
     if not isinstance(value, Mapping):
         raise ConfigError(f"{where}: preprocessing: expected a mapping, got {type(value).__name__}")
     defaults = {k: v for k, v in Preprocessor().get_params().items() if k in PREPROCESSING_KEYS}
-    out = _validate_params("preprocessing", value, defaults, where)
+    out = _check_ranges("preprocessing", _validate_params("preprocessing", value, defaults, where),
+                        PREPROCESSING_RANGES, where)
     if "reference" in out and out["reference"] not in ("average", None):
         raise ConfigError(f"{where}: preprocessing: reference: expected 'average' or null, got {out['reference']!r}")
     return out
@@ -470,6 +471,25 @@ def _cnn_training_defaults() -> dict:
     params = CNNClassifier().get_params()
     for k in ("architecture", "module_params", "sfreq", "alignment", "random_state", "progress"):
         params.pop(k)
+    return params
+
+
+#: Allowed values of numeric settings (None, where a setting takes it, is checked by the estimator): a test and
+#: its wording.
+_AT_LEAST_1 = (lambda v: v >= 1, "at least 1")
+_POSITIVE = (lambda v: math.isfinite(v) and v > 0, "a positive number")
+_NON_NEGATIVE = (lambda v: math.isfinite(v) and v >= 0, "a number >= 0")
+TRAINING_RANGES = {"max_epochs": _AT_LEAST_1, "patience": _AT_LEAST_1, "batch_size": _AT_LEAST_1, "lr": _POSITIVE,
+                   "weight_decay": _NON_NEGATIVE, "valid_fraction": (lambda v: 0 < v < 1, "a fraction in (0, 1)"),
+                   "valid_gap_s": _NON_NEGATIVE}
+PREPROCESSING_RANGES = {"order": _AT_LEAST_1, "l_freq": _POSITIVE, "h_freq": _POSITIVE, "model_sfreq": _POSITIVE,
+                        "baseline_s": _NON_NEGATIVE}
+
+
+def _check_ranges(what: str, params: dict, ranges: dict, where: str) -> dict:
+    for key, value in params.items():
+        if key in ranges and value is not None and not ranges[key][0](value):
+            raise ConfigError(f"{where}: {what}: {key}: expected {ranges[key][1]}, got {value!r}")
     return params
 
 

@@ -16,7 +16,7 @@ from datetime import UTC, datetime
 import numpy as np
 
 from ..threads import fixed_blas
-from ..validation import ValidationError, check_windows
+from ..validation import BciBrakeError, ConfigError, ValidationError, check_windows
 
 #: Packages whose versions every card records.
 LIBRARIES = ("numpy", "scipy", "scikit-learn", "pyriemann", "torch", "braindecode", "mne", "skops")
@@ -61,6 +61,20 @@ def _check_windowset(ws) -> None:
     counts = ws.class_counts()
     if set(counts) != {0, 1}:
         raise ValidationError(f"windows: expected targets (1) and non-targets (0), got classes {sorted(counts)}")
+
+
+def _fit(config: dict, est, X, y, groups, times):
+    """``fit_estimator``, with a step's refusal of its parameters (pyRiemann's, braindecode's and sklearn's
+    ValueError, TypeError, ...) reported as a ConfigError naming the pipeline."""
+    from ..pipelines.splits import fit_estimator
+
+    try:
+        return fit_estimator(est, X, y, groups=groups, times=times)
+    except (ValueError, TypeError, ZeroDivisionError, IndexError, KeyError) as exc:
+        if isinstance(exc, BciBrakeError):
+            raise
+        raise ConfigError(f"{config['name']}: the pipeline could not be fitted with its parameters "
+                          f"({type(exc).__name__}: {exc}); check the step parameters") from exc
 
 
 def _inner_cv_description(groups: np.ndarray, n_splits: int, gap_s: float) -> str:
@@ -242,7 +256,7 @@ def train(ws, pipeline="riemann-xdawn-ts", random_state: int = 0, threshold=None
 
     from ..bundle import ModelBundle, ModelCard, check_model_name
     from ..detection import fitted_step_s
-    from ..driver_calibration import CALIBRATION_S
+    from ..driver_calibration import CALIBRATION_S, MIN_CALIBRATION_SCORES
     from ..pipelines.config import (
         build_estimator,
         build_preprocessor,
@@ -252,7 +266,7 @@ def train(ws, pipeline="riemann-xdawn-ts", random_state: int = 0, threshold=None
         validate_threshold,
     )
     from ..pipelines.riemann import as_pyriemann
-    from ..pipelines.splits import MIN_GROUPS_FOR_SUBJECT_FOLDS, fit_estimator, inner_splits, predict_positive
+    from ..pipelines.splits import MIN_GROUPS_FOR_SUBJECT_FOLDS, inner_splits, predict_positive
     from .normal_traces import normal_runs
 
     t0 = time.perf_counter()
@@ -278,6 +292,11 @@ def train(ws, pipeline="riemann-xdawn-ts", random_state: int = 0, threshold=None
     trace_step = max(1, int(round(fitted_step_s(rule) * ws.sfreq)))
     calibration_s = CALIBRATION_S if calibration_s is None else float(calibration_s)
     drives = [d.select(ws.input_ch_names) for d in (drives or ()) if d.subject in set(groups)]
+    need = (ws.X.shape[2] - 1) / ws.sfreq + MIN_CALIBRATION_SCORES * trace_step / ws.sfreq
+    if drives and calibration_s < need:  # refused now, not by every new driver the bundle meets
+        raise ValidationError(f"calibration_s: expected at least {need:g} s ({MIN_CALIBRATION_SCORES} scores every "
+                              f"{trace_step / ws.sfreq:g} s after the first {ws.X.shape[2] / ws.sfreq:g} s window), "
+                              f"got {calibration_s:g}")
     # whole training drives scored out of fold calibrate the scores and hold the normal driving the threshold is
     # measured on, so the stitched normal windows are not scored a second time
     scores_drives = (rule["method"] == "far" and {d.subject for d in drives} >= set(groups)
@@ -292,7 +311,7 @@ def train(ws, pipeline="riemann-xdawn-ts", random_state: int = 0, threshold=None
             continue
         est = build_estimator(config, pre.model_sfreq_, random_state=random_state, progress=progress,
                               gap_s=gap_s)
-        fit_estimator(est, Xp[train_idx], y[train_idx], groups=groups[train_idx], times=times[train_idx])
+        _fit(config, est, Xp[train_idx], y[train_idx], groups=groups[train_idx], times=times[train_idx])
         oof[test_idx] = predict_positive(est, Xp[test_idx], groups=groups[test_idx])
         held_out = np.zeros(y.size, bool)
         held_out[test_idx] = True
@@ -330,7 +349,7 @@ def train(ws, pipeline="riemann-xdawn-ts", random_state: int = 0, threshold=None
                                             "and calibrated per driver"}
 
     final = build_estimator(config, pre.model_sfreq_, random_state=random_state, progress=progress, gap_s=gap_s)
-    final = fit_estimator(final, Xp, y, groups=groups, times=times)
+    final = _fit(config, final, Xp, y, groups=groups, times=times)
     final = as_pyriemann(final)  # saved models hold only stock pyRiemann types (a no-op for other pipelines)
     needs_reference = bool(getattr(final, "needs_reference", False))
 

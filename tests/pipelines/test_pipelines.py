@@ -94,6 +94,9 @@ def _base() -> dict:
         (lambda c: c.update(inner_cv={"n_splits": 1}), "n_splits: expected an integer >= 2"),
         (lambda c: c.update(preprocessing={"h_freq": "15"}), "h_freq: expected float like the default 15.0, got '15'"),
         (lambda c: c.update(preprocessing={"notch": 50}), r"preprocessing: unknown parameters \['notch'\]"),
+        (lambda c: c.update(preprocessing={"order": 0}), "preprocessing: order: expected at least 1, got 0"),
+        (lambda c: c.update(threshold={"method": "far", "far_per_min": float("nan")}), "far_per_min: expected a"),
+        (lambda c: c.update(threshold={"method": "far", "far_per_min": float("inf")}), "far_per_min: expected a"),
         (lambda c: c.update(training={"max_epochs": 3}), "training: expected only in CNN pipelines"),
         (lambda c: c.update(steps=[]), "steps: expected a non-empty list"),
     ],
@@ -109,6 +112,27 @@ def test_null_preprocessing_edges_are_accepted():
     config = _base()
     config["preprocessing"] = {"h_freq": None, "baseline_s": None}
     assert load_pipeline_config(config)["preprocessing"] == {"h_freq": None, "baseline_s": None}
+
+
+@pytest.mark.parametrize(("training", "message"), [
+    ({"batch_size": 0}, "training: batch_size: expected at least 1, got 0"),
+    ({"max_epochs": 0}, "training: max_epochs: expected at least 1"),
+    ({"patience": 0}, "training: patience: expected at least 1"),
+    ({"lr": -1.0}, "training: lr: expected a positive number, got -1.0"),
+    ({"valid_fraction": 1.0}, r"training: valid_fraction: expected a fraction in \(0, 1\)"),
+])
+def test_cnn_training_values_are_checked_when_the_config_loads(training, message):
+    config = copy.deepcopy(load_pipeline_config("eegnet"))
+    config["training"].update(training)
+    with pytest.raises(ConfigError, match=message):
+        load_pipeline_config(config)
+
+
+def test_a_step_that_refuses_its_parameters_at_fit_is_a_config_error():
+    config = _base()
+    config["steps"][0]["parameters"]["nfilter"] = 0  # pyRiemann checks it only when fitting
+    with pytest.raises(ConfigError, match="could not be fitted with its parameters .*check the step parameters"):
+        bb.train(erp_windowset(n_subjects=3), pipeline=config, progress=False)
 
 
 def test_sklearn_parameter_values_are_checked_before_fitting():

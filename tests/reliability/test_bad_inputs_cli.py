@@ -62,6 +62,11 @@ CASES = {
     "train: --out is a folder that is not a bundle": (["train", "{sim}", "-p", "lda-haufe", "--out", "{sim}"],
                                                       "expected a new or empty directory or a model bundle to "
                                                       "replace, got a non-empty directory"),
+    "train: calibration too short to deploy": (["train", "{sim}", "-p", "lda-haufe", "--out", "{dir}/m",
+                                                "--calibration-s", "5"],
+                                               "calibration_s: expected at least 5.995 s (100 scores every 0.05 s"),
+    "train: threshold far:nan": (["train", "{sim}", "-p", "lda-haufe", "--out", "{dir}/m", "--threshold", "far:nan"],
+                                 "--threshold: far_per_min: expected a positive number, got nan"),
     "train: registry is a file": (["train", "{sim}", "-p", "lda-haufe", "--name", "x", "--registry", "{file}"],
                                   "registry: expected a writable directory, got a file"),
     # label
