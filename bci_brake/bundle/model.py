@@ -425,7 +425,9 @@ class ModelBundle:
     def save(self, path) -> Path:
         """Write the bundle directory atomically: ``card.json`` plus ``model.skops`` or ``model.pt``.
 
-        `path` must not exist, be empty, or hold a bundle (which is replaced).
+        `path` must not exist, be empty, or hold a bundle (which is replaced). A re-centred model's reference
+        (:meth:`set_reference`) is saved with its weights; a bundle whose scores :meth:`calibrate` mapped to one
+        driver (:attr:`driver`) is refused, since a card holds no driver and it would load half calibrated.
 
         Returns
         -------

@@ -68,6 +68,10 @@ def save_bundle(bundle: ModelBundle, path) -> ModelCard:
         The card as written: ``files`` holds the weights' sha256, ``cnn`` a CNN's fitted metadata.
     """
     path = check_bundle_destination(path)
+    if bundle.driver is not None:  # the weights would keep a re-centring reference, the card no driver statistics
+        raise ValidationError(f"{bundle.key}: expected a bundle without a driver's score calibration, got one "
+                              "calibrated to a driver; save it before calibrate(), and calibrate it again after "
+                              "loading")
     card = bundle.card
     if _is_cnn(card):
         import torch

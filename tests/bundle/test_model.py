@@ -269,3 +269,18 @@ def test_bundle_requires_the_card_keys(bundles):
     model = bundles["lda-haufe"]
     with pytest.raises(ModelError, match="card: expected keys"):
         ModelBundle(model.preprocessor, model.estimator, model.window_spec, {"name": "x"})
+
+
+def test_a_bundle_calibrated_to_a_driver_is_not_saved_half_calibrated(tmp_path, synthetic_calibrated,
+                                                                      synthetic_recordings):
+    import copy
+
+    from bci_brake.validation import ValidationError
+
+    model = copy.deepcopy(synthetic_calibrated)
+    model.save(tmp_path / "as-trained")  # before adapting: fine
+    model.calibrate(synthetic_recordings[0].eeg_data(model.ch_names))
+    with pytest.raises(ValidationError, match="expected a bundle without a driver's score calibration"):
+        model.save(tmp_path / "adapted")
+    assert not (tmp_path / "adapted").exists()
+    assert bb.load_model(tmp_path / "as-trained").driver is None
