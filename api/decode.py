@@ -266,6 +266,8 @@ def _read_npy(body: bytes) -> np.ndarray:
         raise ValidationError(f"windows: expected float32 or float64 samples, got {dtype}")
     if any(d < 0 for d in shape):
         raise ValidationError(f"body: expected an array shape of non-negative dimensions, got {tuple(shape)}")
+    if any(d > np.iinfo(np.intp).max for d in shape):  # numpy cannot shape even an empty array so
+        raise ValidationError(f"body: expected array dimensions below 2**63, got {tuple(shape)}")
     expected = math.prod(shape) * dtype.itemsize
     got = len(body) - header_end
     if got != expected:

@@ -169,6 +169,10 @@ CASES = {
                                                             "'shape': (-2, -60, 200), }", X.astype("<f8").tobytes()),
                                                  NPY, {"sfreq": 200}),
                                 422, "body", "expected an array shape of non-negative dimensions, got (-2, -60, 200)"),
+    "npy empty shape with a 2**64 dimension": (lambda uv, n, X: (forged_npy(f"{{'descr': '<f8', 'fortran_order': "
+                                                                         f"False, 'shape': (0, {2**64}), }}"),
+                                                              NPY, {"sfreq": 200}),
+                                               422, "body", "expected array dimensions below 2**63"),
     "npy header not a dict": (lambda uv, n, X: (forged_npy("[1, 2, 3]"), NPY, {"sfreq": 200}), 422, "body",
                               "expected an array in .npy format"),
     "npy plain bytes": (lambda uv, n, X: (b"\x00\x01" * 100, NPY, {"sfreq": 200}), 422, "body",
