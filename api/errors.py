@@ -13,6 +13,7 @@ import orjson
 from fastapi import FastAPI, Request
 from fastapi.exceptions import RequestValidationError
 from starlette.exceptions import HTTPException as StarletteHTTPException
+from starlette.requests import ClientDisconnect
 from starlette.responses import Response
 
 from bci_brake.validation import ValidationError
@@ -68,6 +69,10 @@ def install_handlers(app: FastAPI) -> None:
         message = f"{field or 'request'}: {expected}, got {first.get('input')!r}"
         return error_response(422, message, field)
 
+    async def client_gone(request: Request, exc: ClientDisconnect) -> Response:
+        # the client hung up mid-upload: nobody to answer, nothing wrong here (499, as proxies log it)
+        return Response(status_code=499)
+
     async def server_error(request: Request, exc: Exception) -> Response:
         # The request body can hold subject data: log only where it happened and what went wrong.
         log.error("internal error on %s %s: %s", request.method, request.url.path, exc, exc_info=exc)
@@ -75,4 +80,5 @@ def install_handlers(app: FastAPI) -> None:
 
     app.add_exception_handler(StarletteHTTPException, http_error)
     app.add_exception_handler(RequestValidationError, request_invalid)
+    app.add_exception_handler(ClientDisconnect, client_gone)
     app.add_exception_handler(Exception, server_error)

@@ -193,3 +193,22 @@ def test_secrets_stay_out_of_the_logs(live_server, bundle):
     text = "\n".join(r.getMessage() for r in records)
     assert "[accepted]" in text and "api_key=***" in text  # the paths were logged, masked
     assert KEY not in text
+
+
+def test_a_client_that_hangs_up_mid_upload_is_not_a_server_error(live_server):
+    def requests_with(status: str) -> float:
+        return metric(httpx.get(f"{live_server.url}/metrics").text,
+                      f'bci_brake_requests_total{{method="POST",route="/v1/models/{{name}}/score",status="{status}"}}',
+                      default=0.0)
+
+    before = requests_with("499"), requests_with("500")
+    for _ in range(2):
+        with socket.create_connection(("127.0.0.1", live_server.port)) as s:
+            s.sendall(b"POST /v1/models/riemann/score?sfreq=200 HTTP/1.1\r\nHost: x\r\n"
+                      b"Authorization: Bearer test-key\r\nContent-Type: application/x-npy\r\n"
+                      b"Content-Length: 100000\r\n\r\n" + b"\0" * 1000)
+    deadline = time.monotonic() + 10
+    while requests_with("499") < before[0] + 2 and time.monotonic() < deadline:
+        time.sleep(0.05)
+    assert requests_with("499") == before[0] + 2 and requests_with("500") == before[1]
+    assert "internal error" not in live_server.logs.getvalue()
