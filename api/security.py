@@ -102,14 +102,24 @@ _SECRET_RE = re.compile(r"((?:api_key|apikey|token)=)[^&\s\"']+", re.IGNORECASE)
 
 
 class RedactSecrets(logging.Filter):
-    """Log filter masking ``api_key=...`` in messages (uvicorn logs WebSocket paths with their query)."""
+    """Log filter masking ``api_key=...`` in messages (uvicorn logs WebSocket paths with their query).
+
+    The message and each string argument are redacted in place, so formatters that read the arguments
+    themselves (uvicorn's access log unpacks five) still get them.
+    """
 
     def filter(self, record: logging.LogRecord) -> bool:
-        message = record.getMessage()
-        redacted = _SECRET_RE.sub(r"\1***", message)
-        if redacted != message:
-            record.msg, record.args = redacted, ()
+        if isinstance(record.msg, str):
+            record.msg = _redact(record.msg)
+        if isinstance(record.args, tuple):
+            record.args = tuple(_redact(a) if isinstance(a, str) else a for a in record.args)
+        elif isinstance(record.args, dict):
+            record.args = {k: _redact(v) if isinstance(v, str) else v for k, v in record.args.items()}
         return True
+
+
+def _redact(text: str) -> str:
+    return _SECRET_RE.sub(r"\1***", text)
 
 
 def install_log_redaction() -> None:

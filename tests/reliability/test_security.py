@@ -378,3 +378,17 @@ def test_a_client_holding_the_key_does_not_show_it(rel_registry):
     with pytest.raises(BciBrakeError) as err:
         client.score(np.zeros((1, 60, 200)) + 1e-6, sfreq=200)
     assert SECRET not in str(err.value)
+
+
+def test_redaction_keeps_the_arguments_uvicorns_access_log_reads():
+    import logging
+
+    from uvicorn.logging import AccessFormatter
+
+    from api.security import RedactSecrets
+
+    record = logging.LogRecord("uvicorn.access", logging.INFO, __file__, 1, '%s - "%s %s HTTP/%s" %d',
+                               ("127.0.0.1:5000", "GET", f"/v1/models?api_key={SECRET}", "1.1", 401), None)
+    assert RedactSecrets().filter(record)
+    line = AccessFormatter('%(client_addr)s - "%(request_line)s" %(status_code)s', use_colors=False).format(record)
+    assert line == '127.0.0.1:5000 - "GET /v1/models?api_key=*** HTTP/1.1" 401 Unauthorized'
