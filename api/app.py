@@ -85,6 +85,8 @@ def create_app(
         app.state.metrics.models_loaded.set(len(reg.loaded))
         yield
 
+    if api_key and not api_key.isascii():  # headers travel as latin-1 bytes: such a key could never match
+        raise ValidationError("api_key: expected ASCII characters, got a key with non-ASCII characters")
     app = FastAPI(
         title="bci-brake scoring service",
         version=__version__,

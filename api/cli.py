@@ -59,9 +59,10 @@ def serve(
     if not registry.is_dir():
         typer.echo(f"warning: registry {registry} does not exist; serving no models (/readyz answers 503)", err=True)
     # WebSocket messages are bounded by the protocol layer too, so a client cannot queue large messages
-    # (uvicorn's defaults: 32 of 16 MiB) while its connection's handler is busy scoring.
+    # (uvicorn's defaults: 32 of 16 MiB) while its connection's handler is busy scoring. The bound is twice the
+    # app's chunk limit, so a chunk just above that limit still reaches the app and gets its error message.
     options = dict(host=host, port=port, timeout_keep_alive=KEEP_ALIVE_S, server_header=False,
-                   ws_max_size=DEFAULT_MAX_CHUNK_BYTES, ws_max_queue=WS_MAX_QUEUE, access_log=access_log)
+                   ws_max_size=2 * DEFAULT_MAX_CHUNK_BYTES, ws_max_queue=WS_MAX_QUEUE, access_log=access_log)
     if workers == 1:
         uvicorn.run(create_app(registry=registry, api_key=api_key, max_body_bytes=max_body_bytes), **options)
         return

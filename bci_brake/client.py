@@ -137,6 +137,8 @@ class BrakeClient:
         self.batch_size = int(batch_size)
         if self.batch_size < 1 or self.retries < 0:
             raise ValidationError(f"batch_size: expected >= 1 and retries >= 0, got {batch_size} and {retries}")
+        if api_key and not api_key.isascii():
+            raise ValidationError("api_key: expected ASCII characters, got a key with non-ASCII characters")
         headers = {"Authorization": f"Bearer {api_key}"} if api_key else {}
         self._http = httpx.Client(base_url=self.base_url, headers=headers, timeout=timeout)
         self._cards: dict[str, dict] = {}
@@ -341,8 +343,20 @@ class StreamConnection:
         except ConnectionClosed as exc:
             raise self._closed(exc) from None
         if message.get("type") == "error":
-            raise BrakeClientError(None, message.get("detail", "stream error"), message.get("field"))
+            raise BrakeClientError(self._close_code(), message.get("detail", "stream error"), message.get("field"))
         return message
+
+    def _close_code(self) -> int | None:
+        """The close code the server sends after an error message (None if it does not close within 1 s)."""
+        from websockets.exceptions import ConnectionClosed
+
+        try:
+            self._ws.recv(timeout=1.0)
+        except ConnectionClosed as exc:
+            return exc.rcvd.code if exc.rcvd is not None else None
+        except TimeoutError:
+            pass
+        return None
 
     def _closed(self, exc) -> BrakeClientError:
         """The error to raise for a connection the server closed: its last error message when one is queued."""

@@ -130,8 +130,9 @@ def test_client_stream_scores_equal_offline_windows(brake, bundle, synthetic_win
 
 
 def test_client_stream_errors(brake, bundle):
-    with pytest.raises(BrakeClientError, match="sfreq: expected 200 Hz, got 100 Hz"):
+    with pytest.raises(BrakeClientError, match="sfreq: expected 200 Hz, got 100 Hz") as err:
         brake.stream(sfreq=100, ch_names=bundle.ch_names)
+    assert err.value.status == 1008
     with pytest.raises(BrakeClientError) as err:
         brake.stream(sfreq=200, ch_names=bundle.ch_names, model="nope")
     assert err.value.status == 404
@@ -145,7 +146,7 @@ def test_client_stream_reports_a_refused_chunk_that_completed_no_window(brake, b
             s.send(bad)  # completes no window: no score to wait for
             time.sleep(0.5)
             s.send(np.zeros((60, 20)))
-    assert err.value.status in (None, 1007)
+    assert err.value.status == 1007
 
 
 def _gauge(url) -> float:

@@ -23,7 +23,7 @@ import pytest
 from fastapi.testclient import TestClient
 from starlette.testclient import WebSocketDenialResponse
 
-from bci_brake.validation import BciBrakeError, ModelError
+from bci_brake.validation import BciBrakeError, ModelError, ValidationError
 
 from .conftest import SECRET, live_server
 
@@ -392,3 +392,13 @@ def test_redaction_keeps_the_arguments_uvicorns_access_log_reads():
     assert RedactSecrets().filter(record)
     line = AccessFormatter('%(client_addr)s - "%(request_line)s" %(status_code)s', use_colors=False).format(record)
     assert line == '127.0.0.1:5000 - "GET /v1/models?api_key=*** HTTP/1.1" 401 Unauthorized'
+
+
+def test_a_non_ascii_api_key_is_refused_where_it_is_given(rel_registry):
+    from api import create_app
+    from bci_brake.client import BrakeClient
+
+    with pytest.raises(ValidationError, match="api_key: expected ASCII characters"):
+        create_app(registry=rel_registry, api_key="clé")
+    with pytest.raises(ValidationError, match="api_key: expected ASCII characters"):
+        BrakeClient("http://127.0.0.1:9/v1/models/riemann", api_key="clé")
