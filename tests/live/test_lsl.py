@@ -194,12 +194,19 @@ def _manual(rec, prefix, speed=1.0, **kw):
     return player
 
 
+def _manual_session(rec, model, tag: str, **options):
+    """A manual replayer of `rec` and a session opened on its EEG stream: no calibration, no skipped steps and no
+    messages unless `options` say otherwise. Returns (player, session, prefix)."""
+    prefix = _prefix(tag)
+    player = _manual(rec, prefix)
+    options = {"calibration_s": 0, "max_lag_steps": 10**6, "outlet_name": f"{prefix}-intention",
+               "log": lambda m: None, **options}
+    return player, LiveSession(model, f"{prefix}-eeg", **options).open(), prefix
+
+
 def test_lost_samples_are_counted_and_never_scored_across(live_setup):
     rec, model, _ = live_setup
-    prefix = _prefix("lost")
-    player = _manual(rec, prefix)
-    session = LiveSession(model, f"{prefix}-eeg", calibration_s=0, max_lag_steps=10**6,
-                          outlet_name=f"{prefix}-intention", log=lambda m: None).open()
+    player, session, _ = _manual_session(rec, model, "lost")
     a, b, c = 2000, 2137, 5000
     player.push_eeg(0, a)
     player.push_eeg(b, c)  # samples [a, b) never sent: an amplifier dropout
@@ -219,10 +226,7 @@ def test_lost_samples_are_counted_and_never_scored_across(live_setup):
 def test_chunks_stamped_when_pushed_are_not_lost_samples(live_setup):
     # an amplifier that stamps each 10-sample block when it pushes it: every block 0-8 ms late
     rec, model, _ = live_setup
-    prefix = _prefix("jitter")
-    player = _manual(rec, prefix)
-    session = LiveSession(model, f"{prefix}-eeg", calibration_s=0, max_lag_steps=10**6,
-                          outlet_name=f"{prefix}-intention", log=lambda m: None).open()
+    player, session, _ = _manual_session(rec, model, "jitter")
     a, b = 1500, 1537
     late = np.repeat(np.random.default_rng(0).uniform(0, 0.008, a // 10), 10)
     # one push (a burst of 150 small pushes before the session pulls can break liblsl's transmission)
@@ -242,10 +246,7 @@ def test_chunks_stamped_when_pushed_are_not_lost_samples(live_setup):
 
 def _calibrated_replay(rec, model, tag: str):
     """A session that calibrates on the first 10 s, run over the first 15 s of `rec`: (session, summary, prefix)."""
-    prefix = _prefix(tag)
-    player = _manual(rec, prefix)
-    session = LiveSession(model, f"{prefix}-eeg", calibration_s=10.0, max_lag_steps=10**6,
-                          outlet_name=f"{prefix}-intention", log=lambda m: None).open()
+    player, session, prefix = _manual_session(rec, model, tag, calibration_s=10.0)
     player.push_eeg(0, 3000)
     summary = session.run(idle_timeout_s=0.5)
     player.close()
@@ -263,10 +264,7 @@ def test_calibration_span_is_not_scored(live_setup):
 
 def test_live_grid_is_the_offline_grid_for_any_step(live_setup):
     rec, model, _ = live_setup
-    prefix = _prefix("grid")
-    player = _manual(rec, prefix)
-    session = LiveSession(model, f"{prefix}-eeg", step_s=0.03, calibration_s=0, max_lag_steps=10**6,
-                          outlet_name=f"{prefix}-intention", log=lambda m: None).open()
+    player, session, _ = _manual_session(rec, model, "grid", step_s=0.03)
     player.push_eeg(0, 600)
     session.run(idle_timeout_s=0.5)
     player.close()
@@ -275,10 +273,7 @@ def test_live_grid_is_the_offline_grid_for_any_step(live_setup):
 
 def test_session_stopped_before_its_calibration_says_so(live_setup, synthetic_calibrated):
     rec, _, _ = live_setup
-    prefix = _prefix("pending")
-    player = _manual(rec, prefix)
-    session = LiveSession(synthetic_calibrated, f"{prefix}-eeg", calibration_s=10.0, max_lag_steps=10**6,
-                          outlet_name=f"{prefix}-intention", log=lambda m: None).open()
+    player, session, _ = _manual_session(rec, synthetic_calibrated, "pending", calibration_s=10.0)
     player.push_eeg(0, 1000)
     summary = session.run(idle_timeout_s=0.5)
     player.close()
@@ -342,11 +337,8 @@ def test_score_calibrated_model_calibrates_to_the_live_driver(live_setup, synthe
 
 def test_stream_that_stops_and_returns(live_setup):
     rec, model, _ = live_setup
-    prefix = _prefix("stall")
-    player = _manual(rec, prefix)
     messages = []
-    session = LiveSession(model, f"{prefix}-eeg", calibration_s=0, max_lag_steps=10**6, stall_s=0.2,
-                          outlet_name=f"{prefix}-intention", log=messages.append).open()
+    player, session, _ = _manual_session(rec, model, "stall", stall_s=0.2, log=messages.append)
     stop = threading.Event()
     result = {}
     worker = threading.Thread(target=lambda: result.update(session.run(stop=stop)))
@@ -368,10 +360,7 @@ def test_stream_that_stops_and_returns(live_setup):
 
 def test_outlet_that_is_recreated_is_recovered(live_setup):
     rec, model, _ = live_setup
-    prefix = _prefix("recover")
-    player = _manual(rec, prefix)
-    session = LiveSession(model, f"{prefix}-eeg", calibration_s=0, max_lag_steps=10**6,
-                          outlet_name=f"{prefix}-intention", log=lambda m: None).open()
+    player, session, prefix = _manual_session(rec, model, "recover")
     stop = threading.Event()
     result = {}
     worker = threading.Thread(target=lambda: result.update(session.run(stop=stop)))
