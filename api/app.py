@@ -14,7 +14,7 @@ from pathlib import Path
 from fastapi import Depends, FastAPI
 
 from bci_brake import __version__
-from bci_brake.validation import ValidationError
+from bci_brake.validation import ValidationError, check_api_key
 
 from .errors import install_handlers
 from .metrics import Metrics, MetricsMiddleware
@@ -85,8 +85,7 @@ def create_app(
         app.state.metrics.models_loaded.set(len(reg.loaded))
         yield
 
-    if api_key and not api_key.isascii():  # headers travel as latin-1 bytes: such a key could never match
-        raise ValidationError("api_key: expected ASCII characters, got a key with non-ASCII characters")
+    check_api_key(api_key)
     app = FastAPI(
         title="bci-brake scoring service",
         version=__version__,

@@ -28,7 +28,7 @@ import orjson
 
 from .bundle import input_ch_names
 from .channels import pick_indices
-from .validation import BciBrakeError, ValidationError
+from .validation import BciBrakeError, ValidationError, check_api_key
 
 #: Connection-level failures worth another try (the request never reached the server, or the server closed an
 #: idle keep-alive connection as it was reused). Timeouts reading a response are not among them.
@@ -137,8 +137,7 @@ class BrakeClient:
         self.batch_size = int(batch_size)
         if self.batch_size < 1 or self.retries < 0:
             raise ValidationError(f"batch_size: expected >= 1 and retries >= 0, got {batch_size} and {retries}")
-        if api_key and not api_key.isascii():
-            raise ValidationError("api_key: expected ASCII characters, got a key with non-ASCII characters")
+        check_api_key(api_key)
         headers = {"Authorization": f"Bearer {api_key}"} if api_key else {}
         self._http = httpx.Client(base_url=self.base_url, headers=headers, timeout=timeout)
         self._cards: dict[str, dict] = {}

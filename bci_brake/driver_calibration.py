@@ -82,6 +82,18 @@ def calibration_windows(eeg: np.ndarray, n_times: int, sfreq: float, seconds: fl
     return np.stack([eeg[:, e - n_times + 1 : e + 1] for e in ends])
 
 
+def check_calibration_seconds(seconds: float, n_times: int, sfreq: float, step_s: float, what: str = "") -> float:
+    """Return `seconds` when they hold :data:`MIN_CALIBRATION_SCORES` scores every `step_s` after the first raw
+    window of `n_times` samples at `sfreq` Hz, else raise :class:`ValidationError` naming the seconds needed
+    (for `what`, e.g. a model's key)."""
+    need = (n_times - 1) / sfreq + MIN_CALIBRATION_SCORES * step_s
+    if seconds < need:
+        raise ValidationError(f"calibration_s: expected at least {need:g} s{f' for {what}' if what else ''} "
+                              f"({MIN_CALIBRATION_SCORES} scores every {step_s:g} s after its first "
+                              f"{n_times / sfreq:g} s window), got {seconds:g}")
+    return seconds
+
+
 def logit(p: np.ndarray) -> np.ndarray:
     """``log(p / (1 - p))`` with `p` clipped into (1e-12, 1 - 1e-12)."""
     return log_odds.logit(np.asarray(p, dtype=np.float64), _EPS)
@@ -430,6 +442,7 @@ __all__ = [
     "DriverState",
     "ScoreCalibration",
     "Trace",
+    "check_calibration_seconds",
     "driver_states",
     "expected_calibration_error",
     "fit_score_calibration",

@@ -145,7 +145,7 @@ class RemoteScorer:
 
         self.url = url
         self.client = BrakeClient(url, api_key=api_key, timeout=60.0)
-        card = ModelCard.from_dict(self.client.model_card(), name=f"{url}: card", strict=False)
+        card = served_card(self.client, url)
         self.card = card
         self.ch_names = card.input_ch_names
         self.sfreq = card.sfreq
@@ -201,6 +201,11 @@ class RemoteScorer:
 def is_url(model) -> bool:
     """True for an ``http://`` or ``https://`` model reference."""
     return isinstance(model, str) and model.lower().startswith(("http://", "https://"))
+
+
+def served_card(client, url: str) -> ModelCard:
+    """The card of the model `client` (a :class:`~bci_brake.client.BrakeClient` on `url`) is served with."""
+    return ModelCard.from_dict(client.model_card(), name=f"{url}: card", strict=False)
 
 
 def as_scorer(model, api_key: str | None = None, n_threads: int = 1):

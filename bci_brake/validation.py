@@ -113,6 +113,14 @@ def check_output_dir(path: str | os.PathLike, name: str = "out") -> Path:
     return path
 
 
+def check_api_key(key: str | None) -> str | None:
+    """Return `key` unless it has non-ASCII characters: HTTP headers carry latin-1 bytes, so such a key could
+    never match between client and server."""
+    if key and not key.isascii():
+        raise ValidationError("api_key: expected ASCII characters, got a key with non-ASCII characters")
+    return key
+
+
 def check_sfreq(sfreq: float, expected: float, name: str = "sfreq") -> float:
     """Raise unless `sfreq` equals `expected` (Hz) within 1e-6 relative tolerance."""
     v = check_positive(sfreq, name)

@@ -405,17 +405,13 @@ class ModelBundle:
         driver : DriverState or None
             None for a bundle without a score calibration.
         """
-        from ..driver_calibration import MIN_CALIBRATION_SCORES, DriverState
+        from ..driver_calibration import DriverState, check_calibration_seconds
 
         cal = self._calibration
         if cal is None:
             return None
-        seconds = cal.calibration_s if seconds is None else float(seconds)
-        need = (self.n_times - 1) / self.sfreq + MIN_CALIBRATION_SCORES * cal.step_s
-        if seconds < need:
-            raise ValidationError(f"calibration_s: expected at least {need:g} s for {self.key} "
-                                  f"({MIN_CALIBRATION_SCORES} scores every {cal.step_s:g} s after its first "
-                                  f"{self.n_times / self.sfreq:g} s window), got {seconds:g}")
+        seconds = check_calibration_seconds(cal.calibration_s if seconds is None else float(seconds), self.n_times,
+                                            self.sfreq, cal.step_s, self.key)
         data = check_recording(eeg, len(self.input_ch_names), self.n_times, name=name)
         span = data[:, : min(data.shape[1], int(round(seconds * self.sfreq)))]
         ends = np.arange(self.n_times - 1, span.shape[1], max(1, int(round(cal.step_s * self.sfreq))))

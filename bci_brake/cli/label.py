@@ -83,14 +83,14 @@ def label(
 
 def _card(model: str, api_key: str | None):
     """The model card of a bundle directory or of a served model (URL)."""
-    from ..bundle import ModelCard, read_card
+    from ..bundle import read_card
     from ..client import BrakeClient
-    from ..labeling import is_url
+    from ..labeling import is_url, served_card
 
     if not is_url(model):
         return read_card(model)
     with BrakeClient(model, api_key=api_key, timeout=60.0) as client:
-        return ModelCard.from_dict(client.model_card(), name=f"{model}: card", strict=False)
+        return served_card(client, model)
 
 
 def _truth_summary(labels, recs, calibration_s, card) -> str:

@@ -50,7 +50,6 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from ..bundle import ModelCard
 from ..driver_calibration import CALIBRATION_STEP_S
 from ..validation import BciBrakeError, ModelError, ValidationError, check_output_dir, check_positive, check_sfreq
 from .ledger import LEDGER_COLUMNS, lag_trend_ms_per_min, metrics_text, summarize
@@ -73,7 +72,7 @@ class _Scorer:
 
     def __init__(self, model, registry, api_key):
         from ..bundle import ModelBundle, load_model, resolve
-        from ..labeling import is_url
+        from ..labeling import is_url, served_card
 
         self.bundle = self.client = None
         if isinstance(model, ModelBundle):  # copied: calibrating to this driver leaves the caller's bundle as it was
@@ -82,7 +81,7 @@ class _Scorer:
             from ..client import BrakeClient
 
             self.client = BrakeClient(model, api_key=api_key, timeout=10.0)
-            card = ModelCard.from_dict(self.client.model_card(), name=f"{model}: card", strict=False)
+            card = served_card(self.client, model)
         elif Path(model).is_dir():
             self.bundle = load_model(model)
         else:

@@ -256,7 +256,7 @@ def train(ws, pipeline="riemann-xdawn-ts", random_state: int = 0, threshold=None
 
     from ..bundle import ModelBundle, ModelCard, check_model_name
     from ..detection import fitted_step_s
-    from ..driver_calibration import CALIBRATION_S, MIN_CALIBRATION_SCORES
+    from ..driver_calibration import CALIBRATION_S, check_calibration_seconds
     from ..pipelines.config import (
         build_estimator,
         build_preprocessor,
@@ -292,11 +292,8 @@ def train(ws, pipeline="riemann-xdawn-ts", random_state: int = 0, threshold=None
     trace_step = max(1, int(round(fitted_step_s(rule) * ws.sfreq)))
     calibration_s = CALIBRATION_S if calibration_s is None else float(calibration_s)
     drives = [d.select(ws.input_ch_names) for d in (drives or ()) if d.subject in set(groups)]
-    need = (ws.X.shape[2] - 1) / ws.sfreq + MIN_CALIBRATION_SCORES * trace_step / ws.sfreq
-    if drives and calibration_s < need:  # refused now, not by every new driver the bundle meets
-        raise ValidationError(f"calibration_s: expected at least {need:g} s ({MIN_CALIBRATION_SCORES} scores every "
-                              f"{trace_step / ws.sfreq:g} s after the first {ws.X.shape[2] / ws.sfreq:g} s window), "
-                              f"got {calibration_s:g}")
+    if drives:  # refused now, not by every new driver the bundle meets
+        check_calibration_seconds(calibration_s, ws.X.shape[2], ws.sfreq, trace_step / ws.sfreq)
     # whole training drives scored out of fold calibrate the scores and hold the normal driving the threshold is
     # measured on, so the stitched normal windows are not scored a second time
     scores_drives = (rule["method"] == "far" and {d.subject for d in drives} >= set(groups)
