@@ -51,7 +51,9 @@ class ScoreResponse(BaseModel):
 
     model: str = Field(description="The bundle that scored: name@version.", examples=["riemann@2"])
     p_brake: list[float] = Field(description="Probability of brake intention per window.", examples=[[0.91]])
-    i_eeg: list[int] = Field(description="1 when p_brake >= threshold, else 0.", examples=[[1]])
+    i_eeg: list[int] = Field(description="1 when p_brake >= threshold, else 0: each window's own decision (a "
+                             "card's evidence accumulator applies over consecutive scores, in streams).",
+                             examples=[[1]])
     threshold: float = Field(description="Decision threshold of the model card.", examples=[0.5])
     quality: list[Literal["ok", "artifact"]] = Field(
         description="Per window: 'artifact' when a preprocessed channel exceeds the peak-to-peak limit or a "

@@ -13,6 +13,10 @@ calibrate` takes this driver's statistics from them (:meth:`ModelBundle.driver_s
 later score is this driver's (``bundle.score(window, driver=...)``: the bundle itself is shared by all streams
 and never changed). Scoring resumes with the first scheduled window ending after the calibration span.
 
+**Decisions.** ``i_eeg`` is the card's :class:`~bci_brake.detection.DetectionRule` state, as in labels and live
+sessions: its accumulator (running mean or CUSUM, none by default) takes each score in turn, and ``i_eeg`` is 1
+while the accumulated evidence ``>= threshold``. Without an accumulator that is ``p_brake >= threshold``.
+
 The WebSocket route (``api.routes.stream``) only decodes its protocol into volts in the model's channel order
 and turns the results into messages.
 """
@@ -23,6 +27,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .detection import DetectionRule, fitted_step_s
 from .validation import ValidationError, check_windows
 
 #: Longest calibration span a stream may ask for (s): it is held in memory until calibrated.
@@ -39,7 +44,8 @@ class StreamScore:
         Index of the window's last sample, counted from the first sample of the stream.
     p_brake : float
     i_eeg : int
-        1 when ``p_brake >= threshold``.
+        1 when the detection rule's evidence up to this window ``>= threshold`` (``p_brake >= threshold`` for a
+        rule without an accumulator).
     quality : str
         ``"ok"`` or ``"artifact"``.
     """
@@ -77,6 +83,9 @@ class StreamScorer:
             raise ValidationError(f"calibration_s: expected 0 to {MAX_CALIBRATION_S:g} s, got {calibration_s!r}")
         self.bundle = bundle
         self.step = int(step)
+        rule = DetectionRule.from_threshold_rule(bundle.card.threshold_rule)
+        rule.check_step(self.step / bundle.sfreq, fitted_step_s(bundle.card.threshold_rule), name="step_s")
+        self.evidence = rule.accumulator(self.step / bundle.sfreq)  # the rule's state across this stream's scores
         self.n_times = int(bundle.n_times)
         self.n_channels = len(bundle.input_ch_names)
         self.buffer = np.zeros((self.n_channels, self.n_times))  # last n_times samples, model order, volts
@@ -146,7 +155,8 @@ class StreamScorer:
         return tail, starts, ends
 
     def score(self, tail: np.ndarray, starts: np.ndarray, ends: np.ndarray) -> list[StreamScore]:
-        """Score the due windows of :meth:`push`, one at a time (as ``bundle.score(window[None])``).
+        """Score the due windows of :meth:`push`, one at a time (as ``bundle.score(window[None])``), and take
+        each score into the detection rule's evidence.
 
         Raises
         ------
@@ -160,7 +170,9 @@ class StreamScorer:
             window = check_windows(tail[np.newaxis, :, start : start + self.n_times], self.n_channels,
                                    self.n_times, name="chunk")  # fmt: skip
             r = self.bundle.score(window, driver=self.driver)
-            out.append(StreamScore(int(end), float(r.p_brake[0]), int(r.i_eeg[0]), str(r.quality[0])))
+            p = float(r.p_brake[0])
+            above = self.evidence.update(p) >= self.bundle.threshold
+            out.append(StreamScore(int(end), p, int(above), str(r.quality[0])))
         return out
 
 

@@ -2,9 +2,13 @@
 
 from __future__ import annotations
 
+import copy
+import dataclasses
+
 import numpy as np
 import pytest
 
+from bci_brake.detection import DetectionRule
 from bci_brake.streaming import StreamScorer
 from bci_brake.validation import ValidationError
 
@@ -84,3 +88,31 @@ def test_calibration_phase_is_bounded_and_ignored_without_a_score_calibration(sy
         StreamScorer(synthetic_calibrated, 10, calibration_s=601.0)
     with pytest.raises(ValidationError, match=r"calibration_s: expected at least 6 s \(100 scores\)"):
         StreamScorer(synthetic_calibrated, 10, calibration_s=2.0)
+
+
+def _with_rule(bundle, threshold: float, **rule):
+    """A copy of `bundle` whose card says another threshold and detection rule."""
+    other = copy.copy(bundle)
+    other.card = dataclasses.replace(bundle.card, threshold=threshold,
+                                     threshold_rule={**bundle.card.threshold_rule, **rule})
+    return other
+
+
+@pytest.mark.parametrize("accumulator", [{"evidence_s": 0.2}, {"cusum_ref": 0.3}])
+def test_stream_decisions_follow_the_cards_detection_rule(synthetic_riemann, stream, accumulator):
+    plain = _run(synthetic_riemann, stream, [97] * (stream.shape[1] // 97), 10)
+    p = np.array([s.p_brake for s in plain])
+    threshold = float(np.quantile(p, 0.7))
+    bundle = _with_rule(synthetic_riemann, threshold, **accumulator)
+    out = _run(bundle, stream, [97] * (stream.shape[1] // 97), 10)
+    assert [s.p_brake for s in out] == p.tolist()  # the rule changes decisions, never scores
+    expected = DetectionRule.from_threshold_rule(bundle.card.threshold_rule).evidence(p, 0.05) >= threshold
+    np.testing.assert_array_equal([s.i_eeg for s in out], expected)
+    assert (expected != (p >= threshold)).any()  # the accumulated evidence is not the single window's p
+
+
+def test_a_cusum_card_is_streamed_only_at_the_step_it_was_fitted_at(synthetic_riemann):
+    bundle = _with_rule(synthetic_riemann, 0.5, cusum_ref=0.3)
+    with pytest.raises(ValidationError, match=r"step_s: expected scores every 50 ms, the step the model's CUSUM"):
+        StreamScorer(bundle, 7)
+    assert StreamScorer(_with_rule(synthetic_riemann, 0.5, evidence_s=0.2), 7).step == 7

@@ -16,6 +16,8 @@ Protocol (all JSON text messages except binary chunks):
 4. server → for every window due: ``{"type": "score", "sample": i, "t": i / sfreq, "p_brake": p, "i_eeg": 0|1,
    "quality": "ok"|"artifact"}``, where ``i`` is the index of the window's last sample counted from the first
    sample of the stream. The first window ends at sample ``n_times - 1``, then one every ``step`` samples.
+   ``i_eeg`` is the card's detection rule over this stream's scores so far (its accumulator, if any, takes each
+   score in turn); a CUSUM card is refused at another step than the one its threshold was fitted at.
 
 Each connection decodes its chunks into volts in the model's channel order and hands them to a
 :class:`bci_brake.streaming.StreamScorer`, which keeps the ring buffer of the last ``n_times`` raw samples and
