@@ -165,8 +165,11 @@ def align(
     sfreq = float(recording.sfreq)
     t_eeg_ev = np.sort(recording.events_of("lead_brake"))
     t_frames, jitter_ms = frame_clock(frames)
-    trig = frames["trigger"].to_numpy(dtype=float)
-    t_sim_ev = np.sort(t_frames[np.nan_to_num(trig) >= 0.5])
+    # Fit on simulator times from the log's first frame: a log stamped on an epoch or uptime clock (1.7e9 s)
+    # would otherwise lose the drift to rounding in every product with t_sim.
+    t_ref = float(t_frames[0])
+    t_frames = t_frames - t_ref
+    t_sim_ev = np.sort(t_frames[trigger_onsets(frames["trigger"].to_numpy(dtype=float))])
     n_eeg_samples = int(recording.raw.n_times)
 
     trig_pairs, trig_outliers, trig_problem = None, 0, "too few to match"
@@ -194,7 +197,7 @@ def align(
     fit = _combine(trig_pairs, ped_pairs, floor_s=1.0 / (sfreq * np.sqrt(12.0)))
     offset, scale, lag, resid = fit
     fit_obj = AlignmentFit(
-        offset_s=float(offset),
+        offset_s=float(offset - t_ref * scale),
         drift_ppm=float((scale - 1.0) * 1e6),
         residual_ms=float(np.sqrt(np.mean(resid**2)) * 1e3),
         max_residual_ms=float(np.max(np.abs(resid)) * 1e3),
@@ -214,6 +217,21 @@ def align(
             "the trigger or pedal logs may belong to another session"
         )
     return fit_obj
+
+
+def trigger_onsets(trigger: np.ndarray) -> np.ndarray:
+    """Frames where a trigger starts (a rising edge above 0.5), shape (n_frames,) bool.
+
+    A trigger held high for several frames is one event at its first frame, not one per frame (which would
+    pull the matched offset by whole frames). NaN counts as low.
+
+    Parameters
+    ----------
+    trigger : ndarray, shape (n_frames,)
+        The frame log's ``trigger`` column, in frame order.
+    """
+    high = np.nan_to_num(np.asarray(trigger, dtype=float)) >= 0.5
+    return high & ~np.r_[False, high[:-1]]
 
 
 def match_events(
@@ -253,7 +271,8 @@ def match_events(
     Raises
     ------
     AlignmentError
-        Fewer than :data:`MIN_MATCHES` consistent pairs.
+        Fewer than :data:`MIN_MATCHES` consistent pairs, or as many events agreeing at a second offset as at
+        the best one (events at a fixed interval: the trains fit one another shifted by whole intervals).
     """
     t_sim = np.sort(np.asarray(t_sim, dtype=float))
     t_eeg = np.sort(np.asarray(t_eeg, dtype=float))
@@ -268,6 +287,14 @@ def match_events(
     diffs = np.sort((t_eeg[:, None] - t_sim[None, :]).ravel())
     counts = np.searchsorted(diffs, diffs + 2 * half, side="right") - np.arange(diffs.size)
     best = int(np.argmax(counts))
+    need = max(MIN_MATCHES, int(np.ceil(min_fraction * min(t_sim.size, t_eeg.size))))
+    elsewhere = np.abs(diffs - diffs[best]) > 2 * half
+    if counts[best] >= need and elsewhere.any() and counts[elsewhere].max() >= counts[best]:
+        second = float(diffs[elsewhere][np.argmax(counts[elsewhere])])
+        raise AlignmentError(
+            f"events: expected one offset at which most events agree, got {counts[best]} at both "
+            f"{diffs[best]:.3f} s and {second:.3f} s (events at a fixed interval leave the offset ambiguous)"
+        )
     offset, scale = float(np.median(diffs[best : best + counts[best]])), 1.0
     window, previous = half, None
     inl = np.zeros(0, bool)
@@ -284,7 +311,6 @@ def match_events(
         previous = current
         window = max(2 * thr, 2 * floor_s)
     n_ok = int(min(i_sim.size, inl.sum()))
-    need = max(MIN_MATCHES, int(np.ceil(min_fraction * min(t_sim.size, t_eeg.size))))
     if n_ok < need:
         raise AlignmentError(
             f"events: expected at least {need} consistent pairs ({min_fraction:.0%} of the smaller train), "
@@ -387,8 +413,9 @@ def _line(s: np.ndarray, e: np.ndarray, w: np.ndarray | None = None) -> tuple[fl
     w = np.ones_like(s) if w is None else w
     sc = np.average(s, weights=w)
     ds = s - sc
+    de = (e - s) - np.average(e - s, weights=w)  # centred too: e − s may be large (an offset of hours)
     denom = np.sum(w * ds * ds)
-    slope_excess = np.sum(w * ds * (e - s)) / denom if denom > 0 else 0.0
+    slope_excess = np.sum(w * ds * de) / denom if denom > 0 else 0.0
     scale = 1.0 + slope_excess  # regress e − s on s: keeps precision when scale ≈ 1
     offset = np.average(e - s * scale, weights=w)
     return float(offset), float(scale)
@@ -464,9 +491,8 @@ def _pedal_pairs(t_sim, b_log, b_eeg, sfreq, coarse, n_eeg_samples, k: float = O
     # reshaping the ramps (a cubic follows a 100 ms ramp closely).
     smooth = savgol_filter(b_eeg, max(5, int(0.05 * sfreq) | 1), 3)
     rows = []
-    segments = _press_segments(t_sim, b_log)
-    n_presses = len(segments)
-    for lo, hi in segments:
+    n_presses = 0  # presses the EEG covers: those outside it are no evidence either way
+    for lo, hi in _press_segments(t_sim, b_log):
         ts, bs = t_sim[lo:hi], b_log[lo:hi]
         if hi - lo < 6 or np.ptp(bs) < 0.1:
             continue
@@ -475,6 +501,7 @@ def _pedal_pairs(t_sim, b_log, b_eeg, sfreq, coarse, n_eeg_samples, k: float = O
         z = int(np.ceil((te[-1] + PRESS_SEARCH_S) * sfreq)) + 4
         if a < 0 or z > n_eeg_samples:
             continue
+        n_presses += 1
         spline = CubicSpline(np.arange(a, z) / sfreq, smooth[a:z])
         # search on the EEG sample grid, then the sub-sample minimum of the gain/offset-free misfit
         sse = _misfit(spline(te[None, :] + steps[:, None]), bs)[0]

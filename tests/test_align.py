@@ -303,3 +303,44 @@ def test_cli_align_prints_the_fit_and_refuses_a_foreign_log(sim_dataset):
     assert foreign.returncode == 2
     lines = foreign.stderr.strip().splitlines()
     assert len(lines) == 1 and lines[0].startswith("error: sub-01: expected triggers or pedal presses")
+
+
+# ------------------------------------------------------------------------------- what real frame logs look like
+def test_a_log_stamped_on_an_epoch_clock_fits_as_well_as_one_from_zero():
+    rec, clock = _session(1)
+    truth = clock.to_eeg(rec.frames["t_sim"].to_numpy())
+    for use_pedal in (False, True):
+        errors = []
+        for origin in (0.0, 1.7e9):  # UNIX time: the drift would be lost to rounding in t_sim products
+            frames = rec.frames.assign(t_sim=rec.frames["t_sim"] + origin)
+            fit = bb.align(rec, frames, use_pedal=use_pedal)
+            errors.append(np.abs(fit.to_eeg(frames["t_sim"].to_numpy()) - truth).max())
+        assert errors[1] < errors[0] + 1e-6 and errors[1] < 1e-3, (use_pedal, errors)
+
+
+def test_a_trigger_held_for_several_frames_is_one_event_at_its_first_frame():
+    rec, clock = _session(2)
+    frames = rec.frames.copy()
+    on = np.flatnonzero(frames["trigger"].to_numpy() == 1)
+    frames.loc[np.r_[on + 1, on + 2], "trigger"] = 1  # a 3-frame pulse
+    fit = bb.align(rec, frames, use_pedal=False)
+    assert fit.n_frame_triggers == on.size
+    assert abs(fit.offset_s - bb.align(rec, use_pedal=False).offset_s) < 1e-9
+
+
+def test_triggers_at_a_fixed_interval_are_refused_as_ambiguous():
+    t_sim = np.arange(10.0, 101.0, 10.0)
+    t_eeg = (t_sim * (1 + 30e-6) + 2.0)[:-1]  # the EEG stopped before the last trigger: -8 s fits as well as 2 s
+    with pytest.raises(AlignmentError, match=r"events: expected one offset at which most events agree, got 9 at "
+                                             r"both .* \(events at a fixed interval leave the offset ambiguous\)"):
+        match_events(t_sim, t_eeg)
+
+
+def test_presses_after_the_eeg_ended_do_not_count_against_the_pedal():
+    rec, clock = _session(1)
+    end = 0.2 * rec.duration_s  # the amplifier stopped early; the frame log goes on
+    short = Recording(raw=rec.raw.copy().crop(0, end), events=rec.events[rec.events["onset"] < end],
+                      frames=rec.frames, subject=rec.subject)
+    fit = bb.align(short)
+    assert fit.method == "triggers+pedal" and fit.n_pedal_segments >= 3
+    assert _errors(fit, clock.offset_s, clock.drift_ppm)[1] < 5

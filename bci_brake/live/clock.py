@@ -32,7 +32,8 @@ class OnlineClock:
     def __init__(self, sfreq: float):
         self.sfreq = float(sfreq)
         self.frames: list[tuple[float, float]] = []
-        self.triggers: list[int] = []
+        self.triggers: list[int] = []  # frames where a trigger starts (a trigger held high is one event)
+        self._high = False
         self.eeg: list[float] = []
         self.fit: AlignmentFit | None = None
         self.n_refits = 0
@@ -45,7 +46,8 @@ class OnlineClock:
     def add_frame(self, frame: float, t_sim: float, trigger: bool) -> None:
         """One simulator frame: its number, its time `t_sim` (s, simulator clock), whether it holds a trigger."""
         self.frames.append((float(frame), float(t_sim)))
-        if trigger:
+        rising, self._high = trigger and not self._high, bool(trigger)
+        if rising:
             self.triggers.append(len(self.frames) - 1)
             self._refit()
 
@@ -58,14 +60,15 @@ class OnlineClock:
         if len(self.triggers) < MIN_MATCHES or len(self.eeg) < MIN_MATCHES:
             return
         t_frames, _ = frame_clock(pd.DataFrame(self.frames, columns=["frame", "t_sim"]))
+        t_ref = float(t_frames[0])  # as offline: fit from the first frame, whatever the log's clock origin
         try:
-            (s, e), outliers = match_events(np.sort(t_frames[self.triggers]), np.sort(self.eeg),
+            (s, e), outliers = match_events(np.sort(t_frames[self.triggers] - t_ref), np.sort(self.eeg),
                                             floor_s=1.0 / self.sfreq)
         except AlignmentError:
             return  # keep the previous fit until the trains agree again
         offset, scale = _line(s, e)
         r = e - (s * scale + offset)
-        self.fit = AlignmentFit(offset_s=offset, drift_ppm=(scale - 1.0) * 1e6,
+        self.fit = AlignmentFit(offset_s=offset - t_ref * scale, drift_ppm=(scale - 1.0) * 1e6,
                                 residual_ms=float(np.sqrt(np.mean(r**2)) * 1e3),
                                 max_residual_ms=float(np.max(np.abs(r)) * 1e3), n_matched=int(s.size),
                                 n_eeg_events=len(self.eeg), n_frame_triggers=len(self.triggers), method="triggers",
