@@ -20,6 +20,9 @@ MEDIAN_RT_S = 0.665
 #: EMG-to-pedal delay (s) assumed where a recording has no EMG onsets at all: on the long side of the 50-100 ms
 #: the leg needs from muscle onset to a press, so that targets stay before the movement.
 EMG_TO_PEDAL_S = 0.1
+#: Longest EMG-to-pedal delay looked for before a self-paced press, s (lifting the foot off the gas and onto the
+#: brake takes a few hundred ms; a stimulus trial looks back to its stimulus instead).
+EMG_SEARCH_S = 1.0
 #: Events that end normal driving around them (see :func:`normal_instants`).
 BUSY_EVENTS = ("lead_brake", "lead_slow", "brake_onset", "emg_onset", "voluntary_brake")
 #: What counts as brake intention: emergencies only (Haufe 2011), or every brake including self-paced ones.
@@ -232,7 +235,8 @@ def trials(events: pd.DataFrame, labels: LabelDefinition = LabelDefinition()) ->
     trials : DataFrame
         Columns ``kind`` (``target``, ``lead_brake_unresponsive`` (no press in the RT range), ``lead_slow``,
         ``voluntary_brake``), ``stim_s`` (NaN for voluntary), ``pedal_s`` (NaN without a press), ``emg_s``
-        (the EMG onset of the press, NaN without one), ``move_s`` (movement onset: ``emg_s``, else the press
+        (the EMG onset of the press: the last one between the stimulus, or :data:`EMG_SEARCH_S` before a
+        self-paced press, and the press; NaN without one), ``move_s`` (movement onset: ``emg_s``, else the press
         minus the recording's median EMG-to-pedal delay, else minus :data:`EMG_TO_PEDAL_S`), ``rt_s``
         (pedal − stimulus), ``y`` (1 for targets — and for voluntary brakes with ``intention="any"`` — 0 for
         hard negatives listed in `labels`, -1 for trials that are neither), sorted by time.
@@ -250,9 +254,9 @@ def trials(events: pd.DataFrame, labels: LabelDefinition = LabelDefinition()) ->
         pedal = after[0] if after.size else np.nan
         if k == "lead_brake":
             k = "target" if after.size and pedal - t >= lo else "lead_brake_unresponsive"
-        rows.append((k, t, pedal, _last_before(emg, pedal), pedal - t))
+        rows.append((k, t, pedal, _last_emg(emg, t, pedal), pedal - t))
     for p in voluntary:
-        rows.append(("voluntary_brake", np.nan, p, _last_before(emg, p), np.nan))
+        rows.append(("voluntary_brake", np.nan, p, _last_emg(emg, p - EMG_SEARCH_S, p), np.nan))
     df = pd.DataFrame(rows, columns=["kind", "stim_s", "pedal_s", "emg_s", "rt_s"])
     delay = (df["pedal_s"] - df["emg_s"]).dropna()
     df.insert(4, "move_s", df["emg_s"].fillna(df["pedal_s"] - (float(delay.median()) if delay.size else EMG_TO_PEDAL_S)))
@@ -262,10 +266,11 @@ def trials(events: pd.DataFrame, labels: LabelDefinition = LabelDefinition()) ->
     return df.iloc[np.argsort(order, kind="stable")].reset_index(drop=True)
 
 
-def _last_before(times: np.ndarray, t: float, within_s: float = 0.3) -> float:
-    if np.isnan(t):
+def _last_emg(emg: np.ndarray, after: float, press: float) -> float:
+    """The EMG onset of a press: the last one in ``(after, press]`` (NaN without a press or an onset there)."""
+    if np.isnan(press):
         return np.nan
-    cand = times[(times <= t) & (times >= t - within_s)]
+    cand = emg[(emg <= press) & (emg > after)]
     return float(cand[-1]) if cand.size else np.nan
 
 
@@ -321,6 +326,7 @@ def require_events(events: pd.DataFrame, trial_type: str, where: str) -> None:
 
 __all__ = [
     "BUSY_EVENTS",
+    "EMG_SEARCH_S",
     "EMG_TO_PEDAL_S",
     "INTENTIONS",
     "LabelDefinition",

@@ -70,6 +70,20 @@ def test_trials_apply_haufe_reaction_time_window():
     assert only_slow["y"].tolist() == [1, -1, -1, 0, -1]
 
 
+def test_the_emg_onset_of_a_press_is_found_however_long_before_the_press():
+    ev = _events([
+        (9.9, 0, "emg_onset"),                                                  # before the stimulus: not its EMG
+        (10.0, 0, "lead_brake"), (10.35, 0, "emg_onset"), (10.8, 0, "brake_onset"),  # EMG 0.45 s before the press
+        (20.0, 0, "lead_brake"), (20.7, 0, "brake_onset"),                       # no EMG after the stimulus
+        (49.3, 0, "emg_onset"), (50.0, 0, "voluntary_brake"), (50.0, 0, "brake_onset"),  # 0.7 s, self-paced
+        (58.0, 0, "emg_onset"), (60.0, 0, "voluntary_brake"), (60.0, 0, "brake_onset"),  # 2 s: another movement
+    ])  # fmt: skip
+    tr = trials(ev)
+    np.testing.assert_allclose(tr["emg_s"], [10.35, np.nan, 49.3, np.nan])
+    # without its own EMG a press moves the recording's median EMG-to-pedal delay before it (0.45 and 0.7 s)
+    np.testing.assert_allclose(tr["move_s"], [10.35, 20.7 - 0.575, 49.3, 60.0 - 0.575])
+
+
 def test_normal_instants_keep_three_seconds_from_everything():
     ev = _events([(10.0, 0, "lead_brake"), (10.7, 0, "brake_onset"), (30.0, 0, "voluntary_brake")])
     t = normal_instants(ev, 40.0, LabelDefinition(normal_step_s=0.5), start_s=1.0)
