@@ -4,8 +4,11 @@ Sliding raw windows of 1 s (0.4 s context + 0.6 s classified) every 50 ms — th
 :func:`~bci_brake.windows.sliding_windows` and turned into model input (causal band-pass 0.5–15 Hz, average
 reference, decimation to 100 Hz, baseline) three ways:
 
-- peer: a naive loop, per window ``scipy.signal.sosfilt`` (steady-state start) + average reference +
-  ``scipy.signal.decimate`` (its own causal order-8 Chebyshev anti-alias filter);
+- peer: the same chain written naively, a loop with per window ``scipy.signal.sosfilt`` (steady-state start),
+  average reference, every q-th sample counted back from the scored one, baseline removal. Its output equals
+  ours (checked in the run), so both do the same work: no extra anti-alias filter on either side, because the
+  band-pass already ends below 0.4 × the model rate (``scipy.signal.decimate`` would add an order-8 Chebyshev
+  filter that ours does not run, and the ratio would flatter ours about 6×);
 - ours, per window: :meth:`Preprocessor.transform` (the whole causal chain as one matrix, BLAS over chunks);
 - ours, continuous: :meth:`Preprocessor.iter_transform_continuous` (the recording is filtered once; each window
   only adds the free response of its initial-state difference).
@@ -56,12 +59,15 @@ def run(quick: bool = False) -> list[dict]:
     data = rec.eeg_data()
     repeat = 1 if quick else 3
 
+    kept = (n_times - 1) - q * np.arange(pre.n_out_ + pre.n_baseline_ - 1, -1, -1)
+    nb = pre.n_baseline_
+
     def naive():
         out = []
         for w in X:
             y = signal.sosfilt(sos, w, axis=-1, zi=zi[:, None, :] * w[None, :, :1])[0]
-            y = y - y.mean(axis=0)
-            out.append(signal.decimate(y, q, ftype="iir", zero_phase=False, axis=-1))
+            y = (y - y.mean(axis=0))[:, kept]
+            out.append(y[:, nb:] - y[:, :nb].mean(axis=-1, keepdims=True) if nb else y)
         return out
 
     def per_window():
@@ -70,11 +76,15 @@ def run(quick: bool = False) -> list[dict]:
     def continuous():
         return list(pre.iter_transform_continuous(data, ends, n_times, chunk=CHUNK))
 
+    peer_out, ours_out = np.stack(naive()[:256]), pre.transform(X[:256])
+    diff = float(np.max(np.abs(peer_out - ours_out)) / np.max(np.abs(ours_out)))
+    if diff > 1e-9:
+        raise AssertionError(f"peer and ours differ by {diff:.2g} (relative): they must do the same work")
     t_peer, t_window, t_cont = interleaved_best([naive, per_window, continuous], repeat)
     note = f"{minutes:g}-min recording, {n} windows of 60×{n_times}; output 60×{pre.n_out_}; {machine_note()}"
     rows = [
         row(BENCH, "per-window Preprocessor.transform", "windows/s", n / t_window, n / t_peer,
-            note=f"peer: per-window sosfilt + decimate; {note}"),
+            note=f"peer: per-window sosfilt + reference + subsample + baseline, equal output; {note}"),
         row(BENCH, "Preprocessor.transform_continuous", "windows/s", n / t_cont, n / t_peer,
             note=f"recording filtered once; {note}"),
     ]
