@@ -148,14 +148,17 @@ def evaluate(
     recs, source = _recordings(data_or_recordings, subjects)
     if scheme.name == "online":
         _check_calibration_spans(recs, spec)
+    card_rules = _card_rules(configs, scheme) if scheme.scores_traces else {}
 
     cut = _cut(recs, configs, spec, scheme, progress)
     settings = {**scheme.fold_settings(spec), "calibration_s": CALIBRATION_S, "calibration_step_s": CALIBRATION_STEP_S}
     cache = FoldCache(out / ".cache", _fingerprint(cut.datas, recs, spec, scheme)) if out is not None else None
     outputs, n_computed = _run_folds(cut, configs, settings, scheme, cache, scheduler, n_jobs, progress,
                                      int(random_state))
-    results, details = _score(cut, outputs, recs, spec, scheme, int(random_state))
+    results, details = _score(cut, outputs, recs, spec, scheme, card_rules, int(random_state))
     summary = _summary(cut, results, details, configs, settings, scheme, spec, int(random_state))
+    if card_rules:
+        summary["settings"]["card_detection_rules"] = {n: r.to_dict() for n, r in card_rules.items()}
 
     ws = cut.main.ws
     summary.update({
@@ -265,17 +268,19 @@ def _run_folds(cut: _Cut, configs: dict, settings: dict, scheme: EvaluationSchem
 
 
 def _score(cut: _Cut, outputs: dict, recs: list[Recording], spec: WindowSpec, scheme: EvaluationScheme,
-           random_state: int) -> tuple[pd.DataFrame, dict]:
-    """The results table (one row per subject × pipeline × fold) and ``{pipeline: {subject: details}}``."""
-    truths, rule = None, None
-    if scheme.scores_traces:  # traces are scored against each recording's events with the scheme's alarm rule
-        rule = scheme.rule
-        truths = [RecordingTruth.from_recording(r, spec.labels, rule) for r in recs]
+           card_rules: dict, random_state: int) -> tuple[pd.DataFrame, dict]:
+    """The results table (one row per subject × pipeline × fold) and ``{pipeline: {subject: details}}``.
+
+    A pipeline's stored-threshold metrics follow its card's detection rule (`card_rules`, what a deployed bundle
+    does); the event-level curves (:func:`_summary`) sweep thresholds under the scheme's rule."""
+    truths = None
+    if scheme.scores_traces:  # traces are scored against each recording's events
+        truths = [RecordingTruth.from_recording(r, spec.labels, scheme.rule) for r in recs]
     rows, details = [], {n: {} for n in cut.key_of}
     for n, key in cut.key_of.items():
         for f in cut.folds[key]:
-            r, d = fold_rows(scheme, n, f, outputs[(n, f.name)], truths, spec.labels, rule, scheme.n_permutations,
-                             random_state)
+            r, d = fold_rows(scheme, n, f, outputs[(n, f.name)], truths, spec.labels, card_rules.get(n, DetectionRule()),
+                             scheme.n_permutations, random_state)
             rows.extend(r)
             for s, v in d.items():
                 _pool(details[n], s, v)
@@ -369,6 +374,29 @@ def _check_calibration_spans(recs: list[Recording], spec: WindowSpec) -> None:
         raise ValidationError(f"{r.key}: expected a first recording longer than {need:g} s for --scheme online (its "
                               f"first {CALIBRATION_S:g} s calibrate the held-out driver and are not scored), got "
                               f"{r.duration_s:g} s{more}")
+
+
+def _card_rules(configs: dict, scheme: EvaluationScheme) -> dict[str, DetectionRule]:
+    """Per pipeline, the detection rule its bundle will carry (its threshold's ``k_consecutive``,
+    ``refractory_s``, ``evidence_s``, ``cusum_ref``) with the scheme's detection window.
+
+    Raises
+    ------
+    ValidationError
+        A pipeline whose threshold is fitted under a CUSUM at another step than the scheme's (``--step-ms``):
+        its stored threshold would not hold on these traces.
+    """
+    from dataclasses import replace
+
+    from ..detection import fitted_step_s
+
+    rules = {}
+    for name, config in configs.items():
+        rule = replace(DetectionRule.from_threshold_rule(config["threshold"]),
+                       detect_window_s=scheme.rule.detect_window_s)
+        rule.check_step(scheme.step_s, fitted_step_s(config["threshold"]), name=f"{name}: --step-ms")
+        rules[name] = rule
+    return rules
 
 
 def _window_groups(configs: dict, spec: WindowSpec) -> dict[str, WindowSpec]:

@@ -334,6 +334,12 @@ def write_evaluation_report(out, results: pd.DataFrame, summary: Mapping, detail
                          + table_html(table.reset_index(), "{:.1f}")))
         if "event_level" in summary:
             sections += _event_level_sections(summary)
+        curves = summary["settings"].get("detection_rule") or {}
+        for n, card in summary["settings"].get("card_detection_rules", {}).items():
+            if card != curves:
+                notes.append(f"{n}: its stored-threshold metrics follow its card's detection rule "
+                             f"({_rule_text(card)}), what its bundle does when deployed; the event-level curves "
+                             f"use the evaluation's ({_rule_text(curves)}).")
         calibration = {n: e["calibration"] for n, e in summary["pipelines"].items() if "calibration" in e}
         notes += [f"{n}: for held-out subject(s) {', '.join(c['no_evidence_subjects'])} the fold's calibration "
                   f"found no evidence in its training drivers' out-of-fold scores, so p is about the base rate "
@@ -412,6 +418,14 @@ def _signal_sections(comparison: Mapping) -> list[tuple[str, str]]:
     if len(subj):
         sections.append(("EEG, EMG, EEG+EMG and the pedal per subject", table_html(subj)))
     return sections
+
+
+def _rule_text(rule: Mapping) -> str:
+    """A detection rule's settings in a few words."""
+    evidence = (f"CUSUM above {rule['cusum_ref']:g}" if rule.get("cusum_ref") else
+                f"mean over {rule['evidence_s'] * 1000:g} ms" if rule.get("evidence_s") else "each step's p")
+    return (f"{evidence}, {rule.get('k_consecutive', 1)} step(s) in a row, {rule.get('refractory_s', 2.0):g} s "
+            "refractory")
 
 
 def _event_level_sections(summary: Mapping) -> list[tuple[str, str]]:

@@ -149,7 +149,7 @@ def fold_rows(
         Per recording (trace-scoring schemes).
     labels : LabelDefinition
     rule : DetectionRule
-        Alarm rule of the traces.
+        Alarm rule of the traces at the stored threshold: the pipeline card's.
     n_permutations : int
         Label surrogates (circular shifts) for the chance AUC.
     random_state : int

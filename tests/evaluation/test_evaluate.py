@@ -290,3 +290,39 @@ def test_online_refuses_first_drives_within_the_calibration_seconds(recordings, 
                                                  r"--scheme online .*got 100\.\d+ s"):
         run(short, tmp_path, scheme="online", pipelines=["lda-haufe"], baseline=False, report=False)
     assert not (tmp_path / ".cache").exists()  # refused before any fold was trained
+
+
+def _lda_with_rule(tmp_path, name: str, **rule) -> str:
+    """lda-haufe as a YAML file named `name` whose far threshold carries detection-rule settings."""
+    import yaml
+
+    from bci_brake.pipelines.config import pipeline_dir
+
+    config = yaml.safe_load((pipeline_dir() / "lda-haufe.yaml").read_text())
+    config.update(name=name, threshold={"method": "far", "far_per_min": 1.0, **rule})
+    path = tmp_path / f"{name}.yaml"
+    path.write_text(yaml.safe_dump(config))
+    return str(path)
+
+
+def test_online_stored_threshold_metrics_follow_the_cards_detection_rule(recordings, tmp_path, fake_train):
+    from bci_brake.detection import DetectionRule
+
+    k4 = _lda_with_rule(tmp_path, "lda-k4", k_consecutive=4)
+    default = run(recordings, tmp_path / "a", scheme="online", pipelines=[k4])
+    told = run(recordings, tmp_path / "b", scheme="online", pipelines=[k4], rule=DetectionRule(k_consecutive=4))
+    rules = default.summary["settings"]["card_detection_rules"]
+    assert rules["lda-k4"]["k_consecutive"] == 4 and rules["lda-haufe"]["k_consecutive"] == 1
+    cols = ["n_false_alarms", "n_detected", "n_before_pedal"]
+    a, b = (r.results.set_index(["pipeline", "subject"])[cols] for r in (default, told))
+    pd.testing.assert_frame_equal(a, b)  # each pipeline's card rule, whatever the curves' rule
+    # the same scores and threshold (the stand-in bundle's): four steps in a row raise fewer alarms than one
+    fewer = a.loc["lda-k4", "n_false_alarms"] - a.loc["lda-haufe", "n_false_alarms"]
+    assert (fewer <= 0).all() and (fewer < 0).any()
+    assert told.summary["settings"]["detection_rule"]["k_consecutive"] == 4  # the curves' rule, as asked for
+    html = (tmp_path / "a" / "report.html").read_text()
+    assert "lda-k4: its stored-threshold metrics follow its card&#x27;s detection rule (each step&#x27;s p, 4 " in html
+    with pytest.raises(ValidationError, match=r"lda-cusum: --step-ms: expected scores every 50 ms, the step the "
+                                              r"model's CUSUM \(cusum_ref 0.1\) was fitted at, got 100 ms"):
+        run(recordings, tmp_path / "c", scheme="online", pipelines=[_lda_with_rule(tmp_path, "lda-cusum",
+                                                                                   cusum_ref=0.1)], step_s=0.1)
