@@ -28,7 +28,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .detection import DetectionRule, fitted_step_s
-from .validation import ValidationError, check_windows
+from .validation import StreamVoltsCheck, ValidationError, check_windows
 
 #: Longest calibration span a stream may ask for (s): it is held in memory until calibrated.
 MAX_CALIBRATION_S = 600.0
@@ -86,6 +86,7 @@ class StreamScorer:
         rule = DetectionRule.from_threshold_rule(bundle.card.threshold_rule)
         rule.check_step(self.step / bundle.sfreq, fitted_step_s(bundle.card.threshold_rule), name="step_s")
         self.evidence = rule.accumulator(self.step / bundle.sfreq)  # the rule's state across this stream's scores
+        self.volts = StreamVoltsCheck("chunk")
         self.n_times = int(bundle.n_times)
         self.n_channels = len(bundle.input_ch_names)
         self.buffer = np.zeros((self.n_channels, self.n_times))  # last n_times samples, model order, volts
@@ -168,8 +169,9 @@ class StreamScorer:
         out = []
         for start, end in zip(starts, ends):
             window = check_windows(tail[np.newaxis, :, start : start + self.n_times], self.n_channels,
-                                   self.n_times, name="chunk")  # fmt: skip
-            r = self.bundle.score(window, driver=self.driver)
+                                   self.n_times, name="chunk", check_units=False)  # fmt: skip
+            self.volts.check(window)
+            r = self.bundle.score(window, driver=self.driver, check_units=False)
             p = float(r.p_brake[0])
             above = self.evidence.update(p) >= self.bundle.threshold
             out.append(StreamScore(int(end), p, int(above), str(r.quality[0])))

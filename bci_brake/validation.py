@@ -235,7 +235,7 @@ def check_recording(data, n_channels: int, n_times: int, name: str = "data") -> 
     data = check_windows(data, n_channels, data.shape[1], name=name, check_units=False)[0]
     n_blocks = data.shape[1] // max(1, int(n_times))
     if n_blocks:
-        check_volts(data[:, : n_blocks * n_times].reshape(n_channels, n_blocks, n_times), name)
+        check_volts(data[:, : n_blocks * n_times].reshape(n_channels, n_blocks, n_times).transpose(1, 0, 2), name)
     else:
         check_volts(data, name)
     return data
@@ -262,28 +262,81 @@ def check_window_ends(ends, n_times: int, n_samples: int) -> np.ndarray:
     return ends
 
 
+def window_swings(X: np.ndarray) -> np.ndarray:
+    """Largest peak-to-peak amplitude over the channels of each window, shape (n_windows,) (the statistic of the
+    µV/V check, :func:`check_swings`).
+
+    Parameters
+    ----------
+    X : ndarray, shape (n_windows, n_channels, n_times) or (n_channels, n_times)
+    """
+    X = np.asarray(X)
+    return np.ptp(X.reshape(-1, *X.shape[-2:]), axis=-1).max(axis=-1)
+
+
 def check_volts(X: np.ndarray, name: str = "windows") -> None:
     """Refuse arrays whose amplitudes show a µV/V mix-up (see :data:`MAX_ABS_VOLTS`, :data:`MIN_PTP_VOLTS`).
 
     Parameters
     ----------
-    X : ndarray, shape (..., n_times)
+    X : ndarray, shape (n_windows, n_channels, n_times) or (n_channels, n_times)
         Samples in volts; peak-to-peak is taken along the last axis (per channel and window), so a DC offset
-        does not count.
+        does not count. The check reads the typical window (:func:`check_swings`), so an electrode pop in a few
+        windows leaves them to the artifact flag instead of refusing the batch.
     """
     if not X.size or X.shape[-1] == 0:
         return
-    swing = float(np.max(np.ptp(X, axis=-1)))
+    check_swings(window_swings(X), name)
+
+
+def check_swings(swings: np.ndarray, name: str = "windows") -> None:
+    """The µV/V check on the per-window swings (:func:`window_swings`) of a batch, a recording or a stream so far.
+
+    A unit mix-up scales every window alike, by 10^±3 or 10^±6; an electrode pop or a lost contact swings a few
+    windows by tens of mV. So the check reads the lower median of the swings: one window decides alone, and
+    artifacts in fewer than half of the windows do not refuse the rest (the quality flags mark them).
+    """
+    swings = np.asarray(swings, dtype=float).ravel()
+    if not swings.size:
+        return
+    swing = float(np.quantile(swings, 0.5, method="lower"))
     if swing > MAX_ABS_VOLTS:
         raise ValidationError(
-            f"{name}: expected volts (peak-to-peak <= {MAX_ABS_VOLTS:g} V per channel), got {swing:.3g}; "
-            "were microvolts passed as volts?"
+            f"{name}: expected volts (a typical window's peak-to-peak <= {MAX_ABS_VOLTS:g} V per channel), got "
+            f"{swing:.3g}; were microvolts passed as volts?"
         )
     if swing < MIN_PTP_VOLTS:
         raise ValidationError(
-            f"{name}: expected EEG amplitudes in volts (peak-to-peak >= {MIN_PTP_VOLTS:g} V), got {swing:.3g}; "
+            f"{name}: expected EEG amplitudes in volts (a typical window's peak-to-peak >= {MIN_PTP_VOLTS:g} V), got "
+            f"{swing:.3g}; "
             "were volts passed as microvolts, or are all channels flat?"
         )
+
+
+class StreamVoltsCheck:
+    """The µV/V check of a stream scored one window at a time: each window is judged with the stream's recent
+    windows (:func:`check_swings` over the last `n_recent` swings), so an electrode pop in the middle of a
+    session does not end it, while a unit mix-up is refused at the first window.
+
+    Parameters
+    ----------
+    name : str
+        What the samples are, for the messages.
+    n_recent : int
+        Windows remembered.
+    """
+
+    def __init__(self, name: str = "chunk", n_recent: int = 256):
+        from collections import deque
+
+        self.name = name
+        self.recent: deque[float] = deque(maxlen=int(n_recent))
+
+    def check(self, X: np.ndarray) -> None:
+        """Take the windows `X` (n_windows, n_channels, n_times) or (n_channels, n_times), volts; raise
+        :class:`ValidationError` when the stream's typical window shows a unit mix-up."""
+        self.recent.extend(window_swings(X).tolist())
+        check_swings(np.fromiter(self.recent, float), self.name)
 
 
 def parse_list(value: str | Sequence[str] | None, name: str) -> list[str] | None:

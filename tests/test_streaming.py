@@ -116,3 +116,14 @@ def test_a_cusum_card_is_streamed_only_at_the_step_it_was_fitted_at(synthetic_ri
     with pytest.raises(ValidationError, match=r"step_s: expected scores every 50 ms, the step the model's CUSUM"):
         StreamScorer(bundle, 7)
     assert StreamScorer(_with_rule(synthetic_riemann, 0.5, evidence_s=0.2), 7).step == 7
+
+
+def test_an_electrode_pop_does_not_end_a_stream(synthetic_riemann, stream):
+    data = stream.copy()
+    data[7, 600:] += 30e-3  # a lasting 30 mV offset step from sample 600: a few windows swing across it
+    out = _run(synthetic_riemann, data, [50] * (data.shape[1] // 50), 10)
+    assert len(out) == len(np.arange(synthetic_riemann.n_times - 1, data.shape[1] - data.shape[1] % 50, 10))
+    across = [s for s in out if s.sample - synthetic_riemann.n_times + 1 < 600 <= s.sample]
+    assert across and all(s.quality == "artifact" for s in across)
+    with pytest.raises(ValidationError, match="chunk: expected volts"):
+        _run(synthetic_riemann, stream * 1e6, [stream.shape[1]], 10)

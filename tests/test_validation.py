@@ -6,7 +6,9 @@ import pytest
 from bci_brake.atomic import OutputError, atomic_dir, atomic_path, atomic_write_text
 from bci_brake.validation import (
     ChannelError,
+    StreamVoltsCheck,
     ValidationError,
+    check_recording,
     check_sfreq,
     check_unique,
     check_window_stack,
@@ -112,3 +114,34 @@ def test_unwritable_destination_is_a_clear_error(tmp_path):
 def test_missing_parent_is_created(tmp_path):
     atomic_write_text(tmp_path / "a" / "b" / "c.txt", "ok")
     assert (tmp_path / "a" / "b" / "c.txt").read_text() == "ok"
+
+
+def test_an_electrode_pop_leaves_the_units_check_to_the_typical_window():
+    rng = np.random.default_rng(0)
+    X = rng.normal(0, 10e-6, (100, 4, 50))
+    X[37, 2, 25:] += 20e-3  # a 20 mV step in one window (a DC-coupled electrode losing contact)
+    assert check_windows(X, 4, 50).shape == X.shape
+    assert check_windows(X[36:38], 4, 50).shape == (2, 4, 50)  # one good window of two is typical enough
+    data = np.concatenate(list(X), axis=1)
+    assert check_recording(data, 4, 50).shape == data.shape
+    with pytest.raises(ValidationError, match=r"a typical window's peak-to-peak <= 0.01 V per channel\), got "
+                                              r"[\d.]+; were microvolts passed as volts"):
+        check_windows(X * 1e6, 4, 50)  # a unit mix-up scales every window
+    with pytest.raises(ValidationError, match="were microvolts passed as volts"):
+        check_windows(X[37], 4, 50)  # a window alone decides alone
+
+
+def test_a_stream_judges_units_on_its_recent_windows():
+    rng = np.random.default_rng(1)
+    check = StreamVoltsCheck("chunk", n_recent=8)
+    for _ in range(5):
+        check.check(rng.normal(0, 10e-6, (4, 50)))
+    pop = rng.normal(0, 10e-6, (4, 50))
+    pop[1, 20:] += 50e-3
+    for _ in range(4):  # fewer than half of the recent windows
+        check.check(pop)
+    with pytest.raises(ValidationError, match="chunk: expected volts"):
+        for _ in range(8):  # a lasting change is refused once it is typical
+            check.check(pop)
+    with pytest.raises(ValidationError, match="chunk: expected volts"):
+        StreamVoltsCheck("chunk").check(rng.normal(0, 10, (4, 50)))  # µV as volts: refused at the first window

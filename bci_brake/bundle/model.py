@@ -155,8 +155,8 @@ class ModelBundle:
                 f"channels={len(self.ch_names)}, sfreq={self.sfreq:g}, threshold={self.threshold:.3g})")
 
     # -- scoring ---------------------------------------------------------------------------------------------
-    def _check(self, X_raw, name: str = "windows") -> np.ndarray:
-        return check_windows(X_raw, len(self.input_ch_names), self.n_times, name=name)
+    def _check(self, X_raw, name: str = "windows", check_units: bool = True) -> np.ndarray:
+        return check_windows(X_raw, len(self.input_ch_names), self.n_times, name=name, check_units=check_units)
 
     def _eeg_rows(self, Xp: np.ndarray) -> np.ndarray:
         """The EEG rows of preprocessed windows (the artifact rule reads EEG amplitudes, not EMG envelopes)."""
@@ -204,7 +204,7 @@ class ModelBundle:
         return self._calibration.probability(p_raw, driver if driver is not None else self.driver)
 
     @fixed_blas()
-    def score(self, X_raw, driver=None, name: str = "windows") -> ScoreResult:
+    def score(self, X_raw, driver=None, name: str = "windows", check_units: bool = True) -> ScoreResult:
         """Probabilities, decisions and window quality of a batch in one call.
 
         The probabilities are exactly :meth:`predict_proba`'s; the quality flags come from the preprocessed
@@ -219,8 +219,12 @@ class ModelBundle:
             As for :meth:`predict_proba`.
         name : str
             What `X_raw` is, for error messages (e.g. the request field it came from).
+        check_units : bool
+            Run the µV/V check on this batch; False where the caller judges units over a whole stream
+            (:class:`~bci_brake.validation.StreamVoltsCheck`: streams and live sessions score one window at a
+            time, and one electrode pop must not end them).
         """
-        X = self._check(X_raw, name)
+        X = self._check(X_raw, name, check_units)
         if self._fast is not None:  # one compiled pass; its probabilities are predict_proba's to the last bit
             p_raw, quality = self._fast.score(X, len(self.ch_names))
         else:

@@ -51,7 +51,15 @@ import numpy as np
 import pandas as pd
 
 from ..driver_calibration import CALIBRATION_STEP_S
-from ..validation import BciBrakeError, ModelError, ValidationError, check_output_dir, check_positive, check_sfreq
+from ..validation import (
+    BciBrakeError,
+    ModelError,
+    StreamVoltsCheck,
+    ValidationError,
+    check_output_dir,
+    check_positive,
+    check_sfreq,
+)
 from .ledger import LEDGER_COLUMNS, lag_trend_ms_per_min, metrics_text, summarize
 
 #: Name of the intention outlet (``--outlet-name`` changes it, e.g. for several sessions on one machine).
@@ -98,11 +106,13 @@ class _Scorer:
         #: True when the bundle adapts to the driver from the calibration span (ModelBundle.calibrate).
         self.calibrates = self.bundle is not None and (self.needs_reference
                                                        or self.bundle.score_calibration is not None)
+        self.volts = StreamVoltsCheck("EEG stream")
 
     def score(self, X: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """p (n,) and quality (n,) of raw windows (n, channels, n_times) in volts."""
         if self.bundle is not None:
-            r = self.bundle.score(X)
+            self.volts.check(X)  # units judged over the session's recent windows: a pop does not end it
+            r = self.bundle.score(X, check_units=False)
             return r.p_brake, r.quality
         s = self.client.score(X, self.sfreq)
         return np.asarray(s.p_brake, dtype=np.float64), np.asarray(s.quality)
