@@ -20,6 +20,11 @@ from .validation import ConfigError, ValidationError, check_positive
 ANCHORS = ("stimulus", "pedal", "sliding")
 
 
+def _is_number(value) -> bool:
+    """A real number (not a bool or a string, which ``float`` would also take)."""
+    return isinstance(value, (int, float, np.integer, np.floating)) and not isinstance(value, (bool, np.bool_))
+
+
 @dataclass(frozen=True)
 class WindowSpec:
     """Where windows are cut and how long they are.
@@ -62,14 +67,20 @@ class WindowSpec:
 
     def __post_init__(self):
         check_positive(self.window_s, "window_s")
-        if self.context_s < 0:
-            raise ConfigError(f"context_s: expected >= 0, got {self.context_s}")
+        if not _is_number(self.context_s) or not 0 <= self.context_s < np.inf:
+            raise ConfigError(f"context_s: expected a finite number >= 0, got {self.context_s!r}")
         if self.anchor not in ANCHORS:
             raise ConfigError(f"anchor: expected one of {', '.join(ANCHORS)}, got {self.anchor!r}")
-        if self.anchor != "sliding" and not self.offsets_s:
+        offsets = self.offsets_s
+        if not isinstance(offsets, (tuple, list, np.ndarray)) or not all(_is_number(o) and np.isfinite(o)
+                                                                         for o in offsets):
+            raise ConfigError(f"offsets_s: expected a list of finite numbers (s), got {offsets!r}")
+        if self.anchor != "sliding" and not len(offsets):
             raise ConfigError("offsets_s: expected at least one offset for anchored windows")
+        if self.anchor == "stimulus" and min(offsets, default=0.0) < 0:  # before the stimulus: nothing to see yet
+            raise ConfigError(f"offsets_s: expected offsets >= 0 s after the stimulus, got {list(offsets)!r}")
         check_positive(self.step_s, "step_s")
-        object.__setattr__(self, "offsets_s", tuple(float(o) for o in self.offsets_s))
+        object.__setattr__(self, "offsets_s", tuple(float(o) for o in offsets))
 
     @property
     def length_s(self) -> float:

@@ -358,6 +358,10 @@ class CNNClassifier(ClassifierMixin, BaseEstimator):
                                 break
             finally:
                 bar.close()
+            if best_state is None:  # every validation loss NaN or infinite: the weights diverged
+                raise ConfigError(f"{self.architecture}: expected a finite validation loss at some epoch, got "
+                                  f"{self.history_[-1]['valid_loss']} after {len(self.history_)} epoch(s); "
+                                  f"is lr {self.lr:g} too high?")
             if best_epoch != self.history_[-1]["epoch"]:
                 module.load_state_dict(best_state)
         self.best_epoch_ = best_epoch

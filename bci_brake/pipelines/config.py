@@ -263,7 +263,8 @@ def _validate_inputs(raw: dict, where: str) -> dict:
     from ..aux_preprocessing import AUX_PREPROCESSING, EMGEnvelope
 
     aux = raw.get("aux_ch_names", [])
-    if not isinstance(aux, list) or any(a not in AUX_PREPROCESSING for a in aux) or len(set(aux)) != len(aux):
+    if (not isinstance(aux, list) or not all(isinstance(a, str) and a in AUX_PREPROCESSING for a in aux)
+            or len(set(aux)) != len(aux)):
         raise ConfigError(f"{where}: aux_ch_names: expected a list of distinct names among "
                           f"{', '.join(AUX_PREPROCESSING)}, got {aux!r}")
     eeg = _choice(raw.get("eeg_channels", "all"), EEG_CHANNELS, f"{where}: eeg_channels")
@@ -429,7 +430,7 @@ def _validate_steps(steps, where) -> list[dict]:
         if extra:
             raise ConfigError(f"{where}: step {i}: unknown keys {extra}; expected ['name', 'parameters']")
         name = step["name"]
-        if name not in STEPS:
+        if not isinstance(name, str) or name not in STEPS:
             raise ConfigError(f"{where}: step {i}: expected one of {', '.join(STEPS)}, got {name!r}")
         spec = STEPS[name]
         if spec.takes != kind:

@@ -65,12 +65,13 @@ def _check_windowset(ws) -> None:
 
 def _fit(config: dict, est, X, y, groups, times):
     """``fit_estimator``, with a step's refusal of its parameters (pyRiemann's, braindecode's and sklearn's
-    ValueError, TypeError, ...) reported as a ConfigError naming the pipeline."""
+    ValueError, TypeError, ..., sklearn's NotImplementedError for a solver without shrinkage, torch's
+    RuntimeError for pools longer than the window) reported as a ConfigError naming the pipeline."""
     from ..pipelines.splits import fit_estimator
 
     try:
         return fit_estimator(est, X, y, groups=groups, times=times)
-    except (ValueError, TypeError, ZeroDivisionError, IndexError, KeyError) as exc:
+    except (ValueError, TypeError, ZeroDivisionError, IndexError, KeyError, RuntimeError) as exc:
         if isinstance(exc, BciBrakeError):
             raise
         raise ConfigError(f"{config['name']}: the pipeline could not be fitted with its parameters "

@@ -99,6 +99,11 @@ def _base() -> dict:
         (lambda c: c.update(threshold={"method": "far", "far_per_min": float("inf")}), "far_per_min: expected a"),
         (lambda c: c.update(training={"max_epochs": 3}), "training: expected only in CNN pipelines"),
         (lambda c: c.update(steps=[]), "steps: expected a non-empty list"),
+        (lambda c: c["steps"][0].update(name=["XdawnCovariances"]), r"step 1: expected one of .*, got \['Xdawn"),
+        (lambda c: c.update(aux_ch_names=[{"EMG": 1}]), "aux_ch_names: expected a list of distinct names"),
+        (lambda c: c.update(windows={"offsets_s": [float("nan")]}), "offsets_s: expected a list of finite numbers"),
+        (lambda c: c.update(windows={"offsets_s": [-0.2]}), "offsets_s: expected offsets >= 0 s after the stimulus"),
+        (lambda c: c.update(windows={"context_s": float("nan")}), "context_s: expected a finite number >= 0"),
     ],
 )
 def test_config_errors_name_the_problem(mutate, message):
@@ -133,6 +138,26 @@ def test_a_step_that_refuses_its_parameters_at_fit_is_a_config_error():
     config["steps"][0]["parameters"]["nfilter"] = 0  # pyRiemann checks it only when fitting
     with pytest.raises(ConfigError, match="could not be fitted with its parameters .*check the step parameters"):
         bb.train(erp_windowset(n_subjects=3), pipeline=config, progress=False)
+
+
+def test_a_solver_without_shrinkage_is_a_config_error_at_fit():
+    config = load_pipeline_config("lda-haufe")
+    config["steps"][1]["parameters"]["solver"] = "svd"  # sklearn refuses shrinkage with it only in fit
+    with pytest.raises(ConfigError, match=r"could not be fitted .*NotImplementedError: shrinkage not supported"):
+        bb.train(erp_windowset(n_subjects=3), pipeline=config, progress=False)
+
+
+def test_a_diverging_cnn_is_a_config_error_naming_the_learning_rate():
+    from bci_brake.pipelines.cnn import CNNClassifier
+
+    rng = np.random.default_rng(0)
+    X = rng.standard_normal((64, 8, 30)).astype(np.float32) * 1e-5
+    clf = CNNClassifier("EEGNet", {"F1": 4, "D": 2, "kernel_length": 9, "depthwise_kernel_length": 4,
+                                   "pool1_kernel_size": 2, "pool2_kernel_size": 2}, sfreq=50.0,
+                        max_epochs=2, patience=2, batch_size=16, lr=1e15)
+    with pytest.raises(ConfigError, match=r"EEGNet: expected a finite validation loss at some epoch, got nan after 2 "
+                                          r"epoch\(s\); is lr 1e\+15 too high\?"):
+        clf.fit(X, np.tile([0, 1], 32), times=np.arange(64) * 2.0)
 
 
 def test_sklearn_parameter_values_are_checked_before_fitting():
