@@ -1,8 +1,11 @@
 """Atomic writes: a reader sees the old file or the complete new one, never a partial file.
 
 Everything lands in a temporary sibling first and is moved into place with :func:`os.replace`, which is atomic
-on POSIX file systems; an interrupted write (even SIGKILL) leaves at most a hidden ``.NAME.tmp-HOST-PID-*``
-sibling, which the next write of the same destination removes once that process is gone. Temporaries of other
+on POSIX file systems; a directory that replaces an existing one is swapped in with Linux's
+``renameat2(RENAME_EXCHANGE)``, also atomic, and where the system or file system lacks it (NFS, macOS) the old
+directory is moved aside first and put back if the new one cannot take its place (a reader may then miss it
+for an instant). An interrupted write (even SIGKILL) leaves at most a hidden ``.NAME.tmp-HOST-PID-*`` or
+``.NAME.old-HOST-PID`` sibling, which the next write of the same destination removes once that process is gone. Temporaries of other
 hosts (shared file systems) and of live processes are left alone. The result gets the permissions a plain
 ``open`` or ``mkdir`` would give it under the process umask (temporaries are created private), so a registry or
 report written here is as readable as any other file of the user's.
@@ -11,10 +14,13 @@ report written here is as readable as any other file of the user's.
 from __future__ import annotations
 
 import contextlib
+import ctypes
+import errno
 import os
 import re
 import shutil
 import socket
+import sys
 import tempfile
 from collections.abc import Iterator
 from pathlib import Path
@@ -101,13 +107,19 @@ def atomic_dir(path: str | os.PathLike) -> Iterator[Path]:
     try:
         yield tmp
         os.chmod(tmp, 0o777 & ~_UMASK)
-        if path.exists():
-            old = path.with_name(f".{path.name}.old-{os.getpid()}")
-            os.replace(path, old)
+        if not path.exists() and not path.is_symlink():
             os.replace(tmp, path)
-            shutil.rmtree(old, ignore_errors=True)
+        elif _exchange(tmp, path):
+            _remove(tmp)  # it now holds the old directory
         else:
-            os.replace(tmp, path)
+            old = path.with_name(f".{path.name}.old-{_host()}-{os.getpid()}")
+            os.replace(path, old)
+            try:
+                os.replace(tmp, path)
+            except OSError:
+                os.replace(old, path)  # the old directory back where it was
+                raise
+            _remove(old)
     except OSError as exc:
         shutil.rmtree(tmp, ignore_errors=True)
         if isinstance(exc, BciBrakeError):
@@ -116,6 +128,32 @@ def atomic_dir(path: str | os.PathLike) -> Iterator[Path]:
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
         raise
+
+
+def _exchange(a: Path, b: Path) -> bool:
+    """Swap two existing paths atomically (Linux ``renameat2`` with ``RENAME_EXCHANGE``); False where the C
+    library, the kernel or the file system does not offer it."""
+    if sys.platform != "linux":
+        return False
+    try:
+        renameat2 = ctypes.CDLL(None, use_errno=True).renameat2
+    except (OSError, AttributeError):  # a C library without the wrapper (glibc < 2.28, some musl builds)
+        return False
+    renameat2.argtypes = [ctypes.c_int, ctypes.c_char_p, ctypes.c_int, ctypes.c_char_p, ctypes.c_uint]
+    at_fdcwd, rename_exchange = -100, 2
+    if renameat2(at_fdcwd, os.fsencode(a), at_fdcwd, os.fsencode(b), rename_exchange) == 0:
+        return True
+    err = ctypes.get_errno()
+    if err in (errno.EINVAL, errno.ENOSYS, errno.EOPNOTSUPP, errno.ENOTSUP):
+        return False
+    raise OSError(err, os.strerror(err), str(b))
+
+
+def _remove(path: Path) -> None:
+    if path.is_dir() and not path.is_symlink():
+        shutil.rmtree(path, ignore_errors=True)
+    else:
+        path.unlink(missing_ok=True)
 
 
 def _tmp_prefix(path: Path) -> str:
@@ -127,8 +165,9 @@ def _host() -> str:
 
 
 def _remove_stale(path: Path) -> None:
-    """Delete temporaries of `path` left by processes of this host that no longer run (killed writers)."""
-    pattern = re.compile(rf"^\.{re.escape(path.name)}\.tmp-{re.escape(_host())}-(\d+)-")
+    """Delete temporaries (and set-aside old directories) of `path` left by processes of this host that no longer
+    run (killed writers)."""
+    pattern = re.compile(rf"^\.{re.escape(path.name)}\.(?:tmp|old)-{re.escape(_host())}-(\d+)(?:-|$)")
     try:
         siblings = list(path.parent.iterdir())
     except OSError:
@@ -137,10 +176,7 @@ def _remove_stale(path: Path) -> None:
         m = pattern.match(sibling.name)
         if m is None or int(m.group(1)) == os.getpid() or _alive(int(m.group(1))):
             continue
-        if sibling.is_dir() and not sibling.is_symlink():
-            shutil.rmtree(sibling, ignore_errors=True)
-        else:
-            sibling.unlink(missing_ok=True)
+        _remove(sibling)
 
 
 def _alive(pid: int) -> bool:

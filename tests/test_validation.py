@@ -88,6 +88,52 @@ def test_atomic_dir_replaces_whole_directory(tmp_path):
     assert sorted(p.name for p in tmp_path.iterdir()) == ["bundle"]
 
 
+@pytest.mark.parametrize("exchange", [True, False])
+def test_replacing_a_directory_never_loses_the_old_one(tmp_path, monkeypatch, exchange):
+    import os
+
+    import bci_brake.atomic as atomic
+
+    if not exchange:  # a file system without RENAME_EXCHANGE: the old directory is moved aside, then back
+        monkeypatch.setattr(atomic, "_exchange", lambda a, b: False)
+    elif not atomic._exchange(tmp_path, tmp_path):
+        pytest.skip("no renameat2(RENAME_EXCHANGE) here")
+    dest = tmp_path / "bundle"
+    with atomic_dir(dest) as tmp:
+        (tmp / "card.json").write_text("old")
+    with atomic_dir(dest) as tmp:
+        (tmp / "card.json").write_text("new")
+    assert (dest / "card.json").read_text() == "new" and sorted(p.name for p in tmp_path.iterdir()) == ["bundle"]
+    if not exchange:
+        real, calls = os.replace, []
+
+        def failing_second(src, dst):
+            calls.append(dst)
+            if len(calls) == 2:
+                raise OSError(39, "Directory not empty")
+            return real(src, dst)
+
+        monkeypatch.setattr(atomic.os, "replace", failing_second)
+        with pytest.raises(OutputError, match="could not write"):
+            with atomic_dir(dest) as tmp:
+                (tmp / "card.json").write_text("newer")
+        monkeypatch.setattr(atomic.os, "replace", real)
+        assert (dest / "card.json").read_text() == "new"  # put back
+        assert sorted(p.name for p in tmp_path.iterdir()) == ["bundle"]
+
+
+def test_a_set_aside_directory_of_a_killed_writer_is_removed(tmp_path):
+    from bci_brake.atomic import _host
+
+    dest = tmp_path / "bundle"
+    stale = tmp_path / f".bundle.old-{_host()}-999999999"  # no such process
+    stale.mkdir()
+    (stale / "card.json").write_text("old")
+    with atomic_dir(dest) as tmp:
+        (tmp / "card.json").write_text("new")
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["bundle"]
+
+
 def test_atomic_outputs_get_the_permissions_of_the_umask(tmp_path):
     from bci_brake.atomic import _UMASK
 
