@@ -321,9 +321,18 @@ def expected_calibration_error(y: np.ndarray, p: np.ndarray, n_bins: int = 10) -
     p = np.asarray(p, dtype=float)
     if p.size == 0:
         return float("nan")
+    return float(sum(b.size * abs(y[b].mean() - p[b].mean()) for b in _equal_count_bins(p, n_bins)) / p.size)
+
+
+def _equal_count_bins(p: np.ndarray, n_bins: int) -> list[np.ndarray]:
+    """Indices of `p` in up to `n_bins` bins of about equal count, in increasing order of p; tied scores share a
+    bin (splitting them by position would make the result depend on the order of the samples)."""
     order = np.argsort(p, kind="stable")
-    bins = np.array_split(order, min(n_bins, p.size))
-    return float(sum(b.size * abs(y[b].mean() - p[b].mean()) for b in bins) / p.size)
+    ps = p[order]
+    sizes = [b.size for b in np.array_split(order, min(n_bins, max(p.size, 1)))]
+    cuts = np.cumsum(sizes)[:-1]
+    cuts = np.unique(np.searchsorted(ps, ps[cuts], side="left"))  # a cut inside a tie moves to its start
+    return [b for b in np.split(order, cuts) if b.size]
 
 
 def reliability_curve(y: np.ndarray, p: np.ndarray, n_bins: int = 10) -> dict:
@@ -336,8 +345,7 @@ def reliability_curve(y: np.ndarray, p: np.ndarray, n_bins: int = 10) -> dict:
     """
     y = np.asarray(y, dtype=float)
     p = np.asarray(p, dtype=float)
-    order = np.argsort(p, kind="stable")
-    bins = [b for b in np.array_split(order, min(n_bins, max(p.size, 1))) if b.size]
+    bins = _equal_count_bins(p, n_bins)
     return {"p_mean": [float(p[b].mean()) for b in bins], "y_rate": [float(y[b].mean()) for b in bins],
             "n": [int(b.size) for b in bins]}
 

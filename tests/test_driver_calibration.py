@@ -197,3 +197,19 @@ def test_without_a_calibration_the_threshold_is_measured_on_the_drives_normal_dr
     far = model.card.metrics
     assert far["threshold_far_measured_on"].startswith("out-of-fold traces of")
     assert far["threshold_far_per_min"] <= 1.0 + 1e-9 and np.isfinite(model.card.threshold)
+
+
+def test_tied_scores_share_a_calibration_bin_whatever_their_order():
+    from bci_brake.driver_calibration import expected_calibration_error, reliability_curve
+
+    p = np.full(1000, 0.05)  # a model without evidence: p is the base rate everywhere
+    y = np.zeros(1000)
+    y[:50] = 1  # the intention instants come first in time
+    assert expected_calibration_error(y, p) == pytest.approx(0.0, abs=1e-12)
+    assert reliability_curve(y, p) == {"p_mean": [pytest.approx(0.05)], "y_rate": [0.05], "n": [1000]}
+    rng = np.random.default_rng(0)
+    q = rng.random(1003)  # without ties: ten bins of equal count, as always
+    z = (rng.random(1003) < q).astype(float)
+    bins = np.array_split(np.argsort(q), 10)
+    assert expected_calibration_error(z, q) == pytest.approx(sum(b.size * abs(z[b].mean() - q[b].mean())
+                                                                 for b in bins) / q.size, rel=1e-12)

@@ -26,6 +26,9 @@ from ..atomic import atomic_write_text
 
 #: Hex digits kept from each digest in directory names.
 DIGEST_CHARS = 16
+#: Longest fold name used as it is in a cache file name (file names are limited to 255 bytes, and an atomic
+#: write's temporary adds about 60).
+MAX_FOLD_CHARS = 120
 
 
 def data_fingerprint(arrays: Iterable[np.ndarray], meta: Mapping) -> str:
@@ -64,7 +67,10 @@ class FoldCache:
         self.fingerprint = fingerprint
 
     def path(self, pipeline: str, digest: str, scheme: str, fold: str) -> Path:
-        """File of one fold's result."""
+        """File of one fold's result: the fold's name, shortened with its digest when long (a fold holding
+        many subjects), so the name and its atomic-write temporary stay within file-name limits."""
+        if len(fold) > MAX_FOLD_CHARS:
+            fold = f"{fold[:MAX_FOLD_CHARS - DIGEST_CHARS - 1]}-{config_digest({'fold': fold})}"
         return self.root / self.fingerprint / f"{pipeline}-{digest}" / scheme / f"{fold}.json"
 
     def load(self, pipeline: str, digest: str, scheme: str, fold: str) -> dict | None:

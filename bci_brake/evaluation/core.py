@@ -18,7 +18,7 @@ from ..recording import Recording
 from ..validation import ConfigError, ValidationError, check_output_dir
 from ..windows import WindowSet, WindowSpec, extract_windows, sliding_windows
 from .cache import FoldCache, config_digest, data_fingerprint, strict_json
-from .metrics import DetectionRule
+from .metrics import MIN_SHIFT_S, DetectionRule
 from .results import (
     COLUMNS,
     RecordingTruth,
@@ -342,6 +342,10 @@ def _recordings(data, subjects) -> tuple[list[Recording], str]:
         recs = [r for r in recs if r.subject in keep]
         if not recs:
             raise ValidationError(f"subjects: expected some of the recordings' subjects, got {sorted(keep)}")
+    for rec in recs[1:]:  # checked before any window is cut (recordings are cut one at a time)
+        if abs(rec.sfreq - recs[0].sfreq) > 1e-6:
+            raise ValidationError(f"{rec.key}: expected sfreq {recs[0].sfreq:g} Hz like the first recording "
+                                  f"({recs[0].key}), got {rec.sfreq:g}")
     sources = [str(Path(r.source).resolve()) for r in recs if r.source]
     if not sources:
         return recs, "in-memory recordings"
@@ -362,7 +366,8 @@ def _spec_key(spec: WindowSpec) -> str:
 
 def _check_calibration_spans(recs: list[Recording], spec: WindowSpec) -> None:
     """Refuse, before any training, a subject whose first recording ends within the online scheme's unscored
-    calibration seconds (its trace would be empty)."""
+    calibration seconds (its trace would be empty), and a recording whose trace is too short for the chance
+    level's surrogates."""
     first = {}
     for rec in recs:
         first.setdefault(rec.subject, rec)
@@ -374,6 +379,12 @@ def _check_calibration_spans(recs: list[Recording], spec: WindowSpec) -> None:
         raise ValidationError(f"{r.key}: expected a first recording longer than {need:g} s for --scheme online (its "
                               f"first {CALIBRATION_S:g} s calibrate the held-out driver and are not scored), got "
                               f"{r.duration_s:g} s{more}")
+    for rec in recs:  # the chance curve shifts each whole trace by MIN_SHIFT_S or more either way
+        scored = rec.duration_s - spec.length_s - (CALIBRATION_S if first[rec.subject] is rec else 0.0)
+        if scored < 2 * MIN_SHIFT_S:
+            raise ValidationError(f"{rec.key}: expected at least {2 * MIN_SHIFT_S:g} s of scored trace for --scheme "
+                                  f"online (its chance level shifts whole traces by {MIN_SHIFT_S:g} s or more), got "
+                                  f"{scored:.1f} s")
 
 
 def _card_rules(configs: dict, scheme: EvaluationScheme) -> dict[str, DetectionRule]:

@@ -305,8 +305,8 @@ def summarize(results: pd.DataFrame, scheme: EvaluationScheme | str) -> dict:
                 "false_alarms_per_min_subject_mean": _mean(r["false_alarms_per_min"]),
                 "false_alarms_per_min_subject_sd": _sd(r["false_alarms_per_min"]),
                 "lead_ms_subject_median_mean": _mean(r["lead_ms_median"]),
-                "hard_negative_alarm_pct": 100.0 * float(r["n_hard_negative_alarms"].sum())
-                / max(1, int(r["n_hard_negatives"].sum())),
+                "hard_negative_alarm_pct": 100.0 * float(r["n_hard_negative_alarms"].sum()) / n_hard
+                if (n_hard := int(r["n_hard_negatives"].sum())) else float("nan"),  # none: no rate, not 0 %
                 "normal_minutes": minutes,
                 "n_other_alarms": int(r["n_other_alarms"].sum()),
                 "other_alarms_per_min": float(r["n_other_alarms"].sum()) / other_min if other_min else float("nan"),

@@ -290,6 +290,24 @@ def test_online_refuses_first_drives_within_the_calibration_seconds(recordings, 
                                                  r"--scheme online .*got 100\.\d+ s"):
         run(short, tmp_path, scheme="online", pipelines=["lda-haufe"], baseline=False, report=False)
     assert not (tmp_path / ".cache").exists()  # refused before any fold was trained
+    # a first recording just past the calibration span leaves too short a trace to shift for the chance level
+    brief = [dataclasses.replace(r, raw=r.raw.copy().crop(tmax=135.0)) if r.subject == "02" else r
+             for r in recordings]
+    with pytest.raises(ValidationError, match=r"sub-02.*expected at least 20 s of scored trace for --scheme online "
+                                              r"\(its chance level shifts whole traces by 10 s or more\), got 14\.0"):
+        run(brief, tmp_path, scheme="online", pipelines=["lda-haufe"], baseline=False, report=False)
+    assert not (tmp_path / ".cache").exists()
+
+
+def test_recordings_at_another_rate_are_named_before_any_window_is_cut(recordings, tmp_path, fake_train):
+    import dataclasses
+
+    mixed = [dataclasses.replace(r, raw=r.raw.copy().resample(250.0)) if r.subject == "03" else r
+             for r in recordings[:4]]
+    bad = next(r for r in mixed if r.subject == "03")
+    with pytest.raises(ValidationError, match=rf"{bad.key}: expected sfreq 200 Hz like the first recording "
+                                              rf"\({mixed[0].key}\), got 250"):
+        run(mixed, tmp_path, baseline=False, report=False)
 
 
 def _lda_with_rule(tmp_path, name: str, **rule) -> str:

@@ -311,3 +311,16 @@ def test_a_name_with_options_and_the_scheme_object_evaluate_alike(recordings, tm
         assert a[1] == b[1]
     assert list(fresh.results.columns) == [*COLUMNS, *scheme.result_columns]
     assert fresh.summary["scheme"] == name and set(fresh.results["scheme"]) == {name}
+
+
+def test_a_fold_of_many_subjects_gets_a_cache_file_name_within_limits(tmp_path):
+    from bci_brake.evaluation.cache import FoldCache
+
+    cache = FoldCache(tmp_path, "f" * 16)
+    fold = "sub-" + "+".join(f"{i:03d}" for i in range(60))  # GroupKFold over 240 subjects
+    cache.save("lda-haufe", "d" * 16, "cross", fold, {"auc": 0.7})
+    assert cache.load("lda-haufe", "d" * 16, "cross", fold) == {"auc": 0.7}
+    assert len(cache.path("lda-haufe", "d" * 16, "cross", fold).name) <= 125
+    other = fold[:-3] + "999"  # shortened names keep distinct folds apart
+    assert cache.path("lda-haufe", "d" * 16, "cross", other) != cache.path("lda-haufe", "d" * 16, "cross", fold)
+    assert cache.path("lda-haufe", "d" * 16, "cross", "sub-01").name == "sub-01.json"  # short names as they were
