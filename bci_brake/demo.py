@@ -428,13 +428,14 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--registry", type=Path, default=Path("models/registry"), help="where models are saved")
     parser.add_argument("--subjects", type=int, default=12)
     parser.add_argument("--minutes", type=float, default=10.0)
+    parser.add_argument("--seed", type=int, default=0, help="seed of a new simulated dataset")
     parser.add_argument("--full", action="store_true",
                         help="the shipped CNN configuration (20 epochs, 3 inner folds) and 4 report folds")
     args = parser.parse_args(argv)
     # joblib's process pool replaces a worker whose memory grew (the fold data it holds) and warns about it; the
     # folds still run, and the warning would be the only traceback-like text of a newcomer's terminal
     warnings.filterwarnings("ignore", message="A worker stopped while some jobs were given", category=UserWarning)
-    run_demo(args.out, args.data, args.registry, subjects=args.subjects, minutes=args.minutes,
+    run_demo(args.out, args.data, args.registry, subjects=args.subjects, minutes=args.minutes, seed=args.seed,
              size=FULL if args.full else QUICK)
 
 

@@ -63,13 +63,17 @@ def test_label_summary_counts_emergencies_flagged_before_the_pedal():
     assert s["normal_on_pct"] == pytest.approx(100.0 * i_eeg[normal].mean()) and s["normal_on_pct"] > 0
 
 
-def test_demo_command_line_offers_the_full_loop(capsys):
-    from bci_brake.demo import main
+def test_demo_command_line_offers_the_full_loop(capsys, monkeypatch):
+    import bci_brake.demo as demo
 
     with pytest.raises(SystemExit) as exc:
-        main(["--help"])
+        demo.main(["--help"])
     assert exc.value.code == 0
     assert "--full" in capsys.readouterr().out
+    calls = []
+    monkeypatch.setattr(demo, "run_demo", lambda *a, **kw: calls.append(kw))
+    demo.main(["--subjects", "4", "--minutes", "3", "--seed", "7"])  # the options its messages name
+    assert (calls[0]["subjects"], calls[0]["minutes"], calls[0]["seed"]) == (4, 3.0, 7)
 
 
 def test_demo_says_when_the_dataset_there_is_another_cohort(tmp_path, capsys):

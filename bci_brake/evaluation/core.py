@@ -146,6 +146,11 @@ def evaluate(
         out = check_output_dir(out)  # likewise an unwritable --out
     names, configs, added = _pipelines(pipelines, baseline)
     recs, source = _recordings(data_or_recordings, subjects)
+    if scheme.scores_traces:
+        step = scheme.step_s * recs[0].sfreq  # traces step in samples: another step would be recorded wrongly
+        if abs(step - round(step)) > 1e-6 or round(step) < 1:
+            raise ValidationError(f"step_s: expected a whole number of samples at {recs[0].sfreq:g} Hz, got "
+                                  f"{scheme.step_s:g} s ({step:g} samples)")
     if scheme.name == "online":
         _check_calibration_spans(recs, spec)
     card_rules = _card_rules(configs, scheme) if scheme.scores_traces else {}
