@@ -65,14 +65,22 @@ class FrameLabelDataset(torch.utils.data.Dataset):
         if missing:
             raise ValidationError(f"labels: expected columns {', '.join(REQUIRED_COLUMNS)}, got {missing}")
         self.soft = bool(soft)
-        p = df["p_eeg"].to_numpy(dtype=np.float64)
+        p = _numbers(df, "p_eeg")
         finite = np.isfinite(p)
+        _refuse(finite & ((p < 0) | (p > 1)), p, "p_eeg", "probabilities in [0, 1]")
+        valid = finite & (df["quality"].astype(str).to_numpy() == "ok")
+        frame, i_eeg, i_brake = _numbers(df, "frame"), _numbers(df, "i_eeg"), _numbers(df, "i_brake")
+        _refuse(~np.isfinite(frame) | (frame != np.round(frame)), frame, "frame", "integer frame numbers")
+        missing = np.isnan(i_eeg)  # allowed where the EEG label is masked out anyway
+        _refuse((missing & valid) | (~missing & ~np.isin(i_eeg, (0.0, 1.0))), i_eeg, "i_eeg",
+                "0/1 (NaN only where p_eeg is not valid)")
+        _refuse(~np.isin(i_brake, (0.0, 1.0)), i_brake, "i_brake", "0/1")
         # copies: pandas may hand out read-only buffers, which torch tensors must not alias
-        self.valid_eeg = torch.tensor(finite & (df["quality"].astype(str).to_numpy() == "ok"))
-        self.frame = torch.tensor(df["frame"].to_numpy(dtype=np.int64))
+        self.valid_eeg = torch.tensor(valid)
+        self.frame = torch.tensor(frame.astype(np.int64))
         self.p_eeg = torch.tensor(np.where(finite, p, 0.0), dtype=torch.float32)
-        self.i_eeg = torch.tensor(df["i_eeg"].to_numpy(dtype=np.float32))
-        self.i_brake = torch.tensor(df["i_brake"].to_numpy(dtype=np.float32))
+        self.i_eeg = torch.tensor(np.where(missing, 0.0, i_eeg), dtype=torch.float32)
+        self.i_brake = torch.tensor(i_brake, dtype=torch.float32)
 
     def __len__(self) -> int:
         return int(self.frame.shape[0])
@@ -86,6 +94,20 @@ class FrameLabelDataset(torch.utils.data.Dataset):
             "target_eeg": (self.p_eeg if self.soft else self.i_eeg)[i],
             "valid_eeg": self.valid_eeg[i],
         }
+
+
+def _numbers(df: pd.DataFrame, column: str) -> np.ndarray:
+    try:
+        return df[column].to_numpy(dtype=np.float64, na_value=np.nan)
+    except (TypeError, ValueError):
+        raise ValidationError(f"{column}: expected numbers, got {df[column].dtype} values") from None
+
+
+def _refuse(bad: np.ndarray, values: np.ndarray, column: str, expected: str) -> None:
+    if bad.any():
+        i = int(np.flatnonzero(bad)[0])
+        raise ValidationError(f"{column}: expected {expected}, got {values[i]:g} at row {i} "
+                              f"({int(bad.sum())} rows like it)")
 
 
 def human_brake_loss(

@@ -127,3 +127,32 @@ def test_loss_refuses_mismatched_shapes():
     batch = _batch(FrameLabelDataset(_labels(10)))
     with pytest.raises(ValidationError, match="eeg_logits: expected shape"):
         human_brake_loss(torch.zeros(10, 1), torch.zeros(10), batch)
+
+
+_TABLE = {"frame": [0, 1, 2, 3], "p_eeg": [0.1, np.nan, 0.9, 0.5], "i_eeg": [0, 0, 1, 0], "i_brake": [0, 0, 1, 1],
+          "quality": ["ok", "outside_recording", "ok", "artifact"]}
+
+
+@pytest.mark.parametrize(("change", "message"), [
+    ({"i_brake": [0, np.nan, 1, 1]}, r"i_brake: expected 0/1, got nan at row 1 \(1 rows like it\)"),
+    ({"i_brake": [0, 0, 2, 1]}, "i_brake: expected 0/1, got 2 at row 2"),
+    ({"i_eeg": [0, 0, np.nan, 0]}, r"i_eeg: expected 0/1 \(NaN only where p_eeg is not valid\), got nan at row 2"),
+    ({"p_eeg": [10, np.nan, 90, 50]}, r"p_eeg: expected probabilities in \[0, 1\], got 10 at row 0 \(3 rows"),
+    ({"i_eeg": [0, 0, 1, 3]}, "i_eeg: expected 0/1 .*got 3 at row 3"),
+    ({"frame": [0, np.nan, 2, 3]}, "frame: expected integer frame numbers, got nan at row 1"),
+    ({"i_brake": ["no", "no", "yes", "yes"]}, "i_brake: expected numbers, got"),
+])
+def test_tables_from_other_tools_are_checked_before_they_reach_the_loss(change, message):
+    import pandas as pd
+
+    from bci_brake.validation import ValidationError
+
+    with pytest.raises(ValidationError, match=message):
+        FrameLabelDataset(pd.DataFrame({**_TABLE, **change}))
+
+
+def test_an_i_eeg_missing_where_the_eeg_label_is_invalid_is_masked_not_refused():
+    import pandas as pd
+
+    ds = FrameLabelDataset(pd.DataFrame({**_TABLE, "i_eeg": [0, np.nan, 1, np.nan]}), soft=False)
+    assert ds.valid_eeg.tolist() == [True, False, True, False] and ds.i_eeg.tolist() == [0.0, 0.0, 1.0, 0.0]
