@@ -458,9 +458,9 @@ def _ts_linear_back(steps: list, G: np.ndarray) -> Back | None:
     for sc in reversed(scalers):  # w·((f - m)/s) + b = (w/s)·f + (b - (w/s)·m)
         if type(sc) is not StandardScaler or not hasattr(sc, "scale_"):
             return None
-        if sc.scale_ is not None:
+        if sc.with_std and sc.scale_ is not None:
             w = w / sc.scale_
-        if sc.mean_ is not None:
+        if sc.with_mean and sc.mean_ is not None:  # with_mean=False still stores mean_, but never subtracts it
             b -= float(w @ sc.mean_)
     p = G.shape[1]
     iu = np.triu_indices(p)

@@ -28,7 +28,7 @@ from bci_brake.validation import ConfigError, ValidationError
 N_MODELS = 50
 TOL = 1e-9
 KINDS = ("ts-lr", "ts-lda", "ts-scaler-lr", "whitening-ts-lr", "mdm", "recentered-ts-lr", "platt-mdm",
-         "platt-recentered-mdm")
+         "platt-recentered-mdm", "ts-unit-scaler-lr")
 
 
 def _windows(rng, n, n_channels, n_times, y=None, erp=None):
@@ -46,7 +46,7 @@ def _random_model(seed: int):
     rng = np.random.default_rng(seed)
     kind = KINDS[seed % len(KINDS)]
     reference = "average" if rng.random() < 0.5 else None
-    if kind == "ts-scaler-lr":
+    if kind in ("ts-scaler-lr", "ts-unit-scaler-lr"):
         # after the common average reference Xdawn's first filter is the constant vector: its features are
         # rounding noise, which a StandardScaler would blow up in the stock pipeline itself
         reference = None
@@ -73,6 +73,9 @@ def _random_model(seed: int):
         est = make_pipeline(xdawn, ts, LinearDiscriminantAnalysis(solver="lsqr", shrinkage="auto"))
     elif kind == "ts-scaler-lr":
         est = make_pipeline(xdawn, TangentSpace(), StandardScaler(), lr)
+    elif kind == "ts-unit-scaler-lr":  # scales without centring: sklearn still stores mean_, never subtracts it
+        ts = TangentSpace(metric={"mean": "euclid", "map": "riemann"})  # the features' mean is then far from 0
+        est = make_pipeline(xdawn, ts, StandardScaler(with_mean=False), lr)
     elif kind == "whitening-ts-lr":
         est = make_pipeline(xdawn, Whitening(metric="riemann"), TangentSpace(), lr)
     elif kind == "mdm":
@@ -97,7 +100,7 @@ def _stock(pre, est, X):
 
 @pytest.fixture(scope="module")
 def models():
-    """One random model of each kind (seeds 0..7)."""
+    """One random model of each kind (seeds 0 .. len(KINDS) - 1)."""
     return [_random_model(seed) for seed in range(len(KINDS))]
 
 
