@@ -51,6 +51,8 @@ TOP_LEVEL_KEYS = (
 EEG_CHANNELS = ("all", "none")
 AUX_PREPROCESSING_KEYS = ("l_freq", "order", "envelope_hz", "envelope_order")
 WINDOW_KEYS = ("window_s", "context_s", "offsets_s", "labels")
+#: Keys of a pyRiemann ``metric`` given as a mapping (one metric per operation).
+PYRIEMANN_METRIC_KEYS = ("mean", "map", "distance")
 #: Step parameters the pipeline config sets itself: the aux rows from ``aux_ch_names``, the rate from the model.
 _INJECTED = ("random_state", "n_aux", "sfreq")
 PREPROCESSING_KEYS = ("l_freq", "h_freq", "order", "reference", "model_sfreq", "baseline_s")
@@ -511,6 +513,9 @@ def _validate_params(what: str, given, defaults: dict, where: str) -> dict:
             ok = isinstance(value, int) and not isinstance(value, bool)
         elif isinstance(default, float):
             ok = isinstance(value, (int, float)) and not isinstance(value, bool)
+        elif isinstance(default, str) and key == "metric":  # pyRiemann also takes {mean: ..., map: ...}
+            ok = isinstance(value, str) or (isinstance(value, Mapping) and bool(value) and all(
+                k in PYRIEMANN_METRIC_KEYS and isinstance(v, str) for k, v in value.items()))
         elif isinstance(default, str):
             ok = isinstance(value, str)
         elif isinstance(default, (tuple, list)):
@@ -518,8 +523,10 @@ def _validate_params(what: str, given, defaults: dict, where: str) -> dict:
         else:
             ok = True
         if not ok:
-            raise ConfigError(f"{where}: {what}: {key}: expected {type(default).__name__} like the default "
-                              f"{default!r}, got {value!r}")
+            like = (f"a metric name like the default {default!r} or a mapping of "
+                    f"{'/'.join(PYRIEMANN_METRIC_KEYS)} to names" if isinstance(default, str) and key == "metric"
+                    else f"{type(default).__name__} like the default {default!r}")
+            raise ConfigError(f"{where}: {what}: {key}: expected {like}, got {value!r}")
         out[key] = list(value) if isinstance(value, tuple) else value
     return out
 

@@ -140,6 +140,20 @@ def test_a_step_that_refuses_its_parameters_at_fit_is_a_config_error():
         bb.train(erp_windowset(n_subjects=3), pipeline=config, progress=False)
 
 
+def test_a_pyriemann_metric_mapping_is_accepted_and_scored_by_the_compiled_path():
+    config = load_pipeline_config("riemann-xdawn-ts")
+    config["steps"][1]["parameters"]["metric"] = {"mean": "logeuclid", "map": "riemann"}
+    model = bb.train(erp_windowset(n_subjects=3), pipeline=load_pipeline_config(config), progress=False)
+    X = erp_windowset(n_subjects=1, seed=5).X[:20]
+    assert model.estimator.steps[1][1].metric == {"mean": "logeuclid", "map": "riemann"} and model._fast is not None
+    stock = model.estimator.predict_proba(model.preprocessor.transform(X))[:, 1]
+    np.testing.assert_allclose(model.predict_proba(X), stock, rtol=0, atol=1e-9)
+    config["steps"][1]["parameters"]["metric"] = {"centre": "riemann"}
+    with pytest.raises(ConfigError, match=r"metric: expected a metric name like the default 'riemann' or a mapping "
+                                          r"of mean/map/distance to names, got \{'centre'"):
+        load_pipeline_config(config)
+
+
 def test_a_solver_without_shrinkage_is_a_config_error_at_fit():
     config = load_pipeline_config("lda-haufe")
     config["steps"][1]["parameters"]["solver"] = "svd"  # sklearn refuses shrinkage with it only in fit
