@@ -5,10 +5,10 @@ on POSIX file systems; a directory that replaces an existing one is swapped in w
 ``renameat2(RENAME_EXCHANGE)``, also atomic, and where the system or file system lacks it (NFS, macOS) the old
 directory is moved aside first and put back if the new one cannot take its place (a reader may then miss it
 for an instant). An interrupted write (even SIGKILL) leaves at most a hidden ``.NAME.tmp-HOST-PID-*`` or
-``.NAME.old-HOST-PID`` sibling, which the next write of the same destination removes once that process is gone. Temporaries of other
-hosts (shared file systems) and of live processes are left alone. The result gets the permissions a plain
-``open`` or ``mkdir`` would give it under the process umask (temporaries are created private), so a registry or
-report written here is as readable as any other file of the user's.
+``.NAME.old-HOST-PID`` sibling, which the next write of the same destination removes once that process is gone.
+Temporaries of other hosts (shared file systems) and of live processes are left alone. The result gets the
+permissions a plain ``open`` or ``mkdir`` would give it under the process umask (temporaries are created private),
+so a registry or report written here is as readable as any other file of the user's.
 """
 
 from __future__ import annotations

@@ -284,8 +284,8 @@ def _score(cut: _Cut, outputs: dict, recs: list[Recording], spec: WindowSpec, sc
     rows, details = [], {n: {} for n in cut.key_of}
     for n, key in cut.key_of.items():
         for f in cut.folds[key]:
-            r, d = fold_rows(scheme, n, f, outputs[(n, f.name)], truths, spec.labels, card_rules.get(n, DetectionRule()),
-                             scheme.n_permutations, random_state)
+            r, d = fold_rows(scheme, n, f, outputs[(n, f.name)], truths, spec.labels,
+                             card_rules.get(n, DetectionRule()), scheme.n_permutations, random_state)
             rows.extend(r)
             for s, v in d.items():
                 _pool(details[n], s, v)
