@@ -83,7 +83,7 @@ class ModelRegistry:
         for name in names:
             for version in registry_versions(reg.root, name):
                 try:
-                    bundle = load_model(reg.root / name / str(version))
+                    bundle = load_model(reg.root / name / str(version), (name, version))
                     if bundle.needs_reference:
                         raise ModelError(
                             "recentering: expected a model that scores any subject, got a re-centred one that needs "

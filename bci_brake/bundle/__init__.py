@@ -17,9 +17,11 @@ from .store import (
     build_card_preprocessor,
     list_models,
     load_model,
+    load_registered,
     next_version,
     parse_ref,
     read_card,
+    registry_identity,
     registry_versions,
     resolve,
     save_to_registry,
@@ -28,6 +30,6 @@ from .store import (
 __all__ = [
     "CARD", "CONTINUOUS_CHUNK", "NAME_PATTERN", "SKOPS_FILE", "TORCH_FILE", "TRUSTED_TYPES", "ModelBundle",
     "ModelCard", "ScoreResult", "build_card_preprocessor", "check_model_name", "input_ch_names",
-    "list_models", "load_model", "next_version", "parse_ref", "read_card", "registry_versions", "resolve",
-    "save_to_registry",
+    "list_models", "load_model", "load_registered", "next_version", "parse_ref", "read_card", "registry_identity",
+    "registry_versions", "resolve", "save_to_registry",
 ]

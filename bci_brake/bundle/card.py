@@ -23,7 +23,7 @@ import numpy as np
 from ..validation import ModelError, ValidationError
 
 #: Model names: a letter or digit first, then letters, digits, ``.``, ``_``, ``-``; at most 64 characters.
-NAME_PATTERN = re.compile(r"^[A-Za-z0-9][A-Za-z0-9._-]{0,63}$")
+NAME_PATTERN = re.compile(r"\A[A-Za-z0-9][A-Za-z0-9._-]{0,63}\Z")  # \Z: "$" would also take a final newline
 
 
 def check_model_name(name) -> str:
@@ -139,11 +139,14 @@ class ModelCard:
         if not isinstance(values["pipeline"].get("name"), str):
             raise ModelError(f"{name}: expected pipeline as a configuration with a name, got "
                              f"{_shown(values['pipeline'])}")
+        lengths = {}
         for key in ("window_s", "context_s"):
             spec = _checked(values["window_spec"].get(key), float, f"window_spec.{key}", name)
             if key in values and values[key] != spec:
                 raise ModelError(f"{name}: expected {key} equal to window_spec's {spec:g}, got {values[key]:g}")
             values.pop(key, None)
+            lengths[key] = spec
+        _check_consistent(values, lengths, name)
         return cls(**values)
 
     def to_dict(self) -> dict:
@@ -234,6 +237,30 @@ def _checked(value, hint, key: str, name: str):
         return value
     what = _WHAT[origin] + (f" of {_WHAT[item].split(' ', 1)[1]}s" if item is not None else "")
     raise ModelError(f"{name}: expected {key} as {what}, got {_shown(value)}")
+
+
+def _check_consistent(values: dict, lengths: dict, name: str) -> None:
+    """Refuse a card whose values cannot describe a working model (e.g. one edited by hand): the rate, the
+    window length in samples, the threshold, the channels and the driver calibration's keys."""
+    from ..driver_calibration import ScoreCalibration
+
+    sfreq = values["sfreq"]
+    if not (np.isfinite(sfreq) and sfreq > 0):
+        raise ModelError(f"{name}: expected sfreq as a positive rate in Hz, got {sfreq!r}")
+    n_times = int(round((lengths["context_s"] + lengths["window_s"]) * sfreq))
+    if values["n_times"] != n_times:
+        raise ModelError(f"{name}: expected n_times {n_times} ((context_s + window_s) × sfreq), got "
+                         f"{values['n_times']}")
+    if not 0.0 <= values["threshold"] <= 1.0:  # NaN fails too
+        raise ModelError(f"{name}: expected threshold as a probability in [0, 1], got {values['threshold']!r}")
+    rows = [*values["ch_names"], *values.get("aux_ch_names", [])]
+    if len(set(rows)) != len(rows):
+        twice = sorted({c for c in rows if rows.count(c) > 1})
+        raise ModelError(f"{name}: expected distinct channel names, got {', '.join(twice)} twice")
+    cal = values.get("driver_calibration")
+    if cal is not None and (missing := [k for k in ScoreCalibration.__dataclass_fields__ if k not in cal]):
+        raise ModelError(f"{name}: driver_calibration: expected keys {', '.join(ScoreCalibration.__dataclass_fields__)}"
+                         f", got one without {', '.join(missing)}")
 
 
 def input_ch_names(card: ModelCard | dict) -> list[str]:

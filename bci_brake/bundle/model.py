@@ -379,11 +379,13 @@ class ModelBundle:
         driver : DriverState or None
             The driver's statistics (None without a score calibration).
         """
-        from ..driver_calibration import CALIBRATION_S, calibration_windows
+        from ..driver_calibration import CALIBRATION_S, calibration_windows, check_calibration_seconds
 
         cal = self._calibration
         if seconds is None:
             seconds = cal.calibration_s if cal is not None else CALIBRATION_S
+        if cal is not None:  # refused before the reference changes: a refusal leaves the bundle as it was
+            check_calibration_seconds(float(seconds), self.n_times, self.sfreq, cal.step_s, self.key)
         data = check_recording(eeg, len(self.input_ch_names), self.n_times, name=name)
         span = data[:, : min(data.shape[1], int(round(seconds * self.sfreq)))]
         if self.card.recentering_method == "unsupervised" and hasattr(self.estimator, "set_reference"):

@@ -125,8 +125,15 @@ def _json_default(obj):
     raise TypeError(f"{type(obj).__name__} is not JSON serialisable")
 
 
-def read_card(path) -> ModelCard:
+def read_card(path, identity: tuple[str, int] | None = None) -> ModelCard:
     """The card of a bundle directory, checked (:meth:`ModelCard.from_dict`) and listing its weight files.
+
+    Parameters
+    ----------
+    path : path-like
+    identity : (str, int), optional
+        The name and version the bundle is addressed by: in a registry, its folders (:func:`registry_identity`),
+        which the card then carries whatever it was saved with.
 
     Raises
     ------
@@ -149,7 +156,13 @@ def read_card(path) -> ModelCard:
         raise ModelError(f"{exc} (corrupt card)") from None
     if not card.files:
         raise ModelError(f"{card_path}: files: expected weight file hashes, got {card.files!r}")
-    return card
+    return card if identity is None else replace(card, name=identity[0], version=int(identity[1]))
+
+
+def registry_identity(path) -> tuple[str, int]:
+    """``(name, version)`` of a registry bundle directory ``REGISTRY/<name>/<version>``."""
+    path = Path(path)
+    return path.parent.name, int(path.name)
 
 
 def _read_verified(path: Path, card: ModelCard) -> dict[str, bytes]:
@@ -199,12 +212,12 @@ def _load_cnn(data: bytes, card: ModelCard):
         raise ModelError(f"{TORCH_FILE}: expected weights of the card's network, got {exc}") from None
 
 
-def load_model(path) -> ModelBundle:
+def load_model(path, identity: tuple[str, int] | None = None) -> ModelBundle:
     """Load a bundle directory written by :meth:`ModelBundle.save`.
 
     Each weight file's sha256 is checked against the card before anything is deserialised; skops archives may
     hold only :data:`TRUSTED_TYPES` beyond skops' safe defaults; torch weights are loaded with
-    ``weights_only=True``.
+    ``weights_only=True``. `identity` as for :func:`read_card` (see :func:`load_registered`).
 
     Raises
     ------
@@ -215,17 +228,17 @@ def load_model(path) -> ModelBundle:
     from ..windows import WindowSpec
 
     path = Path(path)
-    card = read_card(path)
+    card = read_card(path, identity)
     blobs = _read_verified(path, card)
     try:
         estimator = _load_cnn(blobs[TORCH_FILE], card) if TORCH_FILE in blobs else _load_skops(blobs[SKOPS_FILE])
         preprocessor = build_card_preprocessor(card)
         spec = WindowSpec.from_dict(card.window_spec)
+        return ModelBundle(preprocessor, estimator, spec, card)
     except ModelError:
         raise
     except (BciBrakeError, KeyError, TypeError) as exc:
         raise ModelError(f"{path / CARD}: expected a complete, valid card, got {type(exc).__name__}: {exc}") from None
-    return ModelBundle(preprocessor, estimator, spec, card)
 
 
 # -- registry ----------------------------------------------------------------------------------------------------
@@ -247,9 +260,11 @@ def next_version(registry, name: str) -> int:
     return versions[-1] + 1 if versions else 1
 
 
-def _is_version(text: str) -> bool:
-    """A positive integer in ASCII digits ("²" is a digit to ``str.isdigit`` but no number to ``int``)."""
-    return text.isascii() and text.isdigit() and int(text) > 0
+def _is_version(text: str, folder: bool = True) -> bool:
+    """A positive integer in ASCII digits ("²" is a digit to ``str.isdigit`` but no number to ``int``); as a
+    `folder` name written the one way versions are saved ("03" would list version 3 twice beside "3")."""
+    ok = text.isascii() and text.isdigit() and int(text) > 0
+    return ok and (not folder or text == str(int(text)))
 
 
 def parse_ref(ref: str) -> tuple[str, int | None]:
@@ -260,7 +275,7 @@ def parse_ref(ref: str) -> tuple[str, int | None]:
     check_model_name(name)
     if not sep:
         return name, None
-    if not _is_version(version):
+    if not _is_version(version, folder=False):
         raise ValidationError(f"model version: expected a positive integer, got {version!r}")
     return name, int(version)
 
@@ -287,6 +302,13 @@ def resolve(registry, ref: str) -> Path:
     return registry / name / str(version)
 
 
+def load_registered(registry, ref: str) -> ModelBundle:
+    """The bundle ``"name"`` (highest version) or ``"name@version"`` of `registry`, named by its folders: a
+    bundle saved as ``REGISTRY/riemann/2`` is ``riemann@2`` wherever it is used (labels, logs, the server)."""
+    path = resolve(registry, ref)
+    return load_model(path, registry_identity(path))
+
+
 def list_models(registry, on_error=None) -> list[dict]:
     """Card summaries of every bundle in `registry` (name, then version order).
 
@@ -305,7 +327,7 @@ def list_models(registry, on_error=None) -> list[dict]:
         for version in registry_versions(registry, folder.name):
             path = folder / str(version)
             try:
-                out.append(read_card(path).summary(path))
+                out.append(read_card(path, (folder.name, version)).summary(path))
             except ModelError as exc:
                 if on_error is not None:
                     on_error(str(exc))
@@ -333,9 +355,11 @@ def save_to_registry(bundle: ModelBundle, registry, name: str | None = None) -> 
             break
         except FileExistsError:
             continue
+    card = bundle.card
     bundle.name, bundle.version = name, version
     try:
         return bundle.save(registry / name / str(version))
     except BaseException:
+        bundle.card = card  # a refused save leaves the bundle as it was, not named for a version never written
         (registry / name / str(version)).rmdir()  # release the reservation; save left nothing inside
         raise

@@ -55,10 +55,10 @@ def show(
     """Show a model's card."""
     import json
 
-    from ..bundle import read_card, resolve
+    from ..bundle import read_card, registry_identity, resolve
 
     path = resolve(registry, model)
-    card = read_card(path)
+    card = read_card(path, registry_identity(path))
     if json_out:
         typer.echo(json.dumps(card.to_dict(), indent=2))
         return

@@ -79,7 +79,7 @@ class _Scorer:
     """A bundle (in process) or a scoring server (URL) behind one ``score(X) -> (p, quality)`` call."""
 
     def __init__(self, model, registry, api_key):
-        from ..bundle import ModelBundle, load_model, resolve
+        from ..bundle import ModelBundle, load_model, load_registered
         from ..labeling import is_url, served_card
 
         self.bundle = self.client = None
@@ -93,7 +93,7 @@ class _Scorer:
         elif Path(model).is_dir():
             self.bundle = load_model(model)
         else:
-            self.bundle = load_model(resolve(registry, str(model)))
+            self.bundle = load_registered(registry, str(model))
         if self.bundle is not None:
             card = self.bundle.card
         self.card = card

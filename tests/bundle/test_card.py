@@ -97,6 +97,13 @@ def test_card_of_an_older_version_loads_with_the_defaults(model, saved):
     (lambda d: d.update(window_s=0.5), "card: expected window_s equal to window_spec's 0.6, got 0.5"),
     (lambda d: d["window_spec"].pop("context_s"), "card: expected window_spec.context_s as a number, got NoneType"),
     (lambda d: d.update(quality_rule={}), "card: expected keys among format, name, .*, got unknown quality_rule"),
+    (lambda d: d.update(n_times=300), r"card: expected n_times 200 \(\(context_s \+ window_s\) × sfreq\), got 300"),
+    (lambda d: d.update(sfreq=0.0), "card: expected sfreq as a positive rate in Hz, got 0.0"),
+    (lambda d: d.update(threshold=7.0), r"card: expected threshold as a probability in \[0, 1\], got 7.0"),
+    (lambda d: d.update(threshold=float("nan")), r"card: expected threshold as a probability in \[0, 1\], got nan"),
+    (lambda d: d.update(ch_names=["Cz", *d["ch_names"][1:], "Cz"]), "card: expected distinct channel names, got Cz"),
+    (lambda d: d.update(driver_calibration={"center": 0.0}), "card: driver_calibration: expected keys .*, got one "
+                                                             "without"),
 ])
 def test_bad_cards_name_the_key(saved, edit, message):
     d = _card(saved)

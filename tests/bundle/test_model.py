@@ -225,10 +225,31 @@ def test_registry_versions_resolve_and_listing(bundles, tmp_path):
     assert listing[0]["inner_cv_auc"] == pytest.approx(bundles["lda-haufe"].card.metrics["inner_cv_auc_mean"])
 
 
-@pytest.mark.parametrize("bad", ["", "../up", "a/b", ".hidden", "-dash", "x" * 65, "sp ace", "a@1", 3])
+@pytest.mark.parametrize("bad", ["", "../up", "a/b", ".hidden", "-dash", "x" * 65, "sp ace", "a@1", 3, "demo\n"])
 def test_model_names_are_validated(bad):
     with pytest.raises(ValidationError, match="model name: expected letters, digits"):
         check_model_name(bad)
+
+
+def test_a_bundle_in_a_registry_is_named_by_its_folders(bundles, tmp_path):
+    import copy
+    import shutil
+
+    from bci_brake.bundle import load_registered
+
+    reg = tmp_path / "registry"
+    model = copy.deepcopy(bundles["riemann-xdawn-ts"])
+    model.name = "trained-as"
+    model.save(reg / "riemann" / "1")  # saved by hand: the card says trained-as@...
+    assert bb.load_model(reg / "riemann" / "1").name == "trained-as"
+    assert [m["model"] for m in list_models(reg)] == ["riemann@1"]
+    assert load_registered(reg, "riemann").key == "riemann@1"
+    with pytest.raises(ModelError, match=r"expected one of the registry's models \(riemann\), got an unknown name"):
+        resolve(reg, "trained-as")
+
+    shutil.copytree(reg / "riemann" / "1", reg / "riemann" / "03")  # not how versions are written: not one
+    assert registry_versions(reg, "riemann") == [1] and next_version(reg, "riemann") == 2
+    assert parse_ref("riemann@01") == ("riemann", 1)  # asking with a leading zero is fine
 
 
 def test_refs_parse():
@@ -284,3 +305,26 @@ def test_a_bundle_calibrated_to_a_driver_is_not_saved_half_calibrated(tmp_path, 
         model.save(tmp_path / "adapted")
     assert not (tmp_path / "adapted").exists()
     assert bb.load_model(tmp_path / "as-trained").driver is None
+    key = model.key
+    with pytest.raises(ValidationError, match="expected a bundle without a driver's score calibration"):
+        save_to_registry(model, tmp_path / "registry", "other")
+    assert model.key == key and registry_versions(tmp_path / "registry", "other") == []  # not named other@1
+
+
+def test_a_refused_calibration_leaves_a_recentred_bundle_as_it_was(synthetic_recordings):
+    from bci_brake.driver_calibration import Drive
+    from bci_brake.pipelines.config import load_pipeline_config
+    from bci_brake.validation import ValidationError
+    from tests.helpers import make_recording
+
+    recs = [*synthetic_recordings, make_recording(duration_s=150, seed=7, subject="03", erp_uv=8.0)]
+    ws = bb.extract_windows(recs, bb.WindowSpec())
+    config = {**load_pipeline_config("riemann-xdawn-ts"), "recentering": "unsupervised"}
+    model = bb.train(ws, pipeline=config, progress=False, calibration_s=60.0,
+                     drives=[Drive.from_recording(r, ws.ch_names) for r in recs])
+    model.calibrate(recs[0].eeg_data(model.ch_names))
+    driver, p = model.driver, model.predict_proba(ws.X[:10])
+    with pytest.raises(ValidationError, match="calibration_s: expected at least"):
+        model.calibrate(recs[1].eeg_data(model.ch_names), seconds=3.0)  # too short for the score statistics
+    assert model.driver == driver
+    np.testing.assert_array_equal(model.predict_proba(ws.X[:10]), p)  # the reference did not move either
