@@ -138,8 +138,16 @@ class DriverState:
         if z.size < MIN_CALIBRATION_SCORES:
             raise ValidationError(f"calibration: expected at least {MIN_CALIBRATION_SCORES} scores "
                                   f"({MIN_CALIBRATION_SCORES * step_s:g} s of EEG), got {z.size}")
+        if not np.isfinite(z).all():
+            raise ValidationError(f"calibration: expected finite scores, got {int((~np.isfinite(z)).sum())} NaN/Inf "
+                                  f"of {z.size}")
+        if not np.ptp(z) > 0:
+            raise ValidationError(f"calibration: expected scores that vary over the span, got {z.size} equal ones "
+                                  "(flat EEG?)")
         center = float(np.median(z))
         scale = float(np.median(np.abs(z - center)) * _MAD_TO_SD)
+        if not scale > 0:  # more than half of the scores tie (a model so sure of most of the span that their
+            scale = float(np.std(z))  # logits clip to one value): no MAD to read, the spread of all instead
         return cls(center=center, scale=max(scale, 1e-6), n_scores=int(z.size), seconds=float(z.size * step_s))
 
 

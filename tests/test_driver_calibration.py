@@ -213,3 +213,18 @@ def test_tied_scores_share_a_calibration_bin_whatever_their_order():
     bins = np.array_split(np.argsort(q), 10)
     assert expected_calibration_error(z, q) == pytest.approx(sum(b.size * abs(z[b].mean() - q[b].mean())
                                                                  for b in bins) / q.size, rel=1e-12)
+
+
+def test_driver_statistics_of_a_model_sure_of_most_of_the_span():
+    from bci_brake.driver_calibration import DriverState
+    from bci_brake.validation import ValidationError
+
+    rng = np.random.default_rng(0)
+    sure = rng.random(2400) < 0.6  # 60 % of the span scores below the logit clip: their logits tie
+    p = np.where(sure, 1e-14, 1 / (1 + np.exp(-rng.normal(-20, 3, 2400))))
+    state = DriverState.from_scores(p, 0.05)
+    assert state.scale > 1.0  # the spread of all the scores, not the 1e-6 floor of a zero MAD
+    with pytest.raises(ValidationError, match="calibration: expected scores that vary over the span, got 2400 equal"):
+        DriverState.from_scores(np.full(2400, 0.3), 0.05)
+    with pytest.raises(ValidationError, match="calibration: expected finite scores, got 1 NaN/Inf of 2400"):
+        DriverState.from_scores(np.r_[np.full(2399, 0.1), np.nan], 0.05)

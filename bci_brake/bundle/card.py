@@ -251,7 +251,7 @@ def _check_consistent(values: dict, lengths: dict, name: str) -> None:
     if values["n_times"] != n_times:
         raise ModelError(f"{name}: expected n_times {n_times} ((context_s + window_s) × sfreq), got "
                          f"{values['n_times']}")
-    if not 0.0 <= values["threshold"] <= 1.0:  # NaN fails too
+    if not 0.0 <= values["threshold"] <= np.nextafter(1.0, 2.0):  # one step past 1: above every score; NaN fails
         raise ModelError(f"{name}: expected threshold as a probability in [0, 1], got {values['threshold']!r}")
     rows = [*values["ch_names"], *values.get("aux_ch_names", [])]
     if len(set(rows)) != len(rows):
