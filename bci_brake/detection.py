@@ -142,11 +142,11 @@ class RunningMean:
 
     def __init__(self, n: int):
         self.n = max(1, int(n))
-        self.recent = deque(maxlen=self.n)
+        self.reset()
 
     def reset(self) -> None:
         """Forget the scores so far (steps were skipped or lost)."""
-        self.recent.clear()
+        self.cum = deque([0.0], maxlen=self.n + 1)  # the running sum before each of the last n steps, and now
 
     def scores(self, p: np.ndarray) -> np.ndarray:
         """Scores (n_steps,) of a whole trace `p` (n_steps,)."""
@@ -158,9 +158,12 @@ class RunningMean:
         return (c[i] - c[lo]) / (i - lo)
 
     def update(self, p: float) -> float:
-        """The score after one more step `p`."""
-        self.recent.append(p)
-        return sum(self.recent) / len(self.recent)
+        """The score after one more step `p`: the same arithmetic as :meth:`scores` (differences of one running
+        sum), so live and offline evidence are equal to the last bit and meet a fitted threshold alike."""
+        if self.n <= 1:
+            return float(p)
+        self.cum.append(self.cum[-1] + float(p))
+        return (self.cum[-1] - self.cum[0]) / (len(self.cum) - 1)
 
 
 class Cusum:

@@ -28,6 +28,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .detection import DetectionRule, fitted_step_s
+from .driver_calibration import check_calibration_seconds
 from .validation import StreamVoltsCheck, ValidationError, check_windows
 
 #: Longest calibration span a stream may ask for (s): it is held in memory until calibrated.
@@ -93,10 +94,10 @@ class StreamScorer:
         self.received = 0  # samples received since the stream started
         self.next_end = self.n_times - 1  # last-sample index of the next window due
         self.driver = None
-        n = int(round(calibration_s * bundle.sfreq)) if bundle.score_calibration is not None else 0
-        if 0 < n < self.n_times + 100 * self.step:
-            raise ValidationError(f"calibration_s: expected at least {(self.n_times + 100 * self.step) / bundle.sfreq:g}"
-                                  f" s (100 scores), got {calibration_s:g}")
+        cal = bundle.score_calibration
+        n = int(round(calibration_s * bundle.sfreq)) if cal is not None else 0
+        if n:  # the span calibrate() will take, checked as it will be (scores at the card's step, not the stream's)
+            check_calibration_seconds(n / bundle.sfreq, self.n_times, bundle.sfreq, cal.step_s, bundle.key)
         self.calibration_n = n
         self._span: list[np.ndarray] = []  # the calibration samples until calibrate()
         if n:

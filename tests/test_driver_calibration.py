@@ -228,3 +228,12 @@ def test_driver_statistics_of_a_model_sure_of_most_of_the_span():
         DriverState.from_scores(np.full(2400, 0.3), 0.05)
     with pytest.raises(ValidationError, match="calibration: expected finite scores, got 1 NaN/Inf of 2400"):
         DriverState.from_scores(np.r_[np.full(2399, 0.1), np.nan], 0.05)
+
+
+def test_a_running_mean_live_equals_it_offline_to_the_last_bit():
+    from bci_brake.detection import RunningMean
+
+    p = np.random.default_rng(0).random(5000) ** 3  # fitted thresholds sit one float step above an evidence value
+    for n in (1, 2, 20):
+        live = RunningMean(n)
+        np.testing.assert_array_equal([live.update(x) for x in p], RunningMean(n).scores(p))

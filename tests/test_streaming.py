@@ -86,8 +86,10 @@ def test_calibration_phase_is_bounded_and_ignored_without_a_score_calibration(sy
     assert StreamScorer(synthetic_riemann, 10, calibration_s=120.0).calibration_n == 0
     with pytest.raises(ValidationError, match="calibration_s: expected 0 to 600"):
         StreamScorer(synthetic_calibrated, 10, calibration_s=601.0)
-    with pytest.raises(ValidationError, match=r"calibration_s: expected at least 6 s \(100 scores\)"):
+    with pytest.raises(ValidationError, match=r"calibration_s: expected at least 5.995 s .*\(100 scores every 0.05 s"):
         StreamScorer(synthetic_calibrated, 10, calibration_s=2.0)
+    with pytest.raises(ValidationError, match=r"calibration_s: expected at least 5.995 s"):  # the card's step counts
+        StreamScorer(synthetic_calibrated, 2, calibration_s=3.0)
 
 
 def _with_rule(bundle, threshold: float, **rule):
