@@ -78,8 +78,8 @@ def test_bundles_that_need_a_subject_reference_are_refused(registry_dir, monkeyp
     import api.registry
     from bci_brake.bundle import load_model
 
-    def load_recentred_lda(path):
-        bundle = load_model(path)
+    def load_recentred_lda(path, identity=None):
+        bundle = load_model(path, identity)
         if bundle.name == "lda":  # as a re-centred cross-subject model reports itself before set_reference
             bundle.estimator.needs_reference = True
         return bundle
