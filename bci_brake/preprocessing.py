@@ -189,7 +189,10 @@ class Preprocessor(TransformerMixin, BaseEstimator):
         -------
         Xp : ndarray, shape (n_windows, n_channels, n_out_)
         """
-        return np.concatenate(list(self.iter_transform_continuous(data, ends, n_times)), axis=0)
+        parts = list(self.iter_transform_continuous(data, ends, n_times))
+        if not parts:  # no window ends: no windows, in the shape of any others
+            return np.empty((0, np.shape(data)[0], self.n_out_))
+        return np.concatenate(parts, axis=0)
 
     def iter_transform_continuous(
         self, data: np.ndarray, ends: np.ndarray, n_times: int, chunk: int = 2048
@@ -382,9 +385,15 @@ class StreamingFilter:
         out : ndarray, shape (n_channels, n_kept)
             Filtered, re-referenced samples at the model rate (kept samples are every q-th from the first).
         """
-        x = self.pre._rereference(np.asarray(chunk, dtype=np.float64), axis=0)
+        x = np.asarray(chunk, dtype=np.float64)
         if x.ndim != 2:
             raise ValidationError(f"chunk: expected shape (n_channels, n_samples), got {x.shape}")
+        if self._state is not None and x.shape[0] != self._state.shape[1]:
+            raise ValidationError(f"chunk: expected {self._state.shape[1]} channels like the first chunk, got "
+                                  f"{x.shape[0]}")
+        if not np.isfinite(x).all():  # refused before it enters the filter state, where it would stay
+            raise ValidationError("chunk: expected finite values, got NaN/Inf")
+        x = self.pre._rereference(x, axis=0)
         if x.shape[1] == 0:
             return np.empty((x.shape[0], 0))
         if self._state is None:

@@ -107,6 +107,26 @@ def test_stream_equals_batch_for_any_chunking(recording_data):
         np.testing.assert_allclose(np.concatenate(parts, axis=1), batch, rtol=0, atol=1e-14 * 2e-3)
 
 
+def test_a_stream_refuses_chunks_that_would_spoil_its_state(recording_data):
+    from bci_brake.validation import ValidationError
+
+    stream = Preprocessor().fit().stream()
+    stream.push(recording_data[:, :50])
+    with pytest.raises(ValidationError, match="chunk: expected 8 channels like the first chunk, got 7"):
+        stream.push(recording_data[:7, 50:100])
+    bad = recording_data[:, 50:100].copy()
+    bad[3, 7] = np.nan
+    with pytest.raises(ValidationError, match="chunk: expected finite values"):
+        stream.push(bad)
+    assert np.isfinite(stream.push(recording_data[:, 50:100])).all()  # the state was not touched
+
+
+def test_no_window_ends_give_no_windows(recording_data):
+    pre = Preprocessor().fit()
+    out = pre.transform_continuous(recording_data, np.zeros(0, dtype=np.int64), 200)
+    assert out.shape == (0, recording_data.shape[0], pre.n_out_)
+
+
 def test_stream_matches_scipy_continuous(recording_data):
     pre = Preprocessor(reference=None).fit()
     zi = pre.zi_[:, None, :] * recording_data[np.newaxis, :, :1]
