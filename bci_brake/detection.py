@@ -98,17 +98,27 @@ class DetectionRule:
             return Cusum(self.cusum_ref)
         return RunningMean(int(round(self.evidence_s / step_s)) if step_s > 0 else 1)
 
-    def check_step(self, step_s: float, fitted_step_s: float, name: str = "step") -> None:
+    def check_step(self, step_s: float, fitted_step_s: float, name: str = "step", sfreq: float | None = None) -> None:
         """Refuse scores every `step_s` seconds for a CUSUM fitted on scores every `fitted_step_s`: its sum adds
         one increment per step, so its threshold holds only at the step it was fitted at (a running mean spans
         seconds and holds at any step).
 
+        Parameters
+        ----------
+        sfreq : float, optional
+            EEG rate of scores cut every whole number of samples: the steps then compare in samples (training
+            and scoring both round 50 ms to 12 samples at 250 Hz).
+
         Raises
         ------
         ValidationError
-            When the rule has a CUSUM and the two steps differ by more than 1 %.
+            When the rule has a CUSUM and the two steps differ: in samples at `sfreq`, else by more than 1 %.
         """
-        if self.cusum_ref > 0 and abs(step_s - fitted_step_s) > 0.01 * fitted_step_s:
+        if sfreq is not None:
+            differ = max(1, round(step_s * sfreq)) != max(1, round(fitted_step_s * sfreq))
+        else:
+            differ = abs(step_s - fitted_step_s) > 0.01 * fitted_step_s
+        if self.cusum_ref > 0 and differ:
             raise ValidationError(f"{name}: expected scores every {fitted_step_s * 1000:g} ms, the step the model's "
                                   f"CUSUM (cusum_ref {self.cusum_ref:g}) was fitted at, got {step_s * 1000:.4g} ms")
 

@@ -13,8 +13,8 @@ calibrate` takes this driver's statistics from them (:meth:`ModelBundle.driver_s
 later score is this driver's (``bundle.score(window, driver=...)``: the bundle itself is shared by all streams
 and never changed). Scoring resumes with the first scheduled window ending after the calibration span.
 
-**Decisions.** ``i_eeg`` is the card's :class:`~bci_brake.detection.DetectionRule` state, as in labels and live
-sessions: its accumulator (running mean or CUSUM, none by default) takes each score in turn, and ``i_eeg`` is 1
+**Decisions.** ``i_eeg`` is the card's :class:`~bci_brake.detection.DetectionRule` state, as in ``label`` and a
+live session's score stream: its accumulator (running mean or CUSUM, none by default) takes each score in turn, and ``i_eeg`` is 1
 while the accumulated evidence ``>= threshold``. Without an accumulator that is ``p_brake >= threshold``.
 
 The WebSocket route (``api.routes.stream``) only decodes its protocol into volts in the model's channel order
@@ -85,7 +85,8 @@ class StreamScorer:
         self.bundle = bundle
         self.step = int(step)
         rule = DetectionRule.from_threshold_rule(bundle.card.threshold_rule)
-        rule.check_step(self.step / bundle.sfreq, fitted_step_s(bundle.card.threshold_rule), name="step_s")
+        rule.check_step(self.step / bundle.sfreq, fitted_step_s(bundle.card.threshold_rule), name="step_s",
+                        sfreq=bundle.sfreq)
         self.evidence = rule.accumulator(self.step / bundle.sfreq)  # the rule's state across this stream's scores
         self.volts = StreamVoltsCheck("chunk")
         self.n_times = int(bundle.n_times)

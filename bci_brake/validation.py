@@ -293,8 +293,10 @@ def check_swings(swings: np.ndarray, name: str = "windows") -> None:
     """The µV/V check on the per-window swings (:func:`window_swings`) of a batch, a recording or a stream so far.
 
     A unit mix-up scales every window alike, by 10^±3 or 10^±6; an electrode pop or a lost contact swings a few
-    windows by tens of mV. So the check reads the lower median of the swings: one window decides alone, and
-    artifacts in fewer than half of the windows do not refuse the rest (the quality flags mark them).
+    windows by tens of mV. So "too large" reads the lower median of the swings: one window decides alone, and
+    artifacts in fewer than half of the windows do not refuse the rest (the quality flags mark them). "Too
+    small" reads the largest swing: flat windows (a dropout, an amplifier connected late) beside real EEG are
+    no unit mix-up.
     """
     swings = np.asarray(swings, dtype=float).ravel()
     if not swings.size:
@@ -305,10 +307,10 @@ def check_swings(swings: np.ndarray, name: str = "windows") -> None:
             f"{name}: expected volts (a typical window's peak-to-peak <= {MAX_ABS_VOLTS:g} V per channel), got "
             f"{swing:.3g}; were microvolts passed as volts?"
         )
+    swing = float(swings.max())
     if swing < MIN_PTP_VOLTS:
         raise ValidationError(
-            f"{name}: expected EEG amplitudes in volts (a typical window's peak-to-peak >= {MIN_PTP_VOLTS:g} V), got "
-            f"{swing:.3g}; "
+            f"{name}: expected EEG amplitudes in volts (peak-to-peak >= {MIN_PTP_VOLTS:g} V), got {swing:.3g}; "
             "were volts passed as microvolts, or are all channels flat?"
         )
 

@@ -139,6 +139,9 @@ def test_cusum_accumulates_log_odds_above_its_reference_like_pages_recursion():
     with pytest.raises(ValidationError, match=r"frames: expected scores every 50 ms, the step the model's CUSUM "
                                               r"\(cusum_ref 0.02\) was fitted at, got 16.67 ms"):
         DetectionRule(cusum_ref=0.02).check_step(1 / 60, 0.05, name="frames")
+    DetectionRule(cusum_ref=0.02).check_step(12 / 250, 0.05, sfreq=250.0)  # 50 ms is 12 samples at 250 Hz either way
+    with pytest.raises(ValidationError, match="step: expected scores every 50 ms"):
+        DetectionRule(cusum_ref=0.02).check_step(13 / 250, 0.05, sfreq=250.0)
     DetectionRule(evidence_s=0.3).check_step(1 / 60, 0.05)  # a running mean spans seconds: any step
     with pytest.raises(ConfigError, match="evidence_s and cusum_ref: expected at most one accumulator"):
         DetectionRule(evidence_s=0.1, cusum_ref=0.1)

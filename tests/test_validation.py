@@ -175,6 +175,11 @@ def test_an_electrode_pop_leaves_the_units_check_to_the_typical_window():
         check_windows(X * 1e6, 4, 50)  # a unit mix-up scales every window
     with pytest.raises(ValidationError, match="were microvolts passed as volts"):
         check_windows(X[37], 4, 50)  # a window alone decides alone
+    flat = X[:3].copy()
+    flat[1:] = 0.0  # a dropout beside real EEG is no unit mix-up
+    assert check_windows(flat, 4, 50).shape == (3, 4, 50)
+    with pytest.raises(ValidationError, match="were volts passed as microvolts"):
+        check_windows(X[:36] * 1e-6, 4, 50)
 
 
 def test_a_stream_judges_units_on_its_recent_windows():

@@ -384,12 +384,23 @@ class ModelBundle:
         cal = self._calibration
         if seconds is None:
             seconds = cal.calibration_s if cal is not None else CALIBRATION_S
-        if cal is not None:  # refused before the reference changes: a refusal leaves the bundle as it was
+        if cal is not None:  # refused before the reference changes
             check_calibration_seconds(float(seconds), self.n_times, self.sfreq, cal.step_s, self.key)
         data = check_recording(eeg, len(self.input_ch_names), self.n_times, name=name)
         span = data[:, : min(data.shape[1], int(round(seconds * self.sfreq)))]
         if self.card.recentering_method == "unsupervised" and hasattr(self.estimator, "set_reference"):
+            import copy
+
+            before = copy.deepcopy(self.estimator)  # the driver's statistics read the new reference's scores
             self.set_reference(calibration_windows(data, self.n_times, self.sfreq, seconds))
+            try:
+                self.driver = self.driver_state(span, seconds=seconds, name=name)
+            except BaseException:
+                self.estimator = before  # a refusal leaves the bundle as it was
+                self._fast = _compile_fast(self.preprocessor, self.estimator, self.n_times)
+                self._classify = None
+                raise
+            return self.driver
         self.driver = self.driver_state(span, seconds=seconds, name=name)
         return self.driver
 

@@ -304,7 +304,8 @@ def resolve(registry, ref: str) -> Path:
 
 def load_registered(registry, ref: str) -> ModelBundle:
     """The bundle ``"name"`` (highest version) or ``"name@version"`` of `registry`, named by its folders: a
-    bundle saved as ``REGISTRY/riemann/2`` is ``riemann@2`` wherever it is used (labels, logs, the server)."""
+    bundle saved as ``REGISTRY/riemann/2`` is ``riemann@2`` wherever it is addressed by name (listings, live
+    sessions, the server); a bundle directory given as a path is named by its card."""
     path = resolve(registry, ref)
     return load_model(path, registry_identity(path))
 

@@ -26,8 +26,8 @@ from ..atomic import atomic_write_text
 
 #: Hex digits kept from each digest in directory names.
 DIGEST_CHARS = 16
-#: Longest fold name used as it is in a cache file name (file names are limited to 255 bytes, and an atomic
-#: write's temporary adds about 60).
+#: Longest fold name (bytes) used as it is in a cache file name (file names are limited to 255 bytes, and an
+#: atomic write's temporary adds about 60).
 MAX_FOLD_CHARS = 120
 
 
@@ -69,8 +69,9 @@ class FoldCache:
     def path(self, pipeline: str, digest: str, scheme: str, fold: str) -> Path:
         """File of one fold's result: the fold's name, shortened with its digest when long (a fold holding
         many subjects), so the name and its atomic-write temporary stay within file-name limits."""
-        if len(fold) > MAX_FOLD_CHARS:
-            fold = f"{fold[:MAX_FOLD_CHARS - DIGEST_CHARS - 1]}-{config_digest({'fold': fold})}"
+        if len(fold.encode()) > MAX_FOLD_CHARS:  # the limit is in bytes (non-ASCII subject labels)
+            head = fold.encode()[: MAX_FOLD_CHARS - DIGEST_CHARS - 1].decode(errors="ignore")
+            fold = f"{head}-{config_digest({'fold': fold})}"
         return self.root / self.fingerprint / f"{pipeline}-{digest}" / scheme / f"{fold}.json"
 
     def load(self, pipeline: str, digest: str, scheme: str, fold: str) -> dict | None:

@@ -6,7 +6,7 @@ import os
 import re
 import time
 from collections.abc import Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
@@ -146,14 +146,13 @@ def evaluate(
         out = check_output_dir(out)  # likewise an unwritable --out
     names, configs, added = _pipelines(pipelines, baseline)
     recs, source = _recordings(data_or_recordings, subjects)
-    if scheme.scores_traces:
-        step = scheme.step_s * recs[0].sfreq  # traces step in samples: another step would be recorded wrongly
-        if abs(step - round(step)) > 1e-6 or round(step) < 1:
-            raise ValidationError(f"step_s: expected a whole number of samples at {recs[0].sfreq:g} Hz, got "
-                                  f"{scheme.step_s:g} s ({step:g} samples)")
+    if scheme.scores_traces:  # traces step by whole samples: the step recorded and described is the one run
+        step = max(1, round(scheme.step_s * recs[0].sfreq)) / recs[0].sfreq
+        if abs(step - scheme.step_s) > 1e-12:
+            scheme = replace(scheme, step_s=step)
     if scheme.name == "online":
         _check_calibration_spans(recs, spec)
-    card_rules = _card_rules(configs, scheme) if scheme.scores_traces else {}
+    card_rules = _card_rules(configs, scheme, recs[0].sfreq) if scheme.scores_traces else {}
 
     cut = _cut(recs, configs, spec, scheme, progress)
     settings = {**scheme.fold_settings(spec), "calibration_s": CALIBRATION_S, "calibration_step_s": CALIBRATION_STEP_S}
@@ -392,7 +391,7 @@ def _check_calibration_spans(recs: list[Recording], spec: WindowSpec) -> None:
                                   f"{scored:.1f} s")
 
 
-def _card_rules(configs: dict, scheme: EvaluationScheme) -> dict[str, DetectionRule]:
+def _card_rules(configs: dict, scheme: EvaluationScheme, sfreq: float) -> dict[str, DetectionRule]:
     """Per pipeline, the detection rule its bundle will carry (its threshold's ``k_consecutive``,
     ``refractory_s``, ``evidence_s``, ``cusum_ref``) with the scheme's detection window.
 
@@ -402,15 +401,13 @@ def _card_rules(configs: dict, scheme: EvaluationScheme) -> dict[str, DetectionR
         A pipeline whose threshold is fitted under a CUSUM at another step than the scheme's (``--step-ms``):
         its stored threshold would not hold on these traces.
     """
-    from dataclasses import replace
-
     from ..detection import fitted_step_s
 
     rules = {}
     for name, config in configs.items():
         rule = replace(DetectionRule.from_threshold_rule(config["threshold"]),
                        detect_window_s=scheme.rule.detect_window_s)
-        rule.check_step(scheme.step_s, fitted_step_s(config["threshold"]), name=f"{name}: --step-ms")
+        rule.check_step(scheme.step_s, fitted_step_s(config["threshold"]), name=f"{name}: --step-ms", sfreq=sfreq)
         rules[name] = rule
     return rules
 

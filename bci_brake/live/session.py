@@ -127,11 +127,12 @@ class _Alarms:
     the same trace: the rule's own accumulator, :meth:`~bci_brake.detection.DetectionRule.accumulator`, takes
     each score)."""
 
-    def __init__(self, threshold_rule: dict, step_s: float):
+    def __init__(self, threshold_rule: dict, step_s: float, sfreq: float | None = None):
         from ..detection import DetectionRule, fitted_step_s
 
         self.rule = DetectionRule.from_threshold_rule(threshold_rule)
-        self.rule.check_step(step_s, fitted_step_s(threshold_rule), name="step_s (the session's scoring step)")
+        self.rule.check_step(step_s, fitted_step_s(threshold_rule), name="step_s (the session's scoring step)",
+                             sfreq=sfreq)
         self.evidence = self.rule.accumulator(step_s)
         self.run = 0
         self.next_allowed = -np.inf
@@ -249,7 +250,7 @@ class LiveSession:
         self.names = {"eeg": eeg_stream, "markers": marker_stream, "frames": frames_stream}
         self.outlet_name = str(outlet_name)
         self.resolve_timeout_s = float(resolve_timeout_s)
-        self.alarms = _Alarms(sc.card.threshold_rule, self.step_s)
+        self.alarms = _Alarms(sc.card.threshold_rule, self.step_s, self.sfreq)
         self._opened = False
         self._closed = False
         #: Output files this session wrote (when it stopped).

@@ -72,7 +72,7 @@ def _fit(config: dict, est, X, y, groups, times):
     try:
         return fit_estimator(est, X, y, groups=groups, times=times)
     except (ValueError, TypeError, ZeroDivisionError, IndexError, KeyError, RuntimeError) as exc:
-        if isinstance(exc, BciBrakeError):
+        if isinstance(exc, BciBrakeError) or type(exc).__name__ == "OutOfMemoryError":  # memory: no parameter's
             raise
         raise ConfigError(f"{config['name']}: the pipeline could not be fitted with its parameters "
                           f"({type(exc).__name__}: {exc}); check the step parameters") from exc

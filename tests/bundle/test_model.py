@@ -328,3 +328,14 @@ def test_a_refused_calibration_leaves_a_recentred_bundle_as_it_was(synthetic_rec
         model.calibrate(recs[1].eeg_data(model.ch_names), seconds=3.0)  # too short for the score statistics
     assert model.driver == driver
     np.testing.assert_array_equal(model.predict_proba(ws.X[:10]), p)  # the reference did not move either
+    import bci_brake.driver_calibration as dc
+
+    def refuse(*args, **kwargs):
+        raise ValidationError("calibration: expected scores that vary over the span, got 2381 equal ones")
+
+    with pytest.MonkeyPatch.context() as mp:  # refused after the new reference was set: it is put back
+        mp.setattr(dc.DriverState, "from_scores", classmethod(refuse))
+        with pytest.raises(ValidationError, match="expected scores that vary"):
+            model.calibrate(recs[1].eeg_data(model.ch_names))
+    assert model.driver == driver
+    np.testing.assert_array_equal(model.predict_proba(ws.X[:10]), p)

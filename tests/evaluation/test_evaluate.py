@@ -299,10 +299,11 @@ def test_online_refuses_first_drives_within_the_calibration_seconds(recordings, 
     assert not (tmp_path / ".cache").exists()
 
 
-def test_a_trace_step_between_samples_is_refused(recordings, tmp_path, fake_train):
-    with pytest.raises(ValidationError, match=r"step_s: expected a whole number of samples at 200 Hz, got 0.033 s "
-                                              r"\(6.6 samples\)"):
-        run(recordings, tmp_path, scheme="online", pipelines=["lda-haufe"], step_s=0.033)
+def test_a_trace_step_between_samples_is_recorded_as_the_whole_samples_it_runs(recordings, tmp_path, fake_train):
+    res = run(recordings, tmp_path, scheme="online", pipelines=["lda-haufe"], step_s=0.033, baseline=False,
+              report=False)
+    assert res.summary["settings"]["step_s"] == pytest.approx(0.035)  # 7 samples at 200 Hz, as the traces step
+    assert "every 35 ms" in res.summary["scheme_description"]
 
 
 def test_recordings_at_another_rate_are_named_before_any_window_is_cut(recordings, tmp_path, fake_train):

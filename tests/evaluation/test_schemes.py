@@ -324,3 +324,5 @@ def test_a_fold_of_many_subjects_gets_a_cache_file_name_within_limits(tmp_path):
     other = fold[:-3] + "999"  # shortened names keep distinct folds apart
     assert cache.path("lda-haufe", "d" * 16, "cross", other) != cache.path("lda-haufe", "d" * 16, "cross", fold)
     assert cache.path("lda-haufe", "d" * 16, "cross", "sub-01").name == "sub-01.json"  # short names as they were
+    wide = "sub-" + "+".join(f"fahrer-{i:02d}-ä" for i in range(20))  # non-ASCII labels: the limit is in bytes
+    assert len(cache.path("lda-haufe", "d" * 16, "cross", wide).name.encode()) <= 125
