@@ -72,11 +72,9 @@ class ModelBundle:
     def __init__(self, preprocessor, estimator, window_spec, card: ModelCard | dict):
         card = card if isinstance(card, ModelCard) else ModelCard.from_dict(card)
         self.preprocessor = preprocessor
-        self.estimator = estimator
         self.window_spec = window_spec
         self.card = card
-        self._fast = _compile_fast(preprocessor, estimator, self.n_times)
-        self._classify = None
+        self._use_estimator(estimator)
         self._calibration = self.score_calibration
         #: The driver the scores are calibrated to (:meth:`calibrate`); None: the training drivers' statistics.
         self.driver = None
@@ -348,9 +346,14 @@ class ModelBundle:
             raise ModelError(f"{self.key}: expected a re-centred model (recentering: unsupervised), got "
                              f"recentering {self.card.recentering_method!r}")
         self.estimator.set_reference(self._preprocess(self._check(X_raw)))
-        self._fast = _compile_fast(self.preprocessor, self.estimator, self.n_times)
-        self._classify = None
+        self._use_estimator(self.estimator)
         return self
+
+    def _use_estimator(self, estimator) -> None:
+        """Score with `estimator` (new, or changed in place): its compiled fast path follows it."""
+        self.estimator = estimator
+        self._fast = _compile_fast(self.preprocessor, estimator, self.n_times)
+        self._classify = None
 
     @fixed_blas()
     def calibrate(self, eeg, seconds: float | None = None, name: str = "data"):
@@ -388,20 +391,18 @@ class ModelBundle:
             check_calibration_seconds(float(seconds), self.n_times, self.sfreq, cal.step_s, self.key)
         data = check_recording(eeg, len(self.input_ch_names), self.n_times, name=name)
         span = data[:, : min(data.shape[1], int(round(seconds * self.sfreq)))]
+        before = self.estimator
         if self.card.recentering_method == "unsupervised" and hasattr(self.estimator, "set_reference"):
             import copy
 
             before = copy.deepcopy(self.estimator)  # the driver's statistics read the new reference's scores
             self.set_reference(calibration_windows(data, self.n_times, self.sfreq, seconds))
-            try:
-                self.driver = self.driver_state(span, seconds=seconds, name=name)
-            except BaseException:
-                self.estimator = before  # a refusal leaves the bundle as it was
-                self._fast = _compile_fast(self.preprocessor, self.estimator, self.n_times)
-                self._classify = None
-                raise
-            return self.driver
-        self.driver = self.driver_state(span, seconds=seconds, name=name)
+        try:
+            self.driver = self.driver_state(span, seconds=seconds, name=name)
+        except BaseException:
+            if before is not self.estimator:  # a refusal leaves the bundle as it was
+                self._use_estimator(before)
+            raise
         return self.driver
 
     @fixed_blas()
