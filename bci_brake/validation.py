@@ -79,6 +79,11 @@ def check_unique(names: Sequence[str], what: str = "ch_names") -> None:
         raise ChannelError(f"{what}: expected unique names, got duplicates {', '.join(dups)}")
 
 
+def is_real_number(value) -> bool:
+    """A real number: not a bool or a string, which ``float`` would also take."""
+    return isinstance(value, (int, float, np.integer, np.floating)) and not isinstance(value, (bool, np.bool_))
+
+
 def check_positive(value: float, name: str) -> float:
     """Return `value` as float when finite and > 0, else raise :class:`ValidationError`.
 

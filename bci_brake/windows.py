@@ -15,14 +15,9 @@ import pandas as pd
 
 from .events import MEDIAN_RT_S, LabelDefinition, normal_instants, trials
 from .recording import Recording
-from .validation import ConfigError, ValidationError, check_positive
+from .validation import ConfigError, ValidationError, check_positive, is_real_number
 
 ANCHORS = ("stimulus", "pedal", "sliding")
-
-
-def _is_number(value) -> bool:
-    """A real number (not a bool or a string, which ``float`` would also take)."""
-    return isinstance(value, (int, float, np.integer, np.floating)) and not isinstance(value, (bool, np.bool_))
 
 
 @dataclass(frozen=True)
@@ -67,12 +62,12 @@ class WindowSpec:
 
     def __post_init__(self):
         check_positive(self.window_s, "window_s")
-        if not _is_number(self.context_s) or not 0 <= self.context_s < np.inf:
+        if not is_real_number(self.context_s) or not 0 <= self.context_s < np.inf:
             raise ConfigError(f"context_s: expected a finite number >= 0, got {self.context_s!r}")
         if self.anchor not in ANCHORS:
             raise ConfigError(f"anchor: expected one of {', '.join(ANCHORS)}, got {self.anchor!r}")
         offsets = self.offsets_s
-        if not isinstance(offsets, (tuple, list, np.ndarray)) or not all(_is_number(o) and np.isfinite(o)
+        if not isinstance(offsets, (tuple, list, np.ndarray)) or not all(is_real_number(o) and np.isfinite(o)
                                                                          for o in offsets):
             raise ConfigError(f"offsets_s: expected a list of finite numbers (s), got {offsets!r}")
         if self.anchor != "sliding" and not len(offsets):
