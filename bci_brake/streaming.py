@@ -29,7 +29,7 @@ import numpy as np
 
 from .detection import DetectionRule, fitted_step_s
 from .driver_calibration import check_calibration_seconds
-from .validation import StreamVoltsCheck, ValidationError, check_windows
+from .validation import StreamVoltsCheck, ValidationError
 
 #: Longest calibration span a stream may ask for (s): it is held in memory until calibrated.
 MAX_CALIBRATION_S = 600.0
@@ -170,10 +170,9 @@ class StreamScorer:
             raise ValidationError("stream: expected calibrate() before scoring after the calibration span")
         out = []
         for start, end in zip(starts, ends):
-            window = check_windows(tail[np.newaxis, :, start : start + self.n_times], self.n_channels,
-                                   self.n_times, name="chunk", check_units=False)  # fmt: skip
+            window = tail[np.newaxis, :, start : start + self.n_times]  # finite: push refused NaN/Inf
             self.volts.check(window)
-            r = self.bundle.score(window, driver=self.driver, check_units=False)
+            r = self.bundle.score(window, driver=self.driver, name="chunk", check_units=False)
             p = float(r.p_brake[0])
             above = self.evidence.update(p) >= self.bundle.threshold
             out.append(StreamScore(int(end), p, int(above), str(r.quality[0])))
