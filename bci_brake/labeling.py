@@ -397,11 +397,20 @@ def _decisions(p_eeg: np.ndarray, end: np.ndarray, scorer) -> np.ndarray:
     idx = np.flatnonzero(ok)
     if idx.size:
         idx = idx[np.argsort(end[idx], kind="stable")]
-        step_s = float(np.median(np.diff(end[idx]))) / scorer.sfreq if idx.size > 1 else 0.0
+        step_s = frame_step_s(end[idx], scorer.sfreq)
         if idx.size > 1:
-            rule.check_step(step_s, fitted_step_s(scorer.card.threshold_rule), name="frames (the frame log's step)")
+            rule.check_step(step_s, fitted_step_s(scorer.card.threshold_rule), name=FRAME_STEP_NAME)
         out[idx] = rule.evidence(p_eeg[idx], step_s) >= scorer.threshold
     return out
+
+
+#: How a refused frame step is named (``label`` and live sessions).
+FRAME_STEP_NAME = "frames (the frame log's step)"
+
+
+def frame_step_s(end: np.ndarray, sfreq: float) -> float:
+    """Seconds between frames: the median step of their scored samples `end` (n,), in time order; 0 for one."""
+    return float(np.median(np.diff(end))) / sfreq if end.size > 1 else 0.0
 
 
 def _i_brake(recording, frames: pd.DataFrame, end: np.ndarray) -> np.ndarray:

@@ -29,7 +29,8 @@ One :class:`LiveSession` per driver:
 6. **Frame labels.** With a frames stream, the simulator → EEG clock is fitted online
    (:class:`~bci_brake.live.clock.OnlineClock`); each frame is labelled as ``bci-brake label`` does
    (scored instant = last EEG sample at or before its ``t_eeg``; same columns and qualities) as soon as its
-   scored instant has arrived. Edge effects: frames that arrive before the first clock fit wait for it, and
+   scored instant has arrived, and ``i_eeg`` is the card rule's evidence over the frames, as in ``label``. Edge
+   effects: frames that arrive before the first clock fit wait for it, and
    get ``insufficient_context`` when their window has left the buffer (``buffer_s``) by then; frames after the
    last EEG sample received are ``outside_recording``; each frame uses the fit of the moment, which converges on
    the offline trigger fit as triggers accumulate.
@@ -309,6 +310,8 @@ class LiveSession:
         self._rows: list[tuple] = []
         self._labels: list[dict] = []
         self._pending_frames: list[np.ndarray] = []
+        self._frame_evidence = None  # the card rule's accumulator over the labelled frames, made at their step
+        self._labels_refused: ValidationError | None = None
         self._pending_markers: list[tuple[float, str]] = []
         self.markers: list[tuple[float, str]] = []
         from .clock import OnlineClock
@@ -605,11 +608,22 @@ class LiveSession:
         from ..labeling import PEDAL_THRESHOLD
 
         fit = self.clock.fit
-        if not self._pending_frames or fit is None or not self._calibrated:
+        if not self._pending_frames or fit is None or not self._calibrated or self._labels_refused is not None:
             return
         fr = np.asarray(self._pending_frames)
         t_eeg = fit.to_eeg(fr[:, 1])
         end = np.floor(t_eeg * self.sfreq + 1e-9).astype(np.int64)
+        if self._frame_evidence is None:
+            rule = self.alarms.rule
+            if len(fr) < 2 and not final and (rule.evidence_s > 0 or rule.cusum_ref > 0):
+                return  # an accumulator needs the frame step: wait for a second frame
+            try:
+                self._frame_evidence = self._frame_accumulator(end)
+            except ValidationError as exc:
+                self._labels_refused = exc
+                self._pending_frames = []
+                self.log(f"error: frame labels refused: {exc}")
+                return
         newest = self._next - 1
         ready = (end <= newest) | final
         if not ready.any():
@@ -635,10 +649,25 @@ class LiveSession:
         if missing.any() and self._has_brake:
             e = np.clip(end[missing], self._next - self.cap, newest)
             brake[missing] = self._buf[-1, e % self.cap]
-        i_eeg = np.where(np.isfinite(p), p >= self.scorer.threshold, False).astype(np.int8)
+        i_eeg = np.zeros(p.size, dtype=np.int8)
+        idx = np.flatnonzero(np.isfinite(p))
+        idx = idx[np.argsort(end[idx], kind="stable")]
+        i_eeg[idx] = [self._frame_evidence.update(v) >= self.scorer.threshold for v in p[idx]]
         self._labels.append({"frame": fr[:, 0].astype(np.int64), "t_sim": fr[:, 1], "t_eeg": t_eeg, "p_eeg": p,
                              "i_eeg": i_eeg, "i_brake": (np.nan_to_num(brake) > PEDAL_THRESHOLD).astype(np.int8),
                              "quality": quality.astype(str)})  # fmt: skip
+
+    def _frame_accumulator(self, end: np.ndarray):
+        """The card rule's accumulator over frames whose scored samples are `end` (n,): ``i_eeg`` is its
+        evidence ``>= threshold``, carried from batch to batch over the scored frames in time order, as
+        ``bci-brake label`` decides over a whole log (a CUSUM holds only at the frame step it was fitted at)."""
+        from ..detection import fitted_step_s
+        from ..labeling import FRAME_STEP_NAME, frame_step_s
+
+        step_s = frame_step_s(np.sort(end), self.sfreq)
+        if end.size > 1:
+            self.alarms.rule.check_step(step_s, fitted_step_s(self.scorer.card.threshold_rule), name=FRAME_STEP_NAME)
+        return self.alarms.rule.accumulator(step_s)
 
     # ------------------------------------------------------------------------------------------- results
     def scores(self) -> pd.DataFrame:
@@ -699,7 +728,9 @@ class LiveSession:
                 except (OSError, BciBrakeError) as exc:
                     failed.append(exc)
             if self.labels_out is not None:
-                if self.clock.fit is None:
+                if self._labels_refused is not None:
+                    failed.append(self._labels_refused)
+                elif self.clock.fit is None:
                     self.log(f"warning: no clock fit ({len(self.clock.sim)} simulator triggers, {len(self.clock.eeg)} "
                              f"lead_brake markers); {len(self._pending_frames)} frames not labelled, "
                              f"{self.labels_out} not written")  # fmt: skip

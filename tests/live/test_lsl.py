@@ -6,6 +6,8 @@ streams; discovery stays on this machine (``use_loopback`` before any other LSL 
 
 from __future__ import annotations
 
+import copy
+import dataclasses
 import os
 import signal
 import subprocess
@@ -173,6 +175,57 @@ def test_live_frame_labels_match_bci_brake_label(live_setup, replayed):
         assert live.loc[differ, "t_eeg"].max() < live.loc[live["quality"] == "ok", "t_eeg"].min()
     scored = np.isfinite(live["p_eeg"])
     np.testing.assert_array_equal(live["i_eeg"], np.where(scored, live["p_eeg"] >= model.threshold, 0))
+
+
+def test_live_frame_labels_follow_the_cards_detection_rule(live_setup, tmp_path):
+    rec, model, _ = live_setup
+    p_offline = bb.label_frames(rec, model)["p_eeg"].to_numpy()
+    threshold = float(np.nanquantile(p_offline, 0.8))
+    other = copy.copy(model)  # the same scores, decided on their running mean over 200 ms
+    other.card = dataclasses.replace(model.card, threshold=threshold,
+                                     threshold_rule={**model.card.threshold_rule, "evidence_s": 0.2})
+    prefix = _prefix("rule")
+    player = Replayer(rec, name_prefix=prefix, speed=SPEED)
+    session = LiveSession(other, f"{prefix}-eeg", f"{prefix}-markers", f"{prefix}-frames", calibration_s=0,
+                          labels_out=tmp_path / "labels.parquet", outlet_name=f"{prefix}-intention",
+                          resolve_timeout_s=10, log=lambda m: None).open()
+    thread = threading.Thread(target=player.run)
+    player.start()
+    thread.start()
+    session.run(idle_timeout_s=2.0)
+    thread.join(30)
+    player.close()
+    live = read_labels(tmp_path / "labels.parquet")
+    scored = np.isfinite(live["p_eeg"]).to_numpy()
+    order = np.argsort(live["t_eeg"].to_numpy()[scored], kind="stable")
+    p = live["p_eeg"].to_numpy()[scored][order]
+    expected = np.zeros(len(live), dtype=np.int8)  # the evidence over the scored frames in time order, as in label
+    expected[np.flatnonzero(scored)[order]] = session.alarms.rule.evidence(p, 0.05) >= threshold
+    np.testing.assert_array_equal(live["i_eeg"], expected)
+    assert (live["i_eeg"].to_numpy()[scored] != (live["p_eeg"].to_numpy()[scored] >= threshold)).any()
+
+
+def test_frame_labels_a_cusum_was_not_fitted_for_are_refused_and_the_scores_kept(live_setup, tmp_path):
+    rec, model, _ = live_setup
+    other = copy.copy(model)  # a CUSUM fitted on scores every 100 ms; the frames come every 50 ms
+    other.card = dataclasses.replace(model.card, threshold_rule={**model.card.threshold_rule, "cusum_ref": 0.3,
+                                                                 "step_s": 0.1})
+    prefix = _prefix("cusum")
+    player = Replayer(rec, name_prefix=prefix, speed=SPEED)
+    logged = []
+    session = LiveSession(other, f"{prefix}-eeg", f"{prefix}-markers", f"{prefix}-frames", step_s=0.1,
+                          calibration_s=0, out=tmp_path / "scores.parquet", labels_out=tmp_path / "labels.parquet",
+                          outlet_name=f"{prefix}-intention", resolve_timeout_s=10, log=logged.append).open()
+    thread = threading.Thread(target=player.run)
+    player.start()
+    thread.start()
+    with pytest.raises(ValidationError, match=r"frames \(the frame log's step\): expected scores every 100 ms"):
+        session.run(idle_timeout_s=2.0)
+    thread.join(30)
+    player.close()
+    assert session.written == [tmp_path / "scores.parquet"] and not (tmp_path / "labels.parquet").exists()
+    assert len(pd.read_parquet(tmp_path / "scores.parquet")) == session.counts["scored"] > 0
+    assert sum("frame labels refused" in m for m in logged) == 1
 
 
 def test_scores_file_holds_the_ledger_and_summary(replayed):
