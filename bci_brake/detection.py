@@ -39,6 +39,12 @@ def fitted_step_s(threshold_rule: dict) -> float:
     return float(threshold_rule.get("step_s", SCORING_STEP_S))
 
 
+def step_samples(step_s: float, sfreq: float) -> int:
+    """Whole samples between scores every `step_s` seconds at `sfreq` Hz, at least one: the step every scoring
+    path cuts, so training, evaluation, labeling and streams step alike (50 ms at 250 Hz is 12 samples)."""
+    return max(1, int(round(step_s * sfreq)))
+
+
 @dataclass(frozen=True)
 class DetectionRule:
     """How a score trace turns into alarms and detections.
@@ -115,7 +121,7 @@ class DetectionRule:
             When the rule has a CUSUM and the two steps differ: in samples at `sfreq`, else by more than 1 %.
         """
         if sfreq is not None:
-            differ = max(1, round(step_s * sfreq)) != max(1, round(fitted_step_s * sfreq))
+            differ = step_samples(step_s, sfreq) != step_samples(fitted_step_s, sfreq)
         else:
             differ = abs(step_s - fitted_step_s) > 0.01 * fitted_step_s
         if self.cusum_ref > 0 and differ:

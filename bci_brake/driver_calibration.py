@@ -33,7 +33,7 @@ import numpy as np
 import pandas as pd
 
 from . import log_odds
-from .detection import DetectionRule
+from .detection import DetectionRule, step_samples
 from .events import LabelDefinition, normal_instants, trials
 from .validation import ValidationError
 
@@ -78,7 +78,7 @@ def calibration_windows(eeg: np.ndarray, n_times: int, sfreq: float, seconds: fl
     if span < n_times:
         raise ValidationError(f"calibration: expected at least one {n_times / sfreq:g} s window in the first "
                               f"{seconds:g} s of the recording, got {span / sfreq:g} s")
-    ends = np.arange(n_times - 1, span, max(1, int(round(CALIBRATION_STEP_S * sfreq))))
+    ends = np.arange(n_times - 1, span, step_samples(CALIBRATION_STEP_S, sfreq))
     return np.stack([eeg[:, e - n_times + 1 : e + 1] for e in ends])
 
 
@@ -277,7 +277,7 @@ class Drive:
 
     def ends(self, n_times: int, step_s: float) -> np.ndarray:
         """Sample index of the last sample of every window scored each `step_s` s, shape (n,)."""
-        step = max(1, int(round(step_s * self.sfreq)))
+        step = step_samples(step_s, self.sfreq)
         return np.arange(n_times - 1, self.eeg.shape[1], step)
 
     def truth(self, t: np.ndarray, labels: LabelDefinition) -> tuple[np.ndarray, np.ndarray]:

@@ -55,6 +55,7 @@ import numpy as np
 import pandas as pd
 
 from .bundle import ModelCard
+from .detection import step_samples
 from .threads import fixed_blas
 from .validation import DataFormatError, ModelError, ValidationError, check_recording, check_sfreq
 
@@ -173,7 +174,7 @@ class RemoteScorer:
             return None
         seconds = cal.calibration_s if seconds is None else float(seconds)
         n = min(data.shape[1], int(round(seconds * self.sfreq)))
-        ends = np.arange(self.n_times - 1, n, max(1, int(round(cal.step_s * self.sfreq))))
+        ends = np.arange(self.n_times - 1, n, step_samples(cal.step_s, self.sfreq))
         p = np.concatenate([b[1] for b in self.score(data, ends, 4096, name=name)] or [np.empty(0)])
         self.driver = DriverState.from_logits(cal.raw_logit(p), cal.step_s)
         return self.driver

@@ -13,6 +13,7 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 import pandas as pd
 
+from .detection import step_samples
 from .events import MEDIAN_RT_S, LabelDefinition, normal_instants, trials
 from .recording import Recording
 from .validation import ConfigError, ValidationError, check_positive, is_real_number
@@ -233,7 +234,7 @@ def scored_instants(rec: Recording, spec: WindowSpec) -> tuple[np.ndarray, np.nd
     labels = spec.labels
     tr = trials(rec.events, labels)
     if spec.anchor == "sliding":
-        step = max(1, int(round(spec.step_s * rec.sfreq)))
+        step = step_samples(spec.step_s, rec.sfreq)
         t = np.arange(spec.n_times(rec.sfreq) - 1, rec.raw.n_times, step) / rec.sfreq
         return t, intention_mask(tr, t)
     targets = tr[tr["kind"] == "target"]
@@ -414,7 +415,7 @@ def sliding_windows(rec: Recording, spec: WindowSpec, ch_names: Sequence[str] | 
     sl = spec.sliding(step_s)
     t, y = scored_instants(rec, sl)
     n_times = sl.n_times(rec.sfreq)
-    step = max(1, int(round(sl.step_s * rec.sfreq)))
+    step = step_samples(sl.step_s, rec.sfreq)
     data = rec.channel_data(ch_names, aux_ch_names)
     view = np.lib.stride_tricks.sliding_window_view(data, n_times, axis=1).transpose(1, 0, 2)
     return view[::step], t, y

@@ -13,6 +13,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ..detection import step_samples
 from ..threads import fixed_blas
 from ..validation import ModelError, ValidationError, check_recording, check_window_ends, check_windows
 from .card import ModelCard, check_model_name
@@ -432,7 +433,7 @@ class ModelBundle:
                                             self.sfreq, cal.step_s, self.key)
         data = check_recording(eeg, len(self.input_ch_names), self.n_times, name=name)
         span = data[:, : min(data.shape[1], int(round(seconds * self.sfreq)))]
-        ends = np.arange(self.n_times - 1, span.shape[1], max(1, int(round(cal.step_s * self.sfreq))))
+        ends = np.arange(self.n_times - 1, span.shape[1], step_samples(cal.step_s, self.sfreq))
         return DriverState.from_scores(self._raw_continuous(span, ends), cal.step_s)
 
     # -- persistence -----------------------------------------------------------------------------------------

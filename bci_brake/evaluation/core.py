@@ -12,6 +12,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
+from ..detection import step_samples
 from ..driver_calibration import Drive
 from ..pipelines.config import pipeline_signals
 from ..recording import Recording
@@ -147,7 +148,7 @@ def evaluate(
     names, configs, added = _pipelines(pipelines, baseline)
     recs, source = _recordings(data_or_recordings, subjects)
     if scheme.scores_traces:  # traces step by whole samples: the step recorded and described is the one run
-        step = max(1, round(scheme.step_s * recs[0].sfreq)) / recs[0].sfreq
+        step = step_samples(scheme.step_s, recs[0].sfreq) / recs[0].sfreq
         if abs(step - scheme.step_s) > 1e-12:
             scheme = replace(scheme, step_s=step)
     if scheme.name == "online":

@@ -13,6 +13,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ..detection import step_samples
 from ..driver_calibration import CALIBRATION_S, CALIBRATION_STEP_S
 from ..threads import fixed_blas
 from ..windows import WindowSet
@@ -132,7 +133,7 @@ def run_fold(task: FoldTask, data: EvalData | dict) -> dict:
         p[m] = bundle.predict_proba(test_ws.X[m])
         if not online:
             continue
-        step = max(1, int(round(task.scheme.step_s * data.ws.sfreq)))
+        step = step_samples(task.scheme.step_s, data.ws.sfreq)
         for k, i in enumerate(mine):
             eeg = data.drives[i].select(bundle.input_ch_names).eeg
             ends = np.arange(bundle.n_times - 1, eeg.shape[1], step)

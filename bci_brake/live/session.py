@@ -51,6 +51,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
+from ..detection import step_samples
 from ..driver_calibration import CALIBRATION_STEP_S
 from ..validation import (
     BciBrakeError,
@@ -563,13 +564,13 @@ class LiveSession:
         """Calibrate the bundle to this driver on the contiguous part of the calibration span."""
         n = self.scorer.n_times
         first = max(self._valid_from, self._next - self.cap, 0)
-        if self.calib_n - first < n + int(round(CALIBRATION_STEP_S * self.sfreq)):
+        if self.calib_n - first < n + step_samples(CALIBRATION_STEP_S, self.sfreq):
             raise ModelError(f"{self.scorer.key}: expected calibration EEG from the first {self.calibration_s:g} s, "
                              f"got {(self.calib_n - first) / self.sfreq:.1f} s without lost samples")  # fmt: skip
         s = first % self.cap
         span = np.ascontiguousarray(self._buf[: self._n_model, s : s + self.calib_n - first])
         state = self.scorer.bundle.calibrate(span, seconds=span.shape[1] / self.sfreq, name="calibration EEG")
-        self._calibration_windows = int((span.shape[1] - n) // int(round(CALIBRATION_STEP_S * self.sfreq)) + 1)
+        self._calibration_windows = int((span.shape[1] - n) // step_samples(CALIBRATION_STEP_S, self.sfreq) + 1)
         self._calibrated = True
         what = ("score statistics" if state is not None else "") + (
             " and re-centring" if self.scorer.needs_reference else "")

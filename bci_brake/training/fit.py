@@ -15,6 +15,7 @@ from datetime import UTC, datetime
 
 import numpy as np
 
+from ..detection import step_samples
 from ..threads import fixed_blas
 from ..validation import BciBrakeError, ConfigError, ValidationError, check_windows
 
@@ -290,7 +291,7 @@ def train(ws, pipeline="riemann-xdawn-ts", random_state: int = 0, threshold=None
     n_splits = config["inner_cv"]["n_splits"]
     gap_s = spec.length_s
     splits = inner_splits(groups, times, n_splits=n_splits, gap_s=gap_s, y=y)
-    trace_step = max(1, int(round(fitted_step_s(rule) * ws.sfreq)))
+    trace_step = step_samples(fitted_step_s(rule), ws.sfreq)
     calibration_s = CALIBRATION_S if calibration_s is None else float(calibration_s)
     drives = [d.select(ws.input_ch_names) for d in (drives or ()) if d.subject in set(groups)]
     if drives:  # refused now, not by every new driver the bundle meets
