@@ -55,7 +55,12 @@ def is_simulated(root) -> bool:
         desc = json.loads(path.read_text(encoding="utf-8"))
     except (OSError, ValueError) as exc:
         raise DataFormatError(f"{path}: cannot read dataset description ({describe_exception(exc)})") from None
+    if not isinstance(desc, dict):
+        raise DataFormatError(f"{path}: expected a JSON object (BIDS dataset description), got a "
+                              f"{type(desc).__name__}")
     generated = desc.get("GeneratedBy") or []
+    if not isinstance(generated, list):
+        raise DataFormatError(f"{path}: expected GeneratedBy to be a list, got a {type(generated).__name__}")
     return any(isinstance(g, dict) and str(g.get("Name", "")).strip() == SIMULATOR_NAME for g in generated)
 
 
@@ -63,7 +68,13 @@ def bids_subjects(root) -> list[str]:
     """Subject labels (without ``sub-``) of the BIDS dataset at `root`, sorted."""
     from mne_bids import get_entity_vals
 
-    return sorted(get_entity_vals(root, "subject"))
+    return sorted(get_entity_vals(root, "subject"), key=natural_key)
+
+
+def natural_key(label) -> tuple:
+    """Sort key of a BIDS label: numbers by value (run 2 before run 10), then other labels as text."""
+    text = "" if label is None else str(label)
+    return (0, int(text), text) if text.isdigit() else (1, 0, text)
 
 
 def find_bids_recordings(root, subjects=None) -> list:
@@ -86,7 +97,8 @@ def find_bids_recordings(root, subjects=None) -> list:
         extensions=list(BIDS_EEG_EXTENSIONS),
         ignore_nosub=True,
     )
-    return sorted(paths, key=lambda p: tuple(str(getattr(p, e) or "") for e in ("subject", "session", "task", "run")))
+    entities = ("subject", "session", "task", "acquisition", "run")
+    return sorted(paths, key=lambda p: tuple(natural_key(getattr(p, e)) for e in entities))
 
 
 def read_bids_file(path, root=None) -> Recording:
@@ -182,7 +194,10 @@ def _read_events_tsv(bids_path) -> pd.DataFrame | None:
 
 
 def _read_frames_for(bids_path) -> pd.DataFrame | None:
-    """The ``beh/*_frames.tsv`` log of the same subject, session, task and run, or None."""
+    """The ``beh/*_frames.tsv`` log of the same subject, session, task, acquisition and run, or None.
+
+    A log without an acquisition or run entity serves every recording of its subject, session and task;
+    a log that names them serves only the recording that has the same."""
     from mne_bids import get_entities_from_fname
 
     beh = Path(bids_path.root, f"sub-{bids_path.subject}")
@@ -190,13 +205,14 @@ def _read_frames_for(bids_path) -> pd.DataFrame | None:
         beh = beh / f"ses-{bids_path.session}"
     beh = beh / "beh"
     want = {"subject": bids_path.subject, "session": bids_path.session, "task": bids_path.task}
+    optional = {"acquisition": bids_path.acquisition, "run": bids_path.run}
     candidates = []
     for path in sorted(beh.glob("*_frames.tsv")):
         ents = get_entities_from_fname(path.name, on_error="ignore")
         if any(ents.get(k) != v for k, v in want.items() if v is not None):
             continue
-        if ents.get("run") not in (None, bids_path.run):
+        if any(ents.get(k) not in (None, v) for k, v in optional.items()):
             continue
-        # an exact run match wins over a log without a run entity
-        candidates.append((ents.get("run") != bids_path.run, path))
+        # exact matches win over a log without the entity
+        candidates.append((sum(ents.get(k) != v for k, v in optional.items()), path))
     return read_frames(min(candidates)[1]) if candidates else None

@@ -60,24 +60,24 @@ def read_frames(path) -> pd.DataFrame:
     except Exception as exc:  # pandas/pyarrow raise many types for corrupt files
         raise DataFormatError(f"{path}: cannot read frame log ({describe_exception(exc)})") from None
     if ext != ".parquet":
-        _check_last_row(path, sep, len(df.columns))
+        _check_rows(path, sep, len(df.columns))
     return validate_frames(df, what=str(path))
 
 
-def _check_last_row(path: Path, sep: str, n_columns: int) -> None:
-    """Refuse a text log cut inside its last row: pandas would fill the missing fields with NaN, which reads
-    as ``n/a`` (missing values are allowed), so the truncation would go unnoticed."""
-    with open(path, "rb") as f:
-        f.seek(max(0, path.stat().st_size - 65536))
-        tail = f.read()
-    if tail.endswith(b"\n"):
-        return
-    last = tail.rsplit(b"\n", 1)[-1]
-    n_fields = last.count(sep.encode()) + 1
-    if n_fields < n_columns:
-        raise DataFormatError(
-            f"{path}: expected {n_columns} fields in the last row, got {n_fields} (truncated file?)"
-        )
+def _check_rows(path: Path, sep: str, n_columns: int) -> None:
+    """Refuse a text log with a row cut short (a truncated file, or a damaged row inside it): pandas would
+    fill the missing fields with NaN, which reads as ``n/a`` (missing values are allowed), so the damage would
+    go unnoticed."""
+    import csv
+
+    with open(path, newline="", encoding="utf-8", errors="replace") as f:
+        rows = csv.reader(f, delimiter=sep)
+        next(rows, None)  # the header, whose width pandas took
+        for number, row in enumerate(rows, start=2):
+            if row and len(row) < n_columns:
+                last = f.read(1) == ""
+                raise DataFormatError(f"{path}: expected {n_columns} fields in every row, got {len(row)} in "
+                                      + ("the last row (truncated file?)" if last else f"line {number}"))
 
 
 def validate_frames(df: pd.DataFrame, what: str = "frames") -> pd.DataFrame:

@@ -87,6 +87,8 @@ def read_raw(path: Path):
     if ext not in MNE_READERS:
         raise DataFormatError(f"{path}: expected one of {', '.join(MNE_READERS)}, got {ext or 'no extension'!r}")
     check_complete(path)
+    if ext == ".vhdr":
+        _check_marker_file(path)
     reader, fmt = MNE_READERS[ext]
     try:
         # looked up at call time so tests can substitute a reader
@@ -128,6 +130,16 @@ def _check_edf_size(path: Path, bytes_per_sample: int) -> None:
 
 
 _BV_SAMPLE_BYTES = {"INT_16": 2, "UINT_16": 2, "INT_32": 4, "IEEE_FLOAT_32": 4}
+
+
+def _check_marker_file(path: Path) -> None:
+    """Raise when a BrainVision header names a marker file that is missing: MNE would read the recording
+    without its events (a BIDS reader takes them from events.tsv instead)."""
+    text = path.read_text(encoding="utf-8", errors="replace")
+    marker = re.search(r"^\s*MarkerFile\s*=\s*(.+?)\s*$", text, re.M)
+    if marker and not path.with_name(marker.group(1)).is_file():
+        raise DataFormatError(f"{path}: marker file {marker.group(1)} not found: expected it beside the header "
+                              "(without it the recording has no events)")
 
 
 def _check_brainvision_size(path: Path) -> None:

@@ -2,6 +2,7 @@
 
 import shutil
 import warnings
+from pathlib import Path
 
 import h5py
 import mne
@@ -160,6 +161,13 @@ def test_empty_file(tmp_path, name):
         bb.read_recording(tmp_path / name)
 
 
+def test_brainvision_without_its_marker_file_is_refused(tmp_path):
+    path = _write(cap_raw(), tmp_path, "vhdr")
+    (tmp_path / "rec.vmrk").unlink()  # the header still names it: read, the recording would have no events
+    with pytest.raises(DataFormatError, match=r"rec.vhdr: marker file rec.vmrk not found"):
+        bb.read_recording(path)
+
+
 @pytest.mark.parametrize(
     ("fmt", "data_name"),
     [("edf", "rec.edf"), ("bdf", "rec.bdf"), ("vhdr", "rec.eeg"), ("fif", "rec_raw.fif"), ("set", "rec.set")],
@@ -313,6 +321,38 @@ def test_events_tsv_onset_must_be_a_number(bids_root, tmp_path, onset, shown):
 def test_simulated_flag_needs_generator_name(tmp_path):
     (tmp_path / "dataset_description.json").write_text('{"Name": "x", "GeneratedBy": [{"Name": "other"}]}')
     assert not is_simulated(tmp_path)
+    for text, got in (("[]", "got a list"), ('{"GeneratedBy": "x"}', "expected GeneratedBy to be a list, got a str")):
+        (tmp_path / "dataset_description.json").write_text(text)
+        with pytest.raises(DataFormatError, match=got):
+            is_simulated(tmp_path)
+
+
+def _bids_runs(root, entities: list[dict]) -> None:
+    """One BrainVision recording of sub-01 per entity set, each with its own frame log (speed = its position)."""
+    raw = cap_raw(typed=True)
+    for i, ents in enumerate(entities):
+        bids_path = BIDSPath(subject="01", task="drive", datatype="eeg", root=root, **ents)
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", UserWarning)
+            write_raw_bids(raw, bids_path, format="BrainVision", allow_preload=True, overwrite=True, verbose="error")
+        beh = bids_path.directory.parent / "beh"
+        beh.mkdir(exist_ok=True)
+        stem = bids_path.copy().update(datatype=None, suffix=None, extension=None).basename
+        _frames(n=5).assign(speed=float(i)).to_csv(beh / f"{stem}_frames.tsv", sep="\t", index=False)
+
+
+def test_bids_runs_in_numeric_order_each_with_its_own_frame_log(tmp_path):
+    _bids_runs(tmp_path, [{"run": 10}, {"run": 2}, {"run": 1}])
+    recs = bb.read_dataset(tmp_path)
+    assert [r.key for r in recs] == ["sub-01_run-1", "sub-01_run-2", "sub-01_run-10"]
+    assert [r.frames["speed"].iloc[0] for r in recs] == [2.0, 1.0, 0.0]
+
+
+def test_bids_frame_log_of_the_same_acquisition(tmp_path):
+    _bids_runs(tmp_path, [{"acquisition": "front"}, {"acquisition": "rear"}])
+    recs = bb.read_dataset(tmp_path)
+    assert [Path(r.source).name.split("_")[2] for r in recs] == ["acq-front", "acq-rear"]
+    assert [r.frames["speed"].iloc[0] for r in recs] == [0.0, 1.0]
 
 
 # --- BNCI2016_002 -------------------------------------------------------------------------------------------
