@@ -452,18 +452,18 @@ def write_labels(df: pd.DataFrame, path) -> Path:
     return path
 
 
-def label_format(path) -> str:
-    """``"parquet"`` or ``"csv"`` from a file name; anything else is a ValidationError."""
+def label_format(path, name: str = "out") -> str:
+    """``"parquet"`` or ``"csv"`` from a file name; anything else is a ValidationError naming `name`."""
     suffix = Path(path).suffix.lower()
     if suffix not in (".parquet", ".csv"):
-        raise ValidationError(f"out: expected a .parquet or .csv file name, got {Path(path).name!r}")
+        raise ValidationError(f"{name}: expected a .parquet or .csv file name, got {Path(path).name!r}")
     return suffix[1:]
 
 
 def read_labels(path) -> pd.DataFrame:
     """Read a labels file written by :func:`write_labels` (``.parquet`` or ``.csv``) with the schema's dtypes."""
     path = Path(path)
-    fmt = label_format(path)
+    fmt = label_format(path, "labels file")
     if not path.is_file():
         raise DataFormatError(f"{path}: labels file not found")
     try:

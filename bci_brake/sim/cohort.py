@@ -3,8 +3,6 @@
 from __future__ import annotations
 
 import os
-import secrets
-import shutil
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -49,6 +47,10 @@ def check_params(subjects, minutes, sfreq, seed, line_freq, n_jobs) -> dict:
     def number(value, name, kind):
         if isinstance(value, bool) or not isinstance(value, int | float | np.integer | np.floating):
             raise ValidationError(f"{name}: expected a number, got {value!r}")
+        if isinstance(value, int | np.integer):  # any size: a seed may exceed 64 bits, range checks follow
+            if kind is float and abs(value) > 1e300:
+                raise ValidationError(f"{name}: expected a finite number, got {value!r}")
+            return kind(value)
         if not np.isfinite(value) or (kind is int and float(value) != int(value)):
             raise ValidationError(f"{name}: expected {'an integer' if kind is int else 'a finite number'}, "
                                   f"got {value!r}")  # fmt: skip
@@ -235,22 +237,18 @@ def simulate(out, subjects: int = 12, minutes: float = 10.0, sfreq: float = 200.
     ValidationError
         Parameters out of range, or `out` exists and cannot be replaced.
     """
+    from ..atomic import atomic_dir
+
     params = check_params(subjects, minutes, sfreq, seed, line_freq, n_jobs)
-    out = Path(os.path.abspath(out))  # "." or "x/..": the staging sibling must lie outside `out`
+    # "." or "x/..": the staging sibling must lie outside `out`; a link: the dataset goes where it points
+    out = Path(os.path.realpath(out))
     _check_target(out, overwrite)
     out.parent.mkdir(parents=True, exist_ok=True)
-    # A sibling of `out` (same file system, so the final rename is atomic), created under the user's umask.
-    staging = out.parent / f".{out.name}.tmp-{secrets.token_hex(4)}"
-    staging.mkdir()
-    try:
+    # A sibling of `out` (same file system), swapped in whole: an old dataset stays complete until the swap, and
+    # temporaries of killed runs are cleared
+    with atomic_dir(out) as staging:
         truth = _simulate_into(staging, params, progress)
         bids_writer.write_dataset_files(staging, _public_params(params), truth)
-        if out.exists():
-            shutil.rmtree(out)
-        os.replace(staging, out)
-    except BaseException:
-        shutil.rmtree(staging, ignore_errors=True)
-        raise
     return sorted(out.glob(f"sub-*/eeg/sub-*_task-{bids_writer.TASK}_eeg.vhdr"))
 
 

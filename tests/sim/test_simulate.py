@@ -405,12 +405,19 @@ def test_same_seed_gives_byte_identical_files_whatever_n_jobs(tmp_path):
         (dict(minutes=0), "minutes"), (dict(minutes=0.5), "minutes"), (dict(minutes=float("nan")), "minutes"),
         (dict(minutes=1000), "minutes"), (dict(sfreq=99), "sfreq"), (dict(sfreq=5000), "sfreq"),
         (dict(line_freq=55), "line_freq"), (dict(seed=-1), "seed"), (dict(n_jobs=0), "n_jobs"),
+        (dict(subjects=10**20), "subjects"), (dict(minutes=10**400), "minutes"), (dict(seed=-(2**70)), "seed"),
     ],
 )  # fmt: skip
 def test_bad_parameters_raise_validation_errors(tmp_path, kwargs, field):
     with pytest.raises(ValidationError, match=f"^{field}: expected"):
         simulate(tmp_path / "ds", progress=False, **kwargs)
     assert not (tmp_path / "ds").exists()
+
+
+def test_seeds_beyond_64_bits_are_seeds():
+    from bci_brake.sim.cohort import check_params
+
+    assert check_params(1, 1, 200, 2**64, 50, 1)["seed"] == 2**64
 
 
 def test_existing_targets_are_protected(tmp_path, sim_dataset):
@@ -447,6 +454,28 @@ def test_overwrite_replaces_a_simulated_dataset(tmp_path):
     paths = simulate(root, subjects=1, minutes=1, n_jobs=1, progress=False, overwrite=True)
     assert [p.name for p in paths] == ["sub-01_task-drive_eeg.vhdr"]
     assert not (root / "sub-02").exists()
+
+
+def test_an_overwrite_interrupted_after_the_swap_leaves_the_new_dataset_whole(tmp_path, monkeypatch):
+    from bci_brake import atomic
+
+    root = tmp_path / "ds"
+    simulate(root, subjects=2, minutes=1, n_jobs=1, progress=False)
+
+    def interrupted(path):  # Ctrl-C while the old dataset is being deleted
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(atomic, "_remove", interrupted)
+    with pytest.raises(KeyboardInterrupt):
+        simulate(root, subjects=1, minutes=1, n_jobs=1, progress=False, overwrite=True)
+    assert is_simulated_dataset(root) and _truth(root)["subjects"] == 1 and not (root / "sub-02").exists()
+
+
+def test_a_link_is_written_through(tmp_path):
+    (tmp_path / "target").mkdir()
+    (tmp_path / "link").symlink_to(tmp_path / "target")
+    simulate(tmp_path / "link", subjects=1, minutes=1, n_jobs=1, progress=False)
+    assert (tmp_path / "link").is_symlink() and is_simulated_dataset(tmp_path / "target")
 
 
 def test_interrupted_run_leaves_no_dataset(tmp_path, monkeypatch):
