@@ -262,12 +262,13 @@ def _read_npy(body: bytes) -> np.ndarray:
         raise ValidationError(
             f"body: expected an array in .npy format (numpy.save), got unreadable data ({exc})"
         ) from None
-    if dtype.kind != "f":
+    if dtype.kind != "f" or dtype.itemsize not in (4, 8):
         raise ValidationError(f"windows: expected float32 or float64 samples, got {dtype}")
     if any(d < 0 for d in shape):
         raise ValidationError(f"body: expected an array shape of non-negative dimensions, got {tuple(shape)}")
-    if any(d > np.iinfo(np.intp).max for d in shape):  # numpy cannot shape even an empty array so
-        raise ValidationError(f"body: expected array dimensions below 2**63, got {tuple(shape)}")
+    # numpy cannot shape even an empty array whose other dimensions overflow
+    if math.prod(d for d in shape if d) * dtype.itemsize > np.iinfo(np.intp).max:
+        raise ValidationError(f"body: expected an array of fewer than 2**63 bytes, got shape {tuple(shape)}")
     expected = math.prod(shape) * dtype.itemsize
     got = len(body) - header_end
     if got != expected:

@@ -21,6 +21,9 @@ MAX_ABS_VOLTS = 1e-2
 #: Smallest plausible peak-to-peak amplitude in volts for a whole window: below 1 nV the data are almost always
 #: volts passed where µV were expected (off by 10^-6) or all channels are flat.
 MIN_PTP_VOLTS = 1e-9
+#: Largest |sample| in volts any window may hold: beyond the input range of EEG and EMG amplifiers (DC offsets
+#: reach tens of mV, hundreds at most), and where a window's covariance would overflow float64.
+MAX_SAMPLE_VOLTS = 1.0
 
 
 class BciBrakeError(Exception):
@@ -140,6 +143,7 @@ def check_windows(
     n_times: int,
     name: str = "windows",
     check_units: bool = True,
+    check_range: bool = True,
 ) -> np.ndarray:
     """Validate raw windows and return them as C-contiguous float arrays of shape (n, n_channels, n_times).
 
@@ -153,6 +157,8 @@ def check_windows(
         Field name used in the messages.
     check_units : bool
         Refuse amplitudes that look like µV given as volts (or volts as µV).
+    check_range : bool
+        Refuse samples beyond ±:data:`MAX_SAMPLE_VOLTS` (after the units check).
 
     Returns
     -------
@@ -179,14 +185,21 @@ def check_windows(
         raise ValidationError(f"{name}: expected {n_times} samples per window, got {X.shape[2]}")
     if not np.issubdtype(X.dtype, np.floating):
         X = X.astype(np.float64)
-    if not np.isfinite(X).all():
+    lo, hi = X.min(), X.max()  # NaN propagates: one pass each, no mask
+    if not (np.isfinite(lo) and np.isfinite(hi)):
         bad = np.argwhere(~np.isfinite(X))[0]
         raise ValidationError(
             f"{name}: expected finite values, got NaN/Inf (first at window {bad[0]}, channel {bad[1]}, "
             f"sample {bad[2]})"
         )
     if check_units:
-        check_volts(X, name)
+        check_volts(X, name)  # first: a unit mix-up is named as one
+    if check_range and max(-lo, hi) > MAX_SAMPLE_VOLTS:
+        bad = np.argwhere(np.abs(X) > MAX_SAMPLE_VOLTS)[0]
+        raise ValidationError(
+            f"{name}: expected samples within ±{MAX_SAMPLE_VOLTS:g} V (beyond any EEG amplifier's range), got "
+            f"{X[tuple(bad)]:.3g} V at window {bad[0]}, channel {bad[1]}, sample {bad[2]}"
+        )
     return np.ascontiguousarray(X)
 
 
@@ -237,13 +250,13 @@ def check_recording(data, n_channels: int, n_times: int, name: str = "data") -> 
     data = np.asarray(data)
     if data.ndim != 2:
         raise ValidationError(f"{name}: expected shape (n_channels, n_samples), got {data.shape}")
-    data = check_windows(data, n_channels, data.shape[1], name=name, check_units=False)[0]
+    data = check_windows(data, n_channels, data.shape[1], name=name, check_units=False, check_range=False)[0]
     n_blocks = data.shape[1] // max(1, int(n_times))
     if n_blocks:
         check_volts(data[:, : n_blocks * n_times].reshape(n_channels, n_blocks, n_times).transpose(1, 0, 2), name)
     else:
         check_volts(data, name)
-    return data
+    return check_windows(data, n_channels, data.shape[1], name=name, check_units=False)[0]
 
 
 def check_window_ends(ends, n_times: int, n_samples: int) -> np.ndarray:

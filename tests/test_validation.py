@@ -34,6 +34,14 @@ def test_check_windows_promotes_and_validates():
         check_windows(x * 1e6, 4, 10)
     with pytest.raises(ValidationError, match="volts passed as microvolts"):
         check_windows(x * 1e-6, 4, 10)
+    huge = x.copy()
+    huge[1, 7] = -2.0  # finite, but no amplifier's: a window's covariance would overflow further on
+    with pytest.raises(ValidationError, match=r"within ±1 V .*got -2 V at window 0, channel 1, sample 7"):
+        check_windows(huge, 4, 10, check_units=False)
+    with pytest.raises(ValidationError, match="microvolts passed as volts"):  # a unit mix-up is named as one
+        check_recording(np.tile(x, 5) * 1e6, 4, 10)
+    with pytest.raises(ValidationError, match=r"within ±1 V"):
+        check_recording(np.hstack([huge, np.tile(x, 4)]), 4, 10)
     with pytest.raises(ValidationError, match="numeric"):
         check_windows(np.array([["a"] * 10] * 4), 4, 10)
     with pytest.raises(ValidationError, match="shape"):

@@ -101,6 +101,18 @@ def test_connection_errors_are_retried_then_reported():
     assert time.monotonic() - t0 >= 0.3  # back-off 0.1 s + 0.2 s between the three attempts
 
 
+def test_a_server_that_never_answers_is_a_client_error():
+    with socket.socket() as listener:  # accepts the connection, never answers
+        listener.bind(("127.0.0.1", 0))
+        listener.listen()
+        port = listener.getsockname()[1]
+        with BrakeClient(f"http://127.0.0.1:{port}", retries=2, model="riemann", timeout=0.3) as c:
+            t0 = time.monotonic()
+            with pytest.raises(BrakeClientError, match=r"no answer within 0.3 s \(ReadTimeout\)") as err:
+                c.models()
+    assert err.value.status is None and time.monotonic() - t0 < 2  # not retried: the server had the request
+
+
 def test_models_and_card(brake, bundle):
     assert brake.health() is True
     names = {m["name"] for m in brake.models()}

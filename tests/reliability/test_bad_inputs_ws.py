@@ -117,6 +117,8 @@ CHUNK_CASES = {
     "volts declared µV": ({"units": "uV"}, lambda x: x.tobytes(), 1007, "were volts passed as microvolts"),
     "µV declared mV": ({"units": "mV"}, lambda x: (x * 1e6).tobytes(), 1007, "were microvolts passed as volts"),
     "all channels flat": ({}, lambda x: np.zeros_like(x).tobytes(), 1007, "or are all channels flat"),
+    "one sample of 1e80 V": ({}, lambda x: np.where(np.arange(400) == 350, 1e80, x).tobytes(), 1007,
+                             "chunk: expected samples within ±1 V (beyond any EEG amplifier's range), got 1e+80 V"),
     "JSON text above the limit": ({}, lambda x: " " * (LIMIT + 1), 1009, f"chunk: expected at most {LIMIT} bytes"),
     "binary above the limit": ({}, lambda x: b"\0" * (LIMIT + 480), 1009, f"expected at most {LIMIT} bytes"),
 }
