@@ -19,6 +19,8 @@ from bci_brake.validation import ValidationError
 KEEP_ALIVE_S = 75
 #: Incoming WebSocket messages buffered per connection while its handler is busy.
 WS_MAX_QUEUE = 4
+#: Largest --max-body-mb: a request body is read into memory whole.
+MAX_BODY_MB = 1024.0
 
 
 def is_loopback(host: str) -> bool:
@@ -29,6 +31,22 @@ def is_loopback(host: str) -> bool:
         return ipaddress.ip_address(host.strip("[]")).is_loopback
     except ValueError:
         return False
+
+
+def _check_port_free(host: str, port: int) -> None:
+    """Refuse a port another process listens on, in one line (uvicorn would log it and exit with status 3)."""
+    import socket
+
+    try:
+        family = socket.getaddrinfo(host, port, type=socket.SOCK_STREAM)[0][0]
+    except socket.gaierror as exc:
+        raise ValidationError(f"host: expected an address or a resolvable name, got {host!r} ({exc})") from None
+    with socket.socket(family, socket.SOCK_STREAM) as probe:
+        probe.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)  # as uvicorn binds: TIME_WAIT is no conflict
+        try:
+            probe.bind((host, port))
+        except OSError as exc:
+            raise ValidationError(f"port: expected a free port on {host}, got {port} ({exc.strerror or exc})") from None
 
 
 def serve(
@@ -48,14 +66,19 @@ def serve(
     """Serve the models of a registry over HTTP (REST scoring) and WebSocket (streaming)."""
     if not 0 <= port <= 65535:
         raise ValidationError(f"port: expected 0 to 65535, got {port}")
+    if not max_body_mb <= MAX_BODY_MB:  # NaN and inf too
+        raise ValidationError(f"max_body_mb: expected at most {MAX_BODY_MB:g} MiB, got {max_body_mb!r}")
     if not is_loopback(host) and not api_key and not insecure:
         raise ValidationError(f"host: expected a loopback address without --api-key, got {host} (give --api-key, "
                               "set BCI_BRAKE_API_KEY, or pass --insecure)")
+    _check_port_free(host, port)
     import uvicorn
 
     from api.app import DEFAULT_MAX_CHUNK_BYTES, ENV_API_KEY, ENV_MAX_BODY, ENV_REGISTRY, create_app
 
     max_body_bytes = int(max_body_mb * 1024 * 1024)
+    if registry.exists() and not registry.is_dir():
+        raise ValidationError(f"registry: expected a directory of <name>/<version>/ bundles, got a file {registry}")
     if not registry.is_dir():
         typer.echo(f"warning: registry {registry} does not exist; serving no models (/readyz answers 503)", err=True)
     # WebSocket messages are bounded by the protocol layer too, so a client cannot queue large messages

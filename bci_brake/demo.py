@@ -60,6 +60,9 @@ QUICK = DemoSize(cnn_max_epochs=None, cnn_patience=None, inner_folds=2, report_f
 FULL = DemoSize(cnn_max_epochs=None, cnn_patience=None, inner_folds=None, report_folds=4)
 #: The baseline every report compares with (added by :func:`~bci_brake.evaluation.evaluate` when not given).
 BASELINE = "lda-haufe"
+#: Shortest drives of a new demo cohort (min): the pseudo-online report calibrates on each held-out driver's
+#: first 120 s and needs 20 s of scored trace after them.
+MIN_MINUTES = 3.0
 
 
 def demo_config(pipeline: str, size: DemoSize) -> dict:
@@ -75,6 +78,24 @@ def demo_config(pipeline: str, size: DemoSize) -> dict:
         if size.cnn_patience is not None:
             config["training"]["patience"] = size.cnn_patience
     return config
+
+
+def check_demo(data_dir: Path, subjects: int, minutes: float, seed: int, size: DemoSize) -> None:
+    """Refuse, before any work, a new cohort the demo cannot run on (simulate's ranges, at least
+    :data:`MIN_MINUTES` per driver, enough drivers for the report's subject folds)."""
+    from .sim import is_simulated_dataset
+    from .sim.cohort import check_params
+    from .validation import ValidationError
+
+    if is_simulated_dataset(data_dir):
+        return  # used as it is (ensure_dataset)
+    check_params(subjects, minutes, 200.0, seed, 50.0, 1)
+    if minutes < MIN_MINUTES:
+        raise ValidationError(f"minutes: expected at least {MIN_MINUTES:g} for the demo (its pseudo-online report "
+                              f"calibrates on each held-out driver's first 120 s), got {minutes:g}")
+    if subjects < size.report_folds:
+        raise ValidationError(f"subjects: expected at least {size.report_folds} for the demo's "
+                              f"{size.report_folds} subject folds, got {subjects}")
 
 
 def ensure_dataset(data_dir: Path, subjects: int = 12, minutes: float = 10.0, seed: int = 0) -> Path:
@@ -367,6 +388,7 @@ def run_demo(out_dir: Path = Path("out/demo"), data_dir: Path = Path("data/sim")
         print(f"{k}/7 [{time.perf_counter() - t0:4.0f} s] {what}", flush=True)
 
     out_dir = Path(out_dir)
+    check_demo(Path(data_dir), subjects, minutes, seed, size)
     step(1, "simulated cohort")
     recordings = read_dataset(ensure_dataset(Path(data_dir), subjects=subjects, minutes=minutes, seed=seed))
     held_out = recordings[-1].subject
@@ -435,8 +457,14 @@ def main(argv: list[str] | None = None) -> None:
     # joblib's process pool replaces a worker whose memory grew (the fold data it holds) and warns about it; the
     # folds still run, and the warning would be the only traceback-like text of a newcomer's terminal
     warnings.filterwarnings("ignore", message="A worker stopped while some jobs were given", category=UserWarning)
-    run_demo(args.out, args.data, args.registry, subjects=args.subjects, minutes=args.minutes, seed=args.seed,
-             size=FULL if args.full else QUICK)
+    from .validation import BciBrakeError
+
+    try:
+        run_demo(args.out, args.data, args.registry, subjects=args.subjects, minutes=args.minutes, seed=args.seed,
+                 size=FULL if args.full else QUICK)
+    except BciBrakeError as exc:  # a user mistake: one line, as the CLI prints it
+        print(f"error: {exc}", file=sys.stderr)
+        sys.exit(2)
 
 
 if __name__ == "__main__":

@@ -87,6 +87,8 @@ def check_calibration_seconds(seconds: float, n_times: int, sfreq: float, step_s
     window of `n_times` samples at `sfreq` Hz, else raise :class:`ValidationError` naming the seconds needed
     (for `what`, e.g. a model's key)."""
     need = (n_times - 1) / sfreq + MIN_CALIBRATION_SCORES * step_s
+    if not np.isfinite(seconds):
+        raise ValidationError(f"calibration_s: expected a finite number of seconds, got {seconds!r}")
     if seconds < need:
         raise ValidationError(f"calibration_s: expected at least {need:g} s{f' for {what}' if what else ''} "
                               f"({MIN_CALIBRATION_SCORES} scores every {step_s:g} s after its first "

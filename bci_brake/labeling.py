@@ -57,7 +57,14 @@ import pandas as pd
 from .bundle import ModelCard
 from .detection import step_samples
 from .threads import fixed_blas
-from .validation import DataFormatError, ModelError, ValidationError, check_recording, check_sfreq
+from .validation import (
+    DataFormatError,
+    ModelError,
+    ValidationError,
+    check_positive,
+    check_recording,
+    check_sfreq,
+)
 
 #: Columns of a labels table, in order.
 LABEL_COLUMNS = (
@@ -555,6 +562,7 @@ def label_dataset(
 
     out = Path(out)
     label_format(out)
+    check_positive(tolerance_ms, "tolerance_ms")  # here, before the workers: each would refuse it alone
     if out.is_dir():
         raise ValidationError(f"out: expected a labels file to write, got the directory {out}")
     recordings = list(recordings)

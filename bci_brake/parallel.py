@@ -172,7 +172,7 @@ def _run_dask(fn, tasks, kind, value, threads, connect_timeout_s, shared, done) 
     if kind == "local":
         cluster = distributed.LocalCluster(
             n_workers=value, threads_per_worker=1, processes=True, host="127.0.0.1", dashboard_address=None,
-            silence_logs=40,
+            silence_logs=50,  # a task's error reaches the caller, who reports it in one line; no worker traceback
         )
         address = cluster
     else:

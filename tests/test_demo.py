@@ -87,3 +87,20 @@ def test_demo_says_when_the_dataset_there_is_another_cohort(tmp_path, capsys):
     ensure_dataset(root, subjects=2, minutes=1.0, seed=3)  # used as it is, and said so
     assert "not the 2 × 1 min, seed 3 asked for" in capsys.readouterr().out
     assert sorted(p.name for p in root.glob("sub-*")) == ["sub-01"]
+
+
+@pytest.mark.parametrize(("args", "message"), [
+    (["--subjects", "0"], "error: subjects: expected 1 to 99, got 0"),
+    (["--minutes", "nan"], "error: minutes: expected a finite number, got nan"),
+    (["--minutes", "2"], "error: minutes: expected at least 3 for the demo"),
+    (["--subjects", "2"], "error: subjects: expected at least 3 for the demo's 3 subject folds, got 2"),
+])
+def test_demo_mistakes_are_one_line_before_any_work(tmp_path, capsys, args, message):
+    import bci_brake.demo as demo
+
+    with pytest.raises(SystemExit) as exc:
+        demo.main(["--data", str(tmp_path / "sim"), "--out", str(tmp_path / "out"), *args])
+    assert exc.value.code == 2
+    err = capsys.readouterr().err.strip()
+    assert err.startswith(message) and "\n" not in err
+    assert list(tmp_path.iterdir()) == []

@@ -15,7 +15,14 @@ import numpy as np
 
 from ..detection import step_samples
 from ..threads import fixed_blas
-from ..validation import ModelError, ValidationError, check_recording, check_window_ends, check_windows
+from ..validation import (
+    ModelError,
+    ValidationError,
+    check_positive,
+    check_recording,
+    check_window_ends,
+    check_windows,
+)
 from .card import ModelCard, check_model_name
 
 #: Windows preprocessed at once (bounds memory for large batches; results do not depend on it).
@@ -388,6 +395,7 @@ class ModelBundle:
         cal = self._calibration
         if seconds is None:
             seconds = cal.calibration_s if cal is not None else CALIBRATION_S
+        seconds = check_positive(seconds, "calibration_s")
         if cal is not None:  # refused before the reference changes
             check_calibration_seconds(float(seconds), self.n_times, self.sfreq, cal.step_s, self.key)
         data = check_recording(eeg, len(self.input_ch_names), self.n_times, name=name)

@@ -80,6 +80,8 @@ def main(argv: list[str] | None = None) -> None:
             ctx = getattr(exc, "ctx", None)
             hint = f" (see {ctx.command_path} --help)" if ctx is not None else ""
             message = " ".join(exc.format_message().split())
+            if not message:  # no command given: click printed the help and says nothing itself
+                message = "expected a command, got none"
             typer.echo(f"error: {message}{hint}", err=True)
             sys.exit(exc.exit_code)
         raise

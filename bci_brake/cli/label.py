@@ -44,9 +44,10 @@ def label(
     from ..channels import pick_indices
     from ..io import read_dataset
     from ..labeling import label_dataset, label_format
-    from ..validation import ValidationError, check_output_dir
+    from ..validation import ValidationError, check_output_dir, check_positive
 
     label_format(out)
+    check_positive(tolerance_ms, "tolerance_ms")
     check_output_dir(out.parent, "--out folder")
     # a wrong model or an unreachable server fails before the data are read
     cards = {"--model": _card(model, api_key),

@@ -15,6 +15,15 @@ app.add_typer(models_app, name="models")
 RegistryOption = Annotated[Path, typer.Option(help="Registry folder (REGISTRY/<name>/<version>/).")]
 
 
+def _check_registry(registry: Path) -> None:
+    from ..validation import ValidationError
+
+    if not registry.is_dir():
+        got = "a file" if registry.exists() else "no such folder"
+        raise ValidationError(f"--registry: expected a registry folder (REGISTRY/<name>/<version>/), got {got} "
+                              f"{registry} (bci-brake train --name NAME creates it)")
+
+
 @models_app.command("list")
 def list_(
     registry: RegistryOption = Path("models/registry"),
@@ -24,12 +33,8 @@ def list_(
     import json
 
     from ..bundle import list_models
-    from ..validation import ValidationError
 
-    if not registry.is_dir():
-        got = "a file" if registry.exists() else "no such folder"
-        raise ValidationError(f"--registry: expected a registry folder (REGISTRY/<name>/<version>/), got {got} "
-                              f"{registry} (bci-brake train --name NAME creates it)")
+    _check_registry(registry)
     models = list_models(registry, on_error=lambda msg: typer.echo(f"warning: skipped {msg}", err=True))
     if json_out:
         typer.echo(json.dumps({"models": models}, indent=2))
@@ -57,6 +62,7 @@ def show(
 
     from ..bundle import read_card, registry_identity, resolve
 
+    _check_registry(registry)
     path = resolve(registry, model)
     card = read_card(path, registry_identity(path))
     if json_out:

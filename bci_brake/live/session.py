@@ -66,6 +66,9 @@ from .ledger import LEDGER_COLUMNS, lag_trend_ms_per_min, metrics_text, summariz
 
 #: Name of the intention outlet (``--outlet-name`` changes it, e.g. for several sessions on one machine).
 OUTLET_NAME = "bci-brake-intention"
+#: Longest ring buffer a session may ask for (s of EEG, held in memory twice over: about 180 MB at 200 Hz and
+#: 61 channels).
+MAX_BUFFER_S = 900.0
 #: Quality codes of the intention outlet's third channel.
 QUALITY_CODES = {"ok": 0, "artifact": 1}
 #: Key of the session summary in the scores file's Parquet metadata.
@@ -221,8 +224,12 @@ class LiveSession:
                                       + ("neither" if frames_stream is None and marker_stream is None else
                                          "no --frames-stream" if frames_stream is None else "no --marker-stream"))
         self.step_s = check_positive(step_s, "step_s")
-        if calibration_s < 0:
-            raise ValidationError(f"calibration_s: expected >= 0, got {calibration_s!r}")
+        from ..streaming import MAX_CALIBRATION_S
+
+        if not 0 <= calibration_s <= MAX_CALIBRATION_S:  # NaN too; the span is held in the ring buffer
+            raise ValidationError(f"calibration_s: expected 0 to {MAX_CALIBRATION_S:g} s, got {calibration_s!r}")
+        if not check_positive(buffer_s, "buffer_s") <= MAX_BUFFER_S:
+            raise ValidationError(f"buffer_s: expected at most {MAX_BUFFER_S:g} s (held in memory), got {buffer_s!r}")
         if int(max_lag_steps) < 1:
             raise ValidationError(f"max_lag_steps: expected a positive integer, got {max_lag_steps!r}")
         self.calibration_s = float(calibration_s)

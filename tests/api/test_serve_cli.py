@@ -49,6 +49,20 @@ def test_non_loopback_host_without_key_is_refused(capsys, monkeypatch):
     assert err.count("\n") == 0 and err.startswith("error: host: expected a loopback address")
 
 
+def test_a_port_in_use_is_one_line(capsys, tmp_path):
+    import socket
+
+    with socket.socket() as other:
+        other.bind(("127.0.0.1", 0))
+        other.listen()
+        port = other.getsockname()[1]
+        with pytest.raises(SystemExit) as exited:
+            main(["serve", "--registry", str(tmp_path), "--port", str(port)])
+    assert exited.value.code == 2
+    err = capsys.readouterr().err.strip()
+    assert err == f"error: port: expected a free port on 127.0.0.1, got {port} (Address already in use)"
+
+
 def test_help_lists_the_options(capsys):
     main(["serve", "--help"])
     out = capsys.readouterr().out

@@ -111,7 +111,29 @@ CASES = {
     "models show: path separators": (["models", "show", "../riemann", "--registry", "{reg}"],
                                      "model name: expected letters, digits"),
     "models show: missing registry": (["models", "show", "riemann", "--registry", "{dir}/none"],
-                                      "expected one of the registry's models (none)"),
+                                      "--registry: expected a registry folder (REGISTRY/<name>/<version>/), got no "
+                                      "such folder"),
+    "models: no subcommand": (["models"], "expected a command, got none (see "),
+    # infinite numbers, which the options' bounds let through
+    "train: calibration of inf seconds": (["train", "{sim}", "-p", "lda-haufe", "--out", "{dir}/m",
+                                           "--calibration-s", "inf"],
+                                          "calibration_s: expected a finite number of seconds, got inf"),
+    "label: calibration of inf seconds": (["label", "{sim}", "--model", "{bundle}", "--out", "{dir}/l.parquet",
+                                           "--subjects", "01", "--no-progress", "--n-jobs", "1",
+                                           "--calibration-s", "inf"],
+                                          "calibration_s: expected a positive number, got inf"),
+    "label: negative tolerance": (["label", "{sim}", "--model", "{bundle}", "--out", "{dir}/l.parquet",
+                                   "--tolerance-ms", "-1"], "tolerance_ms: expected a positive number, got -1"),
+    "live: calibration of inf seconds": (["live", "--model", "{bundle}", "--eeg-stream", "x", "--calibration-s",
+                                          "inf"], "calibration_s: expected 0 to 600 s, got inf"),
+    "live: buffer of inf seconds": (["live", "--model", "{bundle}", "--eeg-stream", "x", "--buffer-s", "inf"],
+                                    "buffer_s: expected a positive number, got inf"),
+    "live: buffer of a day": (["live", "--model", "{bundle}", "--eeg-stream", "x", "--buffer-s", "86400"],
+                              "buffer_s: expected at most 900 s (held in memory), got 86400"),
+    "serve: body limit of inf MiB": (["serve", "--registry", "{reg}", "--max-body-mb", "inf"],
+                                     "max_body_mb: expected at most 1024 MiB, got inf"),
+    "serve: registry is a file": (["serve", "--registry", "{file}"],
+                                  "registry: expected a directory of <name>/<version>/ bundles, got a file"),
 }
 
 
