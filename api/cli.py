@@ -38,13 +38,13 @@ def _check_port_free(host: str, port: int) -> None:
     import socket
 
     try:
-        family = socket.getaddrinfo(host, port, type=socket.SOCK_STREAM)[0][0]
+        family, _, _, _, address = socket.getaddrinfo(host, port, type=socket.SOCK_STREAM)[0]
     except socket.gaierror as exc:
         raise ValidationError(f"host: expected an address or a resolvable name, got {host!r} ({exc})") from None
     with socket.socket(family, socket.SOCK_STREAM) as probe:
         probe.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)  # as uvicorn binds: TIME_WAIT is no conflict
         try:
-            probe.bind((host, port))
+            probe.bind(address)  # the resolved address, an IPv6 scope (%eth0) included
         except OSError as exc:
             raise ValidationError(f"port: expected a free port on {host}, got {port} ({exc.strerror or exc})") from None
 

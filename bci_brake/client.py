@@ -134,7 +134,7 @@ class BrakeClient:
         self.model = model or url_model
         self.api_key = api_key
         self.retries = int(retries)
-        self.timeout = float(timeout)
+        self.timeout = timeout
         self.batch_size = int(batch_size)
         if self.batch_size < 1 or self.retries < 0:
             raise ValidationError(f"batch_size: expected >= 1 and retries >= 0, got {batch_size} and {retries}")
@@ -156,8 +156,9 @@ class BrakeClient:
                     ) from None
                 time.sleep(0.1 * 2**attempt)
             except httpx.TimeoutException as exc:  # the server took the request: another try could repeat it
-                raise BrakeClientError(None, f"{self.base_url}: no answer within {self.timeout:g} s ({type(exc).__name__});"
-                                             " pass a longer timeout= for large batches or a busy server") from None
+                waited = f"{self.timeout:g} s" if isinstance(self.timeout, int | float) else "the timeout"
+                raise BrakeClientError(None, f"{self.base_url}: no answer within {waited} ({type(exc).__name__}); "
+                                             "pass a longer timeout= for large batches or a busy server") from None
             except httpx.HTTPError as exc:
                 raise BrakeClientError(None, f"{self.base_url}: request failed ({type(exc).__name__}: {exc})") from None
         if response.status_code >= 400:

@@ -59,8 +59,8 @@ def is_simulated(root) -> bool:
         raise DataFormatError(f"{path}: expected a JSON object (BIDS dataset description), got a "
                               f"{type(desc).__name__}")
     generated = desc.get("GeneratedBy") or []
-    if not isinstance(generated, list):
-        raise DataFormatError(f"{path}: expected GeneratedBy to be a list, got a {type(generated).__name__}")
+    if not isinstance(generated, list):  # BIDS asks for a list; anything else names no simulator
+        return False
     return any(isinstance(g, dict) and str(g.get("Name", "")).strip() == SIMULATOR_NAME for g in generated)
 
 
@@ -74,7 +74,7 @@ def bids_subjects(root) -> list[str]:
 def natural_key(label) -> tuple:
     """Sort key of a BIDS label: numbers by value (run 2 before run 10), then other labels as text."""
     text = "" if label is None else str(label)
-    return (0, int(text), text) if text.isdigit() else (1, 0, text)
+    return (0, int(text), text) if text.isascii() and text.isdigit() else (1, 0, text)
 
 
 def find_bids_recordings(root, subjects=None) -> list:

@@ -70,14 +70,20 @@ def _check_rows(path: Path, sep: str, n_columns: int) -> None:
     go unnoticed."""
     import csv
 
-    with open(path, newline="", encoding="utf-8", errors="replace") as f:
-        rows = csv.reader(f, delimiter=sep)
-        next(rows, None)  # the header, whose width pandas took
-        for number, row in enumerate(rows, start=2):
-            if row and len(row) < n_columns:
-                last = f.read(1) == ""
-                raise DataFormatError(f"{path}: expected {n_columns} fields in every row, got {len(row)} in "
-                                      + ("the last row (truncated file?)" if last else f"line {number}"))
+    limit = csv.field_size_limit(2**31 - 1)  # extra columns may hold long text, as pandas reads it
+    try:
+        with open(path, newline="", encoding="utf-8", errors="replace") as f:
+            rows = csv.reader(f, delimiter=sep)
+            next(rows, None)  # the header, whose width pandas took
+            for number, row in enumerate(rows, start=2):
+                if len(row) < n_columns and any(field.strip() for field in row):  # blank lines pandas skips
+                    last = f.read(1) == ""
+                    raise DataFormatError(f"{path}: expected {n_columns} fields in every row, got {len(row)} in "
+                                          + ("the last row (truncated file?)" if last else f"line {number}"))
+    except csv.Error as exc:
+        raise DataFormatError(f"{path}: cannot read frame log ({exc})") from None
+    finally:
+        csv.field_size_limit(limit)
 
 
 def validate_frames(df: pd.DataFrame, what: str = "frames") -> pd.DataFrame:

@@ -135,7 +135,11 @@ _BV_SAMPLE_BYTES = {"INT_16": 2, "UINT_16": 2, "INT_32": 4, "IEEE_FLOAT_32": 4}
 def _check_marker_file(path: Path) -> None:
     """Raise when a BrainVision header names a marker file that is missing: MNE would read the recording
     without its events (a BIDS reader takes them from events.tsv instead)."""
-    text = path.read_text(encoding="utf-8", errors="replace")
+    raw = path.read_bytes()
+    try:
+        text = raw.decode("utf-8")
+    except UnicodeDecodeError:  # Codepage=ANSI headers (as MNE reads them)
+        text = raw.decode("latin-1")
     marker = re.search(r"^\s*MarkerFile\s*=\s*(.+?)\s*$", text, re.M)
     if marker and not path.with_name(marker.group(1)).is_file():
         raise DataFormatError(f"{path}: marker file {marker.group(1)} not found: expected it beside the header "

@@ -111,6 +111,8 @@ def test_a_server_that_never_answers_is_a_client_error():
             with pytest.raises(BrakeClientError, match=r"no answer within 0.3 s \(ReadTimeout\)") as err:
                 c.models()
     assert err.value.status is None and time.monotonic() - t0 < 2  # not retried: the server had the request
+    for timeout in (None, httpx.Timeout(1.0, read=5.0)):  # what httpx takes, the client takes
+        BrakeClient("http://127.0.0.1:9", model="riemann", timeout=timeout).close()
 
 
 def test_models_and_card(brake, bundle):

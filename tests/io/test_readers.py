@@ -161,6 +161,18 @@ def test_empty_file(tmp_path, name):
         bb.read_recording(tmp_path / name)
 
 
+def test_brainvision_marker_file_named_in_an_ansi_header_is_found(tmp_path):
+    path = _write(cap_raw(), tmp_path, "vhdr")
+    for ext in (".vhdr", ".vmrk", ".eeg"):  # a Latin-1 (Codepage=ANSI) header naming Müller.vmrk
+        (tmp_path / f"rec{ext}").rename(tmp_path / f"Müller{ext}")
+    header = (tmp_path / "Müller.vhdr").read_text(encoding="utf-8").replace("rec.", "Müller.")
+    (tmp_path / "Müller.vhdr").write_bytes(header.replace("Codepage=UTF-8", "Codepage=ANSI").encode("latin-1"))
+    marker = tmp_path / "Müller.vmrk"
+    marker.write_text(marker.read_text(encoding="utf-8").replace("rec.", "Müller."), encoding="utf-8")
+    assert path.name == "rec.vhdr"
+    assert "lead_brake" in set(bb.read_recording(tmp_path / "Müller.vhdr").events.trial_type)
+
+
 def test_brainvision_without_its_marker_file_is_refused(tmp_path):
     path = _write(cap_raw(), tmp_path, "vhdr")
     (tmp_path / "rec.vmrk").unlink()  # the header still names it: read, the recording would have no events
@@ -321,10 +333,17 @@ def test_events_tsv_onset_must_be_a_number(bids_root, tmp_path, onset, shown):
 def test_simulated_flag_needs_generator_name(tmp_path):
     (tmp_path / "dataset_description.json").write_text('{"Name": "x", "GeneratedBy": [{"Name": "other"}]}')
     assert not is_simulated(tmp_path)
-    for text, got in (("[]", "got a list"), ('{"GeneratedBy": "x"}', "expected GeneratedBy to be a list, got a str")):
-        (tmp_path / "dataset_description.json").write_text(text)
-        with pytest.raises(DataFormatError, match=got):
-            is_simulated(tmp_path)
+    (tmp_path / "dataset_description.json").write_text('{"GeneratedBy": {"Name": "lab script"}}')  # not a list
+    assert not is_simulated(tmp_path)  # names no simulator; the dataset still reads
+    (tmp_path / "dataset_description.json").write_text("[]")
+    with pytest.raises(DataFormatError, match="expected a JSON object .*got a list"):
+        is_simulated(tmp_path)
+
+
+def test_bids_labels_sort_by_number_then_as_text():
+    from bci_brake.io.bids import natural_key
+
+    assert sorted(["10", "b", "2", "²", None, "1"], key=natural_key) == [None, "1", "2", "10", "b", "²"]
 
 
 def _bids_runs(root, entities: list[dict]) -> None:

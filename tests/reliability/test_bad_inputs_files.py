@@ -256,6 +256,15 @@ def test_a_frame_log_without_final_newline_is_read(tmp_path):
     assert len(read_frames(tmp_path / "frames.tsv")) == 40
 
 
+def test_long_text_fields_and_blank_lines_are_read(tmp_path):
+    rows = _frames_text(sep=",").splitlines()
+    long_note = '"' + "x" * 200_000 + '"'  # beyond the csv module's default field limit; pandas reads it
+    text = "\n".join([rows[0] + ",note", rows[1] + "," + long_note, "   ", *[r + ",ok" for r in rows[2:]]]) + "\n"
+    (tmp_path / "frames.csv").write_text(text)
+    frames = read_frames(tmp_path / "frames.csv")
+    assert len(frames) == 40 and len(frames["note"].iloc[0]) == 200_000
+
+
 def test_truncated_parquet_frame_log(tmp_path):
     import pandas as pd
 
