@@ -82,6 +82,7 @@ def trace_far_per_min(traces: list[np.ndarray], threshold: float, step_s: float,
     rule : DetectionRule
         How crossings become alarms.
     """
+    traces = _finite_traces(traces)
     minutes = sum(p.size for p in traces) * step_s / 60.0
     peaks = [rule.evidence(p, step_s).max() if np.size(p) else -np.inf for p in traces]
     return _trace_alarms(traces, peaks, threshold, step_s, rule) / minutes if minutes > 0 else 0.0
@@ -107,7 +108,7 @@ def trace_far_threshold(traces: list[np.ndarray], target_per_min: float, step_s:
         Just above one of the trace scores (at the lowest score when even that is within the target): the
         lowest threshold reached walking down from the top before the alarms exceed the target.
     """
-    traces = [np.asarray(p, dtype=float) for p in traces if np.size(p)]
+    traces = [p for p in _finite_traces(traces) if p.size]
     if not traces:
         raise ValidationError("traces: expected scores of normal driving, got none")
     minutes = sum(p.size for p in traces) * step_s / 60.0
@@ -173,11 +174,23 @@ def choose_threshold(y: np.ndarray, p: np.ndarray, rule: dict, normal_step_s: fl
     return far_threshold(y, p, rule["far_per_min"], normal_step_s)
 
 
+def _finite_traces(traces: list) -> list[np.ndarray]:
+    """The traces as float arrays; a NaN would hide its whole trace's alarms (it compares below any threshold)."""
+    traces = [np.asarray(p, dtype=float) for p in traces]
+    for i, p in enumerate(traces):
+        if not np.isfinite(p).all():
+            raise ValidationError(f"traces: expected finite scores, got NaN/Inf in trace {i} (at step "
+                                  f"{int(np.flatnonzero(~np.isfinite(p))[0])}): the model scored a window as NaN")
+    return traces
+
+
 def _check(y, p):
     y = np.asarray(y).astype(int)
     p = np.asarray(p, dtype=float)
     if y.shape != p.shape or y.ndim != 1:
         raise ValidationError(f"y, p: expected two 1-D arrays of equal length, got {y.shape} and {p.shape}")
+    if not np.isfinite(p).all():
+        raise ValidationError(f"p: expected finite scores, got NaN/Inf at {int(np.flatnonzero(~np.isfinite(p))[0])}")
     if not ((y == 0).any() and (y == 1).any()):
         raise ValidationError("y: expected both targets and non-targets to choose a threshold, got one class")
     return y, p

@@ -36,3 +36,17 @@ def test_far_threshold_keeps_the_false_alarm_budget():
     assert choose_threshold(y, p, {"method": "fixed", "value": 0.3}, 0.5) == 0.3
     with pytest.raises(ValidationError, match="expected both targets and non-targets"):
         far_threshold(np.zeros(4, int), np.arange(4.0), 1.0, 0.5)
+
+
+def test_a_nan_score_is_refused_not_counted_as_no_alarm():
+    from bci_brake.training.thresholds import trace_far_per_min, trace_far_threshold, youden_threshold
+
+    # a NaN compares below every threshold: its trace's alarms went uncounted, and the threshold fell to the floor
+    p = np.random.default_rng(0).uniform(0, 1, 1200)
+    p[600] = np.nan
+    with pytest.raises(ValidationError, match=r"traces: expected finite scores, got NaN/Inf in trace 1 \(at step 600"):
+        trace_far_threshold([p[:300], p], 1.0, 0.05)
+    with pytest.raises(ValidationError, match="expected finite scores"):
+        trace_far_per_min([p], 0.5, 0.05)
+    with pytest.raises(ValidationError, match="p: expected finite scores, got NaN/Inf at 600"):
+        youden_threshold((np.arange(p.size) % 2).astype(int), p)
