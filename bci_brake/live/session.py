@@ -304,7 +304,7 @@ class LiveSession:
                           f"{self.outlet_name}-alarms-{name}")  # fmt: skip
         self.alarm_outlet = StreamOutlet(info)
 
-        rows = len(self._picks)
+        rows = self._n_model + self._has_brake
         self._buf = np.full((rows, 2 * self.cap), np.nan)
         self._stamp = np.zeros(self.cap)
         self._arrival = np.zeros(self.cap)
@@ -312,6 +312,7 @@ class LiveSession:
         self._stamp0 = None  # sender stamp of sample 0
         self._last_stamp = None
         self._valid_from = 0  # first sample after the last lost one
+        self._restarts: list[int] = []  # first samples after sender restarts still in the buffer
         self._last_end = -1
         self._calibrated = not self.calibrating
         self._calibration_windows = 0
@@ -358,9 +359,11 @@ class LiveSession:
             raise ValidationError(f"{name}: expected the replay speed of the stream it replaces "
                                   f"({self.speed:g}), got {speed:g}")  # fmt: skip
         self._n_model = len(picks)
-        self._picks = np.array(picks + brake[:1], dtype=np.intp)
-        self._scale = np.r_[scale, np.ones(len(brake[:1]))]
-        self._has_brake = bool(brake)
+        self._picks = np.array(picks, dtype=np.intp)
+        self._scale = scale
+        # the buffer's pedal row is fixed by the first stream; a restarted one without it leaves the row NaN
+        self._has_brake = getattr(self, "_has_brake", bool(brake))
+        self._brake_col = brake[0] if brake else None
         self.speed = speed
         # the label schema's identifiers, as the sender describes its recording
         self.ids = {k: desc_value(sinfo, k) or "" for k in ("subject", "session", "run")}
@@ -471,6 +474,9 @@ class LiveSession:
         jump are scored first: they are whole, and the jump would otherwise end them unscored.
         """
         x = data[:, self._picks] * self._scale
+        if self._has_brake:
+            brake = data[:, self._brake_col] if self._brake_col is not None else np.full(len(data), np.nan)
+            x = np.column_stack([x, brake])
         if self._stamp0 is None:
             self._stamp0 = float(stamps[0])
             late = np.r_[0.0, np.diff(stamps) * self._rate - 1]
@@ -493,7 +499,10 @@ class LiveSession:
             self.counts["restarts"] += int(back.sum())
             steps[back] = 1
             self._valid_from = max(self._valid_from, self._next + int(np.flatnonzero(back)[-1]))
+            self.alarms.interrupt()  # as across lost samples: no run of steps or evidence spans a restart
         target = self._next - 1 + np.cumsum(steps).astype(np.int64)
+        if back.any():  # no window may span it (lost samples are NaN; a restart leaves no trace in the data)
+            self._restarts = [r for r in self._restarts if r > self._next - self.cap] + target[back].tolist()
         if (steps > 1).any():
             lost = steps[steps > 1] - 1
             self.counts["lost_samples"] += int(lost.sum())
@@ -567,15 +576,31 @@ class LiveSession:
                            alarm))
         self.counts["scored"] += 1
 
+    def _calibration_run(self) -> tuple[int, int]:
+        """``[first, stop)``: the longest run of the calibration span without lost samples or a sender restart
+        (the earliest of equal ones)."""
+        lo, hi = max(self._next - self.cap, 0), self.calib_n
+        s = lo % self.cap
+        valid = ~np.isnan(self._buf[0, s : s + hi - lo])  # a lost sample is NaN in every row
+        starts = np.r_[True, valid[1:] != valid[:-1]]
+        for r in self._restarts:
+            if lo < r < hi:
+                starts[r - lo] = True
+        first = np.flatnonzero(starts)
+        stop = np.r_[first[1:], valid.size]
+        runs = [(int(a), int(b)) for a, b in zip(first, stop) if valid[a]] or [(0, 0)]
+        a, b = max(runs, key=lambda r: r[1] - r[0])
+        return lo + a, lo + b
+
     def _calibrate(self) -> None:
-        """Calibrate the bundle to this driver on the contiguous part of the calibration span."""
+        """Calibrate the bundle to this driver on the longest contiguous part of the calibration span."""
         n = self.scorer.n_times
-        first = max(self._valid_from, self._next - self.cap, 0)
-        if self.calib_n - first < n + step_samples(CALIBRATION_STEP_S, self.sfreq):
+        first, stop = self._calibration_run()
+        if stop - first < n + step_samples(CALIBRATION_STEP_S, self.sfreq):
             raise ModelError(f"{self.scorer.key}: expected calibration EEG from the first {self.calibration_s:g} s, "
-                             f"got {(self.calib_n - first) / self.sfreq:.1f} s without lost samples")  # fmt: skip
+                             f"got at most {(stop - first) / self.sfreq:.1f} s without lost samples or a restart")
         s = first % self.cap
-        span = np.ascontiguousarray(self._buf[: self._n_model, s : s + self.calib_n - first])
+        span = np.ascontiguousarray(self._buf[: self._n_model, s : s + stop - first])
         state = self.scorer.bundle.calibrate(span, seconds=span.shape[1] / self.sfreq, name="calibration EEG")
         self._calibration_windows = int((span.shape[1] - n) // step_samples(CALIBRATION_STEP_S, self.sfreq) + 1)
         self._calibrated = True
@@ -646,6 +671,8 @@ class LiveSession:
         if idx.size:
             X = np.stack([self._window(int(e)) for e in end[idx]])
             finite = np.isfinite(X).all(axis=(1, 2))  # windows over lost samples are not scored
+            for r in self._restarts:  # nor those across a sender restart
+                finite &= ~((lo[idx] < r) & (r <= end[idx]))
             scored[idx[~finite]] = False
             idx = idx[finite]
         quality = np.where(~inside, "outside_recording", np.where(~scored, "insufficient_context", "ok")).astype(object)

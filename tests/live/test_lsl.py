@@ -342,17 +342,21 @@ def test_unwritable_outputs_are_refused_before_the_session(live_setup, tmp_path)
             LiveSession(model, "no-such-stream", **kw)
 
 
-def test_recentred_model_calibrates_on_the_first_seconds(live_setup):
-    import copy
-
+@pytest.fixture(scope="module")
+def recentred_model():
     from bci_brake.pipelines.config import load_pipeline_config
     from tests.helpers import erp_windowset
 
-    rec, _, _ = live_setup
     config = copy.deepcopy(load_pipeline_config("riemann-xdawn-ts"))
     config["recentering"] = "unsupervised"
     model = bb.train(erp_windowset(n_subjects=2), pipeline=config, progress=False)  # a subset of the cap
     assert model.needs_reference
+    return model
+
+
+def test_recentred_model_calibrates_on_the_first_seconds(live_setup, recentred_model):
+    rec, _, _ = live_setup
+    model = copy.deepcopy(recentred_model)
     offline = copy.deepcopy(model)
     session, summary, _ = _calibrated_replay(rec, model, "recentre")
     assert summary["calibration"] == "recentering" and summary["calibration_windows"] == 10
@@ -362,6 +366,61 @@ def test_recentred_model_calibrates_on_the_first_seconds(live_setup):
     ends = session.scores()["sample"].to_numpy()
     assert ends.min() == 2009
     np.testing.assert_allclose(session.scores()["p_brake"], _offline(rec, offline, ends), rtol=0, atol=1e-9)
+
+
+def test_a_dropout_late_in_the_calibration_span_calibrates_on_the_eeg_before_it(live_setup, recentred_model):
+    rec, _, _ = live_setup
+    model = copy.deepcopy(recentred_model)
+    player, session, _ = _manual_session(rec, model, "calib-gap", calibration_s=10.0)
+    player.push_eeg(0, 1990)  # 9.95 s of the 10 s span, a 0.1 s dropout, then 10 s more
+    player.push_eeg(2010, 4000)
+    summary = session.run(idle_timeout_s=0.5)
+    player.close()
+    assert summary["calibration"] == "recentering" and summary["calibration_windows"] == 9  # ends 199 … 1799
+    offline = copy.deepcopy(recentred_model)
+    data = rec.eeg_data(model.ch_names)
+    offline.set_reference(np.stack([data[:, e - model.n_times + 1 : e + 1] for e in range(199, 1990, 200)]))
+    ends = session.scores()["sample"].to_numpy()
+    assert ends.min() >= 2010 + model.n_times - 1
+    np.testing.assert_allclose(session.scores()["p_brake"], _offline(rec, offline, ends), rtol=0, atol=1e-9)
+
+
+def _restarted_session(rec, model, tag: str):
+    """A session over 2000 samples, a sender restart (stamps 5 s back), then 2000 more: (session, summary)."""
+    player, session, _ = _manual_session(rec, model, tag)
+    stamps = player.stamp(np.arange(4000) / rec.sfreq)
+    player.eeg.push_chunk(player.data[:2000], stamps[:2000])
+    time.sleep(0.3)
+    player.eeg.push_chunk(player.data[2000:4000], stamps[2000:4000] - 5.0)
+    summary = session.run(idle_timeout_s=0.5)
+    player.close()
+    return session, summary
+
+
+def test_a_sender_restart_interrupts_the_detection_rule(live_setup):
+    rec, model, _ = live_setup
+    always = copy.copy(model)  # every step is above threshold; an alarm takes 3 steps in a row
+    always.card = dataclasses.replace(model.card, threshold=0.0, threshold_rule={
+        **model.card.threshold_rule, "k_consecutive": 3, "refractory_s": 0.0})
+    session, summary = _restarted_session(rec, always, "restart-rule")
+    assert summary["n_restarts"] == 1
+    scores = session.scores()
+    # the windows across the restart are not scored, and the run of steps starts again after it
+    assert scores.loc[scores["alarm"], "sample"].tolist() == [219, 2219]
+
+
+def test_frame_windows_across_a_sender_restart_are_not_scored(live_setup):
+    from bci_brake.alignment import AlignmentFit
+
+    rec, model, _ = live_setup
+    session, _ = _restarted_session(rec, model, "restart-frames")
+    # two frames labelled by hand, on the identity clock
+    session.clock.fit = AlignmentFit(0.0, 0.0, 0.0, 0.0, 3, 3, 3, "triggers")
+    session._pending_frames = [np.array([1, 10.25, 0, 0, 0, 0, 0, 0.0]), np.array([2, 11.5, 0, 0, 0, 0, 0, 0.0])]
+    session._label_frames()
+    labels = session.labels()
+    assert labels["quality"].tolist() == ["insufficient_context", "ok"]  # samples 1851..2050 span the restart
+    assert np.isnan(labels["p_eeg"].iloc[0]) and np.isfinite(labels["p_eeg"].iloc[1])
 
 
 def test_score_calibrated_model_calibrates_to_the_live_driver(live_setup, synthetic_calibrated):
@@ -436,6 +495,45 @@ def test_outlet_that_is_recreated_is_recovered(live_setup):
     assert session._next == 3000, f"expected the samples up to 3000 after the restart, got {session._next}: {result}"
     assert result["n_gaps"] >= 1 and result["n_lost_samples"] >= 400
     ends = session.scores()["sample"].to_numpy()
+    np.testing.assert_allclose(session.scores()["p_brake"], _offline(rec, model, ends), rtol=0, atol=1e-9)
+
+
+def test_a_restarted_sender_with_a_pedal_channel_is_scored_on(live_setup):
+    from mne_lsl.lsl import StreamInfo, StreamOutlet, local_clock
+
+    rec, model, _ = live_setup
+    name = f"{_prefix('pedal')}-eeg"
+    data = rec.eeg_data(model.ch_names)
+
+    def outlet(extra):
+        info = StreamInfo(name, "EEG", len(model.ch_names) + len(extra), rec.sfreq, "float64", name)
+        info.set_channel_names(list(model.ch_names) + extra)
+        info.set_channel_units("volts")
+        return StreamOutlet(info, chunk_size=10)
+
+    first = outlet([])
+    session = LiveSession(model, name, calibration_s=0, max_lag_steps=10**6, outlet_name=f"{name}-i", stall_s=0.2,
+                          log=lambda m: None).open()
+    stop, result = threading.Event(), {}
+    worker = threading.Thread(target=lambda: result.update(session.run(stop=stop)))
+    worker.start()
+    t0 = local_clock()
+    first.push_chunk(np.ascontiguousarray(data[:, :1000].T), t0 + np.arange(1000) / rec.sfreq)
+    time.sleep(0.5)
+    first._del()
+    again = outlet(["brake"])  # the sender restarts, now sending its pedal too
+    assert again.wait_for_consumers(60), "the session did not connect to the restarted sender within 60 s"
+    again.push_chunk(np.ascontiguousarray(np.vstack([data[:, 1400:3000], np.zeros((1, 1600))]).T),
+                     t0 + np.arange(1400, 3000) / rec.sfreq)
+    deadline = time.monotonic() + 30
+    while session._next < 3000 and time.monotonic() < deadline:
+        time.sleep(0.1)
+    stop.set()
+    worker.join(10)
+    again._del()
+    assert session._next == 3000 and result["n_reconnects"] >= 1, result
+    ends = session.scores()["sample"].to_numpy()
+    assert ends.max() >= 2900
     np.testing.assert_allclose(session.scores()["p_brake"], _offline(rec, model, ends), rtol=0, atol=1e-9)
 
 
