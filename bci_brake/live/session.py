@@ -580,6 +580,8 @@ class LiveSession:
         """``[first, stop)``: the longest run of the calibration span without lost samples or a sender restart
         (the earliest of equal ones)."""
         lo, hi = max(self._next - self.cap, 0), self.calib_n
+        if lo >= hi:  # the span has already left the buffer (a gap or backlog longer than its rest)
+            return lo, lo
         s = lo % self.cap
         valid = ~np.isnan(self._buf[0, s : s + hi - lo])  # a lost sample is NaN in every row
         starts = np.r_[True, valid[1:] != valid[:-1]]

@@ -29,7 +29,7 @@ from bci_brake.detection import alarm_times  # noqa: E402
 from bci_brake.labeling import LABEL_COLUMNS, read_labels  # noqa: E402
 from bci_brake.live import LiveSession, OnlineClock, Replayer, read_summary  # noqa: E402
 from bci_brake.live.session import _Alarms  # noqa: E402
-from bci_brake.validation import ChannelError, ValidationError  # noqa: E402
+from bci_brake.validation import ChannelError, ModelError, ValidationError  # noqa: E402
 
 pytestmark = [pytest.mark.integration, pytest.mark.timeout(240)]
 #: Replay pace of the end-to-end tests: 3 minutes of EEG in ~25 s.
@@ -383,6 +383,24 @@ def test_a_dropout_late_in_the_calibration_span_calibrates_on_the_eeg_before_it(
     ends = session.scores()["sample"].to_numpy()
     assert ends.min() >= 2010 + model.n_times - 1
     np.testing.assert_allclose(session.scores()["p_brake"], _offline(rec, offline, ends), rtol=0, atol=1e-9)
+
+
+def test_a_gap_that_outruns_the_calibration_span_is_one_clear_error():
+    import types
+
+    session = object.__new__(LiveSession)  # the buffer alone: 5 s at 200 Hz, a 3 s span, 1 s windows
+    session.cap, session.calib_n, session.sfreq, session.calibration_s = 1000, 600, 200.0, 3.0
+    session._n_model, session._next, session._last_stamp, session._valid_from, session._restarts = 2, 0, None, 0, []
+    session._buf, session._stamp, session._arrival = np.full((2, 2000), np.nan), np.zeros(1000), np.zeros(1000)
+    session.counts = {"restarts": 0, "lost_samples": 0, "gaps": 0}
+    session.alarms = types.SimpleNamespace(interrupt=lambda: None)
+    session.scorer = types.SimpleNamespace(n_times=200, key="m", needs_reference=True, bundle=None)
+    for n, jump in ((500, 0), (900, 1500)):  # 2.5 s of the span, then a 7.5 s dropout: the span left the buffer
+        late = np.r_[jump, np.zeros(n - 1)]
+        session._place(np.ones((n, 2)), np.arange(n, dtype=float), late, 0.5, 0.0)
+    assert session._calibration_run()[1] - session._calibration_run()[0] == 0
+    with pytest.raises(ModelError, match=r"m: expected calibration EEG from the first 3 s, got at most 0.0 s"):
+        session._calibrate()
 
 
 def _restarted_session(rec, model, tag: str):

@@ -39,7 +39,7 @@ def test_far_threshold_keeps_the_false_alarm_budget():
 
 
 def test_a_nan_score_is_refused_not_counted_as_no_alarm():
-    from bci_brake.training.thresholds import trace_far_per_min, trace_far_threshold, youden_threshold
+    from bci_brake.training.thresholds import far_threshold, trace_far_per_min, trace_far_threshold, youden_threshold
 
     # a NaN compares below every threshold: its trace's alarms went uncounted, and the threshold fell to the floor
     p = np.random.default_rng(0).uniform(0, 1, 1200)
@@ -48,5 +48,8 @@ def test_a_nan_score_is_refused_not_counted_as_no_alarm():
         trace_far_threshold([p[:300], p], 1.0, 0.05)
     with pytest.raises(ValidationError, match="expected finite scores"):
         trace_far_per_min([p], 0.5, 0.05)
+    y = (np.arange(p.size) % 2).astype(int)
     with pytest.raises(ValidationError, match="p: expected finite scores, got NaN/Inf at 600"):
-        youden_threshold((np.arange(p.size) % 2).astype(int), p)
+        youden_threshold(y, p)
+    with pytest.raises(ValidationError, match="p: expected finite scores, got NaN/Inf at 600"):
+        far_threshold(y, np.where(np.isnan(p), np.inf, p), 1.0, 0.05)
