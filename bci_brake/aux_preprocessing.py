@@ -192,7 +192,10 @@ class _InputWindows:
         self.ends = check_window_ends(ends, n_times, data.shape[1])
         self.pre, self.n_times = pre, int(n_times)
         self.cw = ContinuousWindows(pre.eeg, data[: pre.n_eeg], self.ends, n_times, n_threads) if pre.n_eeg else None
-        self.aux = np.lib.stride_tricks.sliding_window_view(data[pre.n_eeg :], self.n_times, axis=1)
+        aux = data[pre.n_eeg :]
+        if aux.shape[1] < self.n_times:  # no whole window (and no end to score): nothing to view
+            aux = np.zeros((aux.shape[0], self.n_times))
+        self.aux = np.lib.stride_tricks.sliding_window_view(aux, self.n_times, axis=1)
 
     def __len__(self) -> int:
         return int(self.ends.size)

@@ -148,8 +148,20 @@ def pick_layout(raw, ch_names: Sequence[str], interpolate_missing: bool = False)
         filler = mne.io.RawArray(np.zeros((len(missing), raw.n_times)), info, verbose="error")
         raw.add_channels([filler], force_update_info=True)
         raw.set_montage(standard_montage(), on_missing="ignore", verbose="error")
+        unplaced = [ch["ch_name"] for ch in raw.info["chs"] if not np.isfinite(ch["loc"][:3]).all()]
+        if set(missing) & set(unplaced):
+            raise ChannelError(f"ch_names: expected channels of the standard 10-05 cap to interpolate, got "
+                               f"{', '.join(n for n in missing if n in unplaced)} without a known position")
+        # channels without a position (e.g. EOG typed as EEG) cannot feed the interpolation: extra ones are
+        # dropped, requested ones kept aside as misc meanwhile
+        kept = [n for n in unplaced if n in wanted and raw.get_channel_types(picks=[n])[0] == "eeg"]
+        raw.pick([n for n in raw.ch_names if n not in unplaced or n in wanted])
+        if kept:
+            raw.set_channel_types(dict.fromkeys(kept, "misc"), verbose="error")
         raw.info["bads"] = sorted(set(raw.info["bads"]) | set(missing))
         raw.interpolate_bads(reset_bads=True, verbose="error")
+        if kept:
+            raw.set_channel_types(dict.fromkeys(kept, "eeg"), verbose="error")
     elif missing:
         pick_indices(raw.ch_names, wanted)  # raises with the uniform message
     return raw.reorder_channels(wanted)

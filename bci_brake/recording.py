@@ -88,14 +88,13 @@ class Recording:
         """
         from .channels import pick_indices
 
-        names = self.eeg_names if ch_names is None else list(ch_names)
         raw = self.raw
-        bads = [b for b in raw.info["bads"] if b in names]
-        if bads and interpolate_bads and raw.get_montage() is not None:
-            raw = raw.copy().pick([n for n in raw.ch_names if n in set(names)])
+        names = self.eeg_names if ch_names is None else list(ch_names)
+        present = [raw.ch_names[i] for i in pick_indices(raw.ch_names, names, what=self.key)]  # the file's spelling
+        if interpolate_bads and set(raw.info["bads"]) & set(present) and raw.get_montage() is not None:
+            raw = raw.copy().pick([n for n in raw.ch_names if n in set(present)])
             raw.interpolate_bads(reset_bads=True, verbose="error")
-        idx = pick_indices(raw.ch_names, names, what=self.key)
-        return raw.get_data(picks=idx)
+        return raw.get_data(picks=pick_indices(raw.ch_names, present, what=self.key))
 
     def channel_data(self, ch_names=None, aux_ch_names=()) -> np.ndarray:
         """A model's input rows: EEG (:meth:`eeg_data`, bad channels interpolated) in `ch_names` order, then the

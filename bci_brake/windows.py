@@ -254,7 +254,8 @@ def scored_instants(rec: Recording, spec: WindowSpec) -> tuple[np.ndarray, np.nd
         t_row = a + offs
         if row.y == 1:  # intention, not movement: no target window reaches the movement onset (or the pedal)
             end = row.pedal_s if labels.target_end == "pedal" else row.move_s - labels.movement_margin_s
-            t_row = t_row[t_row <= end + 1e-9]
+            # compared as the samples the windows will end on (events need not lie on the sample grid)
+            t_row = t_row[_end_indices(t_row, rec.sfreq) <= np.floor(end * rec.sfreq + 1e-6)]
         t_parts.append(t_row)
         y_parts.append(np.full(t_row.size, row.y, dtype=np.int64))
     t_trials = np.concatenate(t_parts) if t_parts else np.empty(0)
@@ -413,6 +414,9 @@ def sliding_windows(rec: Recording, spec: WindowSpec, ch_names: Sequence[str] | 
         Brake-intention ground truth (:func:`intention_mask`).
     """
     sl = spec.sliding(step_s)
+    if rec.duration_s < sl.length_s:
+        raise ValidationError(f"{rec.key}: expected a recording of at least {sl.length_s:g} s (context_s + "
+                              f"window_s), got {rec.duration_s:.3g} s")
     t, y = scored_instants(rec, sl)
     n_times = sl.n_times(rec.sfreq)
     step = step_samples(sl.step_s, rec.sfreq)

@@ -107,3 +107,17 @@ def test_pick_layout_interpolates_missing_channel():
     got = out.get_data(picks=["CPz"])[0]
     assert np.corrcoef(got, truth[0])[0, 1] > 0.99
     assert np.max(np.abs(got - truth[0])) < 0.2 * np.max(np.abs(truth[0]))
+
+
+def test_pick_layout_interpolates_beside_unplaced_eeg_channels_and_names_an_unplaced_request():
+    def field(p):
+        return 3 * p[0] - p[1] + 2 * p[2]
+
+    raw, _ = _layout_raw([n for n in EEG_60 if n != "CPz"], field)
+    extra = mne.io.RawArray(np.ones((1, raw.n_times)) * 1e-5, mne.create_info(["HEO"], 100.0, "eeg"),
+                            verbose="error")  # an EOG typed as EEG, no position: it must not feed the splines
+    raw.add_channels([extra], force_update_info=True)
+    out = pick_layout(raw, EEG_60, interpolate_missing=True)
+    assert out.ch_names == list(EEG_60) and np.isfinite(out.get_data()).all()
+    with pytest.raises(ChannelError, match="expected channels of the standard 10-05 cap to interpolate, got PO9x"):
+        pick_layout(raw, [*EEG_60, "PO9x"], interpolate_missing=True)

@@ -196,3 +196,13 @@ def test_continuous_quality_equals_window_quality():
     expected = window_quality(Xp, X)
     assert {"ok", "artifact"} <= set(expected)
     np.testing.assert_array_equal(continuous_quality(Xp, data, ends, 200), expected)
+
+
+def test_an_emg_model_on_a_recording_shorter_than_a_window_scores_nothing():
+    from bci_brake.aux_preprocessing import EMGEnvelope, InputPreprocessor
+
+    eeg = Preprocessor(sfreq=200.0, window_s=0.6).fit()
+    aux = EMGEnvelope(sfreq=200.0, window_s=0.6, model_sfreq=eeg.model_sfreq).fit()
+    data = np.random.default_rng(0).normal(size=(3, 150)) * 1e-5  # 0.75 s: no whole 1 s window
+    for n_eeg in (2, 0):  # EEG + EMG, EMG alone: as the EEG-only path, no windows instead of a numpy error
+        assert len(InputPreprocessor(eeg, aux, n_eeg).continuous(data[-1 - n_eeg :], np.empty(0, int), 200)) == 0

@@ -112,3 +112,40 @@ def test_concatenate_and_subset():
     only_b = both.subset(both.subject == "02")
     np.testing.assert_array_equal(only_b.X, b.X)
     assert sum(both.class_counts().values()) == len(both)
+
+
+def test_bad_channels_are_interpolated_whatever_the_spelling_asked_for():
+    from bci_brake.channels import EEG_60, standard_montage
+
+    rec = make_recording(duration_s=60.0)
+    rec.raw.set_montage(standard_montage(), verbose="error")
+    rec.raw._data[EEG_60.index("T7")] = 0.0  # a flat electrode, marked bad
+    rec.raw.info["bads"] = ["T7"]
+    rows = [extract_windows(rec, ch_names=[t7, cz, "Pz", "C3", "C4", "CP5", "FC5"]).X[:, 0]
+            for t7, cz in (("T7", "Cz"), ("T3", "Cz"), ("t7", "CZ"))]
+    assert rows[0].std() > 0  # interpolated
+    np.testing.assert_array_equal(rows[1], rows[0])
+    np.testing.assert_array_equal(rows[2], rows[0])
+
+
+def test_target_windows_end_before_the_movement_in_samples_off_the_grid():
+    import dataclasses
+
+    rec = make_recording(duration_s=60.0)
+    ev = rec.events  # shift every event 2.7 ms off the 200 Hz grid
+    rec.events = ev.assign(onset=ev["onset"] + 0.0027)
+    for labels in (LabelDefinition(), LabelDefinition(movement_margin_s=0.0), LabelDefinition(target_end="pedal")):
+        spec = dataclasses.replace(WindowSpec(), labels=labels)
+        ws = extract_windows(rec, spec)
+        tr = __import__("bci_brake.events", fromlist=["trials"]).trials(rec.events, labels)
+        targets = tr[tr["y"] == 1]
+        limit = targets["pedal_s"] if labels.target_end == "pedal" else targets["move_s"] - labels.movement_margin_s
+        end_sample = np.round(ws.t[ws.y == 1] * rec.sfreq)
+        nearest = np.searchsorted(targets["stim_s"].to_numpy(), ws.t[ws.y == 1]) - 1
+        assert (end_sample / rec.sfreq <= limit.to_numpy()[nearest] + 1e-9).all()
+
+
+def test_sliding_windows_of_a_recording_shorter_than_a_window_is_one_line():
+    rec = make_recording(duration_s=0.5)
+    with pytest.raises(ValidationError, match=r"sub-01: expected a recording of at least 1 s \(context_s \+ window_s\), got 0.5 s"):
+        sliding_windows(rec, WindowSpec())

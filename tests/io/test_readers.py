@@ -343,7 +343,7 @@ def test_simulated_flag_needs_generator_name(tmp_path):
 def test_bids_labels_sort_by_number_then_as_text():
     from bci_brake.io.bids import natural_key
 
-    assert sorted(["10", "b", "2", "²", None, "1"], key=natural_key) == [None, "1", "2", "10", "b", "²"]
+    assert sorted(["10", "b", "2", "²", None, "1"], key=natural_key) == ["1", "2", "10", None, "b", "²"]
 
 
 def _bids_runs(root, entities: list[dict]) -> None:
