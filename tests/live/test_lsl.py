@@ -488,6 +488,15 @@ def test_stream_that_stops_and_returns(live_setup):
     assert session.scores()["sample"].max() == 1999
 
 
+def _stop_when_received(session, n: int, stop: threading.Event, worker: threading.Thread) -> None:
+    """Wait (30 s at most) until `session` holds `n` samples, then stop its run in `worker`."""
+    deadline = time.monotonic() + 30
+    while session._next < n and time.monotonic() < deadline:
+        time.sleep(0.1)
+    stop.set()
+    worker.join(10)
+
+
 def test_outlet_that_is_recreated_is_recovered(live_setup):
     rec, model, _ = live_setup
     player, session, prefix = _manual_session(rec, model, "recover")
@@ -504,11 +513,7 @@ def test_outlet_that_is_recreated_is_recovered(live_setup):
     # sent once the session listens again (liblsl's recovery or the session's own search; 60 s for loaded machines)
     assert again.eeg.wait_for_consumers(60), "the session did not connect to the recreated outlet within 60 s"
     again.push_eeg(1400, 3000)
-    deadline = time.monotonic() + 30
-    while session._next < 3000 and time.monotonic() < deadline:
-        time.sleep(0.1)
-    stop.set()
-    worker.join(10)
+    _stop_when_received(session, 3000, stop, worker)
     again.close()
     assert session._next == 3000, f"expected the samples up to 3000 after the restart, got {session._next}: {result}"
     assert result["n_gaps"] >= 1 and result["n_lost_samples"] >= 400
@@ -543,11 +548,7 @@ def test_a_restarted_sender_with_a_pedal_channel_is_scored_on(live_setup):
     assert again.wait_for_consumers(60), "the session did not connect to the restarted sender within 60 s"
     again.push_chunk(np.ascontiguousarray(np.vstack([data[:, 1400:3000], np.zeros((1, 1600))]).T),
                      t0 + np.arange(1400, 3000) / rec.sfreq)
-    deadline = time.monotonic() + 30
-    while session._next < 3000 and time.monotonic() < deadline:
-        time.sleep(0.1)
-    stop.set()
-    worker.join(10)
+    _stop_when_received(session, 3000, stop, worker)
     again._del()
     assert session._next == 3000 and result["n_reconnects"] >= 1, result
     ends = session.scores()["sample"].to_numpy()
