@@ -414,7 +414,7 @@ def sliding_windows(rec: Recording, spec: WindowSpec, ch_names: Sequence[str] | 
         Brake-intention ground truth (:func:`intention_mask`).
     """
     sl = spec.sliding(step_s)
-    if rec.duration_s < sl.length_s:
+    if rec.raw.n_times < sl.n_times(rec.sfreq):  # in the samples a window is cut in
         raise ValidationError(f"{rec.key}: expected a recording of at least {sl.length_s:g} s (context_s + "
                               f"window_s), got {rec.duration_s:.3g} s")
     t, y = scored_instants(rec, sl)

@@ -146,6 +146,8 @@ def test_target_windows_end_before_the_movement_in_samples_off_the_grid():
 
 
 def test_sliding_windows_of_a_recording_shorter_than_a_window_is_one_line():
+    spec = WindowSpec(window_s=0.5, context_s=0.4)  # 230.4 samples at 256 Hz: windows of 230
+    assert len(sliding_windows(make_recording(duration_s=230 / 256, sfreq=256.0), spec)[0]) == 1
     rec = make_recording(duration_s=0.5)
     with pytest.raises(ValidationError, match=r"sub-01: expected a recording of at least 1 s \(context_s \+ window_s\), got 0.5 s"):
         sliding_windows(rec, WindowSpec())

@@ -141,7 +141,7 @@ def _check_marker_file(path: Path) -> None:
     except UnicodeDecodeError:  # Codepage=ANSI headers (as MNE reads them)
         text = raw.decode("latin-1")
     marker = re.search(r"^\s*MarkerFile\s*=\s*(.+?)\s*$", text, re.M)
-    if marker and not path.with_name(marker.group(1)).is_file():
+    if marker and not (path.parent / marker.group(1)).is_file():  # as MNE resolves it: relative to the header
         raise DataFormatError(f"{path}: marker file {marker.group(1)} not found: expected it beside the header "
                               "(without it the recording has no events)")
 
@@ -154,7 +154,7 @@ def _check_brainvision_size(path: Path) -> None:
     n_channels = fields.get("NumberOfChannels", "")
     if nbytes is None or not n_channels.isdigit() or "DataFile" not in fields:
         return  # ASCII or unusual header: leave the checks to MNE
-    data = path.with_name(fields["DataFile"])
+    data = path.parent / fields["DataFile"]
     step = int(n_channels) * nbytes
     if data.is_file() and data.stat().st_size % step:
         raise DataFormatError(

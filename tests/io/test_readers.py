@@ -173,6 +173,15 @@ def test_brainvision_marker_file_named_in_an_ansi_header_is_found(tmp_path):
     assert "lead_brake" in set(bb.read_recording(tmp_path / "Müller.vhdr").events.trial_type)
 
 
+def test_brainvision_marker_file_in_a_subfolder_is_found(tmp_path):
+    path = _write(cap_raw(), tmp_path, "vhdr")
+    (tmp_path / "markers").mkdir()
+    (tmp_path / "rec.vmrk").rename(tmp_path / "markers" / "rec.vmrk")  # MNE resolves it relative to the header
+    path.write_text(path.read_text(encoding="utf-8").replace("MarkerFile=rec.vmrk", "MarkerFile=markers/rec.vmrk"),
+                    encoding="utf-8")
+    assert "lead_brake" in set(bb.read_recording(path).events.trial_type)
+
+
 def test_brainvision_without_its_marker_file_is_refused(tmp_path):
     path = _write(cap_raw(), tmp_path, "vhdr")
     (tmp_path / "rec.vmrk").unlink()  # the header still names it: read, the recording would have no events
