@@ -194,13 +194,20 @@ def check_windows(
         )
     if check_units:
         check_volts(X, name)  # first: a unit mix-up is named as one
-    if check_range and max(-lo, hi) > MAX_SAMPLE_VOLTS:
+    if check_range:
+        _check_sample_range(X, lo, hi, name)
+    return np.ascontiguousarray(X)
+
+
+def _check_sample_range(X: np.ndarray, lo: float, hi: float, name: str) -> None:
+    """Refuse windows `X` (n, channels, times) whose smallest and largest samples `lo`, `hi` go beyond
+    ±:data:`MAX_SAMPLE_VOLTS`, naming the first such sample."""
+    if max(-lo, hi) > MAX_SAMPLE_VOLTS:
         bad = np.argwhere(np.abs(X) > MAX_SAMPLE_VOLTS)[0]
         raise ValidationError(
             f"{name}: expected samples within ±{MAX_SAMPLE_VOLTS:g} V (beyond any EEG amplifier's range), got "
             f"{X[tuple(bad)]:.3g} V at window {bad[0]}, channel {bad[1]}, sample {bad[2]}"
         )
-    return np.ascontiguousarray(X)
 
 
 def check_window_stack(X, name: str = "windows", min_samples: int | None = None, dtype=np.float64) -> np.ndarray:
@@ -256,7 +263,8 @@ def check_recording(data, n_channels: int, n_times: int, name: str = "data") -> 
         check_volts(data[:, : n_blocks * n_times].reshape(n_channels, n_blocks, n_times).transpose(1, 0, 2), name)
     else:
         check_volts(data, name)
-    return check_windows(data, n_channels, data.shape[1], name=name, check_units=False)[0]
+    _check_sample_range(data[np.newaxis], data.min(), data.max(), name)  # after the units: a mix-up is named so
+    return data
 
 
 def check_window_ends(ends, n_times: int, n_samples: int) -> np.ndarray:
