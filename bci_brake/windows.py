@@ -414,11 +414,11 @@ def sliding_windows(rec: Recording, spec: WindowSpec, ch_names: Sequence[str] | 
         Brake-intention ground truth (:func:`intention_mask`).
     """
     sl = spec.sliding(step_s)
-    if rec.raw.n_times < sl.n_times(rec.sfreq):  # in the samples a window is cut in
+    n_times = sl.n_times(rec.sfreq)
+    if rec.raw.n_times < n_times:  # in the samples a window is cut in
         raise ValidationError(f"{rec.key}: expected a recording of at least {sl.length_s:g} s (context_s + "
                               f"window_s), got {rec.duration_s:.3g} s")
     t, y = scored_instants(rec, sl)
-    n_times = sl.n_times(rec.sfreq)
     step = step_samples(sl.step_s, rec.sfreq)
     data = rec.channel_data(ch_names, aux_ch_names)
     view = np.lib.stride_tricks.sliding_window_view(data, n_times, axis=1).transpose(1, 0, 2)

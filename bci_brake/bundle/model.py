@@ -397,7 +397,7 @@ class ModelBundle:
             seconds = cal.calibration_s if cal is not None else CALIBRATION_S
         seconds = check_positive(seconds, "calibration_s")
         if cal is not None:  # refused before the reference changes
-            check_calibration_seconds(float(seconds), self.n_times, self.sfreq, cal.step_s, self.key)
+            check_calibration_seconds(seconds, self.n_times, self.sfreq, cal.step_s, self.key)
         data = check_recording(eeg, len(self.input_ch_names), self.n_times, name=name)
         span = data[:, : min(data.shape[1], int(round(seconds * self.sfreq)))]
         before = self.estimator

@@ -132,14 +132,19 @@ def _check_edf_size(path: Path, bytes_per_sample: int) -> None:
 _BV_SAMPLE_BYTES = {"INT_16": 2, "UINT_16": 2, "INT_32": 4, "IEEE_FLOAT_32": 4}
 
 
+def _brainvision_header(path: Path) -> str:
+    """The text of a BrainVision header: UTF-8, else Latin-1 (``Codepage=ANSI``, as MNE reads it)."""
+    raw = path.read_bytes()
+    try:
+        return raw.decode("utf-8")
+    except UnicodeDecodeError:
+        return raw.decode("latin-1")
+
+
 def _check_marker_file(path: Path) -> None:
     """Raise when a BrainVision header names a marker file that is missing: MNE would read the recording
     without its events (a BIDS reader takes them from events.tsv instead)."""
-    raw = path.read_bytes()
-    try:
-        text = raw.decode("utf-8")
-    except UnicodeDecodeError:  # Codepage=ANSI headers (as MNE reads them)
-        text = raw.decode("latin-1")
+    text = _brainvision_header(path)
     marker = re.search(r"^\s*MarkerFile\s*=\s*(.+?)\s*$", text, re.M)
     if marker and not (path.parent / marker.group(1)).is_file():  # as MNE resolves it: relative to the header
         raise DataFormatError(f"{path}: marker file {marker.group(1)} not found: expected it beside the header "
@@ -148,7 +153,7 @@ def _check_marker_file(path: Path) -> None:
 
 def _check_brainvision_size(path: Path) -> None:
     """Raise when the binary data file ends inside a sample (BrainVision headers carry no length)."""
-    text = path.read_text(encoding="utf-8", errors="replace")
+    text = _brainvision_header(path)
     fields = dict(re.findall(r"^\s*(DataFile|NumberOfChannels|BinaryFormat)\s*=\s*(.+?)\s*$", text, re.M))
     nbytes = _BV_SAMPLE_BYTES.get(fields.get("BinaryFormat", "").upper())
     n_channels = fields.get("NumberOfChannels", "")
