@@ -315,6 +315,7 @@ def _summary(cut: _Cut, results: pd.DataFrame, details: dict, configs: dict, set
 
 def _pipelines(pipelines, baseline) -> tuple[list[str], dict, bool]:
     """Validated configs keyed by pipeline name (YAML paths become their ``name``), baseline first if added."""
+    from ..bundle.card import check_model_name
     from ..pipelines.config import load_pipeline_config
 
     if isinstance(pipelines, str):
@@ -324,6 +325,7 @@ def _pipelines(pipelines, baseline) -> tuple[list[str], dict, bool]:
     configs = {}
     for p in dict.fromkeys(pipelines):
         config = load_pipeline_config(p)
+        check_model_name(config["name"])  # each fold's bundle takes it: refused now, not in the first worker
         if config["name"] in configs:
             raise ConfigError(f"pipelines: expected distinct names, got {config['name']!r} twice")
         configs[config["name"]] = config

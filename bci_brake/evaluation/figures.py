@@ -24,6 +24,13 @@ def _figure(width: float = 7.0, height: float = 3.6, ncols: int = 1):
     return fig, axes
 
 
+def _auc_floor(values: np.ndarray) -> float:
+    """Lower y-limit of an AUC axis: 0.3, or a step below the lowest AUC drawn, so that no bar or curve is cut."""
+    values = np.asarray(values, dtype=float)
+    low = np.nanmin(values) if np.isfinite(values).any() else 1.0
+    return 0.3 if low >= 0.35 else max(0.0, float(np.floor((low - 0.05) * 10) / 10))
+
+
 def _subject_bars(table: pd.DataFrame, height: float):
     """A figure of grouped bars, one group per subject (row) and one bar per pipeline (column).
 
@@ -44,14 +51,15 @@ def subject_auc_figure(auc: pd.DataFrame, chance: pd.DataFrame):
     Parameters
     ----------
     auc, chance : DataFrame
-        Subject × pipeline tables (:func:`.results.subject_scores` of ``auc`` and ``chance_auc_95``).
+        Subject × pipeline tables: AUC (:func:`.results.subject_scores`) and each subject's chance level
+        (``chance_auc_95_subjects`` of the summary).
     """
     fig, ax, x = _subject_bars(auc, 3.8)
     level = chance.mean(axis=1).to_numpy(float)
     ax.hlines(level, x - 0.45, x + 0.45, colors="k", linestyles="-", linewidth=1.5,
               label="chance (95th pct. of circularly shifted labels)")
     ax.axhline(0.5, color="0.5", linestyle="--", linewidth=1, label="theoretical chance 0.5")
-    ax.set_ylim(0.3, 1.0)
+    ax.set_ylim(_auc_floor(auc.to_numpy(float)), 1.0)
     ax.set_ylabel("ROC-AUC")
     ax.set_title("Per-subject AUC")
     ax.legend(fontsize=7, ncols=2, loc="lower left")
@@ -101,6 +109,7 @@ def auc_time_figure(details: Mapping[str, Mapping[str, Mapping]], stim_offsets_s
     panels = (("auc_stim", stim_offsets_s, "time from lead-vehicle braking (s)"),
               ("auc_pedal", pedal_offsets_s, "time from pedal press (s)"))
     for ax, (key, offsets, xlabel) in zip(axes, panels):
+        drawn = [np.ones(1)]
         for name, by_subject in details.items():
             curves = np.array([np.asarray(d[key], float) for d in by_subject.values()])
             if not curves.size:
@@ -109,12 +118,13 @@ def auc_time_figure(details: Mapping[str, Mapping[str, Mapping]], stim_offsets_s
                 warnings.simplefilter("ignore", RuntimeWarning)
                 mean, sd = np.nanmean(curves, axis=0), np.nanstd(curves, axis=0)
             (line,) = ax.plot(offsets, mean, label=name)
+            drawn.append(mean)
             ax.fill_between(offsets, mean - sd, mean + sd, color=line.get_color(), alpha=0.15)
         ax.axhline(0.5, color="0.5", linestyle="--", linewidth=1)
         ax.axvline(0.0, color="k", linewidth=0.8)
         ax.set_xlabel(xlabel)
         ax.set_ylabel("AUC vs normal driving")
-        ax.set_ylim(0.3, 1.0)
+        ax.set_ylim(_auc_floor(np.concatenate(drawn)), 1.0)
     axes[0].set_title("Sliding-window AUC (mean ± sd over subjects)")
     axes[0].legend(fontsize=7, loc="upper left")
     return fig

@@ -302,7 +302,8 @@ def write_evaluation_report(out, results: pd.DataFrame, summary: Mapping, detail
     if summary["baseline_added"]:
         notes.append("lda-haufe (the Haufe et al. 2011 LDA baseline) was added to the comparison automatically.")
     auc = subject_scores(results, "auc")
-    chance = subject_scores(results, "chance_auc_95")
+    chance = pd.DataFrame({n: e["chance_auc_95_subjects"] for n, e in summary["pipelines"].items()},
+                          index=auc.index, columns=auc.columns, dtype=float)
     stats = pd.DataFrame(summary["stats"])
     sections = [
         ("Scheme", f"<p>{html.escape(summary['scheme_description'])}</p>"),
@@ -312,7 +313,7 @@ def write_evaluation_report(out, results: pd.DataFrame, summary: Mapping, detail
          "effect sizes Cohen's d_z and matched-pairs rank-biserial r; p_holm adjusts for all pairs. "
          + html.escape(_pairing_text(summary.get("stats_unit", "subject"), "AUC")) + "</p>"
          + (table_html(stats) if len(stats) else "<p>One pipeline: nothing to compare.</p>")),
-        ("Per-subject AUC", table_html(auc.reset_index().rename(columns={"subject": "subject"}))),
+        ("Per-subject AUC", table_html(auc.rename_axis(columns=None).reset_index())),
     ]
     figs = [
         ReportFigure("subject-auc", "Per-subject AUC per pipeline",

@@ -274,7 +274,7 @@ def summarize(results: pd.DataFrame, scheme: EvaluationScheme | str) -> dict:
     several subjects); ``stats_unit`` names the unit.
     """
     scheme = as_scheme(scheme)
-    per_subject = {m: subject_scores(results, m) for m in ("auc", "balanced_accuracy", "chance_auc_95")}
+    per_subject = {m: subject_scores(results, m) for m in ("auc", "balanced_accuracy")}
     pipelines = {}
     for name in per_subject["auc"].columns:
         auc = per_subject["auc"][name]
@@ -283,7 +283,6 @@ def summarize(results: pd.DataFrame, scheme: EvaluationScheme | str) -> dict:
             "n_subjects": int(auc.notna().sum()),
             "auc_mean": _mean(auc), "auc_sd": _sd(auc),
             "balanced_accuracy_mean": _mean(ba), "balanced_accuracy_sd": _sd(ba),
-            "chance_auc_95_mean": _mean(per_subject["chance_auc_95"][name]),
             "chance_auc_theoretical": 0.5,
             "threshold_mean": _mean(results.loc[results["pipeline"] == name, "threshold"]),
             "fit_s_per_fold": _mean(results.loc[results["pipeline"] == name].groupby("fold")["fit_s"].first()),
@@ -318,19 +317,25 @@ def summarize(results: pd.DataFrame, scheme: EvaluationScheme | str) -> dict:
 
 
 def add_chance_of_mean(summary: dict, details: dict, quantile: float = 0.95) -> None:
-    """The chance level of each pipeline's mean AUC over subjects (``chance_auc_95_of_mean``).
+    """Each pipeline's chance levels from the surrogate AUCs (:func:`~.metrics.shifted_aucs`) of its folds.
 
-    A subject's null is the mean over its folds of the folds' surrogate AUCs (:func:`~.metrics.shifted_aucs`),
-    as its AUC is the mean of its folds'; the mean of the subjects' nulls, surrogate by surrogate, is the null
-    of the reported mean. Its `quantile` lies far below the per-subject chance levels' mean
-    (``chance_auc_95_mean``), which suits one subject's AUC, not the mean over subjects.
+    A subject's null is the mean over its folds of the folds' surrogate AUCs, surrogate by surrogate, as its AUC
+    is the mean of its folds' AUCs. Its `quantile` is the subject's chance (``chance_auc_95_subjects``; their mean
+    is ``chance_auc_95_mean``). The mean of the subjects' nulls is the null of the mean AUC over subjects
+    (``chance_auc_95_of_mean``), far narrower. A subject with one fold (cross, online) keeps its fold's chance;
+    under ``within`` a fold's own 95th percentile would overstate the chance of a mean of several folds.
     """
     for name, by_subject in details.items():
         # a fold with one class has no AUC (and an all-NaN null): the subject's AUC averages the others
-        folds = [[v for v in d["null_auc"] if np.isfinite(v).all()] for d in by_subject.values()]
-        nulls = [np.mean(f, axis=0) for f in folds if f]
-        summary["pipelines"][name]["chance_auc_95_of_mean"] = (
-            float(np.quantile(np.mean(nulls, axis=0), quantile)) if nulls else float("nan"))
+        nulls = {s: np.mean(f, axis=0) for s, d in by_subject.items()
+                 if (f := [v for v in d["null_auc"] if np.isfinite(v).all()])}
+        chance = {s: float(np.quantile(v, quantile)) for s, v in nulls.items()}
+        summary["pipelines"][name].update({
+            "chance_auc_95_subjects": chance,
+            "chance_auc_95_mean": _mean(list(chance.values())),
+            "chance_auc_95_of_mean": (float(np.quantile(np.mean(list(nulls.values()), axis=0), quantile))
+                                      if nulls else float("nan")),
+        })
 
 
 def add_pooled_leads(summary: dict, details: dict) -> None:

@@ -509,7 +509,7 @@ def cross_subject_folds(ws: WindowSet, n_folds: int | None = None, scheme: str =
 
     subjects = ws.subjects
     if len(subjects) < 2:
-        raise ValidationError(f"subjects: expected at least 2 for a {scheme}-subject evaluation, got {len(subjects)}")
+        raise ValidationError(f"subjects: expected at least 2 to hold one out ({scheme} scheme), got {len(subjects)}")
     if n_folds is None:
         splitter = LeaveOneGroupOut()
     elif int(n_folds) != n_folds or not 2 <= n_folds <= len(subjects):

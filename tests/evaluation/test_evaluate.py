@@ -116,6 +116,10 @@ def test_cross_outputs_and_baseline(recordings, tmp_path, fake_train):
         assert f"id='{name}'" in html
     assert "lda-haufe (the Haufe et al. 2011 LDA baseline) was added" in html
     assert "bci_brake.evaluation.evaluate(" in html  # the command that produced it
+    assert "<th></th>" not in html  # no blank column left by a pivot's column-index name
+    for name, e in res.summary["pipelines"].items():  # one fold per subject: the subject's chance is its fold's
+        fold_chance = res.results[res.results["pipeline"] == name].set_index("subject")["chance_auc_95"]
+        assert e["chance_auc_95_subjects"] == pytest.approx(fold_chance.to_dict())
 
 
 def test_no_baseline_and_unknown_pipeline(recordings, tmp_path, fake_train):
@@ -126,6 +130,16 @@ def test_no_baseline_and_unknown_pipeline(recordings, tmp_path, fake_train):
         run(recordings, tmp_path, pipelines=["no-such-pipeline"])
     with pytest.raises(ConfigError, match="scheme: expected one of within, cross, online"):
         run(recordings, tmp_path, scheme="sideways")
+
+
+def test_a_pipeline_name_no_model_can_take_is_refused_before_any_fold(recordings, tmp_path, fake_train):
+    from bci_brake.pipelines.config import pipeline_dir
+
+    text = (pipeline_dir() / "lda-haufe.yaml").read_text().replace("name: lda-haufe", "name: my lda", 1)
+    (tmp_path / "mine.yaml").write_text(text)
+    with pytest.raises(ValidationError, match="model name: expected letters, digits"):
+        run(recordings, tmp_path / "out", pipelines=[str(tmp_path / "mine.yaml")])
+    assert not fake_train.calls
 
 
 def test_yaml_pipeline_is_labelled_by_its_name(recordings, tmp_path, fake_train):
@@ -179,6 +193,15 @@ def test_within_scheme_rows_and_gap(recordings, tmp_path, fake_train):
     assert res.summary["settings"]["gap_s"] == pytest.approx(1.0)
     assert res.summary["settings"]["min_train_test_distance_s"] >= 1.0 - 1e-9
     assert "gap of 1 s" in res.summary["scheme_description"]
+    # a subject's AUC is the mean of its 3 blocks, so its chance is that of a mean of 3 surrogate AUCs, not the
+    # mean of the blocks' own 95th percentiles (which overstated it)
+    e = res.summary["pipelines"]["riemann-mdm"]
+    for subject, d in res.details["riemann-mdm"].items():
+        null = np.mean(d["null_auc"], axis=0)
+        assert e["chance_auc_95_subjects"][subject] == pytest.approx(np.quantile(null, 0.95))
+        fold_mean = res.results.loc[res.results["subject"] == subject, "chance_auc_95"].mean()
+        assert e["chance_auc_95_subjects"][subject] < fold_mean
+    assert e["chance_auc_95_mean"] == pytest.approx(np.mean(list(e["chance_auc_95_subjects"].values())))
 
 
 def test_online_scheme_metrics_and_figures(recordings, tmp_path, fake_train):
@@ -351,3 +374,17 @@ def test_online_stored_threshold_metrics_follow_the_cards_detection_rule(recordi
                                               r"model's CUSUM \(cusum_ref 0.1\) was fitted at, got 100 ms"):
         run(recordings, tmp_path / "c", scheme="online", pipelines=[_lda_with_rule(tmp_path, "lda-cusum",
                                                                                    cusum_ref=0.1)], step_s=0.1)
+
+
+def test_auc_figures_draw_every_auc_below_the_usual_floor():
+    from bci_brake.evaluation.figures import auc_time_figure, subject_auc_figure
+
+    auc = pd.DataFrame({"lda-haufe": [0.25, 0.8]}, index=["01", "02"])
+    fig = subject_auc_figure(auc, pd.DataFrame({"lda-haufe": [0.7, 0.7]}, index=auc.index))
+    assert fig.axes[0].get_ylim() == pytest.approx((0.2, 1.0))
+    fig = subject_auc_figure(auc.clip(lower=0.6), pd.DataFrame({"lda-haufe": [0.7, 0.7]}, index=auc.index))
+    assert fig.axes[0].get_ylim() == pytest.approx((0.3, 1.0))
+    offsets = np.array([0.0, 0.5])
+    details = {"lda-haufe": {"01": {"auc_stim": [0.5, 0.12], "auc_pedal": [0.6, 0.7]}}}
+    fig = auc_time_figure(details, offsets, offsets)
+    assert [ax.get_ylim()[0] for ax in fig.axes] == pytest.approx([0.0, 0.3])
