@@ -330,8 +330,8 @@ def label_frames(
         for sc, given in scorers:
             if isinstance(sc, RemoteScorer) and sc is not given:
                 sc.close()
-    i_eeg = _decisions(p_eeg, end, scorer)
-    extra = {} if fused_model is None else {"p_fused": p_fused, "i_fused": _decisions(p_fused, end_fused, fused),
+    i_eeg = _decisions(p_eeg, end, t_eeg, scorer)
+    extra = {} if fused_model is None else {"p_fused": p_fused, "i_fused": _decisions(p_fused, end_fused, t_eeg, fused),
                                             "fused_quality": fused_quality.astype(str), "fused_model": fused.model}
     return pd.DataFrame(
         {
@@ -391,8 +391,9 @@ def _score_frames(recording, scorer, t_eeg: np.ndarray, calibration_s, batch_siz
     return p, quality, end
 
 
-def _decisions(p_eeg: np.ndarray, end: np.ndarray, scorer) -> np.ndarray:
-    """``i_eeg`` per frame: the card's detection evidence ``>= threshold`` (int8, 0 where no score).
+def _decisions(p_eeg: np.ndarray, end: np.ndarray, t_eeg: np.ndarray, scorer) -> np.ndarray:
+    """``i_eeg`` per frame: the card's detection evidence ``>= threshold`` (int8, 0 where no score); `end` are
+    the frames' scored samples, `t_eeg` their EEG times (s).
 
     The evidence accumulates over the scored frames in time order (a frame without a score adds none). This is
     the state a live session reports per step; ``k_consecutive`` and ``refractory_s`` shape *alarms* (events),
@@ -405,7 +406,7 @@ def _decisions(p_eeg: np.ndarray, end: np.ndarray, scorer) -> np.ndarray:
     idx = np.flatnonzero(ok)
     if idx.size:
         idx = idx[np.argsort(end[idx], kind="stable")]
-        step_s = frame_step_s(end[idx], scorer.sfreq)
+        step_s = frame_step_s(t_eeg[idx])
         if idx.size > 1:
             rule.check_step(step_s, fitted_step_s(scorer.card.threshold_rule), name=FRAME_STEP_NAME)
         out[idx] = rule.evidence(p_eeg[idx], step_s) >= scorer.threshold
@@ -416,9 +417,11 @@ def _decisions(p_eeg: np.ndarray, end: np.ndarray, scorer) -> np.ndarray:
 FRAME_STEP_NAME = "frames (the frame log's step)"
 
 
-def frame_step_s(end: np.ndarray, sfreq: float) -> float:
-    """Seconds between frames: the median step of their scored samples `end` (n,), in time order; 0 for one."""
-    return float(np.median(np.diff(end))) / sfreq if end.size > 1 else 0.0
+def frame_step_s(t_eeg: np.ndarray) -> float:
+    """Seconds between frames: the median step of their EEG times `t_eeg` (n,) (s), in time order; 0 for one.
+
+    Times, not scored samples: a 50 ms frame is 12.5 samples at 250 Hz, so the samples step by 12 and 13."""
+    return float(np.median(np.diff(t_eeg))) if t_eeg.size > 1 else 0.0
 
 
 def _i_brake(recording, frames: pd.DataFrame, end: np.ndarray) -> np.ndarray:

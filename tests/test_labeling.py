@@ -168,6 +168,24 @@ def test_refusals(recordings, bundle):
                      alignment=bb.align(rec))  # fmt: skip
 
 
+@pytest.mark.parametrize("sfreq", [200.0, 250.0, 256.0])
+def test_a_cusum_labels_frames_every_50_ms_at_rates_where_50_ms_is_no_whole_sample(sfreq):
+    from types import SimpleNamespace
+
+    from bci_brake.detection import DetectionRule
+    from bci_brake.labeling import _decisions
+
+    rule = {"method": "far", "far_per_min": 1.0, "cusum_ref": 0.3, "step_s": 0.05}
+    scorer = SimpleNamespace(card=SimpleNamespace(threshold_rule=rule), sfreq=sfreq, threshold=0.6)
+    t = 10.0 + 0.05 * np.arange(400)  # at 250 Hz the scored samples step by 12 and 13
+    end = np.floor(t * sfreq + 1e-9).astype(np.int64)
+    p = np.random.default_rng(0).uniform(0.0, 0.7, t.size)
+    expected = DetectionRule(cusum_ref=0.3).evidence(p, 0.05) >= 0.6
+    np.testing.assert_array_equal(_decisions(p, end, t, scorer), expected)
+    with pytest.raises(ValidationError, match="expected scores every 50 ms.*got 100 ms"):
+        _decisions(p[::2], end[::2], t[::2], scorer)
+
+
 # ---------------------------------------------------------------------------------------------------- HTTP
 @pytest.mark.integration
 def test_labels_over_http_equal_in_process(tmp_path, recordings, bundle_dir, labels):

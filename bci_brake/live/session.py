@@ -653,7 +653,7 @@ class LiveSession:
             if len(fr) < 2 and not final and (rule.evidence_s > 0 or rule.cusum_ref > 0):
                 return  # an accumulator needs the frame step: wait for a second frame
             try:
-                self._frame_evidence = self._frame_accumulator(end)
+                self._frame_evidence = self._frame_accumulator(t_eeg)
             except ValidationError as exc:
                 self._labels_refused = exc
                 self._pending_frames = []
@@ -694,15 +694,15 @@ class LiveSession:
                              "i_eeg": i_eeg, "i_brake": (np.nan_to_num(brake) > PEDAL_THRESHOLD).astype(np.int8),
                              "quality": quality.astype(str)})  # fmt: skip
 
-    def _frame_accumulator(self, end: np.ndarray):
-        """The card rule's accumulator over frames whose scored samples are `end` (n,): ``i_eeg`` is its
+    def _frame_accumulator(self, t_eeg: np.ndarray):
+        """The card rule's accumulator over frames at EEG times `t_eeg` (n,) (s): ``i_eeg`` is its
         evidence ``>= threshold``, carried from batch to batch over the scored frames in time order, as
         ``bci-brake label`` decides over a whole log (a CUSUM holds only at the frame step it was fitted at)."""
         from ..detection import fitted_step_s
         from ..labeling import FRAME_STEP_NAME, frame_step_s
 
-        step_s = frame_step_s(np.sort(end), self.sfreq)
-        if end.size > 1:
+        step_s = frame_step_s(np.sort(t_eeg))
+        if t_eeg.size > 1:
             self.alarms.rule.check_step(step_s, fitted_step_s(self.scorer.card.threshold_rule), name=FRAME_STEP_NAME)
         return self.alarms.rule.accumulator(step_s)
 
