@@ -84,6 +84,14 @@ Batch = tuple[int, np.ndarray, np.ndarray]
 FORMAT_VERSION = 1
 
 
+def check_uncalibrated(card: ModelCard, name: str) -> None:
+    """Refuse scoring a new driver without calibration with a re-centred model (``recentering: unsupervised``):
+    it re-centres every driver to its own first seconds and keeps no training reference to fall back on."""
+    if card.recentering_method == "unsupervised":
+        raise ValidationError(f"{name}: expected calibration seconds for {card.name}, which re-centres to each "
+                              "driver's own first seconds of EEG, got none (no calibration)")
+
+
 # ------------------------------------------------------------------------------------------------- scorers
 class LocalScorer:
     """Scores windows of one recording in process, through :meth:`ModelBundle.iter_score_continuous`.
@@ -114,8 +122,9 @@ class LocalScorer:
 
     def calibrate(self, data: np.ndarray, seconds: float | None, name: str = "data"):
         """Calibrate to the driver of `data` (see :meth:`ModelBundle.calibrate`); ``seconds=0``: the training
-        drivers' statistics."""
+        drivers' statistics (refused for a re-centred model, which has no reference but the driver's own)."""
         if seconds == 0:
+            check_uncalibrated(self.card, "calibration_s")
             self.bundle.driver = None
             return None
         return self.bundle.calibrate(data, seconds=seconds, name=name)

@@ -186,6 +186,22 @@ def test_a_cusum_labels_frames_every_50_ms_at_rates_where_50_ms_is_no_whole_samp
         _decisions(p[::2], end[::2], t[::2], scorer)
 
 
+def test_no_calibration_is_refused_for_a_recentred_model_before_the_data_are_read(tmp_path, recordings, bundle):
+    import copy
+    import dataclasses
+
+    recentred = copy.deepcopy(bundle)
+    recentred.card = dataclasses.replace(bundle.card, recentering={"method": "unsupervised"})
+    with pytest.raises(ValidationError, match="calibration_s: expected calibration seconds for .* re-centres"):
+        label_frames(recordings[0], recentred, alignment=bb.align(recordings[0]), calibration_s=0.0)
+    folder = recentred.save(tmp_path / "recentred")
+    p = _cli("label", tmp_path / "no-such-data", "--model", folder, "--out", tmp_path / "x.parquet",
+             "--no-calibration", "--no-progress")
+    assert p.wait(120) == 2
+    err = p.stderr.read().strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("error: --no-calibration: expected calibration seconds"), err
+
+
 # ---------------------------------------------------------------------------------------------------- HTTP
 @pytest.mark.integration
 def test_labels_over_http_equal_in_process(tmp_path, recordings, bundle_dir, labels):

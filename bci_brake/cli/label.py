@@ -43,7 +43,7 @@ def label(
     """
     from ..channels import pick_indices
     from ..io import read_dataset
-    from ..labeling import label_dataset, label_format
+    from ..labeling import check_uncalibrated, label_dataset, label_format
     from ..validation import ValidationError, check_output_dir, check_positive
 
     label_format(out)
@@ -52,6 +52,9 @@ def label(
     # a wrong model or an unreachable server fails before the data are read
     cards = {"--model": _card(model, api_key),
              "--fused-model": None if fused_model is None else _card(fused_model, api_key)}
+    if no_calibration:
+        for card in filter(None, cards.values()):
+            check_uncalibrated(card, "--no-calibration")
     if cards["--model"] is not None and cards["--model"].aux_ch_names:
         raise ValidationError(f"--model: expected an EEG-only model for p_eeg, got {model} which reads "
                               f"{', '.join(cards['--model'].aux_ch_names)}; pass it as --fused-model")
