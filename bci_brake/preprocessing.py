@@ -423,7 +423,8 @@ def window_quality(
     quality : ndarray of str, shape (n_windows,)
         ``"ok"`` or ``"artifact"``. Windows are reported, never dropped.
     """
-    return _quality(Xp, X_raw.std(axis=-1), ptp_limit_v, flat_std_v)
+    # in float64: a float32 std of a flat channel at a DC level of 0.3 V or more rounds above the flat limit
+    return _quality(Xp, X_raw.std(axis=-1, dtype=np.float64), ptp_limit_v, flat_std_v)
 
 
 def continuous_quality(

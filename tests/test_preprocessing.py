@@ -163,6 +163,9 @@ def test_window_quality_flags_artifacts_and_flat_channels():
     Xp = pre.transform(raw)
     Xp[2, 0, 10] += 500e-6  # a spike beyond the peak-to-peak limit
     assert window_quality(Xp, raw).tolist() == ["ok", "artifact", "artifact"]
+    raw32 = raw.astype(np.float32)
+    raw32[0, 1] = np.float32(0.4)  # flat at a 0.4 V DC level: a float32 std rounds to 6e-8, above the limit
+    assert window_quality(Xp, raw32).tolist() == ["artifact", "artifact", "artifact"]
 
 
 def test_sklearn_conventions():

@@ -136,6 +136,9 @@ class ModelCard:
         values = {k: _checked(v, _HINTS[k], k, name) for k, v in d.items()}
         if values["version"] < 1:
             raise ModelError(f"{name}: expected version as a positive integer, got {values['version']}")
+        if not NAME_PATTERN.match(values["name"]):  # as the name setter: it goes into keys, labels and paths
+            raise ModelError(f"{name}: expected name as a model name (letters, digits, '.', '_' or '-', starting "
+                             f"with a letter or digit, at most 64), got {values['name']!r}")
         if not isinstance(values["pipeline"].get("name"), str):
             raise ModelError(f"{name}: expected pipeline as a configuration with a name, got "
                              f"{_shown(values['pipeline'])}")

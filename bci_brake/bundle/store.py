@@ -98,7 +98,22 @@ def build_card_preprocessor(card: ModelCard):
     an :class:`~bci_brake.aux_preprocessing.InputPreprocessor` with the aux block for models with aux channels."""
     from ..preprocessing import Preprocessor
 
-    eeg = Preprocessor(**card.preprocessing["params"]).fit()
+    params = card.preprocessing.get("params")
+    keys = sorted(Preprocessor().get_params())
+    if not isinstance(params, dict) or (missing := [k for k in keys if k not in params]):
+        got = f"none of {', '.join(missing)}" if isinstance(params, dict) else type(params).__name__
+        raise ModelError(f"{CARD}: preprocessing.params: expected the keys {', '.join(keys)}, got {got}")
+    try:
+        eeg = Preprocessor(**params).fit()
+    except (TypeError, ValueError) as exc:  # e.g. an order given as text
+        raise ModelError(f"{CARD}: preprocessing.params: expected a filter that can be built, got {exc}") from None
+    # the card's own rates and lengths say what windows the model takes: the filter must make those
+    made = {"sfreq": eeg.sfreq, "window_s": eeg.window_s, "model_sfreq": eeg.model_sfreq_}
+    for key, value in made.items():
+        want = getattr(card, key)
+        if want is not None and not np.isclose(value, want):
+            raise ModelError(f"{CARD}: preprocessing.params: expected {key} {want:g} (the card's {key}), "
+                             f"got a filter with {key} {value:g}")
     if not card.aux_ch_names:
         return eeg
     from ..aux_preprocessing import EMGEnvelope, InputPreprocessor
@@ -349,13 +364,13 @@ def save_to_registry(bundle: ModelBundle, registry, name: str | None = None) -> 
     registry = Path(registry)
     name = check_model_name(name or bundle.name)
     (registry / name).mkdir(parents=True, exist_ok=True)
+    version = next_version(registry, name)
     while True:
-        version = next_version(registry, name)
         try:
             os.mkdir(registry / name / str(version))
             break
-        except FileExistsError:
-            continue
+        except FileExistsError:  # another save took it, or a file (no bundle) holds the name: try the next
+            version = max(version + 1, next_version(registry, name))
     card = bundle.card
     bundle.name, bundle.version = name, version
     try:

@@ -88,6 +88,7 @@ def test_card_of_an_older_version_loads_with_the_defaults(model, saved):
     (lambda d: d.update(sfreq="200"), "card: expected sfreq as a number, got str '200'"),
     (lambda d: d.update(version=True), "card: expected version as an integer, got bool True"),
     (lambda d: d.update(version=0), "card: expected version as a positive integer, got 0"),
+    (lambda d: d.update(name="../up"), "card: expected name as a model name .*, got '../up'"),
     (lambda d: d.update(ch_names=["Fz", 3]), "card: expected ch_names as a list of strings"),
     (lambda d: d.update(files=["model.skops"]), "card: expected files as an object of strings, got list"),
     (lambda d: d.update(n_windows={"0": "many"}), "card: expected n_windows as an object of integers"),
@@ -113,6 +114,21 @@ def test_bad_cards_name_the_key(saved, edit, message):
     (saved / CARD).write_text(json.dumps(d))
     with pytest.raises(ModelError, match=rf"{CARD}: .*\(corrupt card\)"):  # the file's path, once, and why
         read_card(saved)
+
+
+@pytest.mark.parametrize("edit, message", [
+    (lambda p: p.update(sfreq=250.0), "expected sfreq 200 .the card's sfreq., got a filter with sfreq 250"),
+    (lambda p: p.update(window_s=0.8), "expected window_s 0.6 .the card's window_s., got a filter with window_s 0.8"),
+    (lambda p: p.update(model_sfreq=50.0), "expected model_sfreq 100 .the card's model_sfreq., got a filter with"),
+    (lambda p: p.clear(), "expected the keys .*, got none of"),
+    (lambda p: p.update(order="4"), "expected a filter that can be built, got"),
+])
+def test_a_card_whose_filter_makes_other_windows_is_refused_at_load(saved, edit, message):
+    d = _card(saved)
+    edit(d["preprocessing"]["params"])
+    (saved / CARD).write_text(json.dumps(d))
+    with pytest.raises(ModelError, match=rf"{CARD}: preprocessing.params: {message}"):
+        bb.load_model(saved)
 
 
 def test_a_servers_card_may_carry_keys_of_a_later_version(saved):

@@ -219,6 +219,10 @@ def test_registry_versions_resolve_and_listing(bundles, tmp_path):
         resolve(reg, "nope")
     (reg / "riemann" / "3").mkdir()  # a reserved or half-written version without a card is not served
     assert registry_versions(reg, "riemann") == [1, 2] and next_version(reg, "riemann") == 4
+    (reg / "riemann" / "4").write_text("not a bundle")  # a file holding the next version's name is passed over
+    (reg / "riemann" / "5").symlink_to(tmp_path / "nowhere")
+    assert save_to_registry(bundles["lda-haufe"], reg, "riemann") == reg / "riemann" / "6"
+    shutil.rmtree(reg / "riemann" / "6")
     listing = list_models(reg)
     assert [m["model"] for m in listing] == ["haufe@1", "riemann@1", "riemann@2"]
     assert listing[1]["pipeline"] == "riemann-xdawn-ts" and listing[1]["path"] == str(p1)
