@@ -315,22 +315,22 @@ def check_volts(X: np.ndarray, name: str = "windows") -> None:
     check_swings(window_swings(X), name)
 
 
-def check_swings(swings: np.ndarray, name: str = "windows") -> None:
+def check_swings(swings: np.ndarray, name: str = "windows", max_swing: float = MAX_ABS_VOLTS) -> None:
     """The µV/V check on the per-window swings (:func:`window_swings`) of a batch, a recording or a stream so far.
 
     A unit mix-up scales every window alike, by 10^±3 or 10^±6; an electrode pop or a lost contact swings a few
     windows by tens of mV. So "too large" reads the lower median of the swings: one window decides alone, and
     artifacts in fewer than half of the windows do not refuse the rest (the quality flags mark them). "Too
     small" reads the largest swing: flat windows (a dropout, an amplifier connected late) beside real EEG are
-    no unit mix-up.
+    no unit mix-up. `max_swing` (V) is the "too large" limit.
     """
     swings = np.asarray(swings, dtype=float).ravel()
     if not swings.size:
         return
     swing = float(np.quantile(swings, 0.5, method="lower"))
-    if swing > MAX_ABS_VOLTS:
+    if swing > max_swing:
         raise ValidationError(
-            f"{name}: expected volts (a typical window's peak-to-peak <= {MAX_ABS_VOLTS:g} V per channel), got "
+            f"{name}: expected volts (a typical window's peak-to-peak <= {max_swing:g} V per channel), got "
             f"{swing:.3g}; were microvolts passed as volts?"
         )
     swing = float(swings.max())
@@ -343,8 +343,13 @@ def check_swings(swings: np.ndarray, name: str = "windows") -> None:
 
 class StreamVoltsCheck:
     """The µV/V check of a stream scored one window at a time: each window is judged with the stream's recent
-    windows (:func:`check_swings` over the last `n_recent` swings), so an electrode pop in the middle of a
-    session does not end it, while a unit mix-up is refused at the first window.
+    windows (:func:`check_swings` over the last `n_recent` swings), so an electrode pop does not end a session,
+    while a unit mix-up is refused within its first second.
+
+    Exactly flat windows (a dropout, an amplifier not yet on) say nothing about units and are not remembered,
+    so a long dropout cannot leave only flat windows in the memory; a stream of nothing but flat windows is
+    refused as all flat. Until `n_judge` windows have come, a pop in one of them would look like a 10^3 mix-up,
+    so "too large" is then judged at :data:`MAX_SAMPLE_VOLTS` (a 10^6 mix-up) only.
 
     Parameters
     ----------
@@ -352,19 +357,29 @@ class StreamVoltsCheck:
         What the samples are, for the messages.
     n_recent : int
         Windows remembered.
+    n_judge : int
+        Windows after which "too large" is judged at :data:`MAX_ABS_VOLTS` (20: 1 s of 50 ms steps).
     """
 
-    def __init__(self, name: str = "chunk", n_recent: int = 256):
+    def __init__(self, name: str = "chunk", n_recent: int = 256, n_judge: int = 20):
         from collections import deque
 
         self.name = name
+        self.n_judge = int(n_judge)
+        self.n_seen = 0
         self.recent: deque[float] = deque(maxlen=int(n_recent))
 
     def check(self, X: np.ndarray) -> None:
         """Take the windows `X` (n_windows, n_channels, n_times) or (n_channels, n_times), volts; raise
         :class:`ValidationError` when the stream's typical window shows a unit mix-up."""
-        self.recent.extend(window_swings(X).tolist())
-        check_swings(np.fromiter(self.recent, float), self.name)
+        swings = window_swings(X)
+        self.n_seen += swings.size
+        self.recent.extend(swings[swings > 0].tolist())
+        if not self.recent:
+            check_swings(swings, self.name)  # nothing but flat windows so far: all channels flat
+            return
+        max_swing = MAX_ABS_VOLTS if self.n_seen >= self.n_judge else MAX_SAMPLE_VOLTS
+        check_swings(np.fromiter(self.recent, float), self.name, max_swing)
 
 
 def parse_list(value: str | Sequence[str] | None, name: str) -> list[str] | None:

@@ -192,7 +192,7 @@ def test_an_electrode_pop_leaves_the_units_check_to_the_typical_window():
 
 def test_a_stream_judges_units_on_its_recent_windows():
     rng = np.random.default_rng(1)
-    check = StreamVoltsCheck("chunk", n_recent=8)
+    check = StreamVoltsCheck("chunk", n_recent=8, n_judge=4)
     for _ in range(5):
         check.check(rng.normal(0, 10e-6, (4, 50)))
     pop = rng.normal(0, 10e-6, (4, 50))
@@ -204,3 +204,21 @@ def test_a_stream_judges_units_on_its_recent_windows():
             check.check(pop)
     with pytest.raises(ValidationError, match="chunk: expected volts"):
         StreamVoltsCheck("chunk").check(rng.normal(0, 10, (4, 50)))  # µV as volts: refused at the first window
+    first = StreamVoltsCheck("chunk")
+    first.check(pop)  # a pop in the very first window is no 10^3 mix-up yet
+    with pytest.raises(ValidationError, match="chunk: expected volts"):
+        for _ in range(first.n_judge):  # but a second of such windows is
+            first.check(pop)
+
+
+def test_flat_windows_say_nothing_about_a_streams_units():
+    rng = np.random.default_rng(2)
+    check = StreamVoltsCheck("chunk", n_recent=8)
+    check.check(rng.normal(0, 10e-6, (4, 50)))
+    for _ in range(3 * 8):  # a dropout longer than the memory: only the EEG before it is remembered
+        check.check(np.zeros((4, 50)))
+    check.check(rng.normal(0, 10e-6, (4, 50)))
+    with pytest.raises(ValidationError, match="or are all channels flat"):
+        StreamVoltsCheck("chunk").check(np.zeros((4, 50)))  # nothing but flat windows
+    with pytest.raises(ValidationError, match="were volts passed as microvolts"):
+        StreamVoltsCheck("chunk").check(rng.normal(0, 10e-12, (4, 50)))
