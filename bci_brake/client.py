@@ -297,11 +297,23 @@ class BrakeClient:
             start["step_s"] = float(step_s)
         if calibration_s is not None:
             start["calibration_s"] = float(calibration_s)
-        return StreamConnection(url, start, self.api_key)
+        return StreamConnection(url, start, self.api_key, timeout=self.timeout, retries=self.retries)
 
 
 class StreamConnection:
     """One streaming session: :meth:`send` a chunk, get the scores it completed.
+
+    Parameters
+    ----------
+    url : str
+        ``ws://`` or ``wss://`` URL of the model's stream.
+    start : dict
+        The start message (sfreq, ch_names, units, dtype, optional step_s and calibration_s).
+    api_key : str, optional
+    timeout : float or httpx.Timeout, optional
+        Seconds to wait for the connection and for each reply the stream owes (None: no limit).
+    retries : int
+        Extra connection attempts after a refused connection (exponential back-off from 0.1 s).
 
     Attributes
     ----------
@@ -311,18 +323,28 @@ class StreamConnection:
         The server's ``{"type": "calibrated", "seconds", "center", "scale"}`` once the calibration span is in.
     """
 
-    def __init__(self, url: str, start: dict, api_key: str | None):
+    def __init__(self, url: str, start: dict, api_key: str | None, timeout=10.0, retries: int = 0):
         from websockets.exceptions import InvalidStatus
         from websockets.sync.client import connect
 
         headers = {"Authorization": f"Bearer {api_key}"} if api_key else None
-        try:
-            self._ws = connect(url, additional_headers=headers, max_size=None)
-        except InvalidStatus as exc:
-            message, field = _detail(exc.response.body or b"", exc.response.reason_phrase)
-            raise BrakeClientError(exc.response.status_code, message, field) from None
-        except OSError as exc:
-            raise BrakeClientError(None, f"{url}: could not connect ({exc})") from None
+        self._url = url
+        # the client's timeout (a number, or an httpx.Timeout: its read timeout) bounds every wait for a reply
+        self._timeout = getattr(timeout, "read", timeout)
+        for attempt in range(int(retries) + 1):
+            try:
+                self._ws = connect(url, additional_headers=headers, max_size=None, open_timeout=self._timeout)
+                break
+            except InvalidStatus as exc:
+                message, field = _detail(exc.response.body or b"", exc.response.reason_phrase)
+                raise BrakeClientError(exc.response.status_code, message, field) from None
+            except TimeoutError:  # the server took the connection and did not answer: another try would wait again
+                raise BrakeClientError(None, f"{url}: no answer to the connection within {self._timeout:g} s") from None
+            except OSError as exc:
+                if attempt == int(retries):
+                    raise BrakeClientError(None, f"{url}: could not connect after {attempt + 1} attempts ({exc})") \
+                        from None
+                time.sleep(0.1 * 2**attempt)
         self._dtype = np.dtype(start["dtype"])
         self._n_rows = len(start["ch_names"])
         self._early: list[dict] = []  # messages read while looking for an error, in arrival order
@@ -338,16 +360,22 @@ class StreamConnection:
         self.calibration = None
 
     def _receive(self, timeout: float | None = None) -> dict:
-        """The next server message; an error message or a closed connection raises :class:`BrakeClientError`
-        (with the server's detail when it sent one before closing)."""
+        """The next server message; an error message, a closed connection or no message within the client's
+        timeout raises :class:`BrakeClientError` (with the server's detail when it sent one before closing). An
+        explicit `timeout` raises TimeoutError instead."""
         from websockets.exceptions import ConnectionClosed
 
         if self._early:
             return self._early.pop(0)
         try:
-            message = orjson.loads(self._ws.recv(timeout=timeout))
+            message = orjson.loads(self._ws.recv(timeout=self._timeout if timeout is None else timeout))
         except ConnectionClosed as exc:
             raise self._closed(exc) from None
+        except TimeoutError:
+            if timeout is not None:
+                raise
+            raise BrakeClientError(None, f"{self._url}: no answer within {self._timeout:g} s; pass a longer "
+                                         "timeout= for a busy server") from None
         if message.get("type") == "error":
             raise BrakeClientError(self._close_code(), message.get("detail", "stream error"), message.get("field"))
         return message

@@ -115,6 +115,35 @@ def test_a_server_that_never_answers_is_a_client_error():
         BrakeClient("http://127.0.0.1:9", model="riemann", timeout=timeout).close()
 
 
+def test_a_stream_follows_the_clients_retries_and_timeout():
+    import threading
+
+    from websockets.sync.server import serve
+
+    port = free_port()  # nothing listens there
+    with BrakeClient(f"http://127.0.0.1:{port}", retries=2, model="riemann", timeout=2) as c:
+        t0 = time.monotonic()
+        with pytest.raises(BrakeClientError, match="could not connect after 3 attempts"):
+            c.stream(sfreq=200.0, ch_names=["Cz"])
+    assert time.monotonic() - t0 >= 0.3  # back-off 0.1 s + 0.2 s
+    with socket.socket() as listener:  # takes the connection, never opens the WebSocket
+        listener.bind(("127.0.0.1", 0))
+        listener.listen()
+        with BrakeClient(f"http://127.0.0.1:{listener.getsockname()[1]}", model="riemann", timeout=0.3) as c:
+            with pytest.raises(BrakeClientError, match="no answer to the connection within 0.3 s"):
+                c.stream(sfreq=200.0, ch_names=["Cz"])
+    with serve(lambda ws: ws.recv() and time.sleep(3), "127.0.0.1", 0) as server:  # takes the start, never answers
+        thread = threading.Thread(target=server.serve_forever, daemon=True)
+        thread.start()
+        with BrakeClient(f"http://127.0.0.1:{server.socket.getsockname()[1]}", model="riemann", timeout=0.3) as c:
+            t0 = time.monotonic()
+            with pytest.raises(BrakeClientError, match=r"no answer within 0.3 s") as err:
+                c.stream(sfreq=200.0, ch_names=["Cz"])
+        assert err.value.status is None and time.monotonic() - t0 < 2
+        server.shutdown()
+    thread.join(10)
+
+
 def test_models_and_card(brake, bundle):
     assert brake.health() is True
     names = {m["name"] for m in brake.models()}
