@@ -34,6 +34,11 @@ class ValidationError(BciBrakeError, ValueError):
     """Input has the wrong shape, type, value or units."""
 
 
+class TooFewTargetsError(ValidationError):
+    """A step's own cross-validation left one class (too few targets for its folds); a training fold it
+    happens in is skipped like a fold with one class."""
+
+
 class ChannelError(ValidationError):
     """Channels are missing, duplicated or unknown."""
 

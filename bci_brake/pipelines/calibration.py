@@ -20,6 +20,7 @@ from sklearn.utils.multiclass import check_classification_targets
 from sklearn.utils.validation import check_is_fitted, validate_data
 
 from ..log_odds import logit
+from ..validation import TooFewTargetsError
 from .splits import fit_estimator, inner_splits, predict_positive
 
 _EPS = 1e-9
@@ -151,7 +152,8 @@ class PlattCalibratedClassifier(ClassifierMixin, BaseEstimator):
             oof[test] = predict_positive(est, X[test], groups=None if groups is None else g[test])
         ok = ~np.isnan(oof)
         if np.unique(y01[ok]).size < 2:
-            raise ValueError("y: expected both classes among the out-of-fold predictions, got one")
+            raise TooFewTargetsError("windows: expected both classes among the out-of-fold scores the Platt "
+                                     "calibration fits on, got one; more emergencies (or recordings) are needed")
         self.a_, self.b_ = fit_sigmoid(logit(oof[ok], _EPS), y01[ok])
         self.estimator_ = fit_estimator(clone(self.estimator), X, y01, groups=None if groups is None else g, times=t)
         return self

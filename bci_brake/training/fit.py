@@ -17,7 +17,7 @@ import numpy as np
 
 from ..detection import step_samples
 from ..threads import fixed_blas
-from ..validation import BciBrakeError, ConfigError, ValidationError, check_windows
+from ..validation import BciBrakeError, ConfigError, TooFewTargetsError, ValidationError, check_windows
 
 #: Packages whose versions every card records.
 LIBRARIES = ("numpy", "scipy", "scikit-learn", "pyriemann", "torch", "braindecode", "mne", "skops")
@@ -310,7 +310,10 @@ def train(ws, pipeline="riemann-xdawn-ts", random_state: int = 0, threshold=None
             continue
         est = build_estimator(config, pre.model_sfreq_, random_state=random_state, progress=progress,
                               gap_s=gap_s)
-        _fit(config, est, Xp[train_idx], y[train_idx], groups=groups[train_idx], times=times[train_idx])
+        try:
+            _fit(config, est, Xp[train_idx], y[train_idx], groups=groups[train_idx], times=times[train_idx])
+        except TooFewTargetsError:  # as a fold with one class; the final fit on all windows says it if it fails
+            continue
         oof[test_idx] = predict_positive(est, Xp[test_idx], groups=groups[test_idx])
         held_out = np.zeros(y.size, bool)
         held_out[test_idx] = True

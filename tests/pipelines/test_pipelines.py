@@ -276,6 +276,40 @@ def test_platt_time_blocks_keep_a_gap_between_training_and_held_out_windows():
         assert np.min(np.abs(t_train[:, None] - t_test[None, :])) >= 1.0 - 1e-9
 
 
+def test_platt_folds_without_both_classes_are_a_data_error_not_a_parameter_error():
+    from sklearn.linear_model import LogisticRegression
+
+    from bci_brake.pipelines.calibration import PlattCalibratedClassifier
+    from bci_brake.validation import TooFewTargetsError
+
+    rng = np.random.default_rng(0)
+    t = np.arange(200) * 0.05
+    y = np.isin(np.arange(200), [100, 101])  # two targets 50 ms apart: every fold's gap takes the other
+    X = rng.normal(size=(200, 3)) + y[:, None]
+    with pytest.raises(TooFewTargetsError, match="more emergencies .or recordings. are needed") as err:
+        PlattCalibratedClassifier(LogisticRegression(), n_splits=4, gap_s=1.0).fit(X, y, times=t)
+    assert isinstance(err.value, ValueError)  # sklearn's convention for what fit cannot use
+
+
+def test_a_training_fold_whose_calibration_lacks_targets_is_skipped(monkeypatch):
+    import bci_brake.training.fit as fit
+    from bci_brake.validation import TooFewTargetsError
+
+    ws = erp_windowset(n_subjects=3)
+    full = bb.train(ws, pipeline="lda-haufe", progress=False).card.metrics["inner_cv_fold_aucs"]
+    real, calls = fit._fit, []
+
+    def first_fold_lacks_targets(*args, **kwargs):
+        calls.append(1)
+        if len(calls) == 1:
+            raise TooFewTargetsError("windows: expected both classes among the out-of-fold scores, got one")
+        return real(*args, **kwargs)
+
+    monkeypatch.setattr(fit, "_fit", first_fold_lacks_targets)
+    skipped = bb.train(ws, pipeline="lda-haufe", progress=False).card.metrics["inner_cv_fold_aucs"]
+    assert len(skipped) == len(full) - 1 and skipped == pytest.approx(full[1:])
+
+
 def test_cnn_classifier_follows_the_parameter_rules():
     from bci_brake.pipelines.cnn import CNNClassifier
 
