@@ -11,10 +11,10 @@ says how many rows are aux (the pipeline config sets it from the pipeline's ``au
 from __future__ import annotations
 
 import numpy as np
-from sklearn.base import BaseEstimator, ClassifierMixin, TransformerMixin
+from sklearn.base import BaseEstimator, ClassifierMixin, TransformerMixin, clone
 from sklearn.utils.validation import check_is_fitted
 
-from ..validation import check_window_stack
+from ..validation import TooFewTargetsError, check_window_stack
 
 #: Envelope floor (V) before the logarithm: 0.1 µV, below any recorded EMG.
 ENVELOPE_FLOOR_V = 1e-7
@@ -123,7 +123,12 @@ class StackedEEGEMG(ClassifierMixin, BaseEstimator):
     n_aux, sfreq, eeg_intervals, emg_intervals, emg_s
         As for :class:`EEGEMGFeatures` (`eeg_intervals` >= 1).
     n_splits : int
-        Blocks of the out-of-fold EEG scores.
+        Folds of the out-of-fold EEG scores (:func:`~.splits.inner_splits`: subject folds, or time blocks with
+        fewer than three subjects).
+    gap_s : float
+        Time blocks: training windows of a subject within `gap_s` (s) of a held-out one are left out, so that
+        no two windows on different sides share a sample (the raw window length, set by
+        :func:`~.config.build_estimator`).
     C : float
         Inverse L2 regularisation of the logistic regression (on standardised inputs).
 
@@ -138,13 +143,14 @@ class StackedEEGEMG(ClassifierMixin, BaseEstimator):
     """
 
     def __init__(self, n_aux: int = 1, sfreq: float = 100.0, eeg_intervals: int = 12, emg_intervals: int = 5,
-                 emg_s: float = 0.1, n_splits: int = 5, C: float = 1.0):
+                 emg_s: float = 0.1, n_splits: int = 5, gap_s: float = 1.0, C: float = 1.0):
         self.n_aux = n_aux
         self.sfreq = sfreq
         self.eeg_intervals = eeg_intervals
         self.emg_intervals = emg_intervals
         self.emg_s = emg_s
         self.n_splits = n_splits
+        self.gap_s = gap_s
         self.C = C
 
     def _split(self, X):
@@ -152,7 +158,7 @@ class StackedEEGEMG(ClassifierMixin, BaseEstimator):
         n_eeg = (X.shape[1] - int(self.n_aux)) * int(self.eeg_intervals)
         return F[:, :n_eeg], F[:, n_eeg:]
 
-    def fit(self, X, y, groups=None):
+    def fit(self, X, y, groups=None, times=None):
         """Fit the EEG LDA, its out-of-fold scores and the combiner.
 
         Parameters
@@ -162,12 +168,15 @@ class StackedEEGEMG(ClassifierMixin, BaseEstimator):
         y : ndarray of int, shape (n_windows,)
         groups : ndarray of str, shape (n_windows,), optional
             Subject of each window (subject folds for the out-of-fold EEG scores).
+        times : ndarray, shape (n_windows,), optional
+            Scored instant of each window (s), for the gap between time blocks.
         """
         from sklearn.discriminant_analysis import LinearDiscriminantAnalysis
         from sklearn.linear_model import LogisticRegression
-        from sklearn.model_selection import GroupKFold, KFold, cross_val_predict
         from sklearn.pipeline import make_pipeline
         from sklearn.preprocessing import StandardScaler
+
+        from .splits import inner_splits
 
         if int(self.eeg_intervals) < 1 or np.asarray(X).shape[1] <= int(self.n_aux):
             raise ValueError("eeg_intervals: expected EEG rows and at least one interval for a stacked fusion")
@@ -177,14 +186,19 @@ class StackedEEGEMG(ClassifierMixin, BaseEstimator):
                                         self.emg_s).fit(X)
         F_eeg, F_emg = self._split(X)
         lda = LinearDiscriminantAnalysis(solver="lsqr", shrinkage="auto", priors=[0.5, 0.5])
-        n_groups = 0 if groups is None else np.unique(groups).size
-        cv = (GroupKFold(min(int(self.n_splits), n_groups)) if n_groups >= 3 else KFold(int(self.n_splits)))
-        oof = cross_val_predict(lda, F_eeg, y, groups=groups if n_groups >= 3 else None, cv=cv,
-                                method="decision_function")
+        oof = np.full(y.size, np.nan)
+        g = np.zeros(y.size) if groups is None else np.asarray(groups)
+        for train, test in inner_splits(g, times, int(self.n_splits), float(self.gap_s), y):
+            if np.unique(y[train]).size == 2:  # a block whose gap took one class's windows stays unscored
+                oof[test] = clone(lda).fit(F_eeg[train], y[train]).decision_function(F_eeg[test])
+        scored = np.isfinite(oof)
+        if np.unique(y[scored]).size < 2:
+            raise TooFewTargetsError("windows: expected both classes among the out-of-fold EEG scores the fusion "
+                                     "combiner fits on, got one; more emergencies (or recordings) are needed")
         self.eeg_ = lda.fit(F_eeg, y)
         self.combiner_ = make_pipeline(StandardScaler(), LogisticRegression(C=self.C, class_weight="balanced",
                                                                             max_iter=1000))
-        self.combiner_.fit(np.c_[oof, F_emg], y)
+        self.combiner_.fit(np.c_[oof, F_emg][scored], y[scored])
         return self
 
     def predict_proba(self, X) -> np.ndarray:

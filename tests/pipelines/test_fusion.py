@@ -112,6 +112,30 @@ def test_stacked_fusion_keeps_the_emg_weight_when_the_eeg_is_noise():
         StackedEEGEMG(eeg_intervals=0).fit(X, y)
 
 
+def test_stacked_fusion_scores_eeg_out_of_fold_with_a_gap_between_time_blocks(monkeypatch):
+    from sklearn.discriminant_analysis import LinearDiscriminantAnalysis
+
+    from bci_brake.pipelines.fusion import StackedEEGEMG
+
+    rng = np.random.default_rng(1)
+    n = 400
+    y = (np.arange(n) // 10) % 4 == 0
+    t = np.arange(n) * 0.05  # one subject, windows 50 ms apart: neighbours share samples
+    X = np.concatenate([rng.normal(size=(n, 4, 60)) * 5e-6, np.abs(rng.normal(size=(n, 1, 60))) * 3e-6], axis=1)
+    seen = []
+    real = LinearDiscriminantAnalysis.fit
+
+    def record(self, F, yy):
+        seen.append(len(yy))
+        return real(self, F, yy)
+
+    monkeypatch.setattr(LinearDiscriminantAnalysis, "fit", record)
+    est = StackedEEGEMG(n_aux=1, sfreq=100.0, n_splits=4, gap_s=1.0).fit(X, y.astype(int), times=t)
+    # every fold trains on fewer than the 300 windows outside its block: those within 1 s of it are left out
+    assert len(seen) == 5 and all(k < 300 for k in seen[:4]) and seen[-1] == n
+    assert est.get_params()["gap_s"] == 1.0
+
+
 def test_fusion_bundle_round_trips_and_every_path_agrees(fusion_bundle, emg_recordings, tmp_path):
     b = fusion_bundle
     assert b.card.ch_names == emg_recordings[0].eeg_names and b.card.aux_ch_names == ["EMG"]
