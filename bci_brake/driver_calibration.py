@@ -302,7 +302,7 @@ class Trace:
     ----------
     subject : str
     t, p_raw : ndarray, shape (n,)
-        Scored instants (s) and raw scores.
+        Scored instants (window ends, s from the drive's first sample) and raw scores.
     intention, normal : ndarray of bool, shape (n,)
     """
 
@@ -389,7 +389,7 @@ def driver_states(traces: list[Trace], calibration_s: float = CALIBRATION_S,
     for tr in traces:
         if tr.subject in states:
             continue
-        calib = tr.t < tr.t[0] + calibration_s
+        calib = tr.t < calibration_s  # t counts from the drive's first sample: the windows a new driver's span holds
         if calib.sum() >= MIN_CALIBRATION_SCORES and not calib.all():
             states[tr.subject] = DriverState.from_scores(tr.p_raw[calib], step_s)
     return states
@@ -423,7 +423,7 @@ def fit_score_calibration(traces: list[Trace], far_per_min: float, rule: Detecti
     for tr in traces:
         if tr.subject not in states:
             continue
-        keep = tr.t >= tr.t[0] + calibration_s if tr.subject not in seen else np.ones(tr.t.size, bool)
+        keep = tr.t >= calibration_s if tr.subject not in seen else np.ones(tr.t.size, bool)  # as evaluation scores
         seen.add(tr.subject)
         s = states[tr.subject]
         zs.append((logit(tr.p_raw[keep]) - s.center) / s.scale)

@@ -82,6 +82,17 @@ def test_scores_without_evidence_calibrate_to_the_base_rate_and_say_so():
     assert p.max() - p.min() < 0.01 and p.mean() == pytest.approx(cal.intention_rate, rel=0.1)
 
 
+def test_training_drivers_statistics_come_from_the_span_a_new_driver_gives():
+    from bci_brake.driver_calibration import driver_states
+
+    rng = np.random.default_rng(4)
+    tr = _drive(rng, "01", center=-1.0, scale=1.0, minutes=4.0)
+    tr = Trace(tr.subject, tr.t + 0.995, tr.p_raw, tr.intention, tr.normal)  # the first window ends at 0.995 s
+    state = driver_states([tr], calibration_s=120.0, step_s=STEP)["01"]
+    # what ModelBundle.driver_state reads of a new driver: the windows ending in its first 120 s of EEG
+    assert state == DriverState.from_scores(tr.p_raw[tr.t < 120.0], STEP)
+
+
 def test_fit_refuses_traces_too_short_for_statistics():
     rng = np.random.default_rng(2)
     short = _drive(rng, "01", 0, 1, minutes=1.5)
