@@ -417,6 +417,8 @@ def train(ws, pipeline="riemann-xdawn-ts", random_state: int = 0, threshold=None
 
 def format_summary(bundle, where=None) -> str:
     """Human-readable training summary: subjects, windows per class, inner-CV AUC, threshold, duration."""
+    from ..driver_calibration import ScoreCalibration
+
     c = bundle.card
     m = c.metrics
     rule = c.threshold_rule
@@ -440,6 +442,9 @@ def format_summary(bundle, where=None) -> str:
         lines.append(f"new driver: calibrates from its first {cal['calibration_s']:g} s of unlabelled EEG "
                      f"(out-of-fold: mean p {cal['mean_p']:.4f} vs intention rate {cal['intention_rate']:.4f}, "
                      f"ECE {cal['ece']:.4f}, {cal['n_drivers']} drivers)")
+        if not ScoreCalibration.from_dict(cal).carries_evidence:
+            lines.append("            but the training drivers' out-of-fold scores carry no evidence of intention: "
+                         "p is about the base rate, whatever the EEG")
     elif c.driver_calibration_missing:
         lines.append(f"new driver: no score calibration ({c.driver_calibration_missing})")
     if c.recentering["scoring_needs"] != "none":

@@ -93,6 +93,23 @@ def test_summary_reports_what_was_trained(lda):
         assert part in text
 
 
+def test_summary_says_when_the_new_driver_calibration_carries_no_evidence(lda):
+    import copy
+    import dataclasses
+
+    from bci_brake.driver_calibration import MIN_SLOPE, ScoreCalibration
+
+    cal = ScoreCalibration(calibration_s=120.0, step_s=0.05, center=-4.0, scale=1.0, slope=0.8, intercept=-4.1,
+                           threshold=0.05, far_per_min=1.0, intention_rate=0.016, mean_p=0.016, ece=0.002,
+                           n_drivers=3).to_dict()
+    with_cal = copy.copy(lda)
+    for slope, says in ((0.8, False), (MIN_SLOPE, True)):
+        with_cal.card = dataclasses.replace(lda.card, driver_calibration={**cal, "slope": slope})
+        text = format_summary(with_cal)
+        assert "new driver: calibrates from its first 120 s" in text
+        assert ("carry no evidence of intention: p is about the base rate" in text) is says
+
+
 def test_far_per_min_formula():
     assert far_per_min(np.array([0.1, 0.6, 0.7, 0.2]), 0.5, normal_step_s=0.5) == pytest.approx(0.5 * 120)
 
