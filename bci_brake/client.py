@@ -107,6 +107,10 @@ def _detail(content: bytes, fallback: str) -> tuple[str, str | None]:
     return str(body["detail"]), body.get("field")
 
 
+def _attempts(n: int) -> str:
+    return f"{n} attempt" if n == 1 else f"{n} attempts"
+
+
 class BrakeClient:
     """Client of a bci-brake scoring server.
 
@@ -152,7 +156,7 @@ class BrakeClient:
             except RETRYABLE as exc:
                 if attempt == self.retries:
                     raise BrakeClientError(
-                        None, f"{self.base_url}: could not connect after {attempt + 1} attempts ({exc})"
+                        None, f"{self.base_url}: could not connect after {_attempts(attempt + 1)} ({exc})"
                     ) from None
                 time.sleep(0.1 * 2**attempt)
             except httpx.TimeoutException as exc:  # the server took the request: another try could repeat it
@@ -342,14 +346,18 @@ class StreamConnection:
                 raise BrakeClientError(None, f"{url}: no answer to the connection within {self._timeout:g} s") from None
             except OSError as exc:
                 if attempt == int(retries):
-                    raise BrakeClientError(None, f"{url}: could not connect after {attempt + 1} attempts ({exc})") \
+                    raise BrakeClientError(None, f"{url}: could not connect after {_attempts(attempt + 1)} ({exc})") \
                         from None
                 time.sleep(0.1 * 2**attempt)
         self._dtype = np.dtype(start["dtype"])
         self._n_rows = len(start["ch_names"])
         self._early: list[dict] = []  # messages read while looking for an error, in arrival order
-        self._ws.send(orjson.dumps(start).decode())
-        self.ready = self._receive()
+        try:
+            self._ws.send(orjson.dumps(start).decode())
+            self.ready = self._receive()
+        except BaseException:  # refused, or no answer: the connection is not handed out, so close it here
+            self._ws.close()
+            raise
         self._n_times, self._step = int(self.ready["n_times"]), int(self.ready["step"])
         self._received = 0
         self._next_end = self._n_times - 1

@@ -130,7 +130,8 @@ class LocalScorer:
         return self.bundle.calibrate(data, seconds=seconds, name=name)
 
     def score(self, data: np.ndarray, ends: np.ndarray, batch_size: int, name: str = "data") -> Iterator[Batch]:
-        """Yield ``(n_windows, p, quality)`` per batch of up to `batch_size` windows ending at `ends`.
+        """Yield ``(n_windows, p, quality)`` per batch of windows ending at `ends` (see
+        :meth:`ModelBundle.iter_score_continuous` for the batch sizes).
 
         Parameters
         ----------

@@ -349,12 +349,12 @@ def check_swings(swings: np.ndarray, name: str = "windows", max_swing: float = M
 class StreamVoltsCheck:
     """The µV/V check of a stream scored one window at a time: each window is judged with the stream's recent
     windows (:func:`check_swings` over the last `n_recent` swings), so an electrode pop does not end a session,
-    while a unit mix-up is refused within its first second.
+    while a unit mix-up is refused within its first `n_judge` windows.
 
-    Exactly flat windows (a dropout, an amplifier not yet on) say nothing about units and are not remembered,
-    so a long dropout cannot leave only flat windows in the memory; a stream of nothing but flat windows is
-    refused as all flat. Until `n_judge` windows have come, a pop in one of them would look like a 10^3 mix-up,
-    so "too large" is then judged at :data:`MAX_SAMPLE_VOLTS` (a 10^6 mix-up) only.
+    Exactly flat windows (a dropout, an amplifier not yet on) say nothing about units and are not remembered, so
+    a long dropout cannot leave only flat windows in the memory; a stream that has sent `n_judge` windows, all
+    flat, is refused as all flat. Until `n_judge` windows that are not flat have come, a pop in one of them would
+    look like a 10^3 mix-up, so "too large" is judged at :data:`MAX_SAMPLE_VOLTS` (a 10^6 mix-up) only.
 
     Parameters
     ----------
@@ -363,7 +363,7 @@ class StreamVoltsCheck:
     n_recent : int
         Windows remembered.
     n_judge : int
-        Windows after which "too large" is judged at :data:`MAX_ABS_VOLTS` (20: 1 s of 50 ms steps).
+        Windows before the full check (20: 1 s at the default 50 ms step).
     """
 
     def __init__(self, name: str = "chunk", n_recent: int = 256, n_judge: int = 20):
@@ -371,19 +371,23 @@ class StreamVoltsCheck:
 
         self.name = name
         self.n_judge = int(n_judge)
-        self.n_seen = 0
+        self.n_live = 0  # windows that were not exactly flat
+        self.n_flat = 0
         self.recent: deque[float] = deque(maxlen=int(n_recent))
 
     def check(self, X: np.ndarray) -> None:
         """Take the windows `X` (n_windows, n_channels, n_times) or (n_channels, n_times), volts; raise
         :class:`ValidationError` when the stream's typical window shows a unit mix-up."""
         swings = window_swings(X)
-        self.n_seen += swings.size
-        self.recent.extend(swings[swings > 0].tolist())
-        if not self.recent:
-            check_swings(swings, self.name)  # nothing but flat windows so far: all channels flat
+        live = swings[swings > 0]
+        self.n_live += live.size
+        self.n_flat += swings.size - live.size
+        self.recent.extend(live.tolist())
+        if not self.recent:  # nothing but flat windows so far
+            if self.n_flat >= self.n_judge:
+                check_swings(swings, self.name)  # all channels flat
             return
-        max_swing = MAX_ABS_VOLTS if self.n_seen >= self.n_judge else MAX_SAMPLE_VOLTS
+        max_swing = MAX_ABS_VOLTS if self.n_live >= self.n_judge else MAX_SAMPLE_VOLTS
         check_swings(np.fromiter(self.recent, float), self.name, max_swing)
 
 

@@ -186,7 +186,7 @@ def test_a_cusum_labels_frames_every_50_ms_at_rates_where_50_ms_is_no_whole_samp
         _decisions(p[::2], end[::2], t[::2], scorer)
 
 
-def test_no_calibration_is_refused_for_a_recentred_model_before_the_data_are_read(tmp_path, recordings, bundle):
+def test_no_calibration_is_refused_for_a_recentred_model(tmp_path, recordings, bundle):
     import copy
     import dataclasses
 

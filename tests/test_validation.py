@@ -218,7 +218,19 @@ def test_flat_windows_say_nothing_about_a_streams_units():
     for _ in range(3 * 8):  # a dropout longer than the memory: only the EEG before it is remembered
         check.check(np.zeros((4, 50)))
     check.check(rng.normal(0, 10e-6, (4, 50)))
+    late = StreamVoltsCheck("chunk")
+    for _ in range(late.n_judge - 1):  # an amplifier switched on late
+        late.check(np.zeros((4, 50)))
+    late.check(rng.normal(0, 10e-6, (4, 50)))
+    pop = rng.normal(0, 10e-6, (4, 50))
+    pop[1, 20:] += 30e-3
+    popped = StreamVoltsCheck("chunk")
+    popped.check(pop)  # a pop in the first window, then a dropout: the flat windows do not make it typical
+    for _ in range(2 * popped.n_judge):
+        popped.check(np.zeros((4, 50)))
+    flat = StreamVoltsCheck("chunk")
     with pytest.raises(ValidationError, match="or are all channels flat"):
-        StreamVoltsCheck("chunk").check(np.zeros((4, 50)))  # nothing but flat windows
+        for _ in range(flat.n_judge):  # nothing but flat windows
+            flat.check(np.zeros((4, 50)))
     with pytest.raises(ValidationError, match="were volts passed as microvolts"):
         StreamVoltsCheck("chunk").check(rng.normal(0, 10e-12, (4, 50)))

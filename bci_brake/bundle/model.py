@@ -296,8 +296,8 @@ class ModelBundle:
 
     def iter_score_continuous(self, data, ends, batch: int = 4096, n_threads: int = 1,
                               name: str = "data") -> Iterator[ScoreResult]:
-        """:meth:`score_continuous` in batches of whole :data:`CONTINUOUS_CHUNK`\ s of windows, as many as fit in
-        `batch` and at least one (bounded memory, progress per batch).
+        """:meth:`score_continuous` in batches of whole chunks of :data:`CONTINUOUS_CHUNK` windows, as many chunks as
+        fit in `batch` and at least one (bounded memory, progress per batch).
 
         The recording is filtered once (:class:`~bci_brake.preprocessing.ContinuousWindows`); chunks of
         :data:`CONTINUOUS_CHUNK` preprocessed windows go to the compiled classifier

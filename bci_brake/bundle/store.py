@@ -93,26 +93,31 @@ def save_bundle(bundle: ModelBundle, path) -> ModelCard:
     return card
 
 
-def build_card_preprocessor(card: ModelCard):
+def build_card_preprocessor(card: ModelCard, where: str = CARD):
     """The fitted preprocessor a card describes: the EEG :class:`~bci_brake.preprocessing.Preprocessor`, inside
-    an :class:`~bci_brake.aux_preprocessing.InputPreprocessor` with the aux block for models with aux channels."""
+    an :class:`~bci_brake.aux_preprocessing.InputPreprocessor` with the aux block for models with aux channels.
+    A card whose filter cannot be built, or makes other windows than its own rates and lengths, is refused
+    (ModelError naming `where`, the card's path)."""
     from ..preprocessing import Preprocessor
+    from ..validation import BciBrakeError
 
     params = card.preprocessing.get("params")
     keys = sorted(Preprocessor().get_params())
     if not isinstance(params, dict) or (missing := [k for k in keys if k not in params]):
-        got = f"none of {', '.join(missing)}" if isinstance(params, dict) else type(params).__name__
-        raise ModelError(f"{CARD}: preprocessing.params: expected the keys {', '.join(keys)}, got {got}")
+        got = f"a card without {', '.join(missing)}" if isinstance(params, dict) else type(params).__name__
+        raise ModelError(f"{where}: preprocessing.params: expected the keys {', '.join(keys)}, got {got}")
     try:
         eeg = Preprocessor(**params).fit()
-    except (TypeError, ValueError) as exc:  # e.g. an order given as text
-        raise ModelError(f"{CARD}: preprocessing.params: expected a filter that can be built, got {exc}") from None
+    except (TypeError, ValueError) as exc:  # e.g. an order given as text; the Preprocessor's own checks pass on
+        if isinstance(exc, BciBrakeError):
+            raise
+        raise ModelError(f"{where}: preprocessing.params: expected a filter that can be built, got {exc}") from None
     # the card's own rates and lengths say what windows the model takes: the filter must make those
     made = {"sfreq": eeg.sfreq, "window_s": eeg.window_s, "model_sfreq": eeg.model_sfreq_}
     for key, value in made.items():
         want = getattr(card, key)
         if want is not None and not np.isclose(value, want):
-            raise ModelError(f"{CARD}: preprocessing.params: expected {key} {want:g} (the card's {key}), "
+            raise ModelError(f"{where}: preprocessing.params: expected {key} {want:g} (the card's {key}), "
                              f"got a filter with {key} {value:g}")
     if not card.aux_ch_names:
         return eeg
@@ -247,7 +252,7 @@ def load_model(path, identity: tuple[str, int] | None = None) -> ModelBundle:
     blobs = _read_verified(path, card)
     try:
         estimator = _load_cnn(blobs[TORCH_FILE], card) if TORCH_FILE in blobs else _load_skops(blobs[SKOPS_FILE])
-        preprocessor = build_card_preprocessor(card)
+        preprocessor = build_card_preprocessor(card, where=str(path / CARD))
         spec = WindowSpec.from_dict(card.window_spec)
         return ModelBundle(preprocessor, estimator, spec, card)
     except ModelError:

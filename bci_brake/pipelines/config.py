@@ -595,7 +595,8 @@ def build_estimator(config: Mapping, model_sfreq: float, random_state: int = 0, 
         params = dict(step["parameters"])
         known = cls().get_params()
         injected = {"random_state": random_state, "n_aux": len(config.get("aux_ch_names", [])),
-                    "sfreq": float(model_sfreq), "gap_s": float(gap_s)}
+                    "sfreq": float(model_sfreq),
+                    "gap_s": max(float(params.get("gap_s", 0.0)), float(gap_s))}  # a longer gap may be asked for
         params.update({k: v for k, v in injected.items() if k in known})
         est = cls(**params)
         if hasattr(est, "_parameter_constraints"):  # sklearn's own constraint check, before any data are touched

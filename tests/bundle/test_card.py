@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import re
 
 import numpy as np
 import pytest
@@ -120,14 +121,14 @@ def test_bad_cards_name_the_key(saved, edit, message):
     (lambda p: p.update(sfreq=250.0), "expected sfreq 200 .the card's sfreq., got a filter with sfreq 250"),
     (lambda p: p.update(window_s=0.8), "expected window_s 0.6 .the card's window_s., got a filter with window_s 0.8"),
     (lambda p: p.update(model_sfreq=50.0), "expected model_sfreq 100 .the card's model_sfreq., got a filter with"),
-    (lambda p: p.clear(), "expected the keys .*, got none of"),
+    (lambda p: p.pop("order"), "expected the keys .*, got a card without order"),
     (lambda p: p.update(order="4"), "expected a filter that can be built, got"),
 ])
 def test_a_card_whose_filter_makes_other_windows_is_refused_at_load(saved, edit, message):
     d = _card(saved)
     edit(d["preprocessing"]["params"])
     (saved / CARD).write_text(json.dumps(d))
-    with pytest.raises(ModelError, match=rf"{CARD}: preprocessing.params: {message}"):
+    with pytest.raises(ModelError, match=rf"{re.escape(str(saved / CARD))}: preprocessing.params: {message}"):
         bb.load_model(saved)
 
 
