@@ -85,9 +85,10 @@ FORMAT_VERSION = 1
 
 
 def check_uncalibrated(card: ModelCard, name: str) -> None:
-    """Refuse scoring a new driver without calibration with a re-centred model (``recentering: unsupervised``):
-    it re-centres every driver to its own first seconds and keeps no training reference to fall back on."""
-    if card.recentering_method == "unsupervised":
+    """Refuse scoring a new driver without calibration with a model that needs the driver's reference (a
+    re-centred model trained on several subjects, whose card's ``recentering.scoring_needs`` says so): it keeps
+    no training reference to fall back on. A re-centred model of one subject keeps that subject's."""
+    if card.recentering.get("scoring_needs", "none") != "none":
         raise ValidationError(f"{name}: expected calibration seconds for {card.name}, which re-centres to each "
                               "driver's own first seconds of EEG, got none (no calibration)")
 

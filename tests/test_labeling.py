@@ -191,9 +191,13 @@ def test_no_calibration_is_refused_for_a_recentred_model(tmp_path, recordings, b
     import dataclasses
 
     recentred = copy.deepcopy(bundle)
-    recentred.card = dataclasses.replace(bundle.card, recentering={"method": "unsupervised"})
+    recentred.card = dataclasses.replace(bundle.card, recentering={
+        "method": "unsupervised", "scoring_needs": "unlabelled windows of the scored subject"})  # as train writes
     with pytest.raises(ValidationError, match="calibration_s: expected calibration seconds for .* re-centres"):
         label_frames(recordings[0], recentred, alignment=bb.align(recordings[0]), calibration_s=0.0)
+    own = copy.deepcopy(bundle)  # re-centred on its one training subject: it keeps that reference
+    own.card = dataclasses.replace(bundle.card, recentering={"method": "unsupervised", "scoring_needs": "none"})
+    assert label_frames(recordings[0], own, alignment=bb.align(recordings[0]), calibration_s=0.0)["p_eeg"].notna().any()
     folder = recentred.save(tmp_path / "recentred")
     p = _cli("label", tmp_path / "no-such-data", "--model", folder, "--out", tmp_path / "x.parquet",
              "--no-calibration", "--no-progress")
