@@ -20,8 +20,7 @@ from sklearn.utils.multiclass import check_classification_targets
 from sklearn.utils.validation import check_is_fitted, validate_data
 
 from ..log_odds import logit
-from ..validation import TooFewTargetsError
-from .splits import fit_estimator, inner_splits, predict_positive
+from .splits import fit_estimator, inner_splits, out_of_fold, predict_positive
 
 _EPS = 1e-9
 #: Smallest slope of the fitted sigmoid: calibration stays strictly increasing in the raw score.
@@ -142,18 +141,16 @@ class PlattCalibratedClassifier(ClassifierMixin, BaseEstimator):
             raise ValueError("estimator: expected a classifier, got None")
         y01 = (y == self.classes_[1]).astype(int)
         g = np.zeros(y.size) if groups is None else np.asarray(groups)
-        oof = np.full(y.size, np.nan)
         t = None if times is None else np.asarray(times, dtype=float)
-        for train, test in inner_splits(g, t, n_splits=self.n_splits, gap_s=self.gap_s, y=y01):
-            if np.unique(y01[train]).size < 2:
-                continue
+
+        def fit_score(train, test):
             est = fit_estimator(clone(self.estimator), X[train], y01[train], groups=g[train],
                                 times=None if t is None else t[train])
-            oof[test] = predict_positive(est, X[test], groups=None if groups is None else g[test])
+            return predict_positive(est, X[test], groups=None if groups is None else g[test])
+
+        oof = out_of_fold(inner_splits(g, t, n_splits=self.n_splits, gap_s=self.gap_s, y=y01), y01, fit_score,
+                          "scores the Platt calibration")
         ok = ~np.isnan(oof)
-        if np.unique(y01[ok]).size < 2:
-            raise TooFewTargetsError("windows: expected both classes among the out-of-fold scores the Platt "
-                                     "calibration fits on, got one; more emergencies (or recordings) are needed")
         self.a_, self.b_ = fit_sigmoid(logit(oof[ok], _EPS), y01[ok])
         self.estimator_ = fit_estimator(clone(self.estimator), X, y01, groups=None if groups is None else g, times=t)
         return self

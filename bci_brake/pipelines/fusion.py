@@ -14,7 +14,7 @@ import numpy as np
 from sklearn.base import BaseEstimator, ClassifierMixin, TransformerMixin, clone
 from sklearn.utils.validation import check_is_fitted
 
-from ..validation import TooFewTargetsError, check_window_stack
+from ..validation import check_window_stack
 
 #: Envelope floor (V) before the logarithm: 0.1 µV, below any recorded EMG.
 ENVELOPE_FLOOR_V = 1e-7
@@ -176,7 +176,7 @@ class StackedEEGEMG(ClassifierMixin, BaseEstimator):
         from sklearn.pipeline import make_pipeline
         from sklearn.preprocessing import StandardScaler
 
-        from .splits import inner_splits
+        from .splits import inner_splits, out_of_fold
 
         if int(self.eeg_intervals) < 1 or np.asarray(X).shape[1] <= int(self.n_aux):
             raise ValueError("eeg_intervals: expected EEG rows and at least one interval for a stacked fusion")
@@ -186,15 +186,11 @@ class StackedEEGEMG(ClassifierMixin, BaseEstimator):
                                         self.emg_s).fit(X)
         F_eeg, F_emg = self._split(X)
         lda = LinearDiscriminantAnalysis(solver="lsqr", shrinkage="auto", priors=[0.5, 0.5])
-        oof = np.full(y.size, np.nan)
         g = np.zeros(y.size) if groups is None else np.asarray(groups)
-        for train, test in inner_splits(g, times, int(self.n_splits), float(self.gap_s), y):
-            if np.unique(y[train]).size == 2:  # a block whose gap took one class's windows stays unscored
-                oof[test] = clone(lda).fit(F_eeg[train], y[train]).decision_function(F_eeg[test])
+        oof = out_of_fold(inner_splits(g, times, int(self.n_splits), float(self.gap_s), y), y,
+                          lambda train, test: clone(lda).fit(F_eeg[train], y[train]).decision_function(F_eeg[test]),
+                          "EEG scores the fusion combiner")
         scored = np.isfinite(oof)
-        if np.unique(y[scored]).size < 2:
-            raise TooFewTargetsError("windows: expected both classes among the out-of-fold EEG scores the fusion "
-                                     "combiner fits on, got one; more emergencies (or recordings) are needed")
         self.eeg_ = lda.fit(F_eeg, y)
         self.combiner_ = make_pipeline(StandardScaler(), LogisticRegression(C=self.C, class_weight="balanced",
                                                                             max_iter=1000))

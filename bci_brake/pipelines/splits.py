@@ -12,6 +12,8 @@ import inspect
 
 import numpy as np
 
+from ..validation import TooFewTargetsError
+
 #: Fewest subjects for subject-wise folds; with fewer, folds are consecutive blocks in time.
 MIN_GROUPS_FOR_SUBJECT_FOLDS = 3
 
@@ -90,6 +92,35 @@ def inner_splits(groups, times=None, n_splits: int = 5, gap_s: float = 1.0,
         train = _without_overlap(np.flatnonzero(block != k), test, groups, times, gap_s)
         out.append((train, test))
     return out
+
+
+def out_of_fold(splits, y: np.ndarray, fit_score, what: str) -> np.ndarray:
+    """Scores of every window from the fold that held it out: ``fit_score(train, test)`` returns the scores of
+    ``test`` from a model fitted on ``train``.
+
+    A fold whose training part holds one class stays unscored (NaN). Raises
+    :class:`~bci_brake.validation.TooFewTargetsError` when the scored windows hold one class; `what` names the
+    scores and the fit that needed them (e.g. "scores the Platt calibration").
+
+    Parameters
+    ----------
+    splits : list of (train_idx, test_idx)
+        :func:`inner_splits`.
+    y : ndarray of int, shape (n_windows,)
+    fit_score : callable
+
+    Returns
+    -------
+    scores : ndarray, shape (n_windows,)
+    """
+    scores = np.full(y.size, np.nan)
+    for train, test in splits:
+        if np.unique(y[train]).size == 2:
+            scores[test] = fit_score(train, test)
+    if np.unique(y[np.isfinite(scores)]).size < 2:
+        raise TooFewTargetsError(f"windows: expected both classes among the out-of-fold {what} fits on, "
+                                 "got one; more emergencies (or recordings) are needed")
+    return scores
 
 
 def holdout_split(groups, times=None, valid_fraction: float = 0.2, gap_s: float = 1.0, random_state: int = 0):
