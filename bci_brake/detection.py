@@ -39,6 +39,12 @@ def fitted_step_s(threshold_rule: dict) -> float:
     return float(threshold_rule.get("step_s", SCORING_STEP_S))
 
 
+def median_step_s(t, default: float = 0.0) -> float:
+    """Seconds between the increasing instants `t` (n,) (s): their median step; `default` for fewer than two."""
+    t = np.asarray(t, dtype=float)
+    return float(np.median(np.diff(t))) if t.size > 1 else float(default)
+
+
 def step_samples(step_s: float, sfreq: float) -> int:
     """Whole samples between scores every `step_s` seconds at `sfreq` Hz, at least one: the step every scoring
     path cuts, so training, evaluation, labeling and streams step alike (50 ms at 250 Hz is 12 samples)."""
@@ -244,8 +250,7 @@ def alarm_times(t: np.ndarray, p: np.ndarray, threshold: float, rule: DetectionR
         raise ValidationError(f"trace: expected t and p of equal 1-D shape, got {t.shape} and {p.shape}")
     if t.size > 1 and np.any(np.diff(t) <= 0):
         raise ValidationError("trace: expected increasing times")
-    step_s = float(np.median(np.diff(t))) if t.size > 1 else 0.0
-    above = rule.evidence(p, step_s) >= threshold
+    above = rule.evidence(p, median_step_s(t)) >= threshold
     # length of the run of consecutive supra-threshold steps ending at each step
     idx = np.arange(above.size)
     last_below = np.maximum.accumulate(np.where(~above, idx, -1))
@@ -260,4 +265,4 @@ def alarm_times(t: np.ndarray, p: np.ndarray, threshold: float, rule: DetectionR
     return np.asarray(alarms, dtype=float)
 
 
-__all__ = ["Cusum", "DetectionRule", "RunningMean", "alarm_times", "fitted_step_s"]
+__all__ = ["Cusum", "DetectionRule", "RunningMean", "alarm_times", "fitted_step_s", "median_step_s"]

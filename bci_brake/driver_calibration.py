@@ -33,7 +33,7 @@ import numpy as np
 import pandas as pd
 
 from . import log_odds
-from .detection import DetectionRule, step_samples
+from .detection import DetectionRule, median_step_s, step_samples
 from .events import LabelDefinition, normal_instants, trials
 from .validation import ValidationError
 
@@ -288,7 +288,7 @@ class Drive:
 
         t = np.asarray(t, dtype=float)
         intention = intention_mask(trials(self.events, labels), t).astype(bool)
-        step = float(np.median(np.diff(t))) if t.size > 1 else labels.normal_step_s
+        step = median_step_s(t, labels.normal_step_s)
         grid = normal_instants(self.events, self.duration_s, replace(labels, normal_step_s=step), start_s=t[0])
         normal = np.isin(np.round(t * self.sfreq), np.round(grid * self.sfreq))
         return intention, normal

@@ -18,6 +18,7 @@ from __future__ import annotations
 import numpy as np
 import pandas as pd
 
+from .detection import median_step_s
 from .events import BUSY_EVENTS, LabelDefinition, trials
 
 
@@ -64,7 +65,7 @@ def label_quality(labels: pd.DataFrame, recording, skip_s: float = 0.0,
     p = df["p_eeg"].to_numpy(float)
     tr = trials(recording.events, definition)
     truth = intention_mask(tr, t).astype(bool)
-    step = float(np.median(np.diff(t))) if t.size > 1 else definition.normal_step_s
+    step = median_step_s(t, definition.normal_step_s)
     normal = _far_from_events(recording.events, t, definition.normal_min_distance_s)
     onset = i & ~np.r_[False, i[:-1]]
     # only emergencies the labelled frames cover from stimulus to pedal can be flagged or missed

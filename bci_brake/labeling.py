@@ -409,7 +409,7 @@ def _decisions(p_eeg: np.ndarray, end: np.ndarray, t_eeg: np.ndarray, scorer) ->
     The evidence accumulates over the scored frames in time order (a frame without a score adds none). This is
     the state a live session reports per step; ``k_consecutive`` and ``refractory_s`` shape *alarms* (events),
     not the state."""
-    from .detection import DetectionRule, fitted_step_s
+    from .detection import DetectionRule, fitted_step_s, median_step_s
 
     rule = DetectionRule.from_threshold_rule(scorer.card.threshold_rule)
     ok = np.isfinite(p_eeg)
@@ -417,7 +417,7 @@ def _decisions(p_eeg: np.ndarray, end: np.ndarray, t_eeg: np.ndarray, scorer) ->
     idx = np.flatnonzero(ok)
     if idx.size:
         idx = idx[np.argsort(end[idx], kind="stable")]
-        step_s = frame_step_s(t_eeg[idx])
+        step_s = median_step_s(t_eeg[idx])  # times, not samples: 50 ms is 12.5 samples at 250 Hz
         if idx.size > 1:
             rule.check_step(step_s, fitted_step_s(scorer.card.threshold_rule), name=FRAME_STEP_NAME)
         out[idx] = rule.evidence(p_eeg[idx], step_s) >= scorer.threshold
@@ -426,13 +426,6 @@ def _decisions(p_eeg: np.ndarray, end: np.ndarray, t_eeg: np.ndarray, scorer) ->
 
 #: How a refused frame step is named (``label`` and live sessions).
 FRAME_STEP_NAME = "frames (the frame log's step)"
-
-
-def frame_step_s(t_eeg: np.ndarray) -> float:
-    """Seconds between frames: the median step of their EEG times `t_eeg` (n,) (s), in time order; 0 for one.
-
-    Times, not scored samples: a 50 ms frame is 12.5 samples at 250 Hz, so the samples step by 12 and 13."""
-    return float(np.median(np.diff(t_eeg))) if t_eeg.size > 1 else 0.0
 
 
 def _i_brake(recording, frames: pd.DataFrame, end: np.ndarray) -> np.ndarray:

@@ -30,7 +30,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy import stats
 
-from ..detection import DetectionRule, alarm_times
+from ..detection import DetectionRule, alarm_times, median_step_s
 from ..validation import ConfigError, ValidationError
 
 
@@ -179,7 +179,7 @@ def online_metrics(
         detected.append(bool(hit.size))
         if hit.size:
             lead_ms.append(round(float((ped - hit[0]) * 1000.0), 3))  # µs resolution hides float noise
-    step = float(np.median(np.diff(t))) if t.size > 1 else 0.0
+    step = median_step_s(t)
     normal_minutes = normal.sum() * step / 60.0
     # an alarm lies in normal driving when the trace instant it fired at is flagged normal
     at = np.searchsorted(t, alarms)
@@ -256,7 +256,7 @@ def scores_at(t: np.ndarray, p: np.ndarray, instants: np.ndarray) -> np.ndarray:
     q = np.asarray(instants, dtype=float)
     if t.size == 0:
         return np.full(q.shape, np.nan)
-    half = float(np.median(np.diff(t))) / 2 if t.size > 1 else 0.0
+    half = median_step_s(t) / 2
     i = np.clip(np.searchsorted(t, q), 0, t.size - 1)
     before = np.clip(i - 1, 0, t.size - 1)
     i = np.where(np.abs(t[before] - q) <= np.abs(t[i] - q), before, i)
@@ -363,7 +363,7 @@ class EventTrace:
     @property
     def step_s(self) -> float:
         """The trace step, seconds (0 for a single instant)."""
-        return float(np.median(np.diff(self.t))) if self.t.size > 1 else 0.0
+        return median_step_s(self.t)
 
 
 class _DetectionRates:

@@ -15,6 +15,7 @@ from functools import reduce
 import numpy as np
 import pandas as pd
 
+from ..detection import median_step_s
 from ..driver_calibration import expected_calibration_error, reliability_curve
 from ..events import LabelDefinition, normal_instants, trials
 from ..recording import Recording
@@ -99,7 +100,7 @@ class RecordingTruth:
         """True at trace instants `t` that are normal driving (Haufe's non-target definition)."""
         if t.size == 0:
             return np.zeros(0, bool)
-        step = float(np.median(np.diff(t))) if t.size > 1 else labels.normal_step_s
+        step = median_step_s(t, labels.normal_step_s)
         grid = normal_instants(self.events, self.duration_s, replace(labels, normal_step_s=step), start_s=t[0])
         return np.isin(np.round(t * self.sfreq), np.round(grid * self.sfreq))
 

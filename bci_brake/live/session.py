@@ -698,10 +698,10 @@ class LiveSession:
         """The card rule's accumulator over frames at EEG times `t_eeg` (n,) (s): ``i_eeg`` is its
         evidence ``>= threshold``, carried from batch to batch over the scored frames in time order, as
         ``bci-brake label`` decides over a whole log (a CUSUM holds only at the frame step it was fitted at)."""
-        from ..detection import fitted_step_s
-        from ..labeling import FRAME_STEP_NAME, frame_step_s
+        from ..detection import fitted_step_s, median_step_s
+        from ..labeling import FRAME_STEP_NAME
 
-        step_s = frame_step_s(np.sort(t_eeg))
+        step_s = median_step_s(np.sort(t_eeg))
         if t_eeg.size > 1:
             self.alarms.rule.check_step(step_s, fitted_step_s(self.scorer.card.threshold_rule), name=FRAME_STEP_NAME)
         return self.alarms.rule.accumulator(step_s)
