@@ -47,13 +47,13 @@ _EOG_ALIASES = {
 }  # fmt: skip
 # Older 10-20 names still found on caps and in exports.
 _OLD_NAMES = {"t3": "T7", "t4": "T8", "t5": "P7", "t6": "P8"}
-_CANONICAL = {name.lower(): name for name in (*EEG_60, *MASTOIDS)}
+_CANONICAL = {name.lower(): name for name in (*EEG_60, *MASTOIDS, *AUX_TYPES)}
 
 
 def canonical_name(name: str) -> str:
     """Map a recorded channel name to its canonical spelling.
 
-    Case-insensitive for the layout and mastoids (``"FPZ"`` → ``"Fpz"``), maps Neuroscan ``HEO``/``VEO`` and
+    Case-insensitive for the layout, mastoids and aux channels (``"FPZ"`` → ``"Fpz"``, ``"emg"`` → ``"EMG"``), maps Neuroscan ``HEO``/``VEO`` and
     other EOG spellings to ``hEOG``/``vEOG``, and the old 10-20 names T3/T4/T5/T6 to T7/T8/P7/P8. Strips an
     ``"EEG "`` prefix as EDF exports write it. Unknown names are returned stripped but otherwise unchanged.
     """

@@ -85,10 +85,11 @@ def check_demo(data_dir: Path, subjects: int, minutes: float, seed: int, size: D
     :data:`MIN_MINUTES` per driver, enough drivers for the report's subject folds)."""
     from .sim import is_simulated_dataset
     from .sim.cohort import check_params
-    from .validation import ValidationError
+    from .validation import ValidationError, check_output_dir
 
     if is_simulated_dataset(data_dir):
         return  # used as it is (ensure_dataset)
+    check_output_dir(data_dir, "data")
     check_params(subjects, minutes, 200.0, seed, 50.0, 1)
     if minutes < MIN_MINUTES:
         raise ValidationError(f"minutes: expected at least {MIN_MINUTES:g} for the demo (its pseudo-online report "

@@ -27,10 +27,12 @@ from bci_brake.validation import ChannelError
         ("HEO", "hEOG"),
         ("VEO", "vEOG"),
         ("EOGv", "vEOG"),
+        ("emg", "EMG"),
+        ("Brake", "brake"),
         ("T3", "T7"),
         ("t6", "P8"),
         ("m1", "M1"),
-        ("Brake ", "Brake"),  # unknown names are only stripped
+        ("Status ", "Status"),  # unknown names are only stripped
     ],
 )
 def test_canonical_name(recorded, canonical):

@@ -104,3 +104,15 @@ def test_demo_mistakes_are_one_line_before_any_work(tmp_path, capsys, args, mess
     err = capsys.readouterr().err.strip()
     assert err.startswith(message) and "\n" not in err
     assert list(tmp_path.iterdir()) == []
+
+
+def test_demo_names_its_data_flag_when_that_is_a_file(tmp_path, capsys):
+    import bci_brake.demo as demo
+
+    data = tmp_path / "sim.txt"
+    data.write_text("not a dataset")
+    with pytest.raises(SystemExit) as exc:
+        demo.main(["--data", str(data), "--out", str(tmp_path / "out")])
+    assert exc.value.code == 2
+    assert capsys.readouterr().err.strip() == f"error: data: expected a writable directory, got a file {data}"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["sim.txt"]
