@@ -33,8 +33,8 @@ import numpy as np
 import pandas as pd
 
 from . import log_odds
-from .detection import DetectionRule, median_step_s, step_samples
-from .events import LabelDefinition, normal_instants, trials
+from .detection import DetectionRule, step_samples
+from .events import LabelDefinition, normal_mask, trials
 from .validation import ValidationError
 
 #: Seconds of a new driver's unlabelled EEG that calibration uses by default.
@@ -288,10 +288,7 @@ class Drive:
 
         t = np.asarray(t, dtype=float)
         intention = intention_mask(trials(self.events, labels), t).astype(bool)
-        step = median_step_s(t, labels.normal_step_s)
-        grid = normal_instants(self.events, self.duration_s, replace(labels, normal_step_s=step), start_s=t[0])
-        normal = np.isin(np.round(t * self.sfreq), np.round(grid * self.sfreq))
-        return intention, normal
+        return intention, normal_mask(self.events, self.duration_s, self.sfreq, t, labels)
 
 
 @dataclass(frozen=True)

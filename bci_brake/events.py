@@ -7,12 +7,13 @@ returns the instants of normal driving far from anything. :mod:`bci_brake.window
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 
 import numpy as np
 import pandas as pd
 from scipy import signal
 
+from .detection import median_step_s
 from .validation import ConfigError, ValidationError
 
 #: Cohort median reaction time (s) in Haufe et al. 2011, used where a recording has no responded emergencies.
@@ -314,6 +315,19 @@ def normal_instants(
     return grid[np.minimum(left, right) >= labels.normal_min_distance_s]
 
 
+def normal_mask(events: pd.DataFrame, duration_s: float, sfreq: float, t: np.ndarray,
+                labels: LabelDefinition = LabelDefinition()) -> np.ndarray:
+    """True at the evenly stepped instants `t` (n,) (s from the first sample) that are normal driving: those on
+    the :func:`normal_instants` grid laid from ``t[0]`` at the step of `t`, compared in whole samples of
+    `sfreq` Hz so that float steps cannot miss the grid."""
+    t = np.asarray(t, dtype=float)
+    if t.size == 0:
+        return np.zeros(0, bool)
+    step = median_step_s(t, labels.normal_step_s)
+    grid = normal_instants(events, duration_s, replace(labels, normal_step_s=step), start_s=t[0])
+    return np.isin(np.round(t * sfreq), np.round(grid * sfreq))
+
+
 def require_events(events: pd.DataFrame, trial_type: str, where: str) -> None:
     """Raise :class:`ValidationError` when `events` holds no `trial_type` events."""
     if not (events["trial_type"] == trial_type).any():
@@ -333,6 +347,7 @@ __all__ = [
     "MEDIAN_RT_S",
     "emg_onsets",
     "normal_instants",
+    "normal_mask",
     "pedal_onsets",
     "reaction_times",
     "require_events",

@@ -105,3 +105,15 @@ def test_label_definition_validation_and_round_trip():
 def test_require_events_names_what_is_present():
     with pytest.raises(ValidationError, match="expected lead_brake events, got none.*lead_slow"):
         require_events(_events([(1.0, 0, "lead_slow")]), "lead_brake", "sub-01")
+
+
+def test_normal_mask_matches_the_grid_at_the_traces_step():
+    from bci_brake.events import normal_instants, normal_mask
+
+    events = pd.DataFrame({"onset": [10.0], "duration": [0.0], "trial_type": ["lead_brake"]})
+    t = 0.5 + np.arange(400) * 0.05  # a trace scored every 50 ms from its first full window
+    mask = normal_mask(events, 20.0, 200.0, t)
+    grid = normal_instants(events, 20.0, LabelDefinition(normal_step_s=0.05), start_s=0.5)
+    assert mask.sum() == grid.size and np.allclose(t[mask], grid)
+    assert not mask[np.abs(t - 10.0) < LabelDefinition().normal_min_distance_s].any()
+    assert normal_mask(events, 20.0, 200.0, np.zeros(0)).shape == (0,)

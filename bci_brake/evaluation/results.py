@@ -9,15 +9,14 @@ from __future__ import annotations
 import operator
 import warnings
 import zlib
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 from functools import reduce
 
 import numpy as np
 import pandas as pd
 
-from ..detection import median_step_s
 from ..driver_calibration import expected_calibration_error, reliability_curve
-from ..events import LabelDefinition, normal_instants, trials
+from ..events import LabelDefinition, normal_mask, trials
 from ..recording import Recording
 from ..windows import intention_mask
 from .metrics import (
@@ -98,11 +97,7 @@ class RecordingTruth:
 
     def normal_mask(self, t: np.ndarray, labels: LabelDefinition) -> np.ndarray:
         """True at trace instants `t` that are normal driving (Haufe's non-target definition)."""
-        if t.size == 0:
-            return np.zeros(0, bool)
-        step = median_step_s(t, labels.normal_step_s)
-        grid = normal_instants(self.events, self.duration_s, replace(labels, normal_step_s=step), start_s=t[0])
-        return np.isin(np.round(t * self.sfreq), np.round(grid * self.sfreq))
+        return normal_mask(self.events, self.duration_s, self.sfreq, t, labels)
 
     def event_trace(self, t: np.ndarray, p: np.ndarray, threshold: float, labels: LabelDefinition,
                     rule: DetectionRule) -> EventTrace:
