@@ -83,8 +83,8 @@ class Recording:
         :attr:`eeg_names`).
 
         Channels marked bad (``raw.info["bads"]``, e.g. from BIDS ``channels.tsv``) are replaced by spherical-
-        spline interpolation from their neighbours when positions are known, so a flat or noisy electrode
-        does not spoil the common-average reference.
+        spline interpolation from all good EEG channels when positions are known, so a flat or noisy electrode
+        does not spoil the common-average reference and its values do not depend on the other channels asked for.
         """
         from .channels import pick_indices
 
@@ -92,7 +92,9 @@ class Recording:
         names = self.eeg_names if ch_names is None else list(ch_names)
         present = [raw.ch_names[i] for i in pick_indices(raw.ch_names, names, what=self.key)]  # the file's spelling
         if interpolate_bads and set(raw.info["bads"]) & set(present) and raw.get_montage() is not None:
-            raw = raw.copy().pick([n for n in raw.ch_names if n in set(present)])
+            # from all good EEG channels, so a channel's values do not depend on which others were asked for
+            keep = (set(self.eeg_names) - set(raw.info["bads"])) | set(present)
+            raw = raw.copy().pick([n for n in raw.ch_names if n in keep])
             raw.interpolate_bads(reset_bads=True, verbose="error")
         return raw.get_data(picks=pick_indices(raw.ch_names, present, what=self.key))
 

@@ -126,6 +126,10 @@ def test_bad_channels_are_interpolated_whatever_the_spelling_asked_for():
     assert rows[0].std() > 0  # interpolated
     np.testing.assert_array_equal(rows[1], rows[0])
     np.testing.assert_array_equal(rows[2], rows[0])
+    # from all good channels, whichever others are asked for: not zeros alone, not a copy of one neighbour
+    full = rec.eeg_data()[EEG_60.index("T7")]
+    np.testing.assert_allclose(rec.eeg_data(["T7"])[0], full, rtol=1e-10, atol=1e-20)
+    np.testing.assert_allclose(rec.eeg_data(["Cz", "T7"])[1], full, rtol=1e-10, atol=1e-20)
 
 
 def test_target_windows_end_before_the_movement_in_samples_off_the_grid():
