@@ -137,12 +137,12 @@ def _select(available: list[str], subjects, exclude, where: Path) -> list[str]:
         raise ValidationError(
             f"subjects: expected some of {', '.join(available)}, got unknown {', '.join(dict.fromkeys(unknown))}"
         )
-    chosen = [s for s in (want or available) if s not in drop]
+    chosen = [s for s in available if (not want or s in want) and s not in drop]  # in the dataset's order
     if not chosen:
         raise ValidationError(
             f"subjects: expected at least one subject left, got none after excluding {', '.join(drop)}"
         )
-    return list(dict.fromkeys(chosen))
+    return chosen
 
 
 def _strip_sub(subject: str) -> str:

@@ -34,7 +34,7 @@ from pathlib import Path
 import numpy as np
 
 from ..recording import Recording
-from ..validation import DataFormatError, describe_exception
+from ..validation import DataFormatError, check_unique, describe_exception
 from .mne_formats import events_frame, recording_from_raw
 
 #: ``mrk.className`` → trial_type.
@@ -56,7 +56,7 @@ _MAT5_MAGIC = b"MATLAB 5.0 MAT-file"
 
 def find_bnci_files(folder) -> dict[str, Path]:
     """Subject id (file stem) → path of each ``*.mat`` file in `folder`, sorted by subject."""
-    return {p.stem: p for p in sorted(Path(folder).glob("*.mat")) if p.is_file()}
+    return {p.stem: p for p in sorted(Path(folder).iterdir()) if p.suffix.lower() == ".mat" and p.is_file()}
 
 
 def read_bnci(path) -> Recording:
@@ -76,12 +76,18 @@ def read_bnci(path) -> Recording:
     Raises
     ------
     DataFormatError
-        Missing, empty, truncated, non-HDF5 (including MATLAB v5) file, or a layout other than the one above.
+        Missing, empty, truncated, non-HDF5 (including MATLAB v5) file, a layout other than the one above, or a
+        sampling rate that is not a positive number.
+    ChannelError
+        A channel label the file holds twice.
     """
     import mne
 
     path = Path(path)
     clab, sfreq, x, events = _read_mat(path)
+    if not (np.isfinite(sfreq) and sfreq > 0):
+        raise DataFormatError(f"{path}: expected a positive finite sampling rate in cnt/fs, got {sfreq:g}")
+    check_unique(clab, what=f"{path} channels (cnt/clab)")  # RawArray would rename a repeat Fp1-0, Fp1-1
     ch_names = [AUX_RENAME.get(n, n) for n in clab]
     types = ["misc" if n in DRIVING_CHANNELS else "eog" if n.endswith("EOG") else "emg" if n == "EMG" else "eeg"
              for n in ch_names]  # fmt: skip

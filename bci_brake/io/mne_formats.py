@@ -246,14 +246,25 @@ def _channel_type(name: str, current: str) -> str:
     return "eeg" if name.lower() in _position_names() else "misc"
 
 
+def _repeated_labels(names: list[str]) -> list[str]:
+    """Labels a file holds more than once: MNE's readers rename the repeats ``Fp1-0``, ``Fp1-1``, ..."""
+    stems = {m.group(1) for n in names if (m := re.fullmatch(r"(.+)-0", n))}
+    return sorted(s for s in stems if f"{s}-1" in names and s not in names)
+
+
 def standardize_raw(raw, source: str = "recording"):
     """Drop, rename, type and position the channels of `raw` in place (see the module notes).
 
     Raises
     ------
     ChannelError
-        Two channels share a canonical name (``Fp1`` and ``FP1``), or no EEG channel is left.
+        Two channels share a name (a label repeated in the file) or a canonical name (``Fp1`` and ``FP1``), or
+        no EEG channel is left.
     """
+    repeated = _repeated_labels(raw.ch_names)
+    if repeated:
+        raise ChannelError(f"{source} channels: expected unique names, got duplicates {', '.join(repeated)} "
+                           f"(read as {repeated[0]}-0, {repeated[0]}-1)")
     drop = [n for n in raw.ch_names if is_dropped(canonical_name(n))]
     if drop:
         raw.drop_channels(drop)

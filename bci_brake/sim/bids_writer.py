@@ -131,7 +131,10 @@ def is_simulated_dataset(root: Path) -> bool:
         meta = json.loads(desc.read_text(encoding="utf-8"))
     except (OSError, ValueError):
         return False
-    return bool(meta.get("Simulated")) and any(g.get("Name") == GENERATOR_NAME for g in meta.get("GeneratedBy", []))
+    if not isinstance(meta, dict) or not isinstance(meta.get("GeneratedBy"), list):  # a foreign description
+        return False
+    return bool(meta.get("Simulated")) and any(isinstance(g, dict) and g.get("Name") == GENERATOR_NAME
+                                               for g in meta["GeneratedBy"])
 
 
 def _description(params: dict, derivative: bool) -> dict:

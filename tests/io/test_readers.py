@@ -215,6 +215,18 @@ def test_duplicate_names_after_canonicalisation(tmp_path):
         bb.read_recording(_write(raw, tmp_path, "fif"))
 
 
+def test_a_label_repeated_in_the_file_is_refused(tmp_path):
+    names = ["Fp1", "Fp2", "Cz", "Pz"]
+    raw = mne.io.RawArray(np.random.default_rng(0).normal(0, 1e-5, (4, 800)), mne.create_info(names, SFREQ, "eeg"),
+                          verbose="error")
+    path = _write(raw, tmp_path, "edf")
+    content = bytearray(path.read_bytes())
+    content[256 + 16 : 256 + 32] = b"Fp1".ljust(16)  # the EDF label of Fp2 (16 bytes per channel after 256)
+    path.write_bytes(bytes(content))
+    with pytest.raises(ChannelError, match="expected unique names, got duplicates Fp1 .read as Fp1-0, Fp1-1"):
+        bb.read_recording(path)
+
+
 def test_read_dataset_errors(tmp_path):
     with pytest.raises(DataFormatError, match="not found"):
         bb.read_dataset(tmp_path / "missing")
@@ -445,6 +457,34 @@ def test_bnci_folder_dataset(bnci_dir):
     assert [r.subject for r in bb.read_dataset(folder, subjects="VPbad")] == ["VPbad"]
     with pytest.raises(ValidationError, match="expected some of VPae, VPbad, got unknown VPxx"):
         bb.read_dataset(folder, subjects="VPxx")
+
+
+def test_bnci_folder_reads_in_its_own_order_with_any_case_of_extension(bnci_dir, tmp_path):
+    folder, _ = bnci_dir
+    assert [r.subject for r in bb.read_dataset(folder, subjects="VPbad,VPae")] == ["VPae", "VPbad"]
+    shutil.copy(folder / "VPae.mat", tmp_path / "VPup.MAT")
+    assert [r.subject for r in bb.read_dataset(tmp_path)] == ["VPup"]
+
+
+@pytest.mark.parametrize("fs", [0.0, -200.0, np.nan])
+def test_bnci_sampling_rate_must_be_a_positive_number(tmp_path, fs):
+    path = tmp_path / "VPfs.mat"
+    write_bnci_mat(path, n_samples=2000)
+    with h5py.File(path, "r+") as f:
+        f["cnt/fs"][...] = fs
+    with pytest.raises(DataFormatError, match="VPfs.mat: expected a positive finite sampling rate in cnt/fs, got"):
+        bb.read_recording(path)
+
+
+def test_bnci_repeated_channel_label_is_refused(tmp_path):
+    path = tmp_path / "VPdup.mat"
+    write_bnci_mat(path, n_samples=2000)
+    with h5py.File(path, "r+") as f:
+        fp1, fp2 = (f[f["cnt/clab"][CLAB.index(n), 0]] for n in ("Fp1", "Fp2"))
+        fp2[...] = fp1[...]
+    with pytest.raises(ChannelError, match=r"VPdup.mat channels \(cnt/clab\): expected unique names, got "
+                                           "duplicates Fp1"):
+        bb.read_recording(path)
 
 
 def test_bnci_truncated(bnci_dir, tmp_path):

@@ -429,6 +429,10 @@ def test_existing_targets_are_protected(tmp_path, sim_dataset):
     with pytest.raises(ValidationError, match="not a dataset written by bci-brake simulate"):
         simulate(other, subjects=1, minutes=1, progress=False, overwrite=True)
     assert (other / "keep.txt").read_text() == "mine"
+    for description in ("[]", '{"Simulated": true, "GeneratedBy": ["x"]}', '{"Simulated": true, "GeneratedBy": {}}'):
+        (other / "dataset_description.json").write_text(description)  # foreign, not a traceback
+        with pytest.raises(ValidationError, match="not a dataset written by bci-brake simulate"):
+            simulate(other, subjects=1, minutes=1, progress=False, overwrite=True)
     (tmp_path / "file").write_text("x")
     with pytest.raises(ValidationError, match="expected a writable directory, got a file"):
         simulate(tmp_path / "file", subjects=1, minutes=1, progress=False)
