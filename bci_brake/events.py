@@ -14,7 +14,7 @@ import pandas as pd
 from scipy import signal
 
 from .detection import median_step_s
-from .validation import ConfigError, ValidationError
+from .validation import ConfigError, ValidationError, is_real_number
 
 #: Cohort median reaction time (s) in Haufe et al. 2011, used where a recording has no responded emergencies.
 MEDIAN_RT_S = 0.665
@@ -28,6 +28,8 @@ EMG_SEARCH_S = 1.0
 BUSY_EVENTS = ("lead_brake", "lead_slow", "brake_onset", "emg_onset", "voluntary_brake")
 #: What counts as brake intention: emergencies only (Haufe 2011), or every brake including self-paced ones.
 INTENTIONS = ("emergency", "any")
+#: Smallest normal-driving grid step (s): one sample at 10 kHz, which bounds the grid's memory.
+MIN_NORMAL_STEP_S = 1e-4
 #: Where a target's last scored instant lies: before the leg moves (intention), or up to the pedal press.
 TARGET_ENDS = ("movement", "pedal")
 
@@ -85,18 +87,24 @@ class LabelDefinition:
     target_end: str = "movement"
 
     def __post_init__(self):
-        lo, hi = self.target_rt_s
-        if not 0 <= lo < hi:
-            raise ConfigError(f"target_rt_s: expected 0 <= min < max, got {self.target_rt_s}")
-        if self.normal_min_distance_s < 0 or self.normal_step_s <= 0:
-            raise ConfigError("normal_min_distance_s: expected >= 0 and normal_step_s > 0")
+        rt = tuple(self.target_rt_s)
+        if not (len(rt) == 2 and all(map(is_real_number, rt)) and 0 <= rt[0] < rt[1] < np.inf):
+            raise ConfigError(f"target_rt_s: expected finite seconds [min, max], 0 <= min < max, got {self.target_rt_s}")
+        object.__setattr__(self, "target_rt_s", (float(rt[0]), float(rt[1])))
+        # NaN passes every `< 0` test: each field must be a finite number of seconds in its range
+        for name, least in (("normal_min_distance_s", 0.0), ("normal_step_s", MIN_NORMAL_STEP_S),
+                            ("movement_margin_s", 0.0)):
+            value = getattr(self, name)
+            if not (is_real_number(value) and least <= value < np.inf):
+                raise ConfigError(f"{name}: expected finite seconds >= {least:g}, got {value!r}")
+            object.__setattr__(self, name, float(value))
+        if isinstance(self.hard_negatives, str):
+            raise ConfigError(f"hard_negatives: expected a list of trial kinds, got the string {self.hard_negatives!r}")
         unknown = set(self.hard_negatives) - {"lead_slow", "voluntary_brake"}
         if unknown:
             raise ConfigError(
                 f"hard_negatives: expected a subset of lead_slow, voluntary_brake, got {sorted(unknown)}"
             )
-        if self.movement_margin_s < 0:
-            raise ConfigError(f"movement_margin_s: expected >= 0, got {self.movement_margin_s!r}")
         if self.intention not in INTENTIONS:
             raise ConfigError(f"intention: expected one of {', '.join(INTENTIONS)}, got {self.intention!r}")
         if self.target_end not in TARGET_ENDS:
@@ -114,15 +122,17 @@ class LabelDefinition:
 
     @classmethod
     def from_dict(cls, d: dict) -> LabelDefinition:
-        """Inverse of :meth:`to_dict`."""
+        """Inverse of :meth:`to_dict`; a missing key takes the class default."""
+        default = cls()
+        hard = d.get("hard_negatives", default.hard_negatives)
         return cls(
-            target_rt_s=tuple(d.get("target_rt_s", (0.3, 1.2))),
-            normal_min_distance_s=float(d.get("normal_min_distance_s", 3.0)),
-            normal_step_s=float(d.get("normal_step_s", 0.5)),
-            hard_negatives=tuple(d.get("hard_negatives", ())),
-            movement_margin_s=float(d.get("movement_margin_s", 0.05)),
-            intention=str(d.get("intention", "emergency")),
-            target_end=str(d.get("target_end", "movement")),
+            target_rt_s=tuple(d.get("target_rt_s", default.target_rt_s)),
+            normal_min_distance_s=d.get("normal_min_distance_s", default.normal_min_distance_s),
+            normal_step_s=d.get("normal_step_s", default.normal_step_s),
+            hard_negatives=hard if isinstance(hard, str) else tuple(hard),
+            movement_margin_s=d.get("movement_margin_s", default.movement_margin_s),
+            intention=str(d.get("intention", default.intention)),
+            target_end=str(d.get("target_end", default.target_end)),
         )
 
 
@@ -150,8 +160,8 @@ def pedal_onsets(
     onsets : ndarray, shape (n_presses,)
         Onset times in seconds from the first sample.
     """
-    if not 0 <= release <= threshold:
-        raise ConfigError(f"release: expected 0 <= release <= threshold ({threshold}), got {release}")
+    if not 0 < release <= threshold:  # a pedal at rest reads 0, never below: release 0 would never end a press
+        raise ConfigError(f"release: expected 0 < release <= threshold ({threshold}), got {release}")
     pressed = _hysteresis(np.asarray(pedal, dtype=float), threshold, release)
     return _debounced_onsets(pressed, sfreq, min_gap_s)
 

@@ -237,13 +237,14 @@ def scored_instants(rec: Recording, spec: WindowSpec) -> tuple[np.ndarray, np.nd
         step = step_samples(spec.step_s, rec.sfreq)
         t = np.arange(spec.n_times(rec.sfreq) - 1, rec.raw.n_times, step) / rec.sfreq
         return t, intention_mask(tr, t)
-    targets = tr[tr["kind"] == "target"]
-    if targets.empty:
+    if not (tr["y"] == 1).any():
+        also = " or self-paced brakes" if labels.intention == "any" else ""
         raise ValidationError(
             f"{rec.key}: expected emergency brakings (lead_brake followed by a pedal press "
-            f"{labels.target_rt_s[0]:g}-{labels.target_rt_s[1]:g} s later), got none"
+            f"{labels.target_rt_s[0]:g}-{labels.target_rt_s[1]:g} s later){also}, got none"
         )
-    median_rt = float(np.median(targets["rt_s"]))
+    targets = tr[tr["kind"] == "target"]  # none where intention="any" finds self-paced brakes only
+    median_rt = float(np.median(targets["rt_s"])) if len(targets) else MEDIAN_RT_S
     offs = np.asarray(spec.offsets_s)
     t_parts, y_parts = [], []
     for row in tr[tr["y"] >= 0].itertuples():

@@ -35,6 +35,8 @@ def test_pedal_onsets_hysteresis_and_debounce():
 def test_pedal_onsets_rejects_bad_hysteresis():
     with pytest.raises(ConfigError, match="release"):
         pedal_onsets(np.zeros(10), 100.0, threshold=0.1, release=0.2)
+    with pytest.raises(ConfigError, match=r"release: expected 0 < release <= threshold \(0.1\), got 0"):
+        pedal_onsets(np.zeros(10), 100.0, threshold=0.1, release=0.0)
 
 
 def test_emg_onsets_find_bursts():
@@ -100,6 +102,26 @@ def test_label_definition_validation_and_round_trip():
         LabelDefinition(target_rt_s=(1.0, 0.5))
     with pytest.raises(ConfigError, match="hard_negatives"):
         LabelDefinition(hard_negatives=("car_hold",))
+    assert LabelDefinition.from_dict({}) == LabelDefinition()  # a missing key keeps the default hard negatives
+    assert LabelDefinition.from_dict({"movement_margin_s": 0.1}).hard_negatives == ("lead_slow", "voluntary_brake")
+
+
+@pytest.mark.parametrize(("field", "value", "message"), [
+    ("normal_step_s", float("nan"), "normal_step_s: expected finite seconds >= 0.0001, got nan"),
+    ("normal_step_s", 1e-9, "normal_step_s: expected finite seconds >= 0.0001, got 1e-09"),
+    ("normal_min_distance_s", float("nan"), "normal_min_distance_s: expected finite seconds >= 0, got nan"),
+    ("movement_margin_s", float("inf"), "movement_margin_s: expected finite seconds >= 0, got inf"),
+    ("movement_margin_s", "0.1", "movement_margin_s: expected finite seconds >= 0, got '0.1'"),
+    ("target_rt_s", (0.3, float("inf")), r"target_rt_s: expected finite seconds \[min, max\]"),
+    ("target_rt_s", (0.3,), r"target_rt_s: expected finite seconds \[min, max\]"),
+    ("hard_negatives", "lead_slow", "hard_negatives: expected a list of trial kinds, got the string 'lead_slow'"),
+])
+def test_label_definition_refuses_what_would_drop_windows_silently(field, value, message):
+    # NaN passed `< 0` checks: a NaN distance kept no normal driving, a NaN margin no target
+    with pytest.raises(ConfigError, match=message):
+        LabelDefinition(**{field: value})
+    with pytest.raises(ConfigError, match=message):
+        LabelDefinition.from_dict({field: value})
 
 
 def test_require_events_names_what_is_present():

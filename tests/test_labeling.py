@@ -376,3 +376,20 @@ def test_cli_label_csv_and_refusals(tmp_path, sim_dataset, bundle_dir):
     assert len(err) == 1 and err[0].startswith("error: ") and "nope" in err[0]
     p = _cli("label", sim_dataset, "--model", bundle_dir, "--out", tmp_path / "x.txt")
     assert p.wait(120) == 2 and ".parquet or .csv" in p.stderr.read()
+
+
+def test_cli_summary_judges_labels_by_the_models_own_targets(labels, recordings, bundle):
+    import dataclasses
+
+    from bci_brake.cli.label import _truth_summary
+    from bci_brake.events import LabelDefinition
+    from bci_brake.label_quality import label_quality
+
+    rec = recordings[0]
+    card = bundle.card
+    spec = card.window_spec
+    anyone = dataclasses.replace(card, window_spec={**spec, "labels": {**spec["labels"], "intention": "any"}})
+    line = _truth_summary(labels, [rec], 0.0, anyone)
+    rate = label_quality(labels, rec, definition=LabelDefinition(intention="any"))["intention_rate"]
+    assert f"(true rate of intention frames {rate:.4f})" in line
+    assert rate != label_quality(labels, rec)["intention_rate"]  # self-paced brakes count as intention too

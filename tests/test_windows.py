@@ -155,3 +155,17 @@ def test_sliding_windows_of_a_recording_shorter_than_a_window_is_one_line():
     rec = make_recording(duration_s=0.5)
     with pytest.raises(ValidationError, match=r"sub-01: expected a recording of at least 1 s \(context_s \+ window_s\), got 0.5 s"):
         sliding_windows(rec, WindowSpec())
+
+
+def test_self_paced_brakes_alone_are_targets_of_any_intention():
+    import dataclasses
+
+    rec = make_recording(duration_s=60.0)
+    ev = rec.events  # drop the emergencies: their stimuli and the presses that answered them
+    answered = ev["onset"].isin(ev.loc[ev["trial_type"] == "lead_brake", "onset"] + 0.7)
+    rec.events = ev[(ev["trial_type"] != "lead_brake") & ~answered].reset_index(drop=True)
+    with pytest.raises(ValidationError, match="01.*: expected emergency brakings .*, got none"):
+        extract_windows(rec, WindowSpec())
+    spec = dataclasses.replace(WindowSpec(), labels=LabelDefinition(intention="any"))
+    ws = extract_windows(rec, spec)  # the median reaction time of the literature places them
+    assert (ws.y == 1).sum() > 0

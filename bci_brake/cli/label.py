@@ -102,15 +102,17 @@ def _truth_summary(labels, recs, calibration_s, card) -> str:
     import numpy as np
 
     from ..label_quality import label_quality
+    from ..windows import WindowSpec
 
     if calibration_s is None:
         cal = card.driver_calibration
         calibration_s = cal["calibration_s"] if cal else 0.0
+    definition = WindowSpec.from_dict(card.window_spec).labels  # the model's own targets (e.g. intention="any")
     rows = []
     for rec in recs:
         mine = labels[(labels["subject"] == str(rec.subject)) & (labels["session"] == str(rec.session or ""))
                       & (labels["run"] == str(rec.run or ""))]
-        rows.append(label_quality(mine, rec, skip_s=calibration_s))
+        rows.append(label_quality(mine, rec, skip_s=calibration_s, definition=definition))
     rows = [r for r in rows if r["n_frames"]]  # recordings no longer than the calibration seconds: nothing to check
     n = sum(r["n_emergencies"] for r in rows)
     if n == 0:
@@ -118,7 +120,9 @@ def _truth_summary(labels, recs, calibration_s, card) -> str:
     flagged = sum(r["emergencies_flagged_before_pedal"] for r in rows)
     minutes = sum(r["normal_minutes"] for r in rows)
     onsets = sum(r["false_onsets"] for r in rows)
-    mean_p = np.average([r["mean_p_normal"] for r in rows], weights=[r["normal_minutes"] or 1e-9 for r in rows])
+    normal = [r for r in rows if r["normal_minutes"]]  # a recording without normal driving has no mean there
+    mean_p = (np.average([r["mean_p_normal"] for r in normal], weights=[r["normal_minutes"] for r in normal])
+              if normal else float("nan"))
     rate = np.average([r["intention_rate"] for r in rows], weights=[r["n_frames"] or 1e-9 for r in rows])
     return (f"against the events (after the first {calibration_s:g} s): i_eeg flags {flagged}/{n} emergencies "
             f"before the pedal, {onsets / minutes if minutes else float('nan'):.2f} false onsets per minute of "

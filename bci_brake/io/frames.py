@@ -7,6 +7,7 @@ The log is written by the driving simulator (and by :func:`bci_brake.simulate`) 
 
 from __future__ import annotations
 
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -56,7 +57,11 @@ def read_frames(path) -> pd.DataFrame:
         if ext == ".parquet":
             df = pd.read_parquet(path)
         else:
-            df = pd.read_csv(path, sep=sep, na_values=["n/a"])
+            # index_col=False: a delimiter at the end of every row would make the first column the index; the
+            # rows pandas would then cut (its ParserWarning) are refused by _check_rows below
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore", pd.errors.ParserWarning)
+                df = pd.read_csv(path, sep=sep, na_values=["n/a"], index_col=False)
     except Exception as exc:  # pandas/pyarrow raise many types for corrupt files
         raise DataFormatError(f"{path}: cannot read frame log ({describe_exception(exc)})") from None
     if ext != ".parquet":
@@ -65,9 +70,9 @@ def read_frames(path) -> pd.DataFrame:
 
 
 def _check_rows(path: Path, sep: str, n_columns: int) -> None:
-    """Refuse a text log with a row cut short (a truncated file, or a damaged row inside it): pandas would
-    fill the missing fields with NaN, which reads as ``n/a`` (missing values are allowed), so the damage would
-    go unnoticed."""
+    """Refuse a text log whose rows do not match its header, which pandas reads without a word: a row cut short
+    (a truncated file, or a damaged row) gets NaN, which reads as ``n/a``; a row with more fields loses them; a
+    quote never closed swallows the following lines into one field, frames and all."""
     import csv
 
     limit = csv.field_size_limit(2**31 - 1)  # extra columns may hold long text, as pandas reads it
@@ -75,11 +80,19 @@ def _check_rows(path: Path, sep: str, n_columns: int) -> None:
         with open(path, newline="", encoding="utf-8", errors="replace") as f:
             rows = csv.reader(f, delimiter=sep)
             next(rows, None)  # the header, whose width pandas took
-            for number, row in enumerate(rows, start=2):
+            line = rows.line_num + 1
+            for row in rows:
+                if any("\n" in field or "\r" in field for field in row):
+                    raise DataFormatError(f"{path}: expected one frame per line, got a quote opened on line {line} "
+                                          f"and closed only on line {rows.line_num}")
                 if len(row) < n_columns and any(field.strip() for field in row):  # blank lines pandas skips
                     last = f.read(1) == ""
                     raise DataFormatError(f"{path}: expected {n_columns} fields in every row, got {len(row)} in "
-                                          + ("the last row (truncated file?)" if last else f"line {number}"))
+                                          + ("the last row (truncated file?)" if last else f"line {line}"))
+                if any(field.strip() for field in row[n_columns:]):  # an empty trailing field is a row's end
+                    raise DataFormatError(f"{path}: expected {n_columns} fields in every row, got {len(row)} in "
+                                          f"line {line}")
+                line = rows.line_num + 1
     except csv.Error as exc:
         raise DataFormatError(f"{path}: cannot read frame log ({exc})") from None
     finally:

@@ -231,6 +231,12 @@ FRAME_CASES = {
                                 "in the last row (truncated file?)"),
     "a row cut short inside": ("frames.tsv", _frames_text().replace("\n3\t", "\n3\t0.15\n", 1).encode(),
                                DataFormatError, "expected 8 fields in every row, got 2 in line 5"),
+    "a quote never closed on its line": (
+        "frames.tsv", "\n".join(f"{r}\t{n}" for r, n in zip(_frames_text().splitlines(), [
+            "note", *["ok"] * 3, '"unclosed remark', *["ok"] * 5, 'ends here"', *["ok"] * 30])).encode(),
+        DataFormatError, "expected one frame per line, got a quote opened on line 5 and closed only on line 11"),
+    "a field more in every row": ("frames.tsv", _frames_text().replace("\n", "\t7\n").replace("trigger\t7", "trigger")
+                                  .encode(), DataFormatError, "expected 8 fields in every row, got 9 in line 2"),
     "commas in a .tsv": ("frames.tsv", _frames_text(sep=",").encode(), ValidationError,
                          "expected frame-log columns frame, t_sim"),
     "random parquet": ("frames.parquet", GARBAGE, DataFormatError, "cannot read frame log"),
@@ -254,6 +260,13 @@ def test_bad_frame_logs(tmp_path, case):
 def test_a_frame_log_without_final_newline_is_read(tmp_path):
     (tmp_path / "frames.tsv").write_text(_frames_text().rstrip("\n"))
     assert len(read_frames(tmp_path / "frames.tsv")) == 40
+
+
+def test_a_delimiter_ending_every_row_is_read(tmp_path):
+    text = _frames_text().splitlines()
+    (tmp_path / "frames.tsv").write_text("\n".join([text[0], *(row + "\t" for row in text[1:])]) + "\n")
+    frames = read_frames(tmp_path / "frames.tsv")  # not the first column taken as the index, the rest shifted
+    assert frames["frame"].tolist() == list(range(40)) and frames["t_sim"].iloc[3] == 0.15
 
 
 def test_long_text_fields_and_blank_lines_are_read(tmp_path):
