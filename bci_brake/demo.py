@@ -17,6 +17,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import signal
 import socket
 import subprocess
 import sys
@@ -80,36 +81,55 @@ def demo_config(pipeline: str, size: DemoSize) -> dict:
     return config
 
 
-def check_demo(data_dir: Path, subjects: int, minutes: float, seed: int, size: DemoSize) -> None:
-    """Refuse, before any work, a new cohort the demo cannot run on (simulate's ranges, at least
-    :data:`MIN_MINUTES` per driver, enough drivers for the report's subject folds)."""
+def check_demo(data_dir: Path, subjects: int, minutes: float, seed: int, size: DemoSize,
+               out_dir: Path = Path("out/demo"), registry: Path = Path("models/registry")) -> None:
+    """Refuse, before any work, a cohort the demo cannot run on (a new one: simulate's ranges; new or reused: at
+    least :data:`MIN_MINUTES` per driver, enough drivers for the report's subject folds) and output folders it
+    cannot write."""
     from .sim import is_simulated_dataset
     from .sim.cohort import check_params
     from .validation import ValidationError, check_output_dir
 
-    if is_simulated_dataset(data_dir):
-        return  # used as it is (ensure_dataset)
-    check_output_dir(data_dir, "data")
-    check_params(subjects, minutes, 200.0, seed, 50.0, 1)
+    check_output_dir(out_dir, "out")
+    check_output_dir(registry, "registry")
+    if is_simulated_dataset(data_dir):  # used as it is (ensure_dataset): its own size must do
+        subjects, minutes = _dataset_size(data_dir)[:2]
+        where = f" (the dataset in {data_dir})"
+    else:
+        check_output_dir(data_dir, "data")
+        check_params(subjects, minutes, 200.0, seed, 50.0, 1)
+        where = ""
     if minutes < MIN_MINUTES:
         raise ValidationError(f"minutes: expected at least {MIN_MINUTES:g} for the demo (its pseudo-online report "
-                              f"calibrates on each held-out driver's first 120 s), got {minutes:g}")
+                              f"calibrates on each held-out driver's first 120 s), got {minutes:g}{where}")
     if subjects < size.report_folds:
         raise ValidationError(f"subjects: expected at least {size.report_folds} for the demo's "
-                              f"{size.report_folds} subject folds, got {subjects}")
+                              f"{size.report_folds} subject folds, got {subjects}{where}")
+
+
+def _dataset_size(data_dir: Path) -> tuple:
+    """``(subjects, minutes, seed)`` of the simulated dataset in `data_dir` (its truth file)."""
+    from .validation import DataFormatError, describe_exception, is_real_number
+
+    path = data_dir / "derivatives" / "simulation" / "truth.json"
+    try:
+        truth = json.loads(path.read_text(encoding="utf-8"))
+        size = truth["subjects"], truth["minutes"], truth["seed"]
+    except (OSError, ValueError, KeyError, TypeError) as exc:
+        raise DataFormatError(f"{path}: cannot read the simulated dataset's size ({describe_exception(exc)})") from None
+    if not all(map(is_real_number, size)):
+        raise DataFormatError(f"{path}: expected numbers for subjects, minutes and seed, got {size}")
+    return size
 
 
 def ensure_dataset(data_dir: Path, subjects: int = 12, minutes: float = 10.0, seed: int = 0) -> Path:
     """Simulate the cohort into `data_dir` unless a complete simulated dataset is already there (which is used as
     it is, saying so when its subjects, minutes or seed differ from those asked for)."""
-    import json
-
     from .sim import is_simulated_dataset, simulate
 
     data_dir = Path(data_dir)
     if is_simulated_dataset(data_dir):
-        truth = json.loads((data_dir / "derivatives" / "simulation" / "truth.json").read_text(encoding="utf-8"))
-        have = (truth.get("subjects"), truth.get("minutes"), truth.get("seed"))
+        have = _dataset_size(data_dir)
         print(f"using the simulated dataset in {data_dir} ({have[0]} drivers × {have[1]:g} min, seed {have[2]})")
         if have != (int(subjects), float(minutes), int(seed)):
             print(f"  not the {subjects} × {minutes:g} min, seed {seed} asked for: --subjects/--minutes/--seed only "
@@ -235,17 +255,20 @@ def start_server(registry: Path, port: int, log: Path, timeout_s: float = 300.0)
             env={**os.environ, "PYTHONUNBUFFERED": "1"}, stdout=sink, stderr=subprocess.STDOUT,
         )
     deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        if proc.poll() is not None:
-            raise RuntimeError(f"the server exited with status {proc.returncode}; see {log}")
-        try:
-            if httpx.get(f"http://127.0.0.1:{port}/readyz", timeout=1.0).status_code == 200:
-                return proc
-        except httpx.TransportError:
-            pass
-        time.sleep(0.25)
-    stop_server(proc)
-    raise RuntimeError(f"the server was not ready after {timeout_s:g} s; see {log}")
+    try:
+        while time.monotonic() < deadline:
+            if proc.poll() is not None:
+                raise RuntimeError(f"the server exited with status {proc.returncode}; see {log}")
+            try:
+                if httpx.get(f"http://127.0.0.1:{port}/readyz", timeout=1.0).status_code == 200:
+                    return proc
+            except httpx.TransportError:
+                pass
+            time.sleep(0.25)
+        raise RuntimeError(f"the server was not ready after {timeout_s:g} s; see {log}")
+    except BaseException:  # Ctrl-C or SIGTERM while waiting included: no server left behind
+        stop_server(proc)
+        raise
 
 
 def stop_server(proc: subprocess.Popen, timeout_s: float = 30.0) -> None:
@@ -381,6 +404,8 @@ def run_demo(out_dir: Path = Path("out/demo"), data_dir: Path = Path("data/sim")
              registry: Path = Path("models/registry"), subjects: int = 12, minutes: float = 10.0, seed: int = 0,
              size: DemoSize = QUICK) -> dict[str, Path]:
     """Run the whole loop at `size`; print the summary; return the paths of what it wrote."""
+    from .atomic import atomic_write_text
+    from .evaluation.cache import strict_json
     from .io import read_dataset
 
     t0 = time.perf_counter()
@@ -389,7 +414,7 @@ def run_demo(out_dir: Path = Path("out/demo"), data_dir: Path = Path("data/sim")
         print(f"{k}/7 [{time.perf_counter() - t0:4.0f} s] {what}", flush=True)
 
     out_dir = Path(out_dir)
-    check_demo(Path(data_dir), subjects, minutes, seed, size)
+    check_demo(Path(data_dir), subjects, minutes, seed, size, out_dir, Path(registry))
     step(1, "simulated cohort")
     recordings = read_dataset(ensure_dataset(Path(data_dir), subjects=subjects, minutes=minutes, seed=seed))
     held_out = recordings[-1].subject
@@ -435,7 +460,7 @@ def run_demo(out_dir: Path = Path("out/demo"), data_dir: Path = Path("data/sim")
         "path": str(out_dir / "summary.json"),
         "duration_s": time.perf_counter() - t0,
     }
-    (out_dir / "summary.json").write_text(json.dumps(summary, indent=2, default=float) + "\n", encoding="utf-8")
+    atomic_write_text(out_dir / "summary.json", json.dumps(strict_json(summary), indent=2, allow_nan=False) + "\n")
     print(format_summary(summary))
     paths.update({"demo-riemann": trained["demo-riemann"][1], "demo-eegnet": trained["demo-eegnet"][1],
                   "report": report["report"],
@@ -460,12 +485,16 @@ def main(argv: list[str] | None = None) -> None:
     warnings.filterwarnings("ignore", message="A worker stopped while some jobs were given", category=UserWarning)
     from .validation import BciBrakeError
 
+    # SIGTERM (a supervisor, `timeout`) unwinds like Ctrl-C, so the server child is stopped on the way out
+    previous = signal.signal(signal.SIGTERM, lambda signum, frame: sys.exit(128 + signum))
     try:
         run_demo(args.out, args.data, args.registry, subjects=args.subjects, minutes=args.minutes, seed=args.seed,
                  size=FULL if args.full else QUICK)
     except BciBrakeError as exc:  # a user mistake: one line, as the CLI prints it
         print(f"error: {exc}", file=sys.stderr)
         sys.exit(2)
+    finally:
+        signal.signal(signal.SIGTERM, previous)
 
 
 if __name__ == "__main__":

@@ -24,7 +24,7 @@ def test_demo_runs_the_whole_loop_and_its_summary_matches_the_report(sim_dataset
     assert labels["model"].iloc[0] == "demo-riemann@1"
     assert labels["frame"].is_monotonic_increasing and len(labels) > 1000
 
-    summary = json.loads(paths["summary"].read_text())
+    summary = json.loads(paths["summary"].read_text(), parse_constant=pytest.fail)  # strict JSON: no NaN tokens
     report = json.loads((paths["report"].parent / "summary.json").read_text())
     assert report["scheme"] == "online" and summary["report"]["n_folds"] == report["n_folds"] == 3
     assert set(report["pipelines"]) == {"lda-haufe", "riemann-xdawn-ts"}
@@ -106,13 +106,55 @@ def test_demo_mistakes_are_one_line_before_any_work(tmp_path, capsys, args, mess
     assert list(tmp_path.iterdir()) == []
 
 
-def test_demo_names_its_data_flag_when_that_is_a_file(tmp_path, capsys):
+@pytest.mark.parametrize("flag", ["--data", "--out", "--registry"])
+def test_demo_names_a_folder_flag_that_is_a_file(tmp_path, capsys, flag):
     import bci_brake.demo as demo
 
-    data = tmp_path / "sim.txt"
-    data.write_text("not a dataset")
+    taken = tmp_path / "file.txt"
+    taken.write_text("not a folder")
+    folders = {"--data": tmp_path / "sim", "--out": tmp_path / "out", "--registry": tmp_path / "registry"}
+    args = [str(a) for f, d in {**folders, flag: taken}.items() for a in (f, d)]
     with pytest.raises(SystemExit) as exc:
-        demo.main(["--data", str(data), "--out", str(tmp_path / "out")])
+        demo.main(args)
     assert exc.value.code == 2
-    assert capsys.readouterr().err.strip() == f"error: data: expected a writable directory, got a file {data}"
-    assert sorted(p.name for p in tmp_path.iterdir()) == ["sim.txt"]
+    assert capsys.readouterr().err.strip() == f"error: {flag[2:]}: expected a writable directory, got a file {taken}"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["file.txt"]
+
+
+def test_demo_refuses_a_reused_dataset_too_small_before_any_work(tmp_path, capsys):
+    import bci_brake.demo as demo
+
+    demo.ensure_dataset(tmp_path / "sim", subjects=1, minutes=1.0, seed=3)
+    capsys.readouterr()
+    with pytest.raises(SystemExit) as exc:
+        demo.main(["--data", str(tmp_path / "sim"), "--out", str(tmp_path / "out"),
+                   "--registry", str(tmp_path / "registry")])
+    assert exc.value.code == 2
+    err = capsys.readouterr().err.strip()
+    assert err == f"error: minutes: expected at least 3 for the demo (its pseudo-online report calibrates on each " \
+                  f"held-out driver's first 120 s), got 1 (the dataset in {tmp_path / 'sim'})"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["sim"]
+
+
+def test_a_server_that_is_not_ready_when_interrupted_is_stopped(tmp_path, monkeypatch):
+    import subprocess
+    import sys
+
+    import httpx
+
+    import bci_brake.demo as demo
+
+    started, popen = [], subprocess.Popen
+
+    def sleeper(*args, **kwargs):  # stands in for `bci-brake serve`
+        started.append(popen([sys.executable, "-c", "import time; time.sleep(120)"]))
+        return started[-1]
+
+    def interrupted(*args, **kwargs):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(demo.subprocess, "Popen", sleeper)
+    monkeypatch.setattr(httpx, "get", interrupted)
+    with pytest.raises(KeyboardInterrupt):
+        demo.start_server(tmp_path / "registry", 1, tmp_path / "server.log")
+    assert started[0].poll() is not None  # stopped, not left running

@@ -27,7 +27,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..atomic import atomic_dir
+from ..atomic import OutputError, atomic_dir
 from ..validation import ModelError, ValidationError
 from .card import NAME_PATTERN, ModelCard, check_model_name
 from .model import ModelBundle
@@ -53,6 +53,10 @@ def check_bundle_destination(path) -> Path:
     """Return `path` as a Path when a bundle may be saved there: new, an empty directory, or a bundle to replace
     (the directory is replaced as a whole, so a folder that is not a bundle is never clobbered)."""
     path = Path(path)
+    here = Path.cwd()
+    if path.resolve() == here or path.resolve() in here.parents:  # replaced as a whole, the shell's folder too
+        raise ValidationError(f"{path}: expected a folder outside the current directory, got {path} (which holds "
+                              "it); name a new folder, e.g. models/mine")
     if path.exists() and not (path.is_dir() and (not any(path.iterdir()) or (path / CARD).is_file())):
         raise ValidationError(f"{path}: expected a new or empty directory or a model bundle to replace, got "
                               f"{'a non-empty directory' if path.is_dir() else 'a file'}")
@@ -368,14 +372,18 @@ def save_to_registry(bundle: ModelBundle, registry, name: str | None = None) -> 
     """
     registry = Path(registry)
     name = check_model_name(name or bundle.name)
-    (registry / name).mkdir(parents=True, exist_ok=True)
-    version = next_version(registry, name)
-    while True:
-        try:
-            os.mkdir(registry / name / str(version))
-            break
-        except FileExistsError:  # another save took it, or a file (no bundle) holds the name: try the next
-            version = max(version + 1, next_version(registry, name))
+    try:
+        (registry / name).mkdir(parents=True, exist_ok=True)
+        version = next_version(registry, name)
+        while True:
+            try:
+                os.mkdir(registry / name / str(version))
+                break
+            except FileExistsError:  # another save took it, or a file (no bundle) holds the name: try the next
+                version = max(version + 1, next_version(registry, name))
+    except OSError as exc:  # a file where a folder goes, a read-only disk
+        raise OutputError(f"registry: expected a writable directory, got {exc.strerror or exc} on "
+                          f"{exc.filename or registry}") from None
     card = bundle.card
     bundle.name, bundle.version = name, version
     try:

@@ -66,7 +66,9 @@ def live(
                + f"; publishing {outlet_name}; Ctrl-C stops", err=True)  # fmt: skip
     summary = session.run(stop=stop, max_eeg_s=max_s)
     if json_out:
-        typer.echo(json.dumps(summary, default=float))
+        from ..evaluation.cache import strict_json
+
+        typer.echo(json.dumps(strict_json(summary), allow_nan=False))  # undefined figures as null, as align writes
     else:
         typer.echo(metrics_text(summary), nl=False)
     if session.written:

@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 
 import bci_brake as bb
+from bci_brake.atomic import OutputError
 from bci_brake.bundle import (
     CARD,
     SKOPS_FILE,
@@ -201,6 +202,14 @@ def test_save_never_clobbers_a_folder_that_is_not_a_bundle(bundles, tmp_path):
     assert bb.load_model(path).card.pipeline["name"] == "riemann-xdawn-ts"
 
 
+def test_the_current_folder_is_no_bundle_destination(bundles, tmp_path, monkeypatch):
+    (tmp_path / "here").mkdir()
+    monkeypatch.chdir(tmp_path / "here")  # empty, but replaced as a whole it would leave the shell nowhere
+    for dest in (".", "..", "../here"):
+        with pytest.raises(ValidationError, match=f"{dest}: expected a folder outside the current directory"):
+            bundles["lda-haufe"].save(dest)
+
+
 # -- registry --------------------------------------------------------------------------------------------------
 def test_registry_versions_resolve_and_listing(bundles, tmp_path):
     reg = tmp_path / "registry"
@@ -227,6 +236,9 @@ def test_registry_versions_resolve_and_listing(bundles, tmp_path):
     assert [m["model"] for m in listing] == ["haufe@1", "riemann@1", "riemann@2"]
     assert listing[1]["pipeline"] == "riemann-xdawn-ts" and listing[1]["path"] == str(p1)
     assert listing[0]["inner_cv_auc"] == pytest.approx(bundles["lda-haufe"].card.metrics["inner_cv_auc_mean"])
+    (tmp_path / "afile").write_text("x")  # a file where the registry goes: one line, not an OSError
+    with pytest.raises(OutputError, match="registry: expected a writable directory, got Not a directory on"):
+        save_to_registry(bundles["lda-haufe"], tmp_path / "afile", "haufe")
 
 
 @pytest.mark.parametrize("bad", ["", "../up", "a/b", ".hidden", "-dash", "x" * 65, "sp ace", "a@1", 3, "demo\n"])

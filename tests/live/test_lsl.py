@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import copy
 import dataclasses
+import json
 import os
 import signal
 import subprocess
@@ -686,7 +687,7 @@ def test_cli_replay_and_live_stop_cleanly_on_sigterm(live_setup, tmp_path):
         live.send_signal(signal.SIGTERM)
         stdout, stderr = live.communicate(timeout=30)
         assert live.returncode == 0, stderr
-        assert '"n_scored"' in stdout
+        assert json.loads(stdout, parse_constant=pytest.fail)["n_scored"] > 0  # strict JSON: null, never NaN
         summary = read_summary(out)
         assert summary["n_scored"] > 0 and len(pd.read_parquet(out)) == summary["n_scored"]
     finally:
