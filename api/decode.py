@@ -21,13 +21,17 @@ import simdjson
 
 from bci_brake.channels import canonical_name, pick_indices
 from bci_brake.units import to_volts, volts_per_unit
-from bci_brake.validation import ValidationError, check_sfreq, check_unique
+from bci_brake.validation import ValidationError, check_sfreq, check_unique, shown
 
 #: Fields of a JSON score request.
 JSON_FIELDS = ("windows", "window", "sfreq", "ch_names", "units")
 #: Units of JSON bodies when none are given (people read µV); npy bodies default to volts (see the score route).
 JSON_DEFAULT_UNITS = "uV"
 NPY_DEFAULT_UNITS = "V"
+#: Most channel names a request or stream may send, and their longest name: beyond any cap with its aux channels
+#: and any label, and a bound on what the channel-order cache holds per entry (a refused request's list is cached
+#: too, when its channels resolved).
+MAX_CH_NAMES, MAX_CH_NAME_CHARS = 1024, 64
 
 
 def channel_index(ch_names, model_ch_names: Sequence[str], n_rows: int | None = None) -> np.ndarray | None:
@@ -49,6 +53,11 @@ def channel_index(ch_names, model_ch_names: Sequence[str], n_rows: int | None = 
     """
     if not isinstance(ch_names, list) or not all(isinstance(n, str) for n in ch_names):
         raise ValidationError(f"ch_names: expected a list of channel names, got {type(ch_names).__name__}")
+    if len(ch_names) > MAX_CH_NAMES:
+        raise ValidationError(f"ch_names: expected at most {MAX_CH_NAMES} channel names, got {len(ch_names)}")
+    if (longest := max(map(len, ch_names), default=0)) > MAX_CH_NAME_CHARS:
+        raise ValidationError(f"ch_names: expected names of at most {MAX_CH_NAME_CHARS} characters, got one of "
+                              f"{longest}")
     if n_rows is not None and len(ch_names) != n_rows:
         raise ValidationError(f"ch_names: expected {n_rows} names (one per channel row sent), got {len(ch_names)}")
     return _cached_index(tuple(ch_names), tuple(model_ch_names))
@@ -203,7 +212,8 @@ def windows_from_json(body: bytes, bundle) -> tuple[np.ndarray, str]:
         raise ValidationError(f"body: expected a JSON object, got {type(doc).__name__}")
     unknown = [k for k in doc if k not in JSON_FIELDS]
     if unknown:
-        raise ValidationError(f"{unknown[0]}: expected only the fields {', '.join(JSON_FIELDS)}, got {unknown[0]!r}")
+        raise ValidationError(f"{unknown[0]}: expected only the fields {', '.join(JSON_FIELDS)}, "
+                              f"got {shown(unknown[0])}")
     if ("windows" in doc) == ("window" in doc):
         got = "both" if "windows" in doc else "neither"
         raise ValidationError(f"windows: expected exactly one of 'windows' (3-D) or 'window' (2-D), got {got}")
@@ -226,7 +236,7 @@ def windows_from_json(body: bytes, bundle) -> tuple[np.ndarray, str]:
         if not np.isfinite(X).all():
             w, c, t = np.argwhere(~np.isfinite(X))[0]
             raise ValidationError(f"{name}: expected finite values, got NaN/Inf (first at window {w}, channel "
-                                  f"{doc['ch_names'][c]!r} (row {c} as sent), sample {t})")
+                                  f"{shown(doc['ch_names'][c])} (row {c} as sent), sample {t})")
         X = X[:, index]
     return to_volts(X, units, name=name), name
 
@@ -264,8 +274,8 @@ def _read_npy(body: bytes) -> np.ndarray:
         ) from None
     if dtype.kind != "f" or dtype.itemsize not in (4, 8):
         raise ValidationError(f"windows: expected float32 or float64 samples, got {dtype}")
-    if any(d < 0 for d in shape):
-        raise ValidationError(f"body: expected an array shape of non-negative dimensions, got {tuple(shape)}")
+    if not all(type(d) is int and d >= 0 for d in shape):  # numpy's header check lets True through as 1
+        raise ValidationError(f"body: expected an array shape of non-negative integers, got {tuple(shape)}")
     # numpy cannot shape even an empty array whose other dimensions overflow
     if math.prod(d for d in shape if d) * dtype.itemsize > np.iinfo(np.intp).max:
         raise ValidationError(f"body: expected an array of fewer than 2**63 bytes, got shape {tuple(shape)}")

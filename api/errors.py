@@ -16,7 +16,7 @@ from starlette.exceptions import HTTPException as StarletteHTTPException
 from starlette.requests import ClientDisconnect
 from starlette.responses import Response
 
-from bci_brake.validation import ValidationError
+from bci_brake.validation import ValidationError, shown
 
 from .registry import UnknownModel
 
@@ -66,7 +66,7 @@ def install_handlers(app: FastAPI) -> None:
         loc = [str(p) for p in first.get("loc", ()) if p not in ("query", "path", "body", "header")]
         field = ".".join(loc) or None
         expected = first.get("msg", "Input should be a valid value").replace("Input should be", "expected")
-        message = f"{field or 'request'}: {expected}, got {first.get('input')!r}"
+        message = f"{field or 'request'}: {expected}, got {shown(first.get('input'))}"
         return error_response(422, message, field)
 
     async def client_gone(request: Request, exc: ClientDisconnect) -> Response:

@@ -15,7 +15,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from bci_brake.bundle import NAME_PATTERN, load_model, parse_ref, registry_versions
-from bci_brake.validation import BciBrakeError, ModelError
+from bci_brake.validation import BciBrakeError, ModelError, shown
 
 log = logging.getLogger("bci_brake.api")
 
@@ -123,7 +123,7 @@ class ModelRegistry:
         versions = self.models.get(name)
         if versions is None:
             served = ", ".join(self.models) or "none"
-            raise UnknownModel(f"model: expected one of {served}, got {name!r}")
+            raise UnknownModel(f"model: expected one of {served}, got {shown(name)}")
         if version is None:
             version = next(reversed(versions))
         elif version not in versions:

@@ -9,6 +9,7 @@ from __future__ import annotations
 import hmac
 import logging
 import re
+import urllib.parse
 
 from fastapi import Request, Security
 from fastapi.security import APIKeyHeader, HTTPAuthorizationCredentials, HTTPBearer
@@ -98,7 +99,9 @@ def _too_large(limit: int, got: str) -> str:
     return f"body: expected at most {limit} bytes ({limit / 2**20:g} MiB), got {got}"
 
 
-_SECRET_RE = re.compile(r"((?:api_key|apikey|token)=)[^&\s\"']+", re.IGNORECASE)
+#: A query parameter: its name (percent-encoded or not, as Starlette decodes it) and its value.
+_PARAM_RE = re.compile(r"([?&;\s\"']|^)([^=&?;\s\"']+)=([^&\s\"']*)")
+_SECRET_NAMES = {"api_key", "apikey", "token"}
 
 
 class RedactSecrets(logging.Filter):
@@ -119,7 +122,11 @@ class RedactSecrets(logging.Filter):
 
 
 def _redact(text: str) -> str:
-    return _SECRET_RE.sub(r"\1***", text)
+    def mask(m: re.Match) -> str:
+        secret = urllib.parse.unquote_plus(m.group(2)).lower() in _SECRET_NAMES  # ?api%5Fkey= is ?api_key=
+        return f"{m.group(1)}{m.group(2)}={'***' if secret else m.group(3)}"
+
+    return _PARAM_RE.sub(mask, text)
 
 
 def install_log_redaction() -> None:

@@ -237,7 +237,9 @@ class BrakeClient:
         """
         model = self._model(model)
         X = np.asarray(windows)
-        if X.dtype.kind != "f" or X.dtype.itemsize < 4:  # the server takes float32 and float64
+        if X.dtype.kind not in "iuf":  # complex would lose its imaginary part, booleans are no samples
+            raise ValidationError(f"windows: expected real numbers (float32 or float64), got {X.dtype}")
+        if X.dtype not in (np.float32, np.float64):  # the server takes these two (float16, longdouble, integers)
             X = X.astype(np.float64)
         if X.ndim == 2:
             X = X[np.newaxis]

@@ -29,7 +29,7 @@ import numpy as np
 
 from .detection import DetectionRule, fitted_step_s
 from .driver_calibration import check_calibration_seconds
-from .validation import StreamVoltsCheck, ValidationError
+from .validation import StreamVoltsCheck, ValidationError, shown
 
 #: Longest calibration span a stream may ask for (s): it is held in memory until calibrated.
 MAX_CALIBRATION_S = 600.0
@@ -79,9 +79,9 @@ class StreamScorer:
 
     def __init__(self, bundle, step: int, calibration_s: float = 0.0):
         if int(step) < 1:
-            raise ValidationError(f"step: expected at least one sample, got {step!r}")
+            raise ValidationError(f"step: expected at least one sample, got {shown(step)}")
         if not 0 <= calibration_s <= MAX_CALIBRATION_S:
-            raise ValidationError(f"calibration_s: expected 0 to {MAX_CALIBRATION_S:g} s, got {calibration_s!r}")
+            raise ValidationError(f"calibration_s: expected 0 to {MAX_CALIBRATION_S:g} s, got {shown(calibration_s)}")
         self.bundle = bundle
         self.step = int(step)
         rule = DetectionRule.from_threshold_rule(bundle.card.threshold_rule)

@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .validation import ValidationError
+from .validation import ValidationError, shown
 
 #: Volts per unit. The micro sign (U+00B5), the Greek mu (U+03BC) and ASCII ``u`` all mean micro.
 VOLTS_PER_UNIT: dict[str, float] = {
@@ -35,7 +35,7 @@ def volts_per_unit(units: str) -> float:
     """
     factor = VOLTS_PER_UNIT.get(units) if isinstance(units, str) else None
     if factor is None:
-        raise ValidationError(f"units: expected one of {', '.join(UNITS)}, got {units!r}")
+        raise ValidationError(f"units: expected one of {', '.join(UNITS)}, got {shown(units)}")
     return factor
 
 

@@ -8,6 +8,7 @@ and the HTTP layer map errors to status codes without string matching.
 from __future__ import annotations
 
 import os
+import reprlib
 from collections.abc import Iterable, Sequence
 from pathlib import Path
 
@@ -55,6 +56,22 @@ class ConfigError(BciBrakeError, ValueError):
     """A pipeline configuration (YAML) or option is invalid."""
 
 
+def _bounded_repr():
+    r = reprlib.Repr()
+    r.maxlevel, r.maxstring, r.maxother = 3, 80, 80
+    r.maxlist = r.maxtuple = r.maxdict = r.maxset = 6
+    return r
+
+
+_SHOWN = _bounded_repr()
+
+
+def shown(value) -> str:
+    """`value` as error messages quote it: its repr, bounded in depth and length, since a client may send a
+    value nested 1000 levels deep (beyond ``repr``'s recursion limit) or megabytes long."""
+    return _SHOWN.repr(value)
+
+
 def describe_exception(exc: BaseException, limit: int = 200) -> str:
     """``"TypeName: message"`` of a third-party exception on one printable line of at most `limit` characters.
 
@@ -99,13 +116,13 @@ def check_positive(value: float, name: str) -> float:
     a client mistake, not a number.
     """
     if isinstance(value, (str, bytes, bool, np.bool_)):
-        raise ValidationError(f"{name}: expected a positive number, got {value!r}")
+        raise ValidationError(f"{name}: expected a positive number, got {shown(value)}")
     try:
         v = float(value)
     except (TypeError, ValueError):
-        raise ValidationError(f"{name}: expected a positive number, got {value!r}") from None
+        raise ValidationError(f"{name}: expected a positive number, got {shown(value)}") from None
     if not np.isfinite(v) or v <= 0:
-        raise ValidationError(f"{name}: expected a positive number, got {value!r}")
+        raise ValidationError(f"{name}: expected a positive number, got {shown(value)}")
     return v
 
 
@@ -398,5 +415,5 @@ def parse_list(value: str | Sequence[str] | None, name: str) -> list[str] | None
     items = value.split(",") if isinstance(value, str) else list(value)
     items = [str(v).strip() for v in items if str(v).strip()]
     if not items:
-        raise ValidationError(f"{name}: expected a comma-separated list, got {value!r}")
+        raise ValidationError(f"{name}: expected a comma-separated list, got {shown(value)}")
     return items

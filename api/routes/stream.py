@@ -42,7 +42,7 @@ from starlette.websockets import WebSocketDisconnect
 
 from bci_brake.streaming import StreamScorer
 from bci_brake.units import to_volts, volts_per_unit
-from bci_brake.validation import BciBrakeError, ValidationError, check_positive, check_sfreq
+from bci_brake.validation import BciBrakeError, ValidationError, check_positive, check_sfreq, shown
 
 from ..decode import JSON_DEFAULT_UNITS, channel_index, json_samples, load_json
 from ..errors import error_response, field_of
@@ -93,7 +93,7 @@ class StreamSession:
         unknown = [k for k in start if k not in START_FIELDS]
         if unknown:
             fields = ", ".join(START_FIELDS)
-            raise ValidationError(f"{unknown[0]}: expected only the fields {fields}, got {unknown[0]!r}")
+            raise ValidationError(f"{unknown[0]}: expected only the fields {fields}, got {shown(unknown[0])}")
         for required in ("sfreq", "ch_names"):
             if required not in start:
                 raise ValidationError(f"{required}: expected a value, got none (the field is required)")
@@ -105,7 +105,7 @@ class StreamSession:
         volts_per_unit(self.units)
         dtype = start.get("dtype", "float32")
         if not isinstance(dtype, str) or dtype not in DTYPES:
-            raise ValidationError(f"dtype: expected one of {', '.join(DTYPES)}, got {dtype!r}")
+            raise ValidationError(f"dtype: expected one of {', '.join(DTYPES)}, got {shown(dtype)}")
         self.dtype = np.dtype(DTYPES[dtype])
         step_s = check_positive(start.get("step_s", bundle.window_spec.step_s), "step_s")
         if step_s > MAX_STEP_S:
@@ -117,7 +117,7 @@ class StreamSession:
         default = cal.calibration_s if cal is not None else 0.0
         calibration_s = start.get("calibration_s", default)
         if isinstance(calibration_s, bool) or not isinstance(calibration_s, (int, float)):
-            raise ValidationError(f"calibration_s: expected a number of seconds, got {calibration_s!r}")
+            raise ValidationError(f"calibration_s: expected a number of seconds, got {shown(calibration_s)}")
         self.scorer = StreamScorer(bundle, step, float(calibration_s))
 
     def ready_message(self, ref: str) -> dict:

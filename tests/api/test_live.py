@@ -36,6 +36,14 @@ def test_client_scores_equal_predict_proba_exactly(brake, bundle, windows):
     assert scores.quality == bundle.score(windows).quality.tolist()
 
 
+def test_client_sends_what_the_server_takes_and_refuses_what_is_no_sample(brake, bundle, windows):
+    ref = brake.score(windows[:2].astype(np.float64), sfreq=200).p_brake
+    np.testing.assert_array_equal(brake.score(windows[:2].astype(np.longdouble), sfreq=200).p_brake, ref)
+    for bad in (windows[:2].astype(np.complex128), windows[:2] > 0):
+        with pytest.raises(ValidationError, match=f"windows: expected real numbers .*, got {bad.dtype}"):
+            brake.score(bad, sfreq=200)
+
+
 def test_client_reorders_channels_and_drops_extras(brake, bundle, windows):
     order = np.random.default_rng(3).permutation(60)
     names = ["vEOG"] + [bundle.ch_names[i] for i in order]

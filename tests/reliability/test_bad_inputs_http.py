@@ -74,6 +74,10 @@ def _with_sample(uv, value):
     return out
 
 
+#: A JSON value nested 1000 levels deep: orjson reads it, Python's repr of it exceeds the recursion limit.
+DEEP = b"[" * 1000 + b"1" + b"]" * 1000
+
+
 def _rename(names, i, new):
     names = list(names)
     names[i] = new
@@ -94,6 +98,12 @@ CASES = {
     "Latin-1 bytes": (lambda uv, n, X: (body(uv, n).replace(b'"Cz"', b'"C\xe9"'), JSON, {}), 422, "body",
                       "invalid JSON"),
     # JSON fields
+    "sfreq nested 1000 deep": (lambda uv, n, X: (body(uv, n).replace(b'"sfreq":200', b'"sfreq":' + DEEP), JSON, {}),
+                               422, "sfreq", "expected a positive number, got [[[[...]]]]"),
+    "units nested 1000 deep": (lambda uv, n, X: (body(uv, n).replace(b'"units":"uV"', b'"units":' + DEEP), JSON,
+                                                 {}), 422, "units", "expected one of V, mV, uV, µV, nV, got [[[[...]]]]"),
+    "sfreq 800 kB long": (lambda uv, n, X: (body(uv, n, sfreq="9" * 800_000), JSON, {}), 422, "sfreq",
+                              "expected a positive number, got '999999"),
     "windows as an object": (lambda uv, n, X: (body(uv, n, windows={"a": 1}), JSON, {}), 422, "windows",
                              "windows: expected"),
     "3-D array as window": (lambda uv, n, X: (body(uv, n, windows=..., window=uv.tolist()), JSON, {}), 422, "window",
@@ -137,6 +147,10 @@ CASES = {
                             "expected 60 channels, got 0: missing Fp1, Fpz, Fp2, AF3, AF4, F7, F5, F3 (+52 more)"),
     "another cap (Iz for Fpz)": (lambda uv, n, X: (body(uv, _rename(n, 1, "Iz")), JSON, {}), 422, "ch_names",
                                  "expected 60 channels, got 59: missing Fpz"),
+    "50000 channel names": (lambda uv, n, X: (body(uv[:, :, :1], [*n, *(f"x{i}" for i in range(50_000))]), JSON, {}),
+                            422, "ch_names", "ch_names: expected at most 1024 channel names, got 50060"),
+    "a channel name of 100 kB": (lambda uv, n, X: (body(uv, _rename(n, 59, "x" * 100_000)), JSON, {}), 422,
+                                 "ch_names", "ch_names: expected names of at most 64 characters, got one of 100000"),
     "channel names not strings": (lambda uv, n, X: (body(uv, list(range(60))), JSON, {}), 422, "ch_names",
                                   "expected a list of channel names"),
     "no channel names": (lambda uv, n, X: (body(uv, []), JSON, {}), 422, "ch_names",
@@ -168,7 +182,7 @@ CASES = {
     "npy negative dimensions": (lambda uv, n, X: (forged_npy("{'descr': '<f8', 'fortran_order': False, "
                                                             "'shape': (-2, -60, 200), }", X.astype("<f8").tobytes()),
                                                  NPY, {"sfreq": 200}),
-                                422, "body", "expected an array shape of non-negative dimensions, got (-2, -60, 200)"),
+                                422, "body", "expected an array shape of non-negative integers, got (-2, -60, 200)"),
     "npy empty shape with a 2**64 dimension": (lambda uv, n, X: (forged_npy(f"{{'descr': '<f8', 'fortran_order': "
                                                                          f"False, 'shape': (0, {2**64}), }}"),
                                                               NPY, {"sfreq": 200}),
@@ -177,6 +191,10 @@ CASES = {
         lambda uv, n, X: (forged_npy(f"{{'descr': '<f8', 'fortran_order': False, 'shape': (0, 60, {2**62}), }}"),
                           NPY, {"sfreq": 200}),
         422, "body", "expected an array of fewer than 2**63 bytes, got shape (0, 60, 4611686018427387904)"),
+    "npy boolean dimension": (lambda uv, n, X: (forged_npy("{'descr': '<f8', 'fortran_order': False, "
+                                                          "'shape': (True, 60, 200), }", X[:1].astype("<f8").tobytes()),
+                                               NPY, {"sfreq": 200}),
+                              422, "body", "expected an array shape of non-negative integers, got (True, 60, 200)"),
     "npy float16": (lambda uv, n, X: (npy(X.astype(np.float16)), NPY, {"sfreq": 200}), 422, "windows",
                     "expected float32 or float64 samples, got float16"),
     "npy header not a dict": (lambda uv, n, X: (forged_npy("[1, 2, 3]"), NPY, {"sfreq": 200}), 422, "body",
@@ -219,7 +237,7 @@ def test_bad_requests_are_4xx_naming_the_field(client, uv, names, raw_windows, c
     assert r.status_code == status, r.text
     assert r.headers["content-type"] == "application/json"
     assert r.json() == {"detail": r.json()["detail"], "field": field}
-    assert fragment in r.json()["detail"]
+    assert fragment in r.json()["detail"] and len(r.json()["detail"]) < 1000  # client values quoted short
 
 
 #: id → build (content, headers, params); each is accepted and scores like the plain float32 npy body.

@@ -68,6 +68,8 @@ START_CASES = {
     "numbered electrodes": (lambda n: _start([f"E{i}" for i in range(60)]), "expected 60 channels, got 0: missing Fp1"),
     "channel names not strings": (lambda n: _start(list(range(60))), "ch_names: expected a list of channel names"),
     "no channel names": (lambda n: _start([]), "ch_names: expected 60 channels, got 0"),
+    "200000 channel names": (lambda n: _start([*n, *(f"x{i}" for i in range(200_000))]),
+                             "ch_names: expected at most 1024 channel names, got 200060"),
     "sfreq null": (lambda n: _start(n, sfreq=None), "sfreq: expected a positive number, got None"),
     "sfreq 0": (lambda n: _start(n, sfreq=0), "sfreq: expected a positive number, got 0"),
     "sfreq 199.9": (lambda n: _start(n, sfreq=199.9), "sfreq: expected 200 Hz, got 199.9 Hz"),
@@ -83,7 +85,15 @@ START_CASES = {
     "units null": (lambda n: _start(n, units=None), "units: expected one of V, mV, uV"),
     "megavolts": (lambda n: _start(n, units="MV"), "units: expected one of V, mV, uV"),
     "missing sfreq": (lambda n: _start(n, sfreq=...), "sfreq: expected a value, got none (the field is required)"),
+    **{f"{field} nested 1000 deep": (
+        lambda n, field=field: _start(n, **{field: 0}).replace(f'"{field}":0', f'"{field}":{DEEP}'),
+        f"{field}: expected {what}, got [[[[...]]]]")
+       for field, what in (("sfreq", "a positive number"), ("units", "one of V, mV, uV, µV, nV"),
+                           ("dtype", "one of float32, float64"), ("step_s", "a positive number"),
+                           ("calibration_s", "a number of seconds"))},
 }
+#: A JSON value nested 1000 levels deep: orjson reads it, Python's repr of it exceeds the recursion limit.
+DEEP = "[" * 1000 + "1" + "]" * 1000
 
 
 @pytest.mark.parametrize("case", list(START_CASES))

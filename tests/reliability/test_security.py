@@ -394,6 +394,15 @@ def test_redaction_keeps_the_arguments_uvicorns_access_log_reads():
     assert line == '127.0.0.1:5000 - "GET /v1/models?api_key=*** HTTP/1.1" 401 Unauthorized'
 
 
+@pytest.mark.parametrize("query", ["api_key", "api%5Fkey", "API%5fKEY", "%61pi_key", "token"])
+def test_a_key_in_a_query_is_masked_however_its_name_is_spelled(query):
+    from api.security import _redact
+
+    # Starlette decodes the names, so each of these spellings is accepted as the key: none may reach a log
+    line = _redact(f'"WebSocket /v1/models/m/stream?units=V&{query}={SECRET}&x=1" [accepted]')
+    assert SECRET not in line and line == f'"WebSocket /v1/models/m/stream?units=V&{query}=***&x=1" [accepted]'
+
+
 def test_a_non_ascii_api_key_is_refused_where_it_is_given(rel_registry):
     from api import create_app
     from bci_brake.client import BrakeClient
