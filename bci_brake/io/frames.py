@@ -119,9 +119,12 @@ def validate_frames(df: pd.DataFrame, what: str = "frames") -> pd.DataFrame:
     Raises
     ------
     ValidationError
-        Missing columns, non-numeric values (durations are read as seconds, date-times are refused), duplicate
-        frames, non-finite or decreasing ``t_sim``, pedals outside [0, 1].
+        Missing or repeated columns, non-numeric values (durations are read as seconds, date-times are refused),
+        duplicate frames, non-finite or decreasing ``t_sim``, pedals outside [0, 1].
     """
+    repeated = df.columns[df.columns.duplicated()]
+    if len(repeated):  # a text file's repeats pandas renames (t_sim.1); a hand-built frame keeps them
+        raise ValidationError(f"{what}: expected unique column names, got {repeated[0]!s} more than once")
     missing = describe_missing(FRAME_COLUMNS, df.columns)
     if missing:
         raise ValidationError(f"{what}: expected frame-log columns {', '.join(FRAME_COLUMNS)}, got {missing}")

@@ -547,6 +547,7 @@ def test_read_frames_formats(tmp_path, ext):
         (lambda f: f.assign(t_sim=f["t_sim"][::-1].to_numpy()), "t_sim non-decreasing"),
         (lambda f: f.assign(speed=["fast"] * len(f)), "expected numeric speed, got 'fast'"),
         (lambda f: f.iloc[:0], "expected at least one frame"),
+        (lambda f: pd.concat([f, f[["t_sim"]]], axis=1), "expected unique column names, got t_sim more than once"),
         (lambda f: f.assign(t_sim=pd.Timestamp("2026-01-01") + pd.to_timedelta(f["t_sim"], unit="s")),
          "expected t_sim in seconds, got date-times"),
     ],
