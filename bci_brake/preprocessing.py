@@ -31,6 +31,8 @@ from .validation import ConfigError, ValidationError, check_positive, check_wind
 PTP_LIMIT_V = 200e-6
 #: Standard deviation (V) below which a preprocessed channel counts as flat.
 FLAT_STD_V = 0.05e-6
+#: Fewest samples a preprocessed window may have (``window_s · model_sfreq``): fewer hold no waveform.
+MIN_MODEL_SAMPLES = 2
 #: Channels filtered together by :class:`ContinuousWindows`: the temporaries of a block stay below glibc's dynamic
 #: mmap threshold (32 MiB) for an hour at 200 Hz, so they are recycled instead of page-faulted in for every block.
 _FILTER_CHANNELS = 4
@@ -123,6 +125,9 @@ class Preprocessor(TransformerMixin, BaseEstimator):
         self.sos_ = np.vstack(sections)
         self.zi_ = signal.sosfilt_zi(self.sos_)  # (n_sections, 2): steady state for a unit step
         self.n_out_ = int(round(check_positive(self.window_s, "window_s") * self.model_sfreq_))
+        if self.n_out_ < MIN_MODEL_SAMPLES:  # zero or one sample per window: nothing any model can learn from
+            raise ConfigError(f"model_sfreq: expected a rate giving at least {MIN_MODEL_SAMPLES} samples per "
+                              f"{self.window_s:g} s window, got {self.model_sfreq:g} Hz ({self.n_out_} samples)")
         self.n_baseline_ = 0 if not self.baseline_s else int(round(self.baseline_s * self.model_sfreq_))
         self._free_cache: dict[int, np.ndarray] = {}
         self._operator_cache: dict[int, np.ndarray] = {}

@@ -209,7 +209,8 @@ class CNNClassifier(ClassifierMixin, BaseEstimator):
         Where to train and score; ``auto`` is CUDA when available.
     alignment : {"none", "euclidean"}
         Euclidean alignment of each subject's windows before the network (see the module notes).
-    random_state : int
+    random_state : int or None
+        Seed of the validation split and the weights (None: a fresh one per fit).
     progress : bool
         Show a progress bar with one step per epoch.
 
@@ -313,7 +314,9 @@ class CNNClassifier(ClassifierMixin, BaseEstimator):
             X, references = _align_groups(X, g)
             if len(references) == 1:
                 self._set_reference_matrix(next(iter(references.values())))
-        train, valid = holdout_split(g, times, self.valid_fraction, self.valid_gap_s, self.random_state)
+        # None draws a seed (sklearn's convention); either way the seed fixes the split and the weights alike
+        seed = int(np.random.default_rng().integers(2**31)) if self.random_state is None else self.random_state
+        train, valid = holdout_split(g, times, self.valid_fraction, self.valid_gap_s, seed)
         std = float(X[train].std())
         self.scale_ = 1.0 / std if std > 0 else 1.0
         counts = np.bincount(y01[train], minlength=2)
@@ -323,8 +326,10 @@ class CNNClassifier(ClassifierMixin, BaseEstimator):
         self.n_features_in_, self.n_times_ = X.shape[1], X.shape[2]
         scale = np.float32(self.scale_)
 
-        with torch_threads(self.n_threads or min(training_threads(), torch.get_num_threads())):
-            torch.manual_seed(self.random_state)
+        # fork_rng: the seed is this fit's own; the caller's torch generator is left where it was
+        with (torch_threads(self.n_threads or min(training_threads(), torch.get_num_threads())),
+              torch.random.fork_rng(devices=[torch.device(device).index or 0] if device.startswith("cuda") else [])):
+            torch.manual_seed(seed)
             module = self._build_module(X.shape[1], X.shape[2]).to(device)
             network = spatial_first(module)  # the same function, computed without EEGNet's largest maps
             x_tr = torch.from_numpy(X[train] * scale).to(device)

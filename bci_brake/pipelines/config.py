@@ -273,7 +273,8 @@ def _validate_inputs(raw: dict, where: str) -> dict:
     if eeg == "none" and not aux:
         raise ConfigError(f"{where}: eeg_channels: expected 'all' for a pipeline without aux_ch_names, got 'none'")
     defaults = {k: v for k, v in EMGEnvelope().get_params().items() if k in AUX_PREPROCESSING_KEYS}
-    aux_pre = _validate_params("aux_preprocessing", raw.get("aux_preprocessing") or {}, defaults, where)
+    aux_pre = _check_ranges("aux_preprocessing", _validate_params(
+        "aux_preprocessing", raw.get("aux_preprocessing") or {}, defaults, where), AUX_PREPROCESSING_RANGES, where)
     if aux_pre and not aux:
         raise ConfigError(f"{where}: aux_preprocessing: expected only with aux_ch_names")
     windows = raw.get("windows") or {}
@@ -441,7 +442,9 @@ def _validate_steps(steps, where) -> list[dict]:
                 f"{where}: step {i} {name}: expected input {_KIND_WORDS[spec.takes]}, got {_KIND_WORDS[kind]} "
                 f"({source})"
             )
-        params = _validate_params(f"step {i} {name}", step.get("parameters") or {}, _step_defaults(name), where)
+        params = _check_ranges(f"step {i} {name}", _validate_params(
+            f"step {i} {name}", step.get("parameters") or {}, _step_defaults(name), where), STEP_RANGES.get(name, {}),
+            where)
         out.append({"name": name, "parameters": params})
         kind = spec.gives
     if kind != "proba":
@@ -487,6 +490,15 @@ TRAINING_RANGES = {"max_epochs": _AT_LEAST_1, "patience": _AT_LEAST_1, "batch_si
                    "valid_gap_s": _NON_NEGATIVE}
 PREPROCESSING_RANGES = {"order": _AT_LEAST_1, "l_freq": _POSITIVE, "h_freq": _POSITIVE, "model_sfreq": _POSITIVE,
                         "baseline_s": _NON_NEGATIVE}
+#: An order of 0 is an identity filter: the EMG would go without its high-pass or its envelope unsmoothed.
+AUX_PREPROCESSING_RANGES = {"order": _AT_LEAST_1, "envelope_order": _AT_LEAST_1, "l_freq": _POSITIVE,
+                            "envelope_hz": _POSITIVE}
+#: Step parameters the step itself takes silently: pyRiemann slices ``nfilter`` filters, so -1 keeps all but one.
+STEP_RANGES = {"XdawnCovariances": {"nfilter": _AT_LEAST_1}, "IntervalMeans": {"n_intervals": _AT_LEAST_1},
+               "EEGEMGFeatures": {"eeg_intervals": _NON_NEGATIVE, "emg_intervals": _AT_LEAST_1, "emg_s": _POSITIVE},
+               "StackedEEGEMG": {"eeg_intervals": _NON_NEGATIVE, "emg_intervals": _AT_LEAST_1, "emg_s": _POSITIVE,
+                                 "n_splits": (lambda v: v >= 2, "at least 2"), "gap_s": _NON_NEGATIVE,
+                                 "C": _POSITIVE}}
 
 
 def _check_ranges(what: str, params: dict, ranges: dict, where: str) -> dict:

@@ -126,8 +126,8 @@ def out_of_fold(splits, y: np.ndarray, fit_score, what: str) -> np.ndarray:
 def holdout_split(groups, times=None, valid_fraction: float = 0.2, gap_s: float = 1.0, random_state: int = 0):
     """One training / validation split (early stopping) by the rule of :func:`inner_splits`.
 
-    With enough subjects, ``round(valid_fraction * n_subjects)`` (at least one) randomly drawn subjects are held
-    out; otherwise the last `valid_fraction` of each subject's windows, minus the training windows within
+    With enough subjects, ``round(valid_fraction * n_subjects)`` randomly drawn subjects are held out (at least
+    one, at most all but one); otherwise the last `valid_fraction` of each subject's windows, minus the training windows within
     `gap_s` of them.
 
     Returns
@@ -138,14 +138,14 @@ def holdout_split(groups, times=None, valid_fraction: float = 0.2, gap_s: float 
     uniq = np.array(list(dict.fromkeys(groups.tolist())), dtype=object)
     if uniq.size >= MIN_GROUPS_FOR_SUBJECT_FOLDS:
         rng = np.random.default_rng(random_state)
-        n_valid = max(1, int(round(valid_fraction * uniq.size)))
+        n_valid = min(max(1, int(round(valid_fraction * uniq.size))), uniq.size - 1)  # one subject trains, at least
         held = rng.choice(uniq.size, size=n_valid, replace=False)
         valid_mask = np.isin(groups, uniq[held])
         return np.flatnonzero(~valid_mask), np.flatnonzero(valid_mask)
     valid_mask = np.zeros(groups.size, bool)
     for g in uniq:
         idx = np.flatnonzero(groups == g)
-        n_valid = max(1, int(round(valid_fraction * idx.size)))
+        n_valid = min(max(1, int(round(valid_fraction * idx.size))), max(idx.size - 1, 1))
         valid_mask[idx[-n_valid:]] = True
     times = None if times is None else np.asarray(times, dtype=float)
     valid = np.flatnonzero(valid_mask)

@@ -134,3 +134,16 @@ def test_an_aligned_bundle_is_calibrated_to_a_new_driver_from_its_unlabelled_sta
     assert p.shape == (50,) and np.isfinite(p).all()
     loaded = bb.load_model(model.save(tmp_path / "ea"))  # the new driver's reference travels with the weights
     np.testing.assert_allclose(loaded.predict_proba_continuous(new.eeg, ends), p, atol=1e-6)
+
+
+def test_a_fit_seeds_its_own_generator_and_takes_no_seed_too():
+    import torch
+
+    X, y, g = _subjects()
+    torch.manual_seed(123)
+    expected = torch.rand(3)
+    torch.manual_seed(123)
+    _net(random_state=0).fit(X, y, groups=g)
+    np.testing.assert_array_equal(torch.rand(3), expected)  # the caller's generator is left where it was
+    a, b = (_net(random_state=None).set_params(alignment="none").fit(X, y, groups=g) for _ in range(2))
+    assert a.predict_proba(X[:5]).shape == (5, 2) and not np.array_equal(a.predict_proba(X), b.predict_proba(X))

@@ -104,6 +104,9 @@ def _base() -> dict:
         (lambda c: c.update(windows={"offsets_s": [float("nan")]}), "offsets_s: expected a list of finite numbers"),
         (lambda c: c.update(windows={"offsets_s": [-0.2]}), "offsets_s: expected offsets >= 0 s after the stimulus"),
         (lambda c: c.update(windows={"context_s": float("nan")}), "context_s: expected a finite number >= 0"),
+        # values a step would take silently: pyRiemann slices nfilter, so -1 kept all filters but one
+        (lambda c: c["steps"][0]["parameters"].update(nfilter=-1), "XdawnCovariances: nfilter: expected at least 1"),
+        (lambda c: c["steps"][0]["parameters"].update(nfilter=0), "XdawnCovariances: nfilter: expected at least 1"),
     ],
 )
 def test_config_errors_name_the_problem(mutate, message):
@@ -111,6 +114,29 @@ def test_config_errors_name_the_problem(mutate, message):
     mutate(config)
     with pytest.raises(ConfigError, match=message):
         load_pipeline_config(config)
+
+
+@pytest.mark.parametrize(("edit", "message"), [
+    (lambda c: c.update(aux_preprocessing={"order": 0}), "aux_preprocessing: order: expected at least 1, got 0"),
+    (lambda c: c.update(aux_preprocessing={"envelope_order": -2}), "envelope_order: expected at least 1, got -2"),
+    (lambda c: c.update(aux_preprocessing={"envelope_hz": float("nan")}), "envelope_hz: expected a positive number"),
+    (lambda c: c["steps"][0]["parameters"].update(n_splits=1), "StackedEEGEMG: n_splits: expected at least 2, got 1"),
+    (lambda c: c["steps"][0]["parameters"].update(gap_s=float("nan")), "StackedEEGEMG: gap_s: expected a number >= 0"),
+    (lambda c: c["steps"][0]["parameters"].update(emg_intervals=0), "emg_intervals: expected at least 1, got 0"),
+])
+def test_fusion_values_a_filter_or_fold_would_take_silently_are_refused(edit, message):
+    config = copy.deepcopy(load_pipeline_config("fusion-eeg-emg"))
+    edit(config)  # an order of 0 is an identity filter; a NaN gap dropped every training window
+    with pytest.raises(ConfigError, match=message):
+        load_pipeline_config(config)
+
+
+def test_a_model_rate_leaving_windows_without_samples_is_refused():
+    from bci_brake.preprocessing import Preprocessor
+
+    with pytest.raises(ConfigError, match=r"model_sfreq: expected a rate giving at least 2 samples per 0.6 s window, "
+                                          r"got 0.5 Hz \(0 samples\)"):
+        Preprocessor(sfreq=200.0, window_s=0.6, model_sfreq=0.5).fit()
 
 
 def test_null_preprocessing_edges_are_accepted():
@@ -135,7 +161,7 @@ def test_cnn_training_values_are_checked_when_the_config_loads(training, message
 
 def test_a_step_that_refuses_its_parameters_at_fit_is_a_config_error():
     config = _base()
-    config["steps"][0]["parameters"]["nfilter"] = 0  # pyRiemann checks it only when fitting
+    config["steps"][0]["parameters"]["estimator"] = "magic"  # pyRiemann checks it only when fitting
     with pytest.raises(ConfigError, match="could not be fitted with its parameters .*check the step parameters"):
         bb.train(erp_windowset(n_subjects=3), pipeline=config, progress=False)
 
@@ -592,6 +618,8 @@ def test_inner_splits_by_subject_or_by_time_with_a_gap():
     assert times[train].max() <= 20.0 - 1.0
     train, valid = holdout_split(np.repeat(list("abcde"), 10), valid_fraction=0.2, random_state=0)
     assert valid.size == 10 and train.size == 40
+    train, valid = holdout_split(np.repeat(list("abc"), 10), valid_fraction=0.9)  # all three, before
+    assert valid.size == 20 and train.size == 10
 
 
 # -- calibration -------------------------------------------------------------------------------------------------
