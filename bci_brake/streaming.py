@@ -147,7 +147,7 @@ class StreamScorer:
         if not np.isfinite(x).all():
             raise ValidationError("chunk: expected finite values, got NaN/Inf")
         if self.received < self.calibration_n:
-            self._span.append(x[:, : self.calibration_n - self.received])
+            self._span.append(x[:, : self.calibration_n - self.received].copy())  # the caller may reuse its array
         tail = np.concatenate([self.buffer, x], axis=1)  # stream sample j is column j - (received - n_times)
         ends = np.arange(self.next_end, self.received + x.shape[1], self.step)
         starts = ends - (self.received - self.n_times) - self.n_times + 1

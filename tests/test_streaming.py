@@ -81,6 +81,18 @@ def test_a_calibration_phase_scores_the_rest_as_this_driver(synthetic_calibrated
     assert bundle.driver is None  # the shared bundle is never changed by a stream
 
 
+def test_a_chunk_array_the_caller_reuses_does_not_change_the_calibration(synthetic_calibrated,
+                                                                          synthetic_recordings):
+    bundle = synthetic_calibrated
+    data = synthetic_recordings[1].eeg_data(bundle.ch_names)
+    scorer, buf = StreamScorer(bundle, 10, calibration_s=60.0), np.empty((data.shape[0], 400))
+    for pos in range(0, 12000, 400):  # an acquisition loop filling one buffer
+        buf[:] = data[:, pos : pos + 400]
+        scorer.push(buf)
+    scorer.calibrate()
+    assert scorer.driver == bundle.driver_state(data[:, :12000], seconds=60.0)
+
+
 def test_calibration_phase_is_bounded_and_ignored_without_a_score_calibration(synthetic_riemann,
                                                                              synthetic_calibrated):
     assert StreamScorer(synthetic_riemann, 10, calibration_s=120.0).calibration_n == 0

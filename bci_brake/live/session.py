@@ -9,7 +9,8 @@ One :class:`LiveSession` per driver:
    minutes, so a consumer that pulls less silently falls behind). Samples follow one another on the
    recording's sample grid unless their stamps say otherwise by more than ``stamp_jitter_s`` (senders that
    stamp each chunk when they push it jitter by milliseconds): a larger forward jump is lost samples, which
-   become NaN (no window that holds one is scored); a larger backward jump is a sender restart.
+   become NaN (no window that holds one is scored); a larger backward jump is a sender restart. A sample the
+   sender sends as NaN/Inf is counted and treated as lost.
 3. **Scoring.** Every ``step_s`` of EEG (window ends ``n_times - 1 + k·step``, the grid of the offline
    pseudo-online evaluation and of WebSocket streams) the last ``n_times`` samples ending there are cut from
    the buffer and scored by the
@@ -240,11 +241,9 @@ class LiveSession:
         self.scorer = _Scorer(model, registry, api_key)
         sc = self.scorer
         self.sfreq = sc.sfreq
-        step = self.step_s * self.sfreq
-        if abs(step - round(step)) > 1e-6 or round(step) < 1:
-            raise ValidationError(f"step_s: expected a whole number of samples at {self.sfreq:g} Hz, got {step_s!r} "
-                                  f"({step:g} samples)")  # fmt: skip
-        self.step_n = int(round(step))
+        # the whole samples every scoring path steps (50 ms at 250 Hz is 12 samples, as cards are fitted)
+        self.step_n = step_samples(self.step_s, self.sfreq)
+        self.step_s = self.step_n / self.sfreq
         self.calib_n = int(round(self.calibration_s * self.sfreq))
         # a re-centred model cannot score without the driver's reference; a score calibration may be skipped
         # (calibration_s=0: the training drivers' statistics, as label --no-calibration)
@@ -252,6 +251,11 @@ class LiveSession:
         if self.calibrating and self.calib_n < sc.n_times:
             raise ValidationError(f"calibration_s: expected at least {sc.n_times / self.sfreq:g} s for the model "
                                   f"{sc.key}, which calibrates to the driver's own EEG, got {calibration_s:g}")
+        cal = sc.bundle.score_calibration if sc.bundle is not None else None
+        if self.calibrating and cal is not None:  # its score statistics need more: refused now, not after the span
+            from ..driver_calibration import check_calibration_seconds
+
+            check_calibration_seconds(self.calib_n / self.sfreq, sc.n_times, self.sfreq, cal.step_s, sc.key)
         cap = max(int(round(buffer_s * self.sfreq)), sc.n_times + 4 * self.step_n)
         if self.calibrating:
             cap = max(cap, self.calib_n + sc.n_times)
@@ -320,14 +324,14 @@ class LiveSession:
         self._labels: list[dict] = []
         self._pending_frames: list[np.ndarray] = []
         self._frame_evidence = None  # the card rule's accumulator over the labelled frames, made at their step
-        self._labels_refused: ValidationError | None = None
+        self._labels_refused: BciBrakeError | OSError | None = None
         self._pending_markers: list[tuple[float, str]] = []
         self.markers: list[tuple[float, str]] = []
         from .clock import OnlineClock
 
         self.clock = OnlineClock(self.sfreq)
-        self.counts = {"scored": 0, "skipped": 0, "lost_samples": 0, "gaps": 0, "stalls": 0, "restarts": 0,
-                       "alarms": 0, "frames": 0, "reconnects": 0}  # fmt: skip
+        self.counts = {"scored": 0, "skipped": 0, "lost_samples": 0, "gaps": 0, "nonfinite_samples": 0, "stalls": 0,
+                       "restarts": 0, "alarms": 0, "frames": 0, "reconnects": 0}  # fmt: skip
         self._reconnect_at = -np.inf
         self._last_data = local_clock()
         self._stalled = False
@@ -513,6 +517,13 @@ class LiveSession:
             self._buf[:, pos + self.cap] = np.nan
             self._valid_from = max(self._valid_from, int(target[np.flatnonzero(steps > 1)[-1]]))
             self.alarms.interrupt()
+        bad = ~np.isfinite(x[:, : self._n_model]).all(axis=1)
+        if bad.any():  # NaN/Inf from the sender: a lost sample in every row, so no window or calibration holds it
+            self.counts["nonfinite_samples"] += int(bad.sum())
+            x = x.copy()
+            x[bad] = np.nan
+            self._valid_from = max(self._valid_from, int(target[np.flatnonzero(bad)[-1]]) + 1)
+            self.alarms.interrupt()
         keep = target >= int(target[-1]) + 1 - self.cap
         target, x, st = target[keep], x[keep], stamps[keep]
         pos = target % self.cap
@@ -539,6 +550,14 @@ class LiveSession:
         start = g0 + -(-(first - g0) // self.step_n) * self.step_n  # first grid end at or after `first`
         if start > newest:
             return
+        oldest = self._next - self.cap + self.scorer.n_times - 1  # windows ending earlier have left the buffer
+        if start < oldest:
+            behind = -(-(oldest - start) // self.step_n)
+            self.counts["skipped"] += behind
+            self.alarms.interrupt()
+            start += behind * self.step_n
+            if start > newest:
+                return
         due = range(start, newest + 1, self.step_n)
         if len(due) > self.max_lag_steps:
             self.counts["skipped"] += len(due) - 1
@@ -596,9 +615,16 @@ class LiveSession:
 
     def _calibrate(self) -> None:
         """Calibrate the bundle to this driver on the longest contiguous part of the calibration span."""
+        from ..driver_calibration import MIN_CALIBRATION_SCORES
+
         n = self.scorer.n_times
         first, stop = self._calibration_run()
-        if stop - first < n + step_samples(CALIBRATION_STEP_S, self.sfreq):
+        need = n + step_samples(CALIBRATION_STEP_S, self.sfreq)  # a re-centring reference; score statistics more
+        cal = self.scorer.bundle.score_calibration if self.scorer.bundle is not None else None
+        if cal is not None:
+            need = max(need, int(np.ceil(((n - 1) / self.sfreq + MIN_CALIBRATION_SCORES * cal.step_s) * self.sfreq
+                                         - 1e-6)))
+        if stop - first < need:
             raise ModelError(f"{self.scorer.key}: expected calibration EEG from the first {self.calibration_s:g} s, "
                              f"got at most {(stop - first) / self.sfreq:.1f} s without lost samples or a restart")
         s = first % self.cap
@@ -754,10 +780,15 @@ class LiveSession:
             return
         self._closed = True
         try:
-            self._poll_markers()
-            self._poll_frames()
-            self._label_frames(final=True)
             failed = []  # one output that cannot be written does not cost the other
+            try:  # the last frames are scored here: a server gone or a refused window must not cost the scores
+                self._poll_markers()
+                self._poll_frames()
+                self._label_frames(final=True)
+            except (OSError, BciBrakeError) as exc:  # raised after the writes, as a labels file refused is
+                self._labels_refused = self._labels_refused or exc
+                if self.labels_out is None:
+                    failed.append(exc)
             if self.out is not None:
                 try:
                     self._write_scores()

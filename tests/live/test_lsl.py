@@ -30,7 +30,7 @@ from bci_brake.detection import alarm_times  # noqa: E402
 from bci_brake.labeling import LABEL_COLUMNS, read_labels  # noqa: E402
 from bci_brake.live import LiveSession, OnlineClock, Replayer, read_summary  # noqa: E402
 from bci_brake.live.session import _Alarms  # noqa: E402
-from bci_brake.validation import ChannelError, ModelError, ValidationError  # noqa: E402
+from bci_brake.validation import BciBrakeError, ChannelError, ModelError, ValidationError  # noqa: E402
 
 pytestmark = [pytest.mark.integration, pytest.mark.timeout(240)]
 #: Replay pace of the end-to-end tests: 3 minutes of EEG in ~25 s.
@@ -258,6 +258,55 @@ def _manual_session(rec, model, tag: str, **options):
     return player, LiveSession(model, f"{prefix}-eeg", **options).open(), prefix
 
 
+def test_windows_that_left_the_buffer_are_skipped_not_scored_from_overwritten_samples(live_setup):
+    rec, model, _ = live_setup
+    player, session, _ = _manual_session(rec, model, "cap", buffer_s=5.0)  # 1000 samples; no lag limit
+    player.push_eeg(0, 6000)  # 30 s in one burst: most of its windows are gone from the buffer when it is read
+    summary = session.run(idle_timeout_s=0.5)
+    player.close()
+    ends = session.scores()["sample"].to_numpy()
+    assert summary["n_skipped"] > 0 and summary["n_scored"] == ends.size  # however the burst was pulled
+    np.testing.assert_allclose(session.scores()["p_brake"], _offline(rec, model, ends), rtol=0, atol=1e-9)
+
+
+def test_scores_are_written_when_the_last_frames_cannot_be_labelled(live_setup, tmp_path):
+    rec, model, _ = live_setup
+    player, session, _ = _manual_session(rec, model, "close", out=tmp_path / "scores.parquet")
+
+    def server_gone(final=False):  # the last frames are scored at close: the server may be gone by then
+        if final:
+            raise BciBrakeError("scoring server: expected an answer, got connection refused")
+
+    session._label_frames = server_gone
+    player.push_eeg(0, 2000)
+    with pytest.raises(BciBrakeError, match="connection refused"):
+        session.run(idle_timeout_s=0.5)
+    player.close()
+    assert session.written == [tmp_path / "scores.parquet"] and read_summary(tmp_path / "scores.parquet")["n_scored"]
+
+
+def test_a_step_of_fractional_samples_is_the_whole_samples_every_path_steps():
+    from tests.helpers import erp_windowset
+
+    model = bb.train(erp_windowset(n_subjects=2, sfreq=250.0), pipeline="lda-haufe", progress=False)
+    session = LiveSession(model, "x-eeg", calibration_s=0, log=lambda m: None)  # 50 ms at 250 Hz: 12.5 samples
+    assert session.step_n == 12 and session.step_s == pytest.approx(0.048)
+
+
+def test_a_nan_sample_from_the_sender_is_skipped_like_a_lost_one(live_setup):
+    rec, model, _ = live_setup
+    player, session, _ = _manual_session(rec, model, "nan")
+    player.data = player.data.copy()
+    player.data[1000, 3] = np.nan  # one channel of one sample: the session used to stop at the next window
+    player.push_eeg(0, 3000)
+    summary = session.run(idle_timeout_s=0.5)
+    player.close()
+    ends = session.scores()["sample"].to_numpy()
+    assert summary["n_nonfinite_samples"] == 1 and ends.max() == 2999
+    assert not np.any((ends - model.n_times + 1 <= 1000) & (ends >= 1000))
+    np.testing.assert_allclose(session.scores()["p_brake"], _offline(rec, model, ends), rtol=0, atol=1e-9)
+
+
 def test_lost_samples_are_counted_and_never_scored_across(live_setup):
     rec, model, _ = live_setup
     player, session, _ = _manual_session(rec, model, "lost")
@@ -332,6 +381,12 @@ def test_session_stopped_before_its_calibration_says_so(live_setup, synthetic_ca
     summary = session.run(idle_timeout_s=0.5)
     player.close()
     assert summary["calibration"] == "pending" and summary["n_scored"] == 0
+
+
+def test_a_calibration_too_short_for_the_score_statistics_is_refused_up_front(synthetic_calibrated):
+    # 2 s hold a window and its re-centring second, not the 100 scores the score statistics need
+    with pytest.raises(ValidationError, match=r"calibration_s: expected at least .* s for .*\(100 scores every"):
+        LiveSession(synthetic_calibrated, "no-such-stream", calibration_s=2.0)
 
 
 def test_unwritable_outputs_are_refused_before_the_session(live_setup, tmp_path):
