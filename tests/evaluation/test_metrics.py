@@ -164,5 +164,9 @@ def test_scores_at_is_nearest_within_half_a_step():
 def test_rule_and_trace_validation():
     with pytest.raises(ConfigError, match="k_consecutive"):
         DetectionRule(k_consecutive=0)
+    for field, value in (("refractory_s", float("nan")), ("refractory_s", None), ("evidence_s", "0.1"),
+                         ("detect_window_s", float("inf"))):  # NaN passed `< 0`; None and text were TypeErrors
+        with pytest.raises(ConfigError, match=f"{field}: expected a finite number, got"):
+            DetectionRule(**{field: value})
     with pytest.raises(ValidationError, match="increasing"):
         alarm_times(np.array([1.0, 0.5]), np.array([0.1, 0.2]), 0.5)
