@@ -272,6 +272,16 @@ class LiveSession:
     # ------------------------------------------------------------------------------------------ set-up
     def open(self) -> LiveSession:
         """Resolve and check the streams, create the outlets. Raises ValidationError with one line on mismatch."""
+        self.eeg_inlet = self.marker_inlet = self.frames_inlet = None
+        try:
+            return self._open()
+        except BaseException:  # a stream that failed to resolve or match: the inlets opened so far are released
+            for inlet in (self.eeg_inlet, self.marker_inlet, self.frames_inlet):
+                if inlet is not None:
+                    inlet._del()
+            raise
+
+    def _open(self) -> LiveSession:
         from mne_lsl.lsl import StreamInfo, StreamInlet, StreamOutlet, local_clock
 
         from ..channels import pick_indices
@@ -282,7 +292,6 @@ class LiveSession:
         self._connect_eeg(resolve(name, self.resolve_timeout_s, "eeg stream"))
         self._rate = self.sfreq * self.speed  # samples per second of stamps
 
-        self.marker_inlet = self.frames_inlet = None
         if self.names["markers"]:
             self.marker_inlet = StreamInlet(resolve(self.names["markers"], self.resolve_timeout_s, "marker stream"))
             self.marker_inlet.open_stream(timeout=self.resolve_timeout_s)
@@ -348,29 +357,33 @@ class LiveSession:
 
         sc, name = self.scorer, self.names["eeg"]
         inlet = StreamInlet(found, recover=True)
-        inlet.open_stream(timeout=self.resolve_timeout_s)
-        sinfo = inlet.get_sinfo(timeout=self.resolve_timeout_s)
-        ch = sinfo.get_channel_names()
-        if not ch or any(c is None for c in ch):
-            raise ValidationError(f"{name}: expected channel names in the stream description, got none")
-        check_sfreq(sinfo.sfreq, sc.sfreq, name=f"{name} sampling rate (the model's)")
-        picks = list(pick_indices(ch, sc.ch_names, what=name))
-        units = sinfo.get_channel_units() or [None] * len(ch)
-        scale = np.array([volts_per_unit(units[i], f"{name} channel {ch[i]}") for i in picks])
-        brake = [i for i, c in enumerate(ch) if c == "brake"]
-        speed = float(desc_value(sinfo, "speed") or 1.0)
-        if getattr(self, "speed", speed) != speed:
-            raise ValidationError(f"{name}: expected the replay speed of the stream it replaces "
-                                  f"({self.speed:g}), got {speed:g}")  # fmt: skip
-        self._n_model = len(picks)
-        self._picks = np.array(picks, dtype=np.intp)
-        self._scale = scale
-        # the buffer's pedal row is fixed by the first stream; a restarted one without it leaves the row NaN
-        self._has_brake = getattr(self, "_has_brake", bool(brake))
-        self._brake_col = brake[0] if brake else None
-        self.speed = speed
-        # the label schema's identifiers, as the sender describes its recording
-        self.ids = {k: desc_value(sinfo, k) or "" for k in ("subject", "session", "run")}
+        try:
+            inlet.open_stream(timeout=self.resolve_timeout_s)
+            sinfo = inlet.get_sinfo(timeout=self.resolve_timeout_s)
+            ch = sinfo.get_channel_names()
+            if not ch or any(c is None for c in ch):
+                raise ValidationError(f"{name}: expected channel names in the stream description, got none")
+            check_sfreq(sinfo.sfreq, sc.sfreq, name=f"{name} sampling rate (the model's)")
+            picks = list(pick_indices(ch, sc.ch_names, what=name))
+            units = sinfo.get_channel_units() or [None] * len(ch)
+            scale = np.array([volts_per_unit(units[i], f"{name} channel {ch[i]}") for i in picks])
+            brake = [i for i, c in enumerate(ch) if c == "brake"]
+            speed = float(desc_value(sinfo, "speed") or 1.0)
+            if getattr(self, "speed", speed) != speed:
+                raise ValidationError(f"{name}: expected the replay speed of the stream it replaces "
+                                      f"({self.speed:g}), got {speed:g}")  # fmt: skip
+            self._n_model = len(picks)
+            self._picks = np.array(picks, dtype=np.intp)
+            self._scale = scale
+            # the buffer's pedal row is fixed by the first stream; a restarted one without it leaves the row NaN
+            self._has_brake = getattr(self, "_has_brake", bool(brake))
+            self._brake_col = brake[0] if brake else None
+            self.speed = speed
+            # the label schema's identifiers, as the sender describes its recording
+            self.ids = {k: desc_value(sinfo, k) or "" for k in ("subject", "session", "run")}
+        except BaseException:  # a stream that does not match the card: its inlet is released
+            inlet._del()
+            raise
         self.eeg_inlet, self._eeg_uid = inlet, found.uid
         self._tc = time_correction(inlet, timeout_s=self.resolve_timeout_s)
         self._tc_at = local_clock()

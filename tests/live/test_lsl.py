@@ -307,6 +307,23 @@ def test_a_nan_sample_from_the_sender_is_skipped_like_a_lost_one(live_setup):
     np.testing.assert_allclose(session.scores()["p_brake"], _offline(rec, model, ends), rtol=0, atol=1e-9)
 
 
+def test_a_stream_that_fails_to_resolve_releases_the_inlets_already_open(live_setup):
+    rec, model, _ = live_setup
+    prefix = _prefix("leak")
+    player = _manual(rec, prefix)
+    session = LiveSession(model, f"{prefix}-eeg", f"{prefix}-no-markers", f"{prefix}-frames", calibration_s=0,
+                          outlet_name=f"{prefix}-intention", resolve_timeout_s=1.0, log=lambda m: None)
+    with pytest.raises(ValidationError, match="marker stream: expected an LSL stream named"):
+        session.open()
+    deadline = time.monotonic() + 10
+    while player.eeg.has_consumers and time.monotonic() < deadline:  # the EEG inlet opened first is let go
+        player.push_eeg(0, 10)  # liblsl notices a consumer gone when it next sends
+        time.sleep(0.25)
+    released = not player.eeg.has_consumers
+    player.close()
+    assert released
+
+
 def test_lost_samples_are_counted_and_never_scored_across(live_setup):
     rec, model, _ = live_setup
     player, session, _ = _manual_session(rec, model, "lost")
