@@ -100,7 +100,7 @@ def _too_large(limit: int, got: str) -> str:
 
 
 #: A query parameter: its name (percent-encoded or not, as Starlette decodes it) and its value.
-_PARAM_RE = re.compile(r"([?&;\s\"']|^)([^=&?;\s\"']+)=([^&\s\"']*)")
+_PARAM_RE = re.compile(r"([?&;\s\"']|^)([^=&?;\s\"']+)=([^&?\s\"']*)")  # a value ends at the query's ?
 _SECRET_NAMES = {"api_key", "apikey", "token"}
 
 

@@ -53,9 +53,10 @@ _CANONICAL = {name.lower(): name for name in (*EEG_60, *MASTOIDS, *AUX_TYPES)}
 def canonical_name(name: str) -> str:
     """Map a recorded channel name to its canonical spelling.
 
-    Case-insensitive for the layout, mastoids and aux channels (``"FPZ"`` → ``"Fpz"``, ``"emg"`` → ``"EMG"``), maps Neuroscan ``HEO``/``VEO`` and
-    other EOG spellings to ``hEOG``/``vEOG``, and the old 10-20 names T3/T4/T5/T6 to T7/T8/P7/P8. Strips an
-    ``"EEG "`` prefix as EDF exports write it. Unknown names are returned stripped but otherwise unchanged.
+    Case-insensitive for the layout, mastoids and aux channels (``"FPZ"`` → ``"Fpz"``, ``"emg"`` → ``"EMG"``),
+    maps Neuroscan ``HEO``/``VEO`` and other EOG spellings to ``hEOG``/``vEOG``, and the old 10-20 names
+    T3/T4/T5/T6 to T7/T8/P7/P8. Strips an ``"EEG "`` prefix as EDF exports write it. Unknown names are returned
+    stripped but otherwise unchanged.
     """
     stripped = name.strip()
     key = stripped.lower()

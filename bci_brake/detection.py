@@ -26,7 +26,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .log_odds import logit
-from .validation import ConfigError, ValidationError, is_real_number, shown
+from .validation import ConfigError, ValidationError, is_finite_number, shown
 
 #: Seconds between scores of a trace: pseudo-online evaluation, the traces a ``far`` threshold is measured on,
 #: and the default of live sessions.
@@ -81,7 +81,7 @@ class DetectionRule:
         # NaN passes every `< 0` test (a NaN refractory period fired one alarm per trace): numbers, finite
         for name in ("k_consecutive", "refractory_s", "detect_window_s", "evidence_s", "cusum_ref"):
             value = getattr(self, name)
-            if not (is_real_number(value) and np.isfinite(value)):
+            if not is_finite_number(value):
                 raise ConfigError(f"{name}: expected a finite number, got {shown(value)}")
         if int(self.k_consecutive) != self.k_consecutive or self.k_consecutive < 1:
             raise ConfigError(f"k_consecutive: expected a positive integer, got {self.k_consecutive!r}")

@@ -14,7 +14,7 @@ import pandas as pd
 from scipy import signal
 
 from .detection import median_step_s
-from .validation import ConfigError, ValidationError, is_real_number
+from .validation import ConfigError, ValidationError, is_finite_number, shown
 
 #: Cohort median reaction time (s) in Haufe et al. 2011, used where a recording has no responded emergencies.
 MEDIAN_RT_S = 0.665
@@ -88,15 +88,16 @@ class LabelDefinition:
 
     def __post_init__(self):
         rt = tuple(self.target_rt_s)
-        if not (len(rt) == 2 and all(map(is_real_number, rt)) and 0 <= rt[0] < rt[1] < np.inf):
-            raise ConfigError(f"target_rt_s: expected finite seconds [min, max], 0 <= min < max, got {self.target_rt_s}")
+        if not (len(rt) == 2 and all(map(is_finite_number, rt)) and 0 <= rt[0] < rt[1]):
+            raise ConfigError(f"target_rt_s: expected finite seconds [min, max], 0 <= min < max, got "
+                              f"{shown(self.target_rt_s)}")
         object.__setattr__(self, "target_rt_s", (float(rt[0]), float(rt[1])))
         # NaN passes every `< 0` test: each field must be a finite number of seconds in its range
         for name, least in (("normal_min_distance_s", 0.0), ("normal_step_s", MIN_NORMAL_STEP_S),
                             ("movement_margin_s", 0.0)):
             value = getattr(self, name)
-            if not (is_real_number(value) and least <= value < np.inf):
-                raise ConfigError(f"{name}: expected finite seconds >= {least:g}, got {value!r}")
+            if not (is_finite_number(value) and least <= value):
+                raise ConfigError(f"{name}: expected finite seconds >= {least:g}, got {shown(value)}")
             object.__setattr__(self, name, float(value))
         if isinstance(self.hard_negatives, str):
             raise ConfigError(f"hard_negatives: expected a list of trial kinds, got the string {self.hard_negatives!r}")

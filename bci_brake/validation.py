@@ -7,6 +7,7 @@ and the HTTP layer map errors to status codes without string matching.
 
 from __future__ import annotations
 
+import math
 import os
 import reprlib
 from collections.abc import Iterable, Sequence
@@ -107,6 +108,16 @@ def check_unique(names: Sequence[str], what: str = "ch_names") -> None:
 def is_real_number(value) -> bool:
     """A real number: not a bool or a string, which ``float`` would also take."""
     return isinstance(value, (int, float, np.integer, np.floating)) and not isinstance(value, (bool, np.bool_))
+
+
+def is_finite_number(value) -> bool:
+    """A real number (:func:`is_real_number`) that is finite; an integer beyond float range is not."""
+    if not is_real_number(value):
+        return False
+    try:
+        return math.isfinite(value)
+    except OverflowError:
+        return False
 
 
 def check_positive(value: float, name: str) -> float:

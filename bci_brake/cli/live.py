@@ -16,7 +16,7 @@ def live(
     eeg_stream: str = typer.Option(..., help="Name of the LSL EEG stream (e.g. bci-brake-eeg)."),
     marker_stream: str = typer.Option(None, help="Name of the LSL marker stream (lead_brake, …)."),
     frames_stream: str = typer.Option(None, help="Name of the LSL simulator frame stream (frame labels)."),
-    step_s: float = typer.Option(0.05, help="Scoring period in EEG seconds (a whole number of samples)."),
+    step_s: float = typer.Option(0.05, help="Scoring period in EEG seconds (rounded to whole samples)."),
     calibration_s: float = typer.Option(120.0, min=0.0, help="EEG seconds buffered before the first score; "
                                         "re-centred models calibrate on them."),  # fmt: skip
     out: Path = typer.Option(None, help="Scores and latency ledger (.parquet), written when the session stops."),
@@ -61,7 +61,7 @@ def live(
                           resolve_timeout_s=resolve_timeout_s, stamp_jitter_s=stamp_jitter_s,
                           log=lambda m: typer.echo(m, err=True))  # fmt: skip
     session.open()
-    typer.echo(f"scoring {eeg_stream} with {session.scorer.key} every {step_s:g} s"
+    typer.echo(f"scoring {eeg_stream} with {session.scorer.key} every {session.step_s:g} s"
                + (f" after {calibration_s:g} s of calibration" if calibration_s else "")
                + f"; publishing {outlet_name}; Ctrl-C stops", err=True)  # fmt: skip
     summary = session.run(stop=stop, max_eeg_s=max_s)

@@ -7,7 +7,6 @@ The log is written by the driving simulator (and by :func:`bci_brake.simulate`) 
 
 from __future__ import annotations
 
-import warnings
 from pathlib import Path
 
 import numpy as np
@@ -57,46 +56,50 @@ def read_frames(path) -> pd.DataFrame:
         if ext == ".parquet":
             df = pd.read_parquet(path)
         else:
-            # index_col=False: a delimiter at the end of every row would make the first column the index; the
-            # rows pandas would then cut (its ParserWarning) are refused by _check_rows below
-            with warnings.catch_warnings():
-                warnings.simplefilter("ignore", pd.errors.ParserWarning)
-                df = pd.read_csv(path, sep=sep, na_values=["n/a"], index_col=False)
+            df = pd.read_csv(path, sep=sep, na_values=["n/a"])
     except Exception as exc:  # pandas/pyarrow raise many types for corrupt files
         raise DataFormatError(f"{path}: cannot read frame log ({describe_exception(exc)})") from None
-    if ext != ".parquet":
-        _check_rows(path, sep, len(df.columns))
+    # rows one field wider than the header: pandas takes their first field as the index, right for row names
+    # (R's write.table) but not for a delimiter ending every row, which it would read shifted by one column
+    if ext != ".parquet" and _check_rows(path, sep):
+        df = pd.read_csv(path, sep=sep, na_values=["n/a"], index_col=False)
     return validate_frames(df, what=str(path))
 
 
-def _check_rows(path: Path, sep: str, n_columns: int) -> None:
-    """Refuse a text log whose rows do not match its header, which pandas reads without a word: a row cut short
-    (a truncated file, or a damaged row) gets NaN, which reads as ``n/a``; a row with more fields loses them; a
-    quote never closed swallows the following lines into one field, frames and all."""
+def _check_rows(path: Path, sep: str) -> bool:
+    """Refuse a text log whose rows pandas would misread without a word: a row cut short (a truncated file, or
+    a damaged row) gets NaN, which reads as ``n/a``; a quote never closed swallows the rows after it into one
+    field. Returns whether every row ends in one empty field more than the header (a trailing delimiter)."""
     import csv
 
     limit = csv.field_size_limit(2**31 - 1)  # extra columns may hold long text, as pandas reads it
+    trailing = None
     try:
         with open(path, newline="", encoding="utf-8", errors="replace") as f:
             rows = csv.reader(f, delimiter=sep)
-            next(rows, None)  # the header, whose width pandas took
+            n_columns = len(next(rows, []))
             line = rows.line_num + 1
             for row in rows:
-                if any("\n" in field or "\r" in field for field in row):
+                swallowed = (part for field in row if "\n" in field or "\r" in field
+                             for part in field.splitlines()[1:])
+                if any(part.count(sep) >= n_columns - 1 for part in swallowed):  # a row inside a field
                     raise DataFormatError(f"{path}: expected one frame per line, got a quote opened on line {line} "
                                           f"and closed only on line {rows.line_num}")
-                if len(row) < n_columns and any(field.strip() for field in row):  # blank lines pandas skips
+                if not any(field.strip() for field in row):  # blank lines pandas skips
+                    line = rows.line_num + 1
+                    continue
+                if len(row) < n_columns:
                     last = f.read(1) == ""
                     raise DataFormatError(f"{path}: expected {n_columns} fields in every row, got {len(row)} in "
                                           + ("the last row (truncated file?)" if last else f"line {line}"))
-                if any(field.strip() for field in row[n_columns:]):  # an empty trailing field is a row's end
-                    raise DataFormatError(f"{path}: expected {n_columns} fields in every row, got {len(row)} in "
-                                          f"line {line}")
+                ends_empty = len(row) == n_columns + 1 and not row[-1].strip()
+                trailing = ends_empty if trailing is None else trailing and ends_empty
                 line = rows.line_num + 1
     except csv.Error as exc:
         raise DataFormatError(f"{path}: cannot read frame log ({exc})") from None
     finally:
         csv.field_size_limit(limit)
+    return bool(trailing)
 
 
 def validate_frames(df: pd.DataFrame, what: str = "frames") -> pd.DataFrame:

@@ -247,9 +247,12 @@ def _channel_type(name: str, current: str) -> str:
 
 
 def _repeated_labels(names: list[str]) -> list[str]:
-    """Labels a file holds more than once: MNE's readers rename the repeats ``Fp1-0``, ``Fp1-1``, ..."""
+    """Electrode and aux labels a file holds more than once: MNE's readers rename the repeats ``Fp1-0``,
+    ``Fp1-1``, ..., which would then be typed misc and leave the EEG. Other repeats (two ``AUX1``) stay misc."""
     stems = {m.group(1) for n in names if (m := re.fullmatch(r"(.+)-0", n))}
-    return sorted(s for s in stems if f"{s}-1" in names and s not in names)
+    repeated = [s for s in stems if f"{s}-1" in names and s not in names]
+    return sorted(s for s in repeated if (c := _canonical(s)) in AUX_TYPES or c in MASTOIDS
+                  or c.lower() in _position_names())
 
 
 def standardize_raw(raw, source: str = "recording"):

@@ -242,6 +242,8 @@ class LiveSession:
         sc = self.scorer
         self.sfreq = sc.sfreq
         # the whole samples every scoring path steps (50 ms at 250 Hz is 12 samples, as cards are fitted)
+        if round(self.step_s * self.sfreq) < 1:
+            raise ValidationError(f"step_s: expected at least one sample ({1 / self.sfreq:g} s), got {step_s:g}")
         self.step_n = step_samples(self.step_s, self.sfreq)
         self.step_s = self.step_n / self.sfreq
         self.calib_n = int(round(self.calibration_s * self.sfreq))
@@ -352,7 +354,7 @@ class LiveSession:
         """Open an inlet on the resolved EEG stream `found` and check it against the card (names, units, rate)."""
         from mne_lsl.lsl import StreamInlet, local_clock
 
-        from ..channels import pick_indices
+        from ..channels import canonical_name, pick_indices
         from .lsl import desc_value, time_correction, volts_per_unit
 
         sc, name = self.scorer, self.names["eeg"]
@@ -367,7 +369,7 @@ class LiveSession:
             picks = list(pick_indices(ch, sc.ch_names, what=name))
             units = sinfo.get_channel_units() or [None] * len(ch)
             scale = np.array([volts_per_unit(units[i], f"{name} channel {ch[i]}") for i in picks])
-            brake = [i for i, c in enumerate(ch) if c == "brake"]
+            brake = [i for i, c in enumerate(ch) if canonical_name(c) == "brake"]
             speed = float(desc_value(sinfo, "speed") or 1.0)
             if getattr(self, "speed", speed) != speed:
                 raise ValidationError(f"{name}: expected the replay speed of the stream it replaces "

@@ -127,8 +127,8 @@ def holdout_split(groups, times=None, valid_fraction: float = 0.2, gap_s: float 
     """One training / validation split (early stopping) by the rule of :func:`inner_splits`.
 
     With enough subjects, ``round(valid_fraction * n_subjects)`` randomly drawn subjects are held out (at least
-    one, at most all but one); otherwise the last `valid_fraction` of each subject's windows, minus the training windows within
-    `gap_s` of them.
+    one, at most all but one); otherwise the last `valid_fraction` of each subject's windows, minus the training
+    windows within `gap_s` of them.
 
     Returns
     -------

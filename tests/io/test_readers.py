@@ -225,6 +225,11 @@ def test_a_label_repeated_in_the_file_is_refused(tmp_path):
     path.write_bytes(bytes(content))
     with pytest.raises(ChannelError, match="expected unique names, got duplicates Fp1 .read as Fp1-0, Fp1-1"):
         bb.read_recording(path)
+    content[256 + 16 : 256 + 32] = b"AUX1".ljust(16)  # a repeated label that is no electrode stays misc
+    content[256 + 48 : 256 + 64] = b"AUX1".ljust(16)
+    path.write_bytes(bytes(content))
+    rec = bb.read_recording(path)
+    assert rec.eeg_names == ["Fp1", "Cz"] and {"AUX1-0", "AUX1-1"} <= set(rec.raw.ch_names)
 
 
 def test_read_dataset_errors(tmp_path):

@@ -291,6 +291,8 @@ def test_a_step_of_fractional_samples_is_the_whole_samples_every_path_steps():
     model = bb.train(erp_windowset(n_subjects=2, sfreq=250.0), pipeline="lda-haufe", progress=False)
     session = LiveSession(model, "x-eeg", calibration_s=0, log=lambda m: None)  # 50 ms at 250 Hz: 12.5 samples
     assert session.step_n == 12 and session.step_s == pytest.approx(0.048)
+    with pytest.raises(ValidationError, match=r"step_s: expected at least one sample \(0.004 s\), got 0.001"):
+        LiveSession(model, "x-eeg", step_s=0.001, calibration_s=0)  # as the WebSocket stream refuses it
 
 
 def test_a_nan_sample_from_the_sender_is_skipped_like_a_lost_one(live_setup):

@@ -7,12 +7,14 @@ details live in ``tests/io/test_readers.py``; this is the systematic table of wh
 
 from __future__ import annotations
 
+import io
 import json
 import shutil
 from pathlib import Path
 
 import mne
 import numpy as np
+import pandas as pd
 import pytest
 
 import bci_brake as bb
@@ -235,8 +237,6 @@ FRAME_CASES = {
         "frames.tsv", "\n".join(f"{r}\t{n}" for r, n in zip(_frames_text().splitlines(), [
             "note", *["ok"] * 3, '"unclosed remark', *["ok"] * 5, 'ends here"', *["ok"] * 30])).encode(),
         DataFormatError, "expected one frame per line, got a quote opened on line 5 and closed only on line 11"),
-    "a field more in every row": ("frames.tsv", _frames_text().replace("\n", "\t7\n").replace("trigger\t7", "trigger")
-                                  .encode(), DataFormatError, "expected 8 fields in every row, got 9 in line 2"),
     "commas in a .tsv": ("frames.tsv", _frames_text(sep=",").encode(), ValidationError,
                          "expected frame-log columns frame, t_sim"),
     "random parquet": ("frames.parquet", GARBAGE, DataFormatError, "cannot read frame log"),
@@ -267,6 +267,18 @@ def test_a_delimiter_ending_every_row_is_read(tmp_path):
     (tmp_path / "frames.tsv").write_text("\n".join([text[0], *(row + "\t" for row in text[1:])]) + "\n")
     frames = read_frames(tmp_path / "frames.tsv")  # not the first column taken as the index, the rest shifted
     assert frames["frame"].tolist() == list(range(40)) and frames["t_sim"].iloc[3] == 0.15
+
+
+def test_row_names_and_quoted_multi_line_notes_are_read(tmp_path):
+    text = _frames_text().splitlines()  # R's write.table: a row name first, not named in the header
+    (tmp_path / "frames.tsv").write_text("\n".join([text[0], *(f'"{i + 1}"\t{row}' for i, row in
+                                                                enumerate(text[1:]))]) + "\n")
+    frames = read_frames(tmp_path / "frames.tsv")
+    assert frames["frame"].tolist() == list(range(40)) and frames["t_sim"].iloc[3] == 0.15
+    notes = pd.read_csv(io.StringIO(_frames_text(sep=","))).assign(note="ok")
+    notes.loc[5, "note"] = "operator:\nsubject sneezed, twice"  # one quoted field over two lines
+    notes.to_csv(tmp_path / "frames.csv", index=False)
+    assert read_frames(tmp_path / "frames.csv")["note"].iloc[5] == "operator:\nsubject sneezed, twice"
 
 
 def test_long_text_fields_and_blank_lines_are_read(tmp_path):

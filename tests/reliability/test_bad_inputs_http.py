@@ -101,7 +101,7 @@ CASES = {
     "sfreq nested 1000 deep": (lambda uv, n, X: (body(uv, n).replace(b'"sfreq":200', b'"sfreq":' + DEEP), JSON, {}),
                                422, "sfreq", "expected a positive number, got [[[[...]]]]"),
     "units nested 1000 deep": (lambda uv, n, X: (body(uv, n).replace(b'"units":"uV"', b'"units":' + DEEP), JSON,
-                                                 {}), 422, "units", "expected one of V, mV, uV, µV, nV, got [[[[...]]]]"),
+                                                 {}), 422, "units", "expected one of V, mV, uV, µV, nV, got [[[["),
     "sfreq 800 kB long": (lambda uv, n, X: (body(uv, n, sfreq="9" * 800_000), JSON, {}), 422, "sfreq",
                               "expected a positive number, got '999999"),
     "windows as an object": (lambda uv, n, X: (body(uv, n, windows={"a": 1}), JSON, {}), 422, "windows",

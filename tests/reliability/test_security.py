@@ -401,6 +401,8 @@ def test_a_key_in_a_query_is_masked_however_its_name_is_spelled(query):
     # Starlette decodes the names, so each of these spellings is accepted as the key: none may reach a log
     line = _redact(f'"WebSocket /v1/models/m/stream?units=V&{query}={SECRET}&x=1" [accepted]')
     assert SECRET not in line and line == f'"WebSocket /v1/models/m/stream?units=V&{query}=***&x=1" [accepted]'
+    for path in ("/v1/models/x=y", "/v1/models/a;b=c/score"):  # a `=` in the path must not hide the query
+        assert _redact(f'"GET {path}?{query}={SECRET} HTTP/1.1" 401') == f'"GET {path}?{query}=*** HTTP/1.1" 401'
 
 
 def test_a_non_ascii_api_key_is_refused_where_it_is_given(rel_registry):
