@@ -64,6 +64,9 @@ class FrameLabelDataset(torch.utils.data.Dataset):
         missing = describe_missing(REQUIRED_COLUMNS, df.columns)
         if missing:
             raise ValidationError(f"labels: expected columns {', '.join(REQUIRED_COLUMNS)}, got {missing}")
+        repeated = [c for c in REQUIRED_COLUMNS if (df.columns == c).sum() > 1]
+        if repeated:  # a frame column twice made every item's frame a pair
+            raise ValidationError(f"labels: expected each column once, got {repeated[0]} more than once")
         self.soft = bool(soft)
         p = _numbers(df, "p_eeg")
         finite = np.isfinite(p)

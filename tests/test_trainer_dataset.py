@@ -156,3 +156,13 @@ def test_an_i_eeg_missing_where_the_eeg_label_is_invalid_is_masked_not_refused()
 
     ds = FrameLabelDataset(pd.DataFrame({**_TABLE, "i_eeg": [0, np.nan, 1, np.nan]}), soft=False)
     assert ds.valid_eeg.tolist() == [True, False, True, False] and ds.i_eeg.tolist() == [0.0, 0.0, 1.0, 0.0]
+
+
+def test_a_column_twice_is_refused_by_name():
+    import pandas as pd
+
+    from bci_brake.validation import ValidationError
+
+    df = pd.DataFrame(_TABLE)
+    with pytest.raises(ValidationError, match="labels: expected each column once, got frame more than once"):
+        FrameLabelDataset(pd.concat([df, df[["frame"]]], axis=1))  # every item's frame was a pair

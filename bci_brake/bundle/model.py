@@ -156,6 +156,13 @@ class ModelBundle:
         """True for re-centred models trained on several subjects until :meth:`set_reference` is called."""
         return bool(getattr(self.estimator, "needs_reference", False))
 
+    @property
+    def recentres(self) -> bool:
+        """True for re-centred models (``recentering: unsupervised``), which :meth:`calibrate` re-centres to each
+        new driver: also those of one training subject, which score without a new reference
+        (:attr:`needs_reference` False) but would then be centred on that subject."""
+        return self.card.recentering_method == "unsupervised" and hasattr(self.estimator, "set_reference")
+
     def __repr__(self) -> str:
         return (f"ModelBundle({self.key}, pipeline={self.card.pipeline['name']!r}, "
                 f"channels={len(self.ch_names)}, sfreq={self.sfreq:g}, threshold={self.threshold:.3g})")
@@ -402,7 +409,7 @@ class ModelBundle:
         data = check_recording(eeg, len(self.input_ch_names), self.n_times, name=name)
         span = data[:, : min(data.shape[1], int(round(seconds * self.sfreq)))]
         before = self.estimator
-        if self.card.recentering_method == "unsupervised" and hasattr(self.estimator, "set_reference"):
+        if self.recentres:
             import copy
 
             before = copy.deepcopy(self.estimator)  # the driver's statistics read the new reference's scores

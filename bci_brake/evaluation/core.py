@@ -37,8 +37,9 @@ from .signals import signal_comparison
 #: The literature baseline every comparison includes unless asked not to.
 BASELINE = "lda-haufe"
 #: Bumped when the content of a cached fold result changes meaning, or a fold computes it otherwise (2: training
-#: drivers' calibration statistics from the first calibration_s of EEG, as a new driver's are read).
-FOLD_FORMAT = 2
+#: drivers' calibration statistics from the first calibration_s of EEG, as a new driver's are read; 3: a
+#: re-centred model trained on one subject is re-centred to each held-out subject too).
+FOLD_FORMAT = 3
 
 
 @dataclass

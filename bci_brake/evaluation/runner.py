@@ -116,7 +116,7 @@ def run_fold(task: FoldTask, data: EvalData | dict) -> dict:
     t0 = time.perf_counter()
     p = np.empty(len(test_ws))
     traces, calibration = [], {}
-    recentred = bundle.needs_reference  # checked once: it turns False after the first set_reference
+    recentred = bundle.recentres  # a model of one training subject too, as ModelBundle.calibrate re-centres it
     cal = bundle.score_calibration  # fitted with the bundle: the same for every held-out subject
     for subject in fold.test_subjects:
         mine = [i for i, s in enumerate(data.rec_subject) if s == subject]

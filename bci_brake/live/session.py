@@ -109,8 +109,9 @@ class _Scorer:
         self.n_times = card.n_times
         self.threshold = card.threshold
         self.needs_reference = self.bundle is not None and self.bundle.needs_reference
-        #: True when the bundle adapts to the driver from the calibration span (ModelBundle.calibrate).
-        self.calibrates = self.bundle is not None and (self.needs_reference
+        #: True when the bundle adapts to the driver from the calibration span (ModelBundle.calibrate): a
+        #: re-centred model (also one of one training subject, which scores without it) or a score calibration.
+        self.calibrates = self.bundle is not None and (self.bundle.recentres
                                                        or self.bundle.score_calibration is not None)
         self.volts = StreamVoltsCheck("EEG stream")
 
@@ -648,7 +649,7 @@ class LiveSession:
         self._calibration_windows = int((span.shape[1] - n) // step_samples(CALIBRATION_STEP_S, self.sfreq) + 1)
         self._calibrated = True
         what = ("score statistics" if state is not None else "") + (
-            " and re-centring" if self.scorer.needs_reference else "")
+            " and re-centring" if self.scorer.bundle.recentres else "")
         self.log(f"{self.scorer.key}: calibrated ({what.strip()}) on {span.shape[1] / self.sfreq:.1f} s of EEG")
 
     # --------------------------------------------------------------------------------- markers and frames

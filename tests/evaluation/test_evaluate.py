@@ -31,7 +31,7 @@ class FakeBundle:
 
     name = "fake"
     threshold = 0.5
-    needs_reference = False
+    needs_reference = recentres = False
     score_calibration = None  # scores are used as they are: nothing to calibrate to a new driver
 
     def calibrate(self, eeg, name="data"):
@@ -388,3 +388,24 @@ def test_auc_figures_draw_every_auc_below_the_usual_floor():
     details = {"lda-haufe": {"01": {"auc_stim": [0.5, 0.12], "auc_pedal": [0.6, 0.7]}}}
     fig = auc_time_figure(details, offsets, offsets)
     assert [ax.get_ylim()[0] for ax in fig.axes] == pytest.approx([0.0, 0.3])
+
+
+def test_a_recentred_model_of_one_training_subject_is_recentred_to_the_held_out_one(recordings, tmp_path,
+                                                                                     monkeypatch):
+    import copy
+
+    import yaml
+
+    from bci_brake.bundle import ModelBundle
+    from bci_brake.pipelines.config import load_pipeline_config
+
+    config = copy.deepcopy(load_pipeline_config("riemann-xdawn-ts"))
+    config.update(name="recentred-xdawn", recentering="unsupervised")
+    (tmp_path / "recentred-xdawn.yaml").write_text(yaml.safe_dump(config))
+    calls = []
+    original = ModelBundle.set_reference
+    monkeypatch.setattr(ModelBundle, "set_reference", lambda self, X: (calls.append(len(X)), original(self, X))[1])
+    # two subjects, one out: each fold trains on one subject, whose model scores without a reference
+    run(recordings[:2], tmp_path / "out", pipelines=[str(tmp_path / "recentred-xdawn.yaml")], baseline=False,
+        report=False)
+    assert len(calls) == 2 and all(n > 100 for n in calls)
