@@ -100,7 +100,8 @@ class LabelDefinition:
                 raise ConfigError(f"{name}: expected finite seconds >= {least:g}, got {shown(value)}")
             object.__setattr__(self, name, float(value))
         if isinstance(self.hard_negatives, str):
-            raise ConfigError(f"hard_negatives: expected a list of trial kinds, got the string {self.hard_negatives!r}")
+            raise ConfigError(f"hard_negatives: expected a list of trial kinds, got the string "
+                              f"{shown(self.hard_negatives)}")
         unknown = set(self.hard_negatives) - {"lead_slow", "voluntary_brake"}
         if unknown:
             raise ConfigError(

@@ -55,8 +55,8 @@ def check_bundle_destination(path) -> Path:
     path = Path(path)
     here = Path.cwd()
     if path.resolve() == here or path.resolve() in here.parents:  # replaced as a whole, the shell's folder too
-        raise ValidationError(f"{path}: expected a folder outside the current directory, got {path} (which holds "
-                              "it); name a new folder, e.g. models/mine")
+        raise ValidationError(f"out: expected a folder outside the current directory, got {path} (which holds it); "
+                              "name a new folder, e.g. models/mine")
     if path.exists() and not (path.is_dir() and (not any(path.iterdir()) or (path / CARD).is_file())):
         raise ValidationError(f"{path}: expected a new or empty directory or a model bundle to replace, got "
                               f"{'a non-empty directory' if path.is_dir() else 'a file'}")

@@ -648,9 +648,9 @@ class LiveSession:
         state = self.scorer.bundle.calibrate(span, seconds=span.shape[1] / self.sfreq, name="calibration EEG")
         self._calibration_windows = int((span.shape[1] - n) // step_samples(CALIBRATION_STEP_S, self.sfreq) + 1)
         self._calibrated = True
-        what = ("score statistics" if state is not None else "") + (
-            " and re-centring" if self.scorer.bundle.recentres else "")
-        self.log(f"{self.scorer.key}: calibrated ({what.strip()}) on {span.shape[1] / self.sfreq:.1f} s of EEG")
+        what = " and ".join(w for w, done in (("score statistics", state is not None),
+                                              ("re-centring", self.scorer.bundle.recentres)) if done)
+        self.log(f"{self.scorer.key}: calibrated ({what}) on {span.shape[1] / self.sfreq:.1f} s of EEG")
 
     # --------------------------------------------------------------------------------- markers and frames
     def _eeg_time(self, stamp: float, tc: float) -> float:

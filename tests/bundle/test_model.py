@@ -206,7 +206,7 @@ def test_the_current_folder_is_no_bundle_destination(bundles, tmp_path, monkeypa
     (tmp_path / "here").mkdir()
     monkeypatch.chdir(tmp_path / "here")  # empty, but replaced as a whole it would leave the shell nowhere
     for dest in (".", "..", "../here"):
-        with pytest.raises(ValidationError, match=f"{dest}: expected a folder outside the current directory"):
+        with pytest.raises(ValidationError, match=f"out: expected a folder outside the current directory, got {dest} "):
             bundles["lda-haufe"].save(dest)
 
 
