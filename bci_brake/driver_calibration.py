@@ -82,11 +82,17 @@ def calibration_windows(eeg: np.ndarray, n_times: int, sfreq: float, seconds: fl
     return np.stack([eeg[:, e - n_times + 1 : e + 1] for e in ends])
 
 
+def min_calibration_s(n_times: int, sfreq: float, step_s: float) -> float:
+    """Fewest seconds of EEG that hold :data:`MIN_CALIBRATION_SCORES` scores every `step_s` after the first raw
+    window of `n_times` samples at `sfreq` Hz."""
+    return (n_times - 1) / sfreq + MIN_CALIBRATION_SCORES * step_s
+
+
 def check_calibration_seconds(seconds: float, n_times: int, sfreq: float, step_s: float, what: str = "") -> float:
     """Return `seconds` when they hold :data:`MIN_CALIBRATION_SCORES` scores every `step_s` after the first raw
     window of `n_times` samples at `sfreq` Hz, else raise :class:`ValidationError` naming the seconds needed
     (for `what`, e.g. a model's key)."""
-    need = (n_times - 1) / sfreq + MIN_CALIBRATION_SCORES * step_s
+    need = min_calibration_s(n_times, sfreq, step_s)
     if not np.isfinite(seconds):
         raise ValidationError(f"calibration_s: expected a finite number of seconds, got {seconds!r}")
     if seconds < need:

@@ -631,15 +631,14 @@ class LiveSession:
 
     def _calibrate(self) -> None:
         """Calibrate the bundle to this driver on the longest contiguous part of the calibration span."""
-        from ..driver_calibration import MIN_CALIBRATION_SCORES
+        from ..driver_calibration import min_calibration_s
 
         n = self.scorer.n_times
         first, stop = self._calibration_run()
         need = n + step_samples(CALIBRATION_STEP_S, self.sfreq)  # a re-centring reference; score statistics more
         cal = self.scorer.bundle.score_calibration if self.scorer.bundle is not None else None
         if cal is not None:
-            need = max(need, int(np.ceil(((n - 1) / self.sfreq + MIN_CALIBRATION_SCORES * cal.step_s) * self.sfreq
-                                         - 1e-6)))
+            need = max(need, int(np.ceil(min_calibration_s(n, self.sfreq, cal.step_s) * self.sfreq - 1e-6)))
         if stop - first < need:
             raise ModelError(f"{self.scorer.key}: expected calibration EEG from the first {self.calibration_s:g} s, "
                              f"got at most {(stop - first) / self.sfreq:.1f} s without lost samples or a restart")
