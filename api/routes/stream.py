@@ -26,7 +26,9 @@ over it exactly as offline: a streamed score equals ``predict_proba(window[None]
 for bit. Memory per connection is that buffer plus one chunk (at most ``max_chunk_bytes``; characters for JSON
 chunks). Errors
 send ``{"type": "error", "detail": ..., "field": ...}`` and close: 1008 for an invalid or late start message,
-1009 for a chunk above the limit, 1007 for an invalid chunk. State is dropped when the client disconnects.
+1009 for a chunk above the limit, 1007 for an invalid chunk. State is dropped when the client disconnects; a
+long chunk is scored in slices of :data:`SLICE_WINDOWS` windows with their scores sent after each, so a client
+that leaves mid-chunk stops its scoring within a slice.
 """
 
 from __future__ import annotations
@@ -60,6 +62,9 @@ MAX_STEP_S = 60.0
 START_TIMEOUT_S = 10.0
 #: More windows than this due in one chunk are scored in the thread pool, not on the event loop.
 INLINE_MAX_WINDOWS = 4
+#: Windows of a long chunk scored per thread-pool call: their scores go out before the next slice is scored, so
+#: a client that left is noticed (the send fails) within one slice's work, not after the whole chunk's.
+SLICE_WINDOWS = 128
 
 PREPROCESSING_NOTE = (
     "each score runs the model's own causal preprocessing over the whole raw window (the last n_times samples), "
@@ -217,15 +222,20 @@ async def _serve(websocket: WebSocket, session: StreamSession, limit: int, score
                 state = await run_in_threadpool(session.scorer.calibrate)
                 await websocket.send_text(orjson.dumps({"type": "calibrated", "seconds": state.seconds,
                                                         "center": state.center, "scale": state.scale}).decode())
-            if ends.size > INLINE_MAX_WINDOWS:
-                replies = await run_in_threadpool(session.score, tail, starts, ends)
-            else:
-                replies = session.score(tail, starts, ends)
         except BciBrakeError as exc:
             raise StreamClosed(1007, str(exc)) from None
-        scored.inc(len(replies))
-        for reply in replies:
-            await websocket.send_text(reply.decode())
+        for lo in range(0, ends.size, SLICE_WINDOWS):
+            due = slice(lo, lo + SLICE_WINDOWS)
+            try:
+                if ends.size > INLINE_MAX_WINDOWS:
+                    replies = await run_in_threadpool(session.score, tail, starts[due], ends[due])
+                else:
+                    replies = session.score(tail, starts[due], ends[due])
+            except BciBrakeError as exc:
+                raise StreamClosed(1007, str(exc)) from None
+            scored.inc(len(replies))
+            for reply in replies:
+                await websocket.send_text(reply.decode())
 
 
 @router.websocket("/models/{name}/stream")

@@ -187,6 +187,36 @@ def test_connection_gauge_and_windows_counter(client, bundle, recording):
     assert metric(text, 'bci_brake_windows_scored_total{model="riemann@2"}') == before + 3
 
 
+def test_a_client_that_leaves_mid_chunk_stops_its_scoring(registry_dir, bundle, recording):
+    """A long chunk is scored in slices with their scores sent between them: once the client has gone a send
+    fails and the rest of the chunk goes unscored (a real server: TestClient's sends never fail)."""
+    import time
+
+    import httpx
+    from websockets.sync.client import connect
+
+    from api.routes.stream import SLICE_WINDOWS
+    from tests.helpers import LiveServer
+
+    data = np.tile(recording, 3)  # 2400 samples, a window at each sample from 199 on
+    n_windows = data.shape[1] - bundle.n_times + 1
+    start_msg = {"sfreq": 200, "ch_names": bundle.ch_names, "units": "V", "dtype": "float32", "step_s": 0.005}
+    with LiveServer(create_app(registry=registry_dir)) as server:
+        with connect(server.ws_url + URL) as ws:
+            ws.send(orjson.dumps(start_msg).decode())
+            assert orjson.loads(ws.recv())["type"] == "ready"
+            ws.send(data.astype(np.float32).tobytes())
+            assert orjson.loads(ws.recv())["type"] == "score"  # the chunk is being scored; the client leaves
+        deadline = time.monotonic() + 120.0
+        while (metric(httpx.get(server.url + "/metrics").text, "bci_brake_stream_connections")
+               and time.monotonic() < deadline):
+            time.sleep(0.05)
+        text = httpx.get(server.url + "/metrics").text
+    assert metric(text, "bci_brake_stream_connections") == 0
+    assert 3 * SLICE_WINDOWS < n_windows  # the slice in flight when the client left, and the one after it at most
+    assert metric(text, 'bci_brake_windows_scored_total{model="riemann@2"}') <= 3 * SLICE_WINDOWS
+
+
 def test_due_windows_are_cut_from_one_buffer_plus_one_chunk(bundle, recording):
     from api.routes.stream import StreamSession
 
