@@ -248,8 +248,9 @@ def _run_folds(cut: _Cut, configs: dict, settings: dict, scheme: EvaluationSchem
     """
     from .. import __version__
     from ..parallel import run_tasks
+    from ..pipelines.cnn import with_resolved_device
 
-    digests = {n: config_digest({"pipeline": c, "spec": cut.datas[cut.key_of[n]].ws.spec.to_dict(),
+    digests = {n: config_digest({"pipeline": with_resolved_device(c), "spec": cut.datas[cut.key_of[n]].ws.spec.to_dict(),
                                  "seed": random_state, "settings": settings, "format": FOLD_FORMAT,
                                  "bci_brake": __version__})
                for n, c in configs.items()}

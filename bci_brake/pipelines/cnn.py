@@ -171,6 +171,18 @@ def with_device(config: dict, device: str | None) -> dict:
     return {**config, "training": {**config["training"], "device": str(device).strip().lower()}}
 
 
+def with_resolved_device(config: dict) -> dict:
+    """`config` (a validated pipeline configuration) with a CNN's device named as the one it trains on here
+    (``"auto"`` becomes ``"cpu"`` or ``"cuda"``); other pipelines as they are. Evaluation keys its cached folds
+    on this, so folds computed on the CPU are not reused on a CUDA machine, nor the reverse."""
+    from .config import CNN_STEPS
+
+    if config["steps"][0]["name"] not in CNN_STEPS:
+        return config
+    device = config["training"].get("device", CNNClassifier().device)
+    return {**config, "training": {**config["training"], "device": resolve_device(device)}}
+
+
 def _draw_seed() -> int:
     """One int64 from torch's global generator, as each DataLoader iterator and RandomSampler draws it."""
     import torch

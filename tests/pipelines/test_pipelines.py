@@ -91,7 +91,8 @@ def _base() -> dict:
         (lambda c: c.update(recentering="yes"), "recentering: expected one of none, unsupervised"),
         (lambda c: c.update(threshold={"method": "far", "far_per_min": -1}), "far_per_min: expected a positive"),
         (lambda c: c.update(threshold={"method": "magic"}), "method: expected one of far, youden, fixed"),
-        (lambda c: c.update(inner_cv={"n_splits": 1}), "n_splits: expected an integer >= 2"),
+        (lambda c: c.update(inner_cv={"n_splits": 1}), "n_splits: expected an integer from 2 to 20, got 1"),
+        (lambda c: c.update(inner_cv={"n_splits": 500}), "n_splits: expected an integer from 2 to 20, got 500"),
         (lambda c: c.update(preprocessing={"h_freq": "15"}), "h_freq: expected float like the default 15.0, got '15'"),
         (lambda c: c.update(preprocessing={"notch": 50}), r"preprocessing: unknown parameters \['notch'\]"),
         (lambda c: c.update(preprocessing={"order": 0}), "preprocessing: order: expected at least 1, got 0"),
@@ -120,7 +121,8 @@ def test_config_errors_name_the_problem(mutate, message):
     (lambda c: c.update(aux_preprocessing={"order": 0}), "aux_preprocessing: order: expected at least 1, got 0"),
     (lambda c: c.update(aux_preprocessing={"envelope_order": -2}), "envelope_order: expected at least 1, got -2"),
     (lambda c: c.update(aux_preprocessing={"envelope_hz": float("nan")}), "envelope_hz: expected a positive number"),
-    (lambda c: c["steps"][0]["parameters"].update(n_splits=1), "StackedEEGEMG: n_splits: expected at least 2, got 1"),
+    (lambda c: c["steps"][0]["parameters"].update(n_splits=1), "StackedEEGEMG: n_splits: expected from 2 to 20, got 1"),
+    (lambda c: c["steps"][0]["parameters"].update(n_splits=99), "StackedEEGEMG: n_splits: expected from 2 to 20, got 99"),
     (lambda c: c["steps"][0]["parameters"].update(gap_s=float("nan")), "StackedEEGEMG: gap_s: expected a number >= 0"),
     (lambda c: c["steps"][0]["parameters"].update(emg_intervals=0), "emg_intervals: expected at least 1, got 0"),
 ])
@@ -427,7 +429,7 @@ def test_cnn_early_stopping_keeps_the_best_epoch(monkeypatch):
 def test_cnn_device_choice_and_errors(tmp_path):
     import torch
 
-    from bci_brake.pipelines.cnn import CNNClassifier, resolve_device, with_device
+    from bci_brake.pipelines.cnn import CNNClassifier, resolve_device, with_device, with_resolved_device
 
     assert resolve_device("cpu") == "cpu"
     assert resolve_device("auto") == ("cuda" if torch.cuda.is_available() else "cpu")
@@ -437,6 +439,11 @@ def test_cnn_device_choice_and_errors(tmp_path):
     assert with_device(load_pipeline_config("lda-haufe"), "cpu") == load_pipeline_config("lda-haufe")
     assert with_device(load_pipeline_config("eegnet"), "CPU")["training"]["device"] == "cpu"
     assert load_pipeline_config(with_device(load_pipeline_config("eegnet"), "cpu"))["training"]["device"] == "cpu"
+    # evaluation's cache key names the device a CNN trains on, so "auto" folds are those of that device
+    here = "cuda" if torch.cuda.is_available() else "cpu"
+    assert "device" not in load_pipeline_config("eegnet")["training"]  # CNNClassifier's "auto"
+    assert with_resolved_device(load_pipeline_config("eegnet")) == with_device(load_pipeline_config("eegnet"), here)
+    assert with_resolved_device(load_pipeline_config("lda-haufe")) == load_pipeline_config("lda-haufe")
     if torch.cuda.is_available():
         return
     with pytest.raises(ConfigError, match="device: expected auto or cpu on this machine, got 'cuda'"):
