@@ -394,6 +394,11 @@ def _detector_setting(value, key: str, what: str):
     return float(value)
 
 
+#: Most inner folds: each is one more fit, and with fewer subjects than folds the time blocks of a short
+#: recording hold a handful of windows each.
+MAX_INNER_SPLITS = 20
+
+
 def _validate_inner_cv(value, where):
     if not isinstance(value, Mapping):
         raise ConfigError(f"{where}: inner_cv: expected a mapping, got {type(value).__name__}")
@@ -401,8 +406,9 @@ def _validate_inner_cv(value, where):
     if unknown:
         raise ConfigError(f"{where}: inner_cv: unknown keys {unknown}; expected ['n_splits']")
     n = value.get("n_splits", 5)
-    if isinstance(n, bool) or not isinstance(n, int) or n < 2:
-        raise ConfigError(f"{where}: inner_cv: n_splits: expected an integer >= 2, got {n!r}")
+    if isinstance(n, bool) or not isinstance(n, int) or not 2 <= n <= MAX_INNER_SPLITS:
+        raise ConfigError(f"{where}: inner_cv: n_splits: expected an integer from 2 to {MAX_INNER_SPLITS}, "
+                          f"got {n!r}")
     return {"n_splits": n}
 
 
@@ -497,8 +503,8 @@ AUX_PREPROCESSING_RANGES = {"order": _AT_LEAST_1, "envelope_order": _AT_LEAST_1,
 STEP_RANGES = {"XdawnCovariances": {"nfilter": _AT_LEAST_1}, "IntervalMeans": {"n_intervals": _AT_LEAST_1},
                "EEGEMGFeatures": {"eeg_intervals": _NON_NEGATIVE, "emg_intervals": _AT_LEAST_1, "emg_s": _POSITIVE},
                "StackedEEGEMG": {"eeg_intervals": _NON_NEGATIVE, "emg_intervals": _AT_LEAST_1, "emg_s": _POSITIVE,
-                                 "n_splits": (lambda v: v >= 2, "at least 2"), "gap_s": _NON_NEGATIVE,
-                                 "C": _POSITIVE}}
+                                 "n_splits": (lambda v: 2 <= v <= MAX_INNER_SPLITS, f"from 2 to {MAX_INNER_SPLITS}"),
+                                 "gap_s": _NON_NEGATIVE, "C": _POSITIVE}}
 
 
 def _check_ranges(what: str, params: dict, ranges: dict, where: str) -> dict:
