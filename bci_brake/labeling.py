@@ -64,6 +64,7 @@ from .validation import (
     check_positive,
     check_recording,
     check_sfreq,
+    shown,
 )
 
 #: Columns of a labels table, in order.
@@ -484,10 +485,25 @@ def read_labels(path) -> pd.DataFrame:
         if fmt == "csv":
             text = {c: str for c in ("subject", "session", "run", "quality", "model", "fused_quality", "fused_model")}
             df = pd.read_csv(path, dtype=text, keep_default_na=False, na_values={"p_eeg": [""], "p_fused": [""]})
-            return df.astype({c: np.int8 for c in ("i_eeg", "i_brake", "i_fused") if c in df.columns})
-        return pd.read_parquet(path)
+        else:
+            return pd.read_parquet(path)
     except (ValueError, OSError, KeyError) as exc:  # pyarrow and pandas errors for corrupt or foreign files
         raise DataFormatError(f"{path}: cannot read labels ({exc})") from None
+    for c in ("i_eeg", "i_brake", "i_fused"):
+        if c in df.columns:
+            df[c] = _csv_decisions(df[c], f"{path}: {c}")
+    return df
+
+
+def _csv_decisions(column: pd.Series, what: str) -> pd.Series:
+    """A CSV column of 0/1 decisions as int8; an empty cell or another value is named with its row."""
+    values = pd.to_numeric(column, errors="coerce")
+    bad = ~values.isin((0, 1)).to_numpy()
+    if bad.any():
+        i = int(np.flatnonzero(bad)[0])
+        raise DataFormatError(f"{what}: expected 0 or 1 in every row, got {shown(str(column.iloc[i]))} at row {i} "
+                              f"({int(bad.sum())} rows like it)")
+    return values.astype(np.int8)
 
 
 def label_digest(scorer, recording, tolerance_ms: float, calibration_s: float | None = None, fused=None) -> str:

@@ -23,7 +23,7 @@ from bci_brake.labeling import (
     read_labels,
 )
 from bci_brake.preprocessing import ContinuousWindows
-from bci_brake.validation import ValidationError
+from bci_brake.validation import DataFormatError, ValidationError
 from tests.helpers import LiveServer
 
 
@@ -264,6 +264,17 @@ def test_csv_and_parquet_hold_the_same_table(tmp_path, labels):
     a, b = read_labels(tmp_path / "l.parquet"), read_labels(tmp_path / "l.csv")
     pd.testing.assert_frame_equal(a, b, check_dtype=False)
     assert a["p_eeg"].isna().sum() == b["p_eeg"].isna().sum() == 4
+    assert b["i_eeg"].dtype == b["i_brake"].dtype == np.int8
+    # a hand-edited CSV: an empty or foreign decision is named with its row, not pandas' int() message
+    text = (tmp_path / "l.csv").read_text().splitlines()
+    header = text[0].split(",")
+    for bad, shown in (("", "''"), ("yes", "'yes'"), ("2", "'2'")):
+        row = text[3].split(",")
+        row[header.index("i_eeg")] = bad
+        (tmp_path / "edited.csv").write_text("\n".join([*text[:3], ",".join(row), *text[4:]]) + "\n")
+        with pytest.raises(DataFormatError, match=rf"edited.csv: i_eeg: expected 0 or 1 in every row, got {shown} "
+                                                  r"at row 2 \(1 rows like it\)"):
+            read_labels(tmp_path / "edited.csv")
 
 
 def test_dataset_labels_in_order_and_resume_reuses_parts(tmp_path, recordings, bundle_dir):
