@@ -10,21 +10,30 @@ import typer
 from . import app
 
 
-def parse_threshold(value: str | None):
-    """``youden``, ``far``, ``far:RATE`` (false alarms per minute) or a probability → a threshold rule."""
-    from ..pipelines.config import validate_threshold
+def parse_threshold(value: str | None, pipeline_rule: dict | None = None):
+    """``youden``, ``far``, ``far:RATE`` (false alarms per minute) or a probability → a threshold rule.
+
+    ``far`` and ``far:RATE`` keep the detector of `pipeline_rule` (the pipeline's validated rule) when it is a
+    ``far`` rule, so a YAML's ``k_consecutive`` or accumulator stays: only the rate changes (``far`` alone: the
+    default rate)."""
+    from ..pipelines.config import FAR_DETECTOR, validate_threshold
     from ..validation import ConfigError
 
     if value is None:
         return None
     text = value.strip().lower()
+    detector = {}
+    if pipeline_rule is not None and pipeline_rule.get("method") == "far":
+        detector = {k: pipeline_rule[k] for k in FAR_DETECTOR if k in pipeline_rule}
     if text.startswith("far:"):
         try:
             rate = float(text[4:])
         except ValueError:
             raise ConfigError(f"--threshold: expected far:RATE with a number, got {value!r}") from None
-        return validate_threshold({"method": "far", "far_per_min": rate}, "--threshold")
-    if text in ("youden", "far"):
+        return validate_threshold({"method": "far", "far_per_min": rate, **detector}, "--threshold")
+    if text == "far":
+        return validate_threshold({"method": "far", **detector}, "--threshold")
+    if text == "youden":
         return validate_threshold(text, "--threshold")
     try:
         return validate_threshold(float(text), "--threshold")
@@ -43,7 +52,8 @@ def train(
     registry: Annotated[Path, typer.Option(help="Registry folder for --name.")] = Path("models/registry"),
     seed: Annotated[int, typer.Option(help="Random state of every randomised step.")] = 0,
     threshold: Annotated[str | None, typer.Option(
-        help="Override the pipeline's threshold rule: youden, far, far:RATE (false alarms/min) or a probability."
+        help="Override the pipeline's threshold rule: youden, far, far:RATE (false alarms/min; the pipeline's "
+             "far detector settings kept) or a probability."
     )] = None,
     device: Annotated[str | None, typer.Option(
         help="CNN pipelines: auto (CUDA when available, else CPU), cpu or cuda; recorded in the card."
@@ -73,8 +83,8 @@ def train(
         check_output_dir(registry / name, "registry")
     else:  # before minutes of training, not after
         check_output_dir(check_bundle_destination(out).parent, "--out folder")
-    rule = parse_threshold(threshold)
     config = load_pipeline_config(pipeline)  # a typo fails before minutes of reading
+    rule = parse_threshold(threshold, config["threshold"])
     if device is not None and config["steps"][0]["name"] not in CNN_STEPS:
         raise ConfigError(f"--device: expected only with a CNN pipeline (eegnet, eeginception), got "
                           f"{config['name']}")

@@ -159,6 +159,20 @@ def test_cli_train_out_and_registry(sim_dataset, tmp_path, capsys):
             "more subjects") in shown
 
 
+def test_threshold_option_keeps_the_pipelines_detector():
+    from bci_brake.cli.train import parse_threshold
+    from bci_brake.pipelines.config import validate_threshold
+
+    yaml_rule = validate_threshold({"method": "far", "far_per_min": 0.5, "k_consecutive": 3, "refractory_s": 4.0})
+    assert parse_threshold("far:2", yaml_rule) == {**yaml_rule, "far_per_min": 2.0}
+    assert parse_threshold("FAR", yaml_rule) == {**yaml_rule, "far_per_min": 1.0}
+    assert parse_threshold("far:2", validate_threshold("youden")) == {"method": "far", "far_per_min": 2.0,
+                                                                      **FAR_DETECTOR}
+    assert parse_threshold("youden", yaml_rule) == {"method": "youden"}
+    assert parse_threshold("0.7", yaml_rule) == {"method": "fixed", "value": 0.7}
+    assert parse_threshold(None, yaml_rule) is None
+
+
 @pytest.mark.parametrize(
     "args, message",
     [
