@@ -40,7 +40,8 @@ flags equal :meth:`ModelBundle.score`'s.
 
 **Remote models.** ``model="http://HOST:PORT/v1/models/NAME[@VERSION]"`` scores through
 :class:`bci_brake.client.BrakeClient`: windows are cut here and sent as float64 ``.npy`` in batches, so the
-labels equal the in-process ones.
+labels equal the in-process ones. A re-centred model is refused over HTTP (unless ``calibration_s=0``): the
+server keeps its training subject's reference, where in process it is re-centred to each driver.
 """
 
 from __future__ import annotations
@@ -184,12 +185,20 @@ class RemoteScorer:
     def calibrate(self, data: np.ndarray, seconds: float | None, name: str = "data"):
         """Calibrate to the driver of `data` here: the server's scores (under the training drivers' statistics)
         of the first `seconds` are mapped back to raw scores with the card's calibration, whose statistics then
-        re-map every later score — the same numbers as :meth:`ModelBundle.calibrate` in process."""
+        re-map every later score — the same numbers as :meth:`ModelBundle.calibrate` in process. A re-centred
+        model is refused unless ``seconds=0``: the server cannot re-centre it to this driver."""
         from .driver_calibration import DriverState
 
         self.driver = None
+        if seconds == 0:
+            check_uncalibrated(self.card, "calibration_s")
+            return None
+        if self.card.recentering_method == "unsupervised":  # the server keeps the training subject's reference
+            raise ModelError(f"{self.url}: expected a model the server scores as this process would, got a "
+                             "re-centred one, which is re-centred to each driver in process: label with the "
+                             "bundle's folder, or with calibration_s=0 to keep the training subject's reference")
         cal = self._calibration
-        if cal is None or seconds == 0:
+        if cal is None:
             return None
         seconds = cal.calibration_s if seconds is None else float(seconds)
         n = min(data.shape[1], int(round(seconds * self.sfreq)))

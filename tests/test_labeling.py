@@ -23,7 +23,7 @@ from bci_brake.labeling import (
     read_labels,
 )
 from bci_brake.preprocessing import ContinuousWindows
-from bci_brake.validation import DataFormatError, ValidationError
+from bci_brake.validation import DataFormatError, ModelError, ValidationError
 from tests.helpers import LiveServer
 
 
@@ -198,6 +198,16 @@ def test_no_calibration_is_refused_for_a_recentred_model(tmp_path, recordings, b
     own = copy.deepcopy(bundle)  # re-centred on its one training subject: it keeps that reference
     own.card = dataclasses.replace(bundle.card, recentering={"method": "unsupervised", "scoring_needs": "none"})
     assert label_frames(recordings[0], own, alignment=bb.align(recordings[0]), calibration_s=0.0)["p_eeg"].notna().any()
+    # a server keeps the training subject's reference: labelling through it would not re-centre to the driver
+    from bci_brake.labeling import RemoteScorer
+
+    remote = RemoteScorer.__new__(RemoteScorer)  # the card a server would hand out, without the server
+    remote.url, remote.card, remote._calibration = "http://127.0.0.1:9/v1/models/own", own.card, None
+    data = recordings[0].eeg_data(bundle.input_ch_names)
+    with pytest.raises(ModelError, match="own: expected a model the server scores as this process would, got a "
+                                         "re-centred one"):
+        remote.calibrate(data, None)
+    assert remote.calibrate(data, 0) is None and remote.driver is None
     folder = recentred.save(tmp_path / "recentred")
     p = _cli("label", tmp_path / "no-such-data", "--model", folder, "--out", tmp_path / "x.parquet",
              "--no-calibration", "--no-progress")
