@@ -24,6 +24,7 @@ import time
 
 import numpy as np
 
+from ..channels import pick_indices
 from ..recording import FRAME_COLUMNS
 from ..validation import ValidationError, check_positive
 from .lsl import set_desc_values
@@ -59,7 +60,9 @@ class Replayer:
         if not self.prefix:
             raise ValidationError("name prefix: expected a non-empty string, got ''")
         self.sfreq = recording.sfreq
-        eeg_names = list(recording.eeg_names if channels is None else channels)
+        eeg_names = list(recording.eeg_names)
+        if channels is not None:  # in the file's spelling, which the types are keyed by
+            eeg_names = [recording.raw.ch_names[i] for i in pick_indices(recording.raw.ch_names, list(channels))]
         aux = [n for n in recording.raw.ch_names if n not in set(recording.eeg_names)]
         types = dict(zip(recording.raw.ch_names, recording.raw.get_channel_types()))
         #: (n_samples, n_channels) float64, the samples in push order
@@ -154,9 +157,11 @@ class Replayer:
         return self.sent < self.n_samples
 
     def rewind(self) -> None:
-        """Start the next pass (``--loop``): the stamps and the simulator clock run on."""
+        """Start the next pass (``--loop``): the stamps and the simulator clock run on. Frames logged before
+        the EEG began are sent on the first pass only: on later ones their instant lies in the pass before."""
         self._pass += 1
-        self.sent = self._next_marker = self._next_frame = 0
+        self.sent = self._next_marker = 0
+        self._next_frame = 0 if self.frames is None else int(np.searchsorted(self.frame_t_eeg, 0.0))
 
     def run(self, stop: threading.Event | None = None, loop: bool = False) -> int:
         """Play in real time until the end (or forever with `loop`) or until `stop` is set.

@@ -658,6 +658,39 @@ def test_stalled_consumer_skips_to_the_newest_data(live_setup):
     assert summary["n_scored"] + summary["n_skipped"] >= (20.0 * rec.sfreq - model.n_times) // 10 - 2
 
 
+def test_replay_loop_sends_frames_before_the_eeg_once(live_setup):
+    """Frames logged before the EEG began belong to the first pass: on the next one the simulator clock of the
+    frames stream would step back. Channels are taken in any spelling, sent in the file's."""
+    rec, _, _ = live_setup
+    player = Replayer(rec, name_prefix=_prefix("loop"), channels=[n.upper() for n in rec.eeg_names[:3]])
+    player.close()
+    assert player.ch_names[:3] == rec.eeg_names[:3]
+
+    class Recorder:
+        def __init__(self):
+            self.stamps = []
+
+        def push_chunk(self, data, stamps):
+            self.stamps.extend(stamps)
+
+        def push_sample(self, row, stamp):
+            self.stamps.append(stamp)
+
+    player.eeg, player.markers, player.frames = Recorder(), Recorder(), Recorder()
+    player.frame_t_eeg = player.frame_t_eeg - 4.0  # the log began 4 s before the EEG
+    early = int((player.frame_t_eeg < 0).sum())
+    player.start(0.0)
+    per_pass = []
+    for now in np.arange(0.0, 3 * player.duration_s, 0.5):
+        if not player.step(now):
+            per_pass.append(len(player.frames.stamps) - sum(per_pass))
+            if len(per_pass) == 2:
+                break
+            player.rewind()
+    assert early > 0 and per_pass[1] == per_pass[0] - early
+    assert (np.diff(player.frames.stamps) > 0).all()  # the simulator clock runs on across passes
+
+
 def test_wrong_channel_set_is_one_clear_error(live_setup):
     rec, model, _ = live_setup
     prefix = _prefix("chan")
