@@ -246,13 +246,14 @@ def _run_folds(cut: _Cut, configs: dict, settings: dict, scheme: EvaluationSchem
     n_computed : int
         Folds run (not from the cache).
     """
-    from .. import __version__
     from ..parallel import run_tasks
     from ..pipelines.cnn import with_resolved_device
 
-    digests = {n: config_digest({"pipeline": with_resolved_device(c), "spec": cut.datas[cut.key_of[n]].ws.spec.to_dict(),
-                                 "seed": random_state, "settings": settings, "format": FOLD_FORMAT,
-                                 "bci_brake": __version__})
+    # bci_brake's and the libraries' versions: the report names them as the ones that produced every fold
+    libraries = _library_versions()
+    digests = {n: config_digest({"pipeline": with_resolved_device(c),
+                                 "spec": cut.datas[cut.key_of[n]].ws.spec.to_dict(), "seed": random_state,
+                                 "settings": settings, "format": FOLD_FORMAT, "libraries": libraries})
                for n, c in configs.items()}
     outputs, pending = {}, []
     for n, c in configs.items():
@@ -507,4 +508,7 @@ def _write_outputs(out: Path, results, summary, details, recs, ch_names, spec, s
 
         paths.update(write_evaluation_report(out, results, to_jsonable(summary), details, recs, ch_names, spec,
                                              scheme))
+    else:  # an earlier run's report would sit beside results it does not describe
+        for stale in [out / "report.html", *out.glob("fig-*.png")]:
+            stale.unlink(missing_ok=True)
     return paths

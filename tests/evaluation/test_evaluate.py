@@ -152,7 +152,7 @@ def test_yaml_pipeline_is_labelled_by_its_name(recordings, tmp_path, fake_train)
     assert any(p.name.startswith("my-lda-") for p in (tmp_path / "out" / ".cache").glob("*/*"))
 
 
-def test_rerun_uses_the_cache(recordings, tmp_path, fake_train):
+def test_rerun_uses_the_cache(recordings, tmp_path, fake_train, monkeypatch):
     first = run(recordings, tmp_path)
     n_calls = len(fake_train.calls)
     assert n_calls == 2 * 3 and first.summary["n_folds_cached"] == 0
@@ -163,9 +163,17 @@ def test_rerun_uses_the_cache(recordings, tmp_path, fake_train):
     pd.testing.assert_frame_equal(first.results.drop(columns=["fit_s", "score_s"]),
                                   second.results.drop(columns=["fit_s", "score_s"]))
     assert (tmp_path / "report.html").exists()
-    # another seed is another pipeline digest: everything is retrained
+    # another seed is another pipeline digest: everything is retrained; without a report, none is left behind
     run(recordings, tmp_path, random_state=1, report=False)
     assert len(fake_train.calls) == 2 * n_calls
+    assert not (tmp_path / "report.html").exists() and not list(tmp_path.glob("fig-*.png"))
+    # so is another library version: the report names the versions that produced the numbers
+    import bci_brake.evaluation.core as core
+
+    versions = core._library_versions()
+    monkeypatch.setattr(core, "_library_versions", lambda: {**versions, "scikit-learn": "0.0-other"})
+    assert run(recordings, tmp_path, random_state=1, report=False).summary["n_folds_cached"] == 0
+    assert len(fake_train.calls) == 3 * n_calls
 
 
 def test_interrupted_run_resumes_to_the_uninterrupted_result(recordings, tmp_path, fake_train):
@@ -272,7 +280,10 @@ def test_cli_end_to_end_real_pipelines(sim_dataset, tmp_path, capsys):
     assert res["auc"].between(0, 1).all()
     html = (out / "report.html").read_text()
     assert html.count(PNG) >= 3 and SIMULATED_BANNER in html
-    assert "bci-brake evaluate" in html
+    # run through main([...]), not typed: the command is rebuilt from every option not at its default (cross is)
+    command = (f"bci-brake evaluate {sim_dataset} --pipelines riemann-xdawn-ts --out {out} --n-jobs 2 "
+               "--permutations 50")
+    assert json.loads((out / "summary.json").read_text())["command"] == command and command in html
 
 
 def test_cli_errors_are_one_line(sim_dataset, tmp_path, capsys):
