@@ -14,6 +14,7 @@ from . import app
 
 @app.command()
 def evaluate(
+    ctx: typer.Context,
     data: Path = typer.Argument(..., help="BIDS root, one recording file, or a folder of BNCI2016_002 .mat files."),
     pipelines: str = typer.Option(..., "--pipelines", help="Comma-separated pipeline names or YAML paths."),
     scheme: str = typer.Option("cross", help="within | cross | online."),
@@ -77,7 +78,7 @@ def evaluate(
             scheduler=scheduler,
             n_jobs=n_jobs,
             random_state=seed,
-            command=command or _reconstructed(data, pipelines, scheme, out),
+            command=command or _reconstructed(ctx),
             baseline=not no_baseline,
             subjects=parse_list(subjects, "--subjects"),
         )
@@ -117,6 +118,17 @@ def _f(v, fmt: str = "{:.3f}") -> str:
     return "—" if v is None or v != v else fmt.format(v)
 
 
-def _reconstructed(data, pipelines, scheme, out) -> str:
-    return f"bci-brake evaluate {shlex.quote(str(data))} --pipelines {shlex.quote(pipelines)} --scheme {scheme} " \
-           f"--out {shlex.quote(str(out))}"
+def _reconstructed(ctx: typer.Context) -> str:
+    """The running command as it could be typed again (when it was not typed: ``main([...])``, a wrapper): its
+    arguments, then every option whose value is not its default."""
+    words = ["bci-brake", ctx.info_name]
+    for param in ctx.command.params:
+        value = ctx.params.get(param.name)
+        if param.param_type_name == "argument":
+            words.append(str(value))
+        elif value is not None and value != param.default:
+            if getattr(param, "is_flag", False):
+                words.append(param.opts[0] if value or not param.secondary_opts else param.secondary_opts[0])
+            else:
+                words += [param.opts[0], f"{value:g}" if isinstance(value, float) else str(value)]
+    return shlex.join(words)
