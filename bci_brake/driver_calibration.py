@@ -35,7 +35,7 @@ import pandas as pd
 from . import log_odds
 from .detection import DetectionRule, step_samples
 from .events import LabelDefinition, normal_mask, trials
-from .validation import ValidationError
+from .validation import ValidationError, is_finite_number, shown
 
 #: Seconds of a new driver's unlabelled EEG that calibration uses by default.
 CALIBRATION_S = 120.0
@@ -93,13 +93,13 @@ def check_calibration_seconds(seconds: float, n_times: int, sfreq: float, step_s
     window of `n_times` samples at `sfreq` Hz, else raise :class:`ValidationError` naming the seconds needed
     (for `what`, e.g. a model's key)."""
     need = min_calibration_s(n_times, sfreq, step_s)
-    if not np.isfinite(seconds):
-        raise ValidationError(f"calibration_s: expected a finite number of seconds, got {seconds!r}")
+    if not is_finite_number(seconds):
+        raise ValidationError(f"calibration_s: expected a finite number of seconds, got {shown(seconds)}")
     if seconds < need:
         raise ValidationError(f"calibration_s: expected at least {need:g} s{f' for {what}' if what else ''} "
                               f"({MIN_CALIBRATION_SCORES} scores every {step_s:g} s after its first "
                               f"{n_times / sfreq:g} s window), got {seconds:g}")
-    return seconds
+    return float(seconds)
 
 
 def logit(p: np.ndarray) -> np.ndarray:

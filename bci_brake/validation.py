@@ -137,6 +137,25 @@ def check_positive(value: float, name: str) -> float:
     return v
 
 
+#: Largest seed: scikit-learn's estimators take seeds from 0 to 2**32 - 1.
+MAX_SEED = 2**32 - 1
+
+
+def check_seed(value, name: str = "random_state") -> int:
+    """Return `value` as int when it is an integer from 0 to :data:`MAX_SEED`, else raise :class:`ValidationError`
+    (a bool, a float such as 1.5 or None is not a seed: ``int`` would take most of them without a word)."""
+    if isinstance(value, (bool, np.bool_)) or not isinstance(value, (int, np.integer)) or not 0 <= value <= MAX_SEED:
+        raise ValidationError(f"{name}: expected an integer from 0 to {MAX_SEED}, got {shown(value)}")
+    return int(value)
+
+
+def check_count(value, name: str, minimum: int = 1) -> int:
+    """Return `value` as int when it is an integer of at least `minimum`, else raise :class:`ValidationError`."""
+    if isinstance(value, (bool, np.bool_)) or not isinstance(value, (int, np.integer)) or value < minimum:
+        raise ValidationError(f"{name}: expected an integer >= {minimum}, got {shown(value)}")
+    return int(value)
+
+
 def check_output_dir(path: str | os.PathLike, name: str = "out") -> Path:
     """Return `path` as a Path when it is, or can become, a writable directory; nothing is created.
 

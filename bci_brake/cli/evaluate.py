@@ -51,8 +51,9 @@ def evaluate(
     from ..evaluation import evaluate as run
     from ..pipelines.cnn import with_device
     from ..pipelines.config import load_pipeline_config
-    from ..validation import ConfigError, parse_list
+    from ..validation import ConfigError, check_seed, parse_list
 
+    check_seed(seed, "--seed")
     if evidence_ms > 0 and cusum_ref > 0:
         raise ConfigError(f"--evidence-ms and --cusum-ref: expected at most one accumulator, got --evidence-ms "
                           f"{evidence_ms:g} and --cusum-ref {cusum_ref:g}")

@@ -5,7 +5,7 @@ from __future__ import annotations
 import os
 import re
 import time
-from collections.abc import Sequence
+from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 
@@ -16,7 +16,7 @@ from ..detection import step_samples
 from ..driver_calibration import Drive
 from ..pipelines.config import pipeline_signals
 from ..recording import Recording
-from ..validation import ConfigError, ValidationError, check_output_dir
+from ..validation import ConfigError, ValidationError, check_count, check_output_dir, check_seed, shown
 from ..windows import WindowSet, WindowSpec, extract_windows, sliding_windows
 from .cache import FoldCache, config_digest, data_fingerprint, strict_json
 from .metrics import MIN_SHIFT_S, DetectionRule
@@ -136,6 +136,11 @@ def evaluate(
     EvaluationResult
     """
     t_start = time.perf_counter()
+    random_state = check_seed(random_state)
+    if n_jobs is not None:
+        n_jobs = check_count(n_jobs, "n_jobs")
+    if spec is not None and not isinstance(spec, WindowSpec):
+        raise ValidationError(f"spec: expected a WindowSpec, got {type(spec).__name__}")
     options = {"n_blocks": n_blocks, "gap_s": gap_s, "n_folds": n_folds, "step_s": step_s, "rule": rule,
                "n_permutations": n_permutations}
     scheme = as_scheme(scheme, **{k: v for k, v in options.items() if v is not None})  # None: not given
@@ -324,6 +329,10 @@ def _pipelines(pipelines, baseline) -> tuple[list[str], dict, bool]:
 
     if isinstance(pipelines, str):
         pipelines = [p.strip() for p in pipelines.split(",") if p.strip()]
+    listed = list(pipelines) if isinstance(pipelines, Iterable) else None
+    if listed is None or not all(isinstance(p, str | os.PathLike) for p in listed):
+        raise ConfigError(f"pipelines: expected a list of pipeline names or YAML paths, got {shown(pipelines)}")
+    pipelines = listed
     if not pipelines:
         raise ConfigError("pipelines: expected at least one pipeline, got none")
     configs = {}
@@ -344,15 +353,15 @@ def _recordings(data, subjects) -> tuple[list[Recording], str]:
         from ..io import read_dataset
 
         return read_dataset(data, subjects=subjects), str(data)
-    recs = [data] if isinstance(data, Recording) else list(data)
+    recs = [data] if isinstance(data, Recording) else list(data) if isinstance(data, Iterable) else []
     if not recs or not all(isinstance(r, Recording) for r in recs):
         raise ValidationError("data: expected a path or a non-empty sequence of Recording, got "
                               f"{type(data).__name__}")
-    if subjects is not None:
-        keep = {str(s) for s in subjects}
+    if subjects is not None:  # as a path's subjects are chosen: "sub-" optional, an unknown one named
+        from ..io import _select
+
+        keep = set(_select(list(dict.fromkeys(r.subject for r in recs)), subjects, None, Path("recordings")))
         recs = [r for r in recs if r.subject in keep]
-        if not recs:
-            raise ValidationError(f"subjects: expected some of the recordings' subjects, got {sorted(keep)}")
     for rec in recs[1:]:  # checked before any window is cut (recordings are cut one at a time)
         if abs(rec.sfreq - recs[0].sfreq) > 1e-6:
             raise ValidationError(f"{rec.key}: expected sfreq {recs[0].sfreq:g} Hz like the first recording "

@@ -106,10 +106,10 @@ def run_fold(task: FoldTask, data: EvalData | dict) -> dict:
     fold = task.fold
     train_ws = data.ws.subset(fold.train)
     online = task.scheme.scores_traces
-    held = set(fold.test_subjects)
+    trained_on = set(np.asarray(train_ws.subject).astype(str))
     t0 = time.perf_counter()
     bundle = train(train_ws, pipeline=task.config, random_state=task.random_state, progress=False,
-                   drives=[d for d in data.drives if d.subject not in held] if online else None)
+                   drives=[d for d in data.drives if d.subject in trained_on] if online else None)
     fit_s = time.perf_counter() - t0
     test_ws = data.ws.subset(fold.test).select(bundle.ch_names, bundle.aux_ch_names)
     rows = _rows(data.ws.input_ch_names, bundle.input_ch_names)

@@ -199,6 +199,9 @@ def load_pipeline_config(pipeline: str | os.PathLike | Mapping) -> dict:
     """
     if isinstance(pipeline, Mapping):
         raw, where = copy.deepcopy(dict(pipeline)), "pipeline"
+    elif not isinstance(pipeline, str | os.PathLike):
+        raise ConfigError(f"pipeline: expected a pipeline name, a YAML path or a mapping, got "
+                          f"{type(pipeline).__name__}")
     else:
         import yaml
 

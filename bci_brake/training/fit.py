@@ -11,13 +11,25 @@ from __future__ import annotations
 
 import hashlib
 import time
+from collections.abc import Sequence
 from datetime import UTC, datetime
 
 import numpy as np
 
 from ..detection import step_samples
 from ..threads import fixed_blas
-from ..validation import BciBrakeError, ConfigError, TooFewTargetsError, ValidationError, check_windows
+from ..validation import (
+    BciBrakeError,
+    ConfigError,
+    TooFewTargetsError,
+    ValidationError,
+    check_positive,
+    check_recording,
+    check_seed,
+    check_sfreq,
+    check_windows,
+    shown,
+)
 
 #: Packages whose versions every card records.
 LIBRARIES = ("numpy", "scipy", "scikit-learn", "pyriemann", "torch", "braindecode", "mne", "skops")
@@ -62,6 +74,32 @@ def _check_windowset(ws) -> None:
     counts = ws.class_counts()
     if set(counts) != {0, 1}:
         raise ValidationError(f"windows: expected targets (1) and non-targets (0), got classes {sorted(counts)}")
+
+
+def _checked_drives(drives, ws) -> list:
+    """`drives` (:class:`~bci_brake.driver_calibration.Drive`) in the windows' input channels, each checked as
+    scoring checks a recording: a drive of another subject, rate or unit would fit the calibration and the
+    threshold to EEG the windows do not come from."""
+    from ..driver_calibration import Drive
+
+    if drives is None:
+        return []
+    if isinstance(drives, Drive) or not isinstance(drives, Sequence):
+        raise ValidationError(f"drives: expected a list of Drive, got {type(drives).__name__}")
+    subjects = set(np.asarray(ws.subject).astype(str))
+    out = []
+    for i, d in enumerate(drives):
+        if not isinstance(d, Drive):
+            raise ValidationError(f"drives[{i}]: expected a Drive (Drive.from_recording), got {type(d).__name__}")
+        what = f"drives[{i}] (sub-{d.subject})"
+        if d.subject not in subjects:
+            raise ValidationError(f"{what}: expected a drive of a training subject "
+                                  f"({', '.join(sorted(subjects))}), got subject {shown(d.subject)}")
+        check_sfreq(d.sfreq, ws.sfreq, name=f"{what} sfreq")
+        d = d.select(ws.input_ch_names)
+        check_recording(d.eeg, len(ws.input_ch_names), ws.X.shape[2], name=what)
+        out.append(d)
+    return out
 
 
 def _fit(config: dict, est, X, y, groups, times):
@@ -269,9 +307,13 @@ def train(ws, pipeline="riemann-xdawn-ts", random_state: int = 0, threshold=None
     )
     from ..pipelines.riemann import as_pyriemann
     from ..pipelines.splits import MIN_GROUPS_FOR_SUBJECT_FOLDS, inner_splits, predict_positive
+    from ..windows import WindowSet
     from .normal_traces import normal_runs
 
     t0 = time.perf_counter()
+    if not isinstance(ws, WindowSet):
+        raise ValidationError(f"ws: expected a WindowSet (bci_brake.extract_windows), got {type(ws).__name__}")
+    random_state = check_seed(random_state)
     config = load_pipeline_config(pipeline)
     name = check_model_name(name or config["name"])
     rule = config["threshold"] if threshold is None else validate_threshold(threshold)
@@ -292,10 +334,12 @@ def train(ws, pipeline="riemann-xdawn-ts", random_state: int = 0, threshold=None
     gap_s = spec.length_s
     splits = inner_splits(groups, times, n_splits=n_splits, gap_s=gap_s, y=y)
     trace_step = step_samples(fitted_step_s(rule), ws.sfreq)
-    calibration_s = CALIBRATION_S if calibration_s is None else float(calibration_s)
-    drives = [d.select(ws.input_ch_names) for d in (drives or ()) if d.subject in set(groups)]
+    calibration_s = CALIBRATION_S if calibration_s is None else calibration_s
+    drives = _checked_drives(drives, ws)
     if drives:  # refused now, not by every new driver the bundle meets
-        check_calibration_seconds(calibration_s, ws.X.shape[2], ws.sfreq, trace_step / ws.sfreq)
+        calibration_s = check_calibration_seconds(calibration_s, ws.X.shape[2], ws.sfreq, trace_step / ws.sfreq)
+    else:
+        calibration_s = check_positive(calibration_s, "calibration_s")
     # whole training drives scored out of fold calibrate the scores and hold the normal driving the threshold is
     # measured on, so the stitched normal windows are not scored a second time
     scores_drives = (rule["method"] == "far" and {d.subject for d in drives} >= set(groups)

@@ -43,7 +43,11 @@ CASES = {
                                  "--threshold: expected youden, far, far:RATE or a probability"),
     "train: threshold not a number": (["train", "{sim}", "-p", "lda-haufe", "--name", "x", "--threshold", "far:x"],
                                       "--threshold: expected far:RATE with a number"),
+    "train: negative seed": (["train", "{sim}", "-p", "riemann-xdawn-ts", "--name", "x", "--seed", "-1"],
+                             "--seed: expected an integer from 0 to 4294967295, got -1"),
     # evaluate
+    "evaluate: seed beyond 32 bits": (["evaluate", "{sim}", "--pipelines", "lda-haufe", "--seed", "4294967296",
+                                       "--out", "{dir}/ev"], "--seed: expected an integer from 0 to 4294967295"),
     "evaluate: unknown scheme": (["evaluate", "{sim}", "--pipelines", "lda-haufe", "--scheme", "loso", "--out",
                                   "{dir}/ev"], "scheme: expected one of within, cross, online, got 'loso'"),
     "evaluate: unknown pipeline": (["evaluate", "{sim}", "--pipelines", "lda", "--scheme", "cross", "--out",

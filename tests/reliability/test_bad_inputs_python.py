@@ -231,6 +231,20 @@ TRAIN_CASES = {
                    "windows: expected at least one window, got 0"),
     "windows shorter than the spec": (lambda ws: dataclasses.replace(ws, X=ws.X[:, :, 50:]), {}, ValidationError,
                                       "windows: expected 200 samples per window, got 150"),
+    "arrays instead of a WindowSet": (lambda ws: (ws.X, ws.y), {}, ValidationError,
+                                      "ws: expected a WindowSet (bci_brake.extract_windows), got tuple"),
+    "pipeline neither name nor mapping": (lambda ws: ws, {"pipeline": 123}, ConfigError,
+                                          "pipeline: expected a pipeline name, a YAML path or a mapping, got int"),
+    "random_state None": (lambda ws: ws, {"random_state": None}, ValidationError,
+                          "random_state: expected an integer from 0 to 4294967295, got None"),
+    "random_state text": (lambda ws: ws, {"random_state": "7"}, ValidationError,
+                          "random_state: expected an integer from 0 to 4294967295, got '7'"),
+    "random_state negative": (lambda ws: ws, {"random_state": -1}, ValidationError,
+                              "random_state: expected an integer from 0 to 4294967295, got -1"),
+    "random_state fractional": (lambda ws: ws, {"random_state": 1.5}, ValidationError,
+                                "random_state: expected an integer from 0 to 4294967295, got 1.5"),
+    "calibration seconds as text": (lambda ws: ws, {"calibration_s": "60"}, ValidationError,
+                                    "calibration_s: expected a positive number, got '60'"),
 }
 
 
@@ -240,6 +254,75 @@ def test_train_refuses_bad_windows(synthetic_windowset, case):
     with pytest.raises(error) as err:
         bb.train(make(synthetic_windowset), progress=False, **kwargs)
     assert fragment in str(err.value)
+
+
+def _nan_at(eeg):
+    eeg = eeg.copy()
+    eeg[3, 5000] = np.nan
+    return eeg
+
+
+#: id → (make `drives` from the two good ones, fragment of the message).
+DRIVE_CASES = {
+    "µV drive": (lambda d: [dataclasses.replace(d[0], eeg=d[0].eeg * 1e6), d[1]],
+                 "drives[0] (sub-01): expected volts"),
+    "drive of a subject not trained on": (lambda d: [d[0], dataclasses.replace(d[1], subject="sub-02")],
+                                          "drives[1] (sub-sub-02): expected a drive of a training subject (01, 02), "
+                                          "got subject 'sub-02'"),
+    "drive at another rate": (lambda d: [dataclasses.replace(d[0], sfreq=100.0), d[1]],
+                              "drives[0] (sub-01) sfreq: expected 200 Hz, got 100 Hz"),
+    "NaN in a drive": (lambda d: [dataclasses.replace(d[0], eeg=_nan_at(d[0].eeg)), d[1]],
+                       "drives[0] (sub-01): expected finite values"),
+    "recordings instead of drives": (lambda d: ["recording", d[1]],
+                                     "drives[0]: expected a Drive (Drive.from_recording), got str"),
+    "one drive, not a list": (lambda d: d[0], "drives: expected a list of Drive, got Drive"),
+}
+
+
+@pytest.mark.parametrize("case", list(DRIVE_CASES))
+def test_train_refuses_bad_drives(synthetic_windowset, synthetic_recordings, case):
+    """A drive calibrates the scores and sets the threshold: one of another driver, rate or unit would fit both
+    to EEG the windows do not come from (a µV drive gave threshold 1.0; a renamed subject was dropped)."""
+    make, fragment = DRIVE_CASES[case]
+    drives = [bb.Drive.from_recording(r, synthetic_windowset.ch_names) for r in synthetic_recordings]
+    with pytest.raises(ValidationError) as err:
+        bb.train(synthetic_windowset, pipeline="lda-haufe", progress=False, drives=make(drives))
+    assert fragment in str(err.value)
+
+
+#: id → (keyword arguments of evaluate over the synthetic recordings, error, fragment of the message).
+EVALUATE_CASES = {
+    "random_state None": ({"random_state": None}, ValidationError,
+                          "random_state: expected an integer from 0 to 4294967295, got None"),
+    "n_jobs text": ({"n_jobs": "2"}, ValidationError, "n_jobs: expected an integer >= 1, got '2'"),
+    "n_jobs fractional": ({"n_jobs": 1.5}, ValidationError, "n_jobs: expected an integer >= 1, got 1.5"),
+    "pipelines not a list": ({"pipelines": 5}, ConfigError,
+                             "pipelines: expected a list of pipeline names or YAML paths, got 5"),
+    "pipeline None": ({"pipelines": [None]}, ConfigError,
+                      "pipelines: expected a list of pipeline names or YAML paths, got [None]"),
+    "spec not a WindowSpec": ({"spec": "default"}, ValidationError, "spec: expected a WindowSpec, got str"),
+    "unknown subject": ({"subjects": ["01", "99"]}, ValidationError,
+                        "subjects: expected some of 01, 02, got unknown 99"),
+    "no recordings": ({"data_or_recordings": None}, ValidationError,
+                      "data: expected a path or a non-empty sequence of Recording, got NoneType"),
+}
+
+
+@pytest.mark.parametrize("case", list(EVALUATE_CASES))
+def test_evaluate_refuses_bad_arguments(synthetic_recordings, case):
+    kwargs, error, fragment = EVALUATE_CASES[case]
+    kwargs = {"data_or_recordings": synthetic_recordings, "pipelines": ["lda-haufe"], **kwargs}
+    with pytest.raises(error) as err:
+        bb.evaluate(progress=False, **kwargs)
+    assert fragment in str(err.value)
+
+
+def test_evaluate_picks_in_memory_subjects_as_a_path_does(synthetic_recordings, tmp_path):
+    from bci_brake.evaluation.core import _recordings
+
+    recs, _ = _recordings(synthetic_recordings, ["sub-02"])  # "sub-" optional, a string one name
+    assert [r.subject for r in recs] == ["02"]
+    assert [r.subject for r in _recordings(synthetic_recordings, "01")[0]] == ["01"]
 
 
 # -- frame labels -----------------------------------------------------------------------------------------------
