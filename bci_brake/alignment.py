@@ -18,7 +18,9 @@ gives one more (t_sim, t_eeg) pair with its own standard error. With triggers pr
 *drift* (presses are frequent and precise) while the *offset* stays anchored to the triggers: the pedal paths may
 have their own constant latency (USB polling on the simulator side), which is estimated as a separate nuisance
 term and reported as ``pedal_lag_ms``. Without triggers the pedal alone gives both (``method='pedal-xcorr'``); its
-coarse offset comes from a cross-correlation of the two pedal traces.
+coarse offset comes from a cross-correlation of the two pedal traces, which assumes no drift, so the per-press
+search is repeated around the line fitted to the presses found so far until it reaches the ends of a long
+drifting recording.
 
 Why it matters: Duan et al. (BCIMM '24) name small human/machine timestamp shifts as a main reason their EEG
 frame labels did not help; :func:`align` measures and removes them, and refuses a fit whose residual exceeds a
@@ -54,6 +56,8 @@ PRESS_LEVEL = 0.1
 REGULAR_FRAME_JITTER_MS = 5.0
 #: Largest error of the coarse model the per-press shift search corrects, in s.
 PRESS_SEARCH_S = 0.25
+#: Most per-press searches of a pedal-only fit, each around the line fitted to the presses the last one found.
+PRESS_SEARCH_ROUNDS = 8
 
 
 class AlignmentError(BciBrakeError):
@@ -184,7 +188,9 @@ def align(
     if pedal is not None:
         coarse = _line(*trig_pairs) if trig_pairs is not None else _pedal_coarse(*pedal, sfreq)
         if coarse is not None:
-            ped_pairs, ped_outliers = _pedal_pairs(*pedal, sfreq, coarse, n_eeg_samples)
+            # the trigger line already holds the drift; the pedal's own start assumes none (see _pedal_pairs)
+            rounds = 1 if trig_pairs is not None else PRESS_SEARCH_ROUNDS
+            ped_pairs, ped_outliers = _pedal_pairs(*pedal, sfreq, coarse, n_eeg_samples, rounds=rounds)
 
     if trig_pairs is None and ped_pairs is None:
         raise AlignmentError(
@@ -474,24 +480,57 @@ def _press_segments(t: np.ndarray, b: np.ndarray, pad_s: float = 0.5) -> list[tu
     return [(lo, hi) for lo, hi in segs]
 
 
-def _pedal_pairs(t_sim, b_log, b_eeg, sfreq, coarse, n_eeg_samples, k: float = OUTLIER_K):
+def _pedal_pairs(t_sim, b_log, b_eeg, sfreq, coarse, n_eeg_samples, k: float = OUTLIER_K, rounds: int = 1):
     """One (t_sim, t_eeg, sd) triple per press from the local shift of the logged pedal onto the EEG pedal.
+
+    Each press is searched within ±:data:`PRESS_SEARCH_S` of the `coarse` line. A zero-drift start (the pedal
+    alone) is that good only near the middle of a long drifting recording (drift · length / 2 off at its ends),
+    and there presses land on the edge of the search range; up to `rounds` searches then follow, each around the
+    line fitted to the presses the last one kept, while that number grows.
 
     Returns ``((s, e, sd), n_outliers)`` with the presses kept after robust trimming, or ``(None, n)`` when fewer
     than :data:`MIN_MATCHES` presses fit.
     """
-    from scipy.interpolate import CubicSpline
-    from scipy.optimize import minimize_scalar
     from scipy.signal import savgol_filter
 
-    offset, scale = coarse
-    steps = np.arange(-PRESS_SEARCH_S, PRESS_SEARCH_S + 1e-12, 1.0 / sfreq)
     # Sensor noise on the EEG pedal makes the misfit rough on the scale of one sample, and its minimum jumps
     # between samples; a zero-phase cubic Savitzky-Golay fit (~50 ms) removes the noise without moving or
     # reshaping the ramps (a cubic follows a 100 ms ramp closely).
     smooth = savgol_filter(b_eeg, max(5, int(0.05 * sfreq) | 1), 3)
+    line, best = coarse, None
+    for _ in range(rounds):
+        rows, n_presses, n_edge = _press_shifts(t_sim, b_log, smooth, sfreq, line, n_eeg_samples)
+        if len(rows) < MIN_MATCHES:
+            break
+        s, e, sd = (np.asarray(c) for c in zip(*rows))
+        inl, line = _trim_presses(s, e, sd, k)
+        if best is not None and inl.sum() <= best[1].sum():
+            break
+        best = ((s, e, sd), inl, n_presses)
+        if not n_edge:
+            break
+    if best is None:
+        return None, 0
+    (s, e, sd), inl, n_presses = best
+    if inl.sum() < max(MIN_MATCHES, MIN_MATCHED_FRACTION * n_presses):
+        return None, int(s.size)
+    return (s[inl], e[inl], sd[inl]), int((~inl).sum())
+
+
+def _press_shifts(t_sim, b_log, smooth, sfreq, line, n_eeg_samples):
+    """The per-press search of :func:`_pedal_pairs` around ``line = (offset, scale)`` on the smoothed EEG pedal.
+
+    Returns ``(rows, n_presses, n_edge)``: one ``(t_sim, t_eeg, sd)`` per press that fits, how many presses the
+    EEG covers (those outside it are no evidence either way), and how many of those had their best shift on the
+    edge of the search range.
+    """
+    from scipy.interpolate import CubicSpline
+    from scipy.optimize import minimize_scalar
+
+    offset, scale = line
+    steps = np.arange(-PRESS_SEARCH_S, PRESS_SEARCH_S + 1e-12, 1.0 / sfreq)
     rows = []
-    n_presses = 0  # presses the EEG covers: those outside it are no evidence either way
+    n_presses = n_edge = 0
     for lo, hi in _press_segments(t_sim, b_log):
         ts, bs = t_sim[lo:hi], b_log[lo:hi]
         if hi - lo < 6 or np.ptp(bs) < 0.1:
@@ -506,7 +545,8 @@ def _pedal_pairs(t_sim, b_log, b_eeg, sfreq, coarse, n_eeg_samples, k: float = O
         # search on the EEG sample grid, then the sub-sample minimum of the gain/offset-free misfit
         sse = _misfit(spline(te[None, :] + steps[:, None]), bs)[0]
         j = int(np.argmin(sse))
-        if j in (0, steps.size - 1):
+        if j in (0, steps.size - 1):  # the press lies beyond the search range (or matches nothing in it)
+            n_edge += 1
             continue
         res = minimize_scalar(
             lambda d: float(_misfit(spline(te + d), bs)[0]),
@@ -527,9 +567,11 @@ def _pedal_pairs(t_sim, b_log, b_eeg, sfreq, coarse, n_eeg_samples, k: float = O
         w = slope**2
         tc = float(np.sum(w * ts) / np.sum(w))
         rows.append((tc, tc * scale + offset + d, np.sqrt(sd_amp2 / info)))
-    if len(rows) < MIN_MATCHES:
-        return None, 0
-    s, e, sd = (np.asarray(c) for c in zip(*rows))
+    return rows, n_presses, n_edge
+
+
+def _trim_presses(s, e, sd, k):
+    """Robust weighted line through the press pairs; returns (inlier mask, (offset, scale) of the last fit)."""
     inl = np.ones(s.size, bool)
     for _ in range(10):
         off, sc = _line(s[inl], e[inl], 1 / sd[inl] ** 2)
@@ -538,9 +580,7 @@ def _pedal_pairs(t_sim, b_log, b_eeg, sfreq, coarse, n_eeg_samples, k: float = O
         if np.array_equal(new, inl) or new.sum() < MIN_MATCHES:
             break
         inl = new
-    if inl.sum() < max(MIN_MATCHES, MIN_MATCHED_FRACTION * n_presses):
-        return None, int(s.size)
-    return (s[inl], e[inl], sd[inl]), int((~inl).sum())
+    return inl, (off, sc)
 
 
 def _misfit(model: np.ndarray, data: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

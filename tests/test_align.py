@@ -12,20 +12,24 @@ import pytest
 import bci_brake as bb
 from bci_brake.alignment import AlignmentError, AlignmentFit, frame_clock, match_events
 from bci_brake.recording import Recording
-from bci_brake.sim.scenario import FRAME_RATE, simulate_scenario
+from bci_brake.sim.scenario import FRAME_RATE, Clock, simulate_scenario
 from bci_brake.validation import ValidationError
 
 SFREQ = 200.0
 
 
-def _session(seed: int, minutes: float = 10.0, pacing_ms: float = 0.0):
+def _session(seed: int, minutes: float = 10.0, pacing_ms: float = 0.0, drift_ppm: float | None = None):
     """A simulated drive without EEG synthesis: lead_brake markers, the EEG pedal channel and the frame log.
 
     `pacing_ms` > 0 makes the frame pacing irregular (each frame's true instant moves by up to ±pacing_ms), so
-    the logged stamps cannot be replaced by a regular frame clock.
+    the logged stamps cannot be replaced by a regular frame clock. `drift_ppm` replaces the drawn clock (at most
+    ±50 ppm) by one with that drift, a 3 s offset and 1 ms frame jitter.
     """
     rng = np.random.default_rng(seed)
-    scen = simulate_scenario(rng, minutes * 60, SFREQ)
+    with pytest.MonkeyPatch.context() as mp:
+        if drift_ppm is not None:
+            mp.setattr(Clock, "draw", classmethod(lambda cls, _: cls(offset_s=3.0, drift_ppm=drift_ppm, jitter_ms=1.0)))
+        scen = simulate_scenario(rng, minutes * 60, SFREQ)
     frames = scen.frames(rng)
     clock = scen.clock
     if pacing_ms:
@@ -166,6 +170,20 @@ def test_pedal_alone_when_there_are_no_triggers():
     assert fit.method == "pedal-xcorr" and fit.n_matched == fit.n_pedal_segments >= 10
     off_ms, drift = _errors(fit, clock.offset_s, clock.drift_ppm)
     assert off_ms <= 1.0 and drift <= 1.0
+
+
+@pytest.mark.parametrize(("minutes", "drift_ppm"), [(120, 100), (120, 150), (90, -200)])
+def test_pedal_alone_follows_a_drift_past_the_search_range(minutes, drift_ppm):
+    """Without triggers the per-press search starts from a zero-drift cross-correlation, off by up to
+    drift · length / 2 at the ends (0.36–0.54 s here; each press is searched within ±0.25 s): the presses found
+    near the middle give the line the search then follows outward. Before, the end presses were lost (120 min at
+    100 ppm kept 175 of 253) or the fit failed."""
+    rec, clock = _session(30, minutes=minutes, drift_ppm=drift_ppm)
+    fit = bb.align(rec, rec.frames.assign(trigger=0))
+    assert fit.method == "pedal-xcorr" and fit.outliers == 0
+    assert fit.n_pedal_segments == bb.align(rec).n_pedal_segments  # every press the trigger line finds
+    off_ms, drift = _errors(fit, clock.offset_s, clock.drift_ppm)
+    assert off_ms <= 1.0 and drift <= 1.0, (off_ms, drift)
 
 
 @pytest.mark.parametrize("seed", [20, 21])
