@@ -57,11 +57,13 @@ import pandas as pd
 
 from .bundle import ModelCard
 from .detection import step_samples
+from .recording import Recording
 from .threads import fixed_blas
 from .validation import (
     DataFormatError,
     ModelError,
     ValidationError,
+    check_count,
     check_positive,
     check_recording,
     check_sfreq,
@@ -108,7 +110,7 @@ class LocalScorer:
 
     def __init__(self, bundle, n_threads: int = 1):
         self.bundle = bundle
-        self.n_threads = max(1, int(n_threads))
+        self.n_threads = check_count(n_threads, "n_threads")
         self.ch_names = bundle.input_ch_names
         self.sfreq = bundle.sfreq
         self.n_times = bundle.n_times
@@ -322,15 +324,19 @@ def label_frames(
         The clocks cannot be aligned within `tolerance_ms`.
     """
 
-    from .alignment import align
+    from .alignment import AlignmentFit, align
     from .io.frames import validate_frames
 
-    if int(batch_size) < 1:
-        raise ValidationError(f"batch_size: expected a positive integer, got {batch_size!r}")
+    batch_size = check_count(batch_size, "batch_size")
+    if not isinstance(recording, Recording):
+        raise ValidationError(f"recording: expected a Recording (bci_brake.read_recording), got "
+                              f"{type(recording).__name__}")
     frames = recording.frames if frames is None else frames
     if frames is None:
         raise ValidationError(f"{recording.key}: expected a simulator frame log to label, got none")
     frames = validate_frames(frames, what=f"{recording.key} frames")
+    if alignment is not None and not isinstance(alignment, AlignmentFit):
+        raise ValidationError(f"alignment: expected an AlignmentFit (bci_brake.align), got {type(alignment).__name__}")
     fit = alignment if alignment is not None else align(recording, frames, tolerance_ms=tolerance_ms)
     n_threads = _n_cpus() if n_threads is None else n_threads
     t_sim = frames["t_sim"].to_numpy(dtype=np.float64)
@@ -629,8 +635,8 @@ def label_dataset(
 
     # workers load the models by path or URL; the identities make sure they score with what the digests name
     identities = tuple(None if sc is None else _identity_digest(sc) for sc in (scorer, fused))
-    tasks = [(recordings[i], shipped(model, scorer), api_key, int(batch_size), float(tolerance_ms),
-              in_process and progress, calibration_s, shipped(fused_model, fused), identities)
+    tasks = [(recordings[i], shipped(model, scorer), api_key, check_count(batch_size, "batch_size"),
+              float(tolerance_ms), in_process and progress, calibration_s, shipped(fused_model, fused), identities)
              for i in todo]  # fmt: skip
 
     def checkpoint(j: int, labels: pd.DataFrame) -> None:

@@ -152,7 +152,8 @@ def check_seed(value, name: str = "random_state") -> int:
 def check_count(value, name: str, minimum: int = 1) -> int:
     """Return `value` as int when it is an integer of at least `minimum`, else raise :class:`ValidationError`."""
     if isinstance(value, (bool, np.bool_)) or not isinstance(value, (int, np.integer)) or value < minimum:
-        raise ValidationError(f"{name}: expected an integer >= {minimum}, got {shown(value)}")
+        wanted = "a positive integer" if minimum == 1 else f"an integer >= {minimum}"
+        raise ValidationError(f"{name}: expected {wanted}, got {shown(value)}")
     return int(value)
 
 

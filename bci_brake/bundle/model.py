@@ -18,6 +18,7 @@ from ..threads import fixed_blas
 from ..validation import (
     ModelError,
     ValidationError,
+    check_count,
     check_positive,
     check_recording,
     check_window_ends,
@@ -270,12 +271,13 @@ class ModelBundle:
         return self._deliver(self._raw_continuous(data, ends, batch))
 
     def _raw_continuous(self, data, ends, batch: int = 2048) -> np.ndarray:
+        batch = check_count(batch, "batch")
         data = check_recording(data, len(self.input_ch_names), self.n_times)
         ends = check_window_ends(ends, self.n_times, data.shape[1])
         if self._fast is not None:
             return np.asarray(self._fast.continuous(data, ends), dtype=np.float64)
         parts = [self._proba(Xp) for Xp in
-                 self.preprocessor.iter_transform_continuous(data, ends, self.n_times, chunk=int(batch))]
+                 self.preprocessor.iter_transform_continuous(data, ends, self.n_times, chunk=batch)]
         return np.concatenate(parts) if parts else np.empty(0)
 
     def score_continuous(self, data, ends, n_threads: int = 1, name: str = "data") -> ScoreResult:
@@ -317,8 +319,8 @@ class ModelBundle:
 
         data = check_recording(data, len(self.input_ch_names), self.n_times, name=name)
         ends = check_window_ends(ends, self.n_times, data.shape[1])
-        n_threads = max(1, int(n_threads))
-        per_batch = max(1, int(batch) // CONTINUOUS_CHUNK)
+        n_threads = check_count(n_threads, "n_threads")
+        per_batch = max(1, check_count(batch, "batch") // CONTINUOUS_CHUNK)
         # BLAS runs one thread (reproducibly) while we compute, never while the caller holds a batch
         with fixed_blas():
             classify = self._preprocessed_classifier()
