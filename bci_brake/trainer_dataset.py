@@ -15,6 +15,7 @@ leaves invalid frames out of the EEG term.
 from __future__ import annotations
 
 import os
+from collections.abc import Mapping
 
 import numpy as np
 import pandas as pd
@@ -22,7 +23,7 @@ import torch
 from torch.nn import functional as F
 
 from .labeling import read_labels
-from .validation import ValidationError, describe_missing
+from .validation import ValidationError, describe_missing, is_finite_number, shown
 
 #: Columns the dataset needs from a labels table.
 REQUIRED_COLUMNS = ("frame", "p_eeg", "i_eeg", "i_brake", "quality")
@@ -144,16 +145,31 @@ def human_brake_loss(
         BCE-with-logits(brake_logits, i_brake)``. With no valid EEG frame in the batch the EEG term is 0 (and
         passes no gradient), so such batches train the brake head only.
     """
+    for name, value in (("lambda_eeg", lambda_eeg), ("lambda_brake", lambda_brake)):
+        if not is_finite_number(value) or value < 0:
+            raise ValidationError(f"{name}: expected a finite weight >= 0, got {shown(value)}")
+    for name, logits in (("eeg_logits", eeg_logits), ("brake_logits", brake_logits)):
+        if not isinstance(logits, torch.Tensor):
+            raise ValidationError(f"{name}: expected a torch.Tensor, got {type(logits).__name__}")
+    if not isinstance(labels, Mapping):
+        raise ValidationError(f"labels: expected a batch of FrameLabelDataset items (a mapping of tensors), got "
+                              f"{type(labels).__name__}")
     if soft is None:
-        target = labels["target_eeg"] if "target_eeg" in labels else labels["i_eeg"]
+        target_key = "target_eeg" if "target_eeg" in labels else "i_eeg"
     else:
-        target = labels["p_eeg"] if soft else labels["i_eeg"]
+        target_key = "p_eeg" if soft else "i_eeg"
+    missing = describe_missing((target_key, "valid_eeg", "i_brake"), labels)
+    if missing:
+        raise ValidationError(f"labels: expected {target_key}, valid_eeg and i_brake, got {missing}")
+    target = labels[target_key]
     valid = labels["valid_eeg"]
     i_brake = labels["i_brake"]
-    for name, logits, ref in (("eeg_logits", eeg_logits, target), ("brake_logits", brake_logits, i_brake)):
-        if tuple(logits.shape) != tuple(ref.shape):
+    # a mask of another shape would broadcast: the EEG term would count each valid frame many times
+    for name, value, ref in (("eeg_logits", eeg_logits, target), ("brake_logits", brake_logits, i_brake),
+                             ("labels valid_eeg", valid, eeg_logits)):
+        if tuple(value.shape) != tuple(ref.shape):
             raise ValidationError(
-                f"{name}: expected shape {tuple(ref.shape)} like the labels, got {tuple(logits.shape)}"
+                f"{name}: expected shape {tuple(ref.shape)} like the labels, got {tuple(value.shape)}"
             )
     valid = valid.to(torch.bool)
     # Invalid frames are replaced before the BCE, not multiplied by 0 after it: a NaN or inf logit there must

@@ -127,6 +127,29 @@ def test_loss_refuses_mismatched_shapes():
     batch = _batch(FrameLabelDataset(_labels(10)))
     with pytest.raises(ValidationError, match="eeg_logits: expected shape"):
         human_brake_loss(torch.zeros(10, 1), torch.zeros(10), batch)
+    # a mask of one frame broadcast over the batch and counted every valid frame ten times
+    with pytest.raises(ValidationError, match=r"labels valid_eeg: expected shape \(10,\) like the labels, got \(1,\)"):
+        human_brake_loss(torch.zeros(10), torch.zeros(10), {**batch, "valid_eeg": batch["valid_eeg"][:1]})
+
+
+@pytest.mark.parametrize(("args", "kwargs", "message"), [
+    ((np.zeros(10), torch.zeros(10)), {}, "eeg_logits: expected a torch.Tensor, got ndarray"),
+    ((torch.zeros(10), [0.0] * 10), {}, "brake_logits: expected a torch.Tensor, got list"),
+    ((torch.zeros(10), torch.zeros(10)), {"lambda_eeg": -1.0}, "lambda_eeg: expected a finite weight >= 0, got -1.0"),
+    ((torch.zeros(10), torch.zeros(10)), {"lambda_brake": float("nan")}, "lambda_brake: expected a finite weight"),
+    ((torch.zeros(10), torch.zeros(10)), {"lambda_eeg": "2"}, "lambda_eeg: expected a finite weight >= 0, got '2'"),
+    ((torch.zeros(10), torch.zeros(10)), {"drop": "valid_eeg"}, "labels: expected target_eeg, valid_eeg and "
+                                                                 "i_brake, got missing valid_eeg"),
+    ((torch.zeros(10), torch.zeros(10)), {"soft": True, "drop": "p_eeg"}, "labels: expected p_eeg, valid_eeg"),
+])
+def test_loss_refuses_bad_arguments(args, kwargs, message):
+    batch = _batch(FrameLabelDataset(_labels(10)))
+    drop = kwargs.pop("drop", None)
+    labels = {k: v for k, v in batch.items() if k != drop}
+    with pytest.raises(ValidationError, match=message):
+        human_brake_loss(*args, labels, **kwargs)
+    with pytest.raises(ValidationError, match="labels: expected a batch of FrameLabelDataset items"):
+        human_brake_loss(torch.zeros(10), torch.zeros(10), [batch])
 
 
 _TABLE = {"frame": [0, 1, 2, 3], "p_eeg": [0.1, np.nan, 0.9, 0.5], "i_eeg": [0, 0, 1, 0], "i_brake": [0, 0, 1, 1],

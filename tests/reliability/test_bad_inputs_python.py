@@ -128,6 +128,14 @@ def test_continuous_scoring_refuses_bad_input(rel_bundle, continuous, case):
     assert fragment in str(err.value)
 
 
+def test_continuous_scoring_refuses_a_bad_batch_or_thread_count(rel_bundle, continuous):
+    for batch in (0, -1, 2.5, "64"):  # -1 returned no score for 20 windows on the stock path
+        with pytest.raises(ValidationError, match="batch: expected a positive integer"):
+            rel_bundle.predict_proba_continuous(*continuous, batch=batch)
+    with pytest.raises(ValidationError, match="n_threads: expected a positive integer, got 'x'"):
+        rel_bundle.score_continuous(*continuous, n_threads="x")
+
+
 # -- windows ----------------------------------------------------------------------------------------------------
 def _names(swap=None):
     from bci_brake.channels import EEG_60
@@ -170,6 +178,11 @@ EXTRACT_CASES = {
     "no recordings": (lambda r: ([], None), ValidationError, "recordings: expected at least one, got none"),
     "NaN in the EEG": (lambda r: ([_with_nan(r)], None), ValidationError,
                        "sub-01: expected finite EEG samples, got NaN/Inf in Pz at 10.005 s"),
+    "no channels": (lambda r: ([r], []), ValidationError, "ch_names: expected at least one EEG or aux channel"),
+    "one name, not a list": (lambda r: ([r], "Cz"), ValidationError,
+                             "ch_names: expected a list of channel names, got 'Cz'"),
+    "a path among the recordings": (lambda r: ([r, "sub-02.vhdr"], None), ValidationError,
+                                    "recordings[1]: expected a Recording, got str"),
 }
 
 
@@ -201,6 +214,7 @@ SPEC_CASES = {
     "unknown anchor": ({"anchor": "pedals"}, ConfigError, "anchor: expected one of stimulus, pedal, sliding"),
     "no offsets": ({"offsets_s": ()}, ConfigError, "offsets_s: expected at least one offset"),
     "zero step": ({"step_s": 0}, ValidationError, "step_s: expected a positive number, got 0"),
+    "labels by name": ({"labels": "haufe"}, ConfigError, "labels: expected a LabelDefinition, got str"),
 }
 
 
@@ -210,6 +224,15 @@ def test_window_spec_refuses_bad_settings(case):
     with pytest.raises(error) as err:
         bb.WindowSpec(**kwargs)
     assert fragment in str(err.value)
+
+
+def test_windows_of_no_samples_and_a_zero_step_are_refused(synthetic_recordings):
+    rec = synthetic_recordings[0]
+    with pytest.raises(ValidationError, match=r"window_s \+ context_s: expected at least 2 samples at 200 Hz, got "
+                                              r"1e-06 s \(0 samples\)"):
+        bb.extract_windows(rec, bb.WindowSpec(window_s=1e-6, context_s=0))
+    with pytest.raises(ValidationError, match="step_s: expected a positive number, got 0"):  # was the spec's step
+        bb.sliding_windows(rec, bb.WindowSpec(), step_s=0)
 
 
 def test_window_spec_from_a_card_with_extra_fields_is_refused():
@@ -294,8 +317,8 @@ def test_train_refuses_bad_drives(synthetic_windowset, synthetic_recordings, cas
 EVALUATE_CASES = {
     "random_state None": ({"random_state": None}, ValidationError,
                           "random_state: expected an integer from 0 to 4294967295, got None"),
-    "n_jobs text": ({"n_jobs": "2"}, ValidationError, "n_jobs: expected an integer >= 1, got '2'"),
-    "n_jobs fractional": ({"n_jobs": 1.5}, ValidationError, "n_jobs: expected an integer >= 1, got 1.5"),
+    "n_jobs text": ({"n_jobs": "2"}, ValidationError, "n_jobs: expected a positive integer, got '2'"),
+    "n_jobs fractional": ({"n_jobs": 1.5}, ValidationError, "n_jobs: expected a positive integer, got 1.5"),
     "pipelines not a list": ({"pipelines": 5}, ConfigError,
                              "pipelines: expected a list of pipeline names or YAML paths, got 5"),
     "pipeline None": ({"pipelines": [None]}, ConfigError,
