@@ -7,7 +7,7 @@ model classifies the last ``window_s``.
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, field, replace
 
 import numpy as np
@@ -16,7 +16,7 @@ import pandas as pd
 from .detection import step_samples
 from .events import MEDIAN_RT_S, LabelDefinition, normal_instants, trials
 from .recording import Recording
-from .validation import ConfigError, ValidationError, check_positive, is_real_number
+from .validation import ConfigError, ValidationError, check_positive, is_real_number, shown
 
 ANCHORS = ("stimulus", "pedal", "sliding")
 
@@ -76,6 +76,8 @@ class WindowSpec:
         if self.anchor == "stimulus" and min(offsets, default=0.0) < 0:  # before the stimulus: nothing to see yet
             raise ConfigError(f"offsets_s: expected offsets >= 0 s after the stimulus, got {list(offsets)!r}")
         check_positive(self.step_s, "step_s")
+        if not isinstance(self.labels, LabelDefinition):
+            raise ConfigError(f"labels: expected a LabelDefinition, got {type(self.labels).__name__}")
         object.__setattr__(self, "offsets_s", tuple(float(o) for o in offsets))
 
     @property
@@ -89,7 +91,7 @@ class WindowSpec:
 
     def sliding(self, step_s: float | None = None) -> WindowSpec:
         """The same windows cut every `step_s` (default :attr:`step_s`) over whole recordings."""
-        return replace(self, anchor="sliding", step_s=step_s or self.step_s)
+        return replace(self, anchor="sliding", step_s=self.step_s if step_s is None else step_s)
 
     def to_dict(self) -> dict:
         """JSON-ready form (stored in model cards)."""
@@ -342,13 +344,19 @@ def extract_windows(
     ValidationError
         Recordings at different rates or too short, no target window, or a window holding NaN/Inf samples.
     """
-    spec = spec or WindowSpec()
-    recs = [recordings] if isinstance(recordings, Recording) else list(recordings)
-    if not recs:
+    spec = _checked_spec(spec)
+    listed = isinstance(recordings, Iterable) and not isinstance(recordings, str | bytes)
+    recs = [recordings] if isinstance(recordings, Recording) else list(recordings) if listed else None
+    if recs is not None and not recs:
         raise ValidationError("recordings: expected at least one, got none")
+    if recs is None:
+        raise ValidationError(f"recordings: expected a Recording or a list of them, got {type(recordings).__name__}")
+    for i, r in enumerate(recs):
+        if not isinstance(r, Recording):
+            raise ValidationError(f"recordings[{i}]: expected a Recording, got {type(r).__name__}")
     sfreq = recs[0].sfreq
-    names = list(ch_names) if ch_names is not None else recs[0].eeg_names
-    n_times = spec.n_times(sfreq)
+    names = _checked_names(ch_names, aux_ch_names, recs[0])
+    n_times = _checked_n_times(spec, sfreq)
     parts = []
     for rec in recs:
         if abs(rec.sfreq - sfreq) > 1e-6:
@@ -414,13 +422,45 @@ def sliding_windows(rec: Recording, spec: WindowSpec, ch_names: Sequence[str] | 
     y : ndarray of int, shape (n_windows,)
         Brake-intention ground truth (:func:`intention_mask`).
     """
-    sl = spec.sliding(step_s)
-    n_times = sl.n_times(rec.sfreq)
+    if not isinstance(rec, Recording):
+        raise ValidationError(f"rec: expected a Recording, got {type(rec).__name__}")
+    sl = _checked_spec(spec).sliding(step_s)
+    names = _checked_names(ch_names, aux_ch_names, rec)
+    n_times = _checked_n_times(sl, rec.sfreq)
     if rec.raw.n_times < n_times:  # in the samples a window is cut in
         raise ValidationError(f"{rec.key}: expected a recording of at least {sl.length_s:g} s (context_s + "
                               f"window_s), got {rec.duration_s:.3g} s")
     t, y = scored_instants(rec, sl)
     step = step_samples(sl.step_s, rec.sfreq)
-    data = rec.channel_data(ch_names, aux_ch_names)
+    data = rec.channel_data(names, aux_ch_names)
     view = np.lib.stride_tricks.sliding_window_view(data, n_times, axis=1).transpose(1, 0, 2)
     return view[::step], t, y
+
+
+def _checked_spec(spec) -> WindowSpec:
+    if spec is None:
+        return WindowSpec()
+    if not isinstance(spec, WindowSpec):
+        raise ValidationError(f"spec: expected a WindowSpec, got {type(spec).__name__}")
+    return spec
+
+
+def _checked_names(ch_names, aux_ch_names, rec: Recording) -> list[str]:
+    """The EEG rows asked for (default the recording's EEG); none is allowed beside aux rows (an EMG-only model),
+    not alone: the windows would hold no channel."""
+    if ch_names is None:
+        return list(rec.eeg_names)
+    if isinstance(ch_names, str | bytes) or not isinstance(ch_names, Iterable):
+        raise ValidationError(f"ch_names: expected a list of channel names, got {shown(ch_names)}")
+    names = list(ch_names)
+    if not names and not list(aux_ch_names):
+        raise ValidationError("ch_names: expected at least one EEG or aux channel, got none")
+    return names
+
+
+def _checked_n_times(spec: WindowSpec, sfreq: float) -> int:
+    n_times = spec.n_times(sfreq)
+    if n_times < 2:  # a window of one sample or none has no time course to filter or classify
+        raise ValidationError(f"window_s + context_s: expected at least 2 samples at {sfreq:g} Hz, got "
+                              f"{spec.length_s:g} s ({n_times} samples)")
+    return n_times
