@@ -39,7 +39,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from ..detection import SCORING_STEP_S, DetectionRule
-from ..validation import ConfigError
+from ..validation import ConfigError, is_finite_number, is_real_number
 
 #: Environment variable naming a folder of pipeline YAML files that replaces ``models/pipelines``.
 PIPELINES_ENV = "BCI_BRAKE_PIPELINES"
@@ -352,7 +352,7 @@ def validate_threshold(value, what: str = "threshold") -> dict:
     """
     if isinstance(value, bool):
         raise ConfigError(f"{what}: expected a method name, a number or a mapping, got {value!r}")
-    if isinstance(value, (int, float)):
+    if is_real_number(value):  # numpy scalars too (a probability read from an array)
         value = {"method": "fixed", "value": value}
     elif isinstance(value, str):
         value = {"method": value}
@@ -366,7 +366,7 @@ def validate_threshold(value, what: str = "threshold") -> dict:
         raise ConfigError(f"{what}: unknown keys {unknown} for method {method!r}; expected {sorted(allowed)}")
     if method == "far":
         far = value.get("far_per_min", DEFAULT_FAR_PER_MIN)
-        if isinstance(far, bool) or not isinstance(far, (int, float)) or not 0 < far < math.inf:
+        if not is_real_number(far) or not 0 < far < math.inf:
             raise ConfigError(f"{what}: far_per_min: expected a positive number, got {far!r}")
         rule = {"method": "far", "far_per_min": float(far)}
         for key, default in FAR_DETECTOR.items():
@@ -378,14 +378,14 @@ def validate_threshold(value, what: str = "threshold") -> dict:
         return rule
     if method == "fixed":
         v = value.get("value")
-        if isinstance(v, bool) or not isinstance(v, (int, float)) or not 0 <= v <= 1:
+        if not is_real_number(v) or not 0 <= v <= 1:
             raise ConfigError(f"{what}: value: expected a probability in [0, 1], got {v!r}")
         return {"method": "fixed", "value": float(v)}
     return {"method": "youden"}
 
 
 def _detector_setting(value, key: str, what: str):
-    number = not isinstance(value, bool) and isinstance(value, (int, float)) and math.isfinite(value)
+    number = is_finite_number(value)
     if key == "k_consecutive":
         if not number or int(value) != value or value < 1:
             raise ConfigError(f"{what}: k_consecutive: expected a positive integer, got {value!r}")

@@ -94,6 +94,12 @@ def test_far_rule_carries_the_detector_it_is_measured_with():
         validate_threshold({"method": "far", "step_s": 0})
     with pytest.raises(ConfigError, match="threshold: refractory_s: expected a number >= 0, got nan"):
         validate_threshold({"method": "far", "refractory_s": float("nan")})
+    # numbers read from arrays are numbers (a float32 probability was "expected a number ..., got float32")
+    assert validate_threshold(np.float32(0.5)) == {"method": "fixed", "value": 0.5}
+    assert validate_threshold({"method": "far", "far_per_min": np.float64(2), "k_consecutive": np.int64(2)}) == {
+        **validate_threshold("far"), "far_per_min": 2.0, "k_consecutive": 2}
+    with pytest.raises(ConfigError, match="threshold: expected a method name, a number or a mapping, got True"):
+        validate_threshold(True)
 
 
 def test_cusum_far_threshold_counts_alarms_above_every_raw_score():
