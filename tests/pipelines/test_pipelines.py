@@ -122,7 +122,8 @@ def test_config_errors_name_the_problem(mutate, message):
     (lambda c: c.update(aux_preprocessing={"envelope_order": -2}), "envelope_order: expected at least 1, got -2"),
     (lambda c: c.update(aux_preprocessing={"envelope_hz": float("nan")}), "envelope_hz: expected a positive number"),
     (lambda c: c["steps"][0]["parameters"].update(n_splits=1), "StackedEEGEMG: n_splits: expected from 2 to 20, got 1"),
-    (lambda c: c["steps"][0]["parameters"].update(n_splits=99), "StackedEEGEMG: n_splits: expected from 2 to 20, got 99"),
+    (lambda c: c["steps"][0]["parameters"].update(n_splits=99),
+     "StackedEEGEMG: n_splits: expected from 2 to 20, got 99"),
     (lambda c: c["steps"][0]["parameters"].update(gap_s=float("nan")), "StackedEEGEMG: gap_s: expected a number >= 0"),
     (lambda c: c["steps"][0]["parameters"].update(emg_intervals=0), "emg_intervals: expected at least 1, got 0"),
 ])
