@@ -15,11 +15,14 @@ Only frames with ``quality == "ok"`` after ``skip_s`` seconds count (the calibra
 
 from __future__ import annotations
 
+import os
+
 import numpy as np
 import pandas as pd
 
 from .detection import median_step_s
 from .events import BUSY_EVENTS, LabelDefinition, trials
+from .validation import ValidationError, describe_missing, is_finite_number, shown
 
 
 def _far_from_events(events: pd.DataFrame, t: np.ndarray, distance_s: float) -> np.ndarray:
@@ -33,14 +36,48 @@ def _far_from_events(events: pd.DataFrame, t: np.ndarray, distance_s: float) -> 
     return np.minimum(left, right) >= distance_s
 
 
+#: Columns :func:`label_quality` reads.
+QUALITY_COLUMNS = ("t_eeg", "p_eeg", "i_eeg", "quality")
+
+
+def _recording_rows(labels, recording) -> pd.DataFrame:
+    """The rows of `labels` (a table or a labels file) that label `recording`: a file of several recordings
+    holds each one's frames; rows of another driver measured against this one's events would look plausible."""
+    from .labeling import read_labels
+    from .recording import Recording
+
+    if not isinstance(recording, Recording):
+        raise ValidationError(f"recording: expected a Recording (bci_brake.read_recording), got "
+                              f"{type(recording).__name__}")
+    if isinstance(labels, str | os.PathLike):
+        labels = read_labels(labels)
+    if not isinstance(labels, pd.DataFrame):
+        raise ValidationError(f"labels: expected a labels table or file, got {type(labels).__name__}")
+    missing = describe_missing(QUALITY_COLUMNS, labels.columns)
+    if missing:
+        raise ValidationError(f"labels: expected columns {', '.join(QUALITY_COLUMNS)}, got {missing}")
+    key = {"subject": str(recording.subject), "session": str(recording.session or ""),
+           "run": str(recording.run or "")}
+    named = [c for c in key if c in labels.columns]
+    if not named:  # a table of one recording without its keys
+        return labels
+    mine = np.logical_and.reduce([labels[c].astype(str).to_numpy() == key[c] for c in named])
+    if not mine.any():
+        held = [" ".join(f"{c} {v!r}" for c, v in row.items()) for row in
+                labels[named].astype(str).drop_duplicates().head(3).to_dict("records")]
+        raise ValidationError(f"labels: expected rows of {recording.key}, got only rows of {'; '.join(held)}")
+    return labels.loc[mine]
+
+
 def label_quality(labels: pd.DataFrame, recording, skip_s: float = 0.0,
                   definition: LabelDefinition = LabelDefinition()) -> dict:
     """Frame-level quality of one recording's labels against its events.
 
     Parameters
     ----------
-    labels : DataFrame
-        :func:`bci_brake.label_frames` output for `recording`.
+    labels : DataFrame or path
+        :func:`bci_brake.label_frames` output for `recording`, or a labels file; of several recordings
+        (:func:`~bci_brake.labeling.label_dataset`), the rows of `recording` are read.
     recording : Recording
         With its events (the truth).
     skip_s : float
@@ -58,6 +95,11 @@ def label_quality(labels: pd.DataFrame, recording, skip_s: float = 0.0,
     from .driver_calibration import expected_calibration_error
     from .windows import intention_mask
 
+    labels = _recording_rows(labels, recording)
+    if not is_finite_number(skip_s) or skip_s < 0:
+        raise ValidationError(f"skip_s: expected a finite number of seconds >= 0, got {shown(skip_s)}")
+    if not isinstance(definition, LabelDefinition):
+        raise ValidationError(f"definition: expected a LabelDefinition, got {type(definition).__name__}")
     ok = (labels["quality"].to_numpy() == "ok") & (labels["t_eeg"].to_numpy() >= skip_s)
     df = labels.loc[ok].sort_values("t_eeg", kind="stable")
     t = df["t_eeg"].to_numpy(float)

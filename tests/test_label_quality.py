@@ -58,3 +58,30 @@ def test_emergencies_the_frames_do_not_cover_are_not_counted():
     cut = float(em["stim_s"].iloc[1]) + 0.3  # the labels stop between the second emergency's stimulus and pedal
     part = label_quality(labels[labels["t_eeg"] < cut], rec)
     assert part["n_emergencies"] == 1
+
+
+def test_a_file_of_several_recordings_is_read_for_the_one_asked_and_bad_arguments_are_named(tmp_path):
+    from bci_brake.labeling import write_labels
+    from bci_brake.validation import ValidationError
+
+    rec, other = make_recording(duration_s=60.0), make_recording(duration_s=60.0, seed=1, subject="02")
+    flat = (lambda t: np.zeros(t.size, bool), lambda t: np.full(t.size, 0.01))
+    both = pd.concat([_labels(rec, *flat), _labels(other, *flat)], ignore_index=True)
+    write_labels(both, tmp_path / "labels.parquet")
+    alone = pd.Series(label_quality(_labels(rec, *flat), rec))  # equals() takes NaN for NaN
+    assert pd.Series(label_quality(both, rec)).equals(alone)
+    assert pd.Series(label_quality(tmp_path / "labels.parquet", rec)).equals(alone)
+    # rows of another driver measured against this one's events looked plausible
+    with pytest.raises(ValidationError, match="labels: expected rows of sub-02, got only rows of subject '01' "
+                                              "session '' run ''"):
+        label_quality(_labels(rec, *flat), other)
+    for kwargs, message in [({"skip_s": float("nan")}, "skip_s: expected a finite number of seconds >= 0, got nan"),
+                            ({"skip_s": "30"}, "skip_s: expected a finite number of seconds >= 0, got '30'"),
+                            ({"definition": "haufe"}, "definition: expected a LabelDefinition, got str")]:
+        with pytest.raises(ValidationError, match=message):
+            label_quality(both, rec, **kwargs)
+    with pytest.raises(ValidationError, match="labels: expected columns t_eeg, p_eeg, i_eeg, quality, got missing "
+                                              "p_eeg"):
+        label_quality(both.drop(columns="p_eeg"), rec)
+    with pytest.raises(ValidationError, match="recording: expected a Recording"):
+        label_quality(both, "sub-01.vhdr")
