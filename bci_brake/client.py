@@ -28,7 +28,7 @@ import orjson
 
 from .bundle import input_ch_names
 from .channels import pick_indices
-from .validation import BciBrakeError, ValidationError, check_api_key
+from .validation import BciBrakeError, ValidationError, check_api_key, check_count, check_positive
 
 #: Connection-level failures worth another try (the request never reached the server, or the server closed an
 #: idle keep-alive connection as it was reused). Timeouts reading a response are not among them.
@@ -85,6 +85,8 @@ class Scores:
 
 def _split_url(url: str) -> tuple[str, str | None]:
     """Base URL and the model named by a ``.../v1/models/NAME`` URL (None when it names none)."""
+    if not isinstance(url, str):
+        raise ValidationError(f"url: expected http(s)://HOST:PORT[/v1/models/NAME], got {type(url).__name__}")
     parts = urlsplit(url.rstrip("/"))
     if parts.scheme not in ("http", "https") or not parts.netloc:
         raise ValidationError(f"url: expected http(s)://HOST:PORT[/v1/models/NAME], got {url!r}")
@@ -120,8 +122,8 @@ class BrakeClient:
         ``http://HOST:PORT`` or ``http://HOST:PORT/v1/models/NAME[@VERSION]`` (the latter picks the model).
     api_key : str, optional
         Sent as ``Authorization: Bearer KEY``.
-    timeout : float
-        Seconds per request.
+    timeout : float or httpx.Timeout, optional
+        Seconds per request (None: no limit).
     retries : int
         Extra attempts after a connection failure (exponential back-off from 0.1 s). HTTP errors are never
         retried.
@@ -136,13 +138,13 @@ class BrakeClient:
                  batch_size: int = 1024, model: str | None = None):
         self.base_url, url_model = _split_url(url)
         self.model = model or url_model
-        self.api_key = api_key
-        self.retries = int(retries)
+        self.api_key = check_api_key(api_key)
+        self.retries = check_count(retries, "retries", minimum=0)
+        # seconds, or what httpx takes as well (None: no limit; an httpx.Timeout)
+        if timeout is not None and not isinstance(timeout, httpx.Timeout):
+            timeout = check_positive(timeout, "timeout")
         self.timeout = timeout
-        self.batch_size = int(batch_size)
-        if self.batch_size < 1 or self.retries < 0:
-            raise ValidationError(f"batch_size: expected >= 1 and retries >= 0, got {batch_size} and {retries}")
-        check_api_key(api_key)
+        self.batch_size = check_count(batch_size, "batch_size")
         headers = {"Authorization": f"Bearer {api_key}"} if api_key else {}
         self._http = httpx.Client(base_url=self.base_url, headers=headers, timeout=timeout)
         self._cards: dict[str, dict] = {}
@@ -252,7 +254,7 @@ class BrakeClient:
             if list(ch_names) != list(card_names):
                 X = X[:, pick_indices(ch_names, card_names, what="ch_names")]
         step = max(1, min(self.batch_size, MAX_REQUEST_BYTES // max(1, X[0].nbytes)))
-        params = {"sfreq": float(sfreq), "units": units}
+        params = {"sfreq": check_positive(sfreq, "sfreq"), "units": units}
         headers = {"content-type": "application/x-npy"}
         parts = []
         for lo in range(0, X.shape[0], step):

@@ -177,6 +177,8 @@ def check_output_dir(path: str | os.PathLike, name: str = "out") -> Path:
 def check_api_key(key: str | None) -> str | None:
     """Return `key` unless it has non-ASCII characters: HTTP headers carry latin-1 bytes, so such a key could
     never match between client and server."""
+    if key is not None and not isinstance(key, str):
+        raise ValidationError(f"api_key: expected a string, got {type(key).__name__}")
     if key and not key.isascii():
         raise ValidationError("api_key: expected ASCII characters, got a key with non-ASCII characters")
     return key

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import logging
+import re
 import socket
 import time
 
@@ -42,6 +43,26 @@ def test_client_sends_what_the_server_takes_and_refuses_what_is_no_sample(brake,
     for bad in (windows[:2].astype(np.complex128), windows[:2] > 0):
         with pytest.raises(ValidationError, match=f"windows: expected real numbers .*, got {bad.dtype}"):
             brake.score(bad, sfreq=200)
+
+
+@pytest.mark.parametrize(("kwargs", "message"), [
+    ({"url": None}, "url: expected http(s)://HOST:PORT[/v1/models/NAME], got NoneType"),
+    ({"retries": "x"}, "retries: expected an integer >= 0, got 'x'"),
+    ({"retries": -1}, "retries: expected an integer >= 0, got -1"),
+    ({"batch_size": 2.7}, "batch_size: expected a positive integer, got 2.7"),
+    ({"api_key": 123}, "api_key: expected a string, got int"),
+    ({"timeout": -1}, "timeout: expected a positive number, got -1"),
+    ({"timeout": "x"}, "timeout: expected a positive number, got 'x'"),
+])
+def test_client_settings_are_checked_when_made(kwargs, message):
+    with pytest.raises(ValidationError, match=re.escape(message)):
+        BrakeClient(**{"url": "http://127.0.0.1:9", "model": "riemann", **kwargs})
+
+
+def test_client_refuses_a_bad_rate_before_sending(brake, windows):
+    for sfreq in ("abc", None, -200):
+        with pytest.raises(ValidationError, match="sfreq: expected a positive number"):
+            brake.score(windows, sfreq=sfreq)
 
 
 def test_client_reorders_channels_and_drops_extras(brake, bundle, windows):
