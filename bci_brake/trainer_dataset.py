@@ -68,6 +68,8 @@ class FrameLabelDataset(torch.utils.data.Dataset):
         repeated = [c for c in REQUIRED_COLUMNS if (df.columns == c).sum() > 1]
         if repeated:  # a frame column twice made every item's frame a pair
             raise ValidationError(f"labels: expected each column once, got {repeated[0]} more than once")
+        if not isinstance(soft, bool | np.bool_):  # "no" would be true
+            raise ValidationError(f"soft: expected True or False, got {shown(soft)}")
         self.soft = bool(soft)
         p = _numbers(df, "p_eeg")
         finite = np.isfinite(p)

@@ -157,6 +157,13 @@ def check_count(value, name: str, minimum: int = 1) -> int:
     return int(value)
 
 
+def check_path(value, name: str = "path") -> Path:
+    """`value` as a Path when it is a str or os.PathLike (not bytes), else raise :class:`ValidationError`."""
+    if not isinstance(value, str | os.PathLike):
+        raise ValidationError(f"{name}: expected a path, got {type(value).__name__}")
+    return Path(value)
+
+
 def check_output_dir(path: str | os.PathLike, name: str = "out") -> Path:
     """Return `path` as a Path when it is, or can become, a writable directory; nothing is created.
 
@@ -445,6 +452,8 @@ def parse_list(value: str | Sequence[str] | None, name: str) -> list[str] | None
     """Split a comma-separated option (``"01,02"``) into a list; ``None`` stays ``None``."""
     if value is None:
         return None
+    if not isinstance(value, str) and not (isinstance(value, Iterable) and not isinstance(value, bytes)):
+        raise ValidationError(f"{name}: expected a comma-separated list or a list of names, got {shown(value)}")
     items = value.split(",") if isinstance(value, str) else list(value)
     items = [str(v).strip() for v in items if str(v).strip()]
     if not items:

@@ -132,6 +132,11 @@ def test_loss_refuses_mismatched_shapes():
         human_brake_loss(torch.zeros(10), torch.zeros(10), {**batch, "valid_eeg": batch["valid_eeg"][:1]})
 
 
+def test_soft_is_a_flag():
+    with pytest.raises(ValidationError, match="soft: expected True or False, got 'no'"):
+        FrameLabelDataset(_labels(10), soft="no")
+
+
 @pytest.mark.parametrize(("args", "kwargs", "message"), [
     ((np.zeros(10), torch.zeros(10)), {}, "eeg_logits: expected a torch.Tensor, got ndarray"),
     ((torch.zeros(10), [0.0] * 10), {}, "brake_logits: expected a torch.Tensor, got list"),

@@ -213,6 +213,12 @@ class ModelBundle:
 
     def _deliver(self, p_raw: np.ndarray, driver=None) -> np.ndarray:
         """The estimator's posterior as the bundle returns it: calibrated to the driver where the card says so."""
+        if driver is not None:
+            from ..driver_calibration import DriverState
+
+            if not isinstance(driver, DriverState):
+                raise ValidationError(f"driver: expected a DriverState (ModelBundle.driver_state), got "
+                                      f"{type(driver).__name__}")
         if self._calibration is None:
             return p_raw
         return self._calibration.probability(p_raw, driver if driver is not None else self.driver)
@@ -447,7 +453,7 @@ class ModelBundle:
         cal = self._calibration
         if cal is None:
             return None
-        seconds = check_calibration_seconds(cal.calibration_s if seconds is None else float(seconds), self.n_times,
+        seconds = check_calibration_seconds(cal.calibration_s if seconds is None else seconds, self.n_times,
                                             self.sfreq, cal.step_s, self.key)
         data = check_recording(eeg, len(self.input_ch_names), self.n_times, name=name)
         span = data[:, : min(data.shape[1], int(round(seconds * self.sfreq)))]

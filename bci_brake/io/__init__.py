@@ -13,7 +13,7 @@ from functools import partial
 from pathlib import Path
 
 from ..recording import Recording
-from ..validation import DataFormatError, ValidationError, parse_list
+from ..validation import DataFormatError, ValidationError, check_path, parse_list
 from .bids import bids_subjects, find_bids_recordings, find_bids_root, is_simulated, read_bids_file, read_bids_recording
 from .bnci import find_bnci_files, read_bnci
 from .frames import read_frames, validate_frames
@@ -48,7 +48,7 @@ def read_recording(path) -> Recording:
     ChannelError
         No EEG channel, or two channels with the same canonical name.
     """
-    path = Path(path)
+    path = check_path(path)
     if not path.exists():
         raise DataFormatError(f"{path}: recording not found")
     if path.is_dir():
@@ -101,7 +101,9 @@ def read_dataset(
     """
     from tqdm.auto import tqdm
 
-    data = Path(data)
+    data = check_path(data, "data")
+    for value, name in ((subjects, "subjects"), (exclude_subjects, "exclude_subjects")):
+        parse_list(value, name)  # a bad filter is refused before any file is read
     readers: list[Callable[[], Recording]]
     if not data.exists():
         raise DataFormatError(f"{data}: dataset not found")

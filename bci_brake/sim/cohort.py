@@ -12,7 +12,7 @@ import pandas as pd
 from .. import __version__
 from ..channels import AUX_TYPES, EEG_60
 from ..threads import fixed_blas
-from ..validation import ValidationError, check_output_dir
+from ..validation import ValidationError, check_output_dir, check_path
 from . import bids_writer
 from .physiology import Physiology, Signals, draw_physiology, synthesize
 from .scenario import FRAME_RATE, Scenario, simulate_scenario
@@ -241,7 +241,7 @@ def simulate(out, subjects: int = 12, minutes: float = 10.0, sfreq: float = 200.
 
     params = check_params(subjects, minutes, sfreq, seed, line_freq, n_jobs)
     # "." or "x/..": the staging sibling must lie outside `out`; a link: the dataset goes where it points
-    out = Path(os.path.realpath(out))
+    out = Path(os.path.realpath(check_path(out, "out")))
     _check_target(out, overwrite)
     out.parent.mkdir(parents=True, exist_ok=True)
     # A sibling of `out` (same file system), swapped in whole: an old dataset stays complete until the swap, and

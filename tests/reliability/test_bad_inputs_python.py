@@ -9,6 +9,7 @@ Boundaries: :meth:`ModelBundle.predict_proba` and :meth:`ModelBundle.score` (the
 from __future__ import annotations
 
 import dataclasses
+import re
 
 import numpy as np
 import pytest
@@ -346,6 +347,22 @@ def test_evaluate_picks_in_memory_subjects_as_a_path_does(synthetic_recordings, 
     recs, _ = _recordings(synthetic_recordings, ["sub-02"])  # "sub-" optional, a string one name
     assert [r.subject for r in recs] == ["02"]
     assert [r.subject for r in _recordings(synthetic_recordings, "01")[0]] == ["01"]
+
+
+def test_paths_flags_and_driver_states_of_the_python_api_are_checked(synthetic_recordings, rel_bundle, raw_windows):
+    """Each was a raw TypeError/AttributeError, or ("no") taken as true."""
+    cases = [
+        (lambda: bb.read_dataset(None), "data: expected a path, got NoneType"),
+        (lambda: bb.read_recording(123), "path: expected a path, got int"),
+        (lambda: bb.simulate(None), "out: expected a path, got NoneType"),
+        (lambda: bb.read_dataset("x", subjects=1), "subjects: expected a comma-separated list or a list of names"),
+        (lambda: bb.align(synthetic_recordings[0], use_pedal="no"), "use_pedal: expected True or False, got 'no'"),
+        (lambda: rel_bundle.predict_proba(raw_windows, driver="01"),
+         "driver: expected a DriverState (ModelBundle.driver_state), got str"),
+    ]
+    for call, message in cases:
+        with pytest.raises(ValidationError, match=re.escape(message)):
+            call()
 
 
 # -- frame labels -----------------------------------------------------------------------------------------------
