@@ -20,7 +20,7 @@ from typing import Any
 
 import numpy as np
 
-from ..validation import ModelError, ValidationError
+from ..validation import ModelError, ValidationError, shown
 
 #: Model names: a letter or digit first, then letters, digits, ``.``, ``_``, ``-``; at most 64 characters.
 NAME_PATTERN = re.compile(r"\A[A-Za-z0-9][A-Za-z0-9._-]{0,63}\Z")  # \Z: "$" would also take a final newline
@@ -145,6 +145,10 @@ class ModelCard:
         lengths = {}
         for key in ("window_s", "context_s"):
             spec = _checked(values["window_spec"].get(key), float, f"window_spec.{key}", name)
+            if not (np.isfinite(spec) and (spec > 0 if key == "window_s" else spec >= 0)):  # NaN, inf: no n_times
+                raise ModelError(f"{name}: expected window_spec.{key} as a "
+                                 f"{'positive' if key == 'window_s' else 'non-negative'} finite number of seconds, "
+                                 f"got {shown(spec)}")
             if key in values and values[key] != spec:
                 raise ModelError(f"{name}: expected {key} equal to window_spec's {spec:g}, got {values[key]:g}")
             values.pop(key, None)
@@ -234,7 +238,11 @@ def _checked(value, hint, key: str, name: str):
     if origin in (int, float):  # numpy scalars count; bools are not numbers here
         kinds = (int, np.integer) if origin is int else (int, float, np.integer, np.floating)
         if isinstance(value, kinds) and not isinstance(value, bool):
-            return origin(value)
+            try:
+                return origin(value)
+            except OverflowError:  # JSON integers have no bound; float() refuses those past 1.8e308
+                raise ModelError(f"{name}: expected {key} as {_WHAT[origin]} within float range, got "
+                                 f"{_shown(value)}") from None
     elif isinstance(value, origin) and (item is None or all(
             isinstance(v, item) for v in (value.values() if origin is dict else value))):
         return value
@@ -250,7 +258,11 @@ def _check_consistent(values: dict, lengths: dict, name: str) -> None:
     sfreq = values["sfreq"]
     if not (np.isfinite(sfreq) and sfreq > 0):
         raise ModelError(f"{name}: expected sfreq as a positive rate in Hz, got {sfreq!r}")
-    n_times = int(round((lengths["context_s"] + lengths["window_s"]) * sfreq))
+    samples = (lengths["context_s"] + lengths["window_s"]) * sfreq
+    if not np.isfinite(samples):  # finite lengths and rate, their product past float range
+        raise ModelError(f"{name}: expected n_times ((context_s + window_s) × sfreq) as a finite number of samples, "
+                         f"got {shown(samples)}")
+    n_times = int(round(samples))
     if values["n_times"] != n_times:
         raise ModelError(f"{name}: expected n_times {n_times} ((context_s + window_s) × sfreq), got "
                          f"{values['n_times']}")

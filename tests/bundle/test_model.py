@@ -241,6 +241,19 @@ def test_registry_versions_resolve_and_listing(bundles, tmp_path):
         save_to_registry(bundles["lda-haufe"], tmp_path / "afile", "haufe")
 
 
+def test_a_listing_skips_a_version_whose_window_is_not_finite(bundles, tmp_path):
+    reg = tmp_path / "registry"
+    save_to_registry(bundles["lda-haufe"], reg, "haufe")
+    bad = save_to_registry(bundles["lda-haufe"], reg, "haufe")
+    _edit_card(bad, lambda c: [c.update(window_s=float("nan")), c["window_spec"].update(window_s=float("nan"))])
+    errors = []
+    assert [m["model"] for m in list_models(reg, on_error=errors.append)] == ["haufe@1"]
+    assert len(errors) == 1 and "expected window_spec.window_s as a positive finite number" in errors[0]
+    assert errors[0].endswith("(corrupt card)")
+    with pytest.raises(ModelError, match=r"window_spec.window_s .*, got nan \(corrupt card\)"):
+        bb.load_model(bad)
+
+
 @pytest.mark.parametrize("bad", ["", "../up", "a/b", ".hidden", "-dash", "x" * 65, "sp ace", "a@1", 3, "demo\n"])
 def test_model_names_are_validated(bad):
     with pytest.raises(ValidationError, match="model name: expected letters, digits"):
