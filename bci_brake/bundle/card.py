@@ -20,7 +20,7 @@ from typing import Any
 
 import numpy as np
 
-from ..validation import ModelError, ValidationError, shown
+from ..validation import ModelError, ValidationError, is_finite_number, shown
 
 #: Model names: a letter or digit first, then letters, digits, ``.``, ``_``, ``-``; at most 64 characters.
 NAME_PATTERN = re.compile(r"\A[A-Za-z0-9][A-Za-z0-9._-]{0,63}\Z")  # \Z: "$" would also take a final newline
@@ -252,9 +252,7 @@ def _checked(value, hint, key: str, name: str):
 
 def _check_consistent(values: dict, lengths: dict, name: str) -> None:
     """Refuse a card whose values cannot describe a working model (e.g. one edited by hand): the rate, the
-    window length in samples, the threshold, the channels and the driver calibration's keys."""
-    from ..driver_calibration import ScoreCalibration
-
+    window length in samples, the threshold, the channels and the driver calibration."""
     sfreq = values["sfreq"]
     if not (np.isfinite(sfreq) and sfreq > 0):
         raise ModelError(f"{name}: expected sfreq as a positive rate in Hz, got {sfreq!r}")
@@ -272,10 +270,36 @@ def _check_consistent(values: dict, lengths: dict, name: str) -> None:
     if len(set(rows)) != len(rows):
         twice = sorted({c for c in rows if rows.count(c) > 1})
         raise ModelError(f"{name}: expected distinct channel names, got {', '.join(twice)} twice")
-    cal = values.get("driver_calibration")
-    if cal is not None and (missing := [k for k in ScoreCalibration.__dataclass_fields__ if k not in cal]):
+    if values.get("driver_calibration") is not None:
+        _check_driver_calibration(values["driver_calibration"], name)
+
+
+#: Driver-calibration values that divide or scale the scores (seconds, steps, the spread and the slope).
+_POSITIVE_CALIBRATION = ("calibration_s", "step_s", "scale", "slope")
+
+
+def _check_driver_calibration(cal: dict, name: str) -> None:
+    """Refuse a driver calibration without every :class:`~bci_brake.driver_calibration.ScoreCalibration` key or
+    with values that cannot calibrate: scores read them as they are (text fails at the first score, a scale of 0
+    makes every p 1)."""
+    from ..driver_calibration import ScoreCalibration
+
+    if missing := [k for k in ScoreCalibration.__dataclass_fields__ if k not in cal]:
         raise ModelError(f"{name}: driver_calibration: expected keys {', '.join(ScoreCalibration.__dataclass_fields__)}"
                          f", got one without {', '.join(missing)}")
+    for key in ScoreCalibration.__dataclass_fields__:
+        value = cal[key]
+        if key == "n_drivers":
+            ok = isinstance(value, (int, np.integer)) and not isinstance(value, bool) and value >= 1
+            what = "a positive integer"
+        elif key == "threshold":  # as the card's own threshold: one step past 1 lies above every score
+            ok, what = is_finite_number(value) and 0.0 <= value <= np.nextafter(1.0, 2.0), "a probability in [0, 1]"
+        elif key in _POSITIVE_CALIBRATION:
+            ok, what = is_finite_number(value) and value > 0, "a positive finite number"
+        else:
+            ok, what = is_finite_number(value), "a finite number"
+        if not ok:
+            raise ModelError(f"{name}: driver_calibration: expected {key} as {what}, got {shown(value)}")
 
 
 def input_ch_names(card: ModelCard | dict) -> list[str]:

@@ -5,6 +5,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import re
+import shutil
 
 import numpy as np
 import pytest
@@ -126,6 +127,45 @@ def test_bad_cards_name_the_key(saved, edit, message):
     (saved / CARD).write_text(json.dumps(d))
     with pytest.raises(ModelError, match=rf"{CARD}: .*\(corrupt card\)"):  # the file's path, once, and why
         read_card(saved)
+
+
+@pytest.fixture(scope="module")
+def calibrated(synthetic_calibrated, tmp_path_factory):
+    """The directory of a saved bundle with a new-driver score calibration."""
+    return synthetic_calibrated.save(tmp_path_factory.mktemp("calibrated") / "lda")
+
+
+@pytest.mark.parametrize("key, value, message", [
+    ("slope", "x", "slope as a positive finite number, got 'x'"),
+    ("slope", 0.0, "slope as a positive finite number, got 0.0"),
+    ("scale", 0, "scale as a positive finite number, got 0"),
+    ("step_s", -0.05, "step_s as a positive finite number, got -0.05"),
+    ("calibration_s", float("inf"), "calibration_s as a positive finite number, got inf"),
+    ("threshold", 1.5, r"threshold as a probability in \[0, 1\], got 1.5"),
+    ("threshold", float("nan"), r"threshold as a probability in \[0, 1\], got nan"),
+    ("center", float("nan"), "center as a finite number, got nan"),
+    ("intercept", None, "intercept as a finite number, got None"),
+    ("ece", True, "ece as a finite number, got True"),
+    ("n_drivers", 0, "n_drivers as a positive integer, got 0"),
+    ("n_drivers", 2.5, "n_drivers as a positive integer, got 2.5"),
+])
+def test_bad_driver_calibration_values_are_refused(calibrated, key, value, message):
+    d = _card(calibrated)
+    ModelCard.from_dict(d)  # as train wrote it
+    d["driver_calibration"][key] = value
+    with pytest.raises(ModelError, match=f"card: driver_calibration: expected {message}"):
+        ModelCard.from_dict(d)
+
+
+def test_a_card_with_a_bad_driver_calibration_does_not_load(calibrated, tmp_path):
+    path = tmp_path / "lda"
+    shutil.copytree(calibrated, path)
+    d = _card(path)
+    d["driver_calibration"]["scale"] = 0.0  # every p would be 1
+    (path / CARD).write_text(json.dumps(d))
+    with pytest.raises(ModelError, match=r"driver_calibration: expected scale as a positive finite number, got 0.0 "
+                                         r"\(corrupt card\)"):
+        bb.load_model(path)
 
 
 @pytest.mark.parametrize("edit, message", [
