@@ -134,7 +134,8 @@ def build_card_preprocessor(card: ModelCard, where: str = CARD):
 def _is_cnn(card: ModelCard) -> bool:
     from ..pipelines.config import CNN_STEPS
 
-    return card.pipeline["steps"][0]["name"] in CNN_STEPS
+    steps = card.pipeline.get("steps")  # not validated here: only a CNN rebuilds its network from it (_load_cnn)
+    return isinstance(steps, list) and bool(steps) and isinstance(steps[0], dict) and steps[0].get("name") in CNN_STEPS
 
 
 def _sha256(data: bytes) -> str:
@@ -207,6 +208,48 @@ def _read_verified(path: Path, card: ModelCard) -> dict[str, bytes]:
     return blobs
 
 
+def _check_weight_files(path: Path, card: ModelCard) -> None:
+    """Refuse a card whose weight file is not its pipeline's kind (a CNN's torch weights, else a skops archive),
+    before either is deserialised."""
+    expected = TORCH_FILE if _is_cnn(card) else SKOPS_FILE
+    if list(card.files) != [expected]:
+        kind = "a CNN" if expected == TORCH_FILE else "a scikit-learn"
+        raise ModelError(f"{path / CARD}: files: expected {expected} ({kind} pipeline, {card.pipeline['name']}), "
+                         f"got {', '.join(map(repr, card.files))}")
+
+
+def _input_rows(estimator) -> int | None:
+    """Rows (channels, then aux channels) per window that a fitted estimator takes, where its kind records them:
+    ``n_features_in_`` (scikit-learn's count for 3-D input: IntervalMeans, the re-centring and Platt wrappers,
+    CNNs), ``n_channels_`` (EEGEMGFeatures), Xdawn's filters (n_filters, n_channels), a pipeline's first step, a
+    fusion's feature step; None elsewhere."""
+    from sklearn.pipeline import Pipeline
+
+    if isinstance(estimator, Pipeline):
+        return _input_rows(estimator.steps[0][1]) if estimator.steps else None
+    for attr in ("n_features_in_", "n_channels_"):
+        n = getattr(estimator, attr, None)
+        if isinstance(n, (int, np.integer)) and not isinstance(n, bool):
+            return int(n)
+    filters = getattr(getattr(estimator, "Xd_", None), "filters_", None)
+    if isinstance(filters, np.ndarray) and filters.ndim == 2:
+        return filters.shape[1]
+    features = getattr(estimator, "features_", None)
+    return None if features is None else _input_rows(features)
+
+
+def _check_estimator(estimator, card: ModelCard, weights: str) -> None:
+    """Refuse weights that cannot score the card's windows: not a fitted binary classifier, or one fitted on
+    another number of rows than the card's input channels (it would fail at the first score instead)."""
+    if not callable(getattr(estimator, "predict_proba", None)) or np.size(getattr(estimator, "classes_", None)) != 2:
+        raise ModelError(f"{weights}: expected a fitted binary classifier (predict_proba and two classes_), got "
+                         f"{type(estimator).__name__}")
+    rows, expected = _input_rows(estimator), len(card.input_ch_names)
+    if rows is not None and rows != expected:
+        raise ModelError(f"{weights}: expected an estimator fitted on {expected} channels (the card's "
+                         f"input_ch_names), got one fitted on {rows}")
+
+
 def _load_skops(data: bytes):
     import skops.io as sio
 
@@ -241,12 +284,15 @@ def load_model(path, identity: tuple[str, int] | None = None) -> ModelBundle:
 
     Each weight file's sha256 is checked against the card before anything is deserialised; skops archives may
     hold only :data:`TRUSTED_TYPES` beyond skops' safe defaults; torch weights are loaded with
-    ``weights_only=True``. `identity` as for :func:`read_card` (see :func:`load_registered`).
+    ``weights_only=True``. The weights must be of the card's kind (torch for a CNN pipeline, skops otherwise)
+    and hold a binary classifier fitted on the card's input channels. `identity` as for :func:`read_card` (see
+    :func:`load_registered`).
 
     Raises
     ------
     ModelError
-        Missing or corrupt card, missing or modified weight file, untrusted types, or weights that do not fit.
+        Missing or corrupt card, missing or modified weight file, untrusted types, weights of the other kind, or
+        weights that do not fit (another network, no binary classifier, another number of channels).
     """
     from ..validation import BciBrakeError
     from ..windows import WindowSpec
@@ -254,8 +300,10 @@ def load_model(path, identity: tuple[str, int] | None = None) -> ModelBundle:
     path = Path(path)
     card = read_card(path, identity)
     blobs = _read_verified(path, card)
+    _check_weight_files(path, card)
     try:
         estimator = _load_cnn(blobs[TORCH_FILE], card) if TORCH_FILE in blobs else _load_skops(blobs[SKOPS_FILE])
+        _check_estimator(estimator, card, next(iter(blobs)))
         preprocessor = build_card_preprocessor(card, where=str(path / CARD))
         spec = WindowSpec.from_dict(card.window_spec)
         return ModelBundle(preprocessor, estimator, spec, card)

@@ -187,6 +187,68 @@ def _edit_card(path, edit):
     (path / CARD).write_text(json.dumps(card))
 
 
+def _replace_weights(path, name, blob):
+    """Put `blob` in the bundle as its only weight file `name`, with a matching hash in the card."""
+    import hashlib
+
+    for old in (SKOPS_FILE, TORCH_FILE):
+        (path / old).unlink(missing_ok=True)
+    (path / name).write_bytes(blob)
+    _edit_card(path, lambda c: c.update(files={name: hashlib.sha256(blob).hexdigest()}))
+
+
+def test_every_shipped_scikit_learn_kind_loads_with_its_channels_known(bundles, windows, tmp_path):
+    from bci_brake.bundle.store import _input_rows
+    from bci_brake.training import training_data
+    from tests.helpers import make_emg_recording
+
+    models = dict(bundles)
+    recordings = [make_emg_recording(s, f"0{s + 1}") for s in range(3)]
+    for name in ("emg-envelope", "fusion-eeg-emg"):
+        models[name] = bb.train(training_data(recordings, name)[0], pipeline=name, progress=False)
+    for name in ("riemann-xdawn-ts", "riemann-mdm"):  # the re-centring wrapper, inside Platt's for MDM
+        config = {**load_pipeline_config(name), "recentering": "unsupervised"}
+        models[f"{name}-recentred"] = bb.train(windows, pipeline=config, progress=False)
+    for key, model in models.items():
+        loaded = bb.load_model(model.save(tmp_path / key))
+        assert _input_rows(loaded.estimator) == len(loaded.input_ch_names), key  # the channel check applied
+        if not loaded.needs_reference:
+            X = np.random.default_rng(0).normal(size=(5, len(loaded.input_ch_names), loaded.n_times)) * 10e-6
+            np.testing.assert_array_equal(loaded.predict_proba(X), model.predict_proba(X))
+
+
+def test_weights_that_are_no_binary_classifier_are_refused(saved):
+    import skops.io as sio
+    from sklearn.preprocessing import StandardScaler
+
+    _replace_weights(saved, SKOPS_FILE, sio.dumps(StandardScaler().fit(np.eye(3))))  # a type skops trusts
+    with pytest.raises(ModelError, match=r"model.skops: expected a fitted binary classifier \(predict_proba and two "
+                                         r"classes_\), got StandardScaler"):
+        bb.load_model(saved)
+
+
+@pytest.mark.parametrize("name", ["riemann-xdawn-ts", "riemann-mdm", "lda-haufe"])
+def test_a_card_with_other_channels_than_its_estimator_is_refused(bundles, tmp_path, name):
+    path = bundles[name].save(tmp_path / name)
+    _edit_card(path, lambda c: c.update(ch_names=c["ch_names"][1:]))
+    with pytest.raises(ModelError, match=r"model.skops: expected an estimator fitted on 19 channels \(the card's "
+                                         r"input_ch_names\), got one fitted on 20"):
+        bb.load_model(path)
+
+
+def test_the_weight_file_must_be_the_pipelines_kind(saved):
+    skops_blob = (saved / SKOPS_FILE).read_bytes()
+    _edit_card(saved, lambda c: c.update(pipeline=load_pipeline_config("eegnet")))
+    with pytest.raises(ModelError, match=r"card.json: files: expected model.pt \(a CNN pipeline, eegnet\), got "
+                                         r"'model.skops'"):
+        bb.load_model(saved)
+    _edit_card(saved, lambda c: c.update(pipeline=load_pipeline_config("riemann-xdawn-ts")))
+    _replace_weights(saved, TORCH_FILE, skops_blob)
+    with pytest.raises(ModelError, match=r"card.json: files: expected model.skops \(a scikit-learn pipeline, "
+                                         r"riemann-xdawn-ts\), got 'model.pt'"):
+        bb.load_model(saved)
+
+
 def test_not_a_bundle_directory(tmp_path):
     with pytest.raises(ModelError, match="expected a model bundle directory, got nothing"):
         bb.load_model(tmp_path / "absent")
@@ -308,11 +370,16 @@ def test_cnn_bundle_round_trip_and_tampering(windows, tmp_path):
         bb.load_model(path)
 
     other = tmp_path / "copy"  # weights of another architecture behind a matching hash
+    shutil.copytree(other, tmp_path / "fewer")
     card = json.loads((other / CARD).read_text())
     card["pipeline"]["steps"][0]["parameters"]["F1"] = 4
     (other / CARD).write_text(json.dumps(card))
     with pytest.raises(ModelError, match="model.pt: expected weights of the card's network"):
         bb.load_model(other)
+    _edit_card(tmp_path / "fewer", lambda c: c.update(ch_names=c["ch_names"][1:]))  # the network's n_chans stays
+    with pytest.raises(ModelError, match=r"model.pt: expected an estimator fitted on 19 channels \(the card's "
+                                         r"input_ch_names\), got one fitted on 20"):
+        bb.load_model(tmp_path / "fewer")
 
 
 def test_bundle_requires_the_card_keys(bundles):
