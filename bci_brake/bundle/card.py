@@ -22,6 +22,8 @@ import numpy as np
 
 from ..validation import ModelError, ValidationError, is_finite_number, shown
 
+#: The card format this version writes, and the only one it reads (a card without ``format`` is of this one).
+CARD_FORMAT = 1
 #: Model names: a letter or digit first, then letters, digits, ``.``, ``_``, ``-``; at most 64 characters.
 NAME_PATTERN = re.compile(r"\A[A-Za-z0-9][A-Za-z0-9._-]{0,63}\Z")  # \Z: "$" would also take a final newline
 
@@ -56,7 +58,7 @@ class ModelCard:
     models with aux channels and for CNNs.
     """
 
-    format: int = _key("Card format version.", 1)
+    format: int = _key("Card format version (:data:`CARD_FORMAT`).", CARD_FORMAT)
     name: str = _key("Model name (the registry folder; :data:`NAME_PATTERN`).")
     version: int = _key("Positive integer version (the registry sub-folder).")
     created: str | None = _key("When it was trained: ISO 8601, UTC, seconds.", None)
@@ -120,11 +122,13 @@ class ModelCard:
         Raises
         ------
         ModelError
-            Not an object, required keys missing, unknown keys (when `strict`), or a value of the wrong type; the
-            message names the key.
+            Not an object, another format than :data:`CARD_FORMAT`, required keys missing, unknown keys (when
+            `strict`), or a value of the wrong type; the message names the key.
         """
         if not isinstance(d, dict):
             raise ModelError(f"{name}: expected a JSON object, got {type(d).__name__}")
+        if d.get("format", CARD_FORMAT) != CARD_FORMAT:  # first: another format's keys may differ or mean other things
+            raise ModelError(f"{name}: expected format {CARD_FORMAT}, got {shown(d['format'])}")
         if missing := [k for k in REQUIRED_KEYS if k not in d]:
             raise ModelError(f"{name}: expected keys {', '.join(REQUIRED_KEYS)}, got a card without "
                              f"{', '.join(missing)}")

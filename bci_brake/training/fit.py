@@ -295,6 +295,7 @@ def train(ws, pipeline="riemann-xdawn-ts", random_state: int = 0, threshold=None
     from tqdm.auto import tqdm
 
     from ..bundle import ModelBundle, ModelCard, check_model_name
+    from ..bundle.card import CARD_FORMAT
     from ..detection import fitted_step_s
     from ..driver_calibration import CALIBRATION_S, check_calibration_seconds
     from ..pipelines.config import (
@@ -409,7 +410,7 @@ def train(ws, pipeline="riemann-xdawn-ts", random_state: int = 0, threshold=None
         y_oof = np.concatenate([y_oof[groups[scored] == s_] for s_ in np.unique(groups)])
     counts = ws.class_counts()
     card = ModelCard(
-        format=1,
+        format=CARD_FORMAT,
         name=name,
         version=1,
         created=datetime.now(UTC).isoformat(timespec="seconds"),
