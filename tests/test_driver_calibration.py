@@ -122,6 +122,23 @@ def test_evidence_is_a_causal_running_mean_and_alarms_follow_it():
         k_consecutive=2, evidence_s=0.1)
 
 
+def test_the_shared_logit_is_finite_on_float32_and_unchanged_on_float64():
+    from bci_brake import log_odds
+
+    p = np.random.default_rng(0).random(1000) ** 4
+    p[:2] = 0.0, 1.0
+    clipped = np.clip(p, 1e-9, 1 - 1e-9)
+    np.testing.assert_array_equal(log_odds.logit(p, 1e-9), np.log(clipped) - np.log1p(-clipped))  # the same bits
+    assert type(log_odds.logit(0.5, 1e-9)) is np.float64
+    # in float32, 1 - 1e-9 rounds to 1: clipped there the log-odds of 1 were inf
+    z = log_odds.logit(p.astype(np.float32), 1e-9)
+    assert z.dtype == np.float32 and np.isfinite(z).all()
+    np.testing.assert_allclose(z, log_odds.logit(p.astype(np.float32).astype(np.float64), 1e-9), rtol=1e-6)
+    # a CUSUM fed float32 scores of 1 lets go once they fall (an inf sum stayed latched)
+    e = Cusum(0.02).scores(np.r_[np.ones(3), np.zeros(20)].astype(np.float32))
+    assert np.isfinite(e).all() and (e[:3] > 0.99).all() and (e[-10:] == 0).all()
+
+
 def test_cusum_accumulates_log_odds_above_its_reference_like_pages_recursion():
     rng = np.random.default_rng(3)
     p = rng.random(3000) ** 4
