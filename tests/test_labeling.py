@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import os
 import signal
 import subprocess
@@ -14,6 +15,7 @@ import pytest
 
 import bci_brake as bb
 from bci_brake.alignment import AlignmentFit
+from bci_brake.bundle import CARD
 from bci_brake.labeling import (
     LABEL_COLUMNS,
     PEDAL_THRESHOLD,
@@ -208,7 +210,9 @@ def test_no_calibration_is_refused_for_a_recentred_model(tmp_path, recordings, b
                                          "re-centred one"):
         remote.calibrate(data, None)
     assert remote.calibrate(data, 0) is None and remote.driver is None
-    folder = recentred.save(tmp_path / "recentred")
+    folder = copy.deepcopy(bundle).save(tmp_path / "recentred")  # saved as this estimator needs: none
+    card = json.loads((folder / CARD).read_text())
+    (folder / CARD).write_text(json.dumps({**card, "recentering": recentred.card.recentering}))
     p = _cli("label", tmp_path / "no-such-data", "--model", folder, "--out", tmp_path / "x.parquet",
              "--no-calibration", "--no-progress")
     assert p.wait(120) == 2

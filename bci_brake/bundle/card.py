@@ -28,6 +28,14 @@ CARD_FORMAT = 1
 NAME_PATTERN = re.compile(r"\A[A-Za-z0-9][A-Za-z0-9._-]{0,63}\Z")  # \Z: "$" would also take a final newline
 
 
+def scoring_needs(needs_reference: bool) -> str:
+    """The card's ``recentering.scoring_needs`` of a model that does (or does not) need the scored subject's
+    reference (:attr:`~bci_brake.bundle.ModelBundle.needs_reference`)."""
+    if needs_reference:
+        return "unlabelled windows of the scored subject: call ModelBundle.set_reference(X_raw) before scoring"
+    return "none"
+
+
 def check_model_name(name) -> str:
     """Return `name` when it is a valid model name (:data:`NAME_PATTERN`), else raise ValidationError."""
     if not isinstance(name, str) or not NAME_PATTERN.match(name):

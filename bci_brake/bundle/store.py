@@ -29,7 +29,7 @@ import numpy as np
 
 from ..atomic import OutputError, atomic_dir
 from ..validation import ModelError, ValidationError
-from .card import NAME_PATTERN, ModelCard, check_model_name
+from .card import NAME_PATTERN, ModelCard, check_model_name, scoring_needs
 from .model import ModelBundle
 
 CARD = "card.json"
@@ -76,7 +76,9 @@ def save_bundle(bundle: ModelBundle, path) -> ModelCard:
         raise ValidationError(f"{bundle.key}: expected a bundle without a driver's score calibration, got one "
                               "calibrated to a driver; save it before calibrate(), and calibrate it again after "
                               "loading")
-    card = bundle.card
+    # what scoring needs follows the estimator: set_reference gives a re-centred model the reference it lacked
+    card = replace(bundle.card, recentering={**bundle.card.recentering,
+                                             "scoring_needs": scoring_needs(bundle.needs_reference)})
     if _is_cnn(card):
         import torch
 

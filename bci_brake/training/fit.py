@@ -295,7 +295,7 @@ def train(ws, pipeline="riemann-xdawn-ts", random_state: int = 0, threshold=None
     from tqdm.auto import tqdm
 
     from ..bundle import ModelBundle, ModelCard, check_model_name
-    from ..bundle.card import CARD_FORMAT
+    from ..bundle.card import CARD_FORMAT, scoring_needs
     from ..detection import fitted_step_s
     from ..driver_calibration import CALIBRATION_S, check_calibration_seconds
     from ..pipelines.config import (
@@ -446,11 +446,7 @@ def train(ws, pipeline="riemann-xdawn-ts", random_state: int = 0, threshold=None
             "threshold_sensitivity": float(np.mean(p_oof[y_oof == 1] >= thr)),
             **far,
         },
-        recentering={
-            "method": config["recentering"],
-            "scoring_needs": ("unlabelled windows of the scored subject: call ModelBundle.set_reference(X_raw) "
-                              "before scoring" if needs_reference else "none"),
-        },
+        recentering={"method": config["recentering"], "scoring_needs": scoring_needs(needs_reference)},
         calibration=config["calibration"],
         training={"random_state": int(random_state), "duration_s": round(time.perf_counter() - t0, 3)},
         libraries=library_versions(),

@@ -45,6 +45,13 @@ def bundles(windows):
             for name in ("riemann-xdawn-ts", "riemann-mdm", "lda-haufe")}
 
 
+@pytest.fixture(scope="module")
+def recentred(windows):
+    """riemann-xdawn-ts re-centred to each subject (recentering: unsupervised), of three subjects."""
+    return bb.train(windows, pipeline={**load_pipeline_config("riemann-xdawn-ts"), "recentering": "unsupervised"},
+                    progress=False)
+
+
 @pytest.fixture
 def saved(bundles, tmp_path):
     return bundles["riemann-xdawn-ts"].save(tmp_path / "model")
@@ -197,18 +204,17 @@ def _replace_weights(path, name, blob):
     _edit_card(path, lambda c: c.update(files={name: hashlib.sha256(blob).hexdigest()}))
 
 
-def test_every_shipped_scikit_learn_kind_loads_with_its_channels_known(bundles, windows, tmp_path):
+def test_every_shipped_scikit_learn_kind_loads_with_its_channels_known(bundles, recentred, windows, tmp_path):
     from bci_brake.bundle.store import _input_rows
     from bci_brake.training import training_data
     from tests.helpers import make_emg_recording
 
-    models = dict(bundles)
+    models = {**bundles, "riemann-xdawn-ts-recentred": recentred}
     recordings = [make_emg_recording(s, f"0{s + 1}") for s in range(3)]
     for name in ("emg-envelope", "fusion-eeg-emg"):
         models[name] = bb.train(training_data(recordings, name)[0], pipeline=name, progress=False)
-    for name in ("riemann-xdawn-ts", "riemann-mdm"):  # the re-centring wrapper, inside Platt's for MDM
-        config = {**load_pipeline_config(name), "recentering": "unsupervised"}
-        models[f"{name}-recentred"] = bb.train(windows, pipeline=config, progress=False)
+    config = {**load_pipeline_config("riemann-mdm"), "recentering": "unsupervised"}  # Platt's wrapper around it
+    models["riemann-mdm-recentred"] = bb.train(windows, pipeline=config, progress=False)
     for key, model in models.items():
         loaded = bb.load_model(model.save(tmp_path / key))
         assert _input_rows(loaded.estimator) == len(loaded.input_ch_names), key  # the channel check applied
@@ -270,6 +276,25 @@ def test_the_current_folder_is_no_bundle_destination(bundles, tmp_path, monkeypa
     for dest in (".", "..", "../here"):
         with pytest.raises(ValidationError, match=f"out: expected a folder outside the current directory, got {dest} "):
             bundles["lda-haufe"].save(dest)
+
+
+def test_a_saved_card_says_what_scoring_needs_after_set_reference(recentred, windows, tmp_path):
+    import copy
+
+    from bci_brake.labeling import check_uncalibrated
+
+    model = copy.deepcopy(recentred)
+    assert model.needs_reference
+    before = json.loads((model.save(tmp_path / "before") / CARD).read_text())["recentering"]
+    assert before == recentred.card.recentering  # as train wrote it
+    assert before["scoring_needs"].startswith("unlabelled windows of the scored subject: call ModelBundle.set_refe")
+    model.set_reference(windows.X[windows.subject == "01"])
+    path = model.save(tmp_path / "after")
+    assert json.loads((path / CARD).read_text())["recentering"] == {"method": "unsupervised", "scoring_needs": "none"}
+    loaded = bb.load_model(path)
+    assert not loaded.needs_reference and loaded.card == model.card
+    check_uncalibrated(loaded.card, "calibration_s")  # scores a new driver with the reference it was saved with
+    np.testing.assert_array_equal(loaded.predict_proba(windows.X[:50]), model.predict_proba(windows.X[:50]))
 
 
 # -- registry --------------------------------------------------------------------------------------------------
