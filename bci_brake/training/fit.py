@@ -76,6 +76,19 @@ def _check_windowset(ws) -> None:
         raise ValidationError(f"windows: expected targets (1) and non-targets (0), got classes {sorted(counts)}")
 
 
+def _check_training_windows(spec, wanted, pipeline: str) -> None:
+    """Refuse windows cut otherwise than the pipeline's own ``windows`` section says: the same pipeline name would
+    give another model here than through the CLI and evaluation, which cut them as the section says."""
+    def flat(d):
+        return {**{k: v for k, v in d.items() if k != "labels"}, **{f"labels.{k}": v for k, v in d["labels"].items()}}
+
+    got, want = flat(spec.to_dict()), flat(wanted.to_dict())
+    differ = [f"{k} {shown(got.get(k))} (expected {shown(want[k])})" for k in want if got.get(k) != want[k]]
+    if differ:
+        raise ConfigError(f"{pipeline}: expected windows cut with the pipeline's windows section, got "
+                          f"{'; '.join(differ)}; cut them with bci_brake.training.training_data(recordings, pipeline)")
+
+
 def _checked_drives(drives, ws) -> list:
     """`drives` (:class:`~bci_brake.driver_calibration.Drive`) in the windows' input channels, each checked as
     scoring checks a recording: a drive of another subject, rate or unit would fit the calibration and the
@@ -258,8 +271,9 @@ def train(ws, pipeline="riemann-xdawn-ts", random_state: int = 0, threshold=None
     ws : WindowSet
         Labelled raw windows (volts); the bundle takes windows cut the same way. The pipeline's channels are
         taken from them: all EEG channels (none for ``eeg_channels: none``) and its ``aux_ch_names``, which the
-        windows must carry (:func:`~bci_brake.windows.extract_windows` ``aux_ch_names``). The windows should be
-        cut with the pipeline's training windows (:func:`~bci_brake.pipelines.config.pipeline_window_spec`).
+        windows must carry (:func:`~bci_brake.windows.extract_windows` ``aux_ch_names``). The windows must be
+        cut with the pipeline's training windows (:func:`~bci_brake.pipelines.config.pipeline_window_spec`;
+        :func:`training_data` cuts them), else a :class:`~bci_brake.validation.ConfigError` names what differs.
     pipeline : str, path or dict
         A pipeline in ``models/pipelines`` (see :func:`bci_brake.pipelines.list_pipelines`), a YAML file, or a
         config mapping.
@@ -304,6 +318,7 @@ def train(ws, pipeline="riemann-xdawn-ts", random_state: int = 0, threshold=None
         input_channels,
         load_pipeline_config,
         pipeline_signals,
+        pipeline_window_spec,
         validate_threshold,
     )
     from ..pipelines.riemann import as_pyriemann
@@ -318,6 +333,7 @@ def train(ws, pipeline="riemann-xdawn-ts", random_state: int = 0, threshold=None
     config = load_pipeline_config(pipeline)
     name = check_model_name(name or config["name"])
     rule = config["threshold"] if threshold is None else validate_threshold(threshold)
+    _check_training_windows(ws.spec, pipeline_window_spec(config, ws.spec), config["name"])
     ws = ws.select(*input_channels(config, ws.ch_names))
     _check_windowset(ws)
     spec = ws.spec

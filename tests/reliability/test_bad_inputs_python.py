@@ -286,6 +286,17 @@ def _nan_at(eeg):
     return eeg
 
 
+def test_train_refuses_windows_the_pipeline_would_cut_otherwise(synthetic_windowset):
+    """A pipeline with a windows section: bb.train on default windows gave another model than the CLI's."""
+    from bci_brake.pipelines.config import load_pipeline_config
+
+    config = {**load_pipeline_config("lda-haufe"), "name": "lda-late", "windows": {"offsets_s": [0.5, 0.6]}}
+    with pytest.raises(ConfigError, match=re.escape("lda-late: expected windows cut with the pipeline's windows "
+                                                    "section, got offsets_s [0.45, 0.5, 0.55] (expected [0.5, 0.6]);"
+                                                    " cut them with bci_brake.training.training_data")):
+        bb.train(synthetic_windowset, pipeline=config, progress=False)
+
+
 #: id → (make `drives` from the two good ones, fragment of the message).
 DRIVE_CASES = {
     "µV drive": (lambda d: [dataclasses.replace(d[0], eeg=d[0].eeg * 1e6), d[1]],
