@@ -27,6 +27,8 @@ from .validation import ValidationError, describe_missing, is_finite_number, sho
 
 #: Columns the dataset needs from a labels table.
 REQUIRED_COLUMNS = ("frame", "p_eeg", "i_eeg", "i_brake", "quality")
+#: Columns that name a frame's recording.
+RECORDING_COLUMNS = ("subject", "session", "run")
 
 
 class FrameLabelDataset(torch.utils.data.Dataset):
@@ -48,6 +50,9 @@ class FrameLabelDataset(torch.utils.data.Dataset):
     -----
     Each item is a dict of 0-d tensors:
 
+    - ``recording`` (int64): index into :attr:`recordings` of the frame's recording — frame numbers restart in
+      each recording of a :func:`~bci_brake.labeling.label_dataset` file, so ``(recording, frame)`` is what
+      joins an item to the simulator state;
     - ``frame`` (int64): the simulator frame number;
     - ``i_eeg``, ``i_brake`` (float32): 0/1 brake intention from EEG and from the pedal;
     - ``p_eeg`` (float32): EEG brake-intention probability, 0 where it could not be computed;
@@ -56,6 +61,12 @@ class FrameLabelDataset(torch.utils.data.Dataset):
 
     The default ``DataLoader`` collation stacks them into ``(batch,)`` tensors, the ``labels`` argument of
     :func:`human_brake_loss`.
+
+    Attributes
+    ----------
+    recordings : list of tuple of str
+        ``(subject, session, run)`` of each recording, in the table's order of first appearance (the columns a
+        table lacks read as ``""``; a table without any is one recording).
     """
 
     def __init__(self, labels, soft: bool = True):
@@ -87,12 +98,18 @@ class FrameLabelDataset(torch.utils.data.Dataset):
         self.p_eeg = torch.tensor(np.where(finite, p, 0.0), dtype=torch.float32)
         self.i_eeg = torch.tensor(np.where(missing, 0.0, i_eeg), dtype=torch.float32)
         self.i_brake = torch.tensor(i_brake, dtype=torch.float32)
+        keys = pd.DataFrame({c: df[c].astype(str) if c in df.columns else "" for c in RECORDING_COLUMNS},
+                            index=df.index)
+        codes, uniques = pd.factorize(pd.MultiIndex.from_frame(keys))
+        self.recordings = [tuple(u) for u in uniques]
+        self.recording = torch.tensor(codes.astype(np.int64))
 
     def __len__(self) -> int:
         return int(self.frame.shape[0])
 
     def __getitem__(self, i) -> dict[str, torch.Tensor]:
         return {
+            "recording": self.recording[i],
             "frame": self.frame[i],
             "i_eeg": self.i_eeg[i],
             "i_brake": self.i_brake[i],

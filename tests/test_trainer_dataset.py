@@ -40,8 +40,8 @@ def test_dataset_items_and_valid_mask():
     ds = FrameLabelDataset(df)
     assert len(ds) == len(df)
     item = ds[3]
-    assert set(item) == {"frame", "i_eeg", "i_brake", "p_eeg", "target_eeg", "valid_eeg"}
-    assert item["frame"].dtype == torch.int64 and item["valid_eeg"].dtype == torch.bool
+    assert set(item) == {"recording", "frame", "i_eeg", "i_brake", "p_eeg", "target_eeg", "valid_eeg"}
+    assert item["frame"].dtype == item["recording"].dtype == torch.int64 and item["valid_eeg"].dtype == torch.bool
     batch = _batch(ds)
     expect_valid = (df["quality"] == "ok").to_numpy() & np.isfinite(df["p_eeg"].to_numpy())
     np.testing.assert_array_equal(batch["valid_eeg"].numpy(), expect_valid)
@@ -51,6 +51,17 @@ def test_dataset_items_and_valid_mask():
     np.testing.assert_array_equal(batch["target_eeg"].numpy(), batch["p_eeg"].numpy())  # soft by default
     hard = _batch(FrameLabelDataset(df, soft=False))
     np.testing.assert_array_equal(hard["target_eeg"].numpy(), df["i_eeg"].to_numpy())
+
+
+def test_items_name_their_recording_since_frame_numbers_restart_in_each():
+    one = _labels()
+    two = pd.concat([one, one.assign(subject="02"), one.assign(subject="02", run="2")], ignore_index=True)
+    ds = FrameLabelDataset(two)
+    assert ds.recordings == [(str(one["subject"].iloc[0]), "", ""), ("02", "", ""), ("02", "", "2")]
+    np.testing.assert_array_equal(ds.recording.numpy(), np.repeat([0, 1, 2], len(one)))
+    assert (ds[len(one)]["recording"], ds[len(one)]["frame"]) == (1, ds[0]["frame"])
+    bare = FrameLabelDataset(one.drop(columns=["subject", "session", "run"], errors="ignore"))
+    assert bare.recordings == [("", "", "")] and (bare.recording == 0).all()
 
 
 def test_dataset_reads_parquet_and_csv(tmp_path):
