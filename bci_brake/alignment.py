@@ -487,8 +487,8 @@ def _pedal_pairs(t_sim, b_log, b_eeg, sfreq, coarse, n_eeg_samples, k: float = O
 
     Each press is searched within ±:data:`PRESS_SEARCH_S` of the `coarse` line. A zero-drift start (the pedal
     alone) is that good only near the middle of a long drifting recording (drift · length / 2 off at its ends),
-    and there presses land on the edge of the search range; up to `rounds` searches then follow, each around the
-    line fitted to the presses the last one kept, while that number grows.
+    and there presses land on the edge of the search range; the search is then repeated (`rounds` searches in all
+    at most), each around the line fitted to the presses the last one kept, while that number grows.
 
     Returns ``((s, e, sd), n_outliers)`` with the presses kept after robust trimming, or ``(None, n)`` when fewer
     than :data:`MIN_MATCHES` presses fit.

@@ -59,7 +59,7 @@ def _recording_rows(labels, recording) -> pd.DataFrame:
     key = {"subject": str(recording.subject), "session": str(recording.session or ""),
            "run": str(recording.run or "")}
     named = [c for c in key if c in labels.columns]
-    if not named:  # a table of one recording without its keys
+    if not named or labels.empty:  # a table of one recording without its keys, or of no frame
         return labels
     mine = np.logical_and.reduce([labels[c].astype(str).to_numpy() == key[c] for c in named])
     if not mine.any():

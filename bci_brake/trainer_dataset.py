@@ -165,7 +165,8 @@ def human_brake_loss(
         passes no gradient), so such batches train the brake head only.
     """
     for name, value in (("lambda_eeg", lambda_eeg), ("lambda_brake", lambda_brake)):
-        if not is_finite_number(value) or value < 0:
+        number = value.item() if isinstance(value, torch.Tensor) and value.ndim == 0 else value  # a scheduled weight
+        if not is_finite_number(number) or number < 0:
             raise ValidationError(f"{name}: expected a finite weight >= 0, got {shown(value)}")
     for name, logits in (("eeg_logits", eeg_logits), ("brake_logits", brake_logits)):
         if not isinstance(logits, torch.Tensor):
@@ -184,12 +185,11 @@ def human_brake_loss(
     valid = labels["valid_eeg"]
     i_brake = labels["i_brake"]
     # a mask of another shape would broadcast: the EEG term would count each valid frame many times
-    for name, value, ref in (("eeg_logits", eeg_logits, target), ("brake_logits", brake_logits, i_brake),
-                             ("labels valid_eeg", valid, eeg_logits)):
+    for name, value, ref, like in (("eeg_logits", eeg_logits, target, "the labels"),
+                                   ("brake_logits", brake_logits, i_brake, "the labels"),
+                                   ("labels valid_eeg", valid, eeg_logits, "eeg_logits")):
         if tuple(value.shape) != tuple(ref.shape):
-            raise ValidationError(
-                f"{name}: expected shape {tuple(ref.shape)} like the labels, got {tuple(value.shape)}"
-            )
+            raise ValidationError(f"{name}: expected shape {tuple(ref.shape)} like {like}, got {tuple(value.shape)}")
     valid = valid.to(torch.bool)
     # Invalid frames are replaced before the BCE, not multiplied by 0 after it: a NaN or inf logit there must
     # poison neither the sum nor the gradient.

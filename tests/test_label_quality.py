@@ -85,3 +85,4 @@ def test_a_file_of_several_recordings_is_read_for_the_one_asked_and_bad_argument
         label_quality(both.drop(columns="p_eeg"), rec)
     with pytest.raises(ValidationError, match="recording: expected a Recording"):
         label_quality(both, "sub-01.vhdr")
+    assert label_quality(both.iloc[:0], rec)["n_frames"] == 0  # no frame: nothing to measure, no error

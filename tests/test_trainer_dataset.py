@@ -139,8 +139,15 @@ def test_loss_refuses_mismatched_shapes():
     with pytest.raises(ValidationError, match="eeg_logits: expected shape"):
         human_brake_loss(torch.zeros(10, 1), torch.zeros(10), batch)
     # a mask of one frame broadcast over the batch and counted every valid frame ten times
-    with pytest.raises(ValidationError, match=r"labels valid_eeg: expected shape \(10,\) like the labels, got \(1,\)"):
+    with pytest.raises(ValidationError, match=r"labels valid_eeg: expected shape \(10,\) like eeg_logits, got \(1,\)"):
         human_brake_loss(torch.zeros(10), torch.zeros(10), {**batch, "valid_eeg": batch["valid_eeg"][:1]})
+
+
+def test_a_scheduled_tensor_weight_is_a_weight():
+    batch = _batch(FrameLabelDataset(_labels(10)))
+    z = torch.zeros(10)
+    torch.testing.assert_close(human_brake_loss(z, z, batch, lambda_eeg=torch.tensor(0.5)),
+                               human_brake_loss(z, z, batch, lambda_eeg=0.5))
 
 
 def test_soft_is_a_flag():

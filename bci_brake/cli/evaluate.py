@@ -131,5 +131,5 @@ def _reconstructed(ctx: typer.Context) -> str:
             if getattr(param, "is_flag", False):
                 words.append(param.opts[0] if value or not param.secondary_opts else param.secondary_opts[0])
             else:
-                words += [param.opts[0], f"{value:g}" if isinstance(value, float) else str(value)]
+                words += [param.opts[0], repr(value) if isinstance(value, float) else str(value)]  # all digits
     return shlex.join(words)

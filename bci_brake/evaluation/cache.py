@@ -7,10 +7,11 @@ rather than wrong:
 - the *data fingerprint* hashes the evaluated samples themselves (windows, and the continuous EEG for
   ``online``) with their labels, times, subjects, channels, rate and window spec — renamed or touched files
   still hit, changed data never does;
-- the *pipeline digest* hashes the validated pipeline configuration (a CNN's device resolved), the window spec,
-  the seed, the scheme settings (blocks, gap, folds, scoring step) and the versions of bci_brake and the
-  libraries the report names, so an upgrade recomputes the folds. The detection rule and the permutation count
-  only score a fold's outputs, so they are not in the key: changing them rescores the cached folds.
+- the *pipeline digest* hashes the validated pipeline configuration (a CNN's device resolved, except on a
+  remote cluster, whose workers resolve it), the window spec, the seed, the scheme settings (blocks, gap, folds,
+  scoring step) and the versions of bci_brake and the libraries the report names, so an upgrade recomputes the
+  folds. The detection rule and the permutation count only score a fold's outputs, so they are not in the key:
+  changing them rescores the cached folds.
 """
 
 from __future__ import annotations

@@ -251,12 +251,14 @@ def _run_folds(cut: _Cut, configs: dict, settings: dict, scheme: EvaluationSchem
     n_computed : int
         Folds run (not from the cache).
     """
-    from ..parallel import run_tasks
+    from ..parallel import parse_scheduler, run_tasks
     from ..pipelines.cnn import with_resolved_device
 
     # bci_brake's and the libraries' versions: the report names them as the ones that produced every fold
     libraries = _library_versions()
-    digests = {n: config_digest({"pipeline": with_resolved_device(c),
+    # a CNN's "auto" is the device of this machine's workers; a remote cluster's are known only there
+    here = parse_scheduler(scheduler)[0] != "tcp"
+    digests = {n: config_digest({"pipeline": with_resolved_device(c) if here else c,
                                  "spec": cut.datas[cut.key_of[n]].ws.spec.to_dict(), "seed": random_state,
                                  "settings": settings, "format": FOLD_FORMAT, "libraries": libraries})
                for n, c in configs.items()}

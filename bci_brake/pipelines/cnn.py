@@ -173,8 +173,8 @@ def with_device(config: dict, device: str | None) -> dict:
 
 def with_resolved_device(config: dict) -> dict:
     """`config` (a validated pipeline configuration) with a CNN's device named as the one it trains on here
-    (``"auto"`` becomes ``"cpu"`` or ``"cuda"``); other pipelines as they are. Evaluation keys its cached folds
-    on this, so folds computed on the CPU are not reused on a CUDA machine, nor the reverse."""
+    (``"auto"`` becomes ``"cpu"`` or ``"cuda"``); other pipelines as they are. Evaluation keys the folds it runs
+    on this machine on this, so folds computed on the CPU are not reused on a CUDA machine, nor the reverse."""
     from .config import CNN_STEPS
 
     if config["steps"][0]["name"] not in CNN_STEPS:

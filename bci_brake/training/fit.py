@@ -104,7 +104,7 @@ def _checked_drives(drives, ws) -> list:
     for i, d in enumerate(drives):
         if not isinstance(d, Drive):
             raise ValidationError(f"drives[{i}]: expected a Drive (Drive.from_recording), got {type(d).__name__}")
-        what = f"drives[{i}] (sub-{d.subject})"
+        what = f"drives[{i}] ({d.subject if str(d.subject).startswith('sub-') else f'sub-{d.subject}'})"
         if d.subject not in subjects:
             raise ValidationError(f"{what}: expected a drive of a training subject "
                                   f"({', '.join(sorted(subjects))}), got subject {shown(d.subject)}")

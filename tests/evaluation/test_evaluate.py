@@ -269,7 +269,7 @@ def test_cli_end_to_end_real_pipelines(sim_dataset, tmp_path, capsys):
     out = tmp_path / "cross"
     try:  # success returns or exits with status 0, as a console script may
         main(["evaluate", str(sim_dataset), "--pipelines", "riemann-xdawn-ts", "--scheme", "cross",
-              "--out", str(out), "--n-jobs", "2", "--permutations", "50"])
+              "--out", str(out), "--n-jobs", "2", "--permutations", "50", "--gap-s", "1.23456789"])
     except SystemExit as exc:
         assert exc.code in (0, None)
     printed = capsys.readouterr().out
@@ -282,7 +282,7 @@ def test_cli_end_to_end_real_pipelines(sim_dataset, tmp_path, capsys):
     assert html.count(PNG) >= 3 and SIMULATED_BANNER in html
     # run through main([...]), not typed: the command is rebuilt from every option not at its default (cross is)
     command = (f"bci-brake evaluate {sim_dataset} --pipelines riemann-xdawn-ts --out {out} --n-jobs 2 "
-               "--permutations 50")
+               "--gap-s 1.23456789 --permutations 50")  # every digit: the gap is part of the folds' key
     assert json.loads((out / "summary.json").read_text())["command"] == command and command in html
 
 

@@ -302,7 +302,7 @@ DRIVE_CASES = {
     "µV drive": (lambda d: [dataclasses.replace(d[0], eeg=d[0].eeg * 1e6), d[1]],
                  "drives[0] (sub-01): expected volts"),
     "drive of a subject not trained on": (lambda d: [d[0], dataclasses.replace(d[1], subject="sub-02")],
-                                          "drives[1] (sub-sub-02): expected a drive of a training subject (01, 02), "
+                                          "drives[1] (sub-02): expected a drive of a training subject (01, 02), "
                                           "got subject 'sub-02'"),
     "drive at another rate": (lambda d: [dataclasses.replace(d[0], sfreq=100.0), d[1]],
                               "drives[0] (sub-01) sfreq: expected 200 Hz, got 100 Hz"),
