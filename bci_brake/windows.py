@@ -347,10 +347,10 @@ def extract_windows(
     spec = _checked_spec(spec)
     listed = isinstance(recordings, Iterable) and not isinstance(recordings, str | bytes)
     recs = [recordings] if isinstance(recordings, Recording) else list(recordings) if listed else None
-    if recs is not None and not recs:
-        raise ValidationError("recordings: expected at least one, got none")
     if recs is None:
         raise ValidationError(f"recordings: expected a Recording or a list of them, got {type(recordings).__name__}")
+    if not recs:
+        raise ValidationError("recordings: expected at least one, got none")
     for i, r in enumerate(recs):
         if not isinstance(r, Recording):
             raise ValidationError(f"recordings[{i}]: expected a Recording, got {type(r).__name__}")
