@@ -9,6 +9,7 @@ adds HEO/VEO; :func:`canonical_name` maps those spellings onto the layout.
 from __future__ import annotations
 
 from collections.abc import Sequence
+from functools import cache
 
 import numpy as np
 
@@ -53,8 +54,9 @@ _CANONICAL = {name.lower(): name for name in (*EEG_60, *MASTOIDS, *AUX_TYPES)}
 def canonical_name(name: str) -> str:
     """Map a recorded channel name to its canonical spelling.
 
-    Case-insensitive for the layout, mastoids and aux channels (``"FPZ"`` → ``"Fpz"``, ``"emg"`` → ``"EMG"``),
-    maps Neuroscan ``HEO``/``VEO`` and other EOG spellings to ``hEOG``/``vEOG``, and the old 10-20 names
+    Case-insensitive for the layout, mastoids and aux channels (``"FPZ"`` → ``"Fpz"``, ``"emg"`` → ``"EMG"``) and
+    for the other electrodes of the standard 10-05 montage (``"IZ"`` → ``"Iz"``, as the readers name them), maps
+    Neuroscan ``HEO``/``VEO`` and other EOG spellings to ``hEOG``/``vEOG``, and the old 10-20 names
     T3/T4/T5/T6 to T7/T8/P7/P8. Strips an ``"EEG "`` prefix as EDF exports write it. Unknown names are returned
     stripped but otherwise unchanged.
     """
@@ -69,7 +71,14 @@ def canonical_name(name: str) -> str:
         return _OLD_NAMES[key]
     if key in _EOG_ALIASES:
         return _EOG_ALIASES[key]
-    return stripped
+    return position_names().get(key, stripped)
+
+
+@cache
+def position_names() -> dict[str, str]:
+    """Lower-case name → spelling of the electrodes of the standard 10-05 montage (MNE is imported the first
+    time a name outside the layout is looked up)."""
+    return {n.lower(): n for n in standard_montage().ch_names}
 
 
 def is_dropped(name: str) -> bool:

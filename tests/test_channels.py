@@ -33,6 +33,9 @@ from bci_brake.validation import ChannelError
         ("t6", "P8"),
         ("m1", "M1"),
         ("Status ", "Status"),  # unknown names are only stripped
+        ("IZ", "Iz"),  # 10-05 electrodes outside the layout, as the readers spell them
+        ("p9", "P9"),
+        ("EEG afp3h", "AFp3h"),
     ],
 )
 def test_canonical_name(recorded, canonical):
@@ -65,6 +68,10 @@ def test_pick_indices_names_missing_channel():
     available = [n for n in EEG_60 if n != "CPz"]
     with pytest.raises(ChannelError, match="expected 60 channels, got 59: missing CPz"):
         pick_indices(available, EEG_60)
+
+
+def test_names_outside_the_layout_are_picked_in_any_case():
+    assert pick_indices(["Cz", "Iz", "P9"], ["p9", "IZ"]).tolist() == [2, 1]
 
 
 def test_pick_indices_rejects_duplicates_after_canonicalisation():

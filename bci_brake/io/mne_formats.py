@@ -32,13 +32,12 @@ marker. :func:`complete_events` derives ``brake_onset`` from the ``brake`` pedal
 from __future__ import annotations
 
 import re
-from functools import cache
 from pathlib import Path
 
 import numpy as np
 import pandas as pd
 
-from ..channels import AUX_TYPES, MASTOIDS, canonical_name, is_dropped, is_eog, standard_montage
+from ..channels import AUX_TYPES, MASTOIDS, canonical_name, is_dropped, is_eog, position_names, standard_montage
 from ..recording import TRIAL_TYPES, Recording
 from ..validation import ChannelError, DataFormatError, check_unique, describe_exception
 
@@ -220,18 +219,6 @@ def recording_from_raw(raw, events: pd.DataFrame, source: str, **fields) -> Reco
     return Recording(raw=raw, events=events, source=source, meta=meta, **fields)
 
 
-@cache
-def _position_names() -> dict[str, str]:
-    """Lower-case name → spelling of the electrodes of the standard 10-05 montage."""
-    return {n.lower(): n for n in standard_montage().ch_names}
-
-
-def _canonical(name: str) -> str:
-    # the layout's spellings are the montage's, so the montage lookup only affects extra cap electrodes
-    canon = canonical_name(name)
-    return _position_names().get(canon.lower(), canon)
-
-
 def _channel_type(name: str, current: str) -> str:
     if name in AUX_TYPES:
         return AUX_TYPES[name]
@@ -243,7 +230,7 @@ def _channel_type(name: str, current: str) -> str:
         return "eog"
     if "emg" in name.lower():
         return "emg"
-    return "eeg" if name.lower() in _position_names() else "misc"
+    return "eeg" if name.lower() in position_names() else "misc"
 
 
 def _repeated_labels(names: list[str]) -> list[str]:
@@ -251,8 +238,8 @@ def _repeated_labels(names: list[str]) -> list[str]:
     ``Fp1-1``, ..., which would then be typed misc and leave the EEG. Other repeats (two ``AUX1``) stay misc."""
     stems = {m.group(1) for n in names if (m := re.fullmatch(r"(.+)-0", n))}
     repeated = [s for s in stems if f"{s}-1" in names and s not in names]
-    return sorted(s for s in repeated if (c := _canonical(s)) in AUX_TYPES or c in MASTOIDS
-                  or c.lower() in _position_names())
+    return sorted(s for s in repeated if (c := canonical_name(s)) in AUX_TYPES or c in MASTOIDS
+                  or c.lower() in position_names())
 
 
 def standardize_raw(raw, source: str = "recording"):
@@ -271,7 +258,7 @@ def standardize_raw(raw, source: str = "recording"):
     drop = [n for n in raw.ch_names if is_dropped(canonical_name(n))]
     if drop:
         raw.drop_channels(drop)
-    names = [_canonical(n) for n in raw.ch_names]
+    names = [canonical_name(n) for n in raw.ch_names]
     check_unique(names, what=f"{source} channels")
     raw.rename_channels({old: new for old, new in zip(raw.ch_names, names) if old != new})
     old_types = dict(zip(raw.ch_names, raw.get_channel_types()))
