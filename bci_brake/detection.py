@@ -113,7 +113,7 @@ class DetectionRule:
         :class:`RunningMean` over ``evidence_s`` (one step when 0) or a :class:`Cusum` with ``cusum_ref``."""
         if self.cusum_ref > 0:
             return Cusum(self.cusum_ref)
-        return RunningMean(int(round(self.evidence_s / step_s)) if step_s > 0 else 1)
+        return RunningMean(evidence_steps(self.evidence_s, step_s))
 
     def check_step(self, step_s: float, fitted_step_s: float, name: str = "step", sfreq: float | None = None) -> None:
         """Refuse scores every `step_s` seconds for a CUSUM fitted on scores every `fitted_step_s`: its sum adds
@@ -155,6 +155,16 @@ class DetectionRule:
             running mean average what exists, a CUSUM starts from 0.
         """
         return self.accumulator(step_s).scores(np.asarray(p, dtype=float))
+
+
+def evidence_steps(evidence_s: float, step_s: float) -> int:
+    """Scores a running mean over `evidence_s` seconds averages at scores every `step_s` (at least 1), halves
+    rounded up. A step measured from float instants (the median of ``ends / sfreq``) is off by ulps from the
+    nominal one, so both must give the same count: ``round`` of 2.4999999999999996 and of 2.5000000000001 did
+    not, and a threshold fitted over 3 scores was deployed over 2."""
+    if not step_s > 0:
+        return 1
+    return max(1, int(np.floor(evidence_s / step_s + 0.5 + 1e-9)))
 
 
 class RunningMean:

@@ -268,3 +268,21 @@ def test_a_running_mean_live_equals_it_offline_to_the_last_bit():
     for n in (1, 2, 20):
         live = RunningMean(n)
         np.testing.assert_array_equal([live.update(x) for x in p], RunningMean(n).scores(p))
+
+
+def test_a_running_mean_spans_the_same_scores_at_a_step_measured_from_float_instants():
+    """The median step of ``ends / sfreq`` is off by ulps from ``step / sfreq``: at a half-integer ratio ``round``
+    gave 3 scores on one and 2 on the other, so a threshold fitted and evaluated over 3 was deployed over 2."""
+    from bci_brake.detection import evidence_steps, median_step_s
+
+    measured = median_step_s(np.arange(199, 30000, 10) / 200.0, 0.05)
+    assert measured != 0.05
+    for evidence_s, n in ((0.125, 3), (0.075, 2), (0.15, 3), (0.3, 6), (0.01, 1), (0.0, 1)):
+        rule = DetectionRule(evidence_s=evidence_s)
+        assert rule.accumulator(0.05).n == rule.accumulator(measured).n == evidence_steps(evidence_s, 0.05) == n
+    ends = np.arange(199, 30000, 10)
+    p = np.random.default_rng(3).random(ends.size) ** 4
+    rule = DetectionRule(evidence_s=0.125)
+    live = rule.accumulator(10 / 200.0)
+    stepwise = np.array([live.update(x) for x in p])
+    np.testing.assert_allclose(rule.accumulator(measured).scores(p), stepwise, rtol=0, atol=1e-12)
