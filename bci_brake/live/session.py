@@ -490,8 +490,9 @@ class LiveSession:
     def _ingest(self, data: np.ndarray, stamps: np.ndarray, arrival: float) -> None:
         """Place samples (n, stream channels) on the sample grid by their stamps; lost samples become NaN.
 
-        A pull that holds a dropout or a restart is placed run by run, and the windows that end before each
-        jump are scored first: they are whole, and the jump would otherwise end them unscored.
+        A pull that holds a dropout, a restart or NaN/Inf samples is placed run by run, and the windows that end
+        before each are scored first: they are whole, and the jump or the bad sample would otherwise end them
+        unscored.
         """
         x = data[:, self._picks] * self._scale
         if self._has_brake:
@@ -504,7 +505,10 @@ class LiveSession:
             late = np.diff(np.r_[self._last_stamp, stamps]) * self._rate - 1  # samples beyond the next one
         tolerance = self.stamp_jitter_s * self._rate
         jumps = np.flatnonzero(np.abs(late) > tolerance)
-        for run in np.split(np.arange(late.size), jumps[jumps > 0]):
+        bad = np.flatnonzero(~np.isfinite(x[:, : self._n_model]).all(axis=1))
+        bad_starts = bad[np.r_[True, np.diff(bad) > 1]] if bad.size else bad  # each stretch of bad samples
+        cuts = np.union1d(jumps[jumps > 0], bad_starts[bad_starts > 0])
+        for run in np.split(np.arange(late.size), cuts):
             if run[0] > 0:
                 self._score_due()
             self._place(x[run], stamps[run], late[run], tolerance, arrival)

@@ -306,6 +306,9 @@ def test_a_nan_sample_from_the_sender_is_skipped_like_a_lost_one(live_setup):
     ends = session.scores()["sample"].to_numpy()
     assert summary["n_nonfinite_samples"] == 1 and ends.max() == 2999
     assert not np.any((ends - model.n_times + 1 <= 1000) & (ends >= 1000))
+    # the windows that end before it are whole: scored, however the pull that brought the NaN was cut
+    before = np.arange(model.n_times - 1, 1000, session.step_n)
+    assert np.isin(before, ends).all(), sorted(set(before) - set(ends))
     np.testing.assert_allclose(session.scores()["p_brake"], _offline(rec, model, ends), rtol=0, atol=1e-9)
 
 
