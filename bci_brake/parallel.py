@@ -184,7 +184,9 @@ def _run_dask(fn, tasks, kind, value, threads, connect_timeout_s, shared, done) 
             raise SchedulerError(f"scheduler {value}: could not connect ({exc})") from None
         try:
             n = len(tasks)
-            ref = None if shared is None else client.scatter(shared, broadcast=True, hash=False)
+            # in a list: a dict scattered alone is keyed by its own keys cluster-wide, so two runs at once that
+            # share a key (every evaluation's default window spec) would read each other's data
+            ref = None if shared is None else client.scatter([shared], broadcast=True, hash=False)[0]
             futures = client.map(_indexed_call, [fn] * n, range(n), tasks, [threads] * n, [ref] * n, pure=False)
             try:
                 for fut in distributed.as_completed(futures, loop=client.loop):

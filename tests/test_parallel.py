@@ -6,6 +6,7 @@ import math
 import operator
 import os
 import socket
+import time
 
 import numpy as np
 import pytest
@@ -70,6 +71,11 @@ def test_local_n_scheduler():
     assert seen == dict(enumerate(EXPECTED))
 
 
+def _first_value_after(delay_s: float, shared: dict) -> float:
+    time.sleep(delay_s)
+    return float(shared["spec"][0])
+
+
 @pytest.mark.integration
 def test_tcp_scheduler_of_a_local_cluster():
     distributed = pytest.importorskip("distributed")
@@ -83,6 +89,19 @@ def test_tcp_scheduler_of_a_local_cluster():
             run_tasks(math.sqrt, [1.0, -1.0], scheduler=address, progress=False)
         # the cluster stays usable after a failed call (the client cancelled and closed cleanly)
         assert run_tasks(math.factorial, [5], scheduler=address, progress=False) == [120]
+        # two runs at once whose shared data have the same keys each read their own (scattered dicts were keyed
+        # by their keys cluster-wide: the second run read the first one's)
+        import threading
+
+        first = {}
+        slow = threading.Thread(target=lambda: first.setdefault("out", run_tasks(
+            _first_value_after, [0.5] * 4, scheduler=address, shared={"spec": np.full(10, 1.0)}, progress=False)))
+        slow.start()
+        time.sleep(0.3)
+        second = run_tasks(_first_value_after, [0.0] * 4, scheduler=address, shared={"spec": np.full(10, 2.0)},
+                           progress=False)
+        slow.join(60)
+        assert first["out"] == [1.0] * 4 and second == [2.0] * 4
 
 
 @pytest.mark.integration
