@@ -81,7 +81,12 @@ class ModelRegistry:
             return reg
         names = sorted(p.name for p in reg.root.iterdir() if p.is_dir() and NAME_PATTERN.match(p.name))
         for name in names:
-            for version in registry_versions(reg.root, name):
+            try:
+                versions = registry_versions(reg.root, name)
+            except OSError as exc:  # an unreadable model folder refuses that model only
+                reg._refuse(name, exc)
+                continue
+            for version in versions:
                 try:
                     bundle = load_model(reg.root / name / str(version), (name, version))
                     if bundle.needs_reference:

@@ -177,6 +177,8 @@ def read_card(path, identity: tuple[str, int] | None = None) -> ModelCard:
         d = json.loads(card_path.read_text(encoding="utf-8"))
     except (UnicodeDecodeError, json.JSONDecodeError) as exc:
         raise ModelError(f"{card_path}: expected valid JSON, got {exc}") from None
+    except OSError as exc:  # unreadable (permissions, I/O): this bundle is refused, a listing goes on
+        raise ModelError(f"{card_path}: expected a readable model card, got {exc.strerror or exc}") from None
     try:
         card = ModelCard.from_dict(d, name=str(card_path))
     except ModelError as exc:
@@ -399,7 +401,13 @@ def list_models(registry, on_error=None) -> list[dict]:
     if not registry.is_dir():
         return out
     for folder in sorted(p for p in registry.iterdir() if p.is_dir() and NAME_PATTERN.match(p.name)):
-        for version in registry_versions(registry, folder.name):
+        try:
+            versions = registry_versions(registry, folder.name)
+        except OSError as exc:  # an unreadable model folder: skipped as a corrupt version is
+            if on_error is not None:
+                on_error(f"{folder}: expected a readable model folder, got {exc.strerror or exc}")
+            continue
+        for version in versions:
             path = folder / str(version)
             try:
                 out.append(read_card(path, (folder.name, version)).summary(path))

@@ -341,6 +341,38 @@ def test_a_listing_skips_a_version_whose_window_is_not_finite(bundles, tmp_path)
         bb.load_model(bad)
 
 
+def test_an_unreadable_model_folder_or_card_refuses_that_model_only(bundles, tmp_path, monkeypatch):
+    """As root, chmod does not stop reads, so the denial is made where the folder and the card are read."""
+    from pathlib import Path
+
+    from api.registry import ModelRegistry
+
+    reg = tmp_path / "registry"
+    save_to_registry(bundles["lda-haufe"], reg, "haufe")
+    save_to_registry(bundles["lda-haufe"], reg, "locked")
+    save_to_registry(bundles["lda-haufe"], reg, "sealed")
+    iterdir, read_text = Path.iterdir, Path.read_text
+
+    def denied_iterdir(self):
+        if self.name == "locked":
+            raise PermissionError(13, "Permission denied", str(self))
+        return iterdir(self)
+
+    def denied_read_text(self, *args, **kwargs):
+        if self.parent.parent.name == "sealed":
+            raise PermissionError(13, "Permission denied", str(self))
+        return read_text(self, *args, **kwargs)
+
+    monkeypatch.setattr(Path, "iterdir", denied_iterdir)
+    monkeypatch.setattr(Path, "read_text", denied_read_text)
+    errors = []
+    assert [m["model"] for m in list_models(reg, on_error=errors.append)] == ["haufe@1"]
+    assert errors[0].endswith("locked: expected a readable model folder, got Permission denied")
+    assert errors[1].endswith("card.json: expected a readable model card, got Permission denied")
+    served = ModelRegistry.load(reg)
+    assert served.loaded == ["haufe@1"] and [r.model for r in served.refused] == ["locked", "sealed@1"]
+
+
 @pytest.mark.parametrize("bad", ["", "../up", "a/b", ".hidden", "-dash", "x" * 65, "sp ace", "a@1", 3, "demo\n"])
 def test_model_names_are_validated(bad):
     with pytest.raises(ValidationError, match="model name: expected letters, digits"):
