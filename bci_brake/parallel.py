@@ -28,7 +28,7 @@ from collections.abc import Callable, Iterable
 from pathlib import Path
 from typing import Any
 
-from .validation import BciBrakeError, ValidationError
+from .validation import BciBrakeError, ValidationError, check_count
 
 _LOCAL = re.compile(r"^local:(\d+)$")
 _TCP = re.compile(r"^tcp://[^:/\s]+:\d+$")
@@ -113,8 +113,8 @@ def run_tasks(
     tasks = list(tasks)
     if not tasks:
         return []
-    if n_jobs is not None and int(n_jobs) < 1:
-        raise ValidationError(f"n_jobs: expected a positive integer, got {n_jobs!r}")
+    if n_jobs is not None:
+        n_jobs = check_count(n_jobs, "n_jobs")
     results: list = [None] * len(tasks)
     bar = _bar(len(tasks), desc, progress)
 
