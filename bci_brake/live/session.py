@@ -111,8 +111,9 @@ class _Scorer:
         self.needs_reference = self.bundle is not None and self.bundle.needs_reference
         #: True when the bundle adapts to the driver from the calibration span (ModelBundle.calibrate): a
         #: re-centred model (also one of one training subject, which scores without it) or a score calibration.
-        self.calibrates = self.bundle is not None and (self.bundle.recentres
-                                                       or self.bundle.score_calibration is not None)
+        #: The bundle's new-driver score calibration (None without one, and for a URL model).
+        self.score_calibration = self.bundle.score_calibration if self.bundle is not None else None
+        self.calibrates = self.bundle is not None and (self.bundle.recentres or self.score_calibration is not None)
         self.volts = StreamVoltsCheck("EEG stream")
 
     def score(self, X: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -254,7 +255,7 @@ class LiveSession:
         if self.calibrating and self.calib_n < sc.n_times:
             raise ValidationError(f"calibration_s: expected at least {sc.n_times / self.sfreq:g} s for the model "
                                   f"{sc.key}, which calibrates to the driver's own EEG, got {calibration_s:g}")
-        cal = sc.bundle.score_calibration if sc.bundle is not None else None
+        cal = sc.score_calibration
         if self.calibrating and cal is not None:  # its score statistics need more: refused now, not after the span
             from ..driver_calibration import check_calibration_seconds
 
@@ -505,18 +506,19 @@ class LiveSession:
             late = np.diff(np.r_[self._last_stamp, stamps]) * self._rate - 1  # samples beyond the next one
         tolerance = self.stamp_jitter_s * self._rate
         jumps = np.flatnonzero(np.abs(late) > tolerance)
-        bad = np.flatnonzero(~np.isfinite(x[:, : self._n_model]).all(axis=1))
-        bad_starts = bad[np.r_[True, np.diff(bad) > 1]] if bad.size else bad  # each stretch of bad samples
+        bad = ~np.isfinite(x[:, : self._n_model]).all(axis=1)  # NaN/Inf from the sender, in any model row
+        at = np.flatnonzero(bad)
+        bad_starts = at[np.r_[True, np.diff(at) > 1]] if at.size else at  # each stretch of bad samples
         cuts = np.union1d(jumps[jumps > 0], bad_starts[bad_starts > 0])
         for run in np.split(np.arange(late.size), cuts):
             if run[0] > 0:
                 self._score_due()
-            self._place(x[run], stamps[run], late[run], tolerance, arrival)
+            self._place(x[run], stamps[run], late[run], bad[run], tolerance, arrival)
 
-    def _place(self, x: np.ndarray, stamps: np.ndarray, late: np.ndarray, tolerance: float,
+    def _place(self, x: np.ndarray, stamps: np.ndarray, late: np.ndarray, bad: np.ndarray, tolerance: float,
                arrival: float) -> None:
         """Write samples `x` (n, picks) whose stamps only jump before the first one (`late`: samples beyond
-        the next one, per sample) into the ring buffer."""
+        the next one, per sample; `bad`: samples holding NaN/Inf) into the ring buffer."""
         steps = np.where(late > tolerance, 1 + np.rint(late), 1.0)
         back = late < -tolerance
         if back.any():  # stamps that go back: the sender restarted its clock; start a new run of samples
@@ -537,7 +539,6 @@ class LiveSession:
             self._buf[:, pos + self.cap] = np.nan
             self._valid_from = max(self._valid_from, int(target[np.flatnonzero(steps > 1)[-1]]))
             self.alarms.interrupt()
-        bad = ~np.isfinite(x[:, : self._n_model]).all(axis=1)
         if bad.any():  # NaN/Inf from the sender: a lost sample in every row, so no window or calibration holds it
             self.counts["nonfinite_samples"] += int(bad.sum())
             x = x.copy()
@@ -640,7 +641,7 @@ class LiveSession:
         n = self.scorer.n_times
         first, stop = self._calibration_run()
         need = n + step_samples(CALIBRATION_STEP_S, self.sfreq)  # a re-centring reference; score statistics more
-        cal = self.scorer.bundle.score_calibration if self.scorer.bundle is not None else None
+        cal = self.scorer.score_calibration
         if cal is not None:
             need = max(need, int(np.ceil(min_calibration_s(n, self.sfreq, cal.step_s) * self.sfreq - 1e-6)))
         if stop - first < need:

@@ -472,10 +472,11 @@ def test_a_gap_that_outruns_the_calibration_span_is_one_clear_error():
     session._buf, session._stamp, session._arrival = np.full((2, 2000), np.nan), np.zeros(1000), np.zeros(1000)
     session.counts = {"restarts": 0, "lost_samples": 0, "gaps": 0}
     session.alarms = types.SimpleNamespace(interrupt=lambda: None)
-    session.scorer = types.SimpleNamespace(n_times=200, key="m", needs_reference=True, bundle=None)
+    session.scorer = types.SimpleNamespace(n_times=200, key="m", needs_reference=True, bundle=None,
+                                           score_calibration=None)
     for n, jump in ((500, 0), (900, 1500)):  # 2.5 s of the span, then a 7.5 s dropout: the span left the buffer
         late = np.r_[jump, np.zeros(n - 1)]
-        session._place(np.ones((n, 2)), np.arange(n, dtype=float), late, 0.5, 0.0)
+        session._place(np.ones((n, 2)), np.arange(n, dtype=float), late, np.zeros(n, bool), 0.5, 0.0)
     assert session._calibration_run()[1] - session._calibration_run()[0] == 0
     with pytest.raises(ModelError, match=r"m: expected calibration EEG from the first 3 s, got at most 0.0 s"):
         session._calibrate()
