@@ -601,6 +601,7 @@ def label_dataset(
     out = Path(out)
     label_format(out)
     check_positive(tolerance_ms, "tolerance_ms")  # here, before the workers: each would refuse it alone
+    batch_size = check_count(batch_size, "batch_size")
     if out.is_dir():
         raise ValidationError(f"out: expected a labels file to write, got the directory {out}")
     recordings = list(recordings)
@@ -635,8 +636,8 @@ def label_dataset(
 
     # workers load the models by path or URL; the identities make sure they score with what the digests name
     identities = tuple(None if sc is None else _identity_digest(sc) for sc in (scorer, fused))
-    tasks = [(recordings[i], shipped(model, scorer), api_key, check_count(batch_size, "batch_size"),
-              float(tolerance_ms), in_process and progress, calibration_s, shipped(fused_model, fused), identities)
+    tasks = [(recordings[i], shipped(model, scorer), api_key, batch_size, float(tolerance_ms),
+              in_process and progress, calibration_s, shipped(fused_model, fused), identities)
              for i in todo]  # fmt: skip
 
     def checkpoint(j: int, labels: pd.DataFrame) -> None:

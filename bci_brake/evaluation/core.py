@@ -166,9 +166,9 @@ def evaluate(
     settings = {**scheme.fold_settings(spec), "calibration_s": CALIBRATION_S, "calibration_step_s": CALIBRATION_STEP_S}
     cache = FoldCache(out / ".cache", _fingerprint(cut.datas, recs, spec, scheme)) if out is not None else None
     outputs, n_computed = _run_folds(cut, configs, settings, scheme, cache, scheduler, n_jobs, progress,
-                                     int(random_state))
-    results, details = _score(cut, outputs, recs, spec, scheme, card_rules, int(random_state))
-    summary = _summary(cut, results, details, configs, settings, scheme, spec, int(random_state))
+                                     random_state)
+    results, details = _score(cut, outputs, recs, spec, scheme, card_rules, random_state)
+    summary = _summary(cut, results, details, configs, settings, scheme, spec, random_state)
     if card_rules:
         summary["settings"]["card_detection_rules"] = {n: r.to_dict() for n, r in card_rules.items()}
 

@@ -464,7 +464,7 @@ def train(ws, pipeline="riemann-xdawn-ts", random_state: int = 0, threshold=None
         },
         recentering={"method": config["recentering"], "scoring_needs": scoring_needs(needs_reference)},
         calibration=config["calibration"],
-        training={"random_state": int(random_state), "duration_s": round(time.perf_counter() - t0, 3)},
+        training={"random_state": random_state, "duration_s": round(time.perf_counter() - t0, 3)},
         libraries=library_versions(),
         simulated=bool(ws.simulated),
         files={},
