@@ -18,7 +18,7 @@ import pandas as pd
 from ..recording import Recording
 from ..validation import DataFormatError, describe_exception
 from .frames import read_frames
-from .mne_formats import annotation_events, check_complete, events_frame, recording_from_raw
+from .mne_formats import annotation_events, check_complete, events_frame, recording_from_raw, trial_type_of
 
 #: Extensions of BIDS EEG data files (BrainVision ``.vmrk``/``.eeg`` and EEGLAB ``.fdt`` are companions).
 BIDS_EEG_EXTENSIONS = (".vhdr", ".edf", ".bdf", ".set", ".fif")
@@ -190,7 +190,9 @@ def _read_events_tsv(bids_path) -> pd.DataFrame | None:
     df = df.assign(onset=onset.astype(float))
     duration = df["duration"].fillna(0.0) if "duration" in df.columns else np.zeros(len(df))
     extra = {c: df[c].to_numpy() for c in df.columns if c not in ("onset", "duration", "trial_type")}
-    return events_frame(df["onset"], duration, df["trial_type"].astype(str), **extra)
+    # mne-bids copies a converted BrainVision file's marker types (Comment/lead_brake): named as that file reads
+    trial_type = [trial_type_of(t) for t in df["trial_type"].astype(str)]
+    return events_frame(df["onset"], duration, trial_type, **extra)
 
 
 def _read_frames_for(bids_path) -> pd.DataFrame | None:

@@ -24,8 +24,9 @@ Events
 ------
 Annotations become events with ``onset`` in seconds from the first sample. A description that is a known
 trial type, possibly behind a marker-type prefix (BrainVision writes ``Comment/lead_brake``), becomes that
-trial type; other descriptions are kept as they are, except BrainVision's ``New Segment/`` file-structure
-marker. :func:`complete_events` derives ``brake_onset`` from the ``brake`` pedal and ``emg_onset`` from
+trial type (so does a BIDS ``events.tsv`` ``trial_type``: mne-bids copies the descriptions of a converted file);
+other descriptions are kept as they are, except BrainVision's ``New Segment/`` file-structure marker.
+:func:`complete_events` derives ``brake_onset`` from the ``brake`` pedal and ``emg_onset`` from
 ``EMG`` when the markers lack them.
 """
 
@@ -274,7 +275,8 @@ def standardize_raw(raw, source: str = "recording"):
     return raw
 
 
-def _trial_type(description: str) -> str:
+def trial_type_of(description: str) -> str:
+    """The trial type a marker description names (``Comment/lead_brake`` → ``lead_brake``), else the description."""
     if description in TRIAL_TYPES:
         return description
     tail = description.rsplit("/", 1)[-1]
@@ -289,7 +291,7 @@ def annotation_events(raw) -> pd.DataFrame:
         # annotation onsets count from meas_date (or from sample 0 without one): both include first_time
         ann.onset[keep] - raw.first_time,
         ann.duration[keep],
-        [_trial_type(d) for d in ann.description[keep]],
+        [trial_type_of(d) for d in ann.description[keep]],
     )
 
 

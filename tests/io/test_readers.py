@@ -356,6 +356,18 @@ def test_events_tsv_onset_must_be_a_number(bids_root, tmp_path, onset, shown):
         bb.read_recording(events.with_name("sub-01_task-drive_eeg.vhdr"))
 
 
+def test_events_tsv_trial_types_behind_a_marker_type_are_read_like_the_source_file(bids_root, tmp_path):
+    # mne-bids copies a converted BrainVision file's descriptions (Comment/lead_brake) into trial_type
+    root = tmp_path / "ds"
+    shutil.copytree(bids_root, root)
+    events = root / "sub-01" / "eeg" / "sub-01_task-drive_events.tsv"
+    df = pd.read_csv(events, sep="\t")
+    df["trial_type"] = "Comment/" + df["trial_type"]
+    df.to_csv(events, sep="\t", index=False)
+    rec = bb.read_recording(events.with_name("sub-01_task-drive_eeg.vhdr"))
+    np.testing.assert_allclose(rec.events_of("lead_brake"), LEAD_BRAKE_S, atol=1 / SFREQ)
+    assert "Comment/foo bar" in set(rec.events["trial_type"])  # no trial type: kept as it is
+
 def test_simulated_flag_needs_generator_name(tmp_path):
     (tmp_path / "dataset_description.json").write_text('{"Name": "x", "GeneratedBy": [{"Name": "other"}]}')
     assert not is_simulated(tmp_path)
