@@ -185,7 +185,7 @@ def emg_onsets(
     Parameters
     ----------
     emg : ndarray, shape (n_times,)
-        EMG in volts.
+        EMG in volts; NaN/Inf samples (gaps) hold no onset and do not count in the baseline.
     sfreq : float
         Sampling rate in Hz; the band's upper edge is clipped below Nyquist.
 
@@ -195,13 +195,22 @@ def emg_onsets(
         Onset times in seconds from the first sample.
     """
     emg = np.asarray(emg, dtype=float)
+    finite = np.isfinite(emg)
+    if not finite.any():
+        return np.empty(0)
+    if not finite.all():
+        # one NaN would run through the recursive filter to the end and leave no baseline (no onset at all): the
+        # gaps are filled with the median, no step to ring on, and no onset is looked for inside them
+        emg = np.where(finite, emg, np.median(emg[finite]))
     hi = min(band_hz[1], 0.45 * sfreq)
     sos = signal.butter(4, [band_hz[0], hi], btype="bandpass", fs=sfreq, output="sos")
     env = np.abs(signal.sosfilt(sos, emg))
     n_smooth = max(1, int(round(smooth_s * sfreq)))
     env = np.convolve(env, np.ones(n_smooth) / n_smooth, mode="same")
-    med = np.median(env)
-    mad = np.median(np.abs(env - med)) or np.finfo(float).tiny
+    if not finite.all():
+        env[~finite] = np.nan  # undecided: the hysteresis keeps the state from before the gap
+    med = np.median(env[finite])
+    mad = np.median(np.abs(env[finite] - med)) or np.finfo(float).tiny
     on = med + k_mad * mad
     pressed = _hysteresis(env, on, med + 0.5 * k_mad * mad)
     return _debounced_onsets(pressed, sfreq, min_gap_s)

@@ -52,6 +52,21 @@ def test_emg_onsets_find_bursts():
     np.testing.assert_allclose(found, bursts, atol=0.03)
 
 
+def test_emg_onsets_around_gaps_of_missing_samples():
+    rng = np.random.default_rng(0)
+    sf = 200.0
+    emg = rng.normal(size=int(60 * sf)) * 2e-6
+    bursts = [10.0, 25.5, 41.0]
+    for b in bursts:
+        i = int(b * sf)
+        emg[i : i + 60] += rng.normal(size=60) * 60e-6
+    clean = emg_onsets(emg, sf)
+    emg[:20] = np.nan  # a dropout at the start, one inside normal driving, an Inf at the end
+    emg[int(30 * sf) : int(31 * sf)] = np.nan
+    emg[-5:] = np.inf
+    np.testing.assert_array_equal(emg_onsets(emg, sf), clean)  # one NaN used to leave no onset at all
+    assert emg_onsets(np.full(100, np.nan), sf).size == 0
+
 def test_trials_apply_haufe_reaction_time_window():
     ev = _events([
         (10.0, 0, "lead_brake"), (10.6, 0, "brake_onset"),   # target
