@@ -204,7 +204,9 @@ def emg_onsets(
         emg = np.where(finite, emg, np.median(emg[finite]))
     hi = min(band_hz[1], 0.45 * sfreq)
     sos = signal.butter(4, [band_hz[0], hi], btype="bandpass", fs=sfreq, output="sos")
-    env = np.abs(signal.sosfilt(sos, emg))
+    # started in the steady state of the first sample: from rest, a DC offset (DC-coupled amplifiers record tens
+    # of mV) is a step the band-pass rings on, read as a burst at 0 s
+    env = np.abs(signal.sosfilt(sos, emg, zi=signal.sosfilt_zi(sos) * emg[0])[0])
     n_smooth = max(1, int(round(smooth_s * sfreq)))
     env = np.convolve(env, np.ones(n_smooth) / n_smooth, mode="same")
     if not finite.all():

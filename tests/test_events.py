@@ -52,6 +52,16 @@ def test_emg_onsets_find_bursts():
     np.testing.assert_allclose(found, bursts, atol=0.03)
 
 
+@pytest.mark.parametrize("offset_v", [1e-3, -20e-3])
+def test_emg_onsets_of_a_dc_coupled_channel_start_at_its_bursts(offset_v):
+    rng = np.random.default_rng(0)
+    sf = 200.0
+    emg = rng.normal(size=int(60 * sf)) * 2e-6
+    for b in (10.0, 25.5, 41.0):
+        emg[int(b * sf) : int(b * sf) + 60] += rng.normal(size=60) * 60e-6
+    # the offset was a step at the first sample for the band-pass: a burst at 0 s
+    np.testing.assert_allclose(emg_onsets(emg + offset_v, sf), emg_onsets(emg, sf), atol=0.011)
+
 def test_emg_onsets_around_gaps_of_missing_samples():
     rng = np.random.default_rng(0)
     sf = 200.0
