@@ -36,9 +36,11 @@ def replay(
     check_positive(speed, "speed")
     recs = read_dataset(data, subjects=subjects, progress=False)
     if len(recs) != 1:
+        # runs or sessions of one subject: --subjects cannot tell them apart, their files can
+        hint = ("choose one with --subjects" if len({r.subject for r in recs}) == len(recs)
+                else f"pass one recording's file as DATA (e.g. {recs[0].source})")
         raise ValidationError(f"{data}: expected one recording to replay, got {len(recs)} "
-                              f"({', '.join(r.key for r in recs[:6])}{', …' if len(recs) > 6 else ''}); "
-                              "choose one with --subjects")  # fmt: skip
+                              f"({', '.join(r.key for r in recs[:6])}{', …' if len(recs) > 6 else ''}); {hint}")
     if local:
         use_loopback()
     from ..live.replay import Replayer

@@ -39,3 +39,17 @@ def test_evaluate_below_a_file_fails_before_any_fold(cli, sim_dataset, tmp_path,
     result = cli("evaluate", sim_dataset, "--pipelines", "lda-haufe", "--out", tmp_path / "afile" / "x")
     assert result.code == 2
     assert result.error_lines == ["error: out: expected a writable directory, got a file " + str(tmp_path / "afile")]
+
+
+def test_replay_of_several_runs_of_one_subject_points_to_their_files(cli, tmp_path):
+    """Two runs of sub-01: ``--subjects 01`` cannot choose between them, so the error points to a file instead."""
+    from tests.io.test_readers import _bids_runs
+
+    _bids_runs(tmp_path / "ds", [{"run": 1}, {"run": 2}])
+    for extra in ((), ("--subjects", "01")):
+        result = cli("replay", tmp_path / "ds", *extra)
+        assert result.code == 2
+        assert result.error_lines == [result.error_lines[0]]
+        assert "expected one recording to replay, got 2 (sub-01_run-1, sub-01_run-2)" in result.error_lines[0]
+        assert "pass one recording's file as DATA (e.g. " in result.error_lines[0]
+        assert "--subjects" not in result.error_lines[0]
