@@ -95,7 +95,8 @@ def read_dataset(
     Raises
     ------
     DataFormatError
-        `data` is missing, holds no recordings, or is a folder of another kind.
+        `data` is missing, holds no recordings (none of a subject named in `subjects`), or is a folder of another
+        kind.
     ValidationError
         Unknown subjects requested, or none left after the filters.
     """
@@ -114,7 +115,13 @@ def read_dataset(
     if (data / "dataset_description.json").is_file():
         chosen = _select(bids_subjects(data), subjects, exclude_subjects, data)
         simulated = is_simulated(data)
-        readers = [partial(read_bids_recording, p, simulated=simulated) for p in find_bids_recordings(data, chosen)]
+        paths = find_bids_recordings(data, chosen)
+        # a subject asked for by name whose folder holds no EEG (only beh/, say) would leave the cohort unsaid
+        lacking = [s for s in chosen if s not in {p.subject for p in paths}] if subjects is not None else []
+        if paths and lacking:
+            raise DataFormatError(f"{data}: expected EEG recordings for every subject asked for, got none for "
+                                  f"{', '.join(lacking)}")
+        readers = [partial(read_bids_recording, p, simulated=simulated) for p in paths]
     elif files := find_bnci_files(data):
         chosen = _select(list(files), subjects, exclude_subjects, data)
         readers = [partial(read_bnci, files[s]) for s in chosen]

@@ -320,6 +320,14 @@ def test_bids_unknown_subject_lists_available(bids_root):
         bb.read_dataset(bids_root, exclude_subjects="01,02")
 
 
+def test_a_subject_asked_for_without_eeg_is_named(bids_root, tmp_path):
+    root = tmp_path / "ds"
+    shutil.copytree(bids_root, root)
+    shutil.rmtree(root / "sub-02" / "ses-1" / "eeg")  # only its frame log is left
+    with pytest.raises(DataFormatError, match="expected EEG recordings for every subject asked for, got none for 02"):
+        bb.read_dataset(root, subjects="01,02")  # read sub-01 alone, without a word
+    assert [r.subject for r in bb.read_dataset(root)] == ["01"]  # not asked for by name: the others are read
+
 def test_read_recording_inside_bids_uses_sidecars(bids_root):
     path = bids_root / "sub-02" / "ses-1" / "eeg" / "sub-02_ses-1_task-drive_eeg.vhdr"
     rec = bb.read_recording(path)
