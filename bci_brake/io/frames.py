@@ -63,6 +63,8 @@ def read_frames(path) -> pd.DataFrame:
     # (R's write.table) but not for a delimiter ending every row, which it would read shifted by one column
     if ext != ".parquet" and _check_rows(path, sep):
         df = pd.read_csv(path, sep=sep, na_values=["n/a"], index_col=False)
+    if ext != ".parquet":  # rows of delimiters only (a spreadsheet's empty rows) hold no frame, as blank lines
+        df = df.dropna(how="all").reset_index(drop=True)
     return validate_frames(df, what=str(path))
 
 

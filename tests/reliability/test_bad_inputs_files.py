@@ -262,6 +262,16 @@ def test_a_frame_log_without_final_newline_is_read(tmp_path):
     assert len(read_frames(tmp_path / "frames.tsv")) == 40
 
 
+@pytest.mark.parametrize("sep", ["\t", ","])
+def test_empty_spreadsheet_rows_are_read_as_blank_lines(tmp_path, sep):
+    # a spreadsheet saves rows it once held as delimiters only: no frame there, like a blank line
+    text = _frames_text(sep=sep).splitlines()
+    empty = sep * (len(FRAME_COLUMNS) - 1)
+    path = tmp_path / ("frames.tsv" if sep == "\t" else "frames.csv")
+    path.write_text("\n".join([*text[:11], empty, *text[11:], empty, empty]) + "\n")
+    frames = read_frames(path)  # refused as "non-integer frame numbers" before
+    assert frames["frame"].tolist() == list(range(40)) and frames["t_sim"].iloc[10] == 0.5
+
 def test_a_delimiter_ending_every_row_is_read(tmp_path):
     text = _frames_text().splitlines()
     (tmp_path / "frames.tsv").write_text("\n".join([text[0], *(row + "\t" for row in text[1:])]) + "\n")
