@@ -18,7 +18,15 @@ import pandas as pd
 from ..recording import Recording
 from ..validation import DataFormatError, describe_exception
 from .frames import read_frames
-from .mne_formats import annotation_events, check_complete, events_frame, recording_from_raw, trial_type_of
+from .mne_formats import (
+    annotation_events,
+    check_complete,
+    check_marker_file,
+    events_frame,
+    extension,
+    recording_from_raw,
+    trial_type_of,
+)
 
 #: Extensions of BIDS EEG data files (BrainVision ``.vmrk``/``.eeg`` and EEGLAB ``.fdt`` are companions).
 BIDS_EEG_EXTENSIONS = (".vhdr", ".edf", ".bdf", ".set", ".fif")
@@ -145,6 +153,9 @@ def read_bids_recording(bids_path, simulated: bool | None = None) -> Recording:
     if fpath.stat().st_size == 0:
         raise DataFormatError(f"{fpath}: expected a BIDS EEG file, got an empty file (0 bytes)")
     check_complete(fpath)
+    if extension(fpath) == ".vhdr" and not _events_path(bids_path).is_file():
+        # no events.tsv: the markers can only come from the marker file, which MNE does without in silence
+        check_marker_file(fpath, instead=_events_path(bids_path).name)
     try:
         raw = read_raw_bids(bids_path, verbose="error")
         raw.load_data(verbose="error")
@@ -168,9 +179,14 @@ def read_bids_recording(bids_path, simulated: bool | None = None) -> Recording:
     )
 
 
+def _events_path(bids_path) -> Path:
+    """The recording's ``events.tsv``."""
+    return Path(bids_path.copy().update(suffix="events", extension=".tsv", check=False).fpath)
+
+
 def _read_events_tsv(bids_path) -> pd.DataFrame | None:
     """Events from the recording's ``events.tsv``; None when it is absent or has no ``trial_type``."""
-    path = Path(bids_path.copy().update(suffix="events", extension=".tsv", check=False).fpath)
+    path = _events_path(bids_path)
     if not path.is_file():
         return None
     try:

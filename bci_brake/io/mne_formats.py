@@ -88,7 +88,7 @@ def read_raw(path: Path):
         raise DataFormatError(f"{path}: expected one of {', '.join(MNE_READERS)}, got {ext or 'no extension'!r}")
     check_complete(path)
     if ext == ".vhdr":
-        _check_marker_file(path)
+        check_marker_file(path)
     reader, fmt = MNE_READERS[ext]
     try:
         # looked up at call time so tests can substitute a reader
@@ -141,14 +141,23 @@ def _brainvision_header(path: Path) -> str:
         return raw.decode("latin-1")
 
 
-def _check_marker_file(path: Path) -> None:
+def check_marker_file(path: Path, instead: str | None = None) -> None:
     """Raise when a BrainVision header names a marker file that is missing: MNE would read the recording
-    without its events (a BIDS reader takes them from events.tsv instead)."""
+    without its events (a BIDS reader takes them from events.tsv instead, when there is one).
+
+    Parameters
+    ----------
+    path : Path
+        The ``.vhdr`` header.
+    instead : str, optional
+        What else would have given the events, for the message (the name of a BIDS ``events.tsv``).
+    """
     text = _brainvision_header(path)
     marker = re.search(r"^\s*MarkerFile\s*=\s*(.+?)\s*$", text, re.M)
     if marker and not (path.parent / marker.group(1)).is_file():  # as MNE resolves it: relative to the header
-        raise DataFormatError(f"{path}: marker file {marker.group(1)} not found: expected it beside the header "
-                              "(without it the recording has no events)")
+        raise DataFormatError(f"{path}: marker file {marker.group(1)} not found: expected it beside the header"
+                              + (f", or {instead} (without either" if instead else " (without it")
+                              + " the recording has no events)")
 
 
 def _check_brainvision_size(path: Path) -> None:

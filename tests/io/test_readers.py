@@ -376,6 +376,18 @@ def test_events_tsv_trial_types_behind_a_marker_type_are_read_like_the_source_fi
     np.testing.assert_allclose(rec.events_of("lead_brake"), LEAD_BRAKE_S, atol=1 / SFREQ)
     assert "Comment/foo bar" in set(rec.events["trial_type"])  # no trial type: kept as it is
 
+def test_bids_brainvision_without_marker_file_needs_its_events_tsv(bids_root, tmp_path):
+    root = tmp_path / "ds"
+    shutil.copytree(bids_root, root)
+    eeg = root / "sub-01" / "eeg"
+    (eeg / "sub-01_task-drive_eeg.vmrk").unlink()
+    rec = bb.read_recording(eeg / "sub-01_task-drive_eeg.vhdr")  # the events come from events.tsv
+    np.testing.assert_allclose(rec.events_of("lead_brake"), LEAD_BRAKE_S, atol=1 / SFREQ)
+    (eeg / "sub-01_task-drive_events.tsv").unlink()  # now nothing holds the markers: read without them before
+    with pytest.raises(DataFormatError, match="marker file sub-01_task-drive_eeg.vmrk not found: expected it beside "
+                       "the header, or sub-01_task-drive_events.tsv"):
+        bb.read_dataset(root, subjects="01")
+
 def test_simulated_flag_needs_generator_name(tmp_path):
     (tmp_path / "dataset_description.json").write_text('{"Name": "x", "GeneratedBy": [{"Name": "other"}]}')
     assert not is_simulated(tmp_path)
