@@ -361,7 +361,7 @@ def extract_windows(
     for rec in recs:
         if abs(rec.sfreq - sfreq) > 1e-6:
             raise ValidationError(f"{rec.key}: expected sfreq {sfreq:g} Hz like the first recording, got {rec.sfreq:g}")
-        if rec.duration_s < spec.length_s:
+        if rec.raw.n_times < n_times:  # in the samples a window is cut in, as sliding_windows compares
             raise ValidationError(
                 f"{rec.key}: expected a recording of at least {spec.length_s:g} s (context_s + window_s), "
                 f"got {rec.duration_s:.3g} s"

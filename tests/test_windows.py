@@ -157,6 +157,16 @@ def test_sliding_windows_of_a_recording_shorter_than_a_window_is_one_line():
         sliding_windows(rec, WindowSpec())
 
 
+def test_extract_windows_takes_a_recording_of_exactly_one_window_in_samples():
+    spec = WindowSpec(window_s=0.5, context_s=0.4)  # 230.4 samples at 256 Hz: windows of 230
+    rec = make_recording(duration_s=230 / 256, sfreq=256.0)
+    ws = extract_windows(rec, spec.sliding())
+    assert ws.X.shape[0] == 1 and ws.X.shape[2] == 230
+    np.testing.assert_array_equal(ws.X[0], sliding_windows(rec, spec)[0][0].astype(np.float32))
+    with pytest.raises(ValidationError, match="expected a recording of at least 0.9 s"):
+        extract_windows(make_recording(duration_s=229 / 256, sfreq=256.0), spec.sliding())
+
+
 def test_self_paced_brakes_alone_are_targets_of_any_intention():
     import dataclasses
 
