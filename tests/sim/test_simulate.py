@@ -438,6 +438,17 @@ def test_existing_targets_are_protected(tmp_path, sim_dataset):
         simulate(tmp_path / "file", subjects=1, minutes=1, progress=False)
 
 
+def test_flags_given_as_text_are_refused_before_a_dataset_is_replaced(tmp_path):
+    root = tmp_path / "ds"
+    simulate(root, subjects=1, minutes=1, seed=1, n_jobs=1, progress=False)
+    before = _file_hashes(root)
+    for kwargs in (dict(overwrite="no"), dict(overwrite=1), dict(progress="no", overwrite=True)):
+        name = "progress" if "progress" in kwargs else "overwrite"
+        with pytest.raises(ValidationError, match=f"^{name}: expected True or False, got "):
+            simulate(root, subjects=1, minutes=1, seed=2, n_jobs=1, **{"progress": False, **kwargs})
+    assert _file_hashes(root) == before  # "no" was true: the seed-1 dataset was replaced by seed 2
+
+
 def test_the_current_directory_is_never_replaced(tmp_path, monkeypatch):
     root = tmp_path / "ds"
     simulate(root, subjects=1, minutes=1, n_jobs=1, progress=False)
