@@ -420,3 +420,18 @@ def test_a_recentred_model_of_one_training_subject_is_recentred_to_the_held_out_
     run(recordings[:2], tmp_path / "out", pipelines=[str(tmp_path / "recentred-xdawn.yaml")], baseline=False,
         report=False)
     assert len(calls) == 2 and all(n > 100 for n in calls)
+
+
+def test_the_reference_of_a_recentred_model_is_the_calibration_span_a_live_driver_gives(synthetic_recordings):
+    from bci_brake.driver_calibration import calibration_windows
+    from bci_brake.evaluation.core import _prepare
+
+    rec = synthetic_recordings[0]
+    spec = bb.WindowSpec()
+    data = _prepare([rec], spec, False, rec.eeg_names, [], None)
+    ref = data.reference[rec.subject]
+    # one window a second, every one ending inside the first CALIBRATION_S of EEG (120 here, not 121)
+    assert len(ref) == int(CALIBRATION_S)
+    expected = calibration_windows(rec.channel_data(rec.eeg_names, []), spec.n_times(rec.sfreq), rec.sfreq,
+                                   CALIBRATION_S)
+    np.testing.assert_array_equal(ref, expected.astype(np.float32))
