@@ -69,8 +69,9 @@ class RecordingTruth:
         Targets: stimulus, pedal-press and EMG-onset times, seconds (``emg_s`` NaN where no EMG onset precedes
         the press, see :func:`bci_brake.events.trials`).
     hard_windows : ndarray, shape (n_hard, 2)
-        ``[start, end]`` s of hard negatives: ``lead_slow`` ``[stim, stim + detect_window_s]``, voluntary
-        braking ``[press - detect_window_s, press]``.
+        ``[start, end]`` s of the hard negatives the label definition lists (``hard_negatives``; a self-paced
+        brake that ``intention="any"`` makes a target is none): ``lead_slow`` ``[stim, stim + detect_window_s]``,
+        voluntary braking ``[press - detect_window_s, press]``.
     duration_s : float
     sfreq : float
     """
@@ -88,8 +89,11 @@ class RecordingTruth:
     def from_recording(cls, rec: Recording, labels: LabelDefinition, rule: DetectionRule) -> RecordingTruth:
         tr = trials(rec.events, labels)
         tgt = tr[tr["kind"] == "target"]
-        slow = tr.loc[tr["kind"] == "lead_slow", "stim_s"].to_numpy(float)
-        vol = tr.loc[tr["kind"] == "voluntary_brake", "pedal_s"].to_numpy(float)
+        # the hard negatives `labels` lists (y 0): with intention="any" a self-paced brake is a target, and an
+        # alarm before it no hard-negative alarm
+        neg = tr["y"] == 0
+        slow = tr.loc[neg & (tr["kind"] == "lead_slow"), "stim_s"].to_numpy(float)
+        vol = tr.loc[neg & (tr["kind"] == "voluntary_brake"), "pedal_s"].to_numpy(float)
         w = rule.detect_window_s
         hard = np.concatenate([np.c_[slow, slow + w], np.c_[vol - w, vol]]).reshape(-1, 2)
         return cls(rec.subject, rec.events, tgt["stim_s"].to_numpy(float), tgt["pedal_s"].to_numpy(float),

@@ -3,6 +3,8 @@ operating points, surrogate chance, other alarms, and their place in the online 
 
 from __future__ import annotations
 
+from types import SimpleNamespace
+
 import numpy as np
 import pandas as pd
 import pytest
@@ -277,6 +279,24 @@ def test_fold_rows_use_the_trace_threshold_and_count_other_alarms():
     res["traces"][0].pop("threshold")
     r = fold_rows("online", "x", fold, res, [truth], LabelDefinition(), DetectionRule(), 20)[0][0]
     assert (r["n_detected"], r["n_false_alarms"], r["n_other_alarms"], r["alarm_threshold"]) == (0, 0, 1, 0.8)
+
+
+def test_a_self_paced_brake_is_a_hard_negative_only_where_the_labels_make_it_one():
+    events = pd.DataFrame({"onset": [30.0, 30.6, 60.0], "trial_type": ["lead_brake", "brake_onset",
+                                                                       "voluntary_brake"]})
+    rec = SimpleNamespace(subject="01", events=events, duration_s=120.0, sfreq=200.0)
+    t, p = trace(duration_s=120.0)
+    p = bump(t, p, 59.5, 59.5, 0.9)  # an alarm half a second before the self-paced press
+    res = fold_result([{"recording": 0, "t": t.tolist(), "p": p.tolist()}])
+    fold = Fold("online", "sub-01", np.arange(1), np.arange(2), ("01",))
+    counts = {}
+    for labels in (LabelDefinition(), LabelDefinition(intention="any")):
+        truth = RecordingTruth.from_recording(rec, labels, DetectionRule())
+        r = fold_rows("online", "x", fold, res, [truth], labels, DetectionRule(), 20)[0][0]
+        counts[labels.intention] = (r["n_hard_negatives"], r["n_hard_negative_alarms"], r["n_other_alarms"])
+    assert counts["emergency"] == (1, 1, 0)
+    # intention="any" trains on that brake as a target: an alarm before it is no hard-negative alarm
+    assert counts["any"] == (0, 0, 1)
 
 
 def test_add_event_level_pools_subjects_on_one_grid():
