@@ -36,7 +36,7 @@ import pandas as pd
 
 from .io.frames import validate_frames
 from .threads import fixed_blas
-from .validation import BciBrakeError, ValidationError, check_positive, shown
+from .validation import BciBrakeError, ValidationError, check_flag, check_positive
 
 #: Largest clock drift the matcher allows for, in ppm (crystal oscillators stay well inside ±100 ppm).
 MAX_DRIFT_PPM = 200.0
@@ -161,8 +161,7 @@ def align(
         No frame log.
     """
     check_positive(tolerance_ms, "tolerance_ms")
-    if not isinstance(use_pedal, bool | np.bool_):  # "no" would be true
-        raise ValidationError(f"use_pedal: expected True or False, got {shown(use_pedal)}")
+    check_flag(use_pedal, "use_pedal")
     frames = recording.frames if frames is None else frames
     what = getattr(recording, "key", "recording")
     if frames is None:

@@ -23,7 +23,7 @@ import torch
 from torch.nn import functional as F
 
 from .labeling import read_labels
-from .validation import ValidationError, describe_missing, is_finite_number, shown
+from .validation import ValidationError, check_flag, describe_missing, is_finite_number, shown
 
 #: Columns the dataset needs from a labels table.
 REQUIRED_COLUMNS = ("frame", "p_eeg", "i_eeg", "i_brake", "quality")
@@ -79,9 +79,7 @@ class FrameLabelDataset(torch.utils.data.Dataset):
         repeated = [c for c in REQUIRED_COLUMNS if (df.columns == c).sum() > 1]
         if repeated:  # a frame column twice made every item's frame a pair
             raise ValidationError(f"labels: expected each column once, got {repeated[0]} more than once")
-        if not isinstance(soft, bool | np.bool_):  # "no" would be true
-            raise ValidationError(f"soft: expected True or False, got {shown(soft)}")
-        self.soft = bool(soft)
+        self.soft = check_flag(soft, "soft")
         p = _numbers(df, "p_eeg")
         finite = np.isfinite(p)
         _refuse(finite & ((p < 0) | (p > 1)), p, "p_eeg", "probabilities in [0, 1]")

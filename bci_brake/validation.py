@@ -157,6 +157,14 @@ def check_count(value, name: str, minimum: int = 1) -> int:
     return int(value)
 
 
+def check_flag(value, name: str) -> bool:
+    """Return `value` as bool when it is True or False, else raise :class:`ValidationError` (a text such as "no"
+    is true to ``bool``)."""
+    if not isinstance(value, (bool, np.bool_)):
+        raise ValidationError(f"{name}: expected True or False, got {shown(value)}")
+    return bool(value)
+
+
 def check_path(value, name: str = "path") -> Path:
     """`value` as a Path when it is a str or os.PathLike (not bytes), else raise :class:`ValidationError`."""
     if not isinstance(value, str | os.PathLike):

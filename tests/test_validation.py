@@ -8,6 +8,7 @@ from bci_brake.validation import (
     ChannelError,
     StreamVoltsCheck,
     ValidationError,
+    check_flag,
     check_recording,
     check_sfreq,
     check_unique,
@@ -73,6 +74,13 @@ def test_sfreq_and_lists():
     assert parse_list(None, "subjects") is None
     with pytest.raises(ValidationError, match="subjects"):
         parse_list(" , ", "subjects")
+
+
+def test_flags_are_true_or_false_only():
+    assert check_flag(np.bool_(True), "soft") is True
+    for value in ("no", 0, None):  # bool("no") is True; 0 and None are easily meant as "off" but are no flags
+        with pytest.raises(ValidationError, match=r"soft: expected True or False, got "):
+            check_flag(value, "soft")
 
 
 def test_atomic_file_write_leaves_nothing_on_failure(tmp_path):

@@ -12,7 +12,7 @@ import pandas as pd
 from .. import __version__
 from ..channels import AUX_TYPES, EEG_60
 from ..threads import fixed_blas
-from ..validation import ValidationError, check_output_dir, check_path, shown
+from ..validation import ValidationError, check_flag, check_output_dir, check_path
 from . import bids_writer
 from .physiology import Physiology, Signals, draw_physiology, synthesize
 from .scenario import FRAME_RATE, Scenario, simulate_scenario
@@ -240,9 +240,8 @@ def simulate(out, subjects: int = 12, minutes: float = 10.0, sfreq: float = 200.
     from ..atomic import atomic_dir
 
     params = check_params(subjects, minutes, sfreq, seed, line_freq, n_jobs)
-    for name, flag in (("overwrite", overwrite), ("progress", progress)):
-        if not isinstance(flag, bool | np.bool_):  # "no" would be true: overwrite="no" replaced the dataset
-            raise ValidationError(f"{name}: expected True or False, got {shown(flag)}")
+    check_flag(overwrite, "overwrite")  # "no" would be true: overwrite="no" replaced the dataset
+    check_flag(progress, "progress")
     # "." or "x/..": the staging sibling must lie outside `out`; a link: the dataset goes where it points
     out = Path(os.path.realpath(check_path(out, "out")))
     _check_target(out, overwrite)
