@@ -28,7 +28,7 @@ from pathlib import Path
 import numpy as np
 
 from ..atomic import OutputError, atomic_dir
-from ..validation import ModelError, ValidationError
+from ..validation import ModelError, ValidationError, shown
 from .card import NAME_PATTERN, ModelCard, check_model_name, scoring_needs
 from .model import ModelBundle
 
@@ -336,10 +336,15 @@ def next_version(registry, name: str) -> int:
     return versions[-1] + 1 if versions else 1
 
 
+#: Most digits of a version: a card records it as a 64-bit integer, and ``int`` raises ValueError for strings of
+#: over 4300 digits, so a longer one is refused before it is converted.
+MAX_VERSION_DIGITS = 18
+
+
 def _is_version(text: str, folder: bool = True) -> bool:
     """A positive integer in ASCII digits ("²" is a digit to ``str.isdigit`` but no number to ``int``); as a
     `folder` name written the one way versions are saved ("03" would list version 3 twice beside "3")."""
-    ok = text.isascii() and text.isdigit() and int(text) > 0
+    ok = text.isascii() and text.isdigit() and len(text) <= MAX_VERSION_DIGITS and int(text) > 0
     return ok and (not folder or text == str(int(text)))
 
 
@@ -352,7 +357,7 @@ def parse_ref(ref: str) -> tuple[str, int | None]:
     if not sep:
         return name, None
     if not _is_version(version, folder=False):
-        raise ValidationError(f"model version: expected a positive integer, got {version!r}")
+        raise ValidationError(f"model version: expected a positive integer, got {shown(version)}")
     return name, int(version)
 
 

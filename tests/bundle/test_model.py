@@ -405,6 +405,9 @@ def test_refs_parse():
     assert parse_ref("riemann-v2.1_x@12") == ("riemann-v2.1_x", 12)
     with pytest.raises(ValidationError, match="model version: expected a positive integer, got '0'"):
         parse_ref("riemann@0")
+    assert parse_ref("riemann@" + "9" * 18) == ("riemann", 10**18 - 1)
+    with pytest.raises(ValidationError, match=r"expected a positive integer, got '1{20,}\.\.\.1+'$"):
+        parse_ref("riemann@" + "1" * 5000)  # beyond int()'s 4300 digits: refused, not a ValueError
 
 
 # -- CNN weights -----------------------------------------------------------------------------------------------

@@ -304,6 +304,7 @@ BAD_REFS = {
     "riemann@1@1": (422, "model version: expected a positive integer, got '1@1'"),
     "riemann@-1": (422, "model version: expected a positive integer"),
     "riemann@²": (422, "model version: expected a positive integer, got '²'"),  # a digit to str.isdigit
+    "riemann@" + "1" * 5000: (422, "model version: expected a positive integer, got '111"),  # past int()'s 4300
     "riemann@2": (404, "version: expected one of 1 for riemann, got 2"),
     "nope": (404, "model: expected one of backup, riemann, got 'nope'"),
 }

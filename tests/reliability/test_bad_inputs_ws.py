@@ -190,6 +190,7 @@ def test_a_client_that_never_starts_is_closed(client, monkeypatch):
     ("riemann@2", 404, "version: expected one of 1 for riemann, got 2"),
     ("backup@x", 422, "model version: expected a positive integer, got 'x'"),
     ("riemann@²", 422, "model version: expected a positive integer, got '²'"),
+    ("riemann@" + "1" * 5000, 422, "model version: expected a positive integer, got '111"),
 ])
 def test_bad_model_names_are_refused_at_the_handshake(client, ref, status, fragment):
     with pytest.raises(WebSocketDenialResponse) as denied:
