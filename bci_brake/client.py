@@ -28,13 +28,23 @@ import orjson
 
 from .bundle import input_ch_names
 from .channels import pick_indices
-from .validation import BciBrakeError, ValidationError, check_api_key, check_count, check_positive
+from .validation import (
+    BciBrakeError,
+    ValidationError,
+    check_api_key,
+    check_count,
+    check_positive,
+    is_finite_number,
+    shown,
+)
 
 #: Connection-level failures worth another try (the request never reached the server, or the server closed an
 #: idle keep-alive connection as it was reused). Timeouts reading a response are not among them.
 RETRYABLE = (httpx.ConnectError, httpx.ConnectTimeout, httpx.RemoteProtocolError, httpx.ReadError, httpx.WriteError)
 #: Largest request body the client sends; the server's default limit is 16 MiB.
 MAX_REQUEST_BYTES = 8 * 1024 * 1024
+#: Transport dtypes of stream chunks the server takes.
+STREAM_DTYPES = ("float32", "float64")
 
 
 class BrakeClientError(BciBrakeError):
@@ -296,15 +306,20 @@ class BrakeClient:
             Seconds at the start the server calibrates the model to this driver on, unscored (default: the
             card's new-driver calibration; 0 = none). See :attr:`StreamConnection.calibration`.
         """
+        # checked before a connection opens, so a mistake is named here and leaves no connection behind
+        if dtype not in STREAM_DTYPES:
+            raise ValidationError(f"dtype: expected one of {', '.join(STREAM_DTYPES)}, got {shown(dtype)}")
+        if calibration_s is not None and not is_finite_number(calibration_s):
+            raise ValidationError(f"calibration_s: expected a number of seconds, got {shown(calibration_s)}")
+        start = {"sfreq": check_positive(sfreq, "sfreq"), "ch_names": list(ch_names), "units": units, "dtype": dtype}
+        if step_s is not None:
+            start["step_s"] = check_positive(step_s, "step_s")
+        if calibration_s is not None:
+            start["calibration_s"] = float(calibration_s)
         model = self._model(model)
         parts = urlsplit(self.base_url)
         scheme = "wss" if parts.scheme == "https" else "ws"
         url = urlunsplit((scheme, parts.netloc, f"{parts.path}/v1/models/{model}/stream", "", ""))
-        start = {"sfreq": float(sfreq), "ch_names": list(ch_names), "units": units, "dtype": dtype}
-        if step_s is not None:
-            start["step_s"] = float(step_s)
-        if calibration_s is not None:
-            start["calibration_s"] = float(calibration_s)
         return StreamConnection(url, start, self.api_key, timeout=self.timeout, retries=self.retries)
 
 
@@ -337,6 +352,8 @@ class StreamConnection:
 
         headers = {"Authorization": f"Bearer {api_key}"} if api_key else None
         self._url = url
+        self._dtype = np.dtype(start["dtype"])  # before connecting: a bad one must not leave a connection open
+        self._n_rows = len(start["ch_names"])
         # the client's timeout (a number, or an httpx.Timeout: its read timeout) bounds every wait for a reply
         self._timeout = getattr(timeout, "read", timeout)
         for attempt in range(int(retries) + 1):
@@ -353,8 +370,6 @@ class StreamConnection:
                     raise BrakeClientError(None, f"{url}: could not connect after {_attempts(attempt + 1)} ({exc})") \
                         from None
                 time.sleep(0.1 * 2**attempt)
-        self._dtype = np.dtype(start["dtype"])
-        self._n_rows = len(start["ch_names"])
         self._early: list[dict] = []  # messages read while looking for an error, in arrival order
         try:
             self._ws.send(orjson.dumps(start).decode())

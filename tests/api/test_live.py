@@ -173,6 +173,20 @@ def test_a_stream_follows_the_clients_retries_and_timeout():
     thread.join(10)
 
 
+@pytest.mark.parametrize(("kwargs", "message"), [
+    ({"dtype": "nope"}, "dtype: expected one of float32, float64, got 'nope'"),
+    ({"dtype": None}, "dtype: expected one of float32, float64, got None"),
+    ({"sfreq": "abc"}, "sfreq: expected a positive number, got 'abc'"),
+    ({"step_s": "x"}, "step_s: expected a positive number, got 'x'"),
+    ({"calibration_s": "x"}, "calibration_s: expected a number of seconds, got 'x'"),
+])
+def test_stream_settings_are_checked_before_connecting(kwargs, message):
+    port = free_port()  # nothing listens there: a connection attempt would be a BrakeClientError
+    with BrakeClient(f"http://127.0.0.1:{port}", model="riemann", retries=0) as c:
+        with pytest.raises(ValidationError, match=re.escape(message)):
+            c.stream(**{"sfreq": 200, "ch_names": ["Cz"], **kwargs})
+
+
 def test_models_and_card(brake, bundle):
     assert brake.health() is True
     names = {m["name"] for m in brake.models()}
