@@ -347,7 +347,7 @@ class StreamConnection:
     """
 
     def __init__(self, url: str, start: dict, api_key: str | None, timeout=10.0, retries: int = 0):
-        from websockets.exceptions import InvalidStatus
+        from websockets.exceptions import InvalidMessage, InvalidStatus
         from websockets.sync.client import connect
 
         headers = {"Authorization": f"Bearer {api_key}"} if api_key else None
@@ -365,7 +365,8 @@ class StreamConnection:
                 raise BrakeClientError(exc.response.status_code, message, field) from None
             except TimeoutError:  # the server took the connection and did not answer: another try would wait again
                 raise BrakeClientError(None, f"{url}: no answer to the connection within {self._timeout:g} s") from None
-            except OSError as exc:
+            # InvalidMessage: closed before the handshake's answer (REST calls retry httpx's RemoteProtocolError)
+            except (OSError, InvalidMessage) as exc:
                 if attempt == int(retries):
                     raise BrakeClientError(None, f"{url}: could not connect after {_attempts(attempt + 1)} ({exc})") \
                         from None

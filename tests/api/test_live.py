@@ -161,6 +161,24 @@ def test_a_stream_follows_the_clients_retries_and_timeout():
         with BrakeClient(f"http://127.0.0.1:{listener.getsockname()[1]}", model="riemann", timeout=0.3) as c:
             with pytest.raises(BrakeClientError, match="no answer to the connection within 0.3 s"):
                 c.stream(sfreq=200.0, ch_names=["Cz"])
+    with socket.socket() as listener:  # takes each connection and closes it before answering
+        listener.bind(("127.0.0.1", 0))
+        listener.listen()
+        accepted = []
+
+        def hang_up():
+            while len(accepted) < 3:
+                conn, _ = listener.accept()
+                accepted.append(conn)
+                conn.close()
+
+        closer = threading.Thread(target=hang_up, daemon=True)
+        closer.start()
+        with BrakeClient(f"http://127.0.0.1:{listener.getsockname()[1]}", retries=2, model="riemann", timeout=2) as c:
+            with pytest.raises(BrakeClientError, match="could not connect after 3 attempts") as err:
+                c.stream(sfreq=200.0, ch_names=["Cz"])
+        closer.join(5)
+    assert err.value.status is None and len(accepted) == 3  # retried like a REST call the server hung up on
     with serve(lambda ws: ws.recv() and time.sleep(3), "127.0.0.1", 0) as server:  # takes the start, never answers
         thread = threading.Thread(target=server.serve_forever, daemon=True)
         thread.start()
