@@ -119,6 +119,15 @@ def _detail(content: bytes, fallback: str) -> tuple[str, str | None]:
     return str(body["detail"]), body.get("field")
 
 
+def _real_samples(value, name: str) -> np.ndarray:
+    """`value` as an array of real numbers, refusing complex (it would lose its imaginary part) and booleans (no
+    samples: sent as 0/1 V, a stream would score them)."""
+    X = np.asarray(value)
+    if X.dtype.kind not in "iuf":
+        raise ValidationError(f"{name}: expected real numbers (float32 or float64), got {X.dtype}")
+    return X
+
+
 def _attempts(n: int) -> str:
     return f"{n} attempt" if n == 1 else f"{n} attempts"
 
@@ -248,9 +257,7 @@ class BrakeClient:
         Scores
         """
         model = self._model(model)
-        X = np.asarray(windows)
-        if X.dtype.kind not in "iuf":  # complex would lose its imaginary part, booleans are no samples
-            raise ValidationError(f"windows: expected real numbers (float32 or float64), got {X.dtype}")
+        X = _real_samples(windows, "windows")
         if X.dtype not in (np.float32, np.float64):  # the server takes these two (float16, longdouble, integers)
             X = X.astype(np.float64)
         if X.ndim == 2:
@@ -460,7 +467,7 @@ class StreamConnection:
             The server refused a chunk (e.g. NaN) and closed the stream: its detail and the close code, from
             this call or, when the refusal had not arrived yet, the next.
         """
-        x = np.ascontiguousarray(chunk, dtype=self._dtype)
+        x = np.ascontiguousarray(_real_samples(chunk, "chunk"), dtype=self._dtype)
         if x.ndim != 2 or x.shape[0] != self._n_rows:
             raise ValidationError(f"chunk: expected shape ({self._n_rows}, n_samples), got {x.shape}")
         from websockets.exceptions import ConnectionClosed

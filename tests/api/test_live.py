@@ -253,6 +253,14 @@ def test_client_stream_reports_a_refused_chunk_that_completed_no_window(brake, b
     assert err.value.status == 1007
 
 
+def test_client_stream_refuses_chunks_that_are_no_samples(brake, bundle):
+    with brake.stream(sfreq=200, ch_names=bundle.ch_names, units="V", dtype="float64") as s:
+        for bad in (np.ones((60, 200), np.complex128), np.ones((60, 200), bool)):  # as score() refuses them
+            with pytest.raises(ValidationError, match=f"chunk: expected real numbers .*, got {bad.dtype}"):
+                s.send(bad)
+        assert s.send(np.zeros((60, 20))) == []  # nothing was sent: the stream goes on
+
+
 def _gauge(url) -> float:
     return metric(httpx.get(f"{url}/metrics").text, "bci_brake_stream_connections")
 
