@@ -122,7 +122,10 @@ def _detail(content: bytes, fallback: str) -> tuple[str, str | None]:
 def _real_samples(value, name: str) -> np.ndarray:
     """`value` as an array of real numbers, refusing complex (it would lose its imaginary part) and booleans (no
     samples: sent as 0/1 V, a stream would score them)."""
-    X = np.asarray(value)
+    try:
+        X = np.asarray(value)
+    except (TypeError, ValueError):  # ragged nested lists, as check_windows names them
+        raise ValidationError(f"{name}: expected a rectangular array of numbers, got ragged lists") from None
     if X.dtype.kind not in "iuf":
         raise ValidationError(f"{name}: expected real numbers (float32 or float64), got {X.dtype}")
     return X

@@ -43,6 +43,8 @@ def test_client_sends_what_the_server_takes_and_refuses_what_is_no_sample(brake,
     for bad in (windows[:2].astype(np.complex128), windows[:2] > 0):
         with pytest.raises(ValidationError, match=f"windows: expected real numbers .*, got {bad.dtype}"):
             brake.score(bad, sfreq=200)
+    with pytest.raises(ValidationError, match="windows: expected a rectangular array of numbers, got ragged lists"):
+        brake.score([[[0.0, 1e-6], [0.0]]], sfreq=200)
 
 
 @pytest.mark.parametrize(("kwargs", "message"), [
@@ -258,6 +260,8 @@ def test_client_stream_refuses_chunks_that_are_no_samples(brake, bundle):
         for bad in (np.ones((60, 200), np.complex128), np.ones((60, 200), bool)):  # as score() refuses them
             with pytest.raises(ValidationError, match=f"chunk: expected real numbers .*, got {bad.dtype}"):
                 s.send(bad)
+        with pytest.raises(ValidationError, match="chunk: expected a rectangular array of numbers, got ragged"):
+            s.send([[0.0, 1e-6], [0.0]])
         assert s.send(np.zeros((60, 20))) == []  # nothing was sent: the stream goes on
 
 
