@@ -373,14 +373,20 @@ class StreamConnection:
             except InvalidStatus as exc:
                 message, field = _detail(exc.response.body or b"", exc.response.reason_phrase)
                 raise BrakeClientError(exc.response.status_code, message, field) from None
-            except TimeoutError:  # the server took the connection and did not answer: another try would wait again
-                raise BrakeClientError(None, f"{url}: no answer to the connection within {self._timeout:g} s") from None
+            except TimeoutError as exc:
+                # with a timeout of ours, the server took the connection and did not answer (another try would wait
+                # again); without one, the OS gave up connecting (ETIMEDOUT), a failure like a refused connection
+                if self._timeout is not None:
+                    raise BrakeClientError(None, f"{url}: no answer to the connection within {self._timeout:g} s") \
+                        from None
+                error = exc
             # InvalidMessage: closed before the handshake's answer (REST calls retry httpx's RemoteProtocolError)
             except (OSError, InvalidMessage) as exc:
-                if attempt == int(retries):
-                    raise BrakeClientError(None, f"{url}: could not connect after {_attempts(attempt + 1)} ({exc})") \
-                        from None
-                time.sleep(0.1 * 2**attempt)
+                error = exc
+            if attempt == int(retries):
+                raise BrakeClientError(None, f"{url}: could not connect after {_attempts(attempt + 1)} ({error})") \
+                    from None
+            time.sleep(0.1 * 2**attempt)
         self._early: list[dict] = []  # messages read while looking for an error, in arrival order
         try:
             self._ws.send(orjson.dumps(start).decode())

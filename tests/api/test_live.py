@@ -207,6 +207,24 @@ def test_stream_settings_are_checked_before_connecting(kwargs, message):
             c.stream(**{"sfreq": 200, "ch_names": ["Cz"], **kwargs})
 
 
+def test_a_stream_without_a_timeout_reports_the_os_giving_up_on_the_connection(monkeypatch):
+    import errno
+
+    import websockets.sync.client
+
+    attempts = []
+
+    def unanswered(*args, **kwargs):  # what connecting raises when the OS stops resending an unanswered SYN
+        attempts.append(kwargs["open_timeout"])
+        raise TimeoutError(errno.ETIMEDOUT, "Connection timed out")
+
+    monkeypatch.setattr(websockets.sync.client, "connect", unanswered)
+    with BrakeClient("http://127.0.0.1:9", model="riemann", timeout=None, retries=1) as c:
+        with pytest.raises(BrakeClientError, match=r"after 2 attempts \(\[Errno \d+\] Connection timed out\)"):
+            c.stream(sfreq=200.0, ch_names=["Cz"])
+    assert attempts == [None, None]  # retried as a refused connection is
+
+
 def test_models_and_card(brake, bundle):
     assert brake.health() is True
     names = {m["name"] for m in brake.models()}
