@@ -199,12 +199,21 @@ def test_a_stream_follows_the_clients_retries_and_timeout():
     ({"sfreq": "abc"}, "sfreq: expected a positive number, got 'abc'"),
     ({"step_s": "x"}, "step_s: expected a positive number, got 'x'"),
     ({"calibration_s": "x"}, "calibration_s: expected a number of seconds, got 'x'"),
+    ({"ch_names": "Cz"}, "ch_names: expected a list of channel names, got 'Cz'"),  # list("Cz") is ["C", "z"]
+    ({"ch_names": None}, "ch_names: expected a list of channel names, got None"),
+    ({"ch_names": ["Cz", 3]}, "ch_names: expected a list of channel names, got ['Cz', 3]"),
 ])
 def test_stream_settings_are_checked_before_connecting(kwargs, message):
     port = free_port()  # nothing listens there: a connection attempt would be a BrakeClientError
     with BrakeClient(f"http://127.0.0.1:{port}", model="riemann", retries=0) as c:
         with pytest.raises(ValidationError, match=re.escape(message)):
             c.stream(**{"sfreq": 200, "ch_names": ["Cz"], **kwargs})
+
+
+def test_score_refuses_a_single_string_as_channel_names():
+    with BrakeClient(f"http://127.0.0.1:{free_port()}", model="riemann", retries=0) as c:
+        with pytest.raises(ValidationError, match="ch_names: expected a list of channel names, got 'CzPz'"):
+            c.score(np.zeros((1, 4, 200)), sfreq=200, ch_names="CzPz")
 
 
 def test_a_stream_without_a_timeout_reports_the_os_giving_up_on_the_connection(monkeypatch):
