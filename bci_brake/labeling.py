@@ -57,6 +57,7 @@ import pandas as pd
 
 from .bundle import ModelCard
 from .detection import step_samples
+from .io.bids import natural_key
 from .recording import Recording
 from .threads import fixed_blas
 from .validation import (
@@ -558,9 +559,9 @@ def label_dataset(
     Each finished recording is checkpointed as ``<out>.parts/<recording key>-<digest>.parquet`` (written
     atomically; the digest covers the model, the recording's EEG, events and frame log, and the settings). A
     rerun after an interruption — even SIGKILL — reuses the finished parts and computes only the others. When all
-    are done the parts are joined in (subject, session, run, frame) order, the result is written to `out`
-    atomically (temporary sibling, then rename) and the parts folder is removed; `out` never holds a partial
-    table.
+    are done the parts are joined in (subject, session, run, frame) order (numbers by value: run 2 before run
+    10), the result is written to `out` atomically (temporary sibling, then rename) and the parts folder is
+    removed; `out` never holds a partial table.
 
     Parameters
     ----------
@@ -650,8 +651,9 @@ def label_dataset(
         for sc in (scorer, fused):
             if isinstance(sc, RemoteScorer):
                 sc.close()
-    order = sorted(range(len(recordings)), key=lambda i: (str(recordings[i].subject), str(recordings[i].session or ""),
-                                                          str(recordings[i].run or "")))  # fmt: skip
+    # numbers by value, as read_dataset orders recordings (as text, run 10 came before run 2)
+    order = sorted(range(len(recordings)), key=lambda i: tuple(natural_key(getattr(recordings[i], e))
+                                                               for e in ("subject", "session", "run")))
     labels = pd.concat([pd.read_parquet(parts[i]) for i in order], ignore_index=True)
     write_labels(labels, out)
     shutil.rmtree(parts_dir, ignore_errors=True)

@@ -312,6 +312,18 @@ def test_dataset_labels_in_order_and_resume_reuses_parts(tmp_path, recordings, b
     pd.testing.assert_frame_equal(again.drop(columns="p_eeg"), full.drop(columns="p_eeg"))
 
 
+def test_dataset_labels_put_runs_in_number_order(tmp_path, recordings, bundle_dir):
+    import copy
+
+    runs = []
+    for run in ("10", "2"):
+        rec = copy.copy(recordings[0])
+        rec.run = run
+        runs.append(rec)
+    labels = label_dataset(runs, bundle_dir, tmp_path / "labels.parquet", n_jobs=1, progress=False)
+    assert list(labels["run"].drop_duplicates()) == ["2", "10"]  # as read_dataset orders them, not as text
+
+
 def test_resume_digest_follows_the_channels_the_labels_read(recordings, bundle_dir):
     import copy
 
