@@ -97,7 +97,9 @@ class StreamScorer:
         self.driver = None
         cal = bundle.score_calibration
         n = int(round(calibration_s * bundle.sfreq)) if cal is not None else 0
-        if n:  # the span calibrate() will take, checked as it will be (scores at the card's step, not the stream's)
+        # the span calibrate() will take, checked as it will be (scores at the card's step, not the stream's); a
+        # few ms that round to no sample are too short too, not "no calibration" (that is 0)
+        if cal is not None and calibration_s > 0:
             check_calibration_seconds(n / bundle.sfreq, self.n_times, bundle.sfreq, cal.step_s, bundle.key)
         self.calibration_n = n
         self._span: list[np.ndarray] = []  # the calibration samples until calibrate()

@@ -102,6 +102,9 @@ def test_calibration_phase_is_bounded_and_ignored_without_a_score_calibration(sy
         StreamScorer(synthetic_calibrated, 10, calibration_s=2.0)
     with pytest.raises(ValidationError, match=r"calibration_s: expected at least 5.995 s"):  # the card's step counts
         StreamScorer(synthetic_calibrated, 2, calibration_s=3.0)
+    with pytest.raises(ValidationError, match=r"calibration_s: expected at least 5.995 s"):  # no sample: not 0
+        StreamScorer(synthetic_calibrated, 10, calibration_s=0.001)
+    assert StreamScorer(synthetic_calibrated, 10, calibration_s=0).calibration_n == 0
 
 
 def _with_rule(bundle, threshold: float, **rule):

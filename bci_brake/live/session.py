@@ -250,8 +250,9 @@ class LiveSession:
         self.step_s = self.step_n / self.sfreq
         self.calib_n = int(round(self.calibration_s * self.sfreq))
         # a re-centred model cannot score without the driver's reference; a score calibration may be skipped
-        # (calibration_s=0: the training drivers' statistics, as label --no-calibration)
-        self.calibrating = sc.needs_reference or (sc.calibrates and self.calib_n > 0)
+        # (calibration_s=0: the training drivers' statistics, as label --no-calibration; a few ms that round to no
+        # sample are a span too short, refused below, not a skip)
+        self.calibrating = sc.needs_reference or (sc.calibrates and self.calibration_s > 0)
         if self.calibrating and self.calib_n < sc.n_times:
             raise ValidationError(f"calibration_s: expected at least {sc.n_times / self.sfreq:g} s for the model "
                                   f"{sc.key}, which calibrates to the driver's own EEG, got {calibration_s:g}")

@@ -409,6 +409,8 @@ def test_a_calibration_too_short_for_the_score_statistics_is_refused_up_front(sy
     # 2 s hold a window and its re-centring second, not the 100 scores the score statistics need
     with pytest.raises(ValidationError, match=r"calibration_s: expected at least .* s for .*\(100 scores every"):
         LiveSession(synthetic_calibrated, "no-such-stream", calibration_s=2.0)
+    with pytest.raises(ValidationError, match=r"calibration_s: expected at least .* got 0.001$"):  # no sample, no skip
+        LiveSession(synthetic_calibrated, "no-such-stream", calibration_s=0.001)
 
 
 def test_unwritable_outputs_are_refused_before_the_session(live_setup, tmp_path):
