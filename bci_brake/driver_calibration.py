@@ -388,10 +388,11 @@ def driver_states(traces: list[Trace], calibration_s: float = CALIBRATION_S,
     Drivers whose first trace is not longer than `calibration_s` (or holds fewer than
     :data:`MIN_CALIBRATION_SCORES` scores in it) are left out.
     """
-    states = {}
+    states, seen = {}, set()
     for tr in traces:
-        if tr.subject in states:
+        if tr.subject in seen:  # never a later trace for a short first one: the fit counts later traces whole
             continue
+        seen.add(tr.subject)
         calib = tr.t < calibration_s  # t counts from the drive's first sample: the windows a new driver's span holds
         if calib.sum() >= MIN_CALIBRATION_SCORES and not calib.all():
             states[tr.subject] = DriverState.from_scores(tr.p_raw[calib], step_s)

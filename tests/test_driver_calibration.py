@@ -93,6 +93,19 @@ def test_training_drivers_statistics_come_from_the_span_a_new_driver_gives():
     assert state == DriverState.from_scores(tr.p_raw[tr.t < 120.0], STEP)
 
 
+def test_a_driver_whose_first_trace_is_too_short_is_left_out_not_read_from_a_later_one():
+    from bci_brake.driver_calibration import driver_states
+
+    rng = np.random.default_rng(3)
+    short, long = _drive(rng, "01", -1.0, 1.0, minutes=1.0), _drive(rng, "01", -1.0, 1.0, minutes=6.0)
+    others = [_drive(rng, s, c, 1.0, minutes=6.0) for s, c in (("02", 0.0), ("03", 1.0))]
+    assert sorted(driver_states([short, long, *others], calibration_s=120.0, step_s=STEP)) == ["02", "03"]
+    # the later trace's first 120 s gave its statistics and were then fitted on too; the short trace, of which
+    # nothing was left after those seconds, ended the fit with an IndexError
+    cal = fit_score_calibration([short, long, *others], far_per_min=1.0, calibration_s=120.0)
+    assert cal == fit_score_calibration(others, far_per_min=1.0, calibration_s=120.0) and cal.n_drivers == 2
+
+
 def test_fit_refuses_traces_too_short_for_statistics():
     rng = np.random.default_rng(2)
     short = _drive(rng, "01", 0, 1, minutes=1.5)
