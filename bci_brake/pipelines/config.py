@@ -208,7 +208,7 @@ def load_pipeline_config(pipeline: str | os.PathLike | Mapping) -> dict:
         path = _pipeline_path(os.fspath(pipeline))
         where = path.name
         try:
-            raw = yaml.safe_load(path.read_text(encoding="utf-8"))
+            raw = yaml.load(path.read_text(encoding="utf-8"), Loader=_unique_key_loader())
         except yaml.YAMLError as exc:
             mark = getattr(exc, "problem_mark", None)
             at = f" at line {mark.line + 1}, column {mark.column + 1}" if mark else ""
@@ -218,6 +218,33 @@ def load_pipeline_config(pipeline: str | os.PathLike | Mapping) -> dict:
             raise ConfigError(f"{where}: expected a mapping of pipeline settings, got {type(raw).__name__}")
         raw.setdefault("name", path.stem)
     return _validate(raw, where)
+
+
+def _unique_key_loader():
+    """PyYAML's safe loader refusing a key given twice in one mapping: the safe loader keeps the last value, so a
+    second ``preprocessing:`` or ``parameters:`` would silently replace the first."""
+    import yaml
+
+    class UniqueKeyLoader(yaml.SafeLoader):
+        def construct_mapping(self, node, deep=False):
+            if isinstance(node, yaml.MappingNode):
+                seen = set()
+                for key_node, _ in node.value:
+                    if key_node.tag == "tag:yaml.org,2002:merge":  # `<<: *anchor` entries may override each other
+                        continue
+                    key = self.construct_object(key_node, deep=True)
+                    try:
+                        duplicate = key in seen
+                    except TypeError:  # an unhashable key: the base class names it
+                        continue
+                    if duplicate:
+                        raise yaml.constructor.ConstructorError(
+                            "while reading a mapping", node.start_mark, f"found duplicate key {key!r}",
+                            key_node.start_mark)
+                    seen.add(key)
+            return super().construct_mapping(node, deep=deep)
+
+    return UniqueKeyLoader
 
 
 def _validate(raw: dict, where: str) -> dict:

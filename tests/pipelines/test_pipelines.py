@@ -220,6 +220,21 @@ def test_yaml_syntax_and_shape_errors(tmp_path):
         load_pipeline_config(str(bad))
 
 
+def test_a_key_given_twice_in_a_yaml_mapping_is_refused(tmp_path):
+    # PyYAML's safe loader keeps the last value: the first preprocessing and the LDA's shrinkage were dropped
+    dup = tmp_path / "dup.yaml"
+    dup.write_text("name: dup\npreprocessing: {l_freq: 1.0}\nsteps:\n  - name: IntervalMeans\n"
+                   "  - name: LinearDiscriminantAnalysis\n    parameters: {solver: lsqr, shrinkage: auto}\n"
+                   "    parameters: {priors: [0.5, 0.5]}\n")
+    with pytest.raises(ConfigError, match="dup.yaml: expected valid YAML, .* at line 7, column 5: found duplicate "
+                                          "key 'parameters'"):
+        load_pipeline_config(str(dup))
+    dup.write_text("name: dup\nlda: &lda {solver: lsqr, shrinkage: auto}\nsteps:\n  - name: IntervalMeans\n"
+                   "  - name: LinearDiscriminantAnalysis\n    parameters: {<<: *lda, shrinkage: 0.1}\n")
+    with pytest.raises(ConfigError, match=r"unknown keys \['lda'\]"):  # a merge key may still be overridden
+        load_pipeline_config(str(dup))
+
+
 def test_cnn_and_recentering_constraints():
     cnn = copy.deepcopy(load_pipeline_config("eegnet"))
     cnn["calibration"] = "sigmoid"
