@@ -51,8 +51,9 @@ TOP_LEVEL_KEYS = (
 EEG_CHANNELS = ("all", "none")
 AUX_PREPROCESSING_KEYS = ("l_freq", "order", "envelope_hz", "envelope_order")
 WINDOW_KEYS = ("window_s", "context_s", "offsets_s", "labels")
-#: Keys of a pyRiemann ``metric`` given as a mapping (one metric per operation).
-PYRIEMANN_METRIC_KEYS = ("mean", "map", "distance")
+#: Keys of a pyRiemann ``metric`` given as a mapping (one metric per operation), per step: pyRiemann needs each
+#: of them and ignores any other (a ``distance`` given to TangentSpace changed nothing).
+PYRIEMANN_METRIC_KEYS = {"TangentSpace": ("mean", "map"), "MDM": ("mean", "distance")}
 #: Step parameters the pipeline config sets itself: the aux rows from ``aux_ch_names``, the rate from the model.
 _INJECTED = ("random_state", "n_aux", "sfreq")
 PREPROCESSING_KEYS = ("l_freq", "h_freq", "order", "reference", "model_sfreq", "baseline_s")
@@ -479,8 +480,8 @@ def _validate_steps(steps, where) -> list[dict]:
                 f"({source})"
             )
         params = _check_ranges(f"step {i} {name}", _validate_params(
-            f"step {i} {name}", step.get("parameters") or {}, _step_defaults(name), where), STEP_RANGES.get(name, {}),
-            where)
+            f"step {i} {name}", step.get("parameters") or {}, _step_defaults(name), where,
+            PYRIEMANN_METRIC_KEYS.get(name, ())), STEP_RANGES.get(name, {}), where)
         out.append({"name": name, "parameters": params})
         kind = spec.gives
     if kind != "proba":
@@ -544,7 +545,7 @@ def _check_ranges(what: str, params: dict, ranges: dict, where: str) -> dict:
     return params
 
 
-def _validate_params(what: str, given, defaults: dict, where: str) -> dict:
+def _validate_params(what: str, given, defaults: dict, where: str, metric_keys: tuple = ()) -> dict:
     if not isinstance(given, Mapping):
         raise ConfigError(f"{where}: {what}: expected a mapping of parameters, got {type(given).__name__}")
     unknown = sorted(set(given) - set(defaults))
@@ -562,8 +563,9 @@ def _validate_params(what: str, given, defaults: dict, where: str) -> dict:
         elif isinstance(default, float):
             ok = isinstance(value, (int, float)) and not isinstance(value, bool)
         elif isinstance(default, str) and key == "metric":  # pyRiemann also takes {mean: ..., map: ...}
-            ok = isinstance(value, str) or (isinstance(value, Mapping) and bool(value) and all(
-                k in PYRIEMANN_METRIC_KEYS and isinstance(v, str) for k, v in value.items()))
+            ok = isinstance(value, str) or (isinstance(value, Mapping) and bool(metric_keys)
+                                            and set(value) == set(metric_keys)
+                                            and all(isinstance(v, str) for v in value.values()))
         elif isinstance(default, str):
             ok = isinstance(value, str)
         elif isinstance(default, (tuple, list)):
@@ -571,8 +573,9 @@ def _validate_params(what: str, given, defaults: dict, where: str) -> dict:
         else:
             ok = True
         if not ok:
-            like = (f"a metric name like the default {default!r} or a mapping of "
-                    f"{'/'.join(PYRIEMANN_METRIC_KEYS)} to names" if isinstance(default, str) and key == "metric"
+            like = (f"a metric name like the default {default!r}"
+                    + (f" or a mapping of {' and '.join(metric_keys)} to names" if metric_keys else "")
+                    if isinstance(default, str) and key == "metric"
                     else f"{type(default).__name__} like the default {default!r}")
             raise ConfigError(f"{where}: {what}: {key}: expected {like}, got {value!r}")
         out[key] = list(value) if isinstance(value, tuple) else value

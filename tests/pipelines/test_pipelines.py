@@ -179,7 +179,21 @@ def test_a_pyriemann_metric_mapping_is_accepted_and_scored_by_the_compiled_path(
     np.testing.assert_allclose(model.predict_proba(X), stock, rtol=0, atol=1e-9)
     config["steps"][1]["parameters"]["metric"] = {"centre": "riemann"}
     with pytest.raises(ConfigError, match=r"metric: expected a metric name like the default 'riemann' or a mapping "
-                                          r"of mean/map/distance to names, got \{'centre'"):
+                                          r"of mean and map to names, got \{'centre'"):
+        load_pipeline_config(config)
+
+
+@pytest.mark.parametrize(("pipeline", "step", "metric", "keys"), [
+    # pyRiemann reads only its own keys: the distance of a TangentSpace and the map of an MDM changed nothing
+    ("riemann-xdawn-ts", 1, {"mean": "riemann", "map": "riemann", "distance": "euclid"}, "mean and map"),
+    ("riemann-mdm", 1, {"mean": "riemann", "distance": "riemann", "map": "euclid"}, "mean and distance"),
+    ("riemann-mdm", 1, {"mean": "riemann", "map": "riemann"}, "mean and distance"),  # a KeyError only at fit
+])
+def test_a_metric_mapping_holds_exactly_the_keys_its_step_reads(pipeline, step, metric, keys):
+    config = load_pipeline_config(pipeline)
+    config["steps"][step]["parameters"]["metric"] = metric
+    with pytest.raises(ConfigError, match=f"metric: expected a metric name like the default 'riemann' or a mapping "
+                                          f"of {keys} to names"):
         load_pipeline_config(config)
 
 
