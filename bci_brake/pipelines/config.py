@@ -450,7 +450,7 @@ def _validate_preprocessing(value, where):
         raise ConfigError(f"{where}: preprocessing: expected a mapping, got {type(value).__name__}")
     defaults = {k: v for k, v in Preprocessor().get_params().items() if k in PREPROCESSING_KEYS}
     out = _check_ranges("preprocessing", _validate_params("preprocessing", value, defaults, where),
-                        PREPROCESSING_RANGES, where)
+                        PREPROCESSING_RANGES, where, nullable=PREPROCESSING_NULLABLE)
     if "reference" in out and out["reference"] not in ("average", None):
         raise ConfigError(f"{where}: preprocessing: reference: expected 'average' or null, got {out['reference']!r}")
     return out
@@ -517,8 +517,9 @@ def _cnn_training_defaults() -> dict:
     return params
 
 
-#: Allowed values of numeric settings (None, where a setting takes it, is checked by the estimator): a test and
-#: its wording.
+#: Allowed values of numeric settings: a test and its wording. None is refused for them unless named nullable:
+#: the steps took it silently (Xdawn's nfilter: null kept every filter, a CNN's patience: null never stopped) or
+#: failed with a raw TypeError (a filter order of null).
 _AT_LEAST_1 = (lambda v: v >= 1, "at least 1")
 _POSITIVE = (lambda v: math.isfinite(v) and v > 0, "a positive number")
 _NON_NEGATIVE = (lambda v: math.isfinite(v) and v >= 0, "a number >= 0")
@@ -527,6 +528,8 @@ TRAINING_RANGES = {"max_epochs": _AT_LEAST_1, "patience": _AT_LEAST_1, "batch_si
                    "valid_gap_s": _NON_NEGATIVE}
 PREPROCESSING_RANGES = {"order": _AT_LEAST_1, "l_freq": _POSITIVE, "h_freq": _POSITIVE, "model_sfreq": _POSITIVE,
                         "baseline_s": _NON_NEGATIVE}
+#: Preprocessing settings whose null means "none": no high-pass, no low-pass, no baseline correction.
+PREPROCESSING_NULLABLE = ("l_freq", "h_freq", "baseline_s")
 #: An order of 0 is an identity filter: the EMG would go without its high-pass or its envelope unsmoothed.
 AUX_PREPROCESSING_RANGES = {"order": _AT_LEAST_1, "envelope_order": _AT_LEAST_1, "l_freq": _POSITIVE,
                             "envelope_hz": _POSITIVE}
@@ -538,9 +541,9 @@ STEP_RANGES = {"XdawnCovariances": {"nfilter": _AT_LEAST_1}, "IntervalMeans": {"
                                  "gap_s": _NON_NEGATIVE, "C": _POSITIVE}}
 
 
-def _check_ranges(what: str, params: dict, ranges: dict, where: str) -> dict:
+def _check_ranges(what: str, params: dict, ranges: dict, where: str, nullable: tuple = ()) -> dict:
     for key, value in params.items():
-        if key in ranges and value is not None and not ranges[key][0](value):
+        if key in ranges and (key not in nullable if value is None else not ranges[key][0](value)):
             raise ConfigError(f"{where}: {what}: {key}: expected {ranges[key][1]}, got {value!r}")
     return params
 

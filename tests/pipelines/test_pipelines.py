@@ -148,6 +148,23 @@ def test_null_preprocessing_edges_are_accepted():
     assert load_pipeline_config(config)["preprocessing"] == {"h_freq": None, "baseline_s": None}
 
 
+@pytest.mark.parametrize(("pipeline", "edit", "message"), [
+    # pyRiemann slices filters[:None]: every filter kept (a 76 x 76 covariance for 20 channels instead of 16 x 16)
+    ("riemann-xdawn-ts", lambda c: c["steps"][0]["parameters"].update(nfilter=None),
+     "step 1 XdawnCovariances: nfilter: expected at least 1, got None"),
+    ("eegnet", lambda c: c["training"].update(patience=None), "training: patience: expected at least 1, got None"),
+    ("lda-haufe", lambda c: c.update(preprocessing={"order": None}), "preprocessing: order: expected at least 1"),
+    ("fusion-eeg-emg", lambda c: c["steps"][0]["parameters"].update(gap_s=None), "gap_s: expected a number >= 0"),
+    ("fusion-eeg-emg", lambda c: c.update(aux_preprocessing={"envelope_hz": None}),
+     "aux_preprocessing: envelope_hz: expected a positive number, got None"),
+])
+def test_null_is_refused_where_a_setting_has_no_meaning_for_it(pipeline, edit, message):
+    config = copy.deepcopy(load_pipeline_config(pipeline))
+    edit(config)  # the steps took these silently (a patience of None never stopped) or raised a raw TypeError
+    with pytest.raises(ConfigError, match=message):
+        load_pipeline_config(config)
+
+
 @pytest.mark.parametrize(("training", "message"), [
     ({"batch_size": 0}, "training: batch_size: expected at least 1, got 0"),
     ({"max_epochs": 0}, "training: max_epochs: expected at least 1"),
