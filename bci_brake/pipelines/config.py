@@ -38,6 +38,8 @@ from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from pathlib import Path
 
+import numpy as np
+
 from ..detection import SCORING_STEP_S, DetectionRule
 from ..validation import ConfigError, is_finite_number, is_real_number
 
@@ -436,7 +438,7 @@ def _validate_inner_cv(value, where):
     unknown = sorted(set(value) - {"n_splits"})
     if unknown:
         raise ConfigError(f"{where}: inner_cv: unknown keys {unknown}; expected ['n_splits']")
-    n = value.get("n_splits", 5)
+    n = _as_python(value.get("n_splits", 5))
     if isinstance(n, bool) or not isinstance(n, int) or not 2 <= n <= MAX_INNER_SPLITS:
         raise ConfigError(f"{where}: inner_cv: n_splits: expected an integer from 2 to {MAX_INNER_SPLITS}, "
                           f"got {n!r}")
@@ -548,6 +550,12 @@ def _check_ranges(what: str, params: dict, ranges: dict, where: str, nullable: t
     return params
 
 
+def _as_python(value):
+    """Numpy scalars and arrays (values a program read from an array) as the Python numbers and lists they hold:
+    checked as those, and JSON-ready for the card."""
+    return value.tolist() if isinstance(value, (np.generic, np.ndarray)) else value
+
+
 def _validate_params(what: str, given, defaults: dict, where: str, metric_keys: tuple = ()) -> dict:
     if not isinstance(given, Mapping):
         raise ConfigError(f"{where}: {what}: expected a mapping of parameters, got {type(given).__name__}")
@@ -557,6 +565,7 @@ def _validate_params(what: str, given, defaults: dict, where: str, metric_keys: 
     out = {}
     for key, value in given.items():
         default = defaults[key]
+        value = _as_python(value)
         if value is None:  # "no value" (e.g. h_freq: null); estimators that need one say so themselves
             ok = True
         elif isinstance(default, bool):

@@ -165,6 +165,22 @@ def test_null_is_refused_where_a_setting_has_no_meaning_for_it(pipeline, edit, m
         load_pipeline_config(config)
 
 
+def test_numpy_numbers_in_a_config_mapping_are_taken_as_python_numbers():
+    import json
+
+    config = copy.deepcopy(load_pipeline_config("eegnet"))  # values a program took from arrays
+    config["training"].update(batch_size=np.int64(32), valid_fraction=np.float32(0.25))
+    config["steps"][0]["parameters"]["F1"] = np.arange(4, 5)[0]
+    config["inner_cv"] = {"n_splits": np.int64(3)}
+    got = load_pipeline_config(config)  # np.int64 was refused: "batch_size: expected int like the default 64"
+    assert got["training"]["batch_size"] == 32 and type(got["training"]["batch_size"]) is int
+    assert type(got["training"]["valid_fraction"]) is float and type(got["steps"][0]["parameters"]["F1"]) is int
+    assert got["inner_cv"] == {"n_splits": 3} and json.loads(json.dumps(got)) == got
+    config["inner_cv"] = {"n_splits": np.bool_(True)}
+    with pytest.raises(ConfigError, match="n_splits: expected an integer from 2 to 20, got True"):
+        load_pipeline_config(config)
+
+
 @pytest.mark.parametrize(("training", "message"), [
     ({"batch_size": 0}, "training: batch_size: expected at least 1, got 0"),
     ({"max_epochs": 0}, "training: max_epochs: expected at least 1"),
