@@ -65,7 +65,7 @@ from sklearn.base import BaseEstimator, ClassifierMixin
 from sklearn.utils.validation import check_is_fitted
 
 from ..threads import torch_threads, training_threads
-from ..validation import ConfigError, ModelError, check_window_stack
+from ..validation import ConfigError, ModelError, TooFewTargetsError, check_window_stack
 
 ARCHITECTURES = ("EEGNet", "EEGInceptionERP")
 #: Devices a CNN accepts (``cuda:N`` names one GPU).
@@ -332,8 +332,9 @@ class CNNClassifier(ClassifierMixin, BaseEstimator):
         std = float(X[train].std())
         self.scale_ = 1.0 / std if std > 0 else 1.0
         counts = np.bincount(y01[train], minlength=2)
-        if counts.min() == 0:
-            raise ValueError("y: expected both classes in the training part of the validation split, got one")
+        if counts.min() == 0:  # too few targets, not a parameter: a training fold it happens in is skipped
+            raise TooFewTargetsError("windows: expected both classes in the training part of the CNN's early-stopping "
+                                     "split, got one; more emergencies (or recordings) are needed")
         self.class_weight_ = (counts.sum() / (2.0 * counts)).tolist()
         self.n_features_in_, self.n_times_ = X.shape[1], X.shape[2]
         scale = np.float32(self.scale_)

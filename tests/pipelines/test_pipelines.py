@@ -14,8 +14,8 @@ from sklearn.metrics import roc_auc_score
 import bci_brake as bb
 from bci_brake.pipelines import build_estimator, list_pipelines, load_pipeline_config
 from bci_brake.pipelines.config import PIPELINES_ENV
-from bci_brake.validation import ConfigError, ModelError
-from tests.helpers import erp_windowset
+from bci_brake.validation import ConfigError, ModelError, ValidationError
+from tests.helpers import erp_windowset, quick_cnn_config
 
 SHIPPED = ["eeginception", "eegnet", "eegnet-ea", "emg-envelope", "fusion-eeg-emg", "lda-haufe", "riemann-mdm", "riemann-xdawn-ts"]
 
@@ -399,6 +399,25 @@ def test_a_training_fold_whose_calibration_lacks_targets_is_skipped(monkeypatch)
     monkeypatch.setattr(fit, "_fit", first_fold_lacks_targets)
     skipped = bb.train(ws, pipeline="lda-haufe", progress=False).card.metrics["inner_cv_fold_aucs"]
     assert len(skipped) == len(full) - 1 and skipped == pytest.approx(full[1:])
+
+
+def test_a_cnn_whose_early_stopping_split_leaves_no_target_to_train_on_is_a_data_error():
+    from bci_brake.pipelines.cnn import CNNClassifier
+    from bci_brake.validation import TooFewTargetsError
+
+    ws = erp_windowset(n_subjects=1, n_targets=12, n_nontargets=60)
+    order = np.argsort(ws.y, kind="stable")  # every target after every non-target: validation holds them all
+    ws = bb.WindowSet(X=ws.X[order], y=ws.y[order], t=ws.t, subject=ws.subject, session=ws.session,
+                      ch_names=ws.ch_names, sfreq=ws.sfreq, spec=ws.spec, simulated=True)
+    X = bb.Preprocessor(sfreq=ws.sfreq, window_s=ws.spec.window_s, model_sfreq=50.0).fit().transform(ws.X)
+    est = CNNClassifier(module_params={"F1": 4, "D": 2, "kernel_length": 12}, sfreq=50.0, max_epochs=1, device="cpu")
+    with pytest.raises(TooFewTargetsError, match="expected both classes in the training part of the CNN's "
+                                                  "early-stopping split, got one"):
+        est.fit(X, ws.y, groups=ws.subject, times=ws.t)
+    # the same data trains riemann-mdm, whose Platt folds skip such folds; the CNN said "check the step parameters"
+    with pytest.raises(ValidationError, match="expected inner folds holding both classes") as raised:
+        bb.train(ws, pipeline=quick_cnn_config("eegnet"), progress=False)
+    assert not isinstance(raised.value, ConfigError)
 
 
 def test_cnn_classifier_follows_the_parameter_rules():
