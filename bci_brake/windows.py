@@ -75,6 +75,8 @@ class WindowSpec:
             raise ConfigError("offsets_s: expected at least one offset for anchored windows")
         if self.anchor == "stimulus" and min(offsets, default=0.0) < 0:  # before the stimulus: nothing to see yet
             raise ConfigError(f"offsets_s: expected offsets >= 0 s after the stimulus, got {list(offsets)!r}")
+        if len({float(o) for o in offsets}) < len(offsets):  # each would cut the same window again, a trial twice
+            raise ConfigError(f"offsets_s: expected each offset once, got {[float(o) for o in offsets]!r}")
         check_positive(self.step_s, "step_s")
         if not isinstance(self.labels, LabelDefinition):
             raise ConfigError(f"labels: expected a LabelDefinition, got {type(self.labels).__name__}")

@@ -102,6 +102,8 @@ def test_errors_for_short_recordings_and_missing_events(rec):
         extract_windows([no_events], WindowSpec())
     with pytest.raises(ConfigError, match="anchor"):
         WindowSpec(anchor="frame")
+    with pytest.raises(ConfigError, match=r"offsets_s: expected each offset once, got \[0.45, 0.45, 0.5\]"):
+        WindowSpec(offsets_s=[0.45, 0.45, 0.5])  # the trial's window twice: an emergency would count double
 
 
 def test_concatenate_and_subset():
