@@ -121,7 +121,9 @@ def read_bids_file(path, root=None) -> Recording:
     """
     from mne_bids import get_bids_path_from_fname
 
-    path = Path(path)
+    # absolute, not resolved (links keep their dataset): mne-bids takes the datatype from the parent folder's name,
+    # which a bare file name typed inside sub-01/eeg/ lacks (it looked for sub-01/<file>: "not found")
+    path = Path(os.path.abspath(path))
     root = Path(root) if root is not None else find_bids_root(path)
     if root is None:
         raise DataFormatError(f"{path}: expected a file inside a BIDS dataset, got no dataset_description.json")

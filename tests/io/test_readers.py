@@ -336,6 +336,14 @@ def test_read_recording_inside_bids_uses_sidecars(bids_root):
     assert rec.raw.info["bads"] == ["Fpz"]
 
 
+def test_a_bids_file_named_from_its_own_folder_is_read(bids_root, monkeypatch):
+    # `bci-brake align sub-01_task-drive_eeg.vhdr ...` typed inside sub-01/eeg/: no parent folder in the name
+    monkeypatch.chdir(bids_root / "sub-01" / "eeg")
+    for name in ("sub-01_task-drive_eeg.vhdr", "./sub-01_task-drive_eeg.vhdr"):
+        rec = bb.read_recording(name)
+        assert rec.subject == "01" and rec.frames is not None and rec.raw.info["bads"] == ["Fpz"]
+
+
 def test_symlinked_bids_files_keep_their_dataset(bids_root, tmp_path):
     # DataLad / git-annex: every file is a link into an object store outside sub-XX/
     root = tmp_path / "ds"
