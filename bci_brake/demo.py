@@ -493,6 +493,9 @@ def main(argv: list[str] | None = None) -> None:
     except BciBrakeError as exc:  # a user mistake: one line, as the CLI prints it
         print(f"error: {exc}", file=sys.stderr)
         sys.exit(2)
+    except KeyboardInterrupt:  # Ctrl-C: one line and the shell's status, as the CLI ends (no traceback)
+        print("interrupted", file=sys.stderr)
+        sys.exit(130)
     finally:
         signal.signal(signal.SIGTERM, previous)
 

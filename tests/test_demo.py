@@ -76,6 +76,19 @@ def test_demo_command_line_offers_the_full_loop(capsys, monkeypatch):
     assert (calls[0]["subjects"], calls[0]["minutes"], calls[0]["seed"]) == (4, 3.0, 7)
 
 
+def test_demo_interrupted_by_ctrl_c_ends_in_one_line(capsys, monkeypatch):
+    import bci_brake.demo as demo
+
+    def interrupted(*args, **kwargs):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(demo, "run_demo", interrupted)
+    with pytest.raises(SystemExit) as exc:
+        demo.main([])
+    assert exc.value.code == 130
+    assert capsys.readouterr().err == "interrupted\n"
+
+
 def test_demo_says_when_the_dataset_there_is_another_cohort(tmp_path, capsys):
     from bci_brake.demo import ensure_dataset
 
