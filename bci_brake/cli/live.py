@@ -47,12 +47,13 @@ def live(
 
     from ..live.lsl import use_loopback
 
-    stop = threading.Event()
+    stop, signals = threading.Event(), []
     for sig in (signal.SIGINT, signal.SIGTERM):  # from the start: a stop while loading still ends cleanly
-        signal.signal(sig, lambda *_: stop.set())
+        signal.signal(sig, lambda signum, _: (signals.append(signum), stop.set()))
     if local:
         use_loopback()
     from ..live.ledger import metrics_text
+    from ..live.lsl import Stopped
     from ..live.session import LiveSession
 
     session = LiveSession(model, eeg_stream, marker_stream=marker_stream, frames_stream=frames_stream,
@@ -60,7 +61,11 @@ def live(
                           registry=registry, api_key=api_key, outlet_name=outlet_name, buffer_s=buffer_s,
                           resolve_timeout_s=resolve_timeout_s, stamp_jitter_s=stamp_jitter_s,
                           log=lambda m: typer.echo(m, err=True))  # fmt: skip
-    session.open()
+    try:
+        session.open(stop)  # a stop while the streams are looked for ends the wait, not after --resolve-timeout-s
+    except Stopped as exc:
+        typer.echo(f"{exc}; nothing scored or written", err=True)
+        raise typer.Exit(128 + signals[0]) from None
     typer.echo(f"scoring {eeg_stream} with {session.scorer.key} every {session.step_s:g} s"
                + (f" after {calibration_s:g} s of calibration" if calibration_s else "")
                + f"; publishing {outlet_name}; Ctrl-C stops", err=True)  # fmt: skip

@@ -8,8 +8,16 @@ clear line after a bounded wait; channel units are read from the stream descript
 from __future__ import annotations
 
 import ctypes
+import time
 
 from ..validation import ValidationError
+
+#: Longest single liblsl look-up (s) of a wait that a stop event can end (:func:`resolve`).
+RESOLVE_SLICE_S = 1.0
+
+
+class Stopped(Exception):
+    """A stop (Ctrl-C, SIGTERM) came while a session was still waiting for its streams."""
 
 #: liblsl configuration that keeps discovery on this machine (tests, benchmarks, a replay on one computer).
 LOOPBACK_CONFIG = "[multicast]\nResolveScope = machine\n[lab]\nKnownPeers = {127.0.0.1}\n"
@@ -54,17 +62,37 @@ def volts_per_unit(unit: str | None, channel: str) -> float:
     return factor
 
 
-def resolve(name: str, timeout_s: float, what: str = "stream"):
+def resolve(name: str, timeout_s: float, what: str = "stream", stop=None):
     """The StreamInfo of the LSL stream called `name`, waiting up to `timeout_s`.
+
+    Parameters
+    ----------
+    stop : threading.Event, optional
+        Ends the wait early: it is checked every :data:`RESOLVE_SLICE_S` (one liblsl call blocks for its whole
+        timeout, signals included).
 
     Raises
     ------
     ValidationError
         No such stream (the message lists the streams that were found), or several with that name.
+    Stopped
+        `stop` was set before the stream was found.
     """
     from mne_lsl.lsl import resolve_streams
 
-    found = resolve_streams(timeout=float(timeout_s), name=name, minimum=1)
+    if stop is None:
+        found = resolve_streams(timeout=float(timeout_s), name=name, minimum=1)
+    else:
+        deadline = time.monotonic() + float(timeout_s)
+        while True:
+            left = deadline - time.monotonic()
+            found = resolve_streams(timeout=max(min(left, RESOLVE_SLICE_S), 1e-3), name=name, minimum=1)
+            if found:
+                break
+            if stop.is_set():
+                raise Stopped(f"{what}: stopped while waiting for the LSL stream {name!r}")
+            if left <= RESOLVE_SLICE_S:
+                break
     if not found:
         others = sorted({s.name for s in resolve_streams(timeout=0.5)})
         raise ValidationError(f"{what}: expected an LSL stream named {name!r}, got none within {timeout_s:g} s "

@@ -275,18 +275,21 @@ class LiveSession:
         self.written: list[Path] = []
 
     # ------------------------------------------------------------------------------------------ set-up
-    def open(self) -> LiveSession:
-        """Resolve and check the streams, create the outlets. Raises ValidationError with one line on mismatch."""
+    def open(self, stop: threading.Event | None = None) -> LiveSession:
+        """Resolve and check the streams, create the outlets. Raises ValidationError with one line on mismatch.
+
+        `stop`, when set while a stream is still being looked for, ends the wait with
+        :class:`~bci_brake.live.lsl.Stopped`."""
         self.eeg_inlet = self.marker_inlet = self.frames_inlet = None
         try:
-            return self._open()
+            return self._open(stop)
         except BaseException:  # a stream that failed to resolve or match: the inlets opened so far are released
             for inlet in (self.eeg_inlet, self.marker_inlet, self.frames_inlet):
                 if inlet is not None:
                     inlet._del()
             raise
 
-    def _open(self) -> LiveSession:
+    def _open(self, stop: threading.Event | None) -> LiveSession:
         from mne_lsl.lsl import StreamInfo, StreamInlet, StreamOutlet, local_clock
 
         from ..channels import pick_indices
@@ -294,17 +297,18 @@ class LiveSession:
 
         sc = self.scorer
         name = self.names["eeg"]
-        self._connect_eeg(resolve(name, self.resolve_timeout_s, "eeg stream"))
+        self._connect_eeg(resolve(name, self.resolve_timeout_s, "eeg stream", stop))
         self._rate = self.sfreq * self.speed  # samples per second of stamps
 
         if self.names["markers"]:
-            self.marker_inlet = StreamInlet(resolve(self.names["markers"], self.resolve_timeout_s, "marker stream"))
+            self.marker_inlet = StreamInlet(resolve(self.names["markers"], self.resolve_timeout_s, "marker stream",
+                                                       stop))
             self.marker_inlet.open_stream(timeout=self.resolve_timeout_s)
             self._tc_markers = time_correction(self.marker_inlet, timeout_s=self.resolve_timeout_s)[0]
         if self.names["frames"]:
             from ..recording import FRAME_COLUMNS
 
-            info = resolve(self.names["frames"], self.resolve_timeout_s, "frames stream")
+            info = resolve(self.names["frames"], self.resolve_timeout_s, "frames stream", stop)
             self.frames_inlet = StreamInlet(info)
             self.frames_inlet.open_stream(timeout=self.resolve_timeout_s)
             fch = self.frames_inlet.get_sinfo(timeout=self.resolve_timeout_s).get_channel_names() or []

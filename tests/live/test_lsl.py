@@ -778,6 +778,39 @@ def test_cli_errors_are_one_line(live_setup, capsys):
     assert exc.value.code == 2 and "expected --frames-stream and --marker-stream" in capsys.readouterr().err
 
 
+def test_a_stop_ends_the_wait_for_a_stream_before_its_timeout():
+    from bci_brake.live.lsl import Stopped, resolve
+
+    stop = threading.Event()
+    threading.Timer(0.5, stop.set).start()
+    t0 = time.monotonic()
+    with pytest.raises(Stopped, match="eeg stream: stopped while waiting for the LSL stream"):
+        resolve(_prefix("absent"), 60.0, "eeg stream", stop)
+    assert time.monotonic() - t0 < 10.0
+    with pytest.raises(ValidationError, match="got none within 0.3 s"):  # no stop: the timeout's one-line error
+        resolve(_prefix("absent"), 0.3, "eeg stream", threading.Event())
+
+
+def test_cli_live_stopped_while_it_waits_for_the_stream_ends_at_once(live_setup):
+    """SIGTERM (or Ctrl-C) during the stream look-up: the command ends now, not after --resolve-timeout-s with a
+    "stream not found" error."""
+    _, _, path = live_setup
+    live = subprocess.Popen([sys.executable, "-m", "bci_brake", "live", "--model", str(path), "--eeg-stream",
+                             _prefix("absent"), "--resolve-timeout-s", "120", "--local"],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        time.sleep(8.0)  # imports and model loading, then the look-up
+        live.send_signal(signal.SIGTERM)
+        stdout, stderr = live.communicate(timeout=30)
+    finally:
+        live.kill() if live.poll() is None else None
+    assert live.returncode == 128 + signal.SIGTERM
+    lines = [ln for ln in stderr.splitlines() if " INFO| " not in ln]  # liblsl's own log lines
+    assert len(lines) == 1 and lines[0].startswith("eeg stream: stopped while waiting for the LSL stream 'test-")
+    assert lines[0].endswith("; nothing scored or written")
+    assert stdout == ""
+
+
 def test_cli_replay_and_live_stop_cleanly_on_sigterm(live_setup, tmp_path):
     rec, _, path = live_setup
     prefix = _prefix("cli")
