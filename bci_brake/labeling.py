@@ -632,8 +632,8 @@ def label_dataset(
              for rec in recordings]
     todo = [i for i, part in enumerate(parts) if not part.is_file()]
 
-    def shipped(m, sc):
-        return sc if in_process or sc is None else (os.fspath(m) if not is_url(m) else m)
+    def shipped(m, sc):  # a path absolute: a dask worker resolves a relative one from the folder it started in
+        return sc if in_process or sc is None else (os.path.abspath(m) if not is_url(m) else m)
 
     # workers load the models by path or URL; the identities make sure they score with what the digests name
     identities = tuple(None if sc is None else _identity_digest(sc) for sc in (scorer, fused))

@@ -369,6 +369,31 @@ def test_worker_reloads_a_model_replaced_in_its_folder(tmp_path, recordings, bun
         _label_task(task("0" * 64))
 
 
+def test_workers_started_in_another_folder_find_a_relative_model(tmp_path, recordings, bundle_dir, monkeypatch):
+    """``label --model models/x --scheduler tcp://...``: a worker started elsewhere gets the model's absolute path
+    (it looked for models/x below its own folder: "expected a model bundle directory, got nothing")."""
+    import shutil
+
+    import bci_brake.parallel as parallel
+
+    shutil.copytree(bundle_dir, tmp_path / "my model")
+    (tmp_path / "worker").mkdir()
+    monkeypatch.chdir(tmp_path)
+
+    def remote(fn, tasks, on_result=None, **kwargs):  # each task runs in the folder its worker started in
+        for i, task in enumerate(tasks):
+            os.chdir(tmp_path / "worker")
+            try:
+                result = fn(task)
+            finally:
+                os.chdir(tmp_path)
+            on_result(i, result)
+
+    monkeypatch.setattr(parallel, "run_tasks", remote)
+    labels = label_dataset(recordings[:1], "my model", "labels.parquet", n_jobs=2, progress=False)
+    assert len(labels) == len(recordings[0].frames) and (tmp_path / "labels.parquet").is_file()
+
+
 def _cli(*args, **kw) -> subprocess.Popen:
     env = dict(os.environ, PYTHONUNBUFFERED="1")
     return subprocess.Popen([sys.executable, "-m", "bci_brake", *map(str, args)], env=env, stdout=subprocess.PIPE,
