@@ -367,7 +367,7 @@ class StreamConnection:
     """
 
     def __init__(self, url: str, start: dict, api_key: str | None, timeout=10.0, retries: int = 0):
-        from websockets.exceptions import InvalidMessage, InvalidStatus
+        from websockets.exceptions import ConnectionClosed, InvalidMessage, InvalidStatus
         from websockets.sync.client import connect
 
         headers = {"Authorization": f"Bearer {api_key}"} if api_key else None
@@ -390,8 +390,9 @@ class StreamConnection:
                     raise BrakeClientError(None, f"{url}: no answer to the connection within {self._timeout:g} s") \
                         from None
                 error = exc
-            # InvalidMessage: closed before the handshake's answer (REST calls retry httpx's RemoteProtocolError)
-            except (OSError, InvalidMessage) as exc:
+            # closed before the handshake's answer (REST calls retry httpx's RemoteProtocolError): InvalidMessage,
+            # or ConnectionClosed when the hang-up is seen before the request is sent
+            except (OSError, InvalidMessage, ConnectionClosed) as exc:
                 error = exc
             if attempt == int(retries):
                 raise BrakeClientError(None, f"{url}: could not connect after {_attempts(attempt + 1)} ({error})") \

@@ -234,6 +234,23 @@ def test_a_stream_without_a_timeout_reports_the_os_giving_up_on_the_connection(m
     assert attempts == [None, None]  # retried as a refused connection is
 
 
+def test_a_hang_up_seen_before_the_handshake_request_is_retried(monkeypatch):
+    import websockets.sync.client
+    from websockets.exceptions import ConnectionClosedError
+
+    attempts = []
+
+    def hung_up(*args, **kwargs):  # what connecting raises when the server's close is read before the request goes
+        attempts.append(1)
+        raise ConnectionClosedError(None, None)
+
+    monkeypatch.setattr(websockets.sync.client, "connect", hung_up)
+    with BrakeClient("http://127.0.0.1:9", model="riemann", retries=1) as c:
+        with pytest.raises(BrakeClientError, match=r"could not connect after 2 attempts \(no close frame"):
+            c.stream(sfreq=200.0, ch_names=["Cz"])
+    assert len(attempts) == 2
+
+
 def test_models_and_card(brake, bundle):
     assert brake.health() is True
     names = {m["name"] for m in brake.models()}
