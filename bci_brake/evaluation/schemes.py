@@ -406,8 +406,8 @@ def _gap_s(gap_s) -> float:
         gap = float(gap_s)
     except (TypeError, ValueError):
         gap = float("nan")
-    if not gap >= 0:  # NaN included
-        raise ConfigError(f"gap_s: expected >= 0, got {gap_s!r}")
+    if not 0 <= gap < np.inf:  # NaN included; an infinite gap leaves no training window, said as a class error
+        raise ConfigError(f"gap_s: expected a finite number of seconds >= 0, got {gap_s!r}")
     return gap
 
 

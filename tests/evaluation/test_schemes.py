@@ -249,8 +249,9 @@ def test_descriptions_say_what_was_held_out_and_how():
 @pytest.mark.parametrize("make, message", [
     (lambda: WithinSubject(n_blocks=1), "n_blocks: expected an integer >= 2, got 1"),
     (lambda: WithinSubject(n_blocks=2.5), "n_blocks: expected an integer >= 2, got 2.5"),
-    (lambda: WithinSubject(gap_s=-1.0), "gap_s: expected >= 0, got -1.0"),
-    (lambda: WithinSubject(gap_s="wide"), "gap_s: expected >= 0, got 'wide'"),
+    (lambda: WithinSubject(gap_s=-1.0), "gap_s: expected a finite number of seconds >= 0, got -1.0"),
+    (lambda: WithinSubject(gap_s=float("inf")), "gap_s: expected a finite number of seconds >= 0, got inf"),
+    (lambda: WithinSubject(gap_s="wide"), "gap_s: expected a finite number of seconds >= 0, got 'wide'"),
     (lambda: CrossSubject(n_folds=1), "n_folds: expected an integer >= 2, got 1"),
     (lambda: CrossSubject(n_folds=float("inf")), "n_folds: expected an integer >= 2, got inf"),
     (lambda: CrossSubject(n_permutations=True), "n_permutations: expected a positive integer, got True"),
