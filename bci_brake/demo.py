@@ -139,11 +139,19 @@ def ensure_dataset(data_dir: Path, subjects: int = 12, minutes: float = 10.0, se
     return data_dir
 
 
+def _ms(value: float | None) -> str:
+    """Milliseconds as the CLI prints them: ``—`` where there is none (no emergency detected before the pedal)."""
+    return "—" if value is None or value != value else f"{value:.0f} ms"
+
+
 def plot_erps(recordings, out_dir: Path) -> dict[str, Path]:
     """Save the grand-average ERP figure (Pz, Cz, Oz) and emergency-braking topomaps; return their paths."""
     import matplotlib
 
     matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from .atomic import atomic_path
     from .evaluation.erps import grand_average_erps
     from .plots import erp_figure, topomap_figure
 
@@ -152,15 +160,17 @@ def plot_erps(recordings, out_dir: Path) -> dict[str, Path]:
     erps, times = grand_average_erps(recordings, ch_names)
     n_sub = len(erps["emergency braking"])
     paths = {"erp": out_dir / "erp_pz_cz_oz.png", "topomap": out_dir / "topomap_emergency.png"}
-    erp_figure(erps, times, ch_names, title=f"Simulated cohort: grand average ± SEM over {n_sub} subjects").savefig(
-        paths["erp"], dpi=120
-    )
     map_times = (0.17, 0.40, 0.60)
     grand = erps["emergency braking"].mean(axis=0) * 1e6
     cols = [int(np.argmin(np.abs(times - t))) for t in map_times]
-    topomap_figure(grand[:, cols], ch_names, times_s=map_times, title="Emergency braking (simulated)").savefig(
-        paths["topomap"], dpi=120
-    )
+    figures = {"erp": erp_figure(erps, times, ch_names,
+                                 title=f"Simulated cohort: grand average ± SEM over {n_sub} subjects"),
+               "topomap": topomap_figure(grand[:, cols], ch_names, times_s=map_times,
+                                         title="Emergency braking (simulated)")}
+    for key, fig in figures.items():
+        with atomic_path(paths[key]) as tmp:  # a stop mid-write leaves the last complete figure, never half a PNG
+            fig.savefig(tmp, dpi=120)
+        plt.close(fig)
     return paths
 
 
@@ -348,7 +358,7 @@ def format_summary(summary: dict) -> str:
     for name, e in r["pipelines"].items():
         lines.append(f"    {name:17s} window AUC {e['auc_mean']:.3f}, {e['before_pedal_pct']:.0f} % of emergencies "
                      f"detected before the pedal ({e['detected_pct']:.0f} % with an alarm ≤ 1.2 s after the "
-                     f"stimulus, median lead {e['lead_ms_median']:.0f} ms), {e['false_alarms_per_min']:.2f} "
+                     f"stimulus, median lead {_ms(e['lead_ms_median'])}), {e['false_alarms_per_min']:.2f} "
                      "false alarms/min")
     lines.append(f"    {r['report']}")
     live = summary["live"]

@@ -63,6 +63,12 @@ def test_label_summary_counts_emergencies_flagged_before_the_pedal():
     assert s["normal_on_pct"] == pytest.approx(100.0 * i_eeg[normal].mean()) and s["normal_on_pct"] > 0
 
 
+def test_a_lead_without_any_detection_is_printed_as_the_cli_prints_it():
+    from bci_brake.demo import _ms
+
+    assert (_ms(float("nan")), _ms(None), _ms(224.6)) == ("—", "—", "225 ms")  # was "nan ms"
+
+
 def test_demo_command_line_offers_the_full_loop(capsys, monkeypatch):
     import bci_brake.demo as demo
 
