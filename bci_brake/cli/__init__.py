@@ -52,11 +52,31 @@ def fail(message: str, code: int = 2) -> typer.Exit:
     return typer.Exit(code)
 
 
+def _interrupt(signum, frame) -> None:
+    """SIGINT as Python's default handler, remembered: typer turns the KeyboardInterrupt of a running command
+    into a silent status 130, and :func:`main` says what happened."""
+    _INTERRUPTED.append(signum)
+    raise KeyboardInterrupt
+
+
+_INTERRUPTED: list[int] = []
+
+
 def main(argv: list[str] | None = None) -> None:
     """Console-script entry point: runs :data:`app`, turning user errors into one line and exit status 2."""
+    import signal
+    import threading
+
+    ours = threading.current_thread() is threading.main_thread() and \
+        signal.getsignal(signal.SIGINT) is signal.default_int_handler
+    if ours:
+        _INTERRUPTED.clear()
+        signal.signal(signal.SIGINT, _interrupt)
     try:
         # without standalone mode click returns the status of `raise typer.Exit(code)` instead of exiting
         status = app(args=argv, standalone_mode=False)
+        if _INTERRUPTED:
+            raise KeyboardInterrupt
         if isinstance(status, int) and status:
             sys.exit(status)
     except BciBrakeError as exc:
@@ -85,6 +105,9 @@ def main(argv: list[str] | None = None) -> None:
             typer.echo(f"error: {message}{hint}", err=True)
             sys.exit(exc.exit_code)
         raise
+    finally:
+        if ours:
+            signal.signal(signal.SIGINT, signal.default_int_handler)
 
 
 def _click_exceptions() -> tuple[type, ...]:

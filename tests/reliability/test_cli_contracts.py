@@ -27,6 +27,21 @@ def test_simulate_below_a_file_names_the_problem(cli, tmp_path):
 
 
 
+def test_ctrl_c_in_a_command_ends_in_one_line(cli, tmp_path, monkeypatch):
+    """Ctrl-C: ``interrupted`` and status 130, no traceback (typer turns it into a silent exit)."""
+    import os
+    import signal
+
+    import bci_brake.sim
+
+    def interrupted(*args, **kwargs):
+        os.kill(os.getpid(), signal.SIGINT)  # as Ctrl-C arrives
+
+    monkeypatch.setattr(bci_brake.sim, "simulate", interrupted)
+    result = cli("simulate", tmp_path / "x")
+    assert (result.code, result.error_lines) == (130, ["interrupted"])
+
+
 def test_evaluate_below_a_file_fails_before_any_fold(cli, sim_dataset, tmp_path, monkeypatch):
     """``evaluate --out FILE/x`` is refused before the windows are cut, not after the folds have run."""
     import bci_brake.evaluation.core as core
