@@ -229,23 +229,30 @@ def _unique_key_loader():
     import yaml
 
     class UniqueKeyLoader(yaml.SafeLoader):
-        def construct_mapping(self, node, deep=False):
-            if isinstance(node, yaml.MappingNode):
-                seen = set()
-                for key_node, _ in node.value:
-                    if key_node.tag == "tag:yaml.org,2002:merge":  # `<<: *anchor` entries may override each other
-                        continue
-                    key = self.construct_object(key_node, deep=True)
-                    try:
-                        duplicate = key in seen
-                    except TypeError:  # an unhashable key: the base class names it
-                        continue
-                    if duplicate:
-                        raise yaml.constructor.ConstructorError(
-                            "while reading a mapping", node.start_mark, f"found duplicate key {key!r}",
-                            key_node.start_mark)
-                    seen.add(key)
-            return super().construct_mapping(node, deep=deep)
+        def flatten_mapping(self, node):
+            # each mapping is checked as written, before its merge keys (``<<: *anchor``, whose entries it may
+            # override) add theirs: the first flatten of a node comes first, also for a mapping merged into another
+            # before it is built itself, whose entries then hold its overrides beside what it merged
+            checked = self.__dict__.setdefault("_unique_checked", set())
+            if node not in checked:
+                checked.add(node)
+                self._refuse_duplicate_keys(node)
+            super().flatten_mapping(node)
+
+        def _refuse_duplicate_keys(self, node):
+            seen = set()
+            for key_node, _ in node.value:
+                if key_node.tag == "tag:yaml.org,2002:merge":
+                    continue
+                key = self.construct_object(key_node, deep=True)
+                try:
+                    duplicate = key in seen
+                except TypeError:  # an unhashable key: the base class names it
+                    continue
+                if duplicate:
+                    raise yaml.constructor.ConstructorError(
+                        "while reading a mapping", node.start_mark, f"found duplicate key {key!r}", key_node.start_mark)
+                seen.add(key)
 
     return UniqueKeyLoader
 

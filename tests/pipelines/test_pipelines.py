@@ -280,6 +280,12 @@ def test_a_key_given_twice_in_a_yaml_mapping_is_refused(tmp_path):
                    "  - name: LinearDiscriminantAnalysis\n    parameters: {<<: *lda, shrinkage: 0.1}\n")
     with pytest.raises(ConfigError, match=r"unknown keys \['lda'\]"):  # a merge key may still be overridden
         load_pipeline_config(str(dup))
+    # an anchored mapping that overrides what it merges, merged into a shallower mapping (read before it): its
+    # entries then held both values of solver, and the mapping was refused as giving solver twice
+    dup.write_text("name: dup\nbase:\n  lda: &lda {<<: {solver: svd}, solver: lsqr}\nother: {<<: *lda}\nsteps:\n"
+                   "  - name: IntervalMeans\n  - name: LinearDiscriminantAnalysis\n")
+    with pytest.raises(ConfigError, match=r"unknown keys \['base', 'other'\]"):
+        load_pipeline_config(str(dup))
 
 
 def test_cnn_and_recentering_constraints():
