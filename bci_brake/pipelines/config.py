@@ -304,7 +304,7 @@ def _validate_inputs(raw: dict, where: str) -> dict:
     shipped windows)."""
     from ..aux_preprocessing import AUX_PREPROCESSING, EMGEnvelope
 
-    aux = raw.get("aux_ch_names", [])
+    aux = _as_python(raw.get("aux_ch_names", []))
     if (not isinstance(aux, list) or not all(isinstance(a, str) and a in AUX_PREPROCESSING for a in aux)
             or len(set(aux)) != len(aux)):
         raise ConfigError(f"{where}: aux_ch_names: expected a list of distinct names among "
@@ -320,7 +320,9 @@ def _validate_inputs(raw: dict, where: str) -> dict:
     windows = raw.get("windows") or {}
     if not isinstance(windows, Mapping) or set(windows) - set(WINDOW_KEYS):
         raise ConfigError(f"{where}: windows: expected a mapping with keys among {list(WINDOW_KEYS)}, got {windows!r}")
-    windows = copy.deepcopy(dict(windows))
+    # numpy values as Python ones, as in the other mappings (labels is a mapping of its own)
+    windows = {k: {lk: _as_python(lv) for lk, lv in v.items()} if k == "labels" and isinstance(v, Mapping)
+               else _as_python(v) for k, v in copy.deepcopy(dict(windows)).items()}
     try:
         pipeline_window_spec({"windows": windows})
     except (TypeError, ValueError) as exc:

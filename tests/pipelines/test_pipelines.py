@@ -181,6 +181,19 @@ def test_numpy_numbers_in_a_config_mapping_are_taken_as_python_numbers():
         load_pipeline_config(config)
 
 
+def test_numpy_values_in_a_config_windows_mapping_are_taken_as_python_values():
+    import json
+
+    config = copy.deepcopy(load_pipeline_config("fusion-eeg-emg"))
+    config["aux_ch_names"] = np.array(["EMG"])  # refused: "expected a list of distinct names among EMG"
+    config["windows"] = {"window_s": np.float64(0.5), "offsets_s": np.array([0.45, 0.5]),
+                         "labels": {"movement_margin_s": np.float32(0.25)}}
+    got = load_pipeline_config(config)  # the windows kept the array and the numpy scalars: no JSON for the card
+    assert got["aux_ch_names"] == ["EMG"] and json.loads(json.dumps(got)) == got
+    assert got["windows"] == {"window_s": 0.5, "offsets_s": [0.45, 0.5], "labels": {"movement_margin_s": 0.25}}
+    assert type(got["windows"]["window_s"]) is float
+
+
 @pytest.mark.parametrize(("training", "message"), [
     ({"batch_size": 0}, "training: batch_size: expected at least 1, got 0"),
     ({"max_epochs": 0}, "training: max_epochs: expected at least 1"),
