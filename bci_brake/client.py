@@ -18,7 +18,7 @@ from __future__ import annotations
 
 import io
 import time
-from collections.abc import Iterable, Iterator, Mapping, Sequence
+from collections.abc import Iterable, Iterator, Sequence
 from dataclasses import dataclass
 from urllib.parse import urlsplit, urlunsplit
 
@@ -33,6 +33,7 @@ from .validation import (
     ValidationError,
     check_api_key,
     check_count,
+    check_names,
     check_positive,
     is_finite_number,
     shown,
@@ -129,15 +130,6 @@ def _real_samples(value, name: str) -> np.ndarray:
     if X.dtype.kind not in "iuf":
         raise ValidationError(f"{name}: expected real numbers (float32 or float64), got {X.dtype}")
     return X
-
-
-def _channel_names(value) -> list[str]:
-    """`value` as a list of channel names, refusing a single string (``list("Cz")`` is ``["C", "z"]``) and
-    anything else that is no collection of strings."""
-    names = None if isinstance(value, str | bytes | Mapping) or not isinstance(value, Iterable) else list(value)
-    if names is None or not all(isinstance(n, str) for n in names):
-        raise ValidationError(f"ch_names: expected a list of channel names, got {shown(value)}")
-    return names
 
 
 def _attempts(n: int) -> str:
@@ -277,7 +269,7 @@ class BrakeClient:
         if X.ndim != 3 or X.shape[0] == 0:
             raise ValidationError(f"windows: expected shape (n_windows >= 1, n_channels, n_times), got {X.shape}")
         if ch_names is not None:
-            ch_names = _channel_names(ch_names)
+            ch_names = check_names(ch_names)
             card_names = input_ch_names(self.model_card(model))
             if len(ch_names) != X.shape[1]:
                 raise ValidationError(f"ch_names: expected {X.shape[1]} names (one per row), got {len(ch_names)}")
@@ -331,7 +323,8 @@ class BrakeClient:
             raise ValidationError(f"dtype: expected one of {', '.join(STREAM_DTYPES)}, got {shown(dtype)}")
         if calibration_s is not None and not is_finite_number(calibration_s):
             raise ValidationError(f"calibration_s: expected a number of seconds, got {shown(calibration_s)}")
-        start = {"sfreq": check_positive(sfreq, "sfreq"), "ch_names": _channel_names(ch_names), "units": units, "dtype": dtype}
+        start = {"sfreq": check_positive(sfreq, "sfreq"), "ch_names": check_names(ch_names), "units": units,
+                 "dtype": dtype}
         if step_s is not None:
             start["step_s"] = check_positive(step_s, "step_s")
         if calibration_s is not None:

@@ -10,7 +10,7 @@ from __future__ import annotations
 import math
 import os
 import reprlib
-from collections.abc import Iterable, Sequence
+from collections.abc import Iterable, Mapping, Sequence
 from pathlib import Path
 
 import numpy as np
@@ -103,6 +103,16 @@ def check_unique(names: Sequence[str], what: str = "ch_names") -> None:
     dups = sorted({n for n in names if n in seen or seen.add(n)})
     if dups:
         raise ChannelError(f"{what}: expected unique names, got duplicates {', '.join(dups)}")
+
+
+def check_names(value, name: str = "ch_names") -> list[str]:
+    """`value` as a list of channel names, else raise :class:`ValidationError`: a single string (``list("Cz")``
+    is ``["C", "z"]``), a mapping and anything else that is no collection of strings are refused."""
+    listed = isinstance(value, Iterable) and not isinstance(value, str | bytes | Mapping)
+    names = list(value) if listed else None
+    if names is None or not all(isinstance(n, str) for n in names):
+        raise ValidationError(f"{name}: expected a list of channel names, got {shown(value)}")
+    return names
 
 
 def is_real_number(value) -> bool:

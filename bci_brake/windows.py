@@ -16,7 +16,7 @@ import pandas as pd
 from .detection import step_samples
 from .events import MEDIAN_RT_S, LabelDefinition, normal_instants, trials
 from .recording import Recording
-from .validation import ConfigError, ValidationError, check_positive, is_real_number, shown
+from .validation import ConfigError, ValidationError, check_names, check_positive, is_real_number
 
 ANCHORS = ("stimulus", "pedal", "sliding")
 
@@ -452,9 +452,7 @@ def _checked_names(ch_names, aux_ch_names, rec: Recording) -> list[str]:
     not alone: the windows would hold no channel."""
     if ch_names is None:
         return list(rec.eeg_names)
-    if isinstance(ch_names, str | bytes) or not isinstance(ch_names, Iterable):
-        raise ValidationError(f"ch_names: expected a list of channel names, got {shown(ch_names)}")
-    names = list(ch_names)
+    names = check_names(ch_names)
     if not names and not list(aux_ch_names):
         raise ValidationError("ch_names: expected at least one EEG or aux channel, got none")
     return names

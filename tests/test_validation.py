@@ -9,6 +9,7 @@ from bci_brake.validation import (
     StreamVoltsCheck,
     ValidationError,
     check_flag,
+    check_names,
     check_recording,
     check_sfreq,
     check_unique,
@@ -81,6 +82,13 @@ def test_flags_are_true_or_false_only():
     for value in ("no", 0, None):  # bool("no") is True; 0 and None are easily meant as "off" but are no flags
         with pytest.raises(ValidationError, match=r"soft: expected True or False, got "):
             check_flag(value, "soft")
+
+
+def test_channel_names_are_a_collection_of_strings():
+    assert check_names(("Cz", "Pz")) == ["Cz", "Pz"] and check_names(np.array(["Cz"])) == ["Cz"]
+    for value in ("Cz", None, {"Cz": 0}, ["Cz", 3]):  # list("Cz") is ["C", "z"]; a dict's keys hold no rows
+        with pytest.raises(ValidationError, match=r"ch_names: expected a list of channel names, got "):
+            check_names(value)
 
 
 def test_atomic_file_write_leaves_nothing_on_failure(tmp_path):
