@@ -107,8 +107,9 @@ def check_unique(names: Sequence[str], what: str = "ch_names") -> None:
 
 def check_names(value, name: str = "ch_names") -> list[str]:
     """`value` as a list of channel names, else raise :class:`ValidationError`: a single string (``list("Cz")``
-    is ``["C", "z"]``), a mapping and anything else that is no collection of strings are refused."""
-    listed = isinstance(value, Iterable) and not isinstance(value, str | bytes | Mapping)
+    is ``["C", "z"]``), a mapping, a set (no order: its names would go to the rows in hash order) and anything else
+    that is no collection of strings are refused."""
+    listed = isinstance(value, Iterable) and not isinstance(value, str | bytes | Mapping | set | frozenset)
     names = list(value) if listed else None
     if names is None or not all(isinstance(n, str) for n in names):
         raise ValidationError(f"{name}: expected a list of channel names, got {shown(value)}")

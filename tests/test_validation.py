@@ -86,7 +86,8 @@ def test_flags_are_true_or_false_only():
 
 def test_channel_names_are_a_collection_of_strings():
     assert check_names(("Cz", "Pz")) == ["Cz", "Pz"] and check_names(np.array(["Cz"])) == ["Cz"]
-    for value in ("Cz", None, {"Cz": 0}, ["Cz", 3]):  # list("Cz") is ["C", "z"]; a dict's keys hold no rows
+    # list("Cz") is ["C", "z"]; a dict's keys hold no rows; a set's order is its hashes', not the rows'
+    for value in ("Cz", None, {"Cz": 0}, ["Cz", 3], {"Cz", "Pz"}, frozenset(["Cz"])):
         with pytest.raises(ValidationError, match=r"ch_names: expected a list of channel names, got "):
             check_names(value)
 
