@@ -35,6 +35,7 @@ from .validation import (
     check_count,
     check_names,
     check_positive,
+    check_real_array,
     is_finite_number,
     shown,
 )
@@ -118,18 +119,6 @@ def _detail(content: bytes, fallback: str) -> tuple[str, str | None]:
     if not isinstance(body, dict) or "detail" not in body:
         return content.decode("utf-8", "replace") or fallback, None
     return str(body["detail"]), body.get("field")
-
-
-def _real_samples(value, name: str) -> np.ndarray:
-    """`value` as an array of real numbers, refusing complex (it would lose its imaginary part) and booleans (no
-    samples: sent as 0/1 V, a stream would score them)."""
-    try:
-        X = np.asarray(value)
-    except (TypeError, ValueError):  # ragged nested lists, as check_windows names them
-        raise ValidationError(f"{name}: expected a rectangular array of numbers, got ragged lists") from None
-    if X.dtype.kind not in "iuf":
-        raise ValidationError(f"{name}: expected real numbers (float32 or float64), got {X.dtype}")
-    return X
 
 
 def _attempts(n: int) -> str:
@@ -261,7 +250,7 @@ class BrakeClient:
         Scores
         """
         model = self._model(model)
-        X = _real_samples(windows, "windows")
+        X = check_real_array(windows, "windows")
         if X.dtype not in (np.float32, np.float64):  # the server takes these two (float16, longdouble, integers)
             X = X.astype(np.float64)
         if X.ndim == 2:
@@ -480,7 +469,7 @@ class StreamConnection:
             The server refused a chunk (e.g. NaN) and closed the stream: its detail and the close code, from
             this call or, when the refusal had not arrived yet, the next.
         """
-        x = np.ascontiguousarray(_real_samples(chunk, "chunk"), dtype=self._dtype)
+        x = np.ascontiguousarray(check_real_array(chunk, "chunk"), dtype=self._dtype)
         if x.ndim != 2 or x.shape[0] != self._n_rows:
             raise ValidationError(f"chunk: expected shape ({self._n_rows}, n_samples), got {x.shape}")
         from websockets.exceptions import ConnectionClosed

@@ -218,6 +218,19 @@ def check_sfreq(sfreq: float, expected: float, name: str = "sfreq") -> float:
     return v
 
 
+def check_real_array(value, name: str = "windows") -> np.ndarray:
+    """`value` as an array of real numbers (integers or floats), else raise :class:`ValidationError`: ragged
+    nested lists, complex numbers (they would lose their imaginary part), booleans (no samples: sent as 0/1 V, a
+    model would score them), objects and strings are refused."""
+    try:
+        X = np.asarray(value)
+    except (TypeError, ValueError):  # ragged nested lists
+        raise ValidationError(f"{name}: expected a rectangular array of numbers, got ragged lists") from None
+    if X.dtype.kind not in "iuf":
+        raise ValidationError(f"{name}: expected real numbers (integers or floats), got {X.dtype}")
+    return X
+
+
 def check_windows(
     X: np.ndarray,
     n_channels: int,
@@ -245,12 +258,7 @@ def check_windows(
     -------
     X : ndarray, shape (n, n_channels, n_times), float32 or float64
     """
-    try:
-        X = np.asarray(X)
-    except (TypeError, ValueError) as exc:  # ragged nested lists
-        raise ValidationError(f"{name}: expected a numeric array, got {exc}") from None
-    if X.dtype == object or not (np.issubdtype(X.dtype, np.floating) or np.issubdtype(X.dtype, np.integer)):
-        raise ValidationError(f"{name}: expected a numeric array, got dtype {X.dtype}")
+    X = check_real_array(X, name)
     if X.ndim == 2:
         X = X[np.newaxis]
     if X.ndim != 3:

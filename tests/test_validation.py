@@ -44,7 +44,7 @@ def test_check_windows_promotes_and_validates():
         check_recording(np.tile(x, 5) * 1e6, 4, 10)
     with pytest.raises(ValidationError, match=r"within ±1 V"):
         check_recording(np.hstack([huge, np.tile(x, 4)]), 4, 10)
-    with pytest.raises(ValidationError, match="numeric"):
+    with pytest.raises(ValidationError, match=r"expected real numbers \(integers or floats\), got <U1"):
         check_windows(np.array([["a"] * 10] * 4), 4, 10)
     with pytest.raises(ValidationError, match="shape"):
         check_windows(np.zeros(10), 4, 10)
