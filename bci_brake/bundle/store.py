@@ -336,14 +336,15 @@ def next_version(registry, name: str) -> int:
     return versions[-1] + 1 if versions else 1
 
 
-#: Most digits of a version: a card records it as a 64-bit integer, and ``int`` raises ValueError for strings of
-#: over 4300 digits, so a longer one is refused before it is converted.
+#: Most digits of a version (a registry counts up from 1, so 18 digits is never reached): ``int`` raises
+#: ValueError for strings of over 4300 digits, so a longer one is refused before it is converted.
 MAX_VERSION_DIGITS = 18
 
 
 def _is_version(text: str, folder: bool = True) -> bool:
-    """A positive integer in ASCII digits ("²" is a digit to ``str.isdigit`` but no number to ``int``); as a
-    `folder` name written the one way versions are saved ("03" would list version 3 twice beside "3")."""
+    """A positive integer in at most :data:`MAX_VERSION_DIGITS` ASCII digits ("²" is a digit to ``str.isdigit``
+    but no number to ``int``); as a `folder` name written the one way versions are saved ("03" would list
+    version 3 twice beside "3")."""
     ok = text.isascii() and text.isdigit() and len(text) <= MAX_VERSION_DIGITS and int(text) > 0
     return ok and (not folder or text == str(int(text)))
 

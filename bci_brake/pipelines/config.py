@@ -229,13 +229,16 @@ def _unique_key_loader():
     import yaml
 
     class UniqueKeyLoader(yaml.SafeLoader):
+        def __init__(self, stream):
+            super().__init__(stream)
+            self._checked: set = set()  # mapping nodes checked so far
+
         def flatten_mapping(self, node):
             # each mapping is checked as written, before its merge keys (``<<: *anchor``, whose entries it may
             # override) add theirs: the first flatten of a node comes first, also for a mapping merged into another
             # before it is built itself, whose entries then hold its overrides beside what it merged
-            checked = self.__dict__.setdefault("_unique_checked", set())
-            if node not in checked:
-                checked.add(node)
+            if node not in self._checked:
+                self._checked.add(node)
                 self._refuse_duplicate_keys(node)
             super().flatten_mapping(node)
 
