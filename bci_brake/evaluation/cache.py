@@ -4,9 +4,10 @@ A fold's entry is written atomically as soon as the fold finishes, so an interru
 crashed worker, a lost cluster) resumes with only the missing folds. The keys make stale entries unreachable
 rather than wrong:
 
-- the *data fingerprint* hashes the evaluated samples themselves (windows, and the continuous EEG for
-  ``online``) with their labels, times, subjects, channels, rate and window spec — renamed or touched files
-  still hit, changed data never does;
+- the *data fingerprint* (one per pipeline) hashes the samples the pipeline reads (its windows, and the
+  continuous EEG for ``online``, on its own channels only) with their labels, times, subjects, channels, rate,
+  window spec and folds — renamed or touched files still hit, and so do pipelines already evaluated when
+  another joins the comparison; changed data never does;
 - the *pipeline digest* hashes the validated pipeline configuration (a CNN's device resolved, except on a
   remote cluster, whose workers resolve it), the window spec, the seed, the scheme settings (blocks, gap, folds,
   scoring step) and the versions of bci_brake and the libraries the report names, so an upgrade recomputes the

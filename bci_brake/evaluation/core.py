@@ -164,7 +164,8 @@ def evaluate(
 
     cut = _cut(recs, configs, spec, scheme, progress)
     settings = {**scheme.fold_settings(spec), "calibration_s": CALIBRATION_S, "calibration_step_s": CALIBRATION_STEP_S}
-    cache = FoldCache(out / ".cache", _fingerprint(cut.datas, recs, spec, scheme)) if out is not None else None
+    cache = ({n: FoldCache(out / ".cache", f) for n, f in _fingerprints(cut, configs, recs, spec, scheme).items()}
+             if out is not None else None)
     outputs, n_computed = _run_folds(cut, configs, settings, scheme, cache, scheduler, n_jobs, progress,
                                      random_state)
     results, details = _score(cut, outputs, recs, spec, scheme, card_rules, random_state)
@@ -240,9 +241,11 @@ def _cut(recs: list[Recording], configs: dict, spec: WindowSpec, scheme: Evaluat
     return _Cut(datas, group_folds, key, {n: _spec_key(_pipeline_spec(c, spec)) for n, c in configs.items()})
 
 
-def _run_folds(cut: _Cut, configs: dict, settings: dict, scheme: EvaluationScheme, cache: FoldCache | None,
-               scheduler, n_jobs, progress: bool, random_state: int) -> tuple[dict, int]:
-    """Every (pipeline, fold) output, from the cache where it is, else run (and cached as each finishes).
+def _run_folds(cut: _Cut, configs: dict, settings: dict, scheme: EvaluationScheme,
+               cache: dict[str, FoldCache] | None, scheduler, n_jobs, progress: bool,
+               random_state: int) -> tuple[dict, int]:
+    """Every (pipeline, fold) output, from the cache where it is (`cache`: each pipeline's), else run (and cached
+    as each finishes).
 
     Returns
     -------
@@ -265,7 +268,7 @@ def _run_folds(cut: _Cut, configs: dict, settings: dict, scheme: EvaluationSchem
     outputs, pending = {}, []
     for n, c in configs.items():
         for f in cut.folds[cut.key_of[n]]:
-            hit = cache.load(_safe(n), digests[n], scheme.name, f.name) if cache else None
+            hit = cache[n].load(_safe(n), digests[n], scheme.name, f.name) if cache else None
             if hit is not None:
                 outputs[(n, f.name)] = hit
             else:
@@ -276,7 +279,8 @@ def _run_folds(cut: _Cut, configs: dict, settings: dict, scheme: EvaluationSchem
         task = pending[i]
         outputs[(task.pipeline, task.fold.name)] = res
         if cache:
-            cache.save(_safe(task.pipeline), digests[task.pipeline], scheme.name, task.fold.name, res)
+            cache[task.pipeline].save(_safe(task.pipeline), digests[task.pipeline], scheme.name, task.fold.name,
+                                      res)
 
     run_tasks(run_fold, pending, scheduler=scheduler, n_jobs=n_jobs, progress=progress,
               desc=f"{scheme.name} folds", on_result=checkpoint, shared=cut.datas)
@@ -464,21 +468,47 @@ def _prepare(recs: list[Recording], spec: WindowSpec, progress: bool, ch_names, 
                     reference=reference)
 
 
-def _fingerprint(datas: dict, recs, spec, scheme: EvaluationScheme) -> str:
-    arrays, groups = [], []
-    for data in datas.values():
-        ws = data.ws
-        arrays += [ws.X, ws.y, ws.t, ws.subject, data.segment, *data.reference.values()]
-        groups.append(ws.spec.to_dict())
-    first = next(iter(datas.values()))
-    arrays += [d.eeg for d in first.drives or []]
-    ws = first.ws
-    meta = {"ch_names": ws.ch_names, "sfreq": ws.sfreq, "spec": spec.to_dict(), "scheme": scheme.name,
-            **({"aux_ch_names": ws.aux_ch_names, "groups": groups} if len(datas) > 1 or ws.aux_ch_names else {}),
+def _fingerprints(cut: _Cut, configs: dict, recs, spec, scheme: EvaluationScheme) -> dict[str, str]:
+    """Per pipeline, the data fingerprint of what its folds read: its group of training windows and its folds,
+    with only the rows of its own channels. The windows carry the channels of every pipeline evaluated, so a
+    pipeline reading EMG, or one with its own windows, joining or leaving the comparison must not make the other
+    pipelines' cached folds unreachable."""
+    from ..pipelines.config import input_channels
+
+    memo, out = {}, {}
+    for n, config in configs.items():
+        key = cut.key_of[n]
+        names = [c for part in input_channels(config, cut.datas[key].ws.ch_names) for c in part]
+        if (key, *names) not in memo:
+            memo[(key, *names)] = _fingerprint(cut.datas[key], cut.folds[key], names, recs, spec, scheme)
+        out[n] = memo[(key, *names)]
+    return out
+
+
+def _fingerprint(data: EvalData, folds: list[Fold], names: list[str], recs, spec, scheme: EvaluationScheme) -> str:
+    """:func:`~.cache.data_fingerprint` of `data`'s rows `names` (windows in chunks, calibration windows and
+    drives), labels, times, subjects and `folds`."""
+    from .runner import _rows
+
+    ws = data.ws
+    rows = _rows(ws.input_ch_names, names)
+
+    def arrays():  # one chunk of windows at a time: a copy of the rows of all of them could fill the memory
+        for lo in range(0, len(ws), 1024):
+            yield ws.X[lo:lo + 1024][:, rows]
+        yield from (ws.y, ws.t, ws.subject, data.segment, *(x[:, rows] for x in data.reference.values()))
+        for f in folds:
+            yield from (f.train, f.test)
+        for d in data.drives or []:
+            yield from ([d.eeg[r] for r in _rows(list(d.ch_names), names)] if d.ch_names else [d.eeg])
+
+    meta = {"ch_names": names, "sfreq": ws.sfreq, "spec": spec.to_dict(), "windows": ws.spec.to_dict(),
+            "scheme": scheme.name, "recordings": data.rec_subject,
+            "folds": [[f.name, list(f.test_subjects)] for f in folds],
             # traces are scored against the events, so they are part of the data
             "events": [r.events[["onset", "trial_type"]].to_numpy().tolist() for r in recs]
             if scheme.scores_traces else None}
-    return data_fingerprint(arrays, meta)
+    return data_fingerprint(arrays(), meta)
 
 
 def _pool(by_subject: dict, subject: str, d: dict) -> None:

@@ -176,6 +176,25 @@ def test_rerun_uses_the_cache(recordings, tmp_path, fake_train, monkeypatch):
     assert len(fake_train.calls) == 3 * n_calls
 
 
+def test_a_pipeline_joining_the_comparison_leaves_the_others_folds_cached(recordings, tmp_path, fake_train):
+    """emg-envelope reads EMG and has its own windows, so the evaluation's windows gain EMG rows and a second
+    group: the pipelines already evaluated are still read from the cache, and only data a pipeline reads retrain
+    it (the EMG: emg-envelope alone; an EEG channel: the two EEG pipelines)."""
+    import copy
+
+    run(recordings, tmp_path, report=False)
+    n_calls = len(fake_train.calls)
+    both = run(recordings, tmp_path, pipelines=["riemann-mdm", "emg-envelope"], report=False)
+    assert both.summary["n_folds_cached"] == 2 * 3 and both.summary["n_folds_computed"] == 3
+    assert {c[0]["name"] for c in fake_train.calls[n_calls:]} == {"emg-envelope"}
+    assert run(recordings, tmp_path, report=False).summary["n_folds_cached"] == 2 * 3  # and when it leaves
+    for channel, retrained in (("EMG", 3), ("Cz", 2 * 3)):
+        changed = copy.deepcopy(recordings)
+        changed[0].raw._data[changed[0].raw.ch_names.index(channel)] *= 1.5
+        res = run(changed, tmp_path, pipelines=["riemann-mdm", "emg-envelope"], report=False)
+        assert res.summary["n_folds_computed"] == retrained
+
+
 def test_interrupted_run_resumes_to_the_uninterrupted_result(recordings, tmp_path, fake_train):
     fake_train.state["fail_at"] = 2
     with pytest.raises(RuntimeError, match="worker lost"):
