@@ -46,7 +46,7 @@ def _subject_bars(table: pd.DataFrame, height: float):
 
 
 def subject_auc_figure(auc: pd.DataFrame, chance: pd.DataFrame):
-    """Grouped bars of per-subject AUC per pipeline, with each subject's chance level.
+    """Grouped bars of per-subject AUC per pipeline, each with the pipeline's chance level for the subject.
 
     Parameters
     ----------
@@ -55,9 +55,11 @@ def subject_auc_figure(auc: pd.DataFrame, chance: pd.DataFrame):
         (``chance_auc_95_subjects`` of the summary).
     """
     fig, ax, x = _subject_bars(auc, 3.8)
-    level = chance.mean(axis=1).to_numpy(float)
-    ax.hlines(level, x - 0.45, x + 0.45, colors="k", linestyles="-", linewidth=1.5,
-              label="chance (95th pct. of circularly shifted labels)")
+    width = 0.8 / max(auc.shape[1], 1)
+    for j, name in enumerate(auc.columns):  # pipelines' chances differ (their own scores, or their own windows)
+        left = x - 0.4 + width * j
+        ax.hlines(chance[name].reindex(auc.index).to_numpy(float), left, left + width, colors="k", linestyles="-",
+                  linewidth=1.5, label="chance (95th pct. of circularly shifted labels)" if j == 0 else None)
     ax.axhline(0.5, color="0.5", linestyle="--", linewidth=1, label="theoretical chance 0.5")
     ax.set_ylim(_auc_floor(auc.to_numpy(float)), 1.0)
     ax.set_ylabel("ROC-AUC")

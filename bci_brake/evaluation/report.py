@@ -317,8 +317,9 @@ def write_evaluation_report(out, results: pd.DataFrame, summary: Mapping, detail
     ]
     figs = [
         ReportFigure("subject-auc", "Per-subject AUC per pipeline",
-                     "Bars: ROC-AUC of the held-out windows per subject (mean over its folds). Black ticks: the "
-                     "95th percentile of the AUC with the labels circularly shifted in time (chance); dashed: 0.5.",
+                     "Bars: ROC-AUC of the held-out windows per subject (mean over its folds). Black tick on each "
+                     "bar: that pipeline's 95th percentile of the AUC with the labels circularly shifted in time "
+                     "(chance); dashed: 0.5.",
                      F.subject_auc_figure(auc, chance)),
         ReportFigure("roc", "ROC curves", "Per pipeline, mean ± sd over subjects of the test-window ROC curve.",
                      F.roc_figure(details)),

@@ -420,6 +420,26 @@ def test_auc_figures_draw_every_auc_below_the_usual_floor():
     assert [ax.get_ylim()[0] for ax in fig.axes] == pytest.approx([0.0, 0.3])
 
 
+def test_subject_auc_figure_draws_each_pipelines_own_chance_over_its_bar():
+    """Pipelines' chance levels differ (emg-envelope's own windows hold several times the targets): each bar gets
+    its pipeline's, not the mean over the pipelines."""
+    from matplotlib.collections import LineCollection
+
+    from bci_brake.evaluation.figures import subject_auc_figure
+
+    auc = pd.DataFrame({"lda-haufe": [0.78, 0.7], "emg-envelope": [0.54, 0.6]}, index=["01", "02"])
+    chance = pd.DataFrame({"lda-haufe": [0.75, 0.62], "emg-envelope": [0.59, 0.54]}, index=auc.index)
+    ax = subject_auc_figure(auc, chance).axes[0]
+    segments = [seg for c in ax.collections if isinstance(c, LineCollection) for seg in c.get_segments()]
+    drawn = {(round(seg[0][0], 6), round(seg[1][0], 6)): seg[0][1] for seg in segments}
+    bars = {(round(b.get_x(), 6), round(b.get_x() + b.get_width(), 6)): b for b in ax.patches}
+    assert drawn.keys() == bars.keys()
+    for name, container in zip(auc.columns, ax.containers):
+        for subject, bar in zip(auc.index, container):
+            extent = (round(bar.get_x(), 6), round(bar.get_x() + bar.get_width(), 6))
+            assert drawn[extent] == pytest.approx(chance.loc[subject, name])
+
+
 def test_a_recentred_model_of_one_training_subject_is_recentred_to_the_held_out_one(recordings, tmp_path,
                                                                                      monkeypatch):
     import copy
