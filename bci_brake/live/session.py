@@ -524,6 +524,14 @@ class LiveSession:
                arrival: float) -> None:
         """Write samples `x` (n, picks) whose stamps only jump before the first one (`late`: samples beyond
         the next one, per sample; `bad`: samples holding NaN/Inf) into the ring buffer."""
+        if not self._calibrated:
+            # calibrate as soon as the span is complete (or a dropout ended it): the rest of a long pull would
+            # overwrite its start first
+            k = max(self.calib_n - (self._next + (int(np.rint(late[0])) if late[0] > tolerance else 0)), 1)
+            if k < len(x):
+                self._place(x[:k], stamps[:k], late[:k], bad[:k], tolerance, arrival)
+                self._score_due()
+                x, stamps, late, bad = x[k:], stamps[k:], late[k:], bad[k:]
         steps = np.where(late > tolerance, 1 + np.rint(late), 1.0)
         back = late < -tolerance
         if back.any():  # stamps that go back: the sender restarted its clock; start a new run of samples

@@ -465,23 +465,47 @@ def test_a_dropout_late_in_the_calibration_span_calibrates_on_the_eeg_before_it(
     np.testing.assert_allclose(session.scores()["p_brake"], _offline(rec, offline, ends), rtol=0, atol=1e-9)
 
 
+@pytest.mark.parametrize("dropout", [0, 20])
+def test_a_pull_past_the_calibration_span_calibrates_on_the_whole_span(live_setup, recentred_model, dropout):
+    # the buffer holds the span and one window (as the defaults, 120 s each): a pull that runs more than a window
+    # past the span's end (or past a dropout that ends it) overwrote its first seconds before the model was
+    # calibrated on it
+    rec, _, _ = live_setup
+    model = copy.deepcopy(recentred_model)
+    player, session, _ = _manual_session(rec, model, "calib-burst", calibration_s=10.0, buffer_s=5.0)
+    assert session.cap == 2000 + model.n_times
+    player.push_eeg(0, 2000 - dropout)
+    player.push_eeg(2000, 3200)
+    time.sleep(1.0)  # the inlet holds it all: one pull
+    summary = session.run(idle_timeout_s=0.5)
+    player.close()
+    assert summary["calibration_windows"] == 10 - (dropout > 0)
+    offline = copy.deepcopy(recentred_model)
+    data = rec.eeg_data(model.ch_names)
+    offline.set_reference(np.stack([data[:, e - model.n_times + 1 : e + 1]
+                                    for e in range(199, 2000 - dropout, 200)]))  # fmt: skip
+    ends = session.scores()["sample"].to_numpy()
+    assert ends.min() == (2009 if not dropout else 2000 + model.n_times - 1)
+    np.testing.assert_allclose(session.scores()["p_brake"], _offline(rec, offline, ends), rtol=0, atol=1e-9)
+
+
 def test_a_gap_that_outruns_the_calibration_span_is_one_clear_error():
     import types
 
     session = object.__new__(LiveSession)  # the buffer alone: 5 s at 200 Hz, a 3 s span, 1 s windows
     session.cap, session.calib_n, session.sfreq, session.calibration_s = 1000, 600, 200.0, 3.0
     session._n_model, session._next, session._last_stamp, session._valid_from, session._restarts = 2, 0, None, 0, []
+    session._calibrated = False
     session._buf, session._stamp, session._arrival = np.full((2, 2000), np.nan), np.zeros(1000), np.zeros(1000)
     session.counts = {"restarts": 0, "lost_samples": 0, "gaps": 0}
     session.alarms = types.SimpleNamespace(interrupt=lambda: None)
     session.scorer = types.SimpleNamespace(n_times=200, key="m", needs_reference=True, bundle=None,
                                            score_calibration=None)
-    for n, jump in ((500, 0), (900, 1500)):  # 2.5 s of the span, then a 7.5 s dropout: the span left the buffer
-        late = np.r_[jump, np.zeros(n - 1)]
-        session._place(np.ones((n, 2)), np.arange(n, dtype=float), late, np.zeros(n, bool), 0.5, 0.0)
-    assert session._calibration_run()[1] - session._calibration_run()[0] == 0
+    session._place(np.ones((500, 2)), np.arange(500.0), np.zeros(500), np.zeros(500, bool), 0.5, 0.0)  # 2.5 s
+    late = np.r_[1500, np.zeros(899)]  # then a 7.5 s dropout: the span left the buffer, calibrated on as it ends
     with pytest.raises(ModelError, match=r"m: expected calibration EEG from the first 3 s, got at most 0.0 s"):
-        session._calibrate()
+        session._place(np.ones((900, 2)), np.arange(900.0), late, np.zeros(900, bool), 0.5, 0.0)
+    assert session._calibration_run()[1] - session._calibration_run()[0] == 0
 
 
 def _restarted_session(rec, model, tag: str):
