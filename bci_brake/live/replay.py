@@ -100,6 +100,9 @@ class Replayer:
                 self.frame_t_eeg, self._sim_scale = fit.to_eeg(self.frame_values[:, 1]), fit.scale
             except AlignmentError:
                 self.frame_t_eeg, self._sim_scale = self.frame_values[:, 1].copy(), 1.0
+            k, t = self.frame_values[:, 0], self.frame_values[:, 1]
+            #: simulator seconds per frame number, which runs on across passes as the simulator clock does
+            self._frame_period = float(np.polyfit(k, t, 1)[0]) if np.ptp(k) > 0 else 1.0
             info = StreamInfo(f"{self.prefix}-frames", "Frames", len(FRAME_COLUMNS), 20.0, "float64",
                               f"{self.prefix}-frames")  # fmt: skip
             info.set_channel_names(list(FRAME_COLUMNS))
@@ -150,15 +153,17 @@ class Replayer:
         if self.frames is not None:
             while self._next_frame < self.frame_t_eeg.size and self.frame_t_eeg[self._next_frame] <= t_rec:
                 row = self.frame_values[self._next_frame].copy()
-                # the simulator clock runs on across passes, at its own rate
+                # the simulator clock runs on across passes, at its own rate, and its frame counter with it
                 row[1] += self._pass * self.duration_s / self._sim_scale
+                row[0] += round(self._pass * self.duration_s / self._sim_scale / self._frame_period)
                 self.frames.push_sample(row, float(self.t0 + row[1] / self.speed))
                 self._next_frame += 1
         return self.sent < self.n_samples
 
     def rewind(self) -> None:
-        """Start the next pass (``--loop``): the stamps and the simulator clock run on. Frames logged before
-        the EEG began are sent on the first pass only: on later ones their instant lies in the pass before."""
+        """Start the next pass (``--loop``): the stamps, the simulator clock and its frame numbers run on. Frames
+        logged before the EEG began are sent on the first pass only: on later ones their instant lies in the pass
+        before."""
         self._pass += 1
         self.sent = self._next_marker = 0
         self._next_frame = 0 if self.frames is None else int(np.searchsorted(self.frame_t_eeg, 0.0))

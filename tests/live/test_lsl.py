@@ -698,13 +698,14 @@ def test_replay_loop_sends_frames_before_the_eeg_once(live_setup):
 
     class Recorder:
         def __init__(self):
-            self.stamps = []
+            self.stamps, self.frames = [], []
 
         def push_chunk(self, data, stamps):
             self.stamps.extend(stamps)
 
         def push_sample(self, row, stamp):
             self.stamps.append(stamp)
+            self.frames.append(row[0])
 
     player.eeg, player.markers, player.frames = Recorder(), Recorder(), Recorder()
     player.frame_t_eeg = player.frame_t_eeg - 4.0  # the log began 4 s before the EEG
@@ -719,6 +720,11 @@ def test_replay_loop_sends_frames_before_the_eeg_once(live_setup):
             player.rewind()
     assert early > 0 and per_pass[1] == per_pass[0] - early
     assert (np.diff(player.frames.stamps) > 0).all()  # the simulator clock runs on across passes
+    # and so do its frame numbers, on the frame clock: one row per frame in live labels, a regular clock to fit
+    frames = np.array(player.frames.frames)
+    assert (np.diff(frames) > 0).all()
+    first = rec.frames["frame"].to_numpy()[early : early + per_pass[1]]
+    np.testing.assert_array_equal(frames[per_pass[0]:], first + round(player.duration_s / 0.05))
 
 
 def test_wrong_channel_set_is_one_clear_error(live_setup):
