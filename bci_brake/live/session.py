@@ -122,7 +122,9 @@ class _Scorer:
             self.volts.check(X)  # units judged over the session's recent windows: a pop does not end it
             r = self.bundle.score(X, check_units=False)
             return r.p_brake, r.quality
-        s = self.client.score(X, self.sfreq)
+        # pinned to the version whose card was read: a server restarted on a newer one would score with it, under
+        # this card's name and threshold
+        s = self.client.score(X, self.sfreq, model=self.key)
         return np.asarray(s.p_brake, dtype=np.float64), np.asarray(s.quality)
 
     def close(self) -> None:

@@ -871,3 +871,30 @@ def test_cli_replay_and_live_stop_cleanly_on_sigterm(live_setup, tmp_path):
         replay.communicate(timeout=30)
         live.kill() if live.poll() is None else None
     assert replay.returncode == 0
+
+
+def test_a_served_model_is_scored_at_the_version_whose_card_the_session_read(live_setup, tmp_path):
+    from api import create_app
+    from bci_brake.bundle import save_to_registry
+    from bci_brake.live.session import _Scorer
+    from tests.helpers import LiveServer
+
+    rec, model, _ = live_setup
+    save_to_registry(model, tmp_path, "m")
+    data = rec.eeg_data(model.ch_names)
+    X = np.stack([data[:, e - model.n_times + 1 : e + 1] for e in range(5000, 6000, 100)])
+    with LiveServer(create_app(registry=tmp_path)) as first:
+        scorer = _Scorer(f"{first.url}/v1/models/m", tmp_path, None)  # the latest version: m@1
+        assert scorer.key == "m@1"
+        before, _ = scorer.score(X)
+    # the server restarts on a registry with a newer model of that name: the session keeps scoring m@1, whose name
+    # and threshold it publishes (it scored with m@2 under m@1's name)
+    other = bb.train(bb.extract_windows([rec], bb.WindowSpec()), pipeline="lda-haufe", progress=False)
+    save_to_registry(other, tmp_path, "m")
+    try:
+        with LiveServer(create_app(registry=tmp_path), port=first.port):
+            after, _ = scorer.score(X)
+    finally:
+        scorer.close()
+    np.testing.assert_array_equal(after, before)
+    assert not np.allclose(after, other.predict_proba(X))
