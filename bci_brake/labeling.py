@@ -217,7 +217,9 @@ class RemoteScorer:
         for lo in range(0, ends.size, batch_size):
             e = ends[lo : lo + batch_size]
             X = np.ascontiguousarray(view[:, e - self.n_times + 1].transpose(1, 0, 2), dtype=np.float64)
-            scores = self.client.score(X, self.sfreq)
+            # pinned to the version whose card was read (a URL without one names the latest, which a restarted
+            # server may have moved on)
+            scores = self.client.score(X, self.sfreq, model=self.model)
             if scores.model != self.model:
                 raise ValidationError(f"{self.url}: expected scores from {self.model}, got {scores.model} "
                                       "(the server switched models during labeling)")  # fmt: skip

@@ -239,6 +239,26 @@ def test_labels_over_http_equal_in_process(tmp_path, recordings, bundle_dir, lab
     np.testing.assert_allclose(remote["p_eeg"], local["p_eeg"], rtol=0, atol=1e-9)
 
 
+def test_labels_over_http_stay_at_the_version_whose_card_was_read(tmp_path, recordings, bundle_dir):
+    from api import create_app
+    from bci_brake.bundle import save_to_registry
+    from bci_brake.labeling import RemoteScorer
+
+    registry = tmp_path / "registry"
+    save_to_registry(bb.load_model(bundle_dir), registry, "riemann")
+    with LiveServer(create_app(registry=registry)) as first:
+        scorer = RemoteScorer(f"http://127.0.0.1:{first.port}/v1/models/riemann")  # the latest: riemann@1
+    save_to_registry(bb.load_model(bundle_dir), registry, "riemann")  # the server restarts with riemann@2 too
+    data = recordings[0].eeg_data(scorer.ch_names)
+    ends = np.arange(scorer.n_times - 1, scorer.n_times + 200, 50)
+    try:
+        with LiveServer(create_app(registry=registry), port=first.port):
+            batches = list(scorer.score(data, ends, 2))  # "the server switched models" before
+    finally:
+        scorer.close()
+    assert scorer.model == "riemann@1" and sum(b[0] for b in batches) == ends.size
+
+
 @pytest.mark.integration
 def test_calibrated_labels_over_http_equal_in_process(tmp_path, recordings):
     """A score-calibrated model: the remote labeler re-maps the server's scores to the driver as in process."""
