@@ -211,7 +211,9 @@ def load_pipeline_config(pipeline: str | os.PathLike | Mapping) -> dict:
         path = _pipeline_path(os.fspath(pipeline))
         where = path.name
         try:
-            raw = yaml.load(path.read_text(encoding="utf-8"), Loader=_unique_key_loader())
+            text = path.read_text(encoding="utf-8")
+            _refuse_duplicate_keys(text)
+            raw = yaml.safe_load(text)
         except yaml.YAMLError as exc:
             mark = getattr(exc, "problem_mark", None)
             at = f" at line {mark.line + 1}, column {mark.column + 1}" if mark else ""
@@ -223,41 +225,31 @@ def load_pipeline_config(pipeline: str | os.PathLike | Mapping) -> dict:
     return _validate(raw, where)
 
 
-def _unique_key_loader():
-    """PyYAML's safe loader refusing a key given twice in one mapping: the safe loader keeps the last value, so a
-    second ``preprocessing:`` or ``parameters:`` would silently replace the first."""
+def _refuse_duplicate_keys(text: str) -> None:
+    """Raise a YAML error naming a key given twice in one mapping of `text`: PyYAML's safe loader keeps the last
+    value, so a second ``preprocessing:`` or ``parameters:`` would silently replace the first.
+
+    Each mapping is checked as written, on the composed node tree (before merge keys, ``<<: *anchor``, add the
+    entries a mapping may override); an anchored mapping is checked once however often it is referenced."""
     import yaml
 
-    class UniqueKeyLoader(yaml.SafeLoader):
-        def __init__(self, stream):
-            super().__init__(stream)
-            self._checked: set = set()  # mapping nodes checked so far
-
-        def flatten_mapping(self, node):
-            # each mapping is checked as written, before its merge keys (``<<: *anchor``, whose entries it may
-            # override) add theirs: the first flatten of a node comes first, also for a mapping merged into another
-            # before it is built itself, whose entries then hold its overrides beside what it merged
-            if node not in self._checked:
-                self._checked.add(node)
-                self._refuse_duplicate_keys(node)
-            super().flatten_mapping(node)
-
-        def _refuse_duplicate_keys(self, node):
+    stack, checked = [yaml.compose(text, Loader=yaml.SafeLoader)], set()
+    while stack:
+        node = stack.pop()
+        if node is None or id(node) in checked:
+            continue
+        checked.add(id(node))
+        if isinstance(node, yaml.MappingNode):
             seen = set()
-            for key_node, _ in node.value:
-                if key_node.tag == "tag:yaml.org,2002:merge":
-                    continue
-                key = self.construct_object(key_node, deep=True)
-                try:
-                    duplicate = key in seen
-                except TypeError:  # an unhashable key: the base class names it
-                    continue
-                if duplicate:
-                    raise yaml.constructor.ConstructorError(
-                        "while reading a mapping", node.start_mark, f"found duplicate key {key!r}", key_node.start_mark)
-                seen.add(key)
-
-    return UniqueKeyLoader
+            for key, value in node.value:
+                if isinstance(key, yaml.ScalarNode) and key.tag != "tag:yaml.org,2002:merge":
+                    if (key.tag, key.value) in seen:
+                        raise yaml.constructor.ConstructorError("while reading a mapping", node.start_mark,
+                                                                f"found duplicate key {key.value!r}", key.start_mark)
+                    seen.add((key.tag, key.value))
+                stack += [key, value]
+        elif isinstance(node, yaml.SequenceNode):
+            stack += node.value
 
 
 def _validate(raw: dict, where: str) -> dict:
