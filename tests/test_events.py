@@ -39,43 +39,41 @@ def test_pedal_onsets_rejects_bad_hysteresis():
         pedal_onsets(np.zeros(10), 100.0, threshold=0.1, release=0.0)
 
 
-def test_emg_onsets_find_bursts():
+def _bursty_emg(sf: float = 200.0) -> tuple[np.ndarray, list[float]]:
+    """A minute of 2 µV EMG noise with three 0.3 s bursts of 60 µV (at the returned onsets, s)."""
     rng = np.random.default_rng(0)
-    sf = 200.0
     emg = rng.normal(size=int(60 * sf)) * 2e-6
     bursts = [10.0, 25.5, 41.0]
     for b in bursts:
         i = int(b * sf)
         emg[i : i + 60] += rng.normal(size=60) * 60e-6
-    found = emg_onsets(emg, sf)
+    return emg, bursts
+
+
+def test_emg_onsets_find_bursts():
+    emg, bursts = _bursty_emg()
+    found = emg_onsets(emg, 200.0)
     assert found.size == len(bursts)
     np.testing.assert_allclose(found, bursts, atol=0.03)
 
 
 @pytest.mark.parametrize("offset_v", [1e-3, -20e-3])
 def test_emg_onsets_of_a_dc_coupled_channel_start_at_its_bursts(offset_v):
-    rng = np.random.default_rng(0)
-    sf = 200.0
-    emg = rng.normal(size=int(60 * sf)) * 2e-6
-    for b in (10.0, 25.5, 41.0):
-        emg[int(b * sf) : int(b * sf) + 60] += rng.normal(size=60) * 60e-6
+    emg, _ = _bursty_emg()
     # the offset was a step at the first sample for the band-pass: a burst at 0 s
-    np.testing.assert_allclose(emg_onsets(emg + offset_v, sf), emg_onsets(emg, sf), atol=0.011)
+    np.testing.assert_allclose(emg_onsets(emg + offset_v, 200.0), emg_onsets(emg, 200.0), atol=0.011)
+
 
 def test_emg_onsets_around_gaps_of_missing_samples():
-    rng = np.random.default_rng(0)
     sf = 200.0
-    emg = rng.normal(size=int(60 * sf)) * 2e-6
-    bursts = [10.0, 25.5, 41.0]
-    for b in bursts:
-        i = int(b * sf)
-        emg[i : i + 60] += rng.normal(size=60) * 60e-6
+    emg, _ = _bursty_emg(sf)
     clean = emg_onsets(emg, sf)
     emg[:20] = np.nan  # a dropout at the start, one inside normal driving, an Inf at the end
     emg[int(30 * sf) : int(31 * sf)] = np.nan
     emg[-5:] = np.inf
     np.testing.assert_array_equal(emg_onsets(emg, sf), clean)  # one NaN used to leave no onset at all
     assert emg_onsets(np.full(100, np.nan), sf).size == 0
+
 
 def test_trials_apply_haufe_reaction_time_window():
     ev = _events([
