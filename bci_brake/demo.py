@@ -139,11 +139,6 @@ def ensure_dataset(data_dir: Path, subjects: int = 12, minutes: float = 10.0, se
     return data_dir
 
 
-def _ms(value: float | None) -> str:
-    """Milliseconds as the CLI prints them: ``—`` where there is none (no emergency detected before the pedal)."""
-    return "—" if value is None or value != value else f"{value:.0f} ms"
-
-
 def plot_erps(recordings, out_dir: Path) -> dict[str, Path]:
     """Save the grand-average ERP figure (Pz, Cz, Oz) and emergency-braking topomaps; return their paths."""
     import matplotlib
@@ -341,6 +336,8 @@ def label_summary(labels, recording) -> dict:
 
 def format_summary(summary: dict) -> str:
     """The closing lines of the demo: what was trained, how it did on the held-out driver, where things are."""
+    from .evaluation.report import shown_number
+
     h = summary["held_out"]
     lines = [f"Summary (all numbers from simulated data; {summary['size']} run, {summary['duration_s']:.0f} s)",
              f"  trained on {summary['n_train_subjects']} simulated drivers, tested on sub-{h['subject']}, "
@@ -358,8 +355,8 @@ def format_summary(summary: dict) -> str:
     for name, e in r["pipelines"].items():
         lines.append(f"    {name:17s} window AUC {e['auc_mean']:.3f}, {e['before_pedal_pct']:.0f} % of emergencies "
                      f"detected before the pedal ({e['detected_pct']:.0f} % with an alarm ≤ 1.2 s after the "
-                     f"stimulus, median lead {_ms(e['lead_ms_median'])}), {e['false_alarms_per_min']:.2f} "
-                     "false alarms/min")
+                     f"stimulus, median lead {shown_number(e['lead_ms_median'], '{:.0f} ms')}), "
+                     f"{e['false_alarms_per_min']:.2f} false alarms/min")
     lines.append(f"    {r['report']}")
     live = summary["live"]
     lines.append(f"  live over LSL: {live['n_scored']} scores, {live['n_skipped']} steps skipped, "

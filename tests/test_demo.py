@@ -64,9 +64,12 @@ def test_label_summary_counts_emergencies_flagged_before_the_pedal():
 
 
 def test_a_lead_without_any_detection_is_printed_as_the_cli_prints_it():
-    from bci_brake.demo import _ms
+    from bci_brake.evaluation.report import shown_number
 
-    assert (_ms(float("nan")), _ms(None), _ms(224.6)) == ("—", "—", "225 ms")  # was "nan ms"
+    def ms(v):  # as the demo's summary prints a median lead
+        return shown_number(v, "{:.0f} ms")
+
+    assert (ms(float("nan")), ms(None), ms(224.6)) == ("—", "—", "225 ms")  # was "nan ms"
 
 
 def test_demo_command_line_offers_the_full_loop(capsys, monkeypatch):

@@ -83,25 +83,27 @@ def evaluate(
             baseline=not no_baseline,
             subjects=parse_list(subjects, "--subjects"),
         )
+    from ..evaluation.report import shown_number
+
     s = res.summary
     if s["simulated"]:
         typer.echo("SIMULATED DATA: these numbers describe the bci-brake simulator, not real drivers")
     typer.echo(f"{scheme}: {s['data']['n_subjects']} subjects, {s['n_folds']} folds per pipeline "
                f"({s['n_folds_cached']} from the cache)")
     for name, e in s["pipelines"].items():
-        line = (f"  {name:<20} AUC {e['auc_mean']:.3f} ± {_f(e['auc_sd'])}  (chance of the mean "
-                f"{_f(e['chance_auc_95_of_mean'])}, of one subject {e['chance_auc_95_mean']:.3f})"
+        line = (f"  {name:<20} AUC {e['auc_mean']:.3f} ± {shown_number(e['auc_sd'])}  (chance of the mean "
+                f"{shown_number(e['chance_auc_95_of_mean'])}, of one subject {e['chance_auc_95_mean']:.3f})"
                 f"  bal. acc. {e['balanced_accuracy_mean']:.3f}")
         if plan.scores_traces:
             line += (f"  before the pedal {e['before_pedal_pct']:.0f}% (an alarm in the detection window "
-                     f"{e['detected_pct']:.0f}%, median lead {_f(e['lead_ms_median'], '{:.0f}')} ms)"
+                     f"{e['detected_pct']:.0f}%, median lead {shown_number(e['lead_ms_median'], '{:.0f}')} ms)"
                      f"  FA {e['false_alarms_per_min']:.2f}/min")
         typer.echo(line)
         for op in (e.get("event_level") or {}).get("pooled", []):
             if op["budget_per_min"] == 1.0:
                 typer.echo(f"  {'':<20} at ≤ 1 FA/min over thresholds: {op['before_pedal_pct']:.1f}% before the "
                            f"pedal (chance {op['chance_before_pedal_pct']:.1f}%), median lead "
-                           f"{_f(op['lead_ms_median'], '{:.0f}')} ms")
+                           f"{shown_number(op['lead_ms_median'], '{:.0f}')} ms")
     for st in s["stats"]:
         typer.echo(f"  {st['a']} vs {st['b']}: ΔAUC {st['mean_diff']:+.3f}, p = {st['p']:.3g} ({st['test']})")
     typer.echo(f"report: {res.paths['report']}")
@@ -113,10 +115,6 @@ def _yaml_file(config: dict, path: Path) -> str:
 
     path.write_text(yaml.safe_dump(config, sort_keys=False), encoding="utf-8")
     return str(path)
-
-
-def _f(v, fmt: str = "{:.3f}") -> str:
-    return "—" if v is None or v != v else fmt.format(v)
 
 
 def _reconstructed(ctx: typer.Context) -> str:

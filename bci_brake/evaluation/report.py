@@ -103,12 +103,16 @@ def render_html(
     return "\n".join(parts)
 
 
+def shown_number(value, fmt: str = "{:.3f}") -> str:
+    """`value` formatted with `fmt`, or ``—`` where there is none (None or NaN), as the report's tables, the
+    evaluate command and the demo show numbers."""
+    return "—" if value is None or value != value else fmt.format(value)
+
+
 def table_html(df: pd.DataFrame, float_format: str = "{:.3f}", index: bool = False) -> str:
     """A DataFrame as an HTML table (floats formatted, NaN shown as —)."""
     def fmt(v):
-        if isinstance(v, float):
-            return "—" if v != v else float_format.format(v)
-        return str(v)
+        return shown_number(v, float_format) if isinstance(v, float) else str(v)
 
     return df.to_html(index=index, escape=True, formatters={c: fmt for c in df.columns}, border=0, na_rep="—")
 
