@@ -159,7 +159,7 @@ def evaluate(
         if abs(step - scheme.step_s) > 1e-12:
             scheme = replace(scheme, step_s=step)
     if scheme.name == "online":
-        _check_calibration_spans(recs, spec)
+        _check_calibration_spans(recs, spec, scheme.step_s)
     card_rules = _card_rules(configs, scheme, recs[0].sfreq) if scheme.scores_traces else {}
 
     cut = _cut(recs, configs, spec, scheme, progress)
@@ -390,10 +390,10 @@ def _spec_key(spec: WindowSpec) -> str:
     return json.dumps(spec.to_dict(), sort_keys=True)
 
 
-def _check_calibration_spans(recs: list[Recording], spec: WindowSpec) -> None:
+def _check_calibration_spans(recs: list[Recording], spec: WindowSpec, step_s: float) -> None:
     """Refuse, before any training, a subject whose first recording ends within the online scheme's unscored
-    calibration seconds (its trace would be empty), and a recording whose trace is too short for the chance
-    level's surrogates."""
+    calibration seconds (its trace would be empty), and a recording whose trace, scored every `step_s` seconds,
+    spans too little for the chance level's surrogates."""
     first = {}
     for rec in recs:
         first.setdefault(rec.subject, rec)
@@ -406,11 +406,21 @@ def _check_calibration_spans(recs: list[Recording], spec: WindowSpec) -> None:
                               f"first {CALIBRATION_S:g} s calibrate the held-out driver and are not scored), got "
                               f"{r.duration_s:g} s{more}")
     for rec in recs:  # the chance curve shifts each whole trace by MIN_SHIFT_S or more either way
-        scored = rec.duration_s - spec.length_s - (CALIBRATION_S if first[rec.subject] is rec else 0.0)
+        skip_s = CALIBRATION_S if first[rec.subject] is rec else 0.0
+        scored = rec.duration_s - spec.length_s - skip_s
         if scored < 2 * MIN_SHIFT_S:
             raise ValidationError(f"{rec.key}: expected at least {2 * MIN_SHIFT_S:g} s of scored trace for --scheme "
                                   f"online (its chance level shifts whole traces by {MIN_SHIFT_S:g} s or more), got "
                                   f"{scored:.1f} s")
+        # the instants the runner scores: window ends every step, the calibration seconds left out
+        n_times = int(round(spec.length_s * rec.sfreq))
+        t = np.arange(n_times - 1, rec.raw.n_times, step_samples(step_s, rec.sfreq)) / rec.sfreq
+        t = t[t >= skip_s]
+        spanned = t[-1] - t[0] if t.size else 0.0
+        if spanned < 2 * MIN_SHIFT_S:
+            raise ValidationError(f"--step-ms: expected a step that leaves at least {2 * MIN_SHIFT_S:g} s between "
+                                  f"the first and last scored instants of {rec.key} ({scored:.1f} s scored), got "
+                                  f"{step_s * 1000:g} ms")
 
 
 def _card_rules(configs: dict, scheme: EvaluationScheme, sfreq: float) -> dict[str, DetectionRule]:

@@ -363,6 +363,12 @@ def test_online_refuses_first_drives_within_the_calibration_seconds(recordings, 
                                               r"\(its chance level shifts whole traces by 10 s or more\), got 14\.0"):
         run(brief, tmp_path, scheme="online", pipelines=["lda-haufe"], baseline=False, report=False)
     assert not (tmp_path / ".cache").exists()
+    # a step so long that the scored instants of a drive span too little
+    with pytest.raises(ValidationError, match=r"--step-ms: expected a step that leaves at least 20 s between the "
+                                              r"first and last scored instants of sub-\d+ .*got 100000 ms"):
+        run(recordings, tmp_path, scheme="online", pipelines=["lda-haufe"], step_s=100.0, baseline=False,
+            report=False)
+    assert not (tmp_path / ".cache").exists()
 
 
 def test_a_trace_step_between_samples_is_recorded_as_the_whole_samples_it_runs(recordings, tmp_path, fake_train):
