@@ -153,7 +153,9 @@ def check_marker_file(path: Path, instead: str | None = None) -> None:
         What else would have given the events, for the message (the name of a BIDS ``events.tsv``).
     """
     text = _brainvision_header(path)
-    marker = re.search(r"^\s*MarkerFile\s*=\s*(.+?)\s*$", text, re.M)
+    # spaces, not line ends, around the value: an empty MarkerFile= names no file (MNE reads no markers), not the
+    # next line
+    marker = re.search(r"^\s*MarkerFile[^\S\n]*=[^\S\n]*(\S.*?)\s*$", text, re.M)
     if marker and not (path.parent / marker.group(1)).is_file():  # as MNE resolves it: relative to the header
         raise DataFormatError(f"{path}: marker file {marker.group(1)} not found: expected it beside the header"
                               + (f", or {instead} (without either" if instead else " (without it")

@@ -189,6 +189,15 @@ def test_brainvision_without_its_marker_file_is_refused(tmp_path):
         bb.read_recording(path)
 
 
+def test_brainvision_header_naming_no_marker_file_reads_without_markers(tmp_path):
+    path = _write(cap_raw(), tmp_path, "vhdr")
+    (tmp_path / "rec.vmrk").unlink()  # an empty MarkerFile= names none, as a header without the line: MNE reads none
+    path.write_text(path.read_text(encoding="utf-8").replace("MarkerFile=rec.vmrk", "MarkerFile="), encoding="utf-8")
+    rec = bb.read_recording(path)  # was refused for a "marker file" named by the next header line
+    assert "lead_brake" not in set(rec.events.trial_type)
+    np.testing.assert_allclose(rec.events_of("brake_onset"), PRESS_S, atol=1 / SFREQ)
+
+
 @pytest.mark.parametrize(
     ("fmt", "data_name"),
     [("edf", "rec.edf"), ("bdf", "rec.bdf"), ("vhdr", "rec.eeg"), ("fif", "rec_raw.fif"), ("set", "rec.set")],
