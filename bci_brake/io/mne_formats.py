@@ -163,19 +163,29 @@ def check_marker_file(path: Path, instead: str | None = None) -> None:
 
 
 def _check_brainvision_size(path: Path) -> None:
-    """Raise when the binary data file ends inside a sample (BrainVision headers carry no length)."""
+    """Raise when the binary data file ends inside a sample, or a vectorized one holds other than its header's
+    ``DataPoints`` (multiplexed headers need not carry a length)."""
     text = _brainvision_header(path)
-    fields = dict(re.findall(r"^\s*(DataFile|NumberOfChannels|BinaryFormat)\s*=\s*(.+?)\s*$", text, re.M))
+    fields = dict(re.findall(r"^\s*(DataFile|NumberOfChannels|BinaryFormat|DataOrientation|DataPoints)\s*=\s*(.+?)"
+                             r"\s*$", text, re.M))
     nbytes = _BV_SAMPLE_BYTES.get(fields.get("BinaryFormat", "").upper())
     n_channels = fields.get("NumberOfChannels", "")
     if nbytes is None or not n_channels.isdigit() or "DataFile" not in fields:
         return  # ASCII or unusual header: leave the checks to MNE
     data = path.parent / fields["DataFile"]
     step = int(n_channels) * nbytes
-    if data.is_file() and data.stat().st_size % step:
-        raise DataFormatError(
-            f"{path}: truncated data file {data.name}: expected a multiple of {step} bytes, got {data.stat().st_size}"
-        )
+    if not data.is_file():
+        return
+    size = data.stat().st_size
+    if size % step:
+        raise DataFormatError(f"{path}: truncated data file {data.name}: expected a multiple of {step} bytes, got {size}")
+    n_points = fields.get("DataPoints", "")
+    if fields.get("DataOrientation", "").upper() == "VECTORIZED" and n_points.isdigit() and size != int(n_points) * step:
+        # MNE takes the length from the file's size and seeks channel k at k times it: every channel after the
+        # first would be read from another channel's samples
+        raise DataFormatError(f"{path}: {'truncated' if size < int(n_points) * step else 'oversized'} data file "
+                              f"{data.name}: expected {int(n_points) * step} bytes for DataPoints={n_points} of "
+                              f"{n_channels} vectorized channels, got {size}")
 
 
 def read_mne_file(path, **fields) -> Recording:

@@ -211,6 +211,24 @@ def test_truncated_file(tmp_path, fmt, data_name):
         bb.read_recording(path)
 
 
+def test_vectorized_brainvision_of_another_length_than_its_header_is_refused(tmp_path):
+    path = _write(cap_raw(), tmp_path, "vhdr")  # float32, multiplexed
+    header = path.read_text(encoding="utf-8")
+    n_channels = int(header.split("NumberOfChannels=")[1].split()[0])
+    data = tmp_path / "rec.eeg"
+    samples = np.frombuffer(data.read_bytes(), "<f4").reshape(-1, n_channels)
+    data.write_bytes(samples.T.tobytes())  # one channel after the other
+    path.write_text(header.replace("DataOrientation=MULTIPLEXED", f"DataOrientation=VECTORIZED\nDataPoints={N_TIMES}"),
+                    encoding="utf-8")
+    rec = bb.read_recording(path)
+    np.testing.assert_allclose(rec.events_of("brake_onset"), PRESS_S, atol=1 / SFREQ)
+    data.write_bytes(samples.T[:, :-1000].tobytes())  # 1000 samples short, a whole number of sample frames
+    # MNE would read each later channel from the one before it, shifted
+    with pytest.raises(DataFormatError, match=f"rec.vhdr: truncated data file rec.eeg: expected {N_TIMES * n_channels * 4} "
+                       f"bytes for DataPoints={N_TIMES} of {n_channels} vectorized channels"):
+        bb.read_recording(path)
+
+
 def test_no_eeg_channels(tmp_path):
     info = mne.create_info(["brake", "EMG", "HEO"], SFREQ, "misc")
     raw = mne.io.RawArray(np.zeros((3, 400)), info, verbose="error")
