@@ -143,7 +143,9 @@ def validate_frames(df: pd.DataFrame, what: str = "frames") -> pd.DataFrame:
         if pd.api.types.is_datetime64_any_dtype(out[col]):
             raise ValidationError(f"{what}: expected {col} in seconds, got date-times (subtract the first one and "
                                   "convert to seconds)")
-        if pd.api.types.is_timedelta64_dtype(out[col]):  # pd.to_numeric would give nanoseconds
+        # numpy or Arrow durations (kind "m"; only numpy's pass is_timedelta64_dtype): pd.to_numeric would give
+        # nanoseconds, or NaN for Arrow's other units
+        if out[col].dtype.kind == "m":
             out[col] = out[col].dt.total_seconds()
         values = pd.to_numeric(out[col], errors="coerce")
         bad = out[col].notna() & values.isna()

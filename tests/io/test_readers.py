@@ -634,6 +634,10 @@ def test_frame_times_as_durations_are_read_as_seconds(tmp_path):
     path = tmp_path / "log.parquet"
     frames.assign(t_sim=pd.to_timedelta(frames["t_sim"], unit="s")).to_parquet(path)
     np.testing.assert_allclose(read_frames(path)["t_sim"], frames["t_sim"])
+    for unit in ("ns", "ms"):  # Arrow-backed durations (kept so by pandas' parquet metadata): ns, or NaN for ms
+        stamps = pd.to_timedelta(frames["t_sim"], unit="s").astype(f"duration[{unit}][pyarrow]")
+        frames.assign(t_sim=stamps).to_parquet(path)
+        np.testing.assert_allclose(read_frames(path)["t_sim"], frames["t_sim"])
 
 
 def test_read_frames_file_errors(tmp_path):
