@@ -143,7 +143,8 @@ def _brainvision_header(path: Path) -> str:
 
 def check_marker_file(path: Path, instead: str | None = None) -> None:
     """Raise when a BrainVision header names a marker file that is missing: MNE would read the recording
-    without its events (a BIDS reader takes them from events.tsv instead, when there is one).
+    without its events (a BIDS reader takes them from events.tsv instead, when there is one). A stale name (a file
+    set renamed, the header left as it was) is no error when the header's own ``.vmrk`` is there: MNE reads that.
 
     Parameters
     ----------
@@ -156,7 +157,8 @@ def check_marker_file(path: Path, instead: str | None = None) -> None:
     # spaces, not line ends, around the value: an empty MarkerFile= names no file (MNE reads no markers), not the
     # next line
     marker = re.search(r"^\s*MarkerFile[^\S\n]*=[^\S\n]*(\S.*?)\s*$", text, re.M)
-    if marker and not (path.parent / marker.group(1)).is_file():  # as MNE resolves it: relative to the header
+    # as MNE resolves it: relative to the header, else the header's own .vmrk
+    if marker and not (path.parent / marker.group(1)).is_file() and not path.with_suffix(".vmrk").is_file():
         raise DataFormatError(f"{path}: marker file {marker.group(1)} not found: expected it beside the header"
                               + (f", or {instead} (without either" if instead else " (without it")
                               + " the recording has no events)")

@@ -189,6 +189,17 @@ def test_brainvision_without_its_marker_file_is_refused(tmp_path):
         bb.read_recording(path)
 
 
+def test_brainvision_header_with_a_stale_marker_file_name_reads_its_own_vmrk(tmp_path):
+    path = _write(cap_raw(), tmp_path, "vhdr")  # a renamed file set whose header still names the old marker file
+    path.write_text(path.read_text(encoding="utf-8").replace("MarkerFile=rec.vmrk", "MarkerFile=old.vmrk"),
+                    encoding="utf-8")
+    rec = bb.read_recording(path)  # MNE reads rec.vmrk; was refused for old.vmrk
+    np.testing.assert_allclose(rec.events_of("lead_brake"), LEAD_BRAKE_S, atol=1 / SFREQ)
+    (tmp_path / "rec.vmrk").unlink()
+    with pytest.raises(DataFormatError, match=r"rec.vhdr: marker file old.vmrk not found"):
+        bb.read_recording(path)
+
+
 def test_brainvision_header_naming_no_marker_file_reads_without_markers(tmp_path):
     path = _write(cap_raw(), tmp_path, "vhdr")
     (tmp_path / "rec.vmrk").unlink()  # an empty MarkerFile= names none, as a header without the line: MNE reads none
