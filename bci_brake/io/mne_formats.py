@@ -291,6 +291,15 @@ def standardize_raw(raw, source: str = "recording"):
     if changed:
         raw.set_channel_types(changed, on_unit_change="ignore", verbose="error")
     if "eeg" not in types.values():
+        # electrodes the file itself types otherwise (a channels.tsv, or units MNE does not read as volts, such as a
+        # BrainVision "μV" with the Greek mu): their names are right, so the message must not blame them
+        electrodes = [n for n, t in types.items() if n.lower() in position_names() and n not in MASTOIDS]
+        if electrodes:
+            raise ChannelError(
+                f"{source}: expected EEG channels, got none: {len(electrodes)} channels with 10-05 names "
+                f"({', '.join(electrodes[:3])}{', ...' if len(electrodes) > 3 else ''}) are typed "
+                f"{types[electrodes[0]]} by the file (its channels.tsv, or units MNE does not read as volts)"
+            )
         raise ChannelError(
             f"{source}: expected EEG channels with 10-05 names, got none (channels: {', '.join(raw.ch_names)})"
         )

@@ -247,6 +247,15 @@ def test_no_eeg_channels(tmp_path):
         bb.read_recording(_write(raw, tmp_path, "fif"))
 
 
+def test_electrodes_the_file_types_otherwise_are_named_as_the_cause(tmp_path):
+    path = _write(cap_raw(), tmp_path, "vhdr")
+    # the Greek mu (U+03BC) instead of the micro sign: MNE types those channels misc, not volts
+    path.write_text(path.read_text(encoding="utf-8").replace("\u00b5V", "\u03bcV"), encoding="utf-8")
+    with pytest.raises(ChannelError, match=r"expected EEG channels, got none: 62 channels with 10-05 names "
+                       r"\(\w+, \w+, \w+, \.\.\.\) are typed misc by the file"):
+        bb.read_recording(path)  # said the channels had no 10-05 names
+
+
 def test_duplicate_names_after_canonicalisation(tmp_path):
     raw = mne.io.RawArray(np.zeros((3, 400)), mne.create_info(["Fp1", "FP1", "Cz"], SFREQ, "eeg"), verbose="error")
     with pytest.raises(ChannelError, match="duplicates Fp1"):
