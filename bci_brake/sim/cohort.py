@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+import sys
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -48,6 +49,9 @@ def check_params(subjects, minutes, sfreq, seed, line_freq, n_jobs) -> dict:
         if isinstance(value, bool) or not isinstance(value, int | float | np.integer | np.floating):
             raise ValidationError(f"{name}: expected a number, got {value!r}")
         if isinstance(value, int | np.integer):  # any size: a seed may exceed 64 bits, range checks follow
+            digits = sys.get_int_max_str_digits()
+            if digits and abs(int(value)) >= 10**digits:  # unprintable: the messages below, README and truth.json
+                raise ValidationError(f"{name}: expected a number of at most {digits} digits, got an integer of more")
             if kind is float and abs(value) > 1e300:
                 raise ValidationError(f"{name}: expected a finite number, got {value!r}")
             return kind(value)

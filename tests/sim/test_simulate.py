@@ -420,6 +420,15 @@ def test_seeds_beyond_64_bits_are_seeds():
     assert check_params(1, 1, 200, 2**64, 50, 1)["seed"] == 2**64
 
 
+@pytest.mark.parametrize("field", ["subjects", "minutes", "seed", "n_jobs"])
+def test_integers_too_long_to_write_are_refused_before_the_work(tmp_path, field):
+    # Python cannot print an integer of over 4300 digits: such a seed failed in the README after every subject
+    # was simulated, and the range messages of the others failed as a plain ValueError
+    with pytest.raises(ValidationError, match=f"^{field}: expected a number of at most 4300 digits"):
+        simulate(tmp_path / "ds", progress=False, **{**dict(subjects=1, minutes=1, n_jobs=1), field: 10**5000})
+    assert not (tmp_path / "ds").exists()
+
+
 def test_existing_targets_are_protected(tmp_path, sim_dataset):
     other = tmp_path / "other"
     other.mkdir()
