@@ -66,20 +66,26 @@ def check_params(subjects, minutes, sfreq, seed, line_freq, n_jobs) -> dict:
     minutes = number(minutes, "minutes", float)
     if not MINUTES_RANGE[0] <= minutes <= MINUTES_RANGE[1]:
         raise ValidationError(f"minutes: expected {MINUTES_RANGE[0]:g} to {MINUTES_RANGE[1]:g} (at least a few "
-                              f"emergencies per subject), got {minutes:g}")  # fmt: skip
+                              f"emergencies per subject), got {_exact(minutes)}")  # fmt: skip
     sfreq = number(sfreq, "sfreq", float)
     if not SFREQ_RANGE[0] <= sfreq <= SFREQ_RANGE[1]:
-        raise ValidationError(f"sfreq: expected {SFREQ_RANGE[0]:g} to {SFREQ_RANGE[1]:g} Hz, got {sfreq:g} Hz")
+        raise ValidationError(f"sfreq: expected {SFREQ_RANGE[0]:g} to {SFREQ_RANGE[1]:g} Hz, got {_exact(sfreq)} Hz")
     seed = number(seed, "seed", int)
     if seed < 0:
         raise ValidationError(f"seed: expected a non-negative integer, got {seed}")
     line_freq = number(line_freq, "line_freq", float)
     if line_freq not in LINE_FREQS:
-        raise ValidationError(f"line_freq: expected 50 or 60 Hz, got {line_freq:g}")
+        raise ValidationError(f"line_freq: expected 50 or 60 Hz, got {_exact(line_freq)}")
     n_jobs = number(n_jobs, "n_jobs", int)
     if n_jobs < 1 and n_jobs != -1:
         raise ValidationError(f"n_jobs: expected a positive integer or -1 (all cores), got {n_jobs}")
     return dict(subjects=subjects, minutes=minutes, sfreq=sfreq, seed=seed, line_freq=line_freq, n_jobs=n_jobs)
+
+
+def _exact(value: float) -> str:
+    """`value` as ``:g`` writes it where that is exact, else in full: 0.9999999 is not "1", inside the range."""
+    text = f"{value:g}"
+    return text if float(text) == value else repr(value)
 
 
 def subject_streams(seed: int, index: int) -> list[np.random.Generator]:

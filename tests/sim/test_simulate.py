@@ -420,6 +420,15 @@ def test_seeds_beyond_64_bits_are_seeds():
     assert check_params(1, 1, 200, 2**64, 50, 1)["seed"] == 2**64
 
 
+@pytest.mark.parametrize("kwargs, got", [(dict(minutes=0.9999999), "got 0.9999999"), (dict(minutes=120.0000001),
+                                          "got 120.0000001"), (dict(sfreq=99.9999999), "got 99.9999999 Hz"),
+                                          (dict(line_freq=50.0000001), "got 50.0000001"),
+                                          (dict(sfreq=50), "got 50 Hz")])  # fmt: skip
+def test_values_just_outside_a_range_are_shown_as_given(tmp_path, kwargs, got):
+    with pytest.raises(ValidationError, match=f"{got}$"):  # ":g" showed 0.9999999 as 1, inside the range it named
+        simulate(tmp_path / "ds", progress=False, **kwargs)
+
+
 @pytest.mark.parametrize("field", ["subjects", "minutes", "seed", "n_jobs"])
 def test_integers_too_long_to_write_are_refused_before_the_work(tmp_path, field):
     # Python cannot print an integer of over 4300 digits: such a seed failed in the README after every subject
