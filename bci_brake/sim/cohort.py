@@ -261,6 +261,7 @@ def simulate(out, subjects: int = 12, minutes: float = 10.0, sfreq: float = 200.
     with atomic_dir(out) as staging:
         truth = _simulate_into(staging, params, progress)
         bids_writer.write_dataset_files(staging, _public_params(params), truth)
+        _check_target(out, overwrite)  # again: a folder made at `out` during the run is not replaced unasked
     return sorted(out.glob(f"sub-*/eeg/sub-*_task-{bids_writer.TASK}_eeg.vhdr"))
 
 

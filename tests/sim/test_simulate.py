@@ -456,6 +456,20 @@ def test_existing_targets_are_protected(tmp_path, sim_dataset):
         simulate(tmp_path / "file", subjects=1, minutes=1, progress=False)
 
 
+def test_a_folder_made_at_out_during_the_run_is_not_replaced(tmp_path, monkeypatch):
+    root, write = tmp_path / "ds", bids_writer.write_dataset_files
+
+    def meanwhile(*args):  # another process creates the folder while the subjects are simulated
+        root.mkdir()
+        (root / "notes.txt").write_text("mine")
+        write(*args)
+
+    monkeypatch.setattr(bids_writer, "write_dataset_files", meanwhile)
+    with pytest.raises(ValidationError, match="already exists"):
+        simulate(root, subjects=1, minutes=1, n_jobs=1, progress=False)
+    assert (root / "notes.txt").read_text() == "mine" and [p.name for p in tmp_path.iterdir()] == ["ds"]
+
+
 def test_flags_given_as_text_are_refused_before_a_dataset_is_replaced(tmp_path):
     root = tmp_path / "ds"
     simulate(root, subjects=1, minutes=1, seed=1, n_jobs=1, progress=False)
