@@ -59,7 +59,7 @@ from .bundle import ModelCard
 from .detection import step_samples
 from .io.bids import natural_key
 from .recording import checked_recording
-from .threads import fixed_blas
+from .threads import fixed_blas, usable_cores
 from .validation import (
     DataFormatError,
     ModelError,
@@ -339,7 +339,7 @@ def label_frames(
     if alignment is not None and not isinstance(alignment, AlignmentFit):
         raise ValidationError(f"alignment: expected an AlignmentFit (bci_brake.align), got {type(alignment).__name__}")
     fit = alignment if alignment is not None else align(recording, frames, tolerance_ms=tolerance_ms)
-    n_threads = _n_cpus() if n_threads is None else n_threads
+    n_threads = usable_cores() if n_threads is None else n_threads
     t_sim = frames["t_sim"].to_numpy(dtype=np.float64)
     t_eeg = fit.to_eeg(t_sim)
     scorers = []
@@ -616,14 +616,14 @@ def label_dataset(
         if rec.frames is None:
             raise ValidationError(f"{rec.key}: expected a simulator frame log to label, got none")
     in_process = parse_scheduler(scheduler)[0] == "joblib" and (
-        n_jobs == 1 or (n_jobs is None and min(_n_cpus(), len(recordings)) == 1)
+        n_jobs == 1 or (n_jobs is None and min(usable_cores(), len(recordings)) == 1)
     )
     if any(isinstance(m, ModelBundle) for m in (model, fused_model)) and not in_process:
         raise ValidationError("model: expected a bundle directory or URL for parallel labeling, got a ModelBundle "
                               "object (save it, or use n_jobs=1)")  # fmt: skip
-    scorer = as_scorer(model, api_key=api_key, n_threads=_n_cpus() if in_process else 1)
+    scorer = as_scorer(model, api_key=api_key, n_threads=usable_cores() if in_process else 1)
     fused = None if fused_model is None else as_scorer(fused_model, api_key=api_key,
-                                                       n_threads=_n_cpus() if in_process else 1)
+                                                       n_threads=usable_cores() if in_process else 1)
     _check_signals(scorer, fused=False)  # before any recording is labelled
     if fused is not None:
         _check_signals(fused, fused=True)
@@ -658,10 +658,6 @@ def label_dataset(
     write_labels(labels, out)
     shutil.rmtree(parts_dir, ignore_errors=True)
     return labels
-
-
-def _n_cpus() -> int:
-    return len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1
 
 
 def _identity_digest(scorer) -> str:

@@ -19,7 +19,6 @@ cores; an in-process run (``n_jobs=1``) keeps the library defaults.
 
 from __future__ import annotations
 
-import os
 import re
 import sys
 import tempfile
@@ -28,6 +27,7 @@ from collections.abc import Callable, Iterable
 from pathlib import Path
 from typing import Any
 
+from .threads import usable_cores
 from .validation import BciBrakeError, ValidationError, check_count
 
 _LOCAL = re.compile(r"^local:(\d+)$")
@@ -80,7 +80,7 @@ def run_tasks(
     scheduler : str, optional
         None (joblib on this machine), ``"local:N"`` or ``"tcp://HOST:PORT"`` (dask.distributed).
     n_jobs : int, optional
-        joblib processes (default ``min(os.cpu_count(), n_tasks)``); ignored with a scheduler.
+        joblib processes (default ``min(usable cores, n_tasks)``, :func:`~bci_brake.threads.usable_cores`); ignored with a scheduler.
     progress : bool
         Show a tqdm bar that advances as tasks finish.
     desc : str
@@ -141,7 +141,7 @@ def _bar(total: int, desc: str, progress: bool):
 
 
 def _run_joblib(fn, tasks, n_jobs, threads, shared, done) -> None:
-    n_jobs = min(os.cpu_count() or 1, len(tasks)) if n_jobs is None else min(int(n_jobs), len(tasks))
+    n_jobs = min(usable_cores(), len(tasks)) if n_jobs is None else min(int(n_jobs), len(tasks))
     if n_jobs == 1:
         for i, task in enumerate(tasks):
             done(i, fn(task) if shared is None else fn(task, shared))

@@ -38,8 +38,16 @@ from .validation import ConfigError
 ENV_THREADS = "BCI_BRAKE_TORCH_THREADS"
 
 
+def usable_cores() -> int:
+    """Cores this process may run on: its CPU affinity where the system has one (``taskset``, a container's CPU
+    set), else every core of the machine (``os.cpu_count()``), at least 1."""
+    if hasattr(os, "sched_getaffinity"):
+        return max(1, len(os.sched_getaffinity(0)))
+    return os.cpu_count() or 1
+
+
 def scoring_threads() -> int:
-    """Upper bound on scoring threads: ``$BCI_BRAKE_TORCH_THREADS`` or ``min(2, os.cpu_count())``.
+    """Upper bound on scoring threads: ``$BCI_BRAKE_TORCH_THREADS`` or ``min(2, usable_cores())``.
 
     Raises
     ------
@@ -48,7 +56,7 @@ def scoring_threads() -> int:
     """
     value = os.environ.get(ENV_THREADS, "").strip()
     if not value:
-        return max(1, min(2, os.cpu_count() or 1))
+        return min(2, usable_cores())
     try:
         n = int(value)
     except ValueError:
@@ -70,7 +78,7 @@ def training_threads() -> int:
     """
     if os.environ.get(ENV_THREADS, "").strip():
         return scoring_threads()
-    return max(1, min(2, (os.cpu_count() or 1) // 2))
+    return max(1, min(2, usable_cores() // 2))
 
 
 _blas_libs: list | None = None

@@ -12,7 +12,7 @@ import pandas as pd
 
 from .. import __version__
 from ..channels import AUX_TYPES, EEG_60
-from ..threads import fixed_blas
+from ..threads import fixed_blas, usable_cores
 from ..validation import ValidationError, check_flag, check_output_dir, check_path
 from . import bids_writer
 from .physiology import Physiology, Signals, draw_physiology, synthesize
@@ -278,7 +278,7 @@ def _simulate_into(root: Path, params: dict, progress: bool) -> dict:
     hard = set(hard_subjects(params["seed"], n))
     args = (params["seed"], params["minutes"], params["sfreq"], params["line_freq"])
     jobs = (delayed(_simulate_and_stage)(root / f".stage-{i:02d}", i, *args, i in hard) for i in range(n))
-    n_jobs = min(params["n_jobs"] if params["n_jobs"] > 0 else (os.cpu_count() or 1), n)
+    n_jobs = min(params["n_jobs"] if params["n_jobs"] > 0 else usable_cores(), n)
     results = Parallel(n_jobs=n_jobs, return_as="generator")(jobs) if n_jobs > 1 else map(_call, jobs)
     truth = {"generator": f"{bids_writer.GENERATOR_NAME} {__version__}", **_public_params(params),
              "hard_subjects": [f"sub-{bids_writer.subject_label(i)}" for i in sorted(hard)]}  # fmt: skip

@@ -350,11 +350,23 @@ def test_scoring_threads_reads_the_environment(monkeypatch):
 
 def test_training_threads_leave_half_the_cores(monkeypatch):
     monkeypatch.delenv(threads.ENV_THREADS, raising=False)
-    for cores, expected in ((None, 1), (1, 1), (2, 1), (3, 1), (4, 2), (16, 2)):
-        monkeypatch.setattr(threads.os, "cpu_count", lambda c=cores: c)
+    for cores, expected in ((1, 1), (2, 1), (3, 1), (4, 2), (16, 2)):
+        monkeypatch.setattr(threads, "usable_cores", lambda c=cores: c)
         assert threads.training_threads() == expected
     monkeypatch.setenv(threads.ENV_THREADS, "3")
     assert threads.training_threads() == 3
+
+
+def test_usable_cores_are_the_affinity_not_the_machine(monkeypatch):
+    monkeypatch.delenv(threads.ENV_THREADS, raising=False)
+    if hasattr(threads.os, "sched_getaffinity"):
+        monkeypatch.setattr(threads.os, "sched_getaffinity", lambda pid: {0})
+        monkeypatch.setattr(threads.os, "cpu_count", lambda: 64)
+        assert threads.usable_cores() == 1  # a process pinned to one core of 64 (taskset, a container's CPU set)
+        assert threads.scoring_threads() == 1
+    monkeypatch.delattr(threads.os, "sched_getaffinity", raising=False)
+    monkeypatch.setattr(threads.os, "cpu_count", lambda: None)
+    assert threads.usable_cores() == 1
 
 
 def test_chunk_workers_respect_an_outer_blas_limit(monkeypatch):
