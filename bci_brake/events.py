@@ -87,7 +87,7 @@ class LabelDefinition:
     target_end: str = "movement"
 
     def __post_init__(self):
-        rt = tuple(self.target_rt_s)
+        rt = tuple(self.target_rt_s) if isinstance(self.target_rt_s, tuple | list | np.ndarray) else ()
         if not (len(rt) == 2 and all(map(is_finite_number, rt)) and 0 <= rt[0] < rt[1]):
             raise ConfigError(f"target_rt_s: expected finite seconds [min, max], 0 <= min < max, got "
                               f"{shown(self.target_rt_s)}")
@@ -102,11 +102,17 @@ class LabelDefinition:
         if isinstance(self.hard_negatives, str):
             raise ConfigError(f"hard_negatives: expected a list of trial kinds, got the string "
                               f"{shown(self.hard_negatives)}")
+        if not isinstance(self.hard_negatives, tuple | list) or not all(isinstance(h, str) for h in
+                                                                         self.hard_negatives):
+            raise ConfigError(f"hard_negatives: expected a list of trial kinds, got {shown(self.hard_negatives)}")
         unknown = set(self.hard_negatives) - {"lead_slow", "voluntary_brake"}
         if unknown:
             raise ConfigError(
                 f"hard_negatives: expected a subset of lead_slow, voluntary_brake, got {sorted(unknown)}"
             )
+        # a tuple, as from_dict makes it: a list would make the definition (and its WindowSpec) unhashable and
+        # unequal to the same definition read back from a card
+        object.__setattr__(self, "hard_negatives", tuple(self.hard_negatives))
         if self.intention not in INTENTIONS:
             raise ConfigError(f"intention: expected one of {', '.join(INTENTIONS)}, got {self.intention!r}")
         if self.target_end not in TARGET_ENDS:
@@ -125,13 +131,14 @@ class LabelDefinition:
     @classmethod
     def from_dict(cls, d: dict) -> LabelDefinition:
         """Inverse of :meth:`to_dict`; a missing key takes the class default."""
+        if not isinstance(d, dict):
+            raise ConfigError(f"labels: expected a mapping of label settings, got {type(d).__name__}")
         default = cls()
-        hard = d.get("hard_negatives", default.hard_negatives)
         return cls(
-            target_rt_s=tuple(d.get("target_rt_s", default.target_rt_s)),
+            target_rt_s=d.get("target_rt_s", default.target_rt_s),
             normal_min_distance_s=d.get("normal_min_distance_s", default.normal_min_distance_s),
             normal_step_s=d.get("normal_step_s", default.normal_step_s),
-            hard_negatives=hard if isinstance(hard, str) else tuple(hard),
+            hard_negatives=d.get("hard_negatives", default.hard_negatives),
             movement_margin_s=d.get("movement_margin_s", default.movement_margin_s),
             intention=str(d.get("intention", default.intention)),
             target_end=str(d.get("target_end", default.target_end)),

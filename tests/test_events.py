@@ -138,6 +138,11 @@ def test_label_definition_validation_and_round_trip():
     ("target_rt_s", (0.3, float("inf")), r"target_rt_s: expected finite seconds \[min, max\]"),
     ("target_rt_s", (0.3,), r"target_rt_s: expected finite seconds \[min, max\]"),
     ("hard_negatives", "lead_slow", "hard_negatives: expected a list of trial kinds, got the string 'lead_slow'"),
+    # these were TypeErrors of tuple() and set()
+    ("target_rt_s", 5, r"target_rt_s: expected finite seconds \[min, max\], 0 <= min < max, got 5"),
+    ("target_rt_s", None, r"target_rt_s: expected finite seconds \[min, max\], 0 <= min < max, got None"),
+    ("hard_negatives", None, "hard_negatives: expected a list of trial kinds, got None"),
+    ("hard_negatives", [["lead_slow"]], r"hard_negatives: expected a list of trial kinds, got \[\['lead_slow'\]\]"),
 ])
 def test_label_definition_refuses_what_would_drop_windows_silently(field, value, message):
     # NaN passed `< 0` checks: a NaN distance kept no normal driving, a NaN margin no target
@@ -145,6 +150,20 @@ def test_label_definition_refuses_what_would_drop_windows_silently(field, value,
         LabelDefinition(**{field: value})
     with pytest.raises(ConfigError, match=message):
         LabelDefinition.from_dict({field: value})
+
+
+def test_label_definition_keeps_hard_negatives_a_tuple():
+    """A list stayed a list: the definition and its WindowSpec were unhashable and unequal to their card form, so
+    windows cut with the two could not be concatenated."""
+    from bci_brake.windows import WindowSpec
+
+    lab = LabelDefinition(hard_negatives=["lead_slow"])
+    assert lab.hard_negatives == ("lead_slow",)
+    spec = WindowSpec(labels=lab)
+    assert WindowSpec.from_dict(spec.to_dict()) == spec
+    assert hash(spec) == hash(WindowSpec.from_dict(spec.to_dict()))
+    with pytest.raises(ConfigError, match="labels: expected a mapping of label settings, got list"):
+        LabelDefinition.from_dict([])
 
 
 def test_require_events_names_what_is_present():
