@@ -110,11 +110,13 @@ class WindowSpec:
     def from_dict(cls, d: dict) -> WindowSpec:
         """Inverse of :meth:`to_dict`; unknown keys are an error."""
         known = {"window_s", "context_s", "anchor", "offsets_s", "step_s", "labels"}
+        if not isinstance(d, dict):
+            raise ConfigError(f"window spec: expected a mapping of window settings, got {type(d).__name__}")
         unknown = set(d) - known
         if unknown:
             raise ConfigError(f"window spec: unknown keys {sorted(unknown)}; expected a subset of {sorted(known)}")
         kwargs = dict(d)
-        if "offsets_s" in kwargs:
+        if isinstance(kwargs.get("offsets_s"), list):  # JSON's form; anything else is refused as it is given
             kwargs["offsets_s"] = tuple(kwargs["offsets_s"])
         if "labels" in kwargs:
             kwargs["labels"] = LabelDefinition.from_dict(kwargs["labels"])

@@ -280,6 +280,19 @@ def test_window_spec_from_a_card_with_extra_fields_is_refused():
         bb.WindowSpec.from_dict(d)
 
 
+def test_window_spec_from_a_card_of_the_wrong_types_is_refused():
+    """Each was a TypeError (a list taken for its keys, a number passed to tuple()), or through a bundle's card an
+    AttributeError of a labels section that is no mapping."""
+    cases = [
+        ([["window_s", 0.6]], "window spec: expected a mapping of window settings, got list"),
+        ({"offsets_s": 0.5}, "offsets_s: expected a list of finite numbers (s), got 0.5"),
+        ({"labels": 5}, "labels: expected a mapping of label settings, got int"),
+    ]
+    for d, message in cases:
+        with pytest.raises(ConfigError, match=re.escape(message)):
+            bb.WindowSpec.from_dict(d)
+
+
 # -- training ---------------------------------------------------------------------------------------------------
 TRAIN_CASES = {
     "unknown pipeline": (lambda ws: ws, {"pipeline": "riemann-xdawn"}, ConfigError,
