@@ -174,8 +174,8 @@ def human_brake_loss(
                               f"{type(labels).__name__}")
     if soft is None:
         target_key = "target_eeg" if "target_eeg" in labels else "i_eeg"
-    else:
-        target_key = "p_eeg" if soft else "i_eeg"
+    else:  # checked: a string "False" would be true and train on p_eeg
+        target_key = "p_eeg" if check_flag(soft, "soft") else "i_eeg"
     missing = describe_missing((target_key, "valid_eeg", "i_brake"), labels)
     if missing:
         raise ValidationError(f"labels: expected {target_key}, valid_eeg and i_brake, got {missing}")

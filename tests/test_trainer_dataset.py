@@ -153,6 +153,9 @@ def test_a_scheduled_tensor_weight_is_a_weight():
 def test_soft_is_a_flag():
     with pytest.raises(ValidationError, match="soft: expected True or False, got 'no'"):
         FrameLabelDataset(_labels(10), soft="no")
+    z = torch.zeros(10)
+    with pytest.raises(ValidationError, match="soft: expected True or False, got 'False'"):  # was true: p_eeg
+        human_brake_loss(z, z, _batch(FrameLabelDataset(_labels(10))), soft="False")
 
 
 @pytest.mark.parametrize(("args", "kwargs", "message"), [
