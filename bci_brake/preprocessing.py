@@ -25,7 +25,16 @@ import numpy as np
 from scipy import signal
 from sklearn.base import BaseEstimator, TransformerMixin
 
-from .validation import ConfigError, ValidationError, check_count, check_positive, check_window_ends, check_window_stack
+from .validation import (
+    ConfigError,
+    ValidationError,
+    check_count,
+    check_positive,
+    check_window_ends,
+    check_window_stack,
+    is_real_number,
+    shown,
+)
 
 #: Peak-to-peak limit (V) of a preprocessed window above which it is flagged ``artifact``.
 PTP_LIMIT_V = 200e-6
@@ -104,10 +113,11 @@ class Preprocessor(TransformerMixin, BaseEstimator):
         self.model_sfreq_ = sfreq / self.q_
         nyq = sfreq / 2
         l_freq, h_freq = self.l_freq, self.h_freq
-        if l_freq is not None and not 0 < l_freq < nyq:
-            raise ConfigError(f"l_freq: expected 0 < l_freq < {nyq:g} Hz, got {l_freq}")
-        if h_freq is not None and not 0 < h_freq < nyq:
-            raise ConfigError(f"h_freq: expected 0 < h_freq < {nyq:g} Hz, got {h_freq}")
+        # by type first: True would be a 1 Hz edge, a text a TypeError of the comparison
+        if l_freq is not None and not (is_real_number(l_freq) and 0 < l_freq < nyq):
+            raise ConfigError(f"l_freq: expected 0 < l_freq < {nyq:g} Hz, got {shown(l_freq)}")
+        if h_freq is not None and not (is_real_number(h_freq) and 0 < h_freq < nyq):
+            raise ConfigError(f"h_freq: expected 0 < h_freq < {nyq:g} Hz, got {shown(h_freq)}")
         if l_freq is not None and h_freq is not None and l_freq >= h_freq:
             raise ConfigError(f"l_freq: expected l_freq < h_freq ({h_freq} Hz), got {l_freq}")
         check_count(self.order, "order")  # scipy takes 0 as a filter that passes everything

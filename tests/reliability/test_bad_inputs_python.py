@@ -247,6 +247,15 @@ def test_preprocessor_refuses_bad_settings(case):
     assert fragment in str(err.value)
 
 
+def test_preprocessor_refuses_band_edges_that_are_no_numbers():
+    # True was taken as a 1 Hz low-pass, a text was the comparison's TypeError
+    for kwargs, fragment in (({"h_freq": True}, "h_freq: expected 0 < h_freq < 100 Hz, got True"),
+                             ({"l_freq": "0.5"}, "l_freq: expected 0 < l_freq < 100 Hz, got '0.5'")):
+        with pytest.raises(ConfigError, match=re.escape(fragment)):
+            bb.Preprocessor(**kwargs).fit()
+    assert bb.Preprocessor(l_freq=np.float32(0.5), h_freq=15).fit().sos_.shape == (4, 6)  # NumPy numbers are numbers
+
+
 LIVE_CASES = {
     # the CLI's types are checked by typer; through Python these were TypeError or ValueError, or 1.5 taken as 1
     "calibration as text": ({"calibration_s": "120"}, "calibration_s: expected 0 to 600 s, got '120'"),
