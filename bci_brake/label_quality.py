@@ -36,6 +36,13 @@ def _far_from_events(events: pd.DataFrame, t: np.ndarray, distance_s: float) -> 
     return np.minimum(left, right) >= distance_s
 
 
+def _numbers(labels: pd.DataFrame, column: str) -> np.ndarray:
+    try:
+        return labels[column].to_numpy(dtype=np.float64, na_value=np.nan)
+    except (TypeError, ValueError):
+        raise ValidationError(f"labels {column}: expected numbers, got {labels[column].dtype} values") from None
+
+
 #: Columns :func:`label_quality` reads.
 QUALITY_COLUMNS = ("t_eeg", "p_eeg", "i_eeg", "quality")
 
@@ -98,11 +105,16 @@ def label_quality(labels: pd.DataFrame, recording, skip_s: float = 0.0,
         raise ValidationError(f"skip_s: expected a finite number of seconds >= 0, got {shown(skip_s)}")
     if not isinstance(definition, LabelDefinition):
         raise ValidationError(f"definition: expected a LabelDefinition, got {type(definition).__name__}")
-    ok = (labels["quality"].to_numpy() == "ok") & (labels["t_eeg"].to_numpy() >= skip_s)
-    df = labels.loc[ok].sort_values("t_eeg", kind="stable")
-    t = df["t_eeg"].to_numpy(float)
-    i = df["i_eeg"].to_numpy().astype(bool)
-    p = df["p_eeg"].to_numpy(float)
+    t_all, i_all, p_all = (_numbers(labels, c) for c in ("t_eeg", "i_eeg", "p_eeg"))
+    ok = (labels["quality"].to_numpy() == "ok") & (t_all >= skip_s)
+    bad = ok & ~np.isin(i_all, (0.0, 1.0))  # NaN or a probability would count as a detection
+    if bad.any():
+        at = int(np.flatnonzero(bad)[0])
+        raise ValidationError(f"labels i_eeg: expected 0/1 at frames of quality ok, got {i_all[at]:g} at row {at} "
+                              f"({int(bad.sum())} rows like it)")
+    rows = np.flatnonzero(ok)
+    order = rows[np.argsort(t_all[rows], kind="stable")]
+    t, i, p = t_all[order], i_all[order].astype(bool), p_all[order]
     tr = trials(recording.events, definition)
     truth = intention_mask(tr, t).astype(bool)
     step = median_step_s(t, definition.normal_step_s)

@@ -86,3 +86,22 @@ def test_a_file_of_several_recordings_is_read_for_the_one_asked_and_bad_argument
     with pytest.raises(ValidationError, match="recording: expected a Recording"):
         label_quality(both, "sub-01.vhdr")
     assert label_quality(both.iloc[:0], rec)["n_frames"] == 0  # no frame: nothing to measure, no error
+
+
+def test_labels_that_are_no_decisions_are_refused_not_counted():
+    """A NaN i_eeg was true to astype(bool): a table without decisions flagged every emergency; a text t_eeg was
+    the comparison's TypeError."""
+    from bci_brake.validation import ValidationError
+
+    rec = make_recording(duration_s=60.0)
+    labels = _labels(rec, lambda t: np.zeros(t.size, bool), lambda t: np.full(t.size, 0.01))
+    with pytest.raises(ValidationError, match=r"labels i_eeg: expected 0/1 at frames of quality ok, got nan at row 0 "
+                                              r"\(1200 rows like it\)"):
+        label_quality(labels.assign(i_eeg=np.nan), rec)
+    with pytest.raises(ValidationError, match="labels i_eeg: expected 0/1 at frames of quality ok, got 0.7"):
+        label_quality(labels.assign(i_eeg=0.7), rec)
+    with pytest.raises(ValidationError, match="labels t_eeg: expected numbers"):
+        label_quality(labels.assign(t_eeg="x"), rec)
+    masked = labels.assign(i_eeg=np.where(labels.index < 10, np.nan, 0.0), quality=np.where(labels.index < 10,
+                                                                                           "artifact", "ok"))
+    assert label_quality(masked, rec)["n_frames"] == len(labels) - 10  # NaN where the frame is not counted
