@@ -464,6 +464,7 @@ def _checked_spec(spec) -> WindowSpec:
 def _checked_names(ch_names, aux_ch_names, rec: Recording) -> list[str]:
     """The EEG rows asked for (default the recording's EEG); none is allowed beside aux rows (an EMG-only model),
     not alone: the windows would hold no channel."""
+    check_names(aux_ch_names, "aux_ch_names")  # "EMG" would be read as the channels E, M and G
     if ch_names is None:
         return list(rec.eeg_names)
     names = check_names(ch_names)

@@ -199,6 +199,17 @@ def test_extract_windows_refuses_bad_recordings(synthetic_recordings, case):
     assert fragment in str(err.value)
 
 
+def test_aux_channels_are_a_list_of_names(synthetic_recordings):
+    # "EMG" was read as the channels E, M and G; None was a TypeError of len()
+    rec = synthetic_recordings[0]
+    for aux, shown in (("EMG", "'EMG'"), (None, "None")):
+        message = f"aux_ch_names: expected a list of channel names, got {shown}"
+        with pytest.raises(ValidationError, match=re.escape(message)):
+            bb.extract_windows(rec, bb.WindowSpec(), aux_ch_names=aux)
+        with pytest.raises(ValidationError, match=re.escape(message)):
+            bb.sliding_windows(rec, bb.WindowSpec(), aux_ch_names=aux)
+
+
 def test_channel_order_and_cap_spelling_do_not_change_the_windows(synthetic_recordings):
     rec = synthetic_recordings[0]
     names = _names()
