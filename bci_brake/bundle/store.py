@@ -28,7 +28,7 @@ from pathlib import Path
 import numpy as np
 
 from ..atomic import OutputError, atomic_dir
-from ..validation import ModelError, ValidationError, check_seed, shown
+from ..validation import ModelError, ValidationError, check_path, check_seed, shown
 from .card import CARD_FORMAT, NAME_PATTERN, ModelCard, check_model_name, scoring_needs
 from .model import ModelBundle
 
@@ -52,7 +52,7 @@ TRUSTED_TYPES = (
 def check_bundle_destination(path) -> Path:
     """Return `path` as a Path when a bundle may be saved there: new, an empty directory, or a bundle to replace
     (the directory is replaced as a whole, so a folder that is not a bundle is never clobbered)."""
-    path = Path(path)
+    path = check_path(path)
     here = Path.cwd()
     if path.resolve() == here or path.resolve() in here.parents:  # replaced as a whole, the shell's folder too
         raise ValidationError(f"out: expected a folder outside the current directory, got {path} (which holds it); "
@@ -312,7 +312,7 @@ def load_model(path, identity: tuple[str, int] | None = None) -> ModelBundle:
     from ..validation import BciBrakeError
     from ..windows import WindowSpec
 
-    path = Path(path)
+    path = check_path(path)
     card = read_card(path, identity)
     blobs = _read_verified(path, card)
     _check_weight_files(path, card)

@@ -458,6 +458,8 @@ def test_paths_flags_and_driver_states_of_the_python_api_are_checked(synthetic_r
         (lambda: bb.read_dataset(None), "data: expected a path, got NoneType"),
         (lambda: bb.read_recording(123), "path: expected a path, got int"),
         (lambda: bb.simulate(None), "out: expected a path, got NoneType"),
+        (lambda: bb.load_model(None), "path: expected a path, got NoneType"),
+        (lambda: rel_bundle.save(123), "path: expected a path, got int"),
         (lambda: bb.read_dataset("x", subjects=1), "subjects: expected a comma-separated list or a list of names"),
         (lambda: bb.align(synthetic_recordings[0], use_pedal="no"), "use_pedal: expected True or False, got 'no'"),
         (lambda: bb.align(synthetic_recordings[0], frames="frames.tsv"),
