@@ -31,3 +31,14 @@ def test_notebook_executes(path, tmp_path, monkeypatch):
     NotebookClient(nb, timeout=600, kernel_name="python3", resources={"metadata": {"path": str(ROOT)}}).execute()
     errors = [o for c in nb.cells for o in c.get("outputs", []) if o.get("output_type") == "error"]
     assert not errors
+
+
+def test_the_quickstart_quotes_the_default_training_windows():
+    """Its text said 0.40–0.55 s while the windows are scored from 0.45 s."""
+    from bci_brake.windows import WindowSpec
+
+    nb = nbformat.read(ROOT / "notebooks" / "01_quickstart.ipynb", as_version=4)
+    text = " ".join(c.source.replace("\n", " ") for c in nb.cells if c.cell_type == "markdown")
+    spec = WindowSpec()
+    assert f"scored {spec.offsets_s[0]:.2f}–{spec.offsets_s[-1]:.2f} s after the stimulus" in text
+    assert f"{spec.context_s:g} s filter context + {spec.window_s:g} s classified" in text.replace("  ", " ")
