@@ -71,6 +71,13 @@ def data_fingerprint(X: np.ndarray, y: np.ndarray, subject: np.ndarray) -> str:
 def _check_windowset(ws) -> None:
     # the check every bundle applies to what it scores: a model must accept its own training windows
     check_windows(ws.X, len(ws.input_ch_names), ws.spec.n_times(ws.sfreq))
+    n = len(ws.X)
+    for name in ("y", "t", "subject", "session"):  # a hand-built set: one entry per window, or the folds mix them
+        value = getattr(ws, name)
+        if not isinstance(value, np.ndarray) or value.shape != (n,):
+            got = f"shape {value.shape}" if isinstance(value, np.ndarray) else type(value).__name__
+            raise ValidationError(f"windows.{name}: expected an array of shape ({n},), one entry per window of X, "
+                                  f"got {got}")
     counts = ws.class_counts()
     if set(counts) != {0, 1}:
         raise ValidationError(f"windows: expected targets (1) and non-targets (0), got classes {sorted(counts)}")
