@@ -115,6 +115,10 @@ def _split_url(url: str) -> tuple[str, str | None]:
     return urlunsplit((parts.scheme, parts.netloc, path, "", "")), model
 
 
+#: Longest stretch of an error body that is not the service's JSON (a proxy's HTML page) quoted in a message.
+MAX_FOREIGN_DETAIL = 200
+
+
 def _detail(content: bytes, fallback: str) -> tuple[str, str | None]:
     """The ``detail`` and ``field`` of an error body (`fallback` when the body is not the service's JSON)."""
     try:
@@ -122,7 +126,12 @@ def _detail(content: bytes, fallback: str) -> tuple[str, str | None]:
     except orjson.JSONDecodeError:
         body = None
     if not isinstance(body, dict) or "detail" not in body:
-        return content.decode("utf-8", "replace") or fallback, None
+        # another server's page (a proxy's 502, a web server's 404) spans lines and kilobytes: the CLI prints
+        # errors as one line, so it is quoted collapsed and shortened
+        text = " ".join(content.decode("utf-8", "replace").split())
+        if len(text) > MAX_FOREIGN_DETAIL:
+            text = text[: MAX_FOREIGN_DETAIL - 3] + "..."
+        return text or fallback, None
     return str(body["detail"]), body.get("field")
 
 

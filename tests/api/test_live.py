@@ -2,9 +2,11 @@
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import re
 import socket
+import threading
 import time
 
 import httpx
@@ -146,9 +148,45 @@ def test_a_server_that_never_answers_is_a_client_error():
         BrakeClient("http://127.0.0.1:9", model="riemann", timeout=timeout).close()
 
 
-def test_a_stream_follows_the_clients_retries_and_timeout():
-    import threading
+@contextlib.contextmanager
+def foreign_server(status: int, body: bytes, headers: dict | None = None):
+    """Another HTTP server on a free loopback port (a proxy, a web server) answering every request alike; its URL."""
+    from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
 
+    class Handler(BaseHTTPRequestHandler):
+        def answer(self):
+            self.rfile.read(int(self.headers.get("content-length") or 0))
+            self.send_response(status)
+            for name, value in {"content-type": "text/html", **(headers or {})}.items():
+                self.send_header(name, value)
+            self.send_header("content-length", str(len(body)))
+            self.end_headers()
+            self.wfile.write(body)
+
+        do_GET = do_POST = answer
+
+        def log_message(self, *args):
+            pass
+
+    with ThreadingHTTPServer(("127.0.0.1", 0), Handler) as server:
+        thread = threading.Thread(target=server.serve_forever, daemon=True)
+        thread.start()
+        yield f"http://127.0.0.1:{server.server_address[1]}"
+        server.shutdown()
+    thread.join(10)
+
+
+def test_an_error_page_of_another_server_is_quoted_on_one_short_line(windows):
+    page = b"<html>\n<head><title>502 Bad Gateway</title></head>\n<body>\n" + b"<p>nginx</p>\n" * 500 + b"</body>\n"
+    with foreign_server(502, page) as url, BrakeClient(url, model="riemann") as c:
+        with pytest.raises(BrakeClientError) as err:
+            c.score(windows[:1], sfreq=200)
+    assert err.value.status == 502 and err.value.field is None
+    assert err.value.message.startswith("<html> <head><title>502 Bad Gateway</title></head> <body> <p>nginx</p>")
+    assert "\n" not in str(err.value) and len(err.value.message) == 200 and err.value.message.endswith("...")
+
+
+def test_a_stream_follows_the_clients_retries_and_timeout():
     from websockets.sync.server import serve
 
     port = free_port()  # nothing listens there
