@@ -135,6 +135,22 @@ def _detail(content: bytes, fallback: str) -> tuple[str, str | None]:
     return str(body["detail"]), body.get("field")
 
 
+def _answer(response: httpx.Response, keys: tuple[str, ...] = ()) -> dict:
+    """The JSON object of a successful answer, holding `keys`; :class:`BrakeClientError` for anything else (another
+    server on that port, a redirect, which the client does not follow), rather than a bare JSON or key error."""
+    try:
+        body = orjson.loads(response.content)
+    except orjson.JSONDecodeError:
+        body = None
+    if isinstance(body, dict) and all(k in body for k in keys):
+        return body
+    got = f"{response.headers.get('content-type') or 'no content type'}, {len(response.content)} bytes"
+    if response.is_redirect:
+        got += f", a redirect to {response.headers.get('location')}, which the client does not follow"
+    url = response.url.copy_with(query=None)
+    raise BrakeClientError(response.status_code, f"{url}: expected a bci-brake server's JSON answer, got {got}")
+
+
 def _attempts(n: int) -> str:
     return f"{n} attempt" if n == 1 else f"{n} attempts"
 
@@ -231,13 +247,13 @@ class BrakeClient:
 
     def models(self) -> list[dict]:
         """Card summaries of the served models (``GET /v1/models``)."""
-        return self._request("GET", "/v1/models").json()["models"]
+        return _answer(self._request("GET", "/v1/models"), ("models",))["models"]
 
     def model_card(self, model: str | None = None) -> dict:
         """The full card of `model` (default: the client's model), cached."""
         model = self._model(model)
         if model not in self._cards:
-            self._cards[model] = self._request("GET", f"/v1/models/{model}").json()
+            self._cards[model] = _answer(self._request("GET", f"/v1/models/{model}"))
         return self._cards[model]
 
     def score(self, windows, sfreq: float, ch_names: Sequence[str] | None = None, units: str = "V",
@@ -287,7 +303,7 @@ class BrakeClient:
             np.save(buf, np.ascontiguousarray(X[lo : lo + step]), allow_pickle=False)
             r = self._request("POST", f"/v1/models/{model}/score", content=buf.getvalue(), params=params,
                               headers=headers)
-            parts.append(orjson.loads(r.content))
+            parts.append(_answer(r, ("model", "p_brake", "i_eeg", "quality", "threshold")))
             model = parts[0]["model"]  # later batches pin the version that scored the first
         return Scores(
             model=parts[0]["model"],

@@ -186,6 +186,19 @@ def test_an_error_page_of_another_server_is_quoted_on_one_short_line(windows):
     assert "\n" not in str(err.value) and len(err.value.message) == 200 and err.value.message.endswith("...")
 
 
+@pytest.mark.parametrize(("status", "body", "headers", "got"), [
+    (200, b"<html><h1>Welcome to nginx!</h1></html>", None, "got text/html, 39 bytes"),
+    (200, b'{"status": "ok"}', {"content-type": "application/json"}, "got application/json, 16 bytes"),
+    (301, b"", {"location": "https://brake.example/v1/models"}, "a redirect to https://brake.example/v1/models"),
+])
+def test_answers_that_are_not_the_services_are_client_errors(windows, status, body, headers, got):
+    with foreign_server(status, body, headers) as url, BrakeClient(url, model="riemann") as c:
+        for call in (c.models, lambda: c.score(windows[:1], sfreq=200)):
+            with pytest.raises(BrakeClientError, match="expected a bci-brake server's JSON answer, got ") as err:
+                call()  # was orjson's or json's JSONDecodeError, or a KeyError
+            assert err.value.status == status and got in err.value.message
+
+
 def test_a_stream_follows_the_clients_retries_and_timeout():
     from websockets.sync.server import serve
 
