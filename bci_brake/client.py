@@ -26,7 +26,7 @@ import httpx
 import numpy as np
 import orjson
 
-from .bundle import input_ch_names
+from .bundle import input_ch_names, parse_ref
 from .channels import pick_indices
 from .validation import (
     BciBrakeError,
@@ -180,6 +180,8 @@ class BrakeClient:
                  batch_size: int = 1024, model: str | None = None):
         self.base_url, url_model = _split_url(url)
         self.model = model or url_model
+        if self.model is not None:
+            parse_ref(self.model)
         self.api_key = check_api_key(api_key)
         self.retries = check_count(retries, "retries", minimum=0)
         # seconds, or what httpx takes as well (None: no limit; an httpx.Timeout)
@@ -217,6 +219,9 @@ class BrakeClient:
     def _model(self, model: str | None) -> str:
         model = model or self.model
         if model:
+            # checked as the server checks it: a '?', '#' or '/' would take the request to another route (405, 404,
+            # or no valid WebSocket URL) before the server could name the model
+            parse_ref(model)
             return model
         names = [m["name"] for m in self.models()]
         if len(names) != 1:

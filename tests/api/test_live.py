@@ -57,6 +57,8 @@ def test_client_sends_what_the_server_takes_and_refuses_what_is_no_sample(brake,
     ({"api_key": 123}, "api_key: expected a string, got int"),
     ({"timeout": -1}, "timeout: expected a positive number, got -1"),
     ({"timeout": "x"}, "timeout: expected a positive number, got 'x'"),
+    ({"model": "riemann?v=1"}, "model name: expected letters, digits, '.', '_' or '-'"),
+    ({"model": "riemann@1/x"}, "model version: expected a positive integer, got '1/x'"),
 ])
 def test_client_settings_are_checked_when_made(kwargs, message):
     with pytest.raises(ValidationError, match=re.escape(message)):
@@ -259,6 +261,17 @@ def test_stream_settings_are_checked_before_connecting(kwargs, message):
     with BrakeClient(f"http://127.0.0.1:{port}", model="riemann", retries=0) as c:
         with pytest.raises(ValidationError, match=re.escape(message)):
             c.stream(**{"sfreq": 200, "ch_names": ["Cz"], **kwargs})
+
+
+@pytest.mark.parametrize("model", ["riemann?v=1", "riemann#1", "riemann/1", "riemann@latest"])
+def test_model_names_are_checked_as_the_server_checks_them_before_a_request(windows, model):
+    # in the URL path they reached another route (405 Method Not Allowed, 404 Not Found, 403 at the WebSocket
+    # handshake) or made no valid WebSocket URL (a raw InvalidURI)
+    with BrakeClient(f"http://127.0.0.1:{free_port()}", retries=0) as c:  # nothing listens there
+        for call in (lambda: c.score(windows[:1], sfreq=200, model=model), lambda: c.model_card(model),
+                     lambda: c.stream(sfreq=200, ch_names=["Cz"], model=model)):
+            with pytest.raises(ValidationError, match=r"model (name|version): expected "):
+                call()
 
 
 def test_score_refuses_a_single_string_as_channel_names():
