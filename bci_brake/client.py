@@ -446,8 +446,11 @@ class StreamConnection:
         except TimeoutError:
             if timeout is not None:
                 raise
-            raise BrakeClientError(None, f"{self._url}: no answer within {self._timeout:g} s; pass a longer "
-                                         "timeout= for a busy server") from None
+            # the late replies would be taken as the next chunk's: closed, so a later send fails rather than
+            # returning the scores of earlier windows
+            self._ws.close()
+            raise BrakeClientError(None, f"{self._url}: no answer within {self._timeout:g} s (stream closed); pass a "
+                                         "longer timeout= for a busy server") from None
         if message.get("type") == "error":
             raise BrakeClientError(self._close_code(), message.get("detail", "stream error"), message.get("field"))
         return message
@@ -502,7 +505,8 @@ class StreamConnection:
         ------
         BrakeClientError
             The server refused a chunk (e.g. NaN) and closed the stream: its detail and the close code, from
-            this call or, when the refusal had not arrived yet, the next.
+            this call or, when the refusal had not arrived yet, the next. Or no reply came within the client's
+            timeout; the stream is then closed, as its later replies would not match the chunks sent.
         """
         x = np.ascontiguousarray(check_real_array(chunk, "chunk"), dtype=self._dtype)
         if x.ndim != 2 or x.shape[0] != self._n_rows:

@@ -246,6 +246,30 @@ def test_a_stream_follows_the_clients_retries_and_timeout():
     thread.join(10)
 
 
+def test_a_stream_that_timed_out_is_closed_not_left_out_of_step():
+    from websockets.sync.server import serve
+
+    def slow(ws):  # one window per sample; the first reply comes after the client's timeout
+        ws.recv()
+        ws.send(orjson.dumps({"type": "ready", "model": "m@1", "n_times": 1, "step": 1, "sfreq": 200.0}).decode())
+        for sample, _ in enumerate(ws):
+            time.sleep(0.6 if sample == 0 else 0)
+            ws.send(orjson.dumps({"type": "score", "sample": sample, "p_brake": 0.5}).decode())
+
+    with serve(slow, "127.0.0.1", 0) as server:
+        thread = threading.Thread(target=server.serve_forever, daemon=True)
+        thread.start()
+        with BrakeClient(f"http://127.0.0.1:{server.socket.getsockname()[1]}", model="m", timeout=0.3) as c:
+            with c.stream(sfreq=200.0, ch_names=["Cz"]) as s:
+                with pytest.raises(BrakeClientError, match=r"no answer within 0.3 s"):
+                    s.send(np.zeros((1, 1)))
+                time.sleep(0.5)  # the late reply of sample 0 arrives; the next send took it as its own
+                with pytest.raises(BrakeClientError, match="stream closed"):
+                    s.send(np.zeros((1, 1)))
+        server.shutdown()
+    thread.join(10)
+
+
 @pytest.mark.parametrize(("kwargs", "message"), [
     ({"dtype": "nope"}, "dtype: expected one of float32, float64, got 'nope'"),
     ({"dtype": None}, "dtype: expected one of float32, float64, got None"),
