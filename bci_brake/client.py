@@ -3,15 +3,17 @@
 ::
 
     client = bb.BrakeClient("http://127.0.0.1:8000/v1/models/riemann", api_key=None)
-    scores = client.score(X_raw_volts, sfreq=200, ch_names=names)   # .p_brake equals bundle.predict_proba(X)
+    scores = client.score(X_raw_volts, sfreq=200, ch_names=names)   # .p_brake: bundle.predict_proba(X) per batch
     with client.stream(sfreq=200, ch_names=names, step_s=0.05) as s:
         for chunk in chunks:                                          # (n_channels, n_samples), volts
             for msg in s.send(chunk):                                 # the scores this chunk completed
                 print(msg["sample"], msg["p_brake"])
 
 Windows travel as ``.npy`` in their own dtype (float64 stays float64), so the scores are bit-identical to scoring
-the same array in process. Connection failures are retried with back-off; HTTP errors never are, and become
-:class:`BrakeClientError` carrying the server's message.
+the same batches in process. A request holds at most ``batch_size`` windows and 8 MiB (87 float64 windows of
+60 × 200): a larger array is scored in several batches, which agree with one in-process call to rounding (about
+1e-15), as batches of other sizes do in process. Connection failures are retried with back-off; HTTP errors never
+are, and become :class:`BrakeClientError` carrying the server's message.
 """
 
 from __future__ import annotations
@@ -269,7 +271,7 @@ class BrakeClient:
         ----------
         windows : array-like, shape (n_windows, n_channels, n_times) or (n_channels, n_times)
             Raw EEG in `units`. Sent in its own float dtype (float64 keeps scores bit-identical to in-process
-            ``ModelBundle.predict_proba``).
+            ``ModelBundle.predict_proba`` of the same batches: see the module docstring).
         sfreq : float
             Sampling rate in Hz.
         ch_names : sequence of str, optional
