@@ -111,8 +111,8 @@ def _split_url(url: str) -> tuple[str, str | None]:
         raise ValidationError(f"url: expected http(s)://HOST:PORT[/v1/models/NAME], got {url!r}")
     path, model = parts.path, None
     marker = "/v1/models/"
-    if marker in path:
-        path, _, model = path.partition(marker)
+    if marker in path + "/":  # the listing's URL, .../v1/models, names the server and no model
+        path, _, model = (path + "/").partition(marker)
         model = model.split("/")[0] or None
     return urlunsplit((parts.scheme, parts.netloc, path, "", "")), model
 

@@ -353,6 +353,14 @@ def test_client_without_a_model_needs_a_single_model(live_server):
             c.score(np.zeros((1, 60, 200)), sfreq=200)
 
 
+@pytest.mark.parametrize("path", ["/v1/models", "/v1/models/"])
+def test_the_listings_url_names_the_server_and_no_model(live_server, path):
+    with BrakeClient(live_server.url + path, api_key=KEY) as c:  # its requests went to /v1/models/v1/models: 404
+        assert c.base_url == live_server.url and c.model is None
+        assert {m["name"] for m in c.models()} == {"lda", "riemann"}
+        assert c.model_card("lda")["name"] == "lda"
+
+
 def test_client_stream_scores_equal_offline_windows(brake, bundle, synthetic_windowset):
     data = np.concatenate(list(synthetic_windowset.X[:3].astype(np.float64)), axis=1)  # (60, 600)
     order = np.random.default_rng(5).permutation(60)
