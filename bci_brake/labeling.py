@@ -169,7 +169,11 @@ class RemoteScorer:
 
         self.url = url
         self.client = BrakeClient(url, api_key=api_key, timeout=60.0)
-        card = served_card(self.client, url)
+        try:
+            card = served_card(self.client, url)
+        except BaseException:  # no scorer to close later: the client's connections would be left open
+            self.client.close()
+            raise
         self.card = card
         self.ch_names = card.input_ch_names
         self.sfreq = card.sfreq

@@ -221,6 +221,22 @@ def test_no_calibration_is_refused_for_a_recentred_model(tmp_path, recordings, b
 
 
 # ---------------------------------------------------------------------------------------------------- HTTP
+def test_a_remote_scorer_that_cannot_read_the_card_closes_its_client(monkeypatch):
+    from bci_brake import labeling
+    from bci_brake.client import BrakeClient
+
+    closed = []
+    monkeypatch.setattr(BrakeClient, "close", lambda self: closed.append(self))
+
+    def refuse(client, url):
+        raise ModelError(f"{url}: expected a model card, got none")
+
+    monkeypatch.setattr(labeling, "served_card", refuse)
+    with pytest.raises(ModelError, match="expected a model card"):
+        labeling.RemoteScorer("http://127.0.0.1:9/v1/models/riemann")
+    assert len(closed) == 1  # its connection pool is not left open
+
+
 @pytest.mark.integration
 def test_labels_over_http_equal_in_process(tmp_path, recordings, bundle_dir, labels):
     from api import create_app
