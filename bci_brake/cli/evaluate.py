@@ -88,8 +88,9 @@ def evaluate(
     s = res.summary
     if s["simulated"]:
         typer.echo("SIMULATED DATA: these numbers describe the bci-brake simulator, not real drivers")
+    # the cached count is over every pipeline's folds, so it says of how many
     typer.echo(f"{scheme}: {s['data']['n_subjects']} subjects, {s['n_folds']} folds per pipeline "
-               f"({s['n_folds_cached']} from the cache)")
+               f"({s['n_folds_cached']} of {s['n_folds_cached'] + s['n_folds_computed']} from the cache)")
     for name, e in s["pipelines"].items():
         line = (f"  {name:<20} AUC {e['auc_mean']:.3f} ± {shown_number(e['auc_sd'])}  (chance of the mean "
                 f"{shown_number(e['chance_auc_95_of_mean'])}, of one subject {e['chance_auc_95_mean']:.3f})"

@@ -189,6 +189,20 @@ def test_rerun_uses_the_cache(recordings, tmp_path, fake_train, monkeypatch):
     assert len(fake_train.calls) == 3 * n_calls
 
 
+def test_cli_counts_cached_folds_over_every_pipeline(sim_dataset, tmp_path, fake_train, capsys):
+    """Two pipelines of 3 folds: a rerun takes 6 folds from the cache, of 6 (not 6 of the 3 per pipeline)."""
+    from bci_brake.cli import main
+
+    args = ["evaluate", str(sim_dataset), "--pipelines", "riemann-mdm", "--out", str(tmp_path), "--n-jobs", "1",
+            "--permutations", "20"]
+    for cached in (0, 6):
+        try:
+            main(args)
+        except SystemExit as exc:
+            assert exc.code in (0, None)
+        assert f"3 folds per pipeline ({cached} of 6 from the cache)" in capsys.readouterr().out
+
+
 def test_a_pipeline_joining_the_comparison_leaves_the_others_folds_cached(recordings, tmp_path, fake_train):
     """emg-envelope reads EMG and has its own windows, so the evaluation's windows gain EMG rows and a second
     group: the pipelines already evaluated are still read from the cache, and only data a pipeline reads retrain

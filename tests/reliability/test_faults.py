@@ -77,7 +77,7 @@ def test_sigkill_of_evaluate_then_rerun_gives_the_uninterrupted_results(tmp_path
     rerun = _cli_process(*args, "--out", killed_out)
     out, err = rerun.communicate(timeout=600)
     assert rerun.returncode == 0, err
-    assert f"({n_cached} from the cache)" in out
+    assert f"({n_cached} of 2 from the cache)" in out
     assert clean.wait(600) == 0, clean.stderr.read()
     got = pd.read_csv(killed_out / "results.csv").drop(columns=TIMING_COLUMNS)
     expected = pd.read_csv(tmp_path / "clean" / "results.csv").drop(columns=TIMING_COLUMNS)
