@@ -157,7 +157,7 @@ def _remove(path: Path) -> None:
 
 
 def _tmp_prefix(path: Path) -> str:
-    return f".{path.name}.tmp-{_host()}-{os.getpid()}-"
+    return owned_prefix(f".{path.name}.tmp")
 
 
 def _host() -> str:
@@ -167,16 +167,35 @@ def _host() -> str:
 def _remove_stale(path: Path) -> None:
     """Delete temporaries (and set-aside old directories) of `path` left by processes of this host that no longer
     run (killed writers)."""
-    pattern = re.compile(rf"^\.{re.escape(path.name)}\.(?:tmp|old)-{re.escape(_host())}-(\d+)(?:-|$)")
+    remove_orphans(path.parent, rf"\.{re.escape(path.name)}\.(?:tmp|old)")
+
+
+def owned_prefix(stem: str) -> str:
+    """``STEM-HOST-PID-``: a name prefix for temporaries that says which process of which host made them, so
+    :func:`remove_orphans` can tell a killed process's leftovers from a running one's."""
+    return f"{stem}-{_host()}-{os.getpid()}-"
+
+
+def remove_orphans(folder: Path, stem: str) -> None:
+    """Delete the entries of `folder` named by :func:`owned_prefix` for the regular expression `stem` whose
+    process, on this host, no longer runs (a SIGKILL or SIGTERM runs no ``finally``).
+
+    Parameters
+    ----------
+    folder : Path
+    stem : str
+        Regular expression of the names' stem.
+    """
+    pattern = re.compile(rf"^{stem}-{re.escape(_host())}-(\d+)(?:-|$)")
     try:
-        siblings = list(path.parent.iterdir())
+        entries = list(Path(folder).iterdir())
     except OSError:
         return
-    for sibling in siblings:
-        m = pattern.match(sibling.name)
+    for entry in entries:
+        m = pattern.match(entry.name)
         if m is None or int(m.group(1)) == os.getpid() or _alive(int(m.group(1))):
             continue
-        _remove(sibling)
+        _remove(entry)
 
 
 def _alive(pid: int) -> bool:

@@ -148,7 +148,7 @@ def _run_joblib(fn, tasks, n_jobs, threads, shared, done) -> None:
         return
     import joblib
 
-    with tempfile.TemporaryDirectory(prefix="bci-brake-shared-") as tmp:
+    with tempfile.TemporaryDirectory(prefix=_shared_prefix()) as tmp:
         ref = None
         if shared is not None:
             ref = _SharedFile(str(Path(tmp) / "shared.joblib"))
@@ -163,6 +163,16 @@ def _run_joblib(fn, tasks, n_jobs, threads, shared, done) -> None:
                                     category=UserWarning)
             for i, result in gen:
                 done(i, result)
+
+
+def _shared_prefix() -> str:
+    """Name prefix of this call's folder for the shared data, with this host and process; the folders of this
+    host's processes that no longer run are removed first: a run killed by SIGKILL or SIGTERM (no ``finally``
+    runs) left its copy of the whole window set in the temporary folder."""
+    from .atomic import owned_prefix, remove_orphans
+
+    remove_orphans(Path(tempfile.gettempdir()), "bci-brake-shared")
+    return owned_prefix("bci-brake-shared")
 
 
 def _run_dask(fn, tasks, kind, value, threads, connect_timeout_s, shared, done) -> None:

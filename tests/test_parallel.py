@@ -148,3 +148,25 @@ def test_shared_data_reaches_every_task(scheduler, n_jobs):
                     progress=False)
     for k, arr in zip([1.0, 2.0, 3.0], out):
         np.testing.assert_array_equal(arr, k * shared)
+
+
+def test_shared_data_folders_of_killed_runs_are_removed(tmp_path, monkeypatch):
+    """A run killed by SIGKILL left its shared data in the temporary folder: the next call removes it, and keeps
+    the folders of processes that still run and of other programs."""
+    import subprocess
+    import sys
+    import tempfile
+
+    from bci_brake.atomic import _host
+
+    monkeypatch.setattr(tempfile, "tempdir", str(tmp_path))
+    gone = subprocess.run([sys.executable, "-c", "import os; print(os.getpid())"], capture_output=True, text=True)
+    dead = tmp_path / f"bci-brake-shared-{_host()}-{int(gone.stdout)}-abc123"
+    alive = tmp_path / f"bci-brake-shared-{_host()}-{os.getppid()}-def456"
+    other = tmp_path / "bci-brake-shared-elsewhere-1-x"
+    for folder in (dead, alive, other):
+        folder.mkdir()
+        (folder / "shared.joblib").write_bytes(b"windows")
+    out = run_tasks(operator.mul, [1.0, 2.0], n_jobs=2, shared=np.arange(3.0), progress=False)
+    np.testing.assert_array_equal(out[1], 2.0 * np.arange(3.0))
+    assert sorted(p.name for p in tmp_path.iterdir()) == sorted([alive.name, other.name])  # and none of this run
