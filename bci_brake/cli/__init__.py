@@ -53,8 +53,9 @@ def fail(message: str, code: int = 2) -> typer.Exit:
 
 
 def _interrupt(signum, frame) -> None:
-    """SIGINT as Python's default handler, remembered: typer turns the KeyboardInterrupt of a running command
-    into a silent status 130, and :func:`main` says what happened."""
+    """SIGINT (and SIGTERM) as Python's default SIGINT handler, remembered: typer turns the KeyboardInterrupt of a
+    running command into a silent status 130, and :func:`main` says what happened. SIGTERM (a supervisor,
+    ``timeout``) unwinds the same way, so worker pools and temporary files are cleaned up as after Ctrl-C."""
     _INTERRUPTED.append(signum)
     raise KeyboardInterrupt
 
@@ -67,11 +68,16 @@ def main(argv: list[str] | None = None) -> None:
     import signal
     import threading
 
-    ours = threading.current_thread() is threading.main_thread() and \
-        signal.getsignal(signal.SIGINT) is signal.default_int_handler
-    if ours:
+    main_thread = threading.current_thread() is threading.main_thread()
+    ours = main_thread and signal.getsignal(signal.SIGINT) is signal.default_int_handler
+    # also where SIGINT is ignored (a background job of a non-interactive shell), which a supervisor still stops
+    terminate = main_thread and signal.getsignal(signal.SIGTERM) is signal.SIG_DFL
+    if ours or terminate:
         _INTERRUPTED.clear()
+    if ours:
         signal.signal(signal.SIGINT, _interrupt)
+    if terminate:
+        signal.signal(signal.SIGTERM, _interrupt)
     try:
         # without standalone mode click returns the status of `raise typer.Exit(code)` instead of exiting
         status = app(args=argv, standalone_mode=False)
@@ -89,8 +95,9 @@ def main(argv: list[str] | None = None) -> None:
         typer.echo(f"error: {exc.strerror or exc}" + (f": {exc.filename}" if exc.filename else ""), err=True)
         sys.exit(2)
     except KeyboardInterrupt:
-        typer.echo("interrupted", err=True)
-        sys.exit(130)
+        terminated = _INTERRUPTED[:1] == [signal.SIGTERM]
+        typer.echo("terminated" if terminated else "interrupted", err=True)
+        sys.exit(128 + signal.SIGTERM if terminated else 130)
     except typer.Exit as exc:
         sys.exit(exc.exit_code)
     except typer.Abort:
@@ -108,6 +115,8 @@ def main(argv: list[str] | None = None) -> None:
     finally:
         if ours:
             signal.signal(signal.SIGINT, signal.default_int_handler)
+        if terminate:
+            signal.signal(signal.SIGTERM, signal.SIG_DFL)
 
 
 def _click_exceptions() -> tuple[type, ...]:

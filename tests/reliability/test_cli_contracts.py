@@ -42,6 +42,27 @@ def test_ctrl_c_in_a_command_ends_in_one_line(cli, tmp_path, monkeypatch):
     assert (result.code, result.error_lines) == (130, ["interrupted"])
 
 
+def test_sigterm_in_a_command_unwinds_like_ctrl_c(cli, tmp_path, monkeypatch):
+    """SIGTERM (a supervisor, ``timeout``): ``terminated`` and status 143, after the command's ``finally`` ran."""
+    import os
+    import signal
+
+    import bci_brake.sim
+
+    cleaned = []
+
+    def terminated(*args, **kwargs):
+        try:
+            os.kill(os.getpid(), signal.SIGTERM)
+        finally:
+            cleaned.append(True)  # worker pools and temporaries are released here, as after Ctrl-C
+
+    monkeypatch.setattr(bci_brake.sim, "simulate", terminated)
+    result = cli("simulate", tmp_path / "x")
+    assert (result.code, result.error_lines, cleaned) == (143, ["terminated"], [True])
+    assert signal.getsignal(signal.SIGTERM) is signal.SIG_DFL  # restored for the caller
+
+
 def test_evaluate_below_a_file_fails_before_any_fold(cli, sim_dataset, tmp_path, monkeypatch):
     """``evaluate --out FILE/x`` is refused before the windows are cut, not after the folds have run."""
     import bci_brake.evaluation.core as core
