@@ -76,8 +76,8 @@ class FrameLabelDataset(torch.utils.data.Dataset):
         missing = describe_missing(REQUIRED_COLUMNS, df.columns)
         if missing:
             raise ValidationError(f"labels: expected columns {', '.join(REQUIRED_COLUMNS)}, got {missing}")
-        repeated = [c for c in REQUIRED_COLUMNS if (df.columns == c).sum() > 1]
-        if repeated:  # a frame column twice made every item's frame a pair
+        repeated = [c for c in REQUIRED_COLUMNS + RECORDING_COLUMNS if (df.columns == c).sum() > 1]
+        if repeated:  # a frame column twice made every item's frame a pair; a subject twice failed in pandas
             raise ValidationError(f"labels: expected each column once, got {repeated[0]} more than once")
         self.soft = check_flag(soft, "soft")
         p = _numbers(df, "p_eeg")

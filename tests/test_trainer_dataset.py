@@ -224,3 +224,6 @@ def test_a_column_twice_is_refused_by_name():
     df = pd.DataFrame(_TABLE)
     with pytest.raises(ValidationError, match="labels: expected each column once, got frame more than once"):
         FrameLabelDataset(pd.concat([df, df[["frame"]]], axis=1))  # every item's frame was a pair
+    keyed = df.assign(subject="01")
+    with pytest.raises(ValidationError, match="labels: expected each column once, got subject more than once"):
+        FrameLabelDataset(pd.concat([keyed, keyed[["subject"]]], axis=1))  # a pandas error, not a message
