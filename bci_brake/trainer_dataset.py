@@ -37,8 +37,8 @@ class FrameLabelDataset(torch.utils.data.Dataset):
     Parameters
     ----------
     labels : str, path-like or DataFrame
-        A labels file (``.parquet``/``.csv``) or table with at least :data:`REQUIRED_COLUMNS`, in the order
-        frames should be served (the file's order: subject, session, run, frame).
+        A labels file (``.parquet``/``.csv``) or table with at least :data:`REQUIRED_COLUMNS`, one row per frame
+        of each recording, in the order frames should be served (the file's order: subject, session, run, frame).
     soft : bool
         ``target_eeg`` is the probability ``p_eeg`` (soft targets, the default) or the decision ``i_eeg``. With
         a model calibrated to each driver (``bci-brake train`` on continuous recordings, see
@@ -99,6 +99,14 @@ class FrameLabelDataset(torch.utils.data.Dataset):
         keys = pd.DataFrame({c: df[c].astype(str) if c in df.columns else "" for c in RECORDING_COLUMNS},
                             index=df.index)
         codes, uniques = pd.factorize(pd.MultiIndex.from_frame(keys))
+        # one row per frame (the file contract): two runs or models of one recording stacked would serve each
+        # frame twice, with targets that may disagree
+        twice = pd.DataFrame({"recording": codes, "frame": frame}).duplicated().to_numpy()
+        if twice.any():
+            i = int(np.flatnonzero(twice)[0])
+            where = " ".join(f"{c} {v!r}" for c, v in zip(RECORDING_COLUMNS, uniques[codes[i]]))
+            raise ValidationError(f"labels: expected one row per frame of each recording, got frame {frame[i]:g} of "
+                                  f"{where} more than once ({int(twice.sum())} rows like it)")
         self.recordings = [tuple(u) for u in uniques]
         self.recording = torch.tensor(codes.astype(np.int64))
 

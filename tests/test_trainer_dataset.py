@@ -227,3 +227,12 @@ def test_a_column_twice_is_refused_by_name():
     keyed = df.assign(subject="01")
     with pytest.raises(ValidationError, match="labels: expected each column once, got subject more than once"):
         FrameLabelDataset(pd.concat([keyed, keyed[["subject"]]], axis=1))  # a pandas error, not a message
+
+
+def test_a_frame_labelled_twice_is_refused():
+    one = _labels(10)
+    # two runs (or models) of one recording stacked served every frame twice, with targets that may disagree
+    with pytest.raises(ValidationError, match="labels: expected one row per frame of each recording, got frame 0 "
+                                              r"of subject '01' session '' run '' more than once \(10 rows like it\)"):
+        FrameLabelDataset(pd.concat([one, one.assign(model="m@2")], ignore_index=True))
+    assert len(FrameLabelDataset(pd.concat([one, one.assign(subject="02")], ignore_index=True))) == 20
