@@ -168,7 +168,7 @@ def human_brake_loss(
     loss : Tensor, 0-d
         ``λ_EEG · mean over valid frames of BCE-with-logits(eeg_logits, target) + λ_b · mean over all frames of
         BCE-with-logits(brake_logits, i_brake)``. With no valid EEG frame in the batch the EEG term is 0 (and
-        passes no gradient), so such batches train the brake head only.
+        passes no gradient), so such batches train the brake head only; a batch of no frame gives 0.
     """
     for name, value in (("lambda_eeg", lambda_eeg), ("lambda_brake", lambda_brake)):
         number = value.item() if isinstance(value, torch.Tensor) and value.ndim == 0 else value  # a scheduled weight
@@ -207,7 +207,8 @@ def human_brake_loss(
     safe_target = torch.where(valid, target.to(eeg_logits.dtype), zero)
     bce_eeg = F.binary_cross_entropy_with_logits(safe_logits, safe_target, reduction="none")
     eeg_term = torch.where(valid, bce_eeg, zero).sum() / valid.sum().clamp(min=1)
-    brake_term = F.binary_cross_entropy_with_logits(brake_logits, i_brake.to(brake_logits.dtype))
+    brake_term = (F.binary_cross_entropy_with_logits(brake_logits, i_brake.to(brake_logits.dtype))
+                  if i_brake.numel() else brake_logits.sum())  # the mean of no frame is NaN: 0, as the EEG term's
     return lambda_eeg * eeg_term + lambda_brake * brake_term
 
 

@@ -236,3 +236,12 @@ def test_a_frame_labelled_twice_is_refused():
                                               r"of subject '01' session '' run '' more than once \(10 rows like it\)"):
         FrameLabelDataset(pd.concat([one, one.assign(model="m@2")], ignore_index=True))
     assert len(FrameLabelDataset(pd.concat([one, one.assign(subject="02")], ignore_index=True))) == 20
+
+
+def test_a_batch_of_no_frame_gives_zero_not_nan():
+    batch = {k: v[:0] for k, v in _batch(FrameLabelDataset(_labels(10))).items()}
+    eeg, brake = torch.zeros(0, requires_grad=True), torch.zeros(0, requires_grad=True)
+    loss = human_brake_loss(eeg, brake, batch)  # the brake term's mean over no frame was NaN
+    assert loss.item() == 0.0
+    loss.backward()
+    assert eeg.grad.shape == brake.grad.shape == (0,)
