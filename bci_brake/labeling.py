@@ -318,7 +318,7 @@ def label_frames(
 
     Returns
     -------
-    labels : DataFrame, shape (n_frames, 11) or (n_frames, 14) with `fused_model`
+    labels : DataFrame, shape (n_frames, 11) or (n_frames, 15) with `fused_model`
         :data:`LABEL_COLUMNS` (then :data:`FUSED_COLUMNS`), one row per frame in frame order (see the module
         docstring).
 
