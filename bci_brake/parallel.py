@@ -80,7 +80,8 @@ def run_tasks(
     scheduler : str, optional
         None (joblib on this machine), ``"local:N"`` or ``"tcp://HOST:PORT"`` (dask.distributed).
     n_jobs : int, optional
-        joblib processes (default ``min(usable cores, n_tasks)``, :func:`~bci_brake.threads.usable_cores`); ignored with a scheduler.
+        joblib processes (default ``min(usable cores, n_tasks)``, :func:`~bci_brake.threads.usable_cores`);
+        ignored with a scheduler.
     progress : bool
         Show a tqdm bar that advances as tasks finish.
     desc : str

@@ -180,9 +180,11 @@ def _check_brainvision_size(path: Path) -> None:
         return
     size = data.stat().st_size
     if size % step:
-        raise DataFormatError(f"{path}: truncated data file {data.name}: expected a multiple of {step} bytes, got {size}")
+        raise DataFormatError(f"{path}: truncated data file {data.name}: expected a multiple of {step} bytes, got "
+                              f"{size}")
     n_points = fields.get("DataPoints", "")
-    if fields.get("DataOrientation", "").upper() == "VECTORIZED" and n_points.isdigit() and size != int(n_points) * step:
+    vectorized = fields.get("DataOrientation", "").upper() == "VECTORIZED"
+    if vectorized and n_points.isdigit() and size != int(n_points) * step:
         # MNE takes the length from the file's size and seeks channel k at k times it: every channel after the
         # first would be read from another channel's samples
         raise DataFormatError(f"{path}: {'truncated' if size < int(n_points) * step else 'oversized'} data file "

@@ -235,8 +235,8 @@ def test_vectorized_brainvision_of_another_length_than_its_header_is_refused(tmp
     np.testing.assert_allclose(rec.events_of("brake_onset"), PRESS_S, atol=1 / SFREQ)
     data.write_bytes(samples.T[:, :-1000].tobytes())  # 1000 samples short, a whole number of sample frames
     # MNE would read each later channel from the one before it, shifted
-    with pytest.raises(DataFormatError, match=f"rec.vhdr: truncated data file rec.eeg: expected {N_TIMES * n_channels * 4} "
-                       f"bytes for DataPoints={N_TIMES} of {n_channels} vectorized channels"):
+    with pytest.raises(DataFormatError, match=f"rec.vhdr: truncated data file rec.eeg: expected "
+                       f"{N_TIMES * n_channels * 4} bytes for DataPoints={N_TIMES} of {n_channels} vectorized channels"):
         bb.read_recording(path)
 
 
