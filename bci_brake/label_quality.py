@@ -22,7 +22,7 @@ import pandas as pd
 
 from .detection import median_step_s
 from .events import BUSY_EVENTS, LabelDefinition, trials
-from .validation import ValidationError, describe_missing, is_finite_number, shown
+from .validation import ValidationError, check_rows, column_numbers, describe_missing, is_finite_number, shown
 
 
 def _far_from_events(events: pd.DataFrame, t: np.ndarray, distance_s: float) -> np.ndarray:
@@ -34,13 +34,6 @@ def _far_from_events(events: pd.DataFrame, t: np.ndarray, distance_s: float) -> 
     left = np.abs(t - busy[np.clip(pos - 1, 0, busy.size - 1)])
     right = np.abs(busy[np.clip(pos, 0, busy.size - 1)] - t)
     return np.minimum(left, right) >= distance_s
-
-
-def _numbers(labels: pd.DataFrame, column: str) -> np.ndarray:
-    try:
-        return labels[column].to_numpy(dtype=np.float64, na_value=np.nan)
-    except (TypeError, ValueError):
-        raise ValidationError(f"labels {column}: expected numbers, got {labels[column].dtype} values") from None
 
 
 #: Columns :func:`label_quality` reads.
@@ -61,17 +54,26 @@ def _recording_rows(labels, recording) -> pd.DataFrame:
     missing = describe_missing(QUALITY_COLUMNS, labels.columns)
     if missing:
         raise ValidationError(f"labels: expected columns {', '.join(QUALITY_COLUMNS)}, got {missing}")
+    repeated = [c for c in (*QUALITY_COLUMNS, "frame", "subject", "session", "run") if (labels.columns == c).sum() > 1]
+    if repeated:
+        raise ValidationError(f"labels: expected each column once, got {repeated[0]} more than once")
     key = {"subject": str(recording.subject), "session": str(recording.session or ""),
            "run": str(recording.run or "")}
     named = [c for c in key if c in labels.columns]
-    if not named or labels.empty:  # a table of one recording without its keys, or of no frame
-        return labels
-    mine = np.logical_and.reduce([labels[c].astype(str).to_numpy() == key[c] for c in named])
-    if not mine.any():
-        held = [" ".join(f"{c} {v!r}" for c, v in row.items()) for row in
-                labels[named].astype(str).drop_duplicates().head(3).to_dict("records")]
-        raise ValidationError(f"labels: expected rows of {recording.key}, got only rows of {'; '.join(held)}")
-    return labels.loc[mine]
+    if named and not labels.empty:  # else a table of one recording without its keys, or of no frame
+        mine = np.logical_and.reduce([labels[c].astype(str).to_numpy() == key[c] for c in named])
+        if not mine.any():
+            held = [" ".join(f"{c} {v!r}" for c, v in row.items()) for row in
+                    labels[named].astype(str).drop_duplicates().head(3).to_dict("records")]
+            raise ValidationError(f"labels: expected rows of {recording.key}, got only rows of {'; '.join(held)}")
+        labels = labels.loc[mine]
+    # labels of two runs or models stacked counted every frame twice (and a zero frame step: NaN per minute)
+    twice = labels["frame"].duplicated().to_numpy() if "frame" in labels.columns else np.zeros(len(labels), bool)
+    if twice.any():
+        raise ValidationError(f"labels: expected one row per frame of {recording.key}, got frame "
+                              f"{labels['frame'].iloc[int(np.flatnonzero(twice)[0])]} more than once "
+                              f"({int(twice.sum())} rows like it)")
+    return labels
 
 
 def label_quality(labels: pd.DataFrame, recording, skip_s: float = 0.0,
@@ -105,16 +107,13 @@ def label_quality(labels: pd.DataFrame, recording, skip_s: float = 0.0,
         raise ValidationError(f"skip_s: expected a finite number of seconds >= 0, got {shown(skip_s)}")
     if not isinstance(definition, LabelDefinition):
         raise ValidationError(f"definition: expected a LabelDefinition, got {type(definition).__name__}")
-    t_all, i_all, p_all = (_numbers(labels, c) for c in ("t_eeg", "i_eeg", "p_eeg"))
-    ok = (labels["quality"].to_numpy() == "ok") & (t_all >= skip_s)
-    bad = ok & ~np.isin(i_all, (0.0, 1.0))  # NaN or a probability would count as a detection
-    if bad.any():
-        at = int(np.flatnonzero(bad)[0])
-        raise ValidationError(f"labels i_eeg: expected 0/1 at frames of quality ok, got {i_all[at]:g} at row {at} "
-                              f"({int(bad.sum())} rows like it)")
-    rows = np.flatnonzero(ok)
-    order = rows[np.argsort(t_all[rows], kind="stable")]
-    t, i, p = t_all[order], i_all[order].astype(bool), p_all[order]
+    t, i, p = (column_numbers(labels, c) for c in ("t_eeg", "i_eeg", "p_eeg"))
+    ok = (labels["quality"].to_numpy() == "ok") & (t >= skip_s)
+    # as FrameLabelDataset checks them: a NaN or a text "0" counted as an alarm, a percentage as a probability
+    check_rows(ok & ~np.isin(i, (0.0, 1.0)), i, "i_eeg", "0/1 on frames of quality ok", rows=labels.index)
+    check_rows(ok & np.isfinite(p) & ((p < 0) | (p > 1)), p, "p_eeg", "probabilities in [0, 1]", rows=labels.index)
+    order = np.flatnonzero(ok)[np.argsort(t[ok], kind="stable")]
+    t, i, p = t[order], i[order] == 1, p[order]
     tr = trials(recording.events, definition)
     truth = intention_mask(tr, t).astype(bool)
     step = median_step_s(t, definition.normal_step_s)

@@ -23,7 +23,15 @@ import torch
 from torch.nn import functional as F
 
 from .labeling import read_labels
-from .validation import ValidationError, check_flag, describe_missing, is_finite_number, shown
+from .validation import (
+    ValidationError,
+    check_flag,
+    check_rows,
+    column_numbers,
+    describe_missing,
+    is_finite_number,
+    shown,
+)
 
 #: Columns the dataset needs from a labels table.
 REQUIRED_COLUMNS = ("frame", "p_eeg", "i_eeg", "i_brake", "quality")
@@ -80,16 +88,16 @@ class FrameLabelDataset(torch.utils.data.Dataset):
         if repeated:  # a frame column twice made every item's frame a pair; a subject twice failed in pandas
             raise ValidationError(f"labels: expected each column once, got {repeated[0]} more than once")
         self.soft = check_flag(soft, "soft")
-        p = _numbers(df, "p_eeg")
+        p = column_numbers(df, "p_eeg")
         finite = np.isfinite(p)
-        _refuse(finite & ((p < 0) | (p > 1)), p, "p_eeg", "probabilities in [0, 1]")
+        check_rows(finite & ((p < 0) | (p > 1)), p, "p_eeg", "probabilities in [0, 1]")
         valid = finite & (df["quality"].astype(str).to_numpy() == "ok")
-        frame, i_eeg, i_brake = _numbers(df, "frame"), _numbers(df, "i_eeg"), _numbers(df, "i_brake")
-        _refuse(~np.isfinite(frame) | (frame != np.round(frame)), frame, "frame", "integer frame numbers")
+        frame, i_eeg, i_brake = column_numbers(df, "frame"), column_numbers(df, "i_eeg"), column_numbers(df, "i_brake")
+        check_rows(~np.isfinite(frame) | (frame != np.round(frame)), frame, "frame", "integer frame numbers")
         missing = np.isnan(i_eeg)  # allowed where the EEG label is masked out anyway
-        _refuse((missing & valid) | (~missing & ~np.isin(i_eeg, (0.0, 1.0))), i_eeg, "i_eeg",
+        check_rows((missing & valid) | (~missing & ~np.isin(i_eeg, (0.0, 1.0))), i_eeg, "i_eeg",
                 "0/1 (NaN only where p_eeg is not valid)")
-        _refuse(~np.isin(i_brake, (0.0, 1.0)), i_brake, "i_brake", "0/1")
+        check_rows(~np.isin(i_brake, (0.0, 1.0)), i_brake, "i_brake", "0/1")
         # copies: pandas may hand out read-only buffers, which torch tensors must not alias
         self.valid_eeg = torch.tensor(valid)
         self.frame = torch.tensor(frame.astype(np.int64))
@@ -123,20 +131,6 @@ class FrameLabelDataset(torch.utils.data.Dataset):
             "target_eeg": (self.p_eeg if self.soft else self.i_eeg)[i],
             "valid_eeg": self.valid_eeg[i],
         }
-
-
-def _numbers(df: pd.DataFrame, column: str) -> np.ndarray:
-    try:
-        return df[column].to_numpy(dtype=np.float64, na_value=np.nan)
-    except (TypeError, ValueError):
-        raise ValidationError(f"{column}: expected numbers, got {df[column].dtype} values") from None
-
-
-def _refuse(bad: np.ndarray, values: np.ndarray, column: str, expected: str) -> None:
-    if bad.any():
-        i = int(np.flatnonzero(bad)[0])
-        raise ValidationError(f"{column}: expected {expected}, got {values[i]:g} at row {i} "
-                              f"({int(bad.sum())} rows like it)")
 
 
 def human_brake_loss(

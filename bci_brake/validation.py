@@ -493,6 +493,35 @@ class StreamVoltsCheck:
         check_swings(np.fromiter(self.recent, float), self.name, max_swing)
 
 
+def column_numbers(table, column: str) -> np.ndarray:
+    """Column `column` of the DataFrame `table` as float64 (missing values NaN; numbers written as text read as
+    numbers), or a ValidationError naming the column."""
+    try:
+        return table[column].to_numpy(dtype=np.float64, na_value=np.nan)
+    except (TypeError, ValueError):
+        raise ValidationError(f"{column}: expected numbers, got {table[column].dtype} values") from None
+
+
+def check_rows(bad: np.ndarray, values: np.ndarray, column: str, expected: str, rows=None) -> None:
+    """Raise a ValidationError naming the first row of `column` where `bad` is true, its value and how many such
+    rows there are.
+
+    Parameters
+    ----------
+    bad : ndarray of bool, shape (n_rows,)
+    values : ndarray of float, shape (n_rows,)
+        The column's values, as :func:`column_numbers` reads them.
+    column, expected : str
+        For the message: ``"column: expected EXPECTED, got VALUE at row ROW (N rows like it)"``.
+    rows : sequence, optional
+        Row labels to name (a table's index: a file's row numbers); default the positions.
+    """
+    if bad.any():
+        i = int(np.flatnonzero(bad)[0])
+        raise ValidationError(f"{column}: expected {expected}, got {values[i]:g} at row "
+                              f"{i if rows is None else rows[i]} ({int(bad.sum())} rows like it)")
+
+
 def parse_list(value: str | Sequence[str] | None, name: str) -> list[str] | None:
     """Split a comma-separated option (``"01,02"``) into a list; ``None`` stays ``None``."""
     if value is None:

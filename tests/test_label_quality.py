@@ -95,13 +95,52 @@ def test_labels_that_are_no_decisions_are_refused_not_counted():
 
     rec = make_recording(duration_s=60.0)
     labels = _labels(rec, lambda t: np.zeros(t.size, bool), lambda t: np.full(t.size, 0.01))
-    with pytest.raises(ValidationError, match=r"labels i_eeg: expected 0/1 at frames of quality ok, got nan at row 0 "
+    with pytest.raises(ValidationError, match=r"i_eeg: expected 0/1 on frames of quality ok, got nan at row 0 "
                                               r"\(1200 rows like it\)"):
         label_quality(labels.assign(i_eeg=np.nan), rec)
-    with pytest.raises(ValidationError, match="labels i_eeg: expected 0/1 at frames of quality ok, got 0.7"):
+    with pytest.raises(ValidationError, match="i_eeg: expected 0/1 on frames of quality ok, got 0.7"):
         label_quality(labels.assign(i_eeg=0.7), rec)
-    with pytest.raises(ValidationError, match="labels t_eeg: expected numbers"):
+    with pytest.raises(ValidationError, match="t_eeg: expected numbers"):
         label_quality(labels.assign(t_eeg="x"), rec)
     masked = labels.assign(i_eeg=np.where(labels.index < 10, np.nan, 0.0), quality=np.where(labels.index < 10,
                                                                                            "artifact", "ok"))
     assert label_quality(masked, rec)["n_frames"] == len(labels) - 10  # NaN where the frame is not counted
+
+
+def test_tables_from_other_tools_are_checked_before_they_are_counted():
+    from bci_brake.validation import ValidationError
+
+    rec = make_recording(duration_s=60.0)
+    labels = _labels(rec, lambda t: (t > 30.0) & (t < 30.2), lambda t: np.full(t.size, 0.01))
+    q = label_quality(labels, rec)
+    # a NaN decision counted as an alarm, a text "0" too, and a percentage passed for a probability
+    half = labels.assign(i_eeg=np.where(labels.index % 2, np.nan, labels["i_eeg"]))
+    with pytest.raises(ValidationError, match=r"i_eeg: expected 0/1 on frames of quality ok, got nan at row 1 "):
+        label_quality(half, rec)
+    with pytest.raises(ValidationError, match=r"p_eeg: expected probabilities in \[0, 1\], got 50 at row 0"):
+        label_quality(labels.assign(p_eeg=50.0), rec)  # 50 %
+    with pytest.raises(ValidationError, match="labels: expected each column once, got quality more than once"):
+        label_quality(pd.concat([labels, labels[["quality"]]], axis=1), rec)
+    # the same numbers written as text count as numbers; a NaN decision where the frame is not counted is fine
+    as_text = labels.assign(i_eeg=labels["i_eeg"].astype(str), t_eeg=labels["t_eeg"].astype(str))
+    assert pd.Series(label_quality(as_text, rec)).equals(pd.Series(q))
+    masked = labels.assign(quality=np.where(labels.index == 3, "outside_recording", "ok"),
+                           i_eeg=np.where(labels.index == 3, np.nan, labels["i_eeg"]))
+    assert label_quality(masked, rec)["n_frames"] == q["n_frames"] - 1
+
+
+def test_labels_of_one_recording_stacked_twice_are_refused():
+    from bci_brake.validation import ValidationError
+
+    rec = make_recording(duration_s=60.0)
+    labels = _labels(rec, lambda t: (t > 30.0) & (t < 30.2), lambda t: np.full(t.size, 0.01))
+    stacked = pd.concat([labels, labels.assign(model="m@2")], ignore_index=True)  # two runs of `label`
+    # every frame was counted twice and the frame step read 0 s, so false onsets per minute came out NaN
+    with pytest.raises(ValidationError, match=r"labels: expected one row per frame of sub-01, got frame 0 more "
+                                              rf"than once \({len(labels)} rows like it\)"):
+        label_quality(stacked, rec)
+    with pytest.raises(ValidationError, match=r"labels: expected one row per frame of sub-01"):
+        label_quality(stacked.drop(columns=["subject", "session", "run"]), rec)
+    other = make_recording(duration_s=60.0, seed=1, subject="02")
+    both = pd.concat([labels, _labels(other, lambda t: t < 0, lambda t: np.full(t.size, 0.01))], ignore_index=True)
+    assert label_quality(both, rec)["n_frames"] == len(labels)  # frame numbers restart in each recording
