@@ -219,6 +219,9 @@ def load_pipeline_config(pipeline: str | os.PathLike | Mapping) -> dict:
             at = f" at line {mark.line + 1}, column {mark.column + 1}" if mark else ""
             raise ConfigError(f"{where}: expected valid YAML, got a syntax error{at}: "
                               f"{getattr(exc, 'problem', None) or exc}") from None
+        except UnicodeDecodeError as exc:  # a file saved in Latin-1 or another code page
+            raise ConfigError(f"{where}: expected a UTF-8 text file, got byte 0x{exc.object[exc.start]:02x} at "
+                              f"position {exc.start}, which is not UTF-8") from None
         if not isinstance(raw, dict):
             raise ConfigError(f"{where}: expected a mapping of pipeline settings, got {type(raw).__name__}")
         raw.setdefault("name", path.stem)

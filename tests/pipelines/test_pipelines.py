@@ -280,6 +280,15 @@ def test_yaml_syntax_and_shape_errors(tmp_path):
         load_pipeline_config(str(bad))
 
 
+def test_a_pipeline_file_that_is_not_utf8_is_a_config_error(tmp_path):
+    # a file saved in Latin-1 raised UnicodeDecodeError, a traceback in the CLI
+    latin = tmp_path / "latin.yaml"
+    latin.write_bytes("name: latin\ndescription: Blänkertz\nsteps: [IntervalMeans, LinearDiscriminantAnalysis]\n"
+                      .encode("latin-1"))
+    with pytest.raises(ConfigError, match="latin.yaml: expected a UTF-8 text file, got byte 0xe4 at position 27"):
+        load_pipeline_config(str(latin))
+
+
 def test_a_key_given_twice_in_a_yaml_mapping_is_refused(tmp_path):
     # PyYAML's safe loader keeps the last value: the first preprocessing and the LDA's shrinkage were dropped
     dup = tmp_path / "dup.yaml"
