@@ -351,7 +351,7 @@ def pipeline_window_spec(config: Mapping, base=None):
             raise ConfigError(f"labels: expected keys among {sorted(LabelDefinition.__dataclass_fields__)}, "
                               f"got {labels!r}")
         over["labels"] = LabelDefinition.from_dict({**base.labels.to_dict(), **labels})
-    if "offsets_s" in over:
+    if isinstance(over.get("offsets_s"), list):  # YAML's form; a number or a text is refused as it is given
         over["offsets_s"] = tuple(over["offsets_s"])
     return replace(base, **over)
 

@@ -104,6 +104,9 @@ def _base() -> dict:
         (lambda c: c.update(aux_ch_names=[{"EMG": 1}]), "aux_ch_names: expected a list of distinct names"),
         (lambda c: c.update(windows={"offsets_s": [float("nan")]}), "offsets_s: expected a list of finite numbers"),
         (lambda c: c.update(windows={"offsets_s": [-0.2]}), "offsets_s: expected offsets >= 0 s after the stimulus"),
+        # one offset without brackets: tuple() of it failed ("'float' object is not iterable") or split a text
+        (lambda c: c.update(windows={"offsets_s": 0.5}), r"windows: offsets_s: expected a list .*, got 0.5$"),
+        (lambda c: c.update(windows={"offsets_s": "0.5, 0.6"}), r"offsets_s: expected a list .*, got '0.5, 0.6'$"),
         (lambda c: c.update(windows={"context_s": float("nan")}), "context_s: expected a finite number >= 0"),
         # values a step would take silently: pyRiemann slices nfilter, so -1 kept all filters but one
         (lambda c: c["steps"][0]["parameters"].update(nfilter=-1), "XdawnCovariances: nfilter: expected at least 1"),
