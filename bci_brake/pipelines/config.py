@@ -350,7 +350,10 @@ def pipeline_window_spec(config: Mapping, base=None):
         if not isinstance(labels, Mapping) or set(labels) - set(LabelDefinition.__dataclass_fields__):
             raise ConfigError(f"labels: expected keys among {sorted(LabelDefinition.__dataclass_fields__)}, "
                               f"got {labels!r}")
-        over["labels"] = LabelDefinition.from_dict({**base.labels.to_dict(), **labels})
+        try:
+            over["labels"] = LabelDefinition.from_dict({**base.labels.to_dict(), **labels})
+        except ConfigError as exc:  # the label's own message names the setting, not the section it is in
+            raise ConfigError(f"labels: {exc}") from None
     if isinstance(over.get("offsets_s"), list):  # YAML's form; a number or a text is refused as it is given
         over["offsets_s"] = tuple(over["offsets_s"])
     return replace(base, **over)

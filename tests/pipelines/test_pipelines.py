@@ -108,6 +108,8 @@ def _base() -> dict:
         (lambda c: c.update(windows={"offsets_s": 0.5}), r"windows: offsets_s: expected a list .*, got 0.5$"),
         (lambda c: c.update(windows={"offsets_s": "0.5, 0.6"}), r"offsets_s: expected a list .*, got '0.5, 0.6'$"),
         (lambda c: c.update(windows={"context_s": float("nan")}), "context_s: expected a finite number >= 0"),
+        (lambda c: c.update(windows={"labels": {"target_end": "brake"}}),
+         "windows: labels: target_end: expected one of movement, pedal, got 'brake'"),
         # values a step would take silently: pyRiemann slices nfilter, so -1 kept all filters but one
         (lambda c: c["steps"][0]["parameters"].update(nfilter=-1), "XdawnCovariances: nfilter: expected at least 1"),
         (lambda c: c["steps"][0]["parameters"].update(nfilter=0), "XdawnCovariances: nfilter: expected at least 1"),
