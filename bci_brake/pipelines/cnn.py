@@ -137,10 +137,8 @@ def resolve_device(device: str) -> str:
     """
     import torch
 
-    text = str(device).strip().lower()
+    text = check_device_name(device)
     base, _, index = text.partition(":")
-    if base not in DEVICES or (index and (base != "cuda" or not index.isdigit())):
-        raise ConfigError(f"device: expected one of {', '.join(DEVICES)} (or cuda:N), got {device!r}")
     if base == "auto":
         return "cuda" if torch.cuda.is_available() else "cpu"
     if base == "cuda":
@@ -149,6 +147,21 @@ def resolve_device(device: str) -> str:
                               f"{torch.__version__} sees no CUDA device")
         if index and int(index) >= torch.cuda.device_count():
             raise ConfigError(f"device: expected cuda:0 to cuda:{torch.cuda.device_count() - 1}, got {device!r}")
+    return text
+
+
+def check_device_name(device) -> str:
+    """`device` as a lower-case name (auto, cpu, cuda or cuda:N), whatever this machine has.
+
+    Raises
+    ------
+    ConfigError
+        For any other name.
+    """
+    text = str(device).strip().lower()
+    base, _, index = text.partition(":")
+    if base not in DEVICES or (index and (base != "cuda" or not index.isdigit())):
+        raise ConfigError(f"device: expected one of {', '.join(DEVICES)} (or cuda:N), got {device!r}")
     return text
 
 

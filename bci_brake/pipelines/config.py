@@ -292,6 +292,13 @@ def _validate(raw: dict, where: str) -> dict:
                               f"with class-weighted cross-entropy), got {config['calibration']!r}")
         config["training"] = _check_ranges("training", _validate_params(
             "training", raw.get("training") or {}, _cnn_training_defaults(), where), TRAINING_RANGES, where)
+        if "device" in config["training"]:  # by name only: a card trained on CUDA still loads on a CPU
+            from .cnn import check_device_name
+
+            try:
+                check_device_name(config["training"]["device"])
+            except ConfigError as exc:
+                raise ConfigError(f"{where}: training: {exc}") from None
     elif "training" in raw:
         raise ConfigError(f"{where}: training: expected only in CNN pipelines ({', '.join(CNN_STEPS)})")
     return config

@@ -205,6 +205,9 @@ def test_numpy_values_in_a_config_windows_mapping_are_taken_as_python_values():
     ({"patience": 0}, "training: patience: expected at least 1"),
     ({"lr": -1.0}, "training: lr: expected a positive number, got -1.0"),
     ({"valid_fraction": 1.0}, r"training: valid_fraction: expected a fraction in \(0, 1\)"),
+    # a device name was first checked by the fit, after the data were read, without naming its section
+    ({"device": "gpu"}, r"training: device: expected one of auto, cpu, cuda \(or cuda:N\), got 'gpu'"),
+    ({"device": None}, r"training: device: expected one of auto, cpu, cuda \(or cuda:N\), got None"),
 ])
 def test_cnn_training_values_are_checked_when_the_config_loads(training, message):
     config = copy.deepcopy(load_pipeline_config("eegnet"))
