@@ -585,6 +585,9 @@ def _validate_params(what: str, given, defaults: dict, where: str, metric_keys: 
         value = _as_python(value)
         if value is None:  # "no value" (e.g. h_freq: null); estimators that need one say so themselves
             ok = True
+        elif default is None and isinstance(value, bool):  # sklearn takes True as 1 (shrinkage: yes is 1.0)
+            raise ConfigError(f"{where}: {what}: {key}: expected a number, a name or a list, got {value!r} (YAML reads "
+                              f"yes, no, on and off as booleans)")
         elif isinstance(default, bool):
             ok = isinstance(value, bool)
         elif isinstance(default, int):

@@ -288,6 +288,16 @@ def test_yaml_syntax_and_shape_errors(tmp_path):
         load_pipeline_config(str(bad))
 
 
+@pytest.mark.parametrize(("pipeline", "step", "key"), [
+    ("lda-haufe", 1, "shrinkage"), ("lda-haufe", 1, "n_components"), ("eegnet", 0, "F2")])
+def test_a_yaml_boolean_for_a_step_setting_without_a_typed_default_is_refused(pipeline, step, key):
+    # yes reads as True, which sklearn's LDA took as shrinkage 1.0 (a diagonal covariance), not 'auto'
+    config = copy.deepcopy(load_pipeline_config(pipeline))
+    config["steps"][step]["parameters"][key] = True
+    with pytest.raises(ConfigError, match=f"{key}: expected a number, a name or a list, got True \\(YAML reads yes"):
+        load_pipeline_config(config)
+
+
 def test_a_pipeline_file_that_is_not_utf8_is_a_config_error(tmp_path):
     # a file saved in Latin-1 raised UnicodeDecodeError, a traceback in the CLI
     latin = tmp_path / "latin.yaml"
