@@ -353,6 +353,9 @@ def train(ws, pipeline="riemann-xdawn-ts", random_state: int = 0, threshold=None
 
     pre = build_preprocessor(config, ws.sfreq, spec.window_s, n_eeg=len(ws.ch_names))
     eeg_pre = pre.eeg if ws.aux_ch_names else pre
+    if pre.min_raw_samples() > ws.X.shape[2]:  # only the EEG baseline reaches before the classified part
+        raise ConfigError(f"{config['name']}: preprocessing: baseline_s: expected at most the windows' context_s "
+                          f"({spec.context_s:g} s), got {eeg_pre.baseline_s:g} s")
     Xp = np.concatenate([pre.transform(ws.X[lo:lo + 4096]) for lo in
                          tqdm(range(0, len(ws), 4096), desc="preprocessing", unit="chunk", disable=not progress,
                               leave=False)])

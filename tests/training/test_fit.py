@@ -86,6 +86,14 @@ def test_windows_are_checked(windows):
         bb.train(windows, pipeline="lda-haufe", name="../escape", progress=False)
 
 
+def test_a_baseline_longer_than_the_windows_context_names_the_setting(windows):
+    # the preprocessor's own check said "windows: expected at least 219 samples, got 200"
+    config = {**bb.pipelines.load_pipeline_config("lda-haufe"), "preprocessing": {"baseline_s": 0.5}}
+    with pytest.raises(ConfigError, match=r"lda-haufe: preprocessing: baseline_s: expected at most the windows' "
+                                          r"context_s \(0.4 s\), got 0.5 s"):
+        bb.train(windows, pipeline=config, progress=False)
+
+
 def test_summary_reports_what_was_trained(lda):
     text = format_summary(lda, where="models/registry/x/1")
     for part in ("lda-haufe@1", "subjects:   3 (01, 02, 03)", "non-target 360, target 120", "inner-CV:   AUC",
