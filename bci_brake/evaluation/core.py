@@ -118,7 +118,8 @@ def evaluate(
     command : str, optional
         The command line to print in the report (the CLI passes its own).
     baseline : bool
-        Add :data:`BASELINE` (Haufe 2011 LDA) when absent.
+        Add :data:`BASELINE` (Haufe 2011 LDA) when absent; a pipeline file of that name whose configuration is
+        not the shipped one is then refused.
     subjects : sequence of str, optional
         Evaluate only these subjects (with a path).
     n_blocks, gap_s, n_folds, step_s, rule, n_permutations : optional
@@ -347,6 +348,10 @@ def _pipelines(pipelines, baseline) -> tuple[list[str], dict, bool]:
         check_model_name(config["name"])  # each fold's bundle takes it: refused now, not in the first worker
         if config["name"] in configs:
             raise ConfigError(f"pipelines: expected distinct names, got {config['name']!r} twice")
+        if baseline and config["name"] == BASELINE and config != load_pipeline_config(BASELINE):
+            # the baseline would not be added, and the edited copy would be compared under the baseline's name
+            raise ConfigError(f"pipelines: expected a name other than the baseline's for an edited {BASELINE} (or no "
+                              f"added baseline: --no-baseline), got {os.fspath(p)} named {BASELINE!r}")
         configs[config["name"]] = config
     added = bool(baseline) and BASELINE not in configs
     if added:

@@ -165,6 +165,24 @@ def test_yaml_pipeline_is_labelled_by_its_name(recordings, tmp_path, fake_train)
     assert any(p.name.startswith("my-lda-") for p in (tmp_path / "out" / ".cache").glob("*/*"))
 
 
+def test_an_edited_copy_named_like_the_baseline_is_refused_while_the_baseline_is_added(recordings, tmp_path,
+                                                                                       fake_train):
+    from bci_brake.pipelines.config import pipeline_dir
+
+    text = (pipeline_dir() / "lda-haufe.yaml").read_text()
+    (tmp_path / "edited.yaml").write_text(text.replace("n_intervals: 12", "n_intervals: 6"))
+    (tmp_path / "copy.yaml").write_text(text)
+    # the baseline was left out, and the edited copy was reported as lda-haufe
+    with pytest.raises(ConfigError, match=r"pipelines: expected a name other than the baseline's for an edited "
+                                          r"lda-haufe \(or no added baseline: --no-baseline\), got .*edited.yaml"):
+        run(recordings, tmp_path / "out", pipelines=[str(tmp_path / "edited.yaml")], report=False)
+    assert not fake_train.calls
+    res = run(recordings, tmp_path / "copy", pipelines=[str(tmp_path / "copy.yaml")], report=False)
+    assert res.summary["pipelines_evaluated"] == ["lda-haufe"] and not res.summary["baseline_added"]
+    res = run(recordings, tmp_path / "alone", pipelines=[str(tmp_path / "edited.yaml")], baseline=False, report=False)
+    assert res.summary["pipelines_evaluated"] == ["lda-haufe"]
+
+
 def test_rerun_uses_the_cache(recordings, tmp_path, fake_train, monkeypatch):
     first = run(recordings, tmp_path)
     n_calls = len(fake_train.calls)
