@@ -622,13 +622,20 @@ def build_preprocessor(config: Mapping, sfreq: float, window_s: float, n_eeg: in
     rows."""
     from ..preprocessing import Preprocessor
 
-    eeg = Preprocessor(sfreq=float(sfreq), window_s=float(window_s), **config["preprocessing"]).fit()
+    # the filters' own messages name a setting (l_freq), not which of the two sections holds it
+    try:
+        eeg = Preprocessor(sfreq=float(sfreq), window_s=float(window_s), **config["preprocessing"]).fit()
+    except ConfigError as exc:
+        raise ConfigError(f"{config['name']}: preprocessing: {exc}") from None
     if not config.get("aux_ch_names"):
         return eeg
     from ..aux_preprocessing import EMGEnvelope, InputPreprocessor
 
-    aux = EMGEnvelope(sfreq=float(sfreq), window_s=float(window_s), model_sfreq=eeg.model_sfreq,
-                      **config.get("aux_preprocessing", {})).fit()
+    try:
+        aux = EMGEnvelope(sfreq=float(sfreq), window_s=float(window_s), model_sfreq=eeg.model_sfreq,
+                          **config.get("aux_preprocessing", {})).fit()
+    except ConfigError as exc:
+        raise ConfigError(f"{config['name']}: aux_preprocessing: {exc}") from None
     return InputPreprocessor(eeg, aux, n_eeg=int(n_eeg or 0))
 
 

@@ -12,7 +12,7 @@ from sklearn.base import BaseEstimator, TransformerMixin, clone
 from sklearn.metrics import roc_auc_score
 
 import bci_brake as bb
-from bci_brake.pipelines import build_estimator, list_pipelines, load_pipeline_config
+from bci_brake.pipelines import build_estimator, build_preprocessor, list_pipelines, load_pipeline_config
 from bci_brake.pipelines.config import PIPELINES_ENV
 from bci_brake.validation import ConfigError, ModelError, ValidationError
 from tests.helpers import erp_windowset, quick_cnn_config
@@ -145,6 +145,17 @@ def test_a_model_rate_leaving_windows_without_samples_is_refused():
     with pytest.raises(ConfigError, match=r"model_sfreq: expected a rate giving at least 2 samples per 0.6 s window, "
                                           r"got 0.5 Hz \(0 samples\)"):
         Preprocessor(sfreq=200.0, window_s=0.6, model_sfreq=0.5).fit()
+
+
+@pytest.mark.parametrize(("pipeline", "section", "settings", "message"), [
+    ("lda-haufe", "preprocessing", {"h_freq": 120.0}, "h_freq: expected 0 < h_freq < 100 Hz, got 120.0"),
+    ("emg-envelope", "aux_preprocessing", {"l_freq": 150.0}, "l_freq: expected 0 < l_freq < 100 Hz, got 150.0"),
+])
+def test_a_filter_edge_refused_at_the_recordings_rate_names_its_section(pipeline, section, settings, message):
+    # both sections have an l_freq: the filter's own message did not say which one
+    config = {**load_pipeline_config(pipeline), section: settings}
+    with pytest.raises(ConfigError, match=f"^{pipeline}: {section}: {message}$"):
+        build_preprocessor(load_pipeline_config(config), sfreq=200.0, window_s=0.6, n_eeg=60)
 
 
 def test_null_preprocessing_edges_are_accepted():
