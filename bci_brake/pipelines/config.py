@@ -555,7 +555,7 @@ AUX_PREPROCESSING_RANGES = {"order": _AT_LEAST_1, "envelope_order": _AT_LEAST_1,
 #: Step parameters the step itself takes silently: pyRiemann slices ``nfilter`` filters, so -1 keeps all but one.
 STEP_RANGES = {"XdawnCovariances": {"nfilter": _AT_LEAST_1}, "IntervalMeans": {"n_intervals": _AT_LEAST_1},
                "EEGEMGFeatures": {"eeg_intervals": _NON_NEGATIVE, "emg_intervals": _AT_LEAST_1, "emg_s": _POSITIVE},
-               "StackedEEGEMG": {"eeg_intervals": _NON_NEGATIVE, "emg_intervals": _AT_LEAST_1, "emg_s": _POSITIVE,
+               "StackedEEGEMG": {"eeg_intervals": _AT_LEAST_1, "emg_intervals": _AT_LEAST_1, "emg_s": _POSITIVE,
                                  "n_splits": (lambda v: 2 <= v <= MAX_INNER_SPLITS, f"from 2 to {MAX_INNER_SPLITS}"),
                                  "gap_s": _NON_NEGATIVE, "C": _POSITIVE}}
 

@@ -131,6 +131,9 @@ def test_config_errors_name_the_problem(mutate, message):
      "StackedEEGEMG: n_splits: expected from 2 to 20, got 99"),
     (lambda c: c["steps"][0]["parameters"].update(gap_s=float("nan")), "StackedEEGEMG: gap_s: expected a number >= 0"),
     (lambda c: c["steps"][0]["parameters"].update(emg_intervals=0), "emg_intervals: expected at least 1, got 0"),
+    # the stacked fusion needs an EEG score: its fit refused 0, after the data were read
+    (lambda c: c["steps"][0]["parameters"].update(eeg_intervals=0),
+     "StackedEEGEMG: eeg_intervals: expected at least 1, got 0"),
 ])
 def test_fusion_values_a_filter_or_fold_would_take_silently_are_refused(edit, message):
     config = copy.deepcopy(load_pipeline_config("fusion-eeg-emg"))
