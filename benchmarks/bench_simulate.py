@@ -1,7 +1,7 @@
 """Simulation speed and memory: the default cohort (12 subjects × 10 min at 200 Hz) on two worker processes.
 
 There is no stock peer for this: rows have ``peer=None``. The cohort runs in a fresh interpreter so that its
-peak memory (max RSS over the main process and its joblib workers, from ``getrusage(RUSAGE_CHILDREN)``) is
+peak memory (the larger of its own ``VmHWM`` and its joblib workers' peak RSS from its ``RUSAGE_CHILDREN``) is
 its own; one subject is also timed and traced (tracemalloc) in this process.
 """
 
@@ -19,11 +19,18 @@ from pathlib import Path
 from .common import row
 
 _COHORT = """
-import json, sys, time
+import json, resource, sys, time
 import bci_brake as bb
 t0 = time.perf_counter()
 bb.simulate(sys.argv[1], subjects=int(sys.argv[2]), minutes=float(sys.argv[3]), n_jobs=2, progress=False)
-print(json.dumps({"wall_s": time.perf_counter() - t0}))
+wall = time.perf_counter() - t0
+from joblib.externals.loky import get_reusable_executor
+get_reusable_executor().shutdown(wait=True)  # the workers reaped, so that RUSAGE_CHILDREN holds them
+try:  # this process's own peak: its ru_maxrss starts at the RSS of the process that started it
+    own = int(open("/proc/self/status").read().split("VmHWM:")[1].split()[0])
+except (OSError, IndexError):
+    own = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+print(json.dumps({"wall_s": wall, "rss_kib": max(own, resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss)}))
 """
 
 
@@ -33,11 +40,15 @@ def _cohort(subjects: int, minutes: float) -> tuple[float, float, float]:
     before = resource.getrusage(resource.RUSAGE_CHILDREN)
     with tempfile.TemporaryDirectory() as tmp:
         proc = subprocess.run([sys.executable, "-c", _COHORT, str(Path(tmp) / "ds"), str(subjects), str(minutes)],
-                              check=True, capture_output=True, text=True)  # fmt: skip
+                              capture_output=True, text=True)  # fmt: skip
+    if proc.returncode:
+        raise RuntimeError(f"simulate exited with {proc.returncode}: {proc.stderr[-2000:]}")
     after = resource.getrusage(resource.RUSAGE_CHILDREN)
-    wall = json.loads(proc.stdout.strip().splitlines()[-1])["wall_s"]
+    # the peak from the cohort process itself: this process's RUSAGE_CHILDREN peak would be that of its
+    # largest child so far (another benchmark's server) or its own RSS when it started the cohort
+    out = json.loads(proc.stdout.strip().splitlines()[-1])
     cpu = (after.ru_utime + after.ru_stime) - (before.ru_utime + before.ru_stime)
-    return wall, cpu, after.ru_maxrss / 1024
+    return out["wall_s"], cpu, out["rss_kib"] / 1024
 
 
 def _one_subject(minutes: float) -> tuple[float, float, float]:

@@ -467,3 +467,22 @@ def test_benchmark_entry_points_parse_their_arguments_before_running(argv, monke
     assert not ran
     out = capsys.readouterr()
     assert "usage: python -m benchmarks" in out.out + out.err
+
+
+
+@pytest.mark.slow
+def test_simulate_benchmark_reports_the_peak_memory_of_its_own_cohort_process():
+    """Before, the peak RSS came from this process's ``RUSAGE_CHILDREN``: an earlier, larger child (another
+    benchmark's server) or this process's own RSS when it started the cohort was reported as the cohort's."""
+    import subprocess
+    import sys
+
+    from benchmarks import bench_simulate
+
+    subprocess.run([sys.executable, "-c", "import numpy as np; np.ones(2**27)"], check=True)  # 1 GiB touched
+    ballast = np.ones(2**27)  # and 1 GiB here
+    wall, cpu, rss = bench_simulate._cohort(1, 1.0)
+    assert ballast[-1] == 1 and wall > 0 and cpu > 0
+    assert 50 < rss < 700, rss
+    with pytest.raises(RuntimeError, match="minutes: expected 1 to 120"):
+        bench_simulate._cohort(1, 0.5)
