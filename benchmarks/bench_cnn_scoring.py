@@ -7,7 +7,8 @@ skorch (``Dataset`` + ``DataLoader``, ``torch.no_grad``, its default batch of 12
 thread policy, EEGNet computed spatial filter first as :meth:`CNNClassifier.predict_proba
 <bci_brake.pipelines.cnn.CNNClassifier.predict_proba>` scores it
 (:func:`~bci_brake.pipelines.eegnet_spatial_first.spatial_first`; other networks are left as they are). Each
-network runs at one torch thread (a server worker) and at the batch-job thread count.
+network runs at one torch thread (a server worker) and at the batch-job thread count. Before the timing, ours is
+checked to give the peer's probabilities within 1e-5 (float32 networks).
 """
 
 from __future__ import annotations
@@ -16,7 +17,7 @@ import warnings
 
 import numpy as np
 
-from .bench_riemann_scoring import interleaved_best, interleaved_calls, machine_note
+from .bench_riemann_scoring import check_same, interleaved_best, interleaved_calls, machine_note
 from .common import main_for, row
 
 BENCH = "cnn scoring"
@@ -53,6 +54,7 @@ def run(quick: bool = False) -> list[dict]:
         clf = EEGClassifier(build(), device="cpu", train_split=None)
         clf.initialize()
         module = spatial_first(clf.module_.eval())
+        check_same(clf.predict_proba(X[:256]), cnn_predict_proba(module, X[:256]), name, 1e-5)  # float32 networks
         for n_threads in settings:
             with torch_threads(n_threads):
                 times = interleaved_best([lambda: clf.predict_proba(X), lambda: cnn_predict_proba(module, X)],

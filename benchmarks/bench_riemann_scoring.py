@@ -12,6 +12,8 @@ covariance is OAS-shrunk because the average reference leaves the channels rank-
   :func:`~bci_brake.compiled.riemann.compile_fast_path` (what ``ModelBundle.predict_proba`` runs);
 - recording: sliding windows every 50 ms over one recording, ``Preprocessor.iter_transform_continuous`` +
   ``pipeline.predict_proba`` (the stock labeling path) vs :meth:`FastScorer.continuous`.
+
+Before each comparison is timed, ours is checked to give the peer's probabilities within 1e-9.
 """
 
 from __future__ import annotations
@@ -57,6 +59,14 @@ def interleaved_calls(fns: list[Callable[[], object]], n: int, warmup: int = 3) 
             if r >= warmup:
                 out[i][r - warmup] = time.perf_counter() - t0
     return out
+
+
+def check_same(peer, ours, what: str, atol: float) -> None:
+    """Raise unless `ours` gives the peer's answers within `atol`: a path that computes something else must not be
+    timed as the same work."""
+    diff = float(np.max(np.abs(np.asarray(peer, dtype=float) - np.asarray(ours, dtype=float))))
+    if not diff <= atol:
+        raise AssertionError(f"{what}: peer and ours differ by {diff:.2g} (> {atol:g}): they must do the same work")
 
 
 def _training_set(rng, n: int, n_channels: int, n_times: int):
@@ -107,6 +117,7 @@ def run(quick: bool = False) -> list[dict]:
     rows = []
     for name, est in models.items():
         clf = compile_fast_classifier(est, Xp.shape[-1])
+        check_same(est.predict_proba(Xp[:256])[:, 1], clf(Xp[:256]), name, 1e-9)
         peer, ours = (n_batch / t for t in interleaved_best([lambda: est.predict_proba(Xp), lambda: clf(Xp)],
                                                            repeat))
         rows.append(row(BENCH, f"{name} batch of {n_batch}, 60×100 preprocessed", "windows/s", ours, peer,
@@ -120,6 +131,7 @@ def run(quick: bool = False) -> list[dict]:
                             _ms(t_peer, q), higher_is_better=False, note=f"{n_single} calls in-process"))
 
         scorer = compile_fast_path(pre, est, n_times)
+        check_same(est.predict_proba(pre.transform(X[:256]))[:, 1], scorer(X[:256]), f"{name} raw", 1e-9)
         peer, ours = (n_batch / t for t in interleaved_best([lambda: est.predict_proba(pre.transform(X)),
                                                             lambda: scorer(X)], repeat))
         rows.append(row(BENCH, f"{name} batch of {n_batch}, raw 60×280 → p", "windows/s", ours, peer,
@@ -139,6 +151,9 @@ def run(quick: bool = False) -> list[dict]:
             return np.concatenate([est.predict_proba(Xw)[:, 1]
                                    for Xw in pre.iter_transform_continuous(data, ends, n_times)])
 
+        head = ends[:256]
+        stock_head = [est.predict_proba(Xw)[:, 1] for Xw in pre.iter_transform_continuous(data, head, n_times)]
+        check_same(np.concatenate(stock_head), scorer.continuous(data, head), f"{name} recording", 1e-9)
         peer, ours = (ends.size / t for t in interleaved_best([stock_recording,
                                                               lambda: scorer.continuous(data, ends)], 1))
         rows.append(row(BENCH, f"{name} {minutes:g}-min recording, 50 ms step ({ends.size} windows)", "windows/s",

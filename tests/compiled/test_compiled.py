@@ -449,6 +449,22 @@ def test_benchmark_quick_rows_are_well_formed(name):
 
 
 
+@pytest.mark.slow
+@pytest.mark.parametrize(("name", "ours"), [("bench_riemann_scoring", "compile_fast_classifier"),
+                                            ("bench_cnn_scoring", "cnn_predict_proba")])
+def test_scoring_benchmarks_refuse_to_time_a_path_that_gives_other_answers(name, ours, monkeypatch):
+    """Before, a fast path that computed something else was timed against the peer all the same."""
+    import importlib
+
+    import bci_brake.compiled
+
+    def wrong(*args, **kwargs):
+        return (lambda X: np.full(len(X), 0.5)) if ours == "compile_fast_classifier" else np.full((16, 2), 0.5)
+
+    monkeypatch.setattr(bci_brake.compiled, ours, wrong)
+    with pytest.raises(AssertionError, match="peer and ours differ by"):
+        importlib.import_module(f"benchmarks.{name}").run(quick=True)
+
 @pytest.mark.parametrize("argv", [["--help"], ["--quik"], ["nope"]])
 def test_benchmark_entry_points_parse_their_arguments_before_running(argv, monkeypatch, capsys):
     """``--help``, a mistyped option or an unknown name ends in a usage line: before, each ran every benchmark."""
