@@ -50,13 +50,16 @@ def _free_port() -> int:
 def _server(args: list[str], port: int, ready_path: str, timeout_s: float = 120.0):
     """Run a server process until the block ends; wait for `ready_path` to answer 200."""
     env = dict(os.environ, PYTHONPATH=str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", ""))
-    proc = subprocess.Popen([sys.executable, *args], cwd=ROOT, env=env, stdout=subprocess.DEVNULL,
-                            stderr=subprocess.PIPE)
+    # a file, not a pipe nobody reads while the benchmark runs: a server's tracebacks (the peer's 500s under
+    # mixed traffic) would fill a pipe's 64 KiB and stall the server in its next write
+    log = tempfile.TemporaryFile()
+    proc = subprocess.Popen([sys.executable, *args], cwd=ROOT, env=env, stdout=subprocess.DEVNULL, stderr=log)
     try:
         deadline = time.monotonic() + timeout_s
         while True:
             if proc.poll() is not None:
-                raise RuntimeError(f"server {args} exited: {proc.stderr.read().decode()[-2000:]}")
+                log.seek(0)
+                raise RuntimeError(f"server {args} exited: {log.read().decode(errors='replace')[-2000:]}")
             try:
                 if httpx.get(f"http://127.0.0.1:{port}{ready_path}", timeout=1).status_code == 200:
                     break
@@ -73,6 +76,7 @@ def _server(args: list[str], port: int, ready_path: str, timeout_s: float = 120.
         except subprocess.TimeoutExpired:
             proc.kill()
             proc.wait()
+        log.close()
 
 
 def _train_registry(root: Path) -> Path:

@@ -502,3 +502,31 @@ def test_simulate_benchmark_reports_the_peak_memory_of_its_own_cohort_process():
     assert 50 < rss < 700, rss
     with pytest.raises(RuntimeError, match="minutes: expected 1 to 120"):
         bench_simulate._cohort(1, 0.5)
+
+
+_CHATTY_SERVER = """
+import http.server, sys
+sys.stderr.write("traceback " * 20_000); sys.stderr.flush()  # 200 kB, as many 500 tracebacks are
+if sys.argv[2] == "exit":
+    sys.exit("startup failed: no model")
+class Handler(http.server.BaseHTTPRequestHandler):
+    def do_GET(self):
+        self.send_response(200); self.send_header("Content-Length", "0"); self.end_headers()
+http.server.HTTPServer(("127.0.0.1", int(sys.argv[1])), Handler).serve_forever()
+"""
+
+
+def test_benchmark_servers_that_write_much_to_stderr_keep_serving():
+    """Before, a server's stderr was a pipe that nobody read: past 64 KiB (the naive peer's tracebacks of its 500s
+    under mixed traffic) the server stalled in its next write, and every later request timed out."""
+    import httpx
+
+    from benchmarks.bench_http import _free_port, _server
+
+    port = _free_port()
+    with _server(["-c", _CHATTY_SERVER, str(port), "serve"], port, "/", timeout_s=30) as (url, pid):
+        assert httpx.get(url, timeout=5).status_code == 200
+    port = _free_port()
+    with pytest.raises(RuntimeError, match="startup failed: no model"):
+        with _server(["-c", _CHATTY_SERVER, str(port), "exit"], port, "/", timeout_s=30):
+            pass
