@@ -365,9 +365,10 @@ def reliability_curve(y: np.ndarray, p: np.ndarray, n_bins: int = 10) -> dict:
 
 
 def normal_stretches(p: np.ndarray, normal: np.ndarray) -> list[np.ndarray]:
-    """Contiguous stretches of `p` (n,) where `normal` (n,) holds."""
+    """Contiguous stretches of `p` (n,) where `normal` (n,) holds; none for an empty trace (a drive shorter than
+    one window)."""
     edges = np.flatnonzero(np.diff(normal.astype(np.int8))) + 1
-    return [seg for seg, ok in zip(np.split(p, edges), np.split(normal, edges)) if ok[0] and seg.size]
+    return [seg for seg, ok in zip(np.split(p, edges), np.split(normal, edges)) if seg.size and ok[0]]
 
 
 def _fit_logistic(z: np.ndarray, y: np.ndarray) -> tuple[float, float]:

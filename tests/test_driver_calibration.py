@@ -11,6 +11,7 @@ from bci_brake.driver_calibration import (
     expected_calibration_error,
     fit_score_calibration,
     logit,
+    normal_stretches,
     reliability_curve,
 )
 from bci_brake.training.thresholds import trace_far_per_min
@@ -104,6 +105,15 @@ def test_a_driver_whose_first_trace_is_too_short_is_left_out_not_read_from_a_lat
     # nothing was left after those seconds, ended the fit with an IndexError
     cal = fit_score_calibration([short, long, *others], far_per_min=1.0, calibration_s=120.0)
     assert cal == fit_score_calibration(others, far_per_min=1.0, calibration_s=120.0) and cal.n_drivers == 2
+
+
+def test_a_later_drive_shorter_than_one_window_adds_nothing_to_the_fit():
+    rng = np.random.default_rng(5)
+    drives = [_drive(rng, s, c, 1.0, minutes=6.0) for s, c in (("01", -1.0), ("02", 0.0), ("03", 1.0))]
+    empty = Trace("01", np.empty(0), np.empty(0), np.empty(0, bool), np.empty(0, bool))  # no window fits in it
+    assert normal_stretches(empty.p_raw, empty.normal) == []
+    # it ended the fit with an IndexError
+    assert fit_score_calibration([*drives, empty], far_per_min=1.0) == fit_score_calibration(drives, far_per_min=1.0)
 
 
 def test_fit_refuses_traces_too_short_for_statistics():
