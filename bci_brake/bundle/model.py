@@ -264,9 +264,9 @@ class ModelBundle:
         Parameters
         ----------
         data : array-like, shape (n_channels, n_samples)
-            Raw EEG in volts at :attr:`sfreq`, channels in :attr:`ch_names` order.
+            Raw EEG (and aux channels) in volts at :attr:`sfreq`, rows in :attr:`input_ch_names` order.
         ends : array-like of int, shape (n_windows,)
-            Increasing sample index of each window's last sample (the scored instant).
+            Non-decreasing sample index of each window's last sample (the scored instant).
         batch : int
             Windows per preprocessing chunk (bounds memory).
 
@@ -296,7 +296,7 @@ class ModelBundle:
         Parameters
         ----------
         data : array-like, shape (n_channels, n_samples)
-            Raw EEG in volts at :attr:`sfreq`, channels in :attr:`ch_names` order.
+            Raw EEG (and aux channels) in volts at :attr:`sfreq`, rows in :attr:`input_ch_names` order.
         ends : array-like of int, shape (n_windows,)
             Non-decreasing sample index of each window's last sample (the scored instant).
         n_threads : int
@@ -394,8 +394,8 @@ class ModelBundle:
         Parameters
         ----------
         eeg : array-like, shape (n_channels, n_samples)
-            Raw EEG in volts at :attr:`sfreq`, channels in :attr:`ch_names` order, from the driver's start; only
-            the calibration seconds are read.
+            Raw EEG (and aux channels) in volts at :attr:`sfreq`, rows in :attr:`input_ch_names` order, from the
+            driver's start; only the calibration seconds are read.
         seconds : float, optional
             Seconds to use instead of the card's.
         name : str
