@@ -174,6 +174,8 @@ def _trace_scorer(est, pre, n_times: int, sfreq: float, calibration_s: float, re
     recenters = recenters and hasattr(est, "set_reference")
 
     def score(data, ends):
+        if len(ends) == 0:  # a drive shorter than one window: no score (and no seconds to re-centre on)
+            return np.empty(0)
         if recenters:  # even a fold trained on one subject; the estimator is thrown away after its traces
             est.set_reference(pre.transform(calibration_windows(data, n_times, sfreq, calibration_s)))
         return np.concatenate([predict_positive(est, Xp)

@@ -243,6 +243,25 @@ def test_inner_fold_traces_on_the_compiled_path_equal_the_stock_estimator(synthe
     assert repr(est) == before  # the fold's own estimator is left as it was
 
 
+def test_inner_fold_traces_of_a_drive_shorter_than_one_window_are_empty(synthetic_recordings):
+    """The stock path (no compiled one for lda-haufe) concatenated no chunk: a ValueError ended the training."""
+    from bci_brake.driver_calibration import Drive
+    from bci_brake.pipelines.config import build_estimator, build_preprocessor, load_pipeline_config
+    from bci_brake.pipelines.splits import fit_estimator
+    from bci_brake.training.fit import _trace_scorer
+
+    ws = bb.extract_windows(synthetic_recordings[:1], bb.WindowSpec())
+    config = load_pipeline_config("lda-haufe")
+    pre = build_preprocessor(config, ws.sfreq, ws.spec.window_s, n_eeg=len(ws.ch_names))
+    est = fit_estimator(build_estimator(config, pre.model_sfreq_, random_state=0), pre.transform(ws.X),
+                        np.asarray(ws.y), groups=np.asarray(ws.subject), times=np.asarray(ws.t))
+    drive = Drive.from_recording(synthetic_recordings[1], ws.ch_names)
+    short = drive.eeg[:, : ws.X.shape[2] - 1]
+    ends = np.empty(0, dtype=np.intp)
+    for recenters in (False, True):
+        assert _trace_scorer(est, pre, ws.X.shape[2], ws.sfreq, 120.0, recenters)(short, ends).shape == (0,)
+
+
 def test_inner_fold_traces_of_a_recentred_model_use_the_drivers_first_seconds(synthetic_recordings):
     """As a deployed bundle calibrated to the driver: one reference from the first calibration seconds, not one
     per chunk of scored windows."""
