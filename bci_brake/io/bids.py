@@ -229,6 +229,9 @@ def _read_frames_for(bids_path) -> pd.DataFrame | None:
     candidates = []
     for path in sorted(beh.glob("*_frames.tsv")):
         ents = get_entities_from_fname(path.name, on_error="ignore")
+        run, mine = str(ents.get("run") or ""), str(optional["run"] or "")
+        if run.isdigit() and mine.isdigit() and int(run) == int(mine):  # an index: run-01 is run-1
+            ents["run"] = optional["run"]
         if any(ents.get(k) != v for k, v in want.items() if v is not None):
             continue
         if any(ents.get(k) not in (None, v) for k, v in optional.items()):

@@ -480,6 +480,16 @@ def test_bids_runs_in_numeric_order_each_with_its_own_frame_log(tmp_path):
     assert [r.frames["speed"].iloc[0] for r in recs] == [2.0, 1.0, 0.0]
 
 
+def test_bids_frame_log_of_the_same_run_index_written_with_other_zero_padding(tmp_path):
+    """BIDS run entities are indices: a frame log named run-01 belongs to the recording named run-1."""
+    _bids_runs(tmp_path, [{"run": 1}, {"run": 2}])
+    beh = tmp_path / "sub-01" / "beh"
+    for n in (1, 2):
+        (beh / f"sub-01_task-drive_run-{n}_frames.tsv").rename(beh / f"sub-01_task-drive_run-0{n}_frames.tsv")
+    recs = bb.read_dataset(tmp_path)
+    assert [r.frames["speed"].iloc[0] for r in recs] == [0.0, 1.0]  # each found (none was attached before)
+
+
 def test_bids_frame_log_of_the_same_acquisition(tmp_path):
     _bids_runs(tmp_path, [{"acquisition": "front"}, {"acquisition": "rear"}])
     recs = bb.read_dataset(tmp_path)
