@@ -22,7 +22,7 @@ import io
 import time
 from collections.abc import Iterable, Iterator, Sequence
 from dataclasses import dataclass
-from urllib.parse import urlsplit, urlunsplit
+from urllib.parse import unquote, urlsplit, urlunsplit
 
 import httpx
 import numpy as np
@@ -113,7 +113,8 @@ def _split_url(url: str) -> tuple[str, str | None]:
     marker = "/v1/models/"
     if marker in path + "/":  # the listing's URL, .../v1/models, names the server and no model
         path, _, model = (path + "/").partition(marker)
-        model = model.split("/")[0] or None
+        # percent-decoded as the server decodes its path (urllib.parse.quote writes name@2 as name%402)
+        model = unquote(model.split("/")[0]) or None
     return urlunsplit((parts.scheme, parts.netloc, path, "", "")), model
 
 

@@ -361,6 +361,14 @@ def test_the_listings_url_names_the_server_and_no_model(live_server, path):
         assert c.model_card("lda")["name"] == "lda"
 
 
+def test_a_percent_encoded_model_url_names_the_decoded_model(live_server):
+    from urllib.parse import quote
+
+    with BrakeClient(live_server.url + "/v1/models/" + quote("riemann@1"), api_key=KEY) as c:  # riemann%401
+        assert c.model == "riemann@1"
+        assert c.model_card()["version"] == 1
+
+
 def test_client_stream_scores_equal_offline_windows(brake, bundle, synthetic_windowset):
     data = np.concatenate(list(synthetic_windowset.X[:3].astype(np.float64)), axis=1)  # (60, 600)
     order = np.random.default_rng(5).permutation(60)
