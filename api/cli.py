@@ -7,8 +7,11 @@ declares it under the ``bci_brake.commands`` entry points, and the CLI registers
 
 from __future__ import annotations
 
+import contextlib
 import ipaddress
 import os
+import signal
+import threading
 from pathlib import Path
 
 import typer
@@ -88,7 +91,8 @@ def serve(
     options = dict(host=host, port=port, timeout_keep_alive=KEEP_ALIVE_S, server_header=False,
                    ws_max_size=2 * DEFAULT_MAX_CHUNK_BYTES, ws_max_queue=WS_MAX_QUEUE, access_log=access_log)
     if workers == 1:
-        uvicorn.run(create_app(registry=registry, api_key=api_key, max_body_bytes=max_body_bytes), **options)
+        with _default_sigterm():
+            uvicorn.run(create_app(registry=registry, api_key=api_key, max_body_bytes=max_body_bytes), **options)
         return
     # Worker processes build their own app from the environment (uvicorn needs an import string for that).
     os.environ[ENV_REGISTRY] = str(registry.resolve())
@@ -97,7 +101,23 @@ def serve(
         os.environ[ENV_API_KEY] = api_key
     else:
         os.environ.pop(ENV_API_KEY, None)
-    uvicorn.run("api.app:create_app_from_env", factory=True, workers=workers, **options)
+    with _default_sigterm():
+        uvicorn.run("api.app:create_app_from_env", factory=True, workers=workers, **options)
+
+
+@contextlib.contextmanager
+def _default_sigterm():
+    """SIGTERM at its default action while uvicorn serves: uvicorn shuts down gracefully on it and then raises it
+    again under the handler it found, so the process ends by the signal (what supervisors such as systemd count as
+    a clean stop), not through the CLI's own handler as status 143."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    previous = signal.signal(signal.SIGTERM, signal.SIG_DFL)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, previous)
 
 
 def register(app: typer.Typer) -> None:

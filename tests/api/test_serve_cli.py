@@ -119,3 +119,26 @@ def test_access_log_can_be_switched_off(registry_dir, tmp_path, flag):
         proc.terminate()
         proc.wait(30)
     assert ("GET /readyz" in log.read_text()) is (flag == "--access-log")
+
+
+@pytest.mark.integration
+def test_sigterm_stops_the_server_by_the_signal(registry_dir, tmp_path):
+    """uvicorn shuts down on SIGTERM and raises it again: the process ends by the signal, as supervisors expect,
+    not with the CLI's status 143 of a command it interrupted."""
+    import signal
+
+    port = free_port()
+    log = tmp_path / "serve.log"
+    with open(log, "wb") as out:
+        proc = subprocess.Popen([sys.executable, "-m", "bci_brake", "serve", "--registry", str(registry_dir),
+                                 "--port", str(port)], stdout=out, stderr=subprocess.STDOUT,
+                                env=dict(os.environ, PYTHONPATH=str(Path.cwd())))  # fmt: skip
+    try:
+        _wait_until_ready(f"http://127.0.0.1:{port}", proc, log)
+        proc.send_signal(signal.SIGTERM)
+        assert proc.wait(30) == -signal.SIGTERM, log.read_text()
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait(30)
+    assert "Application shutdown complete" in log.read_text() and "terminated" not in log.read_text()
