@@ -199,6 +199,8 @@ def remove_orphans(folder: Path, stem: str) -> None:
 
 
 def _alive(pid: int) -> bool:
+    if sys.platform == "win32":  # os.kill(pid, 0) sends CTRL_C_EVENT there (or kills): no probe, so kept
+        return True
     try:
         os.kill(pid, 0)
     except ProcessLookupError:

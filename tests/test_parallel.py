@@ -170,3 +170,24 @@ def test_shared_data_folders_of_killed_runs_are_removed(tmp_path, monkeypatch):
     out = run_tasks(operator.mul, [1.0, 2.0], n_jobs=2, shared=np.arange(3.0), progress=False)
     np.testing.assert_array_equal(out[1], 2.0 * np.arange(3.0))
     assert sorted(p.name for p in tmp_path.iterdir()) == sorted([alive.name, other.name])  # and none of this run
+
+
+def test_without_a_process_probe_no_folder_is_taken_for_an_orphan(tmp_path, monkeypatch):
+    """On Windows os.kill(pid, 0) is no probe (it sends Ctrl-C to, or terminates, that process): nothing is
+    removed, and no other process is signalled."""
+    import subprocess
+    import sys
+
+    from bci_brake import atomic
+
+    gone = subprocess.run([sys.executable, "-c", "import os; print(os.getpid())"], capture_output=True, text=True)
+    dead = tmp_path / f"bci-brake-shared-{atomic._host()}-{int(gone.stdout)}-abc123"
+    dead.mkdir()
+
+    def kill(*args):
+        raise AssertionError(f"os.kill{args}")
+
+    monkeypatch.setattr(atomic.sys, "platform", "win32")
+    monkeypatch.setattr(atomic.os, "kill", kill)
+    atomic.remove_orphans(tmp_path, "bci-brake-shared")
+    assert dead.is_dir()
