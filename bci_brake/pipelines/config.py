@@ -292,7 +292,9 @@ def _validate(raw: dict, where: str) -> dict:
                               f"with class-weighted cross-entropy), got {config['calibration']!r}")
         config["training"] = _check_ranges("training", _validate_params(
             "training", raw.get("training") or {}, _cnn_training_defaults(), where), TRAINING_RANGES, where)
-        if "device" in config["training"]:  # by name only: a card trained on CUDA still loads on a CPU
+        # by name only: a card trained on CUDA still loads on a CPU; null is no value, as for every setting (the
+        # command line's --device may give it, the fit refuses it otherwise)
+        if config["training"].get("device") is not None:
             from .cnn import check_device_name
 
             try:

@@ -221,13 +221,20 @@ def test_numpy_values_in_a_config_windows_mapping_are_taken_as_python_values():
     ({"valid_fraction": 1.0}, r"training: valid_fraction: expected a fraction in \(0, 1\)"),
     # a device name was first checked by the fit, after the data were read, without naming its section
     ({"device": "gpu"}, r"training: device: expected one of auto, cpu, cuda \(or cuda:N\), got 'gpu'"),
-    ({"device": None}, r"training: device: expected one of auto, cpu, cuda \(or cuda:N\), got None"),
 ])
 def test_cnn_training_values_are_checked_when_the_config_loads(training, message):
     config = copy.deepcopy(load_pipeline_config("eegnet"))
     config["training"].update(training)
     with pytest.raises(ConfigError, match=message):
         load_pipeline_config(config)
+
+
+def test_a_null_cnn_device_loads_for_the_command_line_to_give():
+    from bci_brake.pipelines.cnn import with_device
+
+    config = copy.deepcopy(load_pipeline_config("eegnet"))
+    config["training"]["device"] = None  # `device: null`: no value, as for any setting
+    assert with_device(load_pipeline_config(config), "cpu")["training"]["device"] == "cpu"  # train --device cpu
 
 
 def test_a_step_that_refuses_its_parameters_at_fit_is_a_config_error():
