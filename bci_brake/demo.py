@@ -28,7 +28,7 @@ from pathlib import Path
 
 import numpy as np
 
-#: Pipelines of the demo's report (the Haufe LDA baseline is added by the evaluation itself).
+#: Pipelines of the demo's report beside the Haufe LDA baseline (:data:`BASELINE`, which the demo runs first).
 REPORT_PIPELINES = ("riemann-xdawn-ts",)
 
 
@@ -59,7 +59,7 @@ QUICK = DemoSize(cnn_max_epochs=None, cnn_patience=None, inner_folds=2, report_f
 #: ``--full``: the shipped configurations as they are (EEGNet: 20 epochs, patience 4; 3 inner folds for the CNN,
 #: 5 for the others) and four report folds.
 FULL = DemoSize(cnn_max_epochs=None, cnn_patience=None, inner_folds=None, report_folds=4)
-#: The baseline every report compares with (added by :func:`~bci_brake.evaluation.evaluate` when not given).
+#: The baseline every report compares with (the demo passes it reduced like the others, so none is added).
 BASELINE = "lda-haufe"
 #: Shortest drives of a new demo cohort (min): the pseudo-online report calibrates on each held-out driver's
 #: first 120 s and needs 20 s of scored trace after them.
@@ -232,7 +232,8 @@ def run_report(recordings, out_dir: Path, size: DemoSize = QUICK) -> dict:
         for i, name in enumerate(pipelines):
             pipelines[i] = str(out_dir / "pipelines" / f"{name}.yaml")
             Path(pipelines[i]).write_text(yaml.safe_dump(demo_config(name, size), sort_keys=False), encoding="utf-8")
-    res = evaluate(recordings, pipelines=pipelines, scheme=PseudoOnline(n_folds=size.report_folds),
+    # the baseline is in the list, reduced as the others are: nothing to add, and no shipped copy to hold it to
+    res = evaluate(recordings, pipelines=pipelines, scheme=PseudoOnline(n_folds=size.report_folds), baseline=False,
                    out=out_dir / "eval-online", command="python -m bci_brake.demo")
     return {"report": res.paths["report"], "summary": res.paths["report"].parent / "summary.json",
             "n_folds": res.summary["n_folds"], "pipelines": res.summary["pipelines"]}
