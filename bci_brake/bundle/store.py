@@ -179,7 +179,11 @@ def read_card(path, identity: tuple[str, int] | None = None) -> ModelCard:
     if not path.is_dir():
         raise ModelError(f"{path}: expected a model bundle directory, got {'a file' if path.exists() else 'nothing'}")
     card_path = path / CARD
-    if not card_path.is_file():
+    try:
+        has_card = card_path.is_file()
+    except OSError as exc:  # a version folder that may not be searched (stat raises EACCES, not False)
+        raise ModelError(f"{card_path}: expected a readable model card, got {exc.strerror or exc}") from None
+    if not has_card:
         raise ModelError(f"{card_path}: expected a model card, got none (not a model bundle?)")
     try:
         d = json.loads(card_path.read_text(encoding="utf-8"))
@@ -337,8 +341,16 @@ def _version_dirs(registry: Path, name: str) -> list[int]:
 
 
 def registry_versions(registry, name: str) -> list[int]:
-    """Versions of model `name` in `registry` that hold a card, ascending."""
-    return [v for v in _version_dirs(Path(registry), name) if (Path(registry) / name / str(v) / CARD).is_file()]
+    """Versions of model `name` in `registry` that hold a card, ascending; a version folder that may not be
+    searched is one too, so reading its card names that version instead of hiding the model's other versions."""
+    return [v for v in _version_dirs(Path(registry), name) if _may_hold_card(Path(registry) / name / str(v))]
+
+
+def _may_hold_card(folder: Path) -> bool:
+    try:
+        return (folder / CARD).is_file()
+    except OSError:  # EACCES from stat: read_card refuses this version alone, in one line
+        return True
 
 
 def next_version(registry, name: str) -> int:

@@ -373,6 +373,34 @@ def test_an_unreadable_model_folder_or_card_refuses_that_model_only(bundles, tmp
     assert served.loaded == ["haufe@1"] and [r.model for r in served.refused] == ["locked", "sealed@1"]
 
 
+def test_an_unreadable_version_folder_refuses_that_version_only(bundles, tmp_path, monkeypatch):
+    """A version folder that may not be searched: stat of its card raises EACCES (made here, as root reads all)."""
+    from pathlib import Path
+
+    from api.registry import ModelRegistry
+
+    reg = tmp_path / "registry"
+    save_to_registry(bundles["lda-haufe"], reg, "haufe")
+    locked = save_to_registry(bundles["lda-haufe"], reg, "split")
+    save_to_registry(bundles["lda-haufe"], reg, "split")
+    is_file = Path.is_file
+
+    def denied_is_file(self):
+        if self.parent == locked:
+            raise PermissionError(13, "Permission denied", str(self))
+        return is_file(self)
+
+    monkeypatch.setattr(Path, "is_file", denied_is_file)
+    errors = []
+    assert [m["model"] for m in list_models(reg, on_error=errors.append)] == ["haufe@1", "split@2"]
+    assert errors == [f"{locked / CARD}: expected a readable model card, got Permission denied"]
+    assert resolve(reg, "split@2") == reg / "split" / "2"
+    with pytest.raises(ModelError, match="expected a readable model card, got Permission denied"):
+        bb.load_model(locked)
+    served = ModelRegistry.load(reg)
+    assert served.loaded == ["haufe@1", "split@2"] and [r.model for r in served.refused] == ["split@1"]
+
+
 @pytest.mark.parametrize("bad", ["", "../up", "a/b", ".hidden", "-dash", "x" * 65, "sp ace", "a@1", 3, "demo\n"])
 def test_model_names_are_validated(bad):
     with pytest.raises(ValidationError, match="model name: expected letters, digits"):
