@@ -33,11 +33,12 @@ def list_(
     import json
 
     from ..bundle import list_models
+    from ..evaluation.cache import strict_json
 
     _check_registry(registry)
     models = list_models(registry, on_error=lambda msg: typer.echo(f"warning: skipped {msg}", err=True))
-    if json_out:
-        typer.echo(json.dumps({"models": models}, indent=2))
+    if json_out:  # a NaN or inf a card holds as null, as the server lists it: NaN is no JSON
+        typer.echo(json.dumps(strict_json({"models": models}), indent=2, allow_nan=False))
         return
     if not models:
         typer.echo(f"no models in {registry}")
@@ -61,13 +62,15 @@ def show(
     import json
 
     from ..bundle import read_card, registry_identity, resolve
+    from ..evaluation.cache import strict_json
     from ..evaluation.report import shown_number
 
     _check_registry(registry)
     path = resolve(registry, model)
     card = read_card(path, registry_identity(path))
     if json_out:
-        typer.echo(json.dumps(card.to_dict(), indent=2))
+        # a CNN's history holds NaN losses of epochs after its best one: null, as the server sends the card
+        typer.echo(json.dumps(strict_json(card.to_dict()), indent=2, allow_nan=False))
         return
     m = card.metrics
     rule = card.threshold_rule

@@ -250,6 +250,30 @@ def test_models_show_prints_a_null_auc_as_a_dash(cli, places, tmp_path):
         assert result.code == 0 and "inner-CV AUC: — ± —" in result.stdout, result.stderr
 
 
+def test_models_list_and_show_json_are_strict_json_for_a_nan_in_a_card(cli, places, tmp_path):
+    import json
+    import shutil
+
+    reg = tmp_path / "reg"
+    shutil.copytree(places["reg"], reg)
+    card = next(reg.glob("*/*/card.json"))
+    d = json.loads(card.read_text())
+    card.write_text(json.dumps({**d, "metrics": {**d["metrics"], "inner_cv_auc_mean": float("nan"),
+                                                 "threshold_far_per_min": float("inf")}}))
+
+    def refuse(constant):
+        raise AssertionError(f"not JSON: {constant}")
+
+    result = cli("models", "list", "--registry", reg, "--json")
+    assert result.code == 0, result.stderr
+    listed = json.loads(result.stdout, parse_constant=refuse)["models"]
+    assert [m["inner_cv_auc"] for m in listed if m["path"] == str(card.parent)] == [None]
+    result = cli("models", "show", f"{card.parent.parent.name}@{card.parent.name}", "--registry", reg, "--json")
+    assert result.code == 0, result.stderr
+    metrics = json.loads(result.stdout, parse_constant=refuse)["metrics"]
+    assert metrics["inner_cv_auc_mean"] is None and metrics["threshold_far_per_min"] is None
+
+
 def test_console_script_prints_one_line(places):
     """The installed entry point (python -m bci_brake) in a fresh interpreter: exit 2, one line, no traceback."""
     env = dict(os.environ, PYTHONWARNINGS="ignore")
