@@ -460,7 +460,8 @@ def save_to_registry(bundle: ModelBundle, registry, name: str | None = None) -> 
     registry = Path(registry)
     name = check_model_name(name or bundle.name)
     try:
-        (registry / name).mkdir(parents=True, exist_ok=True)
+        # where a link points, as simulate writes its dataset: a link to a folder not made yet is EEXIST to mkdir
+        Path(os.path.realpath(registry / name)).mkdir(parents=True, exist_ok=True)
         version = next_version(registry, name)
         while True:
             try:

@@ -328,6 +328,14 @@ def test_registry_versions_resolve_and_listing(bundles, tmp_path):
         save_to_registry(bundles["lda-haufe"], tmp_path / "afile", "haufe")
 
 
+def test_a_registry_that_links_to_a_folder_not_made_yet_is_saved_where_it_points(bundles, tmp_path):
+    reg = tmp_path / "registry"
+    reg.symlink_to(tmp_path / "shared" / "registry")  # e.g. a shared disk's folder, before the first model
+    assert save_to_registry(bundles["lda-haufe"], reg, "haufe") == reg / "haufe" / "1"
+    assert (tmp_path / "shared" / "registry" / "haufe" / "1" / CARD).is_file() and reg.is_symlink()
+    assert [m["model"] for m in list_models(reg)] == ["haufe@1"]
+
+
 def test_a_listing_skips_a_version_whose_window_is_not_finite(bundles, tmp_path):
     reg = tmp_path / "registry"
     save_to_registry(bundles["lda-haufe"], reg, "haufe")
