@@ -20,7 +20,7 @@ from typing import Any
 
 import numpy as np
 
-from ..validation import ConfigError, ModelError, ValidationError, is_finite_number, is_real_number, shown
+from ..validation import ConfigError, ModelError, ValidationError, is_finite_number, shown
 
 #: The card format this version writes, and the only one it reads (a card without ``format`` is of this one).
 CARD_FORMAT = 1
@@ -286,8 +286,8 @@ def _check_consistent(values: dict, lengths: dict, name: str) -> None:
     _check_threshold_rule(values.get("threshold_rule", {}), name)
     for key in _NUMBER_METRICS:  # listings format them as numbers (models list, show; GET /v1/models)
         value = values.get("metrics", {}).get(key)
-        if value is not None and not is_real_number(value):
-            raise ModelError(f"{name}: expected metrics.{key} as a number, got {_shown(value)}")
+        if value is not None:  # within float range too: formatting a 400-digit integer raised OverflowError
+            _checked(value, float, f"metrics.{key}", name)
     if values.get("driver_calibration") is not None:
         _check_driver_calibration(values["driver_calibration"], name)
 

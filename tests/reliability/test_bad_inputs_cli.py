@@ -221,18 +221,19 @@ def test_models_list_names_a_card_it_skips(cli, places, tmp_path):
     assert result.code == 0 and "warning: skipped" in result.stderr and str(card.parent) in result.stderr
 
 
-def test_models_list_and_show_skip_a_card_whose_auc_is_text(cli, places, tmp_path):
+@pytest.mark.parametrize("auc, got", [("high", "got str 'high'"), (10**400, "within float range, got int 1000")])
+def test_models_list_and_show_skip_a_card_whose_auc_is_no_float(cli, places, tmp_path, auc, got):
     import json
     import shutil
 
     reg = tmp_path / "reg"
     shutil.copytree(places["reg"], reg)
     card = next(reg.glob("*/*/card.json"))
-    card.write_text(json.dumps({**json.loads(card.read_text()), "metrics": {"inner_cv_auc_mean": "high"}}))
+    card.write_text(json.dumps({**json.loads(card.read_text()), "metrics": {"inner_cv_auc_mean": auc}}))
     result = cli("models", "list", "--registry", reg)
     assert result.code == 0 and "expected metrics.inner_cv_auc_mean as a number" in result.stderr
     result = cli("models", "show", card.parent.parent.name, "--registry", reg)
-    assert result.code == 2 and len(result.error_lines) == 1 and "got str 'high'" in result.error_lines[0]
+    assert result.code == 2 and len(result.error_lines) == 1 and got in result.error_lines[0]
 
 
 def test_models_show_prints_a_null_auc_as_a_dash(cli, places, tmp_path):
