@@ -14,7 +14,9 @@ import logging
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from bci_brake.bundle import NAME_PATTERN, load_model, parse_ref, registry_versions
+import orjson
+
+from bci_brake.bundle import CARD, NAME_PATTERN, load_model, parse_ref, registry_versions
 from bci_brake.validation import BciBrakeError, ModelError, shown
 
 log = logging.getLogger("bci_brake.api")
@@ -44,6 +46,15 @@ class Served:
     def ref(self) -> str:
         """``name@version``, as reported in score responses and metrics."""
         return f"{self.name}@{self.version}"
+
+
+def _check_sendable(card, where) -> None:
+    """Refuse a card that the model routes could not send: orjson writes no integer past 64 bits (JSON and
+    Python have no bound), and one such value in a hand-edited card made ``GET /v1/models`` a 500 for every model."""
+    try:
+        orjson.dumps(card.to_dict(), option=orjson.OPT_SERIALIZE_NUMPY)
+    except orjson.JSONEncodeError as exc:
+        raise ModelError(f"{where}: expected values JSON can carry (integers within 64 bits), got {exc}") from None
 
 
 @dataclass
@@ -100,6 +111,7 @@ class ModelRegistry:
                             "recentering: expected a model that scores any subject, got a re-centred one that needs "
                             "the subject's reference windows (ModelBundle.set_reference) before scoring"
                         )
+                    _check_sendable(bundle.card, reg.root / name / str(version) / CARD)
                 except Exception as exc:  # whatever breaks one bundle refuses that bundle only
                     reg._refuse(f"{name}@{version}", exc)
                     continue

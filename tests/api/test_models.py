@@ -59,3 +59,25 @@ def test_a_bundle_is_addressed_by_its_registry_directory(registry_dir, tmp_path)
         card = c.get("/v1/models/alias").json()
         assert (card["name"], card["version"]) == ("alias", 3)
         assert c.get("/v1/models").json()["models"][0]["model"] == "alias@3"
+
+
+def test_a_card_with_an_integer_past_64_bits_is_refused_and_the_others_listed(registry_dir, tmp_path):
+    import json
+    import shutil
+
+    from fastapi.testclient import TestClient
+
+    from api import create_app
+
+    shutil.copytree(registry_dir, tmp_path, dirs_exist_ok=True)
+    card = tmp_path / "lda" / "1" / "card.json"
+    d = json.loads(card.read_text())
+    card.write_text(json.dumps({**d, "training": {**d["training"], "duration_s": 10**20}}))  # JSON has no bound
+    with TestClient(create_app(registry=tmp_path), raise_server_exceptions=False) as c:
+        listed = c.get("/v1/models")
+        assert listed.status_code == 200 and [m["model"] for m in listed.json()["models"]] == ["riemann@2"]
+        assert c.get("/v1/models/lda").status_code == 404  # was a 500: the full card could not be written
+        refused = c.get("/readyz").json()["refused"]
+        assert [r["model"] for r in refused] == ["lda@1"]
+        assert refused[0]["reason"] == (f"{card}: expected values JSON can carry (integers within 64 bits), got "
+                                        "Integer exceeds 64-bit range")
