@@ -360,23 +360,27 @@ def _pipelines(pipelines, baseline) -> tuple[list[str], dict, bool]:
 
 
 def _recordings(data, subjects) -> tuple[list[Recording], str]:
-    if isinstance(data, (str, os.PathLike)):
+    from_path = isinstance(data, (str, os.PathLike))
+    if from_path:
         from ..io import read_dataset
 
-        return read_dataset(data, subjects=subjects), str(data)
-    recs = [data] if isinstance(data, Recording) else list(data) if isinstance(data, Iterable) else []
-    if not recs or not all(isinstance(r, Recording) for r in recs):
-        raise ValidationError("data: expected a path or a non-empty sequence of Recording, got "
-                              f"{type(data).__name__}")
-    if subjects is not None:  # as a path's subjects are chosen: "sub-" optional, an unknown one named
-        from ..io import _select
+        recs = read_dataset(data, subjects=subjects)
+    else:
+        recs = [data] if isinstance(data, Recording) else list(data) if isinstance(data, Iterable) else []
+        if not recs or not all(isinstance(r, Recording) for r in recs):
+            raise ValidationError("data: expected a path or a non-empty sequence of Recording, got "
+                                  f"{type(data).__name__}")
+        if subjects is not None:  # as a path's subjects are chosen: "sub-" optional, an unknown one named
+            from ..io import _select
 
-        keep = set(_select(list(dict.fromkeys(r.subject for r in recs)), subjects, None, Path("recordings")))
-        recs = [r for r in recs if r.subject in keep]
-    for rec in recs[1:]:  # checked before any window is cut (recordings are cut one at a time)
+            keep = set(_select(list(dict.fromkeys(r.subject for r in recs)), subjects, None, Path("recordings")))
+            recs = [r for r in recs if r.subject in keep]
+    for rec in recs[1:]:  # checked before any window is cut (recordings are cut one at a time), read or given
         if abs(rec.sfreq - recs[0].sfreq) > 1e-6:
             raise ValidationError(f"{rec.key}: expected sfreq {recs[0].sfreq:g} Hz like the first recording "
                                   f"({recs[0].key}), got {rec.sfreq:g}")
+    if from_path:
+        return recs, str(data)
     sources = [str(Path(r.source).resolve()) for r in recs if r.source]
     if not sources:
         return recs, "in-memory recordings"

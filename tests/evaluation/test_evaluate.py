@@ -410,15 +410,21 @@ def test_a_trace_step_between_samples_is_recorded_as_the_whole_samples_it_runs(r
     assert "every 35 ms" in res.summary["scheme_description"]
 
 
-def test_recordings_at_another_rate_are_named_before_any_window_is_cut(recordings, tmp_path, fake_train):
+@pytest.mark.parametrize("as_path", [False, True])
+def test_recordings_at_another_rate_are_named_before_any_window_is_cut(recordings, tmp_path, fake_train,
+                                                                       monkeypatch, as_path):
     import dataclasses
+
+    import bci_brake.io
 
     mixed = [dataclasses.replace(r, raw=r.raw.copy().resample(250.0)) if r.subject == "03" else r
              for r in recordings[:4]]
     bad = next(r for r in mixed if r.subject == "03")
+    # a dataset folder read from disk is checked as recordings in memory are
+    monkeypatch.setattr(bci_brake.io, "read_dataset", lambda data, subjects=None: mixed)
     with pytest.raises(ValidationError, match=rf"{bad.key}: expected sfreq 200 Hz like the first recording "
                                               rf"\({mixed[0].key}\), got 250"):
-        run(mixed, tmp_path, baseline=False, report=False)
+        run(str(tmp_path) if as_path else mixed, tmp_path / "out", baseline=False, report=False)
 
 
 def _lda_with_rule(tmp_path, name: str, **rule) -> str:
