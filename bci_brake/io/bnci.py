@@ -35,7 +35,7 @@ import numpy as np
 
 from ..recording import Recording
 from ..validation import DataFormatError, check_unique, describe_exception
-from .mne_formats import events_frame, recording_from_raw
+from .mne_formats import events_frame, recording_from_raw, rescale_pedals
 
 #: ``mrk.className`` → trial_type.
 CLASS_TO_TRIAL_TYPE = {
@@ -49,8 +49,6 @@ CLASS_TO_TRIAL_TYPE = {
 AUX_RENAME = {"EOGv": "vEOG", "EOGh": "hEOG", "EMGf": "EMG"}
 #: Driving signals stored with the EEG (typed misc).
 DRIVING_CHANNELS = ("lead_gas", "lead_brake", "dist_to_lead", "wheel_X", "wheel_Y", "gas", "brake")
-#: Driving signals rescaled to [0, 1] when outside it.
-PEDAL_CHANNELS = ("brake", "gas", "lead_brake")
 _MAT5_MAGIC = b"MATLAB 5.0 MAT-file"
 
 
@@ -93,7 +91,7 @@ def read_bnci(path) -> Recording:
              for n in ch_names]  # fmt: skip
     scale = np.array([1.0 if t == "misc" else 1e-6 for t in types])  # µV → V for the biosignals
     np.multiply(x, scale[:, np.newaxis], out=x)  # in place: x is the file's full data
-    ranges = _rescale_pedals(x, ch_names)
+    ranges = rescale_pedals(x, ch_names)
     raw = mne.io.RawArray(x, mne.create_info(ch_names, sfreq, types), verbose="error")
     return recording_from_raw(
         raw,
@@ -102,22 +100,6 @@ def read_bnci(path) -> Recording:
         subject=path.stem,
         meta={"dataset": "BNCI2016_002", "pedal_ranges": ranges},
     )
-
-
-def _rescale_pedals(x: np.ndarray, ch_names: list[str]) -> dict[str, tuple[float, float]]:
-    """Min/max-rescale the rows of `x` named in :data:`PEDAL_CHANNELS` that leave [0, 1], in place."""
-    ranges = {}
-    for name in PEDAL_CHANNELS:
-        if name not in ch_names:
-            continue
-        row = x[ch_names.index(name)]
-        lo, hi = float(np.nanmin(row)), float(np.nanmax(row))
-        ranges[name] = (lo, hi)
-        if lo < 0 or hi > 1:
-            row -= lo
-            if hi > lo:
-                row /= hi - lo
-    return ranges
 
 
 def _read_mat(path: Path):

@@ -12,6 +12,9 @@ Channel conventions (:func:`standardize_raw`)
   ``raw.set_channel_types({"M1": "eeg", "M2": "eeg"})``.
 - Aux channels get :data:`~bci_brake.channels.AUX_TYPES` (eog for vEOG/hEOG, emg for EMG, misc for the
   pedals); other EOG/EMG spellings become eog/emg.
+- Pedals (``brake``, ``gas``, ``lead_brake``) that leave [0, 1] (recorded in volts, say) are rescaled to it by
+  their min/max (:func:`recording_from_raw`), as BNCI2016_002 pedals are: press onsets are found at a share of
+  the pedal's travel. The original ranges are kept in ``meta["pedal_ranges"]``.
 - A channel a reader typed ``eeg`` whose name is no 10-05 electrode becomes ``misc``: readers of formats
   without channel types (BrainVision, EDF, EEGLAB) type everything ``eeg``, and an EEG channel without a
   scalp position cannot be used by the layout. Types other than ``eeg`` set by the reader (e.g. from a BIDS
@@ -55,6 +58,11 @@ MNE_READERS: dict[str, tuple[str, str]] = {
 }
 #: Marker descriptions that only structure a file and are no events.
 _STRUCTURE_MARKERS = ("New Segment/",)
+#: Driving signals that hold pedal positions, rescaled to [0, 1] when outside it.
+PEDAL_CHANNELS = ("brake", "gas", "lead_brake")
+#: How far a pedal may leave [0, 1] and still count as inside: file formats that store samples with calibration
+#: factors in single precision read a full press back as 1.0000000149.
+_PEDAL_RANGE_TOL = 1e-6
 
 
 def extension(path) -> str:
@@ -239,10 +247,43 @@ def recording_from_raw(raw, events: pd.DataFrame, source: str, **fields) -> Reco
         Other :class:`Recording` fields (subject, session, run, frames, simulated, meta).
     """
     standardize_raw(raw, source)
-    events, derived = complete_events(events, raw)
     meta = dict(fields.pop("meta", None) or {})
+    # in place on the preloaded float64 data, before presses are detected on the brake pedal
+    ranges = rescale_pedals(raw._data, raw.ch_names)
+    if any(lo < -_PEDAL_RANGE_TOL or hi > 1 + _PEDAL_RANGE_TOL for lo, hi in ranges.values()):
+        meta.setdefault("pedal_ranges", ranges)  # a reader that rescaled first (BNCI) keeps its file's ranges
+    events, derived = complete_events(events, raw)
     meta["derived_events"] = derived
     return Recording(raw=raw, events=events, source=source, meta=meta, **fields)
+
+
+def rescale_pedals(x: np.ndarray, ch_names: list[str]) -> dict[str, tuple[float, float]]:
+    """Min/max-rescale the rows of `x` named in :data:`PEDAL_CHANNELS` that leave [0, 1], in place.
+
+    Parameters
+    ----------
+    x : ndarray, shape (n_channels, n_samples)
+        Float data in file units.
+    ch_names : list of str
+        The rows' names.
+
+    Returns
+    -------
+    ranges : dict
+        Pedal name → ``(min, max)`` before rescaling, for each pedal present.
+    """
+    ranges = {}
+    for name in PEDAL_CHANNELS:
+        if name not in ch_names or not np.isfinite(x[ch_names.index(name)]).any():
+            continue
+        row = x[ch_names.index(name)]
+        lo, hi = float(np.nanmin(row)), float(np.nanmax(row))
+        ranges[name] = (lo, hi)
+        if lo < -_PEDAL_RANGE_TOL or hi > 1 + _PEDAL_RANGE_TOL:
+            row -= lo
+            if hi > lo:
+                row /= hi - lo
+    return ranges
 
 
 def _channel_type(name: str, current: str) -> str:
@@ -384,11 +425,13 @@ def complete_events(events: pd.DataFrame, raw) -> tuple[pd.DataFrame, list[str]]
 
 __all__ = [
     "MNE_READERS",
+    "PEDAL_CHANNELS",
     "annotation_events",
     "complete_events",
     "events_frame",
     "read_mne_file",
     "read_raw",
     "recording_from_raw",
+    "rescale_pedals",
     "standardize_raw",
 ]

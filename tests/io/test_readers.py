@@ -109,6 +109,20 @@ def test_mne_format_events_from_annotations_and_signals(tmp_path, fmt):
     assert len(other) == 1 and other["duration"].iloc[0] == pytest.approx(0.5)
 
 
+@pytest.mark.parametrize("fmt", ["fif", "edf"])
+def test_mne_format_pedal_outside_the_unit_range_is_rescaled(tmp_path, fmt):
+    """A brake pedal recorded in volts (0-5 V) is read as positions in [0, 1], as BNCI pedals are, so presses start
+    where the pedal crosses a tenth of its travel, not a fiftieth."""
+    raw = cap_raw()
+    ramp = sum(np.clip((raw.times - p) / 0.2, 0, 1) * (raw.times < p + 1.0) for p in PRESS_S)
+    raw.apply_function(lambda _: 5.0 * ramp, picks=["brake"])
+    rec = bb.read_recording(_write(raw, tmp_path, fmt))
+    brake = rec.aux("brake")
+    assert brake.min() == 0.0 and brake.max() == pytest.approx(1.0)
+    assert rec.meta["pedal_ranges"]["brake"] == pytest.approx((0.0, 5.0), abs=1e-3)
+    np.testing.assert_allclose(rec.events_of("brake_onset"), PRESS_S + 0.02, atol=1 / SFREQ)
+
+
 def test_markers_win_over_signal_derivation(tmp_path):
     raw = cap_raw()
     raw.set_annotations(raw.annotations + mne.Annotations([7.0], [0.0], ["brake_onset"]))
