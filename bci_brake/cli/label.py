@@ -61,9 +61,14 @@ def label(
     recs = read_dataset(data, subjects=subjects, exclude_subjects=exclude_subjects, progress=progress)
     missing = [r.key for r in recs if r.frames is None]
     if missing and not skip_missing_frames:
+        # only a BIDS dataset carries frame logs: a log put beside a recording file or a BNCI folder is not read
+        bids = all("bids_root" in r.meta for r in recs if r.frames is None)
         raise ValidationError(
-            f"{', '.join(missing)}: expected a simulator frame log (beh/*_frames.tsv), got none; "
-            "--skip-missing-frames labels the other recordings"
+            f"{', '.join(missing)}: expected a simulator frame log ("
+            + ("beh/*_frames.tsv" if bids else "read from a BIDS dataset's sub-XX/beh/*_frames.tsv only; a "
+               "recording file or a BNCI2016_002 folder carries none")
+            + "), got none" + ("; --skip-missing-frames labels the other recordings" if len(missing) < len(recs)
+                               else "")
         )
     for key in missing:
         typer.echo(f"warning: {key}: no frame log, skipped", err=True)

@@ -202,6 +202,20 @@ def test_usage_errors_exit_2_naming_the_option(cli, case):
     assert "Traceback" not in result.stderr
 
 
+def test_label_of_a_recording_file_says_frame_logs_come_from_bids(cli, places, tmp_path):
+    """A recording file carries no frame log (one put beside it is not read): the line says where logs are read,
+    and offers no --skip-missing-frames when no recording would be left to label."""
+    import shutil
+
+    for part in (places["sim"] / "sub-01" / "eeg").glob("sub-01_task-drive_eeg.*"):
+        shutil.copy(part, tmp_path)
+    result = cli("label", tmp_path / "sub-01_task-drive_eeg.vhdr", "--model", places["bundle"], "--out",
+                 tmp_path / "l.parquet", "--no-progress")
+    assert result.code == 2 and len(result.error_lines) == 1, result.stderr
+    line = result.error_lines[0]
+    assert "read from a BIDS dataset's sub-XX/beh/*_frames.tsv only" in line and "skip-missing" not in line, line
+
+
 def test_models_list_of_a_missing_registry_says_so(cli, tmp_path):
     result = cli("models", "list", "--registry", tmp_path / "none")
     assert result.code == 2 and "expected a registry folder" in result.stderr and "no such folder" in result.stderr
