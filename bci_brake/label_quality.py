@@ -22,7 +22,15 @@ import pandas as pd
 
 from .detection import median_step_s
 from .events import BUSY_EVENTS, LabelDefinition, trials
-from .validation import ValidationError, check_rows, column_numbers, describe_missing, is_finite_number, shown
+from .validation import (
+    ValidationError,
+    check_columns_once,
+    check_rows,
+    column_numbers,
+    describe_missing,
+    is_finite_number,
+    shown,
+)
 
 
 def _far_from_events(events: pd.DataFrame, t: np.ndarray, distance_s: float) -> np.ndarray:
@@ -54,9 +62,7 @@ def _recording_rows(labels, recording) -> pd.DataFrame:
     missing = describe_missing(QUALITY_COLUMNS, labels.columns)
     if missing:
         raise ValidationError(f"labels: expected columns {', '.join(QUALITY_COLUMNS)}, got {missing}")
-    repeated = [c for c in (*QUALITY_COLUMNS, "frame", "subject", "session", "run") if (labels.columns == c).sum() > 1]
-    if repeated:
-        raise ValidationError(f"labels: expected each column once, got {repeated[0]} more than once")
+    check_columns_once(labels, (*QUALITY_COLUMNS, "frame", "subject", "session", "run"))
     key = {"subject": str(recording.subject), "session": str(recording.session or ""),
            "run": str(recording.run or "")}
     named = [c for c in key if c in labels.columns]

@@ -25,6 +25,7 @@ from torch.nn import functional as F
 from .labeling import read_labels
 from .validation import (
     ValidationError,
+    check_columns_once,
     check_flag,
     check_rows,
     column_numbers,
@@ -84,9 +85,8 @@ class FrameLabelDataset(torch.utils.data.Dataset):
         missing = describe_missing(REQUIRED_COLUMNS, df.columns)
         if missing:
             raise ValidationError(f"labels: expected columns {', '.join(REQUIRED_COLUMNS)}, got {missing}")
-        repeated = [c for c in REQUIRED_COLUMNS + RECORDING_COLUMNS if (df.columns == c).sum() > 1]
-        if repeated:  # a frame column twice made every item's frame a pair; a subject twice failed in pandas
-            raise ValidationError(f"labels: expected each column once, got {repeated[0]} more than once")
+        # a frame column twice made every item's frame a pair; a subject twice failed in pandas
+        check_columns_once(df, REQUIRED_COLUMNS + RECORDING_COLUMNS)
         self.soft = check_flag(soft, "soft")
         p = column_numbers(df, "p_eeg")
         finite = np.isfinite(p)
@@ -96,7 +96,7 @@ class FrameLabelDataset(torch.utils.data.Dataset):
         check_rows(~np.isfinite(frame) | (frame != np.round(frame)), frame, "frame", "integer frame numbers")
         missing = np.isnan(i_eeg)  # allowed where the EEG label is masked out anyway
         check_rows((missing & valid) | (~missing & ~np.isin(i_eeg, (0.0, 1.0))), i_eeg, "i_eeg",
-                "0/1 (NaN only where p_eeg is not valid)")
+                   "0/1 (NaN only where p_eeg is not valid)")
         check_rows(~np.isin(i_brake, (0.0, 1.0)), i_brake, "i_brake", "0/1")
         # copies: pandas may hand out read-only buffers, which torch tensors must not alias
         self.valid_eeg = torch.tensor(valid)

@@ -502,6 +502,14 @@ def column_numbers(table, column: str) -> np.ndarray:
         raise ValidationError(f"{column}: expected numbers, got {table[column].dtype} values") from None
 
 
+def check_columns_once(table, columns: Sequence[str], what: str = "labels") -> None:
+    """Raise a ValidationError when the DataFrame `table` holds one of `columns` more than once (pandas would
+    hand out a frame of both for it)."""
+    repeated = [c for c in columns if (table.columns == c).sum() > 1]
+    if repeated:
+        raise ValidationError(f"{what}: expected each column once, got {repeated[0]} more than once")
+
+
 def check_rows(bad: np.ndarray, values: np.ndarray, column: str, expected: str, rows=None) -> None:
     """Raise a ValidationError naming the first row of `column` where `bad` is true, its value and how many such
     rows there are.
