@@ -250,11 +250,16 @@ def recording_from_raw(raw, events: pd.DataFrame, source: str, **fields) -> Reco
     meta = dict(fields.pop("meta", None) or {})
     # in place on the preloaded float64 data, before presses are detected on the brake pedal
     ranges = rescale_pedals(raw._data, raw.ch_names)
-    if any(lo < -_PEDAL_RANGE_TOL or hi > 1 + _PEDAL_RANGE_TOL for lo, hi in ranges.values()):
+    if any(_outside_unit(lo, hi) for lo, hi in ranges.values()):
         meta.setdefault("pedal_ranges", ranges)  # a reader that rescaled first (BNCI) keeps its file's ranges
     events, derived = complete_events(events, raw)
     meta["derived_events"] = derived
     return Recording(raw=raw, events=events, source=source, meta=meta, **fields)
+
+
+def _outside_unit(lo: float, hi: float) -> bool:
+    """True when a pedal ranging from `lo` to `hi` leaves [0, 1] by more than :data:`_PEDAL_RANGE_TOL`."""
+    return lo < -_PEDAL_RANGE_TOL or hi > 1 + _PEDAL_RANGE_TOL
 
 
 def rescale_pedals(x: np.ndarray, ch_names: list[str]) -> dict[str, tuple[float, float]]:
@@ -279,7 +284,7 @@ def rescale_pedals(x: np.ndarray, ch_names: list[str]) -> dict[str, tuple[float,
         row = x[ch_names.index(name)]
         lo, hi = float(np.nanmin(row)), float(np.nanmax(row))
         ranges[name] = (lo, hi)
-        if lo < -_PEDAL_RANGE_TOL or hi > 1 + _PEDAL_RANGE_TOL:
+        if _outside_unit(lo, hi):
             row -= lo
             if hi > lo:
                 row /= hi - lo
