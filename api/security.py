@@ -52,7 +52,7 @@ async def require_api_key(
 
 def websocket_key(headers, query_params) -> str | None:
     """The key a WebSocket client sent: ``X-API-Key``, ``Authorization: Bearer`` or ``?api_key=``."""
-    if "x-api-key" in headers:
+    if headers.get("x-api-key"):  # an empty one counts as none, as REST's APIKeyHeader takes it
         return headers["x-api-key"]
     scheme, _, token = headers.get("authorization", "").partition(" ")
     if scheme.lower() == "bearer" and token:

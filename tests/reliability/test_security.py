@@ -85,6 +85,17 @@ def test_near_miss_keys_are_refused_on_websockets(keyed, case):
     assert denied.value.status_code == 401 and SECRET not in denied.value.text
 
 
+def test_an_empty_x_api_key_defers_to_the_other_key_forms_on_rest_and_websockets(keyed):
+    """An empty ``X-API-Key`` header is no key (FastAPI's header scheme reads it so), so a key sent beside it as a
+    bearer token (or, on WebSockets, in the query) opens REST and WebSocket routes alike."""
+    assert keyed.get("/v1/models", headers={"X-API-Key": "", "Authorization": f"Bearer {SECRET}"}).status_code == 200
+    for url, headers in (("/v1/models/riemann/stream", {"X-API-Key": "", "Authorization": f"Bearer {SECRET}"}),
+                         (f"/v1/models/riemann/stream?api_key={SECRET}", {"X-API-Key": ""})):
+        with keyed.websocket_connect(url, headers=headers) as ws:
+            ws.send_text('{"sfreq": 200}')  # any start message: the handshake itself was accepted
+            assert ws.receive_json()["field"] == "ch_names"
+
+
 def test_keys_are_compared_in_constant_time():
     """Every comparison with the configured key goes through hmac.compare_digest (no ``==`` on the key)."""
     from api import security
