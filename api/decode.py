@@ -52,7 +52,11 @@ def channel_index(ch_names, model_ch_names: Sequence[str], n_rows: int | None = 
         None when the sent order already is the model's (no copy needed). Read-only (it is cached).
     """
     if not isinstance(ch_names, list) or not all(isinstance(n, str) for n in ch_names):
-        raise ValidationError(f"ch_names: expected a list of channel names, got {type(ch_names).__name__}")
+        got = type(ch_names).__name__
+        if isinstance(ch_names, list):  # "got list" would name what was asked for: name the first non-string
+            i, bad = next((i, n) for i, n in enumerate(ch_names) if not isinstance(n, str))
+            got = f"{shown(bad)} ({type(bad).__name__}) at position {i}"
+        raise ValidationError(f"ch_names: expected a list of channel names, got {got}")
     if len(ch_names) > MAX_CH_NAMES:
         raise ValidationError(f"ch_names: expected at most {MAX_CH_NAMES} channel names, got {len(ch_names)}")
     if (longest := max(map(len, ch_names), default=0)) > MAX_CH_NAME_CHARS:
