@@ -89,7 +89,7 @@ class BodyLimitMiddleware:
             if message["type"] == "http.request":
                 received += len(message.get("body", b""))
                 if received > limit:
-                    raise BodyTooLarge(_too_large(limit, f"more than {received} bytes"))
+                    raise BodyTooLarge(_too_large(limit, f"at least {received} bytes"))  # the rest is unread
             return message
 
         await self.app(scope, counted, send)

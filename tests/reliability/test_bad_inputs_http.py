@@ -235,7 +235,7 @@ CASES = {
     "JSON over the limit": (lambda uv, n, X: (b" " * (LIMIT + 1), JSON, {}), 413, "body",
                             "expected at most 1048576 bytes (1 MiB), got 1048577 bytes"),
     "JSON over the limit, chunked": (lambda uv, n, X: ((b" " * 65536 for _ in range(17)), JSON, {}), 413, "body",
-                                     "expected at most 1048576 bytes"),
+                                     "expected at most 1048576 bytes (1 MiB), got at least 1114112 bytes"),
 }
 
 
