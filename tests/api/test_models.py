@@ -81,3 +81,25 @@ def test_a_card_with_an_integer_past_64_bits_is_refused_and_the_others_listed(re
         assert [r["model"] for r in refused] == ["lda@1"]
         assert refused[0]["reason"] == (f"{card}: expected values JSON can carry (integers within 64 bits), got "
                                         "Integer exceeds 64-bit range")
+
+
+def test_the_registry_is_read_once_at_start_up(tmp_path, synthetic_riemann):
+    """As the README says: a version saved while the server runs is served after a restart, and one deleted
+    meanwhile is served until then."""
+    import shutil
+
+    from fastapi.testclient import TestClient
+
+    from api import create_app
+    from bci_brake.bundle import save_to_registry
+
+    save_to_registry(synthetic_riemann, tmp_path, "riemann")
+    with TestClient(create_app(registry=tmp_path)) as c:
+        save_to_registry(synthetic_riemann, tmp_path, "riemann")
+        assert c.get("/v1/models/riemann").json()["version"] == 1
+        assert c.get("/v1/models/riemann@2").status_code == 404
+        shutil.rmtree(tmp_path / "riemann" / "1")
+        assert c.get("/v1/models/riemann@1").json()["version"] == 1
+    with TestClient(create_app(registry=tmp_path)) as c:
+        assert c.get("/v1/models/riemann").json()["version"] == 2
+        assert c.get("/v1/models/riemann@1").status_code == 404
