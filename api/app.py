@@ -102,6 +102,7 @@ def create_app(
     app.include_router(models.router, dependencies=protected)
     app.include_router(score.router, dependencies=protected)
     app.include_router(stream.router)  # checks the key itself: WebSockets may pass it as ?api_key=
+    app.add_api_websocket_route("/{path:path}", stream.unknown_path)  # last: WebSockets to no route above
     app.add_middleware(BodyLimitMiddleware, max_body_bytes=int(max_body_bytes))
     app.add_middleware(MetricsMiddleware, metrics=app.state.metrics)
     return app

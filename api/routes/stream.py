@@ -278,3 +278,9 @@ async def stream(websocket: WebSocket, name: str) -> None:
             pass
     finally:
         gauge.dec()
+
+
+async def unknown_path(websocket: WebSocket, path: str) -> None:
+    """A WebSocket to a path no route serves (a trailing slash, a typo): the uniform 404, where Starlette would
+    answer a bare 403 that reads like a refused key. Registered after every other route (:func:`api.create_app`)."""
+    await _deny(websocket, 404, f"path: expected /v1/models/{{name}}/stream, got {shown('/' + path)}")

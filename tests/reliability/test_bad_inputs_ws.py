@@ -202,6 +202,18 @@ def test_bad_model_names_are_refused_at_the_handshake(client, ref, status, fragm
 
 
 def test_an_encoded_slash_in_the_name_reaches_no_route(client):
-    with pytest.raises(WebSocketDisconnect):
+    with pytest.raises(WebSocketDenialResponse) as denied:
         with client.websocket_connect("/v1/models/..%2F..%2Fetc/stream"):
             pass
+    assert denied.value.status_code == 404 and denied.value.json()["field"] == "path"
+
+
+@pytest.mark.parametrize("path", ["/v1/models/riemann/stream/", "/v1/models/riemann/streams", "/v1/stream", "/"])
+def test_paths_no_route_serves_are_a_uniform_404_at_the_handshake(client, path):
+    """Not Starlette's bare 403, which reads like a refused key (REST answers such paths with 404 or a redirect)."""
+    with pytest.raises(WebSocketDenialResponse) as denied:
+        with client.websocket_connect(path):
+            pass
+    assert denied.value.status_code == 404
+    assert denied.value.json() == {"detail": f"path: expected /v1/models/{{name}}/stream, got '{path}'",
+                                   "field": "path"}
