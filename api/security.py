@@ -14,7 +14,8 @@ import urllib.parse
 from fastapi import Request, Security
 from fastapi.security import APIKeyHeader, HTTPAuthorizationCredentials, HTTPBearer
 
-#: Default request body limit: 16 MiB holds about 350 JSON windows of 60 × 200 samples.
+#: Default request body limit: 16 MiB holds about 170 float64 (350 float32) .npy windows of 60 × 200 samples, or
+#: about 70 JSON windows of full-precision numbers (some 19 characters a sample).
 DEFAULT_MAX_BODY_BYTES = 16 * 1024 * 1024
 
 _api_key_header = APIKeyHeader(name="X-API-Key", auto_error=False, description="API key")
