@@ -497,7 +497,8 @@ class StreamConnection:
         Parameters
         ----------
         chunk : array-like, shape (n_channels, n_samples)
-            Raw samples, rows in the start message's channel order, in its units.
+            Raw samples, rows in the start message's channel order, in its units; at most the server's chunk
+            limit (1 MiB by default: about 2180 samples of 60 float64 channels), above which it closes the stream.
 
         Returns
         -------
