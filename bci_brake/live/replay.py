@@ -31,6 +31,8 @@ from .lsl import set_desc_values
 
 #: Seconds of EEG pushed per chunk (an amplifier's block size: 2 samples at 200 Hz).
 CHUNK_S = 0.01
+#: Longest sleep between two looks at the stop event, s: at a slow pace one chunk lasts 0.01 s / speed.
+STOP_POLL_S = 0.1
 _UNITS = {"eeg": "volts", "eog": "volts", "emg": "volts", "ecg": "volts"}
 
 
@@ -193,7 +195,7 @@ class Replayer:
                 self.rewind()
                 continue
             next_due = self.stamp((self.sent + self.chunk - 1) / self.sfreq)
-            time.sleep(min(max(next_due - local_clock(), 0.0), period))
+            time.sleep(min(max(next_due - local_clock(), 0.0), period, STOP_POLL_S))
         return total
 
     def close(self) -> None:

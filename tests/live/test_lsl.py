@@ -781,6 +781,22 @@ def test_replay_loop_sends_frames_before_the_eeg_once(live_setup):
     np.testing.assert_array_equal(frames[per_pass[0]:], first + round(player.duration_s / 0.05))
 
 
+def test_a_slow_replay_sees_a_stop_within_a_fraction_of_a_second(live_setup):
+    """At speed 1e-6 one 10 ms chunk lasts almost three hours: the wait for it must not hide a stop."""
+    rec, _, _ = live_setup
+    player = Replayer(rec, name_prefix=_prefix("slow"), speed=1e-6)
+    stop = threading.Event()
+    thread = threading.Thread(target=player.run, kwargs={"stop": stop}, daemon=True)
+    try:
+        thread.start()
+        time.sleep(0.5)
+        stop.set()
+        thread.join(5.0)
+        assert not thread.is_alive()
+    finally:
+        player.close() if not thread.is_alive() else None
+
+
 def test_wrong_channel_set_is_one_clear_error(live_setup):
     rec, model, _ = live_setup
     prefix = _prefix("chan")
