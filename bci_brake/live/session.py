@@ -280,6 +280,10 @@ class LiveSession:
 
             check_calibration_seconds(self.calib_n / self.sfreq, sc.n_times, self.sfreq, cal.step_s, sc.key)
         cap = max(int(round(buffer_s * self.sfreq)), sc.n_times + 4 * self.step_n)
+        if cap > MAX_BUFFER_S * self.sfreq:  # the buffer holds four steps: a step of hours would not fit in memory
+            raise ValidationError(f"step_s: expected at most {(MAX_BUFFER_S - sc.n_times / self.sfreq) / 4:g} s (the "
+                                  f"ring buffer holds a window and four steps, at most {MAX_BUFFER_S:g} s), got "
+                                  f"{step_s:g}")  # fmt: skip
         if self.calibrating:
             cap = max(cap, self.calib_n + sc.n_times)
         self.cap = cap

@@ -285,6 +285,17 @@ def test_live_session_refuses_bad_settings_before_loading_the_model(case):
     assert fragment in str(err.value)
 
 
+def test_live_session_refuses_a_step_its_ring_buffer_cannot_hold(rel_bundle):
+    from bci_brake.live import LiveSession
+
+    # the buffer holds a window and four steps: --step-s 1e7 was a 7 TiB allocation (a MemoryError traceback)
+    # once the stream was found
+    with pytest.raises(ValidationError, match=r"step_s: expected at most 224\.75 s \(the ring buffer holds a "
+                                              r"window and four steps, at most 900 s\), got 1e\+07"):
+        LiveSession(rel_bundle, "x-eeg", step_s=1e7, calibration_s=0)
+    assert LiveSession(rel_bundle, "x-eeg", step_s=224.7, calibration_s=0).cap == 200 + 4 * 44940
+
+
 def test_windows_of_no_samples_and_a_zero_step_are_refused(synthetic_recordings):
     rec = synthetic_recordings[0]
     with pytest.raises(ValidationError, match=r"window_s \+ context_s: expected at least 2 samples at 200 Hz, got "
