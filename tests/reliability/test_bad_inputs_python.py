@@ -272,6 +272,11 @@ LIVE_CASES = {
     "calibration as text": ({"calibration_s": "120"}, "calibration_s: expected 0 to 600 s, got '120'"),
     "fractional lag": ({"max_lag_steps": 1.5}, "max_lag_steps: expected a positive integer, got 1.5"),
     "timeout as text": ({"resolve_timeout_s": "x"}, "resolve_timeout_s: expected a positive number, got 'x'"),
+    # liblsl's RuntimeError once the streams were open; the EEG stream's name was published a second time
+    "empty outlet name": ({"outlet_name": ""}, "outlet_name: expected a non-empty name other than the input "
+                          "streams' (x-eeg), got ''"),
+    "outlet named as the input": ({"outlet_name": "x-eeg"}, "outlet_name: expected a non-empty name other than "
+                                  "the input streams' (x-eeg), got 'x-eeg'"),
 }
 
 
