@@ -901,10 +901,25 @@ class LiveSession:
 
 
 def read_summary(path) -> dict:
-    """The session summary stored in a scores file written by :class:`LiveSession`."""
+    """The session summary stored in a scores file written by :class:`LiveSession`.
+
+    Raises
+    ------
+    DataFormatError
+        A file that is not Parquet, or a Parquet file without a session summary (e.g. a labels file).
+    """
     import pyarrow.parquet as pq
 
-    return json.loads(pq.read_schema(path).metadata[SUMMARY_KEY])
+    from ..validation import DataFormatError
+
+    try:  # pyarrow's errors for foreign files are ValueErrors
+        meta = pq.read_schema(path).metadata or {}
+    except ValueError as exc:
+        raise DataFormatError(f"{path}: cannot read a live session's scores file ({exc})") from None
+    if SUMMARY_KEY not in meta:
+        raise DataFormatError(f"{path}: expected a live session's scores file (a session summary in its Parquet "
+                              "metadata), got a Parquet file without one")
+    return json.loads(meta[SUMMARY_KEY])
 
 
 def _json_default(obj):

@@ -323,6 +323,20 @@ def test_truncated_parquet_frame_log(tmp_path):
     assert_clear(err.value, "frames.parquet: cannot read frame log")
 
 
+@pytest.mark.parametrize("make, fragment", [
+    (lambda p: pd.DataFrame({"frame": [0]}).to_parquet(p), "expected a live session's scores file (a session "
+     "summary in its Parquet metadata), got a Parquet file without one"),  # a labels file, say: was a KeyError
+    (lambda p: p.write_text("frame\tt_sim\n0\t0.0\n"), "cannot read a live session's scores file"),  # ArrowInvalid
+])
+def test_a_file_without_a_live_session_summary(tmp_path, make, fragment):
+    from bci_brake.live import read_summary
+
+    make(tmp_path / "scores.parquet")
+    with pytest.raises(DataFormatError) as err:
+        read_summary(tmp_path / "scores.parquet")
+    assert_clear(err.value, f"scores.parquet: {fragment}")
+
+
 # -- model bundles ----------------------------------------------------------------------------------------------
 def _card_edit(edit):
     def mutate(bundle: Path) -> None:
