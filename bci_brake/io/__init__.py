@@ -53,7 +53,8 @@ def read_recording(path) -> Recording:
         raise DataFormatError(f"{path}: recording not found")
     if path.is_dir():
         raise DataFormatError(
-            f"{path}: expected a recording file, got a directory (use read_dataset for BIDS roots and BNCI folders)"
+            f"{path}: expected a recording file, got a directory (name one recording file in it; read_dataset "
+            "reads BIDS roots and BNCI folders whole)"
         )
     ext = extension(path)
     if ext not in SUPPORTED_EXTENSIONS:

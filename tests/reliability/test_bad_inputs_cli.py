@@ -96,6 +96,8 @@ CASES = {
     "align: frames of another subject": (["align", "{sim}/sub-01/eeg/sub-01_task-drive_eeg.vhdr",
                                           "{sim}/sub-02/beh/sub-02_task-drive_frames.tsv"],
                                          "does the frame log belong to this recording?"),
+    "align: a dataset folder as recording": (["align", "{sim}", "{sim}/sub-01/beh/sub-01_task-drive_frames.tsv"],
+                                             "got a directory (name one recording file in it"),
     "align: frames not a frame log": (["align", "{sim}/sub-01/eeg/sub-01_task-drive_eeg.vhdr", "{file}"],
                                       "expected a frame log with extension .tsv, .csv, .parquet"),
     "align: negative tolerance": (["align", "{sim}/sub-01/eeg/sub-01_task-drive_eeg.vhdr",
