@@ -12,8 +12,9 @@ from . import app
 @app.command()
 def label(
     data: Path = typer.Argument(..., help="BIDS root, one recording file, or a folder of BNCI2016_002 .mat files."),
+    # help text is rich markup: an unescaped [@VERSION] is a tag and vanishes from --help
     model: str = typer.Option(..., "--model", help="Model bundle directory, or a server URL "
-                              "http://HOST:PORT/v1/models/NAME[@VERSION]."),  # fmt: skip
+                              "http://HOST:PORT/v1/models/NAME\\[@VERSION]."),  # fmt: skip
     out: Path = typer.Option(Path("labels.parquet"), help="Output file, .parquet or .csv."),
     subjects: str = typer.Option(None, help="Subjects to label, comma-separated (default: all)."),
     exclude_subjects: str = typer.Option(None, help="Subjects to leave out, comma-separated."),

@@ -11,8 +11,9 @@ from . import app
 
 @app.command()
 def live(
-    model: str = typer.Option(..., "--model", help="Registry name (NAME[@VERSION]), bundle directory, or server URL "
-                              "http://HOST:PORT/v1/models/NAME[@VERSION]."),  # fmt: skip
+    # help text is rich markup: an unescaped [@VERSION] is a tag and vanishes from --help
+    model: str = typer.Option(..., "--model", help="Registry name (NAME\\[@VERSION]), bundle directory, or server URL "
+                              "http://HOST:PORT/v1/models/NAME\\[@VERSION]."),  # fmt: skip
     eeg_stream: str = typer.Option(..., help="Name of the LSL EEG stream (e.g. bci-brake-eeg)."),
     marker_stream: str = typer.Option(None, help="Name of the LSL marker stream (lead_brake, …)."),
     frames_stream: str = typer.Option(None, help="Name of the LSL simulator frame stream (frame labels)."),

@@ -89,3 +89,12 @@ def test_replay_of_several_runs_of_one_subject_points_to_their_files(cli, tmp_pa
         assert "expected one recording to replay, got 2 (sub-01_run-1, sub-01_run-2)" in result.error_lines[0]
         assert "pass one recording's file as DATA (e.g. " in result.error_lines[0]
         assert "--subjects" not in result.error_lines[0]
+
+
+def test_model_help_shows_the_optional_version(cli, monkeypatch):
+    """``label --help`` and ``live --help`` show ``NAME[@VERSION]``: rich markup took ``[@VERSION]`` for a tag."""
+    monkeypatch.setenv("COLUMNS", "400")  # the help text on one line, not wrapped inside the box
+    for command in ("label", "live"):
+        result = cli(command, "--help")
+        assert result.code == 0
+        assert "NAME[@VERSION]" in " ".join(result.stdout.split()), command
