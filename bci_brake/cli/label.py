@@ -45,11 +45,17 @@ def label(
     from ..channels import pick_indices
     from ..io import read_dataset
     from ..labeling import check_uncalibrated, label_dataset, label_format
-    from ..validation import ValidationError, check_output_dir, check_positive
+    from ..parallel import parse_scheduler
+    from ..validation import ValidationError, check_output_file, check_positive
 
+    # option mistakes fail here, not after the whole dataset is read
     label_format(out)
     check_positive(tolerance_ms, "tolerance_ms")
-    check_output_dir(out.parent, "--out folder")
+    check_output_file(out, "--out", "labels file")
+    parse_scheduler(scheduler)
+    if no_calibration and calibration_s is not None:
+        raise ValidationError("--calibration-s: expected no value with --no-calibration, got "
+                              f"{calibration_s:g}")
     # a wrong model or an unreachable server fails before the data are read
     cards = {"--model": _card(model, api_key),
              "--fused-model": None if fused_model is None else _card(fused_model, api_key)}
@@ -79,9 +85,6 @@ def label(
     for card in filter(None, cards.values()):
         for rec in recs:  # an aux channel the model reads and a recording to label lacks: one line naming it
             pick_indices(rec.raw.ch_names, card.aux_ch_names, what=f"{rec.key} ({card.name})")
-    if no_calibration and calibration_s is not None:
-        raise ValidationError("--calibration-s: expected no value with --no-calibration, got "
-                              f"{calibration_s:g}")
     labels = label_dataset(recs, model, out, api_key=api_key, scheduler=scheduler, n_jobs=n_jobs,
                            batch_size=batch_size, tolerance_ms=tolerance_ms, progress=progress,
                            calibration_s=0.0 if no_calibration else calibration_s,

@@ -80,6 +80,18 @@ CASES = {
                                         "out: expected a .parquet or .csv file name, got 'labels.txt'"),
     "label: output is a directory": (["label", "{sim}", "--model", "{bundle}", "--out", "{dir}/made.parquet",
                                       "--subjects", "01"], "out: expected a labels file to write, got the directory"),
+    # option mistakes refused before the dataset is read ({dir}/nowhere would say "dataset not found")
+    "label: output is a directory, before reading": (["label", "{dir}/nowhere", "--model", "{bundle}", "--out",
+                                                      "{dir}/made.parquet"],
+                                                     "--out: expected a labels file to write, got the directory"),
+    "label: bad scheduler address, before reading": (["label", "{dir}/nowhere", "--model", "{bundle}", "--out",
+                                                      "{dir}/l.parquet", "--scheduler", "10.0.0.1:8786"],
+                                                     "scheduler: expected tcp://HOST:PORT or local:N"),
+    "label: calibration seconds and none, before reading": (["label", "{dir}/nowhere", "--model", "{bundle}",
+                                                             "--out", "{dir}/l.parquet", "--no-calibration",
+                                                             "--calibration-s", "60"],
+                                                            "--calibration-s: expected no value with "
+                                                            "--no-calibration, got 60"),
     "label: missing model": (["label", "{sim}", "--model", "{dir}/nomodel", "--out", "{dir}/l.parquet"],
                              "nomodel: expected a model bundle directory, got nothing"),
     "label: model dir without a card": (["label", "{sim}", "--model", "{dir}", "--out", "{dir}/l.parquet"],
