@@ -622,9 +622,11 @@ def label_dataset(
     in_process = parse_scheduler(scheduler)[0] == "joblib" and (
         n_jobs == 1 or (n_jobs is None and min(usable_cores(), len(recordings)) == 1)
     )
-    if any(isinstance(m, ModelBundle) for m in (model, fused_model)) and not in_process:
-        raise ValidationError("model: expected a bundle directory or URL for parallel labeling, got a ModelBundle "
-                              "object (save it, or use n_jobs=1)")  # fmt: skip
+    # workers load the models by path or URL: an object (a bundle, or a scorer as_scorer passes through) has none
+    objects = [m for m in (model, fused_model) if isinstance(m, ModelBundle | LocalScorer | RemoteScorer)]
+    if objects and not in_process:
+        raise ValidationError("model: expected a bundle directory or URL for parallel labeling, got a "
+                              f"{type(objects[0]).__name__} object (save it, or use n_jobs=1)")  # fmt: skip
     scorer = as_scorer(model, api_key=api_key, n_threads=usable_cores() if in_process else 1)
     fused = None if fused_model is None else as_scorer(fused_model, api_key=api_key,
                                                        n_threads=usable_cores() if in_process else 1)

@@ -528,6 +528,16 @@ LABEL_CASES = {
 }
 
 
+def test_parallel_labeling_refuses_a_model_object(rel_bundle, labeled_recording, tmp_path):
+    """Workers load the model by path or URL: a scorer object was taken for a path (a raw TypeError)."""
+    from bci_brake.labeling import LocalScorer, label_dataset
+
+    for model in (rel_bundle, LocalScorer(rel_bundle)):
+        with pytest.raises(ValidationError, match=f"got a {type(model).__name__} object .save it, or use n_jobs=1"):
+            label_dataset([labeled_recording], model, tmp_path / "l.parquet", n_jobs=2, progress=False)
+    assert not list(tmp_path.iterdir())
+
+
 @pytest.mark.parametrize("case", list(LABEL_CASES))
 def test_label_frames_refuses_bad_input(rel_bundle, labeled_recording, case):
     make, kwargs, error, fragment = LABEL_CASES[case]
