@@ -368,6 +368,32 @@ def extract_windows(
     ValidationError
         Recordings at different rates or too short, no target window, or a window holding NaN/Inf samples.
     """
+    ws = WindowSet.concatenate(window_parts(recordings, spec, ch_names, aux_ch_names))
+    check_targets(ws)
+    return ws
+
+
+def window_parts(
+    recordings: Recording | Sequence[Recording],
+    spec: WindowSpec | None = None,
+    ch_names: Sequence[str] | None = None,
+    aux_ch_names: Sequence[str] = (),
+) -> list[WindowSet]:
+    """The windows of :func:`extract_windows`, one WindowSet per recording.
+
+    A part need not hold a target window: a recording whose emergencies all leave none (every leg moving within
+    the first offset, say) still gives its normal driving. :func:`check_targets` asks for one of the whole set.
+
+    Parameters
+    ----------
+    recordings, spec, ch_names, aux_ch_names
+        As :func:`extract_windows`.
+
+    Returns
+    -------
+    parts : list of WindowSet
+        One per recording, in order.
+    """
     spec = _checked_spec(spec)
     recs = recording_list(recordings)
     sfreq = recs[0].sfreq
@@ -397,10 +423,13 @@ def extract_windows(
                 spec=spec, simulated=rec.simulated, aux_ch_names=list(aux_ch_names),
             )
         )
-    ws = WindowSet.concatenate(parts)
-    if spec.anchor != "sliding" and not (ws.y == 1).any():
+    return parts
+
+
+def check_targets(ws: WindowSet) -> None:
+    """Refuse event-locked windows `ws` without a target window (a classifier needs both classes)."""
+    if ws.spec.anchor != "sliding" and not (ws.y == 1).any():
         raise ValidationError("recordings: expected at least one target window, got none")
-    return ws
 
 
 def _check_finite(X: np.ndarray, rec: Recording, names: Sequence[str], ends: np.ndarray, sfreq: float) -> None:

@@ -17,7 +17,7 @@ from ..driver_calibration import Drive, calibration_windows
 from ..pipelines.config import pipeline_signals
 from ..recording import Recording
 from ..validation import ConfigError, ValidationError, check_count, check_output_dir, check_seed, shown
-from ..windows import WindowSet, WindowSpec, extract_windows
+from ..windows import WindowSet, WindowSpec, check_targets, window_parts
 from .cache import FoldCache, config_digest, data_fingerprint, strict_json
 from .metrics import MIN_SHIFT_S, DetectionRule
 from .results import (
@@ -475,13 +475,15 @@ def _prepare(recs: list[Recording], spec: WindowSpec, progress: bool, ch_names, 
 
     parts, reference = [], {}
     for rec in tqdm(recs, desc="windows", unit="recording", disable=not progress, leave=False):
-        parts.append(extract_windows(rec, spec, ch_names, aux_ch_names=aux))
+        # a recording without target windows is kept (as train keeps it): the set needs some, not each
+        parts.extend(window_parts(rec, spec, ch_names, aux_ch_names=aux))
         if rec.subject not in reference:  # the windows ModelBundle.calibrate re-centres on: ending in the first
             # CALIBRATION_S of EEG (a window ending up to one window length later read EEG a driver had not given)
             data = rec.channel_data(list(ch_names), list(aux))
             X = calibration_windows(data, spec.n_times(rec.sfreq), rec.sfreq, CALIBRATION_S)
             reference[rec.subject] = np.ascontiguousarray(X, dtype=np.float32)
     ws = WindowSet.concatenate(parts)
+    check_targets(ws)
     segment = np.concatenate([np.full(len(p), i) for i, p in enumerate(parts)])
     return EvalData(ws=ws, segment=segment, drives=drives, rec_subject=[r.subject for r in recs],
                     reference=reference)

@@ -551,3 +551,31 @@ def test_summary_table_reads_a_summary_json_without_detections():
         assert summary_table(summary, "online")[column].tolist() == ["—"]
     detected = {**entry, "lead_ms_median": 120.0, "lead_ms_iqr_low": 80.0, "lead_ms_iqr_high": 150.0}
     assert summary_table({"pipelines": {"lda-haufe": detected}}, "online")[column].tolist() == ["120 [80, 150]"]
+
+
+def test_a_recording_without_target_windows_is_evaluated_as_train_takes_it(recordings, tmp_path, fake_train):
+    """Every leg of the last subject moves 0.31 s after its stimulus, before any window could end: its recording
+    gives normal driving only. train takes such a set (its windows need targets, not each recording's), so the
+    evaluation does too: that subject's test windows have one class and no AUC; the others are scored."""
+    import copy
+
+    changed = copy.deepcopy(recordings)
+    ev = changed[-1].events
+    for onset in ev.loc[ev["trial_type"] == "lead_brake", "onset"]:
+        emg = ev.index[(ev["trial_type"] == "emg_onset") & (ev["onset"] > onset)][0]
+        ev.loc[emg, "onset"] = onset + 0.31
+    ws = bb.extract_windows(changed, bb.WindowSpec())
+    last = changed[-1].subject
+    assert not ws.y[ws.subject == last].any() and ws.y.any()
+    res = run(changed, tmp_path, baseline=False, report=False)
+    row = res.results.set_index("subject").loc[last]
+    assert row["n_test_targets"] == 0 and np.isnan(row["auc"]) and np.isnan(row["chance_auc_95"])
+    assert res.results["auc"].notna().sum() == len(changed) - 1
+    assert res.summary["pipelines"]["riemann-mdm"]["n_subjects"] == len(changed) - 1
+    for rec in changed[:-1]:  # a set without any target window is refused still
+        ev = rec.events
+        for onset in ev.loc[ev["trial_type"] == "lead_brake", "onset"]:
+            ev.loc[ev.index[(ev["trial_type"] == "emg_onset") & (ev["onset"] > onset)][0], "onset"] = onset + 0.31
+    with pytest.raises(ValidationError, match="expected at least one target window"):
+        run(changed, tmp_path, baseline=False, report=False)
+
