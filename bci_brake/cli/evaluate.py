@@ -91,22 +91,26 @@ def evaluate(
     # the cached count is over every pipeline's folds, so it says of how many
     typer.echo(f"{scheme}: {s['data']['n_subjects']} subjects, {s['n_folds']} folds per pipeline "
                f"({s['n_folds_cached']} of {s['n_folds_cached'] + s['n_folds_computed']} from the cache)")
+    # a figure without data (no emergency after the calibration seconds, no subject with both classes) is NaN
     for name, e in s["pipelines"].items():
-        line = (f"  {name:<20} AUC {e['auc_mean']:.3f} ± {shown_number(e['auc_sd'])}  (chance of the mean "
-                f"{shown_number(e['chance_auc_95_of_mean'])}, of one subject {e['chance_auc_95_mean']:.3f})"
-                f"  bal. acc. {e['balanced_accuracy_mean']:.3f}")
+        line = (f"  {name:<20} AUC {shown_number(e['auc_mean'])} ± {shown_number(e['auc_sd'])}  (chance of the mean "
+                f"{shown_number(e['chance_auc_95_of_mean'])}, of one subject {shown_number(e['chance_auc_95_mean'])})"
+                f"  bal. acc. {shown_number(e['balanced_accuracy_mean'])}")
         if plan.scores_traces:
-            line += (f"  before the pedal {e['before_pedal_pct']:.0f}% (an alarm in the detection window "
-                     f"{e['detected_pct']:.0f}%, median lead {shown_number(e['lead_ms_median'], '{:.0f}')} ms)"
-                     f"  FA {e['false_alarms_per_min']:.2f}/min")
+            line += (f"  before the pedal {shown_number(e['before_pedal_pct'], '{:.0f}%')} (an alarm in the detection "
+                     f"window {shown_number(e['detected_pct'], '{:.0f}%')}, median lead "
+                     f"{shown_number(e['lead_ms_median'], '{:.0f}')} ms)"
+                     f"  FA {shown_number(e['false_alarms_per_min'], '{:.2f}')}/min")
         typer.echo(line)
         for op in (e.get("event_level") or {}).get("pooled", []):
             if op["budget_per_min"] == 1.0:
-                typer.echo(f"  {'':<20} at ≤ 1 FA/min over thresholds: {op['before_pedal_pct']:.1f}% before the "
-                           f"pedal (chance {op['chance_before_pedal_pct']:.1f}%), median lead "
+                typer.echo(f"  {'':<20} at ≤ 1 FA/min over thresholds: "
+                           f"{shown_number(op['before_pedal_pct'], '{:.1f}%')} before the pedal (chance "
+                           f"{shown_number(op['chance_before_pedal_pct'], '{:.1f}%')}), median lead "
                            f"{shown_number(op['lead_ms_median'], '{:.0f}')} ms")
     for st in s["stats"]:
-        typer.echo(f"  {st['a']} vs {st['b']}: ΔAUC {st['mean_diff']:+.3f}, p = {st['p']:.3g} ({st['test']})")
+        typer.echo(f"  {st['a']} vs {st['b']}: ΔAUC {shown_number(st['mean_diff'], '{:+.3f}')}, p = "
+                   f"{shown_number(st['p'], '{:.3g}')} ({st['test']})")
     typer.echo(f"report: {res.paths['report']}")
 
 

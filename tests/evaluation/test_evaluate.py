@@ -579,3 +579,27 @@ def test_a_recording_without_target_windows_is_evaluated_as_train_takes_it(recor
     with pytest.raises(ValidationError, match="expected at least one target window"):
         run(changed, tmp_path, baseline=False, report=False)
 
+
+def test_cli_shows_a_dash_for_figures_without_data(sim_dataset, tmp_path, fake_train, capsys):
+    """No emergency after the calibration seconds: no detection rate, before the pedal or at 1 FA/min; the
+    command prints — there, as the report does, not ``nan%``."""
+    import shutil
+
+    from bci_brake.cli import main
+
+    data = tmp_path / "bids"
+    shutil.copytree(sim_dataset, data)
+    for f in data.glob("sub-*/eeg/*_events.tsv"):
+        ev = pd.read_csv(f, sep="\t")
+        ev[~((ev["trial_type"] == "lead_brake") & (ev["onset"] > CALIBRATION_S - 10))].to_csv(f, sep="\t",
+                                                                                             index=False)
+    try:
+        main(["evaluate", str(data), "--pipelines", "lda-haufe", "--scheme", "online", "--out", str(tmp_path / "ev"),
+              "--n-jobs", "1", "--permutations", "20"])
+    except SystemExit as exc:
+        assert exc.code in (0, None)
+    printed = capsys.readouterr().out
+    assert json.loads((tmp_path / "ev" / "summary.json").read_text())["pipelines"]["lda-haufe"]["n_emergencies"] == 0
+    assert "nan" not in printed
+    assert "before the pedal — (an alarm in the detection window —" in printed
+    assert "at ≤ 1 FA/min over thresholds: — before the pedal (chance —)" in printed
