@@ -16,6 +16,7 @@ import numpy as np
 from ..detection import step_samples
 from ..driver_calibration import CALIBRATION_S, CALIBRATION_STEP_S
 from ..threads import fixed_blas
+from ..validation import ConfigError, ValidationError
 from ..windows import WindowSet
 from .schemes import EvaluationScheme, Fold
 
@@ -108,8 +109,11 @@ def run_fold(task: FoldTask, data: EvalData | dict) -> dict:
     online = task.scheme.scores_traces
     trained_on = set(np.asarray(train_ws.subject).astype(str))
     t0 = time.perf_counter()
-    bundle = train(train_ws, pipeline=task.config, random_state=task.random_state, progress=False,
-                   drives=[d for d in data.drives if d.subject in trained_on] if online else None)
+    try:
+        bundle = train(train_ws, pipeline=task.config, random_state=task.random_state, progress=False,
+                       drives=[d for d in data.drives if d.subject in trained_on] if online else None)
+    except (ConfigError, ValidationError) as exc:  # training's message names no fold: say which failed
+        raise type(exc)(f"{task.pipeline}, fold {fold.name}: {exc}") from exc
     fit_s = time.perf_counter() - t0
     test_ws = data.ws.subset(fold.test).select(bundle.ch_names, bundle.aux_ch_names)
     rows = _rows(data.ws.input_ch_names, bundle.input_ch_names)

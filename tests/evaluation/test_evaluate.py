@@ -603,3 +603,21 @@ def test_cli_shows_a_dash_for_figures_without_data(sim_dataset, tmp_path, fake_t
     assert "nan" not in printed
     assert "before the pedal — (an alarm in the detection window —" in printed
     assert "at ≤ 1 FA/min over thresholds: — before the pedal (chance —)" in printed
+
+
+def test_a_fold_that_cannot_be_trained_is_named_in_the_error(recordings, tmp_path, monkeypatch):
+    """Training says what is wrong with the windows it got, not which fold gave them: the evaluation adds the
+    pipeline and the fold, so the user knows which subject to leave out."""
+    import bci_brake.training
+
+    second = sorted({r.subject for r in recordings})[1]
+
+    def train(ws, pipeline="riemann-xdawn-ts", random_state=0, progress=True, **kw):
+        if set(ws.subject.tolist()) == {second}:
+            raise ValidationError("windows: expected inner folds holding both classes, got none")
+        return FakeBundle(ws)
+
+    monkeypatch.setattr(bci_brake.training, "train", train)
+    with pytest.raises(ValidationError, match=rf"^riemann-mdm, fold sub-{second}_block-0: windows: expected inner "
+                                              "folds holding both classes, got none$"):
+        run(recordings, tmp_path, scheme="within", n_blocks=3, baseline=False, report=False)
