@@ -375,6 +375,15 @@ def _recordings(data, subjects) -> tuple[list[Recording], str]:
 
             keep = set(_select(list(dict.fromkeys(r.subject for r in recs)), subjects, None, Path("recordings")))
             recs = [r for r in recs if r.subject in keep]
+        # a recording given twice sits on both sides of a fold: within-subject blocks keep a gap only inside one
+        # recording, so its copy trains on the very windows tested (AUC 1.0)
+        seen = set()
+        for rec in recs:  # the same object, or one file read twice (a source may label several made in memory)
+            same = {id(rec), *([(str(Path(rec.source).resolve()), rec.key)] if rec.source else [])}
+            if same & seen:
+                raise ValidationError(f"recordings: expected each recording once, got {rec.key} twice"
+                                      + (f" (both {rec.source})" if rec.source else ""))
+            seen |= same
     for rec in recs[1:]:  # checked before any window is cut (recordings are cut one at a time), read or given
         if abs(rec.sfreq - recs[0].sfreq) > 1e-6:
             raise ValidationError(f"{rec.key}: expected sfreq {recs[0].sfreq:g} Hz like the first recording "

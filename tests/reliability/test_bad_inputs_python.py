@@ -472,6 +472,17 @@ def test_evaluate_picks_in_memory_subjects_as_a_path_does(synthetic_recordings, 
     assert [r.subject for r in _recordings(synthetic_recordings, "01")[0]] == ["01"]
 
 
+def test_evaluate_refuses_a_recording_given_twice(synthetic_recordings):
+    """Within-subject blocks keep their gap inside one recording: a second copy of it trained on the very windows
+    tested (AUC 1.0). The same object twice, or two read from one file, are refused before any window is cut."""
+    first = synthetic_recordings[0]
+    read_twice = [dataclasses.replace(first, source="/data/sub-01_eeg.vhdr") for _ in range(2)]
+    for recs, fragment in [([first, *synthetic_recordings], "got sub-01 twice"),
+                           ([*read_twice, synthetic_recordings[1]], "got sub-01 twice (both /data/sub-01_eeg.vhdr)")]:
+        with pytest.raises(ValidationError) as err:
+            bb.evaluate(recs, pipelines=["lda-haufe"], scheme="within", progress=False)
+        assert str(err.value).startswith("recordings: expected each recording once, ") and fragment in str(err.value)
+
 def test_paths_flags_and_driver_states_of_the_python_api_are_checked(synthetic_recordings, rel_bundle, raw_windows):
     """Each was a raw TypeError/AttributeError, or ("no") taken as true."""
     cases = [
