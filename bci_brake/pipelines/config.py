@@ -171,7 +171,8 @@ def _pipeline_path(name: str) -> Path:
     as_path = Path(name)
     if as_path.suffix in (".yaml", ".yml") or os.sep in name or "/" in name:
         if not as_path.is_file():
-            raise ConfigError(f"pipeline: expected an existing YAML file, got {name!r} (not found)")
+            why = "a folder" if as_path.is_dir() else "not found"
+            raise ConfigError(f"pipeline: expected an existing YAML file, got {name!r} ({why})")
         return as_path
     path = pipeline_dir() / f"{name}.yaml"
     if not path.is_file():

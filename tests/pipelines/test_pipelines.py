@@ -68,8 +68,10 @@ def test_pipeline_env_override_and_yaml_path(tmp_path, monkeypatch):
     monkeypatch.delenv(PIPELINES_ENV)
     by_path = load_pipeline_config(str(tmp_path / "tiny.yaml"))
     assert by_path["steps"][0]["parameters"] == {"n_intervals": 6}
-    with pytest.raises(ConfigError, match="expected an existing YAML file"):
+    with pytest.raises(ConfigError, match=r"expected an existing YAML file, .* \(not found\)"):
         load_pipeline_config(str(tmp_path / "missing.yaml"))
+    with pytest.raises(ConfigError, match=r"expected an existing YAML file, .* \(a folder\)"):
+        load_pipeline_config(str(tmp_path) + "/")
 
 
 def _base() -> dict:
