@@ -205,7 +205,8 @@ class _Cut:
     datas : dict
         ``{spec key: EvalData}``, the evaluation's own windows under :attr:`key`.
     folds : dict
-        ``{spec key: list of Fold}``: the same held-out data in every group.
+        ``{spec key: list of Fold}``: the same held-out subjects (and recordings) in every group, under the same
+        fold names; within-subject blocks follow each group's own emergencies (:meth:`EvaluationScheme.folds_like`).
     key : str
         The group of the evaluation's own windows.
     key_of : dict

@@ -117,7 +117,8 @@ class EvaluationScheme(ABC):
     @abstractmethod
     def folds_like(self, folds: list[Fold], ws: WindowSet, segment: np.ndarray) -> list[Fold]:
         """The folds of another window set of the same recordings that match `folds` (cut on the evaluation's
-        windows): a pipeline with its own training windows is tested on the same held-out data.
+        windows): a pipeline with its own training windows is tested on the same held-out subjects (cross,
+        online); within-subject blocks are cut again on its own windows' emergencies.
 
         Parameters
         ----------
