@@ -462,7 +462,9 @@ def within_subject_folds(
                 t_tr = ws.t[train]
                 near = (segment[train] == seg) & (t_tr > lo - gap) & (t_tr - length < hi + gap)
                 train = train[~near]
-            _require_classes(ws.y[train], f"sub-{subject} block {k} training windows")
+            # a gap as long as the drive leaves no training window: name it, it is the likely cause
+            _require_classes(ws.y[train], f"sub-{subject} block {k} training windows (those more than {gap:g} s "
+                             "from the test block)")
             folds.append(Fold("within", f"sub-{subject}_block-{k}", np.sort(train), np.sort(test), (subject,)))
     return folds
 

@@ -121,6 +121,13 @@ def test_gap_removes_training_windows_next_to_the_test_block():
         assert set(b.train) < set(a.train)
 
 
+def test_a_gap_that_leaves_no_training_window_is_named():
+    ws, seg = synthetic_windows(n_subjects=1, n_recordings=1)
+    with pytest.raises(ValidationError, match=r"block 0 training windows \(those more than 1000 s from the test "
+                                              r"block\): expected targets and non-targets, got classes \[\]"):
+        within_subject_folds(ws, seg, n_blocks=3, gap_s=1000.0)
+
+
 def test_within_needs_enough_emergencies():
     ws, seg = synthetic_windows(n_subjects=1, n_recordings=1, n_emergencies=3)
     with pytest.raises(ValidationError, match="expected at least 4 emergencies for 4 within-subject blocks, got 3"):
