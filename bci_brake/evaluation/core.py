@@ -236,11 +236,12 @@ class _Cut:
 def _cut(recs: list[Recording], configs: dict, spec: WindowSpec, scheme: EvaluationScheme, progress: bool) -> _Cut:
     """Windows of every training window group; the scheme's folds on `spec`'s windows, matching ones on the rest."""
     aux = list(dict.fromkeys(a for c in configs.values() for a in c.get("aux_ch_names", [])))
-    datas = _prepare_groups(recs, _window_groups(configs, spec), scheme.scores_traces, progress, aux)
+    key_of = {n: _spec_key(_pipeline_spec(c, spec)) for n, c in configs.items()}
+    datas = _prepare_groups(recs, _window_groups(configs, spec), scheme.scores_traces, progress, aux, key_of)
     key = _spec_key(spec)
     folds = scheme.folds(datas[key].ws, datas[key].segment)
     group_folds = {k: folds if k == key else scheme.folds_like(folds, d.ws, d.segment) for k, d in datas.items()}
-    return _Cut(datas, group_folds, key, {n: _spec_key(_pipeline_spec(c, spec)) for n, c in configs.items()})
+    return _Cut(datas, group_folds, key, key_of)
 
 
 def _run_folds(cut: _Cut, configs: dict, settings: dict, scheme: EvaluationScheme,
@@ -472,12 +473,23 @@ def _window_groups(configs: dict, spec: WindowSpec) -> dict[str, WindowSpec]:
     return groups
 
 
-def _prepare_groups(recs: list[Recording], specs: dict, drives: bool, progress: bool, aux: list[str]) -> dict:
+def _prepare_groups(recs: list[Recording], specs: dict, drives: bool, progress: bool, aux: list[str],
+                    key_of: dict) -> dict:
     """One :class:`EvalData` per distinct training window spec; all carry the EEG and the `aux` channels any
-    pipeline reads (each bundle takes its own rows), and share one list of drives (when `drives`)."""
+    pipeline reads (each bundle takes its own rows), and share one list of drives (when `drives`). A refusal of
+    a pipeline's own windows (`key_of`: ``{pipeline: spec key}``) names the pipelines that asked for them."""
     ch_names = recs[0].eeg_names
     drives = [Drive.from_recording(r, ch_names, aux) for r in recs] if drives else None
-    return {key: _prepare(recs, s, progress, ch_names, aux, drives) for key, s in specs.items()}
+    datas = {}
+    for i, (key, s) in enumerate(specs.items()):
+        try:
+            datas[key] = _prepare(recs, s, progress, ch_names, aux, drives)
+        except ValidationError as exc:
+            if i == 0:  # the evaluation's own windows: the message stands alone
+                raise
+            owners = ", ".join(n for n, k in key_of.items() if k == key)
+            raise type(exc)(f"{owners} (the pipeline's own windows): {exc}") from exc
+    return datas
 
 
 def _prepare(recs: list[Recording], spec: WindowSpec, progress: bool, ch_names, aux, drives) -> EvalData:

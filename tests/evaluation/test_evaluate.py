@@ -580,6 +580,21 @@ def test_a_recording_without_target_windows_is_evaluated_as_train_takes_it(recor
         run(changed, tmp_path, baseline=False, report=False)
 
 
+def test_a_pipeline_whose_own_windows_hold_no_target_is_named(recordings, tmp_path, fake_train):
+    """Offsets ending every target window after the leg moved leave that pipeline's own windows without a target:
+    the refusal names the pipeline, not only the recordings."""
+    import yaml
+
+    from bci_brake.pipelines.config import load_pipeline_config
+
+    late = tmp_path / "late-mdm.yaml"
+    late.write_text(yaml.safe_dump({**load_pipeline_config("riemann-mdm"), "name": "late-mdm",
+                                    "windows": {"offsets_s": [1.1, 1.15]}}))
+    with pytest.raises(ValidationError, match=r"^late-mdm \(the pipeline's own windows\): recordings: expected at "
+                                              "least one target window, got none"):
+        run(recordings, tmp_path / "out", pipelines=["riemann-mdm", str(late)], baseline=False, report=False)
+
+
 def test_cli_shows_a_dash_for_figures_without_data(sim_dataset, tmp_path, fake_train, capsys):
     """No emergency after the calibration seconds: no detection rate, before the pedal or at 1 FA/min; the
     command prints — there, as the report does, not ``nan%``."""
