@@ -277,7 +277,10 @@ def _load_skops(data: bytes):
     refused = sorted(set(untrusted) - set(TRUSTED_TYPES))
     if refused:
         raise ModelError(f"{SKOPS_FILE}: expected only trusted types, got {', '.join(refused)}; refusing to load")
-    return sio.loads(data, trusted=untrusted)
+    try:
+        return sio.loads(data, trusted=untrusted)
+    except Exception as exc:  # a readable schema over damaged members: numpy's ValueError, zipfile's KeyError, ...
+        raise ModelError(f"{SKOPS_FILE}: expected a skops archive, got an unreadable file ({exc})") from None
 
 
 def _load_cnn(data: bytes, card: ModelCard):

@@ -366,6 +366,21 @@ def _random_weights_rehashed(bundle: Path) -> None:
     _rehash(bundle)
 
 
+def _weight_members_truncated_rehashed(bundle: Path) -> None:
+    """A zip whose schema reads but whose arrays are cut short (a repacked archive)."""
+    import zipfile
+
+    w = bundle / "model.skops"
+    with zipfile.ZipFile(io.BytesIO(w.read_bytes())) as old:
+        members = {n: old.read(n) for n in old.namelist()}
+    buf = io.BytesIO()
+    with zipfile.ZipFile(buf, "w") as new:
+        for n, data in members.items():
+            new.writestr(n, data[: len(data) // 2] if n.endswith(".npy") else data)
+    w.write_bytes(buf.getvalue())
+    _rehash(bundle)
+
+
 #: id → (mutation of a copy of a good bundle directory, error class, message fragment).
 BUNDLE_CASES = {
     "card.json missing": (_remove("card.json"), ModelError, "expected a model card, got none"),
@@ -387,6 +402,8 @@ BUNDLE_CASES = {
     "weights truncated, hash forged": (_truncated_weights_rehashed, ModelError,
                                        "model.skops: expected a skops archive"),
     "weights random, hash forged": (_random_weights_rehashed, ModelError, "model.skops: expected a skops archive"),
+    "weights' arrays truncated, hash forged": (_weight_members_truncated_rehashed, ModelError,
+                                               "model.skops: expected a skops archive, got an unreadable file"),
     "unknown window-spec key": (_card_edit(lambda c: c["window_spec"].update(window_ms=600)), ModelError,
                                 "expected a complete, valid card"),
     "preprocessing parameters broken": (_card_edit(lambda c: c["preprocessing"]["params"].update(l_freq=-1)),
