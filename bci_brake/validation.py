@@ -141,7 +141,7 @@ def check_positive(value: float, name: str) -> float:
         raise ValidationError(f"{name}: expected a positive number, got {shown(value)}")
     try:
         v = float(value)
-    except (TypeError, ValueError):
+    except (TypeError, ValueError, OverflowError):  # OverflowError: a JSON or YAML integer past float range
         raise ValidationError(f"{name}: expected a positive number, got {shown(value)}") from None
     if not np.isfinite(v) or v <= 0:
         raise ValidationError(f"{name}: expected a positive number, got {shown(value)}")

@@ -404,6 +404,9 @@ BUNDLE_CASES = {
     "weights random, hash forged": (_random_weights_rehashed, ModelError, "model.skops: expected a skops archive"),
     "weights' arrays truncated, hash forged": (_weight_members_truncated_rehashed, ModelError,
                                                "model.skops: expected a skops archive, got an unreadable file"),
+    "window step past float range": (_card_edit(lambda c: c["window_spec"].update(step_s=10**400)), ModelError,
+                                     "expected a complete, valid card, got ValidationError: step_s: expected a "
+                                     "positive number"),
     "unknown window-spec key": (_card_edit(lambda c: c["window_spec"].update(window_ms=600)), ModelError,
                                 "expected a complete, valid card"),
     "preprocessing parameters broken": (_card_edit(lambda c: c["preprocessing"]["params"].update(l_freq=-1)),
