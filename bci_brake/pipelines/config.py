@@ -32,7 +32,6 @@ from __future__ import annotations
 
 import copy
 import inspect
-import math
 import os
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
@@ -416,7 +415,7 @@ def validate_threshold(value, what: str = "threshold") -> dict:
         raise ConfigError(f"{what}: unknown keys {unknown} for method {method!r}; expected {sorted(allowed)}")
     if method == "far":
         far = value.get("far_per_min", DEFAULT_FAR_PER_MIN)
-        if not is_real_number(far) or not 0 < far < math.inf:
+        if not is_finite_number(far) or not far > 0:  # finite: an integer past float range fails float()
             raise ConfigError(f"{what}: far_per_min: expected a positive number, got {far!r}")
         rule = {"method": "far", "far_per_min": float(far)}
         for key, default in FAR_DETECTOR.items():
@@ -543,8 +542,9 @@ def _cnn_training_defaults() -> dict:
 #: the steps took it silently (Xdawn's nfilter: null kept every filter, a CNN's patience: null never stopped) or
 #: failed with a raw TypeError (a filter order of null).
 _AT_LEAST_1 = (lambda v: v >= 1, "at least 1")
-_POSITIVE = (lambda v: math.isfinite(v) and v > 0, "a positive number")
-_NON_NEGATIVE = (lambda v: math.isfinite(v) and v >= 0, "a number >= 0")
+#: (is_finite_number: math.isfinite raises OverflowError on an integer past float range, a YAML 1e400 written out)
+_POSITIVE = (lambda v: is_finite_number(v) and v > 0, "a positive number")
+_NON_NEGATIVE = (lambda v: is_finite_number(v) and v >= 0, "a number >= 0")
 TRAINING_RANGES = {"max_epochs": _AT_LEAST_1, "patience": _AT_LEAST_1, "batch_size": _AT_LEAST_1, "lr": _POSITIVE,
                    "weight_decay": _NON_NEGATIVE, "valid_fraction": (lambda v: 0 < v < 1, "a fraction in (0, 1)"),
                    "valid_gap_s": _NON_NEGATIVE}
