@@ -28,7 +28,7 @@ from pathlib import Path
 import numpy as np
 
 from ..atomic import OutputError, atomic_dir
-from ..validation import ModelError, ValidationError, check_path, check_seed, shown
+from ..validation import ModelError, ValidationError, check_count, check_path, check_positive, check_seed, shown
 from .card import CARD_FORMAT, NAME_PATTERN, ModelCard, check_model_name, scoring_needs
 from .model import ModelBundle
 
@@ -296,7 +296,14 @@ def _load_cnn(data: bytes, card: ModelCard):
                              gap_s=card.context_s + card.window_s).get_params()
     try:
         state = torch.load(io.BytesIO(data), weights_only=True, map_location="cpu")
-        return CNNClassifier.from_fitted(params, card.cnn or {}, state)  # no cnn: weights that do not fit
+        meta = card.cnn or {}
+        # the input scale multiplies every window (NaN or inf gave NaN p, 0 one p for all); 0 channels raised
+        # ZeroDivisionError in the network's build
+        check_positive(meta.get("scale"), "cnn.scale")
+        check_count(meta.get("n_chans"), "cnn.n_chans")
+        return CNNClassifier.from_fitted(params, meta, state)
+    except ValidationError:
+        raise
     except (pickle.UnpicklingError, RuntimeError, KeyError, ValueError, EOFError) as exc:
         raise ModelError(f"{TORCH_FILE}: expected weights of the card's network, got {exc}") from None
 

@@ -464,6 +464,16 @@ def test_cnn_bundle_round_trip_and_tampering(windows, tmp_path):
     with pytest.raises(ModelError, match=r"card.json: expected a complete, valid card, got ValidationError: "
                                          r"training.random_state: expected an integer from 0 to \d+, got 'x'"):
         bb.load_model(tmp_path / "seed")
+    # the card's input scale and channel count, edited by hand: NaN p for every window, a raw ZeroDivisionError
+    for key, value, message in [("scale", float("nan"), "cnn.scale: expected a positive number, got nan"),
+                                ("scale", 0, "cnn.scale: expected a positive number, got 0"),
+                                ("n_chans", 0, "cnn.n_chans: expected a positive integer, got 0")]:
+        edited = tmp_path / f"{key}-{value}"
+        shutil.copytree(path, edited)
+        _edit_card(edited, lambda c, key=key, value=value: c["cnn"].update({key: value}))
+        with pytest.raises(ModelError, match=f"card.json: expected a complete, valid card, got ValidationError: "
+                                             f"{message}"):
+            bb.load_model(edited)
     blob = bytearray((path / TORCH_FILE).read_bytes())
     blob[-20] ^= 0x01
     (path / TORCH_FILE).write_bytes(bytes(blob))
