@@ -28,7 +28,16 @@ from pathlib import Path
 import numpy as np
 
 from ..atomic import OutputError, atomic_dir
-from ..validation import ModelError, ValidationError, check_count, check_path, check_positive, check_seed, shown
+from ..validation import (
+    ModelError,
+    ValidationError,
+    check_count,
+    check_path,
+    check_positive,
+    check_seed,
+    describe_exception,
+    shown,
+)
 from .card import CARD_FORMAT, NAME_PATTERN, ModelCard, check_model_name, scoring_needs
 from .model import ModelBundle
 
@@ -305,7 +314,9 @@ def _load_cnn(data: bytes, card: ModelCard):
     except ValidationError:
         raise
     except (pickle.UnpicklingError, RuntimeError, KeyError, ValueError, EOFError) as exc:
-        raise ModelError(f"{TORCH_FILE}: expected weights of the card's network, got {exc}") from None
+        # one line: torch lists every mismatched tensor on a line of its own
+        raise ModelError(f"{TORCH_FILE}: expected weights of the card's network, got "
+                         f"{describe_exception(exc)}") from None
 
 
 def load_model(path, identity: tuple[str, int] | None = None) -> ModelBundle:

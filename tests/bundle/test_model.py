@@ -485,8 +485,9 @@ def test_cnn_bundle_round_trip_and_tampering(windows, tmp_path):
     card = json.loads((other / CARD).read_text())
     card["pipeline"]["steps"][0]["parameters"]["F1"] = 4
     (other / CARD).write_text(json.dumps(card))
-    with pytest.raises(ModelError, match="model.pt: expected weights of the card's network"):
+    with pytest.raises(ModelError, match="model.pt: expected weights of the card's network") as err:
         bb.load_model(other)
+    assert "\n" not in str(err.value)  # torch's message lists each mismatched tensor on a line of its own
     _edit_card(tmp_path / "fewer", lambda c: c.update(ch_names=c["ch_names"][1:]))  # the network's n_chans stays
     with pytest.raises(ModelError, match=r"model.pt: expected an estimator fitted on 19 channels \(the card's "
                                          r"input_ch_names\), got one fitted on 20"):
