@@ -194,7 +194,7 @@ class RemoteScorer:
         of the first `seconds` are mapped back to raw scores with the card's calibration, whose statistics then
         re-map every later score — the same numbers as :meth:`ModelBundle.calibrate` in process. A re-centred
         model is refused unless ``seconds=0``: the server cannot re-centre it to this driver."""
-        from .driver_calibration import DriverState
+        from .driver_calibration import DriverState, check_calibration_seconds
 
         self.driver = None
         if seconds == 0:
@@ -207,7 +207,10 @@ class RemoteScorer:
         cal = self._calibration
         if cal is None:
             return None
-        seconds = cal.calibration_s if seconds is None else float(seconds)
+        # refused as ModelBundle.calibrate refuses them (an inf or NaN would fail in int() below)
+        seconds = check_calibration_seconds(check_positive(cal.calibration_s if seconds is None else seconds,
+                                                           "calibration_s"), self.n_times, self.sfreq, cal.step_s,
+                                            self.model)
         n = min(data.shape[1], int(round(seconds * self.sfreq)))
         ends = np.arange(self.n_times - 1, n, step_samples(cal.step_s, self.sfreq))
         p = np.concatenate([b[1] for b in self.score(data, ends, 4096, name=name)] or [np.empty(0)])

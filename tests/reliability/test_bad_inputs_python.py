@@ -572,3 +572,24 @@ def test_label_frames_flags_a_flat_channel_as_artifact(rel_bundle, labeled_recor
     far = t_eeg > 12.0
     assert (labels["quality"][far] == good["quality"][far]).all()
 
+
+
+def test_a_remote_scorer_refuses_calibration_seconds_as_a_bundle_does(synthetic_calibrated, synthetic_recordings):
+    """An inf or NaN was a raw OverflowError/ValueError (a traceback from ``label --model URL --calibration-s
+    inf``), a string was taken as a number, and too few seconds were refused with another message."""
+    import copy
+
+    from bci_brake.labeling import RemoteScorer
+
+    card = synthetic_calibrated.card
+    remote = RemoteScorer.__new__(RemoteScorer)  # the card a server would hand out, without the server
+    remote.url, remote.card, remote.model = "http://127.0.0.1:9/v1/models/cal", card, card.key
+    remote.sfreq, remote.n_times, remote._calibration = card.sfreq, card.n_times, synthetic_calibrated.score_calibration
+    data = synthetic_recordings[0].eeg_data(synthetic_calibrated.input_ch_names)
+    for seconds in (float("inf"), float("nan"), -5.0, "60", 5.5):
+        with pytest.raises(ValidationError) as remote_err:
+            remote.calibrate(data, seconds)
+        with pytest.raises(ValidationError) as local_err:
+            copy.deepcopy(synthetic_calibrated).calibrate(data, seconds)
+        assert str(remote_err.value) == str(local_err.value)
+        assert str(remote_err.value).startswith("calibration_s: expected ")
