@@ -238,6 +238,24 @@ def test_bundle_calibrates_to_a_driver_and_stays_one_door(synthetic_calibrated, 
     assert plain.card.driver_calibration_missing == "trained without continuous recordings"
 
 
+def test_calibration_reads_only_its_seconds_of_the_drive(synthetic_calibrated):
+    """A NaN stretch after the calibration seconds refused the calibration: the whole drive was checked."""
+    import copy
+
+    from bci_brake.driver_calibration import Drive
+    from tests.helpers import make_recording
+
+    model = copy.deepcopy(synthetic_calibrated)
+    new = Drive.from_recording(make_recording(duration_s=150, seed=11, subject="04", erp_uv=8.0), model.ch_names)
+    state = model.driver_state(new.eeg)
+    gappy = new.eeg.copy()
+    gappy[:, 90 * 200 : 95 * 200] = np.nan  # a dropout written as NaN, 30 s after the 60 s span
+    assert model.driver_state(gappy) == state and model.calibrate(gappy) == state
+    gappy[:, 30 * 200] = np.nan  # inside the span it is refused, naming its sample
+    with pytest.raises(ValidationError, match="expected finite values, got NaN/Inf .*sample 6000"):
+        model.calibrate(gappy)
+
+
 def test_without_a_calibration_the_threshold_is_measured_on_the_drives_normal_driving(synthetic_recordings):
     import bci_brake as bb
     from bci_brake.driver_calibration import Drive

@@ -414,14 +414,13 @@ class ModelBundle:
         seconds = check_positive(seconds, "calibration_s")
         if cal is not None:  # refused before the reference changes
             check_calibration_seconds(seconds, self.n_times, self.sfreq, cal.step_s, self.key)
-        data = check_recording(eeg, len(self.input_ch_names), self.n_times, name=name)
-        span = data[:, : min(data.shape[1], int(round(seconds * self.sfreq)))]
+        span = check_recording(self._first_seconds(eeg, seconds), len(self.input_ch_names), self.n_times, name=name)
         before = self.estimator
         if self.recentres:
             import copy
 
             before = copy.deepcopy(self.estimator)  # the driver's statistics read the new reference's scores
-            self.set_reference(calibration_windows(data, self.n_times, self.sfreq, seconds))
+            self.set_reference(calibration_windows(span, self.n_times, self.sfreq, seconds))
         try:
             self.driver = self.driver_state(span, seconds=seconds, name=name)
         except BaseException:
@@ -455,10 +454,16 @@ class ModelBundle:
             return None
         seconds = check_calibration_seconds(cal.calibration_s if seconds is None else seconds, self.n_times,
                                             self.sfreq, cal.step_s, self.key)
-        data = check_recording(eeg, len(self.input_ch_names), self.n_times, name=name)
-        span = data[:, : min(data.shape[1], int(round(seconds * self.sfreq)))]
+        span = check_recording(self._first_seconds(eeg, seconds), len(self.input_ch_names), self.n_times, name=name)
         ends = np.arange(self.n_times - 1, span.shape[1], step_samples(cal.step_s, self.sfreq))
         return DriverState.from_scores(self._raw_continuous(span, ends), cal.step_s)
+
+    def _first_seconds(self, eeg, seconds: float):
+        """The first `seconds` of `eeg` (shape (n_channels, n_samples)), unchecked: only they are read, so a NaN
+        stretch later in the drive must not refuse its calibration. Other shapes are passed on for
+        :func:`~bci_brake.validation.check_recording` to refuse."""
+        eeg = np.asarray(eeg)
+        return eeg[:, : int(round(seconds * self.sfreq))] if eeg.ndim == 2 else eeg
 
     # -- persistence -----------------------------------------------------------------------------------------
     def save(self, path) -> Path:
