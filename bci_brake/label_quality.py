@@ -10,7 +10,8 @@ emergency's stimulus to the pedal press). For ``i_eeg`` the measures are the one
 - for ``p_eeg``: its mean over normal-driving frames beside the true rate of intention frames, and the expected
   calibration error (:func:`~bci_brake.driver_calibration.expected_calibration_error`) over all frames.
 
-Only frames with ``quality == "ok"`` after ``skip_s`` seconds count (the calibration seconds, by default).
+Only frames with ``quality == "ok"`` after ``skip_s`` seconds count (0 by default: every frame; ``bci-brake
+label``'s check passes the calibration seconds).
 """
 
 from __future__ import annotations

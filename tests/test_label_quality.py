@@ -37,6 +37,7 @@ def test_flags_false_onsets_and_calibration_against_the_events():
         return np.where(inside, 0.9, 0.01)
 
     q = label_quality(_labels(rec, i_eeg, p_eeg), rec)
+    assert q["n_frames"] == len(_labels(rec, i_eeg, p_eeg))  # skip_s is 0 by default: every frame counts
     assert q["n_emergencies"] == stim.size and q["emergencies_flagged_before_pedal"] == 3
     assert q["false_onsets"] == 1
     assert q["false_onsets_per_min"] == pytest.approx(1 / q["normal_minutes"])
