@@ -7,9 +7,9 @@ recordings (``train(..., drives=...)``) carries a :class:`ScoreCalibration`, fit
 of its training drivers exactly as it is used on a new one:
 
 1. **Driver statistics from unlabelled EEG.** The first ``calibration_s`` seconds (default 120 s) of a driver are
-   scored every ``step_s`` (50 ms); the median and the MAD of the scores' logits are that driver's centre and
-   scale. Both are robust to the few emergencies inside those seconds (intention fills ~2 % of driving time), so
-   no labels are needed.
+   scored every ``step_s`` (50 ms); the median of the scores' logits and their MAD times 1.4826 (a standard
+   deviation for normal data) are that driver's centre and scale. Both are robust to the few emergencies inside
+   those seconds (intention fills ~2 % of driving time), so no labels are needed.
 2. **Standardised evidence.** ``z = (logit(p_raw) - centre) / scale``: the score in units of the driver's own
    normal-driving spread.
 3. **Calibrated probability.** ``p = sigmoid(slope * z + intercept)``, fitted by maximum likelihood on the training
