@@ -23,6 +23,8 @@ from ..validation import (
     check_recording,
     check_window_ends,
     check_windows,
+    is_finite_number,
+    shown,
 )
 from .card import ModelCard, check_model_name
 
@@ -219,6 +221,10 @@ class ModelBundle:
             if not isinstance(driver, DriverState):
                 raise ValidationError(f"driver: expected a DriverState (ModelBundle.driver_state), got "
                                       f"{type(driver).__name__}")
+            # a state built by hand (e.g. read back from a file): a scale <= 0 reversed or zeroed every score
+            if not (is_finite_number(driver.center) and is_finite_number(driver.scale) and driver.scale > 0):
+                raise ValidationError(f"driver: expected a finite center and a scale > 0, got center "
+                                      f"{shown(driver.center)}, scale {shown(driver.scale)}")
         if self._calibration is None:
             return p_raw
         return self._calibration.probability(p_raw, driver if driver is not None else self.driver)

@@ -485,6 +485,8 @@ def test_evaluate_refuses_a_recording_given_twice(synthetic_recordings):
 
 def test_paths_flags_and_driver_states_of_the_python_api_are_checked(synthetic_recordings, rel_bundle, raw_windows):
     """Each was a raw TypeError/AttributeError, or ("no") taken as true."""
+    from bci_brake.driver_calibration import DriverState
+
     cases = [
         (lambda: bb.read_dataset(None), "data: expected a path, got NoneType"),
         (lambda: bb.read_recording(123), "path: expected a path, got int"),
@@ -500,6 +502,10 @@ def test_paths_flags_and_driver_states_of_the_python_api_are_checked(synthetic_r
          "frames: expected a frame-log DataFrame (bci_brake.io.read_frames), got str"),
         (lambda: rel_bundle.predict_proba(raw_windows, driver="01"),
          "driver: expected a DriverState (ModelBundle.driver_state), got str"),
+        # built by hand: a zero scale gave p 0 or 1, a negative one reversed the ranking, a NaN centre p NaN
+        *[(lambda s=s: rel_bundle.predict_proba(raw_windows, driver=DriverState(*s, 100, 5.0)),
+           f"driver: expected a finite center and a scale > 0, got center {s[0]!r}, scale {s[1]!r}")
+          for s in ((0.0, 0.0), (0.0, -1.0), (float("nan"), 1.0), ("a", 1.0))],
     ]
     for call, message in cases:
         with pytest.raises(ValidationError, match=re.escape(message)):
