@@ -17,6 +17,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import shlex
 import signal
 import socket
 import subprocess
@@ -363,11 +364,32 @@ def format_summary(summary: dict) -> str:
     lines.append(f"  live over LSL: {live['n_scored']} scores, {live['n_skipped']} steps skipped, "
                  f"{live['n_lost_samples']} samples lost; added latency p50 {live['added_ms_p50']:.1f} ms, "
                  f"p99 {live['added_ms_p99']:.1f} ms ({live['scores']})")
+    registry = Path(next(iter(summary["models"].values()))["path"]).parent.parent  # REGISTRY/<name>/<version>
     lines += [f"  frame labels: {h['labels_path']}",
               f"  models: {', '.join(str(m['path']) for m in summary['models'].values())}",
               f"  figures: {summary['figures']['erp']}, {summary['figures']['topomap']}",
-              f"  this summary: {summary['path']}; serve the models with `make serve`"]
+              f"  this summary: {summary['path']}; serve the models with {serve_command(registry)}"]
     return "\n".join(lines)
+
+
+def serve_command(registry) -> str:
+    """The command that serves `registry`.
+
+    Parameters
+    ----------
+    registry : path-like
+        The demo's ``--registry`` folder.
+
+    Returns
+    -------
+    command : str
+        ``make serve`` for models/registry (the Makefile's default); else the ``bci-brake serve --registry``
+        line for that folder.
+    """
+    registry = Path(registry)
+    if registry == Path("models/registry"):
+        return "`make serve`"
+    return f"`bci-brake serve --registry {shlex.quote(str(registry))}`"
 
 
 def run_live(recording, model_path: Path, out_dir: Path, eeg_s: float = 60.0, speed: float = 8.0) -> dict:

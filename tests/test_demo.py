@@ -180,3 +180,21 @@ def test_a_server_that_is_not_ready_when_interrupted_is_stopped(tmp_path, monkey
     with pytest.raises(KeyboardInterrupt):
         demo.start_server(tmp_path / "registry", 1, tmp_path / "server.log")
     assert started[0].poll() is not None  # stopped, not left running
+
+
+@pytest.mark.parametrize("registry, command", [("models/registry", "`make serve`"),
+                                               ("demo/registry", "`bci-brake serve --registry demo/registry`")])
+def test_the_summary_names_the_command_that_serves_its_registry(registry, command):
+    from bci_brake.demo import format_summary
+
+    model = {"pipeline": "riemann-xdawn-ts", "path": f"{registry}/demo-riemann/1", "held_out_auc": 0.6,
+             "inner_cv_auc": 0.6}
+    summary = {"size": "quick", "duration_s": 1.0, "n_train_subjects": 3, "models": {"demo-riemann": model},
+               "held_out": {"subject": "04", "model": "demo-riemann@1", "labels_path": "out/labels.parquet",
+                            "labels": {"n_flagged_before_pedal": 0, "n_emergencies": 5, "normal_on_pct": 0.1}},
+               "report": {"n_folds": 3, "pipelines": {}, "report": "out/report.html"},
+               "live": {"n_scored": 1, "n_skipped": 0, "n_lost_samples": 0, "added_ms_p50": 1.0,
+                        "added_ms_p99": 2.0, "scores": "out/live-scores.parquet"},
+               "figures": {"erp": "out/erp.png", "topomap": "out/topomap.png"}, "path": "out/summary.json"}
+    last = format_summary(summary).splitlines()[-1]
+    assert last.endswith(f"serve the models with {command}")  # make serve serves models/registry only
