@@ -89,7 +89,7 @@ def train(
         check_model_name(config["name"])
     rule = parse_threshold(threshold, config["threshold"])
     if device is not None and config["steps"][0]["name"] not in CNN_STEPS:
-        raise ConfigError(f"--device: expected only with a CNN pipeline (eegnet, eeginception), got "
+        raise ConfigError(f"--device: expected only with a CNN pipeline (eegnet, eegnet-ea, eeginception), got "
                           f"{config['name']}")
     config = with_device(config, device)
     recordings = read_dataset(data, subjects=subjects, exclude_subjects=exclude_subjects, progress=True)

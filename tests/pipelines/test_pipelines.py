@@ -619,7 +619,7 @@ def test_cli_device_mistakes_are_one_line(argv, tmp_path, capsys):
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and err[0].startswith("error: ")
     assert ("device: expected one of auto, cpu, cuda" in err[0] if "tpu" in argv
-            else "--device: expected only with a CNN pipeline" in err[0])
+            else "--device: expected only with a CNN pipeline (eegnet, eegnet-ea, eeginception)" in err[0])
 
 
 def test_cnn_weights_load_on_the_cpu_and_score_the_same():
