@@ -660,7 +660,9 @@ def label_dataset(
         for sc in (scorer, fused):
             if isinstance(sc, RemoteScorer):
                 sc.close()
-        _drop_worker_scorers()  # a single task left runs in this process: its scorers must not outlive the run
+        # a single task left runs in this process: its scorers (a whole model, a server's connections) must not
+        # outlive the run. Dropped, not closed: a run in another thread of this process may still be using them
+        _WORKER_SCORERS.clear()
     # numbers by value, as read_dataset orders recordings (as text, run 10 came before run 2)
     order = sorted(range(len(recordings)), key=lambda i: tuple(natural_key(getattr(recordings[i], e))
                                                                for e in ("subject", "session", "run")))
@@ -677,15 +679,6 @@ def _identity_digest(scorer) -> str:
 _WORKER_SCORERS: dict = {}
 
 
-def _drop_worker_scorers() -> None:
-    """Close and forget the scorers :func:`_label_task` keeps (their server connections, the loaded models)."""
-    for loaded in _WORKER_SCORERS.values():
-        for sc in loaded:
-            if isinstance(sc, RemoteScorer):
-                sc.close()
-    _WORKER_SCORERS.clear()
-
-
 def _label_task(task) -> pd.DataFrame:
     """Worker side of :func:`label_dataset`: label one recording (the models are loaded once per process, and
     again when the run's models are others, e.g. a bundle retrained into the same folder)."""
@@ -694,7 +687,7 @@ def _label_task(task) -> pd.DataFrame:
         key = (model if isinstance(model, str) else None, fused if isinstance(fused, str) else None, api_key,
                identities)
         if key not in _WORKER_SCORERS:
-            _drop_worker_scorers()
+            _WORKER_SCORERS.clear()
             loaded = tuple(as_scorer(m, api_key=api_key) if isinstance(m, str) else m for m in (model, fused))
             for given, sc, want in zip((model, fused), loaded, identities):
                 if isinstance(given, str) and _identity_digest(sc) != want:

@@ -405,17 +405,20 @@ def test_worker_reloads_a_model_replaced_in_its_folder(tmp_path, recordings, bun
         _label_task(task("0" * 64))
 
 
-def test_a_task_run_in_this_process_leaves_no_scorer_behind(tmp_path, recordings, bundle_dir, monkeypatch):
+def test_a_task_run_in_this_process_leaves_no_scorer_behind(tmp_path, recordings, bundle_dir):
     """One recording left with n_jobs > 1 runs as a worker task in the caller's process: the scorers it loaded
-    (a server's open connections, a whole model) are closed and dropped when the run ends."""
+    (a server's open connections, a whole model) are dropped when the run ends, not kept in a module cache."""
+    import weakref
+
     from bci_brake import labeling
 
-    closed = []
-    monkeypatch.setattr(labeling.RemoteScorer, "close", lambda self: closed.append(self))
     remote = object.__new__(labeling.RemoteScorer)
     labeling._WORKER_SCORERS[("http://old", None, None, ())] = (remote, None)  # an earlier run's server
     label_dataset(recordings[:1], bundle_dir, tmp_path / "l.parquet", n_jobs=2, progress=False)
-    assert labeling._WORKER_SCORERS == {} and closed == [remote]
+    assert labeling._WORKER_SCORERS == {}
+    gone = weakref.ref(remote)
+    del remote
+    assert gone() is None  # nothing else holds it: its connections close with it
 
 
 def test_workers_started_in_another_folder_find_a_relative_model(tmp_path, recordings, bundle_dir, monkeypatch):
