@@ -906,16 +906,18 @@ def read_summary(path) -> dict:
     Raises
     ------
     DataFormatError
-        A file that is not Parquet, or a Parquet file without a session summary (e.g. a labels file).
+        A file that is not Parquet or is cut short, or a Parquet file without a session summary (e.g. a labels
+        file).
     """
     import pyarrow.parquet as pq
 
-    from ..validation import DataFormatError
+    from ..validation import DataFormatError, describe_exception
 
-    try:  # pyarrow's errors for foreign files are ValueErrors
+    try:
         meta = pq.read_schema(path).metadata or {}
-    except ValueError as exc:
-        raise DataFormatError(f"{path}: cannot read a live session's scores file ({exc})") from None
+    except Exception as exc:  # pyarrow: ArrowInvalid for a foreign file, OSError for a cut-short one, ...
+        raise DataFormatError(f"{path}: expected a live session's scores file, got an unreadable file "
+                              f"({describe_exception(exc)})") from None
     if SUMMARY_KEY not in meta:
         raise DataFormatError(f"{path}: expected a live session's scores file (a session summary in its Parquet "
                               "metadata), got a Parquet file without one")

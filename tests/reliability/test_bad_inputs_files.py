@@ -323,10 +323,19 @@ def test_truncated_parquet_frame_log(tmp_path):
     assert_clear(err.value, "frames.parquet: cannot read frame log")
 
 
+def _parquet_without_its_middle(path: Path) -> None:
+    """Its first half and its footer: pyarrow raises OSError (thrift), not ArrowInvalid."""
+    pd.DataFrame({"frame": [0]}).to_parquet(path)
+    data = path.read_bytes()
+    path.write_bytes(data[: len(data) // 2] + data[-8:])
+
+
 @pytest.mark.parametrize("make, fragment", [
     (lambda p: pd.DataFrame({"frame": [0]}).to_parquet(p), "expected a live session's scores file (a session "
      "summary in its Parquet metadata), got a Parquet file without one"),  # a labels file, say: was a KeyError
-    (lambda p: p.write_text("frame\tt_sim\n0\t0.0\n"), "cannot read a live session's scores file"),  # ArrowInvalid
+    (lambda p: p.write_text("frame\tt_sim\n0\t0.0\n"), "expected a live session's scores file, got an unreadable "
+     "file"),  # a TSV: ArrowInvalid
+    (_parquet_without_its_middle, "expected a live session's scores file, got an unreadable file"),
 ])
 def test_a_file_without_a_live_session_summary(tmp_path, make, fragment):
     from bci_brake.live import read_summary
