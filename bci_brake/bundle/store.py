@@ -282,14 +282,18 @@ def _load_skops(data: bytes):
     try:
         untrusted = sio.get_untrusted_types(data=data)
     except Exception as exc:  # skops raises several types for malformed archives
-        raise ModelError(f"{SKOPS_FILE}: expected a skops archive, got an unreadable file ({exc})") from None
+        raise _unreadable_skops(exc) from None
     refused = sorted(set(untrusted) - set(TRUSTED_TYPES))
     if refused:
         raise ModelError(f"{SKOPS_FILE}: expected only trusted types, got {', '.join(refused)}; refusing to load")
     try:
         return sio.loads(data, trusted=untrusted)
     except Exception as exc:  # a readable schema over damaged members: numpy's ValueError, zipfile's KeyError, ...
-        raise ModelError(f"{SKOPS_FILE}: expected a skops archive, got an unreadable file ({exc})") from None
+        raise _unreadable_skops(exc) from None
+
+
+def _unreadable_skops(exc: Exception) -> ModelError:
+    return ModelError(f"{SKOPS_FILE}: expected a skops archive, got an unreadable file ({describe_exception(exc)})")
 
 
 def _load_cnn(data: bytes, card: ModelCard):
