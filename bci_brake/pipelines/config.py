@@ -40,7 +40,7 @@ from pathlib import Path
 import numpy as np
 
 from ..detection import SCORING_STEP_S, DetectionRule
-from ..validation import ConfigError, is_finite_number, is_real_number
+from ..validation import ConfigError, is_finite_number, is_real_number, shown
 
 #: Environment variable naming a folder of pipeline YAML files that replaces ``models/pipelines``.
 PIPELINES_ENV = "BCI_BRAKE_PIPELINES"
@@ -416,7 +416,7 @@ def validate_threshold(value, what: str = "threshold") -> dict:
     if method == "far":
         far = value.get("far_per_min", DEFAULT_FAR_PER_MIN)
         if not is_finite_number(far) or not far > 0:  # finite: an integer past float range fails float()
-            raise ConfigError(f"{what}: far_per_min: expected a positive number, got {far!r}")
+            raise ConfigError(f"{what}: far_per_min: expected a positive number, got {shown(far)}")
         rule = {"method": "far", "far_per_min": float(far)}
         for key, default in FAR_DETECTOR.items():
             rule[key] = _detector_setting(value.get(key, default), key, what)
@@ -566,7 +566,7 @@ STEP_RANGES = {"XdawnCovariances": {"nfilter": _AT_LEAST_1}, "IntervalMeans": {"
 def _check_ranges(what: str, params: dict, ranges: dict, where: str, nullable: tuple = ()) -> dict:
     for key, value in params.items():
         if key in ranges and (key not in nullable if value is None else not ranges[key][0](value)):
-            raise ConfigError(f"{where}: {what}: {key}: expected {ranges[key][1]}, got {value!r}")
+            raise ConfigError(f"{where}: {what}: {key}: expected {ranges[key][1]}, got {shown(value)}")
     return params
 
 

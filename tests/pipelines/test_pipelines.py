@@ -101,8 +101,10 @@ def _base() -> dict:
         (lambda c: c.update(threshold={"method": "far", "far_per_min": float("nan")}), "far_per_min: expected a"),
         (lambda c: c.update(threshold={"method": "far", "far_per_min": float("inf")}), "far_per_min: expected a"),
         # an integer past float range (YAML reads 1 and 400 zeros as one): float() raised OverflowError
-        (lambda c: c.update(threshold={"method": "far", "far_per_min": 10**400}), "far_per_min: expected a positive"),
-        (lambda c: c.update(preprocessing={"model_sfreq": 10**400}), "model_sfreq: expected a positive number"),
+        (lambda c: c.update(threshold={"method": "far", "far_per_min": 10**400}),
+         r"far_per_min: expected a positive number, got 10+\.\.\.0+$"),
+        (lambda c: c.update(preprocessing={"model_sfreq": 10**400}), r"model_sfreq: expected a positive number, "
+                                                                         r"got 10+\.\.\.0+$"),
         (lambda c: c.update(training={"max_epochs": 3}), "training: expected only in CNN pipelines"),
         (lambda c: c.update(steps=[]), "steps: expected a non-empty list"),
         (lambda c: c["steps"][0].update(name=["XdawnCovariances"]), r"step 1: expected one of .*, got \['Xdawn"),
