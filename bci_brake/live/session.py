@@ -255,9 +255,11 @@ class LiveSession:
         # liblsl refuses an empty name only once the streams are open; an input's name would be published twice
         # (other consumers then find two streams, and a reconnect during a stall picks the session's own outlet)
         inputs = {eeg_stream, marker_stream, frames_stream} - {None}
-        if not str(outlet_name) or {str(outlet_name), f"{outlet_name}-alarms"} & inputs:
+        clash = {str(outlet_name), f"{outlet_name}-alarms"} & inputs
+        if not str(outlet_name) or clash:
             raise ValidationError(f"outlet_name: expected a non-empty name other than the input streams' "
-                                  f"({', '.join(sorted(inputs))}), got {str(outlet_name)!r}")  # fmt: skip
+                                  f"({', '.join(sorted(inputs))}), got {str(outlet_name)!r}"
+                                  + (f" (publishing {', '.join(sorted(clash))})" if clash else ""))  # fmt: skip
         self.log = log or (lambda msg: print(msg, file=sys.stderr, flush=True))
         self.scorer = _Scorer(model, registry, api_key)
         sc = self.scorer

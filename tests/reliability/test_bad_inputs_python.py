@@ -276,7 +276,10 @@ LIVE_CASES = {
     "empty outlet name": ({"outlet_name": ""}, "outlet_name: expected a non-empty name other than the input "
                           "streams' (x-eeg), got ''"),
     "outlet named as the input": ({"outlet_name": "x-eeg"}, "outlet_name: expected a non-empty name other than "
-                                  "the input streams' (x-eeg), got 'x-eeg'"),
+                                  "the input streams' (x-eeg), got 'x-eeg' (publishing x-eeg)"),
+    "alarms outlet named as an input": ({"outlet_name": "x", "marker_stream": "x-alarms"}, "outlet_name: expected "
+                                        "a non-empty name other than the input streams' (x-alarms, x-eeg), got 'x' "
+                                        "(publishing x-alarms)"),
 }
 
 
