@@ -213,7 +213,8 @@ class RemoteScorer:
                                             self.model)
         n = min(data.shape[1], int(round(seconds * self.sfreq)))
         ends = np.arange(self.n_times - 1, n, step_samples(cal.step_s, self.sfreq))
-        p = np.concatenate([b[1] for b in self.score(data, ends, 4096, name=name)] or [np.empty(0)])
+        # only the seconds read are checked, as in process: a NaN stretch later in the drive is no reason to refuse
+        p = np.concatenate([b[1] for b in self.score(data[:, :n], ends, 4096, name=name)] or [np.empty(0)])
         self.driver = DriverState.from_logits(cal.raw_logit(p), cal.step_s)
         return self.driver
 

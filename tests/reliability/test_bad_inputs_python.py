@@ -585,8 +585,10 @@ def test_label_frames_flags_a_flat_channel_as_artifact(rel_bundle, labeled_recor
 
 def test_a_remote_scorer_refuses_calibration_seconds_as_a_bundle_does(synthetic_calibrated, synthetic_recordings):
     """An inf or NaN was a raw OverflowError/ValueError (a traceback from ``label --model URL --calibration-s
-    inf``), a string was taken as a number, and too few seconds were refused with another message."""
+    inf``), a string was taken as a number, and too few seconds were refused with another message. Only the
+    seconds read are checked, as in process."""
     import copy
+    import types
 
     from bci_brake.labeling import RemoteScorer
 
@@ -602,3 +604,15 @@ def test_a_remote_scorer_refuses_calibration_seconds_as_a_bundle_does(synthetic_
             copy.deepcopy(synthetic_calibrated).calibrate(data, seconds)
         assert str(remote_err.value) == str(local_err.value)
         assert str(remote_err.value).startswith("calibration_s: expected ")
+
+    class Server:  # scores under the training drivers' statistics, as a server's are
+        def score(self, X, sfreq, model):
+            p = synthetic_calibrated.predict_proba(X)
+            return types.SimpleNamespace(p_brake=p, model=model, quality=np.full(p.shape, "ok"))
+
+    remote.client, remote.ch_names = Server(), card.input_ch_names
+    later_nan = data.copy()
+    later_nan[:, int(130 * card.sfreq)] = np.nan  # after the 120 s read: refused by neither, as in process
+    state = remote.calibrate(later_nan, None)
+    local = copy.deepcopy(synthetic_calibrated).calibrate(later_nan, None)
+    assert state.center == pytest.approx(local.center, abs=1e-9) and state.scale == pytest.approx(local.scale)
