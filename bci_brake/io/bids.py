@@ -15,8 +15,9 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
+from ..channels import canonical_name, position_names
 from ..recording import Recording
-from ..validation import DataFormatError, describe_exception
+from ..validation import DataFormatError, describe_exception, describe_missing
 from .frames import read_frames
 from .mne_formats import (
     annotation_events,
@@ -163,6 +164,7 @@ def read_bids_recording(bids_path, simulated: bool | None = None) -> Recording:
         raw.load_data(verbose="error")
     except Exception as exc:  # mne-bids and the MNE readers raise many types for broken sidecars/files
         raise DataFormatError(f"{fpath}: cannot read BIDS recording ({describe_exception(exc)})") from None
+    _check_channels_tsv(bids_path, raw)
     events = _read_events_tsv(bids_path)
     if events is None:
         events = annotation_events(raw)
@@ -179,6 +181,26 @@ def read_bids_recording(bids_path, simulated: bool | None = None) -> Recording:
         simulated=simulated,
         meta={"task": bids_path.task, "bids_root": str(bids_path.root)},
     )
+
+
+def _check_channels_tsv(bids_path, raw) -> None:
+    """Refuse a ``channels.tsv`` without a row for each recorded electrode (cut short, or stale): mne-bids
+    applies the rows it finds and only warns, so a bad channel whose row is missing would be read as good."""
+    path = bids_path.find_matching_sidecar(suffix="channels", extension=".tsv", on_error="ignore")
+    if path is None:
+        return
+    try:
+        table = pd.read_csv(path, sep="\t", dtype=str, keep_default_na=False)
+    except pd.errors.EmptyDataError:  # an empty file lists no channel
+        table = pd.DataFrame()
+    except Exception as exc:  # pandas raises several types for malformed text
+        raise DataFormatError(f"{path}: cannot read channels ({describe_exception(exc)})") from None
+    positions = position_names()
+    electrodes = [n for n in raw.ch_names if canonical_name(n).lower() in positions]
+    missing = describe_missing(electrodes, table["name"] if "name" in table.columns else [])
+    if missing:
+        raise DataFormatError(f"{path}: expected a row for every electrode of {Path(bids_path.fpath).name}, got "
+                              f"{missing} (a truncated or stale channels.tsv: their bad-channel status is unknown)")
 
 
 def _events_path(bids_path) -> Path:

@@ -175,6 +175,11 @@ DATASET_CASES = {
     "EEG data file missing": (_remove(EEG + "eeg.eeg"), "No such file"),
     "EEG header empty": (_write(EEG + "eeg.vhdr", ""), "empty file (0 bytes)"),
     "EEG header random bytes": (_write(EEG + "eeg.vhdr", GARBAGE), "cannot read BIDS recording"),
+    "channels.tsv cut at a row boundary": (
+        lambda root: _write(EEG + "channels.tsv", "".join((root / (EEG + "channels.tsv")).read_text().splitlines(
+            True)[:11]))(root),
+        "channels.tsv: expected a row for every electrode of sub-01_task-drive_eeg.vhdr, got missing F2, F4"),
+    "channels.tsv empty": (_write(EEG + "channels.tsv", ""), "channels.tsv: expected a row for every electrode"),
     "frame log not text": (_write(FRAMES, b"\xff\xfe\x00garbage"), "frames.tsv: cannot read frame log"),
     "frame log truncated mid-row": (lambda root: _truncate(FRAMES, (root / FRAMES).stat().st_size - 9)(root),
                                     "frames.tsv: expected 8 fields in every row, got 6 in the last row"),
