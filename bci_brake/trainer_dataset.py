@@ -200,7 +200,9 @@ def human_brake_loss(
     safe_logits = torch.where(valid, eeg_logits, zero)
     safe_target = torch.where(valid, target.to(eeg_logits.dtype), zero)
     bce_eeg = F.binary_cross_entropy_with_logits(safe_logits, safe_target, reduction="none")
-    eeg_term = torch.where(valid, bce_eeg, zero).sum() / valid.sum().clamp(min=1)
+    # summed in float32 at least: a float16 sum over ~100,000 frames overflowed to inf, though the mean is < 1
+    total = torch.where(valid, bce_eeg, zero).sum(dtype=torch.promote_types(eeg_logits.dtype, torch.float32))
+    eeg_term = (total / valid.sum().clamp(min=1)).to(eeg_logits.dtype)
     brake_term = (F.binary_cross_entropy_with_logits(brake_logits, i_brake.to(brake_logits.dtype))
                   if i_brake.numel() else brake_logits.sum())  # the mean of no frame is NaN: 0, as the EEG term's
     return lambda_eeg * eeg_term + lambda_brake * brake_term

@@ -245,3 +245,14 @@ def test_a_batch_of_no_frame_gives_zero_not_nan():
     assert loss.item() == 0.0
     loss.backward()
     assert eeg.grad.shape == brake.grad.shape == (0,)
+
+
+def test_a_large_float16_batch_gives_the_mean_not_inf():
+    n = 100_000  # e.g. 256 sequences of 400 frames
+    batch = {"target_eeg": torch.full((n,), 0.02), "valid_eeg": torch.ones(n, dtype=torch.bool),
+             "i_brake": torch.zeros(n)}
+    logits = torch.zeros(n, dtype=torch.float16, requires_grad=True)
+    loss = human_brake_loss(logits, logits, batch, lambda_eeg=1.0, lambda_brake=0.0)  # the EEG sum was inf
+    assert loss.dtype == torch.float16 and loss.item() == pytest.approx(np.log(2), rel=1e-3)
+    loss.backward()
+    assert torch.isfinite(logits.grad).all()
