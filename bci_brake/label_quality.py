@@ -115,7 +115,8 @@ def label_quality(labels: pd.DataFrame, recording, skip_s: float = 0.0,
     if not isinstance(definition, LabelDefinition):
         raise ValidationError(f"definition: expected a LabelDefinition, got {type(definition).__name__}")
     t, i, p = (column_numbers(labels, c) for c in ("t_eeg", "i_eeg", "p_eeg"))
-    ok = (labels["quality"].to_numpy() == "ok") & (t >= skip_s)
+    # as text, as FrameLabelDataset reads it: a missing quality of a nullable column compared as pd.NA (TypeError)
+    ok = (labels["quality"].astype(str).to_numpy() == "ok") & (t >= skip_s)
     # as FrameLabelDataset checks them: a NaN or a text "0" counted as an alarm, a percentage as a probability
     check_rows(ok & ~np.isin(i, (0.0, 1.0)), i, "i_eeg", "0/1 on frames of quality ok", rows=labels.index)
     check_rows(ok & np.isfinite(p) & ((p < 0) | (p > 1)), p, "p_eeg", "probabilities in [0, 1]", rows=labels.index)

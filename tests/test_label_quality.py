@@ -145,3 +145,14 @@ def test_labels_of_one_recording_stacked_twice_are_refused():
     other = make_recording(duration_s=60.0, seed=1, subject="02")
     both = pd.concat([labels, _labels(other, lambda t: t < 0, lambda t: np.full(t.size, 0.01))], ignore_index=True)
     assert label_quality(both, rec)["n_frames"] == len(labels)  # frame numbers restart in each recording
+
+
+def test_a_table_with_nullable_or_arrow_columns_counts_as_the_numpy_one():
+    rec = make_recording(duration_s=60.0)
+    labels = _labels(rec, lambda t: (t > 30.0) & (t < 30.2), lambda t: np.full(t.size, 0.01))
+    q = label_quality(labels.assign(quality=np.where(labels.index == 3, None, labels["quality"])), rec)
+    assert q["n_frames"] == len(labels) - 1
+    for dtypes in ("numpy_nullable", "pyarrow"):  # e.g. pd.read_parquet(path, dtype_backend=...)
+        typed = labels.convert_dtypes(dtype_backend=dtypes)
+        typed.loc[3, "quality"] = None  # a missing quality compared as pd.NA: a raw TypeError
+        assert pd.Series(label_quality(typed, rec)).equals(pd.Series(q))
