@@ -6,10 +6,10 @@ The trainer's human-intention head is trained with (Duan et al., BCIMM '24)::
 
 where I_EEG comes from an EEG classifier and I_brake from the pedal. A labels file from
 :func:`bci_brake.label_frames` / ``bci-brake label`` holds both per simulator frame. Not every frame has a usable
-EEG label: frames outside the recording, frames without enough EEG before them and windows flagged as artifacts
-carry ``p_eeg`` NaN or ``quality != "ok"``. Their ``i_eeg`` is stored as 0 (an int8 column stays binary), so the
-``valid_eeg`` mask — not ``i_eeg`` — says whether a frame's EEG label may be trusted; :func:`human_brake_loss`
-leaves invalid frames out of the EEG term.
+EEG label: frames outside the recording and frames without enough EEG before them carry ``p_eeg`` NaN and
+``i_eeg`` 0 (an int8 column stays binary); windows flagged as artifacts keep their score and decision, so their
+``i_eeg`` may be 1. All of them have ``quality != "ok"``, and the ``valid_eeg`` mask — not ``i_eeg`` — says
+whether a frame's EEG label may be trusted; :func:`human_brake_loss` leaves invalid frames out of the EEG term.
 """
 
 from __future__ import annotations

@@ -256,3 +256,13 @@ def test_a_large_float16_batch_gives_the_mean_not_inf():
     assert loss.dtype == torch.float16 and loss.item() == pytest.approx(np.log(2), rel=1e-3)
     loss.backward()
     assert torch.isfinite(logits.grad).all()
+
+
+def test_an_artifact_frame_keeps_its_decision_and_is_masked():
+    # `label` keeps an artifact window's score and decision, so its i_eeg may be 1: only valid_eeg tells
+    ds = FrameLabelDataset(pd.DataFrame({**_TABLE, "i_eeg": [0, 0, 1, 1]}), soft=False)
+    assert ds.i_eeg.tolist() == [0.0, 0.0, 1.0, 1.0] and ds.valid_eeg.tolist() == [True, False, True, False]
+    batch = _batch(ds)
+    eeg = torch.tensor([0.0, 0.0, 0.0, -50.0])  # confidently wrong on the artifact frame: no cost
+    torch.testing.assert_close(human_brake_loss(eeg, torch.zeros(4), batch, lambda_brake=0.0),
+                               torch.tensor(np.log(2), dtype=torch.float32))
