@@ -22,7 +22,7 @@ import pandas as pd
 import torch
 from torch.nn import functional as F
 
-from .labeling import read_labels
+from .labeling import QUALITIES, read_labels
 from .validation import (
     ValidationError,
     check_columns_once,
@@ -46,8 +46,9 @@ class FrameLabelDataset(torch.utils.data.Dataset):
     Parameters
     ----------
     labels : str, path-like or DataFrame
-        A labels file (``.parquet``/``.csv``) or table with at least :data:`REQUIRED_COLUMNS`, one row per frame
-        of each recording, in the order frames should be served (the file's order: subject, session, run, frame).
+        A labels file (``.parquet``/``.csv``) or table with at least :data:`REQUIRED_COLUMNS` (``quality`` one of
+        :data:`~bci_brake.labeling.QUALITIES`), one row per frame of each recording, in the order frames should be
+        served (the file's order: subject, session, run, frame).
     soft : bool
         ``target_eeg`` is the probability ``p_eeg`` (soft targets, the default) or the decision ``i_eeg``. With
         a model calibrated to each driver (``bci-brake train`` on continuous recordings, see
@@ -91,7 +92,14 @@ class FrameLabelDataset(torch.utils.data.Dataset):
         p = column_numbers(df, "p_eeg")
         finite = np.isfinite(p)
         check_rows(finite & ((p < 0) | (p > 1)), p, "p_eeg", "probabilities in [0, 1]")
-        valid = finite & (df["quality"].astype(str).to_numpy() == "ok")
+        quality = df["quality"].astype(str).to_numpy()
+        # a quality the labels never hold ("OK", " ok") masked every frame: the EEG term then trained nothing
+        unknown = ~np.isin(quality, QUALITIES)
+        if unknown.any():
+            i = int(np.flatnonzero(unknown)[0])
+            raise ValidationError(f"quality: expected one of {', '.join(QUALITIES)}, got {shown(quality[i])} at row "
+                                  f"{i} ({int(unknown.sum())} rows like it)")
+        valid = finite & (quality == "ok")
         frame, i_eeg, i_brake = column_numbers(df, "frame"), column_numbers(df, "i_eeg"), column_numbers(df, "i_brake")
         check_rows(~np.isfinite(frame) | (frame != np.round(frame)), frame, "frame", "integer frame numbers")
         missing = np.isnan(i_eeg)  # allowed where the EEG label is masked out anyway

@@ -199,6 +199,10 @@ _TABLE = {"frame": [0, 1, 2, 3], "p_eeg": [0.1, np.nan, 0.9, 0.5], "i_eeg": [0, 
     ({"i_eeg": [0, 0, 1, 3]}, "i_eeg: expected 0/1 .*got 3 at row 3"),
     ({"frame": [0, np.nan, 2, 3]}, "frame: expected integer frame numbers, got nan at row 1"),
     ({"i_brake": ["no", "no", "yes", "yes"]}, "i_brake: expected numbers, got"),
+    # every frame was masked: the EEG term trained nothing, without a word
+    ({"quality": ["OK", "OK", "OK", "artifact"]}, "quality: expected one of ok, artifact, insufficient_context, "
+                                                  r"outside_recording, got 'OK' at row 0 \(3 rows like it\)"),
+    ({"quality": ["ok", None, "ok", "artifact"]}, "quality: expected one of .*, got nan at row 1"),
 ])
 def test_tables_from_other_tools_are_checked_before_they_reach_the_loss(change, message):
     import pandas as pd
