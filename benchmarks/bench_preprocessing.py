@@ -11,7 +11,7 @@ reference, decimation to 100 Hz, baseline) three ways:
   filter that ours does not run, and the ratio would flatter ours about 6×);
 - ours, per window: :meth:`Preprocessor.transform` (the whole causal chain as one matrix, BLAS over chunks);
 - ours, continuous: :meth:`Preprocessor.iter_transform_continuous` (the recording is filtered once; each window
-  only adds the free response of its initial-state difference).
+  only adds the free response of its initial-state difference; its windows are checked equal to ``transform``'s).
 """
 
 from __future__ import annotations
@@ -77,9 +77,12 @@ def run(quick: bool = False) -> list[dict]:
         return list(pre.iter_transform_continuous(data, ends, n_times, chunk=CHUNK))
 
     peer_out, ours_out = np.stack(naive()[:256]), pre.transform(X[:256])
-    diff = float(np.max(np.abs(peer_out - ours_out)) / np.max(np.abs(ours_out)))
-    if diff > 1e-9:
-        raise AssertionError(f"peer and ours differ by {diff:.2g} (relative): they must do the same work")
+    # the continuous row is timed against the same peer, so its windows must be the same work as well
+    cont_out = next(pre.iter_transform_continuous(data, ends[:256], n_times))
+    for what, out in (("peer", peer_out), ("transform_continuous", cont_out)):
+        diff = float(np.max(np.abs(out - ours_out)) / np.max(np.abs(ours_out)))
+        if not diff <= 1e-9:
+            raise AssertionError(f"{what} and ours differ by {diff:.2g} (relative): they must do the same work")
     t_peer, t_window, t_cont = interleaved_best([naive, per_window, continuous], repeat)
     note = f"{minutes:g}-min recording, {n} windows of 60×{n_times}; output 60×{pre.n_out_}; {machine_note()}"
     rows = [

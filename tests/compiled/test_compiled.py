@@ -465,6 +465,23 @@ def test_scoring_benchmarks_refuse_to_time_a_path_that_gives_other_answers(name,
     with pytest.raises(AssertionError, match="peer and ours differ by"):
         importlib.import_module(f"benchmarks.{name}").run(quick=True)
 
+@pytest.mark.slow
+def test_preprocessing_benchmark_refuses_to_time_continuous_windows_that_differ(monkeypatch):
+    """Before, only the per-window row was checked against the peer: a continuous path that cut other windows
+    was timed against it all the same."""
+    from bci_brake.preprocessing import Preprocessor
+    from benchmarks import bench_preprocessing
+
+    iter_continuous = Preprocessor.iter_transform_continuous
+
+    def shifted(self, data, ends, n_times, chunk=2048):
+        return iter_continuous(self, data, np.minimum(ends + 1, data.shape[1] - 1), n_times, chunk)
+
+    monkeypatch.setattr(Preprocessor, "iter_transform_continuous", shifted)
+    with pytest.raises(AssertionError, match="transform_continuous and ours differ by"):
+        bench_preprocessing.run(quick=True)
+
+
 @pytest.mark.parametrize("argv", [["--help"], ["--quik"], ["nope"]])
 def test_benchmark_entry_points_parse_their_arguments_before_running(argv, monkeypatch, capsys):
     """``--help``, a mistyped option or an unknown name ends in a usage line: before, each ran every benchmark."""
