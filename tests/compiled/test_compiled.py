@@ -482,6 +482,20 @@ def test_preprocessing_benchmark_refuses_to_time_continuous_windows_that_differ(
         bench_preprocessing.run(quick=True)
 
 
+def test_readme_names_the_peer_of_the_recording_row_as_the_benchmark_runs_it():
+    """Before, the README's speed table called the peer of the 10-min recording row per-window, while the
+    benchmark gives it the recording filtered once (``iter_transform_continuous``) before stock pyRiemann."""
+    import inspect
+    from pathlib import Path
+
+    from benchmarks import bench_riemann_scoring
+
+    readme = (Path(__file__).resolve().parents[2] / "README.md").read_text()
+    line = next(ln for ln in readme.splitlines() if ln.startswith("| Xdawn+TS+LR, 10-min recording"))
+    assert "pre.iter_transform_continuous(data, ends, n_times)" in inspect.getsource(bench_riemann_scoring.run)
+    assert "per-window" not in line and "`iter_transform_continuous` + stock pyRiemann" in line
+
+
 @pytest.mark.parametrize("argv", [["--help"], ["--quik"], ["nope"]])
 def test_benchmark_entry_points_parse_their_arguments_before_running(argv, monkeypatch, capsys):
     """``--help``, a mistyped option or an unknown name ends in a usage line: before, each ran every benchmark."""
