@@ -22,7 +22,8 @@ def main(argv: list[str] | None = None) -> int:
                         help=f"run only the benchmarks whose module name contains NAME ({short})")
     parser.add_argument("--quick", action="store_true", help="small sizes")
     args = parser.parse_args(argv)
-    unknown = [o for o in args.only if not any(o in name for name in names)]
+    # an empty NAME is a part of every name: it would start the full run (an unset shell variable, say)
+    unknown = [o for o in args.only if not o.strip() or not any(o in name for name in names)]
     if unknown:
         parser.error(f"NAME: expected a part of one of {short}, got {', '.join(map(repr, unknown))}")
     quick, only = args.quick, args.only

@@ -496,7 +496,7 @@ def test_readme_names_the_peer_of_the_recording_row_as_the_benchmark_runs_it():
     assert "per-window" not in line and "`iter_transform_continuous` + stock pyRiemann" in line
 
 
-@pytest.mark.parametrize("argv", [["--help"], ["--quik"], ["nope"]])
+@pytest.mark.parametrize("argv", [["--help"], ["--quik"], ["nope"], [""], ["riemann", " "]])
 def test_benchmark_entry_points_parse_their_arguments_before_running(argv, monkeypatch, capsys):
     """``--help``, a mistyped option or an unknown name ends in a usage line: before, each ran every benchmark."""
     import types
