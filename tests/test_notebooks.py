@@ -42,3 +42,10 @@ def test_the_quickstart_quotes_the_default_training_windows():
     spec = WindowSpec()
     assert f"scored {spec.offsets_s[0]:.2f}–{spec.offsets_s[-1]:.2f} s after the stimulus" in text
     assert f"{spec.context_s:g} s filter context + {spec.window_s:g} s classified" in text.replace("  ", " ")
+
+
+def test_the_cross_subject_notebook_says_when_the_baseline_joins():
+    """Its text said the baseline is always included, while ``evaluate(baseline=False)`` leaves it out."""
+    nb = nbformat.read(ROOT / "notebooks" / "02_cross_subject_report.ipynb", as_version=4)
+    text = " ".join(c.source.replace("\n", " ") for c in nb.cells if c.cell_type == "markdown")
+    assert "always included" not in text and "included unless `baseline=False` is given" in text
