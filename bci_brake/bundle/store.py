@@ -416,11 +416,14 @@ def resolve(registry, ref: str) -> Path:
     Raises
     ------
     ModelError
-        Unknown name or version; the message lists what exists.
+        Unknown name or version (the message lists what exists), or a `registry` that is no folder.
     """
     registry = Path(registry)
     name, version = parse_ref(ref)
     versions = registry_versions(registry, name)
+    if not versions and not registry.is_dir():  # a mistyped --registry, not an unknown model of an empty one
+        raise ModelError(f"registry: expected a directory of <name>/<version>/ bundles, got "
+                         f"{'a file' if registry.exists() else 'no such folder'} {registry}")
     if not versions:
         known = ", ".join(sorted({m["name"] for m in list_models(registry)})) or "none"
         raise ModelError(f"model {name!r}: expected one of the registry's models ({known}), got an unknown name")

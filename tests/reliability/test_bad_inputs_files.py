@@ -462,14 +462,14 @@ def test_model_names_with_path_parts_are_refused(registry_copy, name):
     assert "model" in str(err.value)
 
 
-@pytest.mark.parametrize(("make", "fragment"), [
-    (lambda d: d / "missing", "got an unknown name"),
-    (lambda d: d, "got an unknown name"),
+@pytest.mark.parametrize(("make", "fragments"), [
+    (lambda d: d / "missing", ("registry: expected a directory of <name>/<version>/ bundles, got no such folder",)),
+    (lambda d: d, ("'riemann'", "got an unknown name")),
 ])
-def test_missing_or_empty_registry(tmp_path, make, fragment):
+def test_missing_or_empty_registry(tmp_path, make, fragments):
     with pytest.raises(ModelError) as err:
         resolve(make(tmp_path), "riemann")
-    assert_clear(err.value, "'riemann'", fragment)
+    assert_clear(err.value, *fragments)
 
 
 def test_unknown_version_lists_the_existing_ones(registry_copy):
