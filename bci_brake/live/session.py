@@ -44,6 +44,7 @@ from __future__ import annotations
 
 import copy
 import json
+import os
 import sys
 import threading
 from collections.abc import Callable
@@ -104,6 +105,9 @@ class _Scorer:
             card = served_card(self.client, model)
         elif Path(model).is_dir():
             self.bundle = load_model(model)
+        elif "/" in str(model) or os.sep in str(model):  # a path: registry names hold no separators
+            raise ValidationError(f"model: expected a registry name (NAME[@VERSION]), a bundle directory or a server "
+                                  f"URL, got {'a file' if Path(model).exists() else 'no such folder'} {model}")
         else:
             self.bundle = load_registered(registry, str(model))
         if self.bundle is not None:

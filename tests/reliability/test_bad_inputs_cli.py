@@ -163,6 +163,12 @@ CASES = {
                                   "registry: expected a directory of <name>/<version>/ bundles, got no such folder"),
     "live: registry is a file": (["live", "--model", "riemann", "--eeg-stream", "x", "--registry", "{file}"],
                                  "registry: expected a directory of <name>/<version>/ bundles, got a file"),
+    "live: --model a missing folder": (["live", "--model", "{dir}/none", "--eeg-stream", "x"],
+                                       "model: expected a registry name (NAME[@VERSION]), a bundle directory or a "
+                                       "server URL, got no such folder"),
+    "live: --model a file": (["live", "--model", "{file}", "--eeg-stream", "x"],
+                             "model: expected a registry name (NAME[@VERSION]), a bundle directory or a server URL, "
+                             "got a file"),
     "serve: body limit of inf MiB": (["serve", "--registry", "{reg}", "--max-body-mb", "inf"],
                                      "max_body_mb: expected at most 1024 MiB, got inf"),
     "serve: registry is a file": (["serve", "--registry", "{file}"],
