@@ -34,6 +34,7 @@ def list_(
 
     from ..bundle import list_models
     from ..evaluation.cache import strict_json
+    from ..evaluation.report import shown_number
 
     _check_registry(registry)
     models = list_models(registry, on_error=lambda msg: typer.echo(f"warning: skipped {msg}", err=True))
@@ -46,7 +47,7 @@ def list_(
     header = f"{'model':<28} {'pipeline':<18} {'AUC':>6} {'threshold':>9} {'subjects':>8}  created"
     typer.echo(header)
     for m in models:
-        auc = "—" if m["inner_cv_auc"] is None else f"{m['inner_cv_auc']:.3f}"
+        auc = shown_number(m["inner_cv_auc"])  # None and a hand-edited NaN as show prints them
         sim = " (simulated)" if m["simulated"] else ""
         typer.echo(f"{m['model']:<28} {m['pipeline']:<18} {auc:>6} {m['threshold']:>9.4g} "
                    f"{len(m['subjects']):>8}  {m['created']}{sim}")

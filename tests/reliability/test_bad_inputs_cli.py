@@ -289,6 +289,20 @@ def test_models_show_prints_a_null_auc_as_a_dash(cli, places, tmp_path):
         assert result.code == 0 and "inner-CV AUC: — ± —" in result.stdout, result.stderr
 
 
+def test_models_list_prints_a_nan_auc_as_a_dash(cli, places, tmp_path):
+    import json
+    import shutil
+
+    reg = tmp_path / "reg"
+    shutil.copytree(places["reg"], reg)
+    card = reg / "riemann" / "1" / "card.json"
+    d = json.loads(card.read_text())
+    card.write_text(json.dumps({**d, "metrics": {**d["metrics"], "inner_cv_auc_mean": float("nan")}}))
+    result = cli("models", "list", "--registry", reg)
+    row = next(line for line in result.stdout.splitlines() if line.startswith("riemann@1 "))
+    assert result.code == 0 and row.split()[2] == "—", result.stdout
+
+
 def test_models_list_and_show_json_are_strict_json_for_a_nan_in_a_card(cli, places, tmp_path):
     import json
     import shutil
