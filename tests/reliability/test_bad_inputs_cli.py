@@ -303,6 +303,21 @@ def test_models_list_prints_a_nan_auc_as_a_dash(cli, places, tmp_path):
     assert result.code == 0 and row.split()[2] == "—", result.stdout
 
 
+def test_models_list_and_show_keep_a_threshold_below_1_apart_from_1(cli, places, tmp_path):
+    import json
+    import shutil
+
+    reg = tmp_path / "reg"
+    shutil.copytree(places["reg"], reg)
+    card = reg / "riemann" / "1" / "card.json"
+    card.write_text(json.dumps({**json.loads(card.read_text()), "threshold": 0.9999909138237945}))
+    result = cli("models", "list", "--registry", reg)
+    row = next(line for line in result.stdout.splitlines() if line.startswith("riemann@1 "))
+    assert result.code == 0 and row.split()[3] == "0.99999", result.stdout
+    result = cli("models", "show", "riemann", "--registry", reg)
+    assert result.code == 0 and "threshold:    0.99999 (" in result.stdout, result.stdout
+
+
 def test_models_list_and_show_json_are_strict_json_for_a_nan_in_a_card(cli, places, tmp_path):
     import json
     import shutil
