@@ -92,8 +92,8 @@ def show(
         + "".join(f" + {a}" for a in card.aux_ch_names)
         + (" (scores read the leg's movement: not brain intention alone)" if "emg" in card.signals else "")
         + f" at {card.sfreq:g} Hz, {card.n_times} samples "
-        f"({card.context_s:g} s context + {card.window_s:g} s window); model rate "
-        f"{card.model_sfreq or 0:g} Hz",
+        f"({card.context_s:g} s context + {card.window_s:g} s window)"
+        + ("" if card.model_sfreq is None else f"; model rate {card.model_sfreq:g} Hz"),  # a card may hold none
         f"trained on:   {len(card.subjects)} subjects ({', '.join(card.subjects)})"
         f"{', simulated data' if card.simulated else ''}; windows: "
         f"{card.n_windows.get('0', 0)} non-target, {card.n_windows.get('1', 0)} target",

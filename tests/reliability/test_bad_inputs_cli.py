@@ -318,6 +318,19 @@ def test_models_list_and_show_keep_a_threshold_below_1_apart_from_1(cli, places,
     assert result.code == 0 and "threshold:    0.99999 (" in result.stdout, result.stdout
 
 
+def test_models_show_names_no_model_rate_for_a_card_without_one(cli, places, tmp_path):
+    import json
+    import shutil
+
+    reg = tmp_path / "reg"
+    shutil.copytree(places["reg"], reg)
+    card = reg / "riemann" / "1" / "card.json"
+    card.write_text(json.dumps({**json.loads(card.read_text()), "model_sfreq": None}))
+    result = cli("models", "show", "riemann", "--registry", reg)
+    line = next(line for line in result.stdout.splitlines() if line.startswith("input:"))
+    assert result.code == 0 and line.endswith("s window)") and "model rate" not in line, line
+
+
 def test_models_list_and_show_json_are_strict_json_for_a_nan_in_a_card(cli, places, tmp_path):
     import json
     import shutil
