@@ -331,6 +331,23 @@ def test_models_show_names_no_model_rate_for_a_card_without_one(cli, places, tmp
     assert result.code == 0 and line.endswith("s window)") and "model rate" not in line, line
 
 
+def test_models_show_says_an_emg_model_calibrates_on_emg(cli, places, tmp_path):
+    import json
+    import shutil
+
+    from bci_brake.driver_calibration import ScoreCalibration
+
+    reg = tmp_path / "reg"
+    shutil.copytree(places["reg"], reg)
+    card = reg / "riemann" / "1" / "card.json"
+    cal = {k: 1 if k == "n_drivers" else 0.5 for k in ScoreCalibration.__dataclass_fields__}
+    d = json.loads(card.read_text())
+    for signals, read in (("emg", "unlabelled EMG ("), ("eeg", "unlabelled EEG (")):
+        card.write_text(json.dumps({**d, "signals": signals, "driver_calibration": cal}))
+        result = cli("models", "show", "riemann", "--registry", reg)
+        assert result.code == 0 and read in result.stdout, result.stdout + result.stderr
+
+
 def test_models_list_and_show_json_are_strict_json_for_a_nan_in_a_card(cli, places, tmp_path):
     import json
     import shutil
