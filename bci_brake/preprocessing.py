@@ -197,7 +197,7 @@ class Preprocessor(TransformerMixin, BaseEstimator):
         Parameters
         ----------
         data : ndarray, shape (n_channels, n_samples)
-            Raw EEG in volts.
+            Raw EEG in volts, finite (see :class:`ContinuousWindows`).
         ends : ndarray of int, shape (n_windows,)
             Sample index of each window's last sample (the scored instant); ``ends - n_times + 1 >= 0``.
         n_times : int
@@ -290,7 +290,8 @@ class ContinuousWindows:
     pre : Preprocessor
         Fitted.
     data : ndarray, shape (n_channels, n_samples)
-        Raw EEG in volts.
+        Raw EEG in volts; NaN/Inf anywhere raise :class:`~bci_brake.validation.ValidationError` (the recording is
+        filtered as a whole, so one would reach every later window, while a cut window holds only its own).
     ends : ndarray of int, shape (n_windows,)
         Non-decreasing index of each window's last sample; ``ends - n_times + 1 >= 0``.
     n_times : int
@@ -319,7 +320,11 @@ class ContinuousWindows:
         self.keep = pre._kept_indices(n_times)
         # the free response to a unit state difference, through decimation and baseline removal
         self.free_out = pre._finish(pre._free_response(n_times)[:, self.keep])  # (2 n_sections, n_out)
-        x = pre._rereference(np.asarray(data, dtype=np.float64), axis=0)
+        x = np.asarray(data, dtype=np.float64)
+        if not np.isfinite(x).all():  # it would stay in the recursive filter's state to the end of the recording
+            c, i = np.argwhere(~np.isfinite(x))[0]
+            raise ValidationError(f"data: expected finite values, got NaN/Inf (first at channel {c}, sample {i})")
+        x = pre._rereference(x, axis=0)
         n_ch = x.shape[0]
         self.y = np.empty_like(x)  # continuous output (n_ch, n_samples)
         self.delta = np.empty((n_ch, starts.size, 2 * pre.sos_.shape[0]))  # own minus continuous state

@@ -267,6 +267,20 @@ def test_preprocessor_refuses_band_edges_that_are_no_numbers():
     assert bb.Preprocessor(l_freq=np.float32(0.5), h_freq=15).fit().sos_.shape == (4, 6)  # NumPy numbers are numbers
 
 
+def test_filter_once_preprocessing_refuses_a_nan_stretch():
+    # the recording is filtered as a whole: a NaN stretch stayed in the filter state and every later window came
+    # back NaN, without a word, where the same windows cut and transformed one by one were finite
+    pre = bb.Preprocessor().fit()
+    data = np.random.default_rng(0).normal(size=(4, 2000)) * 1e-5
+    data[:, 500:520] = np.nan
+    ends = np.array([300, 1500])  # neither window holds the stretch
+    assert np.isfinite(pre.transform(np.stack([data[:, e - 199 : e + 1] for e in ends]))).all()
+    for call in (lambda: pre.transform_continuous(data, ends, 200), lambda: pre.continuous(data, ends, 200)):
+        with pytest.raises(ValidationError, match=re.escape("data: expected finite values, got NaN/Inf (first at "
+                                                            "channel 0, sample 500)")):
+            call()
+
+
 LIVE_CASES = {
     # the CLI's types are checked by typer; through Python these were TypeError or ValueError, or 1.5 taken as 1
     "calibration as text": ({"calibration_s": "120"}, "calibration_s: expected 0 to 600 s, got '120'"),
