@@ -488,6 +488,8 @@ def rolling_std(data: np.ndarray, ends: np.ndarray, n_times: int) -> np.ndarray:
     Running sums over the span the windows cover, centred on its mean first so that a DC offset costs no
     precision; equals ``windows.std(axis=-1)`` to rounding.
     """
+    if not len(ends):  # no windows (as transform_continuous gives them): min() of nothing is a ValueError
+        return np.empty((data.shape[0], 0))
     lo, hi = int(ends.min()) - n_times + 1, int(ends.max()) + 1
     seg = np.asarray(data[:, lo:hi], dtype=np.float64)
     seg = seg - seg.mean(axis=1, keepdims=True)

@@ -125,6 +125,10 @@ def test_no_window_ends_give_no_windows(recording_data):
     pre = Preprocessor().fit()
     out = pre.transform_continuous(recording_data, np.zeros(0, dtype=np.int64), 200)
     assert out.shape == (0, recording_data.shape[0], pre.n_out_)
+    from bci_brake.preprocessing import continuous_quality
+
+    # and no quality flags (min() of no ends was a ValueError)
+    assert continuous_quality(out, recording_data, np.zeros(0, dtype=np.int64), 200).shape == (0,)
 
 
 def test_stream_matches_scipy_continuous(recording_data):
