@@ -176,6 +176,7 @@ class InputPreprocessor:
 
     def iter_transform_continuous(self, data, ends, n_times: int, chunk: int = 2048):
         """Chunks of up to `chunk` preprocessed windows of one recording, in `ends` order."""
+        chunk = check_count(chunk, "chunk")  # a negative one gave no chunks: every window lost without a word
         cw = self.continuous(data, ends, n_times)
         for lo in range(0, len(cw), chunk):
             yield cw.windows(lo, lo + chunk)

@@ -219,6 +219,7 @@ class Preprocessor(TransformerMixin, BaseEstimator):
 
         Memory stays bounded by `chunk` windows whatever the recording length; the recording is filtered once.
         """
+        chunk = check_count(chunk, "chunk")  # a negative one gave no chunks: every window lost without a word
         self._check_fitted()
         cw = ContinuousWindows(self, data, ends, n_times)
         for lo in range(0, len(cw), chunk):

@@ -281,6 +281,18 @@ def test_filter_once_preprocessing_refuses_a_nan_stretch():
             call()
 
 
+@pytest.mark.parametrize("chunk", [-5, 0, 2.5])
+def test_filter_once_preprocessing_refuses_a_chunk_that_is_no_positive_count(chunk):
+    from bci_brake.aux_preprocessing import EMGEnvelope, InputPreprocessor
+
+    # -5 gave no chunks (every window lost without a word), 0 range()'s ValueError, 2.5 a TypeError
+    data = np.random.default_rng(0).normal(size=(4, 2000)) * 1e-5
+    eeg = bb.Preprocessor().fit()
+    for pre in (eeg, InputPreprocessor(eeg, EMGEnvelope(), n_eeg=3)):
+        with pytest.raises(ValidationError, match=re.escape(f"chunk: expected a positive integer, got {chunk}")):
+            list(pre.iter_transform_continuous(data, np.arange(199, 2000, 50), 200, chunk=chunk))
+
+
 LIVE_CASES = {
     # the CLI's types are checked by typer; through Python these were TypeError or ValueError, or 1.5 taken as 1
     "calibration as text": ({"calibration_s": "120"}, "calibration_s: expected 0 to 600 s, got '120'"),
