@@ -217,7 +217,9 @@ class Preprocessor(TransformerMixin, BaseEstimator):
     ) -> Iterator[np.ndarray]:
         """Chunked :meth:`transform_continuous`: yields arrays of up to `chunk` windows, in `ends` order.
 
-        Memory stays bounded by `chunk` windows whatever the recording length; the recording is filtered once.
+        The recording is filtered once and the preprocessed windows are made `chunk` at a time; what is held
+        besides them grows with the recording: its filtered copy and ``2 · n_sections`` state values per window and
+        channel (:class:`ContinuousWindows`).
         """
         chunk = check_count(chunk, "chunk")  # a negative one gave no chunks: every window lost without a word
         self._check_fitted()
