@@ -194,22 +194,30 @@ def emg_onsets(
     emg : ndarray, shape (n_times,)
         EMG in volts; NaN/Inf samples (gaps) hold no onset and do not count in the baseline.
     sfreq : float
-        Sampling rate in Hz; the band's upper edge is clipped below Nyquist.
+        Sampling rate in Hz; the band's upper edge is clipped below Nyquist (to ``0.45 · sfreq``).
 
     Returns
     -------
     onsets : ndarray, shape (n_bursts,)
         Onset times in seconds from the first sample.
+
+    Raises
+    ------
+    ValidationError
+        A rate at which the clipped band is empty (44.44 Hz or less for the default band).
     """
     emg = np.asarray(emg, dtype=float)
     finite = np.isfinite(emg)
     if not finite.any():
         return np.empty(0)
+    hi = min(band_hz[1], 0.45 * sfreq)
+    if hi <= band_hz[0]:  # no band left to look for bursts in: scipy's "Wn[0] must be less than Wn[1]"
+        raise ValidationError(f"sfreq: expected above {band_hz[0] / 0.45:.4g} Hz for EMG onsets in the "
+                              f"{band_hz[0]:g}-{band_hz[1]:g} Hz band, got {sfreq:g} Hz")
     if not finite.all():
         # one NaN would run through the recursive filter to the end and leave no baseline (no onset at all): the
         # gaps are filled with the median, no step to ring on, and no onset is looked for inside them
         emg = np.where(finite, emg, np.median(emg[finite]))
-    hi = min(band_hz[1], 0.45 * sfreq)
     sos = signal.butter(4, [band_hz[0], hi], btype="bandpass", fs=sfreq, output="sos")
     # started in the steady state of the first sample: from rest, a DC offset (DC-coupled amplifiers record tens
     # of mV) is a step the band-pass rings on, read as a burst at 0 s

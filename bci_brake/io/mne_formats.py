@@ -43,7 +43,7 @@ import pandas as pd
 
 from ..channels import AUX_TYPES, MASTOIDS, canonical_name, is_dropped, is_eog, position_names, standard_montage
 from ..recording import TRIAL_TYPES, Recording
-from ..validation import ChannelError, DataFormatError, check_unique, describe_exception
+from ..validation import ChannelError, DataFormatError, ValidationError, check_unique, describe_exception
 
 #: Extension → (MNE reader in :mod:`mne.io`, format name). Neuroscan ``.cnt`` cannot be written by MNE or
 #: any package here, so its path is covered by a dispatch test only.
@@ -252,7 +252,10 @@ def recording_from_raw(raw, events: pd.DataFrame, source: str, **fields) -> Reco
     ranges = rescale_pedals(raw._data, raw.ch_names)
     if any(_outside_unit(lo, hi) for lo, hi in ranges.values()):
         meta.setdefault("pedal_ranges", ranges)  # a reader that rescaled first (BNCI) keeps its file's ranges
-    events, derived = complete_events(events, raw)
+    try:
+        events, derived = complete_events(events, raw)
+    except ValidationError as exc:  # the EMG of a file at too low a rate for its onsets: named with the file
+        raise ValidationError(f"{source}: {exc}") from None
     meta["derived_events"] = derived
     return Recording(raw=raw, events=events, source=source, meta=meta, **fields)
 

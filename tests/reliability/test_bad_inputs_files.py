@@ -113,6 +113,17 @@ def test_a_recording_shorter_than_the_emg_smoothing_is_read(tmp_path, n_samples,
     assert rec.raw.n_times == n_samples
 
 
+def test_a_recording_too_slow_for_emg_onsets_is_refused_in_one_line(tmp_path):
+    # at 44.44 Hz or less the EMG band (20 Hz up to 0.45 · sfreq) is empty: scipy's "Wn[0] must be less than Wn[1]"
+    info = mne.create_info(["Cz", "Pz", "EMG"], 40.0, ["eeg", "eeg", "emg"])
+    path = tmp_path / "slow_raw.fif"
+    mne.io.RawArray(RNG.normal(0, 10e-6, (3, 400)), info, verbose="error").save(path, verbose="error")
+    with pytest.raises(ValidationError) as err:
+        bb.read_recording(path)
+    assert_clear(err.value, "slow_raw.fif: sfreq: expected above 44.44 Hz for EMG onsets in the 20-90 Hz band, "
+                 "got 40 Hz")
+
+
 @pytest.mark.parametrize(("name", "fragment"), [
     ("notes.txt", "got '.txt'"),
     ("windows.npy", "got '.npy'"),
