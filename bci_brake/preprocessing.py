@@ -155,6 +155,11 @@ class Preprocessor(TransformerMixin, BaseEstimator):
         self._check_fitted()
         return (self.n_out_ + self.n_baseline_ - 1) * self.q_ + 1
 
+    def _check_n_times(self, n_times: int) -> None:
+        """Refuse windows shorter than :meth:`min_raw_samples`: their kept samples would wrap around to the end."""
+        if n_times < self.min_raw_samples():
+            raise ValidationError(f"n_times: expected at least {self.min_raw_samples()}, got {n_times}")
+
     # -- windows ---------------------------------------------------------------------------------------------
     def transform(self, X: np.ndarray) -> np.ndarray:
         """Preprocess raw windows.
@@ -181,10 +186,12 @@ class Preprocessor(TransformerMixin, BaseEstimator):
 
         Built by running the causal filter (steady-state start on the first sample), the decimation and the
         baseline removal over the identity, so ``X @ M`` equals filtering each window with
-        :func:`scipy.signal.sosfilt`. Cached per window length.
+        :func:`scipy.signal.sosfilt`. Cached per window length; fewer than :meth:`min_raw_samples` raise
+        :class:`~bci_brake.validation.ValidationError`.
         """
         self._check_fitted()
         if n_times not in self._operator_cache:
+            self._check_n_times(n_times)
             eye = np.eye(n_times)
             zi = self.zi_[:, None, :] * eye[np.newaxis, :, 0:1]
             resp, _ = signal.sosfilt(self.sos_, eye, axis=-1, zi=zi)  # row i: response to a unit sample at i
@@ -317,8 +324,7 @@ class ContinuousWindows:
             pre.fit()
         ends = check_window_ends(ends, n_times, data.shape[1])
         starts = ends - (n_times - 1)
-        if n_times < pre.min_raw_samples():
-            raise ValidationError(f"n_times: expected at least {pre.min_raw_samples()}, got {n_times}")
+        pre._check_n_times(n_times)
         self.pre, self.n_times, self.starts = pre, int(n_times), starts
         self.keep = pre._kept_indices(n_times)
         # the free response to a unit state difference, through decimation and baseline removal

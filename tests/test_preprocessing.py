@@ -157,6 +157,11 @@ def test_too_short_windows_refused():
     pre = Preprocessor().fit()
     with pytest.raises(ValidationError, match="at least"):
         pre.transform(np.zeros((1, 4, 50)))
+    # the operator itself: 130 samples took the first baseline samples from the window's end (negative indices)
+    for n_times in (50, 130, 138):
+        with pytest.raises(ValidationError, match=f"n_times: expected at least 139, got {n_times}"):
+            pre.linear_operator(n_times)
+    assert pre.linear_operator(139).shape == (139, pre.n_out_)
 
 
 def test_window_quality_flags_artifacts_and_flat_channels():
