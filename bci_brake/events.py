@@ -252,13 +252,11 @@ def _debounced_onsets(pressed: np.ndarray, sfreq: float, min_gap_s: float) -> np
     ends = np.flatnonzero(edges == -1)
     if starts.size == 0:
         return np.empty(0)
-    keep = [starts[0]]
-    for s in starts[1:]:
-        prev_end = ends[ends < s]
-        if prev_end.size and (s - prev_end[-1]) / sfreq < min_gap_s:
-            continue
-        keep.append(s)
-    return np.asarray(keep, dtype=float) / sfreq
+    # each later start's gap to the last end before it, all at once: a loop over the ends per start took minutes
+    # on a noisy pedal channel (a press every few samples)
+    prev_end = ends[np.searchsorted(ends, starts[1:]) - 1]  # a press ends before the next one starts
+    keep = np.r_[starts[0], starts[1:][(starts[1:] - prev_end) / sfreq >= min_gap_s]]
+    return keep.astype(float) / sfreq
 
 
 def trials(events: pd.DataFrame, labels: LabelDefinition = LabelDefinition()) -> pd.DataFrame:

@@ -32,6 +32,24 @@ def test_pedal_onsets_hysteresis_and_debounce():
     assert pedal_onsets(np.zeros(100), sf).size == 0
 
 
+def test_pedal_onsets_of_a_noisy_pedal_channel_follow_the_debounce_rule():
+    # noise around the thresholds presses every few samples: the per-start loop over the ends took ~10 s for
+    # 30 min at 500 Hz (quadratic in the presses; no timing is asserted), and the debounce rule is unchanged
+    sf = 500.0
+    x = 0.075 + 0.03 * np.random.default_rng(0).standard_normal(int(30 * 60 * sf))
+    onsets = pedal_onsets(x, sf, min_gap_s=0.004)
+    pressed = np.zeros(x.size, bool)  # the rule written out: hysteresis, then onsets >= min_gap after the last end
+    state = False
+    for i, v in enumerate(x[:20000]):
+        state = True if v > 0.1 else False if v < 0.05 else state
+        pressed[i] = state
+    starts = np.flatnonzero(np.diff(pressed[:20000].astype(int), prepend=0) == 1)
+    ends = np.flatnonzero(np.diff(pressed[:20000].astype(int), prepend=0) == -1)
+    kept = [starts[0]] + [s for s in starts[1:] if (s - ends[ends < s][-1]) / sf >= 0.004]
+    assert len(kept) > 100
+    np.testing.assert_array_equal(onsets[: len(kept) - 1], np.asarray(kept[:-1], float) / sf)
+
+
 def test_pedal_onsets_rejects_bad_hysteresis():
     with pytest.raises(ConfigError, match="release"):
         pedal_onsets(np.zeros(10), 100.0, threshold=0.1, release=0.2)
