@@ -71,12 +71,14 @@ def live(
     typer.echo(f"scoring {eeg_stream} with {session.scorer.key} every {session.step_s:g} s"
                + (f" after {calibration_s:g} s of calibration" if calibration_s else "")
                + f"; publishing {outlet_name}; Ctrl-C stops", err=True)  # fmt: skip
-    summary = session.run(stop=stop, max_eeg_s=max_s)
-    if json_out:
-        from ..evaluation.cache import strict_json
+    try:
+        summary = session.run(stop=stop, max_eeg_s=max_s)
+        if json_out:
+            from ..evaluation.cache import strict_json
 
-        typer.echo(json.dumps(strict_json(summary), allow_nan=False))  # undefined figures as null, as align writes
-    else:
-        typer.echo(metrics_text(summary), nl=False)
-    if session.written:
-        typer.echo(f"wrote {', '.join(map(str, session.written))}", err=True)
+            typer.echo(json.dumps(strict_json(summary), allow_nan=False))  # undefined figures as null, as align writes
+        else:
+            typer.echo(metrics_text(summary), nl=False)
+    finally:  # a session stopped by an error has written its outputs too
+        if session.written:
+            typer.echo(f"wrote {', '.join(map(str, session.written))}", err=True)

@@ -878,6 +878,32 @@ def test_cli_errors_are_one_line(live_setup, capsys):
     assert exc.value.code == 2 and "expected --frames-stream and --marker-stream" in capsys.readouterr().err
 
 
+def test_cli_live_stopped_by_an_error_says_what_it_wrote(monkeypatch, tmp_path, capsys):
+    """The session writes its outputs when it stops, on an error too: the command names them before the error."""
+    import types
+
+    from bci_brake.cli import main
+
+    class Failing:
+        def __init__(self, *args, out=None, **kwargs):
+            self.out, self.written = out, []
+            self.scorer, self.step_s = types.SimpleNamespace(key="m@1"), 0.05
+
+        def open(self, stop):
+            pass
+
+        def run(self, stop, max_eeg_s):
+            self.written.append(self.out)  # as close() does before the error is raised
+            raise ModelError("m@1: expected a window in volts, got a pop")
+
+    monkeypatch.setattr("bci_brake.live.session.LiveSession", Failing)
+    with pytest.raises(SystemExit) as exc:
+        main(["live", "--model", "m", "--eeg-stream", "x", "--out", str(tmp_path / "s.parquet")])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert exc.value.code == 2 and err[-2:] == [f"wrote {tmp_path / 's.parquet'}",
+                                                "error: m@1: expected a window in volts, got a pop"]
+
+
 def test_a_stop_ends_the_wait_for_a_stream_before_its_timeout():
     from bci_brake.live.lsl import Stopped, resolve
 
