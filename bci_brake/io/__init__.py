@@ -142,11 +142,12 @@ def _select(available: list[str], subjects, exclude, where: Path) -> list[str]:
         raise DataFormatError(f"{where}: expected at least one subject, got none")
     want = [_strip_sub(s) for s in parse_list(subjects, "subjects") or []]
     drop = [_strip_sub(s) for s in parse_list(exclude, "exclude_subjects") or []]
-    unknown = [s for s in (*want, *drop) if s not in available]
-    if unknown:
-        raise ValidationError(
-            f"subjects: expected some of {', '.join(available)}, got unknown {', '.join(dict.fromkeys(unknown))}"
-        )
+    for names, option in ((want, "subjects"), (drop, "exclude_subjects")):  # the message names the filter
+        unknown = [s for s in names if s not in available]
+        if unknown:
+            raise ValidationError(
+                f"{option}: expected some of {', '.join(available)}, got unknown {', '.join(dict.fromkeys(unknown))}"
+            )
     chosen = [s for s in available if (not want or s in want) and s not in drop]  # in the dataset's order
     if not chosen:
         raise ValidationError(

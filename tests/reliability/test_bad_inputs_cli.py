@@ -39,6 +39,9 @@ CASES = {
                                           "model name: expected letters, digits"),
     "train: unknown subject": (["train", "{sim}", "-p", "lda-haufe", "--name", "x", "--subjects", "42"],
                                "subjects: expected some of 01, 02, 03, got unknown 42"),
+    "train: unknown subject to leave out": (["train", "{sim}", "-p", "lda-haufe", "--name", "x", "--exclude-subjects",
+                                             "09"], "error: exclude_subjects: expected some of 01, 02, 03, got "
+                                                    "unknown 09"),
     "train: threshold above 1": (["train", "{sim}", "-p", "lda-haufe", "--name", "x", "--threshold", "1.5"],
                                  "--threshold: expected youden, far, far:RATE or a probability"),
     "train: threshold not a number": (["train", "{sim}", "-p", "lda-haufe", "--name", "x", "--threshold", "far:x"],

@@ -234,6 +234,7 @@ def _a_file(folder: Path) -> Path:
     (lambda d: d, {}, DataFormatError, "expected a BIDS root (dataset_description.json), a recording file or a folder"),
     (_bids_without_subjects, {}, DataFormatError, "expected at least one subject, got none"),
     (lambda d: d, {"subjects": "01,../02"}, ValidationError, "got unknown ../02"),
+    (lambda d: d, {"exclude_subjects": "09"}, ValidationError, "exclude_subjects: expected some of 01, got unknown 09"),
     (lambda d: d, {"subjects": " , "}, ValidationError, "subjects: expected a comma-separated list"),
     (lambda d: d, {"subjects": "01", "exclude_subjects": "01"}, ValidationError, "expected at least one subject left"),
 ])
