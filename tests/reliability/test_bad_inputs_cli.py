@@ -138,9 +138,9 @@ CASES = {
                                       "such folder"),
     "models: no subcommand": (["models"], "expected a command, got none (see "),
     # infinite numbers, which the options' bounds let through
-    "train: calibration of inf seconds": (["train", "{sim}", "-p", "lda-haufe", "--out", "{dir}/m",
-                                           "--calibration-s", "inf"],
-                                          "calibration_s: expected a finite number of seconds, got inf"),
+    "train: calibration of inf seconds, before reading": (["train", "{dir}/nowhere", "-p", "lda-haufe", "--out",
+                                                           "{dir}/m", "--calibration-s", "inf"],
+                                                          "calibration_s: expected a positive number, got inf"),
     "label: calibration of inf seconds": (["label", "{sim}", "--model", "{bundle}", "--out", "{dir}/l.parquet",
                                            "--subjects", "01", "--no-progress", "--n-jobs", "1",
                                            "--calibration-s", "inf"],
