@@ -43,6 +43,7 @@ def label(
     An interrupted run resumes on rerun: finished recordings are kept in OUT.parts/ and not recomputed.
     """
     from ..channels import pick_indices
+    from ..driver_calibration import check_calibration_seconds
     from ..io import read_dataset
     from ..labeling import check_uncalibrated, label_dataset, label_format
     from ..parallel import parse_scheduler
@@ -62,6 +63,12 @@ def label(
     if no_calibration:
         for card in filter(None, cards.values()):
             check_uncalibrated(card, "--no-calibration")
+    elif calibration_s is not None:  # too few seconds for a model's calibration: refused as it would be per recording
+        check_positive(calibration_s, "calibration_s")
+        for card in filter(None, cards.values()):
+            if card.driver_calibration:
+                check_calibration_seconds(calibration_s, card.n_times, card.sfreq, card.driver_calibration["step_s"],
+                                          card.key)
     if cards["--model"] is not None and cards["--model"].aux_ch_names:
         raise ValidationError(f"--model: expected an EEG-only model for p_eeg, got {model} which reads "
                               f"{', '.join(cards['--model'].aux_ch_names)}; pass it as --fused-model")

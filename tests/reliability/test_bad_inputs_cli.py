@@ -15,7 +15,7 @@ import pytest
 
 from .conftest import files_under, flip_byte
 
-#: id → (arguments, with {sim} {reg} {bundle} {tampered} {file} {dir} placeholders; message fragment).
+#: id → (arguments, with {sim} {reg} {bundle} {calibrated} {tampered} {file} {dir} placeholders; message fragment).
 CASES = {
     # simulate
     "simulate: zero subjects": (["simulate", "{dir}/out", "--subjects", "0"], "subjects: expected 1 to 99, got 0"),
@@ -95,6 +95,10 @@ CASES = {
                                                              "--calibration-s", "60"],
                                                             "--calibration-s: expected no value with "
                                                             "--no-calibration, got 60"),
+    "label: calibration too short for the model, before reading": (["label", "{dir}/nowhere", "--model",
+                                                                     "{calibrated}", "--out", "{dir}/l.parquet",
+                                                                     "--calibration-s", "5"],
+                                                                    "calibration_s: expected at least 5.995 s for "),
     "label: missing model": (["label", "{sim}", "--model", "{dir}/nomodel", "--out", "{dir}/l.parquet"],
                              "nomodel: expected a model bundle directory, got nothing"),
     "label: model dir without a card": (["label", "{sim}", "--model", "{dir}", "--out", "{dir}/l.parquet"],
@@ -179,8 +183,14 @@ CASES = {
 }
 
 
+@pytest.fixture(scope="module")
+def calibrated_bundle(tmp_path_factory, synthetic_calibrated):
+    """The folder of a bundle with a new-driver score calibration (60 s)."""
+    return synthetic_calibrated.save(tmp_path_factory.mktemp("calibrated") / "lda")
+
+
 @pytest.fixture
-def places(tmp_path, sim_dataset, rel_registry):
+def places(tmp_path, sim_dataset, rel_registry, calibrated_bundle):
     work = tmp_path / "work"
     work.mkdir()
     (work / "notes.txt").write_text("not a recording\n")
@@ -191,7 +201,7 @@ def places(tmp_path, sim_dataset, rel_registry):
     shutil.copytree(rel_registry / "riemann" / "1", tampered)
     flip_byte(tampered / "model.skops")
     return {"sim": sim_dataset, "reg": rel_registry, "bundle": rel_registry / "riemann" / "1", "tampered": tampered,
-            "file": work / "notes.txt", "dir": work}
+            "file": work / "notes.txt", "dir": work, "calibrated": calibrated_bundle}
 
 
 @pytest.mark.parametrize("case", list(CASES))
