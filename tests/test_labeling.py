@@ -507,3 +507,15 @@ def test_cli_summary_judges_labels_by_the_models_own_targets(labels, recordings,
     rate = label_quality(labels, rec, definition=LabelDefinition(intention="any"))["intention_rate"]
     assert f"(true rate of intention frames {rate:.4f})" in line
     assert rate != label_quality(labels, rec)["intention_rate"]  # self-paced brakes count as intention too
+
+
+def test_cli_summary_names_skipped_seconds_only_when_there_are_some(labels, recordings, bundle):
+    from bci_brake.cli.label import _truth_summary
+
+    assert _truth_summary(labels, recordings[:1], 0.0, bundle.card).startswith("against the events: i_eeg flags")
+    assert _truth_summary(labels, recordings[:1], 30.0, bundle.card).startswith(
+        "against the events (after the first 30 s): i_eeg flags")
+    assert _truth_summary(labels[:0], recordings[:1], 0.0, bundle.card) == (
+        "truth: no emergencies to check the labels against")
+    assert _truth_summary(labels[:0], recordings[:1], 30.0, bundle.card) == (
+        "truth: no emergencies after the first 30 s to check the labels against")

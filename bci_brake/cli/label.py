@@ -131,8 +131,9 @@ def _truth_summary(labels, recs, calibration_s, card) -> str:
         rows.append(label_quality(mine, rec, skip_s=calibration_s, definition=definition))
     rows = [r for r in rows if r["n_frames"]]  # recordings no longer than the calibration seconds: nothing to check
     n = sum(r["n_emergencies"] for r in rows)
+    after = f"after the first {calibration_s:g} s" if calibration_s else ""  # no calibration: nothing is skipped
     if n == 0:
-        return f"truth: no emergencies after the first {calibration_s:g} s to check the labels against"
+        return f"truth: no emergencies {after + ' ' if after else ''}to check the labels against"
     flagged = sum(r["emergencies_flagged_before_pedal"] for r in rows)
     minutes = sum(r["normal_minutes"] for r in rows)
     onsets = sum(r["false_onsets"] for r in rows)
@@ -140,7 +141,7 @@ def _truth_summary(labels, recs, calibration_s, card) -> str:
     mean_p = (np.average([r["mean_p_normal"] for r in normal], weights=[r["normal_minutes"] for r in normal])
               if normal else float("nan"))
     rate = np.average([r["intention_rate"] for r in rows], weights=[r["n_frames"] or 1e-9 for r in rows])
-    return (f"against the events (after the first {calibration_s:g} s): i_eeg flags {flagged}/{n} emergencies "
+    return (f"against the events{f' ({after})' if after else ''}: i_eeg flags {flagged}/{n} emergencies "
             f"before the pedal, {onsets / minutes if minutes else float('nan'):.2f} false onsets per minute of "
             f"normal driving; mean p_eeg in normal driving {mean_p:.4f} (true rate of intention frames "
             f"{rate:.4f})")
