@@ -383,6 +383,8 @@ def check_window_ends(ends, n_times: int, n_samples: int) -> np.ndarray:
         Non-decreasing, each window ``[e - n_times + 1, e]`` inside the recording.
     """
     ends = np.asarray(ends)
+    if ends.ndim == 1 and ends.size == 0:  # no windows: `[]` is float64 to numpy but holds no non-integer index
+        ends = ends.astype(np.int64)
     if ends.ndim != 1 or not np.issubdtype(ends.dtype, np.integer):
         raise ValidationError(f"ends: expected a 1-D array of sample indices, got {ends.dtype} {ends.shape}")
     ends = ends.astype(np.int64, copy=False)

@@ -140,6 +140,14 @@ def test_continuous_scoring_refuses_a_bad_batch_or_thread_count(rel_bundle, cont
         rel_bundle.score_continuous(*continuous, n_threads="x")
 
 
+def test_an_empty_list_of_ends_scores_no_window_as_an_empty_integer_array_does(rel_bundle, continuous):
+    data, ends = continuous
+    for empty in ([], (), np.array([])):  # numpy reads `[]` as float64
+        result = rel_bundle.score_continuous(data, empty)
+        assert result.p_brake.shape == result.quality.shape == (0,)
+        assert rel_bundle.predict_proba_continuous(data, empty).shape == (0,)
+
+
 # -- windows ----------------------------------------------------------------------------------------------------
 def _names(swap=None):
     from bci_brake.channels import EEG_60
