@@ -5,11 +5,20 @@ from __future__ import annotations
 import shlex
 import sys
 import tempfile
+from dataclasses import fields
 from pathlib import Path
 
 import typer
 
 from . import app
+
+#: Options that one scheme or two take: parameter → (option, the scheme field it sets).
+_SCHEME_OPTIONS = {
+    "blocks": ("--blocks", "n_blocks"), "gap_s": ("--gap-s", "gap_s"), "folds": ("--folds", "n_folds"),
+    "step_ms": ("--step-ms", "step_s"), "consecutive": ("--consecutive", "rule"),
+    "refractory_s": ("--refractory-s", "rule"), "evidence_ms": ("--evidence-ms", "rule"),
+    "cusum_ref": ("--cusum-ref", "rule"),
+}
 
 
 @app.command()
@@ -62,6 +71,12 @@ def evaluate(
                             rule=DetectionRule(k_consecutive=consecutive, refractory_s=refractory_s,
                                                evidence_s=evidence_ms / 1000.0, cusum_ref=cusum_ref),
                             n_permutations=permutations)
+    # an option of another scheme would be dropped without a word (its help names the scheme that takes it)
+    own = {f.name for f in fields(plan)}
+    ignored = [opt for param, (opt, field) in _SCHEME_OPTIONS.items()
+               if field not in own and getattr(ctx.get_parameter_source(param), "name", None) == "COMMANDLINE"]
+    if ignored:
+        typer.echo(f"warning: {', '.join(ignored)}: not used by --scheme {plan.name}, ignored", err=True)
     out = out or Path("out") / f"eval-{scheme}"
     names = parse_list(pipelines, "--pipelines")
     command = "bci-brake " + shlex.join(sys.argv[1:]) if sys.argv[1:2] == ["evaluate"] else None

@@ -239,6 +239,22 @@ def test_usage_errors_exit_2_naming_the_option(cli, case):
     assert "Traceback" not in result.stderr
 
 
+@pytest.mark.parametrize(("scheme", "options", "named"), [
+    ("cross", ["--evidence-ms", "300", "--consecutive", "2", "--blocks", "3"],
+     "--blocks, --consecutive, --evidence-ms"),
+    ("within", ["--folds", "3", "--step-ms", "100"], "--folds, --step-ms"),
+    ("online", ["--gap-s", "0"], "--gap-s"),
+])
+def test_evaluate_warns_of_options_its_scheme_does_not_use(cli, tmp_path, scheme, options, named):
+    result = cli("evaluate", tmp_path / "nowhere", "--pipelines", "lda-haufe", "--scheme", scheme, *options)
+    assert result.code == 2 and result.error_lines[-1].endswith("nowhere: dataset not found"), result.stderr
+    assert result.error_lines[:-1] == [f"warning: {named}: not used by --scheme {scheme}, ignored"]
+    # the options a scheme takes, given or not, say nothing
+    result = cli("evaluate", tmp_path / "nowhere", "--pipelines", "lda-haufe", "--scheme", "online", "--folds", "3",
+                 "--evidence-ms", "300", "--step-ms", "100")
+    assert len(result.error_lines) == 1, result.stderr
+
+
 def test_label_of_a_recording_file_says_frame_logs_come_from_bids(cli, places, tmp_path):
     """A recording file carries no frame log (one put beside it is not read): the line says where logs are read,
     and offers no --skip-missing-frames when no recording would be left to label."""
