@@ -232,7 +232,7 @@ class LiveSession:
             check_output_file(self.out, "out", "scores file")
         self.labels_out = None if labels_out is None else Path(labels_out)
         if self.labels_out is not None:
-            label_format(self.labels_out)
+            label_format(self.labels_out, "labels_out")
             check_output_file(self.labels_out, "labels_out", "labels file")
             if self.out is not None and self.labels_out.resolve() == self.out.resolve():
                 # written one after the other at the end: the labels would replace the scores

@@ -162,6 +162,10 @@ CASES = {
     "live: --labels-out is a directory": (["live", "--model", "{bundle}", "--eeg-stream", "x", "--marker-stream", "m",
                                            "--frames-stream", "f", "--labels-out", "{dir}/made.parquet"],
                                           "labels_out: expected a labels file to write, got the directory"),
+    "live: --labels-out of unknown format": (["live", "--model", "{bundle}", "--eeg-stream", "x", "--marker-stream",
+                                              "m", "--frames-stream", "f", "--labels-out", "{dir}/labels.txt"],
+                                             "error: labels_out: expected a .parquet or .csv file name, got "
+                                             "'labels.txt'"),
     "live: --out and --labels-out one file": (["live", "--model", "{bundle}", "--eeg-stream", "x", "--marker-stream",
                                                "m", "--frames-stream", "f", "--out", "{dir}/s.parquet",
                                                "--labels-out", "{dir}/s.parquet"],
