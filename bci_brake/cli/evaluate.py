@@ -58,6 +58,7 @@ def evaluate(
     """
     from ..evaluation import DetectionRule, scheme_from_name
     from ..evaluation import evaluate as run
+    from ..parallel import parse_scheduler
     from ..pipelines.cnn import with_device
     from ..pipelines.config import load_pipeline_config
     from ..validation import ConfigError, check_seed, parse_list
@@ -77,6 +78,8 @@ def evaluate(
                if field not in own and getattr(ctx.get_parameter_source(param), "name", None) == "COMMANDLINE"]
     if ignored:
         typer.echo(f"warning: {', '.join(ignored)}: not used by --scheme {plan.name}, ignored", err=True)
+    if n_jobs is not None and parse_scheduler(scheduler)[0] != "joblib":  # the scheduler's workers run the folds
+        typer.echo("warning: --n-jobs: not used with --scheduler, ignored", err=True)
     out = out or Path("out") / f"eval-{scheme}"
     names = parse_list(pipelines, "--pipelines")
     command = "bci-brake " + shlex.join(sys.argv[1:]) if sys.argv[1:2] == ["evaluate"] else None

@@ -53,7 +53,8 @@ def label(
     label_format(out)
     check_positive(tolerance_ms, "tolerance_ms")
     check_output_file(out, "--out", "labels file")
-    parse_scheduler(scheduler)
+    if parse_scheduler(scheduler)[0] != "joblib" and n_jobs is not None:  # the scheduler's workers label
+        typer.echo("warning: --n-jobs: not used with --scheduler, ignored", err=True)
     if no_calibration and calibration_s is not None:
         raise ValidationError("--calibration-s: expected no value with --no-calibration, got "
                               f"{calibration_s:g}")

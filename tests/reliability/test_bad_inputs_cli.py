@@ -259,6 +259,16 @@ def test_evaluate_warns_of_options_its_scheme_does_not_use(cli, tmp_path, scheme
     assert len(result.error_lines) == 1, result.stderr
 
 
+@pytest.mark.parametrize("command", [["evaluate", "--pipelines", "lda-haufe"], ["label", "--model", "{bundle}"]])
+def test_n_jobs_beside_a_scheduler_is_said_to_be_ignored(cli, places, command):
+    args = [command[0], places["dir"] / "nowhere", *(a.format(**places) for a in command[1:])]
+    result = cli(*args, "--scheduler", "local:2", "--n-jobs", "2")
+    assert result.code == 2 and result.error_lines[-1].endswith("nowhere: dataset not found"), result.stderr
+    assert result.error_lines[:-1] == ["warning: --n-jobs: not used with --scheduler, ignored"]
+    result = cli(*args, "--n-jobs", "2")
+    assert len(result.error_lines) == 1, result.stderr
+
+
 def test_label_of_a_recording_file_says_frame_logs_come_from_bids(cli, places, tmp_path):
     """A recording file carries no frame log (one put beside it is not read): the line says where logs are read,
     and offers no --skip-missing-frames when no recording would be left to label."""
