@@ -60,7 +60,7 @@ def evaluate(
     from ..evaluation import evaluate as run
     from ..parallel import parse_scheduler
     from ..pipelines.cnn import with_device
-    from ..pipelines.config import load_pipeline_config
+    from ..pipelines.config import CNN_STEPS, load_pipeline_config
     from ..validation import ConfigError, check_seed, parse_list
 
     check_seed(seed, "--seed")
@@ -87,8 +87,11 @@ def evaluate(
         if device is not None and names:
             # the folds take pipeline names or YAML files: each configuration, with its device, becomes a file
             # (the device is part of the configuration, so of every fold's cache key)
-            names = [_yaml_file(with_device(load_pipeline_config(p), device), Path(tmp) / f"{i}.yaml")
-                     for i, p in enumerate(names)]
+            configs = [load_pipeline_config(p) for p in names]
+            names = [_yaml_file(with_device(c, device), Path(tmp) / f"{i}.yaml") for i, c in enumerate(configs)]
+            if not any(c["steps"][0]["name"] in CNN_STEPS for c in configs):  # train refuses it; here a mix is fine
+                typer.echo(f"warning: --device: no CNN pipeline among {', '.join(c['name'] for c in configs)}, "
+                           "ignored", err=True)
         res = run(
             data,
             pipelines=names,

@@ -259,6 +259,15 @@ def test_evaluate_warns_of_options_its_scheme_does_not_use(cli, tmp_path, scheme
     assert len(result.error_lines) == 1, result.stderr
 
 
+def test_evaluate_warns_of_a_device_that_no_pipeline_uses(cli, tmp_path):
+    result = cli("evaluate", tmp_path / "nowhere", "--pipelines", "lda-haufe,riemann-mdm", "--device", "cpu")
+    assert result.code == 2 and result.error_lines[-1].endswith("nowhere: dataset not found"), result.stderr
+    assert result.error_lines[:-1] == ["warning: --device: no CNN pipeline among lda-haufe, riemann-mdm, ignored"]
+    for pipelines, device in (("lda-haufe,eegnet", "cpu"), ("lda-haufe", "tpu")):  # used; refused, not ignored
+        result = cli("evaluate", tmp_path / "nowhere", "--pipelines", pipelines, "--device", device)
+        assert len(result.error_lines) == 1, result.stderr
+
+
 @pytest.mark.parametrize("command", [["evaluate", "--pipelines", "lda-haufe"], ["label", "--model", "{bundle}"]])
 def test_n_jobs_beside_a_scheduler_is_said_to_be_ignored(cli, places, command):
     args = [command[0], places["dir"] / "nowhere", *(a.format(**places) for a in command[1:])]
