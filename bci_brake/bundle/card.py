@@ -186,6 +186,11 @@ class ModelCard:
         return [*self.ch_names, *self.aux_ch_names]
 
     @property
+    def signals_read(self) -> str:
+        """:attr:`signals` as summaries name them: ``EEG``, ``EMG`` or ``EEG and EMG``."""
+        return {"eeg": "EEG", "emg": "EMG", "eeg+emg": "EEG and EMG"}.get(self.signals, self.signals)
+
+    @property
     def recentering_method(self) -> str:
         """``none`` or ``unsupervised`` (a re-centred model, adapted to each subject from unlabelled windows)."""
         return self.recentering.get("method", "none")

@@ -84,8 +84,6 @@ def show(
         return
     m = card.metrics
     rule = card.threshold_rule
-    # what a new driver's calibration span is of: an EMG model reads no EEG
-    calibrated_on = {"eeg": "EEG", "emg": "EMG", "eeg+emg": "EEG and EMG"}.get(card.signals, "input")
     lines = [
         f"model:        {card.key}  ({path})",
         f"pipeline:     {card.pipeline['name']} — {card.pipeline.get('description', '')}",
@@ -104,9 +102,10 @@ def show(
         f"threshold:    {_shown_threshold(card.threshold)} ({json.dumps(rule)})",
         f"recentering:  {card.recentering_method}; scoring needs "
         f"{card.recentering.get('scoring_needs', 'none')}",
-        "new driver:   " + (f"calibrates from its first {cal['calibration_s']:g} s of unlabelled {calibrated_on} "
-                            f"(p: probability of intention at the frame rate; out-of-fold ECE {cal['ece']:.4f} over "
-                            f"{cal['n_drivers']} drivers)" if (cal := card.driver_calibration) else
+        "new driver:   " + (f"calibrates from its first {cal['calibration_s']:g} s of unlabelled "
+                            f"{card.signals_read} (p: probability of intention at the frame rate; out-of-fold "
+                            f"ECE {cal['ece']:.4f} over {cal['n_drivers']} drivers)"
+                            if (cal := card.driver_calibration) else
                             f"no calibration ({card.driver_calibration_missing or 'trained before it existed'})"),
         f"files:        {', '.join(f'{k} sha256 {v[:12]}…' for k, v in card.files.items())}",
     ]

@@ -511,9 +511,9 @@ def format_summary(bundle, where=None) -> str:
     ]
     cal = c.driver_calibration
     if cal:
-        lines.append(f"new driver: calibrates from its first {cal['calibration_s']:g} s of unlabelled EEG "
-                     f"(out-of-fold: mean p {cal['mean_p']:.4f} vs intention rate {cal['intention_rate']:.4f}, "
-                     f"ECE {cal['ece']:.4f}, {cal['n_drivers']} drivers)")
+        lines.append(f"new driver: calibrates from its first {cal['calibration_s']:g} s of unlabelled "
+                     f"{c.signals_read} (out-of-fold: mean p {cal['mean_p']:.4f} vs intention rate "
+                     f"{cal['intention_rate']:.4f}, ECE {cal['ece']:.4f}, {cal['n_drivers']} drivers)")
         if not ScoreCalibration.from_dict(cal).carries_evidence:
             lines.append("            but the training drivers' out-of-fold scores carry no evidence of intention: "
                          "p is about the base rate, whatever the EEG")

@@ -116,6 +116,8 @@ def test_summary_says_when_the_new_driver_calibration_carries_no_evidence(lda):
         text = format_summary(with_cal)
         assert "new driver: calibrates from its first 120 s" in text
         assert ("carry no evidence of intention: p is about the base rate" in text) is says
+    with_cal.card = dataclasses.replace(with_cal.card, signals="emg")  # an EMG model calibrates on no EEG
+    assert "first 120 s of unlabelled EMG (" in format_summary(with_cal)
 
 
 def test_far_per_min_formula():
