@@ -24,15 +24,6 @@ def _check_registry(registry: Path) -> None:
                               f"{registry} (bci-brake train --name NAME creates it)")
 
 
-def _shown_threshold(threshold: float) -> str:
-    """`threshold` in 4 significant digits, or in as many more as keep one below 1 apart from 1: 0.99999 shown as
-    1 would read as a threshold that only a score of exactly 1 reaches."""
-    digits = 4
-    while threshold < 1 and f"{threshold:.{digits}g}" == "1":
-        digits += 1
-    return f"{threshold:.{digits}g}"
-
-
 @models_app.command("list")
 def list_(
     registry: RegistryOption = Path("models/registry"),
@@ -43,7 +34,7 @@ def list_(
 
     from ..bundle import list_models
     from ..evaluation.cache import strict_json
-    from ..evaluation.report import shown_number
+    from ..evaluation.report import shown_number, shown_threshold
 
     _check_registry(registry)
     models = list_models(registry, on_error=lambda msg: typer.echo(f"warning: skipped {msg}", err=True))
@@ -58,7 +49,7 @@ def list_(
     for m in models:
         auc = shown_number(m["inner_cv_auc"])  # None and a hand-edited NaN as show prints them
         sim = " (simulated)" if m["simulated"] else ""
-        typer.echo(f"{m['model']:<28} {m['pipeline']:<18} {auc:>6} {_shown_threshold(m['threshold']):>9} "
+        typer.echo(f"{m['model']:<28} {m['pipeline']:<18} {auc:>6} {shown_threshold(m['threshold']):>9} "
                    f"{len(m['subjects']):>8}  {m['created']}{sim}")
 
 
@@ -73,7 +64,7 @@ def show(
 
     from ..bundle import read_card, registry_identity, resolve
     from ..evaluation.cache import strict_json
-    from ..evaluation.report import shown_number
+    from ..evaluation.report import shown_number, shown_threshold
 
     _check_registry(registry)
     path = resolve(registry, model)
@@ -99,7 +90,7 @@ def show(
         f"{card.n_windows.get('0', 0)} non-target, {card.n_windows.get('1', 0)} target",
         f"inner-CV AUC: {shown_number(m.get('inner_cv_auc_mean'))} ± {shown_number(m.get('inner_cv_auc_sd'))}"
         f" ({m.get('inner_cv', '')})",
-        f"threshold:    {_shown_threshold(card.threshold)} ({json.dumps(rule)})",
+        f"threshold:    {shown_threshold(card.threshold)} ({json.dumps(rule)})",
         f"recentering:  {card.recentering_method}; scoring needs "
         f"{card.recentering.get('scoring_needs', 'none')}",
         "new driver:   " + (f"calibrates from its first {cal['calibration_s']:g} s of unlabelled "

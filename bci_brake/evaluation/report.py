@@ -116,6 +116,15 @@ def shown_number(value, fmt: str = "{:.3f}") -> str:
     return "—" if _missing(value) else fmt.format(value)
 
 
+def shown_threshold(threshold: float) -> str:
+    """`threshold` in 4 significant digits, or in as many more as keep one below 1 apart from 1: 0.99999 shown as
+    1 would read as a threshold that only a score of exactly 1 reaches."""
+    digits = 4
+    while threshold < 1 and f"{threshold:.{digits}g}" == "1":
+        digits += 1
+    return f"{threshold:.{digits}g}"
+
+
 def table_html(df: pd.DataFrame, float_format: str = "{:.3f}", index: bool = False) -> str:
     """A DataFrame as an HTML table (floats formatted, NaN shown as —)."""
     def fmt(v):

@@ -490,6 +490,7 @@ def train(ws, pipeline="riemann-xdawn-ts", random_state: int = 0, threshold=None
 def format_summary(bundle, where=None) -> str:
     """Human-readable training summary: subjects, windows per class, inner-CV AUC, threshold, duration."""
     from ..driver_calibration import ScoreCalibration
+    from ..evaluation.report import shown_threshold
 
     c = bundle.card
     m = c.metrics
@@ -505,7 +506,7 @@ def format_summary(bundle, where=None) -> str:
         f"windows:    {sum(c.n_windows.values())} (non-target {c.n_windows.get('0', 0)}, "
         f"target {c.n_windows.get('1', 0)})",
         f"inner-CV:   AUC {m['inner_cv_auc_mean']:.3f} ± {m['inner_cv_auc_sd']:.3f} ({m['inner_cv']})",
-        f"threshold:  {c.threshold:.4g} ({how}; inner-CV sensitivity {m['threshold_sensitivity']:.2f}, "
+        f"threshold:  {shown_threshold(c.threshold)} ({how}; inner-CV sensitivity {m['threshold_sensitivity']:.2f}, "
         f"≈{m['threshold_far_per_min']:.2f} false alarms/min)",
         f"duration:   {c.training['duration_s']:.1f} s",
     ]

@@ -120,6 +120,15 @@ def test_summary_says_when_the_new_driver_calibration_carries_no_evidence(lda):
     assert "first 120 s of unlabelled EMG (" in format_summary(with_cal)
 
 
+def test_summary_keeps_a_threshold_below_1_apart_from_1(lda):
+    import copy
+    import dataclasses
+
+    near_one = copy.copy(lda)
+    near_one.card = dataclasses.replace(lda.card, threshold=0.9999909)
+    assert "threshold:  0.99999 (" in format_summary(near_one)
+
+
 def test_far_per_min_formula():
     assert far_per_min(np.array([0.1, 0.6, 0.7, 0.2]), 0.5, normal_step_s=0.5) == pytest.approx(0.5 * 120)
 
