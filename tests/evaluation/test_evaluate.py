@@ -336,9 +336,11 @@ def test_cli_end_to_end_real_pipelines(sim_dataset, tmp_path, capsys):
               "--out", str(out), "--n-jobs", "2", "--permutations", "50", "--gap-s", "1.23456789"])
     except SystemExit as exc:
         assert exc.code in (0, None)
-    printed = capsys.readouterr().out
+    captured = capsys.readouterr()
+    printed = captured.out
     assert "SIMULATED DATA" in printed and "lda-haufe" in printed and "riemann-xdawn-ts" in printed
     assert f"report: {out / 'report.html'}" in printed
+    assert "warning: --gap-s: not used by --scheme cross, ignored" in captured.err
     res = pd.read_csv(out / "results.csv", dtype={"subject": str})
     assert sorted(res["pipeline"].unique()) == ["lda-haufe", "riemann-xdawn-ts"]
     assert res["auc"].between(0, 1).all()
@@ -346,7 +348,7 @@ def test_cli_end_to_end_real_pipelines(sim_dataset, tmp_path, capsys):
     assert html.count(PNG) >= 3 and SIMULATED_BANNER in html
     # run through main([...]), not typed: the command is rebuilt from every option not at its default (cross is)
     command = (f"bci-brake evaluate {sim_dataset} --pipelines riemann-xdawn-ts --out {out} --n-jobs 2 "
-               "--gap-s 1.23456789 --permutations 50")  # every digit: the gap is part of the folds' key
+               "--gap-s 1.23456789 --permutations 50")  # every digit, as typed, although cross ignores the gap
     assert json.loads((out / "summary.json").read_text())["command"] == command and command in html
 
 
