@@ -91,7 +91,8 @@ def label_quality(labels: pd.DataFrame, recording, skip_s: float = 0.0,
     ----------
     labels : DataFrame or path
         :func:`bci_brake.label_frames` output for `recording`, or a labels file; of several recordings
-        (:func:`~bci_brake.labeling.label_dataset`), the rows of `recording` are read.
+        (:func:`~bci_brake.labeling.label_dataset`), the rows of `recording` are read. ``quality`` is one of
+        :data:`~bci_brake.labeling.QUALITIES`.
     recording : Recording
         With its events (the truth).
     skip_s : float
@@ -107,6 +108,7 @@ def label_quality(labels: pd.DataFrame, recording, skip_s: float = 0.0,
         ``mean_p_normal``, ``mean_p``, ``ece``.
     """
     from .driver_calibration import expected_calibration_error
+    from .labeling import check_qualities
     from .windows import intention_mask
 
     labels = _recording_rows(labels, recording)
@@ -116,7 +118,10 @@ def label_quality(labels: pd.DataFrame, recording, skip_s: float = 0.0,
         raise ValidationError(f"definition: expected a LabelDefinition, got {type(definition).__name__}")
     t, i, p = (column_numbers(labels, c) for c in ("t_eeg", "i_eeg", "p_eeg"))
     # as text, as FrameLabelDataset reads it: a missing quality of a nullable column compared as pd.NA (TypeError)
-    ok = (labels["quality"].astype(str).to_numpy() == "ok") & (t >= skip_s)
+    quality = labels["quality"].astype(str).to_numpy()
+    # as FrameLabelDataset refuses them: a quality the labels never hold ("OK") left every frame uncounted
+    check_qualities(quality, rows=labels.index)
+    ok = (quality == "ok") & (t >= skip_s)
     # as FrameLabelDataset checks them: a NaN or a text "0" counted as an alarm, a percentage as a probability
     check_rows(ok & ~np.isin(i, (0.0, 1.0)), i, "i_eeg", "0/1 on frames of quality ok", rows=labels.index)
     check_rows(ok & np.isfinite(p) & ((p < 0) | (p > 1)), p, "p_eeg", "probabilities in [0, 1]", rows=labels.index)

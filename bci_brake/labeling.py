@@ -530,6 +530,24 @@ def _csv_decisions(column: pd.Series, what: str) -> pd.Series:
     return values.astype(np.int8)
 
 
+def check_qualities(quality: np.ndarray, rows=None) -> None:
+    """Raise a ValidationError naming the first value of the ``quality`` column that is not one of
+    :data:`QUALITIES`, its row and how many such rows there are.
+
+    Parameters
+    ----------
+    quality : ndarray of str, shape (n_rows,)
+        The column as text (``df["quality"].astype(str)``).
+    rows : sequence, optional
+        Row labels to name (a table's index); default the positions.
+    """
+    unknown = ~np.isin(quality, QUALITIES)
+    if unknown.any():
+        i = int(np.flatnonzero(unknown)[0])
+        raise ValidationError(f"quality: expected one of {', '.join(QUALITIES)}, got {shown(quality[i])} at row "
+                              f"{i if rows is None else rows[i]} ({int(unknown.sum())} rows like it)")
+
+
 def label_digest(scorer, recording, tolerance_ms: float, calibration_s: float | None = None, fused=None) -> str:
     """A digest of everything a recording's labels depend on: model (and fused model), EEG data, channels (names,
     types, bad channels, which are interpolated from the positions), events, frame log, settings."""

@@ -22,7 +22,7 @@ import pandas as pd
 import torch
 from torch.nn import functional as F
 
-from .labeling import QUALITIES, read_labels
+from .labeling import check_qualities, read_labels
 from .validation import (
     ValidationError,
     check_columns_once,
@@ -94,11 +94,7 @@ class FrameLabelDataset(torch.utils.data.Dataset):
         check_rows(finite & ((p < 0) | (p > 1)), p, "p_eeg", "probabilities in [0, 1]")
         quality = df["quality"].astype(str).to_numpy()
         # a quality the labels never hold ("OK", " ok") masked every frame: the EEG term then trained nothing
-        unknown = ~np.isin(quality, QUALITIES)
-        if unknown.any():
-            i = int(np.flatnonzero(unknown)[0])
-            raise ValidationError(f"quality: expected one of {', '.join(QUALITIES)}, got {shown(quality[i])} at row "
-                                  f"{i} ({int(unknown.sum())} rows like it)")
+        check_qualities(quality)
         valid = finite & (quality == "ok")
         frame, i_eeg, i_brake = column_numbers(df, "frame"), column_numbers(df, "i_eeg"), column_numbers(df, "i_brake")
         check_rows(~np.isfinite(frame) | (frame != np.round(frame)), frame, "frame", "integer frame numbers")

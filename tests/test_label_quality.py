@@ -150,9 +150,28 @@ def test_labels_of_one_recording_stacked_twice_are_refused():
 def test_a_table_with_nullable_or_arrow_columns_counts_as_the_numpy_one():
     rec = make_recording(duration_s=60.0)
     labels = _labels(rec, lambda t: (t > 30.0) & (t < 30.2), lambda t: np.full(t.size, 0.01))
-    q = label_quality(labels.assign(quality=np.where(labels.index == 3, None, labels["quality"])), rec)
+    from bci_brake.validation import ValidationError
+
+    q = label_quality(labels.assign(quality=np.where(labels.index == 3, "artifact", labels["quality"])), rec)
     assert q["n_frames"] == len(labels) - 1
     for dtypes in ("numpy_nullable", "pyarrow"):  # e.g. pd.read_parquet(path, dtype_backend=...)
         typed = labels.convert_dtypes(dtype_backend=dtypes)
-        typed.loc[3, "quality"] = None  # a missing quality compared as pd.NA: a raw TypeError
+        typed.loc[3, "quality"] = "artifact"
         assert pd.Series(label_quality(typed, rec)).equals(pd.Series(q))
+        typed.loc[3, "quality"] = None  # a missing quality compared as pd.NA: a raw TypeError; now refused in one line
+        with pytest.raises(ValidationError, match=r"quality: expected one of ok, .* at row 3 \(1 rows like it\)"):
+            label_quality(typed, rec)
+
+
+def test_qualities_the_labels_never_hold_are_refused_not_left_uncounted():
+    from bci_brake.validation import ValidationError
+
+    rec = make_recording(duration_s=60.0)
+    labels = _labels(rec, lambda t: (t > 30.0) & (t < 30.2), lambda t: np.full(t.size, 0.01))
+    # every frame "OK": none was counted (n_frames 0) and nothing said why; FrameLabelDataset refuses the same table
+    with pytest.raises(ValidationError, match=r"quality: expected one of ok, artifact, insufficient_context, "
+                                              rf"outside_recording, got 'OK' at row 0 \({len(labels)} rows like it\)"):
+        label_quality(labels.assign(quality="OK"), rec)
+    odd = labels.assign(quality=np.where(labels.index == 5, " ok", labels["quality"]))
+    with pytest.raises(ValidationError, match=r"got ' ok' at row 5 \(1 rows like it\)"):
+        label_quality(odd, rec)
