@@ -500,7 +500,12 @@ def label_format(path, name: str = "out") -> str:
 
 
 def read_labels(path) -> pd.DataFrame:
-    """Read a labels file written by :func:`write_labels` (``.parquet`` or ``.csv``) with the schema's dtypes."""
+    """Read a labels file written by :func:`write_labels` (``.parquet`` or ``.csv``) with the schema's dtypes.
+
+    A CSV from another tool may leave ``i_eeg`` (``i_fused``) empty where the frame's EEG (fused) label is masked
+    — quality not ``"ok"`` or no probability, as :class:`~bci_brake.trainer_dataset.FrameLabelDataset` masks it —
+    which reads as NaN (a float column), as the same table does from Parquet.
+    """
     path = Path(path)
     fmt = label_format(path, "labels file")
     if not path.is_file():
@@ -513,21 +518,29 @@ def read_labels(path) -> pd.DataFrame:
             return pd.read_parquet(path)
     except (ValueError, OSError, KeyError) as exc:  # pyarrow and pandas errors for corrupt or foreign files
         raise DataFormatError(f"{path}: cannot read labels ({exc})") from None
-    for c in ("i_eeg", "i_brake", "i_fused"):
+    for c, p, q in (("i_eeg", "p_eeg", "quality"), ("i_brake", None, None), ("i_fused", "p_fused", "fused_quality")):
         if c in df.columns:
-            df[c] = _csv_decisions(df[c], f"{path}: {c}")
+            # an empty decision is allowed where the label is masked anyway (i_brake has no mask)
+            masked = np.zeros(len(df), bool)
+            if p in df.columns:
+                masked |= df[p].isna().to_numpy()
+            if q in df.columns:
+                masked |= df[q].to_numpy() != "ok"
+            df[c] = _csv_decisions(df[c], f"{path}: {c}", masked)
     return df
 
 
-def _csv_decisions(column: pd.Series, what: str) -> pd.Series:
-    """A CSV column of 0/1 decisions as int8; an empty cell or another value is named with its row."""
+def _csv_decisions(column: pd.Series, what: str, masked: np.ndarray) -> pd.Series:
+    """A CSV column of 0/1 decisions as int8 (float64 with NaN where an empty cell sits on a `masked` row); another
+    empty cell or another value is named with its row."""
     values = pd.to_numeric(column, errors="coerce")
-    bad = ~values.isin((0, 1)).to_numpy()
+    empty = (column.to_numpy() == "") & masked
+    bad = ~values.isin((0, 1)).to_numpy() & ~empty
     if bad.any():
         i = int(np.flatnonzero(bad)[0])
         raise DataFormatError(f"{what}: expected 0 or 1 in every row, got {shown(str(column.iloc[i]))} at row {i} "
                               f"({int(bad.sum())} rows like it)")
-    return values.astype(np.int8)
+    return values.astype(np.float64) if empty.any() else values.astype(np.int8)
 
 
 def check_qualities(quality: np.ndarray, rows=None) -> None:

@@ -318,13 +318,25 @@ def test_csv_and_parquet_hold_the_same_table(tmp_path, labels):
     # a hand-edited CSV: an empty or foreign decision is named with its row, not pandas' int() message
     text = (tmp_path / "l.csv").read_text().splitlines()
     header = text[0].split(",")
-    for bad, shown in (("", "''"), ("yes", "'yes'"), ("2", "'2'")):
-        row = text[3].split(",")
-        row[header.index("i_eeg")] = bad
-        (tmp_path / "edited.csv").write_text("\n".join([*text[:3], ",".join(row), *text[4:]]) + "\n")
+    def edited(at, column, value):
+        row = text[at + 1].split(",")
+        row[header.index(column)] = value
+        (tmp_path / "edited.csv").write_text("\n".join([*text[:at + 1], ",".join(row), *text[at + 2:]]) + "\n")
+        return tmp_path / "edited.csv"
+
+    for bad, shown in (("", "''"), ("yes", "'yes'"), ("2", "'2'")):  # row 5 is a frame of quality ok
         with pytest.raises(DataFormatError, match=rf"edited.csv: i_eeg: expected 0 or 1 in every row, got {shown} "
-                                                  r"at row 2 \(1 rows like it\)"):
-            read_labels(tmp_path / "edited.csv")
+                                                  r"at row 5 \(1 rows like it\)"):
+            read_labels(edited(5, "i_eeg", bad))
+    # an empty decision where the EEG label is masked (row 2: outside the recording) reads as NaN, as the same
+    # table does from Parquet and as FrameLabelDataset takes it; the pedal's decision has no mask
+    masked = read_labels(edited(2, "i_eeg", ""))
+    odd["i_eeg"] = odd["i_eeg"].astype(float).mask(odd.index == 2)
+    write_labels(odd, tmp_path / "masked.parquet")
+    pd.testing.assert_frame_equal(masked, read_labels(tmp_path / "masked.parquet"), check_dtype=False)
+    assert masked["i_eeg"].isna().sum() == 1 and masked["i_brake"].dtype == np.int8
+    with pytest.raises(DataFormatError, match=r"edited.csv: i_brake: expected 0 or 1 in every row, got '' at row 2"):
+        read_labels(edited(2, "i_brake", ""))
 
 
 def test_dataset_labels_in_order_and_resume_reuses_parts(tmp_path, recordings, bundle_dir):
