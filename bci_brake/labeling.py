@@ -508,6 +508,9 @@ def read_labels(path) -> pd.DataFrame:
     """
     path = Path(path)
     fmt = label_format(path, "labels file")
+    if path.is_dir():  # e.g. a Parquet dataset of part files, as Spark or dask write one
+        raise DataFormatError(f"{path}: expected a labels file, got a folder (a dataset of part files? read it "
+                              "with pandas.read_parquet and pass the table)")
     if not path.is_file():
         raise DataFormatError(f"{path}: labels file not found")
     try:

@@ -363,6 +363,28 @@ def test_a_file_without_a_live_session_summary(tmp_path, make, fragment):
     assert_clear(err.value, f"scores.parquet: {fragment}")
 
 
+def _parquet_dataset_folder(path: Path) -> None:
+    """A folder of part files, as Spark or dask write ``labels.parquet``."""
+    path.mkdir()
+    pd.DataFrame({"frame": [0], "quality": ["ok"]}).to_parquet(path / "part-00000.parquet")
+
+
+@pytest.mark.parametrize("make, fragment", [
+    (lambda p: None, "labels file not found"),
+    (_parquet_dataset_folder, "expected a labels file, got a folder (a dataset of part files? read it with "
+     "pandas.read_parquet and pass the table)"),  # was "labels file not found"
+])
+def test_a_labels_path_that_is_no_labels_file(tmp_path, make, fragment):
+    from bci_brake.labeling import read_labels
+    from bci_brake.trainer_dataset import FrameLabelDataset
+
+    make(tmp_path / "labels.parquet")
+    for read in (read_labels, FrameLabelDataset):
+        with pytest.raises(DataFormatError) as err:
+            read(tmp_path / "labels.parquet")
+        assert_clear(err.value, f"labels.parquet: {fragment}")
+
+
 # -- model bundles ----------------------------------------------------------------------------------------------
 def _card_edit(edit):
     def mutate(bundle: Path) -> None:
