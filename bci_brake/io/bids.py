@@ -159,6 +159,7 @@ def read_bids_recording(bids_path, simulated: bool | None = None) -> Recording:
     if extension(fpath) == ".vhdr" and not _events_path(bids_path).is_file():
         # no events.tsv: the markers can only come from the marker file, which MNE does without in silence
         check_marker_file(fpath, instead=_events_path(bids_path).name)
+    _check_key_columns(bids_path)
     try:
         raw = read_raw_bids(bids_path, verbose="error")
         raw.load_data(verbose="error")
@@ -181,6 +182,28 @@ def read_bids_recording(bids_path, simulated: bool | None = None) -> Recording:
         simulated=simulated,
         meta={"task": bids_path.task, "bids_root": str(bids_path.root)},
     )
+
+
+def _check_key_columns(bids_path) -> None:
+    """Refuse a ``participants.tsv`` or ``scans.tsv`` without the column mne-bids finds the recording's row by
+    (``participant_id``, ``filename``): its KeyError named neither the file nor the column."""
+    from mne_bids import BIDSPath
+
+    scans = BIDSPath(subject=bids_path.subject, session=bids_path.session, suffix="scans", extension=".tsv",
+                     root=bids_path.root, check=False).fpath
+    for path, column in ((Path(bids_path.root) / "participants.tsv", "participant_id"), (Path(scans), "filename")):
+        if not path.is_file():
+            continue
+        try:
+            columns = pd.read_csv(path, sep="\t", nrows=0, encoding="utf-8-sig").columns
+        except pd.errors.EmptyDataError:  # an empty file has no column
+            columns = []
+        except Exception as exc:  # pandas raises several types for malformed text
+            raise DataFormatError(f"{path}: cannot read {path.name} ({describe_exception(exc)})") from None
+        missing = describe_missing([column], columns)
+        if missing:
+            raise DataFormatError(f"{path}: expected a {column} column (the row of each "
+                                  f"{'subject' if column == 'participant_id' else 'recording'}), got {missing}")
 
 
 def _check_channels_tsv(bids_path, raw) -> None:

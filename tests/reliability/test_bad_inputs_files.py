@@ -191,6 +191,15 @@ DATASET_CASES = {
             True)[:11]))(root),
         "channels.tsv: expected a row for every electrode of sub-01_task-drive_eeg.vhdr, got missing F2, F4"),
     "channels.tsv empty": (_write(EEG + "channels.tsv", ""), "channels.tsv: expected a row for every electrode"),
+    # mne-bids' KeyError was reported against the .vhdr, naming neither the table nor its column
+    "participants.tsv without participant_id": (_write("participants.tsv", "age\tsex\nn/a\tn/a\n"),
+                                                "participants.tsv: expected a participant_id column (the row of each "
+                                                "subject), got missing participant_id"),
+    "participants.tsv empty": (_write("participants.tsv", ""), "participants.tsv: expected a participant_id column"),
+    "scans.tsv without filename": (_write("sub-01/sub-01_scans.tsv", "acq_time\n2000-01-01T00:00:00.000000Z\n"),
+                                   "sub-01_scans.tsv: expected a filename column (the row of each recording), got "
+                                   "missing filename"),
+    "scans.tsv empty": (_write("sub-01/sub-01_scans.tsv", ""), "sub-01_scans.tsv: expected a filename column"),
     "frame log not text": (_write(FRAMES, b"\xff\xfe\x00garbage"), "frames.tsv: cannot read frame log"),
     "frame log truncated mid-row": (lambda root: _truncate(FRAMES, (root / FRAMES).stat().st_size - 9)(root),
                                     "frames.tsv: expected 8 fields in every row, got 6 in the last row"),
