@@ -179,7 +179,7 @@ def align(
     t_sim_ev = np.sort(t_frames[trigger_onsets(frames["trigger"].to_numpy(dtype=float))])
     n_eeg_samples = int(recording.raw.n_times)
 
-    trig_pairs, trig_outliers, trig_problem = None, 0, "too few to match"
+    trig_pairs, trig_outliers, trig_problem = None, 0, f"too few to match: at least {MIN_MATCHES} of each needed"
     if t_eeg_ev.size >= MIN_MATCHES and t_sim_ev.size >= MIN_MATCHES:
         try:
             trig_pairs, trig_outliers = match_events(t_sim_ev, t_eeg_ev, floor_s=1.0 / sfreq)
@@ -196,12 +196,17 @@ def align(
             ped_pairs, ped_outliers = _pedal_pairs(*pedal, sfreq, coarse, n_eeg_samples, rounds=rounds)
 
     if trig_pairs is None and ped_pairs is None:
+        # a short drive (a 1-minute simulation) has too few presses to fit, which is no sign of another session's log
+        n_presses = len(_press_segments(*pedal[:2])) if pedal is not None else 0
+        few = pedal is not None and n_presses < MIN_MATCHES
         raise AlignmentError(
             f"{what}: expected triggers or pedal presses shared by the EEG and the frame log, got "
             f"{t_eeg_ev.size} lead_brake markers and {t_sim_ev.size} trigger frames ({trig_problem}) and "
-            + ("pedal traces that do not match" if pedal is not None
+            + (f"{n_presses} pedal presses in the frame log (too few: at least {MIN_MATCHES} needed)" if few
+               else "pedal traces that do not match" if pedal is not None
                else "no pedal recorded on both sides" if use_pedal else "the pedal not used")
-            + "; does the frame log belong to this recording?"
+            + ("; is the drive long enough?" if few and min(t_eeg_ev.size, t_sim_ev.size) < MIN_MATCHES
+               else "; does the frame log belong to this recording?")
         )
     fit = _combine(trig_pairs, ped_pairs, floor_s=1.0 / (sfreq * np.sqrt(12.0)))
     offset, scale, lag, resid = fit

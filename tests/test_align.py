@@ -231,6 +231,17 @@ def test_refuses_without_shared_events():
         bb.align(rec, rec.frames.assign(trigger=0), use_pedal=False)
 
 
+def test_a_drive_with_too_few_presses_is_refused_as_too_short_not_as_a_mismatch():
+    rec, _ = _session(10, minutes=1.0)
+    n_lead = rec.events_of("lead_brake").size
+    assert n_lead < 3  # a 1-minute drive: too few triggers and presses to fit
+    # it said "pedal traces that do not match; does the frame log belong to this recording?"
+    with pytest.raises(AlignmentError, match=rf"got {n_lead} lead_brake markers and {n_lead} trigger frames \(too few "
+                                             r"to match: at least 3 of each needed\) and \d pedal presses in the frame "
+                                             r"log \(too few: at least 3 needed\); is the drive long enough\?$"):
+        bb.align(rec)
+
+
 def test_refuses_another_sessions_log():
     rec, _ = _session(11)
     other, _ = _session(12)
