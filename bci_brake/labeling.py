@@ -692,8 +692,8 @@ def label_dataset(
         run_tasks(_label_task, tasks, scheduler=scheduler, n_jobs=1 if in_process else n_jobs, progress=progress,
                   desc="labeling", on_result=checkpoint)  # fmt: skip
     finally:
-        for sc in (scorer, fused):
-            if isinstance(sc, RemoteScorer):
+        for sc, given in ((scorer, model), (fused, fused_model)):
+            if isinstance(sc, RemoteScorer) and sc is not given:  # a scorer the caller passed stays theirs, open
                 sc.close()
         # a single task left runs in this process: its scorers (a whole model, a server's connections) must not
         # outlive the run. Dropped, not closed: a run in another thread of this process may still be using them

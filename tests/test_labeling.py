@@ -237,6 +237,25 @@ def test_a_remote_scorer_that_cannot_read_the_card_closes_its_client(monkeypatch
     assert len(closed) == 1  # its connection pool is not left open
 
 
+def test_label_dataset_leaves_a_remote_scorer_it_was_given_open(monkeypatch, tmp_path, recordings, bundle):
+    """A RemoteScorer passed in stays the caller's: closing it made their next call fail with httpx's
+    "Cannot send a request, as the client has been closed"."""
+    from bci_brake import labeling, parallel
+
+    remote = object.__new__(labeling.RemoteScorer)  # the card a server would hand out, without the server
+    remote.url, remote.card, remote.model = "http://127.0.0.1:9/v1/models/riemann", bundle.card, bundle.card.key
+    closed = []
+    monkeypatch.setattr(labeling.RemoteScorer, "close", lambda self: closed.append(self))
+
+    def stop(*args, **kwargs):
+        raise RuntimeError("stopped")
+
+    monkeypatch.setattr(parallel, "run_tasks", stop)
+    with pytest.raises(RuntimeError, match="stopped"):
+        label_dataset(recordings[:1], remote, tmp_path / "l.parquet", n_jobs=1, progress=False)
+    assert closed == []
+
+
 @pytest.mark.integration
 def test_labels_over_http_equal_in_process(tmp_path, recordings, bundle_dir, labels):
     from api import create_app
