@@ -68,6 +68,7 @@ from .validation import (
     check_positive,
     check_recording,
     check_sfreq,
+    check_window_ends,
     shown,
 )
 
@@ -221,6 +222,10 @@ class RemoteScorer:
     def score(self, data: np.ndarray, ends: np.ndarray, batch_size: int, name: str = "data") -> Iterator[Batch]:
         """As :meth:`LocalScorer.score`; the recording is checked here, before any window is sent."""
         data = check_recording(data, len(self.ch_names), self.n_times, name=name)
+        # checked as in process: an end before the first full window would index the view from its far end
+        ends = check_window_ends(ends, self.n_times, data.shape[1])
+        if not ends.size:  # nothing to cut (the view refuses a recording shorter than one window)
+            return
         view = np.lib.stride_tricks.sliding_window_view(data, self.n_times, axis=1)  # (ch, n_starts, n_times)
         for lo in range(0, ends.size, batch_size):
             e = ends[lo : lo + batch_size]

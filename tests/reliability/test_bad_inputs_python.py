@@ -132,6 +132,32 @@ def test_continuous_scoring_refuses_bad_input(rel_bundle, continuous, case):
     assert fragment in str(err.value)
 
 
+@pytest.mark.parametrize("case", list(CONTINUOUS_CASES))
+def test_a_remote_scorer_refuses_bad_continuous_input_as_a_bundle_does(rel_bundle, continuous, case):
+    """An end before the first full window was scored on a window from the recording's far end (a negative
+    index) and decreasing ends were scored as given; an end past the data or float ends were raw IndexErrors."""
+    import types
+
+    from bci_brake.labeling import RemoteScorer
+
+    class Server:  # scores as a server would, without one
+        def score(self, X, sfreq, model):
+            p = rel_bundle.predict_proba(X)
+            return types.SimpleNamespace(p_brake=p, model=model, quality=np.full(p.shape, "ok"))
+
+    remote = RemoteScorer.__new__(RemoteScorer)
+    remote.url, remote.card, remote.model, remote.client = "http://127.0.0.1:9/v1/models/m", rel_bundle.card, \
+        rel_bundle.key, Server()
+    remote.ch_names, remote.sfreq, remote.n_times, remote.driver = rel_bundle.input_ch_names, rel_bundle.sfreq, \
+        rel_bundle.n_times, None
+    make, error, fragment = CONTINUOUS_CASES[case]
+    with pytest.raises(error) as err:
+        list(remote.score(*make(*continuous), 16))
+    assert fragment in str(err.value)
+    data, ends = continuous
+    assert list(remote.score(data[:, :100], ends[:0], 16)) == []  # no window of a recording shorter than one
+
+
 def test_continuous_scoring_refuses_a_bad_batch_or_thread_count(rel_bundle, continuous):
     for batch in (0, -1, 2.5, "64"):  # -1 returned no score for 20 windows on the stock path
         with pytest.raises(ValidationError, match="batch: expected a positive integer"):
