@@ -221,9 +221,11 @@ def test_no_calibration_is_refused_for_a_recentred_model(tmp_path, recordings, b
 
 
 # ---------------------------------------------------------------------------------------------------- HTTP
-def test_a_remote_scorer_that_cannot_read_the_card_closes_its_client(monkeypatch):
+@pytest.mark.parametrize("open_scorer", ["RemoteScorer", "live session"])
+def test_a_remote_scorer_that_cannot_read_the_card_closes_its_client(monkeypatch, open_scorer):
     from bci_brake import labeling
     from bci_brake.client import BrakeClient
+    from bci_brake.live.session import _Scorer
 
     closed = []
     monkeypatch.setattr(BrakeClient, "close", lambda self: closed.append(self))
@@ -232,8 +234,9 @@ def test_a_remote_scorer_that_cannot_read_the_card_closes_its_client(monkeypatch
         raise ModelError(f"{url}: expected a model card, got none")
 
     monkeypatch.setattr(labeling, "served_card", refuse)
+    url = "http://127.0.0.1:9/v1/models/riemann"
     with pytest.raises(ModelError, match="expected a model card"):
-        labeling.RemoteScorer("http://127.0.0.1:9/v1/models/riemann")
+        labeling.RemoteScorer(url) if open_scorer == "RemoteScorer" else _Scorer(url, None, None)
     assert len(closed) == 1  # its connection pool is not left open
 
 

@@ -102,7 +102,11 @@ class _Scorer:
             from ..client import BrakeClient
 
             self.client = BrakeClient(model, api_key=api_key, timeout=10.0)
-            card = served_card(self.client, model)
+            try:
+                card = served_card(self.client, model)
+            except BaseException:  # no scorer to close later: the client's connections would be left open
+                self.client.close()
+                raise
         elif Path(model).is_dir():
             self.bundle = load_model(model)
         elif "/" in str(model) or os.sep in str(model):  # a path: registry names hold no separators
