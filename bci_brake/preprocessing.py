@@ -29,6 +29,7 @@ from .validation import (
     ConfigError,
     ValidationError,
     check_count,
+    check_finite,
     check_positive,
     check_window_ends,
     check_window_stack,
@@ -330,9 +331,8 @@ class ContinuousWindows:
         # the free response to a unit state difference, through decimation and baseline removal
         self.free_out = pre._finish(pre._free_response(n_times)[:, self.keep])  # (2 n_sections, n_out)
         x = np.asarray(data, dtype=np.float64)
-        if not np.isfinite(x).all():  # it would stay in the recursive filter's state to the end of the recording
-            c, i = np.argwhere(~np.isfinite(x))[0]
-            raise ValidationError(f"data: expected finite values, got NaN/Inf (first at channel {c}, sample {i})")
+        if x.size:  # a NaN would stay in the recursive filter's state to the end of the recording
+            check_finite(x, "data", ("channel", "sample"))
         x = pre._rereference(x, axis=0)
         n_ch = x.shape[0]
         self.y = np.empty_like(x)  # continuous output (n_ch, n_samples)

@@ -292,18 +292,29 @@ def check_windows(
         raise ValidationError(f"{name}: expected at least one sample of each channel, got shape {X.shape[1:]}")
     if not np.issubdtype(X.dtype, np.floating):
         X = X.astype(np.float64)
-    lo, hi = X.min(), X.max()  # NaN propagates: one pass each, no mask
-    if not (np.isfinite(lo) and np.isfinite(hi)):
-        bad = np.argwhere(~np.isfinite(X))[0]
-        raise ValidationError(
-            f"{name}: expected finite values, got NaN/Inf (first at window {bad[0]}, channel {bad[1]}, "
-            f"sample {bad[2]})"
-        )
+    lo, hi = check_finite(X, name, ("window", "channel", "sample"))
     if check_units:
         check_volts(X, name)  # first: a unit mix-up is named as one
     if check_range:
         _check_sample_range(X, lo, hi, name)
     return np.ascontiguousarray(X)
+
+
+def check_finite(X: np.ndarray, name: str, axes: tuple[str, ...]) -> tuple[float, float]:
+    """Refuse NaN/Inf in a non-empty float array `X`, naming the first by its index along each of `axes` (one
+    name per dimension, e.g. ``("channel", "sample")``).
+
+    Returns
+    -------
+    lo, hi : float
+        The smallest and largest value (NaN propagates through them: one pass each, no mask).
+    """
+    lo, hi = X.min(), X.max()
+    if not (np.isfinite(lo) and np.isfinite(hi)):
+        bad = np.argwhere(~np.isfinite(X))[0]
+        where = ", ".join(f"{axis} {i}" for axis, i in zip(axes, bad, strict=True))
+        raise ValidationError(f"{name}: expected finite values, got NaN/Inf (first at {where})")
+    return lo, hi
 
 
 def _check_sample_range(X: np.ndarray, lo: float, hi: float, name: str) -> None:
