@@ -194,16 +194,22 @@ def _check_key_columns(bids_path) -> None:
     for path, column in ((Path(bids_path.root) / "participants.tsv", "participant_id"), (Path(scans), "filename")):
         if not path.is_file():
             continue
-        try:
-            columns = pd.read_csv(path, sep="\t", nrows=0, encoding="utf-8-sig").columns
-        except pd.errors.EmptyDataError:  # an empty file has no column
-            columns = []
-        except Exception as exc:  # pandas raises several types for malformed text
-            raise DataFormatError(f"{path}: cannot read {path.name} ({describe_exception(exc)})") from None
+        columns = _read_sidecar_table(path, path.name, nrows=0, encoding="utf-8-sig").columns
         missing = describe_missing([column], columns)
         if missing:
             raise DataFormatError(f"{path}: expected a {column} column (the row of each "
                                   f"{'subject' if column == 'participant_id' else 'recording'}), got {missing}")
+
+
+def _read_sidecar_table(path: Path, what: str, **kwargs) -> pd.DataFrame:
+    """A ``.tsv`` sidecar read by :func:`pandas.read_csv` with `kwargs`; an empty file is a table without columns,
+    and text that is no table is refused naming `what` it should hold."""
+    try:
+        return pd.read_csv(path, sep="\t", **kwargs)
+    except pd.errors.EmptyDataError:  # an empty file: no column (the checks then name what is missing)
+        return pd.DataFrame()
+    except Exception as exc:  # pandas raises several types for malformed text
+        raise DataFormatError(f"{path}: cannot read {what} ({describe_exception(exc)})") from None
 
 
 def _check_channels_tsv(bids_path, raw) -> None:
@@ -212,12 +218,7 @@ def _check_channels_tsv(bids_path, raw) -> None:
     path = bids_path.find_matching_sidecar(suffix="channels", extension=".tsv", on_error="ignore")
     if path is None:
         return
-    try:
-        table = pd.read_csv(path, sep="\t", dtype=str, keep_default_na=False)
-    except pd.errors.EmptyDataError:  # an empty file lists no channel
-        table = pd.DataFrame()
-    except Exception as exc:  # pandas raises several types for malformed text
-        raise DataFormatError(f"{path}: cannot read channels ({describe_exception(exc)})") from None
+    table = _read_sidecar_table(path, "channels", dtype=str, keep_default_na=False)
     positions = position_names()
     electrodes = [n for n in raw.ch_names if canonical_name(n).lower() in positions]
     missing = describe_missing(electrodes, table["name"] if "name" in table.columns else [])
