@@ -19,8 +19,13 @@ import numpy as np
 import pandas as pd
 from scipy.signal import lfilter
 
+from ..validation import ValidationError, check_positive, shown
+
 #: Simulator frame rate in Hz (frames are logged on the simulator clock).
 FRAME_RATE = 20.0
+#: Shortest drive in s (the cohort's 1 min): the first stimulus comes 5–15 s into a frame log that starts up to
+#: 3 s after the EEG and stops 1 s before its end, and needs 6 s of log after it.
+MIN_DURATION_S = 60.0
 #: Pedal deflection (fraction of full travel) whose upward crossing defines ``brake_onset`` and the RT.
 BRAKE_THRESHOLD = 0.05
 #: Cruise speed in m/s (100 km/h).
@@ -306,7 +311,7 @@ def simulate_scenario(rng: np.random.Generator, duration_s: float, sfreq: float)
     rng : numpy.random.Generator
         The subject's scenario stream.
     duration_s : float
-        EEG recording length in s.
+        EEG recording length in s, at least :data:`MIN_DURATION_S`.
     sfreq : float
         EEG sampling rate in Hz; trigger onsets are placed on the nearest EEG sample, as an amplifier would
         record them.
@@ -314,7 +319,21 @@ def simulate_scenario(rng: np.random.Generator, duration_s: float, sfreq: float)
     Returns
     -------
     Scenario
+
+    Raises
+    ------
+    ValidationError
+        `rng` is no Generator, `duration_s` is shorter than :data:`MIN_DURATION_S` or `sfreq` is no positive
+        number.
     """
+    if not isinstance(rng, np.random.Generator):  # a seed would fail at the first draw with an AttributeError
+        raise ValidationError(f"rng: expected a numpy.random.Generator (numpy.random.default_rng(seed)), "
+                              f"got {type(rng).__name__}")  # fmt: skip
+    # shorter drives had no frame log (negative frame count) or a stimulus past its end (IndexError in frames())
+    duration_s = check_positive(duration_s, "duration_s")
+    if duration_s < MIN_DURATION_S:
+        raise ValidationError(f"duration_s: expected at least {MIN_DURATION_S:g} s, got {shown(duration_s)}")
+    sfreq = check_positive(sfreq, "sfreq")
     clock = Clock.draw(rng)
     # The frame log starts offset_s after the EEG and stops 1 s before its end.
     n_frames = int((duration_s - clock.offset_s - 1.0) / (1 + clock.drift_ppm * 1e-6) * FRAME_RATE)

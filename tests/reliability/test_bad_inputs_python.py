@@ -3,7 +3,8 @@ the problem and the expected value, or (flat / saturated channels) is scored and
 
 Boundaries: :meth:`ModelBundle.predict_proba` and :meth:`ModelBundle.score` (the one scoring contract),
 :meth:`ModelBundle.predict_proba_continuous`, :func:`bci_brake.extract_windows`, :class:`bci_brake.WindowSpec`,
-:func:`bci_brake.train` and :func:`bci_brake.label_frames`.
+:func:`bci_brake.train`, :func:`bci_brake.label_frames` and the simulator's
+:func:`~bci_brake.sim.scenario.simulate_scenario`.
 """
 
 from __future__ import annotations
@@ -573,6 +574,32 @@ def test_paths_flags_and_driver_states_of_the_python_api_are_checked(synthetic_r
     for call, message in cases:
         with pytest.raises(ValidationError, match=re.escape(message)):
             call()
+
+
+# -- simulator ----------------------------------------------------------------------------------------------------
+#: id → (simulate_scenario arguments, message). Each was a raw error: an IndexError from frames() (10 s), numpy's
+#: "lam < 0" (0 s, -5 s), a NaN/inf conversion, a ZeroDivisionError (0 Hz), an AttributeError (a seed for rng).
+SCENARIO_CASES = {
+    "10 s drive": ((np.random.default_rng(0), 10.0, 200.0), "duration_s: expected at least 60 s, got 10.0"),
+    "zero duration": ((np.random.default_rng(0), 0.0, 200.0), "duration_s: expected a positive number, got 0.0"),
+    "negative duration": ((np.random.default_rng(0), -5, 200.0), "duration_s: expected a positive number, got -5"),
+    "NaN duration": ((np.random.default_rng(0), np.nan, 200.0), "duration_s: expected a positive number, got nan"),
+    "infinite duration": ((np.random.default_rng(0), np.inf, 200.0), "duration_s: expected a positive number"),
+    "duration as text": ((np.random.default_rng(0), "600", 200.0), "duration_s: expected a positive number"),
+    "zero rate": ((np.random.default_rng(0), 600.0, 0.0), "sfreq: expected a positive number, got 0.0"),
+    "NaN rate": ((np.random.default_rng(0), 600.0, np.nan), "sfreq: expected a positive number, got nan"),
+    "seed for rng": ((0, 600.0, 200.0), "rng: expected a numpy.random.Generator (numpy.random.default_rng(seed)), "
+                                        "got int"),
+}
+
+
+@pytest.mark.parametrize("case", list(SCENARIO_CASES))
+def test_simulate_scenario_refuses_bad_arguments(case):
+    from bci_brake.sim.scenario import simulate_scenario
+
+    args, message = SCENARIO_CASES[case]
+    with pytest.raises(ValidationError, match=re.escape(message)):
+        simulate_scenario(*args).frames(np.random.default_rng(1))
 
 
 # -- frame labels -----------------------------------------------------------------------------------------------
