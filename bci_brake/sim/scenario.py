@@ -45,7 +45,7 @@ ISI_MIN_S, ISI_SPAN_S, ISI_BETA = 20.0, 30.0, (2.0, 3.45)
 LEAD_SLOW_SHARE = 0.24
 #: Probability that a lead_slow gets a (late, gentle) press.
 LEAD_SLOW_PRESS_P = 0.25
-#: Probability of one self-paced brake in each gap between stimuli (~17 % of all events).
+#: Probability of one self-paced brake in each gap between stimuli (~19 % of all events).
 VOLUNTARY_P = 0.27
 #: Self-paced brakes keep this distance (s) from stimuli so that their potentials do not overlap.
 VOLUNTARY_MARGIN_S = 8.0

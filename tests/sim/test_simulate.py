@@ -287,7 +287,7 @@ def test_scenario_statistics_on_a_large_pool():
     assert np.mean(np.asarray(rts)[np.asarray(collisions)]) > np.mean(rts) + 0.1
     share = pd.Series(kinds).value_counts(normalize=True)
     assert 0.58 <= share["lead_brake"] <= 0.67 and 0.15 <= share["lead_slow"] <= 0.25
-    assert 0.13 <= share["voluntary_brake"] <= 0.22
+    assert 0.17 <= share["voluntary_brake"] <= 0.21  # ~19 % (scenario.VOLUNTARY_P, README)
     assert 19.9 <= min(isi) and max(isi) <= 50.1 and abs(np.mean(isi) - 31) < 2
 
 
