@@ -65,8 +65,9 @@ def check_params(subjects, minutes, sfreq, seed, line_freq, n_jobs) -> dict:
         raise ValidationError(f"subjects: expected 1 to {MAX_SUBJECTS}, got {subjects}")
     minutes = number(minutes, "minutes", float)
     if not MINUTES_RANGE[0] <= minutes <= MINUTES_RANGE[1]:
-        raise ValidationError(f"minutes: expected {MINUTES_RANGE[0]:g} to {MINUTES_RANGE[1]:g} (at least a few "
-                              f"emergencies per subject), got {_exact(minutes)}")  # fmt: skip
+        # 1 min holds one or two emergencies, not "a few": the message names the stimulus rate instead
+        raise ValidationError(f"minutes: expected {MINUTES_RANGE[0]:g} to {MINUTES_RANGE[1]:g} (a stimulus every "
+                              f"~31 s), got {_exact(minutes)}")  # fmt: skip
     sfreq = number(sfreq, "sfreq", float)
     if not SFREQ_RANGE[0] <= sfreq <= SFREQ_RANGE[1]:
         raise ValidationError(f"sfreq: expected {SFREQ_RANGE[0]:g} to {SFREQ_RANGE[1]:g} Hz, got {_exact(sfreq)} Hz")

@@ -429,6 +429,14 @@ def test_values_just_outside_a_range_are_shown_as_given(tmp_path, kwargs, got):
         simulate(tmp_path / "ds", progress=False, **kwargs)
 
 
+def test_the_minutes_range_message_does_not_promise_more_emergencies_than_a_minute_holds(tmp_path):
+    # it said "at least a few emergencies per subject"; 1 min holds one or two (one in 129 of 2000 drives)
+    n = [len(simulate_scenario(np.random.default_rng(s), 60.0, SFREQ).stimuli("lead_brake")) for s in range(50)]
+    assert set(n) <= {1, 2}
+    with pytest.raises(ValidationError, match=r"^minutes: expected 1 to 120 \(a stimulus every ~31 s\), got 0.5$"):
+        simulate(tmp_path / "ds", minutes=0.5, progress=False)
+
+
 @pytest.mark.parametrize("field", ["subjects", "minutes", "seed", "n_jobs"])
 def test_integers_too_long_to_write_are_refused_before_the_work(tmp_path, field):
     # Python cannot print an integer of over 4300 digits: such a seed failed in the README after every subject
