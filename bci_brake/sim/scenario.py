@@ -175,8 +175,8 @@ class Scenario:
         return [t for t in self.trials if t.kind in kinds]
 
     def brake(self, t: np.ndarray) -> np.ndarray:
-        """Brake-pedal position in [0, 1] at EEG times `t` (s), shape like `t`."""
-        t = np.asarray(t, dtype=float)
+        """Brake-pedal position in [0, 1] at EEG times `t` (s, shape (n,), non-decreasing), shape (n,)."""
+        t = _sorted_times(t)
         out = np.zeros_like(t)
         for p in self.presses:
             i0, i1 = np.searchsorted(t, [p.t_move, p.t_end])
@@ -190,8 +190,8 @@ class Scenario:
         """Gas-pedal position in [0, 1] at EEG times `t` (s): a slowly varying cruise level with the throttle
         lifts of :attr:`gas_lifts` (corrections, coasting, easing for slow-downs), released within 40 ms of
         EMG onset (the tibialis lifts the foot off it, before it reaches the brake) and pressed again after
-        the brake is released."""
-        t = np.asarray(t, dtype=float)
+        the brake is released. `t` has shape (n,), non-decreasing; so has the result."""
+        t = _sorted_times(t)
         amp, freq, phase = self.gas_level
         level = 0.6 + (amp[:, None] * np.sin(2 * np.pi * freq[:, None] * t + phase[:, None])).sum(0)
         factor = np.ones_like(t)
@@ -249,6 +249,18 @@ class Scenario:
                 "trigger": trigger,
             }
         )
+
+
+def _sorted_times(t) -> np.ndarray:
+    """`t` as a float array when it is 1-D and non-decreasing, else raise :class:`ValidationError`: the pedals
+    find each press's samples by bisection, so unsorted times read a pressed pedal as 0 without a word."""
+    t = np.asarray(t, dtype=float)
+    if t.ndim != 1:
+        raise ValidationError(f"t: expected a 1-D array of times (s), got shape {t.shape}")
+    if np.any(np.diff(t) < 0):
+        raise ValidationError("t: expected non-decreasing times (s), got an earlier time after a later one at "
+                              f"index {int(np.flatnonzero(np.diff(t) < 0)[0]) + 1}")
+    return t
 
 
 def draw_rt_median(rng: np.random.Generator) -> float:

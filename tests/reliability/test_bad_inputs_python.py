@@ -602,6 +602,21 @@ def test_simulate_scenario_refuses_bad_arguments(case):
         simulate_scenario(*args).frames(np.random.default_rng(1))
 
 
+@pytest.mark.parametrize("pedal", ["brake", "gas"])
+def test_scenario_pedals_refuse_times_they_cannot_bisect(pedal):
+    """Each press is found by bisection: reversed times read the fully pressed brake as 0 without a word, and a
+    2-D array raised numpy's "object too deep"."""
+    from bci_brake.sim.scenario import simulate_scenario
+
+    scen = simulate_scenario(np.random.default_rng(0), 600.0, 200.0)
+    t = np.array([0.0, scen.presses[0].brake_onset_s + 0.3])
+    assert getattr(scen, pedal)(t).shape == (2,)
+    for bad, message in [(t[::-1], "t: expected non-decreasing times (s), got an earlier time after a later one at "
+                                   "index 1"), (t[None], "t: expected a 1-D array of times (s), got shape (1, 2)")]:
+        with pytest.raises(ValidationError, match=re.escape(message)):
+            getattr(scen, pedal)(bad)
+
+
 # -- frame labels -----------------------------------------------------------------------------------------------
 @pytest.fixture(scope="module")
 def labeled_recording(sim_dataset):
