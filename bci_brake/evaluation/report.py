@@ -116,9 +116,11 @@ def shown_number(value, fmt: str = "{:.3f}") -> str:
     return "—" if _missing(value) else fmt.format(value)
 
 
-def shown_threshold(threshold: float) -> str:
+def shown_threshold(threshold: float | None) -> str:
     """`threshold` in 4 significant digits, or in as many more as keep one below 1 apart from 1: 0.99999 shown as
-    1 would read as a threshold that only a score of exactly 1 reaches."""
+    1 would read as a threshold that only a score of exactly 1 reaches; ``—`` where there is none (None or NaN)."""
+    if _missing(threshold):
+        return "—"
     digits = 4
     while threshold < 1 and f"{threshold:.{digits}g}" == "1":
         digits += 1
@@ -191,7 +193,7 @@ def summary_table(summary: Mapping, scheme: EvaluationScheme | str) -> pd.DataFr
             "chance of the mean AUC (95th pct.)": _pm(e.get("chance_auc_95_of_mean"), None),
             "chance AUC of one subject (mean of 95th pct.)": _pm(e["chance_auc_95_mean"], None),
             "balanced accuracy": _pm(e["balanced_accuracy_mean"], e["balanced_accuracy_sd"]),
-            "threshold (mean)": _pm(e["threshold_mean"], None),
+            "threshold (mean)": shown_threshold(e["threshold_mean"]),
             "fit s / fold": _pm(e["fit_s_per_fold"], None, "{:.1f}"),
         }
         if traces:
@@ -223,7 +225,7 @@ def operating_point_table(summary: Mapping) -> pd.DataFrame:
             rows.append({
                 "pipeline": name,
                 "FA budget / min": f"{q['budget_per_min']:g}",
-                "threshold": _pm(q["threshold"], None, "{:.4g}"),
+                "threshold": shown_threshold(q["threshold"]),
                 "FA / min": _pm(q["false_alarms_per_min"], None, "{:.2f}"),
                 "before pedal %": _pm(q["before_pedal_pct"], None, "{:.1f}")
                 + _of(q["n_before_pedal"], q["n_emergencies"]),

@@ -555,6 +555,25 @@ def test_summary_table_reads_a_summary_json_without_detections():
     assert summary_table({"pipelines": {"lda-haufe": detected}}, "online")[column].tolist() == ["120 [80, 150]"]
 
 
+def test_report_tables_keep_a_threshold_below_1_apart_from_1():
+    """Operating points high in the scores sit at thresholds such as 0.99999: shown as 1, they would read as a
+    threshold only a score of exactly 1 reaches (as train and models show thresholds)."""
+    from bci_brake.evaluation.report import operating_point_table, summary_table
+
+    nan = float("nan")
+    point = {"budget_per_min": 0.25, "threshold": 0.9999917, "false_alarms_per_min": 0.2, "n_before_pedal": 0,
+             "n_emergencies": 3, "before_pedal_pct": 0.0, "n_before_emg": 0, "n_with_emg": 3, "before_emg_pct": 0.0,
+             "lead_ms_median": nan, "n_other_alarms": 0}
+    entry = {"n_subjects": 2, "auc_mean": 0.6, "auc_sd": 0.1, "chance_auc_95_of_mean": 0.55,
+             "chance_auc_95_mean": 0.6, "balanced_accuracy_mean": 0.5, "balanced_accuracy_sd": 0.0,
+             "threshold_mean": 0.99996, "fit_s_per_fold": 1.0, "event_level": {"pooled": [point]}}
+    summary = {"pipelines": {"lda-haufe": entry}}
+    assert operating_point_table(summary)["threshold"].tolist() == ["0.99999"]
+    assert summary_table(summary, "cross")["threshold (mean)"].tolist() == ["0.99996"]
+    entry["event_level"]["pooled"] = [{**point, "threshold": None}]  # summary.json's null: no operating point
+    assert operating_point_table(summary)["threshold"].tolist() == ["—"]
+
+
 def test_a_recording_without_target_windows_is_evaluated_as_train_takes_it(recordings, tmp_path, fake_train):
     """Every leg of the last subject moves 0.31 s after its stimulus, before any window could end: its recording
     gives normal driving only. train takes such a set (its windows need targets, not each recording's), so the
