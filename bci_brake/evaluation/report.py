@@ -340,7 +340,7 @@ def write_evaluation_report(out, results: pd.DataFrame, summary: Mapping, detail
          "<p>Exact sign-flip permutation test for up to 13 pairs, Wilcoxon signed-rank above; mean_diff = a − b; "
          "effect sizes Cohen's d_z and matched-pairs rank-biserial r; p_holm adjusts for all pairs. "
          + html.escape(_pairing_text(summary.get("stats_unit", "subject"), "AUC")) + "</p>"
-         + (table_html(stats) if len(stats) else "<p>One pipeline: nothing to compare.</p>")),
+         + (_tests_html(stats) if len(stats) else "<p>One pipeline: nothing to compare.</p>")),
         ("Per-subject AUC", table_html(auc.rename_axis(columns=None).reset_index())),
     ]
     figs = [
@@ -490,8 +490,14 @@ def _event_level_sections(summary: Mapping) -> list[tuple[str, str]]:
         sections.append((f"Paired comparisons of detection before the pedal at {b:g} false alarm / min",
                          "<p>Same tests as for AUC. " + esc(_pairing_text(ev.get("stats_unit", "subject"),
                                                                           "detection rate")) + "</p>"
-                         + table_html(stats)))
+                         + _tests_html(stats)))
     return sections
+
+
+def _tests_html(stats: pd.DataFrame) -> str:
+    """Paired tests as a table, p values in 3 significant digits as the evaluate command prints them: an exact
+    test's smallest p (2 / 2**n) would read 0.000 in 3 decimals."""
+    return table_html(stats.assign(**{c: [shown_number(v, "{:.3g}") for v in stats[c]] for c in ("p", "p_holm")}))
 
 
 __all__ = [

@@ -574,6 +574,17 @@ def test_report_tables_keep_a_threshold_below_1_apart_from_1():
     assert operating_point_table(summary)["threshold"].tolist() == ["—"]
 
 
+def test_report_shows_small_p_values_in_significant_digits():
+    """12 subjects all one way round: the exact sign-flip p is 2 / 2**12, which three decimals would show as 0."""
+    from bci_brake.evaluation.report import _tests_html
+    from bci_brake.evaluation.stats import pairwise_comparisons
+
+    scores = pd.DataFrame({"a": 0.7 + 0.01 * np.arange(12), "b": np.full(12, 0.6)})
+    cells = re.findall(r"<td>([^<]*)</td>", _tests_html(pairwise_comparisons(scores)))
+    assert cells[5] == cells[-1] == "0.000488"  # p and p_holm
+    assert cells[3] == "0.155"  # other numbers as before
+
+
 def test_a_recording_without_target_windows_is_evaluated_as_train_takes_it(recordings, tmp_path, fake_train):
     """Every leg of the last subject moves 0.31 s after its stimulus, before any window could end: its recording
     gives normal driving only. train takes such a set (its windows need targets, not each recording's), so the
