@@ -347,8 +347,8 @@ def add_pooled_leads(summary: dict, details: dict) -> None:
 
 
 def add_calibration(summary: dict, details: dict) -> None:
-    """Pooled calibration of each pipeline's held-out traces (online): mean p in normal driving beside the true
-    rate of intention instants, the expected calibration error, the reliability curve (10 equal-count bins) and
+    """Pooled calibration of each pipeline's held-out traces (online): mean p over all scored instants beside the
+    true rate of intention instants, the expected calibration error, the reliability curve (10 equal-count bins) and
     the held-out subjects whose fold's calibration found no evidence in its training drivers' scores (their p is
     about the base rate everywhere, so their alarms do not follow the EEG)."""
     for name, by_subject in details.items():

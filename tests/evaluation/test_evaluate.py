@@ -585,6 +585,17 @@ def test_report_shows_small_p_values_in_significant_digits():
     assert cells[3] == "0.155"  # other numbers as before
 
 
+def test_pooled_calibration_compares_the_mean_p_of_every_scored_instant_with_the_rate_of_intention():
+    """Mean p and the rate of intention are over the same instants (normal driving's mean p is mean_p_normal)."""
+    from bci_brake.evaluation.results import add_calibration
+
+    details = {"x": {"01": {"intention": np.array([0, 0, 1, 1]), "p_trace": np.array([0.1, 0.1, 0.8, 0.6])}}}
+    summary = {"pipelines": {"x": {}}}
+    add_calibration(summary, details)
+    c = summary["pipelines"]["x"]["calibration"]
+    assert c["mean_p"] == pytest.approx(0.4) and c["intention_rate"] == 0.5
+
+
 def test_a_recording_without_target_windows_is_evaluated_as_train_takes_it(recordings, tmp_path, fake_train):
     """Every leg of the last subject moves 0.31 s after its stimulus, before any window could end: its recording
     gives normal driving only. train takes such a set (its windows need targets, not each recording's), so the
