@@ -214,7 +214,7 @@ def summary_table(summary: Mapping, scheme: EvaluationScheme | str) -> pd.DataFr
 
 
 def _of(n, total) -> str:
-    return f" ({n}/{total})" if n == n and total else ""
+    return f" ({n}/{total})" if not _missing(n) and total else ""  # None: summary.json's null
 
 
 def operating_point_table(summary: Mapping) -> pd.DataFrame:

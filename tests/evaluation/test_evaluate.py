@@ -570,8 +570,10 @@ def test_report_tables_keep_a_threshold_below_1_apart_from_1():
     summary = {"pipelines": {"lda-haufe": entry}}
     assert operating_point_table(summary)["threshold"].tolist() == ["0.99999"]
     assert summary_table(summary, "cross")["threshold (mean)"].tolist() == ["0.99996"]
-    entry["event_level"]["pooled"] = [{**point, "threshold": None}]  # summary.json's null: no operating point
-    assert operating_point_table(summary)["threshold"].tolist() == ["—"]
+    # no operating point: summary.json writes its NaN counts as null, shown as — without a count
+    entry["event_level"]["pooled"] = [{**point, "threshold": None, "n_before_pedal": None, "before_pedal_pct": None}]
+    table = operating_point_table(summary)
+    assert table["threshold"].tolist() == ["—"] and table["before pedal %"].tolist() == ["—"]
 
 
 def test_report_shows_small_p_values_in_significant_digits():
