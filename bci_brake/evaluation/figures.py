@@ -120,7 +120,7 @@ def auc_time_figure(details: Mapping[str, Mapping[str, Mapping]], stim_offsets_s
                 warnings.simplefilter("ignore", RuntimeWarning)
                 mean, sd = np.nanmean(curves, axis=0), np.nanstd(curves, axis=0)
             (line,) = ax.plot(offsets, mean, label=name)
-            drawn.append(mean)
+            drawn.append(mean - sd)  # the band's lower edge, not the mean alone, must stay above the floor
             ax.fill_between(offsets, mean - sd, mean + sd, color=line.get_color(), alpha=0.15)
         ax.axhline(0.5, color="0.5", linestyle="--", linewidth=1)
         ax.axvline(0.0, color="k", linewidth=0.8)

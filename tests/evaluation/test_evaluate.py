@@ -477,6 +477,11 @@ def test_auc_figures_draw_every_auc_below_the_usual_floor():
     details = {"lda-haufe": {"01": {"auc_stim": [0.5, 0.12], "auc_pedal": [0.6, 0.7]}}}
     fig = auc_time_figure(details, offsets, offsets)
     assert [ax.get_ylim()[0] for ax in fig.axes] == pytest.approx([0.0, 0.3])
+    # the mean ± sd band too: two subjects at 0.4 and 0.1 draw a mean of 0.25 and a band down to 0.1
+    details["lda-haufe"]["01"]["auc_stim"] = [0.5, 0.4]
+    details["lda-haufe"]["02"] = {"auc_stim": [0.5, 0.1], "auc_pedal": [0.6, 0.7]}
+    fig = auc_time_figure(details, offsets, offsets)
+    assert [ax.get_ylim()[0] for ax in fig.axes] == pytest.approx([0.0, 0.3])
 
 
 def test_subject_auc_figure_draws_each_pipelines_own_chance_over_its_bar():
