@@ -188,6 +188,7 @@ def _run_dask(fn, tasks, kind, value, threads, connect_timeout_s, shared, done) 
         address = cluster
     else:
         address = value
+        _check_scheduler(value, connect_timeout_s)
     try:
         try:
             client = distributed.Client(address, timeout=connect_timeout_s, set_as_default=False)
@@ -211,6 +212,34 @@ def _run_dask(fn, tasks, kind, value, threads, connect_timeout_s, shared, done) 
     finally:
         if cluster is not None:
             cluster.close()
+
+
+def _check_scheduler(address: str, timeout_s: float) -> None:
+    """Refuse `address` unless a dask peer completes the handshake within `timeout_s` seconds.
+
+    distributed bounds the TCP connection by its timeout but not the handshake read after it: a service of
+    another kind on the port hung the client for good (an HTTP server, such as the dashboard's port) or had it
+    read its banner as a frame length (an SSH server: a MemoryError). The probe runs in a thread of its own, so
+    a caller inside a running event loop (a notebook) can use it.
+    """
+    import asyncio
+    from concurrent.futures import ThreadPoolExecutor
+
+    from distributed.comm import connect
+
+    async def handshake() -> None:
+        comm = await connect(address, timeout=timeout_s)
+        await comm.close()
+
+    with ThreadPoolExecutor(1) as pool:
+        try:
+            pool.submit(asyncio.run, asyncio.wait_for(handshake(), timeout_s)).result()
+        except (OSError, TimeoutError) as exc:
+            why = str(exc) or f"no dask handshake within {timeout_s:g} s"  # wait_for's TimeoutError says nothing
+            raise SchedulerError(f"scheduler {address}: could not connect ({why})") from None
+        except Exception as exc:  # an answer that is no dask message
+            raise SchedulerError(f"scheduler {address}: expected a dask scheduler, got a service of "
+                                 f"another kind ({type(exc).__name__})") from None
 
 
 class _SharedFile:

@@ -133,6 +133,45 @@ def test_unreachable_scheduler_is_one_clear_error():
     assert isinstance(info.value, BciBrakeError)
 
 
+@pytest.mark.integration
+@pytest.mark.parametrize("banner, expected", [
+    (b"SSH-2.0-OpenSSH_9.6\r\n", "expected a dask scheduler, got a service of another kind"),
+    (None, "could not connect \\(no dask handshake within 2 s\\)"),  # silent, as an HTTP server awaiting a request
+])
+def test_a_service_of_another_kind_is_one_clear_error(banner, expected):
+    # distributed's timeout bounded the TCP connection only: a silent peer hung the client for good, and an SSH
+    # banner read as a frame length raised a MemoryError
+    import threading
+
+    server = socket.socket()
+    server.bind(("127.0.0.1", 0))
+    server.listen(4)
+    port = server.getsockname()[1]
+    accepted = []
+
+    def serve():
+        try:
+            while True:
+                conn, _ = server.accept()
+                accepted.append(conn)
+                if banner:
+                    conn.sendall(banner)
+        except OSError:  # the listening socket was closed
+            pass
+
+    threading.Thread(target=serve, daemon=True).start()
+    try:
+        t0 = time.monotonic()
+        with pytest.raises(SchedulerError, match=rf"scheduler tcp://127.0.0.1:{port}: {expected}"):
+            run_tasks(math.factorial, TASKS, scheduler=f"tcp://127.0.0.1:{port}", progress=False,
+                      connect_timeout_s=2)
+        assert time.monotonic() - t0 < 30
+    finally:
+        server.close()
+        for conn in accepted:
+            conn.close()
+
+
 @pytest.mark.parametrize("scheduler", [None, pytest.param("local:2", marks=pytest.mark.integration)])
 def test_worker_tasks_run_single_threaded(scheduler):
     out = run_tasks(os.getenv, ["OMP_NUM_THREADS"] * 3, scheduler=scheduler, n_jobs=2, progress=False)
