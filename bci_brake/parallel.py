@@ -35,7 +35,7 @@ _TCP = re.compile(r"^tcp://[^:/\s]+:\d+$")
 
 
 class SchedulerError(BciBrakeError, ConnectionError):
-    """A dask scheduler cannot be reached."""
+    """A dask scheduler cannot be reached, or its connection was lost during a run."""
 
 
 def parse_scheduler(scheduler: str | None) -> tuple[str, Any]:
@@ -106,7 +106,8 @@ def run_tasks(
     Raises
     ------
     SchedulerError
-        The ``tcp://`` scheduler cannot be reached within `connect_timeout_s`.
+        The ``tcp://`` scheduler cannot be reached within `connect_timeout_s`, or the connection to a
+        scheduler is lost during the run.
     Exception
         The first exception a task raised, re-raised here with its original type.
     """
@@ -202,7 +203,14 @@ def _run_dask(fn, tasks, kind, value, threads, connect_timeout_s, shared, done) 
             futures = client.map(_indexed_call, [fn] * n, range(n), tasks, [threads] * n, [ref] * n, pure=False)
             try:
                 for fut in distributed.as_completed(futures, loop=client.loop):
-                    i, result = fut.result()
+                    try:
+                        i, result = fut.result()
+                    except distributed.client.FutureCancelledError as exc:
+                        if exc.reason != "scheduler-connection-lost":
+                            raise
+                        # the scheduler stopped or the network failed: finished tasks were passed to `done`
+                        raise SchedulerError(f"scheduler {value if kind == 'tcp' else f'local:{value}'}: lost the "
+                                             "connection during the run") from None
                     done(i, result)
             except BaseException:
                 client.cancel(futures)

@@ -134,6 +134,26 @@ def test_unreachable_scheduler_is_one_clear_error():
 
 
 @pytest.mark.integration
+def test_a_scheduler_lost_mid_run_is_one_clear_error():
+    # the futures were cancelled with "scheduler-connection-lost", a FutureCancelledError that the CLI printed as
+    # a traceback
+    import threading
+
+    distributed = pytest.importorskip("distributed")
+    cluster = distributed.LocalCluster(n_workers=1, threads_per_worker=1, processes=True, host="127.0.0.1",
+                                       dashboard_address=None, silence_logs=50)
+    address = cluster.scheduler_address
+    stop = threading.Timer(2.0, cluster.close)
+    stop.start()
+    try:
+        with pytest.raises(SchedulerError, match=rf"scheduler {address}: lost the connection during the run"):
+            run_tasks(time.sleep, [1.0] * 20, scheduler=address, progress=False)
+    finally:
+        stop.join()
+        cluster.close()
+
+
+@pytest.mark.integration
 @pytest.mark.parametrize("banner, expected", [
     (b"SSH-2.0-OpenSSH_9.6\r\n", "expected a dask scheduler, got a service of another kind"),
     (None, "could not connect \\(no dask handshake within 2 s\\)"),  # silent, as an HTTP server awaiting a request
