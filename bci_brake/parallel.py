@@ -38,6 +38,14 @@ class SchedulerError(BciBrakeError, ConnectionError):
     """A dask scheduler cannot be reached, or its connection was lost during a run."""
 
 
+class WorkerLostError(BciBrakeError, RuntimeError):
+    """A worker process died while running a task: killed for its memory, or crashed."""
+
+
+_LOST = ("a worker process died while running a task ({}): killed for memory or crashed; run fewer tasks at once "
+         "(--n-jobs, fewer dask workers per machine) or give each more memory")
+
+
 def parse_scheduler(scheduler: str | None) -> tuple[str, Any]:
     """Classify a scheduler address.
 
@@ -108,6 +116,8 @@ def run_tasks(
     SchedulerError
         The ``tcp://`` scheduler cannot be reached within `connect_timeout_s`, or the connection to a
         scheduler is lost during the run.
+    WorkerLostError
+        A worker process died while running a task (killed for memory, a crash).
     Exception
         The first exception a task raised, re-raised here with its original type.
     """
@@ -163,8 +173,13 @@ def _run_joblib(fn, tasks, n_jobs, threads, shared, done) -> None:
             # worker leaves between two tasks and a fresh one takes the next, so nothing is lost but the warning
             warnings.filterwarnings("ignore", message="A worker stopped while some jobs were given to the executor",
                                     category=UserWarning)
-            for i, result in gen:
-                done(i, result)
+            try:
+                for i, result in gen:
+                    done(i, result)
+            except joblib.externals.loky.process_executor.TerminatedWorkerError as exc:
+                codes = re.search(r"exit codes of the workers are \{([^}]*)\}", str(exc))
+                why = f"exit codes {codes.group(1)}" if codes else "no exit code"
+                raise WorkerLostError(_LOST.format(why)) from None
 
 
 def _shared_prefix() -> str:
@@ -205,6 +220,8 @@ def _run_dask(fn, tasks, kind, value, threads, connect_timeout_s, shared, done) 
                 for fut in distributed.as_completed(futures, loop=client.loop):
                     try:
                         i, result = fut.result()
+                    except distributed.scheduler.KilledWorker as exc:  # dask retried it on other workers first
+                        raise WorkerLostError(_LOST.format(f"on {exc.allowed_failures + 1} workers in turn")) from None
                     except distributed.client.FutureCancelledError as exc:
                         if exc.reason != "scheduler-connection-lost":
                             raise
@@ -277,4 +294,4 @@ def _indexed_call(fn, i: int, task, threads: int, shared=None):
         return i, (fn(task) if shared is None else fn(task, shared))
 
 
-__all__ = ["SchedulerError", "parse_scheduler", "run_tasks"]
+__all__ = ["SchedulerError", "WorkerLostError", "parse_scheduler", "run_tasks"]

@@ -133,6 +133,21 @@ def test_unreachable_scheduler_is_one_clear_error():
     assert isinstance(info.value, BciBrakeError)
 
 
+@pytest.mark.parametrize(
+    "scheduler, n_jobs, detail",
+    [(None, 2, r"exit codes EXIT\(3\)"), pytest.param("local:2", None, "on 4 workers in turn",
+                                                     marks=pytest.mark.integration)],
+)
+def test_a_worker_process_that_dies_is_one_clear_error(scheduler, n_jobs, detail):
+    # a task that kills its process (the OS's OOM killer, a crash): loky's TerminatedWorkerError and dask's
+    # KilledWorker reached the CLI as tracebacks
+    from bci_brake.parallel import WorkerLostError
+
+    with pytest.raises(WorkerLostError, match=rf"a worker process died while running a task \({detail}\)") as info:
+        run_tasks(os._exit, [3, 3], scheduler=scheduler, n_jobs=n_jobs, progress=False)
+    assert isinstance(info.value, BciBrakeError)
+
+
 @pytest.mark.integration
 def test_a_scheduler_lost_mid_run_is_one_clear_error():
     # the futures were cancelled with "scheduler-connection-lost", a FutureCancelledError that the CLI printed as
