@@ -122,6 +122,8 @@ CASES = {
     "align: negative tolerance": (["align", "{sim}/sub-01/eeg/sub-01_task-drive_eeg.vhdr",
                                    "{sim}/sub-01/beh/sub-01_task-drive_frames.tsv", "--tolerance-ms", "-1"],
                                   "tolerance_ms: expected a positive number"),
+    "align: tolerance of nan, before reading": (["align", "{dir}/rec.vhdr", "{file}", "--tolerance-ms", "nan"],
+                                                "tolerance_ms: expected a positive number, got nan"),
     # serve (each refused before a server starts)
     "serve: public host without a key": (["serve", "--host", "0.0.0.0", "--registry", "{reg}"],
                                          "host: expected a loopback address without --api-key, got 0.0.0.0"),
