@@ -28,12 +28,15 @@ def replay(
 
     from ..io import read_dataset
     from ..live.lsl import use_loopback
-    from ..validation import ValidationError, check_positive
+    from ..validation import ValidationError, check_positive, parse_list
 
     stop = threading.Event()
     for sig in (signal.SIGINT, signal.SIGTERM):  # from the start: a stop while reading still ends cleanly
         signal.signal(sig, lambda *_: stop.set())
     check_positive(speed, "speed")
+    chosen = list(dict.fromkeys(s.removeprefix("sub-") for s in parse_list(subjects, "subjects") or []))
+    if len(chosen) > 1:  # refused before every one of them is read
+        raise ValidationError(f"subjects: expected one subject to replay, got {len(chosen)} ({', '.join(chosen)})")
     recs = read_dataset(data, subjects=subjects, progress=False)
     if len(recs) != 1:
         # runs or sessions of one subject: --subjects cannot tell them apart, their files can

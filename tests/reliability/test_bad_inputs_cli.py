@@ -124,6 +124,9 @@ CASES = {
                                   "tolerance_ms: expected a positive number"),
     "align: tolerance of nan, before reading": (["align", "{dir}/rec.vhdr", "{file}", "--tolerance-ms", "nan"],
                                                 "tolerance_ms: expected a positive number, got nan"),
+    # replay
+    "replay: two subjects, before reading": (["replay", "{dir}/nowhere", "--subjects", "01,sub-02,02"],
+                                             "subjects: expected one subject to replay, got 2 (01, 02)"),
     # serve (each refused before a server starts)
     "serve: public host without a key": (["serve", "--host", "0.0.0.0", "--registry", "{reg}"],
                                          "host: expected a loopback address without --api-key, got 0.0.0.0"),
