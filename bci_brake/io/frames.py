@@ -37,7 +37,7 @@ def read_frames(path) -> pd.DataFrame:
     Raises
     ------
     DataFormatError
-        Missing, empty, unreadable file or unknown extension.
+        Missing, empty, unreadable file, a folder, or unknown extension.
     ValidationError
         Readable file whose content breaks the frame-log schema.
     """
@@ -47,6 +47,8 @@ def read_frames(path) -> pd.DataFrame:
         raise DataFormatError(
             f"{path}: expected a frame log with extension {', '.join(FRAME_EXTENSIONS)}, got {ext or 'none'!r}"
         )
+    if path.is_dir():  # e.g. a Parquet dataset of part files, as Spark or dask write one
+        raise DataFormatError(f"{path}: expected a frame log file, got a folder")
     if not path.is_file():
         raise DataFormatError(f"{path}: frame log not found")
     if path.stat().st_size == 0:

@@ -295,6 +295,13 @@ def test_bad_frame_logs(tmp_path, case):
     assert_clear(err.value, fragment)
 
 
+def test_a_frame_log_that_is_a_folder_is_named_a_folder(tmp_path):
+    (tmp_path / "frames.parquet").mkdir()  # a Parquet dataset of part files
+    with pytest.raises(DataFormatError) as err:
+        read_frames(tmp_path / "frames.parquet")
+    assert_clear(err.value, "frames.parquet: expected a frame log file, got a folder")
+
+
 def test_a_frame_log_without_final_newline_is_read(tmp_path):
     (tmp_path / "frames.tsv").write_text(_frames_text().rstrip("\n"))
     assert len(read_frames(tmp_path / "frames.tsv")) == 40
