@@ -10,8 +10,8 @@ emergency's stimulus to the pedal press). For ``i_eeg`` the measures are the one
 - for ``p_eeg``: its mean over normal-driving frames beside the true rate of intention frames, and the expected
   calibration error (:func:`~bci_brake.driver_calibration.expected_calibration_error`) over all frames.
 
-Only frames with ``quality == "ok"`` after ``skip_s`` seconds count (0 by default: every frame; ``bci-brake
-label``'s check passes the calibration seconds).
+Only frames with ``quality == "ok"`` and a finite ``p_eeg`` (the trainer's ``valid_eeg`` mask) after ``skip_s``
+seconds count (0 by default: every frame; ``bci-brake label``'s check passes the calibration seconds).
 """
 
 from __future__ import annotations
@@ -121,10 +121,11 @@ def label_quality(labels: pd.DataFrame, recording, skip_s: float = 0.0,
     quality = labels["quality"].astype(str).to_numpy()
     # as FrameLabelDataset refuses them: a quality the labels never hold ("OK") left every frame uncounted
     check_qualities(quality, rows=labels.index)
-    ok = (quality == "ok") & (t >= skip_s)
+    # the frames FrameLabelDataset marks valid: a p_eeg of ±inf it masks made the mean and the ECE inf here
+    ok = (quality == "ok") & np.isfinite(p) & (t >= skip_s)
     # as FrameLabelDataset checks them: a NaN or a text "0" counted as an alarm, a percentage as a probability
     check_rows(ok & ~np.isin(i, (0.0, 1.0)), i, "i_eeg", "0/1 on frames of quality ok", rows=labels.index)
-    check_rows(ok & np.isfinite(p) & ((p < 0) | (p > 1)), p, "p_eeg", "probabilities in [0, 1]", rows=labels.index)
+    check_rows(ok & ((p < 0) | (p > 1)), p, "p_eeg", "probabilities in [0, 1]", rows=labels.index)
     order = np.flatnonzero(ok)[np.argsort(t[ok], kind="stable")]
     t, i, p = t[order], i[order] == 1, p[order]
     tr = trials(recording.events, definition)

@@ -175,3 +175,17 @@ def test_qualities_the_labels_never_hold_are_refused_not_left_uncounted():
     odd = labels.assign(quality=np.where(labels.index == 5, " ok", labels["quality"]))
     with pytest.raises(ValidationError, match=r"got ' ok' at row 5 \(1 rows like it\)"):
         label_quality(odd, rec)
+
+
+def test_frames_the_trainer_masks_are_not_counted():
+    """A p_eeg of ±inf on an ok frame: FrameLabelDataset masks it (valid_eeg False), label_quality counted it,
+    and its mean p and ECE came out inf."""
+    from bci_brake.trainer_dataset import FrameLabelDataset
+
+    rec = make_recording(duration_s=60.0)
+    labels = _labels(rec, lambda t: (t > 30.0) & (t < 30.2), lambda t: np.full(t.size, 0.01))
+    q = label_quality(labels.drop(index=[3, 4]), rec)
+    bad = labels.assign(p_eeg=np.where(labels.index == 3, np.inf, np.where(labels.index == 4, -np.inf,
+                                                                           labels["p_eeg"])))
+    assert int(FrameLabelDataset(bad).valid_eeg.sum()) == len(labels) - 2
+    assert pd.Series(label_quality(bad, rec)).equals(pd.Series(q))
