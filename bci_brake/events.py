@@ -195,6 +195,8 @@ def emg_onsets(
         EMG in volts; NaN/Inf samples (gaps) hold no onset and do not count in the baseline.
     sfreq : float
         Sampling rate in Hz; the band's upper edge is clipped below Nyquist (to ``0.45 · sfreq``).
+    band_hz : (float, float)
+        Band-pass edges ``(low, high)`` in Hz.
 
     Returns
     -------
@@ -204,8 +206,12 @@ def emg_onsets(
     Raises
     ------
     ValidationError
-        A rate at which the clipped band is empty (44.44 Hz or less for the default band).
+        A band that is no ``(low, high)`` pair of finite edges with ``0 < low < high``, or a rate at which the
+        clipped band is empty (44.44 Hz or less for the default band).
     """
+    # before the rate: an inverted band was blamed on the rate, a zero or NaN edge was scipy's raw error
+    if not (np.shape(band_hz) == (2,) and all(map(is_finite_number, band_hz)) and 0 < band_hz[0] < band_hz[1]):
+        raise ValidationError(f"band_hz: expected (low, high) in Hz with 0 < low < high, got {shown(band_hz)}")
     emg = np.asarray(emg, dtype=float)
     finite = np.isfinite(emg)
     if not finite.any():
