@@ -117,10 +117,14 @@ class Recording:
         return np.vstack([eeg, self.raw.get_data(picks=idx)])
 
     def aux(self, name: str) -> np.ndarray | None:
-        """Samples of an aux channel (see :data:`~bci_brake.channels.AUX_TYPES`), or None when absent."""
-        if name not in self.raw.ch_names:
+        """Samples of an aux channel (see :data:`~bci_brake.channels.AUX_TYPES`), or None when absent; names are
+        compared as :meth:`channel_data` compares them (:func:`~bci_brake.channels.canonical_name`: ``"emg"`` is
+        ``EMG``)."""
+        from .channels import canonical_name, pick_indices
+
+        if canonical_name(name) not in {canonical_name(n) for n in self.raw.ch_names}:
             return None
-        return self.raw.get_data(picks=[name])[0]
+        return self.raw.get_data(picks=pick_indices(self.raw.ch_names, [name], what=f"{self.key} aux"))[0]
 
     def events_of(self, trial_type: str) -> np.ndarray:
         """Onsets in seconds (EEG clock) of the events of one `trial_type`."""

@@ -254,6 +254,16 @@ def test_channel_order_and_cap_spelling_do_not_change_the_windows(synthetic_reco
     np.testing.assert_array_equal(other.X[:, [shuffled.index(n) for n in names]], ws.X)
 
 
+def test_aux_channels_are_looked_up_in_any_spelling_as_channel_data_does():
+    # rec.aux("emg") was None beside channel_data's EMG row: a case-sensitive name comparison
+    from tests.helpers import make_recording
+
+    rec = make_recording(duration_s=10.0)
+    for name in ("BRAKE", "Brake", " brake"):
+        np.testing.assert_array_equal(rec.aux(name), rec.channel_data([], [name])[0])
+    assert rec.aux("EMG") is None  # absent: None, where channel_data raises
+
+
 SPEC_CASES = {
     "zero window": ({"window_s": 0}, ValidationError, "window_s: expected a positive number, got 0"),
     "NaN window": ({"window_s": float("nan")}, ValidationError, "window_s: expected a positive number, got nan"),
