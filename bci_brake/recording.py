@@ -9,7 +9,7 @@ import pandas as pd
 
 from .channels import AUX_TYPES, EEG_60
 from .threads import fixed_blas
-from .validation import ValidationError
+from .validation import ChannelError, ValidationError
 
 #: Columns of :attr:`Recording.events`; readers may add more (e.g. ``rt_s``).
 EVENT_COLUMNS = ("onset", "duration", "trial_type")
@@ -86,6 +86,12 @@ class Recording:
         Channels marked bad (``raw.info["bads"]``, e.g. from BIDS ``channels.tsv``) are replaced by spherical-
         spline interpolation from all good EEG channels when positions are known, so a flat or noisy electrode
         does not spoil the common-average reference and its values do not depend on the other channels asked for.
+        EEG channels without a position (off the 10-05 cap) do not feed the interpolation.
+
+        Raises
+        ------
+        ChannelError
+            A channel asked for is missing, or is marked bad and has no position to interpolate it at.
         """
         from .channels import pick_indices
 
@@ -93,9 +99,20 @@ class Recording:
         names = self.eeg_names if ch_names is None else list(ch_names)
         present = [raw.ch_names[i] for i in pick_indices(raw.ch_names, names, what=self.key)]  # the file's spelling
         if interpolate_bads and set(raw.info["bads"]) & set(present) and raw.get_montage() is not None:
+            # a channel without a position can take no spline value (it came back NaN) and feed none (MNE's raw
+            # "array must not contain infs or NaNs"): a bad one asked for is refused, a good one kept aside as misc
+            chs = {ch["ch_name"]: ch for ch in raw.info["chs"]}
+            unplaced = [n for n in self.eeg_names if not np.isfinite(chs[n]["loc"][:3]).all()]
+            refused = [n for n in present if n in unplaced and n in raw.info["bads"]]
+            if refused:
+                raise ChannelError(f"{self.key} bad channels: expected a known position to interpolate them at, got "
+                                   f"{', '.join(refused)} without one")
+            aside = [n for n in present if n in unplaced]
             # from all good EEG channels, so a channel's values do not depend on which others were asked for
-            keep = (set(self.eeg_names) - set(raw.info["bads"])) | set(present)
+            keep = (set(self.eeg_names) - set(raw.info["bads"]) - set(unplaced)) | set(present)
             raw = raw.copy().pick([n for n in raw.ch_names if n in keep])
+            if aside:
+                raw.set_channel_types(dict.fromkeys(aside, "misc"), verbose="error")
             raw.interpolate_bads(reset_bads=True, verbose="error")
         return raw.get_data(picks=pick_indices(raw.ch_names, present, what=self.key))
 

@@ -264,6 +264,30 @@ def test_aux_channels_are_looked_up_in_any_spelling_as_channel_data_does():
     assert rec.aux("EMG") is None  # absent: None, where channel_data raises
 
 
+def test_a_bad_channel_without_a_position_is_named_and_an_unplaced_good_one_feeds_no_interpolation():
+    # a bad X1 (off the 10-05 cap) came back NaN without a word; beside a good X1, a bad Cz was MNE's raw
+    # "array must not contain infs or NaNs"
+    import mne
+
+    from bci_brake.channels import standard_montage
+    from tests.helpers import make_recording
+
+    rec = make_recording(duration_s=10.0)
+    placed = rec.raw.copy().set_montage(standard_montage(), on_missing="ignore", verbose="error")
+    extra = mne.io.RawArray(np.random.default_rng(1).normal(size=(1, placed.n_times)) * 1e-5,
+                            mne.create_info(["X1"], placed.info["sfreq"], "eeg"), verbose="error")
+    raw = placed.copy().add_channels([extra], force_update_info=True)
+    raw.set_montage(standard_montage(), on_missing="ignore", verbose="error")
+    raw.info["bads"] = ["X1"]
+    with pytest.raises(ChannelError, match="sub-01 bad channels: expected a known position to interpolate them at, "
+                                           "got X1 without one"):
+        dataclasses.replace(rec, raw=raw).eeg_data()
+    raw.info["bads"] = placed.info["bads"] = ["Cz"]
+    got = dataclasses.replace(rec, raw=raw).eeg_data(["X1", "Cz", "Pz"])
+    np.testing.assert_array_equal(got[0], extra.get_data()[0])  # as recorded
+    np.testing.assert_array_equal(got[1:], dataclasses.replace(rec, raw=placed).eeg_data(["Cz", "Pz"]))
+
+
 SPEC_CASES = {
     "zero window": ({"window_s": 0}, ValidationError, "window_s: expected a positive number, got 0"),
     "NaN window": ({"window_s": float("nan")}, ValidationError, "window_s: expected a positive number, got nan"),
