@@ -154,6 +154,7 @@ def evaluate(
     if out is not None:
         out = check_output_dir(out)  # likewise an unwritable --out
     names, configs, added = _pipelines(pipelines, baseline)
+    _check_fold_count(data_or_recordings, subjects, scheme)
     recs, source = _recordings(data_or_recordings, subjects)
     if scheme.scores_traces:  # traces step by whole samples: the step recorded and described is the one run
         step = step_samples(scheme.step_s, recs[0].sfreq) / recs[0].sfreq
@@ -359,6 +360,27 @@ def _pipelines(pipelines, baseline) -> tuple[list[str], dict, bool]:
     if added:
         configs = {BASELINE: load_pipeline_config(BASELINE), **configs}
     return list(configs), configs, added
+
+
+def _check_fold_count(data, subjects, scheme: EvaluationScheme) -> None:
+    """Refuse more folds over subjects than the dataset at path `data` names, before any recording is read (the
+    folds count the subjects that keep windows, at most these; a recording file holds one)."""
+    n_folds = getattr(scheme, "n_folds", None)
+    if n_folds is None or not isinstance(data, (str, os.PathLike)) or not Path(data).exists():
+        return
+    from ..io import _select, bids_subjects, find_bnci_files
+
+    path = Path(data)
+    if path.is_file():
+        n_subjects = 1
+    elif (path / "dataset_description.json").is_file():
+        n_subjects = len(_select(bids_subjects(path), subjects, None, path))
+    elif files := find_bnci_files(path):
+        n_subjects = len(_select(list(files), subjects, None, path))
+    else:  # read_dataset names what the folder lacks
+        return
+    if n_folds > n_subjects:
+        raise ConfigError(f"n_folds: expected an integer in 2..{n_subjects} (subjects), got {n_folds!r}")
 
 
 def _recordings(data, subjects) -> tuple[list[Recording], str]:

@@ -77,6 +77,20 @@ def test_evaluate_below_a_file_fails_before_any_fold(cli, sim_dataset, tmp_path,
     assert result.error_lines == ["error: out: expected a writable directory, got a file " + str(tmp_path / "afile")]
 
 
+def test_evaluate_of_more_folds_than_subjects_fails_before_any_recording_is_read(cli, sim_dataset, monkeypatch):
+    """``evaluate --folds 1000`` was refused only after every recording was read and cut into windows."""
+    import bci_brake.io
+
+    def no_reading(*args, **kwargs):
+        raise AssertionError("recordings were read although --folds exceeds the subjects")
+
+    monkeypatch.setattr(bci_brake.io, "read_dataset", no_reading)
+    for extra, n in (((), 3), (("--subjects", "01,02"), 2)):
+        result = cli("evaluate", sim_dataset, "--pipelines", "lda-haufe", "--folds", "1000", *extra)
+        assert result.code == 2
+        assert result.error_lines == [f"error: n_folds: expected an integer in 2..{n} (subjects), got 1000"]
+
+
 def test_replay_of_several_runs_of_one_subject_points_to_their_files(cli, tmp_path):
     """Two runs of sub-01: ``--subjects 01`` cannot choose between them, so the error points to a file instead."""
     from tests.io.test_readers import _bids_runs
