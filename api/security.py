@@ -102,6 +102,10 @@ def _too_large(limit: int, got: str) -> str:
 
 #: A query parameter: its name (percent-encoded or not, as Starlette decodes it) and its value.
 _PARAM_RE = re.compile(r"([?&;\s\"']|^)([^=&?;\s\"']+)=([^&?\s\"']*)")  # a value ends at the query's ?
+#: A query string (from a path's first ? to the end of its token) and a parameter in it: there a value runs to the
+#: next &, since a key may hold ? and ' (Starlette reads ``?api_key=a?b'c`` as the key ``a?b'c``).
+_QUERY_RE = re.compile(r"\?[^\s\"]+")
+_QUERY_PARAM_RE = re.compile(r"([?&])([^=&]+)=([^&]*)")
 _SECRET_NAMES = {"api_key", "apikey", "token"}
 
 
@@ -127,6 +131,7 @@ def _redact(text: str) -> str:
         secret = urllib.parse.unquote_plus(m.group(2)).lower() in _SECRET_NAMES  # ?api%5Fkey= is ?api_key=
         return f"{m.group(1)}{m.group(2)}={'***' if secret else m.group(3)}"
 
+    text = _QUERY_RE.sub(lambda q: _QUERY_PARAM_RE.sub(mask, q.group(0)), text)
     return _PARAM_RE.sub(mask, text)
 
 

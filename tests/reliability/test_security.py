@@ -416,6 +416,16 @@ def test_a_key_in_a_query_is_masked_however_its_name_is_spelled(query):
         assert _redact(f'"GET {path}?{query}={SECRET} HTTP/1.1" 401') == f'"GET {path}?{query}=*** HTTP/1.1" 401'
 
 
+@pytest.mark.parametrize("key", [f"{SECRET[:4]}?{SECRET[4:]}", f"{SECRET[:4]}'{SECRET[4:]}", f"{SECRET[:4]}?a=b"])
+def test_a_key_holding_a_question_mark_or_quote_is_masked_whole(key):
+    from api.security import _redact
+
+    # Starlette reads all of ?api_key=a?b'c as the key, so no part of it may reach a log
+    line = _redact(f'"WebSocket /v1/models/m/stream?units=V&api_key={key}&x=1" [accepted]')
+    assert line == '"WebSocket /v1/models/m/stream?units=V&api_key=***&x=1" [accepted]'
+    assert _redact(f"/v1/models/m/stream?api_key={key}") == "/v1/models/m/stream?api_key=***"
+
+
 def test_a_non_ascii_api_key_is_refused_where_it_is_given(rel_registry):
     from api import create_app
     from bci_brake.client import BrakeClient
