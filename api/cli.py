@@ -72,6 +72,10 @@ def serve(
     if not max_body_mb <= MAX_BODY_MB:  # NaN and inf too
         raise ValidationError(f"max_body_mb: expected at most {MAX_BODY_MB:g} MiB, got {max_body_mb!r}")
     check_api_key(api_key)  # here, not in each worker: a worker's refusal would be a traceback, respawned
+    # `--api-key "$KEY"` with KEY unset would otherwise serve every /v1 route without a key, unnoticed
+    if api_key is not None and not api_key:
+        raise ValidationError("api_key: expected a non-empty key, got an empty one (leave --api-key out to serve "
+                              "without a key)")
     if not is_loopback(host) and not api_key and not insecure:
         raise ValidationError(f"host: expected a loopback address without --api-key, got {host} (give --api-key, "
                               "set BCI_BRAKE_API_KEY, or pass --insecure)")

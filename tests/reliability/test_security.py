@@ -158,6 +158,16 @@ def test_the_key_can_come_from_the_environment(cli, captured_run, rel_registry, 
     assert result.code == 0 and captured_run[0][0].state.api_key == SECRET
 
 
+@pytest.mark.parametrize("host", ["127.0.0.1", "0.0.0.0"])
+def test_an_empty_api_key_is_refused_in_one_line(cli, captured_run, rel_registry, host):
+    """``--api-key "$KEY"`` with KEY unset gives an empty key: refused, not served without one (an empty
+    ``BCI_BRAKE_API_KEY`` is no key, as click reads empty variables)."""
+    result = cli("serve", "--registry", rel_registry, "--host", host, "--api-key", "")
+    assert result.code != 0 and not captured_run
+    assert result.error_lines == ["error: api_key: expected a non-empty key, got an empty one (leave --api-key out "
+                                  "to serve without a key)"]
+
+
 # -- no pickle --------------------------------------------------------------------------------------------------
 #: Modules that load files or request bodies. Not listed: bci_brake/parallel.py, whose joblib.load reads back the
 #: dump it wrote itself a moment earlier in a private (0700) temporary directory, to hand data to its workers.
