@@ -8,6 +8,7 @@ declares it under the ``bci_brake.commands`` entry points, and the CLI registers
 from __future__ import annotations
 
 import contextlib
+import errno
 import ipaddress
 import os
 import signal
@@ -49,6 +50,9 @@ def _check_port_free(host: str, port: int) -> None:
         try:
             probe.bind(address)  # the resolved address, an IPv6 scope (%eth0) included
         except OSError as exc:
+            if exc.errno == errno.EADDRNOTAVAIL:  # no interface has this address: the host is wrong, not the port
+                raise ValidationError(f"host: expected an address of this machine, got {host} "
+                                      f"({exc.strerror or exc})") from None
             raise ValidationError(f"port: expected a free port on {host}, got {port} ({exc.strerror or exc})") from None
 
 

@@ -63,6 +63,31 @@ def test_a_port_in_use_is_one_line(capsys, tmp_path):
     assert err == f"error: port: expected a free port on 127.0.0.1, got {port} (Address already in use)"
 
 
+def test_a_host_of_another_machine_is_one_line_about_the_host(capsys, tmp_path, monkeypatch):
+    import errno
+
+    host = "192.0.2.1"  # TEST-NET-1 (RFC 5737): no interface of this machine has it
+    if _binds(host):
+        pytest.skip(f"this machine can bind {host}")
+    monkeypatch.setenv("BCI_BRAKE_API_KEY", "abc")
+    with pytest.raises(SystemExit) as exited:
+        main(["serve", "--registry", str(tmp_path), "--host", host, "--port", "8123"])
+    assert exited.value.code == 2
+    err = capsys.readouterr().err.strip()
+    assert err == f"error: host: expected an address of this machine, got {host} ({os.strerror(errno.EADDRNOTAVAIL)})"
+
+
+def _binds(host: str) -> bool:
+    import socket
+
+    with socket.socket() as s:
+        try:
+            s.bind((host, 0))
+        except OSError:
+            return False
+    return True
+
+
 def test_help_lists_the_options(capsys):
     main(["serve", "--help"])
     out = capsys.readouterr().out
