@@ -250,9 +250,17 @@ def start_server(registry: Path, port: int, log: Path, timeout_s: float = 300.0)
     """Run ``bci-brake serve`` on 127.0.0.1:`port` in a child process and wait until it is ready.
 
     The server runs without its per-request access log, and its remaining output (startup lines, warnings) goes
-    to `log`, not to the terminal, so the demo's own lines stay readable.
+    to `log`, not to the terminal, so the demo's own lines stay readable. A server that exits or is not ready
+    within `timeout_s` raises :class:`~bci_brake.validation.BciBrakeError` (one line, with the log's last line).
     """
     import httpx
+
+    from .validation import BciBrakeError
+
+    def failed(got: str) -> BciBrakeError:  # the demo prints it as one line: the log's last line says why
+        lines = log.read_text(encoding="utf-8", errors="replace").strip().splitlines() if log.is_file() else []
+        why = f" ({lines[-1].strip()})" if lines else ""
+        return BciBrakeError(f"server: expected it ready on 127.0.0.1:{port}, got {got}{why}; see {log}")
 
     log.parent.mkdir(parents=True, exist_ok=True)
     with open(log, "wb") as sink:  # the child keeps its own descriptor
@@ -265,14 +273,14 @@ def start_server(registry: Path, port: int, log: Path, timeout_s: float = 300.0)
     try:
         while time.monotonic() < deadline:
             if proc.poll() is not None:
-                raise RuntimeError(f"the server exited with status {proc.returncode}; see {log}")
+                raise failed(f"exit status {proc.returncode}")
             try:
                 if httpx.get(f"http://127.0.0.1:{port}/readyz", timeout=1.0).status_code == 200:
                     return proc
             except httpx.TransportError:
                 pass
             time.sleep(0.25)
-        raise RuntimeError(f"the server was not ready after {timeout_s:g} s; see {log}")
+        raise failed(f"no ready answer after {timeout_s:g} s")
     except BaseException:  # Ctrl-C or SIGTERM while waiting included: no server left behind
         stop_server(proc)
         raise

@@ -198,3 +198,22 @@ def test_the_summary_names_the_command_that_serves_its_registry(registry, comman
                "figures": {"erp": "out/erp.png", "topomap": "out/topomap.png"}, "path": "out/summary.json"}
     last = format_summary(summary).splitlines()[-1]
     assert last.endswith(f"serve the models with {command}")  # make serve serves models/registry only
+
+
+def test_a_server_that_exits_at_start_up_ends_the_demo_in_one_line(tmp_path, capsys, monkeypatch):
+    import subprocess
+    import sys
+
+    import bci_brake.demo as demo
+
+    popen = subprocess.Popen
+    fails = "import sys; print('error: port: expected a free port on 127.0.0.1, got 1 (Address in use)'); sys.exit(2)"
+    monkeypatch.setattr(demo.subprocess, "Popen", lambda *a, **kw: popen([sys.executable, "-c", fails], **kw))
+    log = tmp_path / "server.log"
+    monkeypatch.setattr(demo, "run_demo", lambda *a, **kw: demo.start_server(tmp_path / "registry", 1, log))
+    with pytest.raises(SystemExit) as exc:
+        demo.main([])
+    assert exc.value.code == 2
+    err = capsys.readouterr().err.strip()  # was a RuntimeError traceback
+    assert err == ("error: server: expected it ready on 127.0.0.1:1, got exit status 2 (error: port: expected a "
+                   f"free port on 127.0.0.1, got 1 (Address in use)); see {log}")
