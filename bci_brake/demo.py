@@ -84,9 +84,9 @@ def demo_config(pipeline: str, size: DemoSize) -> dict:
 
 def check_demo(data_dir: Path, subjects: int, minutes: float, seed: int, size: DemoSize,
                out_dir: Path = Path("out/demo"), registry: Path = Path("models/registry")) -> None:
-    """Refuse, before any work, a cohort the demo cannot run on (a new one: simulate's ranges; new or reused: at
-    least :data:`MIN_MINUTES` per driver, enough drivers for the report's subject folds) and output folders it
-    cannot write."""
+    """Refuse, before any work, a cohort the demo cannot run on (a new one: simulate's ranges, in a new or empty
+    folder; new or reused: at least :data:`MIN_MINUTES` per driver, enough drivers for the report's subject folds)
+    and output folders it cannot write."""
     from .sim import is_simulated_dataset
     from .sim.cohort import check_params
     from .validation import ValidationError, check_output_dir
@@ -98,6 +98,9 @@ def check_demo(data_dir: Path, subjects: int, minutes: float, seed: int, size: D
         where = f" (the dataset in {data_dir})"
     else:
         check_output_dir(data_dir, "data")
+        if data_dir.is_dir() and any(data_dir.iterdir()):  # simulate would refuse it, naming flags the demo lacks
+            raise ValidationError(f"data: expected a simulated dataset or a new folder, got {data_dir}, which holds "
+                                  "other files; pass --data with a new folder")
         check_params(subjects, minutes, 200.0, seed, 50.0, 1)
         where = ""
     if minutes < MIN_MINUTES:

@@ -217,3 +217,18 @@ def test_a_server_that_exits_at_start_up_ends_the_demo_in_one_line(tmp_path, cap
     err = capsys.readouterr().err.strip()  # was a RuntimeError traceback
     assert err == ("error: server: expected it ready on 127.0.0.1:1, got exit status 2 (error: port: expected a "
                    f"free port on 127.0.0.1, got 1 (Address in use)); see {log}")
+
+
+def test_demo_refuses_a_data_folder_of_other_files_before_any_work(tmp_path, capsys):
+    import bci_brake.demo as demo
+
+    (tmp_path / "mine").mkdir()
+    (tmp_path / "mine" / "notes.txt").write_text("not a dataset")
+    with pytest.raises(SystemExit) as exc:
+        demo.main(["--data", str(tmp_path / "mine"), "--out", str(tmp_path / "out"),
+                   "--registry", str(tmp_path / "registry")])
+    assert exc.value.code == 2
+    err = capsys.readouterr().err.strip()  # was simulate's "out: … pass overwrite=True (CLI: --overwrite)", after 1/7
+    assert err == (f"error: data: expected a simulated dataset or a new folder, got {tmp_path / 'mine'}, which holds "
+                   "other files; pass --data with a new folder")
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["mine"]
