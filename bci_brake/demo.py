@@ -394,11 +394,12 @@ def serve_command(registry) -> str:
     Returns
     -------
     command : str
-        ``make serve`` for models/registry (the Makefile's default); else the ``bci-brake serve --registry``
-        line for that folder.
+        ``make serve`` for models/registry (the Makefile's default) in a folder with a Makefile (the project's
+        root, where ``make demo`` runs); else the ``bci-brake serve --registry`` line for that folder.
     """
     registry = Path(registry)
-    if registry == Path("models/registry"):
+    # `python -m bci_brake.demo` run elsewhere wrote ./models/registry, which `make serve` would not find
+    if registry == Path("models/registry") and Path("Makefile").is_file():
         return "`make serve`"
     return f"`bci-brake serve --registry {shlex.quote(str(registry))}`"
 

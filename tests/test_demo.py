@@ -232,3 +232,12 @@ def test_demo_refuses_a_data_folder_of_other_files_before_any_work(tmp_path, cap
     assert err == (f"error: data: expected a simulated dataset or a new folder, got {tmp_path / 'mine'}, which holds "
                    "other files; pass --data with a new folder")
     assert sorted(p.name for p in tmp_path.iterdir()) == ["mine"]
+
+
+def test_the_summary_run_outside_the_project_names_bci_brake_serve(tmp_path, monkeypatch):
+    from bci_brake.demo import serve_command
+
+    monkeypatch.chdir(tmp_path)  # `python -m bci_brake.demo` in a folder of one's own: no Makefile there
+    assert serve_command("models/registry") == "`bci-brake serve --registry models/registry`"  # was `make serve`
+    (tmp_path / "Makefile").write_text("serve:\n")
+    assert serve_command("models/registry") == "`make serve`"
