@@ -520,7 +520,8 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--minutes", type=float, default=10.0)
     parser.add_argument("--seed", type=int, default=0, help="seed of a new simulated dataset")
     parser.add_argument("--full", action="store_true",
-                        help="the shipped CNN configuration (20 epochs, 3 inner folds) and 4 report folds")
+                        help="the shipped pipeline configurations as they are (inner folds: 3 for EEGNet, 5 for "
+                             "the others, where the default run uses 2) and 4 report folds (default 3)")
     args = parser.parse_args(argv)
     # joblib's process pool replaces a worker whose memory grew (the fold data it holds) and warns about it; the
     # folds still run, and the warning would be the only traceback-like text of a newcomer's terminal

@@ -241,3 +241,18 @@ def test_the_summary_run_outside_the_project_names_bci_brake_serve(tmp_path, mon
     assert serve_command("models/registry") == "`bci-brake serve --registry models/registry`"  # was `make serve`
     (tmp_path / "Makefile").write_text("serve:\n")
     assert serve_command("models/registry") == "`make serve`"
+
+
+def test_demo_help_says_what_full_changes(capsys):
+    import bci_brake.demo as demo
+
+    with pytest.raises(SystemExit):
+        demo.main(["--help"])
+    text = " ".join(capsys.readouterr().out.split())
+    for name in ("eegnet", "riemann-xdawn-ts"):  # both run 20 epochs where they train any; folds are what differ
+        quick, full = demo.demo_config(name, demo.QUICK), demo.demo_config(name, demo.FULL)
+        assert quick.get("training") == full.get("training")
+        assert (quick["inner_cv"]["n_splits"], full["inner_cv"]["n_splits"]) == (2, 3 if name == "eegnet" else 5)
+    assert "20 epochs" not in text  # was "the shipped CNN configuration (20 epochs, 3 inner folds)"
+    assert "inner folds: 3 for EEGNet, 5 for the others, where the default run uses 2" in text
+    assert f"{demo.FULL.report_folds} report folds (default {demo.QUICK.report_folds})" in text
