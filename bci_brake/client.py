@@ -198,6 +198,7 @@ class BrakeClient:
 
     # -- plumbing --------------------------------------------------------------------------------------------
     def _request(self, method: str, path: str, **kwargs) -> httpx.Response:
+        self._check_open()
         for attempt in range(self.retries + 1):
             try:
                 response = self._http.request(method, path, **kwargs)
@@ -218,6 +219,11 @@ class BrakeClient:
             message, field = _detail(response.content, response.reason_phrase)
             raise BrakeClientError(response.status_code, message, field)
         return response
+
+    def _check_open(self) -> None:
+        """Refuse a request once :meth:`close` has run (httpx would raise a bare RuntimeError)."""
+        if self._http.is_closed:
+            raise BrakeClientError(None, f"{self.base_url}: expected an open client, got one closed by close()")
 
     def _model(self, model: str | None) -> str:
         model = model or self.model
@@ -247,7 +253,15 @@ class BrakeClient:
 
     # -- REST ------------------------------------------------------------------------------------------------
     def health(self) -> bool:
-        """True when the server reports ready (at least one model loaded)."""
+        """True when the server reports ready (at least one model loaded); False when it is not, or cannot be
+        reached.
+
+        Raises
+        ------
+        BrakeClientError
+            The client was closed (:meth:`close`).
+        """
+        self._check_open()
         try:
             return self._http.get("/readyz").status_code == 200
         except httpx.TransportError:

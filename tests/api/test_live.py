@@ -150,6 +150,16 @@ def test_a_server_that_never_answers_is_a_client_error():
         BrakeClient("http://127.0.0.1:9", model="riemann", timeout=timeout).close()
 
 
+def test_a_closed_client_refuses_requests_with_a_client_error(live_server, windows):
+    c = BrakeClient(f"{live_server.url}/v1/models/riemann", api_key=KEY)
+    assert c.health() is True
+    c.close()
+    for call in (c.health, c.models, c.model_card, lambda: c.score(windows[:1], sfreq=200)):
+        with pytest.raises(BrakeClientError, match="expected an open client, got one closed by close") as err:
+            call()  # was httpx's RuntimeError "Cannot send a request, as the client has been closed"
+        assert err.value.status is None
+
+
 @contextlib.contextmanager
 def foreign_server(status: int, body: bytes, headers: dict | None = None):
     """Another HTTP server on a free loopback port (a proxy, a web server) answering every request alike; its URL."""
