@@ -271,41 +271,45 @@ class LiveSession:
         self.log = log or (lambda msg: print(msg, file=sys.stderr, flush=True))
         self.scorer = _Scorer(model, registry, api_key)
         sc = self.scorer
-        if self.labels_out is not None and sc.card.aux_ch_names:  # the label schema's p_eeg, as ``label`` refuses it
-            sc.close()
-            raise ValidationError(f"model: expected an EEG-only model for the labels' p_eeg (brain intention), got "
-                                  f"{sc.key} which reads {', '.join(sc.card.aux_ch_names)}; score it without "
-                                  "--labels-out")
-        self.sfreq = sc.sfreq
-        # the whole samples every scoring path steps (50 ms at 250 Hz is 12 samples, as cards are fitted)
-        if round(self.step_s * self.sfreq) < 1:
-            raise ValidationError(f"step_s: expected at least one sample ({1 / self.sfreq:g} s), got {step_s:g}")
-        self.step_n = step_samples(self.step_s, self.sfreq)
-        self.step_s = self.step_n / self.sfreq
-        self.calib_n = int(round(self.calibration_s * self.sfreq))
-        # a re-centred model cannot score without the driver's reference; a score calibration may be skipped
-        # (calibration_s=0: the training drivers' statistics, as label --no-calibration; a few ms that round to no
-        # sample are a span too short, refused below, not a skip)
-        self.calibrating = sc.needs_reference or (sc.calibrates and self.calibration_s > 0)
-        if self.calibrating and self.calib_n < sc.n_times:
-            raise ValidationError(f"calibration_s: expected at least {sc.n_times / self.sfreq:g} s for the model "
-                                  f"{sc.key}, which calibrates to the driver's own EEG, got {calibration_s:g}")
-        cal = sc.score_calibration
-        if self.calibrating and cal is not None:  # its score statistics need more: refused now, not after the span
-            from ..driver_calibration import check_calibration_seconds
+        try:  # a refusal below leaves no session to close: the server client the card was read with is closed here
+            # the label schema's p_eeg, as ``label`` refuses it
+            if self.labels_out is not None and sc.card.aux_ch_names:
+                raise ValidationError(f"model: expected an EEG-only model for the labels' p_eeg (brain intention), got "
+                                      f"{sc.key} which reads {', '.join(sc.card.aux_ch_names)}; score it without "
+                                      "--labels-out")
+            self.sfreq = sc.sfreq
+            # the whole samples every scoring path steps (50 ms at 250 Hz is 12 samples, as cards are fitted)
+            if round(self.step_s * self.sfreq) < 1:
+                raise ValidationError(f"step_s: expected at least one sample ({1 / self.sfreq:g} s), got {step_s:g}")
+            self.step_n = step_samples(self.step_s, self.sfreq)
+            self.step_s = self.step_n / self.sfreq
+            self.calib_n = int(round(self.calibration_s * self.sfreq))
+            # a re-centred model cannot score without the driver's reference; a score calibration may be skipped
+            # (calibration_s=0: the training drivers' statistics, as label --no-calibration; a few ms that round to no
+            # sample are a span too short, refused below, not a skip)
+            self.calibrating = sc.needs_reference or (sc.calibrates and self.calibration_s > 0)
+            if self.calibrating and self.calib_n < sc.n_times:
+                raise ValidationError(f"calibration_s: expected at least {sc.n_times / self.sfreq:g} s for the model "
+                                      f"{sc.key}, which calibrates to the driver's own EEG, got {calibration_s:g}")
+            cal = sc.score_calibration
+            if self.calibrating and cal is not None:  # its score statistics need more: refused now, not after the span
+                from ..driver_calibration import check_calibration_seconds
 
-            check_calibration_seconds(self.calib_n / self.sfreq, sc.n_times, self.sfreq, cal.step_s, sc.key)
-        cap = max(int(round(buffer_s * self.sfreq)), sc.n_times + 4 * self.step_n)
-        if cap > MAX_BUFFER_S * self.sfreq:  # the buffer holds four steps: a step of hours would not fit in memory
-            raise ValidationError(f"step_s: expected at most {(MAX_BUFFER_S - sc.n_times / self.sfreq) / 4:g} s (the "
-                                  f"ring buffer holds a window and four steps, at most {MAX_BUFFER_S:g} s), got "
-                                  f"{step_s:g}")  # fmt: skip
-        if self.calibrating:
-            cap = max(cap, self.calib_n + sc.n_times)
-        self.cap = cap
-        self.names = {"eeg": eeg_stream, "markers": marker_stream, "frames": frames_stream}
-        self.outlet_name = str(outlet_name)
-        self.alarms = _Alarms(sc.card.threshold_rule, self.step_s, self.sfreq)
+                check_calibration_seconds(self.calib_n / self.sfreq, sc.n_times, self.sfreq, cal.step_s, sc.key)
+            cap = max(int(round(buffer_s * self.sfreq)), sc.n_times + 4 * self.step_n)
+            if cap > MAX_BUFFER_S * self.sfreq:  # the buffer holds four steps: a step of hours would not fit in memory
+                raise ValidationError(f"step_s: expected at most {(MAX_BUFFER_S - sc.n_times / self.sfreq) / 4:g} s "
+                                      f"(the ring buffer holds a window and four steps, at most {MAX_BUFFER_S:g} s), "
+                                      f"got {step_s:g}")  # fmt: skip
+            if self.calibrating:
+                cap = max(cap, self.calib_n + sc.n_times)
+            self.cap = cap
+            self.names = {"eeg": eeg_stream, "markers": marker_stream, "frames": frames_stream}
+            self.outlet_name = str(outlet_name)
+            self.alarms = _Alarms(sc.card.threshold_rule, self.step_s, self.sfreq)
+        except BaseException:
+            sc.close()
+            raise
         self._opened = False
         self._closed = False
         #: Output files this session wrote (when it stopped).

@@ -411,6 +411,24 @@ def test_live_session_refuses_a_step_its_ring_buffer_cannot_hold(rel_bundle):
     assert LiveSession(rel_bundle, "x-eeg", step_s=224.7, calibration_s=0).cap == 200 + 4 * 44940
 
 
+@pytest.mark.parametrize(("kwargs", "fragment"), [
+    ({"step_s": 0.001}, "step_s: expected at least one sample"),
+    ({"step_s": 1e7}, "step_s: expected at most 224.75 s"),
+])
+def test_a_live_session_refused_after_reading_a_served_card_closes_its_client(monkeypatch, rel_bundle, kwargs,
+                                                                             fragment):
+    from bci_brake import labeling
+    from bci_brake.client import BrakeClient
+    from bci_brake.live import LiveSession
+
+    closed = []
+    monkeypatch.setattr(BrakeClient, "close", lambda self: closed.append(self))
+    monkeypatch.setattr(labeling, "served_card", lambda client, url: rel_bundle.card)
+    with pytest.raises(ValidationError, match=re.escape(fragment)):
+        LiveSession("http://127.0.0.1:9/v1/models/riemann", "x-eeg", calibration_s=0, **kwargs)
+    assert len(closed) == 1  # no session is handed out to close it: its connection pool was left open
+
+
 def test_windows_of_no_samples_and_a_zero_step_are_refused(synthetic_recordings):
     rec = synthetic_recordings[0]
     with pytest.raises(ValidationError, match=r"window_s \+ context_s: expected at least 2 samples at 200 Hz, got "
