@@ -101,6 +101,7 @@ class _Scorer:
         elif is_url(model):
             from ..client import BrakeClient
 
+            self._server, self._server_closed = (model, api_key), False  # a closed client is made anew by reopen()
             self.client = BrakeClient(model, api_key=api_key, timeout=10.0)
             try:
                 card = served_card(self.client, model)
@@ -144,6 +145,16 @@ class _Scorer:
     def close(self) -> None:
         if self.client is not None:
             self.client.close()
+            self._server_closed = True
+
+    def reopen(self) -> None:
+        """A new server client after :meth:`close` (a session whose open() failed may be opened again)."""
+        if self.client is not None and self._server_closed:
+            from ..client import BrakeClient
+
+            url, api_key = self._server
+            self.client = BrakeClient(url, api_key=api_key, timeout=10.0)
+            self._server_closed = False
 
 
 class _Alarms:
@@ -320,14 +331,17 @@ class LiveSession:
         """Resolve and check the streams, create the outlets. Raises ValidationError with one line on mismatch.
 
         `stop`, when set while a stream is still being looked for, ends the wait with
-        :class:`~bci_brake.live.lsl.Stopped`."""
+        :class:`~bci_brake.live.lsl.Stopped`. A failed open releases the inlets it opened and the scoring server's
+        connections (a later open() connects again)."""
         self.eeg_inlet = self.marker_inlet = self.frames_inlet = None
+        self.scorer.reopen()
         try:
             return self._open(stop)
         except BaseException:  # a stream that failed to resolve or match: the inlets opened so far are released
             for inlet in (self.eeg_inlet, self.marker_inlet, self.frames_inlet):
                 if inlet is not None:
                     inlet._del()
+            self.scorer.close()  # no session was opened for close() to release
             raise
 
     def _open(self, stop: threading.Event | None) -> LiveSession:
@@ -853,8 +867,10 @@ class LiveSession:
         return metrics_text(self.summary())
 
     def close(self) -> None:
-        """Label what is left, write the outputs atomically, and release the streams. Safe to call twice."""
+        """Label what is left, write the outputs atomically, and release the streams. Safe to call twice; a
+        session never opened releases its scoring server's connections."""
         if self._closed or not self._opened:
+            self.scorer.close()
             return
         self._closed = True
         try:

@@ -994,3 +994,32 @@ def test_a_served_model_is_scored_at_the_version_whose_card_the_session_read(liv
         scorer.close()
     np.testing.assert_array_equal(after, before)
     assert not np.allclose(after, other.predict_proba(X))
+
+
+def test_a_served_session_whose_open_fails_releases_its_client_and_may_open_again(live_setup, tmp_path):
+    from api import create_app
+    from bci_brake.bundle import save_to_registry
+    from tests.helpers import LiveServer
+
+    rec, model, _ = live_setup
+    save_to_registry(model, tmp_path, "m")
+    prefix = _prefix("reopen")
+    with LiveServer(create_app(registry=tmp_path)) as server:
+        session = LiveSession(f"{server.url}/v1/models/m", f"{prefix}-eeg", calibration_s=0, resolve_timeout_s=0.5,
+                              outlet_name=f"{prefix}-intention", log=lambda m: None)
+        with pytest.raises(ValidationError, match="eeg stream: expected an LSL stream named"):
+            session.open()
+        assert session.scorer.client._http.is_closed  # was held until garbage collection: no session to close
+        player = _manual(rec, prefix)
+        session.resolve_timeout_s = 10.0
+        session.open()  # a retry connects to the server again
+        player.push_eeg(0, 400)
+        summary = session.run(idle_timeout_s=0.5)
+        player.close()
+        session.close()
+        unopened = LiveSession(f"{server.url}/v1/models/m", f"{prefix}-eeg", calibration_s=0, log=lambda m: None)
+        unopened.close()  # acted only after open()
+    ends = session.scores()["sample"].to_numpy()
+    assert summary["n_scored"] == ends.size > 0
+    np.testing.assert_allclose(session.scores()["p_brake"], _offline(rec, model, ends), rtol=0, atol=1e-9)
+    assert session.scorer.client._http.is_closed and unopened.scorer.client._http.is_closed
