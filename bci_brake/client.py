@@ -436,6 +436,11 @@ class StreamConnection:
         try:
             self._ws.send(orjson.dumps(start).decode())
             self.ready = self._receive()
+            # another kind of server's answer would be a KeyError or ValueError below, with the connection open
+            if self.ready.get("type") != "ready" or not all(is_finite_number(self.ready.get(k))
+                                                            for k in ("n_times", "step", "sfreq")):
+                raise BrakeClientError(None, f"{url}: expected a bci-brake stream's ready message (n_times, step, "
+                                             f"sfreq), got {shown(self.ready)}")
         except BaseException:  # refused, or no answer: the connection is not handed out, so close it here
             self._ws.close()
             raise
@@ -457,9 +462,12 @@ class StreamConnection:
         if self._early:
             return self._early.pop(0)
         try:
-            message = orjson.loads(self._ws.recv(timeout=self._timeout if timeout is None else timeout))
+            raw = self._ws.recv(timeout=self._timeout if timeout is None else timeout)
+            message = orjson.loads(raw)
         except ConnectionClosed as exc:
             raise self._closed(exc) from None
+        except orjson.JSONDecodeError:
+            message = None
         except TimeoutError:
             if timeout is not None:
                 raise
@@ -468,6 +476,10 @@ class StreamConnection:
             self._ws.close()
             raise BrakeClientError(None, f"{self._url}: no answer within {self._timeout:g} s (stream closed); pass a "
                                          "longer timeout= for a busy server") from None
+        if not isinstance(message, dict):  # another kind of WebSocket server (an echo, a chat): nothing to wait for
+            self._ws.close()
+            got = f"a binary message of {len(raw)} bytes" if isinstance(raw, bytes) else shown(raw)
+            raise BrakeClientError(None, f"{self._url}: expected a bci-brake stream's JSON message, got {got}")
         if message.get("type") == "error":
             raise BrakeClientError(self._close_code(), message.get("detail", "stream error"), message.get("field"))
         return message
@@ -492,9 +504,9 @@ class StreamConnection:
         try:
             while True:
                 message = orjson.loads(self._ws.recv(timeout=0))
-                if message.get("type") == "error":
+                if isinstance(message, dict) and message.get("type") == "error":
                     return BrakeClientError(code, message.get("detail", "stream error"), message.get("field"))
-        except (ConnectionClosed, TimeoutError):
+        except (ConnectionClosed, TimeoutError, orjson.JSONDecodeError):
             return BrakeClientError(code, f"stream closed ({exc})")
 
     def _check_for_error(self) -> None:

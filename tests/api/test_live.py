@@ -280,6 +280,38 @@ def test_a_stream_that_timed_out_is_closed_not_left_out_of_step():
     thread.join(10)
 
 
+@pytest.mark.parametrize(("answer", "got"), [
+    ('{"type": "ready", "model": "m@1"}', "expected a bci-brake stream's ready message (n_times, step, sfreq), got "
+                                          "{'model': 'm@1', 'type': 'ready'}"),  # was KeyError: 'n_times'
+    ('{"type": "ready", "n_times": "x", "step": 1, "sfreq": 200}', "ready message"),  # int()'s ValueError
+    ("hello", "expected a bci-brake stream's JSON message, got 'hello'"),  # orjson's JSONDecodeError
+    ("[1, 2]", "expected a bci-brake stream's JSON message, got '[1, 2]'"),  # AttributeError: 'list' ... 'get'
+    (b"\x00\x01", "expected a bci-brake stream's JSON message, got a binary message of 2 bytes"),
+])
+def test_a_websocket_server_of_another_kind_is_a_client_error_and_its_connection_closed(answer, got):
+    from websockets.sync.server import serve
+
+    hung_up = threading.Event()
+
+    def foreign(ws):  # answers the start message with something that is not this service's ready message
+        ws.recv()
+        ws.send(answer)
+        with contextlib.suppress(Exception):
+            ws.recv(timeout=5)
+        hung_up.set()
+
+    with serve(foreign, "127.0.0.1", 0) as server:
+        thread = threading.Thread(target=server.serve_forever, daemon=True)
+        thread.start()
+        with BrakeClient(f"http://127.0.0.1:{server.socket.getsockname()[1]}", model="m", timeout=2) as c:
+            t0 = time.monotonic()
+            with pytest.raises(BrakeClientError, match=re.escape(got)) as err:
+                c.stream(sfreq=200.0, ch_names=["Cz"])
+        assert err.value.status is None and hung_up.wait(2) and time.monotonic() - t0 < 2
+        server.shutdown()
+    thread.join(10)
+
+
 @pytest.mark.parametrize(("kwargs", "message"), [
     ({"dtype": "nope"}, "dtype: expected one of float32, float64, got 'nope'"),
     ({"dtype": None}, "dtype: expected one of float32, float64, got None"),
