@@ -30,6 +30,7 @@ import orjson
 
 from .bundle import input_ch_names, parse_ref
 from .channels import pick_indices
+from .units import volts_per_unit
 from .validation import (
     BciBrakeError,
     ValidationError,
@@ -317,6 +318,7 @@ class BrakeClient:
             if list(ch_names) != list(card_names):
                 X = X[:, pick_indices(ch_names, card_names, what="ch_names")]
         step = max(1, min(self.batch_size, MAX_REQUEST_BYTES // max(1, X[0].nbytes)))
+        volts_per_unit(units)  # as the stream checks it: None went as ?units= and was refused as got ''
         params = {"sfreq": check_positive(sfreq, "sfreq"), "units": units}
         headers = {"content-type": "application/x-npy"}
         parts = []
@@ -364,6 +366,7 @@ class BrakeClient:
             raise ValidationError(f"dtype: expected one of {', '.join(STREAM_DTYPES)}, got {shown(dtype)}")
         if calibration_s is not None and not is_finite_number(calibration_s):
             raise ValidationError(f"calibration_s: expected a number of seconds, got {shown(calibration_s)}")
+        volts_per_unit(units)
         start = {"sfreq": check_positive(sfreq, "sfreq"), "ch_names": check_names(ch_names), "units": units,
                  "dtype": dtype}
         if step_s is not None:

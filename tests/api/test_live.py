@@ -321,6 +321,8 @@ def test_a_websocket_server_of_another_kind_is_a_client_error_and_its_connection
     ({"ch_names": "Cz"}, "ch_names: expected a list of channel names, got 'Cz'"),  # list("Cz") is ["C", "z"]
     ({"ch_names": None}, "ch_names: expected a list of channel names, got None"),
     ({"ch_names": ["Cz", 3]}, "ch_names: expected a list of channel names, got ['Cz', 3]"),
+    ({"units": None}, "units: expected one of V, mV, uV, µV, nV, got None"),
+    ({"units": "MV"}, "units: expected one of V, mV, uV, µV, nV, got 'MV'"),
 ])
 def test_stream_settings_are_checked_before_connecting(kwargs, message):
     port = free_port()  # nothing listens there: a connection attempt would be a BrakeClientError
@@ -344,6 +346,15 @@ def test_score_refuses_a_single_string_as_channel_names():
     with BrakeClient(f"http://127.0.0.1:{free_port()}", model="riemann", retries=0) as c:
         with pytest.raises(ValidationError, match="ch_names: expected a list of channel names, got 'CzPz'"):
             c.score(np.zeros((1, 4, 200)), sfreq=200, ch_names="CzPz")
+
+
+@pytest.mark.parametrize("units", [None, 3, "", "MV"])
+def test_score_refuses_units_before_sending_as_a_stream_does(units):
+    # None went as ?units= and came back as the server's "got ''" (a stream's start message says "got None")
+    with BrakeClient(f"http://127.0.0.1:{free_port()}", model="riemann", retries=0) as c:
+        message = f"units: expected one of V, mV, uV, µV, nV, got {units!r}"
+        with pytest.raises(ValidationError, match=re.escape(message)):
+            c.score(np.zeros((1, 4, 200)), sfreq=200, units=units)
 
 
 def test_a_stream_without_a_timeout_reports_the_os_giving_up_on_the_connection(monkeypatch):
