@@ -391,7 +391,9 @@ class StreamConnection:
         The start message (sfreq, ch_names, units, dtype, optional step_s and calibration_s).
     api_key : str, optional
     timeout : float or httpx.Timeout, optional
-        Seconds to wait for the connection and for each reply the stream owes (None: no limit).
+        Seconds to wait for the connection (its handshake included) and for each reply the stream owes (None: no
+        limit). Of an httpx.Timeout, its read timeout bounds both: ``read=None`` waits on a server that takes the
+        connection and never answers, as a REST request with it does.
     retries : int
         Extra connection attempts after a refused connection (exponential back-off from 0.1 s).
 
