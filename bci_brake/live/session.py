@@ -359,6 +359,9 @@ class LiveSession:
             self.marker_inlet = StreamInlet(resolve(self.names["markers"], self.resolve_timeout_s, "marker stream",
                                                        stop))
             self.marker_inlet.open_stream(timeout=self.resolve_timeout_s)
+            # liblsl fetches a string inlet's full info at its first pull, with no timeout: a sender gone by then
+            # would block that pull (and every signal) for good; fetched now, with one, it is cached
+            self.marker_inlet.get_sinfo(timeout=self.resolve_timeout_s)
             self._tc_markers = time_correction(self.marker_inlet, timeout_s=self.resolve_timeout_s)[0]
         if self.names["frames"]:
             from ..recording import FRAME_COLUMNS

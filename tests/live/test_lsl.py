@@ -1023,3 +1023,17 @@ def test_a_served_session_whose_open_fails_releases_its_client_and_may_open_agai
     assert summary["n_scored"] == ends.size > 0
     np.testing.assert_allclose(session.scores()["p_brake"], _offline(rec, model, ends), rtol=0, atol=1e-9)
     assert session.scorer.client._http.is_closed and unopened.scorer.client._http.is_closed
+
+
+def test_a_marker_sender_gone_right_after_the_open_does_not_block_the_session(live_setup):
+    """liblsl fetches a string inlet's full stream info at its first pull, without a timeout: a marker sender that
+    went away between the session's open and that pull blocked the pull, Ctrl-C and SIGTERM included, for good."""
+    rec, model, _ = live_setup
+    player = _manual(rec, _prefix("gone"))
+    session = LiveSession(model, f"{player.prefix}-eeg", f"{player.prefix}-markers", calibration_s=0,
+                          outlet_name=f"{player.prefix}-intention", log=lambda m: None).open()
+    player.close()  # the senders go before the session's first pull
+    closing = threading.Thread(target=session.close, daemon=True)
+    closing.start()
+    closing.join(timeout=20)
+    assert not closing.is_alive()
