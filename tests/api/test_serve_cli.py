@@ -147,6 +147,24 @@ def test_access_log_can_be_switched_off(registry_dir, tmp_path, flag):
 
 
 @pytest.mark.integration
+def test_serve_bounds_a_requests_head(registry_dir, tmp_path):
+    port = free_port()
+    log = tmp_path / "serve.log"
+    with open(log, "wb") as out:
+        proc = subprocess.Popen([sys.executable, "-m", "bci_brake", "serve", "--registry", str(registry_dir),
+                                 "--port", str(port)], stdout=out, stderr=subprocess.STDOUT,
+                                env=dict(os.environ, PYTHONPATH=str(Path.cwd())))  # fmt: skip
+    try:
+        _wait_until_ready(f"http://127.0.0.1:{port}", proc, log)
+        r = httpx.get(f"http://127.0.0.1:{port}/readyz", headers={"X-Pad": "a" * 1_000_000}, timeout=30)
+        assert r.status_code == 431 and r.json()["field"] == "headers"
+        assert httpx.get(f"http://127.0.0.1:{port}/readyz", headers={"X-Pad": "a" * 30_000}, timeout=30).is_success
+    finally:
+        proc.terminate()
+        proc.wait(30)
+
+
+@pytest.mark.integration
 def test_sigterm_stops_the_server_by_the_signal(registry_dir, tmp_path):
     """uvicorn shuts down on SIGTERM and raises it again: the process ends by the signal, as supervisors expect,
     not with the CLI's status 143 of a command it interrupted."""
