@@ -42,8 +42,8 @@ class WorkerLostError(BciBrakeError, RuntimeError):
     """A worker process died while running a task: killed for its memory, or crashed."""
 
 
-_LOST = ("a worker process died while running a task ({}): killed for memory or crashed; run fewer tasks at once "
-         "(--n-jobs, fewer dask workers per machine) or give each more memory")
+_LOST = ("workers: expected every task to finish, got a worker process that died ({}): killed for memory or crashed; "
+         "run fewer tasks at once (--n-jobs, fewer dask workers per machine) or give each more memory")
 
 
 def parse_scheduler(scheduler: str | None) -> tuple[str, Any]:
@@ -226,8 +226,8 @@ def _run_dask(fn, tasks, kind, value, threads, connect_timeout_s, shared, done) 
                         if exc.reason != "scheduler-connection-lost":
                             raise
                         # the scheduler stopped or the network failed: finished tasks were passed to `done`
-                        raise SchedulerError(f"scheduler {value if kind == 'tcp' else f'local:{value}'}: lost the "
-                                             "connection during the run") from None
+                        raise SchedulerError(f"scheduler {value if kind == 'tcp' else f'local:{value}'}: expected "
+                                             "its connection kept through the run, got it lost") from None
                     done(i, result)
             except BaseException:
                 client.cancel(futures)

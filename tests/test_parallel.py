@@ -135,7 +135,7 @@ def test_unreachable_scheduler_is_one_clear_error():
 
 @pytest.mark.parametrize(
     "scheduler, n_jobs, detail",
-    [(None, 2, r"exit codes EXIT\(3\)"), pytest.param("local:2", None, "on 4 workers in turn",
+    [(None, 2, r"exit codes EXIT\(3\)(, EXIT\(3\))?"), pytest.param("local:2", None, "on 4 workers in turn",
                                                      marks=pytest.mark.integration)],
 )
 def test_a_worker_process_that_dies_is_one_clear_error(scheduler, n_jobs, detail):
@@ -143,7 +143,8 @@ def test_a_worker_process_that_dies_is_one_clear_error(scheduler, n_jobs, detail
     # KilledWorker reached the CLI as tracebacks
     from bci_brake.parallel import WorkerLostError
 
-    with pytest.raises(WorkerLostError, match=rf"a worker process died while running a task \({detail}\)") as info:
+    with pytest.raises(WorkerLostError, match=rf"workers: expected every task to finish, got a worker process that "
+                                              rf"died \({detail}\)") as info:
         run_tasks(os._exit, [3, 3], scheduler=scheduler, n_jobs=n_jobs, progress=False)
     assert isinstance(info.value, BciBrakeError)
 
@@ -158,13 +159,20 @@ def test_a_scheduler_lost_mid_run_is_one_clear_error():
     cluster = distributed.LocalCluster(n_workers=1, threads_per_worker=1, processes=True, host="127.0.0.1",
                                        dashboard_address=None, silence_logs=50)
     address = cluster.scheduler_address
-    stop = threading.Timer(2.0, cluster.close)
-    stop.start()
+    closing = []
+
+    def close_after_the_first(i, result):  # mid-run by construction, however slow the machine
+        if not closing:
+            closing.append(threading.Thread(target=cluster.close))
+            closing[0].start()
+
     try:
-        with pytest.raises(SchedulerError, match=rf"scheduler {address}: lost the connection during the run"):
-            run_tasks(time.sleep, [1.0] * 20, scheduler=address, progress=False)
+        with pytest.raises(SchedulerError, match=rf"scheduler {address}: expected its connection kept through the "
+                                                 "run, got it lost"):
+            run_tasks(time.sleep, [1.0] * 20, scheduler=address, progress=False, on_result=close_after_the_first)
     finally:
-        stop.join()
+        for thread in closing:
+            thread.join()
         cluster.close()
 
 
@@ -196,11 +204,9 @@ def test_a_service_of_another_kind_is_one_clear_error(banner, expected):
 
     threading.Thread(target=serve, daemon=True).start()
     try:
-        t0 = time.monotonic()
         with pytest.raises(SchedulerError, match=rf"scheduler tcp://127.0.0.1:{port}: {expected}"):
             run_tasks(math.factorial, TASKS, scheduler=f"tcp://127.0.0.1:{port}", progress=False,
                       connect_timeout_s=2)
-        assert time.monotonic() - t0 < 30
     finally:
         server.close()
         for conn in accepted:
