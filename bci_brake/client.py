@@ -221,9 +221,14 @@ class BrakeClient:
             raise BrakeClientError(response.status_code, message, field)
         return response
 
+    @property
+    def closed(self) -> bool:
+        """True once :meth:`close` has run."""
+        return self._http.is_closed
+
     def _check_open(self) -> None:
         """Refuse a request once :meth:`close` has run (httpx would raise a bare RuntimeError)."""
-        if self._http.is_closed:
+        if self.closed:
             raise BrakeClientError(None, f"{self.base_url}: expected an open client, got one closed by close()")
 
     def _model(self, model: str | None) -> str:
@@ -310,6 +315,7 @@ class BrakeClient:
             X = X[np.newaxis]
         if X.ndim != 3 or X.shape[0] == 0:
             raise ValidationError(f"windows: expected shape (n_windows >= 1, n_channels, n_times), got {X.shape}")
+        volts_per_unit(units)  # before any request, as the stream checks it (None went as ?units= and read as '')
         if ch_names is not None:
             ch_names = check_names(ch_names)
             card_names = input_ch_names(self.model_card(model))
@@ -318,7 +324,6 @@ class BrakeClient:
             if list(ch_names) != list(card_names):
                 X = X[:, pick_indices(ch_names, card_names, what="ch_names")]
         step = max(1, min(self.batch_size, MAX_REQUEST_BYTES // max(1, X[0].nbytes)))
-        volts_per_unit(units)  # as the stream checks it: None went as ?units= and was refused as got ''
         params = {"sfreq": check_positive(sfreq, "sfreq"), "units": units}
         headers = {"content-type": "application/x-npy"}
         parts = []
@@ -362,6 +367,7 @@ class BrakeClient:
             card's new-driver calibration; 0 = none). See :attr:`StreamConnection.calibration`.
         """
         # checked before a connection opens, so a mistake is named here and leaves no connection behind
+        self._check_open()
         if dtype not in STREAM_DTYPES:
             raise ValidationError(f"dtype: expected one of {', '.join(STREAM_DTYPES)}, got {shown(dtype)}")
         if calibration_s is not None and not is_finite_number(calibration_s):

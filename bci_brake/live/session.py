@@ -101,7 +101,7 @@ class _Scorer:
         elif is_url(model):
             from ..client import BrakeClient
 
-            self._server, self._server_closed = (model, api_key), False  # a closed client is made anew by reopen()
+            self._server = (model, api_key)  # a closed client is made anew by reopen()
             self.client = BrakeClient(model, api_key=api_key, timeout=10.0)
             try:
                 card = served_card(self.client, model)
@@ -145,16 +145,14 @@ class _Scorer:
     def close(self) -> None:
         if self.client is not None:
             self.client.close()
-            self._server_closed = True
 
     def reopen(self) -> None:
         """A new server client after :meth:`close` (a session whose open() failed may be opened again)."""
-        if self.client is not None and self._server_closed:
+        if self.client is not None and self.client.closed:
             from ..client import BrakeClient
 
             url, api_key = self._server
             self.client = BrakeClient(url, api_key=api_key, timeout=10.0)
-            self._server_closed = False
 
 
 class _Alarms:

@@ -154,7 +154,8 @@ def test_a_closed_client_refuses_requests_with_a_client_error(live_server, windo
     c = BrakeClient(f"{live_server.url}/v1/models/riemann", api_key=KEY)
     assert c.health() is True
     c.close()
-    for call in (c.health, c.models, c.model_card, lambda: c.score(windows[:1], sfreq=200)):
+    for call in (c.health, c.models, c.model_card, lambda: c.score(windows[:1], sfreq=200),
+                 lambda: c.stream(sfreq=200, ch_names=["Cz"])):  # the stream dialled the server
         with pytest.raises(BrakeClientError, match="expected an open client, got one closed by close") as err:
             call()  # was httpx's RuntimeError "Cannot send a request, as the client has been closed"
         assert err.value.status is None
@@ -289,6 +290,7 @@ def test_a_stream_that_timed_out_is_closed_not_left_out_of_step():
     (b"\x00\x01", "expected a bci-brake stream's JSON message, got a binary message of 2 bytes"),
 ])
 def test_a_websocket_server_of_another_kind_is_a_client_error_and_its_connection_closed(answer, got):
+    from websockets.exceptions import ConnectionClosed
     from websockets.sync.server import serve
 
     hung_up = threading.Event()
@@ -296,18 +298,19 @@ def test_a_websocket_server_of_another_kind_is_a_client_error_and_its_connection
     def foreign(ws):  # answers the start message with something that is not this service's ready message
         ws.recv()
         ws.send(answer)
-        with contextlib.suppress(Exception):
-            ws.recv(timeout=5)
-        hung_up.set()
+        with contextlib.suppress(TimeoutError):
+            try:
+                ws.recv(timeout=60)
+            except ConnectionClosed:  # the client closed the connection it refused (not a timeout here)
+                hung_up.set()
 
     with serve(foreign, "127.0.0.1", 0) as server:
         thread = threading.Thread(target=server.serve_forever, daemon=True)
         thread.start()
         with BrakeClient(f"http://127.0.0.1:{server.socket.getsockname()[1]}", model="m", timeout=2) as c:
-            t0 = time.monotonic()
             with pytest.raises(BrakeClientError, match=re.escape(got)) as err:
                 c.stream(sfreq=200.0, ch_names=["Cz"])
-        assert err.value.status is None and hung_up.wait(2) and time.monotonic() - t0 < 2
+        assert err.value.status is None and hung_up.wait(60)
         server.shutdown()
     thread.join(10)
 
@@ -355,6 +358,8 @@ def test_score_refuses_units_before_sending_as_a_stream_does(units):
         message = f"units: expected one of V, mV, uV, µV, nV, got {units!r}"
         with pytest.raises(ValidationError, match=re.escape(message)):
             c.score(np.zeros((1, 4, 200)), sfreq=200, units=units)
+        with pytest.raises(ValidationError, match=re.escape(message)):  # names given: before the card is asked for
+            c.score(np.zeros((1, 4, 200)), sfreq=200, units=units, ch_names=["Cz", "Pz", "Fz", "Oz"])
 
 
 def test_a_stream_without_a_timeout_reports_the_os_giving_up_on_the_connection(monkeypatch):
