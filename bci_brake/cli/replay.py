@@ -26,15 +26,15 @@ def replay(
     import signal
     import threading
 
-    from ..io import read_dataset
+    from ..io import parse_subjects, read_dataset
     from ..live.lsl import use_loopback
-    from ..validation import ValidationError, check_positive, parse_list
+    from ..validation import ValidationError, check_positive
 
     stop = threading.Event()
     for sig in (signal.SIGINT, signal.SIGTERM):  # from the start: a stop while reading still ends cleanly
         signal.signal(sig, lambda *_: stop.set())
     check_positive(speed, "speed")
-    chosen = list(dict.fromkeys(s.removeprefix("sub-") for s in parse_list(subjects, "subjects") or []))
+    chosen = list(dict.fromkeys(parse_subjects(subjects) or []))
     if len(chosen) > 1:  # refused before every one of them is read
         raise ValidationError(f"subjects: expected one subject to replay, got {len(chosen)} ({', '.join(chosen)})")
     recs = read_dataset(data, subjects=subjects, progress=False)

@@ -31,7 +31,7 @@ from .results import (
     summarize,
 )
 from .runner import CALIBRATION_S, CALIBRATION_STEP_S, EvalData, FoldTask, run_fold
-from .schemes import EvaluationScheme, Fold, as_scheme, train_test_distance_s
+from .schemes import EvaluationScheme, Fold, as_scheme, check_n_folds, train_test_distance_s
 from .signals import signal_comparison
 
 #: The literature baseline every comparison includes unless asked not to.
@@ -363,24 +363,16 @@ def _pipelines(pipelines, baseline) -> tuple[list[str], dict, bool]:
 
 
 def _check_fold_count(data, subjects, scheme: EvaluationScheme) -> None:
-    """Refuse more folds over subjects than the dataset at path `data` names, before any recording is read (the
-    folds count the subjects that keep windows, at most these; a recording file holds one)."""
+    """Refuse more folds over subjects than the dataset at path `data` holds, before any recording is read (the
+    folds count the subjects that keep windows, at most these)."""
     n_folds = getattr(scheme, "n_folds", None)
     if n_folds is None or not isinstance(data, (str, os.PathLike)) or not Path(data).exists():
         return
-    from ..io import _select, bids_subjects, find_bnci_files
+    from ..io import dataset_subjects
 
-    path = Path(data)
-    if path.is_file():
-        n_subjects = 1
-    elif (path / "dataset_description.json").is_file():
-        n_subjects = len(_select(bids_subjects(path), subjects, None, path))
-    elif files := find_bnci_files(path):
-        n_subjects = len(_select(list(files), subjects, None, path))
-    else:  # read_dataset names what the folder lacks
-        return
-    if n_folds > n_subjects:
-        raise ConfigError(f"n_folds: expected an integer in 2..{n_subjects} (subjects), got {n_folds!r}")
+    chosen = dataset_subjects(data, subjects)
+    if chosen is not None and len(chosen) >= 2:  # fewer (or one file): the folds' own check names what is missing
+        check_n_folds(n_folds, len(chosen))
 
 
 def _recordings(data, subjects) -> tuple[list[Recording], str]:

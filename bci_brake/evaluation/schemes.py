@@ -492,6 +492,12 @@ def _blocks(y, t, seg, n_blocks, length, subject) -> np.ndarray:
     return np.searchsorted(np.asarray(starts), np.arange(y.size), side="right") - 1
 
 
+def check_n_folds(n_folds, n_subjects: int) -> None:
+    """Refuse a number of folds over subjects that is no integer in 2..`n_subjects`."""
+    if int(n_folds) != n_folds or not 2 <= n_folds <= n_subjects:
+        raise ConfigError(f"n_folds: expected an integer in 2..{n_subjects} (subjects), got {n_folds!r}")
+
+
 def cross_subject_folds(ws: WindowSet, n_folds: int | None = None, scheme: str = "cross") -> list[Fold]:
     """Held-out-subject folds.
 
@@ -515,9 +521,8 @@ def cross_subject_folds(ws: WindowSet, n_folds: int | None = None, scheme: str =
         raise ValidationError(f"subjects: expected at least 2 to hold one out ({scheme} scheme), got {len(subjects)}")
     if n_folds is None:
         splitter = LeaveOneGroupOut()
-    elif int(n_folds) != n_folds or not 2 <= n_folds <= len(subjects):
-        raise ConfigError(f"n_folds: expected an integer in 2..{len(subjects)} (subjects), got {n_folds!r}")
     else:
+        check_n_folds(n_folds, len(subjects))
         splitter = GroupKFold(n_splits=int(n_folds))
     folds = []
     for train, test in splitter.split(ws.y, ws.y, groups=ws.subject):

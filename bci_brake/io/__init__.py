@@ -113,8 +113,13 @@ def read_dataset(
         rec = read_recording(data)
         _select([rec.subject], subjects, exclude_subjects, data)
         return [rec]
+    chosen = dataset_subjects(data, subjects, exclude_subjects)
+    if chosen is None:
+        raise DataFormatError(
+            f"{data}: expected a BIDS root (dataset_description.json), a recording file or a folder of "
+            "BNCI2016_002 .mat files, got a folder with none of these"
+        )
     if (data / "dataset_description.json").is_file():
-        chosen = _select(bids_subjects(data), subjects, exclude_subjects, data)
         simulated = is_simulated(data)
         paths = find_bids_recordings(data, chosen)
         # a subject asked for by name whose folder holds no EEG (only beh/, say) would leave the cohort unsaid
@@ -123,25 +128,39 @@ def read_dataset(
             raise DataFormatError(f"{data}: expected EEG recordings for every subject asked for, got none for "
                                   f"{', '.join(lacking)}")
         readers = [partial(read_bids_recording, p, simulated=simulated) for p in paths]
-    elif files := find_bnci_files(data):
-        chosen = _select(list(files), subjects, exclude_subjects, data)
-        readers = [partial(read_bnci, files[s]) for s in chosen]
     else:
-        raise DataFormatError(
-            f"{data}: expected a BIDS root (dataset_description.json), a recording file or a folder of "
-            "BNCI2016_002 .mat files, got a folder with none of these"
-        )
+        files = find_bnci_files(data)
+        readers = [partial(read_bnci, files[s]) for s in chosen]
     if not readers:
         raise DataFormatError(f"{data}: expected EEG recordings for subjects {', '.join(chosen)}, got none")
     return [read() for read in tqdm(readers, desc="reading", unit="recording", disable=not progress)]
+
+
+def dataset_subjects(data, subjects=None, exclude_subjects=None) -> list[str] | None:
+    """The subjects :func:`read_dataset` reads from a BIDS root or a folder of BNCI files, found without reading a
+    recording; None for a recording file or a folder of neither kind.
+
+    Raises
+    ------
+    DataFormatError, ValidationError
+        As :func:`read_dataset` for a folder without subjects and for the `subjects` filters.
+    """
+    data = Path(data)
+    if data.is_file():
+        return None
+    if (data / "dataset_description.json").is_file():
+        return _select(bids_subjects(data), subjects, exclude_subjects, data)
+    if files := find_bnci_files(data):
+        return _select(list(files), subjects, exclude_subjects, data)
+    return None
 
 
 def _select(available: list[str], subjects, exclude, where: Path) -> list[str]:
     """The subjects of `available` to read after the `subjects` and `exclude` filters."""
     if not available:
         raise DataFormatError(f"{where}: expected at least one subject, got none")
-    want = [_strip_sub(s) for s in parse_list(subjects, "subjects") or []]
-    drop = [_strip_sub(s) for s in parse_list(exclude, "exclude_subjects") or []]
+    want = parse_subjects(subjects, "subjects") or []
+    drop = parse_subjects(exclude, "exclude_subjects") or []
     for names, option in ((want, "subjects"), (drop, "exclude_subjects")):  # the message names the filter
         unknown = [s for s in names if s not in available]
         if unknown:
@@ -156,12 +175,16 @@ def _select(available: list[str], subjects, exclude, where: Path) -> list[str]:
     return chosen
 
 
-def _strip_sub(subject: str) -> str:
-    return subject[4:] if subject.startswith("sub-") else subject
+def parse_subjects(value, name: str = "subjects") -> list[str] | None:
+    """Subject labels of a filter (``"01,sub-02"`` or a sequence) without their ``sub-`` prefix; None for None."""
+    labels = parse_list(value, name)
+    return None if labels is None else [s[4:] if s.startswith("sub-") else s for s in labels]
 
 
 __all__ = [
     "SUPPORTED_EXTENSIONS",
+    "dataset_subjects",
+    "parse_subjects",
     "read_bids_file",
     "read_bnci",
     "read_dataset",
