@@ -180,6 +180,9 @@ def check_path(value, name: str = "path") -> Path:
     """`value` as a Path when it is a str or os.PathLike (not bytes), else raise :class:`ValidationError`."""
     if not isinstance(value, str | os.PathLike):
         raise ValidationError(f"{name}: expected a path, got {type(value).__name__}")
+    text = os.fspath(value)
+    if isinstance(text, str) and "\0" in text:  # no OS path holds one: file calls raised "embedded null byte"
+        raise ValidationError(f"{name}: expected a path without NUL characters, got {shown(text)}")
     return Path(value)
 
 

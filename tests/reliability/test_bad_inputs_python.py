@@ -350,7 +350,7 @@ def test_filter_once_preprocessing_refuses_a_nan_stretch():
             call()
 
 
-@pytest.mark.parametrize("band", [(90.0, 20.0), (0.0, 90.0), (float("nan"), 90.0)])
+@pytest.mark.parametrize("band", [(90.0, 20.0), (0.0, 90.0), (float("nan"), 90.0), [20.0, [90.0, 1.0]]])
 def test_emg_onsets_name_a_band_that_is_no_band(band):
     from bci_brake.events import emg_onsets
 
@@ -621,6 +621,9 @@ def test_paths_flags_and_driver_states_of_the_python_api_are_checked(synthetic_r
         (lambda: bb.simulate(None), "out: expected a path, got NoneType"),
         (lambda: bb.load_model(None), "path: expected a path, got NoneType"),
         (lambda: rel_bundle.save(123), "path: expected a path, got int"),
+        # NUL: "ValueError: embedded null byte" from the first file call
+        (lambda: bb.simulate("sim\0x"), "out: expected a path without NUL characters, got 'sim\\x00x'"),
+        (lambda: bb.read_dataset("ds\0x"), "data: expected a path without NUL characters"),
         (lambda: bb.read_dataset("x", subjects=1), "subjects: expected a comma-separated list or a list of names"),
         (lambda: bb.align(synthetic_recordings[0], use_pedal="no"), "use_pedal: expected True or False, got 'no'"),
         (lambda: bb.align(synthetic_recordings[0], frames="frames.tsv"),
