@@ -16,10 +16,10 @@ from ..threads import fixed_blas, usable_cores
 from ..validation import ValidationError, check_flag, check_output_dir, check_path
 from . import bids_writer
 from .physiology import Physiology, Signals, draw_physiology, synthesize
-from .scenario import FRAME_RATE, Scenario, simulate_scenario
+from .scenario import FRAME_RATE, MIN_DURATION_S, Scenario, simulate_scenario
 
 MAX_SUBJECTS = 99
-MINUTES_RANGE = (1.0, 120.0)
+MINUTES_RANGE = (MIN_DURATION_S / 60.0, 120.0)
 SFREQ_RANGE = (100.0, 1000.0)
 LINE_FREQS = (50.0, 60.0)
 #: One subject in this many is a "hard" subject (low SNR); which ones depends on the seed only.

@@ -23,8 +23,9 @@ from ..validation import ValidationError, check_positive, shown
 
 #: Simulator frame rate in Hz (frames are logged on the simulator clock).
 FRAME_RATE = 20.0
-#: Shortest drive in s (the cohort's 1 min): the first stimulus comes 5–15 s into a frame log that starts up to
-#: 3 s after the EEG and stops 1 s before its end, and needs 6 s of log after it.
+#: Shortest drive in s (the cohort's bound too, ``cohort.MINUTES_RANGE``). A drive under about 25 s can end
+#: before its first stimulus has the 6 s of frame log it needs (the stimulus comes 5–15 s in, the log starts up
+#: to 3 s after the EEG and stops 1 s before its end); a minute holds one or two emergencies.
 MIN_DURATION_S = 60.0
 #: Pedal deflection (fraction of full travel) whose upward crossing defines ``brake_onset`` and the RT.
 BRAKE_THRESHOLD = 0.05
