@@ -16,6 +16,7 @@ import sys
 import threading
 import time
 import uuid
+from pathlib import Path
 
 import numpy as np
 import pandas as pd
@@ -925,7 +926,12 @@ def test_cli_live_stopped_while_it_waits_for_the_stream_ends_at_once(live_setup)
                              _prefix("absent"), "--resolve-timeout-s", "120", "--local"],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
-        time.sleep(8.0)  # imports and model loading, then the look-up
+        # liblsl is loaded by --local, after the imports (a fixed sleep raced them on a loaded machine) and before
+        # the model is loaded and the look-up starts
+        maps, deadline = Path(f"/proc/{live.pid}/maps"), time.monotonic() + 120
+        while maps.exists() and "liblsl" not in maps.read_text() and time.monotonic() < deadline:
+            time.sleep(0.2)
+        time.sleep(3.0 if maps.exists() else 8.0)
         live.send_signal(signal.SIGTERM)
         stdout, stderr = live.communicate(timeout=30)
     finally:
