@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import os
 import subprocess
 import sys
@@ -30,6 +31,25 @@ def _wait_until_ready(url: str, proc: subprocess.Popen, log: Path, timeout_s: fl
         assert proc.poll() is None, log.read_text()
         assert time.monotonic() < deadline, log.read_text()
         time.sleep(0.2)
+
+
+@contextlib.contextmanager
+def _serving(registry_dir: Path, tmp_path: Path, *flags: str):
+    """``bci-brake serve`` of `registry_dir` on a free loopback port, ready; yields (process, URL, log file) and
+    stops it after (when it still runs)."""
+    port = free_port()
+    log = tmp_path / "serve.log"
+    with open(log, "wb") as out:
+        proc = subprocess.Popen([sys.executable, "-m", "bci_brake", "serve", "--registry", str(registry_dir),
+                                 "--port", str(port), *flags], stdout=out, stderr=subprocess.STDOUT,
+                                env=dict(os.environ, PYTHONPATH=str(Path.cwd())))  # fmt: skip
+    try:
+        _wait_until_ready(f"http://127.0.0.1:{port}", proc, log)
+        yield proc, f"http://127.0.0.1:{port}", log
+    finally:
+        if proc.poll() is None:
+            proc.terminate()
+            proc.wait(30)
 
 
 @pytest.mark.parametrize(("host", "loopback"), [
@@ -130,38 +150,18 @@ def test_serve_runs_workers_with_the_key_from_the_environment(registry_dir, bund
 @pytest.mark.integration
 @pytest.mark.parametrize("flag", ["--access-log", "--no-access-log"])
 def test_access_log_can_be_switched_off(registry_dir, tmp_path, flag):
-    port = free_port()
-    log = tmp_path / "serve.log"
-    with open(log, "wb") as out:
-        proc = subprocess.Popen([sys.executable, "-m", "bci_brake", "serve", "--registry", str(registry_dir),
-                                 "--port", str(port), flag], stdout=out, stderr=subprocess.STDOUT,
-                                env=dict(os.environ, PYTHONPATH=str(Path.cwd())))  # fmt: skip
-    try:
-        _wait_until_ready(f"http://127.0.0.1:{port}", proc, log)
+    with _serving(registry_dir, tmp_path, flag) as (_, url, log):
         for _ in range(3):
-            assert httpx.get(f"http://127.0.0.1:{port}/readyz", timeout=10).status_code == 200
-    finally:
-        proc.terminate()
-        proc.wait(30)
+            assert httpx.get(f"{url}/readyz", timeout=10).status_code == 200
     assert ("GET /readyz" in log.read_text()) is (flag == "--access-log")
 
 
 @pytest.mark.integration
 def test_serve_bounds_a_requests_head(registry_dir, tmp_path):
-    port = free_port()
-    log = tmp_path / "serve.log"
-    with open(log, "wb") as out:
-        proc = subprocess.Popen([sys.executable, "-m", "bci_brake", "serve", "--registry", str(registry_dir),
-                                 "--port", str(port)], stdout=out, stderr=subprocess.STDOUT,
-                                env=dict(os.environ, PYTHONPATH=str(Path.cwd())))  # fmt: skip
-    try:
-        _wait_until_ready(f"http://127.0.0.1:{port}", proc, log)
-        r = httpx.get(f"http://127.0.0.1:{port}/readyz", headers={"X-Pad": "a" * 1_000_000}, timeout=30)
+    with _serving(registry_dir, tmp_path) as (_, url, _log):
+        r = httpx.get(f"{url}/readyz", headers={"X-Pad": "a" * 1_000_000}, timeout=30)
         assert r.status_code == 431 and r.json()["field"] == "headers"
-        assert httpx.get(f"http://127.0.0.1:{port}/readyz", headers={"X-Pad": "a" * 30_000}, timeout=30).is_success
-    finally:
-        proc.terminate()
-        proc.wait(30)
+        assert httpx.get(f"{url}/readyz", headers={"X-Pad": "a" * 30_000}, timeout=30).is_success
 
 
 @pytest.mark.integration
@@ -170,18 +170,7 @@ def test_sigterm_stops_the_server_by_the_signal(registry_dir, tmp_path):
     not with the CLI's status 143 of a command it interrupted."""
     import signal
 
-    port = free_port()
-    log = tmp_path / "serve.log"
-    with open(log, "wb") as out:
-        proc = subprocess.Popen([sys.executable, "-m", "bci_brake", "serve", "--registry", str(registry_dir),
-                                 "--port", str(port)], stdout=out, stderr=subprocess.STDOUT,
-                                env=dict(os.environ, PYTHONPATH=str(Path.cwd())))  # fmt: skip
-    try:
-        _wait_until_ready(f"http://127.0.0.1:{port}", proc, log)
+    with _serving(registry_dir, tmp_path) as (proc, _, log):
         proc.send_signal(signal.SIGTERM)
         assert proc.wait(30) == -signal.SIGTERM, log.read_text()
-    finally:
-        if proc.poll() is None:
-            proc.kill()
-            proc.wait(30)
     assert "Application shutdown complete" in log.read_text() and "terminated" not in log.read_text()
