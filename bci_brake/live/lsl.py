@@ -62,12 +62,22 @@ def volts_per_unit(unit: str | None, channel: str) -> float:
     return factor
 
 
+class AnyOf:
+    """A stop that is set when any of `events` (threading.Event or None) is: what :func:`resolve` reads."""
+
+    def __init__(self, *events) -> None:
+        self.events = [e for e in events if e is not None]
+
+    def is_set(self) -> bool:
+        return any(e.is_set() for e in self.events)
+
+
 def resolve(name: str, timeout_s: float, what: str = "stream", stop=None):
     """The StreamInfo of the LSL stream called `name`, waiting up to `timeout_s`.
 
     Parameters
     ----------
-    stop : threading.Event, optional
+    stop : threading.Event or AnyOf, optional
         Ends the wait early: it is checked every :data:`RESOLVE_SLICE_S` (one liblsl call blocks for its whole
         timeout, signals included).
 

@@ -346,29 +346,29 @@ class LiveSession:
         from mne_lsl.lsl import StreamInfo, StreamInlet, StreamOutlet, local_clock
 
         from ..channels import pick_indices
-        from .lsl import resolve, set_desc_values, time_correction
+        from .lsl import set_desc_values, time_correction
 
         sc = self.scorer
         name = self.names["eeg"]
-        self._connect_eeg(resolve(name, self.resolve_timeout_s, "eeg stream", stop))
+        found = self._resolve_all(stop)
+        self._connect_eeg(found["eeg"])
         self._rate = self.sfreq * self.speed  # samples per second of stamps
-
-        if self.names["markers"]:
-            self.marker_inlet = StreamInlet(resolve(self.names["markers"], self.resolve_timeout_s, "marker stream",
-                                                       stop))
+        if "markers" in found:
+            self.marker_inlet = StreamInlet(found["markers"])
             self.marker_inlet.open_stream(timeout=self.resolve_timeout_s)
             # liblsl fetches a string inlet's full info at its first pull, with no timeout: a sender gone by then
             # would block that pull (and every signal) for good; fetched now, with one, it is cached
             self.marker_inlet.get_sinfo(timeout=self.resolve_timeout_s)
-            self._tc_markers = time_correction(self.marker_inlet, timeout_s=self.resolve_timeout_s)[0]
-        if self.names["frames"]:
+        if "frames" in found:
             from ..recording import FRAME_COLUMNS
 
-            info = resolve(self.names["frames"], self.resolve_timeout_s, "frames stream", stop)
-            self.frames_inlet = StreamInlet(info)
+            self.frames_inlet = StreamInlet(found["frames"])
             self.frames_inlet.open_stream(timeout=self.resolve_timeout_s)
             fch = self.frames_inlet.get_sinfo(timeout=self.resolve_timeout_s).get_channel_names() or []
             self._frame_cols = pick_indices(fch, FRAME_COLUMNS, what=self.names["frames"])
+        self._read_eeg_offset()
+        if self.marker_inlet is not None:
+            self._tc_markers = time_correction(self.marker_inlet, timeout_s=self.resolve_timeout_s)[0]
 
         info = StreamInfo(self.outlet_name, "Intention", 3, 1.0 / self.step_s, "float64",
                           f"{self.outlet_name}-{name}")  # fmt: skip
@@ -413,12 +413,35 @@ class LiveSession:
         self._opened = True
         return self
 
+    def _resolve_all(self, stop: threading.Event | None) -> dict:
+        """The StreamInfo of each stream asked for (``eeg``, ``markers``, ``frames``), looked up at once.
+
+        An inlet gets only what is sent once it is open: one look-up (0.5 s) and clock offset (0.6 s) after
+        another opened the frames 2.5 s after the EEG, 10 s of a drive's frames at replay speed 4 (its first
+        trigger among them). So the streams are looked up together, every inlet is opened, and the clock offsets
+        are read last. Failures are reported in that order (the EEG first).
+        """
+        from concurrent.futures import ThreadPoolExecutor
+
+        from .lsl import AnyOf, resolve
+
+        done = threading.Event()  # the other look-ups end within a slice once one has failed or been stopped
+        wanted = {k: (self.names[k], what) for k, what in (("eeg", "eeg stream"), ("markers", "marker stream"),
+                                                             ("frames", "frames stream")) if self.names[k]}
+        with ThreadPoolExecutor(len(wanted), thread_name_prefix="lsl-resolve") as pool:
+            futures = {k: pool.submit(resolve, name, self.resolve_timeout_s, what, AnyOf(done, stop))
+                       for k, (name, what) in wanted.items()}  # fmt: skip
+            try:
+                return {k: f.result() for k, f in futures.items()}
+            finally:
+                done.set()
+
     def _connect_eeg(self, found) -> None:
         """Open an inlet on the resolved EEG stream `found` and check it against the card (names, units, rate)."""
-        from mne_lsl.lsl import StreamInlet, local_clock
+        from mne_lsl.lsl import StreamInlet
 
         from ..channels import canonical_name, pick_indices
-        from .lsl import desc_value, time_correction, volts_per_unit
+        from .lsl import desc_value, volts_per_unit
 
         sc, name = self.scorer, self.names["eeg"]
         inlet = StreamInlet(found, recover=True)
@@ -450,7 +473,14 @@ class LiveSession:
             inlet._del()
             raise
         self.eeg_inlet, self._eeg_uid = inlet, found.uid
-        self._tc = time_correction(inlet, timeout_s=self.resolve_timeout_s)
+
+    def _read_eeg_offset(self) -> None:
+        """The EEG sender's clock offset and its uncertainty (s), waited for up to the look-up timeout."""
+        from mne_lsl.lsl import local_clock
+
+        from .lsl import time_correction
+
+        self._tc = time_correction(self.eeg_inlet, timeout_s=self.resolve_timeout_s)
         self._tc_at = local_clock()
 
     def _reconnect(self) -> None:
@@ -468,6 +498,7 @@ class LiveSession:
             return
         old = self.eeg_inlet
         self._connect_eeg(found[0])
+        self._read_eeg_offset()
         old._del()
         self.counts["reconnects"] += 1
         self.log(f"{self.names['eeg']}: connected to the restarted stream")

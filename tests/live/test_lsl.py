@@ -1043,3 +1043,24 @@ def test_a_marker_sender_gone_right_after_the_open_does_not_block_the_session(li
     closing.start()
     closing.join(timeout=20)
     assert not closing.is_alive()
+
+
+def test_every_inlet_opens_before_the_clock_offsets_are_read(live_setup, monkeypatch):
+    """An inlet gets only what is sent once it is open: reading each stream's clock offset (about 0.6 s) before
+    opening the next opened the frames 2.5 s after the EEG, and at replay speed 4 a drive's first trigger was lost."""
+    import mne_lsl.lsl
+
+    from bci_brake.live import lsl
+
+    rec, model, _ = live_setup
+    player = _manual(rec, _prefix("order"))
+    calls = []
+    open_stream, time_correction = mne_lsl.lsl.StreamInlet.open_stream, lsl.time_correction
+    monkeypatch.setattr(mne_lsl.lsl.StreamInlet, "open_stream",
+                        lambda inlet, *a, **kw: calls.append("open") or open_stream(inlet, *a, **kw))
+    monkeypatch.setattr(lsl, "time_correction", lambda *a, **kw: calls.append("offset") or time_correction(*a, **kw))
+    session = LiveSession(model, f"{player.prefix}-eeg", f"{player.prefix}-markers", f"{player.prefix}-frames",
+                          calibration_s=0, outlet_name=f"{player.prefix}-intention", log=lambda m: None).open()
+    session.close()
+    player.close()
+    assert calls[:5] == ["open", "open", "open", "offset", "offset"]
