@@ -87,7 +87,6 @@ def serve(
     import uvicorn
 
     from api.app import DEFAULT_MAX_CHUNK_BYTES, ENV_API_KEY, ENV_MAX_BODY, ENV_REGISTRY, create_app
-    from api.protocol import BoundedHeadProtocol
 
     max_body_bytes = int(max_body_mb * 1024 * 1024)
     if registry.exists() and not registry.is_dir():
@@ -98,8 +97,7 @@ def serve(
     # (uvicorn's defaults: 32 of 16 MiB) while its connection's handler is busy scoring. The bound is twice the
     # app's chunk limit, so a chunk just above that limit still reaches the app and gets its error message.
     options = dict(host=host, port=port, timeout_keep_alive=KEEP_ALIVE_S, server_header=False,
-                   ws_max_size=2 * DEFAULT_MAX_CHUNK_BYTES, ws_max_queue=WS_MAX_QUEUE, access_log=access_log,
-                   http=BoundedHeadProtocol)
+                   ws_max_size=2 * DEFAULT_MAX_CHUNK_BYTES, ws_max_queue=WS_MAX_QUEUE, access_log=access_log)
     if workers == 1:
         with _default_sigterm():
             uvicorn.run(create_app(registry=registry, api_key=api_key, max_body_bytes=max_body_bytes), **options)

@@ -157,14 +157,6 @@ def test_access_log_can_be_switched_off(registry_dir, tmp_path, flag):
 
 
 @pytest.mark.integration
-def test_serve_bounds_a_requests_head(registry_dir, tmp_path):
-    with _serving(registry_dir, tmp_path) as (_, url, _log):
-        r = httpx.get(f"{url}/readyz", headers={"X-Pad": "a" * 1_000_000}, timeout=30)
-        assert r.status_code == 431 and r.json()["field"] == "headers"
-        assert httpx.get(f"{url}/readyz", headers={"X-Pad": "a" * 30_000}, timeout=30).is_success
-
-
-@pytest.mark.integration
 def test_sigterm_stops_the_server_by_the_signal(registry_dir, tmp_path):
     """uvicorn shuts down on SIGTERM and raises it again: the process ends by the signal, as supervisors expect,
     not with the CLI's status 143 of a command it interrupted."""

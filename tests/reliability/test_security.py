@@ -343,30 +343,6 @@ def test_body_limits_hold_before_the_body_is_read(rel_registry):
         assert httpx.get(f"{server.url}/healthz").status_code == 200
 
 
-@pytest.mark.integration
-def test_a_head_over_the_bound_is_refused_before_it_is_buffered_and_one_under_it_is_served(rel_registry):
-    """httptools buffers a header until its end: a header of any size, sent before any key check, was held in full
-    and then answered."""
-    from api import create_app
-    from api.protocol import MAX_HEAD_BYTES, BoundedHeadProtocol
-
-    with live_server(create_app(registry=rel_registry, api_key=SECRET), http=BoundedHeadProtocol) as server:
-        reply, sent = _http_exchange(server.port, b"GET /v1/models HTTP/1.1\r\nHost: x\r\nX-Pad: ",
-                                     [b"a" * 65536] * 20000)  # fmt: skip
-        assert reply.startswith(b"HTTP/1.1 431")
-        assert sent < 64 * MAX_HEAD_BYTES  # refused long before the 1.3 GB header the client had
-        r = httpx.get(f"{server.url}/v1/models", headers={"X-Pad": "a" * 2 * MAX_HEAD_BYTES}, timeout=30)
-        assert r.status_code == 431 and r.json()["field"] == "headers"  # the client read the answer: no reset
-        assert r.json()["detail"].startswith("headers: expected a request line and headers of at most 64 KiB, got")
-        # under the bound, with bodies larger than a read, on one keep-alive connection: every request is served
-        with httpx.Client(base_url=server.url, headers={"X-API-Key": SECRET}, timeout=30) as client:
-            for _ in range(3):
-                r = client.post("/v1/models/riemann/score", params={"sfreq": 200}, content=b"\0" * 2_000_000,
-                                headers={"X-Pad": "b" * 30_000, **NPY})
-                assert r.status_code == 422, r.text  # read in full and refused as no npy array, not as a head
-            assert client.get("/v1/models").status_code == 200
-
-
 def test_default_limits_are_set(rel_registry):
     from api import create_app
     from api.security import BodyLimitMiddleware
