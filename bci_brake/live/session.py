@@ -42,6 +42,7 @@ is at ``t_eeg = i / sfreq``. For a replay that starts with the session this is t
 
 from __future__ import annotations
 
+import contextlib
 import copy
 import json
 import os
@@ -350,22 +351,22 @@ class LiveSession:
 
         sc = self.scorer
         name = self.names["eeg"]
-        found = self._resolve_all(stop)
-        self._connect_eeg(found["eeg"])
-        self._rate = self.sfreq * self.speed  # samples per second of stamps
-        if "markers" in found:
-            self.marker_inlet = StreamInlet(found["markers"])
-            self.marker_inlet.open_stream(timeout=self.resolve_timeout_s)
-            # liblsl fetches a string inlet's full info at its first pull, with no timeout: a sender gone by then
-            # would block that pull (and every signal) for good; fetched now, with one, it is cached
-            self.marker_inlet.get_sinfo(timeout=self.resolve_timeout_s)
-        if "frames" in found:
-            from ..recording import FRAME_COLUMNS
+        with self._look_up(stop) as found:  # each inlet opens as soon as its stream is found, the EEG's first
+            self._connect_eeg(found["eeg"].result())
+            self._rate = self.sfreq * self.speed  # samples per second of stamps
+            if "markers" in found:
+                self.marker_inlet = StreamInlet(found["markers"].result())
+                self.marker_inlet.open_stream(timeout=self.resolve_timeout_s)
+                # liblsl fetches a string inlet's full info at its first pull, with no timeout: a sender gone by
+                # then would block that pull (and every signal) for good; fetched now, with one, it is cached
+                self.marker_inlet.get_sinfo(timeout=self.resolve_timeout_s)
+            if "frames" in found:
+                from ..recording import FRAME_COLUMNS
 
-            self.frames_inlet = StreamInlet(found["frames"])
-            self.frames_inlet.open_stream(timeout=self.resolve_timeout_s)
-            fch = self.frames_inlet.get_sinfo(timeout=self.resolve_timeout_s).get_channel_names() or []
-            self._frame_cols = pick_indices(fch, FRAME_COLUMNS, what=self.names["frames"])
+                self.frames_inlet = StreamInlet(found["frames"].result())
+                self.frames_inlet.open_stream(timeout=self.resolve_timeout_s)
+                fch = self.frames_inlet.get_sinfo(timeout=self.resolve_timeout_s).get_channel_names() or []
+                self._frame_cols = pick_indices(fch, FRAME_COLUMNS, what=self.names["frames"])
         self._read_eeg_offset()
         if self.marker_inlet is not None:
             self._tc_markers = time_correction(self.marker_inlet, timeout_s=self.resolve_timeout_s)[0]
@@ -413,26 +414,28 @@ class LiveSession:
         self._opened = True
         return self
 
-    def _resolve_all(self, stop: threading.Event | None) -> dict:
-        """The StreamInfo of each stream asked for (``eeg``, ``markers``, ``frames``), looked up at once.
+    @contextlib.contextmanager
+    def _look_up(self, stop: threading.Event | None):
+        """Look up every stream asked for at once; yields ``{"eeg" | "markers" | "frames": Future of its
+        StreamInfo}``.
 
         An inlet gets only what is sent once it is open: one look-up (0.5 s) and clock offset (0.6 s) after
         another opened the frames 2.5 s after the EEG, 10 s of a drive's frames at replay speed 4 (its first
-        trigger among them). So the streams are looked up together, every inlet is opened, and the clock offsets
-        are read last. Failures are reported in that order (the EEG first).
+        trigger among them). So the look-ups run together, each inlet is opened as its stream is found, and the
+        clock offsets are read last. Look-ups still running when the block ends (a failure, a stop) end within a
+        slice (:data:`~bci_brake.live.lsl.RESOLVE_SLICE_S`).
         """
         from concurrent.futures import ThreadPoolExecutor
 
         from .lsl import AnyOf, resolve
 
-        done = threading.Event()  # the other look-ups end within a slice once one has failed or been stopped
+        done = threading.Event()
         wanted = {k: (self.names[k], what) for k, what in (("eeg", "eeg stream"), ("markers", "marker stream"),
                                                              ("frames", "frames stream")) if self.names[k]}
         with ThreadPoolExecutor(len(wanted), thread_name_prefix="lsl-resolve") as pool:
-            futures = {k: pool.submit(resolve, name, self.resolve_timeout_s, what, AnyOf(done, stop))
-                       for k, (name, what) in wanted.items()}  # fmt: skip
             try:
-                return {k: f.result() for k, f in futures.items()}
+                yield {k: pool.submit(resolve, name, self.resolve_timeout_s, what, AnyOf(done, stop))
+                       for k, (name, what) in wanted.items()}  # fmt: skip
             finally:
                 done.set()
 

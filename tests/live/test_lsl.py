@@ -809,6 +809,20 @@ def test_wrong_channel_set_is_one_clear_error(live_setup):
         player.close()
 
 
+def test_an_eeg_stream_that_does_not_match_is_reported_before_a_missing_marker_stream(live_setup):
+    """The streams are looked up together; the EEG stream's mismatch is still the error, not the marker stream
+    that was never found (which took the whole look-up timeout to report)."""
+    rec, model, _ = live_setup
+    prefix = _prefix("chan-first")
+    player = Replayer(rec, name_prefix=prefix, channels=rec.eeg_names[:-1])
+    try:
+        with pytest.raises(ChannelError, match=rf"{rec.eeg_names[-1]}"):
+            LiveSession(model, f"{prefix}-eeg", f"{prefix}-no-markers", calibration_s=0, resolve_timeout_s=60,
+                        outlet_name=f"{prefix}-intention", log=lambda m: None).open()
+    finally:
+        player.close()
+
+
 @pytest.mark.parametrize("case", ["units", "rate"])
 def test_wrong_units_or_rate_is_one_clear_error(live_setup, case):
     from mne_lsl.lsl import StreamInfo, StreamOutlet
