@@ -210,7 +210,8 @@ def emg_onsets(
         clipped band is empty (44.44 Hz or less for the default band).
     """
     # before the rate: an inverted band was blamed on the rate, a zero or NaN edge was scipy's raw error
-    if not (isinstance(band_hz, (tuple, list, np.ndarray)) and len(band_hz) == 2
+    if not ((isinstance(band_hz, (tuple, list)) or (isinstance(band_hz, np.ndarray) and band_hz.ndim == 1))
+            and len(band_hz) == 2
             and all(map(is_finite_number, band_hz)) and 0 < band_hz[0] < band_hz[1]):
         raise ValidationError(f"band_hz: expected (low, high) in Hz with 0 < low < high, got {shown(band_hz)}")
     emg = np.asarray(emg, dtype=float)
