@@ -364,7 +364,8 @@ def _pipelines(pipelines, baseline) -> tuple[list[str], dict, bool]:
 
 def _check_fold_count(data, subjects, scheme: EvaluationScheme) -> None:
     """Refuse more folds over subjects than the dataset at path `data` holds, before any recording is read (the
-    folds count the subjects that keep windows, at most these)."""
+    folds count the subjects that keep windows, at most these). With fewer than two subjects the folds' own
+    check, after the read, names what is missing."""
     n_folds = getattr(scheme, "n_folds", None)
     if n_folds is None or not isinstance(data, (str, os.PathLike)) or not Path(data).exists():
         return
