@@ -113,13 +113,15 @@ def read_dataset(
         rec = read_recording(data)
         _select([rec.subject], subjects, exclude_subjects, data)
         return [rec]
-    chosen = dataset_subjects(data, subjects, exclude_subjects)
-    if chosen is None:
+    found = _folder_subjects(data)
+    if found is None:
         raise DataFormatError(
             f"{data}: expected a BIDS root (dataset_description.json), a recording file or a folder of "
             "BNCI2016_002 .mat files, got a folder with none of these"
         )
-    if (data / "dataset_description.json").is_file():
+    available, bnci_files = found
+    chosen = _select(available, subjects, exclude_subjects, data)
+    if bnci_files is None:
         simulated = is_simulated(data)
         paths = find_bids_recordings(data, chosen)
         # a subject asked for by name whose folder holds no EEG (only beh/, say) would leave the cohort unsaid
@@ -129,8 +131,7 @@ def read_dataset(
                                   f"{', '.join(lacking)}")
         readers = [partial(read_bids_recording, p, simulated=simulated) for p in paths]
     else:
-        files = find_bnci_files(data)
-        readers = [partial(read_bnci, files[s]) for s in chosen]
+        readers = [partial(read_bnci, bnci_files[s]) for s in chosen]
     if not readers:
         raise DataFormatError(f"{data}: expected EEG recordings for subjects {', '.join(chosen)}, got none")
     return [read() for read in tqdm(readers, desc="reading", unit="recording", disable=not progress)]
@@ -146,12 +147,17 @@ def dataset_subjects(data, subjects=None, exclude_subjects=None) -> list[str] | 
         As :func:`read_dataset` for a folder without subjects and for the `subjects` filters.
     """
     data = Path(data)
-    if data.is_file():
-        return None
+    found = None if data.is_file() else _folder_subjects(data)
+    return None if found is None else _select(found[0], subjects, exclude_subjects, data)
+
+
+def _folder_subjects(data: Path) -> tuple[list[str], dict | None] | None:
+    """A dataset folder's subjects and, for BNCI files, the file of each (None for a BIDS root); None for a folder
+    of neither kind."""
     if (data / "dataset_description.json").is_file():
-        return _select(bids_subjects(data), subjects, exclude_subjects, data)
+        return bids_subjects(data), None
     if files := find_bnci_files(data):
-        return _select(list(files), subjects, exclude_subjects, data)
+        return list(files), files
     return None
 
 
