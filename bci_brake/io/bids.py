@@ -252,7 +252,16 @@ def _read_events_tsv(bids_path) -> pd.DataFrame | None:
         raise DataFormatError(f"{path}: expected a number of seconds in every onset (BIDS requires it), got "
                               f"{'n/a' if pd.isna(raw) else str(raw)!r} in row {bad[0] + 1} ({bad.size} such rows)")
     df = df.assign(onset=onset.astype(float))
-    duration = df["duration"].fillna(0.0) if "duration" in df.columns else np.zeros(len(df))
+    if "duration" in df.columns:
+        # text such as a decimal comma (2,875) passes mne-bids and was numpy's raw ValueError in events_frame
+        duration = pd.to_numeric(df["duration"], errors="coerce")
+        bad = np.flatnonzero((duration.isna() & df["duration"].notna()).to_numpy())
+        if bad.size:
+            raise DataFormatError(f"{path}: expected a number of seconds or n/a in every duration, got "
+                                  f"{str(df['duration'].iloc[bad[0]])!r} in row {bad[0] + 1} ({bad.size} such rows)")
+        duration = duration.fillna(0.0)
+    else:
+        duration = np.zeros(len(df))
     extra = {c: df[c].to_numpy() for c in df.columns if c not in ("onset", "duration", "trial_type")}
     # mne-bids copies a converted BrainVision file's marker types (Comment/lead_brake): named as that file reads
     trial_type = [trial_type_of(t) for t in df["trial_type"].astype(str)]

@@ -172,6 +172,15 @@ def _remove(rel: str):
     return lambda root: (root / rel).unlink()
 
 
+def _first_event(column: str, value: str):
+    def mutate(root: Path) -> None:
+        p = root / (EEG + "events.tsv")
+        table = pd.read_csv(p, sep="\t", dtype=str, keep_default_na=False)
+        table.loc[0, column] = value
+        table.to_csv(p, sep="\t", index=False)
+    return mutate
+
+
 #: id → (mutation of a copy of the simulated BIDS dataset, message fragment).
 DATASET_CASES = {
     "dataset_description.json not JSON": (_write("dataset_description.json", "{name: bci"),
@@ -181,6 +190,10 @@ DATASET_CASES = {
     "events.tsv without onset": (_write(EEG + "events.tsv", "trial_type\tduration\nlead_brake\t0\n"), "onset"),
     "events.tsv text onsets": (_write(EEG + "events.tsv", "onset\tduration\ttrial_type\nsoon\t0\tlead_brake\n"),
                                "soon"),
+    # mne-bids reads a decimal comma's duration without a word; numpy's ValueError came next
+    "events.tsv decimal-comma duration": (_first_event("duration", "2,875"),
+                                          "events.tsv: expected a number of seconds or n/a in every duration, got "
+                                          "'2,875' in row 1"),
     "EEG data truncated mid-sample": (_truncate(EEG + "eeg.eeg", 1001),
                                       "truncated data file sub-01_task-drive_eeg.eeg"),
     "EEG data file missing": (_remove(EEG + "eeg.eeg"), "No such file"),
