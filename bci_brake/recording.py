@@ -91,7 +91,8 @@ class Recording:
         Raises
         ------
         ChannelError
-            A channel asked for is missing, or is marked bad and has no position to interpolate it at.
+            A channel asked for is missing, or is marked bad and has no position to interpolate it at, or no good
+            EEG channel with a position is left to interpolate from.
         """
         from .channels import pick_indices
 
@@ -109,7 +110,12 @@ class Recording:
                                    f"{', '.join(refused)} without one")
             aside = [n for n in present if n in unplaced]
             # from all good EEG channels, so a channel's values do not depend on which others were asked for
-            keep = (set(self.eeg_names) - set(raw.info["bads"]) - set(unplaced)) | set(present)
+            good = set(self.eeg_names) - set(raw.info["bads"]) - set(unplaced)
+            if not good:  # MNE interpolates from no channel as zeros, later read as a µV/V mix-up or flat EEG
+                n_bad = len(set(self.eeg_names) & set(raw.info["bads"]))
+                raise ChannelError(f"{self.key} bad channels: expected a good EEG channel with a position to "
+                                   f"interpolate from, got none ({n_bad} of {len(self.eeg_names)} marked bad)")
+            keep = good | set(present)
             raw = raw.copy().pick([n for n in raw.ch_names if n in keep])
             if aside:
                 raw.set_channel_types(dict.fromkeys(aside, "misc"), verbose="error")

@@ -288,6 +288,21 @@ def test_a_bad_channel_without_a_position_is_named_and_an_unplaced_good_one_feed
     np.testing.assert_array_equal(got[1:], dataclasses.replace(rec, raw=placed).eeg_data(["Cz", "Pz"]))
 
 
+def test_every_eeg_channel_marked_bad_is_named():
+    # MNE interpolated them from no channel as zeros, which train and label then refused as a µV/V mix-up
+    from bci_brake.channels import standard_montage
+    from tests.helpers import make_recording
+
+    rec = make_recording(duration_s=10.0)
+    rec.raw.set_montage(standard_montage(), verbose="error")
+    rec.raw.info["bads"] = list(rec.eeg_names)
+    with pytest.raises(ChannelError, match=r"sub-01 bad channels: expected a good EEG channel with a position to "
+                                           r"interpolate from, got none \(60 of 60 marked bad\)"):
+        rec.eeg_data(["Cz"])
+    rec.raw.info["bads"] = rec.eeg_names[1:]
+    assert rec.eeg_data(["Cz"]).std() > 0  # one good channel left: interpolated from it
+
+
 SPEC_CASES = {
     "zero window": ({"window_s": 0}, ValidationError, "window_s: expected a positive number, got 0"),
     "NaN window": ({"window_s": float("nan")}, ValidationError, "window_s: expected a positive number, got nan"),
