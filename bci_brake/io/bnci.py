@@ -74,8 +74,8 @@ def read_bnci(path) -> Recording:
     Raises
     ------
     DataFormatError
-        Missing, empty, truncated, non-HDF5 (including MATLAB v5) file, a layout other than the one above, or a
-        sampling rate that is not a positive number.
+        Missing, empty, truncated, non-HDF5 (including MATLAB v5) file, a layout other than the one above, a
+        sampling rate that is not a positive number, or a marker time that is not finite.
     ChannelError
         A channel label the file holds twice.
     """
@@ -158,6 +158,10 @@ def _markers(f, path: Path):
     if y.shape[0] != time_ms.size:
         raise DataFormatError(f"{path}: expected {time_ms.size} rows in mrk/y (one per marker), got {y.shape[0]}")
     has_class = y.max(axis=1) > 0
+    bad = np.flatnonzero(has_class & ~np.isfinite(time_ms))
+    if bad.size:  # as events.tsv onsets: a NaN stimulus left no normal driving after the last event
+        raise DataFormatError(f"{path}: expected a finite time in ms for every marker in mrk/time, got "
+                              f"{time_ms[bad[0]]:g} for marker {bad[0] + 1} ({bad.size} such markers)")
     names = np.array([CLASS_TO_TRIAL_TYPE.get(c, c) for c in classes], dtype=object)
     labels = names[np.argmax(y, axis=1)]
     react = np.asarray(f["mrk/event/react"], dtype=float).ravel() if "mrk/event/react" in f else None

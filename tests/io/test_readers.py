@@ -592,6 +592,19 @@ def test_bnci_sampling_rate_must_be_a_positive_number(tmp_path, fs):
         bb.read_recording(path)
 
 
+def test_bnci_marker_time_must_be_finite(tmp_path):
+    # a NaN car_brake was kept as an event and dropped every normal-driving instant after the last marker
+    path = tmp_path / "VPnan.mat"
+    write_bnci_mat(path, n_samples=2000)
+    with h5py.File(path, "r+") as f:
+        times = f["mrk/time"][...]
+        times.flat[1] = np.nan
+        f["mrk/time"][...] = times
+    with pytest.raises(DataFormatError, match=r"VPnan.mat: expected a finite time in ms for every marker in mrk/time, "
+                                              r"got nan for marker 2 \(1 such markers\)"):
+        bb.read_recording(path)
+
+
 def test_bnci_repeated_channel_label_is_refused(tmp_path):
     path = tmp_path / "VPdup.mat"
     write_bnci_mat(path, n_samples=2000)
