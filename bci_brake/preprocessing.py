@@ -143,6 +143,9 @@ class Preprocessor(TransformerMixin, BaseEstimator):
         # a negative baseline would slice its samples off the classified part
         baseline_s = check_positive(self.baseline_s, "baseline_s") if self.baseline_s else 0.0
         self.n_baseline_ = int(round(baseline_s * self.model_sfreq_))
+        if baseline_s and not self.n_baseline_:  # rounding to no sample removed no baseline, while the card named one
+            raise ConfigError(f"baseline_s: expected 0 (none) or more than half a sample at the model rate "
+                              f"({0.5 / self.model_sfreq_:g} s at {self.model_sfreq_:g} Hz), got {baseline_s:g}")
         self._free_cache: dict[int, np.ndarray] = {}
         self._operator_cache: dict[int, np.ndarray] = {}
         return self

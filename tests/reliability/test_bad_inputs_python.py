@@ -351,6 +351,15 @@ def test_preprocessor_refuses_band_edges_that_are_no_numbers():
     assert bb.Preprocessor(l_freq=np.float32(0.5), h_freq=15).fit().sos_.shape == (4, 6)  # NumPy numbers are numbers
 
 
+def test_preprocessor_refuses_a_baseline_that_rounds_to_no_sample():
+    # 4 ms at 100 Hz rounded to 0 samples: no baseline was removed while the card said baseline_s 0.004
+    with pytest.raises(ConfigError, match=re.escape("baseline_s: expected 0 (none) or more than half a sample at "
+                                                    "the model rate (0.005 s at 100 Hz), got 0.004")):
+        bb.Preprocessor(baseline_s=0.004).fit()
+    assert bb.Preprocessor(baseline_s=0.006).fit().n_baseline_ == 1
+    assert bb.Preprocessor(baseline_s=0).fit().n_baseline_ == 0  # 0 and None: no baseline
+
+
 def test_filter_once_preprocessing_refuses_a_nan_stretch():
     # the recording is filtered as a whole: a NaN stretch stayed in the filter state and every later window came
     # back NaN, without a word, where the same windows cut and transformed one by one were finite
