@@ -56,7 +56,8 @@ class Preprocessor(TransformerMixin, BaseEstimator):
     sfreq : float
         Sampling rate of the raw windows in Hz.
     l_freq, h_freq : float or None
-        Pass band edges in Hz (None: no high-pass / no low-pass).
+        Pass band edges in Hz (None: no high-pass / no low-pass); when decimating, `l_freq` below the anti-alias
+        edge ``0.4 · model_sfreq_``.
     order : int
         Butterworth order of each edge.
     reference : {"average", None}
@@ -122,6 +123,7 @@ class Preprocessor(TransformerMixin, BaseEstimator):
         if l_freq is not None and h_freq is not None and l_freq >= h_freq:
             raise ConfigError(f"l_freq: expected l_freq < h_freq ({h_freq} Hz), got {l_freq}")
         check_count(self.order, "order")  # scipy takes 0 as a filter that passes everything
+        alias_edge = 0.4 * self.model_sfreq_
         sections = []
         if l_freq is not None and h_freq is not None:
             sections.append(signal.butter(self.order, [l_freq, h_freq], "bandpass", fs=sfreq, output="sos"))
@@ -129,7 +131,6 @@ class Preprocessor(TransformerMixin, BaseEstimator):
             sections.append(signal.butter(self.order, l_freq, "highpass", fs=sfreq, output="sos"))
         elif h_freq is not None:
             sections.append(signal.butter(self.order, h_freq, "lowpass", fs=sfreq, output="sos"))
-        alias_edge = 0.4 * self.model_sfreq_
         if self.q_ > 1 and (h_freq is None or h_freq > alias_edge):
             sections.append(signal.butter(8, alias_edge, "lowpass", fs=sfreq, output="sos"))
         if not sections:  # no filtering at all: an identity section keeps the code path uniform
@@ -140,6 +141,9 @@ class Preprocessor(TransformerMixin, BaseEstimator):
         if self.n_out_ < MIN_MODEL_SAMPLES:  # zero or one sample per window: nothing any model can learn from
             raise ConfigError(f"model_sfreq: expected a rate giving at least {MIN_MODEL_SAMPLES} samples per "
                               f"{self.window_s:g} s window, got {self.model_sfreq:g} Hz ({self.n_out_} samples)")
+        if self.q_ > 1 and l_freq is not None and l_freq >= alias_edge:  # the anti-alias low-pass leaves no band
+            raise ConfigError(f"l_freq: expected below {alias_edge:g} Hz (0.4 x the model rate, where the anti-alias "
+                              f"low-pass starts), got {shown(l_freq)}")
         # a negative baseline would slice its samples off the classified part
         baseline_s = check_positive(self.baseline_s, "baseline_s") if self.baseline_s else 0.0
         self.n_baseline_ = int(round(baseline_s * self.model_sfreq_))

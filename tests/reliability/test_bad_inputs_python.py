@@ -351,6 +351,14 @@ def test_preprocessor_refuses_band_edges_that_are_no_numbers():
     assert bb.Preprocessor(l_freq=np.float32(0.5), h_freq=15).fit().sos_.shape == (4, 6)  # NumPy numbers are numbers
 
 
+def test_preprocessor_refuses_a_high_pass_above_the_anti_alias_edge():
+    # the 40 Hz anti-alias low-pass of a 100 Hz model left no band: a 45 Hz high-pass passed a third at most
+    with pytest.raises(ConfigError, match=re.escape("l_freq: expected below 40 Hz (0.4 x the model rate, where the "
+                                                    "anti-alias low-pass starts), got 45")):
+        bb.Preprocessor(l_freq=45, h_freq=None).fit()
+    assert bb.Preprocessor(l_freq=45, h_freq=None, model_sfreq=200).fit().q_ == 1  # no decimation: no low-pass
+
+
 def test_preprocessor_refuses_a_baseline_that_rounds_to_no_sample():
     # 4 ms at 100 Hz rounded to 0 samples: no baseline was removed while the card said baseline_s 0.004
     with pytest.raises(ConfigError, match=re.escape("baseline_s: expected 0 (none) or more than half a sample at "
