@@ -167,8 +167,10 @@ class ModelBundle:
         return self.card.recentering_method == "unsupervised" and hasattr(self.estimator, "set_reference")
 
     def __repr__(self) -> str:
+        from ..evaluation.report import shown_threshold  # 0.99999 as "1" would read as reached by p == 1 only
+
         return (f"ModelBundle({self.key}, pipeline={self.card.pipeline['name']!r}, "
-                f"channels={len(self.ch_names)}, sfreq={self.sfreq:g}, threshold={self.threshold:.3g})")
+                f"channels={len(self.ch_names)}, sfreq={self.sfreq:g}, threshold={shown_threshold(self.threshold)})")
 
     # -- scoring ---------------------------------------------------------------------------------------------
     def _check(self, X_raw, name: str = "windows", check_units: bool = True) -> np.ndarray:

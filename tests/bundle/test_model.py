@@ -67,6 +67,15 @@ def test_bundle_shape_and_identity(bundles, windows):
     assert "riemann-xdawn-ts@1" in repr(model)
 
 
+def test_repr_keeps_a_threshold_below_1_apart_from_1(bundles):
+    import copy
+    import dataclasses
+
+    near_one = copy.copy(bundles["lda-haufe"])
+    near_one.card = dataclasses.replace(near_one.card, threshold=0.9999909)
+    assert repr(near_one).endswith("threshold=0.99999)")
+
+
 @pytest.mark.parametrize("name", ["riemann-xdawn-ts", "riemann-mdm", "lda-haufe"])
 def test_predict_proba_is_the_stock_path(bundles, windows, name):
     """Whatever fused scoring the bundle compiled, it must equal preprocessing + estimator."""
