@@ -264,9 +264,26 @@ def _input_rows(estimator) -> int | None:
     return None if features is None else _input_rows(features)
 
 
+def _aux_rows(estimator) -> int | None:
+    """Aux rows (after the EEG rows) per window that a fitted estimator reads as aux, where it records them:
+    ``n_aux`` of the fusion steps (EEGEMGFeatures, StackedEEGEMG), a pipeline's first step, the Platt wrapper's
+    fitted estimator; None elsewhere."""
+    from sklearn.pipeline import Pipeline
+
+    if isinstance(estimator, Pipeline):
+        return _aux_rows(estimator.steps[0][1]) if estimator.steps else None
+    n = getattr(estimator, "n_aux", None)
+    if isinstance(n, (int, np.integer)) and not isinstance(n, bool):
+        return int(n)
+    inner = getattr(estimator, "estimator_", None)
+    return None if inner is None else _aux_rows(inner)
+
+
 def _check_estimator(estimator, card: ModelCard, weights: str) -> None:
-    """Refuse weights that cannot score the card's windows: not a fitted binary classifier, or one fitted on
-    another number of rows than the card's input channels (it would fail at the first score instead)."""
+    """Refuse weights that cannot score the card's windows: not a fitted binary classifier, one fitted on
+    another number of rows than the card's input channels (it would fail at the first score instead), or one
+    that reads another number of those rows as aux channels than the card's (the EMG would be filtered as EEG,
+    or EEG as EMG, and scored without a word)."""
     if not callable(getattr(estimator, "predict_proba", None)) or np.size(getattr(estimator, "classes_", None)) != 2:
         raise ModelError(f"{weights}: expected a fitted binary classifier (predict_proba and two classes_), got "
                          f"{type(estimator).__name__}")
@@ -274,6 +291,10 @@ def _check_estimator(estimator, card: ModelCard, weights: str) -> None:
     if rows is not None and rows != expected:
         raise ModelError(f"{weights}: expected an estimator fitted on {expected} channels (the card's "
                          f"input_ch_names), got one fitted on {rows}")
+    aux, expected = _aux_rows(estimator), len(card.aux_ch_names)
+    if aux is not None and aux != expected:
+        raise ModelError(f"{weights}: expected an estimator reading {expected} aux channels (the card's "
+                         f"aux_ch_names), got one reading {aux}")
 
 
 def _load_skops(data: bytes):
@@ -329,14 +350,15 @@ def load_model(path, identity: tuple[str, int] | None = None) -> ModelBundle:
     Each weight file's sha256 is checked against the card before anything is deserialised; skops archives may
     hold only :data:`TRUSTED_TYPES` beyond skops' safe defaults; torch weights are loaded with
     ``weights_only=True``. The weights must be of the card's kind (torch for a CNN pipeline, skops otherwise)
-    and hold a binary classifier fitted on the card's input channels. `identity` as for :func:`read_card` (see
-    :func:`load_registered`).
+    and hold a binary classifier fitted on the card's input channels, reading its aux channels as aux. `identity`
+    as for :func:`read_card` (see :func:`load_registered`).
 
     Raises
     ------
     ModelError
         Missing or corrupt card, missing or modified weight file, untrusted types, weights of the other kind, or
-        weights that do not fit (another network, no binary classifier, another number of channels).
+        weights that do not fit (another network, no binary classifier, another number of channels or of aux
+        channels).
     """
     from ..validation import BciBrakeError
     from ..windows import WindowSpec

@@ -177,6 +177,17 @@ def test_fusion_bundle_round_trips_and_every_path_agrees(fusion_bundle, emg_reco
         bb.load_model(tmp_path / "fusion")
 
 
+def test_a_card_that_names_the_aux_rows_as_eeg_is_refused(fusion_bundle, tmp_path):
+    # the row count still matches the estimator: the EMG was filtered and re-referenced as EEG and scored
+    path = fusion_bundle.save(tmp_path / "fusion")
+    d = json.loads((path / "card.json").read_text())
+    d.update(ch_names=d["ch_names"] + d["aux_ch_names"], aux_ch_names=[])
+    (path / "card.json").write_text(json.dumps(d))
+    with pytest.raises(ModelError, match=r"model.skops: expected an estimator reading 0 aux channels \(the card's "
+                                         r"aux_ch_names\), got one reading 1"):
+        bb.load_model(path)
+
+
 def test_emg_envelope_detects_simulated_emergencies(sim_recordings):
     train, test = sim_recordings[:2], sim_recordings[2]
     ws, _ = training_data(train, "emg-envelope")
