@@ -15,7 +15,9 @@ steps together are less so):
 
 An *alarm* fires when that score ``>= threshold`` holds for ``k_consecutive`` steps in a row
 (at the k-th step), and no other alarm fires for ``refractory_s`` seconds after it, as a live brake assistant
-would hold off. Thresholds (training), labeling, live sessions and the evaluation all call :func:`alarm_times`.
+would hold off. Thresholds (training) and the evaluation call :func:`alarm_times`, and live sessions follow it
+one score at a time; frame labels (``i_eeg``) report the accumulated score ``>= threshold`` at each frame
+(:meth:`DetectionRule.evidence`), the detector's state, not its alarms.
 """
 
 from __future__ import annotations
