@@ -73,6 +73,9 @@ def label(
     if cards["--model"] is not None and cards["--model"].aux_ch_names:
         raise ValidationError(f"--model: expected an EEG-only model for p_eeg, got {model} which reads "
                               f"{', '.join(cards['--model'].aux_ch_names)}; pass it as --fused-model")
+    if cards["--fused-model"] is not None and not cards["--fused-model"].aux_ch_names:  # else refused per recording
+        raise ValidationError(f"--fused-model: expected a model reading aux channels (EMG), got {fused_model} which "
+                              "reads EEG only; pass it as --model")
     recs = read_dataset(data, subjects=subjects, exclude_subjects=exclude_subjects, progress=progress)
     missing = [r.key for r in recs if r.frames is None]
     if missing and not skip_missing_frames:
