@@ -218,6 +218,8 @@ def windows_from_json(body: bytes, bundle) -> tuple[np.ndarray, str]:
     if unknown:
         raise ValidationError(f"{unknown[0]}: expected only the fields {', '.join(JSON_FIELDS)}, "
                               f"got {shown(unknown[0])}")
+    # null is the documented default of both (ScoreRequest): a client writing the unused one as null sent one
+    doc = {k: v for k, v in doc.items() if v is not None or k not in ("windows", "window")}
     if ("windows" in doc) == ("window" in doc):
         got = "both" if "windows" in doc else "neither"
         raise ValidationError(f"windows: expected exactly one of 'windows' (3-D) or 'window' (2-D), got {got}")

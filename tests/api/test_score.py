@@ -55,6 +55,20 @@ def test_single_window_and_other_units(client, bundle, windows):
     np.testing.assert_array_equal(r.json()["p_brake"], bundle.predict_proba(to_volts(windows[:1] * 1e3, "mV")))
 
 
+def test_the_documented_request_model_as_dumped_is_scored(client, bundle, windows):
+    # ScoreRequest's schema gives window and windows the default null: a client that writes the unused one as
+    # null (as model_dump_json does) sends one field, not both
+    from api.schemas import ScoreRequest
+
+    body = ScoreRequest(window=(windows[0] * 1e6).tolist(), sfreq=200, ch_names=bundle.ch_names).model_dump_json()
+    assert '"windows":null' in body
+    r = client.post(URL, content=body, headers=JSON)
+    assert r.status_code == 200, r.text
+    np.testing.assert_array_equal(r.json()["p_brake"], bundle.predict_proba(to_volts(windows[:1] * 1e6, "uV")))
+    r = post_json(client, {"windows": None, "window": None, "sfreq": 200, "ch_names": bundle.ch_names})
+    assert r.status_code == 422 and "got neither" in r.json()["detail"]
+
+
 @pytest.mark.parametrize("dtype", [np.float64, np.float32])
 def test_npy_scores_equal_predict_proba_bit_for_bit(client, bundle, windows, dtype):
     X = windows.astype(dtype)
