@@ -49,3 +49,13 @@ def test_the_cross_subject_notebook_says_when_the_baseline_joins():
     nb = nbformat.read(ROOT / "notebooks" / "02_cross_subject_report.ipynb", as_version=4)
     text = " ".join(c.source.replace("\n", " ") for c in nb.cells if c.cell_type == "markdown")
     assert "always included" not in text and "included unless `baseline=False` is given" in text
+
+
+def test_the_quickstart_quotes_the_shipped_eegnet_epochs():
+    """Its text said the shipped YAML trains up to 30 epochs, while ``eegnet.yaml`` has ``max_epochs: 20``."""
+    from bci_brake.pipelines.config import load_pipeline_config
+
+    nb = nbformat.read(ROOT / "notebooks" / "01_quickstart.ipynb", as_version=4)
+    text = " ".join(c.source.replace("\n", " ") for c in nb.cells if c.cell_type == "markdown")
+    epochs = load_pipeline_config("eegnet")["training"]["max_epochs"]
+    assert f"The shipped YAML trains up to {epochs} epochs" in text
