@@ -39,7 +39,7 @@ from .validation import (
 
 #: Peak-to-peak limit (V) of a preprocessed window above which it is flagged ``artifact``.
 PTP_LIMIT_V = 200e-6
-#: Standard deviation (V) below which a preprocessed channel counts as flat.
+#: Standard deviation (V) below which a raw channel counts as flat (before re-referencing, which would hide it).
 FLAT_STD_V = 0.05e-6
 #: Fewest samples a preprocessed window may have (``window_s · model_sfreq``): fewer hold no waveform.
 MIN_MODEL_SAMPLES = 2
