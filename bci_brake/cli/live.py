@@ -19,7 +19,8 @@ def live(
     frames_stream: str = typer.Option(None, help="Name of the LSL simulator frame stream (frame labels)."),
     step_s: float = typer.Option(0.05, help="Scoring period in EEG seconds (rounded to whole samples)."),
     calibration_s: float = typer.Option(120.0, min=0.0, help="EEG seconds buffered before the first score; "
-                                        "re-centred models calibrate on them."),  # fmt: skip
+                                        "models with a new-driver score calibration or re-centring calibrate "
+                                        "to the driver on them."),  # fmt: skip
     out: Path = typer.Option(None, help="Scores and latency ledger (.parquet), written when the session stops."),
     labels_out: Path = typer.Option(None, help="Frame labels (.parquet or .csv, the label schema); needs "
                                     "--frames-stream and --marker-stream."),  # fmt: skip

@@ -112,3 +112,12 @@ def test_model_help_shows_the_optional_version(cli, monkeypatch):
         result = cli(command, "--help")
         assert result.code == 0
         assert "NAME[@VERSION]" in " ".join(result.stdout.split()), command
+
+
+def test_live_help_says_score_calibrated_models_calibrate_too(cli, monkeypatch):
+    """``live --help`` said only re-centred models calibrate on ``--calibration-s``, while a model with a new-driver
+    score calibration (what ``bci-brake train`` gives with three or more drivers) takes that span's statistics too."""
+    monkeypatch.setenv("COLUMNS", "400")
+    result = cli("live", "--help")
+    assert result.code == 0
+    assert "models with a new-driver score calibration or re-centring calibrate" in " ".join(result.stdout.split())
