@@ -213,7 +213,7 @@ class WithinSubject(EvaluationScheme):
                 f"minus a gap of {self.gap(spec):g} s"
                 f"{' (the raw window length)' if self.gap_s is None else ''} between the raw extents of "
                 f"training and test windows, so filter context and neighbouring windows cannot leak. "
-                f"{n_folds} folds. " + _window_text(spec))
+                f"{n_folds} folds. " + _window_text(spec) + _WITHIN_RECENTRE_TEXT)
 
 
 @dataclass(frozen=True)
@@ -389,6 +389,8 @@ def _window_text(spec: WindowSpec) -> str:
 
 _RECENTRE_TEXT = (f" Re-centred pipelines receive the held-out subject's first {CALIBRATION_S:g} s of unlabelled "
                   "EEG as reference, as a live session would calibrate; no labels.")
+_WITHIN_RECENTRE_TEXT = (f" Re-centred pipelines receive the subject's first {CALIBRATION_S:g} s of unlabelled EEG as "
+                         "reference in every fold (EEG that the earliest blocks' folds test on); no labels.")
 
 
 def _integer(value, name: str, minimum: int) -> int:

@@ -244,7 +244,10 @@ def test_descriptions_say_what_was_held_out_and_how():
     assert "GroupKFold over subjects (2 folds)" in CrossSubject(n_folds=2).describe(SPEC, 2)
     within = WithinSubject(n_blocks=4, gap_s=2.5).describe(SPEC, 12)
     assert within.startswith("Within-subject: per subject 4 chronological blocks") and "gap of 2.5 s" in within
-    assert "12 folds." in within and "Re-centred" not in within and "raw window length" not in within
+    assert "12 folds." in within and "raw window length" not in within
+    # the subject's own first 120 s, not a held-out subject's
+    assert within.endswith("Re-centred pipelines receive the subject's first 120 s of unlabelled EEG as reference in "
+                           "every fold (EEG that the earliest blocks' folds test on); no labels.")
     assert f"gap of {SPEC.length_s:g} s (the raw window length)" in WithinSubject().describe(SPEC, 5)
     online = PseudoOnline(n_folds=2, step_s=0.1, rule=DetectionRule(k_consecutive=2, refractory_s=1.5))
     text = online.describe(SPEC, 2)
