@@ -159,8 +159,9 @@ def check_device_name(device) -> str:
         For any other name.
     """
     text = str(device).strip().lower()
-    base, _, index = text.partition(":")
-    if base not in DEVICES or (index and (base != "cuda" or not index.isdigit())):
+    base, colon, index = text.partition(":")
+    # a bare "cpu:" or "cuda:" passes for a name but is no torch device: refused here, not after the reading
+    if base not in DEVICES or (colon and (base != "cuda" or not index.isdigit())):
         raise ConfigError(f"device: expected one of {', '.join(DEVICES)} (or cuda:N), got {device!r}")
     return text
 

@@ -153,6 +153,10 @@ CASES = {
     "train: calibration of inf seconds, before reading": (["train", "{dir}/nowhere", "-p", "lda-haufe", "--out",
                                                            "{dir}/m", "--calibration-s", "inf"],
                                                           "calibration_s: expected a positive number, got inf"),
+    "train: device with an empty index, before reading": (["train", "{dir}/nowhere", "-p", "eegnet", "--out",
+                                                           "{dir}/m", "--device", "cpu:"],
+                                                          "device: expected one of auto, cpu, cuda (or cuda:N), "
+                                                          "got 'cpu:'"),
     "label: calibration of inf seconds": (["label", "{sim}", "--model", "{bundle}", "--out", "{dir}/l.parquet",
                                            "--subjects", "01", "--no-progress", "--n-jobs", "1",
                                            "--calibration-s", "inf"],
