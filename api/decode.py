@@ -114,7 +114,7 @@ def _rectangular_samples(body: bytes | str, sample_fields: dict[str, int]) -> di
         if not isinstance(doc, simdjson.Object):
             return None
         names = list(doc.keys())
-        present = [k for k in names if k in sample_fields]
+        present = [k for k in names if k in sample_fields and doc[k] is not None]  # null: absent (ScoreRequest)
         if len(present) != 1 or len(set(names)) != len(names):
             return None
         sample_field = present[0]

@@ -45,6 +45,9 @@ def test_a_window_and_a_text_chunk_take_the_fast_path():
     assert window["ch_names"] == ["Cz", "Pz"] and window["sfreq"] == 200.0
     chunk = load_json('{"chunk": [[1.5, 2], [3, 4]]}', {"chunk": 2})
     np.testing.assert_array_equal(chunk["chunk"], [[1.5, 2], [3, 4]])
+    # the unused field as null, as ScoreRequest writes it, keeps the fast path (an array, not orjson's lists)
+    dumped = load_json(b'{"windows": null, "window": [[1, 2.5]], "sfreq": 200.0}', FIELDS)
+    assert isinstance(dumped["window"], np.ndarray) and dumped["windows"] is None
 
 
 @pytest.mark.parametrize("body", [
