@@ -346,3 +346,14 @@ def input_ch_names(card: ModelCard | dict) -> list[str]:
     """:attr:`ModelCard.input_ch_names` of a card or its JSON object (e.g. a server's: keys unknown to this
     version are ignored)."""
     return (card if isinstance(card, ModelCard) else ModelCard.from_dict(card, strict=False)).input_ch_names
+
+
+def shown_threshold(threshold: float | None) -> str:
+    """`threshold` in 4 significant digits, or in as many more as keep one below 1 apart from 1: 0.99999 shown as
+    1 would read as a threshold that only a score of exactly 1 reaches; ``—`` where there is none (None or NaN)."""
+    if threshold is None or threshold != threshold:
+        return "—"
+    digits = 4
+    while threshold < 1 and f"{threshold:.{digits}g}" == "1":
+        digits += 1
+    return f"{threshold:.{digits}g}"

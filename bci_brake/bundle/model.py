@@ -26,7 +26,7 @@ from ..validation import (
     is_finite_number,
     shown,
 )
-from .card import ModelCard, check_model_name
+from .card import ModelCard, check_model_name, shown_threshold
 
 #: Windows preprocessed at once (bounds memory for large batches; results do not depend on it).
 _CHUNK = 4096
@@ -167,8 +167,6 @@ class ModelBundle:
         return self.card.recentering_method == "unsupervised" and hasattr(self.estimator, "set_reference")
 
     def __repr__(self) -> str:
-        from ..evaluation.report import shown_threshold  # 0.99999 as "1" would read as reached by p == 1 only
-
         return (f"ModelBundle({self.key}, pipeline={self.card.pipeline['name']!r}, "
                 f"channels={len(self.ch_names)}, sfreq={self.sfreq:g}, threshold={shown_threshold(self.threshold)})")
 

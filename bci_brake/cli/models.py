@@ -33,8 +33,9 @@ def list_(
     import json
 
     from ..bundle import list_models
+    from ..bundle.card import shown_threshold
     from ..evaluation.cache import strict_json
-    from ..evaluation.report import shown_number, shown_threshold
+    from ..evaluation.report import shown_number
 
     _check_registry(registry)
     models = list_models(registry, on_error=lambda msg: typer.echo(f"warning: skipped {msg}", err=True))
@@ -63,8 +64,9 @@ def show(
     import json
 
     from ..bundle import read_card, registry_identity, resolve
+    from ..bundle.card import shown_threshold
     from ..evaluation.cache import strict_json
-    from ..evaluation.report import shown_number, shown_threshold
+    from ..evaluation.report import shown_number
 
     _check_registry(registry)
     path = resolve(registry, model)

@@ -17,6 +17,7 @@ from pathlib import Path
 import pandas as pd
 
 from ..atomic import atomic_write_bytes, atomic_write_text
+from ..bundle.card import shown_threshold
 from .schemes import EvaluationScheme, as_scheme
 
 SIMULATED_BANNER = "SIMULATED DATA — these numbers describe the bci-brake simulator, not real drivers"
@@ -114,17 +115,6 @@ def shown_number(value, fmt: str = "{:.3f}") -> str:
     """`value` formatted with `fmt`, or ``—`` where there is none (None or NaN), as the report's tables, the
     evaluate command and the demo show numbers."""
     return "—" if _missing(value) else fmt.format(value)
-
-
-def shown_threshold(threshold: float | None) -> str:
-    """`threshold` in 4 significant digits, or in as many more as keep one below 1 apart from 1: 0.99999 shown as
-    1 would read as a threshold that only a score of exactly 1 reaches; ``—`` where there is none (None or NaN)."""
-    if _missing(threshold):
-        return "—"
-    digits = 4
-    while threshold < 1 and f"{threshold:.{digits}g}" == "1":
-        digits += 1
-    return f"{threshold:.{digits}g}"
 
 
 def table_html(df: pd.DataFrame, float_format: str = "{:.3f}", index: bool = False) -> str:

@@ -489,8 +489,8 @@ def train(ws, pipeline="riemann-xdawn-ts", random_state: int = 0, threshold=None
 
 def format_summary(bundle, where=None) -> str:
     """Human-readable training summary: subjects, windows per class, inner-CV AUC, threshold, duration."""
+    from ..bundle.card import shown_threshold
     from ..driver_calibration import ScoreCalibration
-    from ..evaluation.report import shown_threshold
 
     c = bundle.card
     m = c.metrics
