@@ -13,7 +13,7 @@ from __future__ import annotations
 import functools
 import io
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 
 import numpy as np
 import orjson
@@ -198,7 +198,12 @@ def json_samples(value, name: str, ndim: int) -> np.ndarray:
     raise ValidationError(f"{name}: expected JSON numbers, got {_KIND_NAMES.get(X.dtype.kind, str(X.dtype))}")
 
 
-def windows_from_json(body: bytes, bundle) -> tuple[np.ndarray, str]:
+def as_sent(ch_names: Sequence[str], row: int) -> str:
+    """A sent channel as messages name it: ``"channel 'O2' (row 0 as sent)"``, its name as the client spelled it."""
+    return f"channel {shown(ch_names[row])} (row {row} as sent)"
+
+
+def windows_from_json(body: bytes, bundle) -> tuple[np.ndarray, str, Callable[[int, int, int], str] | None]:
     """Windows of a JSON score request (see :class:`api.schemas.ScoreRequest`).
 
     Returns
@@ -207,6 +212,9 @@ def windows_from_json(body: bytes, bundle) -> tuple[np.ndarray, str]:
         Volts, channels in the model card's order; not yet checked against the model's window length.
     field : str
         ``"windows"`` or ``"window"``: the field they came from, for the messages of later checks.
+    where : callable or None
+        ``where(window, channel, sample)`` of `X` (the model's order) as the messages of later checks name that
+        sample: by the channel's name and row as sent. None when the rows were sent in the model's order.
     """
     try:
         doc = load_json(body, {"windows": 3, "window": 2})
@@ -241,10 +249,16 @@ def windows_from_json(body: bytes, bundle) -> tuple[np.ndarray, str]:
         # checked as sent: every sent row (used or not, as the stream does), named as the client named it
         if not np.isfinite(X).all():
             w, c, t = np.argwhere(~np.isfinite(X))[0]
-            raise ValidationError(f"{name}: expected finite values, got NaN/Inf (first at window {w}, channel "
-                                  f"{shown(doc['ch_names'][c])} (row {c} as sent), sample {t})")
+            raise ValidationError(f"{name}: expected finite values, got NaN/Inf (first at window {w}, "
+                                  f"{as_sent(doc['ch_names'], c)}, sample {t})")
         X = X[:, index]
-    return to_volts(X, units, name=name), name
+        sent = doc["ch_names"]
+
+        def where(w: int, c: int, t: int) -> str:
+            return f"window {w}, {as_sent(sent, int(index[c]))}, sample {t}"
+
+        return to_volts(X, units, name=name), name, where
+    return to_volts(X, units, name=name), name, None
 
 
 _NPY_MAGIC = b"\x93NUMPY"

@@ -41,6 +41,34 @@ class TooFewTargetsError(ValidationError):
     happens in is skipped like a fold with one class."""
 
 
+class SampleRangeError(ValidationError):
+    """A sample beyond ±:data:`MAX_SAMPLE_VOLTS`.
+
+    Attributes
+    ----------
+    name : str
+        Field name of the checked array.
+    value : float
+        The sample, in volts.
+    index : tuple of int
+        Its place in the checked windows, (window, channel, sample), so that a caller that reordered or cut them
+        before the check can name the sample as its client sent it (:meth:`at`); a stream's scorer re-raises it
+        with (channel, sample since the stream's first) (:class:`~bci_brake.streaming.StreamScorer`).
+    """
+
+    def __init__(self, name: str, value: float, index: tuple[int, ...], where: str):
+        super().__init__(f"{name}: expected samples within ±{MAX_SAMPLE_VOLTS:g} V (beyond any EEG amplifier's "
+                         f"range), got {value:.3g} V at {where}")
+        self.name, self.value, self.index, self.where = name, float(value), tuple(int(i) for i in index), where
+
+    def __reduce__(self):  # raised in joblib workers too: rebuilt from its fields, not from the message alone
+        return SampleRangeError, (self.name, self.value, self.index, self.where)
+
+    def at(self, where: str, name: str | None = None) -> SampleRangeError:
+        """The same error with the sample named by `where` (and the field by `name`, default the same)."""
+        return SampleRangeError(self.name if name is None else name, self.value, self.index, where)
+
+
 class ChannelError(ValidationError):
     """Channels are missing, duplicated or unknown."""
 
@@ -322,13 +350,10 @@ def check_finite(X: np.ndarray, name: str, axes: tuple[str, ...]) -> tuple[float
 
 def _check_sample_range(X: np.ndarray, lo: float, hi: float, name: str) -> None:
     """Refuse windows `X` (n, channels, times) whose smallest and largest samples `lo`, `hi` go beyond
-    ±:data:`MAX_SAMPLE_VOLTS`, naming the first such sample."""
+    ±:data:`MAX_SAMPLE_VOLTS`, naming the first such sample (:class:`SampleRangeError`)."""
     if max(-lo, hi) > MAX_SAMPLE_VOLTS:
         bad = np.argwhere(np.abs(X) > MAX_SAMPLE_VOLTS)[0]
-        raise ValidationError(
-            f"{name}: expected samples within ±{MAX_SAMPLE_VOLTS:g} V (beyond any EEG amplifier's range), got "
-            f"{X[tuple(bad)]:.3g} V at window {bad[0]}, channel {bad[1]}, sample {bad[2]}"
-        )
+        raise SampleRangeError(name, X[tuple(bad)], tuple(bad), f"window {bad[0]}, channel {bad[1]}, sample {bad[2]}")
 
 
 def check_window_stack(X, name: str = "windows", min_samples: int | None = None, dtype=np.float64) -> np.ndarray:

@@ -1,11 +1,14 @@
 """Uniform input checks and atomic writes."""
 
+import pickle
+
 import numpy as np
 import pytest
 
 from bci_brake.atomic import OutputError, atomic_dir, atomic_path, atomic_write_text
 from bci_brake.validation import (
     ChannelError,
+    SampleRangeError,
     StreamVoltsCheck,
     ValidationError,
     check_flag,
@@ -38,8 +41,14 @@ def test_check_windows_promotes_and_validates():
         check_windows(x * 1e-6, 4, 10)
     huge = x.copy()
     huge[1, 7] = -2.0  # finite, but no amplifier's: a window's covariance would overflow further on
-    with pytest.raises(ValidationError, match=r"within ±1 V .*got -2 V at window 0, channel 1, sample 7"):
+    with pytest.raises(SampleRangeError, match=r"within ±1 V .*got -2 V at window 0, channel 1, sample 7") as info:
         check_windows(huge, 4, 10, check_units=False)
+    assert info.value.index == (0, 1, 7) and info.value.value == -2.0
+    # renamed by a caller that reordered the rows, and rebuilt whole in another process (joblib workers)
+    moved = pickle.loads(pickle.dumps(info.value.at("channel 'Cz' (row 3 as sent), sample 7", name="chunk")))
+    assert type(moved) is SampleRangeError and moved.index == (0, 1, 7)
+    assert str(moved) == ("chunk: expected samples within ±1 V (beyond any EEG amplifier's range), got -2 V at "
+                          "channel 'Cz' (row 3 as sent), sample 7")
     with pytest.raises(ValidationError, match="microvolts passed as volts"):  # a unit mix-up is named as one
         check_recording(np.tile(x, 5) * 1e6, 4, 10)
     with pytest.raises(ValidationError, match=r"within ±1 V"):

@@ -19,7 +19,7 @@ from starlette.concurrency import run_in_threadpool
 from starlette.responses import Response
 
 from bci_brake.units import UNITS
-from bci_brake.validation import ValidationError, shown
+from bci_brake.validation import SampleRangeError, ValidationError, shown
 
 from ..decode import NPY_DEFAULT_UNITS, windows_from_json, windows_from_npy
 from ..errors import UnsupportedMediaType
@@ -76,10 +76,16 @@ def _score(served, content_type: str, body: bytes, sfreq: float | None, units: s
                 f"{'sfreq' if sfreq is not None else 'units'}: expected it in the JSON body for JSON requests, "
                 "got a query parameter"
             )
-        X, field = windows_from_json(body, bundle)
+        X, field, where = windows_from_json(body, bundle)
     else:
         X, field = windows_from_npy(body, sfreq, NPY_DEFAULT_UNITS if units is None else units, bundle), "windows"
-    result = bundle.score(X, name=field)
+        where = None
+    try:
+        result = bundle.score(X, name=field)
+    except SampleRangeError as exc:  # found in the model's channel order: named as the client sent it
+        if where is None:
+            raise
+        raise exc.at(where(*exc.index)) from None
     out = {
         "model": served.ref,
         "p_brake": np.ascontiguousarray(result.p_brake, dtype=np.float64),

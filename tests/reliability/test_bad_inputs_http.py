@@ -69,7 +69,7 @@ def body(uv, names, **fields) -> bytes:
 
 
 def _with_sample(uv, value):
-    """`uv` (n, channels, times) with `value` (a JSON null, a boolean) at window 0, row 0, sample 5."""
+    """`uv` (n, channels, times) with `value` (a JSON null, a boolean, a number) at window 0, row 0, sample 5."""
     out = np.asarray(uv).astype(object)
     out[0, 0, 5] = value
     return out
@@ -142,6 +142,9 @@ CASES = {
     "NaN named as sent, channels reversed": (
         lambda uv, n, X: (body(_with_sample(uv[:, ::-1], None), n[::-1]), JSON, {}), 422, "windows",
         "(first at window 0, channel 'O2' (row 0 as sent), sample 5)"),
+    "5 V named as sent, channels reversed": (
+        lambda uv, n, X: (body(_with_sample(uv[:, ::-1], 5e6), n[::-1]), JSON, {}), 422, "windows",
+        "got 5 V at window 0, channel 'O2' (row 0 as sent), sample 5"),
     "Cz twice under two spellings": (lambda uv, n, X: (body(uv, _rename(n, 0, "CZ")), JSON, {}), 422, "ch_names",
                                      "expected unique names, got duplicates Cz"),
     "numbered electrodes": (lambda uv, n, X: (body(uv, [f"E{i}" for i in range(60)]), JSON, {}), 422, "ch_names",
