@@ -29,7 +29,7 @@ import numpy as np
 
 from .detection import DetectionRule, fitted_step_s
 from .driver_calibration import check_calibration_seconds
-from .validation import StreamVoltsCheck, ValidationError, shown
+from .validation import SampleRangeError, StreamVoltsCheck, ValidationError, shown
 
 #: Longest calibration span a stream may ask for (s): it is held in memory until calibrated.
 MAX_CALIBRATION_S = 600.0
@@ -113,11 +113,20 @@ class StreamScorer:
 
     def calibrate(self):
         """Take this stream's driver statistics from its calibration span (call when
-        :attr:`calibration_pending`); returns them."""
+        :attr:`calibration_pending`); returns them.
+
+        Raises
+        ------
+        SampleRangeError
+            A sample beyond ±1 V; its ``index`` is (channel, sample counted from the stream's first sample).
+        """
         span = np.concatenate(self._span, axis=1)[:, : self.calibration_n]
         self._span = []
-        self.driver = self.bundle.driver_state(span, seconds=self.calibration_n / self.bundle.sfreq,
-                                               name="calibration")
+        try:
+            self.driver = self.bundle.driver_state(span, seconds=self.calibration_n / self.bundle.sfreq,
+                                                   name="calibration")
+        except SampleRangeError as exc:  # the span starts at the stream's first sample
+            raise _in_stream(exc, 0) from None
         return self.driver
 
     def push(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -167,6 +176,8 @@ class StreamScorer:
         ------
         ValidationError
             Windows after the calibration span before :meth:`calibrate` ran.
+        SampleRangeError
+            A sample beyond ±1 V; its ``index`` is (channel, sample counted from the stream's first sample).
         """
         if self.calibration_pending:
             raise ValidationError("stream: expected calibrate() before scoring after the calibration span")
@@ -174,7 +185,10 @@ class StreamScorer:
         for start, end in zip(starts, ends):
             window = tail[np.newaxis, :, start : start + self.n_times]  # finite: push refused NaN/Inf
             self.volts.check(window)
-            r = self.bundle.score(window, driver=self.driver, name="chunk", check_units=False)
+            try:
+                r = self.bundle.score(window, driver=self.driver, name="chunk", check_units=False)
+            except SampleRangeError as exc:
+                raise _in_stream(exc, int(end) - self.n_times + 1) from None
             p = float(r.p_brake[0])
             above = self.evidence.update(p) >= self.bundle.threshold
             out.append(StreamScore(int(end), p, int(above), str(r.quality[0])))
@@ -182,3 +196,10 @@ class StreamScorer:
 
 
 __all__ = ["StreamScore", "StreamScorer"]
+
+
+def _in_stream(exc: SampleRangeError, first: int) -> SampleRangeError:
+    """`exc` of a window or span (index (0, channel, sample)) starting at stream sample `first`, its sample named
+    by its place in the stream, not in that window of one."""
+    _, c, t = exc.index
+    return SampleRangeError(exc.name, exc.value, (c, first + t), f"channel {c}, sample {first + t}")

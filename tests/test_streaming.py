@@ -10,7 +10,7 @@ import pytest
 
 from bci_brake.detection import DetectionRule
 from bci_brake.streaming import StreamScorer
-from bci_brake.validation import ValidationError
+from bci_brake.validation import SampleRangeError, ValidationError
 
 
 @pytest.fixture(scope="module")
@@ -144,3 +144,11 @@ def test_an_electrode_pop_does_not_end_a_stream(synthetic_riemann, stream):
     assert across and all(s.quality == "artifact" for s in across)
     with pytest.raises(ValidationError, match="chunk: expected volts"):
         _run(synthetic_riemann, stream * 1e6, [stream.shape[1]], 10)
+
+
+def test_an_out_of_range_sample_is_named_by_its_place_in_the_stream(synthetic_riemann, stream):
+    data = stream[:, :400].copy()
+    data[3, 390] = 5.0  # first scored in the window ending at 399, as its sample 190
+    with pytest.raises(SampleRangeError, match=r"got 5 V at channel 3, sample 390$") as info:
+        _run(synthetic_riemann, data, [100] * 4, 10)
+    assert info.value.index == (3, 390)

@@ -44,9 +44,9 @@ from starlette.websockets import WebSocketDisconnect
 
 from bci_brake.streaming import StreamScorer
 from bci_brake.units import to_volts, volts_per_unit
-from bci_brake.validation import BciBrakeError, ValidationError, check_positive, check_sfreq, shown
+from bci_brake.validation import BciBrakeError, SampleRangeError, ValidationError, check_positive, check_sfreq, shown
 
-from ..decode import JSON_DEFAULT_UNITS, channel_index, json_samples, load_json
+from ..decode import JSON_DEFAULT_UNITS, as_sent, channel_index, json_samples, load_json
 from ..errors import error_response, field_of
 from ..registry import UnknownModel
 from ..security import key_matches, websocket_key
@@ -106,6 +106,7 @@ class StreamSession:
         self.sfreq = check_sfreq(start["sfreq"], bundle.sfreq)
         self.n_sent = len(start["ch_names"]) if isinstance(start["ch_names"], list) else 0
         self.index = channel_index(start["ch_names"], bundle.input_ch_names)
+        self.ch_names = start["ch_names"]
         self.units = start.get("units", JSON_DEFAULT_UNITS)
         volts_per_unit(self.units)
         dtype = start.get("dtype", "float32")
@@ -165,12 +166,28 @@ class StreamSession:
             x = x[self.index]
         return self.scorer.push(x)
 
+    def _as_sent(self, exc: SampleRangeError) -> SampleRangeError:
+        """`exc`, found in the model's channel order, with its channel named as the client sent it."""
+        c, i = exc.index
+        return exc.at(f"{as_sent(self.ch_names, c if self.index is None else int(self.index[c]))}, sample {i}")
+
+    def calibrate(self):
+        """The scorer's :meth:`~bci_brake.streaming.StreamScorer.calibrate`, its errors named as sent."""
+        try:
+            return self.scorer.calibrate()
+        except SampleRangeError as exc:
+            raise self._as_sent(exc) from None
+
     def score(self, tail: np.ndarray, starts: np.ndarray, ends: np.ndarray) -> list[bytes]:
         """Score the due windows; one JSON message each."""
         sfreq = self.sfreq
+        try:
+            scores = self.scorer.score(tail, starts, ends)
+        except SampleRangeError as exc:
+            raise self._as_sent(exc) from None
         return [orjson.dumps({"type": "score", "sample": s.sample, "t": s.sample / sfreq, "p_brake": s.p_brake,
                               "i_eeg": s.i_eeg, "quality": s.quality})
-                for s in self.scorer.score(tail, starts, ends)]  # fmt: skip
+                for s in scores]  # fmt: skip
 
 
 async def _deny(websocket: WebSocket, status: int, message: str) -> None:
@@ -219,7 +236,7 @@ async def _serve(websocket: WebSocket, session: StreamSession, limit: int, score
         try:
             tail, starts, ends = session.push(session.decode(message))
             if session.scorer.calibration_pending:
-                state = await run_in_threadpool(session.scorer.calibrate)
+                state = await run_in_threadpool(session.calibrate)
                 await websocket.send_text(orjson.dumps({"type": "calibrated", "seconds": state.seconds,
                                                         "center": state.center, "scale": state.scale}).decode())
         except BciBrakeError as exc:

@@ -253,3 +253,18 @@ def test_a_calibrated_model_calibrates_each_stream_to_its_driver(tmp_path, synth
     X = np.stack([data[:, e - model.n_times + 1 : e + 1] for e in ends])
     np.testing.assert_allclose([g["p_brake"] for g in got], model.predict_proba(X, driver=state), rtol=1e-12)
     assert [g["sample"] for g in uncalibrated] == list(range(199, 400, 10))  # calibration_s=0: scores at once
+
+
+def test_an_out_of_range_sample_in_the_calibration_span_is_named_as_sent(synthetic_calibrated, synthetic_recordings):
+    from api.routes.stream import StreamSession
+    from bci_brake.validation import SampleRangeError
+
+    model = synthetic_calibrated
+    sent = model.ch_names[::-1]  # row 0 is the model's last channel
+    data = synthetic_recordings[1].eeg_data(sent)[:, :12000].copy()
+    data[0, 5000] = 5.0
+    session = StreamSession(model, {"sfreq": 200, "ch_names": sent, "units": "V"})
+    session.push(data)
+    assert session.scorer.calibration_pending
+    with pytest.raises(SampleRangeError, match=rf"got 5 V at channel '{sent[0]}' \(row 0 as sent\), sample 5000$"):
+        session.calibrate()

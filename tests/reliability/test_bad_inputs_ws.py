@@ -129,7 +129,8 @@ CHUNK_CASES = {
     "µV declared mV": ({"units": "mV"}, lambda x: (x * 1e6).tobytes(), 1007, "were microvolts passed as volts"),
     "all channels flat": ({}, lambda x: np.zeros_like(x).tobytes(), 1007, "or are all channels flat"),
     "one sample of 1e80 V": ({}, lambda x: np.where(np.arange(400) == 350, 1e80, x).tobytes(), 1007,
-                             "chunk: expected samples within ±1 V (beyond any EEG amplifier's range), got 1e+80 V"),
+                             "chunk: expected samples within ±1 V (beyond any EEG amplifier's range), got 1e+80 V "
+                             "at channel 'Fp1' (row 0 as sent), sample 350"),
     "JSON text above the limit": ({}, lambda x: " " * (LIMIT + 1), 1009, f"chunk: expected at most {LIMIT} bytes"),
     "binary above the limit": ({}, lambda x: b"\0" * (LIMIT + 480), 1009, f"expected at most {LIMIT} bytes"),
 }
@@ -146,6 +147,19 @@ def test_bad_chunks_close_with_a_reason(client, names, stream_data, case):
         error, got = _closed_with(ws)
     assert got == code
     assert error["type"] == "error" and fragment in error["detail"], error
+
+
+def test_an_out_of_range_sample_is_named_as_sent(client, names, stream_data):
+    # rows reversed: the model's last channel (O2) is row 0; the sample is counted from the stream's start
+    x = stream_data[::-1, :400].copy()
+    x[0, 390] = 5.0
+    with client.websocket_connect(URL) as ws:
+        ws.send_text(_start(names[::-1]))
+        assert ws.receive_json()["type"] == "ready"
+        ws.send_bytes(x.tobytes())
+        while (error := ws.receive_json())["type"] == "score":
+            pass
+    assert error["detail"].endswith("got 5 V at channel 'O2' (row 0 as sent), sample 390"), error
 
 
 def test_empty_chunks_are_harmless(client, rel_bundle, names, stream_data):
