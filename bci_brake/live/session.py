@@ -59,6 +59,7 @@ from ..driver_calibration import CALIBRATION_STEP_S
 from ..validation import (
     BciBrakeError,
     ModelError,
+    SampleRangeError,
     StreamVoltsCheck,
     ValidationError,
     check_count,
@@ -465,6 +466,7 @@ class LiveSession:
                                       f"({self.speed:g}), got {speed:g}")  # fmt: skip
             self._n_model = len(picks)
             self._picks = np.array(picks, dtype=np.intp)
+            self._eeg_ch = list(ch)  # the stream's channel names, for messages that name a sample as sent
             self._scale = scale
             # the buffer's pedal row is fixed by the first stream; a restarted one without it leaves the row NaN
             self._has_brake = getattr(self, "_has_brake", bool(brake))
@@ -663,6 +665,22 @@ class LiveSession:
         s = (end - self.scorer.n_times + 1) % self.cap
         return self._buf[: self._n_model, s : s + self.scorer.n_times]
 
+    def _as_sent(self, exc: SampleRangeError, start: int, name: str | None = None) -> SampleRangeError:
+        """`exc`, found in buffer samples (model channels, times) from sample `start`, with its sample named as the
+        sender sent it: its channel, its column in the stream and its sample since the session's first."""
+        _, c, t = exc.index
+        col = int(self._picks[c])
+        return exc.at(f"channel {shown(self._eeg_ch[col])} (column {col} as sent), sample {start + t}", name=name)
+
+    def _score_windows(self, X: np.ndarray, ends) -> tuple[np.ndarray, np.ndarray]:
+        """``scorer.score(X)`` of buffer windows (n, model channels, n_times) ending at samples `ends` (n,). A model
+        scored here names a sample beyond ±1 V as sent; a scoring server's refusal keeps the server's wording."""
+        try:
+            return self.scorer.score(X)
+        except SampleRangeError as exc:  # found in the model's channel order, within a window
+            start = int(ends[exc.index[0]]) - self.scorer.n_times + 1
+            raise self._as_sent(exc, start, name=self.names["eeg"]) from None
+
     def _score_due(self) -> None:
         newest = self._next - 1
         if not self._calibrated:
@@ -699,7 +717,7 @@ class LiveSession:
         from mne_lsl.lsl import local_clock
 
         t0 = local_clock()
-        p, q = self.scorer.score(self._window(end)[None])
+        p, q = self._score_windows(self._window(end)[None], [end])
         t1 = local_clock()
         p, q = float(p[0]), str(q[0])
         t_eeg = end / self.sfreq
@@ -752,7 +770,10 @@ class LiveSession:
                              f"got at most {(stop - first) / self.sfreq:.1f} s without lost samples or a restart")
         s = first % self.cap
         span = np.ascontiguousarray(self._buf[: self._n_model, s : s + stop - first])
-        state = self.scorer.bundle.calibrate(span, seconds=span.shape[1] / self.sfreq, name="calibration EEG")
+        try:
+            state = self.scorer.bundle.calibrate(span, seconds=span.shape[1] / self.sfreq, name="calibration EEG")
+        except SampleRangeError as exc:  # found in the model's channel order
+            raise self._as_sent(exc, first) from None
         self._calibration_windows = int((span.shape[1] - n) // step_samples(CALIBRATION_STEP_S, self.sfreq) + 1)
         self._calibrated = True
         what = " and ".join(w for w, done in (("score statistics", state is not None),
@@ -831,7 +852,7 @@ class LiveSession:
         quality = np.where(~inside, "outside_recording", np.where(~scored, "insufficient_context", "ok")).astype(object)
         p = np.full(end.size, np.nan)
         if idx.size:
-            p[idx], quality[idx] = self.scorer.score(X[finite])
+            p[idx], quality[idx] = self._score_windows(X[finite], end[idx])
         brake = fr[:, 2].copy()
         missing = ~np.isfinite(brake)
         if missing.any() and self._has_brake:

@@ -313,6 +313,36 @@ def test_a_nan_sample_from_the_sender_is_skipped_like_a_lost_one(live_setup):
     np.testing.assert_allclose(session.scores()["p_brake"], _offline(rec, model, ends), rtol=0, atol=1e-9)
 
 
+def _reversed_with_a_5_v_sample(model, calibration_s: float) -> LiveSession:
+    """A session whose buffer holds what a sender with the model's channels reversed sent (what open() and the
+    pulls set up), with 5 V at sample 1000 of the model's last channel: column 0 of the stream."""
+    session = LiveSession(model, "eeg", calibration_s=calibration_s, log=lambda m: None)
+    n_ch = len(model.input_ch_names)
+    session._eeg_ch, session._picks, session._n_model = model.input_ch_names[::-1], np.arange(n_ch)[::-1], n_ch
+    session._buf = np.random.default_rng(0).normal(0, 10e-6, (n_ch, 2 * session.cap))
+    session._buf[n_ch - 1, 1000] = 5.0
+    return session
+
+
+def test_a_sample_beyond_1_v_is_named_as_the_sender_sent_it(synthetic_riemann):
+    session = _reversed_with_a_5_v_sample(synthetic_riemann, 0)
+    ends = list(range(300, 500, 10))  # windows before it: units are judged on the typical window (it is a pop)
+    session._score_windows(np.stack([session._window(e) for e in ends]), ends)
+    with pytest.raises(ValidationError, match=r"^eeg: expected samples within ±1 V .*got 5 V at channel 'O2' "
+                                              r"\(column 0 as sent\), sample 1000$"):
+        session._score_one(1009, 1009)
+    with pytest.raises(ValidationError, match=r"got 5 V at channel 'O2' \(column 0 as sent\), sample 1000$"):
+        session._score_windows(np.stack([session._window(e) for e in (900, 1100)]), [900, 1100])
+
+
+def test_a_sample_beyond_1_v_in_the_calibration_span_is_named_as_the_sender_sent_it(synthetic_calibrated):
+    session = _reversed_with_a_5_v_sample(synthetic_calibrated, 60)
+    session._next, session._restarts = session.calib_n, []
+    with pytest.raises(ValidationError, match=r"^calibration EEG: expected samples within ±1 V .*got 5 V at channel "
+                                              r"'O2' \(column 0 as sent\), sample 1000$"):
+        session._calibrate()
+
+
 def test_a_stream_that_fails_to_resolve_releases_the_inlets_already_open(live_setup):
     rec, model, _ = live_setup
     prefix = _prefix("leak")
