@@ -63,6 +63,7 @@ from .threads import fixed_blas, usable_cores
 from .validation import (
     DataFormatError,
     ModelError,
+    SampleRangeError,
     ValidationError,
     check_count,
     check_positive,
@@ -421,14 +422,19 @@ def _score_frames(recording, scorer, t_eeg: np.ndarray, calibration_s, batch_siz
         idx = idx[np.argsort(end[idx], kind="stable")]  # windows in time order (t_sim may tie)
         # EEG then the model's aux channels; each scorer checks the data (NaN/Inf, µV) before scoring
         data = recording.channel_data(scorer.card.ch_names, scorer.card.aux_ch_names)
-        scorer.calibrate(data, calibration_s, name=f"{recording.key} EEG")
-        with tqdm(total=idx.size, desc=recording.key, unit="frame", disable=not progress, leave=False) as bar:
-            pos = 0
-            for n, p_b, q in scorer.score(data, end[idx], int(batch_size), name=f"{recording.key} EEG"):
-                sel = idx[pos : pos + n]
-                p[sel], quality[sel] = p_b, q
-                pos += n
-                bar.update(n)
+        try:
+            scorer.calibrate(data, calibration_s, name=f"{recording.key} EEG")
+            with tqdm(total=idx.size, desc=recording.key, unit="frame", disable=not progress, leave=False) as bar:
+                pos = 0
+                for n, p_b, q in scorer.score(data, end[idx], int(batch_size), name=f"{recording.key} EEG"):
+                    sel = idx[pos : pos + n]
+                    p[sel], quality[sel] = p_b, q
+                    pos += n
+                    bar.update(n)
+        except SampleRangeError as exc:  # found in the model's channel order, not the file's: named by its name
+            _, c, t = exc.index
+            names = [*scorer.card.ch_names, *scorer.card.aux_ch_names]
+            raise exc.at(f"channel {shown(names[c])}, sample {t}") from None
     return p, quality, end
 
 

@@ -169,6 +169,14 @@ def test_refusals(recordings, bundle):
         label_frames(bb.recording.Recording(resampled, rec.events, rec.frames, rec.subject), bundle,
                      alignment=bb.align(rec))  # fmt: skip
 
+    # a file in another channel order: a sample beyond 1 V is named by its channel, not the model's row
+    reordered = rec.raw.copy().load_data().reorder_channels(rec.raw.ch_names[::-1])
+    reordered._data[reordered.ch_names.index("O2"), 3000] = 5.0
+    with pytest.raises(ValidationError, match=r"EEG: expected samples within ±1 V .*got 5 V at channel 'O2', "
+                                              r"sample 3000$"):
+        label_frames(bb.recording.Recording(reordered, rec.events, rec.frames, rec.subject), bundle,
+                     alignment=bb.align(rec))  # fmt: skip
+
 
 @pytest.mark.parametrize("sfreq", [200.0, 250.0, 256.0])
 def test_a_cusum_labels_frames_every_50_ms_at_rates_where_50_ms_is_no_whole_sample(sfreq):
