@@ -17,7 +17,7 @@ from ..validation import BciBrakeError
 
 app = typer.Typer(
     name="bci-brake",
-    help="EEG brake-intention detection: simulate, train, evaluate, label, align and serve.",
+    help="EEG brake-intention detection.",  # the command list is appended once every command is registered
     no_args_is_help=True,
     add_completion=False,
     pretty_exceptions_enable=False,
@@ -31,12 +31,17 @@ _ORDER = ("simulate", "train", "evaluate", "label", "align", "serve", "replay", 
 PLUGIN_GROUP = "bci_brake.commands"
 
 
+def _order_key(name: str) -> tuple[int, str]:
+    """Commands in the order of :data:`_ORDER`, others after them by name."""
+    return (_ORDER.index(name) if name in _ORDER else len(_ORDER), name)
+
+
 def _register_commands() -> None:
     from importlib.metadata import entry_points
 
     found = {m.name: None for m in pkgutil.iter_modules(__path__) if not m.name.startswith("_")}
     found.update({ep.name: ep for ep in entry_points(group=PLUGIN_GROUP)})
-    for name in sorted(found, key=lambda n: (_ORDER.index(n) if n in _ORDER else len(_ORDER), n)):
+    for name in sorted(found, key=_order_key):
         if found[name] is None:
             importlib.import_module(f"{__name__}.{name}")
             continue
@@ -44,6 +49,12 @@ def _register_commands() -> None:
             found[name].load()(app)
         except Exception as exc:  # one broken plugin must not take every other command with it
             print(f"warning: command {name!r} ({found[name].value}) could not be loaded: {exc}", file=sys.stderr)
+    # the top-level help names the commands that exist (plugins included), not a list kept by hand
+    names = [c.name or c.callback.__name__.replace("_", "-") for c in app.registered_commands]
+    names += [g.name for g in app.registered_groups]
+    names.sort(key=_order_key)
+    listed = ", ".join(names[:-1]) + " and " + names[-1] if len(names) > 1 else "".join(names)
+    app.info.help = f"EEG brake-intention detection: {listed}."
 
 
 def fail(message: str, code: int = 2) -> typer.Exit:

@@ -4,6 +4,7 @@ and exit non-zero; no tracebacks for user mistakes."
 
 from __future__ import annotations
 
+import re
 import subprocess
 import sys
 
@@ -121,3 +122,17 @@ def test_live_help_says_score_calibrated_models_calibrate_too(cli, monkeypatch):
     result = cli("live", "--help")
     assert result.code == 0
     assert "models with a new-driver score calibration or re-centring calibrate" in " ".join(result.stdout.split())
+
+
+def test_top_level_help_names_every_command(cli, monkeypatch):
+    """``bci-brake --help`` named simulate, train, evaluate, label, align and serve only: replay, live and models
+    were left out. It names the registered commands now."""
+    from bci_brake.cli import app
+
+    monkeypatch.setenv("COLUMNS", "400")
+    result = cli("--help")
+    assert result.code == 0
+    names = [c.name or c.callback.__name__ for c in app.registered_commands] + [g.name for g in app.registered_groups]
+    assert {"replay", "live", "models", "serve"} <= set(names)
+    head = " ".join(result.stdout.split()).split("╭")[0]
+    assert all(re.search(rf"\b{n}\b", head) for n in names), head
