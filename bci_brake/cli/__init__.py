@@ -63,6 +63,17 @@ def fail(message: str, code: int = 2) -> typer.Exit:
     return typer.Exit(code)
 
 
+def warn_ignored_n_jobs(n_jobs: int | None, scheduler: str | None) -> None:
+    """Warn on stderr that ``--n-jobs`` is ignored beside a ``--scheduler`` (its workers run the tasks).
+
+    The scheduler is parsed either way, so a typo in it fails before any data are read.
+    """
+    from ..parallel import parse_scheduler
+
+    if parse_scheduler(scheduler)[0] != "joblib" and n_jobs is not None:
+        typer.echo("warning: --n-jobs: not used with --scheduler, ignored", err=True)
+
+
 def _interrupt(signum, frame) -> None:
     """SIGINT (and SIGTERM) as Python's default SIGINT handler, remembered: typer turns the KeyboardInterrupt of a
     running command into a silent status 130, and :func:`main` says what happened. SIGTERM (a supervisor,

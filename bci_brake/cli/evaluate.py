@@ -10,7 +10,7 @@ from pathlib import Path
 
 import typer
 
-from . import app
+from . import app, warn_ignored_n_jobs
 
 #: Options that one scheme or two take: parameter → (option, the scheme field it sets).
 _SCHEME_OPTIONS = {
@@ -58,7 +58,6 @@ def evaluate(
     """
     from ..evaluation import DetectionRule, scheme_from_name
     from ..evaluation import evaluate as run
-    from ..parallel import parse_scheduler
     from ..pipelines.cnn import with_device
     from ..pipelines.config import CNN_STEPS, load_pipeline_config
     from ..validation import ConfigError, check_seed, parse_list
@@ -78,8 +77,7 @@ def evaluate(
                if field not in own and getattr(ctx.get_parameter_source(param), "name", None) == "COMMANDLINE"]
     if ignored:
         typer.echo(f"warning: {', '.join(ignored)}: not used by --scheme {plan.name}, ignored", err=True)
-    if n_jobs is not None and parse_scheduler(scheduler)[0] != "joblib":  # the scheduler's workers run the folds
-        typer.echo("warning: --n-jobs: not used with --scheduler, ignored", err=True)
+    warn_ignored_n_jobs(n_jobs, scheduler)
     out = out or Path("out") / f"eval-{scheme}"
     names = parse_list(pipelines, "--pipelines")
     command = "bci-brake " + shlex.join(sys.argv[1:]) if sys.argv[1:2] == ["evaluate"] else None

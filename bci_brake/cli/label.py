@@ -6,7 +6,7 @@ from pathlib import Path
 
 import typer
 
-from . import app
+from . import app, warn_ignored_n_jobs
 
 
 @app.command()
@@ -46,15 +46,13 @@ def label(
     from ..driver_calibration import check_calibration_seconds
     from ..io import read_dataset
     from ..labeling import check_uncalibrated, label_dataset, label_format
-    from ..parallel import parse_scheduler
     from ..validation import ValidationError, check_output_file, check_positive
 
     # option mistakes fail here, not after the whole dataset is read
     label_format(out)
     check_positive(tolerance_ms, "tolerance_ms")
     check_output_file(out, "--out", "labels file")
-    if parse_scheduler(scheduler)[0] != "joblib" and n_jobs is not None:  # the scheduler's workers label
-        typer.echo("warning: --n-jobs: not used with --scheduler, ignored", err=True)
+    warn_ignored_n_jobs(n_jobs, scheduler)
     if no_calibration and calibration_s is not None:
         raise ValidationError("--calibration-s: expected no value with --no-calibration, got "
                               f"{calibration_s:g}")
