@@ -66,6 +66,7 @@ from .validation import (
     SampleRangeError,
     ValidationError,
     check_count,
+    check_flag,
     check_positive,
     check_recording,
     check_sfreq,
@@ -345,6 +346,7 @@ def label_frames(
     from .io.frames import validate_frames
 
     batch_size = check_count(batch_size, "batch_size")
+    progress = check_flag(progress, "progress")
     checked_recording(recording)
     frames = recording.frames if frames is None else frames
     if frames is None:
@@ -656,6 +658,7 @@ def label_dataset(
     label_format(out)
     check_positive(tolerance_ms, "tolerance_ms")  # here, before the workers: each would refuse it alone
     batch_size = check_count(batch_size, "batch_size")
+    progress = check_flag(progress, "progress")
     if out.is_dir():
         raise ValidationError(f"out: expected a labels file to write, got the directory {out}")
     recordings = list(recordings)

@@ -745,6 +745,9 @@ LABEL_CASES = {
                               ValidationError, "expected t_sim non-decreasing in frame order"),
     "duplicate frames": (lambda r: _frames_changed(r, frame=0), {}, ValidationError, "expected unique frame numbers"),
     "zero batch size": (lambda r: r, {"batch_size": 0}, ValidationError, "batch_size: expected a positive integer"),
+    # "no" is true to bool: bars were shown (align's use_pedal was checked)
+    "progress as text": (lambda r: r, {"progress": "no"}, ValidationError,
+                         "progress: expected True or False, got 'no'"),
     "model is a number": (lambda r: r, {"model": 3}, ValidationError,
                           "model: expected a ModelBundle, a bundle directory or an http(s) URL, got 3"),
 }
@@ -768,6 +771,14 @@ def test_label_frames_refuses_bad_input(rel_bundle, labeled_recording, case):
         bb.label_frames(make(labeled_recording), **kwargs)
     assert fragment in str(err.value)
     assert isinstance(err.value, BciBrakeError)
+
+
+def test_label_dataset_refuses_progress_as_text(rel_bundle, labeled_recording, tmp_path):
+    from bci_brake.labeling import label_dataset
+
+    with pytest.raises(ValidationError, match=re.escape("progress: expected True or False, got 'no'")):
+        label_dataset([labeled_recording], rel_bundle, tmp_path / "l.parquet", n_jobs=1, progress="no")
+    assert not list(tmp_path.iterdir())
 
 
 def test_label_frames_flags_a_flat_channel_as_artifact(rel_bundle, labeled_recording):
