@@ -71,6 +71,8 @@ from .validation import (
     check_recording,
     check_sfreq,
     check_window_ends,
+    is_finite_number,
+    is_real_number,
     shown,
 )
 
@@ -347,6 +349,7 @@ def label_frames(
 
     batch_size = check_count(batch_size, "batch_size")
     progress = check_flag(progress, "progress")
+    _check_calibration_s(calibration_s)
     checked_recording(recording)
     frames = recording.frames if frames is None else frames
     if frames is None:
@@ -394,6 +397,16 @@ def label_frames(
         },
         columns=list(LABEL_COLUMNS) + (list(FUSED_COLUMNS) if extra else []),
     )
+
+
+def _check_calibration_s(calibration_s) -> None:
+    """Refuse a `calibration_s` that is neither None, 0 nor positive now: each scorer checks it only when a frame
+    of the recording is scored."""
+    if calibration_s is None or (is_real_number(calibration_s) and calibration_s == 0):
+        return
+    if not (is_finite_number(calibration_s) and calibration_s > 0):
+        raise ValidationError(f"calibration_s: expected 0 (no calibration) or a positive number of seconds, got "
+                              f"{shown(calibration_s)}")
 
 
 def _check_signals(scorer, fused: bool) -> None:
@@ -659,6 +672,7 @@ def label_dataset(
     check_positive(tolerance_ms, "tolerance_ms")  # here, before the workers: each would refuse it alone
     batch_size = check_count(batch_size, "batch_size")
     progress = check_flag(progress, "progress")
+    _check_calibration_s(calibration_s)
     if out.is_dir():
         raise ValidationError(f"out: expected a labels file to write, got the directory {out}")
     recordings = list(recordings)

@@ -781,6 +781,18 @@ def test_label_dataset_refuses_progress_as_text(rel_bundle, labeled_recording, t
     assert not list(tmp_path.iterdir())
 
 
+@pytest.mark.parametrize("seconds", [-5.0, float("nan"), "120"])
+def test_label_frames_refuses_bad_calibration_seconds_with_no_frame_scored(rel_bundle, labeled_recording, seconds):
+    """A bad calibration_s was refused only when some frame of the recording was scored (here every frame lies
+    after the EEG), so the same call passed or failed by the frame log."""
+    fit = bb.align(labeled_recording)
+    late = _frames_changed(labeled_recording, t_sim=labeled_recording.frames["t_sim"] + 1e4)
+    assert set(bb.label_frames(late, rel_bundle, alignment=fit)["quality"]) == {"outside_recording"}
+    expected = f"calibration_s: expected 0 (no calibration) or a positive number of seconds, got {seconds!r}"
+    with pytest.raises(ValidationError, match=re.escape(expected)):
+        bb.label_frames(late, rel_bundle, alignment=fit, calibration_s=seconds)
+
+
 def test_label_frames_flags_a_flat_channel_as_artifact(rel_bundle, labeled_recording):
     good = bb.label_frames(labeled_recording, rel_bundle)
     raw = labeled_recording.raw.copy()
