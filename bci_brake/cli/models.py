@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 from pathlib import Path
 from typing import Annotated
 
@@ -24,6 +25,26 @@ def _check_registry(registry: Path) -> None:
                               f"{registry} (bci-brake train --name NAME creates it)")
 
 
+def _check_not_a_model(registry: Path) -> None:
+    """An empty listing of a model's folder (REGISTRY/<name>) or of a bundle folder is a --registry one level too
+    deep: say so, and name the registry to pass."""
+    from ..bundle.card import NAME_PATTERN
+    from ..bundle.store import CARD, registry_versions
+    from ..validation import ValidationError
+
+    def is_model(folder: Path) -> bool:
+        return bool(NAME_PATTERN.match(folder.name)) and bool(registry_versions(folder.parent, folder.name))
+
+    wanted = "--registry: expected a registry folder (REGISTRY/<name>/<version>/), got "
+    here = Path(os.path.abspath(registry))  # "." and ".." named as folders
+    if is_model(here):
+        raise ValidationError(f"{wanted}{registry}, the folder of model {here.name}; pass --registry {here.parent}")
+    if (here / CARD).is_file():
+        model = here.parent
+        to_pass = f" ({model.name}@{here.name}); pass --registry {model.parent}" if is_model(model) else ""
+        raise ValidationError(f"{wanted}{registry}, a bundle folder{to_pass}")
+
+
 @models_app.command("list")
 def list_(
     registry: RegistryOption = Path("models/registry"),
@@ -39,6 +60,8 @@ def list_(
 
     _check_registry(registry)
     models = list_models(registry, on_error=lambda msg: typer.echo(f"warning: skipped {msg}", err=True))
+    if not models:
+        _check_not_a_model(registry)
     if json_out:  # a NaN or inf a card holds as null, as the server lists it: NaN is no JSON
         typer.echo(json.dumps(strict_json({"models": models}), indent=2, allow_nan=False))
         return

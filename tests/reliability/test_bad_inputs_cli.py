@@ -312,6 +312,23 @@ def test_models_list_of_a_missing_registry_says_so(cli, tmp_path):
     assert result.code == 0 and f"no models in {tmp_path / 'empty'}" in result.stdout
 
 
+def test_models_list_of_a_model_or_bundle_folder_names_the_registry(cli, places, tmp_path):
+    """``--registry REG/riemann`` (a model's folder) or ``REG/riemann/1`` (a bundle) said only "no models in …"."""
+    reg = places["reg"]
+    for folder, fragment in [(reg / "riemann", f"got {reg / 'riemann'}, the folder of model riemann"),
+                             (reg / "riemann" / "1", f"got {reg / 'riemann' / '1'}, a bundle folder (riemann@1)")]:
+        result = cli("models", "list", "--registry", folder)
+        assert result.code == 2 and len(result.error_lines) == 1, result.stderr
+        assert fragment in result.stderr and result.stderr.rstrip().endswith(f"; pass --registry {reg}"), result.stderr
+        result = cli("models", "list", "--registry", folder, "--json")
+        assert result.code == 2 and fragment in result.stderr and not result.stdout, result.stdout
+    import shutil
+
+    shutil.copytree(reg / "riemann" / "1", tmp_path / "bundle")  # a bundle saved with --out: no registry above it
+    result = cli("models", "list", "--registry", tmp_path / "bundle")
+    assert result.code == 2 and result.stderr.rstrip().endswith(f"got {tmp_path / 'bundle'}, a bundle folder")
+
+
 def test_models_list_names_a_card_it_skips(cli, places, tmp_path):
     import shutil
 
