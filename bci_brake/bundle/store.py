@@ -207,7 +207,23 @@ def read_card(path, identity: tuple[str, int] | None = None) -> ModelCard:
         raise ModelError(f"{exc} ({'written by another bci-brake version' if other else 'corrupt card'})") from None
     if not card.files:
         raise ModelError(f"{card_path}: files: expected weight file hashes, got {card.files!r}")
+    _check_signals(card, card_path)
     return card if identity is None else replace(card, name=identity[0], version=int(identity[1]))
+
+
+def _check_signals(card: ModelCard, where) -> None:
+    """Refuse a card whose ``signals`` is not what its pipeline reads: a fused model's card saying ``eeg`` would
+    be shown, listed and served as brain intention alone."""
+    from ..pipelines.config import pipeline_signals
+
+    try:
+        expected = pipeline_signals(card.pipeline)
+    except TypeError:  # a hand-edited aux_ch_names of null or a number
+        raise ModelError(f"{where}: pipeline: expected aux_ch_names as a list of channel names, got "
+                         f"{shown(card.pipeline.get('aux_ch_names'))}") from None
+    if card.signals != expected:
+        raise ModelError(f"{where}: signals: expected {expected!r} (what pipeline {card.pipeline['name']} reads), "
+                         f"got {shown(card.signals)}")
 
 
 def registry_identity(path) -> tuple[str, int]:

@@ -423,10 +423,38 @@ def test_models_show_says_an_emg_model_calibrates_on_emg(cli, places, tmp_path):
     card = reg / "riemann" / "1" / "card.json"
     cal = {k: 1 if k == "n_drivers" else 0.5 for k in ScoreCalibration.__dataclass_fields__}
     d = json.loads(card.read_text())
-    for signals, read in (("emg", "unlabelled EMG ("), ("eeg", "unlabelled EEG (")):
-        card.write_text(json.dumps({**d, "signals": signals, "driver_calibration": cal}))
+    emg_only = {**d["pipeline"], "eeg_channels": "none", "aux_ch_names": ["EMG"]}  # signals must match it
+    for signals, read, pipeline in (("emg", "unlabelled EMG (", emg_only), ("eeg", "unlabelled EEG (", d["pipeline"])):
+        card.write_text(json.dumps({**d, "signals": signals, "driver_calibration": cal, "pipeline": pipeline}))
         result = cli("models", "show", "riemann", "--registry", reg)
         assert result.code == 0 and read in result.stdout, result.stdout + result.stderr
+
+
+def test_a_card_whose_signals_disagree_with_its_pipeline_is_refused(cli, places, tmp_path):
+    """A fused model's card edited to say ``eeg`` loaded, and ``models show`` left out that its scores read the
+    leg's movement; an EEG model's card saying ``eeg+emg`` loaded too."""
+    import json
+    import shutil
+
+    reg = tmp_path / "reg"
+    shutil.copytree(places["reg"], reg)
+    card = reg / "riemann" / "1" / "card.json"
+    d = json.loads(card.read_text())
+    fused = {**d["pipeline"], "eeg_channels": "all", "aux_ch_names": ["EMG"]}
+    for pipeline, signals, expected in ((fused, "eeg", "eeg+emg"), (d["pipeline"], "eeg+emg", "eeg")):
+        card.write_text(json.dumps({**d, "signals": signals, "pipeline": pipeline}))
+        result = cli("models", "show", "riemann", "--registry", reg)
+        assert result.code == 2 and result.error_lines == [
+            f"error: {card}: signals: expected {expected!r} (what pipeline {d['pipeline']['name']} reads), got "
+            f"{signals!r}"], result.stderr
+        from bci_brake import load_model
+        from bci_brake.validation import ModelError
+
+        with pytest.raises(ModelError, match="signals: expected"):
+            load_model(card.parent)
+    card.write_text(json.dumps({**d, "pipeline": {**d["pipeline"], "aux_ch_names": None}}))
+    result = cli("models", "show", "riemann", "--registry", reg)
+    assert result.code == 2 and "pipeline: expected aux_ch_names as a list of channel names, got None" in result.stderr
 
 
 def test_models_list_and_show_json_are_strict_json_for_a_nan_in_a_card(cli, places, tmp_path):
