@@ -17,7 +17,7 @@ RESOLVE_SLICE_S = 1.0
 
 
 class Stopped(Exception):
-    """A stop (Ctrl-C, SIGTERM) came while a session was still waiting for its streams."""
+    """A stop (Ctrl-C, SIGTERM) came before a session started: while it waited for its streams or opened them."""
 
 #: liblsl configuration that keeps discovery on this machine (tests, benchmarks, a replay on one computer).
 LOOPBACK_CONFIG = "[multicast]\nResolveScope = machine\n[lab]\nKnownPeers = {127.0.0.1}\n"

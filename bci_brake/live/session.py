@@ -331,8 +331,9 @@ class LiveSession:
         """Resolve and check the streams, create the outlets. Raises ValidationError with one line on mismatch.
 
         `stop`, when set while a stream is still being looked for, ends the wait with
-        :class:`~bci_brake.live.lsl.Stopped`. A failed open releases the inlets it opened and the scoring server's
-        connections (a later open() connects again)."""
+        :class:`~bci_brake.live.lsl.Stopped`; set by the time the streams are open (a stop while the model loaded),
+        it raises it too, before any outlet is made. A failed open releases the inlets it opened and the scoring
+        server's connections (a later open() connects again)."""
         self.eeg_inlet = self.marker_inlet = self.frames_inlet = None
         self.scorer.reopen()
         try:
@@ -348,7 +349,7 @@ class LiveSession:
         from mne_lsl.lsl import StreamInfo, StreamInlet, StreamOutlet, local_clock
 
         from ..channels import pick_indices
-        from .lsl import set_desc_values, time_correction
+        from .lsl import Stopped, set_desc_values, time_correction
 
         sc = self.scorer
         name = self.names["eeg"]
@@ -371,6 +372,9 @@ class LiveSession:
         self._read_eeg_offset()
         if self.marker_inlet is not None:
             self._tc_markers = time_correction(self.marker_inlet, timeout_s=self.resolve_timeout_s)[0]
+        if stop is not None and stop.is_set():  # a stop while the model loaded or the streams opened: no session
+            # (run() would write an empty scores file, which reads as a session that scored nothing)
+            raise Stopped(f"{name}: stopped before the session started")
 
         info = StreamInfo(self.outlet_name, "Intention", 3, 1.0 / self.step_s, "float64",
                           f"{self.outlet_name}-{name}")  # fmt: skip

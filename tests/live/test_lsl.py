@@ -962,6 +962,35 @@ def test_a_stop_ends_the_wait_for_a_stream_before_its_timeout():
         resolve(_prefix("absent"), 0.3, "eeg stream", threading.Event())
 
 
+def test_a_stop_while_the_model_loads_ends_the_open_without_outlets_or_files(live_setup, tmp_path):
+    """Ctrl-C while the model loads, the stream already there: no session (it wrote a 0-row scores file)."""
+    from mne_lsl.lsl import resolve_streams
+
+    from bci_brake.live.lsl import Stopped
+
+    rec, model, _ = live_setup
+    prefix = _prefix("stop-loading")
+    player = _manual(rec, prefix)
+    stop = threading.Event()
+    session = LiveSession(model, f"{prefix}-eeg", calibration_s=0, out=tmp_path / "scores.parquet",
+                          outlet_name=f"{prefix}-intention", log=lambda m: None)
+    read_offset = session._read_eeg_offset
+
+    def stopped_once_found():  # the stop comes once the stream is open, so the look-up itself is not cut short
+        read_offset()
+        stop.set()
+
+    session._read_eeg_offset = stopped_once_found
+    try:
+        with pytest.raises(Stopped, match=f"{prefix}-eeg: stopped before the session started"):
+            session.open(stop)
+        session.close()
+        assert session.written == [] and not (tmp_path / "scores.parquet").exists()
+        assert resolve_streams(timeout=0.5, name=f"{prefix}-intention") == []
+    finally:
+        player.close()
+
+
 def test_cli_live_stopped_while_it_waits_for_the_stream_ends_at_once(live_setup):
     """SIGTERM (or Ctrl-C) during the stream look-up: the command ends now, not after --resolve-timeout-s with a
     "stream not found" error."""
