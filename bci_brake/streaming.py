@@ -202,4 +202,4 @@ def _in_stream(exc: SampleRangeError, first: int) -> SampleRangeError:
     """`exc` of a window or span (index (0, channel, sample)) starting at stream sample `first`, its sample named
     by its place in the stream, not in that window of one."""
     _, c, t = exc.index
-    return SampleRangeError(exc.name, exc.value, (c, first + t), f"channel {c}, sample {first + t}")
+    return SampleRangeError.at_sample(exc.name, exc.value, (c, first + t), f"channel {c}, sample {first + t}")

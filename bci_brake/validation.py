@@ -42,13 +42,16 @@ class TooFewTargetsError(ValidationError):
 
 
 class SampleRangeError(ValidationError):
-    """A sample beyond ±:data:`MAX_SAMPLE_VOLTS`.
+    """A sample beyond ±:data:`MAX_SAMPLE_VOLTS` (:meth:`at_sample` words it).
+
+    Constructed from a message alone, as callers that prefix a message rebuild an error of the same type, it
+    carries no sample (`name` and `value` None, `index` empty).
 
     Attributes
     ----------
-    name : str
+    name : str or None
         Field name of the checked array.
-    value : float
+    value : float or None
         The sample, in volts.
     index : tuple of int
         Its place in the checked windows, (window, channel, sample), so that a caller that reordered or cut them
@@ -56,17 +59,22 @@ class SampleRangeError(ValidationError):
         with (channel, sample since the stream's first) (:class:`~bci_brake.streaming.StreamScorer`).
     """
 
-    def __init__(self, name: str, value: float, index: tuple[int, ...], where: str):
-        super().__init__(f"{name}: expected samples within ±{MAX_SAMPLE_VOLTS:g} V (beyond any EEG amplifier's "
-                         f"range), got {value:.3g} V at {where}")
-        self.name, self.value, self.index, self.where = name, float(value), tuple(int(i) for i in index), where
+    def __init__(self, message: str, name: str | None = None, value: float | None = None, index: tuple = ()):
+        super().__init__(message)
+        self.name, self.value, self.index = name, value, tuple(int(i) for i in index)
 
-    def __reduce__(self):  # raised in joblib workers too: rebuilt from its fields, not from the message alone
-        return SampleRangeError, (self.name, self.value, self.index, self.where)
+    @classmethod
+    def at_sample(cls, name: str, value: float, index: tuple, where: str) -> SampleRangeError:
+        """The error of sample `value` (V) of field `name` at `index`, named in the message by `where`."""
+        return cls(f"{name}: expected samples within ±{MAX_SAMPLE_VOLTS:g} V (beyond any EEG amplifier's range), "
+                   f"got {value:.3g} V at {where}", name, float(value), index)
+
+    def __reduce__(self):  # raised in joblib workers too: rebuilt with its fields, not from the message alone
+        return SampleRangeError, (str(self), self.name, self.value, self.index)
 
     def at(self, where: str, name: str | None = None) -> SampleRangeError:
         """The same error with the sample named by `where` (and the field by `name`, default the same)."""
-        return SampleRangeError(self.name if name is None else name, self.value, self.index, where)
+        return SampleRangeError.at_sample(self.name if name is None else name, self.value, self.index, where)
 
 
 class ChannelError(ValidationError):
@@ -353,7 +361,8 @@ def _check_sample_range(X: np.ndarray, lo: float, hi: float, name: str) -> None:
     ±:data:`MAX_SAMPLE_VOLTS`, naming the first such sample (:class:`SampleRangeError`)."""
     if max(-lo, hi) > MAX_SAMPLE_VOLTS:
         bad = np.argwhere(np.abs(X) > MAX_SAMPLE_VOLTS)[0]
-        raise SampleRangeError(name, X[tuple(bad)], tuple(bad), f"window {bad[0]}, channel {bad[1]}, sample {bad[2]}")
+        raise SampleRangeError.at_sample(name, X[tuple(bad)], tuple(bad),
+                                         f"window {bad[0]}, channel {bad[1]}, sample {bad[2]}")
 
 
 def check_window_stack(X, name: str = "windows", min_samples: int | None = None, dtype=np.float64) -> np.ndarray:

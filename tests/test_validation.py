@@ -49,6 +49,9 @@ def test_check_windows_promotes_and_validates():
     assert type(moved) is SampleRangeError and moved.index == (0, 1, 7)
     assert str(moved) == ("chunk: expected samples within ±1 V (beyond any EEG amplifier's range), got -2 V at "
                           "channel 'Cz' (row 3 as sent), sample 7")
+    # a caller that prefixes the message rebuilds the error from it alone (evaluate names the pipeline or fold)
+    prefixed = type(info.value)(f"lda-haufe, fold sub-01: {info.value}")
+    assert isinstance(prefixed, ValidationError) and prefixed.index == () and str(prefixed).startswith("lda-haufe")
     with pytest.raises(ValidationError, match="microvolts passed as volts"):  # a unit mix-up is named as one
         check_recording(np.tile(x, 5) * 1e6, 4, 10)
     with pytest.raises(ValidationError, match=r"within ±1 V"):
