@@ -448,8 +448,7 @@ def _score_frames(recording, scorer, t_eeg: np.ndarray, calibration_s, batch_siz
                     bar.update(n)
         except SampleRangeError as exc:  # found in the model's channel order, not the file's: named by its name
             _, c, t = exc.index
-            names = [*scorer.card.ch_names, *scorer.card.aux_ch_names]
-            raise exc.at(f"channel {shown(names[c])}, sample {t}") from None
+            raise exc.at(f"channel {shown(scorer.card.input_ch_names[c])}, sample {t}") from None
     return p, quality, end
 
 
