@@ -3,7 +3,10 @@
 The truth of brake intention at a frame is :func:`bci_brake.windows.intention_mask` at its ``t_eeg`` (an
 emergency's stimulus to the pedal press). For ``i_eeg`` the measures are the ones the trainer's loss feels:
 
-- ``emergencies_flagged_before_pedal``: emergencies with an ``i_eeg == 1`` frame in [stimulus, pedal press);
+- ``emergencies_flagged_before_pedal``: emergencies with an ``i_eeg == 1`` frame in [stimulus, pedal press), out of
+  ``n_emergencies``: those between the first and the last counted frame with at least one counted frame in
+  [stimulus, pedal press) (one inside a gap of the frame log, or inside a run of frames not ``ok``, can be neither
+  flagged nor missed);
 - ``false_onsets_per_min``: onsets of ``i_eeg`` (0 → 1) at frames of normal driving (Haufe's definition: at least
   3 s from every stimulus and press) per minute of normal driving;
 - ``precision`` / ``recall`` of intention frames;
@@ -133,8 +136,11 @@ def label_quality(labels: pd.DataFrame, recording, skip_s: float = 0.0,
     step = median_step_s(t, definition.normal_step_s)
     normal = _far_from_events(recording.events, t, definition.normal_min_distance_s)
     onset = i & ~np.r_[False, i[:-1]]
-    # only emergencies the labelled frames cover from stimulus to pedal can be flagged or missed
-    covered = (tr["stim_s"] >= t[0]) & (tr["pedal_s"] <= t[-1]) if t.size else np.zeros(len(tr), bool)
+    # only emergencies the labelled frames cover from stimulus to pedal can be flagged or missed; one inside a gap
+    # of the frame log or a run of frames not ok (none of them counted here) has no frame to be flagged at
+    stim, pedal = tr["stim_s"].to_numpy(float), tr["pedal_s"].to_numpy(float)
+    held = np.searchsorted(t, pedal, side="left") > np.searchsorted(t, stim, side="left")  # a frame in [stim, pedal)
+    covered = (stim >= t[0]) & (pedal <= t[-1]) & held if t.size else np.zeros(len(tr), bool)
     targets = tr[(tr["kind"] == "target") & covered]
     flagged = sum(bool(i[(t >= s) & (t < e)].any()) for s, e in zip(targets["stim_s"], targets["pedal_s"]))
     minutes = normal.sum() * step / 60.0

@@ -61,6 +61,22 @@ def test_emergencies_the_frames_do_not_cover_are_not_counted():
     assert part["n_emergencies"] == 1
 
 
+def test_emergencies_inside_a_gap_or_a_run_of_frames_not_ok_are_not_counted():
+    rec = make_recording(duration_s=120.0)
+    labels = _labels(rec, lambda t: np.zeros(t.size, bool), lambda t: np.full(t.size, 0.01))
+    em = trials(rec.events)
+    em = em[em["kind"] == "target"]
+    s = float(em["stim_s"].iloc[1])
+    around = ((labels["t_eeg"] >= s - 0.5) & (labels["t_eeg"] <= s + 1.0)).to_numpy()  # the stimulus to past the pedal
+    assert label_quality(labels, rec)["n_emergencies"] == len(em)
+    # 1.5 s of frames dropped around the second emergency counted it, scored as missed
+    assert label_quality(labels[~around], rec)["n_emergencies"] == len(em) - 1
+    masked = labels.assign(quality=np.where(around, "artifact", "ok"))
+    assert label_quality(masked, rec)["n_emergencies"] == len(em) - 1
+    # a gap over part of its span leaves frames to flag it at: counted
+    assert label_quality(labels[~(around & (labels["t_eeg"] < s + 0.2).to_numpy())], rec)["n_emergencies"] == len(em)
+
+
 def test_a_file_of_several_recordings_is_read_for_the_one_asked_and_bad_arguments_are_named(tmp_path):
     from bci_brake.labeling import write_labels
     from bci_brake.validation import ValidationError
