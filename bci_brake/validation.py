@@ -409,16 +409,21 @@ def check_recording(data, n_channels: int, n_times: int, name: str = "data") -> 
     -------
     data : ndarray, shape (n_channels, n_samples), float32 or float64, C-contiguous
     """
-    data = np.asarray(data)
+    data = check_real_array(data, name)
     if data.ndim != 2:
         raise ValidationError(f"{name}: expected shape (n_channels, n_samples), got {data.shape}")
+    if data.shape[0] == n_channels and data.size:  # one recording, not a window of one: no "window 0" in messages
+        lo, hi = check_finite(data, name, ("channel", "sample"))
     data = check_windows(data, n_channels, data.shape[1], name=name, check_units=False, check_range=False)[0]
     n_blocks = data.shape[1] // max(1, int(n_times))
     if n_blocks:
         check_volts(data[:, : n_blocks * n_times].reshape(n_channels, n_blocks, n_times).transpose(1, 0, 2), name)
     else:
         check_volts(data, name)
-    _check_sample_range(data[np.newaxis], data.min(), data.max(), name)  # after the units: a mix-up is named so
+    try:
+        _check_sample_range(data[np.newaxis], lo, hi, name)  # after the units: a mix-up is named so
+    except SampleRangeError as exc:  # its index stays (0, channel, sample) for callers that rename the sample
+        raise exc.at(f"channel {exc.index[1]}, sample {exc.index[2]}") from None
     return data
 
 

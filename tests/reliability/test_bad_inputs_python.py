@@ -16,7 +16,7 @@ import numpy as np
 import pytest
 
 import bci_brake as bb
-from bci_brake.validation import BciBrakeError, ChannelError, ConfigError, ValidationError
+from bci_brake.validation import BciBrakeError, ChannelError, ConfigError, SampleRangeError, ValidationError
 
 
 def _set(X, value, at=(0, 3, 17)):
@@ -109,7 +109,11 @@ def continuous(synthetic_recordings, rel_bundle):
 
 CONTINUOUS_CASES = {
     "1-D data": (lambda d, e: (d[0], e), ValidationError, "data: expected shape (n_channels, n_samples), got (2000,)"),
-    "NaN in data": (lambda d, e: (_set(d, np.nan, (4, 700)), e), ValidationError, "data: expected finite values"),
+    "NaN in data": (lambda d, e: (_set(d, np.nan, (4, 700)), e), ValidationError,
+                    "data: expected finite values, got NaN/Inf (first at channel 4, sample 700)"),  # not "window 0"
+    "sample of 5 V": (lambda d, e: (_set(d, 5.0, (4, 700)), e), SampleRangeError,
+                      "data: expected samples within ±1 V (beyond any EEG amplifier's range), got 5 V at channel 4, "
+                      "sample 700"),
     "59 channels": (lambda d, e: (d[:59], e), ValidationError, "data: expected 60 channels, got 59"),
     "no samples": (lambda d, e: (d[:, :0], e[:0]), ValidationError,
                    "data: expected at least one sample of each channel, got shape (60, 0)"),
