@@ -155,8 +155,10 @@ class StreamScorer:
         x = np.asarray(x, dtype=np.float64)
         if x.ndim != 2 or x.shape[0] != self.n_channels:
             raise ValidationError(f"chunk: expected shape ({self.n_channels}, n_samples), got {x.shape}")
-        if not np.isfinite(x).all():
-            raise ValidationError("chunk: expected finite values, got NaN/Inf")
+        if not np.isfinite(x).all():  # named by its place in the stream, as a sample beyond 1 V is
+            c, t = np.argwhere(~np.isfinite(x))[0]
+            raise ValidationError(f"chunk: expected finite values, got NaN/Inf (first at channel {c}, sample "
+                                  f"{self.received + t})")
         if self.received < self.calibration_n:
             self._span.append(x[:, : self.calibration_n - self.received].copy())  # the caller may reuse its array
         tail = np.concatenate([self.buffer, x], axis=1)  # stream sample j is column j - (received - n_times)

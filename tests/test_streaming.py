@@ -48,11 +48,15 @@ def test_bad_chunks_are_refused_before_they_enter_the_buffer(synthetic_riemann, 
     scorer = StreamScorer(synthetic_riemann, 10)
     bad = stream[:, :50].copy()
     bad[3, 7] = np.nan
-    with pytest.raises(ValidationError, match="chunk: expected finite values"):
+    with pytest.raises(ValidationError, match=r"chunk: expected finite values, got NaN/Inf \(first at channel 3, "
+                                              r"sample 7\)$"):
         scorer.push(bad)
     with pytest.raises(ValidationError, match=r"chunk: expected shape \(60, n_samples\)"):
         scorer.push(stream[:59, :50])
     assert scorer.received == 0 and not scorer.buffer.any()
+    scorer.push(stream[:, :50])  # the sample is counted from the stream's start, as a sample beyond 1 V is
+    with pytest.raises(ValidationError, match=r"\(first at channel 3, sample 57\)$"):
+        scorer.push(bad)
     with pytest.raises(ValidationError, match="step: expected at least one sample"):
         StreamScorer(synthetic_riemann, 0)
 

@@ -160,9 +160,12 @@ class StreamSession:
         """Append a chunk (shape (n_channels sent, n_samples), the start message's units and channel order);
         return what the due windows are cut from (:meth:`bci_brake.streaming.StreamScorer.push`)."""
         x = to_volts(chunk, self.units, name="chunk")
+        # channels the model does not use are refused too, as over REST; named as sent, at its place in the stream
+        if not np.isfinite(x).all():
+            c, t = np.argwhere(~np.isfinite(x))[0]
+            raise ValidationError(f"chunk: expected finite values, got NaN/Inf (first at {as_sent(self.ch_names, c)}, "
+                                  f"sample {self.scorer.received + t})")
         if self.index is not None:
-            if not np.isfinite(x).all():  # channels the model does not use are refused too, as over REST
-                raise ValidationError("chunk: expected finite values, got NaN/Inf")
             x = x[self.index]
         return self.scorer.push(x)
 

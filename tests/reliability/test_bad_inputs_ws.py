@@ -162,6 +162,21 @@ def test_an_out_of_range_sample_is_named_as_sent(client, names, stream_data):
     assert error["detail"].endswith("got 5 V at channel 'O2' (row 0 as sent), sample 390"), error
 
 
+def test_a_nan_sample_is_named_as_sent_at_its_place_in_the_stream(client, names, stream_data):
+    # the message gave no position; rows reversed (O2 first) and after a first chunk of 400 samples
+    x = stream_data[::-1, :800].copy()
+    x[0, 410] = np.nan
+    with client.websocket_connect(URL) as ws:
+        ws.send_text(_start(names[::-1]))
+        assert ws.receive_json()["type"] == "ready"
+        ws.send_bytes(x[:, :400].tobytes())
+        ws.send_bytes(x[:, 400:].tobytes())
+        while (error := ws.receive_json())["type"] == "score":
+            pass
+    assert error["detail"] == ("chunk: expected finite values, got NaN/Inf (first at channel 'O2' (row 0 as sent), "
+                               "sample 410)"), error
+
+
 def test_empty_chunks_are_harmless(client, rel_bundle, names, stream_data):
     with client.websocket_connect(URL) as ws:
         ws.send_text(_start(names, step_s=1.0))
