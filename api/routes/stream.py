@@ -256,6 +256,9 @@ async def _serve(websocket: WebSocket, session: StreamSession, limit: int, score
             scored.inc(len(replies))
             for reply in replies:
                 await websocket.send_text(reply.decode())
+        # receive() and send_text() return without suspending while chunks are queued and the socket is writable,
+        # so a busy stream would score chunk after chunk and keep probes, pings and other connections off the loop
+        await anyio.lowlevel.checkpoint()
 
 
 @router.websocket("/models/{name}/stream")

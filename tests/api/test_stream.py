@@ -217,6 +217,54 @@ def test_a_client_that_leaves_mid_chunk_stops_its_scoring(registry_dir, bundle, 
     assert metric(text, 'bci_brake_windows_scored_total{model="riemann@2"}') <= 3 * SLICE_WINDOWS
 
 
+def test_a_busy_stream_lets_probes_through(registry_dir, bundle, recording, monkeypatch):
+    """Chunks queued on one stream are scored one per turn of the event loop: a /healthz sent while they wait is
+    answered before the last of them, not after (a real server: its receive() does not suspend while chunks are
+    queued)."""
+    import threading
+    import time
+
+    import httpx
+    from websockets.sync.client import connect
+
+    from api.routes.stream import StreamSession
+    from tests.helpers import LiveServer
+
+    n_chunks = 200  # one window each, scored inline; together well inside one socket read
+    queued, calls, at_probe = threading.Event(), [], []
+    score = StreamSession.score
+
+    def slow_score(self, tail, starts, ends):
+        calls.append(ends.size)
+        if len(calls) <= 2:  # hold the loop while the chunks arrive (1st call), then while the probe does (2nd)
+            if len(calls) == 2:
+                queued.set()
+            time.sleep(1.0)
+        return score(self, tail, starts, ends)
+
+    monkeypatch.setattr(StreamSession, "score", slow_score)
+    app = create_app(registry=registry_dir)
+
+    async def counting(scope, receive, send):
+        if scope["type"] == "http" and scope["path"] == "/healthz":
+            at_probe.append(len(calls))
+        await app(scope, receive, send)
+
+    data = recording.astype(np.float32)
+    start_msg = {"sfreq": 200, "ch_names": bundle.ch_names, "units": "V", "dtype": "float32", "step_s": 0.005}
+    with LiveServer(counting) as server, connect(server.ws_url + URL) as ws:
+        ws.send(orjson.dumps(start_msg).decode())
+        assert orjson.loads(ws.recv())["type"] == "ready"
+        ws.send(np.ascontiguousarray(data[:, :200]).tobytes())  # the first window: its scoring holds the loop
+        for i in range(200, 200 + n_chunks):
+            ws.send(np.ascontiguousarray(data[:, i : i + 1]).tobytes())
+        assert queued.wait(30)
+        assert httpx.get(server.url + "/healthz", timeout=60).status_code == 200
+        got = [orjson.loads(ws.recv()) for _ in range(n_chunks + 1)]
+    assert [g["sample"] for g in got] == list(range(199, 200 + n_chunks))  # every score, in order
+    assert at_probe and at_probe[0] < n_chunks + 1  # answered while chunks were still queued
+
+
 def test_due_windows_are_cut_from_one_buffer_plus_one_chunk(bundle, recording):
     from api.routes.stream import StreamSession
 
