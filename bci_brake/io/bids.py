@@ -164,6 +164,7 @@ def read_bids_recording(bids_path, simulated: bool | None = None) -> Recording:
         raw = read_raw_bids(bids_path, verbose="error")
         raw.load_data(verbose="error")
     except Exception as exc:  # mne-bids and the MNE readers raise many types for broken sidecars/files
+        _check_durations(bids_path)  # a negative one fails as MNE's bare AssertionError
         raise DataFormatError(f"{fpath}: cannot read BIDS recording ({describe_exception(exc)})") from None
     _check_channels_tsv(bids_path, raw)
     events = _read_events_tsv(bids_path)
@@ -230,6 +231,20 @@ def _check_channels_tsv(bids_path, raw) -> None:
 def _events_path(bids_path) -> Path:
     """The recording's ``events.tsv``."""
     return Path(bids_path.copy().update(suffix="events", extension=".tsv", check=False).fpath)
+
+
+def _check_durations(bids_path) -> None:
+    """Refuse an ``events.tsv`` with a negative duration, naming its row; a table that cannot be read is left to
+    the message of the reader that failed."""
+    path = _events_path(bids_path)
+    try:
+        duration = pd.read_csv(path, sep="\t", dtype=str, keep_default_na=False)["duration"]
+    except Exception:  # no such file or column, or no table: nothing to name here
+        return
+    bad = np.flatnonzero((pd.to_numeric(duration, errors="coerce") < 0).to_numpy())
+    if bad.size:
+        raise DataFormatError(f"{path}: expected a non-negative number of seconds or n/a in every duration, got "
+                              f"{duration.iloc[bad[0]]!r} in row {bad[0] + 1} ({bad.size} such rows)")
 
 
 def _read_events_tsv(bids_path) -> pd.DataFrame | None:

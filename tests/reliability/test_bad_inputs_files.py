@@ -194,6 +194,10 @@ DATASET_CASES = {
     "events.tsv decimal-comma duration": (_first_event("duration", "2,875"),
                                           "events.tsv: expected a number of seconds or n/a in every duration, got "
                                           "'2,875' in row 1"),
+    # MNE's Annotations assert on it: the message was a bare AssertionError against the .vhdr
+    "events.tsv negative duration": (_first_event("duration", "-0.5"),
+                                     "events.tsv: expected a non-negative number of seconds or n/a in every duration, "
+                                     "got '-0.5' in row 1"),
     "EEG data truncated mid-sample": (_truncate(EEG + "eeg.eeg", 1001),
                                       "truncated data file sub-01_task-drive_eeg.eeg"),
     "EEG data file missing": (_remove(EEG + "eeg.eeg"), "No such file"),
