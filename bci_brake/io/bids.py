@@ -106,8 +106,26 @@ def find_bids_recordings(root, subjects=None) -> list:
         extensions=list(BIDS_EEG_EXTENSIONS),
         ignore_nosub=True,
     )
+    _check_headers(Path(root), bids_subjects(root) if subjects is None else subjects)
     entities = ("subject", "session", "task", "acquisition", "run")
     return sorted(paths, key=lambda p: tuple(natural_key(getattr(p, e)) for e in entities))
+
+
+#: Extensions of data files that are read through a header, and the header's extension.
+_COMPANION_HEADERS = {".eeg": ".vhdr", ".vmrk": ".vhdr", ".fdt": ".set"}
+
+
+def _check_headers(root: Path, subjects) -> None:
+    """Refuse an EEG data file of `subjects` without its header: only headers are found as recordings, so the
+    recording was left out of the dataset without a word."""
+    for subject in subjects:
+        for pattern in (f"sub-{subject}/eeg/*_eeg.*", f"sub-{subject}/ses-*/eeg/*_eeg.*"):
+            for path in sorted(root.glob(pattern)):
+                header = _COMPANION_HEADERS.get(path.suffix.lower())
+                # a recording converted to another format (an .edf beside the old .eeg) is read from that file
+                if header and not any(path.with_suffix(e).exists() for e in BIDS_EEG_EXTENSIONS):
+                    raise DataFormatError(f"{path}: expected its header {path.with_suffix(header).name} beside it, "
+                                          f"got none (sub-{subject}'s recording would be left out)")
 
 
 def read_bids_file(path, root=None) -> Recording:

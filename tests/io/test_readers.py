@@ -389,6 +389,16 @@ def test_a_subject_asked_for_without_eeg_is_named(bids_root, tmp_path):
         bb.read_dataset(root, subjects="01,02")  # read sub-01 alone, without a word
     assert [r.subject for r in bb.read_dataset(root)] == ["01"]  # not asked for by name: the others are read
 
+
+def test_a_data_file_without_its_header_is_named(bids_root, tmp_path):
+    root = tmp_path / "ds"
+    shutil.copytree(bids_root, root)
+    (root / "sub-02" / "ses-1" / "eeg" / "sub-02_ses-1_task-drive_eeg.vhdr").unlink()
+    with pytest.raises(DataFormatError, match="sub-02_ses-1_task-drive_eeg.eeg: expected its header "
+                       "sub-02_ses-1_task-drive_eeg.vhdr beside it, got none"):
+        bb.read_dataset(root)  # sub-01 alone was read, without a word
+    assert [r.subject for r in bb.read_dataset(root, exclude_subjects="02")] == ["01"]
+
 def test_read_recording_inside_bids_uses_sidecars(bids_root):
     path = bids_root / "sub-02" / "ses-1" / "eeg" / "sub-02_ses-1_task-drive_eeg.vhdr"
     rec = bb.read_recording(path)
