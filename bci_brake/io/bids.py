@@ -2,8 +2,8 @@
 
 Per recording: the EEG file is read with :func:`mne_bids.read_raw_bids` (channel types and bad channels from
 ``channels.tsv``), events come from ``events.tsv`` (``trial_type``; onsets in BIDS are already seconds from
-the first sample), and the simulator frame log from ``sub-XX[/ses-YY]/beh/*_frames.tsv`` with the same
-subject, session, task and run. Channel and event conventions: :mod:`bci_brake.io.mne_formats`.
+the first sample), and the simulator frame log from ``sub-XX[/ses-YY]/beh/*_frames.tsv`` (or a ``.csv`` or
+``.parquet`` copy) with the same subject, session, task and run. Channel and event conventions: :mod:`bci_brake.io.mne_formats`.
 """
 
 from __future__ import annotations
@@ -18,7 +18,7 @@ import pandas as pd
 from ..channels import canonical_name, position_names
 from ..recording import Recording
 from ..validation import DataFormatError, describe_exception, describe_missing
-from .frames import read_frames
+from .frames import FRAME_EXTENSIONS, read_frames
 from .mne_formats import (
     annotation_events,
     check_complete,
@@ -305,7 +305,8 @@ def _read_frames_for(bids_path) -> pd.DataFrame | None:
     """The ``beh/*_frames.tsv`` log of the same subject, session, task, acquisition and run, or None.
 
     A log without an acquisition or run entity serves every recording of its subject, session and task;
-    a log that names them serves only the recording that has the same."""
+    a log that names them serves only the recording that has the same. A ``.csv`` or ``.parquet`` copy
+    (:func:`~bci_brake.io.read_frames` reads both) is used where no ``.tsv`` matches as well."""
     from mne_bids import get_entities_from_fname
 
     beh = Path(bids_path.root, f"sub-{bids_path.subject}")
@@ -315,7 +316,7 @@ def _read_frames_for(bids_path) -> pd.DataFrame | None:
     want = {"subject": bids_path.subject, "session": bids_path.session, "task": bids_path.task}
     optional = {"acquisition": bids_path.acquisition, "run": bids_path.run}
     candidates = []
-    for path in sorted(beh.glob("*_frames.tsv")):
+    for path in sorted(p for p in beh.glob("*_frames.*") if p.suffix.lower() in FRAME_EXTENSIONS):
         ents = get_entities_from_fname(path.name, on_error="ignore")
         run, mine = str(ents.get("run") or ""), str(optional["run"] or "")
         if run.isdigit() and mine.isdigit() and int(run) == int(mine):  # an index: run-01 is run-1
@@ -324,6 +325,7 @@ def _read_frames_for(bids_path) -> pd.DataFrame | None:
             continue
         if any(ents.get(k) not in (None, v) for k, v in optional.items()):
             continue
-        # exact matches win over a log without the entity
-        candidates.append((sum(ents.get(k) != v for k, v in optional.items()), path))
-    return read_frames(min(candidates)[1]) if candidates else None
+        # exact matches win over a log without the entity, then the BIDS .tsv over a copy
+        rank = FRAME_EXTENSIONS.index(path.suffix.lower())
+        candidates.append((sum(ents.get(k) != v for k, v in optional.items()), rank, path))
+    return read_frames(min(candidates)[-1]) if candidates else None

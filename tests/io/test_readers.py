@@ -514,6 +514,18 @@ def test_bids_frame_log_of_the_same_run_index_written_with_other_zero_padding(tm
     assert [r.frames["speed"].iloc[0] for r in recs] == [0.0, 1.0]  # each found (none was attached before)
 
 
+def test_bids_frame_log_copies_in_csv_or_parquet_are_read(tmp_path):
+    _bids_runs(tmp_path, [{"run": 1}, {"run": 2}])
+    beh = tmp_path / "sub-01" / "beh"
+    log = beh / "sub-01_task-drive_run-1_frames.tsv"
+    pd.read_csv(log, sep="\t").to_parquet(log.with_suffix(".parquet"))  # was ignored: run 1 had no frame log
+    log.unlink()
+    pd.read_csv(beh / "sub-01_task-drive_run-2_frames.tsv", sep="\t").assign(speed=9.0).to_csv(
+        beh / "sub-01_task-drive_run-2_frames.csv", index=False)  # a copy beside the .tsv: the .tsv wins
+    recs = bb.read_dataset(tmp_path)
+    assert [r.frames["speed"].iloc[0] for r in recs] == [0.0, 1.0]
+
+
 def test_bids_frame_log_of_the_same_acquisition(tmp_path):
     _bids_runs(tmp_path, [{"acquisition": "front"}, {"acquisition": "rear"}])
     recs = bb.read_dataset(tmp_path)
