@@ -75,7 +75,8 @@ def read_bnci(path) -> Recording:
     ------
     DataFormatError
         Missing, empty, truncated, non-HDF5 (including MATLAB v5) file, a layout other than the one above, a
-        sampling rate that is not a positive number, or a marker time that is not finite.
+        sampling rate that is not a positive number, a marker time that is not finite, or a
+        ``mrk/event/react`` of another length than ``mrk/time``.
     ChannelError
         A channel label the file holds twice.
     """
@@ -166,7 +167,10 @@ def _markers(f, path: Path):
     labels = names[np.argmax(y, axis=1)]
     react = np.asarray(f["mrk/event/react"], dtype=float).ravel() if "mrk/event/react" in f else None
     extra = {}
-    if react is not None and react.size == time_ms.size:
+    if react is not None:
+        if react.size != time_ms.size:  # which marker each value belongs to is unknown: rt_s was dropped
+            raise DataFormatError(f"{path}: expected {time_ms.size} values in mrk/event/react (one per marker), got "
+                                  f"{react.size}")
         extra["rt_s"] = react[has_class] / 1000.0
     onset = time_ms[has_class] / 1000.0
     return events_frame(onset, np.zeros(onset.size), labels[has_class], **extra)

@@ -627,6 +627,19 @@ def test_bnci_marker_time_must_be_finite(tmp_path):
         bb.read_recording(path)
 
 
+def test_bnci_reaction_times_of_another_length_are_refused(tmp_path):
+    # rt_s was left out of the events without a word
+    path = tmp_path / "VPrt.mat"
+    write_bnci_mat(path, n_samples=2000)
+    with h5py.File(path, "r+") as f:
+        react = f["mrk/event/react"][...]
+        del f["mrk/event/react"]
+        f["mrk/event"].create_dataset("react", data=react[..., :-1])
+    with pytest.raises(DataFormatError, match=r"VPrt.mat: expected 5 values in mrk/event/react \(one per marker\), "
+                                              "got 4"):
+        bb.read_recording(path)
+
+
 def test_bnci_repeated_channel_label_is_refused(tmp_path):
     path = tmp_path / "VPdup.mat"
     write_bnci_mat(path, n_samples=2000)
