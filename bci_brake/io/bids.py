@@ -107,6 +107,14 @@ def find_bids_recordings(root, subjects=None) -> list:
         ignore_nosub=True,
     )
     _check_headers(Path(root), bids_subjects(root) if subjects is None else subjects)
+    # MNE reads a split FIF from its first part on through the others: each later part was read again as a
+    # recording of its own (the tail of the first)
+    first = {}
+    for p in paths:
+        whole = p.copy().update(split=None, check=False).fpath
+        if whole not in first or natural_key(p.split) < natural_key(first[whole].split):
+            first[whole] = p
+    paths = list(first.values())
     entities = ("subject", "session", "task", "acquisition", "run")
     return sorted(paths, key=lambda p: tuple(natural_key(getattr(p, e)) for e in entities))
 
@@ -248,7 +256,8 @@ def _check_channels_tsv(bids_path, raw) -> None:
 
 def _events_path(bids_path) -> Path:
     """The recording's ``events.tsv``."""
-    return Path(bids_path.copy().update(suffix="events", extension=".tsv", check=False).fpath)
+    # one events.tsv serves every part of a split recording
+    return Path(bids_path.copy().update(suffix="events", extension=".tsv", split=None, check=False).fpath)
 
 
 def _check_durations(bids_path) -> None:

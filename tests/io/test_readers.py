@@ -514,6 +514,19 @@ def test_bids_frame_log_of_the_same_run_index_written_with_other_zero_padding(tm
     assert [r.frames["speed"].iloc[0] for r in recs] == [0.0, 1.0]  # each found (none was attached before)
 
 
+def test_a_split_fif_recording_is_read_once_with_its_events_tsv(tmp_path):
+    raw = mne.concatenate_raws([cap_raw(typed=True) for _ in range(3)])  # 90 s
+    eeg = tmp_path / "sub-01" / "eeg"
+    eeg.mkdir(parents=True)
+    (tmp_path / "dataset_description.json").write_text('{"Name": "split", "BIDSVersion": "1.8.0"}')
+    raw.save(eeg / "sub-01_task-drive_eeg.fif", split_size="3MB", split_naming="bids", verbose="error")
+    assert len(list(eeg.glob("*_split-*_eeg.fif"))) == 3
+    (eeg / "sub-01_task-drive_events.tsv").write_text("onset\tduration\ttrial_type\tnote\n7.5\t0\tlead_brake\tx\n")
+    (rec,) = bb.read_dataset(tmp_path)  # each later part was read again as the tail of the first
+    assert Path(rec.source).name == "sub-01_task-drive_split-01_eeg.fif" and rec.raw.n_times == 3 * N_TIMES
+    assert list(rec.events_of("lead_brake")) == [7.5] and list(rec.events["note"].dropna()) == ["x"]
+
+
 def test_bids_frame_log_copies_in_csv_or_parquet_are_read(tmp_path):
     _bids_runs(tmp_path, [{"run": 1}, {"run": 2}])
     beh = tmp_path / "sub-01" / "beh"
