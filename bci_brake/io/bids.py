@@ -115,6 +115,16 @@ def find_bids_recordings(root, subjects=None) -> list:
         if whole not in first or natural_key(p.split) < natural_key(first[whole].split):
             first[whole] = p
     paths = list(first.values())
+    # one recording in two formats (a conversion left beside its source) was read twice, as two recordings of one
+    # key: a copy on both sides of a fold
+    formats = {}
+    for p in paths:
+        whole = Path(p.copy().update(split=None, check=False).fpath)
+        formats.setdefault(whole.with_suffix(""), []).append(whole.name)
+    for stem, names in formats.items():
+        if len(names) > 1:
+            raise DataFormatError(f"{stem.parent}: expected one EEG data file per recording, got "
+                                  f"{' and '.join(sorted(names))} (move all but one out of the dataset)")
     entities = ("subject", "session", "task", "acquisition", "run")
     return sorted(paths, key=lambda p: tuple(natural_key(getattr(p, e)) for e in entities))
 

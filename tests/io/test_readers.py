@@ -527,6 +527,18 @@ def test_a_split_fif_recording_is_read_once_with_its_events_tsv(tmp_path):
     assert list(rec.events_of("lead_brake")) == [7.5] and list(rec.events["note"].dropna()) == ["x"]
 
 
+def test_a_bids_recording_in_two_formats_is_refused(bids_root, tmp_path):
+    root = tmp_path / "ds"
+    shutil.copytree(bids_root, root)
+    eeg = root / "sub-01" / "eeg"
+    raw = mne.io.read_raw_brainvision(eeg / "sub-01_task-drive_eeg.vhdr", preload=True, verbose="error")
+    mne.export.export_raw(eeg / "sub-01_task-drive_eeg.edf", raw, physical_range="channelwise", verbose="error")
+    with pytest.raises(DataFormatError, match="sub-01/eeg: expected one EEG data file per recording, got "
+                       "sub-01_task-drive_eeg.edf and sub-01_task-drive_eeg.vhdr"):
+        bb.read_dataset(root)  # read as two recordings of sub-01, one the copy of the other
+    assert bb.read_recording(eeg / "sub-01_task-drive_eeg.edf").subject == "01"  # one file, named: read
+
+
 def test_bids_frame_log_copies_in_csv_or_parquet_are_read(tmp_path):
     _bids_runs(tmp_path, [{"run": 1}, {"run": 2}])
     beh = tmp_path / "sub-01" / "beh"
