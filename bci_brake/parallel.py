@@ -22,6 +22,7 @@ from __future__ import annotations
 import re
 import sys
 import tempfile
+import threading
 import warnings
 from collections.abc import Callable, Iterable
 from pathlib import Path
@@ -286,8 +287,15 @@ class _SharedFile:
 
 def _indexed_call(fn, i: int, task, threads: int, shared=None):
     """Worker side: run one task with limited threads; return ``(i, result)``."""
+    from tqdm import tqdm
+
     from .threads import task_threads
 
+    if not hasattr(tqdm, "_lock"):
+        # a task's bar (even a disabled one) would create tqdm's multiprocessing lock, a named semaphore: a worker
+        # killed when another task fails or on Ctrl-C leaves it to the resource tracker, which then warns of leaked
+        # semaphores after the run's one error line. A worker's lock guards this process's bars only anyway.
+        tqdm.set_lock(threading.RLock())
     if isinstance(shared, _SharedFile):
         shared = shared.load()
     with task_threads(threads):

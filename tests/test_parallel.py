@@ -55,6 +55,35 @@ def test_a_server_refusal_in_a_worker_keeps_its_type_and_fields(n_jobs):
         422, "window: expected 60 channels, got 59", "window")
 
 
+def _bar_then(delay_s):
+    from tqdm.auto import tqdm
+
+    tqdm(range(1), disable=True)  # as the training and labeling tasks' (silent) bars
+    time.sleep(abs(delay_s))
+    if delay_s < 0:
+        raise ValueError("task failed")
+    return delay_s
+
+
+def test_a_failed_parallel_run_leaves_no_semaphore_behind():
+    # joblib kills the workers when a task fails; the multiprocessing lock that a task's tqdm bar had created in
+    # each of them was left to the resource tracker, which printed "There appear to be 2 leaked semaphore
+    # objects" after the CLI's one error line
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    root = str(Path(__file__).resolve().parents[1])
+    code = ("from bci_brake.parallel import run_tasks\nfrom tests.test_parallel import _bar_then\n"
+            "try:\n    run_tasks(_bar_then, [30.0, -0.5], n_jobs=2, progress=False)\n"
+            "except ValueError as exc:\n    print(exc)\n")
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join([root, os.environ.get("PYTHONPATH", "")])}
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120, cwd=root,
+                          env=env)
+    assert done.returncode == 0 and done.stdout == "task failed\n", done.stderr
+    assert "leaked" not in done.stderr, done.stderr
+
+
 def test_results_before_a_failure_reach_the_callback():
     seen = {}
     with pytest.raises(ValueError):
