@@ -30,9 +30,9 @@ def replay(
     from ..live.lsl import use_loopback
     from ..validation import ValidationError, check_positive
 
-    stop = threading.Event()
+    stop, signals = threading.Event(), []
     for sig in (signal.SIGINT, signal.SIGTERM):  # from the start: a stop while reading still ends cleanly
-        signal.signal(sig, lambda *_: stop.set())
+        signal.signal(sig, lambda signum, _: (signals.append(signum), stop.set()))
     check_positive(speed, "speed")
     chosen = list(dict.fromkeys(parse_subjects(subjects) or []))
     if len(chosen) > 1:  # refused before every one of them is read
@@ -44,6 +44,9 @@ def replay(
                 else f"pass one recording's file as DATA (e.g. {recs[0].source})")
         raise ValidationError(f"{data}: expected one recording to replay, got {len(recs)} "
                               f"({', '.join(r.key for r in recs[:6])}{', …' if len(recs) > 6 else ''}); {hint}")
+    if stop.is_set():  # before the outlets: consumers must not see streams that end at once
+        typer.echo(f"replay: stopped while reading {data}; nothing sent", err=True)
+        raise typer.Exit(128 + signals[0])
     if local:
         use_loopback()
     from ..live.replay import Replayer

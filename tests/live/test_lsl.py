@@ -1016,6 +1016,34 @@ def test_cli_live_stopped_while_it_waits_for_the_stream_ends_at_once(live_setup)
     assert stdout == ""
 
 
+def test_cli_replay_stopped_while_reading_creates_no_outlets(live_setup, monkeypatch, capsys):
+    """Ctrl-C while the recording is read: the command ends without making its outlets (a consumer saw the streams
+    appear and end at once, and the replay said "sent 0 samples")."""
+    from bci_brake.cli import main
+
+    rec, _, _ = live_setup
+
+    def read_then_interrupted(*args, **kwargs):
+        os.kill(os.getpid(), signal.SIGINT)  # the command's own handler takes it
+        return [rec]
+
+    def no_outlets(*args, **kwargs):
+        raise AssertionError("outlets made after a stop")
+
+    monkeypatch.setattr("bci_brake.io.read_dataset", read_then_interrupted)
+    monkeypatch.setattr("bci_brake.live.replay.Replayer", no_outlets)
+    handlers = {sig: signal.getsignal(sig) for sig in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        with pytest.raises(SystemExit) as exc:
+            main(["replay", str(rec.source), "--name-prefix", _prefix("stop-reading")])
+    finally:
+        for sig, handler in handlers.items():
+            signal.signal(sig, handler)
+    err = capsys.readouterr().err.strip().splitlines()
+    assert exc.value.code == 128 + signal.SIGINT
+    assert err == [f"replay: stopped while reading {rec.source}; nothing sent"]
+
+
 def test_cli_replay_and_live_stop_cleanly_on_sigterm(live_setup, tmp_path):
     rec, _, path = live_setup
     prefix = _prefix("cli")
