@@ -42,17 +42,26 @@ def live(
     more than two steps waiting, the newest);
     the outlet bci-brake-intention carries p_brake, i_eeg and a quality code (0 ok, 1 artifact), stamped with
     the EEG time of the window's last sample, and <outlet>-alarms the alarms of the card's detection rule.
-    Ctrl-C or SIGTERM stops; the files are written then (atomically).
+    Ctrl-C or SIGTERM stops; the files are written then (atomically). A second one quits without waiting for
+    the files not yet written.
     """
     import json
     import signal
     import threading
 
     from ..live.lsl import use_loopback
+    from . import _interrupt
 
     stop, signals = threading.Event(), []
+
+    def on_signal(signum, frame) -> None:
+        if stop.is_set():  # a second Ctrl-C or SIGTERM quits now, without waiting for the session to end
+            _interrupt(signum, frame)
+        signals.append(signum)
+        stop.set()
+
     for sig in (signal.SIGINT, signal.SIGTERM):  # from the start: a stop while loading still ends cleanly
-        signal.signal(sig, lambda signum, _: (signals.append(signum), stop.set()))
+        signal.signal(sig, on_signal)
     if local:
         use_loopback()
     from ..live.ledger import metrics_text

@@ -949,6 +949,40 @@ def test_cli_live_stopped_by_an_error_says_what_it_wrote(monkeypatch, tmp_path, 
                                                 "error: m@1: expected a window in volts, got a pop"]
 
 
+def test_cli_live_quits_on_a_second_signal_while_the_session_still_ends(monkeypatch, capsys):
+    """A session slow to end after the first Ctrl-C (a stalled server, a slow disk): the second one quits at once;
+    it was only remembered, and the command went on waiting."""
+    import types
+
+    from bci_brake.cli import main
+
+    class Stuck:
+        def __init__(self, *args, **kwargs):
+            self.written, self.scorer, self.step_s = [], types.SimpleNamespace(key="m@1"), 0.05
+
+        def open(self, stop):
+            pass
+
+        def run(self, stop, max_eeg_s):
+            os.kill(os.getpid(), signal.SIGINT)
+            assert stop.wait(10)
+            os.kill(os.getpid(), signal.SIGINT)
+            deadline = time.monotonic() + 10  # ends by itself, bounded, if the second signal is not taken
+            while time.monotonic() < deadline:
+                time.sleep(0.05)
+            return {}
+
+    monkeypatch.setattr("bci_brake.live.session.LiveSession", Stuck)
+    handlers = {sig: signal.getsignal(sig) for sig in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        with pytest.raises(SystemExit) as exc:
+            main(["live", "--model", "m", "--eeg-stream", "x"])
+    finally:
+        for sig, handler in handlers.items():
+            signal.signal(sig, handler)
+    assert exc.value.code == 130 and capsys.readouterr().err.strip().splitlines()[-1] == "interrupted"
+
+
 def test_a_stop_ends_the_wait_for_a_stream_before_its_timeout():
     from bci_brake.live.lsl import Stopped, resolve
 
