@@ -342,6 +342,7 @@ def _load_cnn(data: bytes, card: ModelCard):
     config = load_pipeline_config(card.pipeline)
     # as train wrote it: int() raised a bare ValueError on text and took 1.5 as 1
     seed = check_seed(card.training.get("random_state", 0), "training.random_state")
+    check_positive(card.model_sfreq, "model_sfreq")  # the network's rate: None raised float()'s TypeError
     params = build_estimator(config, card.model_sfreq, random_state=seed,
                              gap_s=card.context_s + card.window_s).get_params()
     try:
@@ -351,6 +352,8 @@ def _load_cnn(data: bytes, card: ModelCard):
         # ZeroDivisionError in the network's build
         check_positive(meta.get("scale"), "cnn.scale")
         check_count(meta.get("n_chans"), "cnn.n_chans")
+        check_count(meta.get("n_times"), "cnn.n_times")  # int() took 1.5 as 1 and named no key for text or None
+        check_count(meta.get("best_epoch"), "cnn.best_epoch", minimum=0)
         return CNNClassifier.from_fitted(params, meta, state)
     except ValidationError:
         raise

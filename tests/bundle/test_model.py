@@ -476,10 +476,17 @@ def test_cnn_bundle_round_trip_and_tampering(windows, tmp_path):
     # the card's input scale and channel count, edited by hand: NaN p for every window, a raw ZeroDivisionError
     for key, value, message in [("scale", float("nan"), "cnn.scale: expected a positive number, got nan"),
                                 ("scale", 0, "cnn.scale: expected a positive number, got 0"),
-                                ("n_chans", 0, "cnn.n_chans: expected a positive integer, got 0")]:
+                                ("n_chans", 0, "cnn.n_chans: expected a positive integer, got 0"),
+                                # int() took text as a ValueError naming no key, and 1.5 as 1
+                                ("n_times", "30", "cnn.n_times: expected a positive integer, got '30'"),
+                                ("n_times", None, "cnn.n_times: expected a positive integer, got None"),
+                                ("best_epoch", 1.5, r"cnn.best_epoch: expected an integer >= 0, got 1.5"),
+                                # the network's rate: float(None) raised a TypeError naming no key
+                                ("model_sfreq", None, "model_sfreq: expected a positive number, got None")]:
         edited = tmp_path / f"{key}-{value}"
         shutil.copytree(path, edited)
-        _edit_card(edited, lambda c, key=key, value=value: c["cnn"].update({key: value}))
+        _edit_card(edited, lambda c, key=key, value=value: (c if key == "model_sfreq" else c["cnn"]).update(
+            {key: value}))
         with pytest.raises(ModelError, match=f"card.json: expected a complete, valid card, got ValidationError: "
                                              f"{message}"):
             bb.load_model(edited)
