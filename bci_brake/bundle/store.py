@@ -132,8 +132,13 @@ def build_card_preprocessor(card: ModelCard, where: str = CARD):
         return eeg
     from ..aux_preprocessing import EMGEnvelope, InputPreprocessor
 
-    aux = _built_filter(lambda: EMGEnvelope(**card.aux_preprocessing["params"]).fit(), where,
-                        "aux_preprocessing.params")
+    block = card.aux_preprocessing
+    aux_params = None if block is None else block.get("params")
+    if not isinstance(aux_params, dict):  # null or no params: a TypeError or KeyError that named no key
+        key = "aux_preprocessing" if block is None else "aux_preprocessing.params"
+        raise ModelError(f"{where}: {key}: expected the aux filter's settings (a model with aux channels "
+                         f"{', '.join(card.aux_ch_names)}), got {shown(aux_params)}")
+    aux = _built_filter(lambda: EMGEnvelope(**aux_params).fit(), where, "aux_preprocessing.params")
     return InputPreprocessor(eeg, aux, n_eeg=len(card.ch_names))
 
 

@@ -175,6 +175,18 @@ def test_fusion_bundle_round_trips_and_every_path_agrees(fusion_bundle, emg_reco
     with pytest.raises(ModelError, match=r"card.json: aux_preprocessing.params: expected a filter that can be built, "
                                          r"got .*notch_hz"):
         bb.load_model(tmp_path / "fusion")
+    # no aux filter at all: a TypeError (null) or KeyError (no params) that named no key
+    for edit, message in [(lambda c: c.update(aux_preprocessing=None), r"aux_preprocessing: .*, got None"),
+                          (lambda c: c["aux_preprocessing"].pop("params"), r"aux_preprocessing.params: .*, got None"),
+                          (lambda c: c["aux_preprocessing"].update(params="x"),
+                           r"aux_preprocessing.params: expected the aux filter's settings \(a model with aux "
+                           r"channels EMG\), got 'x'")]:
+        edited = json.loads(json.dumps(d))
+        edited["aux_preprocessing"]["params"].pop("notch_hz")
+        edit(edited)
+        card.write_text(json.dumps(edited))
+        with pytest.raises(ModelError, match=r"card.json: " + message):
+            bb.load_model(tmp_path / "fusion")
 
 
 def test_a_card_that_names_the_aux_rows_as_eeg_is_refused(fusion_bundle, tmp_path):
