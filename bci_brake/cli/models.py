@@ -90,9 +90,14 @@ def show(
     from ..bundle.card import shown_threshold
     from ..evaluation.cache import strict_json
     from ..evaluation.report import shown_number
+    from ..validation import ModelError
 
     _check_registry(registry)
-    path = resolve(registry, model)
+    try:
+        path = resolve(registry, model)
+    except ModelError:  # not found in a --registry one level too deep: name the registry to pass, as list does
+        _check_not_a_model(registry)
+        raise
     card = read_card(path, registry_identity(path))
     if json_out:
         # a CNN's history holds NaN losses of epochs after its best one: null, as the server sends the card

@@ -329,6 +329,20 @@ def test_models_list_of_a_model_or_bundle_folder_names_the_registry(cli, places,
     assert result.code == 2 and result.stderr.rstrip().endswith(f"got {tmp_path / 'bundle'}, a bundle folder")
 
 
+def test_models_show_of_a_model_or_bundle_folder_names_the_registry(cli, places):
+    """``models show riemann --registry REG/riemann`` said the registry holds no models ("none"), as list did."""
+    reg = places["reg"]
+    for folder, fragment in [(reg / "riemann", f"got {reg / 'riemann'}, the folder of model riemann"),
+                             (reg / "riemann" / "1", f"got {reg / 'riemann' / '1'}, a bundle folder (riemann@1)")]:
+        for ref in ("riemann", "riemann@1"):
+            result = cli("models", "show", ref, "--registry", folder)
+            assert result.code == 2 and len(result.error_lines) == 1, result.stderr
+            assert fragment in result.stderr and result.stderr.rstrip().endswith(f"; pass --registry {reg}"), \
+                result.stderr
+    result = cli("models", "show", "nothing", "--registry", reg)  # a real registry: the unknown name, as before
+    assert result.code == 2 and "expected one of the registry's models (" in result.stderr, result.stderr
+
+
 def test_models_list_names_a_card_it_skips(cli, places, tmp_path):
     import shutil
 
