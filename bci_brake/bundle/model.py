@@ -81,16 +81,25 @@ class ModelBundle:
     """
 
     def __init__(self, preprocessor, estimator, window_spec, card: ModelCard | dict):
-        card = card if isinstance(card, ModelCard) else ModelCard.from_dict(card)
         self.preprocessor = preprocessor
         self.window_spec = window_spec
         self.card = card
         self._use_estimator(estimator)
-        self._calibration = self.score_calibration
         #: The driver the scores are calibrated to (:meth:`calibrate`); None: the training drivers' statistics.
         self.driver = None
 
     # -- identity and shape ----------------------------------------------------------------------------------
+    @property
+    def card(self) -> ModelCard:
+        """The model card; assigning one (a ModelCard or its JSON object) also scores with its
+        ``driver_calibration``."""
+        return self._card
+
+    @card.setter
+    def card(self, card: ModelCard | dict) -> None:
+        self._card = card if isinstance(card, ModelCard) else ModelCard.from_dict(card)
+        self._calibration = self.score_calibration  # parsed once, not per score: it follows the card it is read from
+
     @property
     def name(self) -> str:
         """Model name (registry folder); validated on assignment."""

@@ -76,6 +76,25 @@ def test_repr_keeps_a_threshold_below_1_apart_from_1(bundles):
     assert repr(near_one).endswith("threshold=0.99999)")
 
 
+def test_a_replaced_card_scores_with_its_own_driver_calibration(synthetic_calibrated, synthetic_windowset):
+    """The score calibration was read from the card at construction only: a card without one kept scoring
+    calibrated, and one given a calibration kept scoring raw."""
+    import copy
+    import dataclasses
+
+    X = synthetic_windowset.X[:50]
+    calibrated = synthetic_calibrated.predict_proba(X)
+    raw = copy.copy(synthetic_calibrated)
+    raw.card = dataclasses.replace(raw.card, driver_calibration=None, driver_calibration_missing="removed")
+    stock = raw.estimator.predict_proba(raw.preprocessor.transform(X))[:, 1]
+    np.testing.assert_allclose(raw.predict_proba(X), stock, rtol=0, atol=1e-9)
+    np.testing.assert_array_equal(raw.score(X).p_brake, raw.predict_proba(X))
+    assert raw.score_calibration is None and raw.driver_state(np.zeros((60, 10))) is None
+    raw.card = synthetic_calibrated.card.to_dict()  # a JSON object, as the constructor takes
+    np.testing.assert_array_equal(raw.predict_proba(X), calibrated)
+    np.testing.assert_array_equal(synthetic_calibrated.predict_proba(X), calibrated)  # the original is untouched
+
+
 @pytest.mark.parametrize("name", ["riemann-xdawn-ts", "riemann-mdm", "lda-haufe"])
 def test_predict_proba_is_the_stock_path(bundles, windows, name):
     """Whatever fused scoring the bundle compiled, it must equal preprocessing + estimator."""
