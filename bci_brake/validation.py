@@ -276,7 +276,11 @@ def check_sfreq(sfreq: float, expected: float, name: str = "sfreq") -> float:
 def check_real_array(value, name: str = "windows") -> np.ndarray:
     """`value` as an array of real numbers (integers or floats), else raise :class:`ValidationError`: ragged
     nested lists, complex numbers (they would lose their imaginary part), booleans (no samples: sent as 0/1 V, a
-    model would score them), objects and strings are refused."""
+    model would score them), objects and strings are refused, and so are masked arrays (``np.asarray`` drops the
+    mask: the masked samples would be scored as they are stored)."""
+    if isinstance(value, np.ma.MaskedArray):
+        raise ValidationError(f"{name}: expected an array without a mask, got a masked array (its masked samples "
+                              "would be scored as stored); fill or drop them first")
     try:
         X = np.asarray(value)
     except (TypeError, ValueError):  # ragged nested lists

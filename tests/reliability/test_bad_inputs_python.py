@@ -51,6 +51,8 @@ WINDOW_CASES = {
     "integer ADC counts": (lambda X: np.round(X * 1e7).astype(np.int32), "were microvolts passed as volts"),
     "V passed as µV": (lambda X: X * 1e-6, "were volts passed as microvolts"),
     "all channels flat": (lambda X: np.zeros_like(X), "or are all channels flat"),
+    # np.asarray drops the mask: the masked samples were scored as stored
+    "masked array": (lambda X: np.ma.masked_greater(X, 0.0), "expected an array without a mask, got a masked array"),
 }
 
 
@@ -126,6 +128,10 @@ CONTINUOUS_CASES = {
                                  "ends: expected windows inside the recording"),
     "decreasing ends": (lambda d, e: (d, e[::-1]), ValidationError,
                         "ends: expected non-decreasing window ends, got 1909 after 1999"),
+    "masked data": (lambda d, e: (np.ma.masked_invalid(_set(d, np.nan, (4, 700))), e), ValidationError,
+                    "data: expected an array without a mask, got a masked array"),
+    "ragged lists": (lambda d, e: ([d[0].tolist(), d[1, :-1].tolist()], e), ValidationError,  # numpy's ValueError
+                     "data: expected a rectangular array of numbers, got ragged lists"),
 }
 
 
@@ -161,6 +167,13 @@ def test_a_remote_scorer_refuses_bad_continuous_input_as_a_bundle_does(rel_bundl
     assert fragment in str(err.value)
     data, ends = continuous
     assert list(remote.score(data[:, :100], ends[:0], 16)) == []  # no window of a recording shorter than one
+
+
+def test_calibration_refuses_masked_eeg(rel_bundle, continuous):
+    data, _ = continuous
+    masked = np.ma.masked_invalid(_set(data, np.nan, (4, 700)))  # the NaN hidden by the mask was read as data
+    with pytest.raises(ValidationError, match="^eeg: expected an array without a mask, got a masked array"):
+        rel_bundle.calibrate(masked, seconds=5.0, name="eeg")
 
 
 def test_continuous_scoring_refuses_a_bad_batch_or_thread_count(rel_bundle, continuous):
