@@ -10,6 +10,7 @@ from __future__ import annotations
 import math
 import os
 import reprlib
+import sys
 from collections.abc import Iterable, Mapping, Sequence
 from pathlib import Path
 
@@ -277,10 +278,13 @@ def check_real_array(value, name: str = "windows") -> np.ndarray:
     """`value` as an array of real numbers (integers or floats), else raise :class:`ValidationError`: ragged
     nested lists, complex numbers (they would lose their imaginary part), booleans (no samples: sent as 0/1 V, a
     model would score them), objects and strings are refused, and so are masked arrays (``np.asarray`` drops the
-    mask: the masked samples would be scored as they are stored)."""
+    mask: the masked samples would be scored as they are stored). A torch tensor is read detached, on the CPU."""
     if isinstance(value, np.ma.MaskedArray):
         raise ValidationError(f"{name}: expected an array without a mask, got a masked array (its masked samples "
                               "would be scored as stored); fill or drop them first")
+    torch = sys.modules.get("torch")  # imported by whoever made a tensor; not imported here
+    if torch is not None and isinstance(value, torch.Tensor):
+        value = value.detach().cpu()  # np.asarray raised torch's RuntimeError for a tensor that requires grad
     try:
         X = np.asarray(value)
     except (TypeError, ValueError):  # ragged nested lists

@@ -101,6 +101,17 @@ def test_float32_fortran_and_strided_inputs_score_like_float64(rel_bundle, raw_w
     np.testing.assert_allclose(rel_bundle.predict_proba(raw_windows[0]), p[:1])  # one 2-D window
 
 
+def test_torch_tensors_that_require_grad_are_scored_as_their_values(rel_bundle, raw_windows, continuous):
+    """np.asarray raised torch's own RuntimeError ("Can't call numpy() on Tensor that requires grad")."""
+    torch = pytest.importorskip("torch")
+    X = torch.tensor(raw_windows, requires_grad=True)
+    np.testing.assert_array_equal(rel_bundle.predict_proba(X), rel_bundle.predict_proba(raw_windows))
+    np.testing.assert_array_equal(rel_bundle.score(X).p_brake, rel_bundle.score(raw_windows).p_brake)
+    data, ends = continuous
+    np.testing.assert_array_equal(rel_bundle.predict_proba_continuous(torch.tensor(data, requires_grad=True), ends),
+                                  rel_bundle.predict_proba_continuous(data, ends))
+
+
 # -- continuous scoring -----------------------------------------------------------------------------------------
 @pytest.fixture(scope="module")
 def continuous(synthetic_recordings, rel_bundle):
