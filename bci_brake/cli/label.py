@@ -104,13 +104,14 @@ def label(
 
 
 def _card(model: str, api_key: str | None):
-    """The model card of a bundle directory or of a served model (URL)."""
-    from ..bundle import read_card
+    """The model card of a bundle directory, loaded whole so that its weights and filters are checked too, or of a
+    served model (URL)."""
+    from ..bundle import load_model
     from ..client import BrakeClient
     from ..labeling import is_url, served_card
 
     if not is_url(model):
-        return read_card(model)
+        return load_model(model).card
     with BrakeClient(model, api_key=api_key, timeout=60.0) as client:
         return served_card(client, model)
 

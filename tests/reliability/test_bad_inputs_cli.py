@@ -102,6 +102,8 @@ CASES = {
     "label: EEG-only fused model, before reading": (["label", "{dir}/nowhere", "--model", "{bundle}", "--out",
                                                      "{dir}/l.parquet", "--fused-model", "{bundle}"],
                                                     "--fused-model: expected a model reading aux channels (EMG), got "),
+    "label: tampered model, before reading": (["label", "{dir}/nowhere", "--model", "{tampered}", "--out",
+                                                "{dir}/l.parquet"], "model.skops: sha256 mismatch"),
     "label: missing model": (["label", "{sim}", "--model", "{dir}/nomodel", "--out", "{dir}/l.parquet"],
                              "nomodel: expected a model bundle directory, got nothing"),
     "label: model dir without a card": (["label", "{sim}", "--model", "{dir}", "--out", "{dir}/l.parquet"],
