@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import ast
+import subprocess
+import sys
 from pathlib import Path
 
 import bci_brake
@@ -38,6 +40,15 @@ def test_serve_is_registered_from_the_service_package():
 
     command = get_command(app).commands["serve"]
     assert command.callback.__module__ == "api.cli"
+
+
+def test_the_command_line_loads_no_service_or_model_library_until_a_command_runs():
+    """``bci-brake --help`` and every command's start-up import the commands, not the service or what it scores
+    with (a Ctrl-C in a seconds-long import printed Python's traceback)."""
+    code = ("import sys, bci_brake.cli; "
+            "print(sorted(m for m in ('api.app', 'scipy.signal', 'sklearn', 'torch', 'mne') if m in sys.modules))")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120, check=True)
+    assert out.stdout.strip() == "[]", out.stdout
 
 
 def _absolute_imports(path: Path) -> set[str]:
