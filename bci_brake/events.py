@@ -14,7 +14,7 @@ import pandas as pd
 from scipy import signal
 
 from .detection import median_step_s
-from .validation import ConfigError, ValidationError, is_finite_number, shown
+from .validation import ConfigError, ValidationError, check_positive, check_real_array, is_finite_number, shown
 
 #: Cohort median reaction time (s) in Haufe et al. 2011, used where a recording has no responded emergencies.
 MEDIAN_RT_S = 0.665
@@ -160,7 +160,7 @@ def pedal_onsets(
     Parameters
     ----------
     pedal : ndarray, shape (n_times,)
-        Pedal position, 0 = released, 1 = fully pressed.
+        Pedal position, 0 = released, 1 = fully pressed (booleans: pressed or not); no samples, no presses.
     sfreq : float
         Sampling rate in Hz.
 
@@ -168,10 +168,21 @@ def pedal_onsets(
     -------
     onsets : ndarray, shape (n_presses,)
         Onset times in seconds from the first sample.
+
+    Raises
+    ------
+    ValidationError
+        A `pedal` that is no 1-D array of numbers, or an `sfreq` that is no positive number.
     """
     if not 0 < release <= threshold:  # a pedal at rest reads 0, never below: release 0 would never end a press
         raise ConfigError(f"release: expected 0 < release <= threshold ({threshold}), got {release}")
-    pressed = _hysteresis(np.asarray(pedal, dtype=float), threshold, release)
+    # booleans are a pedal's pressed/released trace, not samples check_real_array would refuse as such
+    pedal = pedal if isinstance(pedal, np.ndarray) and pedal.dtype == bool else check_real_array(pedal, "pedal")
+    pedal = _one_channel(pedal, "pedal")
+    sfreq = check_positive(sfreq, "sfreq")  # NaN gave onsets at NaN s, 0 at inf s
+    if pedal.size == 0:
+        return np.empty(0)
+    pressed = _hysteresis(pedal, threshold, release)
     return _debounced_onsets(pressed, sfreq, min_gap_s)
 
 
@@ -206,15 +217,18 @@ def emg_onsets(
     Raises
     ------
     ValidationError
-        A band that is no ``(low, high)`` pair of finite edges with ``0 < low < high``, or a rate at which the
-        clipped band is empty (44.44 Hz or less for the default band).
+        An `emg` that is no 1-D array of real numbers, an `sfreq` that is no positive number, a band that is no
+        ``(low, high)`` pair of finite edges with ``0 < low < high``, or a rate at which the clipped band is empty
+        (44.44 Hz or less for the default band).
     """
     # before the rate: an inverted band was blamed on the rate, a zero or NaN edge was scipy's raw error
     if not ((isinstance(band_hz, (tuple, list)) or (isinstance(band_hz, np.ndarray) and band_hz.ndim == 1))
             and len(band_hz) == 2
             and all(map(is_finite_number, band_hz)) and 0 < band_hz[0] < band_hz[1]):
         raise ValidationError(f"band_hz: expected (low, high) in Hz with 0 < low < high, got {shown(band_hz)}")
-    emg = np.asarray(emg, dtype=float)
+    # a 2-D array was broadcast against the filter state, a NaN rate was blamed on the band
+    emg = _one_channel(check_real_array(emg, "emg"), "emg")
+    sfreq = check_positive(sfreq, "sfreq")
     finite = np.isfinite(emg)
     if not finite.any():
         return np.empty(0)
@@ -240,6 +254,14 @@ def emg_onsets(
     on = med + k_mad * mad
     pressed = _hysteresis(env, on, med + 0.5 * k_mad * mad)
     return _debounced_onsets(pressed, sfreq, min_gap_s)
+
+
+def _one_channel(x: np.ndarray, name: str) -> np.ndarray:
+    """The numbers `x` as a float array of one channel's samples, shape (n_times,), else raise
+    :class:`ValidationError`."""
+    if x.ndim != 1:
+        raise ValidationError(f"{name}: expected one channel's samples, shape (n_times,), got shape {x.shape}")
+    return x.astype(float, copy=False)
 
 
 def _hysteresis(x: np.ndarray, on: float, off: float) -> np.ndarray:

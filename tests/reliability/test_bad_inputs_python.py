@@ -423,6 +423,41 @@ def test_emg_onsets_name_a_band_that_is_no_band(band):
         emg_onsets(emg, 200.0, band_hz=band)
 
 
+#: id → (pedal_onsets or emg_onsets, the signal, sfreq, message). Each was a raw error: an IndexError (an empty or
+#: 0-d pedal), numpy's "truth value ... is ambiguous" (a 2-D pedal), a broadcast error (2-D EMG), scipy's "Wn[0]
+#: must be less than Wn[1]" (EMG at NaN Hz); a pedal at NaN Hz gave an onset at NaN s.
+ONSET_CASES = {
+    "2-D pedal": ("pedal_onsets", np.zeros((2, 100)), 200.0,
+                  "pedal: expected one channel's samples, shape (n_times,), got shape (2, 100)"),
+    "pedal None": ("pedal_onsets", None, 200.0, "pedal: expected real numbers (integers or floats), got object"),
+    "pedal at NaN Hz": ("pedal_onsets", np.r_[np.zeros(10), np.ones(10)], np.nan,
+                        "sfreq: expected a positive number, got nan"),
+    "2-D EMG": ("emg_onsets", np.ones((2, 2000)), 200.0,
+                "emg: expected one channel's samples, shape (n_times,), got shape (2, 2000)"),
+    "complex EMG": ("emg_onsets", np.ones(2000, complex), 200.0,
+                    "emg: expected real numbers (integers or floats), got complex128"),
+    "EMG at NaN Hz": ("emg_onsets", np.ones(2000), np.nan, "sfreq: expected a positive number, got nan"),
+}
+
+
+@pytest.mark.parametrize("case", list(ONSET_CASES))
+def test_pedal_and_emg_onsets_refuse_what_is_no_channel(case):
+    from bci_brake import events
+
+    func, signal, sfreq, message = ONSET_CASES[case]
+    with pytest.raises(ValidationError, match=re.escape(message)):
+        getattr(events, func)(signal, sfreq)
+
+
+def test_an_empty_pedal_or_emg_has_no_onsets_and_a_boolean_pedal_is_pressed_or_not():
+    from bci_brake.events import emg_onsets, pedal_onsets
+
+    for func in (pedal_onsets, emg_onsets):  # an empty pedal was an IndexError
+        assert func(np.array([]), 200.0).shape == (0,)
+    pressed = np.r_[np.zeros(100), np.ones(100), np.zeros(200), np.ones(50)]
+    np.testing.assert_array_equal(pedal_onsets(pressed > 0, 200.0), pedal_onsets(pressed, 200.0))
+
+
 @pytest.mark.parametrize("chunk", [-5, 0, 2.5])
 def test_filter_once_preprocessing_refuses_a_chunk_that_is_no_positive_count(chunk):
     from bci_brake.aux_preprocessing import EMGEnvelope, InputPreprocessor
