@@ -88,8 +88,8 @@ class WindowSpec:
         return self.context_s + self.window_s
 
     def n_times(self, sfreq: float) -> int:
-        """Raw window length in samples at `sfreq` Hz."""
-        return int(round(self.length_s * sfreq))
+        """Raw window length in samples at `sfreq` Hz (a positive number, else :class:`ValidationError`)."""
+        return int(round(self.length_s * check_positive(sfreq, "sfreq")))  # NaN was int()'s raw ValueError
 
     def sliding(self, step_s: float | None = None) -> WindowSpec:
         """The same windows cut every `step_s` (default :attr:`step_s`) over whole recordings."""

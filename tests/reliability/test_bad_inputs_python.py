@@ -534,6 +534,14 @@ def test_windows_of_no_samples_and_a_zero_step_are_refused(synthetic_recordings)
         bb.sliding_windows(rec, bb.WindowSpec(), step_s=0)
 
 
+@pytest.mark.parametrize("sfreq", [float("nan"), 0, -200.0, "200", None])
+def test_window_spec_samples_at_a_rate_that_is_no_positive_number_are_refused(sfreq):
+    # NaN was int()'s "cannot convert float NaN to integer", 0 a window of 0 samples, "200" a TypeError
+    with pytest.raises(ValidationError, match=re.escape(f"sfreq: expected a positive number, got {sfreq!r}")):
+        bb.WindowSpec().n_times(sfreq)
+    assert bb.WindowSpec().n_times(np.float32(200)) == 200
+
+
 def test_window_spec_from_a_card_with_extra_fields_is_refused():
     d = bb.WindowSpec().to_dict() | {"window_ms": 600}
     with pytest.raises(ConfigError, match=r"window spec: unknown keys \['window_ms'\]"):
