@@ -14,7 +14,15 @@ import pandas as pd
 from scipy import signal
 
 from .detection import median_step_s
-from .validation import ConfigError, ValidationError, check_positive, check_real_array, is_finite_number, shown
+from .validation import (
+    ConfigError,
+    ValidationError,
+    check_positive,
+    check_real_array,
+    describe_missing,
+    is_finite_number,
+    shown,
+)
 
 #: Cohort median reaction time (s) in Haufe et al. 2011, used where a recording has no responded emergencies.
 MEDIAN_RT_S = 0.665
@@ -309,6 +317,7 @@ def trials(events: pd.DataFrame, labels: LabelDefinition = LabelDefinition()) ->
         (pedal − stimulus), ``y`` (1 for targets — and for voluntary brakes with ``intention="any"`` — 0 for
         hard negatives listed in `labels`, -1 for trials that are neither), sorted by time.
     """
+    _check_events(events)
     onset = events["onset"].to_numpy(dtype=float)
     kind = events["trial_type"].astype(str).to_numpy()
     presses = np.sort(onset[kind == "brake_onset"])
@@ -332,6 +341,17 @@ def trials(events: pd.DataFrame, labels: LabelDefinition = LabelDefinition()) ->
     df["y"] = np.where(intended, 1, np.where(df["kind"].isin(labels.hard_negatives), 0, -1))
     order = np.where(df["stim_s"].notna(), df["stim_s"], df["pedal_s"])
     return df.iloc[np.argsort(order, kind="stable")].reset_index(drop=True)
+
+
+def _check_events(events) -> None:
+    """Raise :class:`ValidationError` unless `events` is a DataFrame with ``onset`` and ``trial_type`` columns (a
+    missing one was pandas' raw KeyError)."""
+    if not isinstance(events, pd.DataFrame):
+        raise ValidationError(f"events: expected a DataFrame of events (onset, trial_type), got "
+                              f"{type(events).__name__}")
+    missing = describe_missing(("onset", "trial_type"), events.columns)
+    if missing:
+        raise ValidationError(f"events: expected columns onset, trial_type, got {missing}")
 
 
 def _last_emg(emg: np.ndarray, after: float, press: float) -> float:
@@ -371,6 +391,10 @@ def normal_instants(
     instants : ndarray, shape (n,)
         Times in seconds from the first sample.
     """
+    _check_events(events)
+    for name, value in (("duration_s", duration_s), ("start_s", start_s)):  # NaN or inf: arange's raw ValueError
+        if not is_finite_number(value):
+            raise ValidationError(f"{name}: expected a finite number of seconds, got {shown(value)}")
     grid = np.arange(start_s, duration_s, labels.normal_step_s)
     busy = np.sort(events.loc[events["trial_type"].isin(BUSY_EVENTS), "onset"].to_numpy(dtype=float))
     if busy.size == 0:

@@ -13,6 +13,7 @@ import dataclasses
 import re
 
 import numpy as np
+import pandas as pd
 import pytest
 
 import bci_brake as bb
@@ -456,6 +457,31 @@ def test_an_empty_pedal_or_emg_has_no_onsets_and_a_boolean_pedal_is_pressed_or_n
         assert func(np.array([]), 200.0).shape == (0,)
     pressed = np.r_[np.zeros(100), np.ones(100), np.zeros(200), np.ones(50)]
     np.testing.assert_array_equal(pedal_onsets(pressed > 0, 200.0), pedal_onsets(pressed, 200.0))
+
+
+#: id → (events, duration_s, message) given to normal_instants (and the events to trials). A table without
+#: trial_type was pandas' KeyError, None a TypeError, a NaN or infinite duration arange's raw ValueError.
+NORMAL_INSTANT_CASES = {
+    "no trial_type": (pd.DataFrame({"onset": [1.0]}), 60.0,
+                      "events: expected columns onset, trial_type, got missing trial_type"),
+    "events None": (None, 60.0, "events: expected a DataFrame of events (onset, trial_type), got NoneType"),
+    "NaN duration": (pd.DataFrame({"onset": [1.0], "trial_type": ["lead_brake"]}), np.nan,
+                     "duration_s: expected a finite number of seconds, got nan"),
+    "infinite duration": (pd.DataFrame({"onset": [1.0], "trial_type": ["lead_brake"]}), np.inf,
+                          "duration_s: expected a finite number of seconds, got inf"),
+}
+
+
+@pytest.mark.parametrize("case", list(NORMAL_INSTANT_CASES))
+def test_normal_instants_and_trials_refuse_a_table_that_is_no_events_table(case):
+    from bci_brake.events import normal_instants, trials
+
+    events, duration_s, message = NORMAL_INSTANT_CASES[case]
+    with pytest.raises(ValidationError, match=re.escape(message)):
+        normal_instants(events, duration_s)
+    if message.startswith("events"):
+        with pytest.raises(ValidationError, match=re.escape(message)):
+            trials(events)
 
 
 @pytest.mark.parametrize("chunk", [-5, 0, 2.5])
