@@ -243,6 +243,9 @@ def scored_instants(rec: Recording, spec: WindowSpec) -> tuple[np.ndarray, np.nd
         step = step_samples(spec.step_s, rec.sfreq)
         t = np.arange(spec.n_times(rec.sfreq) - 1, rec.raw.n_times, step) / rec.sfreq
         return t, intention_mask(tr, t)
+    if labels.normal_step_s * rec.sfreq < 1:  # a finer grid cut each window several times (memory ran out)
+        raise ValidationError(f"normal_step_s: expected at least one sample ({1 / rec.sfreq:g} s at {rec.sfreq:g} "
+                              f"Hz), got {labels.normal_step_s:g}")
     if not (tr["y"] == 1).any():
         also = " or self-paced brakes" if labels.intention == "any" else ""
         raise ValidationError(

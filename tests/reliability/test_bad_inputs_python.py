@@ -568,6 +568,18 @@ def test_window_spec_samples_at_a_rate_that_is_no_positive_number_are_refused(sf
     assert bb.WindowSpec().n_times(np.float32(200)) == 200
 
 
+def test_a_normal_driving_step_below_one_sample_is_refused(synthetic_recordings):
+    # 1 ms at 200 Hz cut every normal-driving window five times (0.1 ms: 1.2 M windows of 2 minutes, out of memory)
+    rec = synthetic_recordings[0]
+    for step in (0.001, 0.0049):
+        spec = bb.WindowSpec(labels=bb.LabelDefinition(normal_step_s=step))
+        with pytest.raises(ValidationError, match=re.escape(f"normal_step_s: expected at least one sample (0.005 s at "
+                                                            f"200 Hz), got {step:g}")):
+            bb.extract_windows(rec, spec)
+    ws = bb.extract_windows(rec, bb.WindowSpec(labels=bb.LabelDefinition(normal_step_s=0.005)))
+    assert np.unique(np.round(ws.t * rec.sfreq)).size == len(ws)
+
+
 def test_window_spec_from_a_card_with_extra_fields_is_refused():
     d = bb.WindowSpec().to_dict() | {"window_ms": 600}
     with pytest.raises(ConfigError, match=r"window spec: unknown keys \['window_ms'\]"):
