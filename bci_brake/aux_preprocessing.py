@@ -22,7 +22,14 @@ from scipy import signal
 from sklearn.base import BaseEstimator, TransformerMixin
 
 from .preprocessing import ContinuousWindows, Preprocessor
-from .validation import ConfigError, check_count, check_positive, check_window_ends, check_window_stack
+from .validation import (
+    ConfigError,
+    check_count,
+    check_positive,
+    check_real_array,
+    check_window_ends,
+    check_window_stack,
+)
 
 #: Aux channels a model may read, and what their preprocessing is.
 AUX_PREPROCESSING = {"EMG": "causal high-pass, full-wave rectification, causal low-pass envelope"}
@@ -192,7 +199,7 @@ class _InputWindows:
     rows cut from the recording and enveloped per window exactly as :meth:`EMGEnvelope.transform` does."""
 
     def __init__(self, pre: InputPreprocessor, data, ends, n_times: int, n_threads: int = 1):
-        data = np.asarray(data, dtype=np.float64)
+        data = np.asarray(check_real_array(data, "data"), dtype=np.float64)  # complex: not its real part alone
         self.ends = check_window_ends(ends, n_times, data.shape[1])
         self.pre, self.n_times = pre, int(n_times)
         self.cw = ContinuousWindows(pre.eeg, data[: pre.n_eeg], self.ends, n_times, n_threads) if pre.n_eeg else None

@@ -31,6 +31,7 @@ from .validation import (
     check_count,
     check_finite,
     check_positive,
+    check_real_array,
     check_window_ends,
     check_window_stack,
     is_real_number,
@@ -337,7 +338,7 @@ class ContinuousWindows:
         self.keep = pre._kept_indices(n_times)
         # the free response to a unit state difference, through decimation and baseline removal
         self.free_out = pre._finish(pre._free_response(n_times)[:, self.keep])  # (2 n_sections, n_out)
-        x = np.asarray(data, dtype=np.float64)
+        x = np.asarray(check_real_array(data, "data"), dtype=np.float64)  # complex: not its real part alone
         if x.size:  # a NaN would stay in the recursive filter's state to the end of the recording
             check_finite(x, "data", ("channel", "sample"))
         x = pre._rereference(x, axis=0)

@@ -392,8 +392,14 @@ def check_window_stack(X, name: str = "windows", min_samples: int | None = None,
     Returns
     -------
     X : ndarray, shape (n_windows, n_channels, n_times), `dtype`
+
+    Raises
+    ------
+    ValidationError
+        Anything but real numbers (:func:`check_real_array`: complex windows lost their imaginary part with
+        numpy's warning only), another number of dimensions or too few samples.
     """
-    X = np.asarray(X, dtype=dtype)
+    X = np.asarray(check_real_array(X, name), dtype=dtype)
     if X.ndim != 3:
         raise ValidationError(f"{name}: expected 3 dimensions (n_windows, n_channels, n_times), got shape {X.shape}")
     if min_samples is not None and X.shape[-1] < min_samples:

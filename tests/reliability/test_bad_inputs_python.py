@@ -371,6 +371,25 @@ def test_preprocessor_refuses_bad_settings(case):
     assert fragment in str(err.value)
 
 
+@pytest.mark.parametrize(("make", "dtype"), [(lambda X: X.astype(complex), "complex128"), (lambda X: X > 0, "bool"),
+                                             (lambda X: X.astype(str), "<U")])
+def test_preprocessor_refuses_windows_that_are_no_real_numbers(make, dtype):
+    # complex windows were filtered on their real part with numpy's ComplexWarning only, booleans as 0/1 V
+    from bci_brake.aux_preprocessing import EMGEnvelope, InputPreprocessor
+
+    X = np.random.default_rng(0).normal(size=(2, 4, 200)) * 1e-5
+    for step in (bb.Preprocessor().fit(), EMGEnvelope().fit()):
+        with pytest.raises(ValidationError, match=re.escape(f"windows: expected real numbers (integers or floats), "
+                                                            f"got {dtype}")):
+            step.transform(make(X))
+    data = np.random.default_rng(0).normal(size=(4, 2000)) * 1e-5
+    eeg = bb.Preprocessor().fit()
+    for pre in (eeg, InputPreprocessor(eeg, EMGEnvelope(), n_eeg=3)):  # the recording filtered once, likewise
+        with pytest.raises(ValidationError, match=re.escape(f"data: expected real numbers (integers or floats), "
+                                                            f"got {dtype}")):
+            list(pre.iter_transform_continuous(make(data), np.arange(199, 2000, 50), 200))
+
+
 def test_preprocessor_refuses_band_edges_that_are_no_numbers():
     # True was taken as a 1 Hz low-pass, a text was the comparison's TypeError
     for kwargs, fragment in (({"h_freq": True}, "h_freq: expected 0 < h_freq < 100 Hz, got True"),
