@@ -14,7 +14,7 @@ import numpy as np
 from sklearn.base import BaseEstimator, ClassifierMixin, TransformerMixin, clone
 from sklearn.utils.validation import check_is_fitted
 
-from ..validation import check_window_stack
+from ..validation import ValidationError, check_window_stack
 
 #: Envelope floor (V) before the logarithm: 0.1 µV, below any recorded EMG.
 ENVELOPE_FLOOR_V = 1e-7
@@ -65,13 +65,16 @@ class EEGEMGFeatures(TransformerMixin, BaseEstimator):
         """
         X = check_window_stack(X, name="X")
         if not 1 <= int(self.n_aux) <= X.shape[1]:
-            raise ValueError(f"n_aux: expected 1 to {X.shape[1]} aux rows, got {self.n_aux}")
+            raise ValidationError(f"n_aux: expected 1 to {X.shape[1]} aux rows, got {self.n_aux}")
         n_emg = int(round(self.emg_s * self.sfreq))
-        if not 1 <= self.emg_intervals <= n_emg <= X.shape[2]:
-            raise ValueError(f"emg_s: expected 1 to {X.shape[2]} samples holding at least emg_intervals "
-                             f"({self.emg_intervals}), got {n_emg}")
+        if not 1 <= n_emg <= X.shape[2]:
+            raise ValidationError(f"emg_s: expected 1 to {X.shape[2]} samples, got {n_emg} ({self.emg_s:g} s at "
+                                  f"{self.sfreq:g} Hz)")
+        if not 1 <= self.emg_intervals <= n_emg:  # its own name: too many intervals were blamed on emg_s
+            raise ValidationError(f"emg_intervals: expected 1 to {n_emg} (the samples of emg_s, {self.emg_s:g} s), "
+                                  f"got {self.emg_intervals}")
         if not 0 <= self.eeg_intervals <= X.shape[2]:
-            raise ValueError(f"eeg_intervals: expected 0 to {X.shape[2]}, got {self.eeg_intervals}")
+            raise ValidationError(f"eeg_intervals: expected 0 to {X.shape[2]}, got {self.eeg_intervals}")
         self.n_times_, self.n_channels_ = X.shape[2], X.shape[1]
         return self
 

@@ -390,6 +390,27 @@ def test_preprocessor_refuses_windows_that_are_no_real_numbers(make, dtype):
             list(pre.iter_transform_continuous(make(data), np.arange(199, 2000, 50), 200))
 
 
+#: id → (EEGEMGFeatures settings for windows (4, 5, 60) at 100 Hz, message). Each was a raw ValueError, and too
+#: many EMG intervals were blamed on emg_s.
+FUSION_FEATURE_CASES = {
+    "more EMG intervals than samples": ({"emg_intervals": 20}, "emg_intervals: expected 1 to 10 (the samples of "
+                                        "emg_s, 0.1 s), got 20"),
+    "no EMG interval": ({"emg_intervals": 0}, "emg_intervals: expected 1 to 10"),
+    "EMG longer than the window": ({"emg_s": 1.0}, "emg_s: expected 1 to 60 samples, got 100 (1 s at 100 Hz)"),
+    "EMG shorter than a sample": ({"emg_s": 0.001}, "emg_s: expected 1 to 60 samples, got 0 (0.001 s at 100 Hz)"),
+    "more aux rows than rows": ({"n_aux": 9}, "n_aux: expected 1 to 5 aux rows, got 9"),
+}
+
+
+@pytest.mark.parametrize("case", list(FUSION_FEATURE_CASES))
+def test_eeg_emg_features_name_the_setting_that_does_not_fit_the_windows(case):
+    from bci_brake.pipelines.fusion import EEGEMGFeatures
+
+    kwargs, message = FUSION_FEATURE_CASES[case]
+    with pytest.raises(ValidationError, match=re.escape(message)):
+        EEGEMGFeatures(**kwargs).fit(np.random.default_rng(0).normal(size=(4, 5, 60)))
+
+
 def test_preprocessor_refuses_band_edges_that_are_no_numbers():
     # True was taken as a 1 Hz low-pass, a text was the comparison's TypeError
     for kwargs, fragment in (({"h_freq": True}, "h_freq: expected 0 < h_freq < 100 Hz, got True"),
