@@ -168,6 +168,13 @@ def is_finite_number(value) -> bool:
         return False
 
 
+def as_float(value) -> float:
+    """The real number `value` (:func:`is_real_number`) as the float its shortest decimal reads: a NumPy float32
+    0.4 is 0.4, not 0.4000000059604645, which a card would store and print (float64 and Python numbers are
+    unchanged)."""
+    return float(str(value)) if isinstance(value, np.floating) else float(value)
+
+
 def check_positive(value: float, name: str) -> float:
     """Return `value` as float when finite and > 0, else raise :class:`ValidationError`.
 

@@ -40,7 +40,7 @@ from pathlib import Path
 import numpy as np
 
 from ..detection import SCORING_STEP_S, DetectionRule
-from ..validation import ConfigError, is_finite_number, is_real_number, shown
+from ..validation import ConfigError, as_float, is_finite_number, is_real_number, shown
 
 #: Environment variable naming a folder of pipeline YAML files that replaces ``models/pipelines``.
 PIPELINES_ENV = "BCI_BRAKE_PIPELINES"
@@ -417,7 +417,7 @@ def validate_threshold(value, what: str = "threshold") -> dict:
         far = value.get("far_per_min", DEFAULT_FAR_PER_MIN)
         if not is_finite_number(far) or not far > 0:  # finite: an integer past float range fails float()
             raise ConfigError(f"{what}: far_per_min: expected a positive number, got {shown(far)}")
-        rule = {"method": "far", "far_per_min": float(far)}
+        rule = {"method": "far", "far_per_min": as_float(far)}
         for key, default in FAR_DETECTOR.items():
             rule[key] = _detector_setting(value.get(key, default), key, what)
         try:
@@ -429,7 +429,7 @@ def validate_threshold(value, what: str = "threshold") -> dict:
         v = value.get("value")
         if not is_real_number(v) or not 0 <= v <= 1:
             raise ConfigError(f"{what}: value: expected a probability in [0, 1], got {v!r}")
-        return {"method": "fixed", "value": float(v)}
+        return {"method": "fixed", "value": as_float(v)}
     return {"method": "youden"}
 
 
@@ -443,7 +443,7 @@ def _detector_setting(value, key: str, what: str):
     if not number or not (value > 0 if positive else value >= 0):
         need = "a positive number" if positive else "a number >= 0"
         raise ConfigError(f"{what}: {key}: expected {need}, got {value!r}")
-    return float(value)
+    return as_float(value)
 
 
 #: Most inner folds: each is one more fit, and with fewer subjects than folds the time blocks of a short

@@ -681,6 +681,17 @@ def test_train_refuses_bad_windows(synthetic_windowset, case):
     assert fragment in str(err.value)
 
 
+def test_train_stores_a_numpy_float32_threshold_as_the_number_given(synthetic_windowset):
+    # the card stored (and printed) 0.4000000059604645 for np.float32(0.4), a probability read from an array
+    from bci_brake.pipelines.config import validate_threshold
+
+    model = bb.train(synthetic_windowset, pipeline="lda-haufe", threshold=np.float32(0.4), progress=False)
+    assert model.threshold == 0.4 and model.card.threshold_rule == {"method": "fixed", "value": 0.4}
+    rule = validate_threshold({"method": "far", "far_per_min": np.float32(0.3), "step_s": np.float32(0.05)})
+    assert (rule["far_per_min"], rule["step_s"]) == (0.3, 0.05)
+    assert validate_threshold(np.float64(0.1) + np.float64(0.2))["value"] == 0.1 + 0.2  # float64: unchanged
+
+
 def _nan_at(eeg):
     eeg = eeg.copy()
     eeg[3, 5000] = np.nan
