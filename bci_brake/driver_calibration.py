@@ -36,7 +36,7 @@ import pandas as pd
 from . import log_odds
 from .detection import DetectionRule, step_samples
 from .events import LabelDefinition, normal_mask, trials
-from .validation import ValidationError, is_finite_number, shown
+from .validation import ValidationError, check_names, is_finite_number, shown
 
 #: Seconds of a new driver's unlabelled EEG that calibration uses by default.
 CALIBRATION_S = 120.0
@@ -259,8 +259,13 @@ class Drive:
     @classmethod
     def from_recording(cls, rec, ch_names, aux_ch_names=()) -> Drive:
         """The recording's EEG in `ch_names` order (bad channels interpolated), then its `aux_ch_names`, and its
-        events (:meth:`~bci_brake.recording.Recording.channel_data`)."""
-        return cls(str(rec.subject), rec.channel_data(list(ch_names), list(aux_ch_names)), float(rec.sfreq),
+        events (:meth:`~bci_brake.recording.Recording.channel_data`); a `rec` that is no Recording or names that
+        are no list of names raise :class:`ValidationError` ("Cz" was read as the channels C and z)."""
+        from .recording import checked_recording
+
+        rec = checked_recording(rec, "rec")
+        ch_names, aux_ch_names = check_names(ch_names), check_names(aux_ch_names, "aux_ch_names")
+        return cls(str(rec.subject), rec.channel_data(ch_names, aux_ch_names), float(rec.sfreq),
                    rec.events, (*ch_names, *aux_ch_names))
 
     def select(self, names) -> Drive:

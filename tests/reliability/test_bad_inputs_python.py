@@ -747,6 +747,20 @@ DRIVE_CASES = {
 }
 
 
+@pytest.mark.parametrize(("rec", "ch_names", "message"), [
+    (None, ["Cz"], "rec: expected a Recording (bci_brake.read_recording), got NoneType"),
+    ("sub-01.vhdr", ["Cz"], "rec: expected a Recording (bci_brake.read_recording), got str"),
+    (0, "Cz", "ch_names: expected a list of channel names, got 'Cz'"),
+    (0, None, "ch_names: expected a list of channel names, got None"),
+    (0, ["Cz", 3], "ch_names: expected a list of channel names, got ['Cz', 3]"),
+])
+def test_a_drive_is_made_of_a_recording_and_a_list_of_names(synthetic_recordings, rec, ch_names, message):
+    # None was an AttributeError or a TypeError, "Cz" the channels C and z ("missing C, z")
+    rec = synthetic_recordings[rec] if isinstance(rec, int) else rec
+    with pytest.raises(ValidationError, match=re.escape(message)):
+        bb.Drive.from_recording(rec, ch_names)
+
+
 @pytest.mark.parametrize("case", list(DRIVE_CASES))
 def test_train_refuses_bad_drives(synthetic_windowset, synthetic_recordings, case):
     """A drive calibrates the scores and sets the threshold: one of another driver, rate or unit would fit both
