@@ -24,6 +24,7 @@ from sklearn.base import BaseEstimator, TransformerMixin
 from .preprocessing import ContinuousWindows, Preprocessor
 from .validation import (
     ConfigError,
+    ValidationError,
     check_count,
     check_positive,
     check_real_array,
@@ -200,6 +201,9 @@ class _InputWindows:
 
     def __init__(self, pre: InputPreprocessor, data, ends, n_times: int, n_threads: int = 1):
         data = np.asarray(check_real_array(data, "data"), dtype=np.float64)  # complex: not its real part alone
+        if data.ndim != 2:  # a 1-D recording was an IndexError
+            raise ValidationError(f"data: expected shape (n_channels, n_samples), got {data.shape}")
+        n_times = check_count(n_times, "n_times")
         self.ends = check_window_ends(ends, n_times, data.shape[1])
         self.pre, self.n_times = pre, int(n_times)
         self.cw = ContinuousWindows(pre.eeg, data[: pre.n_eeg], self.ends, n_times, n_threads) if pre.n_eeg else None

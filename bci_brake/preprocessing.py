@@ -331,6 +331,11 @@ class ContinuousWindows:
     def __init__(self, pre, data: np.ndarray, ends: np.ndarray, n_times: int, n_threads: int = 1):
         if not hasattr(pre, "sos_"):
             pre.fit()
+        # a 1-D recording was an IndexError, a NaN or text n_times a raw ValueError/TypeError
+        data = check_real_array(data, "data")  # complex: not its real part alone
+        if data.ndim != 2:
+            raise ValidationError(f"data: expected shape (n_channels, n_samples), got {data.shape}")
+        n_times = check_count(n_times, "n_times")
         ends = check_window_ends(ends, n_times, data.shape[1])
         starts = ends - (n_times - 1)
         pre._check_n_times(n_times)
@@ -338,7 +343,7 @@ class ContinuousWindows:
         self.keep = pre._kept_indices(n_times)
         # the free response to a unit state difference, through decimation and baseline removal
         self.free_out = pre._finish(pre._free_response(n_times)[:, self.keep])  # (2 n_sections, n_out)
-        x = np.asarray(check_real_array(data, "data"), dtype=np.float64)  # complex: not its real part alone
+        x = np.asarray(data, dtype=np.float64)
         if x.size:  # a NaN would stay in the recursive filter's state to the end of the recording
             check_finite(x, "data", ("channel", "sample"))
         x = pre._rereference(x, axis=0)

@@ -524,6 +524,21 @@ def test_normal_instants_and_trials_refuse_a_table_that_is_no_events_table(case)
             trials(events)
 
 
+@pytest.mark.parametrize(("data", "n_times", "message"), [
+    (np.zeros(2000), 200, "data: expected shape (n_channels, n_samples), got (2000,)"),
+    (np.zeros((4, 2000)), float("nan"), "n_times: expected a positive integer, got nan"),
+    (np.zeros((4, 2000)), "200", "n_times: expected a positive integer, got '200'"),
+])
+def test_filter_once_preprocessing_refuses_a_recording_that_is_no_channels_by_samples(data, n_times, message):
+    from bci_brake.aux_preprocessing import EMGEnvelope, InputPreprocessor
+
+    # a 1-D recording was an IndexError, a NaN n_times int()'s ValueError, a text one a TypeError
+    eeg = bb.Preprocessor().fit()
+    for pre in (eeg, InputPreprocessor(eeg, EMGEnvelope(), n_eeg=3)):
+        with pytest.raises(ValidationError, match=re.escape(message)):
+            list(pre.iter_transform_continuous(data, np.arange(199, 2000, 50), n_times))
+
+
 @pytest.mark.parametrize("chunk", [-5, 0, 2.5])
 def test_filter_once_preprocessing_refuses_a_chunk_that_is_no_positive_count(chunk):
     from bci_brake.aux_preprocessing import EMGEnvelope, InputPreprocessor
