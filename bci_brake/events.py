@@ -36,7 +36,8 @@ EMG_SEARCH_S = 1.0
 BUSY_EVENTS = ("lead_brake", "lead_slow", "brake_onset", "emg_onset", "voluntary_brake")
 #: What counts as brake intention: emergencies only (Haufe 2011), or every brake including self-paced ones.
 INTENTIONS = ("emergency", "any")
-#: Smallest normal-driving grid step (s): one sample at 10 kHz, which bounds the grid's memory.
+#: Smallest normal-driving grid step (s): one sample at 10 kHz, which bounds the grid's memory (windows are cut
+#: on a recording's samples, so cutting them also asks for one sample period at the recording's rate).
 MIN_NORMAL_STEP_S = 1e-4
 #: Where a target's last scored instant lies: before the leg moves (intention), or up to the pedal press.
 TARGET_ENDS = ("movement", "pedal")
@@ -184,14 +185,23 @@ def pedal_onsets(
     """
     if not 0 < release <= threshold:  # a pedal at rest reads 0, never below: release 0 would never end a press
         raise ConfigError(f"release: expected 0 < release <= threshold ({threshold}), got {release}")
-    # booleans are a pedal's pressed/released trace, not samples check_real_array would refuse as such
-    pedal = pedal if isinstance(pedal, np.ndarray) and pedal.dtype == bool else check_real_array(pedal, "pedal")
+    pedal = _pressed_or_position(pedal)
     pedal = _one_channel(pedal, "pedal")
     sfreq = check_positive(sfreq, "sfreq")  # NaN gave onsets at NaN s, 0 at inf s
     if pedal.size == 0:
         return np.empty(0)
     pressed = _hysteresis(pedal, threshold, release)
     return _debounced_onsets(pressed, sfreq, min_gap_s)
+
+
+def _pressed_or_position(pedal) -> np.ndarray:
+    """`pedal` as an array: booleans (an array, a Series, a list) are a pressed/released trace, not samples
+    :func:`~bci_brake.validation.check_real_array` would refuse as such; anything else is read by it."""
+    if getattr(pedal, "dtype", None) == bool:
+        return np.asarray(pedal)
+    if isinstance(pedal, (list, tuple)) and pedal and all(isinstance(v, (bool, np.bool_)) for v in pedal):
+        return np.asarray(pedal, dtype=bool)
+    return check_real_array(pedal, "pedal")
 
 
 def emg_onsets(

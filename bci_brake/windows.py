@@ -243,7 +243,8 @@ def scored_instants(rec: Recording, spec: WindowSpec) -> tuple[np.ndarray, np.nd
         step = step_samples(spec.step_s, rec.sfreq)
         t = np.arange(spec.n_times(rec.sfreq) - 1, rec.raw.n_times, step) / rec.sfreq
         return t, intention_mask(tr, t)
-    if labels.normal_step_s * rec.sfreq < 1:  # a finer grid cut each window several times (memory ran out)
+    # a finer grid cut each window several times (memory ran out); 1/sfreq itself may round to just below 1
+    if labels.normal_step_s * rec.sfreq < 1 - 1e-9:
         raise ValidationError(f"normal_step_s: expected at least one sample ({1 / rec.sfreq:g} s at {rec.sfreq:g} "
                               f"Hz), got {labels.normal_step_s:g}")
     if not (tr["y"] == 1).any():
