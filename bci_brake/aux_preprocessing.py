@@ -24,10 +24,9 @@ from sklearn.base import BaseEstimator, TransformerMixin
 from .preprocessing import ContinuousWindows, Preprocessor
 from .validation import (
     ConfigError,
-    ValidationError,
+    check_channels_by_samples,
     check_count,
     check_positive,
-    check_real_array,
     check_window_ends,
     check_window_stack,
 )
@@ -200,9 +199,7 @@ class _InputWindows:
     rows cut from the recording and enveloped per window exactly as :meth:`EMGEnvelope.transform` does."""
 
     def __init__(self, pre: InputPreprocessor, data, ends, n_times: int, n_threads: int = 1):
-        data = np.asarray(check_real_array(data, "data"), dtype=np.float64)  # complex: not its real part alone
-        if data.ndim != 2:  # a 1-D recording was an IndexError
-            raise ValidationError(f"data: expected shape (n_channels, n_samples), got {data.shape}")
+        data = np.asarray(check_channels_by_samples(data), dtype=np.float64)  # a 1-D recording was an IndexError
         n_times = check_count(n_times, "n_times")
         self.ends = check_window_ends(ends, n_times, data.shape[1])
         self.pre, self.n_times = pre, int(n_times)

@@ -28,10 +28,10 @@ from sklearn.base import BaseEstimator, TransformerMixin
 from .validation import (
     ConfigError,
     ValidationError,
+    check_channels_by_samples,
     check_count,
     check_finite,
     check_positive,
-    check_real_array,
     check_window_ends,
     check_window_stack,
     is_real_number,
@@ -332,9 +332,7 @@ class ContinuousWindows:
         if not hasattr(pre, "sos_"):
             pre.fit()
         # a 1-D recording was an IndexError, a NaN or text n_times a raw ValueError/TypeError
-        data = check_real_array(data, "data")  # complex: not its real part alone
-        if data.ndim != 2:
-            raise ValidationError(f"data: expected shape (n_channels, n_samples), got {data.shape}")
+        data = check_channels_by_samples(data)  # complex: not its real part alone
         n_times = check_count(n_times, "n_times")
         ends = check_window_ends(ends, n_times, data.shape[1])
         starts = ends - (n_times - 1)
@@ -430,9 +428,7 @@ class StreamingFilter:
         out : ndarray, shape (n_channels, n_kept)
             Filtered, re-referenced samples at the model rate (kept samples are every q-th from the first).
         """
-        x = np.asarray(chunk, dtype=np.float64)
-        if x.ndim != 2:
-            raise ValidationError(f"chunk: expected shape (n_channels, n_samples), got {x.shape}")
+        x = np.asarray(check_channels_by_samples(chunk, "chunk"), dtype=np.float64)  # complex: not its real part
         if self._state is not None and x.shape[0] != self._state.shape[1]:
             raise ValidationError(f"chunk: expected {self._state.shape[1]} channels like the first chunk, got "
                                   f"{x.shape[0]}")

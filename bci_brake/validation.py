@@ -284,14 +284,20 @@ def check_sfreq(sfreq: float, expected: float, name: str = "sfreq") -> float:
 def check_real_array(value, name: str = "windows") -> np.ndarray:
     """`value` as an array of real numbers (integers or floats), else raise :class:`ValidationError`: ragged
     nested lists, complex numbers (they would lose their imaginary part), booleans (no samples: sent as 0/1 V, a
-    model would score them), objects and strings are refused, and so are masked arrays (``np.asarray`` drops the
-    mask: the masked samples would be scored as they are stored). A torch tensor is read detached, on the CPU."""
+    model would score them), objects and strings are refused, and so are masked arrays with a masked sample
+    (``np.asarray`` drops the mask: the masked samples would be scored as they are stored). A torch tensor is
+    read detached, on the CPU (bfloat16, which numpy lacks, as float32)."""
     if isinstance(value, np.ma.MaskedArray):
-        raise ValidationError(f"{name}: expected an array without a mask, got a masked array (its masked samples "
-                              "would be scored as stored); fill or drop them first")
+        if np.ma.getmaskarray(value).any():
+            raise ValidationError(f"{name}: expected an array without masked samples, got a masked array with "
+                                  f"{int(np.ma.getmaskarray(value).sum())} (they would be scored as stored); fill "
+                                  "or drop them first")
+        value = np.ma.getdata(value)
     torch = sys.modules.get("torch")  # imported by whoever made a tensor; not imported here
     if torch is not None and isinstance(value, torch.Tensor):
         value = value.detach().cpu()  # np.asarray raised torch's RuntimeError for a tensor that requires grad
+        if value.dtype == torch.bfloat16:
+            value = value.float()  # exact: every bfloat16 is a float32
     try:
         X = np.asarray(value)
     except (TypeError, ValueError):  # ragged nested lists
@@ -414,6 +420,15 @@ def check_window_stack(X, name: str = "windows", min_samples: int | None = None,
     return X
 
 
+def check_channels_by_samples(data, name: str = "data") -> np.ndarray:
+    """`data` as an array of real numbers (:func:`check_real_array`) of shape (n_channels, n_samples), else raise
+    :class:`ValidationError` naming `name` and the shape."""
+    data = check_real_array(data, name)
+    if data.ndim != 2:
+        raise ValidationError(f"{name}: expected shape (n_channels, n_samples), got {data.shape}")
+    return data
+
+
 def check_recording(data, n_channels: int, n_times: int, name: str = "data") -> np.ndarray:
     """Validate continuous raw EEG the way :func:`check_windows` validates windows cut from it.
 
@@ -430,9 +445,7 @@ def check_recording(data, n_channels: int, n_times: int, name: str = "data") -> 
     -------
     data : ndarray, shape (n_channels, n_samples), float32 or float64, C-contiguous
     """
-    data = check_real_array(data, name)
-    if data.ndim != 2:
-        raise ValidationError(f"{name}: expected shape (n_channels, n_samples), got {data.shape}")
+    data = check_channels_by_samples(data, name)
     if data.shape[0] == n_channels and data.size:  # one recording, not a window of one: no "window 0" in messages
         lo, hi = check_finite(data, name, ("channel", "sample"))
     data = check_windows(data, n_channels, data.shape[1], name=name, check_units=False, check_range=False)[0]

@@ -104,8 +104,9 @@ def label(
 
 
 def _card(model: str, api_key: str | None):
-    """The model card of a bundle directory, loaded whole so that its weights and filters are checked too, or of a
-    served model (URL)."""
+    """The model card of a bundle directory, loaded whole so that its weights and filters are checked before the
+    data are read (the labeling loads it again where it scores, a worker process perhaps), or of a served model
+    (URL)."""
     from ..bundle import load_model
     from ..client import BrakeClient
     from ..labeling import is_url, served_card

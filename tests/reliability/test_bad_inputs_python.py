@@ -53,7 +53,8 @@ WINDOW_CASES = {
     "V passed as µV": (lambda X: X * 1e-6, "were volts passed as microvolts"),
     "all channels flat": (lambda X: np.zeros_like(X), "or are all channels flat"),
     # np.asarray drops the mask: the masked samples were scored as stored
-    "masked array": (lambda X: np.ma.masked_greater(X, 0.0), "expected an array without a mask, got a masked array"),
+    "masked array": (lambda X: np.ma.masked_greater(X, 0.0), "expected an array without masked samples, got a "
+                     "masked array with"),
 }
 
 
@@ -97,7 +98,8 @@ def test_a_dc_offset_does_not_change_the_score(rel_bundle, raw_windows):
 def test_float32_fortran_and_strided_inputs_score_like_float64(rel_bundle, raw_windows):
     p = rel_bundle.predict_proba(raw_windows)
     wide = np.repeat(raw_windows, 2, axis=2)[:, :, ::2]  # a strided view
-    for X in (raw_windows.astype(np.float32), np.asfortranarray(raw_windows), wide, list(raw_windows)):
+    for X in (raw_windows.astype(np.float32), np.asfortranarray(raw_windows), wide, list(raw_windows),
+              np.ma.masked_invalid(raw_windows)):  # a mask that masks nothing
         np.testing.assert_allclose(rel_bundle.predict_proba(X), p, atol=1e-5)
     np.testing.assert_allclose(rel_bundle.predict_proba(raw_windows[0]), p[:1])  # one 2-D window
 
@@ -111,6 +113,8 @@ def test_torch_tensors_that_require_grad_are_scored_as_their_values(rel_bundle, 
     data, ends = continuous
     np.testing.assert_array_equal(rel_bundle.predict_proba_continuous(torch.tensor(data, requires_grad=True), ends),
                                   rel_bundle.predict_proba_continuous(data, ends))
+    half = torch.tensor(raw_windows).bfloat16()  # numpy has no bfloat16: read as the float32 it holds
+    np.testing.assert_array_equal(rel_bundle.predict_proba(half), rel_bundle.predict_proba(half.float().numpy()))
 
 
 # -- continuous scoring -----------------------------------------------------------------------------------------
@@ -141,7 +145,7 @@ CONTINUOUS_CASES = {
     "decreasing ends": (lambda d, e: (d, e[::-1]), ValidationError,
                         "ends: expected non-decreasing window ends, got 1909 after 1999"),
     "masked data": (lambda d, e: (np.ma.masked_invalid(_set(d, np.nan, (4, 700))), e), ValidationError,
-                    "data: expected an array without a mask, got a masked array"),
+                    "data: expected an array without masked samples, got a masked array with"),
     "ragged lists": (lambda d, e: ([d[0].tolist(), d[1, :-1].tolist()], e), ValidationError,  # numpy's ValueError
                      "data: expected a rectangular array of numbers, got ragged lists"),
 }
@@ -184,7 +188,7 @@ def test_a_remote_scorer_refuses_bad_continuous_input_as_a_bundle_does(rel_bundl
 def test_calibration_refuses_masked_eeg(rel_bundle, continuous):
     data, _ = continuous
     masked = np.ma.masked_invalid(_set(data, np.nan, (4, 700)))  # the NaN hidden by the mask was read as data
-    with pytest.raises(ValidationError, match="^eeg: expected an array without a mask, got a masked array"):
+    with pytest.raises(ValidationError, match="^eeg: expected an array without masked samples, got a masked array"):
         rel_bundle.calibrate(masked, seconds=5.0, name="eeg")
 
 
@@ -496,7 +500,8 @@ def test_an_empty_pedal_or_emg_has_no_onsets_and_a_boolean_pedal_is_pressed_or_n
     for func in (pedal_onsets, emg_onsets):  # an empty pedal was an IndexError
         assert func(np.array([]), 200.0).shape == (0,)
     pressed = np.r_[np.zeros(100), np.ones(100), np.zeros(200), np.ones(50)]
-    np.testing.assert_array_equal(pedal_onsets(pressed > 0, 200.0), pedal_onsets(pressed, 200.0))
+    for trace in (pressed > 0, pd.Series(pressed > 0.5), list(pressed > 0.5)):  # a Series, a list: as an array
+        np.testing.assert_array_equal(pedal_onsets(trace, 200.0), pedal_onsets(pressed, 200.0))
 
 
 #: id → (events, duration_s, message) given to normal_instants (and the events to trials). A table without
@@ -631,8 +636,9 @@ def test_a_normal_driving_step_below_one_sample_is_refused(synthetic_recordings)
         with pytest.raises(ValidationError, match=re.escape(f"normal_step_s: expected at least one sample (0.005 s at "
                                                             f"200 Hz), got {step:g}")):
             bb.extract_windows(rec, spec)
-    ws = bb.extract_windows(rec, bb.WindowSpec(labels=bb.LabelDefinition(normal_step_s=0.005)))
-    assert np.unique(np.round(ws.t * rec.sfreq)).size == len(ws)
+    for step in (0.005, 0.005 * (1 - 1e-12)):  # one sample period, also where 1/sfreq · sfreq rounds below 1
+        ws = bb.extract_windows(rec, bb.WindowSpec(labels=bb.LabelDefinition(normal_step_s=step)))
+        assert np.unique(np.round(ws.t * rec.sfreq)).size == len(ws)
 
 
 def test_window_spec_from_a_card_with_extra_fields_is_refused():
