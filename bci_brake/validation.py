@@ -361,7 +361,8 @@ def check_windows(
 
 
 def check_finite(X: np.ndarray, name: str, axes: tuple[str, ...]) -> tuple[float, float]:
-    """Refuse NaN/Inf in a non-empty float array `X`, naming the first by its index along each of `axes` (one
+    """Refuse NaN/Inf in a non-empty float array `X` (integers are converted first: their extremes must negate),
+    naming the first by its index along each of `axes` (one
     name per dimension, e.g. ``("channel", "sample")``).
 
     Returns
@@ -446,6 +447,8 @@ def check_recording(data, n_channels: int, n_times: int, name: str = "data") -> 
     data : ndarray, shape (n_channels, n_samples), float32 or float64, C-contiguous
     """
     data = check_channels_by_samples(data, name)
+    if not np.issubdtype(data.dtype, np.floating):  # integers as volts: an int8's -128 has no negation in int8
+        data = data.astype(np.float64)
     if data.shape[0] == n_channels and data.size:  # one recording, not a window of one: no "window 0" in messages
         lo, hi = check_finite(data, name, ("channel", "sample"))
     data = check_windows(data, n_channels, data.shape[1], name=name, check_units=False, check_range=False)[0]

@@ -132,6 +132,9 @@ CONTINUOUS_CASES = {
     "sample of 5 V": (lambda d, e: (_set(d, 5.0, (4, 700)), e), SampleRangeError,
                       "data: expected samples within ±1 V (beyond any EEG amplifier's range), got 5 V at channel 4, "
                       "sample 700"),
+    # the range check negated int8's -128 in int8 (still -128) and let it through
+    "int8 sample of -128 V": (lambda d, e: (_set(np.zeros(d.shape, np.int8), -128, (4, 700)), e), SampleRangeError,
+                              "got -128 V at channel 4, sample 700"),
     "59 channels": (lambda d, e: (d[:59], e), ValidationError, "data: expected 60 channels, got 59"),
     "no samples": (lambda d, e: (d[:, :0], e[:0]), ValidationError,
                    "data: expected at least one sample of each channel, got shape (60, 0)"),
