@@ -3,7 +3,8 @@
 Per recording: the EEG file is read with :func:`mne_bids.read_raw_bids` (channel types and bad channels from
 ``channels.tsv``), events come from ``events.tsv`` (``trial_type``; onsets in BIDS are already seconds from
 the first sample), and the simulator frame log from ``sub-XX[/ses-YY]/beh/*_frames.tsv`` (or a ``.csv`` or
-``.parquet`` copy) with the same subject, session, task and run. Channel and event conventions: :mod:`bci_brake.io.mne_formats`.
+``.parquet`` copy) with the same subject, session, task and run. Channel and event conventions:
+:mod:`bci_brake.io.mne_formats`.
 """
 
 from __future__ import annotations
@@ -142,8 +143,10 @@ def _check_headers(root: Path, subjects) -> None:
                 header = _COMPANION_HEADERS.get(path.suffix.lower())
                 # a recording converted to another format (an .edf beside the old .eeg) is read from that file
                 if header and not any(path.with_suffix(e).exists() for e in BIDS_EEG_EXTENSIONS):
-                    raise DataFormatError(f"{path}: expected its header {path.with_suffix(header).name} beside it, "
-                                          f"got none (sub-{subject}'s recording would be left out)")
+                    head = path.with_suffix(header)  # a link to nothing: a file of a dataset not yet fetched
+                    got = "a broken link (not fetched?)" if head.is_symlink() else "none"
+                    raise DataFormatError(f"{path}: expected its header {head.name} beside it, got {got} "
+                                          f"(sub-{subject}'s recording would be left out)")
 
 
 def read_bids_file(path, root=None) -> Recording:

@@ -165,7 +165,10 @@ def _markers(f, path: Path):
                               f"{time_ms[bad[0]]:g} for marker {bad[0] + 1} ({bad.size} such markers)")
     names = np.array([CLASS_TO_TRIAL_TYPE.get(c, c) for c in classes], dtype=object)
     labels = names[np.argmax(y, axis=1)]
-    react = np.asarray(f["mrk/event/react"], dtype=float).ravel() if "mrk/event/react" in f else None
+    react = None
+    # MATLAB v7.3 writes an empty field as its two dimensions, flagged MATLAB_empty: no reaction times
+    if "mrk/event/react" in f and not f["mrk/event/react"].attrs.get("MATLAB_empty", 0):
+        react = np.asarray(f["mrk/event/react"], dtype=float).ravel()
     extra = {}
     if react is not None:
         if react.size != time_ms.size:  # which marker each value belongs to is unknown: rt_s was dropped

@@ -398,6 +398,11 @@ def test_a_data_file_without_its_header_is_named(bids_root, tmp_path):
                        "sub-02_ses-1_task-drive_eeg.vhdr beside it, got none"):
         bb.read_dataset(root)  # sub-01 alone was read, without a word
     assert [r.subject for r in bb.read_dataset(root, exclude_subjects="02")] == ["01"]
+    # a header that is a link to nothing (a dataset whose files are not all fetched) is named as one
+    (root / "sub-02" / "ses-1" / "eeg" / "sub-02_ses-1_task-drive_eeg.vhdr").symlink_to(tmp_path / "not-fetched")
+    with pytest.raises(DataFormatError, match="sub-02_ses-1_task-drive_eeg.vhdr beside it, got a broken link"):
+        bb.read_dataset(root)
+
 
 def test_read_recording_inside_bids_uses_sidecars(bids_root):
     path = bids_root / "sub-02" / "ses-1" / "eeg" / "sub-02_ses-1_task-drive_eeg.vhdr"
@@ -663,6 +668,10 @@ def test_bnci_reaction_times_of_another_length_are_refused(tmp_path):
     with pytest.raises(DataFormatError, match=r"VPrt.mat: expected 5 values in mrk/event/react \(one per marker\), "
                                               "got 4"):
         bb.read_recording(path)
+    with h5py.File(path, "r+") as f:  # MATLAB v7.3's empty field: its two dimensions, flagged, no reaction times
+        del f["mrk/event/react"]
+        f["mrk/event"].create_dataset("react", data=np.zeros(2, np.uint64)).attrs["MATLAB_empty"] = np.uint8(1)
+    assert "rt_s" not in bb.read_recording(path).events
 
 
 def test_bnci_repeated_channel_label_is_refused(tmp_path):
