@@ -38,15 +38,16 @@ def replay(
     if len(chosen) > 1:  # refused before every one of them is read
         raise ValidationError(f"subjects: expected one subject to replay, got {len(chosen)} ({', '.join(chosen)})")
     recs = read_dataset(data, subjects=subjects, progress=False)
+    # before the outlets (consumers must not see streams that end at once) and before refusing what was read
+    if stop.is_set():
+        typer.echo(f"replay: stopped while reading {data}; nothing sent", err=True)
+        raise typer.Exit(128 + signals[0])
     if len(recs) != 1:
         # runs or sessions of one subject: --subjects cannot tell them apart, their files can
         hint = ("choose one with --subjects" if len({r.subject for r in recs}) == len(recs)
                 else f"pass one recording's file as DATA (e.g. {recs[0].source})")
         raise ValidationError(f"{data}: expected one recording to replay, got {len(recs)} "
                               f"({', '.join(r.key for r in recs[:6])}{', …' if len(recs) > 6 else ''}); {hint}")
-    if stop.is_set():  # before the outlets: consumers must not see streams that end at once
-        typer.echo(f"replay: stopped while reading {data}; nothing sent", err=True)
-        raise typer.Exit(128 + signals[0])
     if local:
         use_loopback()
     from ..live.replay import Replayer
