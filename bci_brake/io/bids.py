@@ -338,7 +338,8 @@ def _read_frames_for(bids_path) -> pd.DataFrame | None:
     want = {"subject": bids_path.subject, "session": bids_path.session, "task": bids_path.task}
     optional = {"acquisition": bids_path.acquisition, "run": bids_path.run}
     candidates = []
-    for path in sorted(p for p in beh.glob("*_frames.*") if p.suffix.lower() in FRAME_EXTENSIONS):
+    # files only: a folder named like a log (a Parquet dataset written by Spark) is not one
+    for path in sorted(p for p in beh.glob("*_frames.*") if p.suffix.lower() in FRAME_EXTENSIONS and p.is_file()):
         ents = get_entities_from_fname(path.name, on_error="ignore")
         run, mine = str(ents.get("run") or ""), str(optional["run"] or "")
         if run.isdigit() and mine.isdigit() and int(run) == int(mine):  # an index: run-01 is run-1

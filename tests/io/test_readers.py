@@ -552,6 +552,7 @@ def test_bids_frame_log_copies_in_csv_or_parquet_are_read(tmp_path):
     log.unlink()
     pd.read_csv(beh / "sub-01_task-drive_run-2_frames.tsv", sep="\t").assign(speed=9.0).to_csv(
         beh / "sub-01_task-drive_run-2_frames.csv", index=False)  # a copy beside the .tsv: the .tsv wins
+    (beh / "sub-01_task-drive_run-1_frames.csv").mkdir()  # a folder named like a log (as Spark writes) is none
     recs = bb.read_dataset(tmp_path)
     assert [r.frames["speed"].iloc[0] for r in recs] == [0.0, 1.0]
 
