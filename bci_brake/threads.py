@@ -180,7 +180,7 @@ def fixed_blas() -> Iterator[None]:
             _fixed_budget = min((n or 1 for _, n in _fixed_saved), default=1)
             for lib, n in _fixed_saved:
                 if n != 1:
-                    lib.set_num_threads(1)
+                    _set_blas_threads(lib, 1)
         _fixed_depth += 1
     try:
         yield
@@ -190,7 +190,14 @@ def fixed_blas() -> Iterator[None]:
             if _fixed_depth == 0:
                 for lib, n in _fixed_saved:
                     if n != 1:
-                        lib.set_num_threads(n)
+                        _set_blas_threads(lib, n)
+
+
+def _set_blas_threads(lib, n: int) -> None:
+    """Set `lib`'s thread count from whichever thread calls: threadpoolctl (3.8) lets only the first thread that
+    sets an OpenBLAS count change it and silently ignores every other thread, so a block in a worker thread ran
+    with the process's BLAS threads, and a restore by one was lost. :func:`fixed_blas` serialises its own changes."""
+    getattr(lib, "_real_set_num_threads", lib.set_num_threads)(n)
 
 
 _fixed_lock = threading.Lock()

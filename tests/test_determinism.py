@@ -8,12 +8,14 @@ worker processes), and every output is compared byte for byte with the others an
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import json
 import os
 import subprocess
 import sys
 import textwrap
+import threading
 
 import numpy as np
 import pytest
@@ -114,6 +116,35 @@ def test_fixed_blas_runs_one_thread_and_restores_the_count():
             assert threads._current_blas_threads() == 1  # the inner block leaves the outer one's limit
         assert threads._current_blas_threads() == before
 
+
+def test_fixed_blas_in_a_worker_thread_runs_one_thread_and_its_restore_holds():
+    from threadpoolctl import threadpool_limits
+
+    inside, entered, leave = [], threading.Event(), threading.Event()
+
+    def worker():
+        with threads.fixed_blas():
+            inside.append(threads._current_blas_threads())
+            entered.set()
+            leave.wait(10)
+
+    def in_worker(main_block: bool) -> None:
+        entered.clear()
+        leave.clear()
+        t = threading.Thread(target=worker)
+        with threads.fixed_blas() if main_block else contextlib.nullcontext():
+            t.start()
+            entered.wait(10)
+        leave.set()  # the worker's block leaves last: it restores the count
+        t.join()
+
+    # threadpoolctl ignores OpenBLAS counts set by any thread but the one that set one first (here the main one)
+    with threadpool_limits(2, user_api="blas"):
+        before = threads._current_blas_threads()
+        in_worker(main_block=False)
+        assert inside == [1] and threads._current_blas_threads() == before
+        in_worker(main_block=True)
+        assert inside == [1, 1] and threads._current_blas_threads() == before
 
 def test_fixed_blas_decorates_and_survives_errors():
     calls = []
