@@ -169,15 +169,21 @@ def fixed_blas() -> Iterator[None]:
     """Run the block with one BLAS thread (OpenBLAS, MKL, BLIS), so its results do not depend on the thread
     count the process was started with; the previous counts are restored on exit.
 
-    Nested blocks and blocks in concurrent threads are safe: the count is process-wide and only ever set to 1
-    inside, and the last block to leave restores what was there before the first one. It costs a few µs
-    (direct calls into the libraries, not a new threadpoolctl scan), so scoring a single window can afford it.
+    Nested blocks and blocks in concurrent threads are safe: a process-wide count is only ever set to 1 inside,
+    and the last block to leave restores what was there before the first one; an OpenBLAS built on OpenMP keeps
+    a count per thread, which each thread that enters sets and restores for itself. A ``threadpool_limits``
+    block of another thread (scikit-learn opens some) that ends while a block here runs sets the process-wide
+    count under it. It costs a few µs (direct calls into the libraries, not a new threadpoolctl scan), so
+    scoring a single window can afford it.
     """
     global _fixed_depth, _fixed_saved, _fixed_budget
+    own = [(lib, n) for lib in _blas_controllers() if _per_thread(lib) and (n := lib.get_num_threads()) != 1]
+    for lib, _ in own:
+        lib.set_num_threads(1)
     with _fixed_lock:
         if _fixed_depth == 0:
-            _fixed_saved = [(lib, lib.get_num_threads()) for lib in _blas_controllers()]
-            _fixed_budget = min((n or 1 for _, n in _fixed_saved), default=1)
+            _fixed_saved = [(lib, lib.get_num_threads()) for lib in _blas_controllers() if not _per_thread(lib)]
+            _fixed_budget = min((n or 1 for _, n in _fixed_saved + own), default=1)
             for lib, n in _fixed_saved:
                 if n != 1:
                     _set_blas_threads(lib, 1)
@@ -191,12 +197,21 @@ def fixed_blas() -> Iterator[None]:
                 for lib, n in _fixed_saved:
                     if n != 1:
                         _set_blas_threads(lib, n)
+        for lib, n in own:
+            lib.set_num_threads(n)
+
+
+def _per_thread(lib) -> bool:
+    """True for an OpenBLAS built on OpenMP: its count (``omp_set_num_threads``) belongs to the calling thread."""
+    return getattr(lib, "internal_api", None) == "openblas" and getattr(lib, "threading_layer", None) == "openmp"
 
 
 def _set_blas_threads(lib, n: int) -> None:
-    """Set `lib`'s thread count from whichever thread calls: threadpoolctl (3.8) lets only the first thread that
-    sets an OpenBLAS count change it and silently ignores every other thread, so a block in a worker thread ran
-    with the process's BLAS threads, and a restore by one was lost. :func:`fixed_blas` serialises its own changes."""
+    """Set `lib`'s process-wide thread count from whichever thread calls: threadpoolctl (3.8) lets only the first
+    thread that sets an OpenBLAS count change it and silently ignores every other thread, so a block in a worker
+    thread ran with the process's BLAS threads, and a restore by one was lost. :func:`fixed_blas` serialises its
+    own changes; a threadpoolctl without the direct setter is called as before (the worker-thread test then
+    fails)."""
     getattr(lib, "_real_set_num_threads", lib.set_num_threads)(n)
 
 

@@ -134,7 +134,7 @@ def test_fixed_blas_in_a_worker_thread_runs_one_thread_and_its_restore_holds():
         t = threading.Thread(target=worker)
         with threads.fixed_blas() if main_block else contextlib.nullcontext():
             t.start()
-            entered.wait(10)
+            assert entered.wait(30)
         leave.set()  # the worker's block leaves last: it restores the count
         t.join()
 
@@ -145,6 +145,40 @@ def test_fixed_blas_in_a_worker_thread_runs_one_thread_and_its_restore_holds():
         assert inside == [1] and threads._current_blas_threads() == before
         in_worker(main_block=True)
         assert inside == [1, 1] and threads._current_blas_threads() == before
+
+
+class _PerThreadOpenBLAS:
+    """An OpenBLAS built on OpenMP, as threadpoolctl controls it: each thread has its own count (2 to start)."""
+
+    internal_api, threading_layer = "openblas", "openmp"
+
+    def __init__(self):
+        self.local = threading.local()
+
+    def get_num_threads(self):
+        return getattr(self.local, "n", 2)
+
+    def set_num_threads(self, n):
+        self.local.n = n
+
+
+def test_fixed_blas_sets_a_per_thread_count_in_each_thread_that_enters(monkeypatch):
+    lib = _PerThreadOpenBLAS()
+    monkeypatch.setattr(threads, "_blas_libs", [lib])
+    inside = []
+
+    def worker():  # enters while the main thread's block is open: a process-wide count would be set already
+        with threads.fixed_blas():
+            inside.append(lib.get_num_threads())
+        inside.append(lib.get_num_threads())
+
+    with threads.fixed_blas():
+        assert lib.get_num_threads() == 1
+        t = threading.Thread(target=worker)
+        t.start()
+        t.join(30)
+    assert inside == [1, 2] and lib.get_num_threads() == 2
+
 
 def test_fixed_blas_decorates_and_survives_errors():
     calls = []
