@@ -338,8 +338,7 @@ def _read_frames_for(bids_path) -> pd.DataFrame | None:
     want = {"subject": bids_path.subject, "session": bids_path.session, "task": bids_path.task}
     optional = {"acquisition": bids_path.acquisition, "run": bids_path.run}
     candidates = []
-    # files only: a folder named like a log (a Parquet dataset written by Spark) is not one
-    for path in sorted(p for p in beh.glob("*_frames.*") if p.suffix.lower() in FRAME_EXTENSIONS and p.is_file()):
+    for path in sorted(p for p in beh.glob("*_frames.*") if p.suffix.lower() in FRAME_EXTENSIONS):
         ents = get_entities_from_fname(path.name, on_error="ignore")
         run, mine = str(ents.get("run") or ""), str(optional["run"] or "")
         if run.isdigit() and mine.isdigit() and int(run) == int(mine):  # an index: run-01 is run-1
@@ -351,4 +350,7 @@ def _read_frames_for(bids_path) -> pd.DataFrame | None:
         # exact matches win over a log without the entity, then the BIDS .tsv over a copy
         rank = FRAME_EXTENSIONS.index(path.suffix.lower())
         candidates.append((sum(ents.get(k) != v for k, v in optional.items()), rank, path))
-    return read_frames(min(candidates)[-1]) if candidates else None
+    # a folder named like a log (a Parquet dataset as Spark writes it) or a broken link loses to a file; alone,
+    # it is read, and refused with the reader's message
+    files = [c for c in candidates if c[-1].is_file()]
+    return read_frames(min(files or candidates)[-1]) if candidates else None

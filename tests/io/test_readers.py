@@ -555,6 +555,9 @@ def test_bids_frame_log_copies_in_csv_or_parquet_are_read(tmp_path):
     (beh / "sub-01_task-drive_run-1_frames.csv").mkdir()  # a folder named like a log (as Spark writes) is none
     recs = bb.read_dataset(tmp_path)
     assert [r.frames["speed"].iloc[0] for r in recs] == [0.0, 1.0]
+    (beh / "sub-01_task-drive_run-1_frames.parquet").unlink()  # the folder alone: refused as the reader says
+    with pytest.raises(DataFormatError, match="run-1_frames.csv: expected a frame log file, got a folder"):
+        bb.read_dataset(tmp_path)
 
 
 def test_bids_frame_log_of_the_same_acquisition(tmp_path):
