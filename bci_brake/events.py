@@ -7,6 +7,7 @@ returns the instants of normal driving far from anything. :mod:`bci_brake.window
 
 from __future__ import annotations
 
+import contextlib
 from dataclasses import asdict, dataclass, replace
 
 import numpy as np
@@ -197,10 +198,11 @@ def pedal_onsets(
 def _pressed_or_position(pedal) -> np.ndarray:
     """`pedal` as an array: booleans (an array, a Series, a list) are a pressed/released trace, not samples
     :func:`~bci_brake.validation.check_real_array` would refuse as such; anything else is read by it."""
-    if getattr(pedal, "dtype", None) == bool:
-        return np.asarray(pedal)
-    if isinstance(pedal, (list, tuple)) and pedal and all(isinstance(v, (bool, np.bool_)) for v in pedal):
-        return np.asarray(pedal, dtype=bool)
+    if not isinstance(pedal, np.ma.MaskedArray) and not hasattr(pedal, "detach"):  # masks, tensors: checked there
+        with contextlib.suppress(TypeError, ValueError):  # ragged lists: named by check_real_array
+            values = np.asarray(pedal)
+            if values.dtype == bool:  # also pandas' nullable booleans without NA
+                return values
     return check_real_array(pedal, "pedal")
 
 
