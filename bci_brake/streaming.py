@@ -29,7 +29,7 @@ import numpy as np
 
 from .detection import DetectionRule, fitted_step_s
 from .driver_calibration import check_calibration_seconds
-from .validation import SampleRangeError, StreamVoltsCheck, ValidationError, shown
+from .validation import SampleRangeError, StreamVoltsCheck, ValidationError, check_real_array, shown
 
 #: Longest calibration span a stream may ask for (s): it is held in memory until calibrated.
 MAX_CALIBRATION_S = 600.0
@@ -152,7 +152,7 @@ class StreamScorer:
             Wrong channel count, or NaN/Inf (refused before they enter the buffer, where they would spoil the
             next windows too).
         """
-        x = np.asarray(x, dtype=np.float64)
+        x = np.asarray(check_real_array(x, "chunk"), dtype=np.float64)  # complex, masked: not read as floats
         if x.ndim != 2 or x.shape[0] != self.n_channels:
             raise ValidationError(f"chunk: expected shape ({self.n_channels}, n_samples), got {x.shape}")
         if not np.isfinite(x).all():  # named by its place in the stream, as a sample beyond 1 V is

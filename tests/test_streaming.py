@@ -53,6 +53,8 @@ def test_bad_chunks_are_refused_before_they_enter_the_buffer(synthetic_riemann, 
         scorer.push(bad)
     with pytest.raises(ValidationError, match=r"chunk: expected shape \(60, n_samples\)"):
         scorer.push(stream[:59, :50])
+    with pytest.raises(ValidationError, match=r"chunk: expected real numbers \(integers or floats\), got complex"):
+        scorer.push(stream[:, :50] + 1j * stream[:, :50])  # its imaginary part was dropped with a warning only
     assert scorer.received == 0 and not scorer.buffer.any()
     scorer.push(stream[:, :50])  # the sample is counted from the stream's start, as a sample beyond 1 V is
     with pytest.raises(ValidationError, match=r"\(first at channel 3, sample 57\)$"):
