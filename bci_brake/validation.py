@@ -288,10 +288,9 @@ def check_real_array(value, name: str = "windows") -> np.ndarray:
     (``np.asarray`` drops the mask: the masked samples would be scored as they are stored). A torch tensor is
     read detached, on the CPU (bfloat16, which numpy lacks, as float32)."""
     if isinstance(value, np.ma.MaskedArray):
-        if np.ma.getmaskarray(value).any():
+        if n_masked := int(np.ma.count_masked(value)):
             raise ValidationError(f"{name}: expected an array without masked samples, got a masked array with "
-                                  f"{int(np.ma.getmaskarray(value).sum())} (they would be scored as stored); fill "
-                                  "or drop them first")
+                                  f"{n_masked} masked samples (read as stored); fill or drop them first")
         value = np.ma.getdata(value)
     torch = sys.modules.get("torch")  # imported by whoever made a tensor; not imported here
     if torch is not None and isinstance(value, torch.Tensor):
@@ -361,8 +360,7 @@ def check_windows(
 
 
 def check_finite(X: np.ndarray, name: str, axes: tuple[str, ...]) -> tuple[float, float]:
-    """Refuse NaN/Inf in a non-empty float array `X` (integers are converted first: their extremes must negate),
-    naming the first by its index along each of `axes` (one
+    """Refuse NaN/Inf in a non-empty real array `X`, naming the first by its index along each of `axes` (one
     name per dimension, e.g. ``("channel", "sample")``).
 
     Returns
@@ -381,7 +379,7 @@ def check_finite(X: np.ndarray, name: str, axes: tuple[str, ...]) -> tuple[float
 def _check_sample_range(X: np.ndarray, lo: float, hi: float, name: str) -> None:
     """Refuse windows `X` (n, channels, times) whose smallest and largest samples `lo`, `hi` go beyond
     ±:data:`MAX_SAMPLE_VOLTS`, naming the first such sample (:class:`SampleRangeError`)."""
-    if max(-lo, hi) > MAX_SAMPLE_VOLTS:
+    if max(-float(lo), float(hi)) > MAX_SAMPLE_VOLTS:  # in floats: an int8's -128 has no negation in int8
         bad = np.argwhere(np.abs(X) > MAX_SAMPLE_VOLTS)[0]
         raise SampleRangeError.at_sample(name, X[tuple(bad)], tuple(bad),
                                          f"window {bad[0]}, channel {bad[1]}, sample {bad[2]}")
@@ -447,8 +445,6 @@ def check_recording(data, n_channels: int, n_times: int, name: str = "data") -> 
     data : ndarray, shape (n_channels, n_samples), float32 or float64, C-contiguous
     """
     data = check_channels_by_samples(data, name)
-    if not np.issubdtype(data.dtype, np.floating):  # integers as volts: an int8's -128 has no negation in int8
-        data = data.astype(np.float64)
     if data.shape[0] == n_channels and data.size:  # one recording, not a window of one: no "window 0" in messages
         lo, hi = check_finite(data, name, ("channel", "sample"))
     data = check_windows(data, n_channels, data.shape[1], name=name, check_units=False, check_range=False)[0]

@@ -104,8 +104,9 @@ def test_float32_fortran_and_strided_inputs_score_like_float64(rel_bundle, raw_w
     np.testing.assert_allclose(rel_bundle.predict_proba(raw_windows[0]), p[:1])  # one 2-D window
 
 
-def test_torch_tensors_that_require_grad_are_scored_as_their_values(rel_bundle, raw_windows, continuous):
-    """np.asarray raised torch's own RuntimeError ("Can't call numpy() on Tensor that requires grad")."""
+def test_torch_tensors_are_scored_as_their_values(rel_bundle, raw_windows, continuous):
+    """np.asarray raised torch's own RuntimeError for a tensor that requires grad ("Can't call numpy() on Tensor
+    that requires grad"), and numpy has no bfloat16."""
     torch = pytest.importorskip("torch")
     X = torch.tensor(raw_windows, requires_grad=True)
     np.testing.assert_array_equal(rel_bundle.predict_proba(X), rel_bundle.predict_proba(raw_windows))
@@ -503,7 +504,8 @@ def test_an_empty_pedal_or_emg_has_no_onsets_and_a_boolean_pedal_is_pressed_or_n
     for func in (pedal_onsets, emg_onsets):  # an empty pedal was an IndexError
         assert func(np.array([]), 200.0).shape == (0,)
     pressed = np.r_[np.zeros(100), np.ones(100), np.zeros(200), np.ones(50)]
-    for trace in (pressed > 0, pd.Series(pressed > 0.5), list(pressed > 0.5)):  # a Series, a list: as an array
+    for trace in (pressed > 0, pd.Series(pressed > 0.5), list(pressed > 0.5),  # a Series, a list: as an array
+                  pd.Series(pressed > 0.5, dtype="boolean")):
         np.testing.assert_array_equal(pedal_onsets(trace, 200.0), pedal_onsets(pressed, 200.0))
 
 
