@@ -177,12 +177,13 @@ def fixed_blas() -> Iterator[None]:
     scoring a single window can afford it.
     """
     global _fixed_depth, _fixed_saved, _fixed_budget
-    own = [(lib, n) for lib in _blas_controllers() if _per_thread(lib) and (n := lib.get_num_threads()) != 1]
+    libs = _blas_controllers()
+    own = [(lib, n) for lib in libs if _per_thread(lib) and (n := lib.get_num_threads()) != 1]
     for lib, _ in own:
         lib.set_num_threads(1)
     with _fixed_lock:
         if _fixed_depth == 0:
-            _fixed_saved = [(lib, lib.get_num_threads()) for lib in _blas_controllers() if not _per_thread(lib)]
+            _fixed_saved = [(lib, lib.get_num_threads()) for lib in libs if not _per_thread(lib)]
             _fixed_budget = min((n or 1 for _, n in _fixed_saved + own), default=1)
             for lib, n in _fixed_saved:
                 if n != 1:
