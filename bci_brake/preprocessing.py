@@ -195,10 +195,11 @@ class Preprocessor(TransformerMixin, BaseEstimator):
 
         Built by running the causal filter (steady-state start on the first sample), the decimation and the
         baseline removal over the identity, so ``X @ M`` equals filtering each window with
-        :func:`scipy.signal.sosfilt`. Cached per window length; fewer than :meth:`min_raw_samples` raise
-        :class:`~bci_brake.validation.ValidationError`.
+        :func:`scipy.signal.sosfilt`. Cached per window length; fewer than :meth:`min_raw_samples`, or an
+        `n_times` that is no integer, raise :class:`~bci_brake.validation.ValidationError`.
         """
         self._check_fitted()
+        n_times = check_count(n_times, "n_times")  # NaN or 2.5 was np.eye's TypeError, None a failed comparison
         if n_times not in self._operator_cache:
             self._check_n_times(n_times)
             eye = np.eye(n_times)

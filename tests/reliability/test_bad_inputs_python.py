@@ -398,6 +398,15 @@ def test_preprocessor_refuses_windows_that_are_no_real_numbers(make, dtype):
             list(pre.iter_transform_continuous(make(data), np.arange(199, 2000, 50), 200))
 
 
+@pytest.mark.parametrize("n_times", [float("nan"), 250.0, "200", None])
+def test_the_preprocessor_operator_refuses_a_window_length_that_is_no_integer(n_times):
+    # NaN and 250.0 were np.eye's TypeError, a text or None the comparison's
+    pre = bb.Preprocessor().fit()
+    with pytest.raises(ValidationError, match=re.escape(f"n_times: expected a positive integer, got {n_times!r}")):
+        pre.linear_operator(n_times)
+    assert pre.linear_operator(np.int64(200)).shape == (200, pre.n_out_)
+
+
 #: id → (EEGEMGFeatures settings for windows (4, 5, 60) at 100 Hz, message). Each was a raw ValueError, and too
 #: many EMG intervals were blamed on emg_s.
 FUSION_FEATURE_CASES = {
