@@ -169,7 +169,30 @@ class WindowSet:
         return list(dict.fromkeys(self.subject.tolist()))
 
     def subset(self, mask: np.ndarray) -> WindowSet:
-        """Windows selected by a boolean mask or an index array (X is a view where NumPy allows)."""
+        """Windows selected by a boolean mask or an index array (X is a view where NumPy allows).
+
+        Parameters
+        ----------
+        mask : ndarray of bool, shape (n_windows,), or ndarray of int, shape (n_selected,)
+            Which windows, or their indices (negative ones count from the end); a slice also selects.
+
+        Raises
+        ------
+        ValidationError
+            A mask of another length, indices out of range, or anything else (a scalar index selected the samples
+            of one window as if they were windows).
+        """
+        if not isinstance(mask, slice):
+            mask = np.asarray(mask)
+            if mask.ndim == 1 and mask.size == 0 and mask.dtype != bool:  # `[]` is float64 to numpy: no window
+                mask = mask.astype(np.intp)
+            n = len(self)
+            if mask.ndim != 1 or not (mask.dtype == bool and mask.size == n or mask.dtype.kind in "iu"):
+                raise ValidationError(f"mask: expected a boolean mask of {n} windows or a 1-D array of window "
+                                      f"indices, got {mask.dtype} of shape {mask.shape}")
+            if mask.dtype.kind in "iu" and mask.size and not (-n <= mask.min() and mask.max() < n):
+                raise ValidationError(f"mask: expected window indices from {-n} to {n - 1}, got "
+                                      f"{mask.min()}..{mask.max()}")
         return replace(
             self, X=self.X[mask], y=self.y[mask], t=self.t[mask], subject=self.subject[mask],
             session=self.session[mask],

@@ -634,6 +634,24 @@ def test_windows_of_no_samples_and_a_zero_step_are_refused(synthetic_recordings)
         bb.sliding_windows(rec, bb.WindowSpec(), step_s=0)
 
 
+def test_a_window_subset_is_chosen_by_a_mask_of_its_windows_or_their_indices(synthetic_windowset):
+    # a text was NumPy's IndexError, a short mask its "boolean index did not match"; a scalar index built a set
+    # of one window's samples as if they were windows, failing later in len()
+    ws = synthetic_windowset
+    n = len(ws)
+    for mask, message in (("x", "got <U1 of shape ()"), (3, "got int64 of shape ()"), ([True], "got bool of shape (1,)"),
+                          (np.ones((n, 1), bool), f"got bool of shape ({n}, 1)"), ([0.5], "got float64 of shape (1,)")):
+        with pytest.raises(ValidationError, match=re.escape(f"mask: expected a boolean mask of {n} windows or a 1-D "
+                                                            f"array of window indices, {message}")):
+            ws.subset(mask)
+    with pytest.raises(ValidationError, match=re.escape(f"mask: expected window indices from {-n} to {n - 1}, got "
+                                                        f"0..{n}")):
+        ws.subset([0, n])
+    assert len(ws.subset([])) == 0 and len(ws.subset(slice(2, 5))) == 3
+    assert np.array_equal(ws.subset([-1, 0]).t, ws.t[[-1, 0]])
+    assert np.array_equal(ws.subset(ws.y == 1).X, ws.X[ws.y == 1])
+
+
 @pytest.mark.parametrize("sfreq", [float("nan"), 0, -200.0, "200", None])
 def test_window_spec_samples_at_a_rate_that_is_no_positive_number_are_refused(sfreq):
     # NaN was int()'s "cannot convert float NaN to integer", 0 a window of 0 samples, "200" a TypeError
