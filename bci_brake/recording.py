@@ -9,7 +9,7 @@ import pandas as pd
 
 from .channels import AUX_TYPES, EEG_60
 from .threads import fixed_blas
-from .validation import ChannelError, ValidationError
+from .validation import ChannelError, ValidationError, shown
 
 #: Columns of :attr:`Recording.events`; readers may add more (e.g. ``rt_s``).
 EVENT_COLUMNS = ("onset", "duration", "trial_type")
@@ -142,9 +142,11 @@ class Recording:
     def aux(self, name: str) -> np.ndarray | None:
         """Samples of an aux channel (see :data:`~bci_brake.channels.AUX_TYPES`), or None when absent; names are
         compared as :meth:`channel_data` compares them (:func:`~bci_brake.channels.canonical_name`: ``"emg"`` is
-        ``EMG``)."""
+        ``EMG``); a `name` that is no string raises :class:`ValidationError`."""
         from .channels import canonical_name, pick_indices
 
+        if not isinstance(name, str):  # None or 3 was an AttributeError of canonical_name's strip
+            raise ValidationError(f"name: expected an aux channel name, got {shown(name)}")
         if canonical_name(name) not in {canonical_name(n) for n in self.raw.ch_names}:
             return None
         return self.raw.get_data(picks=pick_indices(self.raw.ch_names, [name], what=f"{self.key} aux"))[0]

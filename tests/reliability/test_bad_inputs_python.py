@@ -299,6 +299,9 @@ def test_aux_channels_are_looked_up_in_any_spelling_as_channel_data_does():
     for name in ("BRAKE", "Brake", " brake"):
         np.testing.assert_array_equal(rec.aux(name), rec.channel_data([], [name])[0])
     assert rec.aux("EMG") is None  # absent: None, where channel_data raises
+    for name in (None, 3, ["brake"]):  # None and 3 were AttributeErrors of str.strip
+        with pytest.raises(ValidationError, match=re.escape(f"name: expected an aux channel name, got {name!r}")):
+            rec.aux(name)
 
 
 def test_a_bad_channel_without_a_position_is_named_and_an_unplaced_good_one_feeds_no_interpolation():
