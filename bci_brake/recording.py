@@ -9,7 +9,7 @@ import pandas as pd
 
 from .channels import AUX_TYPES, EEG_60
 from .threads import fixed_blas
-from .validation import ChannelError, ValidationError, shown
+from .validation import ChannelError, ValidationError, check_names, shown
 
 #: Columns of :attr:`Recording.events`; readers may add more (e.g. ``rt_s``).
 EVENT_COLUMNS = ("onset", "duration", "trial_type")
@@ -93,11 +93,13 @@ class Recording:
         ChannelError
             A channel asked for is missing, or is marked bad and has no position to interpolate it at, or no good
             EEG channel with a position is left to interpolate from.
+        ValidationError
+            `ch_names` is no list of names (:func:`~bci_brake.validation.check_names`).
         """
         from .channels import pick_indices
 
         raw = self.raw
-        names = self.eeg_names if ch_names is None else list(ch_names)
+        names = self.eeg_names if ch_names is None else check_names(ch_names)  # "Cz" was the channels C and z
         present = [raw.ch_names[i] for i in pick_indices(raw.ch_names, names, what=self.key)]  # the file's spelling
         if interpolate_bads and set(raw.info["bads"]) & set(present) and raw.get_montage() is not None:
             # a channel without a position can take no spline value (it came back NaN) and feed none (MNE's raw
@@ -130,9 +132,13 @@ class Recording:
         ------
         ChannelError
             An aux channel the recording lacks (the message names it).
+        ValidationError
+            `ch_names` or `aux_ch_names` is no list of names ("EMG" was the channels E, M and G).
         """
         from .channels import pick_indices
 
+        ch_names = None if ch_names is None else check_names(ch_names)
+        aux_ch_names = check_names(aux_ch_names, "aux_ch_names")
         eeg = self.eeg_data(ch_names) if ch_names is None or len(ch_names) else np.empty((0, self.raw.n_times))
         if not len(aux_ch_names):
             return eeg

@@ -282,6 +282,19 @@ def test_aux_channels_are_a_list_of_names(synthetic_recordings):
             bb.sliding_windows(rec, bb.WindowSpec(), aux_ch_names=aux)
 
 
+def test_a_recording_reads_its_channels_by_a_list_of_names(synthetic_recordings):
+    # "Cz" was the channels C and z ("missing C, z"), "EMG" the channels E, M and G; 3 and None were TypeErrors
+    rec = synthetic_recordings[0]
+    for call, name, value in ((lambda: rec.eeg_data("Cz"), "ch_names", "'Cz'"),
+                              (lambda: rec.eeg_data(3), "ch_names", "3"),
+                              (lambda: rec.channel_data("Cz"), "ch_names", "'Cz'"),
+                              (lambda: rec.channel_data(None, "EMG"), "aux_ch_names", "'EMG'"),
+                              (lambda: rec.channel_data(["Cz"], None), "aux_ch_names", "None")):
+        with pytest.raises(ValidationError, match=re.escape(f"{name}: expected a list of channel names, got {value}")):
+            call()
+    np.testing.assert_array_equal(rec.channel_data(("Cz", "Pz")), rec.eeg_data(np.array(["Cz", "Pz"])))
+
+
 def test_channel_order_and_cap_spelling_do_not_change_the_windows(synthetic_recordings):
     rec = synthetic_recordings[0]
     names = _names()
