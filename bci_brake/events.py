@@ -173,6 +173,10 @@ def pedal_onsets(
         Pedal position, 0 = released, 1 = fully pressed (booleans: pressed or not); no samples, no presses.
     sfreq : float
         Sampling rate in Hz.
+    threshold, release : float
+        Pedal positions at which a press starts and ends.
+    min_gap_s : float
+        Shortest gap (s) between presses, >= 0.
 
     Returns
     -------
@@ -182,8 +186,15 @@ def pedal_onsets(
     Raises
     ------
     ValidationError
-        A `pedal` that is no 1-D array of numbers, or an `sfreq` that is no positive number.
+        A `pedal` that is no 1-D array of numbers, an `sfreq` that is no positive number, a `threshold` or
+        `release` that is no finite number, or a `min_gap_s` that is no finite number >= 0.
+    ConfigError
+        A `release` outside ``(0, threshold]``.
     """
+    for name, value in (("threshold", threshold), ("release", release)):
+        if not is_finite_number(value):  # a text was the comparison's TypeError
+            raise ValidationError(f"{name}: expected a finite pedal position, got {shown(value)}")
+    _check_gap(min_gap_s)
     if not 0 < release <= threshold:  # a pedal at rest reads 0, never below: release 0 would never end a press
         raise ConfigError(f"release: expected 0 < release <= threshold ({threshold}), got {release}")
     pedal = _pressed_or_position(pedal)
@@ -228,6 +239,12 @@ def emg_onsets(
         Sampling rate in Hz; the band's upper edge is clipped below Nyquist (to ``0.45 · sfreq``).
     band_hz : (float, float)
         Band-pass edges ``(low, high)`` in Hz.
+    smooth_s : float
+        Length (s) of the envelope's moving average, >= 0 (0 or less than a sample: no smoothing).
+    k_mad : float
+        The onset threshold's MADs above the median, > 0.
+    min_gap_s : float
+        Shortest gap (s) between bursts, >= 0.
 
     Returns
     -------
@@ -238,8 +255,9 @@ def emg_onsets(
     ------
     ValidationError
         An `emg` that is no 1-D array of real numbers, an `sfreq` that is no positive number, a band that is no
-        ``(low, high)`` pair of finite edges with ``0 < low < high``, or a rate at which the clipped band is empty
-        (44.44 Hz or less for the default band).
+        ``(low, high)`` pair of finite edges with ``0 < low < high``, a rate at which the clipped band is empty
+        (44.44 Hz or less for the default band), a `smooth_s` or `min_gap_s` that is no finite number >= 0, or a
+        `k_mad` that is no positive number.
     """
     # before the rate: an inverted band was blamed on the rate, a zero or NaN edge was scipy's raw error
     if not ((isinstance(band_hz, (tuple, list)) or (isinstance(band_hz, np.ndarray) and band_hz.ndim == 1))
@@ -249,6 +267,11 @@ def emg_onsets(
     # a 2-D array was broadcast against the filter state, a NaN rate was blamed on the band
     emg = _one_channel(check_real_array(emg, "emg"), "emg")
     sfreq = check_positive(sfreq, "sfreq")
+    # NaN smoothing was int()'s ValueError; a NaN k_mad found no onset, a negative one an onset at 0 s
+    if not is_finite_number(smooth_s) or smooth_s < 0:
+        raise ValidationError(f"smooth_s: expected a finite number of seconds >= 0, got {shown(smooth_s)}")
+    k_mad = check_positive(k_mad, "k_mad")
+    _check_gap(min_gap_s)
     finite = np.isfinite(emg)
     if not finite.any():
         return np.empty(0)
@@ -274,6 +297,13 @@ def emg_onsets(
     on = med + k_mad * mad
     pressed = _hysteresis(env, on, med + 0.5 * k_mad * mad)
     return _debounced_onsets(pressed, sfreq, min_gap_s)
+
+
+def _check_gap(min_gap_s: float) -> None:
+    """Refuse a `min_gap_s` that is no finite number >= 0: NaN merged every later press into the first, a text
+    was NumPy's UFuncTypeError."""
+    if not is_finite_number(min_gap_s) or min_gap_s < 0:
+        raise ValidationError(f"min_gap_s: expected a finite number of seconds >= 0, got {shown(min_gap_s)}")
 
 
 def _one_channel(x: np.ndarray, name: str) -> np.ndarray:

@@ -534,6 +534,43 @@ def test_an_empty_pedal_or_emg_has_no_onsets_and_a_boolean_pedal_is_pressed_or_n
         np.testing.assert_array_equal(pedal_onsets(trace, 200.0), pedal_onsets(pressed, 200.0))
 
 
+#: id → (pedal_onsets or emg_onsets, settings, message). A NaN gap merged every later press into the first, a NaN
+#: k_mad found no burst and a negative one a burst at 0 s; the texts were TypeErrors, a NaN smoothing int()'s
+#: ValueError.
+ONSET_SETTING_CASES = {
+    "NaN pedal gap": ("pedal_onsets", {"min_gap_s": np.nan}, "min_gap_s: expected a finite number of seconds >= 0, "
+                      "got nan"),
+    "text pedal gap": ("pedal_onsets", {"min_gap_s": "0.5"}, "min_gap_s: expected a finite number of seconds >= 0, "
+                       "got '0.5'"),
+    "text threshold": ("pedal_onsets", {"threshold": "0.1"}, "threshold: expected a finite pedal position, got '0.1'"),
+    "None release": ("pedal_onsets", {"release": None}, "release: expected a finite pedal position, got None"),
+    "NaN k_mad": ("emg_onsets", {"k_mad": np.nan}, "k_mad: expected a positive number, got nan"),
+    "negative k_mad": ("emg_onsets", {"k_mad": -8.0}, "k_mad: expected a positive number, got -8.0"),
+    "text k_mad": ("emg_onsets", {"k_mad": "8"}, "k_mad: expected a positive number, got '8'"),
+    "NaN smoothing": ("emg_onsets", {"smooth_s": np.nan}, "smooth_s: expected a finite number of seconds >= 0, "
+                      "got nan"),
+    "negative smoothing": ("emg_onsets", {"smooth_s": -0.025}, "smooth_s: expected a finite number of seconds >= 0, "
+                           "got -0.025"),
+    "text smoothing": ("emg_onsets", {"smooth_s": "0.025"}, "smooth_s: expected a finite number of seconds >= 0, "
+                       "got '0.025'"),
+    "NaN EMG gap": ("emg_onsets", {"min_gap_s": np.nan}, "min_gap_s: expected a finite number of seconds >= 0, "
+                    "got nan"),
+}
+
+
+@pytest.mark.parametrize("case", list(ONSET_SETTING_CASES))
+def test_pedal_and_emg_onsets_refuse_settings_that_are_no_numbers_in_range(case):
+    from bci_brake import events
+
+    func, kwargs, message = ONSET_SETTING_CASES[case]
+    signal = np.r_[np.zeros(400), np.ones(200), np.zeros(1000), np.ones(200), np.zeros(200)]
+    with pytest.raises(ValidationError, match=re.escape(message)):
+        getattr(events, func)(signal, 200.0, **kwargs)
+    # numbers of any kind at the edges of their ranges are taken
+    assert events.pedal_onsets(signal, 200.0, threshold=np.float32(0.5), release=0.5, min_gap_s=0).size == 2
+    assert events.emg_onsets(signal * 1e-5, 200.0, smooth_s=0, k_mad=np.int64(8), min_gap_s=0).size >= 1
+
+
 #: id → (events, duration_s, message) given to normal_instants (and the events to trials). A table without
 #: trial_type was pandas' KeyError, None a TypeError, a NaN or infinite duration arange's raw ValueError.
 NORMAL_INSTANT_CASES = {
