@@ -14,7 +14,7 @@ import numpy as np
 from sklearn.base import BaseEstimator, ClassifierMixin, TransformerMixin, clone
 from sklearn.utils.validation import check_is_fitted
 
-from ..validation import ValidationError, check_window_stack
+from ..validation import ValidationError, check_count, check_positive, check_window_stack
 
 #: Envelope floor (V) before the logarithm: 0.1 µV, below any recorded EMG.
 ENVELOPE_FLOOR_V = 1e-7
@@ -64,7 +64,12 @@ class EEGEMGFeatures(TransformerMixin, BaseEstimator):
         y : ignored
         """
         X = check_window_stack(X, name="X")
-        if not 1 <= int(self.n_aux) <= X.shape[1]:
+        # integers and numbers first: 2.5 intervals were cut as 2, a text was a TypeError, a NaN emg_s int()'s
+        n_aux, eeg_intervals = check_count(self.n_aux, "n_aux", 0), check_count(self.eeg_intervals, "eeg_intervals", 0)
+        check_count(self.emg_intervals, "emg_intervals", 0)
+        check_positive(self.emg_s, "emg_s")
+        check_positive(self.sfreq, "sfreq")
+        if not 1 <= n_aux <= X.shape[1]:
             raise ValidationError(f"n_aux: expected 1 to {X.shape[1]} aux rows, got {self.n_aux}")
         n_emg = int(round(self.emg_s * self.sfreq))
         if not 1 <= n_emg <= X.shape[2]:
@@ -73,7 +78,7 @@ class EEGEMGFeatures(TransformerMixin, BaseEstimator):
         if not 1 <= self.emg_intervals <= n_emg:  # its own name: too many intervals were blamed on emg_s
             raise ValidationError(f"emg_intervals: expected 1 to {n_emg} (the samples of emg_s, {self.emg_s:g} s), "
                                   f"got {self.emg_intervals}")
-        if not 0 <= self.eeg_intervals <= X.shape[2]:
+        if not eeg_intervals <= X.shape[2]:
             raise ValidationError(f"eeg_intervals: expected 0 to {X.shape[2]}, got {self.eeg_intervals}")
         self.n_times_, self.n_channels_ = X.shape[2], X.shape[1]
         return self
@@ -90,7 +95,8 @@ class EEGEMGFeatures(TransformerMixin, BaseEstimator):
         check_is_fitted(self, "n_times_")
         X = check_window_stack(X, name="X")
         if X.shape[1:] != (self.n_channels_, self.n_times_):
-            raise ValueError(f"X: expected windows of shape ({self.n_channels_}, {self.n_times_}), got {X.shape[1:]}")
+            raise ValidationError(f"X: expected windows of shape ({self.n_channels_}, {self.n_times_}), got "
+                                  f"{X.shape[1:]}")
         n_eeg = X.shape[1] - int(self.n_aux)
         parts = []
         if self.eeg_intervals and n_eeg:
@@ -181,8 +187,11 @@ class StackedEEGEMG(ClassifierMixin, BaseEstimator):
 
         from .splits import inner_splits, out_of_fold
 
-        if int(self.eeg_intervals) < 1 or np.asarray(X).shape[1] <= int(self.n_aux):
-            raise ValueError("eeg_intervals: expected EEG rows and at least one interval for a stacked fusion")
+        X = check_window_stack(X, name="X")
+        check_count(self.eeg_intervals, "eeg_intervals")  # 0 (EMG alone) would leave the EEG LDA no features
+        if X.shape[1] <= check_count(self.n_aux, "n_aux"):
+            raise ValidationError(f"n_aux: expected fewer aux rows than the {X.shape[1]} rows of X (EEG rows above "
+                                  f"them for a stacked fusion), got {self.n_aux}")
         y = np.asarray(y)
         self.classes_ = np.unique(y)
         self.features_ = EEGEMGFeatures(self.n_aux, self.sfreq, self.eeg_intervals, self.emg_intervals,

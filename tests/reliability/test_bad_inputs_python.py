@@ -432,6 +432,13 @@ FUSION_FEATURE_CASES = {
     "EMG longer than the window": ({"emg_s": 1.0}, "emg_s: expected 1 to 60 samples, got 100 (1 s at 100 Hz)"),
     "EMG shorter than a sample": ({"emg_s": 0.001}, "emg_s: expected 1 to 60 samples, got 0 (0.001 s at 100 Hz)"),
     "more aux rows than rows": ({"n_aux": 9}, "n_aux: expected 1 to 5 aux rows, got 9"),
+    # these were cut as 2 intervals, TypeErrors of a comparison or int()'s "cannot convert float NaN"
+    "fractional EEG intervals": ({"eeg_intervals": 2.5}, "eeg_intervals: expected an integer >= 0, got 2.5"),
+    "EEG intervals as text": ({"eeg_intervals": "12"}, "eeg_intervals: expected an integer >= 0, got '12'"),
+    "fractional EMG intervals": ({"emg_intervals": 2.5}, "emg_intervals: expected an integer >= 0, got 2.5"),
+    "aux rows as text": ({"n_aux": "1"}, "n_aux: expected an integer >= 0, got '1'"),
+    "NaN EMG seconds": ({"emg_s": float("nan")}, "emg_s: expected a positive number, got nan"),
+    "rate as text": ({"sfreq": "100"}, "sfreq: expected a positive number, got '100'"),
 }
 
 
@@ -442,6 +449,30 @@ def test_eeg_emg_features_name_the_setting_that_does_not_fit_the_windows(case):
     kwargs, message = FUSION_FEATURE_CASES[case]
     with pytest.raises(ValidationError, match=re.escape(message)):
         EEGEMGFeatures(**kwargs).fit(np.random.default_rng(0).normal(size=(4, 5, 60)))
+
+
+@pytest.mark.parametrize(("kwargs", "message"), [
+    ({"eeg_intervals": 0}, "eeg_intervals: expected a positive integer, got 0"),
+    ({"eeg_intervals": "12"}, "eeg_intervals: expected a positive integer, got '12'"),
+    ({"n_aux": 5}, "n_aux: expected fewer aux rows than the 5 rows of X (EEG rows above them for a stacked fusion), "
+                   "got 5"),
+    ({"n_aux": "1"}, "n_aux: expected a positive integer, got '1'"),
+])
+def test_a_stacked_fusion_names_the_setting_that_leaves_it_no_eeg(kwargs, message):
+    # a plain ValueError blaming eeg_intervals for too many aux rows too; a text was a TypeError
+    from bci_brake.pipelines.fusion import StackedEEGEMG
+
+    X = np.random.default_rng(0).normal(size=(40, 5, 60))
+    with pytest.raises(ValidationError, match=re.escape(message)):
+        StackedEEGEMG(**kwargs).fit(X, np.repeat([0, 1], 20))
+
+
+def test_eeg_emg_features_refuse_windows_of_another_shape_than_fitted():
+    from bci_brake.pipelines.fusion import EEGEMGFeatures
+
+    X = np.random.default_rng(0).normal(size=(4, 5, 60))
+    with pytest.raises(ValidationError, match=re.escape("X: expected windows of shape (5, 60), got (5, 59)")):
+        EEGEMGFeatures().fit(X).transform(X[:, :, 1:])
 
 
 def test_preprocessor_refuses_band_edges_that_are_no_numbers():
