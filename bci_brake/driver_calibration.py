@@ -260,11 +260,14 @@ class Drive:
     def from_recording(cls, rec, ch_names, aux_ch_names=()) -> Drive:
         """The recording's EEG in `ch_names` order (bad channels interpolated), then its `aux_ch_names`, and its
         events (:meth:`~bci_brake.recording.Recording.channel_data`); a `rec` that is no Recording or names that
-        are no list of names raise :class:`ValidationError` ("Cz" was read as the channels C and z)."""
+        are no list of names raise :class:`ValidationError` ("Cz" was read as the channels C and z), and so do
+        no names at all (an EMG-only model's drive has its aux channels)."""
         from .recording import checked_recording
 
         rec = checked_recording(rec, "rec")
         ch_names, aux_ch_names = check_names(ch_names), check_names(aux_ch_names, "aux_ch_names")
+        if not ch_names and not aux_ch_names:  # a drive of no rows, unnamed: select() took it as the model's
+            raise ValidationError("ch_names: expected at least one channel (EEG or aux), got none")
         return cls(str(rec.subject), rec.channel_data(ch_names, aux_ch_names), float(rec.sfreq),
                    rec.events, (*ch_names, *aux_ch_names))
 

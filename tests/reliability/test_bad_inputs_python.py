@@ -890,6 +890,7 @@ DRIVE_CASES = {
     (0, "Cz", "ch_names: expected a list of channel names, got 'Cz'"),
     (0, None, "ch_names: expected a list of channel names, got None"),
     (0, ["Cz", 3], "ch_names: expected a list of channel names, got ['Cz', 3]"),
+    (0, [], "ch_names: expected at least one channel (EEG or aux), got none"),  # was a drive of no rows
 ])
 def test_a_drive_is_made_of_a_recording_and_a_list_of_names(synthetic_recordings, rec, ch_names, message):
     # None was an AttributeError or a TypeError, "Cz" the channels C and z ("missing C, z")
