@@ -279,10 +279,12 @@ class Drive:
         ------
         ChannelError
             A channel the drive lacks, named.
+        ValidationError
+            `names` that are no list of names (``"Cz"`` was read as the channels C and z, None a TypeError).
         """
         from .channels import pick_indices
 
-        names = tuple(names)
+        names = tuple(check_names(names, "names"))
         if not self.ch_names or self.ch_names == names:
             return self
         idx = pick_indices(self.ch_names, names, what=f"sub-{self.subject} drive")

@@ -210,9 +210,12 @@ class WindowSet:
         ------
         ChannelError
             A requested channel the windows lack, named (``"windows: expected 1 channels, got 0: missing EMG"``).
+        ValidationError
+            Names that are no list of names (``"Cz"`` was read as the channels C and z).
         """
         from .channels import pick_indices
 
+        ch_names, aux_ch_names = check_names(ch_names), check_names(aux_ch_names, "aux_ch_names")
         if list(ch_names) == self.ch_names and list(aux_ch_names) == self.aux_ch_names:
             return self
         eeg = pick_indices(self.ch_names, list(ch_names), what="windows") if len(ch_names) else []

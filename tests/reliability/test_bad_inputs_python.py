@@ -899,6 +899,22 @@ def test_a_drive_is_made_of_a_recording_and_a_list_of_names(synthetic_recordings
         bb.Drive.from_recording(rec, ch_names)
 
 
+def test_windows_and_drives_select_their_rows_by_a_list_of_names(synthetic_windowset, synthetic_recordings):
+    # "Cz" was the channels C and z ("missing C, z"), None a TypeError
+    ws = synthetic_windowset
+    drive = bb.Drive.from_recording(synthetic_recordings[0], ws.ch_names)
+    for call, name, value in ((lambda: ws.select("Cz"), "ch_names", "'Cz'"),
+                              (lambda: ws.select(None), "ch_names", "None"),
+                              (lambda: ws.select(["Cz"], "EMG"), "aux_ch_names", "'EMG'"),
+                              (lambda: drive.select("Cz"), "names", "'Cz'"),
+                              (lambda: drive.select(None), "names", "None")):
+        with pytest.raises(ValidationError, match=re.escape(f"{name}: expected a list of channel names, got {value}")):
+            call()
+    rows = [ws.ch_names.index("Cz"), ws.ch_names.index("Pz")]
+    np.testing.assert_array_equal(ws.select(("Cz", "Pz")).X, ws.X[:, rows])
+    assert drive.select(("Cz",)).ch_names == ("Cz",)
+
+
 @pytest.mark.parametrize("case", list(DRIVE_CASES))
 def test_train_refuses_bad_drives(synthetic_windowset, synthetic_recordings, case):
     """A drive calibrates the scores and sets the threshold: one of another driver, rate or unit would fit both
