@@ -230,9 +230,18 @@ class WindowSet:
 
     @staticmethod
     def concatenate(sets: Sequence[WindowSet]) -> WindowSet:
-        """Join window sets cut with the same spec, channels and rate."""
+        """Join window sets cut with the same spec, channels and rate; `sets` that are no list of
+        :class:`WindowSet` raise :class:`ValidationError` (one set was a TypeError, a number in the list an
+        AttributeError)."""
+        if isinstance(sets, WindowSet) or (sets is not None and not isinstance(sets, Iterable)):
+            raise ValidationError(f"window sets: expected a list of WindowSet, got {type(sets).__name__}")
+        sets = [] if sets is None else list(sets)
         if not sets:
             raise ValidationError("window sets: expected at least one, got none")
+        for i, s in enumerate(sets):
+            if not isinstance(s, WindowSet):
+                raise ValidationError(f"window sets[{i}]: expected a WindowSet (bci_brake.extract_windows), got "
+                                      f"{type(s).__name__}")
         first = sets[0]
         for s in sets[1:]:
             if (s.ch_names != first.ch_names or s.aux_ch_names != first.aux_ch_names or s.sfreq != first.sfreq

@@ -709,6 +709,18 @@ def test_a_live_session_refused_after_reading_a_served_card_closes_its_client(mo
     assert len(closed) == 1  # no session is handed out to close it: its connection pool was left open
 
 
+def test_window_sets_are_concatenated_from_a_list_of_window_sets(synthetic_windowset):
+    # one set was a TypeError ("not subscriptable"), a number in the list an AttributeError
+    ws = synthetic_windowset
+    for sets, message in ((ws, "window sets: expected a list of WindowSet, got WindowSet"),
+                          (3, "window sets: expected a list of WindowSet, got int"),
+                          ([ws, 3], "window sets[1]: expected a WindowSet (bci_brake.extract_windows), got int"),
+                          ([], "window sets: expected at least one, got none")):
+        with pytest.raises(ValidationError, match=re.escape(message)):
+            bb.WindowSet.concatenate(sets)
+    assert len(bb.WindowSet.concatenate(s for s in (ws, ws))) == 2 * len(ws)  # any iterable of sets
+
+
 def test_windows_of_no_samples_and_a_zero_step_are_refused(synthetic_recordings):
     rec = synthetic_recordings[0]
     with pytest.raises(ValidationError, match=r"window_s \+ context_s: expected at least 2 samples at 200 Hz, got "
