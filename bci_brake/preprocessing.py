@@ -335,6 +335,7 @@ class ContinuousWindows:
         # a 1-D recording was an IndexError, a NaN or text n_times a raw ValueError/TypeError
         data = check_channels_by_samples(data)  # complex: not its real part alone
         n_times = check_count(n_times, "n_times")
+        n_threads = check_count(n_threads, "n_threads")  # a text was the comparison's TypeError, as the bundle's
         ends = check_window_ends(ends, n_times, data.shape[1])
         starts = ends - (n_times - 1)
         pre._check_n_times(n_times)

@@ -642,6 +642,19 @@ def test_filter_once_preprocessing_refuses_a_recording_that_is_no_channels_by_sa
             list(pre.iter_transform_continuous(data, np.arange(199, 2000, 50), n_times))
 
 
+@pytest.mark.parametrize("n_threads", ["2", None, 2.5])
+def test_filter_once_preprocessing_refuses_a_thread_count_that_is_no_positive_integer(n_threads):
+    from bci_brake.aux_preprocessing import EMGEnvelope, InputPreprocessor
+
+    # a text or None was the comparison's TypeError, 2.5 ran 2 threads; the bundle's own check refused them
+    data = np.random.default_rng(0).normal(size=(4, 2000)) * 1e-5
+    eeg = bb.Preprocessor().fit()
+    for pre in (eeg, InputPreprocessor(eeg, EMGEnvelope(), n_eeg=3)):
+        with pytest.raises(ValidationError, match=re.escape(f"n_threads: expected a positive integer, got "
+                                                            f"{n_threads!r}")):
+            pre.continuous(data, np.arange(199, 2000, 50), 200, n_threads=n_threads)
+
+
 @pytest.mark.parametrize("chunk", [-5, 0, 2.5])
 def test_filter_once_preprocessing_refuses_a_chunk_that_is_no_positive_count(chunk):
     from bci_brake.aux_preprocessing import EMGEnvelope, InputPreprocessor
