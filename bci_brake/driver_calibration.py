@@ -36,7 +36,7 @@ import pandas as pd
 from . import log_odds
 from .detection import DetectionRule, step_samples
 from .events import LabelDefinition, normal_mask, trials
-from .validation import ValidationError, check_names, is_finite_number, shown
+from .validation import ValidationError, check_count, check_names, check_positive, is_finite_number, shown
 
 #: Seconds of a new driver's unlabelled EEG that calibration uses by default.
 CALIBRATION_S = 120.0
@@ -295,14 +295,18 @@ class Drive:
         return self.eeg.shape[1] / self.sfreq
 
     def ends(self, n_times: int, step_s: float) -> np.ndarray:
-        """Sample index of the last sample of every window scored each `step_s` s, shape (n,)."""
-        step = step_samples(step_s, self.sfreq)
+        """Sample index of the last sample of every window scored each `step_s` s, shape (n,); an `n_times` that is
+        no positive integer or a `step_s` that is no positive number raises :class:`ValidationError`."""
+        n_times = check_count(n_times, "n_times")  # NaN was arange's ValueError, a text step a TypeError
+        step = step_samples(check_positive(step_s, "step_s"), self.sfreq)
         return np.arange(n_times - 1, self.eeg.shape[1], step)
 
     def truth(self, t: np.ndarray, labels: LabelDefinition) -> tuple[np.ndarray, np.ndarray]:
         """``(intention, normal)`` boolean masks at instants `t` (s, evenly stepped)."""
         from .windows import intention_mask
 
+        if not isinstance(labels, LabelDefinition):  # None was an AttributeError inside trials()
+            raise ValidationError(f"labels: expected a LabelDefinition, got {type(labels).__name__}")
         t = np.asarray(t, dtype=float)
         intention = intention_mask(trials(self.events, labels), t).astype(bool)
         return intention, normal_mask(self.events, self.duration_s, self.sfreq, t, labels)

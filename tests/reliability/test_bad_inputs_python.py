@@ -940,6 +940,17 @@ def test_windows_and_drives_select_their_rows_by_a_list_of_names(synthetic_windo
     assert drive.select(("Cz",)).ch_names == ("Cz",)
 
 
+def test_a_drive_steps_and_labels_its_instants_by_numbers_and_a_label_definition(synthetic_recordings):
+    # a NaN window length was arange's ValueError, a text step a TypeError, labels None an AttributeError
+    drive = bb.Drive.from_recording(synthetic_recordings[0], ["Cz"])
+    for call, message in ((lambda: drive.ends(float("nan"), 0.05), "n_times: expected a positive integer, got nan"),
+                          (lambda: drive.ends(200, "0.05"), "step_s: expected a positive number, got '0.05'"),
+                          (lambda: drive.truth([1.0, 2.0], None), "labels: expected a LabelDefinition, got NoneType")):
+        with pytest.raises(ValidationError, match=re.escape(message)):
+            call()
+    np.testing.assert_array_equal(drive.ends(np.int64(200), 0.05), np.arange(199, drive.eeg.shape[1], 10))
+
+
 @pytest.mark.parametrize("case", list(DRIVE_CASES))
 def test_train_refuses_bad_drives(synthetic_windowset, synthetic_recordings, case):
     """A drive calibrates the scores and sets the threshold: one of another driver, rate or unit would fit both
