@@ -36,6 +36,7 @@ from ..validation import (
     check_positive,
     check_seed,
     describe_exception,
+    is_finite_number,
     shown,
 )
 from .card import CARD_FORMAT, NAME_PATTERN, ModelCard, check_model_name, scoring_needs
@@ -359,6 +360,12 @@ def _load_cnn(data: bytes, card: ModelCard):
         check_count(meta.get("n_chans"), "cnn.n_chans")
         check_count(meta.get("n_times"), "cnn.n_times")  # int() took 1.5 as 1 and named no key for text or None
         check_count(meta.get("best_epoch"), "cnn.best_epoch", minimum=0)
+        # metadata only, but list() raised a TypeError naming no key for null or a number, and took text as letters
+        for key, what, item_ok in (("class_weight", "a list of numbers", is_finite_number),
+                                   ("history", "a list of epochs (objects)", lambda e: isinstance(e, dict))):
+            value = meta.get(key)
+            if not (isinstance(value, list) and all(map(item_ok, value))):
+                raise ValidationError(f"cnn.{key}: expected {what}, got {shown(value)}")
         return CNNClassifier.from_fitted(params, meta, state)
     except ValidationError:
         raise

@@ -500,6 +500,10 @@ def test_cnn_bundle_round_trip_and_tampering(windows, tmp_path):
                                 ("n_times", "30", "cnn.n_times: expected a positive integer, got '30'"),
                                 ("n_times", None, "cnn.n_times: expected a positive integer, got None"),
                                 ("best_epoch", 1.5, r"cnn.best_epoch: expected an integer >= 0, got 1.5"),
+                                # metadata: list() raised a TypeError naming no key, and took text as letters
+                                ("class_weight", None, "cnn.class_weight: expected a list of numbers, got None"),
+                                ("class_weight", "ab", "cnn.class_weight: expected a list of numbers, got 'ab'"),
+                                ("history", 5, r"cnn.history: expected a list of epochs \(objects\), got 5"),
                                 # the network's rate: float(None) raised a TypeError naming no key
                                 ("model_sfreq", None, "model_sfreq: expected a positive number, got None")]:
         edited = tmp_path / f"{key}-{value}"
