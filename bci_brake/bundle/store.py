@@ -37,6 +37,7 @@ from ..validation import (
     check_seed,
     describe_exception,
     is_finite_number,
+    is_real_number,
     shown,
 )
 from .card import CARD_FORMAT, NAME_PATTERN, ModelCard, check_model_name, scoring_needs
@@ -360,6 +361,11 @@ def _load_cnn(data: bytes, card: ModelCard):
         check_count(meta.get("n_chans"), "cnn.n_chans")
         check_count(meta.get("n_times"), "cnn.n_times")  # int() took 1.5 as 1 and named no key for text or None
         check_count(meta.get("best_epoch"), "cnn.best_epoch", minimum=0)
+        # the binary check after loading refused other class counts without naming the key
+        classes = meta.get("classes")
+        if not (isinstance(classes, list) and len(classes) == 2 and classes[0] != classes[1]
+                and all(is_real_number(c) or isinstance(c, str) for c in classes)):
+            raise ValidationError(f"cnn.classes: expected two distinct class labels, got {shown(classes)}")
         # metadata only, but list() raised a TypeError naming no key for null or a number, and took text as letters
         for key, what, item_ok in (("class_weight", "a list of numbers", is_finite_number),
                                    ("history", "a list of epochs (objects)", lambda e: isinstance(e, dict))):

@@ -500,6 +500,9 @@ def test_cnn_bundle_round_trip_and_tampering(windows, tmp_path):
                                 ("n_times", "30", "cnn.n_times: expected a positive integer, got '30'"),
                                 ("n_times", None, "cnn.n_times: expected a positive integer, got None"),
                                 ("best_epoch", 1.5, r"cnn.best_epoch: expected an integer >= 0, got 1.5"),
+                                # refused after loading as no binary classifier, naming no key
+                                ("classes", [0, 1, 2], r"cnn.classes: expected two distinct class labels, got \[0, 1, 2\]"),
+                                ("classes", [1, 1], r"cnn.classes: expected two distinct class labels, got \[1, 1\]"),
                                 # metadata: list() raised a TypeError naming no key, and took text as letters
                                 ("class_weight", None, "cnn.class_weight: expected a list of numbers, got None"),
                                 ("class_weight", "ab", "cnn.class_weight: expected a list of numbers, got 'ab'"),
