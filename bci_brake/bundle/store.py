@@ -340,7 +340,7 @@ def _unreadable_skops(exc: Exception) -> ModelError:
     return ModelError(f"{SKOPS_FILE}: expected a skops archive, got an unreadable file ({describe_exception(exc)})")
 
 
-def _load_cnn(data: bytes, card: ModelCard):
+def _load_cnn(data: bytes, card: ModelCard, n_out: int):
     import torch
 
     from ..pipelines.cnn import CNNClassifier
@@ -359,7 +359,10 @@ def _load_cnn(data: bytes, card: ModelCard):
         # ZeroDivisionError in the network's build
         check_positive(meta.get("scale"), "cnn.scale")
         check_count(meta.get("n_chans"), "cnn.n_chans")
-        check_count(meta.get("n_times"), "cnn.n_times")  # int() took 1.5 as 1 and named no key for text or None
+        n_times = check_count(meta.get("n_times"), "cnn.n_times")  # int() took 1.5 as 1, named no key for text
+        if n_times != n_out:  # another length failed in braindecode's or torch's words, or at the first score
+            raise ValidationError(f"cnn.n_times: expected {n_out} (the samples of a preprocessed window, window_s × "
+                                  f"model_sfreq), got {n_times}")
         check_count(meta.get("best_epoch"), "cnn.best_epoch", minimum=0)
         # the binary check after loading refused other class counts without naming the key
         classes = meta.get("classes")
@@ -405,9 +408,10 @@ def load_model(path, identity: tuple[str, int] | None = None) -> ModelBundle:
     blobs = _read_verified(path, card)
     _check_weight_files(path, card)
     try:
-        estimator = _load_cnn(blobs[TORCH_FILE], card) if TORCH_FILE in blobs else _load_skops(blobs[SKOPS_FILE])
+        preprocessor = build_card_preprocessor(card, where=str(path / CARD))  # first: a CNN's n_times is its n_out_
+        estimator = (_load_cnn(blobs[TORCH_FILE], card, preprocessor.n_out_) if TORCH_FILE in blobs
+                     else _load_skops(blobs[SKOPS_FILE]))
         _check_estimator(estimator, card, next(iter(blobs)))
-        preprocessor = build_card_preprocessor(card, where=str(path / CARD))
         spec = WindowSpec.from_dict(card.window_spec)
         return ModelBundle(preprocessor, estimator, spec, card)
     except ModelError:

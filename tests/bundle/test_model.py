@@ -492,6 +492,7 @@ def test_cnn_bundle_round_trip_and_tampering(windows, tmp_path):
     with pytest.raises(ModelError, match=r"card.json: expected a complete, valid card, got ValidationError: "
                                          r"training.random_state: expected an integer from 0 to \d+, got 'x'"):
         bb.load_model(tmp_path / "seed")
+    n_out = card["cnn"]["n_times"]
     # the card's input scale and channel count, edited by hand: NaN p for every window, a raw ZeroDivisionError
     for key, value, message in [("scale", float("nan"), "cnn.scale: expected a positive number, got nan"),
                                 ("scale", 0, "cnn.scale: expected a positive number, got 0"),
@@ -499,6 +500,10 @@ def test_cnn_bundle_round_trip_and_tampering(windows, tmp_path):
                                 # int() took text as a ValueError naming no key, and 1.5 as 1
                                 ("n_times", "30", "cnn.n_times: expected a positive integer, got '30'"),
                                 ("n_times", None, "cnn.n_times: expected a positive integer, got None"),
+                                # another length: braindecode's "Output size is too small", torch's mismatch, or
+                                # a network that loaded and failed every score (an HTTP 500 in the server)
+                                *[("n_times", n, rf"cnn.n_times: expected {n_out} \(the samples of a preprocessed "
+                                  rf"window, window_s × model_sfreq\), got {n}") for n in (2, n_out - 1, n_out + 1)],
                                 ("best_epoch", 1.5, r"cnn.best_epoch: expected an integer >= 0, got 1.5"),
                                 # refused after loading as no binary classifier, naming no key
                                 ("classes", [0, 1, 2], r"cnn.classes: expected two distinct class labels, got \[0, 1, 2\]"),
