@@ -358,12 +358,21 @@ def _load_cnn(data: bytes, card: ModelCard, n_out: int):
         # the input scale multiplies every window (NaN or inf gave NaN p, 0 one p for all); 0 channels raised
         # ZeroDivisionError in the network's build
         check_positive(meta.get("scale"), "cnn.scale")
-        check_count(meta.get("n_chans"), "cnn.n_chans")
+        n_chans = check_count(meta.get("n_chans"), "cnn.n_chans")
         n_times = check_count(meta.get("n_times"), "cnn.n_times")  # int() took 1.5 as 1, named no key for text
         if n_times != n_out:  # another length failed in braindecode's or torch's words, or at the first score
             raise ValidationError(f"cnn.n_times: expected {n_out} (the samples of a preprocessed window, window_s × "
                                   f"model_sfreq), got {n_times}")
         check_count(meta.get("best_epoch"), "cnn.best_epoch", minimum=0)
+        if "reference" in meta:  # Euclidean alignment's: another shape failed every score, NaN gave NaN p
+            try:
+                reference = np.asarray(meta["reference"])
+            except ValueError:  # ragged rows
+                reference = np.empty(0)
+            if (reference.dtype.kind not in "iuf" or reference.shape != (n_chans, n_chans)
+                    or not np.isfinite(reference).all()):
+                raise ValidationError(f"cnn.reference: expected a {n_chans} × {n_chans} matrix of finite numbers "
+                                      f"(cnn.n_chans rows), got {shown(meta['reference'])}")
         # the binary check after loading refused other class counts without naming the key
         classes = meta.get("classes")
         if not (isinstance(classes, list) and len(classes) == 2 and classes[0] != classes[1]

@@ -492,7 +492,7 @@ def test_cnn_bundle_round_trip_and_tampering(windows, tmp_path):
     with pytest.raises(ModelError, match=r"card.json: expected a complete, valid card, got ValidationError: "
                                          r"training.random_state: expected an integer from 0 to \d+, got 'x'"):
         bb.load_model(tmp_path / "seed")
-    n_out = card["cnn"]["n_times"]
+    n_out, n_chans = card["cnn"]["n_times"], card["cnn"]["n_chans"]
     # the card's input scale and channel count, edited by hand: NaN p for every window, a raw ZeroDivisionError
     for key, value, message in [("scale", float("nan"), "cnn.scale: expected a positive number, got nan"),
                                 ("scale", 0, "cnn.scale: expected a positive number, got 0"),
@@ -505,6 +505,10 @@ def test_cnn_bundle_round_trip_and_tampering(windows, tmp_path):
                                 *[("n_times", n, rf"cnn.n_times: expected {n_out} \(the samples of a preprocessed "
                                   rf"window, window_s × model_sfreq\), got {n}") for n in (2, n_out - 1, n_out + 1)],
                                 ("best_epoch", 1.5, r"cnn.best_epoch: expected an integer >= 0, got 1.5"),
+                                # Euclidean alignment's reference: another shape failed every score, NaN gave NaN p
+                                *[("reference", r, rf"cnn.reference: expected a {n_chans} × {n_chans} matrix of "
+                                  rf"finite numbers \(cnn.n_chans rows\), got \[\[") for r in
+                                  ([[1.0]], [[float("nan")] * n_chans] * n_chans)],
                                 # refused after loading as no binary classifier, naming no key
                                 ("classes", [0, 1, 2], r"cnn.classes: expected two distinct class labels, got \[0, 1, 2\]"),
                                 ("classes", [1, 1], r"cnn.classes: expected two distinct class labels, got \[1, 1\]"),
@@ -514,7 +518,7 @@ def test_cnn_bundle_round_trip_and_tampering(windows, tmp_path):
                                 ("history", 5, r"cnn.history: expected a list of epochs \(objects\), got 5"),
                                 # the network's rate: float(None) raised a TypeError naming no key
                                 ("model_sfreq", None, "model_sfreq: expected a positive number, got None")]:
-        edited = tmp_path / f"{key}-{value}"
+        edited = tmp_path / f"{key}-{value}"[:60]  # a 20 × 20 reference is no file name
         shutil.copytree(path, edited)
         _edit_card(edited, lambda c, key=key, value=value: (c if key == "model_sfreq" else c["cnn"]).update(
             {key: value}))
