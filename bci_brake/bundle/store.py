@@ -131,7 +131,7 @@ def build_card_preprocessor(card: ModelCard, where: str = CARD):
             raise ModelError(f"{where}: preprocessing.params: expected {key} {want:g} (the card's {key}), "
                              f"got a filter with {key} {value:g}")
     if not card.aux_ch_names:
-        return eeg
+        return _check_window_length(eeg, card, where)
     from ..aux_preprocessing import EMGEnvelope, InputPreprocessor
 
     block = card.aux_preprocessing
@@ -141,7 +141,19 @@ def build_card_preprocessor(card: ModelCard, where: str = CARD):
         raise ModelError(f"{where}: {key}: expected the aux filter's settings (a model with aux channels "
                          f"{', '.join(card.aux_ch_names)}), got {shown(aux_params)}")
     aux = _built_filter(lambda: EMGEnvelope(**aux_params).fit(), where, "aux_preprocessing.params")
-    return InputPreprocessor(eeg, aux, n_eeg=len(card.ch_names))
+    return _check_window_length(InputPreprocessor(eeg, aux, n_eeg=len(card.ch_names)), card, where)
+
+
+def _check_window_length(preprocessor, card: ModelCard, where: str):
+    """`preprocessor` when the card's raw windows hold what it reads (the classified part and the baseline
+    before it); a ModelError naming `where` otherwise: a context_s edited below the baseline made every score
+    refuse the caller's windows of the card's own length."""
+    need = preprocessor.min_raw_samples()
+    if card.n_times < need:
+        raise ModelError(f"{where}: n_times: expected at least {need} samples (the preprocessing's window and "
+                         f"baseline at {card.sfreq:g} Hz), got {card.n_times} (context_s {card.context_s:g} s + "
+                         f"window_s {card.window_s:g} s)")
+    return preprocessor
 
 
 def _built_filter(build, where: str, key: str):

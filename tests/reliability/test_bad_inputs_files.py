@@ -492,6 +492,11 @@ BUNDLE_CASES = {
                                 "expected a complete, valid card"),
     "preprocessing parameters broken": (_card_edit(lambda c: c["preprocessing"]["params"].update(l_freq=-1)),
                                         ModelError, "card.json: preprocessing.params: l_freq: expected 0 < l_freq"),
+    # every score refused the caller's windows of the card's own length instead
+    "no context before the window for the baseline": (
+        _card_edit(lambda c: (c["window_spec"].update(context_s=0.0),
+                              c.update(context_s=0.0, n_times=round(c["window_s"] * c["sfreq"])))),
+        ModelError, "card.json: n_times: expected at least "),
 }
 
 
