@@ -141,6 +141,11 @@ def build_card_preprocessor(card: ModelCard, where: str = CARD):
         raise ModelError(f"{where}: {key}: expected the aux filter's settings (a model with aux channels "
                          f"{', '.join(card.aux_ch_names)}), got {shown(aux_params)}")
     aux = _built_filter(lambda: EMGEnvelope(**aux_params).fit(), where, "aux_preprocessing.params")
+    for key in ("sfreq", "window_s"):  # as the EEG filter's: another was refused as a decimation naming no key
+        value, want = getattr(aux, key), getattr(card, key)
+        if not np.isclose(value, want):
+            raise ModelError(f"{where}: aux_preprocessing.params: expected {key} {want:g} (the card's {key}), "
+                             f"got a filter with {key} {value:g}")
     return _check_window_length(InputPreprocessor(eeg, aux, n_eeg=len(card.ch_names)), card, where)
 
 

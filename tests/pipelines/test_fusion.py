@@ -187,6 +187,15 @@ def test_fusion_bundle_round_trips_and_every_path_agrees(fusion_bundle, emg_reco
         card.write_text(json.dumps(edited))
         with pytest.raises(ModelError, match=r"card.json: " + message):
             bb.load_model(tmp_path / "fusion")
+    # an aux filter for other raw windows: refused as the EEG filter's, not as a decimation naming no key
+    for key, value in [("sfreq", 250.0), ("window_s", 0.3)]:
+        edited = json.loads(json.dumps(d))
+        edited["aux_preprocessing"]["params"].pop("notch_hz")
+        edited["aux_preprocessing"]["params"][key] = value
+        card.write_text(json.dumps(edited))
+        with pytest.raises(ModelError, match=rf"card.json: aux_preprocessing.params: expected {key} {d[key]:g} "
+                                             rf"\(the card's {key}\), got a filter with {key} {value:g}"):
+            bb.load_model(tmp_path / "fusion")
 
 
 def test_a_card_that_names_the_aux_rows_as_eeg_is_refused(fusion_bundle, tmp_path):
