@@ -129,13 +129,16 @@ class StreamScorer:
             raise _in_stream(exc, 0) from None
         return self.driver
 
-    def push(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    def push(self, x: np.ndarray, *, finite: bool = False) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Append raw samples; return what the windows now due are cut from.
 
         Parameters
         ----------
         x : ndarray, shape (n_channels, n_samples)
             Raw EEG in volts, the bundle's channel order.
+        finite : bool
+            True when the caller has refused NaN/Inf in `x` already (the WebSocket route checks every sent row
+            and names it as sent), so the chunk is not scanned twice.
 
         Returns
         -------
@@ -149,13 +152,13 @@ class StreamScorer:
         Raises
         ------
         ValidationError
-            Wrong channel count, or NaN/Inf (refused before they enter the buffer, where they would spoil the
-            next windows too).
+            Wrong channel count, or NaN/Inf unless `finite` (refused before they enter the buffer, where they would
+            spoil the next windows too).
         """
         x = np.asarray(check_real_array(x, "chunk"), dtype=np.float64)  # complex, masked: not read as floats
         if x.ndim != 2 or x.shape[0] != self.n_channels:
             raise ValidationError(f"chunk: expected shape ({self.n_channels}, n_samples), got {x.shape}")
-        if not np.isfinite(x).all():  # named by its place in the stream, as a sample beyond 1 V is
+        if not finite and not np.isfinite(x).all():  # named by its place in the stream, as a sample beyond 1 V is
             c, t = np.argwhere(~np.isfinite(x))[0]
             raise ValidationError(f"chunk: expected finite values, got NaN/Inf (first at channel {c}, sample "
                                   f"{self.received + t})")

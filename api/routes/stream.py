@@ -167,7 +167,7 @@ class StreamSession:
                                   f"sample {self.scorer.received + t})")
         if self.index is not None:
             x = x[self.index]
-        return self.scorer.push(x)
+        return self.scorer.push(x, finite=True)
 
     def _as_sent(self, exc: SampleRangeError) -> SampleRangeError:
         """`exc`, found in the model's channel order, with its channel named as the client sent it."""

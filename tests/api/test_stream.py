@@ -127,6 +127,22 @@ def test_invalid_chunk_closes_1007(client, bundle, chunk, fragment):
     assert closed.value.code == 1007
 
 
+def test_a_chunk_is_scanned_for_nan_once(bundle, recording, monkeypatch):
+    # the session checks every sent row, named as sent; the scorer takes its word rather than scanning again
+    from api.routes.stream import StreamSession
+
+    session = StreamSession(bundle, {"sfreq": 200, "ch_names": [*bundle.ch_names, "EMG"], "units": "V"})
+    chunk = np.vstack([recording[:, :400], recording[:1, :400]])
+    scanned, isfinite = [], np.isfinite
+    monkeypatch.setattr(np, "isfinite", lambda a: scanned.append(np.shape(a)) or isfinite(a))
+    session.push(chunk)
+    monkeypatch.undo()
+    assert scanned == [(61, 400)]
+    chunk[60, 7] = np.inf  # a row the model does not use is still refused, at its place in the stream
+    with pytest.raises(ValueError, match=r"first at channel 'EMG' \(row 60 as sent\), sample 407\)$"):
+        session.push(chunk)
+
+
 def test_microvolts_declared_as_volts_close_1007(client, bundle, recording):
     with client.websocket_connect(URL) as ws:
         start(ws, sfreq=200, ch_names=bundle.ch_names, units="V", dtype="float64")
