@@ -203,7 +203,7 @@ def read_bids_recording(bids_path, simulated: bool | None = None) -> Recording:
         raw = read_raw_bids(bids_path, verbose="error")
         raw.load_data(verbose="error")
     except Exception as exc:  # mne-bids and the MNE readers raise many types for broken sidecars/files
-        _check_durations(bids_path)  # a negative one fails as MNE's bare AssertionError
+        _check_events_tsv(bids_path)  # run only here, so as not to change which message wins
         raise DataFormatError(f"{fpath}: cannot read BIDS recording ({describe_exception(exc)})") from None
     _check_channels_tsv(bids_path, raw)
     events = _read_events_tsv(bids_path)
@@ -273,18 +273,56 @@ def _events_path(bids_path) -> Path:
     return Path(bids_path.copy().update(suffix="events", extension=".tsv", split=None, check=False).fpath)
 
 
-def _check_durations(bids_path) -> None:
-    """Refuse an ``events.tsv`` with a negative duration, naming its row; a table that cannot be read is left to
-    the message of the reader that failed."""
+def _check_events_tsv(bids_path) -> None:
+    """Refuse an ``events.tsv`` that mne-bids failed on, naming the table, its row and what was expected: an
+    onset or duration :func:`_event_seconds` refuses (mne-bids' own message named the recording, or was MNE's
+    bare AssertionError). A table that cannot be read is left to the message of the reader that failed."""
     path = _events_path(bids_path)
     try:
-        duration = pd.read_csv(path, sep="\t", dtype=str, keep_default_na=False)["duration"]
-    except Exception:  # no such file or column, or no table: nothing to name here
+        df = pd.read_csv(path, sep="\t", na_values=["n/a"], keep_default_na=False)
+    except Exception:  # no such file, or no table: nothing to name here
         return
-    bad = np.flatnonzero((pd.to_numeric(duration, errors="coerce") < 0).to_numpy())
-    if bad.size:
-        raise DataFormatError(f"{path}: expected a non-negative number of seconds or n/a in every duration, got "
-                              f"{duration.iloc[bad[0]]!r} in row {bad[0] + 1} ({bad.size} such rows)")
+    _event_seconds(df, path)
+
+
+def _event_seconds(df: pd.DataFrame, path: Path) -> tuple[np.ndarray | None, np.ndarray | None]:
+    """Onsets and durations of an ``events.tsv`` table read with ``n/a`` as missing, checked.
+
+    Returns
+    -------
+    onset, duration : ndarray of float, shape (n_events,), or None
+        Seconds; None for a column the table lacks. A duration of ``n/a`` is 0.
+
+    Raises
+    ------
+    DataFormatError
+        An onset that is not a number, or a duration that is not a non-negative number or n/a; the message
+        names the first such row.
+    """
+    onset = duration = None
+    if "onset" in df.columns:
+        onset = pd.to_numeric(df["onset"], errors="coerce")
+        bad = np.flatnonzero(onset.isna().to_numpy())
+        if bad.size:
+            raw = df["onset"].iloc[bad[0]]
+            raise DataFormatError(f"{path}: expected a number of seconds in every onset (BIDS requires it), got "
+                                  f"{'n/a' if pd.isna(raw) else str(raw)!r} in row {bad[0] + 1} ({bad.size} such "
+                                  f"rows)")
+        onset = onset.to_numpy(dtype=float)
+    if "duration" in df.columns:
+        # text such as a decimal comma (2,875) passes mne-bids and was numpy's raw ValueError in events_frame
+        duration = pd.to_numeric(df["duration"], errors="coerce")
+        bad = np.flatnonzero((duration.isna() & df["duration"].notna()).to_numpy())
+        if bad.size:
+            raise DataFormatError(f"{path}: expected a number of seconds or n/a in every duration, got "
+                                  f"{str(df['duration'].iloc[bad[0]])!r} in row {bad[0] + 1} ({bad.size} such rows)")
+        bad = np.flatnonzero((duration < 0).to_numpy())
+        if bad.size:
+            raise DataFormatError(f"{path}: expected a non-negative number of seconds or n/a in every duration, "
+                                  f"got {str(df['duration'].iloc[bad[0]])!r} in row {bad[0] + 1} ({bad.size} such "
+                                  f"rows)")
+        duration = duration.fillna(0.0).to_numpy(dtype=float)
+    return onset, duration
 
 
 def _read_events_tsv(bids_path) -> pd.DataFrame | None:
@@ -300,23 +338,10 @@ def _read_events_tsv(bids_path) -> pd.DataFrame | None:
         return None
     if "onset" not in df.columns:
         raise DataFormatError(f"{path}: expected an onset column, got {', '.join(df.columns)}")
-    onset = pd.to_numeric(df["onset"], errors="coerce")
-    bad = np.flatnonzero(onset.isna().to_numpy())
-    if bad.size:
-        raw = df["onset"].iloc[bad[0]]
-        raise DataFormatError(f"{path}: expected a number of seconds in every onset (BIDS requires it), got "
-                              f"{'n/a' if pd.isna(raw) else str(raw)!r} in row {bad[0] + 1} ({bad.size} such rows)")
-    df = df.assign(onset=onset.astype(float))
-    if "duration" in df.columns:
-        # text such as a decimal comma (2,875) passes mne-bids and was numpy's raw ValueError in events_frame
-        duration = pd.to_numeric(df["duration"], errors="coerce")
-        bad = np.flatnonzero((duration.isna() & df["duration"].notna()).to_numpy())
-        if bad.size:
-            raise DataFormatError(f"{path}: expected a number of seconds or n/a in every duration, got "
-                                  f"{str(df['duration'].iloc[bad[0]])!r} in row {bad[0] + 1} ({bad.size} such rows)")
-        duration = duration.fillna(0.0)
-    else:
+    onset, duration = _event_seconds(df, path)
+    if duration is None:
         duration = np.zeros(len(df))
+    df = df.assign(onset=onset)
     extra = {c: df[c].to_numpy() for c in df.columns if c not in ("onset", "duration", "trial_type")}
     # mne-bids copies a converted BrainVision file's marker types (Comment/lead_brake): named as that file reads
     trial_type = [trial_type_of(t) for t in df["trial_type"].astype(str)]

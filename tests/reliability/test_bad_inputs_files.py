@@ -188,8 +188,13 @@ DATASET_CASES = {
     "dataset_description.json empty": (_write("dataset_description.json", ""), "cannot read dataset description"),
     "events.tsv random bytes": (_write(EEG + "events.tsv", GARBAGE), EEG + "eeg.vhdr"),
     "events.tsv without onset": (_write(EEG + "events.tsv", "trial_type\tduration\nlead_brake\t0\n"), "onset"),
+    # mne-bids fails on them first: its line named the .vhdr
     "events.tsv text onsets": (_write(EEG + "events.tsv", "onset\tduration\ttrial_type\nsoon\t0\tlead_brake\n"),
-                               "soon"),
+                               "events.tsv: expected a number of seconds in every onset (BIDS requires it), got "
+                               "'soon' in row 1"),
+    "events.tsv text duration": (_first_event("duration", "long"),
+                                 "events.tsv: expected a number of seconds or n/a in every duration, got 'long' in "
+                                 "row 1"),
     # mne-bids reads a decimal comma's duration without a word; numpy's ValueError came next
     "events.tsv decimal-comma duration": (_first_event("duration", "2,875"),
                                           "events.tsv: expected a number of seconds or n/a in every duration, got "
