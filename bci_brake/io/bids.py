@@ -274,13 +274,24 @@ def _events_path(bids_path) -> Path:
 
 
 def _check_events_tsv(bids_path) -> None:
-    """Refuse an ``events.tsv`` that mne-bids failed on, naming the table, its row and what was expected: an
-    onset or duration :func:`_event_seconds` refuses (mne-bids' own message named the recording, or was MNE's
-    bare AssertionError). A table that cannot be read is left to the message of the reader that failed."""
+    """Refuse an ``events.tsv`` that mne-bids failed on, naming the table, its row and what was expected: a row
+    of another field count than the header, or an onset or duration :func:`_event_seconds` refuses (mne-bids'
+    own message named the recording, or was MNE's bare AssertionError). A table that cannot be read is left to
+    the message of the reader that failed."""
     path = _events_path(bids_path)
     try:
+        lines = path.read_text(encoding="utf-8-sig").splitlines()
+    except (OSError, ValueError):  # no such file, or not text: nothing to name here
+        return
+    n_fields = lines[0].count("\t") + 1 if lines else 0
+    for line, text in enumerate(lines[1:], start=2):
+        got = text.count("\t") + 1
+        if text.strip() and got != n_fields:  # pandas pads a short row with NaN; mne-bids' loadtxt refuses it
+            where = "the last row (truncated file?)" if line == len(lines) else f"line {line}"
+            raise DataFormatError(f"{path}: expected {n_fields} fields in every row, got {got} in {where}")
+    try:
         df = pd.read_csv(path, sep="\t", na_values=["n/a"], keep_default_na=False)
-    except Exception:  # no such file, or no table: nothing to name here
+    except Exception:  # no table: nothing to name here
         return
     _event_seconds(df, path)
 
@@ -296,13 +307,13 @@ def _event_seconds(df: pd.DataFrame, path: Path) -> tuple[np.ndarray | None, np.
     Raises
     ------
     DataFormatError
-        An onset that is not a number, or a duration that is not a non-negative number or n/a; the message
-        names the first such row.
+        An onset that is not a finite number, or a duration that is not a finite non-negative number or n/a;
+        the message names the first such row.
     """
     onset = duration = None
     if "onset" in df.columns:
         onset = pd.to_numeric(df["onset"], errors="coerce")
-        bad = np.flatnonzero(onset.isna().to_numpy())
+        bad = np.flatnonzero(~np.isfinite(onset.to_numpy(dtype=float)))
         if bad.size:
             raw = df["onset"].iloc[bad[0]]
             raise DataFormatError(f"{path}: expected a number of seconds in every onset (BIDS requires it), got "
@@ -312,7 +323,7 @@ def _event_seconds(df: pd.DataFrame, path: Path) -> tuple[np.ndarray | None, np.
     if "duration" in df.columns:
         # text such as a decimal comma (2,875) passes mne-bids and was numpy's raw ValueError in events_frame
         duration = pd.to_numeric(df["duration"], errors="coerce")
-        bad = np.flatnonzero((duration.isna() & df["duration"].notna()).to_numpy())
+        bad = np.flatnonzero(((duration.isna() & df["duration"].notna()) | np.isinf(duration)).to_numpy())
         if bad.size:
             raise DataFormatError(f"{path}: expected a number of seconds or n/a in every duration, got "
                                   f"{str(df['duration'].iloc[bad[0]])!r} in row {bad[0] + 1} ({bad.size} such rows)")
