@@ -112,10 +112,14 @@ class LocalScorer:
     bundle : ModelBundle
     n_threads : int
         Threads working on chunks of windows at once.
+    source : str or path-like, optional
+        The bundle directory `bundle` was loaded from (:func:`as_scorer`): worker processes of
+        :func:`label_dataset` load it from there. None for a bundle object.
     """
 
-    def __init__(self, bundle, n_threads: int = 1):
+    def __init__(self, bundle, n_threads: int = 1, source=None):
         self.bundle = bundle
+        self.source = source
         self.n_threads = check_count(n_threads, "n_threads")
         self.ch_names = bundle.input_ch_names
         self.sfreq = bundle.sfreq
@@ -275,7 +279,7 @@ def as_scorer(model, api_key: str | None = None, n_threads: int = 1):
     if is_url(model):
         return RemoteScorer(model, api_key=api_key)
     if isinstance(model, str | os.PathLike):
-        return LocalScorer(load_model(model), n_threads)
+        return LocalScorer(load_model(model), n_threads, source=model)
     raise ValidationError(f"model: expected a ModelBundle, a bundle directory or an http(s) URL, got {model!r}")
 
 
@@ -635,7 +639,8 @@ def label_dataset(
     recordings : sequence of Recording
         Each with a frame log; unique (subject, session, run).
     model : str or path-like
-        Bundle directory or scoring-server URL (:func:`label_frames`). A :class:`ModelBundle` object works for
+        Bundle directory or scoring-server URL (:func:`label_frames`), or the scorer :func:`as_scorer` loaded
+        from a bundle directory (workers load it again from there). A :class:`ModelBundle` object works for
         in-process runs (one job, no scheduler).
     out : str or path-like
         ``.parquet`` or ``.csv`` destination.
@@ -687,8 +692,10 @@ def label_dataset(
     in_process = parse_scheduler(scheduler)[0] == "joblib" and (
         n_jobs == 1 or (n_jobs is None and min(usable_cores(), len(recordings)) == 1)
     )
-    # workers load the models by path or URL: an object (a bundle, or a scorer as_scorer passes through) has none
-    objects = [m for m in (model, fused_model) if isinstance(m, ModelBundle | LocalScorer | RemoteScorer)]
+    # workers load the models by path or URL: an object has none (a bundle, a server's scorer, or a bundle's scorer
+    # not loaded from a folder)
+    objects = [m for m in (model, fused_model) if isinstance(m, ModelBundle | RemoteScorer)
+               or isinstance(m, LocalScorer) and m.source is None]  # fmt: skip
     if objects and not in_process:
         raise ValidationError("model: expected a bundle directory or URL for parallel labeling, got a "
                               f"{type(objects[0]).__name__} object (save it, or use n_jobs=1)")  # fmt: skip
@@ -704,7 +711,10 @@ def label_dataset(
     todo = [i for i, part in enumerate(parts) if not part.is_file()]
 
     def shipped(m, sc):  # a path absolute: a dask worker resolves a relative one from the folder it started in
-        return sc if in_process or sc is None else (os.path.abspath(m) if not is_url(m) else m)
+        if in_process or sc is None:
+            return sc
+        m = m.source if isinstance(m, LocalScorer) else m
+        return os.path.abspath(m) if not is_url(m) else m
 
     # workers load the models by path or URL; the identities make sure they score with what the digests name
     identities = tuple(None if sc is None else _identity_digest(sc) for sc in (scorer, fused))

@@ -534,6 +534,36 @@ def test_cli_label_csv_and_refusals(tmp_path, sim_dataset, bundle_dir):
     assert p.wait(120) == 2 and ".parquet or .csv" in p.stderr.read()
 
 
+@pytest.mark.parametrize("n_jobs", [1, 2])
+def test_cli_label_loads_the_model_once_in_this_process(tmp_path, monkeypatch, sim_dataset, bundle_dir, n_jobs):
+    """The bundle checked before the data are read is the one labelled with (it was loaded again after); workers
+    of a parallel run load it from its folder."""
+    from typer.testing import CliRunner
+
+    import bci_brake.bundle as bundle_module
+    import bci_brake.parallel as parallel
+    from bci_brake.cli import app
+
+    loads, shipped, load = [], [], bundle_module.load_model
+    monkeypatch.setattr(bundle_module, "load_model", lambda path: loads.append(path) or load(path))
+
+    def here(fn, tasks, on_result=None, **kwargs):  # the workers' side, counted apart
+        shipped.extend(task[1] for task in tasks)
+        n = len(loads)
+        for i, task in enumerate(tasks):
+            on_result(i, fn(task))
+        del loads[n:]
+
+    monkeypatch.setattr(parallel, "run_tasks", here)
+    result = CliRunner().invoke(app, ["label", str(sim_dataset), "--model", str(bundle_dir), "--out",
+                                      str(tmp_path / "labels.parquet"), "--subjects", "02", "--n-jobs", str(n_jobs),
+                                      "--no-progress"])
+    assert result.exit_code == 0, result.output
+    assert len(loads) == 1
+    assert all(isinstance(m, LocalScorer) for m in shipped) if n_jobs == 1 else shipped == [os.path.abspath(
+        bundle_dir)]
+
+
 def test_cli_summary_judges_labels_by_the_models_own_targets(labels, recordings, bundle):
     import dataclasses
 

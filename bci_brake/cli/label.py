@@ -57,8 +57,9 @@ def label(
         raise ValidationError("--calibration-s: expected no value with --no-calibration, got "
                               f"{calibration_s:g}")
     # a wrong model or an unreachable server fails before the data are read
-    cards = {"--model": _card(model, api_key),
-             "--fused-model": None if fused_model is None else _card(fused_model, api_key)}
+    models = {"--model": _open(model, api_key),
+              "--fused-model": None if fused_model is None else _open(fused_model, api_key)}
+    cards = {k: None if m is None else m[1] for k, m in models.items()}
     if no_calibration:
         for card in filter(None, cards.values()):
             check_uncalibrated(card, "--no-calibration")
@@ -94,27 +95,29 @@ def label(
     for card in filter(None, cards.values()):
         for rec in recs:  # an aux channel the model reads and a recording to label lacks: one line naming it
             pick_indices(rec.raw.ch_names, card.aux_ch_names, what=f"{rec.key} ({card.name})")
-    labels = label_dataset(recs, model, out, api_key=api_key, scheduler=scheduler, n_jobs=n_jobs,
+    labels = label_dataset(recs, models["--model"][0], out, api_key=api_key, scheduler=scheduler, n_jobs=n_jobs,
                            batch_size=batch_size, tolerance_ms=tolerance_ms, progress=progress,
                            calibration_s=0.0 if no_calibration else calibration_s,
-                           fused_model=fused_model)  # fmt: skip
+                           fused_model=None if fused_model is None else models["--fused-model"][0])  # fmt: skip
     ok = float((labels["quality"] == "ok").mean()) if len(labels) else 0.0
     typer.echo(f"wrote {len(labels)} frames of {len(recs)} recordings to {out} ({ok:.1%} with a valid EEG label)")
     typer.echo(_truth_summary(labels, recs, 0.0 if no_calibration else calibration_s, cards["--model"]))
 
 
-def _card(model: str, api_key: str | None):
-    """The model card of a bundle directory, loaded whole so that its weights and filters are checked before the
-    data are read (the labeling loads it again where it scores, a worker process perhaps), or of a served model
-    (URL)."""
-    from ..bundle import load_model
+def _open(model: str, api_key: str | None):
+    """The model as :func:`~bci_brake.labeling.label_dataset` takes it, and its card: a bundle directory loaded
+    whole, once, as a scorer, so that its weights and filters are checked before the data are read (worker
+    processes load it again from its folder), or a served model's URL and the card it is served with."""
     from ..client import BrakeClient
-    from ..labeling import is_url, served_card
+    from ..labeling import as_scorer, is_url, served_card
+    from ..threads import usable_cores
 
     if not is_url(model):
-        return load_model(model).card
+        # the threads label_dataset gives a scorer it scores with in this process; workers make their own
+        scorer = as_scorer(model, n_threads=usable_cores())
+        return scorer, scorer.card
     with BrakeClient(model, api_key=api_key, timeout=60.0) as client:
-        return served_card(client, model)
+        return model, served_card(client, model)
 
 
 def _truth_summary(labels, recs, calibration_s, card) -> str:
