@@ -322,19 +322,19 @@ def label_summary(labels, recording) -> dict:
     -------
     summary : dict
         ``n_frames``; ``ok_pct`` (frames of artifact-free EEG, %); ``n_emergencies`` (lead vehicle braking
-        followed by a press); ``n_flagged_before_pedal`` (emergencies with ``i_eeg = 1`` on an ok frame between
-        the stimulus and the press); ``normal_on_pct`` (% of ok frames at least 3 s from every stimulus and
-        press with ``i_eeg = 1``).
+        followed by a press, with an ok frame from the stimulus up to the press); ``n_flagged_before_pedal``
+        (those with ``i_eeg = 1`` on such a frame: the rule of :func:`~bci_brake.label_quality.label_quality`);
+        ``normal_on_pct`` (% of ok frames at least 3 s from every stimulus and press with ``i_eeg = 1``).
     """
     from .events import trials
+    from .label_quality import flagged_emergencies
 
     t = labels["t_eeg"].to_numpy(float)
     on = labels["i_eeg"].to_numpy() == 1
     ok = labels["quality"].eq("ok").to_numpy()
     tr = trials(recording.events)
-    targets = tr[tr["kind"] == "target"]
-    flagged = sum(bool((on & ok & (t >= s) & (t <= p)).any())
-                  for s, p in zip(targets["stim_s"], targets["pedal_s"]))
+    order = np.flatnonzero(ok)[np.argsort(t[ok], kind="stable")]
+    n_targets, flagged = flagged_emergencies(tr, t[order], on[order])
     marks = np.sort(np.r_[tr["stim_s"].dropna().to_numpy(), tr["pedal_s"].dropna().to_numpy()])
     if marks.size:
         pos = np.clip(np.searchsorted(marks, t), 1, marks.size) - 1
@@ -342,8 +342,8 @@ def label_summary(labels, recording) -> dict:
     else:
         near = np.zeros(t.size, bool)
     normal = ok & ~near
-    return {"n_frames": int(len(labels)), "ok_pct": float(100.0 * ok.mean()), "n_emergencies": int(len(targets)),
-            "n_flagged_before_pedal": int(flagged),
+    return {"n_frames": int(len(labels)), "ok_pct": float(100.0 * ok.mean()), "n_emergencies": n_targets,
+            "n_flagged_before_pedal": flagged,
             "normal_on_pct": float(100.0 * on[normal].mean()) if normal.any() else float("nan")}
 
 

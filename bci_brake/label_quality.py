@@ -136,17 +136,11 @@ def label_quality(labels: pd.DataFrame, recording, skip_s: float = 0.0,
     step = median_step_s(t, definition.normal_step_s)
     normal = _far_from_events(recording.events, t, definition.normal_min_distance_s)
     onset = i & ~np.r_[False, i[:-1]]
-    # only emergencies the labelled frames cover from stimulus to pedal can be flagged or missed; one inside a gap
-    # of the frame log or a run of frames not ok (none of them counted here) has no frame to be flagged at
-    stim, pedal = tr["stim_s"].to_numpy(float), tr["pedal_s"].to_numpy(float)
-    held = np.searchsorted(t, pedal, side="left") > np.searchsorted(t, stim, side="left")  # a frame in [stim, pedal)
-    covered = (stim >= t[0]) & (pedal <= t[-1]) & held if t.size else np.zeros(len(tr), bool)
-    targets = tr[(tr["kind"] == "target") & covered]
-    flagged = sum(bool(i[(t >= s) & (t < e)].any()) for s, e in zip(targets["stim_s"], targets["pedal_s"]))
+    n_targets, flagged = flagged_emergencies(tr, t, i)
     minutes = normal.sum() * step / 60.0
     return {
         "n_frames": int(t.size),
-        "n_emergencies": int(len(targets)),
+        "n_emergencies": n_targets,
         "emergencies_flagged_before_pedal": int(flagged),
         "normal_minutes": float(minutes),
         "false_onsets": int((onset & normal).sum()),
@@ -160,4 +154,33 @@ def label_quality(labels: pd.DataFrame, recording, skip_s: float = 0.0,
     }
 
 
-__all__ = ["label_quality"]
+def flagged_emergencies(tr: pd.DataFrame, t: np.ndarray, i: np.ndarray) -> tuple[int, int]:
+    """Emergencies the frames cover, and how many of them the labels flag before the pedal.
+
+    Parameters
+    ----------
+    tr : DataFrame
+        :func:`~bci_brake.events.trials` of the recording.
+    t : ndarray of float, shape (n_frames,)
+        ``t_eeg`` of the frames counted (s), sorted.
+    i : ndarray of bool, shape (n_frames,)
+        ``i_eeg`` of those frames.
+
+    Returns
+    -------
+    n_emergencies : int
+        Targets with a frame from their stimulus up to (not at) their press, within the frames' first and last.
+    n_flagged : int
+        Those with ``i`` on such a frame.
+    """
+    # only emergencies the labelled frames cover from stimulus to pedal can be flagged or missed; one inside a gap
+    # of the frame log or a run of frames not ok (none of them counted here) has no frame to be flagged at
+    stim, pedal = tr["stim_s"].to_numpy(float), tr["pedal_s"].to_numpy(float)
+    held = np.searchsorted(t, pedal, side="left") > np.searchsorted(t, stim, side="left")  # a frame in [stim, pedal)
+    covered = (stim >= t[0]) & (pedal <= t[-1]) & held if t.size else np.zeros(len(tr), bool)
+    targets = tr[(tr["kind"] == "target") & covered]
+    flagged = sum(bool(i[(t >= s) & (t < e)].any()) for s, e in zip(targets["stim_s"], targets["pedal_s"]))
+    return int(len(targets)), int(flagged)
+
+
+__all__ = ["flagged_emergencies", "label_quality"]

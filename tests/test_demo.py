@@ -63,6 +63,26 @@ def test_label_summary_counts_emergencies_flagged_before_the_pedal():
     assert s["normal_on_pct"] == pytest.approx(100.0 * i_eeg[normal].mean()) and s["normal_on_pct"] > 0
 
 
+def test_label_summary_counts_emergencies_as_label_quality_does():
+    import numpy as np
+
+    from bci_brake.demo import label_summary
+    from bci_brake.label_quality import label_quality
+    from tests.helpers import make_recording
+
+    rec = make_recording(duration_s=60, stim_every_s=10.0)  # emergencies every 10 s, pedal 0.7 s after
+    stim, pedal = (rec.events.loc[rec.events["trial_type"] == k, "onset"].to_numpy()
+                   for k in ("lead_brake", "brake_onset"))
+    t = np.union1d(np.arange(0.0, 60.0, 0.05), pedal)
+    t = t[~((t > stim[1] - 0.5) & (t < stim[1] + 1.5))]  # the second emergency falls in a gap of frames
+    i_eeg = t == pedal[0]  # on at the first press's instant only: not before the pedal
+    labels = pd.DataFrame({"t_eeg": t, "i_eeg": i_eeg.astype(int), "p_eeg": i_eeg.astype(float), "quality": "ok"})
+    s, q = label_summary(labels, rec), label_quality(labels, rec)
+    assert (s["n_emergencies"], s["n_flagged_before_pedal"]) == (q["n_emergencies"],
+                                                                q["emergencies_flagged_before_pedal"])
+    assert s["n_emergencies"] == int((rec.events["trial_type"] == "lead_brake").sum()) - 1
+
+
 def test_a_lead_without_any_detection_is_printed_as_the_cli_prints_it():
     from bci_brake.evaluation.report import shown_number
 
