@@ -116,8 +116,8 @@ def atomic_dir(path: str | os.PathLike) -> Iterator[Path]:
             os.replace(path, old)
             try:
                 os.replace(tmp, path)
-            except OSError:
-                os.replace(old, path)  # the old directory back where it was
+            except BaseException:  # a failed rename, or a Ctrl-C between the two: the old directory back
+                os.replace(old, path)
                 raise
             _remove(old)
     except OSError as exc:

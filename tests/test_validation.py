@@ -159,6 +159,32 @@ def test_replacing_a_directory_never_loses_the_old_one(tmp_path, monkeypatch, ex
         assert sorted(p.name for p in tmp_path.iterdir()) == ["bundle"]
 
 
+def test_an_interrupt_between_the_fallback_renames_puts_the_old_directory_back(tmp_path, monkeypatch):
+    import os
+
+    import bci_brake.atomic as atomic
+
+    dest = tmp_path / "bundle"
+    with atomic_dir(dest) as tmp:
+        (tmp / "card.json").write_text("old")
+    monkeypatch.setattr(atomic, "_exchange", lambda a, b: False)  # the old directory is moved aside first
+    real, calls = os.replace, []
+
+    def interrupted_second(src, dst):
+        calls.append(dst)
+        if len(calls) == 2:  # Ctrl-C after the old directory went aside, before the new one came in
+            raise KeyboardInterrupt
+        return real(src, dst)
+
+    monkeypatch.setattr(atomic.os, "replace", interrupted_second)
+    with pytest.raises(KeyboardInterrupt):
+        with atomic_dir(dest) as tmp:
+            (tmp / "card.json").write_text("new")
+    monkeypatch.setattr(atomic.os, "replace", real)
+    assert (dest / "card.json").read_text() == "old"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["bundle"]
+
+
 def test_a_set_aside_directory_of_a_killed_writer_is_removed(tmp_path):
     from bci_brake.atomic import _host
 
