@@ -56,6 +56,7 @@ def evaluate(
 
     Folds run in parallel (joblib, or dask with --scheduler), cached in OUT/.cache: a rerun resumes.
     """
+    from ..atomic import owned_prefix, remove_orphans
     from ..evaluation import DetectionRule, scheme_from_name
     from ..evaluation import evaluate as run
     from ..pipelines.cnn import with_device
@@ -81,7 +82,9 @@ def evaluate(
     out = out or Path("out") / f"eval-{scheme}"
     names = parse_list(pipelines, "--pipelines")
     command = "bci-brake " + shlex.join(sys.argv[1:]) if sys.argv[1:2] == ["evaluate"] else None
-    with tempfile.TemporaryDirectory(prefix="bci-brake-pipelines-") as tmp:
+    # named for this process: the folder of a run killed by SIGKILL (no cleanup runs) goes with the next run
+    remove_orphans(Path(tempfile.gettempdir()), "bci-brake-pipelines")
+    with tempfile.TemporaryDirectory(prefix=owned_prefix("bci-brake-pipelines")) as tmp:
         if device is not None and names:
             # the folds take pipeline names or YAML files: each configuration, with its device, becomes a file
             # (the device is part of the configuration, so of every fold's cache key)

@@ -367,6 +367,21 @@ def test_cli_errors_are_one_line(sim_dataset, tmp_path, capsys):
         assert err.startswith(message) and "\n" not in err
 
 
+def test_cli_removes_the_pipelines_folder_a_killed_run_left(tmp_path, monkeypatch, capsys):
+    import tempfile
+
+    from bci_brake.atomic import _host
+    from bci_brake.cli import main
+
+    monkeypatch.setattr(tempfile, "tempdir", str(tmp_path))
+    stale = tmp_path / f"bci-brake-pipelines-{_host()}-999999999-abc"  # no such process: a SIGKILL left it
+    stale.mkdir()
+    with pytest.raises(SystemExit) as info:
+        main(["evaluate", str(tmp_path / "missing"), "--pipelines", "lda-haufe", "--out", str(tmp_path / "out")])
+    assert info.value.code == 2 and "dataset not found" in capsys.readouterr().err
+    assert not [p.name for p in tmp_path.iterdir() if p.name.startswith("bci-brake-pipelines")]
+
+
 @pytest.mark.slow
 @pytest.mark.integration
 def test_dask_local_cluster_gives_the_joblib_result(recordings, tmp_path):
