@@ -16,7 +16,7 @@ from pathlib import Path
 
 import pandas as pd
 
-from ..atomic import atomic_write_bytes, atomic_write_text
+from ..atomic import atomic_write_bytes, atomic_write_text, remove_orphans
 from ..bundle.card import shown_threshold
 from .schemes import EvaluationScheme, as_scheme
 
@@ -161,6 +161,8 @@ def write_report(
     atomic_write_text(paths["report"], render_html(title, header, simulated, notes, sections, figures, png))
     for stale in set(out.glob("fig-*.png")) - set(paths.values()):
         stale.unlink(missing_ok=True)
+    # a killed run's half-written figure is cleared by the next write of that figure, which this run may not make
+    remove_orphans(out, r"\.fig-.+\.png\.tmp")
     return paths
 
 

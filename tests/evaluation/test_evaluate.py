@@ -97,6 +97,20 @@ def test_report_figures_say_simulated(tmp_path, simulated):
     assert (tmp_path / "fig-roc.png").exists()
 
 
+def test_a_report_removes_the_figure_temporaries_of_a_killed_run(tmp_path):
+    from matplotlib.figure import Figure
+
+    from bci_brake.atomic import _host
+
+    # a run killed while it wrote a figure this report does not draw (another scheme's)
+    stale = tmp_path / f".fig-false-alarms.png.tmp-{_host()}-999999999-abc.png"
+    stale.write_bytes(b"half a PNG")
+    fig = Figure()
+    fig.subplots().plot([0, 1])
+    write_report(tmp_path, "t", {}, True, [], [], [ReportFigure("roc", "ROC", "", fig)])
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["fig-roc.png", "report.html"]
+
+
 def test_cross_outputs_and_baseline(recordings, tmp_path, fake_train):
     (tmp_path / "fig-signal-gain.png").write_bytes(b"a figure of an earlier run this one does not draw")
     res = run(recordings, tmp_path)
