@@ -227,7 +227,8 @@ def align(
     if fit_obj.residual_ms > tolerance_ms:
         raise AlignmentError(
             f"{what}: expected an alignment residual RMS <= {tolerance_ms:g} ms, got {fit_obj.residual_ms:.2f} ms "
-            f"(max {fit_obj.max_residual_ms:.2f} ms over {fit_obj.n_matched} pairs, method {fit_obj.method}); "
+            # the residuals are those of every pair in the fit: with the pedal, its presses beside the triggers
+            f"(max {fit_obj.max_residual_ms:.2f} ms over {resid.size} pairs, method {fit_obj.method}); "
             "the trigger or pedal logs may belong to another session"
         )
     return fit_obj

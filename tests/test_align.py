@@ -262,6 +262,16 @@ def test_refuses_a_residual_above_tolerance():
     assert bb.align(rec, frames, use_pedal=False, tolerance_ms=50).residual_ms > 5
 
 
+def test_residual_refusal_counts_the_pairs_it_measured():
+    rec, _ = _session(13)
+    fit = bb.align(rec)
+    assert fit.method == "triggers+pedal" and fit.n_pedal_segments
+    # the RMS is over the triggers and the presses; it said "over <triggers> pairs"
+    with pytest.raises(AlignmentError, match=rf"over {fit.n_matched + fit.n_pedal_segments} pairs, method "
+                                             r"triggers\+pedal"):
+        bb.align(rec, tolerance_ms=fit.residual_ms / 2)
+
+
 @pytest.mark.parametrize(("change", "message"), [
     (lambda f: f.drop(columns=["trigger"]), "expected frame-log columns.*missing trigger"),
     (lambda f: f.assign(t_sim=f["t_sim"].to_numpy()[::-1]), "t_sim non-decreasing"),
