@@ -431,7 +431,9 @@ def _score_frames(recording, scorer, t_eeg: np.ndarray, calibration_s, batch_siz
 
     check_sfreq(recording.sfreq, scorer.sfreq, name=f"{recording.key} sfreq (the model's rate)")
     n_samples = int(recording.raw.n_times)
-    end = np.floor(t_eeg * scorer.sfreq + 1e-9).astype(np.int64)  # last sample at or before t_eeg
+    # last sample at or before t_eeg; held within a sample of the recording first, as a stamp far beyond it (a
+    # corrupt 1e17 s) overflowed int64 and wrapped round to a sample inside it
+    end = np.floor(np.clip(t_eeg * scorer.sfreq, -1.0, n_samples) + 1e-9).astype(np.int64)
     inside = (t_eeg >= 0) & (end < n_samples)
     scored = inside & (end - scorer.n_times + 1 >= 0)
     quality = np.where(~inside, "outside_recording", np.where(~scored, "insufficient_context", "ok")).astype(object)

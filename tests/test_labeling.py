@@ -142,6 +142,18 @@ def test_quality_at_and_beyond_the_recording_edges(recordings, bundle):
     assert out.loc[~invalid, "p_eeg"].notna().all()
 
 
+def test_a_stamp_far_beyond_the_recording_is_outside_it(recordings, bundle):
+    rec = recordings[0]
+    t_sim = np.array([-1e17, 10.0, 20.0, 1e9, 1e17])  # 1e17 s overflowed int64 samples and wrapped into the EEG
+    frames = pd.DataFrame({"frame": np.arange(t_sim.size), "t_sim": t_sim, "brake": 0.0, "throttle": 0.5,
+                           "steer": 0.0, "speed": 27.0, "lead_brake_light": 0, "trigger": 0})  # fmt: skip
+    identity = AlignmentFit(0.0, 0.0, 0.0, 0.0, 3, 3, 3, "triggers")
+    out = label_frames(rec, bundle, frames=frames, alignment=identity)
+    assert out["quality"].replace("artifact", "ok").tolist() == ["outside_recording", "ok", "ok",
+                                                                  "outside_recording", "outside_recording"]
+    assert out["p_eeg"].iloc[[0, 3, 4]].isna().all() and out["p_eeg"].iloc[1:3].notna().all()
+
+
 def test_i_brake_follows_the_pedal_log_or_the_eeg_pedal(labels, recordings, bundle):
     rec = recordings[0]
     frames = rec.frames.sort_values("frame")
