@@ -59,3 +59,16 @@ def test_the_quickstart_quotes_the_shipped_eegnet_epochs():
     text = " ".join(c.source.replace("\n", " ") for c in nb.cells if c.cell_type == "markdown")
     epochs = load_pipeline_config("eegnet")["training"]["max_epochs"]
     assert f"The shipped YAML trains up to {epochs} epochs" in text
+
+
+def test_the_trainer_notebook_says_the_clock_fit_uses_the_pedal():
+    """Its text said the fit is over the matched triggers, while ``bb.align`` refines it with the pedal by default
+    (``method`` ``triggers+pedal`` on simulated drives)."""
+    import inspect
+
+    import bci_brake as bb
+
+    nb = nbformat.read(ROOT / "notebooks" / "03_trainer_integration.ipynb", as_version=4)
+    text = " ".join(c.source.replace("\n", " ") for c in nb.cells if c.cell_type == "markdown")
+    assert inspect.signature(bb.align).parameters["use_pedal"].default is True
+    assert "over the matched triggers, refined with the brake pedal that both sides record" in text
