@@ -51,6 +51,27 @@ async def require_api_key(
         raise Unauthorized("authorization: expected a valid API key, got a wrong one")
 
 
+#: Port of an Origin or Host that names none, by scheme.
+_DEFAULT_PORTS = {"http": 80, "ws": 80, "https": 443, "wss": 443}
+
+
+def foreign_origin(headers) -> str | None:
+    """The ``Origin`` of a WebSocket handshake when it names another site than the ``Host`` it was sent to, else
+    None. Browsers apply no same-origin rule to WebSockets, so any web page the operator opens could stream to a
+    server on 127.0.0.1; programs send no ``Origin``."""
+    origin = headers.get("origin")
+    if origin is None:
+        return None
+    try:
+        o = urllib.parse.urlsplit(origin)
+        h = urllib.parse.urlsplit("//" + headers.get("host", ""))
+        port = _DEFAULT_PORTS.get(o.scheme)
+        same = o.hostname is not None and o.hostname == h.hostname and (o.port or port) == (h.port or port)
+    except ValueError:  # a port that is not a number
+        same = False
+    return None if same else origin
+
+
 def websocket_key(headers, query_params) -> str | None:
     """The key a WebSocket client sent: ``X-API-Key``, ``Authorization: Bearer`` or ``?api_key=``."""
     if headers.get("x-api-key"):  # an empty one counts as none, as REST's APIKeyHeader takes it

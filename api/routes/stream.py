@@ -49,7 +49,7 @@ from bci_brake.validation import BciBrakeError, SampleRangeError, ValidationErro
 from ..decode import JSON_DEFAULT_UNITS, as_sent, channel_index, json_samples, load_json
 from ..errors import error_response, field_of
 from ..registry import UnknownModel
-from ..security import key_matches, websocket_key
+from ..security import foreign_origin, key_matches, websocket_key
 
 log = logging.getLogger("bci_brake.api")
 router = APIRouter(prefix="/v1", tags=["streaming"])
@@ -268,6 +268,11 @@ async def stream(websocket: WebSocket, name: str) -> None:
     if expected is not None and not key_matches(websocket_key(websocket.headers, websocket.query_params), expected):
         await _deny(websocket, 401, "authorization: expected a valid API key (header or ?api_key=), got none or "
                                     "a wrong one")
+        return
+    if expected is None and (origin := foreign_origin(websocket.headers)) is not None:
+        # no key to tell a browser page elsewhere from the operator's own programs: refuse what only browsers send
+        await _deny(websocket, 403, f"origin: expected no Origin header or this server's own, got {shown(origin)} "
+                                    "(a web page of another site; browser clients need a server with --api-key)")
         return
     try:
         served = app.state.registry.get(name)

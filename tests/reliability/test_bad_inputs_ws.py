@@ -246,3 +246,32 @@ def test_paths_no_route_serves_are_a_uniform_404_at_the_handshake(client, path):
     assert denied.value.status_code == 404
     assert denied.value.json() == {"detail": f"path: expected /v1/models/{{name}}/stream, got '{path}'",
                                    "field": "path"}
+
+
+@pytest.mark.parametrize("origin", ["http://evil.example", "http://testserver.evil.example", "http://testserver:81",
+                                    "null", "http://testserver:x"])
+def test_web_pages_of_other_sites_are_refused_at_the_handshake(client, names, origin):
+    """Browsers let any page open a WebSocket to 127.0.0.1; a server without a key refuses what only they send."""
+    with pytest.raises(WebSocketDenialResponse) as denied:
+        with client.websocket_connect(URL, headers={"origin": origin}):
+            pass
+    assert denied.value.status_code == 403
+    assert denied.value.json() == {"detail": f"origin: expected no Origin header or this server's own, got "
+                                             f"'{origin}' (a web page of another site; browser clients need a server "
+                                             "with --api-key)", "field": "origin"}
+
+
+@pytest.mark.parametrize("origin", ["http://testserver", "HTTP://TestServer:80"])
+def test_pages_of_this_server_may_stream(client, names, origin):
+    with client.websocket_connect(URL, headers={"origin": origin}) as ws:
+        ws.send_text(_start(names))
+        assert ws.receive_json()["type"] == "ready"
+
+
+def test_a_keyed_server_serves_browsers_of_any_site(rel_registry, names):
+    from api import create_app
+
+    with TestClient(create_app(registry=rel_registry, api_key="k")) as keyed:
+        with keyed.websocket_connect(URL + "?api_key=k", headers={"origin": "http://dashboard.example"}) as ws:
+            ws.send_text(_start(names))
+            assert ws.receive_json()["type"] == "ready"
