@@ -62,7 +62,7 @@ _RESPONSES = {
     404: _error("No such model or version is served."),
     413: _error("Body larger than the server's limit."),
     415: _error("Content type other than application/json or application/x-npy, or a compressed body "
-                "(Content-Encoding other than identity)."),
+                "(Content-Encoding other than identity, Transfer-Encoding other than chunked)."),
     422: _error("Invalid input: shape, channels (missing ones are named), sfreq, window length, NaN/Inf, units "
                 "(amplitudes off by 10^6), malformed JSON or npy, unknown or missing fields, invalid model name."),
 }
@@ -119,6 +119,10 @@ async def score(
     encoding = ", ".join(v.strip() for v in request.headers.getlist("content-encoding")).lower()
     if any(c.strip() not in ("", "identity") for c in encoding.split(",")):
         raise UnsupportedMediaType(f"content-encoding: expected identity (an uncompressed body), got {shown(encoding)}")
+    # uvicorn undoes a chunked transfer coding only: the bytes of any other (gzip, chunked) reach the route as sent
+    transfer = ", ".join(v.strip() for v in request.headers.getlist("transfer-encoding")).lower()
+    if any(c.strip() not in ("", "chunked") for c in transfer.split(",")):
+        raise UnsupportedMediaType(f"transfer-encoding: expected chunked (an uncompressed body), got {shown(transfer)}")
     body = await request.body()
     if len(body) <= INLINE_MAX_BYTES:
         payload, n = _score(served, content_type, body, sfreq, units)

@@ -235,6 +235,8 @@ CASES = {
     "gzip on a second header line": (lambda uv, n, X: (gzip.compress(body(uv, n)), [
         *JSON.items(), ("content-encoding", "identity"), ("content-encoding", "gzip")], {}), 415,
         "content-encoding", "got 'identity, gzip'"),
+    "gzip transfer coding": (lambda uv, n, X: (gzip.compress(npy(X)), {**NPY, "transfer-encoding": "gzip, chunked"},
+                                               {"sfreq": 200}), 415, "transfer-encoding", "got 'gzip, chunked'"),
     "JSON over the limit": (lambda uv, n, X: (b" " * (LIMIT + 1), JSON, {}), 413, "body",
                             "expected at most 1048576 bytes (1 MiB), got 1048577 bytes"),
     "JSON over the limit, chunked": (lambda uv, n, X: ((b" " * 65536 for _ in range(17)), JSON, {}), 413, "body",
@@ -251,6 +253,27 @@ def test_bad_requests_are_4xx_naming_the_field(client, uv, names, raw_windows, c
     assert r.headers["content-type"] == "application/json"
     assert r.json() == {"detail": r.json()["detail"], "field": field}
     assert fragment in r.json()["detail"] and len(r.json()["detail"]) < 1000  # client values quoted short
+
+
+def test_a_gzip_transfer_coding_is_refused_by_a_live_server(rel_registry, raw_windows):
+    """uvicorn undoes the chunked coding only and hands the gzip bytes on: the route says why it cannot read them
+    (not "unreadable data")."""
+    import socket
+
+    from api import create_app
+
+    from .conftest import live_server
+
+    data = gzip.compress(npy(raw_windows[:1]))
+    with live_server(create_app(registry=rel_registry)) as srv, socket.create_connection(("127.0.0.1", srv.port),
+                                                                                          timeout=10) as s:
+        s.sendall(b"POST /v1/models/riemann/score?sfreq=200 HTTP/1.1\r\nHost: x\r\nContent-Type: application/x-npy\r\n"
+                  b"Transfer-Encoding: gzip, chunked\r\nConnection: close\r\n\r\n%x\r\n" % len(data) + data
+                  + b"\r\n0\r\n\r\n")
+        head, _, payload = b"".join(iter(lambda: s.recv(65536), b"")).partition(b"\r\n\r\n")
+    assert head.startswith(b"HTTP/1.1 415 ")
+    assert orjson.loads(payload) == {"detail": "transfer-encoding: expected chunked (an uncompressed body), got "
+                                               "'gzip, chunked'", "field": "transfer-encoding"}
 
 
 #: id → build (content, headers, params); each is accepted and scores like the plain float32 npy body.
