@@ -821,7 +821,9 @@ class LiveSession:
             return
         fr = np.asarray(self._pending_frames)
         t_eeg = fit.to_eeg(fr[:, 1])
-        end = np.floor(t_eeg * self.sfreq + 1e-9).astype(np.int64)
+        # last sample at or before t_eeg, held below int64's range first: a corrupt stamp far ahead (1e17 s) wrapped
+        # round to a sample before the stream and was labelled as ready
+        end = np.floor(np.clip(t_eeg * self.sfreq, -1.0, 2.0**62) + 1e-9).astype(np.int64)
         if self._frame_evidence is None:
             rule = self.alarms.rule
             if len(fr) < 2 and not final and (rule.evidence_s > 0 or rule.cusum_ref > 0):

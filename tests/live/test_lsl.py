@@ -631,6 +631,21 @@ def test_frame_windows_across_a_sender_restart_are_not_scored(live_setup):
     assert np.isnan(labels["p_eeg"].iloc[0]) and np.isfinite(labels["p_eeg"].iloc[1])
 
 
+def test_a_frame_stamped_far_beyond_the_stream_is_outside_it(live_setup):
+    from bci_brake.alignment import AlignmentFit
+
+    rec, model, _ = live_setup
+    session, _ = _restarted_session(rec, model, "far-frames")
+    session.clock.fit = AlignmentFit(0.0, 0.0, 0.0, 0.0, 3, 3, 3, "triggers")
+    # 1e17 s overflowed int64 samples and wrapped round to a sample before the stream
+    session._pending_frames = [np.array([1, 1e17, 0, 0, 0, 0, 0, 0.0]), np.array([2, 11.5, 0, 0, 0, 0, 0, 0.0])]
+    session._label_frames()
+    assert session.labels()["quality"].tolist() == ["ok"]  # the far frame waits: its sample has not arrived
+    session._label_frames(final=True)
+    labels = session.labels()
+    assert labels["quality"].tolist() == ["outside_recording", "ok"] and np.isnan(labels["p_eeg"].iloc[0])
+
+
 def test_score_calibrated_model_calibrates_to_the_live_driver(live_setup, synthetic_calibrated):
     import copy
 
