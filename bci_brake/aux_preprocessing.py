@@ -200,7 +200,7 @@ class _InputWindows:
 
     def __init__(self, pre: InputPreprocessor, data, ends, n_times: int, n_threads: int = 1):
         data = np.asarray(check_channels_by_samples(data), dtype=np.float64)  # a 1-D recording was an IndexError
-        n_times = check_count(n_times, "n_times")
+        n_times, n_threads = check_count(n_times, "n_times"), check_count(n_threads, "n_threads")
         self.ends = check_window_ends(ends, n_times, data.shape[1])
         self.pre, self.n_times = pre, int(n_times)
         self.cw = ContinuousWindows(pre.eeg, data[: pre.n_eeg], self.ends, n_times, n_threads) if pre.n_eeg else None

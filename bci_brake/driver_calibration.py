@@ -36,7 +36,15 @@ import pandas as pd
 from . import log_odds
 from .detection import DetectionRule, step_samples
 from .events import LabelDefinition, normal_mask, trials
-from .validation import ValidationError, check_count, check_names, check_positive, is_finite_number, shown
+from .validation import (
+    ValidationError,
+    check_count,
+    check_input_names,
+    check_names,
+    check_positive,
+    is_finite_number,
+    shown,
+)
 
 #: Seconds of a new driver's unlabelled EEG that calibration uses by default.
 CALIBRATION_S = 120.0
@@ -265,9 +273,8 @@ class Drive:
         from .recording import checked_recording
 
         rec = checked_recording(rec, "rec")
-        ch_names, aux_ch_names = check_names(ch_names), check_names(aux_ch_names, "aux_ch_names")
-        if not ch_names and not aux_ch_names:  # a drive of no rows, unnamed: select() took it as the model's
-            raise ValidationError("ch_names: expected at least one channel (EEG or aux), got none")
+        # no names at all: a drive of no rows, unnamed, which select() took as in the model's order
+        ch_names, aux_ch_names = check_input_names(ch_names, aux_ch_names)
         return cls(str(rec.subject), rec.channel_data(ch_names, aux_ch_names), float(rec.sfreq),
                    rec.events, (*ch_names, *aux_ch_names))
 

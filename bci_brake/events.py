@@ -20,6 +20,7 @@ from .validation import (
     ValidationError,
     check_positive,
     check_real_array,
+    check_seconds,
     describe_missing,
     is_finite_number,
     shown,
@@ -194,7 +195,7 @@ def pedal_onsets(
     for name, value in (("threshold", threshold), ("release", release)):
         if not is_finite_number(value):  # a text was the comparison's TypeError
             raise ValidationError(f"{name}: expected a finite pedal position, got {shown(value)}")
-    _check_gap(min_gap_s)
+    check_seconds(min_gap_s, "min_gap_s")  # NaN merged every later press into the first
     if not 0 < release <= threshold:  # a pedal at rest reads 0, never below: release 0 would never end a press
         raise ConfigError(f"release: expected 0 < release <= threshold ({threshold}), got {release}")
     pedal = _pressed_or_position(pedal)
@@ -268,10 +269,8 @@ def emg_onsets(
     emg = _one_channel(check_real_array(emg, "emg"), "emg")
     sfreq = check_positive(sfreq, "sfreq")
     # NaN smoothing was int()'s ValueError; a NaN k_mad found no onset, a negative one an onset at 0 s
-    if not is_finite_number(smooth_s) or smooth_s < 0:
-        raise ValidationError(f"smooth_s: expected a finite number of seconds >= 0, got {shown(smooth_s)}")
-    k_mad = check_positive(k_mad, "k_mad")
-    _check_gap(min_gap_s)
+    smooth_s, k_mad = check_seconds(smooth_s, "smooth_s"), check_positive(k_mad, "k_mad")
+    check_seconds(min_gap_s, "min_gap_s")
     finite = np.isfinite(emg)
     if not finite.any():
         return np.empty(0)
@@ -297,13 +296,6 @@ def emg_onsets(
     on = med + k_mad * mad
     pressed = _hysteresis(env, on, med + 0.5 * k_mad * mad)
     return _debounced_onsets(pressed, sfreq, min_gap_s)
-
-
-def _check_gap(min_gap_s: float) -> None:
-    """Refuse a `min_gap_s` that is no finite number >= 0: NaN merged every later press into the first, a text
-    was NumPy's UFuncTypeError."""
-    if not is_finite_number(min_gap_s) or min_gap_s < 0:
-        raise ValidationError(f"min_gap_s: expected a finite number of seconds >= 0, got {shown(min_gap_s)}")
 
 
 def _one_channel(x: np.ndarray, name: str) -> np.ndarray:

@@ -30,10 +30,9 @@ from .validation import (
     ValidationError,
     check_columns_once,
     check_rows,
+    check_seconds,
     column_numbers,
     describe_missing,
-    is_finite_number,
-    shown,
 )
 
 
@@ -115,8 +114,7 @@ def label_quality(labels: pd.DataFrame, recording, skip_s: float = 0.0,
     from .windows import intention_mask
 
     labels = _recording_rows(labels, recording)
-    if not is_finite_number(skip_s) or skip_s < 0:
-        raise ValidationError(f"skip_s: expected a finite number of seconds >= 0, got {shown(skip_s)}")
+    check_seconds(skip_s, "skip_s")
     if not isinstance(definition, LabelDefinition):
         raise ValidationError(f"definition: expected a LabelDefinition, got {type(definition).__name__}")
     t, i, p = (column_numbers(labels, c) for c in ("t_eeg", "i_eeg", "p_eeg"))

@@ -199,7 +199,7 @@ class Preprocessor(TransformerMixin, BaseEstimator):
         `n_times` that is no integer, raise :class:`~bci_brake.validation.ValidationError`.
         """
         self._check_fitted()
-        n_times = check_count(n_times, "n_times")  # NaN or 2.5 was np.eye's TypeError, None a failed comparison
+        n_times = check_count(n_times, "n_times")  # NaN or 250.0 was np.eye's TypeError, None a failed comparison
         if n_times not in self._operator_cache:
             self._check_n_times(n_times)
             eye = np.eye(n_times)

@@ -158,6 +158,16 @@ def is_real_number(value) -> bool:
     return isinstance(value, (int, float, np.integer, np.floating)) and not isinstance(value, (bool, np.bool_))
 
 
+def check_input_names(ch_names, aux_ch_names) -> tuple[list[str], list[str]]:
+    """``(ch_names, aux_ch_names)`` as lists of names (:func:`check_names`); no EEG names are allowed beside aux
+    ones (an EMG-only model), not alone: the input would hold no channel."""
+    aux_ch_names = check_names(aux_ch_names, "aux_ch_names")  # "EMG" would be read as the channels E, M and G
+    ch_names = check_names(ch_names)
+    if not ch_names and not aux_ch_names:
+        raise ValidationError("ch_names: expected at least one EEG or aux channel, got none")
+    return ch_names, aux_ch_names
+
+
 def is_finite_number(value) -> bool:
     """A real number (:func:`is_real_number`) that is finite; an integer beyond float range is not."""
     if not is_real_number(value):
@@ -190,6 +200,14 @@ def check_positive(value: float, name: str) -> float:
     if not np.isfinite(v) or v <= 0:
         raise ValidationError(f"{name}: expected a positive number, got {shown(value)}")
     return v
+
+
+def check_seconds(value, name: str) -> float:
+    """Return `value` as float when it is a finite number >= 0 (a span or gap in seconds, 0 allowed), else raise
+    :class:`ValidationError`."""
+    if not is_finite_number(value) or value < 0:
+        raise ValidationError(f"{name}: expected a finite number of seconds >= 0, got {shown(value)}")
+    return float(value)
 
 
 #: Largest seed: scikit-learn's estimators take seeds from 0 to 2**32 - 1.

@@ -16,7 +16,7 @@ import pandas as pd
 from .detection import step_samples
 from .events import MEDIAN_RT_S, LabelDefinition, normal_instants, trials
 from .recording import Recording
-from .validation import ConfigError, ValidationError, check_names, check_positive, is_real_number
+from .validation import ConfigError, ValidationError, check_input_names, check_names, check_positive, is_real_number
 
 ANCHORS = ("stimulus", "pedal", "sliding")
 
@@ -229,13 +229,13 @@ class WindowSet:
         return {int(v): int(c) for v, c in zip(values, counts)}
 
     @staticmethod
-    def concatenate(sets: Sequence[WindowSet]) -> WindowSet:
+    def concatenate(sets: Iterable[WindowSet]) -> WindowSet:
         """Join window sets cut with the same spec, channels and rate; `sets` that are no list of
         :class:`WindowSet` raise :class:`ValidationError` (one set was a TypeError, a number in the list an
         AttributeError)."""
-        if isinstance(sets, WindowSet) or (sets is not None and not isinstance(sets, Iterable)):
+        if isinstance(sets, WindowSet) or not isinstance(sets, Iterable):
             raise ValidationError(f"window sets: expected a list of WindowSet, got {type(sets).__name__}")
-        sets = [] if sets is None else list(sets)
+        sets = list(sets)
         if not sets:
             raise ValidationError("window sets: expected at least one, got none")
         for i, s in enumerate(sets):
@@ -532,13 +532,10 @@ def _checked_spec(spec) -> WindowSpec:
 def _checked_names(ch_names, aux_ch_names, rec: Recording) -> list[str]:
     """The EEG rows asked for (default the recording's EEG); none is allowed beside aux rows (an EMG-only model),
     not alone: the windows would hold no channel."""
-    check_names(aux_ch_names, "aux_ch_names")  # "EMG" would be read as the channels E, M and G
     if ch_names is None:
+        check_names(aux_ch_names, "aux_ch_names")
         return list(rec.eeg_names)
-    names = check_names(ch_names)
-    if not names and not list(aux_ch_names):
-        raise ValidationError("ch_names: expected at least one EEG or aux channel, got none")
-    return names
+    return check_input_names(ch_names, aux_ch_names)[0]
 
 
 def _checked_n_times(spec: WindowSpec, sfreq: float) -> int:

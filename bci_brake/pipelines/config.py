@@ -283,6 +283,9 @@ def _validate(raw: dict, where: str) -> dict:
         raise ConfigError(f"{where}: aux_ch_names: expected " + (f"aux channels for the {', '.join(AUX_STEPS)} steps, got none"
                           if needs_aux else f"none without an {' or '.join(AUX_STEPS)} step, got "
                           f"{config['aux_ch_names']}"))
+    if config.get("eeg_channels") == "none" and any(s["name"] == "StackedEEGEMG" for s in steps):
+        raise ConfigError(f"{where}: eeg_channels: expected 'all' for a StackedEEGEMG step (it stacks an EEG model "
+                          f"and an EMG model), got 'none'")
     if config["recentering"] != "none" and not is_cnn and not any(STEPS[s["name"]].gives == "spd" for s in steps):
         raise ConfigError(f"{where}: recentering: expected 'none' for a pipeline without a covariance or CNN step, "
                           f"got {config['recentering']!r}")

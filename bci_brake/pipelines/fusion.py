@@ -64,9 +64,10 @@ class EEGEMGFeatures(TransformerMixin, BaseEstimator):
         y : ignored
         """
         X = check_window_stack(X, name="X")
-        # integers and numbers first: 2.5 intervals were cut as 2, a text was a TypeError, a NaN emg_s int()'s
-        n_aux, eeg_intervals = check_count(self.n_aux, "n_aux", 0), check_count(self.eeg_intervals, "eeg_intervals", 0)
-        check_count(self.emg_intervals, "emg_intervals", 0)
+        # integers and numbers first: 2.5 intervals were cut as 2, a text count was read by int() or a TypeError,
+        # a NaN emg_s int()'s ValueError
+        n_aux, eeg_intervals = check_count(self.n_aux, "n_aux"), check_count(self.eeg_intervals, "eeg_intervals", 0)
+        check_count(self.emg_intervals, "emg_intervals")
         check_positive(self.emg_s, "emg_s")
         check_positive(self.sfreq, "sfreq")
         if not 1 <= n_aux <= X.shape[1]:

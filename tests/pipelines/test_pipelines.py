@@ -141,6 +141,8 @@ def test_config_errors_name_the_problem(mutate, message):
     # the stacked fusion needs an EEG score: its fit refused 0, after the data were read
     (lambda c: c["steps"][0]["parameters"].update(eeg_intervals=0),
      "StackedEEGEMG: eeg_intervals: expected at least 1, got 0"),
+    # no EEG rows: fit blamed n_aux, a setting the config makes, without naming the pipeline
+    (lambda c: c.update(eeg_channels="none"), "eeg_channels: expected 'all' for a StackedEEGEMG step"),
 ])
 def test_fusion_values_a_filter_or_fold_would_take_silently_are_refused(edit, message):
     config = copy.deepcopy(load_pipeline_config("fusion-eeg-emg"))

@@ -428,15 +428,15 @@ def test_the_preprocessor_operator_refuses_a_window_length_that_is_no_integer(n_
 FUSION_FEATURE_CASES = {
     "more EMG intervals than samples": ({"emg_intervals": 20}, "emg_intervals: expected 1 to 10 (the samples of "
                                         "emg_s, 0.1 s), got 20"),
-    "no EMG interval": ({"emg_intervals": 0}, "emg_intervals: expected 1 to 10"),
+    "no EMG interval": ({"emg_intervals": 0}, "emg_intervals: expected a positive integer, got 0"),
     "EMG longer than the window": ({"emg_s": 1.0}, "emg_s: expected 1 to 60 samples, got 100 (1 s at 100 Hz)"),
     "EMG shorter than a sample": ({"emg_s": 0.001}, "emg_s: expected 1 to 60 samples, got 0 (0.001 s at 100 Hz)"),
     "more aux rows than rows": ({"n_aux": 9}, "n_aux: expected 1 to 5 aux rows, got 9"),
-    # these were cut as 2 intervals, TypeErrors of a comparison or int()'s "cannot convert float NaN"
+    # these were cut as 2 intervals, read by int(), TypeErrors of a comparison or int()'s "cannot convert float NaN"
     "fractional EEG intervals": ({"eeg_intervals": 2.5}, "eeg_intervals: expected an integer >= 0, got 2.5"),
     "EEG intervals as text": ({"eeg_intervals": "12"}, "eeg_intervals: expected an integer >= 0, got '12'"),
-    "fractional EMG intervals": ({"emg_intervals": 2.5}, "emg_intervals: expected an integer >= 0, got 2.5"),
-    "aux rows as text": ({"n_aux": "1"}, "n_aux: expected an integer >= 0, got '1'"),
+    "fractional EMG intervals": ({"emg_intervals": 2.5}, "emg_intervals: expected a positive integer, got 2.5"),
+    "aux rows as text": ({"n_aux": "1"}, "n_aux: expected a positive integer, got '1'"),
     "NaN EMG seconds": ({"emg_s": float("nan")}, "emg_s: expected a positive number, got nan"),
     "rate as text": ({"sfreq": "100"}, "sfreq: expected a positive number, got '100'"),
 }
@@ -597,7 +597,12 @@ def test_pedal_and_emg_onsets_refuse_settings_that_are_no_numbers_in_range(case)
     signal = np.r_[np.zeros(400), np.ones(200), np.zeros(1000), np.ones(200), np.zeros(200)]
     with pytest.raises(ValidationError, match=re.escape(message)):
         getattr(events, func)(signal, 200.0, **kwargs)
-    # numbers of any kind at the edges of their ranges are taken
+
+
+def test_pedal_and_emg_onsets_take_numbers_of_any_kind_at_the_edges_of_their_ranges():
+    from bci_brake import events
+
+    signal = np.r_[np.zeros(400), np.ones(200), np.zeros(1000), np.ones(200), np.zeros(200)]
     assert events.pedal_onsets(signal, 200.0, threshold=np.float32(0.5), release=0.5, min_gap_s=0).size == 2
     assert events.emg_onsets(signal * 1e-5, 200.0, smooth_s=0, k_mad=np.int64(8), min_gap_s=0).size >= 1
 
@@ -649,7 +654,7 @@ def test_filter_once_preprocessing_refuses_a_thread_count_that_is_no_positive_in
     # a text or None was the comparison's TypeError, 2.5 ran 2 threads; the bundle's own check refused them
     data = np.random.default_rng(0).normal(size=(4, 2000)) * 1e-5
     eeg = bb.Preprocessor().fit()
-    for pre in (eeg, InputPreprocessor(eeg, EMGEnvelope(), n_eeg=3)):
+    for pre in (eeg, InputPreprocessor(eeg, EMGEnvelope(), n_eeg=3), InputPreprocessor(eeg, EMGEnvelope(), n_eeg=0)):
         with pytest.raises(ValidationError, match=re.escape(f"n_threads: expected a positive integer, got "
                                                             f"{n_threads!r}")):
             pre.continuous(data, np.arange(199, 2000, 50), 200, n_threads=n_threads)
@@ -727,6 +732,7 @@ def test_window_sets_are_concatenated_from_a_list_of_window_sets(synthetic_windo
     ws = synthetic_windowset
     for sets, message in ((ws, "window sets: expected a list of WindowSet, got WindowSet"),
                           (3, "window sets: expected a list of WindowSet, got int"),
+                          (None, "window sets: expected a list of WindowSet, got NoneType"),
                           ([ws, 3], "window sets[1]: expected a WindowSet (bci_brake.extract_windows), got int"),
                           ([], "window sets: expected at least one, got none")):
         with pytest.raises(ValidationError, match=re.escape(message)):
@@ -748,8 +754,9 @@ def test_a_window_subset_is_chosen_by_a_mask_of_its_windows_or_their_indices(syn
     # of one window's samples as if they were windows, failing later in len()
     ws = synthetic_windowset
     n = len(ws)
-    for mask, message in (("x", "got <U1 of shape ()"), (3, "got int64 of shape ()"), ([True], "got bool of shape (1,)"),
-                          (np.ones((n, 1), bool), f"got bool of shape ({n}, 1)"), ([0.5], "got float64 of shape (1,)")):
+    for mask, message in (("x", "got <U1 of shape ()"), (3, "got int64 of shape ()"),
+                          ([True], "got bool of shape (1,)"), (np.ones((n, 1), bool), f"got bool of shape ({n}, 1)"),
+                          ([0.5], "got float64 of shape (1,)")):
         with pytest.raises(ValidationError, match=re.escape(f"mask: expected a boolean mask of {n} windows or a 1-D "
                                                             f"array of window indices, {message}")):
             ws.subset(mask)
@@ -915,7 +922,7 @@ DRIVE_CASES = {
     (0, "Cz", "ch_names: expected a list of channel names, got 'Cz'"),
     (0, None, "ch_names: expected a list of channel names, got None"),
     (0, ["Cz", 3], "ch_names: expected a list of channel names, got ['Cz', 3]"),
-    (0, [], "ch_names: expected at least one channel (EEG or aux), got none"),  # was a drive of no rows
+    (0, [], "ch_names: expected at least one EEG or aux channel, got none"),  # was a drive of no rows
 ])
 def test_a_drive_is_made_of_a_recording_and_a_list_of_names(synthetic_recordings, rec, ch_names, message):
     # None was an AttributeError or a TypeError, "Cz" the channels C and z ("missing C, z")
