@@ -37,7 +37,6 @@ from ..validation import (
     check_seed,
     describe_exception,
     is_finite_number,
-    is_real_number,
     shown,
 )
 from .card import CARD_FORMAT, NAME_PATTERN, ModelCard, check_model_name, scoring_needs
@@ -124,12 +123,9 @@ def build_card_preprocessor(card: ModelCard, where: str = CARD):
         raise ModelError(f"{where}: preprocessing.params: expected the keys {', '.join(keys)}, got {got}")
     eeg = _built_filter(lambda: Preprocessor(**params).fit(), where, "preprocessing.params")
     # the card's own rates and lengths say what windows the model takes: the filter must make those
-    made = {"sfreq": eeg.sfreq, "window_s": eeg.window_s, "model_sfreq": eeg.model_sfreq_}
-    for key, value in made.items():
-        want = getattr(card, key)
-        if want is not None and not np.isclose(value, want):
-            raise ModelError(f"{where}: preprocessing.params: expected {key} {want:g} (the card's {key}), "
-                             f"got a filter with {key} {value:g}")
+    if card.model_sfreq is not None:  # a NaN rate was blamed on the filter that makes another
+        check_positive(card.model_sfreq, "model_sfreq")
+    _check_made(eeg, ("sfreq", "window_s", "model_sfreq"), card, where, "preprocessing.params")
     if not card.aux_ch_names:
         return _check_window_length(eeg, card, where)
     from ..aux_preprocessing import EMGEnvelope, InputPreprocessor
@@ -141,12 +137,19 @@ def build_card_preprocessor(card: ModelCard, where: str = CARD):
         raise ModelError(f"{where}: {key}: expected the aux filter's settings (a model with aux channels "
                          f"{', '.join(card.aux_ch_names)}), got {shown(aux_params)}")
     aux = _built_filter(lambda: EMGEnvelope(**aux_params).fit(), where, "aux_preprocessing.params")
-    for key in ("sfreq", "window_s"):  # as the EEG filter's: another was refused as a decimation naming no key
-        value, want = getattr(aux, key), getattr(card, key)
-        if not np.isclose(value, want):
-            raise ModelError(f"{where}: aux_preprocessing.params: expected {key} {want:g} (the card's {key}), "
-                             f"got a filter with {key} {value:g}")
+    # as the EEG filter's: another was refused as a decimation naming no key
+    _check_made(aux, ("sfreq", "window_s"), card, where, "aux_preprocessing.params")
     return _check_window_length(InputPreprocessor(eeg, aux, n_eeg=len(card.ch_names)), card, where)
+
+
+def _check_made(fitted, keys, card: ModelCard, where: str, block: str) -> None:
+    """Refuse a filter whose rates and lengths `keys` are not the card's own (they say what windows the model
+    takes), naming `where` and the card's `block`."""
+    for key in keys:
+        value, want = getattr(fitted, "model_sfreq_" if key == "model_sfreq" else key), getattr(card, key)
+        if want is not None and not np.isclose(value, want):
+            raise ModelError(f"{where}: {block}: expected {key} {want:g} (the card's {key}), got a filter with "
+                             f"{key} {value:g}")
 
 
 def _check_window_length(preprocessor, card: ModelCard, where: str):
@@ -393,7 +396,7 @@ def _load_cnn(data: bytes, card: ModelCard, n_out: int):
         # the binary check after loading refused other class counts without naming the key
         classes = meta.get("classes")
         if not (isinstance(classes, list) and len(classes) == 2 and classes[0] != classes[1]
-                and all(is_real_number(c) or isinstance(c, str) for c in classes)):
+                and all(is_finite_number(c) or isinstance(c, (str, bool)) for c in classes)):
             raise ValidationError(f"cnn.classes: expected two distinct class labels, got {shown(classes)}")
         # metadata only, but list() raised a TypeError naming no key for null or a number, and took text as letters
         for key, what, item_ok in (("class_weight", "a list of numbers", is_finite_number),

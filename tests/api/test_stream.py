@@ -130,14 +130,16 @@ def test_invalid_chunk_closes_1007(client, bundle, chunk, fragment):
 def test_a_chunk_is_scanned_for_nan_once(bundle, recording, monkeypatch):
     # the session checks every sent row, named as sent; the scorer takes its word rather than scanning again
     from api.routes.stream import StreamSession
+    from bci_brake.streaming import StreamScorer
 
     session = StreamSession(bundle, {"sfreq": 200, "ch_names": [*bundle.ch_names, "EMG"], "units": "V"})
     chunk = np.vstack([recording[:, :400], recording[:1, :400]])
-    scanned, isfinite = [], np.isfinite
-    monkeypatch.setattr(np, "isfinite", lambda a: scanned.append(np.shape(a)) or isfinite(a))
+    told, push = [], StreamScorer.push
+    monkeypatch.setattr(StreamScorer, "push",
+                        lambda self, *a, **kw: told.append(kw.get("finite")) or push(self, *a, **kw))
     session.push(chunk)
     monkeypatch.undo()
-    assert scanned == [(61, 400)]
+    assert told == [True]
     chunk[60, 7] = np.inf  # a row the model does not use is still refused, at its place in the stream
     with pytest.raises(ValueError, match=r"first at channel 'EMG' \(row 60 as sent\), sample 407\)$"):
         session.push(chunk)

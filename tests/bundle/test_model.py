@@ -510,14 +510,19 @@ def test_cnn_bundle_round_trip_and_tampering(windows, tmp_path):
                                   rf"finite numbers \(cnn.n_chans rows\), got \[\[") for r in
                                   ([[1.0]], [[float("nan")] * n_chans] * n_chans)],
                                 # refused after loading as no binary classifier, naming no key
-                                ("classes", [0, 1, 2], r"cnn.classes: expected two distinct class labels, got \[0, 1, 2\]"),
+                                ("classes", [0, 1, 2],
+                                 r"cnn.classes: expected two distinct class labels, got \[0, 1, 2\]"),
                                 ("classes", [1, 1], r"cnn.classes: expected two distinct class labels, got \[1, 1\]"),
+                                ("classes", [float("nan")] * 2,
+                                 r"cnn.classes: expected two distinct class labels, got \[nan, nan\]"),
                                 # metadata: list() raised a TypeError naming no key, and took text as letters
                                 ("class_weight", None, "cnn.class_weight: expected a list of numbers, got None"),
                                 ("class_weight", "ab", "cnn.class_weight: expected a list of numbers, got 'ab'"),
                                 ("history", 5, r"cnn.history: expected a list of epochs \(objects\), got 5"),
                                 # the network's rate: float(None) raised a TypeError naming no key
-                                ("model_sfreq", None, "model_sfreq: expected a positive number, got None")]:
+                                ("model_sfreq", None, "model_sfreq: expected a positive number, got None"),
+                                # blamed on the filter, which makes another rate
+                                ("model_sfreq", float("nan"), "model_sfreq: expected a positive number, got nan")]:
         edited = tmp_path / f"{key}-{value}"[:60]  # a 20 × 20 reference is no file name
         shutil.copytree(path, edited)
         _edit_card(edited, lambda c, key=key, value=value: (c if key == "model_sfreq" else c["cnn"]).update(
