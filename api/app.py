@@ -2,7 +2,7 @@
 
 The registry is loaded once, in the lifespan, before the first request. No CORS middleware is installed: the
 service is called by programs, and a browser front end must be allowed explicitly by whoever deploys it.
-WebSockets, which browsers open across sites, refuse another site's ``Origin`` on a server without a key.
+WebSockets, which browsers open across sites, refuse an ``Origin`` other than the ``Host`` on a server without a key.
 """
 
 from __future__ import annotations

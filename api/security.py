@@ -56,9 +56,9 @@ _DEFAULT_PORTS = {"http": 80, "ws": 80, "https": 443, "wss": 443}
 
 
 def foreign_origin(headers) -> str | None:
-    """The ``Origin`` of a WebSocket handshake when it names another site than the ``Host`` it was sent to, else
-    None. Browsers apply no same-origin rule to WebSockets, so any web page the operator opens could stream to a
-    server on 127.0.0.1; programs send no ``Origin``."""
+    """The ``Origin`` of a WebSocket handshake when it names another host or port than the ``Host`` it was sent
+    to, else None. Browsers apply no same-origin rule to WebSockets, so any web page the operator opens could
+    stream to a server on 127.0.0.1; programs send no ``Origin``."""
     origin = headers.get("origin")
     if origin is None:
         return None

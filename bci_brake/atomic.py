@@ -178,7 +178,8 @@ def owned_prefix(stem: str) -> str:
 
 def remove_orphans(folder: Path, stem: str) -> None:
     """Delete the entries of `folder` named by :func:`owned_prefix` for the regular expression `stem` whose
-    process, on this host, no longer runs (a SIGKILL or SIGTERM runs no ``finally``).
+    process, on this host, no longer runs (a SIGKILL or SIGTERM runs no ``finally``); only this user's, and an
+    entry that cannot be removed is left.
 
     Parameters
     ----------
@@ -195,7 +196,11 @@ def remove_orphans(folder: Path, stem: str) -> None:
         m = pattern.match(entry.name)
         if m is None or int(m.group(1)) == os.getpid() or _alive(int(m.group(1))):
             continue
-        _remove(entry)
+        try:  # another user's entry in a shared temporary folder is theirs to remove (sticky /tmp refuses it)
+            if not hasattr(os, "getuid") or entry.lstat().st_uid == os.getuid():
+                _remove(entry)
+        except OSError:
+            continue
 
 
 def _alive(pid: int) -> bool:

@@ -322,7 +322,8 @@ def label_summary(labels, recording) -> dict:
     -------
     summary : dict
         ``n_frames``; ``ok_pct`` (frames of artifact-free EEG, %); ``n_emergencies`` (lead vehicle braking
-        followed by a press, with an ok frame from the stimulus up to the press); ``n_flagged_before_pedal``
+        followed by a press, with an ok frame from the stimulus up to the press and both within the ok frames' span:
+        :func:`~bci_brake.label_quality.flagged_emergencies`); ``n_flagged_before_pedal``
         (those with ``i_eeg = 1`` on such a frame: the rule of :func:`~bci_brake.label_quality.label_quality`);
         ``normal_on_pct`` (% of ok frames at least 3 s from every stimulus and press with ``i_eeg = 1``).
     """

@@ -572,7 +572,7 @@ def test_cli_label_loads_the_model_once_in_this_process(tmp_path, monkeypatch, s
                                       "--no-progress"])
     assert result.exit_code == 0, result.output
     assert len(loads) == 1
-    assert all(isinstance(m, LocalScorer) for m in shipped) if n_jobs == 1 else shipped == [os.path.abspath(
+    assert shipped and all(isinstance(m, LocalScorer) for m in shipped) if n_jobs == 1 else shipped == [os.path.abspath(
         bundle_dir)]
 
 

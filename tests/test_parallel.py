@@ -300,3 +300,28 @@ def test_without_a_process_probe_no_folder_is_taken_for_an_orphan(tmp_path, monk
     monkeypatch.setattr(atomic.os, "kill", kill)
     atomic.remove_orphans(tmp_path, "bci-brake-shared")
     assert dead.is_dir()
+
+
+def test_orphans_of_another_user_or_that_cannot_be_removed_are_left(tmp_path, monkeypatch):
+    """A shared temporary folder holds other users' entries too: theirs are left, and one that cannot be removed
+    (sticky /tmp refuses another user's file) does not stop the caller."""
+    import subprocess
+    import sys
+
+    from bci_brake import atomic
+
+    gone = subprocess.run([sys.executable, "-c", "import os; print(os.getpid())"], capture_output=True, text=True)
+    dead = [tmp_path / f"bci-brake-shared-{atomic._host()}-{int(gone.stdout)}-{tag}" for tag in ("dir", "file")]
+    dead[0].mkdir()
+    dead[1].write_text("x")
+    monkeypatch.setattr(atomic.os, "getuid", lambda: os.stat(tmp_path).st_uid + 1)  # someone else's entries
+    atomic.remove_orphans(tmp_path, "bci-brake-shared")
+    assert all(p.exists() for p in dead)
+    monkeypatch.undo()
+
+    def refused(path):
+        raise PermissionError(1, "Operation not permitted", str(path))
+
+    monkeypatch.setattr(atomic, "_remove", refused)
+    atomic.remove_orphans(tmp_path, "bci-brake-shared")
+    assert all(p.exists() for p in dead)

@@ -96,6 +96,14 @@ def _score(served, content_type: str, body: bytes, sfreq: float | None, units: s
     return orjson.dumps(out, option=orjson.OPT_SERIALIZE_NUMPY), len(result.p_brake)
 
 
+def _check_codings(request: Request, header: str, allowed: str) -> None:
+    """Refuse a body sent in any coding of `header` but `allowed`; every coding counts, of a comma-separated
+    list and of repeated header lines alike."""
+    codings = ", ".join(v.strip() for v in request.headers.getlist(header)).lower()
+    if any(c.strip() not in ("", allowed) for c in codings.split(",")):
+        raise UnsupportedMediaType(f"{header}: expected {allowed} (an uncompressed body), got {shown(codings)}")
+
+
 @router.post(
     "/models/{name}/score",
     summary="Score raw EEG windows",
@@ -114,15 +122,10 @@ async def score(
     content_type = request.headers.get("content-type", "").partition(";")[0].strip().lower()
     if content_type not in (JSON, NPY):
         raise UnsupportedMediaType(f"content-type: expected {JSON} or {NPY}, got {content_type or 'none'}")
-    # the body is read as sent: a gzip body would be refused as malformed npy or JSON, which misleads. Every
-    # coding counts, of a comma-separated list and of repeated header lines alike.
-    encoding = ", ".join(v.strip() for v in request.headers.getlist("content-encoding")).lower()
-    if any(c.strip() not in ("", "identity") for c in encoding.split(",")):
-        raise UnsupportedMediaType(f"content-encoding: expected identity (an uncompressed body), got {shown(encoding)}")
-    # uvicorn undoes a chunked transfer coding only: the bytes of any other (gzip, chunked) reach the route as sent
-    transfer = ", ".join(v.strip() for v in request.headers.getlist("transfer-encoding")).lower()
-    if any(c.strip() not in ("", "chunked") for c in transfer.split(",")):
-        raise UnsupportedMediaType(f"transfer-encoding: expected chunked (an uncompressed body), got {shown(transfer)}")
+    # the body is read as sent: a gzip body would be refused as malformed npy or JSON, which misleads; uvicorn
+    # undoes a chunked transfer coding only, so the bytes of any other (gzip, chunked) reach the route as sent
+    _check_codings(request, "content-encoding", "identity")
+    _check_codings(request, "transfer-encoding", "chunked")
     body = await request.body()
     if len(body) <= INLINE_MAX_BYTES:
         payload, n = _score(served, content_type, body, sfreq, units)

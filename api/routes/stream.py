@@ -272,7 +272,7 @@ async def stream(websocket: WebSocket, name: str) -> None:
     if expected is None and (origin := foreign_origin(websocket.headers)) is not None:
         # no key to tell a browser page elsewhere from the operator's own programs: refuse what only browsers send
         await _deny(websocket, 403, f"origin: expected no Origin header or this server's own, got {shown(origin)} "
-                                    "(a web page of another site; browser clients need a server with --api-key)")
+                                    "(a web page of another origin; browser clients need a server with --api-key)")
         return
     try:
         served = app.state.registry.get(name)

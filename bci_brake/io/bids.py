@@ -280,14 +280,18 @@ def _check_events_tsv(bids_path) -> None:
     the message of the reader that failed."""
     path = _events_path(bids_path)
     try:
-        lines = path.read_text(encoding="utf-8-sig").splitlines()
+        # by line ends only: splitlines() also splits at form feeds and other separators a text value may hold
+        lines = path.read_text(encoding="utf-8-sig").replace("\r\n", "\n").split("\n")
     except (OSError, ValueError):  # no such file, or not text: nothing to name here
         return
+    while lines and not lines[-1].strip():  # the file's last line end
+        lines.pop()
     n_fields = lines[0].count("\t") + 1 if lines else 0
     for line, text in enumerate(lines[1:], start=2):
         got = text.count("\t") + 1
         if text.strip() and got != n_fields:  # pandas pads a short row with NaN; mne-bids' loadtxt refuses it
-            where = "the last row (truncated file?)" if line == len(lines) else f"line {line}"
+            # rows counted as _event_seconds counts them, the header not one of them
+            where = "the last row (truncated file?)" if line == len(lines) else f"row {line - 1} (line {line})"
             raise DataFormatError(f"{path}: expected {n_fields} fields in every row, got {got} in {where}")
     try:
         df = pd.read_csv(path, sep="\t", na_values=["n/a"], keep_default_na=False)

@@ -205,8 +205,9 @@ DATASET_CASES = {
         lambda root: _truncate(EEG + "events.tsv", (root / (EEG + "events.tsv")).read_text().rindex("\t"))(root),
         "events.tsv: expected 5 fields in every row, got 4 in the last row (truncated file?)"),
     "events.tsv a row cut short inside": (
-        lambda root: _write(EEG + "events.tsv", (root / (EEG + "events.tsv")).read_text().replace("\n", "\n1.5\t0\n", 1))(
-            root), "events.tsv: expected 5 fields in every row, got 2 in line 2"),
+        lambda root: _write(EEG + "events.tsv",
+                            (root / (EEG + "events.tsv")).read_text().replace("\n", "\n1.5\t0\n", 1))(root),
+        "events.tsv: expected 5 fields in every row, got 2 in row 1 (line 2)"),
     # mne-bids reads a decimal comma's duration without a word; numpy's ValueError came next
     "events.tsv decimal-comma duration": (_first_event("duration", "2,875"),
                                           "events.tsv: expected a number of seconds or n/a in every duration, got "

@@ -257,7 +257,7 @@ def test_web_pages_of_other_sites_are_refused_at_the_handshake(client, names, or
             pass
     assert denied.value.status_code == 403
     assert denied.value.json() == {"detail": f"origin: expected no Origin header or this server's own, got "
-                                             f"'{origin}' (a web page of another site; browser clients need a server "
+                                             f"'{origin}' (a web page of another origin; browser clients need a server "
                                              "with --api-key)", "field": "origin"}
 
 
