@@ -597,10 +597,14 @@ def check_qualities(quality: np.ndarray, rows=None) -> None:
 
 def label_digest(scorer, recording, tolerance_ms: float, calibration_s: float | None = None, fused=None) -> str:
     """A digest of everything a recording's labels depend on: model (and fused model), EEG data, channels (names,
-    types, bad channels, which are interpolated from the positions), events, frame log, settings."""
+    types, bad channels, which are interpolated from the positions), events, frame log, settings, and the versions
+    of bci_brake and the libraries that score (parts of an older release are not joined with a newer one's)."""
+    from .training import library_versions
+
     raw = recording.raw
     h = hashlib.sha256()
-    h.update(json.dumps({"format": FORMAT_VERSION, "tolerance_ms": float(tolerance_ms), "key": recording.key,
+    h.update(json.dumps({"format": FORMAT_VERSION, "versions": library_versions(), "tolerance_ms": float(tolerance_ms),
+                         "key": recording.key,
                          "model": scorer.identity(), "calibration_s": calibration_s,
                          "channels": raw.ch_names, "types": raw.get_channel_types(), "bads": raw.info["bads"],
                          **({"fused_model": fused.identity()} if fused is not None else {})}, sort_keys=True).encode())
@@ -630,11 +634,11 @@ def label_dataset(
     """Label every frame of several recordings into one file, resumably.
 
     Each finished recording is checkpointed as ``<out>.parts/<recording key>-<digest>.parquet`` (written
-    atomically; the digest covers the model, the recording's EEG, events and frame log, and the settings). A
-    rerun after an interruption — even SIGKILL — reuses the finished parts and computes only the others. When all
-    are done the parts are joined in (subject, session, run, frame) order (numbers by value: run 2 before run
-    10), the result is written to `out` atomically (temporary sibling, then rename) and the parts folder is
-    removed; `out` never holds a partial table.
+    atomically; the digest covers the model, the recording's EEG, events and frame log, the settings and the
+    library versions). A rerun after an interruption — even SIGKILL — reuses the finished parts and computes only
+    the others. When all are done the parts are joined in (subject, session, run, frame) order (numbers by
+    value: run 2 before run 10), the result is written to `out` atomically (temporary sibling, then rename) and
+    the parts folder is removed; `out` never holds a partial table.
 
     Parameters
     ----------
