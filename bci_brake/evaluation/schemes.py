@@ -15,10 +15,12 @@ whether the folds also score continuous drives, which settings it records and th
 ``cross`` (:class:`CrossSubject`)
     Leave-one-subject-out (:class:`sklearn.model_selection.LeaveOneGroupOut` on subjects), or
     :class:`~sklearn.model_selection.GroupKFold` with ``n_folds`` folds. A held-out subject's windows never
-    reach fitting, threshold selection (done inside the training fold) or any re-centering.
+    reach fitting or threshold selection (done inside the training fold); a re-centred model takes the first
+    ``CALIBRATION_S`` of its unlabelled EEG as reference, as a live session calibrates.
 ``online`` (:class:`PseudoOnline`)
-    The ``cross`` folds; the test side is also the held-out subject's whole continuous recordings, scored every
-    ``step_s`` and turned into alarms by a :class:`~bci_brake.detection.DetectionRule`.
+    The ``cross`` folds; the test side is also the held-out subject's continuous recordings, scored every
+    ``step_s`` and turned into alarms by a :class:`~bci_brake.detection.DetectionRule`, after the bundle is
+    calibrated to that subject on the first ``CALIBRATION_S`` of its first recording, which no trace scores.
 """
 
 from __future__ import annotations
@@ -300,9 +302,13 @@ class PseudoOnline(CrossSubject):
 
     def describe(self, spec: WindowSpec, n_folds: int) -> str:
         rule = self.rule
-        return (f"Pseudo-online: trained as cross-subject ({self._held_out()}), then the bundle slides over the "
-                f"held-out subject's whole continuous recordings every {self.step_s * 1000:g} ms exactly as a live "
-                f"session scores (ModelBundle.predict_proba_continuous). An alarm fires when {_evidence_text(rule)} "
+        # the runner skips the calibration seconds: "whole recordings" would claim traces it never scored
+        return (f"Pseudo-online: trained as cross-subject ({self._held_out()}), then the bundle is calibrated to the "
+                f"held-out subject on the first {CALIBRATION_S:g} s of its first recording (unlabelled EEG; those "
+                f"seconds are never scored in the traces, for any pipeline) and slides over the rest of its "
+                f"continuous recordings every {self.step_s * 1000:g} ms exactly as a live session scores "
+                f"(ModelBundle.predict_proba_continuous). "
+                f"An alarm fires when {_evidence_text(rule)} "
                 f">= the threshold for {rule.k_consecutive} consecutive step(s), followed by a {rule.refractory_s:g} s "
                 f"refractory period; an emergency is detected by the first alarm within "
                 f"{rule.detect_window_s:g} s after the lead vehicle braked; lead time = pedal press - alarm "

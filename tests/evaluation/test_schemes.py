@@ -254,6 +254,11 @@ def test_descriptions_say_what_was_held_out_and_how():
     assert text.startswith("Pseudo-online: trained as cross-subject (GroupKFold over subjects (2 folds)), then")
     assert "every 100 ms" in text and "for 2 consecutive step(s)" in text and "a 1.5 s refractory" in text
     assert text.endswith(cross[cross.index("Windows:"):])
+    # the traces start after the held-out subject's calibration seconds, which the text must say
+    assert "whole continuous recordings" not in text
+    assert ("calibrated to the held-out subject on the first 120 s of its first recording (unlabelled EEG; those "
+            "seconds are never scored in the traces, for any pipeline) and slides over the rest of its continuous "
+            "recordings every 100 ms") in text
 
 
 @pytest.mark.parametrize("make, message", [
