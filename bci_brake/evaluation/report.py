@@ -321,6 +321,13 @@ def write_evaluation_report(out, results: pd.DataFrame, summary: Mapping, detail
     notes = []
     if summary["baseline_added"]:
         notes.append("lda-haufe (the Haufe et al. 2011 LDA baseline) was added to the comparison automatically.")
+    # the scheme paragraph describes the evaluation's windows; a pipeline's own are tested on other windows
+    for n, w in (summary["settings"].get("pipeline_window_specs") or {}).items():
+        end = "pedal press" if w["labels"]["target_end"] == "pedal" else "movement onset"
+        notes.append(f"{n}: trained and tested on its own windows ({w['context_s']:g} s filter context + "
+                     f"{w['window_s']:g} s classified, scored {', '.join(f'{o:g}' for o in w['offsets_s'])} s after "
+                     f"each {w['anchor']}, targets up to the {end}), not those the scheme describes: its window AUC, "
+                     "and the paired AUC comparisons with it, rest on other target windows than the other pipelines'.")
     auc = subject_scores(results, "auc")
     chance = pd.DataFrame({n: e["chance_auc_95_subjects"] for n, e in summary["pipelines"].items()},
                           index=auc.index, columns=auc.columns, dtype=float)

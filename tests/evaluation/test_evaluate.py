@@ -715,3 +715,20 @@ def test_a_fold_that_cannot_be_trained_is_named_in_the_error(recordings, tmp_pat
     with pytest.raises(ValidationError, match=rf"^riemann-mdm, fold sub-{second}_block-0: windows: expected inner "
                                               "folds holding both classes, got none$"):
         run(recordings, tmp_path, scheme="within", n_blocks=3, baseline=False, report=False)
+
+
+def test_the_report_names_pipelines_tested_on_their_own_windows(recordings, tmp_path, fake_train):
+    """The scheme paragraph describes the evaluation's windows; a pipeline with its own windows is tested on
+    others, so the report says so beside its window AUC and the paired comparisons with it."""
+    import yaml
+
+    from bci_brake.pipelines.config import load_pipeline_config
+
+    own = tmp_path / "pedal-mdm.yaml"
+    own.write_text(yaml.safe_dump({**load_pipeline_config("riemann-mdm"), "name": "pedal-mdm",
+                                   "windows": {"offsets_s": [0.3, 0.35], "labels": {"target_end": "pedal"}}}))
+    run(recordings, tmp_path / "out", pipelines=["riemann-mdm", str(own)])
+    notes = re.findall(r"<div class='note'>(.*?)</div>", (tmp_path / "out" / "report.html").read_text())
+    mine = [n for n in notes if n.startswith("pedal-mdm: trained and tested on its own windows")]
+    assert len(mine) == 1 and "scored 0.3, 0.35 s after each stimulus, targets up to the pedal press" in mine[0]
+    assert not any(n.startswith(("riemann-mdm:", "lda-haufe:")) for n in notes)  # the evaluation's own windows
