@@ -42,6 +42,7 @@ from .validation import (
     check_input_names,
     check_names,
     check_positive,
+    check_real_array,
     is_finite_number,
     shown,
 )
@@ -146,12 +147,13 @@ class DriverState:
     @classmethod
     def from_scores(cls, p_raw: np.ndarray, step_s: float) -> DriverState:
         """Statistics of raw scores ``p_raw`` (shape (n,)) taken every `step_s` seconds."""
-        return cls.from_logits(logit(p_raw), step_s)
+        return cls.from_logits(logit(check_real_array(p_raw, "p_raw")), step_s)  # a text was logit's TypeError
 
     @classmethod
     def from_logits(cls, z: np.ndarray, step_s: float) -> DriverState:
         """Statistics of the raw scores' logits `z` (shape (n,)) taken every `step_s` seconds."""
-        z = np.asarray(z, dtype=np.float64)
+        # a NaN step made a state of NaN seconds, a text z NumPy's raw error
+        z, step_s = np.asarray(check_real_array(z, "z"), dtype=np.float64), check_positive(step_s, "step_s")
         if z.size < MIN_CALIBRATION_SCORES:
             raise ValidationError(f"calibration: expected at least {MIN_CALIBRATION_SCORES} scores "
                                   f"({MIN_CALIBRATION_SCORES * step_s:g} s of EEG), got {z.size}")

@@ -158,7 +158,9 @@ class Recording:
         return self.raw.get_data(picks=pick_indices(self.raw.ch_names, [name], what=f"{self.key} aux"))[0]
 
     def events_of(self, trial_type: str) -> np.ndarray:
-        """Onsets in seconds (EEG clock) of the events of one `trial_type`."""
+        """Onsets in seconds (EEG clock) of the events of one `trial_type` (a name; readers may add their own)."""
+        if not isinstance(trial_type, str):  # a number or None matched no event: an empty array without a word
+            raise ValidationError(f"trial_type: expected an event name such as 'lead_brake', got {shown(trial_type)}")
         ev = self.events
         return ev.loc[ev["trial_type"] == trial_type, "onset"].to_numpy(dtype=float)
 

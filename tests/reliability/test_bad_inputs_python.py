@@ -317,6 +317,30 @@ def test_aux_channels_are_looked_up_in_any_spelling_as_channel_data_does():
             rec.aux(name)
 
 
+def test_events_of_a_recording_are_asked_for_by_name():
+    from tests.helpers import make_recording
+
+    rec = make_recording(duration_s=10.0)
+    for trial_type in (3, None):  # an empty array without a word, as if the drive had no such events
+        with pytest.raises(ValidationError, match=re.escape(f"trial_type: expected an event name such as "
+                                                            f"'lead_brake', got {trial_type!r}")):
+            rec.events_of(trial_type)
+    assert rec.events_of("no_such_event").size == 0  # readers may add their own names
+
+
+@pytest.mark.parametrize(("call", "message"), [
+    (lambda D: D.from_scores(["x"] * 200, 0.05), "p_raw: expected real numbers (integers or floats), got <U1"),
+    (lambda D: D.from_logits(np.linspace(-1, 1, 200), float("nan")), "step_s: expected a positive number, got nan"),
+    (lambda D: D.from_logits(np.linspace(-1, 1, 200), "0.05"), "step_s: expected a positive number, got '0.05'"),
+])
+def test_driver_statistics_are_taken_from_numbers_at_a_positive_step(call, message):
+    # a text was logit's TypeError; a NaN step made a state of NaN seconds
+    from bci_brake.driver_calibration import DriverState
+
+    with pytest.raises(ValidationError, match=re.escape(message)):
+        call(DriverState)
+
+
 def test_a_bad_channel_without_a_position_is_named_and_an_unplaced_good_one_feeds_no_interpolation():
     # a bad X1 (off the 10-05 cap) came back NaN without a word; beside a good X1, a bad Cz was MNE's raw
     # "array must not contain infs or NaNs"
