@@ -10,7 +10,7 @@ import traceback
 
 import benchmarks
 
-from .common import format_table
+from .common import format_table, sigterm_unwinds
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -29,15 +29,16 @@ def main(argv: list[str] | None = None) -> int:
     quick, only = args.quick, args.only
     rows: list[dict] = []
     failed = []
-    for name in names:
-        if only and not any(o in name for o in only):
-            continue
-        print(f"running {name} ...", file=sys.stderr, flush=True)
-        try:
-            rows.extend(importlib.import_module(f"benchmarks.{name}").run(quick=quick))
-        except Exception:  # one broken benchmark must not hide the others' figures
-            failed.append(name)
-            traceback.print_exc()
+    with sigterm_unwinds():
+        for name in names:
+            if only and not any(o in name for o in only):
+                continue
+            print(f"running {name} ...", file=sys.stderr, flush=True)
+            try:
+                rows.extend(importlib.import_module(f"benchmarks.{name}").run(quick=quick))
+            except Exception:  # one broken benchmark must not hide the others' figures
+                failed.append(name)
+                traceback.print_exc()
     print(format_table(rows))
     if failed:
         print(f"failed: {', '.join(failed)}", file=sys.stderr)

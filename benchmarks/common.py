@@ -2,8 +2,11 @@
 
 from __future__ import annotations
 
+import contextlib
+import signal
+import sys
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 
 import numpy as np
 
@@ -54,14 +57,27 @@ def format_table(rows: list[dict]) -> str:
     return "\n".join(lines)
 
 
+@contextlib.contextmanager
+def sigterm_unwinds() -> Iterator[None]:
+    """SIGTERM (a supervisor, ``timeout``) unwinds like Ctrl-C while the block runs, so the servers, worker pools
+    and temporary folders a benchmark started are stopped and removed on the way out (by default the process ends
+    at once and leaves its server children running)."""
+    previous = signal.signal(signal.SIGTERM, lambda signum, frame: sys.exit(128 + signum))
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+
+
 def main_for(run: Callable[..., list[dict]], argv: list[str] | None = None) -> None:
     """``python -m benchmarks.bench_x [--quick]`` entry point for one module."""
     import argparse
-    import sys
 
     module = sys.modules[run.__module__]
     spec = getattr(module, "__spec__", None)
     # argparse, so that --help or a mistyped option is a usage line, not the full-size run
     parser = argparse.ArgumentParser(prog=f"python -m {spec.name}" if spec else None, description=module.__doc__)
     parser.add_argument("--quick", action="store_true", help="small sizes")
-    print(format_table(run(quick=parser.parse_args(argv).quick)))
+    quick = parser.parse_args(argv).quick
+    with sigterm_unwinds():
+        print(format_table(run(quick=quick)))

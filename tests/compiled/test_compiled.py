@@ -561,3 +561,41 @@ def test_benchmark_servers_that_write_much_to_stderr_keep_serving():
     with pytest.raises(RuntimeError, match="startup failed: no model"):
         with _server(["-c", _CHATTY_SERVER, str(port), "exit"], port, "/", timeout_s=30):
             pass
+
+
+_SERVING_BENCHMARK = """
+import sys, time
+from benchmarks.bench_http import _free_port, _server
+from benchmarks.common import main_for
+def run(quick=False):
+    port = _free_port()
+    with _server(["-c", sys.argv[1], str(port), "serve"], port, "/", timeout_s=30) as (url, pid):
+        print(pid, flush=True)
+        time.sleep(60)
+    return []
+main_for(run, [])
+"""
+
+
+def test_a_terminated_benchmark_stops_the_servers_it_started():
+    """Before, SIGTERM (``timeout``, a supervisor) ended a benchmark at once: its ``bci-brake serve`` and naive
+    peer children went on serving, orphaned, and the temporary registry stayed on disk."""
+    import os
+    import signal
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[2]
+    env = dict(os.environ, PYTHONPATH=str(root) + os.pathsep + os.environ.get("PYTHONPATH", ""))
+    bench = subprocess.Popen([sys.executable, "-c", _SERVING_BENCHMARK, _CHATTY_SERVER], cwd=root, env=env,
+                             stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
+    server = int(bench.stdout.readline())
+    bench.terminate()
+    status = bench.wait(30)
+    try:
+        os.kill(server, signal.SIGKILL)  # an orphan left behind must not outlive the test
+        left = True
+    except ProcessLookupError:
+        left = False
+    assert not left and status == 128 + signal.SIGTERM
