@@ -47,12 +47,16 @@ def format_table(rows: list[dict]) -> str:
             return f"{v:,.3g}" if abs(v) < 1000 else f"{v:,.0f}"
         return str(v)
 
+    def text(s: str) -> str:  # a "|" in a cell (labeling's "max |Δp|") would end the cell and drop the rest
+        return s.replace("|", "\\|")
+
     lines = ["| benchmark | metric | peer | ours | ratio | note |", "|---|---|---:|---:|---:|---|"]
     for r in rows:
         ratio = "—" if r["ratio"] is None else f"{r['ratio']:.1f}×"
+        metric = text(f"{r['metric']} ({r['unit']})")
         lines.append(
-            f"| {r['benchmark']} | {r['metric']} ({r['unit']}) | {fmt(r['peer'])} | {fmt(r['ours'])} | {ratio} "
-            f"| {r['note']} |"
+            f"| {text(r['benchmark'])} | {metric} | {fmt(r['peer'])} | {fmt(r['ours'])} | {ratio} "
+            f"| {text(r['note'])} |"
         )
     return "\n".join(lines)
 

@@ -449,6 +449,18 @@ def test_benchmark_quick_rows_are_well_formed(name):
 
 
 
+def test_benchmark_table_keeps_a_pipe_inside_a_cell():
+    """Before, labeling's note "max |Δp| 3.5e-12" was pasted as is: its pipes split the row into 8 Markdown cells,
+    so a rendered table dropped the largest probability difference."""
+    import re
+
+    from benchmarks.common import format_table, row
+
+    line = format_table([row("labeling", "wall time", "s", 2.0, 5.0, False, "max |Δp| 3.5e-12")]).splitlines()[-1]
+    cells = re.split(r"(?<!\\)\|", line)[1:-1]
+    assert len(cells) == 6 and cells[-1].strip() == r"max \|Δp\| 3.5e-12"
+
+
 @pytest.mark.slow
 @pytest.mark.parametrize(("name", "ours"), [("bench_riemann_scoring", "compile_fast_classifier"),
                                             ("bench_cnn_scoring", "cnn_predict_proba")])
