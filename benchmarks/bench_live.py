@@ -110,9 +110,9 @@ def _peer(rec_path: str, model_dir: str, seconds: float) -> dict:
             t0 = local_clock()
             X = buf.T[None]
             p = model.estimator.predict_proba(model.preprocessor.transform(X))[:, 1]
+            t1 = local_clock()  # compute ends before the push, as ours counts it (the push is publish_ms there)
             outlet.push_sample(np.array([p[0]]), float(ts[-1]))
-            t1 = local_clock()
-            added.append((t1 - arrival) * 1e3)
+            added.append((local_clock() - arrival) * 1e3)
             compute.append((t1 - t0) * 1e3)
     finally:
         stop.set()

@@ -1214,3 +1214,23 @@ def test_every_inlet_opens_before_the_clock_offsets_are_read(live_setup, monkeyp
     session.close()
     player.close()
     assert calls[:5] == ["open", "open", "open", "offset", "offset"]
+
+
+def test_live_benchmark_peer_counts_its_push_in_added_latency_not_in_compute(live_setup, monkeypatch):
+    """Before, the naive loop's "compute per score" ran to the return of its push, while LiveSession's
+    ``compute_ms`` (the benchmark's other column) ends before the push (``publish_ms``)."""
+    from mne_lsl.lsl import StreamOutlet
+
+    from benchmarks import bench_live
+
+    rec, _, path = live_setup
+    push = StreamOutlet.push_sample
+
+    def slow_push(self, *args, **kwargs):
+        time.sleep(0.1)
+        return push(self, *args, **kwargs)
+
+    monkeypatch.setattr(bb, "read_recording", lambda _: rec)
+    monkeypatch.setattr(StreamOutlet, "push_sample", slow_push)
+    out = bench_live._peer("replayed", str(path), 2.0)
+    assert out["n_scored"] > 0 and out["added_ms_p50"] >= 100 and out["compute_ms_p50"] < 80, out
