@@ -256,7 +256,8 @@ def _refuse_duplicate_keys(text: str) -> None:
 
 
 def _validate(raw: dict, where: str) -> dict:
-    unknown = sorted(set(raw) - set(TOP_LEVEL_KEYS))
+    # key=str: YAML reads on, yes, null and numbers as keys of their own types, which sort beside no text
+    unknown = sorted(set(raw) - set(TOP_LEVEL_KEYS), key=str)
     if unknown:
         raise ConfigError(f"{where}: unknown keys {unknown}; expected a subset of {list(TOP_LEVEL_KEYS)}")
     for key in ("name", "description", "citation"):
@@ -413,7 +414,7 @@ def validate_threshold(value, what: str = "threshold") -> dict:
     method = _choice(value.get("method"), THRESHOLD_METHODS, f"{what}: method")
     allowed = {"far": {"method", "far_per_min", *FAR_DETECTOR}, "youden": {"method"},
                "fixed": {"method", "value"}}[method]
-    unknown = sorted(set(value) - allowed)
+    unknown = sorted(set(value) - allowed, key=str)
     if unknown:
         raise ConfigError(f"{what}: unknown keys {unknown} for method {method!r}; expected {sorted(allowed)}")
     if method == "far":
@@ -457,7 +458,7 @@ MAX_INNER_SPLITS = 20
 def _validate_inner_cv(value, where):
     if not isinstance(value, Mapping):
         raise ConfigError(f"{where}: inner_cv: expected a mapping, got {type(value).__name__}")
-    unknown = sorted(set(value) - {"n_splits"})
+    unknown = sorted(set(value) - {"n_splits"}, key=str)
     if unknown:
         raise ConfigError(f"{where}: inner_cv: unknown keys {unknown}; expected ['n_splits']")
     n = _as_python(value.get("n_splits", 5))
@@ -490,7 +491,7 @@ def _validate_steps(steps, where) -> list[dict]:
             step = {"name": step}
         if not isinstance(step, Mapping) or "name" not in step:
             raise ConfigError(f"{where}: step {i}: expected a mapping with 'name' (and 'parameters'), got {step!r}")
-        extra = sorted(set(step) - {"name", "parameters"})
+        extra = sorted(set(step) - {"name", "parameters"}, key=str)
         if extra:
             raise ConfigError(f"{where}: step {i}: unknown keys {extra}; expected ['name', 'parameters']")
         name = step["name"]
@@ -582,7 +583,7 @@ def _as_python(value):
 def _validate_params(what: str, given, defaults: dict, where: str, metric_keys: tuple = ()) -> dict:
     if not isinstance(given, Mapping):
         raise ConfigError(f"{where}: {what}: expected a mapping of parameters, got {type(given).__name__}")
-    unknown = sorted(set(given) - set(defaults))
+    unknown = sorted(set(given) - set(defaults), key=str)
     if unknown:
         raise ConfigError(f"{where}: {what}: unknown parameters {unknown}; expected a subset of {sorted(defaults)}")
     out = {}

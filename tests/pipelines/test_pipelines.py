@@ -358,6 +358,24 @@ def test_a_key_given_twice_in_a_yaml_mapping_is_refused(tmp_path):
         load_pipeline_config(str(dup))
 
 
+@pytest.mark.parametrize(("text", "message"), [
+    ("on: 1\nfoo: 2\n", r"unknown keys \[True, 'foo'\]"),
+    ("threshold: {method: far, 1: 2, foo: 3}\n", r"threshold: unknown keys \[1, 'foo'\]"),
+    ("inner_cv: {n_splits: 3, null: 1, foo: 2}\n", r"inner_cv: unknown keys \[None, 'foo'\]"),
+    ("preprocessing: {2: 3, foo: 1}\n", r"preprocessing: unknown parameters \[2, 'foo'\]"),
+])
+def test_unknown_keys_of_other_types_than_text_are_named(tmp_path, text, message):
+    # YAML reads on, yes and numbers as keys of their own types: sorting them beside text keys raised TypeError
+    path = tmp_path / "keys.yaml"
+    path.write_text("name: keys\nsteps: [IntervalMeans, LinearDiscriminantAnalysis]\n" + text)
+    with pytest.raises(ConfigError, match=message):
+        load_pipeline_config(str(path))
+    step = tmp_path / "step.yaml"
+    step.write_text("name: keys\nsteps:\n  - {name: IntervalMeans, 1: 2, foo: 3}\n  - LinearDiscriminantAnalysis\n")
+    with pytest.raises(ConfigError, match=r"step 1: unknown keys \[1, 'foo'\]"):
+        load_pipeline_config(str(step))
+
+
 def test_cnn_and_recentering_constraints():
     cnn = copy.deepcopy(load_pipeline_config("eegnet"))
     cnn["calibration"] = "sigmoid"
