@@ -33,6 +33,7 @@ from __future__ import annotations
 import copy
 import inspect
 import os
+import re
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from pathlib import Path
@@ -420,7 +421,8 @@ def validate_threshold(value, what: str = "threshold") -> dict:
     if method == "far":
         far = value.get("far_per_min", DEFAULT_FAR_PER_MIN)
         if not is_finite_number(far) or not far > 0:  # finite: an integer past float range fails float()
-            raise ConfigError(f"{what}: far_per_min: expected a positive number, got {shown(far)}")
+            raise ConfigError(f"{what}: far_per_min: expected a positive number, got {shown(far)}"
+                              + _number_text_hint(far))
         rule = {"method": "far", "far_per_min": as_float(far)}
         for key, default in FAR_DETECTOR.items():
             rule[key] = _detector_setting(value.get(key, default), key, what)
@@ -432,7 +434,8 @@ def validate_threshold(value, what: str = "threshold") -> dict:
     if method == "fixed":
         v = value.get("value")
         if not is_real_number(v) or not 0 <= v <= 1:
-            raise ConfigError(f"{what}: value: expected a probability in [0, 1], got {v!r}")
+            raise ConfigError(f"{what}: value: expected a probability in [0, 1], got {v!r}"
+                              + _number_text_hint(v))
         return {"method": "fixed", "value": as_float(v)}
     return {"method": "youden"}
 
@@ -441,12 +444,13 @@ def _detector_setting(value, key: str, what: str):
     number = is_finite_number(value)
     if key == "k_consecutive":
         if not number or int(value) != value or value < 1:
-            raise ConfigError(f"{what}: k_consecutive: expected a positive integer, got {value!r}")
+            raise ConfigError(f"{what}: k_consecutive: expected a positive integer, got {value!r}"
+                              + _number_text_hint(value))
         return int(value)
     positive = key == "step_s"
     if not number or not (value > 0 if positive else value >= 0):
         need = "a positive number" if positive else "a number >= 0"
-        raise ConfigError(f"{what}: {key}: expected {need}, got {value!r}")
+        raise ConfigError(f"{what}: {key}: expected {need}, got {value!r}" + _number_text_hint(value))
     return as_float(value)
 
 
@@ -616,9 +620,17 @@ def _validate_params(what: str, given, defaults: dict, where: str, metric_keys: 
                     + (f" or a mapping of {' and '.join(metric_keys)} to names" if metric_keys else "")
                     if isinstance(default, str) and key == "metric"
                     else f"{type(default).__name__} like the default {default!r}")
-            raise ConfigError(f"{where}: {what}: {key}: expected {like}, got {value!r}")
+            raise ConfigError(f"{where}: {what}: {key}: expected {like}, got {value!r}" + _number_text_hint(value))
         out[key] = list(value) if isinstance(value, tuple) else value
     return out
+
+
+def _number_text_hint(value) -> str:
+    """A hint for a number in exponent form that YAML read as text: PyYAML follows YAML 1.1, which reads one as a
+    number only with a dot and a signed exponent (``1e-3`` and ``1.0e3`` are strings, ``1.0e-3`` is a float)."""
+    if not isinstance(value, str) or not re.fullmatch(r"[-+]?(\d+\.?\d*|\.\d+)[eE][-+]?\d+", value.strip()):
+        return ""
+    return " (YAML reads a number with an exponent only with a dot and a sign, such as 1.0e-3 or 1.0e+3)"
 
 
 # -- construction ------------------------------------------------------------------------------------------------

@@ -328,6 +328,26 @@ def test_a_yaml_boolean_for_a_step_setting_without_a_typed_default_is_refused(pi
         load_pipeline_config(config)
 
 
+def test_a_number_yaml_reads_as_text_is_refused_with_how_to_write_it(tmp_path):
+    # PyYAML reads lr: 1e-3 as the text '1e-3', refused as no float without saying why
+    path = tmp_path / "lr.yaml"
+    path.write_text("name: lr\nsteps: [EEGNet]\ntraining: {lr: 1e-3}\n")
+    hint = r" \(YAML reads a number with an exponent only with a dot and a sign, such as 1\.0e-3 or 1\.0e\+3\)$"
+    with pytest.raises(ConfigError, match=r"lr: expected float like the default 0\.001, got '1e-3'" + hint):
+        load_pipeline_config(str(path))
+    path.write_text("name: lr\nsteps: [EEGNet]\ntraining: {max_epochs: 1.0e2}\n")
+    with pytest.raises(ConfigError, match=r"max_epochs: expected int like the default 30, got '1\.0e2'" + hint):
+        load_pipeline_config(str(path))
+    assert load_pipeline_config({"name": "lr", "steps": ["EEGNet"], "training": {"lr": 1.0e-3}})["training"]["lr"] == 1e-3
+    path.write_text("name: lr\nsteps: [EEGNet]\nthreshold: {method: far, far_per_min: 5e-1}\n")
+    with pytest.raises(ConfigError, match=r"far_per_min: expected a positive number, got '5e-1'" + hint):
+        load_pipeline_config(str(path))
+    for text in ("fast", "'15'"):  # other text, a number quoted: no hint
+        path.write_text(f"name: lr\nsteps: [EEGNet]\ntraining: {{lr: {text}}}\n")
+        with pytest.raises(ConfigError, match=r"lr: expected float like the default 0\.001, got '(fast|15)'$"):
+            load_pipeline_config(str(path))
+
+
 def test_a_pipeline_file_that_is_not_utf8_is_a_config_error(tmp_path):
     # a file saved in Latin-1 raised UnicodeDecodeError, a traceback in the CLI
     latin = tmp_path / "latin.yaml"
