@@ -389,7 +389,9 @@ def pipeline_signals(config: Mapping) -> str:
 
 def _choice(value, allowed, what):
     if value not in allowed:
-        raise ConfigError(f"{what}: expected one of {', '.join(allowed)}, got {value!r}")
+        # calibration: no is False to YAML, which the message would show without saying why
+        hint = " (YAML reads yes, no, on and off as booleans)" if isinstance(value, bool) else ""
+        raise ConfigError(f"{what}: expected one of {', '.join(allowed)}, got {value!r}{hint}")
     return value
 
 

@@ -348,6 +348,19 @@ def test_a_number_yaml_reads_as_text_is_refused_with_how_to_write_it(tmp_path):
             load_pipeline_config(str(path))
 
 
+@pytest.mark.parametrize(("text", "message"), [
+    ("calibration: no\n", r"calibration: expected one of none, sigmoid, got False \(YAML reads yes, no, on and off "
+                           r"as booleans\)$"),
+    ("recentering: off\n", r"recentering: expected one of none, unsupervised, got False \(YAML reads yes"),
+    ("calibration: sigmod\n", r"calibration: expected one of none, sigmoid, got 'sigmod'$"),
+])
+def test_a_yaml_boolean_for_a_named_choice_says_how_yaml_read_it(tmp_path, text, message):
+    path = tmp_path / "choice.yaml"
+    path.write_text("name: choice\nsteps: [XdawnCovariances, TangentSpace, LogisticRegression]\n" + text)
+    with pytest.raises(ConfigError, match=message):
+        load_pipeline_config(str(path))
+
+
 def test_a_pipeline_file_that_is_not_utf8_is_a_config_error(tmp_path):
     # a file saved in Latin-1 raised UnicodeDecodeError, a traceback in the CLI
     latin = tmp_path / "latin.yaml"
