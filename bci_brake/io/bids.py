@@ -381,7 +381,8 @@ def _read_frames_for(bids_path) -> pd.DataFrame | None:
     for path in sorted(p for p in beh.glob("*_frames.*") if p.suffix.lower() in FRAME_EXTENSIONS):
         ents = get_entities_from_fname(path.name, on_error="ignore")
         run, mine = str(ents.get("run") or ""), str(optional["run"] or "")
-        if run.isdigit() and mine.isdigit() and int(run) == int(mine):  # an index: run-01 is run-1
+        # an index: run-01 is run-1 (ASCII digits: "²" is a digit to str.isdigit, not to int())
+        if run.isascii() and mine.isascii() and run.isdigit() and mine.isdigit() and int(run) == int(mine):
             ents["run"] = optional["run"]
         if any(ents.get(k) != v for k, v in want.items() if v is not None):
             continue

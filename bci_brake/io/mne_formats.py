@@ -180,7 +180,7 @@ def _check_brainvision_size(path: Path) -> None:
                              r"\s*$", text, re.M))
     nbytes = _BV_SAMPLE_BYTES.get(fields.get("BinaryFormat", "").upper())
     n_channels = fields.get("NumberOfChannels", "")
-    if nbytes is None or not n_channels.isdigit() or "DataFile" not in fields:
+    if nbytes is None or not (n_channels.isascii() and n_channels.isdigit()) or "DataFile" not in fields:
         return  # ASCII or unusual header: leave the checks to MNE
     data = path.parent / fields["DataFile"]
     step = int(n_channels) * nbytes
@@ -192,7 +192,7 @@ def _check_brainvision_size(path: Path) -> None:
                               f"{size}")
     n_points = fields.get("DataPoints", "")
     vectorized = fields.get("DataOrientation", "").upper() == "VECTORIZED"
-    if vectorized and n_points.isdigit() and size != int(n_points) * step:
+    if vectorized and n_points.isascii() and n_points.isdigit() and size != int(n_points) * step:
         # MNE takes the length from the file's size and seeks channel k at k times it: every channel after the
         # first would be read from another channel's samples
         raise DataFormatError(f"{path}: {'truncated' if size < int(n_points) * step else 'oversized'} data file "

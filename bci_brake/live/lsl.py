@@ -54,7 +54,7 @@ def volts_per_unit(unit: str | None, channel: str) -> float:
         A unit that is not a voltage (named after the channel).
     """
     text = (unit or "").strip()
-    if text.lstrip("-").isdigit():  # MNE-LSL writes FIFF unit multipliers as powers of ten: "-6" is µV
+    if text.isascii() and text.lstrip("-").isdigit():  # MNE-LSL writes FIFF unit multipliers as powers of ten: "-6" is µV
         return 10.0 ** int(text)
     factor = _VOLTS_PER_UNIT.get(text.lower())
     if factor is None:

@@ -160,8 +160,9 @@ def check_device_name(device) -> str:
     """
     text = str(device).strip().lower()
     base, colon, index = text.partition(":")
-    # a bare "cpu:" or "cuda:" passes for a name but is no torch device: refused here, not after the reading
-    if base not in DEVICES or (colon and (base != "cuda" or not index.isdigit())):
+    # a bare "cpu:" or "cuda:" passes for a name but is no torch device: refused here, not after the reading;
+    # ASCII digits only: "²" is a digit to str.isdigit and int()'s ValueError
+    if base not in DEVICES or (colon and (base != "cuda" or not (index.isascii() and index.isdigit()))):
         raise ConfigError(f"device: expected one of {', '.join(DEVICES)} (or cuda:N), got {device!r}")
     return text
 

@@ -1234,3 +1234,11 @@ def test_live_benchmark_peer_counts_its_push_in_added_latency_not_in_compute(liv
     monkeypatch.setattr(StreamOutlet, "push_sample", slow_push)
     out = bench_live._peer("replayed", str(path), 2.0)
     assert out["n_scored"] > 0 and out["added_ms_p50"] >= 100 and out["compute_ms_p50"] < 80, out
+
+
+def test_a_unit_of_digits_other_than_ascii_is_no_power_of_ten():
+    from bci_brake.live.lsl import volts_per_unit
+
+    assert volts_per_unit("-6", "Cz") == 1e-6
+    with pytest.raises(ValidationError, match="Cz unit: expected volts"):  # "²" was int()'s ValueError
+        volts_per_unit("²", "Cz")

@@ -642,7 +642,7 @@ def test_cnn_device_choice_and_errors(tmp_path):
 
     assert resolve_device("cpu") == "cpu"
     assert resolve_device("auto") == ("cuda" if torch.cuda.is_available() else "cpu")
-    for bad in ("gpu", "cpu:1", "cuda:x"):
+    for bad in ("gpu", "cpu:1", "cuda:x", "cuda:²"):  # "²" is a digit to str.isdigit, not to int()
         with pytest.raises(ConfigError, match="device: expected one of auto, cpu, cuda"):
             resolve_device(bad)
     assert with_device(load_pipeline_config("lda-haufe"), "cpu") == load_pipeline_config("lda-haufe")
