@@ -20,6 +20,7 @@ import os
 import re
 import shutil
 import socket
+import stat
 import sys
 import tempfile
 from collections.abc import Iterator
@@ -178,8 +179,8 @@ def owned_prefix(stem: str) -> str:
 
 def remove_orphans(folder: Path, stem: str) -> None:
     """Delete the entries of `folder` named by :func:`owned_prefix` for the regular expression `stem` whose
-    process, on this host, no longer runs (a SIGKILL or SIGTERM runs no ``finally``); only this user's, and an
-    entry that cannot be removed is left.
+    process, on this host, no longer runs (a SIGKILL or SIGTERM runs no ``finally``); in a sticky folder (a
+    shared /tmp) only this user's, and an entry that cannot be removed is left.
 
     Parameters
     ----------
@@ -190,16 +191,18 @@ def remove_orphans(folder: Path, stem: str) -> None:
     pattern = re.compile(rf"^{stem}-{re.escape(_host())}-(\d+)(?:-|$)")
     try:
         entries = list(Path(folder).iterdir())
+        # a sticky folder (/tmp) is shared: another user's entries there are theirs to remove
+        shared = hasattr(os, "getuid") and bool(Path(folder).stat().st_mode & stat.S_ISVTX)
     except OSError:
         return
     for entry in entries:
         m = pattern.match(entry.name)
         if m is None or int(m.group(1)) == os.getpid() or _alive(int(m.group(1))):
             continue
-        try:  # another user's entry in a shared temporary folder is theirs to remove (sticky /tmp refuses it)
-            if not hasattr(os, "getuid") or entry.lstat().st_uid == os.getuid():
+        try:
+            if not shared or entry.lstat().st_uid == os.getuid():
                 _remove(entry)
-        except OSError:
+        except OSError:  # one that cannot be removed is left, rather than stopping the caller
             continue
 
 

@@ -153,7 +153,8 @@ class DriverState:
     def from_logits(cls, z: np.ndarray, step_s: float) -> DriverState:
         """Statistics of the raw scores' logits `z` (shape (n,)) taken every `step_s` seconds."""
         # a NaN step made a state of NaN seconds, a text z NumPy's raw error
-        z, step_s = np.asarray(check_real_array(z, "z"), dtype=np.float64), check_positive(step_s, "step_s")
+        z = np.asarray(check_real_array(z, "z"), dtype=np.float64)
+        check_positive(step_s, "step_s")
         if z.size < MIN_CALIBRATION_SCORES:
             raise ValidationError(f"calibration: expected at least {MIN_CALIBRATION_SCORES} scores "
                                   f"({MIN_CALIBRATION_SCORES * step_s:g} s of EEG), got {z.size}")

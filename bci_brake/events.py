@@ -269,7 +269,8 @@ def emg_onsets(
     emg = _one_channel(check_real_array(emg, "emg"), "emg")
     sfreq = check_positive(sfreq, "sfreq")
     # NaN smoothing was int()'s ValueError; a NaN k_mad found no onset, a negative one an onset at 0 s
-    smooth_s, k_mad = check_seconds(smooth_s, "smooth_s"), check_positive(k_mad, "k_mad")
+    check_seconds(smooth_s, "smooth_s")  # checked, kept as given: a float32 rounds its samples as before
+    k_mad = check_positive(k_mad, "k_mad")
     check_seconds(min_gap_s, "min_gap_s")
     finite = np.isfinite(emg)
     if not finite.any():

@@ -188,7 +188,8 @@ class StreamScorer:
             raise ValidationError("stream: expected calibrate() before scoring after the calibration span")
         out = []
         for start, end in zip(starts, ends):
-            window = tail[np.newaxis, :, start : start + self.n_times]  # finite: push, or its caller (finite=True), refused NaN/Inf
+            # finite: push, or its caller (finite=True), refused NaN/Inf
+            window = tail[np.newaxis, :, start : start + self.n_times]
             self.volts.check(window)
             try:
                 r = self.bundle.score(window, driver=self.driver, name="chunk", check_units=False)

@@ -73,12 +73,15 @@ def _ours(rec_path: str, model_dir: str, seconds: float) -> dict:
         player.close()
 
 
-def _peer(rec_path: str, model_dir: str, seconds: float) -> dict:
-    """The naive loop (see the module docstring) for `seconds` of EEG; added latency quantiles in ms."""
+def _peer(rec_path: str, model_dir: str, seconds: float, clock=None) -> dict:
+    """The naive loop (see the module docstring) for `seconds` of EEG; added latency quantiles in ms, read on
+    `clock` (default LSL's ``local_clock``, s)."""
     from bci_brake.live import use_loopback
 
     use_loopback()
     from mne_lsl.lsl import StreamInfo, StreamInlet, StreamOutlet, local_clock
+
+    local_clock = clock or local_clock
 
     import bci_brake as bb
     from bci_brake.live.lsl import resolve

@@ -66,7 +66,11 @@ def sigterm_unwinds() -> Iterator[None]:
     """SIGTERM (a supervisor, ``timeout``) unwinds like Ctrl-C while the block runs, so the servers, worker pools
     and temporary folders a benchmark started are stopped and removed on the way out (by default the process ends
     at once and leaves its server children running)."""
-    previous = signal.signal(signal.SIGTERM, lambda signum, frame: sys.exit(128 + signum))
+    def unwind(signum, frame):  # later SIGTERMs (supervisors resend) are ignored: they would cut the clean-up short
+        signal.signal(signal.SIGTERM, signal.SIG_IGN)
+        sys.exit(128 + signum)
+
+    previous = signal.signal(signal.SIGTERM, unwind)
     try:
         yield
     finally:

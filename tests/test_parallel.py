@@ -302,19 +302,29 @@ def test_without_a_process_probe_no_folder_is_taken_for_an_orphan(tmp_path, monk
     assert dead.is_dir()
 
 
-def test_orphans_of_another_user_or_that_cannot_be_removed_are_left(tmp_path, monkeypatch):
-    """A shared temporary folder holds other users' entries too: theirs are left, and one that cannot be removed
-    (sticky /tmp refuses another user's file) does not stop the caller."""
+def test_orphans_of_another_user_in_a_shared_folder_or_that_cannot_be_removed_are_left(tmp_path, monkeypatch):
+    """A sticky folder (/tmp) holds other users' entries too: theirs are left there (elsewhere they are removed),
+    and one that cannot be removed (sticky /tmp refuses another user's file) does not stop the caller."""
+    import stat
     import subprocess
     import sys
 
     from bci_brake import atomic
 
     gone = subprocess.run([sys.executable, "-c", "import os; print(os.getpid())"], capture_output=True, text=True)
-    dead = [tmp_path / f"bci-brake-shared-{atomic._host()}-{int(gone.stdout)}-{tag}" for tag in ("dir", "file")]
-    dead[0].mkdir()
-    dead[1].write_text("x")
+
+    def orphans():
+        dead = [tmp_path / f"bci-brake-shared-{atomic._host()}-{int(gone.stdout)}-{tag}" for tag in ("dir", "file")]
+        dead[0].mkdir(exist_ok=True)
+        dead[1].write_text("x")
+        return dead
+
+    dead = orphans()
     monkeypatch.setattr(atomic.os, "getuid", lambda: os.stat(tmp_path).st_uid + 1)  # someone else's entries
+    atomic.remove_orphans(tmp_path, "bci-brake-shared")
+    assert not any(p.exists() for p in dead)  # not a shared folder: a killed run's leftovers, whoever made them
+    dead = orphans()
+    tmp_path.chmod(tmp_path.stat().st_mode | stat.S_ISVTX)
     atomic.remove_orphans(tmp_path, "bci-brake-shared")
     assert all(p.exists() for p in dead)
     monkeypatch.undo()
@@ -325,3 +335,6 @@ def test_orphans_of_another_user_or_that_cannot_be_removed_are_left(tmp_path, mo
     monkeypatch.setattr(atomic, "_remove", refused)
     atomic.remove_orphans(tmp_path, "bci-brake-shared")
     assert all(p.exists() for p in dead)
+    monkeypatch.undo()
+    atomic.remove_orphans(tmp_path, "bci-brake-shared")  # this user's, also in a shared folder
+    assert not any(p.exists() for p in dead)

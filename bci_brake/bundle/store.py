@@ -124,7 +124,10 @@ def build_card_preprocessor(card: ModelCard, where: str = CARD):
     eeg = _built_filter(lambda: Preprocessor(**params).fit(), where, "preprocessing.params")
     # the card's own rates and lengths say what windows the model takes: the filter must make those
     if card.model_sfreq is not None:  # a NaN rate was blamed on the filter that makes another
-        check_positive(card.model_sfreq, "model_sfreq")
+        try:
+            check_positive(card.model_sfreq, "model_sfreq")
+        except ValidationError as exc:
+            raise ModelError(f"{where}: {exc}") from None
     _check_made(eeg, ("sfreq", "window_s", "model_sfreq"), card, where, "preprocessing.params")
     if not card.aux_ch_names:
         return _check_window_length(eeg, card, where)

@@ -290,7 +290,7 @@ def _check_events_tsv(bids_path) -> None:
     for line, text in enumerate(lines[1:], start=2):
         got = text.count("\t") + 1
         if text.strip() and got != n_fields:  # pandas pads a short row with NaN; mne-bids' loadtxt refuses it
-            # rows counted as _event_seconds counts them, the header not one of them
+            # row K: the K-th line after the header, as _event_seconds counts rows of a table without blank lines
             where = "the last row (truncated file?)" if line == len(lines) else f"row {line - 1} (line {line})"
             raise DataFormatError(f"{path}: expected {n_fields} fields in every row, got {got} in {where}")
     try:

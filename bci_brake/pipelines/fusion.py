@@ -70,13 +70,13 @@ class EEGEMGFeatures(TransformerMixin, BaseEstimator):
         check_count(self.emg_intervals, "emg_intervals")
         check_positive(self.emg_s, "emg_s")
         check_positive(self.sfreq, "sfreq")
-        if not 1 <= n_aux <= X.shape[1]:
+        if n_aux > X.shape[1]:
             raise ValidationError(f"n_aux: expected 1 to {X.shape[1]} aux rows, got {self.n_aux}")
         n_emg = int(round(self.emg_s * self.sfreq))
         if not 1 <= n_emg <= X.shape[2]:
             raise ValidationError(f"emg_s: expected 1 to {X.shape[2]} samples, got {n_emg} ({self.emg_s:g} s at "
                                   f"{self.sfreq:g} Hz)")
-        if not 1 <= self.emg_intervals <= n_emg:  # its own name: too many intervals were blamed on emg_s
+        if self.emg_intervals > n_emg:  # its own name: too many intervals were blamed on emg_s
             raise ValidationError(f"emg_intervals: expected 1 to {n_emg} (the samples of emg_s, {self.emg_s:g} s), "
                                   f"got {self.emg_intervals}")
         if not eeg_intervals <= X.shape[2]:

@@ -520,9 +520,7 @@ def test_cnn_bundle_round_trip_and_tampering(windows, tmp_path):
                                 ("class_weight", "ab", "cnn.class_weight: expected a list of numbers, got 'ab'"),
                                 ("history", 5, r"cnn.history: expected a list of epochs \(objects\), got 5"),
                                 # the network's rate: float(None) raised a TypeError naming no key
-                                ("model_sfreq", None, "model_sfreq: expected a positive number, got None"),
-                                # blamed on the filter, which makes another rate
-                                ("model_sfreq", float("nan"), "model_sfreq: expected a positive number, got nan")]:
+                                ("model_sfreq", None, "model_sfreq: expected a positive number, got None")]:
         edited = tmp_path / f"{key}-{value}"[:60]  # a 20 × 20 reference is no file name
         shutil.copytree(path, edited)
         _edit_card(edited, lambda c, key=key, value=value: (c if key == "model_sfreq" else c["cnn"]).update(
@@ -530,6 +528,11 @@ def test_cnn_bundle_round_trip_and_tampering(windows, tmp_path):
         with pytest.raises(ModelError, match=f"card.json: expected a complete, valid card, got ValidationError: "
                                              f"{message}"):
             bb.load_model(edited)
+    edited = tmp_path / "model_sfreq-nan"  # blamed on the filter, which makes another rate
+    shutil.copytree(path, edited)
+    _edit_card(edited, lambda c: c.update(model_sfreq=float("nan")))
+    with pytest.raises(ModelError, match=r"card.json: model_sfreq: expected a positive number, got nan$"):
+        bb.load_model(edited)
     blob = bytearray((path / TORCH_FILE).read_bytes())
     blob[-20] ^= 0x01
     (path / TORCH_FILE).write_bytes(bytes(blob))

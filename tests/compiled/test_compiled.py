@@ -602,12 +602,19 @@ def test_a_terminated_benchmark_stops_the_servers_it_started():
     env = dict(os.environ, PYTHONPATH=str(root) + os.pathsep + os.environ.get("PYTHONPATH", ""))
     bench = subprocess.Popen([sys.executable, "-c", _SERVING_BENCHMARK, _CHATTY_SERVER], cwd=root, env=env,
                              stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
-    server = int(bench.stdout.readline())
-    bench.terminate()
-    status = bench.wait(30)
     try:
-        os.kill(server, signal.SIGKILL)  # an orphan left behind must not outlive the test
-        left = True
-    except ProcessLookupError:
+        line = bench.stdout.readline()
+        assert line.strip().isdigit(), f"the benchmark's server did not start (printed {line!r})"
+        server = int(line)
+        bench.terminate()
+        status = bench.wait(30)
+    finally:
+        bench.kill()  # no-op once it has exited
+    try:
+        os.kill(server, 0)  # a probe only: the pid of a server that was stopped may be another process's by now
+        left = Path(f"/proc/{server}/cmdline").read_bytes().find(b"serve") >= 0
+    except (ProcessLookupError, FileNotFoundError):
         left = False
+    if left:
+        os.kill(server, signal.SIGKILL)  # an orphan left behind must not outlive the test
     assert not left and status == 128 + signal.SIGTERM

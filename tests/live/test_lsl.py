@@ -1224,16 +1224,22 @@ def test_live_benchmark_peer_counts_its_push_in_added_latency_not_in_compute(liv
     from benchmarks import bench_live
 
     rec, _, path = live_setup
-    push = StreamOutlet.push_sample
+    push, ticks = StreamOutlet.push_sample, [0.0]
 
-    def slow_push(self, *args, **kwargs):
-        time.sleep(0.1)
+    def clock():  # one second per reading, and 1000 s per push of the intention: no wall time read
+        ticks[0] += 1.0
+        return ticks[0]
+
+    def long_push(self, *args, **kwargs):
+        if self.get_sinfo().name.endswith("-intention"):
+            ticks[0] += 1000.0
         return push(self, *args, **kwargs)
 
     monkeypatch.setattr(bb, "read_recording", lambda _: rec)
-    monkeypatch.setattr(StreamOutlet, "push_sample", slow_push)
-    out = bench_live._peer("replayed", str(path), 2.0)
-    assert out["n_scored"] > 0 and out["added_ms_p50"] >= 100 and out["compute_ms_p50"] < 80, out
+    monkeypatch.setattr(StreamOutlet, "push_sample", long_push)
+    out = bench_live._peer("replayed", str(path), 2.0, clock=clock)
+    # compute: the readings before and after the model (1 s); added: arrival to after the push (3 s + the push)
+    assert out["n_scored"] > 0 and out["compute_ms_p50"] == 1e3 and out["added_ms_p50"] == 1003e3, out
 
 
 def test_a_unit_of_digits_other_than_ascii_is_no_power_of_ten():
