@@ -117,7 +117,8 @@ class FrameLabelDataset(torch.utils.data.Dataset):
         if twice.any():
             i = int(np.flatnonzero(twice)[0])
             where = " ".join(f"{c} {v!r}" for c, v in zip(RECORDING_COLUMNS, uniques[codes[i]]))
-            raise ValidationError(f"labels: expected one row per frame of each recording, got frame {frame[i]:g} of "
+            # a whole number: ":g" named frame 1728003 "1.728e+06"
+            raise ValidationError(f"labels: expected one row per frame of each recording, got frame {int(frame[i])} of "
                                   f"{where} more than once ({int(twice.sum())} rows like it)")
         self.recordings = [tuple(u) for u in uniques]
         self.recording = torch.tensor(codes.astype(np.int64))

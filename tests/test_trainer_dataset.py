@@ -270,3 +270,10 @@ def test_an_artifact_frame_keeps_its_decision_and_is_masked():
     eeg = torch.tensor([0.0, 0.0, 0.0, -50.0])  # confidently wrong on the artifact frame: no cost
     torch.testing.assert_close(human_brake_loss(eeg, torch.zeros(4), batch, lambda_brake=0.0),
                                torch.tensor(np.log(2), dtype=torch.float32))
+
+
+def test_a_frame_labelled_twice_is_named_by_its_number():
+    # a simulator's global frame counter passes a million: the message named "frame 1.728e+06", not the frame
+    one = _labels(10).assign(frame=lambda d: d["frame"] + 1_728_000)
+    with pytest.raises(ValidationError, match="got frame 1728003 of subject '01'"):
+        FrameLabelDataset(pd.concat([one, one.iloc[3:4]], ignore_index=True))
