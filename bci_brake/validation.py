@@ -632,7 +632,10 @@ def check_rows(bad: np.ndarray, values: np.ndarray, column: str, expected: str, 
     """
     if bad.any():
         i = int(np.flatnonzero(bad)[0])
-        raise ValidationError(f"{column}: expected {expected}, got {values[i]:g} at row "
+        value = f"{values[i]:g}"
+        if float(value) != values[i] and np.isfinite(values[i]):  # ":g" named 1.0000001 "1", in [0, 1]
+            value = repr(float(values[i]))
+        raise ValidationError(f"{column}: expected {expected}, got {value} at row "
                               f"{i if rows is None else rows[i]} ({int(bad.sum())} rows like it)")
 
 

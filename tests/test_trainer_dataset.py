@@ -198,6 +198,9 @@ _TABLE = {"frame": [0, 1, 2, 3], "p_eeg": [0.1, np.nan, 0.9, 0.5], "i_eeg": [0, 
     ({"p_eeg": [10, np.nan, 90, 50]}, r"p_eeg: expected probabilities in \[0, 1\], got 10 at row 0 \(3 rows"),
     ({"i_eeg": [0, 0, 1, 3]}, "i_eeg: expected 0/1 .*got 3 at row 3"),
     ({"frame": [0, np.nan, 2, 3]}, "frame: expected integer frame numbers, got nan at row 1"),
+    # named as "got 1" and "got 1.728e+06": values that look in range or whole
+    ({"p_eeg": [0.1, np.nan, 1.0000001, 0.5]}, r"p_eeg: expected probabilities in \[0, 1\], got 1.0000001 at row 2"),
+    ({"frame": [0, 1, 1_728_000.5, 3]}, "frame: expected integer frame numbers, got 1728000.5 at row 2"),
     ({"i_brake": ["no", "no", "yes", "yes"]}, "i_brake: expected numbers, got"),
     # every frame was masked: the EEG term trained nothing, without a word
     ({"quality": ["OK", "OK", "OK", "artifact"]}, "quality: expected one of ok, artifact, insufficient_context, "
