@@ -168,6 +168,12 @@ def check_input_names(ch_names, aux_ch_names) -> tuple[list[str], list[str]]:
     return ch_names, aux_ch_names
 
 
+def is_ascii_integer(text: str, max_digits: int = 18) -> bool:
+    """True when `text` is a whole number in at most `max_digits` ASCII digits, which ``int`` reads without
+    overflow or its digit limit ("²" and "٣" are digits to ``str.isdigit``; the first is int()'s ValueError)."""
+    return text.isascii() and text.isdigit() and len(text) <= max_digits
+
+
 def is_finite_number(value) -> bool:
     """A real number (:func:`is_real_number`) that is finite; an integer beyond float range is not."""
     if not is_real_number(value):

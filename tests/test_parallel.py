@@ -325,6 +325,8 @@ def test_orphans_of_another_user_in_a_shared_folder_or_that_cannot_be_removed_ar
     assert not any(p.exists() for p in dead)  # not a shared folder: a killed run's leftovers, whoever made them
     dead = orphans()
     tmp_path.chmod(tmp_path.stat().st_mode | stat.S_ISVTX)
+    if not tmp_path.stat().st_mode & stat.S_ISVTX:
+        pytest.skip("a file system that ignores the sticky bit")
     atomic.remove_orphans(tmp_path, "bci-brake-shared")
     assert all(p.exists() for p in dead)
     monkeypatch.undo()

@@ -289,3 +289,12 @@ def test_flat_windows_say_nothing_about_a_streams_units():
             flat.check(np.zeros((4, 50)))
     with pytest.raises(ValidationError, match="were volts passed as microvolts"):
         StreamVoltsCheck("chunk").check(rng.normal(0, 10e-12, (4, 50)))
+
+
+def test_ascii_integers_are_the_whole_numbers_int_reads():
+    from bci_brake.validation import is_ascii_integer
+
+    assert is_ascii_integer("0") and is_ascii_integer("64") and is_ascii_integer("01")
+    # "²" is a digit to str.isdigit and int()'s ValueError; "٣" int() reads; 5000 digits pass int()'s digit limit
+    for text in ("²", "٣", "", "-1", "1.0", " 1", "9" * 5000):
+        assert not is_ascii_integer(text)

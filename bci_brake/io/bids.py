@@ -18,7 +18,7 @@ import pandas as pd
 
 from ..channels import canonical_name, position_names
 from ..recording import Recording
-from ..validation import DataFormatError, describe_exception, describe_missing
+from ..validation import DataFormatError, describe_exception, describe_missing, is_ascii_integer
 from .frames import FRAME_EXTENSIONS, read_frames
 from .mne_formats import (
     annotation_events,
@@ -381,8 +381,7 @@ def _read_frames_for(bids_path) -> pd.DataFrame | None:
     for path in sorted(p for p in beh.glob("*_frames.*") if p.suffix.lower() in FRAME_EXTENSIONS):
         ents = get_entities_from_fname(path.name, on_error="ignore")
         run, mine = str(ents.get("run") or ""), str(optional["run"] or "")
-        # an index: run-01 is run-1 (ASCII digits: "²" is a digit to str.isdigit, not to int())
-        if run.isascii() and mine.isascii() and run.isdigit() and mine.isdigit() and int(run) == int(mine):
+        if is_ascii_integer(run) and is_ascii_integer(mine) and int(run) == int(mine):  # an index: run-01 is run-1
             ents["run"] = optional["run"]
         if any(ents.get(k) != v for k, v in want.items() if v is not None):
             continue

@@ -43,7 +43,14 @@ import pandas as pd
 
 from ..channels import AUX_TYPES, MASTOIDS, canonical_name, is_dropped, is_eog, position_names, standard_montage
 from ..recording import TRIAL_TYPES, Recording
-from ..validation import ChannelError, DataFormatError, ValidationError, check_unique, describe_exception
+from ..validation import (
+    ChannelError,
+    DataFormatError,
+    ValidationError,
+    check_unique,
+    describe_exception,
+    is_ascii_integer,
+)
 
 #: Extension → (MNE reader in :mod:`mne.io`, format name). Neuroscan ``.cnt`` cannot be written by MNE or
 #: any package here, so its path is covered by a dispatch test only.
@@ -180,7 +187,7 @@ def _check_brainvision_size(path: Path) -> None:
                              r"\s*$", text, re.M))
     nbytes = _BV_SAMPLE_BYTES.get(fields.get("BinaryFormat", "").upper())
     n_channels = fields.get("NumberOfChannels", "")
-    if nbytes is None or not (n_channels.isascii() and n_channels.isdigit()) or "DataFile" not in fields:
+    if nbytes is None or not is_ascii_integer(n_channels) or "DataFile" not in fields:
         return  # ASCII or unusual header: leave the checks to MNE
     data = path.parent / fields["DataFile"]
     step = int(n_channels) * nbytes
@@ -192,7 +199,7 @@ def _check_brainvision_size(path: Path) -> None:
                               f"{size}")
     n_points = fields.get("DataPoints", "")
     vectorized = fields.get("DataOrientation", "").upper() == "VECTORIZED"
-    if vectorized and n_points.isascii() and n_points.isdigit() and size != int(n_points) * step:
+    if vectorized and is_ascii_integer(n_points) and size != int(n_points) * step:
         # MNE takes the length from the file's size and seeks channel k at k times it: every channel after the
         # first would be read from another channel's samples
         raise DataFormatError(f"{path}: {'truncated' if size < int(n_points) * step else 'oversized'} data file "

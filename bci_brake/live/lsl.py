@@ -8,6 +8,7 @@ clear line after a bounded wait; channel units are read from the stream descript
 from __future__ import annotations
 
 import ctypes
+import re
 import time
 
 from ..validation import ValidationError
@@ -54,7 +55,8 @@ def volts_per_unit(unit: str | None, channel: str) -> float:
         A unit that is not a voltage (named after the channel).
     """
     text = (unit or "").strip()
-    if text.isascii() and text.lstrip("-").isdigit():  # MNE-LSL writes FIFF unit multipliers as powers of ten: "-6" is µV
+    # MNE-LSL writes FIFF unit multipliers as powers of ten: "-6" is µV (a sender's "--6", "400" or "²" are no unit)
+    if re.fullmatch(r"-?[0-9]{1,2}", text):
         return 10.0 ** int(text)
     factor = _VOLTS_PER_UNIT.get(text.lower())
     if factor is None:

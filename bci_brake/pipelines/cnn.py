@@ -65,7 +65,7 @@ from sklearn.base import BaseEstimator, ClassifierMixin
 from sklearn.utils.validation import check_is_fitted
 
 from ..threads import torch_threads, training_threads
-from ..validation import ConfigError, ModelError, TooFewTargetsError, check_window_stack
+from ..validation import ConfigError, ModelError, TooFewTargetsError, check_window_stack, is_ascii_integer
 
 ARCHITECTURES = ("EEGNet", "EEGInceptionERP")
 #: Devices a CNN accepts (``cuda:N`` names one GPU).
@@ -160,9 +160,8 @@ def check_device_name(device) -> str:
     """
     text = str(device).strip().lower()
     base, colon, index = text.partition(":")
-    # a bare "cpu:" or "cuda:" passes for a name but is no torch device: refused here, not after the reading;
-    # ASCII digits only: "²" is a digit to str.isdigit and int()'s ValueError
-    if base not in DEVICES or (colon and (base != "cuda" or not (index.isascii() and index.isdigit()))):
+    # a bare "cpu:" or "cuda:" passes for a name but is no torch device: refused here, not after the reading
+    if base not in DEVICES or (colon and (base != "cuda" or not is_ascii_integer(index))):
         raise ConfigError(f"device: expected one of {', '.join(DEVICES)} (or cuda:N), got {device!r}")
     return text
 

@@ -447,7 +447,7 @@ def _detector_setting(value, key: str, what: str):
     if key == "k_consecutive":
         if not number or int(value) != value or value < 1:
             raise ConfigError(f"{what}: k_consecutive: expected a positive integer, got {value!r}"
-                              + _number_text_hint(value))
+                              + _number_text_hint(value, integer=True))
         return int(value)
     positive = key == "step_s"
     if not number or not (value > 0 if positive else value >= 0):
@@ -622,17 +622,26 @@ def _validate_params(what: str, given, defaults: dict, where: str, metric_keys: 
                     + (f" or a mapping of {' and '.join(metric_keys)} to names" if metric_keys else "")
                     if isinstance(default, str) and key == "metric"
                     else f"{type(default).__name__} like the default {default!r}")
-            raise ConfigError(f"{where}: {what}: {key}: expected {like}, got {value!r}" + _number_text_hint(value))
+            numeric = isinstance(default, int | float) and not isinstance(default, bool)
+            raise ConfigError(f"{where}: {what}: {key}: expected {like}, got {value!r}"
+                              + (_number_text_hint(value, integer=isinstance(default, int)) if numeric else ""))
         out[key] = list(value) if isinstance(value, tuple) else value
     return out
 
 
-def _number_text_hint(value) -> str:
+def _number_text_hint(value, integer: bool = False) -> str:
     """A hint for a number in exponent form that YAML read as text: PyYAML follows YAML 1.1, which reads one as a
-    number only with a dot and a signed exponent (``1e-3`` and ``1.0e3`` are strings, ``1.0e-3`` is a float)."""
+    number only with digits, a dot and a signed exponent (``1e-3`` and ``1.0e3`` are strings, ``1.0e-3`` is a
+    float). None for other text, or one that YAML reads as a number (it was quoted)."""
+    import yaml
+
     if not isinstance(value, str) or not re.fullmatch(r"[-+]?(\d+\.?\d*|\.\d+)[eE][-+]?\d+", value.strip()):
         return ""
-    return " (YAML reads a number with an exponent only with a dot and a sign, such as 1.0e-3 or 1.0e+3)"
+    if not isinstance(yaml.safe_load(value), str):
+        return ""
+    if integer:  # 1.0e+2 is a float, which an integer setting refuses in turn
+        return " (YAML reads a number with an exponent as text or as a float: write the integer in digits)"
+    return " (YAML reads a number with an exponent only with digits, a dot and a signed exponent, such as 1.0e-3)"
 
 
 # -- construction ------------------------------------------------------------------------------------------------

@@ -449,6 +449,22 @@ def test_benchmark_quick_rows_are_well_formed(name):
 
 
 
+def test_a_second_sigterm_is_ignored_while_the_first_unwinds():
+    """A supervisor that resends SIGTERM cut the clean-up of the first short (a server left in its wait)."""
+    import signal
+
+    from benchmarks.common import sigterm_unwinds
+
+    previous = signal.getsignal(signal.SIGTERM)
+    with pytest.raises(SystemExit) as stopped, sigterm_unwinds():
+        try:
+            signal.getsignal(signal.SIGTERM)(signal.SIGTERM, None)
+        finally:
+            during = signal.getsignal(signal.SIGTERM)
+    assert stopped.value.code == 128 + signal.SIGTERM and during is signal.SIG_IGN
+    assert signal.getsignal(signal.SIGTERM) is previous  # restored after the block, as before it
+
+
 def test_benchmark_table_keeps_a_pipe_inside_a_cell():
     """Before, labeling's note "max |Δp| 3.5e-12" was pasted as is: its pipes split the row into 8 Markdown cells,
     so a rendered table dropped the largest probability difference."""
@@ -602,19 +618,25 @@ def test_a_terminated_benchmark_stops_the_servers_it_started():
     env = dict(os.environ, PYTHONPATH=str(root) + os.pathsep + os.environ.get("PYTHONPATH", ""))
     bench = subprocess.Popen([sys.executable, "-c", _SERVING_BENCHMARK, _CHATTY_SERVER], cwd=root, env=env,
                              stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
+    if not Path("/proc/self/cmdline").exists():
+        pytest.skip("needs /proc to tell the benchmark's server from a process that took its pid")
+
+    def serving(pid: int) -> bool:  # by its command line: a stopped server's pid may be another process's by now
+        try:
+            return b"serve_forever" in Path(f"/proc/{pid}/cmdline").read_bytes()
+        except OSError:
+            return False
+
+    server = None
     try:
         line = bench.stdout.readline()
         assert line.strip().isdigit(), f"the benchmark's server did not start (printed {line!r})"
         server = int(line)
         bench.terminate()
         status = bench.wait(30)
+        left = serving(server)
     finally:
         bench.kill()  # no-op once it has exited
-    try:
-        os.kill(server, 0)  # a probe only: the pid of a server that was stopped may be another process's by now
-        left = Path(f"/proc/{server}/cmdline").read_bytes().find(b"serve") >= 0
-    except (ProcessLookupError, FileNotFoundError):
-        left = False
-    if left:
-        os.kill(server, signal.SIGKILL)  # an orphan left behind must not outlive the test
+        if server is not None and serving(server):
+            os.kill(server, signal.SIGKILL)  # an orphan left behind must not outlive the test
     assert not left and status == 128 + signal.SIGTERM

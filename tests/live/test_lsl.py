@@ -1246,5 +1246,6 @@ def test_a_unit_of_digits_other_than_ascii_is_no_power_of_ten():
     from bci_brake.live.lsl import volts_per_unit
 
     assert volts_per_unit("-6", "Cz") == 1e-6
-    with pytest.raises(ValidationError, match="Cz unit: expected volts"):  # "²" was int()'s ValueError
-        volts_per_unit("²", "Cz")
+    for unit in ("²", "--6", "400", "9" * 5000):  # int()'s ValueError or digit limit, 10.0 ** 400's OverflowError
+        with pytest.raises(ValidationError, match="Cz unit: expected volts"):
+            volts_per_unit(unit, "Cz")

@@ -332,19 +332,22 @@ def test_a_number_yaml_reads_as_text_is_refused_with_how_to_write_it(tmp_path):
     # PyYAML reads lr: 1e-3 as the text '1e-3', refused as no float without saying why
     path = tmp_path / "lr.yaml"
     path.write_text("name: lr\nsteps: [EEGNet]\ntraining: {lr: 1e-3}\n")
-    hint = r" \(YAML reads a number with an exponent only with a dot and a sign, such as 1\.0e-3 or 1\.0e\+3\)$"
+    hint = r" \(YAML reads a number with an exponent only with digits, a dot and a signed exponent, such as 1\.0e-3\)$"
     with pytest.raises(ConfigError, match=r"lr: expected float like the default 0\.001, got '1e-3'" + hint):
         load_pipeline_config(str(path))
-    path.write_text("name: lr\nsteps: [EEGNet]\ntraining: {max_epochs: 1.0e2}\n")
-    with pytest.raises(ConfigError, match=r"max_epochs: expected int like the default 30, got '1\.0e2'" + hint):
+    path.write_text("name: lr\nsteps: [EEGNet]\ntraining: {max_epochs: 1.0e2}\n")  # 1.0e+2 would be a float
+    with pytest.raises(ConfigError, match=r"max_epochs: expected int like the default 30, got '1\.0e2' \(YAML reads "
+                                          r"a number with an exponent as text or as a float: write the integer in "
+                                          r"digits\)$"):
         load_pipeline_config(str(path))
-    assert load_pipeline_config({"name": "lr", "steps": ["EEGNet"], "training": {"lr": 1.0e-3}})["training"]["lr"] == 1e-3
+    lr = load_pipeline_config({"name": "lr", "steps": ["EEGNet"], "training": {"lr": 1.0e-3}})["training"]["lr"]
+    assert lr == 1e-3
     path.write_text("name: lr\nsteps: [EEGNet]\nthreshold: {method: far, far_per_min: 5e-1}\n")
     with pytest.raises(ConfigError, match=r"far_per_min: expected a positive number, got '5e-1'" + hint):
         load_pipeline_config(str(path))
-    for text in ("fast", "'15'"):  # other text, a number quoted: no hint
+    for text in ("fast", "'15'", "'1.0e-3'"):  # other text, a number quoted: no hint
         path.write_text(f"name: lr\nsteps: [EEGNet]\ntraining: {{lr: {text}}}\n")
-        with pytest.raises(ConfigError, match=r"lr: expected float like the default 0\.001, got '(fast|15)'$"):
+        with pytest.raises(ConfigError, match=r"lr: expected float like the default 0\.001, got '(fast|15|1\.0e-3)'$"):
             load_pipeline_config(str(path))
 
 
@@ -403,6 +406,9 @@ def test_unknown_keys_of_other_types_than_text_are_named(tmp_path, text, message
     path.write_text("name: keys\nsteps: [IntervalMeans, LinearDiscriminantAnalysis]\n" + text)
     with pytest.raises(ConfigError, match=message):
         load_pipeline_config(str(path))
+
+
+def test_unknown_step_keys_of_other_types_than_text_are_named(tmp_path):
     step = tmp_path / "step.yaml"
     step.write_text("name: keys\nsteps:\n  - {name: IntervalMeans, 1: 2, foo: 3}\n  - LinearDiscriminantAnalysis\n")
     with pytest.raises(ConfigError, match=r"step 1: unknown keys \[1, 'foo'\]"):
