@@ -436,8 +436,11 @@ class StreamingFilter:
                                   f"{x.shape[0]}")
         if not np.isfinite(x).all():  # refused before it enters the filter state, where it would stay
             raise ValidationError("chunk: expected finite values, got NaN/Inf")
-        x = self.pre._rereference(x, axis=0)
-        if x.shape[1] == 0:
+        n = x.shape[1]
+        if n == 1:  # numpy sums one column pairwise, wider chunks row by row: the same bits from a doubled column
+            x = np.repeat(x, 2, axis=1)
+        x = self.pre._rereference(x, axis=0)[:, :n]
+        if n == 0:
             return np.empty((x.shape[0], 0))
         if self._state is None:
             self._state = self.pre.zi_[:, None, :] * x[np.newaxis, :, 0:1]

@@ -236,3 +236,11 @@ def test_an_emg_model_on_a_recording_shorter_than_a_window_scores_nothing():
     data = np.random.default_rng(0).normal(size=(3, 150)) * 1e-5  # 0.75 s: no whole 1 s window
     for n_eeg in (2, 0):  # EEG + EMG, EMG alone: as the EEG-only path, no windows instead of a numpy error
         assert len(InputPreprocessor(eeg, aux, n_eeg).continuous(data[-1 - n_eeg :], np.empty(0, int), 200)) == 0
+
+
+def test_a_stream_of_single_samples_equals_batch_to_the_bit(recording_data):
+    # one-sample chunks: numpy's mean over one column summed the channels in another order (1e-18 V apart)
+    pre = Preprocessor().fit()
+    stream = pre.stream()
+    parts = [stream.push(recording_data[:, i : i + 1]) for i in range(300)]
+    np.testing.assert_array_equal(np.concatenate(parts, axis=1), pre.filter_continuous(recording_data[:, :300]))
