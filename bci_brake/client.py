@@ -110,6 +110,10 @@ def _split_url(url: str) -> tuple[str, str | None]:
     parts = urlsplit(url.rstrip("/"))
     if parts.scheme not in ("http", "https") or not parts.netloc:
         raise ValidationError(f"url: expected http(s)://HOST:PORT[/v1/models/NAME], got {url!r}")
+    try:
+        parts.port  # noqa: B018 - raises on a port that is not 0-65535 (httpx and websockets raise their own)
+    except ValueError:
+        raise ValidationError(f"url: expected a port from 0 to 65535 in http(s)://HOST:PORT, got {url!r}") from None
     path, model = parts.path, None
     marker = "/v1/models/"
     if marker in path + "/":  # the listing's URL, .../v1/models, names the server and no model

@@ -51,6 +51,9 @@ def test_client_sends_what_the_server_takes_and_refuses_what_is_no_sample(brake,
 
 @pytest.mark.parametrize(("kwargs", "message"), [
     ({"url": None}, "url: expected http(s)://HOST:PORT[/v1/models/NAME], got NoneType"),
+    # refused here, not by httpx (a raw InvalidURL) or websockets (a raw ValueError) at the first request
+    ({"url": "http://127.0.0.1:abc/v1/models/m"}, "url: expected a port from 0 to 65535 in http(s)://HOST:PORT, got"),
+    ({"url": "http://127.0.0.1:99999"}, "url: expected a port from 0 to 65535 in http(s)://HOST:PORT, got"),
     ({"retries": "x"}, "retries: expected an integer >= 0, got 'x'"),
     ({"retries": -1}, "retries: expected an integer >= 0, got -1"),
     ({"batch_size": 2.7}, "batch_size: expected a positive integer, got 2.7"),
