@@ -449,7 +449,10 @@ class StreamConnection:
             time.sleep(0.1 * 2**attempt)
         self._early: list[dict] = []  # messages read while looking for an error, in arrival order
         try:
-            self._ws.send(orjson.dumps(start).decode())
+            try:
+                self._ws.send(orjson.dumps(start).decode())
+            except ConnectionClosed as exc:  # closed by the server right after the handshake (a restart: 1012)
+                raise self._closed(exc) from None
             self.ready = self._receive()
             # another kind of server's answer would be a KeyError or ValueError below, with the connection open
             if self.ready.get("type") != "ready" or not all(is_finite_number(self.ready.get(k))

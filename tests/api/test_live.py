@@ -284,6 +284,32 @@ def test_a_stream_that_timed_out_is_closed_not_left_out_of_step():
     thread.join(10)
 
 
+def test_a_stream_the_server_closes_right_after_the_handshake_is_a_client_error(monkeypatch):
+    from websockets.protocol import State
+    from websockets.sync import client as ws_client
+    from websockets.sync.server import serve
+
+    real_connect = ws_client.connect
+
+    def connect_then_wait(*args, **kwargs):  # the start message goes out once the server's close has arrived
+        ws = real_connect(*args, **kwargs)
+        deadline = time.monotonic() + 10
+        while ws.protocol.state is State.OPEN and time.monotonic() < deadline:
+            time.sleep(0.01)
+        return ws
+
+    monkeypatch.setattr(ws_client, "connect", connect_then_wait)
+    with serve(lambda ws: ws.close(code=1012), "127.0.0.1", 0) as server:  # a server restarting
+        thread = threading.Thread(target=server.serve_forever, daemon=True)
+        thread.start()
+        with BrakeClient(f"http://127.0.0.1:{server.socket.getsockname()[1]}", model="m", retries=0) as c:
+            with pytest.raises(BrakeClientError, match="stream closed") as err:
+                c.stream(sfreq=200.0, ch_names=["Cz"])  # was websockets' ConnectionClosedError from the send
+        assert err.value.status == 1012
+        server.shutdown()
+    thread.join(10)
+
+
 @pytest.mark.parametrize(("answer", "got"), [
     ('{"type": "ready", "model": "m@1"}', "expected a bci-brake stream's ready message (n_times, step, sfreq), got "
                                           "{'model': 'm@1', 'type': 'ready'}"),  # was KeyError: 'n_times'
