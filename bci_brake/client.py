@@ -107,8 +107,12 @@ def _split_url(url: str) -> tuple[str, str | None]:
     """Base URL and the model named by a ``.../v1/models/NAME`` URL (None when it names none)."""
     if not isinstance(url, str):
         raise ValidationError(f"url: expected http(s)://HOST:PORT[/v1/models/NAME], got {type(url).__name__}")
-    parts = urlsplit(url.rstrip("/"))
-    if parts.scheme not in ("http", "https") or not parts.netloc:
+    try:
+        parts = urlsplit(url.rstrip("/"))
+    except ValueError:  # an unclosed IPv6 bracket ("http://[::1/...")
+        raise ValidationError(f"url: expected http(s)://HOST:PORT[/v1/models/NAME], got {url!r}") from None
+    # a netloc without a host (":8000") reads as no host to websockets (a raw InvalidURI) and as a DNS failure to httpx
+    if parts.scheme not in ("http", "https") or not parts.hostname:
         raise ValidationError(f"url: expected http(s)://HOST:PORT[/v1/models/NAME], got {url!r}")
     try:
         parts.port  # noqa: B018 - raises on a port that is not 0-65535 (httpx and websockets raise their own)

@@ -54,6 +54,8 @@ def test_client_sends_what_the_server_takes_and_refuses_what_is_no_sample(brake,
     # refused here, not by httpx (a raw InvalidURL) or websockets (a raw ValueError) at the first request
     ({"url": "http://127.0.0.1:abc/v1/models/m"}, "url: expected a port from 0 to 65535 in http(s)://HOST:PORT, got"),
     ({"url": "http://127.0.0.1:99999"}, "url: expected a port from 0 to 65535 in http(s)://HOST:PORT, got"),
+    ({"url": "http://[::1/v1/models/m"}, "url: expected http(s)://HOST:PORT[/v1/models/NAME], got 'http://[::1/"),
+    ({"url": "http://:8000/v1/models/m"}, "url: expected http(s)://HOST:PORT[/v1/models/NAME], got 'http://:8000/"),
     ({"retries": "x"}, "retries: expected an integer >= 0, got 'x'"),
     ({"retries": -1}, "retries: expected an integer >= 0, got -1"),
     ({"batch_size": 2.7}, "batch_size: expected a positive integer, got 2.7"),
