@@ -283,7 +283,15 @@ class BrakeClient:
 
     def models(self) -> list[dict]:
         """Card summaries of the served models (``GET /v1/models``)."""
-        return _answer(self._request("GET", "/v1/models"), ("models",))["models"]
+        response = self._request("GET", "/v1/models")
+        models = _answer(response, ("models",))["models"]
+        # another server's "models" (a list of ids, null) would be a bare KeyError or TypeError where names are read
+        if not isinstance(models, list) or not all(isinstance(m, dict) and isinstance(m.get("name"), str)
+                                                   for m in models):
+            url = response.url.copy_with(query=None)
+            raise BrakeClientError(response.status_code, f"{url}: expected a bci-brake server's list of models (each "
+                                                         f"with a name), got {shown(models)}")
+        return models
 
     def model_card(self, model: str | None = None) -> dict:
         """The full card of `model` (default: the client's model), cached."""

@@ -217,6 +217,17 @@ def test_answers_that_are_not_the_services_are_client_errors(windows, status, bo
             assert err.value.status == status and got in err.value.message
 
 
+@pytest.mark.parametrize("models", [b'[{"id": "m"}]', b'"m"', b"[1]", b"null"])
+def test_a_models_listing_of_another_server_is_a_client_error(models):
+    body = b'{"models": ' + models + b"}"
+    with foreign_server(200, body, {"content-type": "application/json"}) as url, BrakeClient(url) as c:
+        for call in (c.models, c.model_card):  # model_card() reads the names to pick the only model
+            with pytest.raises(BrakeClientError, match=r"expected a bci-brake server's list of models \(each with a "
+                                                       r"name\), got ") as err:
+                call()  # was a KeyError or TypeError
+            assert err.value.status == 200
+
+
 def test_a_stream_follows_the_clients_retries_and_timeout():
     from websockets.sync.server import serve
 
