@@ -436,8 +436,10 @@ class StreamingFilter:
                                   f"{x.shape[0]}")
         if not np.isfinite(x).all():  # refused before it enters the filter state, where it would stay
             raise ValidationError("chunk: expected finite values, got NaN/Inf")
-        n = x.shape[1]
-        if n == 1:  # numpy sums one column pairwise, wider chunks row by row: the same bits from a doubled column
+        # NumPy sums the channels of one column (or of a Fortran-ordered chunk) pairwise and of a C-ordered chunk
+        # row by row: C order and a doubled single column give filter_continuous's bits for any chunking
+        x, n = np.ascontiguousarray(x), x.shape[1]
+        if n == 1:
             x = np.repeat(x, 2, axis=1)
         x = self.pre._rereference(x, axis=0)[:, :n]
         if n == 0:

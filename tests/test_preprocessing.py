@@ -104,7 +104,13 @@ def test_stream_equals_batch_for_any_chunking(recording_data):
             n = int(rng.integers(1, 60))
             parts.append(stream.push(recording_data[:, i : i + n]))
             i += n
-        np.testing.assert_allclose(np.concatenate(parts, axis=1), batch, rtol=0, atol=1e-14 * 2e-3)
+        np.testing.assert_array_equal(np.concatenate(parts, axis=1), batch)
+    # one-sample chunks, and chunks stored in Fortran order: NumPy's channel sum for the average reference ran in
+    # another order (1e-18 V apart)
+    stream = pre.stream()
+    parts = [stream.push(recording_data[:, i : i + 1]) for i in range(300)]
+    parts += [stream.push(np.asfortranarray(recording_data[:, i : i + 7])) for i in range(300, 650, 7)]
+    np.testing.assert_array_equal(np.concatenate(parts, axis=1), pre.filter_continuous(recording_data[:, :650]))
 
 
 def test_a_stream_refuses_chunks_that_would_spoil_its_state(recording_data):
@@ -236,11 +242,3 @@ def test_an_emg_model_on_a_recording_shorter_than_a_window_scores_nothing():
     data = np.random.default_rng(0).normal(size=(3, 150)) * 1e-5  # 0.75 s: no whole 1 s window
     for n_eeg in (2, 0):  # EEG + EMG, EMG alone: as the EEG-only path, no windows instead of a numpy error
         assert len(InputPreprocessor(eeg, aux, n_eeg).continuous(data[-1 - n_eeg :], np.empty(0, int), 200)) == 0
-
-
-def test_a_stream_of_single_samples_equals_batch_to_the_bit(recording_data):
-    # one-sample chunks: numpy's mean over one column summed the channels in another order (1e-18 V apart)
-    pre = Preprocessor().fit()
-    stream = pre.stream()
-    parts = [stream.push(recording_data[:, i : i + 1]) for i in range(300)]
-    np.testing.assert_array_equal(np.concatenate(parts, axis=1), pre.filter_continuous(recording_data[:, :300]))

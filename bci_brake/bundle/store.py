@@ -36,6 +36,7 @@ from ..validation import (
     check_positive,
     check_seed,
     describe_exception,
+    is_ascii_integer,
     is_finite_number,
     shown,
 )
@@ -488,7 +489,7 @@ def _is_version(text: str, folder: bool = True) -> bool:
     """A positive integer in at most :data:`MAX_VERSION_DIGITS` ASCII digits ("²" is a digit to ``str.isdigit``
     but no number to ``int``); as a `folder` name written the one way versions are saved ("03" would list
     version 3 twice beside "3")."""
-    ok = text.isascii() and text.isdigit() and len(text) <= MAX_VERSION_DIGITS and int(text) > 0
+    ok = is_ascii_integer(text, MAX_VERSION_DIGITS) and int(text) > 0
     return ok and (not folder or text == str(int(text)))
 
 

@@ -84,7 +84,7 @@ def bids_subjects(root) -> list[str]:
 def natural_key(label) -> tuple:
     """Sort key of a BIDS label: numbers by value (run 2 before run 10), then other labels as text."""
     text = "" if label is None else str(label)
-    return (0, int(text), text) if text.isascii() and text.isdigit() else (1, 0, text)
+    return (0, int(text), text) if is_ascii_integer(text) else (1, 0, text)
 
 
 def find_bids_recordings(root, subjects=None) -> list:

@@ -632,14 +632,14 @@ def _validate_params(what: str, given, defaults: dict, where: str, metric_keys: 
 def _number_text_hint(value, integer: bool = False) -> str:
     """A hint for a number in exponent form that YAML read as text: PyYAML follows YAML 1.1, which reads one as a
     number only with digits, a dot and a signed exponent (``1e-3`` and ``1.0e3`` are strings, ``1.0e-3`` is a
-    float). None for other text, or one that YAML reads as a number (it was quoted)."""
+    float). An empty string for other text, or one that YAML reads as a number (it was quoted)."""
     import yaml
 
     if not isinstance(value, str) or not re.fullmatch(r"[-+]?(\d+\.?\d*|\.\d+)[eE][-+]?\d+", value.strip()):
         return ""
     if not isinstance(yaml.safe_load(value), str):
         return ""
-    if integer:  # 1.0e+2 is a float, which an integer setting refuses in turn
+    if integer:  # 1.0e+2 is a float, which a step's integer setting refuses in turn
         return " (YAML reads a number with an exponent as text or as a float: write the integer in digits)"
     return " (YAML reads a number with an exponent only with digits, a dot and a signed exponent, such as 1.0e-3)"
 

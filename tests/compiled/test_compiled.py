@@ -614,13 +614,12 @@ def test_a_terminated_benchmark_stops_the_servers_it_started():
     import sys
     from pathlib import Path
 
+    if not Path("/proc/self/cmdline").exists():
+        pytest.skip("needs /proc to tell the benchmark's server from a process that took its pid")
     root = Path(__file__).resolve().parents[2]
     env = dict(os.environ, PYTHONPATH=str(root) + os.pathsep + os.environ.get("PYTHONPATH", ""))
     bench = subprocess.Popen([sys.executable, "-c", _SERVING_BENCHMARK, _CHATTY_SERVER], cwd=root, env=env,
                              stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
-    if not Path("/proc/self/cmdline").exists():
-        pytest.skip("needs /proc to tell the benchmark's server from a process that took its pid")
-
     def serving(pid: int) -> bool:  # by its command line: a stopped server's pid may be another process's by now
         try:
             return b"serve_forever" in Path(f"/proc/{pid}/cmdline").read_bytes()

@@ -629,11 +629,12 @@ def test_pedal_and_emg_onsets_take_numbers_of_any_kind_at_the_edges_of_their_ran
     signal = np.r_[np.zeros(400), np.ones(200), np.zeros(1000), np.ones(200), np.zeros(200)]
     assert events.pedal_onsets(signal, 200.0, threshold=np.float32(0.5), release=0.5, min_gap_s=0).size == 2
     assert events.emg_onsets(signal * 1e-5, 200.0, smooth_s=0, k_mad=np.int64(8), min_gap_s=0).size >= 1
-    # checked, then used as given: a float32 0.0125 s is 2.5 samples at 200 Hz in float32 (2 after rounding), where
-    # read as a float it was 2.50000004 (3)
+    # checked, then used as given: a float32 0.0125 s is 2.5 samples at 200 Hz in NumPy 2's float32 (2 after
+    # rounding), where read as a float it was 2.50000004 (3)
     emg = np.random.default_rng(0).normal(size=signal.size) * 1e-6 + signal * 2e-5
+    n_smooth = round(np.float32(0.0125) * 200.0)
     np.testing.assert_array_equal(events.emg_onsets(emg, 200.0, smooth_s=np.float32(0.0125)),
-                                  events.emg_onsets(emg, 200.0, smooth_s=0.01))
+                                  events.emg_onsets(emg, 200.0, smooth_s=n_smooth / 200.0))
 
 
 #: id → (events, duration_s, message) given to normal_instants (and the events to trials). A table without
