@@ -46,7 +46,6 @@ server keeps its training subject's reference, where in process it is re-centred
 
 from __future__ import annotations
 
-import functools
 import hashlib
 import json
 import os
@@ -601,9 +600,11 @@ def label_digest(scorer, recording, tolerance_ms: float, calibration_s: float | 
     types, bad channels, which are interpolated from the positions), events, frame log, settings, and the versions
     of bci_brake and the libraries installed here (parts of an older release are not joined with a newer one's; a
     served model scores with the server's, which its identity does not name)."""
+    from .training import library_versions
+
     raw = recording.raw
     h = hashlib.sha256()
-    h.update(json.dumps({"format": FORMAT_VERSION, "versions": _versions(), "tolerance_ms": float(tolerance_ms),
+    h.update(json.dumps({"format": FORMAT_VERSION, "versions": library_versions(), "tolerance_ms": float(tolerance_ms),
                          "key": recording.key,
                          "model": scorer.identity(), "calibration_s": calibration_s,
                          "channels": raw.ch_names, "types": raw.get_channel_types(), "bads": raw.info["bads"],
@@ -748,14 +749,6 @@ def label_dataset(
     write_labels(labels, out)
     shutil.rmtree(parts_dir, ignore_errors=True)
     return labels
-
-
-@functools.cache
-def _versions() -> dict[str, str]:
-    """:func:`~bci_brake.training.library_versions`, read once per process (eight package lookups)."""
-    from .training import library_versions
-
-    return library_versions()
 
 
 def _identity_digest(scorer) -> str:

@@ -434,12 +434,12 @@ def test_resume_digest_follows_the_channels_the_labels_read(recordings, bundle_d
 
 def test_resume_digest_follows_the_library_versions(recordings, bundle_dir, monkeypatch):
     # parts an older release wrote were joined with a newer one's after an upgrade
-    from bci_brake import labeling
+    from bci_brake import training
     from bci_brake.labeling import as_scorer, label_digest
 
     scorer, rec = as_scorer(str(bundle_dir)), recordings[0]
-    digest, versions = label_digest(scorer, rec, 5.0), labeling._versions()
-    monkeypatch.setattr(labeling, "_versions", lambda: {**versions, "bci_brake": "0.0.1"})
+    digest, versions = label_digest(scorer, rec, 5.0), training.library_versions()
+    monkeypatch.setattr(training, "library_versions", lambda: {**versions, "bci_brake": "0.0.1"})
     assert label_digest(scorer, rec, 5.0) != digest
 
 

@@ -9,6 +9,7 @@ the card.
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import time
 from collections.abc import Sequence
@@ -43,7 +44,13 @@ CLASSES = {
 
 
 def library_versions() -> dict[str, str]:
-    """Installed versions of bci_brake and :data:`LIBRARIES` (``"not installed"`` where absent)."""
+    """Installed versions of bci_brake and :data:`LIBRARIES` (``"not installed"`` where absent), a copy of those
+    read once per process (eight package lookups, which `label` made once per recording)."""
+    return dict(_installed_versions())
+
+
+@functools.cache
+def _installed_versions() -> dict[str, str]:
     from importlib import metadata
 
     from .. import __version__
