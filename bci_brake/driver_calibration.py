@@ -35,7 +35,7 @@ import pandas as pd
 
 from . import log_odds
 from .detection import DetectionRule, step_samples
-from .events import LabelDefinition, normal_mask, trials
+from .events import LabelDefinition, check_label_definition, normal_mask, trials
 from .validation import (
     ValidationError,
     check_count,
@@ -315,8 +315,7 @@ class Drive:
         """``(intention, normal)`` boolean masks at instants `t` (s, evenly stepped)."""
         from .windows import intention_mask
 
-        if not isinstance(labels, LabelDefinition):  # None was an AttributeError inside trials()
-            raise ValidationError(f"labels: expected a LabelDefinition, got {type(labels).__name__}")
+        check_label_definition(labels)
         t = np.asarray(t, dtype=float)
         intention = intention_mask(trials(self.events, labels), t).astype(bool)
         return intention, normal_mask(self.events, self.duration_s, self.sfreq, t, labels)

@@ -269,7 +269,7 @@ def emg_onsets(
     emg = _one_channel(check_real_array(emg, "emg"), "emg")
     sfreq = check_positive(sfreq, "sfreq")
     # NaN smoothing was int()'s ValueError; a NaN k_mad found no onset, a negative one an onset at 0 s
-    check_seconds(smooth_s, "smooth_s")  # checked, kept as given: a float32 rounds its samples as before
+    check_seconds(smooth_s, "smooth_s")
     k_mad = check_positive(k_mad, "k_mad")
     check_seconds(min_gap_s, "min_gap_s")
     finite = np.isfinite(emg)
@@ -330,6 +330,14 @@ def _debounced_onsets(pressed: np.ndarray, sfreq: float, min_gap_s: float) -> np
     prev_end = ends[np.searchsorted(ends, starts[1:]) - 1]  # a press ends before the next one starts
     keep = np.r_[starts[0], starts[1:][(starts[1:] - prev_end) / sfreq >= min_gap_s]]
     return keep.astype(float) / sfreq
+
+
+def check_label_definition(value, name: str = "labels") -> LabelDefinition:
+    """`value` when it is a :class:`LabelDefinition`, else raise :class:`ValidationError` naming `name` (None
+    was an AttributeError inside :func:`trials`)."""
+    if not isinstance(value, LabelDefinition):
+        raise ValidationError(f"{name}: expected a LabelDefinition, got {type(value).__name__}")
+    return value
 
 
 def trials(events: pd.DataFrame, labels: LabelDefinition = LabelDefinition()) -> pd.DataFrame:

@@ -25,7 +25,7 @@ import numpy as np
 import pandas as pd
 
 from .detection import median_step_s
-from .events import BUSY_EVENTS, LabelDefinition, trials
+from .events import BUSY_EVENTS, LabelDefinition, check_label_definition, trials
 from .validation import (
     ValidationError,
     check_columns_once,
@@ -115,8 +115,7 @@ def label_quality(labels: pd.DataFrame, recording, skip_s: float = 0.0,
 
     labels = _recording_rows(labels, recording)
     check_seconds(skip_s, "skip_s")
-    if not isinstance(definition, LabelDefinition):
-        raise ValidationError(f"definition: expected a LabelDefinition, got {type(definition).__name__}")
+    check_label_definition(definition, "definition")
     t, i, p = (column_numbers(labels, c) for c in ("t_eeg", "i_eeg", "p_eeg"))
     # as text, as FrameLabelDataset reads it: a missing quality of a nullable column compared as pd.NA (TypeError)
     quality = labels["quality"].astype(str).to_numpy()

@@ -208,12 +208,11 @@ def check_positive(value: float, name: str) -> float:
     return v
 
 
-def check_seconds(value, name: str) -> float:
-    """Return `value` as float when it is a finite number >= 0 (a span or gap in seconds, 0 allowed), else raise
-    :class:`ValidationError`."""
+def check_seconds(value, name: str) -> None:
+    """Raise :class:`ValidationError` unless `value` is a finite number >= 0 (a span or gap in seconds, 0
+    allowed); callers keep `value` as given (a float32 converted to float rounds its samples otherwise)."""
     if not is_finite_number(value) or value < 0:
         raise ValidationError(f"{name}: expected a finite number of seconds >= 0, got {shown(value)}")
-    return float(value)
 
 
 #: Largest seed: scikit-learn's estimators take seeds from 0 to 2**32 - 1.
