@@ -18,7 +18,6 @@ import argparse
 import json
 import os
 import shlex
-import signal
 import socket
 import subprocess
 import sys
@@ -527,21 +526,20 @@ def main(argv: list[str] | None = None) -> None:
     # joblib's process pool replaces a worker whose memory grew (the fold data it holds) and warns about it; the
     # folds still run, and the warning would be the only traceback-like text of a newcomer's terminal
     warnings.filterwarnings("ignore", message="A worker stopped while some jobs were given", category=UserWarning)
+    from .parallel import sigterm_unwinds
     from .validation import BciBrakeError
 
     # SIGTERM (a supervisor, `timeout`) unwinds like Ctrl-C, so the server child is stopped on the way out
-    previous = signal.signal(signal.SIGTERM, lambda signum, frame: sys.exit(128 + signum))
-    try:
-        run_demo(args.out, args.data, args.registry, subjects=args.subjects, minutes=args.minutes, seed=args.seed,
-                 size=FULL if args.full else QUICK)
-    except BciBrakeError as exc:  # a user mistake: one line, as the CLI prints it
-        print(f"error: {exc}", file=sys.stderr)
-        sys.exit(2)
-    except KeyboardInterrupt:  # Ctrl-C: one line and the shell's status, as the CLI ends (no traceback)
-        print("interrupted", file=sys.stderr)
-        sys.exit(130)
-    finally:
-        signal.signal(signal.SIGTERM, previous)
+    with sigterm_unwinds():
+        try:
+            run_demo(args.out, args.data, args.registry, subjects=args.subjects, minutes=args.minutes,
+                     seed=args.seed, size=FULL if args.full else QUICK)
+        except BciBrakeError as exc:  # a user mistake: one line, as the CLI prints it
+            print(f"error: {exc}", file=sys.stderr)
+            sys.exit(2)
+        except KeyboardInterrupt:  # Ctrl-C: one line and the shell's status, as the CLI ends (no traceback)
+            print("interrupted", file=sys.stderr)
+            sys.exit(130)
 
 
 if __name__ == "__main__":

@@ -19,12 +19,14 @@ cores; an in-process run (``n_jobs=1``) keeps the library defaults.
 
 from __future__ import annotations
 
+import contextlib
 import re
+import signal
 import sys
 import tempfile
 import threading
 import warnings
-from collections.abc import Callable, Iterable
+from collections.abc import Callable, Iterable, Iterator
 from pathlib import Path
 from typing import Any
 
@@ -45,6 +47,23 @@ class WorkerLostError(BciBrakeError, RuntimeError):
 
 _LOST = ("workers: expected every task to finish, got a worker process that died ({}): killed for memory or crashed; "
          "run fewer tasks at once (--n-jobs, fewer dask workers per machine) or give each more memory")
+
+
+@contextlib.contextmanager
+def sigterm_unwinds() -> Iterator[None]:
+    """SIGTERM (a supervisor, ``timeout``) unwinds like Ctrl-C while the block runs: ``SystemExit(128 + 15)``, so
+    the servers, worker pools and temporary folders a caller started are stopped and removed on the way out (by
+    default the process ends at once and leaves its children running). The previous handler is restored on exit;
+    call it in the main thread."""
+    def unwind(signum, frame):  # later SIGTERMs (supervisors resend) are ignored: they would cut the clean-up short
+        signal.signal(signal.SIGTERM, signal.SIG_IGN)
+        sys.exit(128 + signum)
+
+    previous = signal.signal(signal.SIGTERM, unwind)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, previous)
 
 
 def parse_scheduler(scheduler: str | None) -> tuple[str, Any]:
@@ -302,4 +321,4 @@ def _indexed_call(fn, i: int, task, threads: int, shared=None):
         return i, (fn(task) if shared is None else fn(task, shared))
 
 
-__all__ = ["SchedulerError", "WorkerLostError", "parse_scheduler", "run_tasks"]
+__all__ = ["SchedulerError", "WorkerLostError", "parse_scheduler", "run_tasks", "sigterm_unwinds"]

@@ -2,13 +2,13 @@
 
 from __future__ import annotations
 
-import contextlib
-import signal
 import sys
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Callable
 
 import numpy as np
+
+from bci_brake.parallel import sigterm_unwinds
 
 
 def time_calls(fn: Callable[[], object], n: int, warmup: int = 3) -> np.ndarray:
@@ -59,22 +59,6 @@ def format_table(rows: list[dict]) -> str:
             f"| {text(r['note'])} |"
         )
     return "\n".join(lines)
-
-
-@contextlib.contextmanager
-def sigterm_unwinds() -> Iterator[None]:
-    """SIGTERM (a supervisor, ``timeout``) unwinds like Ctrl-C while the block runs, so the servers, worker pools
-    and temporary folders a benchmark started are stopped and removed on the way out (by default the process ends
-    at once and leaves its server children running)."""
-    def unwind(signum, frame):  # later SIGTERMs (supervisors resend) are ignored: they would cut the clean-up short
-        signal.signal(signal.SIGTERM, signal.SIG_IGN)
-        sys.exit(128 + signum)
-
-    previous = signal.signal(signal.SIGTERM, unwind)
-    try:
-        yield
-    finally:
-        signal.signal(signal.SIGTERM, previous)
 
 
 def main_for(run: Callable[..., list[dict]], argv: list[str] | None = None) -> None:

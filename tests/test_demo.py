@@ -118,6 +118,28 @@ def test_demo_interrupted_by_ctrl_c_ends_in_one_line(capsys, monkeypatch):
     assert capsys.readouterr().err == "interrupted\n"
 
 
+def test_demo_ignores_a_second_sigterm_while_the_first_unwinds(monkeypatch):
+    """Before, a supervisor that resent SIGTERM cut the demo's clean-up short (its server child left running)."""
+    import signal
+
+    import bci_brake.demo as demo
+
+    during = []
+
+    def terminated(*args, **kwargs):
+        try:
+            signal.getsignal(signal.SIGTERM)(signal.SIGTERM, None)
+        finally:
+            during.append(signal.getsignal(signal.SIGTERM))
+
+    previous = signal.getsignal(signal.SIGTERM)
+    monkeypatch.setattr(demo, "run_demo", terminated)
+    with pytest.raises(SystemExit) as exc:
+        demo.main([])
+    assert exc.value.code == 128 + signal.SIGTERM and during == [signal.SIG_IGN]
+    assert signal.getsignal(signal.SIGTERM) is previous
+
+
 def test_demo_says_when_the_dataset_there_is_another_cohort(tmp_path, capsys):
     from bci_brake.demo import ensure_dataset
 
