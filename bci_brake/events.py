@@ -332,11 +332,12 @@ def _debounced_onsets(pressed: np.ndarray, sfreq: float, min_gap_s: float) -> np
     return keep.astype(float) / sfreq
 
 
-def check_label_definition(value, name: str = "labels") -> LabelDefinition:
-    """`value` when it is a :class:`LabelDefinition`, else raise :class:`ValidationError` naming `name` (None
-    was an AttributeError inside :func:`trials`)."""
+def check_label_definition(value, name: str = "labels", error: type[Exception] = ValidationError) -> LabelDefinition:
+    """`value` when it is a :class:`LabelDefinition`, else raise `error` naming `name` (None was an AttributeError
+    inside :func:`trials`): :class:`ValidationError`, or :class:`ConfigError` for a
+    :class:`~bci_brake.windows.WindowSpec` setting."""
     if not isinstance(value, LabelDefinition):
-        raise ValidationError(f"{name}: expected a LabelDefinition, got {type(value).__name__}")
+        raise error(f"{name}: expected a LabelDefinition, got {type(value).__name__}")
     return value
 
 

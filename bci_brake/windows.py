@@ -14,7 +14,7 @@ import numpy as np
 import pandas as pd
 
 from .detection import step_samples
-from .events import MEDIAN_RT_S, LabelDefinition, normal_instants, trials
+from .events import MEDIAN_RT_S, LabelDefinition, check_label_definition, normal_instants, trials
 from .recording import Recording
 from .validation import ConfigError, ValidationError, check_input_names, check_names, check_positive, is_real_number
 
@@ -78,8 +78,7 @@ class WindowSpec:
         if len({float(o) for o in offsets}) < len(offsets):  # each would cut the same window again, a trial twice
             raise ConfigError(f"offsets_s: expected each offset once, got {[float(o) for o in offsets]!r}")
         check_positive(self.step_s, "step_s")
-        if not isinstance(self.labels, LabelDefinition):
-            raise ConfigError(f"labels: expected a LabelDefinition, got {type(self.labels).__name__}")
+        check_label_definition(self.labels, error=ConfigError)
         object.__setattr__(self, "offsets_s", tuple(float(o) for o in offsets))
 
     @property
