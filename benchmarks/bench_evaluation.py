@@ -28,6 +28,8 @@ def _evaluate(recordings, **kw):
 
 
 def run(quick: bool = False) -> list[dict]:
+    import dask
+
     import bci_brake as bb
 
     n_subjects, minutes = (3, 2.0) if quick else (4, 4.0)
@@ -37,7 +39,9 @@ def run(quick: bool = False) -> list[dict]:
         recs = bb.read_dataset(os.path.join(tmp, "sim"))
     seq, t_seq = _evaluate(recs, n_jobs=1)
     par, t_par = _evaluate(recs, n_jobs=n_workers)
-    dsk, t_dask = _evaluate(recs, scheduler=f"local:{n_workers}")
+    # dask's scratch space (its lock files) in a folder of the run: by default it stays in the system's own
+    with tempfile.TemporaryDirectory() as scratch, dask.config.set({"temporary-directory": scratch}):
+        dsk, t_dask = _evaluate(recs, scheduler=f"local:{n_workers}")
     for other in (par, dsk):
         if not np.allclose(other.results["auc"], seq.results["auc"], equal_nan=True):
             raise AssertionError("parallel folds gave different AUCs than sequential folds")

@@ -465,6 +465,31 @@ def test_a_second_sigterm_is_ignored_while_the_first_unwinds():
     assert signal.getsignal(signal.SIGTERM) is previous  # restored after the block, as before it
 
 
+def test_the_dask_benchmark_leaves_no_scratch_space_behind(tmp_path, monkeypatch):
+    """Before, dask's LocalCluster wrote its ``dask-scratch-space`` lock files in the system's temporary folder,
+    where they stayed after the benchmark."""
+    import tempfile
+    from types import SimpleNamespace
+
+    import pandas as pd
+
+    import bci_brake
+    from bci_brake.parallel import run_tasks
+    from benchmarks import bench_evaluation
+
+    def evaluate(recordings, scheduler=None, **kw):  # the folds stand in for a one-task run on the same cluster
+        if scheduler is not None:
+            assert run_tasks(abs, [-1], scheduler="local:1", progress=False) == [1]
+        return SimpleNamespace(results=pd.DataFrame({"auc": [0.5]})), 1.0
+
+    monkeypatch.setattr(tempfile, "tempdir", str(tmp_path))
+    monkeypatch.setattr(bci_brake, "simulate", lambda *a, **k: None)
+    monkeypatch.setattr(bci_brake, "read_dataset", lambda *a, **k: [])
+    monkeypatch.setattr(bench_evaluation, "_evaluate", evaluate)
+    assert len(bench_evaluation.run(quick=True)) == 2
+    assert list(tmp_path.iterdir()) == []
+
+
 def test_benchmark_table_keeps_a_pipe_inside_a_cell():
     """Before, labeling's note "max |Δp| 3.5e-12" was pasted as is: its pipes split the row into 8 Markdown cells,
     so a rendered table dropped the largest probability difference."""
