@@ -40,10 +40,18 @@ BENCH = "http"
 ROOT = Path(__file__).resolve().parents[1]
 
 
+def _free_ports(n: int) -> list[int]:
+    """`n` distinct TCP ports on 127.0.0.1 that are free now: bound at once, as one after another the system may
+    hand out a port again that was just closed."""
+    with contextlib.ExitStack() as stack:
+        socks = [stack.enter_context(socket.socket()) for _ in range(n)]
+        for s in socks:
+            s.bind(("127.0.0.1", 0))
+        return [s.getsockname()[1] for s in socks]
+
+
 def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
+    return _free_ports(1)[0]
 
 
 @contextlib.contextmanager
@@ -107,7 +115,7 @@ def _ours_and_peer(tmp: Path):
     (ours_url, ours_pid), (peer_url, peer_pid)
     """
     registry = _train_registry(Path(tmp) / "registry")
-    ours_port, peer_port = _free_port(), _free_port()
+    ours_port, peer_port = _free_ports(2)
     ours_args = ["-m", "bci_brake", "serve", "--registry", str(registry), "--port", str(ours_port)]
     with _server(ours_args, ours_port, "/readyz") as ours, \
             _server(["-m", "benchmarks.naive_http", str(peer_port)], peer_port, "/healthz") as peer:

@@ -616,6 +616,15 @@ def test_benchmark_servers_that_write_much_to_stderr_keep_serving():
             pass
 
 
+def test_benchmark_ports_of_one_run_are_distinct():
+    """Before, the two servers' ports came from two calls one after another, and the system can hand out the port
+    it just freed again (2 in 30000 pairs here): both servers were then started on one port."""
+    from benchmarks.bench_http import _free_ports
+
+    ports = _free_ports(500)  # one after another, 500 ports held a repeat in each of 20 tries here
+    assert len(set(ports)) == 500
+
+
 _SERVING_BENCHMARK = """
 import sys, time
 from benchmarks.bench_http import _free_port, _server
