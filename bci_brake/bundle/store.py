@@ -141,8 +141,8 @@ def build_card_preprocessor(card: ModelCard, where: str = CARD):
         raise ModelError(f"{where}: {key}: expected the aux filter's settings (a model with aux channels "
                          f"{', '.join(card.aux_ch_names)}), got {shown(aux_params)}")
     aux = _built_filter(lambda: EMGEnvelope(**aux_params).fit(), where, "aux_preprocessing.params")
-    # as the EEG filter's: another was refused as a decimation naming no key
-    _check_made(aux, ("sfreq", "window_s"), card, where, "aux_preprocessing.params")
+    # as the EEG filter's: another was refused as a decimation naming no key (the EEG and aux rates are one)
+    _check_made(aux, ("sfreq", "window_s", "model_sfreq"), card, where, "aux_preprocessing.params")
     return _check_window_length(InputPreprocessor(eeg, aux, n_eeg=len(card.ch_names)), card, where)
 
 

@@ -188,7 +188,7 @@ def test_fusion_bundle_round_trips_and_every_path_agrees(fusion_bundle, emg_reco
         with pytest.raises(ModelError, match=r"card.json: " + message):
             bb.load_model(tmp_path / "fusion")
     # an aux filter for other raw windows: refused as the EEG filter's, not as a decimation naming no key
-    for key, value in [("sfreq", 250.0), ("window_s", 0.3)]:
+    for key, value in [("sfreq", 250.0), ("window_s", 0.3), ("model_sfreq", 50.0)]:
         edited = json.loads(json.dumps(d))
         edited["aux_preprocessing"]["params"].pop("notch_hz")
         edited["aux_preprocessing"]["params"][key] = value
