@@ -269,7 +269,8 @@ def _checked(value, hint, key: str, name: str):
 
 def _check_consistent(values: dict, lengths: dict, name: str) -> None:
     """Refuse a card whose values cannot describe a working model (e.g. one edited by hand): the rate, the
-    window length in samples, the threshold and its detection rule, the channels and the driver calibration; and
+    window length in samples, the threshold and its detection rule, the re-centring method, the channels and the
+    driver calibration; and
     the metrics that listings show as numbers."""
     sfreq = values["sfreq"]
     if not (np.isfinite(sfreq) and sfreq > 0):
@@ -289,6 +290,7 @@ def _check_consistent(values: dict, lengths: dict, name: str) -> None:
         twice = sorted({c for c in rows if rows.count(c) > 1})
         raise ModelError(f"{name}: expected distinct channel names, got {', '.join(twice)} twice")
     _check_threshold_rule(values.get("threshold_rule", {}), name)
+    _check_recentering(values, name)
     for key in _NUMBER_METRICS:  # listings format them as numbers (models list, show; GET /v1/models)
         value = values.get("metrics", {}).get(key)
         if value is not None:  # within float range too: formatting a 400-digit integer raised OverflowError
@@ -310,6 +312,17 @@ def _check_threshold_rule(rule: dict, name: str) -> None:
         DetectionRule.from_threshold_rule(rule)
     except ConfigError as exc:
         raise ModelError(f"{name}: threshold_rule: {exc}") from None
+
+
+def _check_recentering(values: dict, name: str) -> None:
+    """Refuse a re-centring method that is not one of the pipelines': a typo was read as ``none``, so a
+    re-centred model was never re-centred to a new driver."""
+    from ..pipelines.config import RECENTERING
+
+    method = values.get("recentering", {}).get("method", "none")
+    if method not in RECENTERING:
+        raise ModelError(f"{name}: recentering: expected method as one of {', '.join(RECENTERING)}, got "
+                         f"{shown(method)}")
 
 
 #: Metrics that listings show as numbers (null where unknown).

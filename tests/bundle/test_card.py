@@ -131,6 +131,9 @@ def test_card_of_an_older_version_loads_with_the_defaults(model, saved):
                                                             "positive integer, got 0"),
     (lambda d: d["threshold_rule"].update(evidence_s=1.0, cusum_ref=0.2), "card: threshold_rule: evidence_s and "
                                                                           "cusum_ref: expected at most one"),
+    # a typo was read as none: a re-centred model was never re-centred to a new driver
+    (lambda d: d["recentering"].update(method="unsupervized"), "card: recentering: expected method as one of none, "
+                                                               "unsupervised, got 'unsupervized'"),
 ])
 def test_bad_cards_name_the_key(saved, edit, message):
     d = _card(saved)
