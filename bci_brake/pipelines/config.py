@@ -68,6 +68,9 @@ THRESHOLD_METHODS = ("far", "youden", "fixed")
 FAR_DETECTOR = {"step_s": SCORING_STEP_S, "refractory_s": DetectionRule.refractory_s,
                 "k_consecutive": DetectionRule.k_consecutive, "evidence_s": DetectionRule.evidence_s,
                 "cusum_ref": DetectionRule.cusum_ref}  # fmt: skip
+#: The keys of a threshold rule of each method (:func:`validate_threshold`; a card's ``threshold_rule``).
+THRESHOLD_RULE_KEYS = {"far": ("method", "far_per_min", *FAR_DETECTOR), "youden": ("method",),
+                       "fixed": ("method", "value")}
 #: Default target false-alarm rate (per minute of normal driving) for ``threshold: {method: far}``.
 DEFAULT_FAR_PER_MIN = 1.0
 
@@ -415,8 +418,7 @@ def validate_threshold(value, what: str = "threshold") -> dict:
     if not isinstance(value, Mapping):
         raise ConfigError(f"{what}: expected a method name, a number or a mapping, got {type(value).__name__}")
     method = _choice(value.get("method"), THRESHOLD_METHODS, f"{what}: method")
-    allowed = {"far": {"method", "far_per_min", *FAR_DETECTOR}, "youden": {"method"},
-               "fixed": {"method", "value"}}[method]
+    allowed = set(THRESHOLD_RULE_KEYS[method])
     unknown = sorted(set(value) - allowed, key=str)
     if unknown:
         raise ConfigError(f"{what}: unknown keys {unknown} for method {method!r}; expected {sorted(allowed)}")
