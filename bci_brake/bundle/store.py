@@ -397,6 +397,7 @@ def _load_cnn(data: bytes, card: ModelCard, n_out: int):
                     or not np.isfinite(reference).all()):
                 raise ValidationError(f"cnn.reference: expected a {n_chans} × {n_chans} matrix of finite numbers "
                                       f"(cnn.n_chans rows), got {shown(meta['reference'])}")
+            _check_reference(reference)
         # the binary check after loading refused other class counts without naming the key
         classes = meta.get("classes")
         if not (isinstance(classes, list) and len(classes) == 2 and classes[0] != classes[1]
@@ -415,6 +416,27 @@ def _load_cnn(data: bytes, card: ModelCard, n_out: int):
         # one line: torch lists every mismatched tensor on a line of its own
         raise ModelError(f"{TORCH_FILE}: expected weights of the card's network, got "
                          f"{describe_exception(exc)}") from None
+
+
+def _check_reference(reference: np.ndarray) -> None:
+    """Refuse a Euclidean alignment reference, shape (n_chans, n_chans), V², that is no mean spatial covariance:
+    the alignment reads its lower triangle and whitens by its eigenvalues above a fraction of the largest, so
+    one of zeros (or negative definite) aligned every window to zeros, one p for all, and an asymmetric one was
+    read as another matrix."""
+    from ..pipelines.cnn import ALIGNMENT_RANK_TOL
+
+    largest = np.abs(reference).max()
+    tol = ALIGNMENT_RANK_TOL * largest  # rounding, and the average reference's null direction, lie below it
+    if not largest > 0:
+        got = "a matrix of zeros"
+    elif np.abs(reference - reference.T).max() > tol:
+        got = "an asymmetric matrix"
+    elif (w := np.linalg.eigvalsh(reference))[0] < -tol:
+        got = f"one with eigenvalue {w[0]:.3g} (largest {w[-1]:.3g})"
+    else:
+        return
+    raise ValidationError(f"cnn.reference: expected a mean spatial covariance (symmetric, positive semi-definite, "
+                          f"not 0), got {got}")
 
 
 def load_model(path, identity: tuple[str, int] | None = None) -> ModelBundle:

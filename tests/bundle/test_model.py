@@ -509,6 +509,13 @@ def test_cnn_bundle_round_trip_and_tampering(windows, tmp_path):
                                 *[("reference", r, rf"cnn.reference: expected a {n_chans} × {n_chans} matrix of "
                                   rf"finite numbers \(cnn.n_chans rows\), got \[\[") for r in
                                   ([[1.0]], [[float("nan")] * n_chans] * n_chans)],
+                                # zeros (or negative definite) aligned every window to zeros, one p for all; the
+                                # alignment read an asymmetric one's lower triangle
+                                *[("reference", r.tolist(), r"cnn.reference: expected a mean spatial covariance "
+                                  rf"\(symmetric, positive semi-definite, not 0\), got {got}") for r, got in
+                                  ((np.zeros((n_chans, n_chans)), "a matrix of zeros"),
+                                   (np.eye(n_chans) + np.eye(n_chans, k=1), "an asymmetric matrix"),
+                                   (-np.eye(n_chans), r"one with eigenvalue -1 \(largest -1\)"))],
                                 # refused after loading as no binary classifier, naming no key
                                 ("classes", [0, 1, 2],
                                  r"cnn.classes: expected two distinct class labels, got \[0, 1, 2\]"),
