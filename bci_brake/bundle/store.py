@@ -409,7 +409,13 @@ def _load_cnn(data: bytes, card: ModelCard, n_out: int):
             value = meta.get(key)
             if not (isinstance(value, list) and all(map(item_ok, value))):
                 raise ValidationError(f"cnn.{key}: expected {what}, got {shown(value)}")
-        return CNNClassifier.from_fitted(params, meta, state)
+        try:
+            return CNNClassifier.from_fitted(params, meta, state)
+        except RuntimeError:  # torch's size mismatch named the network's tensors, not the card's key
+            if n_chans != len(card.input_ch_names):
+                raise ValidationError(f"cnn.n_chans: expected {len(card.input_ch_names)} (the card's "
+                                      f"input_ch_names), got {n_chans}") from None
+            raise
     except ValidationError:
         raise
     except (pickle.UnpicklingError, RuntimeError, KeyError, ValueError, EOFError) as exc:

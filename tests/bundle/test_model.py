@@ -497,6 +497,9 @@ def test_cnn_bundle_round_trip_and_tampering(windows, tmp_path):
     for key, value, message in [("scale", float("nan"), "cnn.scale: expected a positive number, got nan"),
                                 ("scale", 0, "cnn.scale: expected a positive number, got 0"),
                                 ("n_chans", 0, "cnn.n_chans: expected a positive integer, got 0"),
+                                # another count than the weights': torch's size message named tensors, not the key
+                                *[("n_chans", n, rf"cnn.n_chans: expected {n_chans} \(the card's input_ch_names\), "
+                                  rf"got {n}$") for n in (n_chans - 1, n_chans + 1)],
                                 # int() took text as a ValueError naming no key, and 1.5 as 1
                                 ("n_times", "30", "cnn.n_times: expected a positive integer, got '30'"),
                                 ("n_times", None, "cnn.n_times: expected a positive integer, got None"),
