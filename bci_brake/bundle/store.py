@@ -381,7 +381,11 @@ def _load_cnn(data: bytes, card: ModelCard, n_out: int):
         meta = card.cnn or {}
         # the input scale multiplies every window (NaN or inf gave NaN p, 0 one p for all); 0 channels raised
         # ZeroDivisionError in the network's build
-        check_positive(meta.get("scale"), "cnn.scale")
+        scale = check_positive(meta.get("scale"), "cnn.scale")
+        lo, hi = float(np.finfo(np.float32).tiny), float(np.finfo(np.float32).max)  # compared as float64
+        if not lo <= scale <= hi:  # scoring casts it to float32: inf gave NaN p, 0 one p for all
+            raise ValidationError(f"cnn.scale: expected a positive number within float32 range ({lo:.3g} to "
+                                  f"{hi:.3g}), got {shown(meta['scale'])}")
         n_chans = check_count(meta.get("n_chans"), "cnn.n_chans")
         n_times = check_count(meta.get("n_times"), "cnn.n_times")  # int() took 1.5 as 1, named no key for text
         if n_times != n_out:  # another length failed in braindecode's or torch's words, or at the first score
