@@ -13,7 +13,7 @@ import numpy as np
 import pandas as pd
 
 from ..recording import FRAME_COLUMNS
-from ..validation import DataFormatError, ValidationError, describe_exception, describe_missing
+from ..validation import DataFormatError, ValidationError, check_rows, describe_exception, describe_missing
 
 #: Frame-log extensions and the pandas reader used for each.
 FRAME_EXTENSIONS = (".tsv", ".csv", ".parquet")
@@ -154,17 +154,16 @@ def validate_frames(df: pd.DataFrame, what: str = "frames") -> pd.DataFrame:
         if bad.any():
             raise ValidationError(f"{what}: expected numeric {col}, got {out[col][bad].iloc[0]!r}")
         out[col] = values.astype(float)
-    frame = out["frame"].to_numpy()
-    if not np.isfinite(frame).all() or not np.array_equal(frame, np.round(frame)):
-        raise ValidationError(f"{what}: expected integer frame numbers, got non-integer values")
+    frame, t_sim = out["frame"].to_numpy(), out["t_sim"].to_numpy()
+    # named with their row, before the sort: "non-integer values" did not say a frame was missing (n/a)
+    check_rows(~np.isfinite(frame) | (frame != np.round(frame)), frame, f"{what}: frame", "integer frame numbers")
+    check_rows(~np.isfinite(t_sim), t_sim, f"{what}: t_sim", "finite seconds")
     out["frame"] = frame.astype(np.int64)
     out = out.sort_values("frame", kind="stable").reset_index(drop=True)
     dups = out["frame"][out["frame"].duplicated()]
     if len(dups):
         raise ValidationError(f"{what}: expected unique frame numbers, got duplicate frame {dups.iloc[0]}")
     t_sim = out["t_sim"].to_numpy()
-    if not np.isfinite(t_sim).all():
-        raise ValidationError(f"{what}: expected finite t_sim, got NaN/Inf")
     if np.any(np.diff(t_sim) < 0):
         i = int(np.flatnonzero(np.diff(t_sim) < 0)[0]) + 1
         raise ValidationError(

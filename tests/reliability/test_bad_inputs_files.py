@@ -316,7 +316,9 @@ FRAME_CASES = {
     "text frame numbers": ("frames.csv", _frames_text(sep=",").replace("\n3,", "\nthree,").encode(), ValidationError,
                            "expected numeric frame, got 'three'"),
     "Inf t_sim": ("frames.csv", _frames_text(sep=",").replace(",0.25,", ",inf,").encode(), ValidationError,
-                  "expected finite t_sim"),
+                  "t_sim: expected finite seconds, got inf at row 5 (1 rows like it)"),
+    "n/a frame number": ("frames.tsv", _frames_text().replace("\n3\t", "\nn/a\t").encode(), ValidationError,
+                         "frame: expected integer frame numbers, got nan at row 3 (1 rows like it)"),
     "unknown extension": ("frames.json", b"{}", DataFormatError, "expected a frame log with extension .tsv, .csv"),
 }
 
