@@ -159,7 +159,8 @@ def align(
     AlignmentError
         Fewer than :data:`MIN_MATCHES` shared events, or an RMS residual above `tolerance_ms`.
     ValidationError
-        No frame log, or a `recording` or `frames` of another type (e.g. a path).
+        No frame log, one whose ``t_sim`` is the same in every frame, or a `recording` or `frames` of another type
+        (e.g. a path).
     """
     checked_recording(recording)
     check_positive(tolerance_ms, "tolerance_ms")
@@ -169,6 +170,10 @@ def align(
     if frames is None:
         raise ValidationError(f"{what}: expected a simulator frame log to align, got none")
     frames = validate_frames(frames, what=f"{what} frames")
+    t_logged = frames["t_sim"].to_numpy()
+    if t_logged.size > 1 and t_logged[-1] == t_logged[0]:  # non-decreasing: a stopped clock, fitted as one of period 0
+        raise ValidationError(f"{what} frames: expected t_sim increasing over the log, got {t_logged[0]:g} s in all "
+                              f"{t_logged.size} frames")
     sfreq = float(recording.sfreq)
     t_eeg_ev = np.sort(recording.events_of("lead_brake"))
     t_frames, jitter_ms = frame_clock(frames)

@@ -1145,6 +1145,9 @@ LABEL_CASES = {
     "t_sim going backwards": (lambda r: _frames_changed(r, t_sim=r.frames["t_sim"][::-1].to_numpy()), {},
                               ValidationError, "expected t_sim non-decreasing in frame order"),
     "duplicate frames": (lambda r: _frames_changed(r, frame=0), {}, ValidationError, "expected unique frame numbers"),
+    # fitted as a regular clock of period 0, then refused as triggers "at a fixed interval"
+    "t_sim stopped": (lambda r: _frames_changed(r, t_sim=5.0), {}, ValidationError,
+                      "frames: expected t_sim increasing over the log, got 5 s in all"),
     "zero batch size": (lambda r: r, {"batch_size": 0}, ValidationError, "batch_size: expected a positive integer"),
     # "no" is true to bool: bars were shown (align's use_pedal was checked)
     "progress as text": (lambda r: r, {"progress": "no"}, ValidationError,
