@@ -55,6 +55,8 @@ PRESS_LEVEL = 0.1
 #: Largest RMS scatter (ms) of logged frame stamps around a fixed-period frame clock that is still treated as
 #: timestamp jitter (see :func:`frame_clock`).
 REGULAR_FRAME_JITTER_MS = 5.0
+#: Longest frame log, in multiples of the EEG recording's duration, a failed fit does not blame on its units.
+MAX_LOG_TO_EEG_SPAN = 100.0
 #: Largest error of the coarse model the per-press shift search corrects, in s.
 PRESS_SEARCH_S = 0.25
 #: Most per-press searches of a pedal-only fit, each around the line fitted to the presses the last one found.
@@ -204,13 +206,17 @@ def align(
         # a short drive (a 1-minute simulation) has too few presses to fit, which is no sign of another session's log
         n_presses = len(_press_segments(*pedal[:2])) if pedal is not None else 0
         few = pedal is not None and n_presses < MIN_MATCHES
+        span_s, eeg_s = float(t_frames[-1]), n_eeg_samples / sfreq
         raise AlignmentError(
             f"{what}: expected triggers or pedal presses shared by the EEG and the frame log, got "
             f"{t_eeg_ev.size} lead_brake markers and {t_sim_ev.size} trigger frames ({trig_problem}) and "
             + (f"{n_presses} pedal presses in the frame log (too few: at least {MIN_MATCHES} needed)" if few
                else "pedal traces that do not match" if pedal is not None
                else "no pedal recorded on both sides" if use_pedal else "the pedal not used")
-            + ("; is the drive long enough?" if few and min(t_eeg_ev.size, t_sim_ev.size) < MIN_MATCHES
+            # a log 1000 times the EEG's length is one stamped in milliseconds, which no offset or drift maps
+            + (f"; expected t_sim in seconds, got a log of {span_s:g} s against {eeg_s:g} s of EEG (milliseconds?)"
+               if span_s > MAX_LOG_TO_EEG_SPAN * eeg_s
+               else "; is the drive long enough?" if few and min(t_eeg_ev.size, t_sim_ev.size) < MIN_MATCHES
                else "; does the frame log belong to this recording?")
         )
     fit = _combine(trig_pairs, ped_pairs, floor_s=1.0 / (sfreq * np.sqrt(12.0)))

@@ -17,6 +17,7 @@ import pandas as pd
 import pytest
 
 import bci_brake as bb
+from bci_brake.alignment import AlignmentError
 from bci_brake.validation import BciBrakeError, ChannelError, ConfigError, SampleRangeError, ValidationError
 
 
@@ -1148,6 +1149,9 @@ LABEL_CASES = {
     # fitted as a regular clock of period 0, then refused as triggers "at a fixed interval"
     "t_sim stopped": (lambda r: _frames_changed(r, t_sim=5.0), {}, ValidationError,
                       "frames: expected t_sim increasing over the log, got 5 s in all"),
+    # refused as any foreign log ("does the frame log belong to this recording?")
+    "t_sim in milliseconds": (lambda r: _frames_changed(r, t_sim=r.frames["t_sim"] * 1e3), {}, AlignmentError,
+                              "; expected t_sim in seconds, got a log of"),
     "zero batch size": (lambda r: r, {"batch_size": 0}, ValidationError, "batch_size: expected a positive integer"),
     # "no" is true to bool: bars were shown (align's use_pedal was checked)
     "progress as text": (lambda r: r, {"progress": "no"}, ValidationError,
