@@ -67,6 +67,7 @@ from .validation import (
     ValidationError,
     check_count,
     check_flag,
+    check_path,
     check_positive,
     check_recording,
     check_sfreq,
@@ -537,7 +538,7 @@ def read_labels(path) -> pd.DataFrame:
     — quality not ``"ok"`` or no probability, as :class:`~bci_brake.trainer_dataset.FrameLabelDataset` masks it —
     which reads as NaN (a float column), as the same table does from Parquet.
     """
-    path = Path(path)
+    path = check_path(path)  # None or a number: a raw TypeError from Path
     fmt = label_format(path, "labels file")
     if path.is_dir():  # e.g. a Parquet dataset of part files, as Spark or dask write one
         raise DataFormatError(f"{path}: expected a labels file, got a folder (a dataset of part files? read it "

@@ -13,7 +13,14 @@ import numpy as np
 import pandas as pd
 
 from ..recording import FRAME_COLUMNS
-from ..validation import DataFormatError, ValidationError, check_rows, describe_exception, describe_missing
+from ..validation import (
+    DataFormatError,
+    ValidationError,
+    check_path,
+    check_rows,
+    describe_exception,
+    describe_missing,
+)
 
 #: Frame-log extensions and the pandas reader used for each.
 FRAME_EXTENSIONS = (".tsv", ".csv", ".parquet")
@@ -41,7 +48,7 @@ def read_frames(path) -> pd.DataFrame:
     ValidationError
         Readable file whose content breaks the frame-log schema.
     """
-    path = Path(path)
+    path = check_path(path)  # None or a number: a raw TypeError from Path
     ext = path.suffix.lower()
     if ext not in FRAME_EXTENSIONS:
         raise DataFormatError(

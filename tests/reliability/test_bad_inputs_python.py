@@ -1049,12 +1049,16 @@ def test_evaluate_refuses_a_recording_given_twice(synthetic_recordings):
 def test_paths_flags_and_driver_states_of_the_python_api_are_checked(synthetic_recordings, rel_bundle, raw_windows):
     """Each was a raw TypeError/AttributeError, or ("no") taken as true."""
     from bci_brake.driver_calibration import DriverState
+    from bci_brake.labeling import read_labels
 
     cases = [
         (lambda: bb.read_dataset(None), "data: expected a path, got NoneType"),
         (lambda: bb.read_recording(123), "path: expected a path, got int"),
         (lambda: bb.simulate(None), "out: expected a path, got NoneType"),
         (lambda: bb.load_model(None), "path: expected a path, got NoneType"),
+        (lambda: bb.io.read_frames(None), "path: expected a path, got NoneType"),
+        (lambda: read_labels(None), "path: expected a path, got NoneType"),
+        (lambda: read_labels("l\0.csv"), "path: expected a path without NUL characters"),
         (lambda: rel_bundle.save(123), "path: expected a path, got int"),
         # NUL: "ValueError: embedded null byte" from the first file call
         (lambda: bb.simulate("sim\0x"), "out: expected a path without NUL characters, got 'sim\\x00x'"),
