@@ -319,9 +319,8 @@ def _event_seconds(df: pd.DataFrame, path: Path) -> tuple[np.ndarray | None, np.
         onset = pd.to_numeric(df["onset"], errors="coerce")
         bad = np.flatnonzero(~np.isfinite(onset.to_numpy(dtype=float)))
         if bad.size:
-            raw = df["onset"].iloc[bad[0]]
             raise DataFormatError(f"{path}: expected a number of seconds in every onset (BIDS requires it), got "
-                                  f"{'n/a' if pd.isna(raw) else str(raw)!r} in row {bad[0] + 1} ({bad.size} such "
+                                  f"{_as_written(path, 'onset', bad[0])!r} in row {bad[0] + 1} ({bad.size} such "
                                   f"rows)")
         onset = onset.to_numpy(dtype=float)
     if "duration" in df.columns:
@@ -330,14 +329,21 @@ def _event_seconds(df: pd.DataFrame, path: Path) -> tuple[np.ndarray | None, np.
         bad = np.flatnonzero(((duration.isna() & df["duration"].notna()) | np.isinf(duration)).to_numpy())
         if bad.size:
             raise DataFormatError(f"{path}: expected a number of seconds or n/a in every duration, got "
-                                  f"{str(df['duration'].iloc[bad[0]])!r} in row {bad[0] + 1} ({bad.size} such rows)")
+                                  f"{_as_written(path, 'duration', bad[0])!r} in row {bad[0] + 1} ({bad.size} such "
+                                  "rows)")
         bad = np.flatnonzero((duration < 0).to_numpy())
         if bad.size:
             raise DataFormatError(f"{path}: expected a non-negative number of seconds or n/a in every duration, "
-                                  f"got {str(df['duration'].iloc[bad[0]])!r} in row {bad[0] + 1} ({bad.size} such "
+                                  f"got {_as_written(path, 'duration', bad[0])!r} in row {bad[0] + 1} ({bad.size} such "
                                   f"rows)")
         duration = duration.fillna(0.0).to_numpy(dtype=float)
     return onset, duration
+
+
+def _as_written(path: Path, column: str, row: int) -> str:
+    """The text of `column` in data row `row` (from 0) of the ``events.tsv`` at `path`, as the file spells it: a
+    number pandas parsed loses its spelling (``-0.50`` reads -0.5, ``1e999`` inf), which a message should quote."""
+    return pd.read_csv(path, sep="\t", dtype=str, keep_default_na=False)[column].iloc[row]
 
 
 def _read_events_tsv(bids_path) -> pd.DataFrame | None:

@@ -216,6 +216,13 @@ DATASET_CASES = {
     "events.tsv negative duration": (_first_event("duration", "-0.5"),
                                      "events.tsv: expected a non-negative number of seconds or n/a in every duration, "
                                      "got '-0.5' in row 1"),
+    # quoted as pandas read it ('-0.5')
+    "events.tsv negative duration as written": (_first_event("duration", "-0.50"),
+                                                "events.tsv: expected a non-negative number of seconds or n/a in every "
+                                                "duration, got '-0.50' in row 1"),
+    "events.tsv overflowing onset as written": (_first_event("onset", "1e999"),
+                                                "events.tsv: expected a number of seconds in every onset (BIDS "
+                                                "requires it), got '1e999' in row 1"),
     "EEG data truncated mid-sample": (_truncate(EEG + "eeg.eeg", 1001),
                                       "truncated data file sub-01_task-drive_eeg.eeg"),
     "EEG data file missing": (_remove(EEG + "eeg.eeg"), "No such file"),
