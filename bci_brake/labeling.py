@@ -91,6 +91,8 @@ QUALITIES = ("ok", "artifact", "insufficient_context", "outside_recording")
 PEDAL_THRESHOLD = 0.1
 #: What scorers yield per batch: (n_windows, p_eeg (n,), quality (n,)).
 Batch = tuple[int, np.ndarray, np.ndarray]
+#: How a CSV may write a missing number: empty (pandas' default), ``NaN`` (``to_csv(na_rep="NaN")``), ``nan``.
+NAN_TEXT = ("", "NaN", "nan")
 #: Label-table format version, part of the resume digest: parts from another format are never reused.
 FORMAT_VERSION = 1
 
@@ -534,7 +536,8 @@ def label_format(path, name: str = "out") -> str:
 def read_labels(path) -> pd.DataFrame:
     """Read a labels file written by :func:`write_labels` (``.parquet`` or ``.csv``) with the schema's dtypes.
 
-    A CSV from another tool may leave ``i_eeg`` (``i_fused``) empty where the frame's EEG (fused) label is masked
+    A CSV from another tool may leave ``i_eeg`` (``i_fused``) empty (or write NaN as ``NaN`` or ``nan``, as it may
+    a missing ``p_eeg``) where the frame's EEG (fused) label is masked
     — quality not ``"ok"`` or no probability, as :class:`~bci_brake.trainer_dataset.FrameLabelDataset` masks it —
     which reads as NaN (a float column), as the same table does from Parquet.
     """
@@ -548,7 +551,10 @@ def read_labels(path) -> pd.DataFrame:
     try:
         if fmt == "csv":
             text = {c: str for c in ("subject", "session", "run", "quality", "model", "fused_quality", "fused_model")}
-            df = pd.read_csv(path, dtype=text, keep_default_na=False, na_values={"p_eeg": [""], "p_fused": [""]})
+            # no default NA spellings: a subject "NA" stays text; a probability's NaN may be written "NaN" or "nan"
+            # (to_csv's na_rep, numpy), which read as a column of text
+            df = pd.read_csv(path, dtype=text, keep_default_na=False,
+                             na_values={"p_eeg": list(NAN_TEXT), "p_fused": list(NAN_TEXT)})
         else:
             return pd.read_parquet(path)
     except (ValueError, OSError, KeyError) as exc:  # pyarrow and pandas errors for corrupt or foreign files
@@ -566,10 +572,10 @@ def read_labels(path) -> pd.DataFrame:
 
 
 def _csv_decisions(column: pd.Series, what: str, masked: np.ndarray) -> pd.Series:
-    """A CSV column of 0/1 decisions as int8 (float64 with NaN where an empty cell sits on a `masked` row); another
-    empty cell or another value is named with its row."""
+    """A CSV column of 0/1 decisions as int8 (float64 with NaN where an empty cell, or one of :data:`NAN_TEXT`, sits
+    on a `masked` row); another empty cell or another value is named with its row."""
     values = pd.to_numeric(column, errors="coerce")
-    empty = (column.to_numpy() == "") & masked
+    empty = column.isin(NAN_TEXT).to_numpy() & masked
     bad = ~values.isin((0, 1)).to_numpy() & ~empty
     if bad.any():
         i = int(np.flatnonzero(bad)[0])

@@ -379,6 +379,11 @@ def test_csv_and_parquet_hold_the_same_table(tmp_path, labels):
     assert masked["i_eeg"].isna().sum() == 1 and masked["i_brake"].dtype == np.int8
     with pytest.raises(DataFormatError, match=r"edited.csv: i_brake: expected 0 or 1 in every row, got '' at row 2"):
         read_labels(edited(2, "i_brake", ""))
+    # NaN written as text (to_csv's na_rep, numpy's "nan"): p_eeg read as a column of text, a masked i_eeg refused
+    odd.to_csv(tmp_path / "nan.csv", index=False, na_rep="NaN")
+    pd.testing.assert_frame_equal(read_labels(tmp_path / "nan.csv"), masked, check_dtype=False)
+    assert read_labels(tmp_path / "nan.csv")["p_eeg"].dtype == np.float64
+    assert read_labels(edited(2, "i_eeg", "nan"))["i_eeg"].isna().sum() == 1
 
 
 def test_dataset_labels_in_order_and_resume_reuses_parts(tmp_path, recordings, bundle_dir):
