@@ -221,7 +221,8 @@ class BrakeClient:
             except httpx.TimeoutException as exc:  # the server took the request: another try could repeat it
                 waited = f"{self.timeout:g} s" if isinstance(self.timeout, int | float) else "the timeout"
                 raise BrakeClientError(None, f"{self.base_url}: no answer within {waited} ({type(exc).__name__}); "
-                                             "pass a longer timeout= for large batches or a busy server") from None
+                                             "pass a longer timeout= (bci-brake label and live: --timeout-s) for "
+                                             "large batches or a busy server") from None
             except httpx.HTTPError as exc:
                 raise BrakeClientError(None, f"{self.base_url}: request failed ({type(exc).__name__}: {exc})") from None
         if response.status_code >= 400:

@@ -174,13 +174,15 @@ class RemoteScorer:
     url : str
         ``http(s)://HOST:PORT/v1/models/NAME[@VERSION]`` (or the server's base URL when it serves one model).
     api_key : str, optional
+    timeout_s : float
+        Longest wait for each answer of the server, s.
     """
 
-    def __init__(self, url: str, api_key: str | None = None):
+    def __init__(self, url: str, api_key: str | None = None, timeout_s: float = 60.0):
         from .client import BrakeClient
 
         self.url = url
-        self.client = BrakeClient(url, api_key=api_key, timeout=60.0)
+        self.client = BrakeClient(url, api_key=api_key, timeout=timeout_s)
         try:
             card = served_card(self.client, url)
         except BaseException:  # no scorer to close later: the client's connections would be left open
@@ -266,8 +268,9 @@ def served_card(client, url: str) -> ModelCard:
     return ModelCard.from_dict(client.model_card(), name=f"{url}: card", strict=False)
 
 
-def as_scorer(model, api_key: str | None = None, n_threads: int = 1):
-    """A scorer for a ModelBundle, a bundle directory or a server URL (`n_threads` for in-process scoring).
+def as_scorer(model, api_key: str | None = None, n_threads: int = 1, timeout_s: float = 60.0):
+    """A scorer for a ModelBundle, a bundle directory or a server URL (`n_threads` for in-process scoring,
+    `timeout_s` the longest wait for each answer of a server).
 
     A ModelBundle object is copied: calibrating the scorer to a recording's driver leaves the caller's bundle as
     it was."""
@@ -280,7 +283,7 @@ def as_scorer(model, api_key: str | None = None, n_threads: int = 1):
     if isinstance(model, ModelBundle):
         return LocalScorer(copy.deepcopy(model), n_threads)
     if is_url(model):
-        return RemoteScorer(model, api_key=api_key)
+        return RemoteScorer(model, api_key=api_key, timeout_s=timeout_s)
     if isinstance(model, str | os.PathLike):
         return LocalScorer(load_model(model), n_threads, source=model)
     raise ValidationError(f"model: expected a ModelBundle, a bundle directory or an http(s) URL, got {model!r}")
@@ -300,6 +303,7 @@ def label_frames(
     n_threads: int | None = None,
     calibration_s: float | None = None,
     fused_model=None,
+    timeout_s: float = 60.0,
 ) -> pd.DataFrame:
     """Label every simulator frame of one recording with I_EEG (model) and I_brake (pedal).
 
@@ -335,6 +339,8 @@ def label_frames(
     fused_model : ModelBundle, path-like or str, optional
         A model reading EEG and EMG (or EMG alone); its scores go to ``p_fused``/``i_fused`` (``quality`` stays
         the EEG model's, ``fused_model`` names it). The recording must hold its aux channels.
+    timeout_s : float
+        Longest wait for each answer of a scoring server, s (a batch of `batch_size` windows).
 
     Returns
     -------
@@ -370,12 +376,12 @@ def label_frames(
     t_eeg = fit.to_eeg(t_sim)
     scorers = []
     try:
-        scorer = as_scorer(model, api_key=api_key, n_threads=n_threads)
+        scorer = as_scorer(model, api_key=api_key, n_threads=n_threads, timeout_s=timeout_s)
         scorers.append((scorer, model))
         _check_signals(scorer, fused=False)
         p_eeg, quality, end = _score_frames(recording, scorer, t_eeg, calibration_s, batch_size, progress)
         if fused_model is not None:
-            fused = as_scorer(fused_model, api_key=api_key, n_threads=n_threads)
+            fused = as_scorer(fused_model, api_key=api_key, n_threads=n_threads, timeout_s=timeout_s)
             scorers.append((fused, fused_model))
             _check_signals(fused, fused=True)
             p_fused, fused_quality, end_fused = _score_frames(recording, fused, t_eeg, calibration_s, batch_size,
@@ -638,6 +644,7 @@ def label_dataset(
     progress: bool = True,
     calibration_s: float | None = None,
     fused_model=None,
+    timeout_s: float = 60.0,
 ) -> pd.DataFrame:
     """Label every frame of several recordings into one file, resumably.
 
@@ -674,6 +681,8 @@ def label_dataset(
         New-driver calibration seconds per recording (:func:`label_frames`; 0 = none).
     fused_model : str or path-like, optional
         A model reading EEG and EMG whose scores add :data:`FUSED_COLUMNS` (:func:`label_frames`).
+    timeout_s : float
+        Longest wait for each answer of a scoring server, s.
 
     Returns
     -------
@@ -690,6 +699,7 @@ def label_dataset(
     check_positive(tolerance_ms, "tolerance_ms")  # here, before the workers: each would refuse it alone
     batch_size = check_count(batch_size, "batch_size")
     progress = check_flag(progress, "progress")
+    timeout_s = check_positive(timeout_s, "timeout_s")
     _check_calibration_s(calibration_s)
     if out.is_dir():
         raise ValidationError(f"out: expected a labels file to write, got the directory {out}")
@@ -713,9 +723,10 @@ def label_dataset(
     if objects and not in_process:
         raise ValidationError("model: expected a bundle directory or URL for parallel labeling, got a "
                               f"{type(objects[0]).__name__} object (save it, or use n_jobs=1)")  # fmt: skip
-    scorer = as_scorer(model, api_key=api_key, n_threads=usable_cores() if in_process else 1)
+    scorer = as_scorer(model, api_key=api_key, n_threads=usable_cores() if in_process else 1, timeout_s=timeout_s)
     fused = None if fused_model is None else as_scorer(fused_model, api_key=api_key,
-                                                       n_threads=usable_cores() if in_process else 1)
+                                                       n_threads=usable_cores() if in_process else 1,
+                                                       timeout_s=timeout_s)
     _check_signals(scorer, fused=False)  # before any recording is labelled
     if fused is not None:
         _check_signals(fused, fused=True)
@@ -733,7 +744,7 @@ def label_dataset(
     # workers load the models by path or URL; the identities make sure they score with what the digests name
     identities = tuple(None if sc is None else _identity_digest(sc) for sc in (scorer, fused))
     tasks = [(recordings[i], shipped(model, scorer), api_key, batch_size, float(tolerance_ms),
-              in_process and progress, calibration_s, shipped(fused_model, fused), identities)
+              in_process and progress, calibration_s, shipped(fused_model, fused), identities, timeout_s)
              for i in todo]  # fmt: skip
 
     def checkpoint(j: int, labels: pd.DataFrame) -> None:
@@ -768,13 +779,14 @@ _WORKER_SCORERS: dict = {}
 def _label_task(task) -> pd.DataFrame:
     """Worker side of :func:`label_dataset`: label one recording (the models are loaded once per process, and
     again when the run's models are others, e.g. a bundle retrained into the same folder)."""
-    rec, model, api_key, batch_size, tolerance_ms, progress, calibration_s, fused, identities = task
+    rec, model, api_key, batch_size, tolerance_ms, progress, calibration_s, fused, identities, timeout_s = task
     if isinstance(model, str) or isinstance(fused, str):
         key = (model if isinstance(model, str) else None, fused if isinstance(fused, str) else None, api_key,
-               identities)
+               identities, timeout_s)
         if key not in _WORKER_SCORERS:
             _WORKER_SCORERS.clear()
-            loaded = tuple(as_scorer(m, api_key=api_key) if isinstance(m, str) else m for m in (model, fused))
+            loaded = tuple(as_scorer(m, api_key=api_key, timeout_s=timeout_s) if isinstance(m, str) else m
+                           for m in (model, fused))
             for given, sc, want in zip((model, fused), loaded, identities):
                 if isinstance(given, str) and _identity_digest(sc) != want:
                     for opened in loaded:

@@ -260,6 +260,22 @@ def test_a_remote_scorer_that_cannot_read_the_card_closes_its_client(monkeypatch
     assert len(closed) == 1  # its connection pool is not left open
 
 
+def test_a_server_scorer_waits_as_long_as_asked(monkeypatch, bundle):
+    """label's and live's server clients waited a fixed 60 s and 10 s, though their message said to pass a longer
+    timeout."""
+    from bci_brake import labeling
+    from bci_brake.live.session import _Scorer
+
+    monkeypatch.setattr(labeling, "served_card", lambda client, url: bundle.card)
+    url = "http://127.0.0.1:9/v1/models/riemann"
+    assert labeling.as_scorer(url).client.timeout == 60.0
+    assert labeling.as_scorer(url, timeout_s=300.0).client.timeout == 300.0
+    scorer = _Scorer(url, None, None, 30.0)
+    scorer.close()
+    scorer.reopen()  # a new client, with the same timeout
+    assert scorer.client.timeout == 30.0
+
+
 def test_label_dataset_leaves_a_remote_scorer_it_was_given_open(monkeypatch, tmp_path, recordings, bundle):
     """A RemoteScorer passed in stays the caller's: closing it made their next call fail with httpx's
     "Cannot send a request, as the client has been closed"."""
@@ -461,7 +477,7 @@ def test_worker_reloads_a_model_replaced_in_its_folder(tmp_path, recordings, bun
     rec = recordings[0]
 
     def task(identity):
-        return (rec, str(path), None, 4096, 5.0, False, None, None, (identity, None))
+        return (rec, str(path), None, 4096, 5.0, False, None, None, (identity, None), 60.0)
 
     first = _label_task(task(_identity_digest(as_scorer(str(path)))))
     card = json.loads((path / "card.json").read_text())

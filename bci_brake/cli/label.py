@@ -22,6 +22,7 @@ def label(
     scheduler: str = typer.Option(None, help="dask.distributed scheduler: local:N or tcp://HOST:PORT."),
     n_jobs: int = typer.Option(None, min=1, help="Local worker processes (default: one per CPU)."),
     batch_size: int = typer.Option(4096, min=1, help="Windows scored at once (or sent per request)."),
+    timeout_s: float = typer.Option(60.0, help="Longest wait for each answer of a scoring server (s)."),
     tolerance_ms: float = typer.Option(5.0, help="Refuse a recording whose clock-fit residual exceeds this (ms)."),
     skip_missing_frames: bool = typer.Option(
         False, "--skip-missing-frames", help="Skip recordings without a frame log instead of failing."
@@ -51,14 +52,15 @@ def label(
     # option mistakes fail here, not after the whole dataset is read
     label_format(out)
     check_positive(tolerance_ms, "tolerance_ms")
+    check_positive(timeout_s, "timeout_s")
     check_output_file(out, "--out", "labels file")
     warn_ignored_n_jobs(n_jobs, scheduler)
     if no_calibration and calibration_s is not None:
         raise ValidationError("--calibration-s: expected no value with --no-calibration, got "
                               f"{calibration_s:g}")
     # a wrong model or an unreachable server fails before the data are read
-    models = {"--model": _open(model, api_key),
-              "--fused-model": None if fused_model is None else _open(fused_model, api_key)}
+    models = {"--model": _open(model, api_key, timeout_s),
+              "--fused-model": None if fused_model is None else _open(fused_model, api_key, timeout_s)}
     cards = {k: None if m is None else m[1] for k, m in models.items()}
     if no_calibration:
         for card in filter(None, cards.values()):
@@ -98,13 +100,14 @@ def label(
     labels = label_dataset(recs, models["--model"][0], out, api_key=api_key, scheduler=scheduler, n_jobs=n_jobs,
                            batch_size=batch_size, tolerance_ms=tolerance_ms, progress=progress,
                            calibration_s=0.0 if no_calibration else calibration_s,
-                           fused_model=None if fused_model is None else models["--fused-model"][0])  # fmt: skip
+                           fused_model=None if fused_model is None else models["--fused-model"][0],
+                           timeout_s=timeout_s)  # fmt: skip
     ok = float((labels["quality"] == "ok").mean()) if len(labels) else 0.0
     typer.echo(f"wrote {len(labels)} frames of {len(recs)} recordings to {out} ({ok:.1%} with a valid EEG label)")
     typer.echo(_truth_summary(labels, recs, 0.0 if no_calibration else calibration_s, cards["--model"]))
 
 
-def _open(model: str, api_key: str | None):
+def _open(model: str, api_key: str | None, timeout_s: float = 60.0):
     """The model as :func:`~bci_brake.labeling.label_dataset` takes it, and its card: a bundle directory loaded
     whole, once, as a scorer, so that its weights and filters are checked before the data are read (worker
     processes load it again from its folder), or a served model's URL and the card it is served with."""
@@ -116,7 +119,7 @@ def _open(model: str, api_key: str | None):
         # the threads label_dataset gives a scorer it scores with in this process; workers make their own
         scorer = as_scorer(model, n_threads=usable_cores())
         return scorer, scorer.card
-    with BrakeClient(model, api_key=api_key, timeout=60.0) as client:
+    with BrakeClient(model, api_key=api_key, timeout=timeout_s) as client:
         return model, served_card(client, model)
 
 

@@ -30,6 +30,7 @@ def live(
                                     "<name>-alarms)."),  # fmt: skip
     buffer_s: float = typer.Option(120.0, min=1.0, help="EEG seconds the ring buffer holds."),
     resolve_timeout_s: float = typer.Option(10.0, min=0.1, help="How long to look for each stream."),
+    timeout_s: float = typer.Option(10.0, help="Longest wait for each answer of a scoring server --model (s)."),
     stamp_jitter_s: float = typer.Option(0.02, min=0.0001, help="Stamp jitter tolerated between samples (s); "
                                          "longer stamp gaps are lost samples."),  # fmt: skip
     max_s: float = typer.Option(None, min=0.0, help="Stop after this many seconds of EEG (default: until stopped)."),
@@ -71,7 +72,7 @@ def live(
     session = LiveSession(model, eeg_stream, marker_stream=marker_stream, frames_stream=frames_stream,
                           step_s=step_s, calibration_s=calibration_s, out=out, labels_out=labels_out,
                           registry=registry, api_key=api_key, outlet_name=outlet_name, buffer_s=buffer_s,
-                          resolve_timeout_s=resolve_timeout_s, stamp_jitter_s=stamp_jitter_s,
+                          resolve_timeout_s=resolve_timeout_s, stamp_jitter_s=stamp_jitter_s, timeout_s=timeout_s,
                           log=lambda m: typer.echo(m, err=True))  # fmt: skip
     try:
         session.open(stop)  # a stop while the streams are looked for ends the wait, not after --resolve-timeout-s

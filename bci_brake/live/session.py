@@ -93,7 +93,7 @@ _RESOLVE_S = 1.0
 class _Scorer:
     """A bundle (in process) or a scoring server (URL) behind one ``score(X) -> (p, quality)`` call."""
 
-    def __init__(self, model, registry, api_key):
+    def __init__(self, model, registry, api_key, timeout_s: float = 10.0):
         from ..bundle import ModelBundle, load_model, load_registered
         from ..labeling import is_url, served_card
 
@@ -103,8 +103,8 @@ class _Scorer:
         elif is_url(model):
             from ..client import BrakeClient
 
-            self._server = (model, api_key)  # a closed client is made anew by reopen()
-            self.client = BrakeClient(model, api_key=api_key, timeout=10.0)
+            self._server = (model, api_key, timeout_s)  # a closed client is made anew by reopen()
+            self.client = BrakeClient(model, api_key=api_key, timeout=timeout_s)
             try:
                 card = served_card(self.client, model)
             except BaseException:  # no scorer to close later: the client's connections would be left open
@@ -153,8 +153,8 @@ class _Scorer:
         if self.client is not None and self.client.closed:
             from ..client import BrakeClient
 
-            url, api_key = self._server
-            self.client = BrakeClient(url, api_key=api_key, timeout=10.0)
+            url, api_key, timeout_s = self._server
+            self.client = BrakeClient(url, api_key=api_key, timeout=timeout_s)
 
 
 class _Alarms:
@@ -223,6 +223,8 @@ class LiveSession:
         Waiting window ends scored at once before the detector skips to the newest.
     resolve_timeout_s : float
         How long to look for each stream.
+    timeout_s : float
+        Longest wait for each answer of a scoring server (a URL `model`), s.
     stall_s : float
         EEG silence (s) after which the stream counts as stalled (a warning; the session waits for it).
     stamp_jitter_s : float
@@ -236,7 +238,7 @@ class LiveSession:
                  step_s: float = 0.05, calibration_s: float = 120.0, out=None, labels_out=None,
                  registry="models/registry", api_key: str | None = None, outlet_name: str = OUTLET_NAME,
                  buffer_s: float = 120.0, max_lag_steps: int = 2, resolve_timeout_s: float = 10.0,
-                 stall_s: float = 1.0, stamp_jitter_s: float = 0.02,
+                 stall_s: float = 1.0, stamp_jitter_s: float = 0.02, timeout_s: float = 10.0,
                  log: Callable[[str], None] | None = None):  # fmt: skip
         from ..labeling import label_format
 
@@ -280,7 +282,7 @@ class LiveSession:
                                   f"({', '.join(sorted(inputs))}), got {str(outlet_name)!r}"
                                   + (f" (publishing {', '.join(sorted(clash))})" if clash else ""))  # fmt: skip
         self.log = log or (lambda msg: print(msg, file=sys.stderr, flush=True))
-        self.scorer = _Scorer(model, registry, api_key)
+        self.scorer = _Scorer(model, registry, api_key, check_positive(timeout_s, "timeout_s"))
         sc = self.scorer
         try:  # a refusal below leaves no session to close: the server client the card was read with is closed here
             # the label schema's p_eeg, as ``label`` refuses it
