@@ -29,7 +29,7 @@ import numpy as np
 
 from .detection import DetectionRule, fitted_step_s
 from .driver_calibration import check_calibration_seconds
-from .validation import SampleRangeError, StreamVoltsCheck, ValidationError, check_real_array, shown
+from .validation import SampleRangeError, StreamVoltsCheck, ValidationError, check_count, check_real_array, shown
 
 #: Longest calibration span a stream may ask for (s): it is held in memory until calibrated.
 MAX_CALIBRATION_S = 600.0
@@ -64,7 +64,7 @@ class StreamScorer:
     ----------
     bundle : ModelBundle
     step : int
-        Samples between consecutive scored windows (at the bundle's rate), at least 1.
+        Samples between consecutive scored windows (at the bundle's rate), an integer of at least 1.
     calibration_s : float
         Seconds at the stream's start to calibrate to its driver on (see the module docstring); 0 = none. Ignored
         (0) for a bundle without a score calibration.
@@ -78,8 +78,7 @@ class StreamScorer:
     """
 
     def __init__(self, bundle, step: int, calibration_s: float = 0.0):
-        if int(step) < 1:
-            raise ValidationError(f"step: expected at least one sample, got {shown(step)}")
+        step = check_count(step, "step")  # int() would take 1.9 as 1, True as 1 and "10" as 10
         if not 0 <= calibration_s <= MAX_CALIBRATION_S:
             raise ValidationError(f"calibration_s: expected 0 to {MAX_CALIBRATION_S:g} s, got {shown(calibration_s)}")
         self.bundle = bundle

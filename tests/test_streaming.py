@@ -59,7 +59,7 @@ def test_bad_chunks_are_refused_before_they_enter_the_buffer(synthetic_riemann, 
     scorer.push(stream[:, :50])  # the sample is counted from the stream's start, as a sample beyond 1 V is
     with pytest.raises(ValidationError, match=r"\(first at channel 3, sample 57\)$"):
         scorer.push(bad)
-    with pytest.raises(ValidationError, match="step: expected at least one sample"):
+    with pytest.raises(ValidationError, match="step: expected a positive integer, got 0"):
         StreamScorer(synthetic_riemann, 0)
 
 

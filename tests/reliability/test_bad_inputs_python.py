@@ -740,6 +740,23 @@ def test_live_session_refuses_a_step_its_ring_buffer_cannot_hold(rel_bundle):
     assert LiveSession(rel_bundle, "x-eeg", step_s=224.7, calibration_s=0).cap == 200 + 4 * 44940
 
 
+STREAM_SCORER_CASES = {
+    # int() took these: 1.9 scored every sample, True every sample, "10" every ten
+    "fractional step": ({"step": 1.9}, "step: expected a positive integer, got 1.9"),
+    "step as a bool": ({"step": True}, "step: expected a positive integer, got True"),
+    "step as text": ({"step": "10"}, "step: expected a positive integer, got '10'"),
+}
+
+
+@pytest.mark.parametrize("case", list(STREAM_SCORER_CASES))
+def test_stream_scorer_refuses_a_step_that_is_not_a_whole_number_of_samples(rel_bundle, case):
+    from bci_brake.streaming import StreamScorer
+
+    kwargs, fragment = STREAM_SCORER_CASES[case]
+    with pytest.raises(ValidationError, match=re.escape(fragment)):
+        StreamScorer(rel_bundle, **kwargs)
+
+
 @pytest.mark.parametrize(("kwargs", "fragment"), [
     ({"step_s": 0.001}, "step_s: expected at least one sample"),
     ({"step_s": 1e7}, "step_s: expected at most 224.75 s"),
