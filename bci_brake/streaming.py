@@ -29,7 +29,15 @@ import numpy as np
 
 from .detection import DetectionRule, fitted_step_s
 from .driver_calibration import check_calibration_seconds
-from .validation import SampleRangeError, StreamVoltsCheck, ValidationError, check_count, check_real_array, shown
+from .validation import (
+    SampleRangeError,
+    StreamVoltsCheck,
+    ValidationError,
+    check_count,
+    check_real_array,
+    is_real_number,
+    shown,
+)
 
 #: Longest calibration span a stream may ask for (s): it is held in memory until calibrated.
 MAX_CALIBRATION_S = 600.0
@@ -79,7 +87,7 @@ class StreamScorer:
 
     def __init__(self, bundle, step: int, calibration_s: float = 0.0):
         step = check_count(step, "step")  # int() would take 1.9 as 1, True as 1 and "10" as 10
-        if not 0 <= calibration_s <= MAX_CALIBRATION_S:
+        if not (is_real_number(calibration_s) and 0 <= calibration_s <= MAX_CALIBRATION_S):  # text, None: no TypeError
             raise ValidationError(f"calibration_s: expected 0 to {MAX_CALIBRATION_S:g} s, got {shown(calibration_s)}")
         self.bundle = bundle
         self.step = int(step)

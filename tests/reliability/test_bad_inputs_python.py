@@ -745,11 +745,14 @@ STREAM_SCORER_CASES = {
     "fractional step": ({"step": 1.9}, "step: expected a positive integer, got 1.9"),
     "step as a bool": ({"step": True}, "step: expected a positive integer, got True"),
     "step as text": ({"step": "10"}, "step: expected a positive integer, got '10'"),
+    # a TypeError of the range comparison, as a live session's calibration_s is refused
+    "calibration as text": ({"step": 10, "calibration_s": "5"}, "calibration_s: expected 0 to 600 s, got '5'"),
+    "calibration as None": ({"step": 10, "calibration_s": None}, "calibration_s: expected 0 to 600 s, got None"),
 }
 
 
 @pytest.mark.parametrize("case", list(STREAM_SCORER_CASES))
-def test_stream_scorer_refuses_a_step_that_is_not_a_whole_number_of_samples(rel_bundle, case):
+def test_stream_scorer_refuses_bad_settings(rel_bundle, case):
     from bci_brake.streaming import StreamScorer
 
     kwargs, fragment = STREAM_SCORER_CASES[case]
