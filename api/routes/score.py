@@ -118,6 +118,11 @@ async def score(
     units: str | None = Query(None, description=f"Units of an npy body, one of {', '.join(UNITS)} (default V). "
                               "JSON bodies give units in the body."),
 ) -> Response:
+    # FastAPI reads the last of repeated parameters: ?units=uV&units=V would score the window as volts
+    for param in ("sfreq", "units"):
+        if len(values := request.query_params.getlist(param)) > 1:
+            raise ValidationError(f"{param}: expected one query parameter, got {len(values)} "
+                                  f"({', '.join(shown(v) for v in values)})")
     served = request.app.state.registry.get(name)
     content_type = request.headers.get("content-type", "").partition(";")[0].strip().lower()
     if content_type not in (JSON, NPY):

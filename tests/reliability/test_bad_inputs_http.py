@@ -223,6 +223,11 @@ CASES = {
                         "expected one of V, mV, uV"),
     "npy units in the body's place": (lambda uv, n, X: (npy(X), NPY, {"sfreq": 200, "units": "counts"}), 422, "units",
                                       "expected one of V, mV, uV"),
+    # repeated query parameters (the last was read: µV windows scored as volts)
+    "npy units twice": (lambda uv, n, X: (npy(X), NPY, [("sfreq", 200), ("units", "uV"), ("units", "V")]), 422,
+                        "units", "units: expected one query parameter, got 2 ('uV', 'V')"),
+    "npy sfreq twice": (lambda uv, n, X: (npy(X), NPY, [("sfreq", 250), ("sfreq", 200)]), 422, "sfreq",
+                        "sfreq: expected one query parameter, got 2 ('250', '200')"),
     # content types and sizes
     "form-encoded body": (lambda uv, n, X: (b"windows=1", {"content-type": "application/x-www-form-urlencoded"}, {}),
                           415, "content-type", "expected application/json or application/x-npy"),
