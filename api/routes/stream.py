@@ -26,9 +26,10 @@ over it exactly as offline: a streamed score equals ``predict_proba(window[None]
 for bit. Memory per connection is that buffer plus one chunk (at most ``max_chunk_bytes``; characters for JSON
 chunks). Errors
 send ``{"type": "error", "detail": ..., "field": ...}`` and close: 1008 for an invalid or late start message,
-1009 for a chunk above the limit, 1007 for an invalid chunk. State is dropped when the client disconnects; a
-long chunk is scored in slices of :data:`SLICE_WINDOWS` windows with their scores sent after each, so a client
-that leaves mid-chunk stops its scoring within a slice.
+1009 for a chunk above the limit, 1007 for an invalid chunk (a window refused partway through a chunk, for a sample
+beyond ±1 V or a unit mix-up, comes after the scores of the windows before it). State is dropped when the client
+disconnects; a long chunk is scored in slices of :data:`SLICE_WINDOWS` windows with their scores sent after each,
+so a client that leaves mid-chunk stops its scoring within a slice.
 """
 
 from __future__ import annotations
@@ -181,16 +182,29 @@ class StreamSession:
         except SampleRangeError as exc:
             raise self._as_sent(exc) from None
 
-    def score(self, tail: np.ndarray, starts: np.ndarray, ends: np.ndarray) -> list[bytes]:
-        """Score the due windows; one JSON message each."""
-        sfreq = self.sfreq
-        try:
-            scores = self.scorer.score(tail, starts, ends)
-        except SampleRangeError as exc:
-            raise self._as_sent(exc) from None
-        return [orjson.dumps({"type": "score", "sample": s.sample, "t": s.sample / sfreq, "p_brake": s.p_brake,
-                              "i_eeg": s.i_eeg, "quality": s.quality})
-                for s in scores]  # fmt: skip
+    def score(self, tail: np.ndarray, starts: np.ndarray, ends: np.ndarray) -> tuple[list[bytes], BciBrakeError | None]:
+        """Score the due windows in turn, up to the first one refused.
+
+        Returns
+        -------
+        messages : list of bytes
+            One JSON score message per window scored, in order.
+        error : BciBrakeError or None
+            Why the next window was refused (a sample beyond ±1 V, named as sent, or a unit mix-up), None when all
+            were scored. The scores before it are sent first, as they would have been had the chunk been split
+            before the refused window.
+        """
+        sfreq, messages = self.sfreq, []
+        for i in range(ends.size):
+            try:
+                (s,) = self.scorer.score(tail, starts[i : i + 1], ends[i : i + 1])
+            except SampleRangeError as exc:
+                return messages, self._as_sent(exc)
+            except BciBrakeError as exc:
+                return messages, exc
+            messages.append(orjson.dumps({"type": "score", "sample": s.sample, "t": s.sample / sfreq,
+                                          "p_brake": s.p_brake, "i_eeg": s.i_eeg, "quality": s.quality}))
+        return messages, None
 
 
 async def _deny(websocket: WebSocket, status: int, message: str) -> None:
@@ -246,16 +260,15 @@ async def _serve(websocket: WebSocket, session: StreamSession, limit: int, score
             raise StreamClosed(1007, str(exc)) from None
         for lo in range(0, ends.size, SLICE_WINDOWS):
             due = slice(lo, lo + SLICE_WINDOWS)
-            try:
-                if ends.size > INLINE_MAX_WINDOWS:
-                    replies = await run_in_threadpool(session.score, tail, starts[due], ends[due])
-                else:
-                    replies = session.score(tail, starts[due], ends[due])
-            except BciBrakeError as exc:
-                raise StreamClosed(1007, str(exc)) from None
+            if ends.size > INLINE_MAX_WINDOWS:
+                replies, error = await run_in_threadpool(session.score, tail, starts[due], ends[due])
+            else:
+                replies, error = session.score(tail, starts[due], ends[due])
             scored.inc(len(replies))
             for reply in replies:
                 await websocket.send_text(reply.decode())
+            if error is not None:
+                raise StreamClosed(1007, str(error))
         # receive() and send_text() return without suspending while chunks are queued and the socket is writable,
         # so a busy stream would score chunk after chunk and keep probes, pings and other connections off the loop
         await anyio.lowlevel.checkpoint()

@@ -46,8 +46,10 @@ def _start(names, **fields):
 
 
 def _closed_with(ws) -> tuple[dict, int]:
-    """The error message the server sent, and the close code that followed it."""
-    error = ws.receive_json()
+    """The error message the server sent (after the scores of the windows before a refused one), and the close
+    code that followed it."""
+    while (error := ws.receive_json())["type"] == "score":
+        pass
     with pytest.raises(WebSocketDisconnect) as closed:
         ws.receive_json()
     return error, closed.value.code
@@ -160,6 +162,27 @@ def test_an_out_of_range_sample_is_named_as_sent(client, names, stream_data):
         while (error := ws.receive_json())["type"] == "score":
             pass
     assert error["detail"].endswith("got 5 V at channel 'O2' (row 0 as sent), sample 390"), error
+
+
+def test_the_windows_before_an_out_of_range_sample_are_scored_and_sent(client, rel_bundle, names, stream_data):
+    # one chunk of 21 windows (one thread-pool slice) whose 21st holds the sample: the 20 before it were scored and
+    # dropped with the error, though a chunk split before sample 390 would have had them sent
+    x = stream_data[:, :400].copy()
+    x[3, 390] = 5.0
+    with client.websocket_connect(URL) as ws:
+        ws.send_text(_start(names))
+        assert ws.receive_json()["type"] == "ready"
+        ws.send_bytes(x.tobytes())
+        scores = []
+        while (message := ws.receive_json())["type"] == "score":
+            scores.append(message)
+        with pytest.raises(WebSocketDisconnect) as closed:
+            ws.receive_json()
+    assert closed.value.code == 1007 and "got 5 V at channel" in message["detail"], message
+    ends = np.arange(199, 390, 10)
+    assert [s["sample"] for s in scores] == ends.tolist()
+    offline = [rel_bundle.predict_proba(x[np.newaxis, :, e - 199 : e + 1])[0] for e in ends]  # each on its own
+    assert [s["p_brake"] for s in scores] == offline
 
 
 def test_a_nan_sample_is_named_as_sent_at_its_place_in_the_stream(client, names, stream_data):
