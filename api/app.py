@@ -2,7 +2,9 @@
 
 The registry is loaded once, in the lifespan, before the first request. No CORS middleware is installed: the
 service is called by programs, and a browser front end must be allowed explicitly by whoever deploys it.
-WebSockets, which browsers open across sites, refuse an ``Origin`` other than the ``Host`` on a server without a key.
+WebSockets, which browsers open across sites, refuse an ``Origin`` other than the ``Host`` on a server without a key;
+a keyless app built for a loopback interface (``host=``, as ``bci-brake serve`` builds it) also refuses a ``Host``
+other than a loopback name, which is what a DNS-rebinding page sends.
 """
 
 from __future__ import annotations
@@ -17,11 +19,18 @@ from fastapi import Depends, FastAPI
 from bci_brake import __version__
 from bci_brake.validation import ValidationError, check_api_key
 
+from .cli import is_loopback
 from .errors import install_handlers
 from .metrics import Metrics, MetricsMiddleware
 from .registry import ModelRegistry
 from .routes import health, models, score, stream
-from .security import DEFAULT_MAX_BODY_BYTES, BodyLimitMiddleware, install_log_redaction, require_api_key
+from .security import (
+    DEFAULT_MAX_BODY_BYTES,
+    BodyLimitMiddleware,
+    LoopbackHostMiddleware,
+    install_log_redaction,
+    require_api_key,
+)
 
 #: Default limit of one streaming chunk message: about 4 s of 60 float32 channels at 1 kHz.
 DEFAULT_MAX_CHUNK_BYTES = 1024 * 1024
@@ -29,6 +38,7 @@ DEFAULT_MAX_CHUNK_BYTES = 1024 * 1024
 ENV_REGISTRY = "BCI_BRAKE_REGISTRY"
 ENV_API_KEY = "BCI_BRAKE_API_KEY"
 ENV_MAX_BODY = "BCI_BRAKE_MAX_BODY_BYTES"
+ENV_HOST = "BCI_BRAKE_HOST"
 
 DESCRIPTION = """Brake-intention scores (I_EEG) from raw EEG windows.
 
@@ -53,6 +63,7 @@ def create_app(
     api_key: str | None = None,
     max_body_bytes: int = DEFAULT_MAX_BODY_BYTES,
     max_chunk_bytes: int = DEFAULT_MAX_CHUNK_BYTES,
+    host: str | None = None,
 ) -> FastAPI:
     """Build the scoring service.
 
@@ -67,6 +78,11 @@ def create_app(
         Largest request body in bytes (larger → 413).
     max_chunk_bytes : int
         Largest streaming message in bytes (larger → close 1009).
+    host : str, optional
+        The interface the app is served on (``bci-brake serve --host``). Without `api_key` on a loopback one,
+        every request and WebSocket handshake whose ``Host`` header is not a loopback name (``localhost``,
+        127.0.0.0/8, ``[::1]``, any port) is refused with 403. None (an app served otherwise, a test client)
+        checks no ``Host``.
 
     Returns
     -------
@@ -104,6 +120,8 @@ def create_app(
     app.include_router(score.router, dependencies=protected)
     app.include_router(stream.router)  # checks the key itself: WebSockets may pass it as ?api_key=
     app.add_api_websocket_route("/{path:path}", stream.unknown_path)  # last: WebSockets to no route above
+    if app.state.api_key is None and host is not None and is_loopback(host):
+        app.add_middleware(LoopbackHostMiddleware)  # innermost: its 403s are counted in the metrics
     app.add_middleware(BodyLimitMiddleware, max_body_bytes=int(max_body_bytes))
     app.add_middleware(MetricsMiddleware, metrics=app.state.metrics)
     return app
@@ -115,4 +133,5 @@ def create_app_from_env() -> FastAPI:
         registry=Path(os.environ.get(ENV_REGISTRY, "models/registry")),
         api_key=os.environ.get(ENV_API_KEY) or None,
         max_body_bytes=int(os.environ.get(ENV_MAX_BODY, DEFAULT_MAX_BODY_BYTES)),
+        host=os.environ.get(ENV_HOST) or None,
     )

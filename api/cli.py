@@ -86,7 +86,7 @@ def serve(
     _check_port_free(host, port)
     import uvicorn
 
-    from api.app import DEFAULT_MAX_CHUNK_BYTES, ENV_API_KEY, ENV_MAX_BODY, ENV_REGISTRY, create_app
+    from api.app import DEFAULT_MAX_CHUNK_BYTES, ENV_API_KEY, ENV_HOST, ENV_MAX_BODY, ENV_REGISTRY, create_app
 
     max_body_bytes = int(max_body_mb * 1024 * 1024)
     if registry.exists() and not registry.is_dir():
@@ -100,11 +100,13 @@ def serve(
                    ws_max_size=2 * DEFAULT_MAX_CHUNK_BYTES, ws_max_queue=WS_MAX_QUEUE, access_log=access_log)
     if workers == 1:
         with _default_sigterm():
-            uvicorn.run(create_app(registry=registry, api_key=api_key, max_body_bytes=max_body_bytes), **options)
+            uvicorn.run(create_app(registry=registry, api_key=api_key, max_body_bytes=max_body_bytes, host=host),
+                        **options)
         return
     # Worker processes build their own app from the environment (uvicorn needs an import string for that).
     os.environ[ENV_REGISTRY] = str(registry.resolve())
     os.environ[ENV_MAX_BODY] = str(max_body_bytes)
+    os.environ[ENV_HOST] = host
     if api_key:
         os.environ[ENV_API_KEY] = api_key
     else:

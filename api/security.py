@@ -1,4 +1,4 @@
-"""API key, request body limit and secret redaction in logs.
+"""API key, the ``Host`` check of a keyless loopback server, request body limit and secret redaction in logs.
 
 With a key configured every ``/v1`` route needs ``Authorization: Bearer KEY`` or ``X-API-Key: KEY`` (WebSockets
 may also pass ``?api_key=KEY``, since browsers cannot set headers on them). Keys are compared in constant time.
@@ -13,6 +13,13 @@ import urllib.parse
 
 from fastapi import Request, Security
 from fastapi.security import APIKeyHeader, HTTPAuthorizationCredentials, HTTPBearer
+from starlette.datastructures import Headers
+from starlette.websockets import WebSocket
+
+from bci_brake.validation import shown
+
+from .cli import is_loopback
+from .errors import error_response
 
 #: Default request body limit: 16 MiB holds about 170 float64 (350 float32) .npy windows of 60 × 200 samples, or
 #: about 70 JSON windows of full-precision numbers (some 19 characters a sample).
@@ -80,6 +87,55 @@ def websocket_key(headers, query_params) -> str | None:
     if scheme.lower() == "bearer" and token:
         return token.strip()
     return query_params.get("api_key")
+
+
+#: A ``Host`` header: a name or address, or an IPv6 address in brackets, and an optional port (RFC 9110); no user,
+#: path or fragment, which a URL parser would skip over.
+_HOST_RE = re.compile(r"(\[[0-9A-Fa-f:.]+\]|[^:\[\]@/?#\\\s]+)(?::[0-9]*)?")
+
+
+def foreign_host(headers) -> str | None:
+    """The ``Host`` of a request when it names no loopback host (``localhost``, 127.0.0.0/8, ``[::1]``, any
+    port), else None; None too without a ``Host`` (HTTP/1.0: no browser sends such a request). Every ``Host``
+    line counts: the application reads the first, a proxy may read another."""
+    for host in headers.getlist("host"):
+        m = _HOST_RE.fullmatch(host)
+        if m is None or not is_loopback(m.group(1).lower()):
+            return host
+    return None
+
+
+class LoopbackHostMiddleware:
+    """Pure ASGI middleware of a keyless server on a loopback interface: HTTP requests and WebSocket handshakes
+    whose ``Host`` names another host are refused (403).
+
+    Browsers let any web page reach 127.0.0.1, and a page of a site whose name the attacker re-points to
+    127.0.0.1 (DNS rebinding) counts as this server's own origin: its requests carry the attacker's name as
+    ``Host``, where clients of this machine send ``localhost`` or the loopback address they connect to.
+    """
+
+    def __init__(self, app):
+        self.app = app
+
+    async def __call__(self, scope, receive, send):
+        if scope["type"] not in ("http", "websocket"):
+            await self.app(scope, receive, send)
+            return
+        host = foreign_host(Headers(scope=scope))
+        if host is None:
+            await self.app(scope, receive, send)
+            return
+        message = (f"host: expected localhost, 127.0.0.1 or [::1] on a server without a key, got {shown(host)} "
+                   "(serve with --api-key behind a proxy or under another name)")
+        response = error_response(403, message, "host")
+        if scope["type"] == "http":
+            await response(scope, receive, send)
+            return
+        websocket = WebSocket(scope, receive, send)
+        if "websocket.http.response" in scope.get("extensions", {}):
+            await websocket.send_denial_response(response)
+        else:
+            await websocket.close(code=1008, reason=message[:120])
 
 
 class BodyLimitMiddleware:

@@ -168,6 +168,71 @@ def test_an_empty_api_key_is_refused_in_one_line(cli, captured_run, rel_registry
                                   "to serve without a key)"]
 
 
+#: ``Host`` header → answered by a keyless server on a loopback interface. A DNS-rebinding page sends its own
+#: site's name, which now resolves to 127.0.0.1; browsers also reach 127.0.0.1 as 0.0.0.0.
+HOSTS = {
+    "localhost": True, "localhost:8000": True, "LOCALHOST:8000": True, "127.0.0.1:8000": True, "127.8.9.10": True,
+    "[::1]:8000": True,
+    "evil.example": False, "evil.example:8000": False, "localhost.evil.example": False,
+    "127.0.0.1.nip.io:8000": False, "[::2]": False, "0.0.0.0:8000": False,
+}
+
+
+def _host_refused(app, host) -> bool:
+    """Whether `app` refuses REST routes and WebSocket handshakes sent with ``Host: host`` (the same for all)."""
+    with TestClient(app, base_url=f"http://{host}") as c:
+        answers = [c.get(path) for path in ("/healthz", "/metrics", "/v1/models", "/v1/models/riemann")]
+        answers.append(c.post("/v1/models/riemann/score", params={"sfreq": 200}, headers=NPY, content=b""))
+        try:
+            with c.websocket_connect(f"ws://{host}/v1/models/riemann/stream"):  # a path would go to testserver
+                pass
+        except WebSocketDenialResponse as denied:
+            answers.append(denied)  # the HTTP response refusing the handshake
+    refused = [r.status_code == 403 for r in answers]
+    assert len(set(refused)) == 1, [r.status_code for r in answers]
+    if refused[0]:
+        assert all(r.json() == {"detail": f"host: expected localhost, 127.0.0.1 or [::1] on a server without a key, "
+                                          f"got '{host}' (serve with --api-key behind a proxy or under another name)",
+                                "field": "host"} for r in answers)
+    return refused[0] and len(answers) == 6
+
+
+@pytest.mark.parametrize("host", list(HOSTS))
+def test_a_keyless_loopback_server_answers_loopback_host_names_only(cli, captured_run, rel_registry, host):
+    assert cli("serve", "--registry", rel_registry, "--host", "127.0.0.1").code == 0
+    assert _host_refused(captured_run[0][0], host) is not HOSTS[host]
+
+
+@pytest.mark.parametrize("args", [["--api-key", SECRET], ["--host", "0.0.0.0", "--insecure"]])
+def test_a_keyed_or_public_server_answers_any_host(cli, captured_run, rel_registry, args):
+    assert cli("serve", "--registry", rel_registry, *args).code == 0
+    app = captured_run[0][0]
+    with TestClient(app, base_url="http://evil.example", headers={"X-API-Key": SECRET}) as c:
+        assert c.get("/v1/models").status_code == 200
+
+
+def test_workers_refuse_foreign_hosts_as_one_server_does(cli, captured_run, rel_registry, monkeypatch):
+    from api.app import ENV_HOST, ENV_MAX_BODY, ENV_REGISTRY, create_app_from_env
+
+    for name in (ENV_HOST, ENV_MAX_BODY, ENV_REGISTRY):  # serve sets them for its workers: restored after
+        monkeypatch.delenv(name, raising=False)
+    assert cli("serve", "--registry", rel_registry, "--workers", "2").code == 0
+    assert captured_run[0][0] == "api.app:create_app_from_env"
+    assert _host_refused(create_app_from_env(), "evil.example") and not _host_refused(create_app_from_env(),
+                                                                                        "localhost:8000")
+
+
+def test_every_host_line_is_checked_whole():
+    from starlette.datastructures import Headers
+
+    from api.security import foreign_host
+
+    assert foreign_host(Headers(raw=[(b"host", b"127.0.0.1:8000"), (b"host", b"evil.example")])) == "evil.example"
+    assert foreign_host(Headers(raw=[])) is None  # HTTP/1.0 without a Host: no browser
+    for host in ("evil@127.0.0.1", "127.0.0.1/evil", "localhost#x", "[::1]x", "localhost:port"):  # a URL parser's
+        assert foreign_host(Headers(raw=[(b"host", host.encode())])) == host                   # loopback names
+
+
 # -- no pickle --------------------------------------------------------------------------------------------------
 #: Modules that load files or request bodies. Not listed: bci_brake/parallel.py, whose joblib.load reads back the
 #: dump it wrote itself a moment earlier in a private (0700) temporary directory, to hand data to its workers.
