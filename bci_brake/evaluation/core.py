@@ -174,6 +174,8 @@ def evaluate(
     summary = _summary(cut, results, details, configs, settings, scheme, spec, random_state)
     if card_rules:
         summary["settings"]["card_detection_rules"] = {n: r.to_dict() for n, r in card_rules.items()}
+        if fitted := _other_threshold_steps(configs, scheme, recs[0].sfreq):
+            summary["settings"]["threshold_fitted_step_s"] = fitted
 
     ws = cut.main.ws
     summary.update({
@@ -477,6 +479,16 @@ def _card_rules(configs: dict, scheme: EvaluationScheme, sfreq: float) -> dict[s
         rule.check_step(scheme.step_s, fitted_step_s(config["threshold"]), name=f"{name}: --step-ms", sfreq=sfreq)
         rules[name] = rule
     return rules
+
+
+def _other_threshold_steps(configs: dict, scheme: EvaluationScheme, sfreq: float) -> dict[str, float]:
+    """Per pipeline whose ``far`` threshold was fitted on scores at another step than the scheme's (compared in
+    whole samples at `sfreq`, as both are cut): that step, s. Its stored threshold is applied at the scheme's step
+    all the same (a CUSUM's is refused, :func:`_card_rules`), where more or fewer scores a minute may cross it."""
+    from ..detection import fitted_step_s
+
+    steps = {n: fitted_step_s(c["threshold"]) for n, c in configs.items() if c["threshold"]["method"] == "far"}
+    return {n: s for n, s in steps.items() if step_samples(s, sfreq) != step_samples(scheme.step_s, sfreq)}
 
 
 def _window_groups(configs: dict, spec: WindowSpec) -> dict[str, WindowSpec]:

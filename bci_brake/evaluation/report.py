@@ -369,6 +369,7 @@ def write_evaluation_report(out, results: pd.DataFrame, summary: Mapping, detail
                 notes.append(f"{n}: its stored-threshold metrics follow its card's detection rule "
                              f"({_rule_text(card)}), what its bundle does when deployed; the event-level curves "
                              f"use the evaluation's ({_rule_text(curves)}).")
+        notes += threshold_step_notes(summary)
         calibration = {n: e["calibration"] for n, e in summary["pipelines"].items() if "calibration" in e}
         notes += [f"{n}: for held-out subject(s) {', '.join(c['no_evidence_subjects'])} the fold's calibration "
                   f"found no evidence in its training drivers' out-of-fold scores, so p is about the base rate "
@@ -428,6 +429,17 @@ def write_evaluation_report(out, results: pd.DataFrame, summary: Mapping, detail
                               "<code>summary.json</code>, and one PNG per figure next to this page.</p>"))
     title = f"bci-brake evaluation: {scheme.name}"
     return write_report(out, title, header, bool(summary["simulated"]), notes, sections, figs)
+
+
+def threshold_step_notes(summary: Mapping) -> list[str]:
+    """One note per pipeline whose stored threshold was fitted on scores at another step than the traces'
+    (``threshold_fitted_step_s``): its stored-threshold metrics are not those of the step it was fitted for. The
+    report and the evaluate command show them."""
+    step_ms = (summary["settings"].get("step_s") or 0.0) * 1000
+    return [f"{n}: its stored threshold was fitted on scores every {s * 1000:g} ms and is applied here to scores "
+            f"every {step_ms:g} ms, so its stored-threshold metrics (detections, lead, false alarms) "
+            f"are not what its bundle does at {s * 1000:g} ms; the event-level curves set their thresholds at "
+            f"{step_ms:g} ms." for n, s in (summary["settings"].get("threshold_fitted_step_s") or {}).items()]
 
 
 def _signal_sections(comparison: Mapping) -> list[tuple[str, str]]:
@@ -508,6 +520,7 @@ __all__ = [
     "subject_operating_table",
     "summary_table",
     "table_html",
+    "threshold_step_notes",
     "write_evaluation_report",
     "write_report",
 ]
