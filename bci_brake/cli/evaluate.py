@@ -105,7 +105,7 @@ def evaluate(
             baseline=not no_baseline,
             subjects=parse_list(subjects, "--subjects"),
         )
-    from ..evaluation.report import shown_number, threshold_step_notes
+    from ..evaluation.report import own_window_notes, shown_number, threshold_step_notes
 
     s = res.summary
     if s["simulated"]:
@@ -135,6 +135,8 @@ def evaluate(
     for st in s["stats"]:
         typer.echo(f"  {st['a']} vs {st['b']}: ΔAUC {shown_number(st['mean_diff'], '{:+.3f}')}, p = "
                    f"{shown_number(st['p'], '{:.3g}')} ({st['test']})")
+    for note in own_window_notes(s):  # as the report says beside the AUC table and its paired comparisons
+        typer.echo(f"  note: {note}")
     typer.echo(f"report: {res.paths['report']}")
 
 

@@ -321,13 +321,7 @@ def write_evaluation_report(out, results: pd.DataFrame, summary: Mapping, detail
     notes = []
     if summary["baseline_added"]:
         notes.append("lda-haufe (the Haufe et al. 2011 LDA baseline) was added to the comparison automatically.")
-    # the scheme paragraph describes the evaluation's windows; a pipeline's own are tested on other windows
-    for n, w in (summary["settings"].get("pipeline_window_specs") or {}).items():
-        end = "pedal press" if w["labels"]["target_end"] == "pedal" else "movement onset"
-        notes.append(f"{n}: trained and tested on its own windows ({w['context_s']:g} s filter context + "
-                     f"{w['window_s']:g} s classified, scored {', '.join(f'{o:g}' for o in w['offsets_s'])} s after "
-                     f"each {w['anchor']}, targets up to the {end}), not those the scheme describes: its window AUC, "
-                     "and the paired AUC comparisons with it, rest on other target windows than the other pipelines'.")
+    notes += own_window_notes(summary)
     auc = subject_scores(results, "auc")
     chance = pd.DataFrame({n: e["chance_auc_95_subjects"] for n, e in summary["pipelines"].items()},
                           index=auc.index, columns=auc.columns, dtype=float)
@@ -431,6 +425,20 @@ def write_evaluation_report(out, results: pd.DataFrame, summary: Mapping, detail
     return write_report(out, title, header, bool(summary["simulated"]), notes, sections, figs)
 
 
+def own_window_notes(summary: Mapping) -> list[str]:
+    """One note per pipeline trained and tested on its own windows (``pipeline_window_specs``): the scheme
+    paragraph describes the evaluation's windows, so its AUC and the paired AUC comparisons with it rest on other
+    target windows. The report and the evaluate command show them."""
+    notes = []
+    for n, w in (summary["settings"].get("pipeline_window_specs") or {}).items():
+        end = "pedal press" if w["labels"]["target_end"] == "pedal" else "movement onset"
+        notes.append(f"{n}: trained and tested on its own windows ({w['context_s']:g} s filter context + "
+                     f"{w['window_s']:g} s classified, scored {', '.join(f'{o:g}' for o in w['offsets_s'])} s after "
+                     f"each {w['anchor']}, targets up to the {end}), not those the scheme describes: its window AUC, "
+                     "and the paired AUC comparisons with it, rest on other target windows than the other pipelines'.")
+    return notes
+
+
 def threshold_step_notes(summary: Mapping) -> list[str]:
     """One note per pipeline whose stored threshold was fitted on scores at another step than the traces'
     (``threshold_fitted_step_s``): its stored-threshold metrics are not those of the step it was fitted for. The
@@ -516,6 +524,7 @@ __all__ = [
     "ReportFigure",
     "png_bytes",
     "operating_point_table",
+    "own_window_notes",
     "render_html",
     "subject_operating_table",
     "summary_table",

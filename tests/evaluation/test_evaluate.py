@@ -756,3 +756,27 @@ def test_the_report_names_pipelines_tested_on_their_own_windows(recordings, tmp_
     mine = [n for n in notes if n.startswith("pedal-mdm: trained and tested on its own windows")]
     assert len(mine) == 1 and "scored 0.3, 0.35 s after each stimulus, targets up to the pedal press" in mine[0]
     assert not any(n.startswith(("riemann-mdm:", "lda-haufe:")) for n in notes)  # the evaluation's own windows
+
+
+def test_the_command_names_pipelines_tested_on_their_own_windows(sim_dataset, tmp_path, fake_train, capsys):
+    """The command's ΔAUC line compares a pipeline tested on its own windows: it says so, as the report does."""
+    import html
+
+    import yaml
+
+    from bci_brake.cli import main
+    from bci_brake.pipelines.config import load_pipeline_config
+
+    own = tmp_path / "pedal-mdm.yaml"
+    own.write_text(yaml.safe_dump({**load_pipeline_config("riemann-mdm"), "name": "pedal-mdm",
+                                   "windows": {"offsets_s": [0.3, 0.35], "labels": {"target_end": "pedal"}}}))
+    try:
+        main(["evaluate", str(sim_dataset), "--pipelines", f"riemann-mdm,{own}", "--out", str(tmp_path / "out"),
+              "--n-jobs", "1", "--permutations", "20"])
+    except SystemExit as exc:
+        assert exc.code in (0, None)
+    printed = capsys.readouterr().out.splitlines()
+    notes = re.findall(r"<div class='note'>(.*?)</div>", (tmp_path / "out" / "report.html").read_text())
+    mine = [n for n in notes if n.startswith("pedal-mdm: trained and tested on its own windows")]
+    assert len(mine) == 1 and f"  note: {html.unescape(mine[0])}" in printed
+    assert not any(line.startswith("  note: riemann-mdm") for line in printed)
