@@ -342,7 +342,10 @@ def write_evaluation_report(out, results: pd.DataFrame, summary: Mapping, detail
                      "bar: that pipeline's 95th percentile of the AUC with the labels circularly shifted in time "
                      "(chance); dashed: 0.5.",
                      F.subject_auc_figure(auc, chance)),
-        ReportFigure("roc", "ROC curves", "Per pipeline, mean ± sd over subjects of the test-window ROC curve.",
+        ReportFigure("roc", "ROC curves", "Per pipeline, mean ± sd over subjects of the test-window ROC curve."
+                     + (" A subject's curve pools the test windows of all its folds (one model each), so its area "
+                        "is not the subject's AUC in the tables, the mean of its folds' AUCs."
+                        if results.groupby(["pipeline", "subject"])["fold"].nunique().max() > 1 else ""),
                      F.roc_figure(details)),
     ]
     if scheme.scores_traces:

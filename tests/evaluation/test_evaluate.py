@@ -290,6 +290,18 @@ def test_within_scheme_rows_and_gap(recordings, tmp_path, fake_train):
     assert e["chance_auc_95_mean"] == pytest.approx(np.mean(list(e["chance_auc_95_subjects"].values())))
 
 
+def test_the_roc_caption_says_a_subjects_curve_pools_its_folds(recordings, tmp_path, fake_train):
+    """Within: the tables average a subject's block AUCs while its ROC curve pools the blocks' windows, so the
+    caption says which it draws; one fold per subject (cross) has nothing to pool."""
+    pooled = "A subject&#x27;s curve pools the test windows of all its folds (one model each)"
+    run(recordings, tmp_path / "w", scheme="within", n_blocks=3, baseline=False)
+    caption = re.search(r"<figure id='roc'>.*?<figcaption>(.*?)</figcaption>", (tmp_path / "w" / "report.html")
+                        .read_text(), re.S).group(1)
+    assert pooled in caption
+    run(recordings, tmp_path / "c", baseline=False)
+    assert pooled not in (tmp_path / "c" / "report.html").read_text()
+
+
 def test_online_scheme_metrics_and_figures(recordings, tmp_path, fake_train):
     res = run(recordings, tmp_path, scheme="online", pipelines=["lda-haufe"])
     r = res.results
