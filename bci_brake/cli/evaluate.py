@@ -105,7 +105,7 @@ def evaluate(
             baseline=not no_baseline,
             subjects=parse_list(subjects, "--subjects"),
         )
-    from ..evaluation.report import own_window_notes, shown_number, threshold_step_notes
+    from ..evaluation.report import card_rule_notes, own_window_notes, shown_number, threshold_step_notes
 
     s = res.summary
     if s["simulated"]:
@@ -130,7 +130,8 @@ def evaluate(
                            f"{shown_number(op['before_pedal_pct'], '{:.1f}%')} before the pedal (chance "
                            f"{shown_number(op['chance_before_pedal_pct'], '{:.1f}%')}), median lead "
                            f"{shown_number(op['lead_ms_median'], '{:.0f}')} ms")
-    for note in threshold_step_notes(s):  # the figures above at the stored threshold: of another step
+    # the figures above at the stored threshold: of the card's rule, or of another step than it was fitted at
+    for note in card_rule_notes(s) + threshold_step_notes(s):
         typer.echo(f"  note: {note}")
     for st in s["stats"]:
         typer.echo(f"  {st['a']} vs {st['b']}: ΔAUC {shown_number(st['mean_diff'], '{:+.3f}')}, p = "

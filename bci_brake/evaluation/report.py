@@ -360,12 +360,7 @@ def write_evaluation_report(out, results: pd.DataFrame, summary: Mapping, detail
                          + table_html(table.reset_index(), "{:.1f}")))
         if "event_level" in summary:
             sections += _event_level_sections(summary)
-        curves = summary["settings"].get("detection_rule") or {}
-        for n, card in summary["settings"].get("card_detection_rules", {}).items():
-            if card != curves:
-                notes.append(f"{n}: its stored-threshold metrics follow its card's detection rule "
-                             f"({_rule_text(card)}), what its bundle does when deployed; the event-level curves "
-                             f"use the evaluation's ({_rule_text(curves)}).")
+        notes += card_rule_notes(summary)
         notes += threshold_step_notes(summary)
         calibration = {n: e["calibration"] for n, e in summary["pipelines"].items() if "calibration" in e}
         notes += [f"{n}: for held-out subject(s) {', '.join(c['no_evidence_subjects'])} the fold's calibration "
@@ -440,6 +435,16 @@ def own_window_notes(summary: Mapping) -> list[str]:
                      f"each {w['anchor']}, targets up to the {end}), not those the scheme describes: its window AUC, "
                      "and the paired AUC comparisons with it, rest on other target windows than the other pipelines'.")
     return notes
+
+
+def card_rule_notes(summary: Mapping) -> list[str]:
+    """One note per pipeline whose card's detection rule, which its stored-threshold metrics follow, is not the
+    evaluation's (``card_detection_rules`` against ``detection_rule``), which the event-level curves use. The
+    report and the evaluate command show them."""
+    curves = summary["settings"].get("detection_rule") or {}
+    return [f"{n}: its stored-threshold metrics follow its card's detection rule ({_rule_text(card)}), what its "
+            f"bundle does when deployed; the event-level curves use the evaluation's ({_rule_text(curves)})."
+            for n, card in summary["settings"].get("card_detection_rules", {}).items() if card != curves]
 
 
 def threshold_step_notes(summary: Mapping) -> list[str]:
@@ -525,6 +530,7 @@ def _tests_html(stats: pd.DataFrame) -> str:
 __all__ = [
     "SIMULATED_BANNER",
     "ReportFigure",
+    "card_rule_notes",
     "png_bytes",
     "operating_point_table",
     "own_window_notes",

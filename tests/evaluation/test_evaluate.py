@@ -506,6 +506,23 @@ def test_online_stored_threshold_metrics_follow_the_cards_detection_rule(recordi
                                                                                    cusum_ref=0.1)], step_s=0.1)
 
 
+def test_the_command_notes_a_card_rule_other_than_the_curves(sim_dataset, tmp_path, fake_train, capsys):
+    """--consecutive sets the event-level curves' rule; the stored-threshold figures the command prints follow
+    each card's, and it says so, as the report does."""
+    from bci_brake.cli import main
+
+    try:
+        main(["evaluate", str(sim_dataset), "--pipelines", "riemann-mdm", "--scheme", "online", "--consecutive", "4",
+              "--out", str(tmp_path), "--n-jobs", "1", "--permutations", "20"])
+    except SystemExit as exc:
+        assert exc.code in (0, None)
+    notes = [n for n in capsys.readouterr().out.splitlines() if n.startswith("  note: ")]
+    assert notes == [f"  note: {n}: its stored-threshold metrics follow its card's detection rule (each step's p, 1 "
+                     "step(s) in a row, 2 s refractory), what its bundle does when deployed; the event-level curves "
+                     "use the evaluation's (each step's p, 4 step(s) in a row, 2 s refractory)."
+                     for n in ("lda-haufe", "riemann-mdm")]
+
+
 def test_a_stored_threshold_applied_at_another_step_is_noted(sim_dataset, recordings, tmp_path, fake_train,
                                                              capsys):
     """A far threshold is fitted on scores every 50 ms: at another --step-ms its false alarms and detections are
