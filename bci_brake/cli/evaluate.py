@@ -133,9 +133,13 @@ def evaluate(
     # the figures above at the stored threshold: of the card's rule, or of another step than it was fitted at
     for note in card_rule_notes(s) + threshold_step_notes(s):
         typer.echo(f"  note: {note}")
+    # folds holding out several subjects are the units of the tests: the mean difference is over folds, not the
+    # difference of the subject means above
+    per_fold = s.get("stats_unit") == "fold"
     for st in s["stats"]:
-        typer.echo(f"  {st['a']} vs {st['b']}: ΔAUC {shown_number(st['mean_diff'], '{:+.3f}')}, p = "
-                   f"{shown_number(st['p'], '{:.3g}')} ({st['test']})")
+        typer.echo(f"  {st['a']} vs {st['b']}: ΔAUC {shown_number(st['mean_diff'], '{:+.3f}')}"
+                   + (f" (mean over {st['n']} folds of their subjects' mean)" if per_fold else "")
+                   + f", p = {shown_number(st['p'], '{:.3g}')} ({st['test']})")
     for note in own_window_notes(s):  # as the report says beside the AUC table and its paired comparisons
         typer.echo(f"  note: {note}")
     typer.echo(f"report: {res.paths['report']}")

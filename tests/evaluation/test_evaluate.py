@@ -809,3 +809,19 @@ def test_the_command_names_pipelines_tested_on_their_own_windows(sim_dataset, tm
     mine = [n for n in notes if n.startswith("pedal-mdm: trained and tested on its own windows")]
     assert len(mine) == 1 and f"  note: {html.unescape(mine[0])}" in printed
     assert not any(line.startswith("  note: riemann-mdm") for line in printed)
+
+
+def test_the_command_says_a_paired_difference_over_folds_is_one(sim_dataset, tmp_path, fake_train, capsys):
+    """Folds holding out several subjects are the paired tests' units: the ΔAUC printed is the mean over folds of
+    their subjects' mean, not the difference of the subject means the AUC lines show, and it says so."""
+    from bci_brake.cli import main
+
+    try:
+        main(["evaluate", str(sim_dataset), "--pipelines", "riemann-mdm", "--folds", "2", "--out", str(tmp_path),
+              "--n-jobs", "1", "--permutations", "20"])
+    except SystemExit as exc:
+        assert exc.code in (0, None)
+    (st,) = json.loads((tmp_path / "summary.json").read_text())["stats"]
+    line = (f"  lda-haufe vs riemann-mdm: ΔAUC {st['mean_diff']:+.3f} (mean over 2 folds of their subjects' mean), "
+            f"p = {st['p']:.3g} (sign-flip exact)")
+    assert line in capsys.readouterr().out.splitlines()
