@@ -105,7 +105,13 @@ def evaluate(
             baseline=not no_baseline,
             subjects=parse_list(subjects, "--subjects"),
         )
-    from ..evaluation.report import card_rule_notes, own_window_notes, shown_number, threshold_step_notes
+    from ..evaluation.report import (
+        card_rule_notes,
+        no_evidence_notes,
+        own_window_notes,
+        shown_number,
+        threshold_step_notes,
+    )
 
     s = res.summary
     if s["simulated"]:
@@ -130,8 +136,9 @@ def evaluate(
                            f"{shown_number(op['before_pedal_pct'], '{:.1f}%')} before the pedal (chance "
                            f"{shown_number(op['chance_before_pedal_pct'], '{:.1f}%')}), median lead "
                            f"{shown_number(op['lead_ms_median'], '{:.0f}')} ms")
-    # the figures above at the stored threshold: of the card's rule, or of another step than it was fitted at
-    for note in card_rule_notes(s) + threshold_step_notes(s):
+    # the figures above at the stored threshold: of the card's rule, or of another step than it was fitted at, or
+    # of subjects whose alarms do not follow the EEG
+    for note in card_rule_notes(s) + threshold_step_notes(s) + no_evidence_notes(s):
         typer.echo(f"  note: {note}")
     # folds holding out several subjects are the units of the tests: the mean difference is over folds, not the
     # difference of the subject means above

@@ -363,10 +363,7 @@ def write_evaluation_report(out, results: pd.DataFrame, summary: Mapping, detail
         notes += card_rule_notes(summary)
         notes += threshold_step_notes(summary)
         calibration = {n: e["calibration"] for n, e in summary["pipelines"].items() if "calibration" in e}
-        notes += [f"{n}: for held-out subject(s) {', '.join(c['no_evidence_subjects'])} the fold's calibration "
-                  f"found no evidence in its training drivers' out-of-fold scores, so p is about the base rate "
-                  f"there and alarms do not follow the EEG." for n, c in calibration.items()
-                  if c.get("no_evidence_subjects")]
+        notes += no_evidence_notes(summary)
         if calibration:
             sections.append(("Calibration of p", table_html(pd.DataFrame(
                 [{"pipeline": n, "mean p": c["mean_p"], "true rate of intention": c["intention_rate"],
@@ -445,6 +442,16 @@ def card_rule_notes(summary: Mapping) -> list[str]:
     return [f"{n}: its stored-threshold metrics follow its card's detection rule ({_rule_text(card)}), what its "
             f"bundle does when deployed; the event-level curves use the evaluation's ({_rule_text(curves)})."
             for n, card in summary["settings"].get("card_detection_rules", {}).items() if card != curves]
+
+
+def no_evidence_notes(summary: Mapping) -> list[str]:
+    """One note per pipeline with held-out subjects whose fold's score calibration found no evidence in its
+    training drivers' scores (``calibration.no_evidence_subjects``): their p is about the base rate, so their
+    alarms do not follow the EEG. The report and the evaluate command show them."""
+    return [f"{n}: for held-out subject(s) {', '.join(c['no_evidence_subjects'])} the fold's calibration found no "
+            f"evidence in its training drivers' out-of-fold scores, so p is about the base rate there and alarms do "
+            f"not follow the EEG." for n, e in summary["pipelines"].items()
+            if (c := e.get("calibration") or {}).get("no_evidence_subjects")]
 
 
 def threshold_step_notes(summary: Mapping) -> list[str]:
@@ -531,6 +538,7 @@ __all__ = [
     "SIMULATED_BANNER",
     "ReportFigure",
     "card_rule_notes",
+    "no_evidence_notes",
     "png_bytes",
     "operating_point_table",
     "own_window_notes",

@@ -825,3 +825,28 @@ def test_the_command_says_a_paired_difference_over_folds_is_one(sim_dataset, tmp
     line = (f"  lda-haufe vs riemann-mdm: ΔAUC {st['mean_diff']:+.3f} (mean over 2 folds of their subjects' mean), "
             f"p = {st['p']:.3g} (sign-flip exact)")
     assert line in capsys.readouterr().out.splitlines()
+
+
+def test_the_command_names_subjects_whose_calibration_found_no_evidence(sim_dataset, tmp_path, monkeypatch,
+                                                                         capsys):
+    """A fold whose score calibration found no evidence gives about the base rate: the command's stored-threshold
+    figures include those subjects, so it names them, as the report does."""
+    from types import SimpleNamespace
+
+    import bci_brake.training
+    from bci_brake.cli import main
+
+    class NoEvidence(FakeBundle):
+        score_calibration = SimpleNamespace(calibration_s=CALIBRATION_S, carries_evidence=False)
+
+    monkeypatch.setattr(bci_brake.training, "train", lambda ws, **kw: NoEvidence(ws))
+    try:
+        main(["evaluate", str(sim_dataset), "--pipelines", "riemann-mdm", "--scheme", "online", "--no-baseline",
+              "--out", str(tmp_path), "--n-jobs", "1", "--permutations", "20"])
+    except SystemExit as exc:
+        assert exc.code in (0, None)
+    notes = [n for n in capsys.readouterr().out.splitlines() if n.startswith("  note: ")]
+    assert notes == ["  note: riemann-mdm: for held-out subject(s) 01, 02, 03 the fold's calibration found no evidence "
+                     "in its training drivers' out-of-fold scores, so p is about the base rate there and alarms do "
+                     "not follow the EEG."]
+    assert "riemann-mdm: for held-out subject(s) 01, 02, 03 the fold" in (tmp_path / "report.html").read_text()
