@@ -125,7 +125,9 @@ class ModelCard:
             What `d` is, for error messages (e.g. the path of its ``card.json``).
         strict : bool
             Refuse keys this version does not know (a ``card.json`` on disk). False ignores them: a server of a
-            later version may describe its models with more keys than this client reads.
+            later version may describe its models with more keys than this client reads. The keys of
+            ``threshold_rule`` and the ``recentering`` method are checked either way: a client builds its
+            detector and its re-centring from them, and a key it ignored would leave a default in its place.
 
         Raises
         ------
@@ -302,26 +304,21 @@ def _check_consistent(values: dict, lengths: dict, name: str) -> None:
 def _check_threshold_rule(rule: dict, name: str) -> None:
     """Refuse a threshold rule whose detector cannot be built: labels, streams and live sessions build it from
     the card once they score (a step_s given as text was a ValueError after a whole dataset was scored); or
-    one with keys its method does not have (a misspelt ``refractory_s`` was ignored for its default)."""
+    one that ``train`` would not have written (a misspelt ``refractory_s`` was ignored for its default)."""
     from ..detection import SCORING_STEP_S, DetectionRule
-    from ..pipelines.config import THRESHOLD_RULE_KEYS
+    from ..pipelines.config import validate_threshold
 
-    if rule:  # a card of an earlier version may hold none
-        method = rule.get("method")
-        if not (isinstance(method, str) and method in THRESHOLD_RULE_KEYS):
-            raise ModelError(f"{name}: threshold_rule: expected method as one of {', '.join(THRESHOLD_RULE_KEYS)}, "
-                             f"got {shown(method)}")
-        if unknown := [k for k in rule if k not in THRESHOLD_RULE_KEYS[method]]:
-            raise ModelError(f"{name}: threshold_rule: expected keys among {', '.join(THRESHOLD_RULE_KEYS[method])} "
-                             f"(method {method}), got unknown {', '.join(unknown)}")
     step = rule.get("step_s", SCORING_STEP_S)
     if not (is_finite_number(step) and step > 0):
         raise ModelError(f"{name}: threshold_rule: expected step_s as a positive finite number of seconds, got "
                          f"{shown(step)}")
     try:
         DetectionRule.from_threshold_rule(rule)
+        if rule:  # a card of an earlier version may hold none
+            validate_threshold(rule, "threshold_rule")
     except ConfigError as exc:
-        raise ModelError(f"{name}: threshold_rule: {exc}") from None
+        raise ModelError(f"{name}: {exc}" if str(exc).startswith("threshold_rule:")
+                         else f"{name}: threshold_rule: {exc}") from None
 
 
 def _check_recentering(values: dict, name: str) -> None:

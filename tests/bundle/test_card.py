@@ -132,13 +132,15 @@ def test_card_of_an_older_version_loads_with_the_defaults(model, saved):
     (lambda d: d["threshold_rule"].update(evidence_s=1.0, cusum_ref=0.2), "card: threshold_rule: evidence_s and "
                                                                           "cusum_ref: expected at most one"),
     # unknown keys were ignored: a misspelt refractory_s detected with the default 2 s
-    (lambda d: d["threshold_rule"].update(refractory=10.0), r"card: threshold_rule: expected keys among method, "
-                                                            r"far_per_min, step_s, .*, cusum_ref \(method far\), "
-                                                            r"got unknown refractory$"),
+    (lambda d: d["threshold_rule"].update(refractory=10.0), r"card: threshold_rule: unknown keys \['refractory'\] for "
+                                                            r"method 'far'; expected \["),
     (lambda d: d.update(threshold_rule={"method": "fixed", "value": 0.5, "k_consecutive": 3}),
-     r"card: threshold_rule: expected keys among method, value \(method fixed\), got unknown k_consecutive$"),
-    (lambda d: d["threshold_rule"].update(method="FAR"), "card: threshold_rule: expected method as one of far, "
-                                                         "youden, fixed, got 'FAR'"),
+     r"card: threshold_rule: unknown keys \['k_consecutive'\] for method 'fixed'; expected \['method', 'value'\]$"),
+    (lambda d: d["threshold_rule"].update({5: 1}), r"card: threshold_rule: unknown keys \[5\] for method 'far'"),
+    (lambda d: d["threshold_rule"].update(method="FAR"), "card: threshold_rule: method: expected one of far, youden, "
+                                                         "fixed, got 'FAR'"),
+    (lambda d: d["threshold_rule"].update(far_per_min=-1), "card: threshold_rule: far_per_min: expected a positive "
+                                                           "number, got -1"),
     # a typo was read as none: a re-centred model was never re-centred to a new driver
     (lambda d: d["recentering"].update(method="unsupervized"), "card: recentering: expected method as one of none, "
                                                                "unsupervised, got 'unsupervized'"),

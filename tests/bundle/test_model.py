@@ -498,7 +498,8 @@ def test_cnn_bundle_round_trip_and_tampering(windows, tmp_path):
                                 ("scale", 0, "cnn.scale: expected a positive number, got 0"),
                                 # finite as a float, inf or 0 as the float32 that multiplies the windows
                                 *[("scale", v, rf"cnn.scale: expected a positive number within float32 range "
-                                  rf"\(1.18e-38 to 3.4e\+38\), got {got}") for v, got in ((1e308, r"1e\+308"), (1e-300, "1e-300"))],
+                                  rf"\(1.18e-38 to 3.4e\+38\), got {got}")
+                                  for v, got in ((1e308, r"1e\+308"), (1e-300, "1e-300"))],
                                 ("n_chans", 0, "cnn.n_chans: expected a positive integer, got 0"),
                                 # another count than the weights': torch's size message named tensors, not the key
                                 *[("n_chans", n, rf"cnn.n_chans: expected {n_chans} \(the card's input_ch_names\), "
