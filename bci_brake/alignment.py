@@ -159,9 +159,10 @@ def align(
     Raises
     ------
     AlignmentError
-        Fewer than :data:`MIN_MATCHES` shared events, or an RMS residual above `tolerance_ms`.
+        Fewer than :data:`MIN_MATCHES` shared events, an RMS residual above `tolerance_ms`, or a frame log whose
+        ``t_sim`` is the same in every frame.
     ValidationError
-        No frame log, one whose ``t_sim`` is the same in every frame, or a `recording` or `frames` of another type
+        No frame log, or a `recording` or `frames` of another type
         (e.g. a path).
     """
     checked_recording(recording)
@@ -174,8 +175,9 @@ def align(
     frames = validate_frames(frames, what=f"{what} frames")
     t_logged = frames["t_sim"].to_numpy()
     if t_logged.size > 1 and t_logged[-1] == t_logged[0]:  # non-decreasing: a stopped clock, fitted as one of period 0
-        raise ValidationError(f"{what} frames: expected t_sim increasing over the log, got {t_logged[0]:g} s in all "
-                              f"{t_logged.size} frames")
+        # an AlignmentError as before, which callers such as the replay's fall back on
+        raise AlignmentError(f"{what} frames: expected t_sim increasing over the log, got {t_logged[0]:g} s in all "
+                             f"{t_logged.size} frames")
     sfreq = float(recording.sfreq)
     t_eeg_ev = np.sort(recording.events_of("lead_brake"))
     t_frames, jitter_ms = frame_clock(frames)

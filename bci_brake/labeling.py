@@ -182,7 +182,7 @@ class RemoteScorer:
         from .client import BrakeClient
 
         self.url = url
-        self.client = BrakeClient(url, api_key=api_key, timeout=timeout_s)
+        self.client = BrakeClient(url, api_key=api_key, timeout=check_positive(timeout_s, "timeout_s"))
         try:
             card = served_card(self.client, url)
         except BaseException:  # no scorer to close later: the client's connections would be left open
@@ -340,7 +340,8 @@ def label_frames(
         A model reading EEG and EMG (or EMG alone); its scores go to ``p_fused``/``i_fused`` (``quality`` stays
         the EEG model's, ``fused_model`` names it). The recording must hold its aux channels.
     timeout_s : float
-        Longest wait for each answer of a scoring server, s (a batch of `batch_size` windows).
+        Longest wait for each answer of a scoring server, s (one request: at most 1024 windows and 8 MiB, so
+        fewer than `batch_size` windows of 60 channels × 200 samples).
 
     Returns
     -------
@@ -361,6 +362,7 @@ def label_frames(
     from .io.frames import validate_frames
 
     batch_size = check_count(batch_size, "batch_size")
+    timeout_s = check_positive(timeout_s, "timeout_s")  # a bundle does not use it, but 0 is a mistake either way
     progress = check_flag(progress, "progress")
     _check_calibration_s(calibration_s)
     checked_recording(recording)

@@ -268,8 +268,14 @@ def test_a_server_scorer_waits_as_long_as_asked(monkeypatch, bundle):
 
     monkeypatch.setattr(labeling, "served_card", lambda client, url: bundle.card)
     url = "http://127.0.0.1:9/v1/models/riemann"
-    assert labeling.as_scorer(url).client.timeout == 60.0
-    assert labeling.as_scorer(url, timeout_s=300.0).client.timeout == 300.0
+    for kwargs, timeout in (({}, 60.0), ({"timeout_s": 300.0}, 300.0)):
+        scorer = labeling.as_scorer(url, **kwargs)
+        try:
+            assert scorer.client.timeout == timeout
+        finally:
+            scorer.close()
+    with pytest.raises(ValidationError, match="timeout_s: expected a positive number, got 0"):
+        labeling.as_scorer(url, timeout_s=0)
     scorer = _Scorer(url, None, None, 30.0)
     scorer.close()
     scorer.reopen()  # a new client, with the same timeout
@@ -395,7 +401,8 @@ def test_csv_and_parquet_hold_the_same_table(tmp_path, labels):
     assert masked["i_eeg"].isna().sum() == 1 and masked["i_brake"].dtype == np.int8
     with pytest.raises(DataFormatError, match=r"edited.csv: i_brake: expected 0 or 1 in every row, got '' at row 2"):
         read_labels(edited(2, "i_brake", ""))
-    # NaN written as text (to_csv's na_rep, numpy's "nan"): p_eeg read as a column of text, a masked i_eeg refused
+    # NaN written as text (to_csv's na_rep, numpy's "nan") reads as a missing p_eeg and a masked i_eeg (p_eeg was
+    # a column of text, the masked i_eeg refused)
     odd.to_csv(tmp_path / "nan.csv", index=False, na_rep="NaN")
     pd.testing.assert_frame_equal(read_labels(tmp_path / "nan.csv"), masked, check_dtype=False)
     assert read_labels(tmp_path / "nan.csv")["p_eeg"].dtype == np.float64

@@ -212,11 +212,8 @@ DATASET_CASES = {
     "events.tsv decimal-comma duration": (_first_event("duration", "2,875"),
                                           "events.tsv: expected a number of seconds or n/a in every duration, got "
                                           "'2,875' in row 1"),
-    # MNE's Annotations assert on it: the message was a bare AssertionError against the .vhdr
-    "events.tsv negative duration": (_first_event("duration", "-0.5"),
-                                     "events.tsv: expected a non-negative number of seconds or n/a in every duration, "
-                                     "got '-0.5' in row 1"),
-    # quoted as pandas read it ('-0.5')
+    # MNE's Annotations assert on it: the message was a bare AssertionError against the .vhdr; and it was quoted as
+    # pandas read it ('-0.5')
     "events.tsv negative duration as written": (_first_event("duration", "-0.50"),
                                                 "events.tsv: expected a non-negative number of seconds or n/a in every "
                                                 "duration, got '-0.50' in row 1"),

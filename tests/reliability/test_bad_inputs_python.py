@@ -1170,13 +1170,15 @@ LABEL_CASES = {
     "t_sim going backwards": (lambda r: _frames_changed(r, t_sim=r.frames["t_sim"][::-1].to_numpy()), {},
                               ValidationError, "expected t_sim non-decreasing in frame order"),
     "duplicate frames": (lambda r: _frames_changed(r, frame=0), {}, ValidationError, "expected unique frame numbers"),
-    # fitted as a regular clock of period 0, then refused as triggers "at a fixed interval"
-    "t_sim stopped": (lambda r: _frames_changed(r, t_sim=5.0), {}, ValidationError,
+    # was fitted as a regular clock of period 0, then refused as triggers "at a fixed interval"
+    "t_sim stopped": (lambda r: _frames_changed(r, t_sim=5.0), {}, AlignmentError,
                       "frames: expected t_sim increasing over the log, got 5 s in all"),
     # refused as any foreign log ("does the frame log belong to this recording?")
     "t_sim in milliseconds": (lambda r: _frames_changed(r, t_sim=r.frames["t_sim"] * 1e3), {}, AlignmentError,
                               "; expected t_sim in seconds, got a log of"),
     "zero batch size": (lambda r: r, {"batch_size": 0}, ValidationError, "batch_size: expected a positive integer"),
+    # a bundle does not wait on a server, but 0 was taken without a word
+    "zero server timeout": (lambda r: r, {"timeout_s": 0}, ValidationError, "timeout_s: expected a positive number"),
     # "no" is true to bool: bars were shown (align's use_pedal was checked)
     "progress as text": (lambda r: r, {"progress": "no"}, ValidationError,
                          "progress: expected True or False, got 'no'"),
