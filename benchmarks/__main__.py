@@ -9,8 +9,9 @@ import sys
 import traceback
 
 import benchmarks
+from bci_brake.parallel import sigterm_unwinds
 
-from .common import format_table, sigterm_unwinds
+from .common import format_table
 
 
 def main(argv: list[str] | None = None) -> int:

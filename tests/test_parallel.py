@@ -11,7 +11,7 @@ import time
 import numpy as np
 import pytest
 
-from bci_brake.parallel import SchedulerError, parse_scheduler, run_tasks
+from bci_brake.parallel import SchedulerError, parse_scheduler, run_tasks, sigterm_unwinds
 from bci_brake.validation import BciBrakeError, ValidationError
 
 # Standard-library functions: picklable by reference in any worker process.
@@ -340,3 +340,17 @@ def test_orphans_of_another_user_in_a_shared_folder_or_that_cannot_be_removed_ar
     monkeypatch.undo()
     atomic.remove_orphans(tmp_path, "bci-brake-shared")  # this user's, also in a shared folder
     assert not any(p.exists() for p in dead)
+
+
+def test_a_second_sigterm_is_ignored_while_the_first_unwinds():
+    """A supervisor that resent SIGTERM cut the clean-up of the first short (a server left in its wait)."""
+    import signal
+
+    previous = signal.getsignal(signal.SIGTERM)
+    with pytest.raises(SystemExit) as stopped, sigterm_unwinds():
+        try:
+            signal.getsignal(signal.SIGTERM)(signal.SIGTERM, None)
+        finally:
+            during = signal.getsignal(signal.SIGTERM)
+    assert stopped.value.code == 128 + signal.SIGTERM and during is signal.SIG_IGN
+    assert signal.getsignal(signal.SIGTERM) is previous  # restored after the block, as before it
