@@ -53,6 +53,14 @@ def step_samples(step_s: float, sfreq: float) -> int:
     return max(1, int(round(step_s * sfreq)))
 
 
+def steps_differ(step_s: float, fitted_step_s: float, sfreq: float | None = None) -> bool:
+    """Whether scores every `step_s` s are not those every `fitted_step_s` s: compared in whole samples at `sfreq`
+    (both are cut every whole number of samples), else by more than 1 %."""
+    if sfreq is not None:
+        return step_samples(step_s, sfreq) != step_samples(fitted_step_s, sfreq)
+    return abs(step_s - fitted_step_s) > 0.01 * fitted_step_s
+
+
 @dataclass(frozen=True)
 class DetectionRule:
     """How a score trace turns into alarms and detections.
@@ -133,11 +141,7 @@ class DetectionRule:
         ValidationError
             When the rule has a CUSUM and the two steps differ: in samples at `sfreq`, else by more than 1 %.
         """
-        if sfreq is not None:
-            differ = step_samples(step_s, sfreq) != step_samples(fitted_step_s, sfreq)
-        else:
-            differ = abs(step_s - fitted_step_s) > 0.01 * fitted_step_s
-        if self.cusum_ref > 0 and differ:
+        if self.cusum_ref > 0 and steps_differ(step_s, fitted_step_s, sfreq):
             raise ValidationError(f"{name}: expected scores every {fitted_step_s * 1000:g} ms, the step the model's "
                                   f"CUSUM (cusum_ref {self.cusum_ref:g}) was fitted at, got {step_s * 1000:.4g} ms")
 

@@ -147,7 +147,7 @@ def evaluate(
         typer.echo(f"  {st['a']} vs {st['b']}: ΔAUC {shown_number(st['mean_diff'], '{:+.3f}')}"
                    + (f" (mean over {st['n']} folds of their subjects' mean)" if per_fold else "")
                    + f", p = {shown_number(st['p'], '{:.3g}')} ({st['test']})")
-    for note in own_window_notes(s):  # as the report says beside the AUC table and its paired comparisons
+    for note in own_window_notes(s):  # after the lines it qualifies: the AUCs and their paired comparisons
         typer.echo(f"  note: {note}")
     typer.echo(f"report: {res.paths['report']}")
 

@@ -483,12 +483,13 @@ def _card_rules(configs: dict, scheme: EvaluationScheme, sfreq: float) -> dict[s
 
 def _other_threshold_steps(configs: dict, scheme: EvaluationScheme, sfreq: float) -> dict[str, float]:
     """Per pipeline whose ``far`` threshold was fitted on scores at another step than the scheme's (compared in
-    whole samples at `sfreq`, as both are cut): that step, s. Its stored threshold is applied at the scheme's step
-    all the same (a CUSUM's is refused, :func:`_card_rules`), where more or fewer scores a minute may cross it."""
-    from ..detection import fitted_step_s
+    whole samples at `sfreq`, as both are cut): that step as cut, s. Its stored threshold is applied at the scheme's
+    step all the same (a CUSUM's is refused, :func:`_card_rules`), where more or fewer scores a minute may cross
+    it."""
+    from ..detection import fitted_step_s, steps_differ
 
     steps = {n: fitted_step_s(c["threshold"]) for n, c in configs.items() if c["threshold"]["method"] == "far"}
-    return {n: s for n, s in steps.items() if step_samples(s, sfreq) != step_samples(scheme.step_s, sfreq)}
+    return {n: step_samples(s, sfreq) / sfreq for n, s in steps.items() if steps_differ(scheme.step_s, s, sfreq)}
 
 
 def _window_groups(configs: dict, spec: WindowSpec) -> dict[str, WindowSpec]:

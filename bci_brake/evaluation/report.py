@@ -458,11 +458,12 @@ def threshold_step_notes(summary: Mapping) -> list[str]:
     """One note per pipeline whose stored threshold was fitted on scores at another step than the traces'
     (``threshold_fitted_step_s``): its stored-threshold metrics are not those of the step it was fitted for. The
     report and the evaluate command show them."""
-    step_ms = (summary["settings"].get("step_s") or 0.0) * 1000
+    fitted = summary["settings"].get("threshold_fitted_step_s") or {}
+    step_ms = summary["settings"]["step_s"] * 1000 if fitted else None  # only trace schemes have either
     return [f"{n}: its stored threshold was fitted on scores every {s * 1000:g} ms and is applied here to scores "
             f"every {step_ms:g} ms, so its stored-threshold metrics (detections, lead, false alarms) "
             f"are not what its bundle does at {s * 1000:g} ms; the event-level curves set their thresholds at "
-            f"{step_ms:g} ms." for n, s in (summary["settings"].get("threshold_fitted_step_s") or {}).items()]
+            f"{step_ms:g} ms." for n, s in fitted.items()]
 
 
 def _signal_sections(comparison: Mapping) -> list[tuple[str, str]]:

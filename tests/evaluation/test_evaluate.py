@@ -532,18 +532,17 @@ def test_a_stored_threshold_applied_at_another_step_is_noted(sim_dataset, record
     same = run(recordings, tmp_path / "a", scheme="online")
     assert "threshold_fitted_step_s" not in same.summary["settings"]
     assert "its stored threshold was fitted" not in (tmp_path / "a" / "report.html").read_text()
-    other = run(recordings, tmp_path / "b", scheme="online", step_s=0.1)
-    assert other.summary["settings"]["threshold_fitted_step_s"] == {"lda-haufe": 0.05, "riemann-mdm": 0.05}
-    note = ("riemann-mdm: its stored threshold was fitted on scores every 50 ms and is applied here to scores every "
-            "100 ms, so its stored-threshold metrics (detections, lead, false alarms) are not what its bundle does "
-            "at 50 ms; the event-level curves set their thresholds at 100 ms.")
-    notes = re.findall(r"<div class='note'>(.*?)</div>", (tmp_path / "b" / "report.html").read_text())
-    assert note in notes
     try:
         main(["evaluate", str(sim_dataset), "--pipelines", "riemann-mdm", "--scheme", "online", "--step-ms", "100",
               "--out", str(tmp_path / "c"), "--n-jobs", "1", "--permutations", "20"])
     except SystemExit as exc:
         assert exc.code in (0, None)
+    summary = json.loads((tmp_path / "c" / "summary.json").read_text())
+    assert summary["settings"]["threshold_fitted_step_s"] == {"lda-haufe": 0.05, "riemann-mdm": 0.05}
+    note = ("riemann-mdm: its stored threshold was fitted on scores every 50 ms and is applied here to scores every "
+            "100 ms, so its stored-threshold metrics (detections, lead, false alarms) are not what its bundle does "
+            "at 50 ms; the event-level curves set their thresholds at 100 ms.")
+    assert note in re.findall(r"<div class='note'>(.*?)</div>", (tmp_path / "c" / "report.html").read_text())
     assert f"  note: {note}" in capsys.readouterr().out.splitlines()
 
 
