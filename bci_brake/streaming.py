@@ -86,11 +86,12 @@ class StreamScorer:
     """
 
     def __init__(self, bundle, step: int, calibration_s: float = 0.0):
-        step = check_count(step, "step")  # int() would take 1.9 as 1, True as 1 and "10" as 10
+        # int() would take 1.9 as 1, True as 1 and "10" as 10; 10.0 is 10, as it always was
+        step = check_count(step, "step", whole_floats=True)
         if not (is_real_number(calibration_s) and 0 <= calibration_s <= MAX_CALIBRATION_S):  # text, None: no TypeError
             raise ValidationError(f"calibration_s: expected 0 to {MAX_CALIBRATION_S:g} s, got {shown(calibration_s)}")
         self.bundle = bundle
-        self.step = int(step)
+        self.step = step
         rule = DetectionRule.from_threshold_rule(bundle.card.threshold_rule)
         rule.check_step(self.step / bundle.sfreq, fitted_step_s(bundle.card.threshold_rule), name="step_s",
                         sfreq=bundle.sfreq)

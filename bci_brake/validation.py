@@ -227,8 +227,14 @@ def check_seed(value, name: str = "random_state") -> int:
     return int(value)
 
 
-def check_count(value, name: str, minimum: int = 1) -> int:
-    """Return `value` as int when it is an integer of at least `minimum`, else raise :class:`ValidationError`."""
+def check_count(value, name: str, minimum: int = 1, *, whole_floats: bool = False) -> int:
+    """Return `value` as int when it is an integer of at least `minimum`, else raise :class:`ValidationError`.
+
+    With `whole_floats`, a float that holds a whole number (10.0, ``np.float64(10)``) counts as that integer too;
+    a fractional, infinite or NaN one is refused all the same.
+    """
+    if whole_floats and isinstance(value, (float, np.floating)) and math.isfinite(value) and float(value).is_integer():
+        value = int(value)
     if isinstance(value, (bool, np.bool_)) or not isinstance(value, (int, np.integer)) or value < minimum:
         wanted = "a positive integer" if minimum == 1 else f"an integer >= {minimum}"
         raise ValidationError(f"{name}: expected {wanted}, got {shown(value)}")

@@ -748,14 +748,22 @@ STREAM_SCORER_CASES = {
     # a TypeError of the range comparison, as a live session's calibration_s is refused
     "calibration as text": ({"step": 10, "calibration_s": "5"}, "calibration_s: expected 0 to 600 s, got '5'"),
     "calibration as None": ({"step": 10, "calibration_s": None}, "calibration_s: expected 0 to 600 s, got None"),
+    # whole numbers of any type are taken (None: no error), as int() took them: every ten samples
+    "whole float step": ({"step": 10.0}, None),
+    "whole NumPy float step": ({"step": np.float64(10)}, None),
+    "NumPy integer step": ({"step": np.int64(10)}, None),
 }
 
 
 @pytest.mark.parametrize("case", list(STREAM_SCORER_CASES))
-def test_stream_scorer_refuses_bad_settings(rel_bundle, case):
+def test_stream_scorer_checks_its_settings(rel_bundle, case):
     from bci_brake.streaming import StreamScorer
 
     kwargs, fragment = STREAM_SCORER_CASES[case]
+    if fragment is None:
+        step = StreamScorer(rel_bundle, **kwargs).step
+        assert step == 10 and type(step) is int
+        return
     with pytest.raises(ValidationError, match=re.escape(fragment)):
         StreamScorer(rel_bundle, **kwargs)
 
