@@ -43,6 +43,13 @@ from .validation import (
 MAX_CALIBRATION_S = 600.0
 
 
+def check_stream_calibration_s(value) -> None:
+    """Raise :class:`ValidationError` unless `value` is a number from 0 to :data:`MAX_CALIBRATION_S` (a stream's or
+    live session's calibration span, held in memory); text, None and NaN too, not a TypeError of the comparison."""
+    if not (is_real_number(value) and 0 <= value <= MAX_CALIBRATION_S):
+        raise ValidationError(f"calibration_s: expected 0 to {MAX_CALIBRATION_S:g} s, got {shown(value)}")
+
+
 @dataclass(frozen=True)
 class StreamScore:
     """One scored window of a stream.
@@ -88,8 +95,7 @@ class StreamScorer:
     def __init__(self, bundle, step: int, calibration_s: float = 0.0):
         # int() would take 1.9 as 1, True as 1 and "10" as 10; 10.0 is 10, as it always was
         step = check_count(step, "step", whole_floats=True)
-        if not (is_real_number(calibration_s) and 0 <= calibration_s <= MAX_CALIBRATION_S):  # text, None: no TypeError
-            raise ValidationError(f"calibration_s: expected 0 to {MAX_CALIBRATION_S:g} s, got {shown(calibration_s)}")
+        check_stream_calibration_s(calibration_s)
         self.bundle = bundle
         self.step = step
         rule = DetectionRule.from_threshold_rule(bundle.card.threshold_rule)

@@ -66,7 +66,6 @@ from ..validation import (
     check_output_file,
     check_positive,
     check_sfreq,
-    is_real_number,
     shown,
 )
 from .ledger import LEDGER_COLUMNS, lag_trend_ms_per_min, metrics_text, summarize
@@ -260,12 +259,11 @@ class LiveSession:
                                       + ("neither" if frames_stream is None and marker_stream is None else
                                          "no --frames-stream" if frames_stream is None else "no --marker-stream"))
         self.step_s = check_positive(step_s, "step_s")
-        from ..streaming import MAX_CALIBRATION_S
+        from ..streaming import check_stream_calibration_s
 
         # NaN and text too (the CLI's types are checked by typer, the Python API's here); the span is held in
         # the ring buffer
-        if not (is_real_number(calibration_s) and 0 <= calibration_s <= MAX_CALIBRATION_S):
-            raise ValidationError(f"calibration_s: expected 0 to {MAX_CALIBRATION_S:g} s, got {shown(calibration_s)}")
+        check_stream_calibration_s(calibration_s)
         if not check_positive(buffer_s, "buffer_s") <= MAX_BUFFER_S:
             raise ValidationError(f"buffer_s: expected at most {MAX_BUFFER_S:g} s (held in memory), got {buffer_s!r}")
         self.calibration_s = float(calibration_s)
