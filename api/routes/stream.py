@@ -26,10 +26,11 @@ over it exactly as offline: a streamed score equals ``predict_proba(window[None]
 for bit. Memory per connection is that buffer plus one chunk (at most ``max_chunk_bytes``; characters for JSON
 chunks). Errors
 send ``{"type": "error", "detail": ..., "field": ...}`` and close: 1008 for an invalid or late start message,
-1009 for a chunk above the limit, 1007 for an invalid chunk (a window refused partway through a chunk, for a sample
-beyond ±1 V or a unit mix-up, comes after the scores of the windows before it). State is dropped when the client
-disconnects; a long chunk is scored in slices of :data:`SLICE_WINDOWS` windows with their scores sent after each,
-so a client that leaves mid-chunk stops its scoring within a slice.
+1009 for a chunk above the limit, 1007 for an invalid chunk. State is dropped when the client disconnects; a long
+chunk is scored in slices of :data:`SLICE_WINDOWS` windows with their scores sent after each, so a client that
+leaves mid-chunk stops its scoring within a slice. A window refused for a sample beyond ±1 V comes after the scores
+of the windows before it (they are valid); a unit mix-up or all-flat refusal (or any other) sends none of its
+slice's scores, only those of earlier slices already sent.
 """
 
 from __future__ import annotations
@@ -190,9 +191,10 @@ class StreamSession:
         messages : list of bytes
             One JSON score message per window scored, in order.
         error : BciBrakeError or None
-            Why the next window was refused (a sample beyond ±1 V, named as sent, or a unit mix-up), None when all
-            were scored. The scores before it are sent first, as they would have been had the chunk been split
-            before the refused window.
+            Why a window was refused, None when all were scored. For a sample beyond ±1 V (named as sent) the
+            messages are the windows' before it, which are valid, as they would have been had the chunk been
+            split before the refused window; for a unit mix-up, all-flat windows or any other refusal they are
+            none: the windows before it are suspect too.
         """
         sfreq, messages = self.sfreq, []
         for i in range(ends.size):
@@ -201,7 +203,7 @@ class StreamSession:
             except SampleRangeError as exc:
                 return messages, self._as_sent(exc)
             except BciBrakeError as exc:
-                return messages, exc
+                return [], exc
             messages.append(orjson.dumps({"type": "score", "sample": s.sample, "t": s.sample / sfreq,
                                           "p_brake": s.p_brake, "i_eeg": s.i_eeg, "quality": s.quality}))
         return messages, None
