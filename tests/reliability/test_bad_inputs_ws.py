@@ -1,6 +1,7 @@
 """Bad-input matrix of the streaming WebSocket: a bad start message closes with 1008, a bad chunk with 1007, an
-oversized message with 1009, each after one error message naming the field and the expected value; a bad model
-name is refused at the handshake (HTTP 404/422); flat and saturated channels are scored and flagged.
+oversized message with 1009, each with one error message naming the field and the expected value, sent after no
+score, except a sample beyond ±1 V: the scores of the windows before it come first; a bad model name is refused at
+the handshake (HTTP 404/422); flat and saturated channels are scored and flagged.
 
 ``tests/api/test_stream.py`` holds the protocol's happy paths and its first error cases (wrong sfreq, missing
 channels, bad step/dtype/units, binary start, ragged and NaN chunks, µV declared as V, 1009, the key); this table
@@ -45,14 +46,15 @@ def _start(names, **fields):
     return orjson.dumps({k: v for k, v in doc.items() if v is not ...}).decode()
 
 
-def _closed_with(ws) -> tuple[dict, int]:
-    """The error message the server sent (after the scores of the windows before a refused one), and the close
-    code that followed it."""
+def _closed_with(ws) -> tuple[dict, int, list[dict]]:
+    """The error message the server sent, the close code that followed it, and the score messages it sent before
+    the error (for the windows before a refused one)."""
+    scores = []
     while (error := ws.receive_json())["type"] == "score":
-        pass
+        scores.append(error)
     with pytest.raises(WebSocketDisconnect) as closed:
         ws.receive_json()
-    return error, closed.value.code
+    return error, closed.value.code, scores
 
 
 def _renamed(names, i, new):
@@ -104,8 +106,8 @@ def test_bad_start_messages_close_1008(client, names, case):
     make, fragment = START_CASES[case]
     with client.websocket_connect(URL) as ws:
         ws.send_text(make(names))
-        error, code = _closed_with(ws)
-    assert code == 1008
+        error, code, scores = _closed_with(ws)
+    assert code == 1008 and scores == []
     assert error["type"] == "error" and fragment in error["detail"], error
     assert error["field"] == error["detail"].split(":")[0]
 
@@ -138,6 +140,11 @@ CHUNK_CASES = {
 }
 
 
+#: Scores sent before the error: the windows ending at samples 199 to 349 hold no sample beyond ±1 V. Every other
+#: case refuses the whole chunk (shape, NaN/Inf, JSON, size) or its units (mix-up, all flat) and sends none.
+SCORED_BEFORE = {"one sample of 1e80 V": 16}
+
+
 @pytest.mark.parametrize("case", list(CHUNK_CASES))
 def test_bad_chunks_close_with_a_reason(client, names, stream_data, case):
     fields, make, code, fragment = CHUNK_CASES[case]
@@ -146,9 +153,10 @@ def test_bad_chunks_close_with_a_reason(client, names, stream_data, case):
         assert ws.receive_json()["type"] == "ready"
         chunk = make(stream_data[:, :400])
         ws.send_bytes(chunk) if isinstance(chunk, bytes) else ws.send_text(chunk)
-        error, got = _closed_with(ws)
+        error, got, scores = _closed_with(ws)
     assert got == code
     assert error["type"] == "error" and fragment in error["detail"], error
+    assert len(scores) == SCORED_BEFORE.get(case, 0), [s["sample"] for s in scores]
 
 
 def test_an_out_of_range_sample_is_named_as_sent(client, names, stream_data):
@@ -231,8 +239,8 @@ def test_a_client_that_never_starts_is_closed(client, monkeypatch):
 
     monkeypatch.setattr(stream, "START_TIMEOUT_S", 0.2)
     with client.websocket_connect(URL) as ws:
-        error, code = _closed_with(ws)
-    assert code == 1008 and "start: expected a start message within 0.2 s, got none" in error["detail"]
+        error, code, scores = _closed_with(ws)
+    assert code == 1008 and scores == [] and "start: expected a start message within 0.2 s, got none" in error["detail"]
 
 
 @pytest.mark.parametrize(("ref", "status", "fragment"), [
