@@ -173,8 +173,8 @@ def test_an_out_of_range_sample_is_named_as_sent(client, names, stream_data):
 
 
 def test_the_windows_before_an_out_of_range_sample_are_scored_and_sent(client, rel_bundle, names, stream_data):
-    # one chunk of 21 windows (one thread-pool slice) whose 21st holds the sample: the 20 before it were scored and
-    # dropped with the error, though a chunk split before sample 390 would have had them sent
+    # one chunk of 21 windows (one thread-pool slice) whose 21st holds the sample: the scores of the 20 before it
+    # come before the error, each the offline score of its window, as a chunk split before sample 390 would send
     x = stream_data[:, :400].copy()
     x[3, 390] = 5.0
     with client.websocket_connect(URL) as ws:
