@@ -63,18 +63,22 @@ class BrakeClientError(BciBrakeError):
         The server's ``detail`` (or the connection error).
     field : str or None
         The request field the server named.
+    scores : list of dict
+        From :meth:`StreamConnection.send`: the score messages of the chunk read before the error (the windows
+        before a sample beyond ±1 V), in order; empty otherwise.
     """
 
-    def __init__(self, status: int | None, message: str, field: str | None = None):
+    def __init__(self, status: int | None, message: str, field: str | None = None, scores: list | None = None):
         super().__init__(f"{status}: {message}" if status is not None else message)
         self.status = status
         self.message = message
         self.field = field
+        self.scores = [] if scores is None else list(scores)
 
     def __reduce__(self):
         # pickled by its fields, not by the one formatted argument: a worker process's error (labeling through a
         # server with n_jobs > 1 or dask) then reaches the caller as raised, not as an unpicklable result
-        return type(self), (self.status, self.message, self.field)
+        return type(self), (self.status, self.message, self.field, self.scores)
 
 
 @dataclass(frozen=True)
@@ -567,7 +571,9 @@ class StreamConnection:
         BrakeClientError
             The server refused a chunk (e.g. NaN) and closed the stream: its detail and the close code, from
             this call or, when the refusal had not arrived yet, the next. Or no reply came within the client's
-            timeout; the stream is then closed, as its later replies would not match the chunks sent.
+            timeout; the stream is then closed, as its later replies would not match the chunks sent. Its
+            ``scores`` are the score messages this call read before the error (the windows before a sample
+            beyond ±1 V, which the server scores and sends first), else empty.
         """
         x = np.ascontiguousarray(check_real_array(chunk, "chunk"), dtype=self._dtype)
         if x.ndim != 2 or x.shape[0] != self._n_rows:
@@ -585,7 +591,14 @@ class StreamConnection:
         self._next_end += due * self._step
         if not due:
             self._check_for_error()
-        return [self._receive() for _ in range(due)]
+        scores: list[dict] = []
+        try:
+            for _ in range(due):
+                scores.append(self._receive())
+        except BrakeClientError as exc:  # the scores sent before the refusal are the client's, not lost with it
+            exc.scores = scores
+            raise
+        return scores
 
     def scores(self, chunks: Iterable) -> Iterator[dict]:
         """Send every chunk of `chunks`, yielding score messages as they arrive."""

@@ -503,6 +503,24 @@ def test_client_stream_reports_a_refused_chunk_that_completed_no_window(brake, b
     assert err.value.status == 1007
 
 
+def test_a_refused_chunk_carries_the_scores_sent_before_its_error(brake, bundle, synthetic_windowset):
+    # the window ending at 399 holds the sample beyond ±1 V: the 20 before it are scored and sent first
+    data = np.concatenate(list(synthetic_windowset.X[:2].astype(np.float64)), axis=1)  # (60, 400)
+    data[3, 390] = 5.0
+    with brake.stream(sfreq=200, ch_names=bundle.ch_names, units="V", dtype="float64", step_s=0.05) as s:
+        with pytest.raises(BrakeClientError, match="got 5 V at channel") as err:
+            s.send(data)
+    assert err.value.status == 1007
+    ends = np.arange(199, 390, 10)
+    assert [m["sample"] for m in err.value.scores] == ends.tolist()
+    expected = [bundle.predict_proba(data[None, :, e - 199 : e + 1])[0] for e in ends]
+    assert [m["p_brake"] for m in err.value.scores] == expected
+    with brake.stream(sfreq=200, ch_names=bundle.ch_names, units="V", dtype="float64") as s:
+        with pytest.raises(BrakeClientError, match="or are all channels flat") as err:
+            s.send(np.zeros((60, 400)))  # a unit refusal: no score of the chunk is sent
+    assert err.value.status == 1007 and err.value.scores == []
+
+
 def test_client_stream_refuses_chunks_that_are_no_samples(brake, bundle):
     with brake.stream(sfreq=200, ch_names=bundle.ch_names, units="V", dtype="float64") as s:
         for bad in (np.ones((60, 200), np.complex128), np.ones((60, 200), bool)):  # as score() refuses them
