@@ -117,12 +117,18 @@ def test_keys_are_compared_in_constant_time():
 # -- binding ----------------------------------------------------------------------------------------------------
 @pytest.fixture
 def captured_run(monkeypatch):
-    """``uvicorn.run`` replaced by a recorder: serve's checks run, no server starts."""
+    """``uvicorn.run`` replaced by a recorder: serve's checks run, no server starts. The variables serve sets for
+    its workers are unset and restored after the test (set first, so that monkeypatch records them even when they
+    were unset: a bare ``delenv(raising=False)`` of an unset one records nothing, and serve's value would stay)."""
     import uvicorn
+
+    from api.app import ENV_API_KEY, ENV_HOST, ENV_MAX_BODY, ENV_REGISTRY
 
     calls = []
     monkeypatch.setattr(uvicorn, "run", lambda app, **kw: calls.append((app, kw)))
-    monkeypatch.delenv("BCI_BRAKE_API_KEY", raising=False)
+    for name in (ENV_API_KEY, ENV_HOST, ENV_MAX_BODY, ENV_REGISTRY):
+        monkeypatch.setenv(name, "")
+        monkeypatch.delenv(name)
     return calls
 
 
@@ -211,11 +217,10 @@ def test_a_keyed_or_public_server_answers_any_host(cli, captured_run, rel_regist
         assert c.get("/v1/models").status_code == 200
 
 
-def test_workers_refuse_foreign_hosts_as_one_server_does(cli, captured_run, rel_registry, monkeypatch):
-    from api.app import ENV_HOST, ENV_MAX_BODY, ENV_REGISTRY, create_app_from_env
+def test_workers_refuse_foreign_hosts_as_one_server_does(cli, captured_run, rel_registry):
+    from api.app import create_app_from_env
 
-    for name in (ENV_HOST, ENV_MAX_BODY, ENV_REGISTRY):  # serve sets them for its workers: restored after
-        monkeypatch.delenv(name, raising=False)
+    # serve sets the workers' variables in os.environ: captured_run restores them after the test
     assert cli("serve", "--registry", rel_registry, "--workers", "2").code == 0
     assert captured_run[0][0] == "api.app:create_app_from_env"
     assert _host_refused(create_app_from_env(), "evil.example") and not _host_refused(create_app_from_env(),
