@@ -175,10 +175,10 @@ def test_an_empty_api_key_is_refused_in_one_line(cli, captured_run, rel_registry
 
 
 #: ``Host`` header → answered by a keyless server on a loopback interface. A DNS-rebinding page sends its own
-#: site's name, which now resolves to 127.0.0.1; browsers also reach 127.0.0.1 as 0.0.0.0.
+#: site's name, which now resolves to 127.0.0.1; browsers also reach 127.0.0.1 as 0.0.0.0. (httpx lowercases the
+#: host of its URL: an upper-case ``Host`` is checked by test_every_host_line_is_checked_whole.)
 HOSTS = {
-    "localhost": True, "localhost:8000": True, "LOCALHOST:8000": True, "127.0.0.1:8000": True, "127.8.9.10": True,
-    "[::1]:8000": True,
+    "localhost": True, "localhost:8000": True, "127.0.0.1:8000": True, "127.8.9.10": True, "[::1]:8000": True,
     "evil.example": False, "evil.example:8000": False, "localhost.evil.example": False,
     "127.0.0.1.nip.io:8000": False, "[::2]": False, "0.0.0.0:8000": False,
 }
@@ -234,6 +234,9 @@ def test_every_host_line_is_checked_whole():
 
     assert foreign_host(Headers(raw=[(b"host", b"127.0.0.1:8000"), (b"host", b"evil.example")])) == "evil.example"
     assert foreign_host(Headers(raw=[])) is None  # HTTP/1.0 without a Host: no browser
+    for host in ("LOCALHOST:8000", "LocalHost"):  # names are case-insensitive (RFC 9110), as the check reads them
+        assert foreign_host(Headers(raw=[(b"host", host.encode())])) is None
+    assert foreign_host(Headers(raw=[(b"host", b"EVIL.example")])) == "EVIL.example"
     for host in ("evil@127.0.0.1", "127.0.0.1/evil", "localhost#x", "[::1]x", "localhost:port"):  # a URL parser's
         assert foreign_host(Headers(raw=[(b"host", host.encode())])) == host                   # loopback names
 
