@@ -115,6 +115,11 @@ def test_keys_are_compared_in_constant_time():
 
 
 # -- binding ----------------------------------------------------------------------------------------------------
+#: serve's port check binds the port it is given: 0 binds a free one, so a test passes while another process
+#: listens on the default 8000.
+ANY_PORT = ("--port", "0")
+
+
 @pytest.fixture
 def captured_run(monkeypatch):
     """``uvicorn.run`` replaced by a recorder: serve's checks run, no server starts. The variables serve sets for
@@ -160,7 +165,7 @@ def test_serve_refuses_a_public_bind_without_a_key(cli, captured_run, rel_regist
 
 def test_the_key_can_come_from_the_environment(cli, captured_run, rel_registry, monkeypatch):
     monkeypatch.setenv("BCI_BRAKE_API_KEY", SECRET)
-    result = cli("serve", "--registry", rel_registry, "--host", "0.0.0.0")
+    result = cli("serve", "--registry", rel_registry, "--host", "0.0.0.0", *ANY_PORT)
     assert result.code == 0 and captured_run[0][0].state.api_key == SECRET
 
 
@@ -205,13 +210,13 @@ def _host_refused(app, host) -> bool:
 
 @pytest.mark.parametrize("host", list(HOSTS))
 def test_a_keyless_loopback_server_answers_loopback_host_names_only(cli, captured_run, rel_registry, host):
-    assert cli("serve", "--registry", rel_registry, "--host", "127.0.0.1").code == 0
+    assert cli("serve", "--registry", rel_registry, "--host", "127.0.0.1", *ANY_PORT).code == 0
     assert _host_refused(captured_run[0][0], host) is not HOSTS[host]
 
 
 @pytest.mark.parametrize("args", [["--api-key", SECRET], ["--host", "0.0.0.0", "--insecure"]])
 def test_a_keyed_or_public_server_answers_any_host(cli, captured_run, rel_registry, args):
-    assert cli("serve", "--registry", rel_registry, *args).code == 0
+    assert cli("serve", "--registry", rel_registry, *args, *ANY_PORT).code == 0
     app = captured_run[0][0]
     with TestClient(app, base_url="http://evil.example", headers={"X-API-Key": SECRET}) as c:
         assert c.get("/v1/models").status_code == 200
@@ -221,7 +226,7 @@ def test_workers_refuse_foreign_hosts_as_one_server_does(cli, captured_run, rel_
     from api.app import create_app_from_env
 
     # serve sets the workers' variables in os.environ: captured_run restores them after the test
-    assert cli("serve", "--registry", rel_registry, "--workers", "2").code == 0
+    assert cli("serve", "--registry", rel_registry, "--workers", "2", *ANY_PORT).code == 0
     assert captured_run[0][0] == "api.app:create_app_from_env"
     assert _host_refused(create_app_from_env(), "evil.example") and not _host_refused(create_app_from_env(),
                                                                                         "localhost:8000")
