@@ -15,6 +15,7 @@ from fastapi.exceptions import RequestValidationError
 from starlette.exceptions import HTTPException as StarletteHTTPException
 from starlette.requests import ClientDisconnect
 from starlette.responses import Response
+from starlette.websockets import WebSocket
 
 from bci_brake.validation import ValidationError, shown
 
@@ -39,6 +40,21 @@ def field_of(message: str) -> str | None:
     """The field a uniform message names (``"sfreq: expected 200 Hz, got 250 Hz"`` → ``"sfreq"``)."""
     m = _FIELD_RE.match(message)
     return m.group(1) if m else None
+
+
+#: Longest WebSocket close reason in UTF-8 bytes (RFC 6455: a control frame's 125 bytes less the 2-byte code).
+MAX_CLOSE_REASON_BYTES = 123
+
+
+async def deny_websocket(websocket: WebSocket, status: int, message: str) -> None:
+    """Refuse a WebSocket handshake with the uniform HTTP error when the server supports it (denial responses),
+    else close with 1008 and `message` as the reason, cut to :data:`MAX_CLOSE_REASON_BYTES` bytes of UTF-8 (a
+    quoted non-ASCII value makes characters of several bytes; a character cut in two is dropped)."""
+    if "websocket.http.response" in websocket.scope.get("extensions", {}):
+        await websocket.send_denial_response(error_response(status, message, field_of(message)))
+    else:
+        reason = message.encode()[:MAX_CLOSE_REASON_BYTES].decode("utf-8", "ignore")
+        await websocket.close(code=1008, reason=reason)
 
 
 def install_handlers(app: FastAPI) -> None:

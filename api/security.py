@@ -19,7 +19,7 @@ from starlette.websockets import WebSocket
 from bci_brake.validation import shown
 
 from .cli import is_loopback
-from .errors import error_response
+from .errors import deny_websocket, error_response
 
 #: Default request body limit: 16 MiB holds about 170 float64 (350 float32) .npy windows of 60 × 200 samples, or
 #: about 70 JSON windows of full-precision numbers (some 19 characters a sample).
@@ -127,15 +127,10 @@ class LoopbackHostMiddleware:
             return
         message = (f"host: expected localhost, 127.0.0.1 or [::1] on a server without a key, got {shown(host)} "
                    "(serve with --api-key behind a proxy or under another name)")
-        response = error_response(403, message, "host")
         if scope["type"] == "http":
-            await response(scope, receive, send)
-            return
-        websocket = WebSocket(scope, receive, send)
-        if "websocket.http.response" in scope.get("extensions", {}):
-            await websocket.send_denial_response(response)
+            await error_response(403, message, "host")(scope, receive, send)
         else:
-            await websocket.close(code=1008, reason=message[:120])
+            await deny_websocket(WebSocket(scope, receive, send), 403, message)
 
 
 class BodyLimitMiddleware:

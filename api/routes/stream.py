@@ -49,7 +49,7 @@ from bci_brake.units import to_volts, volts_per_unit
 from bci_brake.validation import BciBrakeError, SampleRangeError, ValidationError, check_positive, check_sfreq, shown
 
 from ..decode import JSON_DEFAULT_UNITS, as_sent, channel_index, json_samples, load_json
-from ..errors import error_response, field_of
+from ..errors import deny_websocket, field_of
 from ..registry import UnknownModel
 from ..security import foreign_origin, key_matches, websocket_key
 
@@ -209,14 +209,6 @@ class StreamSession:
         return messages, None
 
 
-async def _deny(websocket: WebSocket, status: int, message: str) -> None:
-    """Refuse the handshake with an HTTP error when the server supports it, else close with 1008."""
-    if "websocket.http.response" in websocket.scope.get("extensions", {}):
-        await websocket.send_denial_response(error_response(status, message, field_of(message)))
-    else:
-        await websocket.close(code=1008, reason=message[:120])
-
-
 async def _send_error(websocket: WebSocket, exc: Exception) -> None:
     message = str(exc)
     await websocket.send_text(orjson.dumps({"type": "error", "detail": message, "field": field_of(message)}).decode())
@@ -281,21 +273,22 @@ async def stream(websocket: WebSocket, name: str) -> None:
     app = websocket.app
     expected = app.state.api_key
     if expected is not None and not key_matches(websocket_key(websocket.headers, websocket.query_params), expected):
-        await _deny(websocket, 401, "authorization: expected a valid API key (header or ?api_key=), got none or "
-                                    "a wrong one")
+        await deny_websocket(websocket, 401, "authorization: expected a valid API key (header or ?api_key=), got "
+                                             "none or a wrong one")
         return
     if expected is None and (origin := foreign_origin(websocket.headers)) is not None:
         # no key to tell a browser page elsewhere from the operator's own programs: refuse what only browsers send
-        await _deny(websocket, 403, f"origin: expected no Origin header or this server's own, got {shown(origin)} "
-                                    "(a web page of another origin; browser clients need a server with --api-key)")
+        await deny_websocket(websocket, 403, f"origin: expected no Origin header or this server's own, got "
+                                             f"{shown(origin)} (a web page of another origin; browser clients need a "
+                                             "server with --api-key)")
         return
     try:
         served = app.state.registry.get(name)
     except UnknownModel as exc:
-        await _deny(websocket, 404, str(exc))
+        await deny_websocket(websocket, 404, str(exc))
         return
     except ValidationError as exc:
-        await _deny(websocket, 422, str(exc))
+        await deny_websocket(websocket, 422, str(exc))
         return
     await websocket.accept()
     gauge = app.state.metrics.stream_connections
@@ -326,4 +319,4 @@ async def stream(websocket: WebSocket, name: str) -> None:
 async def unknown_path(websocket: WebSocket, path: str) -> None:
     """A WebSocket to a path no route serves (a trailing slash, a typo): the uniform 404, where Starlette would
     answer a bare 403 that reads like a refused key. Registered after every other route (:func:`api.create_app`)."""
-    await _deny(websocket, 404, f"path: expected /v1/models/{{name}}/stream, got {shown('/' + path)}")
+    await deny_websocket(websocket, 404, f"path: expected /v1/models/{{name}}/stream, got {shown('/' + path)}")

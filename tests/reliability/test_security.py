@@ -246,6 +246,26 @@ def test_every_host_line_is_checked_whole():
         assert foreign_host(Headers(raw=[(b"host", host.encode())])) == host                   # loopback names
 
 
+def test_a_handshake_refused_without_denial_responses_closes_with_a_reason_of_at_most_123_bytes():
+    import anyio
+
+    from api.errors import deny_websocket
+
+    class Handshake:  # a server without the websocket.http.response extension: the refusal is a 1008 close
+        scope: dict = {"extensions": {}}
+        closed: list = []
+
+        async def close(self, code, reason):
+            self.closed.append((code, reason))
+
+    ws = Handshake()
+    message = "host: expected localhost, 127.0.0.1 or [::1] on a server without a key, got " + "'" + "é" * 200
+    anyio.run(deny_websocket, ws, 403, message)
+    ((code, reason),) = ws.closed
+    assert code == 1008 and len(reason.encode()) <= 123 and message.startswith(reason)
+    assert len(reason.encode()) >= 122  # cut by bytes: a 2-byte é cut in two is dropped, no more
+
+
 # -- no pickle --------------------------------------------------------------------------------------------------
 #: Modules that load files or request bodies. Not listed: bci_brake/parallel.py, whose joblib.load reads back the
 #: dump it wrote itself a moment earlier in a private (0700) temporary directory, to hand data to its workers.
