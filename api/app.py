@@ -19,7 +19,6 @@ from fastapi import Depends, FastAPI
 from bci_brake import __version__
 from bci_brake.validation import ValidationError, check_api_key
 
-from .cli import is_loopback
 from .errors import install_handlers
 from .metrics import Metrics, MetricsMiddleware
 from .registry import ModelRegistry
@@ -29,6 +28,7 @@ from .security import (
     BodyLimitMiddleware,
     LoopbackHostMiddleware,
     install_log_redaction,
+    is_loopback,
     require_api_key,
 )
 

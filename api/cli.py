@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import contextlib
 import errno
-import ipaddress
 import os
 import signal
 import threading
@@ -25,16 +24,6 @@ KEEP_ALIVE_S = 75
 WS_MAX_QUEUE = 4
 #: Largest --max-body-mb: a request body is read into memory whole.
 MAX_BODY_MB = 1024.0
-
-
-def is_loopback(host: str) -> bool:
-    """True for ``localhost`` and loopback addresses (127.0.0.0/8, ::1)."""
-    if host == "localhost":
-        return True
-    try:
-        return ipaddress.ip_address(host.strip("[]")).is_loopback
-    except ValueError:
-        return False
 
 
 def _check_port_free(host: str, port: int) -> None:
@@ -71,6 +60,8 @@ def serve(
                                     help="Log one line per request (uvicorn's access log)."),
 ) -> None:
     """Serve the models of a registry over HTTP (REST scoring) and WebSocket (streaming)."""
+    from api.security import is_loopback  # here: importing api.cli (every bci-brake command) loads no FastAPI
+
     if not 0 <= port <= 65535:
         raise ValidationError(f"port: expected 0 to 65535, got {port}")
     if not max_body_mb <= MAX_BODY_MB:  # NaN and inf too

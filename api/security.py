@@ -7,6 +7,7 @@ may also pass ``?api_key=KEY``, since browsers cannot set headers on them). Keys
 from __future__ import annotations
 
 import hmac
+import ipaddress
 import logging
 import re
 import urllib.parse
@@ -18,7 +19,6 @@ from starlette.websockets import WebSocket
 
 from bci_brake.validation import shown
 
-from .cli import is_loopback
 from .errors import deny_websocket, error_response
 
 #: Default request body limit: 16 MiB holds about 170 float64 (350 float32) .npy windows of 60 × 200 samples, or
@@ -87,6 +87,16 @@ def websocket_key(headers, query_params) -> str | None:
     if scheme.lower() == "bearer" and token:
         return token.strip()
     return query_params.get("api_key")
+
+
+def is_loopback(host: str) -> bool:
+    """True for ``localhost`` and loopback addresses (127.0.0.0/8, ::1)."""
+    if host == "localhost":
+        return True
+    try:
+        return ipaddress.ip_address(host.strip("[]")).is_loopback
+    except ValueError:
+        return False
 
 
 #: A ``Host`` header: a name or address, or an IPv6 address in brackets, and an optional port (RFC 9110); no user,

@@ -51,6 +51,13 @@ def test_the_command_line_loads_no_service_or_model_library_until_a_command_runs
     assert out.stdout.strip() == "[]", out.stdout
 
 
+def test_the_service_loads_no_command_line():
+    """``import api.app`` (each worker of ``serve --workers``) loads neither ``serve``'s module nor typer and click."""
+    code = "import sys, api.app; print(sorted(m for m in ('api.cli', 'typer', 'click') if m in sys.modules))"
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120, check=True)
+    assert out.stdout.strip() == "[]", out.stdout
+
+
 def _absolute_imports(path: Path) -> set[str]:
     """Every module `path` imports, relative imports resolved (``from ..training import x`` → bci_brake.training)."""
     package = ".".join(path.relative_to(PACKAGE.parent).with_suffix("").parts[:-1])

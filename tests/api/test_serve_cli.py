@@ -13,7 +13,7 @@ import httpx
 import numpy as np
 import pytest
 
-from api.cli import is_loopback
+from api.security import is_loopback
 from bci_brake.cli import main
 from tests.helpers import free_port
 
