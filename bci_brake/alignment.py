@@ -173,11 +173,7 @@ def align(
     if frames is None:
         raise ValidationError(f"{what}: expected a simulator frame log to align, got none")
     frames = validate_frames(frames, what=f"{what} frames")
-    t_logged = frames["t_sim"].to_numpy()
-    if t_logged.size > 1 and t_logged[-1] == t_logged[0]:  # non-decreasing: a stopped clock, fitted as one of period 0
-        # an AlignmentError as before, which callers such as the replay's fall back on
-        raise AlignmentError(f"{what} frames: expected t_sim increasing over the log, got {t_logged[0]:g} s in all "
-                             f"{t_logged.size} frames")
+    check_clock_runs(frames["t_sim"].to_numpy(), what)
     sfreq = float(recording.sfreq)
     t_eeg_ev = np.sort(recording.events_of("lead_brake"))
     t_frames, jitter_ms = frame_clock(frames)
@@ -245,6 +241,17 @@ def align(
             "the trigger or pedal logs may belong to another session"
         )
     return fit_obj
+
+
+def check_clock_runs(t_sim: np.ndarray, what: str, error: type[Exception] = AlignmentError) -> None:
+    """Refuse a frame log whose simulator clock stands still: the same ``t_sim`` (s) in every one of its frames.
+
+    A frame clock fitted to it would have a period of 0 s. `what` names the recording; `error` is the type raised
+    (an :class:`AlignmentError` for :func:`align`, whose callers fall back on one).
+    """
+    if t_sim.size > 1 and np.ptp(t_sim) == 0:
+        raise error(f"{what} frames: expected t_sim increasing over the log, got {t_sim[0]:g} s in all {t_sim.size} "
+                    "frames")
 
 
 def trigger_onsets(trigger: np.ndarray) -> np.ndarray:

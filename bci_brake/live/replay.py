@@ -50,6 +50,12 @@ class Replayer:
         EEG block length, s.
     channels : sequence of str, optional
         EEG channels to send (default all the recording's EEG channels; aux channels always follow).
+
+    Raises
+    ------
+    ValidationError
+        A frame log whose ``t_sim`` is the same in every frame: the replay runs the simulator clock on across
+        passes, so it needs one that runs.
     """
 
     def __init__(self, recording, name_prefix: str = "bci-brake", speed: float = 1.0, chunk_s: float = CHUNK_S,
@@ -58,6 +64,10 @@ class Replayer:
 
         self.recording = recording
         self.speed = check_positive(speed, "speed")
+        if recording.frames is not None:  # before any outlet: the replay runs the simulator clock on across passes
+            from ..alignment import check_clock_runs
+
+            check_clock_runs(recording.frames["t_sim"].to_numpy(dtype=np.float64), recording.key, ValidationError)
         self.prefix = str(name_prefix)
         if not self.prefix:
             raise ValidationError("name prefix: expected a non-empty string, got ''")

@@ -827,6 +827,21 @@ def test_replay_loop_sends_frames_before_the_eeg_once(live_setup):
     np.testing.assert_array_equal(frames[per_pass[0]:], first + round(player.duration_s / 0.05))
 
 
+def test_replay_refuses_a_stopped_frame_clock_before_any_outlet(live_setup, monkeypatch):
+    """A frame log whose t_sim stands still has no clock to run on across passes: the replay took a frame period of
+    about 1e-18 s from it and sent frame numbers of -6e19 on the second pass of --loop. Refused, with no stream."""
+    import mne_lsl.lsl
+
+    rec, _, _ = live_setup
+    outlets = []
+    monkeypatch.setattr(mne_lsl.lsl, "StreamOutlet", lambda *a, **k: outlets.append(a))
+    stopped = dataclasses.replace(rec, frames=rec.frames.assign(t_sim=5.0))
+    with pytest.raises(ValidationError, match=rf"^{rec.key} frames: expected t_sim increasing over the log, got 5 s "
+                                              rf"in all {len(rec.frames)} frames$"):
+        Replayer(stopped, name_prefix=_prefix("stopped"))
+    assert outlets == []
+
+
 def test_a_slow_replay_sees_a_stop_within_a_fraction_of_a_second(live_setup):
     """At speed 1e-6 one 10 ms chunk lasts almost three hours: the wait for it must not hide a stop."""
     rec, _, _ = live_setup
