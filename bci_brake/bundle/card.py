@@ -302,19 +302,14 @@ def _check_consistent(values: dict, lengths: dict, name: str) -> None:
 
 
 def _check_threshold_rule(rule: dict, name: str) -> None:
-    """Refuse a threshold rule whose detector cannot be built: labels, streams and live sessions build it from
-    the card once they score (a step_s given as text was a ValueError after a whole dataset was scored); or
-    one that ``train`` would not have written (a misspelt ``refractory_s`` was ignored for its default)."""
-    from ..detection import SCORING_STEP_S, DetectionRule
+    """Refuse a threshold rule that ``train`` would not have written, by the check its rules pass: one whose
+    detector cannot be built (labels, streams and live sessions build it from the card once they score: a step_s
+    given as text was a ValueError after a whole dataset was scored), or with keys its method does not have (a
+    misspelt ``refractory_s`` was ignored for its default)."""
     from ..pipelines.config import validate_threshold
 
-    step = rule.get("step_s", SCORING_STEP_S)
-    if not (is_finite_number(step) and step > 0):
-        raise ModelError(f"{name}: threshold_rule: expected step_s as a positive finite number of seconds, got "
-                         f"{shown(step)}")
     try:
-        DetectionRule.from_threshold_rule(rule)
-        if rule:  # a card of an earlier version may hold none
+        if rule:  # a card of an earlier version may hold none: the default detector
             validate_threshold(rule, "threshold_rule")
     except ConfigError as exc:
         raise ModelError(f"{name}: {exc}" if str(exc).startswith("threshold_rule:")

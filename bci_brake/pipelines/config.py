@@ -279,7 +279,8 @@ def _validate(raw: dict, where: str) -> dict:
         "steps": steps,
         "recentering": _choice(raw.get("recentering", "none"), RECENTERING, f"{where}: recentering"),
         "calibration": _choice(raw.get("calibration", "none"), CALIBRATION, f"{where}: calibration"),
-        "threshold": validate_threshold(raw.get("threshold", {"method": "far"}), f"{where}: threshold"),
+        "threshold": validate_threshold(raw.get("threshold", {"method": "far"}), f"{where}: threshold",
+                                        from_yaml=True),
         "inner_cv": _validate_inner_cv(raw.get("inner_cv") or {}, where),
         **_validate_inputs(raw, where),
     }
@@ -398,8 +399,11 @@ def _choice(value, allowed, what):
     return value
 
 
-def validate_threshold(value, what: str = "threshold") -> dict:
+def validate_threshold(value, what: str = "threshold", from_yaml: bool = False) -> dict:
     """Normalise a threshold rule: ``"youden"``, ``"far"``, a number (fixed) or a mapping with ``method``.
+
+    `from_yaml`: the rule was read from a pipeline file, so a number that YAML read as text gets a hint on how to
+    write it (not for a model card's JSON or a Python caller).
 
     Returns
     -------
@@ -426,10 +430,10 @@ def validate_threshold(value, what: str = "threshold") -> dict:
         far = value.get("far_per_min", DEFAULT_FAR_PER_MIN)
         if not is_finite_number(far) or not far > 0:  # finite: an integer past float range fails float()
             raise ConfigError(f"{what}: far_per_min: expected a positive number, got {shown(far)}"
-                              + _number_text_hint(far))
+                              + (_number_text_hint(far) if from_yaml else ""))
         rule = {"method": "far", "far_per_min": as_float(far)}
         for key, default in FAR_DETECTOR.items():
-            rule[key] = _detector_setting(value.get(key, default), key, what)
+            rule[key] = _detector_setting(value.get(key, default), key, what, from_yaml)
         try:
             DetectionRule.from_threshold_rule(rule)
         except ConfigError as e:
@@ -439,22 +443,23 @@ def validate_threshold(value, what: str = "threshold") -> dict:
         v = value.get("value")
         if not is_real_number(v) or not 0 <= v <= 1:
             raise ConfigError(f"{what}: value: expected a probability in [0, 1], got {v!r}"
-                              + _number_text_hint(v))
+                              + (_number_text_hint(v) if from_yaml else ""))
         return {"method": "fixed", "value": as_float(v)}
     return {"method": "youden"}
 
 
-def _detector_setting(value, key: str, what: str):
+def _detector_setting(value, key: str, what: str, from_yaml: bool):
     number = is_finite_number(value)
     if key == "k_consecutive":
         if not number or int(value) != value or value < 1:
             raise ConfigError(f"{what}: k_consecutive: expected a positive integer, got {value!r}"
-                              + _number_text_hint(value, integer=True))
+                              + (_number_text_hint(value, integer=True) if from_yaml else ""))
         return int(value)
     positive = key == "step_s"
     if not number or not (value > 0 if positive else value >= 0):
         need = "a positive number" if positive else "a number >= 0"
-        raise ConfigError(f"{what}: {key}: expected {need}, got {value!r}" + _number_text_hint(value))
+        raise ConfigError(f"{what}: {key}: expected {need}, got {value!r}"
+                          + (_number_text_hint(value) if from_yaml else ""))
     return as_float(value)
 
 

@@ -49,7 +49,8 @@ def test_trained_card_has_the_keys_and_values_training_wrote(model, saved):
     assert d["window_s"] == d["window_spec"]["window_s"] == 0.6 and d["context_s"] == d["window_spec"]["context_s"]
     assert d["sfreq"] == 200.0 and d["model_sfreq"] == 100.0 and d["n_times"] == 200
     assert d["threshold_method"] == d["threshold_rule"]["method"] == "far" and d["calibration"] == "none"
-    assert d["driver_calibration"] is None and d["driver_calibration_missing"] == "trained without continuous recordings"
+    assert d["driver_calibration"] is None
+    assert d["driver_calibration_missing"] == "trained without continuous recordings"
     assert set(d["classes"]) == {"0", "1"} and d["probability"].startswith("posterior of class 1")
     assert d["recentering"] == {"method": "none", "scoring_needs": "none"}
     assert set(d["training"]) == {"random_state", "duration_s"} and d["simulated"] is True
@@ -122,9 +123,12 @@ def test_card_of_an_older_version_loads_with_the_defaults(model, saved):
     (lambda d: d.update(ch_names=["Cz", *d["ch_names"][1:], "Cz"]), "card: expected distinct channel names, got Cz"),
     (lambda d: d.update(driver_calibration={"center": 0.0}), "card: driver_calibration: expected keys .*, got one "
                                                              "without"),
-    (lambda d: d["threshold_rule"].update(step_s="x"), "card: threshold_rule: expected step_s as a positive finite "
-                                                       "number of seconds, got 'x'"),
-    (lambda d: d["threshold_rule"].update(step_s=0.0), "card: threshold_rule: expected step_s as a positive"),
+    (lambda d: d["threshold_rule"].update(step_s="x"), "card: threshold_rule: step_s: expected a positive number, "
+                                                       "got 'x'"),
+    (lambda d: d["threshold_rule"].update(step_s=0.0), "card: threshold_rule: step_s: expected a positive number"),
+    # a card is JSON: no hint on how YAML reads an exponent
+    (lambda d: d["threshold_rule"].update(far_per_min="1e-3"), "card: threshold_rule: far_per_min: expected a "
+                                                               "positive number, got '1e-3'$"),
     (lambda d: d["metrics"].update(inner_cv_auc_mean="high"), "card: expected metrics.inner_cv_auc_mean as a "
                                                               "number, got str 'high'"),
     (lambda d: d["threshold_rule"].update(k_consecutive=0), "card: threshold_rule: k_consecutive: expected a "
@@ -136,6 +140,9 @@ def test_card_of_an_older_version_loads_with_the_defaults(model, saved):
                                                             r"method 'far'; expected \["),
     (lambda d: d.update(threshold_rule={"method": "fixed", "value": 0.5, "k_consecutive": 3}),
      r"card: threshold_rule: unknown keys \['k_consecutive'\] for method 'fixed'; expected \['method', 'value'\]$"),
+    # the detector keys of another method were read first: refused for their value, not as unknown keys
+    (lambda d: d.update(threshold_rule={"method": "youden", "k_consecutive": 0}),
+     r"card: threshold_rule: unknown keys \['k_consecutive'\] for method 'youden'; expected \['method'\]$"),
     (lambda d: d["threshold_rule"].update({5: 1}), r"card: threshold_rule: unknown keys \[5\] for method 'far'"),
     (lambda d: d["threshold_rule"].update(method="FAR"), "card: threshold_rule: method: expected one of far, youden, "
                                                          "fixed, got 'FAR'"),
