@@ -139,10 +139,12 @@ class DetectionRule:
         Raises
         ------
         ValidationError
-            When the rule has a CUSUM and the two steps differ: in samples at `sfreq`, else by more than 1 %.
+            When the rule has a CUSUM and the two steps differ: in samples at `sfreq`, else by more than 1 %. It
+            names the fitted step as cut at `sfreq` (50 ms is 48 ms at 250 Hz), as ``evaluate``'s step note does.
         """
         if self.cusum_ref > 0 and steps_differ(step_s, fitted_step_s, sfreq):
-            raise ValidationError(f"{name}: expected scores every {fitted_step_s * 1000:g} ms, the step the model's "
+            fitted = fitted_step_s if sfreq is None else step_samples(fitted_step_s, sfreq) / sfreq  # as cut
+            raise ValidationError(f"{name}: expected scores every {fitted * 1000:.4g} ms, the step the model's "
                                   f"CUSUM (cusum_ref {self.cusum_ref:g}) was fitted at, got {step_s * 1000:.4g} ms")
 
     def evidence(self, p: np.ndarray, step_s: float) -> np.ndarray:

@@ -191,7 +191,7 @@ def test_cusum_accumulates_log_odds_above_its_reference_like_pages_recursion():
                                               r"\(cusum_ref 0.02\) was fitted at, got 16.67 ms"):
         DetectionRule(cusum_ref=0.02).check_step(1 / 60, 0.05, name="frames")
     DetectionRule(cusum_ref=0.02).check_step(12 / 250, 0.05, sfreq=250.0)  # 50 ms is 12 samples at 250 Hz either way
-    with pytest.raises(ValidationError, match="step: expected scores every 50 ms"):
+    with pytest.raises(ValidationError, match="step: expected scores every 48 ms, .* got 52 ms"):  # 50 ms as cut
         DetectionRule(cusum_ref=0.02).check_step(13 / 250, 0.05, sfreq=250.0)
     DetectionRule(evidence_s=0.3).check_step(1 / 60, 0.05)  # a running mean spans seconds: any step
     with pytest.raises(ConfigError, match="evidence_s and cusum_ref: expected at most one accumulator"):

@@ -546,6 +546,19 @@ def test_a_stored_threshold_applied_at_another_step_is_noted(sim_dataset, record
     assert f"  note: {note}" in capsys.readouterr().out.splitlines()
 
 
+def test_the_fitted_step_a_step_note_names_is_the_step_as_cut():
+    """Scores are cut every whole number of samples: at 250 Hz a threshold fitted at 50 ms was fitted on scores
+    every 12 samples (48 ms), which the note names, and a scheme at 48 ms scores at that step (no note)."""
+    from types import SimpleNamespace
+
+    from bci_brake.evaluation.core import _other_threshold_steps
+
+    configs = {"lda-haufe": {"threshold": {"method": "far", "step_s": 0.05}},
+               "riemann-mdm": {"threshold": {"method": "youden"}}}
+    assert _other_threshold_steps(configs, SimpleNamespace(step_s=0.1), 250.0) == {"lda-haufe": 12 / 250}
+    assert _other_threshold_steps(configs, SimpleNamespace(step_s=12 / 250), 250.0) == {}
+
+
 def test_auc_figures_draw_every_auc_below_the_usual_floor():
     from bci_brake.evaluation.figures import auc_time_figure, subject_auc_figure
 
