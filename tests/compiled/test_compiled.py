@@ -605,7 +605,9 @@ def test_benchmark_ports_of_one_run_are_distinct():
     it just freed again (2 in 30000 pairs here): both servers were then started on one port."""
     from benchmarks.bench_http import _free_ports
 
-    ports = _free_ports(200)  # within common open-file limits; one after another, 500 held a repeat in 20 of 20
+    # 200 sockets stay within common open-file limits; taken one after another, 200 ports held a repeat in 18 of
+    # 20 tries here (500 in 20 of 20), so the old way fails this test about 9 times in 10
+    ports = _free_ports(200)
     assert len(set(ports)) == 200
 
 
