@@ -64,8 +64,9 @@ class BrakeClientError(BciBrakeError):
     field : str or None
         The request field the server named.
     scores : list of dict
-        From :meth:`StreamConnection.send`: the score messages of the chunk read before the error (the windows
-        before a sample beyond ±1 V), in order; empty otherwise.
+        From :meth:`StreamConnection.send`: the score messages of the chunk read before the error, in order: the
+        windows before a sample beyond ±1 V, or for a unit mix-up or all-flat refusal those of the chunk's
+        earlier 128-window slices (the server scores and sends a long chunk a slice at a time); empty otherwise.
     """
 
     def __init__(self, status: int | None, message: str, field: str | None = None, scores: list | None = None):
@@ -572,8 +573,8 @@ class StreamConnection:
             The server refused a chunk (e.g. NaN) and closed the stream: its detail and the close code, from
             this call or, when the refusal had not arrived yet, the next. Or no reply came within the client's
             timeout; the stream is then closed, as its later replies would not match the chunks sent. Its
-            ``scores`` are the score messages this call read before the error (the windows before a sample
-            beyond ±1 V, which the server scores and sends first), else empty.
+            ``scores`` are the score messages this call read before the error (see
+            :class:`BrakeClientError`).
         """
         x = np.ascontiguousarray(check_real_array(chunk, "chunk"), dtype=self._dtype)
         if x.ndim != 2 or x.shape[0] != self._n_rows:

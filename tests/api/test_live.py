@@ -519,6 +519,14 @@ def test_a_refused_chunk_carries_the_scores_sent_before_its_error(brake, bundle,
         with pytest.raises(BrakeClientError, match="or are all channels flat") as err:
             s.send(np.zeros((60, 400)))  # a unit refusal: no score of the chunk is sent
     assert err.value.status == 1007 and err.value.scores == []
+    # a long chunk is scored 128 windows at a time and each slice sent: a unit mix-up found in a later slice comes
+    # after the earlier slices' scores
+    long = np.concatenate(list(synthetic_windowset.X[:14].astype(np.float64)), axis=1)  # (60, 2800): 261 windows
+    long[:, 1470:] *= 1e3
+    with brake.stream(sfreq=200, ch_names=bundle.ch_names, units="V", dtype="float32", step_s=0.05) as s:  # 1 MiB
+        with pytest.raises(BrakeClientError, match="were microvolts passed") as err:
+            s.send(long)
+    assert err.value.status == 1007 and [m["sample"] for m in err.value.scores] == list(range(199, 2750, 10))
 
 
 def test_client_stream_refuses_chunks_that_are_no_samples(brake, bundle):
