@@ -259,11 +259,13 @@ def test_a_handshake_refused_without_denial_responses_closes_with_a_reason_of_at
             self.closed.append((code, reason))
 
     ws = Handshake()
-    message = "host: expected localhost, 127.0.0.1 or [::1] on a server without a key, got " + "'" + "é" * 200
+    prefix = "host: expected localhost, 127.0.0.1 or [::1] on a server without a key, got 'x"
+    message = prefix + "é" * 200
+    assert (123 - len(prefix)) % 2 == 1  # byte 123 is the first half of an é
     anyio.run(deny_websocket, ws, 403, message)
     ((code, reason),) = ws.closed
-    assert code == 1008 and len(reason.encode()) <= 123 and message.startswith(reason)
-    assert len(reason.encode()) >= 122  # cut by bytes: a 2-byte é cut in two is dropped, no more
+    # cut by bytes: the é cut in two is dropped, no more
+    assert code == 1008 and len(reason.encode()) == 122 and message.startswith(reason)
 
 
 # -- no pickle --------------------------------------------------------------------------------------------------
