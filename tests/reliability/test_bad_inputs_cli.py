@@ -201,7 +201,7 @@ CASES = {
                              "got a file"),
     "serve: body limit of inf MiB": (["serve", "--registry", "{reg}", "--max-body-mb", "inf"],
                                      "max_body_mb: expected at most 1024 MiB, got inf"),
-    "serve: registry is a file": (["serve", "--registry", "{file}"],
+    "serve: registry is a file": (["serve", "--registry", "{file}", "--port", "0"],
                                   "registry: expected a directory of <name>/<version>/ bundles, got a file"),
 }
 
