@@ -90,8 +90,9 @@ def websocket_key(headers, query_params) -> str | None:
 
 
 def is_loopback(host: str) -> bool:
-    """True for ``localhost`` and loopback addresses (127.0.0.0/8, ::1)."""
-    if host == "localhost":
+    """True for ``localhost`` (any case: host names are case-insensitive) and loopback addresses (127.0.0.0/8,
+    ::1)."""
+    if host.lower() == "localhost":
         return True
     try:
         return ipaddress.ip_address(host.strip("[]")).is_loopback
@@ -110,7 +111,7 @@ def foreign_host(headers) -> str | None:
     line counts: the application reads the first, a proxy may read another."""
     for host in headers.getlist("host"):
         m = _HOST_RE.fullmatch(host)
-        if m is None or not is_loopback(m.group(1).lower()):
+        if m is None or not is_loopback(m.group(1)):
             return host
     return None
 

@@ -54,6 +54,7 @@ def _serving(registry_dir: Path, tmp_path: Path, *flags: str):
 
 @pytest.mark.parametrize(("host", "loopback"), [
     ("127.0.0.1", True), ("127.5.0.1", True), ("localhost", True), ("::1", True), ("[::1]", True),
+    ("LOCALHOST", True),  # was refused without a key, and create_app(host="LOCALHOST") installed no Host check
     ("0.0.0.0", False), ("192.168.1.10", False), ("example.org", False), ("::", False),
 ])
 def test_is_loopback(host, loopback):
