@@ -30,6 +30,7 @@ import orjson
 
 from .bundle import input_ch_names, parse_ref
 from .channels import pick_indices
+from .streaming import check_stream_calibration_s
 from .units import volts_per_unit
 from .validation import (
     BciBrakeError,
@@ -386,14 +387,14 @@ class BrakeClient:
             ``name`` or ``name@version``.
         calibration_s : float, optional
             Seconds at the start the server calibrates the model to this driver on, unscored (default: the
-            card's new-driver calibration; 0 = none). See :attr:`StreamConnection.calibration`.
+            card's new-driver calibration; 0 = none; at most 600). See :attr:`StreamConnection.calibration`.
         """
         # checked before a connection opens, so a mistake is named here and leaves no connection behind
         self._check_open()
         if dtype not in STREAM_DTYPES:
             raise ValidationError(f"dtype: expected one of {', '.join(STREAM_DTYPES)}, got {shown(dtype)}")
-        if calibration_s is not None and not is_finite_number(calibration_s):
-            raise ValidationError(f"calibration_s: expected a number of seconds, got {shown(calibration_s)}")
+        if calibration_s is not None:  # the server's check, before connecting
+            check_stream_calibration_s(calibration_s)
         volts_per_unit(units)
         start = {"sfreq": check_positive(sfreq, "sfreq"), "ch_names": check_names(ch_names), "units": units,
                  "dtype": dtype}

@@ -123,10 +123,7 @@ class StreamSession:
             raise ValidationError(f"step_s: expected at least one sample ({1 / self.sfreq:g} s), got {step_s:g}")
         cal = bundle.score_calibration
         default = cal.calibration_s if cal is not None else 0.0
-        calibration_s = start.get("calibration_s", default)
-        if isinstance(calibration_s, bool) or not isinstance(calibration_s, (int, float)):
-            raise ValidationError(f"calibration_s: expected a number of seconds, got {shown(calibration_s)}")
-        self.scorer = StreamScorer(bundle, step, float(calibration_s))
+        self.scorer = StreamScorer(bundle, step, start.get("calibration_s", default))  # it checks calibration_s
 
     def ready_message(self, ref: str) -> dict:
         """The server's reply to the start message."""

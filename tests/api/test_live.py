@@ -362,7 +362,8 @@ def test_a_websocket_server_of_another_kind_is_a_client_error_and_its_connection
     ({"dtype": None}, "dtype: expected one of float32, float64, got None"),
     ({"sfreq": "abc"}, "sfreq: expected a positive number, got 'abc'"),
     ({"step_s": "x"}, "step_s: expected a positive number, got 'x'"),
-    ({"calibration_s": "x"}, "calibration_s: expected a number of seconds, got 'x'"),
+    ({"calibration_s": "x"}, "calibration_s: expected 0 to 600 s, got 'x'"),
+    ({"calibration_s": 601}, "calibration_s: expected 0 to 600 s, got 601"),  # the server's limit
     ({"ch_names": "Cz"}, "ch_names: expected a list of channel names, got 'Cz'"),  # list("Cz") is ["C", "z"]
     ({"ch_names": None}, "ch_names: expected a list of channel names, got None"),
     ({"ch_names": ["Cz", 3]}, "ch_names: expected a list of channel names, got ['Cz', 3]"),

@@ -95,7 +95,7 @@ START_CASES = {
         f"{field}: expected {what}, got [[[[...]]]]")
        for field, what in (("sfreq", "a positive number"), ("units", "one of V, mV, uV, µV, nV"),
                            ("dtype", "one of float32, float64"), ("step_s", "a positive number"),
-                           ("calibration_s", "a number of seconds"))},
+                           ("calibration_s", "0 to 600 s"))},
 }
 #: A JSON value nested 1000 levels deep: orjson reads it, Python's repr of it exceeds the recursion limit.
 DEEP = "[" * 1000 + "1" + "]" * 1000
