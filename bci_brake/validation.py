@@ -233,12 +233,13 @@ def check_count(value, name: str, minimum: int = 1, *, whole_floats: bool = Fals
     With `whole_floats`, a float that holds a whole number (10.0, ``np.float64(10)``) counts as that integer too;
     a fractional, infinite or NaN one is refused all the same.
     """
+    number = value
     if whole_floats and isinstance(value, (float, np.floating)) and math.isfinite(value) and float(value).is_integer():
-        value = int(value)
-    if isinstance(value, (bool, np.bool_)) or not isinstance(value, (int, np.integer)) or value < minimum:
+        number = int(value)
+    if isinstance(number, (bool, np.bool_)) or not isinstance(number, (int, np.integer)) or number < minimum:
         wanted = "a positive integer" if minimum == 1 else f"an integer >= {minimum}"
-        raise ValidationError(f"{name}: expected {wanted}, got {shown(value)}")
-    return int(value)
+        raise ValidationError(f"{name}: expected {wanted}, got {shown(value)}")  # as given: -10.0, not -10
+    return int(number)
 
 
 def check_flag(value, name: str) -> bool:

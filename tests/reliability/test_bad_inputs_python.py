@@ -745,6 +745,7 @@ STREAM_SCORER_CASES = {
     "fractional step": ({"step": 1.9}, "step: expected a positive integer, got 1.9"),
     "step as a bool": ({"step": True}, "step: expected a positive integer, got True"),
     "step as text": ({"step": "10"}, "step: expected a positive integer, got '10'"),
+    "negative whole float step": ({"step": -10.0}, "step: expected a positive integer, got -10.0"),  # as given
     # a TypeError of the range comparison, as a live session's calibration_s is refused
     "calibration as text": ({"step": 10, "calibration_s": "5"}, "calibration_s: expected 0 to 600 s, got '5'"),
     "calibration as None": ({"step": 10, "calibration_s": None}, "calibration_s: expected 0 to 600 s, got None"),
