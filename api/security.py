@@ -107,7 +107,7 @@ _HOST_RE = re.compile(r"(\[[0-9A-Fa-f:.]+\]|[^:\[\]@/?#\\\s]+)(?::[0-9]*)?")
 
 def foreign_host(headers) -> str | None:
     """The ``Host`` of a request when it names no loopback host (``localhost``, 127.0.0.0/8, ``[::1]``, any
-    port), else None; None too without a ``Host`` (HTTP/1.0: no browser sends such a request). Every ``Host``
+    port), else None; None too without a ``Host`` (of any HTTP version: no browser sends such a request). Every ``Host``
     line counts: the application reads the first, a proxy may read another."""
     for host in headers.getlist("host"):
         m = _HOST_RE.fullmatch(host)
