@@ -22,6 +22,7 @@ import io
 import json
 import os
 import pickle
+import sys
 from dataclasses import replace
 from pathlib import Path
 
@@ -213,7 +214,8 @@ def read_card(path, identity: tuple[str, int] | None = None) -> ModelCard:
     Raises
     ------
     ModelError
-        Missing directory or card, invalid JSON, missing keys or values of the wrong type, no weight files.
+        Missing directory or card, invalid JSON (also nested too deeply, or an integer of too many digits),
+        missing keys or values of the wrong type, no weight files.
     """
     path = Path(path)
     if not path.is_dir():
@@ -229,6 +231,12 @@ def read_card(path, identity: tuple[str, int] | None = None) -> ModelCard:
         d = json.loads(card_path.read_text(encoding="utf-8"))
     except (UnicodeDecodeError, json.JSONDecodeError) as exc:
         raise ModelError(f"{card_path}: expected valid JSON, got {exc}") from None
+    except RecursionError:  # arrays or objects nested past the parser's stack: no card training writes
+        raise ModelError(f"{card_path}: expected valid JSON, got arrays or objects nested too deeply to read "
+                         "(corrupt card)") from None
+    except ValueError:  # the one other refusal of json.loads: int() takes at most sys.get_int_max_str_digits()
+        raise ModelError(f"{card_path}: expected numbers of at most {sys.get_int_max_str_digits()} digits, got an "
+                         "integer of more (corrupt card)") from None
     except OSError as exc:  # unreadable (permissions, I/O): this bundle is refused, a listing goes on
         raise ModelError(f"{card_path}: expected a readable model card, got {exc.strerror or exc}") from None
     try:

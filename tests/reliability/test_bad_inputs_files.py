@@ -493,6 +493,11 @@ BUNDLE_CASES = {
     "card.json not JSON": (_write("card.json", "{'name': 'riemann'}"), ModelError, "card.json: expected valid JSON"),
     "card.json binary": (_write("card.json", GARBAGE), ModelError, "card.json: expected valid JSON"),
     "card.json a list": (_write("card.json", "[1, 2]"), ModelError, "expected a JSON object, got list"),
+    # a RecursionError and a ValueError (int()'s 4300 digits) escaped instead
+    "card.json nested 100,000 deep": (_write("card.json", "[" * 100_000 + "]" * 100_000), ModelError,
+                                      "card.json: expected valid JSON, got arrays or objects nested too deeply"),
+    "card.json with a 4,301-digit integer": (_write("card.json", '{"format": ' + "9" * 4301 + "}"), ModelError,
+                                             "card.json: expected numbers of at most 4300 digits"),
     "card without ch_names": (_card_edit(lambda c: c.pop("ch_names")), ModelError,
                               "got a card without ch_names (corrupt card)"),
     "card with no weight hashes": (_card_edit(lambda c: c.update(files={})), ModelError,
