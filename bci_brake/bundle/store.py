@@ -616,13 +616,20 @@ def save_to_registry(bundle: ModelBundle, registry, name: str | None = None) -> 
     The version directory is reserved with an exclusive ``mkdir`` first, so two trainings saving the same name at
     once get different versions.
 
+    Parameters
+    ----------
+    bundle : ModelBundle
+    registry : path-like
+    name : str, optional
+        A model name (:func:`.card.check_model_name`); None saves under the bundle's own name.
+
     Returns
     -------
     path : Path
         ``registry/name/version``.
     """
     registry = Path(registry)
-    name = check_model_name(name or bundle.name)
+    name = check_model_name(bundle.name if name is None else name)  # "" is a name refused, as --name "" is
     try:
         # where a link points, as simulate writes its dataset: a link to a folder not made yet is EEXIST to mkdir
         Path(os.path.realpath(registry / name)).mkdir(parents=True, exist_ok=True)

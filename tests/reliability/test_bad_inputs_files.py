@@ -18,7 +18,7 @@ import pandas as pd
 import pytest
 
 import bci_brake as bb
-from bci_brake.bundle import load_model, resolve
+from bci_brake.bundle import load_model, resolve, save_to_registry
 from bci_brake.io import read_frames
 from bci_brake.recording import FRAME_COLUMNS
 from bci_brake.validation import BciBrakeError, DataFormatError, ModelError, ValidationError
@@ -561,6 +561,15 @@ def test_model_names_with_path_parts_are_refused(registry_copy, name):
         resolve(registry_copy, name)
     assert_clear(err.value, "expected")
     assert "model" in str(err.value)
+
+
+# "" saved under the bundle's own name instead (as if no name had been given)
+@pytest.mark.parametrize("name", ["", " ", "../riemann", "riemann@2"])
+def test_bad_names_are_refused_when_saving_to_a_registry(rel_bundle, tmp_path, name):
+    with pytest.raises(ValidationError) as err:
+        save_to_registry(rel_bundle, tmp_path / "registry", name)
+    assert_clear(err.value, "model name: expected letters, digits", f"got {name!r}")
+    assert not (tmp_path / "registry").exists()
 
 
 @pytest.mark.parametrize(("make", "fragments"), [
