@@ -171,8 +171,10 @@ def list_pipelines() -> list[str]:
 
 
 def _pipeline_path(name: str) -> Path:
+    """The YAML file `name` stands for: a path when it has a ``.yaml``/``.yml`` suffix (in any case, as saved on
+    Windows or macOS) or a separator, else a shipped pipeline's file."""
     as_path = Path(name)
-    if as_path.suffix in (".yaml", ".yml") or os.sep in name or "/" in name:
+    if as_path.suffix.lower() in (".yaml", ".yml") or os.sep in name or "/" in name:
         if not as_path.is_file():
             why = "a folder" if as_path.is_dir() else "not found"
             raise ConfigError(f"pipeline: expected an existing YAML file, got {name!r} ({why})")

@@ -13,7 +13,7 @@ from sklearn.metrics import roc_auc_score
 
 import bci_brake as bb
 from bci_brake.pipelines import build_estimator, build_preprocessor, list_pipelines, load_pipeline_config
-from bci_brake.pipelines.config import PIPELINES_ENV
+from bci_brake.pipelines.config import PIPELINES_ENV, pipeline_dir
 from bci_brake.validation import ConfigError, ModelError, ValidationError
 from tests.helpers import erp_windowset, quick_cnn_config
 
@@ -72,6 +72,17 @@ def test_pipeline_env_override_and_yaml_path(tmp_path, monkeypatch):
         load_pipeline_config(str(tmp_path / "missing.yaml"))
     with pytest.raises(ConfigError, match=r"expected an existing YAML file, .* \(a folder\)"):
         load_pipeline_config(str(tmp_path) + "/")
+
+
+@pytest.mark.parametrize("suffix", [".YAML", ".Yml"])
+def test_a_pipeline_file_is_read_whatever_the_case_of_its_suffix(tmp_path, monkeypatch, suffix):
+    # a bare file name (no separator) with an upper-case suffix was looked up as a shipped pipeline and refused
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / f"Mine{suffix}").write_text((pipeline_dir() / "lda-haufe.yaml").read_text(encoding="utf-8"))
+    assert load_pipeline_config(f"Mine{suffix}") == load_pipeline_config("lda-haufe")
+    with pytest.raises(ConfigError, match=rf"^pipeline: expected an existing YAML file, got 'Missing\{suffix}' "
+                                          r"\(not found\)$"):
+        load_pipeline_config(f"Missing{suffix}")
 
 
 def _base() -> dict:
