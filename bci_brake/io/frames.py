@@ -20,6 +20,7 @@ from ..validation import (
     check_rows,
     describe_exception,
     describe_missing,
+    shown,
 )
 
 #: Frame-log extensions and the pandas reader used for each.
@@ -46,7 +47,8 @@ def read_frames(path) -> pd.DataFrame:
     DataFormatError
         Missing, empty, unreadable file, a folder, or unknown extension.
     ValidationError
-        Readable file whose content breaks the frame-log schema.
+        Readable file whose content breaks the frame-log schema, or a text header with spaces beside its
+        separators (``frame, t_sim``).
     """
     path = check_path(path)  # None or a number: a raw TypeError from Path
     ext = path.suffix.lower()
@@ -74,7 +76,21 @@ def read_frames(path) -> pd.DataFrame:
         df = pd.read_csv(path, sep=sep, na_values=["n/a"], index_col=False)
     if ext != ".parquet":  # rows of delimiters only (a spreadsheet's empty rows) hold no frame, as blank lines
         df = df.dropna(how="all").reset_index(drop=True)
+        _check_header(df, path, sep)
     return validate_frames(df, what=str(path))
+
+
+def _check_header(df: pd.DataFrame, path: Path, sep: str) -> None:
+    """Refuse a text log whose schema columns are named with spaces beside the separators (``frame, t_sim``),
+    which would be refused as missing without saying why. Names are not stripped: the values of extra columns
+    may start or end with spaces that belong to them."""
+    padded = [c for c in df.columns if isinstance(c, str) and c.strip() in FRAME_COLUMNS
+              and c.strip() not in df.columns]
+    if padded:
+        where = "after" if padded[0][:1].isspace() else "before"
+        raise ValidationError(f"{path}: expected header names separated by {shown(sep)} alone, got spaces {where} "
+                              f"its separators ({shown(padded[0])} for {padded[0].strip()}); write the log without "
+                              "them")
 
 
 def _check_rows(path: Path, sep: str) -> bool:
