@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .validation import ValidationError, shown
+from .validation import ValidationError, check_real_array, shown
 
 #: Volts per unit. The micro sign (U+00B5), the Greek mu (U+03BC) and ASCII ``u`` all mean micro.
 VOLTS_PER_UNIT: dict[str, float] = {
@@ -44,8 +44,9 @@ def to_volts(array, units: str, name: str = "array") -> np.ndarray:
 
     Parameters
     ----------
-    array : array-like of float, any shape
-        Amplitudes in `units`.
+    array : array-like of real numbers, any shape
+        Amplitudes in `units` (integers or floats: booleans, complex numbers and strings are refused, see
+        :func:`~bci_brake.validation.check_real_array`).
     units : {"V", "mV", "uV", "µV", "nV"}
         Units of `array`.
     name : str
@@ -58,9 +59,7 @@ def to_volts(array, units: str, name: str = "array") -> np.ndarray:
         through bit for bit.
     """
     factor = volts_per_unit(units)
-    x = np.asarray(array)
-    if x.dtype.kind not in "biuf":
-        raise ValidationError(f"{name}: expected numbers, got dtype {x.dtype}")
+    x = check_real_array(array, name)  # booleans too: no amplitudes, though numpy reads them as 0/1
     if x.dtype.kind != "f":
         x = x.astype(np.float64)
     elif x.dtype.itemsize < 4:  # float16 cannot hold 1e-6 accurately

@@ -34,9 +34,13 @@ def test_unknown_units_name_the_accepted_ones(units):
         to_volts(np.ones(2), units)
 
 
-def test_non_numeric_input_is_refused():
-    with pytest.raises(ValidationError, match="chunk: expected numbers"):
-        to_volts(np.array(["a"]), "uV", name="chunk")
+@pytest.mark.parametrize(("array", "dtype"), [(np.array(["a"]), "<U1"), (np.array([True, False]), "bool"),
+                                              (np.array([1 + 2j]), "complex128")])
+@pytest.mark.parametrize("units", ["uV", "V"])
+def test_input_that_holds_no_amplitudes_is_refused(array, dtype, units):
+    # booleans were scaled as 0/1 `units` (1 V each for "V")
+    with pytest.raises(ValidationError, match=rf"chunk: expected real numbers \(integers or floats\), got {dtype}"):
+        to_volts(array, units, name="chunk")
 
 
 def test_float16_is_widened_before_scaling():
