@@ -362,6 +362,7 @@ def check_windows(
     Returns
     -------
     X : ndarray, shape (n, n_channels, n_times), float32 or float64
+        Integers become float64 and float16 becomes float32 (every float16 is a float32).
     """
     X = check_real_array(X, name)
     if X.ndim == 2:
@@ -381,6 +382,8 @@ def check_windows(
         raise ValidationError(f"{name}: expected at least one sample of each channel, got shape {X.shape[1:]}")
     if not np.issubdtype(X.dtype, np.floating):
         X = X.astype(np.float64)
+    elif X.dtype.itemsize < 4:  # float16, as to_volts widens it and check_real_array a bfloat16 tensor
+        X = X.astype(np.float32)
     lo, hi = check_finite(X, name, ("window", "channel", "sample"))
     if check_units:
         check_volts(X, name)  # first: a unit mix-up is named as one
