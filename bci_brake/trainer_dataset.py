@@ -150,9 +150,9 @@ def human_brake_loss(
 
     Parameters
     ----------
-    eeg_logits, brake_logits : Tensor, shape (...)
+    eeg_logits, brake_logits : Tensor of float, shape (...)
         The trainer's human-intention logits for EEG intention and pedal braking, any shape equal to the
-        label tensors' (e.g. ``(batch,)`` or ``(batch, time)``).
+        label tensors' (e.g. ``(batch,)`` or ``(batch, time)``); the targets are converted to their dtype.
     labels : dict of Tensor
         A batch of :class:`FrameLabelDataset` items: ``i_eeg``, ``p_eeg``, ``i_brake``, ``valid_eeg`` (and
         ``target_eeg``).
@@ -176,6 +176,8 @@ def human_brake_loss(
     for name, logits in (("eeg_logits", eeg_logits), ("brake_logits", brake_logits)):
         if not isinstance(logits, torch.Tensor):
             raise ValidationError(f"{name}: expected a torch.Tensor, got {type(logits).__name__}")
+        if not logits.is_floating_point():  # torch's BCE has no integer kernel: its error named neither argument
+            raise ValidationError(f"{name}: expected a floating-point tensor of logits, got {logits.dtype}")
     if not isinstance(labels, Mapping):
         raise ValidationError(f"labels: expected a batch of FrameLabelDataset items (a mapping of tensors), got "
                               f"{type(labels).__name__}")

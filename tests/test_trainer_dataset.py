@@ -161,6 +161,11 @@ def test_soft_is_a_flag():
 @pytest.mark.parametrize(("args", "kwargs", "message"), [
     ((np.zeros(10), torch.zeros(10)), {}, "eeg_logits: expected a torch.Tensor, got ndarray"),
     ((torch.zeros(10), [0.0] * 10), {}, "brake_logits: expected a torch.Tensor, got list"),
+    # torch's own NotImplementedError ("log_sigmoid_cpu" not implemented for 'Long'), naming neither argument
+    ((torch.zeros(10, dtype=torch.int64), torch.zeros(10)), {}, "eeg_logits: expected a floating-point tensor of "
+                                                                "logits, got torch.int64"),
+    ((torch.zeros(10), torch.zeros(10, dtype=torch.bool)), {}, "brake_logits: expected a floating-point tensor of "
+                                                               "logits, got torch.bool"),
     ((torch.zeros(10), torch.zeros(10)), {"lambda_eeg": -1.0}, "lambda_eeg: expected a finite weight >= 0, got -1.0"),
     ((torch.zeros(10), torch.zeros(10)), {"lambda_brake": float("nan")}, "lambda_brake: expected a finite weight"),
     ((torch.zeros(10), torch.zeros(10)), {"lambda_eeg": "2"}, "lambda_eeg: expected a finite weight >= 0, got '2'"),
