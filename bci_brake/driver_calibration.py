@@ -136,7 +136,8 @@ class DriverState:
     n_scores : int
         Scored instants the statistics come from.
     seconds : float
-        EEG seconds they span.
+        ``n_scores`` times the step between them (s), not the seconds of EEG they were read from: 120 s of EEG
+        scored in 1 s windows every 50 ms give 2381 scores and 119.05 s.
     """
 
     center: float

@@ -40,7 +40,7 @@ def test_driver_statistics_ignore_the_few_emergencies():
     tr = _drive(rng, "01", center=-1.5, scale=0.8, minutes=2.0)
     s = DriverState.from_scores(tr.p_raw, STEP)
     assert s.center == pytest.approx(-1.5, abs=0.1) and s.scale == pytest.approx(0.8, rel=0.1)
-    assert s.seconds == pytest.approx(120.0)
+    assert s.seconds == pytest.approx(120.0) and s.seconds == s.n_scores * STEP  # their count times the step
     with pytest.raises(ValidationError, match="expected at least 100 scores"):
         DriverState.from_scores(tr.p_raw[:50], STEP)
 
