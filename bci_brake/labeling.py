@@ -381,11 +381,12 @@ def label_frames(
         scorer = as_scorer(model, api_key=api_key, n_threads=n_threads, timeout_s=timeout_s)
         scorers.append((scorer, model))
         _check_signals(scorer, fused=False)
-        p_eeg, quality, end = _score_frames(recording, scorer, t_eeg, calibration_s, batch_size, progress)
-        if fused_model is not None:
+        if fused_model is not None:  # checked before the EEG model scores the whole recording, as label_dataset does
             fused = as_scorer(fused_model, api_key=api_key, n_threads=n_threads, timeout_s=timeout_s)
             scorers.append((fused, fused_model))
             _check_signals(fused, fused=True)
+        p_eeg, quality, end = _score_frames(recording, scorer, t_eeg, calibration_s, batch_size, progress)
+        if fused_model is not None:
             p_fused, fused_quality, end_fused = _score_frames(recording, fused, t_eeg, calibration_s, batch_size,
                                                               progress)
     finally:

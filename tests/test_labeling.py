@@ -190,6 +190,18 @@ def test_refusals(recordings, bundle):
                      alignment=bb.align(rec))  # fmt: skip
 
 
+def test_a_fused_model_of_the_wrong_kind_is_refused_before_any_frame_is_scored(recordings, bundle, monkeypatch):
+    """label_dataset and the CLI check it first; label_frames scored the whole recording with the EEG model."""
+    import bci_brake.labeling
+
+    def scored(*args, **kwargs):
+        raise AssertionError("a frame was scored before the fused model was checked")
+
+    monkeypatch.setattr(bci_brake.labeling, "_score_frames", scored)
+    with pytest.raises(ValidationError, match=r"fused model: expected a model reading aux channels \(EMG\), got "):
+        label_frames(recordings[0], bundle, fused_model=bundle)
+
+
 @pytest.mark.parametrize("sfreq", [200.0, 250.0, 256.0])
 def test_a_cusum_labels_frames_every_50_ms_at_rates_where_50_ms_is_no_whole_sample(sfreq):
     from types import SimpleNamespace
