@@ -1,4 +1,8 @@
-"""Liveness, readiness and Prometheus metrics (never behind the API key: probes and scrapers carry none)."""
+"""Liveness, readiness and Prometheus metrics (never behind the API key: probes and scrapers carry none).
+
+The probes answer ``HEAD`` as they answer ``GET``, without the body: load balancers and orchestrators probe with
+either. ``HEAD`` is left out of the OpenAPI document, which describes each operation once.
+"""
 
 from __future__ import annotations
 
@@ -14,6 +18,9 @@ router = APIRouter(tags=["health"])
 @router.get("/healthz", response_model=HealthResponse, summary="Liveness: the process answers")
 async def healthz() -> Response:
     return Response(b'{"status":"ok"}', media_type="application/json")
+
+
+router.add_api_route("/healthz", healthz, methods=["HEAD"], include_in_schema=False)
 
 
 @router.get(
@@ -33,6 +40,9 @@ async def readyz(request: Request) -> Response:
     if not ready:
         body["reason"] = reg.reason
     return Response(orjson.dumps(body), status_code=200 if ready else 503, media_type="application/json")
+
+
+router.add_api_route("/readyz", readyz, methods=["HEAD"], include_in_schema=False)
 
 
 @router.get(

@@ -89,3 +89,13 @@ def test_bundles_that_need_a_subject_reference_are_refused(registry_dir, monkeyp
         ready = c.get("/readyz").json()
     assert sorted(ready["loaded"]) == ["riemann@1", "riemann@2"]
     assert ready["refused"][0]["model"] == "lda@1" and "set_reference" in ready["refused"][0]["reason"]
+
+
+def test_probes_answer_head_as_get(client, tmp_path):
+    """Load balancers and orchestrators probe with HEAD: the status of a GET, without its body."""
+    for path in ("/healthz", "/readyz"):
+        r = client.head(path)
+        assert r.status_code == 200 and r.content == b""
+    with TestClient(create_app(registry=tmp_path)) as c:
+        assert c.head("/readyz").status_code == 503  # not ready: HEAD reports it as GET does
+    assert not any("head" in ops for ops in client.get("/openapi.json").json()["paths"].values())
