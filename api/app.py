@@ -17,7 +17,7 @@ from pathlib import Path
 from fastapi import Depends, FastAPI
 
 from bci_brake import __version__
-from bci_brake.validation import ValidationError, check_api_key
+from bci_brake.validation import check_api_key, check_count
 
 from .errors import install_handlers
 from .metrics import Metrics, MetricsMiddleware
@@ -75,9 +75,9 @@ def create_app(
     api_key : str, optional
         When set, every ``/v1`` route (REST and WebSocket) requires it.
     max_body_bytes : int
-        Largest request body in bytes (larger → 413).
+        Largest request body in bytes (larger → 413); a positive whole number (``1024.0`` counts as 1024).
     max_chunk_bytes : int
-        Largest streaming message in bytes (larger → close 1009).
+        Largest streaming message in bytes (larger → close 1009); a positive whole number.
     host : str, optional
         The interface the app is served on (``bci-brake serve --host``). Without `api_key` on a loopback one,
         every request and WebSocket handshake whose ``Host`` header is not a loopback name (``localhost``,
@@ -88,10 +88,9 @@ def create_app(
     -------
     FastAPI
     """
-    if int(max_body_bytes) <= 0 or int(max_chunk_bytes) <= 0:
-        raise ValidationError(
-            f"max_body_bytes: expected positive limits, got {max_body_bytes} and max_chunk_bytes {max_chunk_bytes}"
-        )
+    # whole numbers of bytes, checked here: int() would raise on NaN and inf, and cut 1.5 to 1 without a word
+    max_body_bytes = check_count(max_body_bytes, "max_body_bytes", whole_floats=True)
+    max_chunk_bytes = check_count(max_chunk_bytes, "max_chunk_bytes", whole_floats=True)
 
     @asynccontextmanager
     async def lifespan(app: FastAPI):
@@ -110,7 +109,7 @@ def create_app(
         lifespan=lifespan,
     )
     app.state.api_key = api_key or None
-    app.state.max_chunk_bytes = int(max_chunk_bytes)
+    app.state.max_chunk_bytes = max_chunk_bytes
     app.state.metrics = Metrics()
     app.state.registry = ModelRegistry(reason="registry: not loaded yet (server starting)")
     install_handlers(app)
@@ -122,7 +121,7 @@ def create_app(
     app.add_api_websocket_route("/{path:path}", stream.unknown_path)  # last: WebSockets to no route above
     if app.state.api_key is None and host is not None and is_loopback(host):
         app.add_middleware(LoopbackHostMiddleware)  # innermost: its 403s are counted in the metrics
-    app.add_middleware(BodyLimitMiddleware, max_body_bytes=int(max_body_bytes))
+    app.add_middleware(BodyLimitMiddleware, max_body_bytes=max_body_bytes)
     app.add_middleware(MetricsMiddleware, metrics=app.state.metrics)
     return app
 

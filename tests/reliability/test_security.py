@@ -453,6 +453,16 @@ def test_default_limits_are_set(rel_registry):
     assert app.state.max_chunk_bytes == 1024 * 1024
 
 
+@pytest.mark.parametrize("name", ["max_body_bytes", "max_chunk_bytes"])
+@pytest.mark.parametrize("value", [float("nan"), float("inf"), 0, -1, 1.5, True, "1024"])
+def test_bad_limits_are_refused_by_name(name, value):
+    from api import create_app
+
+    with pytest.raises(ValidationError) as refused:
+        create_app(registry=None, **{name: value})
+    assert str(refused.value) == f"{name}: expected a positive integer, got {value!r}"
+
+
 # -- secrets ----------------------------------------------------------------------------------------------------
 @pytest.mark.integration
 def test_no_secret_in_logs_error_bodies_or_client_errors(rel_registry, rel_bundle, raw_windows):
