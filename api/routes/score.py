@@ -22,13 +22,18 @@ from bci_brake.units import UNITS
 from bci_brake.validation import SampleRangeError, ValidationError, shown
 
 from ..decode import NPY_DEFAULT_UNITS, windows_from_json, windows_from_npy
-from ..errors import UnsupportedMediaType
+from ..errors import UnsupportedMediaType, field_of
 from ..schemas import ErrorResponse, ScoreRequest, ScoreResponse
 
 router = APIRouter(prefix="/v1", tags=["scoring"])
 
 JSON = "application/json"
 NPY = "application/x-npy"
+#: Query parameters the route reads; anything else is refused (a misspelt ``?unit=`` was ignored).
+DOCUMENTED_PARAMS = ("sfreq", "units")
+#: ... and those taken besides them: clients that open streams with ``?api_key=`` may send it here too (it is
+#: no credential on REST routes, which read the key from the headers).
+QUERY_PARAMS = (*DOCUMENTED_PARAMS, "api_key")
 #: Bodies up to this size are scored inline on the event loop (a few windows of 60 × 200 samples: ~1 ms of work).
 INLINE_MAX_BYTES = 256 * 1024
 
@@ -64,7 +69,8 @@ _RESPONSES = {
     415: _error("Content type other than application/json or application/x-npy, or a compressed body "
                 "(Content-Encoding other than identity, Transfer-Encoding other than chunked)."),
     422: _error("Invalid input: shape, channels (missing ones are named), sfreq, window length, NaN/Inf, units "
-                "(amplitudes off by 10^6), malformed JSON or npy, unknown or missing fields, invalid model name."),
+                "(amplitudes off by 10^6), malformed JSON or npy, unknown or missing fields, unknown query parameters, "
+                "invalid model name."),
 }
 
 
@@ -118,6 +124,13 @@ async def score(
     units: str | None = Query(None, description=f"Units of an npy body, one of {', '.join(UNITS)} (default V). "
                               "JSON bodies give units in the body."),
 ) -> Response:
+    # FastAPI ignores unknown parameters: ?unit=uV would score the windows in the default units
+    unknown = [p for p in request.query_params if p not in QUERY_PARAMS]
+    if unknown:
+        # the field is the parameter's name when it reads as one: a long or odd name is quoted, bounded, only
+        field = unknown[0] if field_of(f"{unknown[0]}: ") == unknown[0] else "query"
+        raise ValidationError(f"{field}: expected only the query parameters {', '.join(DOCUMENTED_PARAMS)}, "
+                              f"got {shown(unknown[0])}")
     # FastAPI reads the last of repeated parameters: ?units=uV&units=V would score the window as volts
     for param in ("sfreq", "units"):
         if len(values := request.query_params.getlist(param)) > 1:

@@ -228,6 +228,14 @@ CASES = {
                         "units", "units: expected one query parameter, got 2 ('uV', 'V')"),
     "npy sfreq twice": (lambda uv, n, X: (npy(X), NPY, [("sfreq", 250), ("sfreq", 200)]), 422, "sfreq",
                         "sfreq: expected one query parameter, got 2 ('250', '200')"),
+    # unknown query parameters (ignored: a misspelt ?unit=uV scored the windows in the default units)
+    "npy units misspelt": (lambda uv, n, X: (npy(uv), NPY, {"sfreq": 200, "unit": "uV"}), 422, "unit",
+                           "unit: expected only the query parameters sfreq, units, got 'unit'"),
+    "JSON with a query parameter": (lambda uv, n, X: (body(uv, n), JSON, {"unit": "uV"}), 422, "unit",
+                                    "unit: expected only the query parameters sfreq, units, got 'unit'"),
+    "query parameter 5000 characters long": (lambda uv, n, X: (npy(X), NPY, {"sfreq": 200, "x" * 5000: "1"}), 422,
+                                             "query", "query: expected only the query parameters sfreq, units, "
+                                             "got 'xxxxxxxx"),
     # content types and sizes
     "form-encoded body": (lambda uv, n, X: (b"windows=1", {"content-type": "application/x-www-form-urlencoded"}, {}),
                           415, "content-type", "expected application/json or application/x-npy"),
@@ -292,6 +300,7 @@ ACCEPTED = {
     "npy format 2.0": lambda uv, n, X: (npy(X, version=(2, 0)), NPY, {"sfreq": 200}),
     "npy format 3.0": lambda uv, n, X: (npy(X, version=(3, 0)), NPY, {"sfreq": 200}),
     "npy in mV": lambda uv, n, X: (npy(X * 1e3), NPY, {"sfreq": 200, "units": "mV"}),
+    "npy with ?api_key= (a stream's credential)": lambda uv, n, X: (npy(X), NPY, {"sfreq": 200, "api_key": "k"}),
     "JSON declared identity": lambda uv, n, X: (body(uv, n), {**JSON, "content-encoding": "Identity"}, {}),
     "JSON with an empty content-encoding": lambda uv, n, X: (body(uv, n), {**JSON, "content-encoding": ""}, {}),
 }
