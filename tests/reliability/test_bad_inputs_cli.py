@@ -108,6 +108,10 @@ CASES = {
                              "nomodel: expected a model bundle directory, got nothing"),
     "label: model dir without a card": (["label", "{sim}", "--model", "{dir}", "--out", "{dir}/l.parquet"],
                                         "expected a model card, got none"),
+    "label: a model's folder of versions, before reading": (["label", "{dir}/nowhere", "--model", "{reg}/riemann",
+                                                             "--out", "{dir}/l.parquet"],
+                                                            "riemann is a model's folder of versions 1; pass one "
+                                                            "version's folder, such as "),
     "label: tampered model": (["label", "{sim}", "--model", "{tampered}", "--out", "{dir}/l.parquet", "--subjects",
                                "01", "--no-progress", "--n-jobs", "1"], "model.skops: sha256 mismatch"),
     "label: unknown subject": (["label", "{sim}", "--model", "{bundle}", "--out", "{dir}/l.parquet", "--subjects",
@@ -196,6 +200,9 @@ CASES = {
     "live: --model a missing folder": (["live", "--model", "{dir}/none", "--eeg-stream", "x"],
                                        "model: expected a registry name (NAME[@VERSION]), a bundle directory or a "
                                        "server URL, got no such folder"),
+    "live: --model a model's folder of versions": (["live", "--model", "{reg}/riemann", "--eeg-stream", "x"],
+                                                   "riemann is a model's folder of versions 1; pass one version's "
+                                                   "folder, such as "),
     "live: --model a file": (["live", "--model", "{file}", "--eeg-stream", "x"],
                              "model: expected a registry name (NAME[@VERSION]), a bundle directory or a server URL, "
                              "got a file"),
