@@ -226,7 +226,7 @@ def read_card(path, identity: tuple[str, int] | None = None) -> ModelCard:
     except OSError as exc:  # a version folder that may not be searched (stat raises EACCES, not False)
         raise ModelError(f"{card_path}: expected a readable model card, got {exc.strerror or exc}") from None
     if not has_card:
-        versions = _held_versions(path)
+        versions = held_versions(path)
         if versions:  # REGISTRY/<name>/ given where one of its versions was meant
             raise ModelError(f"{card_path}: expected a model card, got none: {path} is a model's folder of versions "
                              f"{', '.join(map(str, versions))}; pass one version's folder, such as "
@@ -512,8 +512,12 @@ def registry_versions(registry, name: str) -> list[int]:
     return [v for v in _version_dirs(Path(registry), name) if _may_hold_card(Path(registry) / name / str(v))]
 
 
-def _held_versions(folder: Path) -> list[int]:
-    """The versions of `folder` when it is a registry model's folder (``REGISTRY/<name>/``), else []."""
+def held_versions(folder) -> list[int]:
+    """The versions of `folder` when it is a registry model's folder (``REGISTRY/<name>/``; ``.`` and ``..``
+    taken as the folders they name), else []."""
+    folder = Path(os.path.abspath(folder))
+    if not NAME_PATTERN.match(folder.name):
+        return []
     try:
         return registry_versions(folder.parent, folder.name)
     except (ValidationError, OSError):  # a folder name no model has, or one that may not be listed

@@ -28,20 +28,16 @@ def _check_registry(registry: Path) -> None:
 def _check_not_a_model(registry: Path) -> None:
     """An empty listing of a model's folder (REGISTRY/<name>) or of a bundle folder is a --registry one level too
     deep: say so, and name the registry to pass."""
-    from ..bundle.card import NAME_PATTERN
-    from ..bundle.store import CARD, registry_versions
+    from ..bundle.store import CARD, held_versions
     from ..validation import ValidationError
-
-    def is_model(folder: Path) -> bool:
-        return bool(NAME_PATTERN.match(folder.name)) and bool(registry_versions(folder.parent, folder.name))
 
     wanted = "--registry: expected a registry folder (REGISTRY/<name>/<version>/), got "
     here = Path(os.path.abspath(registry))  # "." and ".." named as folders
-    if is_model(here):
+    if held_versions(here):
         raise ValidationError(f"{wanted}{registry}, the folder of model {here.name}; pass --registry {here.parent}")
     if (here / CARD).is_file():
         model = here.parent
-        to_pass = f" ({model.name}@{here.name}); pass --registry {model.parent}" if is_model(model) else ""
+        to_pass = f" ({model.name}@{here.name}); pass --registry {model.parent}" if held_versions(model) else ""
         raise ValidationError(f"{wanted}{registry}, a bundle folder{to_pass}")
 
 

@@ -620,3 +620,18 @@ def test_a_refused_calibration_leaves_a_recentred_bundle_as_it_was(synthetic_rec
             model.calibrate(recs[1].eeg_data(model.ch_names))
     assert model.driver == driver
     np.testing.assert_array_equal(model.predict_proba(ws.X[:10]), p)
+
+
+def test_a_models_folder_of_versions_is_told_apart_whatever_its_spelling(tmp_path, monkeypatch):
+    """"." inside REGISTRY/lda/ is that model's folder, as its absolute path is: it was refused as no bundle only."""
+    from bci_brake.bundle.store import held_versions, read_card
+
+    for version in (1, 2):
+        (tmp_path / "reg" / "lda" / str(version)).mkdir(parents=True)
+        (tmp_path / "reg" / "lda" / str(version) / "card.json").write_text("{}")
+    monkeypatch.chdir(tmp_path / "reg" / "lda")
+    assert held_versions(".") == held_versions("1/..") == held_versions(tmp_path / "reg" / "lda") == [1, 2]
+    assert held_versions("1") == held_versions("..") == []
+    with pytest.raises(ModelError, match=r"\. is a model's folder of versions 1, 2; pass one version's folder, such "
+                                         r"as 2$"):
+        read_card(".")
