@@ -30,7 +30,6 @@ import orjson
 
 from .bundle import input_ch_names, parse_ref
 from .channels import pick_indices
-from .streaming import check_stream_calibration_s
 from .units import volts_per_unit
 from .validation import (
     BciBrakeError,
@@ -40,6 +39,7 @@ from .validation import (
     check_names,
     check_positive,
     check_real_array,
+    check_stream_calibration_s,
     is_finite_number,
     shown,
 )

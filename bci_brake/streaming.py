@@ -35,19 +35,8 @@ from .validation import (
     ValidationError,
     check_count,
     check_real_array,
-    is_real_number,
-    shown,
+    check_stream_calibration_s,
 )
-
-#: Longest calibration span a stream may ask for (s): it is held in memory until calibrated.
-MAX_CALIBRATION_S = 600.0
-
-
-def check_stream_calibration_s(value) -> None:
-    """Raise :class:`ValidationError` unless `value` is a number from 0 to :data:`MAX_CALIBRATION_S` (a stream's or
-    live session's calibration span, held in memory); text, None and NaN too, not a TypeError of the comparison."""
-    if not (is_real_number(value) and 0 <= value <= MAX_CALIBRATION_S):
-        raise ValidationError(f"calibration_s: expected 0 to {MAX_CALIBRATION_S:g} s, got {shown(value)}")
 
 
 @dataclass(frozen=True)

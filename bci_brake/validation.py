@@ -242,6 +242,18 @@ def check_count(value, name: str, minimum: int = 1, *, whole_floats: bool = Fals
     return int(number)
 
 
+#: Longest calibration span a stream or live session may ask for (s): it is held in memory until calibrated.
+MAX_CALIBRATION_S = 600.0
+
+
+def check_stream_calibration_s(value) -> None:
+    """Raise :class:`ValidationError` unless `value` is a number from 0 to :data:`MAX_CALIBRATION_S` (a stream's or
+    live session's calibration span, held in memory); text, None and NaN too, not a TypeError of the comparison.
+    Here rather than in :mod:`bci_brake.streaming`, so that the client checks it without loading what scores."""
+    if not (is_real_number(value) and 0 <= value <= MAX_CALIBRATION_S):
+        raise ValidationError(f"calibration_s: expected 0 to {MAX_CALIBRATION_S:g} s, got {shown(value)}")
+
+
 def check_flag(value, name: str) -> bool:
     """Return `value` as bool when it is True or False, else raise :class:`ValidationError` (a text such as "no"
     is true to ``bool``)."""

@@ -51,6 +51,15 @@ def test_the_command_line_loads_no_service_or_model_library_until_a_command_runs
     assert out.stdout.strip() == "[]", out.stdout
 
 
+def test_the_client_loads_no_scoring_library():
+    """``import bci_brake.client`` (a trainer's HTTP client) loads what it sends with, not what scores: checking a
+    stream's calibration_s through bci_brake.streaming loaded pandas and scipy (1.5 s instead of 0.35 s)."""
+    code = ("import sys, bci_brake.client; print(sorted(m for m in ('pandas', 'scipy', 'sklearn', 'torch', 'mne') "
+            "if m in sys.modules))")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120, check=True)
+    assert out.stdout.strip() == "[]", out.stdout
+
+
 def test_the_service_loads_no_command_line():
     """``import api.app`` (each worker of ``serve --workers``) loads neither ``serve``'s module nor typer and click."""
     code = "import sys, api.app; print(sorted(m for m in ('api.cli', 'typer', 'click') if m in sys.modules))"

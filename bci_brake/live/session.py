@@ -259,7 +259,7 @@ class LiveSession:
                                       + ("neither" if frames_stream is None and marker_stream is None else
                                          "no --frames-stream" if frames_stream is None else "no --marker-stream"))
         self.step_s = check_positive(step_s, "step_s")
-        from ..streaming import check_stream_calibration_s
+        from ..validation import check_stream_calibration_s
 
         # NaN and text too (the CLI's types are checked by typer, the Python API's here); the span is held in
         # the ring buffer
