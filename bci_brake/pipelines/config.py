@@ -404,8 +404,9 @@ def _choice(value, allowed, what):
 def validate_threshold(value, what: str = "threshold", from_yaml: bool = False) -> dict:
     """Normalise a threshold rule: ``"youden"``, ``"far"``, a number (fixed) or a mapping with ``method``.
 
-    `from_yaml`: the rule was read from a pipeline file, so a number that YAML read as text gets a hint on how to
-    write it (not for a model card's JSON or a Python caller).
+    `from_yaml`: the rule is a pipeline's (read from its file, or given as the mapping such a file reads as), so a
+    number that YAML read as text gets a hint on how to write it, as the pipeline's other settings do (not for a
+    model card's JSON, ``train(threshold=...)`` or ``--threshold``).
 
     Returns
     -------
