@@ -86,11 +86,9 @@ def _check_header(df: pd.DataFrame, path: Path, sep: str) -> None:
     may start or end with spaces that belong to them."""
     padded = [c for c in df.columns if isinstance(c, str) and c.strip() in FRAME_COLUMNS
               and c.strip() not in df.columns]
-    if padded:
-        where = "after" if padded[0][:1].isspace() else "before"
-        raise ValidationError(f"{path}: expected header names separated by {shown(sep)} alone, got spaces {where} "
-                              f"its separators ({shown(padded[0])} for {padded[0].strip()}); write the log without "
-                              "them")
+    if padded:  # a space at either end of the line is beside no separator: "around its names" holds for all
+        raise ValidationError(f"{path}: expected header names separated by {shown(sep)} alone, got spaces around "
+                              f"its names ({shown(padded[0])} for {padded[0].strip()}); write the log without them")
 
 
 def _check_rows(path: Path, sep: str) -> bool:

@@ -318,8 +318,8 @@ FRAME_CASES = {
                          "expected frame-log columns frame, t_sim"),
     # refused as missing columns without saying why
     "', ' separators in a .csv": ("frames.csv", _frames_text(sep=", ").encode(), ValidationError,
-                                  "frames.csv: expected header names separated by ',' alone, got spaces after its "
-                                  "separators (' t_sim' for t_sim)"),
+                                  "frames.csv: expected header names separated by ',' alone, got spaces around its "
+                                  "names (' t_sim' for t_sim)"),
     "random parquet": ("frames.parquet", GARBAGE, DataFormatError, "cannot read frame log"),
     "text frame numbers": ("frames.csv", _frames_text(sep=",").replace("\n3,", "\nthree,").encode(), ValidationError,
                            "expected numeric frame, got 'three'"),
