@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import ast
+import os
 import subprocess
 import sys
 from pathlib import Path
@@ -10,6 +11,16 @@ from pathlib import Path
 import bci_brake
 
 PACKAGE = Path(bci_brake.__file__).parent
+
+
+def _loaded_after(code: str) -> str:
+    """What `code`, run by a fresh interpreter on this checkout (not on whichever one the environment installed),
+    prints."""
+    root = str(PACKAGE.parent)
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join(filter(None, [root, os.environ.get("PYTHONPATH")]))}
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120, check=True,
+                         cwd=root, env=env)
+    return out.stdout.strip()
 
 
 def _imported_modules(path: Path) -> set[str]:
@@ -47,8 +58,7 @@ def test_the_command_line_loads_no_service_or_model_library_until_a_command_runs
     with (a Ctrl-C in a seconds-long import printed Python's traceback)."""
     code = ("import sys, bci_brake.cli; "
             "print(sorted(m for m in ('api.app', 'scipy.signal', 'sklearn', 'torch', 'mne') if m in sys.modules))")
-    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120, check=True)
-    assert out.stdout.strip() == "[]", out.stdout
+    assert _loaded_after(code) == "[]"
 
 
 def test_the_client_loads_no_scoring_library():
@@ -56,15 +66,13 @@ def test_the_client_loads_no_scoring_library():
     stream's calibration_s through bci_brake.streaming loaded pandas and scipy (1.5 s instead of 0.35 s)."""
     code = ("import sys, bci_brake.client; print(sorted(m for m in ('pandas', 'scipy', 'sklearn', 'torch', 'mne') "
             "if m in sys.modules))")
-    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120, check=True)
-    assert out.stdout.strip() == "[]", out.stdout
+    assert _loaded_after(code) == "[]"
 
 
 def test_the_service_loads_no_command_line():
     """``import api.app`` (each worker of ``serve --workers``) loads neither ``serve``'s module nor typer and click."""
     code = "import sys, api.app; print(sorted(m for m in ('api.cli', 'typer', 'click') if m in sys.modules))"
-    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120, check=True)
-    assert out.stdout.strip() == "[]", out.stdout
+    assert _loaded_after(code) == "[]"
 
 
 def _absolute_imports(path: Path) -> set[str]:
