@@ -520,7 +520,7 @@ def held_versions(folder) -> list[int]:
         return []
     try:
         return registry_versions(folder.parent, folder.name)
-    except (ValidationError, OSError):  # a folder name no model has, or one that may not be listed
+    except OSError:  # a folder that may not be listed
         return []
 
 

@@ -81,8 +81,8 @@ def read_frames(path) -> pd.DataFrame:
 
 
 def _check_header(df: pd.DataFrame, path: Path, sep: str) -> None:
-    """Refuse a text log whose schema columns are named with spaces beside the separators (``frame, t_sim``),
-    which would be refused as missing without saying why. Names are not stripped: the values of extra columns
+    """Refuse a text log whose schema columns are named with spaces around them (``frame, t_sim``, or at either end
+    of the header line), which would be refused as missing without saying why. Names are not stripped: the values of extra columns
     may start or end with spaces that belong to them."""
     padded = [c for c in df.columns if isinstance(c, str) and c.strip() in FRAME_COLUMNS
               and c.strip() not in df.columns]

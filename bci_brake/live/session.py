@@ -66,6 +66,7 @@ from ..validation import (
     check_output_file,
     check_positive,
     check_sfreq,
+    check_stream_calibration_s,
     shown,
 )
 from .ledger import LEDGER_COLUMNS, lag_trend_ms_per_min, metrics_text, summarize
@@ -259,8 +260,6 @@ class LiveSession:
                                       + ("neither" if frames_stream is None and marker_stream is None else
                                          "no --frames-stream" if frames_stream is None else "no --marker-stream"))
         self.step_s = check_positive(step_s, "step_s")
-        from ..validation import check_stream_calibration_s
-
         # NaN and text too (the CLI's types are checked by typer, the Python API's here); the span is held in
         # the ring buffer
         check_stream_calibration_s(calibration_s)
