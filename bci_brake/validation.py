@@ -374,7 +374,8 @@ def check_windows(
     Returns
     -------
     X : ndarray, shape (n, n_channels, n_times), float32 or float64
-        Integers become float64 and float16 becomes float32 (every float16 is a float32).
+        Integers become float64, float16 becomes float32 (every float16 is a float32) and floats wider than
+        64 bits (``np.longdouble``) become float64, what the models compute in.
     """
     X = check_real_array(X, name)
     if X.ndim == 2:
@@ -401,6 +402,8 @@ def check_windows(
         check_volts(X, name)  # first: a unit mix-up is named as one
     if check_range:
         _check_sample_range(X, lo, hi, name)
+    if X.dtype.itemsize > 8:  # after the checks, which name a sample beyond float64's range as it was sent
+        X = X.astype(np.float64)
     return np.ascontiguousarray(X)
 
 

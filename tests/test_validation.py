@@ -69,6 +69,14 @@ def test_float16_windows_come_back_float32_as_documented():
         np.testing.assert_array_equal(out, x[: len(out)].astype(np.float32))
 
 
+def test_longdouble_windows_come_back_float64_as_documented():
+    x = np.random.default_rng(0).normal(size=(2, 4, 10)) * 1e-4
+    for out in (check_windows(x.astype(np.longdouble), 4, 10),
+                check_recording(x[0].astype(np.longdouble), 4, 10)[np.newaxis]):
+        assert out.dtype == np.float64  # was float128, which neither docstring names
+        np.testing.assert_array_equal(out, x[: len(out)])
+
+
 def test_check_window_stack_names_shape_and_length():
     x = np.zeros((2, 3, 10), dtype=np.float32)
     assert check_window_stack(x).dtype == np.float64

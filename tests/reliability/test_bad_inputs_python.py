@@ -105,6 +105,8 @@ def test_float32_fortran_and_strided_inputs_score_like_float64(rel_bundle, raw_w
     np.testing.assert_allclose(rel_bundle.predict_proba(raw_windows[0]), p[:1])  # one 2-D window
     half = raw_windows.astype(np.float16)  # scored as the float32 it widens to exactly
     np.testing.assert_array_equal(rel_bundle.predict_proba(half), rel_bundle.predict_proba(half.astype(np.float32)))
+    # scored as float64: the compiled scorer's longdouble scores differed from them in the last bits
+    np.testing.assert_array_equal(rel_bundle.predict_proba(raw_windows.astype(np.longdouble)), p)
 
 
 def test_torch_tensors_are_scored_as_their_values(rel_bundle, raw_windows, continuous):
