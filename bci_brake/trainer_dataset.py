@@ -155,7 +155,7 @@ def human_brake_loss(
         label tensors' (e.g. ``(batch,)`` or ``(batch, time)``); the targets are converted to their dtype.
     labels : dict of Tensor
         A batch of :class:`FrameLabelDataset` items: ``i_eeg``, ``p_eeg``, ``i_brake``, ``valid_eeg`` (and
-        ``target_eeg``).
+        ``target_eeg``), real tensors (integer and boolean ones are converted; complex ones are refused).
     lambda_eeg, lambda_brake : float
         Weights λ_EEG and λ_b.
     soft : bool, optional
@@ -194,6 +194,9 @@ def human_brake_loss(
     for name, value in ((target_key, target), ("valid_eeg", valid), ("i_brake", i_brake)):
         if not isinstance(value, torch.Tensor):  # e.g. numpy columns of a labels table, not a DataLoader batch
             raise ValidationError(f"labels {name}: expected a torch.Tensor, got {type(value).__name__}")
+        if value.is_complex():  # converted to its real part (valid_eeg: to "nonzero") with torch's warning only
+            raise ValidationError(f"labels {name}: expected a real tensor (floats, integers or booleans), got "
+                                  f"{value.dtype}")
     # a mask of another shape would broadcast: the EEG term would count each valid frame many times
     for name, value, ref, like in (("eeg_logits", eeg_logits, target, "the labels"),
                                    ("brake_logits", brake_logits, i_brake, "the labels"),

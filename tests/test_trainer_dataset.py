@@ -192,6 +192,21 @@ def test_loss_refuses_labels_that_are_not_tensors(key):
             human_brake_loss(torch.zeros(10), torch.zeros(10), {**batch, key: value})
 
 
+@pytest.mark.parametrize(("key", "soft"), [("target_eeg", None), ("p_eeg", True), ("i_eeg", False),
+                                           ("i_brake", None), ("valid_eeg", None)])
+def test_loss_refuses_complex_labels_and_converts_integer_ones(key, soft):
+    batch = _batch(FrameLabelDataset(_labels(10), soft=soft is not False))
+    z = torch.linspace(-1, 1, 10)
+    # the imaginary part was dropped with torch's warning only (once per process); valid_eeg became "nonzero"
+    with pytest.raises(ValidationError, match=f"labels {key}: expected a real tensor \\(floats, integers or "
+                                              f"booleans\\), got torch.complex64"):
+        human_brake_loss(z, -z, {**batch, key: batch[key].to(torch.complex64) + 1j}, soft=soft)
+    if key in ("i_eeg", "i_brake", "valid_eeg"):  # 0/1 labels as integers or booleans give the same loss
+        for dtype in (torch.int64, torch.uint8, torch.bool):
+            torch.testing.assert_close(human_brake_loss(z, -z, {**batch, key: batch[key].to(dtype)}, soft=soft),
+                                       human_brake_loss(z, -z, batch, soft=soft))
+
+
 _TABLE = {"frame": [0, 1, 2, 3], "p_eeg": [0.1, np.nan, 0.9, 0.5], "i_eeg": [0, 0, 1, 0], "i_brake": [0, 0, 1, 1],
           "quality": ["ok", "outside_recording", "ok", "artifact"]}
 
