@@ -330,6 +330,8 @@ class ContinuousWindows:
     """
 
     def __init__(self, pre, data: np.ndarray, ends: np.ndarray, n_times: int, n_threads: int = 1):
+        if not isinstance(pre, Preprocessor):  # None or a text was an AttributeError of pre.fit
+            raise ValidationError(f"pre: expected a Preprocessor, got {type(pre).__name__}")
         if not hasattr(pre, "sos_"):
             pre.fit()
         # a 1-D recording was an IndexError, a NaN or text n_times a raw ValueError/TypeError

@@ -521,13 +521,15 @@ def check_window_ends(ends, n_times: int, n_samples: int) -> np.ndarray:
         ends = ends.astype(np.int64)
     if ends.ndim != 1 or not np.issubdtype(ends.dtype, np.integer):
         raise ValidationError(f"ends: expected a 1-D array of sample indices, got {ends.dtype} {ends.shape}")
+    # compared as given, before the cast and the differences: a uint64 end past int64's range wrapped to a negative
+    # one, and a difference from int64's minimum to a large one (numpy's IndexError, or a pair named decreasing)
+    if ends.size and (ends.min() < n_times - 1 or ends.max() >= n_samples):
+        raise ValidationError(f"ends: expected windows inside the recording (ends {n_times - 1}..{n_samples - 1}), "
+                              f"got {ends.min()}..{ends.max()}")
     ends = ends.astype(np.int64, copy=False)
     if ends.size > 1 and np.any(np.diff(ends) < 0):
         i = int(np.flatnonzero(np.diff(ends) < 0)[0])
         raise ValidationError(f"ends: expected non-decreasing window ends, got {ends[i + 1]} after {ends[i]}")
-    if ends.size and (ends[0] - (n_times - 1) < 0 or ends[-1] >= n_samples):
-        raise ValidationError(f"ends: expected windows inside the recording (ends {n_times - 1}..{n_samples - 1}), "
-                              f"got {ends[0]}..{ends[-1]}")
     return ends
 
 

@@ -92,6 +92,22 @@ def test_continuous_refuses_windows_outside(recording_data):
         pre.transform_continuous(recording_data, np.array([10]), 200)
     with pytest.raises(ValidationError, match="non-decreasing"):
         pre.transform_continuous(recording_data, np.array([900, 500]), 200)
+    # wrapped around in int64 (a uint64 end to a negative index, int64's minimum minus n_times to a large one):
+    # numpy's IndexError
+    for ends, shown in ((np.array([2**63 + 5], dtype=np.uint64), "9223372036854775813"),
+                        (np.array([-(2**63)]), "-9223372036854775808")):
+        with pytest.raises(ValidationError, match=rf"ends: expected windows inside the recording \(ends 199\.\.5999\), "
+                                                  rf"got {shown}\.\.{shown}"):
+            pre.transform_continuous(recording_data, ends, 200)
+
+
+@pytest.mark.parametrize("pre", [None, "average", {"sfreq": 200.0}])
+def test_continuous_windows_refuse_what_is_no_preprocessor(recording_data, pre):
+    from bci_brake.preprocessing import ContinuousWindows
+
+    # was an AttributeError of pre.fit
+    with pytest.raises(ValidationError, match=f"^pre: expected a Preprocessor, got {type(pre).__name__}$"):
+        ContinuousWindows(pre, recording_data, np.array([199, 500]), 200)
 
 
 def test_stream_equals_batch_for_any_chunking(recording_data):

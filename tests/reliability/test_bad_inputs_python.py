@@ -153,6 +153,14 @@ CONTINUOUS_CASES = {
                                  "ends: expected windows inside the recording"),
     "decreasing ends": (lambda d, e: (d, e[::-1]), ValidationError,
                         "ends: expected non-decreasing window ends, got 1909 after 1999"),
+    # cast to int64, a uint64 end past its range wrapped to a negative index: numpy's IndexError
+    "uint64 end past int64": (lambda d, e: (d, np.append(e.astype(np.uint64), np.uint64(2**63 + 5))), ValidationError,
+                              "ends: expected windows inside the recording (ends 199..1999), got "
+                              "199..9223372036854775813"),
+    # differences from int64's minimum wrapped around: named "non-decreasing ..., got 199 after -9223372036854775808"
+    "int64 minimum end": (lambda d, e: (d, np.insert(e, 0, np.iinfo(np.int64).min)), ValidationError,
+                          "ends: expected windows inside the recording (ends 199..1999), got "
+                          "-9223372036854775808..1999"),
     "masked data": (lambda d, e: (np.ma.masked_invalid(_set(d, np.nan, (4, 700))), e), ValidationError,
                     "data: expected an array without masked samples, got a masked array with"),
     "ragged lists": (lambda d, e: ([d[0].tolist(), d[1, :-1].tolist()], e), ValidationError,  # numpy's ValueError
