@@ -91,16 +91,24 @@ class Recording:
         Raises
         ------
         ChannelError
-            A channel asked for is missing, or is marked bad and has no position to interpolate it at, or no good
-            EEG channel with a position is left to interpolate from.
+            A channel asked for is missing or is no EEG channel of the recording (:attr:`eeg_names`; ``EMG``, say,
+            whose rows would enter a common-average reference), or is marked bad and has no position to interpolate
+            it at, or no good EEG channel with a position is left to interpolate from.
         ValidationError
-            `ch_names` is no list of names (:func:`~bci_brake.validation.check_names`).
+            `ch_names` is no list of names (:func:`~bci_brake.validation.check_names`) or an empty one.
         """
         from .channels import pick_indices
 
         raw = self.raw
         names = self.eeg_names if ch_names is None else check_names(ch_names)  # "Cz" was the channels C and z
+        if not names:  # MNE's "No appropriate channels found for the given picks"
+            raise ValidationError(f"{self.key} ch_names: expected at least one EEG channel, got none")
         present = [raw.ch_names[i] for i in pick_indices(raw.ch_names, names, what=self.key)]  # the file's spelling
+        eeg = set(self.eeg_names)
+        if not eeg.issuperset(present):
+            types = dict(zip(raw.ch_names, raw.get_channel_types()))
+            other = ", ".join(f"{n} ({types[n]})" for n in present if n not in eeg)
+            raise ChannelError(f"{self.key} ch_names: expected EEG channels, got {other}: not EEG")
         if interpolate_bads and set(raw.info["bads"]) & set(present) and raw.get_montage() is not None:
             # a channel without a position can take no spline value (it came back NaN) and feed none (MNE's raw
             # "array must not contain infs or NaNs"): a bad one asked for is refused, a good one kept aside as misc

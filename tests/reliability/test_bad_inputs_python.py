@@ -296,14 +296,19 @@ def test_aux_channels_are_a_list_of_names(synthetic_recordings):
 
 
 def test_a_recording_reads_its_channels_by_a_list_of_names(synthetic_recordings):
-    # "Cz" was the channels C and z ("missing C, z"), "EMG" the channels E, M and G; 3 and None were TypeErrors
+    # "Cz" was the channels C and z ("missing C, z"), "EMG" the channels E, M and G; 3 and None were TypeErrors;
+    # the brake pedal was read as EEG (into a common-average reference), no name was MNE's "No appropriate channels"
     rec = synthetic_recordings[0]
-    for call, name, value in ((lambda: rec.eeg_data("Cz"), "ch_names", "'Cz'"),
-                              (lambda: rec.eeg_data(3), "ch_names", "3"),
-                              (lambda: rec.channel_data("Cz"), "ch_names", "'Cz'"),
-                              (lambda: rec.channel_data(None, "EMG"), "aux_ch_names", "'EMG'"),
-                              (lambda: rec.channel_data(["Cz"], None), "aux_ch_names", "None")):
-        with pytest.raises(ValidationError, match=re.escape(f"{name}: expected a list of channel names, got {value}")):
+    listed = "expected a list of channel names, got"
+    for call, message in ((lambda: rec.eeg_data("Cz"), f"ch_names: {listed} 'Cz'"),
+                          (lambda: rec.eeg_data(3), f"ch_names: {listed} 3"),
+                          (lambda: rec.channel_data("Cz"), f"ch_names: {listed} 'Cz'"),
+                          (lambda: rec.channel_data(None, "EMG"), f"aux_ch_names: {listed} 'EMG'"),
+                          (lambda: rec.channel_data(["Cz"], None), f"aux_ch_names: {listed} None"),
+                          (lambda: rec.eeg_data(["Cz", "BRAKE"]),
+                           "sub-01 ch_names: expected EEG channels, got brake (misc): not EEG"),
+                          (lambda: rec.eeg_data([]), "sub-01 ch_names: expected at least one EEG channel, got none")):
+        with pytest.raises(ValidationError, match=re.escape(message)):
             call()
     np.testing.assert_array_equal(rec.channel_data(("Cz", "Pz")), rec.eeg_data(np.array(["Cz", "Pz"])))
 
