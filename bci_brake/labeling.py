@@ -385,6 +385,8 @@ def label_frames(
             fused = as_scorer(fused_model, api_key=api_key, n_threads=n_threads, timeout_s=timeout_s)
             scorers.append((fused, fused_model))
             _check_signals(fused, fused=True)
+        for sc, _ in scorers:  # a fused model's missing EMG was found once the EEG model had scored every frame
+            recording.check_channels(sc.card.ch_names, sc.card.aux_ch_names)
         p_eeg, quality, end = _score_frames(recording, scorer, t_eeg, calibration_s, batch_size, progress)
         if fused_model is not None:
             p_fused, fused_quality, end_fused = _score_frames(recording, fused, t_eeg, calibration_s, batch_size,

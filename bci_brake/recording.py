@@ -101,14 +101,7 @@ class Recording:
 
         raw = self.raw
         names = self.eeg_names if ch_names is None else check_names(ch_names)  # "Cz" was the channels C and z
-        if not names:  # MNE's "No appropriate channels found for the given picks"
-            raise ValidationError(f"{self.key} ch_names: expected at least one EEG channel, got none")
-        present = [raw.ch_names[i] for i in pick_indices(raw.ch_names, names, what=self.key)]  # the file's spelling
-        eeg = set(self.eeg_names)
-        if not eeg.issuperset(present):
-            types = dict(zip(raw.ch_names, raw.get_channel_types()))
-            other = ", ".join(f"{n} ({types[n]})" for n in present if n not in eeg)
-            raise ChannelError(f"{self.key} ch_names: expected EEG channels, got {other}: not EEG")
+        present = self._present_eeg(names)
         if interpolate_bads and set(raw.info["bads"]) & set(present) and raw.get_montage() is not None:
             # a channel without a position can take no spline value (it came back NaN) and feed none (MNE's raw
             # "array must not contain infs or NaNs"): a bad one asked for is refused, a good one kept aside as misc
@@ -143,15 +136,49 @@ class Recording:
         ValidationError
             `ch_names` or `aux_ch_names` is no list of names ("EMG" was the channels E, M and G).
         """
+        ch_names, aux_idx = self._input_picks(ch_names, aux_ch_names)
+        eeg = self.eeg_data(ch_names) if ch_names is None or len(ch_names) else np.empty((0, self.raw.n_times))
+        if not len(aux_idx):
+            return eeg
+        return np.vstack([eeg, self.raw.get_data(picks=aux_idx)])
+
+    def check_channels(self, ch_names=None, aux_ch_names=()) -> None:
+        """Raise as :meth:`channel_data` would for these channels, without reading a sample (a model's input
+        channels are checked before any model scores the recording).
+
+        Raises
+        ------
+        ChannelError, ValidationError
+            As :meth:`channel_data`.
+        """
+        self._input_picks(ch_names, aux_ch_names)
+
+    def _input_picks(self, ch_names, aux_ch_names) -> tuple[list[str] | None, np.ndarray]:
+        """``(ch_names, aux indices)`` of a model's input rows, once each name is found (:meth:`channel_data`)."""
         from .channels import pick_indices
 
         ch_names = None if ch_names is None else check_names(ch_names)
         aux_ch_names = check_names(aux_ch_names, "aux_ch_names")
-        eeg = self.eeg_data(ch_names) if ch_names is None or len(ch_names) else np.empty((0, self.raw.n_times))
+        if ch_names is None or len(ch_names):
+            self._present_eeg(self.eeg_names if ch_names is None else ch_names)
         if not len(aux_ch_names):
-            return eeg
-        idx = pick_indices(self.raw.ch_names, list(aux_ch_names), what=f"{self.key} aux")
-        return np.vstack([eeg, self.raw.get_data(picks=idx)])
+            return ch_names, np.empty(0, dtype=np.intp)
+        return ch_names, pick_indices(self.raw.ch_names, list(aux_ch_names), what=f"{self.key} aux")
+
+    def _present_eeg(self, names: list[str]) -> list[str]:
+        """`names` in the file's spelling, once each is found among :attr:`eeg_names` (see :meth:`eeg_data`)."""
+        from .channels import pick_indices
+
+        raw = self.raw
+        if not names:  # MNE's "No appropriate channels found for the given picks"
+            raise ValidationError(f"{self.key} ch_names: expected at least one EEG channel, got none")
+        present = [raw.ch_names[i] for i in pick_indices(raw.ch_names, names, what=self.key)]  # the file's spelling
+        eeg = set(self.eeg_names)
+        if not eeg.issuperset(present):
+            types = dict(zip(raw.ch_names, raw.get_channel_types()))
+            other = ", ".join(f"{n} ({types[n]})" for n in present if n not in eeg)
+            raise ChannelError(f"{self.key} ch_names: expected EEG channels, got {other}: not EEG")
+        return present
 
     def aux(self, name: str) -> np.ndarray | None:
         """Samples of an aux channel (see :data:`~bci_brake.channels.AUX_TYPES`), or None when absent; names are

@@ -202,6 +202,29 @@ def test_a_fused_model_of_the_wrong_kind_is_refused_before_any_frame_is_scored(r
         label_frames(recordings[0], bundle, fused_model=bundle)
 
 
+def test_a_fused_models_missing_aux_channel_is_refused_before_any_frame_is_scored(recordings, bundle, monkeypatch):
+    """Found by the fused model's scoring, after the EEG model had scored every frame of the recording."""
+    import copy
+    import dataclasses
+    import re
+
+    import bci_brake.labeling
+    from bci_brake.validation import ChannelError
+
+    def scored(*args, **kwargs):
+        raise AssertionError("a frame was scored before the channels were checked")
+
+    fused = copy.deepcopy(bundle)
+    fused.card = dataclasses.replace(bundle.card, aux_ch_names=["EMG"])
+    rec = recordings[0]
+    monkeypatch.setattr(bci_brake.labeling, "_score_frames", scored)
+    for dropped, message in (("EMG", f"{rec.key} aux: expected 1 channels, got 0: missing EMG"),
+                             ("Cz", f"{rec.key}: expected 60 channels, got 59: missing Cz")):
+        lacking = dataclasses.replace(rec, raw=rec.raw.copy().drop_channels([dropped]))
+        with pytest.raises(ChannelError, match=re.escape(message)):
+            label_frames(lacking, bundle, fused_model=fused)
+
+
 @pytest.mark.parametrize("sfreq", [200.0, 250.0, 256.0])
 def test_a_cusum_labels_frames_every_50_ms_at_rates_where_50_ms_is_no_whole_sample(sfreq):
     from types import SimpleNamespace
