@@ -526,7 +526,7 @@ def main(argv: list[str] | None = None) -> None:
     # joblib's process pool replaces a worker whose memory grew (the fold data it holds) and warns about it; the
     # folds still run, and the warning would be the only traceback-like text of a newcomer's terminal
     warnings.filterwarnings("ignore", message="A worker stopped while some jobs were given", category=UserWarning)
-    from .parallel import sigterm_unwinds
+    from .parallel import Terminated, sigterm_unwinds
     from .validation import BciBrakeError
 
     # SIGTERM (a supervisor, `timeout`) unwinds like Ctrl-C, so the server child is stopped on the way out
@@ -540,6 +540,9 @@ def main(argv: list[str] | None = None) -> None:
         except KeyboardInterrupt:  # Ctrl-C: one line and the shell's status, as the CLI ends (no traceback)
             print("interrupted", file=sys.stderr)
             sys.exit(130)
+        except Terminated:  # SIGTERM: one line as well, as the CLI says it, and the status 143 it carries
+            print("terminated", file=sys.stderr)
+            raise
 
 
 if __name__ == "__main__":

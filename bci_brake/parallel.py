@@ -49,15 +49,20 @@ _LOST = ("workers: expected every task to finish, got a worker process that died
          "run fewer tasks at once (--n-jobs, fewer dask workers per machine) or give each more memory")
 
 
+class Terminated(SystemExit):
+    """The ``SystemExit(128 + 15)`` of a SIGTERM under :func:`sigterm_unwinds`, told apart from other exits so a
+    caller can say what ended it, as it says so for Ctrl-C."""
+
+
 @contextlib.contextmanager
 def sigterm_unwinds() -> Iterator[None]:
-    """SIGTERM (a supervisor, ``timeout``) unwinds like Ctrl-C while the block runs: ``SystemExit(128 + 15)``, so
-    the servers, worker pools and temporary folders a caller started are stopped and removed on the way out (by
-    default the process ends at once and leaves its children running). The previous handler is restored on exit;
-    call it in the main thread."""
+    """SIGTERM (a supervisor, ``timeout``) unwinds like Ctrl-C while the block runs: :class:`Terminated`
+    (``SystemExit(128 + 15)``), so the servers, worker pools and temporary folders a caller started are stopped and
+    removed on the way out (by default the process ends at once and leaves its children running). The previous
+    handler is restored on exit; call it in the main thread."""
     def unwind(signum, frame):  # later SIGTERMs (supervisors resend) are ignored: they would cut the clean-up short
         signal.signal(signal.SIGTERM, signal.SIG_IGN)
-        sys.exit(128 + signum)
+        raise Terminated(128 + signum)
 
     previous = signal.signal(signal.SIGTERM, unwind)
     try:
@@ -321,4 +326,4 @@ def _indexed_call(fn, i: int, task, threads: int, shared=None):
         return i, (fn(task) if shared is None else fn(task, shared))
 
 
-__all__ = ["SchedulerError", "WorkerLostError", "parse_scheduler", "run_tasks", "sigterm_unwinds"]
+__all__ = ["SchedulerError", "Terminated", "WorkerLostError", "parse_scheduler", "run_tasks", "sigterm_unwinds"]

@@ -140,6 +140,35 @@ def test_demo_ignores_a_second_sigterm_while_the_first_unwinds(monkeypatch):
     assert signal.getsignal(signal.SIGTERM) is previous
 
 
+def test_demo_stopped_by_sigterm_ends_in_one_line(tmp_path):
+    """It ended with status 143 and said nothing, where Ctrl-C says "interrupted" (and the CLI "terminated")."""
+    import os
+    import signal
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    import bci_brake
+
+    root = str(Path(bci_brake.__file__).parent.parent)  # this checkout, not whichever the environment installed
+    env = {**os.environ, "PYTHONUNBUFFERED": "1",
+           "PYTHONPATH": os.pathsep.join(filter(None, [root, os.environ.get("PYTHONPATH")]))}
+    args = ["--data", tmp_path / "sim", "--out", tmp_path / "out", "--registry", tmp_path / "registry",
+            "--subjects", "4", "--minutes", "3"]
+    p = subprocess.Popen([sys.executable, "-m", "bci_brake.demo", *map(str, args)], cwd=tmp_path, env=env,
+                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        assert p.stdout.readline().startswith("1/7 ")  # started: the first step under way
+        p.send_signal(signal.SIGTERM)
+        _, err = p.communicate(timeout=120)
+    finally:
+        if p.poll() is None:
+            p.kill()
+            p.communicate()
+    assert p.returncode == 128 + signal.SIGTERM
+    assert err == "terminated\n"
+
+
 def test_demo_says_when_the_dataset_there_is_another_cohort(tmp_path, capsys):
     from bci_brake.demo import ensure_dataset
 
