@@ -102,22 +102,9 @@ class Recording:
         raw = self.raw
         names = self.eeg_names if ch_names is None else check_names(ch_names)  # "Cz" was the channels C and z
         present = self._present_eeg(names)
-        if interpolate_bads and set(raw.info["bads"]) & set(present) and raw.get_montage() is not None:
-            # a channel without a position can take no spline value (it came back NaN) and feed none (MNE's raw
-            # "array must not contain infs or NaNs"): a bad one asked for is refused, a good one kept aside as misc
-            chs = {ch["ch_name"]: ch for ch in raw.info["chs"]}
-            unplaced = [n for n in self.eeg_names if not np.isfinite(chs[n]["loc"][:3]).all()]
-            refused = [n for n in present if n in unplaced and n in raw.info["bads"]]
-            if refused:
-                raise ChannelError(f"{self.key} bad channels: expected a known position to interpolate them at, got "
-                                   f"{', '.join(refused)} without one")
+        if interpolate_bads and self._interpolates(present):
+            unplaced, good = self._interpolation_sources(present)
             aside = [n for n in present if n in unplaced]
-            # from all good EEG channels, so a channel's values do not depend on which others were asked for
-            good = set(self.eeg_names) - set(raw.info["bads"]) - set(unplaced)
-            if not good:  # MNE interpolates from no channel as zeros, later read as a µV/V mix-up or flat EEG
-                n_bad = len(set(self.eeg_names) & set(raw.info["bads"]))
-                raise ChannelError(f"{self.key} bad channels: expected a good EEG channel with a position to "
-                                   f"interpolate from, got none ({n_bad} of {len(self.eeg_names)} marked bad)")
             keep = good | set(present)
             raw = raw.copy().pick([n for n in raw.ch_names if n in keep])
             if aside:
@@ -160,10 +147,36 @@ class Recording:
         ch_names = None if ch_names is None else check_names(ch_names)
         aux_ch_names = check_names(aux_ch_names, "aux_ch_names")
         if ch_names is None or len(ch_names):
-            self._present_eeg(self.eeg_names if ch_names is None else ch_names)
+            present = self._present_eeg(self.eeg_names if ch_names is None else ch_names)
+            if self._interpolates(present):  # the bad channels' checks of eeg_data, without interpolating
+                self._interpolation_sources(present)
         if not len(aux_ch_names):
             return ch_names, np.empty(0, dtype=np.intp)
         return ch_names, pick_indices(self.raw.ch_names, list(aux_ch_names), what=f"{self.key} aux")
+
+    def _interpolates(self, present: list[str]) -> bool:
+        """Whether reading `present` interpolates bad channels among them (positions are known)."""
+        return bool(set(self.raw.info["bads"]) & set(present)) and self.raw.get_montage() is not None
+
+    def _interpolation_sources(self, present: list[str]) -> tuple[list[str], set[str]]:
+        """``(unplaced, good)``: the EEG channels without a position, and the good ones with one that the bad
+        channels among `present` are interpolated from; a ChannelError when that cannot be done."""
+        raw = self.raw
+        # a channel without a position can take no spline value (it came back NaN) and feed none (MNE's raw
+        # "array must not contain infs or NaNs"): a bad one asked for is refused, a good one kept aside as misc
+        chs = {ch["ch_name"]: ch for ch in raw.info["chs"]}
+        unplaced = [n for n in self.eeg_names if not np.isfinite(chs[n]["loc"][:3]).all()]
+        refused = [n for n in present if n in unplaced and n in raw.info["bads"]]
+        if refused:
+            raise ChannelError(f"{self.key} bad channels: expected a known position to interpolate them at, got "
+                               f"{', '.join(refused)} without one")
+        # from all good EEG channels, so a channel's values do not depend on which others were asked for
+        good = set(self.eeg_names) - set(raw.info["bads"]) - set(unplaced)
+        if not good:  # MNE interpolates from no channel as zeros, later read as a µV/V mix-up or flat EEG
+            n_bad = len(set(self.eeg_names) & set(raw.info["bads"]))
+            raise ChannelError(f"{self.key} bad channels: expected a good EEG channel with a position to "
+                               f"interpolate from, got none ({n_bad} of {len(self.eeg_names)} marked bad)")
+        return unplaced, good
 
     def _present_eeg(self, names: list[str]) -> list[str]:
         """`names` in the file's spelling, once each is found among :attr:`eeg_names` (see :meth:`eeg_data`)."""

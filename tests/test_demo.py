@@ -166,7 +166,8 @@ def test_demo_stopped_by_sigterm_ends_in_one_line(tmp_path):
             p.kill()
             p.communicate()
     assert p.returncode == 128 + signal.SIGTERM
-    assert err == "terminated\n"
+    # the first step's progress bar may be drawn before the signal lands: the last line says what ended it
+    assert err.splitlines()[-1] == "terminated" and "Traceback" not in err
 
 
 def test_demo_says_when_the_dataset_there_is_another_cohort(tmp_path, capsys):

@@ -225,6 +225,27 @@ def test_a_fused_models_missing_aux_channel_is_refused_before_any_frame_is_score
             label_frames(lacking, bundle, fused_model=fused)
 
 
+def test_channels_are_checked_as_reading_them_would_without_reading_a_sample():
+    """check_channels raises what channel_data raises, the bad channels' checks included (a bad channel without a
+    position passed it, and the EEG model scored the recording before the fused model's read refused it)."""
+    import mne
+
+    from bci_brake.recording import Recording
+    from bci_brake.validation import ChannelError
+
+    names = ["Cz", "Pz", "Fz", "X1"]  # X1 is on no cap: no position to interpolate it at
+    raw = mne.io.RawArray(np.random.default_rng(0).normal(size=(4, 1000)) * 1e-5,
+                          mne.create_info(names, 200.0, "eeg"), verbose="error")
+    raw.set_montage("standard_1005", on_missing="ignore", verbose="error")
+    raw.info["bads"] = ["X1"]
+    rec = Recording(raw=raw, events=pd.DataFrame(columns=["onset", "duration", "trial_type"]))
+    message = "bad channels: expected a known position to interpolate them at, got X1 without one"
+    for check in (rec.channel_data, rec.check_channels):
+        with pytest.raises(ChannelError, match=message):
+            check(["Cz", "X1"])
+    rec.check_channels(["Cz", "Pz"])  # no bad channel asked for: nothing to interpolate
+
+
 @pytest.mark.parametrize("sfreq", [200.0, 250.0, 256.0])
 def test_a_cusum_labels_frames_every_50_ms_at_rates_where_50_ms_is_no_whole_sample(sfreq):
     from types import SimpleNamespace
