@@ -532,9 +532,24 @@ def _may_hold_card(folder: Path) -> bool:
 
 
 def next_version(registry, name: str) -> int:
-    """One more than the highest version of `name` (1 for a new name)."""
+    """One more than the highest version of `name` (1 for a new name).
+
+    Raises
+    ------
+    ModelError
+        That version has more than :data:`MAX_VERSION_DIGITS` digits (a version folder made by hand):
+        listings and references would not see it.
+    """
     versions = _version_dirs(Path(registry), name)
-    return versions[-1] + 1 if versions else 1
+    return _listable(name, versions[-1] + 1 if versions else 1)
+
+
+def _listable(name: str, version: int) -> int:
+    """`version`, else :class:`ModelError` where it has more digits than :func:`_is_version` lists."""
+    if len(str(version)) > MAX_VERSION_DIGITS:
+        raise ModelError(f"model {name}: expected a next version of at most {MAX_VERSION_DIGITS} digits, got "
+                         f"{version} (after a version made by hand; longer versions are not listed)")
+    return version
 
 
 #: Most digits of a version (a registry counts up from 1, so 18 digits is never reached): ``int`` raises
@@ -644,6 +659,13 @@ def save_to_registry(bundle: ModelBundle, registry, name: str | None = None) -> 
     -------
     path : Path
         ``registry/name/version``.
+
+    Raises
+    ------
+    OutputError
+        `registry` cannot be written.
+    ModelError
+        The next version would have more digits than a version may have (:func:`next_version`).
     """
     registry = Path(registry)
     name = check_model_name(bundle.name if name is None else name)  # "" is a name refused, as --name "" is
@@ -656,7 +678,7 @@ def save_to_registry(bundle: ModelBundle, registry, name: str | None = None) -> 
                 os.mkdir(registry / name / str(version))
                 break
             except FileExistsError:  # another save took it, or a file (no bundle) holds the name: try the next
-                version = max(version + 1, next_version(registry, name))
+                version = _listable(name, max(version + 1, next_version(registry, name)))
     except OSError as exc:  # a file where a folder goes, a read-only disk
         raise OutputError(f"registry: expected a writable directory, got {exc.strerror or exc} on "
                           f"{exc.filename or registry}") from None

@@ -356,6 +356,20 @@ def test_registry_versions_resolve_and_listing(bundles, tmp_path):
         save_to_registry(bundles["lda-haufe"], tmp_path / "afile", "haufe")
 
 
+def test_a_save_after_a_hand_made_version_of_the_most_digits_is_refused(bundles, tmp_path):
+    # the next save wrote a 19-digit version that listings, resolve and the server never saw
+    folder = tmp_path / "registry" / "lda"
+    (folder / ("9" * 18)).mkdir(parents=True)
+    message = r"model lda: expected a next version of at most 18 digits, got 1000000000000000000 \(after a version"
+    with pytest.raises(ModelError, match=message):
+        save_to_registry(bundles["lda-haufe"], folder.parent, "lda")
+    (folder / ("9" * 18)).rename(folder / ("9" * 17 + "8"))
+    (folder / ("9" * 18)).write_text("not a bundle")  # the next version is taken by a file: the one after is refused
+    with pytest.raises(ModelError, match=message):
+        save_to_registry(bundles["lda-haufe"], folder.parent, "lda")
+    assert sorted(p.name for p in folder.iterdir()) == ["9" * 17 + "8", "9" * 18]  # nothing reserved
+
+
 def test_a_registry_that_links_to_a_folder_not_made_yet_is_saved_where_it_points(bundles, tmp_path):
     reg = tmp_path / "registry"
     reg.symlink_to(tmp_path / "shared" / "registry")  # e.g. a shared disk's folder, before the first model
