@@ -25,6 +25,10 @@ import numpy as np
 
 from .common import row
 
+#: Largest |Δp| between ours and the per-window peers before the run is refused (the labels' stated agreement
+#: with per-window scoring; 3.5e-12 measured).
+MAX_DP = 1e-9
+
 
 def _simulated(minutes: float, subjects: int, seed: int):
     """Recordings of a simulated cohort (BIDS written to a temporary folder and read back)."""
@@ -84,6 +88,9 @@ def run(quick: bool = False) -> list[dict]:
     )
     p_ours = labels["p_eeg"].to_numpy()[scored]
     diff = float(max(np.abs(p_ours - p_score).max(), np.abs(p_ours - p_fast).max()))
+    if not diff <= MAX_DP:  # NaN too: a labeler that scores other windows is not timed against the peers
+        raise AssertionError(f"labels: peer and ours differ by {diff:.2g} in p (> {MAX_DP:g}): they must do the "
+                             "same work")
     n_frames = len(labels)
     size = f"{n_frames:,} frames, {rec.duration_s / 60:.0f} min × 60 ch @ 200 Hz"
     return [

@@ -503,6 +503,23 @@ def test_scoring_benchmarks_refuse_to_time_a_path_that_gives_other_answers(name,
         importlib.import_module(f"benchmarks.{name}").run(quick=True)
 
 @pytest.mark.slow
+def test_labeling_benchmark_refuses_to_time_labels_that_differ(monkeypatch):
+    """Before, the largest |Δp| against the per-window peers was printed in a note and the run went on."""
+    import bci_brake
+    from benchmarks import bench_labeling
+
+    label_frames = bci_brake.label_frames
+
+    def shifted(*args, **kwargs):  # a labeler whose p is 1e-6 off the windows it claims to score
+        labels = label_frames(*args, **kwargs)
+        return labels.assign(p_eeg=labels["p_eeg"] + 1e-6)
+
+    monkeypatch.setattr(bci_brake, "label_frames", shifted)
+    with pytest.raises(AssertionError, match=r"labels: peer and ours differ by 1e-06 in p \(> 1e-09\)"):
+        bench_labeling.run(quick=True)
+
+
+@pytest.mark.slow
 def test_preprocessing_benchmark_refuses_to_time_continuous_windows_that_differ(monkeypatch):
     """Before, only the per-window row was checked against the peer: a continuous path that cut other windows
     was timed against it all the same."""
