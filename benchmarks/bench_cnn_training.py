@@ -160,7 +160,7 @@ def run(quick: bool = False, networks=NETWORKS) -> list[dict]:
                         note=f"{cohort}; epochs peer {fits['skorch'][1]}, ours {fits['ours'][1]}; peer "
                              f"{min(4, os.cpu_count() or 1)} torch thread(s), skorch at 1 thread "
                              f"{fits['skorch, 1 thread'][0]:.1f} s; {note}"))
-        rows.append(row(BENCH, f"{name} held-out AUC", "AUC", auc["ours"], auc["skorch"],
+        rows.append(row(BENCH, f"{name} held-out AUC", "AUC", auc["ours"], auc["skorch"], ratio=False,
                         note=f"simulated; subjects {', '.join(sorted(set(g[test])))} held out; skorch at 1 "
                              f"thread {auc['skorch, 1 thread']:.3f}"))
     return rows

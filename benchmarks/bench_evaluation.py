@@ -3,7 +3,7 @@
 The same cross-subject evaluation (``lda-haufe``, leave-one-subject-out on a small simulated cohort, no cache, no
 report) runs three times in this process: sequentially in-process (the peer: what a plain loop over folds
 does), with :func:`bci_brake.parallel.run_tasks` on joblib's loky pool, and on a throw-away dask
-``LocalCluster``. The ratio is the speed-up in folds per minute; the results are checked to be identical.
+``LocalCluster``. The ratio is the speed-up in folds per minute; the fold AUCs are checked to agree (to rounding).
 """
 
 from __future__ import annotations

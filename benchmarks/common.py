@@ -29,10 +29,11 @@ def best_of(fn: Callable[[], object], repeat: int = 3) -> float:
 
 
 def row(benchmark: str, metric: str, unit: str, ours: float, peer: float | None = None,
-        higher_is_better: bool = True, note: str = "") -> dict:
-    """One result row; ``ratio`` is ours/peer for rates and peer/ours for times, so > 1 means ours is better."""
-    ratio = None
-    if peer is not None and ours > 0 and peer > 0:
+        higher_is_better: bool = True, note: str = "", ratio: bool = True) -> dict:
+    """One result row; ``ratio`` is ours/peer for rates and peer/ours for times, so > 1 means ours is better.
+    ``ratio=False`` shows the peer's figure beside ours without one (an AUC, where a quotient means nothing)."""
+    show_ratio, ratio = ratio, None
+    if show_ratio and peer is not None and ours > 0 and peer > 0:
         ratio = ours / peer if higher_is_better else peer / ours
     return {"benchmark": benchmark, "metric": metric, "unit": unit, "peer": peer, "ours": ours,
             "ratio": ratio, "note": note}

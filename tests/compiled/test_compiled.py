@@ -474,6 +474,17 @@ def test_the_dask_benchmark_leaves_no_scratch_space_behind(tmp_path, monkeypatch
     assert list(tmp_path.iterdir()) == []
 
 
+def test_a_benchmark_row_of_an_auc_shows_no_ratio():
+    """Before, the CNN training benchmark printed ours/peer of two AUCs as a speed-up (0.587 / 0.587: 1.0×), where
+    the README's table shows none."""
+    from benchmarks.common import format_table, row
+
+    auc = row("cnn training", "held-out AUC", "AUC", 0.6, 0.5, ratio=False)
+    assert auc["ratio"] is None and auc["peer"] == 0.5
+    assert format_table([auc]).splitlines()[-1] == "| cnn training | held-out AUC (AUC) | 0.5 | 0.6 | — |  |"
+    assert row("cnn training", "fit", "s", 2.0, 5.0, higher_is_better=False)["ratio"] == 2.5
+
+
 def test_benchmark_table_keeps_a_pipe_inside_a_cell():
     """Before, labeling's note "max |Δp| 3.5e-12" was pasted as is: its pipes split the row into 8 Markdown cells,
     so a rendered table dropped the largest probability difference."""
