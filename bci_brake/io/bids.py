@@ -107,7 +107,7 @@ def find_bids_recordings(root, subjects=None) -> list:
         extensions=list(BIDS_EEG_EXTENSIONS),
         ignore_nosub=True,
     )
-    _check_headers(Path(root), bids_subjects(root) if subjects is None else subjects)
+    _check_left_out(Path(root), bids_subjects(root) if subjects is None else subjects)
     # MNE reads a split FIF from its first part on through the others: each later part was read again as a
     # recording of its own (the tail of the first)
     first = {}
@@ -134,12 +134,16 @@ def find_bids_recordings(root, subjects=None) -> list:
 _COMPANION_HEADERS = {".eeg": ".vhdr", ".vmrk": ".vhdr", ".fdt": ".set"}
 
 
-def _check_headers(root: Path, subjects) -> None:
-    """Refuse an EEG data file of `subjects` without its header: only headers are found as recordings, so the
-    recording was left out of the dataset without a word."""
+def _check_left_out(root: Path, subjects) -> None:
+    """Refuse an EEG file of `subjects` that the search for recordings passes over, which left its recording out
+    of the dataset without a word: a data file without its header (only headers are found as recordings), or a
+    recording whose extension is not spelled in lower case (BIDS names are case-sensitive: ``.EDF``)."""
     for subject in subjects:
         for pattern in (f"sub-{subject}/eeg/*_eeg.*", f"sub-{subject}/ses-*/eeg/*_eeg.*"):
             for path in sorted(root.glob(pattern)):
+                if path.suffix.lower() in BIDS_EEG_EXTENSIONS and path.suffix not in BIDS_EEG_EXTENSIONS:
+                    raise DataFormatError(f"{path}: expected the extension {path.suffix.lower()}, as BIDS spells "
+                                          f"it, got {path.suffix} (sub-{subject}'s recording would be left out)")
                 header = _COMPANION_HEADERS.get(path.suffix.lower())
                 # a recording converted to another format (an .edf beside the old .eeg) is read from that file
                 if header and not any(path.with_suffix(e).exists() for e in BIDS_EEG_EXTENSIONS):

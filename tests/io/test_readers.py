@@ -404,6 +404,19 @@ def test_a_data_file_without_its_header_is_named(bids_root, tmp_path):
         bb.read_dataset(root)
 
 
+def test_a_recording_with_an_upper_case_extension_is_named(bids_root, tmp_path):
+    # mne-bids finds recordings by their lower-case extension: sub-02 was left out of the dataset without a word,
+    # and a .vhdr spelled .VHDR was blamed on a missing header
+    root = tmp_path / "ds"
+    shutil.copytree(bids_root, root)
+    eeg = root / "sub-02" / "ses-1" / "eeg"
+    (eeg / "sub-02_ses-1_task-drive_eeg.vhdr").rename(eeg / "sub-02_ses-1_task-drive_eeg.VHDR")
+    with pytest.raises(DataFormatError, match=r"sub-02_ses-1_task-drive_eeg.VHDR: expected the extension \.vhdr, as "
+                       r"BIDS spells it, got \.VHDR \(sub-02's recording would be left out\)"):
+        bb.read_dataset(root)
+    assert [r.subject for r in bb.read_dataset(root, exclude_subjects="02")] == ["01"]
+
+
 def test_read_recording_inside_bids_uses_sidecars(bids_root):
     path = bids_root / "sub-02" / "ses-1" / "eeg" / "sub-02_ses-1_task-drive_eeg.vhdr"
     rec = bb.read_recording(path)
