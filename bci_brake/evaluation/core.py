@@ -16,7 +16,7 @@ from ..detection import step_samples
 from ..driver_calibration import Drive, calibration_windows
 from ..pipelines.config import pipeline_signals
 from ..recording import Recording
-from ..validation import ConfigError, ValidationError, check_count, check_output_dir, check_seed, shown
+from ..validation import ConfigError, ValidationError, check_count, check_flag, check_output_dir, check_seed, shown
 from ..windows import WindowSet, WindowSpec, check_targets, window_parts
 from .cache import FoldCache, config_digest, data_fingerprint, strict_json
 from .metrics import MIN_SHIFT_S, DetectionRule
@@ -138,6 +138,9 @@ def evaluate(
     """
     t_start = time.perf_counter()
     random_state = check_seed(random_state)
+    # "no" would be true: a progress bar shown, a baseline added, a report written that were declined
+    progress, baseline, report = (check_flag(v, n) for v, n in ((progress, "progress"), (baseline, "baseline"),
+                                                                 (report, "report")))
     if n_jobs is not None:
         n_jobs = check_count(n_jobs, "n_jobs")
     if spec is not None and not isinstance(spec, WindowSpec):

@@ -13,7 +13,7 @@ from functools import partial
 from pathlib import Path
 
 from ..recording import Recording
-from ..validation import DataFormatError, ValidationError, check_path, parse_list
+from ..validation import DataFormatError, ValidationError, check_flag, check_path, parse_list
 from .bids import bids_subjects, find_bids_recordings, find_bids_root, is_simulated, read_bids_file, read_bids_recording
 from .bnci import find_bnci_files, read_bnci
 from .frames import read_frames, validate_frames
@@ -104,6 +104,7 @@ def read_dataset(
     from tqdm.auto import tqdm
 
     data = check_path(data, "data")
+    progress = check_flag(progress, "progress")  # "no" is true to tqdm's disable=not progress
     for value, name in ((subjects, "subjects"), (exclude_subjects, "exclude_subjects")):
         parse_list(value, name)  # a bad filter is refused before any file is read
     readers: list[Callable[[], Recording]]

@@ -24,6 +24,7 @@ from ..validation import (
     ConfigError,
     TooFewTargetsError,
     ValidationError,
+    check_flag,
     check_positive,
     check_recording,
     check_seed,
@@ -349,6 +350,7 @@ def train(ws, pipeline="riemann-xdawn-ts", random_state: int = 0, threshold=None
     if not isinstance(ws, WindowSet):
         raise ValidationError(f"ws: expected a WindowSet (bci_brake.extract_windows), got {type(ws).__name__}")
     random_state = check_seed(random_state)
+    progress = check_flag(progress, "progress")  # "no" is true to tqdm's disable=not progress
     config = load_pipeline_config(pipeline)
     name = check_model_name(name or config["name"])
     rule = config["threshold"] if threshold is None else validate_threshold(threshold)

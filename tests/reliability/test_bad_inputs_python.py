@@ -916,6 +916,9 @@ TRAIN_CASES = {
                                 "random_state: expected an integer from 0 to 4294967295, got 1.5"),
     "calibration seconds as text": (lambda ws: ws, {"calibration_s": "60"}, ValidationError,
                                     "calibration_s: expected a positive number, got '60'"),
+    # "no" is true: the progress bars were drawn
+    "progress as text": (lambda ws: ws, {"progress": "no"}, ValidationError,
+                         "progress: expected True or False, got 'no'"),
 }
 
 
@@ -923,7 +926,7 @@ TRAIN_CASES = {
 def test_train_refuses_bad_windows(synthetic_windowset, case):
     make, kwargs, error, fragment = TRAIN_CASES[case]
     with pytest.raises(error) as err:
-        bb.train(make(synthetic_windowset), progress=False, **kwargs)
+        bb.train(make(synthetic_windowset), **{"progress": False, **kwargs})
     assert fragment in str(err.value)
 
 
@@ -1061,6 +1064,10 @@ EVALUATE_CASES = {
                         "subjects: expected some of 01, 02, got unknown 99"),
     "no recordings": ({"data_or_recordings": None}, ValidationError,
                       "data: expected a path or a non-empty sequence of Recording, got NoneType"),
+    # "no" is true: a progress bar drawn, the baseline added, the report written
+    "progress as text": ({"progress": "no"}, ValidationError, "progress: expected True or False, got 'no'"),
+    "baseline as text": ({"baseline": "no"}, ValidationError, "baseline: expected True or False, got 'no'"),
+    "report as text": ({"report": "no"}, ValidationError, "report: expected True or False, got 'no'"),
 }
 
 
@@ -1069,7 +1076,7 @@ def test_evaluate_refuses_bad_arguments(synthetic_recordings, case):
     kwargs, error, fragment = EVALUATE_CASES[case]
     kwargs = {"data_or_recordings": synthetic_recordings, "pipelines": ["lda-haufe"], **kwargs}
     with pytest.raises(error) as err:
-        bb.evaluate(progress=False, **kwargs)
+        bb.evaluate(**{"progress": False, **kwargs})
     assert fragment in str(err.value)
 
 
@@ -1110,6 +1117,7 @@ def test_paths_flags_and_driver_states_of_the_python_api_are_checked(synthetic_r
         (lambda: bb.simulate("sim\0x"), "out: expected a path without NUL characters, got 'sim\\x00x'"),
         (lambda: bb.read_dataset("ds\0x"), "data: expected a path without NUL characters"),
         (lambda: bb.read_dataset("x", subjects=1), "subjects: expected a comma-separated list or a list of names"),
+        (lambda: bb.read_dataset("x", progress="no"), "progress: expected True or False, got 'no'"),
         (lambda: bb.align(synthetic_recordings[0], use_pedal="no"), "use_pedal: expected True or False, got 'no'"),
         (lambda: bb.align(synthetic_recordings[0], frames="frames.tsv"),
          "frames: expected a frame-log DataFrame (bci_brake.io.read_frames), got str"),
