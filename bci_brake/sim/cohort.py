@@ -311,7 +311,9 @@ def _check_target(out: Path, overwrite: bool) -> None:
         return
     if not any(out.iterdir()):
         return
+    # first: for another folder, the advice to pass --overwrite led to this refusal
+    if not bids_writer.is_simulated_dataset(out):
+        raise ValidationError(f"out: refusing to replace {out}: it is not a dataset written by bci-brake simulate; "
+                              "name a new or empty folder")
     if not overwrite:
         raise ValidationError(f"out: {out} already exists; pass overwrite=True (CLI: --overwrite) to replace it")
-    if not bids_writer.is_simulated_dataset(out):
-        raise ValidationError(f"out: refusing to replace {out}: it is not a dataset written by bci-brake simulate")

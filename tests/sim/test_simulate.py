@@ -450,10 +450,12 @@ def test_existing_targets_are_protected(tmp_path, sim_dataset):
     other = tmp_path / "other"
     other.mkdir()
     (other / "keep.txt").write_text("mine")
-    with pytest.raises(ValidationError, match="already exists"):
-        simulate(other, subjects=1, minutes=1, progress=False)
-    with pytest.raises(ValidationError, match="not a dataset written by bci-brake simulate"):
-        simulate(other, subjects=1, minutes=1, progress=False, overwrite=True)
+    # without --overwrite too: the advice to pass it led to the refusal
+    for overwrite in (False, True):
+        with pytest.raises(ValidationError, match="not a dataset written by bci-brake simulate; name a new or empty"):
+            simulate(other, subjects=1, minutes=1, progress=False, overwrite=overwrite)
+    with pytest.raises(ValidationError, match="already exists; pass overwrite=True"):  # a simulated one
+        simulate(sim_dataset, subjects=1, minutes=1, progress=False)
     assert (other / "keep.txt").read_text() == "mine"
     for description in ("[]", '{"Simulated": true, "GeneratedBy": ["x"]}', '{"Simulated": true, "GeneratedBy": {}}'):
         (other / "dataset_description.json").write_text(description)  # foreign, not a traceback
