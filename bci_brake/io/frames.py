@@ -63,6 +63,8 @@ def read_frames(path) -> pd.DataFrame:
     if path.stat().st_size == 0:
         raise DataFormatError(f"{path}: expected a frame log, got an empty file")
     sep = "\t" if ext == ".tsv" else ","
+    if ext != ".parquet":
+        _check_separator(path, sep)
     try:
         if ext == ".parquet":
             df = pd.read_parquet(path)
@@ -78,6 +80,24 @@ def read_frames(path) -> pd.DataFrame:
         df = df.dropna(how="all").reset_index(drop=True)
         _check_header(df, path, sep)
     return validate_frames(df, what=str(path))
+
+
+def _check_separator(path: Path, sep: str) -> None:
+    """Refuse a text log whose header is separated by another character than its extension's (``;``, as spreadsheets
+    write CSV in locales with a decimal comma), which was refused as missing every column, or as rows of more
+    fields than the header, without naming the separator."""
+    try:
+        with open(path, encoding="utf-8-sig", errors="replace") as f:
+            header = f.readline(1 << 20)  # a header, not a whole file without line breaks
+    except OSError:  # unreadable: the read below says so
+        return
+    if FRAME_COLUMNS[0] in [n.strip() for n in header.split(sep)]:
+        return
+    used = next((o for o in ("\t", ",", ";", "|") if FRAME_COLUMNS[0] in [n.strip() for n in header.split(o)]), None)
+    if used is not None:
+        raise ValidationError(f"{path}: expected columns separated by {shown(sep)} (a {path.suffix.lower()} file), "
+                              f"got a header separated by {shown(used)}; write it with {shown(sep)}, or name it .csv "
+                              "for ',' and .tsv for tabs")
 
 
 def _check_header(df: pd.DataFrame, path: Path, sep: str) -> None:

@@ -314,8 +314,14 @@ FRAME_CASES = {
         "frames.tsv", "\n".join(f"{r}\t{n}" for r, n in zip(_frames_text().splitlines(), [
             "note", *["ok"] * 3, '"unclosed remark', *["ok"] * 5, 'ends here"', *["ok"] * 30])).encode(),
         DataFormatError, "expected one frame per line, got a quote opened on line 5 and closed only on line 11"),
+    # refused as missing every column without naming the separator
     "commas in a .tsv": ("frames.tsv", _frames_text(sep=",").encode(), ValidationError,
-                         "expected frame-log columns frame, t_sim"),
+                         "frames.tsv: expected columns separated by '\\t' (a .tsv file), got a header separated by "
+                         "','; write it with '\\t', or name it .csv for ',' and .tsv for tabs"),
+    # a spreadsheet's CSV in a decimal-comma locale: before, rows of more fields than the header, or no columns
+    "semicolons in a .csv": ("frames.csv", _frames_text(sep=";").replace(".", ",").encode(), ValidationError,
+                             "frames.csv: expected columns separated by ',' (a .csv file), got a header separated "
+                             "by ';'"),
     # refused as missing columns without saying why
     "', ' separators in a .csv": ("frames.csv", _frames_text(sep=", ").encode(), ValidationError,
                                   "frames.csv: expected header names separated by ',' alone, got spaces around its "
