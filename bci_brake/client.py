@@ -446,7 +446,10 @@ class StreamConnection:
         self._timeout = getattr(timeout, "read", timeout)
         for attempt in range(int(retries) + 1):
             try:
-                self._ws = connect(url, additional_headers=headers, max_size=None, open_timeout=self._timeout)
+                # entered as the context manager websockets 17.1 asks for (a bare connect() warns, and later
+                # versions return a reconnecting iterator); close() closes it
+                self._ws = connect(url, additional_headers=headers, max_size=None,
+                                   open_timeout=self._timeout).__enter__()
                 break
             except InvalidStatus as exc:
                 message, field = _detail(exc.response.body or b"", exc.response.reason_phrase)

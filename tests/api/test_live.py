@@ -8,6 +8,7 @@ import re
 import socket
 import threading
 import time
+import warnings
 
 import httpx
 import numpy as np
@@ -37,6 +38,16 @@ def test_client_scores_equal_predict_proba_exactly(brake, bundle, windows):
     np.testing.assert_array_equal(scores.i_eeg, (scores.p_brake >= bundle.threshold).astype(int))
     assert scores.threshold == bundle.threshold
     assert scores.quality == bundle.score(windows).quality.tolist()
+
+
+def test_a_stream_opens_without_a_deprecation_warning(brake, bundle, windows):
+    """Before, websockets 17.1 and later warned on every stream that connect() must be used as a context manager
+    (this suite ignores DeprecationWarning; a user's ``-W error`` made every stream fail)."""
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        with brake.stream(sfreq=200, ch_names=bundle.ch_names) as s:
+            assert len(s.send(windows[0])) == 1
+    assert [str(w.message) for w in caught if issubclass(w.category, DeprecationWarning)] == []
 
 
 def test_client_sends_what_the_server_takes_and_refuses_what_is_no_sample(brake, bundle, windows):
