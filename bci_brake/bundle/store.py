@@ -574,7 +574,8 @@ def parse_ref(ref: str) -> tuple[str, int | None]:
     if not sep:
         return name, None
     if not _is_version(version, folder=False):
-        raise ValidationError(f"model version: expected a positive integer, got {shown(version)}")
+        raise ValidationError(f"model version: expected a positive integer of at most {MAX_VERSION_DIGITS} digits, "
+                              f"got {shown(version)}")
     return name, int(version)
 
 

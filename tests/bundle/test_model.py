@@ -481,7 +481,8 @@ def test_a_bundle_in_a_registry_is_named_by_its_folders(bundles, tmp_path):
 def test_refs_parse():
     assert parse_ref("riemann") == ("riemann", None)
     assert parse_ref("riemann-v2.1_x@12") == ("riemann-v2.1_x", 12)
-    with pytest.raises(ValidationError, match="model version: expected a positive integer, got '0'"):
+    with pytest.raises(ValidationError, match="model version: expected a positive integer of at most 18 digits, "
+                       "got '0'"):
         parse_ref("riemann@0")
     assert parse_ref("riemann@" + "9" * 18) == ("riemann", 10**18 - 1)
     with pytest.raises(ValidationError, match=r"expected a positive integer, got '1{20,}\.\.\.1+'$"):

@@ -352,12 +352,16 @@ BAD_REFS = {
     ".riemann": (422, "got '.riemann'"),
     "r" * 65: (422, "at most 64"),
     "r" * 10_000: (422, "got 'rrrrr"),  # quoted short
-    "riemann@": (422, "model version: expected a positive integer, got ''"),
-    "riemann@..": (422, "model version: expected a positive integer, got '..'"),
-    "riemann@1@1": (422, "model version: expected a positive integer, got '1@1'"),
-    "riemann@-1": (422, "model version: expected a positive integer"),
-    "riemann@²": (422, "model version: expected a positive integer, got '²'"),  # a digit to str.isdigit
-    "riemann@" + "1" * 5000: (422, "model version: expected a positive integer, got '111"),  # past int()'s 4300
+    "riemann@": (422, "model version: expected a positive integer of at most 18 digits, got ''"),
+    "riemann@..": (422, "model version: expected a positive integer of at most 18 digits, got '..'"),
+    "riemann@1@1": (422, "model version: expected a positive integer of at most 18 digits, got '1@1'"),
+    "riemann@-1": (422, "model version: expected a positive integer of at most 18 digits"),
+    # a digit to str.isdigit
+    "riemann@²": (422, "model version: expected a positive integer of at most 18 digits, got '²'"),
+    # a positive integer all the same: the message named no bound
+    "riemann@" + "9" * 19: (422, "model version: expected a positive integer of at most 18 digits, got '999"),
+    # past int()'s 4300 digits
+    "riemann@" + "1" * 5000: (422, "model version: expected a positive integer of at most 18 digits, got '111"),
     "riemann@2": (404, "version: expected one of 1 for riemann, got 2"),
     "nope": (404, "model: expected one of backup, riemann, got 'nope'"),
 }

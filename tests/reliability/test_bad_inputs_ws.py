@@ -247,11 +247,11 @@ def test_a_client_that_never_starts_is_closed(client, monkeypatch):
     ("%2E%2E", 422, "model name: expected letters, digits"),
     ("a%5Cb", 422, "model name: expected"),
     ("riemann%00", 422, "model name: expected"),
-    ("riemann@0", 422, "model version: expected a positive integer"),
+    ("riemann@0", 422, "model version: expected a positive integer of at most 18 digits"),
     ("riemann@2", 404, "version: expected one of 1 for riemann, got 2"),
-    ("backup@x", 422, "model version: expected a positive integer, got 'x'"),
-    ("riemann@²", 422, "model version: expected a positive integer, got '²'"),
-    ("riemann@" + "1" * 5000, 422, "model version: expected a positive integer, got '111"),
+    ("backup@x", 422, "model version: expected a positive integer of at most 18 digits, got 'x'"),
+    ("riemann@²", 422, "model version: expected a positive integer of at most 18 digits, got '²'"),
+    ("riemann@" + "1" * 5000, 422, "model version: expected a positive integer of at most 18 digits, got '111"),
 ])
 def test_bad_model_names_are_refused_at_the_handshake(client, ref, status, fragment):
     with pytest.raises(WebSocketDenialResponse) as denied:
