@@ -111,6 +111,7 @@ def evaluate(
         own_window_notes,
         shown_number,
         threshold_step_notes,
+        uncalibrated_notes,
     )
 
     s = res.summary
@@ -137,8 +138,8 @@ def evaluate(
                            f"{shown_number(op['chance_before_pedal_pct'], '{:.1f}%')}), median lead "
                            f"{shown_number(op['lead_ms_median'], '{:.0f}')} ms")
     # the figures above at the stored threshold: of the card's rule, or of another step than it was fitted at, or
-    # of subjects whose alarms do not follow the EEG
-    for note in card_rule_notes(s) + threshold_step_notes(s) + no_evidence_notes(s):
+    # of subjects whose alarms do not follow the EEG, or whose p is not calibrated to them
+    for note in card_rule_notes(s) + threshold_step_notes(s) + no_evidence_notes(s) + uncalibrated_notes(s):
         typer.echo(f"  note: {note}")
     # folds holding out several subjects are the units of the tests: the mean difference is over folds, not the
     # difference of the subject means above

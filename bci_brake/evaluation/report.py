@@ -364,6 +364,7 @@ def write_evaluation_report(out, results: pd.DataFrame, summary: Mapping, detail
         notes += threshold_step_notes(summary)
         calibration = {n: e["calibration"] for n, e in summary["pipelines"].items() if "calibration" in e}
         notes += no_evidence_notes(summary)
+        notes += uncalibrated_notes(summary)
         if calibration:
             sections.append(("Calibration of p", table_html(pd.DataFrame(
                 [{"pipeline": n, "mean p": c["mean_p"], "true rate of intention": c["intention_rate"],
@@ -454,6 +455,21 @@ def no_evidence_notes(summary: Mapping) -> list[str]:
             if (c := e.get("calibration") or {}).get("no_evidence_subjects")]
 
 
+def uncalibrated_notes(summary: Mapping) -> list[str]:
+    """One note per pipeline with held-out subjects whose fold's bundle has no new-driver score calibration
+    (``calibration.uncalibrated``, with the card's reason: a fold of two training subjects, say): their p is the
+    training drivers' posterior, not a probability at the rate of intention, which the calibration table's mean p
+    and ECE then show. The report and the evaluate command show them."""
+    notes = []
+    for n, e in summary["pipelines"].items():
+        if uncalibrated := (e.get("calibration") or {}).get("uncalibrated"):
+            reasons = "; ".join(sorted(set(uncalibrated.values())))
+            notes.append(f"{n}: held-out subject(s) {', '.join(uncalibrated)} were scored without a new-driver score "
+                         f"calibration ({reasons}), so p there is the training drivers' posterior, not a probability "
+                         f"at the rate of intention; the calibration table's mean p and ECE are of those scores.")
+    return notes
+
+
 def threshold_step_notes(summary: Mapping) -> list[str]:
     """One note per pipeline whose stored threshold was fitted on scores at another step than the traces'
     (``threshold_fitted_step_s``): its stored-threshold metrics are not those of the step it was fitted for. The
@@ -540,6 +556,7 @@ __all__ = [
     "ReportFigure",
     "card_rule_notes",
     "no_evidence_notes",
+    "uncalibrated_notes",
     "png_bytes",
     "operating_point_table",
     "own_window_notes",

@@ -160,8 +160,8 @@ def fold_rows(
         :data:`COLUMNS` (+ the scheme's ``result_columns``).
     details : dict
         ``{subject: {"y", "p", and for online "lead_ms", "auc_stim", "auc_pedal", "detected", "event_traces",
-        "calibration_carries_evidence"}}`` (``event_traces``: one :class:`~.metrics.EventTrace` per held-out
-        recording, for :func:`add_event_level`).
+        "calibration_carries_evidence", "calibration_missing"}}`` (``event_traces``: one
+        :class:`~.metrics.EventTrace` per held-out recording, for :func:`add_event_level`).
     """
     scheme = as_scheme(scheme)
     test = res["test"]
@@ -186,6 +186,7 @@ def fold_rows(
         detail = {"y": y, "p": p, "null_auc": [null]}
         if scheme.scores_traces:
             detail["calibration_carries_evidence"] = res.get("calibration_carries_evidence")  # absent in old caches
+            detail["calibration_missing"] = res.get("calibration_missing")
             online, extra = _online_subject(s, res["traces"], truths, labels, rule, thr)
             row.update(online)
             detail.update(extra)
@@ -350,7 +351,8 @@ def add_calibration(summary: dict, details: dict) -> None:
     """Pooled calibration of each pipeline's held-out traces (online): mean p over all scored instants beside the
     true rate of intention instants, the expected calibration error, the reliability curve (10 equal-count bins) and
     the held-out subjects whose fold's calibration found no evidence in its training drivers' scores (their p is
-    about the base rate everywhere, so their alarms do not follow the EEG)."""
+    about the base rate everywhere, so their alarms do not follow the EEG), and those whose fold's bundle has no
+    score calibration (``uncalibrated``: subject → the card's reason; their p is the training drivers' posterior)."""
     for name, by_subject in details.items():
         y = np.concatenate([d["intention"] for d in by_subject.values() if "intention" in d] or [np.zeros(0)])
         p = np.concatenate([d["p_trace"] for d in by_subject.values() if "p_trace" in d] or [np.zeros(0)])
@@ -360,6 +362,8 @@ def add_calibration(summary: dict, details: dict) -> None:
             "intention_rate": float(y.mean()), "mean_p": float(p.mean()),
             "ece": expected_calibration_error(y, p), "reliability": reliability_curve(y, p),
             "no_evidence_subjects": [s for s, d in by_subject.items() if d.get("calibration_carries_evidence") is False],
+            "uncalibrated": {s: d["calibration_missing"] for s, d in by_subject.items()
+                             if d.get("calibration_missing")},
         }
 
 

@@ -94,8 +94,9 @@ def run_fold(task: FoldTask, data: EvalData | dict) -> dict:
         ``test`` (``subject``, ``t``, ``y``, ``p`` of the test windows) and, for ``online``, ``traces``: one
         ``{"recording": i, "t": [...], "p": [...], "threshold": thr}`` per held-out recording (t = scored
         instants, s; the calibration seconds of a subject's first recording left out), ``calibration``:
-        ``{subject: {"center", "scale", "seconds"}}`` and ``calibration_carries_evidence`` (False when the
-        bundle's score calibration found no evidence in its training drivers' scores; None without one).
+        ``{subject: {"center", "scale", "seconds"}}``, ``calibration_carries_evidence`` (False when the
+        bundle's score calibration found no evidence in its training drivers' scores; None without one) and
+        ``calibration_missing`` (why the bundle has no score calibration, from its card; None with one).
 
     The windows and drives carry every channel some pipeline reads; the bundle takes its own rows
     (:attr:`~bci_brake.bundle.ModelBundle.input_ch_names`).
@@ -157,6 +158,9 @@ def run_fold(task: FoldTask, data: EvalData | dict) -> dict:
         "traces": traces,
         "calibration": calibration,
         "calibration_carries_evidence": cal.carries_evidence if online and cal is not None else None,
+        # two training subjects, or a pipeline that fits none: p is then the training drivers' posterior
+        "calibration_missing": (bundle.card.driver_calibration_missing or "none fitted")
+        if online and cal is None else None,
     }
 
 

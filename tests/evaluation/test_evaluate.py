@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import json
 import re
+from types import SimpleNamespace
 
 import numpy as np
 import pandas as pd
@@ -33,6 +34,7 @@ class FakeBundle:
     threshold = 0.5
     needs_reference = recentres = False
     score_calibration = None  # scores are used as they are: nothing to calibrate to a new driver
+    card = SimpleNamespace(driver_calibration_missing="a test double")
 
     def calibrate(self, eeg, name="data"):
         return None
@@ -520,7 +522,10 @@ def test_the_command_notes_a_card_rule_other_than_the_curves(sim_dataset, tmp_pa
     assert notes == [f"  note: {n}: its stored-threshold metrics follow its card's detection rule (each step's p, 1 "
                      "step(s) in a row, 2 s refractory), what its bundle does when deployed; the event-level curves "
                      "use the evaluation's (each step's p, 4 step(s) in a row, 2 s refractory)."
-                     for n in ("lda-haufe", "riemann-mdm")]
+                     for n in ("lda-haufe", "riemann-mdm")] + [
+        f"  note: {n}: held-out subject(s) 01, 02, 03 were scored without a new-driver score calibration (a test "
+        "double), so p there is the training drivers' posterior, not a probability at the rate of intention; the "
+        "calibration table's mean p and ECE are of those scores." for n in ("lda-haufe", "riemann-mdm")]
 
 
 def test_a_stored_threshold_applied_at_another_step_is_noted(sim_dataset, recordings, tmp_path, fake_train,
@@ -549,8 +554,6 @@ def test_a_stored_threshold_applied_at_another_step_is_noted(sim_dataset, record
 def test_the_fitted_step_a_step_note_names_is_the_step_as_cut():
     """Scores are cut every whole number of samples: at 250 Hz a threshold fitted at 50 ms was fitted on scores
     every 12 samples (48 ms), which the note names, and a scheme at 48 ms scores at that step (no note)."""
-    from types import SimpleNamespace
-
     from bci_brake.evaluation.core import _other_threshold_steps
 
     configs = {"lda-haufe": {"threshold": {"method": "far", "step_s": 0.05}},
@@ -843,8 +846,6 @@ def test_the_command_names_subjects_whose_calibration_found_no_evidence(sim_data
                                                                          capsys):
     """A fold whose score calibration found no evidence gives about the base rate: the command's stored-threshold
     figures include those subjects, so it names them, as the report does."""
-    from types import SimpleNamespace
-
     import bci_brake.training
     from bci_brake.cli import main
 

@@ -378,15 +378,25 @@ def test_held_out_subjects_whose_calibration_found_no_evidence_are_named():
     p = 1 / (1 + np.exp(-(np.log(0.016 / 0.984) + 0.5 * rng.normal(size=2000))))
     details = {"m": {"01": {"p_trace": p, "intention": y, "calibration_carries_evidence": True},
                      "02": {"p_trace": p, "intention": y, "calibration_carries_evidence": False},
-                     "03": {"p_trace": p, "intention": y, "calibration_carries_evidence": None}}}
+                     "03": {"p_trace": p, "intention": y, "calibration_carries_evidence": None},
+                     "04": {"p_trace": p, "intention": y, "calibration_carries_evidence": None,
+                            "calibration_missing": "two subjects"}}}
     summary = {"pipelines": {"m": {}}}
     add_calibration(summary, details)
     c = summary["pipelines"]["m"]["calibration"]
     assert c["no_evidence_subjects"] == ["02"] and 0 <= c["ece"] <= 1
+    # a fold without any score calibration: its p is the training drivers' posterior (before, not said at all)
+    assert c["uncalibrated"] == {"04": "two subjects"}
 
 
 def test_online_report_shows_operating_points_and_the_event_curve(recordings, tmp_path):
     res = run(recordings, tmp_path, scheme="online", pipelines=["lda-haufe", "riemann-mdm"])
+    # each fold trains on two subjects, too few for a score calibration: the summary and the report say so
+    reason = "needs a continuous recording of every training subject, and three or more subjects"
+    assert res.summary["pipelines"]["lda-haufe"]["calibration"]["uncalibrated"] == {
+        r.subject: reason for r in recordings}
+    assert "lda-haufe: held-out subject(s) 01, 02, 03 were scored without a new-driver score calibration" in (
+        tmp_path / "report.html").read_text()
     e = res.summary["pipelines"]["lda-haufe"]["event_level"]
     assert [q["budget_per_min"] for q in e["pooled"]] == [0.25, 0.5, 1.0, 2.0]
     for q in e["pooled"]:
