@@ -426,13 +426,26 @@ def own_window_notes(summary: Mapping) -> list[str]:
     paragraph describes the evaluation's windows, so its AUC and the paired AUC comparisons with it rest on other
     target windows. The report and the evaluate command show them."""
     notes = []
+    scheme_labels = (summary["settings"].get("window_spec") or {}).get("labels") or {}
     for n, w in (summary["settings"].get("pipeline_window_specs") or {}).items():
         end = "pedal press" if w["labels"]["target_end"] == "pedal" else "movement onset"
+        # label settings change which windows are targets where the windows themselves may read the same
+        labels = "".join(f"; {k} {_setting_text(v)} (the scheme's: {_setting_text(scheme_labels[k])})"
+                         for k, v in w["labels"].items() if k != "target_end" and k in scheme_labels
+                         and v != scheme_labels[k])
         notes.append(f"{n}: trained and tested on its own windows ({w['context_s']:g} s filter context + "
                      f"{w['window_s']:g} s classified, scored {', '.join(f'{o:g}' for o in w['offsets_s'])} s after "
-                     f"each {w['anchor']}, targets up to the {end}), not those the scheme describes: its window AUC, "
-                     "and the paired AUC comparisons with it, rest on other target windows than the other pipelines'.")
+                     f"each {w['anchor']}, targets up to the {end}{labels}), not those the scheme describes: its "
+                     "window AUC, and the paired AUC comparisons with it, rest on other target windows than the other "
+                     "pipelines'.")
     return notes
+
+
+def _setting_text(value) -> str:
+    """A label setting as the notes print it: numbers in %g, lists joined by commas."""
+    if isinstance(value, list | tuple):
+        return ", ".join(map(_setting_text, value)) or "none"
+    return f"{value:g}" if isinstance(value, float) else str(value)
 
 
 def card_rule_notes(summary: Mapping) -> list[str]:

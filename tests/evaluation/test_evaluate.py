@@ -802,6 +802,21 @@ def test_the_report_names_pipelines_tested_on_their_own_windows(recordings, tmp_
     assert not any(n.startswith(("riemann-mdm:", "lda-haufe:")) for n in notes)  # the evaluation's own windows
 
 
+def test_an_own_window_note_names_the_label_settings_that_differ():
+    """Before, a pipeline whose windows differed only in their labels (intention: any) got a note describing the
+    scheme's own windows word for word, without the setting that made its targets others."""
+    import bci_brake as bb
+    from bci_brake.evaluation.report import own_window_notes
+
+    scheme = bb.WindowSpec().to_dict()
+    mine = {**scheme, "labels": {**scheme["labels"], "intention": "any", "hard_negatives": []}}
+    (note,) = own_window_notes({"settings": {"window_spec": scheme, "pipeline_window_specs": {"lda-any": mine}}})
+    assert note.startswith("lda-any: trained and tested on its own windows (0.4 s filter context + 0.6 s classified, "
+                           "scored 0.45, 0.5, 0.55 s after each stimulus, targets up to the movement onset; "
+                           "hard_negatives none (the scheme's: lead_slow, voluntary_brake); intention any (the "
+                           "scheme's: emergency)), not those the scheme describes")
+
+
 def test_the_command_names_pipelines_tested_on_their_own_windows(sim_dataset, tmp_path, fake_train, capsys):
     """The command's ΔAUC line compares a pipeline tested on its own windows: it says so, as the report does."""
     import html
