@@ -138,7 +138,7 @@ def recenter(C: np.ndarray, reference: np.ndarray) -> np.ndarray:
     -------
     ndarray, shape (n_matrices, n, n)
     """
-    from pyriemann.utils.base import invsqrtm
+    from pyriemann.geometry.base import invsqrtm
 
     W = invsqrtm(reference)
     return W @ C @ W
@@ -184,7 +184,7 @@ class RecenteredClassifier(ClassifierMixin, BaseEstimator):
     classifier : classifier
         Takes re-centred SPD matrices (e.g. ``TangentSpace`` + ``LogisticRegression``, or ``MDM``).
     metric : str
-        Metric of the subject means (pyRiemann ``mean_covariance``).
+        Metric of the subject means (pyRiemann ``gmean``).
 
     Attributes
     ----------
@@ -237,13 +237,13 @@ class RecenteredClassifier(ClassifierMixin, BaseEstimator):
 
     def _recenter_groups(self, C, groups):
         """Re-centre each group at its own mean; returns the matrices and ``{group: mean}``."""
-        from pyriemann.utils.mean import mean_covariance
+        from pyriemann.geometry.mean import gmean
 
         out = np.empty_like(C)
         means = {}
         for g in np.unique(groups):
             m = groups == g
-            means[g] = mean_covariance(C[m], metric=self.metric)
+            means[g] = gmean(C[m], metric=self.metric)
             out[m] = recenter(C[m], means[g])
         return out, means
 
@@ -261,11 +261,11 @@ class RecenteredClassifier(ClassifierMixin, BaseEstimator):
         X : ndarray, shape (n_windows, n_channels, n_times)
             Preprocessed windows; more windows give a steadier mean (a minute of driving is plenty).
         """
-        from pyriemann.utils.mean import mean_covariance
+        from pyriemann.geometry.mean import gmean
 
         check_is_fitted(self, "classifier_")
         X = validate_data(self, X, reset=False, allow_nd=True)
-        self.reference_ = mean_covariance(self.covariances_.transform(X), metric=self.metric)
+        self.reference_ = gmean(self.covariances_.transform(X), metric=self.metric)
         return self
 
     def _transform(self, X, groups):

@@ -559,7 +559,7 @@ def test_state_is_freed_when_a_client_vanishes_mid_stream(live_server, bundle, s
     from websockets.sync.client import connect
 
     url = live_server.url.replace("http", "ws") + "/v1/models/riemann/stream?api_key=" + KEY
-    ws = connect(url)
+    ws = connect(url).__enter__()  # left without closing (a bare connect() is deprecated)
     ws.send(orjson.dumps({"sfreq": 200, "ch_names": bundle.ch_names, "units": "V", "dtype": "float64"}).decode())
     assert orjson.loads(ws.recv())["type"] == "ready"
     ws.send(synthetic_windowset.X[0].astype(np.float64)[:, :150].tobytes())

@@ -812,8 +812,32 @@ def test_unsupervised_recentering_needs_and_uses_the_scored_subjects_data(cohort
         plain.set_reference(test.X)
 
 
+def test_recentred_fits_and_references_use_no_deprecated_pyriemann_function():
+    """Before, the subject means came from pyriemann.utils.mean.mean_covariance and the re-centring from
+    pyriemann.utils.base, both deprecated in pyRiemann 0.12 (removed in 0.13 and 0.14), whose warnings this suite
+    ignores."""
+    import warnings
+
+    from pyriemann.estimation import Covariances
+    from pyriemann.tangentspace import TangentSpace
+    from sklearn.linear_model import LogisticRegression
+    from sklearn.pipeline import Pipeline
+
+    from bci_brake.pipelines.riemann import RecenteredClassifier
+
+    rng = np.random.default_rng(0)
+    X, y, groups = rng.normal(size=(40, 4, 50)), np.tile([0, 1], 20), np.repeat(["01", "02"], 20)
+    clf = RecenteredClassifier(Pipeline([("cov", Covariances())]),
+                               Pipeline([("ts", TangentSpace()), ("lr", LogisticRegression())]))
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        clf.fit(X, y, groups=groups).set_reference(X[:10])
+        clf.predict_proba(X[:5])
+    assert [str(w.message) for w in caught if issubclass(w.category, DeprecationWarning)] == []
+
+
 def test_recentering_maps_each_subjects_mean_to_identity():
-    from pyriemann.utils.mean import mean_covariance
+    from pyriemann.geometry.mean import gmean
 
     from bci_brake.pipelines.riemann import recenter
 
@@ -821,8 +845,8 @@ def test_recentering_maps_each_subjects_mean_to_identity():
     A = rng.normal(size=(4, 4))
     B = A + 0.3 * rng.normal(size=(30, 4, 4))
     C = B @ np.swapaxes(B, 1, 2) + np.eye(4)
-    centred = recenter(C, mean_covariance(C, metric="riemann"))
-    np.testing.assert_allclose(mean_covariance(centred, metric="riemann"), np.eye(4), atol=1e-6)
+    centred = recenter(C, gmean(C, metric="riemann"))
+    np.testing.assert_allclose(gmean(centred, metric="riemann"), np.eye(4), atol=1e-6)
 
 
 # -- inner splits ------------------------------------------------------------------------------------------------

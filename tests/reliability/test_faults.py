@@ -176,7 +176,7 @@ def test_a_websocket_client_that_vanishes_frees_its_state(stream_server, session
     from websockets.sync.client import connect
 
     sock = socket.create_connection(("127.0.0.1", stream_server.port))
-    ws = connect(f"{stream_server.ws_url}/v1/models/riemann/stream", sock=sock)
+    ws = connect(f"{stream_server.ws_url}/v1/models/riemann/stream", sock=sock).__enter__()  # a bare one is deprecated
     ws.send(_start_message(rel_bundle.ch_names))
     assert orjson.loads(ws.recv())["type"] == "ready"
     ws.send(np.ascontiguousarray(np.hstack(list(raw_windows[:2]))).astype(np.float32).tobytes())
