@@ -112,6 +112,16 @@ def check_calibration_seconds(seconds: float, n_times: int, sfreq: float, step_s
     return float(seconds)
 
 
+def check_calibration_span(n_samples: int, seconds: float, sfreq: float, name: str = "data") -> None:
+    """Refuse EEG of `n_samples` at `sfreq` Hz shorter than the `seconds` a driver is calibrated from: the span was
+    cut to the recording without a word, and the statistics of a whole short drive then labelled its first frames
+    as if from its first `seconds`."""
+    if n_samples < int(round(seconds * sfreq)):
+        raise ValidationError(f"{name}: expected at least the {seconds:g} s a driver is calibrated from "
+                              f"(calibration_s), got {n_samples / sfreq:g} s; calibrate on fewer seconds, or on none "
+                              "(0)")
+
+
 def logit(p: np.ndarray) -> np.ndarray:
     """``log(p / (1 - p))`` with `p` clipped into (1e-12, 1 - 1e-12)."""
     return log_odds.logit(np.asarray(p, dtype=np.float64), _EPS)

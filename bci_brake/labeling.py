@@ -208,7 +208,7 @@ class RemoteScorer:
         of the first `seconds` are mapped back to raw scores with the card's calibration, whose statistics then
         re-map every later score — the same numbers as :meth:`ModelBundle.calibrate` in process. A re-centred
         model is refused unless ``seconds=0``: the server cannot re-centre it to this driver."""
-        from .driver_calibration import DriverState, check_calibration_seconds
+        from .driver_calibration import DriverState, check_calibration_seconds, check_calibration_span
 
         self.driver = None
         if seconds == 0:
@@ -225,7 +225,8 @@ class RemoteScorer:
         seconds = check_calibration_seconds(check_positive(cal.calibration_s if seconds is None else seconds,
                                                            "calibration_s"), self.n_times, self.sfreq, cal.step_s,
                                             self.model)
-        n = min(data.shape[1], int(round(seconds * self.sfreq)))
+        check_calibration_span(data.shape[1], seconds, self.sfreq, name)
+        n = int(round(seconds * self.sfreq))
         ends = np.arange(self.n_times - 1, n, step_samples(cal.step_s, self.sfreq))
         # only the seconds read are checked, as in process: a NaN stretch later in the drive is no reason to refuse
         p = np.concatenate([b[1] for b in self.score(data[:, :n], ends, 4096, name=name)] or [np.empty(0)])

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -418,6 +419,13 @@ def test_calibrated_labels_over_http_equal_in_process(tmp_path, recordings):
                               batch_size=2000)
         remote_longer = label_frames(rec, f"http://127.0.0.1:{srv.port}/v1/models/cal", alignment=bb.align(rec),
                                      calibration_s=100.0)
+        # more seconds than the drive holds: they were cut to the drive without a word, its whole EEG labelling
+        # its first frames
+        too_long = (f"{rec.key} EEG: expected at least the 1000 s a driver is calibrated from (calibration_s), got "
+                    f"{rec.raw.n_times / rec.sfreq:g} s")
+        for model_or_url in (model, f"http://127.0.0.1:{srv.port}/v1/models/cal"):
+            with pytest.raises(ValidationError, match=re.escape(too_long)):
+                label_frames(rec, model_or_url, alignment=bb.align(rec), calibration_s=1000.0)
     pd.testing.assert_frame_equal(remote.drop(columns=["p_eeg"]), local.drop(columns=["p_eeg"]))
     np.testing.assert_allclose(remote["p_eeg"], local["p_eeg"], rtol=1e-6, atol=1e-9)
     np.testing.assert_allclose(remote_longer["p_eeg"], longer["p_eeg"], rtol=1e-6, atol=1e-9)

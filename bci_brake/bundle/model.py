@@ -430,8 +430,8 @@ class ModelBundle:
         seconds = check_positive(seconds, "calibration_s")
         if cal is not None:  # refused before the reference changes
             check_calibration_seconds(seconds, self.n_times, self.sfreq, cal.step_s, self.key)
-        span = check_recording(self._first_seconds(eeg, seconds, name), len(self.input_ch_names), self.n_times,
-                               name=name)
+        span = check_recording(self._first_seconds(eeg, seconds, name, whole=self.recentres or cal is not None),
+                               len(self.input_ch_names), self.n_times, name=name)
         before = self.estimator
         if self.recentres:
             import copy
@@ -471,18 +471,25 @@ class ModelBundle:
             return None
         seconds = check_calibration_seconds(cal.calibration_s if seconds is None else seconds, self.n_times,
                                             self.sfreq, cal.step_s, self.key)
-        span = check_recording(self._first_seconds(eeg, seconds, name), len(self.input_ch_names), self.n_times,
-                               name=name)
+        span = check_recording(self._first_seconds(eeg, seconds, name, whole=True), len(self.input_ch_names),
+                               self.n_times, name=name)
         ends = np.arange(self.n_times - 1, span.shape[1], step_samples(cal.step_s, self.sfreq))
         return DriverState.from_scores(self._raw_continuous(span, ends), cal.step_s)
 
-    def _first_seconds(self, eeg, seconds: float, name: str = "data"):
+    def _first_seconds(self, eeg, seconds: float, name: str = "data", whole: bool = False):
         """The first `seconds` of `eeg` (shape (n_channels, n_samples)), checked only as an array of numbers
         (:func:`~bci_brake.validation.check_real_array`, which refuses a mask slicing would keep): only they are
         read, so a NaN stretch later in the drive must not refuse its calibration. Other shapes are passed on for
-        :func:`~bci_brake.validation.check_recording` to refuse."""
+        :func:`~bci_brake.validation.check_recording` to refuse. `whole`: `eeg` must hold all `seconds`
+        (:func:`~bci_brake.driver_calibration.check_calibration_span`), as a calibration reads them."""
+        from ..driver_calibration import check_calibration_span
+
         eeg = check_real_array(eeg, name)
-        return eeg[:, : int(round(seconds * self.sfreq))] if eeg.ndim == 2 else eeg
+        if eeg.ndim != 2:
+            return eeg
+        if whole:
+            check_calibration_span(eeg.shape[1], seconds, self.sfreq, name)
+        return eeg[:, : int(round(seconds * self.sfreq))]
 
     # -- persistence -----------------------------------------------------------------------------------------
     def save(self, path) -> Path:
