@@ -198,13 +198,13 @@ def check_positive(value: float, name: str) -> float:
     a client mistake, not a number.
     """
     if isinstance(value, (str, bytes, bool, np.bool_)):
-        raise ValidationError(f"{name}: expected a positive number, got {shown(value)}")
+        raise ValidationError(f"{name}: expected a positive finite number, got {shown(value)}")
     try:
         v = float(value)
     except (TypeError, ValueError, OverflowError):  # OverflowError: a JSON or YAML integer past float range
-        raise ValidationError(f"{name}: expected a positive number, got {shown(value)}") from None
+        raise ValidationError(f"{name}: expected a positive finite number, got {shown(value)}") from None
     if not np.isfinite(v) or v <= 0:
-        raise ValidationError(f"{name}: expected a positive number, got {shown(value)}")
+        raise ValidationError(f"{name}: expected a positive finite number, got {shown(value)}")
     return v
 
 

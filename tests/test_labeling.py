@@ -331,7 +331,7 @@ def test_a_server_scorer_waits_as_long_as_asked(monkeypatch, bundle):
             assert scorer.client.timeout == timeout
         finally:
             scorer.close()
-    with pytest.raises(ValidationError, match="timeout_s: expected a positive number, got 0"):
+    with pytest.raises(ValidationError, match="timeout_s: expected a positive finite number, got 0"):
         labeling.as_scorer(url, timeout_s=0)
     scorer = _Scorer(url, None, None, 30.0)
     scorer.close()

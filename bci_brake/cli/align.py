@@ -29,7 +29,7 @@ def align(
     from ..io import read_frames, read_recording
     from ..validation import check_positive
 
-    check_positive(tolerance_ms, "tolerance_ms")  # before the recording is read, as `label` does
+    check_positive(tolerance_ms, "--tolerance-ms")  # before the recording is read, as `label` does
     rec = read_recording(eeg_file)
     fit = fit_clock(rec, read_frames(frames_file), tolerance_ms=tolerance_ms, use_pedal=not no_pedal)
     if json_out:

@@ -61,9 +61,10 @@ def evaluate(
     from ..evaluation import evaluate as run
     from ..pipelines.cnn import with_device
     from ..pipelines.config import CNN_STEPS, load_pipeline_config
-    from ..validation import ConfigError, check_seed, parse_list
+    from ..validation import ConfigError, check_positive, check_seed, parse_list
 
     check_seed(seed, "--seed")
+    check_positive(step_ms, "--step-ms")  # inf passes the option's bound: named here, not as the scheme's step_s
     if evidence_ms > 0 and cusum_ref > 0:
         raise ConfigError(f"--evidence-ms and --cusum-ref: expected at most one accumulator, got --evidence-ms "
                           f"{evidence_ms:g} and --cusum-ref {cusum_ref:g}")

@@ -51,8 +51,8 @@ def label(
 
     # option mistakes fail here, not after the whole dataset is read
     label_format(out)
-    check_positive(tolerance_ms, "tolerance_ms")
-    check_positive(timeout_s, "timeout_s")
+    check_positive(tolerance_ms, "--tolerance-ms")
+    check_positive(timeout_s, "--timeout-s")
     check_output_file(out, "--out", "labels file")
     warn_ignored_n_jobs(n_jobs, scheduler)
     if no_calibration and calibration_s is not None:
@@ -66,7 +66,7 @@ def label(
         for card in filter(None, cards.values()):
             check_uncalibrated(card, "--no-calibration")
     elif calibration_s is not None:  # too few seconds for a model's calibration: refused as it would be per recording
-        check_positive(calibration_s, "calibration_s")
+        check_positive(calibration_s, "--calibration-s")
         for card in filter(None, cards.values()):
             if card.driver_calibration:
                 check_calibration_seconds(calibration_s, card.n_times, card.sfreq, card.driver_calibration["step_s"],

@@ -33,7 +33,7 @@ def replay(
     stop, signals = threading.Event(), []
     for sig in (signal.SIGINT, signal.SIGTERM):  # from the start: a stop while reading still ends cleanly
         signal.signal(sig, lambda signum, _: (signals.append(signum), stop.set()))
-    check_positive(speed, "speed")
+    check_positive(speed, "--speed")
     chosen = list(dict.fromkeys(parse_subjects(subjects) or []))
     if len(chosen) > 1:  # refused before every one of them is read
         raise ValidationError(f"subjects: expected one subject to replay, got {len(chosen)} ({', '.join(chosen)})")

@@ -76,7 +76,7 @@ def train(
     from ..validation import ConfigError, ValidationError, check_output_dir, check_positive, check_seed
 
     check_seed(seed, "--seed")
-    check_positive(calibration_s, "calibration_s")  # inf passes the option's bound: refused before the reading
+    check_positive(calibration_s, "--calibration-s")  # inf passes the option's bound: refused before the reading
     if (out is None) == (name is None):
         raise ValidationError("--out / --name: expected exactly one of --out DIR or --name NAME, got "
                               + ("both" if out is not None else "neither"))

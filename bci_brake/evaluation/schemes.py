@@ -426,7 +426,7 @@ def _positive(value, name: str) -> float:
     except (TypeError, ValueError):
         v = float("nan")
     if not (np.isfinite(v) and v > 0):
-        raise ConfigError(f"{name}: expected a positive number, got {value!r}")
+        raise ConfigError(f"{name}: expected a positive finite number, got {value!r}")
     return v
 
 

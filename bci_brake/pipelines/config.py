@@ -432,7 +432,7 @@ def validate_threshold(value, what: str = "threshold", from_yaml: bool = False) 
     if method == "far":
         far = value.get("far_per_min", DEFAULT_FAR_PER_MIN)
         if not is_finite_number(far) or not far > 0:  # finite: an integer past float range fails float()
-            raise ConfigError(f"{what}: far_per_min: expected a positive number, got {shown(far)}"
+            raise ConfigError(f"{what}: far_per_min: expected a positive finite number, got {shown(far)}"
                               + (_number_text_hint(far) if from_yaml else ""))
         rule = {"method": "far", "far_per_min": as_float(far)}
         for key, default in FAR_DETECTOR.items():
@@ -460,7 +460,7 @@ def _detector_setting(value, key: str, what: str, from_yaml: bool):
         return int(value)
     positive = key == "step_s"
     if not number or not (value > 0 if positive else value >= 0):
-        need = "a positive number" if positive else "a number >= 0"
+        need = "a positive finite number" if positive else "a number >= 0"
         raise ConfigError(f"{what}: {key}: expected {need}, got {value!r}"
                           + (_number_text_hint(value) if from_yaml else ""))
     return as_float(value)
@@ -563,7 +563,7 @@ def _cnn_training_defaults() -> dict:
 #: failed with a raw TypeError (a filter order of null).
 _AT_LEAST_1 = (lambda v: v >= 1, "at least 1")
 #: (is_finite_number: math.isfinite raises OverflowError on an integer past float range, a YAML 1e400 written out)
-_POSITIVE = (lambda v: is_finite_number(v) and v > 0, "a positive number")
+_POSITIVE = (lambda v: is_finite_number(v) and v > 0, "a positive finite number")
 _NON_NEGATIVE = (lambda v: is_finite_number(v) and v >= 0, "a number >= 0")
 TRAINING_RANGES = {"max_epochs": _AT_LEAST_1, "patience": _AT_LEAST_1, "batch_size": _AT_LEAST_1, "lr": _POSITIVE,
                    "weight_decay": _NON_NEGATIVE, "valid_fraction": (lambda v: 0 < v < 1, "a fraction in (0, 1)"),

@@ -71,10 +71,10 @@ def test_client_sends_what_the_server_takes_and_refuses_what_is_no_sample(brake,
     ({"retries": -1}, "retries: expected an integer >= 0, got -1"),
     ({"batch_size": 2.7}, "batch_size: expected a positive integer, got 2.7"),
     ({"api_key": 123}, "api_key: expected a string, got int"),
-    ({"timeout": -1}, "timeout: expected a positive number, got -1"),
-    ({"timeout": "x"}, "timeout: expected a positive number, got 'x'"),
+    ({"timeout": -1}, "timeout: expected a positive finite number, got -1"),
+    ({"timeout": "x"}, "timeout: expected a positive finite number, got 'x'"),
     ({"model": "riemann?v=1"}, "model name: expected letters, digits, '.', '_' or '-'"),
-    ({"model": "riemann@1/x"}, "model version: expected a positive integer, got '1/x'"),
+    ({"model": "riemann@1/x"}, "model version: expected a positive integer of at most 18 digits, got '1/x'"),
 ])
 def test_client_settings_are_checked_when_made(kwargs, message):
     with pytest.raises(ValidationError, match=re.escape(message)):
@@ -83,7 +83,7 @@ def test_client_settings_are_checked_when_made(kwargs, message):
 
 def test_client_refuses_a_bad_rate_before_sending(brake, windows):
     for sfreq in ("abc", None, -200):
-        with pytest.raises(ValidationError, match="sfreq: expected a positive number"):
+        with pytest.raises(ValidationError, match="sfreq: expected a positive finite number"):
             brake.score(windows, sfreq=sfreq)
 
 
@@ -371,8 +371,8 @@ def test_a_websocket_server_of_another_kind_is_a_client_error_and_its_connection
 @pytest.mark.parametrize(("kwargs", "message"), [
     ({"dtype": "nope"}, "dtype: expected one of float32, float64, got 'nope'"),
     ({"dtype": None}, "dtype: expected one of float32, float64, got None"),
-    ({"sfreq": "abc"}, "sfreq: expected a positive number, got 'abc'"),
-    ({"step_s": "x"}, "step_s: expected a positive number, got 'x'"),
+    ({"sfreq": "abc"}, "sfreq: expected a positive finite number, got 'abc'"),
+    ({"step_s": "x"}, "step_s: expected a positive finite number, got 'x'"),
     ({"calibration_s": "x"}, "calibration_s: expected 0 to 600 s, got 'x'"),
     ({"calibration_s": 601}, "calibration_s: expected 0 to 600 s, got 601"),  # the server's limit
     ({"ch_names": "Cz"}, "ch_names: expected a list of channel names, got 'Cz'"),  # list("Cz") is ["C", "z"]

@@ -136,11 +136,11 @@ def _json_case(name, bundle, windows):
         "ch_names count": ({"windows": uv, "sfreq": 200, "ch_names": names + ["EMG"]}, "ch_names",
                            "expected 60 names (one per channel row sent), got 61"),
         "ch_names type": ({"windows": uv, "sfreq": 200, "ch_names": "Cz"}, "ch_names", "a list of channel names"),
-        "sfreq type": ({"windows": uv, "sfreq": "fast", "ch_names": names}, "sfreq", "a positive number"),
+        "sfreq type": ({"windows": uv, "sfreq": "fast", "ch_names": names}, "sfreq", "a positive finite number"),
         "sfreq numeric string": ({"windows": uv, "sfreq": "200", "ch_names": names}, "sfreq",
-                                 "expected a positive number, got '200'"),
+                                 "expected a positive finite number, got '200'"),
         "sfreq boolean": ({"windows": uv, "sfreq": True, "ch_names": names}, "sfreq",
-                          "expected a positive number, got True"),
+                          "expected a positive finite number, got True"),
         "no windows in batch": ({"windows": [], "sfreq": 200, "ch_names": names}, "windows", "expected 3 dimensions"),
     }
     return cases[name]

@@ -82,8 +82,8 @@ def test_json_chunks_in_microvolts_and_float32(client, bundle, recording):
     ({"sfreq": 200, "ch_names": "ALL", "dtype": "int16"}, "dtype: expected one of float32, float64"),
     ({"sfreq": 200, "ch_names": "ALL", "units": "volt"}, "units: expected one of"),
     ({"sfreq": 200, "ch_names": "ALL", "window": 3}, "window: expected only the fields"),
-    ({"sfreq": "200", "ch_names": "ALL"}, "sfreq: expected a positive number, got '200'"),
-    ({"sfreq": 200, "ch_names": "ALL", "step_s": True}, "step_s: expected a positive number, got True"),
+    ({"sfreq": "200", "ch_names": "ALL"}, "sfreq: expected a positive finite number, got '200'"),
+    ({"sfreq": 200, "ch_names": "ALL", "step_s": True}, "step_s: expected a positive finite number, got True"),
     ([1, 2], "start: expected a JSON object"),
 ])
 def test_invalid_start_message_closes_1008(client, bundle, start_msg, fragment):

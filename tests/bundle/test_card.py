@@ -123,12 +123,14 @@ def test_card_of_an_older_version_loads_with_the_defaults(model, saved):
     (lambda d: d.update(ch_names=["Cz", *d["ch_names"][1:], "Cz"]), "card: expected distinct channel names, got Cz"),
     (lambda d: d.update(driver_calibration={"center": 0.0}), "card: driver_calibration: expected keys .*, got one "
                                                              "without"),
-    (lambda d: d["threshold_rule"].update(step_s="x"), "card: threshold_rule: step_s: expected a positive number, "
+    (lambda d: d["threshold_rule"].update(step_s="x"), "card: threshold_rule: step_s: expected a positive "
+                                                       "finite number, "
                                                        "got 'x'"),
-    (lambda d: d["threshold_rule"].update(step_s=0.0), "card: threshold_rule: step_s: expected a positive number"),
+    (lambda d: d["threshold_rule"].update(step_s=0.0), "card: threshold_rule: step_s: expected a positive "
+                                                       "finite number"),
     # a card is JSON: no hint on how YAML reads an exponent
     (lambda d: d["threshold_rule"].update(far_per_min="1e-3"), "card: threshold_rule: far_per_min: expected a "
-                                                               "positive number, got '1e-3'$"),
+                                                               "positive finite number, got '1e-3'$"),
     (lambda d: d["metrics"].update(inner_cv_auc_mean="high"), "card: expected metrics.inner_cv_auc_mean as a "
                                                               "number, got str 'high'"),
     (lambda d: d["threshold_rule"].update(k_consecutive=0), "card: threshold_rule: k_consecutive: expected a "
@@ -147,7 +149,7 @@ def test_card_of_an_older_version_loads_with_the_defaults(model, saved):
     (lambda d: d["threshold_rule"].update(method="FAR"), "card: threshold_rule: method: expected one of far, youden, "
                                                          "fixed, got 'FAR'"),
     (lambda d: d["threshold_rule"].update(far_per_min=-1), "card: threshold_rule: far_per_min: expected a positive "
-                                                           "number, got -1"),
+                                                           "finite number, got -1"),
     # a typo was read as none: a re-centred model was never re-centred to a new driver
     (lambda d: d["recentering"].update(method="unsupervized"), "card: recentering: expected method as one of none, "
                                                                "unsupervised, got 'unsupervized'"),

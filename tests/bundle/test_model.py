@@ -485,7 +485,7 @@ def test_refs_parse():
                        "got '0'"):
         parse_ref("riemann@0")
     assert parse_ref("riemann@" + "9" * 18) == ("riemann", 10**18 - 1)
-    with pytest.raises(ValidationError, match=r"expected a positive integer, got '1{20,}\.\.\.1+'$"):
+    with pytest.raises(ValidationError, match=r"expected a positive integer of at most 18 digits, got '1{20,}\.\.\.1+'$"):
         parse_ref("riemann@" + "1" * 5000)  # beyond int()'s 4300 digits: refused, not a ValueError
 
 
@@ -509,8 +509,8 @@ def test_cnn_bundle_round_trip_and_tampering(windows, tmp_path):
         bb.load_model(tmp_path / "seed")
     n_out, n_chans = card["cnn"]["n_times"], card["cnn"]["n_chans"]
     # the card's input scale and channel count, edited by hand: NaN p for every window, a raw ZeroDivisionError
-    for key, value, message in [("scale", float("nan"), "cnn.scale: expected a positive number, got nan"),
-                                ("scale", 0, "cnn.scale: expected a positive number, got 0"),
+    for key, value, message in [("scale", float("nan"), "cnn.scale: expected a positive finite number, got nan"),
+                                ("scale", 0, "cnn.scale: expected a positive finite number, got 0"),
                                 # finite as a float, inf or 0 as the float32 that multiplies the windows
                                 *[("scale", v, rf"cnn.scale: expected a positive number within float32 range "
                                   rf"\(1.18e-38 to 3.4e\+38\), got {got}")
@@ -549,7 +549,7 @@ def test_cnn_bundle_round_trip_and_tampering(windows, tmp_path):
                                 ("class_weight", "ab", "cnn.class_weight: expected a list of numbers, got 'ab'"),
                                 ("history", 5, r"cnn.history: expected a list of epochs \(objects\), got 5"),
                                 # the network's rate: float(None) raised a TypeError naming no key
-                                ("model_sfreq", None, "model_sfreq: expected a positive number, got None")]:
+                                ("model_sfreq", None, "model_sfreq: expected a positive finite number, got None")]:
         edited = tmp_path / f"{key}-{value}"[:60]  # a 20 × 20 reference is no file name
         shutil.copytree(path, edited)
         _edit_card(edited, lambda c, key=key, value=value: (c if key == "model_sfreq" else c["cnn"]).update(
@@ -560,7 +560,7 @@ def test_cnn_bundle_round_trip_and_tampering(windows, tmp_path):
     edited = tmp_path / "model_sfreq-nan"  # blamed on the filter, which makes another rate
     shutil.copytree(path, edited)
     _edit_card(edited, lambda c: c.update(model_sfreq=float("nan")))
-    with pytest.raises(ModelError, match=r"card.json: model_sfreq: expected a positive number, got nan$"):
+    with pytest.raises(ModelError, match=r"card.json: model_sfreq: expected a positive finite number, got nan$"):
         bb.load_model(edited)
     blob = bytearray((path / TORCH_FILE).read_bytes())
     blob[-20] ^= 0x01

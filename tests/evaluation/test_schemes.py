@@ -270,7 +270,7 @@ def test_descriptions_say_what_was_held_out_and_how():
     (lambda: CrossSubject(n_folds=1), "n_folds: expected an integer >= 2, got 1"),
     (lambda: CrossSubject(n_folds=float("inf")), "n_folds: expected an integer >= 2, got inf"),
     (lambda: CrossSubject(n_permutations=True), "n_permutations: expected a positive integer, got True"),
-    (lambda: PseudoOnline(step_s=0), "step_s: expected a positive number, got 0"),
+    (lambda: PseudoOnline(step_s=0), "step_s: expected a positive finite number, got 0"),
     (lambda: PseudoOnline(rule={"k_consecutive": 2}), "rule: expected a DetectionRule, got dict"),
     (lambda: CrossSubject(n_permutations=0), "n_permutations: expected a positive integer, got 0"),
     (lambda: scheme_from_name("sideways"), "scheme: expected one of within, cross, online"),

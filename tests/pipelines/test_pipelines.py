@@ -113,8 +113,8 @@ def _base() -> dict:
         (lambda c: c.update(threshold={"method": "far", "far_per_min": float("inf")}), "far_per_min: expected a"),
         # an integer past float range (YAML reads 1 and 400 zeros as one): float() raised OverflowError
         (lambda c: c.update(threshold={"method": "far", "far_per_min": 10**400}),
-         r"far_per_min: expected a positive number, got 10+\.\.\.0+$"),
-        (lambda c: c.update(preprocessing={"model_sfreq": 10**400}), r"model_sfreq: expected a positive number, "
+         r"far_per_min: expected a positive finite number, got 10+\.\.\.0+$"),
+        (lambda c: c.update(preprocessing={"model_sfreq": 10**400}), r"model_sfreq: expected a positive finite number, "
                                                                          r"got 10+\.\.\.0+$"),
         (lambda c: c.update(training={"max_epochs": 3}), "training: expected only in CNN pipelines"),
         (lambda c: c.update(steps=[]), "steps: expected a non-empty list"),
@@ -143,7 +143,8 @@ def test_config_errors_name_the_problem(mutate, message):
 @pytest.mark.parametrize(("edit", "message"), [
     (lambda c: c.update(aux_preprocessing={"order": 0}), "aux_preprocessing: order: expected at least 1, got 0"),
     (lambda c: c.update(aux_preprocessing={"envelope_order": -2}), "envelope_order: expected at least 1, got -2"),
-    (lambda c: c.update(aux_preprocessing={"envelope_hz": float("nan")}), "envelope_hz: expected a positive number"),
+    (lambda c: c.update(aux_preprocessing={"envelope_hz": float("nan")}), "envelope_hz: expected a positive "
+                                                                          "finite number"),
     (lambda c: c["steps"][0]["parameters"].update(n_splits=1), "StackedEEGEMG: n_splits: expected from 2 to 20, got 1"),
     (lambda c: c["steps"][0]["parameters"].update(n_splits=99),
      "StackedEEGEMG: n_splits: expected from 2 to 20, got 99"),
@@ -195,7 +196,7 @@ def test_null_preprocessing_edges_are_accepted():
     ("lda-haufe", lambda c: c.update(preprocessing={"order": None}), "preprocessing: order: expected at least 1"),
     ("fusion-eeg-emg", lambda c: c["steps"][0]["parameters"].update(gap_s=None), "gap_s: expected a number >= 0"),
     ("fusion-eeg-emg", lambda c: c.update(aux_preprocessing={"envelope_hz": None}),
-     "aux_preprocessing: envelope_hz: expected a positive number, got None"),
+     "aux_preprocessing: envelope_hz: expected a positive finite number, got None"),
 ])
 def test_null_is_refused_where_a_setting_has_no_meaning_for_it(pipeline, edit, message):
     config = copy.deepcopy(load_pipeline_config(pipeline))
@@ -237,7 +238,7 @@ def test_numpy_values_in_a_config_windows_mapping_are_taken_as_python_values():
     ({"batch_size": 0}, "training: batch_size: expected at least 1, got 0"),
     ({"max_epochs": 0}, "training: max_epochs: expected at least 1"),
     ({"patience": 0}, "training: patience: expected at least 1"),
-    ({"lr": -1.0}, "training: lr: expected a positive number, got -1.0"),
+    ({"lr": -1.0}, "training: lr: expected a positive finite number, got -1.0"),
     ({"valid_fraction": 1.0}, r"training: valid_fraction: expected a fraction in \(0, 1\)"),
     # a device name was first checked by the fit, after the data were read, without naming its section
     ({"device": "gpu"}, r"training: device: expected one of auto, cpu, cuda \(or cuda:N\), got 'gpu'"),
@@ -354,7 +355,7 @@ def test_a_number_yaml_reads_as_text_is_refused_with_how_to_write_it(tmp_path):
     lr = load_pipeline_config({"name": "lr", "steps": ["EEGNet"], "training": {"lr": 1.0e-3}})["training"]["lr"]
     assert lr == 1e-3
     path.write_text("name: lr\nsteps: [EEGNet]\nthreshold: {method: far, far_per_min: 5e-1}\n")
-    with pytest.raises(ConfigError, match=r"far_per_min: expected a positive number, got '5e-1'" + hint):
+    with pytest.raises(ConfigError, match=r"far_per_min: expected a positive finite number, got '5e-1'" + hint):
         load_pipeline_config(str(path))
     for text in ("fast", "'15'", "'1.0e-3'"):  # other text, a number quoted: no hint
         path.write_text(f"name: lr\nsteps: [EEGNet]\ntraining: {{lr: {text}}}\n")

@@ -526,7 +526,7 @@ BUNDLE_CASES = {
                                                "model.skops: expected a skops archive, got an unreadable file"),
     "window step past float range": (_card_edit(lambda c: c["window_spec"].update(step_s=10**400)), ModelError,
                                      "expected a complete, valid card, got ValidationError: step_s: expected a "
-                                     "positive number"),
+                                     "positive finite number"),
     "unknown window-spec key": (_card_edit(lambda c: c["window_spec"].update(window_ms=600)), ModelError,
                                 "expected a complete, valid card"),
     "preprocessing parameters broken": (_card_edit(lambda c: c["preprocessing"]["params"].update(l_freq=-1)),

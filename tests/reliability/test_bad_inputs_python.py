@@ -348,8 +348,9 @@ def test_events_of_a_recording_are_asked_for_by_name():
 
 @pytest.mark.parametrize(("call", "message"), [
     (lambda D: D.from_scores(["x"] * 200, 0.05), "p_raw: expected real numbers (integers or floats), got <U1"),
-    (lambda D: D.from_logits(np.linspace(-1, 1, 200), float("nan")), "step_s: expected a positive number, got nan"),
-    (lambda D: D.from_logits(np.linspace(-1, 1, 200), "0.05"), "step_s: expected a positive number, got '0.05'"),
+    (lambda D: D.from_logits(np.linspace(-1, 1, 200), float("nan")), "step_s: expected a positive finite "
+                                                                     "number, got nan"),
+    (lambda D: D.from_logits(np.linspace(-1, 1, 200), "0.05"), "step_s: expected a positive finite number, got '0.05'"),
 ])
 def test_driver_statistics_are_taken_from_numbers_at_a_positive_step(call, message):
     # a text was logit's TypeError; a NaN step made a state of NaN seconds
@@ -399,15 +400,15 @@ def test_every_eeg_channel_marked_bad_is_named():
 
 
 SPEC_CASES = {
-    "zero window": ({"window_s": 0}, ValidationError, "window_s: expected a positive number, got 0"),
-    "NaN window": ({"window_s": float("nan")}, ValidationError, "window_s: expected a positive number, got nan"),
-    "text window": ({"window_s": "long"}, ValidationError, "window_s: expected a positive number, got 'long'"),
+    "zero window": ({"window_s": 0}, ValidationError, "window_s: expected a positive finite number, got 0"),
+    "NaN window": ({"window_s": float("nan")}, ValidationError, "window_s: expected a positive finite number, got nan"),
+    "text window": ({"window_s": "long"}, ValidationError, "window_s: expected a positive finite number, got 'long'"),
     "negative context": ({"context_s": -0.1}, ConfigError, "context_s: expected a finite number >= 0, got -0.1"),
     "NaN context": ({"context_s": float("nan")}, ConfigError, "context_s: expected a finite number >= 0, got nan"),
     "NaN offset": ({"offsets_s": (float("nan"),)}, ConfigError, r"offsets_s: expected a list of finite numbers"),
     "unknown anchor": ({"anchor": "pedals"}, ConfigError, "anchor: expected one of stimulus, pedal, sliding"),
     "no offsets": ({"offsets_s": ()}, ConfigError, "offsets_s: expected at least one offset"),
-    "zero step": ({"step_s": 0}, ValidationError, "step_s: expected a positive number, got 0"),
+    "zero step": ({"step_s": 0}, ValidationError, "step_s: expected a positive finite number, got 0"),
     "labels by name": ({"labels": "haufe"}, ConfigError, "labels: expected a LabelDefinition, got str"),
 }
 
@@ -422,8 +423,8 @@ def test_window_spec_refuses_bad_settings(case):
 
 PREPROCESSOR_CASES = {
     # a negative baseline sliced its samples off the classified part: 10 samples per 0.6 s window instead of 60
-    "negative baseline": ({"baseline_s": -0.1}, "baseline_s: expected a positive number, got -0.1"),
-    "NaN baseline": ({"baseline_s": float("nan")}, "baseline_s: expected a positive number, got nan"),
+    "negative baseline": ({"baseline_s": -0.1}, "baseline_s: expected a positive finite number, got -0.1"),
+    "NaN baseline": ({"baseline_s": float("nan")}, "baseline_s: expected a positive finite number, got nan"),
     "zero order": ({"order": 0}, "order: expected a positive integer, got 0"),  # scipy: a filter passing everything
     "fractional order": ({"order": 2.5}, "order: expected a positive integer, got 2.5"),  # was scipy's ValueError
 }
@@ -479,8 +480,8 @@ FUSION_FEATURE_CASES = {
     "EEG intervals as text": ({"eeg_intervals": "12"}, "eeg_intervals: expected an integer >= 0, got '12'"),
     "fractional EMG intervals": ({"emg_intervals": 2.5}, "emg_intervals: expected a positive integer, got 2.5"),
     "aux rows as text": ({"n_aux": "1"}, "n_aux: expected a positive integer, got '1'"),
-    "NaN EMG seconds": ({"emg_s": float("nan")}, "emg_s: expected a positive number, got nan"),
-    "rate as text": ({"sfreq": "100"}, "sfreq: expected a positive number, got '100'"),
+    "NaN EMG seconds": ({"emg_s": float("nan")}, "emg_s: expected a positive finite number, got nan"),
+    "rate as text": ({"sfreq": "100"}, "sfreq: expected a positive finite number, got '100'"),
 }
 
 
@@ -578,12 +579,12 @@ ONSET_CASES = {
                   "pedal: expected one channel's samples, shape (n_times,), got shape (2, 100)"),
     "pedal None": ("pedal_onsets", None, 200.0, "pedal: expected real numbers (integers or floats), got object"),
     "pedal at NaN Hz": ("pedal_onsets", np.r_[np.zeros(10), np.ones(10)], np.nan,
-                        "sfreq: expected a positive number, got nan"),
+                        "sfreq: expected a positive finite number, got nan"),
     "2-D EMG": ("emg_onsets", np.ones((2, 2000)), 200.0,
                 "emg: expected one channel's samples, shape (n_times,), got shape (2, 2000)"),
     "complex EMG": ("emg_onsets", np.ones(2000, complex), 200.0,
                     "emg: expected real numbers (integers or floats), got complex128"),
-    "EMG at NaN Hz": ("emg_onsets", np.ones(2000), np.nan, "sfreq: expected a positive number, got nan"),
+    "EMG at NaN Hz": ("emg_onsets", np.ones(2000), np.nan, "sfreq: expected a positive finite number, got nan"),
 }
 
 
@@ -617,9 +618,9 @@ ONSET_SETTING_CASES = {
                        "got '0.5'"),
     "text threshold": ("pedal_onsets", {"threshold": "0.1"}, "threshold: expected a finite pedal position, got '0.1'"),
     "None release": ("pedal_onsets", {"release": None}, "release: expected a finite pedal position, got None"),
-    "NaN k_mad": ("emg_onsets", {"k_mad": np.nan}, "k_mad: expected a positive number, got nan"),
-    "negative k_mad": ("emg_onsets", {"k_mad": -8.0}, "k_mad: expected a positive number, got -8.0"),
-    "text k_mad": ("emg_onsets", {"k_mad": "8"}, "k_mad: expected a positive number, got '8'"),
+    "NaN k_mad": ("emg_onsets", {"k_mad": np.nan}, "k_mad: expected a positive finite number, got nan"),
+    "negative k_mad": ("emg_onsets", {"k_mad": -8.0}, "k_mad: expected a positive finite number, got -8.0"),
+    "text k_mad": ("emg_onsets", {"k_mad": "8"}, "k_mad: expected a positive finite number, got '8'"),
     "NaN smoothing": ("emg_onsets", {"smooth_s": np.nan}, "smooth_s: expected a finite number of seconds >= 0, "
                       "got nan"),
     "negative smoothing": ("emg_onsets", {"smooth_s": -0.025}, "smooth_s: expected a finite number of seconds >= 0, "
@@ -724,7 +725,7 @@ LIVE_CASES = {
     # the CLI's types are checked by typer; through Python these were TypeError or ValueError, or 1.5 taken as 1
     "calibration as text": ({"calibration_s": "120"}, "calibration_s: expected 0 to 600 s, got '120'"),
     "fractional lag": ({"max_lag_steps": 1.5}, "max_lag_steps: expected a positive integer, got 1.5"),
-    "timeout as text": ({"resolve_timeout_s": "x"}, "resolve_timeout_s: expected a positive number, got 'x'"),
+    "timeout as text": ({"resolve_timeout_s": "x"}, "resolve_timeout_s: expected a positive finite number, got 'x'"),
     # liblsl's RuntimeError once the streams were open; the EEG stream's name was published a second time
     "empty outlet name": ({"outlet_name": ""}, "outlet_name: expected a non-empty name other than the input "
                           "streams' (x-eeg), got ''"),
@@ -822,7 +823,8 @@ def test_windows_of_no_samples_and_a_zero_step_are_refused(synthetic_recordings)
     with pytest.raises(ValidationError, match=r"window_s \+ context_s: expected at least 2 samples at 200 Hz, got "
                                               r"1e-06 s \(0 samples\)"):
         bb.extract_windows(rec, bb.WindowSpec(window_s=1e-6, context_s=0))
-    with pytest.raises(ValidationError, match="step_s: expected a positive number, got 0"):  # was the spec's step
+    # was the spec's step
+    with pytest.raises(ValidationError, match="step_s: expected a positive finite number, got 0"):
         bb.sliding_windows(rec, bb.WindowSpec(), step_s=0)
 
 
@@ -848,7 +850,7 @@ def test_a_window_subset_is_chosen_by_a_mask_of_its_windows_or_their_indices(syn
 @pytest.mark.parametrize("sfreq", [float("nan"), 0, -200.0, "200", None])
 def test_window_spec_samples_at_a_rate_that_is_no_positive_number_are_refused(sfreq):
     # NaN was int()'s "cannot convert float NaN to integer", 0 a window of 0 samples, "200" a TypeError
-    with pytest.raises(ValidationError, match=re.escape(f"sfreq: expected a positive number, got {sfreq!r}")):
+    with pytest.raises(ValidationError, match=re.escape(f"sfreq: expected a positive finite number, got {sfreq!r}")):
         bb.WindowSpec().n_times(sfreq)
     assert bb.WindowSpec().n_times(np.float32(200)) == 200
 
@@ -915,7 +917,7 @@ TRAIN_CASES = {
     "random_state fractional": (lambda ws: ws, {"random_state": 1.5}, ValidationError,
                                 "random_state: expected an integer from 0 to 4294967295, got 1.5"),
     "calibration seconds as text": (lambda ws: ws, {"calibration_s": "60"}, ValidationError,
-                                    "calibration_s: expected a positive number, got '60'"),
+                                    "calibration_s: expected a positive finite number, got '60'"),
     # "no" is true: the progress bars were drawn
     "progress as text": (lambda ws: ws, {"progress": "no"}, ValidationError,
                          "progress: expected True or False, got 'no'"),
@@ -1031,7 +1033,7 @@ def test_a_drive_steps_and_labels_its_instants_by_numbers_and_a_label_definition
     # a NaN window length was arange's ValueError, a text step a TypeError, labels None an AttributeError
     drive = bb.Drive.from_recording(synthetic_recordings[0], ["Cz"])
     for call, message in ((lambda: drive.ends(float("nan"), 0.05), "n_times: expected a positive integer, got nan"),
-                          (lambda: drive.ends(200, "0.05"), "step_s: expected a positive number, got '0.05'"),
+                          (lambda: drive.ends(200, "0.05"), "step_s: expected a positive finite number, got '0.05'"),
                           (lambda: drive.truth([1.0, 2.0], None), "labels: expected a LabelDefinition, got NoneType")):
         with pytest.raises(ValidationError, match=re.escape(message)):
             call()
@@ -1141,13 +1143,15 @@ def test_paths_flags_and_driver_states_of_the_python_api_are_checked(synthetic_r
 #: "lam < 0" (0 s, -5 s), a NaN/inf conversion, a ZeroDivisionError (0 Hz), an AttributeError (a seed for rng).
 SCENARIO_CASES = {
     "10 s drive": ((np.random.default_rng(0), 10.0, 200.0), "duration_s: expected at least 60 s, got 10.0"),
-    "zero duration": ((np.random.default_rng(0), 0.0, 200.0), "duration_s: expected a positive number, got 0.0"),
-    "negative duration": ((np.random.default_rng(0), -5, 200.0), "duration_s: expected a positive number, got -5"),
-    "NaN duration": ((np.random.default_rng(0), np.nan, 200.0), "duration_s: expected a positive number, got nan"),
-    "infinite duration": ((np.random.default_rng(0), np.inf, 200.0), "duration_s: expected a positive number"),
-    "duration as text": ((np.random.default_rng(0), "600", 200.0), "duration_s: expected a positive number"),
-    "zero rate": ((np.random.default_rng(0), 600.0, 0.0), "sfreq: expected a positive number, got 0.0"),
-    "NaN rate": ((np.random.default_rng(0), 600.0, np.nan), "sfreq: expected a positive number, got nan"),
+    "zero duration": ((np.random.default_rng(0), 0.0, 200.0), "duration_s: expected a positive finite number, got 0.0"),
+    "negative duration": ((np.random.default_rng(0), -5, 200.0), "duration_s: expected a positive finite "
+                                                                 "number, got -5"),
+    "NaN duration": ((np.random.default_rng(0), np.nan, 200.0), "duration_s: expected a positive finite number, "
+                                                                "got nan"),
+    "infinite duration": ((np.random.default_rng(0), np.inf, 200.0), "duration_s: expected a positive finite number"),
+    "duration as text": ((np.random.default_rng(0), "600", 200.0), "duration_s: expected a positive finite number"),
+    "zero rate": ((np.random.default_rng(0), 600.0, 0.0), "sfreq: expected a positive finite number, got 0.0"),
+    "NaN rate": ((np.random.default_rng(0), 600.0, np.nan), "sfreq: expected a positive finite number, got nan"),
     "seed for rng": ((0, 600.0, 200.0), "rng: expected a numpy.random.Generator (numpy.random.default_rng(seed)), "
                                         "got int"),
 }
@@ -1212,7 +1216,8 @@ LABEL_CASES = {
                               "; expected t_sim in seconds, got a log of"),
     "zero batch size": (lambda r: r, {"batch_size": 0}, ValidationError, "batch_size: expected a positive integer"),
     # a bundle does not wait on a server, but 0 was taken without a word
-    "zero server timeout": (lambda r: r, {"timeout_s": 0}, ValidationError, "timeout_s: expected a positive number"),
+    "zero server timeout": (lambda r: r, {"timeout_s": 0}, ValidationError, "timeout_s: expected a positive "
+                                                                            "finite number"),
     # "no" is true to bool: bars were shown (align's use_pedal was checked)
     "progress as text": (lambda r: r, {"progress": "no"}, ValidationError,
                          "progress: expected True or False, got 'no'"),

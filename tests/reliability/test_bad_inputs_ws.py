@@ -75,13 +75,13 @@ START_CASES = {
     "no channel names": (lambda n: _start([]), "ch_names: expected 60 channels, got 0"),
     "200000 channel names": (lambda n: _start([*n, *(f"x{i}" for i in range(200_000))]),
                              "ch_names: expected at most 1024 channel names, got 200060"),
-    "sfreq null": (lambda n: _start(n, sfreq=None), "sfreq: expected a positive number, got None"),
-    "sfreq 0": (lambda n: _start(n, sfreq=0), "sfreq: expected a positive number, got 0"),
+    "sfreq null": (lambda n: _start(n, sfreq=None), "sfreq: expected a positive finite number, got None"),
+    "sfreq 0": (lambda n: _start(n, sfreq=0), "sfreq: expected a positive finite number, got 0"),
     "sfreq 199.9": (lambda n: _start(n, sfreq=199.9), "sfreq: expected 200 Hz, got 199.9 Hz"),
-    "sfreq as text": (lambda n: _start(n, sfreq="fast"), "sfreq: expected a positive number, got 'fast'"),
-    "step 0": (lambda n: _start(n, step_s=0), "step_s: expected a positive number, got 0"),
-    "negative step": (lambda n: _start(n, step_s=-0.05), "step_s: expected a positive number"),
-    "step as text": (lambda n: _start(n, step_s="often"), "step_s: expected a positive number, got 'often'"),
+    "sfreq as text": (lambda n: _start(n, sfreq="fast"), "sfreq: expected a positive finite number, got 'fast'"),
+    "step 0": (lambda n: _start(n, step_s=0), "step_s: expected a positive finite number, got 0"),
+    "negative step": (lambda n: _start(n, step_s=-0.05), "step_s: expected a positive finite number"),
+    "step as text": (lambda n: _start(n, step_s="often"), "step_s: expected a positive finite number, got 'often'"),
     "float16 chunks": (lambda n: _start(n, dtype="float16"), "dtype: expected one of float32, float64, got 'float16'"),
     "dtype as a list": (lambda n: _start(n, dtype=["float32"]),
                         "dtype: expected one of float32, float64, got ['float32']"),
@@ -93,8 +93,8 @@ START_CASES = {
     **{f"{field} nested 1000 deep": (
         lambda n, field=field: _start(n, **{field: 0}).replace(f'"{field}":0', f'"{field}":{DEEP}'),
         f"{field}: expected {what}, got [[[[...]]]]")
-       for field, what in (("sfreq", "a positive number"), ("units", "one of V, mV, uV, µV, nV"),
-                           ("dtype", "one of float32, float64"), ("step_s", "a positive number"),
+       for field, what in (("sfreq", "a positive finite number"), ("units", "one of V, mV, uV, µV, nV"),
+                           ("dtype", "one of float32, float64"), ("step_s", "a positive finite number"),
                            ("calibration_s", "0 to 600 s"))},
 }
 #: A JSON value nested 1000 levels deep: orjson reads it, Python's repr of it exceeds the recursion limit.

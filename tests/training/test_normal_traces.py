@@ -90,7 +90,7 @@ def test_far_rule_carries_the_detector_it_is_measured_with():
         validate_threshold({"method": "far", "cusum_ref": 0.1, "evidence_s": 0.2})
     with pytest.raises(ConfigError, match="threshold: k_consecutive: expected a positive integer, got 1.5"):
         validate_threshold({"method": "far", "k_consecutive": 1.5})
-    with pytest.raises(ConfigError, match="threshold: step_s: expected a positive number, got 0"):
+    with pytest.raises(ConfigError, match="threshold: step_s: expected a positive finite number, got 0"):
         validate_threshold({"method": "far", "step_s": 0})
     with pytest.raises(ConfigError, match="threshold: refractory_s: expected a number >= 0, got nan"):
         validate_threshold({"method": "far", "refractory_s": float("nan")})
