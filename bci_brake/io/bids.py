@@ -139,18 +139,21 @@ def _check_left_out(root: Path, subjects) -> None:
     of the dataset without a word: a data file without its header (only headers are found as recordings), or a
     recording whose extension is not spelled in lower case (BIDS names are case-sensitive: ``.EDF``)."""
     for subject in subjects:
-        for pattern in (f"sub-{subject}/eeg/*_eeg.*", f"sub-{subject}/ses-*/eeg/*_eeg.*"):
-            for path in sorted(root.glob(pattern)):
-                if path.suffix.lower() in BIDS_EEG_EXTENSIONS and path.suffix not in BIDS_EEG_EXTENSIONS:
-                    raise DataFormatError(f"{path}: expected the extension {path.suffix.lower()}, as BIDS spells "
-                                          f"it, got {path.suffix} (sub-{subject}'s recording would be left out)")
-                header = _COMPANION_HEADERS.get(path.suffix.lower())
-                # a recording converted to another format (an .edf beside the old .eeg) is read from that file
-                if header and not any(path.with_suffix(e).exists() for e in BIDS_EEG_EXTENSIONS):
-                    head = path.with_suffix(header)  # a link to nothing: a file of a dataset not yet fetched
-                    got = "a broken link (not fetched?)" if head.is_symlink() else "none"
-                    raise DataFormatError(f"{path}: expected its header {head.name} beside it, got {got} "
-                                          f"(sub-{subject}'s recording would be left out)")
+        paths = [p for pattern in (f"sub-{subject}/eeg/*_eeg.*", f"sub-{subject}/ses-*/eeg/*_eeg.*")
+                 for p in sorted(root.glob(pattern))]
+        # the spelling first: a .VHDR beside its .EEG was blamed on a missing header
+        for path in paths:
+            if path.suffix.lower() in BIDS_EEG_EXTENSIONS and path.suffix not in BIDS_EEG_EXTENSIONS:
+                raise DataFormatError(f"{path}: expected the extension {path.suffix.lower()}, as BIDS spells it, "
+                                      f"got {path.suffix} (sub-{subject}'s recording would be left out)")
+        for path in paths:
+            header = _COMPANION_HEADERS.get(path.suffix.lower())
+            # a recording converted to another format (an .edf beside the old .eeg) is read from that file
+            if header and not any(path.with_suffix(e).exists() for e in BIDS_EEG_EXTENSIONS):
+                head = path.with_suffix(header)  # a link to nothing: a file of a dataset not yet fetched
+                got = "a broken link (not fetched?)" if head.is_symlink() else "none"
+                raise DataFormatError(f"{path}: expected its header {head.name} beside it, got {got} "
+                                      f"(sub-{subject}'s recording would be left out)")
 
 
 def read_bids_file(path, root=None) -> Recording:

@@ -414,6 +414,10 @@ def test_a_recording_with_an_upper_case_extension_is_named(bids_root, tmp_path):
     with pytest.raises(DataFormatError, match=r"sub-02_ses-1_task-drive_eeg.VHDR: expected the extension \.vhdr, as "
                        r"BIDS spells it, got \.VHDR \(sub-02's recording would be left out\)"):
         bb.read_dataset(root)
+    for suffix in (".eeg", ".vmrk"):  # all three in upper case: the .EEG sorts first, and was blamed on its header
+        (eeg / f"sub-02_ses-1_task-drive_eeg{suffix}").rename(eeg / f"sub-02_ses-1_task-drive_eeg{suffix.upper()}")
+    with pytest.raises(DataFormatError, match=r"sub-02_ses-1_task-drive_eeg.VHDR: expected the extension \.vhdr"):
+        bb.read_dataset(root)
     assert [r.subject for r in bb.read_dataset(root, exclude_subjects="02")] == ["01"]
 
 
