@@ -116,10 +116,10 @@ def check_calibration_span(n_samples: int, seconds: float, sfreq: float, name: s
     """Refuse EEG of `n_samples` at `sfreq` Hz shorter than the `seconds` a driver is calibrated from: the span was
     cut to the recording without a word, and the statistics of a whole short drive then labelled its first frames
     as if from its first `seconds`."""
-    if n_samples < int(round(seconds * sfreq)):
-        raise ValidationError(f"{name}: expected at least the {seconds:g} s a driver is calibrated from "
-                              f"(calibration_s), got {n_samples / sfreq:g} s; calibrate on fewer seconds, or on none "
-                              "(0)")
+    need = int(round(seconds * sfreq))
+    if n_samples < need:  # the samples too: in %g a drive one sample short reads as long as the span
+        raise ValidationError(f"{name}: expected at least the {seconds:g} s ({need} samples) a driver is calibrated "
+                              f"from, got {n_samples / sfreq:g} s ({n_samples} samples); calibrate on fewer seconds")
 
 
 def logit(p: np.ndarray) -> np.ndarray:

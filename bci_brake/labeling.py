@@ -424,7 +424,7 @@ def _check_calibration_s(calibration_s) -> None:
     if calibration_s is None or (is_real_number(calibration_s) and calibration_s == 0):
         return
     if not (is_finite_number(calibration_s) and calibration_s > 0):
-        raise ValidationError(f"calibration_s: expected 0 (no calibration) or a positive number of seconds, got "
+        raise ValidationError(f"calibration_s: expected 0 (no calibration) or a positive finite number of seconds, got "
                               f"{shown(calibration_s)}")
 
 

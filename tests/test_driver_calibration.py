@@ -327,3 +327,13 @@ def test_a_running_mean_spans_the_same_scores_at_a_step_measured_from_float_inst
     live = rule.accumulator(10 / 200.0)
     stepwise = np.array([live.update(x) for x in p])
     np.testing.assert_allclose(rule.accumulator(measured).scores(p), stepwise, rtol=0, atol=1e-12)
+
+
+def test_a_calibration_span_one_sample_short_is_refused_naming_the_samples():
+    """At 2048 Hz a drive one sample short of 120 s reads as 120 s in %g: the samples say what is missing."""
+    from bci_brake.driver_calibration import check_calibration_span
+
+    check_calibration_span(245760, 120.0, 2048.0)  # exactly the span
+    with pytest.raises(ValidationError, match=r"^rec: expected at least the 120 s \(245760 samples\) a driver is "
+                                              r"calibrated from, got 120 s \(245759 samples\); calibrate on fewer"):
+        check_calibration_span(245759, 120.0, 2048.0, "rec")

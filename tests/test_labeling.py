@@ -421,8 +421,8 @@ def test_calibrated_labels_over_http_equal_in_process(tmp_path, recordings):
                                      calibration_s=100.0)
         # more seconds than the drive holds: they were cut to the drive without a word, its whole EEG labelling
         # its first frames
-        too_long = (f"{rec.key} EEG: expected at least the 1000 s a driver is calibrated from (calibration_s), got "
-                    f"{rec.raw.n_times / rec.sfreq:g} s")
+        too_long = (f"{rec.key} EEG: expected at least the 1000 s (200000 samples) a driver is calibrated from, "
+                    f"got {rec.raw.n_times / rec.sfreq:g} s ({rec.raw.n_times} samples)")
         for model_or_url in (model, f"http://127.0.0.1:{srv.port}/v1/models/cal"):
             with pytest.raises(ValidationError, match=re.escape(too_long)):
                 label_frames(rec, model_or_url, alignment=bb.align(rec), calibration_s=1000.0)

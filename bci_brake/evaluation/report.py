@@ -479,7 +479,7 @@ def uncalibrated_notes(summary: Mapping) -> list[str]:
             reasons = "; ".join(sorted(set(uncalibrated.values())))
             notes.append(f"{n}: held-out subject(s) {', '.join(uncalibrated)} were scored without a new-driver score "
                          f"calibration ({reasons}), so p there is the training drivers' posterior, not a probability "
-                         f"at the rate of intention; the calibration table's mean p and ECE are of those scores.")
+                         f"at the rate of intention; the calibration table's mean p and ECE include those scores.")
     return notes
 
 

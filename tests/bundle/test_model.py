@@ -325,6 +325,20 @@ def test_a_saved_card_says_what_scoring_needs_after_set_reference(recentred, win
     np.testing.assert_array_equal(loaded.predict_proba(windows.X[:50]), model.predict_proba(windows.X[:50]))
 
 
+def test_a_re_centred_model_refuses_eeg_shorter_than_its_calibration_seconds(recentred):
+    """Before, the span was cut to the EEG given: a 10 s drive set the reference asked of 20 s without a word."""
+    import copy
+
+    model = copy.deepcopy(recentred)
+    eeg = np.random.default_rng(0).normal(0, 1e-5, (len(model.input_ch_names), int(10 * model.sfreq)))
+    n = eeg.shape[1]
+    with pytest.raises(ValidationError, match=rf"data: expected at least the 20 s \({2 * n} samples\) a driver is "
+                                              rf"calibrated from, got 10 s \({n} samples\)"):
+        model.calibrate(eeg, seconds=20)
+    model.calibrate(eeg, seconds=10)  # exactly the span: taken
+    assert not model.needs_reference
+
+
 # -- registry --------------------------------------------------------------------------------------------------
 def test_registry_versions_resolve_and_listing(bundles, tmp_path):
     reg = tmp_path / "registry"

@@ -525,7 +525,7 @@ def test_the_command_notes_a_card_rule_other_than_the_curves(sim_dataset, tmp_pa
                      for n in ("lda-haufe", "riemann-mdm")] + [
         f"  note: {n}: held-out subject(s) 01, 02, 03 were scored without a new-driver score calibration (a test "
         "double), so p there is the training drivers' posterior, not a probability at the rate of intention; the "
-        "calibration table's mean p and ECE are of those scores." for n in ("lda-haufe", "riemann-mdm")]
+        "calibration table's mean p and ECE include those scores." for n in ("lda-haufe", "riemann-mdm")]
 
 
 def test_a_stored_threshold_applied_at_another_step_is_noted(sim_dataset, recordings, tmp_path, fake_train,

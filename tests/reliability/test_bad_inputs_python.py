@@ -1261,7 +1261,7 @@ def test_label_frames_refuses_bad_calibration_seconds_with_no_frame_scored(rel_b
     fit = bb.align(labeled_recording)
     late = _frames_changed(labeled_recording, t_sim=labeled_recording.frames["t_sim"] + 1e4)
     assert set(bb.label_frames(late, rel_bundle, alignment=fit)["quality"]) == {"outside_recording"}
-    expected = f"calibration_s: expected 0 (no calibration) or a positive number of seconds, got {seconds!r}"
+    expected = f"calibration_s: expected 0 (no calibration) or a positive finite number of seconds, got {seconds!r}"
     with pytest.raises(ValidationError, match=re.escape(expected)):
         bb.label_frames(late, rel_bundle, alignment=fit, calibration_s=seconds)
 
