@@ -47,8 +47,9 @@ def read_frames(path) -> pd.DataFrame:
     DataFormatError
         Missing, empty, unreadable file, a folder, or unknown extension.
     ValidationError
-        Readable file whose content breaks the frame-log schema, or a text header with spaces beside its
-        separators (``frame, t_sim``).
+        Readable file whose content breaks the frame-log schema, a text header with spaces beside its
+        separators (``frame, t_sim``), or one separated by another character than the extension's (``;`` in a
+        ``.csv``).
     """
     path = check_path(path)  # None or a number: a raw TypeError from Path
     ext = path.suffix.lower()
@@ -91,13 +92,16 @@ def _check_separator(path: Path, sep: str) -> None:
             header = f.readline(1 << 20)  # a header, not a whole file without line breaks
     except OSError:  # unreadable: the read below says so
         return
-    if FRAME_COLUMNS[0] in [n.strip() for n in header.split(sep)]:
+    def names(by: str) -> list[str]:  # quoted as spreadsheets may write them
+        return [n.strip().strip('"') for n in header.split(by)]
+
+    if FRAME_COLUMNS[0] in names(sep):
         return
-    used = next((o for o in ("\t", ",", ";", "|") if FRAME_COLUMNS[0] in [n.strip() for n in header.split(o)]), None)
+    used = next((o for o in ("\t", ",", ";", "|") if FRAME_COLUMNS[0] in names(o)), None)
     if used is not None:
+        rename = {"\t": ", or name the file .tsv", ",": ", or name the file .csv"}.get(used, "")  # ';', '|': none
         raise ValidationError(f"{path}: expected columns separated by {shown(sep)} (a {path.suffix.lower()} file), "
-                              f"got a header separated by {shown(used)}; write it with {shown(sep)}, or name it .csv "
-                              "for ',' and .tsv for tabs")
+                              f"got a header separated by {shown(used)}; write it with {shown(sep)}{rename}")
 
 
 def _check_header(df: pd.DataFrame, path: Path, sep: str) -> None:

@@ -317,11 +317,14 @@ FRAME_CASES = {
     # refused as missing every column without naming the separator
     "commas in a .tsv": ("frames.tsv", _frames_text(sep=",").encode(), ValidationError,
                          "frames.tsv: expected columns separated by '\\t' (a .tsv file), got a header separated by "
-                         "','; write it with '\\t', or name it .csv for ',' and .tsv for tabs"),
+                         "','; write it with '\\t', or name the file .csv"),
     # a spreadsheet's CSV in a decimal-comma locale: before, rows of more fields than the header, or no columns
     "semicolons in a .csv": ("frames.csv", _frames_text(sep=";").replace(".", ",").encode(), ValidationError,
                              "frames.csv: expected columns separated by ',' (a .csv file), got a header separated "
-                             "by ';'"),
+                             "by ';'; write it with ','"),
+    "quoted names separated by semicolons": (
+        "frames.csv", _frames_text(sep=";").replace("frame;t_sim", '"frame";"t_sim"').encode(), ValidationError,
+        "got a header separated by ';'"),
     # refused as missing columns without saying why
     "', ' separators in a .csv": ("frames.csv", _frames_text(sep=", ").encode(), ValidationError,
                                   "frames.csv: expected header names separated by ',' alone, got spaces around its "
