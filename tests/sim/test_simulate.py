@@ -475,7 +475,7 @@ def test_a_folder_made_at_out_during_the_run_is_not_replaced(tmp_path, monkeypat
         write(*args)
 
     monkeypatch.setattr(bids_writer, "write_dataset_files", meanwhile)
-    with pytest.raises(ValidationError, match="already exists"):
+    with pytest.raises(ValidationError, match="not a dataset written by bci-brake simulate; name a new or empty"):
         simulate(root, subjects=1, minutes=1, n_jobs=1, progress=False)
     assert (root / "notes.txt").read_text() == "mine" and [p.name for p in tmp_path.iterdir()] == ["ds"]
 
