@@ -242,6 +242,12 @@ class LiveSession:
                  log: Callable[[str], None] | None = None):  # fmt: skip
         from ..labeling import label_format
 
+        # an empty name failed in the look-up's thread pool (a raw ValueError), and an empty marker or frames name
+        # passed the labels' check below and was then never looked up
+        for value, name in ((eeg_stream, "eeg_stream"), (marker_stream, "marker_stream"),
+                            (frames_stream, "frames_stream")):
+            if (value is not None or name == "eeg_stream") and not (isinstance(value, str) and value):
+                raise ValidationError(f"{name}: expected a stream name, got {shown(value)}")
         self.out = None if out is None else Path(out)
         if self.out is not None:
             if self.out.suffix.lower() != ".parquet":

@@ -176,6 +176,9 @@ CASES = {
     "evaluate: step of inf ms, before reading": (["evaluate", "{dir}/nowhere", "--pipelines", "lda-haufe", "--scheme",
                                                   "online", "--step-ms", "inf"],
                                                  "--step-ms: expected a positive finite number, got inf"),
+    # a raw ValueError of the look-up's thread pool
+    "live: empty EEG stream name": (["live", "--model", "{bundle}", "--eeg-stream", ""],
+                                    "eeg_stream: expected a stream name, got ''"),
     "live: zero server timeout": (["live", "--model", "{bundle}", "--eeg-stream", "x", "--timeout-s", "0"],
                                   "timeout_s: expected a positive finite number, got 0"),
     "live: calibration of inf seconds": (["live", "--model", "{bundle}", "--eeg-stream", "x", "--calibration-s",

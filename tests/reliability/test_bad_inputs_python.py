@@ -734,6 +734,9 @@ LIVE_CASES = {
     "alarms outlet named as an input": ({"outlet_name": "x", "marker_stream": "x-alarms"}, "outlet_name: expected "
                                         "a non-empty name other than the input streams' (x-alarms, x-eeg), got 'x' "
                                         "(publishing x-alarms)"),
+    # passed the labels' check, then never looked up (an empty EEG name failed in the look-up's thread pool)
+    "empty marker stream name": ({"marker_stream": ""}, "marker_stream: expected a stream name, got ''"),
+    "frames stream as a number": ({"frames_stream": 5}, "frames_stream: expected a stream name, got 5"),
 }
 
 
