@@ -425,6 +425,7 @@ def validate_threshold(value, what: str = "threshold", from_yaml: bool = False) 
     if not isinstance(value, Mapping):
         raise ConfigError(f"{what}: expected a method name, a number or a mapping, got {type(value).__name__}")
     method = _choice(value.get("method"), THRESHOLD_METHODS, f"{what}: method")
+    hint = _number_text_hint if from_yaml else _no_hint
     allowed = set(THRESHOLD_RULE_KEYS[method])
     unknown = sorted(set(value) - allowed, key=str)
     if unknown:
@@ -433,10 +434,10 @@ def validate_threshold(value, what: str = "threshold", from_yaml: bool = False) 
         far = value.get("far_per_min", DEFAULT_FAR_PER_MIN)
         if not is_finite_number(far) or not far > 0:  # finite: an integer past float range fails float()
             raise ConfigError(f"{what}: far_per_min: expected a positive finite number, got {shown(far)}"
-                              + (_number_text_hint(far) if from_yaml else ""))
+                              + hint(far))
         rule = {"method": "far", "far_per_min": as_float(far)}
         for key, default in FAR_DETECTOR.items():
-            rule[key] = _detector_setting(value.get(key, default), key, what, from_yaml)
+            rule[key] = _detector_setting(value.get(key, default), key, what, hint)
         try:
             DetectionRule.from_threshold_rule(rule)
         except ConfigError as e:
@@ -446,23 +447,22 @@ def validate_threshold(value, what: str = "threshold", from_yaml: bool = False) 
         v = value.get("value")
         if not is_real_number(v) or not 0 <= v <= 1:
             raise ConfigError(f"{what}: value: expected a probability in [0, 1], got {v!r}"
-                              + (_number_text_hint(v) if from_yaml else ""))
+                              + hint(v))
         return {"method": "fixed", "value": as_float(v)}
     return {"method": "youden"}
 
 
-def _detector_setting(value, key: str, what: str, from_yaml: bool):
+def _detector_setting(value, key: str, what: str, hint: Callable[..., str]):
     number = is_finite_number(value)
     if key == "k_consecutive":
         if not number or int(value) != value or value < 1:
             raise ConfigError(f"{what}: k_consecutive: expected a positive integer, got {value!r}"
-                              + (_number_text_hint(value, integer=True) if from_yaml else ""))
+                              + hint(value, integer=True))
         return int(value)
     positive = key == "step_s"
     if not number or not (value > 0 if positive else value >= 0):
         need = "a positive finite number" if positive else "a number >= 0"
-        raise ConfigError(f"{what}: {key}: expected {need}, got {value!r}"
-                          + (_number_text_hint(value) if from_yaml else ""))
+        raise ConfigError(f"{what}: {key}: expected {need}, got {value!r}" + hint(value))
     return as_float(value)
 
 
@@ -652,6 +652,11 @@ def _number_text_hint(value, integer: bool = False) -> str:
     if integer:  # 1.0e+2 is a float, which a step's integer setting refuses in turn
         return " (YAML reads a number with an exponent as text or as a float: write the integer in digits)"
     return " (YAML reads a number with an exponent only with digits, a dot and a signed exponent, such as 1.0e-3)"
+
+
+def _no_hint(value, integer: bool = False) -> str:
+    """No hint: :func:`_number_text_hint` for a rule that was not read from YAML (a card's JSON, a Python caller)."""
+    return ""
 
 
 # -- construction ------------------------------------------------------------------------------------------------
