@@ -92,6 +92,7 @@ def _check_separator(path: Path, sep: str) -> None:
             header = f.readline(1 << 20)  # a header, not a whole file without line breaks
     except OSError:  # unreadable: the read below says so
         return
+
     def names(by: str) -> list[str]:  # quoted as spreadsheets may write them
         return [n.strip().strip('"') for n in header.split(by)]
 
@@ -106,8 +107,8 @@ def _check_separator(path: Path, sep: str) -> None:
 
 def _check_header(df: pd.DataFrame, path: Path, sep: str) -> None:
     """Refuse a text log whose schema columns are named with spaces around them (``frame, t_sim``, or at either end
-    of the header line), which would be refused as missing without saying why. Names are not stripped: the values of extra columns
-    may start or end with spaces that belong to them."""
+    of the header line), which would be refused as missing without saying why. Names are not stripped: the values
+    of extra columns may start or end with spaces that belong to them."""
     padded = [c for c in df.columns if isinstance(c, str) and c.strip() in FRAME_COLUMNS
               and c.strip() not in df.columns]
     if padded:  # a space at either end of the line is beside no separator: "around its names" holds for all
