@@ -351,32 +351,25 @@ class LiveSession:
             raise
 
     def _open(self, stop: threading.Event | None) -> LiveSession:
-        from mne_lsl.lsl import StreamInfo, StreamInlet, StreamOutlet, local_clock
+        from mne_lsl.lsl import StreamInfo, StreamOutlet, local_clock
 
         from ..channels import pick_indices
-        from .lsl import Stopped, set_desc_values, time_correction
+        from .lsl import Stopped, set_desc_values
 
         sc = self.scorer
         name = self.names["eeg"]
-        with self._look_up(stop) as found:  # each inlet opens as soon as its stream is found, the EEG's first
+        with self._look_up(stop) as found:  # the marker and frame inlets open in their look-ups, the EEG's here
             self._connect_eeg(found["eeg"].result())
             self._rate = self.sfreq * self.speed  # samples per second of stamps
+            self._read_eeg_offset()
             if "markers" in found:
-                self.marker_inlet = StreamInlet(found["markers"].result())
-                self.marker_inlet.open_stream(timeout=self.resolve_timeout_s)
-                # liblsl fetches a string inlet's full info at its first pull, with no timeout: a sender gone by
-                # then would block that pull (and every signal) for good; fetched now, with one, it is cached
-                self.marker_inlet.get_sinfo(timeout=self.resolve_timeout_s)
+                self.marker_inlet, _, self._tc_markers = found["markers"].result()
             if "frames" in found:
                 from ..recording import FRAME_COLUMNS
 
-                self.frames_inlet = StreamInlet(found["frames"].result())
-                self.frames_inlet.open_stream(timeout=self.resolve_timeout_s)
-                fch = self.frames_inlet.get_sinfo(timeout=self.resolve_timeout_s).get_channel_names() or []
+                self.frames_inlet, sinfo, _ = found["frames"].result()
+                fch = sinfo.get_channel_names() or []
                 self._frame_cols = pick_indices(fch, FRAME_COLUMNS, what=self.names["frames"])
-        self._read_eeg_offset()
-        if self.marker_inlet is not None:
-            self._tc_markers = time_correction(self.marker_inlet, timeout_s=self.resolve_timeout_s)[0]
         if stop is not None and stop.is_set():  # a stop while the model loaded or the streams opened: no session
             # (run() would write an empty scores file, which reads as a session that scored nothing)
             raise Stopped(f"{name}: stopped before the session started")
@@ -426,28 +419,57 @@ class LiveSession:
 
     @contextlib.contextmanager
     def _look_up(self, stop: threading.Event | None):
-        """Look up every stream asked for at once; yields ``{"eeg" | "markers" | "frames": Future of its
-        StreamInfo}``.
+        """Look up every stream asked for at once; yields ``{"eeg": Future of its StreamInfo, "markers" |
+        "frames": Future of (inlet, StreamInfo, clock offset or None)}``.
 
-        An inlet gets only what is sent once it is open: one look-up (0.5 s) and clock offset (0.6 s) after
-        another opened the frames 2.5 s after the EEG, 10 s of a drive's frames at replay speed 4 (its first
-        trigger among them). So the look-ups run together, each inlet is opened as its stream is found, and the
-        clock offsets are read last. Look-ups still running when the block ends (a failure, a stop) end within a
-        slice (:data:`~bci_brake.live.lsl.RESOLVE_SLICE_S`).
+        An inlet gets only what is sent once it is open: opened one after another (0.5 s each, and the clock
+        offsets), the marker and frame inlets missed the first 1–2 s of a replay that began pushing as the session
+        looked for it (78 frames at speed 4). So each look-up opens its inlet as soon as its stream is found,
+        while the EEG inlet is opened and checked against the card by the caller, whose errors come first. Look-ups
+        still running when the block ends (a failure, a stop) end within a slice
+        (:data:`~bci_brake.live.lsl.RESOLVE_SLICE_S`); after a failure, the inlets they opened are released.
         """
         from concurrent.futures import ThreadPoolExecutor
 
         from .lsl import AnyOf, resolve
 
         done = threading.Event()
+        until = AnyOf(done, stop)
         wanted = {k: (self.names[k], what) for k, what in (("eeg", "eeg stream"), ("markers", "marker stream"),
                                                              ("frames", "frames stream")) if self.names[k]}
-        with ThreadPoolExecutor(len(wanted), thread_name_prefix="lsl-resolve") as pool:
-            try:
-                yield {k: pool.submit(resolve, name, self.resolve_timeout_s, what, AnyOf(done, stop))
-                       for k, (name, what) in wanted.items()}  # fmt: skip
-            finally:
-                done.set()
+        found = {}
+        try:
+            with ThreadPoolExecutor(len(wanted), thread_name_prefix="lsl-resolve") as pool:
+                try:
+                    found.update({k: pool.submit(resolve, name, self.resolve_timeout_s, what, until) if k == "eeg"
+                                  else pool.submit(self._open_inlet, k, name, what, until)
+                                  for k, (name, what) in wanted.items()})  # fmt: skip
+                    yield found
+                finally:
+                    done.set()
+        except BaseException:  # every look-up has ended: release the inlets of those that opened one
+            for key, future in found.items():
+                if key != "eeg" and not future.cancelled() and future.exception() is None:
+                    future.result()[0]._del()
+            raise
+
+    def _open_inlet(self, key: str, name: str, what: str, stop):
+        """(inlet, StreamInfo, clock offset (s) or None) of the marker or frames stream `name`, once found."""
+        from mne_lsl.lsl import StreamInlet
+
+        from .lsl import resolve, time_correction
+
+        inlet = StreamInlet(resolve(name, self.resolve_timeout_s, what, stop))
+        try:
+            inlet.open_stream(timeout=self.resolve_timeout_s)
+            # liblsl fetches a string inlet's full info at its first pull, with no timeout: a sender gone by then
+            # would block that pull (and every signal) for good; fetched now, with one, it is cached
+            sinfo = inlet.get_sinfo(timeout=self.resolve_timeout_s)
+            offset = time_correction(inlet, timeout_s=self.resolve_timeout_s)[0] if key == "markers" else None
+        except BaseException:
+            inlet._del()
+            raise
+        return inlet, sinfo, offset
 
     def _connect_eeg(self, found) -> None:
         """Open an inlet on the resolved EEG stream `found` and check it against the card (names, units, rate)."""

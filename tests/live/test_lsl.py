@@ -6,6 +6,7 @@ streams; discovery stays on this machine (``use_loopback`` before any other LSL 
 
 from __future__ import annotations
 
+import concurrent.futures
 import copy
 import dataclasses
 import json
@@ -31,6 +32,7 @@ from bci_brake.detection import alarm_times  # noqa: E402
 from bci_brake.labeling import LABEL_COLUMNS, read_labels  # noqa: E402
 from bci_brake.live import LiveSession, OnlineClock, Replayer, read_summary  # noqa: E402
 from bci_brake.live.session import _Alarms  # noqa: E402
+from bci_brake.recording import FRAME_COLUMNS  # noqa: E402
 from bci_brake.validation import BciBrakeError, ChannelError, ModelError, ValidationError  # noqa: E402
 
 pytestmark = [pytest.mark.integration, pytest.mark.timeout(240)]
@@ -352,12 +354,48 @@ def test_a_stream_that_fails_to_resolve_releases_the_inlets_already_open(live_se
     with pytest.raises(ValidationError, match="marker stream: expected an LSL stream named"):
         session.open()
     deadline = time.monotonic() + 10
-    while player.eeg.has_consumers and time.monotonic() < deadline:  # the EEG inlet opened first is let go
+    # the EEG inlet, and the frames inlet its look-up opened, are let go
+    while (player.eeg.has_consumers or player.frames.has_consumers) and time.monotonic() < deadline:
         player.push_eeg(0, 10)  # liblsl notices a consumer gone when it next sends
+        player.frames.push_sample(rec.frames[list(FRAME_COLUMNS)].to_numpy(np.float64)[0])
         time.sleep(0.25)
-    released = not player.eeg.has_consumers
+    released = not (player.eeg.has_consumers or player.frames.has_consumers)
     player.close()
     assert released
+
+
+def test_a_session_waiting_for_a_replay_gets_its_first_frames_and_markers(live_setup):
+    """Started before the replay, which pushes as soon as its outlets exist: the marker and frame inlets open
+    as their streams are found, not one after another behind the EEG's."""
+    rec, model, _ = live_setup
+    prefix = _prefix("first")
+    session = LiveSession(model, f"{prefix}-eeg", f"{prefix}-markers", f"{prefix}-frames", calibration_s=0,
+                          outlet_name=f"{prefix}-intention", resolve_timeout_s=20, log=lambda m: None)
+    with concurrent.futures.ThreadPoolExecutor(1) as pool:
+        opened = pool.submit(session.open)
+        time.sleep(1.0)  # the session is looking for its streams
+        player = Replayer(rec, name_prefix=prefix, speed=SPEED)
+        player.start()
+        stop = threading.Event()
+        pushing = threading.Thread(target=player.run, kwargs={"stop": stop})
+        pushing.start()
+        try:
+            opened.result(20)
+            session.run(max_eeg_s=135.0)  # three lead_brake triggers by 131 s: a clock fit labels the frames
+        finally:
+            stop.set()
+            pushing.join(30)
+            session.close()
+            player.close()
+    labels = session.labels()
+    # what a late inlet misses is lost for good: the EEG inlet, opened at once, misses about 3 s at this speed;
+    # frame and marker inlets opened one after another behind it missed 6 s more
+    first_eeg_s = (session._stamp0 - player.t0) * SPEED  # recording time of the first EEG sample received
+    assert labels["t_sim"].iloc[0] < first_eeg_s + 2.0
+    assert (np.diff(labels["frame"]) == 1).all()
+    events = rec.events[rec.events["onset"].between(first_eeg_s, 130.0)]
+    onsets = events["trial_type"].tolist()
+    assert [m for _, m in session.markers][: len(onsets)] == onsets
 
 
 def test_lost_samples_are_counted_and_never_scored_across(live_setup):
