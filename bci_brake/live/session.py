@@ -210,7 +210,9 @@ class LiveSession:
         Scores and ledger (``.parquet``), written atomically when the session stops.
     labels_out : path-like, optional
         Frame labels (``.parquet`` or ``.csv``, the ``label`` schema; another file than `out`), written
-        atomically when it stops.
+        atomically when it stops. A session stopped before its first clock fit or before its calibration span
+        was complete labels no frame: it writes `out`, leaves this file as it was, and raises
+        (:class:`~bci_brake.alignment.AlignmentError` or :class:`~bci_brake.validation.ModelError`).
     registry : path-like
         Where registry names are looked up.
     api_key : str, optional
@@ -981,13 +983,18 @@ class LiveSession:
             if self.labels_out is not None:
                 if self._labels_refused is not None:
                     failed.append(self._labels_refused)
-                elif self.clock.fit is None:
-                    self.log(f"warning: no clock fit ({len(self.clock.sim)} simulator triggers, {len(self.clock.eeg)} "
-                             f"lead_brake markers); {len(self._pending_frames)} frames not labelled, "
-                             f"{self.labels_out} not written")  # fmt: skip
+                elif self.clock.fit is None:  # asked for and not written: an error, as a refused label is
+                    from ..alignment import MIN_MATCHES, AlignmentError
+
+                    failed.append(AlignmentError(
+                        f"labels: expected a clock fit ({MIN_MATCHES} simulator triggers paired with lead_brake "
+                        f"markers), got none from {len(self.clock.sim)} triggers and {len(self.clock.eeg)} markers; "
+                        f"{len(self._pending_frames)} frames not labelled, {self.labels_out} not written"))  # fmt: skip
                 elif not self._calibrated:  # no frame is labelled before the model is calibrated
-                    self.log(f"warning: stopped before the calibration span was complete; {len(self._pending_frames)} "
-                             f"frames not labelled, {self.labels_out} not written")  # fmt: skip
+                    failed.append(ModelError(
+                        f"labels: expected a session past its calibration span ({self.calibration_s:g} s), got one "
+                        f"stopped before; {len(self._pending_frames)} frames not labelled, {self.labels_out} not "
+                        "written"))  # fmt: skip
                 else:
                     from ..labeling import write_labels
 

@@ -483,23 +483,44 @@ def test_session_stopped_before_its_calibration_says_so(live_setup, synthetic_ca
 def test_frame_labels_of_a_session_stopped_before_its_calibration_are_not_written(live_setup, synthetic_calibrated,
                                                                                   tmp_path):
     # the clock fit exists (three triggers by 131 s), the frames cannot be scored yet: no labels file, rather than
-    # an empty one that says nothing of the frames received (and replaces an earlier session's labels)
+    # an empty one that says nothing of the frames received (and replaces an earlier session's labels), and an
+    # error after the scores are written, as for any labels file asked for and not written
     rec, _, _ = live_setup
     prefix = _prefix("pending-labels")
     player = _manual(rec, prefix)
     out = tmp_path / "labels.parquet"
     out.write_bytes(b"an earlier session's labels")
-    messages = []
     session = LiveSession(synthetic_calibrated, f"{prefix}-eeg", f"{prefix}-markers", f"{prefix}-frames",
-                          calibration_s=175.0, labels_out=out, outlet_name=f"{prefix}-intention",
-                          log=messages.append).open()
+                          calibration_s=175.0, out=tmp_path / "scores.parquet", labels_out=out,
+                          outlet_name=f"{prefix}-intention", log=lambda m: None).open()
     player.step(player.t0 + 170.0)  # 170 s of EEG with its markers and frames, at once
-    summary = session.run(idle_timeout_s=2.0)
+    with pytest.raises(ModelError, match=r"^labels: expected a session past its calibration span \(175 s\), got "
+                                         r"one stopped before; \d+ frames not labelled, .*labels.parquet not written$"):
+        session.run(idle_timeout_s=2.0)
     player.close()
+    summary = session.summary()
     assert summary["calibration"] == "pending" and summary["n_frames"] > 0 and session.clock.fit is not None
-    assert session.written == [] and out.read_bytes() == b"an earlier session's labels"
-    assert any(m.startswith("warning: stopped before the calibration") and "frames not labelled" in m
-               for m in messages), messages
+    assert session.written == [tmp_path / "scores.parquet"] and out.read_bytes() == b"an earlier session's labels"
+
+
+def test_frame_labels_of_a_session_stopped_before_its_clock_fit_are_not_written(live_setup, tmp_path):
+    from bci_brake.alignment import AlignmentError
+
+    rec, model, _ = live_setup
+    prefix = _prefix("no-fit-labels")
+    player = _manual(rec, prefix)
+    out = tmp_path / "labels.parquet"
+    session = LiveSession(model, f"{prefix}-eeg", f"{prefix}-markers", f"{prefix}-frames", calibration_s=0,
+                          out=tmp_path / "scores.parquet", labels_out=out, outlet_name=f"{prefix}-intention",
+                          log=lambda m: None).open()
+    player.step(player.t0 + 60.0)  # two lead_brake triggers (13 s, 57 s): no clock fit
+    with pytest.raises(AlignmentError, match=r"^labels: expected a clock fit \(3 simulator triggers paired with "
+                                             r"lead_brake markers\), got none from 2 triggers and 2 markers; \d+ "
+                                             r"frames not labelled, .*labels.parquet not written$"):
+        session.run(idle_timeout_s=2.0)
+    player.close()
+    assert session.written == [tmp_path / "scores.parquet"] and not out.exists()
+    assert session.summary()["n_scored"] > 0
 
 
 def test_frames_that_waited_for_the_clock_fit_are_labelled_a_slice_per_pass(live_setup):
