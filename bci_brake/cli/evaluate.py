@@ -59,6 +59,7 @@ def evaluate(
     from ..atomic import owned_prefix, remove_orphans
     from ..evaluation import DetectionRule, scheme_from_name
     from ..evaluation import evaluate as run
+    from ..evaluation.core import check_fold_count
     from ..pipelines.cnn import with_device
     from ..pipelines.config import CNN_STEPS, load_pipeline_config
     from ..validation import ConfigError, check_positive, check_seed, parse_list
@@ -94,6 +95,8 @@ def evaluate(
             if not any(c["steps"][0]["name"] in CNN_STEPS for c in configs):  # train refuses it; here a mix is fine
                 typer.echo(f"warning: --device: no CNN pipeline among {', '.join(c['name'] for c in configs)}, "
                            "ignored", err=True)
+        chosen = parse_list(subjects, "--subjects")
+        check_fold_count(data, chosen, plan, "--folds")  # the run checks it too, naming its n_folds
         res = run(
             data,
             pipelines=names,
@@ -104,7 +107,7 @@ def evaluate(
             random_state=seed,
             command=command or _reconstructed(ctx),
             baseline=not no_baseline,
-            subjects=parse_list(subjects, "--subjects"),
+            subjects=chosen,
         )
     from ..evaluation.report import (
         card_rule_notes,

@@ -157,7 +157,7 @@ def evaluate(
     if out is not None:
         out = check_output_dir(out)  # likewise an unwritable --out
     names, configs, added = _pipelines(pipelines, baseline)
-    _check_fold_count(data_or_recordings, subjects, scheme)
+    check_fold_count(data_or_recordings, subjects, scheme)
     recs, source = _recordings(data_or_recordings, subjects)
     if scheme.scores_traces:  # traces step by whole samples: the step recorded and described is the one run
         step = step_samples(scheme.step_s, recs[0].sfreq) / recs[0].sfreq
@@ -367,10 +367,10 @@ def _pipelines(pipelines, baseline) -> tuple[list[str], dict, bool]:
     return list(configs), configs, added
 
 
-def _check_fold_count(data, subjects, scheme: EvaluationScheme) -> None:
+def check_fold_count(data, subjects, scheme: EvaluationScheme, name: str = "n_folds") -> None:
     """Refuse more folds over subjects than the dataset at path `data` holds, before any recording is read (the
-    folds count the subjects that keep windows, at most these). With fewer than two subjects the folds' own
-    check, after the read, names what is missing."""
+    folds count the subjects that keep windows, at most these), naming the count `name`. With fewer than two
+    subjects the folds' own check, after the read, names what is missing."""
     n_folds = getattr(scheme, "n_folds", None)
     if n_folds is None or not isinstance(data, (str, os.PathLike)) or not Path(data).exists():
         return
@@ -378,7 +378,7 @@ def _check_fold_count(data, subjects, scheme: EvaluationScheme) -> None:
 
     chosen = dataset_subjects(data, subjects)
     if chosen is not None and len(chosen) >= 2:  # fewer (or one file): the folds' own check names what is missing
-        check_n_folds(n_folds, len(chosen))
+        check_n_folds(n_folds, len(chosen), name)
 
 
 def _recordings(data, subjects) -> tuple[list[Recording], str]:

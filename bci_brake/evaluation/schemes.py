@@ -500,10 +500,10 @@ def _blocks(y, t, seg, n_blocks, length, subject) -> np.ndarray:
     return np.searchsorted(np.asarray(starts), np.arange(y.size), side="right") - 1
 
 
-def check_n_folds(n_folds, n_subjects: int) -> None:
-    """Refuse a number of folds over subjects that is no integer in 2..`n_subjects`."""
+def check_n_folds(n_folds, n_subjects: int, name: str = "n_folds") -> None:
+    """Refuse a number of folds over subjects that is no integer in 2..`n_subjects` (named `name`)."""
     if int(n_folds) != n_folds or not 2 <= n_folds <= n_subjects:
-        raise ConfigError(f"n_folds: expected an integer in 2..{n_subjects} (subjects), got {n_folds!r}")
+        raise ConfigError(f"{name}: expected an integer in 2..{n_subjects} (subjects), got {n_folds!r}")
 
 
 def cross_subject_folds(ws: WindowSet, n_folds: int | None = None, scheme: str = "cross") -> list[Fold]:

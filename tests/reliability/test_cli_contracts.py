@@ -89,7 +89,7 @@ def test_evaluate_of_more_folds_than_subjects_fails_before_any_recording_is_read
     for extra, n in (((), 3), (("--subjects", "01,02"), 2)):
         result = cli("evaluate", sim_dataset, "--pipelines", "lda-haufe", "--folds", "1000", *extra)
         assert result.code == 2
-        assert result.error_lines == [f"error: n_folds: expected an integer in 2..{n} (subjects), got 1000"]
+        assert result.error_lines == [f"error: --folds: expected an integer in 2..{n} (subjects), got 1000"]
 
 
 def test_replay_of_several_runs_of_one_subject_points_to_their_files(cli, tmp_path):
