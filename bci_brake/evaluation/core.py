@@ -351,7 +351,7 @@ def _pipelines(pipelines, baseline) -> tuple[list[str], dict, bool]:
     if not pipelines:
         raise ConfigError("pipelines: expected at least one pipeline, got none")
     configs = {}
-    for p in dict.fromkeys(pipelines):
+    for p in pipelines:  # one named twice is refused, as two files of one name are (not run once without a word)
         config = load_pipeline_config(p)
         check_model_name(config["name"])  # each fold's bundle takes it: refused now, not in the first worker
         if config["name"] in configs:

@@ -1064,6 +1064,8 @@ EVALUATE_CASES = {
                              "pipelines: expected a list of pipeline names or YAML paths, got 5"),
     "pipeline None": ({"pipelines": [None]}, ConfigError,
                       "pipelines: expected a list of pipeline names or YAML paths, got [None]"),
+    "pipeline twice": ({"pipelines": ["lda-haufe", "lda-haufe"]}, ConfigError,
+                       "pipelines: expected distinct names, got 'lda-haufe' twice"),
     "spec not a WindowSpec": ({"spec": "default"}, ValidationError, "spec: expected a WindowSpec, got str"),
     "unknown subject": ({"subjects": ["01", "99"]}, ValidationError,
                         "subjects: expected some of 01, 02, got unknown 99"),
