@@ -89,6 +89,22 @@ def parse_scheduler(scheduler: str | None) -> tuple[str, Any]:
     raise ValidationError(f"scheduler: expected tcp://HOST:PORT or local:N (N >= 1), got {scheduler!r}")
 
 
+def check_scheduler(scheduler: str | None, connect_timeout_s: float = 10.0) -> None:
+    """Refuse a scheduler address that :func:`run_tasks` would refuse, before any work: a typo, or a ``tcp://``
+    scheduler that does not answer within `connect_timeout_s` seconds (the dataset is read and cut first).
+
+    Raises
+    ------
+    ValidationError
+        An address of neither form.
+    SchedulerError
+        No dask scheduler answers at the ``tcp://`` address.
+    """
+    kind, value = parse_scheduler(scheduler)
+    if kind == "tcp":
+        _check_scheduler(value, connect_timeout_s)
+
+
 def run_tasks(
     fn: Callable[[Any], Any],
     tasks: Iterable[Any],
@@ -326,4 +342,5 @@ def _indexed_call(fn, i: int, task, threads: int, shared=None):
         return i, (fn(task) if shared is None else fn(task, shared))
 
 
-__all__ = ["SchedulerError", "Terminated", "WorkerLostError", "parse_scheduler", "run_tasks", "sigterm_unwinds"]
+__all__ = ["SchedulerError", "Terminated", "WorkerLostError", "check_scheduler", "parse_scheduler", "run_tasks",
+           "sigterm_unwinds"]

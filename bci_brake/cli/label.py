@@ -47,6 +47,7 @@ def label(
     from ..driver_calibration import check_calibration_seconds
     from ..io import read_dataset
     from ..labeling import check_uncalibrated, label_dataset, label_format
+    from ..parallel import check_scheduler
     from ..validation import ValidationError, check_output_file, check_positive
 
     # option mistakes fail here, not after the whole dataset is read
@@ -55,6 +56,7 @@ def label(
     check_positive(timeout_s, "--timeout-s")
     check_output_file(out, "--out", "labels file")
     warn_ignored_n_jobs(n_jobs, scheduler)
+    check_scheduler(scheduler)  # a scheduler that does not answer, before the dataset is read
     if no_calibration and calibration_s is not None:
         raise ValidationError("--calibration-s: expected no value with --no-calibration, got "
                               f"{calibration_s:g}")

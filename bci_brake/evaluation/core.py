@@ -106,7 +106,8 @@ def evaluate(
         (``.cache/``); nothing is written without it.
     scheduler : str, optional
         ``"local:N"`` or ``"tcp://HOST:PORT"`` to run folds on dask.distributed (see
-        :func:`bci_brake.parallel.run_tasks`); default joblib on this machine.
+        :func:`bci_brake.parallel.run_tasks`); default joblib on this machine. A ``tcp://`` scheduler that does
+        not answer is refused before the data are read, even if every fold is cached.
     n_jobs : int, optional
         Local fold processes (default: CPU cores, at most the number of folds).
     spec : WindowSpec, optional
@@ -151,9 +152,9 @@ def evaluate(
     spec = spec or WindowSpec()
     if spec.anchor == "sliding":
         raise ConfigError("spec: expected event-locked training windows (anchor stimulus or pedal), got sliding")
-    from ..parallel import parse_scheduler
+    from ..parallel import check_scheduler
 
-    parse_scheduler(scheduler)  # a typo fails now, not after the windows are cut
+    check_scheduler(scheduler)  # a typo or a scheduler that does not answer fails now, not after the windows are cut
     if out is not None:
         out = check_output_dir(out)  # likewise an unwritable --out
     names, configs, added = _pipelines(pipelines, baseline)

@@ -92,6 +92,34 @@ def test_evaluate_of_more_folds_than_subjects_fails_before_any_recording_is_read
         assert result.error_lines == [f"error: --folds: expected an integer in 2..{n} (subjects), got 1000"]
 
 
+def test_evaluate_and_label_on_a_scheduler_that_does_not_answer_fail_before_any_recording_is_read(cli, sim_dataset,
+                                                                                                   monkeypatch):
+    """A wrong ``--scheduler tcp://`` address was found only when the first task was sent, after the dataset was
+    read (and, for ``evaluate``, cut into windows)."""
+    import functools
+    import socket
+
+    import bci_brake.io
+    import bci_brake.parallel
+
+    def no_reading(*args, **kwargs):
+        raise AssertionError("recordings were read although the scheduler does not answer")
+
+    monkeypatch.setattr(bci_brake.io, "read_dataset", no_reading)
+    # distributed retries a refused connection until its timeout (10 s by default): 1 s here
+    monkeypatch.setattr(bci_brake.parallel, "check_scheduler",
+                        functools.partial(bci_brake.parallel.check_scheduler, connect_timeout_s=1.0))
+    with socket.socket() as s:  # a port nobody listens on: bind, read it, close
+        s.bind(("127.0.0.1", 0))
+        address = f"tcp://127.0.0.1:{s.getsockname()[1]}"
+    for command in (("evaluate", sim_dataset, "--pipelines", "lda-haufe"),
+                    ("label", sim_dataset, "--model", "m", "--out", "labels.parquet")):
+        result = cli(*command, "--scheduler", address)
+        assert result.code == 2
+        assert len(result.error_lines) == 1 and result.error_lines[0].startswith(f"error: scheduler {address}: "
+                                                                                 "could not connect")
+
+
 def test_replay_of_several_runs_of_one_subject_points_to_their_files(cli, tmp_path):
     """Two runs of sub-01: ``--subjects 01`` cannot choose between them, so the error points to a file instead."""
     from tests.io.test_readers import _bids_runs
