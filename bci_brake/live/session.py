@@ -67,6 +67,7 @@ from ..validation import (
     check_positive,
     check_sfreq,
     check_stream_calibration_s,
+    check_volts,
     shown,
 )
 from .ledger import LEDGER_COLUMNS, lag_trend_ms_per_min, metrics_text, summarize
@@ -85,6 +86,9 @@ _MAX_PULL = 4096
 #: Most frames labelled per pass of the main loop (about a millisecond each): the thousands that wait for the first
 #: clock fit are labelled over many passes, with the EEG scored between them, not in one pass of seconds.
 _LABEL_SLICE = 32
+#: Earlier windows sent beside a window a scoring server would refuse alone (an electrode pop): the server
+#: judges units on a request's typical window (the lower median), so two of the five may hold artifacts.
+_CONTEXT_WINDOWS = 4
 #: Seconds one search for a restarted EEG outlet may take: liblsl answers within ~0.5 s on an idle machine,
 #: and shorter searches found nothing for 30 s on a loaded one. It blocks only while no EEG arrives.
 _RESOLVE_S = 1.0
@@ -133,16 +137,28 @@ class _Scorer:
         self.calibrates = self.bundle is not None and (self.bundle.recentres or self.score_calibration is not None)
         self.volts = StreamVoltsCheck("EEG stream")
 
-    def score(self, X: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """p (n,) and quality (n,) of raw windows (n, channels, n_times) in volts."""
+    def score(self, X: np.ndarray, context=None) -> tuple[np.ndarray, np.ndarray]:
+        """p (n,) and quality (n,) of raw windows (n, channels, n_times) in volts.
+
+        Units are judged over the session's recent windows, so an electrode pop does not end it. A server judges
+        each request's typical window instead: windows it would refuse alone (a pop in the only window sent) are
+        sent with `context`, a callable giving earlier windows (k, channels, n_times) of the stream, whose scores
+        are dropped.
+        """
+        self.volts.check(X)
         if self.bundle is not None:
-            self.volts.check(X)  # units judged over the session's recent windows: a pop does not end it
             r = self.bundle.score(X, check_units=False)
             return r.p_brake, r.quality
+        n = len(X)
+        if context is not None:
+            try:
+                check_volts(X)
+            except ValidationError:
+                X = np.concatenate([X, context()])
         # pinned to the version whose card was read: a server restarted on a newer one would score with it, under
         # this card's name and threshold
         s = self.client.score(X, self.sfreq, model=self.key)
-        return np.asarray(s.p_brake, dtype=np.float64), np.asarray(s.quality)
+        return np.asarray(s.p_brake, dtype=np.float64)[:n], np.asarray(s.quality)[:n]
 
     def close(self) -> None:
         if self.client is not None:
@@ -698,6 +714,15 @@ class LiveSession:
         s = (end - self.scorer.n_times + 1) % self.cap
         return self._buf[: self._n_model, s : s + self.scorer.n_times]
 
+    def _context_windows(self, end: int) -> np.ndarray:
+        """Up to :data:`_CONTEXT_WINDOWS` whole windows (k, model channels, n_times) that end a window length apart
+        before the window ending at sample `end`, none overlapping it, as far back as the buffer holds: what a
+        scoring server judges units on beside a window it would refuse alone."""
+        n, oldest = self.scorer.n_times, max(self._next - self.cap, 0)
+        ends = [e for e in range(end - n, end - n * (_CONTEXT_WINDOWS + 1), -n) if e - n + 1 >= oldest]
+        windows = [w for w in (self._window(e) for e in ends) if np.isfinite(w).all()]
+        return np.stack(windows) if windows else np.empty((0, self._n_model, n))
+
     def _as_sent(self, exc: SampleRangeError, start: int, name: str | None = None) -> SampleRangeError:
         """`exc`, found in buffer samples (model channels, times) from sample `start`, with its sample named as the
         sender sent it: its channel, its column in the stream and its sample since the session's first."""
@@ -709,7 +734,7 @@ class LiveSession:
         """``scorer.score(X)`` of buffer windows (n, model channels, n_times) ending at samples `ends` (n,). A model
         scored here names a sample beyond ±1 V as sent; a scoring server's refusal keeps the server's wording."""
         try:
-            return self.scorer.score(X)
+            return self.scorer.score(X, context=lambda: self._context_windows(int(np.min(ends))))
         except SampleRangeError as exc:  # found in the model's channel order, within a window
             start = int(ends[exc.index[0]]) - self.scorer.n_times + 1
             raise self._as_sent(exc, start, name=self.names["eeg"]) from None

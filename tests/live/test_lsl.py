@@ -1226,6 +1226,37 @@ def test_a_served_model_is_scored_at_the_version_whose_card_the_session_read(liv
     assert not np.allclose(after, other.predict_proba(X))
 
 
+def test_a_served_session_scores_through_an_electrode_pop(live_setup, tmp_path):
+    """A server judges units on a request's typical window: a pop in the one window a live session sends looked
+    like a µV/V mix-up (422), and ended the session, where a bundle in process flags it ``artifact``. The window
+    goes with earlier ones of the stream, and its score is the bundle's."""
+    from api import create_app
+    from bci_brake.bundle import save_to_registry
+    from tests.helpers import LiveServer
+
+    rec, model, _ = live_setup
+    save_to_registry(model, tmp_path, "m")
+    prefix = _prefix("served-pop")
+    player = _manual(rec, prefix)
+    player.data = player.data.copy()
+    player.data[2000:2030, 3] += 0.05  # 50 mV for 150 ms on one channel
+    with LiveServer(create_app(registry=tmp_path)) as server:
+        session = LiveSession(f"{server.url}/v1/models/m", f"{prefix}-eeg", calibration_s=0, max_lag_steps=10**6,
+                              outlet_name=f"{prefix}-intention", log=lambda m: None).open()
+        player.push_eeg(0, 4000)
+        summary = session.run(idle_timeout_s=0.5)
+    player.close()
+    scores = session.scores()
+    ends = scores["sample"].to_numpy()
+    np.testing.assert_array_equal(ends, np.arange(model.n_times - 1, 4000, 10))
+    assert summary["n_scored"] == ends.size
+    holds_pop = (ends >= 2000) & (ends - model.n_times + 1 < 2030)
+    assert (scores["quality"][holds_pop] == "artifact").all() and (scores["quality"][~holds_pop] == "ok").all()
+    picks = [player.ch_names.index(c) for c in model.ch_names]
+    X = np.stack([player.data[e - model.n_times + 1 : e + 1, picks].T for e in ends])
+    np.testing.assert_allclose(scores["p_brake"], model.predict_proba(X), rtol=0, atol=1e-9)
+
+
 def test_a_served_session_whose_open_fails_releases_its_client_and_may_open_again(live_setup, tmp_path):
     from api import create_app
     from bci_brake.bundle import save_to_registry
