@@ -90,8 +90,9 @@ def parse_scheduler(scheduler: str | None) -> tuple[str, Any]:
 
 
 def check_scheduler(scheduler: str | None, connect_timeout_s: float = 10.0) -> None:
-    """Refuse a scheduler address that :func:`run_tasks` would refuse, before any work: a typo, or a ``tcp://``
-    scheduler that does not answer within `connect_timeout_s` seconds (the dataset is read and cut first).
+    """Refuse a scheduler address that :func:`run_tasks` would refuse, before any work (run_tasks finds out only
+    when its tasks are ready, once the data are read): a typo, or a ``tcp://`` scheduler that does not answer
+    within `connect_timeout_s` seconds.
 
     Raises
     ------

@@ -441,10 +441,10 @@ class LiveSession:
         "frames": Future of (inlet, StreamInfo, clock offset or None)}``.
 
         An inlet gets only what is sent once it is open: opened one after another (0.5 s each, and the clock
-        offsets), the marker and frame inlets missed the first 1–2 s of a replay that began pushing as the session
-        looked for it (78 frames at speed 4). So each look-up opens its inlet as soon as its stream is found,
-        while the EEG inlet is opened and checked against the card by the caller, whose errors come first. Look-ups
-        still running when the block ends (a failure, a stop) end within a slice
+        offsets), the marker and frame inlets missed about a second more than the EEG inlet of a replay that began
+        pushing as the session looked for it (78 frames at speed 4). So each look-up opens its inlet as soon as its
+        stream is found, while the EEG inlet is opened and checked against the card by the caller, whose errors
+        come first. Look-ups still running when the block ends (a failure, a stop) end within a slice
         (:data:`~bci_brake.live.lsl.RESOLVE_SLICE_S`); after a failure, the inlets they opened are released.
         """
         from concurrent.futures import ThreadPoolExecutor
