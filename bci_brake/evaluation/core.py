@@ -619,6 +619,10 @@ def _write_outputs(out: Path, results, summary, details, recs, ch_names, spec, s
     from .cache import to_jsonable
 
     paths = {"results": out / "results.csv", "summary": out / "summary.json"}
+    # an earlier run's summary and report would sit beside results they do not describe, also when this run is
+    # stopped between its files: those written are then this run's, the rest missing
+    for stale in [paths["summary"], out / "report.html", *out.glob("fig-*.png")]:
+        stale.unlink(missing_ok=True)
     atomic_write_text(paths["results"], results.to_csv(index=False, float_format="%.6g"))
     atomic_write_text(paths["summary"], json.dumps(strict_json(summary), indent=2))
     if report:
@@ -626,7 +630,4 @@ def _write_outputs(out: Path, results, summary, details, recs, ch_names, spec, s
 
         paths.update(write_evaluation_report(out, results, to_jsonable(summary), details, recs, ch_names, spec,
                                              scheme))
-    else:  # an earlier run's report would sit beside results it does not describe
-        for stale in [out / "report.html", *out.glob("fig-*.png")]:
-            stale.unlink(missing_ok=True)
     return paths

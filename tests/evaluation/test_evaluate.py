@@ -199,6 +199,25 @@ def test_an_edited_copy_named_like_the_baseline_is_refused_while_the_baseline_is
     assert res.summary["pipelines_evaluated"] == ["lda-haufe"]
 
 
+def test_a_rerun_stopped_while_writing_leaves_no_file_of_the_earlier_run(recordings, tmp_path, fake_train,
+                                                                          monkeypatch):
+    """Stopped between results.csv and its report, a rerun left the earlier run's summary, report and figures beside
+    results they do not describe (until the next run)."""
+    import bci_brake.evaluation.report as report
+
+    run(recordings, tmp_path)
+    assert (tmp_path / "report.html").exists() and list(tmp_path.glob("fig-*.png"))
+
+    def stopped(*args, **kwargs):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(report, "write_evaluation_report", stopped)
+    with pytest.raises(KeyboardInterrupt):
+        run(recordings, tmp_path, random_state=1)
+    assert json.loads((tmp_path / "summary.json").read_text())["settings"]["random_state"] == 1
+    assert not (tmp_path / "report.html").exists() and not list(tmp_path.glob("fig-*.png"))
+
+
 def test_rerun_uses_the_cache(recordings, tmp_path, fake_train, monkeypatch):
     first = run(recordings, tmp_path)
     n_calls = len(fake_train.calls)
