@@ -9,7 +9,8 @@ One :class:`LiveSession` per driver:
    minutes, so a consumer that pulls less silently falls behind). Samples follow one another on the
    recording's sample grid unless their stamps say otherwise by more than ``stamp_jitter_s`` (senders that
    stamp each chunk when they push it jitter by milliseconds): a larger forward jump is lost samples, which
-   become NaN (no window that holds one is scored); a larger backward jump is a sender restart. A sample the
+   become NaN (no window that holds one is scored); a larger backward jump is a sender restart. A shorter
+   dropout is lost samples once the stamps after it stay late (:mod:`bci_brake.live.stamps`). A sample the
    sender sends as NaN/Inf is counted and treated as lost.
 3. **Scoring.** Every ``step_s`` of EEG (window ends ``n_times - 1 + k·step``, the grid of the offline
    pseudo-online evaluation and of WebSocket streams) the last ``n_times`` samples ending there are cut from
@@ -246,8 +247,8 @@ class LiveSession:
     stall_s : float
         EEG silence (s) after which the stream counts as stalled (a warning; the session waits for it).
     stamp_jitter_s : float
-        Stamp jitter (s, sender clock) tolerated between consecutive samples; gaps up to this long are taken
-        for jitter, not lost samples.
+        Stamp jitter (s, sender clock) tolerated between consecutive samples; a gap up to this long is taken
+        for jitter, unless the stamps after it stay late (then its samples are lost ones).
     log : callable, optional
         Receives one-line messages (default: standard error).
     """
@@ -412,6 +413,11 @@ class LiveSession:
         self._stamp0 = None  # sender stamp of sample 0
         self._last_stamp = None
         self._valid_from = 0  # first sample after the last lost one
+        from .stamps import StampSteps
+
+        # a dropout within the jitter tolerance shows in the stamps of the next quarter second; a rate a little
+        # off its nominal one drifts over tens of seconds
+        self._steps = StampSteps(settle_n=round(0.25 * self.sfreq), tau_n=round(10.0 * self.sfreq))
         self._restarts: list[int] = []  # first samples after sender restarts still in the buffer
         self._last_end = -1
         self._calibrated = not self.calibrating
@@ -659,7 +665,41 @@ class LiveSession:
         for run in np.split(np.arange(late.size), cuts):
             if run[0] > 0:
                 self._score_due()
-            self._place(x[run], stamps[run], late[run], bad[run], tolerance, arrival)
+            self._place_run(x[run], stamps[run], late[run], bad[run], tolerance, arrival)
+
+    def _place_run(self, x: np.ndarray, stamps: np.ndarray, late: np.ndarray, bad: np.ndarray, tolerance: float,
+                   arrival: float) -> None:
+        """:meth:`_place` for a run of samples whose stamps only jump before the first one, with the samples a
+        sender dropped in gaps its stamps show only within the jitter tolerance put back as lost samples once
+        the stamps after them stay late (:class:`~bci_brake.live.stamps.StampSteps`); the windows before each are
+        scored first."""
+        if abs(late[0]) > tolerance:  # a gap or a restart the stamps showed: the line starts anew after it
+            self._steps.reset()
+        first = self._next + (int(np.rint(late[0])) if late[0] > tolerance else 0)  # x[0]'s place, none lost
+        while True:
+            j, k = self._steps.step(stamps * self._rate, first + np.arange(len(x)))
+            if not k:
+                self._place(x, stamps, late, bad, tolerance, arrival)
+                return
+            if j:
+                self._place(x[:j], stamps[:j], late[:j], bad[:j], tolerance, arrival)
+            self._score_due()
+            self._lose(k)
+            x, stamps, late, bad = x[j:], stamps[j:], late[j:], bad[j:]
+            if not len(x):
+                return
+            first = self._next
+
+    def _lose(self, k: int) -> None:
+        """`k` lost samples at the next place: NaN, counted as one gap; no window or evidence spans them."""
+        end = self._next + k
+        pos = np.arange(max(self._next, end - self.cap), end) % self.cap
+        self._buf[:, pos] = np.nan
+        self._buf[:, pos + self.cap] = np.nan
+        self.counts["lost_samples"] += k
+        self.counts["gaps"] += 1
+        self._next = self._valid_from = end  # the first sample after them
+        self.alarms.interrupt()
 
     def _place(self, x: np.ndarray, stamps: np.ndarray, late: np.ndarray, bad: np.ndarray, tolerance: float,
                arrival: float) -> None:

@@ -438,6 +438,27 @@ def test_chunks_stamped_when_pushed_are_not_lost_samples(live_setup):
     assert np.all(ends[~before] - model.n_times + 1 >= b - 2)  # nothing scored across the dropout
 
 
+def test_dropouts_within_the_stamp_jitter_tolerance_are_lost_samples_not_a_drift(live_setup):
+    """Ten 3-sample dropouts, each within the 20 ms the stamps may jitter: they were taken for jitter, and the
+    samples after them sat 3 places earlier each time (150 ms early at the end, before the markers and frames)."""
+    rec, model, _ = live_setup
+    player, session, _ = _manual_session(rec, model, "short-drops")
+    keep = np.ones(6400, bool)
+    for a in range(1000, 6000, 500):
+        keep[a : a + 3] = False
+    sent = np.flatnonzero(keep)
+    player.eeg.push_chunk(player.data[sent], player.stamp(sent / rec.sfreq))
+    summary = session.run(idle_timeout_s=0.5)
+    player.close()
+    assert summary["n_lost_samples"] == 30 and summary["n_gaps"] == 10 and summary["n_restarts"] == 0
+    scores = session.scores()
+    ends = scores["sample"].to_numpy()
+    np.testing.assert_allclose(scores["lsl_time"], player.stamp(ends / rec.sfreq), atol=1e-9)  # each in its place
+    starts = ends - model.n_times + 1
+    assert not any(((starts < a + 3) & (ends >= a)).any() for a in range(1000, 6000, 500))
+    np.testing.assert_allclose(scores["p_brake"], _offline(rec, model, ends), rtol=0, atol=1e-9)
+
+
 def _calibrated_replay(rec, model, tag: str):
     """A session that calibrates on the first 10 s, run over the first 15 s of `rec`: (session, summary, prefix)."""
     player, session, prefix = _manual_session(rec, model, tag, calibration_s=10.0)
