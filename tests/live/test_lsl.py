@@ -849,9 +849,9 @@ def test_stalled_consumer_skips_to_the_newest_data(live_setup):
                           log=lambda m: None).open()
     score = session.scorer.score
 
-    def slow(X):  # a scorer three steps slower than the stream
+    def slow(X, **kwargs):  # a scorer three steps slower than the stream
         time.sleep(0.08)
-        return score(X)
+        return score(X, **kwargs)
 
     session.scorer.score = slow
     stop = threading.Event()
