@@ -1053,7 +1053,7 @@ class LiveSession:
 
                     failed.append(AlignmentError(
                         f"labels: expected a clock fit ({MIN_MATCHES} simulator triggers paired with lead_brake "
-                        f"markers), got none from {len(self.clock.sim)} triggers and {len(self.clock.eeg)} markers; "
+                        f"markers), got none (triggers: {len(self.clock.sim)}, markers: {len(self.clock.eeg)}); "
                         f"{len(self._pending_frames)} frames not labelled, {self.labels_out} not written"))  # fmt: skip
                 elif not self._calibrated:  # no frame is labelled before the model is calibrated
                     failed.append(ModelError(

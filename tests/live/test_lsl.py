@@ -536,7 +536,7 @@ def test_frame_labels_of_a_session_stopped_before_its_clock_fit_are_not_written(
                           log=lambda m: None).open()
     player.step(player.t0 + 60.0)  # two lead_brake triggers (13 s, 57 s): no clock fit
     with pytest.raises(AlignmentError, match=r"^labels: expected a clock fit \(3 simulator triggers paired with "
-                                             r"lead_brake markers\), got none from 2 triggers and 2 markers; \d+ "
+                                             r"lead_brake markers\), got none \(triggers: 2, markers: 2\); \d+ "
                                              r"frames not labelled, .*labels.parquet not written$"):
         session.run(idle_timeout_s=2.0)
     player.close()
