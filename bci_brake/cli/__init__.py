@@ -63,6 +63,19 @@ def fail(message: str, code: int = 2) -> typer.Exit:
     return typer.Exit(code)
 
 
+def as_option_error(exc: BciBrakeError, params) -> BciBrakeError:
+    """`exc` with the parameter its message names first (``timeout_s: expected ...``), when it is one of `params`,
+    spelt as the command's option (``--timeout-s: expected ...``): for a command that hands its options, named as
+    the parameters, to a Python class whose checks name its parameters. Other errors as they are."""
+    field, sep, rest = str(exc).partition(": ")
+    if not sep or field not in set(params):
+        return exc
+    try:
+        return type(exc)(f"--{field.replace('_', '-')}: {rest}")
+    except TypeError:  # an error class that takes more than its message
+        return exc
+
+
 def warn_ignored_n_jobs(n_jobs: int | None, scheduler: str | None) -> None:
     """Warn on stderr that ``--n-jobs`` is ignored beside a ``--scheduler`` (its workers run the tasks).
 

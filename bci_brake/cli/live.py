@@ -51,7 +51,8 @@ def live(
     import threading
 
     from ..live.lsl import use_loopback
-    from . import _interrupt
+    from ..validation import BciBrakeError
+    from . import _interrupt, as_option_error
 
     stop, signals = threading.Event(), []
 
@@ -69,11 +70,15 @@ def live(
     from ..live.lsl import Stopped
     from ..live.session import LiveSession
 
-    session = LiveSession(model, eeg_stream, marker_stream=marker_stream, frames_stream=frames_stream,
-                          step_s=step_s, calibration_s=calibration_s, out=out, labels_out=labels_out,
-                          registry=registry, api_key=api_key, outlet_name=outlet_name, buffer_s=buffer_s,
-                          resolve_timeout_s=resolve_timeout_s, stamp_jitter_s=stamp_jitter_s, timeout_s=timeout_s,
-                          log=lambda m: typer.echo(m, err=True))  # fmt: skip
+    options = {"model": model, "eeg_stream": eeg_stream, "marker_stream": marker_stream,
+               "frames_stream": frames_stream, "step_s": step_s, "calibration_s": calibration_s, "out": out,
+               "labels_out": labels_out, "registry": registry, "api_key": api_key, "outlet_name": outlet_name,
+               "buffer_s": buffer_s, "resolve_timeout_s": resolve_timeout_s, "stamp_jitter_s": stamp_jitter_s,
+               "timeout_s": timeout_s}  # fmt: skip
+    try:  # the session's checks name its parameters: these options
+        session = LiveSession(**options, log=lambda m: typer.echo(m, err=True))
+    except BciBrakeError as exc:
+        raise as_option_error(exc, options) from None
     try:
         session.open(stop)  # a stop while the streams are looked for ends the wait, not after --resolve-timeout-s
     except Stopped as exc:
