@@ -10,7 +10,7 @@ from pathlib import Path
 
 import typer
 
-from . import app, warn_ignored_n_jobs
+from . import app, as_option_error, warn_ignored_n_jobs
 
 #: Options that one scheme or two take: parameter → (option, the scheme field it sets).
 _SCHEME_OPTIONS = {
@@ -62,7 +62,7 @@ def evaluate(
     from ..evaluation.core import check_fold_count
     from ..pipelines.cnn import with_device
     from ..pipelines.config import CNN_STEPS, load_pipeline_config
-    from ..validation import ConfigError, check_positive, check_seed, parse_list
+    from ..validation import BciBrakeError, ConfigError, check_positive, check_seed, parse_list
 
     check_seed(seed, "--seed")
     check_positive(step_ms, "--step-ms")  # inf passes the option's bound: named here, not as the scheme's step_s
@@ -70,10 +70,13 @@ def evaluate(
         raise ConfigError(f"--evidence-ms and --cusum-ref: expected at most one accumulator, got --evidence-ms "
                           f"{evidence_ms:g} and --cusum-ref {cusum_ref:g}")
     # every option goes to the scheme; the named one takes those that are its own
-    plan = scheme_from_name(scheme, n_blocks=blocks, gap_s=gap_s, n_folds=folds, step_s=step_ms / 1000.0,
-                            rule=DetectionRule(k_consecutive=consecutive, refractory_s=refractory_s,
-                                               evidence_s=evidence_ms / 1000.0, cusum_ref=cusum_ref),
-                            n_permutations=permutations)
+    try:  # the checks name the scheme's and rule's fields; these four are options of the same name and units
+        plan = scheme_from_name(scheme, n_blocks=blocks, gap_s=gap_s, n_folds=folds, step_s=step_ms / 1000.0,
+                                rule=DetectionRule(k_consecutive=consecutive, refractory_s=refractory_s,
+                                                   evidence_s=evidence_ms / 1000.0, cusum_ref=cusum_ref),
+                                n_permutations=permutations)
+    except BciBrakeError as exc:
+        raise as_option_error(exc, ("scheme", "gap_s", "refractory_s", "cusum_ref")) from None
     # an option of another scheme would be dropped without a word (its help names the scheme that takes it)
     own = {f.name for f in fields(plan)}
     ignored = [opt for param, (opt, field) in _SCHEME_OPTIONS.items()
