@@ -33,16 +33,16 @@ def _check_port_free(host: str, port: int) -> None:
     try:
         family, _, _, _, address = socket.getaddrinfo(host, port, type=socket.SOCK_STREAM)[0]
     except socket.gaierror as exc:
-        raise ValidationError(f"host: expected an address or a resolvable name, got {host!r} ({exc})") from None
+        raise ValidationError(f"--host: expected an address or a resolvable name, got {host!r} ({exc})") from None
     with socket.socket(family, socket.SOCK_STREAM) as probe:
         probe.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)  # as uvicorn binds: TIME_WAIT is no conflict
         try:
             probe.bind(address)  # the resolved address, an IPv6 scope (%eth0) included
         except OSError as exc:
             if exc.errno == errno.EADDRNOTAVAIL:  # no interface has this address: the host is wrong, not the port
-                raise ValidationError(f"host: expected an address of this machine, got {host} "
+                raise ValidationError(f"--host: expected an address of this machine, got {host} "
                                       f"({exc.strerror or exc})") from None
-            raise ValidationError(f"port: expected a free port on {host}, got {port} ({exc.strerror or exc})") from None
+            raise ValidationError(f"--port: expected a free port on {host}, got {port} ({exc.strerror or exc})") from None
 
 
 def serve(
@@ -63,16 +63,21 @@ def serve(
     from api.security import is_loopback  # here: importing api.cli (every bci-brake command) loads no FastAPI
 
     if not 0 <= port <= 65535:
-        raise ValidationError(f"port: expected 0 to 65535, got {port}")
+        raise ValidationError(f"--port: expected 0 to 65535, got {port}")
     if not max_body_mb <= MAX_BODY_MB:  # NaN and inf too
-        raise ValidationError(f"max_body_mb: expected at most {MAX_BODY_MB:g} MiB, got {max_body_mb!r}")
-    check_api_key(api_key)  # here, not in each worker: a worker's refusal would be a traceback, respawned
+        raise ValidationError(f"--max-body-mb: expected at most {MAX_BODY_MB:g} MiB, got {max_body_mb!r}")
+    try:  # here, not in each worker: a worker's refusal would be a traceback, respawned
+        check_api_key(api_key)
+    except ValidationError as exc:
+        from bci_brake.cli import as_option_error  # here: bci_brake.cli loads this module as a command
+
+        raise as_option_error(exc, ("api_key",)) from None
     # `--api-key "$KEY"` with KEY unset would otherwise serve every /v1 route without a key, unnoticed
     if api_key is not None and not api_key:
-        raise ValidationError("api_key: expected a non-empty key, got an empty one (leave --api-key out to serve "
+        raise ValidationError("--api-key: expected a non-empty key, got an empty one (leave --api-key out to serve "
                               "without a key)")
     if not is_loopback(host) and not api_key and not insecure:
-        raise ValidationError(f"host: expected a loopback address without --api-key, got {host} (give --api-key, "
+        raise ValidationError(f"--host: expected a loopback address without --api-key, got {host} (give --api-key, "
                               "set BCI_BRAKE_API_KEY, or pass --insecure)")
     _check_port_free(host, port)
     import uvicorn
@@ -81,7 +86,7 @@ def serve(
 
     max_body_bytes = int(max_body_mb * 1024 * 1024)
     if registry.exists() and not registry.is_dir():
-        raise ValidationError(f"registry: expected a directory of <name>/<version>/ bundles, got a file {registry}")
+        raise ValidationError(f"--registry: expected a directory of <name>/<version>/ bundles, got a file {registry}")
     if not registry.is_dir():
         typer.echo(f"warning: registry {registry} does not exist; serving no models (/readyz answers 503)", err=True)
     # WebSocket messages are bounded by the protocol layer too, so a client cannot queue large messages

@@ -279,7 +279,7 @@ def test_a_server_that_exits_at_start_up_ends_the_demo_in_one_line(tmp_path, cap
     import bci_brake.demo as demo
 
     popen = subprocess.Popen
-    fails = "import sys; print('error: port: expected a free port on 127.0.0.1, got 1 (Address in use)'); sys.exit(2)"
+    fails = "import sys; print('error: --port: expected a free port on 127.0.0.1, got 1 (Address in use)'); sys.exit(2)"
     monkeypatch.setattr(demo.subprocess, "Popen", lambda *a, **kw: popen([sys.executable, "-c", fails], **kw))
     log = tmp_path / "server.log"
     monkeypatch.setattr(demo, "run_demo", lambda *a, **kw: demo.start_server(tmp_path / "registry", 1, log))
@@ -287,7 +287,7 @@ def test_a_server_that_exits_at_start_up_ends_the_demo_in_one_line(tmp_path, cap
         demo.main([])
     assert exc.value.code == 2
     err = capsys.readouterr().err.strip()  # was a RuntimeError traceback
-    assert err == ("error: server: expected it ready on 127.0.0.1:1, got exit status 2 (error: port: expected a "
+    assert err == ("error: server: expected it ready on 127.0.0.1:1, got exit status 2 (error: --port: expected a "
                    f"free port on 127.0.0.1, got 1 (Address in use)); see {log}")
 
 

@@ -25,7 +25,12 @@ def simulate(
 ) -> None:
     """Simulate EEG, EOG, EMG, pedals and simulator frames of an emergency-braking cohort."""
     from ..sim import simulate as run
+    from ..validation import BciBrakeError
+    from . import as_option_error
 
-    paths = run(out, subjects=subjects, minutes=minutes, sfreq=sfreq, seed=seed, line_freq=line_freq,
-                n_jobs=n_jobs, progress=True, overwrite=overwrite)  # fmt: skip
+    try:  # the simulator's checks name its parameters, which are these options
+        paths = run(out, subjects=subjects, minutes=minutes, sfreq=sfreq, seed=seed, line_freq=line_freq,
+                    n_jobs=n_jobs, progress=True, overwrite=overwrite)  # fmt: skip
+    except BciBrakeError as exc:
+        raise as_option_error(exc, ("subjects", "minutes", "sfreq", "seed", "line_freq", "n_jobs")) from None
     typer.echo(f"simulated dataset ({len(paths)} subjects, {minutes:g} min each) written to {out}")

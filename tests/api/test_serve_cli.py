@@ -67,7 +67,7 @@ def test_non_loopback_host_without_key_is_refused(capsys, monkeypatch):
         main(["serve", "--host", "0.0.0.0", "--registry", "nowhere"])
     assert exited.value.code == 2
     err = capsys.readouterr().err.strip()
-    assert err.count("\n") == 0 and err.startswith("error: host: expected a loopback address")
+    assert err.count("\n") == 0 and err.startswith("error: --host: expected a loopback address")
 
 
 def test_a_port_in_use_is_one_line(capsys, tmp_path):
@@ -81,7 +81,7 @@ def test_a_port_in_use_is_one_line(capsys, tmp_path):
             main(["serve", "--registry", str(tmp_path), "--port", str(port)])
     assert exited.value.code == 2
     err = capsys.readouterr().err.strip()
-    assert err == f"error: port: expected a free port on 127.0.0.1, got {port} (Address already in use)"
+    assert err == f"error: --port: expected a free port on 127.0.0.1, got {port} (Address already in use)"
 
 
 def test_a_host_of_another_machine_is_one_line_about_the_host(capsys, tmp_path, monkeypatch):
@@ -95,7 +95,7 @@ def test_a_host_of_another_machine_is_one_line_about_the_host(capsys, tmp_path, 
         main(["serve", "--registry", str(tmp_path), "--host", host, "--port", "8123"])
     assert exited.value.code == 2
     err = capsys.readouterr().err.strip()
-    assert err == f"error: host: expected an address of this machine, got {host} ({os.strerror(errno.EADDRNOTAVAIL)})"
+    assert err == f"error: --host: expected an address of this machine, got {host} ({os.strerror(errno.EADDRNOTAVAIL)})"
 
 
 def _binds(host: str) -> bool:

@@ -18,10 +18,10 @@ from .conftest import files_under, flip_byte
 #: id → (arguments, with {sim} {reg} {bundle} {calibrated} {tampered} {file} {dir} placeholders; message fragment).
 CASES = {
     # simulate
-    "simulate: zero subjects": (["simulate", "{dir}/out", "--subjects", "0"], "subjects: expected 1 to 99, got 0"),
-    "simulate: negative minutes": (["simulate", "{dir}/out", "--minutes", "-1"], "minutes: expected 1 to 120"),
-    "simulate: 50 Hz EEG": (["simulate", "{dir}/out", "--sfreq", "50"], "sfreq: expected 100 to 1000 Hz, got 50 Hz"),
-    "simulate: 55 Hz mains": (["simulate", "{dir}/out", "--line-freq", "55"], "line_freq: expected 50 or 60 Hz"),
+    "simulate: zero subjects": (["simulate", "{dir}/out", "--subjects", "0"], "--subjects: expected 1 to 99, got 0"),
+    "simulate: negative minutes": (["simulate", "{dir}/out", "--minutes", "-1"], "--minutes: expected 1 to 120"),
+    "simulate: 50 Hz EEG": (["simulate", "{dir}/out", "--sfreq", "50"], "--sfreq: expected 100 to 1000 Hz, got 50 Hz"),
+    "simulate: 55 Hz mains": (["simulate", "{dir}/out", "--line-freq", "55"], "--line-freq: expected 50 or 60 Hz"),
     "simulate: OUT is a file": (["simulate", "{file}"], "out: expected a writable directory, got a file"),
     "simulate: OUT exists": (["simulate", "{sim}"], "already exists; pass overwrite=True (CLI: --overwrite)"),
     # train
@@ -145,12 +145,12 @@ CASES = {
                                              "subjects: expected one subject to replay, got 2 (01, 02)"),
     # serve (each refused before a server starts)
     "serve: public host without a key": (["serve", "--host", "0.0.0.0", "--registry", "{reg}"],
-                                         "host: expected a loopback address without --api-key, got 0.0.0.0"),
+                                         "--host: expected a loopback address without --api-key, got 0.0.0.0"),
     "serve: LAN host without a key": (["serve", "--host", "192.168.1.20", "--registry", "{reg}"],
                                       "got 192.168.1.20 (give --api-key"),
     "serve: IPv6 any without a key": (["serve", "--host", "::", "--registry", "{reg}"], "got ::"),
     "serve: non-ASCII key for workers": (["serve", "--workers", "2", "--api-key", "clé", "--registry", "{reg}"],
-                                         "api_key: expected ASCII characters"),
+                                         "--api-key: expected ASCII characters"),
     # models
     "models show: unknown model": (["models", "show", "nope", "--registry", "{reg}"],
                                    "model 'nope': expected one of the registry's models (backup, riemann)"),
@@ -221,9 +221,9 @@ CASES = {
                              "--model: expected a registry name (NAME[@VERSION]), a bundle directory or a server URL, "
                              "got a file"),
     "serve: body limit of inf MiB": (["serve", "--registry", "{reg}", "--max-body-mb", "inf"],
-                                     "max_body_mb: expected at most 1024 MiB, got inf"),
+                                     "--max-body-mb: expected at most 1024 MiB, got inf"),
     "serve: registry is a file": (["serve", "--registry", "{file}", "--port", "0"],
-                                  "registry: expected a directory of <name>/<version>/ bundles, got a file"),
+                                  "--registry: expected a directory of <name>/<version>/ bundles, got a file"),
 }
 
 

@@ -15,7 +15,7 @@ def test_serve_with_an_impossible_port_is_one_line(rel_registry):
                            "70000"], capture_output=True, text=True, timeout=60)
     assert proc.returncode == 2
     assert "Traceback" not in proc.stderr
-    assert proc.stderr.strip().startswith("error: port: expected")
+    assert proc.stderr.strip().startswith("error: --port: expected")
 
 
 def test_simulate_below_a_file_names_the_problem(cli, tmp_path):
