@@ -83,7 +83,11 @@ def warn_ignored_n_jobs(n_jobs: int | None, scheduler: str | None) -> None:
     """
     from ..parallel import parse_scheduler
 
-    if parse_scheduler(scheduler)[0] != "joblib" and n_jobs is not None:
+    try:
+        kind = parse_scheduler(scheduler)[0]
+    except BciBrakeError as exc:
+        raise as_option_error(exc, ("scheduler",)) from None
+    if kind != "joblib" and n_jobs is not None:
         typer.echo("warning: --n-jobs: not used with --scheduler, ignored", err=True)
 
 

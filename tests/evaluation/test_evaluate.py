@@ -403,9 +403,9 @@ def test_cli_errors_are_one_line(sim_dataset, tmp_path, capsys):
     from bci_brake.cli import main
 
     for args, message in [
-        (["--pipelines", "lda-haufe", "--scheme", "sideways"], "error: scheme: expected one of within, cross, online"),
+        (["--pipelines", "lda-haufe", "--scheme", "sideways"], "error: --scheme: expected one of within, cross, online"),
         (["--pipelines", "nope"], "error: pipeline: expected one of"),
-        (["--pipelines", "lda-haufe", "--scheduler", "somewhere"], "error: scheduler: expected tcp://HOST:PORT"),
+        (["--pipelines", "lda-haufe", "--scheduler", "somewhere"], "error: --scheduler: expected tcp://HOST:PORT"),
     ]:
         with pytest.raises(SystemExit) as info:
             main(["evaluate", str(sim_dataset), "--out", str(tmp_path), *args])

@@ -66,7 +66,7 @@ CASES = {
                                       "--pipelines: expected a comma-separated list, got ','"),
     "evaluate: bad scheduler address": (["evaluate", "{sim}", "--pipelines", "lda-haufe", "--scheduler",
                                          "10.0.0.1:8786", "--out", "{dir}/ev"],
-                                        "scheduler: expected tcp://HOST:PORT or local:N"),
+                                        "--scheduler: expected tcp://HOST:PORT or local:N"),
     "evaluate: two accumulators": (["evaluate", "{sim}", "--pipelines", "lda-haufe", "--scheme", "online",
                                     "--evidence-ms", "300", "--cusum-ref", "0.02", "--out", "{dir}/ev"],
                                    "--evidence-ms and --cusum-ref: expected at most one accumulator, got "
@@ -96,7 +96,7 @@ CASES = {
                                                      "--out: expected a labels file to write, got the directory"),
     "label: bad scheduler address, before reading": (["label", "{dir}/nowhere", "--model", "{bundle}", "--out",
                                                       "{dir}/l.parquet", "--scheduler", "10.0.0.1:8786"],
-                                                     "scheduler: expected tcp://HOST:PORT or local:N"),
+                                                     "--scheduler: expected tcp://HOST:PORT or local:N"),
     "label: calibration seconds and none, before reading": (["label", "{dir}/nowhere", "--model", "{bundle}",
                                                              "--out", "{dir}/l.parquet", "--no-calibration",
                                                              "--calibration-s", "60"],

@@ -175,7 +175,7 @@ def test_an_empty_api_key_is_refused_in_one_line(cli, captured_run, rel_registry
     ``BCI_BRAKE_API_KEY`` is no key, as click reads empty variables)."""
     result = cli("serve", "--registry", rel_registry, "--host", host, "--api-key", "")
     assert result.code != 0 and not captured_run
-    assert result.error_lines == ["error: api_key: expected a non-empty key, got an empty one (leave --api-key out "
+    assert result.error_lines == ["error: --api-key: expected a non-empty key, got an empty one (leave --api-key out "
                                   "to serve without a key)"]
 
 
